@@ -1,0 +1,34 @@
+# One entry point. Every target runs the idempotent set-up first.
+PY      := .venv/bin/python
+SCENE   ?=
+PYTEST  ?= $(PY) -m pytest -q -p no:cacheprovider
+
+.PHONY: setup test test-full demo demos bench bench-quick clean
+
+setup:
+	@bash tools/setup.sh
+
+## make test: the test suite CI runs (reduced forms of the slow tests included)
+test: setup
+	@bash tools/run_pytest.sh $(PYTEST) tests
+
+## make test-full: the slow tests in their full form
+test-full: setup
+	@NEEDLE_FULL=1 bash tools/run_pytest.sh $(PYTEST) tests
+
+## make demo: the paper's insert-hold-retract case (§V.A) into results/paper/
+demo: setup
+	@$(PY) -m needle_dolfinx.cli run $(SCENE)
+
+## make demos: every script in demos/ (as CI does in the tests)
+demos: setup
+	@for d in demos/*.py; do echo "== $$d"; $(PY) $$d || exit 1; done
+
+bench: setup
+	@$(PY) -m needle_dolfinx.cli bench
+
+bench-quick: setup
+	@$(PY) -m needle_dolfinx.cli bench --quick
+
+clean:
+	rm -rf results bench .pytest_cache build *.egg-info

@@ -1,0 +1,92 @@
+"""Every call whose name or signature depends on the DOLFINx version, in one place.
+
+Written for DOLFINx 0.5.2 (Debian 12). Moving to a newer DOLFINx should touch only
+this file; the table in the DOLFINx notes lists the renames (0.7: ``bb_tree``,
+``compute_collisions_points``, ``functionspace``, ``vtk_mesh``, ``default_scalar_type``;
+0.8: ``x.petsc_vec``; 0.10: ``io.gmsh``, ``diag=``, ``create_vector(V)``).
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from petsc4py import PETSc
+
+import dolfinx
+import dolfinx.fem.petsc  # noqa: F401  (explicit import needed from 0.7 on)
+from dolfinx import fem, geometry, plot
+from dolfinx.io import gmshio
+
+ScalarType = PETSc.ScalarType
+DOLFINX_VERSION = dolfinx.__version__
+
+
+def silence_jit() -> None:
+    """Silence FFCx/cffi INFO logging (ffcx calls basicConfig, so setLevel is not enough)."""
+    logging.disable(logging.INFO)
+    dolfinx.log.set_log_level(dolfinx.log.LogLevel.WARNING)
+
+
+def vector_space(msh, degree: int = 1):
+    """Vector Lagrange space of the mesh's geometric dimension."""
+    return fem.VectorFunctionSpace(msh, ("Lagrange", degree))
+
+
+def model_to_mesh(model, comm, rank: int = 0, gdim: int = 2):
+    """gmsh model -> (mesh, cell_tags, facet_tags)."""
+    msh, ct, ft = gmshio.model_to_mesh(model, comm, rank, gdim=gdim)
+    return msh, ct, ft
+
+
+def bb_tree(msh, dim: int, entities=None):
+    """Bounding-box tree of entities (all local entities, ghosts included, by default)."""
+    if entities is None:
+        return geometry.BoundingBoxTree(msh, dim)
+    return geometry.BoundingBoxTree(msh, dim, entities)
+
+
+def colliding_cells(msh, tree, points: np.ndarray):
+    """AdjacencyList of the cells that contain each point (N, 3)."""
+    cand = geometry.compute_collisions(tree, points)
+    return geometry.compute_colliding_cells(msh, cand, points)
+
+
+def petsc_vec(u: fem.Function) -> PETSc.Vec:
+    """The PETSc vector that shares memory with ``u.x.array``."""
+    return u.vector
+
+
+def geometry_dofmap(msh) -> np.ndarray:
+    """Geometry node ids per cell as a 2D array (ncells_local, nodes_per_cell)."""
+    dm = msh.geometry.dofmap
+    return dm.array.reshape(-1, dm.links(0).size)
+
+
+def dofmap_array(V) -> np.ndarray:
+    """Dof blocks per cell as a 2D array (ncells_local, dofs_per_cell)."""
+    lst = V.dofmap.list
+    return lst.array.reshape(-1, lst.links(0).size)
+
+
+def assemble_matrix(form, bcs=(), diagonal: float = 1.0) -> PETSc.Mat:
+    """Assemble and finalize a bilinear form."""
+    A = fem.petsc.assemble_matrix(form, bcs=list(bcs), diagonal=diagonal)
+    A.assemble()
+    return A
+
+
+def create_vector(form) -> PETSc.Vec:
+    """A PETSc vector laid out like the linear form's test space."""
+    return fem.petsc.create_vector(form)
+
+
+def assemble_vector(form) -> PETSc.Vec:
+    """Assemble a linear form, ghost contributions sent to their owners."""
+    b = fem.petsc.assemble_vector(form)
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    return b
+
+
+def vtk_mesh(V):
+    """(topology, cell_types, x) of a function space for VTK-style plotting."""
+    return plot.create_vtk_mesh(V)

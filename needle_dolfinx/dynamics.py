@@ -1,0 +1,237 @@
+"""The tissue problem in time: matrices assembled once, one factorized solve per step.
+
+The semi-discrete equations of motion (paper eq. 6, with the bottom fixed exactly by
+Dirichlet conditions, the limit of the constraint stabilization of eq. 5) are
+
+    M ü + C u̇ + K u = F_ext + G λ,
+
+with M, C, K the mass, viscous and elastic matrices of the tissue forms (eq. 4), F_ext the
+loads (LCM friction point loads, tractions) and G λ the shaft-constraint forces. Each step
+solves the generalized-α equation (:mod:`needle_dolfinx.numerics.generalized_alpha`) for
+the increment Δu with the effective matrix factorized once.
+
+Products M v, M a, C v, C a and K u are carried from step to step and updated with the
+three products M Δu, C Δu, K Δu, so a step costs three sparse products and one solve; the
+energies and the bottom reaction come out of the same products.
+"""
+from __future__ import annotations
+
+from typing import Callable, Protocol
+
+import numpy as np
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from dolfinx import fem, mesh as dmesh
+
+from needle_dolfinx import compat
+from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
+from needle_dolfinx.numerics.solvers import factorized_solver
+from needle_dolfinx.physics.tissue import TissueModel
+
+#: A load hook: ``hook(t_alpha, f)`` adds nodal forces (N) into the owned entries of the
+#: local array ``f`` (owned dofs then ghosts, unrolled: dof = 2*block + component).
+LoadHook = Callable[[float, np.ndarray], None]
+
+
+class Constraint(Protocol):
+    """A linear constraint G^T u = d enforced on the solve (e.g. the shaft constraint)."""
+
+    def correct(self, du: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+        """Turn the unconstrained increment into the constrained one, in place.
+
+        Returns the constraint force vector G λ (owned entries), or None when inactive.
+        """
+
+
+class TissueDynamics:
+    """Kelvin-Voigt (or any linear :class:`TissueModel`) tissue advanced by generalized-α.
+
+    Args:
+        V: vector function space of the displacement.
+        tissue: tissue forms.
+        fixed_facets: facets (dim tdim-1) held fixed (the bottom).
+        scheme: generalized-α parameters and Δt.
+        solver: kind for :func:`factorized_solver` (None: measured default).
+        dx: integration measure (default: the whole mesh).
+    """
+
+    def __init__(self, V, tissue: TissueModel, fixed_facets: np.ndarray, scheme: GeneralizedAlpha,
+                 solver: str | None = None, dx: ufl.Measure | None = None) -> None:
+        if not tissue.linear:
+            raise NotImplementedError("nonlinear tissue forms are not supported by TissueDynamics")
+        self.V, self.tissue, self.scheme = V, tissue, scheme
+        msh = V.mesh
+        self.comm = msh.comm
+        dx = dx or ufl.dx(domain=msh)
+        p, w = ufl.TrialFunction(V), ufl.TestFunction(V)
+        self.forms = {"M": tissue.mass(p, w, dx), "C": tissue.damping(p, w, dx),
+                      "K": tissue.stiffness(p, w, dx)}
+
+        fdim = msh.topology.dim - 1
+        self.fixed_blocks = fem.locate_dofs_topological(V, fdim, fixed_facets)
+        self.bcs = [fem.dirichletbc(np.zeros(2, dtype=compat.ScalarType), self.fixed_blocks, V)]
+
+        # Unconstrained matrices, for the products; the effective one carries the bcs.
+        self.M, self.C, self.K = (compat.assemble_matrix(fem.form(self.forms[k])) for k in "MCK")
+        cm, cc, ck = scheme.matrix_coefficients
+        S = compat.ScalarType
+        a_eff = (fem.Constant(msh, S(cm)) * self.forms["M"] + fem.Constant(msh, S(cc)) * self.forms["C"]
+                 + fem.Constant(msh, S(ck)) * self.forms["K"])
+        self.A = compat.assemble_matrix(fem.form(a_eff), bcs=self.bcs, diagonal=1.0)
+        self.ksp = factorized_solver(self.A, solver)
+        self.factorizations = 1
+
+        imap = V.dofmap.index_map
+        self.bs = V.dofmap.index_map_bs
+        self.n_owned = imap.size_local * self.bs
+        self.u, self.v, self.a, self.du = (fem.Function(V, name=n) for n in ("u", "v", "a", "du"))
+        self.f = np.zeros(self.u.x.array.size)  # F_ext at t_{n+1-α_f}, local (owned + ghosts)
+        self._b = self.A.createVecRight()
+        self._tmp = self.A.createVecRight()
+        own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
+        self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
+        self._bottom = [self.bs * own + k for k in range(self.bs)]  # owned fixed dofs per direction
+
+        # Coefficients of x_M, x_C in (v_n, a_n) and of the updates in (Δu, v_n, a_n):
+        # the formulas are linear, so evaluating them on unit inputs gives them.
+        self._xcoef = (scheme.known_parts(1.0, 0.0), scheme.known_parts(0.0, 1.0))
+        self._ucoef = (scheme.update(1.0, 0.0, 0.0), scheme.update(0.0, 1.0, 0.0),
+                       scheme.update(0.0, 0.0, 1.0))
+        self.loads: list[LoadHook] = []
+        self.constraint: Constraint | None = None
+        self.f_con = np.zeros(self.n_owned)
+        self.t = 0.0
+        self.steps = 0
+        self.energy = {"kinetic": 0.0, "strain": 0.0, "dissipated": 0.0, "external_work": 0.0}
+        self.reaction = np.zeros(self.bs)
+        self._refresh_products()
+
+    # -- products -------------------------------------------------------------------
+    def _product(self, mat: PETSc.Mat, fn: fem.Function) -> np.ndarray:
+        mat.mult(compat.petsc_vec(fn), self._tmp)
+        return self._tmp.array.copy()
+
+    def _refresh_products(self) -> None:
+        """Recompute the carried products from the state (after any external change)."""
+        self.Mv, self.Ma = self._product(self.M, self.v), self._product(self.M, self.a)
+        self.Cv, self.Ca = self._product(self.C, self.v), self._product(self.C, self.a)
+        self.Ku = self._product(self.K, self.u)
+
+    def set_state(self, u: np.ndarray | None = None, v: np.ndarray | None = None,
+                  a: np.ndarray | None = None, t: float | None = None) -> None:
+        """Set (u, v, a, t); arrays are local (owned + ghosts)."""
+        for fn, val in ((self.u, u), (self.v, v), (self.a, a)):
+            if val is not None:
+                fn.x.array[:] = val
+                fn.x.scatter_forward()
+        if t is not None:
+            self.t = t
+        self._refresh_products()
+
+    def initialize_acceleration(self, t0: float = 0.0) -> None:
+        """a_0 = M^{-1}(F(t_0) - C v_0 - K u_0): needed when the loads jump at t_0.
+
+        Factorizes the constrained mass matrix once (a second factorization, counted).
+        """
+        self.f[:] = 0.0
+        for hook in self.loads:
+            hook(t0, self.f)
+        Mb = compat.assemble_matrix(fem.form(self.forms["M"]), bcs=self.bcs, diagonal=1.0)
+        ksp = factorized_solver(Mb, None, prefix="needle_mass_")
+        self.factorizations += 1
+        b = self._b
+        b.array[:] = self.f[:self.n_owned] - self.Cv - self.Ku
+        b.array[self._fixed_dofs] = 0.0
+        ksp.solve(b, compat.petsc_vec(self.a))
+        self.a.x.scatter_forward()
+        ksp.destroy()
+        Mb.destroy()
+        self.Ma, self.Ca = self._product(self.M, self.a), self._product(self.C, self.a)
+
+    # -- one step -------------------------------------------------------------------
+    def step(self) -> None:
+        """Advance (u, v, a) from t_n to t_{n+1} = t_n + Δt."""
+        s, n = self.scheme, self.n_owned
+        am, af = s.alpha_m, s.alpha_f
+        t_alpha = s.t_alpha(self.t)
+        u, v, a = self.u.x.array, self.v.x.array, self.a.x.array
+
+        self.f[:] = 0.0
+        for hook in self.loads:
+            hook(t_alpha, self.f)
+
+        # rhs = F_α - M x_M - C x_C - K u_n with x_M, x_C linear in (v_n, a_n).
+        (xm_v, xc_v), (xm_a, xc_a) = self._xcoef
+        b = self._b.array
+        b[:] = (self.f[:n] - xm_v * self.Mv - xm_a * self.Ma
+                - xc_v * self.Cv - xc_a * self.Ca - self.Ku)
+        b[self._fixed_dofs] = 0.0
+        self.ksp.solve(self._b, compat.petsc_vec(self.du))
+        self.du.x.scatter_forward()
+        du = self.du.x.array
+        self.f_con[:] = 0.0
+        if self.constraint is not None:
+            f_con = self.constraint.correct(du, u)
+            if f_con is not None:
+                self.f_con[:] = f_con
+
+        v_new, a_new = s.update(du, v, a)
+        MdU, CdU, KdU = (self._product(X, self.du) for X in (self.M, self.C, self.K))
+        # Products at t_{n+1}, by linearity of the updates in (Δu, v_n, a_n).
+        (uv, ua), vv, va = self._ucoef
+        Mv1 = uv * MdU + vv[0] * self.Mv + va[0] * self.Ma
+        Ma1 = ua * MdU + vv[1] * self.Mv + va[1] * self.Ma
+        Cv1 = uv * CdU + vv[0] * self.Cv + va[0] * self.Ca
+        Ca1 = ua * CdU + vv[1] * self.Cv + va[1] * self.Ca
+        Ku1 = self.Ku + KdU
+
+        # Bottom reaction at the generalized-α level: the unconstrained residual of the
+        # fixed rows, i.e. the force the support exerts on the tissue (N).
+        inertia = s.mid(Ma1, self.Ma, am)
+        resid = inertia + s.mid(Cv1, self.Cv, af) + s.mid(Ku1, self.Ku, af) - self.f[:n] - self.f_con
+        self.reaction = np.array([self.comm.allreduce(resid[d].sum(), op=MPI.SUM) for d in self._bottom])
+        self.inertia_alpha = inertia
+
+        # Energies; with ρ∞ = 1 (trapezoidal) the balance W = K + U + D holds exactly,
+        # since Δu = Δt (v_n + v_{n+1})/2.
+        duo = du[:n]
+        work = self._gsum(duo @ self.f[:n])
+        diss = self._gsum(duo @ (0.5 * (self.Cv + Cv1)))
+        u[:] += du
+        v[:] = v_new
+        a[:] = a_new
+        self.Mv, self.Ma, self.Cv, self.Ca, self.Ku = Mv1, Ma1, Cv1, Ca1, Ku1
+        self.energy["external_work"] += work
+        self.energy["dissipated"] += diss
+        self.energy["kinetic"] = 0.5 * self._gsum(v[:n] @ Mv1)
+        self.energy["strain"] = 0.5 * self._gsum(u[:n] @ Ku1)
+        self.t += s.dt
+        self.steps += 1
+
+    def _gsum(self, x: float) -> float:
+        return self.comm.allreduce(x, op=MPI.SUM) if self.comm.size > 1 else float(x)
+
+    def advance_at_rest(self) -> None:
+        """Advance the clock without solving (the state is at rest and unloaded)."""
+        self.t += self.scheme.dt
+
+    def max_norms(self) -> tuple[float, float]:
+        """(max |u|, max |v|) over the nodes, m and m/s."""
+        n = self.n_owned
+        u = self.u.x.array[:n].reshape(-1, self.bs)
+        v = self.v.x.array[:n].reshape(-1, self.bs)
+        um = np.sqrt((u * u).sum(axis=1)).max(initial=0.0)
+        vm = np.sqrt((v * v).sum(axis=1)).max(initial=0.0)
+        return (self.comm.allreduce(um, op=MPI.MAX), self.comm.allreduce(vm, op=MPI.MAX))
+
+
+def boundary_facets(msh, facet_tags, tag: int) -> np.ndarray:
+    """Facets of a physical tag."""
+    return facet_tags.find(tag)
+
+
+def facets_where(msh, marker) -> np.ndarray:
+    """Boundary facets whose midpoints satisfy ``marker(x)``."""
+    return dmesh.locate_entities_boundary(msh, msh.topology.dim - 1, marker)

@@ -1,0 +1,1 @@
+"""Numerics: generalized-alpha time stepping and factorized linear solvers."""

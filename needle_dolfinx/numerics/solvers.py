@@ -1,0 +1,58 @@
+"""Factorized direct solvers for the effective matrix, built once and reused every step.
+
+Measured on this project's machine (README, performance section): PETSc's own LU with
+nested-dissection ordering solves the 2D effective matrix 3-5x faster per solve than
+MUMPS in serial, so it is the serial default. PETSc's own LU is sequential: under MPI the
+default is MUMPS.
+"""
+from __future__ import annotations
+
+from petsc4py import PETSc
+
+#: Solver kinds: name -> (PC type, factor package, ordering or None).
+KINDS = {
+    "petsc-lu": ("lu", "petsc", "nd"),
+    "petsc-cholesky": ("cholesky", "petsc", "nd"),
+    "mumps": ("lu", "mumps", None),
+    "mumps-cholesky": ("cholesky", "mumps", None),
+}
+
+
+def default_kind(comm) -> str:
+    """The measured-fastest kind for this communicator size."""
+    return "petsc-lu" if comm.size == 1 else "mumps"
+
+
+def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "needle_") -> PETSc.KSP:
+    """A KSP that applies A^{-1} through one factorization, done here.
+
+    Args:
+        A: assembled square matrix (symmetric for the Cholesky kinds).
+        kind: one of :data:`KINDS`; None picks :func:`default_kind`.
+        prefix: PETSc options prefix, so ``-needle_pc_factor_mat_solver_type`` etc. apply.
+
+    Returns:
+        The set-up KSP; ``ksp.solve(b, x)`` reuses the factors until A changes.
+    """
+    comm = A.getComm()
+    kind = kind or default_kind(comm.tompi4py())
+    if kind not in KINDS:
+        raise ValueError(f"unknown solver {kind!r}; choose one of {sorted(KINDS)}")
+    pc_type, package, ordering = KINDS[kind]
+    if package == "petsc" and comm.getSize() > 1:
+        raise ValueError(f"solver {kind!r} is sequential; use 'mumps' under MPI")
+    if pc_type == "cholesky":
+        A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        A.setOption(PETSc.Mat.Option.SPD, True)
+    ksp = PETSc.KSP().create(comm)
+    ksp.setOptionsPrefix(prefix)
+    ksp.setOperators(A)
+    ksp.setType("preonly")
+    pc = ksp.getPC()
+    pc.setType(pc_type)
+    pc.setFactorSolverType(package)
+    if ordering:
+        pc.setFactorOrdering(ordering)
+    ksp.setFromOptions()
+    ksp.setUp()
+    return ksp

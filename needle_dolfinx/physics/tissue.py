@@ -1,0 +1,118 @@
+"""Tissue forms: Kelvin-Voigt viscoelasticity with elastic and viscous Lamé pairs (eqs. 3-4).
+
+The paper writes the internal force as (eq. 4)
+
+    F_visela = (λ_ela J_λ + μ_ela J_μ) u_N + (λ_vis J_λ + μ_vis J_μ) u̇_N,
+
+which in weak form is the stiffness a_K(u, w) = ∫ σ(u; λ_ela, μ_ela) : ε(w) dx plus the
+damping a_C(u̇, w) = ∫ σ(u̇; λ_vis, μ_vis) : ε(w) dx. The tissue is 2D with an
+out-of-plane thickness b: every form is multiplied by b, so assembled forces are in N.
+
+A tissue model is anything with the :class:`TissueModel` members; the integrator never
+looks inside it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import ufl
+
+
+class TissueModel(Protocol):
+    """What the dynamics needs from a tissue form.
+
+    Attributes:
+        linear: True when stiffness and damping are bilinear (one factorization).
+        rho: mass density, kg/m^3.
+        thickness: out-of-plane thickness b, m.
+    """
+
+    linear: bool
+    rho: float
+    thickness: float
+
+    def stiffness(self, u, w, dx: ufl.Measure) -> ufl.Form:
+        """Elastic bilinear form a_K(u, w)."""
+
+    def damping(self, v, w, dx: ufl.Measure) -> ufl.Form:
+        """Viscous bilinear form a_C(v, w)."""
+
+    def mass(self, a, w, dx: ufl.Measure) -> ufl.Form:
+        """Mass bilinear form a_M(a, w)."""
+
+
+def lame(modulus: float, poisson: float) -> tuple[float, float]:
+    """Lamé pair (λ, μ) of a modulus and a Poisson ratio (eq. 3).
+
+    The same formula gives (λ_ela, μ_ela) from (E, ν) and (λ_vis, μ_vis) from (c, ν_vis).
+    """
+    lam = modulus * poisson / ((1.0 + poisson) * (1.0 - 2.0 * poisson))
+    mu = modulus / (2.0 * (1.0 + poisson))
+    return lam, mu
+
+
+def epsilon(w):
+    """Small strain ε(w) = sym grad w."""
+    return ufl.sym(ufl.grad(w))
+
+
+def hooke(w, lam, mu):
+    """σ = λ tr ε I + 2 μ ε for a 2D field w."""
+    d = w.ufl_shape[0]
+    return lam * ufl.tr(epsilon(w)) * ufl.Identity(d) + 2.0 * mu * epsilon(w)
+
+
+@dataclass
+class KelvinVoigt:
+    """Linear Kelvin-Voigt tissue (Fig. 3, eqs. 3-4).
+
+    Attributes:
+        E: elastic modulus, Pa (paper §V.A: 20 kPa).
+        nu: elastic Poisson ratio ν (0.35).
+        c: viscous modulus, Pa·s (20 kPa·s).
+        nu_vis: viscous Poisson ratio ν_vis (0.35).
+        rho: density, kg/m^3 (soft tissue ≈ water, 1000).
+        thickness: out-of-plane thickness b, m; forces are per this thickness.
+        plane: "strain" (default) or "stress".
+    """
+
+    E: float = 20e3
+    nu: float = 0.35
+    c: float = 20e3
+    nu_vis: float = 0.35
+    rho: float = 1000.0
+    thickness: float = 0.01
+    plane: str = "strain"
+    linear: bool = True
+
+    def __post_init__(self) -> None:
+        if self.plane not in ("strain", "stress"):
+            raise ValueError(f"plane must be 'strain' or 'stress', not {self.plane!r}")
+
+    def _plane(self, lam: float, mu: float) -> tuple[float, float]:
+        # Plane stress: eliminate σ_zz = 0, which replaces λ by 2λμ/(λ + 2μ).
+        if self.plane == "stress":
+            lam = 2.0 * lam * mu / (lam + 2.0 * mu)
+        return lam, mu
+
+    @property
+    def lame_elastic(self) -> tuple[float, float]:
+        """(λ_ela, μ_ela) of eq. 3, adjusted for plane stress."""
+        return self._plane(*lame(self.E, self.nu))
+
+    @property
+    def lame_viscous(self) -> tuple[float, float]:
+        """(λ_vis, μ_vis) of eq. 3, adjusted for plane stress."""
+        return self._plane(*lame(self.c, self.nu_vis))
+
+    def stiffness(self, u, w, dx):
+        lam, mu = self.lame_elastic
+        return self.thickness * ufl.inner(hooke(u, lam, mu), epsilon(w)) * dx
+
+    def damping(self, v, w, dx):
+        lam, mu = self.lame_viscous
+        return self.thickness * ufl.inner(hooke(v, lam, mu), epsilon(w)) * dx
+
+    def mass(self, a, w, dx):
+        return self.thickness * self.rho * ufl.inner(a, w) * dx
