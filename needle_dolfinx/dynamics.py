@@ -150,6 +150,30 @@ class TissueDynamics:
         Mb.destroy()
         self.Ma, self.Ca = self._product(self.M, self.a), self._product(self.C, self.a)
 
+    def solve_static(self, t: float = 0.0) -> None:
+        """Static equilibrium K u = F(t): sets u (v = a = 0) and the bottom reaction.
+
+        Factorizes the constrained stiffness once (counted in ``factorizations``).
+        """
+        self.f[:] = 0.0
+        for hook in self.loads:
+            hook(t, self.f)
+        Kb = compat.assemble_matrix(fem.form(self.forms["K"]), bcs=self.bcs, diagonal=1.0)
+        ksp = factorized_solver(Kb, None, prefix="needle_static_")
+        self.factorizations += 1
+        b = self._b
+        b.array[:] = self.f[:self.n_owned]
+        b.array[self._fixed_dofs] = 0.0
+        ksp.solve(b, compat.petsc_vec(self.u))
+        self.u.x.scatter_forward()
+        ksp.destroy()
+        Kb.destroy()
+        self.v.x.array[:] = 0.0
+        self.a.x.array[:] = 0.0
+        self.set_state(t=t)
+        resid = self.Ku - self.f[:self.n_owned]
+        self.reaction = np.array([self._gsum(resid[d].sum()) for d in self._bottom])
+
     # -- one step -------------------------------------------------------------------
     def step(self) -> None:
         """Advance (u, v, a) from t_n to t_{n+1} = t_n + Δt."""

@@ -1,0 +1,352 @@
+"""The chain of local regions along the needle: LR_array (paper eq. 8), eqs. 10-11.
+
+``LR_array = (LR_S1, ..., LR_S(N-1), LR_T)`` lists the cells the needle has entered, in
+the order the tip entered them; LR_T holds the tip. Each region stores the two ends of
+its stretch of needle as edge points: where the needle entered the cell and where it left
+it. A shaft region's ratio vector P_k = [α β χ] (eq. 10) holds the ratio of each end on
+the edge it lies on (edge 0 = P_iP_j, 1 = P_jP_m, 2 = P_mP_i of the counterclockwise
+cell), -1 on the edge without contact; a vertex is ratio 0 on its outgoing edge. The
+ratios are computed from the current coordinates when the tip leaves the cell and then
+frozen (paper §IV.C.3: "We assume the ratios for each LR_Sk is unchanged after the region
+is shaft-contacted"); contact lengths (eq. 11) then follow the deforming nodes.
+
+The needle line is fixed in space: p(t) = o + t n, o the reference position of N_C, n the
+unit axis into the tissue, t_tip the tip's depth.
+"""
+from __future__ import annotations
+
+from typing import Iterator, List, Optional
+
+import numpy as np
+
+from needle_dolfinx.geometry.tip import DEFAULT_TOL, Crossing, EdgePoint, _bary1, trace
+from needle_dolfinx.geometry.topology import CellTopology
+
+__all__ = ["EdgePoint", "LocalRegion", "RegionChain", "ratio_vector"]
+
+
+def _slots(cell: list, ep: EdgePoint) -> list:
+    """Ways to write an edge point as (local edge, ratio) in a cell, preferred first."""
+    if ep.s == 0.0 or ep.s == 1.0:
+        v = ep.a if ep.s == 0.0 else ep.b
+        if v not in cell:
+            raise ValueError(f"point at vertex {v} is not on cell {cell}")
+        k = cell.index(v)
+        # The convention (ratio 0 on the outgoing edge) first; ratio 1 on the incoming
+        # edge is the same point and is used only if the other end already holds edge k.
+        return [(k, 0.0), ((k + 2) % 3, 1.0)]
+    if ep.a not in cell or ep.b not in cell:
+        raise ValueError(f"edge {ep.a}-{ep.b} is not an edge of cell {cell}")
+    ka, kb = cell.index(ep.a), cell.index(ep.b)
+    if kb == (ka + 1) % 3:
+        return [(ka, float(ep.s))]
+    return [(kb, 1.0 - float(ep.s))]  # the edge runs b -> a in this cell
+
+
+def ratio_vector(cell: list, entry: EdgePoint, exit: Optional[EdgePoint]) -> np.ndarray:
+    """Ratio vector P_k = [α β χ] of a region (eq. 10).
+
+    Args:
+        cell: the cell's three blocks in counterclockwise order (P_i, P_j, P_m).
+        entry: entry point of the needle into the cell.
+        exit: exit point, or None for LR_T (then only the entry's ratio is set).
+
+    Returns:
+        (3,) ratios in [0, 1] on the edges holding an end, -1 elsewhere.
+
+    Raises:
+        ValueError: both ends on the same edge (no straight stretch of needle in a
+            triangle does that; it means the mesh folded across the needle).
+    """
+    r = np.full(3, -1.0)
+    ends = [entry] if exit is None else [entry, exit]
+    options = [_slots(cell, ep) for ep in ends]
+    if exit is None:
+        e, val = options[0][0]
+        r[e] = val
+        return r
+    for e0, v0 in options[0]:
+        for e1, v1 in options[1]:
+            if e0 != e1:
+                r[e0], r[e1] = v0, v1
+                return r
+    raise ValueError(f"entry {entry} and exit {exit} on the same edge of cell {cell}")
+
+
+class LocalRegion:
+    """One local region LR_k (a cell the needle passes through).
+
+    Attributes:
+        cell: cell id.
+        entry: where the needle entered the cell (for the first region: N_C itself).
+        exit: where it leaves it; None for the tip region LR_T.
+        ratios: (3,) ratio vector (eq. 10), frozen once the region is a shaft region. For
+            LR_T only the entry's ratio is set (its other end, the tip, is inside).
+    """
+
+    __slots__ = ("cell", "entry", "exit", "ratios")
+
+    def __init__(self, cell: int, entry: EdgePoint, exit: Optional[EdgePoint],
+                 ratios: np.ndarray) -> None:
+        self.cell = cell
+        self.entry = entry
+        self.exit = exit
+        self.ratios = ratios
+
+    @property
+    def is_tip(self) -> bool:
+        """True for LR_T."""
+        return self.exit is None
+
+    def __repr__(self) -> str:
+        kind = "LR_T" if self.exit is None else "LR_S"
+        return (f"LocalRegion({kind}, cell={self.cell}, entry={tuple(self.entry)}, "
+                f"exit={None if self.exit is None else tuple(self.exit)}, ratios={self.ratios})")
+
+
+class RegionChain:
+    """LR_array (eq. 8) kept up to date as the tip moves.
+
+    Per step call :meth:`update` with the current coordinates and the tip's depth. Rules:
+
+    - empty and the tip is beyond N_C's current position along the axis: the first region
+      is the cell of N_C's star that the line enters (its entry point is N_C);
+    - forward: the line is traced from LR_T to the tip; the old LR_T and every cell crossed
+      before the tip's cell become shaft regions, their exit points and ratios computed
+      from the current coordinates and then frozen;
+    - backward: while the tip is behind LR_T's entry point ((x_entry - tip) · n > 0), LR_T
+      is dropped and the previous region becomes LR_T with its frozen entry; dropping
+      the first region empties the chain.
+
+    Arrays for the load code (R regions, end 0 = entry, end 1 = exit, or the tip for
+    LR_T): ``nodes`` (R, 2, 3) blocks and ``weights`` (R, 2, 3), so that end e of region r
+    is at ``weights[r, e] @ x[nodes[r, e]]``. An edge point (a, b, s) has weights
+    (1 - s, s, 0) on (a, b, third vertex of the cell); the tip has its barycentric
+    coordinates on the LR_T cell's vertices, recomputed at each update.
+
+    Under MPI the chain lives on the rank's local mesh (with ghosts); the needle must stay
+    inside it.
+    """
+
+    def __init__(self, topo: CellTopology, o: np.ndarray, n: np.ndarray, nc_block: int,
+                 tol: float = DEFAULT_TOL) -> None:
+        """Args:
+            topo: mesh topology.
+            o: (2,) line origin (reference position of N_C).
+            n: (2,) unit needle axis, pointing into the tissue.
+            nc_block: dof block of the contact node N_C.
+            tol: relative tolerance of the line trace (see :mod:`..tip`).
+        """
+        self.topo = topo
+        self.o = np.array(o, dtype=float)[:2]
+        self.n = np.array(n, dtype=float)[:2]
+        if abs(np.hypot(*self.n) - 1.0) > 1e-9:
+            raise ValueError(f"needle axis n must be a unit vector, |n| = {np.hypot(*self.n)}")
+        self.nc_block = int(nc_block)
+        if not 0 <= self.nc_block < topo.num_blocks:
+            raise ValueError(f"nc_block {nc_block} is not a local dof block")
+        self.tol = float(tol)
+        self._regions: List[LocalRegion] = []
+        self._cellset: set = set()
+        cap = 16
+        self._nodes = np.zeros((cap, 2, 3), dtype=np.int32)
+        self._weights = np.zeros((cap, 2, 3))
+        self._ratios = np.full((cap, 3), -1.0)
+        self._cells = np.zeros(cap, dtype=np.int32)
+
+    # ------------------------------------------------------------------ views
+    def __len__(self) -> int:
+        return len(self._regions)
+
+    def __iter__(self) -> Iterator[LocalRegion]:
+        return iter(self._regions)
+
+    @property
+    def regions(self) -> List[LocalRegion]:
+        """The regions LR_S1 .. LR_T (a copy of the list)."""
+        return list(self._regions)
+
+    @property
+    def tip_region(self) -> Optional[LocalRegion]:
+        """LR_T, or None if the needle is not in the tissue."""
+        return self._regions[-1] if self._regions else None
+
+    @property
+    def cells(self) -> np.ndarray:
+        """(R,) cell of each region, in insertion order (a view: copy to keep)."""
+        return self._cells[:len(self._regions)]
+
+    @property
+    def nodes(self) -> np.ndarray:
+        """(R, 2, 3) blocks of the two ends of each region (a view)."""
+        return self._nodes[:len(self._regions)]
+
+    @property
+    def weights(self) -> np.ndarray:
+        """(R, 2, 3) weights of the two ends on ``nodes`` (a view)."""
+        return self._weights[:len(self._regions)]
+
+    @property
+    def ratios(self) -> np.ndarray:
+        """(R, 3) ratio vectors (eq. 10) of the regions (a view)."""
+        return self._ratios[:len(self._regions)]
+
+    @property
+    def entry_points(self) -> List[EdgePoint]:
+        """Entry point of each region (the first is N_C)."""
+        return [r.entry for r in self._regions]
+
+    @property
+    def exit_points(self) -> List[Optional[EdgePoint]]:
+        """Exit point of each region (None for LR_T)."""
+        return [r.exit for r in self._regions]
+
+    def depth(self, x: np.ndarray, t_tip: float) -> float:
+        """Tip depth beyond N_C's current position along the axis."""
+        xn = x[self.nc_block]
+        return float(self.o[0] + t_tip * self.n[0] - xn[0]) * self.n[0] + \
+            float(self.o[1] + t_tip * self.n[1] - xn[1]) * self.n[1]
+
+    def contact_lengths(self, x: np.ndarray, tip: np.ndarray) -> np.ndarray:
+        """Contact length of each region in the configuration ``x`` (eq. 11).
+
+        Args:
+            x: (n_blocks, 2) current coordinates.
+            tip: (2,) tip position; LR_T's length runs from its entry point to it.
+
+        Returns:
+            (R,) lengths |C_exit - C_entry| (LR_T: |tip - C_entry|).
+        """
+        R = len(self._regions)
+        if R == 0:
+            return np.zeros(0)
+        ends = np.einsum("rek,rekd->red", self._weights[:R], x[self._nodes[:R]])  # eq. 11
+        ends[R - 1, 1] = np.asarray(tip, dtype=float)[:2]
+        d = ends[:, 1] - ends[:, 0]
+        return np.hypot(d[:, 0], d[:, 1])
+
+    # ------------------------------------------------------------------ update
+    def update(self, x: np.ndarray, t_tip: float) -> bool:
+        """Bring LR_array up to date for the tip at o + t_tip n in the configuration x.
+
+        Args:
+            x: (n_blocks, 2) current coordinates.
+            t_tip: tip parameter along the line (depth below the reference N_C).
+
+        Returns:
+            True if regions were added or removed (the caller refreshes constraints).
+
+        Raises:
+            ValueError: the needle line leaves the local mesh while the tip is ahead.
+        """
+        t_tip = float(t_tip)
+        nx, ny = float(self.n[0]), float(self.n[1])
+        tx, ty = float(self.o[0]) + t_tip * nx, float(self.o[1]) + t_tip * ny
+        regs = self._regions
+        changed = False
+        popped = False
+        # Backward: drop LR_T while the tip is behind its entry point.
+        while regs:
+            ep = regs[-1].entry
+            xa, xb = x[ep.a].tolist(), x[ep.b].tolist()
+            s = ep.s
+            ex, ey = (1.0 - s) * xa[0] + s * xb[0], (1.0 - s) * xa[1] + s * xb[1]
+            if (ex - tx) * nx + (ey - ty) * ny > 0.0:
+                self._cellset.discard(regs.pop().cell)
+                popped = True
+            else:
+                break
+        if popped:
+            changed = True
+            if regs:
+                self._make_tip(len(regs) - 1)
+        elif not regs:
+            if self.depth(x, t_tip) > 0.0:
+                xs = trace(self.topo, x, self.o, self.n, self._axial(x, self.nc_block), -1,
+                           t_tip, self.tol, start_vertex=self.nc_block)
+                self._append(xs, first_is_new=True)
+                changed = True
+        else:
+            lr = regs[-1]
+            ep = lr.entry
+            xs = trace(self.topo, x, self.o, self.n, self._axial_point(x, ep), lr.cell,
+                       t_tip, self.tol)
+            if len(xs) > 1:
+                self._append(xs, first_is_new=False)
+                changed = True
+        if regs:
+            self._set_tip_weights(x, tx, ty)
+        return changed
+
+    # ------------------------------------------------------------------ internals
+    def _axial(self, x: np.ndarray, v: int) -> float:
+        return float((x[v] - self.o) @ self.n)
+
+    def _axial_point(self, x: np.ndarray, ep: EdgePoint) -> float:
+        return float((ep.position(x) - self.o) @ self.n)
+
+    def _grow(self, need: int) -> None:
+        cap = len(self._cells)
+        if need <= cap:
+            return
+        new = max(need, 2 * cap)
+        for name in ("_nodes", "_weights", "_ratios", "_cells"):
+            old = getattr(self, name)
+            arr = np.zeros((new,) + old.shape[1:], dtype=old.dtype)
+            arr[:cap] = old
+            setattr(self, name, arr)
+
+    def _set_end(self, r: int, end: int, ep: EdgePoint, cell: list) -> None:
+        # An edge point: (1 - s, s, 0) on (a, b, the cell's third vertex).
+        third = [v for v in cell if v != ep.a and v != ep.b]
+        self._nodes[r, end] = (ep.a, ep.b, third[0])
+        self._weights[r, end] = (1.0 - ep.s, ep.s, 0.0)
+
+    def _make_tip(self, r: int) -> None:
+        """Region r becomes LR_T: keep the frozen entry, drop exit and its ratio."""
+        lr = self._regions[r]
+        cell = self.topo.cell_list[lr.cell]
+        lr.exit = None
+        lr.ratios = ratio_vector(cell, lr.entry, None)
+        self._ratios[r] = lr.ratios
+        self._nodes[r, 1] = cell
+
+    def _append(self, xs: List[Crossing], first_is_new: bool) -> None:
+        """Turn a trace into regions: shaft regions up to the tip's cell, then LR_T."""
+        cl = self.topo.cell_list
+        regs = self._regions
+        new = xs if first_is_new else xs[1:]
+        for cr in new:
+            if cr.cell in self._cellset:
+                raise ValueError(f"needle line re-enters cell {cr.cell} already in the chain")
+        self._grow(len(regs) + len(new))
+        if not first_is_new:
+            # The old LR_T becomes a shaft region: its exit is where the line leaves it
+            # now; entry and exit ratios are frozen from here on (eq. 10).
+            r = len(regs) - 1
+            lr = regs[r]
+            lr.exit = xs[0].exit
+            lr.ratios = ratio_vector(cl[lr.cell], lr.entry, lr.exit)
+            self._ratios[r] = lr.ratios
+            self._set_end(r, 1, lr.exit, cl[lr.cell])
+        for i, cr in enumerate(new):
+            last = i == len(new) - 1
+            cell = cl[cr.cell]
+            ex = None if last else cr.exit
+            lr = LocalRegion(cr.cell, cr.entry, ex, ratio_vector(cell, cr.entry, ex))
+            r = len(regs)
+            regs.append(lr)
+            self._cellset.add(cr.cell)
+            self._cells[r] = cr.cell
+            self._ratios[r] = lr.ratios
+            self._set_end(r, 0, cr.entry, cell)
+            if last:
+                self._nodes[r, 1] = cell
+            else:
+                self._set_end(r, 1, ex, cell)
+
+    def _set_tip_weights(self, x: np.ndarray, tx: float, ty: float) -> None:
+        r = len(self._regions) - 1
+        i, j, m = self.topo.cell_list[self._regions[r].cell]
+        lam = _bary1(x[i].tolist(), x[j].tolist(), x[m].tolist(), tx, ty)
+        self._weights[r, 1] = lam

@@ -1,0 +1,436 @@
+"""Needle-tip location (paper eq. 7) and tracing of the needle line through the mesh.
+
+Eq. 7 tests one sub-triangle: Δ_tip = |ξ_tip ξ_j; η_tip η_j| + |ξ_j ξ_m; η_j η_m| +
+|ξ_m ξ_tip; η_m η_tip| is twice the signed area of (tip, P_j, P_m). Doing the same for the
+three sub-triangles and dividing by their sum (twice the cell's area) gives the
+barycentric coordinates of the tip, all >= 0 exactly when the tip is in the cell. Every
+test here uses CURRENT coordinates ``x`` (n_blocks, 2), and cells must stay
+counterclockwise in ``x`` (no inverted element).
+
+Tolerances. A point is in a cell when its smallest barycentric coordinate is >= -tol
+(``tol`` relative: 1e-10 means 1e-10 of the cell's height), so a point on an edge or a
+vertex is found in each of the cells that share it and a walk never steps back and forth
+across an edge the point lies on. For the line trace a vertex counts as on the line when
+its distance to the line is <= tol * h_min (h_min: the shortest reference edge); the
+on-line test is made once per vertex, so that cells sharing a vertex or an edge always
+agree about where the line crosses.
+
+Cost: the walks touch a few cells per call in plain Python (a few microseconds per
+cell); the vectorized global search (all cells) is the fallback only.
+"""
+from __future__ import annotations
+
+from typing import List, NamedTuple, Optional, Tuple
+
+import numpy as np
+
+from needle_dolfinx.geometry.topology import CellTopology
+
+__all__ = [
+    "DEFAULT_TOL", "EdgePoint", "Crossing", "barycentric", "locate", "locate_global",
+    "enter_cell_at_vertex", "trace",
+]
+
+DEFAULT_TOL = 1e-10
+
+
+class EdgePoint(NamedTuple):
+    """A point on the mesh edge from block ``a`` to block ``b``: (1 - s) x_a + s x_b (eq. 11).
+
+    ``a`` and ``b`` are dof-block ids (rows of ``x``), not cell-local vertex numbers. A
+    mesh vertex v is written with s = 0 on an edge leaving v.
+    """
+
+    a: int
+    b: int
+    s: float
+
+    def position(self, x: np.ndarray) -> np.ndarray:
+        """Coordinates (2,) of the point in the configuration ``x`` (n_blocks, 2)."""
+        return (1.0 - self.s) * x[self.a] + self.s * x[self.b]
+
+    @property
+    def is_vertex(self) -> bool:
+        """True if the point is a mesh vertex (s = 0 or 1)."""
+        return self.s == 0.0 or self.s == 1.0
+
+
+class Crossing(NamedTuple):
+    """One cell crossed by the needle line.
+
+    Attributes:
+        cell: the cell.
+        entry: where the line enters the cell (an edge point of the cell).
+        exit: where it leaves the cell.
+        t_in: line parameter of ``entry`` (its projection on the axis).
+        t_out: line parameter of ``exit``.
+    """
+
+    cell: int
+    entry: EdgePoint
+    exit: EdgePoint
+    t_in: float
+    t_out: float
+
+
+# ---------------------------------------------------------------------- eq. 7
+def barycentric(x: np.ndarray, cells: np.ndarray, c, p: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates of points in cells from signed areas (eq. 7).
+
+    Args:
+        x: (n_blocks, 2) current coordinates.
+        cells: (ncells, 3) counterclockwise cells (``CellTopology.cells``).
+        c: a cell id, or an array (N,) of cell ids.
+        p: a point (2,), or points (N, 2) (one per cell of ``c``, or broadcast).
+
+    Returns:
+        (3,) or (N, 3): coordinates (λ_i, λ_j, λ_m), summing to 1; all >= 0 inside.
+    """
+    tri = x[cells[c]]  # (..., 3, 2)
+    p = np.asarray(p, dtype=float)
+    d = tri - p[..., None, :]  # vertices relative to p: better conditioned
+    # Eq. 7 with the tip moved to the origin: twice the area of (p, P_j, P_m), etc.
+    cr = d[..., [1, 2, 0], 0] * d[..., [2, 0, 1], 1] - d[..., [1, 2, 0], 1] * d[..., [2, 0, 1], 0]
+    return cr / cr.sum(axis=-1, keepdims=True)
+
+
+def _bary1(xa: list, xb: list, xc: list, px: float, py: float) -> Tuple[float, float, float]:
+    """Scalar eq. 7 for one cell given its vertex coordinates as lists (fast path)."""
+    ax, ay = xa[0] - px, xa[1] - py
+    bx, by = xb[0] - px, xb[1] - py
+    cx, cy = xc[0] - px, xc[1] - py
+    li = bx * cy - by * cx
+    lj = cx * ay - cy * ax
+    lm = ax * by - ay * bx
+    tot = li + lj + lm
+    if tot <= 0.0:  # inverted or degenerate cell: no meaningful coordinates
+        return -np.inf, -np.inf, -np.inf
+    return li / tot, lj / tot, lm / tot
+
+
+# ---------------------------------------------------------------------- location
+def locate_global(topo: CellTopology, x: np.ndarray, p: np.ndarray,
+                  tol: float = DEFAULT_TOL) -> Tuple[int, Optional[np.ndarray]]:
+    """Vectorized search of all cells (the fallback of :func:`locate`).
+
+    Among the cells containing ``p`` (smallest barycentric coordinate >= -tol) it returns
+    the one where ``p`` is deepest inside, so the answer is deterministic on edges.
+
+    Returns:
+        (cell, barycentric (3,)), or (-1, None) if no local cell contains ``p``.
+    """
+    if topo.num_cells == 0:
+        return -1, None
+    lam = barycentric(x, topo.cells, slice(None), np.asarray(p, dtype=float)[:2])
+    m = lam.min(axis=1)
+    m[~np.isfinite(m)] = -np.inf
+    c = int(np.argmax(m))
+    if m[c] >= -tol:
+        return c, lam[c]
+    return -1, None
+
+
+def locate(topo: CellTopology, x: np.ndarray, p: np.ndarray, start_cell: int = 0,
+           tol: float = DEFAULT_TOL) -> Tuple[int, Optional[np.ndarray]]:
+    """Cell containing point ``p`` in the configuration ``x`` (eq. 7).
+
+    Walks from ``start_cell`` through neighbours, each time across the edge opposite the
+    most negative barycentric coordinate: O(1) steps when the point moved little since
+    ``start_cell`` was found. If the walk reaches the boundary of the local mesh (the
+    point may be outside, or the local mesh is not convex) or comes back to a cell, the
+    vectorized :func:`locate_global` decides.
+
+    Args:
+        topo: mesh topology.
+        x: (n_blocks, 2) current coordinates.
+        p: point (2,).
+        start_cell: cell to start from (e.g. the previous answer).
+        tol: relative barycentric tolerance; a point on an edge or vertex (within tol)
+            belongs to every cell sharing it, and any of them may be returned.
+
+    Returns:
+        (cell, barycentric (3,) in the cell's vertex order), or (-1, None) if ``p`` is
+        outside the local mesh.
+    """
+    cl, nl = topo.cell_list, topo.neighbor_list
+    nc = len(cl)
+    if nc == 0:
+        return -1, None
+    px, py = float(p[0]), float(p[1])
+    c = int(start_cell) if 0 <= start_cell < nc else 0
+    visited = set()
+    for _ in range(nc):
+        i, j, m = cl[c]
+        lam = _bary1(x[i].tolist(), x[j].tolist(), x[m].tolist(), px, py)
+        k = 0 if lam[0] <= lam[1] and lam[0] <= lam[2] else (1 if lam[1] <= lam[2] else 2)
+        if lam[k] >= -tol:
+            return c, np.array(lam)
+        if lam[k] == -np.inf:
+            break
+        visited.add(c)
+        # Vertex k is opposite edge (k + 1) % 3; p lies beyond that edge's line.
+        nxt = nl[c][(k + 1) % 3]
+        if nxt < 0 or nxt in visited:
+            break
+        c = nxt
+    return locate_global(topo, x, p, tol)
+
+
+# ---------------------------------------------------------------------- line trace
+class _Line:
+    """The needle line p(t) = o + t n with per-vertex cached offsets.
+
+    d(v) = n × (x_v - o) is the signed distance of vertex v to the line (> 0: left of n),
+    τ(v) = n · (x_v - o) its axial coordinate. Both are computed once per vertex per trace,
+    which makes every cell-local decision consistent with its neighbours'.
+    """
+
+    __slots__ = ("x", "ox", "oy", "nx", "ny", "eps", "cache", "forced")
+
+    def __init__(self, x: np.ndarray, o: np.ndarray, n: np.ndarray, eps: float) -> None:
+        self.x = x
+        self.ox, self.oy = float(o[0]), float(o[1])
+        self.nx, self.ny = float(n[0]), float(n[1])
+        self.eps = eps
+        self.cache: dict = {}
+        self.forced: Optional[int] = None  # a vertex taken as on the line (N_C)
+
+    def dt(self, v: int) -> Tuple[float, float, int]:
+        """(d, τ, sign) of vertex v; sign is 0 when |d| <= eps."""
+        r = self.cache.get(v)
+        if r is None:
+            px, py = self.x[v].tolist()
+            rx, ry = px - self.ox, py - self.oy
+            d = self.nx * ry - self.ny * rx
+            if v == self.forced:
+                d = 0.0
+            sg = 0 if abs(d) <= self.eps else (1 if d > 0.0 else -1)
+            r = (d, self.nx * rx + self.ny * ry, sg)
+            self.cache[v] = r
+        return r
+
+    def edge_point(self, a: int, b: int) -> Tuple[EdgePoint, float]:
+        """Crossing of the line with edge a -> b (opposite strict signs) and its t."""
+        da, ta, _ = self.dt(a)
+        db, tb, _ = self.dt(b)
+        s = min(max(da / (da - db), 0.0), 1.0)
+        return EdgePoint(a, b, s), (1.0 - s) * ta + s * tb
+
+
+def _vertex_point(cell: list, k: int) -> EdgePoint:
+    """Local vertex k of a cell as an edge point: s = 0 on its outgoing edge."""
+    return EdgePoint(cell[k], cell[(k + 1) % 3], 0.0)
+
+
+def _exit_from_vertex(line: _Line, cell: list, k: int):
+    """Exit of a cell the line enters at its local vertex k (going forward).
+
+    Returns:
+        (exit EdgePoint, t_out, ("v", local vertex) or ("e", local edge)).
+    """
+    v, b, w = cell[k], cell[(k + 1) % 3], cell[(k + 2) % 3]
+    _, tv, _ = line.dt(v)
+    _, tb, sb = line.dt(b)
+    _, tw, sw = line.dt(w)
+    if sb == 0 and sw == 0:  # degenerate (all on the line): leave by the farther vertex
+        kk = (k + 1) % 3 if tb >= tw else (k + 2) % 3
+        return _vertex_point(cell, kk), max(tb, tw), ("v", kk)
+    if sb == 0:  # along edge v -> b
+        return _vertex_point(cell, (k + 1) % 3), tb, ("v", (k + 1) % 3)
+    if sw == 0:  # along edge w -> v (travelled from v to w)
+        return _vertex_point(cell, (k + 2) % 3), tw, ("v", (k + 2) % 3)
+    if sb != sw:  # through the interior, out across the opposite edge b -> w
+        ep, t = line.edge_point(b, w)
+        return ep, t, ("e", (k + 1) % 3)
+    return _vertex_point(cell, k), tv, ("v", k)  # touches the cell at v only
+
+
+def _exit_from_edge(line: _Line, cell: list, e: int):
+    """Exit of a cell the line enters across the interior of its local edge e."""
+    a, b, w = cell[e], cell[(e + 1) % 3], cell[(e + 2) % 3]
+    _, tw, sw = line.dt(w)
+    if sw == 0:
+        return _vertex_point(cell, (e + 2) % 3), tw, ("v", (e + 2) % 3)
+    _, _, sb = line.dt(b)
+    if sw != sb:  # the sign changes on edge b -> w
+        ep, t = line.edge_point(b, w)
+        return ep, t, ("e", (e + 1) % 3)
+    ep, t = line.edge_point(w, a)  # otherwise on edge w -> a
+    return ep, t, ("e", (e + 2) % 3)
+
+
+def _clip_cell(line: _Line, cell: list):
+    """Where the line meets a cell, from the per-vertex signs (no entry known).
+
+    Returns:
+        (entry, t_in, exit, t_out, exit kind), or None if the line misses the cell.
+    """
+    pts = []  # (t, EdgePoint, kind)
+    info = [line.dt(v) for v in cell]
+    for k in range(3):
+        if info[k][2] == 0:
+            pts.append((info[k][1], _vertex_point(cell, k), ("v", k)))
+    for e in range(3):
+        sa, sb = info[e][2], info[(e + 1) % 3][2]
+        if sa != 0 and sb != 0 and sa != sb:
+            ep, t = line.edge_point(cell[e], cell[(e + 1) % 3])
+            pts.append((t, ep, ("e", e)))
+    if not pts:
+        return None
+    lo = min(pts, key=lambda q: q[0])
+    hi = max(pts, key=lambda q: q[0])
+    return lo[1], lo[0], hi[1], hi[0], hi[2]
+
+
+def _corner_class(line: _Line, cell: list, k: int) -> int:
+    """How the line leaving local vertex k of a cell forward meets the cell.
+
+    For a counterclockwise cell (v, b, w) the direction n points into the cell's corner
+    at v iff n × (x_b - x_v) <= 0 <= n × (x_w - x_v), i.e. sign d(b) <= 0 <= sign d(w)
+    with v on the line.
+
+    Returns:
+        2 if the line goes through the cell's interior, 1 if it runs forward along the
+        edge v -> b with the cell on its left (d(w) > 0), 0 if along the edge v -> w
+        (cell on the right), -1 if it does not enter the cell.
+    """
+    _, tv, _ = line.dt(cell[k])
+    _, tb, sb = line.dt(cell[(k + 1) % 3])
+    _, tw, sw = line.dt(cell[(k + 2) % 3])
+    if sb < 0 < sw:
+        return 2
+    if sb == 0 and sw > 0 and tb > tv:
+        return 1
+    if sb < 0 and sw == 0 and tw > tv:
+        return 0
+    return -1
+
+
+def _enter_at_vertex(topo: CellTopology, line: _Line, v: int, exclude) -> Tuple[int, int]:
+    """The cell of v's star that the line enters going forward from v.
+
+    A cell the line crosses strictly wins over a cell whose edge the line runs along; of
+    the two cells along an edge the one on the left of the needle is taken (any fixed
+    choice would do: both have the edge as their contact, of the same length).
+
+    Returns:
+        (cell, local index of v in it), or (-1, -1) if the line leaves the mesh at v.
+    """
+    cl = topo.cell_list
+    best, best_cls = (-1, -1), -1
+    for c in topo.star_list(v):
+        if c in exclude:
+            continue
+        k = cl[c].index(v)
+        cls = _corner_class(line, cl[c], k)
+        if cls == 2:
+            return c, k
+        if cls > best_cls:
+            best, best_cls = (c, k), cls
+    return best
+
+
+def enter_cell_at_vertex(topo: CellTopology, x: np.ndarray, o: np.ndarray, n: np.ndarray,
+                         v: int, tol: float = DEFAULT_TOL) -> int:
+    """The cell of vertex v's star that the line through v along ``n`` enters.
+
+    ``v`` is taken as on the line (it is e.g. N_C). Returns -1 if the line leaves the mesh
+    at ``v`` (e.g. ``n`` points out of the tissue).
+    """
+    line = _Line(x, o, n, tol * topo.h_min)
+    line.forced = v
+    return _enter_at_vertex(topo, line, v, ())[0]
+
+
+def trace(topo: CellTopology, x: np.ndarray, o: np.ndarray, n: np.ndarray, t_start: float,
+          start_cell: int, t_end: float, tol: float = DEFAULT_TOL,
+          start_vertex: Optional[int] = None) -> List[Crossing]:
+    """Cells crossed by the needle line p(t) = o + t n from t_start to t_end, in order.
+
+    The walk goes from cell to cell across the edge (or through the vertex) where the line
+    leaves the current cell: through an edge to the neighbour across it; through a vertex
+    to the cell of the vertex's star that the line enters (see
+    :func:`_enter_at_vertex`); along an edge from vertex to vertex. It stops in the first
+    cell whose exit is at or beyond ``t_end`` (that cell contains p(t_end)).
+
+    Args:
+        topo: mesh topology.
+        x: (n_blocks, 2) current coordinates.
+        o: (2,) line origin; n: (2,) unit direction.
+        t_start: parameter of the start point, which the caller knows to be in/on
+            ``start_cell``. The walk uses the line's own intersection with
+            ``start_cell`` (so a start point slightly off after deformation is harmless);
+            if ``t_end <= t_start`` only the start cell is returned.
+        start_cell: first cell; with ``start_vertex`` given it may be -1 (then the cell
+            of the vertex's star that the line enters is used).
+        t_end: parameter where the walk stops (the tip).
+        tol: relative tolerance (see the module docstring).
+        start_vertex: a vertex of ``start_cell`` where the line starts (e.g. N_C); it is
+            taken as exactly on the line.
+
+    Returns:
+        One :class:`Crossing` per cell. Entry and exit points are edge points in block
+        ids; the exit of one cell is the entry of the next (the same tuple for an edge
+        crossing; for a vertex, s = 0 on the vertex's outgoing edge in each cell). The
+        first entry is where the line enters ``start_cell`` (``start_vertex`` if
+        given); the last exit is where the line would leave the last cell (t_out >= t_end).
+
+    Raises:
+        ValueError: the line misses ``start_cell``, leaves the local mesh before
+            ``t_end``, or comes back to a cell (tangled mesh).
+    """
+    line = _Line(x, o, n, tol * topo.h_min)
+    cl, nl = topo.cell_list, topo.neighbor_list
+    if start_vertex is not None:
+        line.forced = int(start_vertex)
+        if start_cell < 0:
+            start_cell, _ = _enter_at_vertex(topo, line, int(start_vertex), ())
+            if start_cell < 0:
+                raise ValueError(f"needle line leaves the mesh at vertex {start_vertex} "
+                                 f"(t = {t_start:.6g}) while the tip is still ahead")
+        cell = cl[start_cell]
+        k = cell.index(int(start_vertex))
+        if _corner_class(line, cell, k) < 0:
+            raise ValueError(f"needle line does not enter cell {start_cell} at vertex {start_vertex}")
+        entry = _vertex_point(cell, k)
+        t_in = line.dt(int(start_vertex))[1]
+        ex, t_out, kind = _exit_from_vertex(line, cell, k)
+    else:
+        cell = cl[start_cell]
+        clip = _clip_cell(line, cell)
+        if clip is None:
+            raise ValueError(f"needle line does not meet start cell {start_cell}")
+        entry, t_in, ex, t_out, kind = clip
+    c = int(start_cell)
+    out = [Crossing(c, entry, ex, t_in, t_out)]
+    visited = {c}
+    if t_end <= t_start:
+        return out
+    while t_out < t_end:
+        if kind[0] == "e":
+            a, b = ex.a, ex.b
+            nxt = nl[c][kind[1]]
+            if nxt < 0:
+                raise ValueError(f"needle line leaves the local mesh at t = {t_out:.6g} "
+                                 f"(edge {a}-{b}) while the tip is still ahead (t = {t_end:.6g})")
+            ncell = cl[nxt]
+            e = ncell.index(b)  # the shared edge is b -> a in the neighbour
+            entry = ex
+            t_in = t_out
+            ex, t_out, kind = _exit_from_edge(line, ncell, e)
+        else:
+            v = cell[kind[1]]
+            nxt, k = _enter_at_vertex(topo, line, v, visited)
+            if nxt < 0:
+                raise ValueError(f"needle line leaves the local mesh at t = {t_out:.6g} "
+                                 f"(vertex {v}) while the tip is still ahead (t = {t_end:.6g})")
+            ncell = cl[nxt]
+            entry = _vertex_point(ncell, k)
+            t_in = t_out
+            ex, t_out, kind = _exit_from_vertex(line, ncell, k)
+        if nxt in visited:
+            raise ValueError(f"needle line comes back to cell {nxt}: tangled mesh")
+        visited.add(nxt)
+        c, cell = nxt, ncell
+        out.append(Crossing(c, entry, ex, t_in, t_out))
+    return out

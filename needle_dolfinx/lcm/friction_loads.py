@@ -1,0 +1,79 @@
+"""Friction as point loads on the local-region nodes (paper §IV.C.4-5, eqs. 12-17).
+
+For each local region LR_k the contact segment runs between two ends, each a convex
+combination of the region's nodes: an edge point C = (1 - s) P_a + s P_b (eq. 11), a node
+(s = 0), or, for LR_T, the tip with its barycentric weights. With w the weights of an end:
+
+- velocity of an end, projected on the axis (eqs. 12, 14): v_e = n·Σ w_i v_i;
+- average and relative velocity (eqs. 12-14): v*_k = (v_e1 + v_e2)/2 - n·v_needle;
+- contact length (eq. 11): l_k = |x_e2 - x_e1| in current coordinates;
+- local force (eq. 15): f_k = q(v*_k) l_k n with q = 2πr R_f from the friction law;
+- split (eqs. 16-17): f_k/2 to each end, then to the end's nodes by its weights.
+
+The split preserves the resultant and the first moment of f_k applied at the centre of
+the segment, since each end's weights reproduce its position.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class FrictionLoads:
+    """The load hook that adds the LCM friction point loads to the right-hand side.
+
+    The costly part (the region chain and its weights) is kept up to date by the
+    simulation; each call is a few vectorized numpy operations on the R regions.
+
+    Args:
+        chain: the region chain (:class:`needle_dolfinx.geometry.regions.RegionChain`).
+        needle: the rigid needle (axis ``n``, ``speed(t)``).
+        law: friction law q(v*) in N/m (:mod:`needle_dolfinx.physics.friction`).
+        X: reference coordinates per dof block, (n_blocks, 2).
+        u, v: displacement and velocity arrays (local, unrolled), read at each call.
+        n_owned_blocks: blocks owned by this process: loads go to owned dofs only, so
+            each is added exactly once across processes.
+    """
+
+    def __init__(self, chain, needle, law, X: np.ndarray, u: np.ndarray, v: np.ndarray,
+                 n_owned_blocks: int) -> None:
+        self.chain, self.needle, self.law = chain, needle, law
+        self.X, self._u, self._v = X, u, v
+        self.n_owned_blocks = n_owned_blocks
+        self.n = needle.n
+        self.reset_observables()
+
+    def reset_observables(self) -> None:
+        """Per-region results of the last call (empty when no contact)."""
+        self.lengths = np.zeros(0)
+        self.v_star = np.zeros(0)
+        self.forces = np.zeros(0)  # f_k along n, N (force on the tissue)
+
+    def nodal(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Nodal friction forces along n: (blocks (R*6,), values (R*6,)) in N.
+
+        Args:
+            t: time at which the needle speed is taken (t_{n+1-α_f} in a step).
+        """
+        nodes, weights = self.chain.nodes, self.chain.weights  # (R, 2, 3)
+        if len(nodes) == 0:
+            self.reset_observables()
+            return np.zeros(0, dtype=np.int32), np.zeros(0)
+        x = self.X[nodes] + self._u.reshape(-1, 2)[nodes]  # (R, 2, 3, 2) current
+        vel = self._v.reshape(-1, 2)[nodes] @ self.n  # (R, 2, 3): n·v_i
+        ends = np.einsum("rek,rekd->red", weights, x)  # (R, 2, 2) end positions
+        v_end = np.einsum("rek,rek->re", weights, vel)  # eqs. 12, 14
+        self.lengths = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)  # eq. 11
+        self.v_star = v_end.mean(axis=1) - self.needle.speed(t)  # eq. 13
+        self.forces = self.law(self.v_star) * self.lengths  # eq. 15
+        values = 0.5 * self.forces[:, None, None] * weights  # eqs. 16-17
+        return nodes.ravel(), values.ravel()
+
+    def __call__(self, t: float, f: np.ndarray) -> None:
+        """Load hook: add the nodal friction forces to the local load array f."""
+        blocks, values = self.nodal(t)
+        if blocks.size == 0:
+            return
+        own = blocks < self.n_owned_blocks
+        blocks, values = blocks[own], values[own]
+        for d in range(2):
+            np.add.at(f, 2 * blocks + d, values * self.n[d])

@@ -1,0 +1,230 @@
+"""Scenes: every parameter of a run, in SI units, read from TOML and validated up front.
+
+A scene file has the sections below; any key left out takes the default listed here
+(``needle-dolfinx run`` writes the resolved scene, every default filled in, next to its
+results). Validation happens before any work is done: an unknown key, a wrong type or a
+physically invalid value raises :class:`SceneError` with one line naming the key and the
+allowed range.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+SCENES_DIR = Path(__file__).resolve().parent / "scenes"
+
+
+class SceneError(ValueError):
+    """A bad scene: the message is one line naming the key and what is allowed."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """One scene parameter: default, type, the check on its value and what it means."""
+
+    default: Any
+    kind: type | tuple
+    check: Callable[[Any], bool] | None
+    allowed: str
+    doc: str
+
+
+def _pos(x):
+    return x > 0
+
+
+def _nonneg(x):
+    return x >= 0
+
+
+#: The schema: section -> key -> Param. Defaults are the paper's §V.A case where the paper
+#: gives them; the others carry their reasoning in ``doc``.
+SCHEMA: dict[str, dict[str, Param]] = {
+    "scene": {
+        "name": Param("paper", str, lambda s: bool(s) and "/" not in s, "a non-empty name without '/'",
+                      "name of the scene; results go to results/<name>/ by default"),
+    },
+    "tissue": {
+        "E": Param(20e3, float, _pos, "> 0 Pa", "elastic modulus E, Pa (paper: 20 kPa)"),
+        "nu": Param(0.35, float, lambda x: -1 < x < 0.5, "in (-1, 0.5)", "Poisson ratio ν (paper: 0.35)"),
+        "c": Param(20e3, float, _nonneg, ">= 0 Pa·s", "viscous modulus c, Pa·s (paper: 20 kPa·s)"),
+        "nu_vis": Param(0.35, float, lambda x: -1 < x < 0.5, "in (-1, 0.5)",
+                        "viscous Poisson ratio ν_vis (paper: 0.35)"),
+        "rho": Param(1000.0, float, _pos, "> 0 kg/m^3",
+                     "density, kg/m^3; not in the paper: soft tissue is close to water"),
+        "thickness": Param(0.01, float, _pos, "> 0 m",
+                           "out-of-plane thickness, m; not in the paper: 10 mm, so forces are in N"),
+        "plane": Param("strain", str, lambda s: s in ("strain", "stress"), "'strain' or 'stress'",
+                       "2D assumption"),
+    },
+    "mesh": {
+        "width": Param(0.08, float, _pos, "> 0 m", "block width W, m (paper: 80 mm)"),
+        "height": Param(0.08, float, _pos, "> 0 m", "block height H, m (paper: 80 mm)"),
+        "x_contact": Param(0.04, float, _nonneg, "in [0, width] m",
+                           "x of the contact point N_C on the top edge, m (mid-width)"),
+        "h": Param(2e-3, float, _pos, "> 0 m and < the block size",
+                   "element size, m; not in the paper: 2 mm (40 elements across)"),
+        "h_path": Param(0.0, float, _nonneg, ">= 0 m", "element size along the needle path, m; 0: uniform"),
+        "degree": Param(1, int, lambda k: k == 1, "1", "Lagrange degree (the LCM works on P1 vertices)"),
+    },
+    "needle": {
+        "radius": Param(0.5e-3, float, _pos, "> 0 m",
+                        "needle radius r, m; not in the paper: a 1 mm needle (enters 2πr R_f only)"),
+        "angle_deg": Param(90.0, float, lambda a: 0 < a < 180, "in (0, 180) degrees",
+                           "θ_pos, angle of the axis to +x, clockwise, 90 = vertical"),
+        "depth0": Param(0.0, float, lambda x: x <= 0, "<= 0 m",
+                        "tip depth at t = 0, m (< 0: starts above the surface)"),
+    },
+    "motion": {
+        "speed": Param(0.013, float, _pos, "> 0 m/s", "insertion and retraction speed, m/s (paper: 13 mm/s)"),
+        "t_insert": Param(2.0, float, _nonneg, ">= 0 s", "insertion time, s (paper: 2 s)"),
+        "t_hold": Param(2.0, float, _nonneg, ">= 0 s", "hold time, s (paper: 2 s)"),
+        "t_retract": Param(2.0, float, _nonneg, ">= 0 s", "retraction time, s (paper: 2 s)"),
+        "t_rest": Param(2.0, float, _nonneg, ">= 0 s", "rest after retraction, s (paper: 'finally stay still')"),
+    },
+    "friction": {
+        "law": Param("sign", str, lambda s: s in ("sign", "tanh", "karnopp", "none"),
+                     "'sign', 'tanh', 'karnopp' or 'none'", "friction law (paper eq. 18: 'sign')"),
+        "K": Param(50.0, float, _nonneg, ">= 0 N/m",
+                   "eq. 18 force per unit contact length, N/m; not in the paper: 1.3 N at 26 mm"),
+        "v_s": Param(1e-3, float, _pos, "> 0 m/s", "tanh law: velocity scale, m/s"),
+        "C": Param(40.0, float, _nonneg, ">= 0 N/m", "Karnopp: dynamic force per unit length, N/m"),
+        "b": Param(0.0, float, _nonneg, ">= 0 N·s/m^2", "Karnopp: viscous coefficient"),
+        "D": Param(50.0, float, _nonneg, ">= 0 N/m", "Karnopp: breakaway force per unit length, N/m"),
+        "dv": Param(1e-4, float, _pos, "> 0 m/s", "Karnopp: half-width of the stick band, m/s"),
+    },
+    "lcm": {
+        "shaft_constraint": Param(True, bool, None, "true or false",
+                                  "hold the shaft points on the needle line (eq. 6)"),
+        "probe": Param("N_C", (str, list), None, "'N_C' or [x, y] in m",
+                       "node whose relative velocity is recorded (Fig. 10b): N_C or the node nearest [x, y]"),
+    },
+    "time": {
+        "dt": Param(1e-3, float, _pos, "> 0 s", "time step Δt, s"),
+        "rho_inf": Param(0.9, float, lambda x: 0 <= x <= 1, "in [0, 1]",
+                         "generalized-α ρ∞; 0.9 damps the chatter of the sign law a little"),
+        "t_end": Param(8.0, float, _pos, "> 0 s", "end time, s (the paper's motion ends at 8 s)"),
+    },
+    "solver": {
+        "kind": Param("auto", str, lambda s: s in ("auto", "petsc-lu", "petsc-cholesky", "mumps", "mumps-cholesky"),
+                      "'auto', 'petsc-lu', 'petsc-cholesky', 'mumps' or 'mumps-cholesky'",
+                      "factorization of the effective matrix (auto: measured fastest)"),
+        "rest_tol": Param(1e-9, float, _pos, "> 0",
+                          "skip solves while out of contact and max|u| < rest_tol m, max|v| < rest_tol m/s"),
+    },
+    "output": {
+        "interval": Param(0.05, float, _nonneg, ">= 0 s", "XDMF output interval, s; 0: no field output"),
+        "figures": Param(True, bool, None, "true or false", "draw fig9_snapshots.png and fig10.png"),
+    },
+}
+
+
+class Scene(dict):
+    """A validated scene: ``scene["tissue"]["E"]`` etc., every key present."""
+
+    def get_value(self, dotted: str):
+        sec, key = dotted.split(".", 1)
+        return self[sec][key]
+
+
+def defaults() -> Scene:
+    """The paper's case with every default."""
+    return Scene({s: {k: p.default for k, p in keys.items()} for s, keys in SCHEMA.items()})
+
+
+def _coerce(sec: str, key: str, value: Any, p: Param):
+    name = f"{sec}.{key}"
+    kinds = p.kind if isinstance(p.kind, tuple) else (p.kind,)
+    if float in kinds and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+        want = " or ".join(k.__name__ for k in kinds)
+        raise SceneError(f"{name}: expected {want}, got {type(value).__name__} {value!r}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise SceneError(f"{name} = {value!r}: must be finite, {p.allowed}")
+    if p.check is not None and not p.check(value):
+        raise SceneError(f"{name} = {value!r}: must be {p.allowed}")
+    return value
+
+
+def from_dict(data: dict, base: Scene | None = None) -> Scene:
+    """Validate a nested dict against :data:`SCHEMA` on top of ``base`` (default: defaults())."""
+    scene = Scene({s: dict(v) for s, v in (base or defaults()).items()})
+    for sec, keys in data.items():
+        if sec not in SCHEMA:
+            raise SceneError(f"unknown section [{sec}]; sections are {', '.join(SCHEMA)}")
+        if not isinstance(keys, dict):
+            raise SceneError(f"[{sec}] must be a table of keys")
+        for key, value in keys.items():
+            if key not in SCHEMA[sec]:
+                raise SceneError(f"unknown key {sec}.{key}; [{sec}] has {', '.join(SCHEMA[sec])}")
+            scene[sec][key] = _coerce(sec, key, value, SCHEMA[sec][key])
+    _check_consistency(scene)
+    return scene
+
+
+def _check_consistency(s: Scene) -> None:
+    """Checks that involve several keys."""
+    m, nd, mo = s["mesh"], s["needle"], s["motion"]
+    if m["h"] >= min(m["width"], m["height"]):
+        raise SceneError(f"mesh.h = {m['h']!r}: must be < the block size min(width, height) = "
+                         f"{min(m['width'], m['height'])!r} m")
+    if m["h_path"] > m["h"]:
+        raise SceneError(f"mesh.h_path = {m['h_path']!r}: must be <= mesh.h = {m['h']!r} m (or 0)")
+    if not 0 < m["x_contact"] < m["width"]:
+        raise SceneError(f"mesh.x_contact = {m['x_contact']!r}: must be in (0, width = {m['width']!r}) m")
+    depth_in = mo["speed"] * mo["t_insert"] + nd["depth0"]
+    depth_out = depth_in - mo["speed"] * mo["t_retract"]
+    if depth_out < nd["depth0"] - 1e-12 * max(1.0, abs(depth_in)):
+        raise SceneError(f"motion.t_retract = {mo['t_retract']!r}: withdraws past the start "
+                         f"(must be <= t_insert = {mo['t_insert']!r} s at equal speeds)")
+    th = math.radians(nd["angle_deg"])
+    tip = (m["x_contact"] + depth_in * math.cos(th), m["height"] - depth_in * math.sin(th))
+    margin = max(m["h"], 1e-9)
+    if not (margin <= tip[0] <= m["width"] - margin and margin <= tip[1]):
+        raise SceneError(f"needle.angle_deg = {nd['angle_deg']!r}: the needle path (depth "
+                         f"{depth_in:.4g} m) leaves the tissue; it must stay inside the block "
+                         f"(shorten motion.t_insert or change the angle)")
+    t = s["time"]
+    if t["dt"] >= t["t_end"]:
+        raise SceneError(f"time.dt = {t['dt']!r}: must be < time.t_end = {t['t_end']!r} s")
+    if s["lcm"]["probe"] != "N_C":
+        pr = s["lcm"]["probe"]
+        if (not isinstance(pr, list) or len(pr) != 2
+                or not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in pr)):
+            raise SceneError(f"lcm.probe = {pr!r}: must be 'N_C' or [x, y] in m")
+
+
+def load(path: str | Path | None = None, overrides: list[str] = ()) -> Scene:
+    """Read a scene file (None: the paper's case) and apply ``section.key=value`` overrides."""
+    data: dict = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file() and (SCENES_DIR / p.name).is_file():
+            p = SCENES_DIR / p.name  # a shipped scene by name: paper.toml, fast.toml, ...
+        if not p.is_file():
+            raise SceneError(f"scene file {str(path)!r} not found")
+        try:
+            data = tomllib.loads(p.read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise SceneError(f"{p.name}: not valid TOML: {e}") from None
+    for item in overrides:
+        if "=" not in item or "." not in item.split("=", 1)[0]:
+            raise SceneError(f"--set {item!r}: expected section.key=value")
+        dotted, text = item.split("=", 1)
+        sec, key = dotted.strip().split(".", 1)
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text  # a bare word is a string
+        data.setdefault(sec, {})[key] = value
+    return from_dict(data)
+
+
+def dumps(scene: Scene) -> str:
+    """The scene as TOML, every key present."""
+    import tomli_w
+    return tomli_w.dumps({s: dict(v) for s, v in scene.items()})

@@ -1,0 +1,208 @@
+"""The paper's algorithm (§IV.B-C) as one time loop.
+
+Each step from t_n to t_{n+1}:
+
+1. **Contact detection** (eqs. 7-8): locate the tip p(t_{n+1}) in the current mesh
+   x = X + u_n, walking from the last LR_T; update the chain of local regions.
+2. **Local constraints** (eq. 6): if the chain changed, hand its frozen crossing points to
+   the shaft constraint (new Schur columns only; the big matrix keeps its factors).
+3. **Friction** (eqs. 9-17): the load hook turns each region's contact length and
+   relative velocity into point loads at its nodes, added to the right-hand side.
+4. **Solve** the generalized-α step of M ü + C u̇ + K u = F_ext + G λ.
+
+Nothing is solved while the needle is out of the tissue and the tissue is at rest.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from mpi4py import MPI
+
+from needle_dolfinx import compat
+from needle_dolfinx.dynamics import TissueDynamics
+from needle_dolfinx.geometry.needle import MotionPhase, Needle
+from needle_dolfinx.geometry.regions import RegionChain
+from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
+from needle_dolfinx.geometry.topology import CellTopology
+from needle_dolfinx.lcm.friction_loads import FrictionLoads
+from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
+from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
+from needle_dolfinx.physics.friction import make_law
+from needle_dolfinx.physics.tissue import KelvinVoigt
+
+#: The columns of a time-series row, in order (SI units).
+COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
+           "rel_velocity_probe", "bottom_force_x", "bottom_force_y", "kinetic_energy",
+           "strain_energy", "dissipated_energy", "external_work", "regions_length",
+           "constraint_residual", "solved")
+
+
+class DivergenceError(RuntimeError):
+    """The solution blew up; the message names the step and the likely cause."""
+
+
+def motion_phases(m: dict) -> list[MotionPhase]:
+    """The scene's insert-hold-retract-rest motion."""
+    return [MotionPhase(m["speed"], m["t_insert"]), MotionPhase(0.0, m["t_hold"]),
+            MotionPhase(-m["speed"], m["t_retract"]), MotionPhase(0.0, m["t_rest"])]
+
+
+def friction_law(f: dict):
+    """The scene's friction law, or None for 'none'."""
+    params = {"sign": ("K",), "tanh": ("K", "v_s"), "karnopp": ("C", "b", "D", "dv")}
+    if f["law"] == "none":
+        return None
+    return make_law(f["law"], **{k: f[k] for k in params[f["law"]]})
+
+
+@dataclass
+class StepTimes:
+    """Wall time spent per part of the loop, s."""
+
+    lcm: float = 0.0
+    solve: float = 0.0
+    output: float = 0.0
+    parts: dict = field(default_factory=dict)
+
+
+class Simulation:
+    """A needle insertion scene ready to run.
+
+    Args:
+        scene: a validated :class:`needle_dolfinx.scene.Scene`.
+        comm: MPI communicator.
+    """
+
+    def __init__(self, scene, comm=MPI.COMM_WORLD) -> None:
+        compat.silence_jit()
+        self.scene, self.comm = scene, comm
+        ms, ts, nd, tm = scene["mesh"], scene["tissue"], scene["needle"], scene["time"]
+        geom = BlockGeometry(width=ms["width"], height=ms["height"], x_contact=ms["x_contact"],
+                             h=ms["h"], h_path=ms["h_path"], theta_deg=nd["angle_deg"],
+                             path_depth=1.2 * scene["motion"]["speed"] * scene["motion"]["t_insert"])
+        self.tissue_mesh = build_tissue_mesh(geom, comm)
+        msh = self.tissue_mesh.mesh
+        self.V = compat.vector_space(msh, ms["degree"])
+        self.tissue = KelvinVoigt(E=ts["E"], nu=ts["nu"], c=ts["c"], nu_vis=ts["nu_vis"], rho=ts["rho"],
+                                  thickness=ts["thickness"], plane=ts["plane"])
+        self.scheme = GeneralizedAlpha(tm["rho_inf"], tm["dt"])
+        kind = None if scene["solver"]["kind"] == "auto" else scene["solver"]["kind"]
+        self.dyn = TissueDynamics(self.V, self.tissue, self.tissue_mesh.facet_tags.find(TAGS["bottom"]),
+                                  self.scheme, solver=kind)
+        self.needle = Needle(origin=geom.contact_point, angle_deg=nd["angle_deg"], radius=nd["radius"],
+                             phases=motion_phases(scene["motion"]), depth0=nd["depth0"])
+
+        self.topo = CellTopology.from_space(self.V)
+        self.X = self.topo.X
+        self.nc_block = self._nearest_block(geom.contact_point)
+        self.chain = RegionChain(self.topo, self.needle.origin, self.needle.n, self.nc_block)
+        law = friction_law(scene["friction"])
+        self.friction = None
+        if law is not None:
+            self.friction = FrictionLoads(self.chain, self.needle, law, self.X, self.dyn.u.x.array,
+                                          self.dyn.v.x.array, self.V.dofmap.index_map.size_local)
+            self.dyn.loads.append(self.friction)
+        self.constraint = None
+        if scene["lcm"]["shaft_constraint"]:
+            self.constraint = ShaftConstraint(self.dyn, self.needle, self.X)
+            self.dyn.constraint = self.constraint
+        probe = scene["lcm"]["probe"]
+        self.probe_block = self.nc_block if probe == "N_C" else self._nearest_block(np.asarray(probe, float))
+        self.n_steps = int(round(tm["t_end"] / tm["dt"]))
+        self.skipped = 0
+        self.times = StepTimes()
+        self._friction_nodal = (np.zeros(0, dtype=np.int32), np.zeros(0))
+
+    def _nearest_block(self, p: np.ndarray) -> int:
+        """The dof block (P1 vertex) nearest to p on this process."""
+        return int(np.argmin(np.linalg.norm(self.X - p, axis=1)))
+
+    @property
+    def dofs(self) -> int:
+        return self.V.dofmap.index_map.size_global * self.V.dofmap.index_map_bs
+
+    def current_coordinates(self) -> np.ndarray:
+        """x = X + u per dof block, (n_blocks, 2)."""
+        return self.X + self.dyn.u.x.array.reshape(-1, 2)
+
+    def at_rest(self) -> bool:
+        tol = self.scene["solver"]["rest_tol"]
+        um, vm = self.dyn.max_norms()
+        return um < tol and vm < tol
+
+    def step(self) -> bool:
+        """One step of the algorithm; returns whether a solve was done."""
+        t1 = self.dyn.t + self.scheme.dt
+        t0 = time.perf_counter()
+        # 1-2: contact detection (eqs. 7-8) and the local constraints (eq. 6).
+        if self.friction is not None or self.constraint is not None:
+            changed = self.chain.update(self.current_coordinates(), self.needle.depth(t1))
+            if changed and self.constraint is not None:
+                self.constraint.set_points(self.chain.entry_points)
+        t1w = time.perf_counter()
+        self.times.lcm += t1w - t0
+        if len(self.chain) == 0 and self.at_rest():
+            self.dyn.advance_at_rest()
+            if self.friction is not None:
+                self.friction.reset_observables()
+            self.skipped += 1
+            return False
+        # 3-4: friction point loads enter through the load hook; solve.
+        self.dyn.step()
+        self.times.solve += time.perf_counter() - t1w
+        u = self.dyn.u.x.array
+        if not np.isfinite(u[:8]).all() or not np.isfinite(self.dyn.energy["kinetic"]):
+            raise DivergenceError(
+                f"step {self.dyn.steps} (t = {self.dyn.t:.6g} s): the solution is not finite; "
+                f"likely cause: time.dt = {self.scheme.dt:g} s too large for the friction law "
+                f"'{self.scene['friction']['law']}' or an ill-posed scene")
+        return True
+
+    def observables(self, solved: bool) -> dict:
+        """The time-series row of the current state (see :data:`COLUMNS`)."""
+        d, n = self.dyn, self.needle.n
+        depth = self.needle.depth(d.t)
+        x = self.current_coordinates()
+        nc = x[self.nc_block]
+        inside = len(self.chain) > 0
+        tip = self.needle.tip(d.t)
+        l_c = float(np.linalg.norm(tip - nc)) if inside and (tip - nc) @ n > 0 else 0.0  # Fig. 10a
+        fr = self.friction
+        f_total = float(fr.forces.sum()) if fr is not None else 0.0
+        f_nc = 0.0
+        if fr is not None and fr.forces.size:
+            blocks, values = self._last_nodal()  # the loads of the step just taken
+            f_nc = float(values[blocks == self.nc_block].sum())
+        vprobe = d.v.x.array.reshape(-1, 2)[self.probe_block] @ n - self.needle.speed(d.t)
+        res = self.constraint.residual(d.u.x.array) if self.constraint is not None else np.zeros(0)
+        e = d.energy
+        return {"t": d.t, "tip_depth": depth, "contact_length": l_c, "n_regions": len(self.chain),
+                "friction_total": f_total, "friction_nc": f_nc, "rel_velocity_probe": float(vprobe),
+                "bottom_force_x": float(d.reaction[0]), "bottom_force_y": float(d.reaction[1]),
+                "kinetic_energy": e["kinetic"], "strain_energy": e["strain"],
+                "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
+                "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
+                "constraint_residual": float(np.abs(res).max(initial=0.0)), "solved": int(solved)}
+
+    def _last_nodal(self):
+        """Nodal friction forces (along n) of the last step, from its per-region forces."""
+        fr = self.friction
+        nodes, weights = self.chain.nodes, self.chain.weights
+        if len(nodes) != fr.forces.size:
+            return np.zeros(0, dtype=np.int32), np.zeros(0)
+        return nodes.ravel(), (0.5 * fr.forces[:, None, None] * weights).ravel()
+
+    def run(self, on_step: Callable[[dict], None] | None = None,
+            progress: Callable[[int], None] | None = None) -> None:
+        """Run to t_end, calling ``on_step(row)`` after every step."""
+        for k in range(self.n_steps):
+            solved = self.step()
+            if on_step is not None:
+                t0 = time.perf_counter()
+                on_step(self.observables(solved))
+                self.times.output += time.perf_counter() - t0
+            if progress is not None:
+                progress(k + 1)
