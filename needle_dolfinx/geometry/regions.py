@@ -203,9 +203,7 @@ class RegionChain:
 
     def depth(self, x: np.ndarray, t_tip: float) -> float:
         """Tip depth beyond N_C's current position along the axis."""
-        xn = x[self.nc_block]
-        return float(self.o[0] + t_tip * self.n[0] - xn[0]) * self.n[0] + \
-            float(self.o[1] + t_tip * self.n[1] - xn[1]) * self.n[1]
+        return float((self.o + t_tip * self.n - x[self.nc_block]) @ self.n)
 
     def contact_lengths(self, x: np.ndarray, tip: np.ndarray) -> np.ndarray:
         """Contact length of each region in the configuration ``x`` (eq. 11).

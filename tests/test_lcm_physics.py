@@ -1,0 +1,156 @@
+"""The Local Constraint Method in full runs: geometry in stiff tissue, friction signs,
+relaxation after withdrawal, the per-step force balance and the shaft constraint."""
+import numpy as np
+import pytest
+import ufl
+from dolfinx import fem
+
+from needle_dolfinx import compat
+from needle_dolfinx.scene import from_dict
+from needle_dolfinx.simulation import Simulation
+
+
+def small_scene(**sections):
+    """A quick scene: 40 x 40 mm block, fast insertion, coarse mesh; the tip starts and
+    ends 2 mm above the surface, so that withdrawal is complete even if the tissue surface
+    is lifted by the retracting needle."""
+    base = {
+        "needle": {"depth0": -2e-3},
+        "mesh": {"width": 0.04, "height": 0.04, "x_contact": 0.02, "h": 4e-3},
+        "motion": {"speed": 0.05, "t_insert": 0.3, "t_hold": 0.1, "t_retract": 0.3, "t_rest": 0.3},
+        "time": {"dt": 5e-3, "t_end": 1.0, "rho_inf": 0.9},
+        "output": {"interval": 0.0, "figures": False},
+    }
+    for sec, vals in sections.items():
+        base.setdefault(sec, {}).update(vals)
+    return from_dict(base)
+
+
+def run_rows(sim, each=None):
+    rows = []
+    for _ in range(sim.n_steps):
+        solved = sim.step()
+        if each is not None:
+            each(sim, solved)
+        rows.append(sim.observables(solved))
+    return rows
+
+
+@pytest.mark.parametrize("angle", [90.0, 60.0, 45.0])
+@pytest.mark.parametrize("h, h_path", [(4e-3, 0.0), (3e-3, 1.5e-3)])
+def test_region_lengths_sum_to_depth_in_stiff_tissue(angle, h, h_path):
+    sc = small_scene(tissue={"E": 20e12, "c": 2e3}, needle={"angle_deg": angle},
+                     mesh={"h": h, "h_path": h_path},
+                     motion={"speed": 0.04, "t_insert": 0.5, "t_hold": 0.0, "t_retract": 0.0,
+                             "t_rest": 0.0}, time={"t_end": 0.5})
+    sim = Simulation(sc)
+    depths, lengths = [], []
+
+    def check(sim, solved):
+        if len(sim.chain):
+            depths.append(sim.needle.depth(sim.dyn.t))
+            lengths.append(sim.chain.contact_lengths(sim.current_coordinates(),
+                                                     sim.needle.tip(sim.dyn.t)).sum())
+
+    run_rows(sim, check)
+    depths, lengths = np.array(depths), np.array(lengths)
+    assert len(sim.chain) >= 5  # the needle crossed several elements
+    rel = np.abs(lengths - depths) / depths
+    assert rel.max() < 1e-6, rel.max()
+
+
+@pytest.mark.parametrize("law", ["sign", "tanh"])
+def test_friction_signs(law):
+    # tanh with a wide velocity scale: smooth, no stick, so the sign is clean everywhere
+    sc = small_scene(friction={"law": law, "v_s": 0.05})
+    rows = run_rows(Simulation(sc))
+    t = np.array([r["t"] for r in rows])
+    f = np.array([r["friction_total"] for r in rows])
+    insert = (t > 0.05) & (t < 0.3)
+    retract = (t > 0.45) & (t < 0.65)
+    assert np.all(f[insert] > 0), "friction must drag the tissue inwards while inserting"
+    if law == "tanh":
+        assert np.all(f[retract] < 0), "friction must flip sign on retraction"
+    else:
+        # eq. 18 chatters where the tissue sticks to the needle (paper §V.A, Fig. 10d):
+        # the sign flips on retraction on average, and for good near the end of it.
+        assert f[retract].mean() < 0 and np.all(f[(t > 0.6) & (t < 0.64)] < 0)
+    after = t > 0.75
+    assert np.all(np.array([r["n_regions"] for r in rows])[after] == 0)
+    assert np.all(f[after] == 0.0), "no friction after withdrawal"
+
+
+def test_returns_to_rest():
+    # Kelvin-Voigt with ν_vis = ν relaxes as exp(-t E/c), c/E = 1 s: 8 relaxation times.
+    sc = small_scene(motion={"t_rest": 8.0}, time={"t_end": 8.7, "dt": 1e-2},
+                     solver={"rest_tol": 1e-6})
+    sim = Simulation(sc)
+    run_rows(sim)
+    um, vm = sim.dyn.max_norms()
+    assert um < 1e-6 and vm < 1e-6, (um, vm)
+    assert sim.skipped > 0  # once at rest, no solve is done
+
+
+@pytest.mark.parametrize("law", ["sign", "tanh", "karnopp"])
+def test_force_balance_every_step(law):
+    """Σ_direction (M a_α) = bottom reaction + friction + constraint forces, every step."""
+    sc = small_scene(friction={"law": law}, needle={"angle_deg": 60.0})
+    sim = Simulation(sc)
+    msh = sim.V.mesh
+    p, w = ufl.TrialFunction(sim.V), ufl.TestFunction(sim.V)
+    M = compat.assemble_matrix(fem.form(sim.tissue.mass(p, w, ufl.dx(domain=msh))))
+    ones = [M.createVecRight() for _ in range(2)]
+    for d, e in enumerate(ones):
+        e.array[d::2] = 1.0
+    mass_x = [M.createVecRight() for _ in range(2)]
+    for e, me in zip(ones, mass_x):
+        M.mult(e, me)  # M 1_d (M symmetric): the inertia summed per direction is (M 1_d)·a
+    am = sim.scheme.alpha_m
+    worst = []
+    for _ in range(sim.n_steps):
+        a0 = sim.dyn.a.x.array.copy()
+        if not sim.step():
+            continue
+        a_alpha = (1 - am) * sim.dyn.a.x.array + am * a0
+        for d in range(2):
+            # C and K annihilate rigid translations, so summing every row of the α-level
+            # equation leaves Σ (M a_α)_d = Σ F_d + Σ F_con,d + R_d (R: support on tissue).
+            inertia = mass_x[d].array @ a_alpha
+            friction = sim.dyn.f[d::2].sum()
+            constraint = sim.dyn.f_con[d::2].sum()
+            reaction = sim.dyn.reaction[d]
+            # relative to the size of the terms summed, not of their (small) sum
+            scale = max(np.abs(mass_x[d].array * a_alpha[:mass_x[d].array.size]).sum(),
+                        np.abs(sim.dyn.f).sum(), np.abs(sim.dyn.f_con).sum(), abs(reaction))
+            worst.append(abs(inertia - (friction + constraint + reaction)) / scale)
+    assert max(worst) < 1e-8, max(worst)
+
+
+def test_shaft_constraint_residual_oblique():
+    sc = small_scene(needle={"angle_deg": 60.0})
+    sim = Simulation(sc)
+    worst = 0.0
+    seen = 0
+    for _ in range(sim.n_steps):
+        sim.step()
+        x = sim.current_coordinates()
+        for p in sim.chain.entry_points:
+            c = (1 - p.s) * x[p.a] + p.s * x[p.b]
+            worst = max(worst, abs(sim.needle.normal @ (c - sim.needle.origin)))
+            seen += 1
+    assert seen > 50
+    assert worst <= 1e-9, worst
+
+
+def test_without_constraint_points_drift_off_the_line():
+    """The constraint test above can fail: without it the points leave the line."""
+    sc = small_scene(needle={"angle_deg": 60.0}, lcm={"shaft_constraint": False})
+    sim = Simulation(sc)
+    worst = 0.0
+    for _ in range(sim.n_steps):
+        sim.step()
+        x = sim.current_coordinates()
+        for p in sim.chain.entry_points:
+            c = (1 - p.s) * x[p.a] + p.s * x[p.b]
+            worst = max(worst, abs(sim.needle.normal @ (c - sim.needle.origin)))
+    assert worst > 1e-7

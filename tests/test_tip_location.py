@@ -1,0 +1,262 @@
+"""Tip location (eq. 7) against DOLFINx's own cell collision and a brute-force search.
+
+Meshes: the tissue block from ``geo/tissue_block.geo`` (unstructured, graded along the
+needle path) with its interior vertices randomly displaced (a distorted mesh), and a
+structured ``create_rectangle`` mesh, both through ``CellTopology.from_space``.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+dolfinx = pytest.importorskip("dolfinx")
+gmsh = pytest.importorskip("gmsh")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from mpi4py import MPI  # noqa: E402
+
+from needle_dolfinx import compat  # noqa: E402
+from needle_dolfinx.geometry.tip import (barycentric, locate, locate_global)  # noqa: E402
+from needle_dolfinx.geometry.topology import CellTopology  # noqa: E402
+
+GEO = os.path.join(os.path.dirname(__file__), os.pardir, "needle_dolfinx", "geo",
+                   "tissue_block.geo")
+W = H = 0.08
+
+
+def _gmsh_block(h=0.004, h_path=0.001, theta=60.0):
+    gmsh.initialize(["gmsh", "-setnumber", "h", str(h), "-setnumber", "h_path", str(h_path),
+                     "-setnumber", "theta_deg", str(theta)])
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.open(GEO)
+        gmsh.model.mesh.generate(2)
+        msh, _, _ = compat.model_to_mesh(gmsh.model, MPI.COMM_WORLD, 0, 2)
+    finally:
+        gmsh.finalize()
+    return msh
+
+
+def _distort(msh, frac=0.25, seed=0):
+    """Move every interior vertex by up to ``frac`` of its shortest edge, in place."""
+    x = msh.geometry.x
+    cells = compat.geometry_dofmap(msh)
+    e = np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]])
+    le = np.linalg.norm(x[e[:, 0], :2] - x[e[:, 1], :2], axis=1)
+    hv = np.full(len(x), np.inf)
+    np.minimum.at(hv, e[:, 0], le)
+    np.minimum.at(hv, e[:, 1], le)
+    tol = 1e-12
+    interior = ((x[:, 0] > tol) & (x[:, 0] < W - tol) & (x[:, 1] > tol) & (x[:, 1] < H - tol))
+    rng = np.random.default_rng(seed)
+    ang = rng.uniform(0, 2 * np.pi, len(x))
+    r = frac * hv * rng.uniform(0, 1, len(x))
+    x[interior, 0] += (r * np.cos(ang))[interior]
+    x[interior, 1] += (r * np.sin(ang))[interior]
+
+
+class Case:
+    """A DOLFINx mesh with its P1 space, topology and bounding-box tree."""
+
+    def __init__(self, msh):
+        self.msh = msh
+        self.V = compat.vector_space(msh)
+        self.topo = CellTopology.from_space(self.V)
+        self.tree = compat.bb_tree(msh, msh.topology.dim)
+
+    def dolfinx_cells(self, pts):
+        p3 = np.zeros((len(pts), 3))
+        p3[:, :2] = pts
+        hits = compat.colliding_cells(self.msh, self.tree, p3)
+        return [set(hits.links(i).tolist()) for i in range(len(pts))]
+
+
+_CASES = {}
+
+
+def _case(name):
+    """Meshes built once per module (a cache, as function fixtures don't mix with @given)."""
+    if name not in _CASES:
+        if name == "gmsh":
+            msh = _gmsh_block()
+            _distort(msh)
+        else:
+            msh = dolfinx.mesh.create_rectangle(
+                MPI.COMM_WORLD, [np.zeros(2), np.array([W, H])], [16, 16],
+                cell_type=dolfinx.mesh.CellType.triangle)
+        _CASES[name] = Case(msh)
+    return _CASES[name]
+
+
+def _signed_area2(x, cells):
+    a, b, c = x[cells[:, 0]], x[cells[:, 1]], x[cells[:, 2]]
+    return (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+
+
+# ---------------------------------------------------------------------- topology
+@pytest.mark.parametrize("name", ["gmsh", "rect"])
+def test_topology_from_space(name):
+    case = _case(name)
+    topo, msh = case.topo, case.msh
+    # counterclockwise and the same vertex sets as DOLFINx's cells
+    assert np.all(_signed_area2(topo.X, topo.cells) > 0)
+    dm = compat.dofmap_array(case.V)
+    assert np.array_equal(np.sort(dm, axis=1), np.sort(topo.cells, axis=1))
+    assert np.allclose(topo.X, case.V.tabulate_dof_coordinates()[:, :2])
+    # neighbours: across edge e lies a cell with the same two vertices; boundary edges
+    # are DOLFINx's exterior facets
+    for c in range(topo.num_cells):
+        for e in range(3):
+            nb = topo.neighbors[c, e]
+            ed = {topo.cells[c, e], topo.cells[c, (e + 1) % 3]}
+            if nb >= 0:
+                assert ed <= set(topo.cells[nb].tolist()) and nb != c
+                assert c in topo.neighbors[nb]
+    msh.topology.create_connectivity(1, 2)
+    f2c = msh.topology.connectivity(1, 2)
+    n_ext = sum(1 for f in range(msh.topology.index_map(1).size_local) if len(f2c.links(f)) == 1)
+    assert int(np.sum(topo.neighbors < 0)) == n_ext
+    # star of a vertex = the cells that contain it
+    for v in range(0, topo.num_blocks, 7):
+        assert sorted(topo.star(v).tolist()) == np.nonzero(np.any(topo.cells == v, axis=1))[0].tolist()
+    e = topo.X[topo.cells[:, [1, 2, 0]]] - topo.X[topo.cells]
+    assert topo.h_min == pytest.approx(np.sqrt((e ** 2).sum(-1)).min(), rel=1e-14)
+
+
+def test_from_arrays_orients_and_connects():
+    X = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float)
+    topo = CellTopology.from_arrays(np.array([[0, 2, 1], [0, 2, 3]]), X)  # first is clockwise
+    assert topo.cells[0].tolist() == [0, 1, 2] and topo.cells[1].tolist() == [0, 2, 3]
+    # edge 1 of cell 0 is 1-2 (boundary); edge 2 is 2-0, shared with cell 1 (its edge 0)
+    assert topo.neighbors.tolist() == [[-1, -1, 1], [0, -1, -1]]
+    assert sorted(topo.star(0).tolist()) == [0, 1] and topo.star(1).tolist() == [0]
+
+
+# ---------------------------------------------------------------------- eq. 7
+@given(st.integers(0, 10**6), st.floats(0, 1), st.floats(0, 1))
+@settings(max_examples=200, deadline=None)
+def test_barycentric_reproduces_construction(ci, u, v):
+    topo = _case("rect").topo
+    c = ci % topo.num_cells
+    lam = np.array([1 - u, u * (1 - v), u * v])  # a point built from known coordinates
+    p = lam @ topo.X[topo.cells[c]]
+    assert np.allclose(barycentric(topo.X, topo.cells, c, p), lam, atol=1e-12)
+
+
+# ---------------------------------------------------------------------- vs DOLFINx
+@pytest.mark.parametrize("name", ["gmsh", "rect"])
+def test_random_points_agree_with_dolfinx(name):
+    case = _case(name)
+    topo, x = case.topo, case.topo.X
+    rng = np.random.default_rng(1)
+    pts = rng.uniform([-0.05 * W, -0.05 * H], [1.05 * W, 1.05 * H], size=(10_000, 2))
+    ref = case.dolfinx_cells(pts)
+    prev = 0
+    n_out = 0
+    for p, r in zip(pts, ref):
+        c, lam = locate(topo, x, p, prev)  # walk from the previous answer
+        if not r:
+            assert c == -1 and lam is None
+            n_out += 1
+            continue
+        assert c in r
+        assert lam.min() >= -1e-10 and np.allclose(lam @ x[topo.cells[c]], p, atol=1e-15)
+        prev = c
+    assert 500 < n_out < 2000  # the frame around the block is ~10% of the box
+
+
+@pytest.mark.parametrize("name", ["gmsh", "rect"])
+def test_every_vertex_agrees_with_dolfinx(name):
+    case = _case(name)
+    topo, x = case.topo, case.topo.X
+    ref = case.dolfinx_cells(x)
+    rng = np.random.default_rng(2)
+    starts = rng.integers(0, topo.num_cells, len(x))
+    for v, (r, s) in enumerate(zip(ref, starts)):
+        c, lam = locate(topo, x, x[v], int(s))
+        assert c in r
+        assert v in topo.cells[c]
+        assert lam.max() == pytest.approx(1.0, abs=1e-10)
+
+
+@st.composite
+def _edge_points(draw):
+    ci = draw(st.integers(0, 10**6))
+    e = draw(st.integers(0, 2))
+    s = draw(st.one_of(st.just(0.0), st.just(1.0), st.just(0.5), st.floats(0, 1)))
+    start = draw(st.integers(0, 10**6))
+    return ci, e, s, start
+
+
+@pytest.mark.parametrize("name", ["gmsh", "rect"])
+@given(_edge_points())
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_edge_and_vertex_points_agree_with_dolfinx(name, ep):
+    case = _case(name)
+    topo, x = case.topo, case.topo.X
+    ci, e, s, start = ep
+    c0 = ci % topo.num_cells
+    a, b = topo.cells[c0, e], topo.cells[c0, (e + 1) % 3]
+    p = (1 - s) * x[a] + s * x[b]
+    r = case.dolfinx_cells(p[None])[0]
+    c, lam = locate(topo, x, p, start % topo.num_cells)
+    assert c in r
+    cg, _ = locate_global(topo, x, p)
+    assert cg in r
+
+
+def test_outside_points():
+    topo = _case("rect").topo
+    for p in ([-1e-3, 0.04], [0.04, H + 1e-9], [2 * W, 2 * H]):
+        assert locate(topo, topo.X, np.array(p), 5) == (-1, None)
+        assert locate_global(topo, topo.X, np.array(p)) == (-1, None)
+
+
+# ---------------------------------------------------------------------- deformed state
+def _brute_force(x, cells, pts, tol):
+    """Cells containing each point, from an independent 2x2 solve per cell."""
+    a = x[cells[:, 0]]
+    T = np.stack([x[cells[:, 1]] - a, x[cells[:, 2]] - a], axis=2)  # (nc, 2, 2)
+    Tinv = np.linalg.inv(T)
+    out = []
+    for k in range(0, len(pts), 250):
+        P = pts[k:k + 250]
+        l12 = np.einsum("cij,pcj->pci", Tinv, P[:, None, :] - a[None])  # (np, nc, 2)
+        lmin = np.minimum(1 - l12.sum(-1), l12.min(-1))
+        out.extend(set(np.nonzero(row >= -tol)[0].tolist()) for row in lmin)
+    return out
+
+
+@pytest.mark.parametrize("name", ["gmsh", "rect"])
+def test_deformed_configuration_brute_force(name):
+    topo = _case(name).topo
+    X = topo.X
+    # smooth displacement up to 0.6 mm: large against the fine cells near the path
+    u = 0.006 * np.stack([np.sin(np.pi * X[:, 0] / W) * np.sin(np.pi * X[:, 1] / H),
+                          0.5 * np.sin(2 * np.pi * X[:, 0] / W) * X[:, 1] / H], axis=1)
+    x = X + u
+    assert np.all(_signed_area2(x, topo.cells) > 0)  # still a valid mesh
+    assert np.abs(u).max() > topo.h_min  # moves vertices by more than a cell
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(x.min(0) - 0.002, x.max(0) + 0.002, size=(3000, 2))
+    # plus points exactly on deformed edges and vertices
+    cs = rng.integers(0, topo.num_cells, 300)
+    s = rng.uniform(0, 1, 300)
+    s[:100] = 0.0
+    pe = (1 - s)[:, None] * x[topo.cells[cs, 0]] + s[:, None] * x[topo.cells[cs, 1]]
+    pts = np.vstack([pts, pe])
+    loose = _brute_force(x, topo.cells, pts, 1e-9)
+    strict = _brute_force(x, topo.cells, pts, -1e-9)  # clearly inside
+    prev = 0
+    for p, lo, st_ in zip(pts, loose, strict):
+        c, lam = locate(topo, x, p, prev)
+        if c == -1:
+            assert not st_
+        else:
+            assert c in lo
+            assert np.allclose(lam @ x[topo.cells[c]], p, atol=1e-15)
+            prev = c
+        if not lo:
+            assert c == -1
