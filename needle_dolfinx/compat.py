@@ -90,3 +90,8 @@ def assemble_vector(form) -> PETSc.Vec:
 def vtk_mesh(V):
     """(topology, cell_types, x) of a function space for VTK-style plotting."""
     return plot.create_vtk_mesh(V)
+
+
+def squared_distance(msh, dim: int, entities: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Squared distance (GJK) from each point (N, 3) to the matching entity (N,) of dimension dim."""
+    return geometry.squared_distance(msh, dim, np.asarray(entities, dtype=np.int32), points)

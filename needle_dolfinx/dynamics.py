@@ -36,12 +36,13 @@ LoadHook = Callable[[float, np.ndarray], None]
 
 
 class Constraint(Protocol):
-    """A linear constraint G^T u = d enforced on the solve (e.g. the shaft constraint)."""
+    """Local forces solved together with the step (shaft constraints, implicit friction)."""
 
-    def correct(self, du: np.ndarray, u: np.ndarray) -> np.ndarray | None:
-        """Turn the unconstrained increment into the constrained one, in place.
+    def correct(self, du: np.ndarray, u: np.ndarray):
+        """Turn the unconstrained increment into the corrected one, in place.
 
-        Returns the constraint force vector G λ (owned entries), or None when inactive.
+        Returns (extra loads, constraint forces) as owned arrays in N, either None: the
+        loads count as external (work, reaction), the constraint forces as reactions.
         """
 
 
@@ -197,7 +198,9 @@ class TissueDynamics:
         du = self.du.x.array
         self.f_con[:] = 0.0
         if self.constraint is not None:
-            f_con = self.constraint.correct(du, u)
+            f_add, f_con = self.constraint.correct(du, u)
+            if f_add is not None:
+                self.f[:n] += f_add
             if f_con is not None:
                 self.f_con[:] = f_con
 

@@ -95,6 +95,9 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "b": Param(0.0, float, _nonneg, ">= 0 N·s/m^2", "Karnopp: viscous coefficient"),
         "D": Param(50.0, float, _nonneg, ">= 0 N/m", "Karnopp: breakaway force per unit length, N/m"),
         "dv": Param(1e-4, float, _pos, "> 0 m/s", "Karnopp: half-width of the stick band, m/s"),
+        "implicit": Param(True, bool, None, "true or false",
+                          "solve friction with the step, stick-slip exact (false: the paper's "
+                          "explicit evaluation from the last state, which chatters where the tissue sticks)"),
     },
     "lcm": {
         "shaft_constraint": Param(True, bool, None, "true or false",
@@ -142,7 +145,7 @@ def _coerce(sec: str, key: str, value: Any, p: Param):
         value = float(value)
     if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
         want = " or ".join(k.__name__ for k in kinds)
-        raise SceneError(f"{name}: expected {want}, got {type(value).__name__} {value!r}")
+        raise SceneError(f"{name}: expected {want} ({p.allowed}), got {type(value).__name__} {value!r}")
     if isinstance(value, float) and not math.isfinite(value):
         raise SceneError(f"{name} = {value!r}: must be finite, {p.allowed}")
     if p.check is not None and not p.check(value):
@@ -177,6 +180,10 @@ def _check_consistency(s: Scene) -> None:
     if not 0 < m["x_contact"] < m["width"]:
         raise SceneError(f"mesh.x_contact = {m['x_contact']!r}: must be in (0, width = {m['width']!r}) m")
     depth_in = mo["speed"] * mo["t_insert"] + nd["depth0"]
+    if depth_in <= 0:
+        raise SceneError(f"motion.t_insert = {mo['t_insert']!r}: the needle never reaches the tissue "
+                         f"(tip depth {depth_in:.4g} m at the end of insertion); motion.speed * "
+                         f"motion.t_insert must be > -needle.depth0 = {-nd['depth0']!r} m")
     depth_out = depth_in - mo["speed"] * mo["t_retract"]
     if depth_out < nd["depth0"] - 1e-12 * max(1.0, abs(depth_in)):
         raise SceneError(f"motion.t_retract = {mo['t_retract']!r}: withdraws past the start "
@@ -196,6 +203,9 @@ def _check_consistency(s: Scene) -> None:
         if (not isinstance(pr, list) or len(pr) != 2
                 or not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in pr)):
             raise SceneError(f"lcm.probe = {pr!r}: must be 'N_C' or [x, y] in m")
+        if not (0 <= pr[0] <= m["width"] and 0 <= pr[1] <= m["height"]):
+            raise SceneError(f"lcm.probe = {pr!r}: must lie in the block [0, {m['width']!r}] x "
+                             f"[0, {m['height']!r}] m")
 
 
 def load(path: str | Path | None = None, overrides: list[str] = ()) -> Scene:
@@ -208,9 +218,11 @@ def load(path: str | Path | None = None, overrides: list[str] = ()) -> Scene:
         if not p.is_file():
             raise SceneError(f"scene file {str(path)!r} not found")
         try:
-            data = tomllib.loads(p.read_text())
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
         except tomllib.TOMLDecodeError as e:
             raise SceneError(f"{p.name}: not valid TOML: {e}") from None
+        except (OSError, UnicodeDecodeError) as e:
+            raise SceneError(f"scene file {str(path)!r} cannot be read: {e}") from None
     for item in overrides:
         if "=" not in item or "." not in item.split("=", 1)[0]:
             raise SceneError(f"--set {item!r}: expected section.key=value")
@@ -224,7 +236,29 @@ def load(path: str | Path | None = None, overrides: list[str] = ()) -> Scene:
     return from_dict(data)
 
 
-def dumps(scene: Scene) -> str:
-    """The scene as TOML, every key present."""
+def _toml_value(value) -> str:
     import tomli_w
-    return tomli_w.dumps({s: dict(v) for s, v in scene.items()})
+    return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
+
+
+def dumps(scene: Scene, comments: bool = False, header: str = "") -> str:
+    """The scene as TOML, every key present.
+
+    Args:
+        scene: a validated scene.
+        comments: precede every key with a comment line: its meaning, with the paper's
+            value or the reasoning behind the default, and the allowed range.
+        header: text put first as ``#`` comment lines.
+    """
+    if not comments and not header:
+        import tomli_w
+        return tomli_w.dumps({s: dict(v) for s, v in scene.items()})
+    lines = [f"# {line}".rstrip() for line in header.splitlines()]
+    for sec, keys in scene.items():
+        lines += ["", f"[{sec}]"]
+        for key, value in keys.items():
+            p = SCHEMA[sec][key]
+            if comments:
+                lines.append(f"# {p.doc} [{p.allowed}]")
+            lines.append(f"{key} = {_toml_value(value)}")
+    return "\n".join(lines).lstrip("\n") + "\n"

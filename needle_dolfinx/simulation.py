@@ -28,6 +28,7 @@ from needle_dolfinx.geometry.regions import RegionChain
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
 from needle_dolfinx.geometry.topology import CellTopology
 from needle_dolfinx.lcm.friction_loads import FrictionLoads
+from needle_dolfinx.lcm.local_system import LocalSystem
 from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics.friction import make_law
@@ -100,15 +101,20 @@ class Simulation:
         self.nc_block = self._nearest_block(geom.contact_point)
         self.chain = RegionChain(self.topo, self.needle.origin, self.needle.n, self.nc_block)
         law = friction_law(scene["friction"])
+        implicit = scene["friction"]["implicit"]
         self.friction = None
         if law is not None:
             self.friction = FrictionLoads(self.chain, self.needle, law, self.X, self.dyn.u.x.array,
                                           self.dyn.v.x.array, self.V.dofmap.index_map.size_local)
-            self.dyn.loads.append(self.friction)
+            if not implicit:
+                self.dyn.loads.append(self.friction)  # the paper's explicit point loads
         self.constraint = None
         if scene["lcm"]["shaft_constraint"]:
-            self.constraint = ShaftConstraint(self.dyn, self.needle, self.X)
-            self.dyn.constraint = self.constraint
+            fixed = np.concatenate([2 * self.dyn.fixed_blocks, 2 * self.dyn.fixed_blocks + 1])
+            self.constraint = ShaftConstraint(self.needle.normal, self.needle.origin, self.X, fixed)
+        self.local = LocalSystem(self.dyn, self.constraint, self.friction, implicit=implicit)
+        if self.local.implicit or self.constraint is not None:
+            self.dyn.constraint = self.local
         probe = scene["lcm"]["probe"]
         self.probe_block = self.nc_block if probe == "N_C" else self._nearest_block(np.asarray(probe, float))
         self.n_steps = int(round(tm["t_end"] / tm["dt"]))

@@ -145,9 +145,11 @@ def solve_linear(a_form, L_form, bcs, uh: fem.Function) -> None:
 
 
 def assemble(expr) -> float:
-    """A scalar form assembled and summed over ranks."""
-    val = fem.assemble_scalar(fem.form(expr))
-    return MPI.COMM_WORLD.allreduce(val, op=MPI.SUM) if MPI.COMM_WORLD.size > 1 else float(val)
+    """A scalar form assembled and summed over the ranks of its mesh."""
+    form = fem.form(expr) if isinstance(expr, ufl.Form) else expr  # compiled forms pass through
+    comm = form.mesh.comm
+    val = fem.assemble_scalar(form)
+    return comm.allreduce(val, op=MPI.SUM) if comm.size > 1 else float(val)
 
 
 def top_traction_vector(V, facet_tags, traction, thickness: float) -> np.ndarray:

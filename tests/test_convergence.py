@@ -22,7 +22,7 @@ from needle_dolfinx import compat
 from needle_dolfinx.geometry.tissue_mesh import BlockGeometry, build_tissue_mesh
 from needle_dolfinx.physics.tissue import KelvinVoigt
 
-from conftest import H, W, assemble, lame_pair, perturb_interior, solve_linear, stress
+from conftest import FULL, H, W, assemble, lame_pair, perturb_interior, solve_linear, stress
 
 U0 = 1e-3  # amplitude of the manufactured field, m (small strains, as in the tissue)
 
@@ -87,11 +87,13 @@ def distorted_gmsh_family(h0: float, levels: int = 3) -> list:
 
 
 #: Three meshes each, size halved twice: a builder of the mesh list per family/degree.
+#: NEEDLE_FULL=1 adds a fourth level (the rates then cover three halvings).
+LEVELS = 4 if FULL else 3
 FAMILIES = {
-    ("rectangle", 1): lambda: [rectangle(n) for n in (8, 16, 32)],
-    ("rectangle", 2): lambda: [rectangle(n) for n in (4, 8, 16)],
-    ("gmsh", 1): lambda: distorted_gmsh_family(0.008),
-    ("gmsh", 2): lambda: distorted_gmsh_family(0.01),
+    ("rectangle", 1): lambda: [rectangle(8 * 2 ** i) for i in range(LEVELS)],
+    ("rectangle", 2): lambda: [rectangle(4 * 2 ** i) for i in range(LEVELS)],
+    ("gmsh", 1): lambda: distorted_gmsh_family(0.008, LEVELS),
+    ("gmsh", 2): lambda: distorted_gmsh_family(0.01, LEVELS),
 }
 
 

@@ -11,20 +11,25 @@ with u∞ the static solution. The test runs :class:`TissueDynamics` with a tiny
 acceleration, and compares all nodal displacements with the formula at t = c/E and 3c/E
 (issue bar: relative error ≤ 1e-3).
 
-Choices: ρ∞ = 0.5 (the fast inertial modes, ωΔt ≫ 1, are damped instead of ringing as
-with ρ∞ = 1) and Δt = τ/100 with τ = c/E, which puts the O(Δt²) error near 1e-5.
+Choices: ρ∞ = 1 (trapezoidal) and Δt = τ/100 with τ = c/E, which puts the O(Δt²) error
+near 1e-5. ρ∞ < 1 is *not* usable here: with the load switched on at t = 0 the consistent
+initial acceleration a₀ = M⁻¹F is huge on the stiff, over-damped modes (it scales as 1/ρ),
+and generalized-α with α_m ≠ α_f weights a₀ and a₁ differently in the displacement update,
+so an O(Δt² a₀) error enters u (measured on this mesh: 26 % at t = τ with ρ = 1000 kg/m³
+and ρ∞ = 0.5, 2.5e5 with ρ = 1e-3). With ρ∞ = 1 the weights match and the error is 5e-6.
 """
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import ufl
+from mpi4py import MPI
 
 from dolfinx import fem
 
 from needle_dolfinx import compat
 from needle_dolfinx.dynamics import TissueDynamics
-from needle_dolfinx.geometry.tissue_mesh import TAGS
+from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics.tissue import KelvinVoigt
 
@@ -47,8 +52,12 @@ def static_solution(V, tissue, facet_tags, bottom):
     return uh.x.array.copy()
 
 
-def run_creep(tm, tissue, rho_inf=0.5, steps_per_tau=100, t_checks=(1.0, 3.0)):
-    """Creep run: returns {t/τ: (relative error, u_h, u_exact)} and u∞."""
+def run_creep(tm, tissue, rho_inf=1.0, steps_per_tau=100, t_checks=(1.0, 3.0)):
+    """Creep run from rest under TRACTION switched on at t = 0.
+
+    Returns:
+        ({t/τ: (max-norm relative nodal error, u_h, u_exact)}, u∞, V, bottom facets).
+    """
     V = compat.vector_space(tm.mesh)
     bottom = tm.facet_tags.find(TAGS["bottom"])
     tau = tissue.c / tissue.E
@@ -59,8 +68,7 @@ def run_creep(tm, tissue, rho_inf=0.5, steps_per_tau=100, t_checks=(1.0, 3.0)):
     fa = top_traction_vector(V, tm.facet_tags, TRACTION, tissue.thickness)
 
     def hook(t, f):
-        if t >= 0.0:
-            f += fa
+        f += fa  # constant for every t ≥ 0, including the t = 0 of initialize_acceleration
 
     dyn = TissueDynamics(V, tissue, bottom, GeneralizedAlpha(rho_inf, dt))
     dyn.loads.append(hook)
@@ -76,23 +84,39 @@ def run_creep(tm, tissue, rho_inf=0.5, steps_per_tau=100, t_checks=(1.0, 3.0)):
     return out, u_inf, V, bottom
 
 
-def test_creep_follows_exponential(coarse_block):
-    """u(t) = u∞(1 - e^{-tE/c}) to ≤ 1e-3 relative (max over nodes) at t = c/E and 3c/E."""
-    tissue = KelvinVoigt(E=20e3, nu=0.35, c=20e3, nu_vis=0.35, rho=1e-3)
-    out, u_inf, V, bottom = run_creep(coarse_block, tissue)
+@pytest.fixture(scope="module")
+def block():
+    """The gmsh block at h = 5 mm (about 300 nodes)."""
+    return build_tissue_mesh(BlockGeometry(h=0.005), comm=MPI.COMM_SELF)
+
+
+@pytest.mark.parametrize("rho", [1e-3, 1000.0], ids=["rho=1e-3", "rho=1000"])
+@pytest.mark.parametrize("c", [20e3, 5e3], ids=["tau=1s", "tau=0.25s"])
+def test_creep_follows_exponential(block, c, rho):
+    """u(t) = u∞(1 - e^{-tE/c}) to ≤ 1e-3 relative (max over nodes) at t = c/E and 3c/E.
+
+    ρ = 1000 kg/m³ (the tissue's) is included: the lowest elastic period, ~0.1 s, is
+    far below τ and over-damped, so inertia is negligible at this level there too.
+    """
+    tissue = KelvinVoigt(E=20e3, nu=0.35, c=c, nu_vis=0.35, rho=rho)
+    out, u_inf, V, bottom = run_creep(block, tissue)
     for tc, (err, _, _) in sorted(out.items()):
-        print(f"creep: relative nodal error at t = {tc:g} c/E: {err:.2e}")
+        print(f"creep c={c:g} rho={rho:g}: relative nodal error at t = {tc:g} c/E: {err:.2e}")
         assert err <= 1e-3
-    # u∞ is the same static state TissueDynamics.solve_static finds.
+    # u∞ is also the static state TissueDynamics.solve_static finds.
     dyn = TissueDynamics(V, tissue, bottom, GeneralizedAlpha(1.0, 1.0))
-    fa = top_traction_vector(V, coarse_block.facet_tags, TRACTION, tissue.thickness)
-    dyn.loads.append(lambda t, f: f.__iadd__(fa))
+    fa = top_traction_vector(V, block.facet_tags, TRACTION, tissue.thickness)
+
+    def hook(t, f):
+        f += fa
+
+    dyn.loads.append(hook)
     dyn.solve_static()
     assert np.abs(dyn.u.x.array - u_inf).max() <= 1e-10 * np.abs(u_inf).max()
 
 
-def test_creep_check_can_fail(coarse_block):
+def test_creep_check_can_fail(block):
     """With ν_vis ≠ ν, C is not proportional to K and the nodal shape drifts in time."""
     tissue = KelvinVoigt(E=20e3, nu=0.35, c=20e3, nu_vis=0.0, rho=1e-3)
-    out, *_ = run_creep(coarse_block, tissue, t_checks=(1.0,))
+    out, *_ = run_creep(block, tissue, t_checks=(1.0,))
     assert out[1.0][0] > 1e-2

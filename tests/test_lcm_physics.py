@@ -59,17 +59,17 @@ def test_region_lengths_sum_to_depth_in_stiff_tissue(angle, h, h_path):
     assert rel.max() < 1e-6, rel.max()
 
 
-@pytest.mark.parametrize("law", ["sign", "tanh"])
-def test_friction_signs(law):
+@pytest.mark.parametrize("law, implicit", [("sign", True), ("sign", False), ("tanh", False)])
+def test_friction_signs(law, implicit):
     # tanh with a wide velocity scale: smooth, no stick, so the sign is clean everywhere
-    sc = small_scene(friction={"law": law, "v_s": 0.05})
+    sc = small_scene(friction={"law": law, "v_s": 0.05, "implicit": implicit})
     rows = run_rows(Simulation(sc))
     t = np.array([r["t"] for r in rows])
     f = np.array([r["friction_total"] for r in rows])
     insert = (t > 0.05) & (t < 0.3)
     retract = (t > 0.45) & (t < 0.65)
     assert np.all(f[insert] > 0), "friction must drag the tissue inwards while inserting"
-    if law == "tanh":
+    if law == "tanh" or implicit:
         assert np.all(f[retract] < 0), "friction must flip sign on retraction"
     else:
         # eq. 18 chatters where the tissue sticks to the needle (paper §V.A, Fig. 10d):
@@ -91,10 +91,11 @@ def test_returns_to_rest():
     assert sim.skipped > 0  # once at rest, no solve is done
 
 
+@pytest.mark.parametrize("implicit", [True, False])
 @pytest.mark.parametrize("law", ["sign", "tanh", "karnopp"])
-def test_force_balance_every_step(law):
+def test_force_balance_every_step(law, implicit):
     """Σ_direction (M a_α) = bottom reaction + friction + constraint forces, every step."""
-    sc = small_scene(friction={"law": law}, needle={"angle_deg": 60.0})
+    sc = small_scene(friction={"law": law, "implicit": implicit}, needle={"angle_deg": 60.0})
     sim = Simulation(sc)
     msh = sim.V.mesh
     p, w = ufl.TrialFunction(sim.V), ufl.TestFunction(sim.V)
@@ -154,3 +155,24 @@ def test_without_constraint_points_drift_off_the_line():
             c = (1 - p.s) * x[p.a] + p.s * x[p.b]
             worst = max(worst, abs(sim.needle.normal @ (c - sim.needle.origin)))
     assert worst > 1e-7
+
+
+def test_implicit_sign_law_sticks_during_hold_without_chatter():
+    """During the hold the tissue sticks to the needle: the implicit stick-slip solve holds
+    v* = 0 with a steady force; the paper's explicit evaluation flips sign step by step."""
+    results = {}
+    for implicit in (True, False):
+        rows = run_rows(Simulation(small_scene(friction={"implicit": implicit})))
+        t = np.array([r["t"] for r in rows])
+        hold = (t > 0.33) & (t < 0.4)
+        f = np.array([r["friction_total"] for r in rows])[hold]
+        v = np.array([r["rel_velocity_probe"] for r in rows])[hold]
+        results[implicit] = (f, v)
+    f, v = results[True]
+    # stick holds each region's mean relative velocity at 0; the probe node N_C itself
+    # moves a little (1e-8 m/s here, against mm/s for the explicit law)
+    assert np.all(f > 0) and np.abs(v).max() < 1e-6
+    assert np.ptp(f) < 0.01 * f.mean()
+    f_exp, v_exp = results[False]
+    assert (np.diff(np.sign(f_exp)) != 0).sum() > 5  # the explicit law chatters
+    assert np.abs(v_exp).max() > 1e-4

@@ -72,6 +72,21 @@ class Case:
         hits = compat.colliding_cells(self.msh, self.tree, p3)
         return [set(hits.links(i).tolist()) for i in range(len(pts))]
 
+    def agrees(self, c, lam, p, ref):
+        """``c`` is among DOLFINx's colliding cells ``ref`` for point ``p``.
+
+        DOLFINx 0.5.2 decides collisions by a GJK distance below 1e-10 whose round-off
+        for a point on an edge near a vertex can reach ~2e-10 (seen: squared distance
+        4.4e-20 for a point exactly on the cell's edge), so it may drop one of the cells
+        sharing the edge. Then ``c`` must still be a tie: ``p`` on its boundary, and
+        DOLFINx's own distance from ``p`` to ``c`` below 1e-8 of the block size.
+        """
+        if c in ref:
+            return True
+        p3 = np.array([[p[0], p[1], 0.0]])
+        d2 = compat.squared_distance(self.msh, 2, np.array([c]), p3)[0]
+        return bool(ref) and lam.min() < 1e-12 and d2 < (1e-8 * W) ** 2
+
 
 _CASES = {}
 
@@ -176,7 +191,7 @@ def test_every_vertex_agrees_with_dolfinx(name):
     starts = rng.integers(0, topo.num_cells, len(x))
     for v, (r, s) in enumerate(zip(ref, starts)):
         c, lam = locate(topo, x, x[v], int(s))
-        assert c in r
+        assert case.agrees(c, lam, x[v], r)
         assert v in topo.cells[c]
         assert lam.max() == pytest.approx(1.0, abs=1e-10)
 
@@ -202,9 +217,28 @@ def test_edge_and_vertex_points_agree_with_dolfinx(name, ep):
     p = (1 - s) * x[a] + s * x[b]
     r = case.dolfinx_cells(p[None])[0]
     c, lam = locate(topo, x, p, start % topo.num_cells)
-    assert c in r
-    cg, _ = locate_global(topo, x, p)
-    assert cg in r
+    assert case.agrees(c, lam, p, r)
+    assert c in topo.star(a) or c in topo.star(b)
+    cg, lamg = locate_global(topo, x, p)
+    assert case.agrees(cg, lamg, p, r)
+
+
+@pytest.mark.parametrize("name", ["gmsh", "rect"])
+def test_walk_needs_no_global_search_inside(name, monkeypatch):
+    """Both blocks are convex: a walk to an interior point never needs the fallback."""
+    import needle_dolfinx.geometry.tip as tip
+
+    def boom(*args, **kwargs):
+        raise AssertionError("walk fell back to the global search")
+
+    monkeypatch.setattr(tip, "locate_global", boom)
+    topo = _case(name).topo
+    rng = np.random.default_rng(4)
+    pts = rng.uniform([1e-6, 1e-6], [W - 1e-6, H - 1e-6], size=(2000, 2))
+    prev = 0
+    for p in pts:
+        prev, lam = tip.locate(topo, topo.X, p, prev)
+        assert lam.min() >= -1e-10
 
 
 def test_outside_points():

@@ -202,8 +202,8 @@ class RegionChain:
         return [r.exit for r in self._regions]
 
     def depth(self, x: np.ndarray, t_tip: float) -> float:
-        """Tip depth beyond N_C's current position along the axis."""
-        return float((self.o + t_tip * self.n - x[self.nc_block]) @ self.n)
+        """Tip depth beyond N_C's current position along the axis: t_tip - (x_NC - o) · n."""
+        return float(t_tip) - float((x[self.nc_block] - self.o) @ self.n)
 
     def contact_lengths(self, x: np.ndarray, tip: np.ndarray) -> np.ndarray:
         """Contact length of each region in the configuration ``x`` (eq. 11).
@@ -238,18 +238,20 @@ class RegionChain:
             ValueError: the needle line leaves the local mesh while the tip is ahead.
         """
         t_tip = float(t_tip)
+        ox, oy = float(self.o[0]), float(self.o[1])
         nx, ny = float(self.n[0]), float(self.n[1])
-        tx, ty = float(self.o[0]) + t_tip * nx, float(self.o[1]) + t_tip * ny
         regs = self._regions
         changed = False
         popped = False
-        # Backward: drop LR_T while the tip is behind its entry point.
+        # Backward: drop LR_T while the tip is behind its entry point. Axial coordinates
+        # are taken relative to o, as t is, so that (x_entry - tip) . n > 0 reads
+        # tau_entry > t_tip without the cancellation of subtracting two positions.
         while regs:
             ep = regs[-1].entry
             xa, xb = x[ep.a].tolist(), x[ep.b].tolist()
             s = ep.s
             ex, ey = (1.0 - s) * xa[0] + s * xb[0], (1.0 - s) * xa[1] + s * xb[1]
-            if (ex - tx) * nx + (ey - ty) * ny > 0.0:
+            if (ex - ox) * nx + (ey - oy) * ny > t_tip:
                 self._cellset.discard(regs.pop().cell)
                 popped = True
             else:
@@ -273,7 +275,7 @@ class RegionChain:
                 self._append(xs, first_is_new=False)
                 changed = True
         if regs:
-            self._set_tip_weights(x, tx, ty)
+            self._set_tip_weights(x, ox + t_tip * nx, oy + t_tip * ny)
         return changed
 
     # ------------------------------------------------------------------ internals

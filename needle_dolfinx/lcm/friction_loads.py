@@ -12,6 +12,11 @@ combination of the region's nodes: an edge point C = (1 - s) P_a + s P_b (eq. 11
 
 The split preserves the resultant and the first moment of f_k applied at the centre of
 the segment, since each end's weights reproduce its position.
+
+In matrix form the nodal forces are F = Σ_k f_k g_k and v*_k = g_k^T v - n·v_needle with
+g_k = ½ Σ_ends Σ_i w_i (e_i ⊗ n) (:meth:`FrictionLoads.rows`): evaluated explicitly from
+the state at t_n (the paper's way, :meth:`FrictionLoads.__call__` as a load hook), or
+implicitly, stick included, by :mod:`needle_dolfinx.lcm.local_system`.
 """
 from __future__ import annotations
 
@@ -48,6 +53,10 @@ class FrictionLoads:
         self.v_star = np.zeros(0)
         self.forces = np.zeros(0)  # f_k along n, N (force on the tissue)
 
+    def set_solution(self, lengths: np.ndarray, v_star: np.ndarray, forces: np.ndarray) -> None:
+        """Record the per-region results of an implicit solve (for the observables)."""
+        self.lengths, self.v_star, self.forces = lengths, v_star, forces
+
     def nodal(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Nodal friction forces along n: (blocks (R*6,), values (R*6,)) in N.
 
@@ -58,15 +67,33 @@ class FrictionLoads:
         if len(nodes) == 0:
             self.reset_observables()
             return np.zeros(0, dtype=np.int32), np.zeros(0)
-        x = self.X[nodes] + self._u.reshape(-1, 2)[nodes]  # (R, 2, 3, 2) current
         vel = self._v.reshape(-1, 2)[nodes] @ self.n  # (R, 2, 3): n·v_i
-        ends = np.einsum("rek,rekd->red", weights, x)  # (R, 2, 2) end positions
         v_end = np.einsum("rek,rek->re", weights, vel)  # eqs. 12, 14
-        self.lengths = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)  # eq. 11
+        self.lengths = self.segment_lengths()  # eq. 11
         self.v_star = v_end.mean(axis=1) - self.needle.speed(t)  # eq. 13
         self.forces = self.law(self.v_star) * self.lengths  # eq. 15
         values = 0.5 * self.forces[:, None, None] * weights  # eqs. 16-17
         return nodes.ravel(), values.ravel()
+
+    def rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """The vectors g_k as sparse rows: (dofs (R, 12), values (R, 12)).
+
+        Entry (end e, node i, direction d) of region k is dof 2 b_i + d with value ½ w_i n_d.
+        """
+        nodes, weights = self.chain.nodes, self.chain.weights
+        R = len(nodes)
+        idx = (2 * nodes[..., None] + np.arange(2)).reshape(R, 12)
+        val = (0.5 * weights[..., None] * self.n).reshape(R, 12)
+        return idx, val
+
+    def segment_lengths(self) -> np.ndarray:
+        """Contact lengths l_k (eq. 11) in the current configuration, (R,)."""
+        nodes, weights = self.chain.nodes, self.chain.weights
+        if len(nodes) == 0:
+            return np.zeros(0)
+        x = self.X[nodes] + self._u.reshape(-1, 2)[nodes]
+        ends = np.einsum("rek,rekd->red", weights, x)
+        return np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)
 
     def __call__(self, t: float, f: np.ndarray) -> None:
         """Load hook: add the nodal friction forces to the local load array f."""

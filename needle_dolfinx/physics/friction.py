@@ -10,7 +10,13 @@ Sign convention: friction drags the tissue along with the needle's motion relati
 so q opposes v*: q(v*) < 0 when v* > 0. The paper's eq. 18 gives the force on the needle,
 f = +K l_c for v* > 0; the force on the tissue is its opposite.
 
-A new law is any callable object ``law(v_star: ndarray) -> ndarray`` with a ``name``.
+A law is an object with a ``name`` and
+
+- ``law(v)``: q(v*) (the explicit evaluation of the paper, through the load hook);
+- ``stick``: the bound on |q| while the tissue sticks to the needle (v* = 0), or None for
+  a law without a stick branch;
+- ``slip(v, s)`` and ``dslip(v)``: q and dq/dv* on the sliding branch in the direction
+  s = sgn v*, used by the implicit (stick-slip) solve of :mod:`needle_dolfinx.lcm.local_system`.
 """
 from __future__ import annotations
 
@@ -30,8 +36,18 @@ class SignLaw:
     K: float = 50.0
     name: str = "sign"
 
+    @property
+    def stick(self) -> float:
+        return self.K
+
     def __call__(self, v_star: np.ndarray) -> np.ndarray:
         return -self.K * np.sign(v_star)
+
+    def slip(self, v: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return -self.K * s
+
+    def dslip(self, v: np.ndarray) -> np.ndarray:
+        return np.zeros_like(v)
 
 
 @dataclass(frozen=True)
@@ -47,8 +63,16 @@ class TanhLaw:
     v_s: float = 1e-3
     name: str = "tanh"
 
+    stick = None
+
     def __call__(self, v_star: np.ndarray) -> np.ndarray:
         return -self.K * np.tanh(v_star / self.v_s)
+
+    def slip(self, v: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return self(v)
+
+    def dslip(self, v: np.ndarray) -> np.ndarray:
+        return -self.K / self.v_s / np.cosh(v / self.v_s) ** 2
 
 
 @dataclass(frozen=True)
@@ -57,9 +81,9 @@ class KarnoppLaw:
 
     Outside the stick band, |v*| > Δv: Coulomb plus viscous, q = -(C sgn v* + b v*).
     Inside, the tissue sticks: Karnopp's force is whatever holds the relative velocity at
-    zero, bounded by the breakaway level D. An explicit step does not know that force, so
-    it is approximated by a stiff linear branch q = -D v*/Δv, which reaches D at the band
-    edge and keeps |v*| inside the band small.
+    zero, bounded by the breakaway level D. The implicit solve computes that force exactly
+    (stick at v* = 0 while |q| <= D). The explicit evaluation does not know it, so there it
+    is approximated by a stiff linear branch q = -D v*/Δv, which reaches D at the band edge.
 
     Attributes:
         C: dynamic (Coulomb) force per unit length, N/m.
@@ -74,11 +98,21 @@ class KarnoppLaw:
     dv: float = 1e-4
     name: str = "karnopp"
 
+    @property
+    def stick(self) -> float:
+        return self.D
+
     def __call__(self, v_star: np.ndarray) -> np.ndarray:
         v = np.asarray(v_star, dtype=float)
         slide = -(self.C * np.sign(v) + self.b * v)
         stick = -self.D * v / self.dv
         return np.where(np.abs(v) > self.dv, slide, stick)
+
+    def slip(self, v: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return -(self.C * s + self.b * v)
+
+    def dslip(self, v: np.ndarray) -> np.ndarray:
+        return np.full_like(v, -self.b)
 
 
 LAWS = {"sign": SignLaw, "tanh": TanhLaw, "karnopp": KarnoppLaw}
@@ -89,3 +123,59 @@ def make_law(name: str, **params) -> object:
     if name not in LAWS:
         raise ValueError(f"friction.law must be one of {sorted(LAWS)}, not {name!r}")
     return LAWS[name](**params)
+
+
+def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
+                     stuck: np.ndarray | None = None, tol: float = 1e-12, max_iter: int = 40):
+    """Implicit friction: f_k = l_k q(v*_k) with v* = w0 + W f, stick included.
+
+    Solved by an active-set Newton iteration: a sticking region satisfies v*_k = 0 with
+    |f_k| <= l_k * stick; a sliding one f_k = l_k q(v*_k) on its branch, linearized. A
+    sticking region whose holding force exceeds the bound starts to slide opposite to the
+    force; a sliding region whose velocity changes sign sticks.
+
+    Args:
+        law: friction law (``stick``, ``slip``, ``dslip``, callable).
+        w0: (R,) relative velocities for zero friction, m/s.
+        W: (R, R) symmetric positive definite velocity response to unit forces, m/(N s).
+        length: (R,) contact lengths l_k, m.
+        stuck: (R,) initial guess of the sticking set (e.g. the previous step's).
+        tol: relative tolerance on the forces.
+        max_iter: iteration cap; the last iterate is returned.
+
+    Returns:
+        (f, v, stuck, iterations): forces on the tissue (N), relative velocities, the
+        sticking set.
+    """
+    R = w0.size
+    has_stick = law.stick is not None
+    stuck = np.zeros(R, dtype=bool) if stuck is None or not has_stick else stuck.copy()
+    v = w0.copy()
+    s = np.where(w0 >= 0.0, 1.0, -1.0)
+    f = np.zeros(R)
+    eye = np.eye(R)
+    for it in range(1, max_iter + 1):
+        q = length * law.slip(v, s)
+        dq = length * law.dslip(v)
+        J = eye - dq[:, None] * W
+        rhs = q - dq * v + dq * w0
+        J[stuck] = W[stuck]
+        rhs[stuck] = -w0[stuck]
+        f_new = np.linalg.solve(J, rhs)
+        v_new = w0 + W @ f_new
+        changed = False
+        if has_stick:
+            bound = length * law.stick
+            breaks = stuck & (np.abs(f_new) > bound * (1.0 + 1e-12))
+            sticks = ~stuck & (v_new * s < 0.0)
+            if breaks.any() or sticks.any():
+                changed = True
+                s[breaks] = -np.sign(f_new[breaks])
+                stuck = (stuck & ~breaks) | sticks
+        done = not changed and np.abs(f_new - f).max(initial=0.0) <= tol * max(np.abs(f_new).max(initial=0.0), 1e-300)
+        f, v = f_new, v_new
+        if done:
+            break
+        if not has_stick:
+            s = np.where(v >= 0.0, 1.0, -1.0)
+    return f, v, stuck, it

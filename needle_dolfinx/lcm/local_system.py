@@ -1,0 +1,177 @@
+"""The local constraints and the friction solved on the factorized tissue matrix.
+
+A step of the tissue solves A Δu = b + G_c μ + G_f f (see
+:mod:`needle_dolfinx.dynamics`), where
+
+- G_c μ are the shaft-constraint forces (eq. 6), μ such that G_c^T (u_n + Δu) = d;
+- G_f f are the friction point loads (eqs. 15-17), f_k = l_k q(v*_k), with v*_k the
+  relative velocity at the end of the step, v_{n+1} = c_1 Δu + v_known (Newmark,
+  c_1 = γ/(β Δt)), and the stick-slip law of
+  :func:`needle_dolfinx.physics.friction.solve_stick_slip`. Sticking is enforced on
+  v_{n+1}: enforcing it at the generalized-α level instead leaves v_{n+1} alternating
+  in sign, decaying only by α_f/(1 - α_f) per step.
+
+Both act only on the few dofs T of the region nodes, so with Δu = Δu_0 + A^{-1} Y z
+(Y = [G_c G_f], z = [μ; f]) everything reduces to the small matrix P = Y^T A^{-1} Y, built
+from the block (A^{-1})_TT of :class:`GreensColumns`: the columns A^{-1} e_t are computed
+once per dof, with the existing factors, when a node joins the chain. The big matrix is
+never refactorized (in the spirit of DiMaio & Salcudean's low-rank updates).
+
+Eliminating μ leaves the friction problem v* = w_0 + W f with W = c_C (P_ff - P_fc P_cc^{-1}
+P_cf) (c_1 in place of c_C), symmetric positive definite; then μ, and Δu += A^{-1} Y z.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from dolfinx import fem
+
+from needle_dolfinx import compat
+from needle_dolfinx.physics.friction import solve_stick_slip
+
+
+class GreensColumns:
+    """Columns A^{-1} e_t of single dofs, each computed once with the factorized A.
+
+    Args:
+        dyn: the tissue dynamics (its KSP and layout).
+    """
+
+    def __init__(self, dyn) -> None:
+        self.dyn = dyn
+        self._w = fem.Function(dyn.V)
+        self._colmap = np.full(dyn.u.x.array.size, -1, dtype=np.int64)  # dof -> row of Z
+        self.count = 0
+        # Row j holds the column A^{-1} e_t of the j-th dof met: contiguous, so that the
+        # correction Σ_j c_j Z_j is one product over the first `count` rows, without copies.
+        self.Z = np.zeros((64, dyn.u.x.array.size))
+        self.solves = 0
+
+    def columns(self, dofs: np.ndarray) -> np.ndarray:
+        """Column index of each dof (local, unrolled), computing the missing columns."""
+        out = self._colmap[dofs]
+        for i in np.flatnonzero(out < 0):
+            out[i] = self._compute(int(dofs[i]))
+        return out
+
+    def block(self, cols: np.ndarray, dofs: np.ndarray) -> np.ndarray:
+        """(A^{-1})_{dofs, dofs} for the dofs whose columns are ``cols``."""
+        return self.Z[np.ix_(cols, dofs)]
+
+    def apply(self, cols: np.ndarray, c: np.ndarray, out: np.ndarray) -> None:
+        """out += A^{-1} c for a load c on the dofs whose columns are ``cols``."""
+        full = np.zeros(self.count)
+        np.add.at(full, cols, c)
+        out += full @ self.Z[:self.count]
+
+    def _compute(self, t: int) -> int:
+        j = self.count
+        if j == self.Z.shape[0]:
+            self.Z = np.concatenate([self.Z, np.zeros_like(self.Z)], axis=0)
+        e = self.dyn._b
+        e.array[:] = 0.0
+        if t < self.dyn.n_owned:
+            e.array[t] = 1.0
+        self.dyn.ksp.solve(e, compat.petsc_vec(self._w))
+        self._w.x.scatter_forward()
+        self.Z[j] = self._w.x.array
+        self.solves += 1
+        self._colmap[t] = j
+        self.count += 1
+        return j
+
+
+class LocalSystem:
+    """Shaft constraints and (optionally implicit) friction enforced on each tissue solve.
+
+    Implements the :class:`needle_dolfinx.dynamics.Constraint` protocol.
+
+    Args:
+        dyn: the tissue dynamics.
+        constraint: the shaft-constraint rows, or None.
+        friction: the friction loads (geometry of the regions), or None.
+        implicit: solve friction implicitly (stick-slip); False leaves it to the explicit
+            load hook, as the paper does.
+    """
+
+    def __init__(self, dyn, constraint=None, friction=None, implicit: bool = True) -> None:
+        self.dyn, self.constraint, self.friction = dyn, constraint, friction
+        self.implicit = implicit and friction is not None
+        self.greens = GreensColumns(dyn)
+        # v_{n+1} = c_1 Δu + k_v v_n + k_a a_n: the update is linear, unit inputs give it.
+        self.c_1 = dyn.scheme.update(1.0, 0.0, 0.0)[0]
+        self._k_v = dyn.scheme.update(0.0, 1.0, 0.0)[0]
+        self._k_a = dyn.scheme.update(0.0, 0.0, 1.0)[0]
+        fixed = np.zeros(dyn.u.x.array.size, dtype=bool)
+        fixed[np.concatenate([2 * dyn.fixed_blocks, 2 * dyn.fixed_blocks + 1])] = True
+        self._fixed = fixed
+        self.mu = np.zeros(0)
+        self.iterations = 0
+        self._stuck: dict[int, bool] = {}
+
+    @property
+    def active(self) -> bool:
+        nc = len(self.constraint) if self.constraint is not None else 0
+        nf = len(self.friction.chain) if self.implicit else 0
+        return nc + nf > 0
+
+    def correct(self, du: np.ndarray, u: np.ndarray):
+        """Add A^{-1} Y z to the unconstrained Δu in place; return (G_f f, G_c μ) owned."""
+        if self.implicit and len(self.friction.chain) == 0:
+            self.friction.reset_observables()
+        if not self.active:
+            return None, None
+        dyn = self.dyn
+        ci = self.constraint.idx if self.constraint is not None else np.zeros((0, 4), dtype=np.int64)
+        cv = self.constraint.val if self.constraint is not None else np.zeros((0, 4))
+        if self.implicit and len(self.friction.chain):
+            fi, fv = self.friction.rows()
+        else:
+            fi, fv = np.zeros((0, 12), dtype=np.int64), np.zeros((0, 12))
+        m, R = len(ci), len(fi)
+        T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel()]), return_inverse=True)
+        cols = self.greens.columns(T)
+        Ainv = self.greens.block(cols, T)  # (A^{-1})_TT
+        Y = np.zeros((len(T), m + R))
+        rows = np.concatenate([np.repeat(np.arange(m), 4), m + np.repeat(np.arange(R), 12)])
+        np.add.at(Y, (inv, rows), np.concatenate([cv.ravel(), fv.ravel()]))
+        Y_full = Y.copy()  # loads on fixed dofs still count, the support takes them
+        Y[self._fixed[T]] = 0.0  # ... but they move nothing
+        P = Y.T @ Ainv @ Y
+        y0 = Y.T @ du[T]  # Y^T Δu_0
+        z = np.zeros(m + R)
+        if m:
+            r_c = self.constraint.d - (cv * u[ci]).sum(axis=1) - y0[:m]
+            lu_c = scipy.linalg.cho_factor(P[:m, :m])
+        if R:
+            v = dyn.v.x.array
+            a = dyn.a.x.array
+            v_known = self._k_v * v[T] + self._k_a * a[T]
+            t_next = dyn.t + dyn.scheme.dt
+            w0 = self.c_1 * y0[m:] + Y[:, m:].T @ v_known - self.friction.needle.speed(t_next)
+            W = self.c_1 * P[m:, m:]
+            if m:
+                Pcf_s = scipy.linalg.cho_solve(lu_c, P[:m, m:])
+                w0 = w0 + self.c_1 * P[m:, :m] @ scipy.linalg.cho_solve(lu_c, r_c)
+                W = W - self.c_1 * P[m:, :m] @ Pcf_s
+            length = self.friction.segment_lengths()
+            cells = self.friction.chain.cells
+            stuck0 = np.array([self._stuck.get(int(c), False) for c in cells])
+            f, v_star, stuck, self.iterations = solve_stick_slip(
+                self.friction.law, w0, 0.5 * (W + W.T), length, stuck0)
+            self._stuck = {int(c): bool(s) for c, s in zip(cells, stuck)}
+            self.friction.set_solution(length, v_star, f)
+            z[m:] = f
+        if m:
+            z[:m] = scipy.linalg.cho_solve(lu_c, r_c - P[:m, m:] @ z[m:])
+            self.mu = z[:m]
+        c_T = Y @ z  # forces on the dofs T
+        self.greens.apply(cols, c_T, du)
+        n = dyn.n_owned
+        own = T < n
+        f_fric = np.zeros(n)
+        f_con = np.zeros(n)
+        f_fric[T[own]] = (Y_full[:, m:] @ z[m:])[own]
+        f_con[T[own]] = (Y[:, :m] @ z[:m])[own]
+        return f_fric, f_con

@@ -1,0 +1,235 @@
+"""The paper's Figs. 9 and 10, drawn from a results folder alone.
+
+- ``fig9_snapshots.png``: six deformed-mesh snapshots with the needle (Fig. 9 a-f: before
+  contact, at contact, during insertion, during the hold, during retraction, after
+  separation), from ``snapshots.npz``;
+- ``fig10.png``: (a) contact length l_c, (b) relative velocity v* of the probe node,
+  (c) bottom force, (d) friction force on N_C, from ``timeseries.csv``; the motion phases
+  are read from ``scene.toml``.
+
+``needle-dolfinx plot DIR`` calls :func:`plot_folder`.
+"""
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+#: Fig. 9's moments, in order.
+SNAPSHOT_LABELS = ("before contact", "at contact", "insertion", "hold", "retraction", "after separation")
+
+
+class PlotError(ValueError):
+    """A results folder that cannot be plotted; one line."""
+
+
+def phase_times(motion: dict, depth0: float = 0.0) -> dict:
+    """Times of the motion: contact, end of insertion, hold, retraction, rest, and the
+    time the tip is back at the (reference) surface."""
+    v = motion["speed"]
+    t_in = motion["t_insert"]
+    t_hold = t_in + motion["t_hold"]
+    t_ret = t_hold + motion["t_retract"]
+    t_rest = t_ret + motion["t_rest"]
+    t_contact = min(max(0.0, -depth0 / v), t_in)
+    depth_max = depth0 + v * t_in
+    t_out = min(t_hold + depth_max / v, t_ret)
+    return {"contact": t_contact, "insert": t_in, "hold": t_hold, "retract": t_ret, "rest": t_rest,
+            "out": t_out}
+
+
+def snapshot_times(scene) -> list[tuple[str, float]]:
+    """The six moments of Fig. 9, from the scene's motion.
+
+    (a) t = 0, the initial state; (b) the tip reaching the surface (5 % into the insertion
+    when the tip starts on it, so that (a) and (b) differ); (c) 90 % through the insertion,
+    where friction has dragged the tissue down most; (d) 75 % through the hold, the tissue
+    partly recovered; (e) half-way through the retraction, the tissue dragged up; (f) half-way
+    between the tip's return to the surface and the end of the run, the tissue released.
+    Times are clipped to [0, t_end].
+    """
+    p = phase_times(scene["motion"], scene["needle"]["depth0"])
+    t_end = scene["time"]["t_end"]
+    tc, ti = p["contact"], p["insert"]
+    times = [0.0,
+             tc if tc > 0 else 0.05 * ti,
+             tc + 0.9 * (ti - tc),
+             ti + 0.75 * (p["hold"] - ti),
+             p["hold"] + 0.5 * (p["out"] - p["hold"]),
+             p["out"] + 0.5 * max(0.0, t_end - p["out"])]
+    return [(lab, float(min(max(t, 0.0), t_end))) for lab, t in zip(SNAPSHOT_LABELS, times)]
+
+
+# -- reading a folder ---------------------------------------------------------------------
+def read_timeseries(path: str | Path) -> dict:
+    """timeseries.csv as a dict of column -> array."""
+    path = Path(path)
+    try:
+        with open(path) as f:
+            header = f.readline().strip().split(",")
+            data = np.loadtxt(f, delimiter=",", ndmin=2)
+    except OSError as e:
+        raise PlotError(f"{path}: cannot be read ({e.strerror})") from None
+    except ValueError as e:
+        raise PlotError(f"{path}: not a needle-dolfinx time series ({e})") from None
+    if data.size == 0:
+        raise PlotError(f"{path}: no rows yet")
+    if data.shape[1] != len(header) or "t" not in header:
+        raise PlotError(f"{path}: not a needle-dolfinx time series (header {header[:3]}...)")
+    return {name: data[:, k] for k, name in enumerate(header)}
+
+
+def _read_scene(folder: Path) -> dict | None:
+    try:
+        return tomllib.loads((folder / "scene.toml").read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    plt.rcParams.update({"font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9,
+                         "legend.fontsize": 8, "figure.dpi": 100})
+    return plt
+
+
+PHASE_COLORS = {"insertion": "#dbe9f6", "hold": "#f2f2f2", "retraction": "#fbe3d6", "rest": "#ffffff"}
+
+
+def _shade_phases(ax, phases: dict | None, label: bool = False) -> None:
+    if not phases:
+        return
+    spans = (("insertion", 0.0, phases["insert"]), ("hold", phases["insert"], phases["hold"]),
+             ("retraction", phases["hold"], phases["retract"]))
+    for name, a, b in spans:
+        if b > a:
+            ax.axvspan(a, b, color=PHASE_COLORS[name], zorder=0, lw=0)
+            if label:
+                ax.text(0.5 * (a + b), 1.0, name, transform=ax.get_xaxis_transform(), ha="center",
+                        va="bottom", fontsize=8, color="0.35")
+
+
+# -- Fig. 10 -------------------------------------------------------------------------------
+def fig10(ts: dict, path: str | Path, phases: dict | None = None, title: str | None = None) -> Path:
+    """Fig. 10 a-d from a time series (SI columns; drawn in mm, mm/s, N)."""
+    plt = _plt()
+    t = ts["t"]
+    fig, axs = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True, constrained_layout=True)
+    (a, b), (c, d) = axs
+    for ax in axs.ravel():
+        _shade_phases(ax, phases, label=ax in (a, b))
+        ax.axhline(0.0, color="0.6", lw=0.6, zorder=1)
+        ax.grid(True, lw=0.3, alpha=0.6)
+        ax.set_xlim(t[0], t[-1])
+
+    a.plot(t, 1e3 * ts["contact_length"], color="C0", lw=1.5, label="contact length $l_c$")
+    if "tip_depth" in ts:
+        a.plot(t, 1e3 * np.maximum(ts["tip_depth"], 0.0), color="0.4", lw=0.9, ls="--",
+               label="tip depth (needle travel)")
+    a.set_ylabel("contact length $l_c$ (mm)")
+    a.set_title("(a) contact length", loc="left")
+    a.legend(loc="upper right", frameon=False)
+
+    b.plot(t, 1e3 * ts["rel_velocity_probe"], color="C3", lw=0.7)
+    b.set_ylabel("relative velocity $v^*$ (mm/s)")
+    b.set_title("(b) relative velocity of the probe node", loc="left")
+
+    c.plot(t, ts["bottom_force_y"], color="C2", lw=1.2, label="$F_y$")
+    c.plot(t, ts["bottom_force_x"], color="C1", lw=1.0, label="$F_x$")
+    c.set_ylabel("bottom force (N)")
+    c.set_title("(c) bottom force", loc="left")
+    c.legend(loc="upper right", frameon=False)
+
+    d.plot(t, ts["friction_nc"], color="C4", lw=0.7)
+    d.set_ylabel("friction force on $N_C$ (N)")
+    d.set_title("(d) friction force on $N_C$", loc="left")
+    for ax in (c, d):
+        ax.set_xlabel("time $t$ (s)")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    path = Path(path)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+# -- Fig. 9 --------------------------------------------------------------------------------
+def fig9(snap: dict, path: str | Path, title: str | None = None) -> Path:
+    """Fig. 9: the deformed mesh at the snapshot moments, |u| in colour, the needle drawn."""
+    plt = _plt()
+    import matplotlib.tri as mtri
+    X, tri, U = snap["X"], snap["triangles"], snap["U"]
+    times, labels, tips = snap["times"], snap["labels"], snap["tips"]
+    n, origin = np.asarray(snap["n"], float), np.asarray(snap["origin"], float)
+    W, H = (float(v) for v in snap["block"])
+    k = len(times)
+    ncol = 3
+    nrow = max(1, -(-k // ncol))
+    fig, axs = plt.subplots(nrow, ncol, figsize=(10, 3.55 * nrow + 0.3), squeeze=False,
+                            constrained_layout=True)
+    mags = [1e3 * np.linalg.norm(u, axis=1) for u in U]
+    vmax = max([m.max() for m in mags] + [1e-6])
+    pcm = None
+    pad, above = 0.04 * W, 0.3 * H
+    for i, ax in enumerate(axs.ravel()):
+        if i >= k:
+            ax.axis("off")
+            continue
+        x = 1e3 * (X + U[i])
+        T = mtri.Triangulation(x[:, 0], x[:, 1], tri)
+        pcm = ax.tripcolor(T, mags[i], shading="gouraud", cmap="viridis", vmin=0.0, vmax=vmax)
+        ax.triplot(T, color="k", lw=0.15, alpha=0.55)
+        tip = np.asarray(tips[i], float)
+        back = tip - 3.0 * H * n  # the shaft, from beyond the top of the frame to the tip
+        ax.plot(1e3 * np.array([back[0], tip[0]]), 1e3 * np.array([back[1], tip[1]]), color="#b22222",
+                lw=3.0, solid_capstyle="butt", zorder=5)
+        ax.plot(*(1e3 * tip), marker="v" if abs(n[0]) < 0.5 else "o", color="#b22222", ms=4, zorder=6)
+        ax.plot(*(1e3 * origin), marker="x", color="w", ms=4, mew=1.0, zorder=6)
+        ax.set_xlim(-1e3 * pad, 1e3 * (W + pad))
+        ax.set_ylim(-1e3 * pad, 1e3 * (H + above))
+        ax.set_aspect("equal")
+        ax.set_title(f"({chr(97 + i)}) {labels[i]}, t = {times[i]:.2f} s", loc="left")
+        if i % ncol == 0:
+            ax.set_ylabel("y (mm)")
+        if i >= (nrow - 1) * ncol or i + ncol >= k:
+            ax.set_xlabel("x (mm)")
+    if pcm is not None:
+        fig.colorbar(pcm, ax=axs.ravel().tolist(), shrink=0.8, label="displacement |u| (mm)")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    path = Path(path)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def plot_folder(folder: str | Path) -> list[Path]:
+    """Draw fig10.png (and fig9_snapshots.png when snapshots.npz is there) in ``folder``."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise PlotError(f"{str(folder)!r}: no such results folder")
+    if not (folder / "timeseries.csv").is_file():
+        raise PlotError(f"{str(folder)!r}: not a results folder (no timeseries.csv)")
+    ts = read_timeseries(folder / "timeseries.csv")
+    scene = _read_scene(folder)
+    phases, name = None, folder.name
+    if scene is not None:
+        try:
+            phases = phase_times(scene["motion"], scene.get("needle", {}).get("depth0", 0.0))
+            name = scene.get("scene", {}).get("name", name)
+        except (KeyError, TypeError, ZeroDivisionError):
+            phases = None
+    made = [fig10(ts, folder / "fig10.png", phases, title=f"needle-dolfinx: {name}, Fig. 10")]
+    snap_path = folder / "snapshots.npz"
+    if snap_path.is_file():
+        try:
+            with np.load(snap_path) as z:
+                snap = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as e:
+            raise PlotError(f"{snap_path}: cannot be read ({e})") from None
+        if len(snap["times"]):
+            made.append(fig9(snap, folder / "fig9_snapshots.png", title=f"needle-dolfinx: {name}, Fig. 9"))
+    return made
