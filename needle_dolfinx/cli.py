@@ -83,7 +83,7 @@ def cmd_run(args) -> int:
     logs.setup(quiet=args.quiet, verbose=args.verbose, rank=comm.rank)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     progress = not args.quiet and sys.stderr.isatty()
-    scene_file = str(sc.SCENES_DIR / source) if args.scene is None else str(args.scene)
+    scene_file = str(sc.resolve_path(source).resolve())
     info = output.run(scene, out, comm=comm, progress=progress, scene_file=scene_file,
                       command=[PROG] + sys.argv[1:])
     if info.status == "completed":

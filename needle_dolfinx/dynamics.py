@@ -16,6 +16,7 @@ energies and the bottom reaction come out of the same products.
 """
 from __future__ import annotations
 
+import time
 from typing import Callable, Protocol
 
 import numpy as np
@@ -94,6 +95,9 @@ class TissueDynamics:
         own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
         self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
         self._bottom = [self.bs * own + k for k in range(self.bs)]  # owned fixed dofs per direction
+        self._bottom_dofs = np.concatenate(self._bottom)
+        self._bottom_dir = np.repeat(np.arange(self.bs), len(own))
+        self._c_ratio = getattr(tissue, "damping_ratio", None)
 
         # Coefficients of x_M, x_C in (v_n, a_n) and of the updates in (Δu, v_n, a_n):
         # the formulas are linear, so evaluating them on unit inputs gives them.
@@ -107,6 +111,9 @@ class TissueDynamics:
         self.steps = 0
         self.energy = {"kinetic": 0.0, "strain": 0.0, "dissipated": 0.0, "external_work": 0.0}
         self.reaction = np.zeros(self.bs)
+        #: Wall time per part of :meth:`step`, s: right-hand side (loads included), the
+        #: factorized solve, the local system (constraints, implicit friction), updates.
+        self.timings = {"rhs": 0.0, "solve": 0.0, "local": 0.0, "update": 0.0}
         self._refresh_products()
 
     # -- products -------------------------------------------------------------------
@@ -182,6 +189,8 @@ class TissueDynamics:
         am, af = s.alpha_m, s.alpha_f
         t_alpha = s.t_alpha(self.t)
         u, v, a = self.u.x.array, self.v.x.array, self.a.x.array
+        clock = time.perf_counter
+        t0 = clock()
 
         self.f[:] = 0.0
         for hook in self.loads:
@@ -193,8 +202,10 @@ class TissueDynamics:
         b[:] = (self.f[:n] - xm_v * self.Mv - xm_a * self.Ma
                 - xc_v * self.Cv - xc_a * self.Ca - self.Ku)
         b[self._fixed_dofs] = 0.0
+        t1 = clock()
         self.ksp.solve(self._b, compat.petsc_vec(self.du))
         self.du.x.scatter_forward()
+        t2 = clock()
         du = self.du.x.array
         self.f_con[:] = 0.0
         if self.constraint is not None:
@@ -203,9 +214,12 @@ class TissueDynamics:
                 self.f[:n] += f_add
             if f_con is not None:
                 self.f_con[:] = f_con
+        t3 = clock()
 
         v_new, a_new = s.update(du, v, a)
-        MdU, CdU, KdU = (self._product(X, self.du) for X in (self.M, self.C, self.K))
+        MdU, KdU = self._product(self.M, self.du), self._product(self.K, self.du)
+        # Kelvin-Voigt with ν_vis = ν has C = (c/E) K: one sparse product saved.
+        CdU = self._c_ratio * KdU if self._c_ratio is not None else self._product(self.C, self.du)
         # Products at t_{n+1}, by linearity of the updates in (Δu, v_n, a_n).
         (uv, ua), vv, va = self._ucoef
         Mv1 = uv * MdU + vv[0] * self.Mv + va[0] * self.Ma
@@ -216,24 +230,34 @@ class TissueDynamics:
 
         # Bottom reaction at the generalized-α level: the unconstrained residual of the
         # fixed rows, i.e. the force the support exerts on the tissue (N).
-        inertia = s.mid(Ma1, self.Ma, am)
-        resid = inertia + s.mid(Cv1, self.Cv, af) + s.mid(Ku1, self.Ku, af) - self.f[:n] - self.f_con
-        self.reaction = np.array([self.comm.allreduce(resid[d].sum(), op=MPI.SUM) for d in self._bottom])
-        self.inertia_alpha = inertia
+        bd = self._bottom_dofs
+        resid = (s.mid(Ma1[bd], self.Ma[bd], am) + s.mid(Cv1[bd], self.Cv[bd], af)
+                 + s.mid(Ku1[bd], self.Ku[bd], af) - self.f[bd] - self.f_con[bd])
+        sums = [resid[self._bottom_dir == d].sum() for d in range(self.bs)]
 
         # Energies; with ρ∞ = 1 (trapezoidal) the balance W = K + U + D holds exactly,
         # since Δu = Δt (v_n + v_{n+1})/2.
         duo = du[:n]
-        work = self._gsum(duo @ self.f[:n])
-        diss = self._gsum(duo @ (0.5 * (self.Cv + Cv1)))
         u[:] += du
         v[:] = v_new
         a[:] = a_new
+        local = np.array(sums + [duo @ self.f[:n], 0.5 * (duo @ self.Cv + duo @ Cv1),
+                                 0.5 * (v[:n] @ Mv1), 0.5 * (u[:n] @ Ku1)])
+        if self.comm.size > 1:
+            local = self.comm.allreduce(local, op=MPI.SUM)
+        self.reaction = local[:self.bs]
+        work, diss, kin, strain = local[self.bs:]
         self.Mv, self.Ma, self.Cv, self.Ca, self.Ku = Mv1, Ma1, Cv1, Ca1, Ku1
         self.energy["external_work"] += work
         self.energy["dissipated"] += diss
-        self.energy["kinetic"] = 0.5 * self._gsum(v[:n] @ Mv1)
-        self.energy["strain"] = 0.5 * self._gsum(u[:n] @ Ku1)
+        self.energy["kinetic"] = kin
+        self.energy["strain"] = strain
+        t4 = clock()
+        tm = self.timings
+        tm["rhs"] += t1 - t0
+        tm["solve"] += t2 - t1
+        tm["local"] += t3 - t2
+        tm["update"] += t4 - t3
         self.t += s.dt
         self.steps += 1
 

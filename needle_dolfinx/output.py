@@ -69,7 +69,7 @@ def versions() -> dict:
     from mpi4py import MPI
     return {"needle_dolfinx": __version__, "dolfinx": dolfinx.__version__,
             "petsc4py": petsc4py.__version__, "numpy": np.__version__,
-            "python": platform.python_version(), "mpi": MPI.Get_library_version().splitlines()[0].strip()}
+            "python": platform.python_version(), "mpi": MPI.Get_library_version().replace("\x00", "").splitlines()[0].strip().rstrip(",")}
 
 
 def _now() -> str:
@@ -295,7 +295,7 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
                 folder.write_row(row)
                 if every and k % every == 0:
                     folder.write_fields(sim)
-                while pending and pending[0][1] <= k:
+                while pending and _due(*pending[0], k, row):
                     folder.write_snapshot(sim, pending.pop(0)[0], row["contact_length"])
                 info.t_reached = row["t"]
                 if bar is not None:
@@ -305,6 +305,9 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
                                             refresh=False)
 
             sim.run(on_step=on_step)
+            for label, _ in pending:  # the tissue never let go of the needle
+                folder.write_snapshot(sim, f"end, not separated" if label == SEPARATION else label,
+                                      sim.observables(False)["contact_length"])
             info.status = "completed"
         except KeyboardInterrupt:
             info.status = "interrupted"
@@ -343,6 +346,18 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
             log.warning("figures skipped (interrupted)")
     comm.Barrier()
     return info
+
+
+SEPARATION = "after separation"
+
+
+def _due(label: str, k_target: int, k: int, row: dict) -> bool:
+    """Whether the snapshot ``label`` is due at step k: its step is reached and, for the
+    one after separation, the needle has left the tissue (a dragged-up tissue can hold
+    on to the needle after its tip is back at the reference surface)."""
+    if k < k_target:
+        return False
+    return row["n_regions"] == 0 if label == SEPARATION else True
 
 
 def _fill(info: RunInfo, sim, t_start: float) -> None:

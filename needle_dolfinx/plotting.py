@@ -103,13 +103,13 @@ def _shade_phases(ax, phases: dict | None, label: bool = False) -> None:
     if not phases:
         return
     spans = (("insertion", 0.0, phases["insert"]), ("hold", phases["insert"], phases["hold"]),
-             ("retraction", phases["hold"], phases["retract"]))
+             ("retraction", phases["hold"], phases["retract"]), ("rest", phases["retract"], phases["rest"]))
     for name, a, b in spans:
         if b > a:
             ax.axvspan(a, b, color=PHASE_COLORS[name], zorder=0, lw=0)
             if label:
-                ax.text(0.5 * (a + b), 1.0, name, transform=ax.get_xaxis_transform(), ha="center",
-                        va="bottom", fontsize=8, color="0.35")
+                ax.text(0.5 * (a + b), 0.985, name, transform=ax.get_xaxis_transform(), ha="center",
+                        va="top", fontsize=7.5, color="0.35", zorder=2)
 
 
 # -- Fig. 10 -------------------------------------------------------------------------------
@@ -131,7 +131,7 @@ def fig10(ts: dict, path: str | Path, phases: dict | None = None, title: str | N
                label="tip depth (needle travel)")
     a.set_ylabel("contact length $l_c$ (mm)")
     a.set_title("(a) contact length", loc="left")
-    a.legend(loc="upper right", frameon=False)
+    a.legend(loc="center right", frameon=False)
 
     b.plot(t, 1e3 * ts["rel_velocity_probe"], color="C3", lw=0.7)
     b.set_ylabel("relative velocity $v^*$ (mm/s)")

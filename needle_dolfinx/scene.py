@@ -58,7 +58,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "thickness": Param(0.01, float, _pos, "> 0 m",
                            "out-of-plane thickness, m; not in the paper: 10 mm, so forces are in N"),
         "plane": Param("strain", str, lambda s: s in ("strain", "stress"), "'strain' or 'stress'",
-                       "2D assumption"),
+                       "2D assumption; not in the paper: plane strain, a block thick out of plane"),
     },
     "mesh": {
         "width": Param(0.08, float, _pos, "> 0 m", "block width W, m (paper: 80 mm)"),
@@ -66,7 +66,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "x_contact": Param(0.04, float, _nonneg, "in [0, width] m",
                            "x of the contact point N_C on the top edge, m (mid-width)"),
         "h": Param(2e-3, float, _pos, "> 0 m and < the block size",
-                   "element size, m; not in the paper: 2 mm (40 elements across)"),
+                   "element size, m; not in the paper: 2 mm, 40 elements across the block and 13 along "
+                   "the 26 mm needle path"),
         "h_path": Param(0.0, float, _nonneg, ">= 0 m", "element size along the needle path, m; 0: uniform"),
         "degree": Param(1, int, lambda k: k == 1, "1", "Lagrange degree (the LCM works on P1 vertices)"),
     },
@@ -75,8 +76,11 @@ SCHEMA: dict[str, dict[str, Param]] = {
                         "needle radius r, m; not in the paper: a 1 mm needle (enters 2πr R_f only)"),
         "angle_deg": Param(90.0, float, lambda a: 0 < a < 180, "in (0, 180) degrees",
                            "θ_pos, angle of the axis to +x, clockwise, 90 = vertical"),
-        "depth0": Param(0.0, float, lambda x: x <= 0, "<= 0 m",
-                        "tip depth at t = 0, m (< 0: starts above the surface)"),
+        "depth0": Param(-2e-3, float, lambda x: x <= 0, "<= 0 m",
+                        "tip depth at t = 0, m (< 0: starts above the surface); not in the paper: "
+                        "2 mm above, as Fig. 9a shows the tip above the tissue before it reaches "
+                        "the surface (9b); the needle ends there too, so the tissue that the "
+                        "retracting needle lifts can slide off it (9f)"),
     },
     "motion": {
         "speed": Param(0.013, float, _pos, "> 0 m/s", "insertion and retraction speed, m/s (paper: 13 mm/s)"),
@@ -103,12 +107,17 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "shaft_constraint": Param(True, bool, None, "true or false",
                                   "hold the shaft points on the needle line (eq. 6)"),
         "probe": Param("N_C", (str, list), None, "'N_C' or [x, y] in m",
-                       "node whose relative velocity is recorded (Fig. 10b): N_C or the node nearest [x, y]"),
+                       "node whose relative velocity is recorded (Fig. 10b): N_C or the node nearest [x, y]; "
+                       "not in the paper: N_C, the node of Fig. 10d"),
     },
     "time": {
-        "dt": Param(1e-3, float, _pos, "> 0 s", "time step Δt, s"),
+        "dt": Param(1e-3, float, _pos, "> 0 s",
+                   "time step Δt, s; not in the paper: 1 ms, the tip moves 13 µm a step (1/150 of "
+                   "an element) and the Kelvin-Voigt time c/E = 1 s takes 1000 steps"),
         "rho_inf": Param(0.9, float, lambda x: 0 <= x <= 1, "in [0, 1]",
-                         "generalized-α ρ∞; 0.9 damps the chatter of the sign law a little"),
+                         "generalized-α ρ∞; not in the paper: 0.9, a little damping of the "
+                         "unresolved highest modes (kicked each time the tip enters an element), "
+                         "none of the motion's or the creep's time scales"),
         "t_end": Param(8.0, float, _pos, "> 0 s", "end time, s (the paper's motion ends at 8 s)"),
     },
     "solver": {
@@ -208,15 +217,22 @@ def _check_consistency(s: Scene) -> None:
                              f"[0, {m['height']!r}] m")
 
 
+def resolve_path(path: str | Path) -> Path:
+    """A scene file's path: ``path`` itself, or a shipped scene by name (paper.toml, ...)."""
+    p = Path(path)
+    if not p.is_file() and (SCENES_DIR / p.name).is_file() and p.parent == Path("."):
+        return SCENES_DIR / p.name  # a shipped scene by name: paper.toml, fast.toml, ...
+    return p
+
+
 def load(path: str | Path | None = None, overrides: list[str] = ()) -> Scene:
     """Read a scene file (None: the paper's case) and apply ``section.key=value`` overrides."""
     data: dict = {}
     if path is not None:
-        p = Path(path)
-        if not p.is_file() and (SCENES_DIR / p.name).is_file():
-            p = SCENES_DIR / p.name  # a shipped scene by name: paper.toml, fast.toml, ...
+        p = resolve_path(path)
         if not p.is_file():
-            raise SceneError(f"scene file {str(path)!r} not found")
+            raise SceneError(f"scene file {str(path)!r} not found"
+                             + ("" if Path(path).suffix == ".toml" else " (scene files end in .toml)"))
         try:
             data = tomllib.loads(p.read_text(encoding="utf-8"))
         except tomllib.TOMLDecodeError as e:
@@ -253,12 +269,19 @@ def dumps(scene: Scene, comments: bool = False, header: str = "") -> str:
     if not comments and not header:
         import tomli_w
         return tomli_w.dumps({s: dict(v) for s, v in scene.items()})
+    import textwrap
     lines = [f"# {line}".rstrip() for line in header.splitlines()]
     for sec, keys in scene.items():
         lines += ["", f"[{sec}]"]
         for key, value in keys.items():
             p = SCHEMA[sec][key]
             if comments:
-                lines.append(f"# {p.doc} [{p.allowed}]")
+                doc = textwrap.wrap(p.doc, 92, initial_indent="# ", subsequent_indent="#   ",
+                                    break_on_hyphens=False)
+                if len(doc[-1]) + len(p.allowed) + 3 <= 92:
+                    doc[-1] += f" [{p.allowed}]"
+                else:
+                    doc.append(f"#   [{p.allowed}]")
+                lines += doc
             lines.append(f"{key} = {_toml_value(value)}")
     return "\n".join(lines).lstrip("\n") + "\n"

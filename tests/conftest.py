@@ -98,7 +98,10 @@ DISTORTED = {
     # An unstructured gmsh block, every interior node moved by up to 0.3 h.
     "block": BlockGeometry(h=0.01),
     # The same with a graded band along a 60-degree needle path (sizes 0.003 to 0.012).
-    "graded": BlockGeometry(h=0.012, h_path=0.003, theta_deg=60.0, x_contact=0.03),
+    # N_C stays at its default, mid-width: gmsh keeps "-setnumber" values for the rest of
+    # the process, so a non-default XC here would leak into any later gmsh.open of the
+    # .geo that does not set XC itself.
+    "graded": BlockGeometry(h=0.012, h_path=0.003, theta_deg=60.0),
 }
 
 

@@ -6,8 +6,8 @@ f = -div σ(u*) is derived symbolically by UFL from a stress law written out in
 FE solution of a_K(u, w) = ∫ b f·w dx is compared with u* itself as a UFL expression of
 the spatial coordinate, integrated with a raised quadrature degree. Lagrange P_k must
 converge at rate k + 1 in L2 and k in the H1 seminorm (issue 2: P1 ≥ 1.9 / 0.95; here
-P2 ≥ 2.9 / 1.9 as well), on structured rectangles and on distorted unstructured gmsh
-blocks refined uniformly.
+P2 ≥ 2.9 / 1.9 and P3 ≥ 3.9 / 2.9 as well), on structured rectangles and on distorted
+unstructured gmsh blocks refined uniformly.
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from conftest import FULL, H, W, assemble, lame_pair, perturb_interior, solve_li
 U0 = 1e-3  # amplitude of the manufactured field, m (small strains, as in the tissue)
 
 #: Rate bars (L2, H1 seminorm) per degree.
-BARS = {1: (1.9, 0.95), 2: (2.9, 1.9)}
+BARS = {1: (1.9, 0.95), 2: (2.9, 1.9), 3: (3.9, 2.9)}
 
 
 def exact(x, m):
@@ -94,6 +94,8 @@ FAMILIES = {
     ("rectangle", 2): lambda: [rectangle(4 * 2 ** i) for i in range(LEVELS)],
     ("gmsh", 1): lambda: distorted_gmsh_family(0.008, LEVELS),
     ("gmsh", 2): lambda: distorted_gmsh_family(0.01, LEVELS),
+    ("rectangle", 3): lambda: [rectangle(2 * 2 ** i) for i in range(LEVELS)],
+    ("gmsh", 3): lambda: distorted_gmsh_family(0.01, LEVELS),
 }
 
 

@@ -222,8 +222,8 @@ def test_fe_energy_conserved(coarse_block):
     tm = coarse_block
     msh = tm.mesh
     V = compat.vector_space(msh)
-    tissue = Undamped(E=20e3, nu=0.35, rho=1000.0)
-    dt = 2e-3  # the lowest mode's period is ~0.1 s; high modes are far beyond ωΔt = 1
+    tissue = Undamped(E=20e3, nu=0.35, c=0.0, rho=1000.0)
+    dt = 2e-3  # ~50 steps per lowest period (~0.1 s); ρ∞ = 1 conserves at any ωΔt anyway
     dyn = TissueDynamics(V, tissue, tm.facet_tags.find(TAGS["bottom"]), GeneralizedAlpha(1.0, dt))
     fa = top_traction_vector(V, tm.facet_tags, (300.0, -500.0), tissue.thickness)
 
@@ -239,7 +239,8 @@ def test_fe_energy_conserved(coarse_block):
     lam, mu = lame_pair(20e3, 0.35)
     eps = lambda w: ufl.sym(ufl.grad(w))  # noqa: E731
     b = tissue.thickness
-    strain_form = fem.form(0.5 * b * (lam * ufl.tr(eps(u)) ** 2 + 2 * mu * ufl.inner(eps(u), eps(u))) * ufl.dx)
+    strain_form = fem.form(0.5 * b * (lam * ufl.tr(eps(u)) ** 2 + 2 * mu * ufl.inner(eps(u), eps(u)))
+                           * ufl.dx)
     kinetic_form = fem.form(0.5 * b * 1000.0 * ufl.inner(v, v) * ufl.dx)
     total = lambda: assemble(strain_form) + assemble(kinetic_form)  # noqa: E731
 
@@ -257,3 +258,4 @@ def test_fe_energy_conserved(coarse_block):
     assert kmax > 0.3, "the block must actually vibrate"
     assert drift <= 1e-8
     assert abs(lib - e) <= 1e-10 * e0
+    assert abs(dyn.energy["dissipated"]) <= 1e-12 * e0  # c = 0: nothing dissipated

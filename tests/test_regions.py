@@ -225,6 +225,8 @@ def test_fan_vertical_along_edges_and_through_vertex():
         rot = [lr.ratios[(k + i) % 3] for i in range(3)]
         assert rot == exp[lr.cell]
     assert np.allclose(ch.contact_lengths(topo.X, o + 1.8 * n), [0.5, 0.5, 0.8], rtol=1e-15)
+    # LR_T's length runs to the tip given, not to where the last update put it
+    assert np.allclose(ch.contact_lengths(topo.X, o + 1.7 * n), [0.5, 0.5, 0.7], rtol=1e-15)
     # retract past F and E: back to the first region, then out
     assert ch.update(topo.X, 0.7) and len(ch) == 2
     assert ch.update(topo.X, 0.3) and len(ch) == 1

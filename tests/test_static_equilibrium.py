@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mpi4py import MPI
-
 import ufl
 
 from needle_dolfinx import compat

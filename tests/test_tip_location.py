@@ -75,17 +75,18 @@ class Case:
     def agrees(self, c, lam, p, ref):
         """``c`` is among DOLFINx's colliding cells ``ref`` for point ``p``.
 
-        DOLFINx 0.5.2 decides collisions by a GJK distance below 1e-10 whose round-off
-        for a point on an edge near a vertex can reach ~2e-10 (seen: squared distance
-        4.4e-20 for a point exactly on the cell's edge), so it may drop one of the cells
-        sharing the edge. Then ``c`` must still be a tie: ``p`` on its boundary, and
-        DOLFINx's own distance from ``p`` to ``c`` below 1e-8 of the block size.
+        DOLFINx 0.5.2 accepts a cell when its GJK distance to the point is below 1e-10;
+        for a point on an edge within ~1e-7 (relative) of a vertex that distance comes
+        out as ~3e-10 (seen: squared 8.7e-20 for all five cells around the vertex, and
+        4.4e-20 for a point exactly on a cell's edge), so DOLFINx drops some, or all, of
+        the cells sharing the point. Then ``c`` must still be a tie: ``p`` on its
+        boundary, and DOLFINx's own distance from ``p`` to ``c`` below 1e-8 of the block.
         """
         if c in ref:
             return True
         p3 = np.array([[p[0], p[1], 0.0]])
         d2 = compat.squared_distance(self.msh, 2, np.array([c]), p3)[0]
-        return bool(ref) and lam.min() < 1e-12 and d2 < (1e-8 * W) ** 2
+        return bool(abs(lam.min()) < 1e-12 and d2 < (1e-8 * W) ** 2)
 
 
 _CASES = {}
@@ -135,7 +136,8 @@ def test_topology_from_space(name):
     assert int(np.sum(topo.neighbors < 0)) == n_ext
     # star of a vertex = the cells that contain it
     for v in range(0, topo.num_blocks, 7):
-        assert sorted(topo.star(v).tolist()) == np.nonzero(np.any(topo.cells == v, axis=1))[0].tolist()
+        around = np.nonzero(np.any(topo.cells == v, axis=1))[0]
+        assert sorted(topo.star(v).tolist()) == around.tolist()
     e = topo.X[topo.cells[:, [1, 2, 0]]] - topo.X[topo.cells]
     assert topo.h_min == pytest.approx(np.sqrt((e ** 2).sum(-1)).min(), rel=1e-14)
 
@@ -194,6 +196,27 @@ def test_every_vertex_agrees_with_dolfinx(name):
         assert case.agrees(c, lam, x[v], r)
         assert v in topo.cells[c]
         assert lam.max() == pytest.approx(1.0, abs=1e-10)
+
+
+@pytest.mark.parametrize("name", ["gmsh", "rect"])
+def test_edge_interior_points_agree_with_dolfinx_strictly(name):
+    """Away from vertices DOLFINx's collision is exact enough to be the reference as is."""
+    case = _case(name)
+    topo, x = case.topo, case.topo.X
+    rng = np.random.default_rng(5)
+    c0 = np.repeat(np.arange(topo.num_cells), 3)
+    e = np.tile([0, 1, 2], topo.num_cells)
+    s = rng.uniform(0.01, 0.99, len(c0))
+    s[::2] = 0.5
+    a, b = topo.cells[c0, e], topo.cells[c0, (e + 1) % 3]
+    pts = (1 - s)[:, None] * x[a] + s[:, None] * x[b]
+    ref = case.dolfinx_cells(pts)
+    starts = rng.integers(0, topo.num_cells, len(pts))
+    for p, r, st_, ci in zip(pts, ref, starts, c0):
+        c, lam = locate(topo, x, p, int(st_))
+        assert c in r
+        assert ci in r  # the cell the point was built on
+        assert abs(lam.min()) < 1e-12  # on an edge of the returned cell too
 
 
 @st.composite

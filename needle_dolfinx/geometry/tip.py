@@ -391,7 +391,8 @@ def trace(topo: CellTopology, x: np.ndarray, o: np.ndarray, n: np.ndarray, t_sta
         cell = cl[start_cell]
         k = cell.index(int(start_vertex))
         if _corner_class(line, cell, k) < 0:
-            raise ValueError(f"needle line does not enter cell {start_cell} at vertex {start_vertex}")
+            raise ValueError(f"needle line does not enter cell {start_cell} at vertex "
+                             f"{start_vertex}")
         entry = _vertex_point(cell, k)
         t_in = line.dt(int(start_vertex))[1]
         ex, t_out, kind = _exit_from_vertex(line, cell, k)
@@ -399,7 +400,8 @@ def trace(topo: CellTopology, x: np.ndarray, o: np.ndarray, n: np.ndarray, t_sta
         cell = cl[start_cell]
         clip = _clip_cell(line, cell)
         if clip is None:
-            raise ValueError(f"needle line does not meet start cell {start_cell}")
+            raise ValueError(f"needle line does not meet start cell {start_cell} in the "
+                             "current configuration")
         entry, t_in, ex, t_out, kind = clip
     c = int(start_cell)
     out = [Crossing(c, entry, ex, t_in, t_out)]

@@ -133,7 +133,8 @@ class CellTopology:
 
         cells = compat.dofmap_array(V)
         if cells.shape[1] != 3:
-            raise ValueError(f"expected a P1 space on triangles, got {cells.shape[1]} dofs per cell")
+            raise ValueError(f"expected a P1 space on triangles, got {cells.shape[1]} "
+                             "dofs per cell")
         X = V.tabulate_dof_coordinates()[:, :2]
         tdim = V.mesh.topology.dim
         n_own_cells = V.mesh.topology.index_map(tdim).size_local

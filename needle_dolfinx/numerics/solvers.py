@@ -1,8 +1,10 @@
 """Factorized direct solvers for the effective matrix, built once and reused every step.
 
-Measured on this project's machine (README, performance section): PETSc's own LU with
-nested-dissection ordering solves the 2D effective matrix 3-5x faster per solve than
-MUMPS in serial, so it is the serial default. PETSc's own LU is sequential: under MPI the
+The effective matrix is symmetric positive definite (mass, damping and stiffness are, and
+the Dirichlet rows and columns are replaced symmetrically). Measured on this project's
+machine (``needle-dolfinx bench``, README performance section), PETSc's own Cholesky with
+nested-dissection ordering has half the fill of its LU and solves fastest in serial, so
+it is the serial default. PETSc's own factorizations are sequential: under MPI the
 default is MUMPS.
 """
 from __future__ import annotations
@@ -20,7 +22,7 @@ KINDS = {
 
 def default_kind(comm) -> str:
     """The measured-fastest kind for this communicator size."""
-    return "petsc-lu" if comm.size == 1 else "mumps"
+    return "petsc-cholesky" if comm.size == 1 else "mumps"
 
 
 def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "needle_") -> PETSc.KSP:

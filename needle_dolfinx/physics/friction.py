@@ -68,6 +68,11 @@ class TanhLaw:
     def __call__(self, v_star: np.ndarray) -> np.ndarray:
         return -self.K * np.tanh(v_star / self.v_s)
 
+    def inverse(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(v*, dv*/dq) on the law's graph for |q| < K: v* = v_s artanh(-q/K)."""
+        r = -q / self.K
+        return self.v_s * np.arctanh(r), -self.v_s / (self.K * (1.0 - r * r))
+
     def slip(self, v: np.ndarray, s: np.ndarray) -> np.ndarray:
         return self(v)
 
@@ -148,6 +153,8 @@ def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
         sticking set.
     """
     R = w0.size
+    if hasattr(law, "inverse"):
+        return _solve_smooth(law, w0, W, length, tol, max_iter)
     has_stick = law.stick is not None
     stuck = np.zeros(R, dtype=bool) if stuck is None or not has_stick else stuck.copy()
     v = w0.copy()
@@ -179,3 +186,37 @@ def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
         if not has_stick:
             s = np.where(v >= 0.0, 1.0, -1.0)
     return f, v, stuck, it
+
+
+def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, tol: float, max_iter: int):
+    """A bounded, strictly monotone law (tanh): Newton on its inverse.
+
+    With q = f/l and v*(q) the inverse law, F(f) = w0 + W f - v*(f/l) = 0 is the gradient
+    of a strictly convex function (W is SPD and v* decreasing), so Newton's method with a
+    fraction-to-the-boundary step (|f_k| < l_k K) converges where Newton on q(v*) does
+    not (a steep tanh overshoots).
+    """
+    R = w0.size
+    f = np.zeros(R)
+    on = length > 1e-12 * length.max(initial=0.0)  # a region of no length carries no force
+    if not on.any():
+        return f, w0.copy(), np.zeros(R, dtype=bool), 0
+    w0_, W_, l_ = w0[on], W[np.ix_(on, on)], length[on]
+    g = np.zeros(on.sum())
+    bound = l_ * law.K
+    scale = np.abs(w0_).max() + law.v_s
+    for it in range(1, max_iter + 1):
+        v_law, dv = law.inverse(g / l_)
+        F = w0_ + W_ @ g - v_law
+        if np.abs(F).max() <= 1e3 * tol * scale:
+            break
+        J = W_ - np.diag(dv / l_)
+        step = -np.linalg.solve(J, F)
+        room = np.where(step > 0, bound - g, bound + g)  # distance to ±bound along the step
+        with np.errstate(divide="ignore", invalid="ignore"):
+            limit = np.where(np.abs(step) > 0, 0.99 * room / np.abs(step), np.inf)
+        g = g + min(1.0, float(limit.min(initial=np.inf))) * step
+        g = np.clip(g, -(1.0 - 1e-12) * bound, (1.0 - 1e-12) * bound)  # round-off at the bound
+    f[on] = g
+    v = w0 + W @ f
+    return f, v, np.zeros(R, dtype=bool), it

@@ -106,6 +106,14 @@ class KelvinVoigt:
         """(λ_vis, μ_vis) of eq. 3, adjusted for plane stress."""
         return self._plane(*lame(self.c, self.nu_vis))
 
+    @property
+    def damping_ratio(self) -> float | None:
+        """κ with C = κ K when the viscous pair is proportional to the elastic one
+        (ν_vis = ν gives κ = c/E), else None. Lets the dynamics skip a product."""
+        if self.nu_vis == self.nu and self.E > 0:
+            return self.c / self.E
+        return None
+
     def stiffness(self, u, w, dx):
         lam, mu = self.lame_elastic
         return self.thickness * ufl.inner(hooke(u, lam, mu), epsilon(w)) * dx

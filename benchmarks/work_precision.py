@@ -1,0 +1,67 @@
+"""Work-precision: error of the paper scene against a fine reference versus wall time.
+
+Errors, relative, against the reference run (stated in bench.json):
+- bottom_force_y(t) and friction_total(t): L2 in time over the whole run, the reference
+  interpolated linearly at the coarse run's times;
+- displacement at t = 2 s (end of insertion): discrete L2 over a 60 x 60 grid of points.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from common import grid_points, paper_scene, timed_run
+from needle_dolfinx.simulation import Simulation
+
+
+def _run(h: float, dt: float, t_end: float, points: np.ndarray, t_sample: float) -> dict:
+    sim = Simulation(paper_scene(mesh={"h": h}, time={"dt": dt, "t_end": t_end}))
+    res = timed_run(sim, keep_rows=True, sample_at=t_sample, points=points)
+    rows = res["rows"]
+    return {"t": np.array([r["t"] for r in rows]),
+            "bottom_force_y": np.array([r["bottom_force_y"] for r in rows]),
+            "friction_total": np.array([r["friction_total"] for r in rows]),
+            "u": res["u_sample"], "wall_s": res["wall_s"], "dofs": sim.dofs}
+
+
+def _l2_time(t, f, t_ref, f_ref) -> float:
+    ref = np.interp(t, t_ref, f_ref)
+    den = np.trapz(ref ** 2, t)
+    return float(np.sqrt(np.trapz((f - ref) ** 2, t) / den)) if den > 0 else float("nan")
+
+
+def _rate(x, e) -> float:
+    x, e = np.asarray(x, float), np.asarray(e, float)
+    ok = np.isfinite(e) & (e > 0)
+    if ok.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(x[ok]), np.log(e[ok]), 1)[0])
+
+
+def work_precision(hs, dts, h_ref: float, dt_ref: float, t_end: float = 8.0,
+                   t_sample: float = 2.0, progress=None) -> dict:
+    """The error table, the reference and the observed rates."""
+    points = grid_points(0.08, 0.08)
+    ref = _run(h_ref, dt_ref, t_end, points, t_sample)
+    table = []
+    for h in hs:
+        for dt in dts:
+            r = _run(h, dt, t_end, points, t_sample)
+            du = r["u"] - ref["u"]
+            table.append({
+                "h": h, "dt": dt, "dofs": r["dofs"], "wall_s": r["wall_s"],
+                "err_bottom_force_y": _l2_time(r["t"], r["bottom_force_y"], ref["t"], ref["bottom_force_y"]),
+                "err_friction_total": _l2_time(r["t"], r["friction_total"], ref["t"], ref["friction_total"]),
+                "err_u_t2": float(np.sqrt((du ** 2).sum() / (ref["u"] ** 2).sum())),
+            })
+            if progress:
+                progress()
+    rates = {}
+    for key in ("err_bottom_force_y", "err_friction_total", "err_u_t2"):
+        dt_min, h_min = min(dts), min(hs)
+        rh = [(e["h"], e[key]) for e in table if e["dt"] == dt_min]
+        rt = [(e["dt"], e[key]) for e in table if e["h"] == h_min]
+        rates[key] = {"in_h_at_smallest_dt": _rate(*zip(*rh)) if len(rh) > 1 else None,
+                      "in_dt_at_smallest_h": _rate(*zip(*rt)) if len(rt) > 1 else None}
+    return {"reference": {"h": h_ref, "dt": dt_ref, "dofs": ref["dofs"], "wall_s": ref["wall_s"],
+                          "kind": "fine run (not Richardson)"},
+            "t_end": t_end, "table": table, "observed_rates": rates}
