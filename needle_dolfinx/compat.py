@@ -21,9 +21,24 @@ ScalarType = PETSc.ScalarType
 DOLFINX_VERSION = dolfinx.__version__
 
 
+def _below_warning_dropped(record: logging.LogRecord) -> bool:
+    return record.levelno >= logging.WARNING
+
+
 def silence_jit() -> None:
-    """Silence FFCx/cffi INFO logging (ffcx calls basicConfig, so setLevel is not enough)."""
-    logging.disable(logging.INFO)
+    """Silence the FFCx/cffi JIT's INFO output and DOLFINx's C++ log.
+
+    cffi builds the JIT modules with distutils, which logs "running build_ext", the
+    compiler lines etc. at INFO straight on the root logger, through the handler that
+    ffcx installs with basicConfig (so a root setLevel is not enough: distutils lowers
+    it). A filter on the root logger drops those records; other loggers (this package's)
+    keep their INFO messages, which ``logging.disable(logging.INFO)`` would also mute.
+    """
+    root = logging.getLogger()
+    if _below_warning_dropped not in root.filters:
+        root.addFilter(_below_warning_dropped)
+    for name in ("ffcx", "UFL", "UFL_LEGACY"):
+        logging.getLogger(name).setLevel(logging.WARNING)
     dolfinx.log.set_log_level(dolfinx.log.LogLevel.WARNING)
 
 
@@ -95,3 +110,23 @@ def vtk_mesh(V):
 def squared_distance(msh, dim: int, entities: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Squared distance (GJK) from each point (N, 3) to the matching entity (N,) of dimension dim."""
     return geometry.squared_distance(msh, dim, np.asarray(entities, dtype=np.int32), points)
+
+
+def assemble_matrix_into(A: PETSc.Mat, form, bcs=(), diagonal: float = 1.0) -> PETSc.Mat:
+    """Re-assemble a bilinear form into an existing matrix (same sparsity), finalized.
+
+    The next KSP solve with A refactorizes it (a new numeric factorization).
+    """
+    A.zeroEntries()
+    fem.petsc.assemble_matrix(A, form, bcs=list(bcs), diagonal=diagonal)
+    A.assemble()
+    return A
+
+
+def assemble_vector_into(b: PETSc.Vec, form) -> PETSc.Vec:
+    """Assemble a linear form into an existing vector: zeroed, ghosts sent to the owners."""
+    with b.localForm() as bl:
+        bl.set(0.0)
+    fem.petsc.assemble_vector(b, form)
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    return b

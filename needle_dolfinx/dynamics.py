@@ -97,7 +97,7 @@ class TissueDynamics:
         self._bottom = [self.bs * own + k for k in range(self.bs)]  # owned fixed dofs per direction
         self._bottom_dofs = np.concatenate(self._bottom)
         self._bottom_dir = np.repeat(np.arange(self.bs), len(own))
-        self._c_ratio = getattr(tissue, "damping_ratio", None)
+        self._c_ratio = self._proportional_damping(getattr(tissue, "damping_ratio", None))
 
         # Coefficients of x_M, x_C in (v_n, a_n) and of the updates in (Δu, v_n, a_n):
         # the formulas are linear, so evaluating them on unit inputs gives them.
@@ -115,6 +115,14 @@ class TissueDynamics:
         #: factorized solve, the local system (constraints, implicit friction), updates.
         self.timings = {"rhs": 0.0, "solve": 0.0, "local": 0.0, "update": 0.0}
         self._refresh_products()
+
+    def _proportional_damping(self, kappa: float | None) -> float | None:
+        """κ if C = κ K holds for the assembled matrices (checked once), else None."""
+        if kappa is None:
+            return None
+        D = self.C.duplicate(copy=True)
+        D.axpy(-kappa, self.K)
+        return kappa if D.norm() <= 1e-12 * max(kappa * self.K.norm(), 1e-300) else None
 
     # -- products -------------------------------------------------------------------
     def _product(self, mat: PETSc.Mat, fn: fem.Function) -> np.ndarray:

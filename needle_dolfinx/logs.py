@@ -36,29 +36,11 @@ class _TqdmHandler(logging.StreamHandler):
         super().emit(record)
 
 
-def _root_jit_filter(record: logging.LogRecord) -> bool:
-    # distutils (used by cffi to build the JIT modules) logs "running build_ext", the
-    # compiler command lines etc. at INFO directly on the root logger, through the
-    # handler ffcx installs with basicConfig; drop those, keep warnings and errors.
-    return record.levelno >= logging.WARNING
-
-
 def silence_jit() -> None:
-    """Silence the JIT (FFCx, cffi, DOLFINx's C++ log) but keep this package's logging.
-
-    :func:`needle_dolfinx.compat.silence_jit` does it with ``logging.disable(INFO)``,
-    which also mutes every INFO message of this package; here the global switch is
-    turned back off and the JIT's root-logger INFO records are filtered instead.
-    Call it again after anything that calls ``compat.silence_jit`` (``Simulation``).
-    """
+    """Silence the JIT (FFCx, cffi, DOLFINx's C++ log); this package's INFO messages stay
+    (see :func:`needle_dolfinx.compat.silence_jit`)."""
     from needle_dolfinx import compat
     compat.silence_jit()
-    logging.disable(logging.NOTSET)
-    root = logging.getLogger()
-    if _root_jit_filter not in root.filters:
-        root.addFilter(_root_jit_filter)
-    for name in ("ffcx", "UFL", "UFL_LEGACY", "FFC"):
-        logging.getLogger(name).setLevel(logging.WARNING)
 
 
 def setup(quiet: bool = False, verbose: bool = False, rank: int = 0) -> logging.Logger:
@@ -74,5 +56,12 @@ def setup(quiet: bool = False, verbose: bool = False, rank: int = 0) -> logging.
     log.addHandler(handler)
     log.setLevel(level)
     log.propagate = False
+    # ffcx turns Python warnings into records of "py.warnings" (captureWarnings): give
+    # them this handler rather than the root's "WARNING:py.warnings:" format.
+    pyw = logging.getLogger("py.warnings")
+    for h in list(pyw.handlers):
+        pyw.removeHandler(h)
+    pyw.addHandler(handler)
+    pyw.propagate = False
     silence_jit()
     return log

@@ -103,7 +103,7 @@ class RunInfo:
     skipped_steps: int = 0
     dofs: int = 0
     factorizations: int = 0
-    schur_solves: int = 0
+    greens_solves: int = 0
     mpi_size: int = 1
     timings: dict = field(default_factory=dict)
     versions: dict = field(default_factory=dict)
@@ -371,7 +371,8 @@ def _fill(info: RunInfo, sim, t_start: float) -> None:
     info.steps = info.solved_steps + info.skipped_steps
     info.t_reached = float(sim.dyn.t)
     info.factorizations = int(getattr(sim.dyn, "factorizations", 0))
-    if sim.constraint is not None:
-        info.schur_solves = int(getattr(sim.constraint, "solves", 0))
+    # solves with the existing factors for the columns A^{-1} e_t of the local system
+    greens = getattr(getattr(sim, "local", None), "greens", None)
+    info.greens_solves = int(getattr(greens, "solves", 0))
     info.timings = {"setup": info.setup_time, "lcm": sim.times.lcm, "solve": sim.times.solve,
                     "output": sim.times.output}

@@ -99,15 +99,17 @@ def _plt():
 PHASE_COLORS = {"insertion": "#dbe9f6", "hold": "#f2f2f2", "retraction": "#fbe3d6", "rest": "#ffffff"}
 
 
-def _shade_phases(ax, phases: dict | None, label: bool = False) -> None:
+def _shade_phases(ax, phases: dict | None, label: bool = False, t_max: float | None = None) -> None:
     if not phases:
         return
+    t_max = phases["rest"] if t_max is None else t_max
     spans = (("insertion", 0.0, phases["insert"]), ("hold", phases["insert"], phases["hold"]),
              ("retraction", phases["hold"], phases["retract"]), ("rest", phases["retract"], phases["rest"]))
     for name, a, b in spans:
+        b = min(b, t_max)
         if b > a:
             ax.axvspan(a, b, color=PHASE_COLORS[name], zorder=0, lw=0)
-            if label:
+            if label and b - a > 0.08 * t_max:
                 ax.text(0.5 * (a + b), 0.985, name, transform=ax.get_xaxis_transform(), ha="center",
                         va="top", fontsize=7.5, color="0.35", zorder=2)
 
@@ -120,7 +122,7 @@ def fig10(ts: dict, path: str | Path, phases: dict | None = None, title: str | N
     fig, axs = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True, constrained_layout=True)
     (a, b), (c, d) = axs
     for ax in axs.ravel():
-        _shade_phases(ax, phases, label=ax in (a, b))
+        _shade_phases(ax, phases, label=ax in (a, b), t_max=t[-1])
         ax.axhline(0.0, color="0.6", lw=0.6, zorder=1)
         ax.grid(True, lw=0.3, alpha=0.6)
         ax.set_xlim(t[0], t[-1])

@@ -157,15 +157,27 @@ class Simulation:
             self.skipped += 1
             return False
         # 3-4: friction point loads enter through the load hook; solve.
-        self.dyn.step()
+        try:
+            self.dyn.step()
+        except (ValueError, np.linalg.LinAlgError) as err:
+            # the small dense solves refuse NaN/Inf: report it as the divergence it is
+            if np.isfinite(self.dyn.f).all() and np.isfinite(self.dyn.du.x.array).all():
+                raise
+            self.dyn.steps += 1
+            raise self._diverged() from err
         self.times.solve += time.perf_counter() - t1w
-        u = self.dyn.u.x.array
-        if not np.isfinite(u[:8]).all() or not np.isfinite(self.dyn.energy["kinetic"]):
-            raise DivergenceError(
-                f"step {self.dyn.steps} (t = {self.dyn.t:.6g} s): the solution is not finite; "
-                f"likely cause: time.dt = {self.scheme.dt:g} s too large for the friction law "
-                f"'{self.scene['friction']['law']}' or an ill-posed scene")
+        e = self.dyn.energy  # sums over every dof: a NaN or Inf anywhere shows here
+        if not np.isfinite(e["kinetic"] + e["strain"] + e["external_work"]):
+            raise self._diverged()
         return True
+
+    def _diverged(self) -> DivergenceError:
+        fr = self.scene["friction"]
+        return DivergenceError(
+            f"step {self.dyn.steps} (t = {self.dyn.t + self.scheme.dt:.6g} s): the solution is not "
+            f"finite; likely cause: a load or friction force that is not finite, or time.dt = "
+            f"{self.scheme.dt:g} s too large for the friction law '{fr['law']}'"
+            f"{' evaluated explicitly (try friction.implicit = true)' if not fr['implicit'] else ''}")
 
     def observables(self, solved: bool) -> dict:
         """The time-series row of the current state (see :data:`COLUMNS`)."""

@@ -86,7 +86,7 @@ def test_results_folder(fast_run):
     s = fast_run["scene"]
     n_out = int(round(s["time"]["t_end"] / s["output"]["interval"])) + 1
     xdmf = (out / "fields.xdmf").read_text()
-    assert xdmf.count('Name="u"') == n_out and xdmf.count('Name="v"') == n_out
+    assert xdmf.count('<Attribute Name="u"') == n_out and xdmf.count('<Attribute Name="v"') == n_out
     # one CSV row per step plus t = 0
     ts = fast_run["ts"]
     n_steps = int(round(s["time"]["t_end"] / s["time"]["dt"]))
@@ -131,7 +131,7 @@ def test_contact_length_shape(fast_run):
     # falls to 0 on retraction, and stays 0
     ret = (t > p["hold"] + 0.05) & (t < p["retract"])
     assert np.all(np.diff(lc[ret]) < 1e-7)
-    zero = np.nonzero(lc > 0)[0][-1] + 1
+    zero = np.nonzero((lc > 0) | (ts["n_regions"] > 0))[0][-1] + 1
     assert zero < len(t) and t[zero] < p["rest"] - 1.0, "the needle never left the tissue"
     assert np.all(lc[zero:] == 0.0) and np.all(ts["n_regions"][zero:] == 0)
 
@@ -348,5 +348,6 @@ def test_progress_bar_only_on_a_tty(tmp_path):
         os.close(master)
         assert p.returncode == 0
         outputs[quiet] = b"".join(chunks).decode(errors="replace")
-    assert "step" in outputs[False] and "%|" in outputs[False], outputs[False]
+    assert "step/s" in outputs[False] and "/200" in outputs[False], outputs[False]
+    assert "Warning" not in outputs[False], outputs[False]
     assert outputs[True] == "", outputs[True]

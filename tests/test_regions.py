@@ -355,14 +355,45 @@ def test_ratios_frozen_and_lengths_follow_deformation():
     got = ch.contact_lengths(x, tip)
     assert np.allclose(got[:-1], lens, rtol=1e-12)
     assert not np.allclose(got[:-1], ch.contact_lengths(X, tip)[:-1], rtol=1e-6)
-    # further insertion in the deformed state: new ends come from the CURRENT coordinates
+    # further insertion in the deformed state: the new ends come from the CURRENT
+    # coordinates, on the parallel to the axis through LR_T's entry point as it is now
+    a = ch.regions[-1].entry.position(x)
     ch.update(x, 0.03)
     assert len(ch) > R0
     assert np.array_equal(ch.ratios[:R0 - 1], frozen)
     for lr in ch.regions[R0 - 1:-1]:
-        assert line_dist(lr.exit.position(x), o, n) < 1e-12 * W
+        assert line_dist(lr.exit.position(x), a, n) < 1e-12 * W
     for lr in ch.regions[R0:]:
-        assert line_dist(lr.entry.position(x), o, n) < 1e-12 * W
+        assert line_dist(lr.entry.position(x), a, n) < 1e-12 * W
+    assert line_dist(a, o, n) > 1e-3 * topo.h_min  # (so the test tells the lines apart)
+
+
+@pytest.mark.parametrize("name", ["grid_left", "gmsh"])
+def test_chain_follows_tissue_moved_sideways(name):
+    """Nodes drifted off the needle (no shaft constraint): the chain goes on from LR_T.
+
+    Translating the tissue sideways by δ after a first insertion must give the same
+    regions as inserting into the translated tissue on the translated line from the start,
+    though the fixed needle line now misses the tip cell's corner at N_C.
+    """
+    topo = mesh(name)
+    X = topo.X
+    nc = nc_of(topo)
+    o, n = X[nc], axis(45)
+    ch = RegionChain(topo, o, n, nc)
+    ch.update(X, 0.1 * topo.h_min)  # LR_T entered at the vertex N_C
+    assert len(ch) == 1
+    shift = 0.3 * topo.h_min * np.array([-n[1], n[0]])  # sideways
+    x = X + shift
+    for t in np.linspace(0.1 * topo.h_min, 0.03, 40):
+        ch.update(x, t)
+    ref = RegionChain(topo, o + shift, n, nc)
+    for t in np.linspace(0.1 * topo.h_min, 0.03, 40):
+        ref.update(x, t)
+    assert ch.cells.tolist() == ref.cells.tolist()
+    assert np.allclose(ch.ratios, ref.ratios, atol=1e-12)
+    for lr in ch.regions[:-1]:
+        assert line_dist(lr.exit.position(x), o + shift, n) < 1e-12 * W
 
 
 # ---------------------------------------------------------------------- chain invariants

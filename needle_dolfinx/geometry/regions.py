@@ -110,8 +110,10 @@ class RegionChain:
     Per step call :meth:`update` with the current coordinates and the tip's depth. Rules:
 
     - empty and the tip is beyond N_C's current position along the axis: the first region
-      is the cell of N_C's star that the line enters (its entry point is N_C);
-    - forward: the line is traced from LR_T to the tip; the old LR_T and every cell crossed
+      is the cell of N_C's star that the axis through N_C enters (its entry point is N_C);
+    - forward: the needle is traced from LR_T's entry point to the tip's depth along the
+      axis (on the parallel to n through the entry point's current position: the needle
+      line itself while the shaft points stay on it); the old LR_T and every cell crossed
       before the tip's cell become shaft regions, their exit points and ratios computed
       from the current coordinates and then frozen;
     - backward: while the tip is behind LR_T's entry point ((x_entry - tip) · n > 0), LR_T
@@ -262,15 +264,20 @@ class RegionChain:
                 self._make_tip(len(regs) - 1)
         elif not regs:
             if self.depth(x, t_tip) > 0.0:
-                xs = trace(self.topo, x, self.o, self.n, self._axial(x, self.nc_block), -1,
-                           t_tip, self.tol, start_vertex=self.nc_block)
+                o_s, tau = self._axis_through(x[self.nc_block].tolist())
+                xs = trace(self.topo, x, o_s, self.n, tau, -1, t_tip, self.tol,
+                           start_vertex=self.nc_block)
                 self._append(xs, first_is_new=True)
                 changed = True
         else:
+            # Trace from LR_T's entry point (where it is now) to the tip's depth. The
+            # walk follows the parallel to the axis through that point: the point is on
+            # LR_T's boundary whatever the tissue did, whereas the fixed needle line may
+            # miss the cell once the nodes have drifted sideways (no shaft constraint).
+            # With the points kept on the needle (shaft constraint) the two lines agree.
             lr = regs[-1]
-            ep = lr.entry
-            xs = trace(self.topo, x, self.o, self.n, self._axial_point(x, ep), lr.cell,
-                       t_tip, self.tol)
+            o_s, tau = self._axis_through([ex, ey])
+            xs = trace(self.topo, x, o_s, self.n, tau, lr.cell, t_tip, self.tol)
             if len(xs) > 1:
                 self._append(xs, first_is_new=False)
                 changed = True
@@ -279,11 +286,17 @@ class RegionChain:
         return changed
 
     # ------------------------------------------------------------------ internals
-    def _axial(self, x: np.ndarray, v: int) -> float:
-        return float((x[v] - self.o) @ self.n)
+    def _axis_through(self, p: list):
+        """Origin of the parallel to the axis through point p, and p's axial coordinate.
 
-    def _axial_point(self, x: np.ndarray, ep: EdgePoint) -> float:
-        return float((ep.position(x) - self.o) @ self.n)
+        Returns (o', tau) with o' = o + δ n⊥ (δ = n × (p - o), n⊥ the left normal), so that
+        the parallel line is o' + t n with the needle's own parameter t, and p = o' + tau n.
+        """
+        ox, oy = float(self.o[0]), float(self.o[1])
+        nx, ny = float(self.n[0]), float(self.n[1])
+        rx, ry = p[0] - ox, p[1] - oy
+        delta = nx * ry - ny * rx
+        return (ox - delta * ny, oy + delta * nx), nx * rx + ny * ry
 
     def _grow(self, need: int) -> None:
         cap = len(self._cells)

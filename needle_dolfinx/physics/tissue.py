@@ -16,7 +16,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
 import ufl
+from dolfinx import fem
 
 
 class TissueModel(Protocol):
@@ -114,13 +116,20 @@ class KelvinVoigt:
             return self.c / self.E
         return None
 
+    def _constants(self, w, *values):
+        # Constants, not floats: UFL would drop a zero term (c = 0 leaves no damping form)
+        # and every new value would compile a new kernel.
+        msh = w.ufl_function_space().mesh
+        return [fem.Constant(msh, np.float64(x)) for x in values]
+
     def stiffness(self, u, w, dx):
-        lam, mu = self.lame_elastic
-        return self.thickness * ufl.inner(hooke(u, lam, mu), epsilon(w)) * dx
+        b, lam, mu = self._constants(w, self.thickness, *self.lame_elastic)
+        return b * ufl.inner(hooke(u, lam, mu), epsilon(w)) * dx
 
     def damping(self, v, w, dx):
-        lam, mu = self.lame_viscous
-        return self.thickness * ufl.inner(hooke(v, lam, mu), epsilon(w)) * dx
+        b, lam, mu = self._constants(w, self.thickness, *self.lame_viscous)
+        return b * ufl.inner(hooke(v, lam, mu), epsilon(w)) * dx
 
     def mass(self, a, w, dx):
-        return self.thickness * self.rho * ufl.inner(a, w) * dx
+        b, rho = self._constants(w, self.thickness, self.rho)
+        return b * rho * ufl.inner(a, w) * dx

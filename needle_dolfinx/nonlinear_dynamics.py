@@ -1,0 +1,450 @@
+"""Tissue forms given by their residual, advanced by generalized-α with Newton iterations.
+
+Each step solves for the increment Δu = u_{n+1} - u_n the generalized-α balance
+(:mod:`needle_dolfinx.physics.forms`, Chung & Hulbert 1993)
+
+    R(Δu) = M a_{n+1-α_m} + F_int(kin) - F_ext(t_{n+1-α_f}) - G λ = 0,
+
+with the residual and its Jacobian J = ∂R/∂Δu both derived from the tissue's UFL form
+(``ufl.derivative``) and assembled with ``dolfinx.fem.petsc``. The Newton iteration is
+written out here (rather than DOLFINx's NewtonSolver) because each correction must pass
+through the LCM's constraint hook: with Δu_k the iterate and r_k = R(Δu_k) without the
+local forces,
+
+    J δ = -r_k + Y z,   Y z: shaft-constraint and friction forces solved by the hook,
+
+i.e. the hook receives Δu_k + J⁻¹(-r_k) and adds J⁻¹ Y z, with z solved afresh from the
+constraint (eq. 6) and the friction law (eqs. 15-17) at Δu_{k+1}. At convergence
+R(Δu) = Y z with the constraints exact. The hook's Green's columns J⁻¹ e_t depend on J,
+so they are invalidated whenever J is refactorized
+(:meth:`needle_dolfinx.lcm.local_system.GreensColumns.invalidate`).
+
+**Linear forms** (``tissue.linear``: the residual is affine in Δu, e.g. the Zener solid
+with its internal-variable history, or Kelvin-Voigt) take the fast path: J is constant for
+fixed Δt, assembled and factorized once, and one correction per step is exact. The
+history enters through the residual vector, assembled once per step; the residual after
+the correction follows by linearity, r + J₀ δ (J₀ the Jacobian without boundary rows), so a
+step costs one vector assembly, one solve and one sparse product, against
+TissueDynamics' three sparse products and one solve. Measured on the 80 mm block with
+h = 2 mm (3.4k dofs, serial): about 1.7 ms per step here against 0.6 ms for
+TissueDynamics; most of the difference is the vector assembly and, for the energies, one
+scalar assembly.
+
+Boundary conditions: ``fixed_facets`` hold both components at their current value (the
+fixed bottom, as in TissueDynamics); :class:`Prescribed` components follow a given value
+u_i(t) (tests: uniaxial stretch, rollers). Newton corrections are zero on both.
+
+The public interface is TissueDynamics': ``u, v, a, f, f_con, energy, reaction, step(),
+loads, constraint, fixed_blocks, n_owned, scheme, t, steps, factorizations``, plus
+``set_state``, ``initialize_acceleration``, ``solve_static``, ``advance_at_rest`` and
+``max_norms``.
+
+Energies: kinetic ½ vᵀM v; strain ∫ψ from the tissue's ``stored_energy``; external work
+Σ Δu·F_ext,α; dissipated Σ Δu·F_int,α - ΔU (the internal work not stored). With
+ρ∞ = 1 the inertia term does exactly ΔK, so W = K + U + D holds by construction; for
+a nonlinear form "dissipated" then also holds the (small) algorithmic energy error.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from dolfinx import fem, mesh as dmesh
+
+from needle_dolfinx import compat
+from needle_dolfinx.dynamics import Constraint, LoadHook
+from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
+from needle_dolfinx.numerics.solvers import factorized_solver
+from needle_dolfinx.physics import forms
+
+
+class NewtonError(RuntimeError):
+    """Newton's iteration did not converge; the message gives the residual history."""
+
+
+@dataclass
+class NewtonOptions:
+    """Newton iteration controls.
+
+    Attributes:
+        rtol: residual tolerance relative to max(|r_0|, |F_ext|) (2-norms over the free dofs).
+        atol: absolute residual tolerance, N.
+        stol: stop when max|δ| <= stol * max|u_{n+1}| (rounding-limited iterates).
+        max_it: iteration cap; raising :class:`NewtonError` when reached.
+    """
+
+    rtol: float = 1e-10
+    atol: float = 0.0
+    stol: float = 1e-13
+    max_it: int = 25
+
+
+@dataclass
+class Prescribed:
+    """A prescribed displacement component u_c = value(t) on some dofs.
+
+    Attributes:
+        component: 0 (x) or 1 (y).
+        dofs: local unrolled dof ids (bs * block + component), ghosts included.
+        value: a constant, m, or a function of time t -> m.
+    """
+
+    component: int
+    dofs: np.ndarray
+    value: float | Callable[[float], float] = 0.0
+
+    def at(self, t: float) -> float:
+        return float(self.value(t)) if callable(self.value) else float(self.value)
+
+
+def prescribe(V, component: int, facets: np.ndarray | None = None,
+              marker: Callable | None = None, value: float | Callable[[float], float] = 0.0) -> Prescribed:
+    """A :class:`Prescribed` component on boundary facets or on the vertices where marker(x).
+
+    Args:
+        V: the vector P1 space.
+        component: 0 (x) or 1 (y).
+        facets: facets (dim tdim-1) whose dofs are prescribed.
+        marker: alternatively, ``marker(x) -> bool array`` selecting vertices.
+        value: constant or t -> value, m.
+    """
+    msh = V.mesh
+    if (facets is None) == (marker is None):
+        raise ValueError("give exactly one of facets and marker")
+    if facets is not None:
+        dofs = fem.locate_dofs_topological(V.sub(component), msh.topology.dim - 1, facets)
+    else:
+        verts = dmesh.locate_entities(msh, 0, marker)
+        dofs = fem.locate_dofs_topological(V.sub(component), 0, verts)
+    return Prescribed(component, np.asarray(dofs, dtype=np.int32), value)
+
+
+class NonlinearDynamics:
+    """A tissue form given by its residual, advanced by generalized-α (+ Newton).
+
+    Args:
+        V: vector P1 function space of the displacement.
+        tissue: a :class:`needle_dolfinx.physics.forms.TissueForm` (or a bilinear tissue).
+        fixed_facets: facets held fixed in both components (the bottom); may be empty.
+        scheme: generalized-α parameters and Δt.
+        solver: kind for :func:`factorized_solver` (None: measured default). Cholesky
+            kinds are replaced by LU for nonlinear forms (their Jacobian is unsymmetric).
+        dx: integration measure (default: the whole mesh).
+        prescribed: prescribed displacement components.
+        newton: Newton controls.
+    """
+
+    def __init__(self, V, tissue, fixed_facets: np.ndarray, scheme: GeneralizedAlpha,
+                 solver: str | None = None, dx: ufl.Measure | None = None,
+                 prescribed: Sequence[Prescribed] = (), newton: NewtonOptions | None = None) -> None:
+        self.V, self.tissue, self.scheme = V, tissue, scheme
+        self.linear = bool(tissue.linear)
+        self.newton = newton or NewtonOptions()
+        if not self.linear and solver in ("petsc-cholesky", "mumps-cholesky"):
+            solver = {"petsc-cholesky": "petsc-lu", "mumps-cholesky": "mumps"}[solver]
+        self._solver_kind = solver
+        msh = V.mesh
+        self.comm = msh.comm
+        self.dx = dx or ufl.dx(domain=msh)
+        attach = getattr(tissue, "attach", None)
+        if callable(attach):
+            attach(V)
+
+        imap = V.dofmap.index_map
+        self.bs = V.dofmap.index_map_bs
+        self.n_owned = imap.size_local * self.bs
+        self.u, self.v, self.a, self.du = (fem.Function(V, name=n) for n in ("u", "v", "a", "du"))
+        self._delta = fem.Function(V, name="delta")
+        self._tmpf = fem.Function(V)
+
+        # Boundary conditions: corrections vanish on fixed and prescribed dofs.
+        fdim = msh.topology.dim - 1
+        self.fixed_blocks = fem.locate_dofs_topological(V, fdim, np.asarray(fixed_facets, dtype=np.int32))
+        S = compat.ScalarType
+        self.prescribed = list(prescribed)
+        self.bcs = [fem.dirichletbc(np.zeros(self.bs, dtype=S), self.fixed_blocks, V)]
+        for p in self.prescribed:
+            self.bcs.append(fem.dirichletbc(S(0.0), p.dofs, V.sub(p.component)))
+        own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
+        self._bottom = [self.bs * own + k for k in range(self.bs)]
+        constrained = [self.bs * own + k for k in range(self.bs)]
+        constrained += [p.dofs[p.dofs < self.n_owned] for p in self.prescribed]
+        self._constrained = np.unique(np.concatenate(constrained)).astype(np.int64)
+        self._free = np.ones(self.n_owned, dtype=bool)
+        self._free[self._constrained] = False
+
+        # Forms: residual R(Δu; w) at the α level, its Jacobian, the mass and the energy.
+        w, p = ufl.TestFunction(V), ufl.TrialFunction(V)
+        self.kin = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "step")
+        F = tissue.mass(self.kin.a_alpha, w, self.dx) + forms.internal_force(tissue, self.kin, w, self.dx)
+        self._F = fem.form(F)
+        self._J = fem.form(ufl.derivative(F, self.du, p))
+        self.M = compat.assemble_matrix(fem.form(tissue.mass(p, w, self.dx)))
+        e = forms.stored_energy(tissue, self.u, self.dx)
+        self._U = fem.form(e) if e is not None else None
+        self._static = None  # static forms, compiled on first use
+
+        self.A = compat.assemble_matrix(self._J, bcs=self.bcs, diagonal=1.0)
+        self.ksp = factorized_solver(self.A, solver)
+        self.factorizations = 1
+        # J₀: the Jacobian without boundary rows, for the affine residual update (linear).
+        self._J0 = compat.assemble_matrix(self._J) if self.linear else None
+        self._b = self.A.createVecRight()
+        self._r = self.A.createVecRight()
+        self._tmp = self.A.createVecRight()
+
+        self.loads: list[LoadHook] = []
+        self.constraint: Constraint | None = None
+        self.f = np.zeros(self.u.x.array.size)  # F_ext at t_{n+1-α_f} incl. friction, local
+        self.f_con = np.zeros(self.n_owned)
+        self.residual = np.zeros(self.n_owned)  # unconstrained residual (support forces on fixed rows)
+        self.inertia_alpha = np.zeros(self.n_owned)
+        self.t = 0.0
+        self.steps = 0
+        self.newton_iterations = 0  # total over the run
+        self.history: list[float] = []  # residual norms of the last step (or static solve)
+        self.energy = {"kinetic": 0.0, "strain": 0.0, "dissipated": 0.0, "external_work": 0.0}
+        self.reaction = np.zeros(self.bs)
+        self._U_value = self._stored()
+
+    # -- helpers ----------------------------------------------------------------------
+    def _gsum(self, x: float) -> float:
+        return self.comm.allreduce(x, op=MPI.SUM) if self.comm.size > 1 else float(x)
+
+    def _norm(self, r: np.ndarray) -> float:
+        """2-norm over the owned free dofs."""
+        return float(np.sqrt(self._gsum(float(r[self._free] @ r[self._free]))))
+
+    def _assemble(self, form) -> np.ndarray:
+        compat.assemble_vector_into(self._r, form)
+        return self._r.array.copy()
+
+    def _product(self, mat: PETSc.Mat, arr: np.ndarray) -> np.ndarray:
+        self._tmpf.x.array[:] = arr
+        self._tmpf.x.scatter_forward()
+        mat.mult(compat.petsc_vec(self._tmpf), self._tmp)
+        return self._tmp.array.copy()
+
+    def _stored(self) -> float:
+        if self._U is None:
+            return 0.0
+        return self._gsum(fem.assemble_scalar(self._U))
+
+    def _solve(self, ksp: PETSc.KSP, rhs: np.ndarray) -> np.ndarray:
+        """δ = J⁻¹ rhs with zero rows on the constrained dofs; local array (with ghosts)."""
+        b = self._b.array
+        b[:] = rhs
+        b[self._constrained] = 0.0
+        ksp.solve(self._b, compat.petsc_vec(self._delta))
+        self._delta.x.scatter_forward()
+        return self._delta.x.array
+
+    def _refactor(self, A: PETSc.Mat, form, ksp: PETSc.KSP, greens: bool) -> None:
+        compat.assemble_matrix_into(A, form, bcs=self.bcs, diagonal=1.0)
+        ksp.setOperators(A)
+        ksp.setUp()  # numeric factorization now, so that it is counted here
+        self.factorizations += 1
+        if greens:
+            cols = getattr(self.constraint, "greens", None)
+            if cols is not None and hasattr(cols, "invalidate"):
+                cols.invalidate()  # the LCM's columns A⁻¹ e_t belong to the old Jacobian
+
+    def _set_prescribed(self, t: float) -> None:
+        """Δu on the prescribed dofs so that u_{n+1} = value(t); zero on the fixed ones."""
+        du, u = self.du.x.array, self.u.x.array
+        du[:] = 0.0
+        for p in self.prescribed:
+            du[p.dofs] = p.at(t) - u[p.dofs]
+        self.du.x.scatter_forward()
+
+    def _loads(self, t: float) -> np.ndarray:
+        self.f[:] = 0.0
+        for hook in self.loads:
+            hook(t, self.f)
+        return self.f[:self.n_owned].copy()
+
+    # -- state ------------------------------------------------------------------------
+    def set_state(self, u: np.ndarray | None = None, v: np.ndarray | None = None,
+                  a: np.ndarray | None = None, t: float | None = None) -> None:
+        """Set (u, v, a, t); arrays are local (owned + ghosts). Internal variables stay."""
+        for fn, val in ((self.u, u), (self.v, v), (self.a, a)):
+            if val is not None:
+                fn.x.array[:] = val
+                fn.x.scatter_forward()
+        if t is not None:
+            self.t = t
+        self._U_value = self._stored()
+        self.energy["strain"] = self._U_value
+        self.energy["kinetic"] = 0.5 * self._gsum(self.v.x.array[:self.n_owned] @ self._product(self.M, self.v.x.array))
+
+    def initialize_acceleration(self, t0: float = 0.0) -> None:
+        """a_0 = M⁻¹(F(t_0) - F_int(u_0, v_0)); a second factorization (counted)."""
+        f = self._loads(t0)
+        kin = forms.StepKinematics(self.V.mesh, self.u, self.v, self.a, self.du, self.scheme, "state")
+        w, p = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
+        fint = self._assemble(fem.form(forms.internal_force(self.tissue, kin, w, self.dx)))
+        Mb = compat.assemble_matrix(fem.form(self.tissue.mass(p, w, self.dx)), bcs=self.bcs, diagonal=1.0)
+        ksp = factorized_solver(Mb, None, prefix="needle_mass_")
+        self.factorizations += 1
+        self.a.x.array[:] = self._solve(ksp, f - fint)
+        self.a.x.scatter_forward()
+        ksp.destroy()
+        Mb.destroy()
+
+    # -- static equilibrium -----------------------------------------------------------
+    def solve_static(self, t: float = 0.0) -> None:
+        """Equilibrium F_int(u) = F(t), v = a = 0, by Newton from the current u.
+
+        Prescribed dofs take their values at t. A model with memory takes its relaxed
+        response (see StepKinematics, mode "static") and commits it. Sets ``reaction``
+        and ``history`` (residual norms); the Jacobian is factorized per iteration (once
+        for a linear form), each counted.
+        """
+        if self._static is None:
+            kin = forms.StepKinematics(self.V.mesh, self.u, self.v, self.a, self.du, self.scheme, "static")
+            w, p = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
+            Fs = forms.internal_force(self.tissue, kin, w, self.dx)
+            Js = fem.form(ufl.derivative(Fs, self.du, p))
+            A = compat.assemble_matrix(Js, bcs=self.bcs, diagonal=1.0)
+            ksp = factorized_solver(A, self._solver_kind, prefix="needle_static_")
+            self.factorizations += 1
+            self._static = (kin, fem.form(Fs), Js, A, ksp)
+        kin, Fs, Js, A, ksp = self._static
+        f = self._loads(t)
+        self._set_prescribed(t)
+        du = self.du.x.array
+        r = self._assemble(Fs) - f
+        self.history = [self._norm(r)]
+        ref = max(self.history[0], self._norm(f))
+        for it in range(self.newton.max_it):
+            if not self.linear:
+                self._refactor(A, Js, ksp, greens=False)  # J at the current iterate
+            delta = self._solve(ksp, -r)
+            du += delta
+            self.du.x.scatter_forward()
+            r = self._assemble(Fs) - f
+            self.history.append(self._norm(r))
+            self.newton_iterations += 1
+            if self._converged(self.history[-1], ref, delta, du):
+                break
+        else:
+            raise NewtonError(f"static solve at t = {t:g}: no convergence in {self.newton.max_it} "
+                              f"iterations; residuals {self.history}")
+        commit = getattr(self.tissue, "commit", None)
+        if callable(commit):
+            commit(kin)
+        self.u.x.array[:] += du
+        self.u.x.scatter_forward()
+        self.v.x.array[:] = 0.0
+        self.a.x.array[:] = 0.0
+        du[:] = 0.0
+        self.t = t
+        self.residual = r
+        self.f_con[:] = 0.0
+        self.reaction = np.array([self._gsum(r[d].sum()) for d in self._bottom])
+        self._U_value = self._stored()
+        self.energy["strain"] = self._U_value
+        self.energy["kinetic"] = 0.0
+
+    def _converged(self, res: float, ref: float, delta: np.ndarray, du: np.ndarray) -> bool:
+        if res <= max(self.newton.atol, self.newton.rtol * ref):
+            return True
+        n = self.n_owned
+        dmax = self.comm.allreduce(float(np.abs(delta[:n]).max(initial=0.0)), op=MPI.MAX)
+        umax = self.comm.allreduce(float(np.abs(self.u.x.array[:n] + du[:n]).max(initial=0.0)), op=MPI.MAX)
+        return dmax <= self.newton.stol * umax
+
+    # -- one step ---------------------------------------------------------------------
+    def step(self) -> None:
+        """Advance (u, v, a) and the internal variables from t_n to t_{n+1} = t_n + Δt."""
+        s, n = self.scheme, self.n_owned
+        t1 = self.t + s.dt
+        f_h = self._loads(s.t_alpha(self.t))
+        self._set_prescribed(t1)
+        du = self.du.x.array
+        u, v, a = self.u.x.array, self.v.x.array, self.a.x.array
+        du0 = du.copy()
+        r = self._assemble(self._F) - f_h  # R(Δu_0) - F_ext, unconstrained rows
+        f_add = np.zeros(n)
+        self.f_con[:] = 0.0
+        self.history = [self._norm(r)]
+        ref = max(self.history[0], self._norm(f_h))
+        for it in range(1 if self.linear else self.newton.max_it):
+            if not self.linear:
+                # Newton: J at the current iterate; the LCM's Green's columns follow it.
+                self._refactor(self.A, self._J, self.ksp, greens=True)
+            delta = self._solve(self.ksp, -r)
+            du += delta
+            self.du.x.scatter_forward()
+            if self.constraint is not None:
+                fa, fc = self.constraint.correct(du, u)
+                self.du.x.scatter_forward()
+                f_add = fa if fa is not None else np.zeros(n)
+                self.f_con[:] = fc if fc is not None else 0.0
+            if self.linear:
+                # Affine residual: R(Δu) = R(Δu_0) + J₀ (Δu - Δu_0), no second assembly.
+                r = r + self._product(self._J0, du - du0)
+            else:
+                r = self._assemble(self._F) - f_h
+            res = r - f_add - self.f_con
+            self.history.append(self._norm(res))
+            self.newton_iterations += 1
+            if self.linear or self._converged(self.history[-1], ref, delta, du):
+                break
+        else:
+            raise NewtonError(f"step {self.steps + 1} (t = {t1:.6g} s): Newton did not converge in "
+                              f"{self.newton.max_it} iterations; residual norms {self.history}")
+
+        # Support forces: the residual of the fixed rows, at the α level (as TissueDynamics).
+        self.f[:n] += f_add
+        self.residual = r - f_add - self.f_con
+        self.reaction = np.array([self._gsum(self.residual[d].sum()) for d in self._bottom])
+        v_new, a_new = s.update(du, v, a)
+        a_alpha = s.mid(a_new, a, s.alpha_m)
+        self.inertia_alpha = self._product(self.M, a_alpha)
+        f_int = r + f_h - self.inertia_alpha  # F_int,α = R - M a_α (unconstrained)
+        duo = du[:n]
+        work = self._gsum(duo @ self.f[:n])
+        internal = self._gsum(duo @ f_int)
+
+        commit = getattr(self.tissue, "commit", None)
+        if callable(commit):
+            commit(self.kin)  # internal variables, from (u_n, Δu) before u is updated
+        u[:] += du
+        v[:] = v_new
+        a[:] = a_new
+        for fn in (self.u, self.v, self.a):
+            fn.x.scatter_forward()
+        du[:] = 0.0
+        U_new = self._stored()
+        self.energy["external_work"] += work
+        self.energy["dissipated"] += internal - (U_new - self._U_value)
+        self._U_value = U_new
+        self.energy["strain"] = U_new
+        self.energy["kinetic"] = 0.5 * self._gsum(v[:n] @ self._product(self.M, v))
+        self.t = t1
+        self.steps += 1
+
+    def reaction_on(self, dofs: np.ndarray) -> float:
+        """Sum of the unconstrained residual over local unrolled dofs (owned ones counted):
+        the force the support exerts on the tissue there, N, at the α level."""
+        dofs = np.asarray(dofs)
+        return self._gsum(float(self.residual[dofs[dofs < self.n_owned]].sum()))
+
+    def advance_at_rest(self) -> None:
+        """Advance the clock without solving (the state is at rest and unloaded)."""
+        self.t += self.scheme.dt
+
+    def max_norms(self) -> tuple[float, float]:
+        """(max |u|, max |v|) over the nodes, m and m/s."""
+        n = self.n_owned
+        uu = self.u.x.array[:n].reshape(-1, self.bs)
+        vv = self.v.x.array[:n].reshape(-1, self.bs)
+        um = np.sqrt((uu * uu).sum(axis=1)).max(initial=0.0)
+        vm = np.sqrt((vv * vv).sum(axis=1)).max(initial=0.0)
+        return (self.comm.allreduce(um, op=MPI.MAX), self.comm.allreduce(vm, op=MPI.MAX))

@@ -1,0 +1,163 @@
+"""The tissue-form interface: what a tissue model supplies, and the step it is evaluated on.
+
+A tissue form is one small class of UFL. Two shapes are understood:
+
+**Bilinear forms** (the paper's Kelvin-Voigt tissue, eqs. 3-4, and its layered variant) supply
+``stiffness(u, w, dx)``, ``damping(v, w, dx)`` and ``mass(a, w, dx)``, and ``linear = True``.
+:class:`needle_dolfinx.dynamics.TissueDynamics` assembles M, C and K once and factorizes
+the effective matrix once; a step is three sparse products and one solve.
+
+**Residual forms** (:class:`TissueForm`) supply the internal virtual work at the
+generalized-α level, ``internal_force(kin, w, dx)``, as any UFL expression of the step's
+kinematics :class:`StepKinematics` (u, v, a at t_n and the unknown increment Δu), plus
+``mass``. Optional members give the stored energy, internal variables and their update.
+:class:`needle_dolfinx.nonlinear_dynamics.NonlinearDynamics` advances them: it derives the
+Jacobian by ``ufl.derivative``; when ``linear`` is True the residual is affine in Δu, the
+Jacobian is constant for fixed Δt, so it is factorized once and one correction per step is
+exact (internal-variable history enters through the assembled residual vector); otherwise
+Newton iterates inside the step.
+
+The semi-discrete balance at the generalized-α level (Chung & Hulbert 1993; see
+:mod:`needle_dolfinx.numerics.generalized_alpha`) is
+
+    R(Δu; w) = a_M(a_{n+1-α_m}, w) + a_int(kin; w) - F_ext(t_{n+1-α_f}; w) = 0   ∀ w,
+
+with a_{n+1} = Δu/(βΔt²) - v_n/(βΔt) - (1/(2β) - 1) a_n,
+v_{n+1} = v_n + Δt((1-γ) a_n + γ a_{n+1}), x_{n+1-α} = (1-α) x_{n+1} + α x_n.
+For a bilinear form a_int = a_K(u_{n+1-α_f}, w) + a_C(v_{n+1-α_f}, w)
+(:func:`bilinear_internal_force`), which is what TissueDynamics solves.
+"""
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import ufl
+from dolfinx import fem
+
+from needle_dolfinx import compat
+
+#: The three ways a residual form is evaluated (see :class:`StepKinematics`).
+MODES = ("step", "static", "state")
+
+
+class StepKinematics:
+    """UFL expressions of a generalized-α step in terms of the unknown increment Δu.
+
+    Attributes (UFL expressions; the ``*_old`` and ``du`` are Functions):
+        u_old, v_old, a_old: state at t_n.
+        du: the unknown increment Δu = u_{n+1} - u_n.
+        u_new, v_new, a_new: state at t_{n+1} (Newmark updates).
+        u_alpha, v_alpha, a_alpha: x_{n+1-α_f} for u, v and x_{n+1-α_m} for a.
+        dt, alpha_m, alpha_f, beta, gamma: the scheme's constants (fem.Constant, so that
+            changing them does not recompile the forms).
+        mode: "step" (a dynamic step), "static" (equilibrium u_new = u_old + Δu, v = a = 0;
+            a model with memory takes its fully relaxed response) or "state" (the current
+            state itself: u = u_old, v = v_old, Δu unused; for initial accelerations).
+
+    Args:
+        msh: the mesh (for the constants).
+        u, v, a: Functions holding the state at t_n.
+        du: Function holding the increment (the Newton unknown).
+        scheme: :class:`needle_dolfinx.numerics.generalized_alpha.GeneralizedAlpha`.
+        mode: one of :data:`MODES`.
+    """
+
+    def __init__(self, msh, u, v, a, du, scheme, mode: str = "step") -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
+        S = compat.ScalarType
+        self.mode = mode
+        self.dt = fem.Constant(msh, S(scheme.dt))
+        self.alpha_m = fem.Constant(msh, S(scheme.alpha_m))
+        self.alpha_f = fem.Constant(msh, S(scheme.alpha_f))
+        self.beta = fem.Constant(msh, S(scheme.beta))
+        self.gamma = fem.Constant(msh, S(scheme.gamma))
+        self.u_old, self.v_old, self.a_old, self.du = u, v, a, du
+        zero = ufl.zero(*u.ufl_shape)
+        if mode == "step":
+            b, g, dt = self.beta, self.gamma, self.dt
+            self.u_new = u + du
+            # Newmark (the same formulas as GeneralizedAlpha.update, on UFL objects).
+            self.a_new = du / (b * dt * dt) - v / (b * dt) - (0.5 / b - 1.0) * a
+            self.v_new = v + dt * ((1.0 - g) * a + g * self.a_new)
+            self.u_alpha = u + (1.0 - self.alpha_f) * du
+            self.v_alpha = (1.0 - self.alpha_f) * self.v_new + self.alpha_f * v
+            self.a_alpha = (1.0 - self.alpha_m) * self.a_new + self.alpha_m * a
+        elif mode == "static":
+            self.u_new = self.u_alpha = u + du
+            self.v_new = self.v_alpha = zero
+            self.a_new = self.a_alpha = zero
+        else:  # "state"
+            self.u_new = self.u_alpha = u
+            self.v_new = self.v_alpha = v
+            self.a_new = self.a_alpha = a
+
+
+@runtime_checkable
+class TissueForm(Protocol):
+    """A residual tissue form (advanced by NonlinearDynamics).
+
+    Attributes:
+        linear: True when ``internal_force`` is affine in the kinematics (then the Jacobian
+            is constant for fixed Δt: one factorization, one correction per step).
+        rho: density, kg/m^3 (a float or a DG0 Function for layers).
+        thickness: out-of-plane thickness b, m; every form carries it, so forces are in N.
+
+    Optional members (looked up with ``getattr``):
+        ``stored_energy(u, dx) -> ufl.Form``: the stored (free) energy of the state u, J,
+            with the model's internal variables at their current values; default none
+            (the energy dict then reports 0 strain energy).
+        ``attach(V) -> None``: create the internal-variable Functions on V's mesh.
+        ``commit(kin) -> None``: update the internal variables from a converged step
+            (kin in "step" or "static" mode, Δu solved, u_old not yet updated).
+    """
+
+    linear: bool
+    rho: object
+    thickness: float
+
+    def mass(self, a, w, dx: ufl.Measure) -> ufl.Form:
+        """Mass form a_M(a, w) = ∫ b ρ a·w dx."""
+
+    def internal_force(self, kin: StepKinematics, w, dx: ufl.Measure) -> ufl.Form:
+        """Internal virtual work at the generalized-α level, linear in the test function w."""
+
+
+def has_residual_form(tissue) -> bool:
+    """True when the tissue supplies ``internal_force`` (a :class:`TissueForm`)."""
+    return callable(getattr(tissue, "internal_force", None))
+
+
+def bilinear_internal_force(tissue, kin: StepKinematics, w, dx: ufl.Measure) -> ufl.Form:
+    """a_K(u_α, w) + a_C(v_α, w) of a bilinear tissue (the Kelvin-Voigt form, eq. 4)."""
+    form = tissue.stiffness(kin.u_alpha, w, dx)
+    if kin.mode != "static":
+        form = form + tissue.damping(kin.v_alpha, w, dx)
+    return form
+
+
+def internal_force(tissue, kin: StepKinematics, w, dx: ufl.Measure) -> ufl.Form:
+    """The tissue's internal virtual work, from ``internal_force`` or its bilinear forms."""
+    if has_residual_form(tissue):
+        return tissue.internal_force(kin, w, dx)
+    return bilinear_internal_force(tissue, kin, w, dx)
+
+
+def stored_energy(tissue, u, dx: ufl.Measure):
+    """The stored energy form of the state u, or None if the tissue does not define one.
+
+    A bilinear tissue stores ½ a_K(u, u).
+    """
+    fn = getattr(tissue, "stored_energy", None)
+    if callable(fn):
+        return fn(u, dx)
+    if callable(getattr(tissue, "stiffness", None)):
+        return 0.5 * tissue.stiffness(u, u, dx)
+    return None
+
+
+# -- small UFL helpers shared by the forms ------------------------------------------------
+def deformation_gradient(u):
+    """F = I + ∇u (2D, in-plane; the out-of-plane stretch is 1 in plane strain)."""
+    d = u.ufl_shape[0]
+    return ufl.Identity(d) + ufl.grad(u)

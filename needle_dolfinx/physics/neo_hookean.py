@@ -1,0 +1,114 @@
+"""Compressible neo-Hookean tissue with Kelvin-Voigt viscosity, for large deformations.
+
+Near the needle the tissue is strained far beyond the small-strain range of eqs. 3-4.
+This form keeps the paper's parameters (E, ν for the elastic part, c, ν_vis for the
+viscous one, eq. 3) but measures deformation exactly. With F = I + ∇u (2D, plane strain:
+F_33 = 1), J = det F and C = FᵀF, the stored energy per unit reference volume is
+
+    ψ(F) = μ/2 (tr C + 1 - 3) - μ ln J + λ/2 (ln J)²,                      (N1)
+
+(Ogden's compressible neo-Hookean; λ, μ the Lamé pair of (E, ν), eq. 3), whose first
+Piola-Kirchhoff stress P = ∂ψ/∂F = μ (F - F⁻ᵀ) + λ ln J F⁻ᵀ is taken by UFL's
+differentiation. The viscous stress is Kelvin-Voigt's in the current configuration,
+objective under rotations:
+
+    σ_v = λ_v tr d I + 2 μ_v d,  d = sym(Ḟ F⁻¹),  P_v = J σ_v F⁻ᵀ,            (N2)
+
+(λ_v, μ_v the Lamé pair of (c, ν_vis)). For |∇u| → 0, (N1)-(N2) reduce to eq. 4:
+P → σ(u; λ, μ) + σ(u̇; λ_v, μ_v). The weak form is ∫ b (P + P_v) : ∇w dX at the
+generalized-α level (u_{n+1-α_f}, v_{n+1-α_f}); nonlinear, so the step is solved by
+Newton with the exact Jacobian (``ufl.derivative``).
+
+Uniaxial stretch with free sides (plane strain, F = diag(λ_x, λ_y)): σ-free sides give
+P_xx = μ(λ_x - 1/λ_x) + λ ln(λ_x λ_y)/λ_x = 0 and the nominal stress
+P_yy = μ(λ_y - 1/λ_y) + λ ln(λ_x λ_y)/λ_y (:func:`uniaxial_plane_strain`).
+
+Plane stress is not offered: it needs the out-of-plane stretch from σ_33 = 0 per point.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import ufl
+
+from needle_dolfinx.physics.forms import StepKinematics, deformation_gradient
+from needle_dolfinx.physics.tissue import lame
+
+
+@dataclass
+class NeoHookean:
+    """Compressible neo-Hookean elasticity (N1) with spatial Kelvin-Voigt viscosity (N2).
+
+    Attributes:
+        E, nu: elastic modulus (Pa) and Poisson ratio, giving (λ, μ) by eq. 3.
+        c, nu_vis: viscous modulus (Pa·s) and Poisson ratio, giving (λ_v, μ_v).
+        rho: density, kg/m^3.
+        thickness: out-of-plane thickness b, m.
+        plane: "strain" only.
+    """
+
+    E: float = 20e3
+    nu: float = 0.35
+    c: float = 20e3
+    nu_vis: float = 0.35
+    rho: float = 1000.0
+    thickness: float = 0.01
+    plane: str = "strain"
+    linear: bool = False
+
+    def __post_init__(self) -> None:
+        if self.plane != "strain":
+            raise ValueError("NeoHookean supports plane='strain' only")
+
+    def energy_density(self, F):
+        """ψ(F) of (N1) for a 2D in-plane F (F_33 = 1)."""
+        lam, mu = lame(self.E, self.nu)
+        J = ufl.det(F)
+        Ic = ufl.tr(F.T * F) + 1.0
+        return 0.5 * mu * (Ic - 3.0) - mu * ufl.ln(J) + 0.5 * lam * ufl.ln(J) ** 2
+
+    def piola(self, F):
+        """P = ∂ψ/∂F, by UFL differentiation of (N1)."""
+        F = ufl.variable(F)
+        return ufl.diff(self.energy_density(F), F)
+
+    def viscous_piola(self, F, v):
+        """P_v = J σ_v F⁻ᵀ of (N2), with Ḟ = ∇v."""
+        lam_v, mu_v = lame(self.c, self.nu_vis)
+        Finv = ufl.inv(F)
+        d = ufl.sym(ufl.grad(v) * Finv)
+        sig = lam_v * ufl.tr(d) * ufl.Identity(2) + 2.0 * mu_v * d
+        return ufl.det(F) * sig * Finv.T
+
+    def internal_force(self, kin: StepKinematics, w, dx):
+        F = deformation_gradient(kin.u_alpha)
+        P = self.piola(F)
+        if kin.mode != "static":
+            P = P + self.viscous_piola(F, kin.v_alpha)
+        return self.thickness * ufl.inner(P, ufl.grad(w)) * dx
+
+    def mass(self, a, w, dx):
+        return self.thickness * self.rho * ufl.inner(a, w) * dx
+
+    def stored_energy(self, u, dx):
+        return self.thickness * self.energy_density(deformation_gradient(u)) * dx
+
+
+def uniaxial_plane_strain(E: float, nu: float, stretch: float) -> tuple[float, float]:
+    """(λ_x, P_yy): lateral stretch and nominal stress of a free-sided uniaxial stretch λ_y.
+
+    Solves P_xx(λ_x) = 0 by scalar Newton (independent of the FE code).
+    """
+    lam, mu = lame(E, nu)
+    ly = stretch
+    lx = 1.0
+    for _ in range(100):
+        g = mu * (lx - 1.0 / lx) + lam * np.log(lx * ly) / lx
+        dg = mu * (1.0 + 1.0 / lx ** 2) + lam * (1.0 - np.log(lx * ly)) / lx ** 2
+        step = g / dg
+        lx -= step
+        if abs(step) < 1e-16 * abs(lx):
+            break
+    P = mu * (ly - 1.0 / ly) + lam * np.log(lx * ly) / ly
+    return lx, P

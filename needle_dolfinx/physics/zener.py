@@ -1,0 +1,170 @@
+"""Standard linear solid (Zener): a spring in parallel with a Maxwell arm, so tissue relaxes.
+
+Kelvin-Voigt tissue (eqs. 3-4) creeps under constant stress but cannot relax under
+constant strain: its stress stays E ε. The standard linear solid adds the memory that
+does. With the small strain ε = sym ∇u, the internal variable ε_v (the viscous strain of
+the Maxwell arm's dashpot) and the Maxwell arm's elastic strain e = ε - ε_v,
+
+    σ = C_∞ : ε + C_1 : (ε - ε_v),            (Z1)
+    ε̇_v = (ε - ε_v) / τ,                     (Z2)
+
+with C_∞ the equilibrium (long-time) Hooke tensor of (E, ν), C_1 the arm's of (E_1, ν_1)
+and τ = η_1/E_1 the relaxation time (the arm's dashpot is C_1 τ, so that one τ governs
+shear and bulk alike). Under a step strain ε_0 the stress relaxes from (C_∞ + C_1) ε_0 to
+C_∞ ε_0:
+
+    σ(t) = [C_∞ + C_1 e^{-t/τ}] : ε_0,                                  (Z3)
+
+and under a step stress σ_0 (with ν_1 = ν) the strain creeps from σ_0/E_0 to σ_0/E_∞
+with the retardation time τ_c = τ E_0/E_∞, E_0 = E_∞ + E_1:
+
+    ε(t) = σ_0/E_∞ [1 - (E_1/E_0) e^{-t/τ_c}]   (uniaxial).               (Z4)
+
+**Time discretization.** Integrating (Z2) exactly for ε linear in time over the step
+(Simo & Hughes, *Computational Inelasticity*, §10.3) gives, with x = Δt/τ and
+g = (1 - e^{-x})/x,
+
+    e_{n+1} = e^{-x} e_n + g (ε_{n+1} - ε_n),                            (Z5)
+
+so σ_{n+1} = (C_∞ + g C_1) : ε_{n+1} + C_1 : (e^{-x} e_n - g ε_n): affine in u_{n+1} with
+the constant algorithmic tangent C_∞ + g C_1 for fixed Δt. The generalized-α balance
+takes σ_{n+1-α_f} = (1 - α_f) σ_{n+1} + α_f σ_n. The form is therefore ``linear``:
+:class:`needle_dolfinx.nonlinear_dynamics.NonlinearDynamics` factorizes its Jacobian once,
+and the history (e_n, ε_n) enters the right-hand side through the residual vector
+assembled each step: one vector assembly per step, plus one DG0 interpolation of ε_v
+(:meth:`Zener.commit`). With P1 displacements ε is constant per cell, so storing ε_v in
+a DG0 tensor space is exact; (Z5) is exact at the steps for constant strain, so the
+relaxation (Z3) carries no time-discretization error.
+
+Stored energy ψ = ½ ε:C_∞:ε + ½ e:C_1:e; the dashpot dissipates at the rate
+τ ε̇_v:C_1:ε̇_v >= 0 (NonlinearDynamics reports the internal work not stored).
+
+Parameters may be floats or DG0 Functions (layers: :mod:`needle_dolfinx.physics.layered`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import ufl
+from dolfinx import fem
+
+from needle_dolfinx.physics.forms import StepKinematics
+from needle_dolfinx.physics.tissue import epsilon, lame
+
+
+def _hooke(eps, lam, mu):
+    """σ = λ tr ε I + 2 μ ε for a strain tensor."""
+    return lam * ufl.tr(eps) * ufl.Identity(eps.ufl_shape[0]) + 2.0 * mu * eps
+
+
+@dataclass
+class Zener:
+    """Standard linear solid with the Maxwell arm's viscous strain as internal variable.
+
+    Attributes:
+        E: equilibrium (long-time) modulus E_∞, Pa.
+        nu: Poisson ratio of the equilibrium spring.
+        E1: modulus of the Maxwell arm's spring E_1, Pa (instantaneous E_0 = E + E1).
+        tau: relaxation time τ = η_1/E_1 of the Maxwell arm, s.
+        nu1: Poisson ratio of the Maxwell arm (None: = nu, so that (Z4) holds uniaxially).
+        rho: density, kg/m^3.
+        thickness: out-of-plane thickness b, m.
+        plane: "strain" or "stress".
+    """
+
+    E: float = 20e3
+    nu: float = 0.35
+    E1: float = 20e3
+    tau: float = 1.0
+    nu1: float | None = None
+    rho: float = 1000.0
+    thickness: float = 0.01
+    plane: str = "strain"
+    linear: bool = True
+
+    def __post_init__(self) -> None:
+        if self.plane not in ("strain", "stress"):
+            raise ValueError(f"plane must be 'strain' or 'stress', not {self.plane!r}")
+        self.eps_v = None  # DG0 tensor Function, created by attach()
+
+    def _plane(self, lam, mu):
+        if self.plane == "stress":  # σ_zz = 0 replaces λ by 2λμ/(λ + 2μ)
+            lam = 2.0 * lam * mu / (lam + 2.0 * mu)
+        return lam, mu
+
+    @property
+    def lame_equilibrium(self):
+        """(λ_∞, μ_∞) of (E, ν)."""
+        return self._plane(*lame(self.E, self.nu))
+
+    @property
+    def lame_arm(self):
+        """(λ_1, μ_1) of (E_1, ν_1)."""
+        return self._plane(*lame(self.E1, self.nu if self.nu1 is None else self.nu1))
+
+    # -- internal variable ------------------------------------------------------------
+    def attach(self, V) -> None:
+        """Create ε_v (DG0 tensor, zero: the tissue starts relaxed) on V's mesh."""
+        if V.ufl_element().degree() != 1:
+            raise ValueError("Zener stores ε_v per cell (DG0): exact for P1 displacements only")
+        msh = V.mesh
+        self._T = fem.TensorFunctionSpace(msh, ("DG", 0))
+        self.eps_v = fem.Function(self._T, name="eps_v")
+        self._eps_new = fem.Function(self._T)
+        self._commit_expr = {}
+
+    def _decay(self, dt):
+        """(e^{-x}, g) of (Z5), x = Δt/τ."""
+        x = dt / self.tau
+        ex = ufl.exp(-x)
+        return ex, (1.0 - ex) / x
+
+    def arm_strain_new(self, kin: StepKinematics):
+        """e_{n+1} of (Z5) as a UFL expression of the step."""
+        ex, g = self._decay(kin.dt)
+        eps_n = epsilon(kin.u_old)
+        return ex * (eps_n - self.eps_v) + g * (epsilon(kin.u_new) - eps_n)
+
+    def stress(self, kin: StepKinematics):
+        """σ at the level the balance needs: σ_{n+1-α_f} (step), σ_∞(u) (static), σ_n (state)."""
+        lam, mu = self.lame_equilibrium
+        lam1, mu1 = self.lame_arm
+        if kin.mode == "static":
+            return _hooke(epsilon(kin.u_new), lam, mu)  # fully relaxed: ε_v = ε
+        eps_n = epsilon(kin.u_old)
+        sig_n = _hooke(eps_n, lam, mu) + _hooke(eps_n - self.eps_v, lam1, mu1)
+        if kin.mode == "state":
+            return sig_n
+        sig_1 = _hooke(epsilon(kin.u_new), lam, mu) + _hooke(self.arm_strain_new(kin), lam1, mu1)
+        return (1.0 - kin.alpha_f) * sig_1 + kin.alpha_f * sig_n
+
+    # -- the form ---------------------------------------------------------------------
+    def internal_force(self, kin: StepKinematics, w, dx):
+        return self.thickness * ufl.inner(self.stress(kin), epsilon(w)) * dx
+
+    def mass(self, a, w, dx):
+        return self.thickness * self.rho * ufl.inner(a, w) * dx
+
+    def stored_energy(self, u, dx):
+        lam, mu = self.lame_equilibrium
+        lam1, mu1 = self.lame_arm
+        eps = epsilon(u)
+        e = eps - self.eps_v
+        return 0.5 * self.thickness * (ufl.inner(_hooke(eps, lam, mu), eps)
+                                       + ufl.inner(_hooke(e, lam1, mu1), e)) * dx
+
+    def commit(self, kin: StepKinematics) -> None:
+        """ε_v ← ε_{n+1} - e_{n+1} (step, (Z5)) or ε_v ← ε (static: relaxed)."""
+        if kin.mode not in self._commit_expr:
+            expr = (epsilon(kin.u_new) if kin.mode == "static"
+                    else epsilon(kin.u_new) - self.arm_strain_new(kin))
+            self._commit_expr[kin.mode] = fem.Expression(expr, self._T.element.interpolation_points())
+        # Into a scratch Function first: the expression reads ε_v itself.
+        self._eps_new.interpolate(self._commit_expr[kin.mode])
+        self.eps_v.x.array[:] = self._eps_new.x.array
+        self.eps_v.x.scatter_forward()
+
+    def relaxation_modulus(self, t: np.ndarray) -> np.ndarray:
+        """E(t) = E_∞ + E_1 e^{-t/τ} (uniaxial, (Z3)); floats only."""
+        return self.E + self.E1 * np.exp(-np.asarray(t) / self.tau)
