@@ -59,7 +59,7 @@ from dolfinx import fem, mesh as dmesh
 from needle_dolfinx import compat
 from needle_dolfinx.dynamics import Constraint, LoadHook
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
-from needle_dolfinx.numerics.solvers import factorized_solver
+from needle_dolfinx.numerics.solvers import default_kind, factorized_solver
 from needle_dolfinx.physics import forms
 
 
@@ -74,7 +74,8 @@ class NewtonOptions:
     Attributes:
         rtol: residual tolerance relative to max(|r_0|, |F_ext|) (2-norms over the free dofs).
         atol: absolute residual tolerance, N.
-        stol: stop when max|δ| <= stol * max|u_{n+1}| (rounding-limited iterates).
+        stol: stop when max|δ| <= stol * max|u_{n+1}| (rounding-limited iterates); Newton
+            also stops when the residual stalls below sqrt(rtol) * reference (rounding).
         max_it: iteration cap; raising :class:`NewtonError` when reached.
     """
 
@@ -145,11 +146,14 @@ class NonlinearDynamics:
         self.V, self.tissue, self.scheme = V, tissue, scheme
         self.linear = bool(tissue.linear)
         self.newton = newton or NewtonOptions()
-        if not self.linear and solver in ("petsc-cholesky", "mumps-cholesky"):
-            solver = {"petsc-cholesky": "petsc-lu", "mumps-cholesky": "mumps"}[solver]
-        self._solver_kind = solver
         msh = V.mesh
         self.comm = msh.comm
+        if not self.linear:
+            # A nonlinear Jacobian need not be symmetric (the spatial viscosity of the
+            # neo-Hookean form is not): LU in place of the (default) Cholesky kinds.
+            kind = solver or default_kind(self.comm)
+            solver = {"petsc-cholesky": "petsc-lu", "mumps-cholesky": "mumps"}.get(kind, kind)
+        self._solver_kind = solver
         self.dx = dx or ufl.dx(domain=msh)
         attach = getattr(tissue, "attach", None)
         if callable(attach):
@@ -184,12 +188,18 @@ class NonlinearDynamics:
         F = tissue.mass(self.kin.a_alpha, w, self.dx) + forms.internal_force(tissue, self.kin, w, self.dx)
         self._F = fem.form(F)
         self._J = fem.form(ufl.derivative(F, self.du, p))
-        self.M = compat.assemble_matrix(fem.form(tissue.mass(p, w, self.dx)))
         e = forms.stored_energy(tissue, self.u, self.dx)
         self._U = fem.form(e) if e is not None else None
         self._static = None  # static forms, compiled on first use
 
         self.A = compat.assemble_matrix(self._J, bcs=self.bcs, diagonal=1.0)
+        m_form = tissue.mass(p, w, self.dx)
+        if len(m_form.arguments()) == 2:
+            self.M = compat.assemble_matrix(fem.form(m_form))
+        else:  # ρ = 0 (quasi-static): UFL folds the form to zero, which cannot be assembled
+            self.M = self.A.duplicate()
+            self.M.zeroEntries()
+            self.M.assemble()
         self.ksp = factorized_solver(self.A, solver)
         self.factorizations = 1
         # J₀: the Jacobian without boundary rows, for the affine residual update (linear).
@@ -250,9 +260,17 @@ class NonlinearDynamics:
         ksp.setUp()  # numeric factorization now, so that it is counted here
         self.factorizations += 1
         if greens:
-            cols = getattr(self.constraint, "greens", None)
-            if cols is not None and hasattr(cols, "invalidate"):
-                cols.invalidate()  # the LCM's columns A⁻¹ e_t belong to the old Jacobian
+            self._matrix_changed()
+
+    def _matrix_changed(self) -> None:
+        """Tell the LCM's local system that J changed: its Green's columns J⁻¹ e_t and
+        what it built from them (``refresh``) belong to the old Jacobian."""
+        cols = getattr(self.constraint, "greens", None)
+        if cols is not None and callable(getattr(cols, "invalidate", None)):
+            cols.invalidate()
+            refresh = getattr(self.constraint, "refresh", None)
+            if callable(refresh):
+                refresh()
 
     def _set_prescribed(self, t: float) -> None:
         """Δu on the prescribed dofs so that u_{n+1} = value(t); zero on the fixed ones."""
@@ -352,7 +370,15 @@ class NonlinearDynamics:
         self.energy["kinetic"] = 0.0
 
     def _converged(self, res: float, ref: float, delta: np.ndarray, du: np.ndarray) -> bool:
+        if not np.isfinite(res):
+            raise NewtonError(f"Newton diverged (residual not finite); residual norms {self.history}")
         if res <= max(self.newton.atol, self.newton.rtol * ref):
+            return True
+        # Rounding floor: the total-stress residual cancels terms of the size of the moduli
+        # (e.g. μ F - μ F⁻ᵀ at F ≈ I), so it may stall far above rtol * ref for a small
+        # load. Newton stalling (no 10 % gain) once below sqrt(rtol) * ref is that floor.
+        h = self.history
+        if len(h) >= 3 and res <= np.sqrt(self.newton.rtol) * ref and res > 0.9 * h[-2]:
             return True
         n = self.n_owned
         dmax = self.comm.allreduce(float(np.abs(delta[:n]).max(initial=0.0)), op=MPI.MAX)

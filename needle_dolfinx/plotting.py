@@ -133,7 +133,7 @@ def fig10(ts: dict, path: str | Path, phases: dict | None = None, title: str | N
                label="tip depth (needle travel)")
     a.set_ylabel("contact length $l_c$ (mm)")
     a.set_title("(a) contact length", loc="left")
-    a.legend(loc="center right", frameon=False)
+    a.legend(loc="upper right", bbox_to_anchor=(1.0, 0.92), frameon=False)
 
     b.plot(t, 1e3 * ts["rel_velocity_probe"], color="C3", lw=0.7)
     b.set_ylabel("relative velocity $v^*$ (mm/s)")

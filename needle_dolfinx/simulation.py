@@ -146,8 +146,10 @@ class Simulation:
         # 1-2: contact detection (eqs. 7-8) and the local constraints (eq. 6).
         if self.friction is not None or self.constraint is not None:
             changed = self.chain.update(self.current_coordinates(), self.needle.depth(t1))
-            if changed and self.constraint is not None:
-                self.constraint.set_points(self.chain.entry_points)
+            if changed:
+                if self.constraint is not None:
+                    self.constraint.set_points(self.chain.entry_points)
+                self.local.refresh()
         t1w = time.perf_counter()
         self.times.lcm += t1w - t0
         if len(self.chain) == 0 and self.at_rest():

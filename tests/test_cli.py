@@ -327,7 +327,8 @@ def test_progress_bar_only_on_a_tty(tmp_path):
     outputs = {}
     for quiet in (False, True):
         master, slave = pty.openpty()
-        args = ["run", FAST, "--out", f"out{int(quiet)}", "--set", "time.t_end=0.8"] + (["--quiet"] if quiet else [])
+        args = ["run", FAST, "--out", f"out{int(quiet)}", "--set", "time.t_end=0.8", "--set", "output.figures=false",
+                "--set", "output.interval=0"] + (["--quiet"] if quiet else [])
         p = subprocess.Popen(CLI + [str(a) for a in args], cwd=tmp_path, stdin=subprocess.DEVNULL,
                              stdout=subprocess.DEVNULL, stderr=slave)
         os.close(slave)

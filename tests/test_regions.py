@@ -75,8 +75,14 @@ def _gmsh_topology(distort: bool) -> CellTopology:
     from mpi4py import MPI
 
     from needle_dolfinx import compat
-    gmsh.initialize(["gmsh", "-setnumber", "h", "0.004", "-setnumber", "h_path", "0.001",
-                     "-setnumber", "theta_deg", "60"])
+    # Every parameter of the .geo is given: gmsh keeps -setnumber values (its ONELAB
+    # database) from one initialize() to the next in the same process.
+    params = dict(W=W, H=H, XC=XC, h=0.004, h_path=0.001, theta_deg=60, path_depth=0.04,
+                  path_width=0.004)
+    args = ["gmsh"]
+    for k, v in params.items():
+        args += ["-setnumber", k, repr(float(v))]
+    gmsh.initialize(args)
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.open(GEO)

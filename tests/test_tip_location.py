@@ -27,8 +27,15 @@ W = H = 0.08
 
 
 def _gmsh_block(h=0.004, h_path=0.001, theta=60.0):
-    gmsh.initialize(["gmsh", "-setnumber", "h", str(h), "-setnumber", "h_path", str(h_path),
-                     "-setnumber", "theta_deg", str(theta)])
+    # Every parameter of the .geo is given: gmsh keeps -setnumber values (its ONELAB
+    # database) from one initialize() to the next in the same process, so a parameter
+    # left out would silently take the value of an earlier test's mesh.
+    params = dict(W=W, H=H, XC=0.04, h=h, h_path=h_path, theta_deg=theta, path_depth=0.04,
+                  path_width=0.004)
+    args = ["gmsh"]
+    for k, v in params.items():
+        args += ["-setnumber", k, repr(float(v))]
+    gmsh.initialize(args)
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.open(GEO)

@@ -60,7 +60,14 @@ class GreensColumns:
         return self.Z[np.ix_(cols, dofs)]
 
     def apply(self, cols: np.ndarray, c: np.ndarray, out: np.ndarray) -> None:
-        """out += A^{-1} c for a load c on the dofs whose columns are ``cols``."""
+        """out += A^{-1} c for a load c on the dofs whose columns are ``cols``.
+
+        This streams |cols| columns of length n through memory: with the solve, the one
+        cost of a step that grows with both the mesh and the number of regions.
+        """
+        if 2 * len(cols) < self.count:
+            out += c @ self.Z[cols]  # few of the cached columns are active (retraction)
+            return
         full = np.zeros(self.count)
         np.add.at(full, cols, c)
         out += full @ self.Z[:self.count]
@@ -109,12 +116,37 @@ class LocalSystem:
         self.mu = np.zeros(0)
         self.iterations = 0
         self._stuck: dict[int, bool] = {}
+        self._m = self._R = 0
 
     @property
     def active(self) -> bool:
-        nc = len(self.constraint) if self.constraint is not None else 0
-        nf = len(self.friction.chain) if self.implicit else 0
-        return nc + nf > 0
+        return self._m + self._R > 0
+
+    def refresh(self) -> None:
+        """Rebuild what depends only on the active sets: call when the chain changes.
+
+        The dofs T, their Green's columns, (A^{-1})_TT and the constraint part of the
+        Schur matrix stay the same until the next change; only the tip's weights move.
+        """
+        ci = self.constraint.idx if self.constraint is not None else np.zeros((0, 4), dtype=np.int64)
+        fi = (self.friction.rows()[0] if self.implicit and len(self.friction.chain)
+              else np.zeros((0, 12), dtype=np.int64))
+        self._m, self._R = len(ci), len(fi)
+        T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel()]), return_inverse=True)
+        self._T, self._ci = T, ci
+        self._cols = self.greens.columns(T)
+        self._Ainv = self.greens.block(self._cols, T)  # (A^{-1})_TT
+        self._moves = ~self._fixed[T]  # loads on fixed dofs count, but move nothing
+        m = self._m
+        self._inv_c, self._inv_f = inv[:4 * m], inv[4 * m:]
+        self._rows_f = np.repeat(np.arange(self._R), 12)
+        Yc = np.zeros((len(T), m))
+        if m:
+            np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), 4)), self.constraint.val.ravel())
+            Yc[~self._moves] = 0.0
+            self._AYc = self._Ainv @ Yc
+            self._chol_c = scipy.linalg.cho_factor(Yc.T @ self._AYc)
+        self._Yc = Yc
 
     def correct(self, du: np.ndarray, u: np.ndarray):
         """Add A^{-1} Y z to the unconstrained Δu in place; return (G_f f, G_c μ) owned."""
@@ -122,39 +154,28 @@ class LocalSystem:
             self.friction.reset_observables()
         if not self.active:
             return None, None
-        dyn = self.dyn
-        ci = self.constraint.idx if self.constraint is not None else np.zeros((0, 4), dtype=np.int64)
-        cv = self.constraint.val if self.constraint is not None else np.zeros((0, 4))
-        if self.implicit and len(self.friction.chain):
-            fi, fv = self.friction.rows()
-        else:
-            fi, fv = np.zeros((0, 12), dtype=np.int64), np.zeros((0, 12))
-        m, R = len(ci), len(fi)
-        T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel()]), return_inverse=True)
-        cols = self.greens.columns(T)
-        Ainv = self.greens.block(cols, T)  # (A^{-1})_TT
-        Y = np.zeros((len(T), m + R))
-        rows = np.concatenate([np.repeat(np.arange(m), 4), m + np.repeat(np.arange(R), 12)])
-        np.add.at(Y, (inv, rows), np.concatenate([cv.ravel(), fv.ravel()]))
-        Y_full = Y.copy()  # loads on fixed dofs still count, the support takes them
-        Y[self._fixed[T]] = 0.0  # ... but they move nothing
-        P = Y.T @ Ainv @ Y
-        y0 = Y.T @ du[T]  # Y^T Δu_0
-        z = np.zeros(m + R)
+        dyn, m, R, T = self.dyn, self._m, self._R, self._T
+        z_c = np.zeros(m)
+        f = np.zeros(R)
         if m:
-            r_c = self.constraint.d - (cv * u[ci]).sum(axis=1) - y0[:m]
-            lu_c = scipy.linalg.cho_factor(P[:m, :m])
+            r_c = self.constraint.d - (self.constraint.val * u[self._ci]).sum(axis=1) - self._Yc.T @ du[T]
         if R:
+            Yf_full = np.zeros((len(T), R))
+            np.add.at(Yf_full, (self._inv_f, self._rows_f), self.friction.rows()[1].ravel())
+            Yf = Yf_full * self._moves[:, None]
+            AYf = self._Ainv @ Yf
             v = dyn.v.x.array
             a = dyn.a.x.array
             v_known = self._k_v * v[T] + self._k_a * a[T]
             t_next = dyn.t + dyn.scheme.dt
-            w0 = self.c_1 * y0[m:] + Y[:, m:].T @ v_known - self.friction.needle.speed(t_next)
-            W = self.c_1 * P[m:, m:]
+            # v* = w0 + W f once μ is eliminated (v at t_{n+1}, see the module docstring)
+            w0 = self.c_1 * (Yf.T @ du[T]) + Yf_full.T @ v_known - self.friction.needle.speed(t_next)
+            W = self.c_1 * (Yf.T @ AYf)
             if m:
-                Pcf_s = scipy.linalg.cho_solve(lu_c, P[:m, m:])
-                w0 = w0 + self.c_1 * P[m:, :m] @ scipy.linalg.cho_solve(lu_c, r_c)
-                W = W - self.c_1 * P[m:, :m] @ Pcf_s
+                Pcf = self._AYc.T @ Yf
+                S = scipy.linalg.cho_solve(self._chol_c, Pcf)
+                w0 = w0 + self.c_1 * (Pcf.T @ scipy.linalg.cho_solve(self._chol_c, r_c))
+                W = W - self.c_1 * (Pcf.T @ S)
             length = self.friction.segment_lengths()
             cells = self.friction.chain.cells
             stuck0 = np.array([self._stuck.get(int(c), False) for c in cells])
@@ -162,16 +183,18 @@ class LocalSystem:
                 self.friction.law, w0, 0.5 * (W + W.T), length, stuck0)
             self._stuck = {int(c): bool(s) for c, s in zip(cells, stuck)}
             self.friction.set_solution(length, v_star, f)
-            z[m:] = f
         if m:
-            z[:m] = scipy.linalg.cho_solve(lu_c, r_c - P[:m, m:] @ z[m:])
-            self.mu = z[:m]
-        c_T = Y @ z  # forces on the dofs T
-        self.greens.apply(cols, c_T, du)
+            rhs = r_c - (self._AYc.T @ Yf) @ f if R else r_c
+            z_c = scipy.linalg.cho_solve(self._chol_c, rhs)
+            self.mu = z_c
+        c_con = self._Yc @ z_c
+        c_T = c_con + (Yf @ f if R else 0.0)  # forces on the dofs T that move them
+        self.greens.apply(self._cols, c_T, du)
         n = dyn.n_owned
         own = T < n
         f_fric = np.zeros(n)
         f_con = np.zeros(n)
-        f_fric[T[own]] = (Y_full[:, m:] @ z[m:])[own]
-        f_con[T[own]] = (Y[:, :m] @ z[:m])[own]
+        if R:
+            f_fric[T[own]] = (Yf_full @ f)[own]
+        f_con[T[own]] = c_con[own]
         return f_fric, f_con

@@ -157,6 +157,15 @@ def stored_energy(tissue, u, dx: ufl.Measure):
 
 
 # -- small UFL helpers shared by the forms ------------------------------------------------
+def coefficient(msh, value):
+    """A material parameter for a form: UFL expressions (e.g. DG0 layer Functions) pass
+    through, numbers become ``fem.Constant`` (a zero stays in the form, and a new value
+    does not compile a new kernel)."""
+    if isinstance(value, ufl.core.expr.Expr):
+        return value
+    return fem.Constant(msh, compat.ScalarType(value))
+
+
 def deformation_gradient(u):
     """F = I + ∇u (2D, in-plane; the out-of-plane stretch is 1 in plane strain)."""
     d = u.ufl_shape[0]
