@@ -22,12 +22,14 @@ from typing import Callable, Protocol
 import numpy as np
 import ufl
 from mpi4py import MPI
+from scipy.linalg.blas import daxpy as axpy
 from petsc4py import PETSc
 
 from dolfinx import fem, mesh as dmesh
 
 from needle_dolfinx import compat
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
+from needle_dolfinx.numerics.products import SparseProduct
 from needle_dolfinx.numerics.solvers import factorized_solver
 from needle_dolfinx.physics.tissue import TissueModel
 
@@ -91,7 +93,10 @@ class TissueDynamics:
         self.u, self.v, self.a, self.du = (fem.Function(V, name=n) for n in ("u", "v", "a", "du"))
         self.f = np.zeros(self.u.x.array.size)  # F_ext at t_{n+1-α_f}, local (owned + ghosts)
         self._b = self.A.createVecRight()
-        self._tmp = self.A.createVecRight()
+        self._MdU, self._KdU, self._CdU = (np.zeros(self.n_owned) for _ in range(3))
+        self._prod = {"M": SparseProduct(self.M), "K": SparseProduct(self.K), "C": SparseProduct(self.C)}
+        self._a_new = np.zeros(self.u.x.array.size)
+        self._spare = {"M": np.zeros(self.n_owned), "C": np.zeros(self.n_owned)}
         own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
         self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
         self._bottom = [self.bs * own + k for k in range(self.bs)]  # owned fixed dofs per direction
@@ -125,15 +130,14 @@ class TissueDynamics:
         return kappa if D.norm() <= 1e-12 * max(kappa * self.K.norm(), 1e-300) else None
 
     # -- products -------------------------------------------------------------------
-    def _product(self, mat: PETSc.Mat, fn: fem.Function) -> np.ndarray:
-        mat.mult(compat.petsc_vec(fn), self._tmp)
-        return self._tmp.array.copy()
+    def _product(self, name: str, fn: fem.Function) -> np.ndarray:
+        return self._prod[name](fn.x.array, np.zeros(self.n_owned))
 
     def _refresh_products(self) -> None:
         """Recompute the carried products from the state (after any external change)."""
-        self.Mv, self.Ma = self._product(self.M, self.v), self._product(self.M, self.a)
-        self.Cv, self.Ca = self._product(self.C, self.v), self._product(self.C, self.a)
-        self.Ku = self._product(self.K, self.u)
+        self.Mv, self.Ma = self._product("M", self.v), self._product("M", self.a)
+        self.Cv, self.Ca = self._product("C", self.v), self._product("C", self.a)
+        self.Ku = self._product("K", self.u)
 
     def set_state(self, u: np.ndarray | None = None, v: np.ndarray | None = None,
                   a: np.ndarray | None = None, t: float | None = None) -> None:
@@ -164,7 +168,7 @@ class TissueDynamics:
         self.a.x.scatter_forward()
         ksp.destroy()
         Mb.destroy()
-        self.Ma, self.Ca = self._product(self.M, self.a), self._product(self.C, self.a)
+        self.Ma, self.Ca = self._product("M", self.a), self._product("C", self.a)
 
     def solve_static(self, t: float = 0.0) -> None:
         """Static equilibrium K u = F(t): sets u (v = a = 0) and the bottom reaction.
@@ -204,11 +208,14 @@ class TissueDynamics:
         for hook in self.loads:
             hook(t_alpha, self.f)
 
-        # rhs = F_α - M x_M - C x_C - K u_n with x_M, x_C linear in (v_n, a_n).
+        # rhs = F_α - M x_M - C x_C - K u_n with x_M, x_C linear in (v_n, a_n). In-place
+        # BLAS updates: a step streams each long vector as few times as it can.
         (xm_v, xc_v), (xm_a, xc_a) = self._xcoef
         b = self._b.array
-        b[:] = (self.f[:n] - xm_v * self.Mv - xm_a * self.Ma
-                - xc_v * self.Cv - xc_a * self.Ca - self.Ku)
+        b[:] = self.f[:n]
+        for coef, x in ((-xm_v, self.Mv), (-xm_a, self.Ma), (-xc_v, self.Cv), (-xc_a, self.Ca),
+                        (-1.0, self.Ku)):
+            axpy(x, b, a=coef)
         b[self._fixed_dofs] = 0.0
         t1 = clock()
         self.ksp.solve(self._b, compat.petsc_vec(self.du))
@@ -224,38 +231,63 @@ class TissueDynamics:
                 self.f_con[:] = f_con
         t3 = clock()
 
-        v_new, a_new = s.update(du, v, a)
-        MdU, KdU = self._product(self.M, self.du), self._product(self.K, self.du)
-        # Kelvin-Voigt with ν_vis = ν has C = (c/E) K: one sparse product saved.
-        CdU = self._c_ratio * KdU if self._c_ratio is not None else self._product(self.C, self.du)
-        # Products at t_{n+1}, by linearity of the updates in (Δu, v_n, a_n).
-        (uv, ua), vv, va = self._ucoef
-        Mv1 = uv * MdU + vv[0] * self.Mv + va[0] * self.Ma
-        Ma1 = ua * MdU + vv[1] * self.Mv + va[1] * self.Ma
-        Cv1 = uv * CdU + vv[0] * self.Cv + va[0] * self.Ca
-        Ca1 = ua * CdU + vv[1] * self.Cv + va[1] * self.Ca
-        Ku1 = self.Ku + KdU
+        # Sparse products of the increment; C = κ K (Kelvin-Voigt, ν_vis = ν) saves one.
+        MdU, KdU, CdU = self._MdU, self._KdU, self._CdU
+        self._prod["M"](du, MdU)
+        self._prod["K"](du, KdU)
+        if self._c_ratio is not None:
+            np.multiply(KdU, self._c_ratio, out=CdU)
+        else:
+            self._prod["C"](du, CdU)
+
+        # What the reaction and the energies need of the old products, before the update.
+        bd = self._bottom_dofs
+        old_bottom = (self.Ma[bd], self.Cv[bd], self.Ku[bd])
+        duo = du[:n]
+        work = duo @ self.f[:n]
+        diss_old = duo @ self.Cv
+
+        # Newmark updates of (v, a) and of the carried products, all linear in
+        # (Δu, v_n, a_n): x_{n+1} = c_du Δu + c_v x_v + c_a x_a with the same coefficients.
+        (uv, ua), (vv_v, vv_a), (va_v, va_a) = self._ucoef
+        a_new = self._a_new
+        np.multiply(du, ua, out=a_new)
+        axpy(v, a_new, a=vv_a)
+        axpy(a, a_new, a=va_a)
+        # v_{n+1} = v_n + Δt((1 - γ) a_n + γ a_{n+1}), in place on v
+        axpy(a, v, a=s.dt * (1.0 - s.gamma))
+        axpy(a_new, v, a=s.dt * s.gamma)
+        np.copyto(a, a_new)
+        u += du
+        for X_v, X_a, XdU, name in ((self.Mv, self.Ma, MdU, "M"), (self.Cv, self.Ca, CdU, "C")):
+            X_a1 = self._spare[name]
+            np.multiply(XdU, ua, out=X_a1)
+            axpy(X_v, X_a1, a=vv_a)
+            axpy(X_a, X_a1, a=va_a)
+            X_v *= vv_v
+            axpy(X_a, X_v, a=va_v)
+            axpy(XdU, X_v, a=uv)
+            self._spare[name] = X_a  # the old a-product's memory is reused next step
+            if name == "M":
+                self.Ma = X_a1
+            else:
+                self.Ca = X_a1
+        axpy(KdU, self.Ku, a=1.0)
 
         # Bottom reaction at the generalized-α level: the unconstrained residual of the
         # fixed rows, i.e. the force the support exerts on the tissue (N).
-        bd = self._bottom_dofs
-        resid = (s.mid(Ma1[bd], self.Ma[bd], am) + s.mid(Cv1[bd], self.Cv[bd], af)
-                 + s.mid(Ku1[bd], self.Ku[bd], af) - self.f[bd] - self.f_con[bd])
+        resid = (s.mid(self.Ma[bd], old_bottom[0], am) + s.mid(self.Cv[bd], old_bottom[1], af)
+                 + s.mid(self.Ku[bd], old_bottom[2], af) - self.f[bd] - self.f_con[bd])
         sums = [resid[self._bottom_dir == d].sum() for d in range(self.bs)]
 
         # Energies; with ρ∞ = 1 (trapezoidal) the balance W = K + U + D holds exactly,
         # since Δu = Δt (v_n + v_{n+1})/2.
-        duo = du[:n]
-        u[:] += du
-        v[:] = v_new
-        a[:] = a_new
-        local = np.array(sums + [duo @ self.f[:n], 0.5 * (duo @ self.Cv + duo @ Cv1),
-                                 0.5 * (v[:n] @ Mv1), 0.5 * (u[:n] @ Ku1)])
+        local = np.array(sums + [work, 0.5 * (diss_old + duo @ self.Cv),
+                                 0.5 * (v[:n] @ self.Mv), 0.5 * (u[:n] @ self.Ku)])
         if self.comm.size > 1:
             local = self.comm.allreduce(local, op=MPI.SUM)
         self.reaction = local[:self.bs]
         work, diss, kin, strain = local[self.bs:]
-        self.Mv, self.Ma, self.Cv, self.Ca, self.Ku = Mv1, Ma1, Cv1, Ca1, Ku1
         self.energy["external_work"] += work
         self.energy["dissipated"] += diss
         self.energy["kinetic"] = kin

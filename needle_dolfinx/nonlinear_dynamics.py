@@ -146,6 +146,9 @@ class NonlinearDynamics:
         self.V, self.tissue, self.scheme = V, tissue, scheme
         self.linear = bool(tissue.linear)
         self.newton = newton or NewtonOptions()
+        #: Newton on ½(J + Jᵀ) (None: when a constraint hook is attached, see module notes).
+        self.symmetric_tangent: bool | None = None
+        self._AT = None
         msh = V.mesh
         self.comm = msh.comm
         if not self.linear:
@@ -254,8 +257,14 @@ class NonlinearDynamics:
         self._delta.x.scatter_forward()
         return self._delta.x.array
 
-    def _refactor(self, A: PETSc.Mat, form, ksp: PETSc.KSP, greens: bool) -> None:
+    def _refactor(self, A: PETSc.Mat, form, ksp: PETSc.KSP, greens: bool, symmetric: bool = False) -> None:
         compat.assemble_matrix_into(A, form, bcs=self.bcs, diagonal=1.0)
+        if symmetric:
+            # ½(J + Jᵀ): the LCM's local system needs a symmetric A (see the module notes).
+            # The boundary rows and columns are identity in both, the pattern is symmetric.
+            self._AT = A.transpose(self._AT) if self._AT is not None else A.transpose()
+            A.axpy(1.0, self._AT, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+            A.scale(0.5)
         ksp.setOperators(A)
         ksp.setUp()  # numeric factorization now, so that it is counted here
         self.factorizations += 1
@@ -395,6 +404,7 @@ class NonlinearDynamics:
         du = self.du.x.array
         u, v, a = self.u.x.array, self.v.x.array, self.a.x.array
         du0 = du.copy()
+        sym = self.symmetric_tangent if self.symmetric_tangent is not None else self.constraint is not None
         r = self._assemble(self._F) - f_h  # R(Δu_0) - F_ext, unconstrained rows
         f_add = np.zeros(n)
         self.f_con[:] = 0.0
@@ -403,7 +413,7 @@ class NonlinearDynamics:
         for it in range(1 if self.linear else self.newton.max_it):
             if not self.linear:
                 # Newton: J at the current iterate; the LCM's Green's columns follow it.
-                self._refactor(self.A, self._J, self.ksp, greens=True)
+                self._refactor(self.A, self._J, self.ksp, greens=True, symmetric=sym)
             delta = self._solve(self.ksp, -r)
             du += delta
             self.du.x.scatter_forward()

@@ -40,6 +40,15 @@ def _nonneg(x):
     return x >= 0
 
 
+def _numbers(x):
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in x)
+
+
+def _registry():
+    from needle_dolfinx.physics import registry  # light: imports no DOLFINx
+    return registry
+
+
 #: The schema: section -> key -> Param. Defaults are the paper's §V.A case where the paper
 #: gives them; the others carry their reasoning in ``doc``.
 SCHEMA: dict[str, dict[str, Param]] = {
@@ -59,6 +68,32 @@ SCHEMA: dict[str, dict[str, Param]] = {
                            "out-of-plane thickness, m; not in the paper: 10 mm, so forces are in N"),
         "plane": Param("strain", str, lambda s: s in ("strain", "stress"), "'strain' or 'stress'",
                        "2D assumption; not in the paper: plane strain, a block thick out of plane"),
+        # Tissue forms (issue 7): needle_dolfinx/physics/registry.py.
+        "model": Param("kelvin-voigt", str, lambda s: _registry().is_model_name(s),
+                       "'kelvin-voigt', 'zener', 'neo-hookean' or 'module:Class' / 'file.py:Class'",
+                       "tissue form: the paper's Kelvin-Voigt (eqs. 3-4); zener: standard linear solid "
+                       "(E is its long-time modulus, c and nu_vis unused); neo-hookean: compressible "
+                       "neo-Hookean with Kelvin-Voigt viscosity (plane strain)"),
+        "E1": Param(20e3, float, _nonneg, ">= 0 Pa",
+                    "zener only: modulus E_1 of the Maxwell arm's spring, Pa (instantaneous modulus "
+                    "E + E1); not in the paper"),
+        "tau": Param(1.0, float, _pos, "> 0 s",
+                     "zener only: relaxation time τ = η_1/E_1 of the Maxwell arm, s; not in the paper"),
+    },
+    "layers": {
+        # Layered tissue (issue 7): horizontal layers, top first; [] leaves a key to [tissue].
+        "depths": Param([], list, _numbers, "[] or up to 6 increasing depths in (0, mesh.height) m",
+                        "interfaces below the top surface, m (e.g. [0.002, 0.012]: skin 2 mm, fat "
+                        "10 mm, muscle); []: one homogeneous block"),
+        "names": Param([], list, lambda x: all(isinstance(v, str) for v in x), "[] or one name per layer",
+                       "layer names, top first (for output)"),
+        **{k: Param([], list, _numbers, "[] or one value per layer, top first",
+                    f"per-layer tissue.{k}, top first; []: tissue.{k} everywhere")
+           for k in ("E", "nu", "c", "nu_vis", "rho", "E1", "tau")},
+        "K": Param([], list, _numbers, "[] or one value >= 0 N/m per layer",
+                   "per-layer friction.K (sign and tanh laws), top first; []: friction.K everywhere"),
+        "friction_scale": Param([], list, _numbers, "[] or one factor >= 0 per layer",
+                                "per-layer factor on the friction law's forces (K; Karnopp's C, b, D)"),
     },
     "mesh": {
         "width": Param(0.08, float, _pos, "> 0 m", "block width W, m (paper: 80 mm)"),
@@ -215,6 +250,8 @@ def _check_consistency(s: Scene) -> None:
         if not (0 <= pr[0] <= m["width"] and 0 <= pr[1] <= m["height"]):
             raise SceneError(f"lcm.probe = {pr!r}: must lie in the block [0, {m['width']!r}] x "
                              f"[0, {m['height']!r}] m")
+    for err in _registry().scene_errors(s):  # tissue.model and [layers] (issue 7)
+        raise SceneError(err)
 
 
 def resolve_path(path: str | Path) -> Path:

@@ -31,6 +31,7 @@ from needle_dolfinx.lcm.friction_loads import FrictionLoads
 from needle_dolfinx.lcm.local_system import LocalSystem
 from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
+from needle_dolfinx.physics import registry
 from needle_dolfinx.physics.friction import make_law
 from needle_dolfinx.physics.tissue import KelvinVoigt
 
@@ -84,15 +85,15 @@ class Simulation:
         geom = BlockGeometry(width=ms["width"], height=ms["height"], x_contact=ms["x_contact"],
                              h=ms["h"], h_path=ms["h_path"], theta_deg=nd["angle_deg"],
                              path_depth=1.2 * scene["motion"]["speed"] * scene["motion"]["t_insert"])
-        self.tissue_mesh = build_tissue_mesh(geom, comm)
+        # Mesh (layered with [layers]), tissue form and integrator from the registry (issue 7).
+        self.tissue_mesh = registry.build_mesh(scene, geom, comm)
         msh = self.tissue_mesh.mesh
         self.V = compat.vector_space(msh, ms["degree"])
-        self.tissue = KelvinVoigt(E=ts["E"], nu=ts["nu"], c=ts["c"], nu_vis=ts["nu_vis"], rho=ts["rho"],
-                                  thickness=ts["thickness"], plane=ts["plane"])
+        self.tissue = registry.build_tissue(scene, self.tissue_mesh)
         self.scheme = GeneralizedAlpha(tm["rho_inf"], tm["dt"])
         kind = None if scene["solver"]["kind"] == "auto" else scene["solver"]["kind"]
-        self.dyn = TissueDynamics(self.V, self.tissue, self.tissue_mesh.facet_tags.find(TAGS["bottom"]),
-                                  self.scheme, solver=kind)
+        self.dyn = registry.build_dynamics(self.V, self.tissue, self.tissue_mesh.facet_tags.find(TAGS["bottom"]),
+                                           self.scheme, solver=kind)
         self.needle = Needle(origin=geom.contact_point, angle_deg=nd["angle_deg"], radius=nd["radius"],
                              phases=motion_phases(scene["motion"]), depth0=nd["depth0"])
 
@@ -100,7 +101,8 @@ class Simulation:
         self.X = self.topo.X
         self.nc_block = self._nearest_block(geom.contact_point)
         self.chain = RegionChain(self.topo, self.needle.origin, self.needle.n, self.nc_block)
-        law = friction_law(scene["friction"])
+        law = registry.build_friction_law(scene, friction_law(scene["friction"]), self.tissue_mesh,
+                                          self.chain, friction_law)  # per layer with [layers]
         implicit = scene["friction"]["implicit"]
         self.friction = None
         if law is not None:

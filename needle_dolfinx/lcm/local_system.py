@@ -48,6 +48,15 @@ class GreensColumns:
         self.Z = np.zeros((64, dyn.u.x.array.size))
         self.solves = 0
 
+    def invalidate(self) -> None:
+        """Forget every column: A changed (a nonlinear tissue's new Jacobian, issue 7).
+
+        The next :meth:`columns` recomputes the columns it needs with the new factors;
+        whoever holds blocks built from them (LocalSystem.refresh) must rebuild them too.
+        """
+        self._colmap[:] = -1
+        self.count = 0
+
     def columns(self, dofs: np.ndarray) -> np.ndarray:
         """Column index of each dof (local, unrolled), computing the missing columns."""
         out = self._colmap[dofs]

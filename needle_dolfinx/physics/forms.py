@@ -166,6 +166,19 @@ def coefficient(msh, value):
     return fem.Constant(msh, compat.ScalarType(value))
 
 
+class Coefficients:
+    """Mixin for tissue dataclasses: each material parameter becomes one form coefficient
+    (:func:`coefficient`), created on first use and shared by every form of the model."""
+
+    def coef(self, field, name: str):
+        """The coefficient of attribute ``name`` on the mesh of ``field`` (an argument or
+        a Function of the displacement space)."""
+        cache = self.__dict__.setdefault("_coefficients", {})
+        if name not in cache:
+            cache[name] = coefficient(field.ufl_function_space().mesh, getattr(self, name))
+        return cache[name]
+
+
 def deformation_gradient(u):
     """F = I + ∇u (2D, in-plane; the out-of-plane stretch is 1 in plane strain)."""
     d = u.ufl_shape[0]

@@ -32,12 +32,12 @@ from dataclasses import dataclass
 import numpy as np
 import ufl
 
-from needle_dolfinx.physics.forms import StepKinematics, deformation_gradient
+from needle_dolfinx.physics.forms import Coefficients, StepKinematics, deformation_gradient
 from needle_dolfinx.physics.tissue import lame
 
 
 @dataclass
-class NeoHookean:
+class NeoHookean(Coefficients):
     """Compressible neo-Hookean elasticity (N1) with spatial Kelvin-Voigt viscosity (N2).
 
     Attributes:
@@ -61,21 +61,21 @@ class NeoHookean:
         if self.plane != "strain":
             raise ValueError("NeoHookean supports plane='strain' only")
 
-    def energy_density(self, F):
-        """ψ(F) of (N1) for a 2D in-plane F (F_33 = 1)."""
-        lam, mu = lame(self.E, self.nu)
+    def energy_density(self, F, field):
+        """ψ(F) of (N1) for a 2D in-plane F (F_33 = 1); coefficients on field's mesh."""
+        lam, mu = lame(self.coef(field, "E"), self.coef(field, "nu"))
         J = ufl.det(F)
         Ic = ufl.tr(F.T * F) + 1.0
         return 0.5 * mu * (Ic - 3.0) - mu * ufl.ln(J) + 0.5 * lam * ufl.ln(J) ** 2
 
-    def piola(self, F):
+    def piola(self, F, field):
         """P = ∂ψ/∂F, by UFL differentiation of (N1)."""
         F = ufl.variable(F)
-        return ufl.diff(self.energy_density(F), F)
+        return ufl.diff(self.energy_density(F, field), F)
 
-    def viscous_piola(self, F, v):
+    def viscous_piola(self, F, v, field):
         """P_v = J σ_v F⁻ᵀ of (N2), with Ḟ = ∇v."""
-        lam_v, mu_v = lame(self.c, self.nu_vis)
+        lam_v, mu_v = lame(self.coef(field, "c"), self.coef(field, "nu_vis"))
         Finv = ufl.inv(F)
         d = ufl.sym(ufl.grad(v) * Finv)
         sig = lam_v * ufl.tr(d) * ufl.Identity(2) + 2.0 * mu_v * d
@@ -83,16 +83,16 @@ class NeoHookean:
 
     def internal_force(self, kin: StepKinematics, w, dx):
         F = deformation_gradient(kin.u_alpha)
-        P = self.piola(F)
+        P = self.piola(F, w)
         if kin.mode != "static":
-            P = P + self.viscous_piola(F, kin.v_alpha)
-        return self.thickness * ufl.inner(P, ufl.grad(w)) * dx
+            P = P + self.viscous_piola(F, kin.v_alpha, w)
+        return self.coef(w, "thickness") * ufl.inner(P, ufl.grad(w)) * dx
 
     def mass(self, a, w, dx):
-        return self.thickness * self.rho * ufl.inner(a, w) * dx
+        return self.coef(w, "thickness") * self.coef(w, "rho") * ufl.inner(a, w) * dx
 
     def stored_energy(self, u, dx):
-        return self.thickness * self.energy_density(deformation_gradient(u)) * dx
+        return self.coef(u, "thickness") * self.energy_density(deformation_gradient(u), u) * dx
 
 
 def uniaxial_plane_strain(E: float, nu: float, stretch: float) -> tuple[float, float]:

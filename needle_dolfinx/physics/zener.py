@@ -49,7 +49,7 @@ import numpy as np
 import ufl
 from dolfinx import fem
 
-from needle_dolfinx.physics.forms import StepKinematics
+from needle_dolfinx.physics.forms import Coefficients, StepKinematics
 from needle_dolfinx.physics.tissue import epsilon, lame
 
 
@@ -59,7 +59,7 @@ def _hooke(eps, lam, mu):
 
 
 @dataclass
-class Zener:
+class Zener(Coefficients):
     """Standard linear solid with the Maxwell arm's viscous strain as internal variable.
 
     Attributes:
@@ -93,15 +93,14 @@ class Zener:
             lam = 2.0 * lam * mu / (lam + 2.0 * mu)
         return lam, mu
 
-    @property
-    def lame_equilibrium(self):
-        """(λ_∞, μ_∞) of (E, ν)."""
-        return self._plane(*lame(self.E, self.nu))
+    def lame_equilibrium(self, field):
+        """(λ_∞, μ_∞) of (E, ν) as form coefficients on the mesh of ``field``."""
+        return self._plane(*lame(self.coef(field, "E"), self.coef(field, "nu")))
 
-    @property
-    def lame_arm(self):
-        """(λ_1, μ_1) of (E_1, ν_1)."""
-        return self._plane(*lame(self.E1, self.nu if self.nu1 is None else self.nu1))
+    def lame_arm(self, field):
+        """(λ_1, μ_1) of (E_1, ν_1) as form coefficients on the mesh of ``field``."""
+        nu1 = self.coef(field, "nu" if self.nu1 is None else "nu1")
+        return self._plane(*lame(self.coef(field, "E1"), nu1))
 
     # -- internal variable ------------------------------------------------------------
     def attach(self, V) -> None:
@@ -116,7 +115,7 @@ class Zener:
 
     def _decay(self, dt):
         """(e^{-x}, g) of (Z5), x = Δt/τ."""
-        x = dt / self.tau
+        x = dt / self.coef(self.eps_v, "tau")
         ex = ufl.exp(-x)
         return ex, (1.0 - ex) / x
 
@@ -128,8 +127,8 @@ class Zener:
 
     def stress(self, kin: StepKinematics):
         """σ at the level the balance needs: σ_{n+1-α_f} (step), σ_∞(u) (static), σ_n (state)."""
-        lam, mu = self.lame_equilibrium
-        lam1, mu1 = self.lame_arm
+        lam, mu = self.lame_equilibrium(kin.u_old)
+        lam1, mu1 = self.lame_arm(kin.u_old)
         if kin.mode == "static":
             return _hooke(epsilon(kin.u_new), lam, mu)  # fully relaxed: ε_v = ε
         eps_n = epsilon(kin.u_old)
@@ -141,18 +140,18 @@ class Zener:
 
     # -- the form ---------------------------------------------------------------------
     def internal_force(self, kin: StepKinematics, w, dx):
-        return self.thickness * ufl.inner(self.stress(kin), epsilon(w)) * dx
+        return self.coef(w, "thickness") * ufl.inner(self.stress(kin), epsilon(w)) * dx
 
     def mass(self, a, w, dx):
-        return self.thickness * self.rho * ufl.inner(a, w) * dx
+        return self.coef(w, "thickness") * self.coef(w, "rho") * ufl.inner(a, w) * dx
 
     def stored_energy(self, u, dx):
-        lam, mu = self.lame_equilibrium
-        lam1, mu1 = self.lame_arm
+        lam, mu = self.lame_equilibrium(u)
+        lam1, mu1 = self.lame_arm(u)
         eps = epsilon(u)
         e = eps - self.eps_v
-        return 0.5 * self.thickness * (ufl.inner(_hooke(eps, lam, mu), eps)
-                                       + ufl.inner(_hooke(e, lam1, mu1), e)) * dx
+        return 0.5 * self.coef(u, "thickness") * (ufl.inner(_hooke(eps, lam, mu), eps)
+                                                  + ufl.inner(_hooke(e, lam1, mu1), e)) * dx
 
     def commit(self, kin: StepKinematics) -> None:
         """ε_v ← ε_{n+1} - e_{n+1} (step, (Z5)) or ε_v ← ε (static: relaxed)."""
@@ -166,5 +165,5 @@ class Zener:
         self.eps_v.x.scatter_forward()
 
     def relaxation_modulus(self, t: np.ndarray) -> np.ndarray:
-        """E(t) = E_∞ + E_1 e^{-t/τ} (uniaxial, (Z3)); floats only."""
+        """E(t) = E_∞ + E_1 e^{-t/τ} (uniaxial, (Z3)), for float parameters."""
         return self.E + self.E1 * np.exp(-np.asarray(t) / self.tau)

@@ -1,0 +1,233 @@
+"""The registry of tissue forms, and what a scene needs to build mesh, tissue and dynamics.
+
+A scene names its tissue form in ``tissue.model``:
+
+- a registered name: ``kelvin-voigt`` (the paper's, eqs. 3-4; the default), ``zener``
+  (standard linear solid, :mod:`.zener`), ``neo-hookean`` (:mod:`.neo_hookean`), or any
+  name added with :func:`register`;
+- ``package.module:Class`` or ``path/to/file.py:Class``: a form in a file of its own,
+  imported when the scene is validated (see ``demos/custom_tissue.py``).
+
+A form class is built from the [tissue] values its constructor accepts (by keyword:
+``E, nu, c, nu_vis, rho, thickness, plane, E1, tau``); with a [layers] table, the
+parameters that differ between layers arrive as DG0 Functions
+(:mod:`needle_dolfinx.physics.layered`), so a form that builds its coefficients with
+:func:`needle_dolfinx.physics.forms.coefficient` is layered for free.
+
+Which integrator: a form with only bilinear ``stiffness``/``damping``/``mass`` and
+``linear = True`` goes to :class:`needle_dolfinx.dynamics.TissueDynamics` (matrices
+assembled once); a form with ``internal_force`` to
+:class:`needle_dolfinx.nonlinear_dynamics.NonlinearDynamics` (one factorization when
+``linear``, Newton otherwise).
+
+This module imports no DOLFINx at load time, so scene validation stays light.
+"""
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import inspect
+import math
+import sys
+from pathlib import Path
+from typing import Callable, Mapping
+
+#: Registered forms: name -> "module:Class" (imported on use) or the class itself.
+MODELS: dict[str, object] = {
+    "kelvin-voigt": "needle_dolfinx.physics.tissue:KelvinVoigt",
+    "zener": "needle_dolfinx.physics.zener:Zener",
+    "neo-hookean": "needle_dolfinx.physics.neo_hookean:NeoHookean",
+}
+
+#: Models that only support plane strain.
+PLANE_STRAIN_ONLY = ("neo-hookean",)
+
+
+def register(name: str) -> Callable[[type], type]:
+    """Class decorator: make a tissue form available as ``tissue.model = name``."""
+    def deco(cls: type) -> type:
+        MODELS[name] = cls
+        return cls
+    return deco
+
+
+def _import_spec(spec: str) -> type:
+    mod_name, _, cls_name = spec.rpartition(":")
+    if not mod_name or not cls_name:
+        raise ValueError(f"tissue.model {spec!r}: expected 'module:Class' or 'file.py:Class'")
+    if mod_name.endswith(".py"):
+        path = Path(mod_name).expanduser().resolve()
+        if not path.is_file():
+            raise ValueError(f"tissue.model {spec!r}: file {mod_name!r} not found")
+        key = f"needle_tissue_{path.stem}_{abs(hash(str(path)))}"
+        module = sys.modules.get(key)
+        if module is None:
+            loader = importlib.util.spec_from_file_location(key, path)
+            module = importlib.util.module_from_spec(loader)
+            sys.modules[key] = module
+            try:
+                loader.loader.exec_module(module)
+            except Exception:
+                del sys.modules[key]
+                raise
+    else:
+        module = importlib.import_module(mod_name)
+    try:
+        return getattr(module, cls_name)
+    except AttributeError:
+        raise ValueError(f"tissue.model {spec!r}: {mod_name!r} has no {cls_name!r}") from None
+
+
+def model_class(name: str) -> type:
+    """The class of a registered name or of a 'module:Class' / 'file.py:Class' spec.
+
+    Raises:
+        ValueError: unknown name, or a spec that cannot be imported.
+    """
+    if name in MODELS:
+        entry = MODELS[name]
+        return _import_spec(entry) if isinstance(entry, str) else entry
+    if ":" in name:
+        return _import_spec(name)
+    raise ValueError(f"tissue.model {name!r}: unknown; registered forms are {', '.join(MODELS)}")
+
+
+def is_model_name(name: str) -> bool:
+    """Cheap syntax check for the scene schema: a registered name or a 'x:Class' spec."""
+    return isinstance(name, str) and (name in MODELS or (":" in name and not name.endswith(":")))
+
+
+def construct(cls: type, params: Mapping[str, object]):
+    """Build a form from the parameters its constructor accepts (by keyword)."""
+    sig = inspect.signature(cls)
+    if any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values()):
+        return cls(**params)
+    return cls(**{k: v for k, v in params.items() if k in sig.parameters})
+
+
+# -- scene checks (light: no DOLFINx) -----------------------------------------------------
+def _number_list(x) -> bool:
+    return isinstance(x, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                       and math.isfinite(v) for v in x)
+
+
+#: [layers] per-layer values: key -> (check, allowed).
+LAYER_CHECKS = {
+    "E": (lambda x: x > 0, "> 0 Pa"),
+    "nu": (lambda x: -1 < x < 0.5, "in (-1, 0.5)"),
+    "c": (lambda x: x >= 0, ">= 0 Pa·s"),
+    "nu_vis": (lambda x: -1 < x < 0.5, "in (-1, 0.5)"),
+    "rho": (lambda x: x > 0, "> 0 kg/m^3"),
+    "E1": (lambda x: x >= 0, ">= 0 Pa"),
+    "tau": (lambda x: x > 0, "> 0 s"),
+    "K": (lambda x: x >= 0, ">= 0 N/m"),
+    "friction_scale": (lambda x: x >= 0, ">= 0"),
+}
+
+
+def scene_errors(scene: Mapping) -> list[str]:
+    """Problems of the tissue.model and [layers] values (one line each; empty if none)."""
+    errors = []
+    t = scene["tissue"]
+    name = t.get("model", "kelvin-voigt")
+    if name not in MODELS:  # registered forms are known good: import only a user's file
+        try:
+            model_class(name)
+        except Exception as e:  # an unknown name, or a user file that does not import
+            errors.append(f"tissue.model = {name!r}: {e}")
+    if name in PLANE_STRAIN_ONLY and t.get("plane") != "strain":
+        errors.append(f"tissue.plane = {t.get('plane')!r}: tissue.model = {name!r} supports 'strain' only")
+    lay = scene.get("layers")
+    if not lay:
+        return errors
+    depths = lay.get("depths", [])
+    height = scene["mesh"]["height"]
+    if depths:
+        if len(depths) > 6:
+            errors.append(f"layers.depths: at most 6 interfaces, got {len(depths)}")
+        if any(not 0 < d < height for d in depths) or any(b <= a for a, b in zip(depths, depths[1:])):
+            errors.append(f"layers.depths = {depths!r}: must increase within (0, mesh.height = {height!r}) m")
+    n = len(depths) + 1
+    for key, vals in lay.items():
+        if key == "depths" or not vals:
+            continue
+        if len(vals) != n:
+            errors.append(f"layers.{key}: {len(vals)} values for {n} layers (one per layer, top first, "
+                          f"or [] for none)")
+            continue
+        if key in LAYER_CHECKS:
+            check, allowed = LAYER_CHECKS[key]
+            bad = [v for v in vals if not check(v)]
+            if bad:
+                errors.append(f"layers.{key} = {vals!r}: every value must be {allowed}")
+    law = scene.get("friction", {}).get("law")
+    if lay.get("K") and law not in ("sign", "tanh"):
+        errors.append(f"layers.K applies to friction.law 'sign' or 'tanh', not {law!r}; "
+                      f"use layers.friction_scale")
+    return errors
+
+
+# -- building -------------------------------------------------------------------------------
+def layers_of(scene):
+    """The scene's :class:`needle_dolfinx.physics.layered.Layers`, or None without [layers]."""
+    lay = scene.get("layers")
+    if not lay or not (lay.get("depths") or any(lay.get(k) for k in lay if k != "names")):
+        return None
+    from needle_dolfinx.physics.layered import Layers
+    return Layers.from_scene(lay)
+
+
+def build_mesh(scene, geom, comm):
+    """The tissue mesh: the layered block when the scene has [layers], else the plain one."""
+    layers = layers_of(scene)
+    if layers is None:
+        from needle_dolfinx.geometry.tissue_mesh import build_tissue_mesh
+        return build_tissue_mesh(geom, comm)
+    from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
+    return build_layered_mesh(geom, layers.depths, comm)
+
+
+def build_tissue(scene, tissue_mesh):
+    """The scene's tissue form, with DG0 fields for the layered parameters."""
+    params = {k: v for k, v in scene["tissue"].items() if k != "model"}
+    name = scene["tissue"].get("model", "kelvin-voigt")
+    cls = model_class(name)
+    layers = layers_of(scene)
+    if layers is not None and layers.material:
+        from needle_dolfinx.physics.layered import LayeredKelvinVoigt, layered_parameters
+        params = layered_parameters(params, layers, tissue_mesh)
+        if name == "kelvin-voigt":
+            cls = LayeredKelvinVoigt
+    return construct(cls, params)
+
+
+def build_dynamics(V, tissue, fixed_facets, scheme, solver=None):
+    """TissueDynamics for bilinear linear forms, NonlinearDynamics for residual forms."""
+    from needle_dolfinx.physics.forms import has_residual_form
+    if tissue.linear and not has_residual_form(tissue):
+        from needle_dolfinx.dynamics import TissueDynamics
+        return TissueDynamics(V, tissue, fixed_facets, scheme, solver=solver)
+    from needle_dolfinx.nonlinear_dynamics import NonlinearDynamics
+    return NonlinearDynamics(V, tissue, fixed_facets, scheme, solver=solver)
+
+
+def build_friction_law(scene, law, tissue_mesh, chain, make: Callable[[dict], object]):
+    """Per-layer friction (layers.K, layers.friction_scale) around the scene's law.
+
+    Args:
+        scene: the scene.
+        law: the scene's friction law (None: no friction).
+        tissue_mesh: the (layered) mesh.
+        chain: the region chain, whose cells select each region's layer.
+        make: builds a law from a [friction] table (the simulation's ``friction_law``).
+
+    Returns:
+        ``law`` itself without per-layer friction, else a LayeredFrictionLaw.
+    """
+    layers = layers_of(scene)
+    if law is None or layers is None or not layers.friction:
+        return law
+    from needle_dolfinx.physics.layered import LayeredFrictionLaw, cell_layers, layer_friction_params
+    per_layer = layer_friction_params(scene["friction"], scene["friction"]["law"], layers)
+    return LayeredFrictionLaw([make(p) for p in per_layer], cell_layers(tissue_mesh, layers),
+                              lambda: chain.cells)
