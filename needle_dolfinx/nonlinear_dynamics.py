@@ -24,11 +24,26 @@ with its internal-variable history, or Kelvin-Voigt) take the fast path: J is co
 fixed Δt, assembled and factorized once, and one correction per step is exact. The
 history enters through the residual vector, assembled once per step; the residual after
 the correction follows by linearity, r + J₀ δ (J₀ the Jacobian without boundary rows), so a
-step costs one vector assembly, one solve and one sparse product, against
-TissueDynamics' three sparse products and one solve. Measured on the 80 mm block with
-h = 2 mm (3.4k dofs, serial): about 1.7 ms per step here against 0.6 ms for
-TissueDynamics; most of the difference is the vector assembly and, for the energies, one
-scalar assembly.
+step costs one vector assembly, one solve, one sparse product and one scalar assembly (the
+stored energy), against TissueDynamics' three sparse products and one solve. Measured on
+the 80 mm block with h = 2 mm (3870 dofs, serial, this machine): 2.3 ms per step for Zener
+(and for Kelvin-Voigt through this class) against 0.6 ms for TissueDynamics; the
+neo-Hookean form, 20 ms per step (2 Newton iterations, a factorization each).
+
+**Nonlinear forms with the LCM.** The local system (shaft constraint and implicit
+friction, :mod:`needle_dolfinx.lcm.local_system`) works on Green's columns of the
+factorized matrix and assumes it symmetric (Cholesky of Y_cᵀA⁻¹Y_c, a symmetric friction
+matrix W), while the neo-Hookean Jacobian is not (its spatial viscosity). With a
+constraint hook attached the iteration therefore uses, by default
+(:attr:`NewtonOptions.tangent` = None), the symmetric part ½(J + Jᵀ) of the tangent at the
+start of each step ("step": modified Newton), the LCM's Green's columns recomputed after
+each refactorization (``GreensColumns.invalidate`` and ``LocalSystem.refresh``). The
+converged step is exact (the full residual is driven to zero); only the convergence rate
+is linear, about 4 iterations a step in fast.toml. ``tangent = "initial"`` keeps the
+reference tangent (the linear Kelvin-Voigt matrix) for the whole run: one factorization,
+about 8 iterations a step. Known limit: with the sign law's stick-slip, the LCM's
+active-set solve can cycle across the outer iterations where the tissue starts to stick
+(seen at the start of the hold in fast.toml); the neo-Hookean scene uses the tanh law.
 
 Boundary conditions: ``fixed_facets`` hold both components at their current value (the
 fixed bottom, as in TissueDynamics); :class:`Prescribed` components follow a given value
@@ -42,7 +57,9 @@ loads, constraint, fixed_blocks, n_owned, scheme, t, steps, factorizations``, pl
 Energies: kinetic ½ vᵀM v; strain ∫ψ from the tissue's ``stored_energy``; external work
 Σ Δu·F_ext,α; dissipated Σ Δu·F_int,α - ΔU (the internal work not stored). With
 ρ∞ = 1 the inertia term does exactly ΔK, so W = K + U + D holds by construction; for
-a nonlinear form "dissipated" then also holds the (small) algorithmic energy error.
+a nonlinear form "dissipated" then also holds the (small) algorithmic energy error, and
+with ρ∞ < 1 the scheme's numerical dissipation (TissueDynamics counts the viscous work
+only, so the two differ there by that amount).
 """
 from __future__ import annotations
 
@@ -77,12 +94,18 @@ class NewtonOptions:
         stol: stop when max|δ| <= stol * max|u_{n+1}| (rounding-limited iterates); Newton
             also stops when the residual stalls below sqrt(rtol) * reference (rounding).
         max_it: iteration cap; raising :class:`NewtonError` when reached.
+        tangent: "iteration" (Newton: J at every iterate, quadratic), "step" (modified
+            Newton: J once per step), "initial" (J of the reference state, factorized once
+            by the constructor: linear convergence, but one factorization per run) or None:
+            "step" when a constraint hook (the LCM) is attached, else "iteration" (see
+            the module notes).
     """
 
     rtol: float = 1e-10
     atol: float = 0.0
     stol: float = 1e-13
     max_it: int = 25
+    tangent: str | None = None
 
 
 @dataclass
@@ -262,7 +285,8 @@ class NonlinearDynamics:
         if symmetric:
             # ½(J + Jᵀ): the LCM's local system needs a symmetric A (see the module notes).
             # The boundary rows and columns are identity in both, the pattern is symmetric.
-            self._AT = A.transpose(self._AT) if self._AT is not None else A.transpose()
+            # (petsc4py: transpose() without an output matrix transposes A in place)
+            self._AT = A.transpose(self._AT if self._AT is not None else PETSc.Mat())
             A.axpy(1.0, self._AT, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
             A.scale(0.5)
         ksp.setOperators(A)
@@ -275,11 +299,16 @@ class NonlinearDynamics:
         """Tell the LCM's local system that J changed: its Green's columns J⁻¹ e_t and
         what it built from them (``refresh``) belong to the old Jacobian."""
         cols = getattr(self.constraint, "greens", None)
-        if cols is not None and callable(getattr(cols, "invalidate", None)):
-            cols.invalidate()
-            refresh = getattr(self.constraint, "refresh", None)
-            if callable(refresh):
-                refresh()
+        if cols is None:
+            return
+        if not callable(getattr(cols, "invalidate", None)):
+            # stale columns would silently break the constraint and the friction solve
+            raise RuntimeError("the LCM's GreensColumns has no invalidate(): a nonlinear tissue "
+                               "changes the matrix it factorizes, so its columns must be recomputed")
+        cols.invalidate()
+        refresh = getattr(self.constraint, "refresh", None)
+        if callable(refresh):
+            refresh()
 
     def _set_prescribed(self, t: float) -> None:
         """Δu on the prescribed dofs so that u_{n+1} = value(t); zero on the fixed ones."""
@@ -404,15 +433,21 @@ class NonlinearDynamics:
         du = self.du.x.array
         u, v, a = self.u.x.array, self.v.x.array, self.a.x.array
         du0 = du.copy()
-        sym = self.symmetric_tangent if self.symmetric_tangent is not None else self.constraint is not None
+        lcm = self.constraint is not None
+        sym = self.symmetric_tangent if self.symmetric_tangent is not None else lcm
+        tangent = self.newton.tangent or ("step" if lcm else "iteration")
+        if tangent not in ("iteration", "step", "initial"):
+            raise ValueError(f"newton.tangent must be 'iteration', 'step' or 'initial', not {tangent!r}")
         r = self._assemble(self._F) - f_h  # R(Δu_0) - F_ext, unconstrained rows
         f_add = np.zeros(n)
         self.f_con[:] = 0.0
         self.history = [self._norm(r)]
         ref = max(self.history[0], self._norm(f_h))
         for it in range(1 if self.linear else self.newton.max_it):
-            if not self.linear:
-                # Newton: J at the current iterate; the LCM's Green's columns follow it.
+            if not self.linear and (tangent == "iteration" or (tangent == "step" and it == 0)):
+                # J at the current iterate (Newton) or at the step's start (modified
+                # Newton); the LCM's Green's columns follow it. "initial" keeps the
+                # constructor's J (the reference state's: symmetric, the linear one).
                 self._refactor(self.A, self._J, self.ksp, greens=True, symmetric=sym)
             delta = self._solve(self.ksp, -r)
             du += delta

@@ -180,7 +180,8 @@ class ResultsFolder:
         cells = compat.dofmap_array(V)[:n_cells]
         tri = imap.local_to_global(cells.ravel().astype(np.int32)).reshape(-1, 3)
         gid = np.arange(*imap.local_range)
-        parts = self.comm.gather((gid, sim.X[:n_own].copy(), tri), root=0)
+        X_own = V.tabulate_dof_coordinates()[:n_own, :2].copy()  # sim.X is the needle band's
+        parts = self.comm.gather((gid, X_own, tri), root=0)
         self._own = n_own
         if self.rank0:
             N = imap.size_global
@@ -295,7 +296,7 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
                 folder.write_row(row)
                 if every and k % every == 0:
                     folder.write_fields(sim)
-                while pending and _due(*pending[0], k, row):
+                while pending and _due(*pending[0], k, row, comm):
                     folder.write_snapshot(sim, pending.pop(0)[0], row["contact_length"])
                 info.t_reached = row["t"]
                 if bar is not None:
@@ -351,13 +352,18 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
 SEPARATION = "after separation"
 
 
-def _due(label: str, k_target: int, k: int, row: dict) -> bool:
+def _due(label: str, k_target: int, k: int, row: dict, comm) -> bool:
     """Whether the snapshot ``label`` is due at step k: its step is reached and, for the
     one after separation, the needle has left the tissue (a dragged-up tissue can hold
-    on to the needle after its tip is back at the reference surface)."""
+    on to the needle after its tip is back at the reference surface). The same answer
+    on every rank (the snapshot is gathered)."""
     if k < k_target:
         return False
-    return row["n_regions"] == 0 if label == SEPARATION else True
+    if label != SEPARATION:
+        return True
+    from mpi4py import MPI
+    n = row["n_regions"]
+    return (comm.allreduce(n, op=MPI.MAX) if comm.size > 1 else n) == 0
 
 
 def _fill(info: RunInfo, sim, t_start: float) -> None:

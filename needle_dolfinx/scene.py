@@ -141,6 +141,9 @@ SCHEMA: dict[str, dict[str, Param]] = {
     "lcm": {
         "shaft_constraint": Param(True, bool, None, "true or false",
                                   "hold the shaft points on the needle line (eq. 6)"),
+        "band_width": Param(0.0, float, _nonneg, ">= 0 m",
+                            "half-width of the band of elements along the needle path that the LCM "
+                            "tracks, m; 0: 4 mesh.h (the tip must stay inside it)"),
         "probe": Param("N_C", (str, list), None, "'N_C' or [x, y] in m",
                        "node whose relative velocity is recorded (Fig. 10b): N_C or the node nearest [x, y]; "
                        "not in the paper: N_C, the node of Fig. 10d"),
@@ -322,3 +325,26 @@ def dumps(scene: Scene, comments: bool = False, header: str = "") -> str:
                 lines += doc
             lines.append(f"{key} = {_toml_value(value)}")
     return "\n".join(lines).lstrip("\n") + "\n"
+
+
+PAPER_HEADER = """The paper's insert-hold-retract case (§V.A, Figs. 9-10), every parameter.
+
+An 80 x 80 mm Kelvin-Voigt block (E = c = 20 kPa, ν = ν_vis = 0.35), fixed at the bottom;
+a rigid needle at θ_pos = 90° inserted at 13 mm/s for 2 s, held 2 s, retracted at 13 mm/s
+for 2 s, then 2 s at rest; the simplest friction law (eq. 18).
+
+Each key has a comment: its meaning, the paper's value or, where the paper gives none,
+the reasoning behind the value chosen, and the allowed range in [brackets].
+`needle-dolfinx run` with no scene runs this file. Units: SI (m, s, kg, N, Pa).
+Written from the schema by `python -m needle_dolfinx.scene` (rerun it when the schema changes)."""
+
+
+def write_paper_scene(path: str | Path = SCENES_DIR / "paper.toml") -> Path:
+    """Write scenes/paper.toml: the defaults, every key, commented from the schema."""
+    path = Path(path)
+    path.write_text(dumps(defaults(), comments=True, header=PAPER_HEADER))
+    return path
+
+
+if __name__ == "__main__":
+    print(write_paper_scene())

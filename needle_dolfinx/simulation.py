@@ -15,6 +15,7 @@ Nothing is solved while the needle is out of the tissue and the tissue is at res
 from __future__ import annotations
 
 import time
+from types import SimpleNamespace
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -26,7 +27,7 @@ from needle_dolfinx.dynamics import TissueDynamics
 from needle_dolfinx.geometry.needle import MotionPhase, Needle
 from needle_dolfinx.geometry.regions import RegionChain
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
-from needle_dolfinx.geometry.topology import CellTopology
+from needle_dolfinx.geometry.band import NeedleBand
 from needle_dolfinx.lcm.friction_loads import FrictionLoads
 from needle_dolfinx.lcm.local_system import LocalSystem
 from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
@@ -97,44 +98,66 @@ class Simulation:
         self.needle = Needle(origin=geom.contact_point, angle_deg=nd["angle_deg"], radius=nd["radius"],
                              phases=motion_phases(scene["motion"]), depth0=nd["depth0"])
 
-        self.topo = CellTopology.from_space(self.V)
-        self.X = self.topo.X
-        self.nc_block = self._nearest_block(geom.contact_point)
+        # The LCM works on the band of cells along the needle path, the same on every
+        # process (geometry/band.py); everything below is in band numbering.
+        mo = scene["motion"]
+        depth_max = self.needle.max_depth
+        width = scene["lcm"]["band_width"] or 4.0 * ms["h"]
+        self.band = NeedleBand(self.V, self.needle.origin, self.needle.n, ahead=depth_max + 2 * ms["h"],
+                               back=0.25 * ms["height"], width=width)
+        self.topo = self.band.topo
+        self.X = self.band.X
+        self.state = SimpleNamespace(u=np.zeros(2 * self.band.num_blocks), v=None, a=None, t=None)
+        self.nc_block = self.band.nearest_block(geom.contact_point)
         self.chain = RegionChain(self.topo, self.needle.origin, self.needle.n, self.nc_block)
         law = registry.build_friction_law(scene, friction_law(scene["friction"]), self.tissue_mesh,
-                                          self.chain, friction_law)  # per layer with [layers]
+                                          self.chain, friction_law, band=self.band)  # per layer
         implicit = scene["friction"]["implicit"]
         self.friction = None
         if law is not None:
-            self.friction = FrictionLoads(self.chain, self.needle, law, self.X, self.dyn.u.x.array,
-                                          self.dyn.v.x.array, self.V.dofmap.index_map.size_local)
+            self.friction = FrictionLoads(self.chain, self.needle, law, self.X, self.state,
+                                          self.band.add_to_local)
             if not implicit:
                 self.dyn.loads.append(self.friction)  # the paper's explicit point loads
         self.constraint = None
         if scene["lcm"]["shaft_constraint"]:
-            fixed = np.concatenate([2 * self.dyn.fixed_blocks, 2 * self.dyn.fixed_blocks + 1])
+            fixed = self.band.fixed_dofs(self.dyn.fixed_blocks)
             self.constraint = ShaftConstraint(self.needle.normal, self.needle.origin, self.X, fixed)
-        self.local = LocalSystem(self.dyn, self.constraint, self.friction, implicit=implicit)
+        self.local = LocalSystem(self.dyn, self.band, self.state, self.constraint, self.friction,
+                                 implicit=implicit)
         if self.local.implicit or self.constraint is not None:
             self.dyn.constraint = self.local
         probe = scene["lcm"]["probe"]
-        self.probe_block = self.nc_block if probe == "N_C" else self._nearest_block(np.asarray(probe, float))
+        self.probe_block = self.nc_block if probe == "N_C" else self._probe_block(np.asarray(probe, float))
         self.n_steps = int(round(tm["t_end"] / tm["dt"]))
         self.skipped = 0
         self.times = StepTimes()
         self._friction_nodal = (np.zeros(0, dtype=np.int32), np.zeros(0))
 
-    def _nearest_block(self, p: np.ndarray) -> int:
-        """The dof block (P1 vertex) nearest to p on this process."""
-        return int(np.argmin(np.linalg.norm(self.X - p, axis=1)))
+    def _probe_block(self, p: np.ndarray) -> int:
+        """The band block nearest to p; the probe must lie in the needle band."""
+        b = self.band.nearest_block(p)
+        if np.linalg.norm(self.X[b] - p) > 2.0 * self.scene["mesh"]["h"]:
+            raise ValueError(f"lcm.probe = {p.tolist()}: must lie within lcm.band_width of the "
+                             f"needle path (nearest band node {self.X[b].tolist()})")
+        return b
+
+    def refresh_state(self) -> SimpleNamespace:
+        """Bring u, v, a at the band nodes up to date (one reduction under MPI)."""
+        st = self.state
+        if st.t != self.dyn.t or st.v is None:
+            d = self.dyn
+            st.u, st.v, st.a = self.band.gather(d.u.x.array, d.v.x.array, d.a.x.array)
+            st.t = d.t
+        return st
 
     @property
     def dofs(self) -> int:
         return self.V.dofmap.index_map.size_global * self.V.dofmap.index_map_bs
 
     def current_coordinates(self) -> np.ndarray:
-        """x = X + u per dof block, (n_blocks, 2)."""
-        return self.X + self.dyn.u.x.array.reshape(-1, 2)
+        """x = X + u at the band nodes, (n_band_blocks, 2)."""
+        return self.X + self.refresh_state().u.reshape(-1, 2)
 
     def at_rest(self) -> bool:
         tol = self.scene["solver"]["rest_tol"]
@@ -198,8 +221,9 @@ class Simulation:
         if fr is not None and fr.forces.size:
             blocks, values = self._last_nodal()  # the loads of the step just taken
             f_nc = float(values[blocks == self.nc_block].sum())
-        vprobe = d.v.x.array.reshape(-1, 2)[self.probe_block] @ n - self.needle.speed(d.t)
-        res = self.constraint.residual(d.u.x.array) if self.constraint is not None else np.zeros(0)
+        st = self.refresh_state()
+        vprobe = st.v.reshape(-1, 2)[self.probe_block] @ n - self.needle.speed(d.t)
+        res = self.constraint.residual(st.u) if self.constraint is not None else np.zeros(0)
         e = d.energy
         return {"t": d.t, "tip_depth": depth, "contact_length": l_c, "n_regions": len(self.chain),
                 "friction_total": f_total, "friction_nc": f_nc, "rel_velocity_probe": float(vprobe),

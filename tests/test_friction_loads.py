@@ -30,6 +30,17 @@ def _fake_chain(ends_nodes, ends_weights):
     return SimpleNamespace(nodes=np.array([ends_nodes]), weights=np.array([ends_weights]))
 
 
+def _add_all(f, dofs, values):
+    np.add.at(f, dofs, values)
+
+
+def _add_owned(n_owned_blocks):
+    def add(f, dofs, values):
+        own = dofs // 2 < n_owned_blocks
+        np.add.at(f, dofs[own], values[own])
+    return add
+
+
 def _segment(case):
     o, n = CASES[case]
     n = n / np.linalg.norm(n)
@@ -58,7 +69,7 @@ def test_split_preserves_resultant_and_moment(case, v_rel):
     u = np.zeros(2 * len(X))
     v = np.tile(n * (0.01 + v_rel), len(X))  # tissue moving along the axis
     law = SignLaw(K=37.0)
-    loads = FrictionLoads(_fake_chain(nodes, weights), needle, law, X, u, v, n_owned_blocks=len(X))
+    loads = FrictionLoads(_fake_chain(nodes, weights), needle, law, X, SimpleNamespace(u=u, v=v), _add_all)
     f = np.zeros(2 * len(X))
     loads(0.5, f)
     F = f.reshape(-1, 2)
@@ -81,7 +92,8 @@ def test_split_on_deformed_nodes_uses_current_positions():
     needle.n = n
     u = np.random.default_rng(0).normal(scale=1e-4, size=2 * len(X))
     v = np.zeros(2 * len(X))
-    loads = FrictionLoads(_fake_chain(nodes, weights), needle, SignLaw(K=1.0), X, u, v, len(X))
+    loads = FrictionLoads(_fake_chain(nodes, weights), needle, SignLaw(K=1.0), X, SimpleNamespace(u=u, v=v),
+                          _add_all)
     f = np.zeros(2 * len(X))
     loads(0.0, f)  # needle at rest, tissue at rest: v* = 0 and the sign law gives 0
     assert np.all(f == 0.0)
@@ -94,8 +106,8 @@ def test_owned_only():
     n, nodes, weights = _segment("node-edge")
     needle = Needle(origin=np.zeros(2), phases=[MotionPhase(0.01, 1.0)])
     needle.n = n
-    loads = FrictionLoads(_fake_chain(nodes, weights), needle, SignLaw(K=1.0), X, np.zeros(8),
-                          np.zeros(8), n_owned_blocks=2)
+    loads = FrictionLoads(_fake_chain(nodes, weights), needle, SignLaw(K=1.0), X,
+                          SimpleNamespace(u=np.zeros(8), v=np.zeros(8)), _add_owned(2))
     f = np.zeros(8)
     loads(0.5, f)
     assert np.all(f[4:] == 0.0) and np.any(f[:4] != 0.0)

@@ -145,7 +145,8 @@ def test_lcm_region_lengths_sum_to_depth_across_layers(angle, h, h_path):
     on the layered mesh, with per-layer friction K."""
     from needle_dolfinx.simulation import Simulation
     sim = Simulation(layered_scene(angle, h, h_path))
-    layers = cell_layers(sim.tissue_mesh, Layers(depths=(0.002, 0.008)))
+    # chain cells are needle-band cells: map the per-cell layers into band order
+    layers = sim.band.cell_data(cell_layers(sim.tissue_mesh, Layers(depths=(0.002, 0.008))))
     K = np.array([120.0, 30.0, 60.0])
     depths, lengths, seen, fric = [], [], set(), []
     for _ in range(sim.n_steps):

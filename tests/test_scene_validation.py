@@ -109,7 +109,8 @@ def test_paper_scene_is_the_defaults_and_complete():
     `run` with no scene and `run paper.toml` are the same run."""
     text = (sc.SCENES_DIR / "paper.toml").read_text()
     data = tomllib.loads(text)
-    assert {s: set(k) for s, k in data.items()} == {s: set(k) for s, k in sc.SCHEMA.items()}
+    assert {s: set(k) for s, k in data.items()} == {s: set(k) for s, k in sc.SCHEMA.items()}, \
+        "paper.toml is behind the schema: rerun `python -m needle_dolfinx.scene`"
     assert sc.load("paper.toml") == sc.defaults()
     d = sc.defaults()
     assert (d["tissue"]["E"], d["tissue"]["c"], d["tissue"]["nu"], d["tissue"]["nu_vis"]) == (20e3, 20e3, 0.35, 0.35)
@@ -119,8 +120,11 @@ def test_paper_scene_is_the_defaults_and_complete():
     assert (m["speed"], m["t_insert"], m["t_hold"], m["t_retract"]) == (0.013, 2.0, 2.0, 2.0)
     # the parameters the paper leaves out carry a reason in the file
     lines = text.splitlines()
-    for key in ("radius", "K", "rho", "thickness", "h", "dt", "rho_inf", "probe", "depth0"):
-        i = next(k for k, line in enumerate(lines) if line.startswith(f"{key} = "))
+    for sec, key in (("needle", "radius"), ("friction", "K"), ("tissue", "rho"), ("tissue", "thickness"),
+                     ("mesh", "h"), ("time", "dt"), ("time", "rho_inf"), ("lcm", "probe"),
+                     ("needle", "depth0")):
+        start = lines.index(f"[{sec}]")
+        i = next(k for k, line in enumerate(lines) if k > start and line.startswith(f"{key} = "))
         block = []
         while lines[i - 1 - len(block)].startswith("#"):
             block.append(lines[i - 1 - len(block)].lstrip("# "))

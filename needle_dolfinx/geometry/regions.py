@@ -25,6 +25,15 @@ from needle_dolfinx.geometry.topology import CellTopology
 __all__ = ["EdgePoint", "LocalRegion", "RegionChain", "ratio_vector"]
 
 
+def _point_id(ep: EdgePoint) -> tuple:
+    """The same point however its edge is named (a vertex by itself)."""
+    if ep.s == 0.0:
+        return ("v", ep.a)
+    if ep.s == 1.0:
+        return ("v", ep.b)
+    return ("e", ep.a, ep.b, ep.s) if ep.a < ep.b else ("e", ep.b, ep.a, 1.0 - ep.s)
+
+
 def _slots(cell: list, ep: EdgePoint) -> list:
     """Ways to write an edge point as (local edge, ratio) in a cell, preferred first."""
     if ep.s == 0.0 or ep.s == 1.0:
@@ -331,7 +340,7 @@ class RegionChain:
         new = xs if first_is_new else xs[1:]
         for cr in new:
             if cr.cell in self._cellset:
-                raise ValueError(f"needle line re-enters cell {cr.cell} already in the chain")
+                self._drop_degenerate(cr.cell)
         self._grow(len(regs) + len(new))
         if not first_is_new:
             # The old LR_T becomes a shaft region: its exit is where the line leaves it
@@ -357,6 +366,28 @@ class RegionChain:
                 self._nodes[r, 1] = cell
             else:
                 self._set_end(r, 1, ex, cell)
+
+    def _drop_degenerate(self, cell: int) -> None:
+        """Let the line re-enter ``cell``: allowed only if its region has zero length.
+
+        A vertex lying on the needle line (within round-off) can drift across it as the
+        tissue deforms; the line then passes on the other side of that vertex, through a
+        cell that the chain holds as a zero-length region (entry = exit = the vertex).
+        That region carries no contact, so it is dropped and the cell is entered anew.
+
+        Raises:
+            ValueError: the cell holds a region of non-zero length (the mesh folded).
+        """
+        regs = self._regions
+        j = next(k for k, r in enumerate(regs) if r.cell == cell)
+        r = regs[j]
+        if r.exit is None or _point_id(r.entry) != _point_id(r.exit):
+            raise ValueError(f"needle line re-enters cell {cell} already in the chain")
+        R = len(regs)
+        for arr in (self._nodes, self._weights, self._ratios, self._cells):
+            arr[j:R - 1] = arr[j + 1:R].copy()
+        del regs[j]
+        self._cellset.discard(cell)
 
     def _set_tip_weights(self, x: np.ndarray, tx: float, ty: float) -> None:
         r = len(self._regions) - 1

@@ -33,17 +33,17 @@ class FrictionLoads:
         chain: the region chain (:class:`needle_dolfinx.geometry.regions.RegionChain`).
         needle: the rigid needle (axis ``n``, ``speed(t)``).
         law: friction law q(v*) in N/m (:mod:`needle_dolfinx.physics.friction`).
-        X: reference coordinates per dof block, (n_blocks, 2).
-        u, v: displacement and velocity arrays (local, unrolled), read at each call.
-        n_owned_blocks: blocks owned by this process: loads go to owned dofs only, so
-            each is added exactly once across processes.
+        X: reference coordinates per block of the chain's numbering (the band), (nb, 2).
+        state: holds ``u`` and ``v``, unrolled arrays in the same numbering, read at each
+            call (the simulation refreshes them every step).
+        add_to_local: ``add_to_local(f, dofs, values)`` adds forces at the chain's dofs
+            into a local load array, each on the process that owns it
+            (:meth:`needle_dolfinx.geometry.band.NeedleBand.add_to_local`).
     """
 
-    def __init__(self, chain, needle, law, X: np.ndarray, u: np.ndarray, v: np.ndarray,
-                 n_owned_blocks: int) -> None:
+    def __init__(self, chain, needle, law, X: np.ndarray, state, add_to_local) -> None:
         self.chain, self.needle, self.law = chain, needle, law
-        self.X, self._u, self._v = X, u, v
-        self.n_owned_blocks = n_owned_blocks
+        self.X, self.state, self._add = X, state, add_to_local
         self.n = needle.n
         self.reset_observables()
 
@@ -67,7 +67,7 @@ class FrictionLoads:
         if len(nodes) == 0:
             self.reset_observables()
             return np.zeros(0, dtype=np.int32), np.zeros(0)
-        vel = self._v.reshape(-1, 2)[nodes] @ self.n  # (R, 2, 3): n·v_i
+        vel = self.state.v.reshape(-1, 2)[nodes] @ self.n  # (R, 2, 3): n·v_i
         v_end = np.einsum("rek,rek->re", weights, vel)  # eqs. 12, 14
         self.lengths = self.segment_lengths()  # eq. 11
         self.v_star = v_end.mean(axis=1) - self.needle.speed(t)  # eq. 13
@@ -91,7 +91,7 @@ class FrictionLoads:
         nodes, weights = self.chain.nodes, self.chain.weights
         if len(nodes) == 0:
             return np.zeros(0)
-        x = self.X[nodes] + self._u.reshape(-1, 2)[nodes]
+        x = self.X[nodes] + self.state.u.reshape(-1, 2)[nodes]
         ends = np.einsum("rek,rekd->red", weights, x)
         return np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)
 
@@ -100,7 +100,5 @@ class FrictionLoads:
         blocks, values = self.nodal(t)
         if blocks.size == 0:
             return
-        own = blocks < self.n_owned_blocks
-        blocks, values = blocks[own], values[own]
-        for d in range(2):
-            np.add.at(f, 2 * blocks + d, values * self.n[d])
+        dofs = (2 * blocks[:, None] + np.arange(2)).ravel()
+        self._add(f, dofs, (values[:, None] * self.n).ravel())

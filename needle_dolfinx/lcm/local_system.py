@@ -17,6 +17,10 @@ from the block (A^{-1})_TT of :class:`GreensColumns`: the columns A^{-1} e_t are
 once per dof, with the existing factors, when a node joins the chain. The big matrix is
 never refactorized (in the spirit of DiMaio & Salcudean's low-rank updates).
 
+All indices here are band dofs (:mod:`needle_dolfinx.geometry.band`): the small systems
+are identical on every process; the Green's columns are distributed like the tissue's
+vectors, and each entry of (A^{-1})_TT is summed from its owner.
+
 Eliminating μ leaves the friction problem v* = w_0 + W f with W = c_C (P_ff - P_fc P_cc^{-1}
 P_cf) (c_1 in place of c_C), symmetric positive definite; then μ, and Δu += A^{-1} Y z.
 """
@@ -24,6 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+from mpi4py import MPI
 
 from dolfinx import fem
 
@@ -36,15 +41,16 @@ class GreensColumns:
 
     Args:
         dyn: the tissue dynamics (its KSP and layout).
+        band: the needle band (band dof -> local dof).
     """
 
-    def __init__(self, dyn) -> None:
-        self.dyn = dyn
+    def __init__(self, dyn, band) -> None:
+        self.dyn, self.band = dyn, band
         self._w = fem.Function(dyn.V)
-        self._colmap = np.full(dyn.u.x.array.size, -1, dtype=np.int64)  # dof -> row of Z
+        self._colmap = np.full(2 * band.num_blocks, -1, dtype=np.int64)  # band dof -> row of Z
         self.count = 0
-        # Row j holds the column A^{-1} e_t of the j-th dof met: contiguous, so that the
-        # correction Σ_j c_j Z_j is one product over the first `count` rows, without copies.
+        # Row j holds the local part of A^{-1} e_t for the j-th dof met: contiguous, so
+        # that the correction Σ_j c_j Z_j is one product over rows, without copies.
         self.Z = np.zeros((64, dyn.u.x.array.size))
         self.solves = 0
 
@@ -58,18 +64,24 @@ class GreensColumns:
         self.count = 0
 
     def columns(self, dofs: np.ndarray) -> np.ndarray:
-        """Column index of each dof (local, unrolled), computing the missing columns."""
+        """Row of Z of each band dof, computing the missing ones (collectively)."""
         out = self._colmap[dofs]
         for i in np.flatnonzero(out < 0):
             out[i] = self._compute(int(dofs[i]))
         return out
 
     def block(self, cols: np.ndarray, dofs: np.ndarray) -> np.ndarray:
-        """(A^{-1})_{dofs, dofs} for the dofs whose columns are ``cols``."""
-        return self.Z[np.ix_(cols, dofs)]
+        """(A^{-1})_{dofs, dofs} for the band dofs whose columns are ``cols``."""
+        loc = self.band.local_dofs(dofs)
+        own = (loc >= 0) & (loc < self.dyn.n_owned)
+        out = np.zeros((len(cols), len(dofs)))
+        out[:, own] = self.Z[np.ix_(cols, loc[own])]
+        if self.dyn.comm.size > 1:
+            self.dyn.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
+        return out
 
     def apply(self, cols: np.ndarray, c: np.ndarray, out: np.ndarray) -> None:
-        """out += A^{-1} c for a load c on the dofs whose columns are ``cols``.
+        """out += A^{-1} c (local entries) for a load c on the dofs whose columns are ``cols``.
 
         This streams |cols| columns of length n through memory: with the solve, the one
         cost of a step that grows with both the mesh and the number of regions.
@@ -87,8 +99,9 @@ class GreensColumns:
             self.Z = np.concatenate([self.Z, np.zeros_like(self.Z)], axis=0)
         e = self.dyn._b
         e.array[:] = 0.0
-        if t < self.dyn.n_owned:
-            e.array[t] = 1.0
+        lt = int(self.band.local_dofs(np.array([t]))[0])
+        if 0 <= lt < self.dyn.n_owned:
+            e.array[lt] = 1.0
         self.dyn.ksp.solve(e, compat.petsc_vec(self._w))
         self._w.x.scatter_forward()
         self.Z[j] = self._w.x.array
@@ -105,22 +118,25 @@ class LocalSystem:
 
     Args:
         dyn: the tissue dynamics.
-        constraint: the shaft-constraint rows, or None.
+        band: the needle band; ``state`` holds the band arrays u, v, a at t_n.
+        state: refreshed by the simulation at the start of every step.
+        constraint: the shaft-constraint rows (band dofs), or None.
         friction: the friction loads (geometry of the regions), or None.
         implicit: solve friction implicitly (stick-slip); False leaves it to the explicit
             load hook, as the paper does.
     """
 
-    def __init__(self, dyn, constraint=None, friction=None, implicit: bool = True) -> None:
-        self.dyn, self.constraint, self.friction = dyn, constraint, friction
+    def __init__(self, dyn, band, state, constraint=None, friction=None, implicit: bool = True) -> None:
+        self.dyn, self.band, self.state = dyn, band, state
+        self.constraint, self.friction = constraint, friction
         self.implicit = implicit and friction is not None
-        self.greens = GreensColumns(dyn)
+        self.greens = GreensColumns(dyn, band)
         # v_{n+1} = c_1 Δu + k_v v_n + k_a a_n: the update is linear, unit inputs give it.
         self.c_1 = dyn.scheme.update(1.0, 0.0, 0.0)[0]
         self._k_v = dyn.scheme.update(0.0, 1.0, 0.0)[0]
         self._k_a = dyn.scheme.update(0.0, 0.0, 1.0)[0]
-        fixed = np.zeros(dyn.u.x.array.size, dtype=bool)
-        fixed[np.concatenate([2 * dyn.fixed_blocks, 2 * dyn.fixed_blocks + 1])] = True
+        fixed = np.zeros(2 * band.num_blocks, dtype=bool)
+        fixed[band.fixed_dofs(dyn.fixed_blocks)] = True
         self._fixed = fixed
         self.mu = np.zeros(0)
         self.iterations = 0
@@ -163,22 +179,21 @@ class LocalSystem:
             self.friction.reset_observables()
         if not self.active:
             return None, None
-        dyn, m, R, T = self.dyn, self._m, self._R, self._T
+        dyn, m, R, T, st = self.dyn, self._m, self._R, self._T, self.state
+        du_T = self.band.gather_dofs(du, T)  # Δu_0 on T, the same on every process
         z_c = np.zeros(m)
         f = np.zeros(R)
         if m:
-            r_c = self.constraint.d - (self.constraint.val * u[self._ci]).sum(axis=1) - self._Yc.T @ du[T]
+            r_c = self.constraint.d - (self.constraint.val * st.u[self._ci]).sum(axis=1) - self._Yc.T @ du_T
         if R:
             Yf_full = np.zeros((len(T), R))
             np.add.at(Yf_full, (self._inv_f, self._rows_f), self.friction.rows()[1].ravel())
             Yf = Yf_full * self._moves[:, None]
             AYf = self._Ainv @ Yf
-            v = dyn.v.x.array
-            a = dyn.a.x.array
-            v_known = self._k_v * v[T] + self._k_a * a[T]
+            v_known = self._k_v * st.v[T] + self._k_a * st.a[T]
             t_next = dyn.t + dyn.scheme.dt
             # v* = w0 + W f once μ is eliminated (v at t_{n+1}, see the module docstring)
-            w0 = self.c_1 * (Yf.T @ du[T]) + Yf_full.T @ v_known - self.friction.needle.speed(t_next)
+            w0 = self.c_1 * (Yf.T @ du_T) + Yf_full.T @ v_known - self.friction.needle.speed(t_next)
             W = self.c_1 * (Yf.T @ AYf)
             if m:
                 Pcf = self._AYc.T @ Yf
@@ -200,10 +215,9 @@ class LocalSystem:
         c_T = c_con + (Yf @ f if R else 0.0)  # forces on the dofs T that move them
         self.greens.apply(self._cols, c_T, du)
         n = dyn.n_owned
-        own = T < n
         f_fric = np.zeros(n)
         f_con = np.zeros(n)
         if R:
-            f_fric[T[own]] = (Yf_full @ f)[own]
-        f_con[T[own]] = c_con[own]
+            self.band.add_to_local(f_fric, T, Yf_full @ f)
+        self.band.add_to_local(f_con, T, c_con)
         return f_fric, f_con

@@ -211,7 +211,7 @@ def build_dynamics(V, tissue, fixed_facets, scheme, solver=None):
     return NonlinearDynamics(V, tissue, fixed_facets, scheme, solver=solver)
 
 
-def build_friction_law(scene, law, tissue_mesh, chain, make: Callable[[dict], object]):
+def build_friction_law(scene, law, tissue_mesh, chain, make: Callable[[dict], object], band=None):
     """Per-layer friction (layers.K, layers.friction_scale) around the scene's law.
 
     Args:
@@ -220,6 +220,8 @@ def build_friction_law(scene, law, tissue_mesh, chain, make: Callable[[dict], ob
         tissue_mesh: the (layered) mesh.
         chain: the region chain, whose cells select each region's layer.
         make: builds a law from a [friction] table (the simulation's ``friction_law``).
+        band: the needle band when the chain's cells are band cells (the simulation's
+            case): the layer of each band cell is then looked up through it.
 
     Returns:
         ``law`` itself without per-layer friction, else a LayeredFrictionLaw.
@@ -229,5 +231,7 @@ def build_friction_law(scene, law, tissue_mesh, chain, make: Callable[[dict], ob
         return law
     from needle_dolfinx.physics.layered import LayeredFrictionLaw, cell_layers, layer_friction_params
     per_layer = layer_friction_params(scene["friction"], scene["friction"]["law"], layers)
-    return LayeredFrictionLaw([make(p) for p in per_layer], cell_layers(tissue_mesh, layers),
-                              lambda: chain.cells)
+    layer_of_cell = cell_layers(tissue_mesh, layers)
+    if band is not None:
+        layer_of_cell = band.cell_data(layer_of_cell)
+    return LayeredFrictionLaw([make(p) for p in per_layer], layer_of_cell, lambda: chain.cells)

@@ -1,0 +1,130 @@
+"""The needle band: the cells around the needle path, the same on every process.
+
+The Local Constraint Method works on the few elements along the needle (Fig. 5). Under
+MPI those elements, N_C and the probe may belong to any process, and the tip may walk
+across partition boundaries. So the band of cells within a lateral distance of the path
+is gathered once, with global numbering, onto every process: every process then runs the
+identical tip walk, region chain and small dense systems on it, and each nodal force is
+added by the process that owns its dof. In serial the band is the same object, so there is
+one code path.
+
+Band numbering: a band block b is a P1 vertex (dof block) of the tissue space; band dof
+2 b + d is its component d. :meth:`NeedleBand.gather` brings local arrays into band
+numbering (one reduction of a few hundred values per step), :meth:`NeedleBand.add_to_local`
+sends band forces back to the owned local dofs.
+"""
+from __future__ import annotations
+
+import numpy as np
+from mpi4py import MPI
+
+from needle_dolfinx import compat
+from needle_dolfinx.geometry.topology import CellTopology
+
+
+class NeedleBand:
+    """Cells within ``width`` of the segment o - back n .. o + ahead n, replicated.
+
+    Args:
+        V: the displacement space (P1, or P2 whose vertex dofs are used).
+        o: a point of the needle line (N_C's reference position), (2,).
+        n: unit axis, (2,).
+        ahead: length of the path into the tissue to cover, m.
+        back: length behind o to cover (tissue dragged outwards by retraction), m.
+        width: lateral half-width, m.
+    """
+
+    def __init__(self, V, o: np.ndarray, n: np.ndarray, ahead: float, back: float, width: float) -> None:
+        msh = V.mesh
+        self.comm = msh.comm
+        imap = V.dofmap.index_map
+        self.n_owned_blocks = imap.size_local
+        n_own_cells = msh.topology.index_map(msh.topology.dim).size_local
+        cells = compat.dofmap_array(V)[:n_own_cells, :3]  # vertex dofs come first (P1, P2)
+        X = V.tabulate_dof_coordinates()[:, :2]
+        rel = X - o
+        along = rel @ n
+        across = np.abs(rel @ np.array([-n[1], n[0]]))
+        near = (along >= -back - width) & (along <= ahead + width) & (across <= width)
+        keep = near[cells].any(axis=1)
+        self._local_cell_ids = np.flatnonzero(keep)
+        local_cells = cells[keep]
+        n_local = imap.size_local + imap.num_ghosts
+        l2g = imap.local_to_global(np.arange(n_local, dtype=np.int32))
+        g_cells = l2g[local_cells]
+        g_blocks, idx = np.unique(g_cells, return_index=True)
+        g_coords = X[local_cells.ravel()[idx]]
+        if self.comm.size > 1:
+            g_cells = np.concatenate(self.comm.allgather(g_cells))
+            g_blocks = np.concatenate(self.comm.allgather(g_blocks))
+            g_coords = np.concatenate(self.comm.allgather(g_coords))
+        self.global_blocks, first = np.unique(g_blocks, return_index=True)
+        self.X = np.ascontiguousarray(g_coords[first])
+        band_cells = np.searchsorted(self.global_blocks, g_cells).reshape(-1, 3)
+        self.topo = CellTopology.from_arrays(band_cells, self.X)
+        # Local index of every band block on this process (-1: not here).
+        order = np.argsort(l2g)
+        pos = np.searchsorted(l2g[order], self.global_blocks)
+        pos = np.minimum(pos, len(order) - 1)
+        here = l2g[order][pos] == self.global_blocks
+        self.local = np.where(here, order[pos], -1).astype(np.int64)
+        self.owned = (self.local >= 0) & (self.local < self.n_owned_blocks)
+        self._own_band = np.flatnonzero(self.owned)
+        self._own_local = self.local[self._own_band]
+        self.num_blocks = len(self.global_blocks)
+
+    @property
+    def num_cells(self) -> int:
+        return self.topo.num_cells
+
+    def nearest_block(self, p: np.ndarray) -> int:
+        """The band block nearest to p (the same on every process)."""
+        return int(np.argmin(np.linalg.norm(self.X - p, axis=1)))
+
+    def gather(self, *arrays: np.ndarray) -> list[np.ndarray]:
+        """Local unrolled arrays (dof = 2 block + d) -> band arrays (2 num_blocks,)."""
+        out = np.zeros((len(arrays), self.num_blocks, 2))
+        for k, a in enumerate(arrays):
+            out[k, self._own_band] = a.reshape(-1, 2)[self._own_local]
+        if self.comm.size > 1:
+            self.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
+        return [o.ravel() for o in out]
+
+    def gather_dofs(self, a: np.ndarray, dofs: np.ndarray) -> np.ndarray:
+        """Values of the local unrolled array a at band dofs (the same on every process)."""
+        blocks, comp = dofs // 2, dofs % 2
+        loc = self.local[blocks]
+        out = np.where(self.owned[blocks], a[2 * np.maximum(loc, 0) + comp], 0.0)
+        if self.comm.size > 1:
+            self.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
+        return out
+
+    def local_dofs(self, dofs: np.ndarray) -> np.ndarray:
+        """Local index of band dofs on this process (owned or ghost), -1 where absent."""
+        loc = self.local[dofs // 2]
+        return np.where(loc >= 0, 2 * loc + dofs % 2, -1)
+
+    def add_to_local(self, f: np.ndarray, dofs: np.ndarray, values: np.ndarray) -> None:
+        """f[local(dofs)] += values for the dofs this process owns (each force once)."""
+        blocks = dofs // 2
+        own = self.owned[blocks]
+        np.add.at(f, 2 * self.local[blocks[own]] + dofs[own] % 2, values[own])
+
+    def cell_data(self, local_values: np.ndarray) -> np.ndarray:
+        """Per-cell values of the local mesh (e.g. layer tags) in band cell order."""
+        vals = np.asarray(local_values)[self._local_cell_ids]
+        if self.comm.size > 1:
+            vals = np.concatenate(self.comm.allgather(vals))
+        return vals
+
+    def fixed_dofs(self, fixed_local_blocks: np.ndarray) -> np.ndarray:
+        """Band dofs of the band blocks that are fixed (Dirichlet), known everywhere."""
+        mark = np.zeros(self.num_blocks)
+        is_fixed = np.zeros(self.n_owned_blocks + 1, dtype=bool)
+        own_fixed = fixed_local_blocks[fixed_local_blocks < self.n_owned_blocks]
+        is_fixed[own_fixed] = True
+        mark[self._own_band] = is_fixed[self._own_local]
+        if self.comm.size > 1:
+            self.comm.Allreduce(MPI.IN_PLACE, mark, op=MPI.MAX)
+        b = np.flatnonzero(mark > 0)
+        return np.concatenate([2 * b, 2 * b + 1])
