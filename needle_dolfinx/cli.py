@@ -104,7 +104,7 @@ def _add_plot(sub) -> None:
 
 def cmd_plot(args) -> int:
     from needle_dolfinx import logs, plotting
-    log = logs.setup(quiet=args.quiet)
+    log = logs.setup(quiet=args.quiet, jit=False)  # no DOLFINx needed to plot
     try:
         made = plotting.plot_folder(args.folder)
     except plotting.PlotError as e:

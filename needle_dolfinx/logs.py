@@ -43,9 +43,10 @@ def silence_jit() -> None:
     compat.silence_jit()
 
 
-def setup(quiet: bool = False, verbose: bool = False, rank: int = 0) -> logging.Logger:
+def setup(quiet: bool = False, verbose: bool = False, rank: int = 0, jit: bool = True) -> logging.Logger:
     """Configure the package logger: INFO (DEBUG with ``verbose``, WARNING with ``quiet``
-    or on ranks other than 0), one stderr handler, no propagation to the root logger."""
+    or on ranks other than 0), one stderr handler, no propagation to the root logger;
+    with ``jit`` also silence the JIT (this imports DOLFINx)."""
     level = logging.DEBUG if verbose else logging.INFO
     if quiet or rank != 0:
         level = logging.WARNING
@@ -63,5 +64,6 @@ def setup(quiet: bool = False, verbose: bool = False, rank: int = 0) -> logging.
         pyw.removeHandler(h)
     pyw.addHandler(handler)
     pyw.propagate = False
-    silence_jit()
+    if jit:
+        silence_jit()
     return log

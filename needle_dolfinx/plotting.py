@@ -131,6 +131,8 @@ def fig10(ts: dict, path: str | Path, phases: dict | None = None, title: str | N
     if "tip_depth" in ts:
         a.plot(t, 1e3 * np.maximum(ts["tip_depth"], 0.0), color="0.4", lw=0.9, ls="--",
                label="tip depth (needle travel)")
+    top = 1e3 * max(ts["contact_length"].max(), ts.get("tip_depth", ts["contact_length"]).max(), 1e-6)
+    a.set_ylim(-0.04 * top, 1.14 * top)  # room for the phase names
     a.set_ylabel("contact length $l_c$ (mm)")
     a.set_title("(a) contact length", loc="left")
     a.legend(loc="upper right", bbox_to_anchor=(1.0, 0.92), frameon=False)

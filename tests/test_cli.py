@@ -352,3 +352,37 @@ def test_progress_bar_only_on_a_tty(tmp_path):
     assert "step/s" in outputs[False] and "/200" in outputs[False], outputs[False]
     assert "Warning" not in outputs[False], outputs[False]
     assert outputs[True] == "", outputs[True]
+
+
+# -- divergence and failures, in-process ------------------------------------------------------
+@pytest.mark.parametrize("error", ["diverged", "failed"])
+def test_diverged_or_failed_run_keeps_rows(tmp_path, error):
+    from needle_dolfinx import output
+    from needle_dolfinx.simulation import DivergenceError, Simulation
+    scene = sc.load(FAST, ["time.t_end=0.4", "output.interval=0.04"])
+    sim = Simulation(scene)
+    step, calls = sim.step, {"n": 0}
+
+    def failing_step():
+        calls["n"] += 1
+        if calls["n"] > 30:
+            if error == "diverged":
+                raise DivergenceError("step 31: the solution is not finite")
+            raise RuntimeError("boom")
+        return step()
+
+    sim.step = failing_step
+    out = tmp_path / "out"
+    if error == "diverged":
+        info = output.run(scene, out, sim=sim, figures=False)
+    else:
+        with pytest.raises(RuntimeError, match="boom"):
+            output.run(scene, out, sim=sim, figures=False)
+    saved = json.loads((out / "run.json").read_text())
+    assert saved["status"] == error and ("not finite" in saved["error"] or "boom" in saved["error"])
+    if error == "diverged":
+        assert info.status == "diverged"
+    ts = read_timeseries(out / "timeseries.csv")
+    assert len(ts["t"]) == 31 and ts["t"][-1] == pytest.approx(30 * scene["time"]["dt"])
+    assert saved["steps"] == 30
+    assert (out / "fields.xdmf").read_text().count('<Attribute Name="u"') == 4  # t = 0, 0.04, 0.08, 0.12

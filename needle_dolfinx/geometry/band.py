@@ -54,13 +54,16 @@ class NeedleBand:
         g_cells = l2g[local_cells]
         g_blocks, idx = np.unique(g_cells, return_index=True)
         g_coords = X[local_cells.ravel()[idx]]
+        owner = np.full(len(g_cells), self.comm.rank)
         if self.comm.size > 1:
+            owner = np.concatenate(self.comm.allgather(owner))
             g_cells = np.concatenate(self.comm.allgather(g_cells))
             g_blocks = np.concatenate(self.comm.allgather(g_blocks))
             g_coords = np.concatenate(self.comm.allgather(g_coords))
         self.global_blocks, first = np.unique(g_blocks, return_index=True)
         self.X = np.ascontiguousarray(g_coords[first])
         band_cells = np.searchsorted(self.global_blocks, g_cells).reshape(-1, 3)
+        self.cell_owner = owner  # the process that owns each band cell
         self.topo = CellTopology.from_arrays(band_cells, self.X)
         # Local index of every band block on this process (-1: not here).
         order = np.argsort(l2g)

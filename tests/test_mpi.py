@@ -1,0 +1,82 @@
+"""The same simulation under mpirun: serial vs 2 and 3 processes, every column."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+HERE = Path(__file__).resolve().parent
+SCRIPT = HERE / "mpi" / "run_scene.py"
+MPIRUN = shutil.which("mpirun")
+
+pytestmark = [pytest.mark.mpi, pytest.mark.skipif(MPIRUN is None, reason="mpirun not installed")]
+
+
+def run(out: Path, angle: float, ranks: int) -> dict:
+    cmd = [sys.executable, str(SCRIPT), str(out), str(angle)]
+    if ranks > 1:
+        cmd = [MPIRUN, "--allow-run-as-root", "--oversubscribe", "-n", str(ranks)] + cmd
+    env = dict(os.environ, OMPI_MCA_rmaps_base_oversubscribe="1")
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads(out.read_text())
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    d = tmp_path_factory.mktemp("serial")
+    return {a: run(d / f"s{a}.json", a, 1) for a in (90.0, 60.0)}
+
+
+@pytest.mark.parametrize("angle", [90.0, 60.0])
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_parallel_matches_serial(serial, tmp_path, angle, ranks):
+    par = run(tmp_path / "p.json", angle, ranks)
+    # the needle path must cross a partition boundary, or the test proves nothing
+    assert len(par["owners_of_region_nodes"]) > 1, par["owners_of_region_nodes"]
+    a, b = serial[angle]["rows"], par["rows"]
+    assert len(a) == len(b)
+    for key in a[0]:
+        x = np.array([r[key] for r in a], float)
+        y = np.array([r[key] for r in b], float)
+        scale = np.abs(x).max()
+        if key == "constraint_residual" or scale == 0.0:
+            assert np.abs(y).max() <= 1e-14, key  # a column that is zero (to round-off)
+            continue
+        rel = np.abs(x - y).max() / scale
+        assert rel <= 1e-8, (key, rel)
+
+
+def _loads(out: Path, ranks: int, where: dict | None = None) -> dict:
+    cmd = [sys.executable, str(HERE / "mpi" / "point_loads.py"), str(out)]
+    if where is not None:
+        cmd += [str(where["x_contact"]), str(where["angle"])]
+    if ranks > 1:
+        cmd = [MPIRUN, "--allow-run-as-root", "--oversubscribe", "-n", str(ranks)] + cmd
+    env = dict(os.environ, OMPI_MCA_rmaps_base_oversubscribe="1")
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads(out.read_text())
+
+
+def test_point_loads_entry_by_entry_across_ranks(tmp_path):
+    """N_C, the tip element and a probe node on three different processes: every nodal
+    friction force equals the serial one (matched by the vertex's coordinates), each
+    added once."""
+    par = _loads(tmp_path / "p.json", 3)
+    w = par["where"]
+    ser = _loads(tmp_path / "s.json", 1, where=w)  # the same scene in serial
+    assert len({w["N_C"], w["tip_element"], w.get("probe", -1)} - {-1}) == 3, w
+    key = lambda X: [tuple(np.round(x, 12)) for x in X]  # noqa: E731
+    S = dict(zip(key(ser["X"]), map(np.array, ser["F"])))
+    P = dict(zip(key(par["X"]), map(np.array, par["F"])))
+    assert len(P) == len(par["X"]), "a vertex received loads on two processes"
+    assert S.keys() == P.keys()
+    scale = max(np.abs(f).max() for f in S.values())
+    worst = max(np.abs(S[k] - P[k]).max() for k in S) / scale
+    assert worst <= 1e-8, worst
+    assert np.allclose(par["total"], ser["total"], rtol=1e-8, atol=0)
