@@ -73,7 +73,8 @@ class StepKinematics:
         self.beta = fem.Constant(msh, S(scheme.beta))
         self.gamma = fem.Constant(msh, S(scheme.gamma))
         self.u_old, self.v_old, self.a_old, self.du = u, v, a, du
-        zero = ufl.zero(*u.ufl_shape)
+        # A zero Constant rather than ufl.zero: grad() of it still knows its mesh.
+        zero = fem.Constant(msh, compat.ScalarType((0.0,) * u.ufl_shape[0]))
         if mode == "step":
             b, g, dt = self.beta, self.gamma, self.dt
             self.u_new = u + du

@@ -130,6 +130,10 @@ def make_law(name: str, **params) -> object:
     return LAWS[name](**params)
 
 
+#: Relative margin of the stick/slip decisions.
+DECISION_TOL = 1e-9
+
+
 def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
                      stuck: np.ndarray | None = None, tol: float = 1e-12, max_iter: int = 40):
     """Implicit friction: f_k = l_k q(v*_k) with v* = w0 + W f, stick included.
@@ -161,6 +165,7 @@ def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
     s = np.where(w0 >= 0.0, 1.0, -1.0)
     f = np.zeros(R)
     eye = np.eye(R)
+    v_scale = np.abs(w0).max(initial=0.0)
     for it in range(1, max_iter + 1):
         q = length * law.slip(v, s)
         dq = length * law.dslip(v)
@@ -173,8 +178,10 @@ def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
         changed = False
         if has_stick:
             bound = length * law.stick
-            breaks = stuck & (np.abs(f_new) > bound * (1.0 + 1e-12))
-            sticks = ~stuck & (v_new * s < 0.0)
+            # Margins well above round-off: the same decision whatever solver or process
+            # count produced the inputs (they differ by ~1e-12 relative).
+            breaks = stuck & (np.abs(f_new) > bound * (1.0 + DECISION_TOL))
+            sticks = ~stuck & (v_new * s < -DECISION_TOL * v_scale)
             if breaks.any() or sticks.any():
                 changed = True
                 s[breaks] = -np.sign(f_new[breaks])
