@@ -140,7 +140,7 @@ class LocalSystem:
         self._fixed = fixed
         self.mu = np.zeros(0)
         self.iterations = 0
-        self._stuck: dict[int, bool] = {}
+        self._stuck: dict[int, float] = {}  # last stick-slip state per region cell
         self._m = self._R = 0
 
     @property
@@ -202,10 +202,10 @@ class LocalSystem:
                 W = W - self.c_1 * (Pcf.T @ S)
             length = self.friction.segment_lengths()
             cells = self.friction.chain.cells
-            stuck0 = np.array([self._stuck.get(int(c), False) for c in cells])
-            f, v_star, stuck, self.iterations = solve_stick_slip(
-                self.friction.law, w0, 0.5 * (W + W.T), length, stuck0)
-            self._stuck = {int(c): bool(s) for c, s in zip(cells, stuck)}
+            warm = np.array([self._stuck.get(int(c), np.nan) for c in cells])
+            f, v_star, state, self.iterations = solve_stick_slip(
+                self.friction.law, w0, 0.5 * (W + W.T), length, warm)
+            self._stuck = dict(zip(cells.tolist(), np.asarray(state, dtype=float).tolist()))
             self.friction.set_solution(length, v_star, f)
         if m:
             rhs = r_c - (self._AYc.T @ Yf) @ f if R else r_c

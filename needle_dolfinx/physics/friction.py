@@ -35,6 +35,9 @@ class SignLaw:
 
     K: float = 50.0
     name: str = "sign"
+    #: Coulomb-type (stick bound = sliding force, no viscous term): the implicit problem
+    #: is then a convex box-constrained QP with a unique solution.
+    coulomb = True
 
     @property
     def stick(self) -> float:
@@ -107,6 +110,10 @@ class KarnoppLaw:
     def stick(self) -> float:
         return self.D
 
+    @property
+    def coulomb(self) -> bool:
+        return self.C == self.D and self.b == 0.0
+
     def __call__(self, v_star: np.ndarray) -> np.ndarray:
         v = np.asarray(v_star, dtype=float)
         slide = -(self.C * np.sign(v) + self.b * v)
@@ -148,19 +155,22 @@ def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
         w0: (R,) relative velocities for zero friction, m/s.
         W: (R, R) symmetric positive definite velocity response to unit forces, m/(N s).
         length: (R,) contact lengths l_k, m.
-        stuck: (R,) initial guess of the sticking set (e.g. the previous step's).
+        stuck: (R,) the previous step's result per region, as returned (a warm start).
         tol: relative tolerance on the forces.
         max_iter: iteration cap; the last iterate is returned.
 
     Returns:
-        (f, v, stuck, iterations): forces on the tissue (N), relative velocities, the
-        sticking set.
+        (f, v, state, iterations): forces on the tissue (N), relative velocities, and the
+        state of each region to warm-start the next call (sticking where it is 0 or True).
     """
     R = w0.size
     if hasattr(law, "inverse"):
         return _solve_smooth(law, w0, W, length, tol, max_iter)
+    if getattr(law, "coulomb", False):
+        return _solve_box(w0, W, length * law.stick, stuck, max_iter)
     has_stick = law.stick is not None
-    stuck = np.zeros(R, dtype=bool) if stuck is None or not has_stick else stuck.copy()
+    stuck = (np.zeros(R, dtype=bool) if stuck is None or not has_stick
+             else np.asarray(stuck, dtype=float) == 0.0)
     v = w0.copy()
     s = np.where(w0 >= 0.0, 1.0, -1.0)
     f = np.zeros(R)
@@ -192,7 +202,7 @@ def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
             break
         if not has_stick:
             s = np.where(v >= 0.0, 1.0, -1.0)
-    return f, v, stuck, it
+    return f, v, np.where(stuck, 0.0, s), it
 
 
 def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, tol: float, max_iter: int):
@@ -226,4 +236,49 @@ def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, tol: f
         g = np.clip(g, -(1.0 - 1e-12) * bound, (1.0 - 1e-12) * bound)  # round-off at the bound
     f[on] = g
     v = w0 + W @ f
-    return f, v, np.zeros(R, dtype=bool), it
+    return f, v, np.where(v >= 0.0, 1.0, -1.0), it
+
+
+def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarray | None,
+               max_iter: int):
+    """Coulomb friction (eq. 18 read with its set-valued sign): a box-constrained QP.
+
+    f_k ∈ -c_k Sign(v*_k) with v* = w0 + W f are the optimality conditions of
+    min ½ fᵀ W f + w0ᵀ f subject to |f_k| <= c_k (the multiplier of an active bound is
+    -v*_k), a strictly convex problem: its solution is unique, so it does not depend on
+    round-off in the inputs. Solved by the primal-dual active-set method (Hintermüller,
+    Ito & Kunisch 2002), warm-started from the last sticking set, with scipy's bounded
+    least squares (BVLS, exact) as the fallback should it cycle.
+    """
+    R = w0.size
+    if R == 0:
+        return np.zeros(0), w0.copy(), np.zeros(0, dtype=bool), 0
+    gamma = 1.0 / np.diag(W)
+    # warm start: +1 at the upper bound, -1 at the lower, 0 sticking, anything else unknown
+    state = np.full(R, np.nan) if stuck is None else np.asarray(stuck, dtype=float)
+    unknown = ~np.isin(state, (-1.0, 0.0, 1.0))
+    state[unknown] = np.where(w0[unknown] < 0.0, 1.0, -1.0)  # tissue slower: dragged forwards
+    none = bound <= 1e-12 * bound.max(initial=0.0)  # no contact length: no force at all
+    inner, up, lo = (state == 0.0) & ~none, (state > 0.0) & ~none, (state < 0.0) & ~none
+    for it in range(1, max_iter + 1):
+        f = np.where(up, bound, np.where(lo, -bound, 0.0))
+        if inner.any():
+            Wi = W[np.ix_(inner, inner)]
+            f[inner] = np.linalg.solve(Wi, -(w0[inner] + W[np.ix_(inner, ~inner)] @ f[~inner]))
+        v = w0 + W @ f
+        z = f - gamma * np.where(inner, 0.0, v)
+        up_n, lo_n = (z > bound) & ~none, (z < -bound) & ~none
+        if np.array_equal(up_n, up) and np.array_equal(lo_n, lo):
+            return f, v, up.astype(float) - lo, it
+        up, lo = up_n, lo_n
+        inner = ~(up | lo | none)
+    # cycling (rare): the exact bounded least-squares solution of the same QP
+    from scipy.optimize import lsq_linear
+    L = np.linalg.cholesky(W)
+    rhs = -np.linalg.solve(L, w0)
+    lim = np.maximum(bound, 1e-300)
+    sol = lsq_linear(L.T, rhs, bounds=(-lim, lim), method="bvls", tol=1e-14)
+    f = np.clip(sol.x, -bound, bound)
+    v = w0 + W @ f
+    state = np.where(f >= bound * (1.0 - 1e-12), 1.0, np.where(f <= -bound * (1.0 - 1e-12), -1.0, 0.0))
+    return f, v, state, max_iter + 1
