@@ -2,6 +2,7 @@
 
     needle-dolfinx run [SCENE.toml] [--out DIR] [--set section.key=value ...] [--quiet]
     needle-dolfinx plot DIR
+    needle-dolfinx bench [--quick] [--out DIR]
 
 ``run`` without a scene runs the paper's §V.A case (``scenes/paper.toml``). Bad input (a
 scene or an override that does not validate, a missing file, an unusable --out) stops
@@ -115,7 +116,48 @@ def cmd_plot(args) -> int:
 
 
 #: The subcommands, each one function adding its parser.
-SUBCOMMANDS = [_add_run, _add_plot]
+# -- bench --------------------------------------------------------------------------------
+BENCH_DIR = Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+def _add_bench(sub) -> None:
+    p = sub.add_parser("bench", help="measure speed and accuracy into bench.json and plots",
+                       description="Per-step cost against the bare solve, the paper scene's rate, the solver "
+                                   "table, work-precision and the stability sweep (benchmarks/ of a source "
+                                   "checkout). --quick runs a reduced grid in a few minutes.")
+    p.add_argument("--quick", action="store_true", help="reduced grid (a few minutes)")
+    p.add_argument("--out", metavar="DIR", default="bench", help="output folder (default: bench/)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress messages")
+    p.set_defaults(func=cmd_bench)
+
+
+def cmd_bench(args) -> int:
+    if not (BENCH_DIR / "run.py").is_file():
+        return _fail(f"bench needs a source checkout: {BENCH_DIR} is missing")
+    from needle_dolfinx import logs
+    log = logs.setup(quiet=args.quiet)
+    sys.path.insert(0, str(BENCH_DIR))
+    import run as bench_run  # benchmarks/run.py
+    from tqdm import tqdm
+    bar = None if args.quiet or not sys.stderr.isatty() else tqdm(total=5, desc="bench", unit="part")
+
+    def tick(what: str) -> None:
+        log.info("bench: %s", what)
+        if bar is not None:
+            bar.set_postfix_str(what)
+            bar.update(1)
+
+    res = bench_run.run(Path(args.out), quick=args.quick, progress=tick)
+    if bar is not None:
+        bar.close()
+    ps, pp = res["per_step"], res["paper_scene"]
+    log.info("bench: step/bare solve at h = 1 mm: %.2f; paper scene %.0f steps/s (%.1f s); "
+             "wrote %s", ps["ratio_step_to_bare_solve"], pp["steps_per_second"], pp["wall_s"],
+             Path(args.out) / "bench.json")
+    return EXIT_OK
+
+
+SUBCOMMANDS = [_add_run, _add_plot, _add_bench]
 
 
 def build_parser() -> argparse.ArgumentParser:

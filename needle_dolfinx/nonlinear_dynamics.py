@@ -99,6 +99,9 @@ class NewtonOptions:
             by the constructor: linear convergence, but one factorization per run) or None:
             "step" when a constraint hook (the LCM) is attached, else "iteration" (see
             the module notes).
+        lcm_rtol: with the LCM attached, a step whose iteration stalls (stick-slip
+            switching) takes its best iterate if that residual is <= lcm_rtol * reference
+            (counted in ``NonlinearDynamics.fallbacks``); otherwise NewtonError.
     """
 
     rtol: float = 1e-10
@@ -106,6 +109,7 @@ class NewtonOptions:
     stol: float = 1e-13
     max_it: int = 25
     tangent: str | None = None
+    lcm_rtol: float = 1e-6
 
 
 @dataclass
@@ -243,6 +247,7 @@ class NonlinearDynamics:
         self.t = 0.0
         self.steps = 0
         self.newton_iterations = 0  # total over the run
+        self.fallbacks = 0  # steps that took their best iterate (see NewtonOptions.lcm_rtol)
         self.history: list[float] = []  # residual norms of the last step (or static solve)
         self.energy = {"kinetic": 0.0, "strain": 0.0, "dissipated": 0.0, "external_work": 0.0}
         self.reaction = np.zeros(self.bs)
@@ -443,6 +448,8 @@ class NonlinearDynamics:
         self.f_con[:] = 0.0
         self.history = [self._norm(r)]
         ref = max(self.history[0], self._norm(f_h))
+        best = None
+        self._converged_flag = False
         for it in range(1 if self.linear else self.newton.max_it):
             if not self.linear and (tangent == "iteration" or (tangent == "step" and it == 0)):
                 # J at the current iterate (Newton) or at the step's start (modified
@@ -466,10 +473,27 @@ class NonlinearDynamics:
             self.history.append(self._norm(res))
             self.newton_iterations += 1
             if self.linear or self._converged(self.history[-1], ref, delta, du):
+                self._converged_flag = True
                 break
-        else:
-            raise NewtonError(f"step {self.steps + 1} (t = {t1:.6g} s): Newton did not converge in "
-                              f"{self.newton.max_it} iterations; residual norms {self.history}")
+            if lcm:
+                if best is None or self.history[-1] < best[0]:
+                    best = (self.history[-1], it, du.copy(), r.copy(), f_add.copy(), self.f_con.copy(),
+                            self._friction_snapshot())
+                elif it - best[1] >= 6:
+                    break  # no progress for 6 iterations: stick-slip switching (see below)
+        if not self.linear and not self._converged_flag:
+            # With the LCM, a region on the stick-slip threshold can switch at every
+            # iteration (the local system re-decides it from the current iterate) and stall
+            # Newton. Then take the best iterate if its residual is below lcm_rtol * ref.
+            if best is None or best[0] > self.newton.lcm_rtol * ref:
+                raise NewtonError(f"step {self.steps + 1} (t = {t1:.6g} s): Newton did not converge in "
+                                  f"{len(self.history) - 1} iterations; residual norms {self.history}")
+            _, _, du_b, r, f_add, f_con, fr = best
+            du[:] = du_b
+            self.du.x.scatter_forward()
+            self.f_con[:] = f_con
+            self._friction_restore(fr)
+            self.fallbacks += 1
 
         # Support forces: the residual of the fixed rows, at the α level (as TissueDynamics).
         self.f[:n] += f_add
@@ -500,6 +524,21 @@ class NonlinearDynamics:
         self.energy["kinetic"] = 0.5 * self._gsum(v[:n] @ self._product(self.M, v))
         self.t = t1
         self.steps += 1
+
+    def _friction_snapshot(self):
+        """The LCM's per-region friction results and multipliers (to restore an iterate)."""
+        fr = getattr(self.constraint, "friction", None)
+        obs = None if fr is None else (fr.lengths.copy(), fr.v_star.copy(), fr.forces.copy())
+        mu = getattr(self.constraint, "mu", None)
+        return obs, (None if mu is None else np.array(mu, copy=True))
+
+    def _friction_restore(self, snap) -> None:
+        obs, mu = snap
+        fr = getattr(self.constraint, "friction", None)
+        if fr is not None and obs is not None:
+            fr.set_solution(*obs)
+        if mu is not None:
+            self.constraint.mu = mu
 
     def reaction_on(self, dofs: np.ndarray) -> float:
         """Sum of the unconstrained residual over local unrolled dofs (owned ones counted):
