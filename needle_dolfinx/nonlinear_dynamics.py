@@ -39,11 +39,15 @@ constraint hook attached the iteration therefore uses, by default
 start of each step ("step": modified Newton), the LCM's Green's columns recomputed after
 each refactorization (``GreensColumns.invalidate`` and ``LocalSystem.refresh``). The
 converged step is exact (the full residual is driven to zero); only the convergence rate
-is linear, about 4 iterations a step in fast.toml. ``tangent = "initial"`` keeps the
-reference tangent (the linear Kelvin-Voigt matrix) for the whole run: one factorization,
-about 8 iterations a step. Known limit: with the sign law's stick-slip, the LCM's
-active-set solve can cycle across the outer iterations where the tissue starts to stick
-(seen at the start of the hold in fast.toml); the neo-Hookean scene uses the tanh law.
+is linear, about 3 iterations a step in fast.toml (sign law). ``tangent = "initial"``
+keeps the reference tangent (the linear Kelvin-Voigt matrix) for the whole run: one
+factorization, about 8 iterations a step. The local system re-decides stick and slip from
+every iterate; a region on the threshold can switch back and forth and stall the
+iteration: the step then takes its best iterate if its residual is below
+``NewtonOptions.lcm_rtol`` (counted in ``fallbacks``), else raises NewtonError. Known
+limit: with Karnopp's law, fast.toml in neo-Hookean tissue stops at t = 2.81 s, where the
+stick-slip solve itself cycles (40 iterations, the stuck set alternating); the sign and
+tanh laws run through.
 
 Boundary conditions: ``fixed_facets`` hold both components at their current value (the
 fixed bottom, as in TissueDynamics); :class:`Prescribed` components follow a given value

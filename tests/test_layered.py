@@ -170,3 +170,40 @@ def test_lcm_region_lengths_sum_to_depth_across_layers(angle, h, h_path):
     assert seen == {0, 1, 2}, "the needle must cross both interfaces"
     assert rel.max() < 1e-6, rel.max()
     assert max(fric) < 1e-6, max(fric)
+
+
+# -- scenes -----------------------------------------------------------------------------------
+@pytest.mark.parametrize("bad, words", [
+    ({"layers": {"depths": [0.012, 0.002]}}, ["layers.depths", "increase"]),
+    ({"layers": {"depths": [0.01], "E": [1e4]}}, ["layers.E", "2 layers"]),
+    ({"layers": {"depths": [0.01], "nu": [0.3, 0.6]}}, ["layers.nu", "(-1, 0.5)"]),
+    ({"layers": {"depths": [0.01], "K": [1.0, 2.0]}, "friction": {"law": "karnopp"}}, ["layers.K", "friction_scale"]),
+    ({"tissue": {"model": "maxwell"}}, ["tissue.model"]),
+    ({"tissue": {"model": "neo-hookean", "plane": "stress"}}, ["tissue.plane", "strain"]),
+    ({"tissue": {"model": "no_such_file.py:Form"}}, ["tissue.model", "not found"]),
+])
+def test_scene_rejects_bad_layers_and_models(bad, words):
+    from needle_dolfinx.scene import SceneError, from_dict
+    with pytest.raises(SceneError) as err:
+        from_dict(bad)
+    assert all(w in str(err.value) for w in words), str(err.value)
+
+
+@pytest.mark.parametrize("name, dynamics, tissue", [
+    ("layered.toml", "TissueDynamics", "LayeredKelvinVoigt"),
+    ("sls.toml", "NonlinearDynamics", "Zener"),
+    ("neohookean.toml", "NonlinearDynamics", "NeoHookean"),
+])
+def test_shipped_scenes_build_their_model(name, dynamics, tissue):
+    """The shipped scenes select mesh, form and integrator through the registry."""
+    from needle_dolfinx.scene import load
+    from needle_dolfinx.simulation import Simulation
+    sim = Simulation(load(name, ["time.t_end=0.02"]))
+    assert type(sim.dyn).__name__ == dynamics and type(sim.tissue).__name__ == tissue
+    if name == "layered.toml":
+        assert sim.tissue_mesh.layer_tags == (11, 12, 13)
+        assert type(sim.friction.law).__name__ == "LayeredFrictionLaw"
+    for _ in range(sim.n_steps):
+        sim.step()
+    if name != "neohookean.toml":
+        assert sim.dyn.factorizations == 1  # linear forms: one factorization

@@ -127,11 +127,11 @@ def test_force_balance_every_step(law, implicit):
     assert max(worst) < 1e-8, max(worst)
 
 
-def test_shaft_constraint_residual_oblique():
-    sc = small_scene(needle={"angle_deg": 60.0})
-    sim = Simulation(sc)
-    worst = 0.0
-    seen = 0
+def distance_of_shaft_points_from_line(shaft_constraint: bool) -> tuple[float, int]:
+    """Run the 60° scene; the largest distance of a frozen crossing point from the needle
+    line (computed here from the current nodes and the ratios) and how many were seen."""
+    sim = Simulation(small_scene(needle={"angle_deg": 60.0}, lcm={"shaft_constraint": shaft_constraint}))
+    worst, seen = 0.0, 0
     for _ in range(sim.n_steps):
         sim.step()
         x = sim.current_coordinates()
@@ -139,21 +139,18 @@ def test_shaft_constraint_residual_oblique():
             c = (1 - p.s) * x[p.a] + p.s * x[p.b]
             worst = max(worst, abs(sim.needle.normal @ (c - sim.needle.origin)))
             seen += 1
+    return worst, seen
+
+
+def test_shaft_constraint_residual_oblique():
+    worst, seen = distance_of_shaft_points_from_line(True)
     assert seen > 50
     assert worst <= 1e-9, worst
 
 
 def test_without_constraint_points_drift_off_the_line():
     """The constraint test above can fail: without it the points leave the line."""
-    sc = small_scene(needle={"angle_deg": 60.0}, lcm={"shaft_constraint": False})
-    sim = Simulation(sc)
-    worst = 0.0
-    for _ in range(sim.n_steps):
-        sim.step()
-        x = sim.current_coordinates()
-        for p in sim.chain.entry_points:
-            c = (1 - p.s) * x[p.a] + p.s * x[p.b]
-            worst = max(worst, abs(sim.needle.normal @ (c - sim.needle.origin)))
+    worst, _ = distance_of_shaft_points_from_line(False)
     assert worst > 1e-7
 
 

@@ -16,14 +16,19 @@ MPIRUN = shutil.which("mpirun")
 pytestmark = [pytest.mark.mpi, pytest.mark.skipif(MPIRUN is None, reason="mpirun not installed")]
 
 
-def run(out: Path, angle: float, ranks: int) -> dict:
-    cmd = [sys.executable, str(SCRIPT), str(out), str(angle)]
+def launch(script: Path, out: Path, ranks: int, *args) -> dict:
+    """Run a script of tests/mpi on ``ranks`` processes; return the JSON it wrote."""
+    cmd = [sys.executable, str(script), str(out), *map(str, args)]
     if ranks > 1:
         cmd = [MPIRUN, "--allow-run-as-root", "--oversubscribe", "-n", str(ranks)] + cmd
     env = dict(os.environ, OMPI_MCA_rmaps_base_oversubscribe="1")
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
     return json.loads(out.read_text())
+
+
+def run(out: Path, angle: float, ranks: int) -> dict:
+    return launch(SCRIPT, out, ranks, angle)
 
 
 @pytest.fixture(scope="module")
@@ -52,15 +57,8 @@ def test_parallel_matches_serial(serial, tmp_path, angle, ranks):
 
 
 def _loads(out: Path, ranks: int, where: dict | None = None) -> dict:
-    cmd = [sys.executable, str(HERE / "mpi" / "point_loads.py"), str(out)]
-    if where is not None:
-        cmd += [str(where["x_contact"]), str(where["angle"])]
-    if ranks > 1:
-        cmd = [MPIRUN, "--allow-run-as-root", "--oversubscribe", "-n", str(ranks)] + cmd
-    env = dict(os.environ, OMPI_MCA_rmaps_base_oversubscribe="1")
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
-    assert res.returncode == 0, res.stderr[-3000:]
-    return json.loads(out.read_text())
+    args = () if where is None else (where["x_contact"], where["angle"])
+    return launch(HERE / "mpi" / "point_loads.py", out, ranks, *args)
 
 
 def test_point_loads_entry_by_entry_across_ranks(tmp_path):

@@ -111,7 +111,7 @@ class NeedleBand:
         """f[local(dofs)] += values for the dofs this process owns (each force once)."""
         blocks = dofs // 2
         own = self.owned[blocks]
-        np.add.at(f, 2 * self.local[blocks[own]] + dofs[own] % 2, values[own])
+        f += np.bincount(2 * self.local[blocks[own]] + dofs[own] % 2, weights=values[own], minlength=f.size)
 
     def cell_data(self, local_values: np.ndarray) -> np.ndarray:
         """Per-cell values of the local mesh (e.g. layer tags) in band cell order."""

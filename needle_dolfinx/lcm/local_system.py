@@ -89,8 +89,7 @@ class GreensColumns:
         if 2 * len(cols) < self.count:
             out += c @ self.Z[cols]  # few of the cached columns are active (retraction)
             return
-        full = np.zeros(self.count)
-        np.add.at(full, cols, c)
+        full = np.bincount(cols, weights=c, minlength=self.count)
         out += full @ self.Z[:self.count]
 
     def _compute(self, t: int) -> int:
@@ -140,7 +139,7 @@ class LocalSystem:
         self._fixed = fixed
         self.mu = np.zeros(0)
         self.iterations = 0
-        self._stuck: dict[int, float] = {}  # last stick-slip state per region cell
+        self._state = np.full(band.num_cells, np.nan)  # last stick-slip state per band cell
         self._m = self._R = 0
 
     @property
@@ -165,6 +164,7 @@ class LocalSystem:
         m = self._m
         self._inv_c, self._inv_f = inv[:4 * m], inv[4 * m:]
         self._rows_f = np.repeat(np.arange(self._R), 12)
+        self._flat_f = self._inv_f * self._R + self._rows_f  # entries of Y_f, row-major
         Yc = np.zeros((len(T), m))
         if m:
             np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), 4)), self.constraint.val.ravel())
@@ -186,8 +186,8 @@ class LocalSystem:
         if m:
             r_c = self.constraint.d - (self.constraint.val * st.u[self._ci]).sum(axis=1) - self._Yc.T @ du_T
         if R:
-            Yf_full = np.zeros((len(T), R))
-            np.add.at(Yf_full, (self._inv_f, self._rows_f), self.friction.rows()[1].ravel())
+            Yf_full = np.bincount(self._flat_f, weights=self.friction.rows()[1].ravel(),
+                                  minlength=len(T) * R).reshape(len(T), R)
             Yf = Yf_full * self._moves[:, None]
             AYf = self._Ainv @ Yf
             v_known = self._k_v * st.v[T] + self._k_a * st.a[T]
@@ -197,19 +197,18 @@ class LocalSystem:
             W = self.c_1 * (Yf.T @ AYf)
             if m:
                 Pcf = self._AYc.T @ Yf
-                S = scipy.linalg.cho_solve(self._chol_c, Pcf)
-                w0 = w0 + self.c_1 * (Pcf.T @ scipy.linalg.cho_solve(self._chol_c, r_c))
+                S = scipy.linalg.cho_solve(self._chol_c, Pcf, check_finite=False)
+                w0 = w0 + self.c_1 * (Pcf.T @ scipy.linalg.cho_solve(self._chol_c, r_c, check_finite=False))
                 W = W - self.c_1 * (Pcf.T @ S)
             length = self.friction.segment_lengths()
             cells = self.friction.chain.cells
-            warm = np.array([self._stuck.get(int(c), np.nan) for c in cells])
             f, v_star, state, self.iterations = solve_stick_slip(
-                self.friction.law, w0, 0.5 * (W + W.T), length, warm)
-            self._stuck = dict(zip(cells.tolist(), np.asarray(state, dtype=float).tolist()))
+                self.friction.law, w0, 0.5 * (W + W.T), length, self._state[cells])
+            self._state[cells] = state
             self.friction.set_solution(length, v_star, f)
         if m:
             rhs = r_c - (self._AYc.T @ Yf) @ f if R else r_c
-            z_c = scipy.linalg.cho_solve(self._chol_c, rhs)
+            z_c = scipy.linalg.cho_solve(self._chol_c, rhs, check_finite=False)
             self.mu = z_c
         c_con = self._Yc @ z_c
         c_T = c_con + (Yf @ f if R else 0.0)  # forces on the dofs T that move them

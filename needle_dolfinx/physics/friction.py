@@ -255,16 +255,16 @@ def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarr
         return np.zeros(0), w0.copy(), np.zeros(0, dtype=bool), 0
     gamma = 1.0 / np.diag(W)
     # warm start: +1 at the upper bound, -1 at the lower, 0 sticking, anything else unknown
-    state = np.full(R, np.nan) if stuck is None else np.asarray(stuck, dtype=float)
-    unknown = ~np.isin(state, (-1.0, 0.0, 1.0))
+    state = np.full(R, np.nan) if stuck is None else np.array(stuck, dtype=float)
+    unknown = np.isnan(state)
     state[unknown] = np.where(w0[unknown] < 0.0, 1.0, -1.0)  # tissue slower: dragged forwards
     none = bound <= 1e-12 * bound.max(initial=0.0)  # no contact length: no force at all
     inner, up, lo = (state == 0.0) & ~none, (state > 0.0) & ~none, (state < 0.0) & ~none
     for it in range(1, max_iter + 1):
         f = np.where(up, bound, np.where(lo, -bound, 0.0))
         if inner.any():
-            Wi = W[np.ix_(inner, inner)]
-            f[inner] = np.linalg.solve(Wi, -(w0[inner] + W[np.ix_(inner, ~inner)] @ f[~inner]))
+            Wi = W[inner]
+            f[inner] = np.linalg.solve(Wi[:, inner], -(w0[inner] + Wi[:, ~inner] @ f[~inner]))
         v = w0 + W @ f
         z = f - gamma * np.where(inner, 0.0, v)
         up_n, lo_n = (z > bound) & ~none, (z < -bound) & ~none
