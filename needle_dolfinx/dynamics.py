@@ -49,7 +49,27 @@ class Constraint(Protocol):
         """
 
 
-class TissueDynamics:
+class _StateQueries:
+    """What every dynamics offers about its state (needs comm, u, v, n_owned, bs, scheme, t)."""
+
+    def _gsum(self, x: float) -> float:
+        return self.comm.allreduce(x, op=MPI.SUM) if self.comm.size > 1 else float(x)
+
+    def advance_at_rest(self) -> None:
+        """Advance the clock without solving (the state is at rest and unloaded)."""
+        self.t += self.scheme.dt
+
+    def max_norms(self) -> tuple[float, float]:
+        """(max |u|, max |v|) over the nodes, m and m/s."""
+        n = self.n_owned
+        out = []
+        for fn in (self.u, self.v):
+            w = fn.x.array[:n].reshape(-1, self.bs)
+            out.append(self.comm.allreduce(np.sqrt((w * w).sum(axis=1)).max(initial=0.0), op=MPI.MAX))
+        return out[0], out[1]
+
+
+class TissueDynamics(_StateQueries):
     """Kelvin-Voigt (or any linear :class:`TissueModel`) tissue advanced by generalized-α.
 
     Args:
@@ -301,21 +321,6 @@ class TissueDynamics:
         self.t += s.dt
         self.steps += 1
 
-    def _gsum(self, x: float) -> float:
-        return self.comm.allreduce(x, op=MPI.SUM) if self.comm.size > 1 else float(x)
-
-    def advance_at_rest(self) -> None:
-        """Advance the clock without solving (the state is at rest and unloaded)."""
-        self.t += self.scheme.dt
-
-    def max_norms(self) -> tuple[float, float]:
-        """(max |u|, max |v|) over the nodes, m and m/s."""
-        n = self.n_owned
-        u = self.u.x.array[:n].reshape(-1, self.bs)
-        v = self.v.x.array[:n].reshape(-1, self.bs)
-        um = np.sqrt((u * u).sum(axis=1)).max(initial=0.0)
-        vm = np.sqrt((v * v).sum(axis=1)).max(initial=0.0)
-        return (self.comm.allreduce(um, op=MPI.MAX), self.comm.allreduce(vm, op=MPI.MAX))
 
 
 def boundary_facets(msh, facet_tags, tag: int) -> np.ndarray:

@@ -78,7 +78,7 @@ from petsc4py import PETSc
 from dolfinx import fem, mesh as dmesh
 
 from needle_dolfinx import compat
-from needle_dolfinx.dynamics import Constraint, LoadHook
+from needle_dolfinx.dynamics import Constraint, LoadHook, _StateQueries
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.numerics.solvers import default_kind, factorized_solver
 from needle_dolfinx.physics import forms
@@ -156,7 +156,7 @@ def prescribe(V, component: int, facets: np.ndarray | None = None,
     return Prescribed(component, np.asarray(dofs, dtype=np.int32), value)
 
 
-class NonlinearDynamics:
+class NonlinearDynamics(_StateQueries):
     """A tissue form given by its residual, advanced by generalized-α (+ Newton).
 
     Args:
@@ -258,9 +258,6 @@ class NonlinearDynamics:
         self._U_value = self._stored()
 
     # -- helpers ----------------------------------------------------------------------
-    def _gsum(self, x: float) -> float:
-        return self.comm.allreduce(x, op=MPI.SUM) if self.comm.size > 1 else float(x)
-
     def _norm(self, r: np.ndarray) -> float:
         """2-norm over the owned free dofs."""
         return float(np.sqrt(self._gsum(float(r[self._free] @ r[self._free]))))
@@ -550,15 +547,3 @@ class NonlinearDynamics:
         dofs = np.asarray(dofs)
         return self._gsum(float(self.residual[dofs[dofs < self.n_owned]].sum()))
 
-    def advance_at_rest(self) -> None:
-        """Advance the clock without solving (the state is at rest and unloaded)."""
-        self.t += self.scheme.dt
-
-    def max_norms(self) -> tuple[float, float]:
-        """(max |u|, max |v|) over the nodes, m and m/s."""
-        n = self.n_owned
-        uu = self.u.x.array[:n].reshape(-1, self.bs)
-        vv = self.v.x.array[:n].reshape(-1, self.bs)
-        um = np.sqrt((uu * uu).sum(axis=1)).max(initial=0.0)
-        vm = np.sqrt((vv * vv).sum(axis=1)).max(initial=0.0)
-        return (self.comm.allreduce(um, op=MPI.MAX), self.comm.allreduce(vm, op=MPI.MAX))

@@ -13,12 +13,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-import gmsh
 import numpy as np
 from mpi4py import MPI
 
-from needle_dolfinx import compat
-from needle_dolfinx.geometry.tissue_mesh import BlockGeometry, TissueMesh, _path_depth
+from needle_dolfinx.geometry.tissue_mesh import BlockGeometry, TissueMesh, block_parameters, mesh_geo_file
 
 GEO_FILE = Path(__file__).resolve().parent.parent / "geo" / "layered_block.geo"
 
@@ -70,22 +68,9 @@ def build_layered_mesh(geom: BlockGeometry, depths: Sequence[float],
         The mesh, cell tags ``LAYER_TAG0 + i`` per layer and the block's facet tags.
     """
     d = check_depths(depths, geom.height)
-    args = ["gmsh"]
-    values = [("W", geom.width), ("H", geom.height), ("XC", geom.xc), ("h", geom.h),
-              ("h_path", geom.h_path), ("theta_deg", geom.theta_deg),
-              ("path_depth", _path_depth(geom)), ("path_width", geom.path_width), ("NI", len(d))]
+    values = block_parameters(geom) + [("NI", len(d))]
     values += [(f"D{k + 1}", d[k] if k < len(d) else 0.0) for k in range(MAX_INTERFACES)]
-    for name, value in values:
-        args += ["-setnumber", name, repr(float(value))]
-    gmsh.initialize(args)
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        if comm.rank == 0:
-            gmsh.open(str(GEO_FILE))
-            gmsh.model.mesh.generate(2)
-        msh, ct, ft = compat.model_to_mesh(gmsh.model, comm, 0, gdim=2)
-    finally:
-        gmsh.finalize()
+    msh, ct, ft = mesh_geo_file(GEO_FILE, values, comm)
     tags = tuple(LAYER_TAG0 + i for i in range(len(d) + 1))
     return LayeredTissueMesh(msh, ct, ft, geom, depths=d, layer_tags=tags)
 

@@ -76,21 +76,31 @@ def build_tissue_mesh(geom: BlockGeometry = BlockGeometry(), comm=MPI.COMM_WORLD
     Returns:
         The mesh with cell tags (1: tissue) and facet tags (see ``TAGS``).
     """
+    return TissueMesh(*mesh_geo_file(GEO_FILE, block_parameters(geom), comm), geom)
+
+
+def block_parameters(geom: BlockGeometry) -> list[tuple[str, float]]:
+    """The .geo parameters of a block, every one of them: gmsh keeps ``-setnumber`` values
+    from one initialize() to the next in a process, so none may be left to a default."""
+    return [("W", geom.width), ("H", geom.height), ("XC", geom.xc), ("h", geom.h),
+            ("h_path", geom.h_path), ("theta_deg", geom.theta_deg),
+            ("path_depth", _path_depth(geom)), ("path_width", geom.path_width)]
+
+
+def mesh_geo_file(path: Path, parameters: list[tuple[str, float]], comm=MPI.COMM_WORLD):
+    """Mesh a parametric .geo file on rank 0 and distribute it: (mesh, cell_tags, facet_tags)."""
     args = ["gmsh"]
-    for name, value in (("W", geom.width), ("H", geom.height), ("XC", geom.xc), ("h", geom.h),
-                        ("h_path", geom.h_path), ("theta_deg", geom.theta_deg),
-                        ("path_depth", _path_depth(geom)), ("path_width", geom.path_width)):
+    for name, value in parameters:
         args += ["-setnumber", name, repr(float(value))]
     gmsh.initialize(args)
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         if comm.rank == 0:
-            gmsh.open(str(GEO_FILE))
+            gmsh.open(str(path))
             gmsh.model.mesh.generate(2)
-        msh, ct, ft = compat.model_to_mesh(gmsh.model, comm, 0, gdim=2)
+        return compat.model_to_mesh(gmsh.model, comm, 0, gdim=2)
     finally:
         gmsh.finalize()
-    return TissueMesh(msh, ct, ft, geom)
 
 
 def _path_depth(geom: BlockGeometry) -> float:

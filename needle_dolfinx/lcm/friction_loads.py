@@ -4,7 +4,10 @@ For each local region LR_k the contact segment runs between two ends, each a con
 combination of the region's nodes: an edge point C = (1 - s) P_a + s P_b (eq. 11), a node
 (s = 0), or, for LR_T, the tip with its barycentric weights. With w the weights of an end:
 
-- velocity of an end, projected on the axis (eqs. 12, 14): v_e = n·Σ w_i v_i;
+- velocity of an end, projected on the axis (eqs. 12, 14): v_e = n·Σ w_i v_i. For the end
+  C_χ on edge P_mP_i this is v_χ = n·[(1 - χ) v_m + χ v_i]: the paper's eq. 14 prints
+  β in the second term, a slip (C_χ's own definition under eq. 11 uses χ); the weights
+  here are always the end's own ratio, which is the consistent form;
 - average and relative velocity (eqs. 12-14): v*_k = (v_e1 + v_e2)/2 - n·v_needle;
 - contact length (eq. 11): l_k = |x_e2 - x_e1| in current coordinates;
 - local force (eq. 15): f_k = q(v*_k) l_k n with q = 2πr R_f from the friction law;

@@ -54,6 +54,13 @@ def lame(modulus: float, poisson: float) -> tuple[float, float]:
     return lam, mu
 
 
+def plane_lame(lam, mu, plane: str):
+    """(λ, μ) for a 2D model: plane stress eliminates σ_zz = 0, replacing λ by 2λμ/(λ + 2μ)."""
+    if plane == "stress":
+        lam = 2.0 * lam * mu / (lam + 2.0 * mu)
+    return lam, mu
+
+
 def epsilon(w):
     """Small strain ε(w) = sym grad w."""
     return ufl.sym(ufl.grad(w))
@@ -92,21 +99,15 @@ class KelvinVoigt:
         if self.plane not in ("strain", "stress"):
             raise ValueError(f"plane must be 'strain' or 'stress', not {self.plane!r}")
 
-    def _plane(self, lam: float, mu: float) -> tuple[float, float]:
-        # Plane stress: eliminate σ_zz = 0, which replaces λ by 2λμ/(λ + 2μ).
-        if self.plane == "stress":
-            lam = 2.0 * lam * mu / (lam + 2.0 * mu)
-        return lam, mu
-
     @property
     def lame_elastic(self) -> tuple[float, float]:
         """(λ_ela, μ_ela) of eq. 3, adjusted for plane stress."""
-        return self._plane(*lame(self.E, self.nu))
+        return plane_lame(*lame(self.E, self.nu), self.plane)
 
     @property
     def lame_viscous(self) -> tuple[float, float]:
         """(λ_vis, μ_vis) of eq. 3, adjusted for plane stress."""
-        return self._plane(*lame(self.c, self.nu_vis))
+        return plane_lame(*lame(self.c, self.nu_vis), self.plane)
 
     @property
     def damping_ratio(self) -> float | None:

@@ -50,7 +50,7 @@ import ufl
 from dolfinx import fem
 
 from needle_dolfinx.physics.forms import Coefficients, StepKinematics
-from needle_dolfinx.physics.tissue import epsilon, lame
+from needle_dolfinx.physics.tissue import epsilon, lame, plane_lame
 
 
 def _hooke(eps, lam, mu):
@@ -88,19 +88,14 @@ class Zener(Coefficients):
             raise ValueError(f"plane must be 'strain' or 'stress', not {self.plane!r}")
         self.eps_v = None  # DG0 tensor Function, created by attach()
 
-    def _plane(self, lam, mu):
-        if self.plane == "stress":  # σ_zz = 0 replaces λ by 2λμ/(λ + 2μ)
-            lam = 2.0 * lam * mu / (lam + 2.0 * mu)
-        return lam, mu
-
     def lame_equilibrium(self, field):
         """(λ_∞, μ_∞) of (E, ν) as form coefficients on the mesh of ``field``."""
-        return self._plane(*lame(self.coef(field, "E"), self.coef(field, "nu")))
+        return plane_lame(*lame(self.coef(field, "E"), self.coef(field, "nu")), self.plane)
 
     def lame_arm(self, field):
         """(λ_1, μ_1) of (E_1, ν_1) as form coefficients on the mesh of ``field``."""
         nu1 = self.coef(field, "nu" if self.nu1 is None else "nu1")
-        return self._plane(*lame(self.coef(field, "E1"), nu1))
+        return plane_lame(*lame(self.coef(field, "E1"), nu1), self.plane)
 
     # -- internal variable ------------------------------------------------------------
     def attach(self, V) -> None:
