@@ -19,8 +19,6 @@ from needle_dolfinx.geometry.topology import CellTopology
 
 W = H = 0.08
 XC = 0.04
-GEO = os.path.join(os.path.dirname(__file__), os.pardir, "needle_dolfinx", "geo",
-                   "tissue_block.geo")
 
 
 # ---------------------------------------------------------------------- meshes
@@ -71,25 +69,12 @@ def fan() -> CellTopology:
 
 def _gmsh_topology(distort: bool) -> CellTopology:
     dolfinx = pytest.importorskip("dolfinx")  # noqa: F841
-    import gmsh
     from mpi4py import MPI
 
     from needle_dolfinx import compat
-    # Every parameter of the .geo is given: gmsh keeps -setnumber values (its ONELAB
-    # database) from one initialize() to the next in the same process.
-    params = dict(W=W, H=H, XC=XC, h=0.004, h_path=0.001, theta_deg=60, path_depth=0.04,
-                  path_width=0.004)
-    args = ["gmsh"]
-    for k, v in params.items():
-        args += ["-setnumber", k, repr(float(v))]
-    gmsh.initialize(args)
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.open(GEO)
-        gmsh.model.mesh.generate(2)
-        msh, _, _ = compat.model_to_mesh(gmsh.model, MPI.COMM_WORLD, 0, 2)
-    finally:
-        gmsh.finalize()
+    from needle_dolfinx.geometry.tissue_mesh import BlockGeometry, build_tissue_mesh
+    geom = BlockGeometry(width=W, height=H, x_contact=XC, h=0.004, h_path=0.001, theta_deg=60)
+    msh = build_tissue_mesh(geom).mesh
     topo = CellTopology.from_space(compat.vector_space(msh))
     if not distort:
         return topo

@@ -6,7 +6,6 @@ structured ``create_rectangle`` mesh, both through ``CellTopology.from_space``.
 """
 from __future__ import annotations
 
-import os
 
 import numpy as np
 import pytest
@@ -18,32 +17,16 @@ from hypothesis import strategies as st  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
 from needle_dolfinx import compat  # noqa: E402
+from needle_dolfinx.geometry.tissue_mesh import BlockGeometry, build_tissue_mesh  # noqa: E402
 from needle_dolfinx.geometry.tip import (barycentric, locate, locate_global)  # noqa: E402
 from needle_dolfinx.geometry.topology import CellTopology  # noqa: E402
 
-GEO = os.path.join(os.path.dirname(__file__), os.pardir, "needle_dolfinx", "geo",
-                   "tissue_block.geo")
 W = H = 0.08
 
 
 def _gmsh_block(h=0.004, h_path=0.001, theta=60.0):
-    # Every parameter of the .geo is given: gmsh keeps -setnumber values (its ONELAB
-    # database) from one initialize() to the next in the same process, so a parameter
-    # left out would silently take the value of an earlier test's mesh.
-    params = dict(W=W, H=H, XC=0.04, h=h, h_path=h_path, theta_deg=theta, path_depth=0.04,
-                  path_width=0.004)
-    args = ["gmsh"]
-    for k, v in params.items():
-        args += ["-setnumber", k, repr(float(v))]
-    gmsh.initialize(args)
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.open(GEO)
-        gmsh.model.mesh.generate(2)
-        msh, _, _ = compat.model_to_mesh(gmsh.model, MPI.COMM_WORLD, 0, 2)
-    finally:
-        gmsh.finalize()
-    return msh
+    geom = BlockGeometry(width=W, height=H, x_contact=0.04, h=h, h_path=h_path, theta_deg=theta)
+    return build_tissue_mesh(geom).mesh
 
 
 def _distort(msh, frac=0.25, seed=0):
