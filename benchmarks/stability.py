@@ -25,6 +25,8 @@ def cases(reduced: bool = False) -> list[tuple[str, dict]]:
         out.append((f"rho_inf={r:g}", {"time": {"rho_inf": r}}))
     for nu in ((0.49,) if reduced else (0.45, 0.49)):
         out.append((f"nu={nu:g}", {"tissue": {"nu": nu, "nu_vis": nu}}))
+        # the locking remedy: P2 (tests/test_locking.py shows that P1 locks there)
+        out.append((f"nu={nu:g},P2", {"tissue": {"nu": nu, "nu_vis": nu}, "mesh": {"degree": 2}}))
     for E in ((1e3, 1e6) if reduced else (1e3, 2e4, 1e6)):
         out.append((f"E={E:g}Pa", {"tissue": {"E": E}}))
     for v in ((0.2,) if reduced else (1e-3, 0.02, 0.2)):

@@ -104,7 +104,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
                    "element size, m; not in the paper: 2 mm, 40 elements across the block and 13 along "
                    "the 26 mm needle path"),
         "h_path": Param(0.0, float, _nonneg, ">= 0 m", "element size along the needle path, m; 0: uniform"),
-        "degree": Param(1, int, lambda k: k == 1, "1", "Lagrange degree (the LCM works on P1 vertices)"),
+        "degree": Param(1, int, lambda k: k in (1, 2), "1 or 2",
+                        "Lagrange degree; 2 remedies volumetric locking near ν = 0.5 (the LCM works on the vertices)"),
     },
     "needle": {
         "radius": Param(0.5e-3, float, _pos, "> 0 m",

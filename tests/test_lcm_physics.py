@@ -37,10 +37,10 @@ def run_rows(sim, each=None):
 
 
 @pytest.mark.parametrize("angle", [90.0, 60.0, 45.0])
-@pytest.mark.parametrize("h, h_path", [(4e-3, 0.0), (3e-3, 1.5e-3)])
-def test_region_lengths_sum_to_depth_in_stiff_tissue(angle, h, h_path):
+@pytest.mark.parametrize("h, h_path, degree", [(4e-3, 0.0, 1), (3e-3, 1.5e-3, 1), (4e-3, 0.0, 2)])
+def test_region_lengths_sum_to_depth_in_stiff_tissue(angle, h, h_path, degree):
     sc = small_scene(tissue={"E": 20e12, "c": 2e3}, needle={"angle_deg": angle},
-                     mesh={"h": h, "h_path": h_path},
+                     mesh={"h": h, "h_path": h_path, "degree": degree},
                      motion={"speed": 0.04, "t_insert": 0.5, "t_hold": 0.0, "t_retract": 0.0,
                              "t_rest": 0.0}, time={"t_end": 0.5})
     sim = Simulation(sc)
@@ -91,11 +91,12 @@ def test_returns_to_rest():
     assert sim.skipped > 0  # once at rest, no solve is done
 
 
-@pytest.mark.parametrize("implicit", [True, False])
+@pytest.mark.parametrize("implicit, degree", [(True, 1), (False, 1), (True, 2)])
 @pytest.mark.parametrize("law", ["sign", "tanh", "karnopp"])
-def test_force_balance_every_step(law, implicit):
+def test_force_balance_every_step(law, implicit, degree):
     """Σ_direction (M a_α) = bottom reaction + friction + constraint forces, every step."""
-    sc = small_scene(friction={"law": law, "implicit": implicit}, needle={"angle_deg": 60.0})
+    sc = small_scene(friction={"law": law, "implicit": implicit}, needle={"angle_deg": 60.0},
+                     mesh={"degree": degree})
     sim = Simulation(sc)
     msh = sim.V.mesh
     p, w = ufl.TrialFunction(sim.V), ufl.TestFunction(sim.V)

@@ -253,7 +253,7 @@ def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarr
     R = w0.size
     if R == 0:
         return np.zeros(0), w0.copy(), np.zeros(0, dtype=bool), 0
-    gamma = 1.0 / np.diag(W)
+    gamma = 1.0 / np.maximum(np.diag(W), 1e-300)
     # warm start: +1 at the upper bound, -1 at the lower, 0 sticking, anything else unknown
     state = np.full(R, np.nan) if stuck is None else np.array(stuck, dtype=float)
     unknown = np.isnan(state)
@@ -274,7 +274,9 @@ def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarr
         inner = ~(up | lo | none)
     # cycling (rare): the exact bounded least-squares solution of the same QP
     from scipy.optimize import lsq_linear
-    L = np.linalg.cholesky(W)
+    # W is a Schur complement, positive definite in exact arithmetic; a relative shift of
+    # 1e-12 keeps its Cholesky factor defined when rounding makes it semi-definite.
+    L = np.linalg.cholesky(W + 1e-12 * np.trace(W) / R * np.eye(R))
     rhs = -np.linalg.solve(L, w0)
     lim = np.maximum(bound, 1e-300)
     sol = lsq_linear(L.T, rhs, bounds=(-lim, lim), method="bvls", tol=1e-14)
