@@ -8,6 +8,10 @@ from __future__ import annotations
 import json
 import os
 import platform
+import shutil
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -25,10 +29,11 @@ import needle_dolfinx
 PLANS = {
     "quick": {"per_step_h": 1e-3, "per_step_t_end": 2.5, "solver_hs": (4e-3, 2e-3, 1e-3),
               "wp_hs": (4e-3, 2e-3), "wp_dts": (4e-3, 2e-3), "wp_ref": (1e-3, 1e-3), "wp_t_end": 4.0,
-              "stability_reduced": True},
+              "stability_reduced": True, "scaling_hs": (1e-3, 0.5e-3), "scaling_t_end": 0.3},
     "full": {"per_step_h": 1e-3, "per_step_t_end": None, "solver_hs": (4e-3, 2e-3, 1e-3, 0.5e-3),
              "wp_hs": (4e-3, 2e-3, 1e-3, 0.5e-3), "wp_dts": (4e-3, 2e-3, 1e-3, 0.5e-3),
-             "wp_ref": (0.25e-3, 0.25e-3), "wp_t_end": 8.0, "stability_reduced": False},
+             "wp_ref": (0.25e-3, 0.25e-3), "wp_t_end": 8.0, "stability_reduced": False,
+             "scaling_hs": (0.5e-3, 0.25e-3), "scaling_t_end": 1.0},
 }
 
 
@@ -68,10 +73,48 @@ def run(out: Path, quick: bool = False, progress=None) -> dict:
         "max_chatter_implicit": max(r["chatter"] for r in stab if r["implicit"]),
         "max_chatter_explicit": max(r["chatter"] for r in stab if not r["implicit"]),
     }
+    tick("scaling")
+    res["scaling"] = scaling(plan["scaling_hs"], plan["scaling_t_end"])
     res["wall_s"] = time.perf_counter() - t0
     (out / "bench.json").write_text(json.dumps(res, indent=1, default=float))
     plots(res, out)
     return res
+
+
+def _mpirun(ranks: int, h: float, solver: str, t_end: float) -> dict | None:
+    """benchmarks/scaling.py on ``ranks`` processes; None if mpirun is missing."""
+    mpirun = shutil.which("mpirun")
+    if mpirun is None:
+        return None
+    here = Path(__file__).resolve().parent
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "s.json"
+        cmd = [mpirun, "--allow-run-as-root", "-n", str(ranks), sys.executable,
+               str(here / "scaling.py"), str(out), repr(h), solver, repr(t_end)]
+        subprocess.run(cmd, check=True, capture_output=True, cwd=here)
+        return json.loads(out.read_text())
+
+
+def scaling(hs, t_end: float) -> dict:
+    """Strong scaling (MUMPS, 1 and 2 processes) and MUMPS against CG + GAMG at the largest mesh."""
+    table = []
+    for h in hs:
+        for ranks in (1, 2):
+            r = _mpirun(ranks, h, "mumps", t_end)
+            if r is not None:
+                table.append({k: v for k, v in r.items() if k != "series"})
+    out = {"t_end": t_end, "strong": table}
+    h = min(hs)
+    direct, iterative = _mpirun(2, h, "mumps", t_end), _mpirun(2, h, "cg-gamg", t_end)
+    if direct and iterative:
+        a, b = np.array(direct["series"]), np.array(iterative["series"])
+        rel = {name: float(np.abs(a[:, k] - b[:, k]).max() / max(np.abs(a[:, k]).max(), 1e-300))
+               for k, name in ((1, "bottom_force_y"), (2, "friction_total"))}
+        out["direct_vs_iterative"] = {
+            "h": h, "ranks": 2, "dofs": direct["dofs"],
+            "mumps_median_step_s": direct["median_step_s"], "cg_gamg_median_step_s": iterative["median_step_s"],
+            "cg_gamg_rtol": 1e-10, "max_rel_difference": rel}
+    return out
 
 
 def plots(res: dict, out: Path) -> None:

@@ -160,8 +160,9 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "t_end": Param(8.0, float, _pos, "> 0 s", "end time, s (the paper's motion ends at 8 s)"),
     },
     "solver": {
-        "kind": Param("auto", str, lambda s: s in ("auto", "petsc-lu", "petsc-cholesky", "mumps", "mumps-cholesky"),
-                      "'auto', 'petsc-lu', 'petsc-cholesky', 'mumps' or 'mumps-cholesky'",
+        "kind": Param("auto", str, lambda s: s in ("auto", "petsc-lu", "petsc-cholesky", "mumps", "mumps-cholesky",
+                                                    "cg-gamg"),
+                      "'auto', 'petsc-lu', 'petsc-cholesky', 'mumps', 'mumps-cholesky' or 'cg-gamg'",
                       "factorization of the effective matrix (auto: measured fastest)"),
         "rest_tol": Param(1e-9, float, _pos, "> 0",
                           "skip solves while out of contact and max|u| < rest_tol m, max|v| < rest_tol m/s"),

@@ -11,13 +11,16 @@ from __future__ import annotations
 
 from petsc4py import PETSc
 
-#: Solver kinds: name -> (PC type, factor package, ordering or None).
+#: Direct solver kinds: name -> (PC type, factor package, ordering or None).
 KINDS = {
     "petsc-lu": ("lu", "petsc", "nd"),
     "petsc-cholesky": ("cholesky", "petsc", "nd"),
     "mumps": ("lu", "mumps", None),
     "mumps-cholesky": ("cholesky", "mumps", None),
 }
+#: Iterative kinds: conjugate gradients with algebraic multigrid, warm-started from the
+#: solution vector it is given (the last step's increment); relative tolerance.
+ITERATIVE = {"cg-gamg": 1e-10}
 
 
 def default_kind(comm) -> str:
@@ -38,8 +41,10 @@ def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "need
     """
     comm = A.getComm()
     kind = kind or default_kind(comm.tompi4py())
+    if kind in ITERATIVE:
+        return _iterative(A, ITERATIVE[kind], prefix)
     if kind not in KINDS:
-        raise ValueError(f"unknown solver {kind!r}; choose one of {sorted(KINDS)}")
+        raise ValueError(f"unknown solver {kind!r}; choose one of {sorted(KINDS) + sorted(ITERATIVE)}")
     pc_type, package, ordering = KINDS[kind]
     if package == "petsc" and comm.getSize() > 1:
         raise ValueError(f"solver {kind!r} is sequential; use 'mumps' under MPI")
@@ -55,6 +60,22 @@ def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "need
     pc.setFactorSolverType(package)
     if ordering:
         pc.setFactorOrdering(ordering)
+    ksp.setFromOptions()
+    ksp.setUp()
+    return ksp
+
+
+def _iterative(A: PETSc.Mat, rtol: float, prefix: str) -> PETSc.KSP:
+    """CG + GAMG on the SPD effective matrix; the multigrid hierarchy is built once here."""
+    A.setOption(PETSc.Mat.Option.SPD, True)
+    A.setBlockSize(2)  # two displacement components: GAMG's near null space by blocks
+    ksp = PETSc.KSP().create(A.getComm())
+    ksp.setOptionsPrefix(prefix)
+    ksp.setOperators(A)
+    ksp.setType("cg")
+    ksp.setTolerances(rtol=rtol, atol=0.0, max_it=1000)
+    ksp.setInitialGuessNonzero(True)
+    ksp.getPC().setType("gamg")
     ksp.setFromOptions()
     ksp.setUp()
     return ksp

@@ -281,6 +281,14 @@ def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarr
     lim = np.maximum(bound, 1e-300)
     sol = lsq_linear(L.T, rhs, bounds=(-lim, lim), method="bvls", tol=1e-14)
     f = np.clip(sol.x, -bound, bound)
+    # BVLS finds the active set; the forces on it are then solved exactly (BVLS's own
+    # iterate is only as accurate as its tolerance)
+    up = (f >= bound * (1.0 - 1e-9)) & ~none
+    lo = (f <= -bound * (1.0 - 1e-9)) & ~none
+    inner = ~(up | lo | none)
+    f = np.where(up, bound, np.where(lo, -bound, 0.0))
+    if inner.any():
+        Wi = W[inner]
+        f[inner] = np.linalg.solve(Wi[:, inner], -(w0[inner] + Wi[:, ~inner] @ f[~inner]))
     v = w0 + W @ f
-    state = np.where(f >= bound * (1.0 - 1e-12), 1.0, np.where(f <= -bound * (1.0 - 1e-12), -1.0, 0.0))
-    return f, v, state, max_iter + 1
+    return f, v, up.astype(float) - lo, max_iter + 1
