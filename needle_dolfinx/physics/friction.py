@@ -114,6 +114,11 @@ class KarnoppLaw:
     def coulomb(self) -> bool:
         return self.C == self.D and self.b == 0.0
 
+    @property
+    def static_kinetic(self) -> bool:
+        """No viscous term: the implicit solve uses D while sticking, C while sliding."""
+        return self.b == 0.0
+
     def __call__(self, v_star: np.ndarray) -> np.ndarray:
         v = np.asarray(v_star, dtype=float)
         slide = -(self.C * np.sign(v) + self.b * v)
@@ -168,6 +173,12 @@ def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
         return _solve_smooth(law, w0, W, length, tol, max_iter)
     if getattr(law, "coulomb", False):
         return _solve_box(w0, W, length * law.stick, stuck, max_iter)
+    if getattr(law, "static_kinetic", False):
+        # Static and kinetic levels: a region that stuck in the last step holds up to D,
+        # one that slid resists with C; each step is then a convex box QP.
+        prev = np.full(R, np.nan) if stuck is None else np.asarray(stuck, dtype=float)
+        level = np.where(prev == 0.0, law.D, law.C)
+        return _solve_box(w0, W, length * level, stuck, max_iter)
     has_stick = law.stick is not None
     stuck = (np.zeros(R, dtype=bool) if stuck is None or not has_stick
              else np.asarray(stuck, dtype=float) == 0.0)
