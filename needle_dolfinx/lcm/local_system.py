@@ -36,6 +36,36 @@ from needle_dolfinx import compat
 from needle_dolfinx.physics.friction import solve_stick_slip
 
 
+class SPDSolver:
+    """Solves with a small symmetric positive semi-definite matrix (the constraints' Schur matrix).
+
+    Cholesky when the matrix is safely definite; otherwise, when two constrained points
+    coincide (a crossing point a rounding error away from a vertex that is constrained too),
+    the rows are dependent and the pseudo-inverse on the numerical range is used: the
+    constraints are consistent, so this is the minimum-norm multiplier that meets them all.
+    """
+
+    def __init__(self, P: np.ndarray) -> None:
+        self._chol = None
+        try:
+            c = scipy.linalg.cho_factor(P, check_finite=False)
+            d = np.abs(np.diag(c[0]))
+            if d.min(initial=np.inf) > 1e-7 * d.max(initial=0.0):
+                self._chol = c
+        except np.linalg.LinAlgError:
+            pass
+        if self._chol is None:
+            lam, V = np.linalg.eigh(0.5 * (P + P.T))
+            keep = lam > 1e-12 * lam.max(initial=0.0)
+            self._V, self._inv = V[:, keep], 1.0 / lam[keep]
+
+    def __call__(self, b: np.ndarray) -> np.ndarray:
+        if self._chol is not None:
+            return scipy.linalg.cho_solve(self._chol, b, check_finite=False)
+        y = self._V.T @ b
+        return self._V @ (y * self._inv if y.ndim == 1 else y * self._inv[:, None])
+
+
 class GreensColumns:
     """Columns A^{-1} e_t of single dofs, each computed once with the factorized A.
 
@@ -170,7 +200,7 @@ class LocalSystem:
             np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), 4)), self.constraint.val.ravel())
             Yc[~self._moves] = 0.0
             self._AYc = self._Ainv @ Yc
-            self._chol_c = scipy.linalg.cho_factor(Yc.T @ self._AYc)
+            self._chol_c = SPDSolver(Yc.T @ self._AYc)
         self._Yc = Yc
 
     def correct(self, du: np.ndarray, u: np.ndarray):
@@ -197,8 +227,8 @@ class LocalSystem:
             W = self.c_1 * (Yf.T @ AYf)
             if m:
                 Pcf = self._AYc.T @ Yf
-                S = scipy.linalg.cho_solve(self._chol_c, Pcf, check_finite=False)
-                w0 = w0 + self.c_1 * (Pcf.T @ scipy.linalg.cho_solve(self._chol_c, r_c, check_finite=False))
+                S = self._chol_c(Pcf)
+                w0 = w0 + self.c_1 * (Pcf.T @ self._chol_c(r_c))
                 W = W - self.c_1 * (Pcf.T @ S)
             length = self.friction.segment_lengths()
             cells = self.friction.chain.cells
@@ -208,7 +238,7 @@ class LocalSystem:
             self.friction.set_solution(length, v_star, f)
         if m:
             rhs = r_c - (self._AYc.T @ Yf) @ f if R else r_c
-            z_c = scipy.linalg.cho_solve(self._chol_c, rhs, check_finite=False)
+            z_c = self._chol_c(rhs)
             self.mu = z_c
         c_con = self._Yc @ z_c
         c_T = c_con + (Yf @ f if R else 0.0)  # forces on the dofs T that move them
