@@ -1,8 +1,12 @@
 """Run a small scene (serial or under mpirun) and write its time series and partition facts.
 
-Usage: python run_scene.py OUT.json ANGLE_DEG
-Used by tests/test_mpi.py; rank 0 writes OUT.json.
+Usage: python run_scene.py OUT.json ANGLE_DEG [X_CONTACT]
+Used by tests/test_mpi.py; rank 0 writes OUT.json. Without X_CONTACT, a parallel run picks
+the first entry point whose needle band spans more than one process (DOLFINx's partition
+may differ from run to run), so that the path crosses a partition boundary.
 """
+from __future__ import annotations
+
 import json
 import sys
 
@@ -13,9 +17,9 @@ from needle_dolfinx.scene import from_dict
 from needle_dolfinx.simulation import Simulation
 
 
-def scene(angle: float):
+def scene(angle: float, x_contact: float):
     return from_dict({
-        "mesh": {"width": 0.04, "height": 0.04, "x_contact": 0.02, "h": 3e-3},
+        "mesh": {"width": 0.04, "height": 0.04, "x_contact": x_contact, "h": 3e-3},
         "motion": {"speed": 0.05, "t_insert": 0.5, "t_hold": 0.1, "t_retract": 0.5, "t_rest": 0.3},
         "needle": {"angle_deg": angle},
         "time": {"dt": 5e-3, "t_end": 1.4},
@@ -23,9 +27,12 @@ def scene(angle: float):
     })
 
 
-def main(out: str, angle: float) -> None:
+def main(out: str, angle: float, x_contact: float | None = None) -> None:
     comm = MPI.COMM_WORLD
-    sim = Simulation(scene(angle), comm)
+    for xc in ([x_contact] if x_contact is not None else (0.02, 0.015, 0.025, 0.01, 0.03)):
+        sim = Simulation(scene(angle, xc), comm)
+        if comm.size == 1 or len(set(sim.band.cell_owner.tolist())) > 1:
+            break
     rows, owners = [], set()
     for _ in range(sim.n_steps):
         solved = sim.step()
@@ -37,9 +44,9 @@ def main(out: str, angle: float) -> None:
         for r in set(comm.allgather(comm.rank if mine.size else -1)) - {-1}:
             owners.add(r)
     if comm.rank == 0:
-        json.dump({"rows": rows, "ranks": comm.size, "owners_of_region_nodes": sorted(owners)},
-                  open(out, "w"))
+        json.dump({"rows": rows, "ranks": comm.size, "owners_of_region_nodes": sorted(owners),
+                   "x_contact": xc}, open(out, "w"))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], float(sys.argv[2]))
+    main(sys.argv[1], float(sys.argv[2]), *(float(a) for a in sys.argv[3:4]))
