@@ -59,6 +59,15 @@ class _StateQueries:
         """Advance the clock without solving (the state is at rest and unloaded)."""
         self.t += self.scheme.dt
 
+    def _assign(self, u, v, a, t) -> None:
+        """Set the given parts of (u, v, a, t); arrays are local (owned + ghosts)."""
+        for fn, val in ((self.u, u), (self.v, v), (self.a, a)):
+            if val is not None:
+                fn.x.array[:] = val
+                fn.x.scatter_forward()
+        if t is not None:
+            self.t = t
+
     def max_norms(self) -> tuple[float, float]:
         """(max |u|, max |v|) over the nodes, m and m/s."""
         n = self.n_owned
@@ -162,12 +171,7 @@ class TissueDynamics(_StateQueries):
     def set_state(self, u: np.ndarray | None = None, v: np.ndarray | None = None,
                   a: np.ndarray | None = None, t: float | None = None) -> None:
         """Set (u, v, a, t); arrays are local (owned + ghosts)."""
-        for fn, val in ((self.u, u), (self.v, v), (self.a, a)):
-            if val is not None:
-                fn.x.array[:] = val
-                fn.x.scatter_forward()
-        if t is not None:
-            self.t = t
+        self._assign(u, v, a, t)
         self._refresh_products()
 
     def initialize_acceleration(self, t0: float = 0.0) -> None:

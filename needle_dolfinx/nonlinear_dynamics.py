@@ -334,12 +334,7 @@ class NonlinearDynamics(_StateQueries):
     def set_state(self, u: np.ndarray | None = None, v: np.ndarray | None = None,
                   a: np.ndarray | None = None, t: float | None = None) -> None:
         """Set (u, v, a, t); arrays are local (owned + ghosts). Internal variables stay."""
-        for fn, val in ((self.u, u), (self.v, v), (self.a, a)):
-            if val is not None:
-                fn.x.array[:] = val
-                fn.x.scatter_forward()
-        if t is not None:
-            self.t = t
+        self._assign(u, v, a, t)
         self._U_value = self._stored()
         self.energy["strain"] = self._U_value
         self.energy["kinetic"] = 0.5 * self._gsum(self.v.x.array[:self.n_owned] @ self._product(self.M, self.v.x.array))

@@ -152,12 +152,7 @@ def fig10(ts: dict, path: str | Path, phases: dict | None = None, title: str | N
     d.set_title("(d) friction force on $N_C$", loc="left")
     for ax in (c, d):
         ax.set_xlabel("time $t$ (s)")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    path = Path(path)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-    return path
+    return _save(fig, path, title)
 
 
 # -- Fig. 9 --------------------------------------------------------------------------------
@@ -202,12 +197,7 @@ def fig9(snap: dict, path: str | Path, title: str | None = None) -> Path:
             ax.set_xlabel("x (mm)")
     if pcm is not None:
         fig.colorbar(pcm, ax=axs.ravel().tolist(), shrink=0.8, label="displacement |u| (mm)")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    path = Path(path)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-    return path
+    return _save(fig, path, title)
 
 
 def plot_folder(folder: str | Path) -> list[Path]:
@@ -237,3 +227,14 @@ def plot_folder(folder: str | Path) -> list[Path]:
         if len(snap["times"]):
             made.append(fig9(snap, folder / "fig9_snapshots.png", title=f"needle-dolfinx: {name}, Fig. 9"))
     return made
+
+
+def _save(fig, path, title: str | None) -> Path:
+    """Title, write (130 dpi) and close a figure; returns its path."""
+    import matplotlib.pyplot as plt
+    if title:
+        fig.suptitle(title, fontsize=10)
+    path = Path(path)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
