@@ -13,6 +13,7 @@ import sys
 import numpy as np
 from mpi4py import MPI
 
+from needle_dolfinx.geometry.regions import RegionChain
 from needle_dolfinx.scene import from_dict
 from needle_dolfinx.simulation import Simulation
 
@@ -20,18 +21,27 @@ from needle_dolfinx.simulation import Simulation
 def scene(angle: float, x_contact: float):
     return from_dict({
         "mesh": {"width": 0.04, "height": 0.04, "x_contact": x_contact, "h": 3e-3},
-        "motion": {"speed": 0.05, "t_insert": 0.5, "t_hold": 0.1, "t_retract": 0.5, "t_rest": 0.3},
+        "motion": {"speed": 0.05, "t_insert": 0.68, "t_hold": 0.1, "t_retract": 0.68, "t_rest": 0.3},
         "needle": {"angle_deg": angle},
-        "time": {"dt": 5e-3, "t_end": 1.4},
+        "time": {"dt": 5e-3, "t_end": 1.76},
         "output": {"interval": 0.0, "figures": False},
     })
 
 
+def path_owners(sim, comm) -> set:
+    """Processes owning nodes of the cells the needle line crosses, in the reference mesh."""
+    chain = RegionChain(sim.topo, sim.needle.origin, sim.needle.n, sim.nc_block)
+    chain.update(sim.X, sim.needle.max_depth)
+    nodes = np.unique(chain.nodes)
+    mine = bool(sim.band.owned[nodes].any())
+    return set(comm.allgather(comm.rank if mine else -1)) - {-1}
+
+
 def main(out: str, angle: float, x_contact: float | None = None) -> None:
     comm = MPI.COMM_WORLD
-    for xc in ([x_contact] if x_contact is not None else (0.02, 0.015, 0.025, 0.01, 0.03)):
+    for xc in ([x_contact] if x_contact is not None else (0.02, 0.015, 0.01, 0.018, 0.012, 0.008)):
         sim = Simulation(scene(angle, xc), comm)
-        if comm.size == 1 or len(set(sim.band.cell_owner.tolist())) > 1:
+        if comm.size == 1 or len(path_owners(sim, comm)) > 1:
             break
     rows, owners = [], set()
     for _ in range(sim.n_steps):
