@@ -23,7 +23,6 @@ import numpy as np
 import ufl
 from mpi4py import MPI
 from scipy.linalg.blas import daxpy as axpy
-from petsc4py import PETSc
 
 from dolfinx import fem, mesh as dmesh
 

@@ -16,17 +16,16 @@ from __future__ import annotations
 
 import time
 from types import SimpleNamespace
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 from mpi4py import MPI
 
 from needle_dolfinx import compat
-from needle_dolfinx.dynamics import TissueDynamics
-from needle_dolfinx.geometry.needle import MotionPhase, Needle
+from needle_dolfinx.geometry.needle import MotionPhase, Needle, paper_motion
 from needle_dolfinx.geometry.regions import RegionChain
-from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
+from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry
 from needle_dolfinx.geometry.band import NeedleBand
 from needle_dolfinx.lcm.friction_loads import FrictionLoads
 from needle_dolfinx.lcm.local_system import LocalSystem
@@ -34,7 +33,6 @@ from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics import registry
 from needle_dolfinx.physics.friction import make_law
-from needle_dolfinx.physics.tissue import KelvinVoigt
 
 #: The columns of a time-series row, in order (SI units).
 COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
@@ -49,8 +47,7 @@ class DivergenceError(RuntimeError):
 
 def motion_phases(m: dict) -> list[MotionPhase]:
     """The scene's insert-hold-retract-rest motion."""
-    return [MotionPhase(m["speed"], m["t_insert"]), MotionPhase(0.0, m["t_hold"]),
-            MotionPhase(-m["speed"], m["t_retract"]), MotionPhase(0.0, m["t_rest"])]
+    return paper_motion(m["speed"], m["t_insert"], m["t_hold"], m["t_retract"], m["t_rest"])
 
 
 def friction_law(f: dict):
@@ -68,7 +65,6 @@ class StepTimes:
     lcm: float = 0.0
     solve: float = 0.0
     output: float = 0.0
-    parts: dict = field(default_factory=dict)
 
 
 class Simulation:
@@ -132,7 +128,6 @@ class Simulation:
         self.n_steps = int(round(tm["t_end"] / tm["dt"]))
         self.skipped = 0
         self.times = StepTimes()
-        self._friction_nodal = (np.zeros(0, dtype=np.int32), np.zeros(0))
 
     def _probe_block(self, p: np.ndarray) -> int:
         """The band block nearest to p; the probe must lie in the needle band."""
