@@ -33,28 +33,17 @@ import numpy as np
 import ufl
 
 from needle_dolfinx.physics.forms import Coefficients, StepKinematics, deformation_gradient
-from needle_dolfinx.physics.tissue import lame
+from needle_dolfinx.physics.tissue import ViscoelasticParameters, lame
 
 
 @dataclass
-class NeoHookean(Coefficients):
+class NeoHookean(Coefficients, ViscoelasticParameters):
     """Compressible neo-Hookean elasticity (N1) with spatial Kelvin-Voigt viscosity (N2).
 
-    Attributes:
-        E, nu: elastic modulus (Pa) and Poisson ratio, giving (λ, μ) by eq. 3.
-        c, nu_vis: viscous modulus (Pa·s) and Poisson ratio, giving (λ_v, μ_v).
-        rho: density, kg/m^3.
-        thickness: out-of-plane thickness b, m.
-        plane: "strain" only.
+    Parameters as :class:`~needle_dolfinx.physics.tissue.ViscoelasticParameters`:
+    (E, ν) give (λ, μ) by eq. 3, (c, ν_vis) give (λ_v, μ_v); plane strain only.
     """
 
-    E: float = 20e3
-    nu: float = 0.35
-    c: float = 20e3
-    nu_vis: float = 0.35
-    rho: float = 1000.0
-    thickness: float = 0.01
-    plane: str = "strain"
     linear: bool = False
 
     def __post_init__(self) -> None:

@@ -73,8 +73,9 @@ def hooke(w, lam, mu):
 
 
 @dataclass
-class KelvinVoigt:
-    """Linear Kelvin-Voigt tissue (Fig. 3, eqs. 3-4).
+class ViscoelasticParameters:
+    """The elastic and viscous pairs of eq. 3, density and thickness, shared by the
+    Kelvin-Voigt-type tissue forms (linear here, neo-Hookean in ``neo_hookean.py``).
 
     Attributes:
         E: elastic modulus, Pa (paper §V.A: 20 kPa).
@@ -93,6 +94,13 @@ class KelvinVoigt:
     rho: float = 1000.0
     thickness: float = 0.01
     plane: str = "strain"
+
+
+@dataclass
+class KelvinVoigt(ViscoelasticParameters):
+    """Linear Kelvin-Voigt tissue (Fig. 3, eqs. 3-4); parameters as
+    :class:`ViscoelasticParameters`."""
+
     linear: bool = True
 
     def __post_init__(self) -> None:
