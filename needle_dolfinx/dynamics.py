@@ -11,8 +11,12 @@ solves the generalized-α equation (:mod:`needle_dolfinx.numerics.generalized_al
 the increment Δu with the effective matrix factorized once.
 
 Products M v, M a, C v, C a and K u are carried from step to step and updated with the
-three products M Δu, C Δu, K Δu, so a step costs three sparse products and one solve; the
-energies and the bottom reaction come out of the same products.
+products M Δu, C Δu, K Δu; the energies and the bottom reaction come out of the same
+products. With a direct solver the solve itself gives one of them: A Δu is the known
+right-hand side on the free rows, and A = c_M M + c_C C + c_K K, so a step costs one solve,
+the mass product (through its scalar block) and, unless C = κ K, one more product. In
+serial the solve is split into the halves of the Cholesky factor, and the local system
+corrects the forward half (:mod:`needle_dolfinx.lcm.columns`).
 """
 from __future__ import annotations
 
@@ -28,8 +32,8 @@ from dolfinx import fem, mesh as dmesh
 
 from needle_dolfinx import compat
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
-from needle_dolfinx.numerics.products import SparseProduct
-from needle_dolfinx.numerics.solvers import factorized_solver
+from needle_dolfinx.numerics.products import RowProduct, SparseProduct
+from needle_dolfinx.numerics.solvers import cholesky_halves, factorized_solver, is_direct
 from needle_dolfinx.physics.tissue import TissueModel
 
 #: A load hook: ``hook(t_alpha, f)`` adds nodal forces (N) into the owned entries of the
@@ -114,6 +118,8 @@ class TissueDynamics(_StateQueries):
         self.A = compat.assemble_matrix(fem.form(a_eff), bcs=self.bcs, diagonal=1.0)
         self.ksp = factorized_solver(self.A, solver)
         self.factorizations = 1
+        #: the halves of the factorization (serial PETSc Cholesky), or None
+        self.halves = cholesky_halves(self.ksp)
 
         imap = V.dofmap.index_map
         self.bs = V.dofmap.index_map_bs
@@ -122,7 +128,7 @@ class TissueDynamics(_StateQueries):
         self.f = np.zeros(self.u.x.array.size)  # F_ext at t_{n+1-α_f}, local (owned + ghosts)
         self._b = self.A.createVecRight()
         self._MdU, self._KdU, self._CdU = (np.zeros(self.n_owned) for _ in range(3))
-        self._prod = {"M": SparseProduct(self.M), "K": SparseProduct(self.K), "C": SparseProduct(self.C)}
+        self._prod = {k: SparseProduct(X, bs=self.bs) for k, X in (("M", self.M), ("K", self.K), ("C", self.C))}
         self._a_new = np.zeros(self.u.x.array.size)
         self._spare = {"M": np.zeros(self.n_owned), "C": np.zeros(self.n_owned)}
         own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
@@ -131,6 +137,14 @@ class TissueDynamics(_StateQueries):
         self._bottom_dofs = np.concatenate(self._bottom)
         self._bottom_dir = np.repeat(np.arange(self.bs), len(own))
         self._c_ratio = self._proportional_damping(getattr(tissue, "damping_ratio", None))
+        self._y = self.A.createVecRight()  # the forward half F b, with halves
+        self._rhs = np.zeros(self.n_owned)
+        # The product that the solve gives (K if C = κ K, else C), on the free rows; its
+        # fixed rows (the bottom reaction needs them) by a product of those rows only.
+        self._given = None
+        if is_direct(self.ksp) and self.comm.size == 1:
+            name = "K" if self._c_ratio is not None else "C"
+            self._given = (name, RowProduct(self.K if name == "K" else self.C, self._fixed_dofs))
 
         # Coefficients of x_M, x_C in (v_n, a_n) and of the updates in (Δu, v_n, a_n):
         # the formulas are linear, so evaluating them on unit inputs gives them.
@@ -218,6 +232,66 @@ class TissueDynamics(_StateQueries):
         self.reaction = np.array([self._gsum(resid[d].sum()) for d in self._bottom])
 
     # -- one step -------------------------------------------------------------------
+    def _solve_and_correct(self, u: np.ndarray) -> float:
+        """Δu from the right-hand side in ``_b``, corrected by the constraint; the time it took, s.
+
+        Sets ``f_con`` and adds the constraint's extra loads to ``f``. With the halves the
+        constraint corrects y = F b, then Δu = F^T y; otherwise it corrects Δu = A^{-1} b.
+        """
+        n, clock = self.n_owned, time.perf_counter
+        self.f_con[:] = 0.0
+        self._f_add = None
+        if self.halves is not None:
+            self.halves.forward(self._b, self._y)
+            x = self._y.array
+        else:
+            self.ksp.solve(self._b, compat.petsc_vec(self.du))
+            self.du.x.scatter_forward()
+            x = self.du.x.array
+        t0 = clock()
+        if self.constraint is not None:
+            f_add, f_con = self.constraint.correct(x, u)
+            if f_add is not None:
+                self.f[:n] += f_add
+                self._f_add = f_add
+            if f_con is not None:
+                self.f_con[:] = f_con
+        t_local = clock() - t0
+        if self.halves is not None:
+            self.halves.backward(self._y, compat.petsc_vec(self.du))
+            self.du.x.scatter_forward()
+        return t_local
+
+    def _increment_products(self, du: np.ndarray) -> None:
+        """M Δu, C Δu, K Δu into their buffers; one of them from A Δu = rhs when the solve is exact."""
+        MdU, KdU, CdU = self._MdU, self._KdU, self._CdU
+        self._prod["M"](du, MdU)
+        if self._given is None:
+            self._prod["K"](du, KdU)
+            if self._c_ratio is not None:  # C = κ K (Kelvin-Voigt, ν_vis = ν) saves one
+                np.multiply(KdU, self._c_ratio, out=CdU)
+            else:
+                self._prod["C"](du, CdU)
+            return
+        # A Δu = b + (loads the constraint added) on the free rows, A = c_M M + c_C C + c_K K
+        cm, cc, ck = self.scheme.matrix_coefficients
+        fixed = self._fixed_dofs
+        r = self._rhs
+        np.add(self._b.array, self.f_con, out=r)
+        if self._f_add is not None:
+            r += self._f_add
+        axpy(MdU, r, a=-cm)
+        name, rows = self._given
+        if name == "K":
+            np.multiply(r, 1.0 / (ck + cc * self._c_ratio), out=KdU)
+            KdU[fixed] = rows(du)
+            np.multiply(KdU, self._c_ratio, out=CdU)
+        else:
+            self._prod["K"](du, KdU)
+            axpy(KdU, r, a=-ck)
+            np.multiply(r, 1.0 / cc, out=CdU)
+            CdU[fixed] = rows(du)
+
     def step(self) -> None:
         """Advance (u, v, a) from t_n to t_{n+1} = t_n + Δt."""
         s, n = self.scheme, self.n_owned
@@ -241,27 +315,11 @@ class TissueDynamics(_StateQueries):
             axpy(x, b, a=coef)
         b[self._fixed_dofs] = 0.0
         t1 = clock()
-        self.ksp.solve(self._b, compat.petsc_vec(self.du))
-        self.du.x.scatter_forward()
+        t_local = self._solve_and_correct(u)
         t2 = clock()
         du = self.du.x.array
-        self.f_con[:] = 0.0
-        if self.constraint is not None:
-            f_add, f_con = self.constraint.correct(du, u)
-            if f_add is not None:
-                self.f[:n] += f_add
-            if f_con is not None:
-                self.f_con[:] = f_con
-        t3 = clock()
-
-        # Sparse products of the increment; C = κ K (Kelvin-Voigt, ν_vis = ν) saves one.
+        self._increment_products(du)
         MdU, KdU, CdU = self._MdU, self._KdU, self._CdU
-        self._prod["M"](du, MdU)
-        self._prod["K"](du, KdU)
-        if self._c_ratio is not None:
-            np.multiply(KdU, self._c_ratio, out=CdU)
-        else:
-            self._prod["C"](du, CdU)
 
         # What the reaction and the energies need of the old products, before the update.
         bd = self._bottom_dofs
@@ -318,9 +376,9 @@ class TissueDynamics(_StateQueries):
         t4 = clock()
         tm = self.timings
         tm["rhs"] += t1 - t0
-        tm["solve"] += t2 - t1
-        tm["local"] += t3 - t2
-        tm["update"] += t4 - t3
+        tm["solve"] += t2 - t1 - t_local
+        tm["local"] += t_local
+        tm["update"] += t4 - t2
         self.t += s.dt
         self.steps += 1
 

@@ -13,12 +13,14 @@ A step of the tissue solves A Δu = b + G_c μ + G_f f (see
 
 Both act only on the few dofs T of the region nodes, so with Δu = Δu_0 + A^{-1} Y z
 (Y = [G_c G_f], z = [μ; f]) everything reduces to the small matrix P = Y^T A^{-1} Y, built
-from the block (A^{-1})_TT of :class:`GreensColumns`: the columns A^{-1} e_t are computed
+from the block (A^{-1})_TT of the columns of :mod:`needle_dolfinx.lcm.columns`, computed
 once per dof, with the existing factors, when a node joins the chain. The big matrix is
-never refactorized (in the spirit of DiMaio & Salcudean's low-rank updates).
+never refactorized (in the spirit of DiMaio & Salcudean's low-rank updates). In serial
+the correction goes through the forward half of the Cholesky factor, so that a step
+costs one solve.
 
 All indices here are band dofs (:mod:`needle_dolfinx.geometry.band`): the small systems
-are identical on every process; the Green's columns are distributed like the tissue's
+are identical on every process; under MPI the columns are distributed like the tissue's
 vectors, and each entry of (A^{-1})_TT is summed from its owner.
 
 Eliminating μ leaves the friction problem v* = w_0 + W f with W = c_C (P_ff - P_fc P_cc^{-1}
@@ -28,11 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
-from mpi4py import MPI
-
-from dolfinx import fem
-
-from needle_dolfinx import compat
+from needle_dolfinx.lcm.columns import GreensColumns, HalfColumns
 from needle_dolfinx.physics.friction import solve_stick_slip
 
 
@@ -66,80 +64,6 @@ class SPDSolver:
         return self._V @ (y * self._inv if y.ndim == 1 else y * self._inv[:, None])
 
 
-class GreensColumns:
-    """Columns A^{-1} e_t of single dofs, each computed once with the factorized A.
-
-    Args:
-        dyn: the tissue dynamics (its KSP and layout).
-        band: the needle band (band dof -> local dof).
-    """
-
-    def __init__(self, dyn, band) -> None:
-        self.dyn, self.band = dyn, band
-        self._w = fem.Function(dyn.V)
-        self._colmap = np.full(2 * band.num_blocks, -1, dtype=np.int64)  # band dof -> row of Z
-        self.count = 0
-        # Row j holds the local part of A^{-1} e_t for the j-th dof met: contiguous, so
-        # that the correction Σ_j c_j Z_j is one product over rows, without copies.
-        self.Z = np.zeros((64, dyn.u.x.array.size))
-        self.solves = 0
-
-    def invalidate(self) -> None:
-        """Forget every column: A changed (a nonlinear tissue's new Jacobian, issue 7).
-
-        The next :meth:`columns` recomputes the columns it needs with the new factors;
-        whoever holds blocks built from them (LocalSystem.refresh) must rebuild them too.
-        """
-        self._colmap[:] = -1
-        self.count = 0
-
-    def columns(self, dofs: np.ndarray) -> np.ndarray:
-        """Row of Z of each band dof, computing the missing ones (collectively)."""
-        out = self._colmap[dofs]
-        for i in np.flatnonzero(out < 0):
-            out[i] = self._compute(int(dofs[i]))
-        return out
-
-    def block(self, cols: np.ndarray, dofs: np.ndarray) -> np.ndarray:
-        """(A^{-1})_{dofs, dofs} for the band dofs whose columns are ``cols``."""
-        loc = self.band.local_dofs(dofs)
-        own = (loc >= 0) & (loc < self.dyn.n_owned)
-        out = np.zeros((len(cols), len(dofs)))
-        out[:, own] = self.Z[np.ix_(cols, loc[own])]
-        if self.dyn.comm.size > 1:
-            self.dyn.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
-        return out
-
-    def apply(self, cols: np.ndarray, c: np.ndarray, out: np.ndarray) -> None:
-        """out += A^{-1} c (local entries) for a load c on the dofs whose columns are ``cols``.
-
-        This streams |cols| columns of length n through memory: with the solve, the one
-        cost of a step that grows with both the mesh and the number of regions.
-        """
-        if 2 * len(cols) < self.count:
-            out += c @ self.Z[cols]  # few of the cached columns are active (retraction)
-            return
-        full = np.bincount(cols, weights=c, minlength=self.count)
-        out += full @ self.Z[:self.count]
-
-    def _compute(self, t: int) -> int:
-        j = self.count
-        if j == self.Z.shape[0]:
-            self.Z = np.concatenate([self.Z, np.zeros_like(self.Z)], axis=0)
-        e = self.dyn._b
-        e.array[:] = 0.0
-        lt = int(self.band.local_dofs(np.array([t]))[0])
-        if 0 <= lt < self.dyn.n_owned:
-            e.array[lt] = 1.0
-        self.dyn.ksp.solve(e, compat.petsc_vec(self._w))
-        self._w.x.scatter_forward()
-        self.Z[j] = self._w.x.array
-        self.solves += 1
-        self._colmap[t] = j
-        self.count += 1
-        return j
-
-
 class LocalSystem:
     """Shaft constraints and (optionally implicit) friction enforced on each tissue solve.
 
@@ -159,7 +83,9 @@ class LocalSystem:
         self.dyn, self.band, self.state = dyn, band, state
         self.constraint, self.friction = constraint, friction
         self.implicit = implicit and friction is not None
-        self.greens = GreensColumns(dyn, band)
+        # the step works on the forward half of the factor where there is one (serial)
+        self.greens = (HalfColumns(dyn, band) if getattr(dyn, "halves", None) is not None
+                       else GreensColumns(dyn, band))
         # v_{n+1} = c_1 Δu + k_v v_n + k_a a_n: the update is linear, unit inputs give it.
         self.c_1 = dyn.scheme.update(1.0, 0.0, 0.0)[0]
         self._k_v = dyn.scheme.update(0.0, 1.0, 0.0)[0]
@@ -188,8 +114,8 @@ class LocalSystem:
         self._m, self._R = len(ci), len(fi)
         T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel()]), return_inverse=True)
         self._T, self._ci = T, ci
-        self._cols = self.greens.columns(T)
-        self._Ainv = self.greens.block(self._cols, T)  # (A^{-1})_TT
+        self._sel = self.greens.select(T)
+        self._Ainv = self.greens.block(self._sel)  # (A^{-1})_TT
         self._moves = ~self._fixed[T]  # loads on fixed dofs count, but move nothing
         m = self._m
         self._inv_c, self._inv_f = inv[:4 * m], inv[4 * m:]
@@ -204,13 +130,17 @@ class LocalSystem:
         self._Yc = Yc
 
     def correct(self, du: np.ndarray, u: np.ndarray):
-        """Add A^{-1} Y z to the unconstrained Δu in place; return (G_f f, G_c μ) owned."""
+        """Add A^{-1} Y z to the unconstrained increment in place; return (G_f f, G_c μ) owned.
+
+        ``du`` is the increment as the column class holds it: Δu itself
+        (:class:`GreensColumns`) or the forward half F b (:class:`HalfColumns`).
+        """
         if self.implicit and len(self.friction.chain) == 0:
             self.friction.reset_observables()
         if not self.active:
             return None, None
         dyn, m, R, T, st = self.dyn, self._m, self._R, self._T, self.state
-        du_T = self.band.gather_dofs(du, T)  # Δu_0 on T, the same on every process
+        du_T = self.greens.restrict(self._sel, du)  # Δu_0 on T, the same on every process
         z_c = np.zeros(m)
         f = np.zeros(R)
         if m:
@@ -242,7 +172,7 @@ class LocalSystem:
             self.mu = z_c
         c_con = self._Yc @ z_c
         c_T = c_con + (Yf @ f if R else 0.0)  # forces on the dofs T that move them
-        self.greens.apply(self._cols, c_T, du)
+        self.greens.apply(self._sel, c_T, du)
         n = dyn.n_owned
         f_fric = np.zeros(n)
         f_con = np.zeros(n)

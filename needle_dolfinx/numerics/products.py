@@ -2,7 +2,9 @@
 
 Measured here (README, performance section): for the 15k-dof tissue matrix in serial,
 scipy's CSR product took 0.24 ms against 0.72 ms for PETSc's MatMult on the same matrix,
-so in serial the matrix is copied once to scipy; under MPI, PETSc does the product.
+so in serial the matrix is copied once to scipy; under MPI, PETSc does the product. A
+matrix that acts on each displacement component alike (the mass matrix, A = A_s ⊗ I) is
+applied through its scalar block A_s, a quarter of the entries: 0.10 ms against 0.24 ms.
 """
 from __future__ import annotations
 
@@ -16,13 +18,21 @@ class SparseProduct:
 
     Args:
         A: the assembled PETSc matrix (copied in serial; not referenced after).
+        bs: block size of the dofs (interleaved components); in serial, a matrix equal to
+            A_s ⊗ I_bs is stored and applied as A_s.
     """
 
-    def __init__(self, A: PETSc.Mat) -> None:
+    def __init__(self, A: PETSc.Mat, bs: int = 1) -> None:
         self.serial = A.getComm().getSize() == 1
+        self.bs = 1
         if self.serial:
             ai, aj, av = A.getValuesCSR()
             self._csr = scipy.sparse.csr_matrix((av, aj, ai), shape=A.getSize())
+            if bs > 1:
+                scalar = self._csr[::bs, ::bs].tocsr()
+                # exact comparison: the fast path must give the same numbers
+                if (scipy.sparse.kron(scalar, scipy.sparse.identity(bs)) != self._csr).nnz == 0:
+                    self._csr, self.bs = scalar, bs
         else:
             self._A = A
             self._x, self._y = A.createVecRight(), A.createVecLeft()
@@ -30,10 +40,29 @@ class SparseProduct:
 
     def __call__(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
         """out[:] = A x, with x the local array (owned entries first)."""
-        if self.serial:
+        if self.bs > 1:
+            out.reshape(-1, self.bs)[:] = self._csr @ x[:self.n].reshape(-1, self.bs)
+        elif self.serial:
             out[:] = self._csr @ x[:self.n]
         else:
             self._x.array[:] = x[:self.n]
             self._A.mult(self._x, self._y)
             out[:] = self._y.array
         return out
+
+
+class RowProduct:
+    """y = A[rows, :] x for a few rows of a fixed assembled matrix (serial).
+
+    Args:
+        A: the assembled PETSc matrix.
+        rows: local row indices.
+    """
+
+    def __init__(self, A: PETSc.Mat, rows: np.ndarray) -> None:
+        ai, aj, av = A.getValuesCSR()
+        self._csr = scipy.sparse.csr_matrix((av, aj, ai), shape=A.getSize())[rows].tocsr()
+        self.n = A.getLocalSize()[1]
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return self._csr @ x[:self.n]

@@ -23,6 +23,41 @@ KINDS = {
 ITERATIVE = {"cg-gamg": 1e-10}
 
 
+class CholeskyHalves:
+    """The two triangular halves of PETSc's own Cholesky factorization: A^{-1} = F^T F.
+
+    PETSc factors P A P^T = U^T D U; MatForwardSolve applies F = D^{-1/2} U^{-T} P and
+    MatBackwardSolve applies F^T (tests/test_solvers.py checks both against A). Splitting
+    the solve lets a step correct the forward half on a few dofs before the backward
+    sweep, at the price of one solve (:class:`needle_dolfinx.lcm.columns.HalfColumns`).
+    """
+
+    def __init__(self, ksp: PETSc.KSP) -> None:
+        self.factor = ksp.getPC().getFactorMatrix()
+
+    def forward(self, b: PETSc.Vec, y: PETSc.Vec) -> None:
+        """y = F b."""
+        self.factor.solveForward(b, y)
+
+    def backward(self, y: PETSc.Vec, x: PETSc.Vec) -> None:
+        """x = F^T y."""
+        self.factor.solveBackward(y, x)
+
+
+def cholesky_halves(ksp: PETSc.KSP) -> CholeskyHalves | None:
+    """The halves of ``ksp``'s factorization if it is PETSc's own Cholesky (serial), else None."""
+    pc = ksp.getPC()
+    if (ksp.getComm().getSize() == 1 and ksp.getType() == "preonly" and pc.getType() == "cholesky"
+            and pc.getFactorSolverType() == "petsc"):
+        return CholeskyHalves(ksp)
+    return None
+
+
+def is_direct(ksp: PETSc.KSP) -> bool:
+    """True if ``ksp`` applies a factorization (its solutions are exact to round-off)."""
+    return ksp.getType() == "preonly"
+
+
 def default_kind(comm) -> str:
     """The measured-fastest kind for this communicator size."""
     return "petsc-cholesky" if comm.size == 1 else "mumps"

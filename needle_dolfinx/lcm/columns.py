@@ -1,0 +1,201 @@
+"""Columns of A^{-1} on the few dofs T of the local regions, computed once per dof.
+
+The local system (:mod:`needle_dolfinx.lcm.local_system`) needs three things of the
+factorized effective matrix A, all restricted to the dofs T that the constraints and the
+friction loads touch:
+
+- the block (A^{-1})_TT, rebuilt only when T changes;
+- the unconstrained increment Δu_0 on T, every step;
+- the correction Δu += A^{-1} E_T c for forces c on T, every step.
+
+Two implementations share that interface (:meth:`select`, :meth:`block`, :meth:`restrict`,
+:meth:`apply`):
+
+- :class:`HalfColumns` (serial, PETSc's Cholesky): with A^{-1} = F^T F
+  (:class:`needle_dolfinx.numerics.solvers.CholeskyHalves`) the step works on the forward
+  half y = F b. The columns F e_t are sparse (the ancestors of t in the elimination tree:
+  ~500 of 15k entries at h = 1 mm), so Δu_0 on T is F_T^T y, the correction is
+  y += F_T c, and one backward solve then gives the corrected increment. A step costs one
+  solve plus products of size |T| x |U| (U the union of the columns' supports).
+- :class:`GreensColumns` (any solver, any number of processes): the full columns
+  A^{-1} e_t, distributed like the tissue's vectors; the correction streams |T| of them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from mpi4py import MPI
+
+from dolfinx import fem
+
+from needle_dolfinx import compat
+
+
+@dataclass
+class Selection:
+    """The active dofs T (band numbering) and what a column class prepared for them."""
+
+    dofs: np.ndarray
+    rows: np.ndarray  # which stored column each dof uses
+    data: object = None
+
+
+class _ColumnCache:
+    """Bookkeeping shared by the column classes: band dof -> stored column, lazily."""
+
+    def __init__(self, dyn, band) -> None:
+        self.dyn, self.band = dyn, band
+        self._colmap = np.full(2 * band.num_blocks, -1, dtype=np.int64)
+        self.count = 0
+        #: solves spent on columns (one per dof, or per dof again after :meth:`invalidate`)
+        self.solves = 0
+
+    def invalidate(self) -> None:
+        """Forget every column: A changed (a nonlinear tissue's new Jacobian, issue 7).
+
+        The next :meth:`select` recomputes the columns it needs with the new factors;
+        whoever holds blocks built from them (LocalSystem.refresh) must rebuild them too.
+        """
+        self._colmap[:] = -1
+        self.count = 0
+
+    def _rows(self, dofs: np.ndarray) -> np.ndarray:
+        """Stored column of each band dof, computing the missing ones (collectively)."""
+        out = self._colmap[dofs]
+        for i in np.flatnonzero(out < 0):
+            t = int(dofs[i])
+            out[i] = self._colmap[t] = self._compute(t)
+            self.count += 1
+            self.solves += 1
+        return out
+
+    def _unit(self, vec, t: int) -> None:
+        """vec = e_t (the band dof t; nonzero only on its owner)."""
+        vec.array[:] = 0.0
+        lt = int(self.band.local_dofs(np.array([t]))[0])
+        if 0 <= lt < self.dyn.n_owned:
+            vec.array[lt] = 1.0
+
+    def _compute(self, t: int) -> int:
+        raise NotImplementedError
+
+
+class GreensColumns(_ColumnCache):
+    """Columns A^{-1} e_t of single dofs, each computed once with the factorized A.
+
+    The increment the local system works on is Δu itself (local array).
+
+    Args:
+        dyn: the tissue dynamics (its KSP and layout).
+        band: the needle band (band dof -> local dof).
+    """
+
+    def __init__(self, dyn, band) -> None:
+        super().__init__(dyn, band)
+        self._w = fem.Function(dyn.V)
+        self._e = dyn.A.createVecRight()
+        # Row j holds the local part of A^{-1} e_t for the j-th dof met: contiguous, so
+        # that the correction Σ_j c_j Z_j is one product over rows, without copies.
+        self.Z = np.zeros((64, dyn.u.x.array.size))
+
+    def select(self, dofs: np.ndarray) -> Selection:
+        """Prepare the band dofs T (collective: may compute columns)."""
+        return Selection(dofs, self._rows(dofs), self.band.local_dofs(dofs))
+
+    def block(self, sel: Selection) -> np.ndarray:
+        """(A^{-1})_TT, each entry summed from the owner of its row."""
+        loc = sel.data
+        own = (loc >= 0) & (loc < self.dyn.n_owned)
+        out = np.zeros((len(sel.rows), len(sel.dofs)))
+        out[:, own] = self.Z[np.ix_(sel.rows, loc[own])]
+        if self.dyn.comm.size > 1:
+            self.dyn.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
+        return out
+
+    def restrict(self, sel: Selection, du: np.ndarray) -> np.ndarray:
+        """Δu on T, the same on every process."""
+        return self.band.gather_dofs(du, sel.dofs)
+
+    def apply(self, sel: Selection, c: np.ndarray, du: np.ndarray) -> None:
+        """du += A^{-1} E_T c (local entries).
+
+        This streams |T| columns of length n through memory: with the solve, the one
+        cost of a step that grows with both the mesh and the number of regions.
+        """
+        rows = sel.rows
+        if 2 * len(rows) < self.count:
+            du += c @ self.Z[rows]  # few of the cached columns are active (retraction)
+            return
+        full = np.bincount(rows, weights=c, minlength=self.count)
+        du += full @ self.Z[:self.count]
+
+    def _compute(self, t: int) -> int:
+        j = self.count
+        if j == self.Z.shape[0]:
+            self.Z = np.concatenate([self.Z, np.zeros_like(self.Z)], axis=0)
+        self._unit(self._e, t)
+        self.dyn.ksp.solve(self._e, compat.petsc_vec(self._w))
+        self._w.x.scatter_forward()
+        self.Z[j] = self._w.x.array
+        return j
+
+
+class HalfColumns(_ColumnCache):
+    """Sparse columns F e_t of the forward half of the Cholesky factor (A^{-1} = F^T F).
+
+    The increment the local system works on is the forward half y = F b; the dynamics
+    finishes the step with the backward solve Δu = F^T y. Serial only.
+
+    Args:
+        dyn: the tissue dynamics; ``dyn.halves`` is a
+            :class:`needle_dolfinx.numerics.solvers.CholeskyHalves`.
+        band: the needle band (band dof -> local dof).
+    """
+
+    def __init__(self, dyn, band) -> None:
+        if dyn.comm.size > 1:
+            raise ValueError("HalfColumns is serial; use GreensColumns under MPI")
+        super().__init__(dyn, band)
+        self.halves = dyn.halves
+        self._e, self._y = dyn.A.createVecRight(), dyn.A.createVecRight()
+        self._idx: list[np.ndarray] = []
+        self._val: list[np.ndarray] = []
+
+    def invalidate(self) -> None:
+        super().invalidate()
+        self._idx.clear()
+        self._val.clear()
+
+    def select(self, dofs: np.ndarray) -> Selection:
+        """Prepare T: the dense block F_{U,T} on the union U of the columns' supports."""
+        rows = self._rows(dofs)
+        U = np.unique(np.concatenate([self._idx[r] for r in rows])) if len(rows) else np.zeros(0, int)
+        FU = np.zeros((len(rows), len(U)))
+        for i, r in enumerate(rows):
+            FU[i, np.searchsorted(U, self._idx[r])] = self._val[r]
+        return Selection(dofs, rows, (U, FU))
+
+    def block(self, sel: Selection) -> np.ndarray:
+        """(A^{-1})_TT = F_T^T F_T."""
+        _, FU = sel.data
+        return FU @ FU.T
+
+    def restrict(self, sel: Selection, y: np.ndarray) -> np.ndarray:
+        """Δu_0 on T = F_T^T y."""
+        U, FU = sel.data
+        return FU @ y[U]
+
+    def apply(self, sel: Selection, c: np.ndarray, y: np.ndarray) -> None:
+        """y += F E_T c, so that the backward solve adds A^{-1} E_T c to Δu."""
+        U, FU = sel.data
+        y[U] += c @ FU
+
+    def _compute(self, t: int) -> int:
+        self._unit(self._e, t)
+        self.halves.forward(self._e, self._y)
+        y = self._y.array
+        idx = np.flatnonzero(y)
+        self._idx.append(idx)
+        self._val.append(y[idx].copy())
+        return len(self._idx) - 1
