@@ -43,40 +43,72 @@ def _machine() -> dict:
             "needle_dolfinx": needle_dolfinx.__version__, "dolfinx": dolfinx.__version__}
 
 
-def run(out: Path, quick: bool = False, progress=None) -> dict:
-    """Run the benchmarks into ``out`` (bench.json and PNGs); returns the results."""
-    plan = PLANS["quick" if quick else "full"]
-    out.mkdir(parents=True, exist_ok=True)
-    tick = progress or (lambda *a: None)
-    res: dict = {"mode": "quick" if quick else "full", "machine": _machine(), "plan": plan}
-    t0 = time.perf_counter()
+def _per_step(plan: dict, out: Path) -> dict:
+    return {"per_step": ps.per_step(plan["per_step_h"], t_end=plan["per_step_t_end"]),
+            "per_step_h2mm": ps.per_step(2e-3, t_end=plan["per_step_t_end"])}
 
-    tick("per-step cost, h = 1 mm")
-    res["per_step"] = ps.per_step(plan["per_step_h"], t_end=plan["per_step_t_end"])
-    res["per_step_h2mm"] = ps.per_step(2e-3, t_end=plan["per_step_t_end"])
-    tick("paper scene, h = 2 mm, dt = 1 ms")
-    res["paper_scene"] = ps.paper_rate(2e-3, 1e-3)
-    res["factorizations"] = res["paper_scene"]["factorizations"]
-    res["skipped_steps"] = res["paper_scene"]["skipped_steps"]
-    tick("solvers")
-    res["solvers"] = sv.solver_table(plan["solver_hs"])
-    tick("work-precision")
+
+def _paper_scene(plan: dict, out: Path) -> dict:
+    pp = ps.paper_rate(2e-3, 1e-3)
+    return {"paper_scene": pp, "factorizations": pp["factorizations"], "skipped_steps": pp["skipped_steps"]}
+
+
+def _solvers(plan: dict, out: Path) -> dict:
+    return {"solvers": sv.solver_table(plan["solver_hs"])}
+
+
+def _work_precision(plan: dict, out: Path) -> dict:
     h_ref, dt_ref = plan["wp_ref"]
-    res["work_precision"] = wp.work_precision(plan["wp_hs"], plan["wp_dts"], h_ref, dt_ref,
-                                              t_end=plan["wp_t_end"])
-    tick("stability")
+    return {"work_precision": wp.work_precision(plan["wp_hs"], plan["wp_dts"], h_ref, dt_ref,
+                                                t_end=plan["wp_t_end"], cache=out / "wp_reference.npz")}
+
+
+def _stability(plan: dict, out: Path) -> dict:
     stab = st.stability(reduced=plan["stability_reduced"])
-    res["stability"] = {
+    return {"stability": {
         "runs": stab,
         "all_finite": all(r["finite"] and r["status"] == "ok" for r in stab),
         "max_energy_excess_rel": max(r["energy_excess_rel"] for r in stab),
         "max_chatter_implicit": max(r["chatter"] for r in stab if r["implicit"]),
         "max_chatter_explicit": max(r["chatter"] for r in stab if not r["implicit"]),
-    }
-    tick("scaling")
-    res["scaling"] = scaling(plan["scaling_hs"], plan["scaling_t_end"])
-    res["wall_s"] = time.perf_counter() - t0
-    (out / "bench.json").write_text(json.dumps(res, indent=1, default=float))
+    }}
+
+
+def _scaling(plan: dict, out: Path) -> dict:
+    return {"scaling": scaling(plan["scaling_hs"], plan["scaling_t_end"])}
+
+
+#: The parts of a bench run, in order; ``--only`` picks some of them.
+SECTIONS = {"per_step": _per_step, "paper_scene": _paper_scene, "solvers": _solvers,
+            "work_precision": _work_precision, "stability": _stability, "scaling": _scaling}
+
+
+def run(out: Path, quick: bool = False, progress=None, only: list[str] | None = None) -> dict:
+    """Run the benchmarks into ``out`` (bench.json and PNGs); returns the results.
+
+    With ``only``, just those sections run, and their keys replace the ones in an existing
+    ``out/bench.json`` of the same mode (so a long full run can be done in parts).
+    """
+    mode = "quick" if quick else "full"
+    plan = PLANS[mode]
+    out.mkdir(parents=True, exist_ok=True)
+    tick = progress or (lambda *a: None)
+    res: dict = {}
+    path = out / "bench.json"
+    if only and path.is_file():
+        old = json.loads(path.read_text())
+        if old.get("mode") == mode:
+            res = old
+    res.update({"mode": mode, "machine": _machine(), "plan": plan})
+    timings = res.setdefault("section_wall_s", {})
+    for name in only or list(SECTIONS):
+        tick(name.replace("_", " "))
+        t0 = time.perf_counter()
+        res.update(SECTIONS[name](plan, out))
+        timings[name] = time.perf_counter() - t0
+        path.write_text(json.dumps(res, indent=1, default=float))  # kept if a later part fails
+    res["wall_s"] = sum(timings.values())
+    path.write_text(json.dumps(res, indent=1, default=float))
     plots(res, out)
     return res
 
@@ -128,7 +160,15 @@ def plots(res: dict, out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    wpres = res["work_precision"]
+    if "work_precision" in res:
+        _plot_work_precision(res["work_precision"], out, plt)
+    if "per_step" in res and "per_step_h2mm" in res:
+        _plot_per_step(res, out, plt)
+    if "solvers" in res:
+        _plot_solvers(res["solvers"], out, plt)
+
+
+def _plot_work_precision(wpres: dict, out: Path, plt) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
     for ax, key, title in zip(axes, ("err_bottom_force_y", "err_friction_total", "err_u_t2"),
                               ("bottom force $F_y(t)$", "total friction $F(t)$", "displacement at t = 2 s")):
@@ -150,6 +190,8 @@ def plots(res: dict, out: Path) -> None:
     fig.savefig(out / "work_precision.png", dpi=120)
     plt.close(fig)
 
+
+def _plot_per_step(res: dict, out: Path, plt) -> None:
     fig, ax = plt.subplots(figsize=(6, 4))
     for i, key in enumerate(("per_step_h2mm", "per_step")):
         p = res[key]
@@ -169,9 +211,11 @@ def plots(res: dict, out: Path) -> None:
     fig.savefig(out / "per_step.png", dpi=120)
     plt.close(fig)
 
+
+def _plot_solvers(solvers: list, out: Path, plt) -> None:
     fig, ax = plt.subplots(figsize=(6, 4))
-    for kind in sorted({r["kind"] for r in res["solvers"]}):
-        rows = [r for r in res["solvers"] if r["kind"] == kind]
+    for kind in sorted({r["kind"] for r in solvers}):
+        rows = [r for r in solvers if r["kind"] == kind]
         ax.loglog([r["dofs"] for r in rows], [r["solve_s"] * 1e3 for r in rows], "o-", label=kind)
     ax.set_xlabel("dofs")
     ax.set_ylabel("solve time (ms)")

@@ -7,6 +7,8 @@ Errors, relative, against the reference run (stated in bench.json):
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from common import grid_points, paper_scene, timed_run
@@ -37,11 +39,26 @@ def _rate(x, e) -> float:
     return float(np.polyfit(np.log(x[ok]), np.log(e[ok]), 1)[0])
 
 
+def reference(h_ref: float, dt_ref: float, t_end: float, t_sample: float = 2.0,
+              cache: Path | None = None) -> dict:
+    """The fine run, read from ``cache`` (an .npz) if it holds this very reference."""
+    key = np.array([h_ref, dt_ref, t_end, t_sample])
+    if cache is not None and Path(cache).is_file():
+        with np.load(cache) as z:
+            if np.array_equal(z["key"], key):
+                return {k: (z[k] if z[k].ndim else z[k].item()) for k in z.files if k != "key"}
+    ref = _run(h_ref, dt_ref, t_end, grid_points(0.08, 0.08), t_sample)
+    if cache is not None:
+        Path(cache).parent.mkdir(parents=True, exist_ok=True)
+        np.savez(cache, key=key, **ref)
+    return ref
+
+
 def work_precision(hs, dts, h_ref: float, dt_ref: float, t_end: float = 8.0,
-                   t_sample: float = 2.0, progress=None) -> dict:
-    """The error table, the reference and the observed rates."""
+                   t_sample: float = 2.0, progress=None, cache: Path | None = None) -> dict:
+    """The error table, the reference (cached in ``cache`` if given) and the observed rates."""
     points = grid_points(0.08, 0.08)
-    ref = _run(h_ref, dt_ref, t_end, points, t_sample)
+    ref = reference(h_ref, dt_ref, t_end, t_sample, cache)
     table = []
     for h in hs:
         for dt in dts:

@@ -2,7 +2,7 @@
 
     needle-dolfinx run [SCENE.toml] [--out DIR] [--set section.key=value ...] [--quiet]
     needle-dolfinx plot DIR
-    needle-dolfinx bench [--quick] [--out DIR]
+    needle-dolfinx bench [--quick] [--only PARTS] [--out DIR]
 
 ``run`` without a scene runs the paper's §V.A case (``scenes/paper.toml``). Bad input (a
 scene or an override that does not validate, a missing file, an unusable --out) stops
@@ -127,6 +127,9 @@ def _add_bench(sub) -> None:
                                    "checkout). --quick runs a reduced grid in a few minutes.")
     p.add_argument("--quick", action="store_true", help="reduced grid (a few minutes)")
     p.add_argument("--out", metavar="DIR", default="bench", help="output folder (default: bench/)")
+    p.add_argument("--only", metavar="PARTS", default=None,
+                   help="comma-separated parts to (re)run into an existing bench.json: per_step, "
+                        "paper_scene, solvers, work_precision, stability, scaling")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_bench)
 
@@ -139,7 +142,12 @@ def cmd_bench(args) -> int:
     sys.path.insert(0, str(BENCH_DIR))
     import run as bench_run  # benchmarks/run.py
     from tqdm import tqdm
-    bar = None if args.quiet or not sys.stderr.isatty() else tqdm(total=5, desc="bench", unit="part")
+    only = [p.strip() for p in args.only.split(",") if p.strip()] if args.only else None
+    unknown = sorted(set(only or ()) - set(bench_run.SECTIONS))
+    if unknown:
+        return _fail(f"bench --only: unknown part {unknown[0]!r}; choose from {', '.join(bench_run.SECTIONS)}")
+    total = len(only or bench_run.SECTIONS)
+    bar = None if args.quiet or not sys.stderr.isatty() else tqdm(total=total, desc="bench", unit="part")
 
     def tick(what: str) -> None:
         log.info("bench: %s", what)
@@ -147,13 +155,14 @@ def cmd_bench(args) -> int:
             bar.set_postfix_str(what)
             bar.update(1)
 
-    res = bench_run.run(Path(args.out), quick=args.quick, progress=tick)
+    res = bench_run.run(Path(args.out), quick=args.quick, progress=tick, only=only)
     if bar is not None:
         bar.close()
-    ps, pp = res["per_step"], res["paper_scene"]
-    log.info("bench: step/bare solve at h = 1 mm: %.2f; paper scene %.0f steps/s (%.1f s); "
-             "wrote %s", ps["ratio_step_to_bare_solve"], pp["steps_per_second"], pp["wall_s"],
-             Path(args.out) / "bench.json")
+    if "per_step" in res and "paper_scene" in res:
+        ps, pp = res["per_step"], res["paper_scene"]
+        log.info("bench: step/bare solve at h = 1 mm: %.2f; paper scene %.0f steps/s (%.1f s)",
+                 ps["ratio_step_to_bare_solve"], pp["steps_per_second"], pp["wall_s"])
+    log.info("bench: wrote %s", Path(args.out) / "bench.json")
     return EXIT_OK
 
 

@@ -127,10 +127,12 @@ class TissueDynamics(_StateQueries):
         self.u, self.v, self.a, self.du = (fem.Function(V, name=n) for n in ("u", "v", "a", "du"))
         self.f = np.zeros(self.u.x.array.size)  # F_ext at t_{n+1-α_f}, local (owned + ghosts)
         self._b = self.A.createVecRight()
-        self._MdU, self._KdU, self._CdU = (np.zeros(self.n_owned) for _ in range(3))
+        # Carried products and the increment's, stacked so that one small matrix product
+        # updates them all: rows Mv, Ma, Cv, Ca, Ku | M Δu, C Δu, K Δu. Two buffers swap.
+        self._S = np.zeros((8, self.n_owned))
+        self._S_next = np.zeros((8, self.n_owned))
         self._prod = {k: SparseProduct(X, bs=self.bs) for k, X in (("M", self.M), ("K", self.K), ("C", self.C))}
         self._a_new = np.zeros(self.u.x.array.size)
-        self._spare = {"M": np.zeros(self.n_owned), "C": np.zeros(self.n_owned)}
         own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
         self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
         self._bottom = [self.bs * own + k for k in range(self.bs)]  # owned fixed dofs per direction
@@ -151,6 +153,15 @@ class TissueDynamics(_StateQueries):
         self._xcoef = (scheme.known_parts(1.0, 0.0), scheme.known_parts(0.0, 1.0))
         self._ucoef = (scheme.update(1.0, 0.0, 0.0), scheme.update(0.0, 1.0, 0.0),
                        scheme.update(0.0, 0.0, 1.0))
+        (xm_v, xc_v), (xm_a, xc_a) = self._xcoef
+        self._w_rhs = np.array([xm_v, xm_a, xc_v, xc_a, 1.0])  # M x_M + C x_C + K u_n = w · S[:5]
+        (uv, ua), (vv_v, vv_a), (va_v, va_a) = self._ucoef
+        G = np.zeros((5, 8))
+        for r, (X, dX) in enumerate(((0, 5), (2, 6))):  # M and C rows alike
+            G[2 * r, [X, X + 1, dX]] = (vv_v, va_v, uv)  # X v_{n+1}
+            G[2 * r + 1, [X, X + 1, dX]] = (vv_a, va_a, ua)  # X a_{n+1}
+        G[4, [4, 7]] = 1.0  # K u_{n+1} = K u_n + K Δu
+        self._G = G
         self.loads: list[LoadHook] = []
         self.constraint: Constraint | None = None
         self.f_con = np.zeros(self.n_owned)
@@ -172,14 +183,20 @@ class TissueDynamics(_StateQueries):
         return kappa if D.norm() <= 1e-12 * max(kappa * self.K.norm(), 1e-300) else None
 
     # -- products -------------------------------------------------------------------
-    def _product(self, name: str, fn: fem.Function) -> np.ndarray:
-        return self._prod[name](fn.x.array, np.zeros(self.n_owned))
+    Mv = property(lambda self: self._S[0])
+    Ma = property(lambda self: self._S[1])
+    Cv = property(lambda self: self._S[2])
+    Ca = property(lambda self: self._S[3])
+    Ku = property(lambda self: self._S[4])
+    _MdU = property(lambda self: self._S[5])
+    _CdU = property(lambda self: self._S[6])
+    _KdU = property(lambda self: self._S[7])
 
     def _refresh_products(self) -> None:
         """Recompute the carried products from the state (after any external change)."""
-        self.Mv, self.Ma = self._product("M", self.v), self._product("M", self.a)
-        self.Cv, self.Ca = self._product("C", self.v), self._product("C", self.a)
-        self.Ku = self._product("K", self.u)
+        for row, (name, fn) in enumerate((("M", self.v), ("M", self.a), ("C", self.v), ("C", self.a),
+                                          ("K", self.u))):
+            self._prod[name](fn.x.array, self._S[row])
 
     def set_state(self, u: np.ndarray | None = None, v: np.ndarray | None = None,
                   a: np.ndarray | None = None, t: float | None = None) -> None:
@@ -205,7 +222,8 @@ class TissueDynamics(_StateQueries):
         self.a.x.scatter_forward()
         ksp.destroy()
         Mb.destroy()
-        self.Ma, self.Ca = self._product("M", self.a), self._product("C", self.a)
+        self._prod["M"](self.a.x.array, self.Ma)
+        self._prod["C"](self.a.x.array, self.Ca)
 
     def solve_static(self, t: float = 0.0) -> None:
         """Static equilibrium K u = F(t): sets u (v = a = 0) and the bottom reaction.
@@ -307,19 +325,15 @@ class TissueDynamics(_StateQueries):
 
         # rhs = F_α - M x_M - C x_C - K u_n with x_M, x_C linear in (v_n, a_n). In-place
         # BLAS updates: a step streams each long vector as few times as it can.
-        (xm_v, xc_v), (xm_a, xc_a) = self._xcoef
         b = self._b.array
-        b[:] = self.f[:n]
-        for coef, x in ((-xm_v, self.Mv), (-xm_a, self.Ma), (-xc_v, self.Cv), (-xc_a, self.Ca),
-                        (-1.0, self.Ku)):
-            axpy(x, b, a=coef)
+        np.matmul(self._w_rhs, self._S[:5], out=b)
+        np.subtract(self.f[:n], b, out=b)
         b[self._fixed_dofs] = 0.0
         t1 = clock()
         t_local = self._solve_and_correct(u)
         t2 = clock()
         du = self.du.x.array
         self._increment_products(du)
-        MdU, KdU, CdU = self._MdU, self._KdU, self._CdU
 
         # What the reaction and the energies need of the old products, before the update.
         bd = self._bottom_dofs
@@ -340,20 +354,8 @@ class TissueDynamics(_StateQueries):
         axpy(a_new, v, a=s.dt * s.gamma)
         np.copyto(a, a_new)
         u += du
-        for X_v, X_a, XdU, name in ((self.Mv, self.Ma, MdU, "M"), (self.Cv, self.Ca, CdU, "C")):
-            X_a1 = self._spare[name]
-            np.multiply(XdU, ua, out=X_a1)
-            axpy(X_v, X_a1, a=vv_a)
-            axpy(X_a, X_a1, a=va_a)
-            X_v *= vv_v
-            axpy(X_a, X_v, a=va_v)
-            axpy(XdU, X_v, a=uv)
-            self._spare[name] = X_a  # the old a-product's memory is reused next step
-            if name == "M":
-                self.Ma = X_a1
-            else:
-                self.Ca = X_a1
-        axpy(KdU, self.Ku, a=1.0)
+        np.matmul(self._G, self._S, out=self._S_next[:5])
+        self._S, self._S_next = self._S_next, self._S
 
         # Bottom reaction at the generalized-α level: the unconstrained residual of the
         # fixed rows, i.e. the force the support exerts on the tissue (N).
