@@ -36,6 +36,11 @@ from needle_dolfinx.numerics.products import RowProduct, SparseProduct
 from needle_dolfinx.numerics.solvers import cholesky_halves, factorized_solver, is_direct
 from needle_dolfinx.physics.tissue import TissueModel
 
+def dot(x: np.ndarray, y: np.ndarray) -> float:
+    """x · y; numpy's own loop, faster here than the reference BLAS behind ``@``."""
+    return float(np.einsum("i,i->", x, y))
+
+
 #: A load hook: ``hook(t_alpha, f)`` adds nodal forces (N) into the owned entries of the
 #: local array ``f`` (owned dofs then ghosts, unrolled: dof = 2*block + component).
 LoadHook = Callable[[float, np.ndarray], None]
@@ -127,8 +132,8 @@ class TissueDynamics(_StateQueries):
         self.u, self.v, self.a, self.du = (fem.Function(V, name=n) for n in ("u", "v", "a", "du"))
         self.f = np.zeros(self.u.x.array.size)  # F_ext at t_{n+1-α_f}, local (owned + ghosts)
         self._b = self.A.createVecRight()
-        # Carried products and the increment's, stacked so that one small matrix product
-        # updates them all: rows Mv, Ma, Cv, Ca, Ku | M Δu, C Δu, K Δu. Two buffers swap.
+        # Carried products and the increment's: rows Mv, Ma, Cv, Ca, Ku | M Δu, C Δu, K Δu
+        # of one array, updated into a second one (the two swap every step).
         self._S = np.zeros((8, self.n_owned))
         self._S_next = np.zeros((8, self.n_owned))
         self._prod = {k: SparseProduct(X, bs=self.bs) for k, X in (("M", self.M), ("K", self.K), ("C", self.C))}
@@ -137,7 +142,10 @@ class TissueDynamics(_StateQueries):
         self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
         self._bottom = [self.bs * own + k for k in range(self.bs)]  # owned fixed dofs per direction
         self._bottom_dofs = np.concatenate(self._bottom)
-        self._bottom_dir = np.repeat(np.arange(self.bs), len(own))
+        # rows M a, C v, K u of the carried products on the fixed dofs, and their α weights
+        self._bottom_rows = np.ix_([1, 2, 4], self._bottom_dofs)
+        self._w_new = np.array([1.0 - scheme.alpha_m, 1.0 - scheme.alpha_f, 1.0 - scheme.alpha_f])
+        self._w_old = 1.0 - self._w_new
         self._c_ratio = self._proportional_damping(getattr(tissue, "damping_ratio", None))
         self._y = self.A.createVecRight()  # the forward half F b, with halves
         self._rhs = np.zeros(self.n_owned)
@@ -154,14 +162,15 @@ class TissueDynamics(_StateQueries):
         self._ucoef = (scheme.update(1.0, 0.0, 0.0), scheme.update(0.0, 1.0, 0.0),
                        scheme.update(0.0, 0.0, 1.0))
         (xm_v, xc_v), (xm_a, xc_a) = self._xcoef
-        self._w_rhs = np.array([xm_v, xm_a, xc_v, xc_a, 1.0])  # M x_M + C x_C + K u_n = w · S[:5]
+        # M x_M + C x_C + K u_n = Σ w_j S_j
+        self._w_rhs = tuple(zip((xm_v, xm_a, xc_v, xc_a, 1.0), range(5)))
         (uv, ua), (vv_v, vv_a), (va_v, va_a) = self._ucoef
-        G = np.zeros((5, 8))
-        for r, (X, dX) in enumerate(((0, 5), (2, 6))):  # M and C rows alike
-            G[2 * r, [X, X + 1, dX]] = (vv_v, va_v, uv)  # X v_{n+1}
-            G[2 * r + 1, [X, X + 1, dX]] = (vv_a, va_a, ua)  # X a_{n+1}
-        G[4, [4, 7]] = 1.0  # K u_{n+1} = K u_n + K Δu
-        self._G = G
+        # S_next[i] = Σ_j G_ij S[j]: row i, then its terms (G_ij, j). BLAS-1 on purpose: the
+        # reference BLAS of Debian's numpy does this 5 x 8 product 5x slower than 14 axpys.
+        self._G = [(2 * r + k, tuple(zip(coefs, (X, X + 1, dX))))
+                   for r, (X, dX) in enumerate(((0, 5), (2, 6)))  # M and C rows alike
+                   for k, coefs in enumerate(((vv_v, va_v, uv), (vv_a, va_a, ua)))]  # v, a
+        self._G.append((4, ((1.0, 4), (1.0, 7))))  # K u_{n+1} = K u_n + K Δu
         self.loads: list[LoadHook] = []
         self.constraint: Constraint | None = None
         self.f_con = np.zeros(self.n_owned)
@@ -313,7 +322,6 @@ class TissueDynamics(_StateQueries):
     def step(self) -> None:
         """Advance (u, v, a) from t_n to t_{n+1} = t_n + Δt."""
         s, n = self.scheme, self.n_owned
-        am, af = s.alpha_m, s.alpha_f
         t_alpha = s.t_alpha(self.t)
         u, v, a = self.u.x.array, self.v.x.array, self.a.x.array
         clock = time.perf_counter
@@ -326,8 +334,10 @@ class TissueDynamics(_StateQueries):
         # rhs = F_α - M x_M - C x_C - K u_n with x_M, x_C linear in (v_n, a_n). In-place
         # BLAS updates: a step streams each long vector as few times as it can.
         b = self._b.array
-        np.matmul(self._w_rhs, self._S[:5], out=b)
-        np.subtract(self.f[:n], b, out=b)
+        b[:] = self.f[:n]
+        S = self._S
+        for w, j in self._w_rhs:
+            axpy(S[j], b, a=-w)
         b[self._fixed_dofs] = 0.0
         t1 = clock()
         t_local = self._solve_and_correct(u)
@@ -337,10 +347,10 @@ class TissueDynamics(_StateQueries):
 
         # What the reaction and the energies need of the old products, before the update.
         bd = self._bottom_dofs
-        old_bottom = (self.Ma[bd], self.Cv[bd], self.Ku[bd])
+        old_bottom = self._S[self._bottom_rows]  # M a_n, C v_n, K u_n on the fixed rows
         duo = du[:n]
-        work = duo @ self.f[:n]
-        diss_old = duo @ self.Cv
+        work = dot(duo, self.f[:n])
+        diss_old = dot(duo, self.Cv)
 
         # Newmark updates of (v, a) and of the carried products, all linear in
         # (Δu, v_n, a_n): x_{n+1} = c_du Δu + c_v x_v + c_a x_a with the same coefficients.
@@ -354,19 +364,23 @@ class TissueDynamics(_StateQueries):
         axpy(a_new, v, a=s.dt * s.gamma)
         np.copyto(a, a_new)
         u += du
-        np.matmul(self._G, self._S, out=self._S_next[:5])
-        self._S, self._S_next = self._S_next, self._S
+        S, S_next = self._S, self._S_next
+        for i, ((c0, j0), *rest) in self._G:
+            np.multiply(S[j0], c0, out=S_next[i])
+            for c, j in rest:
+                axpy(S[j], S_next[i], a=c)
+        self._S, self._S_next = S_next, S
 
         # Bottom reaction at the generalized-α level: the unconstrained residual of the
         # fixed rows, i.e. the force the support exerts on the tissue (N).
-        resid = (s.mid(self.Ma[bd], old_bottom[0], am) + s.mid(self.Cv[bd], old_bottom[1], af)
-                 + s.mid(self.Ku[bd], old_bottom[2], af) - self.f[bd] - self.f_con[bd])
-        sums = [resid[self._bottom_dir == d].sum() for d in range(self.bs)]
+        resid = (self._w_new @ self._S[self._bottom_rows] + self._w_old @ old_bottom
+                 - self.f[bd] - self.f_con[bd])
+        sums = list(resid.reshape(self.bs, -1).sum(axis=1))  # _bottom_dofs is by direction
 
         # Energies; with ρ∞ = 1 (trapezoidal) the balance W = K + U + D holds exactly,
         # since Δu = Δt (v_n + v_{n+1})/2.
-        local = np.array(sums + [work, 0.5 * (diss_old + duo @ self.Cv),
-                                 0.5 * (v[:n] @ self.Mv), 0.5 * (u[:n] @ self.Ku)])
+        local = np.array(sums + [work, 0.5 * (diss_old + dot(duo, self.Cv)),
+                                 0.5 * dot(v[:n], self.Mv), 0.5 * dot(u[:n], self.Ku)])
         if self.comm.size > 1:
             local = self.comm.allreduce(local, op=MPI.SUM)
         self.reaction = local[:self.bs]
