@@ -32,18 +32,29 @@ def small_scene(**overrides):
 
 
 def timed_run(sim: Simulation, keep_rows: bool = True, sample_at: float | None = None,
-              points: np.ndarray | None = None):
+              points: np.ndarray | None = None, bare_every: int = 0):
     """Run a simulation, timing every step and its parts.
+
+    Args:
+        bare_every: if > 0, time one bare solve with the same factors after every
+            ``bare_every``-th solved step, so that step and solve are measured under the
+            same machine conditions (this machine's timings drift by 50 % within minutes).
 
     Returns:
         dict with ``rows`` (time series), ``step_s`` (wall time per step), ``parts``
-        (per-step seconds of lcm, rhs, solve, local, update, output), ``wall_s``, and
-        ``u_sample`` (displacement at ``points`` at time ``sample_at``).
+        (per-step seconds of lcm, rhs, solve, local, update, output), ``wall_s``,
+        ``u_sample`` (displacement at ``points`` at time ``sample_at``) and ``bare_s``
+        (the interleaved bare solves).
     """
     d = sim.dyn
     names = ("rhs", "solve", "local", "update")
     step_s, parts, rows = [], {k: [] for k in ("lcm",) + names + ("output",)}, []
     u_sample = None
+    bare_s = []
+    if bare_every:
+        b = d.A.createVecRight()
+        b.array[:] = np.random.default_rng(0).standard_normal(b.array.size)
+        x = b.duplicate()
     t_start = time.perf_counter()
     for _ in range(sim.n_steps):
         before = dict(d.timings)
@@ -61,26 +72,15 @@ def timed_run(sim: Simulation, keep_rows: bool = True, sample_at: float | None =
             for k in names:
                 parts[k].append(d.timings[k] - before[k])
             parts["output"].append(t2 - t1)
+            if bare_every and len(step_s) % bare_every == 0:
+                t3 = time.perf_counter()
+                d.ksp.solve(b, x)
+                bare_s.append(time.perf_counter() - t3)
         if sample_at is not None and u_sample is None and d.t >= sample_at - 1e-12:
             u_sample = sample(sim, points)
-    wall = time.perf_counter() - t_start
+    wall = time.perf_counter() - t_start - sum(bare_s)
     return {"rows": rows, "step_s": np.array(step_s), "parts": {k: np.array(v) for k, v in parts.items()},
-            "wall_s": wall, "u_sample": u_sample}
-
-
-def bare_solve_time(sim: Simulation, repeats: int = 200) -> float:
-    """Median time of one solve with the simulation's factorized matrix, s."""
-    d = sim.dyn
-    b = d.A.createVecRight()
-    b.array[:] = np.random.default_rng(0).standard_normal(b.array.size)
-    x = b.duplicate()
-    d.ksp.solve(b, x)
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        d.ksp.solve(b, x)
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+            "wall_s": wall, "u_sample": u_sample, "bare_s": np.array(bare_s)}
 
 
 def sample(sim: Simulation, points: np.ndarray) -> np.ndarray:

@@ -3,13 +3,14 @@
 A step is split into the LCM (tip location, region chain, constraints and implicit
 friction), the right-hand side, the factorized solve, the state update and the output of
 a time-series row; beside it, measured in the same process, one bare solve with the same
-factorized matrix.
+factorized matrix, timed after every 5th solved step so that both medians see the same
+machine conditions.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from common import bare_solve_time, paper_scene, timed_run
+from common import paper_scene, timed_run
 from needle_dolfinx.simulation import Simulation
 
 
@@ -17,8 +18,8 @@ def per_step(h: float, dt: float = 1e-3, t_end: float | None = None) -> dict:
     """Median per-step times (s) on the paper scene at element size h."""
     sc = paper_scene(mesh={"h": h}, time={"dt": dt, **({"t_end": t_end} if t_end else {})})
     sim = Simulation(sc)
-    res = timed_run(sim, keep_rows=False)
-    bare = bare_solve_time(sim)
+    res = timed_run(sim, keep_rows=False, bare_every=5)
+    bare = float(np.median(res["bare_s"]))
     med = {k: float(np.median(v)) if v.size else 0.0 for k, v in res["parts"].items()}
     step = float(np.median(res["step_s"]))
     return {"h": h, "dt": dt, "dofs": sim.dofs, "median_step_s": step, "median_parts_s": med,

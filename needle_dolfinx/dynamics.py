@@ -52,8 +52,9 @@ class Constraint(Protocol):
     def correct(self, du: np.ndarray, u: np.ndarray):
         """Turn the unconstrained increment into the corrected one, in place.
 
-        Returns (extra loads, constraint forces) as owned arrays in N, either None: the
-        loads count as external (work, reaction), the constraint forces as reactions.
+        Returns None or a :class:`needle_dolfinx.lcm.local_system.LocalLoads`: forces in N
+        on a few owned dofs; its ``friction`` counts as external (work, reaction), its
+        ``constraint`` as a reaction.
         """
 
 
@@ -174,6 +175,7 @@ class TissueDynamics(_StateQueries):
         self.loads: list[LoadHook] = []
         self.constraint: Constraint | None = None
         self.f_con = np.zeros(self.n_owned)
+        self._con_idx = np.zeros(0, dtype=np.int64)
         self.t = 0.0
         self.steps = 0
         self.energy = {"kinetic": 0.0, "strain": 0.0, "dissipated": 0.0, "external_work": 0.0}
@@ -266,8 +268,8 @@ class TissueDynamics(_StateQueries):
         constraint corrects y = F b, then Δu = F^T y; otherwise it corrects Δu = A^{-1} b.
         """
         n, clock = self.n_owned, time.perf_counter
-        self.f_con[:] = 0.0
-        self._f_add = None
+        self.f_con[self._con_idx] = 0.0  # only where the last step put forces
+        self._loads = None
         if self.halves is not None:
             self.halves.forward(self._b, self._y)
             x = self._y.array
@@ -277,12 +279,14 @@ class TissueDynamics(_StateQueries):
             x = self.du.x.array
         t0 = clock()
         if self.constraint is not None:
-            f_add, f_con = self.constraint.correct(x, u)
-            if f_add is not None:
-                self.f[:n] += f_add
-                self._f_add = f_add
-            if f_con is not None:
-                self.f_con[:] = f_con
+            loads = self.constraint.correct(x, u)
+            if loads is not None:
+                if loads.friction is not None:
+                    self.f[loads.idx] += loads.friction  # idx has no repeats
+                if loads.constraint is not None:
+                    self.f_con[loads.idx] = loads.constraint
+                    self._con_idx = loads.idx
+                self._loads = loads
         t_local = clock() - t0
         if self.halves is not None:
             self.halves.backward(self._y, compat.petsc_vec(self.du))
@@ -304,9 +308,11 @@ class TissueDynamics(_StateQueries):
         cm, cc, ck = self.scheme.matrix_coefficients
         fixed = self._fixed_dofs
         r = self._rhs
-        np.add(self._b.array, self.f_con, out=r)
-        if self._f_add is not None:
-            r += self._f_add
+        np.copyto(r, self._b.array)
+        if self._loads is not None:
+            for vals in (self._loads.friction, self._loads.constraint):
+                if vals is not None:
+                    r[self._loads.idx] += vals
         axpy(MdU, r, a=-cm)
         name, rows = self._given
         if name == "K":

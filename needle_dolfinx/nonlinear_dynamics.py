@@ -456,7 +456,8 @@ class NonlinearDynamics(_StateQueries):
             du += delta
             self.du.x.scatter_forward()
             if self.constraint is not None:
-                fa, fc = self.constraint.correct(du, u)
+                loads = self.constraint.correct(du, u)
+                fa, fc = loads.dense(n) if loads is not None else (None, None)
                 self.du.x.scatter_forward()
                 f_add = fa if fa is not None else np.zeros(n)
                 self.f_con[:] = fc if fc is not None else 0.0

@@ -184,12 +184,12 @@ class HalfColumns(_ColumnCache):
     def restrict(self, sel: Selection, y: np.ndarray) -> np.ndarray:
         """Δu_0 on T = F_T^T y."""
         U, FU = sel.data
-        return FU @ y[U]
+        return np.einsum("ij,j->i", FU, y[U])  # numpy's loop: 2x the reference BLAS here
 
     def apply(self, sel: Selection, c: np.ndarray, y: np.ndarray) -> None:
         """y += F E_T c, so that the backward solve adds A^{-1} E_T c to Δu."""
         U, FU = sel.data
-        y[U] += c @ FU
+        y[U] += np.einsum("i,ij->j", c, FU)
 
     def _compute(self, t: int) -> int:
         self._unit(self._e, t)

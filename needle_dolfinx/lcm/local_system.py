@@ -28,8 +28,11 @@ P_cf) (c_1 in place of c_C), symmetric positive definite; then μ, and Δu += A^
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import scipy.linalg
+
 from needle_dolfinx.lcm.columns import GreensColumns, HalfColumns
 from needle_dolfinx.physics.friction import solve_stick_slip
 
@@ -105,8 +108,8 @@ class LocalSystem:
     def refresh(self) -> None:
         """Rebuild what depends only on the active sets: call when the chain changes.
 
-        The dofs T, their Green's columns, (A^{-1})_TT and the constraint part of the
-        Schur matrix stay the same until the next change; only the tip's weights move.
+        The dofs T, their columns, (A^{-1})_TT and everything built from the constraints
+        stay the same until the next change; only the friction rows (the tip's weights) move.
         """
         ci = self.constraint.idx if self.constraint is not None else np.zeros((0, 4), dtype=np.int64)
         fi = (self.friction.rows()[0] if self.implicit and len(self.friction.chain)
@@ -115,68 +118,95 @@ class LocalSystem:
         T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel()]), return_inverse=True)
         self._T, self._ci = T, ci
         self._sel = self.greens.select(T)
-        self._Ainv = self.greens.block(self._sel)  # (A^{-1})_TT
+        Ainv = self.greens.block(self._sel)  # (A^{-1})_TT
         self._moves = ~self._fixed[T]  # loads on fixed dofs count, but move nothing
         m = self._m
         self._inv_c, self._inv_f = inv[:4 * m], inv[4 * m:]
-        self._rows_f = np.repeat(np.arange(self._R), 12)
-        self._flat_f = self._inv_f * self._R + self._rows_f  # entries of Y_f, row-major
+        self._rows_f = np.repeat(np.arange(self._R), 12)  # Y_f has 12 entries a column
+        self._moves_f = self._moves[self._inv_f]
+        loc = self.band.local_dofs(T)
+        self._own = (loc >= 0) & (loc < self.dyn.n_owned)
+        self._loc = loc[self._own]  # local dofs of T this process owns (adds their forces)
         Yc = np.zeros((len(T), m))
+        self._Q = Ainv
         if m:
             np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), 4)), self.constraint.val.ravel())
             Yc[~self._moves] = 0.0
-            self._AYc = self._Ainv @ Yc
+            self._AYc = Ainv @ Yc
             self._chol_c = SPDSolver(Yc.T @ self._AYc)
+            # A^{-1} with the constraints eliminated, on T: the friction sees the tissue through it
+            self._Q = Ainv - self._AYc @ self._chol_c(self._AYc.T)
         self._Yc = Yc
 
-    def correct(self, du: np.ndarray, u: np.ndarray):
-        """Add A^{-1} Y z to the unconstrained increment in place; return (G_f f, G_c μ) owned.
+    def correct(self, du: np.ndarray, u: np.ndarray) -> "LocalLoads | None":
+        """Add A^{-1} Y z to the unconstrained increment in place; return the local forces.
 
         ``du`` is the increment as the column class holds it: Δu itself
         (:class:`GreensColumns`) or the forward half F b (:class:`HalfColumns`).
+        With Δu_c = Δu_0 + A^{-1} G_c μ_0 the increment that meets the constraints alone,
+        the friction problem is v* = w_0 + W f with W = c_1 Y_f^T Q Y_f, and then
+        μ = μ_0 - P_cc^{-1} G_c^T A^{-1} Y_f f.
         """
         if self.implicit and len(self.friction.chain) == 0:
             self.friction.reset_observables()
         if not self.active:
-            return None, None
+            return None
         dyn, m, R, T, st = self.dyn, self._m, self._R, self._T, self.state
         du_T = self.greens.restrict(self._sel, du)  # Δu_0 on T, the same on every process
-        z_c = np.zeros(m)
-        f = np.zeros(R)
+        du_c = du_T
+        c_T = np.zeros(len(T))  # the forces on T that move them
         if m:
             r_c = self.constraint.d - (self.constraint.val * st.u[self._ci]).sum(axis=1) - self._Yc.T @ du_T
+            z_c = self._chol_c(r_c)  # μ_0
+            du_c = du_T + self._AYc @ z_c
+        f_T = None
         if R:
-            Yf_full = np.bincount(self._flat_f, weights=self.friction.rows()[1].ravel(),
-                                  minlength=len(T) * R).reshape(len(T), R)
-            Yf = Yf_full * self._moves[:, None]
-            AYf = self._Ainv @ Yf
+            # Y_f is sparse, 12 entries (dof inv_f, region rows_f) a column: products by hand
+            inv_f = self._inv_f
+            y_full = self.friction.rows()[1].ravel()
+            y = y_full * self._moves_f
             v_known = self._k_v * st.v[T] + self._k_a * st.a[T]
-            t_next = dyn.t + dyn.scheme.dt
-            # v* = w0 + W f once μ is eliminated (v at t_{n+1}, see the module docstring)
-            w0 = self.c_1 * (Yf.T @ du_T) + Yf_full.T @ v_known - self.friction.needle.speed(t_next)
-            W = self.c_1 * (Yf.T @ AYf)
-            if m:
-                Pcf = self._AYc.T @ Yf
-                S = self._chol_c(Pcf)
-                w0 = w0 + self.c_1 * (Pcf.T @ self._chol_c(r_c))
-                W = W - self.c_1 * (Pcf.T @ S)
+            # v* = w0 + W f at t_{n+1} (see the module docstring)
+            w0 = ((self.c_1 * du_c[inv_f] * y + v_known[inv_f] * y_full).reshape(R, 12).sum(axis=1)
+                  - self.friction.needle.speed(dyn.t + dyn.scheme.dt))
+            QY = (self._Q[:, inv_f] * y).reshape(len(T), R, 12).sum(axis=2)  # Q Y_f
+            W = self.c_1 * (QY[inv_f] * y[:, None]).reshape(R, 12, R).sum(axis=1)
             length = self.friction.segment_lengths()
             cells = self.friction.chain.cells
             f, v_star, state, self.iterations = solve_stick_slip(
                 self.friction.law, w0, 0.5 * (W + W.T), length, self._state[cells])
             self._state[cells] = state
             self.friction.set_solution(length, v_star, f)
+            f_k = f[self._rows_f]
+            c_T = np.bincount(inv_f, weights=y * f_k, minlength=len(T))  # Y_f f
+            f_T = np.bincount(inv_f, weights=y_full * f_k, minlength=len(T))
+            if m:
+                z_c = z_c - self._chol_c(self._AYc.T @ c_T)
         if m:
-            rhs = r_c - (self._AYc.T @ Yf) @ f if R else r_c
-            z_c = self._chol_c(rhs)
             self.mu = z_c
-        c_con = self._Yc @ z_c
-        c_T = c_con + (Yf @ f if R else 0.0)  # forces on the dofs T that move them
+            con_T = self._Yc @ z_c
+            c_T = c_T + con_T
         self.greens.apply(self._sel, c_T, du)
-        n = dyn.n_owned
-        f_fric = np.zeros(n)
-        f_con = np.zeros(n)
-        if R:
-            self.band.add_to_local(f_fric, T, Yf_full @ f)
-        self.band.add_to_local(f_con, T, c_con)
-        return f_fric, f_con
+        own = self._own
+        return LocalLoads(self._loc, f_T[own] if f_T is not None else None,
+                          con_T[own] if m else None)
+
+
+class LocalLoads(NamedTuple):
+    """The local forces of a step on the local dofs ``idx`` this process owns, N.
+
+    ``friction`` (G_f f) counts as an external load, ``constraint`` (G_c μ) as a reaction;
+    either None if absent.
+    """
+
+    idx: np.ndarray
+    friction: np.ndarray | None
+    constraint: np.ndarray | None
+
+    def dense(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(friction, constraint) as owned arrays of length n."""
+        out = np.zeros((2, n))
+        for row, vals in enumerate((self.friction, self.constraint)):
+            if vals is not None:
+                out[row, self.idx] = vals
+        return out[0], out[1]
