@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+import parity as pa
 import per_step as ps
 import solvers as sv
 import stability as st
@@ -27,13 +28,15 @@ import needle_dolfinx
 
 #: What each mode measures.
 PLANS = {
-    "quick": {"per_step_h": 1e-3, "per_step_t_end": 2.5, "solver_hs": (4e-3, 2e-3, 1e-3),
+    "quick": {"per_step_h": 1e-3, "per_step_t_end": 2.5, "per_step_h05mm": False, "solver_hs": (4e-3, 2e-3, 1e-3),
               "wp_hs": (4e-3, 2e-3), "wp_dts": (4e-3, 2e-3), "wp_ref": (1e-3, 1e-3), "wp_t_end": 4.0,
-              "stability_reduced": True, "scaling_hs": (1e-3, 0.5e-3), "scaling_t_end": 0.3},
-    "full": {"per_step_h": 1e-3, "per_step_t_end": None, "solver_hs": (4e-3, 2e-3, 1e-3, 0.5e-3),
+              "stability_reduced": True, "scaling_hs": (1e-3, 0.5e-3), "scaling_t_end": 0.3,
+              "parity_scenes": ("fast.toml",), "parity_ranks": (2,)},
+    "full": {"per_step_h": 1e-3, "per_step_t_end": None, "per_step_h05mm": True, "solver_hs": (4e-3, 2e-3, 1e-3, 0.5e-3),
              "wp_hs": (4e-3, 2e-3, 1e-3, 0.5e-3), "wp_dts": (4e-3, 2e-3, 1e-3, 0.5e-3),
              "wp_ref": (0.25e-3, 0.25e-3), "wp_t_end": 8.0, "stability_reduced": False,
-             "scaling_hs": (0.5e-3, 0.25e-3), "scaling_t_end": 1.0},
+             "scaling_hs": (0.5e-3, 0.25e-3), "scaling_t_end": 0.4,
+             "parity_scenes": ("paper.toml", "oblique.toml"), "parity_ranks": (2, 3)},
 }
 
 
@@ -44,8 +47,11 @@ def _machine() -> dict:
 
 
 def _per_step(plan: dict, out: Path) -> dict:
-    return {"per_step": ps.per_step(plan["per_step_h"], t_end=plan["per_step_t_end"]),
-            "per_step_h2mm": ps.per_step(2e-3, t_end=plan["per_step_t_end"])}
+    res = {"per_step": ps.per_step(plan["per_step_h"], t_end=plan["per_step_t_end"]),
+           "per_step_h2mm": ps.per_step(2e-3, t_end=plan["per_step_t_end"])}
+    if plan["per_step_h05mm"]:
+        res["per_step_h05mm"] = ps.per_step(0.5e-3, t_end=plan["per_step_t_end"])
+    return res
 
 
 def _paper_scene(plan: dict, out: Path) -> dict:
@@ -78,9 +84,14 @@ def _scaling(plan: dict, out: Path) -> dict:
     return {"scaling": scaling(plan["scaling_hs"], plan["scaling_t_end"])}
 
 
+def _parity(plan: dict, out: Path) -> dict:
+    return {"parity": pa.parity(plan["parity_scenes"], plan["parity_ranks"])}
+
+
 #: The parts of a bench run, in order; ``--only`` picks some of them.
 SECTIONS = {"per_step": _per_step, "paper_scene": _paper_scene, "solvers": _solvers,
-            "work_precision": _work_precision, "stability": _stability, "scaling": _scaling}
+            "work_precision": _work_precision, "stability": _stability, "scaling": _scaling,
+            "parity": _parity}
 
 
 def run(out: Path, quick: bool = False, progress=None, only: list[str] | None = None) -> dict:
