@@ -14,6 +14,7 @@ Nothing is solved while the needle is out of the tissue and the tissue is at res
 """
 from __future__ import annotations
 
+import math
 import time
 from types import SimpleNamespace
 from dataclasses import dataclass
@@ -204,37 +205,30 @@ class Simulation:
     def observables(self, solved: bool) -> dict:
         """The time-series row of the current state (see :data:`COLUMNS`)."""
         d, n = self.dyn, self.needle.n
-        depth = self.needle.depth(d.t)
-        x = self.current_coordinates()
-        nc = x[self.nc_block]
+        st = self.refresh_state()
+        u2, v2 = st.u.reshape(-1, 2), st.v.reshape(-1, 2)
+        nc = self.X[self.nc_block] + u2[self.nc_block]
         inside = len(self.chain) > 0
-        tip = self.needle.tip(d.t)
-        l_c = float(np.linalg.norm(tip - nc)) if inside and (tip - nc) @ n > 0 else 0.0  # Fig. 10a
+        dtip = self.needle.tip(d.t) - nc
+        l_c = math.hypot(dtip[0], dtip[1]) if inside and dtip @ n > 0 else 0.0  # Fig. 10a
         fr = self.friction
         f_total = float(fr.forces.sum()) if fr is not None else 0.0
         f_nc = 0.0
-        if fr is not None and fr.forces.size:
-            blocks, values = self._last_nodal()  # the loads of the step just taken
-            f_nc = float(values[blocks == self.nc_block].sum())
-        st = self.refresh_state()
-        vprobe = st.v.reshape(-1, 2)[self.probe_block] @ n - self.needle.speed(d.t)
+        if fr is not None and fr.forces.size and fr.forces.size == len(self.chain.nodes):
+            # the loads of the step just taken (eqs. 16-17) at the node N_C
+            at_nc = self.chain.nodes == self.nc_block
+            f_nc = float((0.5 * fr.forces[:, None, None] * self.chain.weights)[at_nc].sum())
+        vprobe = v2[self.probe_block] @ n - self.needle.speed(d.t)
         res = self.constraint.residual(st.u) if self.constraint is not None else np.zeros(0)
         e = d.energy
-        return {"t": d.t, "tip_depth": depth, "contact_length": l_c, "n_regions": len(self.chain),
+        return {"t": d.t, "tip_depth": self.needle.depth(d.t), "contact_length": l_c,
+                "n_regions": len(self.chain),
                 "friction_total": f_total, "friction_nc": f_nc, "rel_velocity_probe": float(vprobe),
                 "bottom_force_x": float(d.reaction[0]), "bottom_force_y": float(d.reaction[1]),
                 "kinetic_energy": e["kinetic"], "strain_energy": e["strain"],
                 "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
                 "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
                 "constraint_residual": float(np.abs(res).max(initial=0.0)), "solved": int(solved)}
-
-    def _last_nodal(self):
-        """Nodal friction forces (along n) of the last step, from its per-region forces."""
-        fr = self.friction
-        nodes, weights = self.chain.nodes, self.chain.weights
-        if len(nodes) != fr.forces.size:
-            return np.zeros(0, dtype=np.int32), np.zeros(0)
-        return nodes.ravel(), (0.5 * fr.forces[:, None, None] * weights).ravel()
 
     def run(self, on_step: Callable[[dict], None] | None = None,
             progress: Callable[[int], None] | None = None) -> None:
