@@ -71,9 +71,11 @@ def fast_sim():
     return Simulation(scene)
 
 
-def test_half_columns_match_greens_columns(fast_sim):
+@pytest.mark.parametrize("sparse", [False, True])  # the block F_{U,T} dense or CSR
+def test_half_columns_match_greens_columns(fast_sim, monkeypatch, sparse):
     dyn, band = fast_sim.dyn, fast_sim.band
     assert dyn.halves is not None  # serial default: PETSc's Cholesky
+    monkeypatch.setattr(HalfColumns, "SPARSE_BELOW", 1.1 if sparse else 0.0)
     half, green = HalfColumns(dyn, band), GreensColumns(dyn, band)
     rng = np.random.default_rng(2)
     T = np.sort(rng.choice(2 * band.num_blocks, size=20, replace=False))
@@ -97,6 +99,7 @@ def test_half_columns_match_greens_columns(fast_sim):
     assert np.abs(x.array - du_g).max() <= 1e-10 * np.abs(du_g).max()
     # the columns are sparse: that is the point of the halves
     U, FU = sh.data
+    assert scipy.sparse.issparse(FU) is sparse
     assert len(U) < 0.5 * b.array.size
 
 

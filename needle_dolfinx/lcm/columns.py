@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse
 from mpi4py import MPI
 
 from dolfinx import fem
@@ -167,29 +168,41 @@ class HalfColumns(_ColumnCache):
         self._idx.clear()
         self._val.clear()
 
+    #: Below this fill of the block F_{U,T} it is kept sparse (CSR) rather than dense: on
+    #: fine meshes the supports overlap less (h = 1 mm: 53 % full, dense is faster).
+    SPARSE_BELOW = 0.3
+
     def select(self, dofs: np.ndarray) -> Selection:
-        """Prepare T: the dense block F_{U,T} on the union U of the columns' supports."""
+        """Prepare T: the block F_{U,T} (rows: T) on the union U of the columns' supports."""
         rows = self._rows(dofs)
-        U = np.unique(np.concatenate([self._idx[r] for r in rows])) if len(rows) else np.zeros(0, int)
-        FU = np.zeros((len(rows), len(U)))
-        for i, r in enumerate(rows):
-            FU[i, np.searchsorted(U, self._idx[r])] = self._val[r]
+        idx = [self._idx[r] for r in rows]
+        U = np.unique(np.concatenate(idx)) if len(rows) else np.zeros(0, int)
+        cols = [np.searchsorted(U, i) for i in idx]
+        indptr = np.concatenate([[0], np.cumsum([len(c) for c in cols])])
+        FU = scipy.sparse.csr_matrix(
+            (np.concatenate([self._val[r] for r in rows]) if len(rows) else np.zeros(0),
+             np.concatenate(cols) if len(rows) else np.zeros(0, int), indptr), shape=(len(rows), len(U)))
+        if FU.nnz >= self.SPARSE_BELOW * max(FU.shape[0] * FU.shape[1], 1):
+            FU = FU.toarray()
         return Selection(dofs, rows, (U, FU))
 
     def block(self, sel: Selection) -> np.ndarray:
         """(A^{-1})_TT = F_T^T F_T."""
         _, FU = sel.data
-        return FU @ FU.T
+        B = FU @ FU.T
+        return B.toarray() if scipy.sparse.issparse(B) else B
 
     def restrict(self, sel: Selection, y: np.ndarray) -> np.ndarray:
         """Δu_0 on T = F_T^T y."""
         U, FU = sel.data
+        if scipy.sparse.issparse(FU):
+            return FU @ y[U]
         return np.einsum("ij,j->i", FU, y[U])  # numpy's loop: 2x the reference BLAS here
 
     def apply(self, sel: Selection, c: np.ndarray, y: np.ndarray) -> None:
         """y += F E_T c, so that the backward solve adds A^{-1} E_T c to Δu."""
         U, FU = sel.data
-        y[U] += np.einsum("i,ij->j", c, FU)
+        y[U] += FU.T @ c if scipy.sparse.issparse(FU) else np.einsum("i,ij->j", c, FU)
 
     def _compute(self, t: int) -> int:
         self._unit(self._e, t)
