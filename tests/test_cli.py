@@ -386,3 +386,11 @@ def test_diverged_or_failed_run_keeps_rows(tmp_path, error):
     assert len(ts["t"]) == 31 and ts["t"][-1] == pytest.approx(30 * scene["time"]["dt"])
     assert saved["steps"] == 30
     assert (out / "fields.xdmf").read_text().count('<Attribute Name="u"') == 4  # t = 0, 0.04, 0.08, 0.12
+
+
+def test_bench_refuses_an_unknown_part(tmp_path):
+    res = cli("bench", "--only", "per_step,warp_speed", "--out", tmp_path / "b", cwd=tmp_path)
+    assert res.returncode == 2
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "warp_speed" in lines[0] and "per_step" in lines[0], res.stderr
+    assert not (tmp_path / "b" / "bench.json").exists()
