@@ -183,9 +183,14 @@ def _plot_work_precision(wpres: dict, out: Path, plt) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
     for ax, key, title in zip(axes, ("err_bottom_force_y", "err_friction_total", "err_u_t2"),
                               ("bottom force $F_y(t)$", "total friction $F(t)$", "displacement at t = 2 s")):
-        for dt in sorted({e["dt"] for e in wpres["table"]}):
+        for i, dt in enumerate(sorted({e["dt"] for e in wpres["table"]})):
             rows = sorted((e for e in wpres["table"] if e["dt"] == dt), key=lambda e: e["wall_s"])
-            ax.loglog([e["wall_s"] for e in rows], [e[key] for e in rows], "o-", label=f"Δt = {dt * 1e3:g} ms")
+            ax.loglog([e["wall_s"] for e in rows], [e[key] for e in rows], "o-", color=f"C{i}",
+                      label=f"Δt = {dt * 1e3:g} ms")
+            if key + "_smooth" in rows[0]:  # dashed: away from the motion's switches
+                ax.loglog([e["wall_s"] for e in rows], [e[key + "_smooth"] for e in rows], "s--",
+                          color=f"C{i}", ms=3, alpha=0.7,
+                          label="away from switches" if i == 0 else None)
             for e in rows:
                 ax.annotate(f"{e['h'] * 1e3:g}", (e["wall_s"], e[key]), fontsize=7,
                             xytext=(3, 3), textcoords="offset points")
@@ -203,20 +208,24 @@ def _plot_work_precision(wpres: dict, out: Path, plt) -> None:
 
 
 def _plot_per_step(res: dict, out: Path, plt) -> None:
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for i, key in enumerate(("per_step_h2mm", "per_step")):
+    """Each step's parts, as a fraction of the bare solve (the ratio of issue 5), per mesh."""
+    keys = [k for k in ("per_step_h2mm", "per_step", "per_step_h05mm") if k in res]
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for i, key in enumerate(keys):
         p = res[key]
         bottom = 0.0
         for part, color in zip(("lcm", "rhs", "solve", "update", "output"),
                                ("C3", "C1", "C0", "C2", "C7")):
-            val = p["median_parts_s"][part] * 1e3
+            val = p["median_parts_s"][part] / p["bare_solve_s"]
             ax.bar(i, val, bottom=bottom, color=color, label=part if i == 0 else None)
             bottom += val
-        ax.plot([i - 0.4, i + 0.4], [p["bare_solve_s"] * 1e3] * 2, "k--",
-                label="bare solve" if i == 0 else None)
-    ax.set_xticks([0, 1], [f"h = 2 mm\n{res['per_step_h2mm']['dofs']} dofs",
-                           f"h = 1 mm\n{res['per_step']['dofs']} dofs"])
-    ax.set_ylabel("median time per step (ms)")
+        ax.annotate(f"{p['ratio_step_to_bare_solve']:.2f}", (i, bottom), ha="center",
+                    xytext=(0, 3), textcoords="offset points", fontsize=8)
+    ax.axhline(1.0, color="k", ls="--", lw=1, label="bare solve")
+    ax.axhline(1.5, color="k", ls=":", lw=1, label="target 1.5")
+    ax.set_xticks(range(len(keys)), [f"h = {res[k]['h'] * 1e3:g} mm\n{res[k]['dofs']} dofs\n"
+                                     f"bare solve {res[k]['bare_solve_s'] * 1e3:.2f} ms" for k in keys])
+    ax.set_ylabel("median step / bare solve")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "per_step.png", dpi=120)

@@ -3,6 +3,12 @@
 Errors, relative, against the reference run (stated in bench.json):
 - bottom_force_y(t) and friction_total(t): L2 in time over the whole run, the reference
   interpolated linearly at the coarse run's times;
+- the same away from the motion's switches (``*_smooth``: ±25 ms around contact, end of
+  insertion, end of hold and the tip leaving the tissue left out). At a switch the
+  friction jumps (Coulomb: the tissue sticks the moment the needle stops), and a jump J
+  sampled every Δt adds ~ J (Δt / T)^{1/2} to the L2 error whatever the solution's accuracy:
+  with the jumps of the paper scene, ~1 % at Δt = 1 ms. Away from them the errors show
+  how the solution converges;
 - displacement at t = 2 s (end of insertion): discrete L2 over a 60 x 60 grid of points.
 """
 from __future__ import annotations
@@ -12,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from common import grid_points, paper_scene, timed_run
+from needle_dolfinx.plotting import phase_times
 from needle_dolfinx.simulation import Simulation
 
 
@@ -25,10 +32,22 @@ def _run(h: float, dt: float, t_end: float, points: np.ndarray, t_sample: float)
             "u": res["u_sample"], "wall_s": res["wall_s"], "dofs": sim.dofs}
 
 
-def _l2_time(t, f, t_ref, f_ref) -> float:
+#: Half-width of the windows left out around the switches for the ``*_smooth`` errors, s.
+SWITCH_WINDOW = 0.025
+
+
+def _l2_time(t, f, t_ref, f_ref, keep=None) -> float:
     ref = np.interp(t, t_ref, f_ref)
-    den = np.trapz(ref ** 2, t)
-    return float(np.sqrt(np.trapz((f - ref) ** 2, t) / den)) if den > 0 else float("nan")
+    w = np.ones_like(t) if keep is None else keep.astype(float)
+    den = np.trapz(w * ref ** 2, t)
+    return float(np.sqrt(np.trapz(w * (f - ref) ** 2, t) / den)) if den > 0 else float("nan")
+
+
+def _away_from_switches(t: np.ndarray) -> np.ndarray:
+    scene = paper_scene()
+    ph = phase_times(scene["motion"], scene["needle"]["depth0"])
+    switches = [ph[k] for k in ("contact", "insert", "hold", "out")]
+    return np.all([np.abs(t - ts) > SWITCH_WINDOW for ts in switches], axis=0)
 
 
 def _rate(x, e) -> float:
@@ -64,16 +83,18 @@ def work_precision(hs, dts, h_ref: float, dt_ref: float, t_end: float = 8.0,
         for dt in dts:
             r = _run(h, dt, t_end, points, t_sample)
             du = r["u"] - ref["u"]
-            table.append({
-                "h": h, "dt": dt, "dofs": r["dofs"], "wall_s": r["wall_s"],
-                "err_bottom_force_y": _l2_time(r["t"], r["bottom_force_y"], ref["t"], ref["bottom_force_y"]),
-                "err_friction_total": _l2_time(r["t"], r["friction_total"], ref["t"], ref["friction_total"]),
-                "err_u_t2": float(np.sqrt((du ** 2).sum() / (ref["u"] ** 2).sum())),
-            })
+            row = {"h": h, "dt": dt, "dofs": r["dofs"], "wall_s": r["wall_s"],
+                   "err_u_t2": float(np.sqrt((du ** 2).sum() / (ref["u"] ** 2).sum()))}
+            keep = _away_from_switches(r["t"])
+            for key in ("bottom_force_y", "friction_total"):
+                row[f"err_{key}"] = _l2_time(r["t"], r[key], ref["t"], ref[key])
+                row[f"err_{key}_smooth"] = _l2_time(r["t"], r[key], ref["t"], ref[key], keep)
+            table.append(row)
             if progress:
                 progress()
     rates = {}
-    for key in ("err_bottom_force_y", "err_friction_total", "err_u_t2"):
+    for key in ("err_bottom_force_y", "err_friction_total", "err_bottom_force_y_smooth",
+                "err_friction_total_smooth", "err_u_t2"):
         dt_min, h_min = min(dts), min(hs)
         rh = [(e["h"], e[key]) for e in table if e["dt"] == dt_min]
         rt = [(e["dt"], e[key]) for e in table if e["h"] == h_min]
@@ -81,4 +102,5 @@ def work_precision(hs, dts, h_ref: float, dt_ref: float, t_end: float = 8.0,
                       "in_dt_at_smallest_h": _rate(*zip(*rt)) if len(rt) > 1 else None}
     return {"reference": {"h": h_ref, "dt": dt_ref, "dofs": ref["dofs"], "wall_s": ref["wall_s"],
                           "kind": "fine run (not Richardson)"},
+            "switch_window_s": SWITCH_WINDOW,
             "t_end": t_end, "table": table, "observed_rates": rates}
