@@ -1,6 +1,7 @@
 """Shared pieces of the benchmarks: scenes, timed runs, sampled fields."""
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -8,6 +9,16 @@ import numpy as np
 from needle_dolfinx import compat
 from needle_dolfinx.scene import defaults, from_dict
 from needle_dolfinx.simulation import Simulation
+
+
+def mpi_env(oversubscribed: bool = False) -> dict:
+    """The environment for a nested ``mpirun``: this process may be an MPI singleton
+    already, and its OMPI_/PMIX_ variables would make the child fail. ``oversubscribed``
+    (more processes than cores): the children yield instead of spinning."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "OPAL_"))}
+    if oversubscribed:
+        env["OMPI_MCA_mpi_yield_when_idle"] = "1"
+    return env
 
 
 def paper_scene(**overrides):

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common import mpi_env
+
 #: Columns that are exactly zero in a correct run, compared in absolute value.
 ZERO_COLUMNS = ("constraint_residual",)
 
@@ -27,9 +29,7 @@ def _run(scene: str, ranks: int, out: Path, sets: list[str]) -> dict[str, np.nda
         exe += ["--set", s]
     cmd = exe if ranks == 1 else [shutil.which("mpirun"), "--allow-run-as-root", "--oversubscribe",
                                   "-n", str(ranks)] + exe
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "OPAL_"))}
-    env["OMPI_MCA_mpi_yield_when_idle"] = "1"  # more processes than cores: do not spin
-    res = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    res = subprocess.run(cmd, capture_output=True, text=True, env=mpi_env(oversubscribed=ranks > (os.cpu_count() or 1)))
     if res.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd[-12:])} failed: {res.stderr[-2000:]}")
     with open(out / "timeseries.csv", newline="") as fh:

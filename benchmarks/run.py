@@ -22,6 +22,7 @@ import per_step as ps
 import solvers as sv
 import stability as st
 import work_precision as wp
+from common import mpi_env
 
 import dolfinx
 import needle_dolfinx
@@ -134,10 +135,7 @@ def _mpirun(ranks: int, h: float, solver: str, t_end: float) -> dict | None:
         out = Path(d) / "s.json"
         cmd = [mpirun, "--allow-run-as-root", "-n", str(ranks), sys.executable,
                str(here / "scaling.py"), str(out), repr(h), solver, repr(t_end)]
-        # this process is an MPI singleton already: its OMPI_/PMIX_ variables would make the
-        # nested mpirun fail, so the child gets the environment without them
-        env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "OPAL_"))}
-        res = subprocess.run(cmd, capture_output=True, text=True, cwd=here, env=env)
+        res = subprocess.run(cmd, capture_output=True, text=True, cwd=here, env=mpi_env())
         if res.returncode != 0:
             raise RuntimeError(f"scaling run failed ({' '.join(cmd[3:])}): {res.stderr[-2000:]}")
         return json.loads(out.read_text())

@@ -115,7 +115,6 @@ def cmd_plot(args) -> int:
     return EXIT_OK
 
 
-#: The subcommands, each one function adding its parser.
 # -- bench --------------------------------------------------------------------------------
 BENCH_DIR = Path(__file__).resolve().parent.parent / "benchmarks"
 
@@ -166,6 +165,7 @@ def cmd_bench(args) -> int:
     return EXIT_OK
 
 
+#: The subcommands, each one function adding its parser.
 SUBCOMMANDS = [_add_run, _add_plot, _add_bench]
 
 

@@ -36,6 +36,7 @@ from needle_dolfinx.numerics.products import RowProduct, SparseProduct
 from needle_dolfinx.numerics.solvers import cholesky_halves, factorized_solver, is_direct
 from needle_dolfinx.physics.tissue import TissueModel
 
+
 def dot(x: np.ndarray, y: np.ndarray) -> float:
     """x · y; numpy's own loop, faster here than the reference BLAS behind ``@``."""
     return float(np.einsum("i,i->", x, y))
@@ -140,11 +141,10 @@ class TissueDynamics(_StateQueries):
         self._prod = {k: SparseProduct(X, bs=self.bs) for k, X in (("M", self.M), ("K", self.K), ("C", self.C))}
         self._a_new = np.zeros(self.u.x.array.size)
         own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
+        # owned fixed dofs, by direction (all x, then all y): the bottom reaction sums them
         self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
-        self._bottom = [self.bs * own + k for k in range(self.bs)]  # owned fixed dofs per direction
-        self._bottom_dofs = np.concatenate(self._bottom)
         # rows M a, C v, K u of the carried products on the fixed dofs, and their α weights
-        self._bottom_rows = np.ix_([1, 2, 4], self._bottom_dofs)
+        self._bottom_rows = np.ix_([1, 2, 4], self._fixed_dofs)
         self._w_new = np.array([1.0 - scheme.alpha_m, 1.0 - scheme.alpha_f, 1.0 - scheme.alpha_f])
         self._w_old = 1.0 - self._w_new
         self._c_ratio = self._proportional_damping(getattr(tissue, "damping_ratio", None))
@@ -258,7 +258,11 @@ class TissueDynamics(_StateQueries):
         self.a.x.array[:] = 0.0
         self.set_state(t=t)
         resid = self.Ku - self.f[:self.n_owned]
-        self.reaction = np.array([self._gsum(resid[d].sum()) for d in self._bottom])
+        self.reaction = np.array([self._gsum(x) for x in self._by_direction(resid[self._fixed_dofs])])
+
+    def _by_direction(self, on_fixed: np.ndarray) -> np.ndarray:
+        """Per-direction sums of values on ``_fixed_dofs`` (local)."""
+        return on_fixed.reshape(self.bs, -1).sum(axis=1)
 
     # -- one step -------------------------------------------------------------------
     def _solve_and_correct(self, u: np.ndarray) -> float:
@@ -352,7 +356,7 @@ class TissueDynamics(_StateQueries):
         self._increment_products(du)
 
         # What the reaction and the energies need of the old products, before the update.
-        bd = self._bottom_dofs
+        bd = self._fixed_dofs
         old_bottom = self._S[self._bottom_rows]  # M a_n, C v_n, K u_n on the fixed rows
         duo = du[:n]
         work = dot(duo, self.f[:n])
@@ -381,7 +385,7 @@ class TissueDynamics(_StateQueries):
         # fixed rows, i.e. the force the support exerts on the tissue (N).
         resid = (self._w_new @ self._S[self._bottom_rows] + self._w_old @ old_bottom
                  - self.f[bd] - self.f_con[bd])
-        sums = list(resid.reshape(self.bs, -1).sum(axis=1))  # _bottom_dofs is by direction
+        sums = list(self._by_direction(resid))
 
         # Energies; with ρ∞ = 1 (trapezoidal) the balance W = K + U + D holds exactly,
         # since Δu = Δt (v_n + v_{n+1})/2.
