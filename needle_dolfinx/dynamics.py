@@ -31,15 +31,11 @@ from scipy.linalg.blas import daxpy as axpy
 from dolfinx import fem, mesh as dmesh
 
 from needle_dolfinx import compat
+from needle_dolfinx.numerics import kernels
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.numerics.products import RowProduct, SparseProduct
 from needle_dolfinx.numerics.solvers import cholesky_halves, factorized_solver, is_direct
 from needle_dolfinx.physics.tissue import TissueModel
-
-
-def dot(x: np.ndarray, y: np.ndarray) -> float:
-    """x · y; numpy's own loop, faster here than the reference BLAS behind ``@``."""
-    return float(np.einsum("i,i->", x, y))
 
 
 #: A load hook: ``hook(t_alpha, f)`` adds nodal forces (N) into the owned entries of the
@@ -139,7 +135,6 @@ class TissueDynamics(_StateQueries):
         self._S = np.zeros((8, self.n_owned))
         self._S_next = np.zeros((8, self.n_owned))
         self._prod = {k: SparseProduct(X, bs=self.bs) for k, X in (("M", self.M), ("K", self.K), ("C", self.C))}
-        self._a_new = np.zeros(self.u.x.array.size)
         own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
         # owned fixed dofs, by direction (all x, then all y): the bottom reaction sums them
         self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
@@ -149,7 +144,6 @@ class TissueDynamics(_StateQueries):
         self._w_old = 1.0 - self._w_new
         self._c_ratio = self._proportional_damping(getattr(tissue, "damping_ratio", None))
         self._y = self.A.createVecRight()  # the forward half F b, with halves
-        self._rhs = np.zeros(self.n_owned)
         # The product that the solve gives (K if C = κ K, else C), on the free rows; its
         # fixed rows (the bottom reaction needs them) by a product of those rows only.
         self._given = None
@@ -163,15 +157,11 @@ class TissueDynamics(_StateQueries):
         self._ucoef = (scheme.update(1.0, 0.0, 0.0), scheme.update(0.0, 1.0, 0.0),
                        scheme.update(0.0, 0.0, 1.0))
         (xm_v, xc_v), (xm_a, xc_a) = self._xcoef
-        # M x_M + C x_C + K u_n = Σ w_j S_j
-        self._w_rhs = tuple(zip((xm_v, xm_a, xc_v, xc_a, 1.0), range(5)))
-        (uv, ua), (vv_v, vv_a), (va_v, va_a) = self._ucoef
-        # S_next[i] = Σ_j G_ij S[j]: row i, then its terms (G_ij, j). BLAS-1 on purpose: the
-        # reference BLAS of Debian's numpy does this 5 x 8 product 5x slower than 14 axpys.
-        self._G = [(2 * r + k, tuple(zip(coefs, (X, X + 1, dX))))
-                   for r, (X, dX) in enumerate(((0, 5), (2, 6)))  # M and C rows alike
-                   for k, coefs in enumerate(((vv_v, va_v, uv), (vv_a, va_a, ua)))]  # v, a
-        self._G.append((4, ((1.0, 4), (1.0, 7))))  # K u_{n+1} = K u_n + K Δu
+        # M x_M + C x_C + K u_n = Σ w_j S_j (rows 0-4 of S)
+        self._w_rhs = np.array([xm_v, xm_a, xc_v, xc_a, 1.0])
+        (uv, ua), (vv, va), (av, aa) = self._ucoef
+        self._c_newmark = np.array([uv, ua, vv, va, av, aa, scheme.dt * (1.0 - scheme.gamma),
+                                    scheme.dt * scheme.gamma])
         self.loads: list[LoadHook] = []
         self.constraint: Constraint | None = None
         self.f_con = np.zeros(self.n_owned)
@@ -298,10 +288,11 @@ class TissueDynamics(_StateQueries):
         return t_local
 
     def _increment_products(self, du: np.ndarray) -> None:
-        """M Δu, C Δu, K Δu into their buffers; one of them from A Δu = rhs when the solve is exact."""
-        MdU, KdU, CdU = self._MdU, self._KdU, self._CdU
-        self._prod["M"](du, MdU)
+        """M Δu, C Δu, K Δu into rows 5-7 of S; one of them from A Δu = rhs when the solve is exact."""
+        S = self._S
+        MdU, CdU, KdU = S[5], S[6], S[7]
         if self._given is None:
+            self._prod["M"](du, MdU)
             self._prod["K"](du, KdU)
             if self._c_ratio is not None:  # C = κ K (Kelvin-Voigt, ν_vis = ν) saves one
                 np.multiply(KdU, self._c_ratio, out=CdU)
@@ -311,22 +302,21 @@ class TissueDynamics(_StateQueries):
         # A Δu = b + (loads the constraint added) on the free rows, A = c_M M + c_C C + c_K K
         cm, cc, ck = self.scheme.matrix_coefficients
         fixed = self._fixed_dofs
-        r = self._rhs
-        np.copyto(r, self._b.array)
+        r = self._b.array  # the solve is done with it
         if self._loads is not None:
             for vals in (self._loads.friction, self._loads.constraint):
                 if vals is not None:
                     r[self._loads.idx] += vals
-        axpy(MdU, r, a=-cm)
         name, rows = self._given
         if name == "K":
-            np.multiply(r, 1.0 / (ck + cc * self._c_ratio), out=KdU)
+            kappa = self._c_ratio
+            kernels.increments(self._prod["M"], du, r, cm, 1.0 / (ck + cc * kappa), 7, kappa, S)
             KdU[fixed] = rows(du)
-            np.multiply(KdU, self._c_ratio, out=CdU)
+            CdU[fixed] = kappa * KdU[fixed]
         else:
             self._prod["K"](du, KdU)
             axpy(KdU, r, a=-ck)
-            np.multiply(r, 1.0 / cc, out=CdU)
+            kernels.increments(self._prod["M"], du, r, cm, 1.0 / cc, 6, -1.0, S)
             CdU[fixed] = rows(du)
 
     def step(self) -> None:
@@ -341,45 +331,21 @@ class TissueDynamics(_StateQueries):
         for hook in self.loads:
             hook(t_alpha, self.f)
 
-        # rhs = F_α - M x_M - C x_C - K u_n with x_M, x_C linear in (v_n, a_n). In-place
-        # BLAS updates: a step streams each long vector as few times as it can.
-        b = self._b.array
-        b[:] = self.f[:n]
-        S = self._S
-        for w, j in self._w_rhs:
-            axpy(S[j], b, a=-w)
-        b[self._fixed_dofs] = 0.0
+        # rhs = F_α - M x_M - C x_C - K u_n with x_M, x_C linear in (v_n, a_n): one pass
+        kernels.rhs(self._b.array, self.f, self._S, self._w_rhs, self._fixed_dofs)
         t1 = clock()
         t_local = self._solve_and_correct(u)
         t2 = clock()
         du = self.du.x.array
         self._increment_products(du)
 
-        # What the reaction and the energies need of the old products, before the update.
+        # Newmark updates of (u, v, a) and of the carried products, all linear in
+        # (Δu, v_n, a_n), with the energies' dot products, in one pass.
         bd = self._fixed_dofs
         old_bottom = self._S[self._bottom_rows]  # M a_n, C v_n, K u_n on the fixed rows
-        duo = du[:n]
-        work = dot(duo, self.f[:n])
-        diss_old = dot(duo, self.Cv)
-
-        # Newmark updates of (v, a) and of the carried products, all linear in
-        # (Δu, v_n, a_n): x_{n+1} = c_du Δu + c_v x_v + c_a x_a with the same coefficients.
-        (uv, ua), (vv_v, vv_a), (va_v, va_a) = self._ucoef
-        a_new = self._a_new
-        np.multiply(du, ua, out=a_new)
-        axpy(v, a_new, a=vv_a)
-        axpy(a, a_new, a=va_a)
-        # v_{n+1} = v_n + Δt((1 - γ) a_n + γ a_{n+1}), in place on v
-        axpy(a, v, a=s.dt * (1.0 - s.gamma))
-        axpy(a_new, v, a=s.dt * s.gamma)
-        np.copyto(a, a_new)
-        u += du
-        S, S_next = self._S, self._S_next
-        for i, ((c0, j0), *rest) in self._G:
-            np.multiply(S[j0], c0, out=S_next[i])
-            for c, j in rest:
-                axpy(S[j], S_next[i], a=c)
-        self._S, self._S_next = S_next, S
+        work, diss_old, diss_new, kin, strain = kernels.newmark(
+            u, v, a, du, self.f, self._S, self._S_next, self._c_newmark)
+        self._S, self._S_next = self._S_next, self._S
 
         # Bottom reaction at the generalized-α level: the unconstrained residual of the
         # fixed rows, i.e. the force the support exerts on the tissue (N).
@@ -389,8 +355,7 @@ class TissueDynamics(_StateQueries):
 
         # Energies; with ρ∞ = 1 (trapezoidal) the balance W = K + U + D holds exactly,
         # since Δu = Δt (v_n + v_{n+1})/2.
-        local = np.array(sums + [work, 0.5 * (diss_old + dot(duo, self.Cv)),
-                                 0.5 * dot(v[:n], self.Mv), 0.5 * dot(u[:n], self.Ku)])
+        local = np.array(sums + [work, 0.5 * (diss_old + diss_new), 0.5 * kin, 0.5 * strain])
         if self.comm.size > 1:
             local = self.comm.allreduce(local, op=MPI.SUM)
         self.reaction = local[:self.bs]

@@ -137,6 +137,30 @@ class LocalSystem:
             # A^{-1} with the constraints eliminated, on T: the friction sees the tissue through it
             self._Q = Ainv - self._AYc @ self._chol_c(self._AYc.T)
         self._Yc = Yc
+        self._y = np.full(12 * self._R, np.nan)  # the friction rows Q Y_f and W were built for
+        self._QY = np.zeros((len(T), self._R))
+        self._W = np.zeros((self._R, self._R))
+
+    def _friction_matrix(self, y: np.ndarray) -> np.ndarray:
+        """W = c_1 Y_f^T Q Y_f for the friction rows y (R*12 values on the dofs inv_f).
+
+        Between chain changes only the regions whose ends moved (the tip's) have new rows:
+        their columns of Q Y_f and their rows and columns of W are recomputed, the rest kept.
+        """
+        R, inv_f = self._R, self._inv_f
+        moved = np.flatnonzero((y != self._y).reshape(R, 12).any(axis=1))
+        if moved.size == 0:
+            return self._W
+        self._y = y.copy()
+        yk = y.reshape(R, 12)[moved]  # (k, 12)
+        cols = inv_f.reshape(R, 12)[moved]
+        self._QY[:, moved] = np.einsum("tke,ke->tk", self._Q[:, cols], yk)
+        Wk = self.c_1 * (self._QY[inv_f][:, moved] * y[:, None]).reshape(R, 12, -1).sum(axis=1)
+        self._W[:, moved] = Wk
+        self._W[moved, :] = Wk.T
+        B = Wk[moved]  # symmetric up to round-off: keep W exactly symmetric
+        self._W[np.ix_(moved, moved)] = 0.5 * (B + B.T)
+        return self._W
 
     def correct(self, du: np.ndarray, u: np.ndarray) -> "LocalLoads | None":
         """Add A^{-1} Y z to the unconstrained increment in place; return the local forces.
@@ -169,12 +193,11 @@ class LocalSystem:
             # v* = w0 + W f at t_{n+1} (see the module docstring)
             w0 = ((self.c_1 * du_c[inv_f] * y + v_known[inv_f] * y_full).reshape(R, 12).sum(axis=1)
                   - self.friction.needle.speed(dyn.t + dyn.scheme.dt))
-            QY = (self._Q[:, inv_f] * y).reshape(len(T), R, 12).sum(axis=2)  # Q Y_f
-            W = self.c_1 * (QY[inv_f] * y[:, None]).reshape(R, 12, R).sum(axis=1)
+            W = self._friction_matrix(y)
             length = self.friction.segment_lengths()
             cells = self.friction.chain.cells
             f, v_star, state, self.iterations = solve_stick_slip(
-                self.friction.law, w0, 0.5 * (W + W.T), length, self._state[cells])
+                self.friction.law, w0, W, length, self._state[cells])
             self._state[cells] = state
             self.friction.set_solution(length, v_star, f)
             f_k = f[self._rows_f]

@@ -38,6 +38,10 @@ class SparseProduct:
             self._x, self._y = A.createVecRight(), A.createVecLeft()
         self.n = A.getLocalSize()[0]
 
+    def scalar_block(self, bs: int) -> scipy.sparse.csr_matrix | None:
+        """A_s if A = A_s ⊗ I_bs was detected (serial), else None."""
+        return self._csr if self.serial and self.bs == bs else None
+
     def __call__(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
         """out[:] = A x, with x the local array (owned entries first)."""
         if self.bs > 1:

@@ -1,0 +1,177 @@
+"""Compiled loops for the per-step vector work of the dynamics (numba), with numpy twins.
+
+A step of :class:`needle_dolfinx.dynamics.TissueDynamics` streams a dozen long vectors
+(u, v, a, Δu, the loads and the carried products). As numpy calls that is ~30 passes over
+memory and ~40 Python calls a step, 0.4 ms at h = 1 mm (15k dofs), a third of the
+factorized solve; as one loop it is one pass. Numba (Debian's ``python3-numba``) compiles
+each loop once and caches the machine code beside this file (``cache=True``, written
+atomically, so concurrent MPI ranks are safe). Without numba, or with ``NEEDLE_JIT=0`` in
+the environment, the numpy twins run instead; both give the same numbers to round-off
+(tests/test_kernels.py compares them).
+
+Conventions: arrays are local (owned dofs first, then ghosts); ``S`` holds the carried
+products by row: 0 M v, 1 M a, 2 C v, 3 C a, 4 K u, 5 M Δu, 6 C Δu, 7 K Δu
+(:mod:`needle_dolfinx.dynamics`); its columns are the n owned dofs.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+try:
+    if os.environ.get("NEEDLE_JIT", "1") == "0":
+        raise ImportError("disabled by NEEDLE_JIT=0")
+    import numba
+except ImportError:  # the numpy twins do the work
+    numba = None
+
+#: True when the compiled loops are in use.
+JIT = numba is not None
+
+
+# -- numpy twins (the reference arithmetic) -----------------------------------------------
+def rhs_numpy(b, f, S, w, fixed) -> None:
+    """b = f - Σ_j w_j S_j (j < 5) on the owned dofs, then zero on the fixed dofs."""
+    np.copyto(b, f[:b.size])
+    for j in range(w.size):
+        b -= w[j] * S[j]
+    b[fixed] = 0.0
+
+
+def increments_numpy(M, du, r, cm, scale, given, kappa, S) -> None:
+    """S[5] = M Δu; S[given] = (r - c_M M Δu) scale; then S[6] = κ S[7] if κ ≥ 0.
+
+    ``r`` is A Δu on the free rows (right-hand side plus local loads, minus c_K K Δu when
+    the given product is C Δu): the given product comes out of the solve. Its fixed rows
+    are the caller's. ``M`` is a :class:`~needle_dolfinx.numerics.products.SparseProduct`.
+    """
+    M(du, S[5])
+    np.multiply(r - cm * S[5], scale, out=S[given])
+    if kappa >= 0.0:
+        np.multiply(S[7], kappa, out=S[6])
+
+
+def newmark_numpy(u, v, a, du, f, S, S_next, c) -> np.ndarray:
+    """Newmark update of (u, v, a) and of the carried products, in one go.
+
+    With c = (u_v, u_a, v_v, v_a, a_v, a_a, dt(1-γ), dt γ), the update coefficients of
+    :meth:`GeneralizedAlpha.update` (x_{n+1} = c_Δu Δu + c_v v_n + c_a a_n for x = v, a):
+    a_{n+1} = u_a Δu + v_a v_n + a_a a_n, v_{n+1} = v_n + dt((1-γ) a_n + γ a_{n+1}),
+    u_{n+1} = u_n + Δu; the products alike (M v_{n+1} = v_v M v_n + a_v M a_n + u_v M Δu...).
+
+    Returns:
+        [Δu·f, Δu·C v_n, Δu·C v_{n+1}, v_{n+1}·M v_{n+1}, u_{n+1}·K u_{n+1}] over the owned dofs.
+    """
+    uv, ua, vv, va, av, aa, g0, g1 = c
+    n = S.shape[1]
+    out = np.empty(5)
+    duo = du[:n]
+    out[0] = duo @ f[:n]
+    out[1] = duo @ S[2]
+    a_new = ua * du + va * v + aa * a
+    v += g0 * a + g1 * a_new
+    a[:] = a_new
+    u += du
+    for X, dX in ((0, 5), (2, 6)):  # M and C rows alike
+        S_next[X] = vv * S[X] + av * S[X + 1] + uv * S[dX]
+        S_next[X + 1] = va * S[X] + aa * S[X + 1] + ua * S[dX]
+    S_next[4] = S[4] + S[7]
+    out[2] = duo @ S_next[2]
+    out[3] = v[:n] @ S_next[0]
+    out[4] = u[:n] @ S_next[4]
+    return out
+
+
+# -- compiled loops -------------------------------------------------------------------------
+def _rhs_loop(b, f, S, w, fixed):
+    w0, w1, w2, w3, w4 = w[0], w[1], w[2], w[3], w[4]  # unrolled: one pass, vectorized
+    for i in range(b.size):
+        b[i] = f[i] - w0 * S[0, i] - w1 * S[1, i] - w2 * S[2, i] - w3 * S[3, i] - w4 * S[4, i]
+    for i in fixed:
+        b[i] = 0.0
+
+
+def _increments_loop(indptr, indices, data, du, r, cm, scale, given, kappa, S):
+    for i in range(indptr.size - 1):
+        m0 = 0.0
+        m1 = 0.0
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            m0 += data[p] * du[2 * j]
+            m1 += data[p] * du[2 * j + 1]
+        S[5, 2 * i] = m0
+        S[5, 2 * i + 1] = m1
+        S[given, 2 * i] = (r[2 * i] - cm * m0) * scale
+        S[given, 2 * i + 1] = (r[2 * i + 1] - cm * m1) * scale
+    if kappa >= 0.0:
+        for k in range(S.shape[1]):
+            S[6, k] = kappa * S[7, k]
+
+
+def _newmark_loop(u, v, a, du, f, S, S_next, c):
+    uv, ua, vv, va, av, aa, g0, g1 = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]
+    n = S.shape[1]
+    work = diss0 = diss1 = kin = strain = 0.0
+    for i in range(n):
+        d = du[i]
+        a0 = a[i]
+        a1 = ua * d + va * v[i] + aa * a0
+        v1 = v[i] + g0 * a0 + g1 * a1
+        u1 = u[i] + d
+        a[i] = a1
+        v[i] = v1
+        u[i] = u1
+        # rows 0-1 (M v, M a) from row 5 (M Δu), rows 2-3 (C) from row 6, row 4 (K u) from 7
+        S_next[0, i] = vv * S[0, i] + av * S[1, i] + uv * S[5, i]
+        S_next[1, i] = va * S[0, i] + aa * S[1, i] + ua * S[5, i]
+        cv = vv * S[2, i] + av * S[3, i] + uv * S[6, i]
+        S_next[2, i] = cv
+        S_next[3, i] = va * S[2, i] + aa * S[3, i] + ua * S[6, i]
+        ku = S[4, i] + S[7, i]
+        S_next[4, i] = ku
+        work += d * f[i]
+        diss0 += d * S[2, i]
+        diss1 += d * cv
+        kin += v1 * S_next[0, i]
+        strain += u1 * ku
+    for i in range(n, u.size):  # ghosts: the state only
+        a0 = a[i]
+        a1 = ua * du[i] + va * v[i] + aa * a0
+        v[i] = v[i] + g0 * a0 + g1 * a1
+        a[i] = a1
+        u[i] += du[i]
+    out = np.empty(5)
+    out[0], out[1], out[2], out[3], out[4] = work, diss0, diss1, kin, strain
+    return out
+
+
+if JIT:
+    _njit = numba.njit(cache=True, nogil=True)
+    _rhs_c, _increments_c, _newmark_c = (_njit(fn) for fn in (_rhs_loop, _increments_loop, _newmark_loop))
+
+
+# -- the entry points the dynamics calls ------------------------------------------------------
+def rhs(b: np.ndarray, f: np.ndarray, S: np.ndarray, w: np.ndarray, fixed: np.ndarray) -> None:
+    """b = f - Σ_j w_j S_j on the owned dofs, zero on ``fixed`` (the generalized-α rhs)."""
+    (_rhs_c if JIT else rhs_numpy)(b, f, S, w, fixed)
+
+
+def increments(M, du: np.ndarray, r: np.ndarray, cm: float, scale: float, given: int,
+               kappa: float, S: np.ndarray) -> None:
+    """See :func:`increments_numpy`; ``kappa`` < 0 means C Δu is not κ K Δu.
+
+    Compiled when M acts on two components alike through its scalar block (M = M_s ⊗ I_2,
+    :class:`~needle_dolfinx.numerics.products.SparseProduct` with ``bs == 2``).
+    """
+    Ms = M.scalar_block(2) if JIT else None
+    if Ms is not None:
+        _increments_c(Ms.indptr, Ms.indices, Ms.data, du, r, cm, scale, given, kappa, S)
+    else:
+        increments_numpy(M, du, r, cm, scale, given, kappa, S)
+
+
+def newmark(u: np.ndarray, v: np.ndarray, a: np.ndarray, du: np.ndarray, f: np.ndarray,
+            S: np.ndarray, S_next: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """See :func:`newmark_numpy`."""
+    return (_newmark_c if JIT else newmark_numpy)(u, v, a, du, f, S, S_next, c)
