@@ -30,6 +30,15 @@ except ImportError:  # the numpy twins do the work
 JIT = numba is not None
 
 
+def jit(fn):
+    """Compile a small loop with numba (cached on disk) if it is available, else keep it.
+
+    For loops over the few local unknowns (regions, constraint points): interpreted, they
+    are slower but still correct, so they need no numpy twin.
+    """
+    return numba.njit(cache=True, nogil=True)(fn) if JIT else fn
+
+
 # -- numpy twins (the reference arithmetic) -----------------------------------------------
 def rhs_numpy(b, f, S, w, fixed) -> None:
     """b = f - Σ_j w_j S_j (j < 5) on the owned dofs, then zero on the fixed dofs."""

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from needle_dolfinx.numerics.kernels import jit
+
 
 @dataclass(frozen=True)
 class SignLaw:
@@ -250,6 +252,38 @@ def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, tol: f
     return f, v, np.where(v >= 0.0, 1.0, -1.0), it
 
 
+@jit
+def _box_active_set(w0, W, bound, state, none, max_iter):
+    """The primal-dual active-set iteration of :func:`_solve_box`, compiled (a loop over
+    the few regions). ``state`` (+1 at the upper bound, -1 the lower, 0 inside) is the warm
+    start and is updated in place; returns (f, v, iterations), max_iter + 1 if it cycled."""
+    R = w0.size
+    gamma = 1.0 / np.maximum(np.diag(W), 1e-300)
+    f = np.zeros(R)
+    v = w0.copy()
+    for it in range(1, max_iter + 1):
+        for k in range(R):
+            f[k] = 0.0 if none[k] or state[k] == 0.0 else bound[k] * state[k]
+        inner = np.flatnonzero((state == 0.0) & ~none)
+        if inner.size:
+            rhs = -(w0[inner] + W[inner] @ f)  # f is zero on the inner set
+            f[inner] = np.linalg.solve(W[inner][:, inner], rhs)
+        v = w0 + W @ f
+        same = True
+        for k in range(R):
+            if none[k]:
+                state[k] = 0.0  # no length, no force: labelled inside, never a change
+                continue
+            z = f[k] - (0.0 if state[k] == 0.0 else gamma[k] * v[k])
+            new = 1.0 if z > bound[k] else (-1.0 if z < -bound[k] else 0.0)
+            if new != state[k]:
+                same = False
+            state[k] = new
+        if same:
+            return f, v, it
+    return f, v, max_iter + 1
+
+
 def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarray | None,
                max_iter: int):
     """Coulomb friction (eq. 18 read with its set-valued sign): a box-constrained QP.
@@ -264,25 +298,14 @@ def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarr
     R = w0.size
     if R == 0:
         return np.zeros(0), w0.copy(), np.zeros(0, dtype=bool), 0
-    gamma = 1.0 / np.maximum(np.diag(W), 1e-300)
     # warm start: +1 at the upper bound, -1 at the lower, 0 sticking, anything else unknown
     state = np.full(R, np.nan) if stuck is None else np.array(stuck, dtype=float)
     unknown = np.isnan(state)
     state[unknown] = np.where(w0[unknown] < 0.0, 1.0, -1.0)  # tissue slower: dragged forwards
     none = bound <= 1e-12 * bound.max(initial=0.0)  # no contact length: no force at all
-    inner, up, lo = (state == 0.0) & ~none, (state > 0.0) & ~none, (state < 0.0) & ~none
-    for it in range(1, max_iter + 1):
-        f = np.where(up, bound, np.where(lo, -bound, 0.0))
-        if inner.any():
-            Wi = W[inner]
-            f[inner] = np.linalg.solve(Wi[:, inner], -(w0[inner] + Wi[:, ~inner] @ f[~inner]))
-        v = w0 + W @ f
-        z = f - gamma * np.where(inner, 0.0, v)
-        up_n, lo_n = (z > bound) & ~none, (z < -bound) & ~none
-        if np.array_equal(up_n, up) and np.array_equal(lo_n, lo):
-            return f, v, up.astype(float) - lo, it
-        up, lo = up_n, lo_n
-        inner = ~(up | lo | none)
+    f, v, it = _box_active_set(w0, W, bound, state, none, max_iter)
+    if it <= max_iter:
+        return f, v, state, it
     # cycling (rare): the exact bounded least-squares solution of the same QP
     from scipy.optimize import lsq_linear
     # W is a Schur complement, positive definite in exact arithmetic; a relative shift of
