@@ -25,6 +25,39 @@ from __future__ import annotations
 
 import numpy as np
 
+from needle_dolfinx.numerics.kernels import jit
+
+
+@jit
+def _row_values(weights, n):
+    """(R, 12) values ½ w_i n_d of g_k, entry (end e, node i, direction d) (eqs. 16-17)."""
+    R = weights.shape[0]
+    val = np.empty((R, 12))
+    for k in range(R):
+        for e in range(2):
+            for i in range(3):
+                for d in range(2):
+                    val[k, 6 * e + 2 * i + d] = 0.5 * weights[k, e, i] * n[d]
+    return val
+
+
+@jit
+def _lengths(nodes, weights, X, u):
+    """l_k = |x_e2 - x_e1| with x_e = Σ_i w_i (X_i + u_i), current coordinates (eq. 11)."""
+    R = nodes.shape[0]
+    out = np.empty(R)
+    for k in range(R):
+        dx = 0.0
+        dy = 0.0
+        for e, sign in ((0, -1.0), (1, 1.0)):
+            for i in range(3):
+                b = nodes[k, e, i]
+                w = sign * weights[k, e, i]
+                dx += w * (X[b, 0] + u[2 * b])
+                dy += w * (X[b, 1] + u[2 * b + 1])
+        out[k] = np.sqrt(dx * dx + dy * dy)
+    return out
+
 
 class FrictionLoads:
     """The load hook that adds the LCM friction point loads to the right-hand side.
@@ -86,17 +119,15 @@ class FrictionLoads:
         nodes, weights = self.chain.nodes, self.chain.weights
         R = len(nodes)
         idx = (2 * nodes[..., None] + np.arange(2)).reshape(R, 12)
-        val = (0.5 * weights[..., None] * self.n).reshape(R, 12)
-        return idx, val
+        return idx, _row_values(weights, self.n)
+
+    def row_values(self) -> np.ndarray:
+        """The values of :meth:`rows` alone, flat (R*12,): all that moves between chain changes."""
+        return _row_values(self.chain.weights, self.n).ravel()
 
     def segment_lengths(self) -> np.ndarray:
         """Contact lengths l_k (eq. 11) in the current configuration, (R,)."""
-        nodes, weights = self.chain.nodes, self.chain.weights
-        if len(nodes) == 0:
-            return np.zeros(0)
-        x = self.X[nodes] + self.state.u.reshape(-1, 2)[nodes]
-        ends = np.einsum("rek,rekd->red", weights, x)
-        return np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)
+        return _lengths(self.chain.nodes, self.chain.weights, self.X, self.state.u)
 
     def __call__(self, t: float, f: np.ndarray) -> None:
         """Load hook: add the nodal friction forces to the local load array f."""

@@ -32,9 +32,84 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
+from scipy.linalg.lapack import dpotrs as potrs
 
 from needle_dolfinx.lcm.columns import GreensColumns, HalfColumns
+from needle_dolfinx.numerics.kernels import jit
 from needle_dolfinx.physics.friction import solve_stick_slip
+
+
+@jit
+def _relative_velocity(du_c, v_T, a_T, inv_f, y, y_full, c_1, k_v, k_a, speed):
+    """w0_k = g_k·(c_1 Δu_c + k_v v_n + k_a a_n) - n·v_needle: v*_k for zero friction (eqs. 12-14).
+
+    Δu_c only where it moves (y, zero on fixed dofs), the known velocity part on all (y_full).
+    """
+    R = inv_f.size // 12
+    w0 = np.empty(R)
+    for k in range(R):
+        acc = 0.0
+        for e in range(12 * k, 12 * k + 12):
+            t = inv_f[e]
+            acc += c_1 * du_c[t] * y[e] + (k_v * v_T[t] + k_a * a_T[t]) * y_full[e]
+        w0[k] = acc - speed
+    return w0
+
+
+@jit
+def _update_friction_matrix(Q, inv_f, y, y_old, QY, W, c_1):
+    """W = c_1 Y^T Q Y, recomputing the columns of the regions whose rows y differ from y_old.
+
+    QY = Q Y is kept column by column beside W; y_old is updated in place.
+    """
+    R = inv_f.size // 12
+    nT = Q.shape[0]
+    moved = np.zeros(R, dtype=np.bool_)
+    for k in range(R):
+        for e in range(12 * k, 12 * k + 12):
+            if y[e] != y_old[e]:  # NaN after a refresh: all columns are new
+                moved[k] = True
+                break
+    for k in range(R):
+        if not moved[k]:
+            continue
+        for e in range(12 * k, 12 * k + 12):
+            y_old[e] = y[e]
+        for t in range(nT):
+            acc = 0.0
+            for e in range(12 * k, 12 * k + 12):
+                acc += Q[t, inv_f[e]] * y[e]
+            QY[t, k] = acc
+    for k in range(R):
+        if not moved[k]:
+            continue
+        for j in range(R):
+            acc = 0.0
+            for e in range(12 * j, 12 * j + 12):
+                acc += y[e] * QY[inv_f[e], k]
+            W[j, k] = c_1 * acc
+    for k in range(R):  # symmetric up to round-off: keep W exactly symmetric
+        if not moved[k]:
+            continue
+        for j in range(R):
+            if moved[j] and j < k:
+                w = 0.5 * (W[j, k] + W[k, j])
+                W[j, k] = w
+                W[k, j] = w
+            elif not moved[j]:
+                W[k, j] = W[j, k]
+
+
+@jit
+def _loads_on_T(inv_f, y, y_full, f, nT):
+    """(Y_f f with y, with y_full) on T: the forces that move the dofs, and all of them."""
+    c_T = np.zeros(nT)
+    f_T = np.zeros(nT)
+    for e in range(inv_f.size):
+        fk = f[e // 12]
+        c_T[inv_f[e]] += y[e] * fk
+        f_T[inv_f[e]] += y_full[e] * fk
+    return c_T, f_T
 
 
 class SPDSolver:
@@ -62,7 +137,9 @@ class SPDSolver:
 
     def __call__(self, b: np.ndarray) -> np.ndarray:
         if self._chol is not None:
-            return scipy.linalg.cho_solve(self._chol, b, check_finite=False)
+            # LAPACK's potrs directly: cho_solve's checks cost more than the 30 x 30 solve
+            x, info = potrs(self._chol[0], b, lower=self._chol[1])
+            return x
         y = self._V.T @ b
         return self._V @ (y * self._inv if y.ndim == 1 else y * self._inv[:, None])
 
@@ -122,7 +199,6 @@ class LocalSystem:
         self._moves = ~self._fixed[T]  # loads on fixed dofs count, but move nothing
         m = self._m
         self._inv_c, self._inv_f = inv[:4 * m], inv[4 * m:]
-        self._rows_f = np.repeat(np.arange(self._R), 12)  # Y_f has 12 entries a column
         self._moves_f = self._moves[self._inv_f]
         loc = self.band.local_dofs(T)
         self._own = (loc >= 0) & (loc < self.dyn.n_owned)
@@ -147,19 +223,7 @@ class LocalSystem:
         Between chain changes only the regions whose ends moved (the tip's) have new rows:
         their columns of Q Y_f and their rows and columns of W are recomputed, the rest kept.
         """
-        R, inv_f = self._R, self._inv_f
-        moved = np.flatnonzero((y != self._y).reshape(R, 12).any(axis=1))
-        if moved.size == 0:
-            return self._W
-        self._y = y.copy()
-        yk = y.reshape(R, 12)[moved]  # (k, 12)
-        cols = inv_f.reshape(R, 12)[moved]
-        self._QY[:, moved] = np.einsum("tke,ke->tk", self._Q[:, cols], yk)
-        Wk = self.c_1 * (self._QY[inv_f][:, moved] * y[:, None]).reshape(R, 12, -1).sum(axis=1)
-        self._W[:, moved] = Wk
-        self._W[moved, :] = Wk.T
-        B = Wk[moved]  # symmetric up to round-off: keep W exactly symmetric
-        self._W[np.ix_(moved, moved)] = 0.5 * (B + B.T)
+        _update_friction_matrix(self._Q, self._inv_f, y, self._y, self._QY, self._W, self.c_1)
         return self._W
 
     def correct(self, du: np.ndarray, u: np.ndarray) -> "LocalLoads | None":
@@ -187,12 +251,11 @@ class LocalSystem:
         if R:
             # Y_f is sparse, 12 entries (dof inv_f, region rows_f) a column: products by hand
             inv_f = self._inv_f
-            y_full = self.friction.rows()[1].ravel()
+            y_full = self.friction.row_values()
             y = y_full * self._moves_f
-            v_known = self._k_v * st.v[T] + self._k_a * st.a[T]
             # v* = w0 + W f at t_{n+1} (see the module docstring)
-            w0 = ((self.c_1 * du_c[inv_f] * y + v_known[inv_f] * y_full).reshape(R, 12).sum(axis=1)
-                  - self.friction.needle.speed(dyn.t + dyn.scheme.dt))
+            w0 = _relative_velocity(du_c, st.v[T], st.a[T], inv_f, y, y_full, self.c_1, self._k_v,
+                                    self._k_a, self.friction.needle.speed(dyn.t + dyn.scheme.dt))
             W = self._friction_matrix(y)
             length = self.friction.segment_lengths()
             cells = self.friction.chain.cells
@@ -200,9 +263,7 @@ class LocalSystem:
                 self.friction.law, w0, W, length, self._state[cells])
             self._state[cells] = state
             self.friction.set_solution(length, v_star, f)
-            f_k = f[self._rows_f]
-            c_T = np.bincount(inv_f, weights=y * f_k, minlength=len(T))  # Y_f f
-            f_T = np.bincount(inv_f, weights=y_full * f_k, minlength=len(T))
+            c_T, f_T = _loads_on_T(inv_f, y, y_full, f, len(T))  # Y_f f: moving, and all
             if m:
                 z_c = z_c - self._chol_c(self._AYc.T @ c_T)
         if m:
