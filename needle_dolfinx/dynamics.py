@@ -131,9 +131,8 @@ class TissueDynamics(_StateQueries):
         self.f = np.zeros(self.u.x.array.size)  # F_ext at t_{n+1-α_f}, local (owned + ghosts)
         self._b = self.A.createVecRight()
         # Carried products and the increment's: rows Mv, Ma, Cv, Ca, Ku | M Δu, C Δu, K Δu
-        # of one array, updated into a second one (the two swap every step).
+        # of one array, updated in place (each entry depends on its own column only).
         self._S = np.zeros((8, self.n_owned))
-        self._S_next = np.zeros((8, self.n_owned))
         self._prod = {k: SparseProduct(X, bs=self.bs) for k, X in (("M", self.M), ("K", self.K), ("C", self.C))}
         own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
         # owned fixed dofs, by direction (all x, then all y): the bottom reaction sums them
@@ -287,8 +286,14 @@ class TissueDynamics(_StateQueries):
             self.du.x.scatter_forward()
         return t_local
 
-    def _increment_products(self, du: np.ndarray) -> None:
-        """M Δu, C Δu, K Δu into rows 5-7 of S; one of them from A Δu = rhs when the solve is exact."""
+    def _update(self, u: np.ndarray, v: np.ndarray, a: np.ndarray, du: np.ndarray) -> np.ndarray:
+        """(u, v, a) and the carried products to t_{n+1}; the energies' dot products.
+
+        The increment's products M Δu, C Δu, K Δu are made first; with an exact solve one of
+        them comes from A Δu = b + (loads the constraint added) on the free rows, with
+        A = c_M M + c_C C + c_K K. Then the Newmark update (:func:`kernels.newmark`).
+        Returns the sums of :func:`kernels.newmark_numpy`.
+        """
         S = self._S
         MdU, CdU, KdU = S[5], S[6], S[7]
         if self._given is None:
@@ -298,8 +303,7 @@ class TissueDynamics(_StateQueries):
                 np.multiply(KdU, self._c_ratio, out=CdU)
             else:
                 self._prod["C"](du, CdU)
-            return
-        # A Δu = b + (loads the constraint added) on the free rows, A = c_M M + c_C C + c_K K
+            return kernels.newmark(u, v, a, du, self.f, S, self._c_newmark)
         cm, cc, ck = self.scheme.matrix_coefficients
         fixed = self._fixed_dofs
         r = self._b.array  # the solve is done with it
@@ -308,16 +312,29 @@ class TissueDynamics(_StateQueries):
                 if vals is not None:
                     r[self._loads.idx] += vals
         name, rows = self._given
+        on_fixed = rows(du)  # the given product on the fixed rows, where r is not A Δu
         if name == "K":
             kappa = self._c_ratio
-            kernels.increments(self._prod["M"], du, r, cm, 1.0 / (ck + cc * kappa), 7, kappa, S)
-            KdU[fixed] = rows(du)
-            CdU[fixed] = kappa * KdU[fixed]
+            scale = 1.0 / (ck + cc * kappa)
+            old = S[2:5, fixed]  # C v_n, C a_n, K u_n there (a copy)
+            sums = kernels.newmark_given_k(self._prod["M"], u, v, a, du, self.f, r, S,
+                                           self._c_newmark, cm, scale, kappa)
+            if sums is not None:  # one pass did it all but the fixed rows of C v, C a, K u
+                uv, ua, vv, va, av, aa = self._c_newmark[:6]
+                cf = kappa * on_fixed
+                S[2, fixed] = vv * old[0] + av * old[1] + uv * cf
+                S[3, fixed] = va * old[0] + aa * old[1] + ua * cf
+                S[4, fixed] = old[2] + on_fixed
+                return sums
+            kernels.increments(self._prod["M"], du, r, cm, scale, 7, kappa, S)
+            KdU[fixed] = on_fixed
+            CdU[fixed] = kappa * on_fixed
         else:
             self._prod["K"](du, KdU)
             axpy(KdU, r, a=-ck)
             kernels.increments(self._prod["M"], du, r, cm, 1.0 / cc, 6, -1.0, S)
-            CdU[fixed] = rows(du)
+            CdU[fixed] = on_fixed
+        return kernels.newmark(u, v, a, du, self.f, S, self._c_newmark)
 
     def step(self) -> None:
         """Advance (u, v, a) from t_n to t_{n+1} = t_n + Δt."""
@@ -336,16 +353,11 @@ class TissueDynamics(_StateQueries):
         t1 = clock()
         t_local = self._solve_and_correct(u)
         t2 = clock()
-        du = self.du.x.array
-        self._increment_products(du)
-
         # Newmark updates of (u, v, a) and of the carried products, all linear in
-        # (Δu, v_n, a_n), with the energies' dot products, in one pass.
+        # (Δu, v_n, a_n), with the energies' dot products.
         bd = self._fixed_dofs
         old_bottom = self._S[self._bottom_rows]  # M a_n, C v_n, K u_n on the fixed rows
-        work, diss_old, diss_new, kin, strain = kernels.newmark(
-            u, v, a, du, self.f, self._S, self._S_next, self._c_newmark)
-        self._S, self._S_next = self._S_next, self._S
+        work, diss_old, diss_new, kin, strain = self._update(u, v, a, self.du.x.array)
 
         # Bottom reaction at the generalized-α level: the unconstrained residual of the
         # fixed rows, i.e. the force the support exerts on the tissue (N).

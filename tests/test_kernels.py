@@ -76,21 +76,46 @@ def test_newmark_loop_matches_numpy(data):
     rng, n, _, arr = data
     S = rng.standard_normal((8, n))
     c = rng.standard_normal(8)
+    uv, ua, vv, va, av, aa, g0, g1 = c
     st1 = {k: arr[k].copy() for k in ("u", "v", "a")}
     st2 = {k: arr[k].copy() for k in ("u", "v", "a")}
-    N1, N2 = np.zeros((8, n)), np.zeros((8, n))
-    s1 = kernels.newmark(st1["u"], st1["v"], st1["a"], arr["du"], arr["f"], S, N1, c)
-    s2 = kernels.newmark_numpy(st2["u"], st2["v"], st2["a"], arr["du"], arr["f"], S, N2, c)
+    N1, N2 = S.copy(), S.copy()
+    s1 = kernels.newmark(st1["u"], st1["v"], st1["a"], arr["du"], arr["f"], N1, c)
+    s2 = kernels.newmark_numpy(st2["u"], st2["v"], st2["a"], arr["du"], arr["f"], N2, c)
     for k in st1:  # ghosts included
         np.testing.assert_allclose(st1[k], st2[k], rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(N1[:5], N2[:5], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(N1, N2, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(s1, s2, rtol=1e-10)
+    # the products' layout: M v_{n+1} = v_v M v_n + a_v M a_n + u_v M Δu, K u += K Δu
+    assert N1[0, 3] == pytest.approx(vv * S[0, 3] + av * S[1, 3] + uv * S[5, 3], rel=1e-12)
+    assert N1[4, 3] == pytest.approx(S[4, 3] + S[7, 3], rel=1e-12)
     # the coefficient layout: a_{n+1} = u_a Δu + v_a v + a_a a
-    uv, ua, vv, va, av, aa, g0, g1 = c
     i = n + 2  # a ghost entry
     a1 = ua * arr["du"][i] + va * arr["v"][i] + aa * arr["a"][i]
     assert st1["a"][i] == pytest.approx(a1, rel=1e-12)
     assert st1["v"][i] == pytest.approx(arr["v"][i] + g0 * arr["a"][i] + g1 * a1, rel=1e-12)
+
+
+@needs_jit
+@pytest.mark.parametrize("kappa", [0.3, 0.0])
+def test_fused_update_matches_products_then_update(data, kappa):
+    """One pass (M Δu on the fly, K Δu from the solve) = increments, then the update."""
+    rng, n, Ms, arr = data
+    S = rng.standard_normal((8, n))
+    c = rng.standard_normal(8)
+    r = rng.standard_normal(n)
+    M = _Product(Ms)
+    st1 = {k: arr[k].copy() for k in ("u", "v", "a")}
+    st2 = {k: arr[k].copy() for k in ("u", "v", "a")}
+    S1, S2 = S.copy(), S.copy()
+    s1 = kernels.newmark_given_k(M, st1["u"], st1["v"], st1["a"], arr["du"], arr["f"], r, S1, c,
+                                 0.7, 1.9, kappa)
+    kernels.increments_numpy(M, arr["du"], r.copy(), 0.7, 1.9, 7, kappa, S2)
+    s2 = kernels.newmark_numpy(st2["u"], st2["v"], st2["a"], arr["du"], arr["f"], S2, c)
+    np.testing.assert_allclose(S1[:5], S2[:5], rtol=1e-11, atol=1e-11)
+    np.testing.assert_allclose(s1, s2, rtol=1e-10)
+    for k in st1:
+        np.testing.assert_allclose(st1[k], st2[k], rtol=1e-12, atol=1e-12)
 
 
 def test_friction_matrix_kept_between_changes_equals_a_fresh_one():

@@ -39,6 +39,11 @@ def jit(fn):
     return numba.njit(cache=True, nogil=True)(fn) if JIT else fn
 
 
+def _inline(fn):
+    """A helper of the compiled loops, inlined into them."""
+    return numba.njit(inline="always")(fn) if JIT else fn
+
+
 # -- numpy twins (the reference arithmetic) -----------------------------------------------
 def rhs_numpy(b, f, S, w, fixed) -> None:
     """b = f - Σ_j w_j S_j (j < 5) on the owned dofs, then zero on the fixed dofs."""
@@ -61,13 +66,14 @@ def increments_numpy(M, du, r, cm, scale, given, kappa, S) -> None:
         np.multiply(S[7], kappa, out=S[6])
 
 
-def newmark_numpy(u, v, a, du, f, S, S_next, c) -> np.ndarray:
-    """Newmark update of (u, v, a) and of the carried products, in one go.
+def newmark_numpy(u, v, a, du, f, S, c) -> np.ndarray:
+    """Newmark update of (u, v, a) and of the carried products (rows 0-4 of S), in place.
 
     With c = (u_v, u_a, v_v, v_a, a_v, a_a, dt(1-γ), dt γ), the update coefficients of
     :meth:`GeneralizedAlpha.update` (x_{n+1} = c_Δu Δu + c_v v_n + c_a a_n for x = v, a):
     a_{n+1} = u_a Δu + v_a v_n + a_a a_n, v_{n+1} = v_n + dt((1-γ) a_n + γ a_{n+1}),
-    u_{n+1} = u_n + Δu; the products alike (M v_{n+1} = v_v M v_n + a_v M a_n + u_v M Δu...).
+    u_{n+1} = u_n + Δu; the products alike (M v_{n+1} = v_v M v_n + a_v M a_n + u_v M Δu...,
+    from rows 5-7: M Δu, C Δu, K Δu).
 
     Returns:
         [Δu·f, Δu·C v_n, Δu·C v_{n+1}, v_{n+1}·M v_{n+1}, u_{n+1}·K u_{n+1}] over the owned dofs.
@@ -83,12 +89,13 @@ def newmark_numpy(u, v, a, du, f, S, S_next, c) -> np.ndarray:
     a[:] = a_new
     u += du
     for X, dX in ((0, 5), (2, 6)):  # M and C rows alike
-        S_next[X] = vv * S[X] + av * S[X + 1] + uv * S[dX]
-        S_next[X + 1] = va * S[X] + aa * S[X + 1] + ua * S[dX]
-    S_next[4] = S[4] + S[7]
-    out[2] = duo @ S_next[2]
-    out[3] = v[:n] @ S_next[0]
-    out[4] = u[:n] @ S_next[4]
+        x_v, x_a = S[X].copy(), S[X + 1].copy()
+        S[X] = vv * x_v + av * x_a + uv * S[dX]
+        S[X + 1] = va * x_v + aa * x_a + ua * S[dX]
+    S[4] += S[7]
+    out[2] = duo @ S[2]
+    out[3] = v[:n] @ S[0]
+    out[4] = u[:n] @ S[4]
     return out
 
 
@@ -118,46 +125,75 @@ def _increments_loop(indptr, indices, data, du, r, cm, scale, given, kappa, S):
             S[6, k] = kappa * S[7, k]
 
 
-def _newmark_loop(u, v, a, du, f, S, S_next, c):
-    uv, ua, vv, va, av, aa, g0, g1 = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]
-    n = S.shape[1]
-    work = diss0 = diss1 = kin = strain = 0.0
-    for i in range(n):
-        d = du[i]
-        a0 = a[i]
-        a1 = ua * d + va * v[i] + aa * a0
-        v1 = v[i] + g0 * a0 + g1 * a1
-        u1 = u[i] + d
-        a[i] = a1
-        v[i] = v1
-        u[i] = u1
-        # rows 0-1 (M v, M a) from row 5 (M Δu), rows 2-3 (C) from row 6, row 4 (K u) from 7
-        S_next[0, i] = vv * S[0, i] + av * S[1, i] + uv * S[5, i]
-        S_next[1, i] = va * S[0, i] + aa * S[1, i] + ua * S[5, i]
-        cv = vv * S[2, i] + av * S[3, i] + uv * S[6, i]
-        S_next[2, i] = cv
-        S_next[3, i] = va * S[2, i] + aa * S[3, i] + ua * S[6, i]
-        ku = S[4, i] + S[7, i]
-        S_next[4, i] = ku
-        work += d * f[i]
-        diss0 += d * S[2, i]
-        diss1 += d * cv
-        kin += v1 * S_next[0, i]
-        strain += u1 * ku
+@_inline
+def _advance(i, u, v, a, du, f, S, c, mdu, cdu, kdu, sums):
+    """One owned dof of the Newmark update (rows 0-4 of S in place), its terms of the sums."""
+    d = du[i]
+    a0 = a[i]
+    a1 = c[1] * d + c[3] * v[i] + c[5] * a0
+    v1 = v[i] + c[6] * a0 + c[7] * a1
+    u1 = u[i] + d
+    a[i] = a1
+    v[i] = v1
+    u[i] = u1
+    mv, ma, cv, ca = S[0, i], S[1, i], S[2, i], S[3, i]
+    mv1 = c[2] * mv + c[4] * ma + c[0] * mdu
+    cv1 = c[2] * cv + c[4] * ca + c[0] * cdu
+    S[0, i] = mv1
+    S[1, i] = c[3] * mv + c[5] * ma + c[1] * mdu
+    S[2, i] = cv1
+    S[3, i] = c[3] * cv + c[5] * ca + c[1] * cdu
+    ku1 = S[4, i] + kdu
+    S[4, i] = ku1
+    sums[0] += d * f[i]
+    sums[1] += d * cv
+    sums[2] += d * cv1
+    sums[3] += v1 * mv1
+    sums[4] += u1 * ku1
+
+
+def _advance_ghosts(u, v, a, du, c, n):
     for i in range(n, u.size):  # ghosts: the state only
         a0 = a[i]
-        a1 = ua * du[i] + va * v[i] + aa * a0
-        v[i] = v[i] + g0 * a0 + g1 * a1
+        a1 = c[1] * du[i] + c[3] * v[i] + c[5] * a0
+        v[i] = v[i] + c[6] * a0 + c[7] * a1
         a[i] = a1
         u[i] += du[i]
-    out = np.empty(5)
-    out[0], out[1], out[2], out[3], out[4] = work, diss0, diss1, kin, strain
-    return out
+
+
+def _newmark_loop(u, v, a, du, f, S, c):
+    n = S.shape[1]
+    sums = np.zeros(5)
+    for i in range(n):
+        _advance(i, u, v, a, du, f, S, c, S[5, i], S[6, i], S[7, i], sums)
+    _advance_ghosts(u, v, a, du, c, n)
+    return sums
+
+
+def _newmark_given_k_loop(indptr, indices, data, u, v, a, du, f, r, S, c, cm, scale, kappa):
+    """:func:`_newmark_loop` with the increment's products made on the fly: M Δu through M_s,
+    K Δu = (r - c_M M Δu) scale from the solve, C Δu = κ K Δu (fixed rows: the caller's)."""
+    sums = np.zeros(5)
+    for b in range(indptr.size - 1):
+        m0 = 0.0
+        m1 = 0.0
+        for p in range(indptr[b], indptr[b + 1]):
+            j = indices[p]
+            m0 += data[p] * du[2 * j]
+            m1 += data[p] * du[2 * j + 1]
+        k0 = (r[2 * b] - cm * m0) * scale
+        k1 = (r[2 * b + 1] - cm * m1) * scale
+        _advance(2 * b, u, v, a, du, f, S, c, m0, kappa * k0, k0, sums)
+        _advance(2 * b + 1, u, v, a, du, f, S, c, m1, kappa * k1, k1, sums)
+    _advance_ghosts(u, v, a, du, c, S.shape[1])
+    return sums
 
 
 if JIT:
     _njit = numba.njit(cache=True, nogil=True)
-    _rhs_c, _increments_c, _newmark_c = (_njit(fn) for fn in (_rhs_loop, _increments_loop, _newmark_loop))
+    _advance_ghosts = _njit(_advance_ghosts)
+    _rhs_c, _increments_c, _newmark_c, _newmark_given_k_c = (
+        _njit(fn) for fn in (_rhs_loop, _increments_loop, _newmark_loop, _newmark_given_k_loop))
 
 
 # -- the entry points the dynamics calls ------------------------------------------------------
@@ -181,6 +217,21 @@ def increments(M, du: np.ndarray, r: np.ndarray, cm: float, scale: float, given:
 
 
 def newmark(u: np.ndarray, v: np.ndarray, a: np.ndarray, du: np.ndarray, f: np.ndarray,
-            S: np.ndarray, S_next: np.ndarray, c: np.ndarray) -> np.ndarray:
+            S: np.ndarray, c: np.ndarray) -> np.ndarray:
     """See :func:`newmark_numpy`."""
-    return (_newmark_c if JIT else newmark_numpy)(u, v, a, du, f, S, S_next, c)
+    return (_newmark_c if JIT else newmark_numpy)(u, v, a, du, f, S, c)
+
+
+def newmark_given_k(M, u: np.ndarray, v: np.ndarray, a: np.ndarray, du: np.ndarray, f: np.ndarray,
+                    r: np.ndarray, S: np.ndarray, c: np.ndarray, cm: float, scale: float,
+                    kappa: float) -> np.ndarray | None:
+    """:func:`increments` (K Δu given, C = κ K) and :func:`newmark` in one pass, if compiled.
+
+    Returns None (nothing done) unless the loops are compiled and M = M_s ⊗ I_2; the rows
+    C v, C a, K u of S on the fixed dofs (where r is not A Δu) are then the caller's.
+    """
+    Ms = M.scalar_block(2) if JIT else None
+    if Ms is None:
+        return None
+    return _newmark_given_k_c(Ms.indptr, Ms.indices, Ms.data, u, v, a, du, f, r, S, c, cm, scale,
+                              kappa)
