@@ -138,9 +138,9 @@ class TissueDynamics(_StateQueries):
         # owned fixed dofs, by direction (all x, then all y): the bottom reaction sums them
         self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
         # rows M a, C v, K u of the carried products on the fixed dofs, and their α weights
-        self._bottom_rows = np.ix_([1, 2, 4], self._fixed_dofs)
         self._w_new = np.array([1.0 - scheme.alpha_m, 1.0 - scheme.alpha_f, 1.0 - scheme.alpha_f])
         self._w_old = 1.0 - self._w_new
+        self._none = np.zeros(0)
         self._c_ratio = self._proportional_damping(getattr(tissue, "damping_ratio", None))
         self._y = self.A.createVecRight()  # the forward half F b, with halves
         # The product that the solve gives (K if C = κ K, else C), on the free rows; its
@@ -296,6 +296,7 @@ class TissueDynamics(_StateQueries):
         """
         S = self._S
         MdU, CdU, KdU = S[5], S[6], S[7]
+        self._on_fixed = self._none
         if self._given is None:
             self._prod["M"](du, MdU)
             self._prod["K"](du, KdU)
@@ -316,15 +317,10 @@ class TissueDynamics(_StateQueries):
         if name == "K":
             kappa = self._c_ratio
             scale = 1.0 / (ck + cc * kappa)
-            old = S[2:5, fixed]  # C v_n, C a_n, K u_n there (a copy)
             sums = kernels.newmark_given_k(self._prod["M"], u, v, a, du, self.f, r, S,
                                            self._c_newmark, cm, scale, kappa)
             if sums is not None:  # one pass did it all but the fixed rows of C v, C a, K u
-                uv, ua, vv, va, av, aa = self._c_newmark[:6]
-                cf = kappa * on_fixed
-                S[2, fixed] = vv * old[0] + av * old[1] + uv * cf
-                S[3, fixed] = va * old[0] + aa * old[1] + ua * cf
-                S[4, fixed] = old[2] + on_fixed
+                self._on_fixed = on_fixed  # (kernels.bottom_reaction completes them)
                 return sums
             kernels.increments(self._prod["M"], du, r, cm, scale, 7, kappa, S)
             KdU[fixed] = on_fixed
@@ -355,15 +351,15 @@ class TissueDynamics(_StateQueries):
         t2 = clock()
         # Newmark updates of (u, v, a) and of the carried products, all linear in
         # (Δu, v_n, a_n), with the energies' dot products.
-        bd = self._fixed_dofs
-        old_bottom = self._S[self._bottom_rows]  # M a_n, C v_n, K u_n on the fixed rows
+        fixed = self._fixed_dofs
+        old = self._S[1:5, fixed]  # M a_n, C v_n, C a_n, K u_n on the fixed rows (a copy)
         work, diss_old, diss_new, kin, strain = self._update(u, v, a, self.du.x.array)
 
         # Bottom reaction at the generalized-α level: the unconstrained residual of the
         # fixed rows, i.e. the force the support exerts on the tissue (N).
-        resid = (self._w_new @ self._S[self._bottom_rows] + self._w_old @ old_bottom
-                 - self.f[bd] - self.f_con[bd])
-        sums = list(self._by_direction(resid))
+        sums = list(kernels.bottom_reaction(self._S, old, fixed, self._on_fixed, self._c_newmark,
+                                            self._c_ratio or 0.0, self._w_new, self._w_old, self.f,
+                                            self.f_con, self.bs))
 
         # Energies; with ρ∞ = 1 (trapezoidal) the balance W = K + U + D holds exactly,
         # since Δu = Δt (v_n + v_{n+1})/2.

@@ -20,6 +20,16 @@ from mpi4py import MPI
 
 from needle_dolfinx import compat
 from needle_dolfinx.geometry.topology import CellTopology
+from needle_dolfinx.numerics.kernels import jit
+
+
+@jit
+def _gather_blocks(out, a, band_blocks, local_blocks):
+    """out[2 b + d] = a[2 l + d] for the pairs (b, l): band <- local, unrolled dofs."""
+    for k in range(band_blocks.size):
+        b, l = band_blocks[k], local_blocks[k]
+        out[2 * b] = a[2 * l]
+        out[2 * b + 1] = a[2 * l + 1]
 
 
 class NeedleBand:
@@ -86,12 +96,12 @@ class NeedleBand:
 
     def gather(self, *arrays: np.ndarray) -> list[np.ndarray]:
         """Local unrolled arrays (dof = 2 block + d) -> band arrays (2 num_blocks,)."""
-        out = np.zeros((len(arrays), self.num_blocks, 2))
+        out = np.zeros((len(arrays), 2 * self.num_blocks))
         for k, a in enumerate(arrays):
-            out[k, self._own_band] = a.reshape(-1, 2)[self._own_local]
+            _gather_blocks(out[k], a, self._own_band, self._own_local)
         if self.comm.size > 1:
             self.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
-        return [o.ravel() for o in out]
+        return list(out)
 
     def gather_dofs(self, a: np.ndarray, dofs: np.ndarray) -> np.ndarray:
         """Values of the local unrolled array a at band dofs (the same on every process)."""

@@ -235,3 +235,32 @@ def newmark_given_k(M, u: np.ndarray, v: np.ndarray, a: np.ndarray, du: np.ndarr
         return None
     return _newmark_given_k_c(Ms.indptr, Ms.indices, Ms.data, u, v, a, du, f, r, S, c, cm, scale,
                               kappa)
+
+
+@jit
+def bottom_reaction(S, old, fixed, on_fixed, c, kappa, w_new, w_old, f, f_con, bs):
+    """The support's force on the tissue per direction, and the fused pass's fixed rows.
+
+    The unconstrained residual of the fixed rows at the generalized-α level,
+    Σ_fixed (1-α_m) M a + (1-α_f)(C v + K u) at t_{n+1} and α_m, α_f at t_n (``w_new``,
+    ``w_old`` over rows M a, C v, K u) minus the loads f and f_con there. ``old`` holds
+    rows 1-4 of S (M a, C v, C a, K u) at t_n on ``fixed`` (all x dofs, then all y). If
+    ``on_fixed`` (K Δu on the fixed rows) is not empty, rows C v, C a, K u there are first
+    completed from it (:func:`newmark_given_k` leaves them), with C Δu = κ K Δu.
+    """
+    out = np.zeros(bs)
+    k = fixed.size
+    if k == 0:
+        return out
+    per = k // bs
+    for j in range(k):
+        i = fixed[j]
+        if on_fixed.size:
+            cf = kappa * on_fixed[j]
+            S[2, i] = c[2] * old[1, j] + c[4] * old[2, j] + c[0] * cf
+            S[3, i] = c[3] * old[1, j] + c[5] * old[2, j] + c[1] * cf
+            S[4, i] = old[3, j] + on_fixed[j]
+        out[j // per] += (w_new[0] * S[1, i] + w_new[1] * S[2, i] + w_new[2] * S[4, i]
+                          + w_old[0] * old[0, j] + w_old[1] * old[1, j] + w_old[2] * old[3, j]
+                          - f[i] - f_con[i])
+    return out
