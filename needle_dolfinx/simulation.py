@@ -206,20 +206,17 @@ class Simulation:
         """The time-series row of the current state (see :data:`COLUMNS`)."""
         d, n = self.dyn, self.needle.n
         st = self.refresh_state()
-        u2, v2 = st.u.reshape(-1, 2), st.v.reshape(-1, 2)
-        nc = self.X[self.nc_block] + u2[self.nc_block]
+        u, v = st.u, st.v
+        b, p = self.nc_block, self.probe_block
         inside = len(self.chain) > 0
-        dtip = self.needle.tip(d.t) - nc
-        l_c = math.hypot(dtip[0], dtip[1]) if inside and dtip @ n > 0 else 0.0  # Fig. 10a
+        tip = self.needle.tip(d.t)
+        dx, dy = tip[0] - self.X[b, 0] - u[2 * b], tip[1] - self.X[b, 1] - u[2 * b + 1]
+        l_c = math.hypot(dx, dy) if inside and dx * n[0] + dy * n[1] > 0 else 0.0  # Fig. 10a
         fr = self.friction
         f_total = float(fr.forces.sum()) if fr is not None else 0.0
-        f_nc = 0.0
-        if fr is not None and fr.forces.size and fr.forces.size == len(self.chain.nodes):
-            # the loads of the step just taken (eqs. 16-17) at the node N_C
-            at_nc = self.chain.nodes == self.nc_block
-            f_nc = float((0.5 * fr.forces[:, None, None] * self.chain.weights)[at_nc].sum())
-        vprobe = v2[self.probe_block] @ n - self.needle.speed(d.t)
-        res = self.constraint.residual(st.u) if self.constraint is not None else np.zeros(0)
+        f_nc = fr.at_node(b) if fr is not None else 0.0  # the loads of the step just taken
+        vprobe = v[2 * p] * n[0] + v[2 * p + 1] * n[1] - self.needle.speed(d.t)
+        res = self.constraint.max_residual(u) if self.constraint is not None else 0.0
         e = d.energy
         return {"t": d.t, "tip_depth": self.needle.depth(d.t), "contact_length": l_c,
                 "n_regions": len(self.chain),
@@ -228,7 +225,7 @@ class Simulation:
                 "kinetic_energy": e["kinetic"], "strain_energy": e["strain"],
                 "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
                 "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
-                "constraint_residual": float(np.abs(res).max(initial=0.0)), "solved": int(solved)}
+                "constraint_residual": res, "solved": int(solved)}
 
     def run(self, on_step: Callable[[dict], None] | None = None,
             progress: Callable[[int], None] | None = None) -> None:

@@ -51,12 +51,12 @@ def test_box_qp_matches_bvls_and_its_optimality_conditions(seed, R, warm):
 @pytest.mark.skipif(not hasattr(friction._box_active_set, "py_func"), reason="not compiled")
 def test_compiled_and_interpreted_active_set_agree():
     W, w0, length = _problem(3, 12)
-    none = np.zeros(12, dtype=bool)
-    none[4] = True
+    length[4] = 0.0
     runs = []
     for fn in (friction._box_active_set, friction._box_active_set.py_func):
-        state = np.where(w0 < 0.0, 1.0, -1.0)
-        f, v, it = fn(w0, W, length, state, none, 40)
+        state = np.full(12, np.nan)
+        f, v, it, none = fn(w0, W, length, state, 40)
+        assert none[4] and none.sum() == 1
         runs.append((f, v, it, state))
     np.testing.assert_allclose(runs[0][0], runs[1][0], rtol=1e-12, atol=1e-14)
     assert runs[0][2] == runs[1][2]

@@ -8,6 +8,7 @@ tip depth d(t) > 0 once the tip is below the surface.
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -61,6 +62,7 @@ class Needle:
         depths = self.depth0 + np.cumsum([0.0] + [p.velocity * p.duration for p in self.phases])
         self._t, self._d = ends, depths
         self._v = np.array([p.velocity for p in self.phases] + [0.0])
+        self._t_list = [float(x) for x in ends]  # bisect on a list: called a few times a step
 
     @property
     def duration(self) -> float:
@@ -73,7 +75,7 @@ class Needle:
         return float(self._d.max())
 
     def _phase(self, t: float) -> int:
-        return int(np.searchsorted(self._t, t, side="right")) - 1
+        return bisect.bisect_right(self._t_list, t) - 1
 
     def depth(self, t: float) -> float:
         """Tip depth d(t) along n below the reference surface point, m."""

@@ -42,6 +42,18 @@ def _row_values(weights, n):
 
 
 @jit
+def _load_at(nodes, weights, forces, block):
+    """Σ_k ½ f_k w over the ends' weights on ``block`` (eqs. 16-17)."""
+    acc = 0.0
+    for k in range(nodes.shape[0]):
+        for e in range(2):
+            for i in range(3):
+                if nodes[k, e, i] == block:
+                    acc += 0.5 * forces[k] * weights[k, e, i]
+    return acc
+
+
+@jit
 def _lengths(nodes, weights, X, u):
     """l_k = |x_e2 - x_e1| with x_e = Σ_i w_i (X_i + u_i), current coordinates (eq. 11)."""
     R = nodes.shape[0]
@@ -124,6 +136,12 @@ class FrictionLoads:
     def row_values(self) -> np.ndarray:
         """The values of :meth:`rows` alone, flat (R*12,): all that moves between chain changes."""
         return _row_values(self.chain.weights, self.n).ravel()
+
+    def at_node(self, block: int) -> float:
+        """The last forces' nodal load at one node (eqs. 16-17), N along n; 0 if not loaded."""
+        if self.forces.size == 0 or self.forces.size != len(self.chain):
+            return 0.0
+        return float(_load_at(self.chain.nodes, self.chain.weights, self.forces, block))
 
     def segment_lengths(self) -> np.ndarray:
         """Contact lengths l_k (eq. 11) in the current configuration, (R,)."""

@@ -18,6 +18,8 @@ from typing import Sequence
 
 import numpy as np
 
+from needle_dolfinx.numerics.kernels import jit
+
 #: Ratios closer than this to 0 or 1 name the vertex itself.
 VERTEX_TOL = 1e-12
 
@@ -29,6 +31,17 @@ def point_key(a: int, b: int, s: float) -> tuple:
     if s >= 1.0 - VERTEX_TOL:
         return ("v", int(b))
     return ("e", int(a), int(b), float(s)) if a < b else ("e", int(b), int(a), 1.0 - float(s))
+
+
+@jit
+def _max_residual(idx, val, d, u):
+    out = 0.0
+    for k in range(d.size):
+        r = -d[k]
+        for j in range(4):
+            r += val[k, j] * u[idx[k, j]]
+        out = max(out, abs(r))
+    return out
 
 
 class ShaftConstraint:
@@ -75,6 +88,10 @@ class ShaftConstraint:
         self.idx = np.array(idx, dtype=np.int64).reshape(-1, 4)
         self.val = np.array(val).reshape(-1, 4)
         self.d = np.array(d)
+
+    def max_residual(self, u: np.ndarray) -> float:
+        """max |G^T u - d| over the points (0 without points), m."""
+        return float(_max_residual(self.idx, self.val, self.d, u))
 
     def residual(self, u: np.ndarray) -> np.ndarray:
         """G^T u - d: the signed distance of each constrained point from the line, m."""

@@ -253,11 +253,16 @@ def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, tol: f
 
 
 @jit
-def _box_active_set(w0, W, bound, state, none, max_iter):
+def _box_active_set(w0, W, bound, state, max_iter):
     """The primal-dual active-set iteration of :func:`_solve_box`, compiled (a loop over
-    the few regions). ``state`` (+1 at the upper bound, -1 the lower, 0 inside) is the warm
-    start and is updated in place; returns (f, v, iterations), max_iter + 1 if it cycled."""
+    the few regions). ``state`` (+1 at the upper bound, -1 the lower, 0 inside, NaN
+    unknown) is the warm start and is updated in place; returns (f, v, iterations, none),
+    iterations = max_iter + 1 if it cycled, none: the regions without contact length."""
     R = w0.size
+    none = bound <= 1e-12 * bound.max()  # no contact length: no force at all
+    for k in range(R):
+        if np.isnan(state[k]):
+            state[k] = 1.0 if w0[k] < 0.0 else -1.0  # tissue slower: dragged forwards
     gamma = 1.0 / np.maximum(np.diag(W), 1e-300)
     f = np.zeros(R)
     v = w0.copy()
@@ -280,8 +285,8 @@ def _box_active_set(w0, W, bound, state, none, max_iter):
                 same = False
             state[k] = new
         if same:
-            return f, v, it
-    return f, v, max_iter + 1
+            return f, v, it, none
+    return f, v, max_iter + 1, none
 
 
 def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarray | None,
@@ -300,10 +305,7 @@ def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarr
         return np.zeros(0), w0.copy(), np.zeros(0, dtype=bool), 0
     # warm start: +1 at the upper bound, -1 at the lower, 0 sticking, anything else unknown
     state = np.full(R, np.nan) if stuck is None else np.array(stuck, dtype=float)
-    unknown = np.isnan(state)
-    state[unknown] = np.where(w0[unknown] < 0.0, 1.0, -1.0)  # tissue slower: dragged forwards
-    none = bound <= 1e-12 * bound.max(initial=0.0)  # no contact length: no force at all
-    f, v, it = _box_active_set(w0, W, bound, state, none, max_iter)
+    f, v, it, none = _box_active_set(w0, W, bound, state, max_iter)
     if it <= max_iter:
         return f, v, state, it
     # cycling (rare): the exact bounded least-squares solution of the same QP
