@@ -169,7 +169,7 @@ class Simulation:
             changed = self.chain.update(self.current_coordinates(), self.needle.depth(t1))
             if changed:
                 if self.constraint is not None:
-                    self.constraint.set_points(self.chain.entry_points)
+                    self.constraint.set_points(self.chain.entry_points, self.state.u)
                 self.local.refresh()
         t1w = time.perf_counter()
         self.times.lcm += t1w - t0

@@ -25,6 +25,26 @@ vectors, and each entry of (A^{-1})_TT is summed from its owner.
 
 Eliminating μ leaves the friction problem v* = w_0 + W f with W = c_C (P_ff - P_fc P_cc^{-1}
 P_cf) (c_1 in place of c_C), symmetric positive definite; then μ, and Δu += A^{-1} Y z.
+
+The constraints are eliminated on an orthonormal basis of their span
+(:class:`ConstraintBasis`), not on the rows of G_c themselves. When the needle passes
+within ε h of a mesh vertex, it crosses the edges out of that vertex at points ~ε h apart
+(sliver regions), each held on the line (eq. 6): their rows are nearly dependent. Along
+the paper's scene at h = 2 mm the needle passes 1.4e-4 h from a vertex below N_C, the
+smallest singular value of G_c on T is 6e-5 of the largest, and P_cc = G_c^T A^{-1} G_c
+has cond 1e10 (~ cond((A^{-1})_TT) (σ_max/σ_min)^2). Forming P_cc and
+Q = A^{-1} - A^{-1} G_c P_cc^{-1} G_c^T A^{-1} from it loses those ten digits: W and w_0
+came out 1e-9 apart between two factorizations of the same A (PETSc's Cholesky and MUMPS,
+serial), and friction_nc, one node's share of the stick forces, 4e-8 apart. Yet the
+constraints, Q and the forces G_c μ depend only on the span of the rows, and the rows are
+exact data, the same on every process and with every solver. On an orthonormal basis U of
+that span (the SVD of G_c, less the directions dependent to round-off) the Schur matrix
+U^T A^{-1} U is as well conditioned as (A^{-1})_TT (cond 2e2 on the same scene), W and w_0
+agree to 2e-14 and 2e-11 between the two solvers, and nothing changes in exact arithmetic:
+every point keeps its eq. 6 constraint, only the multipliers are combined differently. (W
+itself stays ill-conditioned, cond ~1e10, as the friction columns of sliver regions are
+nearly equal too; but their stick forces only split between nearly the same nodes, whose
+loads then agree to 1e-11 N between the solvers.)
 """
 from __future__ import annotations
 
@@ -37,34 +57,55 @@ from needle_dolfinx.lcm.columns import GreensColumns, HalfColumns
 from needle_dolfinx.physics.friction import solve_stick_slip
 
 
-class SPDSolver:
-    """Solves with a small symmetric positive semi-definite matrix (the constraints' Schur matrix).
+#: Singular values of the constraint rows below this fraction of the largest count as zero:
+#: the rows are dependent to round-off (two constrained points a rounding error apart,
+#: as :data:`needle_dolfinx.lcm.shaft_constraint.VERTEX_TOL` takes a ratio for its vertex).
+RANK_TOL = 1e-12
 
-    Cholesky when the matrix is safely definite; otherwise, when two constrained points
-    coincide (a crossing point a rounding error away from a vertex that is constrained too),
-    the rows are dependent and the pseudo-inverse on the numerical range is used: the
-    constraints are consistent, so this is the minimum-norm multiplier that meets them all.
+
+class ConstraintBasis:
+    """The shaft constraints G_c^T Δu = r (eq. 6) on an orthonormal basis of their span.
+
+    With G_c = U Σ V^T (thin SVD, the directions with σ <= RANK_TOL σ_max dropped), the
+    equations read U^T Δu = Σ^{-1} V^T r (they are consistent) and the constraint forces are
+    G_c μ = U z. The Schur matrix U^T A^{-1} U is as well conditioned as (A^{-1})_TT however
+    close the constrained points are (see the module docstring), so its Cholesky factor,
+    Q and the forces are insensitive to round-off in A^{-1}.
+
+    Args:
+        Ainv: the block (A^{-1})_TT, (|T|, |T|).
+        Yc: the constraint rows as columns on T, (|T|, m); the rows of dofs that do not
+            move are zero.
     """
 
-    def __init__(self, P: np.ndarray) -> None:
-        self._chol = None
-        try:
-            c = scipy.linalg.cho_factor(P, check_finite=False)
-            d = np.abs(np.diag(c[0]))
-            if d.min(initial=np.inf) > 1e-7 * d.max(initial=0.0):
-                self._chol = c
-        except np.linalg.LinAlgError:
-            pass
-        if self._chol is None:
-            lam, V = np.linalg.eigh(0.5 * (P + P.T))
-            keep = lam > 1e-12 * lam.max(initial=0.0)
-            self._V, self._inv = V[:, keep], 1.0 / lam[keep]
+    def __init__(self, Ainv: np.ndarray, Yc: np.ndarray) -> None:
+        U, sig, Vt = np.linalg.svd(Yc, full_matrices=False)
+        keep = sig > RANK_TOL * sig.max(initial=0.0)
+        #: (|T|, k) orthonormal basis of the constraint directions, k the numerical rank.
+        self.U = U[:, keep]
+        self._coords = Vt[keep] / sig[keep, None]  # Σ^{-1} V^T, (k, m)
+        #: A^{-1} U on T.
+        self.AU = Ainv @ self.U
+        self._chol = scipy.linalg.cho_factor(self.U.T @ self.AU, check_finite=False)
+        #: (A^{-1})_TT with the constraints eliminated: the tissue as the friction sees it.
+        self.Q = Ainv - self.AU @ self.solve(self.AU.T)
 
-    def __call__(self, b: np.ndarray) -> np.ndarray:
-        if self._chol is not None:
-            return scipy.linalg.cho_solve(self._chol, b, check_finite=False)
-        y = self._V.T @ b
-        return self._V @ (y * self._inv if y.ndim == 1 else y * self._inv[:, None])
+    @property
+    def rank(self) -> int:
+        """Number of independent constraints."""
+        return self.U.shape[1]
+
+    def rhs(self, r: np.ndarray) -> np.ndarray:
+        """The right-hand sides r (m,) of G_c^T Δu = r as those of U^T Δu, (k,)."""
+        return self._coords @ r
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """(U^T A^{-1} U)^{-1} b."""
+        return scipy.linalg.cho_solve(self._chol, b, check_finite=False)
+
+    def multipliers(self, z: np.ndarray) -> np.ndarray:
+        """The minimum-norm μ (m,) with G_c μ = U z."""
+        return self._coords.T @ z
 
 
 class LocalSystem:
@@ -132,10 +173,8 @@ class LocalSystem:
         if m:
             np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), 4)), self.constraint.val.ravel())
             Yc[~self._moves] = 0.0
-            self._AYc = Ainv @ Yc
-            self._chol_c = SPDSolver(Yc.T @ self._AYc)
-            # A^{-1} with the constraints eliminated, on T: the friction sees the tissue through it
-            self._Q = Ainv - self._AYc @ self._chol_c(self._AYc.T)
+            self._basis = ConstraintBasis(Ainv, Yc)
+            self._Q = self._basis.Q
         self._Yc = Yc
 
     def correct(self, du: np.ndarray, u: np.ndarray) -> "LocalLoads | None":
@@ -145,7 +184,7 @@ class LocalSystem:
         (:class:`GreensColumns`) or the forward half F b (:class:`HalfColumns`).
         With Δu_c = Δu_0 + A^{-1} G_c μ_0 the increment that meets the constraints alone,
         the friction problem is v* = w_0 + W f with W = c_1 Y_f^T Q Y_f, and then
-        μ = μ_0 - P_cc^{-1} G_c^T A^{-1} Y_f f.
+        μ = μ_0 - P_cc^{-1} G_c^T A^{-1} Y_f f (all on the basis of :class:`ConstraintBasis`).
         """
         if self.implicit and len(self.friction.chain) == 0:
             self.friction.reset_observables()
@@ -156,9 +195,10 @@ class LocalSystem:
         du_c = du_T
         c_T = np.zeros(len(T))  # the forces on T that move them
         if m:
+            cb = self._basis
             r_c = self.constraint.d - (self.constraint.val * st.u[self._ci]).sum(axis=1) - self._Yc.T @ du_T
-            z_c = self._chol_c(r_c)  # μ_0
-            du_c = du_T + self._AYc @ z_c
+            z_c = cb.solve(cb.rhs(r_c))  # μ_0, as G_c μ_0 = U z_c
+            du_c = du_T + cb.AU @ z_c
         f_T = None
         if R:
             # Y_f is sparse, 12 entries (dof inv_f, region rows_f) a column: products by hand
@@ -181,10 +221,10 @@ class LocalSystem:
             c_T = np.bincount(inv_f, weights=y * f_k, minlength=len(T))  # Y_f f
             f_T = np.bincount(inv_f, weights=y_full * f_k, minlength=len(T))
             if m:
-                z_c = z_c - self._chol_c(self._AYc.T @ c_T)
+                z_c = z_c - cb.solve(cb.AU.T @ c_T)
         if m:
-            self.mu = z_c
-            con_T = self._Yc @ z_c
+            self.mu = cb.multipliers(z_c)
+            con_T = cb.U @ z_c
             c_T = c_T + con_T
         self.greens.apply(self._sel, c_T, du)
         own = self._own

@@ -9,6 +9,22 @@ on the needle line in the direction normal to the axis, while it slides freely a
 per point, i.e. G^T u_{n+1} = d for the chain. :class:`ShaftConstraint` keeps the rows of
 G for the active set; :mod:`needle_dolfinx.lcm.local_system` enforces them on the solve.
 
+The target of a point is its own g^T u when it is frozen: the trace put it on the line
+then, in the current coordinates, so holding it there is the equation above. The right-hand
+side n⊥·(o - X_C) says the same in exact arithmetic, but evaluated from the absolute
+coordinates it carries their rounding, ~1 ulp of |X| (7e-18 m at 40 mm), and the first
+solve would pull the point on the line by that much. That is harmless for one point but
+not for the nearly dependent rows of points a small ε h apart (a needle passing near a
+vertex, see :mod:`needle_dolfinx.lcm.local_system`): their difference constrains the
+tissue's normal displacement gradient across the sliver cells, and its target is the
+difference of the two right-hand sides over ε. On the paper's scene (ε = 1.4e-4) a random
+7e-18 m on the targets of new points changed bottom_force_x by 7e-8 of its range when the
+tip passed that vertex (t = 0.448 s), where a run on 3 processes differed from the serial
+one by 1.9e-8 (there X + u, from which the trace freezes the points, differs in its last
+bits). The line's form is kept for the residual (:meth:`ShaftConstraint.residual`), the
+points' distance from the line: ~1e-17 m, the rounding of the trace, as the points are no
+longer pulled on the line by it.
+
 Lifecycle, as in dolfinx_mpc: :meth:`ShaftConstraint.set_points` collects and finalizes
 the active set when the chain changes; the rows are then used in every solve.
 """
@@ -49,14 +65,24 @@ class ShaftConstraint:
         self.idx = np.zeros((0, 4), dtype=np.int64)
         self.val = np.zeros((0, 4))
         self.d = np.zeros(0)
+        self.d_line = np.zeros(0)
         self.finalized = True
 
     def __len__(self) -> int:
         return len(self.keys)
 
-    def set_points(self, points: Sequence) -> None:
-        """Make ``points`` (objects with a, b, s) the active set: collect and finalize."""
-        keys, idx, val, d = [], [], [], []
+    def set_points(self, points: Sequence, u: np.ndarray | None = None) -> None:
+        """Make ``points`` (objects with a, b, s) the active set: collect and finalize.
+
+        Args:
+            points: the frozen crossing points of the chain, in order.
+            u: the displacement (unrolled, the numbering of ``X``) in which the new points
+                were found on the line: each new point is held at its g^T u (see the
+                module docstring). None: at n⊥·(o - X_C). Points already active keep
+                their target.
+        """
+        held = dict(zip(self.keys, self.d))
+        keys, idx, val, d, d_line = [], [], [], [], []
         for p in points:
             k = point_key(p.a, p.b, p.s)
             if k in keys:
@@ -70,12 +96,19 @@ class ShaftConstraint:
             idx.append(i)
             val.append(g)
             x_ref = (1.0 - p.s) * self.X[p.a] + p.s * self.X[p.b]
-            d.append(float(self.normal @ (self.origin - x_ref)))
+            d_line.append(float(self.normal @ (self.origin - x_ref)))
+            if k in held:
+                d.append(held[k])
+            elif u is None:
+                d.append(d_line[-1])
+            else:
+                d.append(float((g * u[i]).sum()))  # as G^T u is summed in the solve
         self.keys = keys
         self.idx = np.array(idx, dtype=np.int64).reshape(-1, 4)
         self.val = np.array(val).reshape(-1, 4)
         self.d = np.array(d)
+        self.d_line = np.array(d_line)
 
     def residual(self, u: np.ndarray) -> np.ndarray:
-        """G^T u - d: the signed distance of each constrained point from the line, m."""
-        return (self.val * u[self.idx]).sum(axis=1) - self.d
+        """G^T u - n⊥·(o - X_C): the signed distance of each constrained point from the line, m."""
+        return (self.val * u[self.idx]).sum(axis=1) - self.d_line
