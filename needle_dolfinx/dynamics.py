@@ -141,8 +141,10 @@ class TissueDynamics(_StateQueries):
         self._w_new = np.array([1.0 - scheme.alpha_m, 1.0 - scheme.alpha_f, 1.0 - scheme.alpha_f])
         self._w_old = 1.0 - self._w_new
         self._none = np.zeros(0)
+        self._f_idx = np.zeros(0, dtype=np.int64)  # where the local forces went into f
         self._c_ratio = self._proportional_damping(getattr(tissue, "damping_ratio", None))
         self._y = self.A.createVecRight()  # the forward half F b, with halves
+        self._y_arr, self._b_arr = self._y.array, self._b.array  # views, made once
         # The product that the solve gives (K if C = κ K, else C), on the free rows; its
         # fixed rows (the bottom reaction needs them) by a product of those rows only.
         self._given = None
@@ -194,6 +196,7 @@ class TissueDynamics(_StateQueries):
 
     def _refresh_products(self) -> None:
         """Recompute the carried products from the state (after any external change)."""
+        self._b_ready = False
         for row, (name, fn) in enumerate((("M", self.v), ("M", self.a), ("C", self.v), ("C", self.a),
                                           ("K", self.u))):
             self._prod[name](fn.x.array, self._S[row])
@@ -224,6 +227,7 @@ class TissueDynamics(_StateQueries):
         Mb.destroy()
         self._prod["M"](self.a.x.array, self.Ma)
         self._prod["C"](self.a.x.array, self.Ca)
+        self._b_ready = False
 
     def solve_static(self, t: float = 0.0) -> None:
         """Static equilibrium K u = F(t): sets u (v = a = 0) and the bottom reaction.
@@ -265,7 +269,7 @@ class TissueDynamics(_StateQueries):
         self._loads = None
         if self.halves is not None:
             self.halves.forward(self._b, self._y)
-            x = self._y.array
+            x = self._y_arr
         else:
             self.ksp.solve(self._b, compat.petsc_vec(self.du))
             self.du.x.scatter_forward()
@@ -276,6 +280,7 @@ class TissueDynamics(_StateQueries):
             if loads is not None:
                 if loads.friction is not None:
                     self.f[loads.idx] += loads.friction  # idx has no repeats
+                    self._f_idx = loads.idx
                 if loads.constraint is not None:
                     self.f_con[loads.idx] = loads.constraint
                     self._con_idx = loads.idx
@@ -294,6 +299,7 @@ class TissueDynamics(_StateQueries):
         A = c_M M + c_C C + c_K K. Then the Newmark update (:func:`kernels.newmark`).
         Returns the sums of :func:`kernels.newmark_numpy`.
         """
+        f = self.f
         S = self._S
         MdU, CdU, KdU = S[5], S[6], S[7]
         self._on_fixed = self._none
@@ -304,10 +310,10 @@ class TissueDynamics(_StateQueries):
                 np.multiply(KdU, self._c_ratio, out=CdU)
             else:
                 self._prod["C"](du, CdU)
-            return kernels.newmark(u, v, a, du, self.f, S, self._c_newmark)
+            return kernels.newmark(u, v, a, du, f, S, self._c_newmark)
         cm, cc, ck = self.scheme.matrix_coefficients
         fixed = self._fixed_dofs
-        r = self._b.array  # the solve is done with it
+        r = self._b_arr  # the solve is done with it
         if self._loads is not None:
             for vals in (self._loads.friction, self._loads.constraint):
                 if vals is not None:
@@ -317,10 +323,11 @@ class TissueDynamics(_StateQueries):
         if name == "K":
             kappa = self._c_ratio
             scale = 1.0 / (ck + cc * kappa)
-            sums = kernels.newmark_given_k(self._prod["M"], u, v, a, du, self.f, r, S,
-                                           self._c_newmark, cm, scale, kappa)
+            sums = kernels.newmark_given_k(self._prod["M"], u, v, a, du, f, r, S,
+                                           self._c_newmark, cm, scale, kappa, self._w_rhs)
             if sums is not None:  # one pass did it all but the fixed rows of C v, C a, K u
                 self._on_fixed = on_fixed  # (kernels.bottom_reaction completes them)
+                self._b_ready = True  # and the next rhs but its loads and fixed rows
                 return sums
             kernels.increments(self._prod["M"], du, r, cm, scale, 7, kappa, S)
             KdU[fixed] = on_fixed
@@ -330,7 +337,7 @@ class TissueDynamics(_StateQueries):
             axpy(KdU, r, a=-ck)
             kernels.increments(self._prod["M"], du, r, cm, 1.0 / cc, 6, -1.0, S)
             CdU[fixed] = on_fixed
-        return kernels.newmark(u, v, a, du, self.f, S, self._c_newmark)
+        return kernels.newmark(u, v, a, du, f, S, self._c_newmark)
 
     def step(self) -> None:
         """Advance (u, v, a) from t_n to t_{n+1} = t_n + Δt."""
@@ -340,12 +347,25 @@ class TissueDynamics(_StateQueries):
         clock = time.perf_counter
         t0 = clock()
 
-        self.f[:] = 0.0
-        for hook in self.loads:
-            hook(t_alpha, self.f)
+        if self.loads:
+            self.f[:] = 0.0
+            for hook in self.loads:
+                hook(t_alpha, self.f)
+            f_known = self.f
+        else:  # no load hooks: f is zero but where the local forces went last step
+            self.f[self._f_idx] = 0.0
+            f_known = self._none  # (the rhs skips it; the local forces are added after it)
 
-        # rhs = F_α - M x_M - C x_C - K u_n with x_M, x_C linear in (v_n, a_n): one pass
-        kernels.rhs(self._b.array, self.f, self._S, self._w_rhs, self._fixed_dofs)
+        # rhs = F_α - M x_M - C x_C - K u_n with x_M, x_C linear in (v_n, a_n): one pass, or
+        # none if the last update left -M x_M - C x_C - K u_n in b
+        b = self._b_arr
+        if self._b_ready:
+            if f_known.size:
+                b += f_known[:b.size]
+            b[self._fixed_dofs] = 0.0
+        else:
+            kernels.rhs(b, f_known, self._S, self._w_rhs, self._fixed_dofs)
+        self._b_ready = False
         t1 = clock()
         t_local = self._solve_and_correct(u)
         t2 = clock()

@@ -209,8 +209,9 @@ class Simulation:
         u, v = st.u, st.v
         b, p = self.nc_block, self.probe_block
         inside = len(self.chain) > 0
-        tip = self.needle.tip(d.t)
-        dx, dy = tip[0] - self.X[b, 0] - u[2 * b], tip[1] - self.X[b, 1] - u[2 * b + 1]
+        depth, o = self.needle.depth(d.t), self.needle.origin
+        dx = o[0] + depth * n[0] - self.X[b, 0] - u[2 * b]  # tip - N_C (current)
+        dy = o[1] + depth * n[1] - self.X[b, 1] - u[2 * b + 1]
         l_c = math.hypot(dx, dy) if inside and dx * n[0] + dy * n[1] > 0 else 0.0  # Fig. 10a
         fr = self.friction
         f_total = float(fr.forces.sum()) if fr is not None else 0.0
@@ -218,7 +219,7 @@ class Simulation:
         vprobe = v[2 * p] * n[0] + v[2 * p + 1] * n[1] - self.needle.speed(d.t)
         res = self.constraint.max_residual(u) if self.constraint is not None else 0.0
         e = d.energy
-        return {"t": d.t, "tip_depth": self.needle.depth(d.t), "contact_length": l_c,
+        return {"t": d.t, "tip_depth": depth, "contact_length": l_c,
                 "n_regions": len(self.chain),
                 "friction_total": f_total, "friction_nc": f_nc, "rel_velocity_probe": float(vprobe),
                 "bottom_force_x": float(d.reaction[0]), "bottom_force_y": float(d.reaction[1]),

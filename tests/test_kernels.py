@@ -108,11 +108,17 @@ def test_fused_update_matches_products_then_update(data, kappa):
     st1 = {k: arr[k].copy() for k in ("u", "v", "a")}
     st2 = {k: arr[k].copy() for k in ("u", "v", "a")}
     S1, S2 = S.copy(), S.copy()
-    s1 = kernels.newmark_given_k(M, st1["u"], st1["v"], st1["a"], arr["du"], arr["f"], r, S1, c,
-                                 0.7, 1.9, kappa)
+    w = rng.standard_normal(5)
+    r1 = r.copy()
+    s1 = kernels.newmark_given_k(M, st1["u"], st1["v"], st1["a"], arr["du"], arr["f"], r1, S1, c,
+                                 0.7, 1.9, kappa, w)
     kernels.increments_numpy(M, arr["du"], r.copy(), 0.7, 1.9, 7, kappa, S2)
     s2 = kernels.newmark_numpy(st2["u"], st2["v"], st2["a"], arr["du"], arr["f"], S2, c)
     np.testing.assert_allclose(S1[:5], S2[:5], rtol=1e-11, atol=1e-11)
+    # the next right-hand side's state part, left in r
+    b = np.zeros(n)
+    kernels.rhs_numpy(b, np.zeros(0), S2, w, np.zeros(0, dtype=np.int64))
+    np.testing.assert_allclose(r1, b, rtol=1e-11, atol=1e-11)
     np.testing.assert_allclose(s1, s2, rtol=1e-10)
     for k in st1:
         np.testing.assert_allclose(st1[k], st2[k], rtol=1e-12, atol=1e-12)

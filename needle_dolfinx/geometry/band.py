@@ -24,12 +24,14 @@ from needle_dolfinx.numerics.kernels import jit
 
 
 @jit
-def _gather_blocks(out, a, band_blocks, local_blocks):
-    """out[2 b + d] = a[2 l + d] for the pairs (b, l): band <- local, unrolled dofs."""
+def _gather_blocks(out, u, v, a, band_blocks, local_blocks):
+    """out[:, 2 b + d] = (u, v, a)[2 l + d] for the pairs (b, l): band <- local, unrolled."""
     for k in range(band_blocks.size):
-        b, l = band_blocks[k], local_blocks[k]
-        out[2 * b] = a[2 * l]
-        out[2 * b + 1] = a[2 * l + 1]
+        b, l = 2 * band_blocks[k], 2 * local_blocks[k]
+        for d in range(2):
+            out[0, b + d] = u[l + d]
+            out[1, b + d] = v[l + d]
+            out[2, b + d] = a[l + d]
 
 
 class NeedleBand:
@@ -94,11 +96,10 @@ class NeedleBand:
         """The band block nearest to p (the same on every process)."""
         return int(np.argmin(np.linalg.norm(self.X - p, axis=1)))
 
-    def gather(self, *arrays: np.ndarray) -> list[np.ndarray]:
-        """Local unrolled arrays (dof = 2 block + d) -> band arrays (2 num_blocks,)."""
-        out = np.zeros((len(arrays), 2 * self.num_blocks))
-        for k, a in enumerate(arrays):
-            _gather_blocks(out[k], a, self._own_band, self._own_local)
+    def gather(self, u: np.ndarray, v: np.ndarray, a: np.ndarray) -> list[np.ndarray]:
+        """Local unrolled arrays u, v, a (dof = 2 block + d) -> band arrays (2 num_blocks,)."""
+        out = np.zeros((3, 2 * self.num_blocks))
+        _gather_blocks(out, u, v, a, self._own_band, self._own_local)
         if self.comm.size > 1:
             self.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
         return list(out)

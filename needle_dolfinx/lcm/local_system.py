@@ -66,10 +66,11 @@ RANK_TOL = 1e-12
 
 
 @jit
-def _relative_velocity(du_c, v_T, a_T, inv_f, y, y_full, c_1, k_v, k_a, speed):
+def _relative_velocity(du_c, v, a, T, inv_f, y, y_full, c_1, k_v, k_a, speed):
     """w0_k = g_k·(c_1 Δu_c + k_v v_n + k_a a_n) - n·v_needle: v*_k for zero friction (eqs. 12-14).
 
-    Δu_c only where it moves (y, zero on fixed dofs), the known velocity part on all (y_full).
+    Δu_c (on T) only where it moves (y, zero on fixed dofs), the known velocity part (v, a
+    band arrays) on all (y_full).
     """
     R = inv_f.size // 12
     w0 = np.empty(R)
@@ -77,7 +78,7 @@ def _relative_velocity(du_c, v_T, a_T, inv_f, y, y_full, c_1, k_v, k_a, speed):
         acc = 0.0
         for e in range(12 * k, 12 * k + 12):
             t = inv_f[e]
-            acc += c_1 * du_c[t] * y[e] + (k_v * v_T[t] + k_a * a_T[t]) * y_full[e]
+            acc += c_1 * du_c[t] * y[e] + (k_v * v[T[t]] + k_a * a[T[t]]) * y_full[e]
         w0[k] = acc - speed
     return w0
 
@@ -127,6 +128,25 @@ def _update_friction_matrix(Q, inv_f, y, y_old, QY, W, c_1):
 
 
 @jit
+def _constraint_gap(d, val, u, ci, du_T, inv_c, moves):
+    """r = d - G_c^T (u_n + Δu_0): what the constraint forces must still close (eq. 6).
+
+    Δu_0 is on T (rows ``inv_c`` of the constraint entries); dofs that do not move have none.
+    """
+    m = d.size
+    r = np.empty(m)
+    for k in range(m):
+        acc = d[k]
+        for j in range(4):
+            t = inv_c[4 * k + j]
+            acc -= val[k, j] * u[ci[k, j]]
+            if moves[t]:
+                acc -= val[k, j] * du_T[t]
+        r[k] = acc
+    return r
+
+
+@jit
 def _loads_on_T(inv_f, y, y_full, f, nT):
     """(Y_f f with y, with y_full) on T: the forces that move the dofs, and all of them."""
     c_T = np.zeros(nT)
@@ -164,6 +184,18 @@ class ConstraintBasis:
         self._chol = scipy.linalg.cho_factor(self.U.T @ self.AU, check_finite=False)
         #: (A^{-1})_TT with the constraints eliminated: the tissue as the friction sees it.
         self.Q = Ainv - self.AU @ self.solve(self.AU.T)
+        # What a step applies, solved once per chain change (the Schur matrix is well
+        # conditioned, so these products are as accurate as the solves): z = P_r r, dz = P_c c
+        self._P_r = self.solve(self._coords)  # (k, m)
+        self._P_c = self.solve(self.AU.T)  # (k, |T|)
+
+    def initial(self, r: np.ndarray) -> np.ndarray:
+        """z with U z the forces that meet G_c^T Δu = r alone: solve(rhs(r)), (k,)."""
+        return self._P_r @ r
+
+    def response(self, c: np.ndarray) -> np.ndarray:
+        """The change of z that keeps the constraints under other forces c on T: solve(AU^T c)."""
+        return self._P_c @ c
 
     @property
     def rank(self) -> int:
@@ -283,8 +315,9 @@ class LocalSystem:
         c_T = np.zeros(len(T))  # the forces on T that move them
         if m:
             cb = self._basis
-            r_c = self.constraint.d - (self.constraint.val * st.u[self._ci]).sum(axis=1) - self._Yc.T @ du_T
-            z_c = cb.solve(cb.rhs(r_c))  # μ_0, as G_c μ_0 = U z_c
+            r_c = _constraint_gap(self.constraint.d, self.constraint.val, st.u, self._ci, du_T,
+                                  self._inv_c, self._moves)
+            z_c = cb.initial(r_c)  # μ_0, as G_c μ_0 = U z_c
             du_c = du_T + cb.AU @ z_c
         f_T = None
         if R:
@@ -293,7 +326,7 @@ class LocalSystem:
             y_full = self.friction.row_values()
             y = y_full * self._moves_f
             # v* = w0 + W f at t_{n+1} (see the module docstring)
-            w0 = _relative_velocity(du_c, st.v[T], st.a[T], inv_f, y, y_full, self.c_1, self._k_v,
+            w0 = _relative_velocity(du_c, st.v, st.a, T, inv_f, y, y_full, self.c_1, self._k_v,
                                     self._k_a, self.friction.needle.speed(dyn.t + dyn.scheme.dt))
             W = self._friction_matrix(y)
             length = self.friction.segment_lengths()
@@ -304,7 +337,7 @@ class LocalSystem:
             self.friction.set_solution(length, v_star, f)
             c_T, f_T = _loads_on_T(inv_f, y, y_full, f, len(T))  # Y_f f: moving, and all
             if m:
-                z_c = z_c - cb.solve(cb.AU.T @ c_T)
+                z_c = z_c - cb.response(c_T)
         if m:
             self.mu = cb.multipliers(z_c)
             con_T = cb.U @ z_c

@@ -46,8 +46,14 @@ def _inline(fn):
 
 # -- numpy twins (the reference arithmetic) -----------------------------------------------
 def rhs_numpy(b, f, S, w, fixed) -> None:
-    """b = f - Σ_j w_j S_j (j < 5) on the owned dofs, then zero on the fixed dofs."""
-    np.copyto(b, f[:b.size])
+    """b = f - Σ_j w_j S_j (j < 5) on the owned dofs, then zero on the fixed dofs.
+
+    ``f`` empty: no loads (they are all zero; skipping them saves a pass).
+    """
+    if f.size:
+        np.copyto(b, f[:b.size])
+    else:
+        b[:] = 0.0
     for j in range(w.size):
         b -= w[j] * S[j]
     b[fixed] = 0.0
@@ -102,20 +108,31 @@ def newmark_numpy(u, v, a, du, f, S, c) -> np.ndarray:
 # -- compiled loops -------------------------------------------------------------------------
 def _rhs_loop(b, f, S, w, fixed):
     w0, w1, w2, w3, w4 = w[0], w[1], w[2], w[3], w[4]  # unrolled: one pass, vectorized
-    for i in range(b.size):
-        b[i] = f[i] - w0 * S[0, i] - w1 * S[1, i] - w2 * S[2, i] - w3 * S[3, i] - w4 * S[4, i]
+    if f.size:
+        for i in range(b.size):
+            b[i] = f[i] - w0 * S[0, i] - w1 * S[1, i] - w2 * S[2, i] - w3 * S[3, i] - w4 * S[4, i]
+    else:
+        for i in range(b.size):
+            b[i] = -w0 * S[0, i] - w1 * S[1, i] - w2 * S[2, i] - w3 * S[3, i] - w4 * S[4, i]
     for i in fixed:
         b[i] = 0.0
 
 
+@_inline
+def _mass_row(indptr, indices, data, du, b):
+    """(M Δu)_{2b}, (M Δu)_{2b+1} from row b of M_s (M = M_s ⊗ I_2)."""
+    m0 = 0.0
+    m1 = 0.0
+    for p in range(indptr[b], indptr[b + 1]):
+        j = indices[p]
+        m0 += data[p] * du[2 * j]
+        m1 += data[p] * du[2 * j + 1]
+    return m0, m1
+
+
 def _increments_loop(indptr, indices, data, du, r, cm, scale, given, kappa, S):
     for i in range(indptr.size - 1):
-        m0 = 0.0
-        m1 = 0.0
-        for p in range(indptr[i], indptr[i + 1]):
-            j = indices[p]
-            m0 += data[p] * du[2 * j]
-            m1 += data[p] * du[2 * j + 1]
+        m0, m1 = _mass_row(indptr, indices, data, du, i)
         S[5, 2 * i] = m0
         S[5, 2 * i + 1] = m1
         S[given, 2 * i] = (r[2 * i] - cm * m0) * scale
@@ -126,8 +143,11 @@ def _increments_loop(indptr, indices, data, du, r, cm, scale, given, kappa, S):
 
 
 @_inline
-def _advance(i, u, v, a, du, f, S, c, mdu, cdu, kdu, sums):
-    """One owned dof of the Newmark update (rows 0-4 of S in place), its terms of the sums."""
+def _advance(i, u, v, a, du, f, S, c, mdu, cdu, kdu):
+    """One owned dof of the Newmark update (rows 0-4 of S in place); its terms of the sums.
+
+    Returns the terms as a tuple, so that the compiled caller keeps the sums in registers.
+    """
     d = du[i]
     a0 = a[i]
     a1 = c[1] * d + c[3] * v[i] + c[5] * a0
@@ -145,11 +165,7 @@ def _advance(i, u, v, a, du, f, S, c, mdu, cdu, kdu, sums):
     S[3, i] = c[3] * cv + c[5] * ca + c[1] * cdu
     ku1 = S[4, i] + kdu
     S[4, i] = ku1
-    sums[0] += d * f[i]
-    sums[1] += d * cv
-    sums[2] += d * cv1
-    sums[3] += v1 * mv1
-    sums[4] += u1 * ku1
+    return d * f[i], d * cv, d * cv1, v1 * mv1, u1 * ku1
 
 
 def _advance_ghosts(u, v, a, du, c, n):
@@ -162,31 +178,40 @@ def _advance_ghosts(u, v, a, du, c, n):
 
 
 def _newmark_loop(u, v, a, du, f, S, c):
-    n = S.shape[1]
-    sums = np.zeros(5)
-    for i in range(n):
-        _advance(i, u, v, a, du, f, S, c, S[5, i], S[6, i], S[7, i], sums)
-    _advance_ghosts(u, v, a, du, c, n)
-    return sums
-
-
-def _newmark_given_k_loop(indptr, indices, data, u, v, a, du, f, r, S, c, cm, scale, kappa):
-    """:func:`_newmark_loop` with the increment's products made on the fly: M Δu through M_s,
-    K Δu = (r - c_M M Δu) scale from the solve, C Δu = κ K Δu (fixed rows: the caller's)."""
-    sums = np.zeros(5)
-    for b in range(indptr.size - 1):
-        m0 = 0.0
-        m1 = 0.0
-        for p in range(indptr[b], indptr[b + 1]):
-            j = indices[p]
-            m0 += data[p] * du[2 * j]
-            m1 += data[p] * du[2 * j + 1]
-        k0 = (r[2 * b] - cm * m0) * scale
-        k1 = (r[2 * b + 1] - cm * m1) * scale
-        _advance(2 * b, u, v, a, du, f, S, c, m0, kappa * k0, k0, sums)
-        _advance(2 * b + 1, u, v, a, du, f, S, c, m1, kappa * k1, k1, sums)
+    s0 = s1 = s2 = s3 = s4 = 0.0
+    for i in range(S.shape[1]):
+        t0, t1, t2, t3, t4 = _advance(i, u, v, a, du, f, S, c, S[5, i], S[6, i], S[7, i])
+        s0 += t0
+        s1 += t1
+        s2 += t2
+        s3 += t3
+        s4 += t4
     _advance_ghosts(u, v, a, du, c, S.shape[1])
-    return sums
+    return np.array([s0, s1, s2, s3, s4])
+
+
+def _newmark_given_k_loop(indptr, indices, data, u, v, a, du, f, r, S, c, cm, scale, kappa, w):
+    """:func:`_newmark_loop` with the increment's products made on the fly: M Δu through M_s,
+    K Δu = (r - c_M M Δu) scale from the solve, C Δu = κ K Δu (fixed rows: the caller's).
+
+    Also leaves the state part of the next right-hand side in r: r = -Σ_j w_j S_j (j < 5,
+    :func:`rhs` without loads), while the new products are at hand.
+    """
+    s0 = s1 = s2 = s3 = s4 = 0.0
+    w0, w1, w2, w3, w4 = w[0], w[1], w[2], w[3], w[4]
+    for b in range(indptr.size - 1):
+        m0, m1 = _mass_row(indptr, indices, data, du, b)
+        for i, mdu in ((2 * b, m0), (2 * b + 1, m1)):
+            kdu = (r[i] - cm * mdu) * scale
+            t0, t1, t2, t3, t4 = _advance(i, u, v, a, du, f, S, c, mdu, kappa * kdu, kdu)
+            s0 += t0
+            s1 += t1
+            s2 += t2
+            s3 += t3
+            s4 += t4
+            r[i] = -w0 * S[0, i] - w1 * S[1, i] - w2 * S[2, i] - w3 * S[3, i] - w4 * S[4, i]
+    _advance_ghosts(u, v, a, du, c, S.shape[1])
+    return np.array([s0, s1, s2, s3, s4])
 
 
 if JIT:
@@ -198,7 +223,10 @@ if JIT:
 
 # -- the entry points the dynamics calls ------------------------------------------------------
 def rhs(b: np.ndarray, f: np.ndarray, S: np.ndarray, w: np.ndarray, fixed: np.ndarray) -> None:
-    """b = f - Σ_j w_j S_j on the owned dofs, zero on ``fixed`` (the generalized-α rhs)."""
+    """b = f - Σ_j w_j S_j on the owned dofs, zero on ``fixed`` (the generalized-α rhs).
+
+    An empty ``f`` stands for loads that are all zero (one pass fewer).
+    """
     (_rhs_c if JIT else rhs_numpy)(b, f, S, w, fixed)
 
 
@@ -224,17 +252,18 @@ def newmark(u: np.ndarray, v: np.ndarray, a: np.ndarray, du: np.ndarray, f: np.n
 
 def newmark_given_k(M, u: np.ndarray, v: np.ndarray, a: np.ndarray, du: np.ndarray, f: np.ndarray,
                     r: np.ndarray, S: np.ndarray, c: np.ndarray, cm: float, scale: float,
-                    kappa: float) -> np.ndarray | None:
+                    kappa: float, w: np.ndarray) -> np.ndarray | None:
     """:func:`increments` (K Δu given, C = κ K) and :func:`newmark` in one pass, if compiled.
 
     Returns None (nothing done) unless the loops are compiled and M = M_s ⊗ I_2; the rows
-    C v, C a, K u of S on the fixed dofs (where r is not A Δu) are then the caller's.
+    C v, C a, K u of S on the fixed dofs (where r is not A Δu) are then the caller's, and
+    so are those rows of the next right-hand side, left in r as -Σ_j w_j S_j.
     """
     Ms = M.scalar_block(2) if JIT else None
     if Ms is None:
         return None
     return _newmark_given_k_c(Ms.indptr, Ms.indices, Ms.data, u, v, a, du, f, r, S, c, cm, scale,
-                              kappa)
+                              kappa, w)
 
 
 @jit
@@ -264,3 +293,15 @@ def bottom_reaction(S, old, fixed, on_fixed, c, kappa, w_new, w_old, f, f_con, b
                           + w_old[0] * old[0, j] + w_old[1] * old[1, j] + w_old[2] * old[3, j]
                           - f[i] - f_con[i])
     return out
+
+
+@jit
+def csr_matvec(indptr, indices, data, x):
+    """y = A x for a CSR matrix with few rows (the fixed rows of K)."""
+    y = np.zeros(indptr.size - 1)
+    for i in range(indptr.size - 1):
+        acc = 0.0
+        for p in range(indptr[i], indptr[i + 1]):
+            acc += data[p] * x[indices[p]]
+        y[i] = acc
+    return y

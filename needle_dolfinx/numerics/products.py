@@ -12,6 +12,8 @@ import numpy as np
 import scipy.sparse
 from petsc4py import PETSc
 
+from needle_dolfinx.numerics import kernels
+
 
 class SparseProduct:
     """y = A x on owned entries, for a fixed assembled matrix.
@@ -69,4 +71,7 @@ class RowProduct:
         self.n = A.getLocalSize()[1]
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
+        if kernels.JIT:  # a compiled loop: scipy's call overhead is most of this small product
+            c = self._csr
+            return kernels.csr_matvec(c.indptr, c.indices, c.data, x)
         return self._csr @ x[:self.n]
