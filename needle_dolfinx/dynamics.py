@@ -77,11 +77,10 @@ class _StateQueries:
     def max_norms(self) -> tuple[float, float]:
         """(max |u|, max |v|) over the nodes, m and m/s."""
         n = self.n_owned
-        out = []
-        for fn in (self.u, self.v):
-            w = fn.x.array[:n].reshape(-1, self.bs)
-            out.append(self.comm.allreduce(np.sqrt((w * w).sum(axis=1)).max(initial=0.0), op=MPI.MAX))
-        return out[0], out[1]
+        local = [kernels.max_block_norm(fn.x.array[:n], self.bs) for fn in (self.u, self.v)]
+        if self.comm.size > 1:
+            local = [self.comm.allreduce(x, op=MPI.MAX) for x in local]
+        return local[0], local[1]
 
 
 class TissueDynamics(_StateQueries):

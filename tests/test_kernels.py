@@ -144,3 +144,11 @@ def test_friction_matrix_kept_between_changes_equals_a_fresh_one():
     QY = (loc._Q[:, inv_f] * y).reshape(len(loc._T), R, 12).sum(axis=2)
     fresh = loc.c_1 * (QY[inv_f] * y[:, None]).reshape(R, 12, R).sum(axis=1)
     np.testing.assert_allclose(W, 0.5 * (fresh + fresh.T), rtol=1e-9, atol=1e-12 * np.abs(fresh).max())
+
+
+def test_max_block_norm_is_the_largest_node_norm():
+    x = np.zeros(40)
+    x[14], x[15] = 3.0, -4.0  # node 7: |x| = 5
+    x[2] = -4.5
+    assert kernels.max_block_norm(x, 2) == pytest.approx(5.0, rel=1e-15)
+    assert kernels.max_block_norm(np.zeros(0), 2) == 0.0

@@ -305,3 +305,23 @@ def csr_matvec(indptr, indices, data, x):
             acc += data[p] * x[indices[p]]
         y[i] = acc
     return y
+
+
+def max_block_norm(x: np.ndarray, bs: int) -> float:
+    """max over blocks of |x_block| (Euclidean) for an unrolled array; 0 if empty."""
+    if JIT:
+        return float(np.sqrt(_max_block_norm2(x, bs)))
+    return float(np.sqrt((x.reshape(-1, bs) ** 2).sum(axis=1)).max(initial=0.0))
+
+
+def _max_block_norm2_loop(x, bs):
+    out = 0.0
+    for b in range(x.size // bs):
+        acc = 0.0
+        for d in range(bs):
+            acc += x[bs * b + d] * x[bs * b + d]
+        out = max(out, acc)
+    return out
+
+
+_max_block_norm2 = numba.njit(cache=True, nogil=True)(_max_block_norm2_loop) if JIT else None
