@@ -76,7 +76,7 @@ def system(eps: float):
     return con, np.linalg.inv(A), constraint_columns(con, A.shape[0])
 
 
-@pytest.mark.parametrize("eps", [1e-4, 1e-9])
+@pytest.mark.parametrize("eps", [1e-4, 1e-5])
 def test_near_vertex_elimination_is_insensitive_to_round_off(eps):
     con, Ainv, Yc = system(eps)
     assert len(con) == 5
@@ -94,6 +94,27 @@ def test_near_vertex_elimination_is_insensitive_to_round_off(eps):
     # the multipliers of the rows themselves are large (~1/ε) and cancel in G_c μ
     mu = a.multipliers(a.solve(a.rhs(r)))
     assert np.abs(Yc @ mu - fa).max() <= 1e-14 / eps * np.abs(fa).max()
+
+
+def test_points_closer_than_the_rank_tolerance_count_as_one():
+    """ε = 1e-9 < RANK_TOL: the points 1e-9 H apart are one constraint. Kept apart, the
+    targets' rounding (1e-17 m) over ε drives the forces (the h = 0.5 mm paper scene: a
+    lateral bottom force 1e4 times the mesh's own)."""
+    con, Ainv, Yc = system(1e-9)
+    rng = np.random.default_rng(4)
+    r = Yc.T @ rng.standard_normal(Yc.shape[0]) * 1e-6
+    dr = 1e-17 * rng.standard_normal(r.size)  # the rounding of the targets, m
+    merged, apart = ConstraintBasis(Ainv, Yc), ConstraintBasis(Ainv, Yc, rank_tol=1e-12)
+    assert merged.rank == 3 and apart.rank == 5
+
+    def forces(cb, rhs):
+        return cb.U @ cb.solve(cb.rhs(rhs))
+
+    f, g = forces(merged, r), forces(apart, r)
+    assert np.abs(forces(merged, r + dr) - f).max() <= 1e-8 * np.abs(f).max()
+    assert np.abs(forces(apart, r + dr) - g).max() > 1e-4 * np.abs(g).max()
+    # every constraint still holds, to the points' distance
+    assert np.abs(Yc.T @ (Ainv @ f) - r).max() <= 1e-7 * np.abs(r).max()
 
 
 def test_the_elimination_on_the_rows_is_not():

@@ -38,10 +38,11 @@ came out 1e-9 apart between two factorizations of the same A (PETSc's Cholesky a
 serial), and friction_nc, one node's share of the stick forces, 4e-8 apart. Yet the
 constraints, Q and the forces G_c μ depend only on the span of the rows, and the rows are
 exact data, the same on every process and with every solver. On an orthonormal basis U of
-that span (the SVD of G_c, less the directions dependent to round-off) the Schur matrix
+that span (the SVD of G_c, less the directions of points closer than RANK_TOL h) the Schur matrix
 U^T A^{-1} U is as well conditioned as (A^{-1})_TT (cond 2e2 on the same scene), W and w_0
 agree to 2e-14 and 2e-11 between the two solvers, and nothing changes in exact arithmetic:
-every point keeps its eq. 6 constraint, only the multipliers are combined differently. (W
+every point keeps its eq. 6 constraint (points closer than RANK_TOL h count as one), only the
+multipliers are combined differently. (W
 itself stays ill-conditioned, cond ~1e10, as the friction columns of sliver regions are
 nearly equal too; but their stick forces only split between nearly the same nodes, whose
 loads then agree to 1e-11 N between the solvers.)
@@ -60,9 +61,14 @@ from needle_dolfinx.physics.friction import solve_stick_slip
 
 
 #: Singular values of the constraint rows below this fraction of the largest count as zero:
-#: the rows are dependent to round-off (two constrained points a rounding error apart,
-#: as :data:`needle_dolfinx.lcm.shaft_constraint.VERTEX_TOL` takes a ratio for its vertex).
-RANK_TOL = 1e-12
+#: constrained points closer than ~RANK_TOL h are one point. Kept apart, their rows'
+#: difference would hold the normal displacement *gradient* across a sliver of width ε h,
+#: with the targets' rounding (~1e-17 m) over ε as its target: on the paper's scene at
+#: h = 0.5 mm, where the needle runs through vertices to within 1e-12..1e-6 h, a tolerance of
+#: 1e-12 produced a lateral bottom force of 1.3e-3 N (against 1.6e-7 N, the mesh's own
+#: asymmetry) and 0.6 % in the friction; 1e-6 keeps every constraint of the h = 2 mm scene
+#: (smallest ratio 6e-5) and gives back the former results to 1e-9.
+RANK_TOL = 1e-6
 
 
 @jit
@@ -171,11 +177,12 @@ class ConstraintBasis:
         Ainv: the block (A^{-1})_TT, (|T|, |T|).
         Yc: the constraint rows as columns on T, (|T|, m); the rows of dofs that do not
             move are zero.
+        rank_tol: relative singular value below which a direction is dropped.
     """
 
-    def __init__(self, Ainv: np.ndarray, Yc: np.ndarray) -> None:
+    def __init__(self, Ainv: np.ndarray, Yc: np.ndarray, rank_tol: float = RANK_TOL) -> None:
         U, sig, Vt = np.linalg.svd(Yc, full_matrices=False)
-        keep = sig > RANK_TOL * sig.max(initial=0.0)
+        keep = sig > rank_tol * sig.max(initial=0.0)
         #: (|T|, k) orthonormal basis of the constraint directions, k the numerical rank.
         self.U = U[:, keep]
         self._coords = Vt[keep] / sig[keep, None]  # Σ^{-1} V^T, (k, m)
@@ -275,6 +282,8 @@ class LocalSystem:
         loc = self.band.local_dofs(T)
         self._own = (loc >= 0) & (loc < self.dyn.n_owned)
         self._loc = loc[self._own]  # local dofs of T this process owns (adds their forces)
+        if self._own.all():  # serial: no selection needed
+            self._own = slice(None)
         Yc = np.zeros((len(T), m))
         self._Q = Ainv
         if m:
@@ -312,7 +321,7 @@ class LocalSystem:
         dyn, m, R, T, st = self.dyn, self._m, self._R, self._T, self.state
         du_T = self.greens.restrict(self._sel, du)  # Δu_0 on T, the same on every process
         du_c = du_T
-        c_T = np.zeros(len(T))  # the forces on T that move them
+        c_T = None  # the forces on T that move them
         if m:
             cb = self._basis
             r_c = _constraint_gap(self.constraint.d, self.constraint.val, st.u, self._ci, du_T,
@@ -341,7 +350,7 @@ class LocalSystem:
         if m:
             self.mu = cb.multipliers(z_c)
             con_T = cb.U @ z_c
-            c_T = c_T + con_T
+            c_T = con_T if c_T is None else c_T + con_T
         self.greens.apply(self._sel, c_T, du)
         own = self._own
         return LocalLoads(self._loc, f_T[own] if f_T is not None else None,
