@@ -62,3 +62,14 @@ def test_compiled_and_interpreted_active_set_agree():
     assert runs[0][2] == runs[1][2]
     assert np.array_equal(runs[0][3], runs[1][3])
     assert runs[0][0][4] == 0.0  # a region of no length carries no force
+
+
+@pytest.mark.parametrize("R", [3, 25])
+def test_the_bvls_fallback_gives_the_same_solution(R):
+    """max_iter = 0 sends the solve straight to the fallback used when the active set cycles."""
+    W, w0, length = _problem(11, R)
+    f, v, state, it = friction._solve_box(w0, W, length, None, 0)
+    assert it == 1
+    np.testing.assert_allclose(f, _reference(W, w0, length), rtol=1e-7, atol=1e-9 * length.max())
+    np.testing.assert_allclose(v, w0 + W @ f, rtol=1e-10, atol=1e-12)
+    assert np.array_equal(state == 0.0, np.abs(f) < length * (1 - 1e-9))

@@ -318,13 +318,9 @@ def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarr
     sol = lsq_linear(L.T, rhs, bounds=(-lim, lim), method="bvls", tol=1e-14)
     f = np.clip(sol.x, -bound, bound)
     # BVLS finds the active set; the forces on it are then solved exactly (BVLS's own
-    # iterate is only as accurate as its tolerance)
+    # iterate is only as accurate as its tolerance): one pass of the active-set loop
     up = (f >= bound * (1.0 - 1e-9)) & ~none
     lo = (f <= -bound * (1.0 - 1e-9)) & ~none
-    inner = ~(up | lo | none)
-    f = np.where(up, bound, np.where(lo, -bound, 0.0))
-    if inner.any():
-        Wi = W[inner]
-        f[inner] = np.linalg.solve(Wi[:, inner], -(w0[inner] + Wi[:, ~inner] @ f[~inner]))
-    v = w0 + W @ f
-    return f, v, up.astype(float) - lo, max_iter + 1
+    state = up.astype(float) - lo
+    f, v, _, _ = _box_active_set(w0, W, bound, state.copy(), 1)
+    return f, v, state, max_iter + 1
