@@ -23,7 +23,7 @@ from needle_dolfinx.simulation import Simulation
 def main(out: str, h: float, solver: str, t_end: float = 1.0) -> None:
     comm = MPI.COMM_WORLD
     t0 = time.perf_counter()
-    sim = Simulation(paper_scene(mesh={"h": h}, time={"t_end": t_end}, solver={"kind": solver}), comm)
+    sim = Simulation.from_scene(paper_scene(mesh={"h": h}, time={"t_end": t_end}, solver={"kind": solver}), comm)
     setup = time.perf_counter() - t0
     steps, rows = [], []
     for _ in range(sim.n_steps):
@@ -38,7 +38,7 @@ def main(out: str, h: float, solver: str, t_end: float = 1.0) -> None:
     if comm.rank == 0:
         json.dump({"ranks": comm.size, "h": h, "solver": solver, "dofs": sim.dofs,
                    "median_step_s": float(np.median(steps)), "solved_steps": len(steps),
-                   "setup_s": setup, "greens_columns": sim.local.greens.solves,
+                   "setup_s": setup, "greens_columns": sim.lcm.columns.solves,
                    "series": rows}, open(out, "w"))
 
 

@@ -50,7 +50,7 @@ def _merge(a: dict, b: dict) -> dict:
 def run_case(overrides: dict, law: str, implicit: bool = True) -> dict:
     """One stress run; returns its metrics."""
     sc = small_scene(**_merge(overrides, {"friction": {"law": law, "implicit": implicit}}))
-    sim = Simulation(sc)
+    sim = Simulation.from_scene(sc)
     m = sc["motion"]
     t_hold = (m["t_insert"] + 0.02, m["t_insert"] + m["t_hold"] - 0.02)
     K = {"sign": sc["friction"]["K"], "tanh": sc["friction"]["K"], "karnopp": sc["friction"]["D"]}[law]

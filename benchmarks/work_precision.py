@@ -23,7 +23,7 @@ from needle_dolfinx.simulation import Simulation
 
 
 def _run(h: float, dt: float, t_end: float, points: np.ndarray, t_sample: float) -> dict:
-    sim = Simulation(paper_scene(mesh={"h": h}, time={"dt": dt, "t_end": t_end}))
+    sim = Simulation.from_scene(paper_scene(mesh={"h": h}, time={"dt": dt, "t_end": t_end}))
     res = timed_run(sim, keep_rows=True, sample_at=t_sample, points=points)
     rows = res["rows"]
     return {"t": np.array([r["t"] for r in rows]),

@@ -125,7 +125,7 @@ except sc.SceneError as e:
 # act through a small system on the few nodes of the local regions, on top of those
 # factors.
 
-sim = Simulation(scene, comm)
+sim = Simulation.from_scene(scene, comm)
 log.info(f"{sim.dofs} dofs, {sim.n_steps} steps; N_C at {sim.X[sim.nc_block]} m")
 
 # ## Running

@@ -59,7 +59,8 @@ from mpi4py import MPI
 
 from needle_dolfinx import logs, output, plotting
 from needle_dolfinx import scene as sc
-from needle_dolfinx.simulation import COLUMNS, Simulation, friction_law
+from needle_dolfinx.builder import friction_law
+from needle_dolfinx.simulation import COLUMNS, Simulation
 
 comm = MPI.COMM_WORLD
 log = logs.setup(rank=comm.rank)
@@ -118,7 +119,7 @@ if comm.rank == 0:
 # tissue at rest, so nothing had to be solved. `observables()` gives the time-series row.
 # The results folder writer keeps the CSV and the snapshots as the command line would.
 
-sim = Simulation(scene, comm)
+sim = Simulation.from_scene(scene, comm)
 n = sim.needle.n
 log.info(f"{sim.dofs} dofs, {sim.n_steps} steps; needle axis n = ({n[0]:.3f}, {n[1]:.3f})")
 

@@ -267,7 +267,7 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
         try:
             if sim is None:
                 log.info("building the tissue mesh and the operators")
-                sim = Simulation(scene, comm)
+                sim = Simulation.from_scene(scene, comm)
             logs.silence_jit()  # Simulation mutes every INFO message; unmute ours
             info.setup_time = time.perf_counter() - t_start
             info.dofs = sim.dofs
@@ -376,9 +376,8 @@ def _fill(info: RunInfo, sim, t_start: float) -> None:
     info.skipped_steps = int(sim.skipped)
     info.steps = info.solved_steps + info.skipped_steps
     info.t_reached = float(sim.dyn.t)
-    info.factorizations = int(getattr(sim.dyn, "factorizations", 0))
+    info.factorizations = int(sim.dyn.factorizations)
     # solves with the existing factors for the columns A^{-1} e_t of the local system
-    greens = getattr(getattr(sim, "local", None), "greens", None)
-    info.greens_solves = int(getattr(greens, "solves", 0))
+    info.greens_solves = int(sim.lcm.columns.solves)
     info.timings = {"setup": info.setup_time, "lcm": sim.times.lcm, "solve": sim.times.solve,
                     "output": sim.times.output}

@@ -6,34 +6,28 @@ Each step from t_n to t_{n+1}:
    x = X + u_n, walking from the last LR_T; update the chain of local regions.
 2. **Local constraints** (eq. 6): if the chain changed, hand its frozen crossing points to
    the shaft constraint (new Schur columns only; the big matrix keeps its factors).
-3. **Friction** (eqs. 9-17): the load hook turns each region's contact length and
-   relative velocity into point loads at its nodes, added to the right-hand side.
-4. **Solve** the generalized-α step of M ü + C u̇ + K u = F_ext + G λ.
+3. **Solve** the generalized-α step of M ü + C u̇ + K u = F_ext + G λ. On the default
+   implicit path the friction (eqs. 9-17) is solved inside it, stick-slip exact, by the
+   LCM's correction of the increment; with ``friction.implicit = false`` it enters as the
+   paper's explicit point loads through the integrator's load hook.
 
 Nothing is solved while the needle is out of the tissue and the tissue is at rest.
+:meth:`Simulation.observables` turns the state into a row of :data:`COLUMNS`.
+
+A simulation is built from objects (an integrator, a needle, the LCM, options), or from a
+scene with :meth:`Simulation.from_scene` (:mod:`needle_dolfinx.builder`).
 """
 from __future__ import annotations
 
 import math
 import time
-from types import SimpleNamespace
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 from mpi4py import MPI
 
-from needle_dolfinx import compat
-from needle_dolfinx.geometry.needle import MotionPhase, Needle, paper_motion
-from needle_dolfinx.geometry.regions import RegionChain
-from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry
-from needle_dolfinx.geometry.band import NeedleBand
-from needle_dolfinx.lcm.friction_loads import FrictionLoads
-from needle_dolfinx.lcm.local_system import LocalSystem
-from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
-from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
-from needle_dolfinx.physics import registry
-from needle_dolfinx.physics.friction import make_law
+__all__ = ["COLUMNS", "DivergenceError", "SimulationOptions", "StepTimes", "Simulation"]
 
 #: The columns of a time-series row, in order (SI units).
 COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
@@ -46,17 +40,20 @@ class DivergenceError(RuntimeError):
     """The solution blew up; the message names the step and the likely cause."""
 
 
-def motion_phases(m: dict) -> list[MotionPhase]:
-    """The scene's insert-hold-retract-rest motion."""
-    return paper_motion(m["speed"], m["t_insert"], m["t_hold"], m["t_retract"], m["t_rest"])
+@dataclass
+class SimulationOptions:
+    """How a simulation runs.
 
+    Attributes:
+        t_end: end time, s.
+        rest_tol: skip solves while out of contact and max|u| < rest_tol m,
+            max|v| < rest_tol m/s.
+        probe_block: band block whose relative velocity is recorded; None: N_C.
+    """
 
-def friction_law(f: dict):
-    """The scene's friction law, or None for 'none'."""
-    params = {"sign": ("K",), "tanh": ("K", "v_s"), "karnopp": ("C", "b", "D", "dv")}
-    if f["law"] == "none":
-        return None
-    return make_law(f["law"], **{k: f[k] for k in params[f["law"]]})
+    t_end: float
+    rest_tol: float = 1e-9
+    probe_block: int | None = None
 
 
 @dataclass
@@ -69,83 +66,50 @@ class StepTimes:
 
 
 class Simulation:
-    """A needle insertion scene ready to run.
+    """A needle insertion ready to run.
 
     Args:
-        scene: a validated :class:`needle_dolfinx.scene.Scene`.
-        comm: MPI communicator.
+        dyn: the tissue integrator (:class:`needle_dolfinx.dynamics.Dynamics`).
+        needle: the needle and its motion.
+        lcm: the finalized :class:`needle_dolfinx.lcm.method.LocalConstraintMethod` on ``dyn``.
+        options: end time, rest tolerance, probe.
+        comm: MPI communicator (default: the mesh's).
+        tissue_mesh: the tissue mesh and its tags, kept for output (optional).
+        scene: the scene it was built from, if any (kept for output).
     """
 
-    def __init__(self, scene, comm=MPI.COMM_WORLD) -> None:
-        compat.silence_jit()
-        self.scene, self.comm = scene, comm
-        ms, ts, nd, tm = scene["mesh"], scene["tissue"], scene["needle"], scene["time"]
-        geom = BlockGeometry(width=ms["width"], height=ms["height"], x_contact=ms["x_contact"],
-                             h=ms["h"], h_path=ms["h_path"], theta_deg=nd["angle_deg"],
-                             path_depth=1.2 * scene["motion"]["speed"] * scene["motion"]["t_insert"])
-        # Mesh (layered with [layers]), tissue form and integrator from the registry (issue 7).
-        self.tissue_mesh = registry.build_mesh(scene, geom, comm)
-        msh = self.tissue_mesh.mesh
-        self.V = compat.vector_space(msh, ms["degree"])
-        self.tissue = registry.build_tissue(scene, self.tissue_mesh)
-        self.scheme = GeneralizedAlpha(tm["rho_inf"], tm["dt"])
-        kind = None if scene["solver"]["kind"] == "auto" else scene["solver"]["kind"]
-        self.dyn = registry.build_dynamics(self.V, self.tissue, self.tissue_mesh.facet_tags.find(TAGS["bottom"]),
-                                           self.scheme, solver=kind)
-        self.needle = Needle(origin=geom.contact_point, angle_deg=nd["angle_deg"], radius=nd["radius"],
-                             phases=motion_phases(scene["motion"]), depth0=nd["depth0"])
-
-        # The LCM works on the band of cells along the needle path, the same on every
-        # process (geometry/band.py); everything below is in band numbering.
-        mo = scene["motion"]
-        depth_max = self.needle.max_depth
-        width = scene["lcm"]["band_width"] or 4.0 * ms["h"]
-        self.band = NeedleBand(self.V, self.needle.origin, self.needle.n, ahead=depth_max + 2 * ms["h"],
-                               back=0.25 * ms["height"], width=width)
-        self.topo = self.band.topo
-        self.X = self.band.X
-        self.state = SimpleNamespace(u=np.zeros(2 * self.band.num_blocks), v=None, a=None, t=None)
-        self.nc_block = self.band.nearest_block(geom.contact_point)
-        self.chain = RegionChain(self.topo, self.needle.origin, self.needle.n, self.nc_block)
-        law = registry.build_friction_law(scene, friction_law(scene["friction"]), self.tissue_mesh,
-                                          self.chain, friction_law, band=self.band)  # per layer
-        implicit = scene["friction"]["implicit"]
-        self.friction = None
-        if law is not None:
-            self.friction = FrictionLoads(self.chain, self.needle, law, self.X, self.state,
-                                          self.band.add_to_local)
-            if not implicit:
-                self.dyn.loads.append(self.friction)  # the paper's explicit point loads
-        self.constraint = None
-        if scene["lcm"]["shaft_constraint"]:
-            fixed = self.band.fixed_dofs(self.dyn.fixed_blocks)
-            self.constraint = ShaftConstraint(self.needle.normal, self.needle.origin, self.X, fixed)
-        self.local = LocalSystem(self.dyn, self.band, self.state, self.constraint, self.friction,
-                                 implicit=implicit)
-        if self.local.implicit or self.constraint is not None:
-            self.dyn.constraint = self.local
-        probe = scene["lcm"]["probe"]
-        self.probe_block = self.nc_block if probe == "N_C" else self._probe_block(np.asarray(probe, float))
-        self.n_steps = int(round(tm["t_end"] / tm["dt"]))
+    def __init__(self, dyn, needle, lcm, options: SimulationOptions, comm=None, tissue_mesh=None,
+                 scene=None) -> None:
+        if not lcm.finalized:
+            raise RuntimeError("Simulation: the LCM must be finalized (lcm.finalize())")
+        self.dyn, self.needle, self.lcm, self.options = dyn, needle, lcm, options
+        self.comm = comm if comm is not None else dyn.comm
+        self.tissue_mesh, self.scene = tissue_mesh, scene
+        self.V, self.tissue, self.scheme = dyn.V, dyn.tissue, dyn.scheme
+        self.nc_block = lcm.chain.nc_block
+        self.probe_block = self.nc_block if options.probe_block is None else options.probe_block
+        self.n_steps = int(round(options.t_end / self.scheme.dt))
         self.skipped = 0
         self.times = StepTimes()
 
-    def _probe_block(self, p: np.ndarray) -> int:
-        """The band block nearest to p; the probe must lie in the needle band."""
-        b = self.band.nearest_block(p)
-        if np.linalg.norm(self.X[b] - p) > 2.0 * self.scene["mesh"]["h"]:
-            raise ValueError(f"lcm.probe = {p.tolist()}: must lie within lcm.band_width of the "
-                             f"needle path (nearest band node {self.X[b].tolist()})")
-        return b
+    @classmethod
+    def from_scene(cls, scene, comm=MPI.COMM_WORLD) -> "Simulation":
+        """The simulation of a validated scene (:func:`needle_dolfinx.builder.from_scene`)."""
+        from needle_dolfinx.builder import from_scene
+        return from_scene(scene, comm)
 
-    def refresh_state(self) -> SimpleNamespace:
+    # the LCM's parts, by name
+    band = property(lambda self: self.lcm.band)
+    chain = property(lambda self: self.lcm.chain)
+    friction = property(lambda self: self.lcm.friction)
+    shaft = property(lambda self: self.lcm.shaft)
+    state = property(lambda self: self.lcm.state)
+    X = property(lambda self: self.lcm.band.X)
+    topo = property(lambda self: self.lcm.band.topo)
+
+    def refresh_state(self):
         """Bring u, v, a at the band nodes up to date (one reduction under MPI)."""
-        st = self.state
-        if st.t != self.dyn.t or st.v is None:
-            d = self.dyn
-            st.u, st.v, st.a = self.band.gather(d.u.x.array, d.v.x.array, d.a.x.array)
-            st.t = d.t
-        return st
+        return self.lcm.refresh_state()
 
     @property
     def dofs(self) -> int:
@@ -153,10 +117,11 @@ class Simulation:
 
     def current_coordinates(self) -> np.ndarray:
         """x = X + u at the band nodes, (n_band_blocks, 2)."""
-        return self.X + self.refresh_state().u.reshape(-1, 2)
+        return self.lcm.current_coordinates()
 
     def at_rest(self) -> bool:
-        tol = self.scene["solver"]["rest_tol"]
+        """Whether max|u| and max|v| are below ``options.rest_tol``."""
+        tol = self.options.rest_tol
         um, vm = self.dyn.max_norms()
         return um < tol and vm < tol
 
@@ -164,22 +129,16 @@ class Simulation:
         """One step of the algorithm; returns whether a solve was done."""
         t1 = self.dyn.t + self.scheme.dt
         t0 = time.perf_counter()
-        # 1-2: contact detection (eqs. 7-8) and the local constraints (eq. 6).
-        if self.friction is not None or self.constraint is not None:
-            changed = self.chain.update(self.current_coordinates(), self.needle.depth(t1))
-            if changed:
-                if self.constraint is not None:
-                    self.constraint.set_points(self.chain.entry_points, self.state.u)
-                self.local.refresh()
+        self.lcm.detect_contact(t1)  # eqs. 7-8
+        self.lcm.update_local_constraints()  # eq. 6
         t1w = time.perf_counter()
         self.times.lcm += t1w - t0
         if len(self.chain) == 0 and self.at_rest():
             self.dyn.advance_at_rest()
-            if self.friction is not None:
-                self.friction.reset_observables()
+            self.lcm.reset_observables()
             self.skipped += 1
             return False
-        # 3-4: friction point loads enter through the load hook; solve.
+        # The step; on the implicit path the friction (eqs. 9-17) is solved inside it.
         try:
             self.dyn.step()
         except (ValueError, np.linalg.LinAlgError) as err:
@@ -195,12 +154,14 @@ class Simulation:
         return True
 
     def _diverged(self) -> DivergenceError:
-        fr = self.scene["friction"]
+        fr = self.friction
+        law = fr.law.name if fr is not None else "none"
+        explicit = fr is not None and not self.lcm.implicit
         return DivergenceError(
             f"step {self.dyn.steps} (t = {self.dyn.t + self.scheme.dt:.6g} s): the solution is not "
             f"finite; likely cause: a load or friction force that is not finite, or time.dt = "
-            f"{self.scheme.dt:g} s too large for the friction law '{fr['law']}'"
-            f"{' evaluated explicitly (try friction.implicit = true)' if not fr['implicit'] else ''}")
+            f"{self.scheme.dt:g} s too large for the friction law '{law}'"
+            f"{' evaluated explicitly (try friction.implicit = true)' if explicit else ''}")
 
     def observables(self, solved: bool) -> dict:
         """The time-series row of the current state (see :data:`COLUMNS`)."""
@@ -217,7 +178,7 @@ class Simulation:
         f_total = float(fr.forces.sum()) if fr is not None else 0.0
         f_nc = fr.at_node(b) if fr is not None else 0.0  # the loads of the step just taken
         vprobe = v[2 * p] * n[0] + v[2 * p + 1] * n[1] - self.needle.speed(d.t)
-        res = self.constraint.max_residual(u) if self.constraint is not None else 0.0
+        res = self.lcm.max_residual()
         e = d.energy
         return {"t": d.t, "tip_depth": depth, "contact_length": l_c,
                 "n_regions": len(self.chain),

@@ -360,7 +360,7 @@ def test_diverged_or_failed_run_keeps_rows(tmp_path, error):
     from needle_dolfinx import output
     from needle_dolfinx.simulation import DivergenceError, Simulation
     scene = sc.load(FAST, ["time.t_end=0.4", "output.interval=0.04"])
-    sim = Simulation(scene)
+    sim = Simulation.from_scene(scene)
     step, calls = sim.step, {"n": 0}
 
     def failing_step():

@@ -1,7 +1,7 @@
 """The Coulomb stick-slip solve (a box-constrained QP) against an independent solver.
 
 min ½ fᵀ W f + w0ᵀ f, |f_k| <= c_k is solved by the active-set loop of
-:func:`needle_dolfinx.physics.friction.solve_stick_slip`; here scipy's bounded least squares
+:func:`needle_dolfinx.lcm.stick_slip.solve_stick_slip`; here scipy's bounded least squares
 (BVLS) on the equivalent problem ‖Lᵀ f + L⁻¹ w0‖² (W = L Lᵀ) gives the reference, and the
 optimality conditions are checked directly: v = w0 + W f, v_k = 0 where |f_k| < c_k, and
 f_k = -c_k sgn v_k where v_k ≠ 0.
@@ -12,8 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import lsq_linear
 
-from needle_dolfinx.physics import friction
-from needle_dolfinx.physics.friction import SignLaw, solve_stick_slip
+from needle_dolfinx.lcm import stick_slip
+from needle_dolfinx.lcm.stick_slip import solve_stick_slip
+from needle_dolfinx.physics.friction import SignLaw
 
 
 def _problem(seed: int, R: int):
@@ -48,12 +49,12 @@ def test_box_qp_matches_bvls_and_its_optimality_conditions(seed, R, warm):
     assert np.array_equal(state == 0.0, inside)
 
 
-@pytest.mark.skipif(not hasattr(friction._box_active_set, "py_func"), reason="not compiled")
+@pytest.mark.skipif(not hasattr(stick_slip._box_active_set, "py_func"), reason="not compiled")
 def test_compiled_and_interpreted_active_set_agree():
     W, w0, length = _problem(3, 12)
     length[4] = 0.0
     runs = []
-    for fn in (friction._box_active_set, friction._box_active_set.py_func):
+    for fn in (stick_slip._box_active_set, stick_slip._box_active_set.py_func):
         state = np.full(12, np.nan)
         f, v, it, none = fn(w0, W, length, state, 40)
         assert none[4] and none.sum() == 1
@@ -68,7 +69,7 @@ def test_compiled_and_interpreted_active_set_agree():
 def test_the_bvls_fallback_gives_the_same_solution(R):
     """max_iter = 0 sends the solve straight to the fallback used when the active set cycles."""
     W, w0, length = _problem(11, R)
-    f, v, state, it = friction._solve_box(w0, W, length, None, 0)
+    f, v, state, it = stick_slip._solve_box(w0, W, length, None, 0)
     assert it == 1
     np.testing.assert_allclose(f, _reference(W, w0, length), rtol=1e-7, atol=1e-9 * length.max())
     np.testing.assert_allclose(v, w0 + W @ f, rtol=1e-10, atol=1e-12)

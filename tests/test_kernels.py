@@ -133,10 +133,10 @@ def test_friction_matrix_kept_between_changes_equals_a_fresh_one():
                     "motion": {"speed": 0.02, "t_insert": 0.5, "t_hold": 0.1, "t_retract": 0.2,
                                "t_rest": 0.0},
                     "time": {"dt": 5e-3, "t_end": 0.45}, "output": {"interval": 0.0, "figures": False}})
-    sim = Simulation(sc)
+    sim = Simulation.from_scene(sc)
     for _ in range(sim.n_steps):
         sim.step()
-    loc = sim.local
+    loc = sim.lcm.local
     assert loc._R >= 3
     y = loc.friction.rows()[1].ravel() * loc._moves_f
     W = loc._friction_matrix(y).copy()

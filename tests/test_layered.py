@@ -144,7 +144,7 @@ def test_lcm_region_lengths_sum_to_depth_across_layers(angle, h, h_path):
     """As tests/test_lcm_physics.py::test_region_lengths_sum_to_depth_in_stiff_tissue,
     on the layered mesh, with per-layer friction K."""
     from needle_dolfinx.simulation import Simulation
-    sim = Simulation(layered_scene(angle, h, h_path))
+    sim = Simulation.from_scene(layered_scene(angle, h, h_path))
     # chain cells are needle-band cells: map the per-cell layers into band order
     layers = sim.band.cell_data(cell_layers(sim.tissue_mesh, Layers(depths=(0.002, 0.008))))
     K = np.array([120.0, 30.0, 60.0])
@@ -198,7 +198,7 @@ def test_shipped_scenes_build_their_model(name, dynamics, tissue):
     """The shipped scenes select mesh, form and integrator through the registry."""
     from needle_dolfinx.scene import load
     from needle_dolfinx.simulation import Simulation
-    sim = Simulation(load(name, ["time.t_end=0.02"]))
+    sim = Simulation.from_scene(load(name, ["time.t_end=0.02"]))
     assert type(sim.dyn).__name__ == dynamics and type(sim.tissue).__name__ == tissue
     if name == "layered.toml":
         assert sim.tissue_mesh.layer_tags == (11, 12, 13)

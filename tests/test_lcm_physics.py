@@ -43,7 +43,7 @@ def test_region_lengths_sum_to_depth_in_stiff_tissue(angle, h, h_path, degree):
                      mesh={"h": h, "h_path": h_path, "degree": degree},
                      motion={"speed": 0.04, "t_insert": 0.5, "t_hold": 0.0, "t_retract": 0.0,
                              "t_rest": 0.0}, time={"t_end": 0.5})
-    sim = Simulation(sc)
+    sim = Simulation.from_scene(sc)
     depths, lengths = [], []
 
     def check(sim, solved):
@@ -63,7 +63,7 @@ def test_region_lengths_sum_to_depth_in_stiff_tissue(angle, h, h_path, degree):
 def test_friction_signs(law, implicit):
     # tanh with a wide velocity scale: smooth, no stick, so the sign is clean everywhere
     sc = small_scene(friction={"law": law, "v_s": 0.05, "implicit": implicit})
-    rows = run_rows(Simulation(sc))
+    rows = run_rows(Simulation.from_scene(sc))
     t = np.array([r["t"] for r in rows])
     f = np.array([r["friction_total"] for r in rows])
     insert = (t > 0.05) & (t < 0.3)
@@ -84,7 +84,7 @@ def test_returns_to_rest():
     # Kelvin-Voigt with ν_vis = ν relaxes as exp(-t E/c), c/E = 1 s: 8 relaxation times.
     sc = small_scene(motion={"t_rest": 8.0}, time={"t_end": 8.7, "dt": 1e-2},
                      solver={"rest_tol": 1e-6})
-    sim = Simulation(sc)
+    sim = Simulation.from_scene(sc)
     run_rows(sim)
     um, vm = sim.dyn.max_norms()
     assert um < 1e-6 and vm < 1e-6, (um, vm)
@@ -97,7 +97,7 @@ def test_force_balance_every_step(law, implicit, degree):
     """Σ_direction (M a_α) = bottom reaction + friction + constraint forces, every step."""
     sc = small_scene(friction={"law": law, "implicit": implicit}, needle={"angle_deg": 60.0},
                      mesh={"degree": degree})
-    sim = Simulation(sc)
+    sim = Simulation.from_scene(sc)
     msh = sim.V.mesh
     p, w = ufl.TrialFunction(sim.V), ufl.TestFunction(sim.V)
     M = compat.assemble_matrix(fem.form(sim.tissue.mass(p, w, ufl.dx(domain=msh))))
@@ -131,7 +131,7 @@ def test_force_balance_every_step(law, implicit, degree):
 def distance_of_shaft_points_from_line(shaft_constraint: bool) -> tuple[float, int]:
     """Run the 60° scene; the largest distance of a frozen crossing point from the needle
     line (computed here from the current nodes and the ratios) and how many were seen."""
-    sim = Simulation(small_scene(needle={"angle_deg": 60.0}, lcm={"shaft_constraint": shaft_constraint}))
+    sim = Simulation.from_scene(small_scene(needle={"angle_deg": 60.0}, lcm={"shaft_constraint": shaft_constraint}))
     worst, seen = 0.0, 0
     for _ in range(sim.n_steps):
         sim.step()
@@ -160,7 +160,7 @@ def test_implicit_sign_law_sticks_during_hold_without_chatter():
     v* = 0 with a steady force; the paper's explicit evaluation flips sign step by step."""
     results = {}
     for implicit in (True, False):
-        rows = run_rows(Simulation(small_scene(friction={"implicit": implicit})))
+        rows = run_rows(Simulation.from_scene(small_scene(friction={"implicit": implicit})))
         t = np.array([r["t"] for r in rows])
         hold = (t > 0.33) & (t < 0.4)
         f = np.array([r["friction_total"] for r in rows])[hold]

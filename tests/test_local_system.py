@@ -183,7 +183,7 @@ def test_two_factorizations_give_the_same_run_near_a_vertex():
     from needle_dolfinx.simulation import Simulation
     runs = []
     for kind in ("petsc-cholesky", "mumps"):
-        sim = Simulation(short_paper_scene(kind))
+        sim = Simulation.from_scene(short_paper_scene(kind))
         runs.append([sim.observables(sim.step()) for _ in range(sim.n_steps)])
     a, b = runs
     worst = {}

@@ -68,7 +68,7 @@ def test_cholesky_halves_are_the_inverse():
 def fast_sim():
     scene = from_dict({"mesh": {"h": 4e-3}, "time": {"dt": 4e-3, "t_end": 1.0},
                        "output": {"interval": 0.0, "figures": False}})
-    return Simulation(scene)
+    return Simulation.from_scene(scene)
 
 
 @pytest.mark.parametrize("sparse", [False, True])  # the block F_{U,T} dense or CSR
@@ -121,7 +121,7 @@ def test_carried_products_match_fresh_products(nu_vis):
     scene = from_dict({"mesh": {"h": 4e-3}, "tissue": {"nu_vis": nu_vis},
                        "time": {"dt": 4e-3, "t_end": 2.6},
                        "output": {"interval": 0.0, "figures": False}})
-    sim = Simulation(scene)
+    sim = Simulation.from_scene(scene)
     dyn = sim.dyn
     assert dyn._given is not None and dyn._given[0] == ("K" if nu_vis == 0.35 else "C")
     for _ in range(sim.n_steps):

@@ -42,7 +42,7 @@ def test_explicit_friction_chatters_implicit_does_not(law):
 
 
 def test_divergence_stops_at_once_naming_the_step():
-    sim = Simulation(small_scene())
+    sim = Simulation.from_scene(small_scene())
     steps = []
 
     def poison(t, f):

@@ -1,18 +1,43 @@
-"""The rigid needle: a straight line fixed in space, sliding along itself with a
-prescribed piecewise-constant speed (paper §V.A: insert, hold, retract, rest).
+"""The rigid needle: a straight line fixed in space, sliding along itself as its motion says.
 
 The axis points into the tissue, at the angle θ_pos to the +x axis measured clockwise
 (θ_pos = 90° is vertical, downwards): n = (cos θ_pos, -sin θ_pos). The line passes through
 the reference position o of the contact point N_C, so the tip is at o + d(t) n, with the
 tip depth d(t) > 0 once the tip is below the surface.
+
+The motion is an object with ``depth(t)``, ``speed(t)`` and ``max_depth``
+(:class:`Motion`): the paper's phases (:class:`PhasedMotion`, §V.A: insert, hold,
+retract, rest), a piecewise-linear table of depths (:class:`TableMotion`), or any user
+object, e.g. one fed live by a device. The simulation only ever asks the motion.
 """
 from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Protocol, Sequence, runtime_checkable
 
 import numpy as np
+
+__all__ = ["Motion", "MotionPhase", "PhasedMotion", "TableMotion", "paper_motion", "Needle"]
+
+
+@runtime_checkable
+class Motion(Protocol):
+    """The needle's motion along its axis.
+
+    Attributes:
+        max_depth: the deepest the tip goes, m: sizes the band of elements the LCM tracks
+            (a live device states its limit).
+    """
+
+    max_depth: float
+
+    def depth(self, t: float) -> float:
+        """Tip depth d(t) along n below the reference surface point, m."""
+
+    def speed(self, t: float) -> float:
+        """Needle speed along n at t, m/s (n^T v_needle in eq. 13)."""
 
 
 @dataclass(frozen=True)
@@ -35,29 +60,17 @@ def paper_motion(speed: float = 0.013, t_insert: float = 2.0, t_hold: float = 2.
             MotionPhase(-speed, t_retract), MotionPhase(0.0, t_rest)]
 
 
-@dataclass
-class Needle:
-    """Rigid straight needle with a prescribed motion along its axis.
+class PhasedMotion:
+    """Phases of constant speed one after the other; at rest after the last.
 
-    Attributes:
-        origin: reference position of N_C on the tissue surface, (2,), m.
-        angle_deg: θ_pos, degrees (90 = vertical).
-        radius: r, m (enters the friction law through 2πr R_f, eq. 15).
-        phases: the motion; after the last phase the needle rests.
+    Args:
+        phases: the phases, in order.
         depth0: tip depth at t = 0, m (< 0: the tip starts above the surface).
     """
 
-    origin: np.ndarray
-    angle_deg: float = 90.0
-    radius: float = 0.5e-3
-    phases: list[MotionPhase] = field(default_factory=paper_motion)
-    depth0: float = 0.0
-
-    def __post_init__(self) -> None:
-        self.origin = np.asarray(self.origin, dtype=float)
-        th = math.radians(self.angle_deg)
-        self.n = np.array([math.cos(th), -math.sin(th)])  # axis, into the tissue
-        self.normal = np.array([-self.n[1], self.n[0]])  # n rotated by +90°
+    def __init__(self, phases: Sequence[MotionPhase], depth0: float = 0.0) -> None:
+        self.phases = list(phases)
+        self.depth0 = float(depth0)
         ends = np.cumsum([0.0] + [p.duration for p in self.phases])
         depths = self.depth0 + np.cumsum([0.0] + [p.velocity * p.duration for p in self.phases])
         self._t, self._d = ends, depths
@@ -78,7 +91,6 @@ class Needle:
         return bisect.bisect_right(self._t_list, t) - 1
 
     def depth(self, t: float) -> float:
-        """Tip depth d(t) along n below the reference surface point, m."""
         k = self._phase(t)
         if k < 0:
             return float(self._d[0])
@@ -87,9 +99,81 @@ class Needle:
         return float(self._d[k] + self._v[k] * (t - self._t[k]))
 
     def speed(self, t: float) -> float:
-        """Needle speed along n at t, m/s (n^T v_needle in eq. 13)."""
         k = self._phase(t)
         return 0.0 if k < 0 or k >= len(self.phases) else float(self._v[k])
+
+
+class TableMotion:
+    """A piecewise-linear table of tip depths d(t_i) = d_i; constant outside [t_0, t_last].
+
+    The speed on [t_i, t_{i+1}) is the segment's slope (0 before t_0 and from t_last on).
+
+    Args:
+        times: increasing times t_i, s, (k,) with k >= 2.
+        depths: tip depths d_i, m, (k,).
+
+    Note:
+        Raises ValueError unless the times increase strictly and the arrays match.
+    """
+
+    def __init__(self, times: Sequence[float], depths: Sequence[float]) -> None:
+        t, d = np.asarray(times, dtype=float), np.asarray(depths, dtype=float)
+        if t.ndim != 1 or t.shape != d.shape or t.size < 2 or np.any(np.diff(t) <= 0.0):
+            raise ValueError("TableMotion: times must increase strictly and match depths (>= 2 values)")
+        self.times, self.depths = t, d
+        self._slope = np.append(np.diff(d) / np.diff(t), 0.0)
+        self._t_list = [float(x) for x in t]
+
+    @property
+    def max_depth(self) -> float:
+        return float(self.depths.max())
+
+    def depth(self, t: float) -> float:
+        return float(np.interp(t, self.times, self.depths))
+
+    def speed(self, t: float) -> float:
+        k = bisect.bisect_right(self._t_list, t) - 1
+        return 0.0 if k < 0 else float(self._slope[k])
+
+
+class Needle:
+    """Rigid straight needle moving along its axis.
+
+    Args:
+        origin: reference position of N_C on the tissue surface, (2,), m.
+        angle_deg: θ_pos, degrees (90 = vertical).
+        radius: r, m (enters the friction law through 2πr R_f, eq. 15).
+        motion: a :class:`Motion`; default: ``PhasedMotion(phases, depth0)``.
+        phases: the phases of the default motion (default: :func:`paper_motion`).
+        depth0: tip depth at t = 0 of the default motion, m.
+    """
+
+    def __init__(self, origin, angle_deg: float = 90.0, radius: float = 0.5e-3,
+                 motion: Motion | None = None, phases: Sequence[MotionPhase] | None = None,
+                 depth0: float = 0.0) -> None:
+        self.origin = np.asarray(origin, dtype=float)
+        self.angle_deg, self.radius = float(angle_deg), float(radius)
+        if motion is None:
+            motion = PhasedMotion(paper_motion() if phases is None else phases, depth0)
+        elif phases is not None:
+            raise ValueError("Needle: give a motion or phases, not both")
+        self.motion = motion
+        th = math.radians(self.angle_deg)
+        self.n = np.array([math.cos(th), -math.sin(th)])  # axis, into the tissue
+        self.normal = np.array([-self.n[1], self.n[0]])  # n rotated by +90°
+
+    @property
+    def max_depth(self) -> float:
+        """Deepest tip depth over the motion, m."""
+        return float(self.motion.max_depth)
+
+    def depth(self, t: float) -> float:
+        """Tip depth d(t) along n below the reference surface point, m."""
+        return self.motion.depth(t)
+
+    def speed(self, t: float) -> float:
+        """Needle speed along n at t, m/s (n^T v_needle in eq. 13)."""
+        return self.motion.speed(t)
 
     def tip(self, t: float) -> np.ndarray:
         """Tip position o + d(t) n, (2,), m."""

@@ -7,7 +7,7 @@ A step of the tissue solves A Δu = b + G_c μ + G_f f (see
 - G_f f are the friction point loads (eqs. 15-17), f_k = l_k q(v*_k), with v*_k the
   relative velocity at the end of the step, v_{n+1} = c_1 Δu + v_known (Newmark,
   c_1 = γ/(β Δt)), and the stick-slip law of
-  :func:`needle_dolfinx.physics.friction.solve_stick_slip`. Sticking is enforced on
+  :func:`needle_dolfinx.lcm.stick_slip.solve_stick_slip`. Sticking is enforced on
   v_{n+1}: enforcing it at the generalized-α level instead leaves v_{n+1} alternating
   in sign, decaying only by α_f/(1 - α_f) per step.
 
@@ -57,7 +57,7 @@ from scipy.linalg.lapack import dpotrs as potrs
 
 from needle_dolfinx.lcm.columns import GreensColumns, HalfColumns
 from needle_dolfinx.numerics.kernels import jit
-from needle_dolfinx.physics.friction import solve_stick_slip
+from needle_dolfinx.lcm.stick_slip import solve_stick_slip
 
 
 #: Singular values of the constraint rows below this fraction of the largest count as zero:
@@ -226,25 +226,27 @@ class ConstraintBasis:
 class LocalSystem:
     """Shaft constraints and (optionally implicit) friction enforced on each tissue solve.
 
-    Implements the :class:`needle_dolfinx.dynamics.Constraint` protocol.
+    The integrator reaches it through :class:`needle_dolfinx.lcm.method.LocalConstraintMethod`
+    (the :class:`needle_dolfinx.dynamics.base.LCMHook` protocol).
 
     Args:
-        dyn: the tissue dynamics.
+        dyn: the tissue dynamics (its ``ksp``, ``halves``, ``scheme``, ``fixed_blocks``,
+            ``n_owned``, ``t``).
         band: the needle band; ``state`` holds the band arrays u, v, a at t_n.
         state: refreshed by the simulation at the start of every step.
-        constraint: the shaft-constraint rows (band dofs), or None.
+        shaft: the shaft-constraint rows (band dofs), or None.
         friction: the friction loads (geometry of the regions), or None.
         implicit: solve friction implicitly (stick-slip); False leaves it to the explicit
             load hook, as the paper does.
     """
 
-    def __init__(self, dyn, band, state, constraint=None, friction=None, implicit: bool = True) -> None:
+    def __init__(self, dyn, band, state, shaft=None, friction=None, implicit: bool = True) -> None:
         self.dyn, self.band, self.state = dyn, band, state
-        self.constraint, self.friction = constraint, friction
+        self.shaft, self.friction = shaft, friction
         self.implicit = implicit and friction is not None
-        # the step works on the forward half of the factor where there is one (serial)
-        self.greens = (HalfColumns(dyn, band) if getattr(dyn, "halves", None) is not None
-                       else GreensColumns(dyn, band))
+        #: the columns of A^{-1} on T: on the forward half of the factor where the step
+        #: works on it (serial Cholesky), else full columns
+        self.columns = HalfColumns(dyn, band) if dyn.halves is not None else GreensColumns(dyn, band)
         # v_{n+1} = c_1 Δu + k_v v_n + k_a a_n: the update is linear, unit inputs give it.
         self.c_1 = dyn.scheme.update(1.0, 0.0, 0.0)[0]
         self._k_v = dyn.scheme.update(0.0, 1.0, 0.0)[0]
@@ -267,14 +269,14 @@ class LocalSystem:
         The dofs T, their columns, (A^{-1})_TT and everything built from the constraints
         stay the same until the next change; only the friction rows (the tip's weights) move.
         """
-        ci = self.constraint.idx if self.constraint is not None else np.zeros((0, 4), dtype=np.int64)
+        ci = self.shaft.idx if self.shaft is not None else np.zeros((0, 4), dtype=np.int64)
         fi = (self.friction.rows()[0] if self.implicit and len(self.friction.chain)
               else np.zeros((0, 12), dtype=np.int64))
         self._m, self._R = len(ci), len(fi)
         T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel()]), return_inverse=True)
         self._T, self._ci = T, ci
-        self._sel = self.greens.select(T)
-        Ainv = self.greens.block(self._sel)  # (A^{-1})_TT
+        self._sel = self.columns.select(T)
+        Ainv = self.columns.block(self._sel)  # (A^{-1})_TT
         self._moves = ~self._fixed[T]  # loads on fixed dofs count, but move nothing
         m = self._m
         self._inv_c, self._inv_f = inv[:4 * m], inv[4 * m:]
@@ -287,7 +289,7 @@ class LocalSystem:
         Yc = np.zeros((len(T), m))
         self._Q = Ainv
         if m:
-            np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), 4)), self.constraint.val.ravel())
+            np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), 4)), self.shaft.val.ravel())
             Yc[~self._moves] = 0.0
             self._basis = ConstraintBasis(Ainv, Yc)
             self._Q = self._basis.Q
@@ -295,6 +297,24 @@ class LocalSystem:
         self._y = np.full(12 * self._R, np.nan)  # the friction rows Q Y_f and W were built for
         self._QY = np.zeros((len(T), self._R))
         self._W = np.zeros((self._R, self._R))
+
+    def on_matrix_changed(self) -> None:
+        """A changed (a new Newton tangent): forget the columns and rebuild from new ones."""
+        self.columns.invalidate()
+        self.refresh()
+
+    def snapshot(self) -> tuple:
+        """The friction results and multipliers of the last :meth:`correct` (copies)."""
+        fr = self.friction
+        obs = None if fr is None else (fr.lengths.copy(), fr.v_star.copy(), fr.forces.copy())
+        return obs, self.mu.copy()
+
+    def restore(self, snap: tuple) -> None:
+        """Go back to a :meth:`snapshot`."""
+        obs, mu = snap
+        if self.friction is not None and obs is not None:
+            self.friction.set_solution(*obs)
+        self.mu = mu
 
     def _friction_matrix(self, y: np.ndarray) -> np.ndarray:
         """W = c_1 Y_f^T Q Y_f for the friction rows y (R*12 values on the dofs inv_f).
@@ -319,12 +339,12 @@ class LocalSystem:
         if not self.active:
             return None
         dyn, m, R, T, st = self.dyn, self._m, self._R, self._T, self.state
-        du_T = self.greens.restrict(self._sel, du)  # Δu_0 on T, the same on every process
+        du_T = self.columns.restrict(self._sel, du)  # Δu_0 on T, the same on every process
         du_c = du_T
         c_T = None  # the forces on T that move them
         if m:
             cb = self._basis
-            r_c = _constraint_gap(self.constraint.d, self.constraint.val, st.u, self._ci, du_T,
+            r_c = _constraint_gap(self.shaft.d, self.shaft.val, st.u, self._ci, du_T,
                                   self._inv_c, self._moves)
             z_c = cb.initial(r_c)  # μ_0, as G_c μ_0 = U z_c
             du_c = du_T + cb.AU @ z_c
@@ -351,7 +371,7 @@ class LocalSystem:
             self.mu = cb.multipliers(z_c)
             con_T = cb.U @ z_c
             c_T = con_T if c_T is None else c_T + con_T
-        self.greens.apply(self._sel, c_T, du)
+        self.columns.apply(self._sel, c_T, du)
         own = self._own
         return LocalLoads(self._loc, f_T[own] if f_T is not None else None,
                           con_T[own] if m else None)

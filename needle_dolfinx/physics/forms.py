@@ -104,13 +104,15 @@ class TissueForm(Protocol):
         rho: density, kg/m^3 (a float or a DG0 Function for layers).
         thickness: out-of-plane thickness b, m; every form carries it, so forces are in N.
 
-    Optional members (looked up with ``getattr``):
+    Optional members (looked up here, by :func:`stored_energy`, :func:`attach`,
+    :func:`commit` and :func:`damping_ratio`, so the integrators need not probe):
         ``stored_energy(u, dx) -> ufl.Form``: the stored (free) energy of the state u, J,
             with the model's internal variables at their current values; default none
             (the energy dict then reports 0 strain energy).
         ``attach(V) -> None``: create the internal-variable Functions on V's mesh.
         ``commit(kin) -> None``: update the internal variables from a converged step
             (kin in "step" or "static" mode, Δu solved, u_old not yet updated).
+        ``damping_ratio``: κ when C = κ K (a bilinear form; saves one product a step).
     """
 
     linear: bool
@@ -155,6 +157,25 @@ def stored_energy(tissue, u, dx: ufl.Measure):
     if callable(getattr(tissue, "stiffness", None)):
         return 0.5 * tissue.stiffness(u, u, dx)
     return None
+
+
+def attach(tissue, V) -> None:
+    """Let a form with internal variables create them on V (its ``attach``, if any)."""
+    fn = getattr(tissue, "attach", None)
+    if callable(fn):
+        fn(V)
+
+
+def commit(tissue, kin: StepKinematics) -> None:
+    """Update a form's internal variables from a converged step (its ``commit``, if any)."""
+    fn = getattr(tissue, "commit", None)
+    if callable(fn):
+        fn(kin)
+
+
+def damping_ratio(tissue) -> float | None:
+    """κ if the form states C = κ K (``damping_ratio``), else None."""
+    return getattr(tissue, "damping_ratio", None)
 
 
 # -- small UFL helpers shared by the forms ------------------------------------------------

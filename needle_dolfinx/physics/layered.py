@@ -192,6 +192,8 @@ class LayeredFrictionLaw:
         self.cell_layer = np.asarray(cell_layer)
         self._cells = cells
         self.name = self.laws[0].name
+        #: per-region bounds differ between layers: the general active-set iteration
+        self.stick_slip = "active-set"
 
     def region_layers(self) -> np.ndarray:
         """Layer index of each current region."""

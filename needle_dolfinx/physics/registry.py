@@ -1,4 +1,4 @@
-"""The registry of tissue forms, and what a scene needs to build mesh, tissue and dynamics.
+"""The registry of tissue forms, and the scene checks of tissue.model and [layers].
 
 A scene names its tissue form in ``tissue.model``:
 
@@ -14,11 +14,8 @@ parameters that differ between layers arrive as DG0 Functions
 (:mod:`needle_dolfinx.physics.layered`), so a form that builds its coefficients with
 :func:`needle_dolfinx.physics.forms.coefficient` is layered for free.
 
-Which integrator: a form with only bilinear ``stiffness``/``damping``/``mass`` and
-``linear = True`` goes to :class:`needle_dolfinx.dynamics.TissueDynamics` (matrices
-assembled once); a form with ``internal_force`` to
-:class:`needle_dolfinx.nonlinear_dynamics.NonlinearDynamics` (one factorization when
-``linear``, Newton otherwise).
+Building a scene's mesh, tissue and integrator from these is the application's
+(:mod:`needle_dolfinx.builder`).
 
 This module imports no DOLFINx at load time, so scene validation stays light.
 """
@@ -165,73 +162,3 @@ def scene_errors(scene: Mapping) -> list[str]:
         errors.append(f"layers.K applies to friction.law 'sign' or 'tanh', not {law!r}; "
                       f"use layers.friction_scale")
     return errors
-
-
-# -- building -------------------------------------------------------------------------------
-def layers_of(scene):
-    """The scene's :class:`needle_dolfinx.physics.layered.Layers`, or None without [layers]."""
-    lay = scene.get("layers")
-    if not lay or not (lay.get("depths") or any(lay.get(k) for k in lay if k != "names")):
-        return None
-    from needle_dolfinx.physics.layered import Layers
-    return Layers.from_scene(lay)
-
-
-def build_mesh(scene, geom, comm):
-    """The tissue mesh: the layered block when the scene has [layers], else the plain one."""
-    layers = layers_of(scene)
-    if layers is None:
-        from needle_dolfinx.geometry.tissue_mesh import build_tissue_mesh
-        return build_tissue_mesh(geom, comm)
-    from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
-    return build_layered_mesh(geom, layers.depths, comm)
-
-
-def build_tissue(scene, tissue_mesh):
-    """The scene's tissue form, with DG0 fields for the layered parameters."""
-    params = {k: v for k, v in scene["tissue"].items() if k != "model"}
-    name = scene["tissue"].get("model", "kelvin-voigt")
-    cls = model_class(name)
-    layers = layers_of(scene)
-    if layers is not None and layers.material:
-        from needle_dolfinx.physics.layered import LayeredKelvinVoigt, layered_parameters
-        params = layered_parameters(params, layers, tissue_mesh)
-        if name == "kelvin-voigt":
-            cls = LayeredKelvinVoigt
-    return construct(cls, params)
-
-
-def build_dynamics(V, tissue, fixed_facets, scheme, solver=None):
-    """TissueDynamics for bilinear linear forms, NonlinearDynamics for residual forms."""
-    from needle_dolfinx.physics.forms import has_residual_form
-    if tissue.linear and not has_residual_form(tissue):
-        from needle_dolfinx.dynamics import TissueDynamics
-        return TissueDynamics(V, tissue, fixed_facets, scheme, solver=solver)
-    from needle_dolfinx.nonlinear_dynamics import NonlinearDynamics
-    return NonlinearDynamics(V, tissue, fixed_facets, scheme, solver=solver)
-
-
-def build_friction_law(scene, law, tissue_mesh, chain, make: Callable[[dict], object], band=None):
-    """Per-layer friction (layers.K, layers.friction_scale) around the scene's law.
-
-    Args:
-        scene: the scene.
-        law: the scene's friction law (None: no friction).
-        tissue_mesh: the (layered) mesh.
-        chain: the region chain, whose cells select each region's layer.
-        make: builds a law from a [friction] table (the simulation's ``friction_law``).
-        band: the needle band when the chain's cells are band cells (the simulation's
-            case): the layer of each band cell is then looked up through it.
-
-    Returns:
-        ``law`` itself without per-layer friction, else a LayeredFrictionLaw.
-    """
-    layers = layers_of(scene)
-    if law is None or layers is None or not layers.friction:
-        return law
-    from needle_dolfinx.physics.layered import LayeredFrictionLaw, cell_layers, layer_friction_params
-    per_layer = layer_friction_params(scene["friction"], scene["friction"]["law"], layers)
-    layer_of_cell = cell_layers(tissue_mesh, layers)
-    if band is not None:
-        layer_of_cell = band.cell_data(layer_of_cell)
-    return LayeredFrictionLaw([make(p) for p in per_layer], layer_of_cell, lambda: chain.cells)

@@ -25,7 +25,7 @@ def placed(x_contact: float, angle: float):
             "motion": {"speed": 0.05, "t_insert": 0.6, "t_hold": 0.0, "t_retract": 0.0, "t_rest": 0.0},
             "needle": {"angle_deg": angle}, "friction": {"implicit": False},
             "time": {"dt": 5e-3, "t_end": 0.55}, "output": {"interval": 0.0, "figures": False}}
-    sim = Simulation(from_dict(base), comm)
+    sim = Simulation.from_scene(from_dict(base), comm)
     for _ in range(sim.n_steps):
         sim.step()
     tip_cell = sim.chain.tip_region.cell

@@ -40,7 +40,7 @@ def path_owners(sim, comm) -> set:
 def main(out: str, angle: float, x_contact: float | None = None) -> None:
     comm = MPI.COMM_WORLD
     for xc in ([x_contact] if x_contact is not None else (0.02, 0.015, 0.01, 0.018, 0.012, 0.008)):
-        sim = Simulation(scene(angle, xc), comm)
+        sim = Simulation.from_scene(scene(angle, xc), comm)
         if comm.size == 1 or len(path_owners(sim, comm)) > 1:
             break
     rows, owners = [], set()

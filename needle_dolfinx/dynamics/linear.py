@@ -1,89 +1,52 @@
-"""The tissue problem in time: matrices assembled once, one factorized solve per step.
+"""Linear tissue forms: matrices assembled once, one factorized solve per step.
 
-The semi-discrete equations of motion (paper eq. 6, with the bottom fixed exactly by
-Dirichlet conditions, the limit of the constraint stabilization of eq. 5) are
+Each step solves the generalized-α equation (:mod:`needle_dolfinx.numerics.generalized_alpha`)
+of M ü + C u̇ + K u = F_ext + G λ (:mod:`.base`) for the increment Δu, with the effective
+matrix A = c_M M + c_C C + c_K K factorized once.
 
-    M ü + C u̇ + K u = F_ext + G λ,
+Two strategies give the same step to round-off (``TissueDynamics(..., fused=...)``,
+tests/test_dynamics_strategies.py):
 
-with M, C, K the mass, viscous and elastic matrices of the tissue forms (eq. 4), F_ext the
-loads (LCM friction point loads, tractions) and G λ the shaft-constraint forces. Each step
-solves the generalized-α equation (:mod:`needle_dolfinx.numerics.generalized_alpha`) for
-the increment Δu with the effective matrix factorized once.
-
-Products M v, M a, C v, C a and K u are carried from step to step and updated with the
-products M Δu, C Δu, K Δu; the energies and the bottom reaction come out of the same
-products. With a direct solver the solve itself gives one of them: A Δu is the known
-right-hand side on the free rows, and A = c_M M + c_C C + c_K K, so a step costs one solve,
-the mass product (through its scalar block) and, unless C = κ K, one more product. In
-serial the solve is split into the halves of the Cholesky factor, and the local system
-corrects the forward half (:mod:`needle_dolfinx.lcm.columns`).
+- the reference step (:meth:`TissueDynamics._step_reference`): the right-hand side from the
+  matrices, the solve, the LCM's correction, :meth:`GeneralizedAlpha.update` and the
+  products of the new state, as the formulas read;
+- the fused fast path (the default): the products M v, M a, C v, C a and K u are carried
+  from step to step (``_S``) and updated with those of the increment; with a direct solver
+  one of them comes out of the solve (``_given``: A Δu is the known right-hand side on the
+  free rows), and one compiled pass (:func:`kernels.newmark_given_k`) does the Newmark
+  update, the energies' dot products and the next right-hand side (``_b_ready``). A step
+  then costs one solve and the mass product through its scalar block (and, unless
+  C = κ K, one more product). In serial the solve is split into the halves of the
+  Cholesky factor, and the LCM corrects the forward half (:mod:`needle_dolfinx.lcm.columns`).
 """
 from __future__ import annotations
 
 import time
-from typing import Callable, Protocol
 
 import numpy as np
 import ufl
 from mpi4py import MPI
 from scipy.linalg.blas import daxpy as axpy
 
-from dolfinx import fem, mesh as dmesh
+from dolfinx import fem
 
 from needle_dolfinx import compat
+from needle_dolfinx.dynamics.base import Dynamics
 from needle_dolfinx.numerics import kernels
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.numerics.products import RowProduct, SparseProduct
 from needle_dolfinx.numerics.solvers import cholesky_halves, factorized_solver, is_direct
+from needle_dolfinx.physics import forms
 from needle_dolfinx.physics.tissue import TissueModel
 
+__all__ = ["TissueDynamics"]
 
-#: A load hook: ``hook(t_alpha, f)`` adds nodal forces (N) into the owned entries of the
-#: local array ``f`` (owned dofs then ghosts, unrolled: dof = 2*block + component).
-LoadHook = Callable[[float, np.ndarray], None]
-
-
-class Constraint(Protocol):
-    """Local forces solved together with the step (shaft constraints, implicit friction)."""
-
-    def correct(self, du: np.ndarray, u: np.ndarray):
-        """Turn the unconstrained increment into the corrected one, in place.
-
-        Returns None or a :class:`needle_dolfinx.lcm.local_system.LocalLoads`: forces in N
-        on a few owned dofs; its ``friction`` counts as external (work, reaction), its
-        ``constraint`` as a reaction.
-        """
+#: Rows of the carried products ``TissueDynamics._S``: M v, M a, C v, C a, K u at t_n, then
+#: the increment's M Δu, C Δu, K Δu.
+MV, MA, CV, CA, KU, MDU, CDU, KDU = range(8)
 
 
-class _StateQueries:
-    """What every dynamics offers about its state (needs comm, u, v, n_owned, bs, scheme, t)."""
-
-    def _gsum(self, x: float) -> float:
-        return self.comm.allreduce(x, op=MPI.SUM) if self.comm.size > 1 else float(x)
-
-    def advance_at_rest(self) -> None:
-        """Advance the clock without solving (the state is at rest and unloaded)."""
-        self.t += self.scheme.dt
-
-    def _assign(self, u, v, a, t) -> None:
-        """Set the given parts of (u, v, a, t); arrays are local (owned + ghosts)."""
-        for fn, val in ((self.u, u), (self.v, v), (self.a, a)):
-            if val is not None:
-                fn.x.array[:] = val
-                fn.x.scatter_forward()
-        if t is not None:
-            self.t = t
-
-    def max_norms(self) -> tuple[float, float]:
-        """(max |u|, max |v|) over the nodes, m and m/s."""
-        n = self.n_owned
-        local = [kernels.max_block_norm(fn.x.array[:n], self.bs) for fn in (self.u, self.v)]
-        if self.comm.size > 1:
-            local = [self.comm.allreduce(x, op=MPI.MAX) for x in local]
-        return local[0], local[1]
-
-
-class TissueDynamics(_StateQueries):
+class TissueDynamics(Dynamics):
     """Kelvin-Voigt (or any linear :class:`TissueModel`) tissue advanced by generalized-α.
 
     Args:
@@ -93,23 +56,21 @@ class TissueDynamics(_StateQueries):
         scheme: generalized-α parameters and Δt.
         solver: kind for :func:`factorized_solver` (None: measured default).
         dx: integration measure (default: the whole mesh).
+        fused: take the fused fast path (default); False: the reference step, the same
+            step to round-off, as the formulas read (see the module notes).
     """
 
     def __init__(self, V, tissue: TissueModel, fixed_facets: np.ndarray, scheme: GeneralizedAlpha,
-                 solver: str | None = None, dx: ufl.Measure | None = None) -> None:
+                 solver: str | None = None, dx: ufl.Measure | None = None, fused: bool = True) -> None:
         if not tissue.linear:
             raise NotImplementedError("nonlinear tissue forms are not supported by TissueDynamics")
-        self.V, self.tissue, self.scheme = V, tissue, scheme
+        super().__init__(V, tissue, fixed_facets, scheme, dx)
+        self.fused = fused
         msh = V.mesh
-        self.comm = msh.comm
-        dx = dx or ufl.dx(domain=msh)
+        dx = self.dx
         p, w = ufl.TrialFunction(V), ufl.TestFunction(V)
         self.forms = {"M": tissue.mass(p, w, dx), "C": tissue.damping(p, w, dx),
                       "K": tissue.stiffness(p, w, dx)}
-
-        fdim = msh.topology.dim - 1
-        self.fixed_blocks = fem.locate_dofs_topological(V, fdim, fixed_facets)
-        self.bcs = [fem.dirichletbc(np.zeros(2, dtype=compat.ScalarType), self.fixed_blocks, V)]
 
         # Unconstrained matrices, for the products; the effective one carries the bcs.
         self.M, self.C, self.K = (compat.assemble_matrix(fem.form(self.forms[k])) for k in "MCK")
@@ -123,25 +84,17 @@ class TissueDynamics(_StateQueries):
         #: the halves of the factorization (serial PETSc Cholesky), or None
         self.halves = cholesky_halves(self.ksp)
 
-        imap = V.dofmap.index_map
-        self.bs = V.dofmap.index_map_bs
-        self.n_owned = imap.size_local * self.bs
-        self.u, self.v, self.a, self.du = (fem.Function(V, name=n) for n in ("u", "v", "a", "du"))
-        self.f = np.zeros(self.u.x.array.size)  # F_ext at t_{n+1-α_f}, local (owned + ghosts)
         self._b = self.A.createVecRight()
         # Carried products and the increment's: rows Mv, Ma, Cv, Ca, Ku | M Δu, C Δu, K Δu
         # of one array, updated in place (each entry depends on its own column only).
         self._S = np.zeros((8, self.n_owned))
         self._prod = {k: SparseProduct(X, bs=self.bs) for k, X in (("M", self.M), ("K", self.K), ("C", self.C))}
-        own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
-        # owned fixed dofs, by direction (all x, then all y): the bottom reaction sums them
-        self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
         # rows M a, C v, K u of the carried products on the fixed dofs, and their α weights
         self._w_new = np.array([1.0 - scheme.alpha_m, 1.0 - scheme.alpha_f, 1.0 - scheme.alpha_f])
         self._w_old = 1.0 - self._w_new
         self._none = np.zeros(0)
         self._f_idx = np.zeros(0, dtype=np.int64)  # where the local forces went into f
-        self._c_ratio = self._proportional_damping(getattr(tissue, "damping_ratio", None))
+        self._c_ratio = self._proportional_damping(forms.damping_ratio(tissue))
         self._y = self.A.createVecRight()  # the forward half F b, with halves
         self._y_arr, self._b_arr = self._y.array, self._b.array  # views, made once
         # The product that the solve gives (K if C = κ K, else C), on the free rows; its
@@ -162,14 +115,7 @@ class TissueDynamics(_StateQueries):
         (uv, ua), (vv, va), (av, aa) = self._ucoef
         self._c_newmark = np.array([uv, ua, vv, va, av, aa, scheme.dt * (1.0 - scheme.gamma),
                                     scheme.dt * scheme.gamma])
-        self.loads: list[LoadHook] = []
-        self.constraint: Constraint | None = None
-        self.f_con = np.zeros(self.n_owned)
         self._con_idx = np.zeros(0, dtype=np.int64)
-        self.t = 0.0
-        self.steps = 0
-        self.energy = {"kinetic": 0.0, "strain": 0.0, "dissipated": 0.0, "external_work": 0.0}
-        self.reaction = np.zeros(self.bs)
         #: Wall time per part of :meth:`step`, s: right-hand side (loads included), the
         #: factorized solve, the local system (constraints, implicit friction), updates.
         self.timings = {"rhs": 0.0, "solve": 0.0, "local": 0.0, "update": 0.0}
@@ -211,41 +157,36 @@ class TissueDynamics(_StateQueries):
 
         Factorizes the constrained mass matrix once (a second factorization, counted).
         """
-        self.f[:] = 0.0
-        for hook in self.loads:
-            hook(t0, self.f)
-        Mb = compat.assemble_matrix(fem.form(self.forms["M"]), bcs=self.bcs, diagonal=1.0)
-        ksp = factorized_solver(Mb, None, prefix="needle_mass_")
-        self.factorizations += 1
-        b = self._b
-        b.array[:] = self.f[:self.n_owned] - self.Cv - self.Ku
-        b.array[self._fixed_dofs] = 0.0
-        ksp.solve(b, compat.petsc_vec(self.a))
-        self.a.x.scatter_forward()
-        ksp.destroy()
-        Mb.destroy()
+        f = self._apply_loads(t0)
+        self._solve_constrained(self.forms["M"], f[:self.n_owned] - self.Cv - self.Ku, self.a,
+                                "needle_mass_")
         self._prod["M"](self.a.x.array, self.Ma)
         self._prod["C"](self.a.x.array, self.Ca)
         self._b_ready = False
+
+    def static_solution(self, t: float = 0.0) -> np.ndarray:
+        """u of the static equilibrium K u = F(t), the state left as it is.
+
+        Factorizes the constrained stiffness once (counted in ``factorizations``).
+
+        Returns:
+            The local (owned + ghosts) displacement array, m.
+        """
+        f = np.zeros_like(self.f)
+        for hook in self.loads:
+            hook(t, f)
+        out = fem.Function(self.V)
+        self._solve_constrained(self.forms["K"], f[:self.n_owned], out, "needle_static_")
+        return out.x.array.copy()
 
     def solve_static(self, t: float = 0.0) -> None:
         """Static equilibrium K u = F(t): sets u (v = a = 0) and the bottom reaction.
 
         Factorizes the constrained stiffness once (counted in ``factorizations``).
         """
-        self.f[:] = 0.0
-        for hook in self.loads:
-            hook(t, self.f)
-        Kb = compat.assemble_matrix(fem.form(self.forms["K"]), bcs=self.bcs, diagonal=1.0)
-        ksp = factorized_solver(Kb, None, prefix="needle_static_")
-        self.factorizations += 1
-        b = self._b
-        b.array[:] = self.f[:self.n_owned]
-        b.array[self._fixed_dofs] = 0.0
-        ksp.solve(b, compat.petsc_vec(self.u))
-        self.u.x.scatter_forward()
-        ksp.destroy()
-        Kb.destroy()
+        u = self.static_solution(t)
+        self._apply_loads(t)
+        self.u.x.array[:] = u
         self.v.x.array[:] = 0.0
         self.a.x.array[:] = 0.0
         self.set_state(t=t)
@@ -274,8 +215,8 @@ class TissueDynamics(_StateQueries):
             self.du.x.scatter_forward()
             x = self.du.x.array
         t0 = clock()
-        if self.constraint is not None:
-            loads = self.constraint.correct(x, u)
+        if self.lcm is not None:
+            loads = self.lcm.correct(x, u)
             if loads is not None:
                 if loads.friction is not None:
                     self.f[loads.idx] += loads.friction  # idx has no repeats
@@ -339,7 +280,9 @@ class TissueDynamics(_StateQueries):
         return kernels.newmark(u, v, a, du, f, S, self._c_newmark)
 
     def step(self) -> None:
-        """Advance (u, v, a) from t_n to t_{n+1} = t_n + Δt."""
+        """Advance (u, v, a) from t_n to t_{n+1} = t_n + Δt (the fused fast path)."""
+        if not self.fused:
+            return self._step_reference()
         s, n = self.scheme, self.n_owned
         t_alpha = s.t_alpha(self.t)
         u, v, a = self.u.x.array, self.v.x.array, self.a.x.array
@@ -400,13 +343,49 @@ class TissueDynamics(_StateQueries):
         self.t += s.dt
         self.steps += 1
 
+    def _step_reference(self) -> None:
+        """The step as the formulas read: the same step as :meth:`step` to round-off.
 
-
-def boundary_facets(msh, facet_tags, tag: int) -> np.ndarray:
-    """Facets of a physical tag."""
-    return facet_tags.find(tag)
-
-
-def facets_where(msh, marker) -> np.ndarray:
-    """Boundary facets whose midpoints satisfy ``marker(x)``."""
-    return dmesh.locate_entities_boundary(msh, msh.topology.dim - 1, marker)
+        rhs b = F_α - M x_M - C x_C - K u_n (eq. 6 at the generalized-α levels), the
+        factorized solve with the LCM's correction, :meth:`GeneralizedAlpha.update`, and the
+        products, energies and bottom reaction of the new state from the matrices.
+        """
+        s, n, fixed = self.scheme, self.n_owned, self._fixed_dofs
+        u, v, a = self.u.x.array, self.v.x.array, self.a.x.array
+        prod = self._prod
+        f = self._apply_loads(s.t_alpha(self.t))
+        x_m, x_c = s.known_parts(v, a)
+        Mx, Cx = np.zeros(n), np.zeros(n)
+        prod["M"](x_m, Mx)
+        prod["C"](x_c, Cx)
+        b = self._b_arr
+        b[:] = f[:n] - Mx - Cx - self.Ku
+        b[fixed] = 0.0
+        self._solve_and_correct(u)
+        du = self.du.x.array
+        v_new, a_new = s.update(du, v, a)
+        Cv_old = self.Cv.copy()
+        old = self._S[[MA, CV, KU]][:, fixed]  # M a_n, C v_n, K u_n on the fixed rows
+        u += du
+        v[:] = v_new
+        a[:] = a_new
+        for fn in (self.u, self.v, self.a):
+            fn.x.scatter_forward()
+        self._refresh_products()
+        # the support's force: the unconstrained residual of the fixed rows at the α level
+        new = self._S[[MA, CV, KU]][:, fixed]
+        resid = self._w_new @ new + self._w_old @ old - f[fixed] - self.f_con[fixed]
+        duo = du[:n]
+        local = np.concatenate([self._by_direction(resid),
+                                [duo @ f[:n], 0.5 * (duo @ Cv_old + duo @ self.Cv),
+                                 0.5 * (v[:n] @ self.Mv), 0.5 * (u[:n] @ self.Ku)]])
+        if self.comm.size > 1:
+            local = self.comm.allreduce(local, op=MPI.SUM)
+        self.reaction = local[:self.bs]
+        work, diss, kin, strain = local[self.bs:]
+        self.energy["external_work"] += work
+        self.energy["dissipated"] += diss
+        self.energy["kinetic"] = kin
+        self.energy["strain"] = strain
+        self.t += s.dt
+        self.steps += 1

@@ -1,0 +1,176 @@
+"""From a scene to the objects of a simulation: mesh, tissue, integrator, needle, LCM.
+
+:func:`from_scene` (also ``Simulation.from_scene``) is the only place that reads a scene to
+build things; everything it builds can be built by hand instead, as demos/python_api.py
+shows. The pieces:
+
+- :func:`build_mesh`: the block, layered with a [layers] table (gmsh);
+- :func:`build_tissue`: the tissue form from the registry (:mod:`needle_dolfinx.physics.registry`),
+  with DG0 fields for the layered parameters;
+- :func:`build_dynamics`: :class:`~needle_dolfinx.dynamics.TissueDynamics` for bilinear
+  linear forms, :class:`~needle_dolfinx.dynamics.NonlinearDynamics` for residual forms;
+- :func:`friction_law`, :func:`build_friction_law`: the [friction] law, per layer;
+- :func:`motion_phases`: the [motion] table as the needle's phases.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+from mpi4py import MPI
+
+from needle_dolfinx import compat
+from needle_dolfinx.dynamics import Dynamics, NonlinearDynamics, TissueDynamics
+from needle_dolfinx.geometry.band import NeedleBand
+from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
+from needle_dolfinx.geometry.needle import MotionPhase, Needle, PhasedMotion, paper_motion
+from needle_dolfinx.geometry.regions import RegionChain
+from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
+from needle_dolfinx.lcm.method import LocalConstraintMethod
+from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
+from needle_dolfinx.physics import registry
+from needle_dolfinx.physics.forms import has_residual_form
+from needle_dolfinx.physics.friction import make_law
+from needle_dolfinx.physics.layered import (Layers, LayeredFrictionLaw, LayeredKelvinVoigt, cell_layers,
+                                            layer_friction_params, layered_parameters)
+from needle_dolfinx.simulation import Simulation, SimulationOptions
+
+__all__ = ["from_scene", "block_geometry", "build_mesh", "build_tissue", "build_dynamics",
+           "friction_law", "build_friction_law", "motion_phases", "layers_of", "needle_band"]
+
+#: Parameters of each friction law in the [friction] table.
+LAW_PARAMS = {"sign": ("K",), "tanh": ("K", "v_s"), "karnopp": ("C", "b", "D", "dv")}
+
+
+def motion_phases(m: dict) -> list[MotionPhase]:
+    """The scene's insert-hold-retract-rest motion."""
+    return paper_motion(m["speed"], m["t_insert"], m["t_hold"], m["t_retract"], m["t_rest"])
+
+
+def friction_law(f: dict):
+    """The scene's friction law, or None for 'none'."""
+    if f["law"] == "none":
+        return None
+    return make_law(f["law"], **{k: f[k] for k in LAW_PARAMS[f["law"]]})
+
+
+def layers_of(scene) -> Layers | None:
+    """The scene's :class:`needle_dolfinx.physics.layered.Layers`, or None without [layers]."""
+    lay = scene.get("layers")
+    if not lay or not (lay.get("depths") or any(lay.get(k) for k in lay if k != "names")):
+        return None
+    return Layers.from_scene(lay)
+
+
+def block_geometry(scene) -> BlockGeometry:
+    """The block, its contact point and the refined needle path of a scene."""
+    ms, nd, mo = scene["mesh"], scene["needle"], scene["motion"]
+    return BlockGeometry(width=ms["width"], height=ms["height"], x_contact=ms["x_contact"],
+                         h=ms["h"], h_path=ms["h_path"], theta_deg=nd["angle_deg"],
+                         path_depth=1.2 * mo["speed"] * mo["t_insert"])
+
+
+def build_mesh(scene, geom: BlockGeometry, comm):
+    """The tissue mesh: the layered block when the scene has [layers], else the plain one."""
+    layers = layers_of(scene)
+    if layers is None:
+        return build_tissue_mesh(geom, comm)
+    return build_layered_mesh(geom, layers.depths, comm)
+
+
+def build_tissue(scene, tissue_mesh):
+    """The scene's tissue form, with DG0 fields for the layered parameters."""
+    params = {k: v for k, v in scene["tissue"].items() if k != "model"}
+    name = scene["tissue"].get("model", "kelvin-voigt")
+    cls = registry.model_class(name)
+    layers = layers_of(scene)
+    if layers is not None and layers.material:
+        params = layered_parameters(params, layers, tissue_mesh)
+        if name == "kelvin-voigt":
+            cls = LayeredKelvinVoigt
+    return registry.construct(cls, params)
+
+
+def build_dynamics(V, tissue, fixed_facets, scheme, solver=None) -> Dynamics:
+    """TissueDynamics for bilinear linear forms, NonlinearDynamics for residual forms."""
+    if tissue.linear and not has_residual_form(tissue):
+        return TissueDynamics(V, tissue, fixed_facets, scheme, solver=solver)
+    return NonlinearDynamics(V, tissue, fixed_facets, scheme, solver=solver)
+
+
+def build_friction_law(scene, law, tissue_mesh, chain, make: Callable[[dict], object], band=None):
+    """Per-layer friction (layers.K, layers.friction_scale) around the scene's law.
+
+    Args:
+        scene: the scene.
+        law: the scene's friction law (None: no friction).
+        tissue_mesh: the (layered) mesh.
+        chain: the region chain, whose cells select each region's layer.
+        make: builds a law from a [friction] table (:func:`friction_law`).
+        band: the needle band when the chain's cells are band cells (the simulation's
+            case): the layer of each band cell is then looked up through it.
+
+    Returns:
+        ``law`` itself without per-layer friction, else a LayeredFrictionLaw.
+    """
+    layers = layers_of(scene)
+    if law is None or layers is None or not layers.friction:
+        return law
+    per_layer = layer_friction_params(scene["friction"], scene["friction"]["law"], layers)
+    layer_of_cell = cell_layers(tissue_mesh, layers)
+    if band is not None:
+        layer_of_cell = band.cell_data(layer_of_cell)
+    return LayeredFrictionLaw([make(p) for p in per_layer], layer_of_cell, lambda: chain.cells)
+
+
+def needle_band(V, needle: Needle, h: float, height: float, width: float = 0.0) -> NeedleBand:
+    """The band of cells along the needle path that the LCM tracks (the same on every process).
+
+    Args:
+        V: the displacement space.
+        needle: the needle (its line and ``max_depth``).
+        h: element size, m.
+        height: block height, m (the band reaches a quarter of it behind N_C).
+        width: half-width of the band, m; 0: 4 h (the tip must stay inside it).
+    """
+    return NeedleBand(V, needle.origin, needle.n, ahead=needle.max_depth + 2 * h,
+                      back=0.25 * height, width=width or 4.0 * h)
+
+
+def probe_block(band: NeedleBand, p: np.ndarray, h: float) -> int:
+    """The band block nearest to p; the probe must lie in the needle band."""
+    b = band.nearest_block(p)
+    if np.linalg.norm(band.X[b] - p) > 2.0 * h:
+        raise ValueError(f"lcm.probe = {p.tolist()}: must lie within lcm.band_width of the "
+                         f"needle path (nearest band node {band.X[b].tolist()})")
+    return b
+
+
+def from_scene(scene, comm=MPI.COMM_WORLD) -> Simulation:
+    """A :class:`Simulation` of a validated scene (:func:`needle_dolfinx.scene.load`)."""
+    compat.silence_jit()
+    ms, nd, tm, sv = scene["mesh"], scene["needle"], scene["time"], scene["solver"]
+    geom = block_geometry(scene)
+    tissue_mesh = build_mesh(scene, geom, comm)
+    V = compat.vector_space(tissue_mesh.mesh, ms["degree"])
+    tissue = build_tissue(scene, tissue_mesh)
+    scheme = GeneralizedAlpha(tm["rho_inf"], tm["dt"])
+    dyn = build_dynamics(V, tissue, tissue_mesh.facet_tags.find(TAGS["bottom"]), scheme,
+                         solver=None if sv["kind"] == "auto" else sv["kind"])
+    needle = Needle(origin=geom.contact_point, angle_deg=nd["angle_deg"], radius=nd["radius"],
+                    motion=PhasedMotion(motion_phases(scene["motion"]), nd["depth0"]))
+    band = needle_band(V, needle, ms["h"], ms["height"], scene["lcm"]["band_width"])
+    chain = RegionChain(band.topo, needle.origin, needle.n, band.nearest_block(geom.contact_point))
+    lcm = LocalConstraintMethod(dyn, band, chain, needle)
+    law = build_friction_law(scene, friction_law(scene["friction"]), tissue_mesh, chain, friction_law,
+                             band=band)
+    if law is not None:
+        lcm.add_friction(law, implicit=scene["friction"]["implicit"])
+    if scene["lcm"]["shaft_constraint"]:
+        lcm.add_shaft_constraint()
+    lcm.finalize()
+    probe = scene["lcm"]["probe"]
+    options = SimulationOptions(
+        t_end=tm["t_end"], rest_tol=sv["rest_tol"],
+        probe_block=None if probe == "N_C" else probe_block(band, np.asarray(probe, float), ms["h"]))
+    return Simulation(dyn, needle, lcm, options, comm=comm, tissue_mesh=tissue_mesh, scene=scene)

@@ -1,0 +1,490 @@
+"""Tissue forms given by their residual, advanced by generalized-α with Newton iterations.
+
+Each step solves for the increment Δu = u_{n+1} - u_n the generalized-α balance
+(:mod:`needle_dolfinx.physics.forms`, Chung & Hulbert 1993)
+
+    R(Δu) = M a_{n+1-α_m} + F_int(kin) - F_ext(t_{n+1-α_f}) - G λ = 0,
+
+with the residual and its Jacobian J = ∂R/∂Δu both derived from the tissue's UFL form
+(``ufl.derivative``) and assembled with ``dolfinx.fem.petsc``. The Newton iteration is
+written out here (rather than DOLFINx's NewtonSolver) because each correction must pass
+through the LCM's constraint hook: with Δu_k the iterate and r_k = R(Δu_k) without the
+local forces,
+
+    J δ = -r_k + Y z,   Y z: shaft-constraint and friction forces solved by the hook,
+
+i.e. the hook receives Δu_k + J⁻¹(-r_k) and adds J⁻¹ Y z, with z solved afresh from the
+constraint (eq. 6) and the friction law (eqs. 15-17) at Δu_{k+1}. At convergence
+R(Δu) = Y z with the constraints exact. The hook's Green's columns J⁻¹ e_t depend on J,
+so the LCM is told whenever J is refactorized (``LCMHook.on_matrix_changed``).
+
+**Linear forms** (``tissue.linear``: the residual is affine in Δu, e.g. the Zener solid
+with its internal-variable history, or Kelvin-Voigt) take the fast path: J is constant for
+fixed Δt, assembled and factorized once, and one correction per step is exact. The
+history enters through the residual vector, assembled once per step; the residual after
+the correction follows by linearity, r + J₀ δ (J₀ the Jacobian without boundary rows), so a
+step costs one vector assembly, one solve, one sparse product and one scalar assembly (the
+stored energy), against TissueDynamics' one solve and one compiled pass (docs/design.md
+has the measured per-step costs).
+
+**Nonlinear forms with the LCM.** The local system (shaft constraint and implicit
+friction, :mod:`needle_dolfinx.lcm.local_system`) works on Green's columns of the
+factorized matrix and assumes it symmetric (Cholesky of Y_cᵀA⁻¹Y_c, a symmetric friction
+matrix W), while the neo-Hookean Jacobian is not (its spatial viscosity). With a
+constraint hook attached the iteration therefore uses, by default
+(:attr:`NewtonOptions.tangent` = None), the symmetric part ½(J + Jᵀ) of the tangent at the
+start of each step ("step": modified Newton), the LCM's Green's columns recomputed after
+each refactorization (``LCMHook.on_matrix_changed``). The
+converged step is exact (the full residual is driven to zero); only the convergence rate
+is linear, about 3 iterations a step in fast.toml (sign law). ``tangent = "initial"``
+keeps the reference tangent (the linear Kelvin-Voigt matrix) for the whole run: one
+factorization, about 8 iterations a step. The local system re-decides stick and slip from
+every iterate; a region on the threshold can switch back and forth and stall the
+iteration: the step then takes its best iterate if its residual is below
+``NewtonOptions.lcm_rtol`` (counted in ``fallbacks``), else raises NewtonError. Known
+limit: with Karnopp's law, fast.toml in neo-Hookean tissue stops at t = 2.81 s, where the
+stick-slip solve itself cycles (40 iterations, the stuck set alternating); the sign and
+tanh laws run through.
+
+Boundary conditions: ``fixed_facets`` hold both components at their current value (the
+fixed bottom, as in TissueDynamics); :class:`Prescribed` components follow a given value
+u_i(t) (tests: uniaxial stretch, rollers). Newton corrections are zero on both.
+
+The interface is :class:`~.base.Dynamics`', as for TissueDynamics.
+
+Energies: kinetic ½ vᵀM v; strain ∫ψ from the tissue's ``stored_energy``; external work
+Σ Δu·F_ext,α; dissipated Σ Δu·F_int,α - ΔU (the internal work not stored). With
+ρ∞ = 1 the inertia term does exactly ΔK, so W = K + U + D holds by construction; for
+a nonlinear form "dissipated" then also holds the (small) algorithmic energy error, and
+with ρ∞ < 1 the scheme's numerical dissipation (TissueDynamics counts the viscous work
+only, so the two differ there by that amount).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from dolfinx import fem, mesh as dmesh
+
+from needle_dolfinx import compat
+from needle_dolfinx.dynamics.base import Dynamics
+from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
+from needle_dolfinx.numerics.solvers import default_kind, factorized_solver
+from needle_dolfinx.physics import forms
+
+
+class NewtonError(RuntimeError):
+    """Newton's iteration did not converge; the message gives the residual history."""
+
+
+@dataclass
+class NewtonOptions:
+    """Newton iteration controls.
+
+    Attributes:
+        rtol: residual tolerance relative to max(|r_0|, |F_ext|) (2-norms over the free dofs).
+        atol: absolute residual tolerance, N.
+        stol: stop when max|δ| <= stol * max|u_{n+1}| (rounding-limited iterates); Newton
+            also stops when the residual stalls below sqrt(rtol) * reference (rounding).
+        max_it: iteration cap; raising :class:`NewtonError` when reached.
+        tangent: "iteration" (Newton: J at every iterate, quadratic), "step" (modified
+            Newton: J once per step), "initial" (J of the reference state, factorized once
+            by the constructor: linear convergence, but one factorization per run) or None:
+            "step" when a constraint hook (the LCM) is attached, else "iteration" (see
+            the module notes).
+        lcm_rtol: with the LCM attached, a step whose iteration stalls (stick-slip
+            switching) takes its best iterate if that residual is <= lcm_rtol * reference
+            (counted in ``NonlinearDynamics.fallbacks``); otherwise NewtonError.
+    """
+
+    rtol: float = 1e-10
+    atol: float = 0.0
+    stol: float = 1e-13
+    max_it: int = 25
+    tangent: str | None = None
+    lcm_rtol: float = 1e-6
+
+
+@dataclass
+class Prescribed:
+    """A prescribed displacement component u_c = value(t) on some dofs.
+
+    Attributes:
+        component: 0 (x) or 1 (y).
+        dofs: local unrolled dof ids (bs * block + component), ghosts included.
+        value: a constant, m, or a function of time t -> m.
+    """
+
+    component: int
+    dofs: np.ndarray
+    value: float | Callable[[float], float] = 0.0
+
+    def at(self, t: float) -> float:
+        return float(self.value(t)) if callable(self.value) else float(self.value)
+
+
+def prescribe(V, component: int, facets: np.ndarray | None = None,
+              marker: Callable | None = None, value: float | Callable[[float], float] = 0.0) -> Prescribed:
+    """A :class:`Prescribed` component on boundary facets or on the vertices where marker(x).
+
+    Args:
+        V: the vector P1 space.
+        component: 0 (x) or 1 (y).
+        facets: facets (dim tdim-1) whose dofs are prescribed.
+        marker: alternatively, ``marker(x) -> bool array`` selecting vertices.
+        value: constant or t -> value, m.
+    """
+    msh = V.mesh
+    if (facets is None) == (marker is None):
+        raise ValueError("give exactly one of facets and marker")
+    if facets is not None:
+        dofs = fem.locate_dofs_topological(V.sub(component), msh.topology.dim - 1, facets)
+    else:
+        verts = dmesh.locate_entities(msh, 0, marker)
+        dofs = fem.locate_dofs_topological(V.sub(component), 0, verts)
+    return Prescribed(component, np.asarray(dofs, dtype=np.int32), value)
+
+
+class NonlinearDynamics(Dynamics):
+    """A tissue form given by its residual, advanced by generalized-α (+ Newton).
+
+    Args:
+        V: vector P1 function space of the displacement.
+        tissue: a :class:`needle_dolfinx.physics.forms.TissueForm` (or a bilinear tissue).
+        fixed_facets: facets held fixed in both components (the bottom); may be empty.
+        scheme: generalized-α parameters and Δt.
+        solver: kind for :func:`factorized_solver` (None: measured default). Cholesky
+            kinds are replaced by LU for nonlinear forms (their Jacobian is unsymmetric).
+        dx: integration measure (default: the whole mesh).
+        prescribed: prescribed displacement components.
+        newton: Newton controls.
+    """
+
+    def __init__(self, V, tissue, fixed_facets: np.ndarray, scheme: GeneralizedAlpha,
+                 solver: str | None = None, dx: ufl.Measure | None = None,
+                 prescribed: Sequence[Prescribed] = (), newton: NewtonOptions | None = None) -> None:
+        super().__init__(V, tissue, fixed_facets, scheme, dx)
+        self.linear = bool(tissue.linear)
+        self.newton = newton or NewtonOptions()
+        #: Newton on ½(J + Jᵀ) (None: when a constraint hook is attached, see module notes).
+        self.symmetric_tangent: bool | None = None
+        self._AT = None
+        msh = V.mesh
+        if not self.linear:
+            # A nonlinear Jacobian need not be symmetric (the spatial viscosity of the
+            # neo-Hookean form is not): LU in place of the (default) Cholesky kinds.
+            kind = solver or default_kind(self.comm)
+            solver = {"petsc-cholesky": "petsc-lu", "mumps-cholesky": "mumps"}.get(kind, kind)
+        self._solver_kind = solver
+        forms.attach(tissue, V)
+
+        imap = V.dofmap.index_map
+        self._delta = fem.Function(V, name="delta")
+        self._tmpf = fem.Function(V)
+
+        # Boundary conditions: corrections vanish on fixed and prescribed dofs.
+        S = compat.ScalarType
+        self.prescribed = list(prescribed)
+        for p in self.prescribed:
+            self.bcs.append(fem.dirichletbc(S(0.0), p.dofs, V.sub(p.component)))
+        own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
+        self._bottom = [self.bs * own + k for k in range(self.bs)]
+        constrained = [self.bs * own + k for k in range(self.bs)]
+        constrained += [p.dofs[p.dofs < self.n_owned] for p in self.prescribed]
+        self._constrained = np.unique(np.concatenate(constrained)).astype(np.int64)
+        self._free = np.ones(self.n_owned, dtype=bool)
+        self._free[self._constrained] = False
+
+        # Forms: residual R(Δu; w) at the α level, its Jacobian, the mass and the energy.
+        w, p = ufl.TestFunction(V), ufl.TrialFunction(V)
+        self.kin = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "step")
+        F = tissue.mass(self.kin.a_alpha, w, self.dx) + forms.internal_force(tissue, self.kin, w, self.dx)
+        self._F = fem.form(F)
+        self._J = fem.form(ufl.derivative(F, self.du, p))
+        e = forms.stored_energy(tissue, self.u, self.dx)
+        self._U = fem.form(e) if e is not None else None
+        self._static = None  # static forms, compiled on first use
+
+        self.A = compat.assemble_matrix(self._J, bcs=self.bcs, diagonal=1.0)
+        m_form = tissue.mass(p, w, self.dx)
+        if len(m_form.arguments()) == 2:
+            self.M = compat.assemble_matrix(fem.form(m_form))
+        else:  # ρ = 0 (quasi-static): UFL folds the form to zero, which cannot be assembled
+            self.M = self.A.duplicate()
+            self.M.zeroEntries()
+            self.M.assemble()
+        self.ksp = factorized_solver(self.A, solver)
+        self.factorizations = 1
+        # J₀: the Jacobian without boundary rows, for the affine residual update (linear).
+        self._J0 = compat.assemble_matrix(self._J) if self.linear else None
+        self._b = self.A.createVecRight()
+        self._r = self.A.createVecRight()
+        self._tmp = self.A.createVecRight()
+
+        self.residual = np.zeros(self.n_owned)  # unconstrained residual (support forces on fixed rows)
+        self.inertia_alpha = np.zeros(self.n_owned)
+        self.newton_iterations = 0  # total over the run
+        self.fallbacks = 0  # steps that took their best iterate (see NewtonOptions.lcm_rtol)
+        self.history: list[float] = []  # residual norms of the last step (or static solve)
+        self._U_value = self._stored()
+
+    # -- helpers ----------------------------------------------------------------------
+    def _norm(self, r: np.ndarray) -> float:
+        """2-norm over the owned free dofs."""
+        return float(np.sqrt(self._gsum(float(r[self._free] @ r[self._free]))))
+
+    def _assemble(self, form) -> np.ndarray:
+        compat.assemble_vector_into(self._r, form)
+        return self._r.array.copy()
+
+    def _product(self, mat: PETSc.Mat, arr: np.ndarray) -> np.ndarray:
+        self._tmpf.x.array[:] = arr
+        self._tmpf.x.scatter_forward()
+        mat.mult(compat.petsc_vec(self._tmpf), self._tmp)
+        return self._tmp.array.copy()
+
+    def _stored(self) -> float:
+        if self._U is None:
+            return 0.0
+        return self._gsum(fem.assemble_scalar(self._U))
+
+    def _solve(self, ksp: PETSc.KSP, rhs: np.ndarray) -> np.ndarray:
+        """δ = J⁻¹ rhs with zero rows on the constrained dofs; local array (with ghosts)."""
+        b = self._b.array
+        b[:] = rhs
+        b[self._constrained] = 0.0
+        ksp.solve(self._b, compat.petsc_vec(self._delta))
+        self._delta.x.scatter_forward()
+        return self._delta.x.array
+
+    def _refactor(self, A: PETSc.Mat, form, ksp: PETSc.KSP, greens: bool, symmetric: bool = False) -> None:
+        compat.assemble_matrix_into(A, form, bcs=self.bcs, diagonal=1.0)
+        if symmetric:
+            # ½(J + Jᵀ): the LCM's local system needs a symmetric A (see the module notes).
+            # The boundary rows and columns are identity in both, the pattern is symmetric.
+            # (petsc4py: transpose() without an output matrix transposes A in place)
+            self._AT = A.transpose(self._AT if self._AT is not None else PETSc.Mat())
+            A.axpy(1.0, self._AT, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+            A.scale(0.5)
+        ksp.setOperators(A)
+        ksp.setUp()  # numeric factorization now, so that it is counted here
+        self.factorizations += 1
+        if greens:
+            self._matrix_changed()
+
+    def _matrix_changed(self) -> None:
+        """Tell the LCM that J changed: its columns J⁻¹ e_t and what it built from them
+        belong to the old Jacobian."""
+        if self.lcm is not None:
+            self.lcm.on_matrix_changed()
+
+    def _set_prescribed(self, t: float) -> None:
+        """Δu on the prescribed dofs so that u_{n+1} = value(t); zero on the fixed ones."""
+        du, u = self.du.x.array, self.u.x.array
+        du[:] = 0.0
+        for p in self.prescribed:
+            du[p.dofs] = p.at(t) - u[p.dofs]
+        self.du.x.scatter_forward()
+
+    def _loads(self, t: float) -> np.ndarray:
+        return self._apply_loads(t)[:self.n_owned].copy()
+
+    # -- state ------------------------------------------------------------------------
+    def set_state(self, u: np.ndarray | None = None, v: np.ndarray | None = None,
+                  a: np.ndarray | None = None, t: float | None = None) -> None:
+        """Set (u, v, a, t); arrays are local (owned + ghosts). Internal variables stay."""
+        self._assign(u, v, a, t)
+        self._U_value = self._stored()
+        self.energy["strain"] = self._U_value
+        self.energy["kinetic"] = 0.5 * self._gsum(self.v.x.array[:self.n_owned] @ self._product(self.M, self.v.x.array))
+
+    def initialize_acceleration(self, t0: float = 0.0) -> None:
+        """a_0 = M⁻¹(F(t_0) - F_int(u_0, v_0)); a second factorization (counted)."""
+        f = self._loads(t0)
+        kin = forms.StepKinematics(self.V.mesh, self.u, self.v, self.a, self.du, self.scheme, "state")
+        w, p = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
+        fint = self._assemble(fem.form(forms.internal_force(self.tissue, kin, w, self.dx)))
+        Mb = compat.assemble_matrix(fem.form(self.tissue.mass(p, w, self.dx)), bcs=self.bcs, diagonal=1.0)
+        ksp = factorized_solver(Mb, None, prefix="needle_mass_")
+        self.factorizations += 1
+        self.a.x.array[:] = self._solve(ksp, f - fint)
+        self.a.x.scatter_forward()
+        ksp.destroy()
+        Mb.destroy()
+
+    # -- static equilibrium -----------------------------------------------------------
+    def solve_static(self, t: float = 0.0) -> None:
+        """Equilibrium F_int(u) = F(t), v = a = 0, by Newton from the current u.
+
+        Prescribed dofs take their values at t. A model with memory takes its relaxed
+        response (see StepKinematics, mode "static") and commits it. Sets ``reaction``
+        and ``history`` (residual norms); the Jacobian is factorized per iteration (once
+        for a linear form), each counted.
+        """
+        if self._static is None:
+            kin = forms.StepKinematics(self.V.mesh, self.u, self.v, self.a, self.du, self.scheme, "static")
+            w, p = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
+            Fs = forms.internal_force(self.tissue, kin, w, self.dx)
+            Js = fem.form(ufl.derivative(Fs, self.du, p))
+            A = compat.assemble_matrix(Js, bcs=self.bcs, diagonal=1.0)
+            ksp = factorized_solver(A, self._solver_kind, prefix="needle_static_")
+            self.factorizations += 1
+            self._static = (kin, fem.form(Fs), Js, A, ksp)
+        kin, Fs, Js, A, ksp = self._static
+        f = self._loads(t)
+        self._set_prescribed(t)
+        du = self.du.x.array
+        r = self._assemble(Fs) - f
+        self.history = [self._norm(r)]
+        ref = max(self.history[0], self._norm(f))
+        for it in range(self.newton.max_it):
+            if not self.linear:
+                self._refactor(A, Js, ksp, greens=False)  # J at the current iterate
+            delta = self._solve(ksp, -r)
+            du += delta
+            self.du.x.scatter_forward()
+            r = self._assemble(Fs) - f
+            self.history.append(self._norm(r))
+            self.newton_iterations += 1
+            if self._converged(self.history[-1], ref, delta, du):
+                break
+        else:
+            raise NewtonError(f"static solve at t = {t:g}: no convergence in {self.newton.max_it} "
+                              f"iterations; residuals {self.history}")
+        forms.commit(self.tissue, kin)
+        self.u.x.array[:] += du
+        self.u.x.scatter_forward()
+        self.v.x.array[:] = 0.0
+        self.a.x.array[:] = 0.0
+        du[:] = 0.0
+        self.t = t
+        self.residual = r
+        self.f_con[:] = 0.0
+        self.reaction = np.array([self._gsum(r[d].sum()) for d in self._bottom])
+        self._U_value = self._stored()
+        self.energy["strain"] = self._U_value
+        self.energy["kinetic"] = 0.0
+
+    def _converged(self, res: float, ref: float, delta: np.ndarray, du: np.ndarray) -> bool:
+        if not np.isfinite(res):
+            raise NewtonError(f"Newton diverged (residual not finite); residual norms {self.history}")
+        if res <= max(self.newton.atol, self.newton.rtol * ref):
+            return True
+        # Rounding floor: the total-stress residual cancels terms of the size of the moduli
+        # (e.g. μ F - μ F⁻ᵀ at F ≈ I), so it may stall far above rtol * ref for a small
+        # load. Newton stalling (no 10 % gain) once below sqrt(rtol) * ref is that floor.
+        h = self.history
+        if len(h) >= 3 and res <= np.sqrt(self.newton.rtol) * ref and res > 0.9 * h[-2]:
+            return True
+        n = self.n_owned
+        dmax = self.comm.allreduce(float(np.abs(delta[:n]).max(initial=0.0)), op=MPI.MAX)
+        umax = self.comm.allreduce(float(np.abs(self.u.x.array[:n] + du[:n]).max(initial=0.0)), op=MPI.MAX)
+        return dmax <= self.newton.stol * umax
+
+    # -- one step ---------------------------------------------------------------------
+    def step(self) -> None:
+        """Advance (u, v, a) and the internal variables from t_n to t_{n+1} = t_n + Δt."""
+        s, n = self.scheme, self.n_owned
+        t1 = self.t + s.dt
+        f_h = self._loads(s.t_alpha(self.t))
+        self._set_prescribed(t1)
+        du = self.du.x.array
+        u, v, a = self.u.x.array, self.v.x.array, self.a.x.array
+        du0 = du.copy()
+        lcm = self.lcm is not None
+        sym = self.symmetric_tangent if self.symmetric_tangent is not None else lcm
+        tangent = self.newton.tangent or ("step" if lcm else "iteration")
+        if tangent not in ("iteration", "step", "initial"):
+            raise ValueError(f"newton.tangent must be 'iteration', 'step' or 'initial', not {tangent!r}")
+        r = self._assemble(self._F) - f_h  # R(Δu_0) - F_ext, unconstrained rows
+        f_add = np.zeros(n)
+        self.f_con[:] = 0.0
+        self.history = [self._norm(r)]
+        ref = max(self.history[0], self._norm(f_h))
+        best = None
+        self._converged_flag = False
+        for it in range(1 if self.linear else self.newton.max_it):
+            if not self.linear and (tangent == "iteration" or (tangent == "step" and it == 0)):
+                # J at the current iterate (Newton) or at the step's start (modified
+                # Newton); the LCM's Green's columns follow it. "initial" keeps the
+                # constructor's J (the reference state's: symmetric, the linear one).
+                self._refactor(self.A, self._J, self.ksp, greens=True, symmetric=sym)
+            delta = self._solve(self.ksp, -r)
+            du += delta
+            self.du.x.scatter_forward()
+            if self.lcm is not None:
+                loads = self.lcm.correct(du, u)
+                fa, fc = loads.dense(n) if loads is not None else (None, None)
+                self.du.x.scatter_forward()
+                f_add = fa if fa is not None else np.zeros(n)
+                self.f_con[:] = fc if fc is not None else 0.0
+            if self.linear:
+                # Affine residual: R(Δu) = R(Δu_0) + J₀ (Δu - Δu_0), no second assembly.
+                r = r + self._product(self._J0, du - du0)
+            else:
+                r = self._assemble(self._F) - f_h
+            res = r - f_add - self.f_con
+            self.history.append(self._norm(res))
+            self.newton_iterations += 1
+            if self.linear or self._converged(self.history[-1], ref, delta, du):
+                self._converged_flag = True
+                break
+            if lcm:
+                if best is None or self.history[-1] < best[0]:
+                    best = (self.history[-1], it, du.copy(), r.copy(), f_add.copy(), self.f_con.copy(),
+                            self.lcm.snapshot())
+                elif it - best[1] >= 6:
+                    break  # no progress for 6 iterations: stick-slip switching (see below)
+        if not self.linear and not self._converged_flag:
+            # With the LCM, a region on the stick-slip threshold can switch at every
+            # iteration (the local system re-decides it from the current iterate) and stall
+            # Newton. Then take the best iterate if its residual is below lcm_rtol * ref.
+            if best is None or best[0] > self.newton.lcm_rtol * ref:
+                raise NewtonError(f"step {self.steps + 1} (t = {t1:.6g} s): Newton did not converge in "
+                                  f"{len(self.history) - 1} iterations; residual norms {self.history}")
+            _, _, du_b, r, f_add, f_con, fr = best
+            du[:] = du_b
+            self.du.x.scatter_forward()
+            self.f_con[:] = f_con
+            self.lcm.restore(fr)
+            self.fallbacks += 1
+
+        # Support forces: the residual of the fixed rows, at the α level (as TissueDynamics).
+        self.f[:n] += f_add
+        self.residual = r - f_add - self.f_con
+        self.reaction = np.array([self._gsum(self.residual[d].sum()) for d in self._bottom])
+        v_new, a_new = s.update(du, v, a)
+        a_alpha = s.mid(a_new, a, s.alpha_m)
+        self.inertia_alpha = self._product(self.M, a_alpha)
+        f_int = r + f_h - self.inertia_alpha  # F_int,α = R - M a_α (unconstrained)
+        duo = du[:n]
+        work = self._gsum(duo @ self.f[:n])
+        internal = self._gsum(duo @ f_int)
+
+        forms.commit(self.tissue, self.kin)  # internal variables, from (u_n, Δu) before u is updated
+        u[:] += du
+        v[:] = v_new
+        a[:] = a_new
+        for fn in (self.u, self.v, self.a):
+            fn.x.scatter_forward()
+        du[:] = 0.0
+        U_new = self._stored()
+        self.energy["external_work"] += work
+        self.energy["dissipated"] += internal - (U_new - self._U_value)
+        self._U_value = U_new
+        self.energy["strain"] = U_new
+        self.energy["kinetic"] = 0.5 * self._gsum(v[:n] @ self._product(self.M, v))
+        self.t = t1
+        self.steps += 1
+
+    def reaction_on(self, dofs: np.ndarray) -> float:
+        """Sum of the unconstrained residual over local unrolled dofs (owned ones counted):
+        the force the support exerts on the tissue there, N, at the α level."""
+        dofs = np.asarray(dofs)
+        return self._gsum(float(self.residual[dofs[dofs < self.n_owned]].sum()))
+
