@@ -1,6 +1,6 @@
 """From a scene to the objects of a simulation: mesh, tissue, integrator, needle, LCM.
 
-:func:`from_scene` (also ``Simulation.from_scene``) is the only place that reads a scene to
+:func:`simulation_parts` (through ``Simulation.from_scene``) is the only place that reads a scene to
 build things; everything it builds can be built by hand instead, as demos/python_api.py
 shows. The pieces:
 
@@ -33,9 +33,8 @@ from needle_dolfinx.physics.forms import has_residual_form
 from needle_dolfinx.physics.friction import make_law
 from needle_dolfinx.physics.layered import (Layers, LayeredFrictionLaw, LayeredKelvinVoigt, cell_layers,
                                             layer_friction_params, layered_parameters)
-from needle_dolfinx.simulation import Simulation, SimulationOptions
 
-__all__ = ["from_scene", "block_geometry", "build_mesh", "build_tissue", "build_dynamics",
+__all__ = ["simulation_parts", "block_geometry", "build_mesh", "build_tissue", "build_dynamics",
            "friction_law", "build_friction_law", "motion_phases", "layers_of", "needle_band"]
 
 #: Parameters of each friction law in the [friction] table.
@@ -146,8 +145,13 @@ def probe_block(band: NeedleBand, p: np.ndarray, h: float) -> int:
     return b
 
 
-def from_scene(scene, comm=MPI.COMM_WORLD) -> Simulation:
-    """A :class:`Simulation` of a validated scene (:func:`needle_dolfinx.scene.load`)."""
+def simulation_parts(scene, comm=MPI.COMM_WORLD) -> dict:
+    """The arguments of :class:`needle_dolfinx.simulation.Simulation` for a validated scene.
+
+    Returns:
+        ``dyn, needle, lcm`` (finalized), ``t_end, rest_tol, probe_block, comm,
+        tissue_mesh, scene``, by name.
+    """
     compat.silence_jit()
     ms, nd, tm, sv = scene["mesh"], scene["needle"], scene["time"], scene["solver"]
     geom = block_geometry(scene)
@@ -170,7 +174,6 @@ def from_scene(scene, comm=MPI.COMM_WORLD) -> Simulation:
         lcm.add_shaft_constraint()
     lcm.finalize()
     probe = scene["lcm"]["probe"]
-    options = SimulationOptions(
-        t_end=tm["t_end"], rest_tol=sv["rest_tol"],
-        probe_block=None if probe == "N_C" else probe_block(band, np.asarray(probe, float), ms["h"]))
-    return Simulation(dyn, needle, lcm, options, comm=comm, tissue_mesh=tissue_mesh, scene=scene)
+    return dict(dyn=dyn, needle=needle, lcm=lcm, t_end=tm["t_end"], rest_tol=sv["rest_tol"],
+                probe_block=None if probe == "N_C" else probe_block(band, np.asarray(probe, float), ms["h"]),
+                comm=comm, tissue_mesh=tissue_mesh, scene=scene)

@@ -27,7 +27,9 @@ from typing import Callable
 import numpy as np
 from mpi4py import MPI
 
-__all__ = ["COLUMNS", "DivergenceError", "SimulationOptions", "StepTimes", "Simulation"]
+from needle_dolfinx.builder import simulation_parts
+
+__all__ = ["COLUMNS", "DivergenceError", "StepTimes", "Simulation"]
 
 #: The columns of a time-series row, in order (SI units).
 COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
@@ -38,22 +40,6 @@ COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "f
 
 class DivergenceError(RuntimeError):
     """The solution blew up; the message names the step and the likely cause."""
-
-
-@dataclass
-class SimulationOptions:
-    """How a simulation runs.
-
-    Attributes:
-        t_end: end time, s.
-        rest_tol: skip solves while out of contact and max|u| < rest_tol m,
-            max|v| < rest_tol m/s.
-        probe_block: band block whose relative velocity is recorded; None: N_C.
-    """
-
-    t_end: float
-    rest_tol: float = 1e-9
-    probe_block: int | None = None
 
 
 @dataclass
@@ -72,31 +58,35 @@ class Simulation:
         dyn: the tissue integrator (:class:`needle_dolfinx.dynamics.Dynamics`).
         needle: the needle and its motion.
         lcm: the finalized :class:`needle_dolfinx.lcm.method.LocalConstraintMethod` on ``dyn``.
-        options: end time, rest tolerance, probe.
+        t_end: end time, s.
+        rest_tol: skip solves while out of contact and max|u| < rest_tol m,
+            max|v| < rest_tol m/s.
+        probe_block: band block whose relative velocity is recorded; None: N_C.
         comm: MPI communicator (default: the mesh's).
         tissue_mesh: the tissue mesh and its tags, kept for output (optional).
         scene: the scene it was built from, if any (kept for output).
     """
 
-    def __init__(self, dyn, needle, lcm, options: SimulationOptions, comm=None, tissue_mesh=None,
-                 scene=None) -> None:
+    def __init__(self, dyn, needle, lcm, t_end: float, rest_tol: float = 1e-9,
+                 probe_block: int | None = None, comm=None, tissue_mesh=None, scene=None) -> None:
         if not lcm.finalized:
             raise RuntimeError("Simulation: the LCM must be finalized (lcm.finalize())")
-        self.dyn, self.needle, self.lcm, self.options = dyn, needle, lcm, options
+        self.dyn, self.needle, self.lcm = dyn, needle, lcm
+        self.t_end, self.rest_tol = float(t_end), float(rest_tol)
         self.comm = comm if comm is not None else dyn.comm
         self.tissue_mesh, self.scene = tissue_mesh, scene
         self.V, self.tissue, self.scheme = dyn.V, dyn.tissue, dyn.scheme
         self.nc_block = lcm.chain.nc_block
-        self.probe_block = self.nc_block if options.probe_block is None else options.probe_block
-        self.n_steps = int(round(options.t_end / self.scheme.dt))
+        self.probe_block = self.nc_block if probe_block is None else int(probe_block)
+        self.n_steps = int(round(self.t_end / self.scheme.dt))
         self.skipped = 0
         self.times = StepTimes()
 
     @classmethod
     def from_scene(cls, scene, comm=MPI.COMM_WORLD) -> "Simulation":
-        """The simulation of a validated scene (:func:`needle_dolfinx.builder.from_scene`)."""
-        from needle_dolfinx.builder import from_scene
-        return from_scene(scene, comm)
+        """The simulation of a validated scene (:func:`needle_dolfinx.scene.load`), its
+        objects built by :func:`needle_dolfinx.builder.simulation_parts`."""
+        return cls(**simulation_parts(scene, comm))
 
     # the LCM's parts, by name
     band = property(lambda self: self.lcm.band)
@@ -120,8 +110,8 @@ class Simulation:
         return self.lcm.current_coordinates()
 
     def at_rest(self) -> bool:
-        """Whether max|u| and max|v| are below ``options.rest_tol``."""
-        tol = self.options.rest_tol
+        """Whether max|u| and max|v| are below ``rest_tol``."""
+        tol = self.rest_tol
         um, vm = self.dyn.max_norms()
         return um < tol and vm < tol
 

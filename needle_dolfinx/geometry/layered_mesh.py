@@ -70,7 +70,7 @@ def build_layered_mesh(geom: BlockGeometry, depths: Sequence[float],
     d = check_depths(depths, geom.height)
     values = block_parameters(geom) + [("NI", len(d))]
     values += [(f"D{k + 1}", d[k] if k < len(d) else 0.0) for k in range(MAX_INTERFACES)]
-    msh, ct, ft = mesh_geo_file(GEO_FILE, values, comm)
+    msh, ct, ft = mesh_geo_file(GEO_FILE, values, comm, geom.points, geom.h)
     tags = tuple(LAYER_TAG0 + i for i in range(len(d) + 1))
     return LayeredTissueMesh(msh, ct, ft, geom, depths=d, layer_tags=tags)
 
