@@ -52,6 +52,12 @@ def test_demo_runs(demo, tmp_path):
         assert all(line.startswith("needle-dolfinx: ") for line in proc.stderr.splitlines()), proc.stderr
         rows = (out / "timeseries.csv").read_text().splitlines()
         assert len(rows) > 1000  # the reduced run still goes to the end (2000 steps)
+    if demo.stem == "python_api":  # the scene built by hand runs the needle in and out
+        import csv
+        rows = list(csv.DictReader((out / "timeseries.csv").open()))
+        assert len(rows) == 3000
+        assert max(abs(float(r["friction_total"])) for r in rows) > 0.1
+        assert float(rows[-1]["n_regions"]) == 0.0 and max(float(r["n_regions"]) for r in rows) >= 3
     if demo.stem == "insert_hold_retract":
         info = json.loads((out / "run.json").read_text())
         assert info["status"] == "completed" and info["scene"] == "insert_hold_retract"
