@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import mpi_env
+from benchmarks.common import mpi_env
 
 #: Columns that are exactly zero in a correct run, compared in absolute value.
 ZERO_COLUMNS = ("constraint_residual",)

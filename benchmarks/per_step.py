@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common import paper_scene, timed_run
+from benchmarks.common import paper_scene, timed_run
 from needle_dolfinx.simulation import Simulation
 
 

@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-import parity as pa
-import per_step as ps
-import solvers as sv
-import stability as st
-import work_precision as wp
-from common import mpi_env
+from benchmarks import parity as pa
+from benchmarks import per_step as ps
+from benchmarks import solvers as sv
+from benchmarks import stability as st
+from benchmarks import work_precision as wp
+from benchmarks.common import mpi_env
 
 import dolfinx
 import needle_dolfinx
@@ -130,12 +130,11 @@ def _mpirun(ranks: int, h: float, solver: str, t_end: float) -> dict | None:
     mpirun = shutil.which("mpirun")
     if mpirun is None:
         return None
-    here = Path(__file__).resolve().parent
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "s.json"
         cmd = [mpirun, "--allow-run-as-root", "-n", str(ranks), sys.executable,
-               str(here / "scaling.py"), str(out), repr(h), solver, repr(t_end)]
-        res = subprocess.run(cmd, capture_output=True, text=True, cwd=here, env=mpi_env())
+               "-m", "benchmarks.scaling", str(out), repr(h), solver, repr(t_end)]
+        res = subprocess.run(cmd, capture_output=True, text=True, env=mpi_env())
         if res.returncode != 0:
             raise RuntimeError(f"scaling run failed ({' '.join(cmd[3:])}): {res.stderr[-2000:]}")
         return json.loads(out.read_text())

@@ -16,7 +16,7 @@ import time
 import numpy as np
 from mpi4py import MPI
 
-from common import paper_scene
+from benchmarks.common import paper_scene
 from needle_dolfinx.simulation import Simulation
 
 

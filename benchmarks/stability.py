@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common import small_scene
+from benchmarks.common import small_scene
 from needle_dolfinx.simulation import DivergenceError, Simulation
 
 LAWS = ("sign", "tanh", "karnopp")

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import grid_points, paper_scene, timed_run
+from benchmarks.common import grid_points, paper_scene, timed_run
 from needle_dolfinx.plotting import phase_times
 from needle_dolfinx.simulation import Simulation
 

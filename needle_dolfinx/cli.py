@@ -116,9 +116,6 @@ def cmd_plot(args) -> int:
 
 
 # -- bench --------------------------------------------------------------------------------
-BENCH_DIR = Path(__file__).resolve().parent.parent / "benchmarks"
-
-
 def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="measure speed and accuracy into bench.json and plots",
                        description="Per-step cost against the bare solve, the paper scene's rate, the solver "
@@ -134,12 +131,12 @@ def _add_bench(sub) -> None:
 
 
 def cmd_bench(args) -> int:
-    if not (BENCH_DIR / "run.py").is_file():
-        return _fail(f"bench needs a source checkout: {BENCH_DIR} is missing")
+    try:
+        from benchmarks import run as bench_run  # installed with the source checkout
+    except ImportError:
+        return _fail("bench needs a source checkout (the benchmarks package is not installed)")
     from needle_dolfinx import logs
     log = logs.setup(quiet=args.quiet)
-    sys.path.insert(0, str(BENCH_DIR))
-    import run as bench_run  # benchmarks/run.py
     from tqdm import tqdm
     only = [p.strip() for p in args.only.split(",") if p.strip()] if args.only else None
     unknown = sorted(set(only or ()) - set(bench_run.SECTIONS))

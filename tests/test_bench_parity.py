@@ -1,11 +1,7 @@
 """The parity check of the bench (benchmarks/parity.py) flags what the issue-6 bar forbids."""
-import sys
-from pathlib import Path
-
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
-from parity import differences  # noqa: E402
+from benchmarks.parity import differences
 
 
 def test_differences_apply_the_bars():

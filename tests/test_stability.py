@@ -4,17 +4,13 @@ Set NEEDLE_FULL=1 for the full sweep (Δt 1-50 ms, ρ∞ 0-1, ν to 0.49, E 1 kP
 needle speed 1-200 mm/s, θ_pos 30-90°, K over four decades, each for every friction law).
 """
 import os
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from stability import LAWS, cases, run_case  # noqa: E402
-
-from needle_dolfinx.simulation import DivergenceError, Simulation  # noqa: E402
-from common import small_scene  # noqa: E402
+from benchmarks.common import small_scene
+from benchmarks.stability import LAWS, cases, run_case
+from needle_dolfinx.simulation import DivergenceError, Simulation
 
 FULL = os.environ.get("NEEDLE_FULL") == "1"
 

@@ -9,6 +9,7 @@ default is MUMPS.
 """
 from __future__ import annotations
 
+import numpy as np
 from petsc4py import PETSc
 
 #: Direct solver kinds: name -> (PC type, factor package, ordering or None).
@@ -63,13 +64,37 @@ def default_kind(comm) -> str:
     return "petsc-cholesky" if comm.size == 1 else "mumps"
 
 
-def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "needle_") -> PETSc.KSP:
+def rigid_body_modes(A: PETSc.Mat, coords: np.ndarray) -> PETSc.NullSpace:
+    """The 2D rigid-body modes as an orthonormal PETSc null space: two translations and
+    the rotation (-y, x), on the owned dofs of A (two components per node, interleaved),
+    as DOLFINx's elasticity demo builds them for GAMG.
+
+    Args:
+        A: the matrix whose row layout the vectors take.
+        coords: (n_owned_nodes, >= 2) coordinates of the owned nodes, m.
+    """
+    x, y = coords[:, 0], coords[:, 1]
+    vecs = [A.createVecRight() for _ in range(3)]
+    for vec, (cx, cy) in zip(vecs, ((np.ones_like(x), 0.0 * x), (0.0 * x, np.ones_like(x)), (-y, x))):
+        arr = vec.array
+        arr[0::2], arr[1::2] = cx, cy
+    for i, v in enumerate(vecs):  # modified Gram-Schmidt, global dot products
+        for w in vecs[:i]:
+            v.axpy(-v.dot(w), w)
+        v.normalize()
+    return PETSc.NullSpace().create(vectors=vecs, comm=A.getComm())
+
+
+def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "needle_",
+                      coords: np.ndarray | None = None) -> PETSc.KSP:
     """A KSP that applies A^{-1} through one factorization, done here.
 
     Args:
         A: assembled square matrix (symmetric for the Cholesky kinds).
         kind: one of :data:`KINDS`; None picks :func:`default_kind`.
         prefix: PETSc options prefix, so ``-needle_pc_factor_mat_solver_type`` etc. apply.
+        coords: owned node coordinates (n, 2) of a displacement matrix: the iterative kind
+            then gives GAMG the rigid-body near null space (:func:`rigid_body_modes`).
 
     Returns:
         The set-up KSP; ``ksp.solve(b, x)`` reuses the factors until A changes.
@@ -77,7 +102,7 @@ def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "need
     comm = A.getComm()
     kind = kind or default_kind(comm.tompi4py())
     if kind in ITERATIVE:
-        return _iterative(A, ITERATIVE[kind], prefix)
+        return _iterative(A, ITERATIVE[kind], prefix, coords)
     if kind not in KINDS:
         raise ValueError(f"unknown solver {kind!r}; choose one of {sorted(KINDS) + sorted(ITERATIVE)}")
     pc_type, package, ordering = KINDS[kind]
@@ -100,10 +125,12 @@ def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "need
     return ksp
 
 
-def _iterative(A: PETSc.Mat, rtol: float, prefix: str) -> PETSc.KSP:
+def _iterative(A: PETSc.Mat, rtol: float, prefix: str, coords: np.ndarray | None) -> PETSc.KSP:
     """CG + GAMG on the SPD effective matrix; the multigrid hierarchy is built once here."""
     A.setOption(PETSc.Mat.Option.SPD, True)
-    A.setBlockSize(2)  # two displacement components: GAMG's near null space by blocks
+    A.setBlockSize(2)  # two displacement components
+    if coords is not None:
+        A.setNearNullSpace(rigid_body_modes(A, coords))
     ksp = PETSc.KSP().create(A.getComm())
     ksp.setOptionsPrefix(prefix)
     ksp.setOperators(A)

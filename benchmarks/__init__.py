@@ -1,0 +1,1 @@
+"""The benchmarks of ``needle-dolfinx bench`` (a package of the source checkout)."""
