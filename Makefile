@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 SCENE   ?=
 PYTEST  ?= $(PY) -m pytest -q -p no:cacheprovider
 
-.PHONY: setup test test-full demo demos bench bench-quick clean
+.PHONY: setup test test-full lint demo demos bench bench-quick clean
 
 setup:
 	@bash tools/setup.sh
@@ -15,6 +15,11 @@ test: setup
 ## make test-full: the slow tests in their full form
 test-full: setup
 	@NEEDLE_FULL=1 bash tools/run_pytest.sh $(PYTEST) tests
+
+## make lint: ruff and mypy (configured in pyproject.toml; installed by make setup)
+lint: setup
+	@$(PY) -m ruff check needle_dolfinx tests benchmarks demos
+	@$(PY) -m mypy
 
 ## make demo: the paper's insert-hold-retract case (§V.A) into results/paper/
 demo: setup

@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from needle_dolfinx import compat
-from needle_dolfinx.scene import defaults, from_dict
+from needle_dolfinx.scene import from_dict
 from needle_dolfinx.simulation import Simulation
 
 

@@ -1,6 +1,6 @@
 """Serial against ``mpirun -n N``: the same scene through the CLI, every CSV column compared.
 
-The bar (issue 6): max relative difference ≤ 1e-8 on every column, relative to the
+The bar: max relative difference ≤ 1e-8 on every column, relative to the
 column's largest magnitude in the serial run; columns that are zero (to round-off) must
 stay below 1e-14 in absolute value.
 """

@@ -33,7 +33,8 @@ PLANS = {
               "wp_hs": (4e-3, 2e-3), "wp_dts": (4e-3, 2e-3), "wp_ref": (1e-3, 1e-3), "wp_t_end": 4.0,
               "stability_reduced": True, "scaling_hs": (1e-3, 0.5e-3), "scaling_t_end": 0.3,
               "parity_scenes": ("fast.toml",), "parity_ranks": (2,)},
-    "full": {"per_step_h": 1e-3, "per_step_t_end": None, "per_step_h05mm": True, "solver_hs": (4e-3, 2e-3, 1e-3, 0.5e-3),
+    "full": {"per_step_h": 1e-3, "per_step_t_end": None, "per_step_h05mm": True,
+             "solver_hs": (4e-3, 2e-3, 1e-3, 0.5e-3),
              "wp_hs": (4e-3, 2e-3, 1e-3, 0.5e-3), "wp_dts": (4e-3, 2e-3, 1e-3, 0.5e-3),
              "wp_ref": (0.25e-3, 0.25e-3), "wp_t_end": 8.0, "stability_reduced": False,
              "scaling_hs": (0.5e-3, 0.25e-3), "scaling_t_end": 0.4,
@@ -205,7 +206,7 @@ def _plot_work_precision(wpres: dict, out: Path, plt) -> None:
 
 
 def _plot_per_step(res: dict, out: Path, plt) -> None:
-    """Each step's parts, as a fraction of the bare solve (the ratio of issue 5), per mesh."""
+    """Each step's parts, as a fraction of the bare solve (the per-step ratio), per mesh."""
     keys = [k for k in ("per_step_h2mm", "per_step", "per_step_h05mm") if k in res]
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for i, key in enumerate(keys):

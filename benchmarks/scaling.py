@@ -1,6 +1,6 @@
-"""Strong scaling and direct against iterative solves, under mpirun (issue 6).
+"""Strong scaling and direct against iterative solves, under mpirun.
 
-    mpirun -n N python benchmarks/scaling.py OUT.json H SOLVER [T_END]
+    mpirun -n N python -m benchmarks.scaling OUT.json H SOLVER [T_END]
 
 runs the paper scene (field output off) at element size H with solver kind SOLVER for
 T_END simulated seconds (default 1 s: the tip enters and crosses elements), and writes on

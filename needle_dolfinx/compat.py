@@ -109,7 +109,7 @@ def vtk_mesh(V):
 
 def squared_distance(msh, dim: int, entities: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Squared distance (GJK) from each point (N, 3) to the matching entity (N,) of dimension dim."""
-    return geometry.squared_distance(msh, dim, np.asarray(entities, dtype=np.int32), points)
+    return geometry.squared_distance(msh, dim, np.asarray(entities, dtype=np.int32), points)  # type: ignore[arg-type]
 
 
 def assemble_matrix_into(A: PETSc.Mat, form, bcs=(), diagonal: float = 1.0) -> PETSc.Mat:
@@ -118,7 +118,7 @@ def assemble_matrix_into(A: PETSc.Mat, form, bcs=(), diagonal: float = 1.0) -> P
     The next KSP solve with A refactorizes it (a new numeric factorization).
     """
     A.zeroEntries()
-    fem.petsc.assemble_matrix(A, form, bcs=list(bcs), diagonal=diagonal)
+    fem.petsc.assemble_matrix(A, form, bcs=list(bcs), diagonal=diagonal)  # type: ignore[misc]
     A.assemble()
     return A
 

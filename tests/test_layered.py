@@ -28,7 +28,7 @@ from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics.layered import (LayeredKelvinVoigt, Layers, cell_layers, layered_parameters)
 from needle_dolfinx.physics.zener import Zener
 
-from conftest import H, W, lame_pair, solve_linear, top_traction_vector
+from conftest import H, lame_pair, solve_linear, top_traction_vector
 
 D = 0.03  # interface depth, m: top layer t_1 = D, bottom layer t_2 = H - D
 LAYERS = Layers(depths=(D,), names=("stiff", "soft"),
@@ -100,7 +100,8 @@ def test_two_layer_bar_series_springs(layered_block):
     print(f"two-layer bar: max nodal error / top displacement = {err_form:.2e} (form), {err_dyn:.2e} (dynamics)")
     assert err_form < 1e-10 and err_dyn < 1e-10, (err_form, err_dyn)
     # the layers matter: a homogeneous bar of either material is far off
-    assert np.abs(uh.x.array[1::2]).max() > 1.2 * abs(SIGMA0) * H / (lame_pair(60e3, 0.3)[0] + 2 * lame_pair(60e3, 0.3)[1])
+    lam, mu = lame_pair(60e3, 0.3)
+    assert np.abs(uh.x.array[1::2]).max() > 1.2 * abs(SIGMA0) * H / (lam + 2 * mu)
 
 
 def test_two_layer_zener_relaxed_is_series_springs(layered_block):

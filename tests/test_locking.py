@@ -7,11 +7,10 @@ is the relative L2 error of u over the domain.
 """
 import gmsh
 import numpy as np
-import pytest
 import ufl
 from mpi4py import MPI
 
-from dolfinx import fem, mesh as dmesh
+from dolfinx import fem
 import dolfinx.fem.petsc  # noqa: F401
 
 from needle_dolfinx import compat

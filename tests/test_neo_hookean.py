@@ -78,7 +78,6 @@ def analytic_uniaxial(stretch: float) -> tuple[float, float]:
 def test_uniaxial_large_stretch_with_free_sides(block, stretch):
     V = compat.vector_space(block.mesh, 1)
     ft = block.facet_tags
-    s = {"value": 0.0}
     bcs = [prescribe(V, 1, facets=ft.find(TAGS["bottom"])),
            prescribe(V, 0, marker=lambda x: np.isclose(x[0], 0.0) & np.isclose(x[1], 0.0)),
            prescribe(V, 1, facets=ft.find(TAGS["top"]), value=lambda t: t * (stretch - 1.0) * H)]

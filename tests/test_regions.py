@@ -68,7 +68,6 @@ def fan() -> CellTopology:
 
 def _gmsh_topology(distort: bool) -> CellTopology:
     dolfinx = pytest.importorskip("dolfinx")  # noqa: F841
-    from mpi4py import MPI
 
     from needle_dolfinx import compat
     from needle_dolfinx.geometry.tissue_mesh import BlockGeometry, build_tissue_mesh

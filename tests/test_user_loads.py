@@ -89,7 +89,7 @@ def test_traction_needs_the_thickness(block):
     V = compat.vector_space(block.mesh)
     facets = block.facet_tags.find(TAGS["top"])
     with pytest.raises(TypeError):
-        Traction(V, facets, T)  # noqa: the thickness is not optional
+        Traction(V, facets, T)  # type: ignore[call-arg]  # the thickness is not optional
     with pytest.raises(ValueError, match="thickness"):
         Traction(V, facets, T, thickness=0.0)
 

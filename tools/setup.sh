@@ -7,7 +7,7 @@ cd "$(dirname "$0")/.."
 
 DEB_PKGS="python3-dolfinx python3-gmsh python3-scipy python3-matplotlib python3-pytest
 python3-hypothesis python3-tqdm python3-tomli-w python3-mpmath python3-numba python3-venv python3-pip python3-setuptools
-mpi-default-bin"
+python3-mypy mpi-default-bin"
 
 missing=""
 for p in $DEB_PKGS; do
@@ -31,4 +31,10 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation -e . 2>&1 \
     | grep -v -i "distutils" || true
   .venv/bin/python -c "import needle_dolfinx, dolfinx" && touch "$stamp"
+fi
+# ruff (make lint) is on PyPI only: a self-contained binary that touches no other package.
+# Optional: make test does not need it, so a machine without network still tests.
+if [ ! -x .venv/bin/ruff ]; then
+  .venv/bin/python -m pip install --quiet --no-deps --timeout 10 --retries 0 ruff 2>/dev/null \
+    || echo "setup: ruff not installed (make lint needs it)"
 fi

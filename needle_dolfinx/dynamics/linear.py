@@ -205,7 +205,7 @@ class TissueDynamics(Dynamics):
         Sets ``f_con`` and adds the constraint's extra loads to ``f``. With the halves the
         constraint corrects y = F b, then Δu = F^T y; otherwise it corrects Δu = A^{-1} b.
         """
-        n, clock = self.n_owned, time.perf_counter
+        clock = time.perf_counter
         self.f_con[self._con_idx] = 0.0  # only where the last step put forces
         self._loads = None
         if self.halves is not None:
@@ -263,6 +263,7 @@ class TissueDynamics(Dynamics):
         on_fixed = rows(du)  # the given product on the fixed rows, where r is not A Δu
         if name == "K":
             kappa = self._c_ratio
+            assert kappa is not None  # the solve gives K Δu only when C = κ K
             scale = 1.0 / (ck + cc * kappa)
             sums = kernels.newmark_given_k(self._prod["M"], u, v, a, du, f, r, S,
                                            self._c_newmark, cm, scale, kappa, self._w_rhs)
@@ -284,7 +285,7 @@ class TissueDynamics(Dynamics):
         """Advance (u, v, a) from t_n to t_{n+1} = t_n + Δt (the fused fast path)."""
         if not self.fused:
             return self._step_reference()
-        s, n = self.scheme, self.n_owned
+        s = self.scheme
         t_alpha = s.t_alpha(self.t)
         u, v, a = self.u.x.array, self.v.x.array, self.a.x.array
         clock = time.perf_counter

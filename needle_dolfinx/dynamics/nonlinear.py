@@ -61,7 +61,7 @@ only, so the two differ there by that amount).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
@@ -140,13 +140,13 @@ def prescribe(V, component: int, facets: np.ndarray | None = None,
         value: constant or t -> value, m.
     """
     msh = V.mesh
-    if (facets is None) == (marker is None):
-        raise ValueError("give exactly one of facets and marker")
-    if facets is not None:
+    if facets is not None and marker is None:
         dofs = fem.locate_dofs_topological(V.sub(component), msh.topology.dim - 1, facets)
-    else:
+    elif marker is not None and facets is None:
         verts = dmesh.locate_entities(msh, 0, marker)
         dofs = fem.locate_dofs_topological(V.sub(component), 0, verts)
+    else:
+        raise ValueError("give exactly one of facets and marker")
     return Prescribed(component, np.asarray(dofs, dtype=np.int32), value)
 
 
@@ -208,7 +208,7 @@ class NonlinearDynamics(Dynamics):
         self._J = fem.form(ufl.derivative(F, self.du, p))
         e = forms.stored_energy(tissue, self.u, self.dx)
         self._U = fem.form(e) if e is not None else None
-        self._static = None  # static forms, compiled on first use
+        self._static: tuple | None = None  # static forms, compiled on first use
 
         self.A = compat.assemble_matrix(self._J, bcs=self.bcs, diagonal=1.0)
         m_form = tissue.mass(p, w, self.dx)
@@ -262,7 +262,7 @@ class NonlinearDynamics(Dynamics):
         self._delta.x.scatter_forward()
         return self._delta.x.array
 
-    def _refactor(self, A: PETSc.Mat, form, ksp: PETSc.KSP, greens: bool, symmetric: bool = False) -> None:
+    def _refactor(self, A: PETSc.Mat, form, ksp: PETSc.KSP, tell_lcm: bool, symmetric: bool = False) -> None:
         compat.assemble_matrix_into(A, form, bcs=self.bcs, diagonal=1.0)
         if symmetric:
             # ½(J + Jᵀ): the LCM's local system needs a symmetric A (see the module notes).
@@ -274,7 +274,7 @@ class NonlinearDynamics(Dynamics):
         ksp.setOperators(A)
         ksp.setUp()  # numeric factorization now, so that it is counted here
         self.factorizations += 1
-        if greens:
+        if tell_lcm:
             self._matrix_changed()
 
     def _matrix_changed(self) -> None:
@@ -344,7 +344,7 @@ class NonlinearDynamics(Dynamics):
         ref = max(self.history[0], self._norm(f))
         for it in range(self.newton.max_it):
             if not self.linear:
-                self._refactor(A, Js, ksp, greens=False)  # J at the current iterate
+                self._refactor(A, Js, ksp, tell_lcm=False)  # J at the current iterate
             delta = self._solve(ksp, -r)
             du += delta
             self.du.x.scatter_forward()
@@ -413,7 +413,7 @@ class NonlinearDynamics(Dynamics):
                 # J at the current iterate (Newton) or at the step's start (modified
                 # Newton); the LCM's Green's columns follow it. "initial" keeps the
                 # constructor's J (the reference state's: symmetric, the linear one).
-                self._refactor(self.A, self._J, self.ksp, greens=True, symmetric=sym)
+                self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
             delta = self._solve(self.ksp, -r)
             du += delta
             self.du.x.scatter_forward()
@@ -435,6 +435,7 @@ class NonlinearDynamics(Dynamics):
                 self._converged_flag = True
                 break
             if lcm:
+                assert self.lcm is not None
                 if best is None or self.history[-1] < best[0]:
                     best = (self.history[-1], it, du.copy(), r.copy(), f_add.copy(), self.f_con.copy(),
                             self.lcm.snapshot())
@@ -451,6 +452,7 @@ class NonlinearDynamics(Dynamics):
             du[:] = du_b
             self.du.x.scatter_forward()
             self.f_con[:] = f_con
+            assert self.lcm is not None  # best is only kept with the LCM
             self.lcm.restore(fr)
             self.fallbacks += 1
 

@@ -26,12 +26,13 @@ __all__ = ["Motion", "MotionPhase", "PhasedMotion", "TableMotion", "paper_motion
 class Motion(Protocol):
     """The needle's motion along its axis.
 
-    Attributes:
-        max_depth: the deepest the tip goes, m: sizes the band of elements the LCM tracks
-            (a live device states its limit).
+    ``max_depth`` may be a plain attribute of the object or a property.
     """
 
-    max_depth: float
+    @property
+    def max_depth(self) -> float:
+        """The deepest the tip goes, m: sizes the band of elements the LCM tracks (a live
+        device states its limit)."""
 
     def depth(self, t: float) -> float:
         """Tip depth d(t) along n below the reference surface point, m."""
@@ -153,11 +154,10 @@ class Needle:
                  depth0: float = 0.0) -> None:
         self.origin = np.asarray(origin, dtype=float)
         self.angle_deg, self.radius = float(angle_deg), float(radius)
-        if motion is None:
-            motion = PhasedMotion(paper_motion() if phases is None else phases, depth0)
-        elif phases is not None:
+        if motion is not None and phases is not None:
             raise ValueError("Needle: give a motion or phases, not both")
-        self.motion = motion
+        self.motion: Motion = (motion if motion is not None
+                               else PhasedMotion(paper_motion() if phases is None else phases, depth0))
         th = math.radians(self.angle_deg)
         self.n = np.array([math.cos(th), -math.sin(th)])  # axis, into the tissue
         self.normal = np.array([-self.n[1], self.n[0]])  # n rotated by +90°

@@ -365,7 +365,7 @@ class RegionChain:
             if last:
                 self._nodes[r, 1] = cell
             else:
-                self._set_end(r, 1, ex, cell)
+                self._set_end(r, 1, cr.exit, cell)
 
     def _drop_degenerate(self, cell: int) -> None:
         """Let the line re-enter ``cell``: allowed only if its region has zero length.
@@ -384,7 +384,8 @@ class RegionChain:
         if r.exit is None or _point_id(r.entry) != _point_id(r.exit):
             raise ValueError(f"needle line re-enters cell {cell} already in the chain")
         R = len(regs)
-        for arr in (self._nodes, self._weights, self._ratios, self._cells):
+        arrays: tuple[np.ndarray, ...] = (self._nodes, self._weights, self._ratios, self._cells)
+        for arr in arrays:
             arr[j:R - 1] = arr[j + 1:R].copy()
         del regs[j]
         self._cellset.discard(cell)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import gmsh
 import numpy as np
@@ -92,7 +92,7 @@ def block_parameters(geom: BlockGeometry) -> list[tuple[str, float]]:
 
 
 def mesh_geo_file(path: Path, parameters: list[tuple[str, float]], comm=MPI.COMM_WORLD,
-                  points: Sequence[Sequence[float]] = (), h: float = 0.0):
+                  points: Sequence[Sequence[float]] = (), h: float = 0.0) -> tuple[Any, Any, Any]:
     """Mesh a parametric .geo file on rank 0 and distribute it: (mesh, cell_tags, facet_tags).
 
     Args:

@@ -23,6 +23,7 @@ Two implementations share that interface (:meth:`select`, :meth:`block`, :meth:`
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse
@@ -39,7 +40,7 @@ class Selection:
 
     dofs: np.ndarray
     rows: np.ndarray  # which stored column each dof uses
-    data: object = None
+    data: Any = None
 
 
 class _ColumnCache:
@@ -53,7 +54,7 @@ class _ColumnCache:
         self.solves = 0
 
     def invalidate(self) -> None:
-        """Forget every column: A changed (a nonlinear tissue's new Jacobian, issue 7).
+        """Forget every column: A changed (a nonlinear tissue's new Jacobian).
 
         The next :meth:`select` recomputes the columns it needs with the new factors;
         whoever holds blocks built from them (LocalSystem.refresh) must rebuild them too.

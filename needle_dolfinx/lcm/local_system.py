@@ -1,7 +1,7 @@
 """The local constraints and the friction solved on the factorized tissue matrix.
 
 A step of the tissue solves A Δu = b + G_c μ + G_f f (see
-:mod:`needle_dolfinx.dynamics`), where
+:mod:`needle_dolfinx.dynamics.linear`), where
 
 - G_c μ are the shaft-constraint forces (eq. 6), μ such that G_c^T (u_n + Δu) = d;
 - G_f f are the friction point loads (eqs. 15-17), f_k = l_k q(v*_k), with v*_k the
@@ -67,7 +67,7 @@ from needle_dolfinx.lcm.stick_slip import solve_stick_slip
 #: h = 0.5 mm, where the needle runs through vertices to within 1e-12..1e-6 h, a tolerance of
 #: 1e-12 produced a lateral bottom force of 1.3e-3 N (against 1.6e-7 N, the mesh's own
 #: asymmetry) and 0.6 % in the friction; 1e-6 keeps every constraint of the h = 2 mm scene
-#: (smallest ratio 6e-5) and gives back the former results to 1e-9.
+#: (smallest ratio 6e-5), whose results it leaves unchanged to 1e-9 (docs/design.md).
 RANK_TOL = 1e-6
 
 
@@ -246,7 +246,8 @@ class LocalSystem:
         self.implicit = implicit and friction is not None
         #: the columns of A^{-1} on T: on the forward half of the factor where the step
         #: works on it (serial Cholesky), else full columns
-        self.columns = HalfColumns(dyn, band) if dyn.halves is not None else GreensColumns(dyn, band)
+        self.columns: HalfColumns | GreensColumns = (HalfColumns(dyn, band) if dyn.halves is not None
+                                                     else GreensColumns(dyn, band))
         # v_{n+1} = c_1 Δu + k_v v_n + k_a a_n: the update is linear, unit inputs give it.
         self.c_1 = dyn.scheme.update(1.0, 0.0, 0.0)[0]
         self._k_v = dyn.scheme.update(0.0, 1.0, 0.0)[0]
@@ -371,6 +372,7 @@ class LocalSystem:
             self.mu = cb.multipliers(z_c)
             con_T = cb.U @ z_c
             c_T = con_T if c_T is None else c_T + con_T
+        assert c_T is not None  # active: constraints or friction gave forces on T
         self.columns.apply(self._sel, c_T, du)
         own = self._own
         return LocalLoads(self._loc, f_T[own] if f_T is not None else None,

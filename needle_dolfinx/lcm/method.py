@@ -152,7 +152,7 @@ class LocalConstraintMethod:
     # -- LCMHook -------------------------------------------------------------------------
     def correct(self, du: np.ndarray, u: np.ndarray) -> LocalLoads | None:
         """Shaft constraints and implicit friction on the step's increment (in place)."""
-        return self.local.correct(du, u)
+        return self._ready().correct(du, u)
 
     def on_matrix_changed(self) -> None:
         """The integrator refactorized its matrix: rebuild the columns of the local system."""

@@ -63,8 +63,8 @@ def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
         level = np.where(prev == 0.0, law.D, law.C)
         return _solve_box(w0, W, length * level, stuck, max_iter)
     has_stick = law.stick is not None
-    stuck = (np.zeros(R, dtype=bool) if stuck is None or not has_stick
-             else np.asarray(stuck, dtype=float) == 0.0)
+    sticking = (np.zeros(R, dtype=bool) if stuck is None or not has_stick
+                else np.asarray(stuck, dtype=float) == 0.0)
     v = w0.copy()
     s = np.where(w0 >= 0.0, 1.0, -1.0)
     f = np.zeros(R)
@@ -75,8 +75,8 @@ def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
         dq = length * law.dslip(v)
         J = eye - dq[:, None] * W
         rhs = q - dq * v + dq * w0
-        J[stuck] = W[stuck]
-        rhs[stuck] = -w0[stuck]
+        J[sticking] = W[sticking]
+        rhs[sticking] = -w0[sticking]
         f_new = np.linalg.solve(J, rhs)
         v_new = w0 + W @ f_new
         changed = False
@@ -84,19 +84,19 @@ def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
             bound = length * law.stick
             # Margins well above round-off: the same decision whatever solver or process
             # count produced the inputs (they differ by ~1e-12 relative).
-            breaks = stuck & (np.abs(f_new) > bound * (1.0 + DECISION_TOL))
-            sticks = ~stuck & (v_new * s < -DECISION_TOL * v_scale)
+            breaks = sticking & (np.abs(f_new) > bound * (1.0 + DECISION_TOL))
+            sticks = ~sticking & (v_new * s < -DECISION_TOL * v_scale)
             if breaks.any() or sticks.any():
                 changed = True
                 s[breaks] = -np.sign(f_new[breaks])
-                stuck = (stuck & ~breaks) | sticks
+                sticking = (sticking & ~breaks) | sticks
         done = not changed and np.abs(f_new - f).max(initial=0.0) <= tol * max(np.abs(f_new).max(initial=0.0), 1e-300)
         f, v = f_new, v_new
         if done:
             break
         if not has_stick:
             s = np.where(v >= 0.0, 1.0, -1.0)
-    return f, v, np.where(stuck, 0.0, s), it
+    return f, v, np.where(sticking, 0.0, s), it
 
 
 def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, tol: float, max_iter: int):

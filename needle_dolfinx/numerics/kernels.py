@@ -11,7 +11,7 @@ the environment, the numpy twins run instead; both give the same numbers to roun
 
 Conventions: arrays are local (owned dofs first, then ghosts); ``S`` holds the carried
 products by row: 0 M v, 1 M a, 2 C v, 3 C a, 4 K u, 5 M Δu, 6 C Δu, 7 K Δu
-(:mod:`needle_dolfinx.dynamics`); its columns are the n owned dofs.
+(:mod:`needle_dolfinx.dynamics.linear`); its columns are the n owned dofs.
 """
 from __future__ import annotations
 

@@ -5,13 +5,14 @@ A tissue form is one small class of UFL. Two shapes are understood:
 **Bilinear forms** (the paper's Kelvin-Voigt tissue, eqs. 3-4, and its layered variant) supply
 ``stiffness(u, w, dx)``, ``damping(v, w, dx)`` and ``mass(a, w, dx)``, and ``linear = True``.
 :class:`needle_dolfinx.dynamics.TissueDynamics` assembles M, C and K once and factorizes
-the effective matrix once; a step is three sparse products and one solve.
+the effective matrix once; a step is one solve and one compiled pass (with the mass
+product).
 
 **Residual forms** (:class:`TissueForm`) supply the internal virtual work at the
 generalized-α level, ``internal_force(kin, w, dx)``, as any UFL expression of the step's
 kinematics :class:`StepKinematics` (u, v, a at t_n and the unknown increment Δu), plus
 ``mass``. Optional members give the stored energy, internal variables and their update.
-:class:`needle_dolfinx.nonlinear_dynamics.NonlinearDynamics` advances them: it derives the
+:class:`needle_dolfinx.dynamics.NonlinearDynamics` advances them: it derives the
 Jacobian by ``ufl.derivative``; when ``linear`` is True the residual is affine in Δu, the
 Jacobian is constant for fixed Δt, so it is factorized once and one correction per step is
 exact (internal-variable history enters through the assembled residual vector); otherwise

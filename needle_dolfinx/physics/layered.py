@@ -22,7 +22,7 @@ tag (none in a layered mesh) falls back to the layer of its centroid's depth.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 from dolfinx import fem
@@ -115,7 +115,8 @@ def cell_layers(tissue_mesh, layers: Layers) -> np.ndarray:
     return out
 
 
-def piecewise_constant(V_or_mesh, cell_layer: np.ndarray, values: Sequence[float], name: str = "") -> fem.Function:
+def piecewise_constant(V_or_mesh, cell_layer: np.ndarray, values: Sequence[float] | np.ndarray,
+                       name: str = "") -> fem.Function:
     """A DG0 Function equal to values[layer] on every cell.
 
     Args:
@@ -138,7 +139,7 @@ def layered_parameters(base: Mapping[str, float], layers: Layers, tissue_mesh) -
 
     Parameters whose layers all carry the same value stay numbers (no field needed).
     """
-    out = dict(base)
+    out: dict[str, Any] = dict(base)
     cl = cell_layers(tissue_mesh, layers)
     for name in layers.material:
         vals = layers.values(name, base.get(name, 0.0))

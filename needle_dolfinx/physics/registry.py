@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Callable, Mapping
 
 #: Registered forms: name -> "module:Class" (imported on use) or the class itself.
-MODELS: dict[str, object] = {
+MODELS: dict[str, str | type] = {
     "kelvin-voigt": "needle_dolfinx.physics.tissue:KelvinVoigt",
     "zener": "needle_dolfinx.physics.zener:Zener",
     "neo-hookean": "needle_dolfinx.physics.neo_hookean:NeoHookean",
@@ -59,11 +59,13 @@ def _import_spec(spec: str) -> type:
         key = f"needle_tissue_{path.stem}_{abs(hash(str(path)))}"
         module = sys.modules.get(key)
         if module is None:
-            loader = importlib.util.spec_from_file_location(key, path)
-            module = importlib.util.module_from_spec(loader)
+            spec_ = importlib.util.spec_from_file_location(key, path)
+            if spec_ is None or spec_.loader is None:
+                raise ValueError(f"tissue.model {spec!r}: {mod_name!r} cannot be imported")
+            module = importlib.util.module_from_spec(spec_)
             sys.modules[key] = module
             try:
-                loader.loader.exec_module(module)
+                spec_.loader.exec_module(module)
             except Exception:
                 del sys.modules[key]
                 raise

@@ -29,7 +29,7 @@ g = (1 - e^{-x})/x,
 so σ_{n+1} = (C_∞ + g C_1) : ε_{n+1} + C_1 : (e^{-x} e_n - g ε_n): affine in u_{n+1} with
 the constant algorithmic tangent C_∞ + g C_1 for fixed Δt. The generalized-α balance
 takes σ_{n+1-α_f} = (1 - α_f) σ_{n+1} + α_f σ_n. The form is therefore ``linear``:
-:class:`needle_dolfinx.nonlinear_dynamics.NonlinearDynamics` factorizes its Jacobian once,
+:class:`needle_dolfinx.dynamics.NonlinearDynamics` factorizes its Jacobian once,
 and the history (e_n, ε_n) enters the right-hand side through the residual vector
 assembled each step: one vector assembly per step, plus one DG0 interpolation of ε_v
 (:meth:`Zener.commit`). With P1 displacements ε is constant per cell, so storing ε_v in
@@ -44,6 +44,7 @@ Parameters may be floats or DG0 Functions (layers: :mod:`needle_dolfinx.physics.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import ufl
@@ -86,7 +87,7 @@ class Zener(Coefficients):
     def __post_init__(self) -> None:
         if self.plane not in ("strain", "stress"):
             raise ValueError(f"plane must be 'strain' or 'stress', not {self.plane!r}")
-        self.eps_v = None  # DG0 tensor Function, created by attach()
+        self.eps_v: Any = None  # DG0 tensor Function, created by attach()
 
     def lame_equilibrium(self, field):
         """(λ_∞, μ_∞) of (E, ν) as form coefficients on the mesh of ``field``."""
@@ -103,10 +104,10 @@ class Zener(Coefficients):
         if V.ufl_element().degree() != 1:
             raise ValueError("Zener stores ε_v per cell (DG0): exact for P1 displacements only")
         msh = V.mesh
-        self._T = fem.TensorFunctionSpace(msh, ("DG", 0))
+        self._T = fem.TensorFunctionSpace(msh, ("DG", 0))  # type: ignore[arg-type]
         self.eps_v = fem.Function(self._T, name="eps_v")
         self._eps_new = fem.Function(self._T)
-        self._commit_expr = {}
+        self._commit_expr: dict[str, Any] = {}
 
     def _decay(self, dt):
         """(e^{-x}, g) of (Z5), x = Δt/τ."""
