@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from needle_dolfinx.geometry.needle import MotionPhase, Needle
-from needle_dolfinx.lcm.friction_loads import FrictionLoads
+from needle_dolfinx.lcm.friction_loads import ExplicitFriction, FrictionLoads
 from needle_dolfinx.physics.friction import KarnoppLaw, SignLaw, TanhLaw, make_law
 
 
@@ -71,7 +71,7 @@ def test_split_preserves_resultant_and_moment(case, v_rel):
     law = SignLaw(K=37.0)
     loads = FrictionLoads(_fake_chain(nodes, weights), needle, law, X, SimpleNamespace(u=u, v=v), _add_all)
     f = np.zeros(2 * len(X))
-    loads(0.5, f)
+    ExplicitFriction(loads)(0.5, f)
     F = f.reshape(-1, 2)
     ends = np.einsum("ek,ekd->ed", np.array(weights), X[np.array(nodes)])
     length = np.linalg.norm(ends[1] - ends[0])
@@ -95,7 +95,7 @@ def test_split_on_deformed_nodes_uses_current_positions():
     loads = FrictionLoads(_fake_chain(nodes, weights), needle, SignLaw(K=1.0), X, SimpleNamespace(u=u, v=v),
                           _add_all)
     f = np.zeros(2 * len(X))
-    loads(0.0, f)  # needle at rest, tissue at rest: v* = 0 and the sign law gives 0
+    ExplicitFriction(loads)(0.0, f)  # needle at rest, tissue at rest: v* = 0 and the sign law gives 0
     assert np.all(f == 0.0)
     x = X + u.reshape(-1, 2)
     ends = np.einsum("ek,ekd->ed", np.array(weights), x[np.array(nodes)])
@@ -109,7 +109,7 @@ def test_owned_only():
     loads = FrictionLoads(_fake_chain(nodes, weights), needle, SignLaw(K=1.0), X,
                           SimpleNamespace(u=np.zeros(8), v=np.zeros(8)), _add_owned(2))
     f = np.zeros(8)
-    loads(0.5, f)
+    ExplicitFriction(loads)(0.5, f)
     assert np.all(f[4:] == 0.0) and np.any(f[:4] != 0.0)
 
 

@@ -72,7 +72,7 @@ def _lengths(nodes, weights, X, u):
 
 
 class FrictionLoads:
-    """The load hook that adds the LCM friction point loads to the right-hand side.
+    """The friction of the local regions: their geometry, relative velocities and loads.
 
     The costly part (the region chain and its weights) is kept up to date by the
     simulation; each call is a few vectorized numpy operations on the R regions.
@@ -147,10 +147,27 @@ class FrictionLoads:
         """Contact lengths l_k (eq. 11) in the current configuration, (R,)."""
         return _lengths(self.chain.nodes, self.chain.weights, self.X, self.state.u)
 
+
+
+class ExplicitFriction:
+    """The paper's explicit friction: a load hook that adds the point loads of
+    :meth:`FrictionLoads.nodal`, evaluated from the last state, to the right-hand side.
+
+    The implicit path (the default) does not use it: there the local system solves the
+    friction with the step from the same geometry (:meth:`FrictionLoads.rows`).
+
+    Args:
+        friction: the friction loads (geometry and law).
+    """
+
+    def __init__(self, friction: FrictionLoads) -> None:
+        self.friction = friction
+
     def __call__(self, t: float, f: np.ndarray) -> None:
-        """Load hook: add the nodal friction forces to the local load array f."""
-        blocks, values = self.nodal(t)
+        """Add the nodal friction forces at time t to the local load array f."""
+        fr = self.friction
+        blocks, values = fr.nodal(t)
         if blocks.size == 0:
             return
         dofs = (2 * blocks[:, None] + np.arange(2)).ravel()
-        self._add(f, dofs, (values[:, None] * self.n).ravel())
+        fr._add(f, dofs, (values[:, None] * fr.n).ravel())

@@ -70,6 +70,11 @@ from needle_dolfinx.lcm.stick_slip import solve_stick_slip
 #: (smallest ratio 6e-5), whose results it leaves unchanged to 1e-9 (docs/design.md).
 RANK_TOL = 1e-6
 
+#: Entries of a region's friction column g_k (eqs. 16-17): 2 ends x 3 nodes x 2 directions.
+G_ENTRIES = 12
+#: Entries of a shaft-constraint row (eq. 6): 2 edge nodes x 2 directions.
+C_ENTRIES = 4
+
 
 @jit
 def _relative_velocity(du_c, v, a, T, inv_f, y, y_full, c_1, k_v, k_a, speed):
@@ -78,11 +83,11 @@ def _relative_velocity(du_c, v, a, T, inv_f, y, y_full, c_1, k_v, k_a, speed):
     Δu_c (on T) only where it moves (y, zero on fixed dofs), the known velocity part (v, a
     band arrays) on all (y_full).
     """
-    R = inv_f.size // 12
+    R = inv_f.size // G_ENTRIES
     w0 = np.empty(R)
     for k in range(R):
         acc = 0.0
-        for e in range(12 * k, 12 * k + 12):
+        for e in range(G_ENTRIES * k, G_ENTRIES * (k + 1)):
             t = inv_f[e]
             acc += c_1 * du_c[t] * y[e] + (k_v * v[T[t]] + k_a * a[T[t]]) * y_full[e]
         w0[k] = acc - speed
@@ -95,22 +100,22 @@ def _update_friction_matrix(Q, inv_f, y, y_old, QY, W, c_1):
 
     QY = Q Y is kept column by column beside W; y_old is updated in place.
     """
-    R = inv_f.size // 12
+    R = inv_f.size // G_ENTRIES
     nT = Q.shape[0]
     moved = np.zeros(R, dtype=np.bool_)
     for k in range(R):
-        for e in range(12 * k, 12 * k + 12):
+        for e in range(G_ENTRIES * k, G_ENTRIES * (k + 1)):
             if y[e] != y_old[e]:  # NaN after a refresh: all columns are new
                 moved[k] = True
                 break
     for k in range(R):
         if not moved[k]:
             continue
-        for e in range(12 * k, 12 * k + 12):
+        for e in range(G_ENTRIES * k, G_ENTRIES * (k + 1)):
             y_old[e] = y[e]
         for t in range(nT):
             acc = 0.0
-            for e in range(12 * k, 12 * k + 12):
+            for e in range(G_ENTRIES * k, G_ENTRIES * (k + 1)):
                 acc += Q[t, inv_f[e]] * y[e]
             QY[t, k] = acc
     for k in range(R):
@@ -118,7 +123,7 @@ def _update_friction_matrix(Q, inv_f, y, y_old, QY, W, c_1):
             continue
         for j in range(R):
             acc = 0.0
-            for e in range(12 * j, 12 * j + 12):
+            for e in range(G_ENTRIES * j, G_ENTRIES * (j + 1)):
                 acc += y[e] * QY[inv_f[e], k]
             W[j, k] = c_1 * acc
     for k in range(R):  # symmetric up to round-off: keep W exactly symmetric
@@ -143,8 +148,8 @@ def _constraint_gap(d, val, u, ci, du_T, inv_c, moves):
     r = np.empty(m)
     for k in range(m):
         acc = d[k]
-        for j in range(4):
-            t = inv_c[4 * k + j]
+        for j in range(C_ENTRIES):
+            t = inv_c[C_ENTRIES * k + j]
             acc -= val[k, j] * u[ci[k, j]]
             if moves[t]:
                 acc -= val[k, j] * du_T[t]
@@ -158,7 +163,7 @@ def _loads_on_T(inv_f, y, y_full, f, nT):
     c_T = np.zeros(nT)
     f_T = np.zeros(nT)
     for e in range(inv_f.size):
-        fk = f[e // 12]
+        fk = f[e // G_ENTRIES]
         c_T[inv_f[e]] += y[e] * fk
         f_T[inv_f[e]] += y_full[e] * fk
     return c_T, f_T
@@ -270,9 +275,9 @@ class LocalSystem:
         The dofs T, their columns, (A^{-1})_TT and everything built from the constraints
         stay the same until the next change; only the friction rows (the tip's weights) move.
         """
-        ci = self.shaft.idx if self.shaft is not None else np.zeros((0, 4), dtype=np.int64)
+        ci = self.shaft.idx if self.shaft is not None else np.zeros((0, C_ENTRIES), dtype=np.int64)
         fi = (self.friction.rows()[0] if self.implicit and len(self.friction.chain)
-              else np.zeros((0, 12), dtype=np.int64))
+              else np.zeros((0, G_ENTRIES), dtype=np.int64))
         self._m, self._R = len(ci), len(fi)
         T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel()]), return_inverse=True)
         self._T, self._ci = T, ci
@@ -280,7 +285,7 @@ class LocalSystem:
         Ainv = self.columns.block(self._sel)  # (A^{-1})_TT
         self._moves = ~self._fixed[T]  # loads on fixed dofs count, but move nothing
         m = self._m
-        self._inv_c, self._inv_f = inv[:4 * m], inv[4 * m:]
+        self._inv_c, self._inv_f = inv[:C_ENTRIES * m], inv[C_ENTRIES * m:]
         self._moves_f = self._moves[self._inv_f]
         loc = self.band.local_dofs(T)
         self._own = (loc >= 0) & (loc < self.dyn.n_owned)
@@ -290,12 +295,12 @@ class LocalSystem:
         Yc = np.zeros((len(T), m))
         self._Q = Ainv
         if m:
-            np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), 4)), self.shaft.val.ravel())
+            np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), C_ENTRIES)), self.shaft.val.ravel())
             Yc[~self._moves] = 0.0
             self._basis = ConstraintBasis(Ainv, Yc)
             self._Q = self._basis.Q
         self._Yc = Yc
-        self._y = np.full(12 * self._R, np.nan)  # the friction rows Q Y_f and W were built for
+        self._y = np.full(G_ENTRIES * self._R, np.nan)  # the friction rows Q Y_f and W were built for
         self._QY = np.zeros((len(T), self._R))
         self._W = np.zeros((self._R, self._R))
 

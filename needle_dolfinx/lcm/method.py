@@ -25,7 +25,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from needle_dolfinx.lcm.friction_loads import FrictionLoads
+from needle_dolfinx.lcm.friction_loads import ExplicitFriction, FrictionLoads
 from needle_dolfinx.lcm.local_system import LocalLoads, LocalSystem
 from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
 
@@ -91,7 +91,7 @@ class LocalConstraintMethod:
         self.local = LocalSystem(self.dyn, self.band, self.state, self.shaft, self.friction,
                                  implicit=self.implicit)
         if self.friction is not None and not self.implicit:
-            self.dyn.loads.append(self.friction)  # the paper's explicit point loads
+            self.dyn.loads.append(ExplicitFriction(self.friction))  # the paper's explicit point loads
         if self.local.implicit or self.shaft is not None:
             self.dyn.lcm = self
         self._finalized = True

@@ -83,9 +83,15 @@ class GeneralizedAlpha:
         x_c = (1.0 - af) * ((1.0 - g / b) * v + dt * (1.0 - 0.5 * g / b) * a) + af * v
         return x_m, x_c
 
-    def update(self, du, v, a):
-        """Newmark updates: (v_{n+1}, a_{n+1}) from the increment Δu and (v_n, a_n)."""
-        b, g, dt = self.beta, self.gamma, self.dt
+    def update(self, du, v, a, coefficients=None):
+        """Newmark updates: (v_{n+1}, a_{n+1}) from the increment Δu and (v_n, a_n).
+
+        Args:
+            du, v, a: numbers, arrays or UFL expressions.
+            coefficients: (β, γ, Δt) to use in place of the scheme's numbers, e.g. as
+                ``fem.Constant`` in a UFL form (:class:`needle_dolfinx.physics.forms.StepKinematics`).
+        """
+        b, g, dt = coefficients if coefficients is not None else (self.beta, self.gamma, self.dt)
         a_new = du / (b * dt * dt) - v / (b * dt) - (0.5 / b - 1.0) * a
         v_new = v + dt * ((1.0 - g) * a + g * a_new)
         return v_new, a_new

@@ -77,14 +77,12 @@ class StepKinematics:
         # A zero Constant rather than ufl.zero: grad() of it still knows its mesh.
         zero = fem.Constant(msh, compat.ScalarType((0.0,) * u.ufl_shape[0]))
         if mode == "step":
-            b, g, dt = self.beta, self.gamma, self.dt
             self.u_new = u + du
-            # Newmark (the same formulas as GeneralizedAlpha.update, on UFL objects).
-            self.a_new = du / (b * dt * dt) - v / (b * dt) - (0.5 / b - 1.0) * a
-            self.v_new = v + dt * ((1.0 - g) * a + g * self.a_new)
-            self.u_alpha = u + (1.0 - self.alpha_f) * du
-            self.v_alpha = (1.0 - self.alpha_f) * self.v_new + self.alpha_f * v
-            self.a_alpha = (1.0 - self.alpha_m) * self.a_new + self.alpha_m * a
+            # the scheme's own formulas, on UFL objects with its constants
+            self.v_new, self.a_new = scheme.update(du, v, a, coefficients=(self.beta, self.gamma, self.dt))
+            self.u_alpha = u + (1.0 - self.alpha_f) * du  # mid(u_new, u, α_f), Δu kept apart
+            self.v_alpha = scheme.mid(self.v_new, v, self.alpha_f)
+            self.a_alpha = scheme.mid(self.a_new, a, self.alpha_m)
         elif mode == "static":
             self.u_new = self.u_alpha = u + du
             self.v_new = self.v_alpha = zero

@@ -9,6 +9,7 @@ import sys
 import numpy as np
 from mpi4py import MPI
 
+from needle_dolfinx.lcm.friction_loads import ExplicitFriction
 from needle_dolfinx.scene import from_dict
 from needle_dolfinx.simulation import Simulation
 
@@ -56,7 +57,7 @@ def main(out: str) -> None:
     # the explicit friction loads of the current state, assembled into a local vector
     sim.refresh_state()
     f = np.zeros(sim.dyn.u.x.array.size)
-    sim.friction(sim.scheme.t_alpha(sim.dyn.t), f)
+    ExplicitFriction(sim.friction)(sim.scheme.t_alpha(sim.dyn.t), f)
     n_own = sim.V.dofmap.index_map.size_local
     X = sim.V.tabulate_dof_coordinates()[:n_own, :2]
     F = f[:2 * n_own].reshape(-1, 2)
