@@ -56,6 +56,24 @@ class Replay:
         return float((self._d[k + 1] - self._d[k]) / (self._t[k + 1] - self._t[k]))
 
 
+def test_the_simulation_asks_the_motion():
+    """A motion unlike the scene's phases (20 mm/s, then back at 5 mm/s): the tip depth
+    and, before contact (tissue at rest), the relative velocity -speed(t) are the motion's."""
+    scene = load("paper.toml", ["time.t_end=0.3", "mesh.h=0.004"])
+    parts = simulation_parts(scene)
+    user = Replay([0.0, 0.2, 1.0], [-0.004, 0.0, -0.004], 0.01)
+    parts["needle"].motion = user
+    rows = []
+    sim = Simulation(**parts)
+    for _ in range(sim.n_steps):
+        rows.append(sim.observables(sim.step()))
+    for r in rows:
+        assert r["tip_depth"] == pytest.approx(user.depth(r["t"]), abs=1e-15)
+        if r["t"] < 0.19:  # out of the tissue, at rest
+            assert r["rel_velocity_probe"] == pytest.approx(-0.02, rel=1e-12)
+    assert rows[-1]["rel_velocity_probe"] != pytest.approx(-0.02)  # retracting now
+
+
 def _rows(sim):
     out = []
     for _ in range(sim.n_steps):

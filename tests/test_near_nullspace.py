@@ -43,4 +43,5 @@ def test_gamg_solver_has_the_near_null_space(coarse_block):
     dyn = TissueDynamics(V, KelvinVoigt(), coarse_block.facet_tags.find(TAGS["bottom"]),
                          GeneralizedAlpha(0.9, 1e-3), solver="cg-gamg")
     ns = dyn.ksp.getOperators()[0].getNearNullSpace()
+    assert ns.handle, "no near null space on the matrix"
     assert len(ns.getVecs()) == 3

@@ -141,3 +141,30 @@ def test_extra_points_in_the_layered_block():
     ds = ufl.Measure("ds", domain=lm.mesh, subdomain_data=lm.facet_tags)
     perimeter = sum(fem.assemble_scalar(fem.form(1.0 * ds(k))) for k in (1, 2, 3, 4))
     assert perimeter == pytest.approx(2 * (W + H), rel=1e-12)
+
+
+def test_point_probe_of_a_piecewise_linear_field_by_barycentric_coordinates(block):
+    """A P1 field that is not one plane: the value must come from the cell holding the point
+    (found here by brute force), as the barycentric mean of its vertex values."""
+    from dolfinx import fem
+    msh = block.mesh
+    V = compat.vector_space(msh)
+    u = fem.Function(V)
+    u.interpolate(lambda x: np.vstack([np.sin(60 * x[0]) * x[1], np.cos(50 * x[1]) + x[0] ** 2]))
+    X = msh.geometry.x[:, :2]
+    cells = compat.geometry_dofmap(msh)
+    dofs = compat.dofmap_array(V)
+    vals = u.x.array.reshape(-1, 2)
+    rng = np.random.default_rng(5)
+    pts = np.column_stack([rng.uniform(0, W, 15), rng.uniform(0, H, 15)])
+    want = []
+    for p in pts:
+        for c in range(len(cells)):
+            a, b, d = X[cells[c]]
+            T = np.column_stack([b - a, d - a])
+            lam = np.linalg.solve(T, p - a)
+            bary = np.array([1 - lam.sum(), lam[0], lam[1]])
+            if bary.min() >= -1e-12:
+                want.append(bary @ vals[dofs[c]])
+                break
+    np.testing.assert_allclose(PointProbe(msh, pts)(u), np.array(want), rtol=1e-10, atol=1e-14)
