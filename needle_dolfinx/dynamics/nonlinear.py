@@ -309,13 +309,8 @@ class NonlinearDynamics(Dynamics):
         kin = forms.StepKinematics(self.V.mesh, self.u, self.v, self.a, self.du, self.scheme, "state")
         w, p = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
         fint = self._assemble(fem.form(forms.internal_force(self.tissue, kin, w, self.dx)))
-        Mb = compat.assemble_matrix(fem.form(self.tissue.mass(p, w, self.dx)), bcs=self.bcs, diagonal=1.0)
-        ksp = factorized_solver(Mb, None, prefix="needle_mass_")
-        self.factorizations += 1
-        self.a.x.array[:] = self._solve(ksp, f - fint)
-        self.a.x.scatter_forward()
-        ksp.destroy()
-        Mb.destroy()
+        self._solve_constrained(self.tissue.mass(p, w, self.dx), f - fint, self.a, "needle_mass_",
+                                zero=self._constrained)
 
     # -- static equilibrium -----------------------------------------------------------
     def solve_static(self, t: float = 0.0) -> None:
