@@ -1,0 +1,337 @@
+"""Bounded nonlinear least squares of a forward model on a measured force curve.
+
+The residual is r(z) = F_sim(p(z); t_i) - F_meas(t_i) at the recording's sample times,
+z the scaled parameters (:mod:`~needle_dolfinx.calibration.parameters`). scipy's
+``least_squares`` with the trust-region reflective method keeps z within its bounds; its
+Jacobian is ours: forward differences, one run per parameter, all of them at once in
+parallel processes (:class:`~needle_dolfinx.calibration.forward.ForwardRuns`). A parameter
+at its upper bound takes the step backwards. A forward run that fails is counted; at a
+trial point it returns a large constant residual (the step is rejected and the trust region
+shrinks), in a Jacobian column the opposite step is tried, then the column is zero.
+
+A sharp feature of the curve whose time depends on a parameter (the puncture: its depth is
+F_p / k) makes the plain least-squares problem multimodal: with the model's puncture far
+from the measured one, the residual has no slope that moves it there. :func:`fit` therefore
+fits in continuation stages: first the curves' box averages over a wide window (each
+parameter's effect spread over the window, so the objective is smooth across the event's
+time), then narrower ones, then the curves themselves, each stage starting from the last.
+The standard errors, AIC and BIC come from the last, unsmoothed stage only.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from needle_dolfinx.calibration.forward import ForwardModel, ForwardRuns
+from needle_dolfinx.calibration.parameters import FitParameter
+from needle_dolfinx.calibration.statistics import covariance, goodness, information_criteria
+
+__all__ = ["FitResult", "fit", "box_average", "SMOOTHING"]
+
+
+@dataclass
+class FitResult:
+    """The outcome of a fit; :meth:`as_dict` is fit.json's content.
+
+    Attributes:
+        parameters: the fitted parameters (key, start, bounds, scaling).
+        params: fitted values, key -> SI value.
+        start: the starts, key -> value.
+        bounds: key -> [lower, upper] (None: unbounded).
+        std_errors: key -> standard error (inf: not identifiable from the data).
+        correlation: the correlation matrix, rows and columns in ``parameters`` order.
+        rmse_N, nrmse, r2: goodness of the final model's fit.
+        aic, bic: information criteria (k = number of fitted parameters).
+        n_samples: the number of samples fitted.
+        n_simulations: every forward run, failed ones and both stages' included.
+        n_failed: the forward runs that failed.
+        wall_s: wall time of the fit, s.
+        status: ``converged``, ``max_iterations`` or ``failed``.
+        message: one line on how it ended.
+        resolution: the models' resolutions: ``search`` (the one the optimizer used) and
+            ``final`` (the one the reported fit and residuals come from).
+        at_bounds: keys whose fitted value lies on a bound (their errors are unreliable).
+        rank: the numerical rank of the Jacobian (< number of parameters: some are not
+            identifiable).
+        simulated: the final model's force at the sample times, N.
+        measured: the measured force fitted, N.
+        optimizer: nfev, njev, cost, optimality of least_squares.
+    """
+
+    parameters: list[FitParameter]
+    params: dict
+    start: dict
+    bounds: dict
+    std_errors: dict
+    correlation: np.ndarray
+    rmse_N: float
+    nrmse: float
+    r2: float
+    aic: float
+    bic: float
+    n_samples: int
+    n_simulations: int
+    n_failed: int
+    wall_s: float
+    status: str
+    message: str
+    resolution: dict
+    at_bounds: list
+    rank: int
+    simulated: np.ndarray = field(repr=False)
+    measured: np.ndarray = field(repr=False)
+    optimizer: dict = field(default_factory=dict)
+    failures: list = field(default_factory=list)
+
+    @property
+    def keys(self) -> list[str]:
+        """The fitted keys, in order."""
+        return [p.key for p in self.parameters]
+
+    def as_dict(self) -> dict:
+        """The result as a JSON-ready dict (no arrays but the correlation)."""
+        def num(x):
+            return None if x is None or not math.isfinite(x) else float(x)
+        return {
+            "status": self.status, "message": self.message,
+            "params": {k: float(v) for k, v in self.params.items()},
+            "start": {k: float(v) for k, v in self.start.items()},
+            "bounds": self.bounds,
+            "scaling": {p.key: p.scaling for p in self.parameters},
+            "std_errors": {k: num(v) for k, v in self.std_errors.items()},
+            "correlation": {"keys": self.keys,
+                            "matrix": [[num(x) for x in row] for row in self.correlation]},
+            "rmse_N": self.rmse_N, "nrmse": self.nrmse, "r2": num(self.r2),
+            "aic": self.aic, "bic": self.bic,
+            "n_parameters": len(self.parameters), "n_samples": self.n_samples,
+            "n_simulations": self.n_simulations, "n_failed": self.n_failed,
+            "wall_s": self.wall_s, "resolution": self.resolution,
+            "at_bounds": self.at_bounds, "jacobian_rank": self.rank,
+            "optimizer": self.optimizer, "failures": self.failures,
+        }
+
+
+def box_average(t: np.ndarray, f: np.ndarray, width: float) -> np.ndarray:
+    """The mean of a piecewise-linear f over [t_i - width, t_i + width] (clipped to the record).
+
+    Exact for the linear interpolant on any sample spacing (a cumulative trapezoid integral);
+    ``width`` <= 0 returns f. Linear in f, so it commutes with the finite differences.
+    """
+    if width <= 0:
+        return f
+    F = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(t))])
+    slope = np.diff(f) / np.diff(t)
+
+    def integral(x):
+        # ∫_{t_0}^{x} f: the cumulative sum to the sample below x, then the partial interval
+        j = np.clip(np.searchsorted(t, x, side="right") - 1, 0, t.size - 2)
+        d = x - t[j]
+        return F[j] + d * (f[j] + 0.5 * slope[j] * d)
+    a = np.clip(t - width, t[0], t[-1])
+    b = np.clip(t + width, t[0], t[-1])
+    return (integral(b) - integral(a)) / (b - a)
+
+
+class _Problem:
+    """Residuals and the forward-difference Jacobian of one model, with the last ones kept.
+
+    ``width`` > 0 compares box averages of the curves (:func:`box_average`) instead of the
+    curves: the continuation stages of :func:`fit`.
+    """
+
+    def __init__(self, runs: ForwardRuns, parameters: list[FitParameter], t: np.ndarray,
+                 measured: np.ndarray, diff_step: float, penalty: float):
+        self.runs, self.pars, self.t, self.m = runs, parameters, t, measured
+        self.h = diff_step
+        self.penalty = penalty
+        self.width = 0.0
+        self.m_w = measured
+        self.zlo = np.array([p.z_bounds()[0] for p in parameters])
+        self.zhi = np.array([p.z_bounds()[1] for p in parameters])
+        self.cache: dict[bytes, np.ndarray | None] = {}
+        self.last_jac: tuple[bytes, float, np.ndarray] | None = None
+
+    def set_width(self, width: float) -> None:
+        self.width = float(width)
+        self.m_w = box_average(self.t, self.m, self.width)
+
+    def point(self, z) -> dict[str, float]:
+        return {p.key: p.from_z(float(v)) for p, v in zip(self.pars, z)}
+
+    def forces(self, zs: list[np.ndarray]) -> list[np.ndarray | None]:
+        keys = [np.asarray(z, float).tobytes() for z in zs]
+        todo = [i for i, k in enumerate(keys) if k not in self.cache]
+        if todo:
+            for i, f in zip(todo, self.runs.run([self.point(zs[i]) for i in todo])):
+                self.cache[keys[i]] = f
+        out = [self.cache[k] for k in keys]
+        if len(self.cache) > 256:  # the recent points are the ones asked again
+            for k in list(self.cache)[:128]:
+                del self.cache[k]
+        return out
+
+    def residual(self, z) -> np.ndarray:
+        f = self.forces([z])[0]
+        if f is None:
+            return np.full(self.m.size, self.penalty)
+        return box_average(self.t, f, self.width) - self.m_w
+
+    def jacobian(self, z) -> np.ndarray:
+        z = np.asarray(z, float)
+        f0 = self.forces([z])[0]
+        if f0 is None:  # the optimizer asks only at accepted points; be safe anyway
+            f0 = self.m + self.penalty
+        steps = [self.h if z[j] + self.h <= self.zhi[j] else -self.h for j in range(z.size)]
+
+        def shifted(j):
+            zj = z.copy()
+            zj[j] += steps[j]
+            return zj
+        fs = self.forces([shifted(j) for j in range(z.size)])
+        retry = [j for j, f in enumerate(fs) if f is None]
+        for j in retry:
+            steps[j] = -steps[j]
+        for j, f in zip(retry, self.forces([shifted(j) for j in retry])):
+            fs[j] = f
+        J = np.zeros((self.m.size, z.size))
+        for j, f in enumerate(fs):
+            if f is not None:
+                J[:, j] = box_average(self.t, (f - f0) / steps[j], self.width)
+        self.last_jac = (z.tobytes(), self.width, J)
+        return J
+
+
+def _search(model, parameters, t, measured, z0, jobs, context, diff_step, widths, max_nfev,
+            ftol, xtol, gtol):
+    """The continuation stages of least squares, then the Jacobian at the solution.
+
+    Returns:
+        (the last stage's least_squares result or None when the start failed, the problem,
+        the runs, the force at the solution, the stages' summaries).
+    """
+    runs = ForwardRuns(model, measured.size, jobs, context)
+    scale = float(np.max(np.abs(measured))) or 1.0
+    prob = _Problem(runs, parameters, t, measured, diff_step, penalty=10.0 * scale)
+    stages = []
+    with runs:
+        if prob.forces([z0])[0] is None:
+            return None, prob, runs, None, stages
+        z = z0
+        for w in list(widths) + [0.0]:
+            prob.set_width(w)
+            n0 = runs.n_runs
+            res = least_squares(prob.residual, z, jac=prob.jacobian, bounds=(prob.zlo, prob.zhi),
+                                method="trf", x_scale=1.0, ftol=ftol, xtol=xtol, gtol=gtol,
+                                max_nfev=max_nfev)
+            z = np.asarray(res.x, float)
+            stages.append({"width_s": w, "status": int(res.status), "nfev": int(res.nfev),
+                           "n_simulations": runs.n_runs - n0, "cost": float(res.cost),
+                           "params": prob.point(z)})
+        if prob.last_jac is None or prob.last_jac[0] != z.tobytes() or prob.last_jac[1] != 0.0:
+            prob.jacobian(z)
+        sim = prob.forces([z])[0]
+    return res, prob, runs, sim, stages
+
+
+#: The continuation's smoothing half-widths as fractions of the recording's duration.
+SMOOTHING = (1 / 8, 1 / 24, 1 / 80)
+
+
+def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: list[FitParameter],
+        *, jobs: int | None = None, coarse: ForwardModel | None = None,
+        smoothing: tuple[float, ...] | None = None, diff_step: float = 1e-3, max_nfev: int = 60,
+        ftol: float = 1e-8, xtol: float = 1e-8, gtol: float = 1e-8,
+        context: str = "spawn") -> FitResult:
+    """Fit a forward model's parameters to a measured force curve.
+
+    Args:
+        model: the forward model at the resolution the result is reported at.
+        t: the sample times, s.
+        measured: the measured (tared) force at those times, N.
+        parameters: the parameters to fit (:func:`~needle_dolfinx.calibration.parse_params`).
+        jobs: processes for the forward runs (None: the core count; 1: this process).
+        coarse: ``--quick``: search with this cheaper model (a coarser mesh and Δt), then
+            run ``model`` once at the solution; the fit, residuals and information criteria
+            are the final run's, the standard errors come from the search model's Jacobian
+            with the final run's residual variance.
+        smoothing: half-widths (s) of the continuation stages: the curves' box averages
+            over ±width are fitted first, each stage starting from the last, then the
+            curves themselves. A sharp event (the puncture) at a wrong time gives the plain
+            residual no slope towards the right time; averaged over a wider window it does.
+            None: :data:`SMOOTHING` × the duration; ``()``: no continuation.
+        diff_step: the forward-difference step in the scaled variables (for a log-scaled
+            parameter, a relative change of that size). It must exceed the model's own
+            noise (solver tolerances, events quantized to time steps) by far.
+        max_nfev: the most residual evaluations of each stage (the Jacobians' runs aside);
+            reaching it in the last stage gives status ``max_iterations``.
+        ftol, xtol, gtol: least_squares' tolerances.
+        context: the multiprocessing start method of the pool.
+
+    Returns:
+        The :class:`FitResult`.
+    """
+    t0 = time.perf_counter()
+    t = np.asarray(t, float)
+    measured = np.asarray(measured, float)
+    if t.shape != measured.shape:
+        raise ValueError(f"fit: {t.size} times but {measured.size} measured forces")
+    if not parameters:
+        raise ValueError("fit: no parameters to fit")
+    widths = tuple(f * (t[-1] - t[0]) for f in SMOOTHING) if smoothing is None else tuple(smoothing)
+    z0 = np.array([p.to_z(p.start) for p in parameters])
+    searcher = coarse if coarse is not None else model
+    res, prob, runs, sim, stages = _search(searcher, parameters, t, measured, z0, jobs, context,
+                                           diff_step, widths, max_nfev, ftol, xtol, gtol)
+    n_sim, n_fail, failures = runs.n_runs, runs.n_failed, list(runs.failures)
+    resolution = {"search": dict(getattr(searcher, "resolution", {}) or {}),
+                  "final": dict(getattr(model, "resolution", {}) or {}),
+                  "quick": coarse is not None}
+    start = {p.key: p.start for p in parameters}
+    bounds = {p.key: p.bounds() for p in parameters}
+    k = len(parameters)
+
+    def failed(msg, z, sim):
+        nan = math.nan
+        return FitResult(parameters, prob.point(z), start, bounds, {p.key: nan for p in parameters},
+                         np.full((k, k), nan), nan, nan, nan, nan, nan, measured.size, n_sim, n_fail,
+                         time.perf_counter() - t0, "failed", msg, resolution, [], 0,
+                         sim if sim is not None else np.full(measured.size, nan), measured,
+                         optimizer={"stages": stages}, failures=failures)
+
+    if res is None:
+        return failed(f"the forward run at the start failed: {failures[0] if failures else '?'}", z0, None)
+    z = np.asarray(res.x, float)
+    if coarse is not None:
+        with ForwardRuns(model, measured.size, jobs, context) as fine:
+            sim = fine.run([prob.point(z)])[0]
+        n_sim += fine.n_runs
+        n_fail += fine.n_failed
+        failures += fine.failures
+        if sim is None:
+            return failed(f"the final run at the search's solution failed: {fine.failures[0]}", z, None)
+    if sim is None:
+        return failed("the forward run at the solution failed", z, None)
+    g = goodness(measured, sim)
+    aic, bic = information_criteria(g["ssr"], measured.size, k)
+    p = prob.point(z)
+    dpdz = np.array([par.dp_dz(p[par.key]) for par in parameters])
+    _, se, corr, rank = covariance(prob.last_jac[2], dpdz, g["ssr"])
+    at_bounds = [par.key for par, zj, a, b in zip(parameters, z, prob.zlo, prob.zhi)
+                 if np.isclose(zj, a, rtol=0, atol=1e-6) or np.isclose(zj, b, rtol=0, atol=1e-6)]
+    if res.status > 0:
+        status, msg = "converged", res.message
+    elif res.status == 0:
+        status, msg = "max_iterations", f"stopped after {res.nfev} evaluations (max_nfev = {max_nfev})"
+    else:
+        status, msg = "failed", res.message
+    return FitResult(parameters, p, start, bounds, {par.key: float(s) for par, s in zip(parameters, se)},
+                     corr, g["rmse_N"], g["nrmse"], g["r2"], aic, bic, measured.size, n_sim, n_fail,
+                     time.perf_counter() - t0, status, msg, resolution, at_bounds, rank, sim, measured,
+                     optimizer={"method": "trf", "nfev": int(res.nfev), "njev": int(res.njev or 0),
+                                "cost": float(res.cost), "optimality": float(res.optimality),
+                                "diff_step": diff_step, "stages": stages},
+                     failures=failures)

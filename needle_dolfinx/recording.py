@@ -1,0 +1,383 @@
+"""Measured recordings: a force sensor on the needle and the stage's position against time.
+
+A recording is a CSV file with a header line; which columns hold what, and their scales
+to SI, is a *column spec* (``--columns`` of ``fit``/``compare``, ``[motion] table_columns``
+of a scene)::
+
+    t=time*1e-6, depth=pz*1e-3, force=-fz*1e-3
+
+reads time from column ``time`` in µs, the needle's displacement along its axis from
+``pz`` in mm (increasing when inserting) and the axial force from ``fz`` in mN with its
+sign flipped (positive resisting insertion, as a load cell in compression reads). The SI
+value is the column times the scale; a scale is optional (1), a leading ``-`` flips the
+sign. Everything is validated before any work: a bad item raises :class:`SpecError`, a
+bad file :class:`RecordingError`, both one line naming the item, column or line.
+
+The measured force is tared by :func:`tare` from the samples before contact (the needle
+in air), and the displacement becomes the simulation's piecewise-linear motion table by
+:func:`motion_table`.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["SpecError", "RecordingError", "ColumnItem", "KEYS", "parse_columns",
+           "Recording", "read_recording", "Tare", "tare", "motion_table"]
+
+#: The quantities a column spec may name, with their SI units.
+KEYS = {"t": "s", "depth": "m", "force": "N"}
+
+
+class SpecError(ValueError):
+    """A bad column spec; the message is one line naming the item."""
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be used; the message is one line naming the file and what is wrong."""
+
+
+@dataclass(frozen=True)
+class ColumnItem:
+    """One item of a column spec: SI value = ``column`` × ``scale``.
+
+    Attributes:
+        key: the quantity (``t``, ``depth`` or ``force``).
+        column: the CSV column's header name.
+        scale: the factor to SI, the sign flip included.
+    """
+
+    key: str
+    column: str
+    scale: float
+
+    def __str__(self) -> str:
+        return f"{self.key}={self.column}*{self.scale:g}"
+
+
+_ITEM = re.compile(r"^\s*(?P<key>[^=]*?)\s*=\s*(?P<sign>[-+]?)\s*(?P<rest>.*?)\s*$")
+
+
+def parse_columns(text: str, required: tuple[str, ...] = ("t", "depth", "force"),
+                  name: str = "--columns") -> dict[str, ColumnItem]:
+    """Parse a column spec ``KEY=COL[*SCALE][,KEY=COL[*SCALE]...]``.
+
+    Args:
+        text: the spec, e.g. ``"t=time*1e-6,depth=pz*1e-3,force=-fz*1e-3"``; whitespace
+            around the items, ``=``, ``*`` and the sign is ignored.
+        required: the keys that must be present (a subset of :data:`KEYS`); the others
+            of :data:`KEYS` are optional.
+        name: how the spec is called in messages (``--columns``, ``motion.table_columns``).
+
+    Returns:
+        key -> :class:`ColumnItem`, in the order given.
+
+    Raises:
+        SpecError: an item without ``=``, an unknown or repeated key, an empty column
+            name, a scale that is not a finite non-zero number, a required key missing.
+    """
+    if not isinstance(text, str) or not text.strip():
+        raise SpecError(f"{name}: empty; expected {','.join(f'{k}=COL*SCALE' for k in required)}")
+    items: dict[str, ColumnItem] = {}
+    for raw in text.split(","):
+        if not raw.strip():
+            raise SpecError(f"{name} {text!r}: an empty item (two commas or a trailing comma)")
+        m = _ITEM.match(raw)
+        if m is None or "=" not in raw:
+            raise SpecError(f"{name} item {raw.strip()!r}: expected KEY=COL or KEY=COL*SCALE")
+        key, sign, rest = m["key"], m["sign"], m["rest"]
+        if key not in KEYS:
+            raise SpecError(f"{name} item {raw.strip()!r}: unknown key {key!r}; keys are "
+                            f"{', '.join(KEYS)}")
+        if key in items:
+            raise SpecError(f"{name}: key {key!r} given twice")
+        column, star, scale_text = rest.rpartition("*") if "*" in rest else (rest, "", "")
+        column = column.strip()
+        if not column:
+            raise SpecError(f"{name} item {raw.strip()!r}: no column name for {key!r}")
+        scale = 1.0
+        if star:
+            try:
+                scale = float(scale_text.strip())
+            except ValueError:
+                raise SpecError(f"{name} item {raw.strip()!r}: scale {scale_text.strip()!r} of {key!r} "
+                                f"is not a number") from None
+            if not math.isfinite(scale) or scale == 0.0:
+                raise SpecError(f"{name} item {raw.strip()!r}: scale of {key!r} must be a finite "
+                                f"non-zero number, got {scale_text.strip()!r}")
+        items[key] = ColumnItem(key, column, -scale if sign == "-" else scale)
+    for key in required:
+        if key not in items:
+            raise SpecError(f"{name} {text!r}: missing key {key!r} (required: {', '.join(required)})")
+    return items
+
+
+@dataclass
+class Recording:
+    """A measured recording in SI units, validated.
+
+    Attributes:
+        t: sample times, s, strictly increasing (any spacing).
+        depth: the needle's displacement along its axis, m (increasing when inserting).
+        force: the axial force on the needle, N (positive resisting insertion), as read
+            (not tared), or None when the spec has no ``force``.
+        path: the file read.
+        columns: the spec used.
+        lines: the file's line number (1-based) of each sample, for messages.
+    """
+
+    t: np.ndarray
+    depth: np.ndarray
+    force: np.ndarray | None
+    path: str
+    columns: dict[str, ColumnItem]
+    lines: np.ndarray = field(repr=False)
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return len(self.t)
+
+
+def _delimiter(header: str) -> str:
+    counts = {d: header.count(d) for d in (",", ";", "\t")}
+    best = max(counts, key=counts.get)
+    return best if counts[best] else ","
+
+
+def _number(text: str, decimal_comma: bool) -> float:
+    text = text.strip()
+    if decimal_comma:
+        text = text.replace(",", ".")
+    return float(text)  # "nan", "inf" parse; checked by the caller
+
+
+def read_recording(path: str | Path, columns: str | dict[str, ColumnItem],
+                   required: tuple[str, ...] = ("t", "depth", "force"),
+                   name: str = "--columns") -> Recording:
+    """Read a recording from a CSV file with a header line.
+
+    The delimiter (comma, semicolon or tab) is taken from the header line; with a semicolon
+    or a tab, a decimal comma in the numbers is accepted. Lines starting with ``#`` and
+    blank lines are skipped; columns the spec does not name are ignored (they may hold
+    anything).
+
+    Args:
+        path: the CSV file.
+        columns: a column spec (see :func:`parse_columns`) or its parsed form.
+        required: the keys the spec must have.
+        name: how the spec is called in messages.
+
+    Returns:
+        The recording in SI units.
+
+    Raises:
+        SpecError: a bad spec.
+        RecordingError: the file is missing or unreadable, a named column is not in the
+            header, a value is empty, not a number, NaN or infinite (the line is named),
+            time is not strictly increasing (the line is named), fewer than 2 samples.
+    """
+    spec = parse_columns(columns, required, name) if isinstance(columns, str) else dict(columns)
+    p = Path(path)
+    label = p.name
+    try:
+        text = p.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise RecordingError(f"recording {str(path)!r} not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise RecordingError(f"recording {str(path)!r} cannot be read: {e}") from None
+    lines = text.splitlines()
+    body = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
+    if not body:
+        raise RecordingError(f"{label}: no header line (the file is empty or only comments)")
+    (hline, header), rows = body[0], body[1:]
+    delim = _delimiter(header)
+    names = [h.strip().strip('"').strip("'").strip() for h in header.split(delim)]
+    index = {}
+    for item in spec.values():
+        if item.column not in names:
+            raise RecordingError(f"{label}: column {item.column!r} (for {item.key!r} in {name}) is not "
+                                 f"in the header; columns are {', '.join(repr(n) for n in names)}")
+        index[item.key] = names.index(item.column)
+    decimal_comma = delim != ","
+    values = {k: np.empty(len(rows)) for k in spec}
+    line_no = np.empty(len(rows), dtype=int)
+    for r, (ln, row) in enumerate(rows):
+        cells = row.split(delim)
+        line_no[r] = ln
+        for key, j in index.items():
+            col = spec[key].column
+            if j >= len(cells) or not cells[j].strip():
+                raise RecordingError(f"{label} line {ln}: no value in column {col!r} ({key})")
+            try:
+                v = _number(cells[j].strip().strip('"'), decimal_comma)
+            except ValueError:
+                raise RecordingError(f"{label} line {ln}: column {col!r} ({key}) holds "
+                                     f"{cells[j].strip()!r}, not a number") from None
+            if math.isnan(v):
+                raise RecordingError(f"{label} line {ln}: column {col!r} ({key}) is NaN; remove or "
+                                     f"fill the row")
+            if not math.isfinite(v):
+                raise RecordingError(f"{label} line {ln}: column {col!r} ({key}) is infinite")
+            values[key][r] = v * spec[key].scale
+    if len(rows) < 2:
+        raise RecordingError(f"{label}: {len(rows)} data row(s); at least 2 are needed")
+    t = values["t"]
+    dt = np.diff(t)
+    bad = np.flatnonzero(~(dt > 0))
+    if bad.size:
+        i = bad[0] + 1
+        raise RecordingError(f"{label} line {line_no[i]}: time {t[i]:.9g} s is not after the previous "
+                             f"row's {t[i - 1]:.9g} s (time must be strictly increasing)")
+    return Recording(t=t, depth=values["depth"], force=values.get("force"), path=str(path),
+                     columns=spec, lines=line_no)
+
+
+@dataclass(frozen=True)
+class Tare:
+    """The force offset removed from a recording, and how it was found.
+
+    Attributes:
+        offset: the offset subtracted from the measured force, N.
+        n_samples: how many samples (the first ones) it was averaged over.
+        t_end: time of the last of those samples, s (None when there is none).
+        contact_index: index of the first sample counted as in contact.
+        t_contact: its time, s.
+        noise: the force's noise level (standard deviation) before contact, N.
+        method: ``"force"`` (departure from the initial plateau by k × noise),
+            ``"depth"`` (the needle known to be above the surface) or ``"none"``.
+        message: one line saying what was done, for logs and fit.json.
+    """
+
+    offset: float
+    n_samples: int
+    t_end: float | None
+    contact_index: int
+    t_contact: float
+    noise: float
+    method: str
+    message: str
+
+    def as_dict(self) -> dict:
+        """The tare as a JSON-ready dict."""
+        return {"offset_N": self.offset, "n_samples": self.n_samples, "t_end_s": self.t_end,
+                "contact_index": self.contact_index, "t_contact_s": self.t_contact,
+                "noise_N": self.noise, "method": self.method, "message": self.message}
+
+
+def _robust_sigma(x: np.ndarray) -> float:
+    """Standard deviation of white noise on a slowly varying signal, from the first differences.
+
+    1.4826 × MAD is σ for Gaussian noise; a difference of two samples has √2 σ. A ramp or
+    a single jump barely moves a median, so contact inside the window does not inflate it.
+    """
+    if x.size < 3:
+        return 0.0
+    d = np.diff(x)
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0))
+
+
+def tare(t: np.ndarray, force: np.ndarray, depth: np.ndarray | None = None, *,
+         depth0: float | None = None, k: float = 5.0, run: int = 3, window: int = 0,
+         min_samples: int = 5) -> Tare:
+    """Find the force offset from the samples before contact.
+
+    With ``depth`` and ``depth0`` (the tip's depth at the first sample, negative above the
+    surface), the samples whose tip depth ``depth0 + depth - depth[0]`` is < 0 are before
+    contact. Otherwise contact is the first sample from which ``run`` consecutive samples
+    depart from the initial plateau (the median of the first ``window`` samples) by more
+    than ``k`` times the plateau's noise level; the contiguous samples just before it that
+    already lie beyond one noise level on the same side are counted as contact too (the rise
+    starts before it is detectable). The offset is the mean force of the samples before.
+
+    Args:
+        t: sample times, s.
+        force: measured force, N.
+        depth: the needle's displacement, m (only with ``depth0``).
+        depth0: the tip's depth at the first sample, m (< 0: above the surface).
+        k: the detection threshold in noise levels.
+        run: consecutive samples beyond the threshold that make contact (spikes are not).
+        window: samples of the initial plateau; 0: max(10, 2 % of the samples).
+        min_samples: fewer samples before contact than this: no tare (offset 0, stated).
+
+    Returns:
+        The :class:`Tare`; subtract ``offset`` from the force.
+    """
+    t = np.asarray(t, float)
+    f = np.asarray(force, float)
+    n = f.size
+    if depth0 is not None and depth is not None:
+        tip = depth0 + (np.asarray(depth, float) - depth[0])
+        inside = np.flatnonzero(tip >= 0.0)
+        ic = int(inside[0]) if inside.size else n
+        method = "depth"
+        noise = _robust_sigma(f[:ic])
+    else:
+        w = window or max(10, n // 50)
+        w = min(w, n)
+        base = float(np.median(f[:w]))
+        noise = _robust_sigma(f[:w])
+        thr = k * max(noise, 1e-12 * max(1.0, float(np.max(np.abs(f)))))
+        beyond = np.abs(f - base) > thr
+        ic = n
+        if beyond.any():
+            # first index starting `run` consecutive samples beyond the threshold
+            c = np.convolve(beyond.astype(int), np.ones(run, int), mode="valid")
+            hits = np.flatnonzero(c == run)
+            ic = int(hits[0]) if hits.size else n
+        if ic < n:
+            s = math.copysign(1.0, f[ic] - base)
+            while ic > 0 and s * (f[ic - 1] - base) > noise:
+                ic -= 1
+        method = "force"
+    if ic < min_samples:
+        return Tare(0.0, 0, None, ic, float(t[min(ic, n - 1)]), noise, "none",
+                    f"not tared: {ic} sample(s) before contact (need {min_samples}); the force is used as read")
+    offset = float(np.mean(f[:ic]))
+    how = ("the tip above the surface (needle.depth0)" if method == "depth"
+           else f"force within {k:g} noise levels of the initial plateau")
+    tc = float(t[ic]) if ic < n else float(t[-1])
+    return Tare(offset, ic, float(t[ic - 1]), ic, tc, noise, method,
+                f"tared: offset {offset:.6g} N subtracted, the mean of the first {ic} samples "
+                f"(t <= {t[ic - 1]:.6g} s, {how}; noise {noise:.3g} N)")
+
+
+def motion_table(rec: Recording, tolerance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """The recording's displacement as a piecewise-linear motion table for the simulator.
+
+    Time starts at the first sample (the simulation's t = 0) and the displacement is
+    measured from the first row, so the tip depth is ``needle.depth0`` plus it.
+
+    Args:
+        rec: the recording.
+        tolerance: > 0: drop the rows the path passes within this distance of (m) without
+            them (Douglas-Peucker on the displacement against time), so that the stage's
+            position noise does not become needle-velocity noise; 0 keeps every row.
+
+    Returns:
+        (times in s from 0, displacements in m from 0), both of the same length.
+    """
+    times = rec.t - rec.t[0]
+    disp = rec.depth - rec.depth[0]
+    if tolerance <= 0 or times.size <= 2:
+        return times, disp
+    keep = np.zeros(times.size, bool)
+    keep[[0, -1]] = True
+    stack = [(0, times.size - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        seg = slice(a + 1, b)
+        line = disp[a] + (disp[b] - disp[a]) * (times[seg] - times[a]) / (times[b] - times[a])
+        err = np.abs(disp[seg] - line)
+        j = int(np.argmax(err))
+        if err[j] > tolerance:
+            m = a + 1 + j
+            keep[m] = True
+            stack += [(a, m), (m, b)]
+    return times[keep], disp[keep]

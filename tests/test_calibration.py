@@ -1,0 +1,351 @@
+"""Calibration: --params, scaling, the least-squares fit, its statistics, its files.
+
+The forward models are analytic (tests/needle_curve.py: a needle-force curve with a
+stiffness ramp, a puncture drop, cutting, friction, a relaxing hold and a retraction; and
+a model linear in its parameters, whose least-squares solution and standard errors have a
+closed form computed here with numpy independently of the code under test).
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import signal
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+
+from needle_curve import DEPTH0, SCENE, TRUTH, NeedleCurve, motion, write_recording
+from needle_dolfinx.calibration import (ParamsError, ResultsError, apply_params, compare_curves,
+                                        detect_puncture, fit, parse_params, prepare_results_dir,
+                                        write_compare, write_fit)
+from needle_dolfinx.calibration.fit import box_average
+from needle_dolfinx.recording import motion_table, read_recording, tare
+
+KEYS4 = ["contact.k", "puncture.force", "cutting.force", "friction.K"]
+
+
+@contextmanager
+def time_limit(seconds: int):
+    """Fail instead of hanging when a test's worker processes hang."""
+    def handler(*_):
+        raise TimeoutError(f"took more than {seconds} s")
+    old = signal.signal(signal.SIGALRM, handler)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def scene_with(**factors) -> dict:
+    """The test scene with TRUTH's values times the given factors (dotted key, '.' as '__')."""
+    s = {sec: dict(v) for sec, v in SCENE.items()}
+    for dotted, v in TRUTH.items():
+        sec, key = dotted.split(".")
+        s[sec][key] = v * factors.get(dotted.replace(".", "__"), 1.0)
+    return s
+
+
+# -- --params ---------------------------------------------------------------------------------
+def test_params_starts_bounds_and_scaling():
+    ps = parse_params(" contact.k , puncture.force=0.1:5, hold.relax=0:1, hold.offset=-1:1, "
+                      "friction.K=1:", SCENE)
+    by = {p.key: p for p in ps}
+    assert [p.key for p in ps] == ["contact.k", "puncture.force", "hold.relax", "hold.offset",
+                                   "friction.K"]
+    assert by["contact.k"].start == 200.0 and by["contact.k"].scaling == "log"
+    assert math.isinf(by["contact.k"].lower) and math.isinf(by["contact.k"].upper)
+    assert (by["puncture.force"].lower, by["puncture.force"].upper) == (0.1, 5.0)
+    assert by["puncture.force"].scaling == "log"          # positive lower bound
+    assert by["friction.K"].scaling == "log" and math.isinf(by["friction.K"].upper)
+    assert by["hold.relax"].scaling == "linear" and by["hold.relax"].scale == 1.0  # bound at 0
+    assert by["hold.offset"].scaling == "linear" and by["hold.offset"].scale == 2.0  # negative bound
+    p = by["puncture.force"]
+    assert p.from_z(p.to_z(0.7)) == pytest.approx(0.7, rel=1e-15)
+    assert p.z_bounds() == (math.log(0.1), math.log(5.0))
+    assert by["hold.relax"].z_bounds() == (0.0, 1.0)
+
+
+@pytest.mark.parametrize("text, words", [
+    ("contact.x", ["contact.x", "unknown key"]),
+    ("tissue.E", ["tissue.E", "unknown section"]),
+    ("contact.law", ["contact.law", "not a number"]),
+    ("contact.steps", ["contact.steps", "integer"]),
+    ("contact.k=500:100", ["contact.k", "lower bound must be below"]),
+    ("contact.k=300:400", ["contact.k", "start 200", "outside its bounds"]),
+    ("contact.k=a:400", ["contact.k", "lower bound 'a'"]),
+    ("contact.k=1", ["contact.k", "LO:HI"]),
+    ("contact.k,contact.k", ["contact.k given twice"]),
+    ("k", ["'k'", "section.key"]),
+    ("contact.k,,friction.K", ["empty item"]),
+    ("", ["empty"]),
+])
+def test_params_errors_one_line_naming_the_key(text, words):
+    with pytest.raises(ParamsError) as e:
+        parse_params(text, SCENE)
+    msg = str(e.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg, msg
+
+
+def test_apply_params_copies():
+    new = apply_params(SCENE, {"contact.k": 3.0})
+    assert new["contact"]["k"] == 3.0 and SCENE["contact"]["k"] == 200.0
+
+
+# -- recovery ---------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """The synthetic recording in µs, mm and mN with the sign flipped, 2 % noise, 0.15 N offset,
+    read, tared and turned into a motion table as the fit command does."""
+    path = tmp_path_factory.mktemp("rec") / "trial.csv"
+    t, d, clean = write_recording(path, np.random.default_rng(11), noise=0.02, offset=0.15)
+    rec = read_recording(path, "t=time*1e-6, depth=pz*1e-3, force=-fz*1e-3")
+    ta = tare(rec.t, rec.force)
+    times, disp = motion_table(rec)
+    return {"t": times, "disp": disp, "force": rec.force - ta.offset, "tare": ta, "clean": clean,
+            "rec": rec}
+
+
+# starts 30-50 % off: three mixed ones, then every corner of -40 % / +45 % (the puncture
+# depth F_p / k of the starts ranges from 0.4 to 2.4 times the truth's)
+STARTS = [dict(contact__k=1.4, puncture__force=0.6, cutting__force=1.5, friction__K=0.65),
+          dict(contact__k=0.65, puncture__force=1.45, cutting__force=0.7, friction__K=1.3),
+          dict(contact__k=1.3, puncture__force=1.35, cutting__force=0.5, friction__K=0.55)]
+STARTS += [dict(zip(["contact__k", "puncture__force", "cutting__force", "friction__K"], c))
+           for c in itertools.product([0.6, 1.45], repeat=4)]
+
+
+@pytest.mark.parametrize("start", STARTS)
+def test_recovery_within_3_percent_and_3_standard_errors(recording, start):
+    r = recording
+    assert abs(r["tare"].offset - 0.15) < 5e-3 and r["tare"].method == "force"
+    assert abs(r["t"].size - 2500) < 100 and np.ptp(np.diff(r["t"])) > 0.005  # irregular ~100 Hz
+    model = NeedleCurve(r["t"], r["disp"])
+    res = fit(model, r["t"], r["force"], parse_params(",".join(KEYS4), scene_with(**start)), jobs=1)
+    assert res.status == "converged", res.message
+    for k in KEYS4:
+        assert res.start[k] == pytest.approx(TRUTH[k] * start[k.replace(".", "__")])
+        assert abs(res.params[k] / TRUTH[k] - 1) < 0.03, (k, res.params[k])
+        assert abs(res.params[k] - TRUTH[k]) < 3 * res.std_errors[k], (k, res.params[k], res.std_errors[k])
+    # the residual is the noise: RMSE at 2 % of the 1 N peak
+    assert 0.018 < res.rmse_N < 0.022 and res.r2 > 0.99
+    assert res.nrmse == pytest.approx(res.rmse_N / np.max(np.abs(r["force"])))
+    assert res.n_simulations > 10 and res.n_failed == 0 and res.rank == 4
+
+
+def test_without_continuation_a_far_puncture_is_a_local_minimum(recording):
+    """The reason for the smoothing stages: from a start whose puncture is far too shallow
+    (k 45 % high, F_p 40 % low) the plain least squares ends in a wrong minimum."""
+    r = recording
+    model = NeedleCurve(r["t"], r["disp"])
+    start = scene_with(contact__k=1.45, puncture__force=0.6, cutting__force=0.6, friction__K=0.6)
+    res = fit(model, r["t"], r["force"], parse_params(",".join(KEYS4), start), jobs=1, smoothing=())
+    assert abs(res.params["puncture.force"] / TRUTH["puncture.force"] - 1) > 0.2
+
+
+# -- statistics -------------------------------------------------------------------------------
+def test_model_selection_by_aic(recording):
+    """Data with a relaxing hold: the model with the relaxation term has the lower AIC and BIC;
+    data without it: the extra term does not buy a lower AIC by more than chance."""
+    r = recording
+    relaxing = NeedleCurve(r["t"], r["disp"], relax=True)
+    plain = NeedleCurve(r["t"], r["disp"], relax=False)
+    start = scene_with(contact__k=1.2, cutting__force=0.8, friction__K=1.2, hold__relax=0.5)
+    f5 = fit(relaxing, r["t"], r["force"], parse_params(",".join(KEYS4) + ",hold.relax=0:1", start), jobs=1)
+    f4 = fit(plain, r["t"], r["force"], parse_params(",".join(KEYS4), start), jobs=1)
+    assert f5.aic < f4.aic - 10 and f5.bic < f4.bic - 10, (f5.aic, f4.aic)
+    assert abs(f5.params["hold.relax"] - 0.4) < 3 * f5.std_errors["hold.relax"]
+    # the same fits on data made without relaxation
+    rng = np.random.default_rng(5)
+    m0 = plain.simulate(TRUTH) + 0.02 * rng.standard_normal(r["t"].size)
+    g5 = fit(relaxing, r["t"], m0, parse_params(",".join(KEYS4) + ",hold.relax=0:1", start), jobs=1)
+    g4 = fit(plain, r["t"], m0, parse_params(",".join(KEYS4), start), jobs=1)
+    assert g5.aic > g4.aic - 6, (g5.aic, g4.aic)
+    # AIC and BIC as defined: -2 ln L + 2k and -2 ln L + k ln N, ln L Gaussian at SSR/N
+    n, ssr = r["t"].size, f5.rmse_N ** 2 * r["t"].size
+    m2lnl = n * np.log(2 * np.pi * ssr / n) + n
+    assert f5.aic == pytest.approx(m2lnl + 10) and f5.bic == pytest.approx(m2lnl + 5 * np.log(n))
+
+
+class LinearCurve:
+    """F = a g1(t) + b g2(t): least squares and its errors in closed form."""
+
+    resolution = {"model": "linear"}
+
+    def __init__(self, t):
+        self.X = np.column_stack([np.sin(t), t / t[-1]])
+
+    def simulate(self, p):
+        return self.X @ np.array([p["lin.a"], p["lin.b"]])
+
+
+@pytest.mark.parametrize("bounds", ["lin.a=-10:10,lin.b=-10:10", "lin.a,lin.b"])
+def test_std_errors_equal_the_linear_closed_form(bounds):
+    rng = np.random.default_rng(2)
+    t = np.sort(rng.uniform(0, 10, 400))
+    model = LinearCurve(t)
+    y = model.X @ [1.5, 0.8] + 0.1 * rng.standard_normal(t.size)
+    pars = parse_params(bounds, {"lin": {"a": 1.0, "b": 1.0}})
+    assert {p.scaling for p in pars} == ({"linear"} if "=" in bounds else {"log"})
+    res = fit(model, t, y, pars, jobs=1, smoothing=())
+    X = model.X
+    beta = np.linalg.lstsq(X, y, rcond=None)[0]
+    s2 = np.sum((y - X @ beta) ** 2) / (t.size - 2)
+    cov = s2 * np.linalg.inv(X.T @ X)
+    se = np.sqrt(np.diag(cov))
+    # log scaling: forward differences of e^z are off by the step / 2 = 5e-4
+    tol = 1e-6 if "=" in bounds else 2e-3
+    np.testing.assert_allclose([res.params["lin.a"], res.params["lin.b"]], beta, rtol=1e-6)
+    np.testing.assert_allclose([res.std_errors["lin.a"], res.std_errors["lin.b"]], se, rtol=tol)
+    assert res.correlation[0, 1] == pytest.approx(cov[0, 1] / (se[0] * se[1]), rel=tol)
+
+
+def test_std_errors_match_a_monte_carlo_spread(recording):
+    """60 noise realizations of the nonlinear model: the spread of the estimates is the
+    reported standard error, within ±35 % (the 3-sigma sampling error of a 60-sample SD is
+    27 %; with 200 realizations the spread of contact.k and puncture.force is 10 % above
+    their linearized errors, the others within 6 %)."""
+    r = recording
+    model = NeedleCurve(r["t"], r["disp"])
+    clean = model.simulate(TRUTH)
+    rng = np.random.default_rng(7)
+    pars = parse_params(",".join(KEYS4), scene_with(contact__k=1.05, friction__K=0.95))
+    est, ses = [], []
+    for _ in range(60):
+        res = fit(model, r["t"], clean + 0.02 * rng.standard_normal(clean.size), pars, jobs=1,
+                  smoothing=())
+        est.append([res.params[k] for k in KEYS4])
+        ses.append([res.std_errors[k] for k in KEYS4])
+    sd = np.std(est, axis=0, ddof=1)
+    se = np.mean(ses, axis=0)
+    np.testing.assert_allclose(sd, se, rtol=0.35)
+
+
+def test_jobs_2_equals_jobs_1(recording):
+    r = recording
+    model = NeedleCurve(r["t"], r["disp"])
+    pars = parse_params(",".join(KEYS4), scene_with(**STARTS[1]))
+    one = fit(model, r["t"], r["force"], pars, jobs=1)
+    with time_limit(120):
+        two = fit(model, r["t"], r["force"], pars, jobs=2)
+    assert two.params == one.params and two.std_errors == one.std_errors
+    assert two.n_simulations == one.n_simulations and two.status == one.status == "converged"
+
+
+# -- failed runs, quick ---------------------------------------------------------------------------
+def test_failed_runs_are_counted_and_avoided(recording):
+    r = recording
+    model = NeedleCurve(r["t"], r["disp"], fail_fraction=0.2)  # one run in 5 fails
+    pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
+    res = fit(model, r["t"], r["force"], pars, jobs=1)
+    assert res.n_failed > 0.1 * res.n_simulations and res.failures[0].startswith("RuntimeError: ")
+    assert res.status == "converged", (res.message, res.optimizer)
+    for k in KEYS4:
+        assert abs(res.params[k] / TRUTH[k] - 1) < 0.03, (k, res.params[k])
+    # a start where the model fails: status failed, one line, one simulation
+    model = NeedleCurve(r["t"], r["disp"], fail_above=205.0)
+    bad = fit(model, r["t"], r["force"], parse_params("contact.k", scene_with(contact__k=1.1)), jobs=1)
+    assert bad.status == "failed" and bad.n_simulations == 1 and "\n" not in bad.message
+    assert "diverged" in bad.message
+
+
+class Biased(NeedleCurve):
+    """A 'coarse' model: the curve 1 % too high, so its solution differs from the fine one's."""
+
+    resolution = {"model": "analytic, coarse"}
+
+    def simulate(self, params):
+        return 1.01 * super().simulate(params)
+
+
+def test_quick_searches_coarse_and_finishes_with_one_fine_run(recording):
+    r = recording
+    fine = NeedleCurve(r["t"], r["disp"])
+    coarse = Biased(r["t"], r["disp"])
+    pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
+    q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse)
+    c = fit(coarse, r["t"], r["force"], pars, jobs=1)
+    assert q.params == c.params                      # the search is the coarse model's
+    assert q.n_simulations == c.n_simulations + 1    # plus one fine run
+    np.testing.assert_array_equal(q.simulated, fine.simulate(q.params))
+    assert q.resolution == {"search": coarse.resolution, "final": fine.resolution, "quick": True}
+    assert q.rmse_N != c.rmse_N
+
+
+# -- curves -----------------------------------------------------------------------------------------
+def test_box_average_is_the_window_mean_on_irregular_times():
+    rng = np.random.default_rng(0)
+    t = np.sort(rng.uniform(0, 10, 300))
+    f = np.sin(t)
+    w = 0.7
+    got = box_average(t, f, w)
+    fine = np.linspace(t[0], t[-1], 400_001)
+    lin = np.interp(fine, t, f)  # the piecewise-linear interpolant, densely
+    for i in range(0, t.size, 7):
+        a, b = max(t[i] - w, t[0]), min(t[i] + w, t[-1])
+        sel = (fine >= a) & (fine <= b)
+        assert got[i] == pytest.approx(lin[sel].mean(), abs=2e-4)
+    np.testing.assert_array_equal(box_average(t, f, 0.0), f)
+
+
+def test_puncture_detection_and_compare_on_the_truth(recording):
+    r = recording
+    model = NeedleCurve(r["t"], r["disp"])
+    clean = model.simulate(TRUTH)
+    # the tip reaches x_p = F_p / k = 5 mm at 1 s + (5 + 5) mm / (2 mm/s) = 6 s
+    pk = detect_puncture(r["t"], clean, r["disp"])
+    assert pk is not None and abs(pk.t - 6.0) < 0.02 and pk.force == pytest.approx(1.0, abs=0.01)
+    pm = detect_puncture(r["t"], r["force"], r["disp"])
+    assert pm is not None and abs(pm.t - 6.0) < 0.05
+    # no puncture (a threshold so small that the tip enters at once): the retraction's reversal is not one
+    assert detect_puncture(r["t"], model.simulate({"puncture.force": 1e-4}),
+                           r["disp"]) is None
+    m = compare_curves(r["t"], r["force"], clean, r["disp"])
+    assert abs(m["nrmse"] - 0.02 / np.max(np.abs(r["force"]))) < 0.002 and m["r2"] > 0.99
+    assert abs(m["puncture_time_error_s"]) < 0.05 and abs(m["peak_force_error_N"]) < 0.1
+    late = compare_curves(r["t"], r["force"], model.simulate({"puncture.force": 1.2}), r["disp"])
+    assert late["puncture_time_error_s"] == pytest.approx(0.5, abs=0.05)  # 1 mm at 2 mm/s
+
+
+# -- files ------------------------------------------------------------------------------------------
+def test_fit_and_compare_files_and_the_folder_guard(recording, tmp_path):
+    r = recording
+    model = NeedleCurve(r["t"], r["disp"])
+    scene = scene_with(**STARTS[2])
+    res = fit(model, r["t"], r["force"], parse_params(",".join(KEYS4), scene), jobs=1)
+    out = tmp_path / "fit-trial"
+    write_fit(out, res, r["t"], r["disp"], recording={"tare": r["tare"].as_dict()}, scene=scene)
+    data = json.loads((out / "fit.json").read_text())
+    for key in ("params", "start", "bounds", "rmse_N", "nrmse", "r2", "std_errors", "correlation",
+                "aic", "bic", "n_simulations", "wall_s", "status", "resolution"):
+        assert key in data, key
+    assert data["params"] == pytest.approx(res.params) and data["status"] == "converged"
+    assert data["recording"]["tare"]["offset_N"] == pytest.approx(r["tare"].offset)
+    ts = np.loadtxt(out / "fit_timeseries.csv", delimiter=",", skiprows=1)
+    assert (out / "fit_timeseries.csv").read_text().splitlines()[0] == \
+        "t,depth,force_measured,force_simulated,residual"
+    np.testing.assert_allclose(ts[:, 4], ts[:, 3] - ts[:, 2], atol=1e-9)
+    np.testing.assert_allclose(ts[:, 3], res.simulated, rtol=1e-9, atol=1e-12)
+    import tomllib
+    fitted = tomllib.loads((out / "fitted.toml").read_text())
+    assert fitted["contact"]["k"] == pytest.approx(res.params["contact.k"])
+    assert fitted["contact"]["law"] == "linear"
+    assert (out / "fit.png").stat().st_size > 20_000
+    # never into a non-empty folder without overwrite; a file is never a folder
+    with pytest.raises(ResultsError, match="not empty.*--overwrite"):
+        write_fit(out, res, r["t"], r["disp"])
+    write_fit(out, res, r["t"], r["disp"], overwrite=True, figure=False)
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(ResultsError, match="not a folder"):
+        prepare_results_dir(tmp_path / "afile", overwrite=True)
+    m = write_compare(tmp_path / "cmp", r["t"], r["disp"], r["force"], res.simulated,
+                      info={"scene": "fitted.toml"})
+    data = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    for key in ("rmse_N", "nrmse", "r2", "peak_force_error_N", "puncture_time_error_s"):
+        assert data[key] == pytest.approx(m[key]), key
+    assert data["scene"] == "fitted.toml" and (tmp_path / "cmp" / "compare.png").stat().st_size > 20_000
