@@ -349,3 +349,52 @@ def test_fit_and_compare_files_and_the_folder_guard(recording, tmp_path):
     for key in ("rmse_N", "nrmse", "r2", "peak_force_error_N", "puncture_time_error_s"):
         assert data[key] == pytest.approx(m[key]), key
     assert data["scene"] == "fitted.toml" and (tmp_path / "cmp" / "compare.png").stat().st_size > 20_000
+
+
+class FailingLinear(LinearCurve):
+    """LinearCurve that fails above ``a_max`` in lin.a (as a simulator refuses a value), and
+    remembers every lin.a it was asked for (in this process)."""
+
+    def __init__(self, t, a_max):
+        super().__init__(t)
+        self.a_max = a_max
+        self.asked = []
+
+    def simulate(self, p):
+        self.asked.append(p["lin.a"])
+        if p["lin.a"] > self.a_max:
+            raise ValueError(f"lin.a = {p['lin.a']} is out of range")
+        return super().simulate(p)
+
+
+def _linear_data():
+    rng = np.random.default_rng(2)
+    t = np.sort(rng.uniform(0, 10, 400))
+    X = LinearCurve(t).X
+    y = X @ [1.5, 0.8] + 0.1 * rng.standard_normal(t.size)
+    beta = np.linalg.lstsq(X, y, rcond=None)[0]
+    s2 = np.sum((y - X @ beta) ** 2) / (t.size - 2)
+    return t, y, beta, np.sqrt(np.diag(s2 * np.linalg.inv(X.T @ X)))
+
+
+def test_a_failed_jacobian_step_is_taken_backwards():
+    """The model fails just beyond the solution (closer than the difference step): the
+    forward steps of lin.a fail, the backward ones give the errors of the closed form."""
+    t, y, beta, se = _linear_data()
+    model = FailingLinear(t, a_max=beta[0] * (1 + 5e-4))  # half the 1e-3 step
+    res = fit(model, t, y, parse_params("lin.a=-10:10,lin.b=-10:10", {"lin": {"a": 1.0, "b": 1.0}}),
+              jobs=1, smoothing=())
+    assert res.n_failed > 0 and res.status == "converged" and res.rank == 2
+    np.testing.assert_allclose([res.params["lin.a"], res.params["lin.b"]], beta, rtol=1e-6)
+    np.testing.assert_allclose([res.std_errors["lin.a"], res.std_errors["lin.b"]], se, rtol=1e-6)
+
+
+def test_no_run_outside_the_bounds():
+    """The solution on the upper bound (the data's a is above it): the Jacobian steps go
+    backwards, no run is asked for a value beyond the bound, the key is reported at its bound."""
+    t, y, beta, se = _linear_data()
+    model = FailingLinear(t, a_max=np.inf)
+    res = fit(model, t, y, parse_params("lin.a=-10:1.2,lin.b=-10:10", {"lin": {"a": 1.0, "b": 1.0}}),
+              jobs=1, smoothing=())
+    assert res.params["lin.a"] == pytest.approx(1.2, abs=1e-9) and res.at_bounds == ["lin.a"]
+    assert max(model.asked) <= 1.2 and res.n_failed == 0

@@ -237,8 +237,10 @@ def _search(model, parameters, t, measured, z0, jobs, context, diff_step, widths
     return res, prob, runs, sim, stages
 
 
-#: The continuation's smoothing half-widths as fractions of the recording's duration.
-SMOOTHING = (1 / 8, 1 / 24, 1 / 80)
+#: The continuation's smoothing half-widths as fractions of the recording's duration: a
+#: first window wide enough to span a puncture depth off by a factor 2 at the stage speeds
+#: of a trial, a second to place it (docs/design.md, "Calibration", has the measurements).
+SMOOTHING = (1 / 8, 1 / 32)
 
 
 def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: list[FitParameter],
