@@ -109,3 +109,21 @@ def write_recording(path, rng, params=None, noise=0.02, offset=0.15, relax=True)
         for i in range(t.size):
             fh.write(f"{i},{t[i] * 1e6:.3f},{d[i] * 1e3:.6f},{-meas[i] * 1e3:.6f}\n")
     return t, d, f
+
+
+class CoarseCurve(NeedleCurve):
+    """The 'coarse' model of ``--quick``: the curve 1 % too high (a discretization error)."""
+
+    resolution = {"model": "analytic needle curve, coarse"}
+
+    def simulate(self, params) -> np.ndarray:
+        return 1.01 * super().simulate(params)
+
+
+def factory(scene, times, displacement, *, coarse: bool = False) -> NeedleCurve:
+    """The ModelFactory of the analytic curve: the scene's values are the model's."""
+    fixed = {}
+    for dotted in TRUTH:
+        sec, key = dotted.split(".")
+        fixed[dotted] = scene[sec][key]
+    return (CoarseCurve if coarse else NeedleCurve)(times, displacement, fixed=fixed)

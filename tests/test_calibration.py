@@ -16,12 +16,13 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 
-from needle_curve import DEPTH0, SCENE, TRUTH, NeedleCurve, motion, write_recording
+import needle_curve
+from needle_curve import SCENE, TRUTH, CoarseCurve, NeedleCurve, write_recording
 from needle_dolfinx.calibration import (ParamsError, ResultsError, apply_params, compare_curves,
-                                        detect_puncture, fit, parse_params, prepare_results_dir,
-                                        write_compare, write_fit)
+                                        compare_recording, detect_puncture, fit, fit_recording,
+                                        parse_params, prepare_results_dir, write_compare, write_fit)
 from needle_dolfinx.calibration.fit import box_average
-from needle_dolfinx.recording import motion_table, read_recording, tare
+from needle_dolfinx.recording import RecordingError, SpecError, motion_table, read_recording, tare
 
 KEYS4 = ["contact.k", "puncture.force", "cutting.force", "friction.K"]
 
@@ -254,19 +255,10 @@ def test_failed_runs_are_counted_and_avoided(recording):
     assert "diverged" in bad.message
 
 
-class Biased(NeedleCurve):
-    """A 'coarse' model: the curve 1 % too high, so its solution differs from the fine one's."""
-
-    resolution = {"model": "analytic, coarse"}
-
-    def simulate(self, params):
-        return 1.01 * super().simulate(params)
-
-
 def test_quick_searches_coarse_and_finishes_with_one_fine_run(recording):
     r = recording
     fine = NeedleCurve(r["t"], r["disp"])
-    coarse = Biased(r["t"], r["disp"])
+    coarse = CoarseCurve(r["t"], r["disp"])  # its solution differs from the fine one's
     pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
     q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse)
     c = fit(coarse, r["t"], r["force"], pars, jobs=1)
@@ -398,3 +390,73 @@ def test_no_run_outside_the_bounds():
               jobs=1, smoothing=())
     assert res.params["lin.a"] == pytest.approx(1.2, abs=1e-9) and res.at_bounds == ["lin.a"]
     assert max(model.asked) <= 1.2 and res.n_failed == 0
+
+
+# -- the commands' workflow -------------------------------------------------------------------------
+COLUMNS = "t=time*1e-6, depth=pz*1e-3, force=-fz*1e-3"
+
+
+def test_fit_recording_end_to_end(tmp_path):
+    path = tmp_path / "trial1.csv"
+    write_recording(path, np.random.default_rng(21), noise=0.02, offset=-0.3)
+    scene = scene_with(**STARTS[0])
+    res, folder = fit_recording(path, COLUMNS, scene, ",".join(KEYS4), needle_curve.factory,
+                                out=tmp_path / "fit-trial1", jobs=1, quick=True)
+    assert res.status == "converged"
+    for k in KEYS4:
+        # the quick search is the 1 %-high coarse model's: within 3 % all the same
+        assert abs(res.params[k] / TRUTH[k] - 1) < 0.03, (k, res.params[k])
+    data = json.loads((folder / "fit.json").read_text())
+    assert data["resolution"]["quick"] is True and "coarse" in data["resolution"]["search"]["model"]
+    assert data["recording"]["file"] == "trial1.csv" and data["recording"]["n_samples"] == res.n_samples
+    assert data["recording"]["tare"]["offset_N"] == pytest.approx(-0.3, abs=5e-3)
+    assert "tared" in data["recording"]["tare"]["message"]
+    for name in ("fit.json", "fit_timeseries.csv", "fit.png", "fitted.toml"):
+        assert (folder / name).is_file(), name
+    # the fitted scene, compared on a second trial it was not fitted to: the noise level
+    second = tmp_path / "trial2.csv"
+    write_recording(second, np.random.default_rng(22), noise=0.02, offset=0.1)
+    import tomllib
+    fitted = tomllib.loads((folder / "fitted.toml").read_text())
+    m, cfolder = compare_recording(fitted, second, COLUMNS, needle_curve.factory,
+                                   out=tmp_path / "cmp")
+    assert abs(m["rmse_N"] - 0.02) < 0.002 and m["r2"] > 0.99, m
+    assert abs(m["puncture_time_error_s"]) < 0.05
+    assert json.loads((cfolder / "compare.json").read_text())["nrmse"] == pytest.approx(m["nrmse"])
+
+
+def forbidden(*args, **kwargs):
+    raise AssertionError("a forward model was built before the inputs were checked")
+
+
+@pytest.mark.parametrize("case, exc, words", [
+    ("params", ParamsError, ["contact.x", "unknown key"]),
+    ("bounds", ParamsError, ["contact.k", "outside its bounds"]),
+    ("column", RecordingError, ["column 'fx'", "not in the header"]),
+    ("spec", SpecError, ["scale 'mm'"]),
+    ("nan", RecordingError, ["line 10", "NaN"]),
+    ("time", RecordingError, ["line 12", "strictly increasing"]),
+    ("out", ResultsError, ["not empty", "--overwrite"]),
+])
+def test_bad_inputs_refused_before_any_simulation(tmp_path, case, exc, words):
+    path = tmp_path / "rec.csv"
+    write_recording(path, np.random.default_rng(1))
+    lines = path.read_text().splitlines()
+    if case == "nan":
+        lines[9] = "8,80000.0,0.0,nan"
+    if case == "time":
+        lines[11] = lines[11].split(",")[0] + ",1.0," + ",".join(lines[11].split(",")[2:])
+    path.write_text("\n".join(lines) + "\n")
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "keep.txt").write_text("mine")
+    params = {"params": "contact.x", "bounds": "contact.k=300:400"}.get(case, "contact.k")
+    columns = {"column": "t=time*1e-6,depth=pz*1e-3,force=fx",
+               "spec": "t=time*1e-6,depth=pz*mm,force=fz"}.get(case, COLUMNS)
+    out = tmp_path / ("full" if case == "out" else "new")
+    with pytest.raises(exc) as e:
+        fit_recording(path, columns, SCENE, params, forbidden, out=out, jobs=1)
+    msg = str(e.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg, msg
+    assert not (tmp_path / "new").exists() and (tmp_path / "full" / "keep.txt").read_text() == "mine"

@@ -18,23 +18,20 @@ from needle_dolfinx.calibration.fit import FitResult
 from needle_dolfinx.calibration.parameters import apply_params
 from needle_dolfinx.calibration.statistics import compare_curves, detect_puncture
 
-__all__ = ["ResultsError", "prepare_results_dir", "write_fit", "write_compare", "plot_curves"]
+__all__ = ["ResultsError", "check_results_dir", "prepare_results_dir", "write_fit", "write_compare", "plot_curves"]
 
 
 class ResultsError(ValueError):
     """A results folder that cannot be written; one line naming it."""
 
 
-def prepare_results_dir(path: str | Path, overwrite: bool = False) -> Path:
-    """Make the folder a fit or comparison writes to, never overwriting by accident.
+def check_results_dir(path: str | Path, overwrite: bool = False) -> Path:
+    """Check, creating nothing, that a fit or comparison may write to a folder.
 
     Args:
         path: the folder.
         overwrite: allow a non-empty folder (the files written replace theirs; other files
             stay).
-
-    Returns:
-        The folder, created.
 
     Raises:
         ResultsError: ``path`` is a file, or a non-empty folder without ``overwrite``.
@@ -45,6 +42,28 @@ def prepare_results_dir(path: str | Path, overwrite: bool = False) -> Path:
     if p.is_dir() and any(p.iterdir()) and not overwrite:
         raise ResultsError(f"--out {str(path)!r}: exists and is not empty; choose another folder "
                            f"or pass --overwrite")
+    for parent in p.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ResultsError(f"--out {str(path)!r}: {parent.name!r} is not a folder")
+            break
+    return p
+
+
+def prepare_results_dir(path: str | Path, overwrite: bool = False) -> Path:
+    """Make the folder a fit or comparison writes to, never overwriting by accident.
+
+    Args:
+        path: the folder.
+        overwrite: see :func:`check_results_dir`.
+
+    Returns:
+        The folder, created.
+
+    Raises:
+        ResultsError: see :func:`check_results_dir`; the folder cannot be created.
+    """
+    p = check_results_dir(path, overwrite)
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as e:

@@ -1,0 +1,189 @@
+"""``fit`` and ``compare`` on a recording file, end to end, for any forward-model factory.
+
+What the two commands do, in the order that puts every check before any simulation:
+parse ``--params`` against the scene, read and validate the recording, check the results
+folder, tare the force, turn the displacement into the motion table; then build the
+forward model(s) from the factory, fit (or run once) and write the folder.
+The simulator supplies only the factory: ``factory(scene, times, displacement,
+coarse=False) -> ForwardModel``, the scene driven by that motion.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Mapping, Protocol
+
+import numpy as np
+
+from needle_dolfinx.calibration.fit import FitResult, fit
+from needle_dolfinx.calibration.forward import ForwardModel
+from needle_dolfinx.calibration.output import (check_results_dir, write_compare, write_fit)
+from needle_dolfinx.calibration.parameters import parse_params
+from needle_dolfinx.recording import Recording, Tare, motion_table, read_recording, tare
+
+__all__ = ["ModelFactory", "Prepared", "prepare", "fit_recording", "compare_recording",
+           "default_out"]
+
+
+class ModelFactory(Protocol):
+    """Builds the forward model of a scene driven by a measured motion.
+
+    Args:
+        scene: the scene (nested dict); its own motion is replaced by the table.
+        times: the motion table's times, s from the recording's first sample (also the
+            times the model must return the force at).
+        displacement: the needle's displacement along its axis from the first row, m.
+        coarse: the ``--quick`` search model (coarser mesh and Δt) instead of the scene's
+            own resolution.
+    """
+
+    def __call__(self, scene: Mapping, times: np.ndarray, displacement: np.ndarray, *,
+                 coarse: bool = False) -> ForwardModel:
+        ...
+
+
+class Prepared:
+    """A recording read, tared and turned into a motion table.
+
+    Attributes:
+        recording: the recording as read (SI).
+        tare: how the force was tared.
+        times: sample times from the first one, s.
+        displacement: displacement from the first row, m.
+        force: the tared force, N.
+    """
+
+    def __init__(self, recording: Recording, tare_: Tare, times, displacement):
+        self.recording = recording
+        self.tare = tare_
+        self.times = times
+        self.displacement = displacement
+        self.force = recording.force - tare_.offset
+
+    def info(self) -> dict:
+        """What fit.json and compare.json say about the recording."""
+        r = self.recording
+        return {"file": Path(r.path).name, "columns": ",".join(str(c) for c in r.columns.values()),
+                "n_samples": int(r.n), "duration_s": float(r.t[-1] - r.t[0]),
+                "t0_s": float(r.t[0]), "mean_rate_Hz": float((r.n - 1) / (r.t[-1] - r.t[0])),
+                "tare": self.tare.as_dict()}
+
+
+def prepare(path: str | Path, columns: str, *, tare_mode: str = "force",
+            depth0: float | None = None) -> Prepared:
+    """Read, validate and tare a recording.
+
+    Args:
+        path: the CSV file.
+        columns: the column spec (``t=...,depth=...,force=...``).
+        tare_mode: ``force`` (the initial plateau), ``depth`` (the tip above the surface
+            by ``depth0``) or ``none``.
+        depth0: the tip's depth at the first sample, m (for ``tare_mode="depth"``).
+
+    Raises:
+        SpecError, RecordingError: a bad spec or file (one line).
+        ValueError: a bad ``tare_mode``.
+    """
+    rec = read_recording(path, columns)
+    if tare_mode == "force":
+        ta = tare(rec.t, rec.force)
+    elif tare_mode == "depth":
+        if depth0 is None:
+            raise ValueError("tare from the depth needs the tip's depth at the first sample (depth0)")
+        ta = tare(rec.t, rec.force, rec.depth, depth0=depth0)
+    elif tare_mode == "none":
+        ta = Tare(0.0, 0, None, 0, float(rec.t[0]), 0.0, "none", "not tared (asked for)")
+    else:
+        raise ValueError(f"tare {tare_mode!r}: must be 'force', 'depth' or 'none'")
+    times, disp = motion_table(rec)
+    return Prepared(rec, ta, times, disp)
+
+
+def default_out(kind: str, recording: str | Path) -> Path:
+    """``results/<kind>-<recording's name>``."""
+    return Path("results") / f"{kind}-{Path(recording).stem}"
+
+
+def _series(model, params):
+    f = getattr(model, "series", None)
+    return f(params) if callable(f) else None
+
+
+def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
+                  factory: ModelFactory, *, out: str | Path | None = None, quick: bool = False,
+                  jobs: int | None = None, overwrite: bool = False, tare_mode: str = "force",
+                  figure: bool = True, **options) -> tuple[FitResult, Path]:
+    """``needle-dolfinx fit``: fit a scene's parameters to a recording and write the folder.
+
+    Args:
+        path: the recording (CSV).
+        columns: its column spec.
+        scene: the scene (nested dict) whose values are the starts.
+        params: the ``--params`` spec.
+        factory: builds the forward models (:class:`ModelFactory`).
+        out: the results folder (default ``results/fit-<recording>``).
+        quick: search with the factory's coarse model, finish with one fine run.
+        jobs: processes for the forward runs (None: the core count).
+        overwrite: allow a non-empty results folder.
+        tare_mode: see :func:`prepare` (``depth`` uses the scene's ``needle.depth0``).
+        figure: draw fit.png.
+        options: passed to :func:`~needle_dolfinx.calibration.fit.fit` (smoothing, max_nfev, ...).
+
+    Returns:
+        (the fit, the folder).
+
+    Raises:
+        ParamsError, SpecError, RecordingError, ResultsError: bad input, before any simulation.
+    """
+    pars = parse_params(params, scene)
+    depth0 = scene.get("needle", {}).get("depth0") if tare_mode == "depth" else None
+    prep = prepare(path, columns, tare_mode=tare_mode, depth0=depth0)
+    out = Path(out) if out is not None else default_out("fit", path)
+    check_results_dir(out, overwrite)
+    model = factory(scene, prep.times, prep.displacement, coarse=False)
+    coarse = factory(scene, prep.times, prep.displacement, coarse=True) if quick else None
+    res = fit(model, prep.times, prep.force, pars, jobs=jobs, coarse=coarse, **options)
+    folder = write_fit(out, res, prep.times, prep.displacement, recording=prep.info(), scene=scene,
+                       series=_series(model, res.params) if figure and res.status != "failed" else None,
+                       overwrite=overwrite, figure=figure)
+    return res, folder
+
+
+def compare_recording(scene: Mapping, path: str | Path, columns: str, factory: ModelFactory, *,
+                      out: str | Path | None = None, overwrite: bool = False,
+                      tare_mode: str = "force", figure: bool = True) -> tuple[dict, Path]:
+    """``needle-dolfinx compare``: run a scene driven by a recording's motion, compare the force.
+
+    Args:
+        scene: the scene (nested dict).
+        path: the recording (CSV); columns: its column spec.
+        factory: builds the forward model (:class:`ModelFactory`).
+        out: the results folder (default ``results/compare-<recording>``).
+        overwrite: allow a non-empty results folder.
+        tare_mode: see :func:`prepare`.
+        figure: draw compare.png.
+
+    Returns:
+        (the metrics written to compare.json, the folder).
+
+    Raises:
+        SpecError, RecordingError, ResultsError: bad input, before the simulation;
+        RuntimeError: the simulation failed (one line).
+    """
+    depth0 = scene.get("needle", {}).get("depth0") if tare_mode == "depth" else None
+    prep = prepare(path, columns, tare_mode=tare_mode, depth0=depth0)
+    out = Path(out) if out is not None else default_out("compare", path)
+    check_results_dir(out, overwrite)
+    model = factory(scene, prep.times, prep.displacement, coarse=False)
+    t0 = time.perf_counter()
+    sim = np.asarray(model.simulate({}), float)
+    wall = time.perf_counter() - t0
+    if sim.shape != prep.force.shape or not np.all(np.isfinite(sim)):
+        raise RuntimeError(f"compare: the simulation returned {sim.shape} values (expected "
+                           f"{prep.force.shape}) or non-finite ones")
+    info = {"recording": prep.info(), "resolution": dict(getattr(model, "resolution", {}) or {}),
+            "wall_s": wall}
+    metrics = write_compare(out, prep.times, prep.displacement, prep.force, sim, info=info,
+                            series=_series(model, {}) if figure else None, overwrite=overwrite,
+                            figure=figure)
+    return metrics, Path(out)
