@@ -19,6 +19,7 @@ in air), and the displacement becomes the simulation's piecewise-linear motion t
 """
 from __future__ import annotations
 
+import csv
 import math
 import re
 from dataclasses import dataclass, field
@@ -149,6 +150,11 @@ def _delimiter(header: str) -> str:
     return best if counts[best] else ","
 
 
+def _split(line: str, delim: str) -> list[str]:
+    # csv's reader: a quoted field may hold the delimiter
+    return next(csv.reader([line], delimiter=delim, skipinitialspace=True))
+
+
 def _number(text: str, decimal_comma: bool) -> float:
     text = text.strip()
     if decimal_comma:
@@ -196,7 +202,7 @@ def read_recording(path: str | Path, columns: str | dict[str, ColumnItem],
         raise RecordingError(f"{label}: no header line (the file is empty or only comments)")
     (hline, header), rows = body[0], body[1:]
     delim = _delimiter(header)
-    names = [h.strip().strip('"').strip("'").strip() for h in header.split(delim)]
+    names = [h.strip() for h in _split(header, delim)]
     index = {}
     for item in spec.values():
         if item.column not in names:
@@ -207,14 +213,14 @@ def read_recording(path: str | Path, columns: str | dict[str, ColumnItem],
     values = {k: np.empty(len(rows)) for k in spec}
     line_no = np.empty(len(rows), dtype=int)
     for r, (ln, row) in enumerate(rows):
-        cells = row.split(delim)
+        cells = _split(row, delim)
         line_no[r] = ln
         for key, j in index.items():
             col = spec[key].column
             if j >= len(cells) or not cells[j].strip():
                 raise RecordingError(f"{label} line {ln}: no value in column {col!r} ({key})")
             try:
-                v = _number(cells[j].strip().strip('"'), decimal_comma)
+                v = _number(cells[j], decimal_comma)
             except ValueError:
                 raise RecordingError(f"{label} line {ln}: column {col!r} ({key}) holds "
                                      f"{cells[j].strip()!r}, not a number") from None

@@ -137,6 +137,7 @@ def test_recovery_within_3_percent_and_3_standard_errors(recording, start):
     assert 0.018 < res.rmse_N < 0.022 and res.r2 > 0.99
     assert res.nrmse == pytest.approx(res.rmse_N / np.max(np.abs(r["force"])))
     assert res.n_simulations > 10 and res.n_failed == 0 and res.rank == 4
+    assert abs(res.lag1) < 0.1  # white residuals: the errors' assumption holds
 
 
 def test_without_continuation_a_far_puncture_is_a_local_minimum(recording):
@@ -160,6 +161,7 @@ def test_model_selection_by_aic(recording):
     f5 = fit(relaxing, r["t"], r["force"], parse_params(",".join(KEYS4) + ",hold.relax=0:1", start), jobs=1)
     f4 = fit(plain, r["t"], r["force"], parse_params(",".join(KEYS4), start), jobs=1)
     assert f5.aic < f4.aic - 10 and f5.bic < f4.bic - 10, (f5.aic, f4.aic)
+    assert f4.lag1 > 0.3 > abs(f5.lag1)  # the missing term shows as correlated residuals
     assert abs(f5.params["hold.relax"] - 0.4) < 3 * f5.std_errors["hold.relax"]
     # the same fits on data made without relaxation
     rng = np.random.default_rng(5)

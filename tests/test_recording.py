@@ -64,6 +64,12 @@ def test_read_csv_units_comments_and_ignored_columns(tmp_path):
     np.testing.assert_array_equal(rec.lines, [4, 5, 7])
 
 
+def test_read_quoted_header_and_fields(tmp_path):
+    p = _write(tmp_path / "r.csv", '"time","pos","f","note, free"\n"0","1",2,"a, b"\n1,2,3,c\n')
+    rec = read_recording(p, SPEC)
+    np.testing.assert_array_equal(rec.force, [-2.0, -3.0])
+
+
 @pytest.mark.parametrize("delim", [";", "\t"])
 def test_read_semicolon_and_tab_with_decimal_comma(tmp_path, delim):
     rows = ["time", "pos", "f"], ["0", "0,5", "-1,25"], ["2", "1", "-2"]

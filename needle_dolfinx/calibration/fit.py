@@ -57,6 +57,8 @@ class FitResult:
         at_bounds: keys whose fitted value lies on a bound (their errors are unreliable).
         rank: the numerical rank of the Jacobian (< number of parameters: some are not
             identifiable).
+        lag1: the residuals' lag-1 autocorrelation (near 0: white, the errors hold; near 1:
+            a systematic misfit or correlated noise, the errors are too small).
         simulated: the final model's force at the sample times, N.
         measured: the measured force fitted, N.
         optimizer: nfev, njev, cost, optimality of least_squares.
@@ -82,6 +84,7 @@ class FitResult:
     resolution: dict
     at_bounds: list
     rank: int
+    lag1: float
     simulated: np.ndarray = field(repr=False)
     measured: np.ndarray = field(repr=False)
     optimizer: dict = field(default_factory=dict)
@@ -111,6 +114,7 @@ class FitResult:
             "n_simulations": self.n_simulations, "n_failed": self.n_failed,
             "wall_s": self.wall_s, "resolution": self.resolution,
             "at_bounds": self.at_bounds, "jacobian_rank": self.rank,
+            "residual_lag1_autocorrelation": num(self.lag1),
             "optimizer": self.optimizer, "failures": self.failures,
         }
 
@@ -300,7 +304,7 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         nan = math.nan
         return FitResult(parameters, prob.point(z), start, bounds, {p.key: nan for p in parameters},
                          np.full((k, k), nan), nan, nan, nan, nan, nan, measured.size, n_sim, n_fail,
-                         time.perf_counter() - t0, "failed", msg, resolution, [], 0,
+                         time.perf_counter() - t0, "failed", msg, resolution, [], 0, nan,
                          sim if sim is not None else np.full(measured.size, nan), measured,
                          optimizer={"stages": stages}, failures=failures)
 
@@ -332,7 +336,8 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         status, msg = "failed", res.message
     return FitResult(parameters, p, start, bounds, {par.key: float(s) for par, s in zip(parameters, se)},
                      corr, g["rmse_N"], g["nrmse"], g["r2"], aic, bic, measured.size, n_sim, n_fail,
-                     time.perf_counter() - t0, status, msg, resolution, at_bounds, rank, sim, measured,
+                     time.perf_counter() - t0, status, msg, resolution, at_bounds, rank, g["lag1"], sim,
+                     measured,
                      optimizer={"method": "trf", "nfev": int(res.nfev), "njev": int(res.njev or 0),
                                 "cost": float(res.cost), "optimality": float(res.optimality),
                                 "diff_step": diff_step, "stages": stages},

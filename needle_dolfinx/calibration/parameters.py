@@ -15,8 +15,6 @@ import math
 from dataclasses import dataclass
 from typing import Mapping
 
-import numpy as np
-
 __all__ = ["ParamsError", "FitParameter", "parse_params", "apply_params"]
 
 
@@ -172,12 +170,3 @@ def apply_params(scene: Mapping[str, Mapping], params: Mapping[str, float]) -> d
         new[sec][key] = float(value)
     return new
 
-
-def to_z(params: list[FitParameter], values) -> np.ndarray:
-    """Scaled variables of a value vector."""
-    return np.array([p.to_z(float(v)) for p, v in zip(params, values)])
-
-
-def from_z(params: list[FitParameter], z) -> np.ndarray:
-    """Values of a scaled vector."""
-    return np.array([p.from_z(float(v)) for p, v in zip(params, z)])

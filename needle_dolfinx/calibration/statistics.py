@@ -32,7 +32,9 @@ def goodness(measured: np.ndarray, simulated: np.ndarray) -> dict:
         simulated: the simulated force at the same times, N.
 
     Returns:
-        ``{"rmse_N", "nrmse", "r2", "ssr"}``.
+        ``{"rmse_N", "nrmse", "r2", "ssr", "lag1"}``; ``lag1`` is the residuals' lag-1
+        autocorrelation: near 0 for white noise, near 1 when the residual is a misfit of
+        the model or correlated noise, for which the standard errors are too small.
     """
     m = np.asarray(measured, float)
     r = np.asarray(simulated, float) - m
@@ -41,7 +43,8 @@ def goodness(measured: np.ndarray, simulated: np.ndarray) -> dict:
     peak = float(np.max(np.abs(m)))
     sst = float(((m - m.mean()) ** 2).sum())
     return {"rmse_N": rmse, "nrmse": rmse / peak if peak > 0 else math.inf,
-            "r2": 1.0 - ssr / sst if sst > 0 else math.nan, "ssr": ssr}
+            "r2": 1.0 - ssr / sst if sst > 0 else math.nan, "ssr": ssr,
+            "lag1": float(r[1:] @ r[:-1] / ssr) if ssr > 0 else 0.0}
 
 
 def information_criteria(ssr: float, n: int, k: int) -> tuple[float, float]:
