@@ -101,6 +101,18 @@ def test_read_errors_one_line_naming_line_and_column(tmp_path, body, words):
         assert w in msg, msg
 
 
+def test_read_a_motion_table_without_force(tmp_path):
+    """The spec of a scene's [motion] table_columns: t and depth only, named in messages."""
+    p = _write(tmp_path / "m.csv", "time,pos\n0,0\n1,2\n")
+    rec = read_recording(p, "t=time,depth=pos*1e-3", required=("t", "depth"),
+                         name="motion.table_columns")
+    assert rec.force is None and list(rec.depth) == [0.0, 2e-3]
+    with pytest.raises(SpecError, match=r"^motion.table_columns .*missing key 'depth'"):
+        read_recording(p, "t=time", required=("t", "depth"), name="motion.table_columns")
+    with pytest.raises(RecordingError, match=r"column 'z' \(for 'depth' in motion.table_columns\)"):
+        read_recording(p, "t=time,depth=z", required=("t", "depth"), name="motion.table_columns")
+
+
 def test_read_missing_file(tmp_path):
     with pytest.raises(RecordingError, match="not found"):
         read_recording(tmp_path / "nope.csv", SPEC)

@@ -124,6 +124,11 @@ class ForwardRuns:
 
     def _get_pool(self) -> ProcessPoolExecutor:
         if self._pool is None:
+            # jobs processes share the cores: threaded BLAS/OpenMP inside each would
+            # oversubscribe them (spawned workers read these when they start; a user's
+            # own setting is kept)
+            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+                os.environ.setdefault(var, "1")
             ctx = multiprocessing.get_context(self.context)
             self._pool = ProcessPoolExecutor(max_workers=self.jobs, mp_context=ctx,
                                              initializer=_init_worker, initargs=(self.model,))
