@@ -238,6 +238,9 @@ def test_jobs_2_equals_jobs_1(recording):
         two = fit(model, r["t"], r["force"], pars, jobs=2)
     assert two.params == one.params and two.std_errors == one.std_errors
     assert two.n_simulations == one.n_simulations and two.status == one.status == "converged"
+    # the k = 4 runs of a Jacobian go 2 at a time: fewer rounds than runs
+    assert one.optimizer["rounds"] == one.n_simulations
+    assert two.optimizer["rounds"] < 0.8 * two.n_simulations
 
 
 # -- failed runs, quick ---------------------------------------------------------------------------

@@ -293,6 +293,7 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
     res, prob, runs, sim, stages = _search(searcher, parameters, t, measured, z0, jobs, context,
                                            diff_step, widths, max_nfev, ftol, xtol, gtol)
     n_sim, n_fail, failures = runs.n_runs, runs.n_failed, list(runs.failures)
+    rounds = runs.n_rounds
     resolution = {"search": dict(getattr(searcher, "resolution", {}) or {}),
                   "final": dict(getattr(model, "resolution", {}) or {}),
                   "quick": coarse is not None}
@@ -315,6 +316,7 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         with ForwardRuns(model, measured.size, jobs, context) as fine:
             sim = fine.run([prob.point(z)])[0]
         n_sim += fine.n_runs
+        rounds += fine.n_rounds
         n_fail += fine.n_failed
         failures += fine.failures
         if sim is None:
@@ -340,5 +342,6 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
                      measured,
                      optimizer={"method": "trf", "nfev": int(res.nfev), "njev": int(res.njev or 0),
                                 "cost": float(res.cost), "optimality": float(res.optimality),
-                                "diff_step": diff_step, "stages": stages},
+                                "diff_step": diff_step, "jobs": runs.jobs, "rounds": rounds,
+                                "stages": stages},
                      failures=failures)

@@ -83,7 +83,8 @@ class ForwardRuns:
     """Forward runs of one model, serial (``jobs=1``) or in a pool of ``jobs`` processes.
 
     Use as a context manager (the pool is shut down on exit). Every run is counted, and
-    the failed ones with their reason.
+    the failed ones with their reason; ``n_rounds`` counts the batches of at most ``jobs``
+    runs, so that with equal runs the wall time is ``n_rounds`` × one run.
 
     Args:
         model: the forward model (picklable when ``jobs > 1``).
@@ -102,6 +103,7 @@ class ForwardRuns:
             raise ValueError(f"jobs = {jobs!r}: must be >= 1")
         self.context = context
         self.n_runs = 0
+        self.n_rounds = 0  # batches of at most `jobs` concurrent runs: the wall time in runs
         self.n_failed = 0
         self.failures: list[str] = []
         self._pool: ProcessPoolExecutor | None = None
@@ -155,6 +157,7 @@ class ForwardRuns:
                                    "script without `if __name__ == '__main__':` run with jobs > 1)"
                                    ) from None
         self.n_runs += len(points)
+        self.n_rounds += -(-len(points) // self.jobs)
         result = []
         for f, why in out:
             if f is None:
