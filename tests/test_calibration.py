@@ -162,6 +162,8 @@ def test_model_selection_by_aic(recording):
     f4 = fit(plain, r["t"], r["force"], parse_params(",".join(KEYS4), start), jobs=1)
     assert f5.aic < f4.aic - 10 and f5.bic < f4.bic - 10, (f5.aic, f4.aic)
     assert f4.lag1 > 0.3 > abs(f5.lag1)  # the missing term shows as correlated residuals
+    e = f4.simulated - f4.measured
+    assert f4.lag1 == pytest.approx(np.sum(e[1:] * e[:-1]) / np.sum(e * e), rel=1e-9)
     assert abs(f5.params["hold.relax"] - 0.4) < 3 * f5.std_errors["hold.relax"]
     # the same fits on data made without relaxation
     rng = np.random.default_rng(5)
