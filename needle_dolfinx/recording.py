@@ -146,7 +146,7 @@ class Recording:
 
 def _delimiter(header: str) -> str:
     counts = {d: header.count(d) for d in (",", ";", "\t")}
-    best = max(counts, key=counts.get)
+    best = max(counts, key=lambda d: counts[d])
     return best if counts[best] else ","
 
 
@@ -200,7 +200,7 @@ def read_recording(path: str | Path, columns: str | dict[str, ColumnItem],
     body = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
     if not body:
         raise RecordingError(f"{label}: no header line (the file is empty or only comments)")
-    (hline, header), rows = body[0], body[1:]
+    (_, header), rows = body[0], body[1:]
     delim = _delimiter(header)
     names = [h.strip() for h in _split(header, delim)]
     index = {}

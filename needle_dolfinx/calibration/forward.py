@@ -60,7 +60,7 @@ def _init_worker(model) -> None:
     _WORKER_MODEL = model
 
 
-def _checked(model, params: dict, n: int):
+def _checked(model, params: Mapping[str, float], n: int):
     """(force, None) of a run, or (None, one-line reason) when it failed."""
     try:
         f = np.asarray(model.simulate(params), dtype=float)
