@@ -12,14 +12,14 @@ Each step from t_n to t_{n+1}:
    paper's explicit point loads through the integrator's load hook.
 
 Nothing is solved while the needle is out of the tissue and the tissue is at rest.
-:meth:`Simulation.observables` turns the state into a row of :data:`COLUMNS`.
+:meth:`Simulation.observables` turns the state into a row of :data:`COLUMNS`
+(:mod:`needle_dolfinx.observables`, beside the output that writes it).
 
 A simulation is built from objects (an integrator, a needle, the LCM, options), or from a
 scene with :meth:`Simulation.from_scene` (:mod:`needle_dolfinx.builder`).
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -28,15 +28,9 @@ import numpy as np
 from mpi4py import MPI
 
 from needle_dolfinx.builder import simulation_parts
+from needle_dolfinx.observables import COLUMNS, row
 
 __all__ = ["COLUMNS", "DivergenceError", "StepTimes", "Simulation"]
-
-#: The columns of a time-series row, in order (SI units).
-COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
-           "rel_velocity_probe", "bottom_force_x", "bottom_force_y", "kinetic_energy",
-           "strain_energy", "dissipated_energy", "external_work", "regions_length",
-           "constraint_residual", "solved")
-
 
 class DivergenceError(RuntimeError):
     """The solution blew up; the message names the step and the likely cause."""
@@ -154,30 +148,8 @@ class Simulation:
             f"{' evaluated explicitly (try friction.implicit = true)' if explicit else ''}")
 
     def observables(self, solved: bool) -> dict:
-        """The time-series row of the current state (see :data:`COLUMNS`)."""
-        d, n = self.dyn, self.needle.n
-        st = self.refresh_state()
-        u, v = st.u, st.v
-        b, p = self.nc_block, self.probe_block
-        inside = len(self.chain) > 0
-        depth, o = self.needle.depth(d.t), self.needle.origin
-        dx = o[0] + depth * n[0] - self.X[b, 0] - u[2 * b]  # tip - N_C (current)
-        dy = o[1] + depth * n[1] - self.X[b, 1] - u[2 * b + 1]
-        l_c = math.hypot(dx, dy) if inside and dx * n[0] + dy * n[1] > 0 else 0.0  # Fig. 10a
-        fr = self.friction
-        f_total = float(fr.forces.sum()) if fr is not None else 0.0
-        f_nc = fr.at_node(b) if fr is not None else 0.0  # the loads of the step just taken
-        vprobe = v[2 * p] * n[0] + v[2 * p + 1] * n[1] - self.needle.speed(d.t)
-        res = self.lcm.max_residual()
-        e = d.energy
-        return {"t": d.t, "tip_depth": depth, "contact_length": l_c,
-                "n_regions": len(self.chain),
-                "friction_total": f_total, "friction_nc": f_nc, "rel_velocity_probe": float(vprobe),
-                "bottom_force_x": float(d.reaction[0]), "bottom_force_y": float(d.reaction[1]),
-                "kinetic_energy": e["kinetic"], "strain_energy": e["strain"],
-                "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
-                "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
-                "constraint_residual": res, "solved": int(solved)}
+        """The time-series row of the current state (:func:`needle_dolfinx.observables.row`)."""
+        return row(self.dyn, self.needle, self.lcm, self.nc_block, self.probe_block, solved)
 
     def run(self, on_step: Callable[[dict], None] | None = None,
             progress: Callable[[int], None] | None = None) -> None:

@@ -19,7 +19,7 @@ TIERS = {
     "compat": 0, "numerics": 0, "geometry": 0, "physics": 0,
     "lcm": 1,
     "dynamics": 2, "nonlinear_dynamics": 2,
-    "builder": 3, "simulation": 3, "output": 3, "scene": 3, "plotting": 3, "cli": 3, "logs": 3,
+    "builder": 3, "simulation": 3, "observables": 3, "output": 3, "scene": 3, "plotting": 3, "cli": 3, "logs": 3,
     "recording": 3, "calibration": 3,
 }
 NAMES = {0: "core", 1: "lcm", 2: "integrators", 3: "application"}

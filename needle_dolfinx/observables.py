@@ -1,0 +1,57 @@
+"""What a run records at each step: one row of :data:`COLUMNS` (SI units).
+
+The rows are what ``timeseries.csv`` holds (:mod:`needle_dolfinx.output`) and what
+``Simulation.run(on_step=...)`` hands over. The friction columns are those of the step
+just taken; ``contact_length`` is the paper's l_c of Fig. 10a, the distance from N_C to the
+tip while the tip is past N_C along the needle.
+"""
+from __future__ import annotations
+
+import math
+
+__all__ = ["COLUMNS", "row"]
+
+#: The columns of a time-series row, in order (SI units).
+COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
+           "rel_velocity_probe", "bottom_force_x", "bottom_force_y", "kinetic_energy",
+           "strain_energy", "dissipated_energy", "external_work", "regions_length",
+           "constraint_residual", "solved")
+
+
+def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict:
+    """The time-series row of the current state.
+
+    Args:
+        dyn: the tissue integrator (time, energies, bottom reaction).
+        needle: the needle (axis, motion).
+        lcm: the LCM (band coordinates and state, chain, friction, shaft rows).
+        nc_block: band block of N_C.
+        probe_block: band block whose relative velocity is recorded (eq. 13).
+        solved: whether the step was solved (not skipped at rest).
+
+    Returns:
+        {column: value} for every name of :data:`COLUMNS`.
+    """
+    d, n = dyn, needle.n
+    st = lcm.refresh_state()
+    u, v = st.u, st.v
+    X = lcm.band.X
+    b, p = nc_block, probe_block
+    inside = len(lcm.chain) > 0
+    depth, o = needle.depth(d.t), needle.origin
+    dx = o[0] + depth * n[0] - X[b, 0] - u[2 * b]  # tip - N_C (current)
+    dy = o[1] + depth * n[1] - X[b, 1] - u[2 * b + 1]
+    l_c = math.hypot(dx, dy) if inside and dx * n[0] + dy * n[1] > 0 else 0.0  # Fig. 10a
+    fr = lcm.friction
+    f_total = float(fr.forces.sum()) if fr is not None else 0.0
+    f_nc = fr.at_node(b) if fr is not None else 0.0  # the loads of the step just taken
+    vprobe = v[2 * p] * n[0] + v[2 * p + 1] * n[1] - needle.speed(d.t)
+    e = d.energy
+    return {"t": d.t, "tip_depth": depth, "contact_length": l_c,
+            "n_regions": len(lcm.chain),
+            "friction_total": f_total, "friction_nc": f_nc, "rel_velocity_probe": float(vprobe),
+            "bottom_force_x": float(d.reaction[0]), "bottom_force_y": float(d.reaction[1]),
+            "kinetic_energy": e["kinetic"], "strain_energy": e["strain"],
+            "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
+            "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
+            "constraint_residual": lcm.max_residual(), "solved": int(solved)}
