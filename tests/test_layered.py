@@ -23,7 +23,7 @@ from dolfinx import fem
 from needle_dolfinx import compat
 from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry
-from needle_dolfinx.nonlinear_dynamics import NonlinearDynamics, prescribe
+from needle_dolfinx.dynamics import NonlinearDynamics, prescribe
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics.layered import (LayeredKelvinVoigt, Layers, cell_layers, layered_parameters)
 from needle_dolfinx.physics.zener import Zener

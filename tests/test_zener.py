@@ -23,7 +23,7 @@ from mpi4py import MPI
 
 from needle_dolfinx import compat
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
-from needle_dolfinx.nonlinear_dynamics import NonlinearDynamics, prescribe
+from needle_dolfinx.dynamics import NonlinearDynamics, prescribe
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics.zener import Zener
 
