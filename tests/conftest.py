@@ -1,4 +1,4 @@
-"""Shared fixtures and helpers for the tissue-core tests (issue 2).
+"""Shared fixtures and helpers for the tissue-core tests.
 
 The helpers here are deliberately independent of the code under test: the Lamé formulas,
 the stress, the energies and the linear solves are written out again from the textbook

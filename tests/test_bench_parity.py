@@ -1,4 +1,4 @@
-"""The parity check of the bench (benchmarks/parity.py) flags what the issue-6 bar forbids."""
+"""The parity check of the bench (benchmarks/parity.py) flags what its bar forbids."""
 import numpy as np
 
 from benchmarks.parity import differences

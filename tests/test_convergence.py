@@ -5,9 +5,9 @@ f = -div σ(u*) is derived symbolically by UFL from a stress law written out in
 ``conftest.stress`` (not the library's), u* is imposed on the whole boundary, and the
 FE solution of a_K(u, w) = ∫ b f·w dx is compared with u* itself as a UFL expression of
 the spatial coordinate, integrated with a raised quadrature degree. Lagrange P_k must
-converge at rate k + 1 in L2 and k in the H1 seminorm (issue 2: P1 ≥ 1.9 / 0.95; here
-P2 ≥ 2.9 / 1.9 and P3 ≥ 3.9 / 2.9 as well), on structured rectangles and on distorted
-unstructured gmsh blocks refined uniformly.
+converge at rate k + 1 in L2 and k in the H1 seminorm (P1 ≥ 1.9 / 0.95, P2 ≥ 2.9 / 1.9
+and P3 ≥ 3.9 / 2.9), on structured rectangles and on distorted unstructured gmsh blocks
+refined uniformly.
 """
 from __future__ import annotations
 

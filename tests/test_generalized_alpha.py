@@ -3,7 +3,7 @@
 The single-mode problem ü + 2ζω u̇ + ω² u = f(t) is stepped with the library's own
 formulas (``matrix_coefficients``, ``known_parts``, ``update``, ``t_alpha``), exactly as
 :meth:`TissueDynamics.step` combines them, and compared with the closed-form oscillator
-solution. Issue 2 asks for:
+solution. The bars:
 
 - second order: observed order ≥ 1.95 in Δt for ρ∞ ∈ {0, 0.5, 1};
 - spectral radius of the amplification matrix → ρ∞ as Δt → ∞, within 1e-6;

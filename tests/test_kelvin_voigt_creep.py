@@ -1,4 +1,4 @@
-"""Kelvin-Voigt creep of the FE block under a constant top traction (issue 2).
+"""Kelvin-Voigt creep of the FE block under a constant top traction.
 
 With ν_vis = ν the viscous form is the elastic one scaled by c/E, so C = (c/E) K. When
 inertia is negligible the semi-discrete equations are K((c/E) u̇ + u) = F, whose solution

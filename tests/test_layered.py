@@ -1,4 +1,4 @@
-"""Layered tissue (issue 7): layers from gmsh physical groups with their own parameters.
+"""Layered tissue: layers from gmsh physical groups with their own parameters.
 
 - Two-layer bar under uniaxial load: a layered block (interface 30 mm below the top,
   stiff over soft) in uniaxial strain (sides on rollers, bottom on rollers, uniform top

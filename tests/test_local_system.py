@@ -1,4 +1,4 @@
-"""The shaft constraints near a mesh vertex (issue 6): a needle passing ε h from a vertex
+"""The shaft constraints near a mesh vertex: a needle passing ε h from a vertex
 crosses the edges out of it at points ε h apart, whose constraint rows are nearly
 dependent. The elimination (local_system.ConstraintBasis) must not turn round-off in
 A^{-1} (another factorization, another process count) into differences in the forces, and
@@ -63,7 +63,7 @@ def perturbed(Ainv: np.ndarray, rel: float, seed: int = 0) -> np.ndarray:
 
 
 def naive_Q(Ainv: np.ndarray, Yc: np.ndarray) -> np.ndarray:
-    """Q eliminated on the rows themselves (the code before issue 6's fix)."""
+    """Q eliminated on the rows themselves (the elimination ConstraintBasis replaces)."""
     AY = Ainv @ Yc
     return Ainv - AY @ np.linalg.solve(Yc.T @ AY, AY.T)
 
@@ -176,10 +176,10 @@ def short_paper_scene(kind: str):
 
 
 def test_two_factorizations_give_the_same_run_near_a_vertex():
-    """PETSc's Cholesky against MUMPS, serial: the proxy of the serial-vs-MPI parity of
-    issue 6. Measured (of each column's range): bottom_force_x 1.1e-8 and friction_nc
-    3.6e-9 apart before the basis and the held targets, 2.5e-12 and 1.2e-12 after (the
-    other columns below 1e-13)."""
+    """PETSc's Cholesky against MUMPS, serial: the proxy of the serial-vs-MPI parity.
+    Measured (of each column's range): bottom_force_x 2.5e-12 and friction_nc 1.2e-12
+    apart (the other columns below 1e-13); with the constraints eliminated on their rows
+    instead of on ConstraintBasis, 1.1e-8 and 3.6e-9 (docs/design.md)."""
     from needle_dolfinx.simulation import Simulation
     runs = []
     for kind in ("petsc-cholesky", "mumps"):

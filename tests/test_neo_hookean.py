@@ -1,4 +1,4 @@
-"""Compressible neo-Hookean tissue with Kelvin-Voigt viscosity (issue 7).
+"""Compressible neo-Hookean tissue with Kelvin-Voigt viscosity.
 
 - Small loads: the nonlinear dynamics of the neo-Hookean form equals the linear
   Kelvin-Voigt dynamics (the other integrator, TissueDynamics) to 1e-4 relative; a large

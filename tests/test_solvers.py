@@ -1,4 +1,4 @@
-"""The factorized solve and what the step builds on it (issue 5).
+"""The factorized solve and what the step builds on it.
 
 - PETSc's Cholesky halves: forward then backward is the solve, and A^{-1} = F^T F, checked
   against a dense inverse of the same matrix;

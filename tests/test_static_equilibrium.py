@@ -1,4 +1,4 @@
-"""Bottom reaction of the fixed support (issue 2).
+"""Bottom reaction of the fixed support.
 
 Static: with a uniform traction t on the top edge, global equilibrium of the block says
 the support force on the tissue is R = -t · W · b (b the thickness), whatever the mesh.

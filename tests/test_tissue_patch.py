@@ -1,4 +1,4 @@
-"""Patch test of the Kelvin-Voigt stiffness form (issue 2).
+"""Patch test of the Kelvin-Voigt stiffness form.
 
 A linear displacement u(x) = G x + c has constant strain, so div σ = 0: with u imposed on
 the whole boundary and no body force, the exact solution of the elastic problem is u

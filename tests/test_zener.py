@@ -1,4 +1,4 @@
-"""Standard linear solid (Zener, issue 7): stress relaxation and creep against their
+"""Standard linear solid (Zener): stress relaxation and creep against their
 analytic curves, through the full FE dynamics (NonlinearDynamics on its one-factorization
 linear path).
 
