@@ -179,7 +179,7 @@ def test_two_factorizations_give_the_same_run_near_a_vertex():
     """PETSc's Cholesky against MUMPS, serial: the proxy of the serial-vs-MPI parity.
     Measured (of each column's range): bottom_force_x 2.5e-12 and friction_nc 1.2e-12
     apart (the other columns below 1e-13); with the constraints eliminated on their rows
-    instead of on ConstraintBasis, 1.1e-8 and 3.6e-9 (docs/design.md)."""
+    instead of on ConstraintBasis, 1.1e-8 and 3.6e-9 (the notes of lcm/local_system.py)."""
     from needle_dolfinx.simulation import Simulation
     runs = []
     for kind in ("petsc-cholesky", "mumps"):
