@@ -150,6 +150,36 @@ def test_friction_changes_sign_when_retraction_starts(fast_run):
     assert np.all(f[t > t_out + dt / 2] == 0.0)
 
 
+def test_columns_hold_their_own_quantities(fast_run):
+    """Each column read against what it means: the prescribed tip depth, the probe's
+    relative velocity, the hold's static balance of support and friction, the energies."""
+    s, ts, t, p, dt = _windows(fast_run)
+    m, d0 = s["motion"], s["needle"]["depth0"]
+    speed = m["speed"]
+    t_in, t_hold = m["t_insert"], m["t_insert"] + m["t_hold"]
+    depth = d0 + speed * (np.minimum(t, t_in) - np.clip(t - t_hold, 0.0, m["t_retract"]))
+    assert np.abs(ts["tip_depth"] - depth).max() <= 1e-9
+    inserting = (t > p["contact"] + 0.1) & (t < t_in - dt / 2)
+    v = ts["rel_velocity_probe"][inserting]
+    assert np.all(v >= -speed) and np.all(v < 0)  # N_C follows the needle, slower
+    f, f_nc = ts["friction_total"][inserting], ts["friction_nc"][inserting]
+    assert np.all(0 < f_nc) and np.all(f_nc < f)  # N_C holds a share of the total
+    # hold, vertical needle: the support carries the friction (constraint forces are
+    # horizontal), the tissue sticks to the needle and barely moves
+    hold = (t > t_in + 0.5) & (t < t_hold - dt / 2)
+    np.testing.assert_allclose(ts["bottom_force_y"][hold], ts["friction_total"][hold], rtol=1e-6)
+    assert np.abs(ts["bottom_force_x"][hold]).max() < 1e-2 * ts["friction_total"][hold].min()
+    assert np.abs(ts["rel_velocity_probe"][hold]).max() < 1e-6 * speed
+    assert np.all(ts["kinetic_energy"][hold] < 1e-6 * ts["strain_energy"][hold])
+    diss, work = ts["dissipated_energy"], ts["external_work"]
+    assert np.all(np.diff(diss) >= -1e-15) and diss[-1] > 0
+    balance = work - ts["kinetic_energy"] - ts["strain_energy"] - diss
+    assert np.abs(balance).max() < 1e-2 * work.max()
+    assert np.all(ts["regions_length"][ts["n_regions"] == 0] == 0.0)
+    assert np.all(ts["constraint_residual"] < 1e-12)
+    assert np.all(ts["solved"][ts["n_regions"] > 0] == 1)
+
+
 def test_bottom_force_decays_after_withdrawal(fast_run):
     s, ts, t, p, dt = _windows(fast_run)
     fy = ts["bottom_force_y"]
@@ -295,13 +325,19 @@ def _rows(csv: Path) -> int:
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_interrupted_run_keeps_rows(tmp_path, sig):
-    """The paper scene (no scene given, default --out) stopped after 300 steps."""
-    p = subprocess.Popen(CLI + ["run"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)
+    """The paper scene (no scene given, default --out) stopped after 300 steps.
+
+    The hold is made 1000 s long (10^6 steps), so that the run cannot end on its own before
+    the signal however fast the machine; the rows come at any speed, so the wait for them
+    is long (a slow, loaded machine) and ends as soon as they are there.
+    """
+    n_steps = 1_006_000
+    p = subprocess.Popen(CLI + ["run", "--set", "motion.t_hold=1000.0", "--set", "time.t_end=1006.0"],
+                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     out = tmp_path / "results" / "paper"
     csv = out / "timeseries.csv"
     t0 = time.monotonic()
-    while _rows(csv) < 300 and p.poll() is None and time.monotonic() - t0 < 120:
+    while _rows(csv) < 300 and p.poll() is None and time.monotonic() - t0 < 300:
         time.sleep(0.05)
     assert p.poll() is None, p.communicate()[1]
     p.send_signal(sig)
@@ -315,7 +351,7 @@ def test_interrupted_run_keeps_rows(tmp_path, sig):
     n = len(lines[0].split(","))
     assert len(lines) - 1 >= 300 and all(len(line.split(",")) == n for line in lines)
     ts = read_timeseries(csv)
-    assert 0 < info["steps"] < 8000 and info["t_reached"] >= ts["t"][-1] - 1e-3 > 0.2
+    assert 0 < info["steps"] < n_steps and info["t_reached"] >= ts["t"][-1] - 1e-3 > 0.2
     assert not (out / "fig10.png").exists()  # no figures on an interrupt...
     proc = cli("plot", out, cwd=tmp_path)  # ...but they can be drawn from what is there
     assert proc.returncode == 0, proc.stderr

@@ -6,8 +6,10 @@ The block (bottom fixed) is loaded by a top traction ramped linearly over t_r, t
     W_ext(t) = K(t) + U(t) + D(t),   K = ½ vᵀMv,  U = ½ uᵀKu,  D = ∫₀ᵗ u̇ᵀC u̇ dt,
     W_ext = ∫₀ᵗ F(t)·u̇ dt,
 
-must hold within 1e-3 relative. The library's ``energy`` dict satisfies it by
-construction for the trapezoidal rule, so the test recomputes every term independently:
+must hold within 1e-3 relative for the terms recomputed independently (the quadrature of
+the powers in time is the error there). The library's ``energy`` dict satisfies the discrete
+identity of the trapezoidal rule exactly (Δu = Δt (v_n + v_{n+1})/2), which is checked to
+1e-10 of the work, separately; the independent check recomputes every term:
 K and U from u, v with separately assembled forms (a stress law written out in conftest,
 not the library's), and the power of the traction and of the viscous stress assembled as
 scalar forms each step and integrated in time by the trapezoidal rule.
@@ -73,7 +75,7 @@ def block():
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_energy_balance(block, case):
-    """W = K + U + D within 1e-3 relative, every term recomputed independently."""
+    """W = K + U + D: to 1e-10 in the library's sums, within 1e-3 recomputed independently."""
     c, t_r, t_end, dt = CASES[case]
     if FULL:
         dt /= 2.0
@@ -122,7 +124,7 @@ def test_energy_balance(block, case):
     assert diss > 0.1 * work, "the run must dissipate"
     assert worst_ind <= 1e-3
     assert late <= 1e-3
-    assert worst_lib <= 1e-3
+    assert worst_lib <= 1e-10  # the discrete identity, round-off only
     assert abs(e["external_work"] - work) <= 1e-3 * work
     assert abs(e["dissipated"] - diss) <= 1e-3 * work
     if case == "dynamic":

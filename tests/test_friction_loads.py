@@ -21,8 +21,8 @@ X = np.array([[0.0, 0.0], [1.0, 0.0], [0.3, 1.0], [2.0, 2.0]]) * 1e-3
 CASES = {
     # node-edge (Fig. 6a): through P_m = block 2, crossing P_iP_j
     "node-edge": (np.array([0.3e-3, 1.0e-3]), np.array([0.1, -1.0])),
-    # double-edge (Fig. 6b): crossing P_jP_m and P_mP_i
-    "double-edge": (np.array([0.3e-3, 1.2e-3]), np.array([0.0, -1.0])),
+    # double-edge (Fig. 6b): crossing P_jP_m (ratio 0.75) and P_mP_i (0.22), cutting off P_m
+    "double-edge": (np.array([0.0, 0.8e-3]), np.array([1.0, -0.1])),
 }
 
 
@@ -86,20 +86,49 @@ def test_split_preserves_resultant_and_moment(case, v_rel):
     assert np.allclose(moment, np.outer(f_k * n, centre), rtol=1e-12, atol=1e-12 * abs(f_k) * 1e-3)
 
 
-def test_split_on_deformed_nodes_uses_current_positions():
-    n, nodes, weights = _segment("double-edge")
-    needle = Needle(origin=np.zeros(2))
+@pytest.mark.parametrize("case", ["node-edge", "double-edge", "tip"])
+def test_split_on_deformed_nodes_uses_current_positions(case):
+    """l_k from x = X + u (eq. 11), with u as large as the segment itself."""
+    n, nodes, weights = _tip_segment() if case == "tip" else _segment(case)
+    needle = Needle(origin=np.zeros(2), phases=[MotionPhase(0.01, 1.0)])
     needle.n = n
-    u = np.random.default_rng(0).normal(scale=1e-4, size=2 * len(X))
-    v = np.zeros(2 * len(X))
-    loads = FrictionLoads(_fake_chain(nodes, weights), needle, SignLaw(K=1.0), X, SimpleNamespace(u=u, v=v),
+    u = np.random.default_rng(0).normal(scale=3e-4, size=2 * len(X))
+    v = np.zeros(2 * len(X))  # tissue at rest, needle inserting: v* = -0.01 m/s
+    loads = FrictionLoads(_fake_chain(nodes, weights), needle, SignLaw(K=2.0), X, SimpleNamespace(u=u, v=v),
                           _add_all)
     f = np.zeros(2 * len(X))
-    loads(0.0, f)  # needle at rest, tissue at rest: v* = 0 and the sign law gives 0
-    assert np.all(f == 0.0)
-    x = X + u.reshape(-1, 2)
-    ends = np.einsum("ek,ekd->ed", np.array(weights), x[np.array(nodes)])
-    assert loads.lengths[0] == pytest.approx(np.linalg.norm(ends[1] - ends[0]), rel=1e-14)
+    loads(0.5, f)
+    ends = {}
+    for name, pos in (("current", X + u.reshape(-1, 2)), ("reference", X)):
+        e = np.einsum("ek,ekd->ed", np.array(weights), pos[np.array(nodes)])
+        ends[name] = np.linalg.norm(e[1] - e[0])
+    assert ends["current"] > 1e-5
+    assert abs(ends["current"] - ends["reference"]) > 0.1 * ends["current"]  # the case tells them apart
+    assert loads.lengths[0] == pytest.approx(ends["current"], rel=1e-14)
+    assert loads.forces[0] == pytest.approx(2.0 * ends["current"], rel=1e-14)  # q = +K for v* < 0
+    assert f.reshape(-1, 2).sum(axis=0) @ n == pytest.approx(2.0 * ends["current"], rel=1e-12)
+
+
+@pytest.mark.parametrize("case", ["node-edge", "double-edge", "tip"])
+def test_relative_velocity_of_a_linear_field_is_its_midpoint_value(case):
+    """With v = A x + c, each end's weights give n·v at that end (eqs. 12, 14), so
+    v* = n·v(segment midpoint) - n·v_needle (eq. 13)."""
+    n, nodes, weights = _tip_segment() if case == "tip" else _segment(case)
+    needle = Needle(origin=np.zeros(2), phases=[MotionPhase(0.01, 1.0)])
+    needle.n = n
+    A = np.array([[3.0, -7.0], [5.0, 2.0]])  # 1/s
+    c = np.array([0.004, -0.002])  # m/s
+    v = (X @ A.T + c).ravel()
+    loads = FrictionLoads(_fake_chain(nodes, weights), needle, SignLaw(K=1.0), X,
+                          SimpleNamespace(u=np.zeros(2 * len(X)), v=v), _add_all)
+    loads(0.5, np.zeros(2 * len(X)))
+    ends = np.einsum("ek,ekd->ed", np.array(weights), X[np.array(nodes)])
+    mid = ends.mean(axis=0)
+    expected = n @ (A @ mid + c) - 0.01
+    assert abs(loads.v_star[0] - expected) <= 1e-12 * 0.01, (loads.v_star[0], expected)
+    # the rows g_k of the implicit path give the same v* = g_k·v - n·v_needle
+    idx, val = loads.rows()
+    assert val[0] @ v[idx[0]] - 0.01 == pytest.approx(expected, rel=0, abs=1e-12 * 0.01)
 
 
 def test_owned_only():

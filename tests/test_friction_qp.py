@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from scipy.optimize import lsq_linear
 
 from needle_dolfinx.physics import friction
-from needle_dolfinx.physics.friction import SignLaw, solve_stick_slip
+from needle_dolfinx.physics.friction import KarnoppLaw, SignLaw, TanhLaw, solve_stick_slip
 
 
 def _problem(seed: int, R: int):
@@ -73,3 +73,63 @@ def test_the_bvls_fallback_gives_the_same_solution(R):
     np.testing.assert_allclose(f, _reference(W, w0, length), rtol=1e-7, atol=1e-9 * length.max())
     np.testing.assert_allclose(v, w0 + W @ f, rtol=1e-10, atol=1e-12)
     assert np.array_equal(state == 0.0, np.abs(f) < length * (1 - 1e-9))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_short_regions_get_their_friction(seed):
+    """Regions 1e-4 as long as the others still carry their share (a sliver cell at a vertex)."""
+    R = 12
+    W, w0, length = _problem(100 + seed, R)
+    short = np.random.default_rng(seed).choice(R, 3, replace=False)
+    length[short] *= 1e-4
+    f, v, state, it = solve_stick_slip(SignLaw(K=1.0), w0, W, length)
+    ref = _reference(W, w0, length)
+    assert np.abs(ref[short]).max() > 0.5 * length[short].min()  # the short ones do carry force
+    np.testing.assert_allclose(f, ref, rtol=1e-7, atol=1e-9 * length[short].min())
+    inside = np.abs(f) < length * (1 - 1e-9)
+    assert np.abs(v[inside]).max(initial=0.0) <= 1e-9 * np.abs(w0).max()
+
+
+def _one_region(hold: float, W: float = 2.0):
+    """One region of unit length whose holding force (v* = 0) is ``hold``: w0 = -W hold."""
+    return np.array([-W * hold]), np.array([[W]]), np.array([1.0])
+
+
+@pytest.mark.parametrize("hold", [45.0, -45.0])
+def test_karnopp_static_level_holds_and_kinetic_level_slides(hold):
+    """C < |hold| < D: a region at rest sticks (f = hold, v* = 0); a sliding one slides at C."""
+    law = KarnoppLaw(C=40.0, b=0.0, D=50.0)
+    w0, W, length = _one_region(hold)
+    f, v, state, _ = solve_stick_slip(law, w0, W, length, np.array([0.0]))  # stuck last step
+    assert f[0] == pytest.approx(hold, rel=1e-12) and abs(v[0]) <= 1e-12 * abs(w0[0])
+    assert state[0] == 0.0
+    s = -np.sign(hold)  # the direction it slides in, against the force
+    f, v, state, _ = solve_stick_slip(law, w0, W, length, np.array([s]))  # sliding last step
+    assert f[0] == pytest.approx(-40.0 * s, rel=1e-12)
+    assert v[0] * s > 0 and v[0] == pytest.approx(w0[0] + W[0, 0] * f[0], rel=1e-12)
+    # above D even a region at rest breaks away, and slides at C
+    w0, W, length = _one_region(1.2 * 50.0 * np.sign(hold))
+    f, v, state, _ = solve_stick_slip(law, w0, W, length, np.array([0.0]))
+    assert abs(f[0]) <= 50.0 and v[0] != 0.0
+
+
+def test_tanh_inverse_is_the_law_inverted():
+    law = TanhLaw(K=3.0, v_s=2e-3)
+    q = np.linspace(-2.9, 2.9, 23)
+    v, dv = law.inverse(q)
+    np.testing.assert_allclose(law(v), q, rtol=1e-12, atol=1e-12)
+    h = 1e-6
+    fd = (law.inverse(q + h)[0] - law.inverse(q - h)[0]) / (2 * h)
+    np.testing.assert_allclose(dv, fd, rtol=1e-6)
+    nz = q != 0
+    assert np.all(v[nz] * q[nz] < 0)  # q opposes v*
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_tanh_implicit_solve_lies_on_the_law(seed):
+    """f_k = l_k q(v*_k) with v* = w0 + W f, checked on the solve's output."""
+    W, w0, length = _problem(200 + seed, 10)
+    law = TanhLaw(K=1.0, v_s=0.5)
+    f, v, state, it = solve_stick_slip(law, w0 * 1e-1, W, length)
+    np.testing.assert_allclose(v, w0 * 1e-1 + W @ f, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(f, length * law(v), rtol=1e-8, atol=1e-12)

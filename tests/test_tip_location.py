@@ -254,6 +254,42 @@ def test_walk_needs_no_global_search_inside(name, monkeypatch):
         assert lam.min() >= -1e-10
 
 
+class _CountingList(list):
+    """A list that counts its item reads: the cells a walk looks at."""
+
+    reads = 0
+
+    def __getitem__(self, i):
+        self.reads += 1
+        return super().__getitem__(i)
+
+
+@pytest.mark.parametrize("name", ["gmsh", "rect"])
+def test_walk_steps_across_the_edge_opposite_the_most_negative_coordinate(name):
+    """From a cell, a point just beyond its edge e (inside the neighbour across e) is found
+    in that neighbour after looking at exactly those two cells."""
+    import copy
+    topo = copy.copy(_case(name).topo)
+    x = topo.X
+    rng = np.random.default_rng(7)
+    tried = 0
+    for c in rng.choice(topo.num_cells, 60, replace=False):
+        for e in range(3):
+            nb = int(topo.neighbors[c, e])
+            if nb < 0:
+                continue
+            a, b = x[topo.cells[c, e]], x[topo.cells[c, (e + 1) % 3]]
+            mid = 0.5 * (a + b)
+            inward = x[topo.cells[nb]].mean(axis=0) - mid  # towards the neighbour's centre
+            p = mid + 0.05 * inward
+            topo.cell_list = _CountingList(_case(name).topo.cell_list)
+            cell, lam = locate(topo, x, p, int(c))
+            assert cell == nb and lam.min() >= 0
+            assert topo.cell_list.reads == 2, (c, e, topo.cell_list.reads)
+            tried += 1
+    assert tried > 100
+
+
 def test_outside_points():
     topo = _case("rect").topo
     for p in ([-1e-3, 0.04], [0.04, H + 1e-9], [2 * W, 2 * H]):
