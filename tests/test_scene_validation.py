@@ -34,6 +34,7 @@ BAD = {
     "dt = 0": (["time.dt=0"], ["time.dt", "> 0 s"]),
     "dt < 0": (["time.dt=-1e-3"], ["time.dt", "> 0 s"]),
     "dt >= t_end": (["time.dt=10"], ["time.dt", "time.t_end"]),
+    "dt = t_end": (["time.dt=8.0"], ["time.dt", "time.t_end"]),
     "path leaves the side": (["needle.angle_deg=5", "mesh.x_contact=0.07"], ["needle.angle_deg", "leaves the tissue"]),
     "path leaves the bottom": (["motion.t_insert=7", "motion.t_retract=7"], ["needle.angle_deg", "leaves the tissue"]),
     "angle 0": (["needle.angle_deg=0"], ["needle.angle_deg", "(0, 180)"]),

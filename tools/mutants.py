@@ -1,0 +1,341 @@
+"""A mutation check of the physics and numerics: does the test suite catch each listed bug?
+
+Each mutant is one realistic change to the core (a sign, a weight, an index, a level, a
+bound), named by its file, an exact snippet that occurs once in that file and its
+replacement, with the tests that must catch it. For each mutant the tool
+
+1. checks that the file is unchanged in git and that the snippet occurs exactly once (a
+   snippet that is missing or ambiguous is an ERROR, never counted as killed: re-point it
+   after a refactoring);
+2. writes the mutated file, runs ``pytest -x -q`` on the listed tests (reduced forms, in
+   this worktree), and restores the file in a ``finally`` (content and modification time),
+   then checks ``git diff --quiet`` on it;
+3. counts the mutant killed if pytest fails (or times out), a survivor if it passes.
+
+Equivalent mutants (the change cannot alter any result) are listed with the reason and not
+run (``--equivalent`` runs them too, to see them survive). The last line printed is
+``mutants: K of N killed (E equivalent)``; the exit code is 0 only if every non-equivalent
+mutant was killed and no snippet was in error.
+
+Usage::
+
+    python tools/mutants.py            # all (make mutants)
+    python tools/mutants.py --list     # names, files, tests
+    python tools/mutants.py NAME ...   # only these (substring match), e.g. karnopp
+    python tools/mutants.py -v NAME    # show pytest's output of each run
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["Mutant", "MUTANTS", "main"]
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = "needle_dolfinx/"
+
+
+@dataclass(frozen=True)
+class Mutant:
+    """One single change of the core.
+
+    Attributes:
+        name: short unique name.
+        file: path relative to the repository root.
+        snippet: exact text that occurs once in ``file``.
+        replacement: what it becomes.
+        tests: pytest files or node ids that must catch it.
+        equivalent: why no test can catch it (then it is not run by default), or None.
+    """
+
+    name: str
+    file: str
+    snippet: str
+    replacement: str
+    tests: tuple[str, ...] = field(default_factory=tuple)
+    equivalent: str | None = None
+
+
+def M(name, file, snippet, replacement, *tests, equivalent=None) -> Mutant:
+    return Mutant(name, PKG + file, snippet, replacement, tuple(f"tests/{t}" for t in tests), equivalent)
+
+
+GA = "numerics/generalized_alpha.py"
+TISSUE = "physics/tissue.py"
+TIP = "geometry/tip.py"
+REGIONS = "geometry/regions.py"
+LOADS = "lcm/friction_loads.py"
+LOCAL = "lcm/local_system.py"
+LAWS = "physics/friction.py"
+SHAFT = "lcm/shaft_constraint.py"
+NEEDLE = "geometry/needle.py"
+SIM = "simulation.py"
+DYN = "dynamics.py"
+KERNELS = "numerics/kernels.py"
+CLI_VALUES = "test_cli.py::test_columns_hold_their_own_quantities"
+
+MUTANTS: list[Mutant] = [
+    # -- generalized-α parameters (Chung & Hulbert) ------------------------------------------
+    M("ga-alpha_m", GA, "return (2.0 * self.rho_inf - 1.0) / (self.rho_inf + 1.0)",
+      "return (2.0 * self.rho_inf - 1.0) / (self.rho_inf + 2.0)", "test_generalized_alpha.py"),
+    M("ga-alpha_f", GA, "return self.rho_inf / (self.rho_inf + 1.0)",
+      "return self.rho_inf / (self.rho_inf + 2.0)", "test_generalized_alpha.py"),
+    M("ga-gamma", GA, "return 0.5 - self.alpha_m + self.alpha_f",
+      "return 0.5 + self.alpha_m - self.alpha_f", "test_generalized_alpha.py"),
+    M("ga-beta", GA, "return 0.25 * (1.0 - self.alpha_m + self.alpha_f) ** 2",
+      "return 0.25 * (1.0 + self.alpha_m - self.alpha_f) ** 2", "test_generalized_alpha.py"),
+    M("ga-load-time", GA, "return t_n + (1.0 - self.alpha_f) * self.dt",
+      "return t_n + self.alpha_f * self.dt", "test_generalized_alpha.py"),
+    M("ga-newmark-v", GA, "v_new = v + dt * ((1.0 - g) * a + g * a_new)",
+      "v_new = v + dt * (g * a + (1.0 - g) * a_new)", "test_generalized_alpha.py"),
+    M("ga-c_C", GA, "(1.0 - self.alpha_f) * g / (b * dt),", "(1.0 - self.alpha_f) / (b * dt),",
+      "test_generalized_alpha.py", "test_energy_balance.py"),
+    # -- the Lamé pairs and plane stress (eq. 3) ---------------------------------------------
+    M("lame-lambda", TISSUE, "lam = modulus * poisson / ((1.0 + poisson) * (1.0 - 2.0 * poisson))",
+      "lam = modulus * poisson / ((1.0 + poisson) * (1.0 - poisson))", "test_tissue_matrices.py"),
+    M("lame-mu", TISSUE, "mu = modulus / (2.0 * (1.0 + poisson))", "mu = modulus / (1.0 + poisson)",
+      "test_tissue_matrices.py"),
+    M("viscous-pair-nu", TISSUE, "lame(self.c, self.nu_vis)", "lame(self.c, self.nu)",
+      "test_tissue_matrices.py"),
+    M("viscous-pair-modulus", TISSUE, "lame(self.c, self.nu_vis)", "lame(self.E, self.nu_vis)",
+      "test_tissue_matrices.py"),
+    M("plane-stress", TISSUE, "lam = 2.0 * lam * mu / (lam + 2.0 * mu)", "lam = lam * mu / (lam + 2.0 * mu)",
+      "test_tissue_matrices.py"),
+    M("damping-ratio", TISSUE, "return self.c / self.E", "return self.E / self.c",
+      "test_energy_balance.py"),
+    # -- eq. 7: signed areas and the walk ------------------------------------------------------
+    M("eq7-scalar-sign", TIP, "lm = ax * by - ay * bx", "lm = ay * bx - ax * by", "test_tip_location.py"),
+    M("eq7-vector-sign", TIP, "- d[..., [1, 2, 0], 1] * d[..., [2, 0, 1], 0]",
+      "+ d[..., [1, 2, 0], 1] * d[..., [2, 0, 1], 0]", "test_tip_location.py"),
+    M("walk-edge", TIP, "nxt = nl[c][(k + 1) % 3]", "nxt = nl[c][k]", "test_tip_location.py"),
+    M("walk-most-negative", TIP, "k = 0 if lam[0] <= lam[1] and lam[0] <= lam[2] else (1 if lam[1] <= lam[2] else 2)",
+      "k = 0 if lam[0] >= lam[1] and lam[0] >= lam[2] else (1 if lam[1] >= lam[2] else 2)",
+      "test_tip_location.py"),
+    # -- ratio vectors and end weights (eqs. 10-11) --------------------------------------------
+    M("ratio-reversed-edge", REGIONS, "return [(kb, 1.0 - float(ep.s))]", "return [(kb, float(ep.s))]",
+      "test_regions.py"),
+    M("end-weights", REGIONS, "self._weights[r, end] = (1.0 - ep.s, ep.s, 0.0)",
+      "self._weights[r, end] = (ep.s, 1.0 - ep.s, 0.0)", "test_regions.py"),
+    M("tip-weights", REGIONS, "self._weights[r, 1] = lam", "self._weights[r, 1] = lam[::-1]",
+      "test_lcm_physics.py"),
+    M("backward-late", REGIONS, "if (ex - ox) * nx + (ey - oy) * ny > t_tip:",
+      "if (ex - ox) * nx + (ey - oy) * ny > t_tip + 1e-3:", "test_regions.py"),
+    # -- contact lengths (eq. 11) --------------------------------------------------------------
+    M("lengths-reference", LOADS, "dx += w * (X[b, 0] + u[2 * b])\n                dy += w * (X[b, 1] + u[2 * b + 1])",
+      "dx += w * X[b, 0]\n                dy += w * X[b, 1]", "test_friction_loads.py", "test_lcm_steps.py"),
+    # -- relative velocities (eqs. 12-14) ------------------------------------------------------
+    M("v-entry-weights", LOADS, 'v_end = np.einsum("rek,rek->re", weights, vel)',
+      'v_end = np.einsum("rk,rek->re", weights[:, 0], vel)', "test_friction_loads.py", "test_lcm_steps.py"),
+    M("v-needle-sign", LOADS, "self.v_star = v_end.mean(axis=1) - self.needle.speed(t)",
+      "self.v_star = v_end.mean(axis=1) + self.needle.speed(t)", "test_friction_loads.py"),
+    M("rows-entry-weights", LOADS, "val[k, 6 * e + 2 * i + d] = 0.5 * weights[k, e, i] * n[d]",
+      "val[k, 6 * e + 2 * i + d] = 0.5 * weights[k, 0, i] * n[d]", "test_friction_loads.py",
+      "test_lcm_steps.py"),
+    M("w0-needle-sign", LOCAL, "w0[k] = acc - speed", "w0[k] = acc + speed", "test_lcm_physics.py"),
+    M("w0-speed-lag", LOCAL, "self.friction.needle.speed(dyn.t + dyn.scheme.dt))",
+      "self.friction.needle.speed(dyn.t))", "test_lcm_steps.py"),
+    M("w0-no-acceleration", LOCAL, "(k_v * v[T[t]] + k_a * a[T[t]]) * y_full[e]", "(k_v * v[T[t]]) * y_full[e]",
+      "test_lcm_steps.py"),
+    M("c1-index", LOCAL, "self.c_1 = dyn.scheme.update(1.0, 0.0, 0.0)[0]",
+      "self.c_1 = dyn.scheme.update(1.0, 0.0, 0.0)[1]", "test_lcm_steps.py"),
+    M("W-without-c1", LOCAL, "W[j, k] = c_1 * acc", "W[j, k] = acc", "test_lcm_steps.py"),
+    M("probe-sign", SIM, "vprobe = v[2 * p] * n[0] + v[2 * p + 1] * n[1] - self.needle.speed(d.t)",
+      "vprobe = v[2 * p] * n[0] + v[2 * p + 1] * n[1] + self.needle.speed(d.t)", "test_lcm_steps.py"),
+    # -- load split (eqs. 15-17) ---------------------------------------------------------------
+    M("split-no-half", LOADS, "values = 0.5 * self.forces[:, None, None] * weights",
+      "values = self.forces[:, None, None] * weights", "test_friction_loads.py"),
+    M("split-ends-swapped", LOADS, "values = 0.5 * self.forces[:, None, None] * weights",
+      "values = 0.5 * self.forces[:, None, None] * weights[:, ::-1]", "test_friction_loads.py"),
+    M("friction-nc-doubled", LOADS, "acc += 0.5 * forces[k] * weights[k, e, i]",
+      "acc += forces[k] * weights[k, e, i]", "test_lcm_steps.py"),
+    # -- friction laws: signs and levels -------------------------------------------------------
+    M("sign-law-sign", LAWS, "return -self.K * np.sign(v_star)", "return self.K * np.sign(v_star)",
+      "test_friction_loads.py"),
+    M("sign-law-slip", LAWS, "return -self.K * s", "return self.K * s", "test_lcm_physics.py",
+      equivalent="SignLaw is Coulomb: its implicit solve is the box QP, which never calls slip()"),
+    M("tanh-law-sign", LAWS, "return -self.K * np.tanh(v_star / self.v_s)",
+      "return self.K * np.tanh(v_star / self.v_s)", "test_friction_loads.py"),
+    M("tanh-inverse", LAWS, "return self.v_s * np.arctanh(r), -self.v_s", "return -self.v_s * np.arctanh(r), -self.v_s",
+      "test_friction_qp.py"),
+    M("tanh-inverse-slope", LAWS, "(self.K * (1.0 - r * r))", "(self.K * (1.0 + r * r))",
+      "test_friction_qp.py"),
+    M("karnopp-levels-swapped", LAWS, "level = np.where(prev == 0.0, law.D, law.C)",
+      "level = np.where(prev == 0.0, law.C, law.D)", "test_friction_qp.py", "test_lcm_steps.py"),
+    M("karnopp-explicit-stick", LAWS, "stick = -self.D * v / self.dv", "stick = -self.C * v / self.dv",
+      "test_friction_loads.py"),
+    M("karnopp-explicit-slide", LAWS, "slide = -(self.C * np.sign(v) + self.b * v)",
+      "slide = -(self.D * np.sign(v) + self.b * v)", "test_friction_loads.py"),
+    # -- the box QP: signs and bounds ----------------------------------------------------------
+    M("qp-complementarity-sign", LAWS, "z = f[k] - (0.0 if state[k] == 0.0 else gamma[k] * v[k])",
+      "z = f[k] + (0.0 if state[k] == 0.0 else gamma[k] * v[k])", "test_friction_qp.py"),
+    M("qp-lower-bound", LAWS, "(-1.0 if z < -bound[k] else 0.0)", "(-1.0 if z < bound[k] else 0.0)",
+      "test_friction_qp.py"),
+    M("qp-inner-sign", LAWS, "rhs = -(w0[inner] + W[inner] @ f)", "rhs = (w0[inner] + W[inner] @ f)",
+      "test_friction_qp.py"),
+    M("qp-short-regions", LAWS, "none = bound <= 1e-12 * bound.max()", "none = bound <= 1e-2 * bound.max()",
+      "test_friction_qp.py"),
+    M("qp-coulomb-bound", LAWS, "return _solve_box(w0, W, length * law.stick, stuck, max_iter)",
+      "return _solve_box(w0, W, 0.5 * length * law.stick, stuck, max_iter)", "test_friction_qp.py"),
+    M("qp-warm-start", LAWS, "state[k] = 1.0 if w0[k] < 0.0 else -1.0", "state[k] = -1.0 if w0[k] < 0.0 else 1.0",
+      "test_friction_qp.py",
+      equivalent="only the first guess of the active set: the QP's solution is unique and the loop "
+                 "(or its BVLS fallback) reaches it from any start"),
+    # -- shaft constraint (eq. 6) --------------------------------------------------------------
+    M("shaft-along-axis", SIM, "ShaftConstraint(self.needle.normal,", "ShaftConstraint(self.needle.n,",
+      "test_lcm_physics.py"),
+    M("shaft-weights-swapped", SHAFT, "g = np.concatenate([(1.0 - p.s) * self.normal, p.s * self.normal])",
+      "g = np.concatenate([p.s * self.normal, (1.0 - p.s) * self.normal])", "test_lcm_physics.py"),
+    M("shaft-gap-sign", LOCAL, "acc -= val[k, j] * u[ci[k, j]]", "acc += val[k, j] * u[ci[k, j]]",
+      "test_lcm_physics.py"),
+    M("needle-normal-sign", NEEDLE, "self.normal = np.array([-self.n[1], self.n[0]])",
+      "self.normal = np.array([self.n[1], -self.n[0]])", "test_lcm_physics.py",
+      equivalent="eq. 6 with -n⊥: every row g and target d change sign together, the same constraints; "
+                 "the other uses (distances from the line) take the absolute value"),
+    # -- bottom reaction ---------------------------------------------------------------------
+    M("reaction-constraint-sign", KERNELS, "- f[i] - f_con[i])", "- f[i] + f_con[i])", "test_lcm_physics.py"),
+    M("reaction-weights", DYN, "np.array([1.0 - scheme.alpha_m, 1.0 - scheme.alpha_f, 1.0 - scheme.alpha_f])",
+      "np.array([1.0 - scheme.alpha_f, 1.0 - scheme.alpha_f, 1.0 - scheme.alpha_f])", "test_lcm_physics.py"),
+    # -- energies ------------------------------------------------------------------------------
+    M("energy-dissipation-trapezoid", DYN, "0.5 * (diss_old + diss_new)", "diss_new", "test_energy_balance.py"),
+    M("energy-kinetic-half", DYN, "0.5 * kin, 0.5 * strain", "kin, 0.5 * strain", "test_energy_balance.py"),
+    # -- initial acceleration and the at-rest skip ---------------------------------------------
+    M("a0-without-damping", DYN, "b.array[:] = self.f[:self.n_owned] - self.Cv - self.Ku",
+      "b.array[:] = self.f[:self.n_owned] - self.Ku", "test_tissue_matrices.py"),
+    M("at-rest-or", SIM, "return um < tol and vm < tol", "return um < tol or vm < tol", "test_lcm_steps.py"),
+    M("skip-in-contact", SIM, "if len(self.chain) == 0 and self.at_rest():", "if self.at_rest():",
+      "test_lcm_physics.py"),
+    # -- the needle's motion -------------------------------------------------------------------
+    M("axis-upwards", NEEDLE, "self.n = np.array([math.cos(th), -math.sin(th)])",
+      "self.n = np.array([math.cos(th), math.sin(th)])", "test_friction_loads.py"),
+    M("depth-from-zero", NEEDLE, "return float(self._d[k] + self._v[k] * (t - self._t[k]))",
+      "return float(self._d[k] + self._v[k] * t)", "test_friction_loads.py"),
+    M("speed-next-phase", NEEDLE, "else float(self._v[k])", "else float(self._v[k + 1])", "test_friction_loads.py"),
+    M("retract-inwards", NEEDLE, "MotionPhase(-speed, t_retract)", "MotionPhase(speed, t_retract)",
+      "test_friction_loads.py"),
+    # -- scene validation ----------------------------------------------------------------------
+    M("validate-nu-closed", "scene.py", "\"nu\": Param(0.35, float, lambda x: -1 < x < 0.5,",
+      "\"nu\": Param(0.35, float, lambda x: -1 < x <= 0.5,", "test_scene_validation.py"),
+    M("validate-positive", "scene.py", "def _pos(x):\n    return x > 0", "def _pos(x):\n    return x >= 0",
+      "test_scene_validation.py"),
+    M("validate-dt-t_end", "scene.py", 'if t["dt"] >= t["t_end"]:', 'if t["dt"] > t["t_end"]:',
+      "test_scene_validation.py"),
+    # -- output columns ------------------------------------------------------------------------
+    M("columns-friction-swapped", SIM, '"friction_total": f_total, "friction_nc": f_nc,',
+      '"friction_total": f_nc, "friction_nc": f_total,', "test_lcm_steps.py"),
+    M("columns-energies-swapped", SIM, '"kinetic_energy": e["kinetic"], "strain_energy": e["strain"],',
+      '"kinetic_energy": e["strain"], "strain_energy": e["kinetic"],', CLI_VALUES),
+    M("columns-bottom-swapped", SIM,
+      '"bottom_force_x": float(d.reaction[0]), "bottom_force_y": float(d.reaction[1]),',
+      '"bottom_force_x": float(d.reaction[1]), "bottom_force_y": float(d.reaction[0]),', CLI_VALUES),
+    M("csv-precision", "output.py", 'return f"{float(v):.10g}"', 'return f"{float(v):.5g}"', CLI_VALUES),
+    M("contact-length-side", SIM, "dx * n[0] + dy * n[1] > 0 else 0.0", "dx * n[0] + dy * n[1] < 0 else 0.0",
+      "test_cli.py::test_contact_length_shape"),
+    # -- MPI: each force added once, by its owner ---------------------------------------------
+    M("mpi-band-owner", "geometry/band.py", "own = self.owned[blocks]", "own = self.local[blocks] >= 0",
+      "test_mpi.py"),
+    M("mpi-local-owner", LOCAL, "self._own = (loc >= 0) & (loc < self.dyn.n_owned)", "self._own = loc >= 0",
+      "test_mpi.py"),
+]
+
+
+def _git_clean(path: Path) -> bool:
+    return subprocess.run(["git", "diff", "--quiet", "--", str(path)], cwd=ROOT).returncode == 0
+
+
+def _run(m: Mutant, timeout: float, verbose: bool) -> str:
+    """Apply, test, restore. Returns 'killed', 'survived' or 'ERROR: ...'."""
+    path = ROOT / m.file
+    if not path.is_file():
+        return f"ERROR: {m.file} not found"
+    if not _git_clean(path):
+        return f"ERROR: {m.file} has uncommitted changes (the tool restores files to their committed state)"
+    original = path.read_bytes()
+    text = original.decode()
+    count = text.count(m.snippet)
+    if count != 1:
+        return f"ERROR: snippet {'not found' if count == 0 else f'found {count} times'} in {m.file}: {m.snippet!r}"
+    missing = [t for t in m.tests if not (ROOT / t.split("::")[0]).is_file()]
+    if missing or not m.tests:
+        return f"ERROR: test files missing: {missing or 'none listed'}"
+    st = os.stat(path)
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")  # no stale .pyc of a mutant
+    env.pop("NEEDLE_FULL", None)  # the reduced forms of the slow tests
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *m.tests]
+    try:
+        path.write_text(text.replace(m.snippet, m.replacement))
+        try:
+            proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return "killed"  # a hang is caught (the suite's own timeouts would fail it)
+    finally:
+        path.write_bytes(original)
+        os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    if not _git_clean(path):
+        raise SystemExit(f"mutants: {m.file} was not restored; stop (git diff shows the change)")
+    if verbose:
+        print(proc.stdout[-4000:], proc.stderr[-2000:], sep="\n")
+    if proc.returncode == 0:
+        return "survived"
+    if proc.returncode in (1, 2):  # tests failed (1) or interrupted by an error (2)
+        return "killed"
+    return f"ERROR: pytest exit {proc.returncode}: {proc.stdout[-500:]}{proc.stderr[-500:]}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("names", nargs="*", help="run only mutants whose name contains one of these")
+    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--equivalent", action="store_true", help="run the equivalent mutants too")
+    ap.add_argument("--timeout", type=float, default=900.0, help="per mutant, s")
+    ap.add_argument("-v", "--verbose", action="store_true", help="show pytest's output")
+    args = ap.parse_args(argv)
+    names = [m.name for m in MUTANTS]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        raise SystemExit(f"mutants: duplicate names {sorted(dup)}")
+    todo = [m for m in MUTANTS if not args.names or any(s in m.name for s in args.names)]
+    if args.list:
+        for m in todo:
+            eq = f"  [equivalent: {m.equivalent}]" if m.equivalent else ""
+            print(f"{m.name:30s} {m.file:40s} {' '.join(m.tests)}{eq}")
+        return 0
+    t_start = time.perf_counter()
+    killed, survivors, errors, equivalent = 0, [], [], []
+    n = 0
+    for m in todo:
+        if m.equivalent and not args.equivalent:
+            equivalent.append(m)
+            print(f"  equivalent  {m.name}: {m.equivalent}", flush=True)
+            continue
+        t0 = time.perf_counter()
+        result = _run(m, args.timeout, args.verbose)
+        dt = time.perf_counter() - t0
+        print(f"  {result.split(':')[0]:10s}  {m.name} ({m.file}, {dt:.0f} s)"
+              + (f"\n      {result}" if result.startswith("ERROR") else ""), flush=True)
+        if m.equivalent:
+            equivalent.append(m)
+            continue
+        n += 1
+        if result == "killed":
+            killed += 1
+        elif result == "survived":
+            survivors.append(m)
+        else:
+            errors.append((m, result))
+    wall = time.perf_counter() - t_start
+    for m in survivors:
+        print(f"SURVIVED {m.name}: {m.file}: {m.snippet!r} -> {m.replacement!r} (tests: {' '.join(m.tests)})")
+    for m, err in errors:
+        print(f"ERROR {m.name}: {err}")
+    print(f"wall time {wall:.0f} s")
+    print(f"mutants: {killed} of {n} killed ({len(equivalent)} equivalent)")
+    return 0 if killed == n else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
