@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 SCENE   ?=
 PYTEST  ?= $(PY) -m pytest -q -p no:cacheprovider
 
-.PHONY: setup test test-full demo demos bench bench-quick clean
+.PHONY: setup test test-full mutants demo demos bench bench-quick clean
 
 setup:
 	@bash tools/setup.sh
@@ -15,6 +15,12 @@ test: setup
 ## make test-full: the slow tests in their full form
 test-full: setup
 	@NEEDLE_FULL=1 bash tools/run_pytest.sh $(PYTEST) tests
+
+## make mutants: the mutation check (not part of make test): each listed change of the core
+## must fail its tests; prints the survivors and, last, "mutants: K of N killed (E equivalent)";
+## ONLY="name ..." runs the mutants whose names contain one of the words
+mutants: setup
+	@$(PY) tools/mutants.py $(ONLY)
 
 ## make demo: the paper's insert-hold-retract case (§V.A) into results/paper/
 demo: setup

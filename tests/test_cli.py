@@ -178,6 +178,12 @@ def test_columns_hold_their_own_quantities(fast_run):
     assert np.all(ts["regions_length"][ts["n_regions"] == 0] == 0.0)
     assert np.all(ts["constraint_residual"] < 1e-12)
     assert np.all(ts["solved"][ts["n_regions"] > 0] == 1)
+    # the CSV keeps the digits: ~10 significant ones for a force, not a rounded few
+    lines = (fast_run["out"] / "timeseries.csv").read_text().splitlines()
+    col = lines[0].split(",").index("friction_total")
+    digits = [len(x.split("e")[0].lstrip("-").replace(".", "").strip("0"))
+              for x in (line.split(",")[col] for line in lines[1:]) if float(x) != 0.0]
+    assert np.median(digits) >= 9, np.median(digits)
 
 
 def test_bottom_force_decays_after_withdrawal(fast_run):

@@ -18,7 +18,8 @@ pytestmark = [pytest.mark.mpi, pytest.mark.skipif(MPIRUN is None, reason="mpirun
 
 def launch(script: Path, out: Path, ranks: int, *args) -> dict:
     """Run a script of tests/mpi on ``ranks`` processes; return the JSON it wrote."""
-    cmd = [sys.executable, str(script), str(out), *map(str, args)]
+    # -m mpi4py: an exception on one rank aborts them all (not a hang until the timeout)
+    cmd = [sys.executable, "-m", "mpi4py", str(script), str(out), *map(str, args)]
     if ranks > 1:
         cmd = [MPIRUN, "--allow-run-as-root", "--oversubscribe", "-n", str(ranks)] + cmd
     env = dict(os.environ, OMPI_MCA_rmaps_base_oversubscribe="1")

@@ -107,7 +107,9 @@ MUTANTS: list[Mutant] = [
     M("plane-stress", TISSUE, "lam = 2.0 * lam * mu / (lam + 2.0 * mu)", "lam = lam * mu / (lam + 2.0 * mu)",
       "test_tissue_matrices.py"),
     M("damping-ratio", TISSUE, "return self.c / self.E", "return self.E / self.c",
-      "test_energy_balance.py"),
+      "test_energy_balance.py",
+      equivalent="the dynamics uses κ only after checking C = κ K on the assembled matrices; a wrong κ "
+                 "fails that check and the general product C Δu is taken"),
     # -- eq. 7: signed areas and the walk ------------------------------------------------------
     M("eq7-scalar-sign", TIP, "lm = ax * by - ay * bx", "lm = ay * bx - ax * by", "test_tip_location.py"),
     M("eq7-vector-sign", TIP, "- d[..., [1, 2, 0], 1] * d[..., [2, 0, 1], 0]",
@@ -122,7 +124,7 @@ MUTANTS: list[Mutant] = [
     M("end-weights", REGIONS, "self._weights[r, end] = (1.0 - ep.s, ep.s, 0.0)",
       "self._weights[r, end] = (ep.s, 1.0 - ep.s, 0.0)", "test_regions.py"),
     M("tip-weights", REGIONS, "self._weights[r, 1] = lam", "self._weights[r, 1] = lam[::-1]",
-      "test_lcm_physics.py"),
+      "test_lcm_steps.py"),
     M("backward-late", REGIONS, "if (ex - ox) * nx + (ey - oy) * ny > t_tip:",
       "if (ex - ox) * nx + (ey - oy) * ny > t_tip + 1e-3:", "test_regions.py"),
     # -- contact lengths (eq. 11) --------------------------------------------------------------
@@ -197,7 +199,10 @@ MUTANTS: list[Mutant] = [
       equivalent="eq. 6 with -n⊥: every row g and target d change sign together, the same constraints; "
                  "the other uses (distances from the line) take the absolute value"),
     # -- bottom reaction ---------------------------------------------------------------------
-    M("reaction-constraint-sign", KERNELS, "- f[i] - f_con[i])", "- f[i] + f_con[i])", "test_lcm_physics.py"),
+    M("reaction-constraint-sign", KERNELS, "- f[i] - f_con[i])", "- f[i] + f_con[i])", "test_lcm_physics.py",
+      equivalent="f_con is zero on the fixed rows: the constraint forces act only on dofs that move"),
+    M("reaction-stiffness-row", KERNELS, "+ w_new[2] * S[4, i]", "+ w_new[2] * S[3, i]", "test_lcm_physics.py"),
+    M("reaction-old-mass", KERNELS, "+ w_old[0] * old[0, j]", "- w_old[0] * old[0, j]", "test_lcm_physics.py"),
     M("reaction-weights", DYN, "np.array([1.0 - scheme.alpha_m, 1.0 - scheme.alpha_f, 1.0 - scheme.alpha_f])",
       "np.array([1.0 - scheme.alpha_f, 1.0 - scheme.alpha_f, 1.0 - scheme.alpha_f])", "test_lcm_physics.py"),
     # -- energies ------------------------------------------------------------------------------
@@ -236,8 +241,12 @@ MUTANTS: list[Mutant] = [
     M("contact-length-side", SIM, "dx * n[0] + dy * n[1] > 0 else 0.0", "dx * n[0] + dy * n[1] < 0 else 0.0",
       "test_cli.py::test_contact_length_shape"),
     # -- MPI: each force added once, by its owner ---------------------------------------------
-    M("mpi-band-owner", "geometry/band.py", "own = self.owned[blocks]", "own = self.local[blocks] >= 0",
-      "test_mpi.py"),
+    M("mpi-band-owner", "geometry/band.py", "self.owned = (self.local >= 0) & (self.local < self.n_owned_blocks)",
+      "self.owned = self.local >= 0", "test_mpi.py"),
+    M("mpi-band-add-ghosts", "geometry/band.py", "own = self.owned[blocks]", "own = self.local[blocks] >= 0",
+      "test_mpi.py",
+      equivalent="loads added on ghost entries are never read: the right-hand side, the work and the "
+                 "reaction take the owned entries of the load array only"),
     M("mpi-local-owner", LOCAL, "self._own = (loc >= 0) & (loc < self.dyn.n_owned)", "self._own = loc >= 0",
       "test_mpi.py"),
 ]
