@@ -18,12 +18,13 @@ pytestmark = [pytest.mark.mpi, pytest.mark.skipif(MPIRUN is None, reason="mpirun
 
 def launch(script: Path, out: Path, ranks: int, *args) -> dict:
     """Run a script of tests/mpi on ``ranks`` processes; return the JSON it wrote."""
-    # -m mpi4py: an exception on one rank aborts them all (not a hang until the timeout)
-    cmd = [sys.executable, "-m", "mpi4py", str(script), str(out), *map(str, args)]
+    cmd = [sys.executable, str(script), str(out), *map(str, args)]
     if ranks > 1:
         cmd = [MPIRUN, "--allow-run-as-root", "--oversubscribe", "-n", str(ranks)] + cmd
     env = dict(os.environ, OMPI_MCA_rmaps_base_oversubscribe="1")
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    # a run takes ~10 s; an exception on one rank leaves the others waiting in a collective
+    # (MPI_Abort does not end them here), so the timeout is what fails that case
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
     return json.loads(out.read_text())
 
