@@ -7,7 +7,6 @@ strain and plane stress, and compared with the dynamics' own matrices entry by e
 import numpy as np
 import pytest
 import ufl
-from mpi4py import MPI
 
 from dolfinx import fem
 
@@ -22,7 +21,6 @@ from conftest import lame_pair, stress
 
 def _independent(V, tissue):
     """(M, C, K) as dense arrays from forms written out here."""
-    msh = V.mesh
     p, w = ufl.TrialFunction(V), ufl.TestFunction(V)
     eps = ufl.sym(ufl.grad(w))
     b = tissue.thickness
