@@ -95,6 +95,29 @@ SECTIONS = {"per_step": _per_step, "paper_scene": _paper_scene, "solvers": _solv
             "parity": _parity}
 
 
+def parse_only(text: str | None) -> list[str] | None:
+    """The parts named by ``--only`` (comma-separated), or None for all of them.
+
+    Raises:
+        ValueError: an empty list or an unknown part (one line).
+    """
+    if text is None:
+        return None
+    only = [p.strip() for p in text.split(",") if p.strip()]
+    if not only:
+        raise ValueError(f"--only {text!r}: names no part; choose from {', '.join(SECTIONS)}")
+    unknown = [p for p in only if p not in SECTIONS]
+    if unknown:
+        raise ValueError(f"--only: unknown part {unknown[0]!r}; choose from {', '.join(SECTIONS)}")
+    return only
+
+
+def check_out(out: Path) -> None:
+    """Refuse an ``--out`` that exists and is not a directory (one line, ValueError)."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {str(out)!r}: exists and is not a directory")
+
+
 def run(out: Path, quick: bool = False, progress=None, only: list[str] | None = None) -> dict:
     """Run the benchmarks into ``out`` (bench.json and PNGs); returns the results.
 

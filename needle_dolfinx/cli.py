@@ -1,13 +1,19 @@
 """The ``needle-dolfinx`` command (also ``python -m needle_dolfinx.cli``).
 
-    needle-dolfinx run [SCENE.toml] [--out DIR] [--set section.key=value ...] [--quiet]
-    needle-dolfinx plot DIR
+    needle-dolfinx run [SCENE.toml] [--out DIR] [--overwrite] [--set section.key=value ...] [--quiet]
+    needle-dolfinx plot DIR [--out DIR]
     needle-dolfinx bench [--quick] [--only PARTS] [--out DIR]
 
 ``run`` without a scene runs the paper's §V.A case (``scenes/paper.toml``). Bad input (a
 scene or an override that does not validate, a missing file, an unusable --out) stops
 before anything is created, with one line ``needle-dolfinx: error: ...`` on stderr and
 exit code 2. Exit codes: 0 done, 1 diverged or failed, 2 bad input, 130 interrupted.
+Under MPI only rank 0 prints that line, and every rank exits with the same code.
+
+Stops: SIGINT, SIGTERM and SIGHUP end a run as ``interrupted`` with its folder kept
+(PETSc is told to leave the signals to us); a stop that the main thread cannot see in time
+(inside meshing, or a rank waiting for another that has gone) is recorded by a watcher
+thread within :data:`STOP_GRACE` s. A closed stderr (SIGPIPE) only silences the messages.
 
 A subcommand is one function ``_add_<name>(subparsers)`` that adds its parser and sets
 ``func``; list it in :data:`SUBCOMMANDS`.
@@ -15,11 +21,30 @@ A subcommand is one function ``_add_<name>(subparsers)`` that adds its parser an
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
+import threading
+import time
 from pathlib import Path
 
 PROG = "needle-dolfinx"
+
+#: Seconds between a stop signal and the watcher's own record of it, if the main thread
+#: has not recorded it by then (mpirun sends SIGKILL 1 s after its SIGTERM).
+STOP_GRACE = 0.5
+
+#: The signals that stop a run.
+STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+
+
+def leave_signals_to_us() -> None:
+    """Keep PETSc from installing its signal handler (it turns SIGHUP and SIGPIPE into an
+    MPI_Abort, exit 59): PETSc reads ``PETSC_OPTIONS`` when petsc4py first initializes it,
+    so this must run before anything imports petsc4py."""
+    opts = os.environ.get("PETSC_OPTIONS", "")
+    if "-no_signal_handler" not in opts.split():
+        os.environ["PETSC_OPTIONS"] = (opts + " -no_signal_handler").strip()
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -35,10 +60,81 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see {self.prog} --help)")
 
 
+def _rank() -> int:
+    """This process's MPI rank, from the launcher's environment (without starting MPI)."""
+    for var in ("OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK"):
+        if os.environ.get(var, "").isdigit():
+            return int(os.environ[var])
+    return 0
+
+
+def _say(line: str) -> None:
+    """One line on stderr (rank 0 only); a closed stderr is not an error."""
+    if _rank() != 0:
+        return
+    try:
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
+
+
 def _fail(message: str, code: int = EXIT_USAGE) -> int:
-    sys.stderr.write(f"{PROG}: error: {message}\n")
-    sys.stderr.flush()
+    _say(f"{PROG}: error: {message}")
     return code
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stop signal, raised in the main thread; ``signal_name`` says which."""
+
+    def __init__(self, signal_name: str) -> None:
+        super().__init__(signal_name)
+        self.signal_name = signal_name
+
+
+class _StopWatch:
+    """Stop signals to exceptions in the main thread, and a watcher for when it is busy.
+
+    Python runs a signal handler only between bytecodes of the main thread; inside a long
+    call of C (gmsh meshing, an MPI call waiting for a rank that has gone) it waits. The C
+    handler also writes the signal number to a pipe (``signal.set_wakeup_fd``): a daemon
+    thread reads it and, if the main thread has not recorded the stop within
+    :data:`STOP_GRACE` s, records it in run.json itself and ends the process (exit 130).
+    """
+
+    def __init__(self) -> None:
+        self.signal = None
+        self.done = threading.Event()
+        r, w = os.pipe()
+        os.set_blocking(w, False)
+        self._r = r
+        for name in STOP_SIGNALS:
+            signal.signal(getattr(signal, name), self._handler)
+        signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        threading.Thread(target=self._watch, name="needle-stop-watch", daemon=True).start()
+
+    def _handler(self, signum, frame):
+        name = signal.Signals(signum).name
+        if self.signal is None:
+            self.signal = name
+        raise Interrupted(name)
+
+    def _watch(self) -> None:
+        while True:
+            try:
+                data = os.read(self._r, 16)
+            except OSError:
+                return
+            if not data:
+                return
+            if self.done.wait(STOP_GRACE):
+                return
+            from needle_dolfinx import output
+            name = signal.Signals(data[-1]).name if data[-1] in signal.valid_signals() else "a signal"
+            output.record_stop("interrupted", f"interrupted by {name} (recorded by the watcher: the "
+                               f"process was inside a call that could not be stopped)")
+            _say(f"{PROG}: interrupted by {name}")
+            os._exit(EXIT_INTERRUPTED)
 
 
 # -- run ----------------------------------------------------------------------------------
@@ -50,7 +146,12 @@ def _add_run(sub) -> None:
     p.add_argument("scene", nargs="?", metavar="SCENE.toml",
                    help="scene file, or the name of a shipped scene (paper.toml, oblique.toml, fast.toml); "
                         "default: paper.toml")
-    p.add_argument("--out", metavar="DIR", help="results folder (default: results/<scene name>/)")
+    p.add_argument("--out", metavar="DIR",
+                   help="results folder (default: results/<scene name>/); refused if it exists and is not "
+                        "empty, unless it holds an earlier run's results and --overwrite is given; a folder "
+                        "that is not a results folder is never written into; one run at a time (run.lock)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the results of an earlier run in --out (only the files a run writes)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="section.key=value",
                    help="override a scene value (TOML syntax: --set tissue.E=3e4 --set friction.law=tanh); "
                         "repeatable")
@@ -59,21 +160,18 @@ def _add_run(sub) -> None:
     p.set_defaults(func=cmd_run)
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def cmd_run(args) -> int:
     from needle_dolfinx import output, scene as sc
     # 1. Validate everything before anything is created.
     source = args.scene if args.scene is not None else "paper.toml"
     try:
         scene = sc.load(source, args.overrides)
+        sc.check_resources(scene)
     except sc.SceneError as e:
         return _fail(str(e))
     out = Path(args.out) if args.out else Path("results") / scene["scene"]["name"]
     try:
-        output.check_out_dir(out)
+        output.check_out_dir(out, overwrite=args.overwrite)
     except output.OutputError as e:
         return _fail(str(e))
 
@@ -82,11 +180,15 @@ def cmd_run(args) -> int:
     from needle_dolfinx import logs
     comm = MPI.COMM_WORLD
     logs.setup(quiet=args.quiet, verbose=args.verbose, rank=comm.rank)
-    signal.signal(signal.SIGTERM, _raise_interrupt)
     progress = not args.quiet and sys.stderr.isatty()
     scene_file = str(sc.resolve_path(source).resolve())
-    info = output.run(scene, out, comm=comm, progress=progress, scene_file=scene_file,
-                      command=[PROG] + sys.argv[1:])
+    try:
+        info = output.run(scene, out, comm=comm, progress=progress, scene_file=scene_file,
+                          command=[PROG] + sys.argv[1:], overwrite=args.overwrite)
+    except output.OutputError as e:  # refused or unwritable before the run: on every rank
+        return _fail(str(e))
+    except Exception:  # recorded as failed in run.json (its traceback too) and logged
+        return EXIT_FAILED
     if info.status == "completed":
         return EXIT_OK
     if info.status == "interrupted":
@@ -97,19 +199,28 @@ def cmd_run(args) -> int:
 # -- plot ---------------------------------------------------------------------------------
 def _add_plot(sub) -> None:
     p = sub.add_parser("plot", help="redraw the figures of a results folder",
-                       description="Redraw fig9_snapshots.png and fig10.png from a results folder alone.")
+                       description="Redraw fig9_snapshots.png and fig10.png from a results folder alone "
+                                   "(a truncated last row of timeseries.csv is skipped with a warning).")
     p.add_argument("folder", metavar="DIR", help="results folder")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="where to write the figures (default: the results folder itself)")
     p.add_argument("--quiet", "-q", action="store_true", help="warnings and errors only")
     p.set_defaults(func=cmd_plot)
 
 
 def cmd_plot(args) -> int:
     from needle_dolfinx import logs, plotting
+    import warnings
     log = logs.setup(quiet=args.quiet, jit=False)  # no DOLFINx needed to plot
     try:
-        made = plotting.plot_folder(args.folder)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            made = plotting.plot_folder(args.folder, out=args.out)
     except plotting.PlotError as e:
         return _fail(str(e))
+    for w in caught:
+        if issubclass(w.category, UserWarning):
+            log.warning(str(w.message))
     for p in made:
         log.info(f"wrote {p}")
     return EXIT_OK
@@ -141,10 +252,11 @@ def cmd_bench(args) -> int:
     sys.path.insert(0, str(BENCH_DIR))
     import run as bench_run  # benchmarks/run.py
     from tqdm import tqdm
-    only = [p.strip() for p in args.only.split(",") if p.strip()] if args.only else None
-    unknown = sorted(set(only or ()) - set(bench_run.SECTIONS))
-    if unknown:
-        return _fail(f"bench --only: unknown part {unknown[0]!r}; choose from {', '.join(bench_run.SECTIONS)}")
+    try:
+        only = bench_run.parse_only(args.only)
+        bench_run.check_out(Path(args.out))
+    except ValueError as e:
+        return _fail(f"bench {e}")
     total = len(only or bench_run.SECTIONS)
     bar = None if args.quiet or not sys.stderr.isatty() else tqdm(total=total, desc="bench", unit="part")
 
@@ -182,16 +294,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    leave_signals_to_us()
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except UsageError as e:
         return _fail(str(e))
+    watch = _StopWatch() if threading.current_thread() is threading.main_thread() else None
     try:
         return args.func(args)
-    except KeyboardInterrupt:  # outside a run (set-up, plotting): no traceback
-        sys.stderr.write(f"{PROG}: interrupted\n")
+    except KeyboardInterrupt as e:  # outside a run (set-up, plotting): no traceback
+        _say(f"{PROG}: interrupted by {getattr(e, 'signal_name', 'SIGINT')}")
         return EXIT_INTERRUPTED
+    finally:
+        if watch is not None:
+            watch.done.set()
 
 
 if __name__ == "__main__":

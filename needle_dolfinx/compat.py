@@ -8,6 +8,8 @@ this file; the table in the DOLFINx notes lists the renames (0.7: ``bb_tree``,
 from __future__ import annotations
 
 import logging
+import signal
+import threading
 
 import numpy as np
 from petsc4py import PETSc
@@ -15,7 +17,28 @@ from petsc4py import PETSc
 import dolfinx
 import dolfinx.fem.petsc  # noqa: F401  (explicit import needed from 0.7 on)
 from dolfinx import fem, geometry, plot
-from dolfinx.io import gmshio
+
+
+def _keeping_sigint(importer):
+    """Run ``importer()`` with the SIGINT handler kept: gmsh's module (4.8) sets SIGINT to
+    the default action at import, so that a Ctrl-C would kill the process at once and
+    leave its run.json saying ``running``."""
+    main = threading.current_thread() is threading.main_thread()
+    handler = signal.getsignal(signal.SIGINT) if main else None
+    try:
+        return importer()
+    finally:
+        if handler is not None and signal.getsignal(signal.SIGINT) is not handler:
+            signal.signal(signal.SIGINT, handler)
+
+
+def _import_gmsh():
+    import gmsh as _gmsh
+    from dolfinx.io import gmshio as _gmshio
+    return _gmsh, _gmshio
+
+
+gmsh, gmshio = _keeping_sigint(_import_gmsh)
 
 ScalarType = PETSc.ScalarType
 DOLFINX_VERSION = dolfinx.__version__

@@ -35,6 +35,10 @@ class _TqdmHandler(logging.StreamHandler):
             pass
         super().emit(record)
 
+    def handleError(self, record: logging.LogRecord) -> None:
+        """A closed stderr (EPIPE) or a full one: drop the message, never a traceback on
+        the same broken stream, and never a stop of the run."""
+
 
 def silence_jit() -> None:
     """Silence the JIT (FFCx, cffi, DOLFINx's C++ log); this package's INFO messages stay
@@ -44,12 +48,14 @@ def silence_jit() -> None:
 
 
 def setup(quiet: bool = False, verbose: bool = False, rank: int = 0, jit: bool = True) -> logging.Logger:
-    """Configure the package logger: INFO (DEBUG with ``verbose``, WARNING with ``quiet``
-    or on ranks other than 0), one stderr handler, no propagation to the root logger;
-    with ``jit`` also silence the JIT (this imports DOLFINx)."""
+    """Configure the package logger: INFO (DEBUG with ``verbose``, WARNING with ``quiet``,
+    ERROR on ranks other than 0, whose warnings rank 0 gives once), one stderr handler, no
+    propagation to the root logger; with ``jit`` also silence the JIT (this imports DOLFINx)."""
     level = logging.DEBUG if verbose else logging.INFO
-    if quiet or rank != 0:
+    if quiet:
         level = logging.WARNING
+    if rank != 0:
+        level = logging.ERROR
     for h in list(log.handlers):
         log.removeHandler(h)
     handler = _TqdmHandler(sys.stderr)

@@ -12,18 +12,36 @@ A results folder holds:
 - ``fig9_snapshots.png`` and ``fig10.png`` (:mod:`needle_dolfinx.plotting`);
 - ``run.json``: versions, wall time, steps, skipped steps, dofs, factorizations and the
   status: ``running`` while it runs, then ``completed``, ``interrupted`` (Ctrl-C or
-  SIGTERM), ``diverged`` (:class:`~needle_dolfinx.simulation.DivergenceError`) or
-  ``failed`` (any other error). What was computed up to then stays in the folder.
+  SIGTERM/SIGHUP), ``diverged`` (:class:`~needle_dolfinx.simulation.DivergenceError`) or
+  ``failed`` (any other error, its traceback in ``traceback``). What was computed up to
+  then stays in the folder. While running, run.json is rewritten (atomically, by rename)
+  every :data:`INFO_INTERVAL` seconds with ``t_reached`` and ``steps``, so even a run
+  killed with SIGKILL tells how far it got;
+- ``run.lock``: held (``flock``) by the run writing the folder, so that a second run into
+  the same folder stops at once.
 
-Rank 0 writes every file except the XDMF pair.
+A folder is *ours* if its run.json was written by needle-dolfinx; only the files of
+:data:`FILES` are ever removed from it (``overwrite``), and a folder that is not ours and
+not empty is never written into. The field file is closed after every output time, so
+``fields.h5`` is readable up to the last output written before any stop (a SIGKILL in the
+few milliseconds of a write excepted), and every dataset that ``fields.xdmf`` names exists.
+
+Rank 0 writes every file except the XDMF pair. Every failure is agreed on by all ranks
+before the next collective call (:func:`agree`), so under MPI one failure stops every rank
+with the same status.
 """
 from __future__ import annotations
 
 import datetime as _dt
+import errno
+import fcntl
 import json
+import os
 import platform
 import sys
+import threading
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,34 +50,106 @@ import numpy as np
 from needle_dolfinx import __version__
 from needle_dolfinx.logs import log
 
-#: The files a run writes; a folder holding a ``run.json`` is a results folder and these
-#: are removed from it before a new run writes into it.
+#: The files a run writes; ``overwrite`` removes these (and only these) from a folder of ours.
 FILES = ("run.json", "scene.toml", "timeseries.csv", "fields.xdmf", "fields.h5", "snapshots.npz",
          "fig9_snapshots.png", "fig10.png")
+#: The lock file held for the life of a run (kept afterwards: removing it would let two
+#: later runs each lock a different file).
+LOCK = "run.lock"
+#: Seconds between two rewrites of run.json during a run.
+INFO_INTERVAL = 2.0
 
 
 class OutputError(ValueError):
-    """A results folder that cannot be used; one line, naming the folder."""
+    """A results folder that cannot be used or written; one line, naming the folder."""
 
 
-def check_out_dir(path: str | Path) -> Path:
+def _is_ours(p: Path) -> bool:
+    """Whether ``p`` holds a run.json written by needle-dolfinx (a results folder)."""
+    try:
+        info = json.loads((p / "run.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(info, dict) and "status" in info and "needle_dolfinx" in (info.get("versions") or {})
+
+
+def free_name(path: str | Path) -> Path:
+    """The first of ``path-2``, ``path-3``, ... that does not exist."""
+    p = Path(path)
+    k = 2
+    while p.with_name(f"{p.name}-{k}").exists():
+        k += 1
+    return p.with_name(f"{p.name}-{k}")
+
+
+def check_out_dir(path: str | Path, overwrite: bool = False) -> Path:
     """Check that ``path`` can take a results folder, without creating anything.
 
-    It may not exist yet, or be an earlier results folder (it holds a run.json), or be
-    an empty directory; anything else is refused, so no user file is overwritten.
+    Args:
+        path: the folder.
+        overwrite: accept a results folder of an earlier run (its files of :data:`FILES`
+            are then replaced).
+
+    Returns:
+        ``path`` as a Path.
+
+    Raises:
+        OutputError: ``path`` is a file; a non-empty folder that is not a results folder
+            (refused even with ``overwrite``: nothing in it was written by us); an earlier
+            results folder without ``overwrite``; or its parent cannot be written.
     """
     p = Path(path)
+    if "\x00" in str(path):
+        raise OutputError(f"--out {str(path)!r}: a path cannot hold a NUL byte")
     if p.exists() and not p.is_dir():
         raise OutputError(f"--out {str(path)!r}: exists and is not a directory")
-    if p.is_dir() and any(p.iterdir()) and not (p / "run.json").is_file():
-        raise OutputError(f"--out {str(path)!r}: exists and is not a results folder (no run.json); "
-                          f"choose a new or empty folder")
-    for parent in p.resolve().parents:
+    if p.is_dir():
+        try:
+            entries = [e for e in p.iterdir() if e.name != LOCK]
+        except OSError as e:
+            raise OutputError(f"--out {str(path)!r}: cannot be read ({e.strerror})") from None
+        if entries and not _is_ours(p):
+            raise OutputError(f"--out {str(path)!r}: exists, is not empty and is not a results folder "
+                              f"(no run.json of needle-dolfinx), so it is never written into, even with "
+                              f"--overwrite; choose a new or empty folder, e.g. --out {str(free_name(p))!r}")
+        if entries and not overwrite:
+            raise OutputError(f"--out {str(path)!r}: holds the results of an earlier run; pass --overwrite "
+                              f"to replace them, or choose a free name, e.g. --out {str(free_name(p))!r}")
+    for parent in [p.absolute()] + list(p.absolute().parents):
         if parent.exists():
             if not parent.is_dir():
                 raise OutputError(f"--out {str(path)!r}: {str(parent)!r} is not a directory")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise OutputError(f"--out {str(path)!r}: {str(parent)!r} is not writable")
             break
     return p
+
+
+def agree(comm, error: str | None) -> str | None:
+    """The first rank's error if any rank has one, on every rank (collective).
+
+    Args:
+        comm: the run's communicator.
+        error: this rank's error line, or None.
+
+    Returns:
+        None if no rank failed, else the error line of the lowest failing rank.
+    """
+    if comm.size == 1:
+        return error
+    from mpi4py import MPI
+    first = comm.allreduce(comm.rank if error is not None else comm.size, op=MPI.MIN)
+    if first == comm.size:
+        return None
+    return comm.bcast(error, root=first)
+
+
+def _os_error(path: Path, e: OSError) -> str:
+    return f"results folder {str(path)!r}: {e.strerror or e} (errno {errno.errorcode.get(e.errno, e.errno)})"
+
+
+#: The run whose folder is being written, for :func:`record_stop` (one per process).
+_ACTIVE: dict = {}
 
 
 def versions() -> dict:
@@ -108,28 +198,63 @@ class RunInfo:
     timings: dict = field(default_factory=dict)
     versions: dict = field(default_factory=dict)
     error: str | None = None
+    traceback: str | None = None
 
 
 class ResultsFolder:
     """Writes one run's results folder (see the module docstring).
 
     Args:
-        path: the folder; created (with its parents) by rank 0. Earlier results in it
-            are removed first; :func:`check_out_dir` should have accepted it.
+        path: the folder; created (with its parents) by rank 0, which locks it
+            (:data:`LOCK`) for the life of this object and checks it again under the lock
+            (:func:`check_out_dir`).
         scene: the validated scene.
         comm: the simulation's communicator.
+        overwrite: replace the files of an earlier run (the command line's --overwrite;
+            the Python API's default, since its callers name their folders in code).
+
+    Raises:
+        OutputError: on every rank, if the folder is refused, locked by another run, or
+            cannot be created.
     """
 
-    def __init__(self, path: str | Path, scene, comm) -> None:
+    def __init__(self, path: str | Path, scene, comm, overwrite: bool = True) -> None:
         self.path, self.scene, self.comm = Path(path), scene, comm
         self.rank0 = comm.rank == 0
         self._csv = self._xdmf = None
         self._snap = None
+        self._lock = None
+        self._fields_open = False
+        error = None
         if self.rank0:
-            self.path.mkdir(parents=True, exist_ok=True)
-            for name in FILES:
-                (self.path / name).unlink(missing_ok=True)
-        comm.Barrier()
+            try:
+                check_out_dir(self.path, overwrite)
+                self.path.mkdir(parents=True, exist_ok=True)
+                self._lock = open(self.path / LOCK, "a")
+                try:
+                    fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    self._lock.close()
+                    self._lock = None
+                    raise OutputError(f"--out {str(path)!r}: another run is writing into this folder "
+                                      f"(it holds {LOCK}); choose another folder") from None
+                check_out_dir(self.path, overwrite)  # again, now that no one else can write
+                for name in FILES + ("run.json.tmp", "snapshots.tmp.npz"):
+                    (self.path / name).unlink(missing_ok=True)
+            except OutputError as e:
+                error = str(e)
+            except OSError as e:
+                error = f"--out {str(path)!r}: cannot be created ({e.strerror or e})"
+        error = agree(comm, error)
+        if error is not None:
+            self.release()
+            raise OutputError(error)
+
+    def release(self) -> None:
+        """Let go of the folder's lock."""
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
 
     # -- files ------------------------------------------------------------------------
     def write_scene(self, source: str | None = None) -> None:
@@ -137,37 +262,76 @@ class ResultsFolder:
         if self.rank0:
             header = (f"Scene as run by needle-dolfinx {__version__}, every default resolved"
                       + (f"\nfrom: {source}" if source else "") + "\nUnits: SI (m, s, kg, N, Pa).")
-            (self.path / "scene.toml").write_text(sc.dumps(self.scene, comments=True, header=header))
+            try:
+                (self.path / "scene.toml").write_text(sc.dumps(self.scene, comments=True, header=header))
+            except OSError as e:
+                raise OutputError(_os_error(self.path, e)) from None
 
-    def write_info(self, info: RunInfo) -> None:
-        if self.rank0:
-            tmp = self.path / "run.json.tmp"
-            tmp.write_text(json.dumps(info.__dict__, indent=2) + "\n")
-            tmp.replace(self.path / "run.json")  # never a half-written run.json
+    def write_info(self, info: RunInfo, any_rank: bool = False) -> None:
+        """Write run.json atomically: a temporary file of this thread, renamed.
+
+        Args:
+            info: what to write.
+            any_rank: write from this rank even if it is not rank 0 (a rank that stopped
+                alone, see :func:`run`).
+
+        Raises:
+            OutputError: the file cannot be written (a full disk...); no temporary is left.
+        """
+        if not (self.rank0 or any_rank):
+            return
+        tmp = self.path / f"run.json.{os.getpid()}.{threading.get_ident()}.tmp"
+        try:
+            with open(tmp, "w") as f:
+                f.write(json.dumps(info.__dict__, indent=2) + "\n")
+            os.replace(tmp, self.path / "run.json")  # never a half-written run.json
+        except OSError as e:
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass
+            raise OutputError(_os_error(self.path, e)) from None
 
     def open_timeseries(self, columns) -> None:
         self.columns = list(columns)
         if self.rank0:
-            self._csv = open(self.path / "timeseries.csv", "w", newline="")
-            self._csv.write(",".join(self.columns) + "\n")
-            self._csv.flush()
+            try:
+                self._csv = open(self.path / "timeseries.csv", "w", newline="")
+                self._csv.write(",".join(self.columns) + "\n")
+                self._csv.flush()
+            except OSError as e:
+                raise OutputError(_os_error(self.path, e)) from None
 
     def write_row(self, row: dict) -> None:
+        """Append one row (rank 0), flushed.
+
+        Raises:
+            OutputError: the row cannot be written (on rank 0 only: see :func:`agree`).
+        """
         if self._csv is not None:
-            # One write call per row: an interrupt lands between rows, never inside one.
-            self._csv.write(",".join(_fmt(row[c]) for c in self.columns) + "\n")
-            self._csv.flush()
+            try:
+                # One write call per row: an interrupt lands between rows, never inside one.
+                self._csv.write(",".join(_fmt(row[c]) for c in self.columns) + "\n")
+                self._csv.flush()
+            except OSError as e:
+                raise OutputError(_os_error(self.path, e)) from None
 
     def open_fields(self, sim) -> None:
-        """XDMF time series of u and v (collective)."""
+        """XDMF time series of u and v (collective): the mesh now, closed after each write."""
         from dolfinx import io
-        self._xdmf = io.XDMFFile(self.comm, str(self.path / "fields.xdmf"), "w")
-        self._xdmf.write_mesh(sim.V.mesh)
+        with io.XDMFFile(self.comm, str(self.path / "fields.xdmf"), "w") as f:
+            f.write_mesh(sim.V.mesh)
+        self._fields_open = True
 
     def write_fields(self, sim) -> None:
-        if self._xdmf is not None:
-            self._xdmf.write_function(sim.dyn.u, sim.dyn.t)
-            self._xdmf.write_function(sim.dyn.v, sim.dyn.t)
+        """Append u and v at the current time (collective). The file is reopened and
+        closed around the write, so that fields.h5 and fields.xdmf are complete and
+        consistent after it whatever stops the run next."""
+        if self._fields_open:
+            from dolfinx import io
+            with io.XDMFFile(self.comm, str(self.path / "fields.xdmf"), "a") as f:
+                f.write_function(sim.dyn.u, sim.dyn.t)
+                f.write_function(sim.dyn.v, sim.dyn.t)
 
     # -- snapshots for Fig. 9 ------------------------------------------------------------
     def open_snapshots(self, sim) -> None:
@@ -208,20 +372,26 @@ class ResultsFolder:
         s["lc"].append(l_c)
         nd, ms = sim.needle, self.scene["mesh"]
         tmp = self.path / "snapshots.tmp.npz"
-        np.savez_compressed(tmp, X=s["X"], triangles=s["triangles"], U=np.array(s["U"]),
-                            times=np.array(s["times"]), labels=np.array(s["labels"]),
-                            tips=np.array(s["tips"]), contact_length=np.array(s["lc"]),
-                            origin=nd.origin, n=nd.n, radius=nd.radius,
-                            block=np.array([ms["width"], ms["height"]]))
-        tmp.replace(self.path / "snapshots.npz")
+        try:
+            np.savez_compressed(tmp, X=s["X"], triangles=s["triangles"], U=np.array(s["U"]),
+                                times=np.array(s["times"]), labels=np.array(s["labels"]),
+                                tips=np.array(s["tips"]), contact_length=np.array(s["lc"]),
+                                origin=nd.origin, n=nd.n, radius=nd.radius,
+                                block=np.array([ms["width"], ms["height"]]))
+            tmp.replace(self.path / "snapshots.npz")
+        except OSError as e:
+            tmp.unlink(missing_ok=True)
+            raise OutputError(_os_error(self.path, e)) from None
 
     def close(self) -> None:
+        """Close the CSV (errors ignored: the run's status records the first one)."""
         if self._csv is not None:
-            self._csv.close()
+            try:
+                self._csv.close()
+            except OSError:
+                pass
             self._csv = None
-        if self._xdmf is not None:
-            self._xdmf.close()
-            self._xdmf = None
+        self._fields_open = False
 
 
 def _progress_bar(total: int, desc: str, enabled: bool):
@@ -232,13 +402,71 @@ def _progress_bar(total: int, desc: str, enabled: bool):
                 mininterval=0.5, leave=False)
 
 
+def record_stop(status: str, error: str) -> bool:
+    """Record in run.json that the active run stopped, from any thread of any rank.
+
+    For the stops that no ``except`` clause can see in time: a signal while the main thread
+    is inside a long call of C (meshing), or a rank left alone in a collective call by
+    another rank's failure. Leaves a run.json that already says how the run ended alone.
+
+    Args:
+        status: ``interrupted`` or ``failed``.
+        error: the one-line reason.
+
+    Returns:
+        Whether run.json was written.
+    """
+    folder, info = _ACTIVE.get("folder"), _ACTIVE.get("info")
+    if folder is None or info is None or info.status != "running":
+        return False
+    try:
+        on_disk = json.loads((folder.path / "run.json").read_text()).get("status")
+    except (OSError, ValueError):
+        on_disk = "running"
+    if on_disk != "running":
+        return False
+    info.status, info.error = status, error
+    info.finished = _now()
+    info.wall_time = time.perf_counter() - _ACTIVE.get("t_start", time.perf_counter())
+    try:
+        folder.write_info(info, any_rank=True)
+    except OutputError:
+        return False
+    return True
+
+
+#: Seconds the ranks wait for each other to agree that they all stopped (an interrupt,
+#: an error) before a rank that is alone gives up on the others (and aborts the job).
+AGREE_TIMEOUT = {"interrupted": 0.3, "failed": 5.0}
+
+
+def _all_stopped(err_comm, timeout: float) -> bool:
+    """Whether every rank reaches this point within ``timeout`` s (a non-blocking barrier
+    on the run's own duplicate communicator, used for nothing else)."""
+    if err_comm is None or err_comm.size == 1:
+        return True
+    req = err_comm.Ibarrier()
+    t0 = time.monotonic()
+    while not req.Test():
+        if time.monotonic() - t0 > timeout:
+            return False
+        time.sleep(0.002)
+    return True
+
+
 def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
-        scene_file: str | None = None, command: list | None = None, figures: bool | None = None) -> RunInfo:
+        scene_file: str | None = None, command: list | None = None, figures: bool | None = None,
+        overwrite: bool = True) -> RunInfo:
     """Run a scene into the results folder ``out``; returns what run.json says.
 
-    Interrupts (KeyboardInterrupt, i.e. Ctrl-C, or SIGTERM turned into one by the CLI)
-    and divergence end the run with the folder kept: the CSV rows so far and a run.json
-    with the status. Other exceptions are recorded as ``failed`` and re-raised.
+    Interrupts (KeyboardInterrupt, i.e. Ctrl-C, or SIGTERM/SIGHUP turned into one by the
+    CLI), divergence and errors writing the folder (:class:`OutputError`: a full disk) end
+    the run with the folder kept: the CSV rows so far and a run.json with the status.
+    Other exceptions are recorded as ``failed`` (with the traceback) and re-raised.
+
+    Under MPI the ranks agree on every stop: a failure of rank 0's files stops every rank
+    at the same step; an exception that only some ranks see is waited for by the others
+    for :data:`AGREE_TIMEOUT` s, then the failing rank records it and aborts the job.
 
     Args:
         scene: a validated scene.
@@ -250,6 +478,11 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
         scene_file: where the scene came from, for run.json.
         command: the command line, for run.json.
         figures: draw the figures at the end (default: the scene's ``output.figures``).
+        overwrite: replace an earlier run's results in ``out`` (see :class:`ResultsFolder`).
+
+    Raises:
+        OutputError: on every rank, if the folder is refused or cannot be created or
+            written before the run starts (nothing was run).
     """
     from mpi4py import MPI
     from needle_dolfinx import logs
@@ -259,10 +492,21 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
     t_start = time.perf_counter()
     info = RunInfo(scene=scene["scene"]["name"], scene_file=scene_file, command=command or sys.argv,
                    started=_now(), t_end=scene["time"]["t_end"], mpi_size=comm.size, versions=versions())
-    folder = ResultsFolder(out, scene, comm)
-    folder.write_scene(scene_file)
-    folder.write_info(info)
+    folder = ResultsFolder(out, scene, comm, overwrite=overwrite)
+    err_comm = comm.Dup() if comm.size > 1 else None
+    error = None
+    try:
+        folder.write_scene(scene_file)
+        folder.write_info(info)
+    except OutputError as e:
+        error = str(e)
+    error = agree(comm, error)
+    if error is not None:
+        folder.release()
+        raise OutputError(error)
+    _ACTIVE.update(folder=folder, info=info, t_start=t_start)
     bar = None
+    alone = False  # this rank stopped and the others did not follow
     try:
         try:
             if sim is None:
@@ -274,31 +518,56 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
             dt = scene["time"]["dt"]
             log.info(f"scene '{info.scene}': {sim.dofs} dofs, {sim.n_steps} steps of {dt:g} s "
                      f"to t = {scene['time']['t_end']:g} s, friction law '{scene['friction']['law']}'")
-            folder.open_timeseries(COLUMNS)
-            folder.write_row(sim.observables(False))
+            from needle_dolfinx.plotting import snapshot_times
+            targets = [(label, int(round(t / dt))) for label, t in snapshot_times(scene)]
             interval = scene["output"]["interval"]
             every = max(1, int(round(interval / dt))) if interval > 0 else 0
+            error = None
+            try:
+                folder.open_timeseries(COLUMNS)
+                folder.write_row(sim.observables(False))
+            except OutputError as e:
+                error = str(e)
+            error = agree(comm, error)
+            if error is not None:
+                raise OutputError(error)
             if every:
                 folder.open_fields(sim)
                 folder.write_fields(sim)
-            from needle_dolfinx.plotting import snapshot_times
-            targets = [(label, int(round(t / dt))) for label, t in snapshot_times(scene)]
             folder.open_snapshots(sim)
             pending = sorted(targets, key=lambda lt: lt[1])
-            while pending and pending[0][1] <= 0:
-                folder.write_snapshot(sim, pending.pop(0)[0], 0.0)
+            error = None
+            try:
+                while pending and pending[0][1] <= 0:
+                    folder.write_snapshot(sim, pending.pop(0)[0], 0.0)
+            except OutputError as e:
+                error = str(e)
+            error = agree(comm, error)
+            if error is not None:
+                raise OutputError(error)
             bar = _progress_bar(sim.n_steps, info.scene, progress and comm.rank == 0)
-            state = {"k": 0}
+            state = {"k": 0, "written": time.monotonic()}
 
             def on_step(row: dict) -> None:
                 state["k"] += 1
                 k = state["k"]
-                folder.write_row(row)
+                info.t_reached, info.steps = float(row["t"]), k
                 if every and k % every == 0:
                     folder.write_fields(sim)
-                while pending and _due(*pending[0], k, row, comm):
-                    folder.write_snapshot(sim, pending.pop(0)[0], row["contact_length"])
-                info.t_reached = row["t"]
+                error = None
+                try:
+                    folder.write_row(row)
+                    while pending and _due(*pending[0], k, row, comm):
+                        folder.write_snapshot(sim, pending.pop(0)[0], row["contact_length"])
+                    if k == 1 or time.monotonic() - state["written"] >= INFO_INTERVAL:
+                        info.solved_steps, info.skipped_steps = int(sim.dyn.steps), int(sim.skipped)
+                        folder.write_info(info)
+                        state["written"] = time.monotonic()
+                except OutputError as e:
+                    error = str(e)
+                error = agree(comm, error)  # before the next step's collective calls
+                if error is not None:
+                    raise OutputError(error)
                 if bar is not None:
                     bar.update(1)
                     if k % 100 == 0:
@@ -306,30 +575,57 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
                                             refresh=False)
 
             sim.run(on_step=on_step)
-            for label, _ in pending:  # the tissue never let go of the needle
-                folder.write_snapshot(sim, f"end, not separated" if label == SEPARATION else label,
-                                      sim.observables(False)["contact_length"])
+            error = None
+            try:
+                for label, _ in pending:  # the tissue never let go of the needle
+                    folder.write_snapshot(sim, f"end, not separated" if label == SEPARATION else label,
+                                          sim.observables(False)["contact_length"])
+            except OutputError as e:
+                error = str(e)
+            error = agree(comm, error)
+            if error is not None:
+                raise OutputError(error)
             info.status = "completed"
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as e:
             info.status = "interrupted"
-            info.error = "interrupted by the user (SIGINT/SIGTERM)"
+            info.error = f"interrupted by {getattr(e, 'signal_name', None) or 'the user (SIGINT)'}"
+            alone = not _all_stopped(err_comm, AGREE_TIMEOUT["interrupted"])
         except DivergenceError as e:
             info.status = "diverged"
+            info.error = str(e)
+            alone = not _all_stopped(err_comm, AGREE_TIMEOUT["failed"])
+        except OutputError as e:
+            info.status = "failed"
             info.error = str(e)
         except BaseException as e:
             info.status = "failed"
             info.error = f"{type(e).__name__}: {e}"
-            raise
+            info.traceback = traceback.format_exc()
+            alone = not _all_stopped(err_comm, AGREE_TIMEOUT["failed"])
+            if not alone:
+                raise
         finally:
             if bar is not None:
                 bar.close()
             folder.close()
             _fill(info, sim, t_start)
-            folder.write_info(info)
+            try:
+                folder.write_info(info, any_rank=alone)
+            except OutputError as e:
+                log.error(f"run.json cannot be written: {e}")
+            if alone:
+                _abandon(comm, info)
     except KeyboardInterrupt:  # a second Ctrl-C while closing: keep what is written
         info.status = "interrupted"
-        folder.write_info(info)
-    if info.status == "completed":
+        try:
+            folder.write_info(info)
+        except OutputError:
+            pass
+    finally:
+        _ACTIVE.clear()
+    if comm.rank != 0:
+        pass
+    elif info.status == "completed":
         log.info(f"completed in {info.wall_time:.1f} s ({info.solved_steps} steps solved, "
                  f"{info.skipped_steps} at rest); results in {folder.path}/")
     elif info.status == "interrupted":
@@ -345,8 +641,28 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
             log.info("figures: " + ", ".join(str(p) for p in made))
         except KeyboardInterrupt:
             log.warning("figures skipped (interrupted)")
+        except (plotting.PlotError, OSError) as e:
+            log.warning(f"figures skipped: {e}")
+    folder.release()
+    if err_comm is not None:
+        err_comm.Free()
     comm.Barrier()
     return info
+
+
+def _abandon(comm, info: RunInfo) -> None:
+    """This rank stopped and the others did not follow within :data:`AGREE_TIMEOUT`: say
+    why on stderr (no other rank can) and end the whole job."""
+    if info.status == "interrupted":  # the others had the signal too: their watchers end them
+        os._exit(130)
+    try:
+        sys.stderr.write(f"needle-dolfinx: error: rank {comm.rank}: {info.status}: {info.error}\n")
+        sys.stderr.flush()
+    except OSError:
+        pass
+    if comm.size > 1:
+        comm.Abort(1)  # the others wait in a collective call and had no signal
+    os._exit(1)
 
 
 SEPARATION = "after separation"

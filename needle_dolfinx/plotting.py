@@ -62,21 +62,54 @@ def snapshot_times(scene) -> list[tuple[str, float]]:
 
 
 # -- reading a folder ---------------------------------------------------------------------
-def read_timeseries(path: str | Path) -> dict:
-    """timeseries.csv as a dict of column -> array."""
+#: The columns that fig10.png draws.
+FIG10_COLUMNS = ("t", "tip_depth", "contact_length", "rel_velocity_probe", "bottom_force_x",
+                 "bottom_force_y", "friction_nc")
+
+
+def read_timeseries(path: str | Path, columns=("t",)) -> dict:
+    """timeseries.csv as a dict of column -> array.
+
+    A last row cut short (a run stopped while writing it, a disk that filled up) is
+    skipped with a warning; any other malformed row is an error.
+
+    Args:
+        path: the CSV file.
+        columns: the columns that must be there.
+
+    Raises:
+        PlotError: the file cannot be read, a column is missing, a row (but the last) is
+            malformed, or there is no row.
+    """
+    import warnings
     path = Path(path)
     try:
-        with open(path) as f:
-            header = f.readline().strip().split(",")
-            data = np.loadtxt(f, delimiter=",", ndmin=2)
-    except OSError as e:
-        raise PlotError(f"{path}: cannot be read ({e.strerror})") from None
-    except ValueError as e:
-        raise PlotError(f"{path}: not a needle-dolfinx time series ({e})") from None
-    if data.size == 0:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise PlotError(f"{path}: cannot be read ({getattr(e, 'strerror', None) or e})") from None
+    if not lines:
+        raise PlotError(f"{path}: empty, not a needle-dolfinx time series")
+    header = lines[0].strip().split(",")
+    missing = [c for c in columns if c not in header]
+    if missing:
+        raise PlotError(f"{path}: not a needle-dolfinx time series (missing column"
+                        f"{'s' if len(missing) > 1 else ''} {', '.join(missing)})")
+    rows = []
+    body = [ln for ln in lines[1:] if ln.strip()]
+    for k, line in enumerate(body):
+        fields = line.split(",")
+        try:
+            if len(fields) != len(header):
+                raise ValueError(f"{len(fields)} fields for {len(header)} columns")
+            rows.append([float(x) for x in fields])
+        except ValueError as e:
+            if k == len(body) - 1:
+                warnings.warn(f"{path}: last row skipped, it is incomplete ({e})", stacklevel=2)
+                break
+            raise PlotError(f"{path}: row {k + 2} is malformed ({e})") from None
+    if not rows:
         raise PlotError(f"{path}: no rows yet")
-    if data.shape[1] != len(header) or "t" not in header:
-        raise PlotError(f"{path}: not a needle-dolfinx time series (header {header[:3]}...)")
+    data = np.array(rows, dtype=float)
     return {name: data[:, k] for k, name in enumerate(header)}
 
 
@@ -200,14 +233,27 @@ def fig9(snap: dict, path: str | Path, title: str | None = None) -> Path:
     return _save(fig, path, title)
 
 
-def plot_folder(folder: str | Path) -> list[Path]:
-    """Draw fig10.png (and fig9_snapshots.png when snapshots.npz is there) in ``folder``."""
+def plot_folder(folder: str | Path, out: str | Path | None = None) -> list[Path]:
+    """Draw fig10.png (and fig9_snapshots.png when snapshots.npz is there).
+
+    Args:
+        folder: the results folder.
+        out: where to write the figures (default: ``folder``); created if missing.
+
+    Raises:
+        PlotError: one line, for a folder that cannot be plotted or an unusable ``out``.
+    """
     folder = Path(folder)
     if not folder.is_dir():
         raise PlotError(f"{str(folder)!r}: no such results folder")
     if not (folder / "timeseries.csv").is_file():
         raise PlotError(f"{str(folder)!r}: not a results folder (no timeseries.csv)")
-    ts = read_timeseries(folder / "timeseries.csv")
+    dest = folder if out is None else Path(out)
+    try:
+        dest.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise PlotError(f"--out {str(dest)!r}: cannot be created ({e.strerror or e})") from None
+    ts = read_timeseries(folder / "timeseries.csv", FIG10_COLUMNS)
     scene = _read_scene(folder)
     phases, name = None, folder.name
     if scene is not None:
@@ -216,16 +262,20 @@ def plot_folder(folder: str | Path) -> list[Path]:
             name = scene.get("scene", {}).get("name", name)
         except (KeyError, TypeError, ZeroDivisionError):
             phases = None
-    made = [fig10(ts, folder / "fig10.png", phases, title=f"needle-dolfinx: {name}, Fig. 10")]
+    made = [fig10(ts, dest / "fig10.png", phases, title=f"needle-dolfinx: {name}, Fig. 10")]
     snap_path = folder / "snapshots.npz"
     if snap_path.is_file():
         try:
             with np.load(snap_path) as z:
                 snap = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as e:
-            raise PlotError(f"{snap_path}: cannot be read ({e})") from None
+        except Exception as e:  # a truncated or foreign file: zipfile, pickle or numpy errors
+            raise PlotError(f"{snap_path}: cannot be read ({type(e).__name__}: {e})") from None
+        need = ("X", "triangles", "U", "times", "labels", "tips", "origin", "n", "radius", "block")
+        if any(k not in snap for k in need):
+            raise PlotError(f"{snap_path}: not a needle-dolfinx snapshot file (missing "
+                            f"{', '.join(k for k in need if k not in snap)})")
         if len(snap["times"]):
-            made.append(fig9(snap, folder / "fig9_snapshots.png", title=f"needle-dolfinx: {name}, Fig. 9"))
+            made.append(fig9(snap, dest / "fig9_snapshots.png", title=f"needle-dolfinx: {name}, Fig. 9"))
     return made
 
 
@@ -235,6 +285,10 @@ def _save(fig, path, title: str | None) -> Path:
     if title:
         fig.suptitle(title, fontsize=10)
     path = Path(path)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    try:
+        fig.savefig(path, dpi=130)
+    except OSError as e:
+        raise PlotError(f"{path}: cannot be written ({e.strerror or e})") from None
+    finally:
+        plt.close(fig)
     return path

@@ -259,6 +259,65 @@ def _check_consistency(s: Scene) -> None:
         raise SceneError(err)
 
 
+#: The largest mesh a run accepts, cells: about 1e6 vertices, 2e6 dofs (P1), whose direct
+#: factorization takes hours on two cores.
+MAX_CELLS = 2.0e6
+#: Memory per cell of a run, bytes (measured peak RSS per cell: 7.5 kB at h = 0.5 mm, 6.6 kB at
+#: h = 1 mm with h_path = 0.1 mm, P1, direct factorization; rounded up for the fill of
+#: larger meshes), used against the machine's free memory.
+BYTES_PER_CELL = 10e3
+#: Cells per unit area of a uniform mesh of size h, times h^2: equilateral triangles of side
+#: h have area sqrt(3)/4 h^2 (gmsh's frontal-Delaunay meshes come within 15 %).
+_CELLS_PER_H2 = 4.0 / math.sqrt(3.0)
+
+
+def _path_cells(scene: Scene) -> float:
+    """The cells of the refined band along the needle path (0 without refinement)."""
+    m, mo = scene["mesh"], scene["motion"]
+    if m["h_path"] <= 0:
+        return 0.0
+    w = 0.004  # the band's half-width, geometry.tissue_mesh.BlockGeometry.path_width
+    length = min(1.2 * mo["speed"] * mo["t_insert"], math.hypot(m["width"], m["height"]))
+    core = (length + 2 * w) * 2 * w
+    ramp = (length + 2 * (3 * w + 4 * m["h"])) * 2 * (w + 4 * m["h"])  # size from h_path up to h
+    return _CELLS_PER_H2 * (core / m["h_path"] ** 2 + ramp / (m["h_path"] * m["h"]))
+
+
+def estimate_cells(scene: Scene) -> tuple[float, float]:
+    """An estimate of the mesh's cell count and of the run's memory, from the block size and
+    mesh.h, mesh.h_path and mesh.degree, before anything is meshed.
+
+    Returns:
+        (cells, bytes).
+    """
+    m = scene["mesh"]
+    cells = _CELLS_PER_H2 * m["width"] * m["height"] / m["h"] ** 2 + _path_cells(scene)
+    return cells, cells * BYTES_PER_CELL * (3.0 if m["degree"] == 2 else 1.0)
+
+
+def _free_memory() -> float:
+    """Available memory, bytes (MemAvailable of /proc/meminfo; inf if unknown)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return float(line.split()[1]) * 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return math.inf
+
+
+def check_resources(scene: Scene) -> None:
+    """Refuse a mesh too big for this machine, before any meshing (see :func:`estimate_cells`)."""
+    cells, mem = estimate_cells(scene)
+    limit = min(MAX_CELLS, _free_memory() / BYTES_PER_CELL)
+    if cells > limit:
+        m = scene["mesh"]
+        key = "mesh.h_path" if m["h_path"] > 0 and _path_cells(scene) > 0.5 * cells else "mesh.h"
+        raise SceneError(f"{key} = {m[key.split('.')[1]]!r}: the mesh would have about {cells:.3g} cells "
+                         f"(about {mem / 2**30:.3g} GiB), above the limit of {limit:.3g} cells "
+                         f"(min of {MAX_CELLS:.0e} and this machine's free memory); use a larger {key}")
+
+
 def resolve_path(path: str | Path) -> Path:
     """A scene file's path: ``path`` itself, or a shipped scene by name (paper.toml, ...)."""
     p = Path(path)

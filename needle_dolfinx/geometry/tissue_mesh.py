@@ -10,13 +10,14 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-import gmsh
 import numpy as np
 from mpi4py import MPI
 
 from needle_dolfinx import compat
 
 GEO_FILE = Path(__file__).resolve().parent.parent / "geo" / "tissue_block.geo"
+
+gmsh = compat.gmsh  # imported by compat with our SIGINT handler kept
 
 #: Physical tags written by tissue_block.geo.
 TAGS = {"tissue": 1, "bottom": 1, "right": 2, "top": 3, "left": 4, "N_C": 5}
