@@ -44,27 +44,52 @@ def _numbers(x):
     return all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in x)
 
 
+def _safe_name(s: str) -> bool:
+    """A name that is one safe path component: 1-100 letters, digits or '._+-', not
+    starting with '.' or '-' (so never '.', '..', a hidden file or an option)."""
+    return (isinstance(s, str) and 0 < len(s) <= 100 and s[0] not in ".-"
+            and all(ch.isalnum() or ch in "._+-" for ch in s))
+
+
+def _within(lo: float, hi: float, lo_open: bool = False):
+    """A check lo <(=) x <= hi."""
+    return lambda x: (lo < x if lo_open else lo <= x) and x <= hi
+
+
 def _registry():
     from needle_dolfinx.physics import registry  # light: imports no DOLFINx
     return registry
 
 
+#: The largest mesh a run accepts, cells: about 1e6 vertices, 2e6 dofs (P1), whose direct
+#: factorization takes hours on two cores.
+MAX_CELLS = 2.0e6
+#: The most time steps a run accepts (about 2 h at the paper scene's 1600 steps/s).
+MAX_STEPS = 1.0e7
+#: The smallest angle between the needle and the top surface, degrees. Measured: at 1 and
+#: 2 degrees the tissue's surface, dragged by the friction, crosses the needle line (the
+#: paper scene and the fast one, h = 2 and 4 mm: "needle line leaves the local mesh" at a
+#: depth of 10 and 18 mm); 3 degrees runs; 5 leaves a margin for softer tissue.
+ANGLE_MIN = 5.0
+
 #: The schema: section -> key -> Param. Defaults are the paper's §V.A case where the paper
 #: gives them; the others carry their reasoning in ``doc``.
 SCHEMA: dict[str, dict[str, Param]] = {
     "scene": {
-        "name": Param("paper", str, lambda s: bool(s) and "/" not in s, "a non-empty name without '/'",
+        "name": Param("paper", str, _safe_name,
+                      "1-100 letters, digits or '._+-', not starting with '.' or '-'",
                       "name of the scene; results go to results/<name>/ by default"),
     },
     "tissue": {
-        "E": Param(20e3, float, _pos, "> 0 Pa", "elastic modulus E, Pa (paper: 20 kPa)"),
+        "E": Param(20e3, float, _within(1e-3, 1e12), "in [1e-3, 1e12] Pa",
+                   "elastic modulus E, Pa (paper: 20 kPa)"),
         "nu": Param(0.35, float, lambda x: -1 < x < 0.5, "in (-1, 0.5)", "Poisson ratio ν (paper: 0.35)"),
-        "c": Param(20e3, float, _nonneg, ">= 0 Pa·s", "viscous modulus c, Pa·s (paper: 20 kPa·s)"),
+        "c": Param(20e3, float, _within(0, 1e12), "in [0, 1e12] Pa·s", "viscous modulus c, Pa·s (paper: 20 kPa·s)"),
         "nu_vis": Param(0.35, float, lambda x: -1 < x < 0.5, "in (-1, 0.5)",
                         "viscous Poisson ratio ν_vis (paper: 0.35)"),
-        "rho": Param(1000.0, float, _pos, "> 0 kg/m^3",
+        "rho": Param(1000.0, float, _within(1e-3, 1e5), "in [1e-3, 1e5] kg/m^3",
                      "density, kg/m^3; not in the paper: soft tissue is close to water"),
-        "thickness": Param(0.01, float, _pos, "> 0 m",
+        "thickness": Param(0.01, float, _within(1e-6, 10), "in [1e-6, 10] m",
                            "out-of-plane thickness, m; not in the paper: 10 mm, so forces are in N"),
         "plane": Param("strain", str, lambda s: s in ("strain", "stress"), "'strain' or 'stress'",
                        "2D assumption; not in the paper: plane strain, a block thick out of plane"),
@@ -74,10 +99,10 @@ SCHEMA: dict[str, dict[str, Param]] = {
                        "tissue form: the paper's Kelvin-Voigt (eqs. 3-4); zener: standard linear solid "
                        "(E is its long-time modulus, c and nu_vis unused); neo-hookean: compressible "
                        "neo-Hookean with Kelvin-Voigt viscosity (plane strain)"),
-        "E1": Param(20e3, float, _nonneg, ">= 0 Pa",
+        "E1": Param(20e3, float, _within(0, 1e12), "in [0, 1e12] Pa",
                     "zener only: modulus E_1 of the Maxwell arm's spring, Pa (instantaneous modulus "
                     "E + E1); not in the paper"),
-        "tau": Param(1.0, float, _pos, "> 0 s",
+        "tau": Param(1.0, float, _within(1e-9, 1e6), "in [1e-9, 1e6] s",
                      "zener only: relaxation time τ = η_1/E_1 of the Maxwell arm, s; not in the paper"),
     },
     "layers": {
@@ -96,21 +121,23 @@ SCHEMA: dict[str, dict[str, Param]] = {
                                 "per-layer factor on the friction law's forces (K; Karnopp's C, b, D)"),
     },
     "mesh": {
-        "width": Param(0.08, float, _pos, "> 0 m", "block width W, m (paper: 80 mm)"),
-        "height": Param(0.08, float, _pos, "> 0 m", "block height H, m (paper: 80 mm)"),
+        "width": Param(0.08, float, _within(0, 10, True), "in (0, 10] m", "block width W, m (paper: 80 mm)"),
+        "height": Param(0.08, float, _within(0, 10, True), "in (0, 10] m", "block height H, m (paper: 80 mm)"),
         "x_contact": Param(0.04, float, _nonneg, "in [0, width] m",
                            "x of the contact point N_C on the top edge, m (mid-width)"),
-        "h": Param(2e-3, float, _pos, "> 0 m and < the block size",
+        "h": Param(2e-3, float, _pos, f"> 0 m, < the block size, at most {MAX_CELLS:.0e} cells",
                    "element size, m; not in the paper: 2 mm, 40 elements across the block and 13 along "
                    "the 26 mm needle path"),
-        "h_path": Param(0.0, float, _nonneg, ">= 0 m", "element size along the needle path, m; 0: uniform"),
+        "h_path": Param(0.0, float, _nonneg, f"0 or in (0, mesh.h] m, at most {MAX_CELLS:.0e} cells",
+                        "element size along the needle path, m; 0: uniform"),
         "degree": Param(1, int, lambda k: k in (1, 2), "1 or 2",
                         "Lagrange degree; 2 remedies volumetric locking near ν = 0.5 (the LCM works on the vertices)"),
     },
     "needle": {
-        "radius": Param(0.5e-3, float, _pos, "> 0 m",
+        "radius": Param(0.5e-3, float, _within(0, 1, True), "in (0, 1] m",
                         "needle radius r, m; not in the paper: a 1 mm needle (enters 2πr R_f only)"),
-        "angle_deg": Param(90.0, float, lambda a: 0 < a < 180, "in (0, 180) degrees",
+        "angle_deg": Param(90.0, float, _within(ANGLE_MIN, 180 - ANGLE_MIN),
+                           f"in [{ANGLE_MIN:g}, {180 - ANGLE_MIN:g}] degrees",
                            "θ_pos, angle of the axis to +x, clockwise, 90 = vertical"),
         "depth0": Param(-2e-3, float, lambda x: x <= 0, "<= 0 m",
                         "tip depth at t = 0, m (< 0: starts above the surface); not in the paper: "
@@ -119,7 +146,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
                         "retracting needle lifts can slide off it (9f)"),
     },
     "motion": {
-        "speed": Param(0.013, float, _pos, "> 0 m/s", "insertion and retraction speed, m/s (paper: 13 mm/s)"),
+        "speed": Param(0.013, float, _within(0, 100, True), "in (0, 100] m/s, at most one element per step",
+                       "insertion and retraction speed, m/s (paper: 13 mm/s)"),
         "t_insert": Param(2.0, float, _nonneg, ">= 0 s", "insertion time, s (paper: 2 s)"),
         "t_hold": Param(2.0, float, _nonneg, ">= 0 s", "hold time, s (paper: 2 s)"),
         "t_retract": Param(2.0, float, _nonneg, ">= 0 s", "retraction time, s (paper: 2 s)"),
@@ -128,13 +156,13 @@ SCHEMA: dict[str, dict[str, Param]] = {
     "friction": {
         "law": Param("sign", str, lambda s: s in ("sign", "tanh", "karnopp", "none"),
                      "'sign', 'tanh', 'karnopp' or 'none'", "friction law (paper eq. 18: 'sign')"),
-        "K": Param(50.0, float, _nonneg, ">= 0 N/m",
+        "K": Param(50.0, float, _within(0, 1e9), "in [0, 1e9] N/m",
                    "eq. 18 force per unit contact length, N/m; not in the paper: 1.3 N at 26 mm"),
-        "v_s": Param(1e-3, float, _pos, "> 0 m/s", "tanh law: velocity scale, m/s"),
-        "C": Param(40.0, float, _nonneg, ">= 0 N/m", "Karnopp: dynamic force per unit length, N/m"),
-        "b": Param(0.0, float, _nonneg, ">= 0 N·s/m^2", "Karnopp: viscous coefficient"),
-        "D": Param(50.0, float, _nonneg, ">= 0 N/m", "Karnopp: breakaway force per unit length, N/m"),
-        "dv": Param(1e-4, float, _pos, "> 0 m/s", "Karnopp: half-width of the stick band, m/s"),
+        "v_s": Param(1e-3, float, _within(1e-9, 1e3), "in [1e-9, 1e3] m/s", "tanh law: velocity scale, m/s"),
+        "C": Param(40.0, float, _within(0, 1e9), "in [0, 1e9] N/m", "Karnopp: dynamic force per unit length, N/m"),
+        "b": Param(0.0, float, _within(0, 1e9), "in [0, 1e9] N·s/m^2", "Karnopp: viscous coefficient"),
+        "D": Param(50.0, float, _within(0, 1e9), "in [0, 1e9] N/m", "Karnopp: breakaway force per unit length, N/m"),
+        "dv": Param(1e-4, float, _within(1e-9, 1e3), "in [1e-9, 1e3] m/s", "Karnopp: half-width of the stick band, m/s"),
         "implicit": Param(True, bool, None, "true or false",
                           "solve friction with the step, stick-slip exact (false: the paper's "
                           "explicit evaluation from the last state, which chatters where the tissue sticks)"),
@@ -150,14 +178,15 @@ SCHEMA: dict[str, dict[str, Param]] = {
                        "not in the paper: N_C, the node of Fig. 10d"),
     },
     "time": {
-        "dt": Param(1e-3, float, _pos, "> 0 s",
+        "dt": Param(1e-3, float, lambda x: x >= 1e-9, f">= 1e-9 s, < t_end, t_end a multiple of it, at most {MAX_STEPS:.0e} steps",
                    "time step Δt, s; not in the paper: 1 ms, the tip moves 13 µm a step (1/150 of "
                    "an element) and the Kelvin-Voigt time c/E = 1 s takes 1000 steps"),
         "rho_inf": Param(0.9, float, lambda x: 0 <= x <= 1, "in [0, 1]",
                          "generalized-α ρ∞; not in the paper: 0.9, a little damping of the "
                          "unresolved highest modes (kicked each time the tip enters an element), "
                          "none of the motion's or the creep's time scales"),
-        "t_end": Param(8.0, float, _pos, "> 0 s", "end time, s (the paper's motion ends at 8 s)"),
+        "t_end": Param(8.0, float, _within(0, 1e6, True), "in (0, 1e6] s, a multiple of time.dt",
+                       "end time, s (the paper's motion ends at 8 s)"),
     },
     "solver": {
         "kind": Param("auto", str, lambda s: s in ("auto", "petsc-lu", "petsc-cholesky", "mumps", "mumps-cholesky",
@@ -237,31 +266,50 @@ def _check_consistency(s: Scene) -> None:
     if depth_out < nd["depth0"] - 1e-12 * max(1.0, abs(depth_in)):
         raise SceneError(f"motion.t_retract = {mo['t_retract']!r}: withdraws past the start "
                          f"(must be <= t_insert = {mo['t_insert']!r} s at equal speeds)")
-    th = math.radians(nd["angle_deg"])
-    tip = (m["x_contact"] + depth_in * math.cos(th), m["height"] - depth_in * math.sin(th))
-    margin = max(m["h"], 1e-9)
-    if not (margin <= tip[0] <= m["width"] - margin and margin <= tip[1]):
-        raise SceneError(f"needle.angle_deg = {nd['angle_deg']!r}: the needle path (depth "
-                         f"{depth_in:.4g} m) leaves the tissue; it must stay inside the block "
-                         f"(shorten motion.t_insert or change the angle)")
+    _check_path(s, depth_in)
+    cells, _ = estimate_cells(s)
+    if cells > MAX_CELLS:
+        key = "mesh.h_path" if _path_cells(s) > 0.5 * cells else "mesh.h"
+        raise SceneError(f"{key} = {m[key.split('.')[1]]!r}: the mesh would have about {cells:.3g} cells, "
+                         f"more than {MAX_CELLS:.0e}; use a larger {key}")
     t = s["time"]
     if t["dt"] >= t["t_end"]:
         raise SceneError(f"time.dt = {t['dt']!r}: must be < time.t_end = {t['t_end']!r} s")
+    n_steps = t["t_end"] / t["dt"]
+    if n_steps > MAX_STEPS:
+        raise SceneError(f"time.dt = {t['dt']!r}: {n_steps:.3g} steps to time.t_end = {t['t_end']!r} s, "
+                         f"more than {MAX_STEPS:.0e}; use a larger time.dt")
+    if abs(n_steps - round(n_steps)) > 1e-9 * max(1.0, n_steps):
+        lo, hi = math.floor(n_steps) * t["dt"], math.ceil(n_steps) * t["dt"]
+        raise SceneError(f"time.t_end = {t['t_end']!r}: not a multiple of time.dt = {t['dt']!r} s "
+                         f"({n_steps:.6g} steps); use t_end = {lo:.6g} or {hi:.6g} s")
+    h_min = m["h_path"] if m["h_path"] > 0 else m["h"]
+    if mo["speed"] * t["dt"] > h_min:
+        key = "mesh.h_path" if m["h_path"] > 0 else "mesh.h"
+        raise SceneError(f"time.dt = {t['dt']!r}: the needle moves motion.speed * time.dt = "
+                         f"{mo['speed'] * t['dt']:.3g} m a step, more than one element ({key} = {h_min!r} m); "
+                         f"use time.dt <= {h_min / mo['speed']:.3g} s")
     if s["lcm"]["probe"] != "N_C":
         pr = s["lcm"]["probe"]
         if (not isinstance(pr, list) or len(pr) != 2
-                or not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in pr)):
+                or not all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)
+                           for c in pr)):
             raise SceneError(f"lcm.probe = {pr!r}: must be 'N_C' or [x, y] in m")
         if not (0 <= pr[0] <= m["width"] and 0 <= pr[1] <= m["height"]):
             raise SceneError(f"lcm.probe = {pr!r}: must lie in the block [0, {m['width']!r}] x "
                              f"[0, {m['height']!r}] m")
+        # the band's cells reach about one element past its half-width, and the simulation
+        # takes the band node nearest to the probe (within 2 mesh.h)
+        along, across, lo, hi, w = _band_coordinates(s, pr)
+        reach = m["h"] * (1 + 1e-9)
+        if not (across <= w + reach and lo - reach <= along <= hi + reach):
+            raise SceneError(f"lcm.probe = {pr!r}: must lie in the needle band, within lcm.band_width + "
+                             f"mesh.h = {w + m['h']:.4g} m of the needle path (it is {across:.4g} m across and {along:.4g} m "
+                             f"along it; the band runs from {lo:.4g} to {hi:.4g} m)")
     for err in _registry().scene_errors(s):  # tissue.model and [layers] (issue 7)
         raise SceneError(err)
 
 
-#: The largest mesh a run accepts, cells: about 1e6 vertices, 2e6 dofs (P1), whose direct
-#: factorization takes hours on two cores.
-MAX_CELLS = 2.0e6
 #: Memory per cell of a run, bytes (measured peak RSS per cell: 7.5 kB at h = 0.5 mm, 6.6 kB at
 #: h = 1 mm with h_path = 0.1 mm, P1, direct factorization; rounded up for the fill of
 #: larger meshes), used against the machine's free memory.
@@ -307,7 +355,8 @@ def _free_memory() -> float:
 
 
 def check_resources(scene: Scene) -> None:
-    """Refuse a mesh too big for this machine, before any meshing (see :func:`estimate_cells`)."""
+    """Refuse a mesh too big for this machine's free memory, before any meshing (see
+    :func:`estimate_cells`; :data:`MAX_CELLS` is part of the validation)."""
     cells, mem = estimate_cells(scene)
     limit = min(MAX_CELLS, _free_memory() / BYTES_PER_CELL)
     if cells > limit:
@@ -316,6 +365,45 @@ def check_resources(scene: Scene) -> None:
         raise SceneError(f"{key} = {m[key.split('.')[1]]!r}: the mesh would have about {cells:.3g} cells "
                          f"(about {mem / 2**30:.3g} GiB), above the limit of {limit:.3g} cells "
                          f"(min of {MAX_CELLS:.0e} and this machine's free memory); use a larger {key}")
+
+
+def _band_coordinates(s: Scene, point) -> tuple[float, float, float, float, float]:
+    """(along, across, along_min, along_max, half-width) of a point in the needle band's
+    frame (:class:`needle_dolfinx.geometry.band.NeedleBand` as the simulation builds it)."""
+    m, nd, mo = s["mesh"], s["needle"], s["motion"]
+    th = math.radians(nd["angle_deg"])
+    n = (math.cos(th), -math.sin(th))
+    rx, ry = point[0] - m["x_contact"], point[1] - m["height"]
+    depth_max = max(nd["depth0"], nd["depth0"] + mo["speed"] * mo["t_insert"])
+    w = s["lcm"]["band_width"] or 4.0 * m["h"]
+    return (rx * n[0] + ry * n[1], abs(-rx * n[1] + ry * n[0]), -0.25 * m["height"] - w,
+            depth_max + 2 * m["h"] + w, w)
+
+
+def _check_path(s: Scene, depth_in: float) -> None:
+    """The tip's path, from N_C to its deepest point, stays inside the block, at least one
+    element (mesh.h) from every side but the top: the LCM tracks the tip through the
+    cells, and its region must have cells around it."""
+    m, nd, mo = s["mesh"], s["needle"], s["motion"]
+    th = math.radians(nd["angle_deg"])
+    c, sn = math.cos(th), math.sin(th)
+    # room along the needle from N_C to the left/right sides and the bottom
+    room = [m["height"] / sn]
+    if c > 1e-12:
+        room.append((m["width"] - m["x_contact"]) / c)
+    elif c < -1e-12:
+        room.append(m["x_contact"] / -c)
+    to_wall = min(room)
+    if depth_in > to_wall:
+        raise SceneError(f"motion.t_insert = {mo['t_insert']!r}: the tip goes {depth_in:.4g} m deep "
+                         f"(needle.depth0 + motion.speed * motion.t_insert), past the block's side "
+                         f"{to_wall:.4g} m away along the needle at needle.angle_deg = {nd['angle_deg']!r}; "
+                         f"shorten motion.t_insert or lower motion.speed")
+    tip = (m["x_contact"] + depth_in * c, m["height"] - depth_in * sn)
+    gap = min(tip[0], m["width"] - tip[0], tip[1])
+    if gap < m["h"]:
+        raise SceneError(f"mesh.h = {m['h']!r}: the tip comes within {gap:.4g} m of the block's side, "
+                         f"less than one element; use a smaller mesh.h or a shallower insertion")
 
 
 def resolve_path(path: str | Path) -> Path:
@@ -327,7 +415,11 @@ def resolve_path(path: str | Path) -> Path:
 
 
 def load(path: str | Path | None = None, overrides: list[str] = ()) -> Scene:
-    """Read a scene file (None: the paper's case) and apply ``section.key=value`` overrides."""
+    """Read a scene file (None: the paper's case) and apply ``section.key=value`` overrides.
+
+    A relative ``tissue.model = "file.py:Class"`` in the file is taken from the scene
+    file's folder (in an override, from the working directory).
+    """
     data: dict = {}
     if path is not None:
         p = resolve_path(path)
@@ -340,6 +432,12 @@ def load(path: str | Path | None = None, overrides: list[str] = ()) -> Scene:
             raise SceneError(f"{p.name}: not valid TOML: {e}") from None
         except (OSError, UnicodeDecodeError) as e:
             raise SceneError(f"scene file {str(path)!r} cannot be read: {e}") from None
+        tissue = data.get("tissue")
+        model = tissue.get("model") if isinstance(tissue, dict) else None
+        if isinstance(model, str) and ".py:" in model:  # a form's file, next to the scene file
+            file, _, cls = model.rpartition(":")
+            if not Path(file).expanduser().is_absolute():
+                tissue["model"] = f"{(p.parent / file).resolve()}:{cls}"
     for item in overrides:
         if "=" not in item or "." not in item.split("=", 1)[0]:
             raise SceneError(f"--set {item!r}: expected section.key=value")

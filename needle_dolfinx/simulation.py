@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 from mpi4py import MPI
 
-from needle_dolfinx import compat
+from needle_dolfinx import compat, health
 from needle_dolfinx.geometry.needle import MotionPhase, Needle, paper_motion
 from needle_dolfinx.geometry.regions import RegionChain
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry
@@ -31,6 +31,7 @@ from needle_dolfinx.geometry.band import NeedleBand
 from needle_dolfinx.lcm.friction_loads import FrictionLoads
 from needle_dolfinx.lcm.local_system import LocalSystem
 from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
+from needle_dolfinx.nonlinear_dynamics import NewtonError
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics import registry
 from needle_dolfinx.physics.friction import make_law
@@ -166,7 +167,10 @@ class Simulation:
         t0 = time.perf_counter()
         # 1-2: contact detection (eqs. 7-8) and the local constraints (eq. 6).
         if self.friction is not None or self.constraint is not None:
-            changed = self.chain.update(self.current_coordinates(), self.needle.depth(t1))
+            try:
+                changed = self.chain.update(self.current_coordinates(), self.needle.depth(t1))
+            except ValueError as err:  # the same on every rank (the band is everywhere)
+                raise DivergenceError(health.lost_needle(self, err)) from err
             if changed:
                 if self.constraint is not None:
                     self.constraint.set_points(self.chain.entry_points, self.state.u)
@@ -182,6 +186,8 @@ class Simulation:
         # 3-4: friction point loads enter through the load hook; solve.
         try:
             self.dyn.step()
+        except NewtonError as err:
+            raise DivergenceError(health.newton_failed(self, err)) from err
         except (ValueError, np.linalg.LinAlgError) as err:
             # the small dense solves refuse NaN/Inf: report it as the divergence it is
             if np.isfinite(self.dyn.f).all() and np.isfinite(self.dyn.du.x.array).all():
@@ -192,6 +198,8 @@ class Simulation:
         e = self.dyn.energy  # sums over every dof: a NaN or Inf anywhere shows here
         if not np.isfinite(e["kinetic"] + e["strain"] + e["external_work"]):
             raise self._diverged()
+        if self.dyn.steps % health.CHECK_EVERY == 0 and (why := health.meaningless(self)):
+            raise DivergenceError(why)
         return True
 
     def _diverged(self) -> DivergenceError:

@@ -19,24 +19,26 @@ from needle_dolfinx import scene as sc
 BAD = {
     "unknown key": (["tissue.stiffness=1"], ["tissue.stiffness", "unknown key", "E, nu"]),
     "unknown section": (["tisue.E=1"], ["[tisue]", "unknown section", "tissue"]),
-    "wrong type str for float": (['tissue.E="soft"'], ["tissue.E", "expected float", "> 0 Pa"]),
+    "wrong type str for float": (['tissue.E="soft"'], ["tissue.E", "expected float", "[1e-3, 1e12] Pa"]),
     "wrong type bool for float": (["tissue.E=true"], ["tissue.E", "expected float"]),
     "wrong type float for bool": (["lcm.shaft_constraint=1.0"], ["lcm.shaft_constraint", "expected bool"]),
     "wrong type for str": (["friction.law=3"], ["friction.law", "expected str"]),
     "bad choice": (['friction.law="coulomb"'], ["friction.law", "'sign'", "'tanh'"]),
-    "E = 0": (["tissue.E=0"], ["tissue.E", "> 0 Pa"]),
-    "E < 0": (["tissue.E=-2e4"], ["tissue.E", "> 0 Pa"]),
+    "E = 0": (["tissue.E=0"], ["tissue.E", "[1e-3, 1e12] Pa"]),
+    "E < 0": (["tissue.E=-2e4"], ["tissue.E", "[1e-3, 1e12] Pa"]),
     "E inf": (["tissue.E=inf"], ["tissue.E", "finite"]),
     "nu = 0.5": (["tissue.nu=0.5"], ["tissue.nu", "(-1, 0.5)"]),
     "nu > 0.5": (["tissue.nu=0.7"], ["tissue.nu", "(-1, 0.5)"]),
     "nu = -1": (["tissue.nu=-1"], ["tissue.nu", "(-1, 0.5)"]),
     "nu_vis = 0.5": (["tissue.nu_vis=0.5"], ["tissue.nu_vis", "(-1, 0.5)"]),
-    "dt = 0": (["time.dt=0"], ["time.dt", "> 0 s"]),
-    "dt < 0": (["time.dt=-1e-3"], ["time.dt", "> 0 s"]),
+    "dt = 0": (["time.dt=0"], ["time.dt", ">= 1e-9 s"]),
+    "dt < 0": (["time.dt=-1e-3"], ["time.dt", ">= 1e-9 s"]),
     "dt >= t_end": (["time.dt=10"], ["time.dt", "time.t_end"]),
-    "path leaves the side": (["needle.angle_deg=5", "mesh.x_contact=0.07"], ["needle.angle_deg", "leaves the tissue"]),
-    "path leaves the bottom": (["motion.t_insert=7", "motion.t_retract=7"], ["needle.angle_deg", "leaves the tissue"]),
-    "angle 0": (["needle.angle_deg=0"], ["needle.angle_deg", "(0, 180)"]),
+    "path leaves the side": (["needle.angle_deg=5", "mesh.x_contact=0.07"],
+                             ["motion.t_insert", "past the block's side", "needle.angle_deg = 5.0"]),
+    "path leaves the bottom": (["motion.t_insert=7", "motion.t_retract=7"],
+                               ["motion.t_insert", "past the block's side", "0.089"]),
+    "angle 0": (["needle.angle_deg=0"], ["needle.angle_deg", "[5, 175]"]),
     "never reaches the tissue": (["needle.depth0=-0.05"], ["motion.t_insert", "never reaches the tissue"]),
     "contact point off the block": (["mesh.x_contact=0.09"], ["mesh.x_contact", "(0, width"]),
     "h larger than the tissue": (["mesh.h=0.1"], ["mesh.h", "block size"]),
@@ -51,6 +53,35 @@ BAD = {
     "set without =": (["tissue.E"], ["--set", "section.key=value"]),
     "set without section": (["E=3"], ["--set", "section.key=value"]),
     "set empty value": (["tissue.E="], ["tissue.E", "expected float"]),
+    # ranges where the arithmetic stays finite, and checks made before any work
+    "E 1e308": (["tissue.E=1e308"], ["tissue.E", "[1e-3, 1e12] Pa"]),
+    "thickness 1e300": (["tissue.thickness=1e300"], ["tissue.thickness", "[1e-6, 10] m"]),
+    "dt 1e-300": (["time.dt=1e-300"], ["time.dt", ">= 1e-9 s"]),
+    "too many steps": (["time.dt=1e-8"], ["time.dt", "8e+08 steps", "1e+07"]),
+    "t_end not a multiple": (["time.dt=0.004", "time.t_end=0.01"], ["time.t_end", "multiple of time.dt",
+                                                                      "0.008 or 0.012"]),
+    "t_end not a multiple above": (["time.dt=0.004", "time.t_end=0.0101"], ["time.t_end", "0.008 or 0.012"]),
+    "faster than the mesh": (["motion.speed=100", "motion.t_insert=0.0002", "motion.t_retract=0.0002"],
+                             ["time.dt", "more than one element", "mesh.h = 0.002"]),
+    "faster than the path mesh": (["mesh.h_path=1e-4", "time.dt=0.01"],
+                                  ["time.dt", "more than one element", "mesh.h_path = 0.0001"]),
+    "grazing 1": (["needle.angle_deg=1"], ["needle.angle_deg", "[5, 175]"]),
+    "grazing 179": (["needle.angle_deg=179"], ["needle.angle_deg", "[5, 175]"]),
+    "probe outside the band": (["lcm.probe=[0.001, 0.001]"], ["lcm.probe", "needle band", "lcm.band_width"]),
+    "h 1e-12": (["mesh.h=1e-12"], ["mesh.h", "cells", "2e+06"]),
+    "h 2e-5": (["mesh.h=2e-5"], ["mesh.h = 2e-05", "cells"]),
+    "h_path 1e-9": (["mesh.h_path=1e-9", "time.dt=1e-8", "time.t_end=0.01"], ["mesh.h_path", "cells"]),
+    "tip within an element of the bottom": (["mesh.h=0.079"], ["mesh.h = 0.079", "within", "one element"]),
+    "too deep": (["motion.t_insert=6.5", "motion.t_retract=6.5"], ["motion.t_insert", "past the block's side"]),
+    "name with NUL": (['scene.name="a\u0000b"'], ["scene.name", "letters, digits"]),
+    "name 300 chars": ([f"scene.name={'x' * 300}"], ["scene.name", "1-100"]),
+    "name ..": (['scene.name=".."'], ["scene.name", "not starting with '.'"]),
+    "name with a slash": (['scene.name="a/b"'], ["scene.name"]),
+    "model not a class": (['tissue.model="math:pi"'], ["tissue.model", "not a class"]),
+    "model a module": (['tissue.model="os:path"'], ["tissue.model", "not a class"]),
+    "model lacks the interface": (['tissue.model="fractions:Fraction"'], ["tissue.model", "lacks",
+                                                                         "tissue form interface"]),
+    "layer E 1e308": (["layers.depths=[0.01]", "layers.E=[2e4, 1e308]"], ["layers.E", "[1e-3, 1e12] Pa"]),
 }
 
 
@@ -159,10 +190,13 @@ def test_dumps_round_trip(comments):
 
 @settings(max_examples=60, deadline=None)
 @given(E=st.floats(-1e6, 1e6, allow_nan=False), nu=st.floats(-2.0, 1.0, allow_nan=False),
-       dt=st.floats(-1.0, 1.0, allow_nan=False))
+       dt=st.one_of(st.floats(-1.0, 1.0, allow_nan=False), st.integers(1, 10**6).map(lambda n: 8.0 / n)))
 def test_validity_matches_the_physical_ranges(E, nu, dt):
-    """A scene validates exactly when E > 0, -1 < ν < 0.5 and 0 < Δt < t_end."""
-    ok = E > 0 and -1 < nu < 0.5 and 0 < dt < 8.0
+    """A scene validates exactly when 1e-3 <= E, -1 < ν < 0.5, 1e-9 s <= Δt < t_end with
+    t_end a whole number of steps, and the needle moves at most one element a step."""
+    steps = 8.0 / dt if dt > 0 else 0.0
+    ok = (1e-3 <= E and -1 < nu < 0.5 and 1e-9 <= dt < 8.0 and abs(steps - round(steps)) <= 1e-9 * steps
+          and 0.013 * dt <= 0.002)
     try:
         sc.load(None, [f"tissue.E={E!r}", f"tissue.nu={nu!r}", f"time.dt={dt!r}"])
     except sc.SceneError as e:

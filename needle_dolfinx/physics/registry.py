@@ -51,12 +51,15 @@ def register(name: str) -> Callable[[type], type]:
     return deco
 
 
-def _import_spec(spec: str) -> type:
+def _import_spec(spec: str, base: Path | None = None) -> type:
     mod_name, _, cls_name = spec.rpartition(":")
     if not mod_name or not cls_name:
         raise ValueError(f"tissue.model {spec!r}: expected 'module:Class' or 'file.py:Class'")
     if mod_name.endswith(".py"):
-        path = Path(mod_name).expanduser().resolve()
+        path = Path(mod_name).expanduser()
+        if not path.is_absolute() and base is not None:
+            path = Path(base) / path
+        path = path.resolve()
         if not path.is_file():
             raise ValueError(f"tissue.model {spec!r}: file {mod_name!r} not found")
         key = f"needle_tissue_{path.stem}_{abs(hash(str(path)))}"
@@ -78,8 +81,13 @@ def _import_spec(spec: str) -> type:
         raise ValueError(f"tissue.model {spec!r}: {mod_name!r} has no {cls_name!r}") from None
 
 
-def model_class(name: str) -> type:
+def model_class(name: str, base: Path | None = None) -> type:
     """The class of a registered name or of a 'module:Class' / 'file.py:Class' spec.
+
+    Args:
+        name: the tissue.model value.
+        base: folder that a relative 'file.py' is taken from (the scene file's); default
+            the working directory.
 
     Raises:
         ValueError: unknown name, or a spec that cannot be imported.
@@ -88,8 +96,44 @@ def model_class(name: str) -> type:
         entry = MODELS[name]
         return _import_spec(entry) if isinstance(entry, str) else entry
     if ":" in name:
-        return _import_spec(name)
+        return _import_spec(name, base)
     raise ValueError(f"tissue.model {name!r}: unknown; registered forms are {', '.join(MODELS)}")
+
+
+def interface_errors(cls) -> str | None:
+    """What keeps ``cls`` from being a tissue form, or None.
+
+    A form is a class with a ``linear`` attribute, ``mass`` and either the bilinear
+    ``stiffness`` and ``damping`` (:class:`needle_dolfinx.physics.tissue.TissueModel`) or
+    ``internal_force`` (:class:`needle_dolfinx.physics.forms.TissueForm`).
+    """
+    if not inspect.isclass(cls):
+        return f"is a {type(cls).__name__}, not a class"
+    missing = [m for m in ("mass",) if not callable(getattr(cls, m, None))]
+    if not hasattr(cls, "linear") and "linear" not in getattr(cls, "__annotations__", {}):
+        missing.append("linear")
+    bilinear = all(callable(getattr(cls, m, None)) for m in ("stiffness", "damping"))
+    if not bilinear and not callable(getattr(cls, "internal_force", None)):
+        missing.append("stiffness and damping, or internal_force")
+    if missing:
+        return f"class {cls.__name__} lacks {', '.join(missing)} (the tissue form interface)"
+    return None
+
+
+def construction_error(cls, params: Mapping[str, object]) -> str | None:
+    """Build ``cls`` from the scene's [tissue] values as the run will; None if it builds.
+
+    Args:
+        cls: a tissue form class.
+        params: the [tissue] values but ``model``.
+    """
+    try:
+        form = construct(cls, params)
+    except Exception as e:  # a user's constructor: any error is the scene's
+        return f"{cls.__name__}(...) raised {type(e).__name__}: {e}"
+    if not isinstance(getattr(form, "linear", None), bool):
+        return f"{cls.__name__}(...).linear must be True or False"
+    return None
 
 
 def is_model_name(name: str) -> bool:
@@ -112,29 +156,40 @@ def _number_list(x) -> bool:
 
 
 #: [layers] per-layer values: key -> (check, allowed).
+#: The ranges are those of the [tissue] and [friction] keys (needle_dolfinx/scene.py).
 LAYER_CHECKS = {
-    "E": (lambda x: x > 0, "> 0 Pa"),
+    "E": (lambda x: 1e-3 <= x <= 1e12, "in [1e-3, 1e12] Pa"),
     "nu": (lambda x: -1 < x < 0.5, "in (-1, 0.5)"),
-    "c": (lambda x: x >= 0, ">= 0 Pa·s"),
+    "c": (lambda x: 0 <= x <= 1e12, "in [0, 1e12] Pa·s"),
     "nu_vis": (lambda x: -1 < x < 0.5, "in (-1, 0.5)"),
-    "rho": (lambda x: x > 0, "> 0 kg/m^3"),
-    "E1": (lambda x: x >= 0, ">= 0 Pa"),
-    "tau": (lambda x: x > 0, "> 0 s"),
-    "K": (lambda x: x >= 0, ">= 0 N/m"),
-    "friction_scale": (lambda x: x >= 0, ">= 0"),
+    "rho": (lambda x: 1e-3 <= x <= 1e5, "in [1e-3, 1e5] kg/m^3"),
+    "E1": (lambda x: 0 <= x <= 1e12, "in [0, 1e12] Pa"),
+    "tau": (lambda x: 1e-9 <= x <= 1e6, "in [1e-9, 1e6] s"),
+    "K": (lambda x: 0 <= x <= 1e9, "in [0, 1e9] N/m"),
+    "friction_scale": (lambda x: 0 <= x <= 1e3, "in [0, 1e3]"),
 }
 
 
 def scene_errors(scene: Mapping) -> list[str]:
-    """Problems of the tissue.model and [layers] values (one line each; empty if none)."""
+    """Problems of the tissue.model and [layers] values (one line each; empty if none).
+
+    A tissue.model that is not a registered name is imported, checked against the form
+    interface (:func:`interface_errors`) and built once from the scene's values.
+    """
     errors = []
     t = scene["tissue"]
     name = t.get("model", "kelvin-voigt")
     if name not in MODELS:  # registered forms are known good: import only a user's file
         try:
-            model_class(name)
-        except Exception as e:  # an unknown name, or a user file that does not import
+            cls = model_class(name)
+        except BaseException as e:  # an unknown name, or a user file that does not import
+            if isinstance(e, KeyboardInterrupt):
+                raise
             errors.append(f"tissue.model = {name!r}: {e}")
+        else:
+            why = interface_errors(cls) or construction_error(cls, {k: v for k, v in t.items() if k != "model"})
+            if why:
+                errors.append(f"tissue.model = {name!r}: {why}")
     if name in PLANE_STRAIN_ONLY and t.get("plane") != "strain":
         errors.append(f"tissue.plane = {t.get('plane')!r}: tissue.model = {name!r} supports 'strain' only")
     lay = scene.get("layers")

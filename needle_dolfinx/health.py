@@ -1,0 +1,71 @@
+"""Run-time checks that turn a run whose result means nothing into a divergence.
+
+Some failures can only show during the run: an explicit friction law that throws the
+tissue off the needle, a Newton iteration that does not converge, a tissue dragged so far
+that the needle line leaves it. :class:`~needle_dolfinx.simulation.Simulation` asks these
+functions for one line naming the step and the likely cause, and raises
+:class:`~needle_dolfinx.simulation.DivergenceError` with it, so the run ends ``diverged``
+rather than ``failed`` with a traceback, or ``completed`` with numbers that mean nothing.
+
+The bounds are far outside what a meaningful run reaches (measured on the shipped scenes:
+max |u| <= 0.07 H, max |v| <= 1.02 needle speeds with implicit friction, 7.4 with the
+paper's explicit evaluation; the explicit K = 1e6 N/m run reaches 2.7 H and 6800 speeds).
+"""
+from __future__ import annotations
+
+__all__ = ["CHECK_EVERY", "U_MAX", "V_MAX", "meaningless", "lost_needle", "newton_failed"]
+
+#: Steps between two checks of :func:`meaningless` (it costs a pass over the nodes and,
+#: under MPI, a reduction).
+CHECK_EVERY = 10
+#: Largest displacement of a node, in units of the block's smaller side.
+U_MAX = 1.0
+#: Largest node speed, in needle speeds (motion.speed).
+V_MAX = 1000.0
+
+
+def _where(sim) -> str:
+    return f"step {sim.dyn.steps} (t = {sim.dyn.t:.6g} s)"
+
+
+def _cause(sim) -> str:
+    fr = sim.scene["friction"]
+    if fr["law"] != "none" and not fr["implicit"]:
+        return (f"the friction law '{fr['law']}' evaluated explicitly with time.dt = {sim.scheme.dt:g} s "
+                f"(try friction.implicit = true or a smaller time.dt)")
+    return "a friction force too large for the tissue's stiffness (friction.K against tissue.E)"
+
+
+def meaningless(sim) -> str | None:
+    """Why the current state means nothing, or None (collective: every rank calls it).
+
+    Args:
+        sim: the simulation after a step.
+
+    Returns:
+        One line naming the step, what is wrong and the likely cause; None if the state
+        is within :data:`U_MAX` block sizes and :data:`V_MAX` needle speeds.
+    """
+    m, speed = sim.scene["mesh"], sim.scene["motion"]["speed"]
+    um, vm = sim.dyn.max_norms()
+    size = min(m["width"], m["height"])
+    if um > U_MAX * size:
+        return (f"{_where(sim)}: a node moved {um:.3g} m, more than the block ({size:g} m); "
+                f"likely cause: {_cause(sim)}")
+    if vm > V_MAX * speed:
+        return (f"{_where(sim)}: a node moves at {vm:.3g} m/s, {vm / speed:.3g} times the needle's "
+                f"speed; likely cause: {_cause(sim)}")
+    return None
+
+
+def lost_needle(sim, err: Exception) -> str:
+    """The line for a needle line that left the tissue's band mesh during the run."""
+    return (f"{_where(sim)}: the tissue moved off the needle line ({err}); likely cause: "
+            f"{_cause(sim)}, or a needle too close to the surface (needle.angle_deg = "
+            f"{sim.scene['needle']['angle_deg']:g})")
+
+
+def newton_failed(sim, err: Exception) -> str:
+    """The line for a Newton iteration that did not converge."""
+    return (f"{_where(sim)}: {err}; likely cause: a step too large for the nonlinear tissue "
+            f"(try a smaller time.dt) or {_cause(sim)}")
