@@ -65,6 +65,31 @@ def silence_jit() -> None:
     dolfinx.log.set_log_level(dolfinx.log.LogLevel.WARNING)
 
 
+def silence_hdf5() -> bool:
+    """Switch off HDF5's automatic printing of its error stack (dozens of ``HDF5-DIAG``
+    lines on stderr for one failed write, e.g. on a full disk); DOLFINx still raises.
+
+    Looks up the HDF5 library that DOLFINx loaded (libhdf5*.so in this process's maps) and
+    calls ``H5Eset_auto2(H5E_DEFAULT, NULL, NULL)`` there. Returns whether it did.
+    """
+    import ctypes
+    try:
+        with open("/proc/self/maps") as f:
+            libs = sorted({line.split()[-1] for line in f if "libhdf5" in line and ".so" in line
+                           and "_hl" not in line and "_cpp" not in line})
+    except OSError:
+        return False
+    done = False
+    for lib in libs:
+        try:
+            h5 = ctypes.CDLL(lib)
+            h5.H5Eset_auto2.argtypes = [ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p]
+            done = h5.H5Eset_auto2(0, None, None) >= 0 or done  # H5E_DEFAULT is 0
+        except (OSError, AttributeError):
+            continue
+    return done
+
+
 def vector_space(msh, degree: int = 1):
     """Vector Lagrange space of the mesh's geometric dimension."""
     return fem.VectorFunctionSpace(msh, ("Lagrange", degree))

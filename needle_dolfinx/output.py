@@ -53,6 +53,8 @@ from needle_dolfinx.logs import log
 #: The files a run writes; ``overwrite`` removes these (and only these) from a folder of ours.
 FILES = ("run.json", "scene.toml", "timeseries.csv", "fields.xdmf", "fields.h5", "snapshots.npz",
          "fig9_snapshots.png", "fig10.png")
+#: DOLFINx's own XDMF pair while a run writes it (see :meth:`ResultsFolder.open_fields`).
+FIELDS_WORK = (".fields.xdmf", ".fields.h5")
 #: The lock file held for the life of a run (kept afterwards: removing it would let two
 #: later runs each lock a different file).
 LOCK = "run.lock"
@@ -239,7 +241,7 @@ class ResultsFolder:
                     raise OutputError(f"--out {str(path)!r}: another run is writing into this folder "
                                       f"(it holds {LOCK}); choose another folder") from None
                 check_out_dir(self.path, overwrite)  # again, now that no one else can write
-                for name in FILES + ("run.json.tmp", "snapshots.tmp.npz"):
+                for name in FILES + FIELDS_WORK + ("fields.xdmf.tmp", "snapshots.tmp.npz"):
                     (self.path / name).unlink(missing_ok=True)
             except OutputError as e:
                 error = str(e)
@@ -281,16 +283,35 @@ class ResultsFolder:
         if not (self.rank0 or any_rank):
             return
         tmp = self.path / f"run.json.{os.getpid()}.{threading.get_ident()}.tmp"
+        text = json.dumps(info.__dict__, indent=2) + "\n"
         try:
             with open(tmp, "w") as f:
-                f.write(json.dumps(info.__dict__, indent=2) + "\n")
+                f.write(text)
             os.replace(tmp, self.path / "run.json")  # never a half-written run.json
         except OSError as e:
             try:
                 tmp.unlink(missing_ok=True)
             except OSError:
                 pass
-            raise OutputError(_os_error(self.path, e)) from None
+            if not self._rewrite_in_place(info, text):
+                raise OutputError(_os_error(self.path, e)) from None
+
+    def _rewrite_in_place(self, info: RunInfo, text: str) -> bool:
+        """On a full disk: overwrite run.json in the blocks it already has (no new space
+        needed), without the traceback if that is what does not fit. Returns success."""
+        path = self.path / "run.json"
+        try:
+            room = os.stat(path).st_blocks * 512
+            if len(text.encode()) > room and info.traceback:
+                text = json.dumps({**info.__dict__, "traceback": None}, indent=2) + "\n"
+            if len(text.encode()) > room:
+                return False
+            with open(path, "r+") as f:
+                f.write(text)
+                f.truncate()
+            return True
+        except OSError:
+            return False
 
     def open_timeseries(self, columns) -> None:
         self.columns = list(columns)
@@ -317,21 +338,55 @@ class ResultsFolder:
                 raise OutputError(_os_error(self.path, e)) from None
 
     def open_fields(self, sim) -> None:
-        """XDMF time series of u and v (collective): the mesh now, closed after each write."""
+        """XDMF time series of u and v (collective): the mesh now, closed after each write.
+
+        DOLFINx writes its pair under the hidden names ``.fields.xdmf`` / ``.fields.h5``,
+        and rewrites its XML in place before the data is closed; ``fields.h5`` is a second
+        name (hard link) of the same file, and ``fields.xdmf`` is replaced by rename with
+        DOLFINx's XML only once the data it names is closed. The hidden names go at
+        :meth:`close`.
+        """
         from dolfinx import io
-        with io.XDMFFile(self.comm, str(self.path / "fields.xdmf"), "w") as f:
+        with io.XDMFFile(self.comm, str(self.path / FIELDS_WORK[0]), "w") as f:
             f.write_mesh(sim.V.mesh)
         self._fields_open = True
+        self._linked = False
+        if self.rank0:
+            try:
+                (self.path / "fields.h5").unlink(missing_ok=True)
+                os.link(self.path / FIELDS_WORK[1], self.path / "fields.h5")
+                self._linked = True
+            except OSError:  # no hard links here: fields.xdmf then names .fields.h5
+                pass
+        self._publish_fields()
+
+    def _publish_fields(self) -> None:
+        """Replace fields.xdmf by DOLFINx's XML (rank 0; after a collective close)."""
+        if not self.rank0:
+            return
+        try:
+            text = (self.path / FIELDS_WORK[0]).read_text()
+            if self._linked:
+                text = text.replace(f"{FIELDS_WORK[1]}:", "fields.h5:")
+            tmp = self.path / "fields.xdmf.tmp"
+            tmp.write_text(text)
+            os.replace(tmp, self.path / "fields.xdmf")
+        except OSError as e:
+            (self.path / "fields.xdmf.tmp").unlink(missing_ok=True)
+            raise OutputError(_os_error(self.path, e)) from None
 
     def write_fields(self, sim) -> None:
-        """Append u and v at the current time (collective). The file is reopened and
-        closed around the write, so that fields.h5 and fields.xdmf are complete and
-        consistent after it whatever stops the run next."""
+        """Append u and v at the current time (collective; see :meth:`open_fields`).
+
+        Raises:
+            OutputError: on rank 0, if fields.xdmf cannot be replaced (see :func:`agree`).
+        """
         if self._fields_open:
             from dolfinx import io
-            with io.XDMFFile(self.comm, str(self.path / "fields.xdmf"), "a") as f:
+            with io.XDMFFile(self.comm, str(self.path / FIELDS_WORK[0]), "a") as f:
                 f.write_function(sim.dyn.u, sim.dyn.t)
                 f.write_function(sim.dyn.v, sim.dyn.t)
+            self._publish_fields()
 
     # -- snapshots for Fig. 9 ------------------------------------------------------------
     def open_snapshots(self, sim) -> None:
@@ -384,13 +439,20 @@ class ResultsFolder:
             raise OutputError(_os_error(self.path, e)) from None
 
     def close(self) -> None:
-        """Close the CSV (errors ignored: the run's status records the first one)."""
+        """Close the CSV (errors ignored: the run's status records the first one) and
+        drop the field files' hidden names (fields.h5 is the same file)."""
         if self._csv is not None:
             try:
                 self._csv.close()
             except OSError:
                 pass
             self._csv = None
+        if self._fields_open and self.rank0 and self._linked:
+            for name in FIELDS_WORK:
+                try:
+                    (self.path / name).unlink(missing_ok=True)
+                except OSError:
+                    pass
         self._fields_open = False
 
 
@@ -492,6 +554,8 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
     t_start = time.perf_counter()
     info = RunInfo(scene=scene["scene"]["name"], scene_file=scene_file, command=command or sys.argv,
                    started=_now(), t_end=scene["time"]["t_end"], mpi_size=comm.size, versions=versions())
+    from needle_dolfinx import compat
+    compat.silence_hdf5()  # a failed write raises; its HDF5 error stack would flood stderr
     folder = ResultsFolder(out, scene, comm, overwrite=overwrite)
     err_comm = comm.Dup() if comm.size > 1 else None
     error = None
@@ -506,6 +570,7 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
         raise OutputError(error)
     _ACTIVE.update(folder=folder, info=info, t_start=t_start)
     bar = None
+    reraise = None  # an unexpected error: recorded, logged, then raised again
     alone = False  # this rank stopped and the others did not follow
     try:
         try:
@@ -597,13 +662,12 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
         except OutputError as e:
             info.status = "failed"
             info.error = str(e)
-        except BaseException as e:
+        except Exception as e:
             info.status = "failed"
             info.error = f"{type(e).__name__}: {e}"
             info.traceback = traceback.format_exc()
             alone = not _all_stopped(err_comm, AGREE_TIMEOUT["failed"])
-            if not alone:
-                raise
+            reraise = e
         finally:
             if bar is not None:
                 bar.close()
@@ -632,7 +696,7 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
         log.warning(f"interrupted at t = {info.t_reached:.4g} s; what was computed is in {folder.path}/ "
                     f"(redraw with: needle-dolfinx plot {folder.path})")
     else:
-        log.error(f"{info.status}: {info.error}")
+        log.error(f"{info.status}: {info.error}" + (" (traceback in run.json)" if info.traceback else ""))
     draw = scene["output"]["figures"] if figures is None else figures
     if draw and info.status in ("completed", "diverged") and comm.rank == 0:
         try:
@@ -647,6 +711,8 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
     if err_comm is not None:
         err_comm.Free()
     comm.Barrier()
+    if reraise is not None:
+        raise reraise
     return info
 
 
