@@ -114,10 +114,11 @@ class _StopWatch:
         threading.Thread(target=self._watch, name="needle-stop-watch", daemon=True).start()
 
     def _handler(self, signum, frame):
+        from needle_dolfinx import output  # light: numpy only
         name = signal.Signals(signum).name
         if self.signal is None:
             self.signal = name
-        raise Interrupted(name)
+        output.deliver(Interrupted(name))  # raised now, or after a sequence of collective calls
 
     def _watch(self) -> None:
         while True:

@@ -32,6 +32,7 @@ with the same status.
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import errno
 import fcntl
@@ -140,10 +141,11 @@ def agree(comm, error: str | None) -> str | None:
     if comm.size == 1:
         return error
     from mpi4py import MPI
-    first = comm.allreduce(comm.rank if error is not None else comm.size, op=MPI.MIN)
-    if first == comm.size:
-        return None
-    return comm.bcast(error, root=first)
+    with critical():
+        first = comm.allreduce(comm.rank if error is not None else comm.size, op=MPI.MIN)
+        if first == comm.size:
+            return None
+        return comm.bcast(error, root=first)
 
 
 def _os_error(path: Path, e: OSError) -> str:
@@ -152,6 +154,37 @@ def _os_error(path: Path, e: OSError) -> str:
 
 #: The run whose folder is being written, for :func:`record_stop` (one per process).
 _ACTIVE: dict = {}
+
+
+class _Critical:
+    """A stop that arrives inside a sequence of collective calls waits for its end."""
+
+    depth = 0
+    pending: BaseException | None = None
+
+
+@contextlib.contextmanager
+def critical():
+    """Defer stops (:func:`deliver`) to the end of the block: a sequence of collective calls
+    (an XDMF write and its close, an agreement) that one rank must not leave half-way while
+    the other ranks go on, or both would wait for each other for ever."""
+    _Critical.depth += 1
+    try:
+        yield
+    finally:
+        _Critical.depth -= 1
+        if _Critical.depth == 0 and _Critical.pending is not None:
+            exc, _Critical.pending = _Critical.pending, None
+            raise exc
+
+
+def deliver(exc: BaseException) -> None:
+    """Raise ``exc`` (a stop, from a signal handler) now, or at the end of :func:`critical`."""
+    if _Critical.depth > 0:
+        if _Critical.pending is None:
+            _Critical.pending = exc
+        return
+    raise exc
 
 
 def versions() -> dict:
@@ -347,7 +380,7 @@ class ResultsFolder:
         :meth:`close`.
         """
         from dolfinx import io
-        with io.XDMFFile(self.comm, str(self.path / FIELDS_WORK[0]), "w") as f:
+        with critical(), io.XDMFFile(self.comm, str(self.path / FIELDS_WORK[0]), "w") as f:
             f.write_mesh(sim.V.mesh)
         self._fields_open = True
         self._linked = False
@@ -383,7 +416,7 @@ class ResultsFolder:
         """
         if self._fields_open:
             from dolfinx import io
-            with io.XDMFFile(self.comm, str(self.path / FIELDS_WORK[0]), "a") as f:
+            with critical(), io.XDMFFile(self.comm, str(self.path / FIELDS_WORK[0]), "a") as f:
                 f.write_function(sim.dyn.u, sim.dyn.t)
                 f.write_function(sim.dyn.v, sim.dyn.t)
             self._publish_fields()

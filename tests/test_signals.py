@@ -1,0 +1,172 @@
+"""Every abnormal stop leaves a truthful run.json and readable fields (serial).
+
+Subprocesses of the command line with timeouts; the tests wait on what run.json says
+(the step count it is rewritten with during the run), never on fixed sleeps. "Readable"
+is checked with the HDF5 tools (h5dump reads every dataset, h5ls lists them) against
+every dataset that fields.xdmf names.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+FAST = REPO / "needle_dolfinx" / "scenes" / "fast.toml"
+CLI = [sys.executable, "-m", "needle_dolfinx"]
+LONG = ["--set", "time.t_end=400", "--set", "output.figures=false"]
+
+
+def start(args, cwd, **kw) -> subprocess.Popen:
+    kw.setdefault("stdout", subprocess.PIPE)
+    kw.setdefault("stderr", subprocess.PIPE)
+    return subprocess.Popen(CLI + [str(a) for a in args], cwd=cwd, text=True, **kw)
+
+
+def run_json(out: Path) -> dict:
+    try:
+        return json.loads((out / "run.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def wait_for(cond, proc: subprocess.Popen, timeout: float = 120.0) -> None:
+    """Poll ``cond()`` until it holds; fail if the process ends or the time runs out."""
+    t0 = time.monotonic()
+    while not cond():
+        assert proc.poll() is None, f"ended early: {proc.communicate()}"
+        assert time.monotonic() - t0 < timeout, "condition not reached"
+        time.sleep(0.02)
+
+
+def fields_readable(out: Path) -> int:
+    """Check fields.h5 against fields.xdmf; returns the number of datasets named."""
+    refs = re.findall(r"fields\.h5:(/[^<\s]+)", (out / "fields.xdmf").read_text())
+    assert refs, "fields.xdmf names no dataset"
+    dump = subprocess.run(["h5dump", "-o", os.devnull, str(out / "fields.h5")], capture_output=True,
+                          timeout=60)
+    assert dump.returncode == 0, dump.stderr[-500:]
+    listing = subprocess.run(["h5ls", "-r", str(out / "fields.h5")], capture_output=True, text=True,
+                             timeout=60).stdout
+    have = {line.split()[0] for line in listing.splitlines() if "Dataset" in line}
+    missing = [r for r in refs if r not in have]
+    assert not missing, f"fields.xdmf names datasets missing from fields.h5: {missing[:3]}"
+    return len(refs)
+
+
+def csv_rows(out: Path) -> list[str]:
+    lines = (out / "timeseries.csv").read_text().splitlines()
+    n = len(lines[0].split(","))
+    assert all(len(line.split(",")) == n for line in lines[1:-1])
+    return lines[1:]
+
+
+pytestmark = pytest.mark.skipif(shutil.which("h5dump") is None, reason="hdf5-tools (make setup) missing")
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"])
+def test_stop_signal_mid_run(tmp_path, sig):
+    out = tmp_path / "out"
+    p = start(["run", FAST, "--out", out, "--quiet", *LONG], tmp_path)
+    try:
+        wait_for(lambda: run_json(out).get("steps", 0) >= 1, p)
+        p.send_signal(getattr(signal, sig))
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "MPI_Abort" not in err and len(err.splitlines()) <= 1, err
+    info = run_json(out)  # (PETSc's own handler would have made SIGHUP an MPI_Abort, exit 59)
+    assert info["status"] == "interrupted" and sig in info["error"], info
+    assert info["steps"] >= 1 and info["t_reached"] > 0
+    assert len(csv_rows(out)) >= info["steps"]  # t = 0 and one row per step, the last may be missing
+    fields_readable(out)
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_stop_signal_while_meshing(tmp_path, sig):
+    """A mesh that takes gmsh tens of seconds: the stop is recorded within about a second
+    (the watcher thread: the main thread is inside gmsh)."""
+    out = tmp_path / "out"
+    p = start(["run", FAST, "--out", out, "--quiet", "--set", "mesh.h=1.2e-4"], tmp_path)
+    try:
+        wait_for(lambda: run_json(out).get("status") == "running", p)
+        time.sleep(0.5)  # into gmsh (the folder is made just before the mesh)
+        assert p.poll() is None
+        t0 = time.monotonic()
+        p.send_signal(getattr(signal, sig))
+        _, err = p.communicate(timeout=30)
+        wall = time.monotonic() - t0
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    assert wall < 5.0, f"took {wall:.1f} s to stop"
+    info = run_json(out)
+    assert info["status"] == "interrupted" and sig in info["error"] and info["steps"] == 0
+    assert "Traceback" not in err
+
+
+def test_kill_9_leaves_progress_and_readable_fields(tmp_path):
+    """SIGKILL cannot be caught: run.json still says how far the run got (rewritten every
+    few seconds), and the fields are readable up to the last output."""
+    out = tmp_path / "out"
+    p = start(["run", FAST, "--out", out, "--quiet", *LONG, "--set", "output.interval=0.004"], tmp_path)
+    try:
+        wait_for(lambda: run_json(out).get("steps", 0) > 1, p)  # the second rewrite
+        p.kill()
+        p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    info = run_json(out)
+    assert info["status"] == "running"  # nothing could record the stop...
+    assert info["steps"] > 1 and info["t_reached"] == pytest.approx(info["steps"] * 0.004)  # ...but the progress
+    assert len(csv_rows(out)) >= info["steps"]
+    assert fields_readable(out) > 2
+    assert not list(out.glob("*.tmp"))
+
+
+def test_closed_stderr_does_not_stop_the_run(tmp_path):
+    """Messages to a closed pipe (SIGPIPE/EPIPE) are dropped; the run completes."""
+    out = tmp_path / "out"
+    r, w = os.pipe()
+    p = subprocess.Popen(CLI + ["run", str(FAST), "--out", str(out), "--set", "time.t_end=0.4",
+                                "--set", "output.figures=false"], cwd=tmp_path, stderr=w,
+                         stdout=subprocess.DEVNULL)
+    os.close(w)
+    os.close(r)  # stderr is now a pipe without a reader
+    try:
+        p.wait(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0
+    assert run_json(out)["status"] == "completed"
+
+
+def test_sigint_handler_survives_gmsh_and_petsc_leaves_signals(tmp_path):
+    """gmsh's import sets SIGINT to the default action and PETSc installs a handler that
+    aborts on SIGHUP/SIGPIPE; neither may hold after the package is imported."""
+    code = (
+        "import signal\n"
+        "from needle_dolfinx import cli\n"
+        "cli.leave_signals_to_us()\n"
+        "h = lambda *a: None\n"
+        "signal.signal(signal.SIGINT, h)\n"
+        "from needle_dolfinx.geometry import tissue_mesh\n"
+        "from petsc4py import PETSc\n"
+        "print(signal.getsignal(signal.SIGINT) is h, PETSc.Options().hasName('no_signal_handler'))\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         cwd=tmp_path)
+    assert res.stdout.split() == ["True", "True"], res.stderr
+
