@@ -319,16 +319,31 @@ BYTES_PER_CELL = 10e3
 _CELLS_PER_H2 = 4.0 / math.sqrt(3.0)
 
 
-def _path_cells(scene: Scene) -> float:
-    """The cells of the refined band along the needle path (0 without refinement)."""
+def _path_areas(scene: Scene) -> tuple[float, float, float, float]:
+    """(core, ramp, Δ, length) of the refined band along the needle path: the area within
+    path_width w of the path (size h_path), the ring from w to 2 w + 4 h around it (size
+    growing linearly from h_path to h, geo/tissue_block.geo's threshold field), the ring's
+    width, and the path's length. The caps at N_C are half outside the block."""
     m, mo = scene["mesh"], scene["motion"]
+    w = 0.004  # geometry.tissue_mesh.BlockGeometry.path_width
+    length = min(1.2 * mo["speed"] * mo["t_insert"], math.hypot(m["width"], m["height"]))
+    d = w + 4 * m["h"]
+    core = 2 * w * length + math.pi * w * w  # two half caps: at the tip, and at N_C half out
+    ramp = 2 * d * length + math.pi * ((w + d) ** 2 - w * w)
+    area = m["width"] * m["height"]
+    return min(core, area), min(ramp, max(area - core, 0.0)), d, length
+
+
+def _path_cells(scene: Scene) -> float:
+    """The cells that the refinement along the needle path adds (0 without it): the core
+    at h_path and the ring, whose size s grows linearly over Δ (∫ dd / s² = Δ / (h_path h)
+    per unit length), less the uniform cells of the same area."""
+    m = scene["mesh"]
     if m["h_path"] <= 0:
         return 0.0
-    w = 0.004  # the band's half-width, geometry.tissue_mesh.BlockGeometry.path_width
-    length = min(1.2 * mo["speed"] * mo["t_insert"], math.hypot(m["width"], m["height"]))
-    core = (length + 2 * w) * 2 * w
-    ramp = (length + 2 * (3 * w + 4 * m["h"])) * 2 * (w + 4 * m["h"])  # size from h_path up to h
-    return _CELLS_PER_H2 * (core / m["h_path"] ** 2 + ramp / (m["h_path"] * m["h"]))
+    core, ramp, _, _ = _path_areas(scene)
+    return _CELLS_PER_H2 * (core / m["h_path"] ** 2 + ramp / (m["h_path"] * m["h"])
+                            - (core + ramp) / m["h"] ** 2)
 
 
 def estimate_cells(scene: Scene) -> tuple[float, float]:

@@ -3,6 +3,7 @@
 Each case runs the command line under mpirun with a timeout, so that a hang fails the
 test instead of hanging CI; the ranks' fate is read from mpirun's exit status, stderr
 (the ``needle-dolfinx:`` lines, mpirun's own banners aside), run.json and the fields.
+The reduced form leaves out /sys and SIGTERM to both ranks (NEEDLE_FULL=1 runs them).
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import FULL
 from test_signals import fields_readable, run_json, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
@@ -61,7 +63,7 @@ def ranks_of(p: subprocess.Popen) -> list[int]:
     return [int(x) for x in out if int(x) != p.pid]
 
 
-@pytest.mark.parametrize("where", ["/proc/needle-x/out", "/sys/needle-x"])
+@pytest.mark.parametrize("where", ["/proc/needle-x/out", "/sys/needle-x"] if FULL else ["/proc/needle-x/out"])
 def test_unwritable_out_stops_every_rank(tmp_path, where):
     p = mpirun(["run", FAST, "--out", where, "--quiet"], tmp_path)
     err = finish(p, 120)
@@ -71,7 +73,7 @@ def test_unwritable_out_stops_every_rank(tmp_path, where):
     assert "Traceback" not in err
 
 
-@pytest.mark.parametrize("target", ["ranks", "mpirun", "rank 1"])
+@pytest.mark.parametrize("target", ["ranks", "mpirun", "rank 1"] if FULL else ["mpirun", "rank 1"])
 def test_sigterm_under_mpi(tmp_path, target):
     """SIGTERM to both ranks, to mpirun (as Ctrl-C to mpirun: it sends SIGTERM to the
     ranks, then SIGKILL), or to one rank only: every rank ends, run.json says interrupted,

@@ -10,6 +10,7 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -17,6 +18,8 @@ import time
 from pathlib import Path
 
 import pytest
+
+from conftest import FULL
 
 REPO = Path(__file__).resolve().parents[1]
 FAST = REPO / "needle_dolfinx" / "scenes" / "fast.toml"
@@ -71,16 +74,15 @@ def test_default_folder_of_a_copied_scene_is_refused(tmp_path):
     assert digest(tmp_path / "results" / "fast") == before
 
 
-def test_overwrite_replaces_only_our_files(tmp_path):
+def test_overwrite_replaces_only_our_files(first_run, tmp_path):
     out = tmp_path / "out"
-    assert cli("run", FAST, "--out", out, *SHORT, cwd=tmp_path).returncode == 0
+    shutil.copytree(first_run / "out", out)
     first = json.loads((out / "run.json").read_text())
     (out / "notes.txt").write_text("my notes")
-    time.sleep(1.1)  # run.json's 'started' is to the second
     proc = cli("run", FAST, "--out", out, "--overwrite", *SHORT, "--set", "time.t_end=0.1", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     second = json.loads((out / "run.json").read_text())
-    assert second["started"] != first["started"] and second["t_end"] == 0.1
+    assert first["t_end"] == 0.2 and second["t_end"] == 0.1
     assert (out / "notes.txt").read_text() == "my notes"
     rows = (out / "timeseries.csv").read_text().splitlines()
     assert len(rows) == 1 + 1 + 25  # header, t = 0, 0.1 s / 4 ms: the second run's rows only
@@ -103,11 +105,12 @@ def test_foreign_folder_is_never_written(tmp_path, overwrite):
     assert digest(out) == before and sorted(p.name for p in out.iterdir()) == sorted(before)
 
 
-def test_locked_folder_is_refused_at_once(tmp_path):
+@pytest.mark.skipif(not FULL, reason="test_two_concurrent_runs covers it; NEEDLE_FULL=1")
+def test_locked_folder_is_refused_at_once(first_run, tmp_path):
     """A lock held on run.lock (as a running run holds it): the second run stops at once
     without touching the folder, even with --overwrite."""
     out = tmp_path / "out"
-    assert cli("run", FAST, "--out", out, *SHORT, cwd=tmp_path).returncode == 0
+    shutil.copytree(first_run / "out", out)
     before = digest(out)
     with open(out / "run.lock", "a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -155,7 +158,8 @@ def test_two_concurrent_runs(tmp_path):
     assert info["steps"] > 0
 
 
-@pytest.mark.parametrize("where", ["/proc/needle-x/out", "/sys/needle-x", "FILE/out"])
+@pytest.mark.parametrize("where", ["/proc/needle-x/out", "/sys/needle-x", "FILE/out"] if FULL
+                         else ["/proc/needle-x/out", "FILE/out"])
 def test_unwritable_out_is_one_line(tmp_path, where):
     if where.startswith("FILE"):
         (tmp_path / "FILE").write_text("a file")

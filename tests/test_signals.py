@@ -1,5 +1,8 @@
 """Every abnormal stop leaves a truthful run.json and readable fields (serial).
 
+The reduced form (make test) sends SIGHUP mid-run and SIGTERM while meshing (test_cli.py
+sends SIGINT and SIGTERM mid-run); NEEDLE_FULL=1 sends each of the three both ways.
+
 Subprocesses of the command line with timeouts; the tests wait on what run.json says
 (the step count it is rewritten with during the run), never on fixed sleeps. "Readable"
 is checked with the HDF5 tools (h5dump reads every dataset, h5ls lists them) against
@@ -18,6 +21,8 @@ import time
 from pathlib import Path
 
 import pytest
+
+from conftest import FULL
 
 REPO = Path(__file__).resolve().parents[1]
 FAST = REPO / "needle_dolfinx" / "scenes" / "fast.toml"
@@ -72,7 +77,7 @@ def csv_rows(out: Path) -> list[str]:
 pytestmark = pytest.mark.skipif(shutil.which("h5dump") is None, reason="hdf5-tools (make setup) missing")
 
 
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"])
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"] if FULL else ["SIGHUP"])
 def test_stop_signal_mid_run(tmp_path, sig):
     out = tmp_path / "out"
     p = start(["run", FAST, "--out", out, "--quiet", *LONG], tmp_path)
@@ -92,7 +97,7 @@ def test_stop_signal_mid_run(tmp_path, sig):
     fields_readable(out)
 
 
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"] if FULL else ["SIGTERM"])
 def test_stop_signal_while_meshing(tmp_path, sig):
     """A mesh that takes gmsh tens of seconds: the stop is recorded within about a second
     (the watcher thread: the main thread is inside gmsh)."""
