@@ -22,7 +22,9 @@ from dolfinx import fem, geometry, plot
 def _keeping_sigint(importer):
     """Run ``importer()`` with the SIGINT handler kept: gmsh's module (4.8) sets SIGINT to
     the default action at import, so that a Ctrl-C would kill the process at once and
-    leave its run.json saying ``running``."""
+    leave its run.json saying ``running``; and each ``gmsh.finalize()`` sets it back to
+    the handler of import time (and raises outside the main thread), so that is switched
+    off too (``gmsh.oldsig``)."""
     main = threading.current_thread() is threading.main_thread()
     handler = signal.getsignal(signal.SIGINT) if main else None
     try:
@@ -35,6 +37,7 @@ def _keeping_sigint(importer):
 def _import_gmsh():
     import gmsh as _gmsh
     from dolfinx.io import gmshio as _gmshio
+    _gmsh.oldsig = None  # finalize() leaves SIGINT alone
     return _gmsh, _gmshio
 
 

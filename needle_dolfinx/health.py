@@ -13,7 +13,7 @@ paper's explicit evaluation; the explicit K = 1e6 N/m run reaches 2.7 H and 6800
 """
 from __future__ import annotations
 
-__all__ = ["CHECK_EVERY", "U_MAX", "V_MAX", "meaningless", "lost_needle", "newton_failed"]
+__all__ = ["CHECK_EVERY", "U_MAX", "V_MAX", "meaningless", "lost_needle", "newton_failed", "singular"]
 
 #: Steps between two checks of :func:`meaningless` (it costs a pass over the nodes and,
 #: under MPI, a reduction).
@@ -69,3 +69,14 @@ def newton_failed(sim, err: Exception) -> str:
     """The line for a Newton iteration that did not converge."""
     return (f"{_where(sim)}: {err}; likely cause: a step too large for the nonlinear tissue "
             f"(try a smaller time.dt) or {_cause(sim)}")
+
+
+def singular(sim, err: Exception) -> str:
+    """The line for a local system (the regions' dense Schur matrix) that is not positive
+    definite: its columns are solves with the tissue's factorized matrix, which have lost
+    every digit when that matrix is ill-conditioned."""
+    t = sim.scene["tissue"]
+    return (f"{_where(sim)}: the local system of the needle's regions is singular ({err}); likely "
+            f"cause: an ill-conditioned tissue matrix (tissue.nu = {t['nu']!r}, tissue.nu_vis = "
+            f"{t['nu_vis']!r}: near 0.5 or -1 the stiffness has no digits left; or tissue.E against "
+            f"tissue.rho * mesh.h^2 / time.dt^2), or {_cause(sim)}")

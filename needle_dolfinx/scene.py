@@ -32,12 +32,33 @@ class Param:
     doc: str
 
 
-def _pos(x):
-    return x > 0
+@dataclass(frozen=True)
+class Range:
+    """The check of a number in [lo, hi] (an end open when ``lo_open``/``hi_open``), kept
+    as data so that tests can draw values from the declared range, extremes included."""
+
+    lo: float
+    hi: float
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def __call__(self, x) -> bool:
+        return ((self.lo < x) if self.lo_open else (self.lo <= x)) and ((x < self.hi) if self.hi_open
+                                                                         else (x <= self.hi))
 
 
-def _nonneg(x):
-    return x >= 0
+@dataclass(frozen=True)
+class Choice:
+    """The check of a value among ``values`` (kept as data, like :class:`Range`)."""
+
+    values: tuple
+
+    def __call__(self, x) -> bool:
+        return x in self.values
+
+
+_pos = Range(0.0, math.inf, lo_open=True)
+_nonneg = Range(0.0, math.inf)
 
 
 def _numbers(x):
@@ -51,9 +72,9 @@ def _safe_name(s: str) -> bool:
             and all(ch.isalnum() or ch in "._+-" for ch in s))
 
 
-def _within(lo: float, hi: float, lo_open: bool = False):
+def _within(lo: float, hi: float, lo_open: bool = False) -> Range:
     """A check lo <(=) x <= hi."""
-    return lambda x: (lo < x if lo_open else lo <= x) and x <= hi
+    return Range(lo, hi, lo_open)
 
 
 def _registry():
@@ -83,15 +104,15 @@ SCHEMA: dict[str, dict[str, Param]] = {
     "tissue": {
         "E": Param(20e3, float, _within(1e-3, 1e12), "in [1e-3, 1e12] Pa",
                    "elastic modulus E, Pa (paper: 20 kPa)"),
-        "nu": Param(0.35, float, lambda x: -1 < x < 0.5, "in (-1, 0.5)", "Poisson ratio ν (paper: 0.35)"),
+        "nu": Param(0.35, float, Range(-1.0, 0.5, True, True), "in (-1, 0.5)", "Poisson ratio ν (paper: 0.35)"),
         "c": Param(20e3, float, _within(0, 1e12), "in [0, 1e12] Pa·s", "viscous modulus c, Pa·s (paper: 20 kPa·s)"),
-        "nu_vis": Param(0.35, float, lambda x: -1 < x < 0.5, "in (-1, 0.5)",
+        "nu_vis": Param(0.35, float, Range(-1.0, 0.5, True, True), "in (-1, 0.5)",
                         "viscous Poisson ratio ν_vis (paper: 0.35)"),
         "rho": Param(1000.0, float, _within(1e-3, 1e5), "in [1e-3, 1e5] kg/m^3",
                      "density, kg/m^3; not in the paper: soft tissue is close to water"),
         "thickness": Param(0.01, float, _within(1e-6, 10), "in [1e-6, 10] m",
                            "out-of-plane thickness, m; not in the paper: 10 mm, so forces are in N"),
-        "plane": Param("strain", str, lambda s: s in ("strain", "stress"), "'strain' or 'stress'",
+        "plane": Param("strain", str, Choice(("strain", "stress")), "'strain' or 'stress'",
                        "2D assumption; not in the paper: plane strain, a block thick out of plane"),
         # Tissue forms (issue 7): needle_dolfinx/physics/registry.py.
         "model": Param("kelvin-voigt", str, lambda s: _registry().is_model_name(s),
@@ -130,7 +151,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
                    "the 26 mm needle path"),
         "h_path": Param(0.0, float, _nonneg, f"0 or in (0, mesh.h] m, at most {MAX_CELLS:.0e} cells",
                         "element size along the needle path, m; 0: uniform"),
-        "degree": Param(1, int, lambda k: k in (1, 2), "1 or 2",
+        "degree": Param(1, int, Choice((1, 2)), "1 or 2",
                         "Lagrange degree; 2 remedies volumetric locking near ν = 0.5 (the LCM works on the vertices)"),
     },
     "needle": {
@@ -139,7 +160,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "angle_deg": Param(90.0, float, _within(ANGLE_MIN, 180 - ANGLE_MIN),
                            f"in [{ANGLE_MIN:g}, {180 - ANGLE_MIN:g}] degrees",
                            "θ_pos, angle of the axis to +x, clockwise, 90 = vertical"),
-        "depth0": Param(-2e-3, float, lambda x: x <= 0, "<= 0 m",
+        "depth0": Param(-2e-3, float, Range(-math.inf, 0.0), "<= 0 m",
                         "tip depth at t = 0, m (< 0: starts above the surface); not in the paper: "
                         "2 mm above, as Fig. 9a shows the tip above the tissue before it reaches "
                         "the surface (9b); the needle ends there too, so the tissue that the "
@@ -154,7 +175,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "t_rest": Param(2.0, float, _nonneg, ">= 0 s", "rest after retraction, s (paper: 'finally stay still')"),
     },
     "friction": {
-        "law": Param("sign", str, lambda s: s in ("sign", "tanh", "karnopp", "none"),
+        "law": Param("sign", str, Choice(("sign", "tanh", "karnopp", "none")),
                      "'sign', 'tanh', 'karnopp' or 'none'", "friction law (paper eq. 18: 'sign')"),
         "K": Param(50.0, float, _within(0, 1e9), "in [0, 1e9] N/m",
                    "eq. 18 force per unit contact length, N/m; not in the paper: 1.3 N at 26 mm"),
@@ -178,10 +199,10 @@ SCHEMA: dict[str, dict[str, Param]] = {
                        "not in the paper: N_C, the node of Fig. 10d"),
     },
     "time": {
-        "dt": Param(1e-3, float, lambda x: x >= 1e-9, f">= 1e-9 s, < t_end, t_end a multiple of it, at most {MAX_STEPS:.0e} steps",
+        "dt": Param(1e-3, float, Range(1e-9, math.inf), f">= 1e-9 s, < t_end, t_end a multiple of it, at most {MAX_STEPS:.0e} steps",
                    "time step Δt, s; not in the paper: 1 ms, the tip moves 13 µm a step (1/150 of "
                    "an element) and the Kelvin-Voigt time c/E = 1 s takes 1000 steps"),
-        "rho_inf": Param(0.9, float, lambda x: 0 <= x <= 1, "in [0, 1]",
+        "rho_inf": Param(0.9, float, Range(0.0, 1.0), "in [0, 1]",
                          "generalized-α ρ∞; not in the paper: 0.9, a little damping of the "
                          "unresolved highest modes (kicked each time the tip enters an element), "
                          "none of the motion's or the creep's time scales"),
@@ -189,8 +210,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
                        "end time, s (the paper's motion ends at 8 s)"),
     },
     "solver": {
-        "kind": Param("auto", str, lambda s: s in ("auto", "petsc-lu", "petsc-cholesky", "mumps", "mumps-cholesky",
-                                                    "cg-gamg"),
+        "kind": Param("auto", str, Choice(("auto", "petsc-lu", "petsc-cholesky", "mumps", "mumps-cholesky",
+                                                  "cg-gamg")),
                       "'auto', 'petsc-lu', 'petsc-cholesky', 'mumps', 'mumps-cholesky' or 'cg-gamg'",
                       "factorization of the effective matrix (auto: measured fastest)"),
         "rest_tol": Param(1e-9, float, _pos, "> 0",

@@ -174,7 +174,10 @@ class Simulation:
             if changed:
                 if self.constraint is not None:
                     self.constraint.set_points(self.chain.entry_points, self.state.u)
-                self.local.refresh()
+                try:
+                    self.local.refresh()
+                except np.linalg.LinAlgError as err:  # the local system's Cholesky
+                    raise DivergenceError(health.singular(self, err)) from err
         t1w = time.perf_counter()
         self.times.lcm += t1w - t0
         if len(self.chain) == 0 and self.at_rest():
