@@ -136,9 +136,11 @@ class TissueDynamics(_StateQueries):
         own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
         # owned fixed dofs, by direction (all x, then all y): the bottom reaction sums them
         self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
-        # rows M a, C v, K u of the carried products on the fixed dofs, and their α weights
-        self._w_new = np.array([1.0 - scheme.alpha_m, 1.0 - scheme.alpha_f, 1.0 - scheme.alpha_f])
-        self._w_old = 1.0 - self._w_new
+        # rows M a, C v, K u of the carried products on the fixed dofs, weighted at t_{n+1}:
+        # the reaction is stamped t_{n+1}, so it comes from the state there (the α-level
+        # residual lags it by α_f Δt; nothing in the step needs that one)
+        self._w_new = np.ones(3)
+        self._w_old = np.zeros(3)
         self._none = np.zeros(0)
         self._f_idx = np.zeros(0, dtype=np.int64)  # where the local forces went into f
         self._c_ratio = self._proportional_damping(getattr(tissue, "damping_ratio", None))
@@ -374,8 +376,8 @@ class TissueDynamics(_StateQueries):
         old = self._S[1:5, fixed]  # M a_n, C v_n, C a_n, K u_n on the fixed rows (a copy)
         work, diss_old, diss_new, kin, strain = self._update(u, v, a, self.du.x.array)
 
-        # Bottom reaction at the generalized-α level: the unconstrained residual of the
-        # fixed rows, i.e. the force the support exerts on the tissue (N).
+        # Bottom reaction at t_{n+1}: the fixed rows of M a + C v + K u - f (loads on those
+        # rows as the step's), the force the support exerts on the tissue (N).
         sums = list(kernels.bottom_reaction(self._S, old, fixed, self._on_fixed, self._c_newmark,
                                             self._c_ratio or 0.0, self._w_new, self._w_old, self.f,
                                             self.f_con, self.bs))

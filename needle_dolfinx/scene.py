@@ -102,10 +102,10 @@ SCHEMA: dict[str, dict[str, Param]] = {
                       "name of the scene; results go to results/<name>/ by default"),
     },
     "tissue": {
-        "E": Param(20e3, float, _within(1e-3, 1e12), "in [1e-3, 1e12] Pa",
+        "E": Param(20e3, float, _within(1e-3, 1e15), "in [1e-3, 1e15] Pa",
                    "elastic modulus E, Pa (paper: 20 kPa)"),
         "nu": Param(0.35, float, Range(-1.0, 0.5, True, True), "in (-1, 0.5)", "Poisson ratio ν (paper: 0.35)"),
-        "c": Param(20e3, float, _within(0, 1e12), "in [0, 1e12] Pa·s", "viscous modulus c, Pa·s (paper: 20 kPa·s)"),
+        "c": Param(20e3, float, _within(0, 1e15), "in [0, 1e15] Pa·s", "viscous modulus c, Pa·s (paper: 20 kPa·s)"),
         "nu_vis": Param(0.35, float, Range(-1.0, 0.5, True, True), "in (-1, 0.5)",
                         "viscous Poisson ratio ν_vis (paper: 0.35)"),
         "rho": Param(1000.0, float, _within(1e-3, 1e5), "in [1e-3, 1e5] kg/m^3",
@@ -120,7 +120,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
                        "tissue form: the paper's Kelvin-Voigt (eqs. 3-4); zener: standard linear solid "
                        "(E is its long-time modulus, c and nu_vis unused); neo-hookean: compressible "
                        "neo-Hookean with Kelvin-Voigt viscosity (plane strain)"),
-        "E1": Param(20e3, float, _within(0, 1e12), "in [0, 1e12] Pa",
+        "E1": Param(20e3, float, _within(0, 1e15), "in [0, 1e15] Pa",
                     "zener only: modulus E_1 of the Maxwell arm's spring, Pa (instantaneous modulus "
                     "E + E1); not in the paper"),
         "tau": Param(1.0, float, _within(1e-9, 1e6), "in [1e-9, 1e6] s",

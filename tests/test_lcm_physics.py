@@ -7,6 +7,7 @@ from dolfinx import fem
 
 from needle_dolfinx import compat
 from needle_dolfinx.scene import from_dict
+from test_reaction_time import assembled_matrices, fixed_rows_sum
 from needle_dolfinx.simulation import Simulation
 
 
@@ -94,7 +95,8 @@ def test_returns_to_rest():
 @pytest.mark.parametrize("implicit, degree", [(True, 1), (False, 1), (True, 2)])
 @pytest.mark.parametrize("law", ["sign", "tanh", "karnopp"])
 def test_force_balance_every_step(law, implicit, degree):
-    """Σ_direction (M a_α) = bottom reaction + friction + constraint forces, every step."""
+    """Σ_direction (M a_α) = bottom reaction (at the α level) + friction + constraint forces,
+    every step."""
     sc = small_scene(friction={"law": law, "implicit": implicit}, needle={"angle_deg": 60.0},
                      mesh={"degree": degree})
     sim = Simulation(sc)
@@ -107,20 +109,26 @@ def test_force_balance_every_step(law, implicit, degree):
     mass_x = [M.createVecRight() for _ in range(2)]
     for e, me in zip(ones, mass_x):
         M.mult(e, me)  # M 1_d (M symmetric): the inertia summed per direction is (M 1_d)·a
-    am = sim.scheme.alpha_m
+    am, af = sim.scheme.alpha_m, sim.scheme.alpha_f
+    mats = assembled_matrices(sim.dyn)
     worst = []
     for _ in range(sim.n_steps):
-        a0 = sim.dyn.a.x.array.copy()
+        u0, v0, a0 = (x.x.array.copy() for x in (sim.dyn.u, sim.dyn.v, sim.dyn.a))
         if not sim.step():
             continue
-        a_alpha = (1 - am) * sim.dyn.a.x.array + am * a0
+        u, v, a = (x.x.array for x in (sim.dyn.u, sim.dyn.v, sim.dyn.a))
+        a_alpha = (1 - am) * a + am * a0
+        # the support's force at the α level, where the step balances the forces (the
+        # dynamics reports the one at t_{n+1}: tests/test_reaction_time.py)
+        r_alpha = fixed_rows_sum(sim.dyn, mats, (1 - af) * u + af * u0, (1 - af) * v + af * v0, a_alpha,
+                                 sim.dyn.f, sim.dyn.f_con)
         for d in range(2):
             # C and K annihilate rigid translations, so summing every row of the α-level
             # equation leaves Σ (M a_α)_d = Σ F_d + Σ F_con,d + R_d (R: support on tissue).
             inertia = mass_x[d].array @ a_alpha
             friction = sim.dyn.f[d::2].sum()
             constraint = sim.dyn.f_con[d::2].sum()
-            reaction = sim.dyn.reaction[d]
+            reaction = r_alpha[d]
             # relative to the size of the terms summed, not of their (small) sum
             scale = max(np.abs(mass_x[d].array * a_alpha[:mass_x[d].array.size]).sum(),
                         np.abs(sim.dyn.f).sum(), np.abs(sim.dyn.f_con).sum(), abs(reaction))

@@ -19,13 +19,13 @@ from needle_dolfinx import scene as sc
 BAD = {
     "unknown key": (["tissue.stiffness=1"], ["tissue.stiffness", "unknown key", "E, nu"]),
     "unknown section": (["tisue.E=1"], ["[tisue]", "unknown section", "tissue"]),
-    "wrong type str for float": (['tissue.E="soft"'], ["tissue.E", "expected float", "[1e-3, 1e12] Pa"]),
+    "wrong type str for float": (['tissue.E="soft"'], ["tissue.E", "expected float", "[1e-3, 1e15] Pa"]),
     "wrong type bool for float": (["tissue.E=true"], ["tissue.E", "expected float"]),
     "wrong type float for bool": (["lcm.shaft_constraint=1.0"], ["lcm.shaft_constraint", "expected bool"]),
     "wrong type for str": (["friction.law=3"], ["friction.law", "expected str"]),
     "bad choice": (['friction.law="coulomb"'], ["friction.law", "'sign'", "'tanh'"]),
-    "E = 0": (["tissue.E=0"], ["tissue.E", "[1e-3, 1e12] Pa"]),
-    "E < 0": (["tissue.E=-2e4"], ["tissue.E", "[1e-3, 1e12] Pa"]),
+    "E = 0": (["tissue.E=0"], ["tissue.E", "[1e-3, 1e15] Pa"]),
+    "E < 0": (["tissue.E=-2e4"], ["tissue.E", "[1e-3, 1e15] Pa"]),
     "E inf": (["tissue.E=inf"], ["tissue.E", "finite"]),
     "nu = 0.5": (["tissue.nu=0.5"], ["tissue.nu", "(-1, 0.5)"]),
     "nu > 0.5": (["tissue.nu=0.7"], ["tissue.nu", "(-1, 0.5)"]),
@@ -54,7 +54,7 @@ BAD = {
     "set without section": (["E=3"], ["--set", "section.key=value"]),
     "set empty value": (["tissue.E="], ["tissue.E", "expected float"]),
     # ranges where the arithmetic stays finite, and checks made before any work
-    "E 1e308": (["tissue.E=1e308"], ["tissue.E", "[1e-3, 1e12] Pa"]),
+    "E 1e308": (["tissue.E=1e308"], ["tissue.E", "[1e-3, 1e15] Pa"]),
     "thickness 1e300": (["tissue.thickness=1e300"], ["tissue.thickness", "[1e-6, 10] m"]),
     "dt 1e-300": (["time.dt=1e-300"], ["time.dt", ">= 1e-9 s"]),
     "too many steps": (["time.dt=1e-8"], ["time.dt", "8e+08 steps", "1e+07"]),
@@ -81,7 +81,7 @@ BAD = {
     "model a module": (['tissue.model="os:path"'], ["tissue.model", "not a class"]),
     "model lacks the interface": (['tissue.model="fractions:Fraction"'], ["tissue.model", "lacks",
                                                                          "tissue form interface"]),
-    "layer E 1e308": (["layers.depths=[0.01]", "layers.E=[2e4, 1e308]"], ["layers.E", "[1e-3, 1e12] Pa"]),
+    "layer E 1e308": (["layers.depths=[0.01]", "layers.E=[2e4, 1e308]"], ["layers.E", "[1e-3, 1e15] Pa"]),
 }
 
 

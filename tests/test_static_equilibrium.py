@@ -22,6 +22,7 @@ from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics.tissue import KelvinVoigt
 
 from conftest import W, assemble, top_traction_vector
+from test_reaction_time import assembled_matrices, fixed_rows_sum
 
 TRACTION = np.array([120.0, -450.0])  # Pa on the top edge (shear and compression)
 
@@ -58,7 +59,8 @@ def test_static_reaction_balances_load(distorted_mesh, degree, plane):
 
 
 def test_dynamic_reaction_is_momentum_balance(coarse_block):
-    """During a ramped-load run with ρ∞ = 0.8 (α_m ≠ α_f), R = ∫ρ b a_α dx - F(t_α)."""
+    """During a ramped-load run with ρ∞ = 0.8 (α_m ≠ α_f), the support's force at the α
+    level (the fixed rows of the assembled matrices) is R = ∫ρ b a_α dx - F(t_α)."""
     tm = coarse_block
     V = compat.vector_space(tm.mesh)
     tissue = KelvinVoigt(E=20e3, nu=0.35, c=200.0, rho=1000.0)  # light damping: inertia shows
@@ -76,14 +78,19 @@ def test_dynamic_reaction_is_momentum_balance(coarse_block):
     total_inertia = tissue.rho * tissue.thickness * a_alpha  # a UFL expression of a_α
     forms = [total_inertia[k] * ufl.dx(domain=tm.mesh) for k in range(2)]
     worst, peak_inertia = 0.0, 0.0
+    mats = assembled_matrices(dyn)
     for _ in range(150):
         t_alpha = scheme.t_alpha(dyn.t)
+        u0, v0 = dyn.u.x.array.copy(), dyn.v.x.array.copy()
         dyn.step()
         a_alpha.x.array[:] = scheme.mid(dyn.a.x.array, a_old, scheme.alpha_m)
         a_old[:] = dyn.a.x.array
         inertia = np.array([assemble(f) for f in forms])
         load = min(t_alpha / t_r, 1.0) * TRACTION * W * tissue.thickness
-        worst = max(worst, np.abs(dyn.reaction - (inertia - load)).max())
+        af = scheme.alpha_f  # the support's force at the α level (the dynamics reports t_{n+1})
+        reaction = fixed_rows_sum(dyn, mats, scheme.mid(dyn.u.x.array, u0, af),
+                                  scheme.mid(dyn.v.x.array, v0, af), a_alpha.x.array, dyn.f, dyn.f_con)
+        worst = max(worst, np.abs(reaction - (inertia - load)).max())
         peak_inertia = max(peak_inertia, np.abs(inertia).max())
     scale = np.linalg.norm(TRACTION * W * tissue.thickness)
     print(f"dynamic reaction vs momentum balance: max error {worst / scale:.2e} of the load; "

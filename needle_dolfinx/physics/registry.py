@@ -158,12 +158,12 @@ def _number_list(x) -> bool:
 #: [layers] per-layer values: key -> (check, allowed).
 #: The ranges are those of the [tissue] and [friction] keys (needle_dolfinx/scene.py).
 LAYER_CHECKS = {
-    "E": (lambda x: 1e-3 <= x <= 1e12, "in [1e-3, 1e12] Pa"),
+    "E": (lambda x: 1e-3 <= x <= 1e15, "in [1e-3, 1e15] Pa"),
     "nu": (lambda x: -1 < x < 0.5, "in (-1, 0.5)"),
-    "c": (lambda x: 0 <= x <= 1e12, "in [0, 1e12] Pa·s"),
+    "c": (lambda x: 0 <= x <= 1e15, "in [0, 1e15] Pa·s"),
     "nu_vis": (lambda x: -1 < x < 0.5, "in (-1, 0.5)"),
     "rho": (lambda x: 1e-3 <= x <= 1e5, "in [1e-3, 1e5] kg/m^3"),
-    "E1": (lambda x: 0 <= x <= 1e12, "in [0, 1e12] Pa"),
+    "E1": (lambda x: 0 <= x <= 1e15, "in [0, 1e15] Pa"),
     "tau": (lambda x: 1e-9 <= x <= 1e6, "in [1e-9, 1e6] s"),
     "K": (lambda x: 0 <= x <= 1e9, "in [0, 1e9] N/m"),
     "friction_scale": (lambda x: 0 <= x <= 1e3, "in [0, 1e3]"),
