@@ -57,7 +57,9 @@ def lame(modulus: float, poisson: float) -> tuple[float, float]:
 def plane_lame(lam, mu, plane: str):
     """(λ, μ) for a 2D model: plane stress eliminates σ_zz = 0, replacing λ by 2λμ/(λ + 2μ)."""
     if plane == "stress":
-        lam = 2.0 * lam * mu / (lam + 2.0 * mu)
+        den = lam + 2.0 * mu
+        # a zero modulus (c = 0: no viscosity) has λ = μ = 0, so no plane-stress λ either
+        lam = 0.0 if isinstance(den, (int, float)) and den == 0.0 else 2.0 * lam * mu / den
     return lam, mu
 
 
