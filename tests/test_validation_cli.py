@@ -177,3 +177,23 @@ def test_readme_status_list_matches_the_code():
     listed = set(re.findall(r"`([a-z]+)`", m.group(1)))
     assert code == {"running", "completed", "interrupted", "diverged", "failed"}, code
     assert listed == code, (listed, code)
+
+
+# -- what can only fail during the run ends as diverged -----------------------------------------
+@pytest.mark.parametrize("implicit, words", [("true", ["moved off the needle line", "friction.K"]),
+                                             ("false", ["more than the block", "friction.implicit = true"])])
+def test_friction_too_strong_is_diverged(tmp_path, implicit, words):
+    """friction.K = 1e6 N/m: implicitly the tissue is dragged off the needle line (a
+    traceback at t = 1.1 s before); explicitly it is thrown about (138 N, -23 m/s and a
+    run 'completed' before)."""
+    out = tmp_path / "out"
+    proc = cli("run", FAST, "--out", out, "--quiet", "--set", "friction.K=1e6", "--set",
+               f"friction.implicit={implicit}", "--set", "output.figures=false", cwd=tmp_path, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    line = one_line(proc.stderr)
+    assert line.startswith("needle-dolfinx: error: diverged: step "), line
+    assert all(w in line for w in words), line
+    import json
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "diverged" and info["traceback"] is None
+    assert 0 < info["t_reached"] < 1.5
