@@ -197,3 +197,14 @@ def test_friction_too_strong_is_diverged(tmp_path, implicit, words):
     info = json.loads((out / "run.json").read_text())
     assert info["status"] == "diverged" and info["traceback"] is None
     assert 0 < info["t_reached"] < 1.5
+
+
+def test_mesh_above_free_memory_is_refused(monkeypatch):
+    """Below MAX_CELLS but above what the free memory holds (BYTES_PER_CELL a cell)."""
+    s = sc.load(None, ["mesh.h=0.0005"])  # about 6e4 cells, 0.6 GB by the estimate
+    sc.check_resources(s)
+    monkeypatch.setattr(sc, "_free_memory", lambda: 1e8)  # 100 MB free: 1e4 cells
+    with pytest.raises(sc.SceneError) as exc:
+        sc.check_resources(s)
+    msg = str(exc.value)
+    assert msg.startswith("mesh.h = 0.0005") and "free memory" in msg and "\n" not in msg
