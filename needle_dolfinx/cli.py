@@ -185,7 +185,7 @@ def cmd_run(args) -> int:
     scene_file = str(sc.resolve_path(source).resolve())
     try:
         info = output.run(scene, out, comm=comm, progress=progress, scene_file=scene_file,
-                          command=[PROG] + sys.argv[1:], overwrite=args.overwrite)
+                          command=[PROG] + sys.argv[1:], overwrite=args.overwrite, strict=True)
     except output.OutputError as e:  # refused or unwritable before the run: on every rank
         return _fail(str(e))
     except Exception:  # recorded as failed in run.json (its traceback too) and logged

@@ -68,7 +68,11 @@ class OutputError(ValueError):
 
 
 def _is_ours(p: Path) -> bool:
-    """Whether ``p`` holds a run.json written by needle-dolfinx (a results folder)."""
+    """Whether ``p`` is a results folder: it holds a run.json written by needle-dolfinx, or
+    the lock file that every :class:`ResultsFolder` makes (a folder written through the
+    Python API without run.json)."""
+    if (p / LOCK).is_file():
+        return True
     try:
         info = json.loads((p / "run.json").read_text())
     except (OSError, ValueError):
@@ -85,13 +89,16 @@ def free_name(path: str | Path) -> Path:
     return p.with_name(f"{p.name}-{k}")
 
 
-def check_out_dir(path: str | Path, overwrite: bool = False) -> Path:
+def check_out_dir(path: str | Path, overwrite: bool = False, strict: bool = True) -> Path:
     """Check that ``path`` can take a results folder, without creating anything.
 
     Args:
         path: the folder.
         overwrite: accept a results folder of an earlier run (its files of :data:`FILES`
             are then replaced).
+        strict: refuse every non-empty folder that is not a results folder (the command
+            line); else (the Python API) only one that holds a file of :data:`FILES`,
+            since nothing else in it is ever touched (a demo's own figure, say).
 
     Returns:
         ``path`` as a Path.
@@ -111,9 +118,10 @@ def check_out_dir(path: str | Path, overwrite: bool = False) -> Path:
             entries = [e for e in p.iterdir() if e.name != LOCK]
         except OSError as e:
             raise OutputError(f"--out {str(path)!r}: cannot be read ({e.strerror})") from None
-        if entries and not _is_ours(p):
+        clash = entries if strict else [e for e in entries if e.name in FILES + FIELDS_WORK]
+        if clash and not _is_ours(p):
             raise OutputError(f"--out {str(path)!r}: exists, is not empty and is not a results folder "
-                              f"(no run.json of needle-dolfinx), so it is never written into, even with "
+                              f"(no run.json or run.lock of needle-dolfinx), so it is never written into, even with "
                               f"--overwrite; choose a new or empty folder, e.g. --out {str(free_name(p))!r}")
         if entries and not overwrite:
             raise OutputError(f"--out {str(path)!r}: holds the results of an earlier run; pass --overwrite "
@@ -247,13 +255,15 @@ class ResultsFolder:
         comm: the simulation's communicator.
         overwrite: replace the files of an earlier run (the command line's --overwrite;
             the Python API's default, since its callers name their folders in code).
+        strict: see :func:`check_out_dir` (the command line's rule; the API's default
+            only refuses a foreign folder that holds a file of :data:`FILES`).
 
     Raises:
         OutputError: on every rank, if the folder is refused, locked by another run, or
             cannot be created.
     """
 
-    def __init__(self, path: str | Path, scene, comm, overwrite: bool = True) -> None:
+    def __init__(self, path: str | Path, scene, comm, overwrite: bool = True, strict: bool = False) -> None:
         self.path, self.scene, self.comm = Path(path), scene, comm
         self.rank0 = comm.rank == 0
         self._csv = self._xdmf = None
@@ -263,7 +273,7 @@ class ResultsFolder:
         error = None
         if self.rank0:
             try:
-                check_out_dir(self.path, overwrite)
+                check_out_dir(self.path, overwrite, strict)
                 self.path.mkdir(parents=True, exist_ok=True)
                 self._lock = open(self.path / LOCK, "a")
                 try:
@@ -273,7 +283,7 @@ class ResultsFolder:
                     self._lock = None
                     raise OutputError(f"--out {str(path)!r}: another run is writing into this folder "
                                       f"(it holds {LOCK}); choose another folder") from None
-                check_out_dir(self.path, overwrite)  # again, now that no one else can write
+                check_out_dir(self.path, overwrite, strict)  # again, now that no one else can write
                 for name in FILES + FIELDS_WORK + ("fields.xdmf.tmp", "snapshots.tmp.npz"):
                     (self.path / name).unlink(missing_ok=True)
             except OutputError as e:
@@ -551,7 +561,7 @@ def _all_stopped(err_comm, timeout: float) -> bool:
 
 def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
         scene_file: str | None = None, command: list | None = None, figures: bool | None = None,
-        overwrite: bool = True) -> RunInfo:
+        overwrite: bool = True, strict: bool = False) -> RunInfo:
     """Run a scene into the results folder ``out``; returns what run.json says.
 
     Interrupts (KeyboardInterrupt, i.e. Ctrl-C, or SIGTERM/SIGHUP turned into one by the
@@ -574,6 +584,8 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
         command: the command line, for run.json.
         figures: draw the figures at the end (default: the scene's ``output.figures``).
         overwrite: replace an earlier run's results in ``out`` (see :class:`ResultsFolder`).
+        strict: refuse any non-empty folder that is not a results folder (see
+            :func:`check_out_dir`).
 
     Raises:
         OutputError: on every rank, if the folder is refused or cannot be created or
@@ -589,7 +601,7 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
                    started=_now(), t_end=scene["time"]["t_end"], mpi_size=comm.size, versions=versions())
     from needle_dolfinx import compat
     compat.silence_hdf5()  # a failed write raises; its HDF5 error stack would flood stderr
-    folder = ResultsFolder(out, scene, comm, overwrite=overwrite)
+    folder = ResultsFolder(out, scene, comm, overwrite=overwrite, strict=strict)
     err_comm = comm.Dup() if comm.size > 1 else None
     error = None
     try:

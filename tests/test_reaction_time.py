@@ -62,17 +62,15 @@ def test_reaction_is_the_state_at_t_n_plus_1(coarse_block, rho_inf):
     scale = np.linalg.norm(TRACTION) * 0.08 * tissue.thickness
     for _ in range(80):  # the ramp and beyond
         u0, v0, a0 = (x.x.array.copy() for x in (dyn.u, dyn.v, dyn.a))
-        f_con0 = dyn.f_con.copy()
         dyn.step()
         u, v, a = (x.x.array for x in (dyn.u, dyn.v, dyn.a))
         direct = fixed_rows_sum(dyn, mats, u, v, a, dyn.f, dyn.f_con)
         worst = max(worst, np.abs(dyn.reaction - direct).max() / np.abs(direct).max())
-        # the α-level residual the reaction used to be, to show what the test tells apart
+        # the α-level residual, to show that the test tells the two apart
         mid = lambda new, old, al: (1 - al) * new + al * old  # noqa: E731
         af, am = scheme.alpha_f, scheme.alpha_m
         alpha = fixed_rows_sum(dyn, mats, mid(u, u0, af), mid(v, v0, af), mid(a, a0, am), dyn.f, dyn.f_con)
         lag = max(lag, np.abs(alpha - direct).max() / scale)
-        del f_con0
     print(f"ρ∞ = {rho_inf}: reaction vs direct t_(n+1) evaluation {worst:.1e}; α-level one off by "
           f"{lag:.1e} of the load")
     assert worst <= 1e-12

@@ -168,3 +168,25 @@ def test_unwritable_out_is_one_line(tmp_path, where):
     line = one_error_line(proc.stderr)
     assert where.split("/")[1] in line or "FILE" in line, line
     assert not list(tmp_path.glob("**/run.json*"))
+
+
+def test_python_api_leaves_foreign_files_alone(tmp_path):
+    """Through the Python API a folder with files of its own (a demo's figure) is written
+    into, but one that holds a file a run writes is refused, even with overwrite."""
+    from mpi4py import MPI
+    from needle_dolfinx import output
+    from needle_dolfinx import scene as sc
+    scene = sc.load(FAST)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "figure.png").write_text("not ours")
+    folder = output.ResultsFolder(mine, scene, MPI.COMM_SELF)
+    folder.write_scene()
+    folder.release()
+    assert (mine / "figure.png").read_text() == "not ours" and (mine / "scene.toml").is_file()
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "timeseries.csv").write_text("a,b\n")
+    with pytest.raises(output.OutputError, match="not a results folder"):
+        output.ResultsFolder(theirs, scene, MPI.COMM_SELF, overwrite=True)
+    assert (theirs / "timeseries.csv").read_text() == "a,b\n" and not (theirs / "run.lock").exists()

@@ -193,10 +193,10 @@ def test_dumps_round_trip(comments):
        dt=st.one_of(st.floats(-1.0, 1.0, allow_nan=False), st.integers(1, 10**6).map(lambda n: 8.0 / n)))
 def test_validity_matches_the_physical_ranges(E, nu, dt):
     """A scene validates exactly when 1e-3 <= E, -1 < ν < 0.5, 1e-9 s <= Δt < t_end with
-    t_end a whole number of steps, and the needle moves at most one element a step."""
+    t_end a whole number of at most 1e7 steps, and the needle moves at most one element a step."""
     steps = 8.0 / dt if dt > 0 else 0.0
     ok = (1e-3 <= E and -1 < nu < 0.5 and 1e-9 <= dt < 8.0 and abs(steps - round(steps)) <= 1e-9 * steps
-          and 0.013 * dt <= 0.002)
+          and 0.013 * dt <= 0.002 and steps <= 1e7)
     try:
         sc.load(None, [f"tissue.E={E!r}", f"tissue.nu={nu!r}", f"time.dt={dt!r}"])
     except sc.SceneError as e:

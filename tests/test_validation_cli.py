@@ -1,6 +1,7 @@
-"""Values that passed validation and then crashed the run are refused before any file is
-written, with one line naming the key; the command's smaller promises (plot, bench,
-``python -m needle_dolfinx``, the shipped paper.toml and the README agree with the code).
+"""Values that a run cannot survive are refused before any file is written, with one line
+naming the key; what can only fail during the run ends as diverged; the command's smaller
+promises (plot, bench, ``python -m needle_dolfinx``, the shipped paper.toml and the README
+agree with the code).
 """
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ def one_line(stderr: str) -> str:
     return lines[0]
 
 
-#: --set values of the issue that passed validation and crashed the run -> the key named.
+#: --set values that a run cannot survive (tracebacks, aborts, a mesh of minutes) -> the key named.
 CRASHED = {
     "needle.angle_deg=1": "needle.angle_deg", "needle.angle_deg=179": "needle.angle_deg",
     "lcm.probe=[0.001, 0.001]": "lcm.probe", "time.dt=1e-300": "time.dt",
@@ -183,9 +184,9 @@ def test_readme_status_list_matches_the_code():
 @pytest.mark.parametrize("implicit, words", [("true", ["moved off the needle line", "friction.K"]),
                                              ("false", ["more than the block", "friction.implicit = true"])])
 def test_friction_too_strong_is_diverged(tmp_path, implicit, words):
-    """friction.K = 1e6 N/m: implicitly the tissue is dragged off the needle line (a
-    traceback at t = 1.1 s before); explicitly it is thrown about (138 N, -23 m/s and a
-    run 'completed' before)."""
+    """friction.K = 1e6 N/m: implicitly the tissue is dragged off the needle line at
+    t = 1.1 s; explicitly it is thrown about (nodes moving thousands of needle speeds), a
+    result that means nothing."""
     out = tmp_path / "out"
     proc = cli("run", FAST, "--out", out, "--quiet", "--set", "friction.K=1e6", "--set",
                f"friction.implicit={implicit}", "--set", "output.figures=false", cwd=tmp_path, timeout=300)
