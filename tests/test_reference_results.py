@@ -3,7 +3,8 @@
 ``tests/data/reference_<scene>.csv.gz`` holds every 10th row (and the last) of the
 ``timeseries.csv`` that ``needle-dolfinx run <scene>.toml --set output.interval=0 --set
 output.figures=false`` wrote with the code of the main branch before the four-tier
-restructure (docs/design.md, "Tiers"). A restructure that moves code without changing the
+restructure (docs/design.md, "Tiers"); the bottom_force columns are those of main once the
+reaction was reported at t_{n+1} (the only columns that change made). A restructure that moves code without changing the
 arithmetic reproduces each column to round-off; the bar is 1e-9 of the column's largest
 |value| (the CSV keeps 10 digits), and an absolute 1e-14 for a column that is zero.
 
