@@ -202,7 +202,8 @@ def versions() -> dict:
     from mpi4py import MPI
     return {"needle_dolfinx": __version__, "dolfinx": dolfinx.__version__,
             "petsc4py": petsc4py.__version__, "numpy": np.__version__,
-            "python": platform.python_version(), "mpi": MPI.Get_library_version().replace("\x00", "").splitlines()[0].strip().rstrip(",")}
+            "python": platform.python_version(),
+            "mpi": MPI.Get_library_version().replace("\x00", "").splitlines()[0].strip().rstrip(",")}
 
 
 def _now() -> str:
@@ -688,7 +689,7 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
             error = None
             try:
                 for label, _ in pending:  # the tissue never let go of the needle
-                    folder.write_snapshot(sim, f"end, not separated" if label == SEPARATION else label,
+                    folder.write_snapshot(sim, "end, not separated" if label == SEPARATION else label,
                                           sim.observables(False)["contact_length"])
             except OutputError as e:
                 error = str(e)

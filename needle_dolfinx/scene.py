@@ -114,7 +114,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
                            "out-of-plane thickness, m; not in the paper: 10 mm, so forces are in N"),
         "plane": Param("strain", str, Choice(("strain", "stress")), "'strain' or 'stress'",
                        "2D assumption; not in the paper: plane strain, a block thick out of plane"),
-        # Tissue forms (issue 7): needle_dolfinx/physics/registry.py.
+        # Tissue forms: needle_dolfinx/physics/registry.py.
         "model": Param("kelvin-voigt", str, lambda s: _registry().is_model_name(s),
                        "'kelvin-voigt', 'zener', 'neo-hookean' or 'module:Class' / 'file.py:Class'",
                        "tissue form: the paper's Kelvin-Voigt (eqs. 3-4); zener: standard linear solid "
@@ -127,7 +127,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
                      "zener only: relaxation time τ = η_1/E_1 of the Maxwell arm, s; not in the paper"),
     },
     "layers": {
-        # Layered tissue (issue 7): horizontal layers, top first; [] leaves a key to [tissue].
+        # Layered tissue: horizontal layers, top first; [] leaves a key to [tissue].
         "depths": Param([], list, _numbers, "[] or up to 6 increasing depths in (0, mesh.height) m",
                         "interfaces below the top surface, m (e.g. [0.002, 0.012]: skin 2 mm, fat "
                         "10 mm, muscle); []: one homogeneous block"),
@@ -183,7 +183,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "C": Param(40.0, float, _within(0, 1e9), "in [0, 1e9] N/m", "Karnopp: dynamic force per unit length, N/m"),
         "b": Param(0.0, float, _within(0, 1e9), "in [0, 1e9] N·s/m^2", "Karnopp: viscous coefficient"),
         "D": Param(50.0, float, _within(0, 1e9), "in [0, 1e9] N/m", "Karnopp: breakaway force per unit length, N/m"),
-        "dv": Param(1e-4, float, _within(1e-9, 1e3), "in [1e-9, 1e3] m/s", "Karnopp: half-width of the stick band, m/s"),
+        "dv": Param(1e-4, float, _within(1e-9, 1e3), "in [1e-9, 1e3] m/s",
+                    "Karnopp: half-width of the stick band, m/s"),
         "implicit": Param(True, bool, None, "true or false",
                           "solve friction with the step, stick-slip exact (false: the paper's "
                           "explicit evaluation from the last state, which chatters where the tissue sticks)"),
@@ -199,7 +200,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
                        "not in the paper: N_C, the node of Fig. 10d"),
     },
     "time": {
-        "dt": Param(1e-3, float, Range(1e-9, math.inf), f">= 1e-9 s, < t_end, t_end a multiple of it, at most {MAX_STEPS:.0e} steps",
+        "dt": Param(1e-3, float, Range(1e-9, math.inf),
+                    f">= 1e-9 s, < t_end, t_end a multiple of it, at most {MAX_STEPS:.0e} steps",
                    "time step Δt, s; not in the paper: 1 ms, the tip moves 13 µm a step (1/150 of "
                    "an element) and the Kelvin-Voigt time c/E = 1 s takes 1000 steps"),
         "rho_inf": Param(0.9, float, Range(0.0, 1.0), "in [0, 1]",
@@ -325,9 +327,9 @@ def _check_consistency(s: Scene) -> None:
         reach = m["h"] * (1 + 1e-9)
         if not (across <= w + reach and lo - reach <= along <= hi + reach):
             raise SceneError(f"lcm.probe = {pr!r}: must lie in the needle band, within lcm.band_width + "
-                             f"mesh.h = {w + m['h']:.4g} m of the needle path (it is {across:.4g} m across and {along:.4g} m "
-                             f"along it; the band runs from {lo:.4g} to {hi:.4g} m)")
-    for err in _registry().scene_errors(s):  # tissue.model and [layers] (issue 7)
+                             f"mesh.h = {w + m['h']:.4g} m of the needle path (it is {across:.4g} m across "
+                             f"and {along:.4g} m along it; the band runs from {lo:.4g} to {hi:.4g} m)")
+    for err in _registry().scene_errors(s):  # tissue.model and [layers]
         raise SceneError(err)
 
 

@@ -7,7 +7,6 @@ The reduced form leaves out /sys and SIGTERM to both ranks (NEEDLE_FULL=1 runs t
 """
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal

@@ -26,9 +26,10 @@ NAMES = {0: "core", 1: "lcm", 2: "integrators", 3: "application"}
 
 #: getattr/hasattr stay where a protocol with optional members is defined (the tissue
 #: forms' optional members, the user-file import of a form class, a calibration model's
-#: optional members) or for a library's version (gmsh/DOLFINx, tqdm).
+#: optional members), for a library's version (gmsh/DOLFINx, tqdm) and, in the command
+#: and the results folder, on the standard library's objects (signals, OS errors).
 PROBES_ALLOWED = {"compat", "physics.forms", "physics.registry", "physics.layered", "geometry.regions",
-                  "logs", "calibration"}
+                  "logs", "calibration", "cli", "output", "plotting"}
 
 
 def tier(module: str) -> int | None:

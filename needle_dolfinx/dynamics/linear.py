@@ -64,13 +64,15 @@ class TissueDynamics(Dynamics):
                  solver: str | None = None, dx: ufl.Measure | None = None, fused: bool = True) -> None:
         if not tissue.linear:
             raise NotImplementedError("nonlinear tissue forms are not supported by TissueDynamics")
-        super().__init__(V, tissue, fixed_facets, scheme, dx)
-        self.fused = fused
         msh = V.mesh
-        dx = self.dx
+        dx = dx or ufl.dx(domain=msh)
+        # the forms first, before any collective call: a form that raises on one rank then
+        # leaves the others in a collective that holds them (output.run's agreement)
         p, w = ufl.TrialFunction(V), ufl.TestFunction(V)
-        self.forms = {"M": tissue.mass(p, w, dx), "C": tissue.damping(p, w, dx),
-                      "K": tissue.stiffness(p, w, dx)}
+        ufl_forms = {"M": tissue.mass(p, w, dx), "C": tissue.damping(p, w, dx), "K": tissue.stiffness(p, w, dx)}
+        super().__init__(V, tissue, fixed_facets, scheme, dx)
+        self.forms = ufl_forms
+        self.fused = fused
 
         # Unconstrained matrices, for the products; the effective one carries the bcs.
         self.M, self.C, self.K = (compat.assemble_matrix(fem.form(self.forms[k])) for k in "MCK")
