@@ -33,7 +33,7 @@ FAST = REPO / "needle_dolfinx" / "scenes" / "fast.toml"
 _SCRIPT = Path(sys.executable).parent / "needle-dolfinx"
 CLI = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "needle_dolfinx.cli"]
 
-#: The columns issue 4 asks for (the CSV may have more).
+#: The columns the results folder promises (the CSV may have more).
 ISSUE_COLUMNS = ["t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
                  "rel_velocity_probe", "bottom_force_x", "bottom_force_y", "kinetic_energy",
                  "strain_energy", "dissipated_energy", "external_work"]

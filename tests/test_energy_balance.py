@@ -1,4 +1,4 @@
-"""Energy balance of a damped, forced FE run (issue 2).
+"""Energy balance of a damped, forced FE run.
 
 The block (bottom fixed) is loaded by a top traction ramped linearly over t_r, then held;
 :class:`TissueDynamics` integrates it with ρ∞ = 1. The balance

@@ -1,4 +1,4 @@
-"""Scene files: every bad input of issue 4 item 2 stops with one line naming the key and
+"""Scene files: every bad input stops with one line naming the key and
 the allowed range; the shipped scenes are valid; the written scene reads back the same.
 
 In-process tests of :mod:`needle_dolfinx.scene` (the CLI's exit code and stderr for the
