@@ -87,8 +87,12 @@ def block_parameters(geom: BlockGeometry) -> list[tuple[str, float]]:
             ("path_depth", _path_depth(geom)), ("path_width", geom.path_width)]
 
 
-def mesh_geo_file(path: Path, parameters: list[tuple[str, float]], comm=MPI.COMM_WORLD):
-    """Mesh a parametric .geo file on rank 0 and distribute it: (mesh, cell_tags, facet_tags)."""
+def mesh_geo_file(path: Path, parameters: list[tuple[str, float]], comm=MPI.COMM_WORLD,
+                  dim: int = 2):
+    """Mesh a parametric .geo file on rank 0 and distribute it: (mesh, cell_tags, facet_tags).
+
+    ``dim`` is the dimension of the mesh (2: triangles in the plane, 3: tetrahedra).
+    """
     args = ["gmsh"]
     for name, value in parameters:
         args += ["-setnumber", name, repr(float(value))]
@@ -97,8 +101,8 @@ def mesh_geo_file(path: Path, parameters: list[tuple[str, float]], comm=MPI.COMM
         gmsh.option.setNumber("General.Terminal", 0)
         if comm.rank == 0:
             gmsh.open(str(path))
-            gmsh.model.mesh.generate(2)
-        return compat.model_to_mesh(gmsh.model, comm, 0, gdim=2)
+            gmsh.model.mesh.generate(dim)
+        return compat.model_to_mesh(gmsh.model, comm, 0, gdim=dim)
     finally:
         gmsh.finalize()
 
