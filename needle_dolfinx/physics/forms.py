@@ -179,8 +179,12 @@ class Coefficients:
             cache[name] = coefficient(field.ufl_function_space().mesh, getattr(self, name))
         return cache[name]
 
+    def thickness_of(self, field):
+        """The out-of-plane thickness b as a coefficient in 2D; 1 in 3D (no such direction)."""
+        return self.coef(field, "thickness") if field.ufl_shape[0] == 2 else 1.0
+
 
 def deformation_gradient(u):
-    """F = I + ∇u (2D, in-plane; the out-of-plane stretch is 1 in plane strain)."""
+    """F = I + ∇u (in 2D the in-plane part; the out-of-plane stretch is 1 in plane strain)."""
     d = u.ufl_shape[0]
     return ufl.Identity(d) + ufl.grad(u)

@@ -107,9 +107,9 @@ def cell_layers(tissue_mesh, layers: Layers) -> np.ndarray:
     for i, tag in enumerate(layers.tags):
         out[ct.find(tag)] = i
     missing = np.flatnonzero(out < 0)
-    if missing.size:  # an untagged cell: the layer of its centroid's depth
+    if missing.size:  # an untagged cell: the layer of its centroid's depth (y in 2D, z in 3D)
         x = msh.geometry.x
-        yc = x[compat.geometry_dofmap(msh)[missing], 1].mean(axis=1)
+        yc = x[compat.geometry_dofmap(msh)[missing], msh.geometry.dim - 1].mean(axis=1)
         top = tissue_mesh.geometry.height
         out[missing] = layer_of_depth(layers.depths, top - yc)
     return out

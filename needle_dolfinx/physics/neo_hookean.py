@@ -41,7 +41,8 @@ class NeoHookean(Coefficients, ViscoelasticParameters):
     """Compressible neo-Hookean elasticity (N1) with spatial Kelvin-Voigt viscosity (N2).
 
     Parameters as :class:`~needle_dolfinx.physics.tissue.ViscoelasticParameters`:
-    (E, ν) give (λ, μ) by eq. 3, (c, ν_vis) give (λ_v, μ_v); plane strain only.
+    (E, ν) give (λ, μ) by eq. 3, (c, ν_vis) give (λ_v, μ_v); plane strain only in 2D,
+    the full F in 3D (no thickness).
     """
 
     linear: bool = False
@@ -51,10 +52,14 @@ class NeoHookean(Coefficients, ViscoelasticParameters):
             raise ValueError("NeoHookean supports plane='strain' only")
 
     def energy_density(self, F, field):
-        """ψ(F) of (N1) for a 2D in-plane F (F_33 = 1); coefficients on field's mesh."""
+        """ψ(F) of (N1); coefficients on field's mesh.
+
+        In 2D F is the in-plane part (plane strain, F_33 = 1, so tr C gains 1); in 3D it
+        is the full deformation gradient.
+        """
         lam, mu = lame(self.coef(field, "E"), self.coef(field, "nu"))
         J = ufl.det(F)
-        Ic = ufl.tr(F.T * F) + 1.0
+        Ic = ufl.tr(F.T * F) + (1.0 if F.ufl_shape[0] == 2 else 0.0)
         return 0.5 * mu * (Ic - 3.0) - mu * ufl.ln(J) + 0.5 * lam * ufl.ln(J) ** 2
 
     def piola(self, F, field):
@@ -67,7 +72,7 @@ class NeoHookean(Coefficients, ViscoelasticParameters):
         lam_v, mu_v = lame(self.coef(field, "c"), self.coef(field, "nu_vis"))
         Finv = ufl.inv(F)
         d = ufl.sym(ufl.grad(v) * Finv)
-        sig = lam_v * ufl.tr(d) * ufl.Identity(2) + 2.0 * mu_v * d
+        sig = lam_v * ufl.tr(d) * ufl.Identity(F.ufl_shape[0]) + 2.0 * mu_v * d
         return ufl.det(F) * sig * Finv.T
 
     def internal_force(self, kin: StepKinematics, w, dx):
@@ -75,13 +80,13 @@ class NeoHookean(Coefficients, ViscoelasticParameters):
         P = self.piola(F, w)
         if kin.mode != "static":
             P = P + self.viscous_piola(F, kin.v_alpha, w)
-        return self.coef(w, "thickness") * ufl.inner(P, ufl.grad(w)) * dx
+        return self.thickness_of(w) * ufl.inner(P, ufl.grad(w)) * dx
 
     def mass(self, a, w, dx):
-        return self.coef(w, "thickness") * self.coef(w, "rho") * ufl.inner(a, w) * dx
+        return self.thickness_of(w) * self.coef(w, "rho") * ufl.inner(a, w) * dx
 
     def stored_energy(self, u, dx):
-        return self.coef(u, "thickness") * self.energy_density(deformation_gradient(u), u) * dx
+        return self.thickness_of(u) * self.energy_density(deformation_gradient(u), u) * dx
 
 
 def uniaxial_plane_strain(E: float, nu: float, stretch: float) -> tuple[float, float]:

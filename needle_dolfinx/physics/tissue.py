@@ -5,8 +5,13 @@ The paper writes the internal force as (eq. 4)
     F_visela = (λ_ela J_λ + μ_ela J_μ) u_N + (λ_vis J_λ + μ_vis J_μ) u̇_N,
 
 which in weak form is the stiffness a_K(u, w) = ∫ σ(u; λ_ela, μ_ela) : ε(w) dx plus the
-damping a_C(u̇, w) = ∫ σ(u̇; λ_vis, μ_vis) : ε(w) dx. The tissue is 2D with an
-out-of-plane thickness b: every form is multiplied by b, so assembled forces are in N.
+damping a_C(u̇, w) = ∫ σ(u̇; λ_vis, μ_vis) : ε(w) dx.
+
+Dimension: the forms take it from the displacement space. In 2D (the paper's model) the
+tissue has an out-of-plane thickness b: every form is multiplied by b, so assembled forces
+are in N, and ``plane`` selects plane strain or plane stress. In 3D the forms are the
+continuum's own (no b, no plane assumption): ``thickness`` and ``plane`` are ignored
+(:func:`is_planar`).
 
 A tissue model is anything with the :class:`TissueModel` members; the integrator never
 looks inside it.
@@ -54,6 +59,12 @@ def lame(modulus: float, poisson: float) -> tuple[float, float]:
     return lam, mu
 
 
+def is_planar(field) -> bool:
+    """True when ``field`` (a UFL argument or Function) is a 2-component displacement: the
+    2D model, where the out-of-plane thickness and the plane assumption apply."""
+    return field.ufl_shape[0] == 2
+
+
 def plane_lame(lam, mu, plane: str):
     """(λ, μ) for a 2D model: plane stress eliminates σ_zz = 0, replacing λ by 2λμ/(λ + 2μ)."""
     if plane == "stress":
@@ -67,7 +78,7 @@ def epsilon(w):
 
 
 def hooke(w, lam, mu):
-    """σ = λ tr ε I + 2 μ ε for a 2D field w."""
+    """σ = λ tr ε I + 2 μ ε for a field w of any dimension."""
     d = w.ufl_shape[0]
     return lam * ufl.tr(epsilon(w)) * ufl.Identity(d) + 2.0 * mu * epsilon(w)
 
@@ -83,8 +94,8 @@ class ViscoelasticParameters:
         c: viscous modulus, Pa·s (20 kPa·s).
         nu_vis: viscous Poisson ratio ν_vis (0.35).
         rho: density, kg/m^3 (soft tissue ≈ water, 1000).
-        thickness: out-of-plane thickness b, m; forces are per this thickness.
-        plane: "strain" (default) or "stress".
+        thickness: out-of-plane thickness b, m; forces are per this thickness (2D only).
+        plane: "strain" (default) or "stress" (2D only).
     """
 
     E: float = 20e3
@@ -125,6 +136,15 @@ class KelvinVoigt(ViscoelasticParameters):
             return self.c / self.E
         return None
 
+    def _lame_for(self, w, modulus, poisson):
+        """(λ, μ) of eq. 3 for the forms on w: adjusted for plane stress in 2D only."""
+        pair = lame(modulus, poisson)
+        return plane_lame(*pair, self.plane) if is_planar(w) else pair
+
+    def _thickness_for(self, w):
+        """b in 2D; 1 in 3D (no out-of-plane direction)."""
+        return self.thickness if is_planar(w) else 1.0
+
     def _constants(self, w, *values):
         # Constants, not floats: UFL would drop a zero term (c = 0 leaves no damping form)
         # and every new value would compile a new kernel.
@@ -132,13 +152,13 @@ class KelvinVoigt(ViscoelasticParameters):
         return [fem.Constant(msh, np.float64(x)) for x in values]
 
     def stiffness(self, u, w, dx):
-        b, lam, mu = self._constants(w, self.thickness, *self.lame_elastic)
+        b, lam, mu = self._constants(w, self._thickness_for(w), *self._lame_for(w, self.E, self.nu))
         return b * ufl.inner(hooke(u, lam, mu), epsilon(w)) * dx
 
     def damping(self, v, w, dx):
-        b, lam, mu = self._constants(w, self.thickness, *self.lame_viscous)
+        b, lam, mu = self._constants(w, self._thickness_for(w), *self._lame_for(w, self.c, self.nu_vis))
         return b * ufl.inner(hooke(v, lam, mu), epsilon(w)) * dx
 
     def mass(self, a, w, dx):
-        b, rho = self._constants(w, self.thickness, self.rho)
+        b, rho = self._constants(w, self._thickness_for(w), self.rho)
         return b * rho * ufl.inner(a, w) * dx

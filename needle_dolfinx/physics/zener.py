@@ -50,7 +50,7 @@ import ufl
 from dolfinx import fem
 
 from needle_dolfinx.physics.forms import Coefficients, StepKinematics
-from needle_dolfinx.physics.tissue import epsilon, lame, plane_lame
+from needle_dolfinx.physics.tissue import epsilon, is_planar, lame, plane_lame
 
 
 def _hooke(eps, lam, mu):
@@ -69,8 +69,8 @@ class Zener(Coefficients):
         tau: relaxation time τ = η_1/E_1 of the Maxwell arm, s.
         nu1: Poisson ratio of the Maxwell arm (None: = nu, so that (Z4) holds uniaxially).
         rho: density, kg/m^3.
-        thickness: out-of-plane thickness b, m.
-        plane: "strain" or "stress".
+        thickness: out-of-plane thickness b, m (2D only).
+        plane: "strain" or "stress" (2D only; a 3D displacement space is the continuum).
     """
 
     E: float = 20e3
@@ -90,12 +90,14 @@ class Zener(Coefficients):
 
     def lame_equilibrium(self, field):
         """(λ_∞, μ_∞) of (E, ν) as form coefficients on the mesh of ``field``."""
-        return plane_lame(*lame(self.coef(field, "E"), self.coef(field, "nu")), self.plane)
+        pair = lame(self.coef(field, "E"), self.coef(field, "nu"))
+        return plane_lame(*pair, self.plane) if is_planar(field) else pair
 
     def lame_arm(self, field):
         """(λ_1, μ_1) of (E_1, ν_1) as form coefficients on the mesh of ``field``."""
         nu1 = self.coef(field, "nu" if self.nu1 is None else "nu1")
-        return plane_lame(*lame(self.coef(field, "E1"), nu1), self.plane)
+        pair = lame(self.coef(field, "E1"), nu1)
+        return plane_lame(*pair, self.plane) if is_planar(field) else pair
 
     # -- internal variable ------------------------------------------------------------
     def attach(self, V) -> None:
@@ -135,17 +137,17 @@ class Zener(Coefficients):
 
     # -- the form ---------------------------------------------------------------------
     def internal_force(self, kin: StepKinematics, w, dx):
-        return self.coef(w, "thickness") * ufl.inner(self.stress(kin), epsilon(w)) * dx
+        return self.thickness_of(w) * ufl.inner(self.stress(kin), epsilon(w)) * dx
 
     def mass(self, a, w, dx):
-        return self.coef(w, "thickness") * self.coef(w, "rho") * ufl.inner(a, w) * dx
+        return self.thickness_of(w) * self.coef(w, "rho") * ufl.inner(a, w) * dx
 
     def stored_energy(self, u, dx):
         lam, mu = self.lame_equilibrium(u)
         lam1, mu1 = self.lame_arm(u)
         eps = epsilon(u)
         e = eps - self.eps_v
-        return 0.5 * self.coef(u, "thickness") * (ufl.inner(_hooke(eps, lam, mu), eps)
+        return 0.5 * self.thickness_of(u) * (ufl.inner(_hooke(eps, lam, mu), eps)
                                                   + ufl.inner(_hooke(e, lam1, mu1), e)) * dx
 
     def commit(self, kin: StepKinematics) -> None:
