@@ -1,0 +1,419 @@
+"""Tip location by signed volumes (the 3D form of eq. 7) and the needle line's trace
+through tetrahedra.
+
+Eq. 7 in 3D. With the tip p and a positively oriented tetrahedron (P_0, P_1, P_2, P_3),
+the barycentric coordinate λ_k is the signed volume of the tetrahedron with P_k replaced
+by p over the cell's volume; written with d_k = P_k - p (better conditioned),
+
+    λ_0 ∝ det(d_1, d_2, d_3), λ_1 ∝ -det(d_0, d_2, d_3),
+    λ_2 ∝ det(d_0, d_1, d_3), λ_3 ∝ -det(d_0, d_1, d_2),
+
+whose sum is det(P_1 - P_0, P_2 - P_0, P_3 - P_0) = 6 V. All λ >= 0 exactly when p is in
+the cell. The walk steps across the face opposite the most negative λ (face f is opposite
+vertex f, so that is ``neighbors[c, argmin λ]``).
+
+The line trace. The needle line p(t) = o + t n is projected along n on the plane
+normal to it: a vertex v maps to q_v = ((x_v - o)·e_1, (x_v - o)·e_2) (e_1, e_2, n
+orthonormal) with axial coordinate τ_v = (x_v - o)·n, and the line to the origin. The
+line meets a face where the origin lies in the face's projected triangle; the barycentric
+coordinates of the origin there are the crossing's three weights on the face's vertices
+(ratios of the signed areas q_a × q_b, the 2D eq. 7 in the projection). Decisions are
+made once per vertex and once per edge and cached for the whole trace, so the
+tetrahedra sharing a face, an edge or a vertex always agree about it:
+
+- vertex v is *on the line* if |q_v| <= tol h_min (then q_v is taken as 0);
+- edge (a, b), neither end on the line, *holds the line* if the origin is within
+  tol h_min of the projected edge and projects strictly inside it (two weights);
+  otherwise its side σ(a, b) = sign(q_a × q_b) (0 with an end on the line);
+- a face is *crossed in its interior* if its three edges have non-zero sides of one sign
+  (three weights).
+
+A tetrahedron's intersection with the line then runs between the lowest and the highest
+τ of these features (its entry and exit points). A point is a :class:`MeshPoint`: its
+blocks sorted with their weights (one weight for a vertex, two for an edge point, three
+for a face point), so the same point has the same value whichever cell names it.
+"""
+from __future__ import annotations
+
+import math
+from typing import List, NamedTuple, Optional, Tuple
+
+import numpy as np
+
+from needle_dolfinx.geometry.tet_topology import TetTopology
+
+__all__ = ["DEFAULT_TOL", "MeshPoint", "Crossing3D", "barycentric3d", "locate3d",
+           "locate3d_global", "trace3d"]
+
+DEFAULT_TOL = 1e-10
+
+
+class MeshPoint(NamedTuple):
+    """A point of the mesh skeleton: Σ_k weights[k] x[blocks[k]].
+
+    ``blocks`` is sorted ascending; one block for a vertex, two for a point inside an
+    edge, three for a point inside a face. The tuple itself is the point's key: the same
+    point has the same value whichever tetrahedron it was found in.
+    """
+
+    blocks: tuple
+    weights: tuple
+
+    def position(self, x: np.ndarray) -> np.ndarray:
+        """Coordinates (3,) of the point in the configuration ``x`` (n_blocks, 3)."""
+        return np.asarray(self.weights) @ x[list(self.blocks)]
+
+    @property
+    def key(self) -> tuple:
+        """A hashable key naming the point independently of the cell that holds it."""
+        return (self.blocks, self.weights)
+
+    @property
+    def kind(self) -> str:
+        """"vertex", "edge" or "face"."""
+        return ("vertex", "edge", "face")[len(self.blocks) - 1]
+
+
+class Crossing3D(NamedTuple):
+    """One tetrahedron crossed by the needle line: entry and exit points, their τ."""
+
+    cell: int
+    entry: MeshPoint
+    exit: MeshPoint
+    t_in: float
+    t_out: float
+
+
+# ---------------------------------------------------------------------- eq. 7 in 3D
+def barycentric3d(x: np.ndarray, cells: np.ndarray, c, p: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates of points in tetrahedra from signed volumes (3D eq. 7).
+
+    Args:
+        x: (n_blocks, 3) current coordinates.
+        cells: (ncells, 4) positively oriented cells (``TetTopology.cells``).
+        c: a cell id, or an array (N,) of cell ids.
+        p: a point (3,), or points (N, 3).
+
+    Returns:
+        (4,) or (N, 4): λ_0..λ_3, summing to 1; all >= 0 inside.
+    """
+    d = x[cells[c]] - np.asarray(p, dtype=float)[..., None, :]  # (..., 4, 3)
+    d0, d1, d2, d3 = d[..., 0, :], d[..., 1, :], d[..., 2, :], d[..., 3, :]
+
+    def det(a, b, cc):
+        return np.einsum("...i,...i->...", a, np.cross(b, cc))
+
+    lam = np.stack([det(d1, d2, d3), -det(d0, d2, d3), det(d0, d1, d3), -det(d0, d1, d2)],
+                   axis=-1)
+    return lam / lam.sum(axis=-1, keepdims=True)
+
+
+def _bary1(P: list, px: float, py: float, pz: float) -> Tuple[float, float, float, float]:
+    """Scalar 3D eq. 7 for one cell given its four vertices as lists (fast path)."""
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz), (dx, dy, dz) = P
+    ax -= px; ay -= py; az -= pz  # noqa: E702
+    bx -= px; by -= py; bz -= pz  # noqa: E702
+    cx -= px; cy -= py; cz -= pz  # noqa: E702
+    dx -= px; dy -= py; dz -= pz  # noqa: E702
+    # cross products shared by the four minors
+    cd = (cy * dz - cz * dy, cz * dx - cx * dz, cx * dy - cy * dx)
+    bd = (by * dz - bz * dy, bz * dx - bx * dz, bx * dy - by * dx)
+    bc = (by * cz - bz * cy, bz * cx - bx * cz, bx * cy - by * cx)
+    l0 = bx * cd[0] + by * cd[1] + bz * cd[2]
+    l1 = -(ax * cd[0] + ay * cd[1] + az * cd[2])
+    l2 = ax * bd[0] + ay * bd[1] + az * bd[2]
+    l3 = -(ax * bc[0] + ay * bc[1] + az * bc[2])
+    tot = l0 + l1 + l2 + l3
+    if tot <= 0.0:  # inverted or degenerate cell
+        return -math.inf, -math.inf, -math.inf, -math.inf
+    return l0 / tot, l1 / tot, l2 / tot, l3 / tot
+
+
+# ---------------------------------------------------------------------- location
+def locate3d_global(topo: TetTopology, x: np.ndarray, p: np.ndarray,
+                    tol: float = DEFAULT_TOL) -> Tuple[int, Optional[np.ndarray]]:
+    """Vectorized search of all cells (the fallback of :func:`locate3d`).
+
+    Returns the cell where ``p`` is deepest inside among those containing it (smallest
+    barycentric coordinate >= -tol), so the answer is deterministic on faces and edges.
+
+    Returns:
+        (cell, barycentric (4,)), or (-1, None) if no local cell contains ``p``.
+    """
+    if topo.num_cells == 0:
+        return -1, None
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = barycentric3d(x, topo.cells, slice(None), np.asarray(p, dtype=float)[:3])
+    m = lam.min(axis=1)
+    m[~np.isfinite(m)] = -np.inf
+    c = int(np.argmax(m))
+    if m[c] >= -tol:
+        return c, lam[c]
+    return -1, None
+
+
+def locate3d(topo: TetTopology, x: np.ndarray, p: np.ndarray, start_cell: int = 0,
+             tol: float = DEFAULT_TOL) -> Tuple[int, Optional[np.ndarray]]:
+    """Tetrahedron containing point ``p`` in the configuration ``x`` (3D eq. 7).
+
+    Walks from ``start_cell`` across the face opposite the most negative barycentric
+    coordinate: O(1) steps when the point moved little since ``start_cell`` was found.
+    If the walk reaches the boundary of the local mesh or comes back to a cell, the
+    vectorized :func:`locate3d_global` decides.
+
+    Args:
+        topo: mesh topology.
+        x: (n_blocks, 3) current coordinates.
+        p: point (3,).
+        start_cell: cell to start from (e.g. the previous answer).
+        tol: relative barycentric tolerance; a point on a face, edge or vertex (within
+            tol) belongs to every cell sharing it, and any of them may be returned.
+
+    Returns:
+        (cell, barycentric (4,) in the cell's vertex order), or (-1, None) if ``p`` is
+        outside the local mesh.
+    """
+    cl, nl = topo.cell_list, topo.neighbor_list
+    nc = len(cl)
+    if nc == 0:
+        return -1, None
+    px, py, pz = float(p[0]), float(p[1]), float(p[2])
+    c = int(start_cell) if 0 <= start_cell < nc else 0
+    visited = set()
+    for _ in range(nc):
+        lam = _bary1([x[v].tolist() for v in cl[c]], px, py, pz)
+        k = min(range(4), key=lam.__getitem__)
+        if lam[k] >= -tol:
+            return c, np.array(lam)
+        if lam[k] == -math.inf:
+            break
+        visited.add(c)
+        nxt = nl[c][k]  # across the face opposite vertex k: p lies beyond its plane
+        if nxt < 0 or nxt in visited:
+            break
+        c = nxt
+    return locate3d_global(topo, x, p, tol)
+
+
+# ---------------------------------------------------------------------- line trace
+class _Line3:
+    """The needle line o + t n with the per-vertex and per-edge decisions cached."""
+
+    __slots__ = ("x", "o", "n", "e1", "e2", "eps", "vcache", "ecache", "fcache", "forced")
+
+    def __init__(self, x: np.ndarray, o, n, eps: float) -> None:
+        self.x = x
+        self.o = [float(v) for v in o[:3]]
+        nn = np.asarray(n, dtype=float)[:3]
+        self.n = nn.tolist()
+        # e1, e2: an orthonormal basis of the plane normal to n (from the axis least
+        # aligned with n, so that the basis is well conditioned).
+        k = int(np.argmin(np.abs(nn)))
+        a = np.zeros(3)
+        a[k] = 1.0
+        e1 = np.cross(nn, a)
+        e1 /= np.linalg.norm(e1)
+        self.e1 = e1.tolist()
+        self.e2 = np.cross(nn, e1).tolist()
+        self.eps = eps
+        self.vcache: dict = {}
+        self.ecache: dict = {}
+        self.fcache: dict = {}
+        self.forced: Optional[int] = None  # a vertex taken as on the line (N_C)
+
+    def vertex(self, v: int) -> Tuple[float, float, float, bool]:
+        """(q_1, q_2, τ, on the line) of vertex v."""
+        r = self.vcache.get(v)
+        if r is None:
+            px, py, pz = self.x[v].tolist()
+            o, e1, e2, n = self.o, self.e1, self.e2, self.n
+            rx, ry, rz = px - o[0], py - o[1], pz - o[2]
+            q1 = rx * e1[0] + ry * e1[1] + rz * e1[2]
+            q2 = rx * e2[0] + ry * e2[1] + rz * e2[2]
+            tau = rx * n[0] + ry * n[1] + rz * n[2]
+            on = v == self.forced or math.hypot(q1, q2) <= self.eps
+            r = (0.0, 0.0, tau, True) if on else (q1, q2, tau, False)
+            self.vcache[v] = r
+        return r
+
+    def edge(self, a: int, b: int) -> Tuple[float, int, Optional[MeshPoint], float]:
+        """(q_a × q_b, side σ, the point where the edge holds the line or None, its τ)
+        for a < b."""
+        key = (a, b)
+        r = self.ecache.get(key)
+        if r is None:
+            qa1, qa2, ta, ona = self.vertex(a)
+            qb1, qb2, tb, onb = self.vertex(b)
+            cr = qa1 * qb2 - qa2 * qb1
+            pt, t = None, 0.0
+            if ona or onb:
+                sg = 0
+            else:
+                d1, d2 = qb1 - qa1, qb2 - qa2
+                ll = d1 * d1 + d2 * d2
+                s = -(qa1 * d1 + qa2 * d2) / ll if ll > 0.0 else -1.0
+                if abs(cr) <= self.eps * math.sqrt(ll) and 0.0 < s < 1.0:
+                    sg, pt, t = 0, MeshPoint((a, b), (1.0 - s, s)), (1.0 - s) * ta + s * tb
+                else:
+                    sg = 0 if cr == 0.0 else (1 if cr > 0.0 else -1)
+            r = (cr, sg, pt, t)
+            self.ecache[key] = r
+        return r
+
+    def face(self, a: int, b: int, c: int) -> Optional[Tuple[MeshPoint, float]]:
+        """The interior crossing of face (a < b < c) and its τ, or None."""
+        key = (a, b, c)
+        if key in self.fcache:
+            return self.fcache[key]
+        cab, sab, _, _ = self.edge(a, b)
+        cbc, sbc, _, _ = self.edge(b, c)
+        cac, sac, _, _ = self.edge(a, c)
+        r = None
+        # sides of the cycle a -> b -> c -> a: σ(a, b), σ(b, c), σ(c, a) = -σ(a, c)
+        if sab != 0 and sab == sbc and sab == -sac:
+            la, lb, lc = cbc, -cac, cab  # origin's barycentric coordinates (areas)
+            tot = la + lb + lc
+            la, lb, lc = la / tot, lb / tot, lc / tot
+            ta, tb, tc = self.vertex(a)[2], self.vertex(b)[2], self.vertex(c)[2]
+            r = (MeshPoint((a, b, c), (la, lb, lc)), la * ta + lb * tb + lc * tc)
+        self.fcache[key] = r
+        return r
+
+    def features(self, cell: list) -> List[Tuple[float, MeshPoint]]:
+        """Every point where the line meets the cell's boundary, with its τ."""
+        out = []
+        for v in cell:
+            q1, q2, tau, on = self.vertex(v)
+            if on:
+                out.append((tau, MeshPoint((v,), (1.0,))))
+        s = sorted(cell)
+        for i in range(4):
+            for j in range(i + 1, 4):
+                _, _, pt, t = self.edge(s[i], s[j])
+                if pt is not None:
+                    out.append((t, pt))
+        for skip in range(4):
+            f = [s[k] for k in range(4) if k != skip]
+            r = self.face(f[0], f[1], f[2])
+            if r is not None:
+                out.append((r[1], r[0]))
+        return out
+
+    def clip(self, cell: list):
+        """(entry, t_in, exit, t_out) of the line in the cell, or None if it misses it."""
+        feats = self.features(cell)
+        if not feats:
+            return None
+        lo = min(feats, key=lambda f: (f[0], f[1]))
+        hi = max(feats, key=lambda f: (f[0], f[1]))
+        return lo[1], lo[0], hi[1], hi[0]
+
+
+def _enter(topo: TetTopology, line: _Line3, point: MeshPoint, t_in: float, exclude) -> Tuple[int, MeshPoint, float]:
+    """The cell around a vertex or edge point that the line enters going forward from it.
+
+    Among the cells of the point's star (not in ``exclude``) that the line meets at the
+    point, the one it leaves farthest ahead (ties: the lowest cell id, so every process
+    choosing on the same band agrees). A cell merely touched at the point does not count.
+
+    Returns:
+        (cell, exit point, t_out), or (-1, None, t_in) if the line leaves the mesh there.
+    """
+    cl = topo.cell_list
+    if len(point.blocks) == 1:
+        cand = topo.star_list(point.blocks[0])
+    else:
+        cand = topo.edge_star_list(point.blocks[0], point.blocks[1])
+    best = (-1, None, t_in)
+    for c in sorted(cand):
+        if c in exclude:
+            continue
+        feats = line.features(cl[c])
+        if not any(p == point for _, p in feats):
+            continue
+        t_out, ex = max(feats, key=lambda f: (f[0], f[1]))
+        if t_out > t_in and (best[0] < 0 or t_out > best[2]):
+            best = (c, ex, t_out)
+    return best
+
+
+def trace3d(topo: TetTopology, x: np.ndarray, o: np.ndarray, n: np.ndarray, t_start: float,
+            start_cell: int, t_end: float, tol: float = DEFAULT_TOL,
+            start_vertex: Optional[int] = None) -> List[Crossing3D]:
+    """Tetrahedra crossed by the needle line p(t) = o + t n from t_start to t_end, in order.
+
+    The walk goes from cell to cell through the point where the line leaves the current
+    one: across a face to the neighbour behind it, through an edge or a vertex to the
+    cell of its star that the line enters (:func:`_enter`). It stops in the first cell
+    whose exit is at or beyond ``t_end`` (that cell contains p(t_end)).
+
+    Args:
+        topo: mesh topology.
+        x: (n_blocks, 3) current coordinates.
+        o: (3,) line origin; n: (3,) unit direction.
+        t_start: parameter of the start point, on ``start_cell``'s boundary; the walk
+            uses the line's own intersection with ``start_cell``. If ``t_end <= t_start``
+            only the start cell is returned.
+        start_cell: first cell; with ``start_vertex`` given it may be -1 (then the cell
+            of the vertex's star that the line enters is used).
+        t_end: parameter where the walk stops (the tip).
+        tol: relative tolerance (module docstring).
+        start_vertex: a vertex where the line starts (e.g. N_C), taken as on the line.
+
+    Returns:
+        One :class:`Crossing3D` per cell; the exit of one cell is the entry of the next
+        (the same :class:`MeshPoint`).
+
+    Raises:
+        ValueError: the line misses ``start_cell``, leaves the local mesh before
+            ``t_end``, or comes back to a cell (tangled mesh).
+    """
+    line = _Line3(x, o, n, tol * topo.h_min)
+    cl, nl = topo.cell_list, topo.neighbor_list
+    if start_vertex is not None:
+        v = int(start_vertex)
+        line.forced = v
+        entry = MeshPoint((v,), (1.0,))
+        t_in = line.vertex(v)[2]
+        exclude = () if start_cell < 0 else set(topo.star_list(v)) - {int(start_cell)}
+        c, ex, t_out = _enter(topo, line, entry, t_in, exclude)
+        if c < 0:
+            raise ValueError(f"needle line leaves the mesh at vertex {v} (t = {t_start:.6g}) "
+                             "while the tip is still ahead")
+    else:
+        c = int(start_cell)
+        clip = line.clip(cl[c])
+        if clip is None:
+            raise ValueError(f"needle line does not meet start cell {c} in the current "
+                             "configuration")
+        entry, t_in, ex, t_out = clip
+    out = [Crossing3D(c, entry, ex, t_in, t_out)]
+    visited = {c}
+    if t_end <= t_start:
+        return out
+    while t_out < t_end:
+        if len(ex.blocks) == 3:
+            k = next(i for i, v in enumerate(cl[c]) if v not in ex.blocks)
+            nxt = nl[c][k]
+            if nxt < 0:
+                raise ValueError(f"needle line leaves the local mesh at t = {t_out:.6g} "
+                                 f"(face {ex.blocks}) while the tip is still ahead "
+                                 f"(t = {t_end:.6g})")
+            clip = line.clip(cl[nxt])
+            t_next = clip[3] if clip is not None else t_out
+            ex_next = clip[2] if clip is not None else None
+            if ex_next is None or t_next <= t_out:
+                raise ValueError(f"needle line does not go on into cell {nxt} at t = "
+                                 f"{t_out:.6g}: tangled mesh")
+        else:
+            nxt, ex_next, t_next = _enter(topo, line, ex, t_out, visited)
+            if nxt < 0:
+                raise ValueError(f"needle line leaves the local mesh at t = {t_out:.6g} "
+                                 f"({ex.kind} {ex.blocks}) while the tip is still ahead "
+                                 f"(t = {t_end:.6g})")
+        if nxt in visited:
+            raise ValueError(f"needle line comes back to cell {nxt}: tangled mesh")
+        visited.add(nxt)
+        out.append(Crossing3D(nxt, ex, ex_next, t_out, t_next))
+        c, ex, t_out = nxt, ex_next, t_next
+    return out
