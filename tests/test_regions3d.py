@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from needle_dolfinx.geometry.regions3d import RegionChain3D
@@ -176,12 +176,16 @@ def check_on_line_and_travel(topo, X, ch, o, n, nc, t):
     assert _dist_to_line(np.array(pts), o, n).max() < 1e-12 * L
     lens = ch.contact_lengths(X, o + t * n)
     assert lens.sum() == pytest.approx(t, rel=1e-12, abs=1e-17)
+    if t == 0.0:  # the tip at N_C: one region, no travel to compare cells with
+        assert len(ch) == 1
+        return
     # the cells against the independent clip of the segment with every tetrahedron
     lo, hi = clip_segment(X, topo.cells, o, n, 0.0, t)
     cells = ch.cells.tolist()
-    crossed = set(np.nonzero(hi - lo > 1e-9 * L)[0].tolist())
+    thr = 1e-9 * min(t, L)  # a positive length, also for a tip just below N_C
+    crossed = set(np.nonzero(hi - lo > thr)[0].tolist())
     assert set(cells) <= crossed
-    ok = np.isfinite(lo) & np.isfinite(hi) & (hi - lo > 1e-9 * L)
+    ok = np.isfinite(lo) & np.isfinite(hi) & (hi - lo > thr)
     with np.errstate(invalid="ignore"):  # inf - inf for cells the line misses
         mid = o[None] + 0.5 * np.where(ok, lo + hi, 0.0)[:, None] * n[None]
     lam = np.full((topo.num_cells, 4), -1.0)
@@ -306,6 +310,19 @@ _MOVE = st.one_of(st.tuples(st.just("move"), st.one_of(st.just(0.0), st.floats(0
 _MOVES = st.lists(_MOVE, min_size=4, max_size=25)
 
 
+def smooth_displacement(X, amplitude, seed):
+    """A random smooth displacement field: three random Fourier modes per component with
+    wavelengths of 20-80 mm, largest nodal value ``amplitude`` (tissue moves smoothly;
+    independent noise per node would rotate the faces along the needle at random)."""
+    rng = np.random.default_rng(seed)
+    u = np.zeros_like(X)
+    for d in range(3):
+        for _ in range(3):
+            k = rng.uniform(2 * np.pi / 0.08, 2 * np.pi / 0.02, 3) * rng.choice([-1, 1], 3)
+            u[:, d] += rng.uniform(-1, 1) * np.sin(X @ k + rng.uniform(0, 2 * np.pi))
+    return amplitude * u / np.abs(u).max()
+
+
 def _run_moves(name, n, moves, shake):
     topo = mesh(name)
     X = topo.X
@@ -318,34 +335,35 @@ def _run_moves(name, n, moves, shake):
     x = X
     ch.update(x, t)
     assert len(ch) == 0
-    prev_pts, prev_w = [], np.zeros((0, 2, 4))
+    prev_pts, prev_w, prev_cells = [], np.zeros((0, 2, 4)), []
     for kind, val in moves + [("move", -1e9)]:  # ... and finally all the way out
         if kind == "shake":
             if not shake:
                 continue
-            # random small node displacements (a fraction of the smallest edge)
-            rng = np.random.default_rng(val)
-            x = X + 0.02 * topo.h_min * rng.uniform(-1, 1, X.shape)
+            x = X + smooth_displacement(X, 0.02 * topo.h_min, val)
         else:
             t = float(np.clip(t + val * step, -step, t_hi))
         a = ch.regions[-1].entry.position(x) if len(ch) else x[nc]
         R_before = len(ch)
+        refolds_before = ch.num_refolds
         changed = ch.update(x, t)
         check_chain(topo, x, ch, o, n, nc, t)
         if x is X:
             check_on_line_and_travel(topo, X, ch, o, n, nc, max(t, 0.0))
         pts = ch.entry_points
-        assert changed == (pts != prev_pts)
-        # regions that stayed shaft regions kept their points and weights exactly
-        k = min(len(prev_pts), len(pts)) - 1
+        assert changed == (pts != prev_pts or ch.cells.tolist() != prev_cells)
+        # regions that stayed shaft regions kept their points and weights exactly (each
+        # refold re-traces the last shaft region: one fewer)
+        refolds = ch.num_refolds - refolds_before
+        k = min(len(prev_pts), len(pts)) - 1 - refolds
         if k > 0:
-            assert pts[:k] == prev_pts[:k]
+            assert pts[:k] == prev_pts[:k] and ch.cells.tolist()[:k] == prev_cells[:k]
             assert np.array_equal(ch.weights[:k], prev_w[:k])
         # the points found by this update lie on the parallel to n through LR_T's entry
-        if len(ch) > R_before and R_before > 0:
+        if len(ch) > R_before and R_before > 0 and ch.num_refolds == refolds_before:
             new = np.array([lr.entry.position(x) for lr in ch.regions[R_before:]])
             assert _dist_to_line(new, a, n).max() < 1e-12 * L
-        prev_pts, prev_w = pts, ch.weights.copy()
+        prev_pts, prev_w, prev_cells = pts, ch.weights.copy(), ch.cells.tolist()
     assert len(ch) == 0  # withdrawn
 
 
@@ -353,16 +371,20 @@ def _run_moves(name, n, moves, shake):
                                        ("kuhn", np.array([0.0, 0.0, -1.0])),
                                        ("kuhn", needle_axis(30.0, 30.0))])
 @given(moves=_MOVES)
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.data_too_large, HealthCheck.too_slow])
 def test_chain_invariants(name, axis, moves):
     """Insert, hold and retract in the undeformed mesh: every invariant, and the lengths
     sum to the travel to 1e-12."""
     _run_moves(name, axis, moves, shake=False)
 
 
-@pytest.mark.parametrize("name,axis", [("gmsh_vertical", GEOM_V.axis), ("gmsh_oblique", GEOM_O.axis)])
+@pytest.mark.parametrize("name,axis", [("gmsh_vertical", GEOM_V.axis), ("gmsh_oblique", GEOM_O.axis),
+                                       ("kuhn", np.array([0.0, 0.0, -1.0])),
+                                       ("kuhn", needle_axis(45.0, 0.0))])
 @given(moves=_MOVES)
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.data_too_large, HealthCheck.too_slow])
 def test_chain_invariants_with_node_motion(name, axis, moves):
     """The same with random small node displacements between the moves."""
     _run_moves(name, axis, moves, shake=True)
@@ -379,3 +401,45 @@ def test_reinsertion_reproduces_the_chain():
     assert len(ch) == 0
     ch.update(topo.X, 0.03)
     assert np.array_equal(ch.cells, cells) and ch.entry_points == pts
+
+
+# ---------------------------------------------------------------------- degenerate motion
+def test_tip_region_moves_around_its_entry_edge():
+    """A 45° line through the midpoint of a grid diagonal (an edge): after the tissue
+    moves, the parallel through that frozen edge point only touches LR_T's cell there and
+    goes on through another cell of the edge's star, which becomes LR_T (same entry)."""
+    topo = mesh("kuhn")
+    X = topo.X
+    nc = nc_of(topo)
+    o, n = X[nc], needle_axis(45.0, 0.0)
+    ch = RegionChain3D(topo, o, n, nc)
+    ch.update(X, 0.0105)
+    entry = ch.regions[-1].entry
+    assert entry.kind == "edge" and entry.weights == pytest.approx((0.5, 0.5), abs=1e-14)
+    before = ch.cells.tolist()
+    x = X + smooth_displacement(X, 0.02 * topo.h_min, 1)
+    assert ch.update(x, 0.0105)  # the cells changed
+    assert ch.cells.tolist()[0] == before[0] and ch.cells.tolist()[1] != before[1]
+    assert ch.regions[-1].entry == entry and ch.num_refolds == 0
+    check_chain(topo, x, ch, o, n, nc, 0.0105)
+
+
+def test_refold_drops_the_tip_region():
+    """A vertical line passing near a vertex through thin fans of cells: the tissue moves
+    so that the faces at LR_T's entry turn past the axis and the line beyond that entry
+    goes back into the previous region's cell. LR_T is dropped as on retraction and the
+    previous region traced again; the chain stays consistent."""
+    topo = mesh("kuhn")
+    X = topo.X
+    nc = nc_of(topo)
+    o, n = X[nc], np.array([0.0, 0.0, -1.0])
+    ch = RegionChain3D(topo, o, n, nc)
+    x = X + smooth_displacement(X, 0.02 * topo.h_min, 0)
+    ch.update(x, 0.03)
+    cells = ch.cells.tolist()
+    x = X + smooth_displacement(X, 0.02 * topo.h_min, 2)
+    assert ch.update(x, 0.03)
+    assert ch.num_refolds == 1
+    assert ch.cells.tolist()[-1] == cells[-2]  # the previous region holds the tip again
+    assert ch.cells.tolist()[:-1] == cells[:-2]
+    check_chain(topo, x, ch, o, n, nc, 0.03)

@@ -18,7 +18,8 @@ from typing import Iterator, List, Optional
 import numpy as np
 
 from needle_dolfinx.geometry.tet_topology import TetTopology
-from needle_dolfinx.geometry.tip3d import DEFAULT_TOL, Crossing3D, MeshPoint, _bary1, trace3d
+from needle_dolfinx.geometry.tip3d import (DEFAULT_TOL, Crossing3D, LineReentersCell, MeshPoint,
+                                           _bary1, trace3d)
 
 __all__ = ["MeshPoint", "LocalRegion3D", "RegionChain3D"]
 
@@ -62,7 +63,13 @@ class RegionChain3D:
       crossed before the tip's cell become shaft regions, their exits computed from the
       current coordinates and then frozen;
     - backward: while the tip is behind LR_T's entry point ((x_entry - o)·n > t_tip), LR_T
-      is dropped and the previous region becomes LR_T with its frozen entry.
+      is dropped and the previous region becomes LR_T with its frozen entry;
+    - degenerate: if the line through LR_T's entry only touches LR_T's cell there and goes
+      on through another cell around a vertex or edge entry, LR_T moves to that cell (same
+      entry); if it goes back into the previous region's cell (the faces at the entry
+      turned past the axis as the tissue moved), LR_T is dropped as on retraction and the
+      previous region is traced again from its entry (its exit is then found anew:
+      ``num_refolds`` counts these). Any other return into a chain cell raises.
 
     Arrays for the load code (R regions, end 0 = entry, end 1 = exit, or the tip for
     LR_T): ``nodes`` (R, 2, 4), the region's cell vertices for both ends, and ``weights``
@@ -92,6 +99,9 @@ class RegionChain3D:
         self.tol = float(tol)
         self._regions: List[LocalRegion3D] = []
         self._cellset: set = set()
+        #: Times LR_T was dropped because the line went back into the previous region's
+        #: cell right at LR_T's entry (faces turned past the axis; see :meth:`update`).
+        self.num_refolds: int = 0
         cap = 16
         self._nodes = np.zeros((cap, 2, 4), dtype=np.int32)
         self._weights = np.zeros((cap, 2, 4))
@@ -200,9 +210,27 @@ class RegionChain3D:
         else:
             # From LR_T's entry point as it is now, on the parallel to the axis through it
             # (the needle line itself while the shaft points stay on it).
-            lr = regs[-1]
-            o_s, tau = self._axis_through(lr.entry.position(x))
-            xs = trace3d(self.topo, x, o_s, n, tau, lr.cell, t_tip, self.tol)
+            while True:
+                lr = regs[-1]
+                o_s, tau = self._axis_through(lr.entry.position(x))
+                try:
+                    xs = trace3d(self.topo, x, o_s, n, tau, lr.cell, t_tip, self.tol,
+                                 start_point=lr.entry, exclude=self._cellset - {lr.cell})
+                    break
+                except LineReentersCell as err:
+                    # Right at LR_T's entry the line goes back into the previous region's
+                    # cell: the faces there turned past the needle axis, LR_T's stretch has
+                    # zero length. LR_T is dropped (as on retraction) and the previous
+                    # region traced again from its frozen entry.
+                    if not (err.first and len(regs) > 1 and err.cell == regs[-2].cell):
+                        raise ValueError(str(err)) from None
+                    self._cellset.discard(regs.pop().cell)
+                    self._make_tip(len(regs) - 1)
+                    self.num_refolds += 1
+                    changed = True
+            if xs[0].cell != lr.cell:
+                self._reseat_tip(xs[0].cell)
+                changed = True
             if len(xs) > 1:
                 self._append(xs, first_is_new=False)
                 changed = True
@@ -235,6 +263,22 @@ class RegionChain3D:
         w[:] = 0.0
         for b, wb in zip(p.blocks, p.weights):
             w[cell.index(b)] = wb
+
+    def _reseat_tip(self, cell: int) -> None:
+        """LR_T moves to another cell around its frozen entry point (a vertex or edge point).
+
+        Once nodes near the line drift, the parallel to the axis through LR_T's entry may
+        only touch LR_T's cell at that point and go on through another cell of the point's
+        star; the tip is in that one, and the entry stays the same point.
+        """
+        r = len(self._regions) - 1
+        lr = self._regions[r]
+        self._cellset.discard(lr.cell)
+        lr.cell = cell
+        self._cellset.add(cell)
+        self._cells[r] = cell
+        self._set_end(r, 0, lr.entry, self.topo.cell_list[cell])
+        self._nodes[r, 1] = self.topo.cell_list[cell]
 
     def _make_tip(self, r: int) -> None:
         """Region r becomes LR_T: keep the frozen entry, drop the exit."""

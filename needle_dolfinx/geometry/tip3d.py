@@ -42,8 +42,8 @@ import numpy as np
 
 from needle_dolfinx.geometry.tet_topology import TetTopology
 
-__all__ = ["DEFAULT_TOL", "MeshPoint", "Crossing3D", "barycentric3d", "locate3d",
-           "locate3d_global", "trace3d"]
+__all__ = ["DEFAULT_TOL", "MeshPoint", "Crossing3D", "LineReentersCell", "barycentric3d",
+           "locate3d", "locate3d_global", "trace3d"]
 
 DEFAULT_TOL = 1e-10
 
@@ -313,7 +313,7 @@ def _enter(topo: TetTopology, line: _Line3, point: MeshPoint, t_in: float, exclu
     """The cell around a vertex or edge point that the line enters going forward from it.
 
     Among the cells of the point's star (not in ``exclude``) that the line meets at the
-    point, the one it leaves farthest ahead (ties: the lowest cell id, so every process
+    point's vertex or edge, the one it leaves farthest ahead (ties: the lowest cell id, so every process
     choosing on the same band agrees). A cell merely touched at the point does not count.
 
     Returns:
@@ -329,7 +329,9 @@ def _enter(topo: TetTopology, line: _Line3, point: MeshPoint, t_in: float, exclu
         if c in exclude:
             continue
         feats = line.features(cl[c])
-        if not any(p == point for _, p in feats):
+        # The same vertex or edge (a frozen start point's weights, found anew on the line
+        # through its current position, agree only to round-off).
+        if not any(p.blocks == point.blocks for _, p in feats):
             continue
         t_out, ex = max(feats, key=lambda f: (f[0], f[1]))
         if t_out > t_in and (best[0] < 0 or t_out > best[2]):
@@ -339,7 +341,8 @@ def _enter(topo: TetTopology, line: _Line3, point: MeshPoint, t_in: float, exclu
 
 def trace3d(topo: TetTopology, x: np.ndarray, o: np.ndarray, n: np.ndarray, t_start: float,
             start_cell: int, t_end: float, tol: float = DEFAULT_TOL,
-            start_vertex: Optional[int] = None) -> List[Crossing3D]:
+            start_vertex: Optional[int] = None, start_point: Optional[MeshPoint] = None,
+            exclude=()) -> List[Crossing3D]:
     """Tetrahedra crossed by the needle line p(t) = o + t n from t_start to t_end, in order.
 
     The walk goes from cell to cell through the point where the line leaves the current
@@ -359,24 +362,35 @@ def trace3d(topo: TetTopology, x: np.ndarray, o: np.ndarray, n: np.ndarray, t_st
         t_end: parameter where the walk stops (the tip).
         tol: relative tolerance (module docstring).
         start_vertex: a vertex where the line starts (e.g. N_C), taken as on the line.
+        start_point: the point of ``start_cell``'s boundary where the line starts (e.g.
+            LR_T's entry). If the line only touches ``start_cell`` there (nodes near the
+            line drifted), the walk goes on from that point instead: through a vertex or
+            edge point into the cell of its star that the line enters (the first
+            crossing then names that cell), through a face point into the cell behind.
+        exclude: cells the walk must not enter (those already in the chain): reaching
+            one raises :class:`LineReentersCell`.
 
     Returns:
         One :class:`Crossing3D` per cell; the exit of one cell is the entry of the next
         (the same :class:`MeshPoint`).
 
     Raises:
+        LineReentersCell: the walk reaches a cell of ``exclude``.
         ValueError: the line misses ``start_cell``, leaves the local mesh before
             ``t_end``, or comes back to a cell (tangled mesh).
     """
     line = _Line3(x, o, n, tol * topo.h_min)
     cl, nl = topo.cell_list, topo.neighbor_list
+    exclude = set(exclude)
     if start_vertex is not None:
         v = int(start_vertex)
         line.forced = v
         entry = MeshPoint((v,), (1.0,))
         t_in = line.vertex(v)[2]
-        exclude = () if start_cell < 0 else set(topo.star_list(v)) - {int(start_cell)}
-        c, ex, t_out = _enter(topo, line, entry, t_in, exclude)
+        skip = set(exclude)
+        if start_cell >= 0:
+            skip |= set(topo.star_list(v)) - {int(start_cell)}
+        c, ex, t_out = _enter(topo, line, entry, t_in, skip)
         if c < 0:
             raise ValueError(f"needle line leaves the mesh at vertex {v} (t = {t_start:.6g}) "
                              "while the tip is still ahead")
@@ -387,32 +401,83 @@ def trace3d(topo: TetTopology, x: np.ndarray, o: np.ndarray, n: np.ndarray, t_st
             raise ValueError(f"needle line does not meet start cell {c} in the current "
                              "configuration")
         entry, t_in, ex, t_out = clip
+        # Nothing of the start cell ahead of the start point (the line touches the cell
+        # there only, or crosses it behind the point): it goes on through another cell
+        # around that point.
+        ahead = t_out > t_start + line.eps
+        if start_point is not None and t_end > t_start and not ahead:
+            entry, ex, t_in, t_out = start_point, start_point, t_start, t_start
+            if len(start_point.blocks) < 3:
+                c2, ex2, t2 = _next_cell(topo, line, c, start_point, t_in, {c}, exclude, t_end,
+                                         first=True)
+                return _walk(topo, line, [Crossing3D(c2, start_point, ex2, t_in, t2)],
+                             {c, c2}, exclude, t_end)
     out = [Crossing3D(c, entry, ex, t_in, t_out)]
-    visited = {c}
     if t_end <= t_start:
         return out
-    while t_out < t_end:
-        if len(ex.blocks) == 3:
-            k = next(i for i, v in enumerate(cl[c]) if v not in ex.blocks)
-            nxt = nl[c][k]
-            if nxt < 0:
-                raise ValueError(f"needle line leaves the local mesh at t = {t_out:.6g} "
-                                 f"(face {ex.blocks}) while the tip is still ahead "
-                                 f"(t = {t_end:.6g})")
-            clip = line.clip(cl[nxt])
-            t_next = clip[3] if clip is not None else t_out
-            ex_next = clip[2] if clip is not None else None
-            if ex_next is None or t_next <= t_out:
-                raise ValueError(f"needle line does not go on into cell {nxt} at t = "
-                                 f"{t_out:.6g}: tangled mesh")
-        else:
-            nxt, ex_next, t_next = _enter(topo, line, ex, t_out, visited)
-            if nxt < 0:
-                raise ValueError(f"needle line leaves the local mesh at t = {t_out:.6g} "
-                                 f"({ex.kind} {ex.blocks}) while the tip is still ahead "
-                                 f"(t = {t_end:.6g})")
+    return _walk(topo, line, out, {c}, exclude, t_end,
+                 first=start_point is not None and not ahead)
+
+
+class LineReentersCell(ValueError):
+    """The walk reached a cell it was told to avoid (one already in the region chain).
+
+    Attributes:
+        cell: that cell.
+        first: True if it happened right at the start point, the line only touching the
+            start cell there (the start cell's stretch of line has zero length).
+    """
+
+    def __init__(self, cell: int, t: float, first: bool) -> None:
+        super().__init__(f"needle line re-enters cell {cell} at t = {t:.6g}, already in the "
+                         "chain: the tissue folded across the needle")
+        self.cell = cell
+        self.first = first
+
+
+def _next_cell(topo: TetTopology, line: _Line3, c: int, ex: MeshPoint, t_out: float,
+               visited: set, exclude: set, t_end: float, first: bool = False):
+    """(next cell, its exit, t_out) after leaving cell c at ``ex``.
+
+    Raises:
+        LineReentersCell: the line goes on into a cell of ``exclude``.
+        ValueError: it leaves the local mesh, or comes back to a visited cell.
+    """
+    cl, nl = topo.cell_list, topo.neighbor_list
+    if len(ex.blocks) == 3:
+        k = next(i for i, v in enumerate(cl[c]) if v not in ex.blocks)
+        nxt = nl[c][k]
+        if nxt < 0:
+            raise ValueError(f"needle line leaves the local mesh at t = {t_out:.6g} "
+                             f"(face {ex.blocks}) while the tip is still ahead "
+                             f"(t = {t_end:.6g})")
+        if nxt in exclude:
+            raise LineReentersCell(nxt, t_out, first)
         if nxt in visited:
             raise ValueError(f"needle line comes back to cell {nxt}: tangled mesh")
+        clip = line.clip(cl[nxt])
+        if clip is None or clip[3] <= t_out:
+            raise ValueError(f"needle line does not go on into cell {nxt} at t = "
+                             f"{t_out:.6g}: tangled mesh")
+        return nxt, clip[2], clip[3]
+    nxt, ex_next, t_next = _enter(topo, line, ex, t_out, visited | exclude)
+    if nxt < 0:
+        other = _enter(topo, line, ex, t_out, visited)[0]
+        if other >= 0 and other in exclude:
+            raise LineReentersCell(other, t_out, first)
+        raise ValueError(f"needle line leaves the local mesh at t = {t_out:.6g} "
+                         f"({ex.kind} {ex.blocks}) while the tip is still ahead "
+                         f"(t = {t_end:.6g})")
+    return nxt, ex_next, t_next
+
+
+def _walk(topo: TetTopology, line: _Line3, out: list, visited: set, exclude: set,
+          t_end: float, first: bool = False) -> List[Crossing3D]:
+    """Extend the crossings ``out`` cell by cell until the exit reaches ``t_end``."""
+    c, ex, t_out = out[-1].cell, out[-1].exit, out[-1].t_out
+    while t_out < t_end:
+        nxt, ex_next, t_next = _next_cell(topo, line, c, ex, t_out, visited, exclude, t_end,
+                                          first=first and len(out) == 1)
         visited.add(nxt)
         out.append(Crossing3D(nxt, ex, ex_next, t_out, t_next))
         c, ex, t_out = nxt, ex_next, t_next
