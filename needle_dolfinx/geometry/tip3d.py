@@ -29,7 +29,10 @@ tetrahedra sharing a face, an edge or a vertex always agree about it:
   (three weights).
 
 A tetrahedron's intersection with the line then runs between the lowest and the highest
-τ of these features (its entry and exit points). A point is a :class:`MeshPoint`: its
+τ of these features (its entry and exit points). Through a face the walk goes to the
+neighbour behind it; through an edge or a vertex to the cell of its star that the line
+leaves farthest ahead (ties: the lowest cell id); a cell merely touched there does not
+count, so every crossing made has positive length. A point is a :class:`MeshPoint`: its
 blocks sorted with their weights (one weight for a vertex, two for an edge point, three
 for a face point), so the same point has the same value whichever cell names it.
 """
