@@ -443,3 +443,39 @@ def test_refold_drops_the_tip_region():
     assert ch.cells.tolist()[-1] == cells[-2]  # the previous region holds the tip again
     assert ch.cells.tolist()[:-1] == cells[:-2]
     check_chain(topo, x, ch, o, n, nc, 0.03)
+
+
+@pytest.mark.parametrize("name", ["gmsh_oblique", "kuhn"])
+def test_points_have_the_same_key_from_every_cell(name):
+    """Each crossing point, found anew from every cell that holds it (a fresh line each
+    time, nothing cached in common), is the same MeshPoint: the key does not depend on the
+    cell that names it."""
+    from needle_dolfinx.geometry.tip3d import _Line3
+    topo = mesh(name)
+    X = topo.X
+    nc = nc_of(topo)
+    rng = np.random.default_rng(11)
+    n_checked = {"vertex": 0, "edge": 0, "face": 0}
+    # on the structured box also the axes along its edges (vertices) and its face
+    # diagonals (edge midpoints)
+    special = [np.array([0.0, 0.0, -1.0]), needle_axis(45.0, 0.0), needle_axis(45.0, 90.0)]
+    for i in range(20):
+        n = needle_axis(rng.uniform(0, 40), rng.uniform(0, 360))
+        if name == "kuhn" and i < len(special):
+            n = special[i]
+        xs = trace3d(topo, X, X[nc], n, 0.0, -1, 0.5 * t_exit(X[nc], n), start_vertex=nc)
+        for cr in xs[1:]:
+            p = cr.entry
+            holders = [c for c in range(topo.num_cells)
+                       if set(p.blocks) <= set(topo.cells[c].tolist())]
+            assert cr.cell in holders
+            for c in holders:
+                line = _Line3(X, X[nc], n, 1e-10 * topo.h_min)
+                feats = [q for _, q in line.features(topo.cells[c].tolist())]
+                assert p in feats, (p, c)
+                assert any(q.key == p.key for q in feats)
+            n_checked[p.kind] += 1
+    print(n_checked)
+    assert n_checked["face"] > 50
+    if name == "kuhn":
+        assert n_checked["vertex"] >= 3 and n_checked["edge"] >= 3
