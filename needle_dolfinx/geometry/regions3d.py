@@ -97,6 +97,8 @@ class RegionChain3D:
         if not 0 <= self.nc_block < topo.num_blocks:
             raise ValueError(f"nc_block {nc_block} is not a local dof block")
         self.tol = float(tol)
+        self._o_list: list = self.o.tolist()
+        self._n_list: list = self.n.tolist()
         self._regions: List[LocalRegion3D] = []
         self._cellset: set = set()
         #: Times LR_T was dropped because the line went back into the previous region's
@@ -187,11 +189,13 @@ class RegionChain3D:
         """
         t_tip = float(t_tip)
         o, n = self.o, self.n
+        ox, oy, oz = self._o_list
+        nx, ny, nz = self._n_list
         regs = self._regions
         changed = popped = False
         while regs:  # backward: axial coordinates relative to o, as t is
-            p = regs[-1].entry.position(x)
-            if float((p - o) @ n) > t_tip:
+            px, py, pz = regs[-1].entry.position_list(x)
+            if (px - ox) * nx + (py - oy) * ny + (pz - oz) * nz > t_tip:
                 self._cellset.discard(regs.pop().cell)
                 popped = True
             else:
@@ -202,7 +206,7 @@ class RegionChain3D:
                 self._make_tip(len(regs) - 1)
         elif not regs:
             if self.depth(x, t_tip) > 0.0:
-                o_s, tau = self._axis_through(x[self.nc_block])
+                o_s, tau = self._axis_through(x[self.nc_block].tolist())
                 xs = trace3d(self.topo, x, o_s, n, tau, -1, t_tip, self.tol,
                              start_vertex=self.nc_block)
                 self._append(xs, first_is_new=True)
@@ -212,7 +216,7 @@ class RegionChain3D:
             # (the needle line itself while the shaft points stay on it).
             while True:
                 lr = regs[-1]
-                o_s, tau = self._axis_through(lr.entry.position(x))
+                o_s, tau = self._axis_through(lr.entry.position_list(x))
                 try:
                     xs = trace3d(self.topo, x, o_s, n, tau, lr.cell, t_tip, self.tol,
                                  start_point=lr.entry, exclude=self._cellset - {lr.cell})
@@ -235,16 +239,18 @@ class RegionChain3D:
                 self._append(xs, first_is_new=False)
                 changed = True
         if regs:
-            self._set_tip_weights(x, o + t_tip * n)
+            self._set_tip_weights(x, ox + t_tip * nx, oy + t_tip * ny, oz + t_tip * nz)
         return changed
 
     # ------------------------------------------------------------------ internals
-    def _axis_through(self, p: np.ndarray):
+    def _axis_through(self, p: list):
         """(o', τ): the parallel to the axis through p is o' + t n with the needle's own
         parameter t, and p = o' + τ n."""
-        r = np.asarray(p, dtype=float) - self.o
-        tau = float(r @ self.n)
-        return self.o + (r - tau * self.n), tau
+        ox, oy, oz = self._o_list
+        nx, ny, nz = self._n_list
+        rx, ry, rz = p[0] - ox, p[1] - oy, p[2] - oz
+        tau = rx * nx + ry * ny + rz * nz
+        return [ox + rx - tau * nx, oy + ry - tau * ny, oz + rz - tau * nz], tau
 
     def _grow(self, need: int) -> None:
         cap = len(self._cells)
@@ -315,7 +321,7 @@ class RegionChain3D:
             else:
                 self._set_end(r, 1, cr.exit, cell)
 
-    def _set_tip_weights(self, x: np.ndarray, tip: np.ndarray) -> None:
+    def _set_tip_weights(self, x: np.ndarray, tx: float, ty: float, tz: float) -> None:
         r = len(self._regions) - 1
         cell = self.topo.cell_list[self._regions[r].cell]
-        self._weights[r, 1] = _bary1([x[v].tolist() for v in cell], *tip.tolist())
+        self._weights[r, 1] = _bary1([x[v].tolist() for v in cell], tx, ty, tz)

@@ -64,7 +64,17 @@ class MeshPoint(NamedTuple):
 
     def position(self, x: np.ndarray) -> np.ndarray:
         """Coordinates (3,) of the point in the configuration ``x`` (n_blocks, 3)."""
-        return np.asarray(self.weights) @ x[list(self.blocks)]
+        return np.array(self.position_list(x))
+
+    def position_list(self, x: np.ndarray) -> list:
+        """Same as :meth:`position`, as a list (cheap for per-step use)."""
+        px = py = pz = 0.0
+        for b, w in zip(self.blocks, self.weights):
+            xb = x[b].tolist()
+            px += w * xb[0]
+            py += w * xb[1]
+            pz += w * xb[2]
+        return [px, py, pz]
 
     @property
     def key(self) -> tuple:
@@ -199,6 +209,22 @@ def locate3d(topo: TetTopology, x: np.ndarray, p: np.ndarray, start_cell: int = 
 
 
 # ---------------------------------------------------------------------- line trace
+def _normal_basis(nx: float, ny: float, nz: float) -> Tuple[list, list]:
+    """e1, e2 with (e1, e2, n) orthonormal and right-handed: e1 = n × a / |n × a| for the
+    coordinate axis a least aligned with n (well conditioned), e2 = n × e1."""
+    ax, ay, az = abs(nx), abs(ny), abs(nz)
+    if ax <= ay and ax <= az:  # a = x: n × a = (0, nz, -ny)
+        e1 = [0.0, nz, -ny]
+    elif ay <= az:  # a = y: (-nz, 0, nx)
+        e1 = [-nz, 0.0, nx]
+    else:  # a = z: (ny, -nx, 0)
+        e1 = [ny, -nx, 0.0]
+    s = math.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+    e1 = [e1[0] / s, e1[1] / s, e1[2] / s]
+    e2 = [ny * e1[2] - nz * e1[1], nz * e1[0] - nx * e1[2], nx * e1[1] - ny * e1[0]]
+    return e1, e2
+
+
 class _Line3:
     """The needle line o + t n with the per-vertex and per-edge decisions cached."""
 
@@ -207,17 +233,8 @@ class _Line3:
     def __init__(self, x: np.ndarray, o, n, eps: float) -> None:
         self.x = x
         self.o = [float(v) for v in o[:3]]
-        nn = np.asarray(n, dtype=float)[:3]
-        self.n = nn.tolist()
-        # e1, e2: an orthonormal basis of the plane normal to n (from the axis least
-        # aligned with n, so that the basis is well conditioned).
-        k = int(np.argmin(np.abs(nn)))
-        a = np.zeros(3)
-        a[k] = 1.0
-        e1 = np.cross(nn, a)
-        e1 /= np.linalg.norm(e1)
-        self.e1 = e1.tolist()
-        self.e2 = np.cross(nn, e1).tolist()
+        self.n = [float(v) for v in n[:3]]
+        self.e1, self.e2 = _normal_basis(*self.n)
         self.eps = eps
         self.vcache: dict = {}
         self.ecache: dict = {}
