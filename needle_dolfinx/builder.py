@@ -4,7 +4,8 @@
 build things; everything it builds can be built by hand instead, as demos/python_api.py
 shows. The pieces:
 
-- :func:`build_mesh`: the block, layered with a [layers] table (gmsh);
+- :func:`build_mesh`: the block (``mesh.dim = 2``) or the box of tetrahedra (``mesh.dim =
+  3``), layered with a [layers] table (gmsh);
 - :func:`build_tissue`: the tissue form from the registry (:mod:`needle_dolfinx.physics.registry`),
   with DG0 fields for the layered parameters;
 - :func:`build_dynamics`: :class:`~needle_dolfinx.dynamics.TissueDynamics` for bilinear
@@ -25,6 +26,8 @@ from needle_dolfinx.geometry.band import NeedleBand
 from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
 from needle_dolfinx.geometry.needle import MotionPhase, Needle, PhasedMotion, paper_motion
 from needle_dolfinx.geometry.regions import RegionChain
+from needle_dolfinx.geometry.regions3d import RegionChain3D
+from needle_dolfinx.geometry.tissue_box import BoxGeometry, build_tissue_box
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
 from needle_dolfinx.lcm.method import LocalConstraintMethod
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
@@ -34,7 +37,7 @@ from needle_dolfinx.physics.friction import make_law
 from needle_dolfinx.physics.layered import (Layers, LayeredFrictionLaw, LayeredKelvinVoigt, cell_layers,
                                             layer_friction_params, layered_parameters)
 
-__all__ = ["simulation_parts", "block_geometry", "build_mesh", "build_tissue", "build_dynamics",
+__all__ = ["simulation_parts", "block_geometry", "box_geometry", "build_mesh", "build_tissue", "build_dynamics",
            "friction_law", "build_friction_law", "motion_phases", "layers_of", "needle_band"]
 
 #: Parameters of each friction law in the [friction] table.
@@ -69,8 +72,22 @@ def block_geometry(scene) -> BlockGeometry:
                          path_depth=1.2 * mo["speed"] * mo["t_insert"])
 
 
-def build_mesh(scene, geom: BlockGeometry, comm):
-    """The tissue mesh: the layered block when the scene has [layers], else the plain one."""
+def box_geometry(scene) -> BoxGeometry:
+    """The 3D box, its contact point, the refined needle path and the layers of a scene."""
+    ms, nd, mo = scene["mesh"], scene["needle"], scene["motion"]
+    layers = layers_of(scene)
+    return BoxGeometry(width=ms["width"], depth=ms["depth"], height=ms["height"],
+                       x_contact=ms["x_contact"], y_contact=ms["y_contact"], h=ms["h"],
+                       h_path=ms["h_path"], theta_deg=nd["tilt_deg"], phi_deg=nd["azimuth_deg"],
+                       path_depth=1.2 * mo["speed"] * mo["t_insert"],
+                       depths=tuple(layers.depths) if layers is not None else ())
+
+
+def build_mesh(scene, geom: BlockGeometry | BoxGeometry, comm):
+    """The tissue mesh: the layered block when the scene has [layers], else the plain one;
+    in 3D the box (layered or not)."""
+    if isinstance(geom, BoxGeometry):
+        return build_tissue_box(geom, comm)
     layers = layers_of(scene)
     if layers is None:
         return build_tissue_mesh(geom, comm)
@@ -154,17 +171,27 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD) -> dict:
     """
     compat.silence_jit()
     ms, nd, tm, sv = scene["mesh"], scene["needle"], scene["time"], scene["solver"]
-    geom = block_geometry(scene)
+    dim = ms["dim"]
+    geom = block_geometry(scene) if dim == 2 else box_geometry(scene)
     tissue_mesh = build_mesh(scene, geom, comm)
     V = compat.vector_space(tissue_mesh.mesh, ms["degree"])
     tissue = build_tissue(scene, tissue_mesh)
     scheme = GeneralizedAlpha(tm["rho_inf"], tm["dt"])
     dyn = build_dynamics(V, tissue, tissue_mesh.facet_tags.find(TAGS["bottom"]), scheme,
                          solver=None if sv["kind"] == "auto" else sv["kind"])
-    needle = Needle(origin=geom.contact_point, angle_deg=nd["angle_deg"], radius=nd["radius"],
-                    motion=PhasedMotion(motion_phases(scene["motion"]), nd["depth0"]))
-    band = needle_band(V, needle, ms["h"], ms["height"], scene["lcm"]["band_width"])
-    chain = RegionChain(band.topo, needle.origin, needle.n, band.nearest_block(geom.contact_point))
+    motion = PhasedMotion(motion_phases(scene["motion"]), nd["depth0"])
+    if dim == 2:
+        needle = Needle(origin=geom.contact_point, angle_deg=nd["angle_deg"], radius=nd["radius"],
+                        motion=motion)
+    else:
+        needle = Needle(origin=geom.contact_point, angle_deg=nd["tilt_deg"], radius=nd["radius"],
+                        motion=motion, azimuth_deg=nd["azimuth_deg"])
+    # in 3D the cells along the path have the size h_path: a band of 4 h would hold most
+    # of a coarse box
+    h_band = ms["h"] if dim == 2 or ms["h_path"] == 0.0 else ms["h_path"]
+    band = needle_band(V, needle, h_band, ms["height"], scene["lcm"]["band_width"])
+    chain_class = RegionChain if dim == 2 else RegionChain3D
+    chain = chain_class(band.topo, needle.origin, needle.n, band.nearest_block(geom.contact_point))
     lcm = LocalConstraintMethod(dyn, band, chain, needle)
     law = build_friction_law(scene, friction_law(scene["friction"]), tissue_mesh, chain, friction_law,
                              band=band)
@@ -175,5 +202,5 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD) -> dict:
     lcm.finalize()
     probe = scene["lcm"]["probe"]
     return dict(dyn=dyn, needle=needle, lcm=lcm, t_end=tm["t_end"], rest_tol=sv["rest_tol"],
-                probe_block=None if probe == "N_C" else probe_block(band, np.asarray(probe, float), ms["h"]),
+                probe_block=None if probe == "N_C" else probe_block(band, np.asarray(probe, float), h_band),
                 comm=comm, tissue_mesh=tissue_mesh, scene=scene)

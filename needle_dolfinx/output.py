@@ -177,23 +177,25 @@ class ResultsFolder:
         n_own = imap.size_local
         from needle_dolfinx import compat
         n_cells = V.mesh.topology.index_map(V.mesh.topology.dim).size_local
-        cells = compat.dofmap_array(V)[:n_cells]
-        tri = imap.local_to_global(cells.ravel().astype(np.int32)).reshape(-1, 3)
+        dim = self._dim = V.mesh.topology.dim
+        cells = compat.dofmap_array(V)[:n_cells, :dim + 1]  # the vertices (P1, P2)
+        tri = imap.local_to_global(cells.ravel().astype(np.int32)).reshape(-1, dim + 1)
         gid = np.arange(*imap.local_range)
-        X_own = V.tabulate_dof_coordinates()[:n_own, :2].copy()  # sim.X is the needle band's
+        X_own = V.tabulate_dof_coordinates()[:n_own, :dim].copy()  # sim.X is the needle band's
         parts = self.comm.gather((gid, X_own, tri), root=0)
         self._own = n_own
         if self.rank0:
             N = imap.size_global
-            X = np.zeros((N, 2))
+            X = np.zeros((N, dim))
             for g, x, _ in parts:
                 X[g] = x
-            self._snap = {"X": X, "triangles": np.concatenate([p[2] for p in parts]),
+            # 2D: the triangles; 3D: the tetrahedra, sliced through the axis plane by the plot
+            self._snap = {"X": X, "cells": np.concatenate([p[2] for p in parts]),
                           "U": [], "times": [], "labels": [], "tips": [], "lc": []}
         self._snap_gid = gid
 
     def write_snapshot(self, sim, label: str, l_c: float) -> None:
-        u = sim.dyn.u.x.array.reshape(-1, 2)[:self._own].copy()
+        u = sim.dyn.u.x.array.reshape(-1, self._dim)[:self._own].copy()
         parts = self.comm.gather((self._snap_gid, u), root=0)
         if not self.rank0:
             return
@@ -208,11 +210,14 @@ class ResultsFolder:
         s["lc"].append(l_c)
         nd, ms = sim.needle, self.scene["mesh"]
         tmp = self.path / "snapshots.tmp.npz"
-        np.savez_compressed(tmp, X=s["X"], triangles=s["triangles"], U=np.array(s["U"]),
+        mesh_cells = {"triangles" if self._dim == 2 else "tetrahedra": s["cells"]}
+        block = ([ms["width"], ms["height"]] if self._dim == 2
+                 else [ms["width"], ms["depth"], ms["height"]])
+        np.savez_compressed(tmp, X=s["X"], U=np.array(s["U"]),
                             times=np.array(s["times"]), labels=np.array(s["labels"]),
                             tips=np.array(s["tips"]), contact_length=np.array(s["lc"]),
                             origin=nd.origin, n=nd.n, radius=nd.radius,
-                            block=np.array([ms["width"], ms["height"]]))
+                            block=np.array(block), **mesh_cells)
         tmp.replace(self.path / "snapshots.npz")
 
     def close(self) -> None:
@@ -253,7 +258,7 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
     """
     from mpi4py import MPI
     from needle_dolfinx import logs
-    from needle_dolfinx.simulation import COLUMNS, DivergenceError, Simulation
+    from needle_dolfinx.simulation import DivergenceError, Simulation
 
     comm = comm or (sim.comm if sim is not None else MPI.COMM_WORLD)
     t_start = time.perf_counter()
@@ -274,7 +279,7 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
             dt = scene["time"]["dt"]
             log.info(f"scene '{info.scene}': {sim.dofs} dofs, {sim.n_steps} steps of {dt:g} s "
                      f"to t = {scene['time']['t_end']:g} s, friction law '{scene['friction']['law']}'")
-            folder.open_timeseries(COLUMNS)
+            folder.open_timeseries(sim.columns)
             folder.write_row(sim.observables(False))
             interval = scene["output"]["interval"]
             every = max(1, int(round(interval / dt))) if interval > 0 else 0

@@ -141,7 +141,11 @@ def fig10(ts: dict, path: str | Path, phases: dict | None = None, title: str | N
     b.set_ylabel("relative velocity $v^*$ (mm/s)")
     b.set_title("(b) relative velocity of the probe node", loc="left")
 
-    c.plot(t, ts["bottom_force_y"], color="C2", lw=1.2, label="$F_y$")
+    if "bottom_force_z" in ts:  # 3D: z is up
+        c.plot(t, ts["bottom_force_z"], color="C2", lw=1.2, label="$F_z$")
+        c.plot(t, ts["bottom_force_y"], color="C0", lw=1.0, label="$F_y$")
+    else:
+        c.plot(t, ts["bottom_force_y"], color="C2", lw=1.2, label="$F_y$")
     c.plot(t, ts["bottom_force_x"], color="C1", lw=1.0, label="$F_x$")
     c.set_ylabel("bottom force (N)")
     c.set_title("(c) bottom force", loc="left")
@@ -200,6 +204,117 @@ def fig9(snap: dict, path: str | Path, title: str | None = None) -> Path:
     return _save(fig, path, title)
 
 
+def axis_plane(origin: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plane through the needle's axis and the vertical: (e_h, e_z, m), e_h the
+    horizontal in-plane direction (the axis' horizontal part, +x for a vertical needle),
+    e_z = +z, m = e_h x e_z its unit normal."""
+    n = np.asarray(n, float)
+    e_h = np.array([n[0], n[1], 0.0])
+    if np.linalg.norm(e_h) < 1e-12:
+        e_h = np.array([1.0, 0.0, 0.0])
+    e_h /= np.linalg.norm(e_h)
+    e_z = np.array([0.0, 0.0, 1.0])
+    return e_h, e_z, np.cross(e_h, e_z)
+
+
+#: The six edges of a tetrahedron, by local vertex.
+TET_EDGES = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
+
+
+def axis_slice(X: np.ndarray, tets: np.ndarray, U: np.ndarray, origin: np.ndarray,
+               n: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+    """The tetrahedra cut by the axis plane (:func:`axis_plane`), in the deformed state.
+
+    The cut is made in the reference configuration; each cut point keeps its ratio on its
+    edge and follows the edge's deformed ends (so the slice is the material plane).
+
+    Args:
+        X: (N, 3) reference coordinates, m.
+        tets: (M, 4) vertices of each tetrahedron.
+        U: (N, 3) displacements, m.
+        origin: a point of the plane (N_C), (3,).
+        n: the needle axis, (3,).
+
+    Returns:
+        The polygons (k, 2) in in-plane coordinates (e_h, e_z) from ``origin``, m, and
+        |u| at each polygon's centre, m.
+    """
+    e_h, e_z, m = axis_plane(origin, n)
+    d = (X - origin) @ m
+    dc = d[tets]
+    cut = np.flatnonzero((dc.min(axis=1) < 0.0) & (dc.max(axis=1) > 0.0))
+    x = X + U
+    mag = np.linalg.norm(U, axis=1)
+    polys, vals = [], []
+    for c in cut:
+        v = tets[c]
+        pts, us = [], []
+        for i, j in TET_EDGES:
+            di, dj = d[v[i]], d[v[j]]
+            if (di < 0.0) != (dj < 0.0) and di != dj:
+                t = di / (di - dj)
+                pts.append(x[v[i]] + t * (x[v[j]] - x[v[i]]))
+                us.append(mag[v[i]] + t * (mag[v[j]] - mag[v[i]]))
+        if len(pts) < 3:
+            continue
+        q = np.array(pts) - origin
+        q2 = np.column_stack([q @ e_h, q @ e_z])
+        ctr = q2.mean(axis=0)
+        order = np.argsort(np.arctan2(q2[:, 1] - ctr[1], q2[:, 0] - ctr[0]))
+        polys.append(q2[order])
+        vals.append(float(np.mean(us)))
+    return polys, np.array(vals)
+
+
+def fig9_3d(snap: dict, path: str | Path, title: str | None = None) -> Path:
+    """Fig. 9 in 3D: the deformed slice through the needle's axis plane at the snapshot
+    moments, |u| in colour, the needle drawn."""
+    plt = _plt()
+    from matplotlib.collections import PolyCollection
+    X, tets, U = snap["X"], snap["tetrahedra"], snap["U"]
+    times, labels, tips = snap["times"], snap["labels"], snap["tips"]
+    n, origin = np.asarray(snap["n"], float), np.asarray(snap["origin"], float)
+    W, D, H = (float(v) for v in snap["block"])
+    e_h, e_z, _ = axis_plane(origin, n)
+    k = len(times)
+    ncol = 3
+    nrow = max(1, -(-k // ncol))
+    fig, axs = plt.subplots(nrow, ncol, figsize=(10, 3.55 * nrow + 0.3), squeeze=False,
+                            constrained_layout=True)
+    slices = [axis_slice(X, tets, u, origin, n) for u in U]
+    vmax = 1e3 * max([v.max(initial=0.0) for _, v in slices] + [1e-9])
+    half = 0.5 * max(W, D) * 1e3
+    pc = None
+    for i, ax in enumerate(axs.ravel()):
+        if i >= k:
+            ax.axis("off")
+            continue
+        polys, vals = slices[i]
+        pc = PolyCollection([1e3 * p for p in polys], array=1e3 * vals, cmap="viridis",
+                            edgecolors="k", linewidths=0.15)
+        pc.set_clim(0.0, vmax)
+        ax.add_collection(pc)
+        tip = np.asarray(tips[i], float) - origin
+        t2 = 1e3 * np.array([tip @ e_h, tip @ e_z])
+        a2 = np.array([n @ e_h, n @ e_z])
+        back = t2 - 3e3 * H * a2
+        ax.plot([back[0], t2[0]], [back[1], t2[1]], color="#b22222", lw=3.0,
+                solid_capstyle="butt", zorder=5)
+        ax.plot(*t2, marker="v", color="#b22222", ms=4, zorder=6)
+        ax.plot(0.0, 0.0, marker="x", color="w", ms=4, mew=1.0, zorder=6)
+        ax.set_xlim(-half * 1.08, half * 1.08)
+        ax.set_ylim(-1e3 * H * 1.04, 1e3 * 0.3 * H)
+        ax.set_aspect("equal")
+        ax.set_title(f"({chr(97 + i)}) {labels[i]}, t = {times[i]:.2f} s", loc="left")
+        if i % ncol == 0:
+            ax.set_ylabel("z - z$_{N_C}$ (mm)")
+        if i >= (nrow - 1) * ncol or i + ncol >= k:
+            ax.set_xlabel("along the axis plane (mm)")
+    if pc is not None:
+        fig.colorbar(pc, ax=axs.ravel().tolist(), shrink=0.8, label="displacement |u| (mm)")
+    return _save(fig, path, title)
+
+
 def plot_folder(folder: str | Path) -> list[Path]:
     """Draw fig10.png (and fig9_snapshots.png when snapshots.npz is there) in ``folder``."""
     folder = Path(folder)
@@ -225,7 +340,8 @@ def plot_folder(folder: str | Path) -> list[Path]:
         except (OSError, ValueError) as e:
             raise PlotError(f"{snap_path}: cannot be read ({e})") from None
         if len(snap["times"]):
-            made.append(fig9(snap, folder / "fig9_snapshots.png", title=f"needle-dolfinx: {name}, Fig. 9"))
+            draw = fig9_3d if "tetrahedra" in snap else fig9
+            made.append(draw(snap, folder / "fig9_snapshots.png", title=f"needle-dolfinx: {name}, Fig. 9"))
     return made
 
 

@@ -106,12 +106,22 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "h_path": Param(0.0, float, _nonneg, ">= 0 m", "element size along the needle path, m; 0: uniform"),
         "degree": Param(1, int, lambda k: k in (1, 2), "1 or 2",
                         "Lagrange degree; 2 remedies volumetric locking near ν = 0.5 (the LCM works on the vertices)"),
+        "dim": Param(2, int, lambda k: k in (2, 3), "2 or 3",
+                     "2: the paper's block of triangles (x across, y up); 3: a box of tetrahedra "
+                     "W x D x H (x, y across, z up), tissue.thickness and tissue.plane unused"),
+        "depth": Param(0.08, float, _pos, "> 0 m", "3D only: box depth D along y, m (80 mm, a cube)"),
+        "y_contact": Param(0.04, float, _nonneg, "in [0, depth] m",
+                           "3D only: y of the contact point N_C on the top face, m (mid-depth)"),
     },
     "needle": {
         "radius": Param(0.5e-3, float, _pos, "> 0 m",
                         "needle radius r, m; not in the paper: a 1 mm needle (enters 2πr R_f only)"),
         "angle_deg": Param(90.0, float, lambda a: 0 < a < 180, "in (0, 180) degrees",
-                           "θ_pos, angle of the axis to +x, clockwise, 90 = vertical"),
+                           "θ_pos, angle of the axis to +x, clockwise, 90 = vertical (2D)"),
+        "tilt_deg": Param(0.0, float, lambda a: 0 <= a < 90, "in [0, 90) degrees",
+                          "3D only: angle θ of the axis from the downward vertical, 0 = vertical"),
+        "azimuth_deg": Param(0.0, float, math.isfinite, "finite, degrees",
+                             "3D only: azimuth φ of the axis from +x towards +y"),
         "depth0": Param(-2e-3, float, lambda x: x <= 0, "<= 0 m",
                         "tip depth at t = 0, m (< 0: starts above the surface); not in the paper: "
                         "2 mm above, as Fig. 9a shows the tip above the tissue before it reaches "
@@ -145,7 +155,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "band_width": Param(0.0, float, _nonneg, ">= 0 m",
                             "half-width of the band of elements along the needle path that the LCM "
                             "tracks, m; 0: 4 mesh.h (the tip must stay inside it)"),
-        "probe": Param("N_C", (str, list), None, "'N_C' or [x, y] in m",
+        "probe": Param("N_C", (str, list), None, "'N_C' or [x, y] (3D: [x, y, z]) in m",
                        "node whose relative velocity is recorded (Fig. 10b): N_C or the node nearest [x, y]; "
                        "not in the paper: N_C, the node of Fig. 10d"),
     },
@@ -237,26 +247,52 @@ def _check_consistency(s: Scene) -> None:
     if depth_out < nd["depth0"] - 1e-12 * max(1.0, abs(depth_in)):
         raise SceneError(f"motion.t_retract = {mo['t_retract']!r}: withdraws past the start "
                          f"(must be <= t_insert = {mo['t_insert']!r} s at equal speeds)")
-    th = math.radians(nd["angle_deg"])
-    tip = (m["x_contact"] + depth_in * math.cos(th), m["height"] - depth_in * math.sin(th))
     margin = max(m["h"], 1e-9)
-    if not (margin <= tip[0] <= m["width"] - margin and margin <= tip[1]):
-        raise SceneError(f"needle.angle_deg = {nd['angle_deg']!r}: the needle path (depth "
-                         f"{depth_in:.4g} m) leaves the tissue; it must stay inside the block "
-                         f"(shorten motion.t_insert or change the angle)")
+    if m["dim"] == 2:
+        th = math.radians(nd["angle_deg"])
+        tip = (m["x_contact"] + depth_in * math.cos(th), m["height"] - depth_in * math.sin(th))
+        if not (margin <= tip[0] <= m["width"] - margin and margin <= tip[1]):
+            raise SceneError(f"needle.angle_deg = {nd['angle_deg']!r}: the needle path (depth "
+                             f"{depth_in:.4g} m) leaves the tissue; it must stay inside the block "
+                             f"(shorten motion.t_insert or change the angle)")
+    else:
+        _check_box(s, depth_in, margin)
     t = s["time"]
     if t["dt"] >= t["t_end"]:
         raise SceneError(f"time.dt = {t['dt']!r}: must be < time.t_end = {t['t_end']!r} s")
     if s["lcm"]["probe"] != "N_C":
         pr = s["lcm"]["probe"]
-        if (not isinstance(pr, list) or len(pr) != 2
+        if (not isinstance(pr, list) or len(pr) != m["dim"]
                 or not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in pr)):
-            raise SceneError(f"lcm.probe = {pr!r}: must be 'N_C' or [x, y] in m")
-        if not (0 <= pr[0] <= m["width"] and 0 <= pr[1] <= m["height"]):
+            raise SceneError(f"lcm.probe = {pr!r}: must be 'N_C' or "
+                             f"{'[x, y]' if m['dim'] == 2 else '[x, y, z]'} in m")
+        if m["dim"] == 3:
+            if not (0 <= pr[0] <= m["width"] and 0 <= pr[1] <= m["depth"] and 0 <= pr[2] <= m["height"]):
+                raise SceneError(f"lcm.probe = {pr!r}: must lie in the box [0, {m['width']!r}] x "
+                                 f"[0, {m['depth']!r}] x [0, {m['height']!r}] m")
+        elif not (0 <= pr[0] <= m["width"] and 0 <= pr[1] <= m["height"]):
             raise SceneError(f"lcm.probe = {pr!r}: must lie in the block [0, {m['width']!r}] x "
                              f"[0, {m['height']!r}] m")
     for err in _registry().scene_errors(s):  # tissue.model and [layers] (issue 7)
         raise SceneError(err)
+
+
+def _check_box(s: Scene, depth_in: float, margin: float) -> None:
+    """The 3D checks: N_C inside the top face, the needle path inside the box."""
+    m, nd = s["mesh"], s["needle"]
+    if m["h"] >= min(m["width"], m["height"], m["depth"]):
+        raise SceneError(f"mesh.h = {m['h']!r}: must be < the box size min(width, depth, height) = "
+                         f"{min(m['width'], m['height'], m['depth'])!r} m")
+    if not 0 < m["y_contact"] < m["depth"]:
+        raise SceneError(f"mesh.y_contact = {m['y_contact']!r}: must be in (0, depth = {m['depth']!r}) m")
+    th, ph = math.radians(nd["tilt_deg"]), math.radians(nd["azimuth_deg"])
+    tip = (m["x_contact"] + depth_in * math.sin(th) * math.cos(ph),
+           m["y_contact"] + depth_in * math.sin(th) * math.sin(ph), m["height"] - depth_in * math.cos(th))
+    if not (margin <= tip[0] <= m["width"] - margin and margin <= tip[1] <= m["depth"] - margin
+            and margin <= tip[2]):
+        raise SceneError(f"needle.tilt_deg = {nd['tilt_deg']!r}, needle.azimuth_deg = "
+                         f"{nd['azimuth_deg']!r}: the needle path (depth {depth_in:.4g} m) leaves the "
+                         f"tissue; it must stay inside the box (shorten motion.t_insert or change the angles)")
 
 
 def resolve_path(path: str | Path) -> Path:

@@ -29,13 +29,15 @@ from mpi4py import MPI
 
 from needle_dolfinx.builder import simulation_parts
 
-__all__ = ["COLUMNS", "DivergenceError", "StepTimes", "Simulation"]
+__all__ = ["COLUMNS", "COLUMNS_3D", "DivergenceError", "StepTimes", "Simulation"]
 
 #: The columns of a time-series row, in order (SI units).
 COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
            "rel_velocity_probe", "bottom_force_x", "bottom_force_y", "kinetic_energy",
            "strain_energy", "dissipated_energy", "external_work", "regions_length",
            "constraint_residual", "solved")
+#: The columns in 3D: the bottom force has its z component (y is then across, z up).
+COLUMNS_3D = COLUMNS[:9] + ("bottom_force_z",) + COLUMNS[9:]
 
 
 class DivergenceError(RuntimeError):
@@ -102,11 +104,21 @@ class Simulation:
         return self.lcm.refresh_state()
 
     @property
+    def dim(self) -> int:
+        """Dimension of the tissue mesh, 2 or 3."""
+        return self.lcm.band.dim
+
+    @property
+    def columns(self) -> tuple:
+        """The columns of :meth:`observables`: :data:`COLUMNS` in 2D, :data:`COLUMNS_3D` in 3D."""
+        return COLUMNS if self.dim == 2 else COLUMNS_3D
+
+    @property
     def dofs(self) -> int:
         return self.V.dofmap.index_map.size_global * self.V.dofmap.index_map_bs
 
     def current_coordinates(self) -> np.ndarray:
-        """x = X + u at the band nodes, (n_band_blocks, 2)."""
+        """x = X + u at the band nodes, (n_band_blocks, dim)."""
         return self.lcm.current_coordinates()
 
     def at_rest(self) -> bool:
@@ -154,7 +166,9 @@ class Simulation:
             f"{' evaluated explicitly (try friction.implicit = true)' if explicit else ''}")
 
     def observables(self, solved: bool) -> dict:
-        """The time-series row of the current state (see :data:`COLUMNS`)."""
+        """The time-series row of the current state (see :data:`COLUMNS`, :data:`COLUMNS_3D`)."""
+        if self.dim == 3:
+            return self._observables_3d(solved)
         d, n = self.dyn, self.needle.n
         st = self.refresh_state()
         u, v = st.u, st.v
@@ -178,6 +192,31 @@ class Simulation:
                 "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
                 "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
                 "constraint_residual": res, "solved": int(solved)}
+
+    def _observables_3d(self, solved: bool) -> dict:
+        """:meth:`observables` in 3D: the same quantities with three components."""
+        d, n = self.dyn, self.needle.n
+        st = self.refresh_state()
+        u, v = st.u, st.v
+        b, p = self.nc_block, self.probe_block
+        inside = len(self.chain) > 0
+        depth, o = self.needle.depth(d.t), self.needle.origin
+        r = o + depth * n - self.X[b] - u[3 * b:3 * b + 3]  # tip - N_C (current)
+        l_c = float(np.sqrt(r @ r)) if inside and r @ n > 0 else 0.0  # Fig. 10a
+        fr = self.friction
+        vprobe = float(v[3 * p:3 * p + 3] @ n) - self.needle.speed(d.t)
+        e = d.energy
+        return {"t": d.t, "tip_depth": depth, "contact_length": l_c,
+                "n_regions": len(self.chain),
+                "friction_total": float(fr.forces.sum()) if fr is not None else 0.0,
+                "friction_nc": fr.at_node(b) if fr is not None else 0.0,
+                "rel_velocity_probe": vprobe,
+                "bottom_force_x": float(d.reaction[0]), "bottom_force_y": float(d.reaction[1]),
+                "bottom_force_z": float(d.reaction[2]),
+                "kinetic_energy": e["kinetic"], "strain_energy": e["strain"],
+                "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
+                "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
+                "constraint_residual": self.lcm.max_residual(), "solved": int(solved)}
 
     def run(self, on_step: Callable[[dict], None] | None = None,
             progress: Callable[[int], None] | None = None) -> None:

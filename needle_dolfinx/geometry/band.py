@@ -9,7 +9,7 @@ added by the process that owns its dof. In serial the band is the same object, s
 one code path.
 
 Band numbering: a band block b is a P1 vertex (dof block) of the tissue space; band dof
-2 b + d is its component d. :meth:`NeedleBand.gather` brings local arrays into band
+dim b + d is its component d (dim = 2 or 3, the mesh's). :meth:`NeedleBand.gather` brings local arrays into band
 numbering (one reduction of a few hundred values per step), :meth:`NeedleBand.add_to_local`
 sends band forces back to the owned local dofs.
 """
@@ -19,16 +19,17 @@ import numpy as np
 from mpi4py import MPI
 
 from needle_dolfinx import compat
+from needle_dolfinx.geometry.tet_topology import TetTopology
 from needle_dolfinx.geometry.topology import CellTopology
 from needle_dolfinx.numerics.kernels import jit
 
 
 @jit
-def _gather_blocks(out, u, v, a, band_blocks, local_blocks):
-    """out[:, 2 b + d] = (u, v, a)[2 l + d] for the pairs (b, l): band <- local, unrolled."""
+def _gather_blocks(out, u, v, a, band_blocks, local_blocks, dim):
+    """out[:, dim b + d] = (u, v, a)[dim l + d] for the pairs (b, l): band <- local, unrolled."""
     for k in range(band_blocks.size):
-        b, l = 2 * band_blocks[k], 2 * local_blocks[k]
-        for d in range(2):
+        b, l = dim * band_blocks[k], dim * local_blocks[k]
+        for d in range(dim):
             out[0, b + d] = u[l + d]
             out[1, b + d] = v[l + d]
             out[2, b + d] = a[l + d]
@@ -38,9 +39,10 @@ class NeedleBand:
     """Cells within ``width`` of the segment o - back n .. o + ahead n, replicated.
 
     Args:
-        V: the displacement space (P1, or P2 whose vertex dofs are used).
-        o: a point of the needle line (N_C's reference position), (2,).
-        n: unit axis, (2,).
+        V: the displacement space (P1, or P2 whose vertex dofs are used), on triangles
+            (2D) or tetrahedra (3D).
+        o: a point of the needle line (N_C's reference position), (dim,).
+        n: unit axis, (dim,).
         ahead: length of the path into the tissue to cover, m.
         back: length behind o to cover (tissue dragged outwards by retraction), m.
         width: lateral half-width, m.
@@ -49,14 +51,19 @@ class NeedleBand:
     def __init__(self, V, o: np.ndarray, n: np.ndarray, ahead: float, back: float, width: float) -> None:
         msh = V.mesh
         self.comm = msh.comm
+        dim = self.dim = msh.topology.dim
+        nv = dim + 1  # vertices of a cell
         imap = V.dofmap.index_map
         self.n_owned_blocks = imap.size_local
         n_own_cells = msh.topology.index_map(msh.topology.dim).size_local
-        cells = compat.dofmap_array(V)[:n_own_cells, :3]  # vertex dofs come first (P1, P2)
-        X = V.tabulate_dof_coordinates()[:, :2]
+        cells = compat.dofmap_array(V)[:n_own_cells, :nv]  # vertex dofs come first (P1, P2)
+        X = V.tabulate_dof_coordinates()[:, :dim]
         rel = X - o
         along = rel @ n
-        across = np.abs(rel @ np.array([-n[1], n[0]]))
+        if dim == 2:
+            across = np.abs(rel @ np.array([-n[1], n[0]]))
+        else:  # distance from the line
+            across = np.linalg.norm(rel - along[:, None] * n, axis=1)
         near = (along >= -back - width) & (along <= ahead + width) & (across <= width)
         keep = near[cells].any(axis=1)
         self._local_cell_ids = np.flatnonzero(keep)
@@ -74,9 +81,10 @@ class NeedleBand:
             g_coords = np.concatenate(self.comm.allgather(g_coords))
         self.global_blocks, first = np.unique(g_blocks, return_index=True)
         self.X = np.ascontiguousarray(g_coords[first])
-        band_cells = np.searchsorted(self.global_blocks, g_cells).reshape(-1, 3)
+        band_cells = np.searchsorted(self.global_blocks, g_cells).reshape(-1, nv)
         self.cell_owner = owner  # the process that owns each band cell
-        self.topo = CellTopology.from_arrays(band_cells, self.X)
+        self.topo = (CellTopology.from_arrays(band_cells, self.X) if dim == 2
+                     else TetTopology.from_arrays(band_cells, self.X))
         # Local index of every band block on this process (-1: not here).
         order = np.argsort(l2g)
         pos = np.searchsorted(l2g[order], self.global_blocks)
@@ -97,32 +105,35 @@ class NeedleBand:
         return int(np.argmin(np.linalg.norm(self.X - p, axis=1)))
 
     def gather(self, u: np.ndarray, v: np.ndarray, a: np.ndarray) -> list[np.ndarray]:
-        """Local unrolled arrays u, v, a (dof = 2 block + d) -> band arrays (2 num_blocks,)."""
-        out = np.zeros((3, 2 * self.num_blocks))
-        _gather_blocks(out, u, v, a, self._own_band, self._own_local)
+        """Local unrolled arrays u, v, a (dof = dim block + d) -> band arrays (dim num_blocks,)."""
+        out = np.zeros((3, self.dim * self.num_blocks))
+        _gather_blocks(out, u, v, a, self._own_band, self._own_local, self.dim)
         if self.comm.size > 1:
             self.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
         return list(out)
 
     def gather_dofs(self, a: np.ndarray, dofs: np.ndarray) -> np.ndarray:
         """Values of the local unrolled array a at band dofs (the same on every process)."""
-        blocks, comp = dofs // 2, dofs % 2
+        dim = self.dim
+        blocks, comp = dofs // dim, dofs % dim
         loc = self.local[blocks]
-        out = np.where(self.owned[blocks], a[2 * np.maximum(loc, 0) + comp], 0.0)
+        out = np.where(self.owned[blocks], a[dim * np.maximum(loc, 0) + comp], 0.0)
         if self.comm.size > 1:
             self.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
         return out
 
     def local_dofs(self, dofs: np.ndarray) -> np.ndarray:
         """Local index of band dofs on this process (owned or ghost), -1 where absent."""
-        loc = self.local[dofs // 2]
-        return np.where(loc >= 0, 2 * loc + dofs % 2, -1)
+        dim = self.dim
+        loc = self.local[dofs // dim]
+        return np.where(loc >= 0, dim * loc + dofs % dim, -1)
 
     def add_to_local(self, f: np.ndarray, dofs: np.ndarray, values: np.ndarray) -> None:
         """f[local(dofs)] += values for the dofs this process owns (each force once)."""
-        blocks = dofs // 2
+        dim = self.dim
+        blocks = dofs // dim
         own = self.owned[blocks]
-        f += np.bincount(2 * self.local[blocks[own]] + dofs[own] % 2, weights=values[own], minlength=f.size)
+        f += np.bincount(dim * self.local[blocks[own]] + dofs[own] % dim, weights=values[own], minlength=f.size)
 
     def cell_data(self, local_values: np.ndarray) -> np.ndarray:
         """Per-cell values of the local mesh (e.g. layer tags) in band cell order."""
@@ -141,4 +152,4 @@ class NeedleBand:
         if self.comm.size > 1:
             self.comm.Allreduce(MPI.IN_PLACE, mark, op=MPI.MAX)
         b = np.flatnonzero(mark > 0)
-        return np.concatenate([2 * b, 2 * b + 1])
+        return np.concatenate([self.dim * b + d for d in range(self.dim)])

@@ -1,7 +1,9 @@
 """The rigid needle: a straight line fixed in space, sliding along itself as its motion says.
 
-The axis points into the tissue, at the angle θ_pos to the +x axis measured clockwise
-(θ_pos = 90° is vertical, downwards): n = (cos θ_pos, -sin θ_pos). The line passes through
+In 2D the axis points into the tissue at the angle θ_pos to the +x axis measured clockwise
+(θ_pos = 90° is vertical, downwards): n = (cos θ_pos, -sin θ_pos). In 3D (a 3-vector
+origin) it is given by two angles, θ from the downward vertical and the azimuth φ from +x
+towards +y: n = (sin θ cos φ, sin θ sin φ, -cos θ). The line passes through
 the reference position o of the contact point N_C, so the tip is at o + d(t) n, with the
 tip depth d(t) > 0 once the tip is below the surface.
 
@@ -19,7 +21,7 @@ from typing import Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Motion", "MotionPhase", "PhasedMotion", "TableMotion", "paper_motion", "Needle"]
+__all__ = ["Motion", "MotionPhase", "PhasedMotion", "TableMotion", "paper_motion", "Needle", "axis_normals"]
 
 
 @runtime_checkable
@@ -137,30 +139,64 @@ class TableMotion:
         return 0.0 if k < 0 else float(self._slope[k])
 
 
+def axis_normals(n: np.ndarray) -> np.ndarray:
+    """Orthonormal normals of the unit axis n: (1, 2) in 2D (n rotated by +90°), (2, 3) in 3D.
+
+    In 3D e_1 = n x e / |n x e| with e the coordinate axis least aligned with n (lowest
+    index on ties), e_2 = n x e_1: the same pair on every process.
+    """
+    if n.size == 2:
+        return np.array([[-n[1], n[0]]])
+    e = np.zeros(3)
+    e[int(np.argmin(np.abs(n)))] = 1.0
+    e1 = np.cross(n, e)
+    e1 /= np.linalg.norm(e1)
+    return np.array([e1, np.cross(n, e1)])
+
+
 class Needle:
     """Rigid straight needle moving along its axis.
 
     Args:
-        origin: reference position of N_C on the tissue surface, (2,), m.
-        angle_deg: θ_pos, degrees (90 = vertical).
+        origin: reference position of N_C on the tissue surface, (2,) or (3,), m; its
+            length sets the dimension.
+        angle_deg: 2D: θ_pos, degrees (90 = vertical); 3D: θ from the downward vertical,
+            degrees (0 = vertical).
         radius: r, m (enters the friction law through 2πr R_f, eq. 15).
         motion: a :class:`Motion`; default: ``PhasedMotion(phases, depth0)``.
         phases: the phases of the default motion (default: :func:`paper_motion`).
         depth0: tip depth at t = 0 of the default motion, m.
+        azimuth_deg: 3D only: φ, degrees from +x towards +y.
+
+    Attributes:
+        n: unit axis into the tissue, (dim,).
+        normals: orthonormal normals of the axis, (dim - 1, dim) (:func:`axis_normals`).
+        normal: the first of them (the 2D normal).
     """
 
-    def __init__(self, origin, angle_deg: float = 90.0, radius: float = 0.5e-3,
+    def __init__(self, origin, angle_deg: float | None = None, radius: float = 0.5e-3,
                  motion: Motion | None = None, phases: Sequence[MotionPhase] | None = None,
-                 depth0: float = 0.0) -> None:
+                 depth0: float = 0.0, azimuth_deg: float = 0.0) -> None:
         self.origin = np.asarray(origin, dtype=float)
+        self.dim = self.origin.size
+        if self.dim not in (2, 3):
+            raise ValueError(f"Needle: origin must have 2 or 3 coordinates, got {self.dim}")
+        if angle_deg is None:
+            angle_deg = 90.0 if self.dim == 2 else 0.0  # vertical
         self.angle_deg, self.radius = float(angle_deg), float(radius)
+        self.azimuth_deg = float(azimuth_deg)
         if motion is not None and phases is not None:
             raise ValueError("Needle: give a motion or phases, not both")
         self.motion: Motion = (motion if motion is not None
                                else PhasedMotion(paper_motion() if phases is None else phases, depth0))
         th = math.radians(self.angle_deg)
-        self.n = np.array([math.cos(th), -math.sin(th)])  # axis, into the tissue
-        self.normal = np.array([-self.n[1], self.n[0]])  # n rotated by +90°
+        if self.dim == 2:
+            self.n = np.array([math.cos(th), -math.sin(th)])  # axis, into the tissue
+        else:
+            ph = math.radians(self.azimuth_deg)
+            self.n = np.array([math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), -math.cos(th)])
+        self.normals = axis_normals(self.n)
+        self.normal = self.normals[0]  # 2D: n rotated by +90°
 
     @property
     def max_depth(self) -> float:
@@ -176,5 +212,5 @@ class Needle:
         return self.motion.speed(t)
 
     def tip(self, t: float) -> np.ndarray:
-        """Tip position o + d(t) n, (2,), m."""
+        """Tip position o + d(t) n, (dim,), m."""
         return self.origin + self.depth(t) * self.n

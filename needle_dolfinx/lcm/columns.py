@@ -48,7 +48,7 @@ class _ColumnCache:
 
     def __init__(self, dyn, band) -> None:
         self.dyn, self.band = dyn, band
-        self._colmap = np.full(2 * band.num_blocks, -1, dtype=np.int64)
+        self._colmap = np.full(band.dim * band.num_blocks, -1, dtype=np.int64)
         self.count = 0
         #: solves spent on columns (one per dof, or per dof again after :meth:`invalidate`)
         self.solves = 0

@@ -1,8 +1,9 @@
 """Friction as point loads on the local-region nodes (paper §IV.C.4-5, eqs. 12-17).
 
 For each local region LR_k the contact segment runs between two ends, each a convex
-combination of the region's nodes: an edge point C = (1 - s) P_a + s P_b (eq. 11), a node
-(s = 0), or, for LR_T, the tip with its barycentric weights. With w the weights of an end:
+combination of the region's dim + 1 nodes: in 2D an edge point C = (1 - s) P_a + s P_b
+(eq. 11) or a node (s = 0); in 3D a face point (three weights), an edge point or a node;
+for LR_T, the tip with its barycentric weights. With w the weights of an end:
 
 - velocity of an end, projected on the axis (eqs. 12, 14): v_e = n·Σ w_i v_i. For the end
   C_χ on edge P_mP_i this is v_χ = n·[(1 - χ) v_m + χ v_i]: the paper's eq. 14 prints
@@ -17,7 +18,8 @@ The split preserves the resultant and the first moment of f_k applied at the cen
 the segment, since each end's weights reproduce its position.
 
 In matrix form the nodal forces are F = Σ_k f_k g_k and v*_k = g_k^T v - n·v_needle with
-g_k = ½ Σ_ends Σ_i w_i (e_i ⊗ n) (:meth:`FrictionLoads.rows`): evaluated explicitly from
+g_k = ½ Σ_ends Σ_i w_i (e_i ⊗ n) (:meth:`FrictionLoads.rows`), 2 (dim + 1) dim entries
+(12 in 2D, 24 in 3D), the same code in both dimensions: evaluated explicitly from
 the state at t_n (the paper's way, :meth:`FrictionLoads.__call__` as a load hook), or
 implicitly, stick included, by :mod:`needle_dolfinx.lcm.local_system`.
 """
@@ -30,14 +32,14 @@ from needle_dolfinx.numerics.kernels import jit
 
 @jit
 def _row_values(weights, n):
-    """(R, 12) values ½ w_i n_d of g_k, entry (end e, node i, direction d) (eqs. 16-17)."""
-    R = weights.shape[0]
-    val = np.empty((R, 12))
+    """(R, 2 (dim+1) dim) values ½ w_i n_d of g_k, entry (end e, node i, direction d) (eqs. 16-17)."""
+    R, nv, dim = weights.shape[0], weights.shape[2], n.size
+    val = np.empty((R, 2 * nv * dim))
     for k in range(R):
         for e in range(2):
-            for i in range(3):
-                for d in range(2):
-                    val[k, 6 * e + 2 * i + d] = 0.5 * weights[k, e, i] * n[d]
+            for i in range(nv):
+                for d in range(dim):
+                    val[k, nv * dim * e + dim * i + d] = 0.5 * weights[k, e, i] * n[d]
     return val
 
 
@@ -47,7 +49,7 @@ def _load_at(nodes, weights, forces, block):
     acc = 0.0
     for k in range(nodes.shape[0]):
         for e in range(2):
-            for i in range(3):
+            for i in range(nodes.shape[2]):
                 if nodes[k, e, i] == block:
                     acc += 0.5 * forces[k] * weights[k, e, i]
     return acc
@@ -56,18 +58,21 @@ def _load_at(nodes, weights, forces, block):
 @jit
 def _lengths(nodes, weights, X, u):
     """l_k = |x_e2 - x_e1| with x_e = Σ_i w_i (X_i + u_i), current coordinates (eq. 11)."""
-    R = nodes.shape[0]
+    R, nv, dim = nodes.shape[0], nodes.shape[2], X.shape[1]
     out = np.empty(R)
     for k in range(R):
         dx = 0.0
         dy = 0.0
+        dz = 0.0
         for e, sign in ((0, -1.0), (1, 1.0)):
-            for i in range(3):
+            for i in range(nv):
                 b = nodes[k, e, i]
                 w = sign * weights[k, e, i]
-                dx += w * (X[b, 0] + u[2 * b])
-                dy += w * (X[b, 1] + u[2 * b + 1])
-        out[k] = np.sqrt(dx * dx + dy * dy)
+                dx += w * (X[b, 0] + u[dim * b])
+                dy += w * (X[b, 1] + u[dim * b + 1])
+                if dim == 3:
+                    dz += w * (X[b, 2] + u[dim * b + 2])
+        out[k] = np.sqrt(dx * dx + dy * dy + dz * dz)
     return out
 
 
@@ -81,7 +86,7 @@ class FrictionLoads:
         chain: the region chain (:class:`needle_dolfinx.geometry.regions.RegionChain`).
         needle: the rigid needle (axis ``n``, ``speed(t)``).
         law: friction law q(v*) in N/m (:mod:`needle_dolfinx.physics.friction`).
-        X: reference coordinates per block of the chain's numbering (the band), (nb, 2).
+        X: reference coordinates per block of the chain's numbering (the band), (nb, dim).
         state: holds ``u`` and ``v``, unrolled arrays in the same numbering, read at each
             call (the simulation refreshes them every step).
         add_to_local: ``add_to_local(f, dofs, values)`` adds forces at the chain's dofs
@@ -93,6 +98,7 @@ class FrictionLoads:
         self.chain, self.needle, self.law = chain, needle, law
         self.X, self.state, self._add = X, state, add_to_local
         self.n = needle.n
+        self.dim = self.n.size
         self.reset_observables()
 
     def reset_observables(self) -> None:
@@ -106,16 +112,16 @@ class FrictionLoads:
         self.lengths, self.v_star, self.forces = lengths, v_star, forces
 
     def nodal(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Nodal friction forces along n: (blocks (R*6,), values (R*6,)) in N.
+        """Nodal friction forces along n: (blocks (R*2(dim+1),), values (R*2(dim+1),)) in N.
 
         Args:
             t: time at which the needle speed is taken (t_{n+1-α_f} in a step).
         """
-        nodes, weights = self.chain.nodes, self.chain.weights  # (R, 2, 3)
+        nodes, weights = self.chain.nodes, self.chain.weights  # (R, 2, dim + 1)
         if len(nodes) == 0:
             self.reset_observables()
             return np.zeros(0, dtype=np.int32), np.zeros(0)
-        vel = self.state.v.reshape(-1, 2)[nodes] @ self.n  # (R, 2, 3): n·v_i
+        vel = self.state.v.reshape(-1, self.dim)[nodes] @ self.n  # (R, 2, dim + 1): n·v_i
         v_end = np.einsum("rek,rek->re", weights, vel)  # eqs. 12, 14
         self.lengths = self.segment_lengths()  # eq. 11
         self.v_star = v_end.mean(axis=1) - self.needle.speed(t)  # eq. 13
@@ -124,17 +130,17 @@ class FrictionLoads:
         return nodes.ravel(), values.ravel()
 
     def rows(self) -> tuple[np.ndarray, np.ndarray]:
-        """The vectors g_k as sparse rows: (dofs (R, 12), values (R, 12)).
+        """The vectors g_k as sparse rows: (dofs (R, E), values (R, E)), E = 2 (dim + 1) dim.
 
-        Entry (end e, node i, direction d) of region k is dof 2 b_i + d with value ½ w_i n_d.
+        Entry (end e, node i, direction d) of region k is dof dim b_i + d with value ½ w_i n_d.
         """
         nodes, weights = self.chain.nodes, self.chain.weights
-        R = len(nodes)
-        idx = (2 * nodes[..., None] + np.arange(2)).reshape(R, 12)
+        R, dim = len(nodes), self.dim
+        idx = (dim * nodes[..., None] + np.arange(dim)).reshape(R, 2 * nodes.shape[2] * dim)
         return idx, _row_values(weights, self.n)
 
     def row_values(self) -> np.ndarray:
-        """The values of :meth:`rows` alone, flat (R*12,): all that moves between chain changes."""
+        """The values of :meth:`rows` alone, flat (R*E,): all that moves between chain changes."""
         return _row_values(self.chain.weights, self.n).ravel()
 
     def at_node(self, block: int) -> float:
@@ -169,5 +175,5 @@ class ExplicitFriction:
         blocks, values = fr.nodal(t)
         if blocks.size == 0:
             return
-        dofs = (2 * blocks[:, None] + np.arange(2)).ravel()
+        dofs = (fr.dim * blocks[:, None] + np.arange(fr.dim)).ravel()
         fr._add(f, dofs, (values[:, None] * fr.n).ravel())

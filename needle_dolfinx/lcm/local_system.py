@@ -70,24 +70,26 @@ from needle_dolfinx.lcm.stick_slip import solve_stick_slip
 #: (smallest ratio 6e-5), whose results it leaves unchanged to 1e-9 (docs/design.md).
 RANK_TOL = 1e-6
 
-#: Entries of a region's friction column g_k (eqs. 16-17): 2 ends x 3 nodes x 2 directions.
-G_ENTRIES = 12
-#: Entries of a shaft-constraint row (eq. 6): 2 edge nodes x 2 directions.
-C_ENTRIES = 4
+#: Entries of a region's friction column g_k (eqs. 16-17): 2 ends x (dim + 1) nodes x dim
+#: directions, by dimension.
+G_ENTRIES = {2: 12, 3: 24}
+#: Entries of a shaft-constraint row (eq. 6): 2 edge nodes x 2 directions in 2D, 3 face
+#: nodes x 3 directions in 3D.
+C_ENTRIES = {2: 4, 3: 9}
 
 
 @jit
-def _relative_velocity(du_c, v, a, T, inv_f, y, y_full, c_1, k_v, k_a, speed):
+def _relative_velocity(du_c, v, a, T, inv_f, y, y_full, c_1, k_v, k_a, speed, ge):
     """w0_k = g_k·(c_1 Δu_c + k_v v_n + k_a a_n) - n·v_needle: v*_k for zero friction (eqs. 12-14).
 
     Δu_c (on T) only where it moves (y, zero on fixed dofs), the known velocity part (v, a
     band arrays) on all (y_full).
     """
-    R = inv_f.size // G_ENTRIES
+    R = inv_f.size // ge
     w0 = np.empty(R)
     for k in range(R):
         acc = 0.0
-        for e in range(G_ENTRIES * k, G_ENTRIES * (k + 1)):
+        for e in range(ge * k, ge * (k + 1)):
             t = inv_f[e]
             acc += c_1 * du_c[t] * y[e] + (k_v * v[T[t]] + k_a * a[T[t]]) * y_full[e]
         w0[k] = acc - speed
@@ -95,27 +97,27 @@ def _relative_velocity(du_c, v, a, T, inv_f, y, y_full, c_1, k_v, k_a, speed):
 
 
 @jit
-def _update_friction_matrix(Q, inv_f, y, y_old, QY, W, c_1):
+def _update_friction_matrix(Q, inv_f, y, y_old, QY, W, c_1, ge):
     """W = c_1 Y^T Q Y, recomputing the columns of the regions whose rows y differ from y_old.
 
     QY = Q Y is kept column by column beside W; y_old is updated in place.
     """
-    R = inv_f.size // G_ENTRIES
+    R = inv_f.size // ge
     nT = Q.shape[0]
     moved = np.zeros(R, dtype=np.bool_)
     for k in range(R):
-        for e in range(G_ENTRIES * k, G_ENTRIES * (k + 1)):
+        for e in range(ge * k, ge * (k + 1)):
             if y[e] != y_old[e]:  # NaN after a refresh: all columns are new
                 moved[k] = True
                 break
     for k in range(R):
         if not moved[k]:
             continue
-        for e in range(G_ENTRIES * k, G_ENTRIES * (k + 1)):
+        for e in range(ge * k, ge * (k + 1)):
             y_old[e] = y[e]
         for t in range(nT):
             acc = 0.0
-            for e in range(G_ENTRIES * k, G_ENTRIES * (k + 1)):
+            for e in range(ge * k, ge * (k + 1)):
                 acc += Q[t, inv_f[e]] * y[e]
             QY[t, k] = acc
     for k in range(R):
@@ -123,7 +125,7 @@ def _update_friction_matrix(Q, inv_f, y, y_old, QY, W, c_1):
             continue
         for j in range(R):
             acc = 0.0
-            for e in range(G_ENTRIES * j, G_ENTRIES * (j + 1)):
+            for e in range(ge * j, ge * (j + 1)):
                 acc += y[e] * QY[inv_f[e], k]
             W[j, k] = c_1 * acc
     for k in range(R):  # symmetric up to round-off: keep W exactly symmetric
@@ -145,11 +147,12 @@ def _constraint_gap(d, val, u, ci, du_T, inv_c, moves):
     Δu_0 is on T (rows ``inv_c`` of the constraint entries); dofs that do not move have none.
     """
     m = d.size
+    ce = val.shape[1]
     r = np.empty(m)
     for k in range(m):
         acc = d[k]
-        for j in range(C_ENTRIES):
-            t = inv_c[C_ENTRIES * k + j]
+        for j in range(ce):
+            t = inv_c[ce * k + j]
             acc -= val[k, j] * u[ci[k, j]]
             if moves[t]:
                 acc -= val[k, j] * du_T[t]
@@ -158,12 +161,12 @@ def _constraint_gap(d, val, u, ci, du_T, inv_c, moves):
 
 
 @jit
-def _loads_on_T(inv_f, y, y_full, f, nT):
+def _loads_on_T(inv_f, y, y_full, f, nT, ge):
     """(Y_f f with y, with y_full) on T: the forces that move the dofs, and all of them."""
     c_T = np.zeros(nT)
     f_T = np.zeros(nT)
     for e in range(inv_f.size):
-        fk = f[e // G_ENTRIES]
+        fk = f[e // ge]
         c_T[inv_f[e]] += y[e] * fk
         f_T[inv_f[e]] += y_full[e] * fk
     return c_T, f_T
@@ -257,7 +260,9 @@ class LocalSystem:
         self.c_1 = dyn.scheme.update(1.0, 0.0, 0.0)[0]
         self._k_v = dyn.scheme.update(0.0, 1.0, 0.0)[0]
         self._k_a = dyn.scheme.update(0.0, 0.0, 1.0)[0]
-        fixed = np.zeros(2 * band.num_blocks, dtype=bool)
+        self._dim = dim = band.dim
+        self._ge, self._ce = G_ENTRIES[dim], C_ENTRIES[dim]
+        fixed = np.zeros(dim * band.num_blocks, dtype=bool)
         fixed[band.fixed_dofs(dyn.fixed_blocks)] = True
         self._fixed = fixed
         self.mu = np.zeros(0)
@@ -275,9 +280,10 @@ class LocalSystem:
         The dofs T, their columns, (A^{-1})_TT and everything built from the constraints
         stay the same until the next change; only the friction rows (the tip's weights) move.
         """
-        ci = self.shaft.idx if self.shaft is not None else np.zeros((0, C_ENTRIES), dtype=np.int64)
+        ge, ce = self._ge, self._ce
+        ci = self.shaft.idx if self.shaft is not None else np.zeros((0, ce), dtype=np.int64)
         fi = (self.friction.rows()[0] if self.implicit and len(self.friction.chain)
-              else np.zeros((0, G_ENTRIES), dtype=np.int64))
+              else np.zeros((0, ge), dtype=np.int64))
         self._m, self._R = len(ci), len(fi)
         T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel()]), return_inverse=True)
         self._T, self._ci = T, ci
@@ -285,7 +291,7 @@ class LocalSystem:
         Ainv = self.columns.block(self._sel)  # (A^{-1})_TT
         self._moves = ~self._fixed[T]  # loads on fixed dofs count, but move nothing
         m = self._m
-        self._inv_c, self._inv_f = inv[:C_ENTRIES * m], inv[C_ENTRIES * m:]
+        self._inv_c, self._inv_f = inv[:ce * m], inv[ce * m:]
         self._moves_f = self._moves[self._inv_f]
         loc = self.band.local_dofs(T)
         self._own = (loc >= 0) & (loc < self.dyn.n_owned)
@@ -295,12 +301,12 @@ class LocalSystem:
         Yc = np.zeros((len(T), m))
         self._Q = Ainv
         if m:
-            np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), C_ENTRIES)), self.shaft.val.ravel())
+            np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), ce)), self.shaft.val.ravel())
             Yc[~self._moves] = 0.0
             self._basis = ConstraintBasis(Ainv, Yc)
             self._Q = self._basis.Q
         self._Yc = Yc
-        self._y = np.full(G_ENTRIES * self._R, np.nan)  # the friction rows Q Y_f and W were built for
+        self._y = np.full(ge * self._R, np.nan)  # the friction rows Q Y_f and W were built for
         self._QY = np.zeros((len(T), self._R))
         self._W = np.zeros((self._R, self._R))
 
@@ -323,12 +329,12 @@ class LocalSystem:
         self.mu = mu
 
     def _friction_matrix(self, y: np.ndarray) -> np.ndarray:
-        """W = c_1 Y_f^T Q Y_f for the friction rows y (R*12 values on the dofs inv_f).
+        """W = c_1 Y_f^T Q Y_f for the friction rows y (R*E values on the dofs inv_f).
 
         Between chain changes only the regions whose ends moved (the tip's) have new rows:
         their columns of Q Y_f and their rows and columns of W are recomputed, the rest kept.
         """
-        _update_friction_matrix(self._Q, self._inv_f, y, self._y, self._QY, self._W, self.c_1)
+        _update_friction_matrix(self._Q, self._inv_f, y, self._y, self._QY, self._W, self.c_1, self._ge)
         return self._W
 
     def correct(self, du: np.ndarray, u: np.ndarray) -> "LocalLoads | None":
@@ -356,13 +362,14 @@ class LocalSystem:
             du_c = du_T + cb.AU @ z_c
         f_T = None
         if R:
-            # Y_f is sparse, 12 entries (dof inv_f, region rows_f) a column: products by hand
+            # Y_f is sparse, 12 (2D) or 24 (3D) entries (dof inv_f, region rows_f) a column:
+            # products by hand
             inv_f = self._inv_f
             y_full = self.friction.row_values()
             y = y_full * self._moves_f
             # v* = w0 + W f at t_{n+1} (see the module docstring)
             w0 = _relative_velocity(du_c, st.v, st.a, T, inv_f, y, y_full, self.c_1, self._k_v,
-                                    self._k_a, self.friction.needle.speed(dyn.t + dyn.scheme.dt))
+                                    self._k_a, self.friction.needle.speed(dyn.t + dyn.scheme.dt), self._ge)
             W = self._friction_matrix(y)
             length = self.friction.segment_lengths()
             cells = self.friction.chain.cells
@@ -370,7 +377,7 @@ class LocalSystem:
                 self.friction.law, w0, W, length, self._state[cells])
             self._state[cells] = state
             self.friction.set_solution(length, v_star, f)
-            c_T, f_T = _loads_on_T(inv_f, y, y_full, f, len(T))  # Y_f f: moving, and all
+            c_T, f_T = _loads_on_T(inv_f, y, y_full, f, len(T), self._ge)  # Y_f f: moving, and all
             if m:
                 z_c = z_c - cb.response(c_T)
         if m:

@@ -51,7 +51,7 @@ class LocalConstraintMethod:
 
     def __init__(self, dyn, band, chain, needle) -> None:
         self.dyn, self.band, self.chain, self.needle = dyn, band, chain, needle
-        self.state = SimpleNamespace(u=np.zeros(2 * band.num_blocks), v=None, a=None, t=None)
+        self.state = SimpleNamespace(u=np.zeros(band.dim * band.num_blocks), v=None, a=None, t=None)
         self.friction: FrictionLoads | None = None
         self.shaft: ShaftConstraint | None = None
         self.local: LocalSystem | None = None
@@ -79,10 +79,11 @@ class LocalConstraintMethod:
         return self.friction
 
     def add_shaft_constraint(self) -> ShaftConstraint:
-        """Hold the points where the needle crosses the mesh edges on its line (eq. 6)."""
+        """Hold the points where the needle crosses the mesh edges (2D) or faces (3D) on its
+        line (eq. 6; in 3D in both normal directions of the axis)."""
         self._open("add_shaft_constraint")
         fixed = self.band.fixed_dofs(self.dyn.fixed_blocks)
-        self.shaft = ShaftConstraint(self.needle.normal, self.needle.origin, self.band.X, fixed)
+        self.shaft = ShaftConstraint(self.needle.normals, self.needle.origin, self.band.X, fixed)
         return self.shaft
 
     def finalize(self) -> None:
@@ -120,8 +121,8 @@ class LocalConstraintMethod:
         return st
 
     def current_coordinates(self) -> np.ndarray:
-        """x = X + u at the band nodes, (n_band_blocks, 2)."""
-        return self.band.X + self.refresh_state().u.reshape(-1, 2)
+        """x = X + u at the band nodes, (n_band_blocks, dim)."""
+        return self.band.X + self.refresh_state().u.reshape(-1, self.band.dim)
 
     def detect_contact(self, t1: float) -> bool:
         """Locate the tip p(t1) in the current mesh and update the chain (eqs. 7-8).

@@ -1,8 +1,9 @@
 """Shaft constraint rows (paper eq. 6, R_con): the tissue points on the shaft stay on the needle line.
 
 Every frozen crossing point C = (1 - s) P_a + s P_b of the region chain (eq. 11) is held
-on the needle line in the direction normal to the axis, while it slides freely along it
-(friction acts there). With n⊥ the unit normal and o a point of the line, one constraint
+on the needle line in the direction normal to the axis (in 3D C = Σ w_i P_i on a face, an
+edge or a vertex, held in both normal directions: two rows a point), while it slides
+freely along it (friction acts there). With n⊥ the unit normal and o a point of the line, one constraint
 
     g^T u = n⊥·((1 - s) u_a + s u_b) = n⊥·(o - (1 - s) X_a - s X_b) = d
 
@@ -49,12 +50,20 @@ def point_key(a: int, b: int, s: float) -> tuple:
     return ("e", int(a), int(b), float(s)) if a < b else ("e", int(b), int(a), 1.0 - float(s))
 
 
+def point_rows(p) -> tuple[tuple, list, list]:
+    """(key, blocks, weights) of a frozen crossing point: a 2D edge point (a, b, s) or a 3D
+    :class:`needle_dolfinx.geometry.tip3d.MeshPoint` (1-3 blocks with their weights)."""
+    if hasattr(p, "blocks"):
+        return ("p",) + tuple(p.key), list(p.blocks), list(p.weights)
+    return point_key(p.a, p.b, p.s), [p.a, p.b], [1.0 - p.s, p.s]
+
+
 @jit
 def _max_residual(idx, val, d, u):
     out = 0.0
     for k in range(d.size):
         r = -d[k]
-        for j in range(4):
+        for j in range(idx.shape[1]):
             r += val[k, j] * u[idx[k, j]]
         out = max(out, abs(r))
     return out
@@ -63,20 +72,32 @@ def _max_residual(idx, val, d, u):
 class ShaftConstraint:
     """The rows of G^T u = d for the chain's crossing points.
 
+    In 2D one row per point (the normal n⊥ of the axis); in 3D two rows per point, one for
+    each of two orthonormal normals of the axis (eq. 6 in both normal directions). A row
+    has (nodes per point) x dim entries: 2 x 2 in 2D (an edge), 3 x 3 in 3D (a face; an
+    edge or vertex point pads with zero weights on its first block).
+
     Args:
-        normal: unit normal n⊥ of the needle axis, (2,).
-        origin: a point o of the needle line, (2,).
-        X: reference coordinates per dof block, (n_blocks, 2).
+        normal: unit normal(s) of the needle axis: (2,) in 2D, (k, dim) in general.
+        origin: a point o of the needle line, (dim,).
+        X: reference coordinates per dof block, (n_blocks, dim).
         fixed_dofs: unrolled dofs held by Dirichlet conditions (they take no constraint force).
     """
 
     def __init__(self, normal: np.ndarray, origin: np.ndarray, X: np.ndarray,
                  fixed_dofs: np.ndarray) -> None:
-        self.normal, self.origin, self.X = np.asarray(normal), np.asarray(origin), X
+        normals = np.atleast_2d(np.asarray(normal, dtype=float))
+        self.normals = normals
+        self.normal = normals[0]
+        self.origin, self.X = np.asarray(origin), X
+        self.dim = normals.shape[1]
+        #: blocks per point row: an edge's 2 in 2D, a face's 3 in 3D
+        self.point_blocks = self.dim
+        self.entries = self.point_blocks * self.dim
         self._fixed = set(int(d) for d in fixed_dofs)
         self.keys: list[tuple] = []
-        self.idx = np.zeros((0, 4), dtype=np.int64)
-        self.val = np.zeros((0, 4))
+        self.idx = np.zeros((0, self.entries), dtype=np.int64)
+        self.val = np.zeros((0, self.entries))
         self.d = np.zeros(0)
         self.d_line = np.zeros(0)
         self.finalized = True
@@ -85,7 +106,8 @@ class ShaftConstraint:
         return len(self.keys)
 
     def set_points(self, points: Sequence, u: np.ndarray | None = None) -> None:
-        """Make ``points`` (objects with a, b, s) the active set: collect and finalize.
+        """Make ``points`` (2D edge points with a, b, s; 3D MeshPoints) the active set:
+        collect and finalize.
 
         Args:
             points: the frozen crossing points of the chain, in order.
@@ -95,30 +117,40 @@ class ShaftConstraint:
                 their target.
         """
         held = dict(zip(self.keys, self.d))
+        dim, nb = self.dim, self.point_blocks
+        one = len(self.normals) == 1
+        seen: set = set()
         keys, idx, val, d, d_line = [], [], [], [], []
         for p in points:
-            k = point_key(p.a, p.b, p.s)
-            if k in keys:
+            pk, blocks, weights = point_rows(p)
+            if pk in seen:
                 continue
-            i = np.array([2 * p.a, 2 * p.a + 1, 2 * p.b, 2 * p.b + 1], dtype=np.int64)
-            g = np.concatenate([(1.0 - p.s) * self.normal, p.s * self.normal])
-            g[[int(j) in self._fixed for j in i]] = 0.0
-            if not np.any(g):
-                continue  # entirely on fixed dofs: nothing to hold
-            keys.append(k)
-            idx.append(i)
-            val.append(g)
-            x_ref = (1.0 - p.s) * self.X[p.a] + p.s * self.X[p.b]
-            d_line.append(float(self.normal @ (self.origin - x_ref)))
-            if k in held:
-                d.append(held[k])
-            elif u is None:
-                d.append(d_line[-1])
-            else:
-                d.append(float((g * u[i]).sum()))  # as G^T u is summed in the solve
+            seen.add(pk)
+            pad = nb - len(blocks)
+            blocks, weights = blocks + [blocks[0]] * pad, weights + [0.0] * pad
+            i = np.array([dim * b + c for b in blocks for c in range(dim)], dtype=np.int64)
+            x_ref = weights[0] * self.X[blocks[0]]
+            for b, w in zip(blocks[1:], weights[1:]):
+                x_ref = x_ref + w * self.X[b]
+            for j, normal in enumerate(self.normals):
+                k = pk if one else (pk, j)
+                g = np.concatenate([w * normal for w in weights])
+                g[[int(q) in self._fixed for q in i]] = 0.0
+                if not np.any(g):
+                    continue  # entirely on fixed dofs: nothing to hold
+                keys.append(k)
+                idx.append(i)
+                val.append(g)
+                d_line.append(float(normal @ (self.origin - x_ref)))
+                if k in held:
+                    d.append(held[k])
+                elif u is None:
+                    d.append(d_line[-1])
+                else:
+                    d.append(float((g * u[i]).sum()))  # as G^T u is summed in the solve
         self.keys = keys
-        self.idx = np.array(idx, dtype=np.int64).reshape(-1, 4)
-        self.val = np.array(val).reshape(-1, 4)
+        self.idx = np.array(idx, dtype=np.int64).reshape(-1, self.entries)
+        self.val = np.array(val).reshape(-1, self.entries)
         self.d = np.array(d)
         self.d_line = np.array(d_line)
 
@@ -127,5 +159,6 @@ class ShaftConstraint:
         return float(_max_residual(self.idx, self.val, self.d_line, u))
 
     def residual(self, u: np.ndarray) -> np.ndarray:
-        """G^T u - n⊥·(o - X_C): the signed distance of each constrained point from the line, m."""
+        """G^T u - n⊥·(o - X_C): the signed distance of each constrained point from the line
+        along each normal, m."""
         return (self.val * u[self.idx]).sum(axis=1) - self.d_line
