@@ -47,6 +47,27 @@ def test_parallel_matches_serial(tmp_path, angle, ranks):
         assert rel <= 1e-8, (key, rel)
 
 
+@pytest.mark.parametrize("tilt", [0.0, 30.0])
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_parallel_matches_serial_3d(tmp_path, tilt, ranks):
+    """paper3d.toml (coarse, shortened): 2 and 3 processes equal serial on every column."""
+    par = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "p.json", ranks, tilt)
+    assert len(par["owners_of_region_nodes"]) > 1, par["owners_of_region_nodes"]
+    assert par["max_regions"] >= 5
+    ser = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "s.json", 1, tilt, par["x_contact"])
+    a, b = ser["rows"], par["rows"]
+    assert len(a) == len(b) and "bottom_force_z" in a[0]
+    for key in a[0]:
+        x = np.array([r[key] for r in a], float)
+        y = np.array([r[key] for r in b], float)
+        scale = np.abs(x).max()
+        if key == "constraint_residual" or scale == 0.0:
+            assert np.abs(y).max() <= 1e-14, key  # a column that is zero (to round-off)
+            continue
+        rel = np.abs(x - y).max() / scale
+        assert rel <= 1e-8, (key, rel)
+
+
 def _loads(out: Path, ranks: int, where: dict | None = None) -> dict:
     args = () if where is None else (where["x_contact"], where["angle"])
     return launch(HERE / "mpi" / "point_loads.py", out, ranks, *args)

@@ -58,6 +58,8 @@ class NeedleBand:
         n_own_cells = msh.topology.index_map(msh.topology.dim).size_local
         cells = compat.dofmap_array(V)[:n_own_cells, :nv]  # vertex dofs come first (P1, P2)
         X = V.tabulate_dof_coordinates()[:, :dim]
+        if dim == 3:
+            X = self._vertex_coordinates(V, X)
         rel = X - o
         along = rel @ n
         if dim == 2:
@@ -79,10 +81,15 @@ class NeedleBand:
             g_cells = np.concatenate(self.comm.allgather(g_cells))
             g_blocks = np.concatenate(self.comm.allgather(g_blocks))
             g_coords = np.concatenate(self.comm.allgather(g_coords))
+        self._owner_all = owner
         self.global_blocks, first = np.unique(g_blocks, return_index=True)
         self.X = np.ascontiguousarray(g_coords[first])
         band_cells = np.searchsorted(self.global_blocks, g_cells).reshape(-1, nv)
-        self.cell_owner = owner  # the process that owns each band cell
+        self._cell_order = None
+        if dim == 3:
+            band_cells = self._canonical(band_cells)
+        else:
+            self.cell_owner = owner  # the process that owns each band cell
         self.topo = (CellTopology.from_arrays(band_cells, self.X) if dim == 2
                      else TetTopology.from_arrays(band_cells, self.X))
         # Local index of every band block on this process (-1: not here).
@@ -95,6 +102,42 @@ class NeedleBand:
         self._own_band = np.flatnonzero(self.owned)
         self._own_local = self.local[self._own_band]
         self.num_blocks = len(self.global_blocks)
+
+    @staticmethod
+    def _vertex_coordinates(V, X_tab: np.ndarray) -> np.ndarray:
+        """The vertex blocks' coordinates as the mesh holds them (bit for bit the mesher's).
+
+        ``tabulate_dof_coordinates`` pushes each dof forward through the coordinate map of
+        the first cell it meets, which differs by ~1 ulp with the cell, so with the
+        partition: a tip at N_C's depth to 1e-17 m would then enter the tissue one step
+        apart in serial and in parallel. Vertex dof i of a cell is its geometry node i
+        (P1 geometry; P1 or the vertex dofs of P2)."""
+        msh = V.mesh
+        nv = msh.topology.dim + 1
+        cells = compat.dofmap_array(V)[:, :nv]
+        geo = msh.geometry.dofmap.array.reshape(len(cells), -1)[:, :nv]
+        X = X_tab.copy()
+        X[cells.ravel()] = msh.geometry.x[geo.ravel(), :3]
+        if not np.allclose(X, X_tab, rtol=0.0, atol=1e-9 * max(np.abs(X_tab).max(), 1e-300)):
+            raise RuntimeError("NeedleBand: the space's vertex dofs do not match the mesh geometry")
+        return X
+
+    def _canonical(self, band_cells: np.ndarray) -> np.ndarray:
+        """Number the band by geometry alone: blocks in lexicographic order of their
+        reference coordinates, each cell's vertices ascending, cells in lexicographic
+        order of their vertices. The global dof numbering of DOLFINx depends on the
+        partition; this does not, so the tie-breaks of the 3D line trace (lowest cell,
+        lowest block) and every sum over the band run alike in serial and on any number
+        of processes."""
+        perm = np.lexsort(self.X.T[::-1])  # by x, then y, then z
+        rank_of = np.empty_like(perm)
+        rank_of[perm] = np.arange(len(perm))
+        self.global_blocks, self.X = self.global_blocks[perm], np.ascontiguousarray(self.X[perm])
+        cells = np.sort(rank_of[band_cells], axis=1)
+        order = np.lexsort(cells.T[::-1])
+        self._cell_order = order
+        self.cell_owner = self._owner_all[order]
+        return cells[order]
 
     @property
     def num_cells(self) -> int:
@@ -140,7 +183,7 @@ class NeedleBand:
         vals = np.asarray(local_values)[self._local_cell_ids]
         if self.comm.size > 1:
             vals = np.concatenate(self.comm.allgather(vals))
-        return vals
+        return vals if self._cell_order is None else vals[self._cell_order]
 
     def fixed_dofs(self, fixed_local_blocks: np.ndarray) -> np.ndarray:
         """Band dofs of the band blocks that are fixed (Dirichlet), known everywhere."""

@@ -1,0 +1,63 @@
+"""Run a reduced paper3d.toml (serial or under mpirun) and write its time series and
+partition facts.
+
+Usage: python run_scene3d.py OUT.json TILT_DEG [X_CONTACT]
+Used by tests/test_mpi.py; rank 0 writes OUT.json. The scene is paper3d.toml on a 40 mm
+cube with a coarse mesh, to a shortened end time. Without X_CONTACT, a parallel run picks the first entry
+point whose needle path has its cells' nodes on more than one process (DOLFINx's partition
+may differ from run to run), so that the path crosses a partition boundary.
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+from mpi4py import MPI
+
+from needle_dolfinx.geometry.regions3d import RegionChain3D
+from needle_dolfinx.scene import load
+from needle_dolfinx.simulation import Simulation
+
+
+def scene(tilt: float, x_contact: float):
+    return load("paper3d.toml", [f"mesh.x_contact={x_contact}", "mesh.y_contact=0.02", "mesh.width=0.04",
+                                 "mesh.depth=0.04", "mesh.height=0.04", "mesh.h=0.01", "mesh.h_path=0.003",
+                                 f"needle.tilt_deg={tilt}", "needle.azimuth_deg=30.0",
+                                 "motion.speed=0.05", "motion.t_insert=0.5", "motion.t_hold=0.05",
+                                 "motion.t_retract=0.5", "time.dt=0.005", "time.t_end=1.1",
+                                 "output.interval=0", "output.figures=false"])
+
+
+def path_owners(sim, comm) -> set:
+    """Processes owning nodes of the cells the needle line crosses, in the reference mesh."""
+    chain = RegionChain3D(sim.topo, sim.needle.origin, sim.needle.n, sim.nc_block)
+    chain.update(sim.X, sim.needle.max_depth)
+    nodes = np.unique(chain.nodes)
+    mine = bool(sim.band.owned[nodes].any())
+    return set(comm.allgather(comm.rank if mine else -1)) - {-1}
+
+
+def main(out: str, tilt: float, x_contact: float | None = None) -> None:
+    comm = MPI.COMM_WORLD
+    shift = 0.006 if tilt > 0 else 0.0  # the oblique path goes towards +x
+    for xc in ([x_contact] if x_contact is not None else
+               [x - shift for x in (0.02, 0.015, 0.025, 0.012, 0.018)]):
+        sim = Simulation.from_scene(scene(tilt, xc), comm)
+        if comm.size == 1 or len(path_owners(sim, comm)) > 1:
+            break
+    rows, owners = [], set()
+    for _ in range(sim.n_steps):
+        solved = sim.step()
+        rows.append(sim.observables(solved))
+        nodes = np.unique(sim.chain.nodes) if len(sim.chain) else np.zeros(0, dtype=int)
+        mine = nodes[sim.band.owned[nodes]]
+        for r in set(comm.allgather(comm.rank if mine.size else -1)) - {-1}:
+            owners.add(r)
+    if comm.rank == 0:
+        json.dump({"rows": rows, "ranks": comm.size, "owners_of_region_nodes": sorted(owners),
+                   "x_contact": xc, "max_regions": max(r["n_regions"] for r in rows)}, open(out, "w"))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], float(sys.argv[2]), *(float(a) for a in sys.argv[3:4]))
