@@ -23,6 +23,7 @@ EXPECTED = {
     "insert_hold_retract": ["timeseries.csv", "run.json", "scene.toml", "fields.xdmf", "fig10.png",
                             "fig9_snapshots.png"],
     "oblique_tanh": ["timeseries.csv", "scene.toml", "fig10.png", "fig9_snapshots.png", "friction_laws.png"],
+    "needle_3d": ["timeseries.csv", "run.json", "scene.toml", "fields.xdmf", "fig10.png", "fig9_snapshots.png"],
 }
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -58,6 +59,9 @@ def test_demo_runs(demo, tmp_path):
         assert len(rows) == 3000
         assert max(abs(float(r["friction_total"])) for r in rows) > 0.1
         assert float(rows[-1]["n_regions"]) == 0.0 and max(float(r["n_regions"]) for r in rows) >= 3
+    if demo.stem == "needle_3d":
+        head = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
+        assert "bottom_force_z" in head
     if demo.stem == "insert_hold_retract":
         info = json.loads((out / "run.json").read_text())
         assert info["status"] == "completed" and info["scene"] == "insert_hold_retract"
