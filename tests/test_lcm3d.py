@@ -224,3 +224,44 @@ def test_lateral_bottom_forces_vanish_for_a_vertical_needle_through_the_centre()
     assert np.abs(fz).max() > 0.1  # 15 mm of friction at 50 N/m is 0.75 N
     lateral = max(np.abs(fx).max(), np.abs(fy).max())
     assert lateral < 1e-6 * np.abs(fz).max(), lateral / np.abs(fz).max()
+
+
+# -- scenes and the bench part -------------------------------------------------------------
+@pytest.mark.parametrize("sets, key", [
+    ({"needle": {"tilt_deg": 60.0}, "motion": {"t_insert": 5.0, "t_retract": 5.0}},
+     "needle.tilt_deg"),  # the path leaves the box
+    ({"needle": {"tilt_deg": 90.0}}, "needle.tilt_deg"),
+    ({"mesh": {"y_contact": 0.09}}, "mesh.y_contact"),
+    ({"lcm": {"probe": [0.04, 0.07]}}, "lcm.probe"),  # 3D needs [x, y, z]
+    ({"lcm": {"probe": [0.04, 0.04, 0.09]}}, "lcm.probe"),
+])
+def test_bad_3d_scene_is_one_line_naming_the_key(sets, key):
+    data = {"mesh": {"dim": 3}}
+    for sec, vals in sets.items():
+        data.setdefault(sec, {}).update(vals)
+    with pytest.raises(nd.SceneError) as err:
+        from_dict(data)
+    msg = str(err.value)
+    assert key in msg and "\n" not in msg, msg
+
+
+def test_shipped_3d_scenes():
+    for name, tilt, azimuth in (("paper3d.toml", 0.0, 0.0), ("oblique3d.toml", 30.0, 30.0)):
+        sc = nd.load_scene(name)
+        assert sc["mesh"]["dim"] == 3
+        assert (sc["needle"]["tilt_deg"], sc["needle"]["azimuth_deg"]) == (tilt, azimuth)
+    n = nd.Needle(np.zeros(3), angle_deg=30.0, azimuth_deg=30.0).n
+    c = np.cos(np.radians(30.0))
+    assert np.allclose(n, [0.5 * c, 0.25, -c], atol=1e-15)  # (sin θ cos φ, sin θ sin φ, -cos θ)
+
+
+def test_bench_3d_case_names():
+    """The keys that scripts read from bench.json["3d"] (a tiny run)."""
+    from benchmarks.bench3d import case
+    res = case(["mesh.width=0.04", "mesh.depth=0.04", "mesh.height=0.04", "mesh.x_contact=0.02",
+                "mesh.y_contact=0.02", "mesh.h=0.012", "mesh.h_path=0.004", "motion.speed=0.05",
+                "motion.t_insert=0.3", "motion.t_retract=0.3", "time.dt=0.005"], t_end=0.2)
+    for key in ("steps_per_second", "tetrahedra", "dofs", "ratio_step_to_bare_solve", "factorizations"):
+        assert key in res, key
+    assert res["factorizations"] == 1 and res["tetrahedra"] > 100 and res["steps"] == 40
+    assert res["ratio_step_to_bare_solve"] > 0.0 and res["steps_per_second"] > 0.0
