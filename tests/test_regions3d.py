@@ -479,3 +479,14 @@ def test_points_have_the_same_key_from_every_cell(name):
     assert n_checked["face"] > 50
     if name == "kuhn":
         assert n_checked["vertex"] >= 3 and n_checked["edge"] >= 3
+
+
+@given(st.floats(0.0, 89.0), st.floats(-180.0, 180.0))
+@settings(max_examples=100, deadline=None)
+def test_normal_basis_is_orthonormal(theta, phi):
+    from needle_dolfinx.geometry.tip3d import normal_basis
+    n = needle_axis(theta, phi)
+    e1, e2 = (np.array(e) for e in normal_basis(*n))
+    B = np.stack([e1, e2, n])
+    assert np.allclose(B @ B.T, np.eye(3), atol=1e-14)
+    assert np.linalg.det(B) == pytest.approx(1.0, abs=1e-14)

@@ -46,7 +46,7 @@ import numpy as np
 from needle_dolfinx.geometry.tet_topology import TetTopology
 
 __all__ = ["DEFAULT_TOL", "MeshPoint", "Crossing3D", "LineReentersCell", "barycentric3d",
-           "locate3d", "locate3d_global", "trace3d"]
+           "locate3d", "locate3d_global", "normal_basis", "trace3d"]
 
 DEFAULT_TOL = 1e-10
 
@@ -209,9 +209,13 @@ def locate3d(topo: TetTopology, x: np.ndarray, p: np.ndarray, start_cell: int = 
 
 
 # ---------------------------------------------------------------------- line trace
-def _normal_basis(nx: float, ny: float, nz: float) -> Tuple[list, list]:
-    """e1, e2 with (e1, e2, n) orthonormal and right-handed: e1 = n × a / |n × a| for the
-    coordinate axis a least aligned with n (well conditioned), e2 = n × e1."""
+def normal_basis(nx: float, ny: float, nz: float) -> Tuple[list, list]:
+    """Two unit normals e1, e2 of the unit axis n, (e1, e2, n) orthonormal and right-handed.
+
+    e1 = n × a / |n × a| for the coordinate axis a least aligned with n (well
+    conditioned), e2 = n × e1. The line trace projects on them; the shaft constraint in 3D
+    (eq. 6, two rows a point) can use the same pair.
+    """
     ax, ay, az = abs(nx), abs(ny), abs(nz)
     if ax <= ay and ax <= az:  # a = x: n × a = (0, nz, -ny)
         e1 = [0.0, nz, -ny]
@@ -234,7 +238,7 @@ class _Line3:
         self.x = x
         self.o = [float(v) for v in o[:3]]
         self.n = [float(v) for v in n[:3]]
-        self.e1, self.e2 = _normal_basis(*self.n)
+        self.e1, self.e2 = normal_basis(*self.n)
         self.eps = eps
         self.vcache: dict = {}
         self.ecache: dict = {}
