@@ -99,3 +99,15 @@ def test_bad_parameters_one_line(kwargs):
     with pytest.raises(ValueError) as err:
         BoxGeometry(**kwargs)
     assert "\n" not in str(err.value)
+
+
+def test_layers_of_the_box_for_the_layered_tissue():
+    """physics.layered reads the box's layer tags as it reads the 2D block's."""
+    from needle_dolfinx.physics.layered import Layers, cell_layers
+    geom = BoxGeometry(h=0.016, depths=(0.004, 0.02))
+    tb = build_tissue_box(geom, comm=MPI.COMM_SELF)
+    lay = cell_layers(tb, Layers(depths=geom.depths))
+    zc = tb.mesh.geometry.x[compat.geometry_dofmap(tb.mesh)][:, :, 2].mean(axis=1)
+    expect = np.where(zc > L - 0.004, 0, np.where(zc > L - 0.02, 1, 2))
+    assert np.array_equal(lay, expect)
+    assert set(lay.tolist()) == {0, 1, 2}
