@@ -158,7 +158,8 @@ def check_chain(topo, x, ch, o, n, nc, t):
     # load arrays: ends reproduce entries, exits and the tip
     nodes, w = ch.nodes, ch.weights
     assert nodes.shape == (R, 2, 4) and w.shape == (R, 2, 4)
-    assert np.array_equal(nodes[:, 0], topo.cells[cells]) and np.array_equal(nodes[:, 1], topo.cells[cells])
+    assert np.array_equal(nodes[:, 0], topo.cells[cells])
+    assert np.array_equal(nodes[:, 1], topo.cells[cells])
     assert np.allclose(w.sum(-1), 1.0, atol=1e-12)
     ends = np.einsum("rek,rekd->red", w, x[nodes])
     assert np.allclose(ends[:, 0], entries, rtol=0, atol=1e-15)
@@ -304,8 +305,8 @@ def test_weights_frozen_and_lengths_follow_deformation():
 
 
 # ---------------------------------------------------------------------- chain invariants
-_MOVE = st.one_of(st.tuples(st.just("move"), st.one_of(st.just(0.0), st.floats(0.0, 3.0),
-                                                        st.floats(-3.0, 0.0), st.floats(5.0, 25.0))),
+_STEPS = st.one_of(st.just(0.0), st.floats(0.0, 3.0), st.floats(-3.0, 0.0), st.floats(5.0, 25.0))
+_MOVE = st.one_of(st.tuples(st.just("move"), _STEPS),
                   st.tuples(st.just("shake"), st.integers(0, 2**31 - 1)))
 _MOVES = st.lists(_MOVE, min_size=4, max_size=25)
 
@@ -367,7 +368,8 @@ def _run_moves(name, n, moves, shake):
     assert len(ch) == 0  # withdrawn
 
 
-@pytest.mark.parametrize("name,axis", [("gmsh_vertical", GEOM_V.axis), ("gmsh_oblique", GEOM_O.axis),
+@pytest.mark.parametrize("name,axis", [("gmsh_vertical", GEOM_V.axis),
+                                       ("gmsh_oblique", GEOM_O.axis),
                                        ("kuhn", np.array([0.0, 0.0, -1.0])),
                                        ("kuhn", needle_axis(30.0, 30.0))])
 @given(moves=_MOVES)
@@ -379,7 +381,8 @@ def test_chain_invariants(name, axis, moves):
     _run_moves(name, axis, moves, shake=False)
 
 
-@pytest.mark.parametrize("name,axis", [("gmsh_vertical", GEOM_V.axis), ("gmsh_oblique", GEOM_O.axis),
+@pytest.mark.parametrize("name,axis", [("gmsh_vertical", GEOM_V.axis),
+                                       ("gmsh_oblique", GEOM_O.axis),
                                        ("kuhn", np.array([0.0, 0.0, -1.0])),
                                        ("kuhn", needle_axis(45.0, 0.0))])
 @given(moves=_MOVES)

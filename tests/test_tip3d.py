@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 dolfinx = pytest.importorskip("dolfinx")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 

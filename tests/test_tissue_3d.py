@@ -58,7 +58,8 @@ def lame3(E: float, nu: float) -> tuple[float, float]:
 
 def _volumes(x, cells):
     p = x[cells]
-    return np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6.0
+    a, b, c = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]
+    return np.einsum("ij,ij->i", np.cross(a, b), c) / 6.0
 
 
 def perturb_box(msh, fraction: float, h: float, seed: int = 0) -> float:

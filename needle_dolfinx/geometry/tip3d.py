@@ -124,10 +124,10 @@ def barycentric3d(x: np.ndarray, cells: np.ndarray, c, p: np.ndarray) -> np.ndar
 def _bary1(P: list, px: float, py: float, pz: float) -> Tuple[float, float, float, float]:
     """Scalar 3D eq. 7 for one cell given its four vertices as lists (fast path)."""
     (ax, ay, az), (bx, by, bz), (cx, cy, cz), (dx, dy, dz) = P
-    ax -= px; ay -= py; az -= pz  # noqa: E702
-    bx -= px; by -= py; bz -= pz  # noqa: E702
-    cx -= px; cy -= py; cz -= pz  # noqa: E702
-    dx -= px; dy -= py; dz -= pz  # noqa: E702
+    ax, ay, az = ax - px, ay - py, az - pz
+    bx, by, bz = bx - px, by - py, bz - pz
+    cx, cy, cz = cx - px, cy - py, cz - pz
+    dx, dy, dz = dx - px, dy - py, dz - pz
     # cross products shared by the four minors
     cd = (cy * dz - cz * dy, cz * dx - cx * dz, cx * dy - cy * dx)
     bd = (by * dz - bz * dy, bz * dx - bx * dz, bx * dy - by * dx)
@@ -333,12 +333,13 @@ class _Line3:
         return lo[1], lo[0], hi[1], hi[0]
 
 
-def _enter(topo: TetTopology, line: _Line3, point: MeshPoint, t_in: float, exclude) -> Tuple[int, MeshPoint, float]:
+def _enter(topo: TetTopology, line: _Line3, point: MeshPoint, t_in: float,
+           exclude) -> Tuple[int, Optional[MeshPoint], float]:
     """The cell around a vertex or edge point that the line enters going forward from it.
 
     Among the cells of the point's star (not in ``exclude``) that the line meets at the
-    point's vertex or edge, the one it leaves farthest ahead (ties: the lowest cell id, so every process
-    choosing on the same band agrees). A cell merely touched at the point does not count.
+    point's vertex or edge, the one it leaves farthest ahead (ties: the lowest cell id, so
+    every process choosing on the same band agrees). A cell merely touched at the point does not count.
 
     Returns:
         (cell, exit point, t_out), or (-1, None, t_in) if the line leaves the mesh there.
