@@ -260,3 +260,33 @@ def test_manufactured_rates_3d():
     print(f"3D P1 n={SIZES}: L2 {errs[:, 0]} rates {r_l2}; H1 {errs[:, 1]} rates {r_h1}")
     assert r_l2.min() >= 1.9
     assert r_h1.min() >= 0.95
+
+
+def test_bottom_reaction_balances_the_weight_3d():
+    """The box hanging on its fixed bottom face (facet tag "bottom") under its own weight:
+    the three components of the bottom reaction sum to (0, 0, ρ g V) to round-off."""
+    from needle_dolfinx.geometry.tissue_box import TAGS
+    tb = build_tissue_box(BoxGeometry(h=0.016, h_path=0.006, theta_deg=30.0, phi_deg=30.0),
+                          comm=MPI.COMM_SELF)
+    msh = tb.mesh
+    V = compat.vector_space(msh, 1)
+    tissue = KelvinVoigt(rho=1000.0)
+    u, w = ufl.TrialFunction(V), ufl.TestFunction(V)
+    g = fem.Constant(msh, np.array([0.0, 0.0, -9.81], dtype=compat.ScalarType))
+    body = tissue.mass(g, w, ufl.dx(domain=msh))  # ρ g·w: the weight, through the mass form
+    bottom = fem.locate_dofs_topological(V, 2, tb.facet_tags.find(TAGS["bottom"]))
+    X = V.tabulate_dof_coordinates()
+    assert np.allclose(X[bottom, 2], 0.0, atol=1e-15) and len(bottom) > 10
+    uh = fem.Function(V)
+    zero = fem.Function(V)
+    solve_linear(tissue.stiffness(u, w, ufl.dx), body, [fem.dirichletbc(zero, bottom)], uh)
+    # reaction = K u - f on the fixed dofs, with K and f assembled without conditions
+    K = compat.assemble_matrix(fem.form(tissue.stiffness(u, w, ufl.dx)))
+    f = compat.assemble_vector(fem.form(body))
+    r = K.createVecLeft()
+    K.mult(uh.vector, r)
+    R = (r.array - f.array).reshape(-1, 3)[bottom].sum(axis=0)
+    weight = 1000.0 * 9.81 * L ** 3
+    print(f"bottom reaction {R} N, weight {weight} N")
+    assert np.allclose(R, [0.0, 0.0, weight], rtol=0, atol=1e-9 * weight)
+    assert np.abs(uh.x.array).max() > 0.0
