@@ -46,7 +46,7 @@ import numpy as np
 from needle_dolfinx.geometry.tet_topology import TetTopology
 
 __all__ = ["DEFAULT_TOL", "MeshPoint", "Crossing3D", "LineReentersCell", "barycentric3d",
-           "locate3d", "locate3d_global", "trace3d"]
+           "locate3d", "locate3d_global", "normal_basis", "trace3d"]
 
 DEFAULT_TOL = 1e-10
 
@@ -124,10 +124,10 @@ def barycentric3d(x: np.ndarray, cells: np.ndarray, c, p: np.ndarray) -> np.ndar
 def _bary1(P: list, px: float, py: float, pz: float) -> Tuple[float, float, float, float]:
     """Scalar 3D eq. 7 for one cell given its four vertices as lists (fast path)."""
     (ax, ay, az), (bx, by, bz), (cx, cy, cz), (dx, dy, dz) = P
-    ax -= px; ay -= py; az -= pz  # noqa: E702
-    bx -= px; by -= py; bz -= pz  # noqa: E702
-    cx -= px; cy -= py; cz -= pz  # noqa: E702
-    dx -= px; dy -= py; dz -= pz  # noqa: E702
+    ax, ay, az = ax - px, ay - py, az - pz
+    bx, by, bz = bx - px, by - py, bz - pz
+    cx, cy, cz = cx - px, cy - py, cz - pz
+    dx, dy, dz = dx - px, dy - py, dz - pz
     # cross products shared by the four minors
     cd = (cy * dz - cz * dy, cz * dx - cx * dz, cx * dy - cy * dx)
     bd = (by * dz - bz * dy, bz * dx - bx * dz, bx * dy - by * dx)
@@ -209,9 +209,13 @@ def locate3d(topo: TetTopology, x: np.ndarray, p: np.ndarray, start_cell: int = 
 
 
 # ---------------------------------------------------------------------- line trace
-def _normal_basis(nx: float, ny: float, nz: float) -> Tuple[list, list]:
-    """e1, e2 with (e1, e2, n) orthonormal and right-handed: e1 = n × a / |n × a| for the
-    coordinate axis a least aligned with n (well conditioned), e2 = n × e1."""
+def normal_basis(nx: float, ny: float, nz: float) -> Tuple[list, list]:
+    """Two unit normals e1, e2 of the unit axis n, (e1, e2, n) orthonormal and right-handed.
+
+    e1 = n × a / |n × a| for the coordinate axis a least aligned with n (well
+    conditioned), e2 = n × e1. The line trace projects on them; the shaft constraint in 3D
+    (eq. 6, two rows a point) can use the same pair.
+    """
     ax, ay, az = abs(nx), abs(ny), abs(nz)
     if ax <= ay and ax <= az:  # a = x: n × a = (0, nz, -ny)
         e1 = [0.0, nz, -ny]
@@ -234,7 +238,7 @@ class _Line3:
         self.x = x
         self.o = [float(v) for v in o[:3]]
         self.n = [float(v) for v in n[:3]]
-        self.e1, self.e2 = _normal_basis(*self.n)
+        self.e1, self.e2 = normal_basis(*self.n)
         self.eps = eps
         self.vcache: dict = {}
         self.ecache: dict = {}
@@ -329,12 +333,13 @@ class _Line3:
         return lo[1], lo[0], hi[1], hi[0]
 
 
-def _enter(topo: TetTopology, line: _Line3, point: MeshPoint, t_in: float, exclude) -> Tuple[int, MeshPoint, float]:
+def _enter(topo: TetTopology, line: _Line3, point: MeshPoint, t_in: float,
+           exclude) -> Tuple[int, Optional[MeshPoint], float]:
     """The cell around a vertex or edge point that the line enters going forward from it.
 
     Among the cells of the point's star (not in ``exclude``) that the line meets at the
-    point's vertex or edge, the one it leaves farthest ahead (ties: the lowest cell id, so every process
-    choosing on the same band agrees). A cell merely touched at the point does not count.
+    point's vertex or edge, the one it leaves farthest ahead (ties: the lowest cell id, so
+    every process choosing on the same band agrees). A cell merely touched at the point does not count.
 
     Returns:
         (cell, exit point, t_out), or (-1, None, t_in) if the line leaves the mesh there.
