@@ -79,9 +79,11 @@ def _row_3d(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> 
             "friction_total": float(fr.forces.sum()) if fr is not None else 0.0,
             "friction_nc": fr.at_node(b) if fr is not None else 0.0,
             "rel_velocity_probe": float(v[3 * p:3 * p + 3] @ n) - needle.speed(d.t),
-            "bottom_force_x": float(d.reaction[0]), "bottom_force_y": float(d.reaction[1]),
+            "bottom_force_x": float(d.reaction[0]),
+            "bottom_force_y": float(d.reaction[1]),
             "bottom_force_z": float(d.reaction[2]),
-            "kinetic_energy": e["kinetic"], "strain_energy": e["strain"],
+            "kinetic_energy": e["kinetic"],
+            "strain_energy": e["strain"],
             "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
             "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
             "constraint_residual": lcm.max_residual(), "solved": int(solved)}
