@@ -257,11 +257,13 @@ class RegionChain3D:
         if need <= cap:
             return
         new = max(need, 2 * cap)
-        for name in ("_nodes", "_weights", "_cells"):
-            old = getattr(self, name)
+
+        def grown(old: np.ndarray) -> np.ndarray:
             arr = np.zeros((new,) + old.shape[1:], dtype=old.dtype)
             arr[:cap] = old
-            setattr(self, name, arr)
+            return arr
+
+        self._nodes, self._weights, self._cells = grown(self._nodes), grown(self._weights), grown(self._cells)
 
     def _set_end(self, r: int, end: int, p: MeshPoint, cell: list) -> None:
         self._nodes[r, end] = cell

@@ -80,9 +80,10 @@ class BoxGeometry:
     depths: tuple = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
-        for name in ("width", "depth", "height", "h"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} = {getattr(self, name)} must be > 0 m")
+        for name, value in (("width", self.width), ("depth", self.depth), ("height", self.height),
+                            ("h", self.h)):
+            if not value > 0.0:
+                raise ValueError(f"{name} = {value} must be > 0 m")
         if self.h_path < 0.0 or self.h_path > self.h:
             raise ValueError(f"h_path = {self.h_path} must lie in [0, h = {self.h}] m")
         if not 0.0 <= self.theta_deg < 90.0:

@@ -35,6 +35,7 @@ from typing import Sequence
 
 import numpy as np
 
+from needle_dolfinx.geometry.tip3d import MeshPoint
 from needle_dolfinx.numerics.kernels import jit
 
 #: Ratios closer than this to 0 or 1 name the vertex itself.
@@ -53,7 +54,7 @@ def point_key(a: int, b: int, s: float) -> tuple:
 def point_rows(p) -> tuple[tuple, list, list]:
     """(key, blocks, weights) of a frozen crossing point: a 2D edge point (a, b, s) or a 3D
     :class:`needle_dolfinx.geometry.tip3d.MeshPoint` (1-3 blocks with their weights)."""
-    if hasattr(p, "blocks"):
+    if isinstance(p, MeshPoint):
         return ("p",) + tuple(p.key), list(p.blocks), list(p.weights)
     return point_key(p.a, p.b, p.s), [p.a, p.b], [1.0 - p.s, p.s]
 
