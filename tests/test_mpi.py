@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import FULL
+
 HERE = Path(__file__).resolve().parent
 SCRIPT = HERE / "mpi" / "run_scene.py"
 MPIRUN = shutil.which("mpirun")
@@ -49,8 +51,12 @@ def test_parallel_matches_serial(tmp_path, angle, ranks):
         assert rel <= 1e-8, (key, rel)
 
 
-@pytest.mark.parametrize("tilt", [0.0, 30.0])
-@pytest.mark.parametrize("ranks", [2, 3])
+#: (ranks, tilt) of the 3D parity runs: each count and each axis once in ``make test``,
+#: every pair with NEEDLE_FULL=1.
+CASES_3D = [(2, 0.0), (3, 30.0)] + ([(2, 30.0), (3, 0.0)] if FULL else [])
+
+
+@pytest.mark.parametrize("ranks, tilt", CASES_3D)
 def test_parallel_matches_serial_3d(tmp_path, tilt, ranks):
     """paper3d.toml (coarse, shortened): 2 and 3 processes equal serial on every column."""
     par = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "p.json", ranks, tilt)
