@@ -1,4 +1,4 @@
-"""What a run records at each step: one row of :data:`COLUMNS` (SI units).
+"""What a run records at each step: one row of :data:`COLUMNS` (2D) or :data:`COLUMNS_3D` (SI units).
 
 The rows are what ``timeseries.csv`` holds (:mod:`needle_dolfinx.output`) and what
 ``Simulation.run(on_step=...)`` hands over. The friction columns are those of the step
@@ -9,13 +9,17 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["COLUMNS", "row"]
+import numpy as np
+
+__all__ = ["COLUMNS", "COLUMNS_3D", "row"]
 
 #: The columns of a time-series row, in order (SI units).
 COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
            "rel_velocity_probe", "bottom_force_x", "bottom_force_y", "kinetic_energy",
            "strain_energy", "dissipated_energy", "external_work", "regions_length",
            "constraint_residual", "solved")
+#: The columns in 3D: the bottom force has its z component (y is then across, z up).
+COLUMNS_3D = COLUMNS[:9] + ("bottom_force_z",) + COLUMNS[9:]
 
 
 def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict:
@@ -30,8 +34,10 @@ def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict
         solved: whether the step was solved (not skipped at rest).
 
     Returns:
-        {column: value} for every name of :data:`COLUMNS`.
+        {column: value} for every name of :data:`COLUMNS` (2D) or :data:`COLUMNS_3D` (3D).
     """
+    if lcm.band.dim == 3:
+        return _row_3d(dyn, needle, lcm, nc_block, probe_block, solved)
     d, n = dyn, needle.n
     st = lcm.refresh_state()
     u, v = st.u, st.v
@@ -52,6 +58,32 @@ def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict
             "friction_total": f_total, "friction_nc": f_nc, "rel_velocity_probe": float(vprobe),
             "bottom_force_x": float(d.reaction[0]), "bottom_force_y": float(d.reaction[1]),
             "kinetic_energy": e["kinetic"], "strain_energy": e["strain"],
+            "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
+            "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
+            "constraint_residual": lcm.max_residual(), "solved": int(solved)}
+
+
+def _row_3d(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict:
+    """:func:`row` in 3D: the same quantities with three components."""
+    d, n = dyn, needle.n
+    st = lcm.refresh_state()
+    u, v = st.u, st.v
+    b, p = nc_block, probe_block
+    depth, o = needle.depth(d.t), needle.origin
+    r = o + depth * n - lcm.band.X[b] - u[3 * b:3 * b + 3]  # tip - N_C (current)
+    l_c = float(np.sqrt(r @ r)) if len(lcm.chain) > 0 and r @ n > 0 else 0.0  # Fig. 10a
+    fr = lcm.friction
+    e = d.energy
+    return {"t": d.t, "tip_depth": depth, "contact_length": l_c,
+            "n_regions": len(lcm.chain),
+            "friction_total": float(fr.forces.sum()) if fr is not None else 0.0,
+            "friction_nc": fr.at_node(b) if fr is not None else 0.0,
+            "rel_velocity_probe": float(v[3 * p:3 * p + 3] @ n) - needle.speed(d.t),
+            "bottom_force_x": float(d.reaction[0]),
+            "bottom_force_y": float(d.reaction[1]),
+            "bottom_force_z": float(d.reaction[2]),
+            "kinetic_energy": e["kinetic"],
+            "strain_energy": e["strain"],
             "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
             "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
             "constraint_residual": lcm.max_residual(), "solved": int(solved)}

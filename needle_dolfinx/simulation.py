@@ -30,9 +30,9 @@ from mpi4py import MPI
 from needle_dolfinx import health
 from needle_dolfinx.builder import simulation_parts
 from needle_dolfinx.dynamics import NewtonError
-from needle_dolfinx.observables import COLUMNS, row
+from needle_dolfinx.observables import COLUMNS, COLUMNS_3D, row
 
-__all__ = ["COLUMNS", "DivergenceError", "StepTimes", "Simulation"]
+__all__ = ["COLUMNS", "COLUMNS_3D", "DivergenceError", "StepTimes", "Simulation"]
 
 class DivergenceError(RuntimeError):
     """The solution blew up; the message names the step and the likely cause."""
@@ -98,11 +98,21 @@ class Simulation:
         return self.lcm.refresh_state()
 
     @property
+    def dim(self) -> int:
+        """Dimension of the tissue mesh, 2 or 3."""
+        return self.lcm.band.dim
+
+    @property
+    def columns(self) -> tuple:
+        """The columns of :meth:`observables`: :data:`COLUMNS` in 2D, :data:`COLUMNS_3D` in 3D."""
+        return COLUMNS if self.dim == 2 else COLUMNS_3D
+
+    @property
     def dofs(self) -> int:
         return self.V.dofmap.index_map.size_global * self.V.dofmap.index_map_bs
 
     def current_coordinates(self) -> np.ndarray:
-        """x = X + u at the band nodes, (n_band_blocks, 2)."""
+        """x = X + u at the band nodes, (n_band_blocks, dim)."""
         return self.lcm.current_coordinates()
 
     def at_rest(self) -> bool:
@@ -160,7 +170,8 @@ class Simulation:
             f"{' evaluated explicitly (try friction.implicit = true)' if explicit else ''}")
 
     def observables(self, solved: bool) -> dict:
-        """The time-series row of the current state (:func:`needle_dolfinx.observables.row`)."""
+        """The time-series row of the current state (:func:`needle_dolfinx.observables.row`;
+        :data:`COLUMNS` in 2D, :data:`COLUMNS_3D` in 3D)."""
         return row(self.dyn, self.needle, self.lcm, self.nc_block, self.probe_block, solved)
 
     def run(self, on_step: Callable[[dict], None] | None = None,

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import FULL
+
 HERE = Path(__file__).resolve().parent
 SCRIPT = HERE / "mpi" / "run_scene.py"
 MPIRUN = shutil.which("mpirun")
@@ -38,6 +40,31 @@ def test_parallel_matches_serial(tmp_path, angle, ranks):
     ser = launch(SCRIPT, tmp_path / "s.json", 1, angle, par["x_contact"])  # the same scene
     a, b = ser["rows"], par["rows"]
     assert len(a) == len(b)
+    for key in a[0]:
+        x = np.array([r[key] for r in a], float)
+        y = np.array([r[key] for r in b], float)
+        scale = np.abs(x).max()
+        if key == "constraint_residual" or scale == 0.0:
+            assert np.abs(y).max() <= 1e-14, key  # a column that is zero (to round-off)
+            continue
+        rel = np.abs(x - y).max() / scale
+        assert rel <= 1e-8, (key, rel)
+
+
+#: (ranks, tilt) of the 3D parity runs: each count and each axis once in ``make test``,
+#: every pair with NEEDLE_FULL=1.
+CASES_3D = [(2, 0.0), (3, 30.0)] + ([(2, 30.0), (3, 0.0)] if FULL else [])
+
+
+@pytest.mark.parametrize("ranks, tilt", CASES_3D)
+def test_parallel_matches_serial_3d(tmp_path, tilt, ranks):
+    """paper3d.toml (coarse, shortened): 2 and 3 processes equal serial on every column."""
+    par = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "p.json", ranks, tilt)
+    assert len(par["owners_of_region_nodes"]) > 1, par["owners_of_region_nodes"]
+    assert par["max_regions"] >= 5
+    ser = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "s.json", 1, tilt, par["x_contact"])
+    a, b = ser["rows"], par["rows"]
+    assert len(a) == len(b) and "bottom_force_z" in a[0]
     for key in a[0]:
         x = np.array([r[key] for r in a], float)
         y = np.array([r[key] for r in b], float)

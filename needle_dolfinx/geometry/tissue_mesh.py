@@ -93,7 +93,8 @@ def block_parameters(geom: BlockGeometry) -> list[tuple[str, float]]:
 
 
 def mesh_geo_file(path: Path, parameters: list[tuple[str, float]], comm=MPI.COMM_WORLD,
-                  points: Sequence[Sequence[float]] = (), h: float = 0.0) -> tuple[Any, Any, Any]:
+                  points: Sequence[Sequence[float]] = (), h: float = 0.0,
+                  dim: int = 2) -> tuple[Any, Any, Any]:
     """Mesh a parametric .geo file on rank 0 and distribute it: (mesh, cell_tags, facet_tags).
 
     Args:
@@ -101,8 +102,9 @@ def mesh_geo_file(path: Path, parameters: list[tuple[str, float]], comm=MPI.COMM
         parameters: its ``DefineConstant`` values, (name, value).
         comm: MPI communicator of the mesh.
         points: extra vertices (x, y), m, embedded in the curve they lie on or else in
-            the surface that contains them.
+            the surface that contains them (2D only).
         h: element size at the extra vertices, m.
+        dim: dimension of the mesh (2: triangles in the plane, 3: tetrahedra).
 
     Note:
         Raises ValueError for a point outside the block.
@@ -117,8 +119,8 @@ def mesh_geo_file(path: Path, parameters: list[tuple[str, float]], comm=MPI.COMM
             gmsh.open(str(path))
             if len(points):
                 _embed_points(points, h)
-            gmsh.model.mesh.generate(2)
-        return compat.model_to_mesh(gmsh.model, comm, 0, gdim=2)
+            gmsh.model.mesh.generate(dim)
+        return compat.model_to_mesh(gmsh.model, comm, 0, gdim=dim)
     finally:
         gmsh.finalize()
 
