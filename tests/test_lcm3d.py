@@ -112,41 +112,62 @@ def test_returns_to_rest():
 @pytest.mark.parametrize("implicit", [True, False])
 @pytest.mark.parametrize("law", ["sign", "tanh", "karnopp"])
 def test_momentum_balance_every_step(law, implicit):
-    """Σ_direction (M a_α) = bottom reaction + friction + constraint forces, every step, in
-    each of the three directions."""
+    """Σ_direction (M a_α) = bottom reaction at the α level + friction + constraint forces,
+    every step, in each of the three directions; and the reported bottom reaction is the
+    support force at t_{n+1}. Both reactions are evaluated here from matrices assembled by
+    the test (the fixed rows of M a + C v + K u - f), not taken from the dynamics."""
     sc = small_scene(friction={"law": law, "implicit": implicit},
                      needle={"tilt_deg": 30.0, "azimuth_deg": 30.0},
                      time={"t_end": 0.6})
     sim = Simulation.from_scene(sc)
     msh = sim.V.mesh
     p, w = ufl.TrialFunction(sim.V), ufl.TestFunction(sim.V)
-    M = compat.assemble_matrix(fem.form(sim.tissue.mass(p, w, ufl.dx(domain=msh))))
+    dx = ufl.dx(domain=msh)
+    M, C, K = (compat.assemble_matrix(fem.form(form(p, w, dx)))
+               for form in (sim.tissue.mass, sim.tissue.damping, sim.tissue.stiffness))
+    n = sim.dyn.n_owned
+    blocks = sim.dyn.fixed_blocks
+    fixed = [3 * blocks + d for d in range(3)]  # the bottom's dofs, by direction
+
+    def rows(A, x):
+        y = A.createVecLeft()
+        xv = A.createVecRight()
+        xv.array[:] = x[:n]
+        A.mult(xv, y)
+        return y.array.copy()
+
     mass_d = []
     for d in range(3):
-        e, me = M.createVecRight(), M.createVecRight()
-        e.array[d::3] = 1.0
-        M.mult(e, me)  # M 1_d (M symmetric): the inertia summed per direction is (M 1_d)·a
-        mass_d.append(me.array.copy())
-    am = sim.scheme.alpha_m
-    worst, solved = [], 0
+        e = np.zeros(n)
+        e[d::3] = 1.0
+        mass_d.append(rows(M, e))  # M 1_d (M symmetric): the inertia summed per direction is (M 1_d)·a
+    am, af = sim.scheme.alpha_m, sim.scheme.alpha_f
+    worst, worst_r, solved = [], [], 0
     for _ in range(sim.n_steps):
-        a0 = sim.dyn.a.x.array.copy()
+        u0, v0, a0 = (x.x.array.copy() for x in (sim.dyn.u, sim.dyn.v, sim.dyn.a))
         if not sim.step():
             continue
         solved += 1
-        a_alpha = (1 - am) * sim.dyn.a.x.array + am * a0
+        u1, v1, a1 = (x.x.array.copy() for x in (sim.dyn.u, sim.dyn.v, sim.dyn.a))
+        mid = lambda new, old, al: (1 - al) * new + al * old  # noqa: E731
+        r_alpha = rows(M, mid(a1, a0, am)) + rows(C, mid(v1, v0, af)) + rows(K, mid(u1, u0, af)) - sim.dyn.f[:n]
+        r_new = rows(M, a1) + rows(C, v1) + rows(K, u1)
+        a_alpha = mid(a1, a0, am)[:n]
         for d in range(3):
             # C and K annihilate rigid translations: summing every row of the α-level
-            # equation leaves Σ (M a_α)_d = Σ F_d + Σ F_con,d + R_d (R: support on tissue).
-            inertia = mass_d[d] @ a_alpha[:mass_d[d].size]
-            friction = sim.dyn.f[d::3].sum()
+            # equation leaves Σ (M a_α)_d = Σ F_d + Σ F_con,d + R_α,d (R: support on tissue).
+            inertia = mass_d[d] @ a_alpha
+            friction = sim.dyn.f[d:n:3].sum()
             constraint = sim.dyn.f_con[d::3].sum()
-            reaction = sim.dyn.reaction[d]
-            scale = max(np.abs(mass_d[d] * a_alpha[:mass_d[d].size]).sum(),
-                        np.abs(sim.dyn.f).sum(), np.abs(sim.dyn.f_con).sum(), abs(reaction))
+            reaction = r_alpha[fixed[d]].sum()
+            scale = max(np.abs(mass_d[d] * a_alpha).sum(), np.abs(sim.dyn.f).sum(),
+                        np.abs(sim.dyn.f_con).sum(), abs(reaction))
             worst.append(abs(inertia - (friction + constraint + reaction)) / scale)
+            r1 = r_new[fixed[d]].sum()
+            worst_r.append(abs(sim.dyn.reaction[d] - r1) / max(np.abs(r_new[fixed[d]]).sum(), 1e-300))
     assert solved > 50
     assert max(worst) < 1e-8, max(worst)
+    assert max(worst_r) < 1e-8, max(worst_r)
 
 
 def distance_of_shaft_points_from_line(shaft_constraint: bool) -> tuple[float, int]:
