@@ -23,10 +23,11 @@ from needle_dolfinx import compat
 from needle_dolfinx.dynamics import Dynamics, NonlinearDynamics, TissueDynamics
 from needle_dolfinx.geometry.band import NeedleBand
 from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
-from needle_dolfinx.geometry.needle import MotionPhase, Needle, PhasedMotion, paper_motion
+from needle_dolfinx.geometry.needle import Motion, MotionPhase, Needle, PhasedMotion, paper_motion
 from needle_dolfinx.geometry.regions import RegionChain
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
 from needle_dolfinx.lcm.method import LocalConstraintMethod
+from needle_dolfinx.motion_table import scene_table_motion
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics import registry
 from needle_dolfinx.physics.forms import has_residual_form
@@ -35,7 +36,11 @@ from needle_dolfinx.physics.layered import (Layers, LayeredFrictionLaw, LayeredK
                                             layer_friction_params, layered_parameters)
 
 __all__ = ["simulation_parts", "block_geometry", "build_mesh", "build_tissue", "build_dynamics",
-           "friction_law", "build_friction_law", "motion_phases", "layers_of", "needle_band"]
+           "friction_law", "build_friction_law", "motion_phases", "scene_motion", "check_motion",
+           "layers_of", "needle_band"]
+
+#: [layers] keys that neither layer the mesh nor the material.
+NOT_MATERIAL = ("names", "puncture_force", "cutting_force")
 
 #: Parameters of each friction law in the [friction] table.
 LAW_PARAMS = {"sign": ("K",), "tanh": ("K", "v_s"), "karnopp": ("C", "b", "D", "dv")}
@@ -56,17 +61,30 @@ def friction_law(f: dict):
 def layers_of(scene) -> Layers | None:
     """The scene's :class:`needle_dolfinx.physics.layered.Layers`, or None without [layers]."""
     lay = scene.get("layers")
-    if not lay or not (lay.get("depths") or any(lay.get(k) for k in lay if k != "names")):
+    if not lay or not (lay.get("depths") or any(lay.get(k) for k in lay if k not in NOT_MATERIAL)):
         return None
     return Layers.from_scene(lay)
 
 
-def block_geometry(scene) -> BlockGeometry:
-    """The block, its contact point and the refined needle path of a scene."""
+def scene_motion(scene) -> Motion:
+    """The scene's motion: its table (``motion.table``) or its phases."""
+    if scene["motion"]["table"]:
+        return scene_table_motion(scene)
+    return PhasedMotion(motion_phases(scene["motion"]), scene["needle"]["depth0"])
+
+
+def block_geometry(scene, max_depth: float | None = None) -> BlockGeometry:
+    """The block, its contact point and the refined needle path of a scene.
+
+    Args:
+        scene: the scene.
+        max_depth: the deepest tip depth of the motion, m; None: the scene's phases.
+    """
     ms, nd, mo = scene["mesh"], scene["needle"], scene["motion"]
+    path = 1.2 * (mo["speed"] * mo["t_insert"] if max_depth is None else max(max_depth, ms["h"]))
     return BlockGeometry(width=ms["width"], height=ms["height"], x_contact=ms["x_contact"],
                          h=ms["h"], h_path=ms["h_path"], theta_deg=nd["angle_deg"],
-                         path_depth=1.2 * mo["speed"] * mo["t_insert"])
+                         path_depth=path)
 
 
 def build_mesh(scene, geom: BlockGeometry, comm):
@@ -145,8 +163,25 @@ def probe_block(band: NeedleBand, p: np.ndarray, h: float) -> int:
     return b
 
 
-def simulation_parts(scene, comm=MPI.COMM_WORLD) -> dict:
+def check_motion(scene, motion: Motion) -> None:
+    """Raise ValueError (one line) if the motion's deepest tip leaves the scene's block."""
+    ms, nd = scene["mesh"], scene["needle"]
+    d = float(motion.max_depth)
+    th = np.radians(nd["angle_deg"])
+    x, y = ms["x_contact"] + d * np.cos(th), ms["height"] - d * np.sin(th)
+    margin = max(ms["h"], 1e-9)
+    if not (margin <= x <= ms["width"] - margin and margin <= y):
+        raise ValueError(f"motion: the needle path (deepest tip depth {d:.4g} m) leaves the tissue; "
+                         f"it must stay inside the block")
+
+
+def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -> dict:
     """The arguments of :class:`needle_dolfinx.simulation.Simulation` for a validated scene.
+
+    Args:
+        scene: the scene.
+        comm: the communicator.
+        motion: a motion that replaces the scene's own (its phases or table).
 
     Returns:
         ``dyn, needle, lcm`` (finalized), ``t_end, rest_tol, probe_block, comm,
@@ -154,7 +189,11 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD) -> dict:
     """
     compat.silence_jit()
     ms, nd, tm, sv = scene["mesh"], scene["needle"], scene["time"], scene["solver"]
-    geom = block_geometry(scene)
+    if motion is not None:
+        check_motion(scene, motion)
+    elif scene["motion"]["table"]:
+        motion = scene_motion(scene)
+    geom = block_geometry(scene, None if motion is None else motion.max_depth)
     tissue_mesh = build_mesh(scene, geom, comm)
     V = compat.vector_space(tissue_mesh.mesh, ms["degree"])
     tissue = build_tissue(scene, tissue_mesh)
@@ -162,7 +201,7 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD) -> dict:
     dyn = build_dynamics(V, tissue, tissue_mesh.facet_tags.find(TAGS["bottom"]), scheme,
                          solver=None if sv["kind"] == "auto" else sv["kind"])
     needle = Needle(origin=geom.contact_point, angle_deg=nd["angle_deg"], radius=nd["radius"],
-                    motion=PhasedMotion(motion_phases(scene["motion"]), nd["depth0"]))
+                    motion=scene_motion(scene) if motion is None else motion)
     band = needle_band(V, needle, ms["h"], ms["height"], scene["lcm"]["band_width"])
     chain = RegionChain(band.topo, needle.origin, needle.n, band.nearest_block(geom.contact_point))
     lcm = LocalConstraintMethod(dyn, band, chain, needle)

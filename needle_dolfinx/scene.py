@@ -94,6 +94,12 @@ SCHEMA: dict[str, dict[str, Param]] = {
                    "per-layer friction.K (sign and tanh laws), top first; []: friction.K everywhere"),
         "friction_scale": Param([], list, _numbers, "[] or one factor >= 0 per layer",
                                 "per-layer factor on the friction law's forces (K; Karnopp's C, b, D)"),
+        "puncture_force": Param([], list, _numbers, "[] or one value >= 0 N per layer",
+                                "per-layer puncture.force, top first: the tip indents each layer's top "
+                                "until this force (the first value is the surface's); []: puncture.force "
+                                "at the surface only"),
+        "cutting_force": Param([], list, _numbers, "[] or one value >= 0 N per layer",
+                               "per-layer cutting.force, top first; []: cutting.force everywhere"),
     },
     "mesh": {
         "width": Param(0.08, float, _pos, "> 0 m", "block width W, m (paper: 80 mm)"),
@@ -124,6 +130,25 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "t_hold": Param(2.0, float, _nonneg, ">= 0 s", "hold time, s (paper: 2 s)"),
         "t_retract": Param(2.0, float, _nonneg, ">= 0 s", "retraction time, s (paper: 2 s)"),
         "t_rest": Param(2.0, float, _nonneg, ">= 0 s", "rest after retraction, s (paper: 'finally stay still')"),
+        # A measured motion (the needle force): replaces the phases above.
+        "table": Param("", str, None, "'' or a CSV file (relative to the scene file)",
+                       "the needle's displacement along its axis against time from a CSV table, "
+                       "piecewise linear, the tip at needle.depth0 plus the displacement from the "
+                       "first row, t = 0 at the first row; '': the phases above"),
+        "table_columns": Param("t=t,depth=depth", str, None, "'t=COL*SCALE,depth=COL*SCALE'",
+                               "the table's columns and their scales to SI (s, m), e.g. "
+                               "'t=time*1e-6,depth=pz*1e-3'; a leading '-' flips the sign"),
+    },
+    "puncture": {
+        "force": Param(0.0, float, _nonneg, ">= 0 N",
+                       "axial force at which the tip punctures the surface, N (for tissue.thickness); "
+                       "before it the surface under the needle's footprint is indented (a unilateral "
+                       "contact); 0: a sharp needle that enters at once; not in the paper"),
+    },
+    "cutting": {
+        "force": Param(0.0, float, _nonneg, ">= 0 N",
+                       "axial force on the tissue at the tip while it cuts tissue it has not cut "
+                       "before, N (for tissue.thickness); not in the paper"),
     },
     "friction": {
         "law": Param("sign", str, lambda s: s in ("sign", "tanh", "karnopp", "none"),
@@ -229,12 +254,17 @@ def _check_consistency(s: Scene) -> None:
     if not 0 < m["x_contact"] < m["width"]:
         raise SceneError(f"mesh.x_contact = {m['x_contact']!r}: must be in (0, width = {m['width']!r}) m")
     depth_in = mo["speed"] * mo["t_insert"] + nd["depth0"]
-    if depth_in <= 0:
+    if mo["table"]:  # a measured motion: its own checks (needle_dolfinx/motion_table.py)
+        from needle_dolfinx.motion_table import table_errors
+        for err in table_errors(s):
+            raise SceneError(err)
+        depth_in = _table_depth(s)
+    elif depth_in <= 0:
         raise SceneError(f"motion.t_insert = {mo['t_insert']!r}: the needle never reaches the tissue "
                          f"(tip depth {depth_in:.4g} m at the end of insertion); motion.speed * "
                          f"motion.t_insert must be > -needle.depth0 = {-nd['depth0']!r} m")
     depth_out = depth_in - mo["speed"] * mo["t_retract"]
-    if depth_out < nd["depth0"] - 1e-12 * max(1.0, abs(depth_in)):
+    if not mo["table"] and depth_out < nd["depth0"] - 1e-12 * max(1.0, abs(depth_in)):
         raise SceneError(f"motion.t_retract = {mo['t_retract']!r}: withdraws past the start "
                          f"(must be <= t_insert = {mo['t_insert']!r} s at equal speeds)")
     th = math.radians(nd["angle_deg"])
@@ -257,6 +287,11 @@ def _check_consistency(s: Scene) -> None:
                              f"[0, {m['height']!r}] m")
     for err in _registry().scene_errors(s):  # tissue.model and [layers] (issue 7)
         raise SceneError(err)
+
+
+def _table_depth(s: Scene) -> float:
+    from needle_dolfinx.motion_table import scene_table_motion
+    return scene_table_motion(s).max_depth
 
 
 def resolve_path(path: str | Path) -> Path:
@@ -291,6 +326,9 @@ def load(path: str | Path | None = None, overrides: list[str] = ()) -> Scene:
         except tomllib.TOMLDecodeError:
             value = text  # a bare word is a string
         data.setdefault(sec, {})[key] = value
+    table = data.get("motion", {}).get("table") if isinstance(data.get("motion"), dict) else None
+    if isinstance(table, str) and table and path is not None and not Path(table).is_absolute():
+        data["motion"]["table"] = str(resolve_path(path).resolve().parent / table)  # relative to the scene file
     return from_dict(data)
 
 

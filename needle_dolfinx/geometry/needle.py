@@ -111,26 +111,38 @@ class TableMotion:
 
     Args:
         times: increasing times t_i, s, (k,) with k >= 2.
-        depths: tip depths d_i, m, (k,).
+        depths: tip depths d_i, m, (k,), less ``offset``.
+        offset: added to every depth, m: with the displacements from the first row as
+            ``depths`` and the starting depth as ``offset``, the slopes are those of the
+            displacements themselves (as :class:`PhasedMotion` adds its phases to depth0).
 
     Note:
         Raises ValueError unless the times increase strictly and the arrays match.
     """
 
-    def __init__(self, times: Sequence[float], depths: Sequence[float]) -> None:
+    def __init__(self, times: Sequence[float], depths: Sequence[float], offset: float = 0.0) -> None:
         t, d = np.asarray(times, dtype=float), np.asarray(depths, dtype=float)
         if t.ndim != 1 or t.shape != d.shape or t.size < 2 or np.any(np.diff(t) <= 0.0):
             raise ValueError("TableMotion: times must increase strictly and match depths (>= 2 values)")
-        self.times, self.depths = t, d
         self._slope = np.append(np.diff(d) / np.diff(t), 0.0)
+        self.offset = float(offset)
+        self.times, self.depths = t, self.offset + d
         self._t_list = [float(x) for x in t]
+        self._d = self.offset + np.concatenate([[0.0], np.cumsum(np.diff(d))]) + d[0]
 
     @property
     def max_depth(self) -> float:
         return float(self.depths.max())
 
     def depth(self, t: float) -> float:
-        return float(np.interp(t, self.times, self.depths))
+        # d_k + slope_k (t - t_k), as PhasedMotion evaluates a phase: a table of the
+        # phases' corners then gives the same depths to the last bit or two
+        k = bisect.bisect_right(self._t_list, t) - 1
+        if k < 0:
+            return float(self.depths[0])
+        if k >= len(self._t_list) - 1:
+            return float(self.depths[-1])
+        return float(self._d[k] + self._slope[k] * (t - self.times[k]))
 
     def speed(self, t: float) -> float:
         k = bisect.bisect_right(self._t_list, t) - 1

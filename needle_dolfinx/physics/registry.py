@@ -121,6 +121,8 @@ LAYER_CHECKS = {
     "tau": (lambda x: x > 0, "> 0 s"),
     "K": (lambda x: x >= 0, ">= 0 N/m"),
     "friction_scale": (lambda x: x >= 0, ">= 0"),
+    "puncture_force": (lambda x: x >= 0, ">= 0 N"),
+    "cutting_force": (lambda x: x >= 0, ">= 0 N"),
 }
 
 
