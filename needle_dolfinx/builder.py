@@ -163,6 +163,19 @@ def probe_block(band: NeedleBand, p: np.ndarray, h: float) -> int:
     return b
 
 
+def add_needle_forces(scene, lcm: LocalConstraintMethod, surface_y: float) -> None:
+    """[puncture] and [cutting] (with their per-layer values) on the LCM."""
+    lay = scene.get("layers", {})
+    f_p = lay.get("puncture_force") or [scene["puncture"]["force"]]
+    if f_p[0] > 0:
+        lcm.add_puncture(float(f_p[0]), surface_y)
+    cut = lay.get("cutting_force")
+    depths = lay.get("depths", []) if cut else []
+    forces = cut or [scene["cutting"]["force"]]
+    if any(f > 0 for f in forces):
+        lcm.add_cutting([float(f) for f in forces], [float(d) for d in depths])
+
+
 def check_motion(scene, motion: Motion) -> None:
     """Raise ValueError (one line) if the motion's deepest tip leaves the scene's block."""
     ms, nd = scene["mesh"], scene["needle"]
@@ -211,6 +224,7 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
         lcm.add_friction(law, implicit=scene["friction"]["implicit"])
     if scene["lcm"]["shaft_constraint"]:
         lcm.add_shaft_constraint()
+    add_needle_forces(scene, lcm, ms["height"])
     lcm.finalize()
     probe = scene["lcm"]["probe"]
     return dict(dyn=dyn, needle=needle, lcm=lcm, t_end=tm["t_end"], rest_tol=sv["rest_tol"],

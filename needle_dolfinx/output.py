@@ -35,7 +35,7 @@ from needle_dolfinx.logs import log
 #: The files a run writes; a folder holding a ``run.json`` is a results folder and these
 #: are removed from it before a new run writes into it.
 FILES = ("run.json", "scene.toml", "timeseries.csv", "fields.xdmf", "fields.h5", "snapshots.npz",
-         "fig9_snapshots.png", "fig10.png")
+         "fig9_snapshots.png", "fig10.png", "fig11.png")
 
 
 class OutputError(ValueError):

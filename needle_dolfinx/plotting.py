@@ -3,6 +3,8 @@
 - ``fig9_snapshots.png``: six deformed-mesh snapshots with the needle (Fig. 9 a-f: before
   contact, at contact, during insertion, during the hold, during retraction, after
   separation), from ``snapshots.npz``;
+- ``fig11.png``: the needle force against time and against the needle's displacement,
+  its parts and the motion's phases (the paper's Fig. 11b), when the time series has it;
 - ``fig10.png``: (a) contact length l_c, (b) relative velocity v* of the probe node,
   (c) bottom force, (d) friction force on N_C, from ``timeseries.csv``; the motion phases
   are read from ``scene.toml``.
@@ -217,6 +219,8 @@ def plot_folder(folder: str | Path) -> list[Path]:
         except (KeyError, TypeError, ZeroDivisionError):
             phases = None
     made = [fig10(ts, folder / "fig10.png", phases, title=f"needle-dolfinx: {name}, Fig. 10")]
+    if "needle_force" in ts:
+        made.append(fig11(ts, folder / "fig11.png", title=f"needle-dolfinx: {name}, needle force (Fig. 11b)"))
     snap_path = folder / "snapshots.npz"
     if snap_path.is_file():
         try:
@@ -227,6 +231,56 @@ def plot_folder(folder: str | Path) -> list[Path]:
         if len(snap["times"]):
             made.append(fig9(snap, folder / "fig9_snapshots.png", title=f"needle-dolfinx: {name}, Fig. 9"))
     return made
+
+
+#: Fig. 11's shading of the needle's motion: (name, colour).
+MOTION_SHADES = {1: ("inserting", "#cde8cd"), 0: ("holding", "#e6e6e6"), -1: ("retracting", "#f3d3d3")}
+
+
+def motion_segments(t: np.ndarray, depth: np.ndarray) -> list[tuple[int, float, float]]:
+    """(sign of the needle's speed, start, end) of the runs of steps that insert (+1), hold
+    (0) or retract (-1), from the tip depth of a time series (any motion, a table's too)."""
+    if t.size < 2:
+        return []
+    dd = np.diff(depth)
+    tol = 1e-12 * max(np.abs(depth).max(), 1e-3)
+    sign = np.where(dd > tol, 1, np.where(dd < -tol, -1, 0))
+    out, start = [], 0
+    for i in range(1, sign.size + 1):
+        if i == sign.size or sign[i] != sign[start]:
+            out.append((int(sign[start]), float(t[start]), float(t[i])))
+            start = i
+    return out
+
+
+def fig11(ts: dict, path, title: str | None = None) -> Path:
+    """The needle force against time and against the needle's displacement (Fig. 11b), the
+    motion's phases shaded; its parts (contact, cutting, friction) against time."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    t, d = ts["t"], ts["tip_depth"]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    seen = set()
+    for sign, t0, t1 in motion_segments(t, d):
+        name, colour = MOTION_SHADES[sign]
+        a1.axvspan(t0, t1, color=colour, lw=0, label=None if name in seen else name)
+        seen.add(name)
+    a1.plot(t, ts["needle_force"], "k", lw=1.4, label="needle force")
+    for key, style in (("contact_force", "C0--"), ("cutting_force", "C1-."), ("friction_total", "C2:")):
+        if key in ts:
+            a1.plot(t, ts[key], style, lw=1.0, label=key.replace("_total", "").replace("_", " "))
+    a1.set_xlabel("t (s)")
+    a1.set_ylabel("axial force on the needle (N)")
+    a1.legend(fontsize=7, loc="best")
+    disp = (d - d[0]) * 1e3
+    for sign, t0, t1 in motion_segments(t, d):
+        sel = (t >= t0) & (t <= t1)
+        a2.plot(disp[sel], ts["needle_force"][sel], color={1: "C2", 0: "0.4", -1: "C3"}[sign], lw=1.2)
+    a2.set_xlabel("needle displacement (mm)")
+    a2.set_ylabel("axial force on the needle (N)")
+    a2.axhline(0.0, color="0.6", lw=0.6)
+    return _save(fig, path, title)
 
 
 def _save(fig, path, title: str | None) -> Path:

@@ -35,7 +35,9 @@ __all__ = ["COLUMNS", "DivergenceError", "StepTimes", "Simulation"]
 COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
            "rel_velocity_probe", "bottom_force_x", "bottom_force_y", "kinetic_energy",
            "strain_energy", "dissipated_energy", "external_work", "regions_length",
-           "constraint_residual", "solved")
+           "constraint_residual", "solved",
+           "needle_force", "contact_force", "cutting_force", "needle_force_lateral", "punctured",
+           "needle_work", "cutting_work")
 
 
 class DivergenceError(RuntimeError):
@@ -81,6 +83,8 @@ class Simulation:
         self.n_steps = int(round(self.t_end / self.scheme.dt))
         self.skipped = 0
         self.times = StepTimes()
+        #: ∫ F v dt of the needle force over the needle's motion, J (F_{n+1} (d_{n+1} - d_n))
+        self.needle_work = 0.0
 
     @classmethod
     def from_scene(cls, scene, comm=MPI.COMM_WORLD, motion=None) -> "Simulation":
@@ -131,7 +135,7 @@ class Simulation:
         self.lcm.update_local_constraints()  # eq. 6
         t1w = time.perf_counter()
         self.times.lcm += t1w - t0
-        if len(self.chain) == 0 and self.at_rest():
+        if len(self.chain) == 0 and not self.lcm.engaged and self.at_rest():
             self.dyn.advance_at_rest()
             self.lcm.reset_observables()
             self.skipped += 1
@@ -149,6 +153,11 @@ class Simulation:
         e = self.dyn.energy  # sums over every dof: a NaN or Inf anywhere shows here
         if not np.isfinite(e["kinetic"] + e["strain"] + e["external_work"]):
             raise self._diverged()
+        self.lcm.end_step()  # puncture at the first step whose contact force reaches it
+        fr = self.friction
+        f_needle = (self.lcm.contact_force() + self.lcm.cutting_force()
+                    + (float(fr.forces.sum()) if fr is not None else 0.0))
+        self.needle_work += f_needle * (self.needle.depth(t1) - self.needle.depth(t1 - self.scheme.dt))
         return True
 
     def _diverged(self) -> DivergenceError:
@@ -178,6 +187,7 @@ class Simulation:
         vprobe = v[2 * p] * n[0] + v[2 * p + 1] * n[1] - self.needle.speed(d.t)
         res = self.lcm.max_residual()
         e = d.energy
+        f_contact, f_cut = self.lcm.contact_force(), self.lcm.cutting_force()
         return {"t": d.t, "tip_depth": depth, "contact_length": l_c,
                 "n_regions": len(self.chain),
                 "friction_total": f_total, "friction_nc": f_nc, "rel_velocity_probe": float(vprobe),
@@ -185,7 +195,12 @@ class Simulation:
                 "kinetic_energy": e["kinetic"], "strain_energy": e["strain"],
                 "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
                 "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
-                "constraint_residual": res, "solved": int(solved)}
+                "constraint_residual": res, "solved": int(solved),
+                # the tissue's axial force on the needle, positive resisting insertion
+                "needle_force": f_contact + f_cut + f_total, "contact_force": f_contact,
+                "cutting_force": f_cut, "needle_force_lateral": self.lcm.lateral_force(),
+                "punctured": int(self.lcm.punctured), "needle_work": self.needle_work,
+                "cutting_work": self.lcm.cutting.work if self.lcm.cutting is not None else 0.0}
 
     def run(self, on_step: Callable[[dict], None] | None = None,
             progress: Callable[[int], None] | None = None) -> None:

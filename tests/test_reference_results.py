@@ -65,7 +65,7 @@ def worst_columns(ref_path: Path, new_path: Path) -> dict[str, float]:
     them (absolute for a column that is zero), on the rows both runs reached."""
     head_r, ref = read_csv(ref_path)
     head_n, new = read_csv(new_path)
-    assert head_n == head_r, (head_n, head_r)
+    assert head_n[:len(head_r)] == head_r, (head_n, head_r)  # columns added later come after
     t_new = new[:, 0]
     rows = ref[ref[:, 0] <= t_new[-1] + 1e-12]
     assert len(rows) > 10

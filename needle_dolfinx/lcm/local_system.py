@@ -56,6 +56,7 @@ import scipy.linalg
 from scipy.linalg.lapack import dpotrs as potrs
 
 from needle_dolfinx.lcm.columns import GreensColumns, HalfColumns
+from needle_dolfinx.lcm.needle_force import solve_lcp
 from needle_dolfinx.numerics.kernels import jit
 from needle_dolfinx.lcm.stick_slip import solve_stick_slip
 
@@ -245,9 +246,16 @@ class LocalSystem:
             load hook, as the paper does.
     """
 
-    def __init__(self, dyn, band, state, shaft=None, friction=None, implicit: bool = True) -> None:
+    def __init__(self, dyn, band, state, shaft=None, friction=None, implicit: bool = True,
+                 contact=None) -> None:
         self.dyn, self.band, self.state = dyn, band, state
         self.shaft, self.friction = shaft, friction
+        #: the footprint's unilateral contact before puncture
+        #: (:class:`needle_dolfinx.lcm.needle_force.FootprintContact`), or None
+        self.contact = contact
+        #: the shaft-constraint forces of the last correction on the dofs ``con_dofs``, N
+        self.con_T = np.zeros(0)
+        self.con_dofs = np.zeros(0, dtype=np.int64)
         self.implicit = implicit and friction is not None
         #: the columns of A^{-1} on T: on the forward half of the factor where the step
         #: works on it (serial Cholesky), else full columns
@@ -264,10 +272,11 @@ class LocalSystem:
         self.iterations = 0
         self._state = np.full(band.num_cells, np.nan)  # last stick-slip state per band cell
         self._m = self._R = 0
+        self._k = 0  # footprint contact rows
 
     @property
     def active(self) -> bool:
-        return self._m + self._R > 0
+        return self._m + self._R + self._k > 0
 
     def refresh(self) -> None:
         """Rebuild what depends only on the active sets: call when the chain changes.
@@ -279,6 +288,13 @@ class LocalSystem:
         fi = (self.friction.rows()[0] if self.implicit and len(self.friction.chain)
               else np.zeros((0, G_ENTRIES), dtype=np.int64))
         self._m, self._R = len(ci), len(fi)
+        ct = self.contact
+        self._k = len(ct.blocks) if ct is not None and ct.engaged else 0
+        if self._k and self._m + self._R:
+            raise RuntimeError("LocalSystem: the footprint contact holds only before the tip enters")
+        if self._k:
+            self._refresh_contact()
+            return
         T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel()]), return_inverse=True)
         self._T, self._ci = T, ci
         self._sel = self.columns.select(T)
@@ -303,6 +319,40 @@ class LocalSystem:
         self._y = np.full(G_ENTRIES * self._R, np.nan)  # the friction rows Q Y_f and W were built for
         self._QY = np.zeros((len(T), self._R))
         self._W = np.zeros((self._R, self._R))
+
+    def _refresh_contact(self) -> None:
+        """T = the footprint's dofs, (A^{-1})_TT and the contact's Schur matrix P = G^T A^{-1} G."""
+        ct = self.contact
+        T = ct.dofs
+        self._T, self._ci = T, np.zeros((0, C_ENTRIES), dtype=np.int64)
+        self._sel = self.columns.select(T)
+        Ainv = self.columns.block(self._sel)
+        self._moves = ~self._fixed[T]
+        loc = self.band.local_dofs(T)
+        self._own = (loc >= 0) & (loc < self.dyn.n_owned)
+        self._loc = loc[self._own]
+        if self._own.all():
+            self._own = slice(None)
+        k = self._k
+        G = np.zeros((len(T), k))  # node i's row: n on its two dofs
+        G[np.arange(len(T)), np.repeat(np.arange(k), 2)] = ct.values
+        G[~self._moves] = 0.0
+        self._G_contact = G
+        self._P_contact = G.T @ Ainv @ G
+        self._AG_contact = Ainv @ G
+
+    def _correct_contact(self, du: np.ndarray) -> "LocalLoads":
+        """The footprint's unilateral contact on the step (see :mod:`.needle_force`)."""
+        ct, dyn = self.contact, self.dyn
+        du_T = self.columns.restrict(self._sel, du)
+        g0 = ct.gaps(self.state.u, du_T * self._moves, dyn.t + dyn.scheme.dt)
+        lam = solve_lcp(self._P_contact, g0)
+        ct.lam = lam
+        c_T = self._G_contact @ lam
+        self.columns.apply(self._sel, c_T, du)
+        self.con_T, self.con_dofs = np.zeros(0), np.zeros(0, dtype=np.int64)
+        # the needle's push is an external load: its work enters the ledger
+        return LocalLoads(self._loc, c_T[self._own], None)
 
     def on_matrix_changed(self) -> None:
         """A changed (a new Newton tangent): forget the columns and rebuild from new ones."""
@@ -342,8 +392,11 @@ class LocalSystem:
         """
         if self.implicit and len(self.friction.chain) == 0:
             self.friction.reset_observables()
+        self.con_T = np.zeros(0)
         if not self.active:
             return None
+        if self._k:
+            return self._correct_contact(du)
         dyn, m, R, T, st = self.dyn, self._m, self._R, self._T, self.state
         du_T = self.columns.restrict(self._sel, du)  # Δu_0 on T, the same on every process
         du_c = du_T
@@ -376,6 +429,7 @@ class LocalSystem:
         if m:
             self.mu = cb.multipliers(z_c)
             con_T = cb.U @ z_c
+            self.con_T, self.con_dofs = con_T, T
             c_T = con_T if c_T is None else c_T + con_T
         assert c_T is not None  # active: constraints or friction gave forces on T
         self.columns.apply(self._sel, c_T, du)

@@ -27,6 +27,7 @@ import numpy as np
 
 from needle_dolfinx.lcm.friction_loads import ExplicitFriction, FrictionLoads
 from needle_dolfinx.lcm.local_system import LocalLoads, LocalSystem
+from needle_dolfinx.lcm.needle_force import Cutting, FootprintContact, footprint_blocks
 from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
 
 __all__ = ["LocalConstraintMethod"]
@@ -55,6 +56,9 @@ class LocalConstraintMethod:
         self.friction: FrictionLoads | None = None
         self.shaft: ShaftConstraint | None = None
         self.local: LocalSystem | None = None
+        self.contact: FootprintContact | None = None
+        self.cutting: Cutting | None = None
+        self._entered = False  # a sharp needle: whether the tip has entered
         self.implicit = True
         self._finalized = False
         self._changed = False
@@ -85,14 +89,43 @@ class LocalConstraintMethod:
         self.shaft = ShaftConstraint(self.needle.normal, self.needle.origin, self.band.X, fixed)
         return self.shaft
 
+    def add_puncture(self, force: float, surface_y: float, radius: float | None = None) -> FootprintContact:
+        """A blunt tip: the footprint's unilateral contact until its force reaches ``force``.
+
+        Args:
+            force: the puncture force, N (> 0).
+            surface_y: y of the top surface, m.
+            radius: the footprint's half-width along the surface, m (default: the needle's).
+        """
+        self._open("add_puncture")
+        r = self.needle.radius if radius is None else radius
+        blocks = footprint_blocks(self.band.X, self.needle.origin, self.chain.nc_block, r, surface_y,
+                                  1e-9 * max(1.0, abs(surface_y)))
+        self.contact = FootprintContact(blocks, self.band.X, self.needle, force)
+        return self.contact
+
+    def add_cutting(self, forces, interfaces=()) -> Cutting:
+        """A cutting force at the tip while it advances into uncut tissue (a load hook).
+
+        Args:
+            forces: the cutting force per layer, top first, N (one value: homogeneous).
+            interfaces: the layers' interface depths below the top surface, m.
+        """
+        self._open("add_cutting")
+        self.cutting = Cutting(self.chain, self.needle, self.band.add_to_local, forces, interfaces)
+        self.cutting.start(0.0)
+        return self.cutting
+
     def finalize(self) -> None:
         """Build the local system and attach the LCM to the integrator."""
         self._open("finalize")
         self.local = LocalSystem(self.dyn, self.band, self.state, self.shaft, self.friction,
-                                 implicit=self.implicit)
+                                 implicit=self.implicit, contact=self.contact)
+        if self.cutting is not None:
+            self.dyn.loads.append(self.cutting)
         if self.friction is not None and not self.implicit:
             self.dyn.loads.append(ExplicitFriction(self.friction))  # the paper's explicit point loads
-        if self.local.implicit or self.shaft is not None:
+        if self.local.implicit or self.shaft is not None or self.contact is not None:
             self.dyn.lcm = self
         self._finalized = True
 
@@ -130,8 +163,57 @@ class LocalConstraintMethod:
             Whether the chain changed.
         """
         self._ready()
-        self._changed = self.tracks and self.chain.update(self.current_coordinates(), self.needle.depth(t1))
+        ct = self.contact
+        if ct is not None and not ct.punctured:  # the blunt tip does not enter yet
+            st = self.refresh_state()
+            self._changed = ct.engage(st.u, st.v, t1, self.dyn.scheme.dt) or self._changed
+        else:
+            self._changed = (self.tracks and self.chain.update(self.current_coordinates(),
+                                                               self.needle.depth(t1))) or self._changed
+        if len(self.chain):
+            self._entered = True
+        if self.cutting is not None:
+            self.cutting.prepare(self.dyn.t, t1, len(self.chain) > 0)
         return self._changed
+
+    @property
+    def engaged(self) -> bool:
+        """Whether the footprint contact is in the local system this step."""
+        return self.contact is not None and self.contact.engaged
+
+    @property
+    def punctured(self) -> bool:
+        """Whether the tip has punctured the surface (a sharp needle: entered the tissue)."""
+        return self.contact.punctured if self.contact is not None else self._entered
+
+    def end_step(self) -> None:
+        """After the step: puncture at the first step whose contact force reaches the
+        puncture force; the contact rows leave the local system at the next step."""
+        ct = self.contact
+        if ct is not None and ct.end_step(self.dyn.steps):
+            ct.engaged = False
+            self._changed = True
+            if self.cutting is not None:
+                self.cutting.start(self.needle.depth(self.dyn.t))
+
+    def contact_force(self) -> float:
+        """The footprint's axial contact force of the last step, N (0 after puncture)."""
+        ct = self.contact
+        if ct is None or not (ct.engaged or ct.puncture_step == self.dyn.steps):
+            return 0.0
+        return ct.force
+
+    def cutting_force(self) -> float:
+        """The cutting force of the last step, N."""
+        return self.cutting.force if self.cutting is not None else 0.0
+
+    def lateral_force(self) -> float:
+        """The shaft constraint's resultant on the needle along the needle's normal, N."""
+        local = self._ready()
+        if local.con_T.size == 0:
+            return 0.0
+        nrm = self.needle.normal
+        return -float(local.con_T @ nrm[local.con_dofs % 2])
 
     def update_local_constraints(self) -> None:
         """If the chain changed, hand its frozen crossing points to the shaft rows and
@@ -148,6 +230,8 @@ class LocalConstraintMethod:
         """No contact this step: the friction results are empty."""
         if self.friction is not None:
             self.friction.reset_observables()
+        if self._ready().con_T.size:
+            self.local.con_T = self.local.con_T[:0]
 
     # -- LCMHook -------------------------------------------------------------------------
     def correct(self, du: np.ndarray, u: np.ndarray) -> LocalLoads | None:

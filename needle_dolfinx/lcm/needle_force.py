@@ -1,0 +1,241 @@
+"""The force a needle's load cell measures: pre-puncture contact, puncture and cutting.
+
+Before the tip punctures the surface (``puncture.force > 0``) it does not enter: the
+surface nodes under its footprint (|s| <= r along the surface around N_C, N_C always) are
+held at the tip along the axis n as a *unilateral* contact,
+
+    g_i = (x_i - o)·n - d(t_{n+1}) >= 0,   λ_i >= 0,   λ_i g_i = 0,
+
+with λ_i n the force of the needle on node i (:class:`FootprintContact`). It is solved in
+the same local system as the shaft constraint (:mod:`needle_dolfinx.lcm.local_system`,
+on the same columns of A^{-1}: no refactorization): with Δu = Δu_0 + A^{-1} G λ the gaps
+are g = g_0 + P λ, P = G^T A^{-1} G, a small linear complementarity problem with P
+symmetric positive definite, solved exactly by its active set (:func:`solve_lcp`). The
+contact force is Σ λ_i; at the first step at which it reaches the puncture force the
+contact is released and the tip enters (the LCM's regions start as for a sharp needle).
+
+While the tip advances into tissue it has not cut before (its depth beyond the deepest
+depth so far), a cutting force F_c acts on the tissue at the tip along n
+(:class:`Cutting`), split to the tip element's nodes by the tip's barycentric weights, as
+eqs. 16-17 split the friction of a segment end; none while holding, retracting, or
+re-advancing through the cut path.
+
+Forces here are forces on the tissue along n (N for the tissue's thickness), the same
+sign as the friction's: positive resists insertion when read as the force of the tissue
+on the needle.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["solve_lcp", "footprint_blocks", "FootprintContact", "Cutting", "CUT_TOL"]
+
+#: A tip that returns to the deepest depth so far, to round-off in the motion's depths
+#: (1e-17 m), cuts nothing: it must pass it by more than this, m.
+CUT_TOL = 1e-12
+
+
+def solve_lcp(P: np.ndarray, g0: np.ndarray, max_iter: int = 100) -> np.ndarray:
+    """λ >= 0 with g = g0 + P λ >= 0 and λ·g = 0, for P symmetric positive definite.
+
+    Active-set (principal pivoting) iterations: solve P_AA λ_A = -g0_A on the active set A,
+    drop the most negative multiplier or add the most penetrated inactive row. For the few
+    footprint nodes it ends in one or two iterations.
+
+    Args:
+        P: (k, k) the Schur matrix G^T A^{-1} G.
+        g0: (k,) the gaps without contact forces.
+        max_iter: bound on the iterations (RuntimeError past it).
+
+    Returns:
+        λ, (k,).
+    """
+    k = g0.size
+    lam = np.zeros(k)
+    if k == 0:
+        return lam
+    scale = max(np.abs(g0).max(), 1e-300)
+    tol = 1e-13 * scale
+    active = g0 < 0.0
+    for _ in range(max_iter):
+        lam[:] = 0.0
+        A = np.flatnonzero(active)
+        if A.size:
+            lam[A] = np.linalg.solve(P[np.ix_(A, A)], -g0[A])
+        if A.size and lam[A].min() < 0.0:
+            active[A[np.argmin(lam[A])]] = False
+            continue
+        g = g0 + P @ lam
+        g[active] = 0.0
+        if g.min() < -tol:
+            active[np.argmin(g)] = True
+            continue
+        return lam
+    raise RuntimeError("solve_lcp: the active set did not settle")
+
+
+def footprint_blocks(X: np.ndarray, o: np.ndarray, nc_block: int, radius: float,
+                     surface_y: float, tol: float) -> np.ndarray:
+    """The band blocks of the needle's footprint on the top surface.
+
+    Args:
+        X: reference coordinates of the band blocks, (nb, 2).
+        o: reference position of N_C, (2,).
+        nc_block: band block of N_C (always in the footprint).
+        radius: the needle radius r, m.
+        surface_y: y of the top surface, m.
+        tol: distance below which a node counts as on the surface, m.
+
+    Returns:
+        Sorted band blocks with |x - o_x| <= r on the surface, N_C included.
+    """
+    on_top = np.abs(X[:, 1] - surface_y) <= tol
+    under = on_top & (np.abs(X[:, 0] - o[0]) <= radius * (1.0 + 1e-12))
+    return np.union1d(np.flatnonzero(under), [nc_block]).astype(np.int64)
+
+
+class FootprintContact:
+    """The unilateral contact of the footprint nodes with the blunt tip before puncture.
+
+    Args:
+        blocks: band blocks of the footprint (:func:`footprint_blocks`).
+        X: reference coordinates of the band blocks, (nb, 2).
+        needle: the rigid needle (origin o, axis n, depth(t)).
+        puncture_force: the axial contact force at which the tip punctures, N (> 0).
+
+    Attributes:
+        engaged: whether the contact rows are in the local system this step.
+        punctured: whether the tip has punctured the surface.
+        lam: the contact forces of the last step per footprint node, N along n.
+        puncture_step: the integrator's step count at puncture (None before).
+    """
+
+    def __init__(self, blocks: np.ndarray, X: np.ndarray, needle, puncture_force: float) -> None:
+        if not puncture_force > 0:
+            raise ValueError(f"FootprintContact: puncture_force must be > 0 N, got {puncture_force!r}")
+        self.blocks = np.asarray(blocks, dtype=np.int64)
+        self.X, self.needle = X, needle
+        self.puncture_force = float(puncture_force)
+        self.dofs = (2 * self.blocks[:, None] + np.arange(2)).ravel()  # (k*2,)
+        #: G as values on ``dofs``: node i's row is n on its two dofs
+        self.values = np.tile(needle.n, len(self.blocks))
+        self.engaged = False
+        self.punctured = False
+        self.lam = np.zeros(len(self.blocks))
+        self.puncture_step: int | None = None
+
+    @property
+    def force(self) -> float:
+        """Σ λ_i: the axial contact force on the tissue of the last step, N."""
+        return float(self.lam.sum())
+
+    def axial(self, u: np.ndarray) -> np.ndarray:
+        """(x_i - o)·n of the footprint nodes for the band displacement u, m."""
+        x = self.X[self.blocks] + u.reshape(-1, 2)[self.blocks]
+        return (x - self.needle.origin) @ self.needle.n
+
+    def engage(self, u: np.ndarray, v: np.ndarray | None, t1: float, dt: float) -> bool:
+        """Decide whether the tip may touch the footprint during the step to t1.
+
+        Generous: the rows join the local system once the tip is within two steps' travel
+        of the surface nodes (the complementarity releases any that separate).
+
+        Returns:
+            Whether ``engaged`` changed.
+        """
+        if self.punctured:
+            new = False
+        else:
+            s = self.axial(u)
+            reach = 2.0 * dt * abs(self.needle.speed(t1))
+            if v is not None:
+                reach += 2.0 * dt * float(np.abs(v.reshape(-1, 2)[self.blocks] @ self.needle.n).max())
+            new = self.needle.depth(t1) > s.min() - reach - 1e-12
+        changed = new != self.engaged
+        self.engaged = new
+        if not new:
+            self.lam[:] = 0.0
+        return changed
+
+    def gaps(self, u: np.ndarray, du_T: np.ndarray, t1: float) -> np.ndarray:
+        """g_0 = (X_i + u_i + Δu_i - o)·n - d(t1), with Δu on ``dofs`` (du_T), (k,)."""
+        return self.axial(u) + du_T.reshape(-1, 2) @ self.needle.n - self.needle.depth(t1)
+
+    def end_step(self, step: int) -> bool:
+        """After a step: puncture if the contact force reached the puncture force.
+
+        Returns:
+            Whether the tip punctured at this step.
+        """
+        if self.punctured or not self.engaged or self.force < self.puncture_force:
+            return False
+        self.punctured, self.puncture_step = True, int(step)
+        return True
+
+
+class Cutting:
+    """The cutting force at the tip while it advances into uncut tissue: a load hook.
+
+    Args:
+        chain: the region chain (its tip region's cell and barycentric weights).
+        needle: the rigid needle (axis n, depth(t)).
+        add_to_local: ``add_to_local(f, dofs, values)`` of the needle band.
+        forces: the cutting force of each layer, top first, N (one value: homogeneous).
+        interfaces: the layers' interface depths below the top surface, m (len(forces) - 1).
+        top: a point of the top surface (N_C's reference position): the layer of the tip is
+            found from its depth below it, (o - tip)·e_y.
+
+    Attributes:
+        force: the cutting force of the current step, N (0 when not cutting).
+        deepest: the deepest tip depth reached inside the tissue so far, m.
+        work: Σ F_c (d_{n+1} - d_n) over the cutting steps, J: the needle's work spent on cutting.
+    """
+
+    def __init__(self, chain, needle, add_to_local, forces, interfaces=(), top=None) -> None:
+        self.chain, self.needle, self._add = chain, needle, add_to_local
+        self.forces = np.asarray(forces, dtype=float).ravel()
+        self.interfaces = np.asarray(interfaces, dtype=float).ravel()
+        if self.forces.size != self.interfaces.size + 1:
+            raise ValueError(f"Cutting: {self.forces.size} forces for {self.interfaces.size + 1} layers")
+        self.top = np.asarray(needle.origin if top is None else top, dtype=float)
+        self.force = 0.0
+        self.deepest = -np.inf
+        self.work = 0.0
+        self.layer = -1
+
+    def layer_of(self, depth: float) -> int:
+        """The layer (0 at the top) the tip is in at this depth along the needle."""
+        tip = self.needle.origin + depth * self.needle.n
+        below = float(self.top[1] - tip[1])
+        return int(np.searchsorted(self.interfaces, below, side="right"))
+
+    def prepare(self, t0: float, t1: float, inside: bool) -> None:
+        """Decide the cutting force of the step t0 -> t1 (after the chain's update).
+
+        Args:
+            t0, t1: the step's times.
+            inside: whether the tip is in the tissue (punctured, the chain not empty).
+        """
+        self.force = 0.0
+        if not inside:
+            return
+        d1 = self.needle.depth(t1)
+        if d1 > self.deepest + CUT_TOL:
+            d0 = max(self.needle.depth(t0), self.deepest)
+            self.layer = self.layer_of(d1)
+            self.force = float(self.forces[self.layer])
+            if np.isfinite(d0):
+                self.work += self.force * (d1 - d0)
+            self.deepest = d1
+
+    def start(self, depth: float) -> None:
+        """The tip enters at this depth (the surface's position at puncture)."""
+        self.deepest = max(self.deepest, float(depth))
+
+    def __call__(self, t: float, f: np.ndarray) -> None:
+        """Add F_c n split to the tip element's nodes (eqs. 16-17) to the local loads f."""
+        if self.force == 0.0 or len(self.chain) == 0:
+            return
+        nodes, w = self.chain.nodes[-1, 1], self.chain.weights[-1, 1]  # LR_T's tip end
+        dofs = (2 * nodes[:, None] + np.arange(2)).ravel()
+        self._add(f, dofs, (self.force * w[:, None] * self.needle.n).ravel())

@@ -1,0 +1,183 @@
+"""The needle force (contact before puncture, cutting, friction) against independent results.
+
+- Indentation before puncture: the needle force after a slow indentation and a long hold
+  equals the reaction of the same footprint displacement prescribed as a Dirichlet
+  condition in a plain DOLFINx static solve on the same mesh (forms written out here), to
+  1e-8 relative; and the bottom force (global equilibrium) to 1e-6.
+- Puncture at exactly the first step whose contact force reaches puncture.force; the force
+  drops after it; no contact force after it.
+- friction.law = 'none': the needle force is cutting.force at every step of the insertion
+  after puncture (1e-12) and 0 while holding and retracting; with friction the needle force
+  is the sum of its parts (1e-12) and the bottom force in the quasi-static hold (1 %).
+- Layered cutting: the force switches at the step the tip crosses the interface;
+  re-advancing through the cut path adds none.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import ufl
+from petsc4py import PETSc
+
+from dolfinx import fem, mesh as dmesh
+
+from conftest import lame_pair, solve_linear, stress
+from needle_dolfinx import Simulation, TableMotion
+from needle_dolfinx import scene as sc
+from needle_dolfinx.geometry.tissue_mesh import TAGS
+
+FAST = ["output.interval=0", "output.figures=false"]
+
+
+def run(overrides, motion=None, base="fast.toml"):
+    sim = Simulation.from_scene(sc.load(base, FAST + overrides), motion=motion)
+    rows = []
+    sim.run(on_step=rows.append)
+    return sim, {k: np.array([r[k] for r in rows], dtype=float) for k in rows[0]}
+
+
+@pytest.fixture(scope="module")
+def blunt_no_friction():
+    return run(["time.t_end=5.0", "puncture.force=1.5", "cutting.force=0.1", "friction.law=none"])
+
+
+def test_puncture_at_the_first_step_reaching_the_force(blunt_no_friction):
+    sim, R = blunt_no_friction
+    fc = R["contact_force"]
+    k = int(np.flatnonzero(R["punctured"])[0])
+    assert fc[k] >= 1.5 and (fc[:k] < 1.5).all()
+    assert k == int(np.flatnonzero(fc >= 1.5)[0])
+    assert fc[:k].max() > 0.5  # the surface was indented before
+    assert (fc[k + 1:] == 0).all() and (R["n_regions"][:k + 1] == 0).all()
+    assert R["needle_force"][k + 1] < 0.5 * R["needle_force"][k]  # the drop
+    assert (R["punctured"][k:] == 1).all()
+
+
+def test_no_friction_needle_force_is_the_cutting_force(blunt_no_friction):
+    sim, R = blunt_no_friction
+    k = int(np.flatnonzero(R["punctured"])[0])
+    t = R["t"]
+    insert = (np.arange(t.size) > k) & (t <= 2.0 + 1e-9)
+    after = t > 2.0 + 1e-9
+    assert insert.sum() > 100
+    np.testing.assert_allclose(R["needle_force"][insert], 0.1, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(R["cutting_force"][insert], 0.1, rtol=0, atol=1e-12)
+    assert (R["needle_force"][after] == 0).all() and (R["cutting_force"][after] == 0).all()
+
+
+def test_with_friction_the_needle_force_is_its_parts_and_the_bottom_force():
+    sim, R = run(["time.t_end=4.0", "puncture.force=1.5", "cutting.force=0.1"])
+    parts = R["contact_force"] + R["cutting_force"] + R["friction_total"]
+    np.testing.assert_allclose(R["needle_force"], parts, rtol=0, atol=1e-12)
+    assert R["friction_total"].max() > 0.5 and R["cutting_force"].max() == 0.1
+    hold = (R["t"] > 3.0) & (R["t"] < 3.99)  # the tissue sticks to the held needle and creeps: quasi-static
+    rel = np.abs(R["needle_force"][hold] - R["bottom_force_y"][hold]) / np.abs(R["needle_force"][hold])
+    assert rel.max() < 0.01, rel.max()
+    assert R["needle_force_lateral"][R["n_regions"] > 0].any()
+
+
+def test_cutting_per_layer_and_no_cutting_in_a_cut_path():
+    # in 9 mm, back to 4 mm, in again to 14 mm: the interface at 6 mm
+    motion = TableMotion([0.0, 1.0, 1.5, 2.5, 3.0], [0.0, 0.011, 0.006, 0.016, 0.016], offset=-2e-3)
+    sim, R = run(["time.t_end=3.0", "layers.depths=[0.006]", "layers.cutting_force=[0.1, 0.3]",
+                  "friction.law=none"], motion=motion)
+    d, fc = R["tip_depth"], R["cutting_force"]
+    first = R["t"] <= 1.0 + 1e-9
+    inside = first & (d > 0) & (R["n_regions"] > 0)
+    assert (fc[inside & (d < 0.006)] == 0.1).all() and (fc[inside & (d >= 0.006)] == 0.3).all()
+    j = int(np.flatnonzero(d >= 0.006)[0])
+    assert fc[j] == 0.3 and fc[j - 1] == 0.1  # switches at the crossing step
+    again = (R["t"] > 1.5 + 1e-9) & (R["t"] <= 2.5 + 1e-9)
+    assert (fc[again & (d <= 0.009 + 1e-12)] == 0).all()  # through the cut path
+    assert (fc[again & (d > 0.009 + 1e-9)] == 0.3).all()
+    assert (fc[(R["t"] > 1.0 + 1e-9) & (R["t"] <= 1.5)] == 0).all()  # retracting
+    np.testing.assert_allclose(R["needle_force"], fc, rtol=0, atol=1e-12)
+
+
+def static_indentation_reaction(sim, depth: float) -> float:
+    """The axial reaction of the footprint nodes in contact held at the tip (Dirichlet),
+    bottom fixed, in a plain DOLFINx static solve on the simulation's mesh."""
+    msh = sim.tissue_mesh.mesh
+    t = sim.scene["tissue"]
+    lam, mu = lame_pair(t["E"], t["nu"], t["plane"])
+    V = fem.VectorFunctionSpace(msh, ("Lagrange", 1))
+    ct = sim.lcm.contact
+    pts = sim.band.X[ct.blocks[ct.lam > 0]]
+    assert len(pts) >= 1
+
+    def near(x):
+        return np.any([np.isclose(x[0], p[0], atol=1e-10) & np.isclose(x[1], p[1], atol=1e-10)
+                       for p in pts], axis=0)
+
+    verts = dmesh.locate_entities(msh, 0, near)
+    fdim = msh.topology.dim - 1
+    bottom = sim.tissue_mesh.facet_tags.find(TAGS["bottom"])
+    zero = np.zeros(2, dtype=PETSc.ScalarType)
+    bcs = [fem.dirichletbc(zero, fem.locate_dofs_topological(V, fdim, bottom), V)]
+    n = sim.needle.n
+    assert abs(n[0]) < 1e-15  # vertical: the axial component is -y
+    ydofs = fem.locate_dofs_topological(V.sub(1), 0, verts)
+    bcs.append(fem.dirichletbc(PETSc.ScalarType(-depth), ydofs, V.sub(1)))
+    u, w = ufl.TrialFunction(V), ufl.TestFunction(V)
+    th = t["thickness"]
+    a = th * ufl.inner(stress(u, lam, mu), ufl.sym(ufl.grad(w))) * ufl.dx
+    L = ufl.inner(fem.Constant(msh, zero), w) * ufl.dx
+    uh = fem.Function(V)
+    solve_linear(a, L, bcs, uh)
+    r = fem.petsc.assemble_vector(fem.form(th * ufl.inner(stress(uh, lam, mu), ufl.sym(ufl.grad(w))) * ufl.dx))
+    r.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    arr = r.array
+    n_own = V.dofmap.index_map.size_local
+    owned = ydofs[ydofs < n_own * 2]
+    f_y = msh.comm.allreduce(float(arr[owned].sum()))
+    return -f_y  # the needle pushes along n = -y
+
+
+def test_indentation_against_a_dirichlet_solve():
+    # 0.4 mm into the surface in 1 s, held 3 s; c/E = 0.1 s, so the hold is 30 relaxation times
+    motion = TableMotion([0.0, 1.0, 4.0], [0.0, 0.9e-3, 0.9e-3], offset=-0.5e-3)
+    sim, R = run(["time.t_end=4.0", "time.dt=0.01", "tissue.c=2e3", "puncture.force=100",
+                  "friction.law=none", "needle.radius=1e-3", "mesh.h_path=0.5e-3"], motion=motion)
+    assert R["punctured"].max() == 0 and len(sim.lcm.contact.blocks) >= 3
+    f = R["needle_force"][-1]
+    ref = static_indentation_reaction(sim, 0.4e-3)
+    assert f > 0.01
+    assert abs(f - ref) <= 1e-8 * abs(ref), (f, ref)
+    assert abs(f - R["bottom_force_y"][-1]) <= 1e-6 * abs(f)
+    np.testing.assert_allclose(R["needle_force"], R["contact_force"], rtol=0, atol=0)
+
+
+def test_cutting_load_is_split_by_the_tip_weights():
+    """F_c n on the tip element's nodes: the resultant is F_c n and its first moment puts
+    it at the tip (eqs. 16-17's split of a segment end), whatever the tip's cell."""
+    sim = Simulation.from_scene(sc.load("fast.toml", FAST + ["cutting.force=0.25", "time.t_end=1.0"]))
+    sim.run()
+    t1 = sim.dyn.t + sim.scheme.dt  # the next step's contact detection places the tip
+    sim.lcm.detect_contact(t1)
+    cut, chain = sim.lcm.cutting, sim.chain
+    assert len(chain) > 2 and cut.force == 0.25
+    f = np.zeros(sim.dyn.f.size)
+    cut(sim.dyn.t, f)
+    n_own = sim.dyn.n_owned
+    X = sim.V.tabulate_dof_coordinates()[:n_own // 2, :2]
+    u = sim.dyn.u.x.array[:n_own].reshape(-1, 2)
+    F = f[:n_own].reshape(-1, 2)
+    np.testing.assert_allclose(F.sum(axis=0), 0.25 * sim.needle.n, rtol=0, atol=1e-15)
+    moment = (F[:, 1] * (X + u)[:, 0] - F[:, 0] * (X + u)[:, 1]).sum()
+    tip = sim.needle.tip(t1)  # in the configuration the weights were computed in (u_n)
+    assert abs(moment - (0.25 * sim.needle.n[1] * tip[0] - 0.25 * sim.needle.n[0] * tip[1])) < 1e-14
+    assert np.count_nonzero(np.abs(F).sum(axis=1)) == 3
+
+
+def test_needle_work_before_puncture_is_the_work_on_the_tissue():
+    """Before puncture the needle's work ∫F v dt goes into the tissue through the contact:
+    it equals the tissue's external work (to the time discretization of the two sums)."""
+    motion = TableMotion([0.0, 1.0, 3.0], [0.0, 1.5e-3, 1.5e-3], offset=-0.5e-3)
+    sim, R = run(["time.t_end=3.0", "time.dt=0.005", "puncture.force=100", "friction.law=none"],
+                 motion=motion)
+    w_needle, w_tissue = R["needle_work"][-1], R["external_work"][-1]
+    assert w_tissue > 1e-6
+    assert abs(w_needle - w_tissue) <= 1e-2 * w_tissue, (w_needle, w_tissue)
+    assert R["cutting_work"].max() == 0
+    stored = R["kinetic_energy"][-1] + R["strain_energy"][-1] + R["dissipated_energy"][-1]
+    assert abs(w_tissue - stored) <= 1e-3 * w_tissue

@@ -1,0 +1,68 @@
+"""The shipped puncture scene: every column the same on 1, 2 and 3 processes, the energy
+ledger closed, the steps in air skipped.
+
+``make test`` runs puncture.toml to 8 s (contact, indentation, puncture at 6.2 s, cutting
+and friction); NEEDLE_FULL=1 runs its whole 31 s.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import FULL
+
+MPIRUN = shutil.which("mpirun")
+T_END = None if FULL else 8.0
+
+
+def run_cli(out: Path, ranks: int = 1) -> dict:
+    cmd = [sys.executable, "-m", "needle_dolfinx.cli", "run", "puncture.toml", "--out", str(out),
+           "--set", "output.interval=0", "--set", "output.figures=false", "-q"]
+    if T_END is not None:
+        cmd += ["--set", f"time.t_end={T_END}"]
+    if ranks > 1:
+        cmd = [MPIRUN, "--allow-run-as-root", "--oversubscribe", "-n", str(ranks)] + cmd
+    env = dict(os.environ, OMPI_MCA_rmaps_base_oversubscribe="1")
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = np.genfromtxt(out / "timeseries.csv", delimiter=",", names=True)
+    return {k: data[k] for k in data.dtype.names}
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    return run_cli(tmp_path_factory.mktemp("serial") / "r")
+
+
+def test_puncture_scene_forces_and_ledger(serial):
+    R = serial
+    k = int(np.flatnonzero(R["punctured"])[0])
+    assert R["contact_force"][k] >= 0.3 > R["contact_force"][k - 1]
+    assert R["cutting_force"].max() == 0.05
+    np.testing.assert_allclose(R["needle_force"],
+                               R["contact_force"] + R["cutting_force"] + R["friction_total"],
+                               rtol=1e-9, atol=1e-12)  # the CSV keeps 10 digits
+    # the ledger: the work of the needle's loads on the tissue = kinetic + strain + dissipated
+    w = R["external_work"][-1]
+    stored = R["kinetic_energy"][-1] + R["strain_energy"][-1] + R["dissipated_energy"][-1]
+    assert w > 0 and abs(w - stored) <= 1e-3 * w, (w, stored)
+    # no solve while the tip is in air and the tissue at rest
+    air = (R["tip_depth"] < -1e-3) & (R["t"] < 4.0)
+    assert air.sum() > 300 and (R["solved"][air] == 0).all()
+
+
+@pytest.mark.mpi
+@pytest.mark.skipif(MPIRUN is None, reason="mpirun not installed")
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_puncture_scene_parallel_parity(serial, tmp_path, ranks):
+    par = run_cli(tmp_path / "r", ranks)
+    for key, a in serial.items():
+        scale = max(np.abs(a).max(), 1e-300)
+        err = np.abs(par[key] - a).max()
+        assert err <= 1e-8 * scale or (key == "constraint_residual" and err < 1e-14), (key, err, scale)
