@@ -181,3 +181,26 @@ def test_needle_work_before_puncture_is_the_work_on_the_tissue():
     assert R["cutting_work"].max() == 0
     stored = R["kinetic_energy"][-1] + R["strain_energy"][-1] + R["dissipated_energy"][-1]
     assert abs(w_tissue - stored) <= 1e-3 * w_tissue
+
+
+def test_lcp_against_enumeration_of_active_sets():
+    """solve_lcp against the one active set (of all 2^k) whose solution is complementary."""
+    import itertools
+    from needle_dolfinx.lcm.needle_force import solve_lcp
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        k = int(rng.integers(1, 6))
+        B = rng.standard_normal((k, k))
+        P = B @ B.T + 0.1 * np.eye(k)
+        g0 = rng.standard_normal(k)
+        found = []
+        for mask in itertools.product([0, 1], repeat=k):
+            A = np.flatnonzero(mask)
+            lam = np.zeros(k)
+            if A.size:
+                lam[A] = np.linalg.solve(P[np.ix_(A, A)], -g0[A])
+            g = g0 + P @ lam
+            if (lam >= -1e-12).all() and (g >= -1e-12).all() and abs(lam @ g) < 1e-10:
+                found.append(lam)
+        assert len(found) >= 1
+        np.testing.assert_allclose(solve_lcp(P, g0), found[0], rtol=0, atol=1e-10)
