@@ -1,4 +1,4 @@
-"""Compressible neo-Hookean tissue with Kelvin-Voigt viscosity (issue 7).
+"""Compressible neo-Hookean tissue with Kelvin-Voigt viscosity.
 
 - Small loads: the nonlinear dynamics of the neo-Hookean form equals the linear
   Kelvin-Voigt dynamics (the other integrator, TissueDynamics) to 1e-4 relative; a large
@@ -19,7 +19,7 @@ from mpi4py import MPI
 from needle_dolfinx import compat
 from needle_dolfinx.dynamics import TissueDynamics
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
-from needle_dolfinx.nonlinear_dynamics import NonlinearDynamics, prescribe
+from needle_dolfinx.dynamics import NonlinearDynamics, prescribe
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics.neo_hookean import NeoHookean
 from needle_dolfinx.physics.tissue import KelvinVoigt
