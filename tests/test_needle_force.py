@@ -204,3 +204,16 @@ def test_lcp_against_enumeration_of_active_sets():
                 found.append(lam)
         assert len(found) >= 1
         np.testing.assert_allclose(solve_lcp(P, g0), found[0], rtol=0, atol=1e-10)
+
+
+def test_oblique_needle_forces_balance_the_bottom_force():
+    """θ = 60°: in the quasi-static hold the support's force balances the needle's force on
+    the tissue, needle_force n (axial) - needle_force_lateral n⊥ (the shaft constraint's)."""
+    sim, R = run(["time.t_end=3.0", "needle.angle_deg=60", "mesh.x_contact=0.03"])
+    hold = (R["t"] > 2.5) & (R["t"] < 2.99)
+    n, nrm = sim.needle.n, sim.needle.normal
+    assert np.abs(R["needle_force_lateral"][hold]).min() > 0.05  # the lateral part is large
+    for d in range(2):
+        on_tissue = R["needle_force"] * n[d] - R["needle_force_lateral"] * nrm[d]
+        err = np.abs(R[f"bottom_force_{'xy'[d]}"][hold] + on_tissue[hold]).max()
+        assert err < 1e-6 * np.abs(R["needle_force"][hold]).max(), (d, err)

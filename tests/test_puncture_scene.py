@@ -1,7 +1,7 @@
 """The shipped puncture scene: every column the same on 1, 2 and 3 processes, the energy
 ledger closed, the steps in air skipped.
 
-``make test`` runs puncture.toml to 8 s (contact, indentation, puncture at 6.2 s, cutting
+``make test`` runs puncture.toml to 6.6 s (contact, indentation, puncture at 6.2 s, cutting
 and friction); NEEDLE_FULL=1 runs its whole 31 s.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ import pytest
 from conftest import FULL
 
 MPIRUN = shutil.which("mpirun")
-T_END = None if FULL else 8.0
+T_END = None if FULL else 6.6
 
 
 def run_cli(out: Path, ranks: int = 1) -> dict:
