@@ -1,9 +1,8 @@
 """The cost of the needle force, and the steps skipped in air.
 
 - ``per_step_cost``: the paper scene at h = 1 mm with a blunt tip (puncture.force) and a
-  cutting force against the same scene with a sharp needle and no cutting, run
-  alternately in one process (pairs), CPU time per solved step over the insertion; the
-  ratio's median over the pairs. Measured side by side so that the machine's drift cancels.
+  cutting force against the same scene with a sharp needle and no cutting, stepped
+  alternately in one process, CPU time per step while both tips are in the tissue.
 - ``skipped_in_air``: a 31 s measured-like motion of which 15 s in air (puncture.toml):
   the steps skipped (nothing solved: the tip in air and the tissue at rest).
 
@@ -21,30 +20,34 @@ from needle_dolfinx import scene as sc
 __all__ = ["per_step_cost", "skipped_in_air"]
 
 
-def _cpu_per_solved_step(scene) -> float:
-    sim = Simulation.from_scene(scene)
-    solved = 0
-    t0 = time.process_time()
-    for _ in range(sim.n_steps):
-        solved += sim.step()
-        sim.observables(True)
-    return (time.process_time() - t0) / max(solved, 1)
+def per_step_cost(h: float = 1e-3, t_end: float = 1.5) -> dict:
+    """CPU time of a step with the new forces against one without, stepped alternately.
 
-
-def per_step_cost(h: float = 1e-3, t_end: float = 1.2, pairs: int = 3) -> dict:
-    """Median ratio (with / without the new forces) of the CPU time per solved step."""
+    Two simulations of the paper scene are built side by side, one with a blunt tip
+    (puncture.force, punctures early) and a cutting force, one sharp without; they are
+    stepped in turn, each step (and its output row) timed with the process clock, so that
+    both see the same machine. Compared: the medians over the steps where both have the
+    tip in the tissue.
+    """
     common = ["output.interval=0", f"mesh.h={h}", f"time.t_end={t_end}"]
-    base = sc.load("paper.toml", common)
-    new = sc.load("paper.toml", common + ["puncture.force=0.05", "cutting.force=0.05"])
-    ratios, a, b = [], [], []
-    for _ in range(pairs):
-        ta, tb = _cpu_per_solved_step(base), _cpu_per_solved_step(new)
-        a.append(ta)
-        b.append(tb)
-        ratios.append(tb / ta)
-    return {"h": h, "t_end": t_end, "pairs": pairs, "ms_per_step_without": 1e3 * float(np.median(a)),
-            "ms_per_step_with": 1e3 * float(np.median(b)), "ratio_median": float(np.median(ratios)),
-            "ratios": [float(r) for r in ratios]}
+    sims = [Simulation.from_scene(sc.load("paper.toml", common)),
+            Simulation.from_scene(sc.load("paper.toml", common + ["puncture.force=0.05",
+                                                                  "cutting.force=0.05"]))]
+    times = [[], []]
+    for _ in range(sims[0].n_steps):
+        step_t = []
+        for sim in sims:
+            t0 = time.process_time()
+            solved = sim.step()
+            sim.observables(solved)
+            step_t.append(time.process_time() - t0)
+        if all(len(sim.chain) for sim in sims):
+            for i in range(2):
+                times[i].append(step_t[i])
+    a, b = np.median(times[0]), np.median(times[1])
+    return {"h": h, "t_end": t_end, "steps_compared": len(times[0]), "dofs": sims[0].dofs,
+            "ms_per_step_without": 1e3 * float(a), "ms_per_step_with": 1e3 * float(b),
+            "ratio": float(b / a), "ratio_of_means": float(np.mean(times[1]) / np.mean(times[0]))}
 
 
 def skipped_in_air() -> dict:

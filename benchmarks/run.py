@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks import needle_force as nf
 from benchmarks import parity as pa
 from benchmarks import per_step as ps
 from benchmarks import solvers as sv
@@ -90,10 +91,14 @@ def _parity(plan: dict, out: Path) -> dict:
     return {"parity": pa.parity(plan["parity_scenes"], plan["parity_ranks"])}
 
 
+def _needle_force(plan: dict, out: Path) -> dict:
+    return {"needle_force": {"per_step_cost": nf.per_step_cost(1e-3), "skipped_in_air": nf.skipped_in_air()}}
+
+
 #: The parts of a bench run, in order; ``--only`` picks some of them.
 SECTIONS = {"per_step": _per_step, "paper_scene": _paper_scene, "solvers": _solvers,
             "work_precision": _work_precision, "stability": _stability, "scaling": _scaling,
-            "parity": _parity}
+            "parity": _parity, "needle_force": _needle_force}
 
 
 def run(out: Path, quick: bool = False, progress=None, only: list[str] | None = None) -> dict:
