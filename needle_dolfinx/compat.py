@@ -8,6 +8,8 @@ this file; the table in the DOLFINx notes lists the renames (0.7: ``bb_tree``,
 from __future__ import annotations
 
 import logging
+import signal
+import threading
 
 import numpy as np
 from petsc4py import PETSc
@@ -15,7 +17,31 @@ from petsc4py import PETSc
 import dolfinx
 import dolfinx.fem.petsc  # noqa: F401  (explicit import needed from 0.7 on)
 from dolfinx import fem, geometry, plot
-from dolfinx.io import gmshio
+
+
+def _keeping_sigint(importer):
+    """Run ``importer()`` with the SIGINT handler kept: gmsh's module (4.8) sets SIGINT to
+    the default action at import, so that a Ctrl-C would kill the process at once and
+    leave its run.json saying ``running``; and each ``gmsh.finalize()`` sets it back to
+    the handler of import time (and raises outside the main thread), so that is switched
+    off too (``gmsh.oldsig``)."""
+    main = threading.current_thread() is threading.main_thread()
+    handler = signal.getsignal(signal.SIGINT) if main else None
+    try:
+        return importer()
+    finally:
+        if handler is not None and signal.getsignal(signal.SIGINT) is not handler:
+            signal.signal(signal.SIGINT, handler)
+
+
+def _import_gmsh():
+    import gmsh as _gmsh
+    from dolfinx.io import gmshio as _gmshio
+    _gmsh.oldsig = None  # finalize() leaves SIGINT alone
+    return _gmsh, _gmshio
+
+
+gmsh, gmshio = _keeping_sigint(_import_gmsh)
 
 ScalarType = PETSc.ScalarType
 DOLFINX_VERSION = dolfinx.__version__
@@ -40,6 +66,31 @@ def silence_jit() -> None:
     for name in ("ffcx", "UFL", "UFL_LEGACY"):
         logging.getLogger(name).setLevel(logging.WARNING)
     dolfinx.log.set_log_level(dolfinx.log.LogLevel.WARNING)
+
+
+def silence_hdf5() -> bool:
+    """Switch off HDF5's automatic printing of its error stack (dozens of ``HDF5-DIAG``
+    lines on stderr for one failed write, e.g. on a full disk); DOLFINx still raises.
+
+    Looks up the HDF5 library that DOLFINx loaded (libhdf5*.so in this process's maps) and
+    calls ``H5Eset_auto2(H5E_DEFAULT, NULL, NULL)`` there. Returns whether it did.
+    """
+    import ctypes
+    try:
+        with open("/proc/self/maps") as f:
+            libs = sorted({line.split()[-1] for line in f if "libhdf5" in line and ".so" in line
+                           and "_hl" not in line and "_cpp" not in line})
+    except OSError:
+        return False
+    done = False
+    for lib in libs:
+        try:
+            h5 = ctypes.CDLL(lib)
+            h5.H5Eset_auto2.argtypes = [ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p]
+            done = h5.H5Eset_auto2(0, None, None) >= 0 or done  # H5E_DEFAULT is 0
+        except (OSError, AttributeError):
+            continue
+    return done
 
 
 def vector_space(msh, degree: int = 1):

@@ -27,7 +27,9 @@ from typing import Callable
 import numpy as np
 from mpi4py import MPI
 
+from needle_dolfinx import health
 from needle_dolfinx.builder import simulation_parts
+from needle_dolfinx.dynamics import NewtonError
 from needle_dolfinx.observables import COLUMNS, row
 
 __all__ = ["COLUMNS", "DivergenceError", "StepTimes", "Simulation"]
@@ -123,8 +125,14 @@ class Simulation:
         """One step of the algorithm; returns whether a solve was done."""
         t1 = self.dyn.t + self.scheme.dt
         t0 = time.perf_counter()
-        self.lcm.detect_contact(t1)  # eqs. 7-8
-        self.lcm.update_local_constraints()  # eq. 6
+        try:
+            self.lcm.detect_contact(t1)  # eqs. 7-8
+        except ValueError as err:  # the same on every rank (the band is everywhere)
+            raise DivergenceError(health.lost_needle(self, err)) from err
+        try:
+            self.lcm.update_local_constraints()  # eq. 6
+        except np.linalg.LinAlgError as err:  # the local system's Cholesky
+            raise DivergenceError(health.singular(self, err)) from err
         t1w = time.perf_counter()
         self.times.lcm += t1w - t0
         if len(self.chain) == 0 and not self.lcm.engaged and self.at_rest():
@@ -135,6 +143,8 @@ class Simulation:
         # The step; on the implicit path the friction (eqs. 9-17) is solved inside it.
         try:
             self.dyn.step()
+        except NewtonError as err:
+            raise DivergenceError(health.newton_failed(self, err)) from err
         except (ValueError, np.linalg.LinAlgError) as err:
             # the small dense solves refuse NaN/Inf: report it as the divergence it is
             if np.isfinite(self.dyn.f).all() and np.isfinite(self.dyn.du.x.array).all():
@@ -150,6 +160,8 @@ class Simulation:
         f_needle = (self.lcm.contact_force() + self.lcm.cutting_force()
                     + (float(fr.forces.sum()) if fr is not None else 0.0))
         self.needle_work += f_needle * (self.needle.depth(t1) - self.needle.depth(t1 - self.scheme.dt))
+        if self.dyn.steps % health.CHECK_EVERY == 0 and (why := health.meaningless(self)):
+            raise DivergenceError(why)
         return True
 
     def _diverged(self) -> DivergenceError:
