@@ -28,7 +28,8 @@ NAMES = {0: "core", 1: "lcm", 2: "integrators", 3: "application"}
 #: forms' optional members, the user-file import of a form class, a calibration model's
 #: optional members) or for a library's version (gmsh/DOLFINx, tqdm).
 PROBES_ALLOWED = {"compat", "physics.forms", "physics.registry", "physics.layered", "geometry.regions",
-                  "logs", "calibration"}
+                  "logs", "calibration",
+                  "cli", "output", "plotting"}  # an exception's optional strerror/signal_name, signal names
 
 
 def tier(module: str) -> int | None:
