@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import bench3d as b3
+from benchmarks import needle_force as nf
 from benchmarks import parity as pa
 from benchmarks import per_step as ps
 from benchmarks import solvers as sv
@@ -95,10 +96,14 @@ def _3d(plan: dict, out: Path) -> dict:
     return {"3d": b3.bench3d(quick=plan is PLANS["quick"])}
 
 
+def _needle_force(plan: dict, out: Path) -> dict:
+    return {"needle_force": {"per_step_cost": nf.per_step_cost(1e-3), "skipped_in_air": nf.skipped_in_air()}}
+
+
 #: The parts of a bench run, in order; ``--only`` picks some of them.
 SECTIONS = {"per_step": _per_step, "paper_scene": _paper_scene, "solvers": _solvers,
             "work_precision": _work_precision, "stability": _stability, "scaling": _scaling,
-            "parity": _parity, "3d": _3d}
+            "parity": _parity, "3d": _3d, "needle_force": _needle_force}
 
 
 def parse_only(text: str | None) -> list[str] | None:

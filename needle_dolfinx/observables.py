@@ -3,7 +3,10 @@
 The rows are what ``timeseries.csv`` holds (:mod:`needle_dolfinx.output`) and what
 ``Simulation.run(on_step=...)`` hands over. The friction columns are those of the step
 just taken; ``contact_length`` is the paper's l_c of Fig. 10a, the distance from N_C to the
-tip while the tip is past N_C along the needle.
+tip while the tip is past N_C along the needle. ``needle_force`` is the tissue's axial force
+on the needle (positive resisting insertion), the sum of ``contact_force`` (the blunt tip's
+footprint before puncture), ``cutting_force`` and ``friction_total``
+(:mod:`needle_dolfinx.lcm.needle_force`).
 """
 from __future__ import annotations
 
@@ -17,12 +20,14 @@ __all__ = ["COLUMNS", "COLUMNS_3D", "row"]
 COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
            "rel_velocity_probe", "bottom_force_x", "bottom_force_y", "kinetic_energy",
            "strain_energy", "dissipated_energy", "external_work", "regions_length",
-           "constraint_residual", "solved")
+           "constraint_residual", "solved",
+           "needle_force", "contact_force", "cutting_force", "needle_force_lateral", "punctured",
+           "needle_work", "cutting_work")
 #: The columns in 3D: the bottom force has its z component (y is then across, z up).
 COLUMNS_3D = COLUMNS[:9] + ("bottom_force_z",) + COLUMNS[9:]
 
 
-def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict:
+def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool, needle_work: float = 0.0) -> dict:
     """The time-series row of the current state.
 
     Args:
@@ -32,12 +37,13 @@ def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict
         nc_block: band block of N_C.
         probe_block: band block whose relative velocity is recorded (eq. 13).
         solved: whether the step was solved (not skipped at rest).
+        needle_work: ∫ F v dt of the needle force so far, J (kept by the time loop).
 
     Returns:
         {column: value} for every name of :data:`COLUMNS` (2D) or :data:`COLUMNS_3D` (3D).
     """
     if lcm.band.dim == 3:
-        return _row_3d(dyn, needle, lcm, nc_block, probe_block, solved)
+        return _row_3d(dyn, needle, lcm, nc_block, probe_block, solved, needle_work)
     d, n = dyn, needle.n
     st = lcm.refresh_state()
     u, v = st.u, st.v
@@ -53,6 +59,7 @@ def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict
     f_nc = fr.at_node(b) if fr is not None else 0.0  # the loads of the step just taken
     vprobe = v[2 * p] * n[0] + v[2 * p + 1] * n[1] - needle.speed(d.t)
     e = d.energy
+    f_contact, f_cut = lcm.contact_force(), lcm.cutting_force()
     return {"t": d.t, "tip_depth": depth, "contact_length": l_c,
             "n_regions": len(lcm.chain),
             "friction_total": f_total, "friction_nc": f_nc, "rel_velocity_probe": float(vprobe),
@@ -60,11 +67,19 @@ def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict
             "kinetic_energy": e["kinetic"], "strain_energy": e["strain"],
             "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
             "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
-            "constraint_residual": lcm.max_residual(), "solved": int(solved)}
+            "constraint_residual": lcm.max_residual(), "solved": int(solved),
+            # the tissue's axial force on the needle, positive resisting insertion
+            "needle_force": f_contact + f_cut + f_total, "contact_force": f_contact,
+            "cutting_force": f_cut, "needle_force_lateral": lcm.lateral_force(),
+            "punctured": int(lcm.punctured), "needle_work": needle_work,
+            "cutting_work": lcm.cutting.work if lcm.cutting is not None else 0.0}
 
 
-def _row_3d(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict:
-    """:func:`row` in 3D: the same quantities with three components."""
+def _row_3d(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool,
+            needle_work: float = 0.0) -> dict:
+    """:func:`row` in 3D: the same quantities with three components (the needle force is
+    the friction's: puncture and cutting are refused in 3D by the scene validation; the
+    lateral force is the magnitude of the shaft constraint's resultant normal to the axis)."""
     d, n = dyn, needle.n
     st = lcm.refresh_state()
     u, v = st.u, st.v
@@ -74,9 +89,10 @@ def _row_3d(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> 
     l_c = float(np.sqrt(r @ r)) if len(lcm.chain) > 0 and r @ n > 0 else 0.0  # Fig. 10a
     fr = lcm.friction
     e = d.energy
+    f_total = float(fr.forces.sum()) if fr is not None else 0.0
     return {"t": d.t, "tip_depth": depth, "contact_length": l_c,
             "n_regions": len(lcm.chain),
-            "friction_total": float(fr.forces.sum()) if fr is not None else 0.0,
+            "friction_total": f_total,
             "friction_nc": fr.at_node(b) if fr is not None else 0.0,
             "rel_velocity_probe": float(v[3 * p:3 * p + 3] @ n) - needle.speed(d.t),
             "bottom_force_x": float(d.reaction[0]),
@@ -86,4 +102,7 @@ def _row_3d(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> 
             "strain_energy": e["strain"],
             "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
             "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
-            "constraint_residual": lcm.max_residual(), "solved": int(solved)}
+            "constraint_residual": lcm.max_residual(), "solved": int(solved),
+            "needle_force": f_total, "contact_force": 0.0, "cutting_force": 0.0,
+            "needle_force_lateral": lcm.lateral_force(), "punctured": 0,
+            "needle_work": needle_work, "cutting_work": 0.0}

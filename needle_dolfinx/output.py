@@ -53,7 +53,7 @@ from needle_dolfinx.logs import log
 
 #: The files a run writes; ``overwrite`` removes these (and only these) from a folder of ours.
 FILES = ("run.json", "scene.toml", "timeseries.csv", "fields.xdmf", "fields.h5", "snapshots.npz",
-         "fig9_snapshots.png", "fig10.png")
+         "fig9_snapshots.png", "fig10.png", "fig11.png")
 #: DOLFINx's own XDMF pair while a run writes it (see :meth:`ResultsFolder.open_fields`).
 FIELDS_WORK = (".fields.xdmf", ".fields.h5")
 #: The lock file held for the life of a run (kept afterwards: removing it would let two

@@ -77,12 +77,22 @@ class Simulation:
         self.n_steps = int(round(self.t_end / self.scheme.dt))
         self.skipped = 0
         self.times = StepTimes()
+        #: ∫ F v dt of the needle force over the needle's motion, J (F_{n+1} (d_{n+1} - d_n))
+        self.needle_work = 0.0
 
     @classmethod
-    def from_scene(cls, scene, comm=MPI.COMM_WORLD) -> "Simulation":
+    def from_scene(cls, scene, comm=MPI.COMM_WORLD, motion=None) -> "Simulation":
         """The simulation of a validated scene (:func:`needle_dolfinx.scene.load`), its
-        objects built by :func:`needle_dolfinx.builder.simulation_parts`."""
-        return cls(**simulation_parts(scene, comm))
+        objects built by :func:`needle_dolfinx.builder.simulation_parts`.
+
+        Args:
+            scene: the scene.
+            comm: the communicator.
+            motion: a :class:`~needle_dolfinx.geometry.needle.Motion` that replaces the
+                scene's own (e.g. a measured displacement as a ``TableMotion``); None: the
+                scene's phases or ``motion.table``.
+        """
+        return cls(**simulation_parts(scene, comm, motion=motion))
 
     # the LCM's parts, by name
     band = property(lambda self: self.lcm.band)
@@ -135,7 +145,7 @@ class Simulation:
             raise DivergenceError(health.singular(self, err)) from err
         t1w = time.perf_counter()
         self.times.lcm += t1w - t0
-        if len(self.chain) == 0 and self.at_rest():
+        if len(self.chain) == 0 and not self.lcm.engaged and self.at_rest():
             self.dyn.advance_at_rest()
             self.lcm.reset_observables()
             self.skipped += 1
@@ -155,6 +165,11 @@ class Simulation:
         e = self.dyn.energy  # sums over every dof: a NaN or Inf anywhere shows here
         if not np.isfinite(e["kinetic"] + e["strain"] + e["external_work"]):
             raise self._diverged()
+        self.lcm.end_step()  # puncture at the first step whose contact force reaches it
+        fr = self.friction
+        f_needle = (self.lcm.contact_force() + self.lcm.cutting_force()
+                    + (float(fr.forces.sum()) if fr is not None else 0.0))
+        self.needle_work += f_needle * (self.needle.depth(t1) - self.needle.depth(t1 - self.scheme.dt))
         if self.dyn.steps % health.CHECK_EVERY == 0 and (why := health.meaningless(self)):
             raise DivergenceError(why)
         return True
@@ -172,7 +187,8 @@ class Simulation:
     def observables(self, solved: bool) -> dict:
         """The time-series row of the current state (:func:`needle_dolfinx.observables.row`;
         :data:`COLUMNS` in 2D, :data:`COLUMNS_3D` in 3D)."""
-        return row(self.dyn, self.needle, self.lcm, self.nc_block, self.probe_block, solved)
+        return row(self.dyn, self.needle, self.lcm, self.nc_block, self.probe_block, solved,
+                   needle_work=self.needle_work)
 
     def run(self, on_step: Callable[[dict], None] | None = None,
             progress: Callable[[int], None] | None = None) -> None:

@@ -20,7 +20,7 @@ TIERS = {
     "lcm": 1,
     "dynamics": 2, "nonlinear_dynamics": 2,
     "builder": 3, "simulation": 3, "observables": 3, "output": 3, "scene": 3, "plotting": 3, "cli": 3, "logs": 3,
-    "recording": 3, "calibration": 3, "health": 3, "__main__": 3,
+    "recording": 3, "calibration": 3, "health": 3, "__main__": 3, "motion_table": 3,
 }
 NAMES = {0: "core", 1: "lcm", 2: "integrators", 3: "application"}
 
@@ -29,7 +29,8 @@ NAMES = {0: "core", 1: "lcm", 2: "integrators", 3: "application"}
 #: optional members), for a library's version (gmsh/DOLFINx, tqdm) and, in the command
 #: and the results folder, on the standard library's objects (signals, OS errors).
 PROBES_ALLOWED = {"compat", "physics.forms", "physics.registry", "physics.layered", "geometry.regions",
-                  "logs", "calibration", "cli", "output", "plotting"}
+                  "logs", "calibration",
+                  "cli", "output", "plotting"}  # an exception's optional strerror/signal_name, signal names
 
 
 def tier(module: str) -> int | None:
