@@ -61,12 +61,18 @@ def layers_of(scene) -> Layers | None:
     return Layers.from_scene(lay)
 
 
-def block_geometry(scene) -> BlockGeometry:
-    """The block, its contact point and the refined needle path of a scene."""
+def block_geometry(scene, max_depth: float | None = None) -> BlockGeometry:
+    """The block, its contact point and the refined needle path of a scene.
+
+    Args:
+        scene: the scene.
+        max_depth: the motion's deepest tip depth, m (None: the scene's insertion).
+    """
     ms, nd, mo = scene["mesh"], scene["needle"], scene["motion"]
+    reach = mo["speed"] * mo["t_insert"] if max_depth is None else max(max_depth, 0.0)
     return BlockGeometry(width=ms["width"], height=ms["height"], x_contact=ms["x_contact"],
                          h=ms["h"], h_path=ms["h_path"], theta_deg=nd["angle_deg"],
-                         path_depth=1.2 * mo["speed"] * mo["t_insert"])
+                         path_depth=1.2 * reach)
 
 
 def build_mesh(scene, geom: BlockGeometry, comm):
@@ -145,8 +151,14 @@ def probe_block(band: NeedleBand, p: np.ndarray, h: float) -> int:
     return b
 
 
-def simulation_parts(scene, comm=MPI.COMM_WORLD) -> dict:
+def simulation_parts(scene, comm=MPI.COMM_WORLD, motion=None) -> dict:
     """The arguments of :class:`needle_dolfinx.simulation.Simulation` for a validated scene.
+
+    Args:
+        scene: the validated scene.
+        comm: the communicator.
+        motion: a motion (``depth(t)``, ``speed(t)``, ``max_depth``) replacing the scene's
+            [motion] phases; None: the scene's own.
 
     Returns:
         ``dyn, needle, lcm`` (finalized), ``t_end, rest_tol, probe_block, comm,
@@ -154,7 +166,7 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD) -> dict:
     """
     compat.silence_jit()
     ms, nd, tm, sv = scene["mesh"], scene["needle"], scene["time"], scene["solver"]
-    geom = block_geometry(scene)
+    geom = block_geometry(scene, None if motion is None else motion.max_depth)
     tissue_mesh = build_mesh(scene, geom, comm)
     V = compat.vector_space(tissue_mesh.mesh, ms["degree"])
     tissue = build_tissue(scene, tissue_mesh)
@@ -162,7 +174,8 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD) -> dict:
     dyn = build_dynamics(V, tissue, tissue_mesh.facet_tags.find(TAGS["bottom"]), scheme,
                          solver=None if sv["kind"] == "auto" else sv["kind"])
     needle = Needle(origin=geom.contact_point, angle_deg=nd["angle_deg"], radius=nd["radius"],
-                    motion=PhasedMotion(motion_phases(scene["motion"]), nd["depth0"]))
+                    motion=(PhasedMotion(motion_phases(scene["motion"]), nd["depth0"])
+                            if motion is None else motion))
     band = needle_band(V, needle, ms["h"], ms["height"], scene["lcm"]["band_width"])
     chain = RegionChain(band.topo, needle.origin, needle.n, band.nearest_block(geom.contact_point))
     lcm = LocalConstraintMethod(dyn, band, chain, needle)

@@ -3,6 +3,9 @@
     needle-dolfinx run [SCENE.toml] [--out DIR] [--set section.key=value ...] [--quiet]
     needle-dolfinx plot DIR
     needle-dolfinx bench [--quick] [--only PARTS] [--out DIR]
+    needle-dolfinx fit MEASURED.csv --columns SPEC --params KEYS [--scene SCENE.toml] [--set ...]
+                       [--out DIR] [--overwrite] [--quick] [--jobs N]
+    needle-dolfinx compare SCENE.toml MEASURED.csv --columns SPEC [--out DIR]
 
 ``run`` without a scene runs the paper's §V.A case (``scenes/paper.toml``). Bad input (a
 scene or an override that does not validate, a missing file, an unusable --out) stops
@@ -162,8 +165,105 @@ def cmd_bench(args) -> int:
     return EXIT_OK
 
 
+# -- fit, compare ----------------------------------------------------------------------------
+def _recording_args(p) -> None:
+    p.add_argument("--columns", required=True, metavar="SPEC",
+                   help="which columns hold time, the needle's displacement (increasing when inserting) "
+                        "and the axial force (positive resisting insertion), with scales to SI: "
+                        "t=COL*SCALE,depth=COL*SCALE,force=COL*SCALE ('-COL' flips a sign)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="section.key=value",
+                   help="override a scene value (repeatable)")
+    p.add_argument("--force", dest="force_column", default=None, metavar="NAME",
+                   help="the simulated force compared: needle_force, friction_total or bottom_force "
+                        "(the bottom reaction along the axis); default: needle_dolfinx.fitting.DEFAULT_FORCE")
+    p.add_argument("--tare", choices=("force", "depth", "none"), default="force",
+                   help="the force offset: the mean before contact (force, default), the samples with the "
+                        "tip above the surface by needle.depth0 (depth), or none")
+    p.add_argument("--overwrite", action="store_true", help="write into a non-empty results folder")
+
+
+def _add_fit(sub) -> None:
+    p = sub.add_parser("fit", help="fit scene parameters to a measured force recording",
+                       description="Bounded least squares of the simulated needle force, driven by the "
+                                   "recording's displacement, on the measured force: fit.json (values, "
+                                   "standard errors, correlations, AIC/BIC), fitted.toml, fit.png, "
+                                   "fit_timeseries.csv.")
+    p.add_argument("recording", metavar="MEASURED.csv", help="the recording (CSV with a header)")
+    _recording_args(p)
+    p.add_argument("--scene", default="paper.toml", metavar="SCENE.toml",
+                   help="the scene whose values are the starts (default: paper.toml)")
+    p.add_argument("--params", required=True, metavar="KEY[=LO:HI],...",
+                   help="numeric scene keys to fit, with optional bounds (e.g. tissue.E=1e3:1e6,friction.K)")
+    p.add_argument("--out", metavar="DIR", help="results folder (default: results/fit-<recording name>/)")
+    p.add_argument("--quick", action="store_true",
+                   help="search on a mesh and time step twice as coarse, finish with one run at the scene's")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="processes for the forward runs (default: the core count)")
+    p.set_defaults(func=cmd_fit)
+
+
+def _add_compare(sub) -> None:
+    p = sub.add_parser("compare", help="run a scene on a recording's motion and compare the force",
+                       description="Run a scene driven by the recording's displacement (its own motion "
+                                   "replaced): compare.json (rmse_N, nrmse, r2, peak-force and "
+                                   "puncture-time errors) and compare.png.")
+    p.add_argument("scene", metavar="SCENE.toml", help="the scene (e.g. a fit's fitted.toml)")
+    p.add_argument("recording", metavar="MEASURED.csv", help="the recording (CSV with a header)")
+    _recording_args(p)
+    p.add_argument("--out", metavar="DIR", help="results folder (default: results/compare-<recording name>/)")
+    p.set_defaults(func=cmd_compare)
+
+
+def _calibration(args, scene_file: str):
+    """The scene and the simulator's model factory of fit/compare; raises on bad input."""
+    from needle_dolfinx import fitting, scene as sc
+    force = args.force_column or fitting.DEFAULT_FORCE
+    if force not in fitting.FORCES:
+        raise sc.SceneError(f"--force {force!r}: must be one of {', '.join(fitting.FORCES)}")
+    return sc.load(scene_file, args.overrides), fitting.scene_factory(force)
+
+
+def _input_errors():
+    from needle_dolfinx import scene as sc
+    from needle_dolfinx.calibration import ParamsError, ResultsError
+    from needle_dolfinx.recording import RecordingError, SpecError
+    return (sc.SceneError, ParamsError, ResultsError, RecordingError, SpecError)
+
+
+def cmd_fit(args) -> int:
+    from needle_dolfinx.calibration import fit_recording
+    if args.jobs is not None and args.jobs < 1:
+        return _fail(f"--jobs {args.jobs}: must be >= 1")
+    try:
+        scene, factory = _calibration(args, args.scene)
+        res, folder = fit_recording(args.recording, args.columns, scene, args.params, factory,
+                                    out=args.out, quick=args.quick, jobs=args.jobs,
+                                    overwrite=args.overwrite, tare_mode=args.tare)
+    except _input_errors() as e:
+        return _fail(str(e))
+    for k, v in res.params.items():
+        print(f"{k} = {v:.6g} ± {res.std_errors[k]:.3g}")
+    print(f"{res.status}: rmse {res.rmse_N:.4g} N (nrmse {res.nrmse:.3g}), {res.n_simulations} simulations "
+          f"({res.n_failed} failed), {res.wall_s:.1f} s -> {folder}")
+    return EXIT_OK if res.status != "failed" else EXIT_FAILED
+
+
+def cmd_compare(args) -> int:
+    from needle_dolfinx.calibration import compare_recording
+    try:
+        scene, factory = _calibration(args, args.scene)
+        m, folder = compare_recording(scene, args.recording, args.columns, factory, out=args.out,
+                                      overwrite=args.overwrite, tare_mode=args.tare)
+    except _input_errors() as e:
+        return _fail(str(e))
+    except RuntimeError as e:  # the simulation failed (diverged)
+        return _fail(str(e).splitlines()[0] if str(e) else type(e).__name__, EXIT_FAILED)
+    print(f"rmse {m['rmse_N']:.4g} N (nrmse {m['nrmse']:.3g}, r2 {m['r2']:.4f}) -> {folder}")
+    return EXIT_OK
+
+
 #: The subcommands, each one function adding its parser.
-SUBCOMMANDS = [_add_run, _add_plot, _add_bench]
+SUBCOMMANDS = [_add_run, _add_plot, _add_bench, _add_fit, _add_compare]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -83,10 +83,11 @@ class Simulation:
         self.times = StepTimes()
 
     @classmethod
-    def from_scene(cls, scene, comm=MPI.COMM_WORLD) -> "Simulation":
+    def from_scene(cls, scene, comm=MPI.COMM_WORLD, motion=None) -> "Simulation":
         """The simulation of a validated scene (:func:`needle_dolfinx.scene.load`), its
-        objects built by :func:`needle_dolfinx.builder.simulation_parts`."""
-        return cls(**simulation_parts(scene, comm))
+        objects built by :func:`needle_dolfinx.builder.simulation_parts`; a ``motion``
+        (e.g. a :class:`~needle_dolfinx.geometry.needle.TableMotion`) replaces the scene's."""
+        return cls(**simulation_parts(scene, comm, motion=motion))
 
     # the LCM's parts, by name
     band = property(lambda self: self.lcm.band)

@@ -20,13 +20,15 @@ TIERS = {
     "lcm": 1,
     "dynamics": 2, "nonlinear_dynamics": 2,
     "builder": 3, "simulation": 3, "output": 3, "scene": 3, "plotting": 3, "cli": 3, "logs": 3,
+    "recording": 3, "calibration": 3, "fitting": 3,
 }
 NAMES = {0: "core", 1: "lcm", 2: "integrators", 3: "application"}
 
 #: getattr/hasattr stay where a protocol with optional members is defined (the tissue
-#: forms' optional members, the user-file import of a form class, gmsh/DOLFINx versions).
+#: forms' optional members, the user-file import of a form class, gmsh/DOLFINx versions, a
+#: calibration forward model's optional ``resolution`` and ``series``).
 PROBES_ALLOWED = {"compat", "physics.forms", "physics.registry", "physics.layered", "geometry.regions",
-                  "logs"}
+                  "logs", "calibration"}
 
 
 def tier(module: str) -> int | None:

@@ -1,0 +1,181 @@
+"""The simulator as the forward model of a calibration: a scene driven by a recording's motion.
+
+:mod:`needle_dolfinx.calibration` fits any :class:`~needle_dolfinx.calibration.ForwardModel`;
+this module supplies the one that runs the simulator. :class:`SceneModel` holds a scene and
+a recording's motion table as plain data (it is sent to the worker processes); every
+``simulate(params)`` builds a :class:`~needle_dolfinx.simulation.Simulation` from the scene
+with the parameters applied (``Simulation.from_scene(scene, motion=TableMotion(...))``,
+the scene's own [motion] replaced by the measured displacement), runs it over the
+recording's time span and samples the simulated force at the measured times.
+:func:`scene_factory` makes the :class:`~needle_dolfinx.calibration.ModelFactory` that
+``fit``/``compare`` call; ``coarse=True`` gives the ``--quick`` search model.
+
+The force compared (``force``):
+
+- ``needle_force``: the axial force of the tissue on the needle, positive resisting
+  insertion (what a load cell on the needle reads);
+- ``friction_total``: the friction along the shaft alone (eq. 15 summed over the regions),
+  positive resisting insertion;
+- ``bottom_force``: the bottom's reaction along the needle axis, -(R · n), equal to the
+  needle force in a quasi-static state (global equilibrium).
+"""
+from __future__ import annotations
+
+import math
+from typing import Mapping
+
+import numpy as np
+
+from needle_dolfinx import scene as sc
+from needle_dolfinx.calibration.parameters import apply_params
+
+__all__ = ["FORCES", "DEFAULT_FORCE", "SceneModel", "scene_factory"]
+
+#: The simulated forces a recording can be compared with (see the module docstring).
+FORCES = ("needle_force", "friction_total", "bottom_force")
+
+#: The force compared by default.
+DEFAULT_FORCE = "friction_total"
+
+
+def _plain(scene: Mapping) -> dict:
+    """A scene as a nested dict of plain values (picklable, no Scene class)."""
+    return {sec: dict(keys) for sec, keys in scene.items()}
+
+
+class SceneModel:
+    """A scene driven by a measured motion, as a forward model of a fit (picklable).
+
+    Args:
+        scene: the scene (nested dict, validated or not); the fitted keys are overridden
+            by ``simulate``'s parameters.
+        times: the sample times, s from the first sample: the motion table's times and the
+            times the force is returned at.
+        displacement: the needle's displacement along its axis from the first sample, m
+            (the tip depth is ``needle.depth0`` plus it).
+        force: which simulated force (:data:`FORCES`).
+        coarse: the ``--quick`` search model: ``mesh.h``, ``mesh.h_path`` and ``time.dt``
+            multiplied by ``coarsen``.
+        coarsen: the factor of the coarse model.
+
+    Raises:
+        SceneError: the scene (with its own values, the motion replaced) does not validate,
+            the measured motion takes the tip out of the block, or the force is not one
+            this simulator computes; one line.
+        ValueError: an unknown ``force``, or times and displacement that do not match.
+    """
+
+    def __init__(self, scene: Mapping, times, displacement, *, force: str = DEFAULT_FORCE,
+                 coarse: bool = False, coarsen: float = 2.0) -> None:
+        if force not in FORCES:
+            raise ValueError(f"force {force!r}: must be one of {', '.join(FORCES)}")
+        t = np.asarray(times, dtype=float)
+        d = np.asarray(displacement, dtype=float)
+        if t.ndim != 1 or t.shape != d.shape or t.size < 2 or np.any(np.diff(t) <= 0):
+            raise ValueError("SceneModel: times must increase strictly and match the displacement")
+        self.scene = _plain(scene)
+        self.times, self.displacement = t, d
+        self.force, self.coarse, self.coarsen = force, bool(coarse), float(coarsen)
+        base = self.run_scene({})  # every scene check now, before any simulation
+        if force == "needle_force":
+            from needle_dolfinx.simulation import COLUMNS
+            if "needle_force" not in COLUMNS:
+                raise sc.SceneError("force 'needle_force': this simulator has no needle-force "
+                                    "column; use friction_total or bottom_force")
+        ms, tm = base["mesh"], base["time"]
+        self.resolution = {"mesh.h": ms["h"], "mesh.h_path": ms["h_path"], "time.dt": tm["dt"],
+                           "time.t_end": tm["t_end"], "n_steps": int(round(tm["t_end"] / tm["dt"])),
+                           "coarse": self.coarse, "coarsen": self.coarsen if self.coarse else 1.0,
+                           "force": force}
+
+    def run_scene(self, params: Mapping[str, float]) -> sc.Scene:
+        """The validated scene of a run: the parameters applied, coarsened for the search
+        model, over the recording's span, no output; its [motion] phases replaced by one
+        insertion to the table's deepest point, so that the scene's path checks see the
+        measured motion.
+
+        Raises:
+            SceneError: one line naming the key.
+        """
+        s = apply_params(self.scene, params)
+        s["output"] = {**s.get("output", {}), "interval": 0.0, "figures": False}
+        ms, tm = s.setdefault("mesh", {}), s.setdefault("time", {})
+        dflt = sc.defaults()
+        if self.coarse:
+            for key in ("h", "h_path"):
+                ms[key] = self.coarsen * float(ms.get(key, dflt["mesh"][key]))
+            tm["dt"] = self.coarsen * float(tm.get("dt", dflt["time"]["dt"]))
+        dt = float(tm.get("dt", dflt["time"]["dt"]))
+        span = float(self.times[-1])
+        if not dt > 0 or not math.isfinite(dt):
+            raise sc.SceneError(f"time.dt = {dt!r}: must be > 0 s")
+        # whole steps covering the recording (the last sample is never extrapolated)
+        tm["t_end"] = dt * max(2, math.ceil(span / dt - 1e-9))
+        depth0 = float(s.get("needle", {}).get("depth0", dflt["needle"]["depth0"]))
+        reach = float(self.displacement.max()) + depth0
+        if reach <= 0:
+            raise sc.SceneError(f"the recording's displacement never brings the tip into the tissue "
+                                f"(needle.depth0 = {depth0:g} m, largest displacement "
+                                f"{self.displacement.max():g} m)")
+        speed = float(s.get("motion", {}).get("speed", dflt["motion"]["speed"]))
+        s["motion"] = {**s.get("motion", {}), "t_insert": (reach - depth0) / speed, "t_hold": 0.0,
+                       "t_retract": 0.0, "t_rest": 0.0}
+        try:
+            return sc.from_dict(s)
+        except sc.SceneError as e:
+            if "needle.angle_deg" in str(e) and "leaves the tissue" in str(e):
+                raise sc.SceneError(f"the recording's deepest displacement ({self.displacement.max():g} m "
+                                    f"from needle.depth0 = {depth0:g} m) takes the needle out of the "
+                                    f"block") from None
+            raise
+
+    def series(self, params: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The whole simulated curve: step times (s, from the first sample, t = 0 included),
+        the displacement (m) and the force (N).
+
+        Raises:
+            SceneError: the parameters make a bad scene; DivergenceError: the run diverged.
+        """
+        from needle_dolfinx.geometry.needle import TableMotion
+        from needle_dolfinx.simulation import Simulation
+        s = self.run_scene(params)
+        depth0 = s["needle"]["depth0"]
+        sim = Simulation.from_scene(s, motion=TableMotion(self.times, depth0 + self.displacement))
+        n = np.asarray(sim.needle.n, float)
+        ts, ds, fs = [0.0], [0.0], [0.0]  # the tissue at rest, the tip at the first sample's depth
+        column = self.force
+
+        def row(r: dict) -> None:
+            ts.append(r["t"])
+            ds.append(r["tip_depth"] - depth0)
+            if column == "bottom_force":
+                fs.append(-(r["bottom_force_x"] * n[0] + r["bottom_force_y"] * n[1]))
+            else:
+                fs.append(r[column])
+        sim.run(on_step=row)
+        return np.array(ts), np.array(ds), np.array(fs)
+
+    def simulate(self, params: Mapping[str, float]) -> np.ndarray:
+        """The simulated force at the recording's sample times, N (piecewise linear between
+        the steps)."""
+        t, _, f = self.series(params)
+        return np.interp(self.times, t, f)
+
+
+def scene_factory(force: str = DEFAULT_FORCE, coarsen: float = 2.0):
+    """The :class:`~needle_dolfinx.calibration.ModelFactory` of the simulator.
+
+    Args:
+        force: the simulated force compared with the recording (:data:`FORCES`).
+        coarsen: the factor on ``mesh.h``, ``mesh.h_path`` and ``time.dt`` of the
+            ``--quick`` search model.
+
+    Returns:
+        ``factory(scene, times, displacement, coarse=False) -> SceneModel``.
+    """
+    if force not in FORCES:
+        raise ValueError(f"force {force!r}: must be one of {', '.join(FORCES)}")
+
+    def factory(scene, times, displacement, *, coarse: bool = False) -> SceneModel:
+        return SceneModel(scene, times, displacement, force=force, coarse=coarse, coarsen=coarsen)
+    return factory

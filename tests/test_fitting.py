@@ -1,0 +1,228 @@
+"""The simulator as a calibration's forward model, and the ``fit``/``compare`` commands.
+
+A short friction-only scene (a 40 x 30 mm block, 4 mm elements, 4 ms steps) driven by a
+measured insert-hold-retract displacement; the synthetic recordings are the simulator's own
+force in other units (µs, mm, mN, the sign flipped) with noise and an offset. The expected
+values are the truth the recordings were made with, the scene's own phases run without the
+model, and global equilibrium (the bottom's reaction against the friction in a hold).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+
+from needle_dolfinx import cli, fitting, scene as sc
+from needle_dolfinx.calibration import ForwardRuns, fit_recording
+from needle_dolfinx.simulation import Simulation
+
+FULL = os.environ.get("NEEDLE_FULL") == "1"
+SHORT = ["mesh.width=0.04", "mesh.height=0.03", "mesh.x_contact=0.02"]
+TRUTH = {"tissue.E": 20000.0, "friction.K": 50.0}
+COLUMNS = "t=time*1e-6,depth=pz*1e-3,force=-fz*1e-3"
+
+
+def short_scene(extra=()):
+    return sc.load("fast.toml", SHORT + list(extra))
+
+
+def measured_motion(rng, rate=100.0):
+    """Irregular ~100 Hz sample times (s) and the stage displacement (m): 0.2 s at rest
+    with the tip 2 mm above the surface, 15 mm in over 1.5 s, hold 0.5 s, 7 mm out."""
+    dt = (1.0 + 0.3 * rng.uniform(-1, 1, int(3.0 * rate))) / rate
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    t = t[t <= 3.0]
+    return t, np.interp(t, [0, 0.2, 1.7, 2.2, 3.0], [0, 0, 0.015, 0.015, 0.008])
+
+
+def write_recording(path, t, d, f, rng, noise=0.02, offset=0.05):
+    """µs, mm and mN with the sign flipped; ``noise`` relative to the peak force, N offset."""
+    meas = f + offset + noise * np.abs(f).max() * rng.standard_normal(f.size)
+    with open(path, "w") as fh:
+        fh.write("time,pz,fz\n")
+        for i in range(t.size):
+            fh.write(f"{(t[i] + 0.5) * 1e6:.3f},{(d[i] + 0.004) * 1e3:.6f},{-meas[i] * 1e3:.6f}\n")
+
+
+@pytest.fixture(scope="module")
+def truth():
+    rng = np.random.default_rng(3)
+    t, d = measured_motion(rng)
+    model = fitting.SceneModel(short_scene(), t, d)
+    return t, d, model.simulate({}), model
+
+
+def test_table_of_the_phases_equals_the_phases():
+    s = short_scene(["time.t_end=1.2", "motion.t_insert=0.6", "motion.t_hold=0.2", "motion.t_retract=0.3"])
+    rows = []
+    Simulation.from_scene(s).run(on_step=rows.append)
+    t_ref = np.array([r["t"] for r in rows])
+    f_ref = np.array([r["friction_total"] for r in rows])
+    v = s["motion"]["speed"]
+    t_tab = np.array([0.0, 0.6, 0.8, 1.1, 1.2])
+    d_tab = np.array([0.0, 0.6 * v, 0.6 * v, 0.3 * v, 0.3 * v])
+    model = fitting.SceneModel(s, t_tab, d_tab)
+    t, d, f = model.series({})
+    assert t[0] == 0.0 and f[0] == 0.0
+    np.testing.assert_allclose(t[1:], t_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(d, np.interp(t, t_tab, d_tab), rtol=0, atol=1e-12)
+    assert np.abs(f_ref).max() > 0.1
+    np.testing.assert_allclose(f[1:], f_ref, rtol=0, atol=1e-10 * np.abs(f_ref).max())
+
+
+def test_force_sampled_at_the_measured_times_and_the_bottom_force(truth):
+    t, d, f, model = truth
+    ts, ds, fs = model.series({})
+    assert ts[-1] >= t[-1] and model.resolution["n_steps"] == round(ts[-1] / 0.004)
+    np.testing.assert_allclose(f, np.interp(t, ts, fs), rtol=0, atol=0)
+    assert np.all(f[t < 0.2] == 0.0) and f.max() > 0.3  # in air, then resisting insertion
+    assert f[(t > 2.3)].max() < 0  # retracting: the tissue pulls the needle
+    # the bottom's reaction along the axis is the friction in a quasi-static hold
+    bottom = fitting.SceneModel(short_scene(), t, d, force="bottom_force").simulate({})
+    hold = (t > 2.0) & (t < 2.2)
+    np.testing.assert_allclose(bottom[hold], f[hold], rtol=0.01)
+
+
+def test_coarse_model_resolution():
+    t = np.linspace(0.0, 1.0, 11)
+    m = fitting.SceneModel(short_scene(["mesh.h_path=0.002"]), t, 0.01 * t, coarse=True)
+    s = m.run_scene({"tissue.E": 3e4})
+    assert (s["mesh"]["h"], s["mesh"]["h_path"], s["time"]["dt"]) == (0.008, 0.004, 0.008)
+    assert s["tissue"]["E"] == 3e4 and s["output"]["interval"] == 0.0
+    assert m.resolution["coarse"] is True and m.resolution["mesh.h"] == 0.008
+    assert s["time"]["t_end"] == pytest.approx(1.0)
+
+
+def forbidden(*args, **kwargs):
+    raise AssertionError("a simulation was built before the inputs were checked")
+
+
+@pytest.mark.parametrize("disp, words", [
+    (0.05, ["out of the block"]),
+    (0.001, ["never brings the tip into the tissue"]),
+])
+def test_bad_motion_refused_before_any_simulation(monkeypatch, disp, words):
+    monkeypatch.setattr(Simulation, "from_scene", forbidden)
+    t = np.linspace(0.0, 1.0, 11)
+    with pytest.raises(sc.SceneError) as e:
+        fitting.SceneModel(short_scene(), t, disp * t)
+    assert "\n" not in str(e.value) and all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_runs_in_worker_processes_equal_the_runs_here(truth):
+    t, d, f, model = truth
+    points = [{"tissue.E": 2.5e4}, {"friction.K": 40.0}]
+    here = [model.simulate(p) for p in points]
+    with ForwardRuns(model, t.size, jobs=2) as runs:
+        there = runs.run(points + [{"tissue.E": -1.0}])
+    for a, b in zip(here, there):
+        np.testing.assert_array_equal(a, b)
+    assert there[2] is None and runs.n_failed == 1 and "tissue.E" in runs.failures[0]
+
+
+def test_fit_recovers_the_truth_from_its_own_noisy_recording(truth, tmp_path):
+    t, d, f, _ = truth
+    path = tmp_path / "trial.csv"
+    write_recording(path, t, d, f, np.random.default_rng(4))
+    start = short_scene(["tissue.E=28000.0", "friction.K=33.0"])  # +40 %, -34 %
+    res, folder = fit_recording(path, COLUMNS, start, "tissue.E=1e3:1e6,friction.K", fitting.scene_factory(),
+                                out=tmp_path / "fit", jobs=1, smoothing=())
+    assert res.status == "converged", res.message
+    for k, v in TRUTH.items():
+        assert abs(res.params[k] / v - 1) < 0.03, (k, res.params[k])
+        assert abs(res.params[k] - v) < 3 * res.std_errors[k], (k, res.params[k], res.std_errors[k])
+    assert 0.015 < res.nrmse < 0.025  # the 2 % noise
+    data = json.loads((folder / "fit.json").read_text())
+    assert data["resolution"]["final"]["force"] == "friction_total"
+    assert data["recording"]["tare"]["offset_N"] == pytest.approx(0.05, abs=0.01)
+    fitted = tomllib.loads((folder / "fitted.toml").read_text())
+    assert fitted["tissue"]["E"] == pytest.approx(res.params["tissue.E"])
+
+
+def run_cli(args, cwd):
+    return subprocess.run([sys.executable, "-m", "needle_dolfinx.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_cli_fit_quick_then_compare(truth, tmp_path):
+    t, d, f, _ = truth
+    write_recording(tmp_path / "a.csv", t, d, f, np.random.default_rng(5))
+    sets = [a for s in SHORT + ["tissue.E=26000.0"] for a in ("--set", s)]
+    r = run_cli(["fit", "a.csv", "--columns", COLUMNS, "--scene", "fast.toml", *sets,
+                 "--params", "tissue.E", "--quick", "--jobs", "1"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    folder = tmp_path / "results" / "fit-a"
+    data = json.loads((folder / "fit.json").read_text())
+    res = data["resolution"]
+    assert res["quick"] and res["search"]["mesh.h"] == 0.008 and res["final"]["mesh.h"] == 0.004
+    assert res["search"]["time.dt"] == 0.008 and res["final"]["time.dt"] == 0.004
+    # the coarse search is not the fine model: within 10 % of the truth
+    assert abs(data["params"]["tissue.E"] / 2e4 - 1) < 0.1, data["params"]
+    assert "tissue.E =" in r.stdout and "simulations" in r.stdout
+    # compare the truth on a second trial: the noise level
+    rng = np.random.default_rng(6)
+    t2, d2 = measured_motion(rng)
+    f2 = fitting.SceneModel(short_scene(), t2, d2).simulate({})
+    write_recording(tmp_path / "b.csv", t2, d2, f2, rng, offset=-0.02)
+    truth_scene = tmp_path / "truth.toml"
+    truth_scene.write_text(sc.dumps(short_scene()))
+    r = run_cli(["compare", "truth.toml", "b.csv", "--columns", COLUMNS, "--out", "cmp"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    assert 0.015 < m["nrmse"] < 0.025, m["nrmse"]
+    assert (tmp_path / "cmp" / "compare.png").is_file()
+    # the folder is refused now, before any simulation
+    r = run_cli(["compare", "truth.toml", "b.csv", "--columns", COLUMNS, "--out", "cmp"], tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--overwrite" in r.stderr
+
+
+@pytest.mark.parametrize("case, words", [
+    (["--params", "tissue.X"], ["tissue.X", "unknown key"]),
+    (["--params", "tissue.model"], ["tissue.model", "not a number"]),
+    (["--params", "tissue.E=5e4:1e3"], ["tissue.E", "lower bound must be below"]),
+    (["--params", "tissue.E=3e4:1e5"], ["tissue.E", "outside its bounds"]),
+    (["--params", "tissue.E", "--columns", "t=time*1e-6,depth=pz*1e-3,force=fx"], ["'fx'"]),
+    (["--params", "tissue.E", "--set", "tissue.E=-1"], ["tissue.E"]),
+    (["--params", "tissue.E", "--force", "stress"], ["--force", "friction_total"]),
+    (["--params", "tissue.E", "--jobs", "0"], ["--jobs"]),
+    (["--params", "tissue.E", "--set", "needle.depth0=-0.02"], ["never brings the tip"]),
+    (["--params", "tissue.E", "--rec", "nan"], ["NaN"]),
+    (["--params", "tissue.E", "--rec", "time"], ["strictly increasing"]),
+])
+def test_cli_bad_input_one_line_exit_2_before_any_simulation(monkeypatch, tmp_path, capsys, case, words):
+    monkeypatch.setattr(Simulation, "from_scene", forbidden)
+    monkeypatch.chdir(tmp_path)
+    t = np.linspace(0.0, 1.0, 21)
+    lines = ["time,pz,fz"] + [f"{x * 1e6},{10 * x},{x}" for x in t]
+    args = list(case)
+    if "--rec" in args:
+        kind = args.pop(args.index("--rec") + 1)
+        args.remove("--rec")
+        lines[5] = f"{t[4] * 1e6},nan,1" if kind == "nan" else f"1.0,{lines[5].split(',')[1]},1"
+    (tmp_path / "r.csv").write_text("\n".join(lines) + "\n")
+    if "--columns" not in args:
+        args += ["--columns", COLUMNS]
+    code = cli.main(["fit", "r.csv", "--scene", "fast.toml", *[a for s in SHORT for a in ("--set", s)], *args])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and err.startswith("needle-dolfinx: error:"), err
+    assert all(w in err for w in words), err
+    assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.skipif(not FULL, reason="NEEDLE_FULL=1: two parameters through the continuation stages")
+def test_full_fit_with_the_continuation_stages(truth, tmp_path):
+    t, d, f, _ = truth
+    path = tmp_path / "trial.csv"
+    write_recording(path, t, d, f, np.random.default_rng(7))
+    start = short_scene(["tissue.E=12000.0", "friction.K=70.0"])  # -40 %, +40 %
+    res, _ = fit_recording(path, COLUMNS, start, "tissue.E,friction.K", fitting.scene_factory(),
+                           out=tmp_path / "fit", jobs=2)
+    for k, v in TRUTH.items():
+        assert abs(res.params[k] / v - 1) < 0.03 and abs(res.params[k] - v) < 3 * res.std_errors[k]
+    assert not math.isnan(res.aic)
