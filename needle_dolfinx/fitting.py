@@ -90,9 +90,9 @@ class SceneModel:
 
     def run_scene(self, params: Mapping[str, float]) -> sc.Scene:
         """The validated scene of a run: the parameters applied, coarsened for the search
-        model, over the recording's span, no output; its [motion] phases replaced by one
-        insertion to the table's deepest point, so that the scene's path checks see the
-        measured motion.
+        model, over the recording's span, no output; its [motion] (phases or table) replaced
+        by one insertion to the recording's deepest point, so that the scene's path checks
+        see the measured motion (the simulation itself is driven by the recording).
 
         Raises:
             SceneError: one line naming the key.
@@ -119,7 +119,7 @@ class SceneModel:
                                 f"{self.displacement.max():g} m)")
         speed = float(s.get("motion", {}).get("speed", dflt["motion"]["speed"]))
         s["motion"] = {**s.get("motion", {}), "t_insert": (reach - depth0) / speed, "t_hold": 0.0,
-                       "t_retract": 0.0, "t_rest": 0.0}
+                       "t_retract": 0.0, "t_rest": 0.0, "table": ""}
         try:
             return sc.from_dict(s)
         except sc.SceneError as e:
@@ -140,7 +140,7 @@ class SceneModel:
         from needle_dolfinx.simulation import Simulation
         s = self.run_scene(params)
         depth0 = s["needle"]["depth0"]
-        sim = Simulation.from_scene(s, motion=TableMotion(self.times, depth0 + self.displacement))
+        sim = Simulation.from_scene(s, motion=TableMotion(self.times, self.displacement, offset=depth0))
         n = np.asarray(sim.needle.n, float)
         ts, ds, fs = [0.0], [0.0], [0.0]  # the tissue at rest, the tip at the first sample's depth
         column = self.force

@@ -85,8 +85,15 @@ class Simulation:
     @classmethod
     def from_scene(cls, scene, comm=MPI.COMM_WORLD, motion=None) -> "Simulation":
         """The simulation of a validated scene (:func:`needle_dolfinx.scene.load`), its
-        objects built by :func:`needle_dolfinx.builder.simulation_parts`; a ``motion``
-        (e.g. a :class:`~needle_dolfinx.geometry.needle.TableMotion`) replaces the scene's."""
+        objects built by :func:`needle_dolfinx.builder.simulation_parts`.
+
+        Args:
+            scene: the scene.
+            comm: the communicator.
+            motion: a :class:`~needle_dolfinx.geometry.needle.Motion` that replaces the
+                scene's own (e.g. a measured displacement as a ``TableMotion``); None: the
+                scene's phases or ``motion.table``.
+        """
         return cls(**simulation_parts(scene, comm, motion=motion))
 
     # the LCM's parts, by name
