@@ -20,7 +20,7 @@ TIERS = {
     "lcm": 1,
     "dynamics": 2, "nonlinear_dynamics": 2,
     "builder": 3, "simulation": 3, "output": 3, "scene": 3, "plotting": 3, "cli": 3, "logs": 3,
-    "recording": 3, "calibration": 3, "fitting": 3,
+    "recording": 3, "calibration": 3, "fitting": 3, "motion_table": 3,
 }
 NAMES = {0: "core", 1: "lcm", 2: "integrators", 3: "application"}
 
