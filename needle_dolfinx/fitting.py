@@ -29,13 +29,60 @@ import numpy as np
 from needle_dolfinx import scene as sc
 from needle_dolfinx.calibration.parameters import apply_params
 
-__all__ = ["FORCES", "DEFAULT_FORCE", "SceneModel", "scene_factory"]
+__all__ = ["FORCES", "DEFAULT_FORCE", "SceneModel", "scene_factory", "release_within_step"]
 
 #: The simulated forces a recording can be compared with (see the module docstring).
 FORCES = ("needle_force", "friction_total", "bottom_force")
 
 #: The force compared by default.
 DEFAULT_FORCE = "friction_total"
+
+
+#: Steps over which the post-puncture curve's time shift of :func:`release_within_step`
+#: tapers to zero.
+RELEASE_TAPER = 10
+
+
+def release_within_step(t: np.ndarray, f: np.ndarray, contact: np.ndarray, punctured: np.ndarray,
+                        threshold: float, taper: int = RELEASE_TAPER) -> tuple[np.ndarray, np.ndarray]:
+    """Move a puncture released at a whole step to the crossing within the step.
+
+    The simulator releases the surface contact at the first step n whose contact force
+    reaches ``threshold`` (``puncture.force``), so the drop moves by whole steps as the
+    threshold changes, and a finite difference in it sees 0 or a one-step jump. Here the
+    crossing time t* in (t_{n-1}, t_n] is located on the contact force extrapolated
+    linearly from steps n-2, n-1; the force before it is extended the same way to t*, and
+    the curve after the release is moved earlier by s = t_n - t*, the shift tapering
+    linearly to 0 over ``taper`` steps (the times stay increasing). A threshold crossing a
+    step boundary then changes the curve by O(Δt |dF/dt|) instead of the drop.
+
+    Args:
+        t: step times, s (increasing, with the initial state first).
+        f: the force at those times, N.
+        contact: the contact force at those times, N.
+        punctured: 0/1 at those times.
+        threshold: the puncture force, N.
+        taper: steps over which the shift tapers to 0.
+
+    Returns:
+        (times, force), the input unchanged without a puncture (or with one before the
+        third row, where no crossing can be located).
+    """
+    hit = np.flatnonzero(np.asarray(punctured) > 0.5)
+    if hit.size == 0 or hit[0] < 2:
+        return t, f
+    n = int(hit[0])
+    dt = t[n - 1] - t[n - 2]
+    slope = (contact[n - 1] - contact[n - 2]) / dt
+    t_star = t[n] if slope <= 0 else t[n - 1] + (threshold - contact[n - 1]) / slope
+    t_star = float(np.clip(t_star, t[n - 1] + 1e-6 * dt, t[n]))
+    s = t[n] - t_star
+    pre = f[n - 1] + (f[n - 1] - f[n - 2]) / dt * (t_star - t[n - 1])
+    post_t = t[n:].copy()
+    k = np.arange(post_t.size)
+    post_t -= s * np.clip(1.0 - k / max(taper, 1), 0.0, 1.0)
+    post_t[0] = max(post_t[0], t_star + 1e-9 * dt)  # the drop: steep, not vertical
+    return (np.concatenate([t[:n], [t_star], post_t]), np.concatenate([f[:n], [pre], f[n:]]))
 
 
 def _plain(scene: Mapping) -> dict:
@@ -143,21 +190,29 @@ class SceneModel:
         sim = Simulation.from_scene(s, motion=TableMotion(self.times, self.displacement, offset=depth0))
         n = np.asarray(sim.needle.n, float)
         ts, ds, fs = [0.0], [0.0], [0.0]  # the tissue at rest, the tip at the first sample's depth
+        cs, ps = [0.0], [0.0]
         column = self.force
 
         def row(r: dict) -> None:
             ts.append(r["t"])
             ds.append(r["tip_depth"] - depth0)
+            cs.append(r.get("contact_force", 0.0))
+            ps.append(r.get("punctured", 0))
             if column == "bottom_force":
                 fs.append(-(r["bottom_force_x"] * n[0] + r["bottom_force_y"] * n[1]))
             else:
                 fs.append(r[column])
         sim.run(on_step=row)
-        return np.array(ts), np.array(ds), np.array(fs)
+        t, d, f = np.array(ts), np.array(ds), np.array(fs)
+        threshold = float(s.get("puncture", {}).get("force", 0.0))
+        if threshold > 0 and self.force == "needle_force":
+            t2, f2 = release_within_step(t, f, np.array(cs), np.array(ps), threshold)
+            return t2, np.interp(t2, t, d), f2
+        return t, d, f
 
     def simulate(self, params: Mapping[str, float]) -> np.ndarray:
         """The simulated force at the recording's sample times, N (piecewise linear between
-        the steps)."""
+        the steps; a puncture located within its step, :func:`release_within_step`)."""
         t, _, f = self.series(params)
         return np.interp(self.times, t, f)
 

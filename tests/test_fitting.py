@@ -226,3 +226,37 @@ def test_full_fit_with_the_continuation_stages(truth, tmp_path):
     for k, v in TRUTH.items():
         assert abs(res.params[k] / v - 1) < 0.03 and abs(res.params[k] - v) < 3 * res.std_errors[k]
     assert not math.isnan(res.aic)
+
+
+def test_puncture_release_located_within_its_step():
+    # an event-driven stand-in of the simulator: the contact force ramps at k N/s and is
+    # released at the first step reaching F_p; after it the force relaxes as g(t - t_release)
+    dt, k, tc = 0.004, 50.0, 0.1
+
+    def g(tau):
+        return 0.3 + 0.4 * np.exp(-tau / 0.05)
+
+    def stepped(fp):
+        t = dt * np.arange(200)
+        c = k * np.maximum(0.0, t - tc)
+        n = int(np.flatnonzero(c >= fp)[0])
+        f = c.copy()
+        f[n:] = g(t[n:] - t[n])
+        c[n:] = 0.0
+        return t, f, c, (np.arange(t.size) >= n).astype(float)
+
+    def exact(ts, fp):  # released at the crossing itself, t* = tc + F_p / k
+        return np.where(ts < tc + fp / k, k * np.maximum(0.0, ts - tc), g(ts - tc - fp / k))
+
+    ts = np.sort(np.random.default_rng(0).uniform(0.0, 0.7, 300))
+    err_raw, err = 0.0, 0.0
+    for fp in np.linspace(1.0, 1.0 + 3 * k * dt, 151):  # the crossing through 3 steps
+        t, f, c, p = stepped(fp)
+        t2, f2 = fitting.release_within_step(t, f, c, p, fp)
+        assert np.all(np.diff(t2) > 0)
+        err_raw = max(err_raw, np.abs(np.interp(ts, t, f) - exact(ts, fp)).max())
+        err = max(err, np.abs(np.interp(ts, t2, f2) - exact(ts, fp)).max())
+    assert err_raw > 0.5  # whole steps: up to the drop (0.7 N and more)
+    assert err < 0.03, err  # within the step: O(Δt |dF/dt|) after it
+    t, f, c, p = stepped(1.0)
+    assert fitting.release_within_step(t, f, c, 0 * p, 1.0)[1] is f  # no puncture: unchanged
