@@ -173,7 +173,7 @@ def _recording_args(p) -> None:
                         "t=COL*SCALE,depth=COL*SCALE,force=COL*SCALE ('-COL' flips a sign)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="section.key=value",
                    help="override a scene value (repeatable)")
-    p.add_argument("--force", dest="force_column", default=None, metavar="NAME",
+    p.add_argument("--simulated-force", dest="force_column", default=None, metavar="NAME",
                    help="the simulated force compared: needle_force, friction_total or bottom_force "
                         "(the bottom reaction along the axis); default: needle_dolfinx.fitting.DEFAULT_FORCE")
     p.add_argument("--tare", choices=("force", "depth", "none"), default="force",
@@ -219,7 +219,7 @@ def _calibration(args, scene_file: str):
     from needle_dolfinx import fitting, scene as sc
     force = args.force_column or fitting.DEFAULT_FORCE
     if force not in fitting.FORCES:
-        raise sc.SceneError(f"--force {force!r}: must be one of {', '.join(fitting.FORCES)}")
+        raise sc.SceneError(f"--simulated-force {force!r}: must be one of {', '.join(fitting.FORCES)}")
     return sc.load(scene_file, args.overrides), fitting.scene_factory(force)
 
 

@@ -189,7 +189,7 @@ def test_cli_fit_quick_then_compare(truth, tmp_path):
     (["--params", "tissue.E=3e4:1e5"], ["tissue.E", "outside its bounds"]),
     (["--params", "tissue.E", "--columns", "t=time*1e-6,depth=pz*1e-3,force=fx"], ["'fx'"]),
     (["--params", "tissue.E", "--set", "tissue.E=-1"], ["tissue.E"]),
-    (["--params", "tissue.E", "--force", "stress"], ["--force", "friction_total"]),
+    (["--params", "tissue.E", "--simulated-force", "stress"], ["--simulated-force", "friction_total"]),
     (["--params", "tissue.E", "--jobs", "0"], ["--jobs"]),
     (["--params", "tissue.E", "--set", "needle.depth0=-0.02"], ["never brings the tip"]),
     (["--params", "tissue.E", "--rec", "nan"], ["NaN"]),
