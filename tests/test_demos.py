@@ -62,3 +62,8 @@ def test_demo_runs(demo, tmp_path):
         info = json.loads((out / "run.json").read_text())
         assert info["status"] == "completed" and info["scene"] == "insert_hold_retract"
         assert "dl_c/dt" in proc.stderr and "left the tissue" in proc.stderr
+    if demo.stem == "calibrate":  # the fit recovers the truth; the second trial is at the noise
+        summary = json.loads((out / "summary.json").read_text())
+        assert abs(summary["fit"]["tissue.E"] / 2e4 - 1) < 0.03 and abs(summary["fit"]["friction.K"] / 50 - 1) < 0.03
+        assert 0.015 < summary["compare_nrmse"] < 0.025
+        assert (out / "fit" / "fit.png").read_bytes()[:8] == PNG_MAGIC
