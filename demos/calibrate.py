@@ -110,7 +110,10 @@ print(f"second trial: NRMSE {metrics['nrmse']:.4f}, R² {metrics['r2']:.4f}")
 #
 # A Zener (standard linear solid) tissue relaxes during the hold; fitting the same
 # recording with the Zener form and with Kelvin–Voigt, the smaller AIC picks the model
-# the data support (each fit's AIC counts its parameters).
+# the data support (each fit's AIC counts its parameters). Both fits take forward
+# differences of 1 % (`diff_step=1e-2`) rather than the default 0.1 %: through the
+# stick–slip friction the simulated force is rough in E on the 0.1 % scale (measured: with
+# 1e-3 the Zener fit stopped at its start, E and E1 within 0.4 % of it).
 
 # +
 zener = sc.load("fast.toml", BLOCK + ["tissue.model=\"zener\"", "tissue.E1=30000.0", "tissue.tau=0.3"])
@@ -122,10 +125,11 @@ for name, scene_, params in [
          "tissue.E,tissue.E1"),
         ("kelvin-voigt", sc.load("fast.toml", BLOCK + ["tissue.E=15000.0"]), "tissue.E,tissue.c")]:
     r, _ = fit_recording(rec3, COLUMNS, scene_, params, fitting.scene_factory(), out=OUT / f"fit-{name}",
-                         overwrite=True, jobs=1, smoothing=())
+                         overwrite=True, jobs=1, smoothing=(), diff_step=1e-2)
     fits[name] = r
     print(f"{name:13s} AIC {r.aic:9.1f}  NRMSE {r.nrmse:.4f}  {r.params}")
 print("lower AIC:", min(fits, key=lambda n: fits[n].aic))
 (OUT / "summary.json").write_text(json.dumps(
     {"fit": res.as_dict()["params"], "compare_nrmse": metrics["nrmse"],
-     "aic": {n: r.aic for n, r in fits.items()}}, indent=1))
+     "aic": {n: r.aic for n, r in fits.items()}, "zener": fits["zener"].params,
+     "zener_nrmse": fits["zener"].nrmse}, indent=1))

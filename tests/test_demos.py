@@ -67,3 +67,5 @@ def test_demo_runs(demo, tmp_path):
         assert abs(summary["fit"]["tissue.E"] / 2e4 - 1) < 0.03 and abs(summary["fit"]["friction.K"] / 50 - 1) < 0.03
         assert 0.015 < summary["compare_nrmse"] < 0.025
         assert (out / "fit" / "fit.png").read_bytes()[:8] == PNG_MAGIC
+        # on Zener data the Zener fit has the lower AIC and fits to the noise
+        assert summary["aic"]["zener"] < summary["aic"]["kelvin-voigt"] and summary["zener_nrmse"] < 0.025
