@@ -15,10 +15,13 @@ __all__ = ["COLUMNS", "row"]
 COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
            "rel_velocity_probe", "bottom_force_x", "bottom_force_y", "kinetic_energy",
            "strain_energy", "dissipated_energy", "external_work", "regions_length",
-           "constraint_residual", "solved")
+           "constraint_residual", "solved",
+           "needle_force", "contact_force", "cutting_force", "needle_force_lateral", "punctured",
+           "needle_work", "cutting_work")
 
 
-def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict:
+def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool,
+        needle_work: float = 0.0) -> dict:
     """The time-series row of the current state.
 
     Args:
@@ -28,6 +31,7 @@ def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict
         nc_block: band block of N_C.
         probe_block: band block whose relative velocity is recorded (eq. 13).
         solved: whether the step was solved (not skipped at rest).
+        needle_work: the needle's work ∫ F·v dt so far, J (kept by the simulation).
 
     Returns:
         {column: value} for every name of :data:`COLUMNS`.
@@ -47,6 +51,7 @@ def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict
     f_nc = fr.at_node(b) if fr is not None else 0.0  # the loads of the step just taken
     vprobe = v[2 * p] * n[0] + v[2 * p + 1] * n[1] - needle.speed(d.t)
     e = d.energy
+    f_contact, f_cut = lcm.contact_force(), lcm.cutting_force()
     return {"t": d.t, "tip_depth": depth, "contact_length": l_c,
             "n_regions": len(lcm.chain),
             "friction_total": f_total, "friction_nc": f_nc, "rel_velocity_probe": float(vprobe),
@@ -54,4 +59,9 @@ def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool) -> dict
             "kinetic_energy": e["kinetic"], "strain_energy": e["strain"],
             "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
             "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
-            "constraint_residual": lcm.max_residual(), "solved": int(solved)}
+            "constraint_residual": lcm.max_residual(), "solved": int(solved),
+            # the tissue's axial force on the needle, positive resisting insertion
+            "needle_force": f_contact + f_cut + f_total, "contact_force": f_contact,
+            "cutting_force": f_cut, "needle_force_lateral": lcm.lateral_force(),
+            "punctured": int(lcm.punctured), "needle_work": needle_work,
+            "cutting_work": lcm.cutting.work if lcm.cutting is not None else 0.0}

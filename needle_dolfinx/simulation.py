@@ -75,6 +75,8 @@ class Simulation:
         self.n_steps = int(round(self.t_end / self.scheme.dt))
         self.skipped = 0
         self.times = StepTimes()
+        #: ∫ F v dt of the needle force over the needle's motion, J (F_{n+1} (d_{n+1} - d_n))
+        self.needle_work = 0.0
 
     @classmethod
     def from_scene(cls, scene, comm=MPI.COMM_WORLD, motion=None) -> "Simulation":
@@ -125,7 +127,7 @@ class Simulation:
         self.lcm.update_local_constraints()  # eq. 6
         t1w = time.perf_counter()
         self.times.lcm += t1w - t0
-        if len(self.chain) == 0 and self.at_rest():
+        if len(self.chain) == 0 and not self.lcm.engaged and self.at_rest():
             self.dyn.advance_at_rest()
             self.lcm.reset_observables()
             self.skipped += 1
@@ -143,6 +145,11 @@ class Simulation:
         e = self.dyn.energy  # sums over every dof: a NaN or Inf anywhere shows here
         if not np.isfinite(e["kinetic"] + e["strain"] + e["external_work"]):
             raise self._diverged()
+        self.lcm.end_step()  # puncture at the first step whose contact force reaches it
+        fr = self.friction
+        f_needle = (self.lcm.contact_force() + self.lcm.cutting_force()
+                    + (float(fr.forces.sum()) if fr is not None else 0.0))
+        self.needle_work += f_needle * (self.needle.depth(t1) - self.needle.depth(t1 - self.scheme.dt))
         return True
 
     def _diverged(self) -> DivergenceError:
@@ -157,7 +164,8 @@ class Simulation:
 
     def observables(self, solved: bool) -> dict:
         """The time-series row of the current state (:func:`needle_dolfinx.observables.row`)."""
-        return row(self.dyn, self.needle, self.lcm, self.nc_block, self.probe_block, solved)
+        return row(self.dyn, self.needle, self.lcm, self.nc_block, self.probe_block, solved,
+                   needle_work=self.needle_work)
 
     def run(self, on_step: Callable[[dict], None] | None = None,
             progress: Callable[[int], None] | None = None) -> None:
