@@ -14,8 +14,9 @@
 # recording it was not fitted to. Here the "measurements" are synthetic: the simulator's
 # own force under a measured-like motion, sampled at irregular ~100 Hz times, written in
 # µs, mm and mN with the force's sign flipped, with 2 % noise and an offset, as a load cell
-# and a linear stage would give them. The compared force is the friction along the shaft
-# (`fitting.DEFAULT_FORCE`), the one this scene has.
+# and a linear stage would give them. The scene is the coarse friction-only `fast.toml` on
+# a small block (its needle force is the friction along the shaft); the puncture scene is
+# fitted the same way (tests/test_fitting.py).
 #
 # Run as a script (`python demos/calibrate.py`, results in `results/calibrate/`) or as a
 # notebook (`jupytext --to notebook demos/calibrate.py`). `NEEDLE_DEMO_FAST=1`: a smaller

@@ -190,8 +190,9 @@ def _add_fit(sub) -> None:
                                    "fit_timeseries.csv.")
     p.add_argument("recording", metavar="MEASURED.csv", help="the recording (CSV with a header)")
     _recording_args(p)
-    p.add_argument("--scene", default="paper.toml", metavar="SCENE.toml",
-                   help="the scene whose values are the starts (default: paper.toml)")
+    p.add_argument("--scene", default="puncture.toml", metavar="SCENE.toml",
+                   help="the scene whose values are the starts (default: puncture.toml, a blunt needle "
+                        "with puncture, cutting and friction)")
     p.add_argument("--params", required=True, metavar="KEY[=LO:HI],...",
                    help="numeric scene keys to fit, with optional bounds (e.g. tissue.E=1e3:1e6,friction.K)")
     p.add_argument("--out", metavar="DIR", help="results folder (default: results/fit-<recording name>/)")

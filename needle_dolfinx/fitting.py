@@ -35,7 +35,7 @@ __all__ = ["FORCES", "DEFAULT_FORCE", "SceneModel", "scene_factory", "release_wi
 FORCES = ("needle_force", "friction_total", "bottom_force")
 
 #: The force compared by default.
-DEFAULT_FORCE = "friction_total"
+DEFAULT_FORCE = "needle_force"
 
 
 #: Steps over which the post-puncture curve's time shift of :func:`release_within_step`
@@ -125,7 +125,7 @@ class SceneModel:
         self.force, self.coarse, self.coarsen = force, bool(coarse), float(coarsen)
         base = self.run_scene({})  # every scene check now, before any simulation
         if force == "needle_force":
-            from needle_dolfinx.simulation import COLUMNS
+            from needle_dolfinx.observables import COLUMNS
             if "needle_force" not in COLUMNS:
                 raise sc.SceneError("force 'needle_force': this simulator has no needle-force "
                                     "column; use friction_total or bottom_force")

@@ -139,7 +139,7 @@ def test_fit_recovers_the_truth_from_its_own_noisy_recording(truth, tmp_path):
         assert abs(res.params[k] - v) < 3 * res.std_errors[k], (k, res.params[k], res.std_errors[k])
     assert 0.015 < res.nrmse < 0.025  # the 2 % noise
     data = json.loads((folder / "fit.json").read_text())
-    assert data["resolution"]["final"]["force"] == "friction_total"
+    assert data["resolution"]["final"]["force"] == "needle_force"
     assert data["recording"]["tare"]["offset_N"] == pytest.approx(0.05, abs=0.01)
     fitted = tomllib.loads((folder / "fitted.toml").read_text())
     assert fitted["tissue"]["E"] == pytest.approx(res.params["tissue.E"])
@@ -260,3 +260,48 @@ def test_puncture_release_located_within_its_step():
     assert err < 0.03, err  # within the step: O(Δt |dF/dt|) after it
     t, f, c, p = stepped(1.0)
     assert fitting.release_within_step(t, f, c, 0 * p, 1.0)[1] is f  # no puncture: unchanged
+
+
+# -- the needle force of the puncture scene ----------------------------------------------------
+PUNCTURE_COARSE = ["mesh.h=0.008", "mesh.h_path=0.001", "time.dt=0.02"]
+
+
+def puncture_recording(path, extra, rng, span, noise=0.02, offset=0.04):
+    """The puncture scene's own needle force (µs, mm, mN, sign flipped): ~100 Hz irregular
+    times, in at 2 mm/s from 10 mm above the surface, held, out; 2 % noise, an offset."""
+    dt = (1.0 + 0.3 * rng.uniform(-1, 1, int(100 * span))) / 100.0
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    t = t[t <= span]
+    ti = 0.4 * span
+    d = np.interp(t, [0, ti, ti + 0.15 * span, 0.95 * span, span], [0, 0.002 * ti, 0.002 * ti, 0.0, 0.0])
+    truth = sc.load("puncture.toml", extra)
+    f = fitting.SceneModel(truth, t, d).simulate({})
+    write_recording(path, t, d, f, rng, noise=noise, offset=offset)
+    return truth, f
+
+
+def test_puncture_fit_recovers_two_parameters(tmp_path):
+    # reduced form: the coarse resolution, a 20 s trial (puncture at ~6 s), 2 parameters 30 % off
+    truth, f = puncture_recording(tmp_path / "p.csv", PUNCTURE_COARSE, np.random.default_rng(8), 20.0)
+    assert f.max() > 0.25 and f.min() < -0.05
+    start = sc.load("puncture.toml", PUNCTURE_COARSE + ["tissue.E=26000.0", "puncture.force=0.21"])
+    res, _ = fit_recording(tmp_path / "p.csv", COLUMNS, start, "tissue.E,puncture.force",
+                           fitting.scene_factory(), out=tmp_path / "fit", jobs=1)
+    for k in ("tissue.E", "puncture.force"):
+        v = truth.get_value(k)
+        assert abs(res.params[k] / v - 1) < 0.03, (k, res.params[k], v)
+        assert abs(res.params[k] - v) < 3 * res.std_errors[k], (k, res.params[k], res.std_errors[k])
+
+
+@pytest.mark.skipif(not FULL, reason="NEEDLE_FULL=1: 4 parameters of the puncture scene")
+def test_puncture_fit_recovers_four_parameters_full(tmp_path):
+    truth, _ = puncture_recording(tmp_path / "p.csv", [], np.random.default_rng(9), 31.0)
+    keys = ["tissue.E", "tissue.c", "friction.K", "puncture.force"]
+    factors = [1.4, 0.65, 1.35, 0.6]  # 30-40 % off
+    start = sc.load("puncture.toml", [f"{k}={truth.get_value(k) * s!r}" for k, s in zip(keys, factors)])
+    res, _ = fit_recording(tmp_path / "p.csv", COLUMNS, start, ",".join(keys), fitting.scene_factory(),
+                           out=tmp_path / "fit", jobs=2)
+    for k in keys:
+        v = truth.get_value(k)
+        assert abs(res.params[k] / v - 1) < 0.03, (k, res.params[k], v)
+        assert abs(res.params[k] - v) < 3 * res.std_errors[k], (k, res.params[k], res.std_errors[k])
