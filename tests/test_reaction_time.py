@@ -94,3 +94,30 @@ def test_reaction_in_the_simulation_is_t_n_plus_1():
             seen += 1
     assert seen > 50
     assert worst <= 1e-12, worst
+
+
+@pytest.mark.parametrize("rho_inf", [0.5, 0.9])
+def test_newton_integrator_reaction_is_the_state_at_t_n_plus_1(coarse_block, rho_inf):
+    """NonlinearDynamics (here on a bilinear tissue, so that the direct evaluation is the
+    assembled M a + C v + K u - f) reports the bottom reaction at t_{n+1} too."""
+    import ufl
+    from needle_dolfinx.dynamics import NonlinearDynamics
+    tm = coarse_block
+    V = compat.vector_space(tm.mesh)
+    tissue = KelvinVoigt(E=20e3, nu=0.35, c=200.0, nu_vis=0.3, rho=1000.0)
+    scheme = GeneralizedAlpha(rho_inf, 1e-3)
+    dyn = NonlinearDynamics(V, tissue, tm.facet_tags.find(TAGS["bottom"]), scheme)
+    fa = top_traction_vector(V, tm.facet_tags, TRACTION, tissue.thickness)
+    t_r = 0.05
+    dyn.loads.append(lambda t, f: f.__iadd__(min(t / t_r, 1.0) * fa))
+    p, w = ufl.TrialFunction(V), ufl.TestFunction(V)
+    dx = ufl.dx(domain=tm.mesh)
+    mats = {k: compat.assemble_matrix(fem.form(form(p, w, dx)))
+            for k, form in (("M", tissue.mass), ("C", tissue.damping), ("K", tissue.stiffness))}
+    worst = 0.0
+    for _ in range(60):
+        dyn.step()
+        u, v, a = (x.x.array for x in (dyn.u, dyn.v, dyn.a))
+        direct = fixed_rows_sum(dyn, mats, u, v, a, dyn.f, dyn.f_con)
+        worst = max(worst, np.abs(dyn.reaction - direct).max() / np.abs(direct).max())
+    assert worst <= 1e-10, worst

@@ -206,6 +206,10 @@ class NonlinearDynamics(Dynamics):
         F = tissue.mass(self.kin.a_alpha, w, self.dx) + forms.internal_force(tissue, self.kin, w, self.dx)
         self._F = fem.form(F)
         self._J = fem.form(ufl.derivative(F, self.du, p))
+        # The internal force of the current state (after a step: u, v and the internal
+        # variables at t_{n+1}), for the bottom reaction at the time it is stamped with.
+        kin_state = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "state")
+        self._F_state = fem.form(forms.internal_force(tissue, kin_state, w, self.dx))
         e = forms.stored_energy(tissue, self.u, self.dx)
         self._U = fem.form(e) if e is not None else None
         self._static: tuple | None = None  # static forms, compiled on first use
@@ -451,10 +455,9 @@ class NonlinearDynamics(Dynamics):
             self.lcm.restore(fr)
             self.fallbacks += 1
 
-        # Support forces: the residual of the fixed rows, at the α level (as TissueDynamics).
+        # The unconstrained residual at the α level (reaction_on reads its fixed rows).
         self.f[:n] += f_add
         self.residual = r - f_add - self.f_con
-        self.reaction = np.array([self._gsum(self.residual[d].sum()) for d in self._bottom])
         v_new, a_new = s.update(du, v, a)
         a_alpha = s.mid(a_new, a, s.alpha_m)
         self.inertia_alpha = self._product(self.M, a_alpha)
@@ -470,6 +473,10 @@ class NonlinearDynamics(Dynamics):
         for fn in (self.u, self.v, self.a):
             fn.x.scatter_forward()
         du[:] = 0.0
+        # Bottom reaction at t_{n+1}: the fixed rows of M a + F_int - f at the new state
+        # (the α-level residual lags it by α_f Δt).
+        r_new = self._assemble(self._F_state) + self._product(self.M, a) - self.f[:n]
+        self.reaction = np.array([self._gsum(r_new[d].sum()) for d in self._bottom])
         U_new = self._stored()
         self.energy["external_work"] += work
         self.energy["dissipated"] += internal - (U_new - self._U_value)
