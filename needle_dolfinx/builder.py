@@ -224,6 +224,7 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
         check_motion(scene, motion)
     elif scene["motion"]["table"]:
         motion = scene_motion(scene)
+    geom: BlockGeometry | BoxGeometry
     if dim == 2:
         geom = block_geometry(scene, None if motion is None else motion.max_depth)
     else:

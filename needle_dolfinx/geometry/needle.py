@@ -122,7 +122,8 @@ class TableMotion:
         Raises ValueError unless the times increase strictly and the arrays match.
     """
 
-    def __init__(self, times: Sequence[float], depths: Sequence[float], offset: float = 0.0) -> None:
+    def __init__(self, times: Sequence[float] | np.ndarray, depths: Sequence[float] | np.ndarray,
+                 offset: float = 0.0) -> None:
         t, d = np.asarray(times, dtype=float), np.asarray(depths, dtype=float)
         if t.ndim != 1 or t.shape != d.shape or t.size < 2 or np.any(np.diff(t) <= 0.0):
             raise ValueError("TableMotion: times must increase strictly and match depths (>= 2 values)")

@@ -188,7 +188,7 @@ class RegionChain3D:
             ValueError: the needle line leaves the local mesh while the tip is ahead.
         """
         t_tip = float(t_tip)
-        o, n = self.o, self.n
+        n = self.n
         ox, oy, oz = self._o_list
         nx, ny, nz = self._n_list
         regs = self._regions

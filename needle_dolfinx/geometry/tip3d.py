@@ -349,7 +349,7 @@ def _enter(topo: TetTopology, line: _Line3, point: MeshPoint, t_in: float,
         cand = topo.star_list(point.blocks[0])
     else:
         cand = topo.edge_star_list(point.blocks[0], point.blocks[1])
-    best = (-1, None, t_in)
+    best: tuple[int, MeshPoint | None, float] = (-1, None, t_in)
     for c in sorted(cand):
         if c in exclude:
             continue
@@ -405,7 +405,7 @@ def trace3d(topo: TetTopology, x: np.ndarray, o: np.ndarray, n: np.ndarray, t_st
             ``t_end``, or comes back to a cell (tangled mesh).
     """
     line = _Line3(x, o, n, tol * topo.h_min)
-    cl, nl = topo.cell_list, topo.neighbor_list
+    cl = topo.cell_list
     exclude = set(exclude)
     if start_vertex is not None:
         v = int(start_vertex)
@@ -437,6 +437,7 @@ def trace3d(topo: TetTopology, x: np.ndarray, o: np.ndarray, n: np.ndarray, t_st
                                          first=True)
                 return _walk(topo, line, [Crossing3D(c2, start_point, ex2, t_in, t2)],
                              {c, c2}, exclude, t_end)
+    assert ex is not None  # the start cell was entered or clipped: it has an exit
     out = [Crossing3D(c, entry, ex, t_in, t_out)]
     if t_end <= t_start:
         return out

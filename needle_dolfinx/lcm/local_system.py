@@ -330,7 +330,7 @@ class LocalSystem:
         """T = the footprint's dofs, (A^{-1})_TT and the contact's Schur matrix P = G^T A^{-1} G."""
         ct = self.contact
         T = ct.dofs
-        self._T, self._ci = T, np.zeros((0, C_ENTRIES), dtype=np.int64)
+        self._T, self._ci = T, np.zeros((0, self._ce), dtype=np.int64)
         self._sel = self.columns.select(T)
         Ainv = self.columns.block(self._sel)
         self._moves = ~self._fixed[T]

@@ -236,8 +236,9 @@ class LocalConstraintMethod:
         """No contact this step: the friction results are empty."""
         if self.friction is not None:
             self.friction.reset_observables()
-        if self._ready().con_T.size:
-            self.local.con_T = self.local.con_T[:0]
+        local = self._ready()
+        if local.con_T.size:
+            local.con_T = local.con_T[:0]
 
     # -- LCMHook -------------------------------------------------------------------------
     def correct(self, du: np.ndarray, u: np.ndarray) -> LocalLoads | None:
