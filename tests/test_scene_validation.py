@@ -35,6 +35,7 @@ BAD = {
     "dt < 0": (["time.dt=-1e-3"], ["time.dt", ">= 1e-9 s"]),
     "dt >= t_end": (["time.dt=10"], ["time.dt", "time.t_end"]),
     "dt = t_end": (["time.dt=8.0"], ["time.dt", "time.t_end"]),
+    "h = 0": (["mesh.h=0"], ["mesh.h", "> 0 m"]),
     "path leaves the side": (["needle.angle_deg=5", "mesh.x_contact=0.07"],
                              ["motion.t_insert", "past the block's side", "needle.angle_deg = 5.0"]),
     "path leaves the bottom": (["motion.t_insert=7", "motion.t_retract=7"],

@@ -103,9 +103,9 @@ MUTANTS: list[Mutant] = [
       "lam = modulus * poisson / ((1.0 + poisson) * (1.0 - poisson))", "test_tissue_matrices.py"),
     M("lame-mu", TISSUE, "mu = modulus / (2.0 * (1.0 + poisson))", "mu = modulus / (1.0 + poisson)",
       "test_tissue_matrices.py"),
-    M("viscous-pair-nu", TISSUE, "lame(self.c, self.nu_vis)", "lame(self.c, self.nu)",
+    M("viscous-pair-nu", TISSUE, "self._lame_for(w, self.c, self.nu_vis)", "self._lame_for(w, self.c, self.nu)",
       "test_tissue_matrices.py"),
-    M("viscous-pair-modulus", TISSUE, "lame(self.c, self.nu_vis)", "lame(self.E, self.nu_vis)",
+    M("viscous-pair-modulus", TISSUE, "self._lame_for(w, self.c, self.nu_vis)", "self._lame_for(w, self.E, self.nu_vis)",
       "test_tissue_matrices.py"),
     M("plane-stress", TISSUE, "else 2.0 * lam * mu / den", "else lam * mu / den",
       "test_tissue_matrices.py"),
@@ -208,8 +208,10 @@ MUTANTS: list[Mutant] = [
     # -- bottom reaction ---------------------------------------------------------------------
     M("reaction-constraint-sign", KERNELS, "- f[i] - f_con[i])", "- f[i] + f_con[i])", "test_lcm_physics.py",
       equivalent="f_con is zero on the fixed rows: the constraint forces act only on dofs that move"),
-    M("reaction-stiffness-row", KERNELS, "+ w_new[2] * S[4, i]", "+ w_new[2] * S[3, i]", "test_lcm_physics.py"),
-    M("reaction-old-mass", KERNELS, "+ w_old[0] * old[0, j]", "- w_old[0] * old[0, j]", "test_lcm_physics.py"),
+    M("reaction-stiffness-row", KERNELS, "+ w_new[2] * S[4, i]", "+ w_new[2] * S[3, i]", "test_reaction_time.py",
+      "test_lcm_physics.py"),
+    M("reaction-old-mass", KERNELS, "+ w_old[0] * old[0, j]", "- w_old[0] * old[0, j]", "test_reaction_time.py",
+      equivalent="the reaction is reported at t_{n+1}: the weights of the old state are zero"),
     M("reaction-weights", DYN, "self._w_new = np.ones(3)", "self._w_new = np.array([1.0, 1.0, 0.0])",
       "test_reaction_time.py", "test_lcm_physics.py"),
     # -- energies ------------------------------------------------------------------------------
@@ -219,7 +221,8 @@ MUTANTS: list[Mutant] = [
     M("a0-without-damping", DYN, "f[:self.n_owned] - self.Cv - self.Ku, self.a",
       "f[:self.n_owned] - self.Ku, self.a", "test_tissue_matrices.py"),
     M("at-rest-or", SIM, "return um < tol and vm < tol", "return um < tol or vm < tol", "test_lcm_steps.py"),
-    M("skip-in-contact", SIM, "if len(self.chain) == 0 and self.at_rest():", "if self.at_rest():",
+    M("skip-in-contact", SIM, "if len(self.chain) == 0 and not self.lcm.engaged and self.at_rest():",
+      "if self.at_rest():",
       "test_lcm_physics.py"),
     # -- the needle's motion -------------------------------------------------------------------
     M("axis-upwards", NEEDLE, "self.n = np.array([math.cos(th), -math.sin(th)])",
@@ -254,7 +257,9 @@ MUTANTS: list[Mutant] = [
       "test_mpi.py",
       equivalent="loads added on ghost entries are never read: the right-hand side, the work and the "
                  "reaction take the owned entries of the load array only"),
-    M("mpi-local-owner", LOCAL, "self._own = (loc >= 0) & (loc < self.dyn.n_owned)", "self._own = loc >= 0",
+    M("mpi-local-owner", LOCAL, "self._moves_f = self._moves[self._inv_f]\n        loc = self.band.local_dofs(T)\n"
+      "        self._own = (loc >= 0) & (loc < self.dyn.n_owned)",
+      "self._moves_f = self._moves[self._inv_f]\n        loc = self.band.local_dofs(T)\n        self._own = loc >= 0",
       "test_mpi.py"),
 ]
 
