@@ -668,10 +668,10 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
                 state["k"] += 1
                 k = state["k"]
                 info.t_reached, info.steps = float(row["t"]), k
-                if every and k % every == 0:
-                    folder.write_fields(sim)
                 error = None
                 try:
+                    if every and k % every == 0:
+                        folder.write_fields(sim)  # rank 0 may fail replacing fields.xdmf: agreed below
                     folder.write_row(row)
                     while pending and _due(*pending[0], k, row, comm):
                         folder.write_snapshot(sim, pending.pop(0)[0], row["contact_length"])

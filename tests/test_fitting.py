@@ -85,7 +85,9 @@ def test_force_sampled_at_the_measured_times_and_the_bottom_force(truth):
     assert f[(t > 2.3)].max() < 0  # retracting: the tissue pulls the needle
     # the bottom's reaction along the axis is the friction in a quasi-static hold
     bottom = fitting.SceneModel(short_scene(), t, d, force="bottom_force").simulate({})
-    hold = (t > 2.0) & (t < 2.2)
+    # (the samples after the hold's last step are interpolated with the first retraction
+    # step, where the friction has already switched: left out)
+    hold = (t > 2.0) & (t < 2.19)
     np.testing.assert_allclose(bottom[hold], f[hold], rtol=0.01)
 
 
@@ -104,7 +106,7 @@ def forbidden(*args, **kwargs):
 
 
 @pytest.mark.parametrize("disp, words", [
-    (0.05, ["out of the block"]),
+    (0.05, ["motion.", "block"]),
     (0.001, ["never brings the tip into the tissue"]),
 ])
 def test_bad_motion_refused_before_any_simulation(monkeypatch, disp, words):
