@@ -81,7 +81,7 @@ class TissueDynamics(Dynamics):
         a_eff = (fem.Constant(msh, S(cm)) * self.forms["M"] + fem.Constant(msh, S(cc)) * self.forms["C"]
                  + fem.Constant(msh, S(ck)) * self.forms["K"])
         self.A = compat.assemble_matrix(fem.form(a_eff), bcs=self.bcs, diagonal=1.0)
-        coords = V.tabulate_dof_coordinates()[:V.dofmap.index_map.size_local, :2]
+        coords = V.tabulate_dof_coordinates()[:V.dofmap.index_map.size_local, :self.bs]
         self.ksp = factorized_solver(self.A, solver, coords=coords)
         self.factorizations = 1
         #: the halves of the factorization (serial PETSc Cholesky), or None

@@ -65,19 +65,37 @@ def default_kind(comm) -> str:
 
 
 def rigid_body_modes(A: PETSc.Mat, coords: np.ndarray) -> PETSc.NullSpace:
-    """The 2D rigid-body modes as an orthonormal PETSc null space: two translations and
-    the rotation (-y, x), on the owned dofs of A (two components per node, interleaved),
-    as DOLFINx's elasticity demo builds them for GAMG.
+    """The rigid-body modes as an orthonormal PETSc null space, on the owned dofs of A, as
+    DOLFINx's elasticity demo builds them for GAMG: in 2D the two translations and the
+    rotation (-y, x); in 3D the three translations and the three rotations ω × x
+    (about x: (0, -z, y); about y: (z, 0, -x); about z: (-y, x, 0)).
 
     Args:
-        A: the matrix whose row layout the vectors take.
-        coords: (n_owned_nodes, >= 2) coordinates of the owned nodes, m.
+        A: the matrix whose row layout the vectors take (``dim`` components per node,
+            interleaved: block size ``dim``).
+        coords: (n_owned_nodes, dim) coordinates of the owned nodes, m; ``dim`` (2 or 3)
+            is the number of displacement components.
+
+    Returns:
+        The 3 (2D) or 6 (3D) orthonormal vectors as a PETSc null space.
     """
-    x, y = coords[:, 0], coords[:, 1]
-    vecs = [A.createVecRight() for _ in range(3)]
-    for vec, (cx, cy) in zip(vecs, ((np.ones_like(x), 0.0 * x), (0.0 * x, np.ones_like(x)), (-y, x))):
+    dim = coords.shape[1]
+    if dim not in (2, 3) or A.getLocalSize()[0] != dim * coords.shape[0]:
+        raise ValueError(f"rigid_body_modes: {coords.shape[0]} nodes of {dim} coordinates do not "
+                         f"match the {A.getLocalSize()[0]} owned rows of the matrix")
+    x = [coords[:, k] for k in range(dim)]
+    one, zero = np.ones_like(x[0]), np.zeros_like(x[0])
+    if dim == 2:
+        modes = [(one, zero), (zero, one), (-x[1], x[0])]
+    else:
+        X, Y, Z = x
+        modes = [(one, zero, zero), (zero, one, zero), (zero, zero, one),
+                 (zero, -Z, Y), (Z, zero, -X), (-Y, X, zero)]
+    vecs = [A.createVecRight() for _ in modes]
+    for vec, comps in zip(vecs, modes):
         arr = vec.array
-        arr[0::2], arr[1::2] = cx, cy
+        for k, c in enumerate(comps):
+            arr[k::dim] = c
     for i, v in enumerate(vecs):  # modified Gram-Schmidt, global dot products
         for w in vecs[:i]:
             v.axpy(-v.dot(w), w)
@@ -93,8 +111,8 @@ def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "need
         A: assembled square matrix (symmetric for the Cholesky kinds).
         kind: one of :data:`KINDS`; None picks :func:`default_kind`.
         prefix: PETSc options prefix, so ``-needle_pc_factor_mat_solver_type`` etc. apply.
-        coords: owned node coordinates (n, 2) of a displacement matrix: the iterative kind
-            then gives GAMG the rigid-body near null space (:func:`rigid_body_modes`).
+        coords: owned node coordinates (n, dim) of a displacement matrix: the iterative
+            kind then gives GAMG the rigid-body near null space (:func:`rigid_body_modes`).
 
     Returns:
         The set-up KSP; ``ksp.solve(b, x)`` reuses the factors until A changes.
@@ -128,8 +146,8 @@ def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "need
 def _iterative(A: PETSc.Mat, rtol: float, prefix: str, coords: np.ndarray | None) -> PETSc.KSP:
     """CG + GAMG on the SPD effective matrix; the multigrid hierarchy is built once here."""
     A.setOption(PETSc.Mat.Option.SPD, True)
-    A.setBlockSize(2)  # two displacement components
     if coords is not None:
+        A.setBlockSize(coords.shape[1])  # dim displacement components per node
         A.setNearNullSpace(rigid_body_modes(A, coords))
     ksp = PETSc.KSP().create(A.getComm())
     ksp.setOptionsPrefix(prefix)
