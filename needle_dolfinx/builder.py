@@ -27,7 +27,7 @@ from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
 from needle_dolfinx.geometry.needle import Motion, MotionPhase, Needle, PhasedMotion, paper_motion
 from needle_dolfinx.geometry.regions import RegionChain
 from needle_dolfinx.geometry.regions3d import RegionChain3D
-from needle_dolfinx.geometry.tissue_box import BoxGeometry, build_tissue_box
+from needle_dolfinx.geometry.tissue_box import BoxGeometry, build_tissue_box, needle_axis
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
 from needle_dolfinx.lcm.method import LocalConstraintMethod
 from needle_dolfinx.motion_table import scene_table_motion
@@ -90,14 +90,27 @@ def block_geometry(scene, max_depth: float | None = None) -> BlockGeometry:
                          path_depth=path)
 
 
-def box_geometry(scene) -> BoxGeometry:
-    """The 3D box, its contact point, the refined needle path and the layers of a scene."""
+def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry:
+    """The 3D box, its contact point, the refined needle path and the layers of a scene.
+
+    Args:
+        scene: the scene.
+        motion: the motion that replaces the scene's phases (a table), or None. The refined
+            path is 1.2 times the travel from the start: ``motion.speed * motion.t_insert``
+            for the phases, the deepest depth less the starting depth (when above the
+            surface) for a motion object, so that a table of the phases' corners meshes
+            the same box as the phases.
+    """
     ms, nd, mo = scene["mesh"], scene["needle"], scene["motion"]
     layers = layers_of(scene)
+    if motion is None:
+        travel = mo["speed"] * mo["t_insert"]
+    else:
+        travel = max(float(motion.max_depth) - min(float(motion.depth(0.0)), 0.0), ms["h"])
     return BoxGeometry(width=ms["width"], depth=ms["depth"], height=ms["height"],
                        x_contact=ms["x_contact"], y_contact=ms["y_contact"], h=ms["h"],
                        h_path=ms["h_path"], theta_deg=nd["tilt_deg"], phi_deg=nd["azimuth_deg"],
-                       path_depth=1.2 * mo["speed"] * mo["t_insert"],
+                       path_depth=1.2 * travel,
                        depths=tuple(layers.depths) if layers is not None else ())
 
 
@@ -197,12 +210,19 @@ def check_motion(scene, motion: Motion) -> None:
     """Raise ValueError (one line) if the motion's deepest tip leaves the scene's block."""
     ms, nd = scene["mesh"], scene["needle"]
     d = float(motion.max_depth)
-    th = np.radians(nd["angle_deg"])
-    x, y = ms["x_contact"] + d * np.cos(th), ms["height"] - d * np.sin(th)
     margin = max(ms["h"], 1e-9)
-    if not (margin <= x <= ms["width"] - margin and margin <= y):
+    if ms["dim"] == 3:  # the deepest tip at least one element inside the box's sides and bottom
+        tip = (np.array([ms["x_contact"], ms["y_contact"], ms["height"]])
+               + d * needle_axis(nd["tilt_deg"], nd["azimuth_deg"]))
+        inside = bool(np.all(tip >= margin) and tip[0] <= ms["width"] - margin
+                      and tip[1] <= ms["depth"] - margin)
+    else:
+        th = np.radians(nd["angle_deg"])
+        x, y = ms["x_contact"] + d * np.cos(th), ms["height"] - d * np.sin(th)
+        inside = margin <= x <= ms["width"] - margin and margin <= y
+    if not inside:
         raise ValueError(f"motion: the needle path (deepest tip depth {d:.4g} m) leaves the tissue; "
-                         f"it must stay inside the block")
+                         f"it must stay inside the {'box' if ms['dim'] == 3 else 'block'}")
 
 
 def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -> dict:
@@ -228,7 +248,7 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
     if dim == 2:
         geom = block_geometry(scene, None if motion is None else motion.max_depth)
     else:
-        geom = box_geometry(scene)
+        geom = box_geometry(scene, motion)
     tissue_mesh = build_mesh(scene, geom, comm)
     V = compat.vector_space(tissue_mesh.mesh, ms["degree"])
     tissue = build_tissue(scene, tissue_mesh)

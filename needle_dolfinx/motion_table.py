@@ -63,7 +63,8 @@ def table_errors(scene) -> list[str]:
     th = math.radians(nd["angle_deg"])
     tip = (ms["x_contact"] + d * math.cos(th), ms["height"] - d * math.sin(th))
     margin = max(ms["h"], 1e-9)
-    if d > 0 and not (margin <= tip[0] <= ms["width"] - margin and margin <= tip[1]):
+    # (in 3D the scene's box check follows, on the tilted axis)
+    if d > 0 and ms["dim"] == 2 and not (margin <= tip[0] <= ms["width"] - margin and margin <= tip[1]):
         return [f"motion.table = {mo['table']!r}: the needle path (deepest tip depth {d:.4g} m) "
                 f"leaves the tissue; it must stay inside the block"]
     if d <= 0:

@@ -414,6 +414,7 @@ class NonlinearDynamics(Dynamics):
                 # constructor's J (the reference state's: symmetric, the linear one).
                 self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
             delta = self._solve(self.ksp, -r)
+            du_it = du.copy() if lcm and not self.linear else du
             du += delta
             self.du.x.scatter_forward()
             if self.lcm is not None:
@@ -429,8 +430,13 @@ class NonlinearDynamics(Dynamics):
                 r = self._assemble(self._F) - f_h
             res = r - f_add - self.f_con
             self.history.append(self._norm(res))
+            if lcm and not self.linear:  # the local forces are loads too: the first step in
+                ref = max(ref, self._norm(f_add + self.f_con))  # contact has no other
             self.newton_iterations += 1
-            if self.linear or self._converged(self.history[-1], ref, delta, du):
+            # the step test measures the whole change of the iterate: the LCM's correction
+            # alone can move it (the first step in contact, where the Newton part is zero)
+            change = du - du_it if lcm and not self.linear else delta
+            if self.linear or self._converged(self.history[-1], ref, change, du):
                 self._converged_flag = True
                 break
             if lcm:
