@@ -85,6 +85,7 @@ def rigid_body_modes(A: PETSc.Mat, coords: np.ndarray) -> PETSc.NullSpace:
                          f"match the {A.getLocalSize()[0]} owned rows of the matrix")
     x = [coords[:, k] for k in range(dim)]
     one, zero = np.ones_like(x[0]), np.zeros_like(x[0])
+    modes: list[tuple[np.ndarray, ...]]
     if dim == 2:
         modes = [(one, zero), (zero, one), (-x[1], x[0])]
     else:
