@@ -167,6 +167,30 @@ def test_layered_friction_is_per_layer_in_stiff_tissue():
     assert rel.max() < 1e-6, rel.max()
 
 
+def test_shipped_layered3d_scene():
+    """layered3d.toml (coarsened): three layers where the scene puts them, the layered
+    forms and friction, and a needle that crosses the skin into the fat."""
+    import needle_dolfinx as nd
+    from needle_dolfinx.physics.layered import LayeredFrictionLaw
+    scene = nd.load_scene("layered3d.toml", ["mesh.h=0.016", "mesh.h_path=0.004", "time.dt=0.02",
+                                             "time.t_end=0.6", "output.interval=0"])
+    assert scene["mesh"]["dim"] == 3 and scene["needle"]["tilt_deg"] == 20.0
+    sim = Simulation.from_scene(scene)
+    tm = sim.tissue_mesh
+    assert len(tm.layer_tags) == 3 and isinstance(sim.tissue, LayeredKelvinVoigt)
+    assert isinstance(sim.friction.law, LayeredFrictionLaw)
+    z = tm.mesh.geometry.x[compat.geometry_dofmap(tm.mesh), 2]
+    H = scene["mesh"]["height"]
+    bounds = [H, H - 0.002, H - 0.012, 0.0]
+    for i, tag in enumerate(tm.layer_tags):
+        c = tm.cell_tags.find(tag)
+        assert c.size > 0
+        assert np.all(z[c] <= bounds[i] + 1e-9) and np.all(z[c] >= bounds[i + 1] - 1e-9)
+    rows = run_rows(sim)
+    assert rows["tip_depth"].max() > 0.002 and rows["friction_total"][-1] > 0
+    assert set(sim.friction.law.region_layers()) == {0, 1}  # skin and fat
+
+
 # -- Zener ---------------------------------------------------------------------------------
 E_INF, E_1, TAU = 10e3, 30e3, 0.2
 
@@ -237,6 +261,13 @@ def test_zener_box_relaxes_as_the_standard_linear_solid():
         rel.append(abs(-dyn.reaction_on(bcs[0].dofs) - expected) / expected)
     assert max(rel) < 1e-3, max(rel)
     assert -dyn.reaction_on(bcs[0].dofs) < 1.03 * force(np.inf) < 0.3 * force(0.0)  # it relaxed
+
+
+def test_zener_on_p2_is_refused_before_any_work():
+    """ε_v lives per cell (DG0): exact for P1 only, so P2 is refused in one line."""
+    with pytest.raises(SceneError, match="mesh.degree") as err:
+        small_scene(tissue={"model": "zener"}, mesh={"degree": 2})
+    assert "\n" not in str(err.value)
 
 
 def test_zener_needle_run_3d():

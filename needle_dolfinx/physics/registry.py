@@ -38,6 +38,8 @@ MODELS: dict[str, str | type] = {
 
 #: Models that only support plane strain.
 PLANE_STRAIN_ONLY = ("neo-hookean",)
+#: Registered forms whose internal variables are per cell (DG0): exact for P1 only.
+P1_ONLY = ("zener",)
 
 
 def register(name: str) -> Callable[[type], type]:
@@ -193,6 +195,10 @@ def scene_errors(scene: Mapping) -> list[str]:
                 errors.append(f"tissue.model = {name!r}: {why}")
     if name in PLANE_STRAIN_ONLY and t.get("plane") != "strain":
         errors.append(f"tissue.plane = {t.get('plane')!r}: tissue.model = {name!r} supports 'strain' only")
+    degree = scene.get("mesh", {}).get("degree", 1)
+    if name in P1_ONLY and degree != 1:
+        errors.append(f"mesh.degree = {degree!r}: tissue.model = {name!r} keeps its viscous strain per "
+                      f"cell, exact for P1 displacements only; use mesh.degree = 1")
     lay = scene.get("layers")
     if not lay:
         return errors
