@@ -96,10 +96,10 @@ def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry:
     Args:
         scene: the scene.
         motion: the motion that replaces the scene's phases (a table), or None. The refined
-            path is 1.2 times the travel from the start: ``motion.speed * motion.t_insert``
-            for the phases, the deepest depth less the starting depth (when above the
-            surface) for a motion object, so that a table of the phases' corners meshes
-            the same box as the phases.
+            path is 1.2 times the travel from the start: motion.speed × motion.t_insert of
+            the scene for its phases; for a motion object its deepest depth less its
+            starting depth when that is above the surface, so that a table of the phases'
+            corners meshes the same box as the phases.
     """
     ms, nd, mo = scene["mesh"], scene["needle"], scene["motion"]
     layers = layers_of(scene)

@@ -430,11 +430,13 @@ class NonlinearDynamics(Dynamics):
                 r = self._assemble(self._F) - f_h
             res = r - f_add - self.f_con
             self.history.append(self._norm(res))
-            if lcm and not self.linear:  # the local forces are loads too: the first step in
-                ref = max(ref, self._norm(f_add + self.f_con))  # contact has no other
+            # With the LCM its forces are loads as well: they join the reference of rtol,
+            # and the step test takes the iterate's whole change (Newton's δ and the LCM's
+            # correction). At the first step in contact the tissue is at rest, r_0 = 0 and
+            # δ = 0: only the LCM's correction moves the iterate.
+            if lcm and not self.linear:
+                ref = max(ref, self._norm(f_add + self.f_con))
             self.newton_iterations += 1
-            # the step test measures the whole change of the iterate: the LCM's correction
-            # alone can move it (the first step in contact, where the Newton part is zero)
             change = du - du_it if lcm and not self.linear else delta
             if self.linear or self._converged(self.history[-1], ref, change, du):
                 self._converged_flag = True
