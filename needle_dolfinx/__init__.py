@@ -63,7 +63,7 @@ _EXPORTS = {
     "TableMotion": ("needle_dolfinx.geometry.needle", "TableMotion"),
     "paper_motion": ("needle_dolfinx.geometry.needle", "paper_motion"),
     "RegionChain": ("needle_dolfinx.geometry.regions", "RegionChain"),
-    "RegionChain3D": ("needle_dolfinx.geometry.regions3d", "RegionChain3D"),
+    "RegionChain3D": ("needle_dolfinx.geometry.regions", "RegionChain3D"),
     "PointProbe": ("needle_dolfinx.geometry.probes", "PointProbe"),
     # time stepping and the LCM
     "GeneralizedAlpha": ("needle_dolfinx.numerics.generalized_alpha", "GeneralizedAlpha"),

@@ -26,7 +26,6 @@ from needle_dolfinx.geometry.band import NeedleBand
 from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
 from needle_dolfinx.geometry.needle import Motion, MotionPhase, Needle, PhasedMotion, paper_motion
 from needle_dolfinx.geometry.regions import RegionChain
-from needle_dolfinx.geometry.regions3d import RegionChain3D
 from needle_dolfinx.geometry.tissue_box import BoxGeometry, build_tissue_box
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
 from needle_dolfinx.lcm.method import LocalConstraintMethod
@@ -246,8 +245,7 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
     # of a coarse box
     h_band = ms["h"] if dim == 2 or ms["h_path"] == 0.0 else ms["h_path"]
     band = needle_band(V, needle, h_band, ms["height"], scene["lcm"]["band_width"])
-    chain_class = RegionChain if dim == 2 else RegionChain3D
-    chain = chain_class(band.topo, needle.origin, needle.n, band.nearest_block(geom.contact_point))
+    chain = RegionChain(band.topo, needle.origin, needle.n, band.nearest_block(geom.contact_point))
     lcm = LocalConstraintMethod(dyn, band, chain, needle)
     law = build_friction_law(scene, friction_law(scene["friction"]), tissue_mesh, chain, friction_law,
                              band=band)

@@ -233,7 +233,7 @@ def test_lateral_bottom_forces_vanish_for_a_vertical_needle_through_the_centre()
     needle = nd.Needle(o, angle_deg=0.0, motion=nd.PhasedMotion(
         [nd.MotionPhase(0.05, 0.3), nd.MotionPhase(0.0, 0.1), nd.MotionPhase(-0.05, 0.3)], -2e-3))
     band = nd.needle_band(V, needle, 0.005, H)
-    chain = nd.RegionChain3D(band.topo, needle.origin, needle.n, band.nearest_block(o))
+    chain = nd.RegionChain(band.topo, needle.origin, needle.n, band.nearest_block(o))
     assert np.linalg.norm(band.X[chain.nc_block] - o) < 1e-12  # N_C is the centre vertex
     lcm = nd.LocalConstraintMethod(dyn, band, chain, needle)
     lcm.add_friction(nd.SignLaw(K=50.0), implicit=True)

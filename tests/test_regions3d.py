@@ -11,9 +11,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from needle_dolfinx.geometry.regions3d import RegionChain3D
-from needle_dolfinx.geometry.tet_topology import TetTopology
-from needle_dolfinx.geometry.tip3d import MeshPoint, barycentric3d, trace3d
+from needle_dolfinx.geometry.regions import RegionChain
+from needle_dolfinx.geometry.tip import barycentric
+from needle_dolfinx.geometry.tip3d import MeshPoint, trace3d
+from needle_dolfinx.geometry.topology import CellTopology
 from needle_dolfinx.geometry.tissue_box import BoxGeometry, needle_axis
 
 L = 0.08
@@ -22,7 +23,7 @@ GEOM_O = BoxGeometry(h=0.012, h_path=0.003, theta_deg=30.0, phi_deg=30.0)
 
 
 # ---------------------------------------------------------------------- meshes
-def kuhn_box(N: int) -> TetTopology:
+def kuhn_box(N: int) -> CellTopology:
     """L^3 box of N^3 cubes, each split into the 6 tetrahedra around its main diagonal."""
     xs = np.linspace(0.0, L, N + 1)
     X = np.array([[a, b, c] for c in xs for b in xs for a in xs])
@@ -42,17 +43,17 @@ def kuhn_box(N: int) -> TetTopology:
                         v[ax] += 1
                         path.append(vid(*v))
                     cells.append(path)
-    return TetTopology.from_arrays(np.array(cells), X)
+    return CellTopology.from_arrays(np.array(cells), X)
 
 
-def _gmsh_topology(geom: BoxGeometry, distort: bool) -> TetTopology:
+def _gmsh_topology(geom: BoxGeometry, distort: bool) -> CellTopology:
     pytest.importorskip("dolfinx")
     from mpi4py import MPI
 
     from needle_dolfinx import compat
     from needle_dolfinx.geometry.tissue_box import build_tissue_box
     msh = build_tissue_box(geom, comm=MPI.COMM_SELF).mesh
-    topo = TetTopology.from_space(compat.vector_space(msh))
+    topo = CellTopology.from_space(compat.vector_space(msh))
     if not distort:
         return topo
     X = topo.X.copy()
@@ -67,13 +68,13 @@ def _gmsh_topology(geom: BoxGeometry, distort: bool) -> TetTopology:
     d = rng.normal(size=X.shape)
     d *= (0.2 * hv * rng.uniform(0, 1, len(X)) / np.linalg.norm(d, axis=1))[:, None]
     X[inner] += d[inner]
-    return TetTopology.from_arrays(topo.cells, X)
+    return CellTopology.from_arrays(topo.cells, X)
 
 
 _MESHES = {}
 
 
-def mesh(name: str) -> TetTopology:
+def mesh(name: str) -> CellTopology:
     """Meshes built once per module (a cache, as function fixtures don't mix with @given)."""
     if name not in _MESHES:
         _MESHES[name] = {
@@ -84,7 +85,7 @@ def mesh(name: str) -> TetTopology:
     return _MESHES[name]
 
 
-def nc_of(topo: TetTopology) -> int:
+def nc_of(topo: CellTopology) -> int:
     return int(np.argmin(np.linalg.norm(topo.X - [0.04, 0.04, L], axis=1)))
 
 
@@ -153,7 +154,7 @@ def check_chain(topo, x, ch, o, n, nc, t):
     entries = np.array([lr.entry.position(x) for lr in regs])
     if R > 1:
         for cs in (cells[:-1], cells[1:]):  # on the boundary of both cells
-            lam = barycentric3d(x, topo.cells, cs, entries[1:])
+            lam = barycentric(x, topo.cells, cs, entries[1:])
             assert np.all(lam.min(1) > -1e-9) and np.all(lam.min(1) < 1e-9)
     # load arrays: ends reproduce entries, exits and the tip
     nodes, w = ch.nodes, ch.weights
@@ -190,7 +191,7 @@ def check_on_line_and_travel(topo, X, ch, o, n, nc, t):
     with np.errstate(invalid="ignore"):  # inf - inf for cells the line misses
         mid = o[None] + 0.5 * np.where(ok, lo + hi, 0.0)[:, None] * n[None]
     lam = np.full((topo.num_cells, 4), -1.0)
-    lam[ok] = barycentric3d(X, topo.cells, np.nonzero(ok)[0], mid[ok])
+    lam[ok] = barycentric(X, topo.cells, np.nonzero(ok)[0], mid[ok])
     interior = set(np.nonzero(ok & (lam.min(1) > 1e-9))[0].tolist())
     assert interior <= set(cells)
     assert sum(hi[c] - lo[c] for c in cells) == pytest.approx(t, rel=1e-9)
@@ -203,7 +204,7 @@ def test_vertical_along_edges_of_a_structured_box():
     nc = nc_of(topo)
     h = L / 6
     o, n = topo.X[nc], np.array([0.0, 0.0, -1.0])
-    ch = RegionChain3D(topo, o, n, nc)
+    ch = RegionChain(topo, o, n, nc)
     assert ch.update(topo.X, 2.5 * h)
     assert len(ch) == 3
     for i, lr in enumerate(ch.regions):
@@ -231,7 +232,7 @@ def test_diagonal_through_edges_and_faces():
     # an oblique line through the middle of a face of the grid: face crossings only
     n2 = needle_axis(20.0, 10.0)
     o2 = topo.X[nc]
-    ch = RegionChain3D(topo, o2, n2, nc)
+    ch = RegionChain(topo, o2, n2, nc)
     ch.update(topo.X, 0.03)
     kinds = [p.kind for p in ch.entry_points]
     assert kinds[0] == "vertex" and "face" in kinds
@@ -243,13 +244,13 @@ def test_leaving_the_mesh_raises_one_line():
     topo = mesh("kuhn")
     nc = nc_of(topo)
     n = needle_axis(40.0, 0.0)
-    ch = RegionChain3D(topo, topo.X[nc], n, nc)
+    ch = RegionChain(topo, topo.X[nc], n, nc)
     te = t_exit(topo.X[nc], n)
     ch.update(topo.X, 0.5 * te)
     with pytest.raises(ValueError) as err:
         ch.update(topo.X, 1.01 * te)
     assert "leaves" in str(err.value) and "\n" not in str(err.value)
-    up = RegionChain3D(topo, topo.X[nc], np.array([0.0, 0.0, 1.0]), nc)  # pointing out
+    up = RegionChain(topo, topo.X[nc], np.array([0.0, 0.0, 1.0]), nc)  # pointing out
     with pytest.raises(ValueError):
         up.update(topo.X, 0.01)
 
@@ -264,7 +265,7 @@ def test_lengths_sum_to_the_travel(name, steps):
                                                    else GEOM_V.axis)
     o = X[nc]
     depth = 0.9 * t_exit(o, n)
-    ch = RegionChain3D(topo, o, n, nc)
+    ch = RegionChain(topo, o, n, nc)
     for t in np.linspace(-1e-3, depth, steps + 1)[1:]:
         ch.update(X, t)
     check_chain(topo, X, ch, o, n, nc, depth)
@@ -276,7 +277,7 @@ def test_weights_frozen_and_lengths_follow_deformation():
     X = topo.X
     nc = nc_of(topo)
     o, n = X[nc], GEOM_O.axis
-    ch = RegionChain3D(topo, o, n, nc)
+    ch = RegionChain(topo, o, n, nc)
     for t in np.linspace(0.0, 0.02, 40):
         ch.update(X, t)
     R0 = len(ch)
@@ -329,7 +330,7 @@ def _run_moves(name, n, moves, shake):
     X = topo.X
     nc = nc_of(topo)
     o = X[nc]
-    ch = RegionChain3D(topo, o, n, nc)
+    ch = RegionChain(topo, o, n, nc)
     step = 0.0015
     t_hi = 0.9 * t_exit(o, n)
     t = -step
@@ -397,7 +398,7 @@ def test_reinsertion_reproduces_the_chain():
     topo = mesh("gmsh_oblique")
     nc = nc_of(topo)
     o, n = topo.X[nc], GEOM_O.axis
-    ch = RegionChain3D(topo, o, n, nc)
+    ch = RegionChain(topo, o, n, nc)
     ch.update(topo.X, 0.03)
     cells, pts = ch.cells.copy(), ch.entry_points
     ch.update(topo.X, -0.001)
@@ -415,7 +416,7 @@ def test_tip_region_moves_around_its_entry_edge():
     X = topo.X
     nc = nc_of(topo)
     o, n = X[nc], needle_axis(45.0, 0.0)
-    ch = RegionChain3D(topo, o, n, nc)
+    ch = RegionChain(topo, o, n, nc)
     ch.update(X, 0.0105)
     entry = ch.regions[-1].entry
     assert entry.kind == "edge" and entry.weights == pytest.approx((0.5, 0.5), abs=1e-14)
@@ -436,7 +437,7 @@ def test_refold_drops_the_tip_region():
     X = topo.X
     nc = nc_of(topo)
     o, n = X[nc], np.array([0.0, 0.0, -1.0])
-    ch = RegionChain3D(topo, o, n, nc)
+    ch = RegionChain(topo, o, n, nc)
     x = X + smooth_displacement(X, 0.02 * topo.h_min, 0)
     ch.update(x, 0.03)
     cells = ch.cells.tolist()

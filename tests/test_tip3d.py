@@ -2,7 +2,7 @@
 
 Meshes: the 3D tissue box from ``geo/tissue_box.geo`` (unstructured, graded along an
 oblique path) with its interior vertices randomly displaced, and a structured
-``create_box`` mesh, both through ``TetTopology.from_space``. The reference is DOLFINx's
+``create_box`` mesh, both through ``CellTopology.from_space``. The reference is DOLFINx's
 own collision search (bounding-box tree + GJK) and, in the deformed state, an independent
 3x3 solve per cell.
 """
@@ -17,8 +17,8 @@ from hypothesis import strategies as st  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
 from needle_dolfinx import compat  # noqa: E402
-from needle_dolfinx.geometry.tet_topology import TetTopology, signed_volumes6  # noqa: E402
-from needle_dolfinx.geometry.tip3d import barycentric3d, locate3d, locate3d_global  # noqa: E402
+from needle_dolfinx.geometry.topology import CellTopology, signed_volumes  # noqa: E402
+from needle_dolfinx.geometry.tip import barycentric, locate, locate_global  # noqa: E402
 from needle_dolfinx.geometry.tissue_box import BoxGeometry, build_tissue_box  # noqa: E402
 
 L = 0.08
@@ -47,7 +47,7 @@ class Case:
     def __init__(self, msh):
         self.msh = msh
         self.V = compat.vector_space(msh)
-        self.topo = TetTopology.from_space(self.V)
+        self.topo = CellTopology.from_space(self.V)
         self.tree = compat.bb_tree(msh, 3)
 
     def dolfinx_cells(self, pts):
@@ -89,7 +89,7 @@ def _case(name):
 def test_topology_from_space(name):
     case = _case(name)
     topo, msh = case.topo, case.msh
-    assert np.all(signed_volumes6(topo.X, topo.cells) > 0)  # positively oriented
+    assert np.all(signed_volumes(topo.X, topo.cells) > 0)  # positively oriented
     dm = compat.dofmap_array(case.V)
     assert np.array_equal(np.sort(dm, axis=1), np.sort(topo.cells, axis=1))
     assert np.allclose(topo.X, case.V.tabulate_dof_coordinates())
@@ -116,16 +116,16 @@ def test_topology_from_space(name):
 def test_from_arrays_orients_and_connects():
     X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]], dtype=float)
     # cell 0 is negatively oriented as given; cell 1 shares the face (1, 2, 3)
-    topo = TetTopology.from_arrays(np.array([[0, 2, 1, 3], [1, 2, 3, 4]]), X)
+    topo = CellTopology.from_arrays(np.array([[0, 2, 1, 3], [1, 2, 3, 4]]), X)
     assert topo.cells[0].tolist() == [0, 2, 3, 1]
-    assert np.all(signed_volumes6(X, topo.cells) > 0)
+    assert np.all(signed_volumes(X, topo.cells) > 0)
     # face opposite vertex 0 of cell 0 is (2, 3, 1): shared with cell 1, opposite its 4
     assert topo.neighbors[0].tolist() == [1, -1, -1, -1]
     k4 = topo.cells[1].tolist().index(4)
     assert topo.neighbors[1, k4] == 0 and int(np.sum(topo.neighbors[1] >= 0)) == 1
     assert sorted(topo.edge_star_list(1, 3)) == [0, 1] and topo.edge_star_list(0, 4) == []
     with pytest.raises(ValueError):
-        TetTopology.from_arrays(np.array([[0, 1, 2, 2]]), X)
+        CellTopology.from_arrays(np.array([[0, 1, 2, 2]]), X)
 
 
 # ---------------------------------------------------------------------- eq. 7 in 3D
@@ -137,8 +137,8 @@ def test_barycentric_reproduces_construction(ci, w):
     lam = np.asarray(w) + 1e-3
     lam /= lam.sum()
     p = lam @ topo.X[topo.cells[c]]
-    assert np.allclose(barycentric3d(topo.X, topo.cells, c, p), lam, atol=1e-12)
-    got, lam_w = locate3d(topo, topo.X, p, (ci * 7919) % topo.num_cells)
+    assert np.allclose(barycentric(topo.X, topo.cells, c, p), lam, atol=1e-12)
+    got, lam_w = locate(topo, topo.X, p, (ci * 7919) % topo.num_cells)
     assert np.allclose(lam_w @ topo.X[topo.cells[got]], p, rtol=0, atol=1e-15)
 
 
@@ -153,7 +153,7 @@ def test_random_points_agree_with_dolfinx(name):
     ref = case.dolfinx_cells(pts)
     prev, n_out = 0, 0
     for p, r in zip(pts, ref):
-        c, lam = locate3d(topo, x, p, prev)
+        c, lam = locate(topo, x, p, prev)
         if not r:
             assert c == -1 and lam is None
             n_out += 1
@@ -172,7 +172,7 @@ def test_vertices_agree_with_dolfinx(name):
     ref = case.dolfinx_cells(x)
     starts = np.random.default_rng(2).integers(0, topo.num_cells, len(x))
     for v, (r, s) in enumerate(zip(ref, starts)):
-        c, lam = locate3d(topo, x, x[v], int(s))
+        c, lam = locate(topo, x, x[v], int(s))
         assert case.agrees(c, lam, x[v], r)
         assert v in topo.cells[c]
         assert lam.max() == pytest.approx(1.0, abs=1e-10)
@@ -196,36 +196,36 @@ def test_face_and_edge_points_agree_with_dolfinx(name, kind):
     ref = case.dolfinx_cells(pts)
     starts = rng.integers(0, topo.num_cells, len(pts))
     for p, r, s, c0, vv in zip(pts, ref, starts, cs, verts):
-        c, lam = locate3d(topo, x, p, int(s))
+        c, lam = locate(topo, x, p, int(s))
         assert case.agrees(c, lam, p, r)
         assert set(vv.tolist()) <= set(topo.cells[c].tolist())  # a cell sharing the face/edge
         assert abs(lam.min()) < 1e-12
-        cg, lamg = locate3d_global(topo, x, p)
+        cg, lamg = locate_global(topo, x, p)
         assert case.agrees(cg, lamg, p, r)
 
 
 @pytest.mark.parametrize("name", ["gmsh", "box"])
 def test_walk_needs_no_global_search_inside(name, monkeypatch):
     """The boxes are convex: a walk to an interior point never needs the fallback."""
-    import needle_dolfinx.geometry.tip3d as tip3d
+    import needle_dolfinx.geometry.tip as tip
 
     def boom(*args, **kwargs):
         raise AssertionError("walk fell back to the global search")
 
-    monkeypatch.setattr(tip3d, "locate3d_global", boom)
+    monkeypatch.setattr(tip, "locate_global", boom)
     topo = _case(name).topo
     pts = np.random.default_rng(4).uniform(1e-6, L - 1e-6, size=(2000, 3))
     prev = 0
     for p in pts:
-        prev, lam = tip3d.locate3d(topo, topo.X, p, prev)
+        prev, lam = tip.locate(topo, topo.X, p, prev)
         assert lam.min() >= -1e-10
 
 
 def test_outside_points():
     topo = _case("box").topo
     for p in ([-1e-3, 0.04, 0.04], [0.04, 0.04, L + 1e-9], [2 * L, 2 * L, 2 * L]):
-        assert locate3d(topo, topo.X, np.array(p), 5) == (-1, None)
-        assert locate3d_global(topo, topo.X, np.array(p)) == (-1, None)
+        assert locate(topo, topo.X, np.array(p), 5) == (-1, None)
+        assert locate_global(topo, topo.X, np.array(p)) == (-1, None)
 
 
 def _brute_force(x, cells, pts, tol):
@@ -249,7 +249,7 @@ def test_deformed_configuration_brute_force():
     u = 0.004 * np.stack([s[:, 0] * s[:, 1] * s[:, 2], 0.5 * s[:, 2] * X[:, 0] / L,
                           -0.7 * s[:, 0] * s[:, 1]], axis=1)
     x = X + u
-    assert np.all(signed_volumes6(x, topo.cells) > 0)
+    assert np.all(signed_volumes(x, topo.cells) > 0)
     assert np.abs(u).max() > topo.h_min
     rng = np.random.default_rng(3)
     pts = rng.uniform(x.min(0) - 0.002, x.max(0) + 0.002, size=(1500, 3))
@@ -257,7 +257,7 @@ def test_deformed_configuration_brute_force():
     strict = _brute_force(x, topo.cells, pts, -1e-9)
     prev = 0
     for p, lo, st_ in zip(pts, loose, strict):
-        c, lam = locate3d(topo, x, p, prev)
+        c, lam = locate(topo, x, p, prev)
         if c == -1:
             assert not st_
         else:

@@ -19,7 +19,6 @@ import numpy as np
 from mpi4py import MPI
 
 from needle_dolfinx import compat
-from needle_dolfinx.geometry.tet_topology import TetTopology
 from needle_dolfinx.geometry.topology import CellTopology
 from needle_dolfinx.numerics.kernels import jit
 
@@ -90,8 +89,7 @@ class NeedleBand:
             band_cells = self._canonical(band_cells)
         else:
             self.cell_owner = owner  # the process that owns each band cell
-        self.topo: CellTopology | TetTopology = (CellTopology.from_arrays(band_cells, self.X) if dim == 2
-                                                 else TetTopology.from_arrays(band_cells, self.X))
+        self.topo = CellTopology.from_arrays(band_cells, self.X)
         # Local index of every band block on this process (-1: not here).
         order = np.argsort(l2g)
         pos = np.searchsorted(l2g[order], self.global_blocks)

@@ -1,37 +1,42 @@
 """The chain of local regions along the needle: LR_array (paper eq. 8), eqs. 10-11.
 
+One chain for triangles and tetrahedra (the dimension is the topology's).
 ``LR_array = (LR_S1, ..., LR_S(N-1), LR_T)`` lists the cells the needle has entered, in
 the order the tip entered them; LR_T holds the tip. Each region stores the two ends of
-its stretch of needle as edge points: where the needle entered the cell and where it left
-it. A shaft region's ratio vector P_k = [α β χ] (eq. 10) holds the ratio of each end on
-the edge it lies on (edge 0 = P_iP_j, 1 = P_jP_m, 2 = P_mP_i of the counterclockwise
-cell), -1 on the edge without contact; a vertex is ratio 0 on its outgoing edge. The
-ratios are computed from the current coordinates when the tip leaves the cell and then
-frozen (paper §IV.C.3: "We assume the ratios for each LR_Sk is unchanged after the region
-is shaft-contacted"); contact lengths (eq. 11) then follow the deforming nodes.
+its stretch of needle as facet-crossing points: where the needle entered the cell and
+where it left it, each a combination of d blocks of a facet with d weights (a point
+inside a 2D edge: :class:`~needle_dolfinx.geometry.tip.EdgePoint` (a, b, s); inside a
+3D face: a :class:`~needle_dolfinx.geometry.tip3d.MeshPoint` with three weights), edges
+and vertices being the degenerate crossings with fewer non-zero weights. The weights are
+computed from the current coordinates when the tip leaves the cell and then frozen
+(paper §IV.C.3: "We assume the ratios for each LR_Sk is unchanged after the region is
+shaft-contacted"); contact lengths (eq. 11) then follow the deforming nodes.
+
+In 2D the frozen weights are the paper's ratio vector P_k = [α β χ] (eq. 10): the ratio
+of each end on the edge it lies on (edge 0 = P_iP_j, 1 = P_jP_m, 2 = P_mP_i of the
+counterclockwise cell), -1 on the edge without contact; a vertex is ratio 0 on its
+outgoing edge (:func:`ratio_vector`).
 
 The needle line is fixed in space: p(t) = o + t n, o the reference position of N_C, n the
-unit axis into the tissue, t_tip the tip's depth.
+unit axis into the tissue, t_tip the tip's depth. What differs with the dimension is the
+line trace only (:func:`..tip.trace` through edges and vertices, :func:`..tip3d.trace3d`
+through faces, edges and vertices).
 """
 from __future__ import annotations
 
-from typing import Iterator, List, Optional
+from typing import Iterator, List, Optional, Union
 
 import numpy as np
 
-from needle_dolfinx.geometry.tip import DEFAULT_TOL, Crossing, EdgePoint, _bary1, trace
+from needle_dolfinx.geometry.tip import BARY1, DEFAULT_TOL, EdgePoint, trace
+from needle_dolfinx.geometry.tip3d import LineReentersCell, MeshPoint, trace3d
 from needle_dolfinx.geometry.topology import CellTopology
 
-__all__ = ["EdgePoint", "LocalRegion", "RegionChain", "ratio_vector"]
+__all__ = ["EdgePoint", "MeshPoint", "LocalRegion", "LocalRegion3D", "RegionChain",
+           "RegionChain3D", "ratio_vector"]
 
-
-def _point_id(ep: EdgePoint) -> tuple:
-    """The same point however its edge is named (a vertex by itself)."""
-    if ep.s == 0.0:
-        return ("v", ep.a)
-    if ep.s == 1.0:
-        return ("v", ep.b)
-    return ("e", ep.a, ep.b, ep.s) if ep.a < ep.b else ("e", ep.b, ep.a, 1.0 - ep.s)
+#: A frozen crossing point: on a 2D edge, or on a 3D face, edge or vertex.
+Point = Union[EdgePoint, MeshPoint]
 
 
 def _slots(cell: list, ep: EdgePoint) -> list:
@@ -53,7 +58,7 @@ def _slots(cell: list, ep: EdgePoint) -> list:
 
 
 def ratio_vector(cell: list, entry: EdgePoint, exit: Optional[EdgePoint]) -> np.ndarray:
-    """Ratio vector P_k = [α β χ] of a region (eq. 10).
+    """Ratio vector P_k = [α β χ] of a 2D region (eq. 10).
 
     Args:
         cell: the cell's three blocks in counterclockwise order (P_i, P_j, P_m).
@@ -89,14 +94,15 @@ class LocalRegion:
         cell: cell id.
         entry: where the needle entered the cell (for the first region: N_C itself).
         exit: where it leaves it; None for the tip region LR_T.
-        ratios: (3,) ratio vector (eq. 10), frozen once the region is a shaft region. For
-            LR_T only the entry's ratio is set (its other end, the tip, is inside).
+        ratios: 2D: (3,) ratio vector (eq. 10), frozen once the region is a shaft region;
+            for LR_T only the entry's ratio is set (its other end, the tip, is inside).
+            3D: None (the frozen weights of ``entry`` and ``exit`` are the counterpart).
     """
 
     __slots__ = ("cell", "entry", "exit", "ratios")
 
-    def __init__(self, cell: int, entry: EdgePoint, exit: Optional[EdgePoint],
-                 ratios: np.ndarray) -> None:
+    def __init__(self, cell: int, entry: Point, exit: Optional[Point],
+                 ratios: Optional[np.ndarray] = None) -> None:
         self.cell = cell
         self.entry = entry
         self.exit = exit
@@ -109,12 +115,13 @@ class LocalRegion:
 
     def __repr__(self) -> str:
         kind = "LR_T" if self.exit is None else "LR_S"
+        extra = "" if self.ratios is None else f", ratios={self.ratios}"
         return (f"LocalRegion({kind}, cell={self.cell}, entry={tuple(self.entry)}, "
-                f"exit={None if self.exit is None else tuple(self.exit)}, ratios={self.ratios})")
+                f"exit={None if self.exit is None else tuple(self.exit)}{extra})")
 
 
 class RegionChain:
-    """LR_array (eq. 8) kept up to date as the tip moves.
+    """LR_array (eq. 8) kept up to date as the tip moves, on triangles or tetrahedra.
 
     Per step call :meth:`update` with the current coordinates and the tip's depth. Rules:
 
@@ -123,46 +130,65 @@ class RegionChain:
     - forward: the needle is traced from LR_T's entry point to the tip's depth along the
       axis (on the parallel to n through the entry point's current position: the needle
       line itself while the shaft points stay on it); the old LR_T and every cell crossed
-      before the tip's cell become shaft regions, their exit points and ratios computed
-      from the current coordinates and then frozen;
-    - backward: while the tip is behind LR_T's entry point ((x_entry - tip) · n > 0), LR_T
-      is dropped and the previous region becomes LR_T with its frozen entry; dropping
-      the first region empties the chain.
+      before the tip's cell become shaft regions, their exit points computed from the
+      current coordinates and then frozen;
+    - backward: while the tip is behind LR_T's entry point ((x_entry - o) · n > t_tip),
+      LR_T is dropped and the previous region becomes LR_T with its frozen entry;
+      dropping the first region empties the chain;
+    - degenerate crossings: a vertex lying on the needle line (within round-off) can
+      drift across it as the tissue deforms. If the line then re-enters a cell that the
+      chain holds as a zero-length region (entry = exit = that vertex), the region is
+      dropped and the cell entered anew (:meth:`_drop_degenerate`). In 3D the trace
+      also reports the line only touching LR_T's cell at its entry (a vertex or edge
+      point) and going on through another cell of the point's star: LR_T moves to that
+      cell, same entry; if that cell is the previous region's (the faces at the entry
+      turned past the axis), LR_T is dropped as on retraction and the previous region
+      traced again from its entry (``num_refolds`` counts these). Any other return into
+      a chain cell raises.
 
     Arrays for the load code (R regions, end 0 = entry, end 1 = exit, or the tip for
-    LR_T): ``nodes`` (R, 2, 3) blocks and ``weights`` (R, 2, 3), so that end e of region r
-    is at ``weights[r, e] @ x[nodes[r, e]]``. An edge point (a, b, s) has weights
-    (1 - s, s, 0) on (a, b, third vertex of the cell); the tip has its barycentric
-    coordinates on the LR_T cell's vertices, recomputed at each update.
+    LR_T): ``nodes`` (R, 2, d + 1), the region's cell vertices for both ends, and
+    ``weights`` (R, 2, d + 1), so that end e of region r is at ``weights[r, e] @
+    x[nodes[r, e]]``: a crossing point's weights on its facet's blocks, 0 on the others
+    (eq. 11); the tip has its barycentric coordinates in LR_T (eq. 7), recomputed at each
+    update.
 
     Under MPI the chain lives on the rank's local mesh (with ghosts); the needle must stay
-    inside it.
+    inside it. Only the cells near the tip are touched per update: the trace starts in
+    LR_T.
     """
 
     def __init__(self, topo: CellTopology, o: np.ndarray, n: np.ndarray, nc_block: int,
                  tol: float = DEFAULT_TOL) -> None:
         """Args:
-            topo: mesh topology.
-            o: (2,) line origin (reference position of N_C).
-            n: (2,) unit needle axis, pointing into the tissue.
+            topo: mesh topology (its dimension d is the chain's).
+            o: (d,) line origin (reference position of N_C).
+            n: (d,) unit needle axis, pointing into the tissue.
             nc_block: dof block of the contact node N_C.
             tol: relative tolerance of the line trace (see :mod:`..tip`).
         """
         self.topo = topo
-        self.o = np.array(o, dtype=float)[:2]
-        self.n = np.array(n, dtype=float)[:2]
-        if abs(np.hypot(*self.n) - 1.0) > 1e-9:
-            raise ValueError(f"needle axis n must be a unit vector, |n| = {np.hypot(*self.n)}")
+        d = self.dim = topo.dim
+        self.o = np.array(o, dtype=float)[:d]
+        self.n = np.array(n, dtype=float)[:d]
+        if abs(np.linalg.norm(self.n) - 1.0) > 1e-9:
+            raise ValueError(f"needle axis n must be a unit vector, |n| = {np.linalg.norm(self.n)}")
         self.nc_block = int(nc_block)
         if not 0 <= self.nc_block < topo.num_blocks:
             raise ValueError(f"nc_block {nc_block} is not a local dof block")
         self.tol = float(tol)
+        self._bary = BARY1[d]  # eq. 7 of one cell
+        self._o_list: list = self.o.tolist()
+        self._n_list: list = self.n.tolist()
         self._regions: List[LocalRegion] = []
         self._cellset: set = set()
+        #: Times LR_T was dropped because the line went back into the previous region's
+        #: cell right at LR_T's entry (3D; see the class docstring).
+        self.num_refolds: int = 0
         cap = 16
-        self._nodes = np.zeros((cap, 2, 3), dtype=np.int32)
-        self._weights = np.zeros((cap, 2, 3))
-        self._ratios = np.full((cap, 3), -1.0)
+        self._nodes = np.zeros((cap, 2, d + 1), dtype=np.int32)
+        self._weights = np.zeros((cap, 2, d + 1))
+        self._ratios = np.full((cap, 3), -1.0)  # eq. 10, 2D only
         self._cells = np.zeros(cap, dtype=np.int32)
 
     # ------------------------------------------------------------------ views
@@ -189,26 +215,33 @@ class RegionChain:
 
     @property
     def nodes(self) -> np.ndarray:
-        """(R, 2, 3) blocks of the two ends of each region (a view)."""
+        """(R, 2, d + 1) blocks of the two ends of each region (a view)."""
         return self._nodes[:len(self._regions)]
 
     @property
     def weights(self) -> np.ndarray:
-        """(R, 2, 3) weights of the two ends on ``nodes`` (a view)."""
+        """(R, 2, d + 1) weights of the two ends on ``nodes`` (a view)."""
         return self._weights[:len(self._regions)]
 
     @property
     def ratios(self) -> np.ndarray:
-        """(R, 3) ratio vectors (eq. 10) of the regions (a view)."""
+        """(R, 3) ratio vectors (eq. 10) of the regions (a view; 2D only).
+
+        Raises:
+            AttributeError: a 3D chain (its frozen weights are :attr:`weights`).
+        """
+        if self.dim != 2:
+            raise AttributeError("ratio vectors (eq. 10) are defined on triangles only; "
+                                 "a 3D chain's frozen crossings are its weights")
         return self._ratios[:len(self._regions)]
 
     @property
-    def entry_points(self) -> List[EdgePoint]:
-        """Entry point of each region (the first is N_C)."""
+    def entry_points(self) -> List[Point]:
+        """Entry point of each region (the first is N_C); ``p.key`` names it uniquely."""
         return [r.entry for r in self._regions]
 
     @property
-    def exit_points(self) -> List[Optional[EdgePoint]]:
+    def exit_points(self) -> List[Optional[Point]]:
         """Exit point of each region (None for LR_T)."""
         return [r.exit for r in self._regions]
 
@@ -220,8 +253,8 @@ class RegionChain:
         """Contact length of each region in the configuration ``x`` (eq. 11).
 
         Args:
-            x: (n_blocks, 2) current coordinates.
-            tip: (2,) tip position; LR_T's length runs from its entry point to it.
+            x: (n_blocks, d) current coordinates.
+            tip: (d,) tip position; LR_T's length runs from its entry point to it.
 
         Returns:
             (R,) lengths |C_exit - C_entry| (LR_T: |tip - C_entry|).
@@ -230,39 +263,35 @@ class RegionChain:
         if R == 0:
             return np.zeros(0)
         ends = np.einsum("rek,rekd->red", self._weights[:R], x[self._nodes[:R]])  # eq. 11
-        ends[R - 1, 1] = np.asarray(tip, dtype=float)[:2]
+        ends[R - 1, 1] = np.asarray(tip, dtype=float)[:self.dim]
         d = ends[:, 1] - ends[:, 0]
-        return np.hypot(d[:, 0], d[:, 1])
+        return np.sqrt(np.einsum("rd,rd->r", d, d))
 
     # ------------------------------------------------------------------ update
     def update(self, x: np.ndarray, t_tip: float) -> bool:
         """Bring LR_array up to date for the tip at o + t_tip n in the configuration x.
 
         Args:
-            x: (n_blocks, 2) current coordinates.
+            x: (n_blocks, d) current coordinates.
             t_tip: tip parameter along the line (depth below the reference N_C).
 
         Returns:
             True if regions were added or removed (the caller refreshes constraints).
 
         Raises:
-            ValueError: the needle line leaves the local mesh while the tip is ahead.
+            ValueError: the needle line leaves the local mesh while the tip is ahead, or
+                the tissue folded across the needle.
         """
         t_tip = float(t_tip)
-        ox, oy = float(self.o[0]), float(self.o[1])
-        nx, ny = float(self.n[0]), float(self.n[1])
         regs = self._regions
-        changed = False
-        popped = False
+        changed = popped = False
         # Backward: drop LR_T while the tip is behind its entry point. Axial coordinates
         # are taken relative to o, as t is, so that (x_entry - tip) . n > 0 reads
         # tau_entry > t_tip without the cancellation of subtracting two positions.
+        p_entry: list = []
         while regs:
-            ep = regs[-1].entry
-            xa, xb = x[ep.a].tolist(), x[ep.b].tolist()
-            s = ep.s
-            ex, ey = (1.0 - s) * xa[0] + s * xb[0], (1.0 - s) * xa[1] + s * xb[1]
-            if (ex - ox) * nx + (ey - oy) * ny > t_tip:
+            p_entry = regs[-1].entry.position_list(x)
+            if self._axial(p_entry) > t_tip:
                 self._cellset.discard(regs.pop().cell)
                 popped = True
             else:
@@ -274,8 +303,13 @@ class RegionChain:
         elif not regs:
             if self.depth(x, t_tip) > 0.0:
                 o_s, tau = self._axis_through(x[self.nc_block].tolist())
-                xs = trace(self.topo, x, o_s, self.n, tau, -1, t_tip, self.tol,
-                           start_vertex=self.nc_block)
+                xs: list
+                if self.dim == 2:
+                    xs = trace(self.topo, x, o_s, self.n, tau, -1, t_tip, self.tol,
+                               start_vertex=self.nc_block)
+                else:
+                    xs = trace3d(self.topo, x, o_s, self.n, tau, -1, t_tip, self.tol,
+                                 start_vertex=self.nc_block)
                 self._append(xs, first_is_new=True)
                 changed = True
         else:
@@ -284,28 +318,72 @@ class RegionChain:
             # LR_T's boundary whatever the tissue did, whereas the fixed needle line may
             # miss the cell once the nodes have drifted sideways (no shaft constraint).
             # With the points kept on the needle (shaft constraint) the two lines agree.
-            lr = regs[-1]
-            o_s, tau = self._axis_through([ex, ey])
-            xs = trace(self.topo, x, o_s, self.n, tau, lr.cell, t_tip, self.tol)
+            # The walk is the dimension's: in 2D through edges and vertices (re-entries
+            # into the chain are handled by _append); in 3D from the frozen entry point,
+            # told the chain's other cells (it raises LineReentersCell on reaching one).
+            while True:
+                lr = regs[-1]
+                o_s, tau = self._axis_through(p_entry)
+                try:
+                    if self.dim == 2:
+                        xs = trace(self.topo, x, o_s, self.n, tau, lr.cell, t_tip, self.tol)
+                    else:
+                        entry = lr.entry
+                        assert isinstance(entry, MeshPoint)
+                        xs = trace3d(self.topo, x, o_s, self.n, tau, lr.cell, t_tip, self.tol,
+                                     start_point=entry, exclude=self._cellset - {lr.cell})
+                    break
+                except LineReentersCell as err:
+                    # Right at LR_T's entry the line goes back into the previous region's
+                    # cell: the faces there turned past the needle axis, LR_T's stretch has
+                    # zero length. LR_T is dropped (as on retraction) and the previous
+                    # region traced again from its frozen entry.
+                    if not (err.first and len(regs) > 1 and err.cell == regs[-2].cell):
+                        raise ValueError(str(err)) from None
+                    self._cellset.discard(regs.pop().cell)
+                    self._make_tip(len(regs) - 1)
+                    self.num_refolds += 1
+                    changed = True
+                    p_entry = regs[-1].entry.position_list(x)
+            if xs[0].cell != lr.cell:
+                self._reseat_tip(xs[0].cell)
+                changed = True
             if len(xs) > 1:
                 self._append(xs, first_is_new=False)
                 changed = True
-        if regs:
-            self._set_tip_weights(x, ox + t_tip * nx, oy + t_tip * ny)
+        if regs:  # the tip's barycentric coordinates in LR_T (eq. 7)
+            o, n = self._o_list, self._n_list
+            tip = [o[0] + t_tip * n[0], o[1] + t_tip * n[1]] if self.dim == 2 else \
+                [o[0] + t_tip * n[0], o[1] + t_tip * n[1], o[2] + t_tip * n[2]]
+            self._weights[len(regs) - 1, 1] = self._bary(x, self.topo.cell_list[regs[-1].cell], tip)
         return changed
 
     # ------------------------------------------------------------------ internals
+    def _axial(self, p: list) -> float:
+        """Axial coordinate (p - o) · n of a point given as a list."""
+        o, n = self._o_list, self._n_list
+        if self.dim == 2:
+            return (p[0] - o[0]) * n[0] + (p[1] - o[1]) * n[1]
+        return (p[0] - o[0]) * n[0] + (p[1] - o[1]) * n[1] + (p[2] - o[2]) * n[2]
+
     def _axis_through(self, p: list):
         """Origin of the parallel to the axis through point p, and p's axial coordinate.
 
-        Returns (o', tau) with o' = o + δ n⊥ (δ = n × (p - o), n⊥ the left normal), so that
-        the parallel line is o' + t n with the needle's own parameter t, and p = o' + tau n.
+        Returns (o', tau) with o' = o + (p - o) - tau n, so that the parallel line is
+        o' + t n with the needle's own parameter t, and p = o' + tau n. In 2D o' is
+        written o + δ n⊥ (δ = n × (p - o), n⊥ the left normal): the 2D line trace
+        measures its signed distances from n⊥ the same way.
         """
-        ox, oy = float(self.o[0]), float(self.o[1])
-        nx, ny = float(self.n[0]), float(self.n[1])
-        rx, ry = p[0] - ox, p[1] - oy
-        delta = nx * ry - ny * rx
-        return (ox - delta * ny, oy + delta * nx), nx * rx + ny * ry
+        o, n = self._o_list, self._n_list
+        if self.dim == 2:
+            ox, oy = o
+            nx, ny = n
+            rx, ry = p[0] - ox, p[1] - oy
+            delta = nx * ry - ny * rx
+            return (ox - delta * ny, oy + delta * nx), nx * rx + ny * ry
+        r = [p[0] - o[0], p[1] - o[1], p[2] - o[2]]
+        tau = r[0] * n[0] + r[1] * n[1] + r[2] * n[2]
+        return [o[k] + r[k] - tau * n[k] for k in range(3)], tau
 
     def _grow(self, need: int) -> None:
         cap = len(self._cells)
@@ -318,22 +396,46 @@ class RegionChain:
             arr[:cap] = old
             setattr(self, name, arr)
 
-    def _set_end(self, r: int, end: int, ep: EdgePoint, cell: list) -> None:
-        # An edge point: (1 - s, s, 0) on (a, b, the cell's third vertex).
-        third = [v for v in cell if v != ep.a and v != ep.b]
-        self._nodes[r, end] = (ep.a, ep.b, third[0])
-        self._weights[r, end] = (1.0 - ep.s, ep.s, 0.0)
+    def _set_end(self, r: int, end: int, p: Point, cell: list) -> None:
+        # A crossing point: its weights on its blocks, 0 on the cell's other vertices.
+        self._nodes[r, end] = cell
+        w = self._weights[r, end]
+        w[:] = 0.0
+        for b, wb in zip(p.blocks, p.weights):
+            w[cell.index(b)] = wb
+
+    def _set_ratios(self, r: int, lr: LocalRegion) -> None:
+        """The 2D ratio vector of region r from its ends (eq. 10); nothing in 3D."""
+        if self.dim == 2:
+            assert isinstance(lr.entry, EdgePoint) and not isinstance(lr.exit, MeshPoint)
+            lr.ratios = ratio_vector(self.topo.cell_list[lr.cell], lr.entry, lr.exit)
+            self._ratios[r] = lr.ratios
 
     def _make_tip(self, r: int) -> None:
-        """Region r becomes LR_T: keep the frozen entry, drop exit and its ratio."""
+        """Region r becomes LR_T: keep the frozen entry, drop the exit (and its ratio)."""
         lr = self._regions[r]
-        cell = self.topo.cell_list[lr.cell]
         lr.exit = None
-        lr.ratios = ratio_vector(cell, lr.entry, None)
-        self._ratios[r] = lr.ratios
-        self._nodes[r, 1] = cell
+        self._set_ratios(r, lr)
+        self._nodes[r, 1] = self.topo.cell_list[lr.cell]
 
-    def _append(self, xs: List[Crossing], first_is_new: bool) -> None:
+    def _reseat_tip(self, cell: int) -> None:
+        """LR_T moves to another cell around its frozen entry point (a vertex or edge point).
+
+        Once nodes near the line drift, the parallel to the axis through LR_T's entry may
+        only touch LR_T's cell at that point and go on through another cell of the point's
+        star; the tip is in that one, and the entry stays the same point.
+        """
+        r = len(self._regions) - 1
+        lr = self._regions[r]
+        self._cellset.discard(lr.cell)
+        lr.cell = cell
+        self._cellset.add(cell)
+        self._cells[r] = cell
+        self._set_ratios(r, lr)
+        self._set_end(r, 0, lr.entry, self.topo.cell_list[cell])
+        self._nodes[r, 1] = self.topo.cell_list[cell]
+
+    def _append(self, xs: list, first_is_new: bool) -> None:
         """Turn a trace into regions: shaft regions up to the tip's cell, then LR_T."""
         cl = self.topo.cell_list
         regs = self._regions
@@ -344,23 +446,21 @@ class RegionChain:
         self._grow(len(regs) + len(new))
         if not first_is_new:
             # The old LR_T becomes a shaft region: its exit is where the line leaves it
-            # now; entry and exit ratios are frozen from here on (eq. 10).
+            # now; entry and exit are frozen from here on (eq. 10).
             r = len(regs) - 1
             lr = regs[r]
-            lr.exit = xs[0].exit
-            lr.ratios = ratio_vector(cl[lr.cell], lr.entry, lr.exit)
-            self._ratios[r] = lr.ratios
-            self._set_end(r, 1, lr.exit, cl[lr.cell])
+            lr.exit = ex = xs[0].exit
+            self._set_ratios(r, lr)
+            self._set_end(r, 1, ex, cl[lr.cell])
         for i, cr in enumerate(new):
             last = i == len(new) - 1
             cell = cl[cr.cell]
-            ex = None if last else cr.exit
-            lr = LocalRegion(cr.cell, cr.entry, ex, ratio_vector(cell, cr.entry, ex))
+            lr = LocalRegion(cr.cell, cr.entry, None if last else cr.exit)
             r = len(regs)
             regs.append(lr)
             self._cellset.add(cr.cell)
             self._cells[r] = cr.cell
-            self._ratios[r] = lr.ratios
+            self._set_ratios(r, lr)
             self._set_end(r, 0, cr.entry, cell)
             if last:
                 self._nodes[r, 1] = cell
@@ -381,7 +481,7 @@ class RegionChain:
         regs = self._regions
         j = next(k for k, r in enumerate(regs) if r.cell == cell)
         r = regs[j]
-        if r.exit is None or _point_id(r.entry) != _point_id(r.exit):
+        if r.exit is None or r.entry.key != r.exit.key:
             raise ValueError(f"needle line re-enters cell {cell} already in the chain")
         R = len(regs)
         arrays: tuple[np.ndarray, ...] = (self._nodes, self._weights, self._ratios, self._cells)
@@ -390,8 +490,7 @@ class RegionChain:
         del regs[j]
         self._cellset.discard(cell)
 
-    def _set_tip_weights(self, x: np.ndarray, tx: float, ty: float) -> None:
-        r = len(self._regions) - 1
-        i, j, m = self.topo.cell_list[self._regions[r].cell]
-        lam = _bary1(x[i].tolist(), x[j].tolist(), x[m].tolist(), tx, ty)
-        self._weights[r, 1] = lam
+
+#: The tetrahedral chain is the same class (its dimension comes from the topology).
+RegionChain3D = RegionChain
+LocalRegion3D = LocalRegion

@@ -20,6 +20,7 @@ cell); the vectorized global search (all cells) is the fallback only.
 """
 from __future__ import annotations
 
+import math
 from typing import List, NamedTuple, Optional, Tuple
 
 import numpy as np
@@ -27,7 +28,7 @@ import numpy as np
 from needle_dolfinx.geometry.topology import CellTopology
 
 __all__ = [
-    "DEFAULT_TOL", "EdgePoint", "Crossing", "barycentric", "locate", "locate_global",
+    "DEFAULT_TOL", "EdgePoint", "Crossing", "barycentric", "bary1", "locate", "locate_global",
     "enter_cell_at_vertex", "trace",
 ]
 
@@ -49,10 +50,37 @@ class EdgePoint(NamedTuple):
         """Coordinates (2,) of the point in the configuration ``x`` (n_blocks, 2)."""
         return (1.0 - self.s) * x[self.a] + self.s * x[self.b]
 
+    def position_list(self, x: np.ndarray) -> list:
+        """Same as :meth:`position`, as a list (cheap for per-step use)."""
+        s = self.s
+        r = 1.0 - s
+        return [r * pa + s * pb for pa, pb in zip(x[self.a].tolist(), x[self.b].tolist())]
+
     @property
     def is_vertex(self) -> bool:
         """True if the point is a mesh vertex (s = 0 or 1)."""
         return self.s == 0.0 or self.s == 1.0
+
+    @property
+    def blocks(self) -> tuple:
+        """The blocks the point is a combination of (the edge's two ends)."""
+        return (self.a, self.b)
+
+    @property
+    def weights(self) -> tuple:
+        """The point's weights on :attr:`blocks`: (1 - s, s) (eq. 11)."""
+        return (1.0 - self.s, self.s)
+
+    @property
+    def key(self) -> tuple:
+        """The same point however its edge is named (a vertex by itself)."""
+        if self.s == 0.0:
+            return ("v", self.a)
+        if self.s == 1.0:
+            return ("v", self.b)
+        if self.a < self.b:
+            return ("e", self.a, self.b, self.s)
+        return ("e", self.b, self.a, 1.0 - self.s)
 
 
 class Crossing(NamedTuple):
@@ -75,37 +103,108 @@ class Crossing(NamedTuple):
 
 # ---------------------------------------------------------------------- eq. 7
 def barycentric(x: np.ndarray, cells: np.ndarray, c, p: np.ndarray) -> np.ndarray:
-    """Barycentric coordinates of points in cells from signed areas (eq. 7).
+    """Barycentric coordinates of points in cells from signed areas / volumes (eq. 7).
+
+    λ_k is the signed measure of the cell with vertex k replaced by the point, over the
+    cell's: twice the areas of the sub-triangles (eq. 7) in 2D, six times the volumes of
+    the sub-tetrahedra in 3D (:func:`_sub_measures`).
 
     Args:
-        x: (n_blocks, 2) current coordinates.
-        cells: (ncells, 3) counterclockwise cells (``CellTopology.cells``).
+        x: (n_blocks, d) current coordinates.
+        cells: (ncells, d + 1) positively oriented cells (``CellTopology.cells``).
         c: a cell id, or an array (N,) of cell ids.
-        p: a point (2,), or points (N, 2) (one per cell of ``c``, or broadcast).
+        p: a point (d,), or points (N, d) (one per cell of ``c``, or broadcast).
 
     Returns:
-        (3,) or (N, 3): coordinates (λ_i, λ_j, λ_m), summing to 1; all >= 0 inside.
+        (d + 1,) or (N, d + 1): coordinates summing to 1; all >= 0 inside.
     """
-    tri = x[cells[c]]  # (..., 3, 2)
-    p = np.asarray(p, dtype=float)
-    d = tri - p[..., None, :]  # vertices relative to p: better conditioned
-    # Eq. 7 with the tip moved to the origin: twice the area of (p, P_j, P_m), etc.
-    cr = d[..., [1, 2, 0], 0] * d[..., [2, 0, 1], 1] - d[..., [1, 2, 0], 1] * d[..., [2, 0, 1], 0]
-    return cr / cr.sum(axis=-1, keepdims=True)
+    d = x[cells[c]] - np.asarray(p, dtype=float)[..., None, :]  # vertices relative to p
+    lam = _sub_measures(d)
+    return lam / lam.sum(axis=-1, keepdims=True)
 
 
-def _bary1(xa: list, xb: list, xc: list, px: float, py: float) -> Tuple[float, float, float]:
-    """Scalar eq. 7 for one cell given its vertex coordinates as lists (fast path)."""
-    ax, ay = xa[0] - px, xa[1] - py
-    bx, by = xb[0] - px, xb[1] - py
-    cx, cy = xc[0] - px, xc[1] - py
+def _sub_measures(d: np.ndarray) -> np.ndarray:
+    """Signed measures of the sub-simplices (p, other vertices), p at the origin.
+
+    Args:
+        d: (..., d + 1, d) the cells' vertices relative to the point.
+    """
+    if d.shape[-1] == 2:
+        # Eq. 7 with the tip moved to the origin: twice the area of (p, P_j, P_m), etc.
+        return (d[..., [1, 2, 0], 0] * d[..., [2, 0, 1], 1]
+                - d[..., [1, 2, 0], 1] * d[..., [2, 0, 1], 0])
+    d0, d1, d2, d3 = d[..., 0, :], d[..., 1, :], d[..., 2, :], d[..., 3, :]
+
+    def det(a, b, cc):
+        return np.einsum("...i,...i->...", a, np.cross(b, cc))
+
+    # 3D eq. 7: λ_0 ∝ det(d_1, d_2, d_3), λ_1 ∝ -det(d_0, d_2, d_3), ...
+    return np.stack([det(d1, d2, d3), -det(d0, d2, d3), det(d0, d1, d3), -det(d0, d1, d2)],
+                    axis=-1)
+
+
+def _bary_tri(x: np.ndarray, cell: list, p: list) -> tuple:
+    """Scalar eq. 7 for one triangle (fast path: plain floats)."""
+    i, j, m = cell
+    xa, ya = x[i].tolist()
+    xb, yb = x[j].tolist()
+    xc, yc = x[m].tolist()
+    px, py = p[0], p[1]
+    ax, ay = xa - px, ya - py
+    bx, by = xb - px, yb - py
+    cx, cy = xc - px, yc - py
     li = bx * cy - by * cx
     lj = cx * ay - cy * ax
     lm = ax * by - ay * bx
     tot = li + lj + lm
     if tot <= 0.0:  # inverted or degenerate cell: no meaningful coordinates
-        return -np.inf, -np.inf, -np.inf
+        return -math.inf, -math.inf, -math.inf
     return li / tot, lj / tot, lm / tot
+
+
+def _bary_tet(x: np.ndarray, cell: list, p: list) -> tuple:
+    """Scalar 3D eq. 7 for one tetrahedron (fast path: plain floats)."""
+    i, j, k, m = cell
+    ax, ay, az = x[i].tolist()
+    bx, by, bz = x[j].tolist()
+    cx, cy, cz = x[k].tolist()
+    dx, dy, dz = x[m].tolist()
+    px, py, pz = p[0], p[1], p[2]
+    ax, ay, az = ax - px, ay - py, az - pz
+    bx, by, bz = bx - px, by - py, bz - pz
+    cx, cy, cz = cx - px, cy - py, cz - pz
+    dx, dy, dz = dx - px, dy - py, dz - pz
+    # cross products shared by the four minors
+    cd = (cy * dz - cz * dy, cz * dx - cx * dz, cx * dy - cy * dx)
+    bd = (by * dz - bz * dy, bz * dx - bx * dz, bx * dy - by * dx)
+    bc = (by * cz - bz * cy, bz * cx - bx * cz, bx * cy - by * cx)
+    l0 = bx * cd[0] + by * cd[1] + bz * cd[2]
+    l1 = -(ax * cd[0] + ay * cd[1] + az * cd[2])
+    l2 = ax * bd[0] + ay * bd[1] + az * bd[2]
+    l3 = -(ax * bc[0] + ay * bc[1] + az * bc[2])
+    tot = l0 + l1 + l2 + l3
+    if tot <= 0.0:  # inverted or degenerate cell
+        return -math.inf, -math.inf, -math.inf, -math.inf
+    return l0 / tot, l1 / tot, l2 / tot, l3 / tot
+
+
+#: The scalar eq. 7 of one cell, by the dimension: ``BARY1[d](x, cell, p)`` with x the
+#: current coordinates, cell its d + 1 blocks and p the point as a list.
+BARY1 = {2: _bary_tri, 3: _bary_tet}
+
+
+def bary1(x: np.ndarray, cell: list, p: list) -> tuple:
+    """Barycentric coordinates of point ``p`` in one cell (scalar eq. 7, either dimension).
+
+    Args:
+        x: (n_blocks, d) current coordinates.
+        cell: the cell's d + 1 blocks.
+        p: the point's d coordinates.
+
+    Returns:
+        d + 1 coordinates (all -inf for an inverted or degenerate cell).
+    """
+    return BARY1[len(cell) - 1](x, cell, p)
 
 
 # ---------------------------------------------------------------------- location
@@ -114,14 +213,16 @@ def locate_global(topo: CellTopology, x: np.ndarray, p: np.ndarray,
     """Vectorized search of all cells (the fallback of :func:`locate`).
 
     Among the cells containing ``p`` (smallest barycentric coordinate >= -tol) it returns
-    the one where ``p`` is deepest inside, so the answer is deterministic on edges.
+    the one where ``p`` is deepest inside, so the answer is deterministic on facets, edges
+    and vertices.
 
     Returns:
-        (cell, barycentric (3,)), or (-1, None) if no local cell contains ``p``.
+        (cell, barycentric (d + 1,)), or (-1, None) if no local cell contains ``p``.
     """
     if topo.num_cells == 0:
         return -1, None
-    lam = barycentric(x, topo.cells, slice(None), np.asarray(p, dtype=float)[:2])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = barycentric(x, topo.cells, slice(None), np.asarray(p, dtype=float)[:topo.dim])
     m = lam.min(axis=1)
     m[~np.isfinite(m)] = -np.inf
     c = int(np.argmax(m))
@@ -132,44 +233,44 @@ def locate_global(topo: CellTopology, x: np.ndarray, p: np.ndarray,
 
 def locate(topo: CellTopology, x: np.ndarray, p: np.ndarray, start_cell: int = 0,
            tol: float = DEFAULT_TOL) -> Tuple[int, Optional[np.ndarray]]:
-    """Cell containing point ``p`` in the configuration ``x`` (eq. 7).
+    """Cell containing point ``p`` in the configuration ``x`` (eq. 7), in 2D or 3D.
 
-    Walks from ``start_cell`` through neighbours, each time across the edge opposite the
-    most negative barycentric coordinate: O(1) steps when the point moved little since
-    ``start_cell`` was found. If the walk reaches the boundary of the local mesh (the
-    point may be outside, or the local mesh is not convex) or comes back to a cell, the
-    vectorized :func:`locate_global` decides.
+    Walks from ``start_cell`` through neighbours, each time across the facet opposite the
+    most negative barycentric coordinate (``p`` lies beyond that facet's line or plane):
+    O(1) steps when the point moved little since ``start_cell`` was found. If the walk
+    reaches the boundary of the local mesh (the point may be outside, or the local mesh
+    is not convex) or comes back to a cell, the vectorized :func:`locate_global` decides.
 
     Args:
         topo: mesh topology.
-        x: (n_blocks, 2) current coordinates.
-        p: point (2,).
+        x: (n_blocks, d) current coordinates.
+        p: point (d,).
         start_cell: cell to start from (e.g. the previous answer).
-        tol: relative barycentric tolerance; a point on an edge or vertex (within tol)
-            belongs to every cell sharing it, and any of them may be returned.
+        tol: relative barycentric tolerance; a point on a facet, edge or vertex (within
+            tol) belongs to every cell sharing it, and any of them may be returned.
 
     Returns:
-        (cell, barycentric (3,) in the cell's vertex order), or (-1, None) if ``p`` is
+        (cell, barycentric (d + 1,) in the cell's vertex order), or (-1, None) if ``p`` is
         outside the local mesh.
     """
-    cl, nl = topo.cell_list, topo.neighbor_list
+    cl, nl, opp = topo.cell_list, topo.neighbor_list, topo.opposite
     nc = len(cl)
     if nc == 0:
         return -1, None
-    px, py = float(p[0]), float(p[1])
+    dim = topo.dim
+    kernel = BARY1[dim]
+    pl = [float(v) for v in p[:dim]]
     c = int(start_cell) if 0 <= start_cell < nc else 0
     visited = set()
     for _ in range(nc):
-        i, j, m = cl[c]
-        lam = _bary1(x[i].tolist(), x[j].tolist(), x[m].tolist(), px, py)
-        k = 0 if lam[0] <= lam[1] and lam[0] <= lam[2] else (1 if lam[1] <= lam[2] else 2)
+        lam = kernel(x, cl[c], pl)
+        k = min(range(dim + 1), key=lam.__getitem__)  # the first most negative
         if lam[k] >= -tol:
             return c, np.array(lam)
-        if lam[k] == -np.inf:
+        if lam[k] == -math.inf:
             break
         visited.add(c)
-        # Vertex k is opposite edge (k + 1) % 3; p lies beyond that edge's line.
-        nxt = nl[c][(k + 1) % 3]
+        nxt = nl[c][opp[k]]  # across the facet opposite vertex k
         if nxt < 0 or nxt in visited:
             break
         c = nxt
@@ -262,24 +363,45 @@ def _exit_from_edge(line: _Line, cell: list, e: int):
 def _clip_cell(line: _Line, cell: list):
     """Where the line meets a cell, from the per-vertex signs (no entry known).
 
+    The features are the cell's vertices on the line and its edges whose ends have
+    opposite strict signs; the entry is the first of lowest t, the exit the first of
+    highest t (vertices before edges, in local order).
+
     Returns:
         (entry, t_in, exit, t_out, exit kind), or None if the line misses the cell.
     """
-    pts = []  # (t, EdgePoint, kind)
     info = [line.dt(v) for v in cell]
+    lo = hi = None  # (t, kind) of the extreme features so far
     for k in range(3):
         if info[k][2] == 0:
-            pts.append((info[k][1], _vertex_point(cell, k), ("v", k)))
+            t = info[k][1]
+            if lo is None or t < lo[0]:
+                lo = (t, ("v", k))
+            if hi is None or t > hi[0]:
+                hi = (t, ("v", k))
+    ratio = {}
     for e in range(3):
-        sa, sb = info[e][2], info[(e + 1) % 3][2]
+        da, ta, sa = info[e]
+        db, tb, sb = info[(e + 1) % 3]
         if sa != 0 and sb != 0 and sa != sb:
-            ep, t = line.edge_point(cell[e], cell[(e + 1) % 3])
-            pts.append((t, ep, ("e", e)))
-    if not pts:
+            # the crossing of edge e as in _Line.edge_point, from the signs already at hand
+            r = min(max(da / (da - db), 0.0), 1.0)
+            ratio[e] = r
+            t = (1.0 - r) * ta + r * tb
+            if lo is None or t < lo[0]:
+                lo = (t, ("e", e))
+            if hi is None or t > hi[0]:
+                hi = (t, ("e", e))
+    if lo is None or hi is None:
         return None
-    lo = min(pts, key=lambda q: q[0])
-    hi = max(pts, key=lambda q: q[0])
-    return lo[1], lo[0], hi[1], hi[0], hi[2]
+
+    def point(kind):
+        k = kind[1]
+        if kind[0] == "v":
+            return _vertex_point(cell, k)
+        return EdgePoint(cell[k], cell[(k + 1) % 3], ratio[k])
+
+    return point(lo[1]), lo[0], point(hi[1]), hi[0], hi[1]
 
 
 def _corner_class(line: _Line, cell: list, k: int) -> int:

@@ -1,16 +1,8 @@
-"""Tip location by signed volumes (the 3D form of eq. 7) and the needle line's trace
-through tetrahedra.
+"""The needle line's trace through tetrahedra (the 3D line trace of the region chain).
 
-Eq. 7 in 3D. With the tip p and a positively oriented tetrahedron (P_0, P_1, P_2, P_3),
-the barycentric coordinate λ_k is the signed volume of the tetrahedron with P_k replaced
-by p over the cell's volume; written with d_k = P_k - p (better conditioned),
-
-    λ_0 ∝ det(d_1, d_2, d_3), λ_1 ∝ -det(d_0, d_2, d_3),
-    λ_2 ∝ det(d_0, d_1, d_3), λ_3 ∝ -det(d_0, d_1, d_2),
-
-whose sum is det(P_1 - P_0, P_2 - P_0, P_3 - P_0) = 6 V. All λ >= 0 exactly when p is in
-the cell. The walk steps across the face opposite the most negative λ (face f is opposite
-vertex f, so that is ``neighbors[c, argmin λ]``).
+Tip location by signed volumes (the 3D form of eq. 7) is :func:`..tip.locate`, one walk
+for both dimensions; this module holds what is specific to 3D: how a straight line meets
+the faces, edges and vertices of tetrahedra.
 
 The line trace. The needle line p(t) = o + t n is projected along n on the plane
 normal to it: a vertex v maps to q_v = ((x_v - o)·e_1, (x_v - o)·e_2) (e_1, e_2, n
@@ -43,12 +35,11 @@ from typing import List, NamedTuple, Optional, Tuple
 
 import numpy as np
 
-from needle_dolfinx.geometry.tet_topology import TetTopology
+from needle_dolfinx.geometry.tip import DEFAULT_TOL
+from needle_dolfinx.geometry.topology import CellTopology
 
-__all__ = ["DEFAULT_TOL", "MeshPoint", "Crossing3D", "LineReentersCell", "barycentric3d",
-           "locate3d", "locate3d_global", "normal_basis", "trace3d"]
-
-DEFAULT_TOL = 1e-10
+__all__ = ["DEFAULT_TOL", "MeshPoint", "Crossing3D", "LineReentersCell", "normal_basis",
+           "trace3d"]
 
 
 class MeshPoint(NamedTuple):
@@ -95,117 +86,6 @@ class Crossing3D(NamedTuple):
     exit: MeshPoint
     t_in: float
     t_out: float
-
-
-# ---------------------------------------------------------------------- eq. 7 in 3D
-def barycentric3d(x: np.ndarray, cells: np.ndarray, c, p: np.ndarray) -> np.ndarray:
-    """Barycentric coordinates of points in tetrahedra from signed volumes (3D eq. 7).
-
-    Args:
-        x: (n_blocks, 3) current coordinates.
-        cells: (ncells, 4) positively oriented cells (``TetTopology.cells``).
-        c: a cell id, or an array (N,) of cell ids.
-        p: a point (3,), or points (N, 3).
-
-    Returns:
-        (4,) or (N, 4): λ_0..λ_3, summing to 1; all >= 0 inside.
-    """
-    d = x[cells[c]] - np.asarray(p, dtype=float)[..., None, :]  # (..., 4, 3)
-    d0, d1, d2, d3 = d[..., 0, :], d[..., 1, :], d[..., 2, :], d[..., 3, :]
-
-    def det(a, b, cc):
-        return np.einsum("...i,...i->...", a, np.cross(b, cc))
-
-    lam = np.stack([det(d1, d2, d3), -det(d0, d2, d3), det(d0, d1, d3), -det(d0, d1, d2)],
-                   axis=-1)
-    return lam / lam.sum(axis=-1, keepdims=True)
-
-
-def _bary1(P: list, px: float, py: float, pz: float) -> Tuple[float, float, float, float]:
-    """Scalar 3D eq. 7 for one cell given its four vertices as lists (fast path)."""
-    (ax, ay, az), (bx, by, bz), (cx, cy, cz), (dx, dy, dz) = P
-    ax, ay, az = ax - px, ay - py, az - pz
-    bx, by, bz = bx - px, by - py, bz - pz
-    cx, cy, cz = cx - px, cy - py, cz - pz
-    dx, dy, dz = dx - px, dy - py, dz - pz
-    # cross products shared by the four minors
-    cd = (cy * dz - cz * dy, cz * dx - cx * dz, cx * dy - cy * dx)
-    bd = (by * dz - bz * dy, bz * dx - bx * dz, bx * dy - by * dx)
-    bc = (by * cz - bz * cy, bz * cx - bx * cz, bx * cy - by * cx)
-    l0 = bx * cd[0] + by * cd[1] + bz * cd[2]
-    l1 = -(ax * cd[0] + ay * cd[1] + az * cd[2])
-    l2 = ax * bd[0] + ay * bd[1] + az * bd[2]
-    l3 = -(ax * bc[0] + ay * bc[1] + az * bc[2])
-    tot = l0 + l1 + l2 + l3
-    if tot <= 0.0:  # inverted or degenerate cell
-        return -math.inf, -math.inf, -math.inf, -math.inf
-    return l0 / tot, l1 / tot, l2 / tot, l3 / tot
-
-
-# ---------------------------------------------------------------------- location
-def locate3d_global(topo: TetTopology, x: np.ndarray, p: np.ndarray,
-                    tol: float = DEFAULT_TOL) -> Tuple[int, Optional[np.ndarray]]:
-    """Vectorized search of all cells (the fallback of :func:`locate3d`).
-
-    Returns the cell where ``p`` is deepest inside among those containing it (smallest
-    barycentric coordinate >= -tol), so the answer is deterministic on faces and edges.
-
-    Returns:
-        (cell, barycentric (4,)), or (-1, None) if no local cell contains ``p``.
-    """
-    if topo.num_cells == 0:
-        return -1, None
-    with np.errstate(invalid="ignore", divide="ignore"):
-        lam = barycentric3d(x, topo.cells, slice(None), np.asarray(p, dtype=float)[:3])
-    m = lam.min(axis=1)
-    m[~np.isfinite(m)] = -np.inf
-    c = int(np.argmax(m))
-    if m[c] >= -tol:
-        return c, lam[c]
-    return -1, None
-
-
-def locate3d(topo: TetTopology, x: np.ndarray, p: np.ndarray, start_cell: int = 0,
-             tol: float = DEFAULT_TOL) -> Tuple[int, Optional[np.ndarray]]:
-    """Tetrahedron containing point ``p`` in the configuration ``x`` (3D eq. 7).
-
-    Walks from ``start_cell`` across the face opposite the most negative barycentric
-    coordinate: O(1) steps when the point moved little since ``start_cell`` was found.
-    If the walk reaches the boundary of the local mesh or comes back to a cell, the
-    vectorized :func:`locate3d_global` decides.
-
-    Args:
-        topo: mesh topology.
-        x: (n_blocks, 3) current coordinates.
-        p: point (3,).
-        start_cell: cell to start from (e.g. the previous answer).
-        tol: relative barycentric tolerance; a point on a face, edge or vertex (within
-            tol) belongs to every cell sharing it, and any of them may be returned.
-
-    Returns:
-        (cell, barycentric (4,) in the cell's vertex order), or (-1, None) if ``p`` is
-        outside the local mesh.
-    """
-    cl, nl = topo.cell_list, topo.neighbor_list
-    nc = len(cl)
-    if nc == 0:
-        return -1, None
-    px, py, pz = float(p[0]), float(p[1]), float(p[2])
-    c = int(start_cell) if 0 <= start_cell < nc else 0
-    visited = set()
-    for _ in range(nc):
-        lam = _bary1([x[v].tolist() for v in cl[c]], px, py, pz)
-        k = min(range(4), key=lam.__getitem__)
-        if lam[k] >= -tol:
-            return c, np.array(lam)
-        if lam[k] == -math.inf:
-            break
-        visited.add(c)
-        nxt = nl[c][k]  # across the face opposite vertex k: p lies beyond its plane
-        if nxt < 0 or nxt in visited:
-            break
-        c = nxt
-    return locate3d_global(topo, x, p, tol)
 
 
 # ---------------------------------------------------------------------- line trace
@@ -333,7 +213,7 @@ class _Line3:
         return lo[1], lo[0], hi[1], hi[0]
 
 
-def _enter(topo: TetTopology, line: _Line3, point: MeshPoint, t_in: float,
+def _enter(topo: CellTopology, line: _Line3, point: MeshPoint, t_in: float,
            exclude) -> Tuple[int, Optional[MeshPoint], float]:
     """The cell around a vertex or edge point that the line enters going forward from it.
 
@@ -364,7 +244,7 @@ def _enter(topo: TetTopology, line: _Line3, point: MeshPoint, t_in: float,
     return best
 
 
-def trace3d(topo: TetTopology, x: np.ndarray, o: np.ndarray, n: np.ndarray, t_start: float,
+def trace3d(topo: CellTopology, x: np.ndarray, o: np.ndarray, n: np.ndarray, t_start: float,
             start_cell: int, t_end: float, tol: float = DEFAULT_TOL,
             start_vertex: Optional[int] = None, start_point: Optional[MeshPoint] = None,
             exclude=()) -> List[Crossing3D]:
@@ -461,7 +341,7 @@ class LineReentersCell(ValueError):
         self.first = first
 
 
-def _next_cell(topo: TetTopology, line: _Line3, c: int, ex: MeshPoint, t_out: float,
+def _next_cell(topo: CellTopology, line: _Line3, c: int, ex: MeshPoint, t_out: float,
                visited: set, exclude: set, t_end: float, first: bool = False):
     """(next cell, its exit, t_out) after leaving cell c at ``ex``.
 
@@ -497,7 +377,7 @@ def _next_cell(topo: TetTopology, line: _Line3, c: int, ex: MeshPoint, t_out: fl
     return nxt, ex_next, t_next
 
 
-def _walk(topo: TetTopology, line: _Line3, out: list, visited: set, exclude: set,
+def _walk(topo: CellTopology, line: _Line3, out: list, visited: set, exclude: set,
           t_end: float, first: bool = False) -> List[Crossing3D]:
     """Extend the crossings ``out`` cell by cell until the exit reaches ``t_end``."""
     c, ex, t_out = out[-1].cell, out[-1].exit, out[-1].t_out

@@ -1,17 +1,22 @@
-"""P1 triangle-mesh topology as plain numpy arrays, built once.
+"""P1 simplex-mesh topology (triangles or tetrahedra) as plain numpy arrays, built once.
 
 The needle geometry (tip location, line tracing, local regions) runs every time step, so
 it must not call DOLFINx: :class:`CellTopology` copies what it needs out of a P1 vector
 function space once, and everything afterwards is numpy (or plain Python on the few
-cells along the needle).
+cells along the needle). One class serves both dimensions: the cell type (d + 1 vertices
+a cell, d = 2 or 3) is read from the cells' shape, and only the numbering of a cell's
+facets is dimension-specific (:data:`FACETS`).
 
 Conventions (``docs/design.md``):
 
-- Cell vertices are P1 dof *blocks* (rows of ``x = X + u.reshape(-1, 2)``), reordered so
-  that every cell is counterclockwise in the reference configuration. Local vertices
-  0, 1, 2 are the paper's P_i, P_j, P_m.
-- Edge ``e`` of a cell joins local vertices ``e`` and ``(e + 1) % 3``: edge 0 = P_iP_j,
-  edge 1 = P_jP_m, edge 2 = P_mP_i (the order of the ratio vector, eq. 10).
+- Cell vertices are P1 dof *blocks* (rows of ``x = X + u.reshape(-1, d)``), reordered so
+  that every cell is positively oriented in the reference configuration,
+  det(x_1 - x_0, ..., x_d - x_0) > 0 (counterclockwise triangles). Local vertices
+  0, 1, 2 of a triangle are the paper's P_i, P_j, P_m.
+- Triangles: facet (edge) ``e`` joins local vertices ``e`` and ``(e + 1) % 3``: edge 0 =
+  P_iP_j, edge 1 = P_jP_m, edge 2 = P_mP_i (the order of the ratio vector, eq. 10); it is
+  opposite vertex ``(e + 2) % 3``.
+- Tetrahedra: facet (face) ``f`` is the face opposite local vertex ``f``.
 
 Under MPI every array is the calling rank's *local* mesh: owned cells followed by ghost
 cells, and owned dof blocks followed by ghost blocks, as DOLFINx numbers them locally.
@@ -24,21 +29,49 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["CellTopology"]
+__all__ = ["CellTopology", "TetTopology", "FACETS", "signed_volumes"]
+
+#: Local vertices of each facet, by the dimension d: facet k of a cell is
+#: ``cell[FACETS[d][k]]``.
+FACETS = {2: np.array([[0, 1], [1, 2], [2, 0]]),
+          3: np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])}
+
+#: The facet opposite each local vertex, by the dimension (the walk of eq. 7 steps
+#: across the facet opposite the most negative barycentric coordinate).
+OPPOSITE = {2: [1, 2, 0], 3: [0, 1, 2, 3]}
+
+
+def signed_volumes(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """d! times the signed measure of each simplex, det(x_1 - x_0, ..., x_d - x_0).
+
+    Args:
+        x: (n_blocks, d) coordinates.
+        cells: (ncells, d + 1) vertex ids.
+
+    Returns:
+        (ncells,) twice the signed areas (d = 2) or six times the signed volumes (d = 3).
+    """
+    p = x[cells]
+    if cells.shape[1] == 3:
+        a, b = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+        return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    a, b, c = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]
+    return np.einsum("ij,ij->i", a, np.cross(b, c))
 
 
 class CellTopology:
-    """Triangles, reference coordinates, cell neighbours and vertex stars of a P1 mesh.
+    """Simplices, reference coordinates, facet neighbours and vertex stars of a P1 mesh.
 
     Attributes:
-        cells: (ncells, 3) int32 dof-block ids per cell, counterclockwise in ``X``.
-        X: (nblocks, 2) float64 reference coordinates of each dof block.
-        neighbors: (ncells, 3) int32; ``neighbors[c, e]`` is the cell across edge ``e``
-            (local vertices ``e``, ``(e + 1) % 3``) of cell ``c``, -1 on the boundary of
-            the local mesh.
+        dim: 2 (triangles) or 3 (tetrahedra).
+        cells: (ncells, dim + 1) int32 dof-block ids per cell, positively oriented in ``X``.
+        X: (nblocks, dim) float64 reference coordinates of each dof block.
+        neighbors: (ncells, dim + 1) int32; ``neighbors[c, k]`` is the cell across facet
+            ``k`` of cell ``c`` (:data:`FACETS`), -1 on the boundary of the local mesh.
+        opposite: the facet opposite each local vertex (:data:`OPPOSITE`).
         star_ptr: (nblocks + 1,) int64 CSR offsets of the vertex -> cells star.
-        star_cells: (3 * ncells,) int32 CSR cell ids: the cells around block ``v`` are
-            ``star_cells[star_ptr[v]:star_ptr[v + 1]]``.
+        star_cells: ((dim + 1) * ncells,) int32 CSR cell ids: the cells around block ``v``
+            are ``star_cells[star_ptr[v]:star_ptr[v + 1]]``.
         h_min: shortest edge length in the reference configuration.
         num_owned_cells: cells owned by this rank (the first ones); all of them in serial.
         num_owned_blocks: dof blocks owned by this rank (the first ones).
@@ -48,56 +81,64 @@ class CellTopology:
                  num_owned_cells: Optional[int] = None,
                  num_owned_blocks: Optional[int] = None) -> None:
         cells = np.array(cells, dtype=np.int32, copy=True)
-        X = np.ascontiguousarray(np.asarray(X, dtype=np.float64)[:, :2])
-        if cells.ndim != 2 or cells.shape[1] != 3:
-            raise ValueError(f"cells must have shape (ncells, 3), got {cells.shape}")
+        if cells.ndim != 2 or cells.shape[1] not in (3, 4):
+            raise ValueError(f"cells must have shape (ncells, 3) (triangles) or (ncells, 4) "
+                             f"(tetrahedra), got {cells.shape}")
+        nv = cells.shape[1]
+        dim = nv - 1
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] < dim:
+            raise ValueError(f"X must have {dim} coordinates per block, got shape {X.shape}")
+        X = np.ascontiguousarray(X[:, :dim])
         if cells.size and (cells.min() < 0 or cells.max() >= len(X)):
             raise ValueError("cells refer to blocks outside X")
-        nb = len(X)
+        nb, nc = len(X), len(cells)
 
-        # Orientation: swap the last two vertices of every clockwise cell, so that the
-        # signed areas (eq. 7) are positive inside every cell in the reference state.
-        p0, p1, p2 = X[cells[:, 0]], X[cells[:, 1]], X[cells[:, 2]]
-        area2 = ((p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1])
-                 - (p1[:, 1] - p0[:, 1]) * (p2[:, 0] - p0[:, 0]))
-        if np.any(area2 == 0.0):
-            raise ValueError(f"{int(np.sum(area2 == 0.0))} degenerate (zero-area) cells")
-        cw = area2 < 0.0
-        cells[cw, 1], cells[cw, 2] = cells[cw, 2].copy(), cells[cw, 1].copy()
+        # Orientation: swap the last two vertices of every negative cell, so that the
+        # signed areas / volumes (eq. 7) are positive inside every cell in the reference
+        # state.
+        vol = signed_volumes(X, cells) if nc else np.zeros(0)
+        if np.any(vol == 0.0):
+            kind = "zero-area" if dim == 2 else "zero-volume"
+            raise ValueError(f"{int(np.sum(vol == 0.0))} degenerate ({kind}) cells")
+        neg = vol < 0.0
+        cells[neg, dim - 1], cells[neg, dim] = cells[neg, dim].copy(), cells[neg, dim - 1].copy()
 
-        # Neighbours: key every edge by its sorted vertex pair; the two half-edges of an
-        # interior edge are adjacent after sorting the keys.
-        nc = len(cells)
-        a = cells.ravel()  # vertex e of cell c at 3c + e
-        b = cells[:, [1, 2, 0]].ravel()  # vertex e + 1
-        lo = np.minimum(a, b).astype(np.int64)
-        hi = np.maximum(a, b).astype(np.int64)
-        key = lo * nb + hi
-        order = np.argsort(key, kind="stable")
-        ks = key[order]
-        if len(ks) > 2 and np.any(ks[2:] == ks[:-2]):
-            raise ValueError("non-manifold mesh: an edge is shared by more than two cells")
-        same = ks[1:] == ks[:-1]
+        # Facet neighbours: facet k of cell c keyed by its sorted vertices; the two copies
+        # of an interior facet are adjacent after a stable sort of the keys.
+        facets = np.sort(cells[:, FACETS[dim]], axis=2).reshape(-1, dim).astype(np.int64)
+        order = np.lexsort(facets.T[::-1])  # facet k of cell c at nv c + k
+        fs = facets[order]
+        same = np.all(fs[1:] == fs[:-1], axis=1)
+        if len(fs) > 2 and np.any(same[1:] & same[:-1]):
+            what = "an edge" if dim == 2 else "a face"
+            raise ValueError(f"non-manifold mesh: {what} is shared by more than two cells")
         h1, h2 = order[:-1][same], order[1:][same]
-        nbr = np.full(3 * nc, -1, dtype=np.int32)
-        nbr[h1] = h2 // 3
-        nbr[h2] = h1 // 3
+        nbr = np.full(nv * nc, -1, dtype=np.int32)
+        nbr[h1] = h2 // nv
+        nbr[h2] = h1 // nv
 
         # Vertex star (CSR): the cells around each block, for passing through vertices.
         flat = cells.ravel()
         star_order = np.argsort(flat, kind="stable")
-        counts = np.bincount(flat, minlength=nb)
         star_ptr = np.zeros(nb + 1, dtype=np.int64)
-        np.cumsum(counts, out=star_ptr[1:])
+        np.cumsum(np.bincount(flat, minlength=nb), out=star_ptr[1:])
 
-        edge_len = np.hypot(*(X[b] - X[a]).T) if nc else np.zeros(0)
+        if nc:
+            ii, jj = np.triu_indices(nv, 1)
+            e = X[cells[:, jj]] - X[cells[:, ii]]
+            h_min = float(np.sqrt((e * e).sum(-1)).min())
+        else:
+            h_min = 0.0
 
+        self.dim: int = dim
         self.cells: np.ndarray = cells
         self.X: np.ndarray = X
-        self.neighbors: np.ndarray = nbr.reshape(nc, 3)
+        self.neighbors: np.ndarray = nbr.reshape(nc, nv)
+        self.opposite: list = OPPOSITE[dim]
         self.star_ptr: np.ndarray = star_ptr
-        self.star_cells: np.ndarray = (star_order // 3).astype(np.int32)
-        self.h_min: float = float(edge_len.min()) if nc else 0.0
+        self.star_cells: np.ndarray = (star_order // nv).astype(np.int32)
+        self.h_min: float = h_min
         self.num_owned_cells: int = nc if num_owned_cells is None else int(num_owned_cells)
         self.num_owned_blocks: int = nb if num_owned_blocks is None else int(num_owned_blocks)
         # Python lists of the same data: the per-step code walks a handful of cells,
@@ -110,36 +151,38 @@ class CellTopology:
     # ------------------------------------------------------------------ constructors
     @classmethod
     def from_arrays(cls, cells: np.ndarray, X: np.ndarray) -> "CellTopology":
-        """Topology of a triangle mesh given as arrays (serial, no DOLFINx needed).
+        """Topology of a triangle or tetrahedral mesh given as arrays (serial, no DOLFINx).
 
         Args:
-            cells: (ncells, 3) vertex ids, any orientation.
-            X: (nvertices, 2) (or (nvertices, 3)) reference coordinates.
+            cells: (ncells, d + 1) vertex ids, any orientation (d = 2 or 3).
+            X: (nvertices, d) (or more columns: the first d are used) reference coordinates.
+
+        Returns:
+            The topology; its dimension is that of the cells.
         """
         return cls(cells, X)
 
     @classmethod
     def from_space(cls, V) -> "CellTopology":
-        """Topology of a P1 vector function space (DOLFINx), built once.
+        """Topology of a P1 vector function space (DOLFINx) on triangles or tetrahedra.
 
         Args:
-            V: P1 vector Lagrange space on a triangle mesh. Its dof blocks are the mesh
-                vertices; ``x = X + u.x.array.reshape(-1, 2)`` are their current positions.
+            V: P1 vector Lagrange space. Its dof blocks are the mesh vertices;
+                ``x = X + u.x.array.reshape(-1, d)`` are their current positions.
 
         Returns:
             The rank's local topology (owned cells then ghosts; owned blocks then ghosts).
         """
         from needle_dolfinx import compat  # DOLFINx only at construction
 
-        cells = compat.dofmap_array(V)
-        if cells.shape[1] != 3:
-            raise ValueError(f"expected a P1 space on triangles, got {cells.shape[1]} "
-                             "dofs per cell")
-        X = V.tabulate_dof_coordinates()[:, :2]
         tdim = V.mesh.topology.dim
-        n_own_cells = V.mesh.topology.index_map(tdim).size_local
-        n_own_blocks = V.dofmap.index_map.size_local
-        return cls(cells, X, n_own_cells, n_own_blocks)
+        cells = compat.dofmap_array(V)
+        if cells.shape[1] != tdim + 1:
+            kind = {2: "triangles", 3: "tetrahedra"}.get(tdim, f"{tdim}D cells")
+            raise ValueError(f"expected a P1 space on {kind}, got {cells.shape[1]} dofs per cell")
+        X = V.tabulate_dof_coordinates()[:, :tdim]
+        return cls(cells, X, V.mesh.topology.index_map(tdim).size_local,
+                   V.dofmap.index_map.size_local)
 
     # ------------------------------------------------------------------ queries
     @property
@@ -159,3 +202,12 @@ class CellTopology:
     def star_list(self, v: int) -> list:
         """Same as :meth:`star`, as a Python list (cheap for per-step use)."""
         return self._star_cells_list[self._star_ptr_list[v]:self._star_ptr_list[v + 1]]
+
+    def edge_star_list(self, a: int, b: int) -> list:
+        """Cells that have both blocks ``a`` and ``b`` as vertices (the cells around an edge)."""
+        cl = self.cell_list
+        return [c for c in self.star_list(a) if b in cl[c]]
+
+
+#: The tetrahedral topology is the same class (its dimension comes from the cells).
+TetTopology = CellTopology

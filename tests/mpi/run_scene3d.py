@@ -15,7 +15,7 @@ import sys
 import numpy as np
 from mpi4py import MPI
 
-from needle_dolfinx.geometry.regions3d import RegionChain3D
+from needle_dolfinx.geometry.regions import RegionChain
 from needle_dolfinx.scene import load
 from needle_dolfinx.simulation import Simulation
 
@@ -31,7 +31,7 @@ def scene(tilt: float, x_contact: float):
 
 def path_owners(sim, comm) -> set:
     """Processes owning nodes of the cells the needle line crosses, in the reference mesh."""
-    chain = RegionChain3D(sim.topo, sim.needle.origin, sim.needle.n, sim.nc_block)
+    chain = RegionChain(sim.topo, sim.needle.origin, sim.needle.n, sim.nc_block)
     chain.update(sim.X, sim.needle.max_depth)
     nodes = np.unique(chain.nodes)
     mine = bool(sim.band.owned[nodes].any())
