@@ -169,36 +169,47 @@ class _Line3:
         key = (a, b, c)
         if key in self.fcache:
             return self.fcache[key]
-        cab, sab, _, _ = self.edge(a, b)
-        cbc, sbc, _, _ = self.edge(b, c)
-        cac, sac, _, _ = self.edge(a, c)
+        return self._face(key, self.edge(a, b), self.edge(b, c), self.edge(a, c))
+
+    def _face(self, key: tuple, eab: tuple, ebc: tuple, eac: tuple) -> Optional[Tuple[MeshPoint, float]]:
+        """:meth:`face` of ``key`` = (a, b, c) from its three edges' decisions."""
+        cab, sab = eab[0], eab[1]
+        cbc, sbc = ebc[0], ebc[1]
+        cac, sac = eac[0], eac[1]
         r = None
         # sides of the cycle a -> b -> c -> a: σ(a, b), σ(b, c), σ(c, a) = -σ(a, c)
         if sab != 0 and sab == sbc and sab == -sac:
+            a, b, c = key
             la, lb, lc = cbc, -cac, cab  # origin's barycentric coordinates (areas)
             tot = la + lb + lc
             la, lb, lc = la / tot, lb / tot, lc / tot
             ta, tb, tc = self.vertex(a)[2], self.vertex(b)[2], self.vertex(c)[2]
-            r = (MeshPoint((a, b, c), (la, lb, lc)), la * ta + lb * tb + lc * tc)
+            r = (MeshPoint(key, (la, lb, lc)), la * ta + lb * tb + lc * tc)
         self.fcache[key] = r
         return r
 
     def features(self, cell: list) -> List[Tuple[float, MeshPoint]]:
-        """Every point where the line meets the cell's boundary, with its τ."""
+        """Every point where the line meets the cell's boundary, with its τ: the vertices
+        on the line (in the cell's order), the edges holding it, the faces crossed inside
+        (each in ascending order of its blocks)."""
         out = []
         for v in cell:
             q1, q2, tau, on = self.vertex(v)
             if on:
                 out.append((tau, MeshPoint((v,), (1.0,))))
-        s = sorted(cell)
-        for i in range(4):
-            for j in range(i + 1, 4):
-                _, _, pt, t = self.edge(s[i], s[j])
-                if pt is not None:
-                    out.append((t, pt))
-        for skip in range(4):
-            f = [s[k] for k in range(4) if k != skip]
-            r = self.face(f[0], f[1], f[2])
+        s0, s1, s2, s3 = sorted(cell)
+        edge = self.edge
+        # the six edges once (their pairs of sorted local indices), then the four faces
+        # from them: the faces of a cell share its edges
+        e01, e02, e03 = edge(s0, s1), edge(s0, s2), edge(s0, s3)
+        e12, e13, e23 = edge(s1, s2), edge(s1, s3), edge(s2, s3)
+        for e in (e01, e02, e03, e12, e13, e23):
+            if e[2] is not None:
+                out.append((e[3], e[2]))
+        fc = self.fcache
+        for key, eab, ebc, eac in (((s1, s2, s3), e12, e23, e13), ((s0, s2, s3), e02, e23, e03),
+                                   ((s0, s1, s3), e01, e13, e03), ((s0, s1, s2), e01, e12, e02)):
+            r = fc[key] if key in fc else self._face(key, eab, ebc, eac)
             if r is not None:
                 out.append((r[1], r[0]))
         return out
