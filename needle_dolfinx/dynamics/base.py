@@ -13,14 +13,24 @@ the LCM (shaft constraint, implicit friction), which the LCM hook solves inside 
 (bilinear forms, the matrices assembled and factorized once) and
 :class:`~.nonlinear.NonlinearDynamics` (forms given by their residual, Newton) implement
 ``step`` and ``set_state``.
+
+One-off constrained solves (the initial acceleration a_0 = M⁻¹(F - F_int), the static
+equilibrium F_int(u) = F) go through one helper, :meth:`Dynamics._solve_constrained`, on
+operators factorized and kept by :meth:`Dynamics._factorized`; the static equilibrium is a
+Newton iteration on it (:meth:`Dynamics._newton`: one correction for a linear form).
+:meth:`Dynamics.static_solution` leaves the state as it is (a static reference next to a
+dynamic run costs one factorization of the static operator, kept for later calls);
+:meth:`Dynamics.solve_static` moves the state there.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable, Protocol
 
 import numpy as np
 import ufl
 from mpi4py import MPI
+from petsc4py import PETSc
 
 from dolfinx import fem
 
@@ -29,11 +39,37 @@ from needle_dolfinx.numerics import kernels
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.numerics.solvers import CholeskyHalves, factorized_solver
 
-__all__ = ["LoadHook", "LCMHook", "Dynamics"]
+__all__ = ["LoadHook", "LCMHook", "Dynamics", "NewtonError", "StaticEquilibrium"]
 
 #: A load hook: ``hook(t_alpha, f)`` adds nodal forces (N) into the owned entries of the
 #: local array ``f`` (owned dofs then ghosts, unrolled: dof = 2*block + component).
 LoadHook = Callable[[float, np.ndarray], None]
+
+
+class NewtonError(RuntimeError):
+    """Newton's iteration did not converge; the message gives the residual history."""
+
+
+@dataclass
+class StaticEquilibrium:
+    """A static equilibrium F_int(u) = F(t) (v = a = 0), computed beside the state.
+
+    Attributes:
+        t: the time of the loads (and prescribed values), s.
+        u: displacement, local array (owned + ghosts), m.
+        du: u minus the state's displacement when it was solved, local array, m.
+        residual: F_int(u) - F(t) on the owned dofs, unconstrained (the support forces on
+            the fixed rows), N.
+        reaction: the force the support exerts on the tissue, (bs,), N.
+        history: 2-norms of the residual over the free dofs, one per Newton iterate.
+    """
+
+    t: float
+    u: np.ndarray
+    du: np.ndarray
+    residual: np.ndarray
+    reaction: np.ndarray
+    history: list[float]
 
 
 class LCMHook(Protocol):
@@ -77,6 +113,8 @@ class Dynamics:
         energy: kinetic, strain, dissipated energy and external work, J.
         reaction: the force the support exerts on the tissue, (bs,), N.
         t, steps, factorizations: the clock, solved steps, factorizations made.
+        history: residual norms of the last Newton iteration (a step of
+            NonlinearDynamics, or a static solve); a diagnostic, not part of the state.
     """
 
     def __init__(self, V, tissue, fixed_facets: np.ndarray, scheme: GeneralizedAlpha,
@@ -105,6 +143,9 @@ class Dynamics:
         self.factorizations = 0
         self.energy = {"kinetic": 0.0, "strain": 0.0, "dissipated": 0.0, "external_work": 0.0}
         self.reaction = np.zeros(self.bs)
+        self.history: list[float] = []
+        #: operators of the one-off solves, factorized once and kept: key -> (form, A, ksp)
+        self._operators: dict[str, tuple[fem.FormMetaClass, PETSc.Mat, PETSc.KSP]] = {}
 
     # -- what a subclass implements ---------------------------------------------------
     def step(self) -> None:
@@ -115,6 +156,39 @@ class Dynamics:
                   a: np.ndarray | None = None, t: float | None = None) -> None:
         """Set (u, v, a, t); arrays are local (owned + ghosts)."""
         raise NotImplementedError
+
+    def _static_equilibrium(self, t: float) -> StaticEquilibrium:
+        """The static equilibrium at t, without writing the state (u, v, a, du, t, the
+        internal variables, f, f_con, energy, reaction)."""
+        raise NotImplementedError
+
+    def _take_static(self, eq: StaticEquilibrium) -> None:
+        """Make ``eq`` the state (v = a = 0)."""
+        raise NotImplementedError
+
+    # -- static equilibrium -------------------------------------------------------------
+    def static_solution(self, t: float = 0.0) -> np.ndarray:
+        """u of the static equilibrium F_int(u) = F(t), the state left as it is.
+
+        The loads are the hooks at t (prescribed components take their values at t); a
+        model with memory takes its relaxed response. Nothing of the state changes: u, v,
+        a, t, the internal variables, the energies, the reaction, the loads f. The first
+        call factorizes the static operator (counted in ``factorizations``) and keeps it;
+        later calls reuse it (a nonlinear form refactorizes its tangent per iteration).
+
+        Args:
+            t: time of the loads, s.
+
+        Returns:
+            The local (owned + ghosts) displacement array, m.
+        """
+        return self._static_equilibrium(t).u
+
+    def solve_static(self, t: float = 0.0) -> None:
+        """Move the state to the static equilibrium at t: u from :meth:`static_solution`,
+        v = a = 0, the clock at t, the bottom reaction and the energies of that state (a
+        model with memory commits its relaxed internal variables)."""
+        self._take_static(self._static_equilibrium(t))
 
     # -- shared -----------------------------------------------------------------------
     def _gsum(self, x: float) -> float:
@@ -148,26 +222,134 @@ class Dynamics:
             hook(t, self.f)
         return self.f
 
-    def _solve_constrained(self, form: ufl.Form, rhs: np.ndarray, out: fem.Function, prefix: str,
-                           kind: str | None = None, zero: np.ndarray | None = None) -> None:
-        """out = A⁻¹ rhs for the bilinear ``form`` with the Dirichlet rows: one assembly and
-        one factorization (counted), released after the solve.
+    def _loads_at(self, t: float) -> np.ndarray:
+        """Σ hooks at t into a new local array (``f`` is left as it is)."""
+        f = np.zeros_like(self.f)
+        for hook in self.loads:
+            hook(t, f)
+        return f
+
+    def _by_direction(self, on_fixed: np.ndarray) -> np.ndarray:
+        """Per-direction sums of values on ``_fixed_dofs`` (local)."""
+        return on_fixed.reshape(self.bs, -1).sum(axis=1)
+
+    def _factorized(self, key: str, form: ufl.Form | fem.FormMetaClass, prefix: str, kind: str | None = None,
+                    refactor: bool = False) -> tuple[PETSc.Mat, PETSc.KSP, bool]:
+        """The matrix of the bilinear ``form`` with the Dirichlet rows (identity there)
+        and its factorization, made on first use and kept under ``key``.
 
         Args:
-            form: a bilinear form (the mass for a_0, the stiffness for a static state).
+            key: the name it is kept under.
+            form: the bilinear form (UFL or compiled); read on first use only.
+            prefix: PETSc options prefix of the solver.
+            kind: solver kind (None: the measured default).
+            refactor: re-assemble the form at its coefficients' current values and
+                factorize again (a Newton tangent), unless it was just made.
+
+        Returns:
+            (A, ksp, made): ``made`` is True when this call assembled and factorized it.
+            Each factorization is counted in ``factorizations``.
+        """
+        made = key not in self._operators
+        if made:
+            cform = fem.form(form) if isinstance(form, ufl.Form) else form
+            A = compat.assemble_matrix(cform, bcs=self.bcs, diagonal=1.0)
+            ksp = factorized_solver(A, kind, prefix=prefix)
+            self._operators[key] = (cform, A, ksp)
+            self.factorizations += 1
+        cform, A, ksp = self._operators[key]
+        if refactor and not made:
+            compat.assemble_matrix_into(A, cform, bcs=self.bcs, diagonal=1.0)
+            ksp.setOperators(A)
+            ksp.setUp()  # the numeric factorization now, so that it is counted here
+            self.factorizations += 1
+        return A, ksp, made
+
+    def release(self, key: str | None = None) -> None:
+        """Free the kept operator ``key`` of the one-off solves (None: all of them)."""
+        for k in [key] if key is not None else list(self._operators):
+            entry = self._operators.pop(k, None)
+            if entry is not None:
+                entry[2].destroy()
+                entry[1].destroy()
+
+    def _solve_constrained(self, form: ufl.Form | fem.FormMetaClass, rhs: np.ndarray, out: fem.Function,
+                           prefix: str, kind: str | None = None, zero: np.ndarray | None = None,
+                           key: str | None = None, refactor: bool = False) -> None:
+        """out = A⁻¹ rhs for the bilinear ``form`` with the Dirichlet rows.
+
+        Args:
+            form: a bilinear form (the mass for a_0, the stiffness or a tangent for a
+                static state).
             rhs: owned right-hand side; zeroed on ``zero`` (default: the fixed dofs).
             out: the Function that receives the solution (ghosts updated).
             prefix: PETSc options prefix of the solver.
             kind: solver kind (None: the measured default).
             zero: owned dofs whose right-hand side is zero.
+            key: keep the factorized operator under this name for later solves
+                (:meth:`_factorized`); None: a one-off, released after the solve.
+            refactor: see :meth:`_factorized`.
         """
-        A = compat.assemble_matrix(fem.form(form), bcs=self.bcs, diagonal=1.0)
-        ksp = factorized_solver(A, kind, prefix=prefix)
-        self.factorizations += 1
+        name = key if key is not None else "_once"
+        A, ksp, _ = self._factorized(name, form, prefix, kind, refactor=refactor)
         b = A.createVecRight()
         b.array[:] = rhs
         b.array[self._fixed_dofs if zero is None else zero] = 0.0
         ksp.solve(b, compat.petsc_vec(out))
         out.x.scatter_forward()
-        for obj in (ksp, A, b):
-            obj.destroy()
+        b.destroy()
+        if key is None:
+            self.release(name)
+
+    def _newton(self, residual: Callable[[], np.ndarray], x: fem.Function, form: ufl.Form | fem.FormMetaClass,
+                key: str, prefix: str, zero: np.ndarray, linear: bool, kind: str | None = None,
+                converged: Callable[[float, float, np.ndarray, np.ndarray], bool] | None = None,
+                max_it: int = 25, ref: float = 0.0, what: str = "static solve") -> np.ndarray:
+        """Solve R(x) = 0 by Newton from the values in ``x``, corrections zero on ``zero``.
+
+        Each correction is δ = -J⁻¹ R(x) with J the matrix of the bilinear ``form`` (the
+        Jacobian ∂R/∂x, read at the current x) through :meth:`_solve_constrained`, kept
+        under ``key``. A linear R takes one correction, exact, on a J factorized once for
+        all calls; otherwise J is refactorized at every iterate.
+
+        Args:
+            residual: R at the current values of ``x``, owned dofs, unconstrained.
+            x: the unknown (ghosts updated after each correction).
+            form: the Jacobian's bilinear form.
+            key, prefix, kind: of the kept operator (:meth:`_factorized`).
+            zero: owned dofs whose corrections are zero (fixed and prescribed ones).
+            linear: R affine in x.
+            converged: ``converged(res, ref, delta, x_array)`` for a nonlinear R, with
+                ``history`` holding the norms so far (None: the first correction ends it).
+            max_it: iteration cap (nonlinear R).
+            ref: the reference residual is max(|R(x_0)|, ref) (e.g. |F_ext|).
+            what: what is solved, for the error message.
+
+        Returns:
+            R at the solution (owned, unconstrained); ``history`` holds the norms of R over
+            the free dofs, one per iterate.
+
+        Raises:
+            NewtonError: no convergence in ``max_it`` iterations.
+        """
+        free = np.ones(self.n_owned, dtype=bool)
+        free[zero] = False
+
+        def norm(r: np.ndarray) -> float:
+            return float(np.sqrt(self._gsum(float(r[free] @ r[free]))))
+
+        xa = x.x.array
+        r = residual()
+        self.history = [norm(r)]
+        ref = max(self.history[0], ref)
+        delta = fem.Function(self.V)
+        for _ in range(1 if linear else max_it):
+            # a nonlinear R: J at the current iterate (not again if this call just made it)
+            self._solve_constrained(form, -r, delta, prefix, kind, zero=zero, key=key, refactor=not linear)
+            xa += delta.x.array
+            x.x.scatter_forward()
+            r = residual()
+            self.history.append(norm(r))
+            if linear or converged is None or converged(self.history[-1], ref, delta.x.array, xa):
+                return r
+        raise NewtonError(f"{what}: no convergence in {max_it} iterations; residuals {self.history}")

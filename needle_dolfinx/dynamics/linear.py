@@ -31,7 +31,7 @@ from scipy.linalg.blas import daxpy as axpy
 from dolfinx import fem
 
 from needle_dolfinx import compat
-from needle_dolfinx.dynamics.base import Dynamics
+from needle_dolfinx.dynamics.base import Dynamics, StaticEquilibrium
 from needle_dolfinx.numerics import kernels
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.numerics.products import RowProduct, SparseProduct
@@ -169,38 +169,32 @@ class TissueDynamics(Dynamics):
         self._prod["C"](self.a.x.array, self.Ca)
         self._b_ready = False
 
-    def static_solution(self, t: float = 0.0) -> np.ndarray:
-        """u of the static equilibrium K u = F(t), the state left as it is.
+    def _static_equilibrium(self, t: float) -> StaticEquilibrium:
+        """K u = F(t) (eq. 4 without inertia and viscosity) by :meth:`Dynamics._newton`:
+        one solve with the constrained stiffness, factorized on first use and kept."""
+        n = self.n_owned
+        f = self._loads_at(t)[:n]
+        x = fem.Function(self.V)
+        Kx = np.zeros(n)
 
-        Factorizes the constrained stiffness once (counted in ``factorizations``).
+        def residual() -> np.ndarray:
+            self._prod["K"](x.x.array, Kx)
+            return Kx - f
 
-        Returns:
-            The local (owned + ghosts) displacement array, m.
-        """
-        f = np.zeros_like(self.f)
-        for hook in self.loads:
-            hook(t, f)
-        out = fem.Function(self.V)
-        self._solve_constrained(self.forms["K"], f[:self.n_owned], out, "needle_static_")
-        return out.x.array.copy()
+        r = self._newton(residual, x, self.forms["K"], "static", "needle_static_", self._fixed_dofs, linear=True)
+        reaction = np.array([self._gsum(v) for v in self._by_direction(r[self._fixed_dofs])])
+        u = x.x.array.copy()
+        return StaticEquilibrium(t, u, u - self.u.x.array, r, reaction, list(self.history))
 
-    def solve_static(self, t: float = 0.0) -> None:
-        """Static equilibrium K u = F(t): sets u (v = a = 0) and the bottom reaction.
-
-        Factorizes the constrained stiffness once (counted in ``factorizations``).
-        """
-        u = self.static_solution(t)
-        self._apply_loads(t)
-        self.u.x.array[:] = u
+    def _take_static(self, eq: StaticEquilibrium) -> None:
+        self.u.x.array[:] = eq.u
         self.v.x.array[:] = 0.0
         self.a.x.array[:] = 0.0
-        self.set_state(t=t)
-        resid = self.Ku - self.f[:self.n_owned]
-        self.reaction = np.array([self._gsum(x) for x in self._by_direction(resid[self._fixed_dofs])])
-
-    def _by_direction(self, on_fixed: np.ndarray) -> np.ndarray:
-        """Per-direction sums of values on ``_fixed_dofs`` (local)."""
-        return on_fixed.reshape(self.bs, -1).sum(axis=1)
+        self.set_state(t=eq.t)
+        self.reaction = eq.reaction
+        n = self.n_owned
+        self.energy["kinetic"] = 0.0
+        self.energy["strain"] = 0.5 * self._gsum(float(self.u.x.array[:n] @ self.Ku))
 
     # -- one step -------------------------------------------------------------------
     def _solve_and_correct(self, u: np.ndarray) -> float:

@@ -72,14 +72,10 @@ from petsc4py import PETSc
 from dolfinx import fem, mesh as dmesh
 
 from needle_dolfinx import compat
-from needle_dolfinx.dynamics.base import Dynamics
+from needle_dolfinx.dynamics.base import Dynamics, NewtonError, StaticEquilibrium
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.numerics.solvers import default_kind, factorized_solver
 from needle_dolfinx.physics import forms
-
-
-class NewtonError(RuntimeError):
-    """Newton's iteration did not converge; the message gives the residual history."""
 
 
 @dataclass
@@ -212,7 +208,7 @@ class NonlinearDynamics(Dynamics):
         self._F_state = fem.form(forms.internal_force(tissue, kin_state, w, self.dx))
         e = forms.stored_energy(tissue, self.u, self.dx)
         self._U = fem.form(e) if e is not None else None
-        self._static: tuple | None = None  # static forms, compiled on first use
+        self._static: tuple[forms.StepKinematics, fem.FormMetaClass, fem.FormMetaClass] | None = None
 
         self.A = compat.assemble_matrix(self._J, bcs=self.bcs, diagonal=1.0)
         m_form = tissue.mass(p, w, self.dx)
@@ -317,54 +313,54 @@ class NonlinearDynamics(Dynamics):
                                 zero=self._constrained)
 
     # -- static equilibrium -----------------------------------------------------------
-    def solve_static(self, t: float = 0.0) -> None:
-        """Equilibrium F_int(u) = F(t), v = a = 0, by Newton from the current u.
-
-        Prescribed dofs take their values at t. A model with memory takes its relaxed
-        response (see StepKinematics, mode "static") and commits it. Sets ``reaction``
-        and ``history`` (residual norms); the Jacobian is factorized per iteration (once
-        for a linear form), each counted.
-        """
+    def _static_forms(self) -> tuple[forms.StepKinematics, fem.FormMetaClass, fem.FormMetaClass]:
+        """The kinematics in "static" mode, F_int of u + Δu and its Jacobian (compiled once)."""
         if self._static is None:
             kin = forms.StepKinematics(self.V.mesh, self.u, self.v, self.a, self.du, self.scheme, "static")
             w, p = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
             Fs = forms.internal_force(self.tissue, kin, w, self.dx)
-            Js = fem.form(ufl.derivative(Fs, self.du, p))
-            A = compat.assemble_matrix(Js, bcs=self.bcs, diagonal=1.0)
-            ksp = factorized_solver(A, self._solver_kind, prefix="needle_static_")
-            self.factorizations += 1
-            self._static = (kin, fem.form(Fs), Js, A, ksp)
-        kin, Fs, Js, A, ksp = self._static
-        f = self._loads(t)
-        self._set_prescribed(t)
-        du = self.du.x.array
-        r = self._assemble(Fs) - f
-        self.history = [self._norm(r)]
-        ref = max(self.history[0], self._norm(f))
-        for it in range(self.newton.max_it):
-            if not self.linear:
-                self._refactor(A, Js, ksp, tell_lcm=False)  # J at the current iterate
-            delta = self._solve(ksp, -r)
-            du += delta
+            self._static = (kin, fem.form(Fs), fem.form(ufl.derivative(Fs, self.du, p)))
+        return self._static
+
+    def _static_equilibrium(self, t: float) -> StaticEquilibrium:
+        """F_int(u + Δu) = F(t), v = a = 0, by Newton on Δu from the current u.
+
+        Prescribed dofs take their values at t; a model with memory takes its relaxed
+        response (StepKinematics, mode "static"). Δu is the Newton unknown in ``du``, which
+        is given back its value after the solve; nothing is committed. The tangent is
+        factorized per iteration (once, and kept, for a linear form), each counted.
+        """
+        _, Fs, Js = self._static_forms()
+        n = self.n_owned
+        f = self._loads_at(t)[:n]
+        saved = self.du.x.array.copy()
+        try:
+            self._set_prescribed(t)
+            r = self._newton(lambda: self._assemble(Fs) - f, self.du, Js, "static", "needle_static_",
+                             self._constrained, self.linear, kind=self._solver_kind, converged=self._converged,
+                             max_it=self.newton.max_it, ref=self._norm(f), what=f"static solve at t = {t:g}")
+            du = self.du.x.array.copy()
+        finally:
+            self.newton_iterations += len(self.history) - 1
+            self.du.x.array[:] = saved
             self.du.x.scatter_forward()
-            r = self._assemble(Fs) - f
-            self.history.append(self._norm(r))
-            self.newton_iterations += 1
-            if self._converged(self.history[-1], ref, delta, du):
-                break
-        else:
-            raise NewtonError(f"static solve at t = {t:g}: no convergence in {self.newton.max_it} "
-                              f"iterations; residuals {self.history}")
-        forms.commit(self.tissue, kin)
-        self.u.x.array[:] += du
+        reaction = np.array([self._gsum(r[d].sum()) for d in self._bottom])
+        return StaticEquilibrium(t, self.u.x.array + du, du, r, reaction, list(self.history))
+
+    def _take_static(self, eq: StaticEquilibrium) -> None:
+        kin = self._static_forms()[0]
+        self.du.x.array[:] = eq.du
+        self.du.x.scatter_forward()
+        forms.commit(self.tissue, kin)  # the relaxed internal variables, from (u_n, Δu)
+        self.u.x.array[:] += eq.du
         self.u.x.scatter_forward()
         self.v.x.array[:] = 0.0
         self.a.x.array[:] = 0.0
-        du[:] = 0.0
-        self.t = t
-        self.residual = r
+        self.du.x.array[:] = 0.0
+        self.t = eq.t
+        self.residual = eq.residual
         self.f_con[:] = 0.0
-        self.reaction = np.array([self._gsum(r[d].sum()) for d in self._bottom])
+        self.reaction = eq.reaction
         self._U_value = self._stored()
         self.energy["strain"] = self._U_value
         self.energy["kinetic"] = 0.0
