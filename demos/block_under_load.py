@@ -127,14 +127,15 @@ def top_load(t, f):
     f[:F0.size] += ramp(t) * F0
 
 
-# ## Static reference
+# ## The integrator and the static reference
 #
-# $u_\infty$ from a separate static solve (the same hook at full load) gives the creep
-# curve to compare with.
+# $u_\infty$, the static state under the full load (the hook at $t$ = T_RAMP), comes from
+# the integrator itself: `static_solution` leaves its state (at rest) as it is, at the
+# cost of one factorization of the stiffness.
 
-static = TissueDynamics(V, tissue, bottom, GeneralizedAlpha(1.0, DT))
-static.loads.append(lambda t, f: top_load(T_RAMP, f))
-static.solve_static()
+dyn = TissueDynamics(V, tissue, bottom, GeneralizedAlpha(1.0, DT))
+dyn.loads.append(top_load)
+u_inf = dyn.static_solution(T_RAMP)
 
 # The vertex $N_C$: the dof block at the contact point (on whichever rank owns it).
 
@@ -143,11 +144,12 @@ hit = np.flatnonzero(np.linalg.norm(xdof - geom.contact_point, axis=1) < 1e-9 * 
 
 
 def uy_at_nc(u):
-    local = u.x.array[2 * hit[0] + 1] if hit.size else 0.0
+    """u_y at N_C of a local displacement array."""
+    local = u[2 * hit[0] + 1] if hit.size else 0.0
     return comm.allreduce(local, op=MPI.SUM) if comm.size > 1 else float(local)
 
 
-uy_inf = uy_at_nc(static.u)
+uy_inf = uy_at_nc(u_inf)
 
 
 def creep(t):
@@ -162,14 +164,12 @@ def creep(t):
 # The load is zero at $t = 0$, so the initial state (rest, zero acceleration) is
 # consistent and no initial-acceleration solve is needed.
 
-dyn = TissueDynamics(V, tissue, bottom, GeneralizedAlpha(1.0, DT))
-dyn.loads.append(top_load)
 rows = [(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
 tic = time.perf_counter()
 while dyn.t < T_END - 0.5 * DT:
     dyn.step()
     e = dyn.energy
-    rows.append((dyn.t, uy_at_nc(dyn.u), dyn.reaction[1],
+    rows.append((dyn.t, uy_at_nc(dyn.u.x.array), dyn.reaction[1],
                  e["kinetic"], e["strain"], e["dissipated"], e["external_work"]))
 elapsed = time.perf_counter() - tic
 data = np.array(rows)
