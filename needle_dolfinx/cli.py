@@ -94,6 +94,23 @@ class Interrupted(KeyboardInterrupt):
         self.signal_name = signal_name
 
 
+def _unraisable(unraisable) -> None:
+    """A stop raised where Python cannot propagate it (a ``__del__``, a weakref or C
+    callback: llvmlite's finalizers while numba compiles) would be printed as "Exception
+    ignored ... Traceback" and lost. It is kept for the run's next step instead
+    (:func:`needle_dolfinx.output.deliver_later`); outside a run the watcher records it."""
+    exc = unraisable.exc_value
+    if not isinstance(exc, Interrupted):
+        _unraisable.previous(unraisable)  # type: ignore[attr-defined]
+        return
+    later = getattr(sys.modules.get("needle_dolfinx.output"), "deliver_later", None)
+    if later is not None:
+        later(exc)
+
+
+_unraisable.previous = sys.unraisablehook  # type: ignore[attr-defined]
+
+
 class _StopWatch:
     """Stop signals to exceptions in the main thread, and a watcher for when it is busy.
 
@@ -113,14 +130,22 @@ class _StopWatch:
         for name in STOP_SIGNALS:
             signal.signal(getattr(signal, name), self._handler)
         signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        if sys.unraisablehook is not _unraisable:
+            _unraisable.previous = sys.unraisablehook  # type: ignore[attr-defined]
+            sys.unraisablehook = _unraisable
         threading.Thread(target=self._watch, name="needle-stop-watch", daemon=True).start()
 
     def _handler(self, signum, frame):
-        from needle_dolfinx import output  # light: numpy only
         name = signal.Signals(signum).name
         if self.signal is None:
             self.signal = name
-        output.deliver(Interrupted(name))  # raised now, or after a sequence of collective calls
+        # No import here: the signal may arrive while the main thread imports output (its
+        # numpy), and a module half imported has no deliver yet. Until output defines
+        # deliver no critical section can be open, so the stop is raised at once.
+        deliver = getattr(sys.modules.get("needle_dolfinx.output"), "deliver", None)
+        if deliver is None:
+            raise Interrupted(name)
+        deliver(Interrupted(name))  # raised now, or after a sequence of collective calls
 
     def _watch(self) -> None:
         while True:
@@ -393,13 +418,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     leave_signals_to_us()
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except UsageError as e:
-        return _fail(str(e))
+    # the stop signals first: from here on a stop is one line and exit code 130
     watch = _StopWatch() if threading.current_thread() is threading.main_thread() else None
     try:
+        try:
+            args = build_parser().parse_args(argv)
+        except UsageError as e:
+            return _fail(str(e))
         return args.func(args)
     except KeyboardInterrupt as e:  # outside a run (set-up, plotting): no traceback
         _say(f"{PROG}: interrupted by {getattr(e, 'signal_name', 'SIGINT')}")

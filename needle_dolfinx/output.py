@@ -195,6 +195,20 @@ def deliver(exc: BaseException) -> None:
     raise exc
 
 
+def deliver_later(exc: BaseException) -> None:
+    """Keep ``exc`` (a stop that could not be raised where it arrived: inside a finalizer)
+    for the next :func:`checkpoint` or the end of a :func:`critical` block."""
+    if _Critical.pending is None:
+        _Critical.pending = exc
+
+
+def checkpoint() -> None:
+    """Raise a stop kept by :func:`deliver_later` (outside :func:`critical` blocks)."""
+    if _Critical.depth == 0 and _Critical.pending is not None:
+        exc, _Critical.pending = _Critical.pending, None
+        raise exc
+
+
 def versions() -> dict:
     """Versions of this package and of the stack under it."""
     import dolfinx
@@ -665,6 +679,7 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
             state = {"k": 0, "written": time.monotonic()}
 
             def on_step(row: dict) -> None:
+                checkpoint()
                 state["k"] += 1
                 k = state["k"]
                 info.t_reached, info.steps = float(row["t"]), k

@@ -3,6 +3,12 @@
 The reduced form (make test) sends SIGHUP mid-run and SIGTERM while meshing (test_cli.py
 sends SIGINT and SIGTERM mid-run); NEEDLE_FULL=1 sends each of the three both ways.
 
+A stop at a given point of the set-up (a gate in the import system holds the process at
+the first import of a module until the signal is there: the handler's own module
+half-imported, before and inside numba's import, inside the first compilations) and a
+stop raised inside a finalizer (where Python cannot propagate it) each end with one line
+and exit code 130, whatever the timing.
+
 Subprocesses of the command line with timeouts; the tests wait on what run.json says
 (the step count it is rewritten with during the run), never on fixed sleeps. "Readable"
 is checked with the HDF5 tools (h5dump reads every dataset, h5ls lists them) against
@@ -10,6 +16,7 @@ every dataset that fields.xdmf names.
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import re
@@ -175,3 +182,78 @@ def test_sigint_handler_survives_gmsh_and_petsc_leaves_signals(tmp_path):
                          cwd=tmp_path)
     assert res.stdout.split() == ["True", "True"], res.stderr
 
+
+
+#: Runs the CLI; the first import of $GATE writes $MARK and waits there for the signal.
+GATE = """
+import importlib.abc, os, runpy, sys, time
+class Gate(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name == os.environ["GATE"] and not os.path.exists(os.environ["MARK"]):
+            open(os.environ["MARK"], "w").close()
+            time.sleep(60)
+        return None
+sys.meta_path.insert(0, Gate())
+sys.argv = ["needle-dolfinx"] + sys.argv[1:]
+runpy.run_module("needle_dolfinx", run_name="__main__", alter_sys=True)
+"""
+
+#: where the stop lands: output's own import (numpy), just before the compiled kernels,
+#: inside numba's import, inside the first compilations (numba's cffi typing)
+GATES = ["numpy", "needle_dolfinx.numerics.kernels", "numba.core.config", "pycparser"]
+
+
+@pytest.mark.parametrize("module", GATES)
+def test_stop_signal_at_an_import(tmp_path, module):
+    if module != "numpy" and importlib.util.find_spec("numba") is None:
+        pytest.skip("numba not installed")
+    (tmp_path / "gate.py").write_text(GATE)
+    mark, out = tmp_path / "mark", tmp_path / "out"
+    env = dict(os.environ, GATE=module, MARK=str(mark))
+    p = subprocess.Popen([sys.executable, str(tmp_path / "gate.py"), "run", str(FAST), "--out", str(out),
+                          "--quiet", *LONG], cwd=tmp_path, text=True, env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        wait_for(mark.exists, p)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("needle-dolfinx: ") and "interrupted" in lines[0], err
+    if module == "pycparser" or (out / "run.json").exists():  # the folder is made before the compilations
+        info = run_json(out)
+        assert info["status"] == "interrupted" and "SIGTERM" in info["error"], info
+
+
+FINALIZER = """
+import os, signal, time
+from needle_dolfinx import cli, output
+watch = cli._StopWatch()
+class Finalized:
+    def __del__(self):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.5)  # the handler runs here, where its exception cannot propagate
+try:
+    Finalized()
+    print("past", flush=True)
+    for _ in range(5):
+        output.checkpoint()  # as before each step of a run
+        time.sleep(0.01)
+    print("not stopped")
+except cli.Interrupted as e:
+    print("stopped by", e.signal_name)
+finally:
+    watch.done.set()
+"""
+
+
+def test_stop_signal_inside_a_finalizer(tmp_path):
+    """Not printed as "Exception ignored ... Traceback" and not lost: raised at the next
+    checkpoint (the next step of a run)."""
+    res = subprocess.run([sys.executable, "-c", FINALIZER], capture_output=True, text=True, timeout=120,
+                         cwd=tmp_path)
+    assert res.stdout.split("\n")[:2] == ["past", "stopped by SIGTERM"], (res.stdout, res.stderr)
+    assert res.returncode == 0 and res.stderr == "", res.stderr
