@@ -45,6 +45,7 @@ import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -281,8 +282,10 @@ class ResultsFolder:
     def __init__(self, path: str | Path, scene, comm, overwrite: bool = True, strict: bool = False) -> None:
         self.path, self.scene, self.comm = Path(path), scene, comm
         self.rank0 = comm.rank == 0
-        self._csv = self._xdmf = None
-        self._snap = None
+        self._csv: TextIO | None = None
+        self._xdmf = None
+        #: rank 0's snapshot data (mesh, then one entry a snapshot), from open_snapshots
+        self._snap: dict[str, Any] | None = None
         self._lock = None
         self._fields_open = False
         error = None
@@ -476,10 +479,11 @@ class ResultsFolder:
         parts = self.comm.gather((self._snap_gid, u), root=0)
         if not self.rank0:
             return
-        U = np.zeros_like(self._snap["X"])
+        s = self._snap
+        assert s is not None  # open_snapshots made it on rank 0
+        U = np.zeros_like(s["X"])
         for g, ug in parts:
             U[g] = ug
-        s = self._snap
         s["U"].append(U)
         s["times"].append(sim.dyn.t)
         s["labels"].append(label)
@@ -676,12 +680,13 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
             if error is not None:
                 raise OutputError(error)
             bar = _progress_bar(sim.n_steps, info.scene, progress and comm.rank == 0)
-            state = {"k": 0, "written": time.monotonic()}
+            k_done, written = 0, time.monotonic()  # steps done; when run.json was last written
 
             def on_step(row: dict) -> None:
+                nonlocal k_done, written
                 checkpoint()
-                state["k"] += 1
-                k = state["k"]
+                k_done += 1
+                k = k_done
                 info.t_reached, info.steps = float(row["t"]), k
                 error = None
                 try:
@@ -690,10 +695,10 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
                     folder.write_row(row)
                     while pending and _due(*pending[0], k, row, comm):
                         folder.write_snapshot(sim, pending.pop(0)[0], row["contact_length"])
-                    if k == 1 or time.monotonic() - state["written"] >= INFO_INTERVAL:
+                    if k == 1 or time.monotonic() - written >= INFO_INTERVAL:
                         info.solved_steps, info.skipped_steps = int(sim.dyn.steps), int(sim.skipped)
                         folder.write_info(info)
-                        state["written"] = time.monotonic()
+                        written = time.monotonic()
                 except OutputError as e:
                     error = str(e)
                 error = agree(comm, error)  # before the next step's collective calls

@@ -12,7 +12,7 @@ import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 SCENES_DIR = Path(__file__).resolve().parent / "scenes"
 
@@ -551,7 +551,7 @@ def resolve_path(path: str | Path) -> Path:
     return p
 
 
-def load(path: str | Path | None = None, overrides: list[str] = ()) -> Scene:
+def load(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Scene:
     """Read a scene file (None: the paper's case) and apply ``section.key=value`` overrides.
 
     A relative ``tissue.model = "file.py:Class"`` in the file is taken from the scene
@@ -571,7 +571,8 @@ def load(path: str | Path | None = None, overrides: list[str] = ()) -> Scene:
             raise SceneError(f"scene file {str(path)!r} cannot be read: {e}") from None
         tissue = data.get("tissue")
         model = tissue.get("model") if isinstance(tissue, dict) else None
-        if isinstance(model, str) and ".py:" in model:  # a form's file, next to the scene file
+        # a form's file, next to the scene file
+        if isinstance(tissue, dict) and isinstance(model, str) and ".py:" in model:
             file, _, cls = model.rpartition(":")
             if not Path(file).expanduser().is_absolute():
                 tissue["model"] = f"{(p.parent / file).resolve()}:{cls}"

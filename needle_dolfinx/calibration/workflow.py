@@ -58,7 +58,8 @@ class Prepared:
         self.tare = tare_
         self.times = times
         self.displacement = displacement
-        self.force = recording.force - tare_.offset
+        assert recording.force is not None  # read with the force column (prepare)
+        self.force: np.ndarray = recording.force - tare_.offset
 
     def info(self) -> dict:
         """What fit.json and compare.json say about the recording."""
@@ -85,6 +86,7 @@ def prepare(path: str | Path, columns: str, *, tare_mode: str = "force",
         ValueError: a bad ``tare_mode``.
     """
     rec = read_recording(path, columns)
+    assert rec.force is not None  # read_recording requires it (its default ``required``)
     if tare_mode == "force":
         ta = tare(rec.t, rec.force)
     elif tare_mode == "depth":
