@@ -37,6 +37,7 @@ from needle_dolfinx.physics.tissue import KelvinVoigt
 from needle_dolfinx.physics.zener import Zener
 
 from conftest import lame_pair, solve_linear, stress, top_traction_vector
+from test_mpi import MPIRUN, launch
 
 E, NU, B = 20e3, 0.35, 0.01
 TRACTION = (500.0, -1500.0)  # Pa on the top edge: strains ~0.1 in the neo-Hookean block
@@ -189,3 +190,60 @@ def test_solve_static_moves_the_state_there(coarse_block, kind):
     assert dyn.energy["kinetic"] == 0.0 and dyn.energy["strain"] > 0.0
     # equilibrium: the support holds the load, R = -t W b (the block is 80 mm wide)
     np.testing.assert_allclose(dyn.reaction, -np.asarray(TRACTION) * 0.08 * B, rtol=1e-9)
+
+
+#: NonlinearDynamics under MPI: 3 steps under the top traction, then the static solution;
+#: rank 0 writes u of both by vertex coordinates (sorted), and the reaction.
+MPI_SCRIPT = """
+import json, sys
+import numpy as np, ufl
+from mpi4py import MPI
+from dolfinx import fem
+from needle_dolfinx import compat
+from needle_dolfinx.dynamics import NonlinearDynamics
+from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
+from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
+from needle_dolfinx.physics.neo_hookean import NeoHookean
+from needle_dolfinx.physics.zener import Zener
+comm = MPI.COMM_WORLD
+tm = build_tissue_mesh(BlockGeometry(h=0.01), comm=comm)
+V = compat.vector_space(tm.mesh, 1)
+w = ufl.TestFunction(V)
+ds = ufl.Measure("ds", domain=tm.mesh, subdomain_data=tm.facet_tags)
+t = fem.Constant(tm.mesh, np.array(%r))
+F0 = compat.assemble_vector(fem.form(%r * ufl.inner(t, w) * ds(TAGS["top"]))).array.copy()
+tissue = NeoHookean(E=2e4, nu=0.35, thickness=%r) if sys.argv[2] == "neo-hookean" else Zener(thickness=%r)
+dyn = NonlinearDynamics(V, tissue, tm.facet_tags.find(TAGS["bottom"]), GeneralizedAlpha(0.9, 2e-3))
+dyn.loads.append(lambda t, f: f.__iadd__(np.concatenate([F0, np.zeros(f.size - F0.size)])))
+for _ in range(3):
+    dyn.step()
+n = V.dofmap.index_map.size_local
+X = V.tabulate_dof_coordinates()[:n, :2]
+out = {}
+for name, u in (("dynamic", dyn.u.x.array), ("static", dyn.static_solution(1.0))):
+    parts = comm.gather((X, u[:2 * n].reshape(-1, 2)), root=0)
+    if comm.rank == 0:
+        Xa = np.concatenate([p[0] for p in parts]); ua = np.concatenate([p[1] for p in parts])
+        order = np.lexsort((Xa[:, 1], Xa[:, 0]))
+        out[name] = ua[order].tolist()
+dyn.solve_static(1.0)
+if comm.rank == 0:
+    out["reaction"] = dyn.reaction.tolist()
+    open(sys.argv[1], "w").write(json.dumps(out))
+""" % (TRACTION, B, B, B)
+
+
+@pytest.mark.mpi
+@pytest.mark.skipif(MPIRUN is None, reason="mpirun not installed")
+@pytest.mark.parametrize("kind", ["zener", "neo-hookean"])
+def test_nonlinear_dynamics_under_mpi(tmp_path, kind):
+    """Serial and 2 processes: the same dynamic and static states to 1e-10 relative (the
+    residual is assembled into a vector that holds the ghost dofs the cells reach)."""
+    script = tmp_path / "nl.py"
+    script.write_text(MPI_SCRIPT)
+    res = {ranks: launch(script, tmp_path / f"{ranks}.json", ranks, kind) for ranks in (1, 2)}
+    for name in ("dynamic", "static"):
+        a, b = np.array(res[1][name]), np.array(res[2][name])
+        assert a.shape == b.shape and np.abs(a).max() > 0
+        assert np.abs(a - b).max() <= 1e-10 * np.abs(a).max(), name
+    np.testing.assert_allclose(res[2]["reaction"], -np.asarray(TRACTION) * 0.08 * B, rtol=1e-9)

@@ -223,7 +223,9 @@ class NonlinearDynamics(Dynamics):
         # J₀: the Jacobian without boundary rows, for the affine residual update (linear).
         self._J0 = compat.assemble_matrix(self._J) if self.linear else None
         self._b = self.A.createVecRight()
-        self._r = self.A.createVecRight()
+        # the residual vectors are assembled into a ghosted vector (the cells of a rank
+        # reach its ghost dofs; the matrix's vectors hold the owned ones only)
+        self._r = compat.create_vector(self._F)
         self._tmp = self.A.createVecRight()
 
         self.residual = np.zeros(self.n_owned)  # unconstrained residual (support forces on fixed rows)
