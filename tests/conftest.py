@@ -7,7 +7,9 @@ comparison.
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import subprocess
 
 import numpy as np
 import pytest
@@ -170,3 +172,35 @@ def top_traction_vector(V, facet_tags, traction, thickness: float) -> np.ndarray
     out[:vec.array.size] = vec.array
     vec.destroy()
     return out
+
+
+# -- scenes and runs ----------------------------------------------------------------------
+def merged(base: dict, sections: dict) -> dict:
+    """``base`` with each section of ``sections`` merged into it (key by key), in place."""
+    for sec, vals in sections.items():
+        base.setdefault(sec, {}).update(vals)
+    return base
+
+
+def run_rows(sim, each=None) -> list[dict]:
+    """Step a Simulation to its end; the observables of every step (``each(sim, solved)``
+    called after each step, if given)."""
+    rows = []
+    for _ in range(sim.n_steps):
+        solved = sim.step()
+        if each is not None:
+            each(sim, solved)
+        rows.append(sim.observables(solved))
+    return rows
+
+
+@contextlib.contextmanager
+def reaped(p: subprocess.Popen):
+    """A started process, killed on leaving the block if it still runs (a failed wait or
+    assertion must not leave it behind)."""
+    try:
+        yield p
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()

@@ -15,6 +15,8 @@ from needle_dolfinx import compat
 from needle_dolfinx.scene import from_dict
 from needle_dolfinx.simulation import COLUMNS, COLUMNS_3D, Simulation
 
+from conftest import merged, run_rows
+
 
 def small_scene(**sections):
     """A quick 3D scene: 40 mm cube, fast insertion (15 mm), coarse mesh refined along the
@@ -27,19 +29,7 @@ def small_scene(**sections):
         "time": {"dt": 5e-3, "t_end": 1.0, "rho_inf": 0.9},
         "output": {"interval": 0.0, "figures": False},
     }
-    for sec, vals in sections.items():
-        base.setdefault(sec, {}).update(vals)
-    return from_dict(base)
-
-
-def run_rows(sim, each=None):
-    rows = []
-    for _ in range(sim.n_steps):
-        solved = sim.step()
-        if each is not None:
-            each(sim, solved)
-        rows.append(sim.observables(solved))
-    return rows
+    return from_dict(merged(base, sections))
 
 
 AXES = {"vertical": (0.0, 0.0), "oblique": (30.0, 30.0)}
@@ -257,9 +247,7 @@ def test_lateral_bottom_forces_vanish_for_a_vertical_needle_through_the_centre()
     ({"lcm": {"probe": [0.04, 0.04, 0.09]}}, "lcm.probe"),
 ])
 def test_bad_3d_scene_is_one_line_naming_the_key(sets, key):
-    data = {"mesh": {"dim": 3}}
-    for sec, vals in sets.items():
-        data.setdefault(sec, {}).update(vals)
+    data = merged({"mesh": {"dim": 3}}, sets)
     with pytest.raises(nd.SceneError) as err:
         from_dict(data)
     msg = str(err.value)

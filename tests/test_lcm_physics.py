@@ -7,6 +7,7 @@ from dolfinx import fem
 
 from needle_dolfinx import compat
 from needle_dolfinx.scene import from_dict
+from conftest import merged, run_rows
 from test_reaction_time import assembled_matrices, fixed_rows_sum
 from needle_dolfinx.simulation import Simulation
 
@@ -22,19 +23,7 @@ def small_scene(**sections):
         "time": {"dt": 5e-3, "t_end": 1.0, "rho_inf": 0.9},
         "output": {"interval": 0.0, "figures": False},
     }
-    for sec, vals in sections.items():
-        base.setdefault(sec, {}).update(vals)
-    return from_dict(base)
-
-
-def run_rows(sim, each=None):
-    rows = []
-    for _ in range(sim.n_steps):
-        solved = sim.step()
-        if each is not None:
-            each(sim, solved)
-        rows.append(sim.observables(solved))
-    return rows
+    return from_dict(merged(base, sections))
 
 
 @pytest.mark.parametrize("angle", [90.0, 60.0, 45.0])

@@ -31,15 +31,8 @@ def launch(script: Path, out: Path, ranks: int, *args) -> dict:
     return json.loads(out.read_text())
 
 
-@pytest.mark.parametrize("angle", [90.0, 60.0])
-@pytest.mark.parametrize("ranks", [2, 3])
-def test_parallel_matches_serial(tmp_path, angle, ranks):
-    par = launch(SCRIPT, tmp_path / "p.json", ranks, angle)
-    # the needle path must cross a partition boundary, or the test proves nothing
-    assert len(par["owners_of_region_nodes"]) > 1, par["owners_of_region_nodes"]
-    ser = launch(SCRIPT, tmp_path / "s.json", 1, angle, par["x_contact"])  # the same scene
-    a, b = ser["rows"], par["rows"]
-    assert len(a) == len(b)
+def assert_columns_match(a: list[dict], b: list[dict]) -> None:
+    """Every column of the rows ``b`` equals that of ``a`` to 1e-8 of its largest value."""
     for key in a[0]:
         x = np.array([r[key] for r in a], float)
         y = np.array([r[key] for r in b], float)
@@ -49,6 +42,18 @@ def test_parallel_matches_serial(tmp_path, angle, ranks):
             continue
         rel = np.abs(x - y).max() / scale
         assert rel <= 1e-8, (key, rel)
+
+
+@pytest.mark.parametrize("angle", [90.0, 60.0])
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_parallel_matches_serial(tmp_path, angle, ranks):
+    par = launch(SCRIPT, tmp_path / "p.json", ranks, angle)
+    # the needle path must cross a partition boundary, or the test proves nothing
+    assert len(par["owners_of_region_nodes"]) > 1, par["owners_of_region_nodes"]
+    ser = launch(SCRIPT, tmp_path / "s.json", 1, angle, par["x_contact"])  # the same scene
+    a, b = ser["rows"], par["rows"]
+    assert len(a) == len(b)
+    assert_columns_match(a, b)
 
 
 #: (ranks, tilt) of the 3D parity runs: each count and each axis once in ``make test``,
@@ -65,15 +70,7 @@ def test_parallel_matches_serial_3d(tmp_path, tilt, ranks):
     ser = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "s.json", 1, tilt, par["x_contact"])
     a, b = ser["rows"], par["rows"]
     assert len(a) == len(b) and "bottom_force_z" in a[0]
-    for key in a[0]:
-        x = np.array([r[key] for r in a], float)
-        y = np.array([r[key] for r in b], float)
-        scale = np.abs(x).max()
-        if key == "constraint_residual" or scale == 0.0:
-            assert np.abs(y).max() <= 1e-14, key  # a column that is zero (to round-off)
-            continue
-        rel = np.abs(x - y).max() / scale
-        assert rel <= 1e-8, (key, rel)
+    assert_columns_match(a, b)
 
 
 def _loads(out: Path, ranks: int, where: dict | None = None) -> dict:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import FULL
+from conftest import FULL, reaped
 
 REPO = Path(__file__).resolve().parents[1]
 FAST = REPO / "needle_dolfinx" / "scenes" / "fast.toml"
@@ -130,7 +130,7 @@ def test_two_concurrent_runs(tmp_path):
     first = subprocess.Popen(CLI + ["run", str(FAST), "--out", str(out), "--quiet", "--set",
                                     "output.figures=false", "--set", "time.t_end=400"], cwd=tmp_path,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
+    with reaped(first):
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and first.poll() is None:
             try:
@@ -146,9 +146,6 @@ def test_two_concurrent_runs(tmp_path):
         assert "another run is writing" in one_error_line(second.stderr)
         first.send_signal(signal.SIGINT)
         _, err = first.communicate(timeout=60)
-    finally:
-        if first.poll() is None:
-            first.kill()
     assert first.returncode == 130, err
     info = json.loads((out / "run.json").read_text())
     assert info["status"] == "interrupted" and info["t_end"] == 400.0

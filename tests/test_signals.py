@@ -29,7 +29,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import FULL
+from conftest import FULL, reaped
 
 REPO = Path(__file__).resolve().parents[1]
 FAST = REPO / "needle_dolfinx" / "scenes" / "fast.toml"
@@ -88,13 +88,10 @@ pytestmark = pytest.mark.skipif(shutil.which("h5dump") is None, reason="hdf5-too
 def test_stop_signal_mid_run(tmp_path, sig):
     out = tmp_path / "out"
     p = start(["run", FAST, "--out", out, "--quiet", *LONG], tmp_path)
-    try:
+    with reaped(p):
         wait_for(lambda: run_json(out).get("steps", 0) >= 1, p)
         p.send_signal(getattr(signal, sig))
         _, err = p.communicate(timeout=60)
-    finally:
-        if p.poll() is None:
-            p.kill()
     assert p.returncode == 130, err
     assert "Traceback" not in err and "MPI_Abort" not in err and len(err.splitlines()) <= 1, err
     info = run_json(out)  # (PETSc's own handler would have made SIGHUP an MPI_Abort, exit 59)
@@ -110,7 +107,7 @@ def test_stop_signal_while_meshing(tmp_path, sig):
     (the watcher thread: the main thread is inside gmsh)."""
     out = tmp_path / "out"
     p = start(["run", FAST, "--out", out, "--quiet", "--set", "mesh.h=1.2e-4"], tmp_path)
-    try:
+    with reaped(p):
         wait_for(lambda: run_json(out).get("status") == "running", p)
         time.sleep(0.5)  # into gmsh (the folder is made just before the mesh)
         assert p.poll() is None
@@ -118,9 +115,6 @@ def test_stop_signal_while_meshing(tmp_path, sig):
         p.send_signal(getattr(signal, sig))
         _, err = p.communicate(timeout=30)
         wall = time.monotonic() - t0
-    finally:
-        if p.poll() is None:
-            p.kill()
     assert p.returncode == 130, err
     assert wall < 5.0, f"took {wall:.1f} s to stop"
     info = run_json(out)
@@ -133,13 +127,10 @@ def test_kill_9_leaves_progress_and_readable_fields(tmp_path):
     few seconds), and the fields are readable up to the last output."""
     out = tmp_path / "out"
     p = start(["run", FAST, "--out", out, "--quiet", *LONG, "--set", "output.interval=0.004"], tmp_path)
-    try:
+    with reaped(p):
         wait_for(lambda: run_json(out).get("steps", 0) > 1, p)  # the second rewrite
         p.kill()
         p.communicate(timeout=30)
-    finally:
-        if p.poll() is None:
-            p.kill()
     info = run_json(out)
     assert info["status"] == "running"  # nothing could record the stop...
     assert info["steps"] > 1 and info["t_reached"] == pytest.approx(info["steps"] * 0.004)  # ...but the progress
@@ -157,11 +148,8 @@ def test_closed_stderr_does_not_stop_the_run(tmp_path):
                          stdout=subprocess.DEVNULL)
     os.close(w)
     os.close(r)  # stderr is now a pipe without a reader
-    try:
+    with reaped(p):
         p.wait(timeout=120)
-    finally:
-        if p.poll() is None:
-            p.kill()
     assert p.returncode == 0
     assert run_json(out)["status"] == "completed"
 
@@ -213,13 +201,10 @@ def test_stop_signal_at_an_import(tmp_path, module):
     p = subprocess.Popen([sys.executable, str(tmp_path / "gate.py"), "run", str(FAST), "--out", str(out),
                           "--quiet", *LONG], cwd=tmp_path, text=True, env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
+    with reaped(p):
         wait_for(mark.exists, p)
         p.send_signal(signal.SIGTERM)
         _, err = p.communicate(timeout=60)
-    finally:
-        if p.poll() is None:
-            p.kill()
     assert p.returncode == 130, err
     lines = err.splitlines()
     assert len(lines) == 1 and lines[0].startswith("needle-dolfinx: ") and "interrupted" in lines[0], err
