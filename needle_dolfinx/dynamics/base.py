@@ -265,7 +265,7 @@ class Dynamics:
             self.factorizations += 1
         return A, ksp, made
 
-    def release(self, key: str | None = None) -> None:
+    def release_operators(self, key: str | None = None) -> None:
         """Free the kept operator ``key`` of the one-off solves (None: all of them)."""
         for k in [key] if key is not None else list(self._operators):
             entry = self._operators.pop(k, None)
@@ -299,7 +299,7 @@ class Dynamics:
         out.x.scatter_forward()
         b.destroy()
         if key is None:
-            self.release(name)
+            self.release_operators(name)
 
     def _newton(self, residual: Callable[[], np.ndarray], x: fem.Function, form: ufl.Form | fem.FormMetaClass,
                 key: str, prefix: str, zero: np.ndarray, linear: bool, kind: str | None = None,
