@@ -17,6 +17,8 @@
   factorization as a separate static object needs); a nonlinear form factorizes its
   tangent once per Newton iteration, no more.
 - ``solve_static`` moves the state to what ``static_solution`` gave (v = a = 0).
+- Under MPI (2 processes, the neo-Hookean form; the Zener solid too with NEEDLE_FULL=1):
+  the dynamic and the static states equal the serial ones to 1e-10.
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ from needle_dolfinx.physics.neo_hookean import NeoHookean
 from needle_dolfinx.physics.tissue import KelvinVoigt
 from needle_dolfinx.physics.zener import Zener
 
-from conftest import lame_pair, solve_linear, stress, top_traction_vector
+from conftest import FULL, lame_pair, solve_linear, stress, top_traction_vector
 from test_mpi import MPIRUN, launch
 
 E, NU, B = 20e3, 0.35, 0.01
@@ -235,7 +237,7 @@ if comm.rank == 0:
 
 @pytest.mark.mpi
 @pytest.mark.skipif(MPIRUN is None, reason="mpirun not installed")
-@pytest.mark.parametrize("kind", ["zener", "neo-hookean"])
+@pytest.mark.parametrize("kind", ["neo-hookean"] + (["zener"] if FULL else []))
 def test_nonlinear_dynamics_under_mpi(tmp_path, kind):
     """Serial and 2 processes: the same dynamic and static states to 1e-10 relative (the
     residual is assembled into a vector that holds the ghost dofs the cells reach)."""
