@@ -130,12 +130,12 @@ def top_load(t, f):
 # ## The integrator and the static reference
 #
 # $u_\infty$, the static state under the full load (the hook at $t$ = T_RAMP), comes from
-# the integrator itself: `static_solution` leaves its state (at rest) as it is, at the
+# the integrator itself: `solve_static` leaves its state (at rest) as it is, at the
 # cost of one factorization of the stiffness.
 
 dyn = TissueDynamics(V, tissue, bottom, GeneralizedAlpha(1.0, DT))
 dyn.loads.append(top_load)
-u_inf = dyn.static_solution(T_RAMP)
+u_inf = dyn.solve_static(T_RAMP)
 
 # The vertex $N_C$: the dof block at the contact point (on whichever rank owns it).
 

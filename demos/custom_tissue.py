@@ -71,7 +71,7 @@ print(FORM.read_text())
 # exact and the form can be checked against the closed form: $S_{xx} = 0$ gives
 # $E_{xx} = -\lambda E_{yy}/(\lambda + 2\mu)$, and the nominal stress is
 # $P_{yy} = \lambda_y S_{yy}$ with $S_{yy} = \lambda(E_{xx} + E_{yy}) + 2\mu E_{yy}$.
-# `NonlinearDynamics.solve_static` solves it by Newton, in ten load steps.
+# `NonlinearDynamics.equilibrate` solves it by Newton, in ten load steps.
 
 # +
 from needle_dolfinx import compat
@@ -94,7 +94,7 @@ bcs = [prescribe(V, 1, facets=ft.find(TAGS["bottom"])),
 dyn = NonlinearDynamics(V, tissue, np.zeros(0, dtype=np.int32), GeneralizedAlpha(0.9, 1e-3),
                         prescribed=bcs)
 for s in np.linspace(0.1, 1.0, 10):
-    dyn.solve_static(s)
+    dyn.equilibrate(s)
 
 lam = 20e3 * 0.35 / (1.35 * 0.3)
 mu = 20e3 / 2.7

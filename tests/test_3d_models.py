@@ -134,7 +134,7 @@ def test_two_layer_column_is_two_springs_in_series():
     p = 500.0
     F = top_pressure(sim.V, sim.tissue_mesh.facet_tags, p)
     dyn.loads.append(lambda t, f: f.__iadd__(F))
-    dyn.solve_static()
+    dyn.equilibrate()
     z = sim.V.tabulate_dof_coordinates()[:, 2]
     z_if = L - D1
     expected = -p * (np.minimum(z, z_if) / E_LAY[1] + np.maximum(z - z_if, 0.0) / E_LAY[0])

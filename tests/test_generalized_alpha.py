@@ -231,7 +231,7 @@ def test_fe_energy_conserved(coarse_block):
         f += fa
 
     dyn.loads.append(hook)
-    dyn.solve_static()
+    dyn.equilibrate()
     dyn.loads.clear()  # the load is removed at t = 0: free vibration from the deflection
     dyn.initialize_acceleration()
 

@@ -103,7 +103,7 @@ def test_creep_follows_exponential(block, c, rho):
     for tc, (err, _, _) in sorted(out.items()):
         print(f"creep c={c:g} rho={rho:g}: relative nodal error at t = {tc:g} c/E: {err:.2e}")
         assert err <= 1e-3
-    # u∞ is also the static state TissueDynamics.solve_static finds.
+    # u∞ is also the static state TissueDynamics.equilibrate finds.
     dyn = TissueDynamics(V, tissue, bottom, GeneralizedAlpha(1.0, 1.0))
     fa = top_traction_vector(V, block.facet_tags, TRACTION, tissue.thickness)
 
@@ -111,7 +111,7 @@ def test_creep_follows_exponential(block, c, rho):
         f += fa
 
     dyn.loads.append(hook)
-    dyn.solve_static()
+    dyn.equilibrate()
     assert np.abs(dyn.u.x.array - u_inf).max() <= 1e-10 * np.abs(u_inf).max()
 
 

@@ -95,7 +95,7 @@ def test_two_layer_bar_series_springs(layered_block):
                             prescribed=rollers)
     F = top_traction_vector(V, ft, (0.0, SIGMA0), B)
     dyn.loads.append(lambda t, f: f.__iadd__(F))
-    dyn.solve_static()
+    dyn.equilibrate()
     err_dyn = check_bar(V, dyn.u.x.array)
     print(f"two-layer bar: max nodal error / top displacement = {err_form:.2e} (form), {err_dyn:.2e} (dynamics)")
     assert err_form < 1e-10 and err_dyn < 1e-10, (err_form, err_dyn)
@@ -118,7 +118,7 @@ def test_two_layer_zener_relaxed_is_series_springs(layered_block):
                             prescribed=rollers)
     F = top_traction_vector(V, ft, (0.0, SIGMA0), B)
     dyn.loads.append(lambda t, f: f.__iadd__(F))
-    dyn.solve_static()
+    dyn.equilibrate()
     err = check_bar(V, dyn.u.x.array)
     print(f"two-layer Zener (relaxed): {err:.2e}")
     assert err < 1e-10, err

@@ -85,7 +85,7 @@ def test_uniaxial_large_stretch_with_free_sides(block, stretch):
     dyn = NonlinearDynamics(V, tissue, np.zeros(0, dtype=np.int32), GeneralizedAlpha(0.9, 1e-3),
                             prescribed=bcs)
     for t in np.linspace(0.1, 1.0, 10):  # load steps t: the top at (t (λ - 1) H)
-        dyn.solve_static(t)
+        dyn.equilibrate(t)
     lx, P = analytic_uniaxial(stretch)
     X = V.tabulate_dof_coordinates()[:, :2]
     right = np.isclose(X[:, 0], W)
@@ -113,8 +113,8 @@ def test_newton_converges_quadratically(block):
     dyn.newton.rtol = 1e-14
     F0 = top_traction_vector(V, ft, (500.0, -1500.0), B)  # strains ~0.1
     dyn.loads.append(lambda t, f: f.__iadd__(t * F0))
-    dyn.solve_static(0.5)  # half the load, then the other half: one load step
-    dyn.solve_static(1.0)
+    dyn.equilibrate(0.5)  # half the load, then the other half: one load step
+    dyn.equilibrate(1.0)
     static = list(dyn.history)
     F0 = F0.copy()
     dyn.loads[0] = lambda t, f: f.__iadd__(-F0)  # reverse the load: a large dynamic step

@@ -2,7 +2,7 @@
 
 Static: with a uniform traction t on the top edge, global equilibrium of the block says
 the support force on the tissue is R = -t · W · b (b the thickness), whatever the mesh.
-The reaction of :meth:`TissueDynamics.solve_static` (residual of the constrained rows)
+The reaction of :meth:`TissueDynamics.equilibrate` (residual of the constrained rows)
 must equal it to 1e-10 relative, and equal minus the sum of the assembled load vector.
 
 Dynamic: rigid translations are in the kernels of K and C, so summing the equations of
@@ -41,7 +41,7 @@ def test_static_reaction_balances_load(distorted_mesh, degree, plane):
         f += fa
 
     dyn.loads.append(hook)
-    dyn.solve_static()
+    dyn.equilibrate()
 
     analytic = TRACTION * W * tissue.thickness  # N: traction x top length x thickness
     n = dyn.n_owned

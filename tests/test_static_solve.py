@@ -1,7 +1,7 @@
-"""The static equilibrium beside a dynamic state (``Dynamics.static_solution``).
+"""The static equilibrium beside a dynamic state (``Dynamics.solve_static``).
 
 - State kept: after a few loaded dynamic steps (u, v, a and, for the Zener solid, its
-  internal variable nonzero), ``static_solution`` changes nothing of the state, compared
+  internal variable nonzero), ``solve_static`` changes nothing of the state, compared
   to 0.0: u, v, a, du, t, f, f_con, energies, reaction, the carried products of
   TissueDynamics, the residual and ε_v of NonlinearDynamics; and the next step equals,
   bit for bit, the step of a twin that never made the static solve. For TissueDynamics
@@ -16,7 +16,7 @@
   and kept (``factorizations`` grows by one, then not again: no second assembly and
   factorization as a separate static object needs); a nonlinear form factorizes its
   tangent once per Newton iteration, no more.
-- ``solve_static`` moves the state to what ``static_solution`` gave (v = a = 0).
+- ``equilibrate`` moves the state to what ``solve_static`` gave (v = a = 0).
 - Under MPI (2 processes, the neo-Hookean form; the Zener solid too with NEEDLE_FULL=1):
   the dynamic and the static states equal the serial ones to 1e-10.
 """
@@ -95,14 +95,14 @@ KINDS = ["kelvin-voigt", "zener", "neo-hookean"]
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_static_solution_keeps_the_state(coarse_block, kind):
+def test_solve_static_keeps_the_state(coarse_block, kind):
     dyn, twin = loaded(kind, coarse_block), loaded(kind, coarse_block)
     before = state(dyn)
     assert np.abs(before["v"]).max() > 0 and np.abs(before["a"]).max() > 0
     if "eps_v" in before:
         assert np.abs(before["eps_v"]).max() > 0  # the memory is not trivially zero
-    u_static = dyn.static_solution(1.0)
-    dyn.static_solution(0.5)  # a second call: from the kept operator
+    u_static = dyn.solve_static(1.0)
+    dyn.solve_static(0.5)  # a second call: from the kept operator
     assert_same(before, state(dyn))
     assert np.abs(u_static - before["u"]).max() > 1e-3 * np.abs(u_static).max()  # not the state itself
     dyn.step()
@@ -146,12 +146,12 @@ def reference_linear(V, facet_tags, bottom) -> np.ndarray:
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_static_solution_equals_an_independent_solve(coarse_block, kind):
+def test_solve_static_equals_an_independent_solve(coarse_block, kind):
     dyn = loaded(kind, coarse_block)  # the Newton starts from this dynamic state
     V, ft = dyn.V, coarse_block.facet_tags
     bottom = ft.find(TAGS["bottom"])
     ref = reference_neo_hookean(V, ft, bottom) if kind == "neo-hookean" else reference_linear(V, ft, bottom)
-    u = dyn.static_solution(1.0)
+    u = dyn.solve_static(1.0)
     err = np.linalg.norm(u - ref) / np.linalg.norm(ref)
     print(f"{kind}: |u - u_ref|/|u_ref| = {err:.2e}, max |u| = {np.abs(ref).max():.3e} m, "
           f"Newton residuals {['%.1e' % r for r in dyn.history]}")
@@ -168,7 +168,7 @@ def test_static_operator_factorized_once(coarse_block, kind):
     calls = []
     for t in (1.0, 0.5, 1.0):
         n = dyn.factorizations
-        dyn.static_solution(t)
+        dyn.solve_static(t)
         calls.append((dyn.factorizations - n, len(dyn.history) - 1))
     if kind == "neo-hookean":
         assert all(made == iterations for made, iterations in calls), calls  # one per iteration
@@ -176,15 +176,15 @@ def test_static_operator_factorized_once(coarse_block, kind):
     else:
         assert [made for made, _ in calls] == [1, 0, 0], calls
         n = dyn.factorizations
-        dyn.solve_static(1.0)
+        dyn.equilibrate(1.0)
         assert dyn.factorizations == n == n0 + 1
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_solve_static_moves_the_state_there(coarse_block, kind):
+def test_equilibrate_moves_the_state_there(coarse_block, kind):
     dyn = loaded(kind, coarse_block)
-    u = dyn.static_solution(1.0)
-    dyn.solve_static(1.0)
+    u = dyn.solve_static(1.0)
+    dyn.equilibrate(1.0)
     # the same Newton from the same start: the same iterates (the neo-Hookean one to its
     # rounding floor, so compared to 1e-12)
     np.testing.assert_allclose(dyn.u.x.array, u, rtol=0, atol=1e-12 * np.abs(u).max())
@@ -222,13 +222,13 @@ for _ in range(3):
 n = V.dofmap.index_map.size_local
 X = V.tabulate_dof_coordinates()[:n, :2]
 out = {}
-for name, u in (("dynamic", dyn.u.x.array), ("static", dyn.static_solution(1.0))):
+for name, u in (("dynamic", dyn.u.x.array), ("static", dyn.solve_static(1.0))):
     parts = comm.gather((X, u[:2 * n].reshape(-1, 2)), root=0)
     if comm.rank == 0:
         Xa = np.concatenate([p[0] for p in parts]); ua = np.concatenate([p[1] for p in parts])
         order = np.lexsort((Xa[:, 1], Xa[:, 0]))
         out[name] = ua[order].tolist()
-dyn.solve_static(1.0)
+dyn.equilibrate(1.0)
 if comm.rank == 0:
     out["reaction"] = dyn.reaction.tolist()
     open(sys.argv[1], "w").write(json.dumps(out))

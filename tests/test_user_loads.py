@@ -102,9 +102,9 @@ def test_static_block_under_top_traction(block):
     dyn = TissueDynamics(V, tissue, block.facet_tags.find(TAGS["bottom"]), GeneralizedAlpha(1.0, 1e-3))
     tr = Traction(V, block.facet_tags.find(TAGS["top"]), lambda t: t * T, thickness=tissue.thickness)
     dyn.loads.append(tr)
-    u_static = dyn.static_solution(2.0)
+    u_static = dyn.solve_static(2.0)
     assert np.abs(dyn.u.x.array).max() == 0.0  # the state is left as it was
-    dyn.solve_static(2.0)
+    dyn.equilibrate(2.0)
     np.testing.assert_allclose(dyn.u.x.array, u_static, rtol=0, atol=1e-15)
     np.testing.assert_allclose(dyn.reaction, -2.0 * T * B * W, rtol=1e-9)
 

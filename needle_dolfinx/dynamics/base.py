@@ -18,9 +18,9 @@ One-off constrained solves (the initial acceleration a_0 = M⁻¹(F - F_int), th
 equilibrium F_int(u) = F) go through one helper, :meth:`Dynamics._solve_constrained`, on
 operators factorized and kept by :meth:`Dynamics._factorized`; the static equilibrium is a
 Newton iteration on it (:meth:`Dynamics._newton`: one correction for a linear form).
-:meth:`Dynamics.static_solution` leaves the state as it is (a static reference next to a
+:meth:`Dynamics.solve_static` leaves the state as it is (a static reference next to a
 dynamic run costs one factorization of the static operator, kept for later calls);
-:meth:`Dynamics.solve_static` moves the state there.
+:meth:`Dynamics.equilibrate` moves the state there.
 """
 from __future__ import annotations
 
@@ -167,7 +167,7 @@ class Dynamics:
         raise NotImplementedError
 
     # -- static equilibrium -------------------------------------------------------------
-    def static_solution(self, t: float = 0.0) -> np.ndarray:
+    def solve_static(self, t: float = 0.0) -> np.ndarray:
         """u of the static equilibrium F_int(u) = F(t), the state left as it is.
 
         The loads are the hooks at t (prescribed components take their values at t); a
@@ -184,8 +184,8 @@ class Dynamics:
         """
         return self._static_equilibrium(t).u
 
-    def solve_static(self, t: float = 0.0) -> None:
-        """Move the state to the static equilibrium at t: u from :meth:`static_solution`,
+    def equilibrate(self, t: float = 0.0) -> None:
+        """Move the state to the static equilibrium at t: u from :meth:`solve_static`,
         v = a = 0, the clock at t, the bottom reaction and the energies of that state (a
         model with memory commits its relaxed internal variables)."""
         self._take_static(self._static_equilibrium(t))
