@@ -14,10 +14,12 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
+
 from needle_dolfinx.geometry.needle import TableMotion
 from needle_dolfinx.recording import RecordingError, SpecError, motion_table, read_recording
 
-__all__ = ["table_motion", "scene_table_motion", "table_errors"]
+__all__ = ["table_motion", "scene_table_motion", "table_errors", "path_phase_times", "motion_extent"]
 
 #: How the column spec is called in messages.
 SPEC_NAME = "motion.table_columns"
@@ -70,3 +72,70 @@ def table_errors(scene) -> list[str]:
         return [f"motion.table = {mo['table']!r}: the needle never reaches the tissue (deepest tip "
                 f"depth {d:.4g} m with needle.depth0 = {nd['depth0']!r} m)"]
     return []
+
+
+def path_phase_times(times, depths) -> dict:
+    """The phases of a piecewise-linear motion d(t) from its corners (or samples).
+
+    The phases are read from the signs of the segments' speeds, not from any phase key:
+    insertion starts at the first advancing segment and ends when the tip first reaches
+    its deepest depth; the hold ends at the first retracting segment after that; the
+    retraction ends with the last retracting segment; the rest ends at the last time. A
+    speed counts as zero below 1e-9 of the largest |speed| (a sampled table's jitter).
+
+    Args:
+        times: increasing times t_i, s.
+        depths: tip depths d(t_i), m (< 0 above the surface).
+
+    Returns:
+        {"start", "contact", "insert", "hold", "retract", "rest", "out"}, s: as
+        :func:`needle_dolfinx.plotting.phase_times`, with "start" the start of insertion,
+        "contact" the first time the tip reaches the surface (d = 0; clipped to [start,
+        insert]) and "out" the first time after the hold it is back at the surface (the
+        end of retraction if it never is).
+    """
+    t, d = np.asarray(times, dtype=float), np.asarray(depths, dtype=float)
+    keep = np.concatenate([[True], np.diff(t) > 0.0])  # phases of zero duration: no segment
+    t, d = t[keep], d[keep]
+    v = np.diff(d) / np.diff(t)
+    tol = 1e-9 * max(float(np.abs(v).max()), 1e-300)
+    k_in = int(np.argmax(d))  # first corner at the deepest depth
+    adv = np.flatnonzero(v[:k_in] > tol)
+    start = float(t[adv[0]]) if adv.size else float(t[0])
+    back = np.flatnonzero(v[k_in:] < -tol) + k_in
+    hold = float(t[back[0]]) if back.size else float(t[-1])
+    retract = float(t[back[-1] + 1]) if back.size else float(t[-1])
+
+    def crossing(lo: int, hi: int, up: bool) -> float | None:
+        """First time in corners [lo, hi] at which d reaches 0 going down (up=False) or up."""
+        for i in range(lo, hi):
+            a, b = d[i], d[i + 1]
+            if (not up and a < 0.0 <= b) or (up and a > 0.0 >= b):
+                return float(t[i] + (t[i + 1] - t[i]) * (0.0 - a) / (b - a))
+        return None
+
+    if d[0] >= 0.0:
+        contact = start
+    else:
+        c = crossing(0, k_in, up=False)
+        contact = min(max(c if c is not None else float(t[k_in]), start), float(t[k_in]))
+    k_hold = int(np.searchsorted(t, hold))
+    out = crossing(k_hold, len(t) - 1, up=True)
+    return {"start": start, "contact": contact, "insert": float(t[k_in]), "hold": hold,
+            "retract": retract, "rest": float(t[-1]), "out": retract if out is None else min(out, retract)}
+
+
+def motion_extent(scene) -> tuple[float, float, float]:
+    """(largest |speed|, deepest tip depth, refined path length) of a scene's motion.
+
+    From the table when the scene has ``motion.table`` (its fastest segment, its deepest
+    depth, 1.2 max(deepest, mesh.h) as the builder refines it), else from the phases
+    (motion.speed, needle.depth0 + speed t_insert, 1.2 speed t_insert).
+    """
+    mo, nd = scene["motion"], scene["needle"]
+    if mo["table"]:
+        m = scene_table_motion(scene)
+        d = float(m.max_depth)
+        return float(np.abs(np.diff(m.depths) / np.diff(m.times)).max()), d, 1.2 * max(d, scene["mesh"]["h"])
+    travel = mo["speed"] * mo["t_insert"]
+    return float(mo["speed"]), nd["depth0"] + travel, 1.2 * travel

@@ -41,6 +41,16 @@ def phase_times(motion: dict, depth0: float = 0.0) -> dict:
             "out": t_out}
 
 
+def motion_phase_times(scene) -> dict:
+    """:func:`phase_times` of a scene: from its motion table's corners when it has one
+    (:func:`needle_dolfinx.motion_table.path_phase_times`), else from its phase keys."""
+    if scene["motion"].get("table"):
+        from needle_dolfinx.motion_table import path_phase_times, scene_table_motion
+        m = scene_table_motion(scene)
+        return path_phase_times(m.times, m.depths)
+    return phase_times(scene["motion"], scene["needle"]["depth0"])
+
+
 def snapshot_times(scene) -> list[tuple[str, float]]:
     """The six moments of Fig. 9, from the scene's motion.
 
@@ -49,13 +59,14 @@ def snapshot_times(scene) -> list[tuple[str, float]]:
     where friction has dragged the tissue down most; (d) 75 % through the hold, the tissue
     partly recovered; (e) half-way through the retraction, the tissue dragged up; (f) half-way
     between the tip's return to the surface and the end of the run, the tissue released.
-    Times are clipped to [0, t_end].
+    Times are clipped to [0, t_end]. With a motion table the phases are the table's
+    (:func:`motion_phase_times`) and (b) is 5 % into the insertion from its start.
     """
-    p = phase_times(scene["motion"], scene["needle"]["depth0"])
+    p = motion_phase_times(scene)
     t_end = scene["time"]["t_end"]
-    tc, ti = p["contact"], p["insert"]
+    t0, tc, ti = p.get("start", 0.0), p["contact"], p["insert"]
     times = [0.0,
-             tc if tc > 0 else 0.05 * ti,
+             tc if tc > t0 else t0 + 0.05 * (ti - t0),
              tc + 0.9 * (ti - tc),
              ti + 0.75 * (p["hold"] - ti),
              p["hold"] + 0.5 * (p["out"] - p["hold"]),
@@ -138,7 +149,7 @@ def _shade_phases(ax, phases: dict | None, label: bool = False, t_max: float | N
     if not phases:
         return
     t_max = phases["rest"] if t_max is None else t_max
-    spans = (("insertion", 0.0, phases["insert"]), ("hold", phases["insert"], phases["hold"]),
+    spans = (("insertion", phases.get("start", 0.0), phases["insert"]), ("hold", phases["insert"], phases["hold"]),
              ("retraction", phases["hold"], phases["retract"]), ("rest", phases["retract"], phases["rest"]))
     for name, a, b in spans:
         b = min(b, t_max)
@@ -375,9 +386,13 @@ def plot_folder(folder: str | Path, out: str | Path | None = None) -> list[Path]
     phases, name = None, folder.name
     if scene is not None:
         try:
-            phases = phase_times(scene["motion"], scene.get("needle", {}).get("depth0", 0.0))
+            if scene["motion"].get("table"):  # the motion as it ran: the time series' tip depth
+                from needle_dolfinx.motion_table import path_phase_times
+                phases = path_phase_times(ts["t"], ts["tip_depth"])
+            else:
+                phases = phase_times(scene["motion"], scene.get("needle", {}).get("depth0", 0.0))
             name = scene.get("scene", {}).get("name", name)
-        except (KeyError, TypeError, ZeroDivisionError):
+        except (KeyError, TypeError, ZeroDivisionError, ValueError):
             phases = None
     made = [fig10(ts, dest / "fig10.png", phases, title=f"needle-dolfinx: {name}, Fig. 10")]
     if "needle_force" in ts:

@@ -244,7 +244,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
                          "unresolved highest modes (kicked each time the tip enters an element), "
                          "none of the motion's or the creep's time scales"),
         "t_end": Param(8.0, float, _within(0, 1e6, True), "in (0, 1e6] s, a multiple of time.dt",
-                       "end time, s (the paper's motion ends at 8 s)"),
+                       "end time, s (the paper's motion ends at 8 s); unset with motion.table: the "
+                       "table's last time, rounded down to a multiple of time.dt"),
     },
     "solver": {
         "kind": Param("auto", str, Choice(("auto", "petsc-lu", "petsc-cholesky", "mumps", "mumps-cholesky",
@@ -301,8 +302,31 @@ def from_dict(data: dict, base: Scene | None = None) -> Scene:
             if key not in SCHEMA[sec]:
                 raise SceneError(f"unknown key {sec}.{key}; [{sec}] has {', '.join(SCHEMA[sec])}")
             scene[sec][key] = _coerce(sec, key, value, SCHEMA[sec][key])
+    mo = data.get("motion") if isinstance(data.get("motion"), dict) else {}
+    tm = data.get("time") if isinstance(data.get("time"), dict) else {}
+    if scene["motion"]["table"] and "t_end" not in tm and (base is None or "table" in mo):
+        _t_end_from_table(scene)
     _check_consistency(scene)
     return scene
+
+
+def _t_end_from_table(s: Scene) -> None:
+    """time.t_end left unset with a motion table: the table's last time, rounded down to a
+    whole number of time.dt steps (logged)."""
+    from needle_dolfinx.motion_table import table_errors
+    if table_errors(s):
+        return  # the consistency check gives the table's error
+    last = float(_table_motion(s).times[-1])
+    dt = s["time"]["dt"]
+    n = math.floor(last / dt * (1 + 1e-12))
+    if n < 1:
+        raise SceneError(f"motion.table = {s['motion']['table']!r}: lasts {last:.6g} s, less than one "
+                         f"time.dt = {dt!r} s")
+    s["time"]["t_end"] = n * dt
+    import logging
+    logging.getLogger("needle_dolfinx").info(
+        f"time.t_end = {n * dt:.9g} s: the motion table's last time {last:.9g} s rounded down to a "
+        f"whole number of time.dt = {dt:g} s steps ({n})")
 
 
 def _check_consistency(s: Scene) -> None:
@@ -357,11 +381,13 @@ def _check_consistency(s: Scene) -> None:
         raise SceneError(f"time.t_end = {t['t_end']!r}: not a multiple of time.dt = {t['dt']!r} s "
                          f"({n_steps:.6g} steps); use t_end = {lo:.6g} or {hi:.6g} s")
     h_min = m["h_path"] if m["h_path"] > 0 else m["h"]
-    if mo["speed"] * t["dt"] > h_min:
+    v_max = _motion_extent(s)[0]
+    if v_max * t["dt"] > h_min:
         key = "mesh.h_path" if m["h_path"] > 0 else "mesh.h"
-        raise SceneError(f"time.dt = {t['dt']!r}: the needle moves motion.speed * time.dt = "
-                         f"{mo['speed'] * t['dt']:.3g} m a step, more than one element ({key} = {h_min!r} m); "
-                         f"use time.dt <= {h_min / mo['speed']:.3g} s")
+        what = "the table's largest |speed|" if mo["table"] else "motion.speed"
+        raise SceneError(f"time.dt = {t['dt']!r}: the needle moves {what} * time.dt = "
+                         f"{v_max * t['dt']:.3g} m a step, more than one element ({key} = {h_min!r} m); "
+                         f"use time.dt <= {h_min / v_max:.3g} s")
     if s["lcm"]["probe"] != "N_C":
         pr = s["lcm"]["probe"]
         if (not isinstance(pr, list) or len(pr) != m["dim"]
@@ -402,9 +428,9 @@ def _path_areas(scene: Scene) -> tuple[float, float, float, float]:
     path_width w of the path (size h_path), the ring from w to 2 w + 4 h around it (size
     growing linearly from h_path to h, geo/tissue_block.geo's threshold field), the ring's
     width, and the path's length. The caps at N_C are half outside the block."""
-    m, mo = scene["mesh"], scene["motion"]
+    m = scene["mesh"]
     w = 0.004  # geometry.tissue_mesh.BlockGeometry.path_width
-    length = min(1.2 * mo["speed"] * mo["t_insert"], math.hypot(m["width"], m["height"]))
+    length = min(_motion_extent(scene)[2], math.hypot(m["width"], m["height"]))
     d = w + 4 * m["h"]
     core = 2 * w * length + math.pi * w * w  # two half caps: at the tip, and at N_C half out
     ramp = 2 * d * length + math.pi * ((w + d) ** 2 - w * w)
@@ -448,10 +474,10 @@ def _cells_3d(scene: Scene) -> float:
     """Tetrahedra of the box: uniform at mesh.h, plus a cylinder of radius path_width + 4 h
     around the path at h_path (an upper bound of the ramp; measured 15 484 at h = 6 mm,
     h_path = 1.5 mm against this estimate's ~2e4)."""
-    m, mo = scene["mesh"], scene["motion"]
+    m = scene["mesh"]
     cells = _CELLS_PER_H3 * m["width"] * m["depth"] * m["height"] / m["h"] ** 3
     if m["h_path"] > 0:
-        length = min(1.2 * mo["speed"] * mo["t_insert"], m["height"])
+        length = min(_motion_extent(scene)[2], m["height"])
         r = 0.004 + 4 * m["h"]
         cells += _CELLS_PER_H3 * math.pi * r * r * length * (1.0 / m["h_path"] ** 3 - 1.0 / m["h"] ** 3) / 8.0
     return cells
@@ -484,11 +510,11 @@ def check_resources(scene: Scene) -> None:
 def _band_coordinates(s: Scene, point) -> tuple[float, float, float, float, float]:
     """(along, across, along_min, along_max, half-width) of a point in the needle band's
     frame (:class:`needle_dolfinx.geometry.band.NeedleBand` as the simulation builds it)."""
-    m, nd, mo = s["mesh"], s["needle"], s["motion"]
+    m, nd = s["mesh"], s["needle"]
     th = math.radians(nd["angle_deg"])
     n = (math.cos(th), -math.sin(th))
     rx, ry = point[0] - m["x_contact"], point[1] - m["height"]
-    depth_max = max(nd["depth0"], nd["depth0"] + mo["speed"] * mo["t_insert"])
+    depth_max = max(nd["depth0"], _motion_extent(s)[1])
     w = s["lcm"]["band_width"] or 4.0 * m["h"]
     return (rx * n[0] + ry * n[1], abs(-rx * n[1] + ry * n[0]), -0.25 * m["height"] - w,
             depth_max + 2 * m["h"] + w, w)
@@ -538,9 +564,19 @@ def _check_box(s: Scene, depth_in: float, margin: float) -> None:
                          f"tissue; it must stay inside the box (shorten motion.t_insert or change the angles)")
 
 
-def _table_depth(s: Scene) -> float:
+def _motion_extent(s: Scene) -> tuple[float, float, float]:
+    """(largest |speed|, deepest tip depth, refined path length): the table's or the phases'."""
+    from needle_dolfinx.motion_table import motion_extent
+    return motion_extent(s)
+
+
+def _table_motion(s: Scene):
     from needle_dolfinx.motion_table import scene_table_motion
-    return scene_table_motion(s).max_depth
+    return scene_table_motion(s)
+
+
+def _table_depth(s: Scene) -> float:
+    return _table_motion(s).max_depth
 
 
 def resolve_path(path: str | Path) -> Path:

@@ -103,3 +103,81 @@ def test_missing_table_in_the_cli(tmp_path):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "motion.table" in lines[0] and "not found" in lines[0], res.stderr
     assert not (tmp_path / "r").exists()
+
+
+# -- the scene's checks and the figures' moments from the table's motion ------------------
+def table_scene(tmp_path, rows, overrides=(), name="m.csv"):
+    """A scene on fast.toml's block whose motion is the table ``rows`` of (t s, depth mm)."""
+    (tmp_path / name).write_text("t,d\n" + "".join(f"{t!r},{d!r}\n" for t, d in rows))
+    (tmp_path / "s.toml").write_text(f'[mesh]\nh = 0.004\n[motion]\ntable = "{name}"\n'
+                                     'table_columns = "t=t,depth=d*1e-3"\n')
+    return sc.load(tmp_path / "s.toml", list(overrides))
+
+
+def test_step_limit_uses_the_table_speed(tmp_path):
+    # the phase keys say 13 mm/s; the table moves at 50 mm/s: 0.1 s steps move 5 mm > h = 4 mm
+    rows = [(0.0, 0.0), (0.4, 20.0), (1.0, 20.0)]
+    with pytest.raises(sc.SceneError, match=r"table's largest \|speed\| \* time.dt = 0.005 m a step"):
+        table_scene(tmp_path, rows, ["time.dt=0.1"])
+    # a table at 5 mm/s with motion.speed = 1 m/s (the phase keys would move 0.1 m a step)
+    s = table_scene(tmp_path, [(0.0, 0.0), (4.0, 20.0), (5.0, 20.0)], ["time.dt=0.1", "motion.speed=1.0"])
+    assert s["time"]["dt"] == 0.1
+
+
+def test_probe_band_reaches_the_table_depth(tmp_path):
+    # the table goes 40 mm deep; the phase keys 1.3 mm (the band would end near 25 mm)
+    rows = [(0.0, 0.0), (1.0, 40.0), (2.0, 40.0)]
+    probe = ["lcm.probe=[0.04, 0.045]", "motion.t_insert=0.1"]  # 35 mm below N_C
+    assert table_scene(tmp_path, rows, probe)["lcm"]["probe"] == [0.04, 0.045]
+    with pytest.raises(sc.SceneError, match="lcm.probe"):
+        table_scene(tmp_path, [(0.0, 0.0), (1.0, 5.0), (2.0, 5.0)], probe)
+
+
+def test_cell_estimate_follows_the_table_depth(tmp_path):
+    # h_path refines 1.2 x the deepest depth: the table's 28 mm (30 mm from depth0 = -2 mm),
+    # as the phases' travel of 13 mm/s x 28/13 s
+    over = ["mesh.h_path=0.001", "motion.t_insert=0.3"]
+    tab = table_scene(tmp_path, [(0.0, 0.0), (1.0, 30.0), (2.0, 30.0)], over)
+    same = sc.load("fast.toml", ["mesh.h_path=0.001", f"motion.t_insert={0.028 / 0.013!r}"])
+    keys = sc.load("fast.toml", over + ["motion.t_retract=0.3"])
+    assert sc.estimate_cells(tab)[0] == pytest.approx(sc.estimate_cells(same)[0], rel=1e-12)
+    assert sc.estimate_cells(tab)[0] > 1.5 * sc.estimate_cells(keys)[0]
+
+
+def test_snapshot_times_from_the_table_phases(tmp_path):
+    from needle_dolfinx.plotting import snapshot_times
+    # air 0-1 s from 5 mm above, at the surface at 1.5 s, in to 15 mm at 3.5 s, hold to 5 s,
+    # out to 2 mm above at 7.5 s (back at the surface at 7 s), rest to 9 s; phase keys: defaults
+    rows = [(0.0, 0.0), (1.0, 0.0), (3.5, 20.0), (5.0, 20.0), (7.5, 3.0), (9.0, 3.0)]
+    s = table_scene(tmp_path, rows, ["needle.depth0=-0.005"])
+    assert s["time"]["t_end"] == 9.0
+    got = dict(snapshot_times(s))
+    want = {"before contact": 0.0, "at contact": 1.625, "insertion": 1.625 + 0.9 * 1.875,
+            "hold": 3.5 + 0.75 * 1.5, "retraction": 5.0 + 0.5 * (5.0 + 15.0 / 17.0 * 2.5 - 5.0),
+            "after separation": 0.0}
+    out = 5.0 + 15.0 / 17.0 * 2.5
+    want["after separation"] = out + 0.5 * (9.0 - out)
+    for k, v in want.items():
+        assert got[k] == pytest.approx(v, abs=1e-12), (k, got[k], v)
+
+
+def test_path_phase_times_of_the_phases_are_phase_times():
+    from needle_dolfinx.geometry.needle import PhasedMotion, paper_motion
+    from needle_dolfinx.motion_table import path_phase_times
+    from needle_dolfinx.plotting import phase_times
+    for depth0, t in ((0.0, (2.0, 2.0, 2.0, 2.0)), (-0.01, (12.0, 5.0, 12.0, 2.0)), (-0.002, (2.0, 0.0, 1.0, 0.0))):
+        keys = dict(speed=0.013, t_insert=t[0], t_hold=t[1], t_retract=t[2], t_rest=t[3])
+        m = PhasedMotion(paper_motion(*keys.values()), depth0)
+        got, want = path_phase_times(m._t, m._d), phase_times(keys, depth0)
+        for k, v in want.items():
+            assert got[k] == pytest.approx(v, abs=1e-12), (depth0, k, got[k], v)
+
+
+def test_t_end_defaults_to_the_table_end(tmp_path, caplog):
+    import logging
+    rows = [(0.0, 0.0), (2.0, 20.0), (7.9995, 20.0)]
+    with caplog.at_level(logging.INFO, logger="needle_dolfinx"):
+        s = table_scene(tmp_path, rows, ["time.dt=0.004"])
+    assert s["time"]["t_end"] == pytest.approx(7.996, abs=1e-12)  # 1999 steps, rounded down
+    assert any("rounded down" in r.getMessage() and "1999" in r.getMessage() for r in caplog.records)
+    assert table_scene(tmp_path, rows, ["time.dt=0.004", "time.t_end=4.0"])["time"]["t_end"] == 4.0
