@@ -186,6 +186,10 @@ def add_needle_forces(scene, lcm: LocalConstraintMethod, surface_y: float) -> No
     f_p = lay.get("puncture_force") or [scene["puncture"]["force"]]
     if f_p[0] > 0:
         lcm.add_puncture(float(f_p[0]), surface_y)
+    if any(f > 0 for f in f_p[1:]):  # the interfaces': the tip indents each until its force
+        ms = scene["mesh"]
+        lcm.add_interface_puncture([float(f) for f in f_p[1:]], [float(d) for d in lay["depths"]],
+                                   ms["h_path"] if ms["h_path"] > 0 else ms["h"])
     cut = lay.get("cutting_force")
     depths = lay.get("depths", []) if cut else []
     forces = cut or [scene["cutting"]["force"]]

@@ -217,3 +217,88 @@ def test_oblique_needle_forces_balance_the_bottom_force():
         on_tissue = R["needle_force"] * n[d] - R["needle_force_lateral"] * nrm[d]
         err = np.abs(R[f"bottom_force_{'xy'[d]}"][hold] + on_tissue[hold]).max()
         assert err < 1e-6 * np.abs(R["needle_force"][hold]).max(), (d, err)
+
+
+# -- puncture at a layer interface ---------------------------------------------------------
+#: skin 6 mm over a deeper layer: cutting 0.1 N then 0.05 N; the path refined to 0.5 mm
+LAYERED = ["layers.depths=[0.006]", "layers.cutting_force=[0.1, 0.05]", "mesh.h_path=0.5e-3"]
+
+
+def tip_cell_depth(sim) -> float:
+    """The reference depth below the top of the tip region's deepest vertex, m."""
+    blocks = sim.chain.nodes[-1, 1]
+    return float(sim.scene["mesh"]["height"] - sim.band.X[blocks, 1].min())
+
+
+def test_interface_indentation_holds_the_bottom_force():
+    # 1 mm into the interface (6 mm deep) and held 2.5 s (25 relaxation times of c/E = 0.1 s)
+    motion = TableMotion([0.0, 1.0, 3.5], [0.0, 0.0075, 0.0075], offset=-0.5e-3)
+    sim, R = run(["time.t_end=3.5", "tissue.c=2e3", "friction.law=none", "layers.puncture_force=[0, 100]"]
+                 + LAYERED, motion=motion)
+    ic = sim.lcm.interfaces[0]
+    assert len(ic.blocks) >= 2 and ic.engaged and not ic.punctured
+    f = R["needle_force"]
+    assert f[-1] > 0.05
+    hold = R["t"] > 3.0
+    assert (np.abs(f[hold] - R["bottom_force_y"][hold]) <= 1e-6 * f[-1]).all()
+    # the active set: forces push, no node penetrates, complementarity, in the final state
+    g = ic.axial(sim.lcm.refresh_state().u) - sim.needle.depth(sim.dyn.t)
+    assert (ic.lam >= 0).all() and ic.lam.sum() == pytest.approx(f[-1], rel=1e-12)
+    assert (g >= -1e-15).all() and np.abs(ic.lam * g).max() < 1e-15 * f[-1]
+    # the tip's region stays in the upper layer; nothing is cut while the tip indents
+    assert tip_cell_depth(sim) <= 0.006 + 1e-9
+    held = R["contact_force"] > 0
+    assert held.sum() > 100 and (R["cutting_force"][held] == 0).all()
+    assert set(R["cutting_force"][~held]) <= {0.0, 0.1}
+
+
+@pytest.fixture(scope="module")
+def interface_puncture():
+    # in at 13 mm/s to 5.5 mm, then at 1 mm/s into the interface; back to 4 mm, in again to
+    # 9 mm. c/E = 0.1 s: the viscous jump at the first touch (~ k c/E v) is small against
+    # the puncture force; cutting 0.02 N above, 0.01 N below (the force drops at puncture)
+    motion = TableMotion([0.0, 0.5, 2.5, 3.0, 3.5], [0.0, 0.006, 0.008, 0.0045, 0.0095], offset=-0.5e-3)
+    return run(["time.t_end=3.5", "friction.law=none", "tissue.c=2e3", "layers.depths=[0.006]",
+                "layers.cutting_force=[0.02, 0.01]", "layers.puncture_force=[0, 0.05]", "mesh.h_path=0.5e-3"],
+               motion=motion)
+
+
+def test_interface_puncture_at_the_first_step_reaching_its_force(interface_puncture):
+    sim, R = interface_puncture
+    fc, cut, nf = R["contact_force"], R["cutting_force"], R["needle_force"]
+    k = int(np.flatnonzero(fc >= 0.05)[0])
+    assert sim.lcm.interfaces[0].punctured and (fc[:k] < 0.05).all()
+    first = int(np.flatnonzero(fc > 0)[0])
+    assert k - first >= 20 and (np.diff(fc[first:k + 1]) > 0).all()  # indented, the force rising
+    assert (fc[k + 1:] == 0).all()  # released, and never again (the re-advance)
+    assert nf[k + 1] < 0.5 * nf[k]  # the drop
+    np.testing.assert_allclose(nf, fc + cut, rtol=0, atol=1e-12)
+    # cutting: the upper layer's force until the tip touches, none while it indents, the
+    # next layer's from the step after puncture, none through the cut path on the re-advance
+    assert set(cut[:first]) == {0.0, 0.02} and cut[first - 1] == 0.02
+    assert (cut[first:k + 1] == 0).all() and cut[k + 1] == 0.01
+    d, t = R["tip_depth"], R["t"]
+    deepest = d[t <= 2.5 + 1e-9].max()
+    again = t > 3.0 + 1e-9
+    assert (cut[again & (d <= deepest + 1e-12)] == 0).all() and (cut[again & (d > deepest + 1e-9)] == 0.01).all()
+    assert (again & (d > deepest + 1e-9)).sum() > 10
+
+
+def test_interface_puncture_ledger_closes(interface_puncture):
+    sim, R = interface_puncture
+    w = R["external_work"][-1]
+    stored = R["kinetic_energy"][-1] + R["strain_energy"][-1] + R["dissipated_energy"][-1]
+    assert R["cutting_work"][-1] > 0 and w > 0 and abs(w - stored) <= 1e-3 * w, (w, stored)
+
+
+def test_interface_puncture_with_friction():
+    # the paper's 13 mm/s with friction: the rows, the friction and the contact in one system
+    sim, R = run(["time.t_end=1.0", "layers.puncture_force=[0, 0.4]"] + LAYERED)
+    fc, cut = R["contact_force"], R["cutting_force"]
+    k = int(np.flatnonzero(fc >= 0.4)[0])
+    assert (fc[:k] < 0.4).all() and fc[k - 1] > 0 and (fc[k + 1:] == 0).all()
+    np.testing.assert_allclose(R["needle_force"], fc + cut + R["friction_total"], rtol=0, atol=1e-12)
+    assert (cut[fc > 0] == 0).all() and cut[k + 1] == 0.05 and R["friction_total"][k + 1] > 0.1
+    w = R["external_work"][-1]
+    stored = R["kinetic_energy"][-1] + R["strain_energy"][-1] + R["dissipated_energy"][-1]
+    assert abs(w - stored) <= 1e-3 * w, (w, stored)

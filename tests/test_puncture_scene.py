@@ -62,7 +62,11 @@ def test_puncture_scene_forces_and_ledger(serial):
 @pytest.mark.parametrize("ranks", [2, 3])
 def test_puncture_scene_parallel_parity(serial, tmp_path, ranks):
     par = run_cli(tmp_path / "r", ranks)
+    worst = (0.0, "")
     for key, a in serial.items():
         scale = max(np.abs(a).max(), 1e-300)
         err = np.abs(par[key] - a).max()
         assert err <= 1e-8 * scale or (key == "constraint_residual" and err < 1e-14), (key, err, scale)
+        if key != "constraint_residual":
+            worst = max(worst, (err / scale, key))
+    print(f"puncture.toml on {ranks} ranks vs serial: worst column {worst[1]}, {worst[0]:.3g} of its largest value")

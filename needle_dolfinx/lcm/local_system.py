@@ -49,7 +49,7 @@ loads then agree to 1e-11 N between the solvers.)
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -250,12 +250,15 @@ class LocalSystem:
     """
 
     def __init__(self, dyn, band, state, shaft=None, friction=None, implicit: bool = True,
-                 contact=None) -> None:
+                 contact=None, interfaces=()) -> None:
         self.dyn, self.band, self.state = dyn, band, state
         self.shaft, self.friction = shaft, friction
         #: the footprint's unilateral contact before puncture
         #: (:class:`needle_dolfinx.lcm.needle_force.FootprintContact`), or None
         self.contact = contact
+        #: the layer interfaces' contacts (:class:`needle_dolfinx.lcm.needle_force.InterfaceContact`)
+        self.interfaces = list(interfaces)
+        self._ic: Any = None  # the interface contact in the system (engaged), or None
         #: the shaft-constraint forces of the last correction on the dofs ``con_dofs``, N
         self.con_T = np.zeros(0)
         self.con_dofs = np.zeros(0, dtype=np.int64)
@@ -281,7 +284,7 @@ class LocalSystem:
 
     @property
     def active(self) -> bool:
-        return self._m + self._R + self._k > 0
+        return self._m + self._R + self._k > 0 or self._ic is not None
 
     def refresh(self) -> None:
         """Rebuild what depends only on the active sets: call when the chain changes.
@@ -298,8 +301,12 @@ class LocalSystem:
         self._k = len(ct.blocks) if ct is not None and ct.engaged else 0
         if self._k and self._m + self._R:
             raise RuntimeError("LocalSystem: the footprint contact holds only before the tip enters")
+        self._ic = next((ic for ic in self.interfaces if ic.engaged), None)
         if self._k:
             self._refresh_contact()
+            return
+        if self._ic is not None:
+            self._refresh_interface(ci, fi)
             return
         T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel()]), return_inverse=True)
         self._T, self._ci = T, ci
@@ -325,6 +332,154 @@ class LocalSystem:
         self._y = np.full(ge * self._R, np.nan)  # the friction rows Q Y_f and W were built for
         self._QY = np.zeros((len(T), self._R))
         self._W = np.zeros((self._R, self._R))
+
+    def _refresh_interface(self, ci: np.ndarray, fi: np.ndarray) -> None:
+        """T with an interface's footprint: the shaft rows, then one row per footprint node
+        (n on its dofs, padded to the rows' width with zero entries), then the friction."""
+        ic, dim, ce, m = self._ic, self._dim, self._ce, self._m
+        k = len(ic.blocks)
+        node_dofs = ic.dofs.reshape(k, dim)
+        ck = np.concatenate([node_dofs, np.repeat(node_dofs[:, :1], ce - dim, axis=1)], axis=1)
+        self._ck_val = np.concatenate([np.tile(ic.needle.n, (k, 1)), np.zeros((k, ce - dim))], axis=1)
+        self._ck_ax0 = (ic.X[ic.blocks] - ic.needle.origin) @ ic.needle.n  # (X_i - o)·n
+        ci_all = np.concatenate([ci, ck])
+        T, inv = np.unique(np.concatenate([ci_all.ravel(), fi.ravel()]), return_inverse=True)
+        self._T = T
+        self._sel = self.columns.select(T)
+        self._Ainv = self.columns.block(self._sel)
+        self._moves = ~self._fixed[T]
+        self._inv_c_all = inv[:ce * (m + k)].reshape(m + k, ce)
+        self._ci_all = ci_all
+        self._inv_f = inv[ce * (m + k):]
+        self._moves_f = self._moves[self._inv_f]
+        loc = self.band.local_dofs(T)
+        self._own = (loc >= 0) & (loc < self.dyn.n_owned)
+        self._loc = loc[self._own]
+        if self._own.all():
+            self._own = slice(None)
+        self._node_T = inv[ce * m:ce * (m + k)].reshape(k, ce)[:, :dim]  # each node's dofs in T
+        self._set_rows(ic.active)
+
+    def _set_rows(self, active: np.ndarray) -> None:
+        """The constraint rows for the interface's active set: the shaft rows and the
+        footprint nodes in contact; the friction rows' products are rebuilt on them."""
+        m, ce = self._m, self._ce
+        rows = np.concatenate([np.arange(m), m + np.flatnonzero(active)]).astype(np.int64)
+        self._rows_active = active.copy()
+        self._ci = self._ci_all[rows]
+        self._inv_c = self._inv_c_all[rows].ravel()
+        val = self._ck_val[active]
+        self._val_rows = val if self.shaft is None else np.concatenate([self.shaft.val, val])
+        n_rows = len(rows)
+        Yc = np.zeros((len(self._T), n_rows))
+        self._Q = self._Ainv
+        if n_rows:
+            np.add.at(Yc, (self._inv_c, np.repeat(np.arange(n_rows), ce)), self._val_rows.ravel())
+            Yc[~self._moves] = 0.0
+            self._basis = ConstraintBasis(self._Ainv, Yc)
+            self._Q = self._basis.Q
+        self._Yc = Yc
+        self._y = np.full(self._ge * self._R, np.nan)
+        self._QY = np.zeros((len(self._T), self._R))
+        self._W = np.zeros((self._R, self._R))
+
+    def _correct_interface(self, du: np.ndarray) -> "LocalLoads":
+        """Shaft rows, friction and an interface's unilateral contact on the step.
+
+        An active set on the footprint nodes: the nodes in contact are held as equality
+        rows with the shaft rows (g_i = 0), the step solved as without them; a node whose
+        force pulls (λ_i < 0) leaves the set, a node that penetrates (g_i < 0) joins it,
+        one at a time, until neither (the set is kept for the next step: mostly one pass).
+        """
+        ic, dyn, st, m, R, T = self._ic, self.dyn, self.state, self._m, self._R, self._T
+        t1 = dyn.t + dyn.scheme.dt
+        d1 = ic.needle.depth(t1)
+        du_T = self.columns.restrict(self._sel, du)
+        ax_u = ic.axial(st.u)  # (x_i - o)·n at t_n
+        cells = self.friction.chain.cells if R else None
+        state0 = self._state[cells].copy() if R else None
+        n = ic.needle.n
+        k = len(ic.blocks)
+        for _ in range(4 * k + 8):
+            if R:
+                self._state[cells] = state0
+            active = self._rows_active
+            d_rows = d1 - self._ck_ax0[active]
+            if self.shaft is not None:
+                d_rows = np.concatenate([self.shaft.d, d_rows])
+            c_T, f_T, con_T, z_c = self._solve_rows(du_T, d_rows)
+            mu = self._basis.multipliers(z_c) if len(d_rows) else np.zeros(0)
+            lam = np.zeros(k)
+            lam[active] = mu[m:]
+            moved = du_T + (self._Ainv @ c_T if c_T is not None else 0.0)
+            moved = moved * self._moves
+            gaps = ax_u + moved[self._node_T] @ n - d1
+            scale = max(float(np.abs(gaps).max()), float(np.abs(d1 - ax_u).max()), 1e-300)
+            pull = np.flatnonzero(active & (lam < 0.0))
+            deep = np.flatnonzero(~active & (gaps < -1e-13 * scale))
+            if pull.size:
+                new = active.copy()
+                new[pull[np.argmin(lam[pull])]] = False
+            elif deep.size:
+                new = active.copy()
+                new[deep[np.argmin(gaps[deep])]] = True
+            else:
+                break
+            self._set_rows(new)
+        else:
+            raise RuntimeError("LocalSystem: the interface contact's active set did not settle")
+        ic.active[:] = self._rows_active
+        ic.lam = lam
+        self.mu = mu[:m]
+        con_shaft = self._Yc[:, :m] @ mu[:m] if m else np.zeros(len(T))
+        con_contact = con_T - con_shaft if con_T is not None else np.zeros(len(T))
+        self.con_T, self.con_dofs = con_shaft, T
+        if c_T is not None:
+            self.columns.apply(self._sel, c_T, du)
+        own = self._own
+        ext = con_contact if f_T is None else f_T + con_contact  # the needle's push: external
+        return LocalLoads(self._loc, ext[own], con_shaft[own] if m else None)
+
+    def _solve_rows(self, du_T: np.ndarray, d_rows: np.ndarray):
+        """The friction and the constraint rows on T for the increment Δu_0 on T.
+
+        Returns:
+            (c_T, f_T, con_T, z_c): the forces that move T (None without any), the friction
+            loads on T (None without friction), the constraint forces U z on T (None without
+            rows), and z.
+        """
+        dyn, R, T, st = self.dyn, self._R, self._T, self.state
+        n_rows = len(d_rows)
+        du_c = du_T
+        z_c = np.zeros(0)
+        c_T = None
+        if n_rows:
+            cb = self._basis
+            r_c = _constraint_gap(d_rows, self._val_rows, st.u, self._ci, du_T, self._inv_c, self._moves)
+            z_c = cb.initial(r_c)
+            du_c = du_T + cb.AU @ z_c
+        f_T = None
+        if R:
+            inv_f = self._inv_f
+            y_full = self.friction.row_values()
+            y = y_full * self._moves_f
+            w0 = _relative_velocity(du_c, st.v, st.a, T, inv_f, y, y_full, self.c_1, self._k_v,
+                                    self._k_a, self.friction.needle.speed(dyn.t + dyn.scheme.dt), self._ge)
+            W = self._friction_matrix(y)
+            length = self.friction.segment_lengths()
+            cells = self.friction.chain.cells
+            f, v_star, state, self.iterations = solve_stick_slip(
+                self.friction.law, w0, W, length, self._state[cells])
+            self._state[cells] = state
+            self.friction.set_solution(length, v_star, f)
+            c_T, f_T = _loads_on_T(inv_f, y, y_full, f, len(T), self._ge)
+            if n_rows:
+                z_c = z_c - cb.response(c_T)
+        con_T = None
+        if n_rows:
+            con_T = self._basis.U @ z_c
+            c_T = con_T if c_T is None else c_T + con_T
+        return c_T, f_T, con_T, z_c
 
     def _refresh_contact(self) -> None:
         """T = the footprint's dofs, (A^{-1})_TT and the contact's Schur matrix P = G^T A^{-1} G."""
@@ -403,6 +558,8 @@ class LocalSystem:
             return None
         if self._k:
             return self._correct_contact(du)
+        if self._ic is not None:
+            return self._correct_interface(du)
         dyn, m, R, T, st = self.dyn, self._m, self._R, self._T, self.state
         du_T = self.columns.restrict(self._sel, du)  # Δu_0 on T, the same on every process
         du_c = du_T

@@ -27,7 +27,8 @@ import numpy as np
 
 from needle_dolfinx.lcm.friction_loads import ExplicitFriction, FrictionLoads
 from needle_dolfinx.lcm.local_system import LocalLoads, LocalSystem
-from needle_dolfinx.lcm.needle_force import Cutting, FootprintContact, footprint_blocks
+from needle_dolfinx.lcm.needle_force import (CAP_GAP, Cutting, FootprintContact, InterfaceContact,
+                                             footprint_blocks, interface_blocks)
 from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
 
 __all__ = ["LocalConstraintMethod"]
@@ -58,6 +59,9 @@ class LocalConstraintMethod:
         self.local: LocalSystem | None = None
         self.contact: FootprintContact | None = None
         self.cutting: Cutting | None = None
+        #: the puncture contacts of the layer interfaces, top first (those with a force > 0)
+        self.interfaces: list[InterfaceContact] = []
+        self._cap_gap = 0.0
         self._entered = False  # a sharp needle: whether the tip has entered
         self.implicit = True
         self._finalized = False
@@ -105,6 +109,32 @@ class LocalConstraintMethod:
         self.contact = FootprintContact(blocks, self.band.X, self.needle, force)
         return self.contact
 
+    def add_interface_puncture(self, forces, depths, h: float, radius: float | None = None) -> list:
+        """Puncture forces at the layer interfaces: the tip indents each until its force.
+
+        Args:
+            forces: the puncture force of each interface, top first, N (0: cut through).
+            depths: the interfaces' depths below the top surface, m.
+            h: the element size along the path, m (the cap of the tip's region, CAP_GAP h).
+            radius: the footprint's half-width along the interface, m (default: the needle's).
+        """
+        self._open("add_interface_puncture")
+        if self.band.dim != 2:
+            raise NotImplementedError("LocalConstraintMethod: interface puncture is 2D only")
+        r = self.needle.radius if radius is None else radius
+        self._cap_gap = CAP_GAP * float(h)
+        for j, (f, d) in enumerate(zip(forces, depths)):
+            if f > 0:
+                blocks, edge = interface_blocks(self.band.X, self.needle.origin, self.needle.n, float(d), r,
+                                                1e-9 * max(1.0, float(d)))
+                self.interfaces.append(InterfaceContact(blocks, edge, self.band.X, self.needle, float(f),
+                                                        float(d), j))
+        return self.interfaces
+
+    def _next_interface(self) -> InterfaceContact | None:
+        """The first interface contact not punctured yet (None: none left)."""
+        return next((ic for ic in self.interfaces if not ic.punctured), None)
+
     def add_cutting(self, forces, interfaces=()) -> Cutting:
         """A cutting force at the tip while it advances into uncut tissue (a load hook).
 
@@ -121,12 +151,12 @@ class LocalConstraintMethod:
         """Build the local system and attach the LCM to the integrator."""
         self._open("finalize")
         self.local = LocalSystem(self.dyn, self.band, self.state, self.shaft, self.friction,
-                                 implicit=self.implicit, contact=self.contact)
+                                 implicit=self.implicit, contact=self.contact, interfaces=self.interfaces)
         if self.cutting is not None:
             self.dyn.loads.append(self.cutting)
         if self.friction is not None and not self.implicit:
             self.dyn.loads.append(ExplicitFriction(self.friction))  # the paper's explicit point loads
-        if self.local.implicit or self.shaft is not None or self.contact is not None:
+        if self.local.implicit or self.shaft is not None or self.contact is not None or self.interfaces:
             self.dyn.lcm = self
         self._finalized = True
 
@@ -168,13 +198,20 @@ class LocalConstraintMethod:
         if ct is not None and not ct.punctured:  # the blunt tip does not enter yet
             st = self.refresh_state()
             self._changed = ct.engage(st.u, st.v, t1, self.dyn.scheme.dt) or self._changed
-        else:
-            self._changed = (self.tracks and self.chain.update(self.current_coordinates(),
-                                                               self.needle.depth(t1))) or self._changed
+        held, ic = False, self._next_interface()
+        if not (ct is not None and not ct.punctured):
+            depth = self.needle.depth(t1)
+            if ic is not None and len(self.chain):  # the tip's region stays above an interface it indents
+                st = self.refresh_state()
+                self._changed = ic.engage(st.u, st.v, t1, self.dyn.scheme.dt) or self._changed
+                if ic.engaged:  # the flat tip touches a footprint node it would pass: it indents
+                    held = depth >= float(ic.axial(st.u).min())
+                    depth = min(depth, ic.crossing(st.u) - self._cap_gap)
+            self._changed = (self.tracks and self.chain.update(self.current_coordinates(), depth)) or self._changed
         if len(self.chain):
             self._entered = True
         if self.cutting is not None:
-            self.cutting.prepare(self.dyn.t, t1, len(self.chain) > 0)
+            self.cutting.prepare(self.dyn.t, t1, len(self.chain) > 0, held, None if ic is None else ic.index)
         return self._changed
 
     @property
@@ -190,19 +227,21 @@ class LocalConstraintMethod:
     def end_step(self) -> None:
         """After the step: puncture at the first step whose contact force reaches the
         puncture force; the contact rows leave the local system at the next step."""
-        ct = self.contact
-        if ct is not None and ct.end_step(self.dyn.steps):
-            ct.engaged = False
-            self._changed = True
-            if self.cutting is not None:
-                self.cutting.start(self.needle.depth(self.dyn.t))
+        for ct in ([self.contact] if self.contact is not None else []) + self.interfaces:
+            if ct.end_step(self.dyn.steps):
+                ct.engaged = False
+                self._changed = True
+                if self.cutting is not None:
+                    self.cutting.start(self.needle.depth(self.dyn.t))
 
     def contact_force(self) -> float:
-        """The footprint's axial contact force of the last step, N (0 after puncture)."""
-        ct = self.contact
-        if ct is None or not (ct.engaged or ct.puncture_step == self.dyn.steps):
-            return 0.0
-        return ct.force
+        """The axial contact force of the last step, N: the surface footprint's before
+        puncture, an interface's while the tip indents it (0 otherwise)."""
+        out = 0.0
+        for ct in ([self.contact] if self.contact is not None else []) + self.interfaces:
+            if ct.engaged or ct.puncture_step == self.dyn.steps:
+                out += ct.force
+        return out
 
     def cutting_force(self) -> float:
         """The cutting force of the last step, N."""

@@ -14,6 +14,14 @@ symmetric positive definite, solved exactly by its active set (:func:`solve_lcp`
 contact force is Σ λ_i; at the first step at which it reaches the puncture force the
 contact is released and the tip enters (the LCM's regions start as for a sharp needle).
 
+At a layer interface with a puncture force (``layers.puncture_force``, one value per layer,
+the first the surface's) the tip, inside the upper layer, indents the interface the same
+way (:class:`InterfaceContact`): the interface nodes under the footprint (|s| <= r along
+the interface around the point where the axis crosses it, and the two nodes of the
+interface edge the axis crosses) are held by the same unilateral contact, solved in the
+same local system together with the shaft rows and the friction; the tip's region stays
+above the interface until the axial contact force reaches the interface's threshold.
+
 While the tip advances into tissue it has not cut before (its depth beyond the deepest
 depth so far), a cutting force F_c acts on the tissue at the tip along n
 (:class:`Cutting`), split to the tip element's nodes by the tip's barycentric weights, as
@@ -28,7 +36,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["solve_lcp", "footprint_blocks", "FootprintContact", "Cutting", "CUT_TOL"]
+__all__ = ["solve_lcp", "footprint_blocks", "interface_blocks", "FootprintContact", "InterfaceContact",
+           "Cutting", "CUT_TOL", "CAP_GAP"]
+
+#: While the tip indents an interface its region ends this fraction of an element above the
+#: interface (where the axis crosses it now), so that the region stays in the upper layer.
+CAP_GAP = 1e-6
 
 #: A tip that returns to the deepest depth so far, to round-off in the motion's depths
 #: (1e-17 m), cuts nothing: it must pass it by more than this, m.
@@ -92,6 +105,39 @@ def footprint_blocks(X: np.ndarray, o: np.ndarray, nc_block: int, radius: float,
     on_top = np.abs(X[:, 1] - surface_y) <= tol
     under = on_top & (np.abs(X[:, 0] - o[0]) <= radius * (1.0 + 1e-12))
     return np.union1d(np.flatnonzero(under), [nc_block]).astype(np.int64)
+
+
+def interface_blocks(X: np.ndarray, o: np.ndarray, n: np.ndarray, depth: float, radius: float,
+                     tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """The band blocks of the needle's footprint on a horizontal layer interface (2D).
+
+    Args:
+        X: reference coordinates of the band blocks, (nb, 2).
+        o: reference position of N_C (on the top surface), (2,).
+        n: the needle axis (into the tissue), (2,).
+        depth: the interface's depth below the top surface, m.
+        radius: the needle radius r, m.
+        tol: distance below which a node counts as on the interface, m.
+
+    Returns:
+        (blocks, edge): the sorted blocks with |x - p_x| <= r on the interface, p where the
+        axis crosses it, with the two interface nodes nearest to p on either side of it
+        (the edge the axis crosses; one if a node is at p); and those bracketing blocks.
+
+    Raises:
+        ValueError: no band node on the interface (the band does not reach it).
+    """
+    level = o[1] - depth
+    on = np.flatnonzero(np.abs(X[:, 1] - level) <= tol)
+    if on.size == 0:
+        raise ValueError(f"interface_blocks: no band node on the interface {depth!r} m deep")
+    px = o[0] + depth / -n[1] * n[0]
+    dx = X[on, 0] - px
+    under = on[np.abs(dx) <= radius * (1.0 + 1e-12)]
+    left, right = on[dx <= 0], on[dx >= 0]
+    edge = [b[np.argmin(np.abs(X[b, 0] - px))] for b in (left, right) if b.size]
+    edge_arr = np.unique(np.asarray(edge, dtype=np.int64))
+    return np.union1d(under, edge_arr).astype(np.int64), edge_arr
 
 
 class FootprintContact:
@@ -173,6 +219,51 @@ class FootprintContact:
         return True
 
 
+class InterfaceContact(FootprintContact):
+    """The unilateral contact of a layer interface's footprint nodes with the tip inside.
+
+    As :class:`FootprintContact`, with the rows solved together with the shaft rows and the
+    friction (:class:`needle_dolfinx.lcm.local_system.LocalSystem`) by an active set.
+
+    Args:
+        blocks, edge: :func:`interface_blocks`.
+        X: reference coordinates of the band blocks, (nb, 2).
+        needle: the rigid needle.
+        puncture_force: the interface's puncture force, N (> 0).
+        depth: the interface's depth below the top surface, m.
+        index: the interface's index, 0 at the top (between layers index and index + 1).
+
+    Attributes:
+        active: the footprint nodes in contact (the active set, kept from step to step).
+    """
+
+    def __init__(self, blocks: np.ndarray, edge: np.ndarray, X: np.ndarray, needle,
+                 puncture_force: float, depth: float, index: int = 0) -> None:
+        super().__init__(blocks, X, needle, puncture_force)
+        self.edge = np.asarray(edge, dtype=np.int64)
+        self.depth = float(depth)
+        self.index = int(index)
+        self.active = np.zeros(len(self.blocks), dtype=bool)
+
+    def crossing(self, u: np.ndarray) -> float:
+        """The axial coordinate (from o) where the axis crosses the interface edge ``edge``
+        in the configuration X + u, m (the axial coordinate of the node if one)."""
+        x = self.X[self.edge] + u.reshape(-1, 2)[self.edge]
+        ax = (x - self.needle.origin) @ self.needle.n
+        if len(self.edge) == 1:
+            return float(ax[0])
+        lat = (x - self.needle.origin) @ self.needle.normal
+        w = lat[0] / (lat[0] - lat[1]) if lat[0] != lat[1] else 0.5
+        w = min(max(w, 0.0), 1.0)
+        return float((1.0 - w) * ax[0] + w * ax[1])
+
+    def engage(self, u: np.ndarray, v: np.ndarray | None, t1: float, dt: float) -> bool:
+        changed = super().engage(u, v, t1, dt)
+        if not self.engaged:
+            self.active[:] = False
+        return changed
+
+
 class Cutting:
     """The cutting force at the tip while it advances into uncut tissue: a load hook.
 
@@ -209,20 +300,24 @@ class Cutting:
         below = float(self.top[1] - tip[1])
         return int(np.searchsorted(self.interfaces, below, side="right"))
 
-    def prepare(self, t0: float, t1: float, inside: bool) -> None:
+    def prepare(self, t0: float, t1: float, inside: bool, held: bool = False,
+                layer_max: int | None = None) -> None:
         """Decide the cutting force of the step t0 -> t1 (after the chain's update).
 
         Args:
             t0, t1: the step's times.
             inside: whether the tip is in the tissue (punctured, the chain not empty).
+            held: whether the tip indents an interface (it cuts nothing until it punctures).
+            layer_max: the deepest layer the tip may be in (above an interface it has not
+                punctured, however far the interface has been pushed); None: any.
         """
         self.force = 0.0
-        if not inside:
+        if not inside or held:
             return
         d1 = self.needle.depth(t1)
         if d1 > self.deepest + CUT_TOL:
             d0 = max(self.needle.depth(t0), self.deepest)
-            self.layer = self.layer_of(d1)
+            self.layer = self.layer_of(d1) if layer_max is None else min(self.layer_of(d1), layer_max)
             self.force = float(self.forces[self.layer])
             if np.isfinite(d0):
                 self.work += self.force * (d1 - d0)

@@ -216,10 +216,6 @@ def scene_errors(scene: Mapping) -> list[str]:
             bad = [v for v in vals if not check(v)]
             if bad:
                 errors.append(f"layers.{key} = {vals!r}: every value must be {allowed}")
-    pf = lay.get("puncture_force") or []
-    if any(v > 0 for v in pf[1:]):
-        errors.append(f"layers.puncture_force = {pf!r}: a puncture force at an interface is not "
-                      f"supported yet; only the first value (the surface's) may be > 0")
     law = scene.get("friction", {}).get("law")
     if lay.get("K") and law not in ("sign", "tanh"):
         errors.append(f"layers.K applies to friction.law 'sign' or 'tanh', not {law!r}; "
