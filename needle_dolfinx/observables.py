@@ -77,9 +77,8 @@ def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool, needle_
 
 def _row_3d(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool,
             needle_work: float = 0.0) -> dict:
-    """:func:`row` in 3D: the same quantities with three components (the needle force is
-    the friction's: puncture and cutting are refused in 3D by the scene validation; the
-    lateral force is the magnitude of the shaft constraint's resultant normal to the axis)."""
+    """:func:`row` in 3D: the same quantities with three components (the lateral force is
+    the magnitude of the shaft constraint's resultant normal to the axis)."""
     d, n = dyn, needle.n
     st = lcm.refresh_state()
     u, v = st.u, st.v
@@ -90,6 +89,7 @@ def _row_3d(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool,
     fr = lcm.friction
     e = d.energy
     f_total = float(fr.forces.sum()) if fr is not None else 0.0
+    f_contact, f_cut = lcm.contact_force(), lcm.cutting_force()
     return {"t": d.t, "tip_depth": depth, "contact_length": l_c,
             "n_regions": len(lcm.chain),
             "friction_total": f_total,
@@ -103,6 +103,7 @@ def _row_3d(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool,
             "dissipated_energy": e["dissipated"], "external_work": e["external_work"],
             "regions_length": float(fr.lengths.sum()) if fr is not None else 0.0,
             "constraint_residual": lcm.max_residual(), "solved": int(solved),
-            "needle_force": f_total, "contact_force": 0.0, "cutting_force": 0.0,
-            "needle_force_lateral": lcm.lateral_force(), "punctured": 0,
-            "needle_work": needle_work, "cutting_work": 0.0}
+            "needle_force": f_contact + f_cut + f_total, "contact_force": f_contact,
+            "cutting_force": f_cut, "needle_force_lateral": lcm.lateral_force(),
+            "punctured": int(lcm.punctured), "needle_work": needle_work,
+            "cutting_work": lcm.cutting.work if lcm.cutting is not None else 0.0}

@@ -302,3 +302,131 @@ def test_interface_puncture_with_friction():
     w = R["external_work"][-1]
     stored = R["kinetic_energy"][-1] + R["strain_energy"][-1] + R["dissipated_energy"][-1]
     assert abs(w - stored) <= 1e-3 * w, (w, stored)
+
+
+# -- 3D: the blunt tip on the top face, cutting at the tip tetrahedron ---------------------
+def box(**sections):
+    """test_lcm3d's 40 mm box (h = 10 mm, 2 mm along the path), a 2 mm needle (the
+    footprint: N_C and a neighbour), c/E = 0.1 s."""
+    from test_lcm3d import small_scene
+    base = {"needle": {"radius": 2e-3, "depth0": -0.5e-3}, "mesh": {"h_path": 0.002}, "tissue": {"c": 2e3}}
+    for sec, vals in sections.items():
+        base.setdefault(sec, {}).update(vals)
+    return small_scene(**base)
+
+
+def run3d(scene, motion):
+    sim = Simulation.from_scene(scene, motion=motion)
+    rows = []
+    sim.run(on_step=rows.append)
+    return sim, {k: np.array([r[k] for r in rows], dtype=float) for k in rows[0]}
+
+
+def static_indentation_reaction_3d(sim, depth: float) -> float:
+    """The axial reaction of the footprint nodes in contact held at the tip (Dirichlet, -z),
+    bottom fixed, in a plain DOLFINx static solve on the simulation's box."""
+    msh = sim.tissue_mesh.mesh
+    t = sim.scene["tissue"]
+    lam, mu = lame_pair(t["E"], t["nu"])  # 3D: the full λ
+
+    def sigma(w):
+        g = ufl.grad(w)
+        return lam * ufl.tr(g) * ufl.Identity(3) + mu * (g + g.T)
+
+    V = fem.VectorFunctionSpace(msh, ("Lagrange", 1))
+    ct = sim.lcm.contact
+    pts = sim.band.X[ct.blocks[ct.lam > 0]]
+    assert len(pts) >= 1
+    verts = dmesh.locate_entities(msh, 0, lambda x: np.any(
+        [np.all(np.isclose(x.T, p, atol=1e-10), axis=1) for p in pts], axis=0))
+    zero = np.zeros(3, dtype=PETSc.ScalarType)
+    bottom = sim.tissue_mesh.facet_tags.find(TAGS["bottom"])
+    bcs = [fem.dirichletbc(zero, fem.locate_dofs_topological(V, 2, bottom), V)]
+    assert np.allclose(sim.needle.n, [0, 0, -1])
+    zdofs = fem.locate_dofs_topological(V.sub(2), 0, verts)
+    bcs.append(fem.dirichletbc(PETSc.ScalarType(-depth), zdofs, V.sub(2)))
+    u, w = ufl.TrialFunction(V), ufl.TestFunction(V)
+    uh = fem.Function(V)
+    solve_linear(ufl.inner(sigma(u), ufl.sym(ufl.grad(w))) * ufl.dx,
+                 ufl.inner(fem.Constant(msh, zero), w) * ufl.dx, bcs, uh)
+    r = fem.petsc.assemble_vector(fem.form(ufl.inner(sigma(uh), ufl.sym(ufl.grad(w))) * ufl.dx))
+    r.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    owned = zdofs[zdofs < V.dofmap.index_map.size_local * 3]
+    return -msh.comm.allreduce(float(r.array[owned].sum()))
+
+
+def test_3d_indentation_against_a_dirichlet_solve():
+    # 0.4 mm into the top face in 1 s, held 2 s (20 relaxation times)
+    motion = TableMotion([0.0, 1.0, 3.0], [0.0, 0.9e-3, 0.9e-3], offset=-0.5e-3)
+    sim, R = run3d(box(puncture={"force": 100.0}, friction={"law": "none"},
+                       time={"dt": 0.01, "t_end": 3.0}), motion)
+    assert R["punctured"].max() == 0 and len(sim.lcm.contact.blocks) >= 2
+    assert (sim.lcm.contact.lam > 0).sum() >= 2
+    f = R["needle_force"][-1]
+    ref = static_indentation_reaction_3d(sim, 0.4e-3)
+    assert f > 0.01
+    assert abs(f - ref) <= 1e-8 * abs(ref), (f, ref)
+    assert abs(f - R["bottom_force_z"][-1]) <= 1e-6 * abs(f)
+    np.testing.assert_allclose(R["needle_force"], R["contact_force"], rtol=0, atol=0)
+
+
+@pytest.fixture(scope="module")
+def puncture3d():
+    # 1.5 mm/s to 1 mm below the surface, 5 mm/s to 6 mm, held 0.3 s, back 3 mm. dt = 2.5 ms:
+    # the ledger's time discretization error is 1.1e-3 at 5 ms with a sharp needle and no
+    # cutting as with them (5.7e-4 at 2.5 ms, 2.2e-4 at 1 ms)
+    motion = TableMotion([0.0, 1.0, 2.0, 2.3, 2.6], [0.0, 1.5e-3, 6.5e-3, 6.5e-3, 3.5e-3], offset=-0.5e-3)
+    return run3d(box(puncture={"force": 0.07}, cutting={"force": 0.05}, time={"t_end": 2.6, "dt": 2.5e-3}),
+                 motion)
+
+
+def test_3d_puncture_at_the_first_step_reaching_the_force(puncture3d):
+    sim, R = puncture3d
+    fc, cut, nf = R["contact_force"], R["cutting_force"], R["needle_force"]
+    k = int(np.flatnonzero(fc >= 0.07)[0])
+    first = int(np.flatnonzero(fc > 0)[0])
+    assert (fc[:k] < 0.07).all() and k - first >= 20 and (R["n_regions"][:k + 1] == 0).all()
+    assert (fc[k + 1:] == 0).all() and (R["punctured"][k:] == 1).all() and R["punctured"][k - 1] == 0
+    assert nf[k + 1] < nf[k]  # the drop
+    np.testing.assert_allclose(nf, fc + cut + R["friction_total"], rtol=0, atol=1e-12)
+    t = R["t"]
+    assert (cut[k + 1:][t[k + 1:] <= 2.0 + 1e-9] == 0.05).all() and (cut[t > 2.0 + 1e-9] == 0).all()
+    assert R["friction_total"][t <= 2.0 + 1e-9].max() > 0.05
+
+
+def test_3d_puncture_ledger_closes(puncture3d):
+    sim, R = puncture3d
+    w = R["external_work"][-1]
+    stored = R["kinetic_energy"][-1] + R["strain_energy"][-1] + R["dissipated_energy"][-1]
+    assert R["cutting_work"][-1] > 0 and w > 0 and abs(w - stored) <= 1e-3 * w, (w, stored)
+
+
+def test_3d_cutting_load_is_split_by_the_tip_weights():
+    """F_c n on the tip tetrahedron's 4 nodes: the resultant is F_c n, its moment that of
+    F_c n at the tip."""
+    motion = TableMotion([0.0, 1.0], [0.0, 6.5e-3], offset=-0.5e-3)
+    sim = Simulation.from_scene(box(cutting={"force": 0.25}, time={"t_end": 0.8}), motion=motion)
+    sim.run()
+    t1 = sim.dyn.t + sim.scheme.dt
+    sim.lcm.detect_contact(t1)
+    cut = sim.lcm.cutting
+    assert len(sim.chain) > 1 and cut.force == 0.25
+    f = np.zeros(sim.dyn.f.size)
+    cut(sim.dyn.t, f)
+    n_own = sim.dyn.n_owned
+    X = sim.V.tabulate_dof_coordinates()[:n_own // 3]
+    x = X + sim.dyn.u.x.array[:n_own].reshape(-1, 3)
+    F = f[:n_own].reshape(-1, 3)
+    np.testing.assert_allclose(F.sum(axis=0), 0.25 * sim.needle.n, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.cross(x, F).sum(axis=0), np.cross(sim.needle.tip(t1), 0.25 * sim.needle.n),
+                               rtol=0, atol=1e-14)
+    assert np.count_nonzero(np.abs(F).sum(axis=1)) == 4
+
+
+def test_3d_scene_takes_puncture_and_refuses_interface_puncture():
+    s = box(puncture={"force": 0.1}, cutting={"force": 0.05})
+    assert s["puncture"]["force"] == 0.1 and s["cutting"]["force"] == 0.05
+    with pytest.raises(sc.SceneError) as err:
+        box(layers={"depths": [0.01], "puncture_force": [0.0, 0.2]})
+    msg = str(err.value)
+    assert "\n" not in msg and "layers.puncture_force" in msg and "2D only" in msg, msg

@@ -495,8 +495,8 @@ class LocalSystem:
         if self._own.all():
             self._own = slice(None)
         k = self._k
-        G = np.zeros((len(T), k))  # node i's row: n on its two dofs
-        G[np.arange(len(T)), np.repeat(np.arange(k), 2)] = ct.values
+        G = np.zeros((len(T), k))  # node i's row: n on its dim dofs
+        G[np.arange(len(T)), np.repeat(np.arange(k), self._dim)] = ct.values
         G[~self._moves] = 0.0
         self._G_contact = G
         self._P_contact = G.T @ Ainv @ G

@@ -89,21 +89,26 @@ def solve_lcp(P: np.ndarray, g0: np.ndarray, max_iter: int = 100) -> np.ndarray:
 
 def footprint_blocks(X: np.ndarray, o: np.ndarray, nc_block: int, radius: float,
                      surface_y: float, tol: float) -> np.ndarray:
-    """The band blocks of the needle's footprint on the top surface.
+    """The band blocks of the needle's footprint on the top surface (2D or 3D).
 
     Args:
-        X: reference coordinates of the band blocks, (nb, 2).
-        o: reference position of N_C, (2,).
+        X: reference coordinates of the band blocks, (nb, dim).
+        o: reference position of N_C, (dim,).
         nc_block: band block of N_C (always in the footprint).
         radius: the needle radius r, m.
-        surface_y: y of the top surface, m.
+        surface_y: the top surface's last coordinate (y in 2D, z in 3D), m.
         tol: distance below which a node counts as on the surface, m.
 
     Returns:
-        Sorted band blocks with |x - o_x| <= r on the surface, N_C included.
+        Sorted band blocks on the surface within r of N_C (2D: |x - o_x| <= r; 3D: the
+        distance in the top face's plane), N_C included.
     """
-    on_top = np.abs(X[:, 1] - surface_y) <= tol
-    under = on_top & (np.abs(X[:, 0] - o[0]) <= radius * (1.0 + 1e-12))
+    on_top = np.abs(X[:, -1] - surface_y) <= tol
+    if X.shape[1] == 2:
+        dist = np.abs(X[:, 0] - o[0])
+    else:
+        dist = np.hypot(X[:, 0] - o[0], X[:, 1] - o[1])
+    under = on_top & (dist <= radius * (1.0 + 1e-12))
     return np.union1d(np.flatnonzero(under), [nc_block]).astype(np.int64)
 
 
@@ -145,7 +150,7 @@ class FootprintContact:
 
     Args:
         blocks: band blocks of the footprint (:func:`footprint_blocks`).
-        X: reference coordinates of the band blocks, (nb, 2).
+        X: reference coordinates of the band blocks, (nb, dim).
         needle: the rigid needle (origin o, axis n, depth(t)).
         puncture_force: the axial contact force at which the tip punctures, N (> 0).
 
@@ -162,8 +167,9 @@ class FootprintContact:
         self.blocks = np.asarray(blocks, dtype=np.int64)
         self.X, self.needle = X, needle
         self.puncture_force = float(puncture_force)
-        self.dofs = (2 * self.blocks[:, None] + np.arange(2)).ravel()  # (k*2,)
-        #: G as values on ``dofs``: node i's row is n on its two dofs
+        self.dim = dim = int(np.asarray(X).shape[1])
+        self.dofs = (dim * self.blocks[:, None] + np.arange(dim)).ravel()  # (k*dim,)
+        #: G as values on ``dofs``: node i's row is n on its dofs
         self.values = np.tile(needle.n, len(self.blocks))
         self.engaged = False
         self.punctured = False
@@ -177,7 +183,7 @@ class FootprintContact:
 
     def axial(self, u: np.ndarray) -> np.ndarray:
         """(x_i - o)·n of the footprint nodes for the band displacement u, m."""
-        x = self.X[self.blocks] + u.reshape(-1, 2)[self.blocks]
+        x = self.X[self.blocks] + u.reshape(-1, self.dim)[self.blocks]
         return (x - self.needle.origin) @ self.needle.n
 
     def engage(self, u: np.ndarray, v: np.ndarray | None, t1: float, dt: float) -> bool:
@@ -195,7 +201,7 @@ class FootprintContact:
             s = self.axial(u)
             reach = 2.0 * dt * abs(self.needle.speed(t1))
             if v is not None:
-                reach += 2.0 * dt * float(np.abs(v.reshape(-1, 2)[self.blocks] @ self.needle.n).max())
+                reach += 2.0 * dt * float(np.abs(v.reshape(-1, self.dim)[self.blocks] @ self.needle.n).max())
             new = self.needle.depth(t1) > s.min() - reach - 1e-12
         changed = new != self.engaged
         self.engaged = new
@@ -205,7 +211,7 @@ class FootprintContact:
 
     def gaps(self, u: np.ndarray, du_T: np.ndarray, t1: float) -> np.ndarray:
         """g_0 = (X_i + u_i + Δu_i - o)·n - d(t1), with Δu on ``dofs`` (du_T), (k,)."""
-        return self.axial(u) + du_T.reshape(-1, 2) @ self.needle.n - self.needle.depth(t1)
+        return self.axial(u) + du_T.reshape(-1, self.dim) @ self.needle.n - self.needle.depth(t1)
 
     def end_step(self, step: int) -> bool:
         """After a step: puncture if the contact force reached the puncture force.
@@ -297,7 +303,7 @@ class Cutting:
     def layer_of(self, depth: float) -> int:
         """The layer (0 at the top) the tip is in at this depth along the needle."""
         tip = self.needle.origin + depth * self.needle.n
-        below = float(self.top[1] - tip[1])
+        below = float(self.top[-1] - tip[-1])  # y in 2D, z in 3D
         return int(np.searchsorted(self.interfaces, below, side="right"))
 
     def prepare(self, t0: float, t1: float, inside: bool, held: bool = False,
@@ -331,6 +337,7 @@ class Cutting:
         """Add F_c n split to the tip element's nodes (eqs. 16-17) to the local loads f."""
         if self.force == 0.0 or len(self.chain) == 0:
             return
-        nodes, w = self.chain.nodes[-1, 1], self.chain.weights[-1, 1]  # LR_T's tip end
-        dofs = (2 * nodes[:, None] + np.arange(2)).ravel()
+        nodes, w = self.chain.nodes[-1, 1], self.chain.weights[-1, 1]  # LR_T's tip end: 3 or 4 nodes
+        dim = self.needle.n.size
+        dofs = (dim * nodes[:, None] + np.arange(dim)).ravel()
         self._add(f, dofs, (self.force * w[:, None] * self.needle.n).ravel())
