@@ -40,7 +40,7 @@ from needle_dolfinx.physics.layered import (Layers, LayeredFrictionLaw, LayeredK
 
 __all__ = ["simulation_parts", "block_geometry", "box_geometry", "build_mesh", "build_tissue", "build_dynamics",
            "friction_law", "build_friction_law", "motion_phases", "scene_motion", "check_motion",
-           "layers_of", "needle_band"]
+           "layers_of", "needle_band", "interface_points"]
 
 #: [layers] keys that neither layer the mesh nor the material.
 NOT_MATERIAL = ("names", "puncture_force", "cutting_force")
@@ -87,7 +87,17 @@ def block_geometry(scene, max_depth: float | None = None) -> BlockGeometry:
     path = 1.2 * (mo["speed"] * mo["t_insert"] if max_depth is None else max(max_depth, ms["h"]))
     return BlockGeometry(width=ms["width"], height=ms["height"], x_contact=ms["x_contact"],
                          h=ms["h"], h_path=ms["h_path"], theta_deg=nd["angle_deg"],
-                         path_depth=path)
+                         path_depth=path, points=interface_points(scene))
+
+
+def interface_points(scene) -> tuple:
+    """Where the needle's axis crosses each layer interface with a puncture force > 0, as
+    mesh vertices (the centre of the tip's footprint on it, as N_C is on the surface)."""
+    lay = scene.get("layers", {})
+    forces = (lay.get("puncture_force") or [])[1:]
+    ms, th = scene["mesh"], np.radians(scene["needle"]["angle_deg"])
+    return tuple((ms["x_contact"] + float(d) * np.cos(th) / np.sin(th), ms["height"] - float(d))
+                 for f, d in zip(forces, lay.get("depths", [])) if f > 0)
 
 
 def box_geometry(scene) -> BoxGeometry:

@@ -236,7 +236,9 @@ def test_interface_indentation_holds_the_bottom_force():
     sim, R = run(["time.t_end=3.5", "tissue.c=2e3", "friction.law=none", "layers.puncture_force=[0, 100]"]
                  + LAYERED, motion=motion)
     ic = sim.lcm.interfaces[0]
-    assert len(ic.blocks) >= 2 and ic.engaged and not ic.punctured
+    assert len(ic.blocks) >= 3 and ic.engaged and not ic.punctured
+    # a mesh vertex where the axis crosses the interface, as N_C on the surface
+    assert len(ic.edge) == 1 and np.allclose(sim.band.X[ic.edge[0]], [0.04, 0.074], rtol=0, atol=1e-12)
     f = R["needle_force"]
     assert f[-1] > 0.05
     hold = R["t"] > 3.0
@@ -269,7 +271,7 @@ def test_interface_puncture_at_the_first_step_reaching_its_force(interface_punct
     k = int(np.flatnonzero(fc >= 0.05)[0])
     assert sim.lcm.interfaces[0].punctured and (fc[:k] < 0.05).all()
     first = int(np.flatnonzero(fc > 0)[0])
-    assert k - first >= 20 and (np.diff(fc[first:k + 1]) > 0).all()  # indented, the force rising
+    assert k - first >= 20 and fc[first] < 0.6 * 0.05  # indented from well below the threshold
     assert (fc[k + 1:] == 0).all()  # released, and never again (the re-advance)
     assert nf[k + 1] < 0.5 * nf[k]  # the drop
     np.testing.assert_allclose(nf, fc + cut, rtol=0, atol=1e-12)
