@@ -21,10 +21,13 @@ MPIRUN = shutil.which("mpirun")
 T_END = None if FULL else 6.6
 
 
-def run_cli(out: Path, ranks: int = 1) -> dict:
-    cmd = [sys.executable, "-m", "needle_dolfinx.cli", "run", "puncture.toml", "--out", str(out),
+def run_cli(out: Path, ranks: int = 1, scene: str = "puncture.toml", sets=None) -> dict:
+    cmd = [sys.executable, "-m", "needle_dolfinx.cli", "run", scene, "--out", str(out),
            "--set", "output.interval=0", "--set", "output.figures=false", "-q"]
-    if T_END is not None:
+    if sets is not None:
+        for item in sets:
+            cmd += ["--set", item]
+    elif T_END is not None:
         cmd += ["--set", f"time.t_end={T_END}"]
     if ranks > 1:
         cmd = [MPIRUN, "--allow-run-as-root", "--oversubscribe", "-n", str(ranks)] + cmd
@@ -70,3 +73,26 @@ def test_puncture_scene_parallel_parity(serial, tmp_path, ranks):
         if key != "constraint_residual":
             worst = max(worst, (err / scale, key))
     print(f"puncture.toml on {ranks} ranks vs serial: worst column {worst[1]}, {worst[0]:.3g} of its largest value")
+
+
+#: fast.toml with a 6 mm top layer whose interface the tip indents at 13 mm/s with friction
+#: until 0.4 N (puncture at 0.70 s, h_path = 1 mm): the interface rows, the shaft rows and the friction in
+#: one local system
+INTERFACE = ["time.t_end=0.72", "layers.depths=[0.006]", "layers.cutting_force=[0.1, 0.05]",
+             "layers.puncture_force=[0, 0.4]", "mesh.h_path=1e-3"]
+
+
+@pytest.mark.mpi
+@pytest.mark.skipif(MPIRUN is None, reason="mpirun not installed")
+def test_interface_puncture_parallel_parity(tmp_path):
+    a = run_cli(tmp_path / "s", 1, "fast.toml", INTERFACE)
+    b = run_cli(tmp_path / "p", 2, "fast.toml", INTERFACE)
+    assert a["contact_force"].max() >= 0.4 and (a["contact_force"] > 0).sum() >= 2
+    worst = (0.0, "")
+    for key, x in a.items():
+        scale = max(np.abs(x).max(), 1e-300)
+        err = np.abs(b[key] - x).max()
+        assert err <= 1e-8 * scale or (key == "constraint_residual" and err < 1e-14), (key, err, scale)
+        if key != "constraint_residual":
+            worst = max(worst, (err / scale, key))
+    print(f"interface puncture on 2 ranks vs serial: worst column {worst[1]}, {worst[0]:.3g} of its largest value")
