@@ -263,7 +263,15 @@ SCHEMA: dict[str, dict[str, Param]] = {
 
 
 class Scene(dict):
-    """A validated scene: ``scene["tissue"]["E"]`` etc., every key present."""
+    """A validated scene: ``scene["tissue"]["E"]`` etc., every key present.
+
+    Attributes:
+        notes: what the validation decided for keys left unset (one line each, for the log).
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.notes: list[str] = []
 
     def get_value(self, dotted: str):
         sec, key = dotted.split(".", 1)
@@ -323,10 +331,11 @@ def _t_end_from_table(s: Scene) -> None:
         raise SceneError(f"motion.table = {s['motion']['table']!r}: lasts {last:.6g} s, less than one "
                          f"time.dt = {dt!r} s")
     s["time"]["t_end"] = n * dt
+    note = (f"time.t_end = {n * dt:.9g} s: the motion table's last time {last:.9g} s rounded down to a "
+            f"whole number of time.dt = {dt:g} s steps ({n})")
+    s.notes.append(note)
     import logging
-    logging.getLogger("needle_dolfinx").info(
-        f"time.t_end = {n * dt:.9g} s: the motion table's last time {last:.9g} s rounded down to a "
-        f"whole number of time.dt = {dt:g} s steps ({n})")
+    logging.getLogger("needle_dolfinx").info(note)
 
 
 def _check_consistency(s: Scene) -> None:

@@ -181,3 +181,16 @@ def test_t_end_defaults_to_the_table_end(tmp_path, caplog):
     assert s["time"]["t_end"] == pytest.approx(7.996, abs=1e-12)  # 1999 steps, rounded down
     assert any("rounded down" in r.getMessage() and "1999" in r.getMessage() for r in caplog.records)
     assert table_scene(tmp_path, rows, ["time.dt=0.004", "time.t_end=4.0"])["time"]["t_end"] == 4.0
+
+
+def test_t_end_from_the_table_in_the_cli(tmp_path):
+    (tmp_path / "m.csv").write_text("t,d\n0,0\n0.0499,2.5\n")
+    (tmp_path / "s.toml").write_text('[mesh]\nh = 0.004\n[time]\ndt = 0.004\n[output]\ninterval = 0.0\n'
+                                     'figures = false\n[motion]\ntable = "m.csv"\n'
+                                     'table_columns = "t=t,depth=d*1e-3"\n')
+    res = subprocess.run([sys.executable, "-m", "needle_dolfinx.cli", "run", "s.toml", "--out", "r"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "time.t_end = 0.048 s" in res.stderr and "rounded down" in res.stderr, res.stderr
+    t = np.genfromtxt(tmp_path / "r" / "timeseries.csv", delimiter=",", names=True)["t"]
+    assert t[-1] == pytest.approx(0.048, abs=1e-12) and len(t) == 13
