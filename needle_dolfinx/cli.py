@@ -183,7 +183,7 @@ def cmd_run(args) -> int:
     from needle_dolfinx import logs
     comm = MPI.COMM_WORLD
     log = logs.setup(quiet=args.quiet, verbose=args.verbose, rank=comm.rank)
-    for note in scene.notes:  # decided by the validation, before the logger was set up
+    for note in scene.notes:  # decided by the validation, before the logger is set up
         log.info(note)
     progress = not args.quiet and sys.stderr.isatty()
     scene_file = str(sc.resolve_path(source).resolve())

@@ -40,7 +40,8 @@ __all__ = ["solve_lcp", "footprint_blocks", "interface_blocks", "FootprintContac
            "Cutting", "CUT_TOL", "CAP_GAP"]
 
 #: While the tip indents an interface its region ends this fraction of an element above the
-#: interface (where the axis crosses it now), so that the region stays in the upper layer.
+#: interface (where the axis crosses it in the current configuration), so that the region
+#: stays in the upper layer.
 CAP_GAP = 1e-6
 
 #: A tip that returns to the deepest depth so far, to round-off in the motion's depths
