@@ -310,8 +310,8 @@ def from_dict(data: dict, base: Scene | None = None) -> Scene:
             if key not in SCHEMA[sec]:
                 raise SceneError(f"unknown key {sec}.{key}; [{sec}] has {', '.join(SCHEMA[sec])}")
             scene[sec][key] = _coerce(sec, key, value, SCHEMA[sec][key])
-    mo = data.get("motion") if isinstance(data.get("motion"), dict) else {}
-    tm = data.get("time") if isinstance(data.get("time"), dict) else {}
+    mo: dict = data.get("motion") or {}
+    tm: dict = data.get("time") or {}
     if scene["motion"]["table"] and "t_end" not in tm and (base is None or "table" in mo):
         _t_end_from_table(scene)
     _check_consistency(scene)
