@@ -16,14 +16,16 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
-__all__ = ["CHECK_EVERY", "U_MAX", "V_MAX", "meaningless", "lost_needle", "newton_failed", "singular"]
+from needle_dolfinx.geometry.needle import PhasedMotion, TableMotion
+
+__all__ = ["CHECK_EVERY", "U_MAX", "V_MAX", "needle_speed", "meaningless", "lost_needle", "newton_failed", "singular"]
 
 #: Steps between two checks of :func:`meaningless` (it costs a pass over the nodes and,
 #: under MPI, a reduction).
 CHECK_EVERY = 10
 #: Largest displacement of a node, in units of the block's smaller side.
 U_MAX = 1.0
-#: Largest node speed, in needle speeds (motion.speed).
+#: Largest node speed, in needle speeds (the motion's largest, :func:`needle_speed`).
 V_MAX = 1000.0
 
 
@@ -39,18 +41,33 @@ def _cause(sim) -> str:
     return "a friction force too large for the tissue's stiffness (friction.K against tissue.E)"
 
 
+def needle_speed(motion, t_end: float) -> float:
+    """The largest |speed| of a needle motion up to ``t_end``, m/s (at least 1e-6): its
+    phases' or its table's segments' exactly, another motion object's sampled at 1001 times."""
+    if isinstance(motion, PhasedMotion):
+        speed = max((abs(p.velocity) for p in motion.phases), default=0.0)
+    elif isinstance(motion, TableMotion):
+        slopes = np.diff(motion.depths) / np.diff(motion.times)
+        speed = float(np.abs(slopes[motion.times[:-1] < t_end]).max(initial=0.0))
+    else:
+        speed = max(abs(motion.speed(t)) for t in np.linspace(0.0, t_end, 1001))
+    return max(float(speed), 1e-6)
+
+
 def _scales(sim) -> tuple[float, float]:
-    """(the block's smaller side, m; the needle's speed, m/s): the scene's, or for a
-    simulation built from objects the mesh's extent and the motion's largest speed."""
+    """(the block's smaller side, m; the needle's largest speed, m/s). The side is the
+    scene's, or for a simulation built from objects the mesh's extent; the speed is the
+    motion's that drives the needle (a table or a motion object given to the builder
+    replaces the scene's phases, so motion.speed may not be the needle's)."""
+    speed = needle_speed(sim.needle.motion, sim.t_end)
     if sim.scene is not None:
         m = sim.scene["mesh"]
-        return min(m["width"], m["height"]), sim.scene["motion"]["speed"]
+        return min(m["width"], m["height"]), speed
     x = sim.V.mesh.geometry.x[:, :2]
     lo, hi = x.min(axis=0), x.max(axis=0)
     if sim.comm.size > 1:
         lo, hi = sim.comm.allreduce(lo, op=MPI.MIN), sim.comm.allreduce(hi, op=MPI.MAX)
-    speed = max(abs(sim.needle.speed(t)) for t in np.linspace(0.0, sim.t_end, 101))
-    return float((hi - lo).min()), max(speed, 1e-6)
+    return float((hi - lo).min()), speed
 
 
 def meaningless(sim) -> str | None:
