@@ -14,29 +14,29 @@ needs_jit = pytest.mark.skipif(not kernels.JIT, reason="numba not available: onl
 
 
 class _Product:
-    """A SparseProduct stand-in: A = A_s ⊗ I_2."""
+    """A SparseProduct stand-in: A = A_s ⊗ I_bs."""
 
-    def __init__(self, Ms):
-        self.Ms = Ms
+    def __init__(self, Ms, bs=2):
+        self.Ms, self.bs = Ms, bs
 
     def scalar_block(self, bs):
-        return self.Ms if bs == 2 else None
+        return self.Ms if bs == self.bs else None
 
     def __call__(self, x, out):
-        n = 2 * self.Ms.shape[0]
-        out.reshape(-1, 2)[:] = self.Ms @ x[:n].reshape(-1, 2)
+        n = self.bs * self.Ms.shape[0]
+        out.reshape(-1, self.bs)[:] = self.Ms @ x[:n].reshape(-1, self.bs)
         return out
 
 
-@pytest.fixture
-def data():
+@pytest.fixture(params=[2, 3], ids=["2d", "3d"])  # two or three components per node
+def data(request):
     rng = np.random.default_rng(7)
     nb, ghosts = 400, 6
-    n = 2 * nb
+    n = request.param * nb
     Ms = scipy.sparse.random(nb, nb, density=0.02, random_state=3, format="csr") + scipy.sparse.eye(nb)
     Ms = (Ms + Ms.T).tocsr()
     arrays = {k: rng.standard_normal(n + ghosts) for k in ("u", "v", "a", "du", "f")}
-    return rng, n, Ms, arrays
+    return rng, n, _Product(Ms, request.param), arrays
 
 
 @needs_jit
@@ -57,17 +57,21 @@ def test_rhs_loop_matches_numpy(data):
 
 @needs_jit
 @pytest.mark.parametrize("given,kappa", [(7, 0.3), (7, 0.0), (6, -1.0)])
-def test_increments_loop_matches_numpy(data, given, kappa):
-    rng, n, Ms, arr = data
+def test_increments_loop_matches_numpy(data, given, kappa, monkeypatch):
+    rng, n, M, arr = data
     r = rng.standard_normal(n)
     S1 = rng.standard_normal((8, n))
     S2 = S1.copy()
-    M = _Product(Ms)
-    kernels.increments(M, arr["du"], r.copy(), 0.7, 1.9, given, kappa, S1)
     kernels.increments_numpy(M, arr["du"], r.copy(), 0.7, 1.9, given, kappa, S2)
+
+    def twin(*args):
+        raise AssertionError("the numpy twin ran instead of the compiled loop")
+
+    monkeypatch.setattr(kernels, "increments_numpy", twin)  # the loop itself must do it
+    kernels.increments(M, arr["du"], r.copy(), 0.7, 1.9, given, kappa, S1)
     np.testing.assert_allclose(S1, S2, rtol=1e-12, atol=1e-12)
     # M Δu is the Kronecker product's
-    full = scipy.sparse.kron(Ms, scipy.sparse.identity(2)) @ arr["du"][:n]
+    full = scipy.sparse.kron(M.Ms, scipy.sparse.identity(M.bs)) @ arr["du"][:n]
     np.testing.assert_allclose(S1[5], full, rtol=1e-12, atol=1e-12)
 
 
@@ -100,11 +104,10 @@ def test_newmark_loop_matches_numpy(data):
 @pytest.mark.parametrize("kappa", [0.3, 0.0])
 def test_fused_update_matches_products_then_update(data, kappa):
     """One pass (M Δu on the fly, K Δu from the solve) = increments, then the update."""
-    rng, n, Ms, arr = data
+    rng, n, M, arr = data
     S = rng.standard_normal((8, n))
     c = rng.standard_normal(8)
     r = rng.standard_normal(n)
-    M = _Product(Ms)
     st1 = {k: arr[k].copy() for k in ("u", "v", "a")}
     st2 = {k: arr[k].copy() for k in ("u", "v", "a")}
     S1, S2 = S.copy(), S.copy()
@@ -112,6 +115,7 @@ def test_fused_update_matches_products_then_update(data, kappa):
     r1 = r.copy()
     s1 = kernels.newmark_given_k(M, st1["u"], st1["v"], st1["a"], arr["du"], arr["f"], r1, S1, c,
                                  0.7, 1.9, kappa, w)
+    assert s1 is not None  # the one pass ran (it declines only without a compiled loop)
     kernels.increments_numpy(M, arr["du"], r.copy(), 0.7, 1.9, 7, kappa, S2)
     s2 = kernels.newmark_numpy(st2["u"], st2["v"], st2["a"], arr["du"], arr["f"], S2, c)
     np.testing.assert_allclose(S1[:5], S2[:5], rtol=1e-11, atol=1e-11)

@@ -38,10 +38,11 @@ def _petsc(A: np.ndarray) -> PETSc.Mat:
     return M
 
 
-def test_cholesky_halves_are_the_inverse():
+@pytest.mark.parametrize("ordering", ["nd", "amd"])  # the 2D and the 3D default (ORDERINGS)
+def test_cholesky_halves_are_the_inverse(ordering):
     A = _spd()
     n = A.shape[0]
-    ksp = factorized_solver(_petsc(A), "petsc-cholesky")
+    ksp = factorized_solver(_petsc(A), "petsc-cholesky", ordering=ordering)
     halves = cholesky_halves(ksp)
     assert halves is not None
     assert cholesky_halves(factorized_solver(_petsc(A), "petsc-lu")) is None  # LU has no F^T F
@@ -62,6 +63,31 @@ def test_cholesky_halves_are_the_inverse():
     halves.forward(b, y)
     halves.backward(y, x)
     assert np.abs(x.array - np.linalg.solve(A, r)).max() <= 1e-12 * np.abs(np.linalg.solve(A, r)).max()
+
+
+def _factor_nnz(M: PETSc.Mat, ordering=None) -> int:
+    return int(factorized_solver(M, "petsc-cholesky", ordering=ordering).getPC().getFactorMatrix()
+               .getInfo()["nz_used"])
+
+
+def test_default_ordering_by_block_size():
+    """Three components a node (3D) take AMD, two (2D) nested dissection: the factor of the
+    default is the one of that ordering (their fills differ on a 3D grid)."""
+    n = 7
+    L = scipy.sparse.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(n, n))
+    eye = scipy.sparse.eye(n)
+    lap = (scipy.sparse.kron(scipy.sparse.kron(L, eye), eye) + scipy.sparse.kron(scipy.sparse.kron(eye, L), eye)
+           + scipy.sparse.kron(scipy.sparse.kron(eye, eye), L))
+    fills = {}
+    for bs in (2, 3):
+        A = scipy.sparse.kron(lap, np.ones((bs, bs)) + bs * np.eye(bs)).tocsr()
+        M = PETSc.Mat().createAIJ(size=A.shape, bsize=bs, csr=(A.indptr, A.indices, A.data),
+                                  comm=PETSc.COMM_SELF)
+        M.assemble()
+        assert M.getBlockSize() == bs
+        fills[bs] = {o: _factor_nnz(M, o) for o in ("nd", "amd")}
+        assert fills[bs]["nd"] != fills[bs]["amd"]
+        assert _factor_nnz(M) == fills[bs][{2: "nd", 3: "amd"}[bs]], bs
 
 
 @pytest.fixture(scope="module")

@@ -4,21 +4,28 @@ The effective matrix is symmetric positive definite (mass, damping and stiffness
 the Dirichlet rows and columns are replaced symmetrically). Measured on this project's
 machine (``needle-dolfinx bench``, README performance section), PETSc's own Cholesky with
 nested-dissection ordering has half the fill of its LU and solves fastest in serial, so
-it is the serial default. PETSc's own factorizations are sequential: under MPI the
-default is MUMPS.
+it is the serial default. Its fill-reducing ordering depends on the dimension (by the
+matrix's block size, :data:`ORDERINGS`): on the 3D box refined along the needle path
+(paper3d.toml, 9.4k dofs) approximate minimum degree has 2.80e6 factor entries against
+4.28e6 for nested dissection and solves in 0.6 of its time; on the 2D meshes the two
+solve alike (h = 1 mm, 15k dofs: 1.09 against 1.10 ms), so 2D keeps nested dissection.
+PETSc's own factorizations are sequential: under MPI the default is MUMPS.
 """
 from __future__ import annotations
 
 import numpy as np
 from petsc4py import PETSc
 
-#: Direct solver kinds: name -> (PC type, factor package, ordering or None).
+#: Direct solver kinds: name -> (PC type, factor package, whether PETSc's ordering applies).
 KINDS = {
-    "petsc-lu": ("lu", "petsc", "nd"),
-    "petsc-cholesky": ("cholesky", "petsc", "nd"),
-    "mumps": ("lu", "mumps", None),
-    "mumps-cholesky": ("cholesky", "mumps", None),
+    "petsc-lu": ("lu", "petsc", True),
+    "petsc-cholesky": ("cholesky", "petsc", True),
+    "mumps": ("lu", "mumps", False),
+    "mumps-cholesky": ("cholesky", "mumps", False),
 }
+#: Fill-reducing ordering of PETSc's own factorizations by the matrix's block size (the
+#: number of displacement components); any other block size takes "nd".
+ORDERINGS = {2: "nd", 3: "amd"}
 #: Iterative kinds: conjugate gradients with algebraic multigrid, warm-started from the
 #: solution vector it is given (the last step's increment); relative tolerance.
 ITERATIVE = {"cg-gamg": 1e-10}
@@ -85,8 +92,13 @@ def rigid_body_modes(A: PETSc.Mat, coords: np.ndarray) -> PETSc.NullSpace:
     return PETSc.NullSpace().create(vectors=vecs, comm=A.getComm())
 
 
+def default_ordering(A: PETSc.Mat) -> str:
+    """The ordering of PETSc's own factorizations for ``A``: :data:`ORDERINGS` by block size."""
+    return ORDERINGS.get(A.getBlockSize(), "nd")
+
+
 def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "needle_",
-                      coords: np.ndarray | None = None) -> PETSc.KSP:
+                      coords: np.ndarray | None = None, ordering: str | None = None) -> PETSc.KSP:
     """A KSP that applies A^{-1} through one factorization, done here.
 
     Args:
@@ -95,6 +107,8 @@ def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "need
         prefix: PETSc options prefix, so ``-needle_pc_factor_mat_solver_type`` etc. apply.
         coords: owned node coordinates (n, 2) of a displacement matrix: the iterative kind
             then gives GAMG the rigid-body near null space (:func:`rigid_body_modes`).
+        ordering: PETSc's fill-reducing ordering for its own kinds ("nd", "amd", "qmd",
+            "rcm", "natural"); None: :func:`default_ordering`. MUMPS orders by itself.
 
     Returns:
         The set-up KSP; ``ksp.solve(b, x)`` reuses the factors until A changes.
@@ -105,7 +119,7 @@ def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "need
         return _iterative(A, ITERATIVE[kind], prefix, coords)
     if kind not in KINDS:
         raise ValueError(f"unknown solver {kind!r}; choose one of {sorted(KINDS) + sorted(ITERATIVE)}")
-    pc_type, package, ordering = KINDS[kind]
+    pc_type, package, ordered = KINDS[kind]
     if package == "petsc" and comm.getSize() > 1:
         raise ValueError(f"solver {kind!r} is sequential; use 'mumps' under MPI")
     if pc_type == "cholesky":
@@ -118,8 +132,8 @@ def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "need
     pc = ksp.getPC()
     pc.setType(pc_type)
     pc.setFactorSolverType(package)
-    if ordering:
-        pc.setFactorOrdering(ordering)
+    if ordered:
+        pc.setFactorOrdering(ordering or default_ordering(A))
     ksp.setFromOptions()
     ksp.setUp()
     return ksp
