@@ -118,8 +118,9 @@ def _rhs_loop(b, f, S, w, fixed):
         b[i] = 0.0
 
 
-def _mass_row2(indptr, indices, data, du, b):
-    """(M Δu) on block b's two dofs from row b of M_s (M = M_s ⊗ I_2)."""
+@_inline
+def _mass_row(indptr, indices, data, du, b):
+    """(M Δu)_{2b}, (M Δu)_{2b+1} from row b of M_s (M = M_s ⊗ I_2)."""
     m0 = 0.0
     m1 = 0.0
     for p in range(indptr[b], indptr[b + 1]):
@@ -129,8 +130,21 @@ def _mass_row2(indptr, indices, data, du, b):
     return m0, m1
 
 
+def _increments_loop(indptr, indices, data, du, r, cm, scale, given, kappa, S):
+    for i in range(indptr.size - 1):
+        m0, m1 = _mass_row(indptr, indices, data, du, i)
+        S[5, 2 * i] = m0
+        S[5, 2 * i + 1] = m1
+        S[given, 2 * i] = (r[2 * i] - cm * m0) * scale
+        S[given, 2 * i + 1] = (r[2 * i + 1] - cm * m1) * scale
+    if kappa >= 0.0:
+        for k in range(S.shape[1]):
+            S[6, k] = kappa * S[7, k]
+
+
+@_inline
 def _mass_row3(indptr, indices, data, du, b):
-    """(M Δu) on block b's three dofs from row b of M_s (M = M_s ⊗ I_3)."""
+    """(M Δu)_{3b}, (M Δu)_{3b+1}, (M Δu)_{3b+2} from row b of M_s (M = M_s ⊗ I_3)."""
     m0 = 0.0
     m1 = 0.0
     m2 = 0.0
@@ -142,22 +156,17 @@ def _mass_row3(indptr, indices, data, du, b):
     return m0, m1, m2
 
 
-#: The mass row of a block, by block size: one pass over the row for all its components.
-_MASS_ROWS = {2: _mass_row2, 3: _mass_row3}
-
-
-def _increments_of(bs, mass_row):
-    def _increments_loop(indptr, indices, data, du, r, cm, scale, given, kappa, S):
-        for b in range(indptr.size - 1):
-            m = mass_row(indptr, indices, data, du, b)
-            for d in range(bs):
-                i = bs * b + d
-                S[5, i] = m[d]
-                S[given, i] = (r[i] - cm * m[d]) * scale
-        if kappa >= 0.0:
-            for k in range(S.shape[1]):
-                S[6, k] = kappa * S[7, k]
-    return _increments_loop
+def _increments3_loop(indptr, indices, data, du, r, cm, scale, given, kappa, S):
+    """:func:`_increments_loop` for three components a node."""
+    for b in range(indptr.size - 1):
+        m = _mass_row3(indptr, indices, data, du, b)
+        for d in range(3):
+            i = 3 * b + d
+            S[5, i] = m[d]
+            S[given, i] = (r[i] - cm * m[d]) * scale
+    if kappa >= 0.0:
+        for k in range(S.shape[1]):
+            S[6, k] = kappa * S[7, k]
 
 
 @_inline
@@ -208,42 +217,58 @@ def _newmark_loop(u, v, a, du, f, S, c):
     return np.array([s0, s1, s2, s3, s4])
 
 
-def _newmark_given_k_of(bs, mass_row):
-    def _newmark_given_k_loop(indptr, indices, data, u, v, a, du, f, r, S, c, cm, scale, kappa, w):
-        """:func:`_newmark_loop` with the increment's products made on the fly: M Δu through
-        M_s, K Δu = (r - c_M M Δu) scale from the solve, C Δu = κ K Δu (fixed rows: the
-        caller's).
+def _newmark_given_k_loop(indptr, indices, data, u, v, a, du, f, r, S, c, cm, scale, kappa, w):
+    """:func:`_newmark_loop` with the increment's products made on the fly: M Δu through M_s,
+    K Δu = (r - c_M M Δu) scale from the solve, C Δu = κ K Δu (fixed rows: the caller's).
 
-        Also leaves the state part of the next right-hand side in r: r = -Σ_j w_j S_j
-        (j < 5, :func:`rhs` without loads), while the new products are at hand.
-        """
-        s0 = s1 = s2 = s3 = s4 = 0.0
-        w0, w1, w2, w3, w4 = w[0], w[1], w[2], w[3], w[4]
-        for b in range(indptr.size - 1):
-            m = mass_row(indptr, indices, data, du, b)
-            for d in range(bs):
-                i = bs * b + d
-                mdu = m[d]
-                kdu = (r[i] - cm * mdu) * scale
-                t0, t1, t2, t3, t4 = _advance(i, u, v, a, du, f, S, c, mdu, kappa * kdu, kdu)
-                s0 += t0
-                s1 += t1
-                s2 += t2
-                s3 += t3
-                s4 += t4
-                r[i] = -w0 * S[0, i] - w1 * S[1, i] - w2 * S[2, i] - w3 * S[3, i] - w4 * S[4, i]
-        _advance_ghosts(u, v, a, du, c, S.shape[1])
-        return np.array([s0, s1, s2, s3, s4])
-    return _newmark_given_k_loop
+    Also leaves the state part of the next right-hand side in r: r = -Σ_j w_j S_j (j < 5,
+    :func:`rhs` without loads), while the new products are at hand.
+    """
+    s0 = s1 = s2 = s3 = s4 = 0.0
+    w0, w1, w2, w3, w4 = w[0], w[1], w[2], w[3], w[4]
+    for b in range(indptr.size - 1):
+        m0, m1 = _mass_row(indptr, indices, data, du, b)
+        for i, mdu in ((2 * b, m0), (2 * b + 1, m1)):
+            kdu = (r[i] - cm * mdu) * scale
+            t0, t1, t2, t3, t4 = _advance(i, u, v, a, du, f, S, c, mdu, kappa * kdu, kdu)
+            s0 += t0
+            s1 += t1
+            s2 += t2
+            s3 += t3
+            s4 += t4
+            r[i] = -w0 * S[0, i] - w1 * S[1, i] - w2 * S[2, i] - w3 * S[3, i] - w4 * S[4, i]
+    _advance_ghosts(u, v, a, du, c, S.shape[1])
+    return np.array([s0, s1, s2, s3, s4])
+
+
+def _newmark_given_k3_loop(indptr, indices, data, u, v, a, du, f, r, S, c, cm, scale, kappa, w):
+    """:func:`_newmark_given_k_loop` for three components a node."""
+    s0 = s1 = s2 = s3 = s4 = 0.0
+    w0, w1, w2, w3, w4 = w[0], w[1], w[2], w[3], w[4]
+    for b in range(indptr.size - 1):
+        m = _mass_row3(indptr, indices, data, du, b)
+        for d in range(3):
+            i = 3 * b + d
+            mdu = m[d]
+            kdu = (r[i] - cm * mdu) * scale
+            t0, t1, t2, t3, t4 = _advance(i, u, v, a, du, f, S, c, mdu, kappa * kdu, kdu)
+            s0 += t0
+            s1 += t1
+            s2 += t2
+            s3 += t3
+            s4 += t4
+            r[i] = -w0 * S[0, i] - w1 * S[1, i] - w2 * S[2, i] - w3 * S[3, i] - w4 * S[4, i]
+    _advance_ghosts(u, v, a, du, c, S.shape[1])
+    return np.array([s0, s1, s2, s3, s4])
 
 
 if JIT:
     _njit = numba.njit(cache=True, nogil=True)
     _advance_ghosts = _njit(_advance_ghosts)
     _rhs_c, _newmark_c = _njit(_rhs_loop), _njit(_newmark_loop)
-    # one compiled loop per block size (bs a constant of each), the mass row inlined
-    _increments_c = {bs: _njit(_increments_of(bs, _inline(row))) for bs, row in _MASS_ROWS.items()}
-    _newmark_given_k_c = {bs: _njit(_newmark_given_k_of(bs, _inline(row))) for bs, row in _MASS_ROWS.items()}
+    # by block size (components a node): the mass row's accumulators stay in registers
+    _increments_c = {2: _njit(_increments_loop), 3: _njit(_increments3_loop)}
+    _newmark_given_k_c = {2: _njit(_newmark_given_k_loop), 3: _njit(_newmark_given_k3_loop)}
 
 
 # -- the entry points the dynamics calls ------------------------------------------------------
@@ -262,7 +287,7 @@ def increments(M, du: np.ndarray, r: np.ndarray, cm: float, scale: float, given:
     Compiled when M acts on the bs components alike through its scalar block (M = M_s ⊗ I_bs,
     :class:`~needle_dolfinx.numerics.products.SparseProduct` with ``bs`` 2 or 3).
     """
-    Ms = M.scalar_block(M.bs) if JIT and M.bs in _MASS_ROWS else None
+    Ms = M.scalar_block(M.bs) if JIT and M.bs in (2, 3) else None
     if Ms is not None:
         _increments_c[M.bs](Ms.indptr, Ms.indices, Ms.data, du, r, cm, scale, given, kappa, S)
     else:
@@ -280,11 +305,11 @@ def newmark_given_k(M, u: np.ndarray, v: np.ndarray, a: np.ndarray, du: np.ndarr
                     kappa: float, w: np.ndarray) -> np.ndarray | None:
     """:func:`increments` (K Δu given, C = κ K) and :func:`newmark` in one pass, if compiled.
 
-    Returns None (nothing done) unless the loops are compiled and M = M_s ⊗ I_bs (bs 2, 3);
+    Returns None (nothing done) unless the loops are compiled and M = M_s ⊗ I_bs (bs 2 or 3);
     the rows C v, C a, K u of S on the fixed dofs (where r is not A Δu) are then the
     caller's, and so are those rows of the next right-hand side, left in r as -Σ_j w_j S_j.
     """
-    Ms = M.scalar_block(M.bs) if JIT and M.bs in _MASS_ROWS else None
+    Ms = M.scalar_block(M.bs) if JIT and M.bs in (2, 3) else None
     if Ms is None:
         return None
     return _newmark_given_k_c[M.bs](Ms.indptr, Ms.indices, Ms.data, u, v, a, du, f, r, S, c, cm,
