@@ -129,6 +129,23 @@ def test_half_columns_match_greens_columns(fast_sim, monkeypatch, sparse):
     assert len(U) < 0.5 * b.array.size
 
 
+def test_half_columns_block_after_a_change_of_dofs(fast_sim):
+    """A block that reuses the entries of the last one (dofs kept, dofs added and dropped)
+    equals the block of a fresh column set and the Green's columns' block."""
+    dyn, band = fast_sim.dyn, fast_sim.band
+    rng = np.random.default_rng(4)
+    dofs = rng.choice(2 * band.num_blocks, size=30, replace=False)
+    T1, T2 = np.sort(dofs[:20]), np.sort(np.concatenate([dofs[5:20], dofs[20:]]))
+    half, green = HalfColumns(dyn, band), GreensColumns(dyn, band)
+    half.block(half.select(T1))
+    B2 = half.block(half.select(T2))
+    fresh = HalfColumns(dyn, band)
+    Bf = fresh.block(fresh.select(T2))
+    Bg = green.block(green.select(T2))
+    assert np.abs(B2 - Bf).max() <= 1e-13 * np.abs(Bf).max()
+    assert np.abs(B2 - Bg).max() <= 1e-10 * np.abs(Bg).max()
+
+
 def test_scalar_block_product(fast_sim):
     dyn = fast_sim.dyn
     rng = np.random.default_rng(3)

@@ -163,11 +163,18 @@ class HalfColumns(_ColumnCache):
         self._e, self._y = dyn.A.createVecRight(), dyn.A.createVecRight()
         self._idx: list[np.ndarray] = []
         self._val: list[np.ndarray] = []
+        self._in_U = np.zeros(dyn.A.getLocalSize()[0], dtype=bool)  # scratch of select
+        # The last block (A^{-1})_TT and the position of each band dof in its T (-1: not
+        # in it): an entry depends only on its two dofs, so a new T reuses the old entries
+        self._last_block = np.zeros((0, 0))
+        self._last_pos = np.full(band.dim * band.num_blocks, -1, dtype=np.int64)
 
     def invalidate(self) -> None:
         super().invalidate()
         self._idx.clear()
         self._val.clear()
+        self._last_block = np.zeros((0, 0))
+        self._last_pos[:] = -1
 
     #: Below this fill of the block F_{U,T} it is kept sparse (CSR) rather than dense: on
     #: fine meshes the supports overlap less (h = 1 mm: 53 % full, dense is faster).
@@ -177,8 +184,13 @@ class HalfColumns(_ColumnCache):
         """Prepare T: the block F_{U,T} (rows: T) on the union U of the columns' supports."""
         rows = self._rows(dofs)
         idx = [self._idx[r] for r in rows]
-        U = np.unique(np.concatenate(idx)) if len(rows) else np.zeros(0, int)
-        cols = [np.searchsorted(U, i) for i in idx]
+        in_U = self._in_U  # the union by a mask: linear, where sorting the ~|T| |U| entries is not
+        for i in idx:
+            in_U[i] = True
+        U = np.flatnonzero(in_U)
+        at = np.cumsum(in_U) - 1  # position in U of each entry of U
+        cols = [at[i] for i in idx]
+        in_U[U] = False
         indptr = np.concatenate([[0], np.cumsum([len(c) for c in cols])])
         FU = scipy.sparse.csr_matrix(
             (np.concatenate([self._val[r] for r in rows]) if len(rows) else np.zeros(0),
@@ -188,10 +200,23 @@ class HalfColumns(_ColumnCache):
         return Selection(dofs, rows, (U, FU))
 
     def block(self, sel: Selection) -> np.ndarray:
-        """(A^{-1})_TT = F_T^T F_T."""
+        """(A^{-1})_TT = F_T^T F_T: the entries of dofs that were in the last block's T from
+        it, the rows and columns of the other dofs as products of their columns."""
         _, FU = sel.data
-        B = FU @ FU.T
-        return B.toarray() if scipy.sparse.issparse(B) else B
+        pos = self._last_pos[sel.dofs]
+        kept, new = np.flatnonzero(pos >= 0), np.flatnonzero(pos < 0)
+        n = len(sel.dofs)
+        B = np.empty((n, n))
+        B[np.ix_(kept, kept)] = self._last_block[np.ix_(pos[kept], pos[kept])]
+        if new.size:
+            rows = FU[new] @ FU.T
+            rows = rows.toarray() if scipy.sparse.issparse(rows) else rows
+            B[new, :] = rows
+            B[:, new] = rows.T
+        self._last_pos[self._last_pos >= 0] = -1
+        self._last_pos[sel.dofs] = np.arange(n)
+        self._last_block = B
+        return B.copy()
 
     def restrict(self, sel: Selection, y: np.ndarray) -> np.ndarray:
         """Δu_0 on T = F_T^T y."""
