@@ -24,6 +24,7 @@ from benchmarks import per_step as ps
 from benchmarks import solvers as sv
 from benchmarks import stability as st
 from benchmarks import work_precision as wp
+from benchmarks import work_precision_3d as wp3
 from benchmarks.common import mpi_env
 
 import dolfinx
@@ -34,13 +35,16 @@ PLANS = {
     "quick": {"per_step_h": 1e-3, "per_step_t_end": 2.5, "per_step_h05mm": False, "solver_hs": (4e-3, 2e-3, 1e-3),
               "wp_hs": (4e-3, 2e-3), "wp_dts": (4e-3, 2e-3), "wp_ref": (1e-3, 1e-3), "wp_t_end": 4.0,
               "stability_reduced": True, "scaling_hs": (1e-3, 0.5e-3), "scaling_t_end": 0.3,
-              "parity_scenes": ("fast.toml",), "parity_ranks": (2,)},
+              "parity_scenes": ("fast.toml",), "parity_ranks": (2,),
+              "wp3_h_paths": (3e-3, 2e-3), "wp3_dts": (4e-3, 2e-3), "wp3_ref": (1.5e-3, 1e-3), "wp3_t_end": 2.5},
     "full": {"per_step_h": 1e-3, "per_step_t_end": None, "per_step_h05mm": True,
              "solver_hs": (4e-3, 2e-3, 1e-3, 0.5e-3),
              "wp_hs": (4e-3, 2e-3, 1e-3, 0.5e-3), "wp_dts": (4e-3, 2e-3, 1e-3, 0.5e-3),
              "wp_ref": (0.25e-3, 0.25e-3), "wp_t_end": 8.0, "stability_reduced": False,
              "scaling_hs": (0.5e-3, 0.25e-3), "scaling_t_end": 0.4,
-             "parity_scenes": ("paper.toml", "oblique.toml"), "parity_ranks": (2, 3)},
+             "parity_scenes": ("paper.toml", "oblique.toml"), "parity_ranks": (2, 3),
+             "wp3_h_paths": (3e-3, 2e-3, 1.5e-3), "wp3_dts": (4e-3, 2e-3, 1e-3), "wp3_ref": (1e-3, 0.5e-3),
+             "wp3_t_end": 2.5},
 }
 
 
@@ -96,6 +100,12 @@ def _3d(plan: dict, out: Path) -> dict:
     return {"3d": b3.bench3d(quick=plan is PLANS["quick"])}
 
 
+def _work_precision_3d(plan: dict, out: Path) -> dict:
+    h_ref, dt_ref = plan["wp3_ref"]
+    return {"work_precision_3d": wp3.work_precision_3d(plan["wp3_h_paths"], plan["wp3_dts"], h_ref, dt_ref,
+                                                       t_end=plan["wp3_t_end"])}
+
+
 def _needle_force(plan: dict, out: Path) -> dict:
     return {"needle_force": {"per_step_cost": nf.per_step_cost(1e-3), "skipped_in_air": nf.skipped_in_air()}}
 
@@ -103,7 +113,8 @@ def _needle_force(plan: dict, out: Path) -> dict:
 #: The parts of a bench run, in order; ``--only`` picks some of them.
 SECTIONS = {"per_step": _per_step, "paper_scene": _paper_scene, "solvers": _solvers,
             "work_precision": _work_precision, "stability": _stability, "scaling": _scaling,
-            "parity": _parity, "3d": _3d, "needle_force": _needle_force}
+            "parity": _parity, "3d": _3d, "work_precision_3d": _work_precision_3d,
+            "needle_force": _needle_force}
 
 
 def parse_only(text: str | None) -> list[str] | None:
@@ -197,13 +208,15 @@ def scaling(hs, t_end: float) -> dict:
 
 
 def plots(res: dict, out: Path) -> None:
-    """work_precision.png, per_step.png, solvers.png."""
+    """work_precision.png, work_precision_3d.png, per_step.png, solvers.png."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     if "work_precision" in res:
         _plot_work_precision(res["work_precision"], out, plt)
+    if "work_precision_3d" in res:
+        wp3.plot(res["work_precision_3d"], out / "work_precision_3d.png")
     if "per_step" in res and "per_step_h2mm" in res:
         _plot_per_step(res, out, plt)
     if "solvers" in res:

@@ -239,7 +239,8 @@ def _add_bench(sub) -> None:
     p.add_argument("--out", metavar="DIR", default="bench", help="output folder (default: bench/)")
     p.add_argument("--only", metavar="PARTS", default=None,
                    help="comma-separated parts to (re)run into an existing bench.json: per_step, "
-                        "paper_scene, solvers, work_precision, stability, scaling, parity, 3d, needle_force")
+                        "paper_scene, solvers, work_precision, stability, scaling, parity, 3d, work_precision_3d, "
+                        "needle_force")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_bench)
 
