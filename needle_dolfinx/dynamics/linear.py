@@ -212,7 +212,10 @@ class TissueDynamics(Dynamics):
         clock = time.perf_counter
         self.f_con[self._con_idx] = 0.0  # only where the last step put forces
         self._loads = None
-        if self.halves is not None:
+        # The halves only where the local system corrects the forward half: apart, the two
+        # sweeps cost 1.1-1.3 times the one solve (PETSc's MatSolve)
+        halves = self.halves is not None and self.lcm is not None and getattr(self.lcm, "active", True)
+        if halves:
             self.halves.forward(self._b, self._y)
             x = self._y_arr
         else:
@@ -231,7 +234,7 @@ class TissueDynamics(Dynamics):
                     self._con_idx = loads.idx
                 self._loads = loads
         t_local = clock() - t0
-        if self.halves is not None:
+        if halves:
             self.halves.backward(self._y, compat.petsc_vec(self.du))
             self.du.x.scatter_forward()
         return t_local

@@ -241,6 +241,12 @@ class LocalConstraintMethod:
             local.con_T = local.con_T[:0]
 
     # -- LCMHook -------------------------------------------------------------------------
+    @property
+    def active(self) -> bool:
+        """Whether :meth:`correct` changes the increment this step (constraints, implicit
+        friction or the footprint contact in the local system)."""
+        return self._ready().active
+
     def correct(self, du: np.ndarray, u: np.ndarray) -> LocalLoads | None:
         """Shaft constraints and implicit friction on the step's increment (in place)."""
         return self._ready().correct(du, u)
