@@ -60,15 +60,16 @@ def _run_sampled(h_path: float, dt: float, t_end: float, t_sample: float) -> dic
     sim = Simulation.from_scene(scene)
     pts = probe_points(scene)
     rows, u = [], None
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     for _ in range(sim.n_steps):
         rows.append(sim.observables(sim.step()))
         if u is None and sim.dyn.t >= t_sample - 1e-12:
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.thread_time()
             u = _sample(sim, pts)
             t0 += time.perf_counter() - t1  # the sampling is not the run's work
-    wall = time.perf_counter() - t0
-    out = {"t": np.array([r["t"] for r in rows]), "wall_s": wall, "dofs": sim.dofs,
+            c0 += time.thread_time() - c1
+    wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
+    out = {"t": np.array([r["t"] for r in rows]), "wall_s": wall, "cpu_s": cpu, "dofs": sim.dofs,
            "tetrahedra": int(sim.V.mesh.topology.index_map(3).size_global), "u": u}
     for key in KEYS:
         out[key] = np.array([r[key] for r in rows])
@@ -100,7 +101,7 @@ def work_precision_3d(h_paths, dts, h_ref: float, dt_ref: float, t_end: float = 
             r = _run_sampled(h, dt, t_end, t_sample)
             du = r["u"] - ref["u"]
             row = {"h_path": h, "dt": dt, "dofs": r["dofs"], "tetrahedra": r["tetrahedra"],
-                   "wall_s": r["wall_s"],
+                   "wall_s": r["wall_s"], "cpu_s": r["cpu_s"],
                    "err_u": float(np.sqrt((du ** 2).sum() / (ref["u"] ** 2).sum()))}
             keep = _away_from_switches(r["t"], scene)
             for key in KEYS:
@@ -118,13 +119,14 @@ def work_precision_3d(h_paths, dts, h_ref: float, dt_ref: float, t_end: float = 
                       "in_dt_at_smallest_h_path": _rate(*zip(*rt)) if len(rt) > 1 else None}
     return {"scene": "paper3d.toml",
             "reference": {"h_path": h_ref, "dt": dt_ref, "dofs": ref["dofs"], "tetrahedra": ref["tetrahedra"],
-                          "wall_s": ref["wall_s"], "kind": "fine run (not Richardson)"},
+                          "wall_s": ref["wall_s"], "cpu_s": ref["cpu_s"], "kind": "fine run (not Richardson)"},
             "switch_window_s": SWITCH_WINDOW, "t_end": t_end, "t_sample": t_sample,
             "probe_points": len(probe_points(scene)), "table": table, "observed_rates": rates}
 
 
 def plot(wp: dict, path) -> None:
-    """The work-precision figure: error against wall time per Δt, labels h_path in mm."""
+    """The work-precision figure: error against the run's CPU time per Δt (on a shared
+    machine its wall time measures the other processes too), labels h_path in mm."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -134,16 +136,16 @@ def plot(wp: dict, path) -> None:
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 4))
     for ax, (key, title) in zip(axes, keys):
         for i, dt in enumerate(sorted({e["dt"] for e in wp["table"]})):
-            rows = sorted((e for e in wp["table"] if e["dt"] == dt), key=lambda e: e["wall_s"])
-            ax.loglog([e["wall_s"] for e in rows], [e[key] for e in rows], "o-", color=f"C{i}",
+            rows = sorted((e for e in wp["table"] if e["dt"] == dt), key=lambda e: e["cpu_s"])
+            ax.loglog([e["cpu_s"] for e in rows], [e[key] for e in rows], "o-", color=f"C{i}",
                       label=f"Δt = {dt * 1e3:g} ms")
             if key + "_smooth" in rows[0]:
-                ax.loglog([e["wall_s"] for e in rows], [e[key + "_smooth"] for e in rows], "s--",
+                ax.loglog([e["cpu_s"] for e in rows], [e[key + "_smooth"] for e in rows], "s--",
                           color=f"C{i}", ms=3, alpha=0.7, label="away from switches" if i == 0 else None)
             for e in rows:
-                ax.annotate(f"{e['h_path'] * 1e3:g}", (e["wall_s"], e[key]), fontsize=7,
+                ax.annotate(f"{e['h_path'] * 1e3:g}", (e["cpu_s"], e[key]), fontsize=7,
                             xytext=(3, 3), textcoords="offset points")
-        ax.set_xlabel("wall time (s)")
+        ax.set_xlabel("CPU time of the run (s)")
         ax.set_ylabel("relative L2 error")
         ax.set_title(title)
         ax.grid(True, which="both", alpha=0.3)

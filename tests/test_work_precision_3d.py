@@ -20,5 +20,6 @@ def test_work_precision_3d_schema_and_self_error(tmp_path):
         assert np.isfinite(rows[2 * dt][k]) and rows[2 * dt][k] > 0.0, k
         assert set(res["observed_rates"][k]) == {"in_h_path_at_smallest_dt", "in_dt_at_smallest_h_path"}
     assert res["probe_points"] == 36
+    assert 0.0 < rows[dt]["cpu_s"] and 0.0 < rows[dt]["wall_s"]
     wp3.plot(res, tmp_path / "wp3.png")
     assert (tmp_path / "wp3.png").stat().st_size > 10_000
