@@ -214,9 +214,10 @@ class TissueDynamics(Dynamics):
         self._loads = None
         # The halves only where the local system corrects the forward half: apart, the two
         # sweeps cost 1.1-1.3 times the one solve (PETSc's MatSolve)
-        halves = self.halves is not None and self.lcm is not None and getattr(self.lcm, "active", True)
-        if halves:
-            self.halves.forward(self._b, self._y)
+        active = self.lcm is not None and getattr(self.lcm, "active", True)
+        halves = self.halves if active else None
+        if halves is not None:
+            halves.forward(self._b, self._y)
             x = self._y_arr
         else:
             self.ksp.solve(self._b, compat.petsc_vec(self.du))
@@ -234,8 +235,8 @@ class TissueDynamics(Dynamics):
                     self._con_idx = loads.idx
                 self._loads = loads
         t_local = clock() - t0
-        if halves:
-            self.halves.backward(self._y, compat.petsc_vec(self.du))
+        if halves is not None:
+            halves.backward(self._y, compat.petsc_vec(self.du))
             self.du.x.scatter_forward()
         return t_local
 
