@@ -42,6 +42,10 @@ class LCMHook(Protocol):
     Implemented by :class:`needle_dolfinx.lcm.local_system.LocalSystem`.
     """
 
+    @property
+    def active(self) -> bool:
+        """Whether :meth:`correct` changes the increment this step."""
+
     def correct(self, du: np.ndarray, u: np.ndarray):
         """Turn the unconstrained increment into the corrected one, in place.
 

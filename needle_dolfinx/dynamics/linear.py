@@ -214,7 +214,7 @@ class TissueDynamics(Dynamics):
         self._loads = None
         # The halves only where the local system corrects the forward half: apart, the two
         # sweeps cost 1.1-1.3 times the one solve (PETSc's MatSolve)
-        active = self.lcm is not None and getattr(self.lcm, "active", True)
+        active = self.lcm is not None and self.lcm.active
         halves = self.halves if active else None
         if halves is not None:
             halves.forward(self._b, self._y)
