@@ -206,8 +206,12 @@ class TissueDynamics(Dynamics):
         clock = time.perf_counter
         self.f_con[self._con_idx] = 0.0  # only where the last step put forces
         self._loads = None
-        if self.halves is not None:
-            self.halves.forward(self._b, self._y)
+        # The halves only where the local system corrects the forward half: apart, the two
+        # sweeps cost 1.1-1.3 times the one solve (PETSc's MatSolve)
+        active = self.lcm is not None and self.lcm.active
+        halves = self.halves if active else None
+        if halves is not None:
+            halves.forward(self._b, self._y)
             x = self._y_arr
         else:
             self.ksp.solve(self._b, compat.petsc_vec(self.du))
@@ -225,8 +229,8 @@ class TissueDynamics(Dynamics):
                     self._con_idx = loads.idx
                 self._loads = loads
         t_local = clock() - t0
-        if self.halves is not None:
-            self.halves.backward(self._y, compat.petsc_vec(self.du))
+        if halves is not None:
+            halves.backward(self._y, compat.petsc_vec(self.du))
             self.du.x.scatter_forward()
         return t_local
 

@@ -143,6 +143,33 @@ def _increments_loop(indptr, indices, data, du, r, cm, scale, given, kappa, S):
 
 
 @_inline
+def _mass_row3(indptr, indices, data, du, b):
+    """(M Δu)_{3b}, (M Δu)_{3b+1}, (M Δu)_{3b+2} from row b of M_s (M = M_s ⊗ I_3)."""
+    m0 = 0.0
+    m1 = 0.0
+    m2 = 0.0
+    for p in range(indptr[b], indptr[b + 1]):
+        j = indices[p]
+        m0 += data[p] * du[3 * j]
+        m1 += data[p] * du[3 * j + 1]
+        m2 += data[p] * du[3 * j + 2]
+    return m0, m1, m2
+
+
+def _increments3_loop(indptr, indices, data, du, r, cm, scale, given, kappa, S):
+    """:func:`_increments_loop` for three components a node."""
+    for b in range(indptr.size - 1):
+        m = _mass_row3(indptr, indices, data, du, b)
+        for d in range(3):
+            i = 3 * b + d
+            S[5, i] = m[d]
+            S[given, i] = (r[i] - cm * m[d]) * scale
+    if kappa >= 0.0:
+        for k in range(S.shape[1]):
+            S[6, k] = kappa * S[7, k]
+
+
+@_inline
 def _advance(i, u, v, a, du, f, S, c, mdu, cdu, kdu):
     """One owned dof of the Newmark update (rows 0-4 of S in place); its terms of the sums.
 
@@ -214,11 +241,34 @@ def _newmark_given_k_loop(indptr, indices, data, u, v, a, du, f, r, S, c, cm, sc
     return np.array([s0, s1, s2, s3, s4])
 
 
+def _newmark_given_k3_loop(indptr, indices, data, u, v, a, du, f, r, S, c, cm, scale, kappa, w):
+    """:func:`_newmark_given_k_loop` for three components a node."""
+    s0 = s1 = s2 = s3 = s4 = 0.0
+    w0, w1, w2, w3, w4 = w[0], w[1], w[2], w[3], w[4]
+    for b in range(indptr.size - 1):
+        m = _mass_row3(indptr, indices, data, du, b)
+        for d in range(3):
+            i = 3 * b + d
+            mdu = m[d]
+            kdu = (r[i] - cm * mdu) * scale
+            t0, t1, t2, t3, t4 = _advance(i, u, v, a, du, f, S, c, mdu, kappa * kdu, kdu)
+            s0 += t0
+            s1 += t1
+            s2 += t2
+            s3 += t3
+            s4 += t4
+            r[i] = -w0 * S[0, i] - w1 * S[1, i] - w2 * S[2, i] - w3 * S[3, i] - w4 * S[4, i]
+    _advance_ghosts(u, v, a, du, c, S.shape[1])
+    return np.array([s0, s1, s2, s3, s4])
+
+
 if JIT:
     _njit = numba.njit(cache=True, nogil=True)
     _advance_ghosts = _njit(_advance_ghosts)
-    _rhs_c, _increments_c, _newmark_c, _newmark_given_k_c = (
-        _njit(fn) for fn in (_rhs_loop, _increments_loop, _newmark_loop, _newmark_given_k_loop))
+    _rhs_c, _newmark_c = _njit(_rhs_loop), _njit(_newmark_loop)
+    # by block size (components a node): the mass row's accumulators stay in registers
+    _increments_c = {2: _njit(_increments_loop), 3: _njit(_increments3_loop)}
+    _newmark_given_k_c = {2: _njit(_newmark_given_k_loop), 3: _njit(_newmark_given_k3_loop)}
 
 
 # -- the entry points the dynamics calls ------------------------------------------------------
@@ -234,12 +284,12 @@ def increments(M, du: np.ndarray, r: np.ndarray, cm: float, scale: float, given:
                kappa: float, S: np.ndarray) -> None:
     """See :func:`increments_numpy`; ``kappa`` < 0 means C Δu is not κ K Δu.
 
-    Compiled when M acts on two components alike through its scalar block (M = M_s ⊗ I_2,
-    :class:`~needle_dolfinx.numerics.products.SparseProduct` with ``bs == 2``).
+    Compiled when M acts on the bs components alike through its scalar block (M = M_s ⊗ I_bs,
+    :class:`~needle_dolfinx.numerics.products.SparseProduct` with ``bs`` 2 or 3).
     """
-    Ms = M.scalar_block(2) if JIT else None
+    Ms = M.scalar_block(M.bs) if JIT and M.bs in (2, 3) else None
     if Ms is not None:
-        _increments_c(Ms.indptr, Ms.indices, Ms.data, du, r, cm, scale, given, kappa, S)
+        _increments_c[M.bs](Ms.indptr, Ms.indices, Ms.data, du, r, cm, scale, given, kappa, S)
     else:
         increments_numpy(M, du, r, cm, scale, given, kappa, S)
 
@@ -255,15 +305,15 @@ def newmark_given_k(M, u: np.ndarray, v: np.ndarray, a: np.ndarray, du: np.ndarr
                     kappa: float, w: np.ndarray) -> np.ndarray | None:
     """:func:`increments` (K Δu given, C = κ K) and :func:`newmark` in one pass, if compiled.
 
-    Returns None (nothing done) unless the loops are compiled and M = M_s ⊗ I_2; the rows
-    C v, C a, K u of S on the fixed dofs (where r is not A Δu) are then the caller's, and
-    so are those rows of the next right-hand side, left in r as -Σ_j w_j S_j.
+    Returns None (nothing done) unless the loops are compiled and M = M_s ⊗ I_bs (bs 2 or 3);
+    the rows C v, C a, K u of S on the fixed dofs (where r is not A Δu) are then the
+    caller's, and so are those rows of the next right-hand side, left in r as -Σ_j w_j S_j.
     """
-    Ms = M.scalar_block(2) if JIT else None
+    Ms = M.scalar_block(M.bs) if JIT and M.bs in (2, 3) else None
     if Ms is None:
         return None
-    return _newmark_given_k_c(Ms.indptr, Ms.indices, Ms.data, u, v, a, du, f, r, S, c, cm, scale,
-                              kappa, w)
+    return _newmark_given_k_c[M.bs](Ms.indptr, Ms.indices, Ms.data, u, v, a, du, f, r, S, c, cm,
+                                    scale, kappa, w)
 
 
 @jit
