@@ -1,34 +1,51 @@
-"""Wall time of ``fit`` on a 30 s, 3000-sample recording with 5 parameters (the README's figures).
+"""Cost of ``fit`` on a 30 s, 3000-sample recording with 5 parameters (the README's figures).
 
     python -m benchmarks.fit_timing [--quick] [--jobs N] [--out DIR] [--scene SCENE.toml]
+                                    [--bench docs/bench.json]
 
-The recording is synthetic: the scene's own force (``needle_dolfinx.fitting.DEFAULT_FORCE``)
-under a measured-like motion (2 s at rest 2 mm above the surface, 10 s in at 2 mm/s, 5 s
-held, 10 s out, 3 s at rest), sampled at ~100 Hz irregular times, 2 % noise and an offset,
-written in µs, mm and mN. The fit starts 30-40 % off the truth. Writes ``timing.json``
-(n_simulations, rounds, wall, the fit's status and errors) beside the fit's folder.
+The recording is synthetic: the puncture scene's own needle force
+(``needle_dolfinx.fitting.DEFAULT_FORCE``) under a measured-like motion (0.5 s at rest
+with the tip 10 mm above the surface, 12 s in at 2 mm/s through the puncture, 5 s held,
+12 s out, 0.5 s at rest), sampled at ~100 Hz irregular times, 2 % noise and an offset,
+written in µs, mm and mN. The fit of ``tissue.E, tissue.c, friction.K, puncture.force,
+cutting.force`` starts 30-40 % off the truth. Writes ``timing.json`` (n_simulations,
+rounds, wall and CPU time of the fit and of its worker processes, the load average, the
+fit's status, values and errors) into the fit's folder and prints a summary line;
+``--bench FILE`` also stores them in that bench.json under ``fit`` → ``quick`` or ``full``.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import time
 from pathlib import Path
 
 import numpy as np
 
-PARAMS = "tissue.E,tissue.c,friction.K,tissue.nu=0.05:0.49,needle.depth0=-0.006:0"
-START = {"tissue.E": 1.35, "tissue.c": 0.7, "friction.K": 1.3, "tissue.nu": 1.3, "needle.depth0": 1.4}
+__all__ = ["PARAMS", "START", "motion", "main"]
+
+PARAMS = "tissue.E,tissue.c,friction.K,puncture.force,cutting.force"
+#: The starts as factors of the truth: 30-40 % off.
+START = {"tissue.E": 1.35, "tissue.c": 0.7, "friction.K": 1.3, "puncture.force": 0.65, "cutting.force": 1.4}
 
 
 def motion(rng: np.random.Generator, n: int = 3000, span: float = 30.0):
-    """~n irregular sample times over ``span`` s and the stage displacement, m."""
+    """n irregular sample times over ``span`` s (~100 Hz) and the stage displacement, m."""
     dt = (1.0 + 0.3 * rng.uniform(-1, 1, n - 1)) * span / (n - 1)
     t = np.concatenate([[0.0], np.cumsum(dt)])
     t = t * (span / t[-1])
     v = 2e-3
-    d = np.interp(t, [0, 2, 12, 17, 27, 30], [0, 0, 10 * v, 10 * v, 0, 0])
+    d = np.interp(t, [0, 0.5, 12.5, 17.5, 29.5, 30], [0, 0, 12 * v, 12 * v, 0, 0])
     return t, d
+
+
+def _cpu() -> float:
+    """CPU time of this process and its waited-for children (the fit's workers), s."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def main(argv=None) -> dict:
@@ -37,16 +54,17 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--jobs", type=int, default=None)
-    ap.add_argument("--scene", default="paper.toml")
+    ap.add_argument("--scene", default="puncture.toml")
     ap.add_argument("--out", default="results/fit-timing")
+    ap.add_argument("--bench", default=None, help="a bench.json to store the figures in (under 'fit')")
     args = ap.parse_args(argv)
     out = Path(args.out + ("-quick" if args.quick else ""))
     rng = np.random.default_rng(30)
     t, d = motion(rng)
     truth = sc.load(args.scene)
-    t0 = time.perf_counter()
+    c0, w0 = time.process_time(), time.perf_counter()
     f = fitting.SceneModel(truth, t, d).simulate({})
-    one_run = time.perf_counter() - t0
+    one_run = {"wall_s": time.perf_counter() - w0, "cpu_s": time.process_time() - c0}
     meas = f + 0.03 + 0.02 * np.abs(f).max() * rng.standard_normal(t.size)
     out.mkdir(parents=True, exist_ok=True)
     rec = out.parent / f"{out.name}.csv"
@@ -55,19 +73,31 @@ def main(argv=None) -> dict:
         for i in range(t.size):
             fh.write(f"{t[i] * 1e6:.3f},{d[i] * 1e3:.6f},{-meas[i] * 1e3:.6f}\n")
     start = sc.load(args.scene, [f"{k}={truth.get_value(k) * s!r}" for k, s in START.items()])
+    load0 = os.getloadavg()
+    cpu0, wall0 = _cpu(), time.perf_counter()
     res, folder = fit_recording(rec, "t=time*1e-6,depth=pz*1e-3,force=-fz*1e-3", start, PARAMS,
                                 fitting.scene_factory(), out=out, quick=args.quick, jobs=args.jobs,
                                 overwrite=True)
+    cpu, wall = _cpu() - cpu0, time.perf_counter() - wall0
+    keys = PARAMS.split(",")
+    tv = {k: truth.get_value(k) for k in keys}
     info = {"quick": args.quick, "scene": args.scene, "n_samples": int(t.size), "duration_s": 30.0,
-            "n_parameters": 5, "params": PARAMS, "truth": {k.split("=")[0]: truth.get_value(k.split("=")[0])
-                                                         for k in PARAMS.split(",")},
-            "one_fine_run_s": one_run, "status": res.status, "n_simulations": res.n_simulations,
-            "n_failed": res.n_failed, "rounds": res.optimizer.get("rounds"), "jobs": res.optimizer.get("jobs"),
-            "wall_s": res.wall_s, "fitted": res.params, "std_errors": res.std_errors, "nrmse": res.nrmse,
-            "resolution": res.resolution}
+            "n_parameters": len(keys), "params": PARAMS, "truth": tv, "one_fine_run": one_run,
+            "status": res.status, "n_simulations": res.n_simulations, "n_failed": res.n_failed,
+            "rounds": res.optimizer.get("rounds"), "jobs": res.optimizer.get("jobs"),
+            "wall_s": wall, "cpu_s": cpu, "load_before": load0, "load_after": os.getloadavg(),
+            "fitted": res.params, "std_errors": res.std_errors,
+            "error_rel": {k: res.params[k] / tv[k] - 1 for k in keys},
+            "error_in_se": {k: (res.params[k] - tv[k]) / res.std_errors[k] for k in keys},
+            "nrmse": res.nrmse, "resolution": res.resolution}
     (folder / "timing.json").write_text(json.dumps(info, indent=1))
-    print(json.dumps({k: info[k] for k in ("quick", "status", "n_simulations", "rounds", "wall_s",
-                                           "one_fine_run_s", "nrmse")}))
+    if args.bench:
+        bench = Path(args.bench)
+        data = json.loads(bench.read_text()) if bench.is_file() else {}
+        data.setdefault("fit", {})["quick" if args.quick else "full"] = info
+        bench.write_text(json.dumps(data, indent=1) + "\n")
+    print(json.dumps({k: info[k] for k in ("quick", "status", "n_simulations", "rounds", "wall_s", "cpu_s",
+                                           "load_before", "load_after", "nrmse", "error_rel")}))
     return info
 
 

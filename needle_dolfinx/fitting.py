@@ -42,47 +42,70 @@ DEFAULT_FORCE = "needle_force"
 #: tapers to zero.
 RELEASE_TAPER = 10
 
+#: Points inside the drop of :func:`release_within_step` that draw its smooth step.
+DROP_POINTS = 15
+
 
 def release_within_step(t: np.ndarray, f: np.ndarray, contact: np.ndarray, punctured: np.ndarray,
-                        threshold: float, taper: int = RELEASE_TAPER) -> tuple[np.ndarray, np.ndarray]:
+                        threshold: float, taper: int = RELEASE_TAPER,
+                        taper_time: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Move a puncture released at a whole step to the crossing within the step.
 
-    The simulator releases the surface contact at the first step n whose contact force
-    reaches ``threshold`` (``puncture.force``), so the drop moves by whole steps as the
-    threshold changes, and a finite difference in it sees 0 or a one-step jump. Here the
-    crossing time t* in (t_{n-1}, t_n] is located on the contact force extrapolated
-    linearly from steps n-2, n-1; the force before it is extended the same way to t*, and
-    the curve after the release is moved earlier by s = t_n - t*, the shift tapering
-    linearly to 0 over ``taper`` steps (the times stay increasing). A threshold crossing a
-    step boundary then changes the curve by O(Δt |dF/dt|) instead of the drop.
+    The simulator punctures at the end of the first step n whose contact force reaches
+    ``threshold`` (``puncture.force``) and releases the contact in step n + 1: the drop
+    takes [t_n, t_{n+1}] and moves by whole steps as the threshold changes, so that a
+    finite difference in a parameter that sets the crossing sees 0 or a one-step jump.
+    Here the crossing t* in (t_{n-1}, t_n] is located on the contact force interpolated
+    linearly between steps n-1 and n; step n's row is replaced by the force interpolated
+    the same way at t* (the curve reaches the threshold, never beyond it), and the curve
+    after it is moved earlier by s = t_n - t*, the shift tapering linearly to 0 over
+    T = max(``taper`` Δt, ``taper_time``) from t_{n+1} (the times stay increasing). The
+    drop keeps the one step Δt it takes in the simulation, from t* to t_{n+1} - s =
+    t* + Δt, as a smooth step (zero slope at both ends), so that every sample's force is
+    continuously differentiable in the threshold: a vertical drop would jump at each
+    sample it passes and leave the least-squares cost a staircase in the parameters that
+    set t*; a straight one has a kink where a sample meets either end, the minimum found
+    sits on one, and a finite difference there sees the drop's slope on one side only
+    (the standard errors then far too small). A crossing
+    moving through a step boundary changes the curve by O(Δt |dF/dt|), not by the drop.
 
     Args:
         t: step times, s (increasing, with the initial state first).
         f: the force at those times, N.
         contact: the contact force at those times, N.
-        punctured: 0/1 at those times.
+        punctured: 0/1 at those times (1 from the step that reached the threshold on).
         threshold: the puncture force, N.
-        taper: steps over which the shift tapers to 0.
+        taper: the fewest steps over which the shift tapers to 0.
+        taper_time: the least time over which it tapers, s: the tissue's memory of the
+            release (:meth:`SceneModel.release_taper`); a shorter taper leaves the curve
+            of a release one step later delayed by Δt where it still relaxes.
 
     Returns:
-        (times, force), the input unchanged without a puncture (or with one before the
-        third row, where no crossing can be located).
+        (times, force), the input unchanged without a puncture (or with one at the first
+        row or the last, where no crossing can be located).
     """
     hit = np.flatnonzero(np.asarray(punctured) > 0.5)
-    if hit.size == 0 or hit[0] < 2:
+    if hit.size == 0 or hit[0] < 1 or hit[0] >= t.size - 1:
         return t, f
     n = int(hit[0])
-    dt = t[n - 1] - t[n - 2]
-    slope = (contact[n - 1] - contact[n - 2]) / dt
-    t_star = t[n] if slope <= 0 else t[n - 1] + (threshold - contact[n - 1]) / slope
-    t_star = float(np.clip(t_star, t[n - 1] + 1e-6 * dt, t[n]))
+    rise = contact[n] - contact[n - 1]
+    w = 1.0 if rise <= 0 else (threshold - contact[n - 1]) / rise
+    w = float(np.clip(w, 1e-6, 1.0))  # after t_{n-1}: the times stay increasing
+    t_star = t[n - 1] + w * (t[n] - t[n - 1])
+    f_star = f[n - 1] + w * (f[n] - f[n - 1])
     s = t[n] - t_star
-    pre = f[n - 1] + (f[n - 1] - f[n - 2]) / dt * (t_star - t[n - 1])
-    post_t = t[n:].copy()
-    k = np.arange(post_t.size)
-    post_t -= s * np.clip(1.0 - k / max(taper, 1), 0.0, 1.0)
-    post_t[0] = max(post_t[0], t_star + 1e-9 * dt)  # the drop: steep, not vertical
-    return (np.concatenate([t[:n], [t_star], post_t]), np.concatenate([f[:n], [pre], f[n:]]))
+    span = max(max(taper, 1) * (t[n] - t[n - 1]), float(taper_time))
+    # a weight continuous in the times, so that T moving with the parameters moves the curve
+    # continuously too
+    post_t = t[n + 1:] - s * np.clip(1.0 - (t[n + 1:] - t[n + 1]) / span, 0.0, 1.0)
+    # the drop as a smooth step S(x) = 3x² - 2x³ (DROP_POINTS inside it): every sample's force
+    # is then continuously differentiable in t*, where a straight drop has a kink wherever
+    # a sample meets either end of it (and the minimum found sits on one)
+    x = np.arange(1, DROP_POINTS + 1) / (DROP_POINTS + 1)
+    drop_t = t_star + (post_t[0] - t_star) * x
+    drop_f = f_star + (f[n + 1] - f_star) * x * x * (3.0 - 2.0 * x)
+    return (np.concatenate([t[:n], [t_star], drop_t, post_t]),
+            np.concatenate([f[:n], [f_star], drop_f, f[n + 1:]]))
 
 
 def _plain(scene: Mapping) -> dict:
@@ -206,9 +229,51 @@ class SceneModel:
         t, d, f = np.array(ts), np.array(ds), np.array(fs)
         threshold = float(s.get("puncture", {}).get("force", 0.0))
         if threshold > 0 and self.force == "needle_force":
-            t2, f2 = release_within_step(t, f, np.array(cs), np.array(ps), threshold)
+            taper = self.release_taper(s, t, d, np.array(ps))
+            t2, f2 = release_within_step(t, f, np.array(cs), np.array(ps), threshold, taper_time=taper)
             return t2, np.interp(t2, t, d), f2
         return t, d, f
+
+    @staticmethod
+    def release_taper(scene: Mapping, t: np.ndarray, d: np.ndarray, punctured: np.ndarray,
+                      memory: float = 2.0, speed_change: float = 0.25) -> float:
+        """The time over which :func:`release_within_step` tapers its shift, s.
+
+        After the release the tissue springs back with its retardation time τ (c/E of the
+        Kelvin-Voigt forms, eqs. 3-4; τ (E + E1)/E of the Zener solid), and the curve of
+        a release one step later stays delayed by Δt while it does: the shift tapers over
+        ``memory`` τ. It ends before the needle's speed changes (the hold, the retraction:
+        a kink of the force fixed in time by the motion), at the first step after the
+        release whose speed differs from the speed at the release by ``speed_change`` of it.
+
+        Args:
+            scene: the validated scene of the run.
+            t: the step times, s; d: the displacement at them, m.
+            punctured: 0/1 at the step times.
+            memory: the taper in retardation times.
+            speed_change: the relative change of the speed that ends it.
+
+        Returns:
+            The taper time, s (0: the taper's fewest steps alone).
+        """
+        tis = scene["tissue"]
+        model = str(tis.get("model", "kelvin-voigt"))
+        E = float(tis["E"])
+        if model == "zener":
+            tau = float(tis["tau"]) * (E + float(tis["E1"])) / E
+        elif model in ("kelvin-voigt", "neo-hookean"):
+            tau = float(tis["c"]) / E
+        else:  # a user's form: its time scale is unknown
+            return 0.0
+        hit = np.flatnonzero(np.asarray(punctured) > 0.5)
+        if hit.size == 0 or hit[0] < 1 or hit[0] >= t.size - 2:
+            return 0.0
+        n = int(hit[0])
+        v = np.diff(d) / np.diff(t)  # v[k]: the speed over step k + 1
+        v0 = v[n - 1]
+        changed = np.flatnonzero(np.abs(v[n:] - v0) > speed_change * max(abs(v0), 1e-12))
+        end = t[n + int(changed[0])] if changed.size else t[-1]
+        return float(max(0.0, min(memory * tau, end - t[n + 1])))
 
     def simulate(self, params: Mapping[str, float]) -> np.ndarray:
         """The simulated force at the recording's sample times, N (piecewise linear between

@@ -467,3 +467,26 @@ def test_bad_inputs_refused_before_any_simulation(tmp_path, case, exc, words):
     for w in words:
         assert w in msg, msg
     assert not (tmp_path / "new").exists() and (tmp_path / "full" / "keep.txt").read_text() == "mine"
+
+
+def test_sandwich_covariance_of_a_fit_on_smoothed_curves():
+    # a straight line fitted on box-averaged curves (white noise on the samples): the spread
+    # of 2000 refits is the sandwich's, while s² (J_Aᵀ J_A)⁻¹ alone takes the smoothed
+    # residuals for independent ones
+    from needle_dolfinx.calibration.fit import box_matrix
+    from needle_dolfinx.calibration.statistics import covariance
+    rng = np.random.default_rng(1)
+    t = np.sort(rng.uniform(0.0, 3.0, 400))
+    A = box_matrix(t, 5 * 3.0 / 400)
+    # an offset, a slope and a drop lasting about one sample (the puncture's)
+    J = np.column_stack([np.ones_like(t), t, np.clip((t - 1.5) / 0.008, 0.0, 1.0)])
+    JA = A @ J
+    sigma = 0.1
+    est = np.array([np.linalg.lstsq(JA, A @ (sigma * rng.standard_normal(t.size)), rcond=None)[0]
+                    for _ in range(2000)])
+    spread = est.std(axis=0)
+    ssr = sigma ** 2 * (t.size - 3)
+    _, se, _, _ = covariance(JA, np.ones(3), ssr, smoother=A)
+    _, naive, _, _ = covariance(JA, np.ones(3), ssr)
+    np.testing.assert_allclose(se, spread, rtol=0.06)
+    assert np.all(naive < 0.93 * spread), (naive, spread)  # measured: 0.88 of the spread

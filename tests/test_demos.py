@@ -68,7 +68,9 @@ def test_demo_runs(demo, tmp_path):
         assert "dl_c/dt" in proc.stderr and "left the tissue" in proc.stderr
     if demo.stem == "calibrate":  # the fit recovers the truth; the second trial is at the noise
         summary = json.loads((out / "summary.json").read_text())
-        assert abs(summary["fit"]["tissue.E"] / 2e4 - 1) < 0.03 and abs(summary["fit"]["friction.K"] / 50 - 1) < 0.03
+        assert summary["fast"] and summary["truth"] == {"tissue.E": 2e4, "puncture.force": 0.3}
+        for key, truth in summary["truth"].items():
+            assert abs(summary["fit"][key] / truth - 1) < 0.03, (key, summary["fit"][key])
         assert 0.015 < summary["compare_nrmse"] < 0.025
         assert (out / "fit" / "fit.png").read_bytes()[:8] == PNG_MAGIC
         # on Zener data the Zener fit has the lower AIC and fits to the noise

@@ -231,8 +231,9 @@ def test_full_fit_with_the_continuation_stages(truth, tmp_path):
 
 
 def test_puncture_release_located_within_its_step():
-    # an event-driven stand-in of the simulator: the contact force ramps at k N/s and is
-    # released at the first step reaching F_p; after it the force relaxes as g(t - t_release)
+    # an event-driven stand-in of the simulator: the contact force ramps at k N/s, the step
+    # n reaching F_p is flagged punctured and the contact is released in step n + 1; after
+    # it the force relaxes as g(t - t_n)
     dt, k, tc = 0.004, 50.0, 0.1
 
     def g(tau):
@@ -243,23 +244,37 @@ def test_puncture_release_located_within_its_step():
         c = k * np.maximum(0.0, t - tc)
         n = int(np.flatnonzero(c >= fp)[0])
         f = c.copy()
-        f[n:] = g(t[n:] - t[n])
-        c[n:] = 0.0
+        f[n + 1:] = g(t[n + 1:] - t[n])
+        c[n + 1:] = 0.0
         return t, f, c, (np.arange(t.size) >= n).astype(float)
 
-    def exact(ts, fp):  # released at the crossing itself, t* = tc + F_p / k
-        return np.where(ts < tc + fp / k, k * np.maximum(0.0, ts - tc), g(ts - tc - fp / k))
+    def exact(ts, fp):
+        # released at the crossing t* = tc + F_p / k itself, the drop over one step
+        t_star = tc + fp / k
+        x = np.clip((ts - t_star) / dt, 0.0, 1.0)
+        drop = fp + (g(dt) - fp) * x * x * (3.0 - 2.0 * x)  # a smooth step over one step
+        return np.where(ts < t_star, k * np.maximum(0.0, ts - tc),
+                        np.where(ts < t_star + dt, drop, g(ts - t_star)))
 
     ts = np.sort(np.random.default_rng(0).uniform(0.0, 0.7, 300))
-    err_raw, err = 0.0, 0.0
-    for fp in np.linspace(1.0, 1.0 + 3 * k * dt, 151):  # the crossing through 3 steps
+    err_raw, err, jump = 0.0, 0.0, 0.0
+    prev = None
+    for fp in np.linspace(1.0, 1.0 + 3 * k * dt, 301):  # the crossing through 3 steps
         t, f, c, p = stepped(fp)
         t2, f2 = fitting.release_within_step(t, f, c, p, fp)
         assert np.all(np.diff(t2) > 0)
+        assert f2.max() < fp + 1e-5  # the curve reaches the threshold, not the step's overshoot
         err_raw = max(err_raw, np.abs(np.interp(ts, t, f) - exact(ts, fp)).max())
-        err = max(err, np.abs(np.interp(ts, t2, f2) - exact(ts, fp)).max())
+        sampled = np.interp(ts, t2, f2)
+        err = max(err, np.abs(sampled - exact(ts, fp)).max())
+        if prev is not None:  # continuous in F_p at every sample: no jump as the drop passes one
+            jump = max(jump, np.abs(sampled - prev).max())
+        prev = sampled
     assert err_raw > 0.5  # whole steps: up to the drop (0.7 N and more)
     assert err < 0.03, err  # within the step: O(Δt |dF/dt|) after it
+    # F_p moves by 0.002 N (t* by 40 µs) per trial: a sample in the one-step drop moves by
+    # at most 1.5 × 0.7 N × 40 µs / 4 ms; a vertical drop would jump by the whole 0.7 N
+    assert jump < 0.02, jump
     t, f, c, p = stepped(1.0)
     assert fitting.release_within_step(t, f, c, 0 * p, 1.0)[1] is f  # no puncture: unchanged
 
@@ -282,35 +297,64 @@ def puncture_recording(path, extra, rng, span, noise=0.02, offset=0.04):
     return truth, f
 
 
-def test_puncture_fit_recovers_two_parameters(tmp_path):
-    # reduced form: the coarse resolution, a 12 s trial from 2 mm above (puncture at ~2 s),
-    # 2 parameters 30 % off
+KEYS4 = ["tissue.E", "tissue.c", "friction.K", "puncture.force"]
+FACTORS4 = [1.4, 0.65, 1.35, 0.6]  # the starts: 35-40 % off
+
+
+def check_recovery(res, truth):
+    """Each parameter within 3 % of the truth, and the truth within 3 standard errors."""
+    assert res.status == "converged", res.message
+    for k in KEYS4:
+        v, se = truth.get_value(k), res.std_errors[k]
+        assert abs(res.params[k] / v - 1) < 0.03, (k, res.params[k], v)
+        assert 0 < se < 0.03 * v and abs(res.params[k] - v) < 3 * se, (k, res.params[k], v, se)
+    assert 0.015 < res.nrmse < 0.025  # the 2 % noise
+
+
+def test_puncture_fit_recovers_four_parameters(tmp_path):
+    # reduced form: the coarse resolution, a 12 s trial from 2 mm above (the puncture at
+    # ~2.5 s, then 2.3 s of cutting, a hold and the retraction); the full form below
     near = PUNCTURE_COARSE + ["needle.depth0=-0.002"]
     truth, f = puncture_recording(tmp_path / "p.csv", near, np.random.default_rng(8), 12.0)
     assert f.max() > 0.25 and f.min() < -0.05
-    start = sc.load("puncture.toml", near + ["tissue.E=26000.0", "puncture.force=0.21"])
-    res, folder = fit_recording(tmp_path / "p.csv", COLUMNS, start, "tissue.E,puncture.force",
-                                fitting.scene_factory(), out=tmp_path / "fit", jobs=1)
-    # within 3 %; not within 3 standard errors: through the puncture's drop the linearized
-    # errors are too small (docs/design.md, "The simulator as the forward model")
-    for k in ("tissue.E", "puncture.force"):
-        v = truth.get_value(k)
-        assert abs(res.params[k] / v - 1) < 0.03, (k, res.params[k], v)
-        assert 0 < res.std_errors[k] < 0.03 * v, (k, res.std_errors[k])
+    start = sc.load("puncture.toml", near + [f"{k}={truth.get_value(k) * s!r}" for k, s in zip(KEYS4, FACTORS4)])
+    res, folder = fit_recording(tmp_path / "p.csv", COLUMNS, start, ",".join(KEYS4), fitting.scene_factory(),
+                                out=tmp_path / "fit", jobs=2, figure=False)
+    check_recovery(res, truth)
     # the truth compared on its own recording: the noise level, the puncture in place
-    m, _ = compare_recording(truth, tmp_path / "p.csv", COLUMNS, fitting.scene_factory(), out=tmp_path / "cmp")
+    m, _ = compare_recording(truth, tmp_path / "p.csv", COLUMNS, fitting.scene_factory(), out=tmp_path / "cmp",
+                             figure=False)
     assert 0.015 < m["nrmse"] < 0.025 and abs(m["puncture_time_error_s"]) < 0.05, m
 
 
-@pytest.mark.skipif(not FULL, reason="NEEDLE_FULL=1: 4 parameters of the puncture scene")
+@pytest.mark.skipif(not FULL, reason="NEEDLE_FULL=1: 4 parameters of the puncture scene at its resolution")
 def test_puncture_fit_recovers_four_parameters_full(tmp_path):
     truth, _ = puncture_recording(tmp_path / "p.csv", [], np.random.default_rng(9), 31.0)
-    keys = ["tissue.E", "tissue.c", "friction.K", "puncture.force"]
-    factors = [1.4, 0.65, 1.35, 0.6]  # 30-40 % off
-    start = sc.load("puncture.toml", [f"{k}={truth.get_value(k) * s!r}" for k, s in zip(keys, factors)])
-    res, _ = fit_recording(tmp_path / "p.csv", COLUMNS, start, ",".join(keys), fitting.scene_factory(),
+    start = sc.load("puncture.toml", [f"{k}={truth.get_value(k) * s!r}" for k, s in zip(KEYS4, FACTORS4)])
+    res, _ = fit_recording(tmp_path / "p.csv", COLUMNS, start, ",".join(KEYS4), fitting.scene_factory(),
                            out=tmp_path / "fit", jobs=2)
-    for k in keys:  # the errors: as in the reduced form
-        v = truth.get_value(k)
-        assert abs(res.params[k] / v - 1) < 0.03, (k, res.params[k], v)
-        assert 0 < res.std_errors[k] < 0.03 * v, (k, res.std_errors[k])
+    check_recovery(res, truth)
+
+
+def test_model_selection_zener_data_prefer_the_zener_fit(tmp_path):
+    # a Zener tissue relaxes in the hold; fitted with two parameters each, the Zener form
+    # has the smaller residual and, with equal k, the smaller AIC and BIC
+    zener = ['tissue.model="zener"', "tissue.tau=0.3"]
+    rng = np.random.default_rng(10)
+    t, d = measured_motion(rng)
+    f = fitting.SceneModel(short_scene(zener + ["tissue.E1=30000.0"]), t, d).simulate({})
+    write_recording(tmp_path / "z.csv", t, d, f, rng)
+    fits = {}
+    # the selection, not the search, is under test: the Zener fit starts 10 % off, the
+    # Kelvin-Voigt one at the Zener truth's E
+    for name, extra, params in [("zener", zener + ["tissue.E=18000.0", "tissue.E1=27000.0"], "tissue.E,tissue.E1"),
+                                ("kelvin-voigt", ["tissue.E=20000.0"], "tissue.E,tissue.c")]:
+        # forward differences of 1 %: the stick-slip friction makes the force rough in the
+        # moduli on the 0.1 % scale
+        fits[name], _ = fit_recording(tmp_path / "z.csv", COLUMNS, short_scene(extra), params,
+                                      fitting.scene_factory(), out=tmp_path / name, jobs=1,
+                                      smoothing=(), diff_step=1e-2, figure=False)
+    z, kv = fits["zener"], fits["kelvin-voigt"]
+    assert z.status == "converged" and kv.status != "failed", (z.message, kv.message)
+    assert 0.015 < z.nrmse < 0.025, z.nrmse  # the 2 % noise
+    assert z.aic < kv.aic - 10 and z.bic < kv.bic - 10, (z.aic, kv.aic)

@@ -3,11 +3,12 @@
 The residual is r(z) = F_sim(p(z); t_i) - F_meas(t_i) at the recording's sample times,
 z the scaled parameters (:mod:`~needle_dolfinx.calibration.parameters`). scipy's
 ``least_squares`` with the trust-region reflective method keeps z within its bounds; its
-Jacobian is ours: forward differences, one run per parameter, all of them at once in
-parallel processes (:class:`~needle_dolfinx.calibration.forward.ForwardRuns`). A parameter
-at its upper bound takes the step backwards. A forward run that fails is counted; at a
-trial point it returns a large constant residual (the step is rejected and the trust region
-shrinks), in a Jacobian column the opposite step is tried, then the column is zero.
+Jacobian is ours: central differences, two runs per parameter (forward ones, one run, with
+``central=False``), all of them at once in parallel processes
+(:class:`~needle_dolfinx.calibration.forward.ForwardRuns`). A parameter at a bound takes
+the one-sided step that stays inside. A forward run that fails is counted; at a trial
+point it returns a large constant residual (the step is rejected and the trust region
+shrinks), in a Jacobian column the other side's difference is used, then the column is zero.
 
 A sharp feature of the curve whose time depends on a parameter (the puncture: its depth is
 F_p / k) makes the plain least-squares problem multimodal: with the model's puncture far
@@ -15,7 +16,12 @@ from the measured one, the residual has no slope that moves it there. :func:`fit
 fits in continuation stages: first the curves' box averages over a wide window (each
 parameter's effect spread over the window, so the objective is smooth across the event's
 time), then narrower ones, then the curves themselves, each stage starting from the last.
-The standard errors, AIC and BIC come from the last, unsmoothed stage only.
+The standard errors, AIC and BIC come from the last, unsmoothed stage only. A last stage
+on the curves averaged over a few samples (``final_width``) is optional; its standard
+errors then follow the sandwich rule for a smoothed residual (``statistics.covariance``).
+The Jacobian takes central differences by default: on the puncture scene forward ones of
+the same step left the standard errors of the parameters that set the puncture's time
+too small by a factor up to 5 (docs/design.md, "Calibration").
 """
 from __future__ import annotations
 
@@ -30,7 +36,7 @@ from needle_dolfinx.calibration.forward import ForwardModel, ForwardRuns
 from needle_dolfinx.calibration.parameters import FitParameter
 from needle_dolfinx.calibration.statistics import covariance, goodness, information_criteria
 
-__all__ = ["FitResult", "fit", "box_average", "SMOOTHING"]
+__all__ = ["FitResult", "fit", "box_average", "box_matrix", "SMOOTHING", "FINAL_WIDTH"]
 
 
 @dataclass
@@ -124,20 +130,47 @@ def box_average(t: np.ndarray, f: np.ndarray, width: float) -> np.ndarray:
 
     Exact for the linear interpolant on any sample spacing (a cumulative trapezoid integral);
     ``width`` <= 0 returns f. Linear in f, so it commutes with the finite differences.
+    ``f`` may be (N,) or (N, m): the columns are averaged alike.
     """
     if width <= 0:
         return f
-    F = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(t))])
-    slope = np.diff(f) / np.diff(t)
+    f = np.asarray(f, float)
+    col = f.reshape(f.shape[0], -1)
+    dt = np.diff(t)[:, None]
+    F = np.concatenate([np.zeros((1, col.shape[1])), np.cumsum(0.5 * (col[1:] + col[:-1]) * dt, axis=0)])
+    slope = np.diff(col, axis=0) / dt
 
     def integral(x):
         # ∫_{t_0}^{x} f: the cumulative sum to the sample below x, then the partial interval
         j = np.clip(np.searchsorted(t, x, side="right") - 1, 0, t.size - 2)
-        d = x - t[j]
-        return F[j] + d * (f[j] + 0.5 * slope[j] * d)
+        d = (x - t[j])[:, None]
+        return F[j] + d * (col[j] + 0.5 * slope[j] * d)
     a = np.clip(t - width, t[0], t[-1])
     b = np.clip(t + width, t[0], t[-1])
-    return (integral(b) - integral(a)) / (b - a)
+    out = (integral(b) - integral(a)) / (b - a)[:, None]
+    return out.reshape(f.shape)
+
+
+def box_matrix(t: np.ndarray, width: float, chunk: int = 256):
+    """The sparse matrix A of :func:`box_average`: ``A @ f == box_average(t, f, width)``.
+
+    Args:
+        t: the sample times, s.
+        width: the half-width, s (> 0).
+        chunk: columns averaged at once.
+
+    Returns:
+        A ``scipy.sparse.csr_matrix`` of shape (N, N), banded (a row spans the samples
+        within ``width`` and one beyond on either side).
+    """
+    from scipy import sparse
+    n = t.size
+    blocks = []
+    for j0 in range(0, n, chunk):
+        eye = np.zeros((n, min(chunk, n - j0)))
+        eye[np.arange(j0, j0 + eye.shape[1]), np.arange(eye.shape[1])] = 1.0
+        blocks.append(sparse.csc_matrix(box_average(t, eye, width)))
+    return sparse.hstack(blocks).tocsr()
 
 
 class _Problem:
@@ -148,9 +181,10 @@ class _Problem:
     """
 
     def __init__(self, runs: ForwardRuns, parameters: list[FitParameter], t: np.ndarray,
-                 measured: np.ndarray, diff_step: float, penalty: float):
+                 measured: np.ndarray, diff_step: float, penalty: float, central: bool = False):
         self.runs, self.pars, self.t, self.m = runs, parameters, t, measured
         self.h = diff_step
+        self.central = bool(central)
         self.penalty = penalty
         self.width = 0.0
         self.m_w = measured
@@ -189,28 +223,41 @@ class _Problem:
         f0 = self.forces([z])[0]
         if f0 is None:  # the optimizer asks only at accepted points; be safe anyway
             f0 = self.m + self.penalty
-        steps = [self.h if z[j] + self.h <= self.zhi[j] else -self.h for j in range(z.size)]
+        k = z.size
+        steps = [self.h if z[j] + self.h <= self.zhi[j] else -self.h for j in range(k)]
+        # central differences where the opposite step stays within the bounds too
+        both = [self.central and self.zlo[j] <= z[j] - steps[j] <= self.zhi[j] for j in range(k)]
 
-        def shifted(j):
+        def shifted(j, sign=1.0):
             zj = z.copy()
-            zj[j] += steps[j]
+            zj[j] += sign * steps[j]
             return zj
-        fs = self.forces([shifted(j) for j in range(z.size)])
-        retry = [j for j, f in enumerate(fs) if f is None]
+        opp = [j for j in range(k) if both[j]]
+        runs = self.forces([shifted(j) for j in range(k)] + [shifted(j, -1.0) for j in opp])
+        fs, back = runs[:k], dict(zip(opp, runs[k:]))
+        retry = [j for j, f in enumerate(fs) if f is None and back.get(j) is None]
         for j in retry:
             steps[j] = -steps[j]
         for j, f in zip(retry, self.forces([shifted(j) for j in retry])):
             fs[j] = f
-        J = np.zeros((self.m.size, z.size))
-        for j, f in enumerate(fs):
-            if f is not None:
-                J[:, j] = box_average(self.t, (f - f0) / steps[j], self.width)
+        J = np.zeros((self.m.size, k))
+        for j in range(k):
+            f, b = fs[j], back.get(j)
+            if f is not None and b is not None:
+                d = (f - b) / (2.0 * steps[j])
+            elif f is not None:
+                d = (f - f0) / steps[j]
+            elif b is not None:
+                d = (f0 - b) / steps[j]
+            else:
+                continue
+            J[:, j] = box_average(self.t, d, self.width)
         self.last_jac = (z.tobytes(), self.width, J)
         return J
 
 
-def _search(model, parameters, t, measured, z0, jobs, context, diff_step, widths, max_nfev,
-            ftol, xtol, gtol):
+def _search(model, parameters, t, measured, z0, jobs, context, diff_step, central, widths, final,
+            max_nfev, ftol, xtol, gtol):
     """The continuation stages of least squares, then the Jacobian at the solution.
 
     Returns:
@@ -219,13 +266,13 @@ def _search(model, parameters, t, measured, z0, jobs, context, diff_step, widths
     """
     runs = ForwardRuns(model, measured.size, jobs, context)
     scale = float(np.max(np.abs(measured))) or 1.0
-    prob = _Problem(runs, parameters, t, measured, diff_step, penalty=10.0 * scale)
+    prob = _Problem(runs, parameters, t, measured, diff_step, penalty=10.0 * scale, central=central)
     stages = []
     with runs:
         if prob.forces([z0])[0] is None:
             return None, prob, runs, None, stages
         z = z0
-        for w in list(widths) + [0.0]:
+        for w in list(widths) + [final]:
             prob.set_width(w)
             n0 = runs.n_runs
             res = least_squares(prob.residual, z, jac=prob.jacobian, bounds=(prob.zlo, prob.zhi),
@@ -235,7 +282,7 @@ def _search(model, parameters, t, measured, z0, jobs, context, diff_step, widths
             stages.append({"width_s": w, "status": int(res.status), "nfev": int(res.nfev),
                            "n_simulations": runs.n_runs - n0, "cost": float(res.cost),
                            "params": prob.point(z)})
-        if prob.last_jac is None or prob.last_jac[0] != z.tobytes() or prob.last_jac[1] != 0.0:
+        if prob.last_jac is None or prob.last_jac[0] != z.tobytes() or prob.last_jac[1] != final:
             prob.jacobian(z)
         sim = prob.forces([z])[0]
     return res, prob, runs, sim, stages
@@ -246,10 +293,14 @@ def _search(model, parameters, t, measured, z0, jobs, context, diff_step, widths
 #: of a trial, a second to place it (docs/design.md, "Calibration", has the measurements).
 SMOOTHING = (1 / 8, 1 / 32)
 
+#: The last stage's half-width in median sample spacings (module docstring).
+FINAL_WIDTH = 2.0
+
 
 def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: list[FitParameter],
         *, jobs: int | None = None, coarse: ForwardModel | None = None,
-        smoothing: tuple[float, ...] | None = None, diff_step: float = 1e-3, max_nfev: int = 60,
+        smoothing: tuple[float, ...] | None = None, final_width: float = 0.0,
+        diff_step: float = 1e-3, central: bool = True, max_nfev: int = 60,
         ftol: float = 1e-8, xtol: float = 1e-8, gtol: float = 1e-8,
         context: str = "spawn") -> FitResult:
     """Fit a forward model's parameters to a measured force curve.
@@ -269,9 +320,14 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
             curves themselves. A sharp event (the puncture) at a wrong time gives the plain
             residual no slope towards the right time; averaged over a wider window it does.
             None: :data:`SMOOTHING` × the duration; ``()``: no continuation.
+        final_width: the last stage's half-width, s: 0 (default): the curves sample by
+            sample; None: :data:`FINAL_WIDTH` × the median sample spacing.
         diff_step: the forward-difference step in the scaled variables (for a log-scaled
             parameter, a relative change of that size). It must exceed the model's own
             noise (solver tolerances, events quantized to time steps) by far.
+        central: central differences (2 runs per parameter, the truncation error O(h²)
+            instead of O(h)) where both steps stay within the bounds; forward elsewhere
+            (measured on the puncture scene: docs/design.md, "Calibration").
         max_nfev: the most residual evaluations of each stage (the Jacobians' runs aside);
             reaching it in the last stage gives status ``max_iterations``.
         ftol, xtol, gtol: least_squares' tolerances.
@@ -288,10 +344,11 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
     if not parameters:
         raise ValueError("fit: no parameters to fit")
     widths = tuple(f * (t[-1] - t[0]) for f in SMOOTHING) if smoothing is None else tuple(smoothing)
+    final = FINAL_WIDTH * float(np.median(np.diff(t))) if final_width is None else float(final_width)
     z0 = np.array([p.to_z(p.start) for p in parameters])
     searcher = coarse if coarse is not None else model
     res, prob, runs, sim, stages = _search(searcher, parameters, t, measured, z0, jobs, context,
-                                           diff_step, widths, max_nfev, ftol, xtol, gtol)
+                                           diff_step, central, widths, final, max_nfev, ftol, xtol, gtol)
     n_sim, n_fail, failures = runs.n_runs, runs.n_failed, list(runs.failures)
     rounds = runs.n_rounds
     resolution = {"search": dict(getattr(searcher, "resolution", {}) or {}),
@@ -327,7 +384,8 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
     aic, bic = information_criteria(g["ssr"], measured.size, k)
     p = prob.point(z)
     dpdz = np.array([par.dp_dz(p[par.key]) for par in parameters])
-    _, se, corr, rank = covariance(prob.last_jac[2], dpdz, g["ssr"])
+    _, se, corr, rank = covariance(prob.last_jac[2], dpdz, g["ssr"],
+                                   smoother=box_matrix(t, final) if final > 0 else None)
     at_bounds = [par.key for par, zj, a, b in zip(parameters, z, prob.zlo, prob.zhi)
                  if np.isclose(zj, a, rtol=0, atol=1e-6) or np.isclose(zj, b, rtol=0, atol=1e-6)]
     if res.status > 0:
@@ -342,6 +400,8 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
                      measured,
                      optimizer={"method": "trf", "nfev": int(res.nfev), "njev": int(res.njev or 0),
                                 "cost": float(res.cost), "optimality": float(res.optimality),
-                                "diff_step": diff_step, "jobs": runs.jobs, "rounds": rounds,
+                                "diff_step": diff_step, "central": central, "final_width_s": final,
+                                "jobs": runs.jobs,
+                                "rounds": rounds,
                                 "stages": stages},
                      failures=failures)

@@ -8,6 +8,10 @@ parameters:
   Cov = s² (Jᵀ J)⁻¹, s² = SSR / (N - k), J = ∂r/∂p; standard errors are the square roots
   of its diagonal, the correlation Cov_ij / (σ_i σ_j). J is taken in the scaled variables
   z and mapped to p by dp/dz (the delta method), which leaves the correlation unchanged.
+  Fitted on smoothed curves A F_sim - A F_meas (A a linear smoother, white noise of
+  variance s² on the samples), the estimate's covariance is the sandwich
+  s² (J_Aᵀ J_A)⁻¹ J_Aᵀ A Aᵀ J_A (J_Aᵀ J_A)⁻¹ with J_A = A J: the smoothed residuals are
+  correlated, and s² (J_Aᵀ J_A)⁻¹ alone would count each sample's noise several times.
 - Gaussian log-likelihood at the maximum-likelihood variance σ̂² = SSR / N:
   -2 ln L = N ln(2π σ̂²) + N; AIC = -2 ln L + 2k, BIC = -2 ln L + k ln N. (The noise
   variance is one more estimated quantity in every model alike; leaving it out of k shifts
@@ -59,7 +63,8 @@ def information_criteria(ssr: float, n: int, k: int) -> tuple[float, float]:
     return m2lnl + 2.0 * k, m2lnl + k * math.log(n)
 
 
-def covariance(jac_z: np.ndarray, dp_dz: np.ndarray, ssr: float, rcond: float = 1e-10):
+def covariance(jac_z: np.ndarray, dp_dz: np.ndarray, ssr: float, rcond: float = 1e-10,
+               smoother=None):
     """Covariance, standard errors and correlation of the estimates from the Jacobian.
 
     Args:
@@ -69,6 +74,9 @@ def covariance(jac_z: np.ndarray, dp_dz: np.ndarray, ssr: float, rcond: float = 
         rcond: singular values of J below ``rcond`` × the largest count as zero: the
             parameter combinations they span are not identifiable from the data and get
             infinite standard errors.
+        smoother: the matrix A (N x N, dense or sparse) of a fit on smoothed curves, with
+            ``jac_z`` = A ∂r/∂z and ``ssr`` the unsmoothed residual's: the sandwich
+            covariance; None: a fit on the curves themselves.
 
     Returns:
         (cov, std_errors, correlation, rank): the covariance in the physical units, its
@@ -83,6 +91,9 @@ def covariance(jac_z: np.ndarray, dp_dz: np.ndarray, ssr: float, rcond: float = 
     rank = int(keep.sum())
     inv = np.where(keep, 1.0 / np.where(keep, sv, 1.0) ** 2, 0.0)
     cov_z = (vt.T * inv) @ vt * s2
+    if smoother is not None:
+        AtJ = np.asarray(smoother.T @ J)
+        cov_z = cov_z @ (AtJ.T @ AtJ) @ cov_z / s2
     if rank < k:
         # a direction with no information: every parameter it touches is undetermined
         null = vt[~keep]
