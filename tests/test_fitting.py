@@ -331,7 +331,11 @@ def test_puncture_fit_recovers_four_parameters(tmp_path):
 def test_puncture_fit_recovers_four_parameters_full(tmp_path):
     truth, _ = puncture_recording(tmp_path / "p.csv", [], np.random.default_rng(9), 31.0)
     start = sc.load("puncture.toml", [f"{k}={truth.get_value(k) * s!r}" for k, s in zip(KEYS4, FACTORS4)])
-    res, _ = fit_recording(tmp_path / "p.csv", COLUMNS, start, ",".join(KEYS4), fitting.scene_factory(),
+    # puncture.force bounded to a decade either side: unbounded, the first stage drove it to
+    # 5.5e-10 N (measured), below the first contact step's force, where the puncture happens
+    # at that step whatever its value and the slope is 0
+    params = ",".join(KEYS4).replace("puncture.force", "puncture.force=0.03:3")
+    res, _ = fit_recording(tmp_path / "p.csv", COLUMNS, start, params, fitting.scene_factory(),
                            out=tmp_path / "fit", jobs=2)
     check_recovery(res, truth)
 
