@@ -120,7 +120,9 @@ def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry:
                        x_contact=ms["x_contact"], y_contact=ms["y_contact"], h=ms["h"],
                        h_path=ms["h_path"], theta_deg=nd["tilt_deg"], phi_deg=nd["azimuth_deg"],
                        path_depth=1.2 * travel,
-                       depths=tuple(layers.depths) if layers is not None else ())
+                       depths=tuple(layers.depths) if layers is not None else (),
+                       points=tuple(k for k, f in enumerate((scene.get("layers", {}).get("puncture_force")
+                                                             or [])[1:]) if f > 0))
 
 
 def build_mesh(scene, geom: BlockGeometry | BoxGeometry, comm):

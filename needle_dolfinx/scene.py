@@ -366,10 +366,6 @@ def _check_consistency(s: Scene) -> None:
         _check_path(s, depth_in)
     else:
         _check_box(s, depth_in, max(m["h"], 1e-9))
-        pf = s.get("layers", {}).get("puncture_force") or []
-        if any(v > 0 for v in pf[1:]):
-            raise SceneError(f"layers.puncture_force = {pf!r}: puncture at a layer interface is 2D only "
-                             f"(mesh.dim = 2); in 3D only the first value (the surface's) may be > 0")
     cells, _ = estimate_cells(s)
     if cells > MAX_CELLS:
         key = "mesh.h_path" if _path_cells(s) > 0.5 * cells else "mesh.h"

@@ -24,7 +24,9 @@ from dolfinx import fem, mesh as dmesh
 from conftest import lame_pair, solve_linear, stress
 from needle_dolfinx import Simulation, TableMotion
 from needle_dolfinx import scene as sc
+from needle_dolfinx.geometry.needle import Needle
 from needle_dolfinx.geometry.tissue_mesh import TAGS
+from needle_dolfinx.lcm.needle_force import InterfaceContact, interface_blocks
 
 FAST = ["output.interval=0", "output.figures=false"]
 
@@ -425,10 +427,96 @@ def test_3d_cutting_load_is_split_by_the_tip_weights():
     assert np.count_nonzero(np.abs(F).sum(axis=1)) == 4
 
 
-def test_3d_scene_takes_puncture_and_refuses_interface_puncture():
+def test_3d_scene_takes_puncture_and_interface_puncture():
     s = box(puncture={"force": 0.1}, cutting={"force": 0.05})
     assert s["puncture"]["force"] == 0.1 and s["cutting"]["force"] == 0.05
-    with pytest.raises(sc.SceneError) as err:
-        box(layers={"depths": [0.01], "puncture_force": [0.0, 0.2]})
-    msg = str(err.value)
-    assert "\n" not in msg and "layers.puncture_force" in msg and "2D only" in msg, msg
+    s = box(layers={"depths": [0.01], "puncture_force": [0.0, 0.2]})
+    assert s["layers"]["puncture_force"] == [0.0, 0.2]
+
+
+# -- 3D: puncture at a layer interface -------------------------------------------------------
+def test_3d_interface_blocks_and_crossing():
+    """A tilted axis through a horizontal interface of a 2 x 2 grid of squares (split into
+    triangles): the footprint, the triangle that brackets the axis, and the crossing of the
+    deformed triangle against the line-plane intersection."""
+    needle = Needle(np.zeros(3), angle_deg=10.0, azimuth_deg=30.0, radius=1.5e-3,
+                    motion=TableMotion([0.0, 1.0], [0.0, 0.02]))
+    o, n, depth = needle.origin, needle.n, 0.01
+    p = o + depth / np.cos(np.radians(10.0)) * n
+    c = p[:2] + [0.3e-3, -0.2e-3]  # p off the grid's nodes, 0.36 mm from its centre
+    xs, ys = np.meshgrid(c[0] + np.array([-2e-3, 0.0, 2e-3]), c[1] + np.array([-2e-3, 0.0, 2e-3]))
+    on = np.column_stack([xs.ravel(), ys.ravel(), np.full(9, -depth)])
+    X = np.vstack([on + [0.0, 0.0, 2e-3], on])  # a layer of nodes above, never in the footprint
+    blocks, edge = interface_blocks(X, o, n, depth, 1.5e-3, 1e-12)
+    under = 9 + np.flatnonzero(np.hypot(on[:, 0] - p[0], on[:, 1] - p[1]) <= 1.5e-3)
+    assert under.tolist() == [13]  # the centre node only
+    assert len(edge) == 3 and 13 in edge and set(blocks) == set(under) | set(edge)
+    # p lies in the triangle: its barycentric weights in the reference plane are in [0, 1]
+    T = X[edge, :2]
+    w = np.linalg.solve(np.vstack([T.T, np.ones(3)]), np.append(p[:2], 1.0))
+    assert (w >= -1e-12).all()
+    # the deformed triangle: each corner moved by a different (large) displacement
+    rng = np.random.default_rng(3)
+    u = np.zeros(X.size)
+    u.reshape(-1, 3)[edge] = rng.uniform(-0.3e-3, 0.3e-3, (3, 3))
+    ic = InterfaceContact(blocks, edge, X, needle, 1.0, depth)
+    x = X[edge] + u.reshape(-1, 3)[edge]
+    normal = np.cross(x[1] - x[0], x[2] - x[0])
+    s_ref = float((x[0] - o) @ normal / (n @ normal))
+    assert ic.crossing(u) == pytest.approx(s_ref, rel=1e-12)
+    assert abs(s_ref - depth / np.cos(np.radians(10.0))) > 1e-5  # the deformation moved the crossing
+    # a node at p: the one node
+    X2 = np.vstack([X, p])
+    blocks2, edge2 = interface_blocks(X2, o, n, depth, 1.5e-3, 1e-12)
+    assert edge2.tolist() == [len(X)] and len(X) in blocks2
+
+
+def tip_cell_depth_3d(sim) -> float:
+    """The reference depth below the top of the tip region's deepest vertex, m."""
+    blocks = sim.chain.nodes[-1, 1]
+    return float(sim.scene["mesh"]["height"] - sim.band.X[blocks, 2].min())
+
+
+def test_3d_interface_indentation_holds_the_bottom_force():
+    # 1.5 mm into the interface (6 mm deep) in 1 s and held 1 s (10 relaxation times of c/E)
+    motion = TableMotion([0.0, 1.0, 2.0], [0.0, 0.0075, 0.0075], offset=-0.5e-3)
+    sim, R = run3d(box(layers={"depths": [0.006], "puncture_force": [0.0, 100.0], "cutting_force": [0.1, 0.05]},
+                       friction={"law": "none"}, time={"t_end": 2.0}), motion)
+    ic = sim.lcm.interfaces[0]
+    assert len(ic.blocks) >= 2 and ic.engaged and not ic.punctured
+    # a mesh vertex where the axis crosses the interface, as N_C on the surface
+    assert len(ic.edge) == 1 and np.allclose(sim.band.X[ic.edge[0]], [0.02, 0.02, 0.034], rtol=0, atol=1e-12)
+    f = R["needle_force"]
+    assert f[-1] > 0.05
+    hold = R["t"] > 1.7  # the last 3 relaxation times
+    assert (np.abs(f[hold] - R["bottom_force_z"][hold]) <= 1e-6 * f[-1]).all()
+    g = ic.axial(sim.lcm.refresh_state().u) - sim.needle.depth(sim.dyn.t)
+    assert (ic.lam >= 0).all() and ic.lam.sum() == pytest.approx(f[-1], rel=1e-12)
+    assert (g >= -1e-12).all() and np.abs(ic.lam * g).max() < 1e-12 * f[-1]
+    # the tip's region stays in the upper layer; nothing is cut while the tip indents
+    assert tip_cell_depth_3d(sim) <= 0.006 + 1e-9
+    held = R["contact_force"] > 0
+    assert held.sum() > 50 and (R["cutting_force"][held] == 0).all()
+    assert set(R["cutting_force"][~held]) <= {0.0, 0.1}
+
+
+def test_3d_interface_puncture_at_the_first_step_reaching_its_force():
+    # a tilted needle: in at 11 mm/s to 5.5 mm, then at 3 mm/s through the interface (6 mm deep)
+    motion = TableMotion([0.0, 0.5, 1.5, 2.0], [0.0, 0.0055, 0.0085, 0.0095], offset=-0.5e-3)
+    sim, R = run3d(box(layers={"depths": [0.006], "puncture_force": [0.0, 0.06], "cutting_force": [0.02, 0.01]},
+                       needle={"tilt_deg": 15.0, "azimuth_deg": 30.0},
+                       friction={"law": "none"}, time={"t_end": 2.0}), motion)
+    ic = sim.lcm.interfaces[0]
+    p = sim.needle.origin + 0.006 / -sim.needle.n[2] * sim.needle.n
+    assert len(ic.edge) == 1 and np.linalg.norm(sim.band.X[ic.edge[0]] - p) < 1e-12 and len(ic.blocks) >= 3
+    fc, cut, nf = R["contact_force"], R["cutting_force"], R["needle_force"]
+    k = int(np.flatnonzero(fc >= 0.06)[0])
+    first = int(np.flatnonzero(fc > 0)[0])
+    assert ic.punctured and (fc[:k] < 0.06).all() and k - first >= 10 and fc[first] < 0.6 * 0.06
+    assert (fc[k + 1:] == 0).all() and nf[k + 1] < 0.5 * nf[k]  # released, and the drop
+    np.testing.assert_allclose(nf, fc + cut + R["friction_total"], rtol=0, atol=1e-12)
+    # cutting: the upper layer's until the tip touches, none while it indents, then the
+    # lower layer's once the tip is below the interface
+    assert set(cut[:first]) == {0.0, 0.02} and (cut[first:k + 1] == 0).all()
+    z = R["tip_depth"] * -sim.needle.n[2]
+    assert (cut[k + 1:][z[k + 1:] > 0.006 + 1e-9] == 0.01).all() and (z[k + 1:] > 0.0061).sum() > 50

@@ -84,6 +84,24 @@ def test_layered_box_cell_tags():
     assert found == n_cells
 
 
+def test_box_vertex_where_the_axis_crosses_an_interface():
+    """The point where the tilted axis crosses interface 1 is a mesh vertex (points=(1,)),
+    interface 0's crossing is not (a default box carries neither), and the layers still
+    conform."""
+    kw = dict(h=0.012, h_path=0.003, depths=(0.004, 0.02), theta_deg=20.0, phi_deg=40.0)
+    geom = BoxGeometry(points=(1,), **kw)
+    o, n = geom.contact_point, geom.axis
+    p0, p1 = o + 0.004 / -n[2] * n, o + 0.02 / -n[2] * n
+    x = build_tissue_box(geom, comm=MPI.COMM_SELF).mesh.geometry.x
+    assert np.linalg.norm(x - p1, axis=1).min() < 1e-12
+    assert np.linalg.norm(x - p0, axis=1).min() > 1e-5
+    x = build_tissue_box(BoxGeometry(**kw), comm=MPI.COMM_SELF).mesh.geometry.x
+    assert np.linalg.norm(x - p1, axis=1).min() > 1e-5
+    with pytest.raises(ValueError) as err:
+        BoxGeometry(points=(2,), **kw)
+    assert "\n" not in str(err.value) and "interface 2" in str(err.value)
+
+
 def test_gmsh_parameters_do_not_leak():
     """gmsh keeps -setnumber values within a process: a default box after a moved N_C
     must have N_C back at the centre of the top face."""

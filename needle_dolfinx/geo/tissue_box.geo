@@ -15,6 +15,7 @@
 // Physical groups: volume 1 "tissue" (NI = 0), or volumes 11 + i for layer i (0 at the
 // top, NI >= 1); surfaces 1 "bottom" (z = 0), 2 "right" (x = W), 3 "top" (z = H),
 // 4 "left" (x = 0), 6 "front" (y = 0), 7 "back" (y = D); point 5 "N_C".
+// Pk = 1 embeds the point where the needle axis crosses interface k as a mesh vertex.
 SetFactory("OpenCASCADE");
 DefineConstant[
   W = 0.08,            // width along x (m)
@@ -30,7 +31,8 @@ DefineConstant[
   path_width = 0.002,  // distance from the path within which the size is h_path (m)
   transition = 0.012,  // distance over which the size grows from h_path to h (m)
   NI = 0,              // number of interfaces (0 to 6): NI + 1 layers
-  D1 = 0, D2 = 0, D3 = 0, D4 = 0, D5 = 0, D6 = 0  // interface depths below the top (m)
+  D1 = 0, D2 = 0, D3 = 0, D4 = 0, D5 = 0, D6 = 0,  // interface depths below the top (m)
+  P1 = 0, P2 = 0, P3 = 0, P4 = 0, P5 = 0, P6 = 0   // 1: a vertex where the axis crosses interface k
 ];
 
 dl[] = {D1, D2, D3, D4, D5, D6};
@@ -54,6 +56,20 @@ top[] = Surface In BoundingBox{-eps, -eps, H - eps, W + eps, D + eps, H + eps};
 pc = newp;
 Point(pc) = {XC, YC, H, h};
 Point{pc} In Surface{top[0]};
+// The axis' crossing of an interface with a puncture force is a vertex of it, as N_C is of
+// the top face: the centre of the tip's footprint there.
+pl[] = {P1, P2, P3, P4, P5, P6};
+For k In {1:NI}
+  If (pl[k - 1] > 0)
+    tk = dl[k - 1] / Cos(theta_deg * Pi / 180);
+    zk = H - dl[k - 1];
+    srf[] = Surface In BoundingBox{-eps, -eps, zk - eps, W + eps, D + eps, zk + eps};
+    pk = newp;
+    Point(pk) = {XC + tk * Sin(theta_deg * Pi / 180) * Cos(phi_deg * Pi / 180),
+                 YC + tk * Sin(theta_deg * Pi / 180) * Sin(phi_deg * Pi / 180), zk, h};
+    Point{pk} In Surface{srf[0]};
+  EndIf
+EndFor
 
 For k In {0:NI}
   If (NI == 0)

@@ -63,6 +63,9 @@ class BoxGeometry:
         path_width: distance from the path within which the size is h_path, m.
         transition: distance over which the size grows linearly from h_path to h, m.
         depths: interface depths below the top face, m, increasing (empty: one volume).
+        points: indices (0 at the top) of the interfaces on which the point where the
+            needle axis crosses them is a mesh vertex (those with a puncture force), as N_C
+            is a vertex of the top face.
     """
 
     width: float = 0.08
@@ -78,6 +81,7 @@ class BoxGeometry:
     path_width: float = 0.002
     transition: float = 0.012
     depths: tuple = field(default_factory=tuple)
+    points: tuple = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
         for name, value in (("width", self.width), ("depth", self.depth), ("height", self.height),
@@ -91,6 +95,16 @@ class BoxGeometry:
         if not (0.0 < self.xc < self.width and 0.0 < self.yc < self.depth):
             raise ValueError(f"N_C = ({self.xc}, {self.yc}) must lie inside the top face")
         object.__setattr__(self, "depths", check_depths(self.depths, self.height))
+        object.__setattr__(self, "points", tuple(sorted({int(k) for k in self.points})))
+        o, n = self.contact_point, self.axis
+        for k in self.points:
+            if not 0 <= k < len(self.depths):
+                raise ValueError(f"points = {self.points}: interface {k} is not one of the "
+                                 f"{len(self.depths)} interfaces")
+            p = o + self.depths[k] / -n[2] * n
+            if not (0.0 < p[0] < self.width and 0.0 < p[1] < self.depth):
+                raise ValueError(f"the needle axis crosses interface {k} at ({p[0]:.6g}, {p[1]:.6g}), "
+                                 f"outside the box")
 
     @property
     def xc(self) -> float:
@@ -157,6 +171,7 @@ def box_parameters(geom: BoxGeometry) -> list[tuple[str, float]]:
               ("path_width", geom.path_width), ("transition", geom.transition),
               ("NI", len(d))]
     values += [(f"D{k + 1}", d[k] if k < len(d) else 0.0) for k in range(MAX_INTERFACES)]
+    values += [(f"P{k + 1}", 1.0 if k in geom.points else 0.0) for k in range(MAX_INTERFACES)]
     return values
 
 

@@ -28,7 +28,7 @@ import numpy as np
 from needle_dolfinx.lcm.friction_loads import ExplicitFriction, FrictionLoads
 from needle_dolfinx.lcm.local_system import LocalLoads, LocalSystem
 from needle_dolfinx.lcm.needle_force import (CAP_GAP, Cutting, FootprintContact, InterfaceContact,
-                                             footprint_blocks, interface_blocks)
+                                             footprint_blocks, interface_blocks, interface_triangles)
 from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
 
 __all__ = ["LocalConstraintMethod"]
@@ -119,16 +119,20 @@ class LocalConstraintMethod:
             radius: the footprint's half-width along the interface, m (default: the needle's).
         """
         self._open("add_interface_puncture")
-        if self.band.dim != 2:
-            raise NotImplementedError("LocalConstraintMethod: interface puncture is 2D only")
         r = self.needle.radius if radius is None else radius
         self._cap_gap = CAP_GAP * float(h)
         for j, (f, d) in enumerate(zip(forces, depths)):
             if f > 0:
+                tol = 1e-9 * max(1.0, float(d))
+                cells = self.band.topo.cells if self.band.dim == 3 else None
                 blocks, edge = interface_blocks(self.band.X, self.needle.origin, self.needle.n, float(d), r,
-                                                1e-9 * max(1.0, float(d)))
+                                                tol, cells)
+                tris = None
+                if cells is not None:  # the triangles around the footprint: the axis stays in one of them
+                    tris = interface_triangles(cells, self.band.X, float(self.needle.origin[-1] - d), tol)
+                    tris = tris[np.isin(tris, blocks).any(axis=1)]
                 self.interfaces.append(InterfaceContact(blocks, edge, self.band.X, self.needle, float(f),
-                                                        float(d), j))
+                                                        float(d), j, tris))
         return self.interfaces
 
     def _next_interface(self) -> InterfaceContact | None:

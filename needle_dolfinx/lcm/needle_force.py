@@ -17,8 +17,8 @@ contact is released and the tip enters (the LCM's regions start as for a sharp n
 At a layer interface with a puncture force (``layers.puncture_force``, one value per layer,
 the first the surface's) the tip, inside the upper layer, indents the interface the same
 way (:class:`InterfaceContact`): the interface nodes under the footprint (|s| <= r along
-the interface around the point where the axis crosses it, and the two nodes of the
-interface edge the axis crosses) are held by the same unilateral contact, solved in the
+the interface around the point where the axis crosses it, and the nodes of the interface
+edge (2D) or triangle (3D) the axis crosses) are held by the same unilateral contact, solved in the
 same local system together with the shaft rows and the friction; the tip's region stays
 above the interface until the axial contact force reaches the interface's threshold.
 
@@ -36,8 +36,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["solve_lcp", "footprint_blocks", "interface_blocks", "FootprintContact", "InterfaceContact",
-           "Cutting", "CUT_TOL", "CAP_GAP"]
+__all__ = ["solve_lcp", "footprint_blocks", "interface_blocks", "interface_triangles", "FootprintContact",
+           "InterfaceContact", "Cutting", "CUT_TOL", "CAP_GAP"]
 
 #: While the tip indents an interface its region ends this fraction of an element above the
 #: interface (where the axis crosses it in the current configuration), so that the region
@@ -113,36 +113,93 @@ def footprint_blocks(X: np.ndarray, o: np.ndarray, nc_block: int, radius: float,
     return np.union1d(np.flatnonzero(under), [nc_block]).astype(np.int64)
 
 
-def interface_blocks(X: np.ndarray, o: np.ndarray, n: np.ndarray, depth: float, radius: float,
-                     tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """The band blocks of the needle's footprint on a horizontal layer interface (2D).
+def interface_triangles(cells: np.ndarray, X: np.ndarray, level: float, tol: float) -> np.ndarray:
+    """The triangles of a horizontal interface: the faces of the band's tetrahedra whose
+    three vertices lie on it (3D).
 
     Args:
-        X: reference coordinates of the band blocks, (nb, 2).
-        o: reference position of N_C (on the top surface), (2,).
-        n: the needle axis (into the tissue), (2,).
-        depth: the interface's depth below the top surface, m.
-        radius: the needle radius r, m.
+        cells: the band's tetrahedra as band blocks, (nc, 4).
+        X: reference coordinates of the band blocks, (nb, 3).
+        level: the interface's z, m.
         tol: distance below which a node counts as on the interface, m.
 
     Returns:
-        (blocks, edge): the sorted blocks with |x - p_x| <= r on the interface, p where the
-        axis crosses it, with the two interface nodes nearest to p on either side of it
-        (the edge the axis crosses; one if a node is at p); and those bracketing blocks.
+        (nt, 3) sorted block triples, each triangle once.
+    """
+    on = np.abs(X[:, 2] - level) <= tol
+    faces = np.asarray(cells, dtype=np.int64)[:, [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]].reshape(-1, 3)
+    faces = np.sort(faces[on[faces].all(axis=1)], axis=1)
+    return np.unique(faces, axis=0) if len(faces) else np.zeros((0, 3), dtype=np.int64)
+
+
+def _barycentric(T: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Barycentric weights of the point q in the triangles T (in a plane), (nt, 3)."""
+    a, b, c = T[:, 0], T[:, 1], T[:, 2]
+    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+    det = np.where(det == 0.0, np.inf, det)  # a degenerate triangle contains nothing
+    w1 = ((q[0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (q[1] - a[:, 1])) / det
+    w2 = ((b[:, 0] - a[:, 0]) * (q[1] - a[:, 1]) - (q[0] - a[:, 0]) * (b[:, 1] - a[:, 1])) / det
+    return np.column_stack([1.0 - w1 - w2, w1, w2])
+
+
+def interface_blocks(X: np.ndarray, o: np.ndarray, n: np.ndarray, depth: float, radius: float,
+                     tol: float, cells: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The band blocks of the needle's footprint on a horizontal layer interface (2D or 3D).
+
+    Args:
+        X: reference coordinates of the band blocks, (nb, dim).
+        o: reference position of N_C (on the top surface), (dim,).
+        n: the needle axis (into the tissue), (dim,).
+        depth: the interface's depth below the top surface, m.
+        radius: the needle radius r, m.
+        tol: distance below which a node counts as on the interface, m.
+        cells: 3D: the band's tetrahedra as band blocks, (nc, 4), whose faces on the
+            interface are its triangles; None: the Delaunay triangulation of its nodes.
+
+    Returns:
+        (blocks, edge): the sorted blocks within r of p on the interface (2D: |x - p_x|; 3D:
+        the distance in the interface's plane), p where the axis crosses it, with the
+        interface nodes bracketing p; and those bracketing blocks. 2D: the two nodes nearest
+        to p on either side of it (the edge the axis crosses). 3D: the three corners of the
+        interface triangle that contains p. One node if a node is at p (within tol).
 
     Raises:
-        ValueError: no band node on the interface (the band does not reach it).
+        ValueError: no band node on the interface (the band does not reach it), or in 3D
+            none at p and no triangle of them around p.
     """
-    level = o[1] - depth
-    on = np.flatnonzero(np.abs(X[:, 1] - level) <= tol)
+    dim = X.shape[1]
+    level = o[-1] - depth
+    on = np.flatnonzero(np.abs(X[:, -1] - level) <= tol)
     if on.size == 0:
         raise ValueError(f"interface_blocks: no band node on the interface {depth!r} m deep")
-    px = o[0] + depth / -n[1] * n[0]
-    dx = X[on, 0] - px
-    under = on[np.abs(dx) <= radius * (1.0 + 1e-12)]
-    left, right = on[dx <= 0], on[dx >= 0]
-    edge = [b[np.argmin(np.abs(X[b, 0] - px))] for b in (left, right) if b.size]
-    edge_arr = np.unique(np.asarray(edge, dtype=np.int64))
+    p = o + depth / -n[-1] * n
+    if dim == 2:
+        dx = X[on, 0] - p[0]
+        under = on[np.abs(dx) <= radius * (1.0 + 1e-12)]
+        left, right = on[dx <= 0], on[dx >= 0]
+        edge = [b[np.argmin(np.abs(X[b, 0] - p[0]))] for b in (left, right) if b.size]
+        edge_arr = np.unique(np.asarray(edge, dtype=np.int64))
+        return np.union1d(under, edge_arr).astype(np.int64), edge_arr
+    lat = X[on, :2] - p[:2]
+    dist = np.hypot(lat[:, 0], lat[:, 1])
+    under = on[dist <= radius * (1.0 + 1e-12)]
+    if dist.min() <= tol:
+        edge_arr = on[[int(np.argmin(dist))]].astype(np.int64)
+    else:
+        if cells is not None:
+            tris = interface_triangles(cells, X, level, tol)
+        else:
+            from scipy.spatial import Delaunay  # the interface's nodes without the mesh's cells
+            try:
+                tris = on[Delaunay(X[on, :2]).simplices]
+            except Exception:  # fewer than 3 nodes, or all on a line
+                tris = np.zeros((0, 3), dtype=np.int64)
+        w = _barycentric(X[tris][:, :, :2], p[:2]) if len(tris) else np.zeros((0, 3))
+        inside = np.flatnonzero(w.min(axis=1) >= -1e-12) if len(tris) else np.zeros(0, dtype=np.int64)
+        if inside.size == 0:
+            raise ValueError(f"interface_blocks: no band triangle of the interface {depth!r} m deep "
+                             f"around the axis at {p.tolist()}")
+        edge_arr = np.sort(tris[inside[0]]).astype(np.int64)
     return np.union1d(under, edge_arr).astype(np.int64), edge_arr
 
 
@@ -234,35 +291,58 @@ class InterfaceContact(FootprintContact):
 
     Args:
         blocks, edge: :func:`interface_blocks`.
-        X: reference coordinates of the band blocks, (nb, 2).
+        X: reference coordinates of the band blocks, (nb, dim).
         needle: the rigid needle.
         puncture_force: the interface's puncture force, N (> 0).
         depth: the interface's depth below the top surface, m.
         index: the interface's index, 0 at the top (between layers index and index + 1).
+        triangles: 3D: the interface triangles (band block triples) the axis may cross
+            (:func:`interface_triangles`); None: the one of ``edge``.
 
     Attributes:
         active: the footprint nodes in contact (the active set, kept from step to step).
     """
 
     def __init__(self, blocks: np.ndarray, edge: np.ndarray, X: np.ndarray, needle,
-                 puncture_force: float, depth: float, index: int = 0) -> None:
+                 puncture_force: float, depth: float, index: int = 0,
+                 triangles: np.ndarray | None = None) -> None:
         super().__init__(blocks, X, needle, puncture_force)
         self.edge = np.asarray(edge, dtype=np.int64)
         self.depth = float(depth)
         self.index = int(index)
         self.active = np.zeros(len(self.blocks), dtype=bool)
+        #: 3D: the interface triangles the axis may cross as the tissue deforms (those with
+        #: a footprint node); default: the one of ``edge``
+        tri = np.zeros((0, 3), dtype=np.int64) if triangles is None else np.asarray(triangles, dtype=np.int64)
+        if self.dim == 3 and len(tri) == 0 and len(self.edge) == 3:
+            tri = self.edge[None, :]
+        self.triangles = tri
 
     def crossing(self, u: np.ndarray) -> float:
-        """The axial coordinate (from o) where the axis crosses the interface edge ``edge``
-        in the configuration X + u, m (the axial coordinate of the node if one)."""
-        x = self.X[self.edge] + u.reshape(-1, 2)[self.edge]
+        """The axial coordinate (from o) where the axis crosses the interface in the
+        configuration X + u, m.
+
+        2D: on the edge ``edge`` (the node's axial coordinate if one). 3D: on the deformed
+        triangle of ``triangles`` that contains the axis (the node's if none is given and
+        ``edge`` is one node). The point on the axis has barycentric weights w with
+        Σ w_i l_i = 0 for the corners' lateral coordinates l_i (along the axis' normals) and
+        Σ w_i = 1; the crossing is Σ w_i a_i for their axial coordinates a_i. Weights outside
+        [0, 1] (the axis has left the elements) are clipped to the nearest one's boundary.
+        """
+        if self.dim == 3 and len(self.triangles):
+            rel = self.X[self.triangles] + u.reshape(-1, 3)[self.triangles] - self.needle.origin  # (nt, 3, 3)
+            w = _barycentric(rel @ self.needle.normals.T, np.zeros(2))  # the axis: lateral 0
+            t = int(np.argmax(w.min(axis=1)))  # the triangle the axis crosses (or the nearest)
+            wt = np.clip(w[t], 0.0, 1.0)
+            return float((wt / wt.sum()) @ (rel[t] @ self.needle.n))
+        x = self.X[self.edge] + u.reshape(-1, self.dim)[self.edge]
         ax = (x - self.needle.origin) @ self.needle.n
         if len(self.edge) == 1:
             return float(ax[0])
         lat = (x - self.needle.origin) @ self.needle.normal
-        w = lat[0] / (lat[0] - lat[1]) if lat[0] != lat[1] else 0.5
-        w = min(max(w, 0.0), 1.0)
-        return float((1.0 - w) * ax[0] + w * ax[1])
+        w1 = lat[0] / (lat[0] - lat[1]) if lat[0] != lat[1] else 0.5
+        w1 = min(max(w1, 0.0), 1.0)
+        return float((1.0 - w1) * ax[0] + w1 * ax[1])
 
     def engage(self, u: np.ndarray, v: np.ndarray | None, t1: float, dt: float) -> bool:
         changed = super().engage(u, v, t1, dt)
