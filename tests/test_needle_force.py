@@ -11,6 +11,10 @@
   is the sum of its parts (1e-12) and the bottom force in the quasi-static hold (1 %).
 - Layered cutting: the force switches at the step the tip crosses the interface;
   re-advancing through the cut path adds none.
+- 3D interface puncture: the footprint and the triangle around the axis on a grid, the
+  crossing of a deformed triangle against the line-plane intersection (1e-12); a held
+  indentation of the interface equals the bottom force (1e-6) with the gaps >= -1e-12 and
+  the tip region above it; a tilted needle punctures at the first step reaching the force.
 """
 from __future__ import annotations
 
@@ -510,6 +514,7 @@ def test_3d_interface_puncture_at_the_first_step_reaching_its_force():
     p = sim.needle.origin + 0.006 / -sim.needle.n[2] * sim.needle.n
     assert len(ic.edge) == 1 and np.linalg.norm(sim.band.X[ic.edge[0]] - p) < 1e-12 and len(ic.blocks) >= 3
     fc, cut, nf = R["contact_force"], R["cutting_force"], R["needle_force"]
+    assert (fc >= 0.06).any() and ic.puncture_step is not None
     k = int(np.flatnonzero(fc >= 0.06)[0])
     first = int(np.flatnonzero(fc > 0)[0])
     assert ic.punctured and (fc[:k] < 0.06).all() and k - first >= 10 and fc[first] < 0.6 * 0.06
