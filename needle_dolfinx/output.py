@@ -564,6 +564,23 @@ def record_stop(status: str, error: str) -> bool:
     return True
 
 
+def stop_inside(err: BaseException) -> KeyboardInterrupt | None:
+    """The stop (a KeyboardInterrupt: SIGINT or the handlers' signals) that ``err`` wraps, if any.
+
+    A signal handler's exception raised while numba's compiled code runs comes out as a
+    SystemError ("returned a result with an exception set") whose context is the stop; the
+    run is then interrupted, not failed.
+    """
+    seen: set[int] = set()
+    e: BaseException | None = err
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
+
+
 #: Seconds the ranks wait for each other to agree that they all stopped (an interrupt,
 #: an error) before a rank that is alone gives up on the others (and aborts the job).
 AGREE_TIMEOUT = {"interrupted": 0.3, "failed": 5.0}
@@ -734,11 +751,17 @@ def run(scene, out: str | Path, *, sim=None, comm=None, progress: bool = False,
             info.status = "failed"
             info.error = str(e)
         except Exception as e:
-            info.status = "failed"
-            info.error = f"{type(e).__name__}: {e}"
-            info.traceback = traceback.format_exc()
-            alone = not _all_stopped(err_comm, AGREE_TIMEOUT["failed"])
-            reraise = e
+            stop = stop_inside(e)
+            if stop is not None:  # a stop raised inside compiled code, wrapped on its way out
+                info.status = "interrupted"
+                info.error = f"interrupted by {getattr(stop, 'signal_name', None) or 'the user (SIGINT)'}"
+                alone = not _all_stopped(err_comm, AGREE_TIMEOUT["interrupted"])
+            else:
+                info.status = "failed"
+                info.error = f"{type(e).__name__}: {e}"
+                info.traceback = traceback.format_exc()
+                alone = not _all_stopped(err_comm, AGREE_TIMEOUT["failed"])
+                reraise = e
         finally:
             if bar is not None:
                 bar.close()

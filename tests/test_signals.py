@@ -242,3 +242,29 @@ def test_stop_signal_inside_a_finalizer(tmp_path):
                          cwd=tmp_path)
     assert res.stdout.split("\n")[:2] == ["past", "stopped by SIGTERM"], (res.stdout, res.stderr)
     assert res.returncode == 0 and res.stderr == "", res.stderr
+
+
+def test_a_stop_wrapped_by_compiled_code_counts_as_the_stop():
+    # numba's dispatcher turns a handler's exception raised inside compiled code into
+    # SystemError("... returned a result with an exception set") with the stop as context
+    from needle_dolfinx.output import stop_inside
+
+    class Stop(KeyboardInterrupt):
+        signal_name = "SIGTERM"
+
+    try:
+        try:
+            raise Stop()
+        except Stop:
+            raise SystemError("<numba dispatcher> returned a result with an exception set")  # noqa: B904 (as numba does: context, no cause)
+    except SystemError as wrapped:
+        found = stop_inside(wrapped)
+    assert isinstance(found, Stop) and found.signal_name == "SIGTERM"
+    assert stop_inside(ValueError("a plain failure")) is None
+    try:
+        try:
+            raise ValueError("inner")
+        except ValueError as inner:
+            raise RuntimeError("outer") from inner
+    except RuntimeError as chained:
+        assert stop_inside(chained) is None

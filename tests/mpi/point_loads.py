@@ -10,7 +10,7 @@ import numpy as np
 from mpi4py import MPI
 
 from needle_dolfinx.lcm.friction_loads import ExplicitFriction
-from needle_dolfinx.scene import from_dict
+from needle_dolfinx.scene import SceneError, from_dict
 from needle_dolfinx.simulation import Simulation
 
 comm = MPI.COMM_WORLD
@@ -48,12 +48,16 @@ def main(out: str) -> None:
     fixed = [(float(sys.argv[2]), float(sys.argv[3]))] if len(sys.argv) > 3 else None
     for x_contact in ([fixed[0][0]] if fixed else (0.02, 0.012, 0.028, 0.016, 0.024)):
         for angle in ([fixed[0][1]] if fixed else (90.0, 75.0, 60.0, 105.0, 120.0)):
-            sim, where, probe = placed(x_contact, angle)
+            try:
+                sim, where, probe = placed(x_contact, angle)
+            except SceneError:  # this entry point's path leaves the block: the next one
+                continue
+            chosen = (x_contact, angle)
             if comm.size == 1 or len(set(where.values())) == 3:
                 break
         if comm.size == 1 or len(set(where.values())) == 3:
             break
-    where["x_contact"], where["angle"] = x_contact, angle
+    where["x_contact"], where["angle"] = chosen
     # the explicit friction loads of the current state, assembled into a local vector
     sim.refresh_state()
     f = np.zeros(sim.dyn.u.x.array.size)
