@@ -141,13 +141,8 @@ MUTANTS: list[Mutant] = [
       "val[k, nv * dim * e + dim * i + d] = 0.5 * weights[k, 0, i] * n[d]", "test_friction_loads.py",
       "test_lcm_steps.py"),
     M("w0-needle-sign", LOCAL, "w0[k] = acc - speed", "w0[k] = acc + speed", "test_lcm_physics.py"),
-    M("w0-speed-lag", LOCAL, "# v* = w0 + W f at t_{n+1} (see the module docstring)\n"
-      "            w0 = _relative_velocity(du_c, st.v, st.a, T, inv_f, y, y_full, self.c_1, self._k_v,\n"
-      "                                    self._k_a, self.friction.needle.speed(dyn.t + dyn.scheme.dt), self._ge)",
-      "# v* = w0 + W f at t_{n+1} (see the module docstring)\n"
-      "            w0 = _relative_velocity(du_c, st.v, st.a, T, inv_f, y, y_full, self.c_1, self._k_v,\n"
-      "                                    self._k_a, self.friction.needle.speed(dyn.t), self._ge)",
-      "test_lcm_steps.py"),
+    M("w0-speed-lag", LOCAL, "self.friction.needle.speed(dyn.t + dyn.scheme.dt), self._ge)",
+      "self.friction.needle.speed(dyn.t), self._ge)", "test_lcm_steps.py"),
     M("w0-no-acceleration", LOCAL, "(k_v * v[T[t]] + k_a * a[T[t]]) * y_full[e]", "(k_v * v[T[t]]) * y_full[e]",
       "test_lcm_steps.py"),
     M("c1-index", LOCAL, "self.c_1 = dyn.scheme.update(1.0, 0.0, 0.0)[0]",

@@ -407,7 +407,7 @@ class LocalSystem:
             d_rows = d1 - self._ck_ax0[active]
             if self.shaft is not None:
                 d_rows = np.concatenate([self.shaft.d, d_rows])
-            c_T, f_T, con_T, z_c = self._solve_rows(du_T, d_rows)
+            c_T, f_T, con_T, z_c = self._solve_rows(du_T, d_rows, self._val_rows)
             mu = self._basis.multipliers(z_c) if len(d_rows) else np.zeros(0)
             lam = np.zeros(k)
             lam[active] = mu[m:]
@@ -440,8 +440,17 @@ class LocalSystem:
         ext = con_contact if f_T is None else f_T + con_contact  # the needle's push: external
         return LocalLoads(self._loc, ext[own], con_shaft[own] if m else None)
 
-    def _solve_rows(self, du_T: np.ndarray, d_rows: np.ndarray):
+    def _solve_rows(self, du_T: np.ndarray, d_rows: np.ndarray, val_rows: np.ndarray):
         """The friction and the constraint rows on T for the increment Δu_0 on T.
+
+        With Δu_c = Δu_0 + A^{-1} G_c μ_0 the increment that meets the rows alone, the
+        friction problem is v* = w_0 + W f (at t_{n+1}, see the module docstring), then
+        μ = μ_0 - P_cc^{-1} G_c^T A^{-1} Y_f f. Y_f is sparse, 12 (2D) or 24 (3D) entries
+        (dof inv_f, region rows_f) a column: its products are by hand.
+
+        Args:
+            du_T: Δu_0 on T.
+            d_rows, val_rows: the rows' targets and their values on the dofs ``self._ci``.
 
         Returns:
             (c_T, f_T, con_T, z_c): the forces that move T (None without any), the friction
@@ -455,7 +464,7 @@ class LocalSystem:
         c_T = None
         if n_rows:
             cb = self._basis
-            r_c = _constraint_gap(d_rows, self._val_rows, st.u, self._ci, du_T, self._inv_c, self._moves)
+            r_c = _constraint_gap(d_rows, val_rows, st.u, self._ci, du_T, self._inv_c, self._moves)
             z_c = cb.initial(r_c)
             du_c = du_T + cb.AU @ z_c
         f_T = None
@@ -560,46 +569,18 @@ class LocalSystem:
             return self._correct_contact(du)
         if self._ic is not None:
             return self._correct_interface(du)
-        dyn, m, R, T, st = self.dyn, self._m, self._R, self._T, self.state
+        T = self._T
         du_T = self.columns.restrict(self._sel, du)  # Δu_0 on T, the same on every process
-        du_c = du_T
-        c_T = None  # the forces on T that move them
-        if m:
-            cb = self._basis
-            r_c = _constraint_gap(self.shaft.d, self.shaft.val, st.u, self._ci, du_T,
-                                  self._inv_c, self._moves)
-            z_c = cb.initial(r_c)  # μ_0, as G_c μ_0 = U z_c
-            du_c = du_T + cb.AU @ z_c
-        f_T = None
-        if R:
-            # Y_f is sparse, 12 (2D) or 24 (3D) entries (dof inv_f, region rows_f) a column:
-            # products by hand
-            inv_f = self._inv_f
-            y_full = self.friction.row_values()
-            y = y_full * self._moves_f
-            # v* = w0 + W f at t_{n+1} (see the module docstring)
-            w0 = _relative_velocity(du_c, st.v, st.a, T, inv_f, y, y_full, self.c_1, self._k_v,
-                                    self._k_a, self.friction.needle.speed(dyn.t + dyn.scheme.dt), self._ge)
-            W = self._friction_matrix(y)
-            length = self.friction.segment_lengths()
-            cells = self.friction.chain.cells
-            f, v_star, state, self.iterations = solve_stick_slip(
-                self.friction.law, w0, W, length, self._state[cells])
-            self._state[cells] = state
-            self.friction.set_solution(length, v_star, f)
-            c_T, f_T = _loads_on_T(inv_f, y, y_full, f, len(T), self._ge)  # Y_f f: moving, and all
-            if m:
-                z_c = z_c - cb.response(c_T)
-        if m:
-            self.mu = cb.multipliers(z_c)
-            con_T = cb.U @ z_c
+        rows = (self.shaft.d, self.shaft.val) if self._m else (np.zeros(0), np.zeros(0))
+        c_T, f_T, con_T, z_c = self._solve_rows(du_T, *rows)
+        if con_T is not None:
+            self.mu = self._basis.multipliers(z_c)
             self.con_T, self.con_dofs = con_T, T
-            c_T = con_T if c_T is None else c_T + con_T
         assert c_T is not None  # active: constraints or friction gave forces on T
         self.columns.apply(self._sel, c_T, du)
         own = self._own
         return LocalLoads(self._loc, f_T[own] if f_T is not None else None,
-                          con_T[own] if m else None)
+                          con_T[own] if con_T is not None else None)
 
 
 class LocalLoads(NamedTuple):
