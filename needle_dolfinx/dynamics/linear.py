@@ -283,6 +283,18 @@ class TissueDynamics(Dynamics):
             CdU[fixed] = on_fixed
         return kernels.newmark(u, v, a, du, f, S, self._c_newmark)
 
+    def _record(self, local: np.ndarray) -> None:
+        """Sum a step's (reaction components, work, dissipation, kinetic, strain) over the
+        processes: the bottom reaction and the energies of the new state."""
+        if self.comm.size > 1:
+            local = self.comm.allreduce(local, op=MPI.SUM)
+        self.reaction = local[:self.bs]
+        work, diss, kin, strain = local[self.bs:]
+        self.energy["external_work"] += work
+        self.energy["dissipated"] += diss
+        self.energy["kinetic"] = kin
+        self.energy["strain"] = strain
+
     def step(self) -> None:
         """Advance (u, v, a) from t_n to t_{n+1} = t_n + Δt (the fused fast path)."""
         if not self.fused:
@@ -330,14 +342,7 @@ class TissueDynamics(Dynamics):
         # Energies; with ρ∞ = 1 (trapezoidal) the balance W = K + U + D holds exactly,
         # since Δu = Δt (v_n + v_{n+1})/2.
         local = np.array(sums + [work, 0.5 * (diss_old + diss_new), 0.5 * kin, 0.5 * strain])
-        if self.comm.size > 1:
-            local = self.comm.allreduce(local, op=MPI.SUM)
-        self.reaction = local[:self.bs]
-        work, diss, kin, strain = local[self.bs:]
-        self.energy["external_work"] += work
-        self.energy["dissipated"] += diss
-        self.energy["kinetic"] = kin
-        self.energy["strain"] = strain
+        self._record(local)
         t4 = clock()
         tm = self.timings
         tm["rhs"] += t1 - t0
@@ -383,13 +388,6 @@ class TissueDynamics(Dynamics):
         local = np.concatenate([self._by_direction(resid),
                                 [duo @ f[:n], 0.5 * (duo @ Cv_old + duo @ self.Cv),
                                  0.5 * (v[:n] @ self.Mv), 0.5 * (u[:n] @ self.Ku)]])
-        if self.comm.size > 1:
-            local = self.comm.allreduce(local, op=MPI.SUM)
-        self.reaction = local[:self.bs]
-        work, diss, kin, strain = local[self.bs:]
-        self.energy["external_work"] += work
-        self.energy["dissipated"] += diss
-        self.energy["kinetic"] = kin
-        self.energy["strain"] = strain
+        self._record(local)
         self.t += s.dt
         self.steps += 1
