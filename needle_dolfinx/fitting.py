@@ -28,6 +28,7 @@ import numpy as np
 
 from needle_dolfinx import scene as sc
 from needle_dolfinx.calibration.parameters import apply_params
+from needle_dolfinx.calibration.sampling import sample_windows, window_means
 
 __all__ = ["FORCES", "DEFAULT_FORCE", "SceneModel", "scene_factory", "release_within_step"]
 
@@ -145,6 +146,7 @@ class SceneModel:
             raise ValueError("SceneModel: times must increase strictly and match the displacement")
         self.scene = _plain(scene)
         self.times, self.displacement = t, d
+        self.windows = sample_windows(t)
         self.force, self.coarse, self.coarsen = force, bool(coarse), float(coarsen)
         base = self.run_scene({})  # every scene check now, before any simulation
         if force == "needle_force":
@@ -161,8 +163,9 @@ class SceneModel:
     def run_scene(self, params: Mapping[str, float]) -> sc.Scene:
         """The validated scene of a run: the parameters applied, coarsened for the search
         model, over the recording's span, no output; its [motion] (phases or table) replaced
-        by one insertion to the recording's deepest point, so that the scene's path checks
-        see the measured motion (the simulation itself is driven by the recording).
+        by one insertion at the recording's fastest speed to its deepest point, so that the
+        scene's path checks see the measured motion (the simulation itself is driven by the
+        recording).
 
         Raises:
             SceneError: one line naming the key.
@@ -187,9 +190,20 @@ class SceneModel:
             raise sc.SceneError(f"the recording's displacement never brings the tip into the tissue "
                                 f"(needle.depth0 = {depth0:g} m, largest displacement "
                                 f"{self.displacement.max():g} m)")
-        speed = float(s.get("motion", {}).get("speed", dflt["motion"]["speed"]))
-        s["motion"] = {**s.get("motion", {}), "t_insert": (reach - depth0) / speed, "t_hold": 0.0,
-                       "t_retract": 0.0, "t_rest": 0.0, "table": ""}
+        # the scene's one-element-a-step check judges the recording's fastest speed
+        v = np.abs(np.diff(self.displacement)) / np.diff(self.times)
+        k = int(np.argmax(v))
+        h_path = float(ms.get("h_path", dflt["mesh"]["h_path"]))
+        h_min = h_path if h_path > 0 else float(ms.get("h", dflt["mesh"]["h"]))
+        if v[k] * dt > h_min:
+            raise sc.SceneError(f"time.dt = {dt!r}: the recording moves the needle at up to {v[k]:.3g} m/s "
+                                f"(t = {self.times[k]:.6g}-{self.times[k + 1]:.6g} s), "
+                                f"{v[k] * dt:.3g} m a step, more than one element "
+                                f"({'mesh.h_path' if h_path > 0 else 'mesh.h'} = {h_min!r} m); "
+                                f"use time.dt <= {h_min / v[k]:.3g} s")
+        speed = float(v[k]) if v[k] > 0 else float(s.get("motion", {}).get("speed", dflt["motion"]["speed"]))
+        s["motion"] = {**s.get("motion", {}), "speed": speed, "t_insert": (reach - depth0) / speed,
+                       "t_hold": 0.0, "t_retract": 0.0, "t_rest": 0.0, "table": ""}
         try:
             return sc.from_dict(s)
         except sc.SceneError as e:
@@ -276,10 +290,13 @@ class SceneModel:
         return float(max(0.0, min(memory * tau, end - t[n + 1])))
 
     def simulate(self, params: Mapping[str, float]) -> np.ndarray:
-        """The simulated force at the recording's sample times, N (piecewise linear between
-        the steps; a puncture located within its step, :func:`release_within_step`)."""
+        """The simulated force as the recording's sensor reads it, N: at each sample, the
+        mean of the curve (piecewise linear between the steps; a puncture located within
+        its step, :func:`release_within_step`) over the sample's window
+        (:func:`~needle_dolfinx.calibration.sampling.sample_windows`), so that a drop
+        shorter than the sample spacing moves some sample whatever its time."""
         t, _, f = self.series(params)
-        return np.interp(self.times, t, f)
+        return window_means(t, f, *self.windows)
 
 
 def scene_factory(force: str = DEFAULT_FORCE, coarsen: float = 2.0):

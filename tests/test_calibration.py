@@ -490,3 +490,29 @@ def test_sandwich_covariance_of_a_fit_on_smoothed_curves():
     _, naive, _, _ = covariance(JA, np.ones(3), ssr)
     np.testing.assert_allclose(se, spread, rtol=0.06)
     assert np.all(naive < 0.93 * spread), (naive, spread)  # measured: 0.88 of the spread
+
+
+def test_the_tare_error_in_the_standard_errors():
+    # a curve that is 0 for 60 samples (the needle in air), then a slope and a decaying
+    # term; every replicate is tared by the mean of its first 150 samples, then fitted by
+    # linear least squares: the spread of 4000 refits is the one with the tare's variance,
+    # s² (JᵀJ)⁻¹ alone leaves out the error the tare shares among all samples
+    from needle_dolfinx.calibration.statistics import covariance
+    rng = np.random.default_rng(4)
+    t = np.sort(rng.uniform(0.0, 4.0, 500))
+    n0 = 60
+    on = np.arange(t.size) >= n0
+    s = np.where(on, t - t[n0], 0.0)
+    J = np.column_stack([s, np.where(on, 1.0 - np.exp(-s / 0.7), 0.0)])
+    sigma = 0.05
+    est = []
+    for _ in range(4000):
+        y = sigma * rng.standard_normal(t.size)
+        est.append(np.linalg.lstsq(J, y - y[:n0].mean(), rcond=None)[0])
+    spread = np.std(est, axis=0)
+    ssr = sigma ** 2 * (t.size - 2)
+    _, se, _, _ = covariance(J, np.ones(2), ssr, offset_samples=n0)
+    _, plain, _, _ = covariance(J, np.ones(2), ssr)
+    np.testing.assert_allclose(se, spread, rtol=0.05)
+    # the amplitude of the decaying term, which an offset resembles most: measured 0.65
+    assert plain[1] < 0.75 * spread[1], (plain, spread)

@@ -80,7 +80,14 @@ def test_force_sampled_at_the_measured_times_and_the_bottom_force(truth):
     t, d, f, model = truth
     ts, ds, fs = model.series({})
     assert ts[-1] >= t[-1] and model.resolution["n_steps"] == round(ts[-1] / 0.004)
-    np.testing.assert_allclose(f, np.interp(t, ts, fs), rtol=0, atol=0)
+    # each sample reads the curve's mean over a window centred on it, half the larger
+    # neighbouring interval either side (quadrature of the step curve, densely)
+    h = np.diff(t)
+    half = 0.5 * np.maximum(np.concatenate([h[:1], h]), np.concatenate([h, h[-1:]]))
+    for i in range(0, t.size, 37):
+        x = np.linspace(t[i] - half[i], t[i] + half[i], 20_001)
+        assert f[i] == pytest.approx(np.trapz(np.interp(x, ts, fs), x) / (2 * half[i]), abs=1e-7)
+    np.testing.assert_allclose(f, np.interp(t, ts, fs), rtol=0, atol=0.02 * np.abs(fs).max())
     assert np.all(f[t < 0.2] == 0.0) and f.max() > 0.3  # in air, then resisting insertion
     assert f[(t > 2.3)].max() < 0  # retracting: the tissue pulls the needle
     # the bottom's reaction along the axis is the friction in a quasi-static hold
@@ -105,16 +112,29 @@ def forbidden(*args, **kwargs):
     raise AssertionError("a simulation was built before the inputs were checked")
 
 
-@pytest.mark.parametrize("disp, words", [
-    (0.05, ["motion.", "block"]),
-    (0.001, ["never brings the tip into the tissue"]),
+@pytest.mark.parametrize("disp, span, words", [
+    (0.05, 1.0, ["motion.", "block"]),
+    (0.001, 1.0, ["never brings the tip into the tissue"]),
+    # 2 m/s: 8 mm a 4 ms step, more than one element (mesh.h = 4 mm, no refined path)
+    (0.02, 0.01, ["recording moves the needle at up to 2 m/s", "time.dt <= 0.002"]),
 ])
-def test_bad_motion_refused_before_any_simulation(monkeypatch, disp, words):
+def test_bad_motion_refused_before_any_simulation(monkeypatch, disp, span, words):
     monkeypatch.setattr(Simulation, "from_scene", forbidden)
-    t = np.linspace(0.0, 1.0, 11)
+    t = np.linspace(0.0, span, 11)
     with pytest.raises(sc.SceneError) as e:
-        fitting.SceneModel(short_scene(), t, disp * t)
+        fitting.SceneModel(short_scene(), t, disp * t / span)
     assert "\n" not in str(e.value) and all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_the_step_check_judges_the_recording_speed_not_the_scene_speed(monkeypatch):
+    # the scene's own motion.speed (2 m/s: 8 mm a step, refused on its own) plays no part:
+    # a recording at 10 mm/s is accepted, the validated scene inserts at the recording's speed
+    monkeypatch.setattr(Simulation, "from_scene", forbidden)
+    scene = {sec: dict(keys) for sec, keys in short_scene().items()}
+    scene["motion"]["speed"] = 2.0
+    t = np.linspace(0.0, 1.0, 11)
+    m = fitting.SceneModel(scene, t, 0.01 * t)
+    assert m.run_scene({})["motion"]["speed"] == pytest.approx(0.01)
 
 
 def test_runs_in_worker_processes_equal_the_runs_here(truth):

@@ -34,6 +34,7 @@ from scipy.optimize import least_squares
 
 from needle_dolfinx.calibration.forward import ForwardModel, ForwardRuns
 from needle_dolfinx.calibration.parameters import FitParameter
+from needle_dolfinx.calibration.sampling import window_means
 from needle_dolfinx.calibration.statistics import covariance, goodness, information_criteria
 
 __all__ = ["FitResult", "fit", "box_average", "box_matrix", "SMOOTHING", "FINAL_WIDTH"]
@@ -134,21 +135,8 @@ def box_average(t: np.ndarray, f: np.ndarray, width: float) -> np.ndarray:
     """
     if width <= 0:
         return f
-    f = np.asarray(f, float)
-    col = f.reshape(f.shape[0], -1)
-    dt = np.diff(t)[:, None]
-    F = np.concatenate([np.zeros((1, col.shape[1])), np.cumsum(0.5 * (col[1:] + col[:-1]) * dt, axis=0)])
-    slope = np.diff(col, axis=0) / dt
-
-    def integral(x):
-        # ∫_{t_0}^{x} f: the cumulative sum to the sample below x, then the partial interval
-        j = np.clip(np.searchsorted(t, x, side="right") - 1, 0, t.size - 2)
-        d = (x - t[j])[:, None]
-        return F[j] + d * (col[j] + 0.5 * slope[j] * d)
-    a = np.clip(t - width, t[0], t[-1])
-    b = np.clip(t + width, t[0], t[-1])
-    out = (integral(b) - integral(a)) / (b - a)[:, None]
-    return out.reshape(f.shape)
+    t = np.asarray(t, float)
+    return window_means(t, f, np.clip(t - width, t[0], t[-1]), np.clip(t + width, t[0], t[-1]))
 
 
 def box_matrix(t: np.ndarray, width: float, chunk: int = 256):
@@ -302,7 +290,7 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         smoothing: tuple[float, ...] | None = None, final_width: float = 0.0,
         diff_step: float = 1e-3, central: bool = True, max_nfev: int = 60,
         ftol: float = 1e-8, xtol: float = 1e-8, gtol: float = 1e-8,
-        context: str = "spawn") -> FitResult:
+        context: str = "spawn", tare_samples: int = 0) -> FitResult:
     """Fit a forward model's parameters to a measured force curve.
 
     Args:
@@ -332,6 +320,11 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
             reaching it in the last stage gives status ``max_iterations``.
         ftol, xtol, gtol: least_squares' tolerances.
         context: the multiprocessing start method of the pool.
+        tare_samples: the measured force was tared by the mean of this many of its samples
+            (the recording's ``Tare.n_samples``; 0: not tared): the tare's own error is
+            propagated into the standard errors (``statistics.covariance``). On the
+            puncture scene's recordings it is a large part of them: E's grew from 0.38 %
+            to 0.58 % (docs/design.md, "Calibration").
 
     Returns:
         The :class:`FitResult`.
@@ -385,7 +378,8 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
     p = prob.point(z)
     dpdz = np.array([par.dp_dz(p[par.key]) for par in parameters])
     _, se, corr, rank = covariance(prob.last_jac[2], dpdz, g["ssr"],
-                                   smoother=box_matrix(t, final) if final > 0 else None)
+                                   smoother=box_matrix(t, final) if final > 0 else None,
+                                   offset_samples=int(tare_samples))
     at_bounds = [par.key for par, zj, a, b in zip(parameters, z, prob.zlo, prob.zhi)
                  if np.isclose(zj, a, rtol=0, atol=1e-6) or np.isclose(zj, b, rtol=0, atol=1e-6)]
     if res.status > 0:
@@ -401,6 +395,7 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
                      optimizer={"method": "trf", "nfev": int(res.nfev), "njev": int(res.njev or 0),
                                 "cost": float(res.cost), "optimality": float(res.optimality),
                                 "diff_step": diff_step, "central": central, "final_width_s": final,
+                                "tare_samples_in_errors": int(tare_samples),
                                 "jobs": runs.jobs,
                                 "rounds": rounds,
                                 "stages": stages},

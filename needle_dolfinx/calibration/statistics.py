@@ -64,7 +64,7 @@ def information_criteria(ssr: float, n: int, k: int) -> tuple[float, float]:
 
 
 def covariance(jac_z: np.ndarray, dp_dz: np.ndarray, ssr: float, rcond: float = 1e-10,
-               smoother=None):
+               smoother=None, offset_samples: int = 0):
     """Covariance, standard errors and correlation of the estimates from the Jacobian.
 
     Args:
@@ -77,6 +77,11 @@ def covariance(jac_z: np.ndarray, dp_dz: np.ndarray, ssr: float, rcond: float = 
         smoother: the matrix A (N x N, dense or sparse) of a fit on smoothed curves, with
             ``jac_z`` = A ∂r/∂z and ``ssr`` the unsmoothed residual's: the sandwich
             covariance; None: a fit on the curves themselves.
+        offset_samples: the measured force was tared by the mean of this many of its own
+            samples (0: not tared, or the offset is known). That mean has the variance
+            s² / n, and its error shifts every sample alike: the estimates move by
+            g δ, g = (JᵀJ)⁻¹ Jᵀ 1, so s² g gᵀ / n is added to their covariance (a smoothed
+            curve keeps a constant, so the same g serves a smoothed fit).
 
     Returns:
         (cov, std_errors, correlation, rank): the covariance in the physical units, its
@@ -94,6 +99,9 @@ def covariance(jac_z: np.ndarray, dp_dz: np.ndarray, ssr: float, rcond: float = 
     if smoother is not None:
         AtJ = np.asarray(smoother.T @ J)
         cov_z = cov_z @ (AtJ.T @ AtJ) @ cov_z / s2
+    if offset_samples > 0:
+        g = (vt.T * inv) @ vt @ (J.T @ np.ones(n))
+        cov_z = cov_z + np.outer(g, g) * s2 / offset_samples
     if rank < k:
         # a direction with no information: every parameter it touches is undetermined
         null = vt[~keep]

@@ -144,6 +144,7 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
     check_results_dir(out, overwrite)
     model = factory(scene, prep.times, prep.displacement, coarse=False)
     coarse = factory(scene, prep.times, prep.displacement, coarse=True) if quick else None
+    options.setdefault("tare_samples", prep.tare.n_samples)
     res = fit(model, prep.times, prep.force, pars, jobs=jobs, coarse=coarse, **options)
     folder = write_fit(out, res, prep.times, prep.displacement, recording=prep.info(), scene=scene,
                        series=_series(model, res.params) if figure and res.status != "failed" else None,
