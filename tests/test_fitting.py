@@ -348,8 +348,6 @@ def test_puncture_fit_recovers_four_parameters(tmp_path):
 
 
 @pytest.mark.skipif(not FULL, reason="NEEDLE_FULL=1: 4 parameters of the puncture scene at its resolution")
-@pytest.mark.xfail(strict=True, reason="at puncture.toml's resolution (Δt = 10 ms, one sample per drop) every "
-                   "key is within 0.9 % but puncture.force 4.3 standard errors off (SE 0.13 %): open")
 def test_puncture_fit_recovers_four_parameters_full(tmp_path):
     truth, _ = puncture_recording(tmp_path / "p.csv", [], np.random.default_rng(9), 31.0)
     start = sc.load("puncture.toml", [f"{k}={truth.get_value(k) * s!r}" for k, s in zip(KEYS4, FACTORS4)])
