@@ -120,6 +120,20 @@ class CoarseCurve(NeedleCurve):
         return 1.01 * super().simulate(params)
 
 
+class BiasedCurve(NeedleCurve):
+    """A 'coarse' model whose parameters act shifted: it draws the fine curve of k 6 % higher
+    and F_p 7 % lower (as a coarse mesh's stiffer indentation would)."""
+
+    resolution = {"model": "analytic needle curve, biased"}
+    SHIFT = {"contact.k": 1.06, "puncture.force": 0.93}
+
+    def simulate(self, params) -> np.ndarray:
+        p = dict(params)
+        for k, f in self.SHIFT.items():
+            p[k] = p.get(k, self.fixed.get(k, TRUTH[k])) * f
+        return super().simulate(p)
+
+
 def factory(scene, times, displacement, *, coarse: bool = False) -> NeedleCurve:
     """The ModelFactory of the analytic curve: the scene's values are the model's."""
     fixed = {}

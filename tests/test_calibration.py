@@ -262,18 +262,42 @@ def test_failed_runs_are_counted_and_avoided(recording):
     assert "diverged" in bad.message
 
 
-def test_quick_searches_coarse_and_finishes_with_one_fine_run(recording):
+def test_quick_without_mapping_searches_coarse_and_finishes_with_one_fine_run(recording):
     r = recording
     fine = NeedleCurve(r["t"], r["disp"])
     coarse = CoarseCurve(r["t"], r["disp"])  # its solution differs from the fine one's
     pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
-    q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse)
+    q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, mapping=0)
     c = fit(coarse, r["t"], r["force"], pars, jobs=1)
     assert q.params == c.params                      # the search is the coarse model's
     assert q.n_simulations == c.n_simulations + 1    # plus one fine run
     np.testing.assert_array_equal(q.simulated, fine.simulate(q.params))
-    assert q.resolution == {"search": coarse.resolution, "final": fine.resolution, "quick": True}
+    assert {k: q.resolution[k] for k in ("search", "final", "quick")} == {
+        "search": coarse.resolution, "final": fine.resolution, "quick": True}
     assert q.rmse_N != c.rmse_N
+
+
+def test_quick_maps_the_coarse_solution_to_the_fine_one(recording):
+    # the coarse model's k acts 6 % high and its F_p 7 % low: its own solution is off by
+    # that much; the space mapping lands on the fine model's own fit (a fit without the
+    # coarse model) with a few fine runs
+    from needle_curve import BiasedCurve
+    r = recording
+    fine = NeedleCurve(r["t"], r["disp"])
+    coarse = BiasedCurve(r["t"], r["disp"])
+    pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
+    ref = fit(fine, r["t"], r["force"], pars, jobs=1)
+    q0 = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, mapping=0)
+    q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse)
+    assert abs(q0.params["contact.k"] / ref.params["contact.k"] - 1 / 1.06) < 0.01
+    assert abs(q0.params["puncture.force"] / ref.params["puncture.force"] - 1 / 0.93) < 0.01
+    for k in KEYS4:
+        assert q.params[k] == pytest.approx(ref.params[k], rel=2e-3), k
+    assert q.rmse_N == pytest.approx(ref.rmse_N, rel=1e-3)
+    m = q.resolution["mapping"]
+    assert 1 <= m["iterations"] <= 2 and m["fine_runs"] == m["iterations"] + 1
+    assert m["history"][-1]["ssr"] < m["history"][0]["ssr"]
+    np.testing.assert_array_equal(q.simulated, fine.simulate(q.params))
 
 
 # -- curves -----------------------------------------------------------------------------------------

@@ -276,6 +276,56 @@ def _search(model, parameters, t, measured, z0, jobs, context, diff_step, centra
     return res, prob, runs, sim, stages
 
 
+def _space_mapping(model, coarse, parameters, t, measured, z_c, jobs, context, diff_step, central,
+                   widths, iterations, ftol, xtol, gtol, max_nfev):
+    """Correct a coarse model's solution for the coarse model's own bias (``--quick``).
+
+    Aggressive space mapping with a shift in the scaled variables: if the fine model at z
+    draws the curve the coarse one draws at z + δ, the fine solution is z_c - δ, z_c the
+    coarse model's solution. δ is found by parameter extraction: the coarse model fitted
+    (noise-free, from z_c) to the fine curve at the current point z gives z_e = z + δ; the
+    next point is z + (z_c - z_e). Each iteration costs one fine run and one small coarse
+    fit; a point whose fine residual is not smaller ends the iterations, the best kept.
+
+    Returns:
+        (the best point, the fine force there or None when the first fine run failed, the
+        fine runs and the coarse ones made, the iterations' summaries).
+    """
+    fine = ForwardRuns(model, measured.size, jobs, context)
+    extract = ForwardRuns(coarse, measured.size, jobs, context)
+    zlo = np.array([p.z_bounds()[0] for p in parameters])
+    zhi = np.array([p.z_bounds()[1] for p in parameters])
+    history = []
+    with fine, extract:
+        z = np.asarray(z_c, float)
+        f = fine.run([{p.key: p.from_z(float(v)) for p, v in zip(parameters, z)}])[0]
+        if f is None:
+            return z, None, fine, extract, history
+        best = (float(np.sum((f - measured) ** 2)), z, f)
+        history.append({"ssr": best[0], "params": {p.key: p.from_z(float(v)) for p, v in zip(parameters, z)}})
+        for _ in range(iterations):
+            scale = float(np.max(np.abs(f))) or 1.0
+            pe = _Problem(extract, parameters, t, f, diff_step, penalty=10.0 * scale, central=central)
+            ze = np.asarray(z_c, float)
+            for w in list(widths) + [0.0]:
+                pe.set_width(w)
+                res = least_squares(pe.residual, ze, jac=pe.jacobian, bounds=(zlo, zhi), method="trf",
+                                    x_scale=1.0, ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev)
+                ze = np.asarray(res.x, float)
+            step = np.asarray(z_c, float) - ze
+            z_new = np.clip(z + step, zlo, zhi)
+            f_new = fine.run([pe.point(z_new)])[0]
+            ssr = math.inf if f_new is None else float(np.sum((f_new - measured) ** 2))
+            history.append({"ssr": ssr, "params": pe.point(z_new), "extracted": pe.point(ze)})
+            if not ssr < best[0]:
+                break
+            best = (ssr, z_new, f_new)
+            z, f = z_new, f_new
+            if np.max(np.abs(step)) < 10 * xtol:
+                break
+    return best[1], best[2], fine, extract, history
+
+
 #: The continuation's smoothing half-widths as fractions of the recording's duration: a
 #: first window wide enough to span a puncture depth off by a factor 2 at the stage speeds
 #: of a trial, a second to place it (docs/design.md, "Calibration", has the measurements).
@@ -290,7 +340,7 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         smoothing: tuple[float, ...] | None = None, final_width: float = 0.0,
         diff_step: float = 1e-3, central: bool = True, max_nfev: int = 60,
         ftol: float = 1e-8, xtol: float = 1e-8, gtol: float = 1e-8,
-        context: str = "spawn", tare_samples: int = 0) -> FitResult:
+        context: str = "spawn", tare_samples: int = 0, mapping: int = 2) -> FitResult:
     """Fit a forward model's parameters to a measured force curve.
 
     Args:
@@ -300,9 +350,12 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         parameters: the parameters to fit (:func:`~needle_dolfinx.calibration.parse_params`).
         jobs: processes for the forward runs (None: the core count; 1: this process).
         coarse: ``--quick``: search with this cheaper model (a coarser mesh and Δt), then
-            run ``model`` once at the solution; the fit, residuals and information criteria
-            are the final run's, the standard errors come from the search model's Jacobian
-            with the final run's residual variance.
+            correct its solution for the coarse model's bias by space mapping
+            (``mapping`` iterations, one run of ``model`` each, :func:`_space_mapping`);
+            the fit, residuals and information criteria are the final run's, the standard
+            errors come from the search model's Jacobian with the final run's residual
+            variance (under the mapping's shift the coarse Jacobian at its solution is the
+            fine one's at the mapped point).
         smoothing: half-widths (s) of the continuation stages: the curves' box averages
             over ±width are fitted first, each stage starting from the last, then the
             curves themselves. A sharp event (the puncture) at a wrong time gives the plain
@@ -325,6 +378,8 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
             propagated into the standard errors (``statistics.covariance``). On the
             puncture scene's recordings it is a large part of them: E's grew from 0.38 %
             to 0.58 % (docs/design.md, "Calibration").
+        mapping: ``--quick``'s space-mapping iterations (0: the search's solution, one run
+            of ``model`` there).
 
     Returns:
         The :class:`FitResult`.
@@ -362,15 +417,21 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
     if res is None:
         return failed(f"the forward run at the start failed: {failures[0] if failures else '?'}", z0, None)
     z = np.asarray(res.x, float)
+    mapped: list = []
     if coarse is not None:
-        with ForwardRuns(model, measured.size, jobs, context) as fine:
-            sim = fine.run([prob.point(z)])[0]
-        n_sim += fine.n_runs
-        rounds += fine.n_rounds
-        n_fail += fine.n_failed
-        failures += fine.failures
+        z_map, sim, fine, extract, mapped = _space_mapping(
+            model, coarse, parameters, t, measured, z, jobs, context, diff_step, central,
+            widths[-1:], int(mapping), ftol, xtol, gtol, max_nfev)
+        for r in (fine, extract):
+            n_sim += r.n_runs
+            rounds += r.n_rounds
+            n_fail += r.n_failed
+            failures += r.failures
         if sim is None:
             return failed(f"the final run at the search's solution failed: {fine.failures[0]}", z, None)
+        z = z_map
+        resolution["mapping"] = {"iterations": len(mapped) - 1, "fine_runs": fine.n_runs,
+                                 "coarse_runs": extract.n_runs, "history": mapped}
     if sim is None:
         return failed("the forward run at the solution failed", z, None)
     g = goodness(measured, sim)
