@@ -87,7 +87,9 @@ def test_force_sampled_at_the_measured_times_and_the_bottom_force(truth):
     for i in range(0, t.size, 37):
         x = np.linspace(t[i] - half[i], t[i] + half[i], 20_001)
         assert f[i] == pytest.approx(np.trapz(np.interp(x, ts, fs), x) / (2 * half[i]), abs=1e-7)
-    np.testing.assert_allclose(f, np.interp(t, ts, fs), rtol=0, atol=0.02 * np.abs(fs).max())
+    # away from the kinks (the hold, the reversal: the friction switches within a step) the
+    # window means are the values at the samples
+    assert np.median(np.abs(f - np.interp(t, ts, fs))) < 1e-3 * np.abs(fs).max()
     assert np.all(f[t < 0.2] == 0.0) and f.max() > 0.3  # in air, then resisting insertion
     assert f[(t > 2.3)].max() < 0  # retracting: the tissue pulls the needle
     # the bottom's reaction along the axis is the friction in a quasi-static hold

@@ -277,7 +277,7 @@ def _search(model, parameters, t, measured, z0, jobs, context, diff_step, centra
 
 
 def _space_mapping(model, coarse, parameters, t, measured, z_c, jobs, context, diff_step, central,
-                   widths, iterations, ftol, xtol, gtol, max_nfev):
+                   widths, iterations, xtol, gtol, max_nfev):
     """Correct a coarse model's solution for the coarse model's own bias (``--quick``).
 
     Aggressive space mapping with a shift in the scaled variables: if the fine model at z
@@ -303,20 +303,27 @@ def _space_mapping(model, coarse, parameters, t, measured, z_c, jobs, context, d
             return z, None, fine, extract, history
         best = (float(np.sum((f - measured) ** 2)), z, f)
         history.append({"ssr": best[0], "params": {p.key: p.from_z(float(v)) for p, v in zip(parameters, z)}})
+        delta = None
         for _ in range(iterations):
             scale = float(np.max(np.abs(f))) or 1.0
             pe = _Problem(extract, parameters, t, f, diff_step, penalty=10.0 * scale, central=central)
-            ze = np.asarray(z_c, float)
-            for w in list(widths) + [0.0]:
+            # the first extraction starts at z_c through the continuation's last width (the
+            # coarse curve's puncture may be far from the fine one's); later ones start
+            # where the last shift puts them, on the curves themselves
+            ze = np.asarray(z_c, float) if delta is None else np.clip(z + delta, zlo, zhi)
+            for w in (list(widths) if delta is None else []) + [0.0]:
                 pe.set_width(w)
                 res = least_squares(pe.residual, ze, jac=pe.jacobian, bounds=(zlo, zhi), method="trf",
-                                    x_scale=1.0, ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev)
+                                    x_scale=1.0, ftol=MAPPING_TOL, xtol=MAPPING_TOL, gtol=gtol,
+                                    max_nfev=max_nfev)
                 ze = np.asarray(res.x, float)
+            delta = ze - z
             step = np.asarray(z_c, float) - ze
             z_new = np.clip(z + step, zlo, zhi)
             f_new = fine.run([pe.point(z_new)])[0]
             ssr = math.inf if f_new is None else float(np.sum((f_new - measured) ** 2))
-            history.append({"ssr": ssr, "params": pe.point(z_new), "extracted": pe.point(ze)})
+            history.append({"ssr": ssr if math.isfinite(ssr) else None, "params": pe.point(z_new),
+                            "extracted": pe.point(ze)})
             if not ssr < best[0]:
                 break
             best = (ssr, z_new, f_new)
@@ -325,6 +332,11 @@ def _space_mapping(model, coarse, parameters, t, measured, z_c, jobs, context, d
                 break
     return best[1], best[2], fine, extract, history
 
+
+#: The relative tolerances (ftol, xtol) of the space mapping's extractions: a fit of the
+#: coarse model to a noise-free fine curve, needed to well within the standard errors
+#: (0.1-0.6 % on the puncture scene), not to the search's 1e-8.
+MAPPING_TOL = 1e-5
 
 #: The continuation's smoothing half-widths as fractions of the recording's duration: a
 #: first window wide enough to span a puncture depth off by a factor 2 at the stage speeds
@@ -421,7 +433,7 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
     if coarse is not None:
         z_map, sim, fine, extract, mapped = _space_mapping(
             model, coarse, parameters, t, measured, z, jobs, context, diff_step, central,
-            widths[-1:], int(mapping), ftol, xtol, gtol, max_nfev)
+            widths[-1:], int(mapping), xtol, gtol, max_nfev)
         for r in (fine, extract):
             n_sim += r.n_runs
             rounds += r.n_rounds
