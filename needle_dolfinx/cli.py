@@ -28,6 +28,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 PROG = "needle-dolfinx"
@@ -421,20 +422,38 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     leave_signals_to_us()
+    started = time.time()
     # the stop signals first: from here on a stop is one line and exit code 130
     watch = _StopWatch() if threading.current_thread() is threading.main_thread() else None
+    rc = EXIT_INTERRUPTED
     try:
         try:
             args = build_parser().parse_args(argv)
         except UsageError as e:
-            return _fail(str(e))
-        return args.func(args)
+            rc = _fail(str(e))
+            return rc
+        rc = args.func(args)
+        return rc
     except KeyboardInterrupt as e:  # outside a run (set-up, plotting): no traceback
         _say(f"{PROG}: interrupted by {getattr(e, 'signal_name', 'SIGINT')}")
-        return EXIT_INTERRUPTED
+        rc = EXIT_INTERRUPTED
+        return rc
     finally:
+        if rc == EXIT_INTERRUPTED and "dolfinx" in sys.modules:
+            # a stop inside FFCx's compilation leaves its module claimed but never built,
+            # and every later run would wait for it and time out
+            _release_jit(started)
         if watch is not None:
             watch.done.set()
+
+
+def _release_jit(started: float) -> None:
+    try:
+        from needle_dolfinx.compat import release_unfinished_jit
+        for c in release_unfinished_jit(started):
+            _say(f"{PROG}: the unfinished JIT module {c.name} marked failed (it compiles afresh next time)")
+    except BaseException:  # a second stop, a cache that cannot be read: nothing more to do
+        pass
 
 
 if __name__ == "__main__":

@@ -8,8 +8,10 @@ this file; the table in the DOLFINx notes lists the renames (0.7: ``bb_tree``,
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
+from pathlib import Path
 
 import numpy as np
 from petsc4py import PETSc
@@ -66,6 +68,43 @@ def silence_jit() -> None:
     for name in ("ffcx", "UFL", "UFL_LEGACY"):
         logging.getLogger(name).setLevel(logging.WARNING)
     dolfinx.log.set_log_level(dolfinx.log.LogLevel.WARNING)
+
+
+def jit_cache_dir() -> Path:
+    """The folder of DOLFINx's JIT modules (``$XDG_CACHE_HOME/fenics`` by default)."""
+    from dolfinx import jit
+    return Path(jit.get_parameters()["cache_dir"])
+
+
+def release_unfinished_jit(since: float, cache_dir: Path | None = None) -> list[Path]:
+    """Mark as failed the JIT modules whose compilation was stopped in this process.
+
+    FFCx 0.5 claims a module by creating ``<module>.c`` and marks it built with
+    ``<module>.c.cached``; a later process that finds the one without the other waits
+    ``timeout`` (10) s for it and then raises ``TimeoutError``. A compilation that raises an
+    ``Exception`` renames the ``.c`` to ``.c.failed`` (so the next process compiles
+    afresh), but a stop (Ctrl-C, SIGTERM: a ``BaseException``) leaves it: every later run
+    would then wait and fail. This does that renaming for the ``.c`` files without their
+    ``.c.cached`` written since ``since``: call it when a run was stopped.
+
+    Args:
+        since: a time (``time.time()``) before the process's first compilation.
+        cache_dir: the JIT cache (default :func:`jit_cache_dir`).
+
+    Returns:
+        The ``.c`` files renamed.
+    """
+    folder = Path(cache_dir) if cache_dir is not None else jit_cache_dir()
+    done = []
+    for c in folder.glob("*.c"):
+        try:
+            if c.with_suffix(".c.cached").exists() or c.stat().st_mtime < since - 1.0:
+                continue
+            os.replace(c, c.with_suffix(".c.failed"))
+        except OSError:  # gone meanwhile (another process's own cleanup)
+            continue
+        done.append(c)
+    return done
 
 
 def silence_hdf5() -> bool:

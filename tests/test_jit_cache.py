@@ -1,0 +1,58 @@
+"""A stop during FFCx's compilation leaves the JIT cache usable.
+
+FFCx claims a module with ``<module>.c`` and marks it built with ``<module>.c.cached``; a
+stopped compilation left the first without the second, and every later run waited 10 s
+for it and failed with a TimeoutError. Expected values: the cache's files as FFCx names
+them, and a second run in the same cache that completes.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from conftest import reaped
+from needle_dolfinx.compat import release_unfinished_jit
+
+CLI = [sys.executable, "-m", "needle_dolfinx"]
+
+
+def test_only_the_unfinished_modules_of_this_process_are_marked_failed(tmp_path):
+    since = time.time()
+    (tmp_path / "built.c").write_text("x")
+    (tmp_path / "built.c.cached").write_text("")
+    (tmp_path / "older.c").write_text("x")
+    old = since - 3600
+    os.utime(tmp_path / "older.c", (old, old))
+    (tmp_path / "stopped.c").write_text("x")
+    done = release_unfinished_jit(since, tmp_path)
+    assert [p.name for p in done] == ["stopped.c"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["built.c", "built.c.cached", "older.c",
+                                                          "stopped.c.failed"]
+
+
+def unfinished(cache: Path) -> list[Path]:
+    return [c for c in cache.glob("fenics/*.c") if not c.with_suffix(".c.cached").exists()]
+
+
+def test_a_stop_inside_the_first_compilation_then_a_run_in_the_same_cache(tmp_path):
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    cmd = CLI + ["run", "fast.toml", "--set", "time.t_end=0.02", "--set", "output.figures=false"]
+    with reaped(subprocess.Popen(cmd + ["--out", "a"], cwd=tmp_path, env=env, text=True,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)) as p:
+        t0 = time.monotonic()
+        while not unfinished(tmp_path / "cache"):  # a module claimed, its compiler running
+            assert p.poll() is None, p.communicate()
+            assert time.monotonic() - t0 < 120, "no compilation seen"
+            time.sleep(0.005)
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+    assert p.returncode == 130, (out, err)
+    assert not unfinished(tmp_path / "cache"), list((tmp_path / "cache" / "fenics").iterdir())
+    assert list((tmp_path / "cache" / "fenics").glob("*.c.failed"))
+    r = subprocess.run(cmd + ["--out", "b"], cwd=tmp_path, env=env, text=True, capture_output=True,
+                       timeout=240)
+    assert r.returncode == 0 and "timed out" not in r.stderr, r.stderr
