@@ -127,14 +127,31 @@ class _StopWatch:
         self.done = threading.Event()
         r, w = os.pipe()
         os.set_blocking(w, False)
-        self._r = r
-        for name in STOP_SIGNALS:
-            signal.signal(getattr(signal, name), self._handler)
-        signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        self._r, self._w = r, w
+        self._handlers = {name: signal.signal(getattr(signal, name), self._handler) for name in STOP_SIGNALS}
+        self._wakeup = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
         if sys.unraisablehook is not _unraisable:
             _unraisable.previous = sys.unraisablehook  # type: ignore[attr-defined]
             sys.unraisablehook = _unraisable
-        threading.Thread(target=self._watch, name="needle-stop-watch", daemon=True).start()
+        self._thread = threading.Thread(target=self._watch, name="needle-stop-watch", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """The command is over: the handlers and wake-up fd it replaced back, the watcher
+        woken and ended, the pipe closed (a program calling :func:`main` repeatedly keeps
+        neither threads nor file descriptors)."""
+        self.done.set()
+        signal.set_wakeup_fd(self._wakeup)
+        for name, h in self._handlers.items():
+            signal.signal(getattr(signal, name), h if h is not None else signal.SIG_DFL)
+        try:
+            os.write(self._w, b"\0")  # wakes the watcher; it sees done and returns
+        except OSError:
+            pass
+        self._thread.join(timeout=1.0)
+        if not self._thread.is_alive():
+            os.close(self._r)
+        os.close(self._w)
 
     def _handler(self, signum, frame):
         name = signal.Signals(signum).name
@@ -444,7 +461,7 @@ def main(argv: list[str] | None = None) -> int:
             # and every later run would wait for it and time out
             _release_jit(started)
         if watch is not None:
-            watch.done.set()
+            watch.close()
 
 
 def _release_jit(started: float) -> None:

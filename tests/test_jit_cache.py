@@ -56,3 +56,20 @@ def test_a_stop_inside_the_first_compilation_then_a_run_in_the_same_cache(tmp_pa
     r = subprocess.run(cmd + ["--out", "b"], cwd=tmp_path, env=env, text=True, capture_output=True,
                        timeout=240)
     assert r.returncode == 0 and "timed out" not in r.stderr, r.stderr
+
+
+def test_repeated_main_calls_keep_no_threads_fds_or_handlers():
+    # a program that calls the command line's main() many times (a notebook, a batch
+    # script): each call's stop watcher ends with it, its pipe closed, the handlers back
+    import threading
+
+    from needle_dolfinx import cli
+
+    def watchers():
+        return sum(t.name == "needle-stop-watch" for t in threading.enumerate())
+    before = (len(os.listdir("/proc/self/fd")), signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT))
+    for _ in range(20):
+        assert cli.main(["run", "--no-such-option"]) == cli.EXIT_USAGE
+    assert watchers() == 0
+    after = (len(os.listdir("/proc/self/fd")), signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT))
+    assert after == before
