@@ -48,65 +48,95 @@ DROP_POINTS = 15
 
 
 def release_within_step(t: np.ndarray, f: np.ndarray, contact: np.ndarray, punctured: np.ndarray,
-                        threshold: float, taper: int = RELEASE_TAPER,
-                        taper_time: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Move a puncture released at a whole step to the crossing within the step.
+                        threshold, taper: int = RELEASE_TAPER,
+                        taper_time=0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Move each puncture released at a whole step to the crossing within the step.
 
     The simulator punctures at the end of the first step n whose contact force reaches
-    ``threshold`` (``puncture.force``) and releases the contact in step n + 1: the drop
-    takes [t_n, t_{n+1}] and moves by whole steps as the threshold changes, so that a
-    finite difference in a parameter that sets the crossing sees 0 or a one-step jump.
-    Here the crossing t* in (t_{n-1}, t_n] is located on the contact force interpolated
-    linearly between steps n-1 and n; step n's row is replaced by the force interpolated
-    the same way at t* (the curve reaches the threshold, never beyond it), and the curve
-    after it is moved earlier by s = t_n - t*, the shift tapering linearly to 0 over
-    T = max(``taper`` Δt, ``taper_time``) from t_{n+1} (the times stay increasing). The
-    drop keeps the one step Δt it takes in the simulation, from t* to t_{n+1} - s =
-    t* + Δt, as a smooth step (zero slope at both ends), so that every sample's force is
-    continuously differentiable in the threshold: a vertical drop would jump at each
-    sample it passes and leave the least-squares cost a staircase in the parameters that
-    set t*; a straight one has a kink where a sample meets either end, the minimum found
-    sits on one, and a finite difference there sees the drop's slope on one side only
-    (the standard errors then far too small). A crossing
+    ``threshold`` (``puncture.force``, or a layer interface's ``layers.puncture_force``)
+    and releases the contact in step n + 1: the drop takes [t_n, t_{n+1}] and moves by
+    whole steps as the threshold changes, so that a finite difference in a parameter that
+    sets the crossing sees 0 or a one-step jump. Here the crossing t* in (t_{n-1}, t_n] is
+    located on the contact force interpolated linearly between steps n-1 and n; step n's
+    row is replaced by the force interpolated the same way at t* (the curve reaches the
+    threshold, never beyond it), and the curve after it is moved earlier by s = t_n - t*,
+    the shift tapering linearly to 0 over T = max(``taper`` Δt, ``taper_time``) from
+    t_{n+1} (the times stay increasing). The drop keeps the one step Δt it takes in the
+    simulation, from t* to t_{n+1} - s = t* + Δt, as a smooth step (zero slope at both
+    ends), so that every sample's force is continuously differentiable in the threshold:
+    a vertical drop would jump at each sample it passes and leave the least-squares cost a
+    staircase in the parameters that set t*; a straight one has a kink where a sample meets
+    either end, the minimum found sits on one, and a finite difference there sees the
+    drop's slope on one side only (the standard errors then far too small). A crossing
     moving through a step boundary changes the curve by O(Δt |dF/dt|), not by the drop.
+    Several punctures (the surface, then interfaces) are moved alike, each by its own
+    shift; a later one whose taper has not ended is moved on the earlier one's shifted
+    times.
 
     Args:
         t: step times, s (increasing, with the initial state first).
         f: the force at those times, N.
-        contact: the contact force at those times, N.
-        punctured: 0/1 at those times (1 from the step that reached the threshold on).
-        threshold: the puncture force, N.
-        taper: the fewest steps over which the shift tapers to 0.
-        taper_time: the least time over which it tapers, s: the tissue's memory of the
-            release (:meth:`SceneModel.release_taper`); a shorter taper leaves the curve
-            of a release one step later delayed by Δt where it still relaxes.
+        contact: the contact force at those times, N (the contact that punctures next).
+        punctured: the number of punctures so far at those times (0/1 for one): a puncture
+            at each row where it grows.
+        threshold: the puncture force of each puncture in turn, N (one value: every one).
+        taper: the fewest steps over which a shift tapers to 0.
+        taper_time: the least time over which it tapers, s, for each puncture in turn (one
+            value: every one): the tissue's memory of the release
+            (:meth:`SceneModel.release_taper`); a shorter taper leaves the curve of a
+            release one step later delayed by Δt where it still relaxes.
 
     Returns:
-        (times, force), the input unchanged without a puncture (or with one at the first
-        row or the last, where no crossing can be located).
+        (times, force); the input unchanged without a puncture. A puncture at the first row
+        or the last, or in the step right after another, stays at its whole step (no
+        crossing can be located).
     """
-    hit = np.flatnonzero(np.asarray(punctured) > 0.5)
-    if hit.size == 0 or hit[0] < 1 or hit[0] >= t.size - 1:
+    p = np.asarray(punctured, float)
+    rows = [int(i) for i in np.flatnonzero(np.diff(p) > 0.5) + 1]
+    total = int(round(p[-1])) if p.size else 0
+    thresholds = np.broadcast_to(np.asarray(threshold, float), (max(total, 1),))
+    tapers = np.broadcast_to(np.asarray(taper_time, float), (max(total, 1),))
+    # (n, t*, f*, start of the shift t_{n+1}, s, its taper's span)
+    events: list[tuple[int, float, float, float, float, float]] = []
+    for n in rows:
+        # the puncture at row n is the one after the p[n - 1] before it
+        j = min(int(round(p[n - 1])), thresholds.size - 1)
+        thr, tt = thresholds[j], tapers[j]
+        if n < 1 or n >= t.size - 1 or (events and n <= events[-1][0] + 1):
+            continue
+        rise = contact[n] - contact[n - 1]
+        w = 1.0 if rise <= 0 else (float(thr) - contact[n - 1]) / rise
+        w = float(np.clip(w, 1e-6, 1.0))  # after t_{n-1}: the times stay increasing
+        t_star = t[n - 1] + w * (t[n] - t[n - 1])
+        f_star = f[n - 1] + w * (f[n] - f[n - 1])
+        span = max(max(taper, 1) * (t[n] - t[n - 1]), float(tt))
+        events.append((n, t_star, f_star, t[n + 1], t[n] - t_star, span))
+    if not events:
         return t, f
-    n = int(hit[0])
-    rise = contact[n] - contact[n - 1]
-    w = 1.0 if rise <= 0 else (threshold - contact[n - 1]) / rise
-    w = float(np.clip(w, 1e-6, 1.0))  # after t_{n-1}: the times stay increasing
-    t_star = t[n - 1] + w * (t[n] - t[n - 1])
-    f_star = f[n - 1] + w * (f[n] - f[n - 1])
-    s = t[n] - t_star
-    span = max(max(taper, 1) * (t[n] - t[n - 1]), float(taper_time))
-    # a weight continuous in the times, so that T moving with the parameters moves the curve
-    # continuously too
-    post_t = t[n + 1:] - s * np.clip(1.0 - (t[n + 1:] - t[n + 1]) / span, 0.0, 1.0)
+
+    def moved(x):
+        # every shift whose start x has reached, each tapering linearly over its span (a
+        # weight continuous in the times, so that a span moving with the parameters moves
+        # the curve continuously too)
+        x = np.asarray(x, float)
+        out = x.copy()
+        for _, _, _, t0, s, span in events:
+            out -= np.where(x >= t0, s * np.clip(1.0 - (x - t0) / span, 0.0, 1.0), 0.0)
+        return out
+
     # the drop as a smooth step S(x) = 3x² - 2x³ (DROP_POINTS inside it): every sample's force
     # is then continuously differentiable in t*, where a straight drop has a kink wherever
     # a sample meets either end of it (and the minimum found sits on one)
     x = np.arange(1, DROP_POINTS + 1) / (DROP_POINTS + 1)
-    drop_t = t_star + (post_t[0] - t_star) * x
-    drop_f = f_star + (f[n + 1] - f_star) * x * x * (3.0 - 2.0 * x)
-    return (np.concatenate([t[:n], [t_star], drop_t, post_t]),
-            np.concatenate([f[:n], [f_star], drop_f, f[n + 1:]]))
+    ts, fs, i = [], [], 0
+    for n, t_star, f_star, t0, _, _ in events:
+        a, b = float(moved(t_star)), float(moved(t0))
+        ts += [moved(t[i:n]), [a], a + (b - a) * x]
+        fs += [f[i:n], [f_star], f_star + (f[n + 1] - f_star) * x * x * (3.0 - 2.0 * x)]
+        i = n + 1
+    ts.append(moved(t[i:]))
+    fs.append(f[i:])
+    return np.concatenate(ts), np.concatenate(fs)
 
 
 def _plain(scene: Mapping) -> dict:
@@ -227,24 +257,29 @@ class SceneModel:
         sim = Simulation.from_scene(s, motion=TableMotion(self.times, self.displacement, offset=depth0))
         n = np.asarray(sim.needle.n, float)
         ts, ds, fs = [0.0], [0.0], [0.0]  # the tissue at rest, the tip at the first sample's depth
-        cs, ps = [0.0], [0.0]
+        cs, ps = [0.0], [0]
         column = self.force
+        # every contact that punctures, the surface's and the interfaces', top first
+        lcm = sim.lcm
+        contacts = ([lcm.contact] if lcm.contact is not None else []) + list(lcm.interfaces)
 
         def row(r: dict) -> None:
             ts.append(r["t"])
+            ps.append(sum(ct.punctured for ct in contacts))
             ds.append(r["tip_depth"] - depth0)
             cs.append(r.get("contact_force", 0.0))
-            ps.append(r.get("punctured", 0))
             if column == "bottom_force":
                 fs.append(-(r["bottom_force_x"] * n[0] + r["bottom_force_y"] * n[1]))
             else:
                 fs.append(r[column])
         sim.run(on_step=row)
         t, d, f = np.array(ts), np.array(ds), np.array(fs)
-        threshold = float(s.get("puncture", {}).get("force", 0.0))
-        if threshold > 0 and self.force == "needle_force":
-            taper = self.release_taper(s, t, d, np.array(ps))
-            t2, f2 = release_within_step(t, f, np.array(cs), np.array(ps), threshold, taper_time=taper)
+        count = np.array(ps)
+        if self.force == "needle_force" and count[-1] > 0:
+            # the contacts puncture in their order along the path: the j-th is contacts[j]
+            thresholds = [ct.puncture_force for ct in contacts if ct.punctured]
+            tapers = [self.release_taper(s, t, d, (count > j).astype(float)) for j in range(len(thresholds))]
+            t2, f2 = release_within_step(t, f, np.array(cs), count, thresholds, taper_time=tapers)
             return t2, np.interp(t2, t, d), f2
         return t, d, f
 

@@ -274,7 +274,12 @@ class Scene(dict):
         self.notes: list[str] = []
 
     def get_value(self, dotted: str):
+        """A value by its dotted key: ``section.key``, or ``section.key[i]`` for an element of
+        a list (as ``--params`` names them)."""
         sec, key = dotted.split(".", 1)
+        if key.endswith("]") and "[" in key:
+            name, index = key[:-1].split("[", 1)
+            return self[sec][name][int(index)]
         return self[sec][key]
 
 

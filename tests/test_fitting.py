@@ -19,7 +19,9 @@ import numpy as np
 import pytest
 
 from needle_dolfinx import cli, fitting, scene as sc
-from needle_dolfinx.calibration import ForwardRuns, compare_recording, fit_recording
+from needle_dolfinx.calibration import (ForwardRuns, ParamsError, apply_params, compare_recording,
+                                        fit_recording, parse_params)
+from needle_dolfinx.geometry.needle import TableMotion
 from needle_dolfinx.simulation import Simulation
 
 FULL = os.environ.get("NEEDLE_FULL") == "1"
@@ -299,6 +301,129 @@ def test_puncture_release_located_within_its_step():
     assert jump < 0.02, jump
     t, f, c, p = stepped(1.0)
     assert fitting.release_within_step(t, f, c, 0 * p, 1.0)[1] is f  # no puncture: unchanged
+
+
+def test_two_punctures_each_released_within_its_step():
+    # the stand-in above with a second contact (a layer interface): after the first release
+    # the force relaxes as g; from tc2 a second contact ramps at k2 N/s on top of it until
+    # F_2, released in the next step to h(t - t_n2). Both thresholds swept through steps at
+    # once: each drop starts at its own crossing, no sample jumps
+    dt, k, tc, k2, tc2 = 0.004, 50.0, 0.1, 30.0, 0.4
+
+    def g(tau):
+        return 0.3 + 0.4 * np.exp(-tau / 0.05)
+
+    def h(tau):
+        return 0.2 + 0.5 * np.exp(-tau / 0.05)
+
+    def stepped(f1, f2):
+        t = dt * np.arange(300)
+        c1 = k * np.maximum(0.0, t - tc)
+        n1 = int(np.flatnonzero(c1 >= f1)[0])
+        c2 = k2 * np.maximum(0.0, t - tc2)
+        n2 = int(np.flatnonzero(c2 >= f2)[0])
+        f = np.where(t <= t[n1], c1, g(t - t[n1]) + c2)
+        f[n2 + 1:] = h(t[n2 + 1:] - t[n2])
+        c = np.where(t <= t[n1], c1, np.where(t <= t[n2], c2, 0.0))
+        return t, f, c, (t >= t[n1]).astype(float) + (t >= t[n2])
+
+    def exact(ts, f1, f2):
+        s1, s2 = tc + f1 / k, tc2 + f2 / k2
+        x1, x2 = np.clip((ts - s1) / dt, 0.0, 1.0), np.clip((ts - s2) / dt, 0.0, 1.0)
+        c2 = k2 * np.maximum(0.0, ts - tc2)
+        d1 = f1 + (g(dt) + k2 * max(0.0, s1 + dt - tc2) - f1) * x1 * x1 * (3.0 - 2.0 * x1)
+        d2 = g(s2 - s1) + f2 + (h(dt) - g(s2 - s1) - f2) * x2 * x2 * (3.0 - 2.0 * x2)
+        return np.select([ts < s1, ts < s1 + dt, ts < s2, ts < s2 + dt],
+                         [k * np.maximum(0.0, ts - tc), d1, g(ts - s1) + c2, d2], h(ts - s2))
+
+    ts = np.sort(np.random.default_rng(1).uniform(0.0, 1.0, 400))
+    err, jump, prev = 0.0, 0.0, None
+    for f1, f2 in zip(np.linspace(1.0, 1.0 + 3 * k * dt, 151), np.linspace(3.0, 3.0 + 3 * k2 * dt, 151)):
+        t, f, c, p = stepped(f1, f2)
+        t2, f2s = fitting.release_within_step(t, f, c, p, [f1, f2])
+        assert np.all(np.diff(t2) > 0)
+        sampled = np.interp(ts, t2, f2s)
+        err = max(err, np.abs(sampled - exact(ts, f1, f2)).max())
+        if prev is not None:
+            jump = max(jump, np.abs(sampled - prev).max())
+        prev = sampled
+    assert err < 0.04, err
+    # per trial t1* moves 80 µs and t2* 133 µs: a sample in a drop moves by at most
+    # 1.5 × (its size, < 3.3 N) × 133 µs / 4 ms; a whole-step drop would jump by all of it
+    assert jump < 0.17, jump
+
+
+def test_the_surface_and_an_interface_puncture_each_located_in_the_series():
+    # a blunt tip punctures the surface at 0.03 N, then a layer interface 6 mm down at
+    # 0.05 N: the series has each drop starting at its own crossing, found here on the
+    # simulator's own rows (the contact force between the two steps around each threshold)
+    extra = ["mesh.width=0.04", "mesh.height=0.03", "mesh.x_contact=0.02", "mesh.h_path=0.5e-3",
+             "layers.depths=[0.006]", "layers.cutting_force=[0.02, 0.01]",
+             "layers.puncture_force=[0.03, 0.05]", "friction.law=none", "tissue.c=2e3"]
+    t = np.linspace(0.0, 3.0, 301)
+    d = np.interp(t, [0.0, 3.0], [0.0, 0.009])  # 3 mm/s from 0.5 mm above
+    scene = sc.load("fast.toml", extra + ["needle.depth0=-0.0005"])
+    t2, _, f2 = fitting.SceneModel(scene, t, d).series({})
+    rows = []
+    Simulation.from_scene(fitting.SceneModel(scene, t, d).run_scene({}),
+                          motion=TableMotion(t, d, offset=-0.0005)).run(on_step=rows.append)
+    ts = np.array([0.0] + [r["t"] for r in rows])
+    fc = np.array([0.0] + [r["contact_force"] for r in rows])
+    found = []
+    for lo, thr in [(0, 0.03), (None, 0.05)]:
+        start = lo if lo is not None else found[-1][0] + 2
+        k = start + int(np.flatnonzero(fc[start:] >= thr)[0])
+        t_star = ts[k - 1] + (thr - fc[k - 1]) / (fc[k] - fc[k - 1]) * (ts[k] - ts[k - 1])
+        found.append((k, t_star))
+        assert np.isclose(t2, t_star, rtol=0, atol=1e-12).any(), (thr, t_star)
+    assert found[1][0] > found[0][0] + 20  # two punctures, well apart
+    assert np.all(np.diff(t2) > 0) and f2.max() < 0.05 + 0.02 + 1e-9
+
+
+LAYERED_PUNCTURE = ["mesh.width=0.04", "mesh.height=0.03", "mesh.x_contact=0.02", "mesh.h_path=0.5e-3",
+                    "layers.depths=[0.006]", "layers.cutting_force=[0.02, 0.01]",
+                    "layers.puncture_force=[0.03, 0.05]", "friction.law=none", "tissue.c=2e3"]
+
+
+def test_a_list_element_as_a_fitted_key():
+    scene = sc.load("fast.toml", LAYERED_PUNCTURE)
+    (p,) = parse_params("layers.puncture_force[1]=0.01:0.5", scene)
+    assert (p.key, p.start, p.lower, p.upper, p.scaling) == ("layers.puncture_force[1]", 0.05, 0.01, 0.5, "log")
+    new = apply_params(scene, {"layers.puncture_force[1]": 0.07})
+    assert new["layers"]["puncture_force"] == [0.03, 0.07] and scene["layers"]["puncture_force"] == [0.03, 0.05]
+    assert sc.from_dict(new).get_value("layers.puncture_force[1]") == 0.07
+    for spec, words in [("layers.puncture_force[2]", ["has 2 value(s)"]),
+                        ("tissue.E[0]", ["tissue.E is not a list"]),
+                        ("layers.puncture_force[x]", ["section.key[i]"])]:
+        with pytest.raises(ParamsError) as e:
+            parse_params(spec, scene)
+        assert "\n" not in str(e.value) and all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_fit_of_an_interface_puncture_force(tmp_path):
+    # the blunt needle through the surface and an interface 6 mm down (puncture at 0.08 N)
+    # at 1.5 mm/s, held, pulled back; the interface's puncture and cutting forces, two list
+    # elements, from 30 % and 40 % off: both within 3 % and 3 standard errors
+    rng = np.random.default_rng(21)
+    dt = (1.0 + 0.3 * rng.uniform(-1, 1, 800)) / 100.0
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    t = t[t <= 7.0]
+    d = np.interp(t, [0.0, 5.5, 6.0, 7.0], [0.0, 0.00825, 0.00825, 0.006])
+    layered = [x.replace("0.05]", "0.08]") for x in LAYERED_PUNCTURE] + ["needle.depth0=-0.0005"]
+    truth = sc.load("fast.toml", layered)
+    f = fitting.SceneModel(truth, t, d).simulate({})
+    write_recording(tmp_path / "l.csv", t, d, f, rng, offset=0.01)
+    start = sc.load("fast.toml", layered + ["layers.puncture_force=[0.03, 0.056]",
+                                            "layers.cutting_force=[0.02, 0.014]"])
+    keys = "layers.puncture_force[1]=0.01:0.5,layers.cutting_force[1]=0.001:0.1"
+    res, _ = fit_recording(tmp_path / "l.csv", COLUMNS, start, keys, fitting.scene_factory(), out=tmp_path / "fit",
+                           jobs=2, figure=False)
+    assert res.status == "converged", res.message
+    for k, v in [("layers.puncture_force[1]", 0.08), ("layers.cutting_force[1]", 0.01)]:
+        se = res.std_errors[k]
+        assert abs(res.params[k] / v - 1) < 0.03 and abs(res.params[k] - v) < 3 * se, (k, res.params[k], se)
+    fitted = tomllib.loads((tmp_path / "fit" / "fitted.toml").read_text())
+    assert fitted["layers"]["puncture_force"] == [0.03, pytest.approx(res.params["layers.puncture_force[1]"])]
 
 
 # -- the needle force of the puncture scene ----------------------------------------------------

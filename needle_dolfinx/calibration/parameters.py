@@ -12,6 +12,7 @@ The optimizer works on scaled variables z, one per parameter p:
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Mapping
 
@@ -82,15 +83,44 @@ def _number(text: str, key: str, which: str) -> float:
     return v
 
 
-def _scene_value(scene: Mapping, key: str):
+#: ``name[i]``: the i-th value of a list-valued key (``layers.puncture_force[1]``).
+_ELEMENT = re.compile(r"^(\w+)\[(\d+)\]$")
+
+
+def split_key(key: str) -> tuple[str, str, int | None]:
+    """``section.key`` or ``section.key[i]`` -> (section, key, i or None).
+
+    Raises:
+        ParamsError: not of either form.
+    """
     if key.count(".") != 1:
-        raise ParamsError(f"--params {key!r}: expected a scene key section.key (e.g. tissue.E)")
+        raise ParamsError(f"--params {key!r}: expected a scene key section.key (e.g. tissue.E) or "
+                          f"section.key[i] (an element of a list, e.g. layers.puncture_force[1])")
     sec, name = key.split(".")
+    m = _ELEMENT.match(name)
+    if m:
+        return sec, m.group(1), int(m.group(2))
+    if "[" in name or "]" in name:
+        raise ParamsError(f"--params {key!r}: an element of a list is section.key[i], i = 0, 1, ...")
+    return sec, name, None
+
+
+def _scene_value(scene: Mapping, key: str):
+    sec, name, index = split_key(key)
     if sec not in scene or not isinstance(scene[sec], Mapping):
         raise ParamsError(f"--params {key}: unknown section [{sec}]; sections are {', '.join(scene)}")
     if name not in scene[sec]:
         raise ParamsError(f"--params {key}: unknown key; [{sec}] has {', '.join(scene[sec])}")
     v = scene[sec][name]
+    if index is not None:
+        if not isinstance(v, (list, tuple)):
+            raise ParamsError(f"--params {key}: {sec}.{name} is not a list ({v!r})")
+        if index >= len(v):
+            raise ParamsError(f"--params {key}: {sec}.{name} has {len(v)} value(s) ({v!r}); "
+                              f"give them all in the scene first")
+        v = v[index]
+        if isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)  # a list of numbers written with integers
     if isinstance(v, bool) or not isinstance(v, float):
         kind = ("an integer setting" if isinstance(v, int) and not isinstance(v, bool)
                 else f"not a number ({type(v).__name__} {v!r})")
@@ -166,7 +196,12 @@ def apply_params(scene: Mapping[str, Mapping], params: Mapping[str, float]) -> d
     """
     new = {sec: dict(keys) for sec, keys in scene.items()}
     for dotted, value in params.items():
-        sec, key = dotted.split(".", 1)
-        new[sec][key] = float(value)
+        sec, key, index = split_key(dotted)
+        if index is None:
+            new[sec][key] = float(value)
+        else:
+            values = [float(x) if isinstance(x, int) and not isinstance(x, bool) else x for x in new[sec][key]]
+            values[index] = float(value)
+            new[sec][key] = values
     return new
 
