@@ -474,6 +474,20 @@ def test_puncture_fit_recovers_four_parameters(tmp_path):
     assert 0.015 < m["nrmse"] < 0.025 and abs(m["puncture_time_error_s"]) < 0.05, m
 
 
+def test_puncture_fit_with_the_surface_position_unknown(tmp_path):
+    # the recording of the reduced test above, the needle's start fitted too: the tip's
+    # height above the surface is rarely known to better than a millimetre; from 0.5 mm off
+    near = PUNCTURE_COARSE + ["needle.depth0=-0.002"]
+    truth, _ = puncture_recording(tmp_path / "p.csv", near, np.random.default_rng(8), 12.0)
+    start = sc.load("puncture.toml", PUNCTURE_COARSE + ["needle.depth0=-0.0025"]
+                    + [f"{k}={truth.get_value(k) * s!r}" for k, s in zip(KEYS4, FACTORS4)])
+    res, _ = fit_recording(tmp_path / "p.csv", COLUMNS, start, ",".join(KEYS4) + ",needle.depth0=-0.005:0",
+                           fitting.scene_factory(), out=tmp_path / "fit", jobs=2, figure=False)
+    check_recovery(res, truth)
+    v, se = res.params["needle.depth0"], res.std_errors["needle.depth0"]
+    assert abs(v + 0.002) < 3 * se and se < 2e-5, (v, se)  # within 3 errors, the errors ~µm
+
+
 @pytest.mark.skipif(not FULL, reason="NEEDLE_FULL=1: 4 parameters of the puncture scene at its resolution")
 def test_puncture_fit_recovers_four_parameters_full(tmp_path):
     truth, _ = puncture_recording(tmp_path / "p.csv", [], np.random.default_rng(9), 31.0)
