@@ -269,7 +269,7 @@ class SceneModel:
             ds.append(r["tip_depth"] - depth0)
             cs.append(r.get("contact_force", 0.0))
             if column == "bottom_force":
-                fs.append(-(r["bottom_force_x"] * n[0] + r["bottom_force_y"] * n[1]))
+                fs.append(-sum(r[f"bottom_force_{c}"] * n[i] for i, c in enumerate("xyz"[:n.size])))
             else:
                 fs.append(r[column])
         sim.run(on_step=row)

@@ -102,6 +102,25 @@ def test_force_sampled_at_the_measured_times_and_the_bottom_force(truth):
     np.testing.assert_allclose(bottom[hold], f[hold], rtol=0.01)
 
 
+def test_bottom_force_along_the_axis_in_3d():
+    # a tilted needle in a coarse 3D box: the bottom's reaction along the axis, -(R · n),
+    # takes all three components (z is up in 3D)
+    scene = sc.from_dict({"mesh": {"dim": 3, "h": 0.016, "h_path": 0.004}, "time": {"dt": 0.02},
+                          "needle": {"tilt_deg": 20.0}, "output": {"interval": 0.0, "figures": False}})
+    t = np.linspace(0.0, 1.0, 51)
+    d = 0.013 * t
+    ts, _, fs = fitting.SceneModel(scene, t, d, force="bottom_force").series({})
+    rows = []
+    sim = Simulation.from_scene(fitting.SceneModel(scene, t, d).run_scene({}),
+                                motion=TableMotion(t, d, offset=scene["needle"]["depth0"]))
+    sim.run(on_step=rows.append)
+    n = np.asarray(sim.needle.n, float)
+    assert n.size == 3 and abs(n[2]) > 0.9 and abs(n[0]) > 0.3  # 20° off the vertical
+    ref = [-(r["bottom_force_x"] * n[0] + r["bottom_force_y"] * n[1] + r["bottom_force_z"] * n[2]) for r in rows]
+    assert max(abs(x) for x in ref) > 1e-3
+    np.testing.assert_allclose(fs[1:], ref, rtol=0, atol=1e-12)
+
+
 def test_coarse_model_resolution():
     t = np.linspace(0.0, 1.0, 11)
     m = fitting.SceneModel(short_scene(["mesh.h_path=0.002"]), t, 0.01 * t, coarse=True)
