@@ -358,6 +358,10 @@ def _add_fit(sub) -> None:
                    help="search on a mesh and time step twice as coarse, finish with one run at the scene's")
     p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="processes for the forward runs (default: the core count)")
+    p.add_argument("--diff-step", type=float, default=1e-3, metavar="H",
+                   help="the Jacobian's difference step in the scaled parameters (a relative change for "
+                        "moduli and forces; default 1e-3); larger where fit.json's jacobian_check says the "
+                        "simulated force is rough")
     p.set_defaults(func=cmd_fit)
 
 
@@ -393,17 +397,21 @@ def cmd_fit(args) -> int:
     from needle_dolfinx.calibration import fit_recording
     if args.jobs is not None and args.jobs < 1:
         return _fail(f"--jobs {args.jobs}: must be >= 1")
+    if not 0 < args.diff_step < 1:  # also NaN
+        return _fail(f"--diff-step {args.diff_step!r}: must be in (0, 1)")
     try:
         scene, factory = _calibration(args, args.scene)
         res, folder = fit_recording(args.recording, args.columns, scene, args.params, factory,
                                     out=args.out, quick=args.quick, jobs=args.jobs,
-                                    overwrite=args.overwrite, tare_mode=args.tare)
+                                    overwrite=args.overwrite, tare_mode=args.tare, diff_step=args.diff_step)
     except _input_errors() as e:
         return _fail(str(e))
     for k, v in res.params.items():
         print(f"{k} = {v:.6g} ± {res.std_errors[k]:.3g}")
     print(f"{res.status}: rmse {res.rmse_N:.4g} N (nrmse {res.nrmse:.3g}), {res.n_simulations} simulations "
           f"({res.n_failed} failed), {res.wall_s:.1f} s -> {folder}")
+    for w in res.warnings:
+        _say(f"{PROG}: warning: {w}")
     return EXIT_OK if res.status != "failed" else EXIT_FAILED
 
 

@@ -134,6 +134,19 @@ class BiasedCurve(NeedleCurve):
         return super().simulate(p)
 
 
+class RoughCurve(NeedleCurve):
+    """The curve with a ripple in contact.k at the scale of a 1e-3 relative step (as a
+    stick-slip pattern that reorders would give): 2 mN × sin(2π ln k / 1.7e-3) while the
+    tip is in the tissue."""
+
+    resolution = {"model": "analytic needle curve, rough in contact.k"}
+
+    def simulate(self, params) -> np.ndarray:
+        k = {**self.fixed, **params}["contact.k"]
+        ripple = 2e-3 * np.sin(2 * np.pi * np.log(k) / 1.7e-3)
+        return super().simulate(params) + np.where(self.x > 0, ripple, 0.0)
+
+
 def factory(scene, times, displacement, *, coarse: bool = False) -> NeedleCurve:
     """The ModelFactory of the analytic curve: the scene's values are the model's."""
     fixed = {}

@@ -540,3 +540,21 @@ def test_the_tare_error_in_the_standard_errors():
     np.testing.assert_allclose(se, spread, rtol=0.05)
     # the amplitude of the decaying term, which an offset resembles most: measured 0.65
     assert plain[1] < 0.75 * spread[1], (plain, spread)
+
+
+def test_the_jacobian_check_names_a_parameter_the_model_is_rough_in(recording):
+    # smooth model: every column the same at steps 1e-3 and 2e-3 (O(h²) apart); a ripple in
+    # contact.k at the step's scale: that column alone differs, with one line saying so
+    from needle_curve import RoughCurve
+    r = recording
+    pars = parse_params(",".join(KEYS4), scene_with())
+    smooth = fit(NeedleCurve(r["t"], r["disp"]), r["t"], r["force"], pars, jobs=1, smoothing=())
+    assert max(smooth.jacobian_check.values()) < 0.05, smooth.jacobian_check
+    assert not any("Jacobian column" in w for w in smooth.warnings), smooth.warnings
+    rough = fit(RoughCurve(r["t"], r["disp"]), r["t"], r["force"], pars, jobs=1, smoothing=(), max_nfev=5)
+    assert rough.jacobian_check["contact.k"] > 0.2, rough.jacobian_check
+    assert all(rough.jacobian_check[k] < 0.05 for k in KEYS4 if k != "contact.k"), rough.jacobian_check
+    lines = [w for w in rough.warnings if "Jacobian column" in w]
+    assert len(lines) == 1 and lines[0].startswith("contact.k:") and "\n" not in lines[0], rough.warnings
+    data = rough.as_dict()
+    assert data["warnings"] == rough.warnings and set(data["jacobian_check"]) == set(KEYS4)

@@ -200,9 +200,11 @@ def test_cli_fit_quick_then_compare(truth, tmp_path):
     write_recording(tmp_path / "a.csv", t, d, f, np.random.default_rng(5))
     sets = [a for s in SHORT + ["tissue.E=26000.0"] for a in ("--set", s)]
     r = run_cli(["fit", "a.csv", "--columns", COLUMNS, "--scene", "fast.toml", *sets,
-                 "--params", "tissue.E", "--quick", "--jobs", "1"], tmp_path)
+                 "--params", "tissue.E", "--quick", "--jobs", "1", "--diff-step", "2e-3"], tmp_path)
     assert r.returncode == 0, r.stderr
     folder = tmp_path / "results" / "fit-a"
+    assert json.loads((folder / "fit.json").read_text())["optimizer"]["diff_step"] == 2e-3
+    assert all(line.startswith("needle-dolfinx: warning: ") for line in r.stderr.splitlines()), r.stderr
     data = json.loads((folder / "fit.json").read_text())
     res = data["resolution"]
     assert res["quick"] and res["search"]["mesh.h"] == 0.008 and res["final"]["mesh.h"] == 0.004
@@ -236,6 +238,8 @@ def test_cli_fit_quick_then_compare(truth, tmp_path):
     (["--params", "tissue.E", "--set", "tissue.E=-1"], ["tissue.E"]),
     (["--params", "tissue.E", "--simulated-force", "stress"], ["--simulated-force", "friction_total"]),
     (["--params", "tissue.E", "--jobs", "0"], ["--jobs"]),
+    (["--params", "tissue.E", "--diff-step", "0"], ["--diff-step", "(0, 1)"]),
+    (["--params", "tissue.E", "--diff-step", "nan"], ["--diff-step"]),
     (["--params", "tissue.E", "--set", "needle.depth0=-0.02"], ["never brings the tip"]),
     (["--params", "tissue.E", "--rec", "nan"], ["NaN"]),
     (["--params", "tissue.E", "--rec", "time"], ["strictly increasing"]),

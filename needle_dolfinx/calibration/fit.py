@@ -69,6 +69,11 @@ class FitResult:
         simulated: the final model's force at the sample times, N.
         measured: the measured force fitted, N.
         optimizer: nfev, njev, cost, optimality of least_squares.
+        jacobian_check: key -> the relative change of its Jacobian column between the
+            difference step and :data:`CHECK_FACTOR` times it (:func:`fit`'s
+            ``check_jacobian``); small for a model smooth at that scale.
+        warnings: one line each: what makes the result less trustworthy (a rough model,
+            a parameter on a bound, a rank-deficient Jacobian).
     """
 
     parameters: list[FitParameter]
@@ -96,6 +101,8 @@ class FitResult:
     measured: np.ndarray = field(repr=False)
     optimizer: dict = field(default_factory=dict)
     failures: list = field(default_factory=list)
+    jacobian_check: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
 
     @property
     def keys(self) -> list[str]:
@@ -123,6 +130,8 @@ class FitResult:
             "at_bounds": self.at_bounds, "jacobian_rank": self.rank,
             "residual_lag1_autocorrelation": num(self.lag1),
             "optimizer": self.optimizer, "failures": self.failures,
+            "jacobian_check": {k: num(v) for k, v in self.jacobian_check.items()},
+            "warnings": self.warnings,
         }
 
 
@@ -276,6 +285,26 @@ def _search(model, parameters, t, measured, z0, jobs, context, diff_step, centra
     return res, prob, runs, sim, stages
 
 
+def _jacobian_check(model, parameters, t, measured, z, prob, jobs, context):
+    """Each Jacobian column's relative change between the fit's step and CHECK_FACTOR times it.
+
+    Returns:
+        (key -> ||J_h - J_ch|| / ||J_ch|| (inf where a column is zero at the larger step
+        only, 0 where both are), the runs made).
+    """
+    runs = ForwardRuns(model, measured.size, jobs, context)
+    with runs:
+        wide = _Problem(runs, parameters, t, measured, CHECK_FACTOR * prob.h, prob.penalty, prob.central)
+        wide.set_width(prob.width)
+        J_wide = wide.jacobian(z)
+    J = prob.last_jac[2]
+    out = {}
+    for j, par in enumerate(parameters):
+        a, b = np.linalg.norm(J[:, j] - J_wide[:, j]), np.linalg.norm(J_wide[:, j])
+        out[par.key] = float(a / b) if b > 0 else (0.0 if a == 0 else math.inf)
+    return out, runs
+
+
 def _space_mapping(model, coarse, parameters, t, measured, z_c, jobs, context, diff_step, central,
                    widths, iterations, xtol, gtol, max_nfev):
     """Correct a coarse model's solution for the coarse model's own bias (``--quick``).
@@ -333,6 +362,13 @@ def _space_mapping(model, coarse, parameters, t, measured, z_c, jobs, context, d
     return best[1], best[2], fine, extract, history
 
 
+#: The second difference step of the Jacobian check, in units of the first.
+CHECK_FACTOR = 2.0
+
+#: A Jacobian column that changes by more than this (relative) between the two steps is
+#: reported: the model is rough at the difference step, the standard errors unreliable.
+ROUGH = 0.2
+
 #: The relative tolerances (ftol, xtol) of the space mapping's extractions: a fit of the
 #: coarse model to a noise-free fine curve, needed to well within the standard errors
 #: (0.1-0.6 % on the puncture scene), not to the search's 1e-8.
@@ -352,7 +388,8 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         smoothing: tuple[float, ...] | None = None, final_width: float = 0.0,
         diff_step: float = 1e-3, central: bool = True, max_nfev: int = 60,
         ftol: float = 1e-8, xtol: float = 1e-8, gtol: float = 1e-8,
-        context: str = "spawn", tare_samples: int = 0, mapping: int = 2) -> FitResult:
+        context: str = "spawn", tare_samples: int = 0, mapping: int = 2,
+        check_jacobian: bool = True) -> FitResult:
     """Fit a forward model's parameters to a measured force curve.
 
     Args:
@@ -392,6 +429,13 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
             to 0.58 % (docs/design.md, "Calibration").
         mapping: ``--quick``'s space-mapping iterations (0: the search's solution, one run
             of ``model`` there).
+        check_jacobian: at the solution, take the Jacobian again with :data:`CHECK_FACTOR`
+            times the step (2k more runs of the search model) and report each column's
+            relative change (``jacobian_check``), with a warning where it exceeds
+            :data:`ROUGH`: a forward model rough at the scale of the step (events that
+            move by whole steps, a stick-slip pattern that reorders) gives finite
+            differences that do not estimate its slope, and standard errors that mean
+            nothing.
 
     Returns:
         The :class:`FitResult`.
@@ -446,6 +490,21 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
                                  "coarse_runs": extract.n_runs, "history": mapped}
     if sim is None:
         return failed("the forward run at the solution failed", z, None)
+    check: dict = {}
+    warnings: list = []
+    if check_jacobian:
+        check, runs_c = _jacobian_check(searcher, parameters, t, measured, np.asarray(res.x, float),
+                                        prob, jobs, context)
+        n_sim += runs_c.n_runs
+        rounds += runs_c.n_rounds
+        n_fail += runs_c.n_failed
+        failures += runs_c.failures
+        for key, rel in check.items():
+            if not rel <= ROUGH:
+                warnings.append(f"{key}: its Jacobian column changes by {rel:.0%} between difference steps "
+                                f"{diff_step:g} and {CHECK_FACTOR * diff_step:g}: the simulated force is rough "
+                                f"in it at that scale and its standard error is unreliable (a larger "
+                                f"--diff-step, or a smoother model, e.g. friction.law = \"tanh\")")
     g = goodness(measured, sim)
     aic, bic = information_criteria(g["ssr"], measured.size, k)
     p = prob.point(z)
@@ -455,6 +514,10 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
                                    offset_samples=int(tare_samples))
     at_bounds = [par.key for par, zj, a, b in zip(parameters, z, prob.zlo, prob.zhi)
                  if np.isclose(zj, a, rtol=0, atol=1e-6) or np.isclose(zj, b, rtol=0, atol=1e-6)]
+    warnings += [f"{key}: on a bound of the fit; its standard error is unreliable" for key in at_bounds]
+    if rank < k:
+        warnings.append(f"the Jacobian has rank {rank} < {k}: some parameters are not identifiable "
+                        f"from this recording (infinite standard errors)")
     if res.status > 0:
         status, msg = "converged", res.message
     elif res.status == 0:
@@ -472,4 +535,4 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
                                 "jobs": runs.jobs,
                                 "rounds": rounds,
                                 "stages": stages},
-                     failures=failures)
+                     failures=failures, jacobian_check=check, warnings=warnings)
