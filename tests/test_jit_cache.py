@@ -1,9 +1,10 @@
 """A stop during FFCx's compilation leaves the JIT cache usable.
 
 FFCx claims a module with ``<module>.c`` and marks it built with ``<module>.c.cached``; a
-stopped compilation left the first without the second, and every later run waited 10 s
-for it and failed with a TimeoutError. Expected values: the cache's files as FFCx names
-them, and a second run in the same cache that completes.
+compilation stopped by a signal leaves the first without the second unless the command
+marks it failed, and a later run then waits 10 s for it and fails with a TimeoutError.
+Expected values: the cache's files as FFCx names them, and a second run in the same cache
+that completes.
 """
 from __future__ import annotations
 
