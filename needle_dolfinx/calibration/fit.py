@@ -254,12 +254,13 @@ class _Problem:
 
 
 def _search(model, parameters, t, measured, z0, jobs, context, diff_step, central, widths, final,
-            max_nfev, ftol, xtol, gtol):
-    """The continuation stages of least squares, then the Jacobian at the solution.
+            max_nfev, ftol, xtol, gtol, check):
+    """The continuation stages of least squares, then the Jacobian at the solution (and, with
+    ``check``, :func:`_jacobian_check` there, in the same pool).
 
     Returns:
         (the last stage's least_squares result or None when the start failed, the problem,
-        the runs, the force at the solution, the stages' summaries).
+        the runs, the force at the solution, the stages' summaries, the Jacobian check).
     """
     runs = ForwardRuns(model, measured.size, jobs, context)
     scale = float(np.max(np.abs(measured))) or 1.0
@@ -267,7 +268,7 @@ def _search(model, parameters, t, measured, z0, jobs, context, diff_step, centra
     stages = []
     with runs:
         if prob.forces([z0])[0] is None:
-            return None, prob, runs, None, stages
+            return None, prob, runs, None, stages, {}
         z = z0
         for w in list(widths) + [final]:
             prob.set_width(w)
@@ -282,27 +283,28 @@ def _search(model, parameters, t, measured, z0, jobs, context, diff_step, centra
         if prob.last_jac is None or prob.last_jac[0] != z.tobytes() or prob.last_jac[1] != final:
             prob.jacobian(z)
         sim = prob.forces([z])[0]
-    return res, prob, runs, sim, stages
+        checked = _jacobian_check(prob, z) if check else {}
+    return res, prob, runs, sim, stages, checked
 
 
-def _jacobian_check(model, parameters, t, measured, z, prob, jobs, context):
-    """Each Jacobian column's relative change between the fit's step and CHECK_FACTOR times it.
+def _jacobian_check(prob: _Problem, z: np.ndarray) -> dict[str, float]:
+    """Each column's relative change between the Jacobian ``prob`` last took at z and the one
+    with CHECK_FACTOR times its step (same runs, same width).
 
     Returns:
-        (key -> ||J_h - J_ch|| / ||J_ch|| (inf where a column is zero at the larger step
-        only, 0 where both are), the runs made).
+        key -> ||J_h - J_ch|| / ||J_ch|| (inf where a column is zero at the larger step
+        only, 0 where both are).
     """
-    runs = ForwardRuns(model, measured.size, jobs, context)
-    with runs:
-        wide = _Problem(runs, parameters, t, measured, CHECK_FACTOR * prob.h, prob.penalty, prob.central)
-        wide.set_width(prob.width)
-        J_wide = wide.jacobian(z)
+    wide = _Problem(prob.runs, prob.pars, prob.t, prob.m, CHECK_FACTOR * prob.h, prob.penalty, prob.central)
+    wide.set_width(prob.width)
+    J_wide = wide.jacobian(z)
+    assert prob.last_jac is not None and prob.last_jac[0] == z.tobytes()
     J = prob.last_jac[2]
     out = {}
-    for j, par in enumerate(parameters):
+    for j, par in enumerate(prob.pars):
         a, b = np.linalg.norm(J[:, j] - J_wide[:, j]), np.linalg.norm(J_wide[:, j])
         out[par.key] = float(a / b) if b > 0 else (0.0 if a == 0 else math.inf)
-    return out, runs
+    return out
 
 
 def _space_mapping(model, coarse, parameters, t, measured, z_c, jobs, context, diff_step, central,
@@ -451,8 +453,9 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
     final = FINAL_WIDTH * float(np.median(np.diff(t))) if final_width is None else float(final_width)
     z0 = np.array([p.to_z(p.start) for p in parameters])
     searcher = coarse if coarse is not None else model
-    res, prob, runs, sim, stages = _search(searcher, parameters, t, measured, z0, jobs, context,
-                                           diff_step, central, widths, final, max_nfev, ftol, xtol, gtol)
+    res, prob, runs, sim, stages, check = _search(searcher, parameters, t, measured, z0, jobs, context,
+                                                  diff_step, central, widths, final, max_nfev, ftol, xtol,
+                                                  gtol, check_jacobian)
     n_sim, n_fail, failures = runs.n_runs, runs.n_failed, list(runs.failures)
     rounds = runs.n_rounds
     resolution = {"search": dict(getattr(searcher, "resolution", {}) or {}),
@@ -479,9 +482,7 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
             model, coarse, parameters, t, measured, z, jobs, context, diff_step, central,
             widths[-1:], int(mapping), xtol, gtol, max_nfev)
         for r in (fine, extract):
-            n_sim += r.n_runs
-            rounds += r.n_rounds
-            n_fail += r.n_failed
+            n_sim, rounds, n_fail = n_sim + r.n_runs, rounds + r.n_rounds, n_fail + r.n_failed
             failures += r.failures
         if sim is None:
             return failed(f"the final run at the search's solution failed: {fine.failures[0]}", z, None)
@@ -490,21 +491,13 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
                                  "coarse_runs": extract.n_runs, "history": mapped}
     if sim is None:
         return failed("the forward run at the solution failed", z, None)
-    check: dict = {}
     warnings: list = []
-    if check_jacobian:
-        check, runs_c = _jacobian_check(searcher, parameters, t, measured, np.asarray(res.x, float),
-                                        prob, jobs, context)
-        n_sim += runs_c.n_runs
-        rounds += runs_c.n_rounds
-        n_fail += runs_c.n_failed
-        failures += runs_c.failures
-        for key, rel in check.items():
-            if not rel <= ROUGH:
-                warnings.append(f"{key}: its Jacobian column changes by {rel:.0%} between difference steps "
-                                f"{diff_step:g} and {CHECK_FACTOR * diff_step:g}: the simulated force is rough "
-                                f"in it at that scale and its standard error is unreliable (a larger "
-                                f"--diff-step, or a smoother model, e.g. friction.law = \"tanh\")")
+    for key, rel in check.items():
+        if not rel <= ROUGH:
+            warnings.append(f"{key}: its Jacobian column changes by {rel:.0%} between difference steps "
+                            f"{diff_step:g} and {CHECK_FACTOR * diff_step:g}: the simulated force is rough "
+                            f"in it at that scale and its standard error is unreliable (a larger "
+                            f"--diff-step, or a smoother model, e.g. friction.law = \"tanh\")")
     g = goodness(measured, sim)
     aic, bic = information_criteria(g["ssr"], measured.size, k)
     p = prob.point(z)
