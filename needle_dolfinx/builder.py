@@ -29,6 +29,7 @@ from needle_dolfinx.geometry.regions import RegionChain
 from needle_dolfinx.geometry.tissue_box import BoxGeometry, build_tissue_box, needle_axis
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
 from needle_dolfinx.lcm.method import LocalConstraintMethod
+from needle_dolfinx.logs import log
 from needle_dolfinx.motion_table import scene_table_motion
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics import registry
@@ -253,6 +254,9 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
         tissue_mesh, scene``, by name.
     """
     compat.silence_jit()
+    for c in compat.release_stale_jit():
+        log.warning(f"the JIT module {c.name}, claimed over {compat.STALE_JIT_S / 60:.0f} min ago and "
+                    f"never built, marked failed (it compiles afresh)")
     ms, nd, tm, sv = scene["mesh"], scene["needle"], scene["time"], scene["solver"]
     dim = ms["dim"]
     if motion is not None:

@@ -99,12 +99,12 @@ def _unraisable(unraisable) -> None:
     """A stop raised where Python cannot propagate it (a ``__del__``, a weakref or C
     callback: llvmlite's finalizers while numba compiles) would be printed as "Exception
     ignored ... Traceback" and lost. It is kept for the run's next step instead
-    (:func:`needle_dolfinx.output.deliver_later`); outside a run the watcher records it."""
+    (:func:`needle_dolfinx.stops.deliver_later`); outside a run the watcher records it."""
     exc = unraisable.exc_value
     if not isinstance(exc, Interrupted):
         _unraisable.previous(unraisable)  # type: ignore[attr-defined]
         return
-    later = getattr(sys.modules.get("needle_dolfinx.output"), "deliver_later", None)
+    later = getattr(sys.modules.get("needle_dolfinx.stops"), "deliver_later", None)
     if later is not None:
         later(exc)
 
@@ -157,13 +157,13 @@ class _StopWatch:
         name = signal.Signals(signum).name
         if self.signal is None:
             self.signal = name
-        # No import here: the signal may arrive while the main thread imports output (its
-        # numpy), and a module half imported has no deliver yet. Until output defines
-        # deliver no critical section can be open, so the stop is raised at once.
-        deliver = getattr(sys.modules.get("needle_dolfinx.output"), "deliver", None)
+        # No import here: the signal may arrive while the main thread imports the package,
+        # and a module half imported has no deliver yet. Until stops defines deliver no
+        # section can be open, so the stop is raised at once.
+        deliver = getattr(sys.modules.get("needle_dolfinx.stops"), "deliver", None)
         if deliver is None:
             raise Interrupted(name)
-        deliver(Interrupted(name))  # raised now, or after a sequence of collective calls
+        deliver(Interrupted(name))  # raised now, or after collective calls or a compilation
 
     def _watch(self) -> None:
         while True:

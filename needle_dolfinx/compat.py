@@ -76,6 +76,11 @@ def jit_cache_dir() -> Path:
     return Path(jit.get_parameters()["cache_dir"])
 
 
+#: Seconds after which a claimed JIT module that was never built is taken for an orphan
+#: (the largest compilation of this package's forms takes seconds).
+STALE_JIT_S = 600.0
+
+
 def release_unfinished_jit(since: float, cache_dir: Path | None = None) -> list[Path]:
     """Mark as failed the JIT modules whose compilation was stopped in this process.
 
@@ -94,11 +99,35 @@ def release_unfinished_jit(since: float, cache_dir: Path | None = None) -> list[
     Returns:
         The ``.c`` files renamed.
     """
+    return _mark_failed(cache_dir, lambda mtime: mtime >= since - 1.0)
+
+
+def release_stale_jit(older_than: float = STALE_JIT_S, cache_dir: Path | None = None) -> list[Path]:
+    """Mark as failed the JIT modules claimed over ``older_than`` s ago and never built.
+
+    They were left by a process stopped inside FFCx's compilation that did not release them
+    (another program's, or a version of this one without :func:`release_unfinished_jit`);
+    without this, every run that needs one waits 10 s and fails with ``TimeoutError``.
+
+    Args:
+        older_than: the age in seconds of a claim taken for an orphan.
+        cache_dir: the JIT cache (default :func:`jit_cache_dir`).
+
+    Returns:
+        The ``.c`` files renamed.
+    """
+    import time
+    now = time.time()
+    return _mark_failed(cache_dir, lambda mtime: now - mtime > older_than)
+
+
+def _mark_failed(cache_dir: Path | None, claimed) -> list[Path]:
+    """Rename to ``.c.failed`` each ``.c`` without ``.c.cached`` whose mtime ``claimed`` selects."""
     folder = Path(cache_dir) if cache_dir is not None else jit_cache_dir()
     done = []
-    for c in folder.glob("*.c"):
+    for c in sorted(folder.glob("*.c")):
         try:
-            if c.with_suffix(".c.cached").exists() or c.stat().st_mtime < since - 1.0:
+            if c.with_suffix(".c.cached").exists() or not claimed(c.stat().st_mtime):
                 continue
             os.replace(c, c.with_suffix(".c.failed"))
         except OSError:  # gone meanwhile (another process's own cleanup)

@@ -32,7 +32,6 @@ with the same status.
 """
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import errno
 import fcntl
@@ -51,6 +50,7 @@ import numpy as np
 
 from needle_dolfinx import __version__
 from needle_dolfinx.logs import log
+from needle_dolfinx.stops import checkpoint, critical
 
 #: The files a run writes; ``overwrite`` removes these (and only these) from a folder of ours.
 FILES = ("run.json", "scene.toml", "timeseries.csv", "fields.xdmf", "fields.h5", "snapshots.npz",
@@ -163,51 +163,6 @@ def _os_error(path: Path, e: OSError) -> str:
 
 #: The run whose folder is being written, for :func:`record_stop` (one per process).
 _ACTIVE: dict = {}
-
-
-class _Critical:
-    """A stop that arrives inside a sequence of collective calls waits for its end."""
-
-    depth = 0
-    pending: BaseException | None = None
-
-
-@contextlib.contextmanager
-def critical():
-    """Defer stops (:func:`deliver`) to the end of the block: a sequence of collective calls
-    (an XDMF write and its close, an agreement) that one rank must not leave half-way while
-    the other ranks go on, or both would wait for each other for ever."""
-    _Critical.depth += 1
-    try:
-        yield
-    finally:
-        _Critical.depth -= 1
-        if _Critical.depth == 0 and _Critical.pending is not None:
-            exc, _Critical.pending = _Critical.pending, None
-            raise exc
-
-
-def deliver(exc: BaseException) -> None:
-    """Raise ``exc`` (a stop, from a signal handler) now, or at the end of :func:`critical`."""
-    if _Critical.depth > 0:
-        if _Critical.pending is None:
-            _Critical.pending = exc
-        return
-    raise exc
-
-
-def deliver_later(exc: BaseException) -> None:
-    """Keep ``exc`` (a stop that could not be raised where it arrived: inside a finalizer)
-    for the next :func:`checkpoint` or the end of a :func:`critical` block."""
-    if _Critical.pending is None:
-        _Critical.pending = exc
-
-
-def checkpoint() -> None:
-    """Raise a stop kept by :func:`deliver_later` (outside :func:`critical` blocks)."""
-    if _Critical.depth == 0 and _Critical.pending is not None:
-        exc, _Critical.pending = _Critical.pending, None
-        raise exc
 
 
 def versions() -> dict:

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from conftest import reaped
-from needle_dolfinx.compat import release_unfinished_jit
+from needle_dolfinx.compat import STALE_JIT_S, release_stale_jit, release_unfinished_jit
 
 CLI = [sys.executable, "-m", "needle_dolfinx"]
 
@@ -33,6 +33,21 @@ def test_only_the_unfinished_modules_of_this_process_are_marked_failed(tmp_path)
     assert [p.name for p in done] == ["stopped.c"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["built.c", "built.c.cached", "older.c",
                                                           "stopped.c.failed"]
+
+
+def test_only_claims_older_than_the_limit_and_never_built_are_orphans(tmp_path):
+    now = time.time()
+    for name, age, built in [("orphan", STALE_JIT_S + 60, False), ("young", STALE_JIT_S - 60, False),
+                             ("old_built", 10 * STALE_JIT_S, True)]:
+        c = tmp_path / f"{name}.c"
+        c.write_text("x")
+        if built:
+            (tmp_path / f"{name}.c.cached").write_text("")
+        os.utime(c, (now - age, now - age))
+    done = release_stale_jit(cache_dir=tmp_path)
+    assert [p.name for p in done] == ["orphan.c"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old_built.c", "old_built.c.cached",
+                                                          "orphan.c.failed", "young.c"]
 
 
 def unfinished(cache: Path) -> list[Path]:
@@ -74,3 +89,23 @@ def test_repeated_main_calls_keep_no_threads_fds_or_handlers():
     assert watchers() == 0
     after = (len(os.listdir("/proc/self/fd")), signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT))
     assert after == before
+
+
+def test_a_run_finds_an_old_orphaned_module_and_compiles_it_afresh(tmp_path):
+    """A module claimed long ago and never built (its claimant stopped by another program,
+    or by a version that did not release it): FFCx alone waits 10 s and raises TimeoutError."""
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    cmd = CLI + ["run", "fast.toml", "--set", "time.t_end=0.02", "--set", "output.figures=false", "--quiet"]
+    r = subprocess.run(cmd + ["--out", "a"], cwd=tmp_path, env=env, text=True, capture_output=True, timeout=240)
+    assert r.returncode == 0, r.stderr
+    cache = tmp_path / "cache" / "fenics"
+    c = sorted(cache.glob("*.c"))[0]  # one of the modules the run needs, made an orphan
+    for built in cache.glob(c.stem + ".*"):
+        if built != c:
+            built.unlink()
+    old = time.time() - STALE_JIT_S - 60
+    os.utime(c, (old, old))
+    r = subprocess.run(cmd + ["--out", "b"], cwd=tmp_path, env=env, text=True, capture_output=True, timeout=240)
+    assert r.returncode == 0 and "timed out" not in r.stderr, r.stderr
+    assert c.name in r.stderr and "marked failed" in r.stderr, r.stderr
+    assert c.with_suffix(".c.cached").exists()

@@ -215,7 +215,7 @@ def test_stop_signal_at_an_import(tmp_path, module):
 
 FINALIZER = """
 import os, signal, time
-from needle_dolfinx import cli, output
+from needle_dolfinx import cli, stops
 watch = cli._StopWatch()
 class Finalized:
     def __del__(self):
@@ -225,7 +225,7 @@ try:
     Finalized()
     print("past", flush=True)
     for _ in range(5):
-        output.checkpoint()  # as before each step of a run
+        stops.checkpoint()  # as before each step of a run
         time.sleep(0.01)
     print("not stopped")
 except cli.Interrupted as e:
@@ -241,6 +241,47 @@ def test_stop_signal_inside_a_finalizer(tmp_path):
     res = subprocess.run([sys.executable, "-c", FINALIZER], capture_output=True, text=True, timeout=120,
                          cwd=tmp_path)
     assert res.stdout.split("\n")[:2] == ["past", "stopped by SIGTERM"], (res.stdout, res.stderr)
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+
+
+COMPILATION = """
+import os, signal, time
+import numba.core.event as ev
+from needle_dolfinx import cli, stops
+from needle_dolfinx.numerics import kernels
+cli.STOP_GRACE = 60.0  # the main thread, not the watcher, is under test
+watch = cli._StopWatch()
+class SignalInside(ev.Listener):
+    def on_start(self, event):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.3)  # the handler runs here, inside numba's compilation
+    def on_end(self, event):
+        pass
+ev.register("numba:compile", SignalInside())
+def twice(x):
+    return 2.0 * x
+compiled = kernels.jit(twice)
+try:
+    compiled(1.5)
+    print("not stopped")
+except cli.Interrupted as e:
+    print("stopped by", e.signal_name, "with", len(compiled.overloads), "compiled")
+finally:
+    watch.close()
+print("then", compiled(1.5))
+"""
+
+
+@pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba missing")
+def test_stop_signal_inside_a_numba_compilation(tmp_path):
+    """Kept until the compilation has ended (an exception inside it can make the garbage
+    collector free an LLVM object twice), then raised from the call that compiled."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"), NEEDLE_JIT="1")
+    (tmp_path / "compile.py").write_text(COMPILATION)  # numba caches only functions of files
+    res = subprocess.run([sys.executable, str(tmp_path / "compile.py")], capture_output=True, text=True,
+                         timeout=120, cwd=tmp_path, env=env)
+    assert res.stdout.split("\n")[:2] == ["stopped by SIGTERM with 1 compiled", "then 3.0"], (res.stdout,
+                                                                                             res.stderr)
     assert res.returncode == 0 and res.stderr == "", res.stderr
 
 

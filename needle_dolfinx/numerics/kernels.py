@@ -19,12 +19,17 @@ import os
 
 import numpy as np
 
+from needle_dolfinx.stops import hold_during_compilation
+
 try:
     if os.environ.get("NEEDLE_JIT", "1") == "0":
         raise ImportError("disabled by NEEDLE_JIT=0")
     import numba
+    import numba.core.event
 except ImportError:  # the numpy twins do the work
     numba = None
+else:  # a stop signal must not cut llvmlite's hand-over of an object (needle_dolfinx.stops)
+    hold_during_compilation(numba.core.event)
 
 #: True when the compiled loops are in use.
 JIT = numba is not None
