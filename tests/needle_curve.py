@@ -147,6 +147,18 @@ class RoughCurve(NeedleCurve):
         return super().simulate(params) + np.where(self.x > 0, ripple, 0.0)
 
 
+class UnitsCurve(NeedleCurve):
+    """The curve with its parameters given in other units: the model's value of each key
+    is ``UNITS[key]`` times the one passed (e.g. 1e-3 for a force given in mN)."""
+
+    def __init__(self, t, disp, units: dict[str, float], **kw):
+        super().__init__(t, disp, **kw)
+        self.units = dict(units)
+
+    def simulate(self, params) -> np.ndarray:
+        return super().simulate({k: v * self.units.get(k, 1.0) for k, v in params.items()})
+
+
 def factory(scene, times, displacement, *, coarse: bool = False) -> NeedleCurve:
     """The ModelFactory of the analytic curve: the scene's values are the model's."""
     fixed = {}

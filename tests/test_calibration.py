@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import needle_curve
-from needle_curve import SCENE, TRUTH, CoarseCurve, NeedleCurve, write_recording
+from needle_curve import SCENE, TRUTH, CoarseCurve, NeedleCurve, UnitsCurve, write_recording
 from needle_dolfinx.calibration import (ParamsError, ResultsError, apply_params, compare_curves,
                                         compare_recording, detect_puncture, fit, fit_recording,
                                         parse_params, prepare_results_dir, write_compare, write_fit)
@@ -148,6 +148,30 @@ def test_without_continuation_a_far_puncture_is_a_local_minimum(recording):
     start = scene_with(contact__k=1.45, puncture__force=0.6, cutting__force=0.6, friction__K=0.6)
     res = fit(model, r["t"], r["force"], parse_params(",".join(KEYS4), start), jobs=1, smoothing=())
     assert abs(res.params["puncture.force"] / TRUTH["puncture.force"] - 1) > 0.2
+
+
+@pytest.mark.parametrize("units", [{"puncture.force": 1e-6}, {"puncture.force": 1e6, "contact.k": 1e-3}])
+def test_the_search_does_not_depend_on_the_parameters_units(recording, units):
+    """The same fit with forces in µN or MN and stiffness in mN/m takes the same steps:
+    a change of units shifts a log-scaled z by a constant, and the trust region must not
+    follow the size of z (docs/design.md, "Calibration": the first trust region)."""
+    r = recording
+    keys = "puncture.force,contact.k"
+    start = scene_with(puncture__force=0.3)
+    si = fit(NeedleCurve(r["t"], r["disp"]), r["t"], r["force"], parse_params(keys, start), jobs=1,
+             check_jacobian=False)
+    other = {sec: dict(v) for sec, v in start.items()}
+    for dotted, u in units.items():
+        sec, key = dotted.split(".")
+        other[sec][key] /= u
+    res = fit(UnitsCurve(r["t"], r["disp"], units), r["t"], r["force"], parse_params(keys, other), jobs=1,
+              check_jacobian=False)
+    assert si.status == res.status == "converged"
+    assert res.n_simulations == si.n_simulations
+    assert [s["nfev"] for s in res.optimizer["stages"]] == [s["nfev"] for s in si.optimizer["stages"]]
+    for key in keys.split(","):
+        assert res.params[key] * units.get(key, 1.0) == pytest.approx(si.params[key], rel=1e-9)
+        assert abs(si.params[key] / TRUTH[key] - 1) < 0.03
 
 
 # -- statistics -------------------------------------------------------------------------------

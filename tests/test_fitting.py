@@ -515,11 +515,9 @@ def test_puncture_fit_with_the_surface_position_unknown(tmp_path):
 def test_puncture_fit_recovers_four_parameters_full(tmp_path):
     truth, _ = puncture_recording(tmp_path / "p.csv", [], np.random.default_rng(9), 31.0)
     start = sc.load("puncture.toml", [f"{k}={truth.get_value(k) * s!r}" for k, s in zip(KEYS4, FACTORS4)])
-    # puncture.force bounded to a decade either side: unbounded, the first stage drove it to
-    # 5.5e-10 N (measured), below the first contact step's force, where the puncture happens
-    # at that step whatever its value and the slope is 0
-    params = ",".join(KEYS4).replace("puncture.force", "puncture.force=0.03:3")
-    res, _ = fit_recording(tmp_path / "p.csv", COLUMNS, start, params, fitting.scene_factory(),
+    # no bounds: with a first trust region sized by |z0| = 14 instead of 1, the first stage
+    # takes puncture.force to 5.5e-10 N, below the first contact step's force (slope 0)
+    res, _ = fit_recording(tmp_path / "p.csv", COLUMNS, start, ",".join(KEYS4), fitting.scene_factory(),
                            out=tmp_path / "fit", jobs=2)
     check_recovery(res, truth)
 

@@ -22,6 +22,13 @@ errors then follow the sandwich rule for a smoothed residual (``statistics.covar
 The Jacobian takes central differences by default: on the puncture scene forward ones of
 the same step left the standard errors of the parameters that set the puncture's time
 too small by a factor up to 5 (docs/design.md, "Calibration").
+
+Each least-squares solve runs in an offset of z (:func:`_solve`): its start at norm 1.
+scipy's trust-region reflective method sizes its first trust region by the start's norm
+and tests ``xtol`` against the iterate's norm; in z itself both would follow the
+parameters' magnitudes (ln E ≈ 10 for E in pascals, ln F_p ≈ -1 for a force in newtons):
+on the puncture scene one first step could change a force by a factor e¹⁴
+(docs/design.md, "Calibration").
 """
 from __future__ import annotations
 
@@ -253,6 +260,25 @@ class _Problem:
         return J
 
 
+def _solve(prob: _Problem, z0: np.ndarray, zlo: np.ndarray, zhi: np.ndarray, **options):
+    """``least_squares`` (trf) of ``prob`` from ``z0`` within ``[zlo, zhi]``, in the variable
+    y = z - z0 + e/√k (e the vector of ones, k parameters): y starts at norm 1, so the
+    first trust region spans one unit of z (a factor e of a log-scaled parameter) and xtol
+    is a change of the parameters, relative for the log-scaled ones, whatever their
+    magnitudes. Returns the result with ``x`` in z."""
+    z0 = np.asarray(z0, float)
+    y0 = np.full(z0.size, 1.0 / math.sqrt(z0.size))
+    shift = z0 - y0
+
+    def z_of(y):  # z0 itself at the start (its run is cached by its bytes)
+        y = np.asarray(y, float)
+        return z0.copy() if np.array_equal(y, y0) else y + shift
+    res = least_squares(lambda y: prob.residual(z_of(y)), y0, jac=lambda y: prob.jacobian(z_of(y)),
+                        bounds=(zlo - shift, zhi - shift), method="trf", x_scale=1.0, **options)
+    res.x = z_of(res.x)
+    return res
+
+
 def _search(model, parameters, t, measured, z0, jobs, context, diff_step, central, widths, final,
             max_nfev, ftol, xtol, gtol, check):
     """The continuation stages of least squares, then the Jacobian at the solution (and, with
@@ -273,10 +299,8 @@ def _search(model, parameters, t, measured, z0, jobs, context, diff_step, centra
         for w in list(widths) + [final]:
             prob.set_width(w)
             n0 = runs.n_runs
-            res = least_squares(prob.residual, z, jac=prob.jacobian, bounds=(prob.zlo, prob.zhi),
-                                method="trf", x_scale=1.0, ftol=ftol, xtol=xtol, gtol=gtol,
-                                max_nfev=max_nfev)
-            z = np.asarray(res.x, float)
+            res = _solve(prob, z, prob.zlo, prob.zhi, ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev)
+            z = res.x
             stages.append({"width_s": w, "status": int(res.status), "nfev": int(res.nfev),
                            "n_simulations": runs.n_runs - n0, "cost": float(res.cost),
                            "params": prob.point(z)})
@@ -344,10 +368,9 @@ def _space_mapping(model, coarse, parameters, t, measured, z_c, jobs, context, d
             ze = np.asarray(z_c, float) if delta is None else np.clip(z + delta, zlo, zhi)
             for w in (list(widths) if delta is None else []) + [0.0]:
                 pe.set_width(w)
-                res = least_squares(pe.residual, ze, jac=pe.jacobian, bounds=(zlo, zhi), method="trf",
-                                    x_scale=1.0, ftol=MAPPING_TOL, xtol=MAPPING_TOL, gtol=gtol,
-                                    max_nfev=max_nfev)
-                ze = np.asarray(res.x, float)
+                res = _solve(pe, ze, zlo, zhi, ftol=MAPPING_TOL, xtol=MAPPING_TOL, gtol=gtol,
+                             max_nfev=max_nfev)
+                ze = res.x
             delta = ze - z
             step = np.asarray(z_c, float) - ze
             z_new = np.clip(z + step, zlo, zhi)
