@@ -362,6 +362,8 @@ def _add_fit(sub) -> None:
                    help="the Jacobian's difference step in the scaled parameters (a relative change for "
                         "moduli and forces; default 1e-3); larger where fit.json's jacobian_check says the "
                         "simulated force is rough")
+    p.add_argument("--quiet", "-q", action="store_true",
+                   help="no progress line (on a terminal it shows the stage, the runs and the best RMSE)")
     p.set_defaults(func=cmd_fit)
 
 
@@ -399,13 +401,30 @@ def cmd_fit(args) -> int:
         return _fail(f"--jobs {args.jobs}: must be >= 1")
     if not 0 < args.diff_step < 1:  # also NaN
         return _fail(f"--diff-step {args.diff_step!r}: must be in (0, 1)")
+    bar = None
+    if not args.quiet and sys.stderr.isatty():
+        from tqdm import tqdm
+        bar = tqdm(desc="fit", unit="run", dynamic_ncols=True)
+
+    def show(info: dict) -> None:
+        if bar is not None:
+            best = info["best_rmse_N"]
+            bar.set_postfix_str(info["stage"] + ("" if best is None else f", best RMSE {best:.4g} N"), refresh=False)
+            bar.update(info["n_simulations"] - bar.n)
     try:
         scene, factory = _calibration(args, args.scene)
         res, folder = fit_recording(args.recording, args.columns, scene, args.params, factory,
                                     out=args.out, quick=args.quick, jobs=args.jobs,
-                                    overwrite=args.overwrite, tare_mode=args.tare, diff_step=args.diff_step)
+                                    overwrite=args.overwrite, tare_mode=args.tare, diff_step=args.diff_step,
+                                    progress=show)
     except _input_errors() as e:
         return _fail(str(e))
+    finally:
+        if bar is not None:
+            bar.close()
+    if res.status == "interrupted":
+        _say(f"{PROG}: warning: fit {res.message}: in {folder} (fit.json, fitted.toml)")
+        return EXIT_INTERRUPTED
     for k, v in res.params.items():
         print(f"{k} = {v:.6g} ± {res.std_errors[k]:.3g}")
     print(f"{res.status}: rmse {res.rmse_N:.4g} N (nrmse {res.nrmse:.3g}), {res.n_simulations} simulations "

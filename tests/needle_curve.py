@@ -159,6 +159,23 @@ class UnitsCurve(NeedleCurve):
         return super().simulate({k: v * self.units.get(k, 1.0) for k, v in params.items()})
 
 
+class StoppingCurve(NeedleCurve):
+    """The curve, stopped (KeyboardInterrupt, as Ctrl-C) at its run number ``stop_at``;
+    ``runs`` keeps every completed run's parameters and force."""
+
+    def __init__(self, t, disp, stop_at: int, **kw):
+        super().__init__(t, disp, **kw)
+        self.stop_at = stop_at
+        self.runs: list[tuple[dict, np.ndarray]] = []
+
+    def simulate(self, params) -> np.ndarray:
+        if len(self.runs) + 1 == self.stop_at:
+            raise KeyboardInterrupt
+        f = super().simulate(params)
+        self.runs.append((dict(params), f))
+        return f
+
+
 def factory(scene, times, displacement, *, coarse: bool = False) -> NeedleCurve:
     """The ModelFactory of the analytic curve: the scene's values are the model's."""
     fixed = {}

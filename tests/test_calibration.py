@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import needle_curve
-from needle_curve import SCENE, TRUTH, CoarseCurve, NeedleCurve, UnitsCurve, write_recording
+from needle_curve import SCENE, TRUTH, CoarseCurve, NeedleCurve, StoppingCurve, UnitsCurve, write_recording
 from needle_dolfinx.calibration import (ParamsError, ResultsError, apply_params, compare_curves,
                                         compare_recording, detect_puncture, fit, fit_recording,
                                         parse_params, prepare_results_dir, write_compare, write_fit)
@@ -172,6 +172,33 @@ def test_the_search_does_not_depend_on_the_parameters_units(recording, units):
     for key in keys.split(","):
         assert res.params[key] * units.get(key, 1.0) == pytest.approx(si.params[key], rel=1e-9)
         assert abs(si.params[key] / TRUTH[key] - 1) < 0.03
+
+
+def test_progress_reports_every_round_and_a_stop_keeps_the_best_point(recording):
+    r = recording
+    pars = parse_params(",".join(KEYS4), scene_with(contact__k=1.4, puncture__force=0.6))
+    seen: list[dict] = []
+    done = fit(NeedleCurve(r["t"], r["disp"]), r["t"], r["force"], pars, jobs=1, progress=seen.append)
+    counts = [i["n_simulations"] for i in seen]
+    assert counts == sorted(set(counts)) and counts[-1] == done.n_simulations
+    stages = [i["stage"] for i in seen]
+    assert stages[0] == "start" and stages[1].startswith("stage 1/3 (±"), stages[:2]
+    assert "stage 3/3" in stages and stages[-1] == "Jacobian check"
+    # stopped at its 80th run: the best of the runs of the rounds completed before (a
+    # round, a Jacobian's 2k = 8 runs at most, counts when it ends), judged on the
+    # measured curve itself
+    model = StoppingCurve(r["t"], r["disp"], stop_at=80)
+    res = fit(model, r["t"], r["force"], pars, jobs=1)
+    n = res.n_simulations
+    assert res.status == "interrupted" and f"interrupted by SIGINT after {n} simulations" in res.message
+    assert 79 - 8 <= n <= 79 == len(model.runs), n
+    ssr = [float(np.sum((f - r["force"]) ** 2)) for _, f in model.runs[:n]]
+    best_params, best_f = model.runs[int(np.argmin(ssr))]
+    assert res.params == best_params and np.array_equal(res.simulated, best_f)
+    assert best_params != model.runs[n - 1][0]  # (the last run counted is not the best one)
+    assert res.rmse_N == pytest.approx(math.sqrt(min(ssr) / r["t"].size))
+    assert all(math.isnan(v) for v in res.std_errors.values())
+    assert res.rmse_N > done.rmse_N  # not the converged fit: the best so far
 
 
 # -- statistics -------------------------------------------------------------------------------

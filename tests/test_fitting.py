@@ -11,13 +11,16 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import time
 import tomllib
 
 import numpy as np
 import pytest
 
+from conftest import reaped
 from needle_dolfinx import cli, fitting, scene as sc
 from needle_dolfinx.calibration import (ForwardRuns, ParamsError, apply_params, compare_recording,
                                         fit_recording, parse_params)
@@ -227,6 +230,50 @@ def test_cli_fit_quick_then_compare(truth, tmp_path):
     # the folder is refused now, before any simulation
     r = run_cli(["compare", "truth.toml", "b.csv", "--columns", COLUMNS, "--out", "cmp"], tmp_path)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--overwrite" in r.stderr
+
+
+def test_cli_fit_stopped_by_ctrl_c_keeps_the_best_point(truth, tmp_path):
+    # fit.json says "running" with the best point while the fit runs; Ctrl-C (SIGINT to
+    # the whole process group: the fit and its workers) ends it with that point in
+    # fit.json and fitted.toml, exit code 130, one line
+    t, d, f, _ = truth
+    write_recording(tmp_path / "a.csv", t, d, f, np.random.default_rng(5))
+    sets = [a for s in SHORT + ["tissue.E=26000.0", "friction.K=35.0"] for a in ("--set", s)]
+    out = tmp_path / "fit"
+    cmd = [sys.executable, "-m", "needle_dolfinx", "fit", "a.csv", "--columns", COLUMNS, "--scene", "fast.toml",
+           *sets, "--params", "tissue.E,friction.K", "--jobs", "2", "--out", str(out)]
+
+    def running() -> dict:
+        try:
+            data = json.loads((out / "fit.json").read_text())
+        except (OSError, ValueError):
+            return {}
+        return data if data.get("status") == "running" else {}
+    with reaped(subprocess.Popen(cmd, cwd=tmp_path, text=True, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, start_new_session=True)) as p:
+        t0 = time.monotonic()
+        while running().get("n_simulations", 0) < 6:
+            assert p.poll() is None, p.communicate()
+            assert time.monotonic() - t0 < 240, "no running fit.json"
+            time.sleep(0.05)
+        seen = running()
+        assert seen["params"].keys() == {"tissue.E", "friction.K"} and seen["rmse_N"] > 0
+        os.killpg(p.pid, signal.SIGINT)
+        t1 = time.monotonic()
+        _, err = p.communicate(timeout=60)
+        stop_s = time.monotonic() - t1
+    assert p.returncode == 130, err
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("needle-dolfinx: warning: fit interrupted by SIGINT"), err
+    assert stop_s < 5.0, stop_s  # the workers are ended, not waited for
+    data = json.loads((out / "fit.json").read_text())
+    assert data["status"] == "interrupted" and data["n_simulations"] >= seen["n_simulations"]
+    assert data["rmse_N"] <= seen["rmse_N"] and all(v is None for v in data["std_errors"].values())
+    fitted = tomllib.loads((out / "fitted.toml").read_text())
+    assert fitted["tissue"]["E"] == data["params"]["tissue.E"]
+    assert fitted["friction"]["K"] == data["params"]["friction.K"]
+    rows = np.loadtxt(out / "fit_timeseries.csv", delimiter=",", skiprows=1)
+    assert rows.shape[0] == t.size and np.sqrt(np.mean(rows[:, 4] ** 2)) == pytest.approx(data["rmse_N"])
 
 
 @pytest.mark.parametrize("case, words", [

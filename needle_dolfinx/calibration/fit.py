@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -64,7 +65,8 @@ class FitResult:
         n_simulations: every forward run, failed ones and both stages' included.
         n_failed: the forward runs that failed.
         wall_s: wall time of the fit, s.
-        status: ``converged``, ``max_iterations`` or ``failed``.
+        status: ``converged``, ``max_iterations``, ``failed`` or ``interrupted`` (stopped:
+            the best point so far, no errors).
         message: one line on how it ended.
         resolution: the models' resolutions: ``search`` (the one the optimizer used) and
             ``final`` (the one the reported fit and residuals come from).
@@ -177,6 +179,47 @@ def box_matrix(t: np.ndarray, width: float, chunk: int = 256):
     return sparse.hstack(blocks).tocsr()
 
 
+class _Tracker:
+    """The fit's progress: runs made, the stage, and the best point on the measured curve.
+
+    The best point is the one with the smallest plain sum of squares against the measured
+    force among the runs of the search (and, with ``--quick``, the fine runs of the
+    mapping): what an interrupted fit reports. ``progress`` (if given) is called after
+    every round of runs with :meth:`info`.
+    """
+
+    def __init__(self, measured: np.ndarray, progress: Callable[[dict], None] | None = None) -> None:
+        self.m = measured
+        self.progress = progress
+        self.t0 = time.perf_counter()
+        self.n_runs = 0
+        self.n_failed = 0
+        self.stage = "start"
+        self.best: tuple[float, dict, np.ndarray, str] | None = None  # ssr, point, force, model
+
+    def ran(self, n: int, failed: int = 0) -> None:
+        self.n_runs += n
+        self.n_failed += failed
+        if self.progress is not None and n:
+            self.progress(self.info())
+
+    def offer(self, point: dict, f: np.ndarray | None, model: str) -> None:
+        if f is None:
+            return
+        r = f - self.m
+        ssr = float(r @ r)
+        if math.isfinite(ssr) and (self.best is None or ssr < self.best[0]):
+            self.best = (ssr, dict(point), f, model)
+
+    def info(self) -> dict:
+        """``{"stage", "n_simulations", "elapsed_s", "best_rmse_N", "best_params"}``."""
+        best = self.best
+        return {"stage": self.stage, "n_simulations": self.n_runs,
+                "elapsed_s": time.perf_counter() - self.t0,
+                "best_rmse_N": None if best is None else math.sqrt(best[0] / self.m.size),
+                "best_params": None if best is None else dict(best[1])}
+
+
 class _Problem:
     """Residuals and the forward-difference Jacobian of one model, with the last ones kept.
 
@@ -185,8 +228,10 @@ class _Problem:
     """
 
     def __init__(self, runs: ForwardRuns, parameters: list[FitParameter], t: np.ndarray,
-                 measured: np.ndarray, diff_step: float, penalty: float, central: bool = False):
+                 measured: np.ndarray, diff_step: float, penalty: float, central: bool = False,
+                 tracker: _Tracker | None = None, offer: str = ""):
         self.runs, self.pars, self.t, self.m = runs, parameters, t, measured
+        self.tracker, self.offer = tracker, offer  # offer: the model's name, "" for none
         self.h = diff_step
         self.central = bool(central)
         self.penalty = penalty
@@ -208,8 +253,13 @@ class _Problem:
         keys = [np.asarray(z, float).tobytes() for z in zs]
         todo = [i for i, k in enumerate(keys) if k not in self.cache]
         if todo:
-            for i, f in zip(todo, self.runs.run([self.point(zs[i]) for i in todo])):
+            fs = self.runs.run([self.point(zs[i]) for i in todo])
+            for i, f in zip(todo, fs):
                 self.cache[keys[i]] = f
+                if self.tracker is not None and self.offer:
+                    self.tracker.offer(self.point(zs[i]), f, self.offer)
+            if self.tracker is not None:
+                self.tracker.ran(len(todo), sum(f is None for f in fs))
         out = [self.cache[k] for k in keys]
         if len(self.cache) > 256:  # the recent points are the ones asked again
             for k in list(self.cache)[:128]:
@@ -280,7 +330,7 @@ def _solve(prob: _Problem, z0: np.ndarray, zlo: np.ndarray, zhi: np.ndarray, **o
 
 
 def _search(model, parameters, t, measured, z0, jobs, context, diff_step, central, widths, final,
-            max_nfev, ftol, xtol, gtol, check):
+            max_nfev, ftol, xtol, gtol, check, tracker: _Tracker):
     """The continuation stages of least squares, then the Jacobian at the solution (and, with
     ``check``, :func:`_jacobian_check` there, in the same pool).
 
@@ -290,13 +340,16 @@ def _search(model, parameters, t, measured, z0, jobs, context, diff_step, centra
     """
     runs = ForwardRuns(model, measured.size, jobs, context)
     scale = float(np.max(np.abs(measured))) or 1.0
-    prob = _Problem(runs, parameters, t, measured, diff_step, penalty=10.0 * scale, central=central)
-    stages = []
+    prob = _Problem(runs, parameters, t, measured, diff_step, penalty=10.0 * scale, central=central,
+                    tracker=tracker, offer="search")
+    stages: list[dict] = []
     with runs:
         if prob.forces([z0])[0] is None:
             return None, prob, runs, None, stages, {}
         z = z0
-        for w in list(widths) + [final]:
+        ws = list(widths) + [final]
+        for i, w in enumerate(ws):
+            tracker.stage = f"stage {i + 1}/{len(ws)}" + (f" (±{w:.3g} s)" if w > 0 else "")
             prob.set_width(w)
             n0 = runs.n_runs
             res = _solve(prob, z, prob.zlo, prob.zhi, ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev)
@@ -307,6 +360,7 @@ def _search(model, parameters, t, measured, z0, jobs, context, diff_step, centra
         if prob.last_jac is None or prob.last_jac[0] != z.tobytes() or prob.last_jac[1] != final:
             prob.jacobian(z)
         sim = prob.forces([z])[0]
+        tracker.stage = "Jacobian check"
         checked = _jacobian_check(prob, z) if check else {}
     return res, prob, runs, sim, stages, checked
 
@@ -319,7 +373,9 @@ def _jacobian_check(prob: _Problem, z: np.ndarray) -> dict[str, float]:
         key -> ||J_h - J_ch|| / ||J_ch|| (inf where a column is zero at the larger step
         only, 0 where both are).
     """
-    wide = _Problem(prob.runs, prob.pars, prob.t, prob.m, CHECK_FACTOR * prob.h, prob.penalty, prob.central)
+    wide = _Problem(prob.runs, prob.pars, prob.t, prob.m, CHECK_FACTOR * prob.h, prob.penalty, prob.central,
+                    tracker=prob.tracker, offer=prob.offer)
+    wide.cache = prob.cache  # the runs are the model's, whatever the step: z's own is there
     wide.set_width(prob.width)
     J_wide = wide.jacobian(z)
     assert prob.last_jac is not None and prob.last_jac[0] == z.tobytes()
@@ -332,7 +388,7 @@ def _jacobian_check(prob: _Problem, z: np.ndarray) -> dict[str, float]:
 
 
 def _space_mapping(model, coarse, parameters, t, measured, z_c, jobs, context, diff_step, central,
-                   widths, iterations, xtol, gtol, max_nfev):
+                   widths, iterations, xtol, gtol, max_nfev, tracker: _Tracker):
     """Correct a coarse model's solution for the coarse model's own bias (``--quick``).
 
     Aggressive space mapping with a shift in the scaled variables: if the fine model at z
@@ -350,18 +406,24 @@ def _space_mapping(model, coarse, parameters, t, measured, z_c, jobs, context, d
     extract = ForwardRuns(coarse, measured.size, jobs, context)
     zlo = np.array([p.z_bounds()[0] for p in parameters])
     zhi = np.array([p.z_bounds()[1] for p in parameters])
-    history = []
+    history: list[dict] = []
     with fine, extract:
         z = np.asarray(z_c, float)
-        f = fine.run([{p.key: p.from_z(float(v)) for p, v in zip(parameters, z)}])[0]
+        tracker.stage = "mapping: the search's solution at full resolution"
+        point = {p.key: p.from_z(float(v)) for p, v in zip(parameters, z)}
+        f = fine.run([point])[0]
+        tracker.offer(point, f, "final")
+        tracker.ran(1, int(f is None))
         if f is None:
             return z, None, fine, extract, history
         best = (float(np.sum((f - measured) ** 2)), z, f)
         history.append({"ssr": best[0], "params": {p.key: p.from_z(float(v)) for p, v in zip(parameters, z)}})
         delta = None
-        for _ in range(iterations):
+        for it in range(iterations):
+            tracker.stage = f"mapping {it + 1}/{iterations}"
             scale = float(np.max(np.abs(f))) or 1.0
-            pe = _Problem(extract, parameters, t, f, diff_step, penalty=10.0 * scale, central=central)
+            pe = _Problem(extract, parameters, t, f, diff_step, penalty=10.0 * scale, central=central,
+                          tracker=tracker)
             # the first extraction starts at z_c through the continuation's last width (the
             # coarse curve's puncture may be far from the fine one's); later ones start
             # where the last shift puts them, on the curves themselves
@@ -375,10 +437,12 @@ def _space_mapping(model, coarse, parameters, t, measured, z_c, jobs, context, d
             step = np.asarray(z_c, float) - ze
             z_new = np.clip(z + step, zlo, zhi)
             f_new = fine.run([pe.point(z_new)])[0]
+            tracker.offer(pe.point(z_new), f_new, "final")
+            tracker.ran(1, int(f_new is None))
             ssr = math.inf if f_new is None else float(np.sum((f_new - measured) ** 2))
             history.append({"ssr": ssr if math.isfinite(ssr) else None, "params": pe.point(z_new),
                             "extracted": pe.point(ze)})
-            if not ssr < best[0]:
+            if f_new is None or not ssr < best[0]:
                 break
             best = (ssr, z_new, f_new)
             z, f = z_new, f_new
@@ -414,7 +478,7 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         diff_step: float = 1e-3, central: bool = True, max_nfev: int = 60,
         ftol: float = 1e-8, xtol: float = 1e-8, gtol: float = 1e-8,
         context: str = "spawn", tare_samples: int = 0, mapping: int = 2,
-        check_jacobian: bool = True) -> FitResult:
+        check_jacobian: bool = True, progress: Callable[[dict], None] | None = None) -> FitResult:
     """Fit a forward model's parameters to a measured force curve.
 
     Args:
@@ -461,9 +525,14 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
             move by whole steps, a stick-slip pattern that reorders) gives finite
             differences that do not estimate its slope, and standard errors that mean
             nothing.
+        progress: called after every round of forward runs with a dict: ``stage``,
+            ``n_simulations``, ``elapsed_s``, ``best_rmse_N`` and ``best_params`` (the
+            point with the smallest sum of squares so far).
 
     Returns:
-        The :class:`FitResult`.
+        The :class:`FitResult`. A stop (``KeyboardInterrupt``: Ctrl-C, or a stop signal
+        the command line turns into one) ends the fit with status ``interrupted``: the
+        best point so far, its force and goodness, no standard errors.
     """
     t0 = time.perf_counter()
     t = np.asarray(t, float)
@@ -476,14 +545,55 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
     final = FINAL_WIDTH * float(np.median(np.diff(t))) if final_width is None else float(final_width)
     z0 = np.array([p.to_z(p.start) for p in parameters])
     searcher = coarse if coarse is not None else model
+    tracker = _Tracker(measured, progress)
+    try:
+        return _fit(model, coarse, searcher, t, measured, parameters, z0, jobs, context, diff_step,
+                    central, widths, final, max_nfev, ftol, xtol, gtol, check_jacobian, tare_samples,
+                    mapping, tracker, t0)
+    except KeyboardInterrupt as e:
+        return _interrupted(e, tracker, parameters, measured, searcher, model, t0)
+
+
+def _resolution(searcher, model) -> dict:
+    """fit.json's ``resolution``: the search model's, the final model's, whether they differ."""
+    return {"search": dict(getattr(searcher, "resolution", {}) or {}),
+            "final": dict(getattr(model, "resolution", {}) or {}), "quick": searcher is not model}
+
+
+def _interrupted(e: KeyboardInterrupt, tracker: _Tracker, parameters, measured, searcher, model,
+                 t0: float) -> FitResult:
+    """The result of a fit stopped by ``e``: the best point so far, without errors."""
+    k = len(parameters)
+    nan = math.nan
+    start = {p.key: p.start for p in parameters}
+    why = f"interrupted by {getattr(e, 'signal_name', None) or 'SIGINT'} after {tracker.n_runs} simulations"
+    resolution = _resolution(searcher, model)
+    if tracker.best is None:
+        params, sim, msg = dict(start), np.full(measured.size, nan), f"{why}, before any run ended"
+        g = {"rmse_N": nan, "nrmse": nan, "r2": nan, "lag1": nan}
+    else:
+        _, params, sim, which = tracker.best
+        g = goodness(measured, sim)
+        msg = f"{why}; the best point so far (of the {which} model's runs)"
+        resolution["best_of"] = which
+    return FitResult(parameters, params, start, {p.key: p.bounds() for p in parameters},
+                     {p.key: nan for p in parameters}, np.full((k, k), nan), g["rmse_N"], g["nrmse"],
+                     g["r2"], nan, nan, measured.size, tracker.n_runs, tracker.n_failed,
+                     time.perf_counter() - t0,
+                     "interrupted", msg, resolution, [], 0, g["lag1"], sim, measured,
+                     optimizer={"stage": tracker.stage})
+
+
+def _fit(model, coarse, searcher, t, measured, parameters, z0, jobs, context, diff_step, central,
+         widths, final, max_nfev, ftol, xtol, gtol, check_jacobian, tare_samples, mapping,
+         tracker: _Tracker, t0: float) -> FitResult:
+    """:func:`fit` after its checks (its arguments, the tracker of its runs)."""
     res, prob, runs, sim, stages, check = _search(searcher, parameters, t, measured, z0, jobs, context,
                                                   diff_step, central, widths, final, max_nfev, ftol, xtol,
-                                                  gtol, check_jacobian)
+                                                  gtol, check_jacobian, tracker)
     n_sim, n_fail, failures = runs.n_runs, runs.n_failed, list(runs.failures)
     rounds = runs.n_rounds
-    resolution = {"search": dict(getattr(searcher, "resolution", {}) or {}),
-                  "final": dict(getattr(model, "resolution", {}) or {}),
-                  "quick": coarse is not None}
+    resolution = _resolution(searcher, model)
     start = {p.key: p.start for p in parameters}
     bounds = {p.key: p.bounds() for p in parameters}
     k = len(parameters)
@@ -503,7 +613,7 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
     if coarse is not None:
         z_map, sim, fine, extract, mapped = _space_mapping(
             model, coarse, parameters, t, measured, z, jobs, context, diff_step, central,
-            widths[-1:], int(mapping), xtol, gtol, max_nfev)
+            widths[-1:], int(mapping), xtol, gtol, max_nfev, tracker)
         for r in (fine, extract):
             n_sim, rounds, n_fail = n_sim + r.n_runs, rounds + r.n_rounds, n_fail + r.n_failed
             failures += r.failures

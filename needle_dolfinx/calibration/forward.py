@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Mapping, Protocol, Sequence, runtime_checkable
@@ -58,6 +59,11 @@ def _init_worker(model) -> None:
     # The model is sent once per worker, not with every run.
     global _WORKER_MODEL
     _WORKER_MODEL = model
+    # Ctrl-C and a hang-up reach the terminal's whole process group: the fit's own process
+    # stops the fit (and ends the workers with SIGTERM); a worker dying first would turn
+    # the stop into a broken pool
+    for sig in (signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
 
 
 def _checked(model, params: Mapping[str, float], n: int):

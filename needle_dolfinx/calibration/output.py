@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import Mapping
 
@@ -82,7 +83,28 @@ def _json(path: Path, data: dict) -> None:
         if isinstance(x, np.generic):
             return clean(x.item())
         return x
-    path.write_text(json.dumps(clean(data), indent=2) + "\n", encoding="utf-8")
+    tmp = path.with_name(f".{path.name}.tmp")  # replaced whole, never read half written
+    tmp.write_text(json.dumps(clean(data), indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def write_running_fit(folder: Path, info: Mapping, start: Mapping, recording: Mapping | None = None) -> None:
+    """fit.json of a fit still running: ``status`` ``running``, the stage, the runs so far
+    and the best point so far (``params``, ``rmse_N``), for a fit that may yet be killed.
+
+    Args:
+        folder: the fit's folder (made already).
+        info: the fit's progress (:func:`~needle_dolfinx.calibration.fit.fit`'s ``progress``).
+        start: the starts, key -> value.
+        recording: what to say about the recording.
+    """
+    data = {"status": "running", "message": f"running: {info['stage']}",
+            "params": info["best_params"] or dict(start), "start": dict(start),
+            "rmse_N": info["best_rmse_N"], "n_simulations": info["n_simulations"],
+            "wall_s": info["elapsed_s"]}
+    if recording is not None:
+        data["recording"] = dict(recording)
+    _json(folder / "fit.json", data)
 
 
 def plot_curves(path: Path, t, depth, measured, simulated, title: str,

@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Mapping, Protocol
+from typing import Callable, Mapping, Protocol
 
 import numpy as np
 
 from needle_dolfinx.calibration.fit import FitResult, fit
 from needle_dolfinx.calibration.forward import ForwardModel
-from needle_dolfinx.calibration.output import (check_results_dir, write_compare, write_fit)
+from needle_dolfinx.calibration.output import (check_results_dir, prepare_results_dir, write_compare, write_fit,
+                                               write_running_fit)
 from needle_dolfinx.calibration.parameters import parse_params
 from needle_dolfinx.recording import Recording, Tare, motion_table, read_recording, tare
 
@@ -101,6 +102,10 @@ def prepare(path: str | Path, columns: str, *, tare_mode: str = "force",
     return Prepared(rec, ta, times, disp)
 
 
+#: Seconds between the rewrites of a running fit's fit.json.
+RUNNING_INTERVAL = 2.0
+
+
 def default_out(kind: str, recording: str | Path) -> Path:
     """``results/<kind>-<recording's name>``."""
     return Path("results") / f"{kind}-{Path(recording).stem}"
@@ -114,7 +119,8 @@ def _series(model, params):
 def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
                   factory: ModelFactory, *, out: str | Path | None = None, quick: bool = False,
                   jobs: int | None = None, overwrite: bool = False, tare_mode: str = "force",
-                  figure: bool = True, **options) -> tuple[FitResult, Path]:
+                  figure: bool = True, progress: Callable[[dict], None] | None = None,
+                  **options) -> tuple[FitResult, Path]:
     """``needle-dolfinx fit``: fit a scene's parameters to a recording and write the folder.
 
     Args:
@@ -128,11 +134,14 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
         jobs: processes for the forward runs (None: the core count).
         overwrite: allow a non-empty results folder.
         tare_mode: see :func:`prepare` (``depth`` uses the scene's ``needle.depth0``).
-        figure: draw fit.png.
+        figure: draw fit.png (not for an interrupted fit).
+        progress: called as :func:`~needle_dolfinx.calibration.fit.fit`'s ``progress``.
         options: passed to :func:`~needle_dolfinx.calibration.fit.fit` (smoothing, max_nfev, ...).
 
     Returns:
-        (the fit, the folder).
+        (the fit, the folder). While the fit runs, fit.json says ``running`` with the best
+        point so far, rewritten every :data:`RUNNING_INTERVAL` s; a stop (Ctrl-C) ends it as
+        ``interrupted`` with that point, fitted.toml and fit_timeseries.csv written.
 
     Raises:
         ParamsError, SpecError, RecordingError, ResultsError: bad input, before any simulation.
@@ -145,10 +154,21 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
     model = factory(scene, prep.times, prep.displacement, coarse=False)
     coarse = factory(scene, prep.times, prep.displacement, coarse=True) if quick else None
     options.setdefault("tare_samples", prep.tare.n_samples)
-    res = fit(model, prep.times, prep.force, pars, jobs=jobs, coarse=coarse, **options)
+    folder = prepare_results_dir(out, overwrite)
+    start = {p.key: p.start for p in pars}
+    written = [-float("inf")]
+
+    def running(info: dict) -> None:
+        if progress is not None:
+            progress(info)
+        if info["elapsed_s"] - written[0] >= RUNNING_INTERVAL:
+            write_running_fit(folder, info, start, prep.info())
+            written[0] = info["elapsed_s"]
+    res = fit(model, prep.times, prep.force, pars, jobs=jobs, coarse=coarse, progress=running, **options)
+    done = res.status not in ("failed", "interrupted")
     folder = write_fit(out, res, prep.times, prep.displacement, recording=prep.info(), scene=scene,
-                       series=_series(model, res.params) if figure and res.status != "failed" else None,
-                       overwrite=overwrite, figure=figure)
+                       series=_series(model, res.params) if figure and done else None,
+                       overwrite=True, figure=figure and res.status != "interrupted")
     return res, folder
 
 
