@@ -24,6 +24,7 @@ A subcommand is one function ``_add_<name>(subparsers)`` that adds its parser an
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import sys
@@ -337,6 +338,10 @@ def _recording_args(p) -> None:
     p.add_argument("--tare", choices=("force", "depth", "none"), default="force",
                    help="the force offset: the mean before contact (force, default), the samples with the "
                         "tip above the surface by needle.depth0 (depth), or none")
+    p.add_argument("--motion-tolerance", type=float, default=None, metavar="M",
+                   help="drive the simulation by the piecewise-linear path within M metres of every measured "
+                        "displacement (the stage's position noise would otherwise be needle-velocity noise); "
+                        "default: 5 times the displacement's noise level; 0: the rows as measured")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty results folder")
 
 
@@ -401,6 +406,8 @@ def cmd_fit(args) -> int:
         return _fail(f"--jobs {args.jobs}: must be >= 1")
     if not 0 < args.diff_step < 1:  # also NaN
         return _fail(f"--diff-step {args.diff_step!r}: must be in (0, 1)")
+    if (bad := _motion_tolerance_error(args)) is not None:
+        return _fail(bad)
     bar = None
     if not args.quiet and sys.stderr.isatty():
         from tqdm import tqdm
@@ -416,7 +423,7 @@ def cmd_fit(args) -> int:
         res, folder = fit_recording(args.recording, args.columns, scene, args.params, factory,
                                     out=args.out, quick=args.quick, jobs=args.jobs,
                                     overwrite=args.overwrite, tare_mode=args.tare, diff_step=args.diff_step,
-                                    progress=show)
+                                    progress=show, motion_tolerance=args.motion_tolerance)
     except _input_errors() as e:
         return _fail(str(e))
     finally:
@@ -434,12 +441,22 @@ def cmd_fit(args) -> int:
     return EXIT_OK if res.status != "failed" else EXIT_FAILED
 
 
+def _motion_tolerance_error(args) -> str | None:
+    m = args.motion_tolerance
+    if m is not None and not (m >= 0 and math.isfinite(m)):  # also NaN
+        return f"--motion-tolerance {m!r}: must be a distance in metres >= 0"
+    return None
+
+
 def cmd_compare(args) -> int:
     from needle_dolfinx.calibration import compare_recording
+    if (bad := _motion_tolerance_error(args)) is not None:
+        return _fail(bad)
     try:
         scene, factory = _calibration(args, args.scene)
         m, folder = compare_recording(scene, args.recording, args.columns, factory, out=args.out,
-                                      overwrite=args.overwrite, tare_mode=args.tare)
+                                      overwrite=args.overwrite, tare_mode=args.tare,
+                                      motion_tolerance=args.motion_tolerance)
     except _input_errors() as e:
         return _fail(str(e))
     except RuntimeError as e:  # the simulation failed (diverged)

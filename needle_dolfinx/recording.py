@@ -15,7 +15,10 @@ bad file :class:`RecordingError`, both one line naming the item, column or line.
 
 The measured force is tared by :func:`tare` from the samples before contact (the needle
 in air), and the displacement becomes the simulation's piecewise-linear motion table by
-:func:`motion_table`.
+:func:`motion_table`. A stage's position noise would become needle-velocity noise (1 µm at
+100 Hz is 0.14 mm/s between two samples, 7 % of a 2 mm/s insertion, and the viscous and
+friction forces follow the velocity): :func:`denoised_displacement` replaces the measured
+displacement by a piecewise-linear path within a few noise levels of every sample.
 """
 from __future__ import annotations
 
@@ -28,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["SpecError", "RecordingError", "ColumnItem", "KEYS", "parse_columns",
-           "Recording", "read_recording", "Tare", "tare", "motion_table"]
+           "Recording", "read_recording", "Tare", "tare", "motion_table", "displacement_noise",
+           "denoised_displacement", "MOTION_NOISE_FACTOR"]
 
 #: The quantities a column spec may name, with their SI units.
 KEYS = {"t": "s", "depth": "m", "force": "N"}
@@ -371,19 +375,70 @@ def motion_table(rec: Recording, tolerance: float = 0.0) -> tuple[np.ndarray, np
     disp = rec.depth - rec.depth[0]
     if tolerance <= 0 or times.size <= 2:
         return times, disp
-    keep = np.zeros(times.size, bool)
+    keep = _path_rows(times, disp, tolerance)
+    return times[keep], disp[keep]
+
+
+#: The tolerance of :func:`denoised_displacement` in noise levels of the displacement: at
+#: 5 σ a Gaussian sample lies outside with probability 6e-7, so the noise itself adds no
+#: breakpoints (each would be a velocity spike).
+MOTION_NOISE_FACTOR = 5.0
+
+
+def displacement_noise(t: np.ndarray, d: np.ndarray) -> float:
+    """The white-noise level of a piecewise-linear displacement sampled at times t, m.
+
+    From each sample's distance to the line through its two neighbours: zero on a straight
+    stretch whatever the sample spacing, and for noise σ a spread of σ √(1 + w² + (1-w)²)
+    (w the sample's place between its neighbours), which is divided out. The median
+    absolute deviation ignores the few corners (the starts and ends of the motion's phases)
+    and the acceleration ramps.
+    """
+    t = np.asarray(t, float)
+    d = np.asarray(d, float)
+    if d.size < 4:
+        return 0.0
+    w = (t[2:] - t[1:-1]) / (t[2:] - t[:-2])
+    r = (d[1:-1] - (w * d[:-2] + (1.0 - w) * d[2:])) / np.sqrt(1.0 + w * w + (1.0 - w) ** 2)
+    return float(1.4826 * np.median(np.abs(r - np.median(r))))
+
+
+def denoised_displacement(t: np.ndarray, d: np.ndarray, tolerance: float) -> tuple[np.ndarray, int]:
+    """The displacement as the piecewise-linear path through the fewest of its rows that
+    passes within ``tolerance`` of every sample (Douglas-Peucker), at every sample time.
+
+    Args:
+        t: sample times, s (increasing).
+        d: the measured displacement at those times, m.
+        tolerance: the largest distance of a sample from the path, m; <= 0 keeps ``d``.
+
+    Returns:
+        (the path at ``t``, the number of rows it passes through).
+    """
+    t = np.asarray(t, float)
+    d = np.asarray(d, float)
+    if tolerance <= 0 or t.size <= 2:
+        return d.copy(), int(t.size)
+    keep = _path_rows(t, d, tolerance)
+    return np.interp(t, t[keep], d[keep]), int(keep.sum())
+
+
+def _path_rows(t: np.ndarray, d: np.ndarray, tolerance: float) -> np.ndarray:
+    """Douglas-Peucker: the mask of the fewest rows (the first and last among them) whose
+    piecewise-linear path passes within ``tolerance`` of every sample."""
+    keep = np.zeros(t.size, bool)
     keep[[0, -1]] = True
-    stack = [(0, times.size - 1)]
+    stack = [(0, t.size - 1)]
     while stack:
         a, b = stack.pop()
         if b - a < 2:
             continue
         seg = slice(a + 1, b)
-        line = disp[a] + (disp[b] - disp[a]) * (times[seg] - times[a]) / (times[b] - times[a])
-        err = np.abs(disp[seg] - line)
+        line = d[a] + (d[b] - d[a]) * (t[seg] - t[a]) / (t[b] - t[a])
+        err = np.abs(d[seg] - line)
         j = int(np.argmax(err))
         if err[j] > tolerance:
             m = a + 1 + j
             keep[m] = True
             stack += [(a, m), (m, b)]
-    return times[keep], disp[keep]
+    return keep

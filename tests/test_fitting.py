@@ -287,6 +287,8 @@ def test_cli_fit_stopped_by_ctrl_c_keeps_the_best_point(truth, tmp_path):
     (["--params", "tissue.E", "--jobs", "0"], ["--jobs"]),
     (["--params", "tissue.E", "--diff-step", "0"], ["--diff-step", "(0, 1)"]),
     (["--params", "tissue.E", "--diff-step", "nan"], ["--diff-step"]),
+    (["--params", "tissue.E", "--motion-tolerance=-1e-6"], ["--motion-tolerance", ">= 0"]),
+    (["--params", "tissue.E", "--motion-tolerance", "nan"], ["--motion-tolerance"]),
     (["--params", "tissue.E", "--set", "needle.depth0=-0.02"], ["never brings the tip"]),
     (["--params", "tissue.E", "--rec", "nan"], ["NaN"]),
     (["--params", "tissue.E", "--rec", "time"], ["strictly increasing"]),
@@ -542,6 +544,27 @@ def test_puncture_fit_recovers_four_parameters(tmp_path):
     m, _ = compare_recording(truth, tmp_path / "p.csv", COLUMNS, fitting.scene_factory(), out=tmp_path / "cmp",
                              figure=False)
     assert 0.015 < m["nrmse"] < 0.025 and abs(m["puncture_time_error_s"]) < 0.05, m
+
+
+def test_compare_with_a_noisy_stage_position(tmp_path):
+    # the reduced recovery recording with 3 µm of noise on the stage's position (a good
+    # linear stage): driven by the denoised path, the truth compares at the force noise;
+    # driven by the rows as measured, the velocity noise (0.4 mm/s between samples) triples it
+    near = PUNCTURE_COARSE + ["needle.depth0=-0.002"]
+    truth, _ = puncture_recording(tmp_path / "p.csv", near, np.random.default_rng(8), 12.0)
+    rng = np.random.default_rng(1)
+    lines = (tmp_path / "p.csv").read_text().splitlines()
+    rows = [ln.split(",") for ln in lines[1:]]
+    (tmp_path / "n.csv").write_text("\n".join([lines[0]] + [f"{a},{float(b) + 3e-3 * rng.standard_normal():.6f},{c}"
+                                                           for a, b, c in rows]) + "\n")
+    m, folder = compare_recording(truth, tmp_path / "n.csv", COLUMNS, fitting.scene_factory(), out=tmp_path / "cmp",
+                                  figure=False)
+    motion = json.loads((folder / "compare.json").read_text())["recording"]["motion"]
+    assert abs(motion["noise_m"] / 3e-6 - 1) < 0.15 and motion["rows"] < 20, motion
+    assert 0.015 < m["nrmse"] < 0.025, m["nrmse"]
+    raw, _ = compare_recording(truth, tmp_path / "n.csv", COLUMNS, fitting.scene_factory(), out=tmp_path / "raw",
+                               figure=False, motion_tolerance=0.0)
+    assert raw["nrmse"] > 0.05, raw["nrmse"]
 
 
 def test_puncture_fit_with_the_surface_position_unknown(tmp_path):

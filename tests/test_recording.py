@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from needle_dolfinx.recording import (RecordingError, SpecError, motion_table, parse_columns,
-                                      read_recording, tare)
+from needle_dolfinx.recording import (MOTION_NOISE_FACTOR, RecordingError, SpecError, denoised_displacement,
+                                      displacement_noise, motion_table, parse_columns, read_recording, tare)
 
 
 # -- column specs ---------------------------------------------------------------------------
@@ -185,3 +185,31 @@ def test_motion_table_from_the_first_row_and_simplified(tmp_path):
     np.testing.assert_allclose(sd, np.array(corners_d) - 0.03, atol=1e-12)
     # the simplified path stays within the tolerance of every row
     assert np.max(np.abs(np.interp(times, st, sd) - disp)) <= 1e-7
+
+
+def _stage(rng, n=2500):
+    """Irregular ~100 Hz times (30 % jitter) and a stage's path: rest, in at 2 mm/s, hold,
+    out at 1 mm/s (corners at 1, 11, 14 s)."""
+    t = np.cumsum(np.concatenate([[0.0], (1.0 + 0.3 * rng.uniform(-1, 1, n - 1)) / 100.0]))
+    return t, np.interp(t, [0.0, 1.0, 11.0, 14.0, 25.0], [0.0, 0.0, 0.02, 0.02, 0.009])
+
+
+@pytest.mark.parametrize("sigma", [1e-6, 3e-6, 1e-5])
+def test_displacement_noise_and_the_denoised_path(sigma):
+    rng = np.random.default_rng(4)
+    t, d = _stage(rng)
+    assert displacement_noise(t, d) < 1e-12  # irregular times alone are no noise
+    measured = d + sigma * rng.standard_normal(t.size)
+    noise = displacement_noise(t, measured)
+    assert abs(noise / sigma - 1) < 0.1, noise
+    path, rows = denoised_displacement(t, measured, MOTION_NOISE_FACTOR * noise)
+    assert np.max(np.abs(path - measured)) <= MOTION_NOISE_FACTOR * noise + 1e-15
+    assert rows < 20  # the 5 corners and a few more, not the noise
+    # the velocity that drives the simulation: the stage's, away from the corners
+    v = np.diff(path) / np.diff(t)
+    mid = ((t[1:] > 2) & (t[1:] < 10)) | ((t[1:] > 15) & (t[1:] < 24))
+    v_true = np.where(t[1:] < 11, 2e-3, -1e-3)[mid]
+    assert np.max(np.abs(v[mid] - v_true)) < 0.02 * 1e-3 * (sigma / 1e-6), np.max(np.abs(v[mid] - v_true))
+    raw = np.diff(measured) / np.diff(t)  # for scale: the measured rows' own velocity noise
+    assert np.std(raw[mid] - v_true) > 50 * np.std(v[mid] - v_true)
+    assert denoised_displacement(t, measured, 0.0)[1] == t.size

@@ -20,7 +20,8 @@ from needle_dolfinx.calibration.forward import ForwardModel
 from needle_dolfinx.calibration.output import (check_results_dir, prepare_results_dir, write_compare, write_fit,
                                                write_running_fit)
 from needle_dolfinx.calibration.parameters import parse_params
-from needle_dolfinx.recording import Recording, Tare, motion_table, read_recording, tare
+from needle_dolfinx.recording import (MOTION_NOISE_FACTOR, Recording, Tare, denoised_displacement,
+                                     displacement_noise, motion_table, read_recording, tare)
 
 __all__ = ["ModelFactory", "Prepared", "prepare", "fit_recording", "compare_recording",
            "default_out"]
@@ -54,11 +55,12 @@ class Prepared:
         force: the tared force, N.
     """
 
-    def __init__(self, recording: Recording, tare_: Tare, times, displacement):
+    def __init__(self, recording: Recording, tare_: Tare, times, displacement, motion: dict | None = None):
         self.recording = recording
         self.tare = tare_
         self.times = times
         self.displacement = displacement
+        self.motion = dict(motion or {})
         assert recording.force is not None  # read with the force column (prepare)
         self.force: np.ndarray = recording.force - tare_.offset
 
@@ -68,12 +70,12 @@ class Prepared:
         return {"file": Path(r.path).name, "columns": ",".join(str(c) for c in r.columns.values()),
                 "n_samples": int(r.n), "duration_s": float(r.t[-1] - r.t[0]),
                 "t0_s": float(r.t[0]), "mean_rate_Hz": float((r.n - 1) / (r.t[-1] - r.t[0])),
-                "tare": self.tare.as_dict()}
+                "tare": self.tare.as_dict(), "motion": self.motion}
 
 
 def prepare(path: str | Path, columns: str, *, tare_mode: str = "force",
-            depth0: float | None = None) -> Prepared:
-    """Read, validate and tare a recording.
+            depth0: float | None = None, motion_tolerance: float | None = None) -> Prepared:
+    """Read, validate and tare a recording, and denoise its displacement.
 
     Args:
         path: the CSV file.
@@ -81,6 +83,11 @@ def prepare(path: str | Path, columns: str, *, tare_mode: str = "force",
         tare_mode: ``force`` (the initial plateau), ``depth`` (the tip above the surface
             by ``depth0``) or ``none``.
         depth0: the tip's depth at the first sample, m (for ``tare_mode="depth"``).
+        motion_tolerance: the displacement that drives the simulation is the
+            piecewise-linear path within this distance (m) of every measured sample
+            (:func:`~needle_dolfinx.recording.denoised_displacement`); None (default):
+            :data:`~needle_dolfinx.recording.MOTION_NOISE_FACTOR` times the measured
+            displacement's noise level; 0: the measured rows as they are.
 
     Raises:
         SpecError, RecordingError: a bad spec or file (one line).
@@ -98,8 +105,13 @@ def prepare(path: str | Path, columns: str, *, tare_mode: str = "force",
         ta = Tare(0.0, 0, None, 0, float(rec.t[0]), 0.0, "none", "not tared (asked for)")
     else:
         raise ValueError(f"tare {tare_mode!r}: must be 'force', 'depth' or 'none'")
-    times, disp = motion_table(rec)
-    return Prepared(rec, ta, times, disp)
+    times, measured = motion_table(rec)
+    noise = displacement_noise(times, measured)
+    tol = MOTION_NOISE_FACTOR * noise if motion_tolerance is None else float(motion_tolerance)
+    disp, rows = denoised_displacement(times, measured, tol)
+    motion = {"noise_m": noise, "tolerance_m": tol, "rows": rows,
+              "largest_change_m": float(np.max(np.abs(disp - measured)))}
+    return Prepared(rec, ta, times, disp, motion)
 
 
 #: Seconds between the rewrites of a running fit's fit.json.
@@ -120,7 +132,7 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
                   factory: ModelFactory, *, out: str | Path | None = None, quick: bool = False,
                   jobs: int | None = None, overwrite: bool = False, tare_mode: str = "force",
                   figure: bool = True, progress: Callable[[dict], None] | None = None,
-                  **options) -> tuple[FitResult, Path]:
+                  motion_tolerance: float | None = None, **options) -> tuple[FitResult, Path]:
     """``needle-dolfinx fit``: fit a scene's parameters to a recording and write the folder.
 
     Args:
@@ -136,6 +148,7 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
         tare_mode: see :func:`prepare` (``depth`` uses the scene's ``needle.depth0``).
         figure: draw fit.png (not for an interrupted fit).
         progress: called as :func:`~needle_dolfinx.calibration.fit.fit`'s ``progress``.
+        motion_tolerance: see :func:`prepare` (None: from the displacement's noise).
         options: passed to :func:`~needle_dolfinx.calibration.fit.fit` (smoothing, max_nfev, ...).
 
     Returns:
@@ -148,7 +161,7 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
     """
     pars = parse_params(params, scene)
     depth0 = scene.get("needle", {}).get("depth0") if tare_mode == "depth" else None
-    prep = prepare(path, columns, tare_mode=tare_mode, depth0=depth0)
+    prep = prepare(path, columns, tare_mode=tare_mode, depth0=depth0, motion_tolerance=motion_tolerance)
     out = Path(out) if out is not None else default_out("fit", path)
     check_results_dir(out, overwrite)
     model = factory(scene, prep.times, prep.displacement, coarse=False)
@@ -174,7 +187,8 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
 
 def compare_recording(scene: Mapping, path: str | Path, columns: str, factory: ModelFactory, *,
                       out: str | Path | None = None, overwrite: bool = False,
-                      tare_mode: str = "force", figure: bool = True) -> tuple[dict, Path]:
+                      tare_mode: str = "force", figure: bool = True,
+                      motion_tolerance: float | None = None) -> tuple[dict, Path]:
     """``needle-dolfinx compare``: run a scene driven by a recording's motion, compare the force.
 
     Args:
@@ -185,6 +199,7 @@ def compare_recording(scene: Mapping, path: str | Path, columns: str, factory: M
         overwrite: allow a non-empty results folder.
         tare_mode: see :func:`prepare`.
         figure: draw compare.png.
+        motion_tolerance: see :func:`prepare` (None: from the displacement's noise).
 
     Returns:
         (the metrics written to compare.json, the folder).
@@ -194,7 +209,7 @@ def compare_recording(scene: Mapping, path: str | Path, columns: str, factory: M
         RuntimeError: the simulation failed (one line).
     """
     depth0 = scene.get("needle", {}).get("depth0") if tare_mode == "depth" else None
-    prep = prepare(path, columns, tare_mode=tare_mode, depth0=depth0)
+    prep = prepare(path, columns, tare_mode=tare_mode, depth0=depth0, motion_tolerance=motion_tolerance)
     out = Path(out) if out is not None else default_out("compare", path)
     check_results_dir(out, overwrite)
     model = factory(scene, prep.times, prep.displacement, coarse=False)
