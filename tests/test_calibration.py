@@ -478,6 +478,24 @@ def test_no_run_outside_the_bounds():
 COLUMNS = "t=time*1e-6, depth=pz*1e-3, force=-fz*1e-3"
 
 
+def test_a_full_disk_at_the_end_keeps_the_values_in_the_one_line(tmp_path, monkeypatch):
+    import needle_dolfinx.calibration.workflow as wf
+    path = tmp_path / "trial1.csv"
+    write_recording(path, np.random.default_rng(21), noise=0.02, offset=-0.3)
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(wf, "write_fit", full)
+    monkeypatch.setattr(wf, "write_running_fit", full)  # the running fit.json too: the fit goes on
+    with pytest.raises(ResultsError) as e:
+        fit_recording(path, COLUMNS, scene_with(**STARTS[0]), "contact.k,friction.K", needle_curve.factory,
+                      out=tmp_path / "fit", jobs=1)
+    line = str(e.value)
+    assert "\n" not in line and "No space left on device" in line and "converged" in line, line
+    k = float(line.split("contact.k = ")[1].split(",")[0])
+    assert abs(k / TRUTH["contact.k"] - 1) < 0.03, line
+
+
 def test_fit_recording_end_to_end(tmp_path):
     path = tmp_path / "trial1.csv"
     write_recording(path, np.random.default_rng(21), noise=0.02, offset=-0.3)

@@ -17,8 +17,8 @@ import numpy as np
 
 from needle_dolfinx.calibration.fit import FitResult, fit
 from needle_dolfinx.calibration.forward import ForwardModel
-from needle_dolfinx.calibration.output import (check_results_dir, prepare_results_dir, write_compare, write_fit,
-                                               write_running_fit)
+from needle_dolfinx.calibration.output import (ResultsError, check_results_dir, prepare_results_dir, write_compare,
+                                               write_fit, write_running_fit)
 from needle_dolfinx.calibration.parameters import parse_params
 from needle_dolfinx.recording import (MOTION_NOISE_FACTOR, Recording, Tare, denoised_displacement,
                                      displacement_noise, motion_table, read_recording, tare)
@@ -157,7 +157,9 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
         ``interrupted`` with that point, fitted.toml and fit_timeseries.csv written.
 
     Raises:
-        ParamsError, SpecError, RecordingError, ResultsError: bad input, before any simulation.
+        ParamsError, SpecError, RecordingError, ResultsError: bad input, before any simulation;
+        ResultsError also when the folder cannot be written at the end (its line holds the
+        fitted values).
     """
     pars = parse_params(params, scene)
     depth0 = scene.get("needle", {}).get("depth0") if tare_mode == "depth" else None
@@ -175,13 +177,21 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
         if progress is not None:
             progress(info)
         if info["elapsed_s"] - written[0] >= RUNNING_INTERVAL:
-            write_running_fit(folder, info, start, prep.info())
             written[0] = info["elapsed_s"]
+            try:
+                write_running_fit(folder, info, start, prep.info())
+            except OSError:  # a full disk must not end the fit; the final write reports it
+                pass
     res = fit(model, prep.times, prep.force, pars, jobs=jobs, coarse=coarse, progress=running, **options)
     done = res.status not in ("failed", "interrupted")
-    folder = write_fit(out, res, prep.times, prep.displacement, recording=prep.info(), scene=scene,
-                       series=_series(model, res.params) if figure and done else None,
-                       overwrite=True, figure=figure and res.status != "interrupted")
+    try:
+        folder = write_fit(out, res, prep.times, prep.displacement, recording=prep.info(), scene=scene,
+                           series=_series(model, res.params) if figure and done else None,
+                           overwrite=True, figure=figure and res.status != "interrupted")
+    except OSError as e:  # a full disk: the values, at least, in the one line
+        values = ", ".join(f"{k} = {v:.6g}" for k, v in res.params.items())
+        raise ResultsError(f"--out {str(out)!r}: the fit ended ({res.status}: {values}) but its folder "
+                           f"could not be written: {e.strerror or e}") from None
     return res, folder
 
 
