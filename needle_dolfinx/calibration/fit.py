@@ -560,28 +560,36 @@ def _resolution(searcher, model) -> dict:
             "final": dict(getattr(model, "resolution", {}) or {}), "quick": searcher is not model}
 
 
+def _without_errors(parameters, params: dict, measured: np.ndarray, sim: np.ndarray | None, status: str,
+                    msg: str, resolution: dict, n_sim: int, n_fail: int, t0: float, **extra) -> FitResult:
+    """A result with no standard errors or criteria (a failed or an interrupted fit): the
+    point ``params`` and, when its force ``sim`` is known, its goodness."""
+    k = len(parameters)
+    nan = math.nan
+    if sim is None:
+        sim, g = np.full(measured.size, nan), {"rmse_N": nan, "nrmse": nan, "r2": nan, "lag1": nan}
+    else:
+        g = goodness(measured, sim)
+    return FitResult(parameters, dict(params), {p.key: p.start for p in parameters},
+                     {p.key: p.bounds() for p in parameters}, {p.key: nan for p in parameters},
+                     np.full((k, k), nan), g["rmse_N"], g["nrmse"], g["r2"], nan, nan, measured.size,
+                     n_sim, n_fail, time.perf_counter() - t0, status, msg, resolution, [], 0, g["lag1"],
+                     sim, measured, **extra)
+
+
 def _interrupted(e: KeyboardInterrupt, tracker: _Tracker, parameters, measured, searcher, model,
                  t0: float) -> FitResult:
     """The result of a fit stopped by ``e``: the best point so far, without errors."""
-    k = len(parameters)
-    nan = math.nan
-    start = {p.key: p.start for p in parameters}
     why = f"interrupted by {getattr(e, 'signal_name', None) or 'SIGINT'} after {tracker.n_runs} simulations"
     resolution = _resolution(searcher, model)
     if tracker.best is None:
-        params, sim, msg = dict(start), np.full(measured.size, nan), f"{why}, before any run ended"
-        g = {"rmse_N": nan, "nrmse": nan, "r2": nan, "lag1": nan}
+        params, sim, msg = {p.key: p.start for p in parameters}, None, f"{why}, before any run ended"
     else:
         _, params, sim, which = tracker.best
-        g = goodness(measured, sim)
         msg = f"{why}; the best point so far (of the {which} model's runs)"
         resolution["best_of"] = which
-    return FitResult(parameters, params, start, {p.key: p.bounds() for p in parameters},
-                     {p.key: nan for p in parameters}, np.full((k, k), nan), g["rmse_N"], g["nrmse"],
-                     g["r2"], nan, nan, measured.size, tracker.n_runs, tracker.n_failed,
-                     time.perf_counter() - t0,
-                     "interrupted", msg, resolution, [], 0, g["lag1"], sim, measured,
-                     optimizer={"stage": tracker.stage})
+    return _without_errors(parameters, params, measured, sim, "interrupted", msg, resolution, tracker.n_runs,
+                           tracker.n_failed, t0, optimizer={"stage": tracker.stage})
 
 
 def _fit(model, coarse, searcher, t, measured, parameters, z0, jobs, context, diff_step, central,
@@ -598,16 +606,12 @@ def _fit(model, coarse, searcher, t, measured, parameters, z0, jobs, context, di
     bounds = {p.key: p.bounds() for p in parameters}
     k = len(parameters)
 
-    def failed(msg, z, sim):
-        nan = math.nan
-        return FitResult(parameters, prob.point(z), start, bounds, {p.key: nan for p in parameters},
-                         np.full((k, k), nan), nan, nan, nan, nan, nan, measured.size, n_sim, n_fail,
-                         time.perf_counter() - t0, "failed", msg, resolution, [], 0, nan,
-                         sim if sim is not None else np.full(measured.size, nan), measured,
-                         optimizer={"stages": stages}, failures=failures)
+    def failed(msg, z):
+        return _without_errors(parameters, prob.point(z), measured, None, "failed", msg, resolution, n_sim,
+                               n_fail, t0, optimizer={"stages": stages}, failures=failures)
 
     if res is None:
-        return failed(f"the forward run at the start failed: {failures[0] if failures else '?'}", z0, None)
+        return failed(f"the forward run at the start failed: {failures[0] if failures else '?'}", z0)
     z = np.asarray(res.x, float)
     mapped: list = []
     if coarse is not None:
@@ -618,12 +622,12 @@ def _fit(model, coarse, searcher, t, measured, parameters, z0, jobs, context, di
             n_sim, rounds, n_fail = n_sim + r.n_runs, rounds + r.n_rounds, n_fail + r.n_failed
             failures += r.failures
         if sim is None:
-            return failed(f"the final run at the search's solution failed: {fine.failures[0]}", z, None)
+            return failed(f"the final run at the search's solution failed: {fine.failures[0]}", z)
         z = z_map
         resolution["mapping"] = {"iterations": len(mapped) - 1, "fine_runs": fine.n_runs,
                                  "coarse_runs": extract.n_runs, "history": mapped}
     if sim is None:
-        return failed("the forward run at the solution failed", z, None)
+        return failed("the forward run at the solution failed", z)
     warnings: list = []
     for key, rel in check.items():
         if not rel <= ROUGH:
