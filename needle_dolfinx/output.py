@@ -259,6 +259,8 @@ class ResultsFolder:
                 check_out_dir(self.path, overwrite, strict)  # again, now that no one else can write
                 for name in FILES + FIELDS_WORK + ("fields.xdmf.tmp", "snapshots.tmp.npz"):
                     (self.path / name).unlink(missing_ok=True)
+                for tmp in self.path.glob("run.json.*.tmp"):  # a kill -9 inside a rewrite
+                    tmp.unlink(missing_ok=True)
             except OutputError as e:
                 error = str(e)
             except OSError as e:

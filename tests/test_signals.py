@@ -136,7 +136,17 @@ def test_kill_9_leaves_progress_and_readable_fields(tmp_path):
     assert info["steps"] > 1 and info["t_reached"] == pytest.approx(info["steps"] * 0.004)  # ...but the progress
     assert len(csv_rows(out)) >= info["steps"]
     assert fields_readable(out) > 2
-    assert not list(out.glob("*.tmp"))
+    # a kill inside a replacement (fields.xdmf every step here, run.json every 2 s) leaves
+    # its temporary file beside the complete one; the next run into the folder removes it
+    leftover = [p.name for p in out.glob("*.tmp")]
+    assert all(n == "fields.xdmf.tmp" or n.startswith("run.json.") for n in leftover), leftover
+    (out / f"run.json.{os.getpid()}.1.tmp").write_text("{")  # as a kill inside run.json's rewrite leaves
+    (out / "fields.xdmf.tmp").write_text("<")
+    r = subprocess.run(CLI + ["run", str(FAST), "--out", str(out), "--overwrite", "--quiet",
+                              "--set", "time.t_end=0.02", "--set", "output.figures=false"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert not list(out.glob("*.tmp")), list(out.glob("*.tmp"))
 
 
 def test_closed_stderr_does_not_stop_the_run(tmp_path):
