@@ -140,6 +140,8 @@ def build_mesh(scene, geom: BlockGeometry | BoxGeometry, comm):
 def build_tissue(scene, tissue_mesh):
     """The scene's tissue form, with DG0 fields for the layered parameters."""
     params = {k: v for k, v in scene["tissue"].items() if k != "model"}
+    if scene["mesh"].get("dim") == "axisymmetric":  # the forms' third 2D hypothesis
+        params["plane"] = "axisymmetric"
     name = scene["tissue"].get("model", "kelvin-voigt")
     cls = registry.model_class(name)
     layers = layers_of(scene)

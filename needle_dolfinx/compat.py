@@ -14,6 +14,7 @@ import threading
 from pathlib import Path
 
 import numpy as np
+import ufl
 from petsc4py import PETSc
 
 import dolfinx
@@ -249,3 +250,32 @@ def assemble_vector_into(b: PETSc.Vec, form) -> PETSc.Vec:
     fem.petsc.assemble_vector(b, form)
     b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
     return b
+
+
+def quadrature_space(msh, shape: tuple, degree: int):
+    """A space of tensors of ``shape`` at the points of the default quadrature rule of
+    ``degree`` (a form that reads it must integrate with that degree)."""
+    el = ufl.TensorElement("Quadrature", msh.ufl_cell(), degree, shape=shape, quad_scheme="default")
+    return fem.FunctionSpace(msh, el)
+
+
+def quadrature_points(msh, degree: int) -> np.ndarray:
+    """Reference points of the default quadrature rule of ``degree`` on the mesh's cell
+    (FFCx's, so that an Expression there fills a :func:`quadrature_space`)."""
+    import basix
+    cell = basix.cell.string_to_type(msh.topology.cell_name())
+    return basix.make_quadrature(cell, degree)[0]
+
+
+def interpolate_expression(fn: fem.Function, expr: fem.Expression) -> None:
+    """fn ← expr at fn's points: its interpolation points, or the quadrature points of a
+    :func:`quadrature_space` (which 0.5.2's ``interpolate`` does not take); ghosts included."""
+    if fn.function_space.ufl_element().family() != "Quadrature":
+        fn.interpolate(expr)
+        return
+    V = fn.function_space
+    imap = V.mesh.topology.index_map(V.mesh.topology.dim)
+    cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
+    bs = V.dofmap.index_map_bs
+    values = expr.eval(cells)
+    fn.x.array.reshape(-1, bs)[dofmap_array(V).ravel()] = values.reshape(-1, bs)

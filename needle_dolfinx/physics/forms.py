@@ -36,6 +36,7 @@ import ufl
 from dolfinx import fem
 
 from needle_dolfinx import compat
+from needle_dolfinx.physics import kinematics
 
 #: The three ways a residual form is evaluated (see :class:`StepKinematics`).
 MODES = ("step", "static", "state")
@@ -102,6 +103,9 @@ class TissueForm(Protocol):
             is constant for fixed Δt: one factorization, one correction per step).
         rho: density, kg/m^3 (a float or a DG0 Function for layers).
         thickness: out-of-plane thickness b, m; every form carries it, so forces are in N.
+        plane (optional): the 2D hypothesis, "strain" (default), "stress" or
+            "axisymmetric" (:mod:`needle_dolfinx.physics.kinematics`: forms weighted by 2πr,
+            forces totals over the ring).
 
     Optional members (looked up here, by :func:`stored_energy`, :func:`attach`,
     :func:`commit` and :func:`damping_ratio`, so the integrators need not probe):
@@ -203,8 +207,17 @@ class Coefficients:
         """The out-of-plane thickness b as a coefficient in 2D; 1 in 3D (no such direction)."""
         return self.coef(field, "thickness") if field.ufl_shape[0] == 2 else 1.0
 
+    def weight_of(self, field):
+        """The measure weight of the form's setting (:func:`kinematics.weight`): b as a
+        coefficient (planar 2D), 2πr (``plane = "axisymmetric"``), 1 (3D)."""
+        plane = getattr(self, "plane", "strain")
+        if field.ufl_shape[0] == 2 and plane != "axisymmetric":
+            return self.coef(field, "thickness")
+        return kinematics.weight(field, None, plane)
 
-def deformation_gradient(u):
-    """F = I + ∇u (in 2D the in-plane part; the out-of-plane stretch is 1 in plane strain)."""
-    d = u.ufl_shape[0]
-    return ufl.Identity(d) + ufl.grad(u)
+
+def deformation_gradient(u, plane: str = "strain"):
+    """F = I + H(u) of the setting (:func:`kinematics.deformation_gradient`): in planar 2D
+    the in-plane part (the out-of-plane stretch is 1 in plane strain), 3 × 3 with
+    F_θθ = 1 + u_r/r axisymmetric."""
+    return kinematics.deformation_gradient(u, plane)

@@ -6,6 +6,9 @@ force per unit area of the loaded face) must be multiplied by the same b: its no
 are F_i = ∫_Γ b t·φ_i ds. A form written by hand without b scales every displacement by
 1/b; :class:`Traction` takes b as a required argument.
 
+Axisymmetric (``plane = "axisymmetric"``, :mod:`.kinematics`) the forms carry 2πr in
+place of b, and so does the traction: F_i = ∫_Γ 2πr t·φ_i ds, the total over the ring.
+
 A :class:`Traction` is a load hook of the integrators (``dyn.loads.append(traction)``):
 ``traction(t, f)`` adds its nodal forces at time t into the owned entries of f.
 """
@@ -18,6 +21,7 @@ import ufl
 from dolfinx import fem, mesh as dmesh
 
 from needle_dolfinx import compat
+from needle_dolfinx.physics import kinematics
 
 __all__ = ["Traction", "segment_facets"]
 
@@ -52,22 +56,26 @@ class Traction:
             ``facet_tags.find(TAGS["top"])`` or :func:`segment_facets`).
         value: traction, N/m² (force per unit area of the face): a (2,) vector or a
             function of time t -> (2,).
-        thickness: out-of-plane thickness b of the tissue, m (``tissue.thickness``).
+        thickness: out-of-plane thickness b of the tissue, m (``tissue.thickness``; unused
+            axisymmetric).
+        plane: the tissue's 2D hypothesis; "axisymmetric" weights by 2πr (x[0] = r).
 
     Note:
-        Raises ValueError for a thickness that is not > 0.
+        Raises ValueError for a planar thickness that is not > 0.
     """
 
     def __init__(self, V, facets: np.ndarray, value: Sequence[float] | Callable[[float], Sequence[float]],
-                 thickness: float) -> None:
-        if not thickness > 0.0:
+                 thickness: float | None, plane: str = "strain") -> None:
+        axisymmetric = plane == "axisymmetric"
+        if not axisymmetric and not thickness > 0.0:
             raise ValueError(f"Traction: thickness must be > 0 m, got {thickness!r}")
         msh = V.mesh
         facets = np.unique(np.asarray(facets, dtype=np.int32))
         tags = dmesh.meshtags(msh, msh.topology.dim - 1, facets, np.ones(facets.size, dtype=np.int32))
         ds = ufl.Measure("ds", domain=msh, subdomain_data=tags)
         w = ufl.TestFunction(V)
-        b = fem.Constant(msh, compat.ScalarType(thickness))
+        b = (kinematics.weight(w, None, plane) if axisymmetric
+             else fem.Constant(msh, compat.ScalarType(thickness)))
         n_owned = V.dofmap.index_map.size_local * V.dofmap.index_map_bs
         #: nodal forces of the unit tractions e_x and e_y, owned dofs, N per (N/m²)
         self.unit = []
@@ -76,7 +84,8 @@ class Traction:
             vec = compat.assemble_vector(fem.form(b * ufl.dot(e, w) * ds(1)))
             self.unit.append(vec.array[:n_owned].copy())
             vec.destroy()
-        self.value, self.thickness = value, float(thickness)
+        self.value = value
+        self.thickness = None if axisymmetric else float(thickness)
         self._n = n_owned
 
     def at(self, t: float) -> np.ndarray:

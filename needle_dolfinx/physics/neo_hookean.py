@@ -23,7 +23,9 @@ Uniaxial stretch with free sides (plane strain, F = diag(λ_x, λ_y)): σ-free s
 P_xx = μ(λ_x - 1/λ_x) + λ ln(λ_x λ_y)/λ_x = 0 and the nominal stress
 P_yy = μ(λ_y - 1/λ_y) + λ ln(λ_x λ_y)/λ_y (:func:`uniaxial_plane_strain`).
 
-Plane stress is not offered: it needs the out-of-plane stretch from σ_33 = 0 per point.
+Settings (:mod:`needle_dolfinx.physics.kinematics`): plane strain, axisymmetric (F 3 × 3
+with F_θθ = 1 + u_r/r, weight 2πr) and 3D. Plane stress is not offered: it needs the
+out-of-plane stretch from σ_33 = 0 per point.
 """
 from __future__ import annotations
 
@@ -32,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import ufl
 
+from needle_dolfinx.physics import kinematics
 from needle_dolfinx.physics.forms import Coefficients, StepKinematics, deformation_gradient
 from needle_dolfinx.physics.tissue import ViscoelasticParameters, lame
 
@@ -41,21 +44,20 @@ class NeoHookean(Coefficients, ViscoelasticParameters):
     """Compressible neo-Hookean elasticity (N1) with spatial Kelvin-Voigt viscosity (N2).
 
     Parameters as :class:`~needle_dolfinx.physics.tissue.ViscoelasticParameters`:
-    (E, ν) give (λ, μ) by eq. 3, (c, ν_vis) give (λ_v, μ_v); plane strain only in 2D,
-    the full F in 3D (no thickness).
+    (E, ν) give (λ, μ) by eq. 3, (c, ν_vis) give (λ_v, μ_v); plane strain or
+    axisymmetric in 2D, the full F in 3D (no thickness).
     """
 
     linear: bool = False
 
     def __post_init__(self) -> None:
-        if self.plane != "strain":
-            raise ValueError("NeoHookean supports plane='strain' only")
+        kinematics.check_plane(self.plane, ("strain", "axisymmetric"), who="NeoHookean")
 
     def energy_density(self, F, field):
         """ψ(F) of (N1); coefficients on field's mesh.
 
-        In 2D F is the in-plane part (plane strain, F_33 = 1, so tr C gains 1); in 3D it
-        is the full deformation gradient.
+        In plane strain F is the in-plane part (F_33 = 1, so tr C gains 1); axisymmetric
+        and in 3D it is the full deformation gradient.
         """
         lam, mu = lame(self.coef(field, "E"), self.coef(field, "nu"))
         J = ufl.det(F)
@@ -68,25 +70,25 @@ class NeoHookean(Coefficients, ViscoelasticParameters):
         return ufl.diff(self.energy_density(F, field), F)
 
     def viscous_piola(self, F, v, field):
-        """P_v = J σ_v F⁻ᵀ of (N2), with Ḟ = ∇v."""
+        """P_v = J σ_v F⁻ᵀ of (N2), with Ḟ = H(v) (∇v, or (K1) axisymmetric)."""
         lam_v, mu_v = lame(self.coef(field, "c"), self.coef(field, "nu_vis"))
         Finv = ufl.inv(F)
-        d = ufl.sym(ufl.grad(v) * Finv)
+        d = ufl.sym(kinematics.grad(v, self.plane) * Finv)
         sig = lam_v * ufl.tr(d) * ufl.Identity(F.ufl_shape[0]) + 2.0 * mu_v * d
         return ufl.det(F) * sig * Finv.T
 
     def internal_force(self, kin: StepKinematics, w, dx):
-        F = deformation_gradient(kin.u_alpha)
+        F = deformation_gradient(kin.u_alpha, self.plane)
         P = self.piola(F, w)
         if kin.mode != "static":
             P = P + self.viscous_piola(F, kin.v_alpha, w)
-        return self.thickness_of(w) * ufl.inner(P, ufl.grad(w)) * dx
+        return self.weight_of(w) * ufl.inner(P, kinematics.grad(w, self.plane)) * dx
 
     def mass(self, a, w, dx):
-        return self.thickness_of(w) * self.coef(w, "rho") * ufl.inner(a, w) * dx
+        return self.weight_of(w) * self.coef(w, "rho") * ufl.inner(a, w) * dx
 
     def stored_energy(self, u, dx):
-        return self.thickness_of(u) * self.energy_density(deformation_gradient(u), u) * dx
+        return self.weight_of(u) * self.energy_density(deformation_gradient(u, self.plane), u) * dx
 
 
 def uniaxial_plane_strain(E: float, nu: float, stretch: float) -> tuple[float, float]:

@@ -7,11 +7,12 @@ The paper writes the internal force as (eq. 4)
 which in weak form is the stiffness a_K(u, w) = ∫ σ(u; λ_ela, μ_ela) : ε(w) dx plus the
 damping a_C(u̇, w) = ∫ σ(u̇; λ_vis, μ_vis) : ε(w) dx.
 
-Dimension: the forms take it from the displacement space. In 2D (the paper's model) the
-tissue has an out-of-plane thickness b: every form is multiplied by b, so assembled forces
-are in N, and ``plane`` selects plane strain or plane stress. In 3D the forms are the
-continuum's own (no b, no plane assumption): ``thickness`` and ``plane`` are ignored
-(:func:`is_planar`).
+Setting (:mod:`needle_dolfinx.physics.kinematics`): the forms take the dimension from the
+displacement space. In 2D ``plane`` selects plane strain or plane stress (the paper's
+model: a slab of out-of-plane thickness b, every form multiplied by b, so assembled forces
+are in N) or ``"axisymmetric"`` (the r-z half-plane, ε with the hoop strain u_r/r, every
+form multiplied by 2πr). In 3D the forms are the continuum's own: ``thickness`` and
+``plane`` are ignored.
 
 A tissue model is anything with the :class:`TissueModel` members; the integrator never
 looks inside it.
@@ -24,6 +25,8 @@ from typing import Protocol
 import numpy as np
 import ufl
 from dolfinx import fem
+
+from needle_dolfinx.physics import kinematics
 
 
 class TissueModel(Protocol):
@@ -74,15 +77,16 @@ def plane_lame(lam, mu, plane: str):
     return lam, mu
 
 
-def epsilon(w):
-    """Small strain ε(w) = sym grad w."""
-    return ufl.sym(ufl.grad(w))
+def epsilon(w, plane: str = "strain"):
+    """Small strain ε(w) of the setting (:func:`needle_dolfinx.physics.kinematics.strain`):
+    sym grad w in the planar and 3D settings, with the hoop strain u_r/r axisymmetric."""
+    return kinematics.strain(w, plane)
 
 
-def hooke(w, lam, mu):
-    """σ = λ tr ε I + 2 μ ε for a field w of any dimension."""
-    d = w.ufl_shape[0]
-    return lam * ufl.tr(epsilon(w)) * ufl.Identity(d) + 2.0 * mu * epsilon(w)
+def hooke(w, lam, mu, plane: str = "strain"):
+    """σ = λ tr ε I + 2 μ ε of a field w in its setting."""
+    eps = epsilon(w, plane)
+    return lam * ufl.tr(eps) * ufl.Identity(eps.ufl_shape[0]) + 2.0 * mu * eps
 
 
 @dataclass
@@ -96,8 +100,8 @@ class ViscoelasticParameters:
         c: viscous modulus, Pa·s (20 kPa·s).
         nu_vis: viscous Poisson ratio ν_vis (0.35).
         rho: density, kg/m^3 (soft tissue ≈ water, 1000).
-        thickness: out-of-plane thickness b, m; forces are per this thickness (2D only).
-        plane: "strain" (default) or "stress" (2D only).
+        thickness: out-of-plane thickness b, m; forces are per this thickness (planar 2D only).
+        plane: "strain" (default), "stress" or "axisymmetric" (2D only).
     """
 
     E: float = 20e3
@@ -117,8 +121,7 @@ class KelvinVoigt(ViscoelasticParameters):
     linear: bool = True
 
     def __post_init__(self) -> None:
-        if self.plane not in ("strain", "stress"):
-            raise ValueError(f"plane must be 'strain' or 'stress', not {self.plane!r}")
+        kinematics.check_plane(self.plane, who=type(self).__name__)
 
     @property
     def lame_elastic(self) -> tuple[float, float]:
@@ -143,9 +146,11 @@ class KelvinVoigt(ViscoelasticParameters):
         pair = lame(modulus, poisson)
         return plane_lame(*pair, self.plane) if is_planar(w) else pair
 
-    def _thickness_for(self, w):
-        """b in 2D; 1 in 3D (no out-of-plane direction)."""
-        return self.thickness if is_planar(w) else 1.0
+    def _weight_for(self, w):
+        """The measure weight: b (planar 2D), 2πr (axisymmetric), 1 (3D)."""
+        if is_planar(w) and self.plane != "axisymmetric":
+            return self._constants(w, self.thickness)[0]
+        return kinematics.weight(w, None, self.plane)
 
     def _constants(self, w, *values):
         # Constants, not floats: UFL would drop a zero term (c = 0 leaves no damping form)
@@ -154,13 +159,16 @@ class KelvinVoigt(ViscoelasticParameters):
         return [fem.Constant(msh, np.float64(x)) for x in values]
 
     def stiffness(self, u, w, dx):
-        b, lam, mu = self._constants(w, self._thickness_for(w), *self._lame_for(w, self.E, self.nu))
-        return b * ufl.inner(hooke(u, lam, mu), epsilon(w)) * dx
+        b = self._weight_for(w)
+        lam, mu = self._constants(w, *self._lame_for(w, self.E, self.nu))
+        return b * ufl.inner(hooke(u, lam, mu, self.plane), epsilon(w, self.plane)) * dx
 
     def damping(self, v, w, dx):
-        b, lam, mu = self._constants(w, self._thickness_for(w), *self._lame_for(w, self.c, self.nu_vis))
-        return b * ufl.inner(hooke(v, lam, mu), epsilon(w)) * dx
+        b = self._weight_for(w)
+        lam, mu = self._constants(w, *self._lame_for(w, self.c, self.nu_vis))
+        return b * ufl.inner(hooke(v, lam, mu, self.plane), epsilon(w, self.plane)) * dx
 
     def mass(self, a, w, dx):
-        b, rho = self._constants(w, self._thickness_for(w), self.rho)
+        b = self._weight_for(w)
+        (rho,) = self._constants(w, self.rho)
         return b * rho * ufl.inner(a, w) * dx

@@ -32,9 +32,11 @@ takes σ_{n+1-α_f} = (1 - α_f) σ_{n+1} + α_f σ_n. The form is therefore ``l
 :class:`needle_dolfinx.dynamics.NonlinearDynamics` factorizes its Jacobian once,
 and the history (e_n, ε_n) enters the right-hand side through the residual vector
 assembled each step: one vector assembly per step, plus one DG0 interpolation of ε_v
-(:meth:`Zener.commit`). With P1 displacements ε is constant per cell, so storing ε_v in
-a DG0 tensor space is exact; (Z5) is exact at the steps for constant strain, so the
-relaxation (Z3) carries no time-discretization error.
+(:meth:`Zener.commit`). With P1 displacements ε is constant per cell in the planar and 3D
+settings, so storing ε_v in a DG0 tensor space is exact; axisymmetric (ε_θθ = u_r/r varies
+in a cell) ε_v lives at the quadrature points of the form
+(:class:`~needle_dolfinx.physics.kinematics.InternalSpace`). (Z5) is exact at the steps
+for constant strain, so the relaxation (Z3) carries no time-discretization error.
 
 Stored energy ψ = ½ ε:C_∞:ε + ½ e:C_1:e; the dashpot dissipates at the rate
 τ ε̇_v:C_1:ε̇_v >= 0 (NonlinearDynamics reports the internal work not stored).
@@ -48,8 +50,8 @@ from typing import Any
 
 import numpy as np
 import ufl
-from dolfinx import fem
 
+from needle_dolfinx.physics import kinematics
 from needle_dolfinx.physics.forms import Coefficients, StepKinematics
 from needle_dolfinx.physics.tissue import epsilon, is_planar, lame, plane_lame
 
@@ -70,8 +72,9 @@ class Zener(Coefficients):
         tau: relaxation time τ = η_1/E_1 of the Maxwell arm, s.
         nu1: Poisson ratio of the Maxwell arm (None: = nu, so that (Z4) holds uniaxially).
         rho: density, kg/m^3.
-        thickness: out-of-plane thickness b, m (2D only).
-        plane: "strain" or "stress" (2D only; a 3D displacement space is the continuum).
+        thickness: out-of-plane thickness b, m (planar 2D only).
+        plane: "strain", "stress" or "axisymmetric" (2D only; a 3D displacement space is
+            the continuum).
     """
 
     E: float = 20e3
@@ -85,9 +88,8 @@ class Zener(Coefficients):
     linear: bool = True
 
     def __post_init__(self) -> None:
-        if self.plane not in ("strain", "stress"):
-            raise ValueError(f"plane must be 'strain' or 'stress', not {self.plane!r}")
-        self.eps_v: Any = None  # DG0 tensor Function, created by attach()
+        kinematics.check_plane(self.plane, who="Zener")
+        self.eps_v: Any = None  # tensor Function, created by attach()
 
     def lame_equilibrium(self, field):
         """(λ_∞, μ_∞) of (E, ν) as form coefficients on the mesh of ``field``."""
@@ -102,13 +104,14 @@ class Zener(Coefficients):
 
     # -- internal variable ------------------------------------------------------------
     def attach(self, V) -> None:
-        """Create ε_v (DG0 tensor, zero: the tissue starts relaxed) on V's mesh."""
+        """Create ε_v (zero: the tissue starts relaxed) on V's mesh: DG0 tensors, or at the
+        quadrature points axisymmetric."""
         if V.ufl_element().degree() != 1:
             raise ValueError("Zener stores ε_v per cell (DG0): exact for P1 displacements only")
-        msh = V.mesh
-        self._T = fem.TensorFunctionSpace(msh, ("DG", 0))  # type: ignore[arg-type]
-        self.eps_v = fem.Function(self._T, name="eps_v")
-        self._eps_new = fem.Function(self._T)
+        n = epsilon(ufl.TrialFunction(V), self.plane).ufl_shape[0]
+        self._T = kinematics.InternalSpace(V, (n, n), self.plane)
+        self.eps_v = self._T.function("eps_v")
+        self._eps_new = self._T.function()
         self._commit_expr: dict[str, Any] = {}
 
     def _decay(self, dt):
@@ -120,45 +123,46 @@ class Zener(Coefficients):
     def arm_strain_new(self, kin: StepKinematics):
         """e_{n+1} of (Z5) as a UFL expression of the step."""
         ex, g = self._decay(kin.dt)
-        eps_n = epsilon(kin.u_old)
-        return ex * (eps_n - self.eps_v) + g * (epsilon(kin.u_new) - eps_n)
+        eps_n = epsilon(kin.u_old, self.plane)
+        return ex * (eps_n - self.eps_v) + g * (epsilon(kin.u_new, self.plane) - eps_n)
 
     def stress(self, kin: StepKinematics):
         """σ at the level the balance needs: σ_{n+1-α_f} (step), σ_∞(u) (static), σ_n (state)."""
         lam, mu = self.lame_equilibrium(kin.u_old)
         lam1, mu1 = self.lame_arm(kin.u_old)
         if kin.mode == "static":
-            return _hooke(epsilon(kin.u_new), lam, mu)  # fully relaxed: ε_v = ε
-        eps_n = epsilon(kin.u_old)
+            return _hooke(epsilon(kin.u_new, self.plane), lam, mu)  # fully relaxed: ε_v = ε
+        eps_n = epsilon(kin.u_old, self.plane)
         sig_n = _hooke(eps_n, lam, mu) + _hooke(eps_n - self.eps_v, lam1, mu1)
         if kin.mode == "state":
             return sig_n
-        sig_1 = _hooke(epsilon(kin.u_new), lam, mu) + _hooke(self.arm_strain_new(kin), lam1, mu1)
+        sig_1 = _hooke(epsilon(kin.u_new, self.plane), lam, mu) + _hooke(self.arm_strain_new(kin), lam1, mu1)
         return (1.0 - kin.alpha_f) * sig_1 + kin.alpha_f * sig_n
 
     # -- the form ---------------------------------------------------------------------
     def internal_force(self, kin: StepKinematics, w, dx):
-        return self.thickness_of(w) * ufl.inner(self.stress(kin), epsilon(w)) * dx
+        return (self.weight_of(w) * ufl.inner(self.stress(kin), epsilon(w, self.plane))
+                * self._T.measure(dx))
 
     def mass(self, a, w, dx):
-        return self.thickness_of(w) * self.coef(w, "rho") * ufl.inner(a, w) * dx
+        return self.weight_of(w) * self.coef(w, "rho") * ufl.inner(a, w) * dx
 
     def stored_energy(self, u, dx):
         lam, mu = self.lame_equilibrium(u)
         lam1, mu1 = self.lame_arm(u)
-        eps = epsilon(u)
+        eps = epsilon(u, self.plane)
         e = eps - self.eps_v
-        return 0.5 * self.thickness_of(u) * (ufl.inner(_hooke(eps, lam, mu), eps)
-                                                  + ufl.inner(_hooke(e, lam1, mu1), e)) * dx
+        return 0.5 * self.weight_of(u) * (ufl.inner(_hooke(eps, lam, mu), eps)
+                                          + ufl.inner(_hooke(e, lam1, mu1), e)) * self._T.measure(dx)
 
     def commit(self, kin: StepKinematics) -> None:
         """ε_v ← ε_{n+1} - e_{n+1} (step, (Z5)) or ε_v ← ε (static: relaxed)."""
         if kin.mode not in self._commit_expr:
-            expr = (epsilon(kin.u_new) if kin.mode == "static"
-                    else epsilon(kin.u_new) - self.arm_strain_new(kin))
-            self._commit_expr[kin.mode] = fem.Expression(expr, self._T.element.interpolation_points())
+            eps = epsilon(kin.u_new, self.plane)
+            expr = eps if kin.mode == "static" else eps - self.arm_strain_new(kin)
+            self._commit_expr[kin.mode] = self._T.expression(expr)
         # Into a scratch Function first: the expression reads ε_v itself.
-        self._eps_new.interpolate(self._commit_expr[kin.mode])
+        self._T.fill(self._eps_new, self._commit_expr[kin.mode])
         self.eps_v.x.array[:] = self._eps_new.x.array
         self.eps_v.x.scatter_forward()
 

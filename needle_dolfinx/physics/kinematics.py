@@ -1,0 +1,177 @@
+"""The kinematic setting of a tissue form: plane strain, plane stress, axisymmetric or 3D.
+
+A displacement with three components is the 3D continuum. One with two components is a
+2D model under one of three hypotheses, the form's ``plane``:
+
+- ``"strain"``, ``"stress"``: a slab of out-of-plane thickness b (x = x[0], y = x[1]);
+  tensors are 2 × 2, the measure weight is b, so assembled forces are in N.
+- ``"axisymmetric"``: the r-z half-plane of a body of revolution, x[0] = r >= 0, x[1] = z
+  (up), u = (u_r, u_z). Tensors are 3 × 3 in the order (r, θ, z), with the hoop terms
+
+      H(u) = [[∂u_r/∂r, 0, ∂u_r/∂z], [0, u_r/r, 0], [∂u_z/∂r, 0, ∂u_z/∂z]],    (K1)
+
+  ε = sym H (Bleyer's axisymmetric elasticity), F = I + H (F_θθ = 1 + u_r/r), and the
+  weight is 2πr, so forces are totals over the ring in N and the mass is in kg. On the axis
+  u_r = 0 (:func:`axis_dofs`, a Dirichlet condition).
+
+The virtual work of a stress σ (or a first Piola-Kirchhoff P) is ∫ weight σ : H(w) dx in
+every setting. Planar and 3D tensors are exactly ``ufl.grad``/``ufl.sym(ufl.grad)``, so
+forms that use these helpers keep their arithmetic there.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import ufl
+from ufl.domain import extract_unique_domain
+from dolfinx import fem, mesh as dmesh
+from mpi4py import MPI
+
+from needle_dolfinx import compat
+
+__all__ = ["PLANES", "setting", "is_axisymmetric", "check_plane", "radius", "grad", "strain",
+           "deformation_gradient", "embed", "weight", "axis_dofs", "InternalSpace"]
+
+#: The 2D hypotheses a form's ``plane`` may name (a 3-component displacement ignores it).
+PLANES = ("strain", "stress", "axisymmetric")
+
+
+def check_plane(plane: str, allowed: tuple = PLANES, who: str = "a tissue form") -> None:
+    """Raise ValueError unless ``plane`` is one of ``allowed``."""
+    if plane not in allowed:
+        raise ValueError(f"{who}: plane must be one of {', '.join(repr(p) for p in allowed)}, not {plane!r}")
+
+
+def setting(field, plane: str) -> str:
+    """"3d" for a 3-component field, else ``plane`` ("strain", "stress", "axisymmetric")."""
+    return "3d" if field.ufl_shape[0] == 3 else plane
+
+
+def is_axisymmetric(field, plane: str) -> bool:
+    """True for a 2-component field under the axisymmetric hypothesis."""
+    return field.ufl_shape[0] == 2 and plane == "axisymmetric"
+
+
+def radius(field):
+    """r = x[0] on the mesh of ``field`` (a UFL argument, Function or expression of them)."""
+    return ufl.SpatialCoordinate(extract_unique_domain(field))[0]
+
+
+def grad(u, plane: str = "strain"):
+    """The displacement gradient H(u) of the setting: ∇u (planar, 3D) or (K1)."""
+    if not is_axisymmetric(u, plane):
+        return ufl.grad(u)
+    r = radius(u)
+    g = ufl.grad(u)
+    return ufl.as_tensor([[g[0, 0], 0.0, g[0, 1]],
+                          [0.0, u[0] / r, 0.0],
+                          [g[1, 0], 0.0, g[1, 1]]])
+
+
+def strain(u, plane: str = "strain"):
+    """Small strain ε(u) = sym H(u): 2 × 2 planar, 3 × 3 axisymmetric and 3D."""
+    return ufl.sym(grad(u, plane))
+
+
+def deformation_gradient(u, plane: str = "strain"):
+    """F = I + H(u): 2 × 2 planar (plane strain: F_33 = 1 implied), 3 × 3 otherwise."""
+    H = grad(u, plane)
+    return ufl.Identity(H.ufl_shape[0]) + H
+
+
+def embed(T, fill: float = 0.0):
+    """A 2 × 2 in-plane tensor as the 3 × 3 one of plane strain (T_33 = fill); 3 × 3 as is.
+
+    Use ``fill = 1`` for F (no out-of-plane stretch), 0 for gradients and strains.
+    """
+    if T.ufl_shape[0] == 3:
+        return T
+    return ufl.as_tensor([[T[0, 0], T[0, 1], 0.0], [T[1, 0], T[1, 1], 0.0], [0.0, 0.0, fill]])
+
+
+def weight(field, thickness, plane: str = "strain"):
+    """The measure weight: b (planar), 2πr (axisymmetric), 1 (3D).
+
+    Args:
+        field: a UFL argument or Function of the displacement space.
+        thickness: b as a form coefficient or number (planar only).
+        plane: the 2D hypothesis.
+    """
+    if field.ufl_shape[0] == 3:
+        return 1.0
+    if plane == "axisymmetric":
+        return 2.0 * math.pi * radius(field)
+    return thickness
+
+
+def axis_dofs(V, tol: float = 1e-12) -> np.ndarray:
+    """The u_r dofs on the axis r = 0 (local, ghosts included), for u_r = 0 there.
+
+    Args:
+        V: the vector displacement space of an axisymmetric mesh (x[0] = r >= 0).
+        tol: |r| below which a point is on the axis, relative to the mesh's extent in r.
+
+    Returns:
+        Unrolled local dof ids of component 0 (block size × block + 0), int32.
+    """
+    msh = V.mesh
+    x = msh.geometry.x
+    scale = max(float(np.abs(x[:, 0]).max(initial=0.0)), 1e-300)
+    scale = msh.comm.allreduce(scale, op=MPI.MAX)
+    facets = dmesh.locate_entities_boundary(msh, msh.topology.dim - 1,
+                                           lambda p: np.abs(p[0]) <= tol * scale)
+    dofs = fem.locate_dofs_topological(V.sub(0), msh.topology.dim - 1, facets)
+    return np.asarray(dofs, dtype=np.int32)
+
+
+class InternalSpace:
+    """Where a form keeps its internal variables of one tensor shape, and how it reads them.
+
+    The strain of P1 on simplices is constant per cell in the planar and 3D settings: a DG0
+    space holds it exactly, under any quadrature rule. Otherwise (axisymmetric, where u_r/r
+    varies in a cell, or P2) the variables live at the points of a quadrature rule of
+    ``degree`` (default 2 × the displacement's degree), and every integral that reads them
+    uses that rule (:meth:`measure`).
+
+    Args:
+        V: the displacement space.
+        shape: the variables' tensor shape, e.g. (3, 3).
+        plane: the 2D hypothesis (ignored in 3D).
+        degree: quadrature degree (None: 2 × the displacement's degree).
+
+    Attributes:
+        space: the function space.
+        degree: the quadrature degree, or None for DG0.
+    """
+
+    def __init__(self, V, shape: tuple, plane: str, degree: int | None = None) -> None:
+        msh = V.mesh
+        k = V.ufl_element().degree()
+        axisymmetric = plane == "axisymmetric" and V.num_sub_spaces == 2
+        if k == 1 and not axisymmetric:
+            self.degree: int | None = None
+            self.space = fem.FunctionSpace(msh, ufl.TensorElement("DG", msh.ufl_cell(), 0, shape=shape))
+            self._points = self.space.element.interpolation_points()
+        else:
+            self.degree = 2 * k if degree is None else int(degree)
+            self.space = compat.quadrature_space(msh, shape, self.degree)
+            self._points = compat.quadrature_points(msh, self.degree)
+
+    def function(self, name: str = "") -> fem.Function:
+        """A new (zero) Function of the space."""
+        return fem.Function(self.space, name=name)
+
+    def measure(self, dx: ufl.Measure) -> ufl.Measure:
+        """``dx`` with the quadrature rule of the variables (``dx`` itself for DG0)."""
+        if self.degree is None:
+            return dx
+        return dx(metadata={"quadrature_degree": self.degree})
+
+    def expression(self, expr) -> fem.Expression:
+        """A compiled expression at the variables' points."""
+        return fem.Expression(expr, self._points)
+
+    def fill(self, fn: fem.Function, expr: fem.Expression) -> None:
+        """fn ← expr at the variables' points (ghost cells included)."""
+        compat.interpolate_expression(fn, expr)
