@@ -267,6 +267,24 @@ def quadrature_points(msh, degree: int) -> np.ndarray:
     return basix.make_quadrature(cell, degree)[0]
 
 
+def evaluate_into(fns, expr: fem.Expression) -> None:
+    """Evaluate one Expression of the concatenated components of ``fns`` (point-wise
+    spaces on the same points: DG0 at its midpoint, or one quadrature space) on every
+    local cell, ghosts included, and split the values into them (one evaluation for all)."""
+    V = fns[0].function_space
+    imap = V.mesh.topology.index_map(V.mesh.topology.dim)
+    cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
+    values = expr.eval(cells)
+    npts = dofmap_array(V).shape[1]
+    values = values.reshape(cells.size, npts, -1)
+    at = 0
+    for fn in fns:
+        bs = fn.function_space.dofmap.index_map_bs
+        fn.x.array.reshape(-1, bs)[dofmap_array(fn.function_space).ravel()] = \
+            values[:, :, at:at + bs].reshape(-1, bs)
+        at += bs
+
+
 def interpolate_expression(fn: fem.Function, expr: fem.Expression) -> None:
     """fn ← expr at fn's points: its interpolation points, or the quadrature points of a
     :func:`quadrature_space` (which 0.5.2's ``interpolate`` does not take); ghosts included."""

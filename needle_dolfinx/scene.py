@@ -116,15 +116,29 @@ SCHEMA: dict[str, dict[str, Param]] = {
                        "2D assumption; not in the paper: plane strain, a block thick out of plane"),
         # Tissue forms: needle_dolfinx/physics/registry.py.
         "model": Param("kelvin-voigt", str, lambda s: _registry().is_model_name(s),
-                       "'kelvin-voigt', 'zener', 'neo-hookean' or 'module:Class' / 'file.py:Class'",
+                       "'kelvin-voigt', 'zener', 'neo-hookean', 'ogden', 'veronda-westmann', "
+                       "'mod:Class', 'f.py:Class'",
                        "tissue form: the paper's Kelvin-Voigt (eqs. 3-4); zener: standard linear solid "
                        "(E is its long-time modulus, c and nu_vis unused); neo-hookean: compressible "
-                       "neo-Hookean with Kelvin-Voigt viscosity (plane strain)"),
+                       "neo-Hookean with Kelvin-Voigt viscosity (plane strain); ogden, veronda-westmann: "
+                       "strain-stiffening hyperelastic tissue with a Prony series (prony_g, prony_tau; "
+                       "E, nu its long-time small-strain moduli; c, nu_vis unused; plane strain)"),
         "E1": Param(20e3, float, _within(0, 1e15), "in [0, 1e15] Pa",
                     "zener only: modulus E_1 of the Maxwell arm's spring, Pa (instantaneous modulus "
                     "E + E1); not in the paper"),
         "tau": Param(1.0, float, _within(1e-9, 1e6), "in [1e-9, 1e6] s",
                      "zener only: relaxation time τ = η_1/E_1 of the Maxwell arm, s; not in the paper"),
+        "ogden_alpha": Param(6.0, float, Range(-50.0, 50.0), "in [-50, 50], |α| >= 0.1",
+                             "ogden only: the exponent α of Ψ = 2μ/α² Σ(λ̄^α - 1) (dimensionless; 2 is "
+                             "neo-Hookean, larger stiffens sooner in tension); not in the paper"),
+        "vw_c2": Param(5.0, float, Range(0.0, 100.0, lo_open=True), "in (0, 100]",
+                       "veronda-westmann only: the exponent c2 of Ψ = μ/c2 (e^{c2 (Ī1 - 3)} - 1) - μ/2 "
+                       "(Ī2 - 3) (dimensionless); not in the paper"),
+        "prony_g": Param([], list, _numbers, "[] or up to 3 values in [0, 1e3], as many as prony_tau",
+                         "ogden, veronda-westmann: relative moduli g_i of the Prony series (dimensionless): "
+                         "a step stretch's isochoric stress relaxes as 1 + Σ g_i e^{-t/τ_i}; []: elastic"),
+        "prony_tau": Param([], list, _numbers, "[] or up to 3 values in [1e-6, 1e6] s, as many as prony_g",
+                           "ogden, veronda-westmann: relaxation times τ_i of the Prony series, s"),
     },
     "layers": {
         # Layered tissue: horizontal layers, top first; [] leaves a key to [tissue].

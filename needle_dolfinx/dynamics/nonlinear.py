@@ -250,7 +250,12 @@ class NonlinearDynamics(Dynamics):
         mat.mult(compat.petsc_vec(self._tmpf), self._tmp)
         return self._tmp.array.copy()
 
-    def _stored(self) -> float:
+    def _stored(self, committed: bool = False) -> float:
+        """The stored energy of the state, J; ``committed``: the form's own value from its
+        last commit, if it keeps one (the state is the one just committed)."""
+        local = forms.committed_energy(self.tissue) if committed else None
+        if local is not None:
+            return self._gsum(local)
         if self._U is None:
             return 0.0
         return self._gsum(fem.assemble_scalar(self._U))
@@ -363,7 +368,7 @@ class NonlinearDynamics(Dynamics):
         self.residual = eq.residual
         self.f_con[:] = 0.0
         self.reaction = eq.reaction
-        self._U_value = self._stored()
+        self._U_value = self._stored(committed=True)
         self.energy["strain"] = self._U_value
         self.energy["kinetic"] = 0.0
 
@@ -483,7 +488,7 @@ class NonlinearDynamics(Dynamics):
         # (the α-level residual lags it by α_f Δt).
         r_new = self._assemble(self._F_state) + self._product(self.M, a) - self.f[:n]
         self.reaction = np.array([self._gsum(r_new[d].sum()) for d in self._bottom])
-        U_new = self._stored()
+        U_new = self._stored(committed=True)
         self.energy["external_work"] += work
         self.energy["dissipated"] += internal - (U_new - self._U_value)
         self._U_value = U_new

@@ -115,6 +115,8 @@ class TissueForm(Protocol):
         ``attach(V) -> None``: create the internal-variable Functions on V's mesh.
         ``commit(kin) -> None``: update the internal variables from a converged step
             (kin in "step" or "static" mode, Δu solved, u_old not yet updated).
+        ``committed_energy() -> float``: this process's part of the stored energy at the
+            state last committed (saves the integrator assembling ``stored_energy``).
         ``damping_ratio``: κ when C = κ K (a bilinear form; saves one product a step).
     """
 
@@ -176,6 +178,13 @@ def commit(tissue, kin: StepKinematics) -> None:
         fn(kin)
 
 
+def committed_energy(tissue) -> float | None:
+    """This process's part of the stored energy at the state the form last committed (its
+    ``committed_energy``), or None: then the integrator assembles :func:`stored_energy`."""
+    fn = getattr(tissue, "committed_energy", None)
+    return fn() if callable(fn) else None
+
+
 def damping_ratio(tissue) -> float | None:
     """κ if the form states C = κ K (``damping_ratio``), else None."""
     return getattr(tissue, "damping_ratio", None)
@@ -202,6 +211,14 @@ class Coefficients:
         if name not in cache:
             cache[name] = coefficient(field.ufl_function_space().mesh, getattr(self, name))
         return cache[name]
+
+    def coef_item(self, field, name: str, i: int):
+        """The coefficient of element i of the list-valued attribute ``name``."""
+        cache = self.__dict__.setdefault("_coefficients", {})
+        key = f"{name}[{i}]"
+        if key not in cache:
+            cache[key] = coefficient(field.ufl_function_space().mesh, getattr(self, name)[i])
+        return cache[key]
 
     def thickness_of(self, field):
         """The out-of-plane thickness b as a coefficient in 2D; 1 in 3D (no such direction)."""

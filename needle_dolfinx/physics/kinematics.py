@@ -168,6 +168,13 @@ class InternalSpace:
             return dx
         return dx(metadata={"quadrature_degree": self.degree})
 
+    def rule(self, dx: ufl.Measure) -> ufl.Measure:
+        """``dx`` with the quadrature rule of the variables' points, for integrands that are
+        not polynomials (UFL's degree estimate of exp, acos, powers runs to hundreds of
+        points): one point per cell for DG0 (a P1 integrand constant per cell), else
+        :meth:`measure`."""
+        return dx(metadata={"quadrature_degree": 0 if self.degree is None else self.degree})
+
     def expression(self, expr) -> fem.Expression:
         """A compiled expression at the variables' points."""
         return fem.Expression(expr, self._points)
@@ -175,3 +182,30 @@ class InternalSpace:
     def fill(self, fn: fem.Function, expr: fem.Expression) -> None:
         """fn ← expr at the variables' points (ghost cells included)."""
         compat.interpolate_expression(fn, expr)
+
+    def scalar_function(self, name: str = "") -> fem.Function:
+        """A scalar Function at the same points (DG0, or the quadrature rule)."""
+        msh = self.space.mesh
+        el = (ufl.FiniteElement("DG", msh.ufl_cell(), 0) if self.degree is None else
+              ufl.FiniteElement("Quadrature", msh.ufl_cell(), self.degree, quad_scheme="default"))
+        return fem.Function(fem.FunctionSpace(msh, el), name=name)
+
+    def packed(self, exprs) -> fem.Expression:
+        """One compiled expression of the components of ``exprs`` (tensors of the space's
+        shape or scalars, in order), for :meth:`fill_all`."""
+        comps = []
+        for e in exprs:
+            comps += [e[i, j] for i in range(e.ufl_shape[0]) for j in range(e.ufl_shape[1])] if e.ufl_shape else [e]
+        return fem.Expression(ufl.as_vector(comps), self._points)
+
+    def fill_all(self, fns, expr: fem.Expression) -> None:
+        """fns ← the packed expression, one evaluation for all of them (ghosts included)."""
+        compat.evaluate_into(fns, expr)
+
+    def weights(self, weight) -> np.ndarray:
+        """∫ weight φ_i dx for each point-wise dof i: the quadrature weights of the rule
+        (:meth:`rule`), times |det J| and ``weight``; zero on ghost cells, so that
+        ``weights @ values`` is the local part of the integral of a point-wise field."""
+        v = ufl.TestFunction(self.scalar_function().function_space)
+        dx = self.rule(ufl.dx(domain=self.space.mesh))
+        return compat.assemble_vector(fem.form(weight * v * dx)).array.copy()

@@ -67,7 +67,7 @@ class Traction:
     def __init__(self, V, facets: np.ndarray, value: Sequence[float] | Callable[[float], Sequence[float]],
                  thickness: float | None, plane: str = "strain") -> None:
         axisymmetric = plane == "axisymmetric"
-        if not axisymmetric and not thickness > 0.0:
+        if not axisymmetric and not (thickness is not None and thickness > 0.0):
             raise ValueError(f"Traction: thickness must be > 0 m, got {thickness!r}")
         msh = V.mesh
         facets = np.unique(np.asarray(facets, dtype=np.int32))
@@ -85,7 +85,7 @@ class Traction:
             self.unit.append(vec.array[:n_owned].copy())
             vec.destroy()
         self.value = value
-        self.thickness = None if axisymmetric else float(thickness)
+        self.thickness = None if thickness is None or axisymmetric else float(thickness)
         self._n = n_owned
 
     def at(self, t: float) -> np.ndarray:

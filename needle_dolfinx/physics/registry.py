@@ -3,13 +3,15 @@
 A scene names its tissue form in ``tissue.model``:
 
 - a registered name: ``kelvin-voigt`` (the paper's, eqs. 3-4; the default), ``zener``
-  (standard linear solid, :mod:`.zener`), ``neo-hookean`` (:mod:`.neo_hookean`), or any
-  name added with :func:`register`;
+  (standard linear solid, :mod:`.zener`), ``neo-hookean`` (:mod:`.neo_hookean`),
+  ``ogden`` and ``veronda-westmann`` (strain-stiffening, with a Prony series,
+  :mod:`.hyperelastic`), or any name added with :func:`register`;
 - ``package.module:Class`` or ``path/to/file.py:Class``: a form in a file of its own,
   imported when the scene is validated (see ``demos/custom_tissue.py``).
 
 A form class is built from the [tissue] values its constructor accepts (by keyword:
-``E, nu, c, nu_vis, rho, thickness, plane, E1, tau``); with a [layers] table, the
+``E, nu, c, nu_vis, rho, thickness, plane, E1, tau, ogden_alpha, vw_c2, prony_g,
+prony_tau``); with a [layers] table, the
 parameters that differ between layers arrive as DG0 Functions
 (:mod:`needle_dolfinx.physics.layered`), so a form that builds its coefficients with
 :func:`needle_dolfinx.physics.forms.coefficient` is layered for free.
@@ -34,10 +36,16 @@ MODELS: dict[str, str | type] = {
     "kelvin-voigt": "needle_dolfinx.physics.tissue:KelvinVoigt",
     "zener": "needle_dolfinx.physics.zener:Zener",
     "neo-hookean": "needle_dolfinx.physics.neo_hookean:NeoHookean",
+    "ogden": "needle_dolfinx.physics.hyperelastic:Ogden",
+    "veronda-westmann": "needle_dolfinx.physics.hyperelastic:VerondaWestmann",
 }
 
-#: Models that only support plane strain.
-PLANE_STRAIN_ONLY = ("neo-hookean",)
+#: Models that only support plane strain in planar 2D (no plane stress).
+PLANE_STRAIN_ONLY = ("neo-hookean", "ogden", "veronda-westmann")
+#: Models with a Prony series (tissue.prony_g, tissue.prony_tau).
+PRONY = ("ogden", "veronda-westmann")
+#: The most Prony terms a scene may give.
+MAX_PRONY = 3
 #: Registered forms whose internal variables are per cell (DG0): exact for P1 only.
 P1_ONLY = ("zener",)
 
@@ -173,6 +181,27 @@ LAYER_CHECKS = {
 }
 
 
+def prony_errors(t: Mapping, name: str) -> list[str]:
+    """Problems of tissue.prony_g/prony_tau/ogden_alpha (one line each; empty if none)."""
+    errors = []
+    g, tau = t.get("prony_g", []), t.get("prony_tau", [])
+    if len(g) != len(tau):
+        errors.append(f"tissue.prony_g has {len(g)} values and tissue.prony_tau {len(tau)}: one "
+                      f"relaxation time per term")
+    if len(g) > MAX_PRONY or len(tau) > MAX_PRONY:
+        errors.append(f"tissue.prony_g/prony_tau: at most {MAX_PRONY} terms, got {max(len(g), len(tau))}")
+    if any(not 0 <= x <= 1e3 for x in g):
+        errors.append(f"tissue.prony_g = {list(g)!r}: every value must be in [0, 1e3]")
+    if any(not 1e-6 <= x <= 1e6 for x in tau):
+        errors.append(f"tissue.prony_tau = {list(tau)!r}: every value must be in [1e-6, 1e6] s")
+    if g and name not in PRONY and name in MODELS:
+        errors.append(f"tissue.prony_g: tissue.model = {name!r} has no Prony series; use one of "
+                      f"{', '.join(PRONY)}")
+    if abs(t.get("ogden_alpha", 6.0)) < 0.1:
+        errors.append(f"tissue.ogden_alpha = {t['ogden_alpha']!r}: must be in [-50, 50] with |α| >= 0.1")
+    return errors
+
+
 def scene_errors(scene: Mapping) -> list[str]:
     """Problems of the tissue.model and [layers] values (one line each; empty if none).
 
@@ -195,6 +224,7 @@ def scene_errors(scene: Mapping) -> list[str]:
                 errors.append(f"tissue.model = {name!r}: {why}")
     if name in PLANE_STRAIN_ONLY and t.get("plane") != "strain":
         errors.append(f"tissue.plane = {t.get('plane')!r}: tissue.model = {name!r} supports 'strain' only")
+    errors += prony_errors(t, name)
     degree = scene.get("mesh", {}).get("degree", 1)
     if name in P1_ONLY and degree != 1:
         errors.append(f"mesh.degree = {degree!r}: tissue.model = {name!r} keeps its viscous strain per "

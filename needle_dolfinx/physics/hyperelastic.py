@@ -1,0 +1,333 @@
+"""Strain-stiffening hyperelastic tissue (one-term Ogden, Veronda-Westmann) with Prony viscoelasticity.
+
+Soft tissue stiffens with strain and relaxes (quasi-linear viscoelasticity). These forms
+split the stored energy into a volumetric and an isochoric part (C̄ = J^{-2/3} C, C = FᵀF,
+J = det F; Flory's split, as FEBio's uncoupled materials):
+
+    Ψ(C) = U(J) + Ψ_iso(C̄),   U(J) = κ/2 (ln J)²,                                 (H1)
+    Ogden:            Ψ_iso = 2μ/α² (λ̄_1^α + λ̄_2^α + λ̄_3^α - 3),                   (H2)
+    Veronda-Westmann: Ψ_iso = μ/c₂ (e^{c₂(Ī_1 - 3)} - 1) - μ/2 (Ī_2 - 3),            (H3)
+
+with λ̄_a² the eigenvalues of C̄, Ī_1 = tr C̄, Ī_2 = ½(Ī_1² - tr C̄²), and μ, κ the shear and
+bulk moduli of (E, ν) (eq. 3: μ = E/(2(1 + ν)), κ = E/(3(1 - 2ν))), so that the
+small-strain limit is linear elasticity with the paper's (E, ν) for any α ≠ 0 or c₂ > 0
+(α = 2 is the decoupled neo-Hookean solid; larger α or c₂ stiffen sooner).
+
+**Prony viscoelasticity** (Simo 1987; Holzapfel, *Nonlinear Solid Mechanics*, §6.10), on
+the isochoric part: with S_iso = 2 ∂Ψ_iso(C̄)/∂C and one internal stress Q_i per term,
+
+    S = J U'(J) C⁻¹ + S_iso + Σ_i Q_i,   Q̇_i + Q_i/τ_i = g_i Ṡ_iso,                 (H4)
+
+so a step stretch relaxes as S_iso (1 + Σ g_i e^{-t/τ_i}) towards the long-time response of
+(H1) (the relaxation function of FEBio's viscoelastic materials with g_0 = 1; E, ν are the
+long-time moduli, as in the Zener form). Integrated exactly for S_iso linear in time over
+the step (as the Zener form's (Z5)), x_i = Δt/τ_i, γ_i = (1 - e^{-x_i})/x_i:
+
+    Q_{i,n+1} = e^{-x_i} Q_{i,n} + g_i γ_i (S_iso,n+1 - S_iso,n).                      (H5)
+
+The generalized-α balance takes P_{n+1-α_f} = (1 - α_f) P_{n+1} + α_f P_n (P = F S), the
+state at t_n (P_n, S_iso,n, Q_{i,n}) kept in the form's internal variables (DG0 for P1 in
+the planar and 3D settings, quadrature points otherwise,
+:class:`~needle_dolfinx.physics.kinematics.InternalSpace`) and updated by :meth:`commit`.
+"static" mode is the fully relaxed response (Q_i = 0). The Jacobian is UFL's derivative.
+
+**Principal stretches** (H2) without an eigen-solver: the eigenvalues of the deviator
+D = C̄ - (Ī_1/3) I are the roots of d³ - J₂ d - J₃ = 0 (J₂ = ½ tr D², J₃ = det D), written
+in the trigonometric form d_k = 2p cos(θ - 2πk/3), p² = J₂/3, cos 3θ = J₃/(2p³). Their
+derivatives are singular where two coincide (at C̄ = I, under uniaxial stress), though the
+symmetric sum in (H2) is smooth there. In 3D the form therefore uses J₂ + 3ε² in place of
+J₂: the d_k are then the exact roots of d³ - (J₂ + 3ε²) d - J₃, whose symmetric functions
+are those of the true roots at J₂ shifted by 3ε² (ε = 1e-5: an isotropic energy, stress-free
+at C̄ = I; stresses change by a relative O(ε²) ≈ 1e-10 and the stretches stay apart by
+≥ ε, so their derivatives are finite). In plane strain and axisymmetric C̄ is block
+diagonal: the out-of-plane (hoop) entry is an eigenvalue and the in-plane pair's sum is a
+smooth function of its squared half-gap q, summed by its series where q is small
+(:func:`_power_sum`), exact to rounding.
+
+Plane stress is not offered. Settings: plane strain (F_33 = 1), axisymmetric, 3D
+(:mod:`needle_dolfinx.physics.kinematics`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+import ufl
+
+from needle_dolfinx.physics import kinematics
+from needle_dolfinx.physics.forms import Coefficients, StepKinematics
+from needle_dolfinx.physics.tissue import lame
+
+__all__ = ["Hyperelastic", "Ogden", "VerondaWestmann", "MAX_PRONY", "EPS_STRETCH", "moduli"]
+
+#: At most this many Prony terms (g_i, τ_i).
+MAX_PRONY = 3
+#: The separation ε of the regularized principal stretches in (H2) (see the module notes).
+EPS_STRETCH = 1e-5
+
+
+def moduli(E, nu):
+    """(μ, κ): shear and bulk moduli of (E, ν), Pa (numbers or UFL coefficients)."""
+    lam, mu = lame(E, nu)
+    return mu, lam + 2.0 * mu / 3.0
+
+
+def _block(T, n: int):
+    """The leading n x n block of a square UFL tensor (itself when n is its size)."""
+    if T.ufl_shape[0] == n:
+        return T
+    return ufl.as_tensor([[T[i, j] for j in range(n)] for i in range(n)])
+
+
+@dataclass
+class Hyperelastic(Coefficients):
+    """A decoupled hyperelastic solid (H1) with a Prony series (H4)-(H5); subclasses give
+    Ψ_iso (:meth:`isochoric_energy`).
+
+    Attributes:
+        E: long-time Young's modulus, Pa (small-strain limit, with ν).
+        nu: long-time Poisson ratio ν.
+        prony_g: relative moduli g_i >= 0 of the Prony terms (0 to 3 of them): the
+            isochoric stress of a step stretch is (1 + Σ g_i) times the long-time one at once.
+        prony_tau: relaxation times τ_i > 0, s (as many as ``prony_g``).
+        rho: density, kg/m^3.
+        thickness: out-of-plane thickness b, m (planar 2D only).
+        plane: "strain" or "axisymmetric" (2D only; a 3D displacement space is the continuum).
+
+    Note:
+        Raises ValueError for plane stress, unequal Prony lists, more than
+        :data:`MAX_PRONY` terms, a negative g_i or a τ_i that is not > 0.
+    """
+
+    E: float = 20e3
+    nu: float = 0.35
+    prony_g: Sequence[float] = field(default_factory=tuple)
+    prony_tau: Sequence[float] = field(default_factory=tuple)
+    rho: float = 1000.0
+    thickness: float = 0.01
+    plane: str = "strain"
+    linear: bool = False
+
+    def __post_init__(self) -> None:
+        kinematics.check_plane(self.plane, ("strain", "axisymmetric"), who=type(self).__name__)
+        self.prony_g = tuple(float(g) for g in self.prony_g)
+        self.prony_tau = tuple(float(t) for t in self.prony_tau)
+        if len(self.prony_g) != len(self.prony_tau):
+            raise ValueError(f"prony_g has {len(self.prony_g)} values, prony_tau {len(self.prony_tau)}: "
+                             f"one relaxation time per term")
+        if len(self.prony_g) > MAX_PRONY:
+            raise ValueError(f"at most {MAX_PRONY} Prony terms, got {len(self.prony_g)}")
+        if any(not g >= 0 for g in self.prony_g) or any(not t > 0 for t in self.prony_tau):
+            raise ValueError("prony_g must be >= 0 and prony_tau > 0 s")
+        self._state: Any = None
+
+    # -- the energy -------------------------------------------------------------------
+    def isochoric_energy(self, Cbar, field):
+        """Ψ_iso(C̄), J per m³ (C̄ 3 x 3; coefficients on the mesh of ``field``)."""
+        raise NotImplementedError
+
+    def _setting(self, field) -> str:
+        """"3d", "strain" or "axisymmetric" for the forms on ``field``."""
+        return kinematics.setting(field, self.plane)
+
+    def _F3(self, u):
+        """The 3 x 3 deformation gradient of the setting (plane strain: F_33 = 1)."""
+        return kinematics.embed(kinematics.deformation_gradient(u, self.plane), 1.0)
+
+    def energy_density(self, F, field):
+        """Ψ of (H1) at the 3 x 3 deformation gradient F."""
+        mu, kappa = moduli(self.coef(field, "E"), self.coef(field, "nu"))
+        J = ufl.det(F)
+        C = F.T * F
+        return 0.5 * kappa * ufl.ln(J) ** 2 + self.isochoric_energy(J ** (-2.0 / 3.0) * C, field)
+
+    def stresses(self, F, field):
+        """(S_vol, S_iso): the 3 x 3 second Piola-Kirchhoff stresses of (H1)/(H4) at F,
+        S_vol = κ ln J C⁻¹ and S_iso = J^{-2/3} (S̄ - ⅓ (S̄ : C) C⁻¹), S̄ = 2 ∂Ψ_iso/∂C̄
+        (Holzapfel (6.89): the derivative is taken with respect to C̄ alone)."""
+        _, kappa = moduli(self.coef(field, "E"), self.coef(field, "nu"))
+        J = ufl.det(F)
+        C = F.T * F
+        Cinv = ufl.inv(C)
+        j23 = J ** (-2.0 / 3.0)
+        Cbar = ufl.variable(j23 * C)
+        Sbar = 2.0 * ufl.diff(self.isochoric_energy(Cbar, field), Cbar)
+        S_iso = j23 * (Sbar - ufl.inner(Sbar, C) / 3.0 * Cinv)
+        return kappa * ufl.ln(J) * Cinv, S_iso
+
+    # -- internal variables -----------------------------------------------------------
+    def attach(self, V) -> None:
+        """Create the state at t_n (P_n, S_iso,n and the Q_i, zero: the tissue starts
+        unstrained and relaxed) on V's mesh."""
+        n = kinematics.grad(ufl.TrialFunction(V), self.plane).ufl_shape[0]
+        self._n = n
+        self._space = kinematics.InternalSpace(V, (n, n), self.plane)
+        sp = self._space
+        self._P = sp.function("P_n")
+        self._S = sp.function("S_iso_n")
+        self._Q = [sp.function(f"Q_{i}") for i in range(len(self.prony_g))]
+        self._psi = sp.scalar_function("psi_n")
+        self._weights = sp.weights(self.weight_of(ufl.TrialFunction(V)))
+        self._energy = 0.0
+        self._commit_expr: dict[str, tuple] = {}
+
+    def _terms(self, kin: StepKinematics, field):
+        """Per Prony term (g_i, e^{-x_i}, γ_i) of (H5), UFL expressions of the step's Δt."""
+        out = []
+        for i in range(len(self.prony_g)):
+            x = kin.dt / self.coef_item(field, "prony_tau", i)
+            ex = ufl.exp(-x)
+            out.append((self.coef_item(field, "prony_g", i), ex, (1.0 - ex) / x))
+        return out
+
+    def _new_state(self, kin: StepKinematics, field, internal: bool = True):
+        """(P_{n+1}, S_iso,n+1, [Q_{i,n+1}]) as UFL expressions (natural n x n blocks);
+        ``internal = False``: P_{n+1} alone, S_iso written once (the residual's kernel)."""
+        n = self._n
+        F = self._F3(kin.u_new)
+        S_vol, S_iso = self.stresses(F, field)
+        S_vol, S_iso, F = _block(S_vol, n), _block(S_iso, n), _block(F, n)
+        if kin.mode == "static":  # fully relaxed: Q_i = 0
+            return F * (S_vol + S_iso), S_iso, []
+        terms = self._terms(kin, field)
+        if not internal:
+            # (H4)-(H5): S = S_vol + (1 + Σ g_i γ_i) S_iso + Σ (e^{-x_i} Q_i - g_i γ_i S_iso,n)
+            scale, history = 1.0, 0.0 * self._S
+            for (g, ex, gam), Q in zip(terms, self._Q):
+                scale = scale + g * gam
+                history = history + ex * Q - g * gam * self._S
+            return F * (S_vol + scale * S_iso + history), None, None
+        Q_new = [ex * Q + g * gam * (S_iso - self._S) for (g, ex, gam), Q in zip(terms, self._Q)]
+        S = S_vol + S_iso
+        for Q in Q_new:
+            S = S + Q
+        return F * S, S_iso, Q_new
+
+    def first_piola(self, kin: StepKinematics, field):
+        """P at the level the balance needs: P_{n+1-α_f} (step), relaxed P(u) (static), P_n (state)."""
+        if kin.mode == "state":
+            return self._P
+        P_new = self._new_state(kin, field, internal=False)[0]
+        if kin.mode == "static":
+            return P_new
+        return (1.0 - kin.alpha_f) * P_new + kin.alpha_f * self._P
+
+    # -- the forms --------------------------------------------------------------------
+    def internal_force(self, kin: StepKinematics, w, dx):
+        H = kinematics.grad(w, self.plane)
+        return self.weight_of(w) * ufl.inner(self.first_piola(kin, w), H) * self._space.rule(dx)
+
+    def mass(self, a, w, dx):
+        return self.weight_of(w) * self.coef(w, "rho") * ufl.inner(a, w) * dx
+
+    def stored_energy(self, u, dx):
+        """∫ Ψ(C) (the long-time energy (H1); the Prony terms' share counts as dissipated)."""
+        return self.weight_of(u) * self.energy_density(self._F3(u), u) * self._space.rule(dx)
+
+    def commit(self, kin: StepKinematics) -> None:
+        """(P_n, S_iso,n, Q_i) ← their values at t_{n+1} ((H5); static: relaxed, Q_i = 0),
+        and the stored energy there: one evaluation of one compiled expression."""
+        if kin.mode not in self._commit_expr:
+            P, S, Q = self._new_state(kin, kin.u_old)
+            psi = self.energy_density(self._F3(kin.u_new), kin.u_old)
+            self._commit_expr[kin.mode] = (self._space.packed([P, S, *Q, psi]), len(Q))
+        expr, nq = self._commit_expr[kin.mode]
+        # every value is computed before any is written: the expression reads the state
+        self._space.fill_all([self._P, self._S, *self._Q[:nq], self._psi], expr)
+        for Q in self._Q[nq:]:  # static: the Prony terms have relaxed
+            Q.x.array[:] = 0.0
+        self._energy = float(self._weights @ self._psi.x.array[:self._weights.size])
+
+    def committed_energy(self) -> float:
+        """This process's part of ∫ Ψ at the last committed state, J (the integrator sums
+        the processes' parts; :meth:`stored_energy` as a form gives the same to rounding)."""
+        return self._energy
+
+    def relaxation(self, t) -> np.ndarray:
+        """The isochoric relaxation function 1 + Σ g_i e^{-t/τ_i} (for float parameters)."""
+        t = np.asarray(t, dtype=float)
+        return 1.0 + sum(g * np.exp(-t / tau) for g, tau in zip(self.prony_g, self.prony_tau))
+
+
+#: Below q = SERIES_Q m² the in-plane pair of (H2) is summed by its series (see _power_sum).
+SERIES_Q = 1e-8
+
+
+def _power_sum(Cbar, plane: str, beta):
+    """Σ_a c_a^β over the eigenvalues c_a of the 3 x 3 C̄ (H2, β = α/2).
+
+    Plane strain and axisymmetric: C̄ is block diagonal, its out-of-plane or hoop entry c_3
+    an eigenvalue, the in-plane pair m ± √q (m = ½ (C̄_aa + C̄_bb), q = ¼ (C̄_aa - C̄_bb)² +
+    C̄_ab C̄_ba). f(m + √q) + f(m - √q) is even in √q, a smooth function of q; for q below
+    SERIES_Q m² it is its series 2f + f⁽²⁾ q + f⁽⁴⁾ q²/12 (the next term is < 1e-24 of the
+    first), above it the closed form, whose derivatives are then well conditioned.
+    3D: the regularized roots of the deviator's cubic (module notes).
+    """
+    if plane in ("strain", "axisymmetric") and Cbar.ufl_shape[0] == 3:
+        a, b, k = (0, 1, 2) if plane == "strain" else (0, 2, 1)
+        m = 0.5 * (Cbar[a, a] + Cbar[b, b])
+        # C̄_ab C̄_ba, not C̄_ab²: ∂/∂C̄ of a symmetric tensor must come out symmetric
+        q = 0.25 * (Cbar[a, a] - Cbar[b, b]) ** 2 + Cbar[a, b] * Cbar[b, a]
+        small = ufl.lt(q, SERIES_Q * m * m)
+        root = ufl.sqrt(ufl.conditional(small, SERIES_Q * m * m, q))
+        exact = (m + root) ** beta + (m - root) ** beta
+        series = (2.0 * m ** beta + beta * (beta - 1.0) * m ** (beta - 2.0) * q
+                  + beta * (beta - 1.0) * (beta - 2.0) * (beta - 3.0) / 12.0 * m ** (beta - 4.0) * q * q)
+        return ufl.conditional(small, series, exact) + Cbar[k, k] ** beta
+    m = ufl.tr(Cbar) / 3.0
+    D = Cbar - m * ufl.Identity(3)
+    J2 = 0.5 * ufl.inner(D, D) + 3.0 * EPS_STRETCH ** 2
+    p = ufl.sqrt(J2 / 3.0)
+    r = ufl.det(D) / (2.0 * p ** 3)
+    theta = ufl.acos(r) / 3.0
+    return sum((m + 2.0 * p * ufl.cos(theta - 2.0 * math.pi * j / 3.0)) ** beta for j in range(3))
+
+
+@dataclass
+class Ogden(Hyperelastic):
+    """One-term Ogden solid (H2) with Prony viscoelasticity; attributes as
+    :class:`Hyperelastic`, and
+
+    Attributes:
+        ogden_alpha: the exponent α (≠ 0; 2 is neo-Hookean, larger stiffens sooner in
+            tension).
+    """
+
+    ogden_alpha: float = 6.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not abs(self.ogden_alpha) > 0:
+            raise ValueError("ogden_alpha must not be 0")
+
+    def isochoric_energy(self, Cbar, field):
+        mu, _ = moduli(self.coef(field, "E"), self.coef(field, "nu"))
+        alpha = self.coef(field, "ogden_alpha")
+        total = _power_sum(Cbar, self._setting(field), alpha / 2.0)
+        return 2.0 * mu / alpha ** 2 * (total - 3.0)
+
+
+@dataclass
+class VerondaWestmann(Hyperelastic):
+    """Veronda-Westmann solid (H3) with Prony viscoelasticity; attributes as
+    :class:`Hyperelastic`, and
+
+    Attributes:
+        vw_c2: the exponent c₂ > 0 (dimensionless; c₁ = μ/c₂ keeps the shear modulus μ).
+    """
+
+    vw_c2: float = 5.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.vw_c2 > 0:
+            raise ValueError("vw_c2 must be > 0")
+
+    def isochoric_energy(self, Cbar, field):
+        mu, _ = moduli(self.coef(field, "E"), self.coef(field, "nu"))
+        c2 = self.coef(field, "vw_c2")
+        I1 = ufl.tr(Cbar)
+        I2 = 0.5 * (I1 ** 2 - ufl.inner(Cbar, Cbar))
+        return mu / c2 * (ufl.exp(c2 * (I1 - 3.0)) - 1.0) - 0.5 * mu * (I2 - 3.0)
