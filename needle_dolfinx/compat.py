@@ -297,3 +297,60 @@ def interpolate_expression(fn: fem.Function, expr: fem.Expression) -> None:
     bs = V.dofmap.index_map_bs
     values = expr.eval(cells)
     fn.x.array.reshape(-1, bs)[dofmap_array(V).ravel()] = values.reshape(-1, bs)
+
+
+class PackedForm:
+    """A linear form's packed coefficients and constants, kept between assemblies.
+
+    dolfinx packs every coefficient of a form into a per-cell array at each assembly; in a
+    Newton iteration only the unknown changes. :meth:`refresh` packs everything (once a
+    step), :meth:`update` rewrites the columns of ``changing`` alone (P1/P2 Lagrange:
+    no dof transformations), :meth:`assemble_into` assembles with them.
+
+    Args:
+        form: a compiled linear form over cells (no facet integrals).
+        changing: the Function whose values change between assemblies.
+    """
+
+    def __init__(self, form, changing: fem.Function) -> None:
+        self.form = form
+        self._fn = changing
+        coefficients = list(form.coefficients)
+        ids = [c is changing._cpp_object for c in coefficients]
+        offsets = np.cumsum([0] + [c.function_space.element.space_dimension for c in coefficients])
+        self._cols = None
+        if any(ids):
+            k = ids.index(True)
+            self._cols = slice(int(offsets[k]), int(offsets[k + 1]))
+        V = changing.function_space
+        self._bs = V.dofmap.index_map_bs
+        self._dofs = dofmap_array(V)
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Pack every coefficient and constant (after the state or the parameters changed)."""
+        self.coeffs = fem.assemble.pack_coefficients(self.form)
+        self.consts = fem.assemble.pack_constants(self.form)
+        if not hasattr(self, "_index"):  # the cells' unrolled dofs and a buffer, once
+            bs, dofs = self._bs, self._dofs
+            self._index = {key: (dofs[:arr.shape[0], :, None] * bs + np.arange(bs)).reshape(arr.shape[0], -1)
+                           for key, arr in self.coeffs.items()}
+            self._buf = {key: np.empty(idx.shape) for key, idx in self._index.items()}
+
+    def update(self) -> None:
+        """Repack the values of ``changing`` only."""
+        if self._cols is None:
+            return
+        flat = self._fn.x.array
+        for key, arr in self.coeffs.items():
+            buf = self._buf[key]
+            np.take(flat, self._index[key], out=buf)
+            arr[:, self._cols] = buf
+
+    def assemble_into(self, b: PETSc.Vec) -> PETSc.Vec:
+        """Assemble into b (zeroed first, ghosts sent to the owners) with the packed values."""
+        with b.localForm() as bl:
+            bl.set(0.0)
+        fem.petsc.assemble_vector(b, self.form, constants=self.consts, coeffs=self.coeffs)  # type: ignore[misc]
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        return b

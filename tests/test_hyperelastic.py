@@ -30,6 +30,7 @@ from dolfinx import fem, mesh as dmesh
 
 from needle_dolfinx import compat
 from needle_dolfinx.dynamics import NonlinearDynamics, prescribe
+from needle_dolfinx.dynamics.nonlinear import NewtonOptions
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics import kinematics
 from needle_dolfinx.physics.hyperelastic import Ogden, VerondaWestmann
@@ -185,7 +186,8 @@ def test_relaxation_after_a_step_stretch(model, setting):
     bottom = dmesh.locate_entities_boundary(msh, msh.topology.dim - 1, lambda x: np.isclose(x[ax], 0.0))
     tissue = tissue_of(model, setting, prony_g=g, prony_tau=tau, rho=0.0)
     dyn = NonlinearDynamics(V, tissue, bottom, GeneralizedAlpha(0.8, dt),
-                            prescribed=confined_bcs(V, setting, stretch, dt))
+                            prescribed=confined_bcs(V, setting, stretch, dt),
+                            newton=NewtonOptions(tangent="adaptive"))  # the kept factorization
     P, _ = principal_piola(model)
     P_inf = float(P[1](1.0, stretch, 1.0))
     worst, seen = 0.0, []
@@ -384,3 +386,32 @@ def test_no_locking_at_nu_049_with_p2(plane):
     print(f"{plane}: depth P2 reference (h = {20 / n_ref:.2f} mm) {ref * 1e3:.5f} mm; h = {20 / n:.2f} mm: "
           f"P2 {100 * (p2 / ref - 1):+.2f} %, P1 {100 * (p1 / ref - 1):+.2f} %")
     assert abs(p2 / ref - 1) < 0.01 and p1 / ref - 1 < -0.10, (ref, p2, p1)
+
+
+@pytest.mark.parametrize("model", ["ogden", "veronda-westmann"])
+def test_small_loads_move_as_kelvin_voigt(model):
+    """Dynamics at small strains: a hyperelastic block (no Prony) under a small ramped top
+    traction moves as Kelvin-Voigt's elastic block (c = 0, the linear integrator
+    TissueDynamics, the same generalized-α scheme) to 1e-4; a large load parts them."""
+    from needle_dolfinx.dynamics import TissueDynamics
+    from needle_dolfinx.physics.loads import Traction
+    msh = mesh_of("strain")
+    V = compat.vector_space(msh, 1)
+    bottom = dmesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[1], 0.0))
+    top = dmesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[1], L_Y))
+    scheme = GeneralizedAlpha(0.8, 2e-3)
+
+    def pair(traction):
+        out = []
+        for dyn in (TissueDynamics(V, KelvinVoigt(E=E, nu=NU, c=0.0, nu_vis=NU, thickness=B), bottom, scheme),
+                    NonlinearDynamics(V, tissue_of(model, "strain"), bottom, scheme)):
+            tr = Traction(V, top, traction, thickness=B)
+            dyn.loads.append(lambda t, f, tr=tr: f[:tr.unit[0].size].__iadd__(min(t / 0.02, 1.0) * tr.nodal(0.0)))
+            for _ in range(30):
+                dyn.step()
+            out.append(dyn.u.x.array.copy())
+        return np.linalg.norm(out[1] - out[0]) / np.linalg.norm(out[0])
+
+    small, large = pair((0.01, -0.02)), pair((300.0, -600.0))
+    print(f"{model}: |u - u_KV| / |u_KV| = {small:.1e} (strains ~1e-6), {large:.1e} (~3e-2)")
+    assert small < 1e-4 and large > 1e-3, (small, large)

@@ -81,6 +81,8 @@ QP = "lcm/stick_slip.py"
 LCM = "lcm/method.py"
 KERNELS = "numerics/kernels.py"
 CLI_VALUES = "test_cli.py::test_columns_hold_their_own_quantities"
+KIN = "physics/kinematics.py"
+HYPER = "physics/hyperelastic.py"
 
 MUTANTS: list[Mutant] = [
     # -- generalized-α parameters (Chung & Hulbert) ------------------------------------------
@@ -261,6 +263,34 @@ MUTANTS: list[Mutant] = [
       "inv[:ce * m], inv[ce * m:]\n        self._moves_f = self._moves[self._inv_f]\n"
       "        loc = self.band.local_dofs(T)\n        self._own = loc >= 0",
       "test_mpi.py"),
+    # -- kinematic settings and the hyperelastic forms --------------------------------------
+    M("axisym-hoop", KIN, "[0.0, u[0] / r, 0.0],", "[0.0, 0.0 * u[0] / r, 0.0],", "test_axisymmetric_forms.py"),
+    M("axisym-weight", KIN, "return 2.0 * math.pi * radius(field)", "return radius(field)",
+      "test_axisymmetric_forms.py"),
+    M("axisym-shear-order", KIN, "return ufl.as_tensor([[g[0, 0], 0.0, g[0, 1]],",
+      "return ufl.as_tensor([[g[0, 0], 0.0, g[1, 0]],", "test_axisymmetric_forms.py"),
+    M("bulk-modulus", HYPER, "return mu, lam + 2.0 * mu / 3.0", "return mu, lam + mu / 3.0",
+      "test_hyperelastic.py::test_tangent_at_rest_is_linear_elasticity"),
+    M("deviator-projection", HYPER, "S_iso = j23 * (Sbar - ufl.inner(Sbar, C) / 3.0 * Cinv)",
+      "S_iso = j23 * (Sbar - ufl.inner(Sbar, C) / 2.0 * Cinv)", "test_hyperelastic.py::test_uniaxial_stretch_with_free_sides"),
+    M("ogden-symmetric-q", HYPER, "+ Cbar[a, b] * Cbar[b, a]", "+ Cbar[a, b] ** 2",
+      "test_hyperelastic.py::test_sheared_homogeneous_state"),
+    M("ogden-series", HYPER, "beta * (beta - 1.0) * m2 * q", "beta * (beta + 1.0) * m2 * q",
+      "test_hyperelastic.py::test_small_strain_force_is_linear_elasticity"),
+    M("ogden-cubic", HYPER, "J2 = 0.5 * ufl.inner(D, D) + 3.0 * EPS_STRETCH ** 2",
+      "J2 = ufl.inner(D, D) + 3.0 * EPS_STRETCH ** 2", "test_hyperelastic.py::test_uniaxial_stretch_with_free_sides"),
+    M("vw-c1", HYPER, "return mu / c2 * (ufl.exp(c2 * (I1 - 3.0)) - 1.0) - 0.5 * mu * (I2 - 3.0)",
+      "return mu * c2 * (ufl.exp(c2 * (I1 - 3.0)) - 1.0) - 0.5 * mu * (I2 - 3.0)",
+      "test_hyperelastic.py::test_tangent_at_rest_is_linear_elasticity"),
+    M("prony-decay", HYPER, "out.append((self.coef_item(field, \"prony_g\", i), ex, (1.0 - ex) / x))",
+      "out.append((self.coef_item(field, \"prony_g\", i), ex, 1.0))",
+      "test_hyperelastic.py::test_relaxation_after_a_step_stretch"),
+    M("prony-history", HYPER, "history = history + ex * Q - g * gam * self._S", "history = history + Q - g * gam * self._S",
+      "test_hyperelastic.py::test_relaxation_after_a_step_stretch"),
+    M("alpha-level-stress", HYPER, "return (1.0 - kin.alpha_f) * P_new + kin.alpha_f * self._P",
+      "return P_new", "test_hyperelastic.py::test_small_loads_move_as_kelvin_voigt"),
+    M("packed-du", "compat.py", "arr[:, self._cols] = buf", "arr[:, self._cols] = 0.0 * buf",
+      "test_modified_newton.py"),
 ]
 
 

@@ -31,14 +31,23 @@ has the measured per-step costs).
 friction, :mod:`needle_dolfinx.lcm.local_system`) works on Green's columns of the
 factorized matrix and assumes it symmetric (Cholesky of Y_cᵀA⁻¹Y_c, a symmetric friction
 matrix W), while the neo-Hookean Jacobian is not (its spatial viscosity). With a
-constraint hook attached the iteration therefore uses, by default
-(:attr:`NewtonOptions.tangent` = None), the symmetric part ½(J + Jᵀ) of the tangent at the
-start of each step ("step": modified Newton), the LCM's Green's columns recomputed after
-each refactorization (``LCMHook.on_matrix_changed``). The
-converged step is exact (the full residual is driven to zero); only the convergence rate
-is linear, about 3 iterations a step in fast.toml (sign law). ``tangent = "initial"``
-keeps the reference tangent (the linear Kelvin-Voigt matrix) for the whole run: one
-factorization, about 8 iterations a step. The local system re-decides stick and slip from
+constraint hook attached the iteration therefore factorizes the symmetric part ½(J + Jᵀ)
+(a form whose J is symmetric, ``symmetric_jacobian``: J itself, by Cholesky), and by default
+(:attr:`NewtonOptions.tangent` = None) keeps that factorization across iterations and steps
+("adaptive" modified Newton): it refactorizes at an iterate whose residual fell by less
+than ``refactor_rate``, takes an iterate back whose residual grew and refactorizes there,
+and starts a step on a new J once the iterations paid beyond the fewest since the last
+refactorization reach ``refactor_cost``; the LCM's Green's columns are recomputed after
+each refactorization (``LCMHook.on_matrix_changed``). The converged step is exact (the
+full residual is driven to the same tolerance); only the convergence rate is linear
+(docs/design.md has the measured iterations and costs). ``tangent = "step"`` refactorizes
+at the start of every step, ``"initial"`` keeps the reference tangent (the linear
+Kelvin-Voigt matrix) for the whole run. The residual's coefficients are packed once a
+step and Δu repacked alone at each iteration (:class:`compat.PackedForm`). With the sign
+law a region on the stick-slip threshold can take a different side under a kept tangent
+(its linear model W differs): runs then differ from "step" by more than the tolerance
+after the transition (measured: 2e-6 of the needle force in fast.toml, 5e-12 with tanh).
+The local system re-decides stick and slip from
 every iterate; a region on the threshold can switch back and forth and stall the
 iteration: the step then takes its best iterate if its residual is below
 ``NewtonOptions.lcm_rtol`` (counted in ``fallbacks``), else raises NewtonError. Known
@@ -78,6 +87,10 @@ from needle_dolfinx.numerics.solvers import default_kind, factorized_solver
 from needle_dolfinx.physics import forms
 
 
+#: The tangents of :attr:`NewtonOptions.tangent`.
+TANGENTS = ("iteration", "step", "initial", "adaptive")
+
+
 @dataclass
 class NewtonOptions:
     """Newton iteration controls.
@@ -90,12 +103,21 @@ class NewtonOptions:
         max_it: iteration cap; raising :class:`NewtonError` when reached.
         tangent: "iteration" (Newton: J at every iterate, quadratic), "step" (modified
             Newton: J once per step), "initial" (J of the reference state, factorized once
-            by the constructor: linear convergence, but one factorization per run) or None:
-            "step" when a constraint hook (the LCM) is attached, else "iteration" (see
-            the module notes).
+            by the constructor: linear convergence, but one factorization per run),
+            "adaptive" (modified Newton across steps: the factorization is kept until the
+            contraction rate says it is worn, see ``refactor_rate``) or None: "adaptive"
+            when a constraint hook (the LCM) is attached, else "iteration" (see the module
+            notes).
         lcm_rtol: with the LCM attached, a step whose iteration stalls (stick-slip
             switching) takes its best iterate if that residual is <= lcm_rtol * reference
             (counted in ``NonlinearDynamics.fallbacks``); otherwise NewtonError.
+        refactor_rate: "adaptive": an iteration whose residual falls by less than this
+            factor (|r_k| > refactor_rate |r_{k-1}|) refactorizes at the iterate.
+        refactor_cost: "adaptive": what a refactorization costs, in iterations (assembling
+            J, factorizing, the LCM's Green's columns); the steps' iterations beyond the
+            fewest since the last refactorization are summed, and the next step refactorizes
+            once they reach it. None: 10 for a 2-component displacement, 100 for 3
+            (measured ratios, docs/design.md); a number keeps runs deterministic.
     """
 
     rtol: float = 1e-10
@@ -104,6 +126,8 @@ class NewtonOptions:
     max_it: int = 25
     tangent: str | None = None
     lcm_rtol: float = 1e-6
+    refactor_rate: float = 0.3
+    refactor_cost: float | None = None
 
 
 @dataclass
@@ -171,7 +195,9 @@ class NonlinearDynamics(Dynamics):
         self.symmetric_tangent: bool | None = None
         self._AT = None
         msh = V.mesh
-        if not self.linear:
+        #: the form's Jacobian is symmetric (hyperelastic): Cholesky, never symmetrized
+        self._symmetric_form = forms.symmetric_jacobian(tissue)
+        if not self.linear and not self._symmetric_form:
             # A nonlinear Jacobian need not be symmetric (the spatial viscosity of the
             # neo-Hookean form is not): LU in place of the (default) Cholesky kinds.
             kind = solver or default_kind(self.comm)
@@ -201,11 +227,12 @@ class NonlinearDynamics(Dynamics):
         self.kin = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "step")
         F = tissue.mass(self.kin.a_alpha, w, self.dx) + forms.internal_force(tissue, self.kin, w, self.dx)
         self._F = fem.form(F)
+        self._Fp = compat.PackedForm(self._F, self.du)
         self._J = fem.form(ufl.derivative(F, self.du, p))
         # The internal force of the current state (after a step: u, v and the internal
         # variables at t_{n+1}), for the bottom reaction at the time it is stamped with.
         kin_state = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "state")
-        self._F_state = fem.form(forms.internal_force(tissue, kin_state, w, self.dx))
+        self._F_state = fem.form(forms.internal_force(tissue, kin_state, w, self._near_fixed()))
         e = forms.stored_energy(tissue, self.u, self.dx)
         self._U = fem.form(e) if e is not None else None
         self._static: tuple[forms.StepKinematics, fem.FormMetaClass, fem.FormMetaClass] | None = None
@@ -233,15 +260,33 @@ class NonlinearDynamics(Dynamics):
         self.newton_iterations = 0  # total over the run
         self.fallbacks = 0  # steps that took their best iterate (see NewtonOptions.lcm_rtol)
         self.history: list[float] = []  # residual norms of the last step (or static solve)
+        self._worn = False  # "adaptive": refactorize at the start of the next step
+        self._fewest, self._excess = 1 << 30, 0  # "adaptive": see _amortize
         self._U_value = self._stored()
 
     # -- helpers ----------------------------------------------------------------------
+    def _near_fixed(self) -> ufl.Measure:
+        """dx over the cells that touch a fixed dof (serial, the whole-mesh dx): the rows the
+        bottom reaction reads get every contribution, in the same order; else ``self.dx``."""
+        dx = self.dx
+        if self.comm.size > 1 or dx.subdomain_data() is not None or dx.subdomain_id() != "everywhere":
+            return dx
+        msh = self.V.mesh
+        touches = np.isin(compat.dofmap_array(self.V), self.fixed_blocks).any(axis=1)
+        cells = np.flatnonzero(touches).astype(np.int32)
+        tags = dmesh.meshtags(msh, msh.topology.dim, cells, np.ones(cells.size, dtype=np.int32))
+        return ufl.Measure("dx", domain=msh, subdomain_data=tags, subdomain_id=1, metadata=dx.metadata())
     def _norm(self, r: np.ndarray) -> float:
         """2-norm over the owned free dofs."""
         return float(np.sqrt(self._gsum(float(r[self._free] @ r[self._free]))))
 
     def _assemble(self, form) -> np.ndarray:
         compat.assemble_vector_into(self._r, form)
+        return self._r.array.copy()
+
+    def _assemble_packed(self) -> np.ndarray:
+        """The residual form with its packed coefficients (:class:`compat.PackedForm`)."""
+        self._Fp.assemble_into(self._r)
         return self._r.array.copy()
 
     def _product(self, mat: PETSc.Mat, arr: np.ndarray) -> np.ndarray:
@@ -372,7 +417,21 @@ class NonlinearDynamics(Dynamics):
         self.energy["strain"] = self._U_value
         self.energy["kinetic"] = 0.0
 
-    def _converged(self, res: float, ref: float, delta: np.ndarray, du: np.ndarray) -> bool:
+    def _amortize(self, its: int, fresh: bool) -> None:
+        """"adaptive": refactorize at the next step once the iterations paid beyond the
+        fewest a step took since the last refactorization reach ``refactor_cost`` (the
+        amortized rule: at most twice the cost of knowing when the tangent would wear)."""
+        cost = self.newton.refactor_cost
+        if cost is None:
+            cost = 10.0 if self.bs == 2 else 100.0
+        if fresh:
+            self._fewest, self._excess = its, 0
+        else:
+            self._fewest = min(self._fewest, its)
+            self._excess += its - self._fewest
+        self._worn = self._excess >= cost
+
+    def _converged(self, res: float, ref: float, delta: np.ndarray, du: np.ndarray, stall: bool = True) -> bool:
         if not np.isfinite(res):
             raise NewtonError(f"Newton diverged (residual not finite); residual norms {self.history}")
         if res <= max(self.newton.atol, self.newton.rtol * ref):
@@ -381,7 +440,7 @@ class NonlinearDynamics(Dynamics):
         # (e.g. μ F - μ F⁻ᵀ at F ≈ I), so it may stall far above rtol * ref for a small
         # load. Newton stalling (no 10 % gain) once below sqrt(rtol) * ref is that floor.
         h = self.history
-        if len(h) >= 3 and res <= np.sqrt(self.newton.rtol) * ref and res > 0.9 * h[-2]:
+        if stall and len(h) >= 3 and res <= np.sqrt(self.newton.rtol) * ref and res > 0.9 * h[-2]:
             return True
         n = self.n_owned
         dmax = self.comm.allreduce(float(np.abs(delta[:n]).max(initial=0.0)), op=MPI.MAX)
@@ -400,10 +459,18 @@ class NonlinearDynamics(Dynamics):
         du0 = du.copy()
         lcm = self.lcm is not None
         sym = self.symmetric_tangent if self.symmetric_tangent is not None else lcm
-        tangent = self.newton.tangent or ("step" if lcm else "iteration")
-        if tangent not in ("iteration", "step", "initial"):
-            raise ValueError(f"newton.tangent must be 'iteration', 'step' or 'initial', not {tangent!r}")
-        r = self._assemble(self._F) - f_h  # R(Δu_0) - F_ext, unconstrained rows
+        sym = sym and not self._symmetric_form  # a symmetric J needs no ½(J + Jᵀ)
+        tangent = self.newton.tangent or ("adaptive" if lcm else "iteration")
+        if tangent not in TANGENTS:
+            raise ValueError(f"newton.tangent must be one of {', '.join(TANGENTS)}, not {tangent!r}")
+        adaptive = tangent == "adaptive" and not self.linear
+        fresh = False  # a tangent assembled within this step
+        retried = False  # the last iterate was taken back (see below)
+        if adaptive and self._worn:
+            self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
+            fresh, self._worn = True, False
+        self._Fp.refresh()  # the state and internal variables of t_n, packed once a step
+        r = self._assemble_packed() - f_h  # R(Δu_0) - F_ext, unconstrained rows
         f_add = np.zeros(n)
         self.f_con[:] = 0.0
         self.history = [self._norm(r)]
@@ -416,8 +483,16 @@ class NonlinearDynamics(Dynamics):
                 # Newton); the LCM's Green's columns follow it. "initial" keeps the
                 # constructor's J (the reference state's: symmetric, the linear one).
                 self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
+            elif (adaptive and not retried and it >= 1
+                  and self.history[-1] > self.newton.refactor_rate * self.history[-2]):
+                # the kept tangent has worn (or the step is far from it: then this is
+                # Newton's iteration): J at this iterate, kept for the steps after
+                self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
+                fresh = True
+            retried = False
             delta = self._solve(self.ksp, -r)
-            du_it = du.copy() if lcm and not self.linear else du
+            du_it = du.copy() if adaptive or (lcm and not self.linear) else du
+            back = (r, f_add.copy(), self.f_con.copy()) if adaptive else None
             du += delta
             self.du.x.scatter_forward()
             if self.lcm is not None:
@@ -430,9 +505,21 @@ class NonlinearDynamics(Dynamics):
                 # Affine residual: R(Δu) = R(Δu_0) + J₀ (Δu - Δu_0), no second assembly.
                 r = r + self._product(self._J0, du - du0)
             else:
-                r = self._assemble(self._F) - f_h
+                self._Fp.update()  # Δu alone changed
+                r = self._assemble_packed() - f_h
             res = r - f_add - self.f_con
             self.history.append(self._norm(res))
+            if adaptive and not fresh and not self.history[-1] <= self.history[-2]:
+                # the kept tangent took the iterate away (or to values not finite): back to
+                # the last iterate, and on from there with its own J
+                assert back is not None
+                self.history.pop()
+                du[:] = du_it
+                self.du.x.scatter_forward()
+                r, f_add, self.f_con[:] = back[0], back[1], back[2]
+                self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
+                fresh = retried = True
+                continue
             # With the LCM its forces are loads as well: they join the reference of rtol,
             # and the step test takes the iterate's whole change (Newton's δ and the LCM's
             # correction). At the first step in contact the tissue is at rest, r_0 = 0 and
@@ -441,7 +528,8 @@ class NonlinearDynamics(Dynamics):
                 ref = max(ref, self._norm(f_add + self.f_con))
             self.newton_iterations += 1
             change = du - du_it if lcm and not self.linear else delta
-            if self.linear or self._converged(self.history[-1], ref, change, du):
+            # a kept tangent converges linearly: its slow iterations are no rounding floor
+            if self.linear or self._converged(self.history[-1], ref, change, du, stall=fresh or not adaptive):
                 self._converged_flag = True
                 break
             if lcm:
@@ -449,8 +537,11 @@ class NonlinearDynamics(Dynamics):
                 if best is None or self.history[-1] < best[0]:
                     best = (self.history[-1], it, du.copy(), r.copy(), f_add.copy(), self.f_con.copy(),
                             self.lcm.snapshot())
-                elif it - best[1] >= 6:
+                elif it - best[1] >= 6 and (fresh or not adaptive):
                     break  # no progress for 6 iterations: stick-slip switching (see below)
+                elif it - best[1] >= 3 and adaptive and not fresh:
+                    self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
+                    fresh = True
         if not self.linear and not self._converged_flag:
             # With the LCM, a region on the stick-slip threshold can switch at every
             # iteration (the local system re-decides it from the current iterate) and stall
@@ -466,6 +557,8 @@ class NonlinearDynamics(Dynamics):
             self.lcm.restore(fr)
             self.fallbacks += 1
 
+        if adaptive:
+            self._amortize(len(self.history) - 1, fresh)
         # The unconstrained residual at the α level (reaction_on reads its fixed rows).
         self.f[:n] += f_add
         self.residual = r - f_add - self.f_con

@@ -118,6 +118,8 @@ class TissueForm(Protocol):
         ``committed_energy() -> float``: this process's part of the stored energy at the
             state last committed (saves the integrator assembling ``stored_energy``).
         ``damping_ratio``: κ when C = κ K (a bilinear form; saves one product a step).
+        ``symmetric_jacobian``: True when ∂R/∂Δu is symmetric (a hyperelastic form with
+            history terms constant in the step): the integrator factorizes by Cholesky.
     """
 
     linear: bool
@@ -183,6 +185,12 @@ def committed_energy(tissue) -> float | None:
     ``committed_energy``), or None: then the integrator assembles :func:`stored_energy`."""
     fn = getattr(tissue, "committed_energy", None)
     return fn() if callable(fn) else None
+
+
+def symmetric_jacobian(tissue) -> bool:
+    """True when the form states that its Jacobian is symmetric (``symmetric_jacobian``):
+    a hyperelastic form, so that the integrator keeps Cholesky."""
+    return bool(getattr(tissue, "symmetric_jacobian", False))
 
 
 def damping_ratio(tissue) -> float | None:

@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 import ufl
@@ -109,6 +109,9 @@ class Hyperelastic(Coefficients):
     thickness: float = 0.01
     plane: str = "strain"
     linear: bool = False
+    #: ∂R/∂Δu is symmetric: the stresses derive from Ψ, the Prony history is constant in a
+    #: step and symmetric (the integrator factorizes it by Cholesky)
+    symmetric_jacobian: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         kinematics.check_plane(self.plane, ("strain", "axisymmetric"), who=type(self).__name__)
@@ -148,14 +151,14 @@ class Hyperelastic(Coefficients):
         S_vol = κ ln J C⁻¹ and S_iso = J^{-2/3} (S̄ - ⅓ (S̄ : C) C⁻¹), S̄ = 2 ∂Ψ_iso/∂C̄
         (Holzapfel (6.89): the derivative is taken with respect to C̄ alone)."""
         _, kappa = moduli(self.coef(field, "E"), self.coef(field, "nu"))
-        J = ufl.det(F)
+        lnJ = ufl.ln(ufl.det(F))
         C = F.T * F
         Cinv = ufl.inv(C)
-        j23 = J ** (-2.0 / 3.0)
+        j23 = ufl.exp(-2.0 / 3.0 * lnJ)  # J^{-2/3}: exp and ln are cheaper than pow
         Cbar = ufl.variable(j23 * C)
         Sbar = 2.0 * ufl.diff(self.isochoric_energy(Cbar, field), Cbar)
         S_iso = j23 * (Sbar - ufl.inner(Sbar, C) / 3.0 * Cinv)
-        return kappa * ufl.ln(J) * Cinv, S_iso
+        return kappa * lnJ * Cinv, S_iso
 
     # -- internal variables -----------------------------------------------------------
     def attach(self, V) -> None:
@@ -272,17 +275,24 @@ def _power_sum(Cbar, plane: str, beta):
         q = 0.25 * (Cbar[a, a] - Cbar[b, b]) ** 2 + Cbar[a, b] * Cbar[b, a]
         small = ufl.lt(q, SERIES_Q * m * m)
         root = ufl.sqrt(ufl.conditional(small, SERIES_Q * m * m, q))
-        exact = (m + root) ** beta + (m - root) ** beta
-        series = (2.0 * m ** beta + beta * (beta - 1.0) * m ** (beta - 2.0) * q
-                  + beta * (beta - 1.0) * (beta - 2.0) * (beta - 3.0) / 12.0 * m ** (beta - 4.0) * q * q)
-        return ufl.conditional(small, series, exact) + Cbar[k, k] ** beta
+        exact = _power(m + root, beta) + _power(m - root, beta)
+        mb, m2 = _power(m, beta), 1.0 / (m * m)
+        series = mb * (2.0 + beta * (beta - 1.0) * m2 * q
+                       + beta * (beta - 1.0) * (beta - 2.0) * (beta - 3.0) / 12.0 * m2 * m2 * q * q)
+        return ufl.conditional(small, series, exact) + _power(Cbar[k, k], beta)
     m = ufl.tr(Cbar) / 3.0
     D = Cbar - m * ufl.Identity(3)
     J2 = 0.5 * ufl.inner(D, D) + 3.0 * EPS_STRETCH ** 2
     p = ufl.sqrt(J2 / 3.0)
     r = ufl.det(D) / (2.0 * p ** 3)
     theta = ufl.acos(r) / 3.0
-    return sum((m + 2.0 * p * ufl.cos(theta - 2.0 * math.pi * j / 3.0)) ** beta for j in range(3))
+    return sum(_power(m + 2.0 * p * ufl.cos(theta - 2.0 * math.pi * j / 3.0), beta) for j in range(3))
+
+
+def _power(x, beta):
+    """x^β = e^{β ln x} for x > 0: its derivative β x^β / x reuses the exponential, where
+    UFL's x**β would give a second pow (the kernels' costliest calls)."""
+    return ufl.exp(beta * ufl.ln(x))
 
 
 @dataclass
