@@ -190,16 +190,24 @@ def test_relaxation_after_a_step_stretch(model, setting):
                             newton=NewtonOptions(tangent="adaptive"))  # the kept factorization
     P, _ = principal_piola(model)
     P_inf = float(P[1](1.0, stretch, 1.0))
+    top = dyn.prescribed[0].dofs
+
+    def exact(t):
+        return P_inf + stretch * ramp_internal_stress(model, stretch, g, tau, dt, t)
+
     worst, seen = 0.0, []
     for n in range(1, int(round(2 * tau[1] / dt)) + 1):
         dyn.step()
         if n % 25 and n > 2:
             continue
-        exact = P_inf + stretch * ramp_internal_stress(model, stretch, g, tau, dt, dyn.t)
         force = -dyn.reaction[ax]  # the support pulls the bottom down: the tissue's axial force
-        rel = abs(force / face_area(setting) - exact) / abs(exact)
+        rel = abs(force / face_area(setting) - exact(dyn.t)) / abs(exact(dyn.t))
+        if n > 1:  # the step's own balance, at the α level, on the moved top
+            af = dyn.scheme.alpha_f
+            mid = (1 - af) * exact(dyn.t) + af * exact(dyn.t - dt)
+            rel = max(rel, abs(dyn.reaction_on(top) / face_area(setting) - mid) / abs(mid))
         worst = max(worst, rel)
-        seen.append((dyn.t, force / face_area(setting), exact))
+        seen.append((dyn.t, force / face_area(setting), exact(dyn.t)))
     print(f"{model} {setting}: P(Δt) = {seen[0][1]:.6g} (exact {seen[0][2]:.6g}), P(2τ_2) = {seen[-1][1]:.6g} "
           f"(exact {seen[-1][2]:.6g}, long-time {P_inf:.6g}); worst relative error {worst:.1e}")
     assert worst < 1e-3, worst
@@ -344,6 +352,29 @@ def test_scene_keys_build_the_form():
     s = sc.load(None, ['tissue.model="veronda-westmann"', "tissue.vw_c2=2.5"])
     t = builder.build_tissue(s, None)
     assert isinstance(t, VerondaWestmann) and t.vw_c2 == 2.5 and t.prony_g == ()
+
+
+@pytest.mark.parametrize("setting", SETTINGS)
+@pytest.mark.parametrize("model", ["ogden", "veronda-westmann"])
+def test_small_strain_force_is_linear_elasticity(model, setting):
+    """At small strains the internal force is Kelvin-Voigt's K u to first order: the
+    difference falls with the strain (no residual stress at rest, no rounding floor)."""
+    msh = mesh_of(setting)
+    V = compat.vector_space(msh, 1)
+    Ff, _, du = static_forms(tissue_of(model, setting), V)
+    kv = KelvinVoigt(E=E, nu=NU, c=0.0, nu_vis=NU, thickness=B, plane="strain" if setting == "3d" else setting)
+    dx = ufl.dx(domain=msh, metadata={"quadrature_degree": 2})
+    K = compat.assemble_matrix(fem.form(kv.stiffness(ufl.TrialFunction(V), ufl.TestFunction(V), dx)))
+    base = np.random.default_rng(1).standard_normal(du.x.array.size) * 1e-2  # m: strains ~ amp
+    rel = []
+    for amp in (1e-9, 1e-7):
+        du.x.array[:] = amp * base
+        f = compat.assemble_vector(Ff).array.copy()
+        y = K.createVecLeft()
+        K.mult(du.vector, y)
+        rel.append(np.abs(f - y.array).max() / np.abs(y.array).max())
+    print(f"{model} {setting}: |F_int - K u| / |K u| = {rel[0]:.1e} (strain 1e-9), {rel[1]:.1e} (1e-7)")
+    assert rel[0] < 1e-6 and rel[1] < 1e-5, rel
 
 
 # -- near-incompressible tissue: P2 against P1 -------------------------------------------
