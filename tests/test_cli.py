@@ -40,6 +40,10 @@ ISSUE_COLUMNS = ["t", "tip_depth", "contact_length", "n_regions", "friction_tota
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
+#: every test here runs the command line (its module fixtures run the fast scene)
+pytestmark = pytest.mark.slow
+
+
 def cli(*args, cwd, timeout=120, **kw) -> subprocess.CompletedProcess:
     return subprocess.run(CLI + [str(a) for a in args], cwd=cwd, capture_output=True, text=True,
                           timeout=timeout, **kw)
@@ -399,7 +403,7 @@ def test_progress_bar_only_on_a_tty(tmp_path):
 # -- divergence and failures, in-process ------------------------------------------------------
 @pytest.mark.parametrize("error", ["diverged", "failed"])
 def test_diverged_or_failed_run_keeps_rows(tmp_path, error):
-    from needle_dolfinx import output
+    from needle_dolfinx import run as nd_run
     from needle_dolfinx.simulation import DivergenceError, Simulation
     scene = sc.load(FAST, ["time.t_end=0.4", "output.interval=0.04"])
     sim = Simulation.from_scene(scene)
@@ -416,10 +420,10 @@ def test_diverged_or_failed_run_keeps_rows(tmp_path, error):
     sim.step = failing_step
     out = tmp_path / "out"
     if error == "diverged":
-        info = output.run(scene, out, sim=sim, figures=False)
+        info = nd_run(scene, out, sim=sim, figures=False)
     else:
         with pytest.raises(RuntimeError, match="boom"):
-            output.run(scene, out, sim=sim, figures=False)
+            nd_run(scene, out, sim=sim, figures=False)
     saved = json.loads((out / "run.json").read_text())
     assert saved["status"] == error and ("not finite" in saved["error"] or "boom" in saved["error"])
     if error == "diverged":

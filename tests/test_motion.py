@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from needle_dolfinx.builder import simulation_parts
+from needle_dolfinx.simulation.builder import simulation_parts
 from needle_dolfinx.geometry.needle import Motion, MotionPhase, PhasedMotion, TableMotion
 from needle_dolfinx.scene import load
 from needle_dolfinx.simulation import COLUMNS, Simulation
@@ -82,6 +82,7 @@ def _rows(sim):
     return np.array(out)
 
 
+@pytest.mark.slow
 def test_a_user_motion_drives_the_simulation():
     scene = load("paper.toml", ["time.t_end=0.6", "mesh.h=0.004"])
     ref = Simulation.from_scene(scene)

@@ -46,6 +46,7 @@ def assert_same_columns(a: dict, b: dict, rel: float) -> None:
         assert err <= rel * scale, f"{k}: {err:.3e} > {rel:g} x {scale:.3e}"
 
 
+@pytest.mark.slow
 def test_table_equals_phases(tmp_path):
     from needle_dolfinx import Simulation
     table = write_phase_table(tmp_path / "stage.csv")
@@ -60,6 +61,7 @@ def test_table_equals_phases(tmp_path):
     assert_same_columns(a, b, 1e-10)
 
 
+@pytest.mark.slow
 def test_motion_override_replaces_the_scene_motion():
     from needle_dolfinx import Simulation, TableMotion
     base = sc.load("fast.toml", ["time.t_end=1.6", "output.interval=0"])
@@ -163,7 +165,7 @@ def test_snapshot_times_from_the_table_phases(tmp_path):
 
 def test_path_phase_times_of_the_phases_are_phase_times():
     from needle_dolfinx.geometry.needle import PhasedMotion, paper_motion
-    from needle_dolfinx.motion_table import path_phase_times
+    from needle_dolfinx.scene.motion_table import path_phase_times
     from needle_dolfinx.plotting import phase_times
     for depth0, t in ((0.0, (2.0, 2.0, 2.0, 2.0)), (-0.01, (12.0, 5.0, 12.0, 2.0)), (-0.002, (2.0, 0.0, 1.0, 0.0))):
         keys = dict(speed=0.013, t_insert=t[0], t_hold=t[1], t_retract=t[2], t_rest=t[3])
@@ -183,6 +185,7 @@ def test_t_end_defaults_to_the_table_end(tmp_path, caplog):
     assert table_scene(tmp_path, rows, ["time.dt=0.004", "time.t_end=4.0"])["time"]["t_end"] == 4.0
 
 
+@pytest.mark.slow
 def test_t_end_from_the_table_in_the_cli(tmp_path):
     (tmp_path / "m.csv").write_text("t,d\n0,0\n0.0499,2.5\n")
     (tmp_path / "s.toml").write_text('[mesh]\nh = 0.004\n[time]\ndt = 0.004\n[output]\ninterval = 0.0\n'

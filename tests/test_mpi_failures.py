@@ -25,7 +25,7 @@ FAST = REPO / "needle_dolfinx" / "scenes" / "fast.toml"
 MPIRUN = shutil.which("mpirun")
 LONG = ["--set", "time.t_end=400", "--set", "output.figures=false", "--quiet"]
 
-pytestmark = [pytest.mark.mpi, pytest.mark.skipif(MPIRUN is None, reason="mpirun not installed"),
+pytestmark = [pytest.mark.slow, pytest.mark.mpi, pytest.mark.skipif(MPIRUN is None, reason="mpirun not installed"),
               pytest.mark.skipif(shutil.which("h5dump") is None, reason="hdf5-tools (make setup) missing")]
 
 
@@ -118,7 +118,7 @@ def test_failure_on_one_rank_only(tmp_path):
     scene.write_text(FAST.read_text() + '\n[tissue]\nmodel = "flaky.py:Flaky"\n')
     out = tmp_path / "out"
     t0 = time.monotonic()
-    p = mpirun(["run", scene, "--out", out, *LONG], tmp_path)
+    p = mpirun(["run", scene, "--out", out, "--allow-code", *LONG], tmp_path)
     err = finish(p, 120)
     wall = time.monotonic() - t0
     assert p.returncode != 0

@@ -43,6 +43,7 @@ CRASHED = {
 }
 
 
+@pytest.mark.slow
 def test_crashing_values_are_refused_before_any_file(tmp_path):
     for item, key in CRASHED.items():
         proc = cli("run", FAST, "--set", item, "--quiet", cwd=tmp_path, timeout=60)
@@ -94,12 +95,12 @@ def test_model_file_next_to_the_scene(tmp_path):
         f = sub / f"{cls}.toml"
         f.write_text(f'[tissue]\nmodel = "form.py:{cls}"\n')
         if ok:
-            s = sc.load(f)
+            s = sc.load(f, allow_code=True)
             assert s["tissue"]["model"].endswith("form.py:Mine")
             assert registry.model_class(s["tissue"]["model"]).__name__ == "Mine"
         else:
             with pytest.raises(sc.SceneError) as exc:
-                sc.load(f)
+                sc.load(f, allow_code=True)
             assert str(exc.value).startswith("tissue.model") and "\n" not in str(exc.value)
             assert ("bad parameters" if cls == "Broken" else "lacks") in str(exc.value)
 
@@ -113,6 +114,7 @@ def _rows(n: int) -> str:
     return "".join(f"{0.1 * k},{0.001 * k},0.001,1,0.1,0.01,0.0,0.0,-0.1\n" for k in range(n))
 
 
+@pytest.mark.slow
 def test_plot_missing_columns_and_truncated_row(tmp_path):
     bad = tmp_path / "bad"
     bad.mkdir()
@@ -139,6 +141,7 @@ def test_plot_missing_columns_and_truncated_row(tmp_path):
 
 
 # -- bench, python -m -----------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("args, words", [(["--only", ""], ["--only", "names no part"]),
                                          (["--only", " , "], ["--only", "names no part"]),
                                          (["--out", "FILE"], ["--out", "not a directory"])])
@@ -169,9 +172,12 @@ def test_paper_toml_is_the_generated_one(tmp_path):
 def test_readme_status_list_matches_the_code():
     """Every status that run.json can hold is in the README's list, and no other."""
     import inspect
-    from needle_dolfinx import output
-    code = set(re.findall(r'status(?:: str)? = "([a-z]+)"', inspect.getsource(output)))
-    code |= set(re.findall(r'record_stop\("([a-z]+)"', inspect.getsource(output)))
+    from needle_dolfinx import signals
+    from needle_dolfinx.output import folder
+    from needle_dolfinx.simulation import runner
+    source = "".join(inspect.getsource(m) for m in (folder, runner, signals))
+    code = set(re.findall(r'status(?:: str)? = "([a-z]+)"', source))
+    code |= set(re.findall(r'record(?:_stop)?\("([a-z]+)"', source))
     readme = (REPO / "README.md").read_text()
     m = re.search(r"<!-- statuses -->(.*?)<!-- /statuses -->", readme, re.S)
     assert m, "README.md lost its status list"
@@ -181,6 +187,7 @@ def test_readme_status_list_matches_the_code():
 
 
 # -- what can only fail during the run ends as diverged -----------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("implicit, words", [("true", ["moved off the needle line", "friction.K"]),
                                              ("false", ["more than the block", "friction.implicit = true"])])
 def test_friction_too_strong_is_diverged(tmp_path, implicit, words):
@@ -204,7 +211,8 @@ def test_mesh_above_free_memory_is_refused(monkeypatch):
     """Below MAX_CELLS but above what the free memory holds (BYTES_PER_CELL a cell)."""
     s = sc.load(None, ["mesh.h=0.0005"])  # about 6e4 cells, 0.6 GB by the estimate
     sc.check_resources(s)
-    monkeypatch.setattr(sc, "_free_memory", lambda: 1e8)  # 100 MB free: 1e4 cells
+    from needle_dolfinx import resources
+    monkeypatch.setattr(resources, "free_memory", lambda: 1e8)  # 100 MB free: 1e4 cells
     with pytest.raises(sc.SceneError) as exc:
         sc.check_resources(s)
     msg = str(exc.value)

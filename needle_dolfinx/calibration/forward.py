@@ -6,16 +6,20 @@ recording's motion table) and the cheap analytic models of the tests are alike t
 """
 from __future__ import annotations
 
+import math
 import multiprocessing
 import os
-import signal
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Mapping, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
-__all__ = ["ForwardModel", "ForwardRuns", "default_jobs"]
+__all__ = ["ForwardModel", "ForwardRuns", "WorkersLost", "default_jobs", "capped_jobs"]
+
+
+class WorkersLost(RuntimeError):
+    """A forward-run process died (killed, out of memory): the fit ends with its best point."""
 
 
 @runtime_checkable
@@ -35,7 +39,9 @@ class ForwardModel(Protocol):
 
     A model may also have ``series(params) -> (t, depth, force)``, the whole simulated time
     series (times in s from the recording's first sample, displacement in m, force in N),
-    drawn in fit.png instead of the values at the sample times.
+    drawn in fit.png instead of the values at the sample times; and ``memory_bytes``, the
+    memory one of its runs takes in a worker process, which caps the workers
+    (:func:`capped_jobs`).
     """
 
     resolution: Mapping
@@ -52,6 +58,25 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def capped_jobs(jobs: int | None, model) -> tuple[int, str | None]:
+    """The worker count of a fit: ``jobs`` (None: :func:`default_jobs`) capped so that the
+    workers' memory (``jobs`` times the model's ``memory_bytes``, if it says) fits the free
+    memory, and the line that says so when it is capped.
+
+    Returns:
+        (workers, None) or (the capped count, one line naming ``--jobs``).
+    """
+    from needle_dolfinx.resources import free_memory
+    n = default_jobs() if jobs is None else int(jobs)
+    each = getattr(model, "memory_bytes", None)
+    free = free_memory()
+    if not each or not math.isfinite(free) or n * each <= free:
+        return n, None
+    fits = max(1, int(free // each))
+    return fits, (f"--jobs {n}: {fits} worker(s) instead, as many as the free memory holds "
+                  f"({free / 2 ** 30:.3g} GiB at about {each / 2 ** 20:.0f} MiB a run)")
+
+
 _WORKER_MODEL = None
 
 
@@ -59,11 +84,8 @@ def _init_worker(model) -> None:
     # The model is sent once per worker, not with every run.
     global _WORKER_MODEL
     _WORKER_MODEL = model
-    # Ctrl-C and a hang-up reach the terminal's whole process group: the fit's own process
-    # stops the fit (and ends the workers with SIGTERM); a worker dying first would turn
-    # the stop into a broken pool
-    for sig in (signal.SIGINT, signal.SIGHUP):
-        signal.signal(sig, signal.SIG_IGN)
+    from needle_dolfinx.signals import worker_init
+    worker_init()  # stops are the fit's; a worker dies with it
 
 
 def _checked(model, params: Mapping[str, float], n: int):
@@ -159,9 +181,8 @@ class ForwardRuns:
                 out = list(self._get_pool().map(_worker_run, [(p, self.n) for p in points]))
             except BrokenProcessPool:
                 self.close()
-                raise RuntimeError("the forward-run processes died (out of memory, killed, or a "
-                                   "script without `if __name__ == '__main__':` run with jobs > 1)"
-                                   ) from None
+                raise WorkersLost("a forward-run process died (killed, out of memory, or a script "
+                                  "without `if __name__ == '__main__':` run with jobs > 1)") from None
         self.n_runs += len(points)
         self.n_rounds += -(-len(points) // self.jobs)
         result = []

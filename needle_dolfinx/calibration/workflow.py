@@ -16,12 +16,14 @@ from typing import Callable, Mapping, Protocol
 import numpy as np
 
 from needle_dolfinx.calibration.fit import FitResult, fit
-from needle_dolfinx.calibration.forward import ForwardModel
-from needle_dolfinx.calibration.output import (ResultsError, check_results_dir, prepare_results_dir, write_compare,
-                                               write_fit, write_running_fit)
+from needle_dolfinx.calibration.forward import ForwardModel, capped_jobs
+from needle_dolfinx.calibration.fit_files import (COMPARE_FILES, FIT_FILES, ResultsError, write_compare_files,
+                                               write_fit_files, write_running_fit)
 from needle_dolfinx.calibration.parameters import parse_params
-from needle_dolfinx.recording import (MOTION_NOISE_FACTOR, Recording, Tare, denoised_displacement,
-                                     displacement_noise, motion_table, read_recording, tare)
+from needle_dolfinx import signals
+from needle_dolfinx.output import check_out_dir, claim
+from needle_dolfinx.inputs.recording import (MOTION_NOISE_FACTOR, Recording, Tare, denoised_displacement,
+                                     displacement_noise, motion_samples, read_recording, tare)
 
 __all__ = ["ModelFactory", "Prepared", "prepare", "fit_recording", "compare_recording",
            "default_out"]
@@ -85,8 +87,8 @@ def prepare(path: str | Path, columns: str, *, tare_mode: str = "force",
         depth0: the tip's depth at the first sample, m (for ``tare_mode="depth"``).
         motion_tolerance: the displacement that drives the simulation is the
             piecewise-linear path within this distance (m) of every measured sample
-            (:func:`~needle_dolfinx.recording.denoised_displacement`); None (default):
-            :data:`~needle_dolfinx.recording.MOTION_NOISE_FACTOR` times the measured
+            (:func:`~needle_dolfinx.inputs.recording.denoised_displacement`); None (default):
+            :data:`~needle_dolfinx.inputs.recording.MOTION_NOISE_FACTOR` times the measured
             displacement's noise level; 0: the measured rows as they are.
 
     Raises:
@@ -105,7 +107,7 @@ def prepare(path: str | Path, columns: str, *, tare_mode: str = "force",
         ta = Tare(0.0, 0, None, 0, float(rec.t[0]), 0.0, "none", "not tared (asked for)")
     else:
         raise ValueError(f"tare {tare_mode!r}: must be 'force', 'depth' or 'none'")
-    times, measured = motion_table(rec)
+    times, measured = motion_samples(rec)
     noise = displacement_noise(times, measured)
     tol = MOTION_NOISE_FACTOR * noise if motion_tolerance is None else float(motion_tolerance)
     disp, rows = denoised_displacement(times, measured, tol)
@@ -132,7 +134,8 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
                   factory: ModelFactory, *, out: str | Path | None = None, quick: bool = False,
                   jobs: int | None = None, overwrite: bool = False, tare_mode: str = "force",
                   figure: bool = True, progress: Callable[[dict], None] | None = None,
-                  motion_tolerance: float | None = None, **options) -> tuple[FitResult, Path]:
+                  motion_tolerance: float | None = None, warn: Callable[[str], None] | None = None,
+                  **options) -> tuple[FitResult, Path]:
     """``needle-dolfinx fit``: fit a scene's parameters to a recording and write the folder.
 
     Args:
@@ -149,6 +152,8 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
         figure: draw fit.png (not for an interrupted fit).
         progress: called as :func:`~needle_dolfinx.calibration.fit.fit`'s ``progress``.
         motion_tolerance: see :func:`prepare` (None: from the displacement's noise).
+        warn: called with one line when the inputs are checked and ``jobs`` is capped to
+            what the free memory holds (:func:`~needle_dolfinx.calibration.forward.capped_jobs`).
         options: passed to :func:`~needle_dolfinx.calibration.fit.fit` (smoothing, max_nfev, ...).
 
     Returns:
@@ -161,16 +166,30 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
         ResultsError also when the folder cannot be written at the end (its line holds the
         fitted values).
     """
+    out = Path(out) if out is not None else default_out("fit", path)
+    check_out_dir(out, overwrite, files=FIT_FILES)  # the cheap checks first
     pars = parse_params(params, scene)
     depth0 = scene.get("needle", {}).get("depth0") if tare_mode == "depth" else None
     prep = prepare(path, columns, tare_mode=tare_mode, depth0=depth0, motion_tolerance=motion_tolerance)
-    out = Path(out) if out is not None else default_out("fit", path)
-    check_results_dir(out, overwrite)
-    model = factory(scene, prep.times, prep.displacement, coarse=False)
-    coarse = factory(scene, prep.times, prep.displacement, coarse=True) if quick else None
     options.setdefault("tare_samples", prep.tare.n_samples)
-    folder = prepare_results_dir(out, overwrite)
+    model = factory(scene, prep.times, prep.displacement, coarse=False)  # checks the scene: no run
+    coarse = factory(scene, prep.times, prep.displacement, coarse=True) if quick else None
+    jobs, capped = capped_jobs(jobs, model)
+    if capped is not None and warn is not None:
+        warn(capped)
+    with claim(out, files=FIT_FILES, overwrite=overwrite) as held, \
+            signals.watchdog(held.path / "fit.json"):
+        return _fit_into(held.path, prep, scene, pars, model, coarse, jobs, figure, progress, options)
+
+
+def _fit_into(folder: Path, prep: Prepared, scene: Mapping, pars, model, coarse, jobs, figure, progress,
+              options) -> tuple[FitResult, Path]:
     start = {p.key: p.start for p in pars}
+    try:  # the folder's record from the start: ours, and "running" for the watchdog
+        write_running_fit(folder, {"stage": "start", "best_params": None, "best_rmse_N": None,
+                                   "n_simulations": 0, "elapsed_s": 0.0}, start, prep.info())
+    except OSError:  # a full disk: the fit goes on, the final write reports it
+        pass
     written = [-float("inf")]
 
     def running(info: dict) -> None:
@@ -185,12 +204,12 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
     res = fit(model, prep.times, prep.force, pars, jobs=jobs, coarse=coarse, progress=running, **options)
     done = res.status not in ("failed", "interrupted")
     try:
-        folder = write_fit(out, res, prep.times, prep.displacement, recording=prep.info(), scene=scene,
-                           series=_series(model, res.params) if figure and done else None,
-                           overwrite=True, figure=figure and res.status != "interrupted")
+        write_fit_files(folder, res, prep.times, prep.displacement, recording=prep.info(), scene=scene,
+                        series=_series(model, res.params) if figure and done else None,
+                        figure=figure and res.status != "interrupted")
     except OSError as e:  # a full disk: the values, at least, in the one line
         values = ", ".join(f"{k} = {v:.6g}" for k, v in res.params.items())
-        raise ResultsError(f"--out {str(out)!r}: the fit ended ({res.status}: {values}) but its folder "
+        raise ResultsError(f"--out {str(folder)!r}: the fit ended ({res.status}: {values}) but its folder "
                            f"could not be written: {e.strerror or e}") from None
     return res, folder
 
@@ -218,11 +237,16 @@ def compare_recording(scene: Mapping, path: str | Path, columns: str, factory: M
         SpecError, RecordingError, ResultsError: bad input, before the simulation;
         RuntimeError: the simulation failed (one line).
     """
+    out = Path(out) if out is not None else default_out("compare", path)
+    check_out_dir(out, overwrite, files=COMPARE_FILES)  # the cheap checks first
     depth0 = scene.get("needle", {}).get("depth0") if tare_mode == "depth" else None
     prep = prepare(path, columns, tare_mode=tare_mode, depth0=depth0, motion_tolerance=motion_tolerance)
-    out = Path(out) if out is not None else default_out("compare", path)
-    check_results_dir(out, overwrite)
-    model = factory(scene, prep.times, prep.displacement, coarse=False)
+    model = factory(scene, prep.times, prep.displacement, coarse=False)  # checks the scene: no run
+    with claim(out, files=COMPARE_FILES, overwrite=overwrite) as held:
+        return _compare_into(held.path, prep, model, figure), out
+
+
+def _compare_into(folder: Path, prep: Prepared, model, figure: bool) -> dict:
     t0 = time.perf_counter()
     sim = np.asarray(model.simulate({}), float)
     wall = time.perf_counter() - t0
@@ -231,7 +255,5 @@ def compare_recording(scene: Mapping, path: str | Path, columns: str, factory: M
                            f"{prep.force.shape}) or non-finite ones")
     info = {"recording": prep.info(), "resolution": dict(getattr(model, "resolution", {}) or {}),
             "wall_s": wall}
-    metrics = write_compare(out, prep.times, prep.displacement, prep.force, sim, info=info,
-                            series=_series(model, {}) if figure else None, overwrite=overwrite,
-                            figure=figure)
-    return metrics, Path(out)
+    return write_compare_files(folder, prep.times, prep.displacement, prep.force, sim, info=info,
+                               series=_series(model, {}) if figure else None, figure=figure)

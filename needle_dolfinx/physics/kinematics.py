@@ -1,22 +1,8 @@
 """The kinematic setting of a tissue form: plane strain, plane stress, axisymmetric or 3D.
 
-A displacement with three components is the 3D continuum. One with two components is a
-2D model under one of three hypotheses, the form's ``plane``:
-
-- ``"strain"``, ``"stress"``: a slab of out-of-plane thickness b (x = x[0], y = x[1]);
-  tensors are 2 × 2, the measure weight is b, so assembled forces are in N.
-- ``"axisymmetric"``: the r-z half-plane of a body of revolution, x[0] = r >= 0, x[1] = z
-  (up), u = (u_r, u_z). Tensors are 3 × 3 in the order (r, θ, z), with the hoop terms
-
-      H(u) = [[∂u_r/∂r, 0, ∂u_r/∂z], [0, u_r/r, 0], [∂u_z/∂r, 0, ∂u_z/∂z]],    (K1)
-
-  ε = sym H (Bleyer's axisymmetric elasticity), F = I + H (F_θθ = 1 + u_r/r), and the
-  weight is 2πr, so forces are totals over the ring in N and the mass is in kg. On the axis
-  u_r = 0 (:func:`axis_dofs`, a Dirichlet condition).
-
-The virtual work of a stress σ (or a first Piola-Kirchhoff P) is ∫ weight σ : H(w) dx in
-every setting. Planar and 3D tensors are exactly ``ufl.grad``/``ufl.sym(ufl.grad)``, so
-forms that use these helpers keep their arithmetic there.
+H(u) (K1) with the hoop term u_r/r axisymmetric, ε = sym H, F = I + H, the measure weight
+(b, 2πr, 1) and the spaces of internal variables. More in docs/design.md, "Module notes",
+`needle_dolfinx.physics.kinematics`.
 """
 from __future__ import annotations
 

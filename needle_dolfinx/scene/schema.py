@@ -8,13 +8,18 @@ allowed range.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-SCENES_DIR = Path(__file__).resolve().parent / "scenes"
+import numpy as np
+
+from needle_dolfinx.inputs.files import MAX_SCENE_BYTES, FileError, printable, read_text, shown
+
+SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 
 
 class SceneError(ValueError):
@@ -61,8 +66,18 @@ _pos = Range(0.0, math.inf, lo_open=True)
 _nonneg = Range(0.0, math.inf)
 
 
+def _finite(v) -> bool:
+    """A real number (not a bool) that is finite as a float (an int beyond 1.8e308 is not)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
+
+
 def _numbers(x):
-    return all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in x)
+    return all(_finite(v) for v in x)
 
 
 def _safe_name(s: str) -> bool:
@@ -85,6 +100,8 @@ def _registry():
 #: The largest mesh a run accepts, cells: about 1e6 vertices, 2e6 dofs (P1), whose direct
 #: factorization takes hours on two cores.
 MAX_CELLS = 2.0e6
+#: The smallest time step, s.
+DT_MIN = 1e-9
 #: The most time steps a run accepts (about 2 h at the paper scene's 1600 steps/s).
 MAX_STEPS = 1.0e7
 #: The smallest angle between the needle and the top surface, degrees. Measured: at 1 and
@@ -249,7 +266,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
                        "not in the paper: N_C, the node of Fig. 10d"),
     },
     "time": {
-        "dt": Param(1e-3, float, Range(1e-9, math.inf),
+        "dt": Param(1e-3, float, Range(DT_MIN, math.inf),
                     f">= 1e-9 s, < t_end, t_end a multiple of it, at most {MAX_STEPS:.0e} steps",
                    "time step Δt, s; not in the paper: 1 ms, the tip moves 13 µm a step (1/150 of "
                    "an element) and the Kelvin-Voigt time c/E = 1 s takes 1000 steps"),
@@ -277,15 +294,31 @@ SCHEMA: dict[str, dict[str, Param]] = {
 
 
 class Scene(dict):
-    """A validated scene: ``scene["tissue"]["E"]`` etc., every key present.
+    """A validated scene: ``scene.tissue.E`` etc., every key present.
 
     Attributes:
         notes: what the validation decided for keys left unset (one line each, for the log).
+        allow_code: whether the scene may name Python code (``tissue.model =
+            "file.py:Class"``): validated with ``allow_code=True``, the user's consent that
+            later validations of it (a fit's forward runs) and its build inherit.
     """
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.notes: list[str] = []
+        #: the motion object the scene's path was checked with (:func:`check_motion`), or
+        #: None: its own phases or table
+        self.checked_motion = None
+        #: a tissue.model that names Python code may be imported (the user's consent)
+        self.allow_code = False
+
+    def __getattr__(self, name: str):
+        """``scene.needle.depth0``: a section as its frozen typed view (:data:`SECTIONS`),
+        made from the dict as it is now."""
+        if name in SCHEMA and name in self:
+            sec = self[name]
+            return SECTIONS[name](**{k: sec[k] for k in SCHEMA[name] if k in sec})
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def get_value(self, dotted: str):
         """A value by its dotted key: ``section.key``, or ``section.key[i]`` for an element of
@@ -297,57 +330,129 @@ class Scene(dict):
         return self[sec][key]
 
 
+def _section_type(sec: str) -> type:
+    """The frozen dataclass of a section, its fields the schema's keys (defaults included)."""
+    def kind(p: Param):
+        return p.kind if not isinstance(p.kind, tuple) else Any
+    fields = [(k, kind(p), dataclasses.field(default=p.default if not isinstance(p.default, list)
+                                             else None)) for k, p in SCHEMA[sec].items()]
+    return dataclasses.make_dataclass(f"{sec.capitalize()}Section", fields, frozen=True,
+                                      namespace={"__doc__": f"The [{sec}] section of a scene (read-only)."})
+
+
+#: section name -> its frozen dataclass (``scene.mesh``, ``scene.needle``, ...), generated
+#: from :data:`SCHEMA`: the typed view of a validated scene.
+SECTIONS: dict[str, type] = {sec: _section_type(sec) for sec in SCHEMA}
+
+
 def defaults() -> Scene:
     """The paper's case with every default."""
     return Scene({s: {k: p.default for k, p in keys.items()} for s, keys in SCHEMA.items()})
 
 
-def _coerce(sec: str, key: str, value: Any, p: Param):
-    name = f"{sec}.{key}"
-    kinds = p.kind if isinstance(p.kind, tuple) else (p.kind,)
-    if float in kinds and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
-        want = " or ".join(k.__name__ for k in kinds)
-        raise SceneError(f"{name}: expected {want} ({p.allowed}), got {type(value).__name__} {value!r}")
-    if isinstance(value, float) and not math.isfinite(value):
-        raise SceneError(f"{name} = {value!r}: must be finite, {p.allowed}")
-    if p.check is not None and not p.check(value):
-        raise SceneError(f"{name} = {value!r}: must be {p.allowed}")
+def _plain(value: Any) -> Any:
+    """NumPy's values as Python's (np.float64, np.int64, np.bool_, an array), a tuple as a
+    list, so that a scene built in Python takes the numbers it computed."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (list, tuple)):
+        return [v.item() if isinstance(v, np.generic) else v for v in value]
     return value
 
 
-def from_dict(data: dict, base: Scene | None = None) -> Scene:
-    """Validate a nested dict against :data:`SCHEMA` on top of ``base`` (default: defaults())."""
+def _coerce(sec: str, key: str, value: Any, p: Param):
+    name = f"{sec}.{key}"
+    kinds = p.kind if isinstance(p.kind, tuple) else (p.kind,)
+    value = _plain(value)
+    if float in kinds and isinstance(value, int) and not isinstance(value, bool):
+        try:
+            value = float(value)
+        except OverflowError:
+            raise SceneError(f"{name} = {shown(value)}: must be finite, {p.allowed}") from None
+    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+        want = " or ".join(k.__name__ for k in kinds)
+        raise SceneError(f"{name}: expected {want} ({p.allowed}), got {type(value).__name__} {shown(value)}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise SceneError(f"{name} = {value!r}: must be finite, {p.allowed}")
+    if p.check is not None and not p.check(value):
+        raise SceneError(f"{name} = {shown(value)}: must be {p.allowed}")
+    return value
+
+
+#: How validation treats a tissue.model that names Python code ('file.py:Class',
+#: 'module:Class'): refused; imported and checked; or left for :func:`check_code`.
+CODE_MODES = ("refuse", "import", "defer")
+
+
+def from_dict(data: dict, base: Scene | None = None, motion=None, *, allow_code: bool = False,
+              defer_code: bool = False) -> Scene:
+    """Validate a nested dict against :data:`SCHEMA` on top of ``base`` (default: defaults()).
+
+    Args:
+        data: the sections, ``{"tissue": {"E": 3e4}, ...}``.
+        base: the scene the keys of ``data`` replace values of (its ``allow_code`` is
+            inherited).
+        motion: the motion object that will run instead of the scene's phases or table
+            (a :class:`~needle_dolfinx.geometry.needle.TableMotion`, a user's motion): the
+            path is checked with it (:func:`check_motion`) and the scene keeps it
+            (``checked_motion``) for :meth:`~needle_dolfinx.simulation.Simulation.from_scene`.
+        allow_code: accept a ``tissue.model`` that names Python code, which is then
+            imported and checked (it runs: a scene with code is trusted code). Without it
+            such a scene is refused with one line.
+        defer_code: with ``allow_code``, leave the import to :func:`check_code` (a command
+            checks its cheap inputs first).
+
+    Raises:
+        TypeError: ``data`` is not a dict.
+        SceneError: one line naming the key and the allowed range.
+    """
+    if not isinstance(data, dict):
+        raise TypeError(f"a scene is a dict of sections, not a {type(data).__name__}")
+    allow_code = bool(allow_code or (base is not None and base.allow_code))
     scene = Scene({s: dict(v) for s, v in (base or defaults()).items()})
+    scene.checked_motion = motion
+    scene.allow_code = allow_code
     for sec, keys in data.items():
         if sec not in SCHEMA:
-            raise SceneError(f"unknown section [{sec}]; sections are {', '.join(SCHEMA)}")
+            raise SceneError(f"unknown section [{printable(str(sec), 60)}]; sections are {', '.join(SCHEMA)}")
         if not isinstance(keys, dict):
             raise SceneError(f"[{sec}] must be a table of keys")
         for key, value in keys.items():
             if key not in SCHEMA[sec]:
-                raise SceneError(f"unknown key {sec}.{key}; [{sec}] has {', '.join(SCHEMA[sec])}")
+                raise SceneError(f"unknown key {sec}.{printable(str(key), 60)}; [{sec}] has {', '.join(SCHEMA[sec])}")
             scene[sec][key] = _coerce(sec, key, value, SCHEMA[sec][key])
     mo: dict = data.get("motion") or {}
     tm: dict = data.get("time") or {}
-    if scene["motion"]["table"] and "t_end" not in tm and (base is None or "table" in mo):
+    if motion is None and scene.motion.table and "t_end" not in tm and (base is None or "table" in mo):
         _t_end_from_table(scene)
-    _check_consistency(scene)
+    _check_consistency(scene, "refuse" if not allow_code else "defer" if defer_code else "import")
     return scene
+
+
+def check_code(scene: Scene) -> None:
+    """Import and check the Python code a scene validated with ``defer_code`` names (its
+    ``tissue.model`` class: the form interface, built from the scene's values).
+
+    Raises:
+        SceneError: one line naming tissue.model; also for a scene without ``allow_code``.
+    """
+    for err in _registry().model_errors(scene, "import" if scene.allow_code else "refuse"):
+        raise SceneError(err)
 
 
 def _t_end_from_table(s: Scene) -> None:
     """time.t_end left unset with a motion table: the table's last time, rounded down to a
     whole number of time.dt steps (logged)."""
-    from needle_dolfinx.motion_table import table_errors
+    from needle_dolfinx.scene.motion_table import table_errors
     if table_errors(s):
         return  # the consistency check gives the table's error
     last = float(_table_motion(s).times[-1])
-    dt = s["time"]["dt"]
+    dt = s.time.dt
     n = math.floor(last / dt * (1 + 1e-12))
     if n < 1:
-        raise SceneError(f"motion.table = {s['motion']['table']!r}: lasts {last:.6g} s, less than one "
+        raise SceneError(f"motion.table = {s.motion.table!r}: lasts {last:.6g} s, less than one "
                          f"time.dt = {dt!r} s")
     s["time"]["t_end"] = n * dt
     note = (f"time.t_end = {n * dt:.9g} s: the motion table's last time {last:.9g} s rounded down to a "
@@ -357,81 +462,57 @@ def _t_end_from_table(s: Scene) -> None:
     logging.getLogger("needle_dolfinx").info(note)
 
 
-def _check_consistency(s: Scene) -> None:
-    """Checks that involve several keys."""
-    m, nd, mo = s["mesh"], s["needle"], s["motion"]
-    if m["h"] >= min(m["width"], m["height"]):
-        raise SceneError(f"mesh.h = {m['h']!r}: must be < the block size min(width, height) = "
-                         f"{min(m['width'], m['height'])!r} m")
-    if m["h_path"] > m["h"]:
-        raise SceneError(f"mesh.h_path = {m['h_path']!r}: must be <= mesh.h = {m['h']!r} m (or 0)")
-    if not 0 < m["x_contact"] < m["width"]:
-        raise SceneError(f"mesh.x_contact = {m['x_contact']!r}: must be in (0, width = {m['width']!r}) m")
-    depth_in = mo["speed"] * mo["t_insert"] + nd["depth0"]
-    if mo["table"]:  # a measured motion: its own checks (needle_dolfinx/motion_table.py)
-        from needle_dolfinx.motion_table import table_errors
-        for err in table_errors(s):
-            raise SceneError(err)
-        depth_in = _table_depth(s)
-    elif depth_in <= 0:
-        raise SceneError(f"motion.t_insert = {mo['t_insert']!r}: the needle never reaches the tissue "
-                         f"(tip depth {depth_in:.4g} m at the end of insertion); motion.speed * "
-                         f"motion.t_insert must be > -needle.depth0 = {-nd['depth0']!r} m")
-    depth_out = depth_in - mo["speed"] * mo["t_retract"]
-    if not mo["table"] and depth_out < nd["depth0"] - 1e-12 * max(1.0, abs(depth_in)):
-        raise SceneError(f"motion.t_retract = {mo['t_retract']!r}: withdraws past the start "
-                         f"(must be <= t_insert = {mo['t_insert']!r} s at equal speeds)")
-    if m["dim"] == 2:
-        _check_path(s, depth_in)
-    else:
-        _check_box(s, depth_in, max(m["h"], 1e-9))
+def _check_consistency(s: Scene, code: str = "refuse") -> None:
+    """Checks that involve several keys; ``code`` is a :data:`CODE_MODES` entry."""
+    m = s.mesh
+    if m.h >= min(m.width, m.height):
+        raise SceneError(f"mesh.h = {m.h!r}: must be < the block size min(width, height) = "
+                         f"{min(m.width, m.height)!r} m")
+    if m.h_path > m.h:
+        raise SceneError(f"mesh.h_path = {m.h_path!r}: must be <= mesh.h = {m.h!r} m (or 0)")
+    if not 0 < m.x_contact < m.width:
+        raise SceneError(f"mesh.x_contact = {m.x_contact!r}: must be in (0, width = {m.width!r}) m")
+    _check_reach(s)
     cells, _ = estimate_cells(s)
     if cells > MAX_CELLS:
         key = "mesh.h_path" if _path_cells(s) > 0.5 * cells else "mesh.h"
-        raise SceneError(f"{key} = {m[key.split('.')[1]]!r}: the mesh would have about {cells:.3g} cells, "
+        value = s["mesh"][key.split(".")[1]]
+        raise SceneError(f"{key} = {value!r}: the mesh would have about {cells:.3g} cells, "
                          f"more than {MAX_CELLS:.0e}; use a larger {key}")
-    t = s["time"]
-    if t["dt"] >= t["t_end"]:
-        raise SceneError(f"time.dt = {t['dt']!r}: must be < time.t_end = {t['t_end']!r} s")
-    n_steps = t["t_end"] / t["dt"]
+    t = s.time
+    if t.dt >= t.t_end:
+        raise SceneError(f"time.dt = {t.dt!r}: must be < time.t_end = {t.t_end!r} s")
+    n_steps = t.t_end / t.dt
     if n_steps > MAX_STEPS:
-        raise SceneError(f"time.dt = {t['dt']!r}: {n_steps:.3g} steps to time.t_end = {t['t_end']!r} s, "
+        raise SceneError(f"time.dt = {t.dt!r}: {n_steps:.3g} steps to time.t_end = {t.t_end!r} s, "
                          f"more than {MAX_STEPS:.0e}; use a larger time.dt")
     if abs(n_steps - round(n_steps)) > 1e-9 * max(1.0, n_steps):
-        lo, hi = math.floor(n_steps) * t["dt"], math.ceil(n_steps) * t["dt"]
-        raise SceneError(f"time.t_end = {t['t_end']!r}: not a multiple of time.dt = {t['dt']!r} s "
+        lo, hi = math.floor(n_steps) * t.dt, math.ceil(n_steps) * t.dt
+        raise SceneError(f"time.t_end = {t.t_end!r}: not a multiple of time.dt = {t.dt!r} s "
                          f"({n_steps:.6g} steps); use t_end = {lo:.6g} or {hi:.6g} s")
-    h_min = m["h_path"] if m["h_path"] > 0 else m["h"]
-    v_max = _motion_extent(s)[0]
-    if v_max * t["dt"] > h_min:
-        key = "mesh.h_path" if m["h_path"] > 0 else "mesh.h"
-        what = "the table's largest |speed|" if mo["table"] else "motion.speed"
-        raise SceneError(f"time.dt = {t['dt']!r}: the needle moves {what} * time.dt = "
-                         f"{v_max * t['dt']:.3g} m a step, more than one element ({key} = {h_min!r} m); "
-                         f"use time.dt <= {h_min / v_max:.3g} s")
-    if s["lcm"]["probe"] != "N_C":
-        pr = s["lcm"]["probe"]
-        if (not isinstance(pr, list) or len(pr) != m["dim"]
-                or not all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)
-                           for c in pr)):
-            raise SceneError(f"lcm.probe = {pr!r}: must be 'N_C' or "
-                             f"{'[x, y]' if m['dim'] == 2 else '[x, y, z]'} in m")
-        if m["dim"] == 3:
-            if not (0 <= pr[0] <= m["width"] and 0 <= pr[1] <= m["depth"] and 0 <= pr[2] <= m["height"]):
-                raise SceneError(f"lcm.probe = {pr!r}: must lie in the box [0, {m['width']!r}] x "
-                                 f"[0, {m['depth']!r}] x [0, {m['height']!r}] m")
-        elif not (0 <= pr[0] <= m["width"] and 0 <= pr[1] <= m["height"]):
-            raise SceneError(f"lcm.probe = {pr!r}: must lie in the block [0, {m['width']!r}] x "
-                             f"[0, {m['height']!r}] m")
+    _check_speed(s)
+    if s.lcm.probe != "N_C":
+        pr = s.lcm.probe
+        if (not isinstance(pr, list) or len(pr) != m.dim
+                or not all(_finite(c) for c in pr)):
+            raise SceneError(f"lcm.probe = {shown(pr)}: must be 'N_C' or "
+                             f"{'[x, y]' if m.dim == 2 else '[x, y, z]'} in m")
+        if m.dim == 3:
+            if not (0 <= pr[0] <= m.width and 0 <= pr[1] <= m.depth and 0 <= pr[2] <= m.height):
+                raise SceneError(f"lcm.probe = {pr!r}: must lie in the box [0, {m.width!r}] x "
+                                 f"[0, {m.depth!r}] x [0, {m.height!r}] m")
+        elif not (0 <= pr[0] <= m.width and 0 <= pr[1] <= m.height):
+            raise SceneError(f"lcm.probe = {pr!r}: must lie in the block [0, {m.width!r}] x "
+                             f"[0, {m.height!r}] m")
         # the band's cells reach about one element past its half-width, and the simulation
         # takes the band node nearest to the probe (within 2 mesh.h)
         along, across, lo, hi, w = _band_coordinates(s, pr)
-        reach = m["h"] * (1 + 1e-9)
+        reach = m.h * (1 + 1e-9)
         if not (across <= w + reach and lo - reach <= along <= hi + reach):
             raise SceneError(f"lcm.probe = {pr!r}: must lie in the needle band, within lcm.band_width + "
-                             f"mesh.h = {w + m['h']:.4g} m of the needle path (it is {across:.4g} m across "
+                             f"mesh.h = {w + m.h:.4g} m of the needle path (it is {across:.4g} m across "
                              f"and {along:.4g} m along it; the band runs from {lo:.4g} to {hi:.4g} m)")
-    for err in _registry().scene_errors(s):  # tissue.model and [layers]
+    for err in _registry().scene_errors(s, code):  # tissue.model and [layers]
         raise SceneError(err)
 
 
@@ -449,13 +530,13 @@ def _path_areas(scene: Scene) -> tuple[float, float, float, float]:
     path_width w of the path (size h_path), the ring from w to 2 w + 4 h around it (size
     growing linearly from h_path to h, geo/tissue_block.geo's threshold field), the ring's
     width, and the path's length. The caps at N_C are half outside the block."""
-    m = scene["mesh"]
+    m = scene.mesh
     w = 0.004  # geometry.tissue_mesh.BlockGeometry.path_width
-    length = min(_motion_extent(scene)[2], math.hypot(m["width"], m["height"]))
-    d = w + 4 * m["h"]
+    length = min(_motion_extent(scene)[2], math.hypot(m.width, m.height))
+    d = w + 4 * m.h
     core = 2 * w * length + math.pi * w * w  # two half caps: at the tip, and at N_C half out
     ramp = 2 * d * length + math.pi * ((w + d) ** 2 - w * w)
-    area = m["width"] * m["height"]
+    area = m.width * m.height
     return min(core, area), min(ramp, max(area - core, 0.0)), d, length
 
 
@@ -463,12 +544,12 @@ def _path_cells(scene: Scene) -> float:
     """The cells that the refinement along the needle path adds (0 without it): the core
     at h_path and the ring, whose size s grows linearly over Δ (∫ dd / s² = Δ / (h_path h)
     per unit length), less the uniform cells of the same area."""
-    m = scene["mesh"]
-    if m["h_path"] <= 0:
+    m = scene.mesh
+    if m.h_path <= 0:
         return 0.0
     core, ramp, _, _ = _path_areas(scene)
-    return _CELLS_PER_H2 * (core / m["h_path"] ** 2 + ramp / (m["h_path"] * m["h"])
-                            - (core + ramp) / m["h"] ** 2)
+    return _CELLS_PER_H2 * (core / m.h_path ** 2 + ramp / (m.h_path * m.h)
+                            - (core + ramp) / m.h ** 2)
 
 
 def estimate_cells(scene: Scene) -> tuple[float, float]:
@@ -478,12 +559,12 @@ def estimate_cells(scene: Scene) -> tuple[float, float]:
     Returns:
         (cells, bytes).
     """
-    m = scene["mesh"]
-    if m["dim"] == 3:
+    m = scene.mesh
+    if m.dim == 3:
         cells = _cells_3d(scene)
     else:
-        cells = _CELLS_PER_H2 * m["width"] * m["height"] / m["h"] ** 2 + _path_cells(scene)
-    return cells, cells * BYTES_PER_CELL * (3.0 if m["degree"] == 2 else 1.0)
+        cells = _CELLS_PER_H2 * m.width * m.height / m.h ** 2 + _path_cells(scene)
+    return cells, cells * BYTES_PER_CELL * (3.0 if m.degree == 2 else 1.0)
 
 
 #: Tetrahedra per unit volume of a uniform gmsh mesh of size h, times h^3 (measured: 4 945
@@ -495,104 +576,177 @@ def _cells_3d(scene: Scene) -> float:
     """Tetrahedra of the box: uniform at mesh.h, plus a cylinder of radius path_width + 4 h
     around the path at h_path (an upper bound of the ramp; measured 15 484 at h = 6 mm,
     h_path = 1.5 mm against this estimate's ~2e4)."""
-    m = scene["mesh"]
-    cells = _CELLS_PER_H3 * m["width"] * m["depth"] * m["height"] / m["h"] ** 3
-    if m["h_path"] > 0:
-        length = min(_motion_extent(scene)[2], m["height"])
-        r = 0.004 + 4 * m["h"]
-        cells += _CELLS_PER_H3 * math.pi * r * r * length * (1.0 / m["h_path"] ** 3 - 1.0 / m["h"] ** 3) / 8.0
+    m = scene.mesh
+    cells = _CELLS_PER_H3 * m.width * m.depth * m.height / m.h ** 3
+    if m.h_path > 0:
+        length = min(_motion_extent(scene)[2], m.height)
+        r = 0.004 + 4 * m.h
+        cells += _CELLS_PER_H3 * math.pi * r * r * length * (1.0 / m.h_path ** 3 - 1.0 / m.h ** 3) / 8.0
     return cells
 
 
-def _free_memory() -> float:
-    """Available memory, bytes (MemAvailable of /proc/meminfo; inf if unknown)."""
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
-                return float(line.split()[1]) * 1024.0
-    except (OSError, ValueError, IndexError):
-        pass
-    return math.inf
-
-
 def check_resources(scene: Scene) -> None:
-    """Refuse a mesh too big for this machine's free memory, before any meshing (see
-    :func:`estimate_cells`; :data:`MAX_CELLS` is part of the validation)."""
+    """Refuse a mesh too big for this machine's memory, before any meshing (see
+    :func:`estimate_cells`; :data:`MAX_CELLS` is part of the validation): the free memory
+    and the address-space limit (``ulimit -v``), :func:`needle_dolfinx.resources.memory_limit`.
+    """
+    from needle_dolfinx import resources
     cells, mem = estimate_cells(scene)
-    limit = min(MAX_CELLS, _free_memory() / BYTES_PER_CELL)
+    room, why = resources.memory_limit()
+    m = scene["mesh"]
+    if room <= 0:
+        raise SceneError(f"mesh.h = {m['h']!r}: no room for any mesh: {why}; raise the limit")
+    limit = min(MAX_CELLS, room / BYTES_PER_CELL)
     if cells > limit:
-        m = scene["mesh"]
         key = "mesh.h_path" if m["h_path"] > 0 and _path_cells(scene) > 0.5 * cells else "mesh.h"
         raise SceneError(f"{key} = {m[key.split('.')[1]]!r}: the mesh would have about {cells:.3g} cells "
                          f"(about {mem / 2**30:.3g} GiB), above the limit of {limit:.3g} cells "
-                         f"(min of {MAX_CELLS:.0e} and this machine's free memory); use a larger {key}")
+                         f"(min of {MAX_CELLS:.0e} and {why}); use a larger {key}")
+
+
+def check_motion(scene: Scene, motion=None) -> None:
+    """The one check of the path a run takes: the scene's phases or table (``motion``
+    None), or the motion object that replaces them. The tip must reach the tissue, stay
+    one element inside the block (box) and move at most one element a step.
+
+    Args:
+        scene: a validated scene (it keeps ``motion`` as ``checked_motion``).
+        motion: the motion that will run, or None.
+
+    Raises:
+        SceneError: one line naming the key or the motion.
+    """
+    scene.checked_motion = motion
+    _check_reach(scene)
+    _check_speed(scene)
+
+
+def _what_moves(s: Scene) -> str:
+    if s.checked_motion is not None:
+        return "the motion's"
+    return "the table's" if s.motion.table else "the phases'"
+
+
+def _check_reach(s: Scene) -> None:
+    """The deepest tip depth of the motion that runs: in the tissue, inside the block."""
+    m, mo = s.mesh, s.motion
+    if s.checked_motion is not None:
+        depth_in = _motion_extent(s)[1]
+        if not depth_in > 0:
+            raise SceneError(f"motion: the needle never reaches the tissue (deepest tip depth {depth_in:.4g} m)")
+    elif mo.table:  # a measured motion: its own checks (needle_dolfinx/scene/motion_table.py)
+        from needle_dolfinx.scene.motion_table import table_errors
+        for err in table_errors(s):
+            raise SceneError(err)
+        depth_in = _table_depth(s)
+    else:
+        depth_in = mo.speed * mo.t_insert + s.needle.depth0
+        if depth_in <= 0:
+            raise SceneError(f"motion.t_insert = {mo.t_insert!r}: the needle never reaches the tissue "
+                             f"(tip depth {depth_in:.4g} m at the end of insertion); motion.speed * "
+                             f"motion.t_insert must be > -needle.depth0 = {-s.needle.depth0!r} m")
+        depth_out = depth_in - mo.speed * mo.t_retract
+        if depth_out < s.needle.depth0 - 1e-12 * max(1.0, abs(depth_in)):
+            raise SceneError(f"motion.t_retract = {mo.t_retract!r}: withdraws past the start "
+                             f"(must be <= t_insert = {mo.t_insert!r} s at equal speeds)")
+    if m.dim == 2:
+        _check_path(s, depth_in)
+    else:
+        _check_box(s, depth_in, max(m.h, 1e-9))
+
+
+def _check_speed(s: Scene) -> None:
+    """At most one element a step at the motion's largest speed."""
+    m, t = s.mesh, s.time
+    h_min = m.h_path if m.h_path > 0 else m.h
+    v_max = _motion_extent(s)[0]
+    if v_max * t.dt > h_min:
+        key = "mesh.h_path" if m.h_path > 0 else "mesh.h"
+        what = "motion.speed" if _what_moves(s) == "the phases'" else f"{_what_moves(s)} largest |speed|"
+        raise SceneError(f"time.dt = {t.dt!r}: the needle moves {what} * time.dt = "
+                         f"{v_max * t.dt:.3g} m a step, more than one element ({key} = {h_min!r} m); "
+                         + (f"use time.dt <= {h_min / v_max:.3g} s" if h_min / v_max >= DT_MIN else
+                            "no time.dt >= 1e-9 s follows it: " + (
+                                "check the time column's scale in motion.table_columns" if s.motion.table
+                                else f"lower motion.speed or raise {key}")))
 
 
 def _band_coordinates(s: Scene, point) -> tuple[float, float, float, float, float]:
     """(along, across, along_min, along_max, half-width) of a point in the needle band's
     frame (:class:`needle_dolfinx.geometry.band.NeedleBand` as the simulation builds it)."""
-    m, nd = s["mesh"], s["needle"]
-    th = math.radians(nd["angle_deg"])
+    m, needle = s.mesh, s.needle
+    depth_max = max(needle.depth0, _motion_extent(s)[1])
+    w = s.lcm.band_width or 4.0 * m.h
+    span = (-0.25 * m.height - w, depth_max + 2 * m.h + w, w)
+    if m.dim == 3:  # the axis from N_C = (x_contact, y_contact, height), tilt and azimuth
+        th, ph = math.radians(needle.tilt_deg), math.radians(needle.azimuth_deg)
+        n3 = (math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), -math.cos(th))
+        r = (point[0] - m.x_contact, point[1] - m.y_contact, point[2] - m.height)
+        along = sum(a * b for a, b in zip(r, n3))
+        across = math.sqrt(max(sum(a * a for a in r) - along * along, 0.0))
+        return (along, across) + span
+    th = math.radians(needle.angle_deg)
     n = (math.cos(th), -math.sin(th))
-    rx, ry = point[0] - m["x_contact"], point[1] - m["height"]
-    depth_max = max(nd["depth0"], _motion_extent(s)[1])
-    w = s["lcm"]["band_width"] or 4.0 * m["h"]
-    return (rx * n[0] + ry * n[1], abs(-rx * n[1] + ry * n[0]), -0.25 * m["height"] - w,
-            depth_max + 2 * m["h"] + w, w)
+    rx, ry = point[0] - m.x_contact, point[1] - m.height
+    return (rx * n[0] + ry * n[1], abs(-rx * n[1] + ry * n[0])) + span
 
 
 def _check_path(s: Scene, depth_in: float) -> None:
     """The tip's path, from N_C to its deepest point, stays inside the block, at least one
     element (mesh.h) from every side but the top: the LCM tracks the tip through the
     cells, and its region must have cells around it."""
-    m, nd, mo = s["mesh"], s["needle"], s["motion"]
-    th = math.radians(nd["angle_deg"])
+    m, mo = s.mesh, s.motion
+    th = math.radians(s.needle.angle_deg)
     c, sn = math.cos(th), math.sin(th)
     # room along the needle from N_C to the left/right sides and the bottom
-    room = [m["height"] / sn]
+    room = [m.height / sn]
     if c > 1e-12:
-        room.append((m["width"] - m["x_contact"]) / c)
+        room.append((m.width - m.x_contact) / c)
     elif c < -1e-12:
-        room.append(m["x_contact"] / -c)
+        room.append(m.x_contact / -c)
     to_wall = min(room)
+    if depth_in > to_wall and _what_moves(s) != "the phases'":
+        raise SceneError(f"needle.angle_deg = {s.needle.angle_deg!r}: {_what_moves(s)} deepest tip depth "
+                         f"{depth_in:.4g} m takes the needle path past the block's side {to_wall:.4g} m away "
+                         f"along the needle: it leaves the tissue")
     if depth_in > to_wall:
-        raise SceneError(f"motion.t_insert = {mo['t_insert']!r}: the tip goes {depth_in:.4g} m deep "
+        raise SceneError(f"motion.t_insert = {mo.t_insert!r}: the tip goes {depth_in:.4g} m deep "
                          f"(needle.depth0 + motion.speed * motion.t_insert), past the block's side "
-                         f"{to_wall:.4g} m away along the needle at needle.angle_deg = {nd['angle_deg']!r}; "
+                         f"{to_wall:.4g} m away along the needle at needle.angle_deg = {s.needle.angle_deg!r}; "
                          f"shorten motion.t_insert or lower motion.speed")
-    tip = (m["x_contact"] + depth_in * c, m["height"] - depth_in * sn)
-    gap = min(tip[0], m["width"] - tip[0], tip[1])
-    if gap < m["h"]:
-        raise SceneError(f"mesh.h = {m['h']!r}: the tip comes within {gap:.4g} m of the block's side, "
+    tip = (m.x_contact + depth_in * c, m.height - depth_in * sn)
+    gap = min(tip[0], m.width - tip[0], tip[1])
+    if gap < m.h:
+        raise SceneError(f"mesh.h = {m.h!r}: the tip comes within {gap:.4g} m of the block's side, "
                          f"less than one element; use a smaller mesh.h or a shallower insertion")
 
 
 def _check_box(s: Scene, depth_in: float, margin: float) -> None:
     """The 3D checks: N_C inside the top face, the needle path inside the box."""
-    m, nd = s["mesh"], s["needle"]
-    if m["h"] >= min(m["width"], m["height"], m["depth"]):
-        raise SceneError(f"mesh.h = {m['h']!r}: must be < the box size min(width, depth, height) = "
-                         f"{min(m['width'], m['height'], m['depth'])!r} m")
-    if not 0 < m["y_contact"] < m["depth"]:
-        raise SceneError(f"mesh.y_contact = {m['y_contact']!r}: must be in (0, depth = {m['depth']!r}) m")
-    th, ph = math.radians(nd["tilt_deg"]), math.radians(nd["azimuth_deg"])
-    tip = (m["x_contact"] + depth_in * math.sin(th) * math.cos(ph),
-           m["y_contact"] + depth_in * math.sin(th) * math.sin(ph), m["height"] - depth_in * math.cos(th))
-    if not (margin <= tip[0] <= m["width"] - margin and margin <= tip[1] <= m["depth"] - margin
+    m = s.mesh
+    if m.h >= min(m.width, m.height, m.depth):
+        raise SceneError(f"mesh.h = {m.h!r}: must be < the box size min(width, depth, height) = "
+                         f"{min(m.width, m.height, m.depth)!r} m")
+    if not 0 < m.y_contact < m.depth:
+        raise SceneError(f"mesh.y_contact = {m.y_contact!r}: must be in (0, depth = {m.depth!r}) m")
+    th, ph = math.radians(s.needle.tilt_deg), math.radians(s.needle.azimuth_deg)
+    tip = (m.x_contact + depth_in * math.sin(th) * math.cos(ph),
+           m.y_contact + depth_in * math.sin(th) * math.sin(ph), m.height - depth_in * math.cos(th))
+    if not (margin <= tip[0] <= m.width - margin and margin <= tip[1] <= m.depth - margin
             and margin <= tip[2]):
-        raise SceneError(f"needle.tilt_deg = {nd['tilt_deg']!r}, needle.azimuth_deg = "
-                         f"{nd['azimuth_deg']!r}: the needle path (depth {depth_in:.4g} m) leaves the "
+        raise SceneError(f"needle.tilt_deg = {s.needle.tilt_deg!r}, needle.azimuth_deg = "
+                         f"{s.needle.azimuth_deg!r}: the needle path (depth {depth_in:.4g} m) leaves the "
                          f"tissue; it must stay inside the box (shorten motion.t_insert or change the angles)")
 
 
 def _motion_extent(s: Scene) -> tuple[float, float, float]:
-    """(largest |speed|, deepest tip depth, refined path length): the table's or the phases'."""
-    from needle_dolfinx.motion_table import motion_extent
-    return motion_extent(s)
+    """(largest |speed|, deepest tip depth, refined path length) of the motion that runs."""
+    from needle_dolfinx.scene.motion_table import motion_extent
+    return motion_extent(s, s.checked_motion)
 
 
 def _table_motion(s: Scene):
-    from needle_dolfinx.motion_table import scene_table_motion
+    from needle_dolfinx.scene.motion_table import scene_table_motion
     return scene_table_motion(s)
 
 
@@ -608,24 +762,73 @@ def resolve_path(path: str | Path) -> Path:
     return p
 
 
-def load(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Scene:
+def _parse_toml(text: str, where: str, bare_word: bool = False) -> dict | None:
+    """TOML text as a dict; every way it can fail is one line naming ``where`` (with
+    ``bare_word``, text that is not TOML gives None instead)."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        if bare_word:
+            return None
+        raise SceneError(f"{where}: not valid TOML: {shown(str(e), 120)[1:-1]}") from None
+    except ValueError:  # an integer beyond Python's digit limit (int('9' * 5000))
+        import sys
+        raise SceneError(f"{where}: an integer of more than {sys.get_int_max_str_digits() or 4300} digits, "
+                         f"far outside every allowed range") from None
+    except RecursionError:
+        raise SceneError(f"{where}: arrays or tables nested too deep") from None
+
+
+def _override(item: str) -> tuple[str, str, Any]:
+    """(section, key, value) of one ``section.key=value`` (TOML; a bare word is a string)."""
+    if not isinstance(item, str):
+        raise TypeError(f"an override is a 'section.key=value' string, not a {type(item).__name__}")
+    if "=" not in item or "." not in item.split("=", 1)[0]:
+        raise SceneError(f"--set {shown(item)}: expected section.key=value")
+    dotted, text = item.split("=", 1)
+    sec, key = dotted.strip().split(".", 1)
+    where = f"--set {shown(dotted.strip())}"
+    parsed = _parse_toml(f"v = {text}", where, bare_word=True)
+    if parsed is None:
+        return sec, key, text  # a bare word is a string
+    if set(parsed) != {"v"}:
+        raise SceneError(f"{where}: one value expected, got {shown(text)}")
+    return sec, key, parsed["v"]
+
+
+def load(path: str | Path | None = None, overrides: Sequence[str] = (), *, allow_code: bool = False,
+         defer_code: bool = False) -> Scene:
     """Read a scene file (None: the paper's case) and apply ``section.key=value`` overrides.
 
-    A relative ``tissue.model = "file.py:Class"`` in the file is taken from the scene
-    file's folder (in an override, from the working directory).
+    The file is read as data (:func:`needle_dolfinx.inputs.files.read_text`: a regular file of at
+    most :data:`~needle_dolfinx.inputs.files.MAX_SCENE_BYTES`). A relative ``tissue.model =
+    "file.py:Class"`` in the file is taken from the scene file's folder (in an override,
+    from the working directory); such a scene runs code and is refused unless
+    ``allow_code`` (see :func:`from_dict`).
+
+    Args:
+        path: the scene file, or a shipped scene's name (``paper.toml``).
+        overrides: ``section.key=value`` strings (TOML values), applied in order.
+        allow_code, defer_code: see :func:`from_dict`.
+
+    Raises:
+        TypeError: ``overrides`` is one string, or holds something else than strings.
+        SceneError: one line naming the file, the override or the key.
     """
+    if isinstance(overrides, (str, bytes)):
+        raise TypeError("overrides: a sequence of 'section.key=value' strings, not one string "
+                        f"({shown(overrides)}); wrap it in a list")
     data: dict = {}
     if path is not None:
         p = resolve_path(path)
-        if not p.is_file():
-            raise SceneError(f"scene file {str(path)!r} not found"
+        if not p.exists() and not p.is_symlink():
+            raise SceneError(f"scene file {shown(str(path))} not found"
                              + ("" if Path(path).suffix == ".toml" else " (scene files end in .toml)"))
         try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except tomllib.TOMLDecodeError as e:
-            raise SceneError(f"{p.name}: not valid TOML: {e}") from None
-        except (OSError, UnicodeDecodeError) as e:
-            raise SceneError(f"scene file {str(path)!r} cannot be read: {e}") from None
+            text = read_text(p, "scene file", MAX_SCENE_BYTES)
+        except FileError as e:
+            raise SceneError(str(e)) from None
+        data = _parse_toml(text, printable(p.name)) or {}
         tissue = data.get("tissue")
         model = tissue.get("model") if isinstance(tissue, dict) else None
         # a form's file, next to the scene file
@@ -634,19 +837,15 @@ def load(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Scene
             if not Path(file).expanduser().is_absolute():
                 tissue["model"] = f"{(p.parent / file).resolve()}:{cls}"
     for item in overrides:
-        if "=" not in item or "." not in item.split("=", 1)[0]:
-            raise SceneError(f"--set {item!r}: expected section.key=value")
-        dotted, text = item.split("=", 1)
-        sec, key = dotted.strip().split(".", 1)
-        try:
-            value = tomllib.loads(f"v = {text}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = text  # a bare word is a string
-        data.setdefault(sec, {})[key] = value
+        sec, key, value = _override(item)
+        section = data.setdefault(sec, {})
+        if not isinstance(section, dict):
+            raise SceneError(f"[{shown(sec)}] must be a table of keys")
+        section[key] = value
     table = data.get("motion", {}).get("table") if isinstance(data.get("motion"), dict) else None
     if isinstance(table, str) and table and path is not None and not Path(table).is_absolute():
         data["motion"]["table"] = str(resolve_path(path).resolve().parent / table)  # relative to the scene file
-    return from_dict(data)
+    return from_dict(data, allow_code=allow_code, defer_code=defer_code)
 
 
 def _toml_value(value) -> str:
