@@ -94,7 +94,9 @@ _JIT_CLAIMS: dict[str, int] = {}
 def _claiming(get_cached_module):
     """FFCx's ``get_cached_module`` with the owner's lock: take it before claiming; a claim
     found without ``.c.cached`` whose lock is free (its owner died) is marked failed and
-    claimed afresh; a lock held by a live process is waited on as FFCx waits."""
+    claimed afresh; a lock held by a live process is waited on until that process lets go
+    (FFCx's own wait gives up after ``timeout`` s, shorter than a large form's compilation on
+    a loaded machine), and the module it built is then loaded."""
     def claim(module_name, object_names, cache_dir, timeout):
         folder = Path(cache_dir)
         folder.mkdir(parents=True, exist_ok=True)
@@ -104,9 +106,13 @@ def _claiming(get_cached_module):
         fd = os.open(owner, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:  # a live process compiles it: wait for its .c.cached
-            os.close(fd)
-            return get_cached_module(module_name, object_names, cache_dir, timeout)
+        except BlockingIOError:  # a live process compiles it: its death or its end frees the lock
+            known = True
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            except BaseException:
+                os.close(fd)
+                raise
         try:
             if known and c.exists() and not c.with_suffix(".c.cached").exists():
                 os.replace(c, c.with_suffix(".c.failed"))  # its compiler died inside the compilation

@@ -346,16 +346,26 @@ def test_a_claim_whose_owner_died_is_released_a_live_one_waited_for(tmp_path):
     assert (tmp_path / "libffcx_forms_test.c.failed").exists() and c.exists()
     from needle_dolfinx import compat
     os.close(compat._JIT_CLAIMS.pop("libffcx_forms_test"))
-    # a live owner (another open file, its lock held): waited for as FFCx waits
+    # a live owner (another open file, its lock held) compiling past FFCx's timeout, whose
+    # compilation then fails (FFCx renames its .c): waited for, then claimed afresh
+    import threading
     fd = os.open(tmp_path / "libffcx_forms_test.c.owner", os.O_RDWR)
     fcntl.flock(fd, fcntl.LOCK_EX)
-    try:
-        t0 = time.monotonic()
-        with pytest.raises(TimeoutError):
-            _claim(tmp_path, 1)
-        assert time.monotonic() - t0 >= 0.9 and c.exists()
-    finally:
+
+    def fail_later():
+        time.sleep(1.6)
+        os.replace(c, tmp_path / "libffcx_forms_test.c.failed")
         os.close(fd)
+
+    owner = threading.Thread(target=fail_later)
+    t0 = time.monotonic()
+    owner.start()
+    try:
+        assert _claim(tmp_path, 1) == (None, None)  # not FFCx's TimeoutError after 1 s
+        assert time.monotonic() - t0 >= 1.5 and c.exists()
+        os.close(compat._JIT_CLAIMS.pop("libffcx_forms_test"))
+    finally:
+        owner.join(timeout=30)
 
 
 FORM_COMPILE = """import sys

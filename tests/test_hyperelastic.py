@@ -118,9 +118,11 @@ def face_area(setting: str) -> float:
 
 
 SETTINGS = ("strain", "axisymmetric", "3d")
+#: The settings with the non-plane ones marked slow (each over 5 s at stretch 1.5).
+SLOW_SETTINGS = ["strain"] + [pytest.param(s, marks=pytest.mark.slow) for s in SETTINGS[1:]]
 
 
-@pytest.mark.parametrize("setting", SETTINGS)
+@pytest.mark.parametrize("setting", SLOW_SETTINGS)
 @pytest.mark.parametrize("model", list(MODELS))
 @pytest.mark.parametrize("stretch", [1.5, 0.7])
 def test_uniaxial_stretch_with_free_sides(model, setting, stretch):
@@ -175,6 +177,7 @@ def ramp_internal_stress(model: str, stretch: float, g, tau, dt: float, t: float
                for gi, ti in zip(g, tau))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("setting", SETTINGS)
 @pytest.mark.parametrize("model", ["ogden", "veronda-westmann"])
 def test_relaxation_after_a_step_stretch(model, setting):
@@ -342,7 +345,8 @@ def test_bad_hyperelastic_keys_are_one_line(case):
 
 def test_scene_keys_build_the_form():
     """tissue.model and the keys reach the form (registry and builder), with float lists."""
-    from needle_dolfinx import builder, scene as sc
+    from needle_dolfinx import scene as sc
+    from needle_dolfinx.simulation import builder
     s = sc.load(None, ['tissue.model="ogden"', "tissue.ogden_alpha=-4.5", "tissue.prony_g=[0.5, 2]",
                        "tissue.prony_tau=[0.1, 3]"])
     t = builder.build_tissue(s, None)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from needle_dolfinx.geometry import tip
@@ -127,7 +127,7 @@ def check_chain(topo: CellTopology, ch: RegionChain, o, n, t: float) -> None:
     """The invariants of LR_array through the dimension-free interface (X undeformed)."""
     X, d = topo.X, topo.dim
     R = len(ch)
-    if t <= 0.0:
+    if t < 0.0 or (t == 0.0 and R == 0):  # exactly at N_C a chain keeps its first region
         assert R == 0
         return
     assert R > 0 and len(set(ch.cells.tolist())) == R
@@ -157,6 +157,7 @@ def check_chain(topo: CellTopology, ch: RegionChain, o, n, t: float) -> None:
 
 @pytest.mark.parametrize("dim, tilt", [(2, 0.0), (2, 30.0), (3, 0.0), (3, 30.0)])
 @given(moves=_MOVES)
+@example(moves=[0.0, 1.0, -1.0])  # back exactly to N_C: the first region kept
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 def test_same_chain_invariants_in_both_dimensions(dim, tilt, moves):
     """Insertion, hold and retraction along vertical and oblique axes: one chain class,
