@@ -256,6 +256,7 @@ def mms_errors(n: int, r0: float):
     return l2, h1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("r0", [0.0, 0.2])
 def test_mms_rates(r0):
     ns = (4, 8, 16, 32)

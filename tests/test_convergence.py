@@ -105,6 +105,7 @@ def observed_rates(sizes, errs):
     return np.log(e[:-1] / e[1:]) / np.log(h[:-1] / h[1:])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("plane", ["strain", "stress"])
 @pytest.mark.parametrize("family,degree", sorted(FAMILIES))
 def test_manufactured_rates(family, degree, plane):

@@ -150,6 +150,7 @@ def test_overwrite_refuses_before_removing_anything(tmp_path):
 
 
 # -- odd --out names ------------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [".", "./", "/", "..", ""])
 def test_odd_out_names_are_one_line(tmp_path, name):
     work = tmp_path / "work"
@@ -240,6 +241,7 @@ def test_plot_replaces_a_planted_figure_link_in_place(tmp_path):
     no_links_left(dest, names)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["fit", "compare"])
 def test_fit_and_compare_never_follow_a_planted_link(tmp_path, recording, command):
     out = tmp_path / "out"

@@ -65,6 +65,7 @@ class Mine(KelvinVoigt):
 """
 
 
+@pytest.mark.slow
 def test_a_scene_naming_code_is_refused_and_its_code_never_runs(tmp_path):
     (tmp_path / "form.py").write_text(FORM)
     scene = tmp_path / "s.toml"
@@ -131,6 +132,7 @@ KINDS = {"fifo": "FIFO", "directory": "directory", "dev_zero": "character device
          "binary": "binary", "huge": "more than"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", sorted(KINDS))
 def test_special_files_as_recording_or_table_are_one_line(tmp_path, kind):
     path = _special(tmp_path, kind)
@@ -239,6 +241,7 @@ def test_numbers_beyond_float_and_int_are_one_line(case, tmp_path):
     assert "\n" not in str(e.value) and len(str(e.value)) < 400, str(e.value)
 
 
+@pytest.mark.slow
 def test_numbers_through_the_command_line(tmp_path):
     line = error_line(cli("run", FAST, "--set", "tissue.E=1" + "0" * 400, cwd=tmp_path))
     assert line.startswith("needle-dolfinx: error: tissue.E"), line
@@ -252,6 +255,7 @@ def test_numbers_through_the_command_line(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.csv", "r.csv"]
 
 
+@pytest.mark.slow
 def test_the_memory_check_honours_ulimit_v_for_run_and_compare(tmp_path):
     limit = 1200 * 2 ** 20  # room for 1200 - 700 MiB: 5.2e4 cells at 10 kB; h = 0.4 mm needs ~9e4
     line = error_line(cli("run", "paper.toml", "--set", "mesh.h=0.0004", cwd=tmp_path, limit_as=limit))
@@ -402,6 +406,7 @@ def test_kill_9_inside_the_first_compilation_does_not_block_the_next(tmp_path):
 @pytest.mark.parametrize("var, value, word", [("HOME", "/proc/none", "XDG_CACHE_HOME"),
                                               ("XDG_CACHE_HOME", "/proc/none", "XDG_CACHE_HOME"),
                                               ("TMPDIR", "/proc/none", "TMPDIR")])
+@pytest.mark.slow
 def test_an_unwritable_jit_cache_or_tmpdir_is_one_line_with_the_fix(tmp_path, var, value, word):
     env = {k: v for k, v in os.environ.items() if k != "XDG_CACHE_HOME"}
     env[var] = value

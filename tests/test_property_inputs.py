@@ -38,6 +38,8 @@ from hypothesis import strategies as st
 from conftest import FULL
 from needle_dolfinx import scene as sc
 
+pytestmark = pytest.mark.slow  # every test here starts the command line's processes
+
 CLI = [sys.executable, "-m", "needle_dolfinx"]
 FAST = str(sc.SCENES_DIR / "fast.toml")
 EXAMPLES = int(os.environ.get("NEEDLE_PROP_EXAMPLES", 200 if FULL else 10))

@@ -436,6 +436,7 @@ _moves = st.lists(st.one_of(st.just(0.0), st.floats(0.0, 3.0), st.floats(-3.0, 0
                             st.floats(5.0, 25.0)), min_size=1, max_size=30)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["grid_right", "grid_left", "gmsh", "gmsh_distorted"])
 @pytest.mark.parametrize("theta", [90, 60, 45])
 @given(moves=_moves)
