@@ -290,6 +290,8 @@ def test_cli_fit_stopped_by_ctrl_c_keeps_the_best_point(truth, tmp_path):
 @pytest.mark.parametrize("case, words", [
     (["--params", "tissue.X"], ["tissue.X", "unknown key"]),
     (["--params", "tissue.model"], ["tissue.model", "not a number"]),
+    (["--params", "tissue.E,time.t_end"], ["time.t_end", "set by the recording"]),
+    (["--params", "motion.speed"], ["motion.speed", "set by the recording"]),
     (["--params", "tissue.E=5e4:1e3"], ["tissue.E", "lower bound must be below"]),
     (["--params", "tissue.E=3e4:1e5"], ["tissue.E", "outside its bounds"]),
     (["--params", "tissue.E", "--columns", "t=time*1e-6,depth=pz*1e-3,force=fx"], ["'fx'"]),

@@ -7,9 +7,9 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Mapping, Sequence
 
-__all__ = ["ParamsError", "FitParameter", "parse_params", "apply_params"]
+__all__ = ["ParamsError", "FitParameter", "RECORDING_KEYS", "parse_params", "apply_params"]
 
 
 class ParamsError(ValueError):
@@ -138,7 +138,11 @@ def _make(key: str, start: float, lo: float, hi: float) -> FitParameter:
     return FitParameter(key, start, lo, hi, "linear", s)
 
 
-def parse_params(text: str, scene: Mapping[str, Mapping]) -> list[FitParameter]:
+#: The keys a fit against a recording sets itself (its motion and its duration): not fittable.
+RECORDING_KEYS = ("motion.", "time.t_end")
+
+
+def parse_params(text: str, scene: Mapping[str, Mapping], fixed: Sequence[str] = ()) -> list[FitParameter]:
     """Parse ``KEY[=LO:HI][,KEY[=LO:HI]...]`` against a scene.
 
     A bound may be left empty (``tissue.E=1e3:``: no upper bound). The starts are the
@@ -147,6 +151,7 @@ def parse_params(text: str, scene: Mapping[str, Mapping]) -> list[FitParameter]:
     Args:
         text: the spec, e.g. ``"tissue.E=1e3:1e6,friction.K,needle.depth0=-0.02:0"``.
         scene: the scene as a nested dict, section -> key -> value.
+        fixed: prefixes of the keys the caller sets itself (e.g. :data:`RECORDING_KEYS`).
 
     Returns:
         The parameters in the order given.
@@ -155,7 +160,8 @@ def parse_params(text: str, scene: Mapping[str, Mapping]) -> list[FitParameter]:
         TypeError: ``text`` is not a string.
         ParamsError: an empty spec or item, a key given twice, not ``section.key``, an
             unknown section or key, a key whose value is not a real number, a bound that is
-            not a number, inverted (or equal) bounds, a start outside its bounds.
+            not a number, inverted (or equal) bounds, a start outside its bounds, a key
+            of ``fixed``.
     """
     if not isinstance(text, str):
         raise TypeError(f"--params: a 'KEY[=LO:HI],...' string, not a {type(text).__name__}")
@@ -169,6 +175,9 @@ def parse_params(text: str, scene: Mapping[str, Mapping]) -> list[FitParameter]:
         key, eq, rng = (s.strip() for s in item.partition("="))
         if any(p.key == key for p in out):
             raise ParamsError(f"--params: {key} given twice")
+        if key.startswith(tuple(fixed)):
+            raise ParamsError(f"--params {key}: set by the recording (its motion and duration), "
+                              f"so it cannot be fitted")
         start = _scene_value(scene, key)
         lo, hi = -math.inf, math.inf
         if eq:

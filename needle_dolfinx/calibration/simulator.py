@@ -10,7 +10,7 @@ from typing import Mapping
 import numpy as np
 
 from needle_dolfinx import scene as sc
-from needle_dolfinx.calibration.parameters import apply_params
+from needle_dolfinx.calibration.parameters import RECORDING_KEYS, apply_params
 from needle_dolfinx.calibration.sampling import sample_windows, window_means
 
 __all__ = ["FORCES", "DEFAULT_FORCE", "SceneModel", "scene_factory"]
@@ -136,7 +136,7 @@ class SceneModel:
             raise sc.SceneError(self._user_terms(str(e), s)) from None
 
     #: The keys a run's scene takes from the recording, not from the user's scene.
-    MOTION_KEYS = ("motion.", "time.t_end")
+    MOTION_KEYS = RECORDING_KEYS
     #: The keys ``--quick`` coarsens.
     COARSE_KEYS = ("mesh.h", "mesh.h_path", "time.dt")
 

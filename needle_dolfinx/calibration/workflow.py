@@ -19,7 +19,7 @@ from needle_dolfinx.calibration.fit import FitResult, fit
 from needle_dolfinx.calibration.forward import ForwardModel, capped_jobs
 from needle_dolfinx.calibration.fit_files import (COMPARE_FILES, FIT_FILES, ResultsError, write_compare_files,
                                                write_fit_files, write_running_fit)
-from needle_dolfinx.calibration.parameters import parse_params
+from needle_dolfinx.calibration.parameters import RECORDING_KEYS, parse_params
 from needle_dolfinx import signals
 from needle_dolfinx.output import check_out_dir, claim
 from needle_dolfinx.inputs.recording import (MOTION_NOISE_FACTOR, Recording, Tare, denoised_displacement,
@@ -168,7 +168,7 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
     """
     out = Path(out) if out is not None else default_out("fit", path)
     check_out_dir(out, overwrite, files=FIT_FILES)  # the cheap checks first
-    pars = parse_params(params, scene)
+    pars = parse_params(params, scene, fixed=RECORDING_KEYS)
     depth0 = scene.get("needle", {}).get("depth0") if tare_mode == "depth" else None
     prep = prepare(path, columns, tare_mode=tare_mode, depth0=depth0, motion_tolerance=motion_tolerance)
     options.setdefault("tare_samples", prep.tare.n_samples)
