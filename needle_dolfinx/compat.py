@@ -114,8 +114,11 @@ def _claiming(get_cached_module):
                 os.close(fd)
                 raise
         try:
-            if known and c.exists() and not c.with_suffix(".c.cached").exists():
+            cached = c.with_suffix(".c.cached").exists()
+            if known and c.exists() and not cached:
                 os.replace(c, c.with_suffix(".c.failed"))  # its compiler died inside the compilation
+            elif cached and not c.exists():  # built, its claim renamed since: FFCx would rebuild
+                c.touch()                    # and fail on the existing .c.cached
             objects, module = get_cached_module(module_name, object_names, cache_dir, timeout)
         except BaseException:
             os.close(fd)
@@ -198,18 +201,35 @@ def release_stale_jit(older_than: float = STALE_JIT_S, cache_dir: Path | None = 
 
 def _mark_failed(cache_dir: Path | None, claimed, skip=lambda c: False) -> list[Path]:
     """Rename to ``.c.failed`` each ``.c`` without ``.c.cached`` whose mtime ``claimed``
-    selects (and that ``skip`` does not)."""
+    selects (and that ``skip`` does not), unless a live process compiles it (its owner's lock
+    held: renamed under it, its ``.c.cached`` would then stand without a claim)."""
     folder = Path(cache_dir) if cache_dir is not None else jit_cache_dir()
     done = []
     for c in sorted(folder.glob("*.c")):
         try:
-            if c.with_suffix(".c.cached").exists() or skip(c) or not claimed(c.stat().st_mtime):
+            if (c.with_suffix(".c.cached").exists() or skip(c) or not claimed(c.stat().st_mtime)
+                    or _compiling(c)):
                 continue
             os.replace(c, c.with_suffix(".c.failed"))
         except OSError:  # gone meanwhile (another process's own cleanup)
             continue
         done.append(c)
     return done
+
+
+def _compiling(c: Path) -> bool:
+    """Whether a live process holds the owner's lock of the claim ``c`` (it is compiling)."""
+    try:
+        fd = os.open(c.with_name(c.name[:-2] + JIT_OWNER), os.O_RDONLY | os.O_CLOEXEC | os.O_NOFOLLOW)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        return False
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
 
 
 def silence_hdf5() -> bool:

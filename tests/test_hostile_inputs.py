@@ -384,6 +384,36 @@ print("compiled")
 """
 
 
+def test_a_stop_never_releases_a_claim_that_a_live_process_compiles(tmp_path):
+    import fcntl
+    from needle_dolfinx import compat
+    c = tmp_path / "libffcx_forms_live.c"
+    c.write_text("")
+    fd = os.open(tmp_path / "libffcx_forms_live.c.owner", os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX)  # another compiler's lock (another open file)
+    try:
+        assert compat.release_unfinished_jit(0.0, tmp_path) == [] and c.exists()
+    finally:
+        os.close(fd)
+    assert compat.release_unfinished_jit(0.0, tmp_path) == [c]  # its owner gone: released
+
+
+@pytest.mark.slow
+def test_a_built_module_whose_claim_was_renamed_is_loaded(tmp_path):
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    (tmp_path / "form.py").write_text(FORM_COMPILE)
+    run = lambda: subprocess.run([sys.executable, "form.py"], cwd=tmp_path, env=env,  # noqa: E731
+                                 capture_output=True, text=True, timeout=240)
+    first = run()
+    assert first.returncode == 0, first.stderr[-2000:]
+    built = list((tmp_path / "cache" / "fenics").glob("libffcx_forms_*.c.cached"))
+    assert len(built) == 1
+    claim = built[0].with_suffix("")  # <module>.c
+    os.replace(claim, claim.with_suffix(".c.failed"))  # as a cleanup racing its compiler left it
+    again = run()
+    assert again.returncode == 0 and "compiled" in again.stdout, again.stderr[-2000:]
+
+
 @pytest.mark.slow
 def test_kill_9_inside_the_first_compilation_does_not_block_the_next(tmp_path):
     from conftest import reaped
