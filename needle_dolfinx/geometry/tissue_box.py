@@ -26,13 +26,19 @@ from needle_dolfinx.geometry.layered_mesh import LAYER_TAG0, MAX_INTERFACES, che
 from needle_dolfinx.geometry.tissue_mesh import mesh_geo_file
 
 __all__ = ["GEO_FILE", "TAGS", "BoxGeometry", "TissueBox", "build_tissue_box", "needle_axis",
-           "box_parameters"]
+           "box_parameters", "CYLINDER_GEO_FILE", "CYLINDER_TAGS", "CylinderGeometry", "build_tissue_cylinder"]
 
 GEO_FILE = Path(__file__).resolve().parent.parent / "geo" / "tissue_box.geo"
+#: The round block: ``geo/tissue_cylinder.geo``, its axis the z axis, N_C the top face's centre.
+CYLINDER_GEO_FILE = GEO_FILE.with_name("tissue_cylinder.geo")
 
 #: Physical tags written by tissue_box.geo (the 2D block's where they mean the same).
 TAGS = {"tissue": 1, "bottom": 1, "right": 2, "top": 3, "left": 4, "N_C": 5,
         "front": 6, "back": 7}
+
+
+#: Physical tags written by tissue_cylinder.geo (the box's where they mean the same).
+CYLINDER_TAGS = {"tissue": 1, "bottom": 1, "side": 2, "top": 3, "N_C": 5}
 
 
 def needle_axis(theta_deg: float, phi_deg: float) -> np.ndarray:
@@ -189,3 +195,70 @@ def build_tissue_box(geom: BoxGeometry = BoxGeometry(), comm=MPI.COMM_WORLD) -> 
     tags = tuple(LAYER_TAG0 + i for i in range(len(geom.depths) + 1)) if geom.depths else ()
     return TissueBox(msh, ct, ft, geom, tags)
 
+
+@dataclass(frozen=True)
+class CylinderGeometry:
+    """Parameters of the 3D tissue cylinder, its axis the z axis (SI units).
+
+    Attributes:
+        radius: R, m.
+        height: H, m; the top face is z = H, N_C its centre (0, 0, H).
+        h, h_path, theta_deg, phi_deg, path_depth, path_width, transition: as
+            :class:`BoxGeometry`'s.
+        depths: no layers (empty).
+    """
+
+    radius: float = 0.04
+    height: float = 0.08
+    h: float = 0.008
+    h_path: float = 0.0
+    theta_deg: float = 0.0
+    phi_deg: float = 0.0
+    path_depth: float = 0.04
+    path_width: float = 0.002
+    transition: float = 0.012
+    depths: tuple = ()
+
+    def __post_init__(self) -> None:
+        for name, value in (("radius", self.radius), ("height", self.height), ("h", self.h)):
+            if not value > 0.0:
+                raise ValueError(f"{name} = {value} must be > 0 m")
+        if self.h_path < 0.0 or self.h_path > self.h:
+            raise ValueError(f"h_path = {self.h_path} must lie in [0, h = {self.h}] m")
+        if not 0.0 <= self.theta_deg < 90.0:
+            raise ValueError(f"theta_deg = {self.theta_deg} must lie in [0, 90) degrees")
+
+    @property
+    def contact_point(self) -> np.ndarray:
+        """Reference position of N_C, the top face's centre, (3,)."""
+        return np.array([0.0, 0.0, self.height])
+
+    @property
+    def axis(self) -> np.ndarray:
+        """Unit needle axis (3,), :func:`needle_axis` of the two angles."""
+        return needle_axis(self.theta_deg, self.phi_deg)
+
+    def travel_to_exit(self) -> float:
+        """Length of the needle line from N_C to where it leaves the cylinder, m."""
+        n = self.axis
+        t = self.height / -n[2]
+        lat = math.hypot(n[0], n[1])
+        return min(t, self.radius / lat) if lat > 1e-15 else t
+
+
+def build_tissue_cylinder(geom: CylinderGeometry = CylinderGeometry(), comm=MPI.COMM_WORLD) -> TissueBox:
+    """Mesh the cylinder with gmsh on rank 0 and distribute it with DOLFINx.
+
+    Args:
+        geom: cylinder parameters (size, element sizes, needle path).
+        comm: MPI communicator of the mesh.
+
+    Returns:
+        The tetrahedral mesh with its cell tags (1) and facet tags (:data:`CYLINDER_TAGS`).
+    """
+    values = [("R", geom.radius), ("H", geom.height), ("h", geom.h), ("h_path", geom.h_path),
+              ("theta_deg", geom.theta_deg), ("phi_deg", geom.phi_deg),
+              ("path_depth", min(geom.path_depth, 0.999 * geom.travel_to_exit())),
+              ("path_width", geom.path_width), ("transition", geom.transition)]
+    msh, ct, ft = mesh_geo_file(CYLINDER_GEO_FILE, values, comm, dim=3)
+    return TissueBox(msh, ct, ft, geom)  # type: ignore[arg-type]

@@ -393,7 +393,7 @@ class LocalSystem:
         """
         ic, dyn, st, m, R, T = self._ic, self.dyn, self.state, self._m, self._R, self._T
         t1 = dyn.t + dyn.scheme.dt
-        d1 = ic.needle.depth(t1)
+        target = ic.targets(t1)  # the tip surface over each footprint node
         du_T = self.columns.restrict(self._sel, du)
         ax_u = ic.axial(st.u)  # (x_i - o)·n at t_n
         cells = self.friction.chain.cells if R else None
@@ -404,7 +404,7 @@ class LocalSystem:
             if R:
                 self._state[cells] = state0
             active = self._rows_active
-            d_rows = d1 - self._ck_ax0[active]
+            d_rows = target[active] - self._ck_ax0[active]
             if self.shaft is not None:
                 d_rows = np.concatenate([self.shaft.d, d_rows])
             c_T, f_T, con_T, z_c = self._solve_rows(du_T, d_rows, self._val_rows)
@@ -413,8 +413,8 @@ class LocalSystem:
             lam[active] = mu[m:]
             moved = du_T + (self._Ainv @ c_T if c_T is not None else 0.0)
             moved = moved * self._moves
-            gaps = ax_u + moved[self._node_T] @ n - d1
-            scale = max(float(np.abs(gaps).max()), float(np.abs(d1 - ax_u).max()), 1e-300)
+            gaps = ax_u + moved[self._node_T] @ n - target
+            scale = max(float(np.abs(gaps).max()), float(np.abs(target - ax_u).max()), 1e-300)
             pull = np.flatnonzero(active & (lam < 0.0))
             deep = np.flatnonzero(~active & (gaps < -1e-13 * scale))
             if pull.size:

@@ -25,6 +25,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from needle_dolfinx.geometry.tip_shape import TipShape
 from needle_dolfinx.lcm.friction_loads import ExplicitFriction, FrictionLoads
 from needle_dolfinx.lcm.local_system import LocalLoads, LocalSystem
 from needle_dolfinx.lcm.needle_force import (CAP_GAP, Cutting, FootprintContact, InterfaceContact,
@@ -94,22 +95,29 @@ class LocalConstraintMethod:
         self.shaft = ShaftConstraint(self.needle.normals, self.needle.origin, self.band.X, fixed)
         return self.shaft
 
-    def add_puncture(self, force: float, surface_y: float, radius: float | None = None) -> FootprintContact:
+    def add_puncture(self, force: float, surface_y: float, radius: float | None = None,
+                     shape: TipShape | None = None, centre: np.ndarray | None = None) -> FootprintContact:
         """A blunt tip: the footprint's unilateral contact until its force reaches ``force``.
 
         Args:
             force: the puncture force, N (> 0).
             surface_y: y of the top surface, m.
             radius: the footprint's half-width along the surface, m (default: the needle's).
+            shape: the tip's shape (None: flat).
+            centre: the footprint's centre on the top surface, where the needle's axis
+                meets it, (dim,) (None: N_C, the needle's origin; the axisymmetric model's
+                shaft line is off the axis).
         """
         self._open("add_puncture")
         r = self.needle.radius if radius is None else radius
-        blocks = footprint_blocks(self.band.X, self.needle.origin, self.chain.nc_block, r, surface_y,
+        c = self.needle.origin if centre is None else np.asarray(centre, dtype=float)
+        blocks = footprint_blocks(self.band.X, c, self.chain.nc_block, r, surface_y,
                                   1e-9 * max(1.0, abs(surface_y)))
-        self.contact = FootprintContact(blocks, self.band.X, self.needle, force)
+        self.contact = FootprintContact(blocks, self.band.X, self.needle, force, shape, c)
         return self.contact
 
-    def add_interface_puncture(self, forces, depths, h: float, radius: float | None = None) -> list:
+    def add_interface_puncture(self, forces, depths, h: float, radius: float | None = None,
+                               shape: TipShape | None = None) -> list:
         """Puncture forces at the layer interfaces: the tip indents each until its force.
 
         Args:
@@ -117,6 +125,7 @@ class LocalConstraintMethod:
             depths: the interfaces' depths below the top surface, m.
             h: the element size along the path, m (the cap of the tip's region, CAP_GAP h).
             radius: the footprint's half-width along the interface, m (default: the needle's).
+            shape: the tip's shape (None: flat).
         """
         self._open("add_interface_puncture")
         r = self.needle.radius if radius is None else radius
@@ -132,7 +141,7 @@ class LocalConstraintMethod:
                     tris = interface_triangles(cells, self.band.X, float(self.needle.origin[-1] - d), tol)
                     tris = tris[np.isin(tris, blocks).any(axis=1)]
                 self.interfaces.append(InterfaceContact(blocks, edge, self.band.X, self.needle, float(f),
-                                                        float(d), j, tris))
+                                                        float(d), j, tris, shape))
         return self.interfaces
 
     def _next_interface(self) -> InterfaceContact | None:
@@ -209,7 +218,7 @@ class LocalConstraintMethod:
                 st = self.refresh_state()
                 self._changed = ic.engage(st.u, st.v, t1, self.dyn.scheme.dt) or self._changed
                 if ic.engaged:  # the flat tip touches a footprint node it would pass: it indents
-                    held = depth >= float(ic.axial(st.u).min())
+                    held = depth >= float((ic.axial(st.u) + ic.lift).min())
                     depth = min(depth, ic.crossing(st.u) - self._cap_gap)
             self._changed = (self.tracks and self.chain.update(self.current_coordinates(), depth)) or self._changed
         if len(self.chain):

@@ -6,7 +6,11 @@ held at the tip along the axis n as a *unilateral* contact,
 
     g_i = (x_i - o)·n - d(t_{n+1}) >= 0,   λ_i >= 0,   λ_i g_i = 0,
 
-with λ_i n the force of the needle on node i (:class:`FootprintContact`). It is solved in
+with λ_i n the force of the needle on node i (:class:`FootprintContact`). A shaped tip
+(:class:`needle_dolfinx.geometry.tip_shape.TipShape`: cone, bevel) holds node i at its surface
+instead, g_i = (x_i - o)·n - (d(t_{n+1}) - z_i), z_i the surface's height above the apex at
+the node's reference lateral offset from the axis (fixed: the small-strain contact of
+Sneddon's punch problems, frictionless across the axis); a flat tip has z = 0. It is solved in
 the same local system as the shaft constraint (:mod:`needle_dolfinx.lcm.local_system`,
 on the same columns of A^{-1}: no refactorization): with Δu = Δu_0 + A^{-1} G λ the gaps
 are g = g_0 + P λ, P = G^T A^{-1} G, a small linear complementarity problem with P
@@ -35,6 +39,8 @@ on the needle.
 from __future__ import annotations
 
 import numpy as np
+
+from needle_dolfinx.geometry.tip_shape import TipShape
 
 __all__ = ["solve_lcp", "footprint_blocks", "interface_blocks", "interface_triangles", "FootprintContact",
            "InterfaceContact", "Cutting", "CUT_TOL", "CAP_GAP"]
@@ -211,21 +217,29 @@ class FootprintContact:
         X: reference coordinates of the band blocks, (nb, dim).
         needle: the rigid needle (origin o, axis n, depth(t)).
         puncture_force: the axial contact force at which the tip punctures, N (> 0).
+        shape: the tip's shape (None: flat).
+        centre: the footprint's centre on the axis, (dim,) (None: the needle's origin).
 
     Attributes:
+        lift: z_i, the tip surface's height above the apex at each footprint node, m
+            (zeros for a flat tip).
         engaged: whether the contact rows are in the local system this step.
         punctured: whether the tip has punctured the surface.
         lam: the contact forces of the last step per footprint node, N along n.
         puncture_step: the integrator's step count at puncture (None before).
     """
 
-    def __init__(self, blocks: np.ndarray, X: np.ndarray, needle, puncture_force: float) -> None:
+    def __init__(self, blocks: np.ndarray, X: np.ndarray, needle, puncture_force: float,
+                 shape: TipShape | None = None, centre: np.ndarray | None = None) -> None:
         if not puncture_force > 0:
             raise ValueError(f"FootprintContact: puncture_force must be > 0 N, got {puncture_force!r}")
         self.blocks = np.asarray(blocks, dtype=np.int64)
         self.X, self.needle = X, needle
         self.puncture_force = float(puncture_force)
         self.dim = dim = int(np.asarray(X).shape[1])
+        c = needle.origin if centre is None else np.asarray(centre, dtype=float)
+        self.lift = (np.zeros(len(self.blocks)) if shape is None
+                     else shape.heights(np.asarray(X)[self.blocks], c, needle.n, needle.radius))
         self.dofs = (dim * self.blocks[:, None] + np.arange(dim)).ravel()  # (k*dim,)
         #: G as values on ``dofs``: node i's row is n on its dofs
         self.values = np.tile(needle.n, len(self.blocks))
@@ -256,7 +270,7 @@ class FootprintContact:
         if self.punctured:
             new = False
         else:
-            s = self.axial(u)
+            s = self.axial(u) + self.lift
             reach = 2.0 * dt * abs(self.needle.speed(t1))
             if v is not None:
                 reach += 2.0 * dt * float(np.abs(v.reshape(-1, self.dim)[self.blocks] @ self.needle.n).max())
@@ -267,9 +281,13 @@ class FootprintContact:
             self.lam[:] = 0.0
         return changed
 
+    def targets(self, t1: float) -> np.ndarray:
+        """d(t1) - z_i: the tip surface's axial coordinate over each footprint node, m, (k,)."""
+        return self.needle.depth(t1) - self.lift
+
     def gaps(self, u: np.ndarray, du_T: np.ndarray, t1: float) -> np.ndarray:
-        """g_0 = (X_i + u_i + Δu_i - o)·n - d(t1), with Δu on ``dofs`` (du_T), (k,)."""
-        return self.axial(u) + du_T.reshape(-1, self.dim) @ self.needle.n - self.needle.depth(t1)
+        """g_0 = (X_i + u_i + Δu_i - o)·n - (d(t1) - z_i), with Δu on ``dofs`` (du_T), (k,)."""
+        return self.axial(u) + du_T.reshape(-1, self.dim) @ self.needle.n - self.targets(t1)
 
     def end_step(self, step: int) -> bool:
         """After a step: puncture if the contact force reached the puncture force.
@@ -298,6 +316,7 @@ class InterfaceContact(FootprintContact):
         index: the interface's index, 0 at the top (between layers index and index + 1).
         triangles: 3D: the interface triangles (band block triples) the axis may cross
             (:func:`interface_triangles`); None: the one of ``edge``.
+        shape: the tip's shape (None: flat), centred where the axis crosses the interface.
 
     Attributes:
         active: the footprint nodes in contact (the active set, kept from step to step).
@@ -305,8 +324,9 @@ class InterfaceContact(FootprintContact):
 
     def __init__(self, blocks: np.ndarray, edge: np.ndarray, X: np.ndarray, needle,
                  puncture_force: float, depth: float, index: int = 0,
-                 triangles: np.ndarray | None = None) -> None:
-        super().__init__(blocks, X, needle, puncture_force)
+                 triangles: np.ndarray | None = None, shape: TipShape | None = None) -> None:
+        super().__init__(blocks, X, needle, puncture_force, shape,
+                         needle.origin + float(depth) / -needle.n[-1] * needle.n)
         self.edge = np.asarray(edge, dtype=np.int64)
         self.depth = float(depth)
         self.index = int(index)

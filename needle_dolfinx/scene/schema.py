@@ -14,7 +14,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from needle_dolfinx.geometry.tip_shape import TIPS  # light: numpy only
+
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+
+#: ``mesh.dim`` of the axisymmetric model.
+AXISYMMETRIC = "axisymmetric"
 
 
 class SceneError(ValueError):
@@ -159,9 +164,16 @@ SCHEMA: dict[str, dict[str, Param]] = {
                         "element size along the needle path, m; 0: uniform"),
         "degree": Param(1, int, Choice((1, 2)), "1 or 2",
                         "Lagrange degree; 2 remedies volumetric locking near ν = 0.5 (the LCM works on the vertices)"),
-        "dim": Param(2, int, Choice((2, 3)), "2 or 3",
+        "dim": Param(2, (int, str), Choice((2, 3, AXISYMMETRIC)), f"2, 3 or '{AXISYMMETRIC}'",
                      "2: the paper's block of triangles (x across, y up); 3: a box of tetrahedra "
-                     "W x D x H (x, y across, z up), tissue.thickness and tissue.plane unused"),
+                     "W x D x H (x, y across, z up), tissue.thickness and tissue.plane unused; "
+                     f"'{AXISYMMETRIC}': the r-z half-plane of a cylinder of radius mesh.width (x = r, "
+                     "y = z up), a vertical needle on its axis, forces the totals over the ring (N), "
+                     "tissue.thickness, tissue.plane and mesh.x_contact unused"),
+        "shape": Param("box", str, Choice(("box", "cylinder")), "'box' or 'cylinder'",
+                       "3D only: the block: a box W x D x H, or a cylinder of radius mesh.width and "
+                       "height H with N_C the centre of its top face (mesh.depth, x_contact and "
+                       "y_contact unused), the 3D twin of mesh.dim = 'axisymmetric'"),
         "depth": Param(0.08, float, _pos, "> 0 m", "3D only: box depth D along y, m (80 mm, a cube)"),
         "y_contact": Param(0.04, float, _nonneg, "in [0, depth] m",
                            "3D only: y of the contact point N_C on the top face, m (mid-depth)"),
@@ -176,6 +188,18 @@ SCHEMA: dict[str, dict[str, Param]] = {
                           "3D only: angle θ of the axis from the downward vertical, 0 = vertical"),
         "azimuth_deg": Param(0.0, float, _within(-360.0, 360.0), "in [-360, 360] degrees",
                              "3D only: azimuth φ of the axis from +x towards +y"),
+        "tip": Param("flat", str, Choice(TIPS), "'flat', 'cone' or 'bevel'",
+                     "the blunt tip's shape, held against the surface before puncture "
+                     "(puncture.force > 0, layers.puncture_force): flat, a cone with its apex on "
+                     "the axis (2D: a wedge) or a bevel, a plane through the apex at the "
+                     "footprint's edge (not axisymmetric)"),
+        "tip_angle_deg": Param(30.0, float, Range(0.0, 90.0, True, True), "in (0, 90) degrees",
+                               "needle.tip = 'cone': the semi-vertical angle between the axis and "
+                               "the surface; 'bevel': the angle between the axis and the bevel's plane"),
+        "bevel_azimuth_deg": Param(0.0, float, _within(-360.0, 360.0), "in [-360, 360] degrees (2D: 0 or 180)",
+                                   "needle.tip = 'bevel': the direction from the axis to the apex, "
+                                   "azimuth from +x towards +y (2D: 0 the side of the axis rotated by "
+                                   "+90°, +x for a vertical needle; 180 the other)"),
         "depth0": Param(-2e-3, float, Range(-math.inf, 0.0), "<= 0 m",
                         "tip depth at t = 0, m (< 0: starts above the surface); not in the paper: "
                         "2 mm above, as Fig. 9a shows the tip above the tissue before it reaches "
@@ -346,13 +370,17 @@ def _t_end_from_table(s: Scene) -> None:
 def _check_consistency(s: Scene) -> None:
     """Checks that involve several keys."""
     m, nd, mo = s["mesh"], s["needle"], s["motion"]
+    axi, cyl = m["dim"] == AXISYMMETRIC, m["dim"] == 3 and m["shape"] == "cylinder"
     if m["h"] >= min(m["width"], m["height"]):
         raise SceneError(f"mesh.h = {m['h']!r}: must be < the block size min(width, height) = "
                          f"{min(m['width'], m['height'])!r} m")
     if m["h_path"] > m["h"]:
         raise SceneError(f"mesh.h_path = {m['h_path']!r}: must be <= mesh.h = {m['h']!r} m (or 0)")
-    if not 0 < m["x_contact"] < m["width"]:
+    if not (axi or cyl) and not 0 < m["x_contact"] < m["width"]:
         raise SceneError(f"mesh.x_contact = {m['x_contact']!r}: must be in (0, width = {m['width']!r}) m")
+    _check_tip(s)
+    if axi or cyl:
+        _check_round(s)
     depth_in = mo["speed"] * mo["t_insert"] + nd["depth0"]
     if mo["table"]:  # a measured motion: its own checks (needle_dolfinx/scene/motion_table.py)
         from needle_dolfinx.scene.motion_table import table_errors
@@ -367,8 +395,12 @@ def _check_consistency(s: Scene) -> None:
     if not mo["table"] and depth_out < nd["depth0"] - 1e-12 * max(1.0, abs(depth_in)):
         raise SceneError(f"motion.t_retract = {mo['t_retract']!r}: withdraws past the start "
                          f"(must be <= t_insert = {mo['t_insert']!r} s at equal speeds)")
-    if m["dim"] == 2:
+    if axi:
+        _check_axisym(s, depth_in)
+    elif m["dim"] == 2:
         _check_path(s, depth_in)
+    elif cyl:
+        _check_cylinder(s, depth_in, max(m["h"], 1e-9))
     else:
         _check_box(s, depth_in, max(m["h"], 1e-9))
     cells, _ = estimate_cells(s)
@@ -397,12 +429,16 @@ def _check_consistency(s: Scene) -> None:
                          f"use time.dt <= {h_min / v_max:.3g} s")
     if s["lcm"]["probe"] != "N_C":
         pr = s["lcm"]["probe"]
-        if (not isinstance(pr, list) or len(pr) != m["dim"]
+        if (not isinstance(pr, list) or len(pr) != (2 if axi else m["dim"])
                 or not all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)
                            for c in pr)):
             raise SceneError(f"lcm.probe = {pr!r}: must be 'N_C' or "
-                             f"{'[x, y]' if m['dim'] == 2 else '[x, y, z]'} in m")
-        if m["dim"] == 3:
+                             f"{'[x, y, z]' if m['dim'] == 3 else '[x, y]'} in m")
+        if cyl:
+            if not (math.hypot(pr[0], pr[1]) <= m["width"] and 0 <= pr[2] <= m["height"]):
+                raise SceneError(f"lcm.probe = {pr!r}: must lie in the cylinder of radius {m['width']!r} m "
+                                 f"about the z axis, 0 <= z <= {m['height']!r} m")
+        elif m["dim"] == 3:
             if not (0 <= pr[0] <= m["width"] and 0 <= pr[1] <= m["depth"] and 0 <= pr[2] <= m["height"]):
                 raise SceneError(f"lcm.probe = {pr!r}: must lie in the box [0, {m['width']!r}] x "
                                  f"[0, {m['depth']!r}] x [0, {m['height']!r}] m")
@@ -442,6 +478,8 @@ def _path_areas(scene: Scene) -> tuple[float, float, float, float]:
     core = 2 * w * length + math.pi * w * w  # two half caps: at the tip, and at N_C half out
     ramp = 2 * d * length + math.pi * ((w + d) ** 2 - w * w)
     area = m["width"] * m["height"]
+    if m["dim"] == AXISYMMETRIC:  # the band around r = needle.radius << w lies on r >= 0: its half
+        core, ramp = 0.5 * core, 0.5 * ramp
     return min(core, area), min(ramp, max(area - core, 0.0)), d, length
 
 
@@ -482,7 +520,8 @@ def _cells_3d(scene: Scene) -> float:
     around the path at h_path (an upper bound of the ramp; measured 15 484 at h = 6 mm,
     h_path = 1.5 mm against this estimate's ~2e4)."""
     m = scene["mesh"]
-    cells = _CELLS_PER_H3 * m["width"] * m["depth"] * m["height"] / m["h"] ** 3
+    base = math.pi * m["width"] ** 2 if m["shape"] == "cylinder" else m["width"] * m["depth"]
+    cells = _CELLS_PER_H3 * base * m["height"] / m["h"] ** 3
     if m["h_path"] > 0:
         length = min(_motion_extent(scene)[2], m["height"])
         r = 0.004 + 4 * m["h"]
@@ -518,9 +557,11 @@ def _band_coordinates(s: Scene, point) -> tuple[float, float, float, float, floa
     """(along, across, along_min, along_max, half-width) of a point in the needle band's
     frame (:class:`needle_dolfinx.geometry.band.NeedleBand` as the simulation builds it)."""
     m, nd = s["mesh"], s["needle"]
-    th = math.radians(nd["angle_deg"])
+    axi = m["dim"] == AXISYMMETRIC  # the shaft line r = needle.radius
+    th = math.radians(90.0 if axi else nd["angle_deg"])
     n = (math.cos(th), -math.sin(th))
-    rx, ry = point[0] - m["x_contact"], point[1] - m["height"]
+    x0 = nd["radius"] if axi else 0.0 if m["dim"] == 3 and m["shape"] == "cylinder" else m["x_contact"]
+    rx, ry = point[0] - x0, point[1] - m["height"]
     depth_max = max(nd["depth0"], _motion_extent(s)[1])
     w = s["lcm"]["band_width"] or 4.0 * m["h"]
     return (rx * n[0] + ry * n[1], abs(-rx * n[1] + ry * n[0]), -0.25 * m["height"] - w,
@@ -551,6 +592,55 @@ def _check_path(s: Scene, depth_in: float) -> None:
     if gap < m["h"]:
         raise SceneError(f"mesh.h = {m['h']!r}: the tip comes within {gap:.4g} m of the block's side, "
                          f"less than one element; use a smaller mesh.h or a shallower insertion")
+
+
+def _check_tip(s: Scene) -> None:
+    """needle.tip: a bevel's azimuth in 2D, no bevel in the axisymmetric model."""
+    nd, dim = s["needle"], s["mesh"]["dim"]
+    if nd["tip"] != "bevel":
+        return
+    if dim == AXISYMMETRIC:
+        raise SceneError(f"needle.tip = 'bevel': a bevel is not axisymmetric; use 'flat' or 'cone' with "
+                         f"mesh.dim = '{AXISYMMETRIC}', or mesh.dim = 2 or 3")
+    if dim == 2 and nd["bevel_azimuth_deg"] % 180.0 != 0.0:
+        raise SceneError(f"needle.bevel_azimuth_deg = {nd['bevel_azimuth_deg']!r}: in 2D the bevel's apex is "
+                         f"on one side of the axis, 0 or 180 (also -180, 360, -360)")
+
+
+def _check_round(s: Scene) -> None:
+    """The axisymmetric block and the cylinder: no layers; the axisymmetric needle vertical
+    and inside the block."""
+    m, nd, lay = s["mesh"], s["needle"], s["layers"]
+    what = f"mesh.dim = '{AXISYMMETRIC}'" if m["dim"] == AXISYMMETRIC else "mesh.shape = 'cylinder'"
+    for key, value in lay.items():
+        if value:
+            raise SceneError(f"layers.{key} = {value!r}: {what} has no layers (use mesh.dim = 2 or a 3D box)")
+    if m["dim"] == AXISYMMETRIC:
+        if nd["angle_deg"] != 90.0:
+            raise SceneError(f"needle.angle_deg = {nd['angle_deg']!r}: {what} takes a vertical needle on "
+                             f"the axis only (90)")
+        if nd["radius"] + m["h"] > m["width"]:
+            raise SceneError(f"needle.radius = {nd['radius']!r}: the shaft's surface must lie at least "
+                             f"mesh.h inside the block's radius mesh.width = {m['width']!r} m")
+
+
+def _check_axisym(s: Scene, depth_in: float) -> None:
+    """The axisymmetric tip at least one element above the bottom."""
+    m, mo = s["mesh"], s["motion"]
+    if m["height"] - depth_in < m["h"]:
+        raise SceneError(f"motion.t_insert = {mo['t_insert']!r}: the tip goes {depth_in:.4g} m deep, within "
+                         f"one element (mesh.h = {m['h']!r} m) of the bottom of the block "
+                         f"(mesh.height = {m['height']!r} m); shorten the insertion")
+
+
+def _check_cylinder(s: Scene, depth_in: float, margin: float) -> None:
+    """The cylinder's needle path, from the top face's centre, inside it."""
+    m, nd = s["mesh"], s["needle"]
+    th = math.radians(nd["tilt_deg"])
+    if not (depth_in * math.sin(th) <= m["width"] - margin and margin <= m["height"] - depth_in * math.cos(th)):
+        raise SceneError(f"needle.tilt_deg = {nd['tilt_deg']!r}: the needle path (depth {depth_in:.4g} m) "
+                         f"leaves the cylinder of radius mesh.width = {m['width']!r} m; it must stay at "
+                         f"least mesh.h inside (shorten motion.t_insert or change the angle)")
 
 
 def _check_box(s: Scene, depth_in: float, margin: float) -> None:

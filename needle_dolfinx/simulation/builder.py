@@ -4,8 +4,10 @@
 build things; everything it builds can be built by hand instead, as demos/python_api.py
 shows. The pieces:
 
-- :func:`build_mesh`: the block (``mesh.dim = 2``) or the box of tetrahedra (``mesh.dim =
-  3``), layered with a [layers] table (gmsh);
+- :func:`build_mesh`: the block (``mesh.dim = 2``), the box or the cylinder of tetrahedra
+  (``mesh.dim = 3``), layered with a [layers] table (gmsh), or the r-z half-plane
+  (``mesh.dim = "axisymmetric"``: the LCM's line is the shaft's surface r = needle.radius,
+  the footprint centred on the axis);
 - :func:`build_tissue`: the tissue form from the registry (:mod:`needle_dolfinx.physics.registry`),
   with DG0 fields for the layered parameters;
 - :func:`build_dynamics`: :class:`~needle_dolfinx.dynamics.TissueDynamics` for bilinear
@@ -26,11 +28,15 @@ from needle_dolfinx.geometry.band import NeedleBand
 from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
 from needle_dolfinx.geometry.needle import Motion, MotionPhase, Needle, PhasedMotion, paper_motion
 from needle_dolfinx.geometry.regions import RegionChain
-from needle_dolfinx.geometry.tissue_box import BoxGeometry, build_tissue_box, needle_axis
+from needle_dolfinx.geometry.axisym_mesh import AxisymGeometry, build_axisym_mesh
+from needle_dolfinx.geometry.tip_shape import TipShape
+from needle_dolfinx.geometry.tissue_box import (BoxGeometry, CylinderGeometry, build_tissue_box,
+                                                build_tissue_cylinder, needle_axis)
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
 from needle_dolfinx.lcm.method import LocalConstraintMethod
 from needle_dolfinx.logs import log
 from needle_dolfinx.scene.motion_table import scene_table_motion
+from needle_dolfinx.scene.schema import AXISYMMETRIC
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics import registry
 from needle_dolfinx.physics.forms import has_residual_form
@@ -38,9 +44,9 @@ from needle_dolfinx.physics.friction import make_law
 from needle_dolfinx.physics.layered import (Layers, LayeredFrictionLaw, LayeredKelvinVoigt, cell_layers,
                                             layer_friction_params, layered_parameters)
 
-__all__ = ["simulation_parts", "block_geometry", "box_geometry", "build_mesh", "build_tissue", "build_dynamics",
-           "friction_law", "build_friction_law", "motion_phases", "scene_motion", "check_motion",
-           "layers_of", "needle_band", "interface_points"]
+__all__ = ["simulation_parts", "block_geometry", "box_geometry", "axisym_geometry", "build_mesh", "build_tissue",
+           "build_dynamics", "friction_law", "build_friction_law", "motion_phases", "scene_motion", "check_motion",
+           "layers_of", "needle_band", "interface_points", "tip_shape"]
 
 #: [layers] keys that neither layer the mesh nor the material.
 NOT_MATERIAL = ("names", "puncture_force", "cutting_force")
@@ -100,7 +106,29 @@ def interface_points(scene) -> tuple:
                  for f, d in zip(forces, lay.get("depths", [])) if f > 0)
 
 
-def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry:
+def axisym_geometry(scene, max_depth: float | None = None) -> AxisymGeometry:
+    """The axisymmetric block of a scene: radius mesh.width, the shaft line r = needle.radius
+    refined over 1.2 times the deepest depth (the phases': 1.2 speed t_insert).
+
+    Args:
+        scene: the scene.
+        max_depth: the deepest tip depth of the motion, m; None: the scene's phases.
+    """
+    ms, mo = scene["mesh"], scene["motion"]
+    path = 1.2 * (mo["speed"] * mo["t_insert"] if max_depth is None else max(max_depth, ms["h"]))
+    return AxisymGeometry(radius=ms["width"], height=ms["height"], needle_radius=scene["needle"]["radius"],
+                          h=ms["h"], h_path=ms["h_path"], path_depth=path)
+
+
+def tip_shape(scene) -> TipShape | None:
+    """The scene's needle.tip (None: flat, whose contact keeps the plain arithmetic)."""
+    nd = scene["needle"]
+    if nd["tip"] == "flat":
+        return None
+    return TipShape(nd["tip"], nd["tip_angle_deg"], nd["bevel_azimuth_deg"])
+
+
+def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry | CylinderGeometry:
     """The 3D box, its contact point, the refined needle path and the layers of a scene.
 
     Args:
@@ -117,6 +145,9 @@ def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry:
         travel = mo["speed"] * mo["t_insert"]
     else:
         travel = max(float(motion.max_depth) - min(float(motion.depth(0.0)), 0.0), ms["h"])
+    if ms["shape"] == "cylinder":
+        return CylinderGeometry(radius=ms["width"], height=ms["height"], h=ms["h"], h_path=ms["h_path"],
+                                theta_deg=nd["tilt_deg"], phi_deg=nd["azimuth_deg"], path_depth=1.2 * travel)
     return BoxGeometry(width=ms["width"], depth=ms["depth"], height=ms["height"],
                        x_contact=ms["x_contact"], y_contact=ms["y_contact"], h=ms["h"],
                        h_path=ms["h_path"], theta_deg=nd["tilt_deg"], phi_deg=nd["azimuth_deg"],
@@ -126,11 +157,15 @@ def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry:
                                                              or [])[1:]) if f > 0))
 
 
-def build_mesh(scene, geom: BlockGeometry | BoxGeometry, comm):
+def build_mesh(scene, geom: BlockGeometry | BoxGeometry | CylinderGeometry | AxisymGeometry, comm):
     """The tissue mesh: the layered block when the scene has [layers], else the plain one;
-    in 3D the box (layered or not)."""
+    in 3D the box (layered or not) or the cylinder; the axisymmetric half-plane."""
     if isinstance(geom, BoxGeometry):
         return build_tissue_box(geom, comm)
+    if isinstance(geom, CylinderGeometry):
+        return build_tissue_cylinder(geom, comm)
+    if isinstance(geom, AxisymGeometry):
+        return build_axisym_mesh(geom, comm)
     layers = layers_of(scene)
     if layers is None:
         return build_tissue_mesh(geom, comm)
@@ -205,16 +240,19 @@ def probe_block(band: NeedleBand, p: np.ndarray, h: float) -> int:
     return b
 
 
-def add_needle_forces(scene, lcm: LocalConstraintMethod, surface_y: float) -> None:
-    """[puncture] and [cutting] (with their per-layer values) on the LCM."""
+def add_needle_forces(scene, lcm: LocalConstraintMethod, surface_y: float,
+                      centre: np.ndarray | None = None) -> None:
+    """[puncture] and [cutting] (with their per-layer values) on the LCM, the tip's shape on
+    the footprints (centred at ``centre`` on the top surface; None: N_C)."""
     lay = scene.get("layers", {})
     f_p = lay.get("puncture_force") or [scene["puncture"]["force"]]
+    shape = tip_shape(scene)
     if f_p[0] > 0:
-        lcm.add_puncture(float(f_p[0]), surface_y)
+        lcm.add_puncture(float(f_p[0]), surface_y, shape=shape, centre=centre)
     if any(f > 0 for f in f_p[1:]):  # the interfaces': the tip indents each until its force
         ms = scene["mesh"]
         lcm.add_interface_puncture([float(f) for f in f_p[1:]], [float(d) for d in lay["depths"]],
-                                   ms["h_path"] if ms["h_path"] > 0 else ms["h"])
+                                   ms["h_path"] if ms["h_path"] > 0 else ms["h"], shape=shape)
     cut = lay.get("cutting_force")
     depths = lay.get("depths", []) if cut else []
     forces = cut or [scene["cutting"]["force"]]
@@ -227,7 +265,12 @@ def check_motion(scene, motion: Motion) -> None:
     ms, nd = scene["mesh"], scene["needle"]
     d = float(motion.max_depth)
     margin = max(ms["h"], 1e-9)
-    if ms["dim"] == 3:  # the deepest tip at least one element inside the box's sides and bottom
+    if ms["dim"] == AXISYMMETRIC:  # the deepest tip at least one element above the bottom
+        inside = ms["height"] - d >= margin
+    elif ms["dim"] == 3 and ms["shape"] == "cylinder":
+        tip = np.array([0.0, 0.0, ms["height"]]) + d * needle_axis(nd["tilt_deg"], nd["azimuth_deg"])
+        inside = bool(np.hypot(tip[0], tip[1]) <= ms["width"] - margin and tip[2] >= margin)
+    elif ms["dim"] == 3:  # the deepest tip at least one element inside the box's sides and bottom
         tip = (np.array([ms["x_contact"], ms["y_contact"], ms["height"]])
                + d * needle_axis(nd["tilt_deg"], nd["azimuth_deg"]))
         inside = bool(np.all(tip >= margin) and tip[0] <= ms["width"] - margin
@@ -258,13 +301,18 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
         log.warning(f"the JIT module {c.name}, claimed over {compat.STALE_JIT_S / 60:.0f} min ago and "
                     f"never built, marked failed (it compiles afresh)")
     ms, nd, tm, sv = scene["mesh"], scene["needle"], scene["time"], scene["solver"]
-    dim = ms["dim"]
+    axi = ms["dim"] == AXISYMMETRIC
+    dim = 2 if axi else ms["dim"]
     if motion is not None:
         check_motion(scene, motion)
     elif scene["motion"]["table"]:
         motion = scene_motion(scene)
-    geom: BlockGeometry | BoxGeometry
-    if dim == 2:
+    geom: BlockGeometry | BoxGeometry | CylinderGeometry | AxisymGeometry
+    if axi:  # TEMPORARY until the axisymmetric forms are merged
+        raise NotImplementedError("mesh.dim = 'axisymmetric' needs the axisymmetric tissue forms")
+    if axi:
+        geom = axisym_geometry(scene, None if motion is None else motion.max_depth)
+    elif dim == 2:
         geom = block_geometry(scene, None if motion is None else motion.max_depth)
     else:
         geom = box_geometry(scene, motion)
@@ -293,7 +341,7 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
         lcm.add_friction(law, implicit=scene["friction"]["implicit"])
     if scene["lcm"]["shaft_constraint"]:
         lcm.add_shaft_constraint()
-    add_needle_forces(scene, lcm, ms["height"])
+    add_needle_forces(scene, lcm, ms["height"], geom.axis_point if isinstance(geom, AxisymGeometry) else None)
     lcm.finalize()
     probe = scene["lcm"]["probe"]
     return dict(dyn=dyn, needle=needle, lcm=lcm, t_end=tm["t_end"], rest_tol=sv["rest_tol"],
