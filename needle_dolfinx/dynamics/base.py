@@ -25,7 +25,7 @@ dynamic run costs one factorization of the static operator, kept for later calls
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 import ufl
@@ -108,7 +108,9 @@ class Dynamics:
         tissue: the tissue forms.
         scheme: generalized-α parameters and Δt.
         fixed_blocks: blocks held fixed (the bottom), local indices.
-        bcs: the Dirichlet conditions (zero increments on the fixed blocks).
+        bcs: the Dirichlet conditions (zero increments on the fixed blocks and the held
+            components: ``held``, (component, local unrolled dofs) pairs with u_c = 0,
+            e.g. u_r on the axis of an axisymmetric model; they add nothing to ``reaction``).
         n_owned, bs: owned unrolled dofs, block size.
         loads: explicit load hooks, evaluated at t_{n+1-α_f}.
         lcm: the LCM hook solved with each step (:class:`LCMHook`), or None.
@@ -122,7 +124,7 @@ class Dynamics:
     """
 
     def __init__(self, V, tissue, fixed_facets: np.ndarray, scheme: GeneralizedAlpha,
-                 dx: ufl.Measure | None = None) -> None:
+                 dx: ufl.Measure | None = None, held: Sequence[tuple[int, np.ndarray]] = ()) -> None:
         self.V, self.tissue, self.scheme = V, tissue, scheme
         msh = V.mesh
         self.comm = msh.comm
@@ -137,6 +139,12 @@ class Dynamics:
         own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
         #: owned fixed dofs, by direction (all x, then all y): the bottom reaction sums them
         self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
+        #: owned dofs whose increments are zero: the fixed ones and the held components
+        self._zero_dofs = self._fixed_dofs
+        for comp, dofs in held:  # u_c = 0 on some dofs (the axis' u_r); not the bottom's reaction
+            dofs = np.asarray(dofs, dtype=np.int32)
+            self.bcs.append(fem.dirichletbc(compat.ScalarType(0.0), dofs, V.sub(int(comp))))
+            self._zero_dofs = np.union1d(self._zero_dofs, dofs[dofs < self.n_owned]).astype(self._fixed_dofs.dtype)
         self.f = np.zeros(self.u.x.array.size)
         self.f_con = np.zeros(self.n_owned)
         self.loads: list[LoadHook] = []
@@ -289,7 +297,7 @@ class Dynamics:
             out: the Function that receives the solution (ghosts updated).
             prefix: PETSc options prefix of the solver.
             kind: solver kind (None: the measured default).
-            zero: owned dofs whose right-hand side is zero.
+            zero: owned dofs whose right-hand side is zero (default: the fixed and held ones).
             key: keep the factorized operator under this name for later solves
                 (:meth:`_factorized`); None: a one-off, released after the solve.
             refactor: see :meth:`_factorized`.
@@ -298,7 +306,7 @@ class Dynamics:
         A, ksp, _ = self._factorized(name, form, prefix, kind, refactor=refactor)
         b = A.createVecRight()
         b.array[:] = rhs
-        b.array[self._fixed_dofs if zero is None else zero] = 0.0
+        b.array[self._zero_dofs if zero is None else zero] = 0.0
         ksp.solve(b, compat.petsc_vec(out))
         out.x.scatter_forward()
         b.destroy()

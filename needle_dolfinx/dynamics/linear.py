@@ -22,6 +22,7 @@ tests/test_dynamics_strategies.py):
 from __future__ import annotations
 
 import time
+from typing import Sequence
 
 import numpy as np
 import ufl
@@ -58,10 +59,13 @@ class TissueDynamics(Dynamics):
         dx: integration measure (default: the whole mesh).
         fused: take the fused fast path (default); False: the reference step, the same
             step to round-off, as the formulas read (see the module notes).
+        held: (component, local unrolled dofs) pairs held at zero (u_r on the axis of an
+            axisymmetric model), :class:`Dynamics`.
     """
 
     def __init__(self, V, tissue: TissueModel, fixed_facets: np.ndarray, scheme: GeneralizedAlpha,
-                 solver: str | None = None, dx: ufl.Measure | None = None, fused: bool = True) -> None:
+                 solver: str | None = None, dx: ufl.Measure | None = None, fused: bool = True,
+                 held: Sequence[tuple[int, np.ndarray]] = ()) -> None:
         if not tissue.linear:
             raise NotImplementedError("nonlinear tissue forms are not supported by TissueDynamics")
         msh = V.mesh
@@ -70,7 +74,7 @@ class TissueDynamics(Dynamics):
         # leaves the others in a collective that holds them (output.run's agreement)
         p, w = ufl.TrialFunction(V), ufl.TestFunction(V)
         ufl_forms = {"M": tissue.mass(p, w, dx), "C": tissue.damping(p, w, dx), "K": tissue.stiffness(p, w, dx)}
-        super().__init__(V, tissue, fixed_facets, scheme, dx)
+        super().__init__(V, tissue, fixed_facets, scheme, dx, held)
         self.forms = ufl_forms
         self.fused = fused
 
@@ -181,7 +185,7 @@ class TissueDynamics(Dynamics):
             self._prod["K"](x.x.array, Kx)
             return Kx - f
 
-        r = self._newton(residual, x, self.forms["K"], "static", "needle_static_", self._fixed_dofs, linear=True)
+        r = self._newton(residual, x, self.forms["K"], "static", "needle_static_", self._zero_dofs, linear=True)
         reaction = np.array([self._gsum(v) for v in self._by_direction(r[self._fixed_dofs])])
         u = x.x.array.copy()
         return StaticEquilibrium(t, u, u - self.u.x.array, r, reaction, list(self.history))
@@ -320,9 +324,9 @@ class TissueDynamics(Dynamics):
         if self._b_ready:
             if f_known.size:
                 b += f_known[:b.size]
-            b[self._fixed_dofs] = 0.0
+            b[self._zero_dofs] = 0.0
         else:
-            kernels.rhs(b, f_known, self._S, self._w_rhs, self._fixed_dofs)
+            kernels.rhs(b, f_known, self._S, self._w_rhs, self._zero_dofs)
         self._b_ready = False
         t1 = clock()
         t_local = self._solve_and_correct(u)
@@ -369,7 +373,7 @@ class TissueDynamics(Dynamics):
         prod["C"](x_c, Cx)
         b = self._b_arr
         b[:] = f[:n] - Mx - Cx - self.Ku
-        b[fixed] = 0.0
+        b[self._zero_dofs] = 0.0
         self._solve_and_correct(u)
         du = self.du.x.array
         v_new, a_new = s.update(du, v, a)

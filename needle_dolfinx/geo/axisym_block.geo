@@ -2,7 +2,7 @@
 // radius R, x = r (the axis is x = 0), y = z up. The needle's axis is the symmetry axis:
 // N_C, where it meets the top surface, is the vertex (0, H); the shaft's surface r = A
 // (the needle radius) meets the top at the vertex (A, H), where the Local Constraint
-// Method's line starts, with a finer size along it (the 2D block's path).
+// Method's line starts, with a finer size along it and under the footprint.
 // Open it in the gmsh GUI to inspect; needle_dolfinx.geometry.axisym_mesh sets the
 // parameters below through "-setnumber NAME VALUE".
 //
@@ -46,11 +46,12 @@ Physical Point("shaft", 6) = {4};
 
 If (h_path > 0)
   // The shaft line is a helper curve outside every physical group: it shapes the size
-  // field only and is not exported to DOLFINx.
+  // field only and is not exported to DOLFINx. The size is h_path near it and near the
+  // tip's footprint, the top between the axis and the shaft (line 4).
   Point(10) = {A, H - path_depth, 0, hc};
   Line(10) = {4, 10};
   Field[1] = Distance;
-  Field[1].EdgesList = {10};
+  Field[1].EdgesList = {4, 10};
   Field[1].NNodesByEdge = 400;
   Field[2] = Threshold;
   Field[2].IField = 1;

@@ -20,15 +20,16 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
+from dolfinx import fem
 from mpi4py import MPI
 
 from needle_dolfinx import compat
-from needle_dolfinx.dynamics import Dynamics, NonlinearDynamics, TissueDynamics
+from needle_dolfinx.dynamics import Dynamics, NonlinearDynamics, Prescribed, TissueDynamics
+from needle_dolfinx.geometry.axisym_mesh import TAGS as AXIS_TAGS, AxisymGeometry, build_axisym_mesh
 from needle_dolfinx.geometry.band import NeedleBand
 from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
 from needle_dolfinx.geometry.needle import Motion, MotionPhase, Needle, PhasedMotion, paper_motion
 from needle_dolfinx.geometry.regions import RegionChain
-from needle_dolfinx.geometry.axisym_mesh import AxisymGeometry, build_axisym_mesh
 from needle_dolfinx.geometry.tip_shape import TipShape
 from needle_dolfinx.geometry.tissue_box import (BoxGeometry, CylinderGeometry, build_tissue_box,
                                                 build_tissue_cylinder, needle_axis)
@@ -185,11 +186,20 @@ def build_tissue(scene, tissue_mesh):
     return registry.construct(cls, params)
 
 
-def build_dynamics(V, tissue, fixed_facets, scheme, solver=None) -> Dynamics:
-    """TissueDynamics for bilinear linear forms, NonlinearDynamics for residual forms."""
+def build_dynamics(V, tissue, fixed_facets, scheme, solver=None, held=()) -> Dynamics:
+    """TissueDynamics for bilinear linear forms, NonlinearDynamics for residual forms.
+
+    ``held``: (component, local dofs) pairs held at zero (u_r on the axisymmetric axis)."""
     if tissue.linear and not has_residual_form(tissue):
-        return TissueDynamics(V, tissue, fixed_facets, scheme, solver=solver)
-    return NonlinearDynamics(V, tissue, fixed_facets, scheme, solver=solver)
+        return TissueDynamics(V, tissue, fixed_facets, scheme, solver=solver, held=held)
+    return NonlinearDynamics(V, tissue, fixed_facets, scheme, solver=solver,
+                             prescribed=[Prescribed(c, np.asarray(d, dtype=np.int32), 0.0) for c, d in held])
+
+
+def axis_held(V, tissue_mesh) -> list[tuple[int, np.ndarray]]:
+    """u_r = 0 on the axis of the axisymmetric half-plane (its facets tagged "axis")."""
+    facets = tissue_mesh.facet_tags.find(AXIS_TAGS["axis"])
+    return [(0, np.asarray(fem.locate_dofs_topological(V.sub(0), 1, facets), dtype=np.int32))]
 
 
 def build_friction_law(scene, law, tissue_mesh, chain, make: Callable[[dict], object], band=None):
@@ -308,8 +318,6 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
     elif scene["motion"]["table"]:
         motion = scene_motion(scene)
     geom: BlockGeometry | BoxGeometry | CylinderGeometry | AxisymGeometry
-    if axi:  # TEMPORARY until the axisymmetric forms are merged
-        raise NotImplementedError("mesh.dim = 'axisymmetric' needs the axisymmetric tissue forms")
     if axi:
         geom = axisym_geometry(scene, None if motion is None else motion.max_depth)
     elif dim == 2:
@@ -321,7 +329,8 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
     tissue = build_tissue(scene, tissue_mesh)
     scheme = GeneralizedAlpha(tm["rho_inf"], tm["dt"])
     dyn = build_dynamics(V, tissue, tissue_mesh.facet_tags.find(TAGS["bottom"]), scheme,
-                         solver=None if sv["kind"] == "auto" else sv["kind"])
+                         solver=None if sv["kind"] == "auto" else sv["kind"],
+                         held=axis_held(V, tissue_mesh) if axi else ())
     motion = scene_motion(scene) if motion is None else motion
     if dim == 2:
         needle = Needle(origin=geom.contact_point, angle_deg=nd["angle_deg"], radius=nd["radius"],
