@@ -141,10 +141,13 @@ class Dynamics:
         self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
         #: owned dofs whose increments are zero: the fixed ones and the held components
         self._zero_dofs = self._fixed_dofs
+        #: local unrolled dofs of the held components (owned and ghosts)
+        self.held_dofs = np.zeros(0, dtype=np.int32)
         for comp, dofs in held:  # u_c = 0 on some dofs (the axis' u_r); not the bottom's reaction
             dofs = np.asarray(dofs, dtype=np.int32)
             self.bcs.append(fem.dirichletbc(compat.ScalarType(0.0), dofs, V.sub(int(comp))))
             self._zero_dofs = np.union1d(self._zero_dofs, dofs[dofs < self.n_owned]).astype(self._fixed_dofs.dtype)
+            self.held_dofs = np.union1d(self.held_dofs, dofs).astype(np.int32)
         self.f = np.zeros(self.u.x.array.size)
         self.f_con = np.zeros(self.n_owned)
         self.loads: list[LoadHook] = []

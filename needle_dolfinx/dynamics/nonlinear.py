@@ -188,6 +188,7 @@ class NonlinearDynamics(Dynamics):
         self.prescribed = list(prescribed)
         for p in self.prescribed:
             self.bcs.append(fem.dirichletbc(S(0.0), p.dofs, V.sub(p.component)))
+            self.held_dofs = np.union1d(self.held_dofs, p.dofs).astype(np.int32)  # the LCM leaves them
         own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
         self._bottom = [self.bs * own + k for k in range(self.bs)]
         constrained = [self.bs * own + k for k in range(self.bs)]

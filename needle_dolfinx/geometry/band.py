@@ -183,8 +183,10 @@ class NeedleBand:
             vals = np.concatenate(self.comm.allgather(vals))
         return vals if self._cell_order is None else vals[self._cell_order]
 
-    def fixed_dofs(self, fixed_local_blocks: np.ndarray) -> np.ndarray:
-        """Band dofs of the band blocks that are fixed (Dirichlet), known everywhere."""
+    def fixed_dofs(self, fixed_local_blocks: np.ndarray, held_local_dofs: np.ndarray | None = None) -> np.ndarray:
+        """Band dofs that are fixed (Dirichlet), known everywhere: every component of the
+        fixed blocks, and the held local unrolled dofs (one component of a block, e.g. u_r
+        on the axis)."""
         mark = np.zeros(self.num_blocks)
         is_fixed = np.zeros(self.n_owned_blocks + 1, dtype=bool)
         own_fixed = fixed_local_blocks[fixed_local_blocks < self.n_owned_blocks]
@@ -193,4 +195,16 @@ class NeedleBand:
         if self.comm.size > 1:
             self.comm.Allreduce(MPI.IN_PLACE, mark, op=MPI.MAX)
         b = np.flatnonzero(mark > 0)
-        return np.concatenate([self.dim * b + d for d in range(self.dim)])
+        out = np.concatenate([self.dim * b + d for d in range(self.dim)])
+        if held_local_dofs is None or len(held_local_dofs) == 0:
+            return out
+        dim = self.dim
+        held = np.asarray(held_local_dofs, dtype=np.int64)
+        is_held = np.zeros(dim * (self.n_owned_blocks + 1), dtype=bool)
+        is_held[held[held < dim * self.n_owned_blocks]] = True
+        dmark = np.zeros(dim * self.num_blocks)
+        for d in range(dim):
+            dmark[dim * self._own_band + d] = is_held[dim * self._own_local + d]
+        if self.comm.size > 1:
+            self.comm.Allreduce(MPI.IN_PLACE, dmark, op=MPI.MAX)
+        return np.union1d(out, np.flatnonzero(dmark > 0))

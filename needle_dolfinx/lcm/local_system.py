@@ -240,7 +240,7 @@ class LocalSystem:
 
     Args:
         dyn: the tissue dynamics (its ``ksp``, ``halves``, ``scheme``, ``fixed_blocks``,
-            ``n_owned``, ``t``).
+            ``held_dofs``, ``n_owned``, ``t``).
         band: the needle band; ``state`` holds the band arrays u, v, a at t_n.
         state: refreshed by the simulation at the start of every step.
         shaft: the shaft-constraint rows (band dofs), or None.
@@ -274,7 +274,7 @@ class LocalSystem:
         self._dim = dim = band.dim
         self._ge, self._ce = G_ENTRIES[dim], C_ENTRIES[dim]
         fixed = np.zeros(dim * band.num_blocks, dtype=bool)
-        fixed[band.fixed_dofs(dyn.fixed_blocks)] = True
+        fixed[band.fixed_dofs(dyn.fixed_blocks, dyn.held_dofs)] = True
         self._fixed = fixed
         self.mu = np.zeros(0)
         self.iterations = 0

@@ -91,7 +91,7 @@ class LocalConstraintMethod:
         """Hold the points where the needle crosses the mesh edges (2D) or faces (3D) on its
         line (eq. 6; in 3D in both normal directions of the axis)."""
         self._open("add_shaft_constraint")
-        fixed = self.band.fixed_dofs(self.dyn.fixed_blocks)
+        fixed = self.band.fixed_dofs(self.dyn.fixed_blocks, self.dyn.held_dofs)
         self.shaft = ShaftConstraint(self.needle.normals, self.needle.origin, self.band.X, fixed)
         return self.shaft
 
