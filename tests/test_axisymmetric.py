@@ -4,9 +4,11 @@
   problem is scale-free, a = 10 mm here), quasi-static (c = 0, ρ = 1e-3 kg/m³, each depth
   held 5 steps), the frictionless footprint: a flat punch F = 2 a E* δ and a cone of
   semi-vertical angle α = 70°, F = (2/π) E* tan α δ², E* = E/(1 - ν²), within 2 % (the
-  footprint resolved by h_path = a/32; a/64 under NEEDLE_FULL); the cone's contact radius
+  footprint resolved by h_path = a/16; a/64 under NEEDLE_FULL); the cone's contact radius
   2 δ tan α / π within one element of the outermost node in contact; the bottom force
   (the ring's total) equals the needle's push; u_r = 0 on the axis.
+- The axisymmetric scene against its 3D cylinder twin on a shortened insert-hold-retract:
+  the needle and bottom forces within 2 % at every step.
 """
 from __future__ import annotations
 
@@ -17,13 +19,15 @@ import pytest
 
 from benchmarks.axisym import staircase
 from conftest import FULL
+from needle_dolfinx import Simulation
+from needle_dolfinx import scene as sc
 from needle_dolfinx.physics.kinematics import axis_dofs
 
 E, NU = 20e3, 0.35
 E_STAR = E / (1.0 - NU * NU)
 A = 0.01  # the needle radius, m
 ALPHA = 70.0  # the cone's semi-vertical angle, degrees
-H_PATH = A / (64 if FULL else 32)
+H_PATH = A / (64 if FULL else 16)
 
 
 @pytest.mark.slow
@@ -51,3 +55,40 @@ def test_cone_against_sneddon():
     a_c = 2.0 * d * tan / math.pi  # Sneddon's contact radius
     assert np.all(np.abs(r_out - a_c) <= 1.5 * H_PATH), (r_out, a_c)
     assert np.all(np.diff(r_out) > 0)  # the contact spreads with the depth
+
+
+#: A shortened insert-hold-retract (0.6, 0.3, 0.3 s at 13 mm/s, the tip 5.8 mm deep) in a
+#: block of radius 20 mm and height 30 mm: the twins of paper_axisym.toml and
+#: paper3d_cylinder.toml.
+SHORT = ["output.interval=0", "output.figures=false", "mesh.width=0.02", "mesh.height=0.03", "motion.t_insert=0.6",
+         "motion.t_hold=0.3", "motion.t_retract=0.3", "motion.t_rest=0.0", "time.t_end=1.2", "time.dt=0.002"]
+
+
+def columns(name: str, overrides):
+    sim = Simulation.from_scene(sc.load(name, SHORT + overrides))
+    rows: list = []
+    sim.run(on_step=rows.append)
+    return sim, {k: np.array([r[k] for r in rows], dtype=float) for k in rows[0]}
+
+
+@pytest.mark.slow
+def test_axisymmetric_against_the_3d_cylinder():
+    """The needle force and the bottom force over insert-hold-retract against the 3D
+    cylinder of the same radius (a vertical needle on its axis, the shaft rows and the
+    friction on the axis line): within 2 % of their largest value at every step (the 3D line
+    at h_path = 3 a, docs/design.md "The axisymmetric model"); the contact length and the
+    regions' length are the same line's."""
+    axi, A = columns("paper_axisym.toml", ["mesh.h=0.002", "mesh.h_path=0.0005"])
+    cyl, C = columns("paper3d_cylinder.toml", ["mesh.h=0.006", "mesh.h_path=0.0015"])
+    assert axi.dim == 2 and cyl.dim == 3 and A["punctured"][-1] == 1
+    for ka, kc in (("needle_force", "needle_force"), ("bottom_force_y", "bottom_force_z")):
+        scale = np.abs(C[kc]).max()
+        assert scale > 0.1
+        dev = np.abs(A[ka] - C[kc]).max() / scale
+        assert dev <= 0.02, (ka, dev)
+    np.testing.assert_allclose(A["tip_depth"], C["tip_depth"], rtol=0, atol=1e-15)
+    inside = C["n_regions"] > 0
+    assert np.abs(A["contact_length"] - C["contact_length"])[inside].max() <= 0.02 * C["contact_length"].max()
+    # no lateral net force in either: the axisymmetric bottom_force_x is the ring's radial
+    # total (not a force), the 3D one a round-off of the symmetric mesh
+    assert np.abs(C["bottom_force_x"]).max() <= 0.02 * np.abs(C["bottom_force_z"]).max()

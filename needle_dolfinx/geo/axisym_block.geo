@@ -2,7 +2,8 @@
 // radius R, x = r (the axis is x = 0), y = z up. The needle's axis is the symmetry axis:
 // N_C, where it meets the top surface, is the vertex (0, H); the shaft's surface r = A
 // (the needle radius) meets the top at the vertex (A, H), where the Local Constraint
-// Method's line starts, with a finer size along it and under the footprint.
+// Method's line starts; the line r = A is a curve of the mesh, refined along it and under
+// the footprint, graded towards (A, H).
 // Open it in the gmsh GUI to inspect; needle_dolfinx.geometry.axisym_mesh sets the
 // parameters below through "-setnumber NAME VALUE".
 //
@@ -45,11 +46,13 @@ Physical Point("N_C", 5) = {5};
 Physical Point("shaft", 6) = {4};
 
 If (h_path > 0)
-  // The shaft line is a helper curve outside every physical group: it shapes the size
-  // field only and is not exported to DOLFINx. The size is h_path near it and near the
-  // tip's footprint, the top between the axis and the shaft (line 4).
+  // The shaft line r = A is a curve of the mesh (embedded, outside every physical group):
+  // the elements meet along it, so the kink of u_z across the friction's traction is
+  // resolved. The size is h_path near it and near the tip's footprint (the top between the
+  // axis and the shaft, line 4).
   Point(10) = {A, H - path_depth, 0, hc};
   Line(10) = {4, 10};
+  Curve{10} In Surface{1};
   Field[1] = Distance;
   Field[1].EdgesList = {4, 10};
   Field[1].NNodesByEdge = 400;
@@ -59,7 +62,19 @@ If (h_path > 0)
   Field[2].LcMax = h;
   Field[2].DistMin = path_width;
   Field[2].DistMax = 2 * path_width + 4 * h;
-  Background Field = 2;
+  // Graded to h_path / 8 at the shaft's top, where the friction's traction meets the free
+  // surface (and the footprint's edge): the surface's drag there sets the contact length.
+  Field[3] = Distance;
+  Field[3].PointsList = {4};
+  Field[4] = Threshold;
+  Field[4].IField = 3;
+  Field[4].LcMin = h_path / 8;
+  Field[4].LcMax = h;
+  Field[4].DistMin = 0;
+  Field[4].DistMax = 8 * h;
+  Field[5] = Min;
+  Field[5].FieldsList = {2, 4};
+  Background Field = 5;
   Mesh.CharacteristicLengthExtendFromBoundary = 0;
 EndIf
 Mesh.CharacteristicLengthMax = h;
