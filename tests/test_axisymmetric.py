@@ -92,3 +92,26 @@ def test_axisymmetric_against_the_3d_cylinder():
     # no lateral net force in either: the axisymmetric bottom_force_x is the ring's radial
     # total (not a force), the 3D one a round-off of the symmetric mesh
     assert np.abs(C["bottom_force_x"]).max() <= 0.02 * np.abs(C["bottom_force_z"]).max()
+
+
+#: (mesh.h, mesh.h_path) halved together: the far field is not left behind (with mesh.h
+#: fixed its error is a floor the path's refinement meets, docs/design.md).
+MESHES = [(4e-3, 1e-3), (2e-3, 0.5e-3), (1e-3, 0.25e-3)] + ([(0.5e-3, 0.125e-3)] if FULL else [])
+
+
+@pytest.mark.slow
+def test_needle_force_converges_with_the_mesh():
+    """The needle force of the shortened scene at t = 0.3 s (inserting), 0.75 s (held), 0.9
+    and 1.05 s (retracting) on meshes halved two times (three under NEEDLE_FULL): the changes
+    shrink at an observed order >= 1 (in the mean over the four times with two changes; at
+    each time with three) and the last one is <= 0.5 %."""
+    times = (0.3, 0.75, 0.9, 1.05)
+    F = []
+    for h, hp in MESHES:
+        _, R = columns("paper_axisym.toml", [f"mesh.h={h}", f"mesh.h_path={hp}"])
+        F.append([R["needle_force"][int(round(t / 0.002)) - 1] for t in times])
+    F = np.array(F)
+    change = np.abs(np.diff(F, axis=0))
+    assert np.all(change[-1] <= 0.005 * np.abs(F[-1])), change[-1] / np.abs(F[-1])
+    orders = np.log2(change[:-1] / change[1:])
+    assert (orders[-1] >= 1.0).all() if FULL else orders[-1].mean() >= 1.0, orders

@@ -223,6 +223,7 @@ class FootprintContact:
     Attributes:
         lift: z_i, the tip surface's height above the apex at each footprint node, m
             (zeros for a flat tip).
+        shaped: whether the tip is not flat (a flat tip skips the heights' arithmetic).
         engaged: whether the contact rows are in the local system this step.
         punctured: whether the tip has punctured the surface.
         lam: the contact forces of the last step per footprint node, N along n.
@@ -238,8 +239,10 @@ class FootprintContact:
         self.puncture_force = float(puncture_force)
         self.dim = dim = int(np.asarray(X).shape[1])
         c = needle.origin if centre is None else np.asarray(centre, dtype=float)
-        self.lift = (np.zeros(len(self.blocks)) if shape is None
-                     else shape.heights(np.asarray(X)[self.blocks], c, needle.n, needle.radius))
+        self.shaped = shape is not None and shape.kind != "flat"
+        self.lift = np.zeros(len(self.blocks))
+        if shape is not None and self.shaped:
+            self.lift = shape.heights(np.asarray(X)[self.blocks], c, needle.n, needle.radius)
         self.dofs = (dim * self.blocks[:, None] + np.arange(dim)).ravel()  # (k*dim,)
         #: G as values on ``dofs``: node i's row is n on its dofs
         self.values = np.tile(needle.n, len(self.blocks))
@@ -270,7 +273,7 @@ class FootprintContact:
         if self.punctured:
             new = False
         else:
-            s = self.axial(u) + self.lift
+            s = self.axial(u) + self.lift if self.shaped else self.axial(u)
             reach = 2.0 * dt * abs(self.needle.speed(t1))
             if v is not None:
                 reach += 2.0 * dt * float(np.abs(v.reshape(-1, self.dim)[self.blocks] @ self.needle.n).max())
@@ -287,7 +290,8 @@ class FootprintContact:
 
     def gaps(self, u: np.ndarray, du_T: np.ndarray, t1: float) -> np.ndarray:
         """g_0 = (X_i + u_i + Δu_i - o)·n - (d(t1) - z_i), with Δu on ``dofs`` (du_T), (k,)."""
-        return self.axial(u) + du_T.reshape(-1, self.dim) @ self.needle.n - self.targets(t1)
+        g = self.axial(u) + du_T.reshape(-1, self.dim) @ self.needle.n - self.needle.depth(t1)
+        return g + self.lift if self.shaped else g
 
     def end_step(self, step: int) -> bool:
         """After a step: puncture if the contact force reached the puncture force.
