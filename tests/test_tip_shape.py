@@ -75,37 +75,37 @@ def test_scene_keys_are_checked():
 
 
 def dirichlet_reaction(sim, targets: dict) -> float:
-    """The axial reaction of the nodes held at u_y = -target (vertical needle, n = -y),
-    bottom fixed, in a plain DOLFINx static solve on the simulation's 2D mesh."""
+    """The axial reaction of the nodes held at u_y = -target (2D) or u_z = -target (3D)
+    (a vertical needle, n = -e_y or -e_z), bottom fixed, in a plain DOLFINx static solve on
+    the simulation's mesh (2D with the thickness and the plane's Lamé pair)."""
     msh = sim.tissue_mesh.mesh
+    dim = msh.topology.dim
     t = sim.scene["tissue"]
-    lam, mu = lame_pair(t["E"], t["nu"], t["plane"])
+    lam, mu = lame_pair(t["E"], t["nu"], t["plane"]) if dim == 2 else lame_pair(t["E"], t["nu"])
+    th = t["thickness"] if dim == 2 else 1.0
 
     def sigma(w):
         g = ufl.grad(w)
-        return lam * ufl.tr(g) * ufl.Identity(2) + mu * (g + g.T)
+        return lam * ufl.tr(g) * ufl.Identity(dim) + mu * (g + g.T)
 
     V = fem.VectorFunctionSpace(msh, ("Lagrange", 1))
     bottom = sim.tissue_mesh.facet_tags.find(TAGS["bottom"])
-    zero = np.zeros(2, dtype=PETSc.ScalarType)
-    bcs = [fem.dirichletbc(zero, fem.locate_dofs_topological(V, 1, bottom), V)]
-    ydofs_all = []
+    zero = np.zeros(dim, dtype=PETSc.ScalarType)
+    bcs = [fem.dirichletbc(zero, fem.locate_dofs_topological(V, dim - 1, bottom), V)]
+    held = []
     for p, value in targets.items():
-        verts = dmesh.locate_entities(msh, 0, lambda x, p=p: np.isclose(x[0], p[0], atol=1e-10)
-                                      & np.isclose(x[1], p[1], atol=1e-10))
-        yd = fem.locate_dofs_topological(V.sub(1), 0, verts)
-        assert len(yd) == 1
-        bcs.append(fem.dirichletbc(PETSc.ScalarType(-value), yd, V.sub(1)))
-        ydofs_all.append(yd)
+        verts = dmesh.locate_entities(msh, 0, lambda x, p=p: np.all(np.isclose(x[:dim].T, p, atol=1e-10), axis=1))
+        d = fem.locate_dofs_topological(V.sub(dim - 1), 0, verts)
+        assert len(d) == 1
+        bcs.append(fem.dirichletbc(PETSc.ScalarType(-value), d, V.sub(dim - 1)))
+        held.append(d)
     u, w = ufl.TrialFunction(V), ufl.TestFunction(V)
     uh = fem.Function(V)
-    th = t["thickness"]
     solve_linear(th * ufl.inner(sigma(u), ufl.sym(ufl.grad(w))) * ufl.dx,
                  ufl.inner(fem.Constant(msh, zero), w) * ufl.dx, bcs, uh)
     r = fem.petsc.assemble_vector(fem.form(th * ufl.inner(sigma(uh), ufl.sym(ufl.grad(w))) * ufl.dx))
     r.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    yd = np.concatenate(ydofs_all)
-    return -float(r.array[yd].sum())
+    return -float(r.array[np.concatenate(held)].sum())
 
 
 @functools.lru_cache(maxsize=None)
@@ -148,36 +148,6 @@ def test_shaped_tip_against_a_dirichlet_solve(shape, z):
     assert f[-1] < 0.9 * flat_force()
 
 
-def dirichlet_reaction_3d(sim, targets: dict) -> float:
-    """As :func:`dirichlet_reaction` on the 3D box: the nodes held at u_z = -target."""
-    msh = sim.tissue_mesh.mesh
-    t = sim.scene["tissue"]
-    lam, mu = lame_pair(t["E"], t["nu"])
-
-    def sigma(w):
-        g = ufl.grad(w)
-        return lam * ufl.tr(g) * ufl.Identity(3) + mu * (g + g.T)
-
-    V = fem.VectorFunctionSpace(msh, ("Lagrange", 1))
-    zero = np.zeros(3, dtype=PETSc.ScalarType)
-    bottom = sim.tissue_mesh.facet_tags.find(TAGS["bottom"])
-    bcs = [fem.dirichletbc(zero, fem.locate_dofs_topological(V, 2, bottom), V)]
-    zd_all = []
-    for p, value in targets.items():
-        verts = dmesh.locate_entities(msh, 0, lambda x, p=p: np.all(np.isclose(x.T, p, atol=1e-10), axis=1))
-        zd = fem.locate_dofs_topological(V.sub(2), 0, verts)
-        assert len(zd) == 1
-        bcs.append(fem.dirichletbc(PETSc.ScalarType(-value), zd, V.sub(2)))
-        zd_all.append(zd)
-    u, w = ufl.TrialFunction(V), ufl.TestFunction(V)
-    uh = fem.Function(V)
-    solve_linear(ufl.inner(sigma(u), ufl.sym(ufl.grad(w))) * ufl.dx,
-                 ufl.inner(fem.Constant(msh, zero), w) * ufl.dx, bcs, uh)
-    r = fem.petsc.assemble_vector(fem.form(ufl.inner(sigma(uh), ufl.sym(ufl.grad(w))) * ufl.dx))
-    r.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    return -float(r.array[np.concatenate(zd_all)].sum())
-
-
 @pytest.mark.slow
 def test_3d_bevel_against_a_dirichlet_solve():
     """A 3 mm bevel of 85° with its apex at azimuth 30°, 0.4 mm into the top face of
@@ -205,6 +175,6 @@ def test_3d_bevel_against_a_dirichlet_solve():
     assert 2 <= touching.sum() < len(ct.blocks), ct.lam
     assert (lat[touching] @ e_b).mean() > (lat[~touching] @ e_b).mean() + 1e-3  # the apex's side
     assert gap.min() >= -1e-12 and np.abs(gap[touching]).max() <= 1e-12, gap
-    ref = dirichlet_reaction_3d(sim, {tuple(X[i]): d - zi[i] for i in np.flatnonzero(touching)})
+    ref = dirichlet_reaction(sim, {tuple(X[i]): d - zi[i] for i in np.flatnonzero(touching)})
     assert abs(f - ref) <= 1e-8 * abs(ref), (f, ref)
     assert abs(f - rows[-1]["bottom_force_z"]) <= 1e-6 * abs(f)

@@ -52,6 +52,17 @@ def needle_axis(theta_deg: float, phi_deg: float) -> np.ndarray:
     return np.array([math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), -math.cos(th)])
 
 
+def _check_sizes(sizes, h: float, h_path: float, theta_deg: float) -> None:
+    """Raise ValueError unless the (name, value) sizes are > 0, 0 <= h_path <= h and 0 <= θ < 90°."""
+    for name, value in sizes:
+        if not value > 0.0:
+            raise ValueError(f"{name} = {value} must be > 0 m")
+    if h_path < 0.0 or h_path > h:
+        raise ValueError(f"h_path = {h_path} must lie in [0, h = {h}] m")
+    if not 0.0 <= theta_deg < 90.0:
+        raise ValueError(f"theta_deg = {theta_deg} must lie in [0, 90) degrees")
+
+
 @dataclass(frozen=True)
 class BoxGeometry:
     """Parameters of the 3D tissue box (SI units).
@@ -90,14 +101,8 @@ class BoxGeometry:
     points: tuple = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
-        for name, value in (("width", self.width), ("depth", self.depth), ("height", self.height),
-                            ("h", self.h)):
-            if not value > 0.0:
-                raise ValueError(f"{name} = {value} must be > 0 m")
-        if self.h_path < 0.0 or self.h_path > self.h:
-            raise ValueError(f"h_path = {self.h_path} must lie in [0, h = {self.h}] m")
-        if not 0.0 <= self.theta_deg < 90.0:
-            raise ValueError(f"theta_deg = {self.theta_deg} must lie in [0, 90) degrees")
+        _check_sizes((("width", self.width), ("depth", self.depth), ("height", self.height), ("h", self.h)),
+                     self.h, self.h_path, self.theta_deg)
         if not (0.0 < self.xc < self.width and 0.0 < self.yc < self.depth):
             raise ValueError(f"N_C = ({self.xc}, {self.yc}) must lie inside the top face")
         object.__setattr__(self, "depths", check_depths(self.depths, self.height))
@@ -220,13 +225,8 @@ class CylinderGeometry:
     depths: tuple = ()
 
     def __post_init__(self) -> None:
-        for name, value in (("radius", self.radius), ("height", self.height), ("h", self.h)):
-            if not value > 0.0:
-                raise ValueError(f"{name} = {value} must be > 0 m")
-        if self.h_path < 0.0 or self.h_path > self.h:
-            raise ValueError(f"h_path = {self.h_path} must lie in [0, h = {self.h}] m")
-        if not 0.0 <= self.theta_deg < 90.0:
-            raise ValueError(f"theta_deg = {self.theta_deg} must lie in [0, 90) degrees")
+        _check_sizes((("radius", self.radius), ("height", self.height), ("h", self.h)), self.h, self.h_path,
+                     self.theta_deg)
 
     @property
     def contact_point(self) -> np.ndarray:
