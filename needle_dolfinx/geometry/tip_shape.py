@@ -1,18 +1,7 @@
 """The shape of a blunt needle's tip: the height of its surface above the apex over the footprint.
 
-The footprint contact before puncture (:mod:`needle_dolfinx.lcm.needle_force`) holds each
-surface node i under the tip at the tip's surface, d(t) - z(l_i) along the axis n, with
-l_i the node's lateral offset from the axis (its reference position less the footprint's
-centre c, projected on the plane normal to n) and z >= 0 the surface's height above the
-apex at that offset, over |l| <= r (the needle radius):
-
-- ``flat``: z = 0, a flat punch of radius r;
-- ``cone``: z = |l| / tan α, the apex on the axis, α the semi-vertical angle (between the
-  axis and the surface; in 2D a wedge);
-- ``bevel``: z = (r - l·e_b) / tan β, a plane through the apex at the footprint's edge
-  l = r e_b, β the angle between the axis and the plane; e_b is the unit direction normal
-  to n of the azimuth φ_b from +x towards +y (2D: the normal n rotated by +90° for
-  φ_b = 0, its opposite for φ_b = 180).
+z(l) >= 0 at the lateral offset l from the axis: flat z = 0, cone z = |l| / tan α, bevel
+z = (r - l·e_b) / tan β. More in docs/design.md, "Module notes", `needle_dolfinx.geometry.tip_shape`.
 """
 from __future__ import annotations
 

@@ -1,51 +1,8 @@
 """Strain-stiffening hyperelastic tissue (one-term Ogden, Veronda-Westmann) with Prony viscoelasticity.
 
-Soft tissue stiffens with strain and relaxes (quasi-linear viscoelasticity). These forms
-split the stored energy into a volumetric and an isochoric part (C̄ = J^{-2/3} C, C = FᵀF,
-J = det F; Flory's split, as FEBio's uncoupled materials):
-
-    Ψ(C) = U(J) + Ψ_iso(C̄),   U(J) = κ/2 (ln J)²,                                 (H1)
-    Ogden:            Ψ_iso = 2μ/α² (λ̄_1^α + λ̄_2^α + λ̄_3^α - 3),                   (H2)
-    Veronda-Westmann: Ψ_iso = μ/c₂ (e^{c₂(Ī_1 - 3)} - 1) - μ/2 (Ī_2 - 3),            (H3)
-
-with λ̄_a² the eigenvalues of C̄, Ī_1 = tr C̄, Ī_2 = ½(Ī_1² - tr C̄²), and μ, κ the shear and
-bulk moduli of (E, ν) (eq. 3: μ = E/(2(1 + ν)), κ = E/(3(1 - 2ν))), so that the
-small-strain limit is linear elasticity with the paper's (E, ν) for any α ≠ 0 or c₂ > 0
-(α = 2 is the decoupled neo-Hookean solid; larger α or c₂ stiffen sooner).
-
-**Prony viscoelasticity** (Simo 1987; Holzapfel, *Nonlinear Solid Mechanics*, §6.10), on
-the isochoric part: with S_iso = 2 ∂Ψ_iso(C̄)/∂C and one internal stress Q_i per term,
-
-    S = J U'(J) C⁻¹ + S_iso + Σ_i Q_i,   Q̇_i + Q_i/τ_i = g_i Ṡ_iso,                 (H4)
-
-so a step stretch relaxes as S_iso (1 + Σ g_i e^{-t/τ_i}) towards the long-time response of
-(H1) (the relaxation function of FEBio's viscoelastic materials with g_0 = 1; E, ν are the
-long-time moduli, as in the Zener form). Integrated exactly for S_iso linear in time over
-the step (as the Zener form's (Z5)), x_i = Δt/τ_i, γ_i = (1 - e^{-x_i})/x_i:
-
-    Q_{i,n+1} = e^{-x_i} Q_{i,n} + g_i γ_i (S_iso,n+1 - S_iso,n).                      (H5)
-
-The generalized-α balance takes P_{n+1-α_f} = (1 - α_f) P_{n+1} + α_f P_n (P = F S), the
-state at t_n (P_n, S_iso,n, Q_{i,n}) kept in the form's internal variables (DG0 for P1 in
-the planar and 3D settings, quadrature points otherwise,
-:class:`~needle_dolfinx.physics.kinematics.InternalSpace`) and updated by :meth:`commit`.
-"static" mode is the fully relaxed response (Q_i = 0). The Jacobian is UFL's derivative.
-
-**Principal stretches** (H2) without an eigen-solver: the eigenvalues of the deviator
-D = C̄ - (Ī_1/3) I are the roots of d³ - J₂ d - J₃ = 0 (J₂ = ½ tr D², J₃ = det D), written
-in the trigonometric form d_k = 2p cos(θ - 2πk/3), p² = J₂/3, cos 3θ = J₃/(2p³). Their
-derivatives are singular where two coincide (at C̄ = I, under uniaxial stress), though the
-symmetric sum in (H2) is smooth there. In 3D the form therefore uses J₂ + 3ε² in place of
-J₂: the d_k are then the exact roots of d³ - (J₂ + 3ε²) d - J₃, whose symmetric functions
-are those of the true roots at J₂ shifted by 3ε² (ε = 1e-5: an isotropic energy, stress-free
-at C̄ = I; stresses change by a relative O(ε²) ≈ 1e-10 and the stretches stay apart by
-≥ ε, so their derivatives are finite). In plane strain and axisymmetric C̄ is block
-diagonal: the out-of-plane (hoop) entry is an eigenvalue and the in-plane pair's sum is a
-smooth function of its squared half-gap q, summed by its series where q is small
-(:func:`_power_sum`), exact to rounding.
-
-Plane stress is not offered. Settings: plane strain (F_33 = 1), axisymmetric, 3D
-(:mod:`needle_dolfinx.physics.kinematics`).
+Ψ = κ/2 (ln J)² + Ψ_iso(C̄) (H1), Ogden (H2), Veronda-Westmann (H3), μ and κ of (E, ν);
+Prony stresses on the isochoric part (H4), integrated by (H5). More in docs/design.md,
+"Module notes", `needle_dolfinx.physics.hyperelastic`.
 """
 from __future__ import annotations
 
