@@ -90,6 +90,8 @@ def test_cylinder():
 
 @pytest.mark.parametrize("over, key", [
     (["needle.angle_deg=80"], "needle.angle_deg"),
+    (["needle.angle_deg=100"], "needle.angle_deg"),
+    (["needle.tilt_deg=10"], "needle.tilt_deg"),
     (["needle.tip=bevel"], "needle.tip"),
     (["layers.depths=[0.01]"], "layers.depths"),
     (["needle.radius=0.039"], "needle.radius"),

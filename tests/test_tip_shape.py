@@ -3,12 +3,14 @@
 - The heights z(l) of the tip surface above the apex against the formulas written out here:
   a 2D wedge and a bevel on either side, a 3D cone and a bevel at an azimuth, on a tilted
   axis too.
-- A cone (2D wedge, 80°) and a bevel (2D, the apex on the -x side; 3D at azimuth 30°) held
-  quasi-statically in the surface: the needle force equals the reaction of a plain DOLFINx
-  static solve with each node in contact prescribed at the tip surface over it,
-  u_y = -(d - z_i), to 1e-8; every footprint node is at or above the tip surface (Signorini,
-  1e-12 m) with a pushing force where it touches; more than one node and fewer than all
-  touch, and the force differs from a flat tip's.
+- A cone (2D wedge, 80°) and a bevel (2D, the apex on the -x side; 3D at azimuths 30° and
+  -120° on a 40 x 36 x 32 mm box, N_C off its centre) held quasi-statically in the surface:
+  the contact forces equal a plain static KKT solve's with each node in contact held on the
+  tip's surface (the wedge along n, u_y = -(d - z_i); the bevel on its face's plane along its
+  normal ν) to 1e-7; every footprint node is at or above the surface (Signorini, 1e-12 m)
+  with a pushing force where it touches; more than one node and fewer than all touch. The
+  bevel pushes the needle towards its apex, |F_lat| / F_axial = cot β; a cone gives no
+  lateral force (<= 1e-9 of the axial).
 """
 from __future__ import annotations
 
@@ -18,11 +20,10 @@ import math
 import numpy as np
 import pytest
 import ufl
-from petsc4py import PETSc
 
-from dolfinx import fem, mesh as dmesh
+from dolfinx import fem
 
-from conftest import lame_pair, solve_linear
+from conftest import lame_pair
 from needle_dolfinx import Simulation, TableMotion
 from needle_dolfinx import scene as sc
 from needle_dolfinx.geometry.tip_shape import TipShape
@@ -74,38 +75,38 @@ def test_scene_keys_are_checked():
     assert sc.load(None, ["mesh.dim=3", "needle.tip=bevel", "needle.bevel_azimuth_deg=45"])
 
 
-def dirichlet_reaction(sim, targets: dict) -> float:
-    """The axial reaction of the nodes held at u_y = -target (2D) or u_z = -target (3D)
-    (a vertical needle, n = -e_y or -e_z), bottom fixed, in a plain DOLFINx static solve on
-    the simulation's mesh (2D with the thickness and the plane's Lamé pair)."""
+def held_reaction(sim, X: np.ndarray, nu: np.ndarray, g0: np.ndarray) -> np.ndarray:
+    """λ_i, the force on the tissue along ν at each node X_i of a plain static solve (bottom
+    fixed) with ν·u_i = -g0_i there: the KKT system [[K, G], [G^T, 0]] of a DOLFINx
+    stiffness (2D with the thickness and the plane's Lamé pair), solved by SciPy; ν = n is
+    the Dirichlet problem u_n = -g0."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
     msh = sim.tissue_mesh.mesh
     dim = msh.topology.dim
     t = sim.scene["tissue"]
     lam, mu = lame_pair(t["E"], t["nu"], t["plane"]) if dim == 2 else lame_pair(t["E"], t["nu"])
     th = t["thickness"] if dim == 2 else 1.0
-
-    def sigma(w):
-        g = ufl.grad(w)
-        return lam * ufl.tr(g) * ufl.Identity(dim) + mu * (g + g.T)
-
     V = fem.VectorFunctionSpace(msh, ("Lagrange", 1))
-    bottom = sim.tissue_mesh.facet_tags.find(TAGS["bottom"])
-    zero = np.zeros(dim, dtype=PETSc.ScalarType)
-    bcs = [fem.dirichletbc(zero, fem.locate_dofs_topological(V, dim - 1, bottom), V)]
-    held = []
-    for p, value in targets.items():
-        verts = dmesh.locate_entities(msh, 0, lambda x, p=p: np.all(np.isclose(x[:dim].T, p, atol=1e-10), axis=1))
-        d = fem.locate_dofs_topological(V.sub(dim - 1), 0, verts)
-        assert len(d) == 1
-        bcs.append(fem.dirichletbc(PETSc.ScalarType(-value), d, V.sub(dim - 1)))
-        held.append(d)
     u, w = ufl.TrialFunction(V), ufl.TestFunction(V)
-    uh = fem.Function(V)
-    solve_linear(th * ufl.inner(sigma(u), ufl.sym(ufl.grad(w))) * ufl.dx,
-                 ufl.inner(fem.Constant(msh, zero), w) * ufl.dx, bcs, uh)
-    r = fem.petsc.assemble_vector(fem.form(th * ufl.inner(sigma(uh), ufl.sym(ufl.grad(w))) * ufl.dx))
-    r.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    return -float(r.array[np.concatenate(held)].sum())
+    g = ufl.grad(u)
+    K = fem.petsc.assemble_matrix(fem.form(th * ufl.inner(lam * ufl.tr(g) * ufl.Identity(dim) + mu * (g + g.T),
+                                                          ufl.sym(ufl.grad(w))) * ufl.dx))
+    K.assemble()
+    K = sp.csr_matrix(K.getValuesCSR()[::-1])
+    n_dof = K.shape[0]
+    bottom = fem.locate_dofs_topological(V, dim - 1, sim.tissue_mesh.facet_tags.find(TAGS["bottom"]))
+    free = np.setdiff1d(np.arange(n_dof), (dim * bottom[:, None] + np.arange(dim)).ravel())
+    coords = V.tabulate_dof_coordinates()[:, :dim]
+    G = np.zeros((n_dof, len(X)))
+    for i, x in enumerate(X):
+        blk = int(np.argmin(np.linalg.norm(coords - x, axis=1)))
+        assert np.linalg.norm(coords[blk] - x) < 1e-12
+        G[dim * blk + np.arange(dim), i] = nu
+    Gf = sp.csr_matrix(G[free])
+    kkt = sp.bmat([[K[free][:, free], Gf], [Gf.T, None]], format="csc")
+    sol = spla.spsolve(kkt, np.concatenate([np.zeros(len(free)), -np.asarray(g0)]))
+    return -sol[len(free):]
 
 
 @functools.lru_cache(maxsize=None)
@@ -123,58 +124,102 @@ def held_indentation(overrides):
     sim = Simulation.from_scene(scene, motion=motion)
     rows = []
     sim.run(on_step=rows.append)
-    return sim, np.array([r["needle_force"] for r in rows])
+    return sim, np.array([r["needle_force"] for r in rows]), np.array([r["needle_force_lateral"] for r in rows])
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("shape, z", [
-    (["needle.tip=cone", "needle.tip_angle_deg=80"], lambda s: np.abs(s) / math.tan(math.radians(80))),
+@pytest.mark.parametrize("shape, z, nu", [
+    (["needle.tip=cone", "needle.tip_angle_deg=80"], lambda s: np.abs(s) / math.tan(math.radians(80)),
+     np.array([0.0, -1.0])),
+    # the apex at -x: the face's normal sin β n - cos β e_b with e_b = -x, n = -y
     (["needle.tip=bevel", "needle.tip_angle_deg=75", "needle.bevel_azimuth_deg=180"],
-     lambda s: (1e-3 + s) / math.tan(math.radians(75)))])
-def test_shaped_tip_against_a_dirichlet_solve(shape, z):
-    sim, f = held_indentation(shape)
+     lambda s: (1e-3 + s) / math.tan(math.radians(75)),
+     np.array([math.cos(math.radians(75)), -math.sin(math.radians(75))]))])
+def test_shaped_tip_against_a_held_solve(shape, z, nu):
+    sim, f, lateral = held_indentation(shape)
     ct = sim.lcm.contact
     X = sim.band.X[ct.blocks]
     s = X[:, 0] - 0.031
-    zi = z(s)  # the tip surface's height over each footprint node, written out
     d = 0.4e-3
+    # the tip's surface through the apex (0.031 - 1e-3 for the bevel, 0.031 for the wedge)
+    # at depth d: ν·(x_i - a) for the bevel's plane, (x_i - o)·n - (d - z_i) for the wedge
     u = sim.lcm.refresh_state().u.reshape(-1, 2)[ct.blocks]
-    gap = -u[:, 1] - (d - zi)  # (x_i - o)·n - (d - z_i) with n = -y, the nodes on the surface
+    if "needle.tip=bevel" in shape:
+        apex = np.array([0.031 - 1e-3, 0.08 - d])
+        gap = (X + u - apex) @ nu
+        gap0 = (X - apex) @ nu
+    else:
+        gap = -u[:, 1] - (d - z(s))
+        gap0 = -(d - z(s))
     touching = ct.lam > 0
     assert 2 <= touching.sum() < len(ct.blocks), ct.lam
     assert gap.min() >= -1e-12 and np.abs(gap[touching]).max() <= 1e-12, gap
-    ref = dirichlet_reaction(sim, {tuple(X[i]): d - zi[i] for i in np.flatnonzero(touching)})
-    assert abs(f[-1] - ref) <= 1e-8 * abs(ref), (f[-1], ref)
+    ref = held_reaction(sim, X[touching], nu, gap0[touching])
+    np.testing.assert_allclose(ct.lam[touching], ref, rtol=1e-7, atol=1e-9 * ref.max())
+    axial = -ref.sum() * nu[1]  # n = -y
+    assert abs(f[-1] - axial) <= 1e-8 * abs(axial), (f[-1], axial)
     assert f[-1] < 0.9 * flat_force()
+    # the needle's lateral force (along its normal, +x for n = -y): the face's push
+    np.testing.assert_allclose(lateral[-1], ref.sum() * -nu[0], rtol=1e-8, atol=1e-12 * axial)
 
 
-@pytest.mark.slow
-def test_3d_bevel_against_a_dirichlet_solve():
-    """A 3 mm bevel of 85° with its apex at azimuth 30°, 0.4 mm into the top face of
-    test_lcm3d's box (N_C off the centre), held quasi-statically."""
+def indent_3d(needle: dict):
+    """0.4 mm into the top face of a 40 x 36 x 32 mm box, N_C off its centre, a 3 mm needle
+    held quasi-statically."""
     from test_lcm3d import small_scene
     motion = TableMotion([0.0, 1.0, 3.0], [0.0, 0.9e-3, 0.9e-3], offset=-0.5e-3)
-    scene = small_scene(needle={"radius": 3e-3, "depth0": -0.5e-3, "tip": "bevel", "tip_angle_deg": 85.0,
-                                "bevel_azimuth_deg": 30.0},
-                        mesh={"h_path": 0.001, "x_contact": 0.018, "y_contact": 0.021},
+    scene = small_scene(needle={"radius": 3e-3, "depth0": -0.5e-3, **needle},
+                        mesh={"h_path": 0.001, "x_contact": 0.018, "y_contact": 0.021, "depth": 0.036,
+                              "height": 0.032},
                         tissue={"c": 2e3}, puncture={"force": 100.0}, friction={"law": "none"},
                         time={"dt": 0.01, "t_end": 3.0})
     sim = Simulation.from_scene(scene, motion=motion)
     rows = []
     sim.run(on_step=rows.append)
-    f = rows[-1]["needle_force"]
+    return sim, rows[-1]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("azimuth", [30.0, -120.0])
+def test_3d_bevel_pushes_the_needle_towards_its_apex(azimuth):
+    """An 85° bevel, its apex at the azimuth: the contact holds the footprint nodes on the
+    face's plane along its normal ν = sin β n - cos β e_b (a KKT solve's forces to 1e-7),
+    and the needle's lateral force points to the apex, |F_lat| / F_axial = cot β."""
+    beta = 85.0
+    sim, row = indent_3d({"tip": "bevel", "tip_angle_deg": beta, "bevel_azimuth_deg": azimuth})
+    f = row["needle_force"]
     ct = sim.lcm.contact
     X = sim.band.X[ct.blocks]
-    lat = X[:, :2] - [0.018, 0.021]
-    e_b = np.array([math.cos(math.radians(30.0)), math.sin(math.radians(30.0))])
-    zi = (3e-3 - lat @ e_b) / math.tan(math.radians(85.0))
+    e_b = np.array([math.cos(math.radians(azimuth)), math.sin(math.radians(azimuth)), 0.0])
+    n = np.array([0.0, 0.0, -1.0])
+    nu = math.sin(math.radians(beta)) * n - math.cos(math.radians(beta)) * e_b
     d = 0.4e-3
+    apex = np.array([0.018, 0.021, 0.032]) + d * n + 3e-3 * e_b
     u = sim.lcm.refresh_state().u.reshape(-1, 3)[ct.blocks]
-    gap = -u[:, 2] - (d - zi)
+    gap = (X + u - apex) @ nu
     touching = ct.lam > 0
     assert 2 <= touching.sum() < len(ct.blocks), ct.lam
-    assert (lat[touching] @ e_b).mean() > (lat[~touching] @ e_b).mean() + 1e-3  # the apex's side
+    lat = X[touching, :2] - [0.018, 0.021]
+    assert (lat @ e_b[:2]).mean() > ((X[~touching, :2] - [0.018, 0.021]) @ e_b[:2]).mean() + 1e-3  # the apex's side
     assert gap.min() >= -1e-12 and np.abs(gap[touching]).max() <= 1e-12, gap
-    ref = dirichlet_reaction(sim, {tuple(X[i]): d - zi[i] for i in np.flatnonzero(touching)})
-    assert abs(f - ref) <= 1e-8 * abs(ref), (f, ref)
-    assert abs(f - rows[-1]["bottom_force_z"]) <= 1e-6 * abs(f)
+    ref = held_reaction(sim, X[touching], nu, ((X - apex) @ nu)[touching])
+    np.testing.assert_allclose(ct.lam[touching], ref, rtol=1e-7, atol=1e-9 * ref.max())
+    axial = ref.sum() * math.sin(math.radians(beta))
+    assert abs(f - axial) <= 1e-8 * axial, (f, axial)
+    assert abs(f - row["bottom_force_z"]) <= 1e-6 * abs(f)
+    F_lat = sim.lcm.contact.lateral  # on the needle
+    np.testing.assert_allclose(F_lat / np.linalg.norm(F_lat), e_b, atol=1e-9)
+    assert abs(np.linalg.norm(F_lat) / f - 1.0 / math.tan(math.radians(beta))) <= 1e-9
+    assert abs(row["needle_force_lateral"] - np.linalg.norm(F_lat)) <= 1e-12 * f
+
+
+@pytest.mark.slow
+def test_3d_cone_has_no_lateral_force():
+    """An 80° cone on the same off-centre footprint: no lateral force on the needle (<= 1e-9
+    of the axial) while several nodes around the apex touch."""
+    sim, row = indent_3d({"tip": "cone", "tip_angle_deg": 80.0})
+    assert (sim.lcm.contact.lam > 0).sum() >= 3 and row["needle_force"] > 1e-3
+    assert abs(row["needle_force_lateral"]) <= 1e-9 * row["needle_force"]
+    assert np.linalg.norm(sim.lcm.contact.lateral) <= 1e-9 * row["needle_force"]
+
+

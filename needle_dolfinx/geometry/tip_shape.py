@@ -65,6 +65,20 @@ class TipShape:
         e_b = self.apex_direction(n)
         return np.maximum(radius - lat @ e_b, 0.0) * cot
 
+    def contact_normal(self, n: np.ndarray) -> np.ndarray:
+        """ν: the direction in which the tip pushes the tissue, unit, (dim,).
+
+        A bevel's face normal sin β n - cos β e_b (a plane: one normal, the frictionless
+        face's push with its lateral part); n for flat and cone (Sneddon's frictionless
+        punch, whose lateral pushes cancel around the axis).
+        """
+        n = np.asarray(n, dtype=float)
+        if self.kind != "bevel":
+            return n
+        b = math.radians(self.angle_deg)
+        nu = math.sin(b) * n - math.cos(b) * self.apex_direction(n)
+        return nu / np.linalg.norm(nu)
+
     def apex_direction(self, n: np.ndarray) -> np.ndarray:
         """e_b: the unit direction normal to n from the axis to the bevel's apex, (dim,)."""
         n = np.asarray(n, dtype=float)

@@ -255,6 +255,9 @@ class LocalConstraintMethod:
     def lateral_force(self) -> float:
         """The shaft constraint's resultant on the needle along the needle's normal, N."""
         local = self._ready()
+        ct = self.contact
+        if ct is not None and ct.tilted and (ct.engaged or ct.puncture_step == self.dyn.steps):
+            return self._lateral_with(ct.lateral)  # a bevel's face before puncture
         if local.con_T.size == 0:
             return 0.0
         dim = self.band.dim
@@ -264,6 +267,15 @@ class LocalConstraintMethod:
             return float(np.linalg.norm(res - (res @ n) * n))
         nrm = self.needle.normal
         return -float(local.con_T @ nrm[local.con_dofs % 2])
+
+    def _lateral_with(self, extra: np.ndarray) -> float:
+        """:meth:`lateral_force` with ``extra`` (dim,) added to the shaft rows' resultant."""
+        local = self._ready()
+        dim, n = self.band.dim, self.needle.n
+        res = -np.bincount(local.con_dofs % dim, weights=local.con_T, minlength=dim) + extra
+        if dim == 3:
+            return float(np.linalg.norm(res - (res @ n) * n))
+        return float(res @ self.needle.normal)
 
     def update_local_constraints(self) -> None:
         """If the chain changed, hand its frozen crossing points to the shaft rows and

@@ -185,6 +185,7 @@ class FootprintContact:
         puncture_force: the axial contact force at which the tip punctures, N (> 0).
         shape: the tip's shape (None: flat).
         centre: the footprint's centre on the axis, (dim,) (None: the needle's origin).
+        along_face: hold a bevel's nodes along its face normal ν (False: along n).
 
     Attributes:
         lift: z_i, the tip surface's height above the apex at each footprint node, m
@@ -192,12 +193,14 @@ class FootprintContact:
         shaped: whether the tip is not flat (a flat tip skips the heights' arithmetic).
         engaged: whether the contact rows are in the local system this step.
         punctured: whether the tip has punctured the surface.
-        lam: the contact forces of the last step per footprint node, N along n.
+        normal: ν, the direction of the contact rows (n but for a bevel's face), (dim,).
+        lam: the contact forces of the last step per footprint node, N along ν.
         puncture_step: the integrator's step count at puncture (None before).
     """
 
     def __init__(self, blocks: np.ndarray, X: np.ndarray, needle, puncture_force: float,
-                 shape: TipShape | None = None, centre: np.ndarray | None = None) -> None:
+                 shape: TipShape | None = None, centre: np.ndarray | None = None,
+                 along_face: bool = True) -> None:
         if not puncture_force > 0:
             raise ValueError(f"FootprintContact: puncture_force must be > 0 N, got {puncture_force!r}")
         self.blocks = np.asarray(blocks, dtype=np.int64)
@@ -210,8 +213,17 @@ class FootprintContact:
         if shape is not None and self.shaped:
             self.lift = shape.heights(np.asarray(X)[self.blocks], c, needle.n, needle.radius)
         self.dofs = (dim * self.blocks[:, None] + np.arange(dim)).ravel()  # (k*dim,)
-        #: G as values on ``dofs``: node i's row is n on its dofs
-        self.values = np.tile(needle.n, len(self.blocks))
+        n = np.asarray(needle.n, dtype=float)
+        #: a bevel's face: the rows along ν, the gap ν·(x_i - a(t)) to its plane through the
+        #: apex a(t) = o + d(t) n + (c - o)_⊥ + r e_b
+        self.tilted = bool(along_face and shape is not None and shape.kind == "bevel")
+        self.normal = shape.contact_normal(n) if self.tilted and shape is not None else n
+        if self.tilted and shape is not None:
+            co = c - needle.origin
+            self._apex = co - (co @ n) * n + needle.radius * shape.apex_direction(n)
+            self._cos = float(self.normal @ n)
+        #: G as values on ``dofs``: node i's row is ν on its dofs
+        self.values = np.tile(self.normal, len(self.blocks))
         self.engaged = False
         self.punctured = False
         self.lam = np.zeros(len(self.blocks))
@@ -219,8 +231,16 @@ class FootprintContact:
 
     @property
     def force(self) -> float:
-        """Σ λ_i: the axial contact force on the tissue of the last step, N."""
-        return float(self.lam.sum())
+        """Σ λ_i ν·n: the axial contact force on the tissue of the last step, N."""
+        return float(self.lam.sum()) * self._cos if self.tilted else float(self.lam.sum())
+
+    @property
+    def lateral(self) -> np.ndarray:
+        """The contact's resultant on the needle normal to its axis, N, (dim,) (zero but
+        for a bevel's face: towards its apex)."""
+        n = self.needle.n
+        nu_lat = self.normal - (self.normal @ n) * n if self.tilted else np.zeros(self.dim)
+        return -float(self.lam.sum()) * nu_lat
 
     def axial(self, u: np.ndarray) -> np.ndarray:
         """(x_i - o)·n of the footprint nodes for the band displacement u, m."""
@@ -256,6 +276,9 @@ class FootprintContact:
 
     def gaps(self, u: np.ndarray, du_T: np.ndarray, t1: float) -> np.ndarray:
         """g_0 = (X_i + u_i + Δu_i - o)·n - (d(t1) - z_i), with Δu on ``dofs`` (du_T), (k,)."""
+        if self.tilted:
+            x = self.X[self.blocks] + u.reshape(-1, self.dim)[self.blocks] + du_T.reshape(-1, self.dim)
+            return (x - self.needle.origin - self._apex) @ self.normal - self.needle.depth(t1) * self._cos
         g = self.axial(u) + du_T.reshape(-1, self.dim) @ self.needle.n - self.needle.depth(t1)
         return g + self.lift if self.shaped else g
 
@@ -296,7 +319,7 @@ class InterfaceContact(FootprintContact):
                  puncture_force: float, depth: float, index: int = 0,
                  triangles: np.ndarray | None = None, shape: TipShape | None = None) -> None:
         super().__init__(blocks, X, needle, puncture_force, shape,
-                         needle.origin + float(depth) / -needle.n[-1] * needle.n)
+                         needle.origin + float(depth) / -needle.n[-1] * needle.n, along_face=False)
         self.edge = np.asarray(edge, dtype=np.int64)
         self.depth = float(depth)
         self.index = int(index)

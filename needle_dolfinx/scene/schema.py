@@ -791,6 +791,9 @@ def _check_round(s: Scene) -> None:
         if needle.angle_deg != 90.0:
             raise SceneError(f"needle.angle_deg = {needle.angle_deg!r}: {what} takes a vertical needle on "
                              f"the axis only (90)")
+        if needle.tilt_deg != 0.0:
+            raise SceneError(f"needle.tilt_deg = {needle.tilt_deg!r}: {what} takes a vertical needle on "
+                             f"the axis only (0)")
         if needle.radius + m.h > m.width:
             raise SceneError(f"needle.radius = {needle.radius!r}: the shaft's surface must lie at least "
                              f"mesh.h inside the block's radius mesh.width = {m.width!r} m")
