@@ -92,6 +92,7 @@ def test_cylinder():
     (["needle.angle_deg=80"], "needle.angle_deg"),
     (["needle.angle_deg=100"], "needle.angle_deg"),
     (["needle.tilt_deg=10"], "needle.tilt_deg"),
+    (["motion.t_insert=6.2"], "motion.t_insert"),  # 78.6 mm deep: within one h of the 80 mm bottom
     (["needle.tip=bevel"], "needle.tip"),
     (["layers.depths=[0.01]"], "layers.depths"),
     (["needle.radius=0.039"], "needle.radius"),
@@ -108,7 +109,20 @@ def test_cylinder_scene_refusals():
         sc.load("paper3d_cylinder.toml", ["needle.tilt_deg=60", "motion.speed=0.03"])
     with pytest.raises(sc.SceneError, match=r"layers\.depths"):
         sc.load("paper3d_cylinder.toml", ["layers.depths=[0.01]"])
+    with pytest.raises(sc.SceneError, match=r"motion\.t_insert = 5\.9: .* bottom"):  # 74.7 mm, h = 6 mm
+        sc.load("paper3d_cylinder.toml", ["motion.t_insert=5.9"])
+    sc.load("paper3d_cylinder.toml", ["motion.t_insert=5.5"])  # 69.5 mm: 10.5 mm above the bottom
     with pytest.raises(sc.SceneError, match=r"mesh\.shape"):
         sc.load("paper3d_cylinder.toml", ["mesh.shape=sphere"])
     # mesh.depth and the contact point are unused by the cylinder: any value in range passes
     assert sc.load("paper3d_cylinder.toml", ["mesh.x_contact=0.0", "mesh.depth=0.01"])["mesh"]["shape"] == "cylinder"
+
+
+@pytest.mark.parametrize("name", ["paper_axisym.toml", "paper3d_cylinder.toml"])
+def test_a_motion_past_the_bottom_is_refused(name):
+    """A motion object 79 mm deep in an 80 mm block: one line naming the motion."""
+    from needle_dolfinx import TableMotion
+    with pytest.raises(sc.SceneError, match=r"^motion: the motion's deepest tip depth 0\.079 m") as e:
+        sc.from_dict({}, base=sc.load(name), motion=TableMotion([0.0, 1.0], [0.0, 0.079]))
+    assert "\n" not in str(e.value)
+    sc.from_dict({}, base=sc.load(name), motion=TableMotion([0.0, 1.0], [0.0, 0.06]))

@@ -800,24 +800,26 @@ def _check_round(s: Scene) -> None:
 
 
 def _check_axisym(s: Scene, depth_in: float) -> None:
-    """The axisymmetric tip at least one element above the bottom."""
+    """The tip at least one element above the bottom (``depth_in`` below the top)."""
     m = s.mesh
-    key = (f"motion.t_insert = {s.motion.t_insert!r}" if _what_moves(s) == "the phases'"
-           else f"motion: {_what_moves(s)} deepest tip depth")
     if m.height - depth_in < m.h:
-        raise SceneError(f"{key}: the tip goes {depth_in:.4g} m deep, within "
-                         f"one element (mesh.h = {m.h!r} m) of the bottom of the block "
-                         f"(mesh.height = {m.height!r} m); shorten the insertion")
+        phases = _what_moves(s) == "the phases'"
+        key = f"motion.t_insert = {s.motion.t_insert!r}" if phases else "motion"
+        raise SceneError(f"{key}: {_what_moves(s)} deepest tip depth {depth_in:.4g} m is within one element "
+                         f"(mesh.h = {m.h!r} m) of the bottom of the block (mesh.height = {m.height!r} m); "
+                         f"shorten the insertion")
 
 
 def _check_cylinder(s: Scene, depth_in: float, margin: float) -> None:
     """The cylinder's needle path, from the top face's centre, inside it."""
     m, needle = s.mesh, s.needle
     th = math.radians(needle.tilt_deg)
-    if not (depth_in * math.sin(th) <= m.width - margin and margin <= m.height - depth_in * math.cos(th)):
+    if depth_in * math.sin(th) > m.width - margin:
         raise SceneError(f"needle.tilt_deg = {needle.tilt_deg!r}: the needle path (depth {depth_in:.4g} m) "
-                         f"leaves the cylinder of radius mesh.width = {m.width!r} m; it must stay at "
-                         f"least mesh.h inside (shorten motion.t_insert or change the angle)")
+                         f"leaves the cylinder of radius mesh.width = {m.width!r} m through its side; it must "
+                         f"stay at least mesh.h inside (shorten the insertion or change the angle)")
+    if m.height - depth_in * math.cos(th) < margin:
+        _check_axisym(s, depth_in * math.cos(th))
 
 
 def _check_box(s: Scene, depth_in: float, margin: float) -> None:
