@@ -253,7 +253,8 @@ class LocalConstraintMethod:
         return self.cutting.force if self.cutting is not None else 0.0
 
     def lateral_force(self) -> float:
-        """The shaft constraint's resultant on the needle along the needle's normal, N."""
+        """The shaft constraint's resultant on the needle along the needle's normal (3D: its
+        magnitude normal to the axis), with a bevel face's push while the footprint holds, N."""
         local = self._ready()
         ct = self.contact
         if ct is not None and ct.tilted and (ct.engaged or ct.puncture_step == self.dyn.steps):

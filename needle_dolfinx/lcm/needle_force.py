@@ -193,6 +193,7 @@ class FootprintContact:
         shaped: whether the tip is not flat (a flat tip skips the heights' arithmetic).
         engaged: whether the contact rows are in the local system this step.
         punctured: whether the tip has punctured the surface.
+        tilted: whether the rows are a bevel's face normal ν rather than n.
         normal: ν, the direction of the contact rows (n but for a bevel's face), (dim,).
         lam: the contact forces of the last step per footprint node, N along ν.
         puncture_step: the integrator's step count at puncture (None before).
@@ -275,7 +276,8 @@ class FootprintContact:
         return self.needle.depth(t1) - self.lift
 
     def gaps(self, u: np.ndarray, du_T: np.ndarray, t1: float) -> np.ndarray:
-        """g_0 = (X_i + u_i + Δu_i - o)·n - (d(t1) - z_i), with Δu on ``dofs`` (du_T), (k,)."""
+        """g_0 = (X_i + u_i + Δu_i - o)·n - (d(t1) - z_i), with Δu on ``dofs`` (du_T), (k,);
+        a bevel's face: ν·(X_i + u_i + Δu_i - a(t1))."""
         if self.tilted:
             x = self.X[self.blocks] + u.reshape(-1, self.dim)[self.blocks] + du_T.reshape(-1, self.dim)
             return (x - self.needle.origin - self._apex) @ self.normal - self.needle.depth(t1) * self._cos
