@@ -195,7 +195,7 @@ class LocalSystem:
 
     Args:
         dyn: the tissue dynamics (its ``ksp``, ``halves``, ``scheme``, ``fixed_blocks``,
-            ``n_owned``, ``t``).
+            ``held_dofs``, ``n_owned``, ``t``).
         band: the needle band; ``state`` holds the band arrays u, v, a at t_n.
         state: refreshed by the simulation at the start of every step.
         shaft: the shaft-constraint rows (band dofs), or None.
@@ -229,7 +229,7 @@ class LocalSystem:
         self._dim = dim = band.dim
         self._ge, self._ce = G_ENTRIES[dim], C_ENTRIES[dim]
         fixed = np.zeros(dim * band.num_blocks, dtype=bool)
-        fixed[band.fixed_dofs(dyn.fixed_blocks)] = True
+        fixed[band.fixed_dofs(dyn.fixed_blocks, dyn.held_dofs)] = True
         self._fixed = fixed
         self.mu = np.zeros(0)
         self.iterations = 0
@@ -348,7 +348,7 @@ class LocalSystem:
         """
         ic, dyn, st, m, R, T = self._ic, self.dyn, self.state, self._m, self._R, self._T
         t1 = dyn.t + dyn.scheme.dt
-        d1 = ic.needle.depth(t1)
+        target = ic.targets(t1)  # the tip surface over each footprint node
         du_T = self.columns.restrict(self._sel, du)
         ax_u = ic.axial(st.u)  # (x_i - o)·n at t_n
         cells = self.friction.chain.cells if R else None
@@ -359,7 +359,7 @@ class LocalSystem:
             if R:
                 self._state[cells] = state0
             active = self._rows_active
-            d_rows = d1 - self._ck_ax0[active]
+            d_rows = target[active] - self._ck_ax0[active]
             if self.shaft is not None:
                 d_rows = np.concatenate([self.shaft.d, d_rows])
             c_T, f_T, con_T, z_c = self._solve_rows(du_T, d_rows, self._val_rows)
@@ -368,8 +368,8 @@ class LocalSystem:
             lam[active] = mu[m:]
             moved = du_T + (self._Ainv @ c_T if c_T is not None else 0.0)
             moved = moved * self._moves
-            gaps = ax_u + moved[self._node_T] @ n - d1
-            scale = max(float(np.abs(gaps).max()), float(np.abs(d1 - ax_u).max()), 1e-300)
+            gaps = ax_u + moved[self._node_T] @ n - target
+            scale = max(float(np.abs(gaps).max()), float(np.abs(target - ax_u).max()), 1e-300)
             pull = np.flatnonzero(active & (lam < 0.0))
             deep = np.flatnonzero(~active & (gaps < -1e-13 * scale))
             if pull.size:

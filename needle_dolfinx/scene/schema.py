@@ -17,9 +17,13 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from needle_dolfinx.geometry.tip_shape import TIPS  # light: numpy only
 from needle_dolfinx.inputs.files import MAX_SCENE_BYTES, FileError, printable, read_text, shown
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+
+#: ``mesh.dim`` of the axisymmetric model.
+AXISYMMETRIC = "axisymmetric"
 
 
 class SceneError(ValueError):
@@ -190,9 +194,16 @@ SCHEMA: dict[str, dict[str, Param]] = {
                         "element size along the needle path, m; 0: uniform"),
         "degree": Param(1, int, Choice((1, 2)), "1 or 2",
                         "Lagrange degree; 2 remedies volumetric locking near ν = 0.5 (the LCM works on the vertices)"),
-        "dim": Param(2, int, Choice((2, 3)), "2 or 3",
+        "dim": Param(2, (int, str), Choice((2, 3, AXISYMMETRIC)), f"2, 3 or '{AXISYMMETRIC}'",
                      "2: the paper's block of triangles (x across, y up); 3: a box of tetrahedra "
-                     "W x D x H (x, y across, z up), tissue.thickness and tissue.plane unused"),
+                     "W x D x H (x, y across, z up), tissue.thickness and tissue.plane unused; "
+                     f"'{AXISYMMETRIC}': the r-z half-plane of a cylinder of radius mesh.width (x = r, "
+                     "y = z up), a vertical needle on its axis, forces the totals over the ring (N), "
+                     "tissue.thickness, tissue.plane and mesh.x_contact unused"),
+        "shape": Param("box", str, Choice(("box", "cylinder")), "'box' or 'cylinder'",
+                       "3D only: the block: a box W x D x H, or a cylinder of radius mesh.width and "
+                       "height H with N_C the centre of its top face (mesh.depth, x_contact and "
+                       "y_contact unused), the 3D twin of mesh.dim = 'axisymmetric'"),
         "depth": Param(0.08, float, _pos, "> 0 m", "3D only: box depth D along y, m (80 mm, a cube)"),
         "y_contact": Param(0.04, float, _nonneg, "in [0, depth] m",
                            "3D only: y of the contact point N_C on the top face, m (mid-depth)"),
@@ -207,6 +218,18 @@ SCHEMA: dict[str, dict[str, Param]] = {
                           "3D only: angle θ of the axis from the downward vertical, 0 = vertical"),
         "azimuth_deg": Param(0.0, float, _within(-360.0, 360.0), "in [-360, 360] degrees",
                              "3D only: azimuth φ of the axis from +x towards +y"),
+        "tip": Param("flat", str, Choice(TIPS), "'flat', 'cone' or 'bevel'",
+                     "the blunt tip's shape, held against the surface before puncture "
+                     "(puncture.force > 0, layers.puncture_force): flat, a cone with its apex on "
+                     "the axis (2D: a wedge) or a bevel, a plane through the apex at the "
+                     "footprint's edge (not axisymmetric)"),
+        "tip_angle_deg": Param(30.0, float, Range(0.0, 90.0, True, True), "in (0, 90) degrees",
+                               "needle.tip = 'cone': the semi-vertical angle between the axis and "
+                               "the surface; 'bevel': the angle between the axis and the bevel's plane"),
+        "bevel_azimuth_deg": Param(0.0, float, _within(-360.0, 360.0), "in [-360, 360] degrees (2D: 0 or 180)",
+                                   "needle.tip = 'bevel': the direction from the axis to the apex, "
+                                   "azimuth from +x towards +y (2D: 0 the side of the axis rotated by "
+                                   "+90°, +x for a vertical needle; 180 the other)"),
         "depth0": Param(-2e-3, float, Range(-math.inf, 0.0), "<= 0 m",
                         "tip depth at t = 0, m (< 0: starts above the surface); not in the paper: "
                         "2 mm above, as Fig. 9a shows the tip above the tissue before it reaches "
@@ -470,8 +493,11 @@ def _check_consistency(s: Scene, code: str = "refuse") -> None:
                          f"{min(m.width, m.height)!r} m")
     if m.h_path > m.h:
         raise SceneError(f"mesh.h_path = {m.h_path!r}: must be <= mesh.h = {m.h!r} m (or 0)")
-    if not 0 < m.x_contact < m.width:
+    if not _round(m) and not 0 < m.x_contact < m.width:
         raise SceneError(f"mesh.x_contact = {m.x_contact!r}: must be in (0, width = {m.width!r}) m")
+    _check_tip(s)
+    if _round(m):
+        _check_round(s)
     _check_reach(s)
     cells, _ = estimate_cells(s)
     if cells > MAX_CELLS:
@@ -491,13 +517,18 @@ def _check_consistency(s: Scene, code: str = "refuse") -> None:
         raise SceneError(f"time.t_end = {t.t_end!r}: not a multiple of time.dt = {t.dt!r} s "
                          f"({n_steps:.6g} steps); use t_end = {lo:.6g} or {hi:.6g} s")
     _check_speed(s)
+    axi, cyl = m.dim == AXISYMMETRIC, _round(m) and m.dim == 3
     if s.lcm.probe != "N_C":
         pr = s.lcm.probe
-        if (not isinstance(pr, list) or len(pr) != m.dim
+        if (not isinstance(pr, list) or len(pr) != (2 if axi else m.dim)
                 or not all(_finite(c) for c in pr)):
             raise SceneError(f"lcm.probe = {shown(pr)}: must be 'N_C' or "
-                             f"{'[x, y]' if m.dim == 2 else '[x, y, z]'} in m")
-        if m.dim == 3:
+                             f"{'[x, y, z]' if m.dim == 3 else '[x, y]'} in m")
+        if cyl:
+            if not (math.hypot(pr[0], pr[1]) <= m.width and 0 <= pr[2] <= m.height):
+                raise SceneError(f"lcm.probe = {pr!r}: must lie in the cylinder of radius {m.width!r} m "
+                                 f"about the z axis, 0 <= z <= {m.height!r} m")
+        elif m.dim == 3:
             if not (0 <= pr[0] <= m.width and 0 <= pr[1] <= m.depth and 0 <= pr[2] <= m.height):
                 raise SceneError(f"lcm.probe = {pr!r}: must lie in the box [0, {m.width!r}] x "
                                  f"[0, {m.depth!r}] x [0, {m.height!r}] m")
@@ -537,6 +568,8 @@ def _path_areas(scene: Scene) -> tuple[float, float, float, float]:
     core = 2 * w * length + math.pi * w * w  # two half caps: at the tip, and at N_C half out
     ramp = 2 * d * length + math.pi * ((w + d) ** 2 - w * w)
     area = m.width * m.height
+    if m.dim == AXISYMMETRIC:  # the band around r = needle.radius << w lies on r >= 0: its half
+        core, ramp = 0.5 * core, 0.5 * ramp
     return min(core, area), min(ramp, max(area - core, 0.0)), d, length
 
 
@@ -577,7 +610,8 @@ def _cells_3d(scene: Scene) -> float:
     around the path at h_path (an upper bound of the ramp; measured 15 484 at h = 6 mm,
     h_path = 1.5 mm against this estimate's ~2e4)."""
     m = scene.mesh
-    cells = _CELLS_PER_H3 * m.width * m.depth * m.height / m.h ** 3
+    base = math.pi * m.width ** 2 if m.shape == "cylinder" else m.width * m.depth
+    cells = _CELLS_PER_H3 * base * m.height / m.h ** 3
     if m.h_path > 0:
         length = min(_motion_extent(scene)[2], m.height)
         r = 0.004 + 4 * m.h
@@ -649,8 +683,12 @@ def _check_reach(s: Scene) -> None:
         if depth_out < s.needle.depth0 - 1e-12 * max(1.0, abs(depth_in)):
             raise SceneError(f"motion.t_retract = {mo.t_retract!r}: withdraws past the start "
                              f"(must be <= t_insert = {mo.t_insert!r} s at equal speeds)")
-    if m.dim == 2:
+    if m.dim == AXISYMMETRIC:
+        _check_axisym(s, depth_in)
+    elif m.dim == 2:
         _check_path(s, depth_in)
+    elif m.shape == "cylinder":
+        _check_cylinder(s, depth_in, max(m.h, 1e-9))
     else:
         _check_box(s, depth_in, max(m.h, 1e-9))
 
@@ -678,16 +716,18 @@ def _band_coordinates(s: Scene, point) -> tuple[float, float, float, float, floa
     depth_max = max(needle.depth0, _motion_extent(s)[1])
     w = s.lcm.band_width or 4.0 * m.h
     span = (-0.25 * m.height - w, depth_max + 2 * m.h + w, w)
-    if m.dim == 3:  # the axis from N_C = (x_contact, y_contact, height), tilt and azimuth
+    if m.dim == 3:  # the axis from N_C (the cylinder's: the top face's centre), tilt and azimuth
         th, ph = math.radians(needle.tilt_deg), math.radians(needle.azimuth_deg)
         n3 = (math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), -math.cos(th))
-        r = (point[0] - m.x_contact, point[1] - m.y_contact, point[2] - m.height)
+        c = (0.0, 0.0) if m.shape == "cylinder" else (m.x_contact, m.y_contact)
+        r = (point[0] - c[0], point[1] - c[1], point[2] - m.height)
         along = sum(a * b for a, b in zip(r, n3))
         across = math.sqrt(max(sum(a * a for a in r) - along * along, 0.0))
         return (along, across) + span
-    th = math.radians(needle.angle_deg)
+    axi = m.dim == AXISYMMETRIC  # the shaft line r = needle.radius
+    th = math.radians(90.0 if axi else needle.angle_deg)
     n = (math.cos(th), -math.sin(th))
-    rx, ry = point[0] - m.x_contact, point[1] - m.height
+    rx, ry = point[0] - (needle.radius if axi else m.x_contact), point[1] - m.height
     return (rx * n[0] + ry * n[1], abs(-rx * n[1] + ry * n[0])) + span
 
 
@@ -719,6 +759,67 @@ def _check_path(s: Scene, depth_in: float) -> None:
     if gap < m.h:
         raise SceneError(f"mesh.h = {m.h!r}: the tip comes within {gap:.4g} m of the block's side, "
                          f"less than one element; use a smaller mesh.h or a shallower insertion")
+
+
+def _round(m) -> bool:
+    """The axisymmetric block or the 3D cylinder (``m`` the mesh section)."""
+    return m.dim == AXISYMMETRIC or (m.dim == 3 and m.shape == "cylinder")
+
+
+def _check_tip(s: Scene) -> None:
+    """needle.tip: a bevel's azimuth in 2D, no bevel in the axisymmetric model."""
+    needle, dim = s.needle, s.mesh.dim
+    if needle.tip != "bevel":
+        return
+    if dim == AXISYMMETRIC:
+        raise SceneError(f"needle.tip = 'bevel': a bevel is not axisymmetric; use 'flat' or 'cone' with "
+                         f"mesh.dim = '{AXISYMMETRIC}', or mesh.dim = 2 or 3")
+    if dim == 2 and needle.bevel_azimuth_deg % 180.0 != 0.0:
+        raise SceneError(f"needle.bevel_azimuth_deg = {needle.bevel_azimuth_deg!r}: in 2D the bevel's apex is "
+                         f"on one side of the axis, 0 or 180 (also -180, 360, -360)")
+
+
+def _check_round(s: Scene) -> None:
+    """The axisymmetric block and the cylinder: no layers; the axisymmetric needle vertical
+    and inside the block."""
+    m, needle = s.mesh, s.needle
+    what = f"mesh.dim = '{AXISYMMETRIC}'" if m.dim == AXISYMMETRIC else "mesh.shape = 'cylinder'"
+    for key, value in s["layers"].items():
+        if value:
+            raise SceneError(f"layers.{key} = {shown(value)}: {what} has no layers (use mesh.dim = 2 or a 3D box)")
+    if m.dim == AXISYMMETRIC:
+        if needle.angle_deg != 90.0:
+            raise SceneError(f"needle.angle_deg = {needle.angle_deg!r}: {what} takes a vertical needle on "
+                             f"the axis only (90)")
+        if needle.tilt_deg != 0.0:
+            raise SceneError(f"needle.tilt_deg = {needle.tilt_deg!r}: {what} takes a vertical needle on "
+                             f"the axis only (0)")
+        if needle.radius + m.h > m.width:
+            raise SceneError(f"needle.radius = {needle.radius!r}: the shaft's surface must lie at least "
+                             f"mesh.h inside the block's radius mesh.width = {m.width!r} m")
+
+
+def _check_axisym(s: Scene, depth_in: float) -> None:
+    """The tip at least one element above the bottom (``depth_in`` below the top)."""
+    m = s.mesh
+    if m.height - depth_in < m.h:
+        phases = _what_moves(s) == "the phases'"
+        key = f"motion.t_insert = {s.motion.t_insert!r}" if phases else "motion"
+        raise SceneError(f"{key}: {_what_moves(s)} deepest tip depth {depth_in:.4g} m is within one element "
+                         f"(mesh.h = {m.h!r} m) of the bottom of the block (mesh.height = {m.height!r} m); "
+                         f"shorten the insertion")
+
+
+def _check_cylinder(s: Scene, depth_in: float, margin: float) -> None:
+    """The cylinder's needle path, from the top face's centre, inside it."""
+    m, needle = s.mesh, s.needle
+    th = math.radians(needle.tilt_deg)
+    if depth_in * math.sin(th) > m.width - margin:
+        raise SceneError(f"needle.tilt_deg = {needle.tilt_deg!r}: the needle path (depth {depth_in:.4g} m) "
+                         f"leaves the cylinder of radius mesh.width = {m.width!r} m through its side; it must "
+                         f"stay at least mesh.h inside (shorten the insertion or change the angle)")
+    if m.height - depth_in * math.cos(th) < margin:
+        _check_axisym(s, depth_in * math.cos(th))
 
 
 def _check_box(s: Scene, depth_in: float, margin: float) -> None:

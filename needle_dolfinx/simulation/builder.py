@@ -7,29 +7,33 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
+from dolfinx import fem
 from mpi4py import MPI
 
 from needle_dolfinx import compat
-from needle_dolfinx.dynamics import Dynamics, dynamics_for
+from needle_dolfinx.dynamics import Dynamics, Prescribed, dynamics_for
+from needle_dolfinx.geometry.axisym_mesh import TAGS as AXIS_TAGS, AxisymGeometry, build_axisym_mesh
 from needle_dolfinx.geometry.band import NeedleBand
 from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
 from needle_dolfinx.geometry.needle import Motion, MotionPhase, Needle, PhasedMotion, paper_motion
 from needle_dolfinx.geometry.regions import RegionChain
-from needle_dolfinx.geometry.tissue_box import BoxGeometry, build_tissue_box
+from needle_dolfinx.geometry.tip_shape import TipShape
+from needle_dolfinx.geometry.tissue_box import (BoxGeometry, CylinderGeometry, build_tissue_box,
+                                                build_tissue_cylinder)
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
 from needle_dolfinx.lcm.method import LocalConstraintMethod
 from needle_dolfinx.logs import log
 from needle_dolfinx.scene.motion_table import scene_table_motion
-from needle_dolfinx.scene.schema import Scene
+from needle_dolfinx.scene.schema import AXISYMMETRIC, Scene
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics import registry
 from needle_dolfinx.physics.friction import make_law
 from needle_dolfinx.physics.layered import (Layers, LayeredFrictionLaw, LayeredKelvinVoigt, cell_layers,
                                             layer_friction_params, layered_parameters)
 
-__all__ = ["simulation_parts", "block_geometry", "box_geometry", "build_mesh", "build_tissue", "build_dynamics",
-           "friction_law", "build_friction_law", "motion_phases", "scene_motion",
-           "layers_of", "needle_band", "interface_points"]
+__all__ = ["simulation_parts", "block_geometry", "box_geometry", "axisym_geometry", "build_mesh", "build_tissue",
+           "build_dynamics", "friction_law", "build_friction_law", "motion_phases", "scene_motion",
+           "layers_of", "needle_band", "interface_points", "tip_shape"]
 
 #: [layers] keys that neither layer the mesh nor the material.
 NOT_MATERIAL = ("names", "puncture_force", "cutting_force")
@@ -89,7 +93,29 @@ def interface_points(scene) -> tuple:
                  for f, d in zip(forces, lay.get("depths", [])) if f > 0)
 
 
-def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry:
+def axisym_geometry(scene, max_depth: float | None = None) -> AxisymGeometry:
+    """The axisymmetric block of a scene: radius mesh.width, the shaft line r = needle.radius
+    refined over 1.2 times the deepest depth (the phases': 1.2 speed t_insert).
+
+    Args:
+        scene: the scene.
+        max_depth: the deepest tip depth of the motion, m; None: the scene's phases.
+    """
+    ms, mo = scene.mesh, scene.motion
+    path = 1.2 * (mo.speed * mo.t_insert if max_depth is None else max(max_depth, ms.h))
+    return AxisymGeometry(radius=ms.width, height=ms.height, needle_radius=scene.needle.radius,
+                          h=ms.h, h_path=ms.h_path, path_depth=path)
+
+
+def tip_shape(scene) -> TipShape | None:
+    """The scene's needle.tip (None: flat, whose contact keeps the plain arithmetic)."""
+    needle = scene.needle
+    if needle.tip == "flat":
+        return None
+    return TipShape(needle.tip, needle.tip_angle_deg, needle.bevel_azimuth_deg)
+
+
+def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry | CylinderGeometry:
     """The 3D box, its contact point, the refined needle path and the layers of a scene.
 
     Args:
@@ -106,6 +132,10 @@ def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry:
         travel = mo.speed * mo.t_insert
     else:
         travel = max(float(motion.max_depth) - min(float(motion.depth(0.0)), 0.0), ms.h)
+    if ms.shape == "cylinder":
+        return CylinderGeometry(radius=ms.width, height=ms.height, h=ms.h, h_path=ms.h_path,
+                                theta_deg=scene.needle.tilt_deg, phi_deg=scene.needle.azimuth_deg,
+                                path_depth=1.2 * travel)
     return BoxGeometry(width=ms.width, depth=ms.depth, height=ms.height,
                        x_contact=ms.x_contact, y_contact=ms.y_contact, h=ms.h,
                        h_path=ms.h_path, theta_deg=scene.needle.tilt_deg, phi_deg=scene.needle.azimuth_deg,
@@ -115,11 +145,15 @@ def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry:
                                                              or [])[1:]) if f > 0))
 
 
-def build_mesh(scene, geom: BlockGeometry | BoxGeometry, comm):
+def build_mesh(scene, geom: BlockGeometry | BoxGeometry | CylinderGeometry | AxisymGeometry, comm):
     """The tissue mesh: the layered block when the scene has [layers], else the plain one;
-    in 3D the box (layered or not)."""
+    in 3D the box (layered or not) or the cylinder; the axisymmetric half-plane."""
     if isinstance(geom, BoxGeometry):
         return build_tissue_box(geom, comm)
+    if isinstance(geom, CylinderGeometry):
+        return build_tissue_cylinder(geom, comm)
+    if isinstance(geom, AxisymGeometry):
+        return build_axisym_mesh(geom, comm)
     layers = layers_of(scene)
     if layers is None:
         return build_tissue_mesh(geom, comm)
@@ -129,7 +163,7 @@ def build_mesh(scene, geom: BlockGeometry | BoxGeometry, comm):
 def build_tissue(scene, tissue_mesh):
     """The scene's tissue form, with DG0 fields for the layered parameters."""
     params = {k: v for k, v in scene["tissue"].items() if k != "model"}
-    if scene["mesh"].get("dim") == "axisymmetric":  # the forms' third 2D hypothesis
+    if scene["mesh"].get("dim") == AXISYMMETRIC:  # the forms' third 2D hypothesis
         params["plane"] = "axisymmetric"
     name = scene["tissue"].get("model", "kelvin-voigt")
     cls = registry.model_class(name, allow_code=isinstance(scene, Scene) and scene.allow_code)
@@ -141,10 +175,25 @@ def build_tissue(scene, tissue_mesh):
     return registry.construct(cls, params)
 
 
-def build_dynamics(V, tissue, fixed_facets, scheme, solver=None) -> Dynamics:
+def build_dynamics(V, tissue, fixed_facets, scheme, solver=None, held=()) -> Dynamics:
     """TissueDynamics for bilinear linear forms, NonlinearDynamics for residual forms
-    (:func:`needle_dolfinx.dynamics.dynamics_for`)."""
-    return dynamics_for(V, tissue, fixed_facets, scheme, solver=solver)
+    (:func:`needle_dolfinx.dynamics.dynamics_for`).
+
+    ``held``: (component, local dofs) pairs held at zero (u_r on the axisymmetric axis)."""
+    if not held:
+        return dynamics_for(V, tissue, fixed_facets, scheme, solver=solver)
+    from needle_dolfinx.dynamics import NonlinearDynamics
+    from needle_dolfinx.physics.forms import has_residual_form
+    if tissue.linear and not has_residual_form(tissue):
+        return dynamics_for(V, tissue, fixed_facets, scheme, solver=solver, held=held)
+    return NonlinearDynamics(V, tissue, fixed_facets, scheme, solver=solver,
+                             prescribed=[Prescribed(c, np.asarray(d, dtype=np.int32), 0.0) for c, d in held])
+
+
+def axis_held(V, tissue_mesh) -> list[tuple[int, np.ndarray]]:
+    """u_r = 0 on the axis of the axisymmetric half-plane (its facets tagged "axis")."""
+    facets = tissue_mesh.facet_tags.find(AXIS_TAGS["axis"])
+    return [(0, np.asarray(fem.locate_dofs_topological(V.sub(0), 1, facets), dtype=np.int32))]
 
 
 def build_friction_law(scene, law, tissue_mesh, chain, make: Callable[[dict], object], band=None):
@@ -195,16 +244,19 @@ def probe_block(band: NeedleBand, p: np.ndarray, h: float) -> int:
     return b
 
 
-def add_needle_forces(scene, lcm: LocalConstraintMethod, surface_y: float) -> None:
-    """[puncture] and [cutting] (with their per-layer values) on the LCM."""
+def add_needle_forces(scene, lcm: LocalConstraintMethod, surface_y: float,
+                      centre: np.ndarray | None = None) -> None:
+    """[puncture] and [cutting] (with their per-layer values) on the LCM, the tip's shape on
+    the footprints (centred at ``centre`` on the top surface; None: N_C)."""
     lay = scene.get("layers", {})
     f_p = lay.get("puncture_force") or [scene.puncture.force]
+    shape = tip_shape(scene)
     if f_p[0] > 0:
-        lcm.add_puncture(float(f_p[0]), surface_y)
+        lcm.add_puncture(float(f_p[0]), surface_y, shape=shape, centre=centre)
     if any(f > 0 for f in f_p[1:]):  # the interfaces': the tip indents each until its force
         ms = scene.mesh
         lcm.add_interface_puncture([float(f) for f in f_p[1:]], [float(d) for d in lay["depths"]],
-                                   ms.h_path if ms.h_path > 0 else ms.h)
+                                   ms.h_path if ms.h_path > 0 else ms.h, shape=shape)
     cut = lay.get("cutting_force")
     depths = lay.get("depths", []) if cut else []
     forces = cut or [scene.cutting.force]
@@ -239,11 +291,14 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
         log.warning(f"the JIT module {c.name}, claimed over {compat.STALE_JIT_S / 60:.0f} min ago and "
                     f"never built, marked failed (it compiles afresh)")
     ms, tm, sv = scene.mesh, scene.time, scene.solver
-    dim = ms.dim
+    axi = ms.dim == AXISYMMETRIC
+    dim = 2 if axi else ms.dim
     if motion is None and scene.motion.table:
         motion = scene_motion(scene)
-    geom: BlockGeometry | BoxGeometry
-    if dim == 2:
+    geom: BlockGeometry | BoxGeometry | CylinderGeometry | AxisymGeometry
+    if axi:
+        geom = axisym_geometry(scene, None if motion is None else motion.max_depth)
+    elif dim == 2:
         geom = block_geometry(scene, None if motion is None else motion.max_depth)
     else:
         geom = box_geometry(scene, motion)
@@ -252,7 +307,8 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
     tissue = build_tissue(scene, tissue_mesh)
     scheme = GeneralizedAlpha(tm.rho_inf, tm.dt)
     dyn = build_dynamics(V, tissue, tissue_mesh.facet_tags.find(TAGS["bottom"]), scheme,
-                         solver=None if sv.kind == "auto" else sv.kind)
+                         solver=None if sv.kind == "auto" else sv.kind,
+                         held=axis_held(V, tissue_mesh) if axi else ())
     motion = scene_motion(scene) if motion is None else motion
     if dim == 2:
         needle = Needle(origin=geom.contact_point, angle_deg=scene.needle.angle_deg, radius=scene.needle.radius,
@@ -272,7 +328,7 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
         lcm.add_friction(law, implicit=scene.friction.implicit)
     if scene.lcm.shaft_constraint:
         lcm.add_shaft_constraint()
-    add_needle_forces(scene, lcm, ms.height)
+    add_needle_forces(scene, lcm, ms.height, geom.axis_point if isinstance(geom, AxisymGeometry) else None)
     lcm.finalize()
     probe = scene.lcm.probe
     return dict(dyn=dyn, needle=needle, lcm=lcm, t_end=tm.t_end, rest_tol=sv.rest_tol,
