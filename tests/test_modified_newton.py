@@ -1,11 +1,13 @@
 """The kept factorization of NonlinearDynamics (``NewtonOptions.tangent = "adaptive"``).
 
-- A needle run in hyperelastic tissue with the LCM: the default "adaptive" tangent gives
-  every output column of the Newton that refactorizes each step ("step") to 1e-7 of the
-  column's largest value (the smooth tanh friction law: the converged step is the same
-  root), with at most a fifth of the factorizations; every refactorization refreshes the
-  LCM's Green's columns (``on_matrix_changed``), and the bottom reaction, assembled on the
-  cells at the bottom only, equals the whole-mesh internal force's.
+- A needle run in hyperelastic tissue with the LCM: the default "adaptive" tangent (its
+  steps converged to ``kept_rtol``) gives every output column of full Newton at rtol =
+  1e-12 to 1e-5 of the column's largest value (the smooth
+  tanh friction law: the converged step is the same root), with at most one factorization
+  in five steps and fewer iterations than at ``rtol``; every refactorization
+  refreshes the LCM's Green's columns (``on_matrix_changed``), no column is computed twice
+  on one factorization, and the bottom reaction, assembled on the cells at the bottom
+  only, equals the whole-mesh internal force's.
 - The packed residual (:class:`compat.PackedForm`: coefficients packed once a step, Δu
   repacked alone) is the plain assembly, bit for bit.
 """
@@ -30,24 +32,29 @@ compat.silence_jit()
 T_END = 2.6 if FULL else 0.9  # full: insertion and the start of the hold
 
 
-def needle_run(tangent: str | None, model: str = "veronda-westmann"):
+def needle_run(tangent: str | None, model: str = "veronda-westmann", **newton):
     scene = load("fast.toml", [f'tissue.model="{model}"', "tissue.vw_c2=4.0", 'friction.law="tanh"',
                                f"time.t_end={T_END}", "output.interval=0", "output.figures=false"])
     sim = Simulation.from_scene(scene)
     if tangent is not None:
         sim.dyn.newton.tangent = tangent
+    for k, v in newton.items():
+        setattr(sim.dyn.newton, k, v)
     calls = []
     changed = sim.lcm.on_matrix_changed
     sim.lcm.on_matrix_changed = lambda: (calls.append(sim.dyn.factorizations), changed())[1]
+    # every Green's column computed: (band dof, the factorization it was computed with)
+    sim.computed = []
+    cols = sim.lcm.local.columns
+    compute = cols._compute
+    cols._compute = lambda t: (sim.computed.append((t, sim.dyn.factorizations)), compute(t))[1]
     rows = []
     sim.run(on_step=rows.append)
     return sim, rows, calls
 
 
-@pytest.mark.slow
-def test_kept_factorization_gives_the_newton_columns():
-    ref, rows_ref, calls_ref = needle_run("step")
-    sim, rows, calls = needle_run(None)  # the default with the LCM: "adaptive"
+def worst_columns(rows_ref, rows) -> dict:
+    """Each column's largest difference, relative to its own largest value."""
     cols = [k for k in rows_ref[0] if k not in ("t", "constraint_residual", "solved")]
     worst = {}
     for k in cols:
@@ -55,15 +62,28 @@ def test_kept_factorization_gives_the_newton_columns():
         y = np.array([r[k] for r in rows], float)
         scale = np.abs(x).max()
         worst[k] = np.abs(x - y).max() / scale if scale > 0 else np.abs(y).max()
+    return worst
+
+
+@pytest.mark.slow
+def test_kept_factorization_gives_the_newton_columns():
+    _, rows_newton, _ = needle_run("iteration", rtol=1e-12)  # the tight reference
+    sim, rows, calls = needle_run(None)  # the default with the LCM: "adaptive"
+    at_rtol, _, _ = needle_run(None, kept_rtol=None)
+    worst = worst_columns(rows_newton, rows)
     k = max(worst, key=worst.get)
-    d_ref, d = ref.dyn, sim.dyn
-    print(f"step: {d_ref.newton_iterations} iterations, {d_ref.factorizations} factorizations; adaptive: "
-          f"{d.newton_iterations} iterations, {d.factorizations} factorizations; worst column {k} {worst[k]:.1e}")
-    assert worst[k] < 1e-7, (k, worst[k])
-    assert d.factorizations <= d_ref.factorizations / 5, (d.factorizations, d_ref.factorizations)
+    d = sim.dyn
+    print(f"adaptive: {d.newton_iterations} iterations ({at_rtol.dyn.newton_iterations} at rtol), {d.factorizations} "
+          f"factorizations; worst column {k} {worst[k]:.1e} of its largest value")
+    assert worst[k] < 1e-5, (k, worst[k])
+    assert d.newton_iterations <= 0.9 * at_rtol.dyn.newton_iterations, (d.newton_iterations,
+                                                                         at_rtol.dyn.newton_iterations)
+    assert d.factorizations <= d.steps / 5, (d.factorizations, d.steps)  # "step": one a step
+    # a kept factorization keeps the LCM's columns: none computed twice on one factorization
+    assert len(set(sim.computed)) == len(sim.computed), len(sim.computed) - len(set(sim.computed))
+    assert sim.lcm.local.columns.solves == len(sim.computed)
     # every refactorization told the LCM (the constructor's factorization is the first)
     assert calls == list(range(2, d.factorizations + 1)), (calls[:10], d.factorizations)
-    assert len(calls_ref) == d_ref.factorizations - 1
     # the bottom reaction from the cells at the bottom = from the whole mesh
     kin = forms.StepKinematics(d.V.mesh, d.u, d.v, d.a, d.du, d.scheme, "state")
     w = ufl.TestFunction(d.V)

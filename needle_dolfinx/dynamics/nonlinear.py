@@ -52,6 +52,10 @@ class NewtonOptions:
             fewest since the last refactorization are summed, and the next step refactorizes
             once they reach it. None: 10 for a 2-component displacement, 100 for 3
             (measured ratios, docs/design.md); a number keeps runs deterministic.
+        kept_rtol: "adaptive": the steps' residual tolerance in place of ``rtol`` (a kept
+            tangent converges linearly, each decade an iteration; the reference is the
+            step's load, the LCM's forces included). None: ``rtol``. The columns' change
+            against Newton at rtol = 1e-12 is measured in docs/design.md.
     """
 
     rtol: float = 1e-10
@@ -62,6 +66,7 @@ class NewtonOptions:
     lcm_rtol: float = 1e-6
     refactor_rate: float = 0.3
     refactor_cost: float | None = None
+    kept_rtol: float | None = 1e-8
 
 
 @dataclass
@@ -155,6 +160,7 @@ class NonlinearDynamics(Dynamics):
         self._constrained = np.unique(np.concatenate(constrained)).astype(np.int64)
         self._free = np.ones(self.n_owned, dtype=bool)
         self._free[self._constrained] = False
+        self._free_idx = np.flatnonzero(self._free)
 
         # Forms: residual R(Δu; w) at the α level, its Jacobian, the mass and the energy.
         w, p = ufl.TestFunction(V), ufl.TrialFunction(V)
@@ -212,7 +218,8 @@ class NonlinearDynamics(Dynamics):
         return ufl.Measure("dx", domain=msh, subdomain_data=tags, subdomain_id=1, metadata=dx.metadata())
     def _norm(self, r: np.ndarray) -> float:
         """2-norm over the owned free dofs."""
-        return float(np.sqrt(self._gsum(float(r[self._free] @ r[self._free]))))
+        x = r.take(self._free_idx)
+        return float(np.sqrt(self._gsum(float(x @ x))))
 
     def _assemble(self, form) -> np.ndarray:
         compat.assemble_vector_into(self._r, form)
@@ -365,10 +372,12 @@ class NonlinearDynamics(Dynamics):
             self._excess += its - self._fewest
         self._worn = self._excess >= cost
 
-    def _converged(self, res: float, ref: float, delta: np.ndarray, du: np.ndarray, stall: bool = True) -> bool:
+    def _converged(self, res: float, ref: float, delta: np.ndarray, du: np.ndarray, stall: bool = True,
+                   rtol: float | None = None) -> bool:
         if not np.isfinite(res):
             raise NewtonError(f"Newton diverged (residual not finite); residual norms {self.history}")
-        if res <= max(self.newton.atol, self.newton.rtol * ref):
+        rtol = self.newton.rtol if rtol is None else rtol
+        if res <= max(self.newton.atol, rtol * ref):
             return True
         # Rounding floor: the total-stress residual cancels terms of the size of the moduli
         # (e.g. μ F - μ F⁻ᵀ at F ≈ I), so it may stall far above rtol * ref for a small
@@ -377,9 +386,12 @@ class NonlinearDynamics(Dynamics):
         if stall and len(h) >= 3 and res <= np.sqrt(self.newton.rtol) * ref and res > 0.9 * h[-2]:
             return True
         n = self.n_owned
-        dmax = self.comm.allreduce(float(np.abs(delta[:n]).max(initial=0.0)), op=MPI.MAX)
-        umax = self.comm.allreduce(float(np.abs(self.u.x.array[:n] + du[:n]).max(initial=0.0)), op=MPI.MAX)
+        dmax = self._gmax(float(np.abs(delta[:n]).max(initial=0.0)))
+        umax = self._gmax(float(np.abs(self.u.x.array[:n] + du[:n]).max(initial=0.0)))
         return dmax <= self.newton.stol * umax
+
+    def _gmax(self, x: float) -> float:
+        return self.comm.allreduce(x, op=MPI.MAX) if self.comm.size > 1 else x
 
     # -- one step ---------------------------------------------------------------------
     def step(self) -> None:
@@ -398,6 +410,7 @@ class NonlinearDynamics(Dynamics):
         if tangent not in TANGENTS:
             raise ValueError(f"newton.tangent must be one of {', '.join(TANGENTS)}, not {tangent!r}")
         adaptive = tangent == "adaptive" and not self.linear
+        rtol = self.newton.kept_rtol if adaptive and self.newton.kept_rtol is not None else self.newton.rtol
         fresh = False  # a tangent assembled within this step
         retried = False  # the last iterate was taken back (see below)
         if adaptive and self._worn:
@@ -463,7 +476,8 @@ class NonlinearDynamics(Dynamics):
             self.newton_iterations += 1
             change = du - du_it if lcm and not self.linear else delta
             # a kept tangent converges linearly: its slow iterations are no rounding floor
-            if self.linear or self._converged(self.history[-1], ref, change, du, stall=fresh or not adaptive):
+            if self.linear or self._converged(self.history[-1], ref, change, du, stall=fresh or not adaptive,
+                                                    rtol=rtol):
                 self._converged_flag = True
                 break
             if lcm:
