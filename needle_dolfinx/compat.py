@@ -8,6 +8,8 @@ this file; the table in the DOLFINx notes lists the renames (0.7: ``bb_tree``,
 from __future__ import annotations
 
 import fcntl
+import functools
+import hashlib
 import logging
 import os
 import signal
@@ -282,6 +284,27 @@ def assemble_matrix(form, bcs=(), diagonal: float = 1.0) -> PETSc.Mat:
 def create_vector(form) -> PETSc.Vec:
     """A PETSc vector laid out like the linear form's test space."""
     return fem.petsc.create_vector(form)
+
+
+@functools.lru_cache(maxsize=1)
+def _cpu_key() -> str:
+    """A short hash of this CPU's model and instruction-set flags ("" where unknown)."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return ""
+    info = [ln for ln in lines if ln.startswith(("model name", "flags"))][:2]
+    return hashlib.sha1("\n".join(info).encode()).hexdigest()[:12]
+
+
+def native_form(form: ufl.Form) -> fem.FormMetaClass:
+    """The compiled form with ``-O3 -march=native`` (vectorized for this CPU).
+
+    The JIT cache is keyed by the options, not the CPU: a define naming the CPU keeps a
+    cache shared by different machines (a cluster's home) from loading another's code.
+    """
+    flags = ["-O3", "-march=native", f"-DNEEDLE_CPU_{_cpu_key() or 'unknown'}"]
+    return fem.form(form, jit_params={"cffi_extra_compile_args": flags})
 
 
 def assemble_vector(form) -> PETSc.Vec:

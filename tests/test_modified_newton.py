@@ -87,7 +87,7 @@ def test_kept_factorization_gives_the_newton_columns():
     # the bottom reaction from the cells at the bottom = from the whole mesh
     kin = forms.StepKinematics(d.V.mesh, d.u, d.v, d.a, d.du, d.scheme, "state")
     w = ufl.TestFunction(d.V)
-    full = compat.assemble_vector(fem.form(forms.internal_force(d.tissue, kin, w, d.dx))).array
+    full = compat.assemble_vector(compat.native_form(forms.internal_force(d.tissue, kin, w, d.dx))).array
     r_new = full + d._product(d.M, d.a.x.array) - d.f[:d.n_owned]
     reaction = np.array([r_new[b].sum() for b in d._bottom])
     assert np.array_equal(reaction, d.reaction), (reaction, d.reaction)

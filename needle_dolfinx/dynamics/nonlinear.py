@@ -166,13 +166,16 @@ class NonlinearDynamics(Dynamics):
         w, p = ufl.TestFunction(V), ufl.TrialFunction(V)
         self.kin = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "step")
         F = tissue.mass(self.kin.a_alpha, w, self.dx) + forms.internal_force(tissue, self.kin, w, self.dx)
-        self._F = fem.form(F)
+        # the residual is assembled every iteration: compiled for this CPU (3D neo-Hookean
+        # 6.7 -> 4.4 ms, docs/design.md); the linear path keeps the plain build (bit for bit)
+        compiled = fem.form if self.linear else compat.native_form
+        self._F = compiled(F)
         self._Fp = compat.PackedForm(self._F, self.du)
         self._J = fem.form(ufl.derivative(F, self.du, p))
         # The internal force of the current state (after a step: u, v and the internal
         # variables at t_{n+1}), for the bottom reaction at the time it is stamped with.
         kin_state = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "state")
-        self._F_state = fem.form(forms.internal_force(tissue, kin_state, w, self._near_fixed()))
+        self._F_state = compiled(forms.internal_force(tissue, kin_state, w, self._near_fixed()))
         e = forms.stored_energy(tissue, self.u, self.dx)
         self._U = fem.form(e) if e is not None else None
         self._static: tuple[forms.StepKinematics, fem.FormMetaClass, fem.FormMetaClass] | None = None
@@ -430,10 +433,11 @@ class NonlinearDynamics(Dynamics):
                 # Newton); the LCM's Green's columns follow it. "initial" keeps the
                 # constructor's J (the reference state's: symmetric, the linear one).
                 self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
-            elif (adaptive and not retried and it >= 1
+            elif (adaptive and not retried and it >= (2 if lcm else 1)
                   and self.history[-1] > self.newton.refactor_rate * self.history[-2]):
                 # the kept tangent has worn (or the step is far from it: then this is
-                # Newton's iteration): J at this iterate, kept for the steps after
+                # Newton's iteration): J at this iterate, kept for the steps after. With
+                # the LCM the first fall is no rate: r_0 lacks the LCM's forces.
                 self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
                 fresh = True
             retried = False
@@ -456,9 +460,11 @@ class NonlinearDynamics(Dynamics):
                 r = self._assemble_packed() - f_h
             res = r - f_add - self.f_con
             self.history.append(self._norm(res))
-            if adaptive and not fresh and not self.history[-1] <= self.history[-2]:
+            grew = not self.history[-1] <= self.history[-2]
+            if adaptive and not fresh and grew and (it >= 1 or not lcm or not np.isfinite(self.history[-1])):
                 # the kept tangent took the iterate away (or to values not finite): back to
-                # the last iterate, and on from there with its own J
+                # the last iterate, and on from there with its own J (a finite r_1 above r_0
+                # is no sign of it with the LCM: r_0 lacks the LCM's forces)
                 assert back is not None
                 self.history.pop()
                 du[:] = du_it
