@@ -168,7 +168,8 @@ class NonlinearDynamics(Dynamics):
         F = tissue.mass(self.kin.a_alpha, w, self.dx) + forms.internal_force(tissue, self.kin, w, self.dx)
         # the residual is assembled every iteration: compiled for this CPU (3D neo-Hookean
         # 6.7 -> 4.4 ms, docs/design.md); the linear path keeps the plain build (bit for bit)
-        compiled: Callable[[ufl.Form], fem.FormMetaClass] = fem.form if self.linear else compat.native_form
+        def compiled(form: ufl.Form) -> fem.FormMetaClass:
+            return fem.form(form) if self.linear else compat.native_form(form)
         self._F = compiled(F)
         self._Fp = compat.PackedForm(self._F, self.du)
         self._J = fem.form(ufl.derivative(F, self.du, p))
