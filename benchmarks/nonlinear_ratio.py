@@ -64,9 +64,10 @@ def one_run(scene: str, sets: list[str], model: str, rows: bool = False) -> dict
 
 
 def ratios(scene: str, sets: list[str], models: list[str], reps: int = 2) -> dict:
-    """Alternate the models ``reps`` times after a short warm-up of each (the JIT)."""
+    """Alternate the models ``reps`` times after a short warm-up of each (the JIT); the
+    ratios are to the median of the first model's runs."""
     dt = load(scene, sets).time.dt
-    for m in models:  # the numba kernels of the LCM compile at the first contact
+    for m in dict.fromkeys(models):  # the numba kernels of the LCM compile at the first contact
         one_run(scene, sets + [f"time.t_end={150 * dt!r}"], m)
     runs: dict[str, list[dict]] = {m: [] for m in models}
     for _ in range(reps):
@@ -76,10 +77,9 @@ def ratios(scene: str, sets: list[str], models: list[str], reps: int = 2) -> dic
             print(f"{m:12s} {r['cpu_s']:8.2f} s  {r['iterations']:6d} it  {r['factorizations']:4d} fact  "
                   + "  ".join(f"{k} {v:.2f}" for k, v in r["parts_s"].items()) + f"  other {r['other_s']:.2f}",
                   flush=True)
-    base = models[0]
-    kv = [r["cpu_s"] for r in runs[base]]
+    kv = float(np.median([r["cpu_s"] for r in runs[models[0]]]))  # list it twice to interleave it
     return {"scene": scene, "sets": sets, "load": os.getloadavg(), "runs": runs,
-            "ratio": {m: [r["cpu_s"] / k for r, k in zip(runs[m], kv)] for m in models}}
+            "ratio": {m: [r["cpu_s"] / kv for r in runs[m]] for m in runs}}
 
 
 def main() -> None:

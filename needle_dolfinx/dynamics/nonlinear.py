@@ -46,7 +46,8 @@ class NewtonOptions:
             switching) takes its best iterate if that residual is <= lcm_rtol * reference
             (counted in ``NonlinearDynamics.fallbacks``); otherwise NewtonError.
         refactor_rate: "adaptive": an iteration whose residual falls by less than this
-            factor (|r_k| > refactor_rate |r_{k-1}|) refactorizes at the iterate.
+            factor (|r_k| > refactor_rate |r_{k-1}|) refactorizes at the iterate (with the
+            LCM from k = 2: r_0 lacks the LCM's forces).
         refactor_cost: "adaptive": what a refactorization costs, in iterations (assembling
             J, factorizing, the LCM's Green's columns); the steps' iterations beyond the
             fewest since the last refactorization are summed, and the next step refactorizes
@@ -166,8 +167,8 @@ class NonlinearDynamics(Dynamics):
         w, p = ufl.TestFunction(V), ufl.TrialFunction(V)
         self.kin = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "step")
         F = tissue.mass(self.kin.a_alpha, w, self.dx) + forms.internal_force(tissue, self.kin, w, self.dx)
-        # the residual is assembled every iteration: compiled for this CPU (3D neo-Hookean
-        # 6.7 -> 4.4 ms, docs/design.md); the linear path keeps the plain build (bit for bit)
+        # the residual is assembled every iteration: compiled for this CPU (a third less
+        # in 3D, docs/design.md); the linear path keeps the plain build (bit for bit)
         def compiled(form: ufl.Form) -> fem.FormMetaClass:
             return fem.form(form) if self.linear else compat.native_form(form)
         self._F = compiled(F)
@@ -178,7 +179,7 @@ class NonlinearDynamics(Dynamics):
         kin_state = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "state")
         self._F_state = compiled(forms.internal_force(tissue, kin_state, w, self._near_fixed()))
         e = forms.stored_energy(tissue, self.u, self.dx)
-        self._U = fem.form(e) if e is not None else None
+        self._U = compiled(e) if e is not None else None
         self._static: tuple[forms.StepKinematics, fem.FormMetaClass, fem.FormMetaClass] | None = None
 
         self.A = compat.assemble_matrix(self._J, bcs=self.bcs, diagonal=1.0)
