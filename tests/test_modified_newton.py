@@ -6,7 +6,7 @@
   tanh friction law: the converged step is the same root), with at most one factorization
   in five steps and fewer iterations than at ``rtol``; every refactorization
   refreshes the LCM's Green's columns (``on_matrix_changed``), no column is computed twice
-  on one factorization, and the bottom reaction, assembled on the cells at the bottom
+  on one factorization, a step from rest (r_0 = 0) keeps the factorization, and the bottom reaction, assembled on the cells at the bottom
   only, equals the whole-mesh internal force's.
 - The packed residual (:class:`compat.PackedForm`: coefficients packed once a step, Δu
   repacked alone) is the plain assembly, bit for bit.
@@ -48,6 +48,15 @@ def needle_run(tangent: str | None, model: str = "veronda-westmann", **newton):
     cols = sim.lcm.local.columns
     compute = cols._compute
     cols._compute = lambda t: (sim.computed.append((t, sim.dyn.factorizations)), compute(t))[1]
+    # per solved step: (|r_0|, the factorizations it made)
+    sim.per_step = []
+    step = sim.dyn.step
+
+    def counted():
+        f0 = sim.dyn.factorizations
+        step()
+        sim.per_step.append((sim.dyn.history[0], sim.dyn.factorizations - f0))
+    sim.dyn.step = counted
     rows = []
     sim.run(on_step=rows.append)
     return sim, rows, calls
@@ -79,6 +88,10 @@ def test_kept_factorization_gives_the_newton_columns():
     assert d.newton_iterations <= 0.9 * at_rtol.dyn.newton_iterations, (d.newton_iterations,
                                                                          at_rtol.dyn.newton_iterations)
     assert d.factorizations <= d.steps / 5, (d.factorizations, d.steps)  # "step": one a step
+    # the first step in contact starts at rest (r_0 = 0, the LCM's forces not in it): its
+    # r_1 > r_0 is no growth of a worn tangent, so it keeps the factorization
+    at_rest = [n for r0, n in sim.per_step if r0 == 0.0]
+    assert at_rest and not any(at_rest), sim.per_step[:5]
     # a kept factorization keeps the LCM's columns: none computed twice on one factorization
     assert len(set(sim.computed)) == len(sim.computed), len(sim.computed) - len(set(sim.computed))
     assert sim.lcm.local.columns.solves == len(sim.computed)
