@@ -2,12 +2,12 @@
 
 - A needle run in hyperelastic tissue with the LCM: the default "adaptive" tangent (its
   steps converged to ``kept_rtol``) gives every output column of full Newton at rtol =
-  1e-12 to 1e-5 of the column's largest value (the smooth
-  tanh friction law: the converged step is the same root), with at most one factorization
-  in five steps and fewer iterations than at ``rtol``; every refactorization
-  refreshes the LCM's Green's columns (``on_matrix_changed``), no column is computed twice
-  on one factorization, a step from rest (r_0 = 0) keeps the factorization, and the bottom reaction, assembled on the cells at the bottom
-  only, equals the whole-mesh internal force's.
+  1e-12 to 1e-5 of the column's largest value (the smooth tanh friction law: the
+  converged step is the same root), with at most one factorization in five steps and
+  fewer iterations than at ``rtol``; every refactorization refreshes the LCM's Green's
+  columns (``on_matrix_changed``), no column is computed twice on one factorization, a
+  step from rest (r_0 = 0) keeps the factorization, and the bottom reaction, assembled on
+  the cells at the bottom only, equals the whole-mesh internal force's.
 - The packed residual (:class:`compat.PackedForm`: coefficients packed once a step, Δu
   repacked alone) is the plain assembly, bit for bit.
 """
