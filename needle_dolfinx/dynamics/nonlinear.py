@@ -46,12 +46,17 @@ class NewtonOptions:
             switching) takes its best iterate if that residual is <= lcm_rtol * reference
             (counted in ``NonlinearDynamics.fallbacks``); otherwise NewtonError.
         refactor_rate: "adaptive": an iteration whose residual falls by less than this
-            factor (|r_k| > refactor_rate |r_{k-1}|) refactorizes at the iterate.
+            factor (|r_k| > refactor_rate |r_{k-1}|) refactorizes at the iterate (with the
+            LCM from k = 2: r_0 lacks the LCM's forces).
         refactor_cost: "adaptive": what a refactorization costs, in iterations (assembling
             J, factorizing, the LCM's Green's columns); the steps' iterations beyond the
             fewest since the last refactorization are summed, and the next step refactorizes
             once they reach it. None: 10 for a 2-component displacement, 100 for 3
             (measured ratios, docs/design.md); a number keeps runs deterministic.
+        kept_rtol: "adaptive": the steps' residual tolerance in place of ``rtol`` (a kept
+            tangent converges linearly, each decade an iteration; the reference is the
+            step's load, the LCM's forces included). None: ``rtol``. The columns' change
+            against Newton at rtol = 1e-12 is measured in docs/design.md.
     """
 
     rtol: float = 1e-10
@@ -62,6 +67,7 @@ class NewtonOptions:
     lcm_rtol: float = 1e-6
     refactor_rate: float = 0.3
     refactor_cost: float | None = None
+    kept_rtol: float | None = 1e-8
 
 
 @dataclass
@@ -156,20 +162,25 @@ class NonlinearDynamics(Dynamics):
         self._constrained = np.unique(np.concatenate(constrained)).astype(np.int64)
         self._free = np.ones(self.n_owned, dtype=bool)
         self._free[self._constrained] = False
+        self._free_idx = np.flatnonzero(self._free)
 
         # Forms: residual R(Δu; w) at the α level, its Jacobian, the mass and the energy.
         w, p = ufl.TestFunction(V), ufl.TrialFunction(V)
         self.kin = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "step")
         F = tissue.mass(self.kin.a_alpha, w, self.dx) + forms.internal_force(tissue, self.kin, w, self.dx)
-        self._F = fem.form(F)
+        # the residual is assembled every iteration: compiled for this CPU (a third less
+        # in 3D, docs/design.md); the linear path keeps the plain build (bit for bit)
+        def compiled(form: ufl.Form) -> fem.FormMetaClass:
+            return fem.form(form) if self.linear else compat.native_form(form)
+        self._F = compiled(F)
         self._Fp = compat.PackedForm(self._F, self.du)
         self._J = fem.form(ufl.derivative(F, self.du, p))
         # The internal force of the current state (after a step: u, v and the internal
         # variables at t_{n+1}), for the bottom reaction at the time it is stamped with.
         kin_state = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "state")
-        self._F_state = fem.form(forms.internal_force(tissue, kin_state, w, self._near_fixed()))
+        self._F_state = compiled(forms.internal_force(tissue, kin_state, w, self._near_fixed()))
         e = forms.stored_energy(tissue, self.u, self.dx)
-        self._U = fem.form(e) if e is not None else None
+        self._U = compiled(e) if e is not None else None
         self._static: tuple[forms.StepKinematics, fem.FormMetaClass, fem.FormMetaClass] | None = None
 
         self.A = compat.assemble_matrix(self._J, bcs=self.bcs, diagonal=1.0)
@@ -213,7 +224,8 @@ class NonlinearDynamics(Dynamics):
         return ufl.Measure("dx", domain=msh, subdomain_data=tags, subdomain_id=1, metadata=dx.metadata())
     def _norm(self, r: np.ndarray) -> float:
         """2-norm over the owned free dofs."""
-        return float(np.sqrt(self._gsum(float(r[self._free] @ r[self._free]))))
+        x = r.take(self._free_idx)
+        return float(np.sqrt(self._gsum(float(x @ x))))
 
     def _assemble(self, form) -> np.ndarray:
         compat.assemble_vector_into(self._r, form)
@@ -366,10 +378,12 @@ class NonlinearDynamics(Dynamics):
             self._excess += its - self._fewest
         self._worn = self._excess >= cost
 
-    def _converged(self, res: float, ref: float, delta: np.ndarray, du: np.ndarray, stall: bool = True) -> bool:
+    def _converged(self, res: float, ref: float, delta: np.ndarray, du: np.ndarray, stall: bool = True,
+                   rtol: float | None = None) -> bool:
         if not np.isfinite(res):
             raise NewtonError(f"Newton diverged (residual not finite); residual norms {self.history}")
-        if res <= max(self.newton.atol, self.newton.rtol * ref):
+        rtol = self.newton.rtol if rtol is None else rtol
+        if res <= max(self.newton.atol, rtol * ref):
             return True
         # Rounding floor: the total-stress residual cancels terms of the size of the moduli
         # (e.g. μ F - μ F⁻ᵀ at F ≈ I), so it may stall far above rtol * ref for a small
@@ -378,9 +392,12 @@ class NonlinearDynamics(Dynamics):
         if stall and len(h) >= 3 and res <= np.sqrt(self.newton.rtol) * ref and res > 0.9 * h[-2]:
             return True
         n = self.n_owned
-        dmax = self.comm.allreduce(float(np.abs(delta[:n]).max(initial=0.0)), op=MPI.MAX)
-        umax = self.comm.allreduce(float(np.abs(self.u.x.array[:n] + du[:n]).max(initial=0.0)), op=MPI.MAX)
+        dmax = self._gmax(float(np.abs(delta[:n]).max(initial=0.0)))
+        umax = self._gmax(float(np.abs(self.u.x.array[:n] + du[:n]).max(initial=0.0)))
         return dmax <= self.newton.stol * umax
+
+    def _gmax(self, x: float) -> float:
+        return self.comm.allreduce(x, op=MPI.MAX) if self.comm.size > 1 else x
 
     # -- one step ---------------------------------------------------------------------
     def step(self) -> None:
@@ -399,6 +416,7 @@ class NonlinearDynamics(Dynamics):
         if tangent not in TANGENTS:
             raise ValueError(f"newton.tangent must be one of {', '.join(TANGENTS)}, not {tangent!r}")
         adaptive = tangent == "adaptive" and not self.linear
+        rtol = self.newton.kept_rtol if adaptive and self.newton.kept_rtol is not None else self.newton.rtol
         fresh = False  # a tangent assembled within this step
         retried = False  # the last iterate was taken back (see below)
         if adaptive and self._worn:
@@ -418,10 +436,11 @@ class NonlinearDynamics(Dynamics):
                 # Newton); the LCM's Green's columns follow it. "initial" keeps the
                 # constructor's J (the reference state's: symmetric, the linear one).
                 self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
-            elif (adaptive and not retried and it >= 1
+            elif (adaptive and not retried and it >= (2 if lcm else 1)
                   and self.history[-1] > self.newton.refactor_rate * self.history[-2]):
                 # the kept tangent has worn (or the step is far from it: then this is
-                # Newton's iteration): J at this iterate, kept for the steps after
+                # Newton's iteration): J at this iterate, kept for the steps after. With
+                # the LCM the first fall is no rate: r_0 lacks the LCM's forces.
                 self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
                 fresh = True
             retried = False
@@ -444,9 +463,11 @@ class NonlinearDynamics(Dynamics):
                 r = self._assemble_packed() - f_h
             res = r - f_add - self.f_con
             self.history.append(self._norm(res))
-            if adaptive and not fresh and not self.history[-1] <= self.history[-2]:
+            grew = not self.history[-1] <= self.history[-2]
+            if adaptive and not fresh and grew and (it >= 1 or not lcm or not np.isfinite(self.history[-1])):
                 # the kept tangent took the iterate away (or to values not finite): back to
-                # the last iterate, and on from there with its own J
+                # the last iterate, and on from there with its own J (a finite r_1 above r_0
+                # is no sign of it with the LCM: r_0 lacks the LCM's forces)
                 assert back is not None
                 self.history.pop()
                 du[:] = du_it
@@ -464,7 +485,8 @@ class NonlinearDynamics(Dynamics):
             self.newton_iterations += 1
             change = du - du_it if lcm and not self.linear else delta
             # a kept tangent converges linearly: its slow iterations are no rounding floor
-            if self.linear or self._converged(self.history[-1], ref, change, du, stall=fresh or not adaptive):
+            if self.linear or self._converged(self.history[-1], ref, change, du, stall=fresh or not adaptive,
+                                                    rtol=rtol):
                 self._converged_flag = True
                 break
             if lcm:
