@@ -16,7 +16,7 @@ PKG = Path(__file__).resolve().parent.parent / "needle_dolfinx"
 
 #: Tier of each module, by its dotted name under the package (prefix match, longest wins).
 TIERS = {
-    "compat": 0, "stops": 0, "numerics": 0, "geometry": 0, "physics": 0,
+    "compat": 0, "stops": 0, "numerics": 0, "geometry": 0, "physics": 0, "beam": 0,
     "lcm": 1,
     "dynamics": 2, "nonlinear_dynamics": 2,
     "builder": 3, "simulation": 3, "observables": 3, "output": 3, "scene": 3, "plotting": 3, "cli": 3, "logs": 3,

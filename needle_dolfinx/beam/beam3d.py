@@ -1,0 +1,342 @@
+"""A 3D needle as a chain of corotational beam elements (Crisfield 1990; Battini & Pacoste 2002).
+
+Node i has a displacement and a rotation vector ψ_i, its triad R_i = exp(ψ̂_i) R_0 (R_0 =
+(e_1, e_2, e_3) of the straight needle). An element's frame R_r = (e_1, e_2, e_3) has e_1
+along the chord x_2 - x_1 (length l) and e_3 ∝ e_1 × q, q = (q_1 + q_2)/2 with q_i = R_i e_2
+of the reference; its local rotations are θ̄_i = log(R_r^T R_i), its stretch
+u = (l² - l_0²)/(l + l_0), and the local element is the linear one: N = EA u/l_0, torsion
+GJ/l_0 (θ̄_2x - θ̄_1x), bending EI_y/l_0 (4, 2; 2, 4) on (θ̄_1y, θ̄_2y) and EI_z/l_0 on
+(θ̄_1z, θ̄_2z), local moments m_i.
+
+Varying it (spins w_i: δR_i R_i^T = ŵ_i; local spins ω̃_i = R_r^T (w_i - w_r) with the
+frame's spin ω_r: ω_3 = e_2·Δ/l, ω_2 = -e_3·Δ/l, ω_1 = η ω_2 + Σ_i w_i·(q_i × e_3)/(2 q_2),
+Δ = δx_2 - δx_1, η = q_1/q_2, q_j = q·e_j; δθ̄_i = J^{-1}(θ̄_i) ω̃_i, :mod:`.rotations`):
+with M_i = J^{-T}(θ̄_i) m_i and S = M_1 + M_2 (local components),
+
+    f_x2 = -f_x1 = N e_1 - S_3/l e_2 + (S_2 + η S_1)/l e_3,
+    f_wi = R_r M_i - S_1/(2 q_2) q_i × e_3,
+
+and on the dofs ψ_i, J(ψ_i)^T f_wi. The tangent is the central difference of this exact
+force over each element's 12 dofs, all elements at once (relative error ~1e-10: Newton
+still converges to the exact force's balance).
+
+Between nodes the centerline is x(ξ) = x_1 + ξ (x_2 - x_1) + w_2 e_2 + w_3 e_3 with
+w_2 = H_2 θ̄_1z + H_4 θ̄_2z, w_3 = -(H_2 θ̄_1y + H_4 θ̄_2y) (:mod:`.hermite`); a force at a
+station goes to the nodes through the Jacobian of that interpolation at fixed local
+rotations (:meth:`Beam3D.load_matrix`).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from needle_dolfinx.beam import hermite
+from needle_dolfinx.beam.banded import Band, station_loads
+from needle_dolfinx.beam.rotations import expm, jacobian, jacobian_inv, logm, skew
+from needle_dolfinx.beam.section import BeamSection
+
+__all__ = ["Beam3D"]
+
+
+def _dot(a, b):
+    return np.einsum("...i,...i->...", a, b)
+
+
+def _unit(a):
+    return a / np.sqrt(_dot(a, a))[..., None]
+
+
+class Beam3D:
+    """The needle's elements and nodes in 3D: internal force, tangent, interpolation.
+
+    Node i (station s_i = i L/n) has the dofs (u_x, u_y, u_z, ψ_x, ψ_y, ψ_z) at 6i .. 6i + 5:
+    the displacement from X_i = origin + s_i axis, m, and the rotation vector of its triad,
+    rad. Stateless: every method takes the dof vector q.
+
+    Args:
+        length: L, m.
+        n_elements: n.
+        section: the cross-section (EA, EI_z along e_2, EI_y along e_3, GJ, rho_A, rho_I).
+        origin: the base's reference position, (3,), m.
+        axis: from the base to the tip, (3,) (normalized here).
+        normal: the section's e_2, normal to the axis (default: the first of
+            :func:`needle_dolfinx.geometry.needle.axis_normals`, written out here).
+        corotational: False: the small-displacement element (the tangent at q = 0).
+
+    Note:
+        Raises ValueError for n_elements < 1, length <= 0, a zero axis or a normal along it.
+    """
+
+    dim = 3
+    dpn = 6
+
+    def __init__(self, length: float, n_elements: int, section: BeamSection, origin=(0.0, 0.0, 0.0),
+                 axis=(0.0, 0.0, -1.0), normal=None, corotational: bool = True) -> None:
+        if n_elements < 1 or not length > 0.0:
+            raise ValueError(f"Beam3D: need n_elements >= 1 and length > 0, got {n_elements}, {length}")
+        a = np.asarray(axis, dtype=float)
+        if a.shape != (3,) or not np.linalg.norm(a) > 0.0:
+            raise ValueError(f"Beam3D: axis must be a non-zero 3-vector, got {axis}")
+        a = a / np.linalg.norm(a)
+        if normal is None:  # e_1 = a x e / |a x e|, e the coordinate axis least along a
+            e = np.zeros(3)
+            e[int(np.argmin(np.abs(a)))] = 1.0
+            normal = np.cross(a, e)
+        nrm = np.asarray(normal, dtype=float)
+        nrm = nrm - (nrm @ a) * a
+        if not np.linalg.norm(nrm) > 1e-12:
+            raise ValueError(f"Beam3D: normal {normal} is along the axis")
+        nrm /= np.linalg.norm(nrm)
+        self.length, self.n_elements, self.section = float(length), int(n_elements), section
+        self.axis, self.normal = a, nrm
+        self.binormal = np.cross(a, nrm)
+        self.R0 = np.stack([a, nrm, self.binormal], axis=1)  # columns e_1, e_2, e_3
+        self.origin = np.asarray(origin, dtype=float)
+        self.n_nodes = self.n_elements + 1
+        self.ndof = self.dpn * self.n_nodes
+        self.l0 = self.length / self.n_elements
+        self.s_nodes = np.linspace(0.0, self.length, self.n_nodes)
+        self.X = self.origin + self.s_nodes[:, None] * a
+        self.band = Band(self.n_nodes, self.dpn)
+        self.corotational = bool(corotational)
+        l0 = self.l0  # the difference steps of the tangent: ~eps^(1/3) of a length and an angle
+        self._h = np.r_[np.full(3, 1e-6 * l0), np.full(3, 1e-6), np.full(3, 1e-6 * l0), np.full(3, 1e-6)]
+        self._dX = self.X[1:] - self.X[:-1]
+        self._K0 = self._linear_stiffness()
+
+    # -- the element ------------------------------------------------------------------------
+    def _frames(self, d, p1, p2):
+        """Frame, local rotations and their auxiliaries of elements given their chords d and
+        the rotation vectors of their ends."""
+        l = np.sqrt(_dot(d, d))
+        e1 = d / l[:, None]
+        R1 = expm(p1) @ self.R0
+        R2 = expm(p2) @ self.R0
+        q1, q2 = R1[:, :, 1], R2[:, :, 1]
+        q = 0.5 * (q1 + q2)
+        e3 = _unit(np.cross(e1, q))
+        e2 = np.cross(e3, e1)
+        Rr = np.stack([e1, e2, e3], axis=2)
+        RrT = np.swapaxes(Rr, 1, 2)
+        th1, th2 = logm(RrT @ R1), logm(RrT @ R2)
+        u = (l * l - self.l0 * self.l0) / (l + self.l0)
+        return l, e1, e2, e3, Rr, q, q1, q2, th1, th2, u
+
+    def _local_moments(self, th1, th2):
+        sec, l0 = self.section, self.l0
+        m1, m2 = np.empty_like(th1), np.empty_like(th2)
+        t = sec.GJ / l0 * (th1[:, 0] - th2[:, 0])
+        m1[:, 0], m2[:, 0] = t, -t
+        ky, kz = sec.EI_y / l0, sec.EI_z / l0
+        m1[:, 1], m2[:, 1] = ky * (4.0 * th1[:, 1] + 2.0 * th2[:, 1]), ky * (2.0 * th1[:, 1] + 4.0 * th2[:, 1])
+        m1[:, 2], m2[:, 2] = kz * (4.0 * th1[:, 2] + 2.0 * th2[:, 2]), kz * (2.0 * th1[:, 2] + 4.0 * th2[:, 2])
+        return m1, m2
+
+    def _element_forces(self, qe: np.ndarray) -> np.ndarray:
+        """The forces on the 12 dofs (x_1, ψ_1, x_2, ψ_2) of each element, (n, 12)."""
+        p1, p2 = qe[:, 3:6], qe[:, 9:12]
+        # the chord as the reference chord plus the displacements' difference: its rounding is
+        # that of l_0, not of |X| (which the axial stiffness would bring into the tangent)
+        l, e1, e2, e3, Rr, q, q1, q2, th1, th2, u = self._frames(self._dX + (qe[:, 6:9] - qe[:, 0:3]), p1, p2)
+        N = self.section.EA * u / self.l0
+        m1, m2 = self._local_moments(th1, th2)
+        Jt = np.swapaxes(jacobian_inv(np.stack([th1, th2])), 2, 3)  # J^{-T}
+        M1 = np.einsum("nij,nj->ni", Jt[0], m1)
+        M2 = np.einsum("nij,nj->ni", Jt[1], m2)
+        S = M1 + M2
+        qa, qb = _dot(q, e1), _dot(q, e2)
+        eta = qa / qb
+        F2 = (N[:, None] * e1 - (S[:, 2] / l)[:, None] * e2 + ((S[:, 1] + eta * S[:, 0]) / l)[:, None] * e3)
+        c = (S[:, 0] / (2.0 * qb))[:, None]
+        w1 = np.einsum("nij,nj->ni", Rr, M1) - c * np.cross(q1, e3)
+        w2 = np.einsum("nij,nj->ni", Rr, M2) - c * np.cross(q2, e3)
+        Jp = np.swapaxes(jacobian(np.stack([p1, p2])), 2, 3)  # J(ψ)^T
+        out = np.empty((len(l), 12))
+        out[:, 0:3], out[:, 6:9] = -F2, F2
+        out[:, 3:6] = np.einsum("nij,nj->ni", Jp[0], w1)
+        out[:, 9:12] = np.einsum("nij,nj->ni", Jp[1], w2)
+        return out
+
+    def _linear_stiffness(self) -> np.ndarray:
+        """The band of the small-displacement stiffness (the local 12 x 12 beam through R_0)."""
+        sec, l = self.section, self.l0
+        k = np.zeros((12, 12))  # local (u, v, w, θx, θy, θz) at each end
+        k[np.ix_([0, 6], [0, 6])] = sec.EA / l * np.array([[1.0, -1.0], [-1.0, 1.0]])
+        k[np.ix_([3, 9], [3, 9])] = sec.GJ / l * np.array([[1.0, -1.0], [-1.0, 1.0]])
+        k[np.ix_([1, 5, 7, 11], [1, 5, 7, 11])] = hermite.stiffness(sec.EI_z, l)  # v with θz
+        S = np.diag([1.0, -1.0, 1.0, -1.0])  # w with -θy
+        k[np.ix_([2, 4, 8, 10], [2, 4, 8, 10])] = S @ hermite.stiffness(sec.EI_y, l) @ S
+        return self.band.assemble(np.broadcast_to(self._to_global(k), (self.n_elements, 12, 12)).copy())
+
+    def _to_global(self, m: np.ndarray) -> np.ndarray:
+        """T^T m T for an element matrix on the local axes of the reference (R_0)."""
+        T = np.zeros((12, 12))
+        for k in range(4):
+            T[3 * k:3 * k + 3, 3 * k:3 * k + 3] = self.R0.T
+        return T.T @ m @ T
+
+    def _element_dofs(self, q: np.ndarray) -> np.ndarray:
+        Q = q.reshape(-1, 6)
+        return np.concatenate([Q[:-1], Q[1:]], axis=1)
+
+    def _scatter(self, fe: np.ndarray) -> np.ndarray:
+        f = np.zeros(self.ndof)
+        F = f.reshape(-1, 6)
+        F[:-1] += fe[:, :6]
+        F[1:] += fe[:, 6:]
+        return f
+
+    def internal_force(self, q: np.ndarray, tangent: bool = False, linear: bool | None = None):
+        """The internal force f_int(q) and, with ``tangent``, its band K_T = ∂f_int/∂q.
+
+        Args:
+            q: dofs, (ndof,).
+            tangent: also return the tangent (24 evaluations of the element forces).
+            linear: None: the beam's own formulation; True: the small-displacement one.
+
+        Returns:
+            (f_int (ndof,), K_T band or None).
+        """
+        if linear is None:
+            linear = not self.corotational
+        if linear:
+            return self.band.matvec(self._K0, q), (self._K0 if tangent else None)
+        qe = self._element_dofs(q)
+        f = self._scatter(self._element_forces(qe))
+        if not tangent:
+            return f, None
+        n = self.n_elements
+        Ke = np.empty((n, 12, 12))
+        for j in range(12):
+            h = self._h[j]
+            qp, qm = qe.copy(), qe.copy()
+            qp[:, j] += h
+            qm[:, j] -= h
+            Ke[:, :, j] = (self._element_forces(qp) - self._element_forces(qm)) / (2.0 * h)
+        Ke = 0.5 * (Ke + np.swapaxes(Ke, 1, 2))  # the Hessian of the energy in q: symmetric
+        return f, self.band.assemble(Ke)
+
+    def strain_energy(self, q: np.ndarray) -> float:
+        """Σ_e ½ N u + ½ (m_1·θ̄_1 + m_2·θ̄_2), J."""
+        if not self.corotational:
+            return 0.5 * float(q @ self.band.matvec(self._K0, q))
+        qe = self._element_dofs(q)
+        *_, th1, th2, u = self._frames(self._dX + (qe[:, 6:9] - qe[:, 0:3]), qe[:, 3:6], qe[:, 9:12])
+        m1, m2 = self._local_moments(th1, th2)
+        return float(0.5 * self.section.EA / self.l0 * (u @ u) + 0.5 * (np.sum(m1 * th1) + np.sum(m2 * th2)))
+
+    def node_positions(self, q: np.ndarray) -> np.ndarray:
+        """x_i = X_i + u_i, (n_nodes, 3)."""
+        return self.X + q.reshape(-1, 6)[:, :3]
+
+    # -- stations ---------------------------------------------------------------------------
+    def locate(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """(element, ξ) of stations s (m from the base, clipped to [0, L]), arrays."""
+        s = np.minimum(np.maximum(np.atleast_1d(np.asarray(s, dtype=float)), 0.0), self.length)
+        e = np.minimum((s / self.l0).astype(np.int64), self.n_elements - 1)
+        return e, s / self.l0 - e
+
+    def _station(self, q, s):
+        e, xi = self.locate(s)
+        Q = q.reshape(-1, 6)
+        x = self.node_positions(q)
+        if self.corotational:
+            d = self._dX[e] + (Q[e + 1, :3] - Q[e, :3])
+            l, e1, e2, e3, _, _, _, _, th1, th2, _ = self._frames(d, Q[e, 3:], Q[e + 1, 3:])
+        else:  # the reference frame; rotations relative to the chord's
+            m = e.size
+            e1, e2, e3 = (np.broadcast_to(v, (m, 3)) for v in (self.axis, self.normal, self.binormal))
+            l = np.full(m, self.l0)
+            d = (Q[e + 1, :3] - Q[e, :3]) / self.l0
+            chord = np.stack([np.zeros(m), -(d @ self.binormal), d @ self.normal], axis=1)  # (twist, y, z)
+            th1 = Q[e, 3:] @ self.R0 - chord
+            th2 = Q[e + 1, 3:] @ self.R0 - chord
+        return e, xi, x, l, e1, e2, e3, th1, th2
+
+    def stations(self, q: np.ndarray, s) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The centerline at stations s: (elements (m,), x (m, 3), unit tangents (m, 3), J (m, 3, 12)).
+
+        J = ∂x(s)/∂q_e at fixed local rotations, on the element's dofs 6e .. 6e + 11:
+        ∂x/∂x_1 = (1 - ξ) I + a P, ∂x/∂x_2 = ξ I - a P (a = (H_2 + H_4)/l, P = I - e_1 e_1^T),
+        ∂x/∂ψ_i = -H ê_1 J(ψ_i) (H = H_2, H_4): a force F at s loads the nodes with J^T F.
+        """
+        e, xi, x, l, e1, e2, e3, th1, th2 = self._station(q, s)
+        H1, H2, H3, H4 = hermite.shape(xi, self.l0)
+        _, dH2, _, dH4 = hermite.shape_dxi(xi, self.l0)
+        w2, w3 = H2 * th1[:, 2] + H4 * th2[:, 2], -(H2 * th1[:, 1] + H4 * th2[:, 1])
+        d2, d3 = dH2 * th1[:, 2] + dH4 * th2[:, 2], -(dH2 * th1[:, 1] + dH4 * th2[:, 1])
+        m = e.size
+        J = np.zeros((m, 3, 12))
+        E1 = skew(e1)
+        Q = q.reshape(-1, 6)
+        if self.corotational:
+            pos = x[e] + xi[:, None] * (x[e + 1] - x[e]) + w2[:, None] * e2 + w3[:, None] * e3
+            tan = (x[e + 1] - x[e]) + d2[:, None] * e2 + d3[:, None] * e3
+            P = np.eye(3) - e1[:, :, None] * e1[:, None, :]
+            a = ((H2 + H4) / l)[:, None, None]
+            J[:, :, 0:3] = (1.0 - xi)[:, None, None] * np.eye(3) + a * P
+            J[:, :, 6:9] = xi[:, None, None] * np.eye(3) - a * P
+            J[:, :, 3:6] = -H2[:, None, None] * (E1 @ jacobian(Q[e, 3:]))
+            J[:, :, 9:12] = -H4[:, None, None] * (E1 @ jacobian(Q[e + 1, 3:]))
+        else:  # axial linear, lateral Hermite on the reference axes
+            aa = np.outer(self.axis, self.axis)
+            J[:, :, 0:3] = (1.0 - xi)[:, None, None] * aa + H1[:, None, None] * (np.eye(3) - aa)
+            J[:, :, 6:9] = xi[:, None, None] * aa + H3[:, None, None] * (np.eye(3) - aa)
+            J[:, :, 3:6] = -H2[:, None, None] * E1
+            J[:, :, 9:12] = -H4[:, None, None] * E1
+            dofs = 6 * e[:, None] + np.arange(12)
+            pos = self.X[e] + (xi * self.l0)[:, None] * self.axis + np.einsum("mdk,mk->md", J, q[dofs])
+            tan = self.l0 * e1 + (Q[e + 1, :3] - Q[e, :3]) + d2[:, None] * e2 + d3[:, None] * e3
+        return e, pos, _unit(tan), J
+
+    def position(self, q: np.ndarray, s) -> np.ndarray:
+        """The centerline x(s), (m, 3), at stations s (m,)."""
+        return self.stations(q, s)[1]
+
+    def direction(self, q: np.ndarray, s) -> np.ndarray:
+        """The unit tangent of the centerline at stations s, (m, 3)."""
+        return self.stations(q, s)[2]
+
+    def load_matrix(self, q: np.ndarray, s) -> tuple[np.ndarray, np.ndarray]:
+        """(dofs (m, 12), J (m, 3, 12)) of :meth:`stations`."""
+        e, _, _, J = self.stations(q, s)
+        return 6 * e[:, None] + np.arange(12), J
+
+    def point_load(self, q: np.ndarray, s, F) -> np.ndarray:
+        """The nodal loads of forces F (m, 3), N, at stations s (m,): Σ J^T F, (ndof,)."""
+        e, _, _, J = self.stations(q, s)
+        f = np.zeros(self.ndof)
+        station_loads(6, e, J, np.ascontiguousarray(np.atleast_2d(F), dtype=float), np.zeros((0, 3, 3)), f,
+                      np.zeros((1, 1)), 0)
+        return f
+
+    # -- inertia ------------------------------------------------------------------------------
+    def mass(self, kind: str = "consistent") -> np.ndarray:
+        """The band of the mass matrix (constant: the reference frame, a thin needle's
+        rotary inertia being small).
+
+        Args:
+            kind: "consistent" or "lumped" (HRZ: ρA l/2 a node and direction, ρA l³/78 + ρI l/2
+                on the lateral rotations, ρ(2I) l/2 on the twist).
+
+        Note:
+            Raises ValueError for another kind.
+        """
+        sec, l = self.section, self.l0
+        mA, mI = sec.rho_A, sec.rho_I
+        m = np.zeros((12, 12))  # local (u, v, w, θx, θy, θz) at each end
+        if kind == "consistent":
+            ax = mA * l / 6.0 * np.array([[2.0, 1.0], [1.0, 2.0]])
+            m[np.ix_([0, 6], [0, 6])] = ax
+            m[np.ix_([3, 9], [3, 9])] = 2.0 * mI * l / 6.0 * np.array([[2.0, 1.0], [1.0, 2.0]])
+            rot = mI / (30.0 * l) * np.array([[36.0, 3 * l, -36.0, 3 * l], [3 * l, 4 * l * l, -3 * l, -l * l],
+                                              [-36.0, -3 * l, 36.0, -3 * l], [3 * l, -l * l, -3 * l, 4 * l * l]])
+            lat = hermite.mass(mA, l) + rot
+            m[np.ix_([1, 5, 7, 11], [1, 5, 7, 11])] = lat  # v with θz
+            S = np.diag([1.0, -1.0, 1.0, -1.0])  # w with -θy
+            m[np.ix_([2, 4, 8, 10], [2, 4, 8, 10])] = S @ lat @ S
+        elif kind == "lumped":
+            r = mA * l ** 3 / 78.0 + 0.5 * mI * l
+            m[:] = np.diag(np.tile([0.5 * mA * l] * 3 + [mI * l, r, r], 2))
+        else:
+            raise ValueError(f"Beam3D.mass: kind must be 'consistent' or 'lumped', got {kind!r}")
+        return self.band.assemble(np.broadcast_to(self._to_global(m), (self.n_elements, 12, 12)).copy())

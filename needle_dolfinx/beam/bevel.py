@@ -1,0 +1,98 @@
+"""The force of the tissue on a bevel tip: normal to the bevel face.
+
+A bevel of angle α (``bevel_deg``, the face's angle to the axis) pressed into the tissue
+takes a force normal to its face. Its axial part is the cutting force F_c, so its lateral
+part is F_c cot α, towards the bevel's point: on the needle, at the tip,
+
+    F = -F_c t + F_c cot α b,   b = cos φ e_2 + sin φ e_3,
+
+with t the tip section's axis, (e_2, e_3) its section axes and φ the bevel's azimuth
+(``bevel_azimuth_deg``; in 2D only the in-plane part cos φ n acts, n = t turned by +90°).
+The force follows the tip section (a follower load: its stiffness is in the tangent). A
+symmetric tip (a cone, ``bevel_deg`` = 90) has no lateral part.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+from needle_dolfinx.beam.rotations import expm, jacobian, skew
+
+__all__ = ["BevelTip", "duty_cycle"]
+
+
+def duty_cycle(period: float, duty: float) -> Callable[[float], float]:
+    """The azimuth offset (degrees) of duty-cycled spinning: in each period the needle turns
+    through 360° at a constant rate over the first ``duty`` share, then holds.
+
+    Args:
+        period: the cycle's length, in the unit of the argument (s, or m of insertion).
+        duty: in [0, 1]; 1 spins all the time, 0 never.
+    """
+    if not (period > 0.0 and 0.0 <= duty <= 1.0):
+        raise ValueError(f"duty_cycle: need period > 0 and duty in [0, 1], got {period}, {duty}")
+
+    def azimuth(t: float) -> float:
+        if duty == 0.0:
+            return 0.0
+        phase = (t / period) % 1.0
+        return 360.0 * min(phase / duty, 1.0) % 360.0
+
+    return azimuth
+
+
+class BevelTip:
+    """The bevel's force at the needle's tip (a load, :mod:`needle_dolfinx.beam.loads`).
+
+    Args:
+        cutting_force: F_c, N (>= 0), or a function of t.
+        bevel_deg: α in (0, 90], degrees (90: a symmetric tip).
+        bevel_azimuth_deg: φ, degrees.
+        spin: a function of t adding to φ (degrees), e.g. :func:`duty_cycle`; None: none.
+
+    Attributes:
+        force: the force on the needle of the last call, (dim,), N.
+    """
+
+    def __init__(self, cutting_force, bevel_deg: float, bevel_azimuth_deg: float = 0.0,
+                 spin: Callable[[float], float] | None = None) -> None:
+        if not 0.0 < bevel_deg <= 90.0:
+            raise ValueError(f"BevelTip: bevel_deg must be in (0, 90], got {bevel_deg}")
+        self.cutting_force = cutting_force if callable(cutting_force) else (lambda t, F=float(cutting_force): F)
+        self.bevel_deg, self.bevel_azimuth_deg, self.spin = float(bevel_deg), float(bevel_azimuth_deg), spin
+        self.lateral_ratio = 0.0 if bevel_deg == 90.0 else 1.0 / math.tan(math.radians(bevel_deg))
+        self.force = np.zeros(0)
+
+    def azimuth(self, t: float) -> float:
+        """φ(t), rad."""
+        return math.radians(self.bevel_azimuth_deg + (self.spin(t) if self.spin is not None else 0.0))
+
+    def __call__(self, beam, q, t, K=None):
+        Fc = float(self.cutting_force(t))
+        phi = self.azimuth(t)
+        k = beam.dpn
+        tip = beam.ndof - k
+        f = np.zeros(beam.ndof)
+        if beam.dim == 2:
+            ang = math.atan2(beam.axis[1], beam.axis[0]) + q[tip + 2]
+            c, s = math.cos(ang), math.sin(ang)
+            lat = self.lateral_ratio * math.cos(phi)
+            F = Fc * np.array([-c - lat * s, -s + lat * c])
+            dF = Fc * np.array([s - lat * c, -c - lat * s])  # ∂F/∂θ_tip
+            Kt = np.zeros((3, 3))
+            Kt[:2, 2] = -dF
+        else:
+            psi = q[tip + 3:tip + 6]
+            R = expm(psi) @ beam.R0
+            lat = self.lateral_ratio
+            v = -R[:, 0] + lat * (math.cos(phi) * R[:, 1] + math.sin(phi) * R[:, 2])
+            F = Fc * v
+            Kt = np.zeros((6, 6))
+            Kt[:3, 3:] = Fc * skew(v) @ jacobian(psi)  # -∂F/∂ψ: δ(R a) = (J δψ) × R a
+        f[tip:tip + beam.dim] = F
+        self.force = F
+        if K is not None:
+            beam.band.add(K, np.arange(tip, tip + k)[None, :], Kt[None])
+        return f

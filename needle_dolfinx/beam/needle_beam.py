@@ -1,0 +1,262 @@
+"""The needle beam in time: its state, the base held by the stage, static and dynamic solves.
+
+Statics: f_ext(q) = f_int(q) on the free dofs (all but the base node's), Newton with the
+tangent K_T + K_load. Dynamics: the generalized-α balance of
+:mod:`needle_dolfinx.numerics.generalized_alpha`, with the nonlinear forces at the
+intermediate level as (1 - α_f) f(q_{n+1}) + α_f f(q_n):
+
+    M (c_M Δq + x_M) + C (c_C Δq + x_C) + (1 - α_f) f_int(q_{n+1}) + α_f f_int(q_n)
+        = (1 - α_f) f_ext(q_{n+1}, t_{n+1}) + α_f f_ext(q_n, t_n),
+
+solved for Δq by Newton on A = c_M M + c_C C + (1 - α_f)(K_T + K_load) (c_M, c_C, x_M, x_C
+from :class:`~needle_dolfinx.numerics.generalized_alpha.GeneralizedAlpha`); ρ∞ = 1 is the
+trapezoidal rule. The base node follows the stage: its dofs are prescribed each step
+(:meth:`NeedleBeam.set_base`) and its v, a come from the same Newmark update. A step can be
+retried from a :meth:`NeedleBeam.snapshot` as the LCM's are.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import numpy as np
+import scipy.sparse
+
+from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
+
+__all__ = ["BeamState", "NeedleBeam", "BeamDidNotConverge"]
+
+
+class BeamDidNotConverge(RuntimeError):
+    """Newton on the beam stopped at its iteration limit (the state is left unchanged)."""
+
+
+class BeamState(NamedTuple):
+    """The beam at time t: dofs q, velocities v, accelerations a, and the forces f_int, f_ext
+    that balanced at q (the α_f share of the next step)."""
+
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    t: float
+    f_int: np.ndarray
+    f_ext: np.ndarray
+
+
+class NeedleBeam:
+    """A beam (:class:`~needle_dolfinx.beam.beam2d.Beam2D` or ``Beam3D``) with a state in time.
+
+    Args:
+        beam: the elements and nodes.
+        scheme: the generalized-α scheme (ρ∞, Δt) of dynamic steps; None: statics only.
+        mass: "consistent" or "lumped" (the beam's :meth:`mass`).
+        damping: (a_M, a_K) of the Rayleigh damping C = a_M M + a_K K_0 (K_0: the tangent
+            at q = 0), 1/s and s.
+        tol: Newton stops when max |R| on the free dofs <= tol times the largest force
+            term (internal, external, inertia), or after a correction below tol of the
+            step's increment (rotations counted as L θ).
+        max_iterations: Newton's limit (then :class:`BeamDidNotConverge`).
+
+    Attributes:
+        state: the current :class:`BeamState`.
+        iterations: Newton iterations of the last solve.
+        residual: R = f_ext - f_int - inertia of the last solve, (ndof,): on the base dofs,
+            minus the force and moment the stage applies.
+    """
+
+    def __init__(self, beam, scheme: GeneralizedAlpha | None = None, mass: str = "consistent",
+                 damping: tuple[float, float] = (0.0, 0.0), tol: float = 1e-10,
+                 max_iterations: int = 30) -> None:
+        self.beam, self.scheme = beam, scheme
+        self.tol, self.max_iterations = float(tol), int(max_iterations)
+        n, self.k = beam.ndof, beam.dpn
+        band = beam.band
+        self.M = band.zeros()
+        self.C = band.zeros()
+        if scheme is not None:
+            self.M = beam.mass(mass)
+            K0 = beam.internal_force(np.zeros(n), tangent=True, linear=True)[1]
+            self.C = damping[0] * self.M + damping[1] * K0
+        self._M = _csr(band, self.M)
+        self._C = _csr(band, self.C) if np.any(self.C) else None
+        z = np.zeros(n)
+        self.state = BeamState(z, z.copy(), z.copy(), 0.0, z.copy(), z.copy())
+        self._base = np.zeros(self.k)
+        self.iterations = 0
+        self.residual = np.zeros(n)
+        self._round = 8.0 * np.finfo(float).eps
+        d = beam.dim
+        self._weights = np.tile(np.r_[np.ones(d), np.full(self.k - d, beam.length)], beam.n_nodes)
+
+    # -- the stage ------------------------------------------------------------------------
+    def set_base(self, position=None, rotation=None) -> None:
+        """Prescribe the base node for the next solve.
+
+        Args:
+            position: the base's position, (dim,), m (None: keep).
+            rotation: 2D: the base's rotation from the reference axis, rad; 3D: its rotation
+                vector ψ (3,) (R = exp(ψ̂) R_0). None: keep.
+        """
+        d = self.beam.dim
+        if position is not None:
+            self._base[:d] = np.asarray(position, dtype=float) - self.beam.X[0]
+        if rotation is not None:
+            self._base[d:] = rotation
+
+    # -- solves -----------------------------------------------------------------------------
+    def _loads(self, loads: Sequence, q: np.ndarray, t: float, K: np.ndarray | None = None) -> np.ndarray:
+        """Σ of the loads at (q, t); their stiffness added into the band K if given."""
+        f = np.zeros(self.beam.ndof)
+        for load in loads:
+            f += load(self.beam, q, t, K)
+        return f
+
+    def _newton(self, loads: Sequence, t1: float, dynamic: bool) -> np.ndarray:
+        """Newton on Δq from the state; returns Δq and leaves f_int, f_ext at q_{n+1} in _last."""
+        st, beam, k = self.state, self.beam, self.k
+        q0 = st.q
+        dq = np.zeros_like(q0)
+        dq[:k] = self._base - q0[:k]
+        if dynamic:
+            sc = self.scheme
+            assert sc is not None
+            af = sc.alpha_f
+            c_M, c_C, c_K = sc.matrix_coefficients
+            x_M, x_C = sc.known_parts(st.v, st.a)
+        at_round_off = False
+        for it in range(1, self.max_iterations + 1):
+            q1 = q0 + dq
+            f_int, K = beam.internal_force(q1, tangent=True)
+            f_ext = self._loads(loads, q1, t1, K)
+            if dynamic:
+                inertia = self._M @ (c_M * dq + x_M)
+                if self._C is not None:
+                    inertia = inertia + self._C @ (c_C * dq + x_C)
+                R = (1.0 - af) * (f_ext - f_int) + af * (st.f_ext - st.f_int) - inertia
+                A = c_M * self.M + c_C * self.C + c_K * K
+                scale = max(np.abs(f_int).max(), np.abs(f_ext).max(), np.abs(inertia).max())
+            else:
+                R = f_ext - f_int
+                A = K
+                scale = max(np.abs(f_int).max(), np.abs(f_ext).max())
+            r = np.abs(R[k:]).max()
+            if r <= self.tol * scale or r == 0.0 or at_round_off:
+                break
+            delta = beam.band.solve_free(A, R[k:], k)
+            dq[k:] += delta
+            # a correction below tol of the step's increment (rotations weighted by L, as
+            # lengths): the residual is at the round-off of the axial forces, ~eps EA |x|/l_0;
+            # one more evaluation for the residual, then stop
+            w = self._weights
+            at_round_off = (np.abs(delta * w[k:]).max()
+                            <= max(self.tol * np.abs(dq * w).max(), self._round * beam.length))
+        else:
+            raise BeamDidNotConverge(f"NeedleBeam: Newton did not converge in {self.max_iterations} "
+                                     f"iterations (max |R| = {r:.3e} N of {scale:.3e} N)")
+        self.iterations = it
+        self.residual = R
+        self._last = (f_int, f_ext)
+        return dq
+
+    def solve_static(self, loads: Sequence = (), t: float | None = None) -> int:
+        """Static equilibrium under ``loads`` with the base where :meth:`set_base` put it.
+
+        Args:
+            loads: callables ``load(beam, q, t, K)`` (:mod:`needle_dolfinx.beam.loads`).
+            t: the time the loads are taken at (default: the state's).
+
+        Returns:
+            The Newton iterations.
+        """
+        st = self.state
+        t = st.t if t is None else float(t)
+        dq = self._newton(loads, t, dynamic=False)
+        f_int, f_ext = self._last
+        self.state = BeamState(st.q + dq, st.v, st.a, t, f_int, f_ext)
+        return self.iterations
+
+    def initialize(self, loads: Sequence = ()) -> None:
+        """Make f_int, f_ext of the state those at its q and t (before the first step)."""
+        st = self.state
+        f_int = self.beam.internal_force(st.q)[0]
+        f_ext = self._loads(loads, st.q, st.t)
+        self.state = st._replace(f_int=f_int, f_ext=f_ext)
+
+    def step(self, loads: Sequence = ()) -> int:
+        """One generalized-α step t_n -> t_n + Δt under ``loads`` (evaluated at t_{n+1}).
+
+        Returns:
+            The Newton iterations.
+
+        Note:
+            Raises RuntimeError without a scheme; :class:`BeamDidNotConverge` leaves the
+            state as it was.
+        """
+        sc = self.scheme
+        if sc is None:
+            raise RuntimeError("NeedleBeam.step: no time scheme (give scheme=GeneralizedAlpha(...))")
+        st = self.state
+        t1 = st.t + sc.dt
+        dq = self._newton(loads, t1, dynamic=True)
+        v1, a1 = sc.update(dq, st.v, st.a)
+        f_int, f_ext = self._last
+        self.state = BeamState(st.q + dq, v1, a1, t1, f_int, f_ext)
+        return self.iterations
+
+    # -- retry -------------------------------------------------------------------------------
+    def snapshot(self) -> tuple:
+        """The state and the prescribed base (copies)."""
+        st = self.state
+        return (BeamState(st.q.copy(), st.v.copy(), st.a.copy(), st.t, st.f_int.copy(), st.f_ext.copy()),
+                self._base.copy())
+
+    def restore(self, snap: tuple) -> None:
+        """Go back to a :meth:`snapshot`."""
+        st, base = snap
+        self.state = BeamState(st.q.copy(), st.v.copy(), st.a.copy(), st.t, st.f_int.copy(), st.f_ext.copy())
+        self._base = base.copy()
+
+    # -- observables ----------------------------------------------------------------------
+    def kinetic_energy(self) -> float:
+        """½ v^T M v, J."""
+        v = self.state.v
+        return 0.5 * float(v @ (self._M @ v))
+
+    def strain_energy(self) -> float:
+        """The elements' elastic energy at the state, J."""
+        return self.beam.strain_energy(self.state.q)
+
+    def base_force(self) -> np.ndarray:
+        """The force (and moment) the stage applies to the base node in the last solve, (dpn,)."""
+        return -self.residual[:self.k].copy()
+
+    def tip_position(self) -> np.ndarray:
+        """x(L), (dim,), m."""
+        return self.beam.position(self.state.q, [self.beam.length])[0]
+
+    def tip_direction(self) -> np.ndarray:
+        """The unit tangent at the tip, (dim,)."""
+        return self.beam.direction(self.state.q, [self.beam.length])[0]
+
+    def _base_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """The base's current position and axis (the straight needle the stage would hold)."""
+        beam, q = self.beam, self.state.q
+        return beam.position(q, [0.0])[0], beam.direction(q, [0.0])[0]
+
+    def tip_deflection(self, direction) -> float:
+        """(x_tip - (x_base + L t_base))·b: the tip's offset from the straight needle along b, m.
+
+        Args:
+            direction: b, a unit vector normal to the base's axis (the bevel's plane).
+        """
+        x0, t0 = self._base_frame()
+        return float((self.tip_position() - x0 - self.beam.length * t0) @ np.asarray(direction, dtype=float))
+
+    def tip_angle(self, direction) -> float:
+        """The tip tangent's angle from the base axis towards b, rad: atan2(t·b, t·t_base)."""
+        t = self.tip_direction()
+        t0 = self._base_frame()[1]
+        return float(np.arctan2(t @ np.asarray(direction, dtype=float), t @ t0))
+
+
+def _csr(band, ab: np.ndarray) -> scipy.sparse.csr_matrix:
+    return scipy.sparse.csr_matrix(band.dense(ab))
