@@ -9,7 +9,7 @@ rows fall in the storage's unused corner).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
+from scipy.linalg.lapack import dgbtrf as _gbtrf, dgbtrs as _gbtrs
 
 from needle_dolfinx.numerics.kernels import jit
 
@@ -108,5 +108,24 @@ class Band:
 
     def solve_free(self, ab: np.ndarray, rhs: np.ndarray, first: int) -> np.ndarray:
         """Solve A_ff x = rhs for the dofs from ``first`` on (LU with partial pivoting)."""
-        return scipy.linalg.solve_banded((self.b, self.b), ab[:, first:], rhs,
-                                         overwrite_ab=False, check_finite=False)
+        return self.solve(self.factor(ab, first), rhs)
+
+    def factor(self, ab: np.ndarray, first: int) -> tuple[np.ndarray, np.ndarray]:
+        """LAPACK's banded LU (``gbtrf``) of A_ff, the dofs from ``first`` on.
+
+        Note:
+            Raises numpy.linalg.LinAlgError for a singular A_ff.
+        """
+        b = self.b
+        lu = np.zeros((3 * b + 1, self.ndof - first))  # b rows above for the pivots' fill-in
+        lu[b:] = ab[:, first:]
+        lu, piv, info = _gbtrf(lu, b, b, overwrite_ab=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"Band.factor: singular matrix (gbtrf info {info})")
+        return lu, piv
+
+    def solve(self, factors: tuple[np.ndarray, np.ndarray], rhs: np.ndarray) -> np.ndarray:
+        """x with A_ff x = rhs from :meth:`factor`'s factors (``gbtrs``)."""
+        lu, piv = factors
+        x, info = _gbtrs(lu, self.b, self.b, rhs, piv)
+        return x

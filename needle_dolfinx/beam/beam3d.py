@@ -33,9 +33,147 @@ from needle_dolfinx.beam import hermite
 from needle_dolfinx.beam.banded import Band, station_loads
 from needle_dolfinx.beam.rotations import expm, jacobian, jacobian_inv, logm, skew
 from needle_dolfinx.beam.section import BeamSection
+from needle_dolfinx.numerics.kernels import JIT, jit
 
 __all__ = ["Beam3D"]
 
+
+@jit
+def _so3(p, out):
+    """Fill out (3, 3) with exp(p̂), and return (I + a p̂ + b p̂²)'s a, b of J(p) (left Jacobian)."""
+    t2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
+    th = np.sqrt(t2)
+    if th < 1e-4:
+        s_, c_ = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+        ja, jb = 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
+    else:
+        s_, c_ = np.sin(th) / th, (1.0 - np.cos(th)) / t2
+        ja, jb = (1.0 - np.cos(th)) / t2, (th - np.sin(th)) / (t2 * th)
+    _with_skew(p, s_, c_, out)
+    return ja, jb
+
+
+@jit
+def _with_skew(p, a, b, out):
+    """out = I + a p̂ + b p̂²."""
+    x, y, z = p[0], p[1], p[2]
+    out[0, 0] = 1.0 - b * (y * y + z * z)
+    out[1, 1] = 1.0 - b * (x * x + z * z)
+    out[2, 2] = 1.0 - b * (x * x + y * y)
+    out[0, 1], out[1, 0] = -a * z + b * x * y, a * z + b * x * y
+    out[0, 2], out[2, 0] = a * y + b * x * z, -a * y + b * x * z
+    out[1, 2], out[2, 1] = -a * x + b * y * z, a * x + b * y * z
+
+
+@jit
+def _log(R, out):
+    """out = the rotation vector of R (angle < π); returns the angle."""
+    v0 = 0.5 * (R[2, 1] - R[1, 2])
+    v1 = 0.5 * (R[0, 2] - R[2, 0])
+    v2 = 0.5 * (R[1, 0] - R[0, 1])
+    s = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    th = np.arctan2(s, c)
+    f = 1.0 + s * s / 6.0 if s < 1e-4 else th / s
+    out[0], out[1], out[2] = f * v0, f * v1, f * v2
+    return th
+
+
+@jit
+def _mm(A, B, out, transpose_a):
+    """out = A B, or A^T B (3 x 3)."""
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += (A[k, i] if transpose_a else A[i, k]) * B[k, j]
+            out[i, j] = acc
+
+
+@jit
+def _mv(A, v, out, transpose_a):
+    """out = A v, or A^T v (3 x 3 times 3)."""
+    for i in range(3):
+        acc = 0.0
+        for k in range(3):
+            acc += (A[k, i] if transpose_a else A[i, k]) * v[k]
+        out[i] = acc
+
+
+@jit
+def _cross(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@jit
+def _element_forces_loop(dX, qe, R0, l0, EA, EI_y, EI_z, GJ, out):
+    """The forces on each element's 12 dofs (x_1, ψ_1, x_2, ψ_2), (n, 12): the formulas of the
+    module docstring, element by element (the twin of :meth:`Beam3D._element_forces_numpy`)."""
+    E = np.empty((3, 3))
+    R = np.empty((2, 3, 3))
+    Rr = np.empty((3, 3))
+    Rb = np.empty((3, 3))
+    J = np.empty((3, 3))
+    th = np.empty((2, 3))
+    m = np.empty((2, 3))
+    M = np.empty((2, 3))
+    jab = np.empty((2, 2))
+    e1, e2, e3, qm, tmp, w = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    ang = np.empty(2)
+    ky, kz, kt = EI_y / l0, EI_z / l0, GJ / l0
+    for n in range(qe.shape[0]):
+        for k in range(3):
+            e1[k] = dX[n, k] + qe[n, 6 + k] - qe[n, k]
+        l = np.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+        for k in range(3):
+            e1[k] /= l
+        for i in range(2):
+            jab[i, 0], jab[i, 1] = _so3(qe[n, 3 + 6 * i:6 + 6 * i], E)
+            _mm(E, R0, R[i], False)
+        for k in range(3):
+            qm[k] = 0.5 * (R[0, k, 1] + R[1, k, 1])
+        _cross(e1, qm, e3)
+        ne = np.sqrt(e3[0] * e3[0] + e3[1] * e3[1] + e3[2] * e3[2])
+        for k in range(3):
+            e3[k] /= ne
+        _cross(e3, e1, e2)
+        for k in range(3):
+            Rr[k, 0], Rr[k, 1], Rr[k, 2] = e1[k], e2[k], e3[k]
+        for i in range(2):
+            _mm(Rr, R[i], Rb, True)
+            ang[i] = _log(Rb, th[i])
+        u = (l * l - l0 * l0) / (l + l0)
+        N = EA * u / l0
+        t = kt * (th[0, 0] - th[1, 0])
+        m[0, 0], m[1, 0] = t, -t
+        m[0, 1], m[1, 1] = ky * (4.0 * th[0, 1] + 2.0 * th[1, 1]), ky * (2.0 * th[0, 1] + 4.0 * th[1, 1])
+        m[0, 2], m[1, 2] = kz * (4.0 * th[0, 2] + 2.0 * th[1, 2]), kz * (2.0 * th[0, 2] + 4.0 * th[1, 2])
+        for i in range(2):  # M_i = J^{-T}(θ̄_i) m_i
+            a = ang[i]
+            b = 1.0 / 12.0 + a * a / 720.0 if a < 1e-4 else 1.0 / (a * a) - (1.0 + np.cos(a)) / (2.0 * a * np.sin(a))
+            _with_skew(th[i], -0.5, b, J)
+            _mv(J, m[i], M[i], True)
+        S0, S1, S2 = M[0, 0] + M[1, 0], M[0, 1] + M[1, 1], M[0, 2] + M[1, 2]
+        qa = qm[0] * e1[0] + qm[1] * e1[1] + qm[2] * e1[2]
+        qb = qm[0] * e2[0] + qm[1] * e2[1] + qm[2] * e2[2]
+        eta = qa / qb
+        for k in range(3):
+            F2 = N * e1[k] - (S2 / l) * e2[k] + ((S1 + eta * S0) / l) * e3[k]
+            out[n, k], out[n, 6 + k] = -F2, F2
+        c = S0 / (2.0 * qb)
+        for i in range(2):  # the spin-conjugate moment, then on ψ_i: J(ψ_i)^T w_i
+            for k in range(3):
+                qm[k] = R[i, k, 1]
+            _cross(qm, e3, tmp)
+            _mv(Rr, M[i], w, False)
+            for k in range(3):
+                w[k] -= c * tmp[k]
+            _with_skew(qe[n, 3 + 6 * i:6 + 6 * i], jab[i, 0], jab[i, 1], J)
+            _mv(J, w, tmp, True)
+            for k in range(3):
+                out[n, 3 + 6 * i + k] = tmp[k]
 
 def _dot(a, b):
     return np.einsum("...i,...i->...", a, b)
@@ -131,12 +269,24 @@ class Beam3D:
         m1[:, 2], m2[:, 2] = kz * (4.0 * th1[:, 2] + 2.0 * th2[:, 2]), kz * (2.0 * th1[:, 2] + 4.0 * th2[:, 2])
         return m1, m2
 
-    def _element_forces(self, qe: np.ndarray) -> np.ndarray:
-        """The forces on the 12 dofs (x_1, ψ_1, x_2, ψ_2) of each element, (n, 12)."""
+    def _element_forces(self, qe: np.ndarray, dX: np.ndarray | None = None) -> np.ndarray:
+        """The forces on the 12 dofs (x_1, ψ_1, x_2, ψ_2) of elements, (m, 12), given their dofs
+        qe (m, 12) and reference chords dX (m, 3) (default: the beam's elements)."""
+        dX = self._dX if dX is None else dX
+        if JIT:
+            sec = self.section
+            out = np.empty((qe.shape[0], 12))
+            _element_forces_loop(dX, qe, self.R0, self.l0, sec.EA, sec.EI_y, sec.EI_z, sec.GJ, out)
+            return out
+        return self._element_forces_numpy(qe, dX)
+
+    def _element_forces_numpy(self, qe: np.ndarray, dX: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`_element_forces` in numpy, all elements at once (the compiled loop's twin)."""
+        dX = self._dX if dX is None else dX
         p1, p2 = qe[:, 3:6], qe[:, 9:12]
         # the chord as the reference chord plus the displacements' difference: its rounding is
         # that of l_0, not of |X| (which the axial stiffness would bring into the tangent)
-        l, e1, e2, e3, Rr, q, q1, q2, th1, th2, u = self._frames(self._dX + (qe[:, 6:9] - qe[:, 0:3]), p1, p2)
+        l, e1, e2, e3, Rr, q, q1, q2, th1, th2, u = self._frames(dX + (qe[:, 6:9] - qe[:, 0:3]), p1, p2)
         N = self.section.EA * u / self.l0
         m1, m2 = self._local_moments(th1, th2)
         Jt = np.swapaxes(jacobian_inv(np.stack([th1, th2])), 2, 3)  # J^{-T}
@@ -205,13 +355,11 @@ class Beam3D:
         if not tangent:
             return f, None
         n = self.n_elements
-        Ke = np.empty((n, 12, 12))
-        for j in range(12):
-            h = self._h[j]
-            qp, qm = qe.copy(), qe.copy()
-            qp[:, j] += h
-            qm[:, j] -= h
-            Ke[:, :, j] = (self._element_forces(qp) - self._element_forces(qm)) / (2.0 * h)
+        # all 24 perturbed copies of every element in one batch: rows (element, ±, dof j)
+        pert = np.concatenate([np.diag(self._h), -np.diag(self._h)])  # (24, 12)
+        batch = (qe[:, None, :] + pert[None]).reshape(-1, 12)
+        fb = self._element_forces(batch, np.repeat(self._dX, 24, axis=0)).reshape(n, 2, 12, 12)
+        Ke = np.swapaxes(fb[:, 0] - fb[:, 1], 1, 2) / (2.0 * self._h)  # column j: ∂f/∂q_j
         Ke = 0.5 * (Ke + np.swapaxes(Ke, 1, 2))  # the Hessian of the energy in q: symmetric
         return f, self.band.assemble(Ke)
 

@@ -77,6 +77,10 @@ class NeedleBeam:
             K0 = beam.internal_force(np.zeros(n), tangent=True, linear=True)[1]
             self.C = damping[0] * self.M + damping[1] * K0
         self._M = _csr(band, self.M)
+        self._MC = band.zeros()  # c_M M + c_C C of the step's matrix
+        if scheme is not None:
+            c_M, c_C, _ = scheme.matrix_coefficients
+            self._MC = c_M * self.M + c_C * self.C
         self._C = _csr(band, self.C) if np.any(self.C) else None
         z = np.zeros(n)
         self.state = BeamState(z, z.copy(), z.copy(), 0.0, z.copy(), z.copy())
@@ -115,14 +119,16 @@ class NeedleBeam:
         st, beam, k = self.state, self.beam, self.k
         q0 = st.q
         dq = np.zeros_like(q0)
-        dq[:k] = self._base - q0[:k]
         if dynamic:
             sc = self.scheme
             assert sc is not None
             af = sc.alpha_f
             c_M, c_C, c_K = sc.matrix_coefficients
             x_M, x_C = sc.known_parts(st.v, st.a)
-        at_round_off = False
+            dq[k:] = sc.dt * st.v[k:] + 0.5 * sc.dt * sc.dt * st.a[k:]  # the predictor a_{n+1} = a_n
+        dq[:k] = self._base - q0[:k]
+        last = np.inf  # the previous correction's size
+        converged = False
         for it in range(1, self.max_iterations + 1):
             q1 = q0 + dq
             f_int, K = beam.internal_force(q1, tangent=True)
@@ -132,24 +138,32 @@ class NeedleBeam:
                 if self._C is not None:
                     inertia = inertia + self._C @ (c_C * dq + x_C)
                 R = (1.0 - af) * (f_ext - f_int) + af * (st.f_ext - st.f_int) - inertia
-                A = c_M * self.M + c_C * self.C + c_K * K
+                A = c_K * K
+                A += self._MC
                 scale = max(np.abs(f_int).max(), np.abs(f_ext).max(), np.abs(inertia).max())
             else:
                 R = f_ext - f_int
                 A = K
                 scale = max(np.abs(f_int).max(), np.abs(f_ext).max())
             r = np.abs(R[k:]).max()
-            if r <= self.tol * scale or r == 0.0 or at_round_off:
+            if r <= self.tol * scale or r == 0.0:
+                converged = True
                 break
-            delta = beam.band.solve_free(A, R[k:], k)
+            delta = beam.band.solve(beam.band.factor(A, k), R[k:])
             dq[k:] += delta
-            # a correction below tol of the step's increment (rotations weighted by L, as
-            # lengths): the residual is at the round-off of the axial forces, ~eps EA |x|/l_0;
-            # one more evaluation for the residual, then stop
+            # The residual stalls at the round-off of the axial forces (~eps EA |x|/l_0), so
+            # the corrections decide: with their rate ρ = |δ_k|/|δ_{k-1}| the error left is
+            # ~ρ |δ_k| / (1 - ρ); below tol of the step's increment (rotations as L θ) the
+            # state is kept with the forces of this evaluation (off by ~|R|).
             w = self._weights
-            at_round_off = (np.abs(delta * w[k:]).max()
-                            <= max(self.tol * np.abs(dq * w).max(), self._round * beam.length))
-        else:
+            size = float(np.abs(delta * w[k:]).max())
+            rho = size / last
+            left = size if rho >= 1.0 or last == np.inf else size * rho / (1.0 - rho)
+            if left <= max(self.tol * np.abs(dq * w).max(), self._round * beam.length):
+                converged = True
+                break
+            last = size
+        if not converged:
             raise BeamDidNotConverge(f"NeedleBeam: Newton did not converge in {self.max_iterations} "
                                      f"iterations (max |R| = {r:.3e} N of {scale:.3e} N)")
         self.iterations = it
@@ -175,11 +189,16 @@ class NeedleBeam:
         return self.iterations
 
     def initialize(self, loads: Sequence = ()) -> None:
-        """Make f_int, f_ext of the state those at its q and t (before the first step)."""
-        st = self.state
+        """Before the first step: f_int, f_ext at the state's q and t, and the acceleration
+        that balances them, M a = f_ext - f_int - C v on the free dofs (the base's stays)."""
+        st, k = self.state, self.k
         f_int = self.beam.internal_force(st.q)[0]
         f_ext = self._loads(loads, st.q, st.t)
-        self.state = st._replace(f_int=f_int, f_ext=f_ext)
+        a = st.a.copy()
+        if self.scheme is not None:
+            r = f_ext - f_int - (self._C @ st.v if self._C is not None else 0.0) - self._M @ a
+            a[k:] += self.beam.band.solve(self.beam.band.factor(self.M, k), r[k:])
+        self.state = st._replace(a=a, f_int=f_int, f_ext=f_ext)
 
     def step(self, loads: Sequence = ()) -> int:
         """One generalized-α step t_n -> t_n + Δt under ``loads`` (evaluated at t_{n+1}).
