@@ -148,6 +148,19 @@ def test_3d_cantilever_bent_about_two_axes():
     assert nb.tip_angle(b.binormal) == pytest.approx(F3 * L ** 2 / (2 * sec.EI_y), rel=1e-6)
 
 
+def test_3d_point_load_between_nodes():
+    """Unequal loads along e_2 and e_3 at a station inside an element of a section with
+    EI_z ≠ EI_y: the tip deflects by F a²(3L - a)/6EI about each axis within 1e-6."""
+    sec = BeamSection(EA=SECTION.EA, EI_z=SECTION.EI, EI_y=2.5 * SECTION.EI, GJ=0.8 * SECTION.EI)
+    b = Beam3D(L, 7, sec, origin=(0.01, -0.02, 0.03), axis=AXIS_3D)
+    nb = NeedleBeam(b)
+    F2, F3, a = 2e-5, -3e-5, 0.037
+    nb.solve_static([PointLoad(a, F2 * b.normal + F3 * b.binormal)])
+    shape = a ** 2 * (3 * L - a) / 6
+    assert nb.tip_deflection(b.normal) == pytest.approx(F2 * shape / sec.EI_z, rel=1e-6)
+    assert nb.tip_deflection(b.binormal) == pytest.approx(F3 * shape / sec.EI_y, rel=1e-6)
+
+
 def test_3d_torsion():
     """A tip torque T about the axis twists the tip by TL/GJ and bends nothing."""
     sec = BeamSection(EA=SECTION.EA, EI_z=SECTION.EI, EI_y=2.5 * SECTION.EI, GJ=0.8 * SECTION.EI)

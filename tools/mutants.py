@@ -81,6 +81,8 @@ QP = "lcm/stick_slip.py"
 LCM = "lcm/method.py"
 KERNELS = "numerics/kernels.py"
 CLI_VALUES = "test_cli.py::test_columns_hold_their_own_quantities"
+B2 = "beam/beam2d.py"
+B3 = "beam/beam3d.py"
 
 MUTANTS: list[Mutant] = [
     # -- generalized-α parameters (Chung & Hulbert) ------------------------------------------
@@ -261,6 +263,55 @@ MUTANTS: list[Mutant] = [
       "inv[:ce * m], inv[ce * m:]\n        self._moves_f = self._moves[self._inv_f]\n"
       "        loc = self.band.local_dofs(T)\n        self._own = loc >= 0",
       "test_mpi.py"),
+    # -- the needle beam (needle_dolfinx/beam/) ---------------------------------------------------
+    M("beam-bending-coupling", B2, "M1, M2 = kb * (4.0 * t1 + 2.0 * t2), kb * (2.0 * t1 + 4.0 * t2)",
+      "M1, M2 = kb * (4.0 * t1 + 3.0 * t2), kb * (3.0 * t1 + 4.0 * t2)", "test_beam.py::test_cantilever_tip_load"),
+    M("beam-geometric-stiffness", B2, "+ gN * z[i] * z[j] + gM", "+ gM",
+      "test_beam.py::test_tangent_is_the_derivative_of_the_internal_force"),
+    M("beam-no-corotation", B2, "        alpha = np.arctan2(c0 * s - s0 * c, c0 * c + s0 * s)\n        t1 = Q[e, 2] - alpha\n"
+      "        t1 -= two_pi * np.floor((t1 + np.pi) / two_pi)\n        t2 = Q[e + 1, 2] - alpha\n"
+      "        t2 -= two_pi * np.floor((t2 + np.pi) / two_pi)\n        N = ka",
+      "        alpha = 0.0 * np.arctan2(c0 * s - s0 * c, c0 * c + s0 * s)\n        t1 = Q[e, 2] - alpha\n"
+      "        t1 -= two_pi * np.floor((t1 + np.pi) / two_pi)\n        t2 = Q[e + 1, 2] - alpha\n"
+      "        t2 -= two_pi * np.floor((t2 + np.pi) / two_pi)\n        N = ka", "test_beam.py::test_elastica_bisshopp_drucker"),
+    M("beam-station-rotation-column", B2, "J[m, 0, 2], J[m, 1, 2] = -H2 * s, H2 * c",
+      "J[m, 0, 2], J[m, 1, 2] = H2 * s, -H2 * c", "test_beam.py::test_point_load_between_nodes_and_the_centerline_there"),
+    M("beam-station-position", B2, "x[m, 0] = X[e, 0] + Q[e, 0] + xi * dx - w * s",
+      "x[m, 0] = X[e, 0] + Q[e, 0] + xi * dx + w * s",
+      "test_beam.py::test_point_load_between_nodes_and_the_centerline_there"),
+    M("beam-station-tangent", B2, "tx, ty = dx - wx * s, dy + wx * c", "tx, ty = dx + wx * s, dy - wx * c",
+      "test_beam.py::test_cantilever_tip_load"),
+    M("beam-consistent-mass", "beam/hermite.py", "[[156.0, 22 * l, 54.0, -13 * l]", "[[150.0, 22 * l, 54.0, -13 * l]",
+      "test_beam.py::test_first_natural_frequency"),
+    M("beam-lumped-mass", B2, "lat = np.diag([0.5 * sec.rho_A * l,", "lat = np.diag([0.6 * sec.rho_A * l,",
+      "test_beam.py::test_first_natural_frequency"),
+    M("beam-alpha-level-forces", "beam/needle_beam.py",
+      "R = (1.0 - af) * (f_ext - f_int) + af * (st.f_ext - st.f_int) - inertia", "R = (f_ext - f_int) - inertia",
+      "test_beam.py::test_energy_conserved_by_the_trapezoidal_rule"),
+    M("beam-restore", "beam/needle_beam.py", "st, base = snap\n        self.state = BeamState(st.q.copy(), st.v.copy(), st.a.copy()",
+      "st, base = snap\n        self.state = BeamState(st.q.copy(), st.v.copy(), 0.0 * st.a", "test_beam.py::test_snapshot"),
+    M("beam-stage-force-sign", "beam/needle_beam.py", "return -self.residual[:self.k].copy()",
+      "return self.residual[:self.k].copy()", "test_beam.py::test_stage_drives_the_base_and_feels_the_load"),
+    M("beam-3d-axes-swapped", B3, "ky, kz, kt = EI_y / l0, EI_z / l0, GJ / l0", "ky, kz, kt = EI_z / l0, EI_y / l0, GJ / l0",
+      "test_beam.py::test_3d_cantilever_bent_about_two_axes"),
+    M("beam-3d-frame-twist", B3, "F2 = N * e1[k] - (S2 / l) * e2[k] + ((S1 + eta * S0) / l) * e3[k]",
+      "F2 = N * e1[k] - (S2 / l) * e2[k] + (S1 / l) * e3[k]", "test_beam.py::test_tangent_is_the_derivative_of_the_internal_force"),
+    M("beam-3d-rotation-jacobian", B3, "_mv(J, w, tmp, True)", "_mv(J, w, tmp, False)",
+      "test_beam.py::test_tangent_is_the_derivative_of_the_internal_force"),
+    M("beam-3d-station-lever", B3, "J[:, :, 3:6] = -H2[:, None, None] * (E1 @ jacobian(Q[e, 3:]))",
+      "J[:, :, 3:6] = H2[:, None, None] * (E1 @ jacobian(Q[e, 3:]))", "test_beam.py::test_3d_point_load_between_nodes"),
+    M("beam-winkler-weight", "beam/winkler.py", "self._quad = (key, s, self.modulus * w,", "self._quad = (key, s, 0.9 * self.modulus * w,",
+      "test_beam.py::test_winkler_foundation_hetenyi"),
+    M("beam-bevel-lateral", "beam/bevel.py", "else 1.0 / math.tan(math.radians(bevel_deg))",
+      "else math.tan(math.radians(bevel_deg))", "test_beam_steering.py::test_curvature_settles_to_the_closed_form"),
+    M("beam-bevel-cone", "beam/bevel.py", "self.lateral_ratio = 0.0 if bevel_deg == 90.0",
+      "self.lateral_ratio = 1e-3 if bevel_deg == 90.0", "test_beam_steering.py::test_symmetric_tip_goes_straight"),
+    M("beam-bevel-azimuth", "beam/bevel.py", "lat = self.lateral_ratio * math.cos(phi)",
+      "lat = self.lateral_ratio * math.cos(0.5 * phi)", "test_beam_steering.py::test_bevel_turned_180_degrees_mirrors_the_path"),
+    M("beam-duty-cycle", "beam/bevel.py", "return 360.0 * min(phase / duty, 1.0) % 360.0",
+      "return 180.0 * min(phase / duty, 1.0) % 360.0", "test_beam_steering.py::test_spinning_at_full_duty_cycle_goes_straight"),
+    M("beam-steering-slide", "beam/steering.py", "bed.offset = sigma_end + step - L", "bed.offset = sigma_end - L",
+      "test_beam_steering.py::test_curvature_settles_to_the_closed_form"),
 ]
 
 

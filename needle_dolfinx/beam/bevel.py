@@ -93,6 +93,9 @@ class BevelTip:
             Kt[:3, 3:] = Fc * skew(v) @ jacobian(psi)  # -∂F/∂ψ: δ(R a) = (J δψ) × R a
         f[tip:tip + beam.dim] = F
         self.force = F
-        if K is not None:
-            beam.band.add(K, np.arange(tip, tip + k)[None, :], Kt[None])
+        if K is not None:  # the block on the tip's dofs: column j at K[b + i - j, tip + j]
+            b = beam.band.b
+            for j in range(beam.dim, k):
+                for i in range(beam.dim):
+                    K[b + i - j, tip + j] += Kt[i, j]
         return f

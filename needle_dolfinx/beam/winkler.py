@@ -18,6 +18,9 @@ from needle_dolfinx.beam.loads import GAUSS
 
 __all__ = ["CutPath", "WinklerBed"]
 
+_NONE = {2: np.zeros((0, 2, 2)), 3: np.zeros((0, 3, 3))}
+_NO_BAND = np.zeros((1, 1))
+
 
 class CutPath:
     """A polyline of the points the tip cut, with their arc lengths σ from the first.
@@ -110,6 +113,7 @@ class WinklerBed:
         self.path, self.modulus, self.offset = path, float(modulus), float(offset)
         self.sigma_min, self.sigma_max = float(sigma_min), sigma_max
         self.force = np.zeros(0)
+        self._quad: tuple | None = None
 
     def stations(self, beam) -> tuple[np.ndarray, np.ndarray]:
         """(stations s, weights in m) of the quadrature over the needle inside the bed."""
@@ -122,22 +126,30 @@ class WinklerBed:
         a, b = edges[:-1, None], edges[1:, None]
         return (a + (b - a) * GAUSS[0]).ravel(), ((b - a) * GAUSS[1]).ravel()
 
+    def _quadrature(self, beam):
+        """Stations, their springs k w_g and the path's points and tangents there: fixed
+        while the offset, the path and the bed's ends are (one step's Newton iterations)."""
+        key = (id(beam), self.offset, self.sigma_min, self.sigma_max, len(self.path), self.modulus)
+        if self._quad is None or self._quad[0] != key:
+            s, w = self.stations(beam)
+            p, tan = self.path.at(s + self.offset) if s.size else (np.zeros((0, beam.dim)),) * 2
+            W = (self.modulus * w)[:, None, None] * (np.eye(beam.dim) - tan[:, :, None] * tan[:, None, :])
+            self._quad = (key, s, self.modulus * w, p, tan, W)
+        return self._quad[1:]
+
     def __call__(self, beam, q, t, K=None):
-        s, w = self.stations(beam)
+        s, kw, p, tan, W = self._quadrature(beam)
         f = np.zeros(beam.ndof)
         if s.size == 0 or self.modulus == 0.0:
             self.force = np.zeros(beam.dim)
             return f
         e, x, _, J = beam.stations(q, s)
-        p, tan = self.path.at(s + self.offset)
         r = x - p
         r -= np.einsum("md,md->m", r, tan)[:, None] * tan
-        kw = self.modulus * w  # each Gauss point's spring, N/m
-        F = -kw[:, None] * r
+        F = -kw[:, None] * r  # each Gauss point's spring, N/m, times the offset
         self.force = F.sum(axis=0)
         if K is None:
-            W, K = np.zeros((0, beam.dim, beam.dim)), np.zeros((1, 1))
+            station_loads(beam.dpn, e, J, F, _NONE[beam.dim], f, _NO_BAND, 0)
         else:
-            W = kw[:, None, None] * (np.eye(beam.dim) - tan[:, :, None] * tan[:, None, :])
-        station_loads(beam.dpn, e, J, F, W, f, K, beam.band.b)
+            station_loads(beam.dpn, e, J, F, W, f, K, beam.band.b)
         return f
