@@ -222,12 +222,13 @@ def free_vibration(b, steps, rho_inf=1.0, mass="consistent", per_period=200):
 @pytest.mark.parametrize("mass", ["consistent", "lumped"])
 def test_first_natural_frequency(mass):
     """The period of the free vibration (upward zero crossings over 10 periods) against
-    2π / (1.875² √(EI/ρAL⁴)) within 1 %."""
+    2π / (1.875² √(EI/ρAL⁴)) within 0.3 % (the bar is 1 %; measured -0.04 % consistent,
+    +0.13 % lumped, and 1.4 % less mass in one entry of the element's matrix moves it 0.7 %)."""
     t, y, _, T1 = free_vibration(beam2d(n=20), 2000, mass=mass)
     i = np.flatnonzero((y[:-1] < 0.0) & (y[1:] >= 0.0))
     tc = t[i] - y[i] * (t[i + 1] - t[i]) / (y[i + 1] - y[i])
     assert len(tc) >= 9
-    assert (tc[-1] - tc[0]) / (len(tc) - 1) == pytest.approx(T1, rel=1e-2)
+    assert (tc[-1] - tc[0]) / (len(tc) - 1) == pytest.approx(T1, rel=3e-3)
 
 
 @pytest.mark.parametrize("dim", [2, 3])

@@ -289,7 +289,7 @@ MUTANTS: list[Mutant] = [
       "R = (1.0 - af) * (f_ext - f_int) + af * (st.f_ext - st.f_int) - inertia", "R = (f_ext - f_int) - inertia",
       "test_beam.py::test_energy_conserved_by_the_trapezoidal_rule"),
     M("beam-restore", "beam/needle_beam.py", "st, base = snap\n        self.state = BeamState(st.q.copy(), st.v.copy(), st.a.copy()",
-      "st, base = snap\n        self.state = BeamState(st.q.copy(), st.v.copy(), 0.0 * st.a", "test_beam.py::test_snapshot"),
+      "st, base = snap\n        self.state = BeamState(st.q.copy(), st.v.copy(), 0.0 * st.a", "test_beam.py::test_snapshot_and_restore_retry_a_step_exactly"),
     M("beam-stage-force-sign", "beam/needle_beam.py", "return -self.residual[:self.k].copy()",
       "return self.residual[:self.k].copy()", "test_beam.py::test_stage_drives_the_base_and_feels_the_load"),
     M("beam-3d-axes-swapped", B3, "ky, kz, kt = EI_y / l0, EI_z / l0, GJ / l0", "ky, kz, kt = EI_z / l0, EI_y / l0, GJ / l0",
@@ -311,7 +311,10 @@ MUTANTS: list[Mutant] = [
     M("beam-duty-cycle", "beam/bevel.py", "return 360.0 * min(phase / duty, 1.0) % 360.0",
       "return 180.0 * min(phase / duty, 1.0) % 360.0", "test_beam_steering.py::test_spinning_at_full_duty_cycle_goes_straight"),
     M("beam-steering-slide", "beam/steering.py", "bed.offset = sigma_end + step - L", "bed.offset = sigma_end - L",
-      "test_beam_steering.py::test_curvature_settles_to_the_closed_form"),
+      "test_beam_steering.py::test_curvature_settles_to_the_closed_form",
+      equivalent="a bed on the newest stretch too is another O(Δ) discretization of the same steady state: "
+                 "κ over the closed form 0.993, 0.998, 0.999 at Δ = 1, 0.5, 0.25 mm, against 1.007, 1.001, "
+                 "0.9995 (measured)"),
 ]
 
 
