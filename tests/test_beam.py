@@ -253,8 +253,9 @@ def test_snapshot_and_restore_retry_a_step_exactly():
         nb.step([load])
     snap = nb.snapshot()
     runs = []
-    for _ in range(2):
-        nb.restore(snap)
+    for retry in (False, True):  # on from the snapshot, then again from its restore
+        if retry:
+            nb.restore(snap)
         for k in range(3, 6):
             nb.set_base(b.X[0] + 1e-4 * k * b.axis, 1e-3 * k)
             nb.step([load])
