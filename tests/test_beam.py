@@ -13,6 +13,8 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from conftest import FULL
+
 from needle_dolfinx.beam.banded import Band
 from needle_dolfinx.beam.beam2d import Beam2D
 from needle_dolfinx.beam.beam3d import Beam3D
@@ -231,12 +233,13 @@ def test_first_natural_frequency(mass):
     assert (tc[-1] - tc[0]) / (len(tc) - 1) == pytest.approx(T1, rel=3e-3)
 
 
-@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("dim", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_energy_conserved_by_the_trapezoidal_rule(dim):
     """ρ∞ = 1: kinetic + strain energy constant to 1e-6 over 1000 steps; ρ∞ = 0.8 dissipates
-    1e-3 of it over 300 steps."""
+    1e-3 of it over 300 steps. (3D: 300 steps in the reduced form, 5 s of its 17 s under a
+    load of 12 on 2 cores; 1000 under NEEDLE_FULL.)"""
     b = beam2d(n=10) if dim == 2 else Beam3D(L, 6, SECTION, axis=AXIS_3D)
-    _, _, E, _ = free_vibration(b, 1000, per_period=100)
+    _, _, E, _ = free_vibration(b, 1000 if dim == 2 or FULL else 300, per_period=100)
     assert np.abs(E - E[0]).max() <= 1e-6 * E[0]
     _, _, E, _ = free_vibration(b, 300, rho_inf=0.8, per_period=100)
     assert E[-1] < (1.0 - 1e-3) * E[0]
@@ -266,6 +269,23 @@ def test_snapshot_and_restore_retry_a_step_exactly():
     with pytest.raises(BeamDidNotConverge):
         nb.step([PointLoad(L, [10.0, 10.0])])
     assert np.array_equal(nb.state.q, before.q) and nb.state.t == before.t
+
+
+def test_compiled_step_is_the_numpy_step():
+    """The undamped step's residual and matrix in one compiled pass give the numpy path's
+    states to round-off over 20 steps under a moving base and a moving load."""
+    states = []
+    for fused in (True, False):
+        b = beam2d(n=9)
+        nb = NeedleBeam(b, GeneralizedAlpha(0.8, 2e-4))
+        nb._fused = fused
+        load = PointLoad(0.061, lambda t: np.array([3e-3 * np.sin(900 * t), -1e-3]))
+        nb.initialize([load])
+        for k in range(20):
+            nb.set_base(b.X[0] + 2e-4 * k * b.axis, 2e-3 * k)
+            nb.step([load])
+        states.append(np.concatenate([nb.state.q, nb.state.v * 2e-4]))
+    assert np.abs(states[0] - states[1]).max() <= 1e-12 * np.abs(states[1]).max()
 
 
 def test_stage_drives_the_base_and_feels_the_load():

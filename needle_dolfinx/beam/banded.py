@@ -31,6 +31,8 @@ def station_loads(dpn, elements, J, F, W, f, ab, bw):
     """
     k2 = J.shape[2]
     dim = J.shape[1]
+    stiff = W.shape[0] > 0
+    WJ = np.empty((dim, k2))
     for m in range(elements.size):
         base = dpn * elements[m]
         for k in range(k2):
@@ -38,15 +40,21 @@ def station_loads(dpn, elements, J, F, W, f, ab, bw):
             for d in range(dim):
                 acc += J[m, d, k] * F[m, d]
             f[base + k] += acc
-        if W.shape[0] == 0:
+        if not stiff:
             continue
+        for d in range(dim):
+            for j in range(k2):
+                acc = 0.0
+                for c in range(dim):
+                    acc += W[m, d, c] * J[m, c, j]
+                WJ[d, j] = acc
         for j in range(k2):
+            col = base + j
             for i in range(k2):
                 acc = 0.0
                 for d in range(dim):
-                    for c in range(dim):
-                        acc += J[m, d, i] * W[m, d, c] * J[m, c, j]
-                ab[bw + i - j, base + j] += acc
+                    acc += J[m, d, i] * WJ[d, j]
+                ab[bw + i - j, col] += acc
 
 
 class Band:

@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse
 
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
+from needle_dolfinx.numerics.kernels import jit
 
 __all__ = ["BeamState", "NeedleBeam", "BeamDidNotConverge"]
 
@@ -88,6 +89,7 @@ class NeedleBeam:
         self.iterations = 0
         self.residual = np.zeros(n)
         self._round = 8.0 * np.finfo(float).eps
+        self._fused = True  # the dynamic residual and matrix in one compiled pass (False: numpy)
         d = beam.dim
         self._weights = np.tile(np.r_[np.ones(d), np.full(self.k - d, beam.length)], beam.n_nodes)
 
@@ -133,7 +135,12 @@ class NeedleBeam:
             q1 = q0 + dq
             f_int, K = beam.internal_force(q1, tangent=True)
             f_ext = self._loads(loads, q1, t1, K)
-            if dynamic:
+            if dynamic and self._C is None and self._fused:
+                R = np.empty_like(dq)
+                scale = _alpha_system(K, self._MC, self.M, beam.band.b, c_M, c_K, af, dq, x_M, f_int, f_ext,
+                                      st.f_int, st.f_ext, R)
+                A = K
+            elif dynamic:
                 inertia = self._M @ (c_M * dq + x_M)
                 if self._C is not None:
                     inertia = inertia + self._C @ (c_C * dq + x_C)
@@ -275,6 +282,25 @@ class NeedleBeam:
         t = self.tip_direction()
         t0 = self._base_frame()[1]
         return float(np.arctan2(t @ np.asarray(direction, dtype=float), t @ t0))
+
+
+@jit
+def _alpha_system(K, MC, M, bw, c_M, c_K, af, dq, x_M, f_int, f_ext, f_int_n, f_ext_n, R):
+    """The undamped step's residual R = (1 - α_f)(f_ext - f_int) + α_f (f_ext,n - f_int,n)
+    - M (c_M Δq + x_M) and its matrix K <- c_K K + c_M M (bands, in place); returns the
+    largest force term (internal, external, inertia)."""
+    n = dq.size
+    scale = 0.0
+    for i in range(n):
+        acc = 0.0
+        for j in range(max(0, i - bw), min(n, i + bw + 1)):
+            acc += M[bw + i - j, j] * (c_M * dq[j] + x_M[j])
+        R[i] = (1.0 - af) * (f_ext[i] - f_int[i]) + af * (f_ext_n[i] - f_int_n[i]) - acc
+        scale = max(scale, abs(f_int[i]), abs(f_ext[i]), abs(acc))
+    for r in range(K.shape[0]):
+        for j in range(n):
+            K[r, j] = c_K * K[r, j] + MC[r, j]
+    return scale
 
 
 def _csr(band, ab: np.ndarray) -> scipy.sparse.csr_matrix:
