@@ -268,12 +268,9 @@ MUTANTS: list[Mutant] = [
       "M1, M2 = kb * (4.0 * t1 + 3.0 * t2), kb * (3.0 * t1 + 4.0 * t2)", "test_beam.py::test_cantilever_tip_load"),
     M("beam-geometric-stiffness", B2, "+ gN * z[i] * z[j] + gM", "+ gM",
       "test_beam.py::test_tangent_is_the_derivative_of_the_internal_force"),
-    M("beam-no-corotation", B2, "        alpha = np.arctan2(c0 * s - s0 * c, c0 * c + s0 * s)\n        t1 = Q[e, 2] - alpha\n"
-      "        t1 -= two_pi * np.floor((t1 + np.pi) / two_pi)\n        t2 = Q[e + 1, 2] - alpha\n"
-      "        t2 -= two_pi * np.floor((t2 + np.pi) / two_pi)\n        N = ka",
-      "        alpha = 0.0 * np.arctan2(c0 * s - s0 * c, c0 * c + s0 * s)\n        t1 = Q[e, 2] - alpha\n"
-      "        t1 -= two_pi * np.floor((t1 + np.pi) / two_pi)\n        t2 = Q[e + 1, 2] - alpha\n"
-      "        t2 -= two_pi * np.floor((t2 + np.pi) / two_pi)\n        N = ka", "test_beam.py::test_elastica_bisshopp_drucker"),
+    M("beam-no-corotation", B2, "alpha = np.arctan2(c0 * s - s0 * c, c0 * c + s0 * s)  # β - β_0\n    t1",
+      "alpha = 0.0 * np.arctan2(c0 * s - s0 * c, c0 * c + s0 * s)\n    t1",
+      "test_beam.py::test_elastica_bisshopp_drucker"),
     M("beam-station-rotation-column", B2, "J[m, 0, 2], J[m, 1, 2] = -H2 * s, H2 * c",
       "J[m, 0, 2], J[m, 1, 2] = H2 * s, -H2 * c", "test_beam.py::test_point_load_between_nodes_and_the_centerline_there"),
     M("beam-station-position", B2, "x[m, 0] = X[e, 0] + Q[e, 0] + xi * dx - w * s",

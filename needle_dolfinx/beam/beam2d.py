@@ -19,21 +19,35 @@ from __future__ import annotations
 import numpy as np
 
 from needle_dolfinx.beam import hermite
-from needle_dolfinx.beam.banded import Band, station_loads
+from needle_dolfinx.beam.chain import NodeChain
 from needle_dolfinx.beam.section import BeamSection
 from needle_dolfinx.numerics.kernels import JIT, jit
 
 __all__ = ["Beam2D"]
 
-_NO_SPRING = np.zeros((0, 2, 2))
-_NO_BAND = np.zeros((1, 1))
+
+
+@jit
+def _chord(dX, Q, e, c0, s0):
+    """Element e's chord (dx, dy), length l, direction (c, s) and end rotations from it,
+    θ̄_i = θ_i - (β - β_0) in (-π, π]."""
+    two_pi = 2.0 * np.pi
+    dx = dX[e, 0] + (Q[e + 1, 0] - Q[e, 0])
+    dy = dX[e, 1] + (Q[e + 1, 1] - Q[e, 1])
+    l = np.sqrt(dx * dx + dy * dy)
+    c, s = dx / l, dy / l
+    alpha = np.arctan2(c0 * s - s0 * c, c0 * c + s0 * s)  # β - β_0
+    t1 = Q[e, 2] - alpha
+    t1 -= two_pi * np.floor((t1 + np.pi) / two_pi)
+    t2 = Q[e + 1, 2] - alpha
+    t2 -= two_pi * np.floor((t2 + np.pi) / two_pi)
+    return dx, dy, l, c, s, t1, t2
 
 
 @jit
 def _station_loop(dX, X, Q, c0, s0, l0, elements, xis, corotational, x, t, J):
     """Position, unit tangent and J = ∂x/∂q_e at each station (module docstring); the
     linear element's on the reference axes (axial linear, lateral Hermite)."""
-    two_pi = 2.0 * np.pi
     for m in range(elements.size):
         e, xi = elements[m], xis[m]
         x2 = xi * xi
@@ -44,15 +58,7 @@ def _station_loop(dX, X, Q, c0, s0, l0, elements, xis, corotational, x, t, J):
             for k in range(6):
                 J[m, d, k] = 0.0
         if corotational:
-            dx = dX[e, 0] + (Q[e + 1, 0] - Q[e, 0])
-            dy = dX[e, 1] + (Q[e + 1, 1] - Q[e, 1])
-            l = np.sqrt(dx * dx + dy * dy)
-            c, s = dx / l, dy / l
-            alpha = np.arctan2(c0 * s - s0 * c, c0 * c + s0 * s)
-            t1 = Q[e, 2] - alpha
-            t1 -= two_pi * np.floor((t1 + np.pi) / two_pi)
-            t2 = Q[e + 1, 2] - alpha
-            t2 -= two_pi * np.floor((t2 + np.pi) / two_pi)
+            dx, dy, l, c, s, t1, t2 = _chord(dX, Q, e, c0, s0)
             w, wx = H2 * t1 + H4 * t2, dH2 * t1 + dH4 * t2
             x[m, 0] = X[e, 0] + Q[e, 0] + xi * dx - w * s
             x[m, 1] = X[e, 1] + Q[e, 1] + xi * dy + w * c
@@ -95,7 +101,6 @@ def _station_loop(dX, X, Q, c0, s0, l0, elements, xis, corotational, x, t, J):
 def _element_loop(dX, Q, c0, s0, l0, EA, EI, f, ab, bw, tangent):
     """f += Σ_e B^T (N, M_1, M_2) and, with ``tangent``, ab += the band of Σ_e K_e (the
     formulas of the module docstring, element by element)."""
-    two_pi = 2.0 * np.pi
     r = np.zeros(6)
     z = np.zeros(6)
     b1 = np.zeros(6)
@@ -103,15 +108,7 @@ def _element_loop(dX, Q, c0, s0, l0, EA, EI, f, ab, bw, tangent):
     fe = np.zeros(6)
     ka, kb = EA / l0, EI / l0
     for e in range(dX.shape[0]):
-        dx = dX[e, 0] + (Q[e + 1, 0] - Q[e, 0])
-        dy = dX[e, 1] + (Q[e + 1, 1] - Q[e, 1])
-        l = np.sqrt(dx * dx + dy * dy)
-        c, s = dx / l, dy / l
-        alpha = np.arctan2(c0 * s - s0 * c, c0 * c + s0 * s)
-        t1 = Q[e, 2] - alpha
-        t1 -= two_pi * np.floor((t1 + np.pi) / two_pi)
-        t2 = Q[e + 1, 2] - alpha
-        t2 -= two_pi * np.floor((t2 + np.pi) / two_pi)
+        dx, dy, l, c, s, t1, t2 = _chord(dX, Q, e, c0, s0)
         N = ka * (l * l - l0 * l0) / (l + l0)
         M1, M2 = kb * (4.0 * t1 + 2.0 * t2), kb * (2.0 * t1 + 4.0 * t2)
         Ms = (M1 + M2) / l
@@ -139,7 +136,7 @@ def _element_loop(dX, Q, c0, s0, l0, EA, EI, f, ab, bw, tangent):
 
 
 
-class Beam2D:
+class Beam2D(NodeChain):
     """The needle's elements and nodes in 2D: internal force, tangent, interpolation.
 
     Node i, at station s_i = i L/n from the base along the reference axis, has the dofs
@@ -164,23 +161,8 @@ class Beam2D:
 
     def __init__(self, length: float, n_elements: int, section: BeamSection, origin=(0.0, 0.0),
                  axis=(0.0, -1.0), corotational: bool = True) -> None:
-        if n_elements < 1 or not length > 0.0:
-            raise ValueError(f"Beam2D: need n_elements >= 1 and length > 0, got {n_elements}, {length}")
-        a = np.asarray(axis, dtype=float)
-        if a.shape != (2,) or not np.linalg.norm(a) > 0.0:
-            raise ValueError(f"Beam2D: axis must be a non-zero 2-vector, got {axis}")
-        self.length, self.n_elements, self.section = float(length), int(n_elements), section
-        self.axis = a / np.linalg.norm(a)
+        super().__init__(length, n_elements, section, origin, axis, corotational)
         self.normal = np.array([-self.axis[1], self.axis[0]])
-        self.origin = np.asarray(origin, dtype=float)
-        self.n_nodes = self.n_elements + 1
-        self.ndof = self.dpn * self.n_nodes
-        self.l0 = self.length / self.n_elements
-        self.s_nodes = np.linspace(0.0, self.length, self.n_nodes)
-        self.X = self.origin + self.s_nodes[:, None] * self.axis
-        self.band = Band(self.n_nodes, self.dpn)
-        self.corotational = bool(corotational)
-        self._dX = self.X[1:] - self.X[:-1]
         self._K0 = self.internal_force(np.zeros(self.ndof), tangent=True, linear=False)[1]
 
     # -- kinematics ---------------------------------------------------------------------
@@ -197,21 +179,8 @@ class Beam2D:
         u = (l * l - self.l0 * self.l0) / (l + self.l0)
         return c, s, l, u, th1, th2
 
-    def internal_force(self, q: np.ndarray, tangent: bool = False, linear: bool | None = None):
-        """The internal force f_int(q) and, with ``tangent``, its band K_T = ∂f_int/∂q.
-
-        Args:
-            q: dofs, (ndof,).
-            tangent: also return the tangent.
-            linear: None: the beam's own formulation; True: the small-displacement one.
-
-        Returns:
-            (f_int (ndof,), K_T band or None).
-        """
-        if linear is None:
-            linear = not self.corotational
-        if linear:
-            return self.band.matvec(self._K0, q), (self._K0 if tangent else None)
+    def _corotational_force(self, q: np.ndarray, tangent: bool):
+        """f_int and, with ``tangent``, K_T of the corotational elements (exact)."""
         if not JIT:
             return self.internal_force_numpy(q, tangent)
         sec = self.section
@@ -261,17 +230,7 @@ class Beam2D:
         return float(0.5 * sec.EA / l0 * (u @ u)
                      + sec.EI / l0 * np.sum(2.0 * th1 * th1 + 2.0 * th1 * th2 + 2.0 * th2 * th2))
 
-    def node_positions(self, q: np.ndarray) -> np.ndarray:
-        """x_i = X_i + u_i, (n_nodes, 2)."""
-        return self.X + q.reshape(-1, 3)[:, :2]
-
     # -- stations along the needle --------------------------------------------------------
-    def locate(self, s) -> tuple[np.ndarray, np.ndarray]:
-        """(element, ξ) of stations s (m from the base, clipped to [0, L]), arrays."""
-        s = np.minimum(np.maximum(np.atleast_1d(np.asarray(s, dtype=float)), 0.0), self.length)
-        e = np.minimum((s / self.l0).astype(np.int64), self.n_elements - 1)
-        return e, s / self.l0 - e
-
     def stations(self, q: np.ndarray, s) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The centerline at stations s: (elements (m,), x (m, 2), unit tangents (m, 2), J (m, 2, 6)).
 
@@ -285,26 +244,6 @@ class Beam2D:
         _station_loop(self._dX, self.X, q.reshape(-1, 3), self.axis[0], self.axis[1], self.l0, e, xi,
                       self.corotational, x, t, J)
         return e, x, t, J
-
-    def position(self, q: np.ndarray, s) -> np.ndarray:
-        """The centerline x(s), (m, 2), at stations s (m,)."""
-        return self.stations(q, s)[1]
-
-    def direction(self, q: np.ndarray, s) -> np.ndarray:
-        """The unit tangent dx/ds / |dx/ds| of the centerline at stations s, (m, 2)."""
-        return self.stations(q, s)[2]
-
-    def load_matrix(self, q: np.ndarray, s) -> tuple[np.ndarray, np.ndarray]:
-        """(dofs (m, 6), J (m, 2, 6)) of :meth:`stations`."""
-        e, _, _, J = self.stations(q, s)
-        return 3 * e[:, None] + np.arange(6), J
-
-    def point_load(self, q: np.ndarray, s, F) -> np.ndarray:
-        """The nodal loads of forces F (m, 2), N, at stations s (m,): Σ J^T F, (ndof,)."""
-        e, _, _, J = self.stations(q, s)
-        f = np.zeros(self.ndof)
-        station_loads(3, e, J, np.ascontiguousarray(np.atleast_2d(F), dtype=float), _NO_SPRING, f, _NO_BAND, 0)
-        return f
 
     # -- inertia ------------------------------------------------------------------------
     def mass(self, kind: str = "consistent") -> np.ndarray:

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from needle_dolfinx.beam import hermite
-from needle_dolfinx.beam.banded import Band, station_loads
+from needle_dolfinx.beam.chain import NodeChain
 from needle_dolfinx.beam.rotations import expm, jacobian, jacobian_inv, logm, skew
 from needle_dolfinx.beam.section import BeamSection
 from needle_dolfinx.numerics.kernels import JIT, jit
@@ -183,7 +183,7 @@ def _unit(a):
     return a / np.sqrt(_dot(a, a))[..., None]
 
 
-class Beam3D:
+class Beam3D(NodeChain):
     """The needle's elements and nodes in 3D: internal force, tangent, interpolation.
 
     Node i (station s_i = i L/n) has the dofs (u_x, u_y, u_z, ψ_x, ψ_y, ψ_z) at 6i .. 6i + 5:
@@ -209,12 +209,8 @@ class Beam3D:
 
     def __init__(self, length: float, n_elements: int, section: BeamSection, origin=(0.0, 0.0, 0.0),
                  axis=(0.0, 0.0, -1.0), normal=None, corotational: bool = True) -> None:
-        if n_elements < 1 or not length > 0.0:
-            raise ValueError(f"Beam3D: need n_elements >= 1 and length > 0, got {n_elements}, {length}")
-        a = np.asarray(axis, dtype=float)
-        if a.shape != (3,) or not np.linalg.norm(a) > 0.0:
-            raise ValueError(f"Beam3D: axis must be a non-zero 3-vector, got {axis}")
-        a = a / np.linalg.norm(a)
+        super().__init__(length, n_elements, section, origin, axis, corotational)
+        a = self.axis
         if normal is None:  # e_1 = a x e / |a x e|, e the coordinate axis least along a
             e = np.zeros(3)
             e[int(np.argmin(np.abs(a)))] = 1.0
@@ -224,21 +220,11 @@ class Beam3D:
         if not np.linalg.norm(nrm) > 1e-12:
             raise ValueError(f"Beam3D: normal {normal} is along the axis")
         nrm /= np.linalg.norm(nrm)
-        self.length, self.n_elements, self.section = float(length), int(n_elements), section
-        self.axis, self.normal = a, nrm
+        self.normal = nrm
         self.binormal = np.cross(a, nrm)
         self.R0 = np.stack([a, nrm, self.binormal], axis=1)  # columns e_1, e_2, e_3
-        self.origin = np.asarray(origin, dtype=float)
-        self.n_nodes = self.n_elements + 1
-        self.ndof = self.dpn * self.n_nodes
-        self.l0 = self.length / self.n_elements
-        self.s_nodes = np.linspace(0.0, self.length, self.n_nodes)
-        self.X = self.origin + self.s_nodes[:, None] * a
-        self.band = Band(self.n_nodes, self.dpn)
-        self.corotational = bool(corotational)
         l0 = self.l0  # the difference steps of the tangent: ~eps^(1/3) of a length and an angle
         self._h = np.r_[np.full(3, 1e-6 * l0), np.full(3, 1e-6), np.full(3, 1e-6 * l0), np.full(3, 1e-6)]
-        self._dX = self.X[1:] - self.X[:-1]
         self._K0 = self._linear_stiffness()
 
     # -- the element ------------------------------------------------------------------------
@@ -335,21 +321,9 @@ class Beam3D:
         F[1:] += fe[:, 6:]
         return f
 
-    def internal_force(self, q: np.ndarray, tangent: bool = False, linear: bool | None = None):
-        """The internal force f_int(q) and, with ``tangent``, its band K_T = ∂f_int/∂q.
-
-        Args:
-            q: dofs, (ndof,).
-            tangent: also return the tangent (24 evaluations of the element forces).
-            linear: None: the beam's own formulation; True: the small-displacement one.
-
-        Returns:
-            (f_int (ndof,), K_T band or None).
-        """
-        if linear is None:
-            linear = not self.corotational
-        if linear:
-            return self.band.matvec(self._K0, q), (self._K0 if tangent else None)
+    def _corotational_force(self, q: np.ndarray, tangent: bool):
+        """f_int and, with ``tangent``, K_T of the corotational elements (K_T: the central
+        difference of the element forces, one batch of 24 perturbed copies of each)."""
         qe = self._element_dofs(q)
         f = self._scatter(self._element_forces(qe))
         if not tangent:
@@ -372,17 +346,7 @@ class Beam3D:
         m1, m2 = self._local_moments(th1, th2)
         return float(0.5 * self.section.EA / self.l0 * (u @ u) + 0.5 * (np.sum(m1 * th1) + np.sum(m2 * th2)))
 
-    def node_positions(self, q: np.ndarray) -> np.ndarray:
-        """x_i = X_i + u_i, (n_nodes, 3)."""
-        return self.X + q.reshape(-1, 6)[:, :3]
-
     # -- stations ---------------------------------------------------------------------------
-    def locate(self, s) -> tuple[np.ndarray, np.ndarray]:
-        """(element, ξ) of stations s (m from the base, clipped to [0, L]), arrays."""
-        s = np.minimum(np.maximum(np.atleast_1d(np.asarray(s, dtype=float)), 0.0), self.length)
-        e = np.minimum((s / self.l0).astype(np.int64), self.n_elements - 1)
-        return e, s / self.l0 - e
-
     def _station(self, q, s):
         e, xi = self.locate(s)
         Q = q.reshape(-1, 6)
@@ -435,27 +399,6 @@ class Beam3D:
             pos = self.X[e] + (xi * self.l0)[:, None] * self.axis + np.einsum("mdk,mk->md", J, q[dofs])
             tan = self.l0 * e1 + (Q[e + 1, :3] - Q[e, :3]) + d2[:, None] * e2 + d3[:, None] * e3
         return e, pos, _unit(tan), J
-
-    def position(self, q: np.ndarray, s) -> np.ndarray:
-        """The centerline x(s), (m, 3), at stations s (m,)."""
-        return self.stations(q, s)[1]
-
-    def direction(self, q: np.ndarray, s) -> np.ndarray:
-        """The unit tangent of the centerline at stations s, (m, 3)."""
-        return self.stations(q, s)[2]
-
-    def load_matrix(self, q: np.ndarray, s) -> tuple[np.ndarray, np.ndarray]:
-        """(dofs (m, 12), J (m, 3, 12)) of :meth:`stations`."""
-        e, _, _, J = self.stations(q, s)
-        return 6 * e[:, None] + np.arange(12), J
-
-    def point_load(self, q: np.ndarray, s, F) -> np.ndarray:
-        """The nodal loads of forces F (m, 3), N, at stations s (m,): Σ J^T F, (ndof,)."""
-        e, _, _, J = self.stations(q, s)
-        f = np.zeros(self.ndof)
-        station_loads(6, e, J, np.ascontiguousarray(np.atleast_2d(F), dtype=float), np.zeros((0, 3, 3)), f,
-                      np.zeros((1, 1)), 0)
-        return f
 
     # -- inertia ------------------------------------------------------------------------------
     def mass(self, kind: str = "consistent") -> np.ndarray:
