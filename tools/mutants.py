@@ -310,6 +310,8 @@ MUTANTS: list[Mutant] = [
       "lat = self.lateral_ratio * math.cos(0.5 * phi)", "test_beam_steering.py::test_bevel_turned_180_degrees_mirrors_the_path"),
     M("beam-duty-cycle", "beam/bevel.py", "return 360.0 * min(phase / duty, 1.0) % 360.0",
       "return 180.0 * min(phase / duty, 1.0) % 360.0", "test_beam_steering.py::test_spinning_at_full_duty_cycle_goes_straight"),
+    M("beam-coupling-row-sign", "beam/coupling.py", 'return dofs, -np.einsum("md,mdk->mk"',
+      'return dofs, np.einsum("md,mdk->mk"', "test_beam_coupling.py"),
     M("beam-steering-slide", "beam/steering.py", "bed.offset = sigma_end + step - L", "bed.offset = sigma_end - L",
       "test_beam_steering.py::test_curvature_settles_to_the_closed_form",
       equivalent="a bed on the newest stretch too is another O(Δ) discretization of the same steady state: "
