@@ -34,7 +34,8 @@ def tissue(n_nodes: int, rng) -> np.ndarray:
 
 def problem(beam_scale: float = 1.0, seed: int = 4):
     rng = np.random.default_rng(seed)
-    beam = Beam2D(L, 10, tube(75e9, 0.5e-3), origin=(0.0, L), axis=(0.0, -1.0))
+    # the small-displacement element: the rows are the linearization of eq. 6 at q = 0
+    beam = Beam2D(L, 10, tube(75e9, 0.5e-3), origin=(0.0, L), axis=(0.0, -1.0), corotational=False)
     q0 = np.zeros(beam.ndof)
     Kb = beam.internal_force(q0, tangent=True, linear=True)[1] * beam_scale
     nt = 12
