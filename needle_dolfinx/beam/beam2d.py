@@ -45,8 +45,9 @@ def _chord(dX, Q, e, c0, s0):
 
 
 @jit
-def _station_loop(dX, X, Q, c0, s0, l0, elements, xis, corotational, x, t, J):
-    """Position, unit tangent and J = ∂x/∂q_e at each station (module docstring); the
+def _station_loop(dX, X, Q, c0, s0, l0, elements, xis, corotational, x, t, J, u):
+    """Position, unit tangent, J = ∂x/∂q_e and the displacement x - X(s) from the nodes'
+    dofs (no reference coordinates in it) at each station (module docstring); the
     linear element's on the reference axes (axial linear, lateral Hermite)."""
     for m in range(elements.size):
         e, xi = elements[m], xis[m]
@@ -62,6 +63,8 @@ def _station_loop(dX, X, Q, c0, s0, l0, elements, xis, corotational, x, t, J):
             w, wx = H2 * t1 + H4 * t2, dH2 * t1 + dH4 * t2
             x[m, 0] = X[e, 0] + Q[e, 0] + xi * dx - w * s
             x[m, 1] = X[e, 1] + Q[e, 1] + xi * dy + w * c
+            u[m, 0] = Q[e, 0] + xi * (Q[e + 1, 0] - Q[e, 0]) - w * s
+            u[m, 1] = Q[e, 1] + xi * (Q[e + 1, 1] - Q[e, 1]) + w * c
             tx, ty = dx - wx * s, dy + wx * c
             a, b = (H2 + H4) / l, w / l
             e1 = (c, s)
@@ -83,6 +86,8 @@ def _station_loop(dX, X, Q, c0, s0, l0, elements, xis, corotational, x, t, J):
             v = H1 * v1 + H2 * Q[e, 2] + H3 * v2 + H4 * Q[e + 1, 2]
             x[m, 0] = X[e, 0] + (xi * l0 + ua) * c - v * s
             x[m, 1] = X[e, 1] + (xi * l0 + ua) * s + v * c
+            u[m, 0] = ua * c - v * s
+            u[m, 1] = ua * s + v * c
             al, vl = l0 + u2 - u1, v2 - v1 + dH2 * t1 + dH4 * t2
             tx, ty = al * c - vl * s, al * s + vl * c
             e1 = (c, s)
@@ -238,12 +243,24 @@ class Beam2D(NodeChain):
         nodal load J^T F (the virtual work F·δx(s)), and a point held at s is the row J δq
         (the shaft constraint's, in the coupling).
         """
-        e, xi = self.locate(s)
+        return self._stations(q, s)[:4]
+
+    def _stations(self, q: np.ndarray, s):
+        return self.stations_located(q, *self.locate(s))
+
+    def stations_located(self, q: np.ndarray, e: np.ndarray, xi: np.ndarray):
+        """(elements, x, t, J, x - X) at stations given by :meth:`locate` (a step's fixed
+        stations, located once)."""
         m = e.size
-        x, t, J = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2, 6))
+        x, t, J, u = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2, 6)), np.empty((m, 2))
         _station_loop(self._dX, self.X, q.reshape(-1, 3), self.axis[0], self.axis[1], self.l0, e, xi,
-                      self.corotational, x, t, J)
-        return e, x, t, J
+                      self.corotational, x, t, J, u)
+        return e, x, t, J, u
+
+    def displacements(self, q: np.ndarray, s) -> np.ndarray:
+        """x(s) - X(s) at stations s, (m, 2), m, from the dofs alone (no reference
+        coordinates, so without their rounding)."""
+        return self._stations(q, s)[4]
 
     # -- inertia ------------------------------------------------------------------------
     def mass(self, kind: str = "consistent") -> np.ndarray:

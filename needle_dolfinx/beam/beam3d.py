@@ -364,6 +364,25 @@ class Beam3D(NodeChain):
             th2 = Q[e + 1, 3:] @ self.R0 - chord
         return e, xi, x, l, e1, e2, e3, th1, th2
 
+    def stations_located(self, q: np.ndarray, e: np.ndarray, xi: np.ndarray):
+        """(elements, x, t, J, x - X) at stations given by :meth:`locate`."""
+        s = (e + xi) * self.l0
+        e, x, t, J = self.stations(q, s)
+        return e, x, t, J, self.displacements(q, s)
+
+    def displacements(self, q: np.ndarray, s) -> np.ndarray:
+        """x(s) - X(s) at stations s, (m, 3), m, from the dofs alone (no reference
+        coordinates, so without their rounding)."""
+        e, xi, x, l, e1, e2, e3, th1, th2 = self._station(q, s)
+        _, H2, _, H4 = hermite.shape(xi, self.l0)
+        Q = q.reshape(-1, 6)
+        if self.corotational:
+            w2, w3 = H2 * th1[:, 2] + H4 * th2[:, 2], -(H2 * th1[:, 1] + H4 * th2[:, 1])
+            return (Q[e, :3] + xi[:, None] * (Q[e + 1, :3] - Q[e, :3]) + w2[:, None] * e2
+                    + w3[:, None] * e3)
+        J = self.stations(q, s)[3]
+        return np.einsum("mdk,mk->md", J, q[6 * e[:, None] + np.arange(12)])
+
     def stations(self, q: np.ndarray, s) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The centerline at stations s: (elements (m,), x (m, 3), unit tangents (m, 3), J (m, 3, 12)).
 

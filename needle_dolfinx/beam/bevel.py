@@ -71,10 +71,13 @@ class BevelTip:
 
     def __call__(self, beam, q, t, K=None):
         Fc = float(self.cutting_force(t))
+        f = np.zeros(beam.ndof)
+        if Fc == 0.0:  # not cutting: no force, no stiffness
+            self.force = np.zeros(beam.dim)
+            return f
         phi = self.azimuth(t)
         k = beam.dpn
         tip = beam.ndof - k
-        f = np.zeros(beam.ndof)
         if beam.dim == 2:
             ang = math.atan2(beam.axis[1], beam.axis[0]) + q[tip + 2]
             c, s = math.cos(ang), math.sin(ang)

@@ -85,6 +85,7 @@ class NeedleBeam:
         self._C = _csr(band, self.C) if np.any(self.C) else None
         z = np.zeros(n)
         self.state = BeamState(z, z.copy(), z.copy(), 0.0, z.copy(), z.copy())
+        self._known: tuple = (None,)
         self._base = np.zeros(self.k)
         self.iterations = 0
         self.residual = np.zeros(n)
@@ -116,60 +117,94 @@ class NeedleBeam:
             f += load(self.beam, q, t, K)
         return f
 
+    def evaluate(self, dq: np.ndarray, loads: Sequence, t1: float, dynamic: bool = True,
+                 tangent: bool = True):
+        """The residual and step matrix at q_n + Δq (the body of one Newton iteration).
+
+        Args:
+            dq: the step's increment Δq (base dofs included).
+            loads: the beam's loads (evaluated at q_n + Δq and t1).
+            t1: the step's end time.
+            dynamic: the generalized-α balance (False: statics, f_ext - f_int).
+            tangent: also the matrix (False: A is None).
+
+        Returns:
+            (R, A, scale, f_int, f_ext): R = the α-level forces less the inertia (ndof,),
+            A its band -∂R/∂Δq (the band of K_T, overwritten), the largest force term, and
+            f_int, f_ext at q_n + Δq.
+        """
+        st, beam = self.state, self.beam
+        q1 = st.q + dq
+        f_int, K = beam.internal_force(q1, tangent=tangent)
+        f_ext = self._loads(loads, q1, t1, K)
+        if not dynamic:
+            return f_ext - f_int, K, max(np.abs(f_int).max(), np.abs(f_ext).max()), f_int, f_ext
+        sc = self.scheme
+        assert sc is not None
+        af = sc.alpha_f
+        c_M, c_C, c_K = sc.matrix_coefficients
+        if self._known[0] is not st:  # the parts of a_α, v_α known at t_n: once a state
+            self._known = (st, *sc.known_parts(st.v, st.a))
+        x_M, x_C = self._known[1:]
+        if self._C is None and self._fused and K is not None:
+            R = np.empty_like(dq)
+            scale = _alpha_system(K, self._MC, self.M, beam.band.b, c_M, c_K, af, dq, x_M, f_int, f_ext,
+                                  st.f_int, st.f_ext, R)
+            return R, K, scale, f_int, f_ext
+        inertia = self._M @ (c_M * dq + x_M)
+        if self._C is not None:
+            inertia = inertia + self._C @ (c_C * dq + x_C)
+        R = (1.0 - af) * (f_ext - f_int) + af * (st.f_ext - st.f_int) - inertia
+        A = None
+        if K is not None:
+            A = c_K * K
+            A += self._MC
+        return R, A, max(np.abs(f_int).max(), np.abs(f_ext).max(), np.abs(inertia).max()), f_int, f_ext
+
+    def predictor(self) -> np.ndarray:
+        """The first Δq of a step: Δt v_n + ½ Δt² a_n on the free dofs, the base to where
+        :meth:`set_base` put it."""
+        st, k, sc = self.state, self.k, self.scheme
+        assert sc is not None
+        dq = np.zeros_like(st.q)
+        dq[k:] = sc.dt * st.v[k:] + 0.5 * sc.dt * sc.dt * st.a[k:]
+        dq[:k] = self._base - st.q[:k]
+        return dq
+
+    def converged(self, delta: np.ndarray, dq: np.ndarray, last: float) -> tuple[bool, float]:
+        """Newton's stop on the corrections (see :meth:`_newton`): (whether the error left
+        after ``delta`` is below tol of the step's increment ``dq``, |delta| for the next rate)."""
+        # The residual stalls at the round-off of the axial forces (~eps EA |x|/l_0), so
+        # the corrections decide: with their rate ρ = |δ_k|/|δ_{k-1}| the error left is
+        # ~ρ |δ_k| / (1 - ρ); below tol of the step's increment (rotations as L θ) the
+        # state is kept with the forces of this evaluation (off by ~|R|).
+        w, k = self._weights, self.k
+        size = float(np.abs(delta * w[k:]).max())
+        rho = size / last
+        left = size if rho >= 1.0 or last == np.inf else size * rho / (1.0 - rho)
+        return left <= max(self.tol * np.abs(dq * w).max(), self._round * self.beam.length), size
+
     def _newton(self, loads: Sequence, t1: float, dynamic: bool) -> np.ndarray:
         """Newton on Δq from the state; returns Δq and leaves f_int, f_ext at q_{n+1} in _last."""
         st, beam, k = self.state, self.beam, self.k
-        q0 = st.q
-        dq = np.zeros_like(q0)
         if dynamic:
-            sc = self.scheme
-            assert sc is not None
-            af = sc.alpha_f
-            c_M, c_C, c_K = sc.matrix_coefficients
-            x_M, x_C = sc.known_parts(st.v, st.a)
-            dq[k:] = sc.dt * st.v[k:] + 0.5 * sc.dt * sc.dt * st.a[k:]  # the predictor a_{n+1} = a_n
-        dq[:k] = self._base - q0[:k]
+            dq = self.predictor()
+        else:
+            dq = np.zeros_like(st.q)
+            dq[:k] = self._base - st.q[:k]
         last = np.inf  # the previous correction's size
         converged = False
         for it in range(1, self.max_iterations + 1):
-            q1 = q0 + dq
-            f_int, K = beam.internal_force(q1, tangent=True)
-            f_ext = self._loads(loads, q1, t1, K)
-            if dynamic and self._C is None and self._fused:
-                R = np.empty_like(dq)
-                scale = _alpha_system(K, self._MC, self.M, beam.band.b, c_M, c_K, af, dq, x_M, f_int, f_ext,
-                                      st.f_int, st.f_ext, R)
-                A = K
-            elif dynamic:
-                inertia = self._M @ (c_M * dq + x_M)
-                if self._C is not None:
-                    inertia = inertia + self._C @ (c_C * dq + x_C)
-                R = (1.0 - af) * (f_ext - f_int) + af * (st.f_ext - st.f_int) - inertia
-                A = c_K * K
-                A += self._MC
-                scale = max(np.abs(f_int).max(), np.abs(f_ext).max(), np.abs(inertia).max())
-            else:
-                R = f_ext - f_int
-                A = K
-                scale = max(np.abs(f_int).max(), np.abs(f_ext).max())
+            R, A, scale, f_int, f_ext = self.evaluate(dq, loads, t1, dynamic)
             r = np.abs(R[k:]).max()
             if r <= self.tol * scale or r == 0.0:
                 converged = True
                 break
             delta = beam.band.solve(beam.band.factor(A, k), R[k:])
             dq[k:] += delta
-            # The residual stalls at the round-off of the axial forces (~eps EA |x|/l_0), so
-            # the corrections decide: with their rate ρ = |δ_k|/|δ_{k-1}| the error left is
-            # ~ρ |δ_k| / (1 - ρ); below tol of the step's increment (rotations as L θ) the
-            # state is kept with the forces of this evaluation (off by ~|R|).
-            w = self._weights
-            size = float(np.abs(delta * w[k:]).max())
-            rho = size / last
-            left = size if rho >= 1.0 or last == np.inf else size * rho / (1.0 - rho)
-            if left <= max(self.tol * np.abs(dq * w).max(), self._round * beam.length):
-                converged = True
+            converged, last = self.converged(delta, dq, last)
+            if converged:
                 break
-            last = size
         if not converged:
             raise BeamDidNotConverge(f"NeedleBeam: Newton did not converge in {self.max_iterations} "
                                      f"iterations (max |R| = {r:.3e} N of {scale:.3e} N)")
@@ -177,6 +212,21 @@ class NeedleBeam:
         self.residual = R
         self._last = (f_int, f_ext)
         return dq
+
+    def trial(self, loads: Sequence = ()) -> np.ndarray:
+        """A dynamic step's Δq under ``loads`` without taking it (:meth:`accept` takes it
+        with the forces of ``last``).
+
+        Note:
+            Raises :class:`BeamDidNotConverge` at Newton's limit.
+        """
+        assert self.scheme is not None
+        return self._newton(loads, self.state.t + self.scheme.dt, dynamic=True)
+
+    @property
+    def last(self) -> tuple[np.ndarray, np.ndarray]:
+        """(f_int, f_ext) of the last solve's state."""
+        return self._last
 
     def solve_static(self, loads: Sequence = (), t: float | None = None) -> int:
         """Static equilibrium under ``loads`` with the base where :meth:`set_base` put it.
@@ -223,10 +273,16 @@ class NeedleBeam:
         st = self.state
         t1 = st.t + sc.dt
         dq = self._newton(loads, t1, dynamic=True)
-        v1, a1 = sc.update(dq, st.v, st.a)
-        f_int, f_ext = self._last
-        self.state = BeamState(st.q + dq, v1, a1, t1, f_int, f_ext)
+        self.accept(dq, *self._last)
         return self.iterations
+
+    def accept(self, dq: np.ndarray, f_int: np.ndarray, f_ext: np.ndarray) -> None:
+        """End a dynamic step with the increment Δq: q, v, a at t_{n+1} (Newmark), and the
+        forces f_int, f_ext that balanced there."""
+        sc, st = self.scheme, self.state
+        assert sc is not None
+        v1, a1 = sc.update(dq, st.v, st.a)
+        self.state = BeamState(st.q + dq, v1, a1, st.t + sc.dt, f_int, f_ext)
 
     # -- retry -------------------------------------------------------------------------------
     def snapshot(self) -> tuple:

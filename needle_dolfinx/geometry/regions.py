@@ -282,7 +282,43 @@ class RegionChain:
             ValueError: the needle line leaves the local mesh while the tip is ahead, or
                 the tissue folded across the needle.
         """
-        t_tip = float(t_tip)
+        return self._update(x, float(t_tip), None, None)
+
+    def follow(self, x: np.ndarray, tip, tangent) -> bool:
+        """:meth:`update` for a needle that bends: the tip at ``tip`` with unit tangent
+        ``tangent`` (a point and direction, not a depth on a fixed line).
+
+        The chain follows the path the tip cuts: the first region is traced from N_C's
+        current position towards the tip, each later trace from LR_T's entry point along
+        the chord to the tip, so that the frozen crossing points lie on the cut path; LR_T
+        is dropped while the tip is behind its entry along ``tangent``.
+
+        Args:
+            x: (n_blocks, d) current coordinates.
+            tip: (d,) the tip's position, m.
+            tangent: (d,) the unit tangent of the needle at the tip, into the tissue.
+
+        Returns:
+            True if regions were added or removed.
+
+        Raises:
+            ValueError: as :meth:`update`.
+        """
+        tip_l = [float(c) for c in np.asarray(tip, dtype=float)[:self.dim]]
+        tan_l = [float(c) for c in np.asarray(tangent, dtype=float)[:self.dim]]
+        return self._update(x, 0.0, tip_l, tan_l)
+
+    def _chord(self, p: list, tip: list, tangent: list) -> tuple:
+        """(origin p, unit direction from p to the tip, 0, length) of the line to trace; the
+        tangent's direction when the tip is within round-off of p."""
+        r = [tip[k] - p[k] for k in range(self.dim)]
+        ln = float(np.sqrt(sum(c * c for c in r)))
+        if ln <= 1e-12 * self.topo.h_min:
+            return p, np.array(tangent), 0.0, ln
+        return p, np.array([c / ln for c in r]), 0.0, ln
+
+    def _update(self, x: np.ndarray, t_tip: float, tip: Optional[list], tangent: Optional[list]) -> bool:
+        """The update along the fixed line (``tip`` None: depth ``t_tip``) or to a free tip."""
         regs = self._regions
         changed = popped = False
         # Backward: drop LR_T while the tip is behind its entry point. Axial coordinates
@@ -291,7 +327,12 @@ class RegionChain:
         p_entry: list = []
         while regs:
             p_entry = regs[-1].entry.position_list(x)
-            if self._axial(p_entry) > t_tip:
+            if tip is None:
+                behind = self._axial(p_entry) > t_tip
+            else:
+                assert tangent is not None
+                behind = sum((p_entry[k] - tip[k]) * tangent[k] for k in range(self.dim)) > 0.0
+            if behind:
                 self._cellset.discard(regs.pop().cell)
                 popped = True
             else:
@@ -301,14 +342,25 @@ class RegionChain:
             if regs:
                 self._make_tip(len(regs) - 1)
         elif not regs:
-            if self.depth(x, t_tip) > 0.0:
-                o_s, tau = self._axis_through(x[self.nc_block].tolist())
+            if tip is None:
+                ahead = self.depth(x, t_tip) > 0.0
+            else:
+                assert tangent is not None
+                p_nc = x[self.nc_block].tolist()
+                ahead = sum((tip[k] - p_nc[k]) * tangent[k] for k in range(self.dim)) > 0.0
+            if ahead:
+                if tip is None:
+                    o_s, tau = self._axis_through(x[self.nc_block].tolist())
+                    n_line, t_end = self.n, t_tip
+                else:
+                    assert tangent is not None
+                    o_s, n_line, tau, t_end = self._chord(p_nc, tip, tangent)
                 xs: list
                 if self.dim == 2:
-                    xs = trace(self.topo, x, o_s, self.n, tau, -1, t_tip, self.tol,
+                    xs = trace(self.topo, x, o_s, n_line, tau, -1, t_end, self.tol,
                                start_vertex=self.nc_block)
                 else:
-                    xs = trace3d(self.topo, x, o_s, self.n, tau, -1, t_tip, self.tol,
+                    xs = trace3d(self.topo, x, o_s, n_line, tau, -1, t_end, self.tol,
                                  start_vertex=self.nc_block)
                 self._append(xs, first_is_new=True)
                 changed = True
@@ -321,16 +373,22 @@ class RegionChain:
             # The walk is the dimension's: in 2D through edges and vertices (re-entries
             # into the chain are handled by _append); in 3D from the frozen entry point,
             # told the chain's other cells (it raises LineReentersCell on reaching one).
+            # A bending needle's line is the chord from that point to its tip.
             while True:
                 lr = regs[-1]
-                o_s, tau = self._axis_through(p_entry)
+                if tip is None:
+                    o_s, tau = self._axis_through(p_entry)
+                    n_line, t_end = self.n, t_tip
+                else:
+                    assert tangent is not None
+                    o_s, n_line, tau, t_end = self._chord(p_entry, tip, tangent)
                 try:
                     if self.dim == 2:
-                        xs = trace(self.topo, x, o_s, self.n, tau, lr.cell, t_tip, self.tol)
+                        xs = trace(self.topo, x, o_s, n_line, tau, lr.cell, t_end, self.tol)
                     else:
                         entry = lr.entry
                         assert isinstance(entry, MeshPoint)
-                        xs = trace3d(self.topo, x, o_s, self.n, tau, lr.cell, t_tip, self.tol,
+                        xs = trace3d(self.topo, x, o_s, n_line, tau, lr.cell, t_end, self.tol,
                                      start_point=entry, exclude=self._cellset - {lr.cell})
                     break
                 except LineReentersCell as err:
@@ -352,9 +410,10 @@ class RegionChain:
                 self._append(xs, first_is_new=False)
                 changed = True
         if regs:  # the tip's barycentric coordinates in LR_T (eq. 7)
-            o, n = self._o_list, self._n_list
-            tip = [o[0] + t_tip * n[0], o[1] + t_tip * n[1]] if self.dim == 2 else \
-                [o[0] + t_tip * n[0], o[1] + t_tip * n[1], o[2] + t_tip * n[2]]
+            if tip is None:
+                o, n = self._o_list, self._n_list
+                tip = [o[0] + t_tip * n[0], o[1] + t_tip * n[1]] if self.dim == 2 else \
+                    [o[0] + t_tip * n[0], o[1] + t_tip * n[1], o[2] + t_tip * n[2]]
             self._weights[len(regs) - 1, 1] = self._bary(x, self.topo.cell_list[regs[-1].cell], tip)
         return changed
 

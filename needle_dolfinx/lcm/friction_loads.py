@@ -44,6 +44,19 @@ def _row_values(weights, n):
 
 
 @jit
+def _row_values_along(weights, directions):
+    """:func:`_row_values` with each region's own direction t_k, (R, dim) (a bending needle)."""
+    R, nv, dim = weights.shape[0], weights.shape[2], directions.shape[1]
+    val = np.empty((R, 2 * nv * dim))
+    for k in range(R):
+        for e in range(2):
+            for i in range(nv):
+                for d in range(dim):
+                    val[k, nv * dim * e + dim * i + d] = 0.5 * weights[k, e, i] * directions[k, d]
+    return val
+
+
+@jit
 def _load_at(nodes, weights, forces, block):
     """Σ_k ½ f_k w over the ends' weights on ``block`` (eqs. 16-17)."""
     acc = 0.0
@@ -99,6 +112,8 @@ class FrictionLoads:
         self.X, self.state, self._add = X, state, add_to_local
         self.n = needle.n
         self.dim = self.n.size
+        #: each region's direction t_k, (R, dim), where the needle bends; None: n for all
+        self.directions: np.ndarray | None = None
         self.reset_observables()
 
     def reset_observables(self) -> None:
@@ -137,11 +152,16 @@ class FrictionLoads:
         nodes, weights = self.chain.nodes, self.chain.weights
         R, dim = len(nodes), self.dim
         idx = (dim * nodes[..., None] + np.arange(dim)).reshape(R, 2 * nodes.shape[2] * dim)
-        return idx, _row_values(weights, self.n)
+        return idx, self._values(weights)
+
+    def _values(self, weights: np.ndarray) -> np.ndarray:
+        if self.directions is None:
+            return _row_values(weights, self.n)
+        return _row_values_along(weights, self.directions)
 
     def row_values(self) -> np.ndarray:
         """The values of :meth:`rows` alone, flat (R*E,): all that moves between chain changes."""
-        return _row_values(self.chain.weights, self.n).ravel()
+        return self._values(self.chain.weights).ravel()
 
     def at_node(self, block: int) -> float:
         """The last forces' nodal load at one node (eqs. 16-17), N along n; 0 if not loaded."""

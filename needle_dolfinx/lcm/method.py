@@ -25,6 +25,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from needle_dolfinx.beam.beam_needle import BeamNeedle
+from needle_dolfinx.lcm.beam_system import BeamLocalSystem
 from needle_dolfinx.lcm.friction_loads import ExplicitFriction, FrictionLoads
 from needle_dolfinx.lcm.local_system import LocalLoads, LocalSystem
 from needle_dolfinx.lcm.needle_force import (CAP_GAP, Cutting, FootprintContact, InterfaceContact,
@@ -42,7 +44,10 @@ class LocalConstraintMethod:
         band: the needle band (:class:`needle_dolfinx.geometry.band.NeedleBand`); every
             index of the LCM is a band index.
         chain: the region chain (:class:`needle_dolfinx.geometry.regions.RegionChain`).
-        needle: the rigid needle (axis, normal, motion).
+        needle: the rigid needle (axis, normal, motion), or a
+            :class:`~needle_dolfinx.beam.beam_needle.BeamNeedle`: the flexible needle,
+            coupled through :class:`~needle_dolfinx.lcm.beam_system.BeamLocalSystem`
+            (implicit friction, the shaft constraint, no puncture contacts).
 
     Attributes:
         state: u, v, a of the band nodes at ``state.t`` (:meth:`refresh_state`).
@@ -66,6 +71,8 @@ class LocalConstraintMethod:
         self.implicit = True
         self._finalized = False
         self._changed = False
+        #: whether the needle is a beam (:class:`~needle_dolfinx.beam.beam_needle.BeamNeedle`)
+        self.flexible = isinstance(needle, BeamNeedle)
 
     # -- lifecycle ----------------------------------------------------------------------
     def _open(self, what: str) -> None:
@@ -103,6 +110,7 @@ class LocalConstraintMethod:
             radius: the footprint's half-width along the surface, m (default: the needle's).
         """
         self._open("add_puncture")
+        self._rigid_only("add_puncture")
         r = self.needle.radius if radius is None else radius
         blocks = footprint_blocks(self.band.X, self.needle.origin, self.chain.nc_block, r, surface_y,
                                   1e-9 * max(1.0, abs(surface_y)))
@@ -119,6 +127,7 @@ class LocalConstraintMethod:
             radius: the footprint's half-width along the interface, m (default: the needle's).
         """
         self._open("add_interface_puncture")
+        self._rigid_only("add_interface_puncture")
         r = self.needle.radius if radius is None else radius
         self._cap_gap = CAP_GAP * float(h)
         for j, (f, d) in enumerate(zip(forces, depths)):
@@ -134,6 +143,10 @@ class LocalConstraintMethod:
                 self.interfaces.append(InterfaceContact(blocks, edge, self.band.X, self.needle, float(f),
                                                         float(d), j, tris))
         return self.interfaces
+
+    def _rigid_only(self, what: str) -> None:
+        if self.flexible:
+            raise RuntimeError(f"LocalConstraintMethod.{what}: not with a flexible needle")
 
     def _next_interface(self) -> InterfaceContact | None:
         """The first interface contact not punctured yet (None: none left)."""
@@ -154,6 +167,15 @@ class LocalConstraintMethod:
     def finalize(self) -> None:
         """Build the local system and attach the LCM to the integrator."""
         self._open("finalize")
+        if self.flexible:
+            if self.shaft is None or (self.friction is not None and not self.implicit):
+                raise RuntimeError("LocalConstraintMethod.finalize: a flexible needle needs the shaft "
+                                   "constraint and implicit friction")
+            self.local = BeamLocalSystem(self.dyn, self.band, self.state, self.shaft, self.friction,
+                                         self.needle, self.chain)
+            self.dyn.lcm = self
+            self._finalized = True
+            return
         self.local = LocalSystem(self.dyn, self.band, self.state, self.shaft, self.friction,
                                  implicit=self.implicit, contact=self.contact, interfaces=self.interfaces)
         if self.cutting is not None:
@@ -198,6 +220,8 @@ class LocalConstraintMethod:
             Whether the chain changed.
         """
         self._ready()
+        if self.flexible:
+            return self._detect_along_beam(t1)
         ct = self.contact
         if ct is not None and not ct.punctured:  # the blunt tip does not enter yet
             st = self.refresh_state()
@@ -218,6 +242,23 @@ class LocalConstraintMethod:
             self.cutting.prepare(self.dyn.t, t1, len(self.chain) > 0, held, None if ic is None else ic.index)
         return self._changed
 
+    def _detect_along_beam(self, t1: float) -> bool:
+        """The chain follows the beam's predicted tip at t1 along the path it cuts (eq. 7)."""
+        nd = self.needle
+        nd.set_stage(t1)
+        tip = nd.predicted_tip(t1)
+        local = self.local
+        assert isinstance(local, BeamLocalSystem)
+        local.tip = tip
+        self._changed = self.chain.follow(self.current_coordinates(), *tip) or self._changed
+        if len(self.chain):
+            self._entered = True
+        if self.cutting is not None:
+            self.cutting.tip_point = tip[0]
+            self.cutting.prepare(self.dyn.t, t1, len(self.chain) > 0)
+            nd.cutting_force = self.cutting.force
+        return self._changed
+
     @property
     def engaged(self) -> bool:
         """Whether the footprint contact is in the local system this step."""
@@ -230,7 +271,11 @@ class LocalConstraintMethod:
 
     def end_step(self) -> None:
         """After the step: puncture at the first step whose contact force reaches the
-        puncture force; the contact rows leave the local system at the next step."""
+        puncture force; the contact rows leave the local system at the next step. A
+        flexible needle takes its step."""
+        if self.flexible:
+            self.local.commit()  # type: ignore[union-attr]
+            return
         for ct in ([self.contact] if self.contact is not None else []) + self.interfaces:
             if ct.end_step(self.dyn.steps):
                 ct.engaged = False
@@ -270,10 +315,20 @@ class LocalConstraintMethod:
         local = self._ready()
         if not self._changed:
             return
+        if self.flexible:  # the beam's system sets its rows (the needle's normals at the points)
+            local.refresh()
+            self._changed = False
+            return
         if self.shaft is not None:
             self.shaft.set_points(self.chain.entry_points, self.state.u)
         local.refresh()
         self._changed = False
+
+    def advance_at_rest(self) -> None:
+        """A step skipped while the tissue rests and the needle is outside it: a flexible
+        needle still takes its own step in the air."""
+        if self.flexible:
+            self.local.advance()  # type: ignore[union-attr]
 
     def reset_observables(self) -> None:
         """No contact this step: the friction results are empty."""
@@ -313,5 +368,8 @@ class LocalConstraintMethod:
         return self._ready().columns
 
     def max_residual(self) -> float:
-        """max |G^T u - d| of the shaft rows, m (0 without them)."""
+        """max |G^T u - d| of the shaft rows, m (0 without them); a flexible needle: the
+        points' distance from the centerline."""
+        if self.flexible:
+            return self.local.max_residual()  # type: ignore[union-attr]
         return self.shaft.max_residual(self.state.u) if self.shaft is not None else 0.0

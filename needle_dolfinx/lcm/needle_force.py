@@ -380,10 +380,13 @@ class Cutting:
         self.deepest = -np.inf
         self.work = 0.0
         self.layer = -1
+        #: the tip's position when it is not on the needle's line (a bending needle), or None
+        self.tip_point: np.ndarray | None = None
 
     def layer_of(self, depth: float) -> int:
-        """The layer (0 at the top) the tip is in at this depth along the needle."""
-        tip = self.needle.origin + depth * self.needle.n
+        """The layer (0 at the top) the tip is in at this depth along the needle (or at
+        ``tip_point``)."""
+        tip = self.needle.origin + depth * self.needle.n if self.tip_point is None else self.tip_point
         below = float(self.top[-1] - tip[-1])  # y in 2D, z in 3D
         return int(np.searchsorted(self.interfaces, below, side="right"))
 

@@ -101,12 +101,18 @@ class ShaftConstraint:
         self.val = np.zeros((0, self.entries))
         self.d = np.zeros(0)
         self.d_line = np.zeros(0)
+        #: the index in ``points`` of each row's point (:meth:`set_points`)
+        self.point_index = np.zeros(0, dtype=np.int64)
+        #: each row's normal, (m, dim), and its index among its point's normals
+        self.row_normals = np.zeros((0, self.dim))
+        self.normal_index = np.zeros(0, dtype=np.int64)
         self.finalized = True
 
     def __len__(self) -> int:
         return len(self.keys)
 
-    def set_points(self, points: Sequence, u: np.ndarray | None = None) -> None:
+    def set_points(self, points: Sequence, u: np.ndarray | None = None,
+                   normals: np.ndarray | None = None) -> None:
         """Make ``points`` (2D edge points with a, b, s; 3D MeshPoints) the active set:
         collect and finalize.
 
@@ -116,13 +122,15 @@ class ShaftConstraint:
                 were found on the line: each new point is held at its g^T u (see the
                 module docstring). None: at n⊥·(o - X_C). Points already active keep
                 their target.
+            normals: each point's own normals, (len(points), dim - 1, dim) (a bending
+                needle's, where the point sits on it); None: the axis' normals.
         """
         held = dict(zip(self.keys, self.d))
         dim, nb = self.dim, self.point_blocks
         one = len(self.normals) == 1
         seen: set = set()
-        keys, idx, val, d, d_line = [], [], [], [], []
-        for p in points:
+        keys, idx, val, d, d_line, rows_of, row_normals, which = [], [], [], [], [], [], [], []
+        for p_i, p in enumerate(points):
             pk, blocks, weights = point_rows(p)
             if pk in seen:
                 continue
@@ -133,7 +141,7 @@ class ShaftConstraint:
             x_ref = weights[0] * self.X[blocks[0]]
             for b, w in zip(blocks[1:], weights[1:]):
                 x_ref = x_ref + w * self.X[b]
-            for j, normal in enumerate(self.normals):
+            for j, normal in enumerate(self.normals if normals is None else normals[p_i]):
                 k = pk if one else (pk, j)
                 g = np.concatenate([w * normal for w in weights])
                 g[[int(q) in self._fixed for q in i]] = 0.0
@@ -142,6 +150,9 @@ class ShaftConstraint:
                 keys.append(k)
                 idx.append(i)
                 val.append(g)
+                rows_of.append(p_i)
+                row_normals.append(normal)
+                which.append(j)
                 d_line.append(float(normal @ (self.origin - x_ref)))
                 if k in held:
                     d.append(held[k])
@@ -154,6 +165,9 @@ class ShaftConstraint:
         self.val = np.array(val).reshape(-1, self.entries)
         self.d = np.array(d)
         self.d_line = np.array(d_line)
+        self.point_index = np.array(rows_of, dtype=np.int64)
+        self.row_normals = np.array(row_normals).reshape(-1, self.dim)
+        self.normal_index = np.array(which, dtype=np.int64)
 
     def max_residual(self, u: np.ndarray) -> float:
         """max |G^T u - d| over the points (0 without points), m."""

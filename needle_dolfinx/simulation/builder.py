@@ -21,6 +21,9 @@ import numpy as np
 from mpi4py import MPI
 
 from needle_dolfinx import compat
+from needle_dolfinx.beam.beam_needle import BeamNeedle
+from needle_dolfinx.beam.bevel import duty_cycle
+from needle_dolfinx.beam.section import tube
 from needle_dolfinx.dynamics import Dynamics, NonlinearDynamics, TissueDynamics
 from needle_dolfinx.geometry.band import NeedleBand
 from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
@@ -196,6 +199,21 @@ def needle_band(V, needle: Needle, h: float, height: float, width: float = 0.0) 
                       back=0.25 * height, width=width or 4.0 * h)
 
 
+def build_needle(scene, origin: np.ndarray, motion: Motion, scheme: GeneralizedAlpha) -> Needle:
+    """The scene's needle on its axis through N_C: rigid, or a beam (``needle.model``)."""
+    nd, dim = scene["needle"], scene["mesh"]["dim"]
+    angle = nd["angle_deg"] if dim == 2 else nd["tilt_deg"]
+    azimuth = 0.0 if dim == 2 else nd["azimuth_deg"]
+    if nd.get("model", "rigid") == "rigid":
+        return Needle(origin=origin, angle_deg=angle, radius=nd["radius"], motion=motion, azimuth_deg=azimuth)
+    section = tube(nd["youngs_modulus"], nd["outer_diameter"], nd["inner_diameter"], density=nd["density"])
+    mo = scene["motion"]
+    spin = duty_cycle(mo["spin_period"], mo["duty_cycle"]) if mo["duty_cycle"] > 0 else None
+    return BeamNeedle(origin, angle, section, nd["length"], nd["elements"], scheme, radius=nd["radius"],
+                      motion=motion, azimuth_deg=azimuth, bevel_deg=nd["bevel_deg"],
+                      bevel_azimuth_deg=nd["bevel_azimuth_deg"], spin=spin)
+
+
 def probe_block(band: NeedleBand, p: np.ndarray, h: float) -> int:
     """The band block nearest to p; the probe must lie in the needle band."""
     b = band.nearest_block(p)
@@ -275,12 +293,7 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
     dyn = build_dynamics(V, tissue, tissue_mesh.facet_tags.find(TAGS["bottom"]), scheme,
                          solver=None if sv["kind"] == "auto" else sv["kind"])
     motion = scene_motion(scene) if motion is None else motion
-    if dim == 2:
-        needle = Needle(origin=geom.contact_point, angle_deg=nd["angle_deg"], radius=nd["radius"],
-                        motion=motion)
-    else:
-        needle = Needle(origin=geom.contact_point, angle_deg=nd["tilt_deg"], radius=nd["radius"],
-                        motion=motion, azimuth_deg=nd["azimuth_deg"])
+    needle = build_needle(scene, geom.contact_point, motion, scheme)
     # in 3D the cells along the path have the size h_path: a band of 4 h would hold most
     # of a coarse box
     h_band = ms["h"] if dim == 2 or ms["h_path"] == 0.0 else ms["h_path"]

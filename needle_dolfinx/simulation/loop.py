@@ -147,6 +147,7 @@ class Simulation:
         self.times.lcm += t1w - t0
         if len(self.chain) == 0 and not self.lcm.engaged and self.at_rest():
             self.dyn.advance_at_rest()
+            self.lcm.advance_at_rest()
             self.lcm.reset_observables()
             self.skipped += 1
             return False

@@ -1,0 +1,468 @@
+"""The local system of a flexible needle: tissue and beam solved together on the LCM's rows.
+
+The shaft rows (eq. 6) hold each frozen crossing point C_k on the needle's *deformed*
+centerline at its station s_k, n⊥_k·(x_C - x_b(s_k)) = 0, and friction (eqs. 12-17) acts
+along the needle's tangent t_k with the needle's own velocity there,
+v*_k = t_k·(mean end velocity - ẋ_b(s_e) averaged over the two ends). Each row has tissue
+entries (w_i n⊥_k, ½ w_i t_k) on T and beam entries (-n⊥_k^T J(s_k), -½ t_k^T J(s_e)) on the
+beam's free dofs; the tip force of the bevel acts on the beam's tip and, opposite, on the
+tissue at the tip's weights. The normals and tangents are frozen at each chain change
+(the needle's, at the points' stations then), so the tissue's rows, their ConstraintBasis
+(U, Σ^{-1} V^T) and the tissue's compliance on them stay as the rigid needle's between
+changes; the stations follow the contact lengths (eq. 11) from the tip, s_k = L - Σ_{j>=k} l_j.
+
+One step is a Newton iteration on the beam's dofs with the local problem inside: with the
+beam's step matrix A_b and rows Ỹ = Y_b^c (Σ^{-1} V^T)^T (the constraint rows in the
+basis's coordinates w, μ = (Σ^{-1} V^T)^T w), Y_b^f (friction), the needle adds its
+compliance to the tissue's,
+
+    S' = U^T (A^{-1})_TT U + Ỹ^T A_b^{-1} Ỹ,
+    W = c_1 (Y_f^T (A^{-1})_TT Y_f + Y_b^fT A_b^{-1} Y_b^f - G' S'^{-1} G'^T),
+    G' = Y_f^T (A^{-1})_TT U + Y_b^fT A_b^{-1} Ỹ,
+
+and the friction's stick-slip problem v* = w_0 + W f is the rigid needle's. A_b and the
+beam's rows are taken at the step's predictor; every iteration evaluates the beam's
+residual, rows and positions exactly, so the iteration converges to the coupled step
+(docs/design.md, "Flexible needle").
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+from scipy.linalg.lapack import dpotrs as potrs
+
+from needle_dolfinx.beam.needle_beam import BeamDidNotConverge
+from needle_dolfinx.lcm.shaft_constraint import point_rows
+from needle_dolfinx.lcm.local_system import (ConstraintBasis, LocalLoads, LocalSystem, _constraint_gap,
+                                             _loads_on_T, _relative_velocity, _update_friction_matrix)
+from needle_dolfinx.lcm.stick_slip import solve_stick_slip
+from needle_dolfinx.numerics.kernels import jit
+
+__all__ = ["BeamLocalSystem", "MERGE"]
+
+@jit
+def _row_values(J, normals, directions, vc, vf):
+    """The rows' beam entries from J (stations: m points, then the R regions' 2 ends):
+    -n⊥_k^T J(s_k) (eq. 6) and -½ t_k^T J(s_e) at each end (eqs. 12-17)."""
+    m, dim, k2 = normals.shape[0], J.shape[1], J.shape[2]
+    for r in range(m):
+        for j in range(k2):
+            acc = 0.0
+            for d in range(dim):
+                acc -= normals[r, d] * J[r, d, j]
+            vc[r, j] = acc
+    for r in range(directions.shape[0]):
+        for e in range(2):
+            st = m + 2 * r + e
+            for j in range(k2):
+                acc = 0.0
+                for d in range(dim):
+                    acc -= 0.5 * directions[r, d] * J[st, d, j]
+                vf[r, k2 * e + j] = acc
+
+
+@jit
+def _scatter(dofs, vals, z, out):
+    """out += Σ_r z_r (row r): the rows' forces on the beam."""
+    for r in range(dofs.shape[0]):
+        for j in range(dofs.shape[1]):
+            out[dofs[r, j]] += vals[r, j] * z[r]
+
+
+@jit
+def _gather(dofs, vals, v, out):
+    """out_r = (row r)·v."""
+    for r in range(dofs.shape[0]):
+        acc = 0.0
+        for j in range(dofs.shape[1]):
+            acc += vals[r, j] * v[dofs[r, j]]
+        out[r] = acc
+
+
+@jit
+def _dense(dofs, vals, first, out):
+    """out[:, r] = row r on the dofs from ``first`` on (the base's dropped)."""
+    for r in range(dofs.shape[0]):
+        for j in range(dofs.shape[1]):
+            i = dofs[r, j]
+            if i >= first:
+                out[i - first, r] += vals[r, j]
+
+
+#: Shaft points closer than MERGE h_min along the needle share one station (see _stations).
+MERGE = 0.25
+
+
+class BeamLocalSystem(LocalSystem):
+    """The local system of :mod:`needle_dolfinx.lcm.local_system` with the needle a beam.
+
+    Args:
+        dyn, band, state, shaft, friction: as :class:`LocalSystem` (friction implicit).
+        needle: the :class:`~needle_dolfinx.beam.beam_needle.BeamNeedle`.
+        chain: the region chain.
+        max_iterations: the coupled Newton's limit.
+
+    Attributes:
+        iterations_total, iterations_max: the coupled Newton's iterations over the run
+            and the most in one step.
+        stage_force: what the stage applies to the base in the last step, at the α level,
+            (dpn,) (force, moment).
+        tip: the predicted tip (position, tangent) of the step, set by the LCM.
+    """
+
+    def __init__(self, dyn, band, state, shaft, friction, needle, chain, max_iterations: int = 30) -> None:
+        super().__init__(dyn, band, state, shaft, friction, implicit=True)
+        self.needle, self.chain = needle, chain
+        self.max_iterations = int(max_iterations)
+        self.builds = 0
+        self.iterations_total = self.iterations_max = self.steps = 0
+        self.stage_force = np.zeros(needle.elements.dpn)
+        self.tip: tuple | None = None
+        self._pending: tuple | None = None
+        self._s_rows = np.zeros(0)
+        self._s_ends = np.zeros((0, 2))
+        self._s_pts = np.zeros(0)
+        self._dirs = np.zeros((0, band.dim))
+        self._mu = np.zeros(0)
+        self._frozen: dict = {}  # point key -> (normals, station, depth, normals·displacement) when frozen
+        self._cut: dict = {}  # cell -> the needle's tangent when its region was made
+        sc = dyn.scheme
+        self._af = sc.alpha_f
+
+    @property
+    def active(self) -> bool:
+        return self._m > 0
+
+    # -- stations and frozen directions -----------------------------------------------------
+    def _stations(self) -> None:
+        """s of each region's entry and exit from the contact lengths to the predicted tip
+        (eq. 11, coordinates at t_n): the needle's material points in the regions."""
+        ch = self.chain
+        x = self.band.X + self.state.u.reshape(-1, self.band.dim)
+        assert self.tip is not None
+        lengths = ch.contact_lengths(x, self.tip[0])
+        L = self.needle.length
+        entry = L - np.cumsum(lengths[::-1])[::-1]
+        exit_ = np.append(entry[1:], L)
+        self._s_ends = np.stack([entry, exit_], axis=1)
+        # Points closer than MERGE h_min along the needle (the line passing near a vertex)
+        # share their mean station: held at one point of the needle, their rows' difference
+        # holds only the tissue (as the rigid needle's), where at their own stations it would
+        # tie the needle's slope to the rotation of the cell between them (a couple of
+        # opposite forces ~1/ε: on a 4 mm mesh 0.1 N at points 50 µm apart near the tip
+        # turned it by 5 mrad in one step).
+        gap = np.diff(entry) > MERGE * self.band.topo.h_min
+        group = np.concatenate([[0], np.cumsum(gap)])
+        mean = np.bincount(group, weights=entry) / np.bincount(group)
+        self._s_pts = mean[group]
+
+    def refresh(self) -> None:
+        """At a chain change: the stations, the shaft rows and T (with LR_T's nodes, for the
+        tip force), (A^{-1})_TT, the tissue's ConstraintBasis and friction products.
+
+        A point's normals, a region's tangent are frozen when they are made (the needle's
+        there, from the predictor): the direction the path was cut in. A point's target is
+        kept as the rigid needle's is, g^T u when it was frozen, and it moves with the
+        needle's displacement at its station since (:meth:`_targets`), so that no reference
+        coordinate's rounding enters it."""
+        ch, nd, dim = self.chain, self.needle, self._dim
+        R = len(ch)
+        if R:
+            self._stations()
+            # the needle now, where the points lie on it: station s at t_{n+1} was s + the
+            # stage's travel at t_n (the needle slides along itself)
+            q = nd.beam.state.q
+            t1 = self.dyn.t + self.dyn.scheme.dt
+            shift = nd.advance(t1)
+            ends = self._s_ends + shift
+            pts = ch.entry_points
+            keys = [point_rows(p)[0] for p in pts]
+            new = [i for i, key in enumerate(keys) if key not in self._frozen]
+            if new:
+                s_new = self._s_pts[new]
+                nrm = nd.normals_at(nd.elements.direction(q, s_new + shift))
+                disp = nd.elements.displacements(q, s_new + shift)
+                for j, i in enumerate(new):
+                    self._frozen[keys[i]] = (nrm[j], float(s_new[j]), float(nd.depth(t1)), nrm[j] @ disp[j])
+            live = set(keys)
+            self._frozen = {key: v for key, v in self._frozen.items() if key in live}
+            self.shaft.set_points(pts, self.state.u, normals=np.stack([self._frozen[key][0] for key in keys]))
+            rows = [self._frozen[keys[i]] for i in self.shaft.point_index]
+            self._s_f = np.array([r[1] for r in rows])
+            self._depth_f = np.array([r[2] for r in rows])
+            self._wn_f = np.array([r[3][j] for r, j in zip(rows, self.shaft.normal_index)])
+            cells = ch.cells.tolist()
+            new_cells = [r for r, c in enumerate(cells) if c not in self._cut]
+            if new_cells:
+                tan = nd.elements.direction(q, ends[new_cells].mean(axis=1))
+                for j, r in enumerate(new_cells):
+                    self._cut[cells[r]] = tan[j]
+            self._cut = {c: self._cut[c] for c in cells}
+            self._dirs = np.stack([self._cut[c] for c in cells])
+        else:
+            self.shaft.set_points([], self.state.u)
+            self._frozen, self._cut = {}, {}
+            self._dirs = np.zeros((0, dim))
+        fr = self.friction
+        if fr is not None:
+            fr.directions = self._dirs
+        ge, ce = self._ge, self._ce
+        ci = self.shaft.idx
+        fi = fr.rows()[0] if R and fr is not None else np.zeros((0, ge), dtype=np.int64)
+        self._m, self._R = len(ci), len(fi)
+        tip_nodes = ch.nodes[-1, 1] if R else np.zeros(0, dtype=np.int64)
+        tip_dofs = (dim * tip_nodes[:, None] + np.arange(dim)).ravel()
+        T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel(), tip_dofs]), return_inverse=True)
+        self._T, self._ci = T, ci
+        m = self._m
+        self._inv_c, self._inv_f = inv[:ce * m], inv[ce * m:ce * m + ge * self._R]
+        self._inv_tip = inv[ce * m + ge * self._R:]
+        if not R:
+            return
+        self._sel = self.columns.select(T)
+        Ainv = self._Ainv = self.columns.block(self._sel)
+        self._moves = ~self._fixed[T]
+        self._moves_f = self._moves[self._inv_f]
+        loc = self.band.local_dofs(T)
+        self._own = (loc >= 0) & (loc < self.dyn.n_owned)
+        self._loc = loc[self._own]
+        if self._own.all():
+            self._own = slice(None)
+        Yc = np.zeros((len(T), m))
+        np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), ce)), self.shaft.val.ravel())
+        Yc[~self._moves] = 0.0
+        self._Yc = Yc
+        self._basis = ConstraintBasis(Ainv, Yc)
+        b = self._basis
+        self._S = b.U.T @ b.AU
+        self._coords = b.multipliers(np.eye(b.rank)).T  # Σ^{-1} V^T, (k, m)
+        X = self.band.X.ravel()
+        self._GX = (self.shaft.val * X[ci]).sum(axis=1)  # n⊥·X_C of each row
+        self._rows_of = self.shaft.point_index
+        self._y = np.full(ge * self._R, np.nan)
+        self._AY = np.zeros((len(T), self._R))
+        self._W0 = np.zeros((self._R, self._R))
+        self._mu = np.zeros(m)
+        self._f_last = np.zeros(self._R)
+
+    # -- the beam's rows ----------------------------------------------------------------------
+    def _locate(self) -> None:
+        """The step's stations on the beam, located once: the shaft points' (m) and the
+        friction regions' two ends (2 R)."""
+        el = self.needle.elements
+        s = np.concatenate([self._s_pts[self._rows_of], self._s_ends.ravel() if self._R else np.zeros(0)])
+        self._e, self._xi = el.locate(s)
+        k2, m, R = 2 * el.dpn, self._m, self._R
+        dofs = el.dpn * self._e[:, None] + np.arange(k2)
+        self._dofs_c = np.ascontiguousarray(dofs[:m])
+        self._dofs_f = np.ascontiguousarray(dofs[m:].reshape(R, 2 * k2))
+
+    def _beam_rows(self, q: np.ndarray):
+        """The rows' beam entries at dofs q: (constraint values (m, 2 dpn), friction values
+        (R, 4 dpn)) on ``_dofs_c``, ``_dofs_f``, and the points' displacements x - X (m, dim)."""
+        el = self.needle.elements
+        _, _, _, J, u = el.stations_located(q, self._e, self._xi)
+        vc, vf = np.empty(self._dofs_c.shape), np.empty(self._dofs_f.shape)
+        _row_values(J, self.shaft.row_normals, self._dirs if self._R else self._dirs[:0], vc, vf)
+        return vc, vf, u[:self._m]
+
+    def _targets(self, disp: np.ndarray, t1: float) -> np.ndarray:
+        """The rows' targets: the frozen g^T u plus n⊥·(x_b(s_k, q, t1) - x_b when frozen),
+        from the stations' and the stage's travel along n and the beam's displacements
+        ``disp`` at the points (eq. 6 on the moving centerline)."""
+        nd = self.needle
+        nrm = self.shaft.row_normals
+        along = (self._s_pts[self._rows_of] - self._s_f) + (nd.depth(t1) - self._depth_f)
+        return self.shaft.d + (nrm @ nd.n) * along + np.einsum("md,md->m", nrm, disp) - self._wn_f
+
+    def _tip_load(self, F_alpha: np.ndarray) -> np.ndarray:
+        """The tissue's share of the tip force, -F at LR_T's tip weights, on T's entries."""
+        w = self.chain.weights[-1, 1]
+        return -(w[:, None] * F_alpha[None, :]).ravel()
+
+    # -- one step ----------------------------------------------------------------------------
+    def correct(self, du: np.ndarray, u: np.ndarray) -> LocalLoads | None:
+        """The coupled step: the beam's Newton with the local problem inside; the tissue's
+        increment corrected in place, the beam's step kept for :meth:`commit`."""
+        t1 = self.dyn.t + self.dyn.scheme.dt
+        self.con_T = np.zeros(0)
+        if not self.active:
+            if self.friction is not None:
+                self.friction.reset_observables()
+            self._alone()
+            return None
+        return self._coupled(du, t1)
+
+    def _coupled(self, du: np.ndarray, t1: float) -> LocalLoads:
+        nd, st = self.needle, self.state
+        nb, el = nd.beam, nd.elements
+        k, af, c1, ndof = el.dpn, self._af, self.c_1, el.ndof
+        loads = [nd.bevel]
+        T, R = self._T, self._R
+        du_T = self.columns.restrict(self._sel, du)
+        self._stations()
+        self._locate()
+        fr = self.friction
+        # the tissue's friction rows (only LR_T's tip weights move between chain changes)
+        y_full = fr.row_values() if R else np.zeros(0)
+        y = y_full * self._moves_f
+        if R:
+            _update_friction_matrix(self._Ainv, self._inv_f, y, self._y, self._AY, self._W0, 1.0, self._ge)
+        b = self._basis
+        G_t = self._AY.T @ b.U
+        # the first iterate: the beam where it is in the stage's frame (its own predictor,
+        # Δt v + ½ Δt² a, extrapolates the under-resolved bending modes: 1.5 mm on a 4 mm mesh)
+        dq = nb.predictor()
+        dq[k:] = 0.0
+        q0 = nb.state.q
+        speed = nd.speed(t1) * (self._dirs @ nd.n)
+        v_b = self._k_v * nb.state.v + self._k_a * nb.state.a
+        F_n = nb.state.f_ext[ndof - k:ndof - k + el.dim]
+        cells = self.chain.cells
+        state0 = self._state[cells].copy()
+        length = fr.segment_lengths() if R else np.zeros(0)
+        v_star = np.zeros(R)
+        Ainv_tip = self._Ainv[:, self._inv_tip] * self._moves[self._inv_tip]
+        mu, f = self._mu, self._f_last
+        w = np.zeros(b.rank)
+        last, before = np.inf, np.inf
+        coupling, lagged = np.zeros(ndof), np.zeros(ndof)
+        dc, df = self._dofs_c, self._dofs_f
+        self.trace = []
+        it, final = 0, False
+        while True:
+            it += 1
+            if it > self.max_iterations:
+                raise BeamDidNotConverge(f"the needle and the tissue did not converge in {self.max_iterations} "
+                                         f"iterations (step to t = {t1:.6g} s)")
+            build = it == 1
+            Rb, A, scale, f_int, f_ext = nb.evaluate(dq, loads, t1, tangent=build)
+            vc, vf, disp = self._beam_rows(q0 + dq)
+            coupling[:] = 0.0
+            _scatter(dc, vc, mu, coupling)
+            _scatter(df, vf, f, coupling)
+            # the beam's balance with the last z: below tol of its largest force, done
+            size = max(scale, np.abs(coupling[k:]).max())
+            resid = np.abs(Rb[k:] + coupling[k:]).max() / size
+            self.trace.append(resid)
+            if final or (it > 1 and resid <= nb.tol):
+                break
+            if not build and resid > 1e-3 * before:  # the last matrices cut it less than 1000-fold
+                A = nb.evaluate(dq, loads, t1)[1]
+                build = True
+            if build:
+                lu, vc0, vf0, Yt, Yf0, Z, Zf, chol, SG, W = self._matrices(A, vc, vf, G_t)
+                self.builds += 1
+            before = resid
+            lagged[:] = 0.0
+            _scatter(dc, vc0, mu, lagged)
+            _scatter(df, vf0, f, lagged)
+            dq0 = el.band.solve(lu, Rb[k:] + coupling[k:] - lagged[k:])
+            F_alpha = (1.0 - af) * nd.bevel.force + af * F_n
+            du0 = du_T + Ainv_tip @ self._tip_load(F_alpha)
+            r_c = _constraint_gap(self._targets(disp, t1), self.shaft.val, st.u, self._ci, du0, self._inv_c,
+                                  self._moves)
+            w_0 = potrs(chol[0], self._coords @ r_c - Yt.T @ dq0, lower=chol[1])[0]
+            if R:
+                vt = _relative_velocity(du0 + b.AU @ w_0, st.v, st.a, T, self._inv_f, y, y_full, c1,
+                                        self._k_v, self._k_a, 0.0, self._ge)
+                vel = np.empty(R)
+                _gather(df, vf, c1 * dq + v_b, vel)
+                w0 = vt - speed + vel + c1 * (Yf0.T @ (dq0 + Z @ w_0))
+                f, v_star, s_state, _ = solve_stick_slip(fr.law, w0, W, length, state0)
+                self._state[cells] = s_state
+            w = w_0 - SG @ f
+            delta = dq0 + Z @ w + Zf @ f
+            dq[k:] += delta
+            mu = self._coords.T @ w
+            # the corrections below tol of the step's increment: one more evaluation for
+            # the forces there (the residual of a stiff beam stalls at its axial round-off)
+            final, last = nb.converged(delta, dq, last)
+        self._mu, self._f_last = mu, f
+        self._count(it - 1)
+        self._pending = (dq, f_int, f_ext, Rb, coupling.copy())
+        if R:
+            fr.set_solution(length, v_star, f)
+        F_alpha = (1.0 - af) * nd.bevel.force + af * F_n
+        c_tip = np.zeros(len(T))
+        np.add.at(c_tip, self._inv_tip, self._tip_load(F_alpha))
+        c_f, f_T = _loads_on_T(self._inv_f, y, y_full, f, len(T), self._ge)
+        con_T = b.U @ w
+        self.mu = mu
+        self.con_T, self.con_dofs = con_T, T
+        self.columns.apply(self._sel, c_f + con_T + c_tip * self._moves, du)
+        own = self._own
+        return LocalLoads(self._loc, (f_T + c_tip)[own], con_T[own])
+
+    def _matrices(self, A: np.ndarray, vc: np.ndarray, vf: np.ndarray, G_t: np.ndarray) -> tuple:
+        """The beam's step matrix A (band) factorized, its compliance on the rows (values
+        ``vc``, ``vf`` at this iterate), and the local problem's matrices: S' (its Cholesky
+        factor), S'^{-1} G'^T and W (module docstring)."""
+        el = self.needle.elements
+        k, b, R = el.dpn, self._basis, self._R
+        n_free = el.ndof - k
+        lu = el.band.factor(A, k)
+        Yc = np.zeros((n_free, self._m))
+        _dense(self._dofs_c, vc, k, Yc)
+        Yt = Yc @ self._coords.T  # Ỹ, (n_free, k)
+        Yf = np.zeros((n_free, R))
+        _dense(self._dofs_f, vf, k, Yf)
+        Z = el.band.solve(lu, Yt)
+        Zf = el.band.solve(lu, Yf)
+        S = self._S + Yt.T @ Z
+        chol = scipy.linalg.cho_factor(S, check_finite=False)
+        G = G_t + Yf.T @ Z
+        SG = potrs(chol[0], G.T, lower=chol[1])[0] if R else np.zeros((b.rank, 0))
+        W = self._W0 + Yf.T @ Zf - G @ SG
+        W = self.c_1 * 0.5 * (W + W.T)
+        return lu, vc, vf, Yt, Yf, Z, Zf, chol, SG, W
+
+    def _count(self, it: int) -> None:
+        self.iterations = it
+        self.iterations_total += it
+        self.iterations_max = max(self.iterations_max, it)
+        self.steps += 1
+
+    def commit(self) -> None:
+        """After the step: the beam's state at t_{n+1} and the stage's force at the α level."""
+        if self._pending is None:
+            return
+        dq, f_int, f_ext, Rb, coupling = self._pending
+        k = self.needle.elements.dpn
+        self.stage_force = -(Rb[:k] + coupling[:k])
+        self.needle.beam.accept(dq, f_int, f_ext)
+        self._pending = None
+
+    def advance(self) -> None:
+        """A step with the needle out of the tissue while the tissue rests: the beam alone."""
+        self._alone()
+        self.commit()
+
+    def _alone(self) -> None:
+        """The beam's step with no tissue on it, kept for :meth:`commit`."""
+        nb = self.needle.beam
+        dq = nb.trial([self.needle.bevel])
+        self._pending = (dq, *nb.last, nb.residual.copy(), np.zeros(nb.beam.ndof))
+        self._count(nb.iterations)
+
+    def max_residual(self) -> float:
+        """max |n⊥·(x_C - x_b(s))| of the shaft points at the state, m (0 without points)."""
+        if not self._m:
+            return 0.0
+        nd = self.needle
+        nb = nd.beam
+        _, x_b, _, _ = nd.stations(nb.state.q, self._s_pts[self._rows_of], nb.state.t)  # absolute: the distance
+        g = (self.shaft.val * self.state.u[self._ci]).sum(axis=1) + self._GX
+        return float(np.abs(g - np.einsum("md,md->m", self.shaft.row_normals, x_b)).max())
+
+    def on_matrix_changed(self) -> None:
+        self.columns.invalidate()
+        self.refresh()
+
+    def snapshot(self) -> tuple:
+        return super().snapshot(), self._pending, self._mu.copy(), self._f_last.copy()
+
+    def restore(self, snap: tuple) -> None:
+        base, self._pending, mu, f = snap
+        super().restore(base)
+        self._mu, self._f_last = mu.copy(), f.copy()
