@@ -24,10 +24,17 @@ from needle_dolfinx.beam.beam3d import Beam3D
 from needle_dolfinx.beam.bevel import BevelTip
 from needle_dolfinx.beam.needle_beam import NeedleBeam
 from needle_dolfinx.beam.section import BeamSection
+from needle_dolfinx.beam.winkler import CutPath, WinklerBed
 from needle_dolfinx.geometry.needle import Motion, MotionPhase, Needle, axis_normals
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 
-__all__ = ["BeamNeedle"]
+__all__ = ["BeamNeedle", "GUIDE_WAVES"]
+
+#: The guide's modulus puts this many of the needle's wavelengths 1/β = (4 EI/k)^{1/4} in it:
+#: it holds the needle sideways, and the stiffness it adds to a stretch of needle sliding
+#: through its end each step stays small against the needle's own (a stiffer sleeve made
+#: the needle's matrices of one step a poor start for the next).
+GUIDE_WAVES = 3.0
 
 
 class BeamNeedle(Needle):
@@ -48,6 +55,9 @@ class BeamNeedle(Needle):
         bevel_azimuth_deg: the bevel's azimuth φ_0, degrees.
         spin: the stage's rotation about the axis, degrees, a function of t (None: none);
             in 2D it turns the bevel's azimuth, in 3D the base's section.
+        guide: the length of a straight sleeve on the axis above N_C that holds the needle
+            sideways, m (0: none; the free needle above the tissue is a cantilever of up to
+            its whole length): a spring bed of modulus 4 EI (GUIDE_WAVES/guide)^4.
 
     Attributes:
         beam: the :class:`NeedleBeam` (dofs in the stage's frame).
@@ -62,7 +72,7 @@ class BeamNeedle(Needle):
                  motion: Motion | None = None, phases: Sequence[MotionPhase] | None = None,
                  depth0: float = 0.0, azimuth_deg: float = 0.0, bevel_deg: float = 90.0,
                  bevel_azimuth_deg: float = 0.0, spin: Callable[[float], float] | None = None,
-                 tol: float = 1e-10) -> None:
+                 guide: float = 0.0, tol: float = 1e-10) -> None:
         super().__init__(origin, angle_deg, radius, motion, phases, depth0, azimuth_deg)
         self.length = float(length)
         self._d0 = float(self.depth(0.0))
@@ -78,6 +88,15 @@ class BeamNeedle(Needle):
         self.cutting_force = 0.0
         self.bevel = BevelTip(lambda t: self.cutting_force, bevel_deg, bevel_azimuth_deg,
                               spin=spin if self.dim == 2 else None)
+        self.guide: WinklerBed | None = None
+        #: the beam's loads: the bevel and the guide
+        self.loads: list = [self.bevel]
+        if guide > 0.0:
+            g = float(guide)
+            path = CutPath.straight(self.origin - g * self.n, self.n, g)
+            self.guide = WinklerBed(path, 4.0 * section.EI * (GUIDE_WAVES / g) ** 4, sigma_max=g)
+            self.loads.append(self.guide)
+            self.set_stage(0.0)
         if self.dim == 2:
             self.deflection_direction = self.normal.copy()
         else:
@@ -95,7 +114,10 @@ class BeamNeedle(Needle):
         return (self.depth(t) - self._d0) * self.n
 
     def set_stage(self, t: float) -> None:
-        """Prescribe the base for the step to t: zero in the frame, turned by the spin in 3D."""
+        """Prescribe the base for the step to t: zero in the frame, turned by the spin in 3D;
+        the guide's stretch of the needle (station s is s - L + d(t) along the axis from N_C)."""
+        if self.guide is not None:
+            self.guide.offset = float(self.depth(t)) + self.guide.sigma_max - self.length
         if self.dim == 3:
             angle = 0.0 if self.spin is None else math.radians(self.spin(t))
             self.beam.set_base(position=self.elements.X[0], rotation=angle * self.n)

@@ -8,8 +8,12 @@ part is F_c cot α, towards the bevel's point: on the needle, at the tip,
 
 with t the tip section's axis, (e_2, e_3) its section axes and φ the bevel's azimuth
 (``bevel_azimuth_deg``; in 2D only the in-plane part cos φ n acts, n = t turned by +90°).
-The force follows the tip section (a follower load: its stiffness is in the tangent). A
-symmetric tip (a cone, ``bevel_deg`` = 90) has no lateral part.
+The force follows the tip section (a follower load: its stiffness is in the tangent), or,
+with ``path_direction`` set, it is laid on the path the tip is cutting (t that direction, a
+dead load within a step): a follower force that compresses the needle makes a supported
+column flutter (Beck's column), measured in the coupled needle-tissue step as a growing
+oscillation of the tip's multipliers, where the path's direction changes only as the tip
+cuts on. A symmetric tip (a cone, ``bevel_deg`` = 90) has no lateral part.
 """
 from __future__ import annotations
 
@@ -54,6 +58,8 @@ class BevelTip:
 
     Attributes:
         force: the force on the needle of the last call, (dim,), N.
+        path_direction: the unit direction t of the path at the tip, (dim,), or None: the
+            tip section's axis (a follower load).
     """
 
     def __init__(self, cutting_force, bevel_deg: float, bevel_azimuth_deg: float = 0.0,
@@ -64,6 +70,7 @@ class BevelTip:
         self.bevel_deg, self.bevel_azimuth_deg, self.spin = float(bevel_deg), float(bevel_azimuth_deg), spin
         self.lateral_ratio = 0.0 if bevel_deg == 90.0 else 1.0 / math.tan(math.radians(bevel_deg))
         self.force = np.zeros(0)
+        self.path_direction: np.ndarray | None = None
 
     def azimuth(self, t: float) -> float:
         """φ(t), rad."""
@@ -78,6 +85,8 @@ class BevelTip:
         phi = self.azimuth(t)
         k = beam.dpn
         tip = beam.ndof - k
+        if self.path_direction is not None:
+            return self._along_path(beam, Fc, phi, f, tip)
         if beam.dim == 2:
             ang = math.atan2(beam.axis[1], beam.axis[0]) + q[tip + 2]
             c, s = math.cos(ang), math.sin(ang)
@@ -96,9 +105,24 @@ class BevelTip:
             Kt[:3, 3:] = Fc * skew(v) @ jacobian(psi)  # -∂F/∂ψ: δ(R a) = (J δψ) × R a
         f[tip:tip + beam.dim] = F
         self.force = F
-        if K is not None:  # the block on the tip's dofs: column j at K[b + i - j, tip + j]
+        if K is not None:  # the follower's block on the tip's dofs  # the block on the tip's dofs: column j at K[b + i - j, tip + j]
             b = beam.band.b
             for j in range(beam.dim, k):
                 for i in range(beam.dim):
                     K[b + i - j, tip + j] += Kt[i, j]
+        return f
+
+    def _along_path(self, beam, Fc: float, phi: float, f: np.ndarray, tip: int) -> np.ndarray:
+        """F = -F_c t + F_c cot α b with t the path's direction: 2D b = cos φ (t turned by
+        +90°); 3D b = cos φ e_2 + sin φ e_3 of the reference section, less its part along t."""
+        t = np.asarray(self.path_direction, dtype=float)
+        if beam.dim == 2:
+            b = math.cos(phi) * np.array([-t[1], t[0]])
+        else:
+            b = math.cos(phi) * beam.R0[:, 1] + math.sin(phi) * beam.R0[:, 2]
+            b -= (b @ t) * t
+            b /= np.linalg.norm(b)
+        F = Fc * (-t + self.lateral_ratio * b)
+        f[tip:tip + beam.dim] = F
+        self.force = F
         return f

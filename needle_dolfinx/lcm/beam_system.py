@@ -89,6 +89,13 @@ def _dense(dofs, vals, first, out):
                 out[i - first, r] += vals[r, j]
 
 
+#: An iteration that cuts the coupled residual less than this fraction rebuilds the beam's
+#: block (the needle's matrices kept from step to step otherwise).
+REBUILD = 0.1
+
+#: The beam's block is built anew at a step's first iterate once it is R // AGE steps old.
+AGE = 20
+
 #: Shaft points closer than MERGE h_min along the needle share one station (see _stations).
 MERGE = 0.25
 
@@ -125,6 +132,8 @@ class BeamLocalSystem(LocalSystem):
         self._dirs = np.zeros((0, band.dim))
         self._mu = np.zeros(0)
         self._frozen: dict = {}  # point key -> (normals, station, depth, normals·displacement) when frozen
+        self._members: dict = {}  # point key -> the keys of its station's group when frozen
+        self._group = np.zeros(0, dtype=np.int64)
         self._cut: dict = {}  # cell -> the needle's tangent when its region was made
         sc = dyn.scheme
         self._af = sc.alpha_f
@@ -155,6 +164,7 @@ class BeamLocalSystem(LocalSystem):
         group = np.concatenate([[0], np.cumsum(gap)])
         mean = np.bincount(group, weights=entry) / np.bincount(group)
         self._s_pts = mean[group]
+        self._group = group
 
     def refresh(self) -> None:
         """At a chain change: the stations, the shaft rows and T (with LR_T's nodes, for the
@@ -177,16 +187,32 @@ class BeamLocalSystem(LocalSystem):
             ends = self._s_ends + shift
             pts = ch.entry_points
             keys = [point_rows(p)[0] for p in pts]
-            new = [i for i, key in enumerate(keys) if key not in self._frozen]
-            if new:
-                s_new = self._s_pts[new]
+            # a point is frozen when it is made; the points of a group sharing a station
+            # (_stations) share its normal too, frozen anew when the group gains a point, so
+            # that their opposite multipliers cancel on the needle
+            groups: dict = {}
+            for i, g in enumerate(self._group.tolist()):
+                groups.setdefault(g, []).append(i)
+            fresh: set = set()
+            todo = []
+            for members in groups.values():
+                names = frozenset(keys[i] for i in members)
+                if any(keys[i] not in self._frozen or self._members.get(keys[i]) != names for i in members):
+                    todo.extend(members)
+                    fresh.update(keys[i] for i in members if keys[i] in self._frozen)
+                    for i in members:
+                        self._members[keys[i]] = names
+            if todo:
+                s_new = self._s_pts[todo]
                 nrm = nd.normals_at(nd.elements.direction(q, s_new + shift))
                 disp = nd.elements.displacements(q, s_new + shift)
-                for j, i in enumerate(new):
+                for j, i in enumerate(todo):
                     self._frozen[keys[i]] = (nrm[j], float(s_new[j]), float(nd.depth(t1)), nrm[j] @ disp[j])
             live = set(keys)
             self._frozen = {key: v for key, v in self._frozen.items() if key in live}
-            self.shaft.set_points(pts, self.state.u, normals=np.stack([self._frozen[key][0] for key in keys]))
+            self._members = {key: v for key, v in self._members.items() if key in live}
+            self.shaft.set_points(pts, self.state.u, normals=np.stack([self._frozen[key][0] for key in keys]),
+                                  fresh=fresh)
             rows = [self._frozen[keys[i]] for i in self.shaft.point_index]
             self._s_f = np.array([r[1] for r in rows])
             self._depth_f = np.array([r[2] for r in rows])
@@ -201,7 +227,7 @@ class BeamLocalSystem(LocalSystem):
             self._dirs = np.stack([self._cut[c] for c in cells])
         else:
             self.shaft.set_points([], self.state.u)
-            self._frozen, self._cut = {}, {}
+            self._frozen, self._cut, self._members = {}, {}, {}
             self._dirs = np.zeros((0, dim))
         fr = self.friction
         if fr is not None:
@@ -232,10 +258,12 @@ class BeamLocalSystem(LocalSystem):
         np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), ce)), self.shaft.val.ravel())
         Yc[~self._moves] = 0.0
         self._Yc = Yc
-        self._basis = ConstraintBasis(Ainv, Yc)
+        self._basis = ConstraintBasis(Ainv, Yc, eliminate=False)
         b = self._basis
-        self._S = b.U.T @ b.AU
-        self._coords = b.multipliers(np.eye(b.rank)).T  # Σ^{-1} V^T, (k, m)
+        self._coords = b.coordinates
+        self._G_t = np.zeros((self._R, b.rank))  # Y_f^T (A^{-1})_TT U
+        self._beam_parts: tuple | None = None  # the beam's block at its last build
+        self._age = 0  # steps since it
         X = self.band.X.ravel()
         self._GX = (self.shaft.val * X[ci]).sum(axis=1)  # n⊥·X_C of each row
         self._rows_of = self.shaft.point_index
@@ -293,23 +321,33 @@ class BeamLocalSystem(LocalSystem):
             return None
         return self._coupled(du, t1)
 
+    def _tissue_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The tissue's friction rows of the step (only LR_T's tip weights move between chain
+        changes): (y on the dofs that move, y on all, the regions whose rows moved), with
+        Y_f^T (A^{-1})_TT Y_f and G_t = Y_f^T (A^{-1})_TT U brought up to date for them."""
+        R, ge = self._R, self._ge
+        if not R:
+            return np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64)
+        y_full = self.friction.row_values()
+        y = y_full * self._moves_f
+        moved = np.flatnonzero(~(y.reshape(R, ge) == self._y.reshape(R, ge)).all(axis=1))
+        _update_friction_matrix(self._Ainv, self._inv_f, y, self._y, self._AY, self._W0, 1.0, ge)
+        self._G_t[moved] = self._AY[:, moved].T @ self._basis.U
+        return y, y_full, moved
+
     def _coupled(self, du: np.ndarray, t1: float) -> LocalLoads:
         nd, st = self.needle, self.state
         nb, el = nd.beam, nd.elements
         k, af, c1, ndof = el.dpn, self._af, self.c_1, el.ndof
-        loads = [nd.bevel]
+        loads = nd.loads
         T, R = self._T, self._R
         du_T = self.columns.restrict(self._sel, du)
         self._stations()
         self._locate()
+        nd.bevel.path_direction = self._dirs[-1]  # LR_T's: the direction the tip is cutting in
         fr = self.friction
-        # the tissue's friction rows (only LR_T's tip weights move between chain changes)
-        y_full = fr.row_values() if R else np.zeros(0)
-        y = y_full * self._moves_f
-        if R:
-            _update_friction_matrix(self._Ainv, self._inv_f, y, self._y, self._AY, self._W0, 1.0, self._ge)
+        y, y_full, moved = self._tissue_rows()
         b = self._basis
-        G_t = self._AY.T @ b.U
         # the first iterate: the beam where it is in the stage's frame (its own predictor,
         # Δt v + ½ Δt² a, extrapolates the under-resolved bending modes: 1.5 mm on a 4 mm mesh)
         dq = nb.predictor()
@@ -328,6 +366,8 @@ class BeamLocalSystem(LocalSystem):
         last, before = np.inf, np.inf
         coupling, lagged = np.zeros(ndof), np.zeros(ndof)
         dc, df = self._dofs_c, self._dofs_f
+        if self._beam_parts is not None:  # the last block with this step's tissue rows
+            self._local_matrices(moved)
         self.trace = []
         it, final = 0, False
         while True:
@@ -335,7 +375,9 @@ class BeamLocalSystem(LocalSystem):
             if it > self.max_iterations:
                 raise BeamDidNotConverge(f"the needle and the tissue did not converge in {self.max_iterations} "
                                          f"iterations (step to t = {t1:.6g} s)")
-            build = it == 1
+            # the block from the first iterate when the kept one is older than AGE R steps
+            # (a build costs ~R iterations; the rows drift as the needle slides)
+            build = self._beam_parts is None or (it == 1 and self._age >= max(1, R // AGE))
             Rb, A, scale, f_int, f_ext = nb.evaluate(dq, loads, t1, tangent=build)
             vc, vf, disp = self._beam_rows(q0 + dq)
             coupling[:] = 0.0
@@ -347,16 +389,17 @@ class BeamLocalSystem(LocalSystem):
             self.trace.append(resid)
             if final or (it > 1 and resid <= nb.tol):
                 break
-            if not build and resid > 1e-3 * before:  # the last matrices cut it less than 1000-fold
+            if not build and resid > REBUILD * before:  # the kept block converges too slowly
                 A = nb.evaluate(dq, loads, t1)[1]
                 build = True
             if build:
-                lu, vc0, vf0, Yt, Yf0, Z, Zf, chol, SG, W = self._matrices(A, vc, vf, G_t)
-                self.builds += 1
+                self._build(A, vc, vf)
             before = resid
-            lagged[:] = 0.0
-            _scatter(dc, vc0, mu, lagged)
-            _scatter(df, vf0, f, lagged)
+            lu, vc0, vf0, dc0, df0, Yt, Yf0, Z, Zf = self._beam_parts  # type: ignore[misc]
+            chol, SG, W = self._chol, self._SG, c1 * self._W
+            lagged[:] = 0.0  # the kept block's rows (on their own elements) times the last z
+            _scatter(dc0, vc0, mu, lagged)
+            _scatter(df0, vf0, f, lagged)
             dq0 = el.band.solve(lu, Rb[k:] + coupling[k:] - lagged[k:])
             F_alpha = (1.0 - af) * nd.bevel.force + af * F_n
             du0 = du_T + Ainv_tip @ self._tip_load(F_alpha)
@@ -379,6 +422,7 @@ class BeamLocalSystem(LocalSystem):
             # the forces there (the residual of a stiff beam stalls at its axial round-off)
             final, last = nb.converged(delta, dq, last)
         self._mu, self._f_last = mu, f
+        self._age += 1
         self._count(it - 1)
         self._pending = (dq, f_int, f_ext, Rb, coupling.copy())
         if R:
@@ -394,28 +438,46 @@ class BeamLocalSystem(LocalSystem):
         own = self._own
         return LocalLoads(self._loc, (f_T + c_tip)[own], con_T[own])
 
-    def _matrices(self, A: np.ndarray, vc: np.ndarray, vf: np.ndarray, G_t: np.ndarray) -> tuple:
-        """The beam's step matrix A (band) factorized, its compliance on the rows (values
-        ``vc``, ``vf`` at this iterate), and the local problem's matrices: S' (its Cholesky
-        factor), S'^{-1} G'^T and W (module docstring)."""
+    def _build(self, A: np.ndarray, vc: np.ndarray, vf: np.ndarray) -> None:
+        """The beam's block at this iterate: its step matrix A (band) factorized, its
+        compliance on the rows (values ``vc``, ``vf``) and the local problem's matrices."""
         el = self.needle.elements
-        k, b, R = el.dpn, self._basis, self._R
+        k = el.dpn
         n_free = el.ndof - k
         lu = el.band.factor(A, k)
         Yc = np.zeros((n_free, self._m))
         _dense(self._dofs_c, vc, k, Yc)
         Yt = Yc @ self._coords.T  # Ỹ, (n_free, k)
-        Yf = np.zeros((n_free, R))
+        Yf = np.zeros((n_free, self._R))
         _dense(self._dofs_f, vf, k, Yf)
         Z = el.band.solve(lu, Yt)
         Zf = el.band.solve(lu, Yf)
-        S = self._S + Yt.T @ Z
-        chol = scipy.linalg.cho_factor(S, check_finite=False)
-        G = G_t + Yf.T @ Z
-        SG = potrs(chol[0], G.T, lower=chol[1])[0] if R else np.zeros((b.rank, 0))
-        W = self._W0 + Yf.T @ Zf - G @ SG
-        W = self.c_1 * 0.5 * (W + W.T)
-        return lu, vc, vf, Yt, Yf, Z, Zf, chol, SG, W
+        self._beam_parts = (lu, vc, vf, self._dofs_c, self._dofs_f, Yt, Yf, Z, Zf)
+        self._S_b, self._G_b, self._W_b = Yt.T @ Z, Yf.T @ Z, Yf.T @ Zf
+        self._chol = scipy.linalg.cho_factor(self._basis.S + self._S_b, check_finite=False)
+        self.builds += 1
+        self._age = 0
+        self._local_matrices(None)
+
+    def _local_matrices(self, moved: np.ndarray | None) -> None:
+        """S'^{-1} G'^T and W (without c_1) of the kept beam block and this step's tissue
+        rows: all regions (None), or only the rows and columns of ``moved``."""
+        G = self._G_t + self._G_b
+        chol = self._chol
+        if moved is None:
+            self._SG = potrs(chol[0], G.T, lower=chol[1])[0] if self._R else np.zeros((self._basis.rank, 0))
+            W = self._W0 + self._W_b - G @ self._SG
+            self._W = 0.5 * (W + W.T)
+            return
+        if not moved.size:
+            return
+        self._SG[:, moved] = potrs(chol[0], G[moved].T, lower=chol[1])[0]
+        rows = self._W0[moved] + self._W_b[moved] - G[moved] @ self._SG
+        self._W[moved] = rows
+        self._W[:, moved] = rows.T
+        # the block of the moved regions itself, symmetric
+        block = rows[:, moved]
+        self._W[np.ix_(moved, moved)] = 0.5 * (block + block.T)
 
     def _count(self, it: int) -> None:
         self.iterations = it
@@ -441,7 +503,7 @@ class BeamLocalSystem(LocalSystem):
     def _alone(self) -> None:
         """The beam's step with no tissue on it, kept for :meth:`commit`."""
         nb = self.needle.beam
-        dq = nb.trial([self.needle.bevel])
+        dq = nb.trial(self.needle.loads)
         self._pending = (dq, *nb.last, nb.residual.copy(), np.zeros(nb.beam.ndof))
         self._count(nb.iterations)
 

@@ -187,9 +187,13 @@ class ConstraintBasis:
         Yc: the constraint rows as columns on T, (|T|, m); the rows of dofs that do not
             move are zero.
         rank_tol: relative singular value below which a direction is dropped.
+        eliminate: also Q and the products of a step (:meth:`initial`, :meth:`response`);
+            False: the basis and its Schur matrix only (a flexible needle's block joins
+            it, :mod:`needle_dolfinx.lcm.beam_system`).
     """
 
-    def __init__(self, Ainv: np.ndarray, Yc: np.ndarray, rank_tol: float = RANK_TOL) -> None:
+    def __init__(self, Ainv: np.ndarray, Yc: np.ndarray, rank_tol: float = RANK_TOL,
+                 eliminate: bool = True) -> None:
         U, sig, Vt = np.linalg.svd(Yc, full_matrices=False)
         keep = sig > rank_tol * sig.max(initial=0.0)
         #: (|T|, k) orthonormal basis of the constraint directions, k the numerical rank.
@@ -197,7 +201,11 @@ class ConstraintBasis:
         self._coords = Vt[keep] / sig[keep, None]  # Σ^{-1} V^T, (k, m)
         #: A^{-1} U on T.
         self.AU = Ainv @ self.U
-        self._chol = scipy.linalg.cho_factor(self.U.T @ self.AU, check_finite=False)
+        #: the Schur matrix U^T A^{-1} U
+        self.S = self.U.T @ self.AU
+        self._chol = scipy.linalg.cho_factor(self.S, check_finite=False)
+        if not eliminate:  # the basis alone (a second block joins the Schur matrix)
+            return
         #: (A^{-1})_TT with the constraints eliminated: the tissue as the friction sees it.
         self.Q = Ainv - self.AU @ self.solve(self.AU.T)
         # What a step applies, solved once per chain change (the Schur matrix is well
@@ -226,6 +234,11 @@ class ConstraintBasis:
         """(U^T A^{-1} U)^{-1} b."""
         # LAPACK's potrs directly: cho_solve's checks cost more than the 30 x 30 solve
         return potrs(self._chol[0], b, lower=self._chol[1])[0]
+
+    @property
+    def coordinates(self) -> np.ndarray:
+        """Σ^{-1} V^T, (k, m): the rows' right-hand sides in the basis' coordinates."""
+        return self._coords
 
     def multipliers(self, z: np.ndarray) -> np.ndarray:
         """The minimum-norm μ (m,) with G_c μ = U z."""

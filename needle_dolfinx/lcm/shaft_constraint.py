@@ -112,7 +112,7 @@ class ShaftConstraint:
         return len(self.keys)
 
     def set_points(self, points: Sequence, u: np.ndarray | None = None,
-                   normals: np.ndarray | None = None) -> None:
+                   normals: np.ndarray | None = None, fresh=()) -> None:
         """Make ``points`` (2D edge points with a, b, s; 3D MeshPoints) the active set:
         collect and finalize.
 
@@ -124,8 +124,12 @@ class ShaftConstraint:
                 their target.
             normals: each point's own normals, (len(points), dim - 1, dim) (a bending
                 needle's, where the point sits on it); None: the axis' normals.
+            fresh: point keys whose targets are taken anew from ``u`` (their normals changed).
         """
         held = dict(zip(self.keys, self.d))
+        for key in list(held):
+            if (key if len(self.normals) == 1 else key[0]) in fresh:
+                del held[key]
         dim, nb = self.dim, self.point_blocks
         one = len(self.normals) == 1
         seen: set = set()

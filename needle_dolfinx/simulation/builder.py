@@ -211,7 +211,7 @@ def build_needle(scene, origin: np.ndarray, motion: Motion, scheme: GeneralizedA
     spin = duty_cycle(mo["spin_period"], mo["duty_cycle"]) if mo["duty_cycle"] > 0 else None
     return BeamNeedle(origin, angle, section, nd["length"], nd["elements"], scheme, radius=nd["radius"],
                       motion=motion, azimuth_deg=azimuth, bevel_deg=nd["bevel_deg"],
-                      bevel_azimuth_deg=nd["bevel_azimuth_deg"], spin=spin)
+                      bevel_azimuth_deg=nd["bevel_azimuth_deg"], spin=spin, guide=nd["guide_length"])
 
 
 def probe_block(band: NeedleBand, p: np.ndarray, h: float) -> int:
