@@ -75,6 +75,9 @@ class BeamNeedle(Needle):
                  guide: float = 0.0, tol: float = 1e-10) -> None:
         super().__init__(origin, angle_deg, radius, motion, phases, depth0, azimuth_deg)
         self.length = float(length)
+        D = section.diameter if section.diameter is not None else 2.0 * self.radius
+        #: the bevel face's length along the needle, D cot α (at least D), m
+        self.bevel_length = D * max(1.0 / math.tan(math.radians(bevel_deg)), 1.0)
         self._d0 = float(self.depth(0.0))
         tip0 = self.origin + self._d0 * self.n
         base = tip0 - self.length * self.n

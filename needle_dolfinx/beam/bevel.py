@@ -60,6 +60,8 @@ class BevelTip:
         force: the force on the needle of the last call, (dim,), N.
         path_direction: the unit direction t of the path at the tip, (dim,), or None: the
             tip section's axis (a follower load).
+        stations, shares: with ``path_direction``, the force spread over stations (m,) by
+            shares (m,) summing to 1 (the bevel's face along the needle); None: at the tip.
     """
 
     def __init__(self, cutting_force, bevel_deg: float, bevel_azimuth_deg: float = 0.0,
@@ -71,6 +73,8 @@ class BevelTip:
         self.lateral_ratio = 0.0 if bevel_deg == 90.0 else 1.0 / math.tan(math.radians(bevel_deg))
         self.force = np.zeros(0)
         self.path_direction: np.ndarray | None = None
+        self.stations: np.ndarray | None = None
+        self.shares: np.ndarray | None = None
 
     def azimuth(self, t: float) -> float:
         """φ(t), rad."""
@@ -86,7 +90,7 @@ class BevelTip:
         k = beam.dpn
         tip = beam.ndof - k
         if self.path_direction is not None:
-            return self._along_path(beam, Fc, phi, f, tip)
+            return self._along_path(beam, q, Fc, phi, f, tip)
         if beam.dim == 2:
             ang = math.atan2(beam.axis[1], beam.axis[0]) + q[tip + 2]
             c, s = math.cos(ang), math.sin(ang)
@@ -103,16 +107,18 @@ class BevelTip:
             F = Fc * v
             Kt = np.zeros((6, 6))
             Kt[:3, 3:] = Fc * skew(v) @ jacobian(psi)  # -∂F/∂ψ: δ(R a) = (J δψ) × R a
-        f[tip:tip + beam.dim] = F
         self.force = F
-        if K is not None:  # the follower's block on the tip's dofs  # the block on the tip's dofs: column j at K[b + i - j, tip + j]
+        if self.stations is not None:  # spread along the face; its stiffness left out (symmetric K)
+            return beam.point_load(q, self.stations, self.shares[:, None] * F)
+        f[tip:tip + beam.dim] = F
+        if K is not None:  # the follower's block on the tip's dofs: column j at K[b + i - j, tip + j]
             b = beam.band.b
             for j in range(beam.dim, k):
                 for i in range(beam.dim):
                     K[b + i - j, tip + j] += Kt[i, j]
         return f
 
-    def _along_path(self, beam, Fc: float, phi: float, f: np.ndarray, tip: int) -> np.ndarray:
+    def _along_path(self, beam, q, Fc: float, phi: float, f: np.ndarray, tip: int) -> np.ndarray:
         """F = -F_c t + F_c cot α b with t the path's direction: 2D b = cos φ (t turned by
         +90°); 3D b = cos φ e_2 + sin φ e_3 of the reference section, less its part along t."""
         t = np.asarray(self.path_direction, dtype=float)
@@ -123,6 +129,8 @@ class BevelTip:
             b -= (b @ t) * t
             b /= np.linalg.norm(b)
         F = Fc * (-t + self.lateral_ratio * b)
-        f[tip:tip + beam.dim] = F
         self.force = F
-        return f
+        if self.stations is None:
+            f[tip:tip + beam.dim] = F
+            return f
+        return beam.point_load(q, self.stations, self.shares[:, None] * F)

@@ -35,6 +35,8 @@ class BeamSection:
         self.EI_y = self.EI_z if EI_y is None else float(EI_y)
         self.GJ = self.EI_z / 1.3 if GJ is None else float(GJ)
         self.rho_A, self.rho_I = float(rho_A), float(rho_I)
+        #: the outer diameter, m, when known (:func:`tube`)
+        self.diameter: float | None = None
         for name, v in (("EA", self.EA), ("EI_z", self.EI_z), ("EI_y", self.EI_y), ("GJ", self.GJ)):
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"BeamSection: {name} must be > 0, got {v}")
@@ -77,5 +79,7 @@ def tube(youngs_modulus: float, outer_diameter: float, inner_diameter: float = 0
     A = math.pi * (D * D - d * d) / 4.0
     I = math.pi * (D ** 4 - d ** 4) / 64.0
     ei = E * I if EI is None else float(EI)
-    return BeamSection(EA=E * A, EI_z=ei, EI_y=ei, GJ=E * I / (1.0 + poisson),
-                       rho_A=density * A, rho_I=density * I)
+    section = BeamSection(EA=E * A, EI_z=ei, EI_y=ei, GJ=E * I / (1.0 + poisson),
+                          rho_A=density * A, rho_I=density * I)
+    section.diameter = D
+    return section
