@@ -1,13 +1,6 @@
 """The parameters of a fit: ``--params KEY[=LO:HI][,KEY...]`` against a scene, and their scaling.
 
-The optimizer works on scaled variables z, one per parameter p:
-
-- logarithmic, z = ln p, for a positive quantity whose lower bound is positive or absent
-  (moduli, forces, friction coefficients): a step in z is a relative change of p, every
-  parameter's steps are alike whatever its units, and p stays positive without a bound;
-- linear, z = p / s, where a bound is 0 or negative or the start is not positive
-  (a depth, a signed offset); s is the bounds' width when both are finite, else the
-  largest magnitude among the start and the finite bounds (1 when all are 0).
+More in docs/design.md, "Module notes", `needle_dolfinx.calibration.parameters`.
 """
 from __future__ import annotations
 
@@ -159,11 +152,14 @@ def parse_params(text: str, scene: Mapping[str, Mapping]) -> list[FitParameter]:
         The parameters in the order given.
 
     Raises:
+        TypeError: ``text`` is not a string.
         ParamsError: an empty spec or item, a key given twice, not ``section.key``, an
             unknown section or key, a key whose value is not a real number, a bound that is
             not a number, inverted (or equal) bounds, a start outside its bounds.
     """
-    if not isinstance(text, str) or not text.strip():
+    if not isinstance(text, str):
+        raise TypeError(f"--params: a 'KEY[=LO:HI],...' string, not a {type(text).__name__}")
+    if not text.strip():
         raise ParamsError("--params: empty; expected KEY[=LO:HI][,KEY...] (e.g. tissue.E,friction.K)")
     out: list[FitParameter] = []
     for raw in text.split(","):

@@ -1,32 +1,6 @@
 """The tissue-form interface: what a tissue model supplies, and the step it is evaluated on.
 
-A tissue form is one small class of UFL. Two shapes are understood:
-
-**Bilinear forms** (the paper's Kelvin-Voigt tissue, eqs. 3-4, and its layered variant) supply
-``stiffness(u, w, dx)``, ``damping(v, w, dx)`` and ``mass(a, w, dx)``, and ``linear = True``.
-:class:`needle_dolfinx.dynamics.TissueDynamics` assembles M, C and K once and factorizes
-the effective matrix once; a step is one solve and one compiled pass (with the mass
-product).
-
-**Residual forms** (:class:`TissueForm`) supply the internal virtual work at the
-generalized-α level, ``internal_force(kin, w, dx)``, as any UFL expression of the step's
-kinematics :class:`StepKinematics` (u, v, a at t_n and the unknown increment Δu), plus
-``mass``. Optional members give the stored energy, internal variables and their update.
-:class:`needle_dolfinx.dynamics.NonlinearDynamics` advances them: it derives the
-Jacobian by ``ufl.derivative``; when ``linear`` is True the residual is affine in Δu, the
-Jacobian is constant for fixed Δt, so it is factorized once and one correction per step is
-exact (internal-variable history enters through the assembled residual vector); otherwise
-Newton iterates inside the step.
-
-The semi-discrete balance at the generalized-α level (Chung & Hulbert 1993; see
-:mod:`needle_dolfinx.numerics.generalized_alpha`) is
-
-    R(Δu; w) = a_M(a_{n+1-α_m}, w) + a_int(kin; w) - F_ext(t_{n+1-α_f}; w) = 0   ∀ w,
-
-with a_{n+1} = Δu/(βΔt²) - v_n/(βΔt) - (1/(2β) - 1) a_n,
-v_{n+1} = v_n + Δt((1-γ) a_n + γ a_{n+1}), x_{n+1-α} = (1-α) x_{n+1} + α x_n.
-For a bilinear form a_int = a_K(u_{n+1-α_f}, w) + a_C(v_{n+1-α_f}, w)
-(:func:`bilinear_internal_force`), which is what TissueDynamics solves.
+More in docs/design.md, "Module notes", `needle_dolfinx.physics.forms`.
 """
 from __future__ import annotations
 
@@ -36,6 +10,7 @@ import ufl
 from dolfinx import fem
 
 from needle_dolfinx import compat
+from needle_dolfinx.physics import kinematics
 
 #: The three ways a residual form is evaluated (see :class:`StepKinematics`).
 MODES = ("step", "static", "state")
@@ -102,6 +77,9 @@ class TissueForm(Protocol):
             is constant for fixed Δt: one factorization, one correction per step).
         rho: density, kg/m^3 (a float or a DG0 Function for layers).
         thickness: out-of-plane thickness b, m; every form carries it, so forces are in N.
+        plane (optional): the 2D hypothesis, "strain" (default), "stress" or
+            "axisymmetric" (:mod:`needle_dolfinx.physics.kinematics`: forms weighted by 2πr,
+            forces totals over the ring).
 
     Optional members (looked up here, by :func:`stored_energy`, :func:`attach`,
     :func:`commit` and :func:`damping_ratio`, so the integrators need not probe):
@@ -111,7 +89,11 @@ class TissueForm(Protocol):
         ``attach(V) -> None``: create the internal-variable Functions on V's mesh.
         ``commit(kin) -> None``: update the internal variables from a converged step
             (kin in "step" or "static" mode, Δu solved, u_old not yet updated).
+        ``committed_energy() -> float``: this process's part of the stored energy at the
+            state last committed (saves the integrator assembling ``stored_energy``).
         ``damping_ratio``: κ when C = κ K (a bilinear form; saves one product a step).
+        ``symmetric_jacobian``: True when ∂R/∂Δu is symmetric (a hyperelastic form with
+            history terms constant in the step): the integrator factorizes by Cholesky.
     """
 
     linear: bool
@@ -172,6 +154,19 @@ def commit(tissue, kin: StepKinematics) -> None:
         fn(kin)
 
 
+def committed_energy(tissue) -> float | None:
+    """This process's part of the stored energy at the state the form last committed (its
+    ``committed_energy``), or None: then the integrator assembles :func:`stored_energy`."""
+    fn = getattr(tissue, "committed_energy", None)
+    return fn() if callable(fn) else None
+
+
+def symmetric_jacobian(tissue) -> bool:
+    """True when the form states that its Jacobian is symmetric (``symmetric_jacobian``):
+    a hyperelastic form, so that the integrator keeps Cholesky."""
+    return bool(getattr(tissue, "symmetric_jacobian", False))
+
+
 def damping_ratio(tissue) -> float | None:
     """κ if the form states C = κ K (``damping_ratio``), else None."""
     return getattr(tissue, "damping_ratio", None)
@@ -199,12 +194,29 @@ class Coefficients:
             cache[name] = coefficient(field.ufl_function_space().mesh, getattr(self, name))
         return cache[name]
 
+    def coef_item(self, field, name: str, i: int):
+        """The coefficient of element i of the list-valued attribute ``name``."""
+        cache = self.__dict__.setdefault("_coefficients", {})
+        key = f"{name}[{i}]"
+        if key not in cache:
+            cache[key] = coefficient(field.ufl_function_space().mesh, getattr(self, name)[i])
+        return cache[key]
+
     def thickness_of(self, field):
         """The out-of-plane thickness b as a coefficient in 2D; 1 in 3D (no such direction)."""
         return self.coef(field, "thickness") if field.ufl_shape[0] == 2 else 1.0
 
+    def weight_of(self, field):
+        """The measure weight of the form's setting (:func:`kinematics.weight`): b as a
+        coefficient (planar 2D), 2πr (``plane = "axisymmetric"``), 1 (3D)."""
+        plane = getattr(self, "plane", "strain")
+        if field.ufl_shape[0] == 2 and plane != "axisymmetric":
+            return self.coef(field, "thickness")
+        return kinematics.weight(field, None, plane)
 
-def deformation_gradient(u):
-    """F = I + ∇u (in 2D the in-plane part; the out-of-plane stretch is 1 in plane strain)."""
-    d = u.ufl_shape[0]
-    return ufl.Identity(d) + ufl.grad(u)
+
+def deformation_gradient(u, plane: str = "strain"):
+    """F = I + H(u) of the setting (:func:`kinematics.deformation_gradient`): in planar 2D
+    the in-plane part (the out-of-plane stretch is 1 in plane strain), 3 × 3 with
+    F_θθ = 1 + u_r/r axisymmetric."""
+    return kinematics.deformation_gradient(u, plane)

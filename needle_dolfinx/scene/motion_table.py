@@ -1,28 +1,30 @@
 """A scene's measured motion: ``[motion] table`` read through a column spec.
 
-The table holds the needle's displacement along its axis (increasing when inserting)
-against time; :func:`table_motion` makes it a
-:class:`~needle_dolfinx.geometry.needle.TableMotion` with t = 0 at the first row and the
-tip at ``needle.depth0`` plus the displacement from the first row. The columns and their
-scales to SI are a column spec (:func:`needle_dolfinx.recording.parse_columns`), e.g.
-``t=time*1e-6,depth=pz*1e-3``. :func:`table_errors` is the scene's check, run before any
-work: a missing file or column, a bad scale, time not strictly increasing, NaN or infinite
-values, or a path that leaves the block, each one line.
+More in docs/design.md, "Module notes", `needle_dolfinx.scene.motion_table`.
 """
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 
+from needle_dolfinx.inputs.files import shown
 from needle_dolfinx.geometry.needle import TableMotion
-from needle_dolfinx.recording import RecordingError, SpecError, motion_table, read_recording
+from needle_dolfinx.inputs.recording import RecordingError, SpecError, motion_samples, read_recording
 
 __all__ = ["table_motion", "scene_table_motion", "table_errors", "path_phase_times", "motion_extent"]
 
 #: How the column spec is called in messages.
 SPEC_NAME = "motion.table_columns"
+
+
+#: Tables read, by file identity and spec (:func:`table_motion`): a scene's checks and its
+#: build each ask for the table, and a file of millions of rows is parsed once.
+_TABLES: dict[tuple, TableMotion] = {}
+#: How many tables :data:`_TABLES` keeps.
+_TABLES_KEPT = 4
 
 
 def table_motion(path: str | Path, columns: str, depth0: float) -> TableMotion:
@@ -34,14 +36,30 @@ def table_motion(path: str | Path, columns: str, depth0: float) -> TableMotion:
         depth0: the tip depth at the first row, m.
 
     Returns:
-        The piecewise-linear motion, t = 0 at the first row.
+        The piecewise-linear motion, t = 0 at the first row (the same object for the same
+        unchanged file, spec and depth0).
 
     Raises:
         SpecError, RecordingError: a bad spec or table (one line).
     """
-    rec = read_recording(path, columns, required=("t", "depth"), name=SPEC_NAME)
-    times, disp = motion_table(rec)
-    return TableMotion(times, disp, offset=depth0)
+    try:
+        st = os.stat(path)
+        key: tuple | None = (os.path.realpath(path), st.st_ino, st.st_size, st.st_mtime_ns, columns, depth0)
+    except (OSError, ValueError):
+        key = None  # the reader says why
+    if key is not None and key in _TABLES:
+        return _TABLES[key]
+    rec = read_recording(path, columns, required=("t", "depth"), name=SPEC_NAME, what="motion table")
+    times, disp = motion_samples(rec)
+    try:
+        motion = TableMotion(times, disp, offset=depth0)
+    except ValueError as e:  # the reader's checks leave a finite, increasing table
+        raise RecordingError(str(e)) from None
+    if key is not None:
+        while len(_TABLES) >= _TABLES_KEPT:
+            _TABLES.pop(next(iter(_TABLES)))
+        _TABLES[key] = motion
+    return motion
 
 
 def scene_table_motion(scene) -> TableMotion:
@@ -56,22 +74,22 @@ def table_errors(scene) -> list[str]:
     The tip must stay within the block: at its deepest at least mesh.h from the sides and
     the bottom.
     """
-    mo, ms, nd = scene["motion"], scene["mesh"], scene["needle"]
+    mo, ms, needle = scene["motion"], scene["mesh"], scene["needle"]
     try:
         m = scene_table_motion(scene)
     except (SpecError, RecordingError) as e:
-        return [f"motion.table = {mo['table']!r}: {e}"]
+        return [f"motion.table = {shown(mo['table'], 160)}: {e}"]
     d = m.max_depth
-    th = math.radians(nd["angle_deg"])
+    th = math.radians(needle["angle_deg"])
     tip = (ms["x_contact"] + d * math.cos(th), ms["height"] - d * math.sin(th))
     margin = max(ms["h"], 1e-9)
     # (in 3D the scene's box check follows, on the tilted axis)
     if d > 0 and ms["dim"] == 2 and not (margin <= tip[0] <= ms["width"] - margin and margin <= tip[1]):
-        return [f"motion.table = {mo['table']!r}: the needle path (deepest tip depth {d:.4g} m) "
+        return [f"motion.table = {shown(mo['table'], 160)}: the needle path (deepest tip depth {d:.4g} m) "
                 f"leaves the tissue; it must stay inside the block"]
     if d <= 0:
-        return [f"motion.table = {mo['table']!r}: the needle never reaches the tissue (deepest tip "
-                f"depth {d:.4g} m with needle.depth0 = {nd['depth0']!r} m)"]
+        return [f"motion.table = {shown(mo['table'], 160)}: the needle never reaches the tissue (deepest tip "
+                f"depth {d:.4g} m with needle.depth0 = {needle['depth0']!r} m)"]
     return []
 
 
@@ -126,17 +144,33 @@ def path_phase_times(times, depths) -> dict:
             "retract": retract, "rest": float(t[-1]), "out": retract if out is None else min(out, retract)}
 
 
-def motion_extent(scene) -> tuple[float, float, float]:
-    """(largest |speed|, deepest tip depth, refined path length) of a scene's motion.
+#: The most step times at which a motion object is sampled by :func:`motion_extent`.
+MAX_SAMPLES = 200_000
 
-    From the table when the scene has ``motion.table`` (its fastest segment, its deepest
-    depth, 1.2 max(deepest, mesh.h) as the builder refines it), else from the phases
-    (motion.speed, needle.depth0 + speed t_insert, 1.2 speed t_insert).
+
+def motion_extent(scene, motion=None) -> tuple[float, float, float]:
+    """(largest |speed|, deepest tip depth, refined path length) of the motion that runs.
+
+    A motion object (``motion``): a table's own segments
+    (:class:`~needle_dolfinx.geometry.needle.TableMotion`), else its ``speed`` and ``depth``
+    at the step times (at most :data:`MAX_SAMPLES` of them) and its ``max_depth``. Else the
+    scene's table when it has ``motion.table`` (its fastest segment, its deepest depth), or
+    its phases (motion.speed, needle.depth0 + speed t_insert). The refined length is 1.2
+    times the deepest depth (at least mesh.h), for the phases 1.2 speed t_insert.
     """
-    mo, nd = scene["motion"], scene["needle"]
-    if mo["table"]:
-        m = scene_table_motion(scene)
-        d = float(m.max_depth)
-        return float(np.abs(np.diff(m.depths) / np.diff(m.times)).max()), d, 1.2 * max(d, scene["mesh"]["h"])
+    from needle_dolfinx.geometry.needle import TableMotion
+    mo, needle, h = scene["motion"], scene["needle"], scene["mesh"]["h"]
+    if motion is None and mo["table"]:
+        motion = scene_table_motion(scene)
+    if isinstance(motion, TableMotion):
+        d = float(motion.max_depth)
+        return float(np.abs(np.diff(motion.depths) / np.diff(motion.times)).max()), d, 1.2 * max(d, h)
+    if motion is not None:
+        dt, t_end = scene["time"]["dt"], scene["time"]["t_end"]
+        n = int(round(t_end / dt))
+        ts = np.linspace(0.0, t_end, min(n, MAX_SAMPLES) + 1)
+        v = max(abs(float(motion.speed(float(t)))) for t in ts)
+        d = max(float(motion.max_depth), max(float(motion.depth(float(t))) for t in ts))
+        return v, d, 1.2 * max(d, h)
     travel = mo["speed"] * mo["t_insert"]
-    return float(mo["speed"]), nd["depth0"] + travel, 1.2 * travel
+    return float(mo["speed"]), needle["depth0"] + travel, 1.2 * travel

@@ -1,28 +1,12 @@
 """Measured recordings: a force sensor on the needle and the stage's position against time.
 
-A recording is a CSV file with a header line; which columns hold what, and their scales
-to SI, is a *column spec* (``--columns`` of ``fit``/``compare``, ``[motion] table_columns``
-of a scene)::
-
-    t=time*1e-6, depth=pz*1e-3, force=-fz*1e-3
-
-reads time from column ``time`` in µs, the needle's displacement along its axis from
-``pz`` in mm (increasing when inserting) and the axial force from ``fz`` in mN with its
-sign flipped (positive resisting insertion, as a load cell in compression reads). The SI
-value is the column times the scale; a scale is optional (1), a leading ``-`` flips the
-sign. Everything is validated before any work: a bad item raises :class:`SpecError`, a
-bad file :class:`RecordingError`, both one line naming the item, column or line.
-
-The measured force is tared by :func:`tare` from the samples before contact (the needle
-in air), and the displacement becomes the simulation's piecewise-linear motion table by
-:func:`motion_table`. A stage's position noise would become needle-velocity noise (1 µm at
-100 Hz is 0.14 mm/s between two samples, 7 % of a 2 mm/s insertion, and the viscous and
-friction forces follow the velocity): :func:`denoised_displacement` replaces the measured
-displacement by a piecewise-linear path within a few noise levels of every sample.
+More in docs/design.md, "Module notes", `needle_dolfinx.inputs.recording`.
 """
 from __future__ import annotations
 
+import codecs
 import csv
+import io
 import math
 import re
 from dataclasses import dataclass, field
@@ -30,8 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from needle_dolfinx.inputs.files import FileError, excerpt, printable, read_bytes
+
 __all__ = ["SpecError", "RecordingError", "ColumnItem", "KEYS", "parse_columns",
-           "Recording", "read_recording", "Tare", "tare", "motion_table", "displacement_noise",
+           "Recording", "read_recording", "Tare", "tare", "motion_samples", "displacement_noise",
            "denoised_displacement", "MOTION_NOISE_FACTOR"]
 
 #: The quantities a column spec may name, with their SI units.
@@ -82,10 +68,13 @@ def parse_columns(text: str, required: tuple[str, ...] = ("t", "depth", "force")
         key -> :class:`ColumnItem`, in the order given.
 
     Raises:
+        TypeError: ``text`` is not a string.
         SpecError: an item without ``=``, an unknown or repeated key, an empty column
             name, a scale that is not a finite non-zero number, a required key missing.
     """
-    if not isinstance(text, str) or not text.strip():
+    if not isinstance(text, str):
+        raise TypeError(f"{name}: a 'KEY=COL*SCALE,...' string, not a {type(text).__name__}")
+    if not text.strip():
         raise SpecError(f"{name}: empty; expected {','.join(f'{k}=COL*SCALE' for k in required)}")
     items: dict[str, ColumnItem] = {}
     for raw in text.split(","):
@@ -154,9 +143,12 @@ def _delimiter(header: str) -> str:
     return best if counts[best] else ","
 
 
-def _split(line: str, delim: str) -> list[str]:
+def _split(line: str, delim: str, where: str) -> list[str]:
     # csv's reader: a quoted field may hold the delimiter
-    return next(csv.reader([line], delimiter=delim, skipinitialspace=True))
+    try:
+        return next(csv.reader([line], delimiter=delim, skipinitialspace=True))
+    except csv.Error as e:  # a lone carriage return, an unclosed quote at the end
+        raise RecordingError(f"{where}: not a CSV row ({e})") from None
 
 
 def _number(text: str, decimal_comma: bool) -> float:
@@ -166,76 +158,198 @@ def _number(text: str, decimal_comma: bool) -> float:
     return float(text)  # "nan", "inf" parse; checked by the caller
 
 
+def _header(raw: bytes) -> tuple[int, bytes, int]:
+    """(line number, the header line, offset of the line after it) of the first line that
+    is neither blank nor a ``#`` comment; (0, b"", len(raw)) if there is none."""
+    pos, line = 0, 1
+    while pos < len(raw):
+        nl = raw.find(b"\n", pos)
+        end = len(raw) if nl < 0 else nl + 1
+        ln = raw[pos:end].rstrip(b"\r\n")
+        if ln.strip() and not ln.lstrip().startswith(b"#"):
+            return line, ln, end
+        pos, line = end, line + 1
+    return 0, b"", len(raw)
+
+
+#: A blank line (the body's first line follows the header's newline).
+_BLANK = re.compile(rb"\n[ \t\r]*\n")
+
+
+def _plain_rows(raw: bytes, start: int, end: int) -> bool:
+    """Whether raw[start:end] holds no quote, no comment and no blank line (rows only)."""
+    return (raw.find(b'"', start, end) < 0 and raw.find(b"#", start, end) < 0
+            and _BLANK.search(raw, start - 1, end) is None)
+
+
+def _rows_fast(raw: bytes, start: int, delim: str, decimal_comma: bool, cols: list[int], n_names: int,
+               line0: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The named columns of the plain rows of an ASCII file from offset ``start`` (line
+    ``line0``), parsed at once by NumPy's reader, and each row's line number; None for
+    anything else (comments, quotes, blank lines, a value that is not a number, a row short
+    of a named column), which the line-by-line reader parses to name the line. Raises for
+    a row with more fields than the header."""
+    end = len(raw)
+    while end > start and raw[end - 1] in b" \t\r\n":
+        end -= 1
+    if end <= start or not _plain_rows(raw, start, end):
+        return None
+    data = raw[:end].replace(b",", b".") if decimal_comma else raw
+    try:
+        values = np.loadtxt(io.BytesIO(data), delimiter=delim, usecols=cols, ndmin=2, dtype=float,
+                            skiprows=line0 - 1, max_rows=None)
+    except ValueError:
+        return None
+    n = values.shape[0]
+    if n != raw.count(b"\n", start, end) + 1:
+        return None
+    lines = line0 + np.arange(n)
+    if raw.count(delim.encode(), start, end) != n * (n_names - 1):  # a row of other length
+        b = np.frombuffer(memoryview(raw)[start:end], np.uint8)
+        newlines = np.flatnonzero(b == 10)
+        fields = np.diff(np.searchsorted(np.flatnonzero(b == ord(delim)),
+                                         np.concatenate([[0], newlines, [len(b)]]))) + 1
+        _check_fields(fields, lines, n_names)
+    return values, lines
+
+
+def _decoded(data: bytes, label: str, offset: int) -> str:
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise RecordingError(f"{label}: not UTF-8 text (byte {offset + e.start}), not a CSV table") from None
+
+
+def _check_fields(fields: np.ndarray, lines: np.ndarray, n_names: int) -> None:
+    more = np.flatnonzero(fields > n_names)
+    if more.size:
+        raise RecordingError(f"line {lines[more[0]]}: {fields[more[0]]} fields for the header's {n_names} "
+                             f"columns (a decimal comma in a comma-separated file? use ';' as the "
+                             f"delimiter, or '.' for decimals)")
+
+
+def _rows_slow(body: str, delim: str, decimal_comma: bool, spec: dict, index: dict, n_names: int,
+               line0: int) -> tuple[np.ndarray, np.ndarray]:
+    """The named columns of any body, line by line (quoted fields, comments, blank lines),
+    naming the line of the first bad value."""
+    keys = list(index)
+    rows: list[list[float]] = []
+    line_no: list[int] = []
+    fields: list[int] = []
+    for k, row in enumerate(body.splitlines()):
+        ln = line0 + k
+        if not row.strip() or row.lstrip().startswith("#"):
+            continue
+        cells = _split(row, delim, f"line {ln}")
+        vals = []
+        for key in keys:
+            j, col = index[key], spec[key].column
+            if j >= len(cells) or not cells[j].strip():
+                raise RecordingError(f"line {ln}: no value in column {excerpt(col)} ({key})")
+            try:
+                vals.append(_number(cells[j], decimal_comma))
+            except ValueError:
+                raise RecordingError(f"line {ln}: column {excerpt(col)} ({key}) holds "
+                                     f"{excerpt(cells[j].strip(), 20)}, not a number") from None
+        rows.append(vals)
+        line_no.append(ln)
+        fields.append(len(cells))
+    lines = np.array(line_no, dtype=int)
+    _check_fields(np.array(fields, dtype=int), lines, n_names)
+    return np.array(rows, dtype=float).reshape(-1, len(keys)), lines
+
+
+def _column_index(spec: dict, names: list[str], label: str, name: str) -> dict[str, int]:
+    """key -> the header's index of the column the spec names for it."""
+    index = {}
+    for item in spec.values():
+        if item.column not in names:
+            listed = ", ".join(excerpt(n, 20) for n in names[:8]) + (", ..." if len(names) > 8 else "")
+            raise RecordingError(f"{label}: column {excerpt(item.column)} (for {item.key!r} in {name}) is not "
+                                 f"in the header; columns are {listed}")
+        index[item.key] = names.index(item.column)
+    return index
+
+
+def _in_si(v: np.ndarray, item, line_no, label: str, name: str) -> np.ndarray:
+    """A column's values times their scale, each finite before and after (the line named)."""
+    col, key = excerpt(item.column), item.key
+    bad = np.flatnonzero(~np.isfinite(v))
+    if bad.size:
+        what_is = "is NaN; remove or fill the row" if np.isnan(v[bad[0]]) else "is infinite"
+        raise RecordingError(f"{label} line {line_no[bad[0]]}: column {col} ({key}) {what_is}")
+    with np.errstate(over="ignore", under="ignore"):
+        si = v * item.scale
+    bad = np.flatnonzero(~np.isfinite(si))
+    if bad.size:
+        raise RecordingError(f"{label} line {line_no[bad[0]]}: column {col} ({key}) times its scale "
+                             f"{item.scale:g} is not a finite number; check the scale in {name}")
+    return si
+
+
 def read_recording(path: str | Path, columns: str | dict[str, ColumnItem],
                    required: tuple[str, ...] = ("t", "depth", "force"),
-                   name: str = "--columns") -> Recording:
+                   name: str = "--columns", what: str = "recording") -> Recording:
     """Read a recording from a CSV file with a header line.
 
     The delimiter (comma, semicolon or tab) is taken from the header line; with a semicolon
     or a tab, a decimal comma in the numbers is accepted. Lines starting with ``#`` and
     blank lines are skipped; columns the spec does not name are ignored (they may hold
-    anything).
+    anything), but a row may not have more fields than the header. The file is read once
+    (:func:`needle_dolfinx.inputs.files.read_bytes`: a regular file of at most
+    :data:`~needle_dolfinx.inputs.files.MAX_DATA_BYTES`) and plain rows are parsed at once.
 
     Args:
         path: the CSV file.
         columns: a column spec (see :func:`parse_columns`) or its parsed form.
         required: the keys the spec must have.
         name: how the spec is called in messages.
+        what: what the file is, for messages (``recording``, ``motion table``).
 
     Returns:
         The recording in SI units.
 
     Raises:
         SpecError: a bad spec.
-        RecordingError: the file is missing or unreadable, a named column is not in the
-            header, a value is empty, not a number, NaN or infinite (the line is named),
-            time is not strictly increasing (the line is named), fewer than 2 samples.
+        RecordingError: the file is missing, unreadable, not a regular text file or too
+            large; a named column is not in the header; a row has more fields than the
+            header; a value is empty, not a number, NaN or infinite, or not finite once
+            scaled (the line is named); time is not strictly increasing (the line is
+            named); fewer than 2 samples.
     """
     spec = parse_columns(columns, required, name) if isinstance(columns, str) else dict(columns)
     p = Path(path)
-    label = p.name
+    label = printable(p.name, 80)
     try:
-        text = p.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise RecordingError(f"recording {str(path)!r} not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise RecordingError(f"recording {str(path)!r} cannot be read: {e}") from None
-    lines = text.splitlines()
-    body = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
-    if not body:
+        raw = read_bytes(path, what)
+    except FileError as e:
+        raise RecordingError(str(e)) from None
+    if raw.startswith(codecs.BOM_UTF8):
+        raw = raw[len(codecs.BOM_UTF8):]
+    if b"\0" in raw:
+        raise RecordingError(f"{label}: a binary file (it holds NUL bytes), not a CSV table")
+    header_line, head, body_start = _header(raw)
+    if not header_line:
         raise RecordingError(f"{label}: no header line (the file is empty or only comments)")
-    (_, header), rows = body[0], body[1:]
+    header = _decoded(head, label, raw.find(head))
     delim = _delimiter(header)
-    names = [h.strip() for h in _split(header, delim)]
-    index = {}
-    for item in spec.values():
-        if item.column not in names:
-            raise RecordingError(f"{label}: column {item.column!r} (for {item.key!r} in {name}) is not "
-                                 f"in the header; columns are {', '.join(repr(n) for n in names)}")
-        index[item.key] = names.index(item.column)
+    names = [h.strip() for h in _split(header, delim, f"{label} line {header_line}")]
+    index = _column_index(spec, names, label, name)
     decimal_comma = delim != ","
-    values = {k: np.empty(len(rows)) for k in spec}
-    line_no = np.empty(len(rows), dtype=int)
-    for r, (ln, row) in enumerate(rows):
-        cells = _split(row, delim)
-        line_no[r] = ln
-        for key, j in index.items():
-            col = spec[key].column
-            if j >= len(cells) or not cells[j].strip():
-                raise RecordingError(f"{label} line {ln}: no value in column {col!r} ({key})")
-            try:
-                v = _number(cells[j], decimal_comma)
-            except ValueError:
-                raise RecordingError(f"{label} line {ln}: column {col!r} ({key}) holds "
-                                     f"{cells[j].strip()!r}, not a number") from None
-            if math.isnan(v):
-                raise RecordingError(f"{label} line {ln}: column {col!r} ({key}) is NaN; remove or "
-                                     f"fill the row")
-            if not math.isfinite(v):
-                raise RecordingError(f"{label} line {ln}: column {col!r} ({key}) is infinite")
-            values[key][r] = v * spec[key].scale
-    if len(rows) < 2:
-        raise RecordingError(f"{label}: {len(rows)} data row(s); at least 2 are needed")
+    try:
+        fast = (_rows_fast(raw, body_start, delim, decimal_comma, list(index.values()), len(names),
+                           header_line + 1) if raw.isascii() else None)
+    except RecordingError as e:
+        raise RecordingError(f"{label} {e}") from None
+    body = "" if fast else _decoded(raw[body_start:], label, body_start)
+    try:
+        table, line_no = fast or _rows_slow(body, delim, decimal_comma, spec, index, len(names),
+                                            header_line + 1)
+    except RecordingError as e:
+        raise RecordingError(f"{label} {e}") from None
+    values = {key: _in_si(table[:, c], spec[key], line_no, label, name) for c, key in enumerate(index)}
+    if len(line_no) < 2:
+        raise RecordingError(f"{label}: {len(line_no)} data row(s); at least 2 are needed")
     t = values["t"]
     dt = np.diff(t)
     bad = np.flatnonzero(~(dt > 0))
@@ -356,7 +470,7 @@ def tare(t: np.ndarray, force: np.ndarray, depth: np.ndarray | None = None, *,
                 f"(t <= {t[ic - 1]:.6g} s, {how}; noise {noise:.3g} N)")
 
 
-def motion_table(rec: Recording, tolerance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def motion_samples(rec: Recording, tolerance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The recording's displacement as a piecewise-linear motion table for the simulator.
 
     Time starts at the first sample (the simulation's t = 0) and the displacement is
