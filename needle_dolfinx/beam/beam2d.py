@@ -1,18 +1,9 @@
 """A 2D needle as a chain of corotational Euler-Bernoulli elements (Crisfield; Battini 2002).
 
-Each element is the linear Hermite-cubic beam (:mod:`.hermite`) in its chord frame: with
-the chord (x_2 - x_1) = l (cos β, sin β) and its reference angle β_0, the local quantities
-are the stretch u = (l² - l_0²)/(l + l_0) and the rotations θ̄_i = θ_i - (β - β_0) of the
-ends from the chord; N = EA u/l_0 and (M_1, M_2) = EI/l_0 (4θ̄_1 + 2θ̄_2, 2θ̄_1 + 4θ̄_2).
-The internal force is B^T (N, M_1, M_2) with B = ∂(u, θ̄_1, θ̄_2)/∂q, rows
-r = (-c, -s, 0, c, s, 0), (-s/l, c/l, 1, s/l, -c/l, 0), (-s/l, c/l, 0, s/l, -c/l, 1); the
-tangent B^T K_l B + z z^T N/l + (r z^T + z r^T)(M_1 + M_2)/l² with z = (s, -c, 0, -s, c, 0).
-Rigid motions of any size leave u and θ̄ at zero, so a deflection of tens of degrees is as
-accurate as the element is for its own small local deformation.
-
-The centerline between nodes is x(ξ) = x_1 + ξ (x_2 - x_1) + w(ξ) e_2 with the local
-deflection w = H_2 θ̄_1 + H_4 θ̄_2 (e_2 the chord's normal); a force F at station s adds
-J^T F to the nodes, J = ∂x/∂q exactly (:meth:`Beam2D.load_matrix`).
+Each element is the linear Hermite-cubic beam (:mod:`.hermite`) in its rotating chord frame,
+so rigid motions of any size leave its local deformation at zero; the element loop and the
+stations' loop are compiled. The element's force, tangent and centerline: docs/design.md,
+"Module notes".
 """
 from __future__ import annotations
 

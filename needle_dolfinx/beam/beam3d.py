@@ -1,29 +1,9 @@
 """A 3D needle as a chain of corotational beam elements (Crisfield 1990; Battini & Pacoste 2002).
 
-Node i has a displacement and a rotation vector ψ_i, its triad R_i = exp(ψ̂_i) R_0 (R_0 =
-(e_1, e_2, e_3) of the straight needle). An element's frame R_r = (e_1, e_2, e_3) has e_1
-along the chord x_2 - x_1 (length l) and e_3 ∝ e_1 × q, q = (q_1 + q_2)/2 with q_i = R_i e_2
-of the reference; its local rotations are θ̄_i = log(R_r^T R_i), its stretch
-u = (l² - l_0²)/(l + l_0), and the local element is the linear one: N = EA u/l_0, torsion
-GJ/l_0 (θ̄_2x - θ̄_1x), bending EI_y/l_0 (4, 2; 2, 4) on (θ̄_1y, θ̄_2y) and EI_z/l_0 on
-(θ̄_1z, θ̄_2z), local moments m_i.
-
-Varying it (spins w_i: δR_i R_i^T = ŵ_i; local spins ω̃_i = R_r^T (w_i - w_r) with the
-frame's spin ω_r: ω_3 = e_2·Δ/l, ω_2 = -e_3·Δ/l, ω_1 = η ω_2 + Σ_i w_i·(q_i × e_3)/(2 q_2),
-Δ = δx_2 - δx_1, η = q_1/q_2, q_j = q·e_j; δθ̄_i = J^{-1}(θ̄_i) ω̃_i, :mod:`.rotations`):
-with M_i = J^{-T}(θ̄_i) m_i and S = M_1 + M_2 (local components),
-
-    f_x2 = -f_x1 = N e_1 - S_3/l e_2 + (S_2 + η S_1)/l e_3,
-    f_wi = R_r M_i - S_1/(2 q_2) q_i × e_3,
-
-and on the dofs ψ_i, J(ψ_i)^T f_wi. The tangent is the central difference of this exact
-force over each element's 12 dofs, all elements at once (relative error ~1e-10: Newton
-still converges to the exact force's balance).
-
-Between nodes the centerline is x(ξ) = x_1 + ξ (x_2 - x_1) + w_2 e_2 + w_3 e_3 with
-w_2 = H_2 θ̄_1z + H_4 θ̄_2z, w_3 = -(H_2 θ̄_1y + H_4 θ̄_2y) (:mod:`.hermite`); a force at a
-station goes to the nodes through the Jacobian of that interpolation at fixed local
-rotations (:meth:`Beam3D.load_matrix`).
+Node i has a displacement and a rotation vector ψ_i, its triad R_i = exp(ψ̂_i) R_0; each
+element is the linear beam in its corotated frame. The force is exact, its tangent a central
+difference over each element's 12 dofs in one compiled batch (docs/design.md, "Module notes":
+the frame's spin, the force, the centerline between nodes).
 """
 from __future__ import annotations
 

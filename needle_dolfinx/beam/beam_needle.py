@@ -1,16 +1,8 @@
 """The flexible needle as the simulation holds it: a beam whose base the stage carries.
 
-The stage moves the base along the rigid needle's axis n as the motion says (depth d(t),
-speed ḋ(t)); the beam's dofs q are measured in the frame that moves with it, so that a
-station s of the needle is at
-
-    x(s, t) = X(s) + (d(t) - d(0)) n + w(s, q),    ẋ(s) = ḋ(t) n + J(s) q̇,
-
-with X the straight reference needle whose tip is at the rigid needle's tip at t = 0 and w
-the beam's displacement (its base dofs held at zero, a rotation about the axis in 3D for
-spinning). The frame's velocity is the motion's own, so a stiff beam moves exactly as the
-rigid needle does (docs/design.md, "Flexible needle"); the frame's acceleration, zero
-between the corners of a piecewise-linear motion, is not in the beam's inertia.
+The beam's dofs q are measured in the frame the stage moves along the rigid needle's axis,
+x(s, t) = X(s) + (d(t) - d(0)) n + w(s, q), so a stiff beam moves exactly as the rigid needle
+does (docs/design.md, "Module notes").
 """
 from __future__ import annotations
 
@@ -103,6 +95,7 @@ class BeamNeedle(Needle):
         if self.dim == 2:
             self.deflection_direction = self.normal.copy()
         else:
+            assert isinstance(beam, Beam3D)
             R0 = beam.R0
             ph = math.radians(bevel_azimuth_deg)
             self.deflection_direction = math.cos(ph) * R0[:, 1] + math.sin(ph) * R0[:, 2]
@@ -120,7 +113,7 @@ class BeamNeedle(Needle):
         """Prescribe the base for the step to t: zero in the frame, turned by the spin in 3D;
         the guide's stretch of the needle (station s is s - L + d(t) along the axis from N_C)."""
         if self.guide is not None:
-            self.guide.offset = float(self.depth(t)) + self.guide.sigma_max - self.length
+            self.guide.offset = float(self.depth(t)) + float(self.guide.sigma_max or 0.0) - self.length
         if self.dim == 3:
             angle = 0.0 if self.spin is None else math.radians(self.spin(t))
             self.beam.set_base(position=self.elements.X[0], rotation=angle * self.n)

@@ -1,19 +1,9 @@
 """The force of the tissue on a bevel tip: normal to the bevel face.
 
-A bevel of angle α (``bevel_deg``, the face's angle to the axis) pressed into the tissue
-takes a force normal to its face. Its axial part is the cutting force F_c, so its lateral
-part is F_c cot α, towards the bevel's point: on the needle, at the tip,
-
-    F = -F_c t + F_c cot α b,   b = cos φ e_2 + sin φ e_3,
-
-with t the tip section's axis, (e_2, e_3) its section axes and φ the bevel's azimuth
-(``bevel_azimuth_deg``; in 2D only the in-plane part cos φ n acts, n = t turned by +90°).
-The force follows the tip section (a follower load: its stiffness is in the tangent), or,
-with ``path_direction`` set, it is laid on the path the tip is cutting (t that direction, a
-dead load within a step): a follower force that compresses the needle makes a supported
-column flutter (Beck's column), measured in the coupled needle-tissue step as a growing
-oscillation of the tip's multipliers, where the path's direction changes only as the tip
-cuts on. A symmetric tip (a cone, ``bevel_deg`` = 90) has no lateral part.
+F = -F_c t + F_c cot α b, b = cos φ e_2 + sin φ e_3: the cutting force F_c as its axial part,
+α = ``bevel_deg``, φ = ``bevel_azimuth_deg`` plus the spin; at the tip or spread along the
+face, a follower of the tip section or laid on the cut path (docs/design.md, "Module notes").
+A cone (``bevel_deg`` = 90) has no lateral part.
 """
 from __future__ import annotations
 
@@ -133,4 +123,5 @@ class BevelTip:
         if self.stations is None:
             f[tip:tip + beam.dim] = F
             return f
+        assert self.shares is not None
         return beam.point_load(q, self.stations, self.shares[:, None] * F)

@@ -1,18 +1,8 @@
 """The needle beam in time: its state, the base held by the stage, static and dynamic solves.
 
-Statics: f_ext(q) = f_int(q) on the free dofs (all but the base node's), Newton with the
-tangent K_T + K_load. Dynamics: the generalized-α balance of
-:mod:`needle_dolfinx.numerics.generalized_alpha`, with the nonlinear forces at the
-intermediate level as (1 - α_f) f(q_{n+1}) + α_f f(q_n):
-
-    M (c_M Δq + x_M) + C (c_C Δq + x_C) + (1 - α_f) f_int(q_{n+1}) + α_f f_int(q_n)
-        = (1 - α_f) f_ext(q_{n+1}, t_{n+1}) + α_f f_ext(q_n, t_n),
-
-solved for Δq by Newton on A = c_M M + c_C C + (1 - α_f)(K_T + K_load) (c_M, c_C, x_M, x_C
-from :class:`~needle_dolfinx.numerics.generalized_alpha.GeneralizedAlpha`); ρ∞ = 1 is the
-trapezoidal rule. The base node follows the stage: its dofs are prescribed each step
-(:meth:`NeedleBeam.set_base`) and its v, a come from the same Newmark update. A step can be
-retried from a :meth:`NeedleBeam.snapshot` as the LCM's are.
+Statics by Newton on the free dofs; dynamics by generalized-α with the nonlinear forces at
+the intermediate level, (1 - α_f) f(q_{n+1}) + α_f f(q_n); the base node follows the stage;
+a step can be retried from a snapshot (docs/design.md, "Module notes").
 """
 from __future__ import annotations
 

@@ -1,14 +1,8 @@
 """A bevel-tipped needle steered through a spring-bed tissue: the path it cuts (quasi-static).
 
-The prototype of the coupling (docs/design.md, "Flexible needle"): the tissue is a
-:class:`~needle_dolfinx.beam.winkler.WinklerBed` along the path the tip has cut, the tip
-takes the :class:`~needle_dolfinx.beam.bevel.BevelTip` force, and the stage pushes the base
-along its axis. Each step the base advances by Δ; station s of the needle then lies at arc
-length σ = σ_end + Δ - (L - s) of the path (the needle slides along its cut; the last Δ
-is in tissue cut this step, without a bed yet); the beam is brought to equilibrium and the
-tip's new position extends the path. In steady state the path is an arc: with the tip on
-the path's end, the moment-free tip and the lateral force F of the bevel, the deflection
-relative to the arc, e^{-βx}(B sin βx), gives κ = F / (EI β), β = (k / 4EI)^{1/4}.
+The prototype of the coupling: a Winkler bed along the cut path, the bevel's force at the
+tip, the base pushed along its axis in steps; in steady state the path is an arc of
+κ = F / (EI β), β = (k / 4EI)^{1/4} (docs/design.md, "Flexible needle").
 """
 from __future__ import annotations
 

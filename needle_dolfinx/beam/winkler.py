@@ -1,13 +1,8 @@
 """A tissue that reduces to springs: a Winkler bed along the path the needle cut.
 
-The bed pulls each point of the needle inside the tissue back onto the cut path with
-modulus k (N/m per m of needle): a station s lies at arc length σ(s) = s + offset of the
-path (the needle slides along its own cut), and with p(σ), t(σ) the path's point and unit
-tangent there, the force per unit length is -k P (x(s) - p(σ)), P = I - t t^T. Summed with
-4 Gauss points an element over the stations whose σ is on the path, it is the consistent
-load Σ_g w_g J_g^T f_g and its stiffness Σ_g w_g k J_g^T P J_g (J: the beam's
-:meth:`load_matrix`). On a straight path and a straight beam this is Hetényi's beam on an
-elastic foundation: E I w'''' + k w = q.
+The force per unit length -k P (x(s) - p(σ)), P = I - t t^T, with 4 Gauss points an element
+(docs/design.md, "Module notes"); on a straight path it is Hetényi's beam on an elastic
+foundation, E I w'''' + k w = q.
 """
 from __future__ import annotations
 

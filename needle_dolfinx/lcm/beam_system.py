@@ -1,29 +1,9 @@
 """The local system of a flexible needle: tissue and beam solved together on the LCM's rows.
 
-The shaft rows (eq. 6) hold each frozen crossing point C_k on the needle's *deformed*
-centerline at its station s_k, n⊥_k·(x_C - x_b(s_k)) = 0, and friction (eqs. 12-17) acts
-along the needle's tangent t_k with the needle's own velocity there,
-v*_k = t_k·(mean end velocity - ẋ_b(s_e) averaged over the two ends). Each row has tissue
-entries (w_i n⊥_k, ½ w_i t_k) on T and beam entries (-n⊥_k^T J(s_k), -½ t_k^T J(s_e)) on the
-beam's free dofs; the tip force of the bevel acts on the beam's tip and, opposite, on the
-tissue at the tip's weights. The normals and tangents are frozen at each chain change
-(the needle's, at the points' stations then), so the tissue's rows, their ConstraintBasis
-(U, Σ^{-1} V^T) and the tissue's compliance on them stay as the rigid needle's between
-changes; the stations follow the contact lengths (eq. 11) from the tip, s_k = L - Σ_{j>=k} l_j.
-
-One step is a Newton iteration on the beam's dofs with the local problem inside: with the
-beam's step matrix A_b and rows Ỹ = Y_b^c (Σ^{-1} V^T)^T (the constraint rows in the
-basis's coordinates w, μ = (Σ^{-1} V^T)^T w), Y_b^f (friction), the needle adds its
-compliance to the tissue's,
-
-    S' = U^T (A^{-1})_TT U + Ỹ^T A_b^{-1} Ỹ,
-    W = c_1 (Y_f^T (A^{-1})_TT Y_f + Y_b^fT A_b^{-1} Y_b^f - G' S'^{-1} G'^T),
-    G' = Y_f^T (A^{-1})_TT U + Y_b^fT A_b^{-1} Ỹ,
-
-and the friction's stick-slip problem v* = w_0 + W f is the rigid needle's. A_b and the
-beam's rows are taken at the step's predictor; every iteration evaluates the beam's
-residual, rows and positions exactly, so the iteration converges to the coupled step
-(docs/design.md, "Flexible needle").
+The shaft rows (eq. 6) hold the crossing points on the needle's deformed centerline,
+friction (eqs. 12-17) acts along its tangent; one step is a Newton iteration on the beam's
+dofs with the local problem inside, the needle's compliance added to the tissue's
+(docs/design.md, "Module notes": the Schur matrices, the tip's rows).
 """
 from __future__ import annotations
 
