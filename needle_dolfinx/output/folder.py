@@ -21,7 +21,7 @@ from needle_dolfinx.output.guard import (FIELDS_WORK, FILES, FolderClaim, Output
                                          create_stream, fmt, fresh, os_error, replacing, write_file)
 from needle_dolfinx.signals import critical
 
-__all__ = ["INFO_INTERVAL", "SEPARATION", "RunInfo", "ResultsFolder"]
+__all__ = ["INFO_INTERVAL", "SEPARATION", "RunInfo", "ResultsFolder", "needle_xdmf"]
 
 #: Seconds between two rewrites of run.json during a run.
 INFO_INTERVAL = 2.0
@@ -52,6 +52,9 @@ class RunInfo:
     versions: dict = field(default_factory=dict)
     error: str | None = None
     traceback: str | None = None
+    #: a flexible needle's coupled Newton: its iterations (total, largest a step, mean); None:
+    #: a rigid needle (the key is then left out)
+    coupling: dict | None = None
 
 
 #: The label of the snapshot taken once the needle has left the tissue.
@@ -130,7 +133,8 @@ class ResultsFolder:
         """
         if not (self.rank0 or any_rank):
             return
-        text = json.dumps(info.__dict__, indent=2) + "\n"
+        record = {k: v for k, v in info.__dict__.items() if not (k == "coupling" and v is None)}
+        text = json.dumps(record, indent=2) + "\n"
         try:
             write_file(self.path / "run.json", text)  # never a half-written run.json
         except OSError as e:
@@ -307,7 +311,7 @@ class ResultsFolder:
                 X[g] = x
             # 2D: the triangles; 3D: the tetrahedra, sliced through the axis plane by the plot
             self._snap = {"X": X, "cells": np.concatenate([p[2] for p in parts]),
-                          "U": [], "times": [], "labels": [], "tips": [], "lc": []}
+                          "U": [], "times": [], "labels": [], "tips": [], "lc": [], "needle": []}
         self._snap_gid = gid
 
     def write_snapshot(self, sim, label: str, l_c: float) -> None:
@@ -326,6 +330,10 @@ class ResultsFolder:
         s["tips"].append(sim.needle.tip(sim.dyn.t))
         s["lc"].append(l_c)
         needle, ms = sim.needle, self.scene["mesh"]
+        extra = {}
+        if sim.lcm.flexible:  # the beam's nodes in space: the centerline at the snapshots
+            s["needle"].append(needle.centerline(per_element=1))
+            extra["needle"] = np.array(s["needle"])
         mesh_cells = {"triangles" if self._dim == 2 else "tetrahedra": s["cells"]}
         block = ([ms["width"], ms["height"]] if self._dim == 2
                  else [ms["width"], ms["depth"], ms["height"]])
@@ -335,7 +343,9 @@ class ResultsFolder:
                                     times=np.array(s["times"]), labels=np.array(s["labels"]),
                                     tips=np.array(s["tips"]), contact_length=np.array(s["lc"]),
                                     origin=needle.origin, n=needle.n, radius=needle.radius,
-                                    block=np.array(block), **mesh_cells)
+                                    block=np.array(block), **mesh_cells, **extra)
+            if extra:
+                write_file(self.path / "needle.xdmf", needle_xdmf(s["times"], s["needle"]))
         except OSError as e:
             raise OutputError(os_error(self.path, e)) from None
 
@@ -355,6 +365,34 @@ class ResultsFolder:
                 except OSError:
                     pass
         self._fields_open = False
+
+
+def needle_xdmf(times, lines) -> str:
+    """An XDMF temporal collection of polylines (ParaView's Xdmf3 reader), the data inline.
+
+    Args:
+        times: the snapshots' times, s.
+        lines: the centerline's points at each, (n_points, dim) each, m (2D padded with z = 0).
+    """
+    grids = []
+    kept = [k for k in range(len(times)) if k + 1 == len(times) or times[k + 1] != times[k]]
+    for t, x in ((times[k], lines[k]) for k in kept):  # one grid a time: the last one taken
+        x = np.asarray(x, dtype=float)
+        n = len(x)
+        xyz = np.zeros((n, 3))
+        xyz[:, :x.shape[1]] = x
+        seg = np.stack([np.arange(n - 1), np.arange(1, n)], axis=1)
+        pts = " ".join(repr(float(v)) for v in xyz.ravel())
+        grids.append(
+            f'<Grid Name="needle" GridType="Uniform"><Time Value="{float(t)!r}"/>'
+            f'<Topology TopologyType="Polyline" NodesPerElement="2" NumberOfElements="{n - 1}">'
+            f'<DataItem Dimensions="{n - 1} 2" NumberType="Int" Format="XML">'
+            f'{" ".join(str(int(i)) for i in seg.ravel())}</DataItem></Topology>'
+            f'<Geometry GeometryType="XYZ"><DataItem Dimensions="{n} 3" NumberType="Float" '
+            f'Precision="8" Format="XML">{pts}</DataItem></Geometry></Grid>')
+    return ('<?xml version="1.0"?>\n<Xdmf Version="3.0"><Domain>'
+            '<Grid Name="needle" GridType="Collection" CollectionType="Temporal">\n'
+            + "\n".join(grids) + "\n</Grid></Domain></Xdmf>\n")
 
 
 def _due(label: str, k_target: int, k: int, row: dict, comm) -> bool:

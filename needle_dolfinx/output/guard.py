@@ -32,7 +32,7 @@ __all__ = ["FILES", "RECORDS", "LOCK", "OutputError", "FolderClaim", "agree", "a
 
 #: The files a run writes; ``overwrite`` removes these (and only these) from a folder of ours.
 FILES = ("run.json", "scene.toml", "timeseries.csv", "fields.xdmf", "fields.h5", "snapshots.npz",
-         "fig9_snapshots.png", "fig10.png", "fig11.png")
+         "fig9_snapshots.png", "fig10.png", "fig11.png", "needle.xdmf")
 #: DOLFINx's own XDMF pair while a run writes it (see :meth:`ResultsFolder.open_fields`).
 FIELDS_WORK = (".fields.xdmf", ".fields.h5")
 #: The records that make a folder ours, one a command.

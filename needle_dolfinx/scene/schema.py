@@ -212,6 +212,34 @@ SCHEMA: dict[str, dict[str, Param]] = {
                         "2 mm above, as Fig. 9a shows the tip above the tissue before it reaches "
                         "the surface (9b); the needle ends there too, so the tissue that the "
                         "retracting needle lifts can slide off it (9f)"),
+        # The flexible needle (docs/design.md, "Flexible needle").
+        "model": Param("rigid", str, Choice(("rigid", "beam")), "'rigid' or 'beam'",
+                       "the needle: 'rigid' (the paper's straight line) or 'beam' (2D only: an "
+                       "Euler-Bernoulli beam whose base the stage carries, held in the tissue by the LCM)"),
+        "youngs_modulus": Param(60e9, float, _within(1e6, 1e13), "in [1e6, 1e13] Pa",
+                                "needle.model = 'beam': Young's modulus of the needle, Pa (nitinol about 60 GPa)"),
+        "outer_diameter": Param(0.5e-3, float, _within(0, 0.1, True), "in (0, 0.1] m",
+                                "needle.model = 'beam': outer diameter D of the tube, m"),
+        "inner_diameter": Param(0.0, float, _nonneg, ">= 0 m and < needle.outer_diameter",
+                                "needle.model = 'beam': inner diameter d of the tube, m (0: a wire); "
+                                "EI = E π (D^4 - d^4)/64"),
+        "length": Param(0.1, float, _within(0, 10, True), "in (0, 10] m",
+                        "needle.model = 'beam': length from the base the stage holds to the tip, m"),
+        "elements": Param(40, int, Range(2, 2000), "in [2, 2000]",
+                          "needle.model = 'beam': the beam's elements (Hermite cubics)"),
+        "density": Param(6450.0, float, _within(1, 1e5), "in [1, 1e5] kg/m^3",
+                         "needle.model = 'beam': density of the needle, kg/m^3 (nitinol 6450)"),
+        "guide_length": Param(0.01, float, _nonneg, ">= 0 m",
+                              "needle.model = 'beam': a guide sleeve holding the needle sideways over "
+                              "this length above N_C, m (0: none; the needle is then a free cantilever "
+                              "until the tissue holds it)"),
+        "bevel_deg": Param(90.0, float, Range(0.0, 90.0, lo_open=True), "in (0, 90] degrees",
+                           "needle.model = 'beam': the bevel's angle α to the axis; the tissue's force "
+                           "on the tip has the lateral part cutting force x cot α; 90: a symmetric tip"),
+        "bevel_azimuth_deg": Param(0.0, float, _within(-360.0, 360.0), "in [-360, 360] degrees (2D: 0 or 180)",
+                                   "the bevel's orientation: the direction from the axis to the apex, "
+                                   "azimuth from +x towards +y (2D: 0 the side of the axis rotated by "
+                                   "+90°, +x for a vertical needle; 180 the other)"),
     },
     "motion": {
         "speed": Param(0.013, float, _within(0, 100, True), "in (0, 100] m/s, at most one element per step",
@@ -228,6 +256,11 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "table_columns": Param("t=t,depth=depth", str, None, "'t=COL*SCALE,depth=COL*SCALE'",
                                "the table's columns and their scales to SI (s, m), e.g. "
                                "'t=time*1e-6,depth=pz*1e-3'; a leading '-' flips the sign"),
+        "duty_cycle": Param(0.0, float, Range(0.0, 1.0), "in [0, 1]",
+                            "needle.model = 'beam': duty-cycled spinning, the share of each "
+                            "motion.spin_period over which the needle turns 360° about its axis (0: none)"),
+        "spin_period": Param(0.5, float, _within(0, 1e6, True), "in (0, 1e6] s",
+                             "needle.model = 'beam': the period of duty-cycled spinning, s"),
     },
     "puncture": {
         "force": Param(0.0, float, _nonneg, ">= 0 N",
@@ -514,6 +547,32 @@ def _check_consistency(s: Scene, code: str = "refuse") -> None:
                              f"and {along:.4g} m along it; the band runs from {lo:.4g} to {hi:.4g} m)")
     for err in _registry().scene_errors(s, code):  # tissue.model and [layers]
         raise SceneError(err)
+    if s.needle.model == "beam":
+        _check_beam(s)
+
+
+def _check_beam(s: Scene) -> None:
+    """The flexible needle's keys against each other and the rest of the scene."""
+    nd, m = s.needle, s.mesh
+    if m.dim != 2:
+        raise SceneError(f"needle.model = 'beam': 2D only (mesh.dim = {m.dim}); use needle.model = 'rigid'")
+    if not nd.inner_diameter < nd.outer_diameter:
+        raise SceneError(f"needle.inner_diameter = {nd.inner_diameter!r}: must be < needle.outer_diameter = "
+                         f"{nd.outer_diameter!r} m")
+    if not s.lcm.shaft_constraint or (s.friction.law != "none" and not s.friction.implicit):
+        key = "lcm.shaft_constraint" if not s.lcm.shaft_constraint else "friction.implicit"
+        raise SceneError(f"{key} = false: needle.model = 'beam' needs lcm.shaft_constraint = true and "
+                         f"friction.implicit = true")
+    if s.puncture.force > 0 or any(f > 0 for f in (s.get("layers", {}).get("puncture_force") or [])[1:]):
+        raise SceneError(f"puncture.force = {s.puncture.force!r}: needle.model = 'beam' enters at once "
+                         f"(puncture.force = 0 and no layers.puncture_force)")
+    if nd.bevel_deg != 90.0 and nd.bevel_azimuth_deg % 180.0 != 0.0:
+        raise SceneError(f"needle.bevel_azimuth_deg = {nd.bevel_azimuth_deg!r}: must be 0 or 180 (mod 360) "
+                         f"in 2D")
+    reach = _motion_extent(s)[1] + nd.guide_length
+    if not nd.length > reach:
+        raise SceneError(f"needle.length = {nd.length!r}: must be > {reach:.4g} m, the deepest tip depth "
+                         f"plus needle.guide_length (the base stays above the guide)")
 
 
 #: Memory per cell of a run, bytes (measured peak RSS per cell: 7.5 kB at h = 0.5 mm, 6.6 kB at

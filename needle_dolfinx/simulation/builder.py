@@ -191,17 +191,17 @@ def needle_band(V, needle: Needle, h: float, height: float, width: float = 0.0) 
 
 def build_needle(scene, origin: np.ndarray, motion: Motion, scheme: GeneralizedAlpha) -> Needle:
     """The scene's needle on its axis through N_C: rigid, or a beam (``needle.model``)."""
-    nd, dim = scene["needle"], scene["mesh"]["dim"]
-    angle = nd["angle_deg"] if dim == 2 else nd["tilt_deg"]
-    azimuth = 0.0 if dim == 2 else nd["azimuth_deg"]
-    if nd.get("model", "rigid") == "rigid":
-        return Needle(origin=origin, angle_deg=angle, radius=nd["radius"], motion=motion, azimuth_deg=azimuth)
-    section = tube(nd["youngs_modulus"], nd["outer_diameter"], nd["inner_diameter"], density=nd["density"])
-    mo = scene["motion"]
-    spin = duty_cycle(mo["spin_period"], mo["duty_cycle"]) if mo["duty_cycle"] > 0 else None
-    return BeamNeedle(origin, angle, section, nd["length"], nd["elements"], scheme, radius=nd["radius"],
-                      motion=motion, azimuth_deg=azimuth, bevel_deg=nd["bevel_deg"],
-                      bevel_azimuth_deg=nd["bevel_azimuth_deg"], spin=spin, guide=nd["guide_length"])
+    nd, dim = scene.needle, scene.mesh.dim
+    angle = nd.angle_deg if dim == 2 else nd.tilt_deg
+    azimuth = 0.0 if dim == 2 else nd.azimuth_deg
+    if nd.model == "rigid":
+        return Needle(origin=origin, angle_deg=angle, radius=nd.radius, motion=motion, azimuth_deg=azimuth)
+    section = tube(nd.youngs_modulus, nd.outer_diameter, nd.inner_diameter, density=nd.density)
+    mo = scene.motion
+    spin = duty_cycle(mo.spin_period, mo.duty_cycle) if mo.duty_cycle > 0 else None
+    return BeamNeedle(origin, angle, section, nd.length, nd.elements, scheme, radius=nd.radius,
+                      motion=motion, azimuth_deg=azimuth, bevel_deg=nd.bevel_deg,
+                      bevel_azimuth_deg=nd.bevel_azimuth_deg, spin=spin, guide=nd.guide_length)
 
 
 def probe_block(band: NeedleBand, p: np.ndarray, h: float) -> int:

@@ -15,7 +15,7 @@ from mpi4py import MPI
 from needle_dolfinx.simulation import health
 from needle_dolfinx.simulation.builder import simulation_parts
 from needle_dolfinx.dynamics import NewtonError
-from needle_dolfinx.simulation.observables import COLUMNS, COLUMNS_3D, row
+from needle_dolfinx.simulation.observables import COLUMNS, COLUMNS_3D, columns, row
 
 __all__ = ["COLUMNS", "COLUMNS_3D", "DivergenceError", "StepTimes", "Simulation"]
 
@@ -105,8 +105,9 @@ class Simulation:
 
     @property
     def columns(self) -> tuple:
-        """The columns of :meth:`observables`: :data:`COLUMNS` in 2D, :data:`COLUMNS_3D` in 3D."""
-        return COLUMNS if self.dim == 2 else COLUMNS_3D
+        """The columns of :meth:`observables`: :data:`COLUMNS` in 2D, :data:`COLUMNS_3D` in 3D,
+        and a flexible needle's (:func:`~needle_dolfinx.simulation.observables.columns`)."""
+        return columns(self.dim, self.lcm.flexible)
 
     @property
     def dofs(self) -> int:

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-__all__ = ["COLUMNS", "COLUMNS_3D", "row"]
+__all__ = ["COLUMNS", "COLUMNS_3D", "BEAM_COLUMNS", "columns", "row"]
 
 #: The columns of a time-series row, in order (SI units).
 COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "friction_nc",
@@ -19,6 +19,18 @@ COLUMNS = ("t", "tip_depth", "contact_length", "n_regions", "friction_total", "f
            "needle_work", "cutting_work")
 #: The columns in 3D: the bottom force has its z component (y is then across, z up).
 COLUMNS_3D = COLUMNS[:9] + ("bottom_force_z",) + COLUMNS[9:]
+#: The flexible needle's columns (needle.model = 'beam'), after the others: the tip's
+#: position, its signed offset from the stage's straight line along b and its angle, m, rad.
+BEAM_COLUMNS = ("tip_x", "tip_y", "tip_deflection", "tip_angle")
+
+
+def columns(dim: int, flexible: bool = False) -> tuple:
+    """The row's columns: :data:`COLUMNS` (2D) or :data:`COLUMNS_3D`, then :data:`BEAM_COLUMNS`
+    (with ``tip_z`` in 3D) for a flexible needle."""
+    base = COLUMNS if dim == 2 else COLUMNS_3D
+    if not flexible:
+        return base
+    return base + (BEAM_COLUMNS if dim == 2 else BEAM_COLUMNS[:2] + ("tip_z",) + BEAM_COLUMNS[2:])
 
 
 def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool, needle_work: float = 0.0) -> dict:
@@ -34,7 +46,7 @@ def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool, needle_
         needle_work: ∫ F v dt of the needle force so far, J (kept by the time loop).
 
     Returns:
-        {column: value} for every name of :data:`COLUMNS` (2D) or :data:`COLUMNS_3D` (3D).
+        {column: value} for every name of :func:`columns` (dim, ``lcm.flexible``).
     """
     d, n = dyn, needle.n
     st = lcm.refresh_state()
@@ -62,6 +74,10 @@ def row(dyn, needle, lcm, nc_block: int, probe_block: int, solved: bool, needle_
            "cutting_force": f_cut, "needle_force_lateral": lcm.lateral_force(),
            "punctured": int(lcm.punctured), "needle_work": needle_work,
            "cutting_work": lcm.cutting.work if lcm.cutting is not None else 0.0})
+    if lcm.flexible:
+        tip = needle.tip_position()
+        out.update(zip(("tip_x", "tip_y", "tip_z"), (float(c) for c in tip)))
+        out["tip_deflection"], out["tip_angle"] = float(needle.tip_deflection()), float(needle.tip_angle())
     return out
 
 

@@ -223,6 +223,11 @@ class Runner:
         info.greens_solves = int(sim.lcm.columns.solves)
         info.timings = {"setup": info.setup_time, "lcm": sim.times.lcm, "solve": sim.times.solve,
                         "output": sim.times.output}
+        if sim.lcm.flexible:
+            loc = sim.lcm.local
+            info.coupling = {"iterations_total": int(loc.iterations_total),
+                             "iterations_max": int(loc.iterations_max), "steps": int(loc.steps),
+                             "iterations_mean": loc.iterations_total / max(loc.steps, 1)}
 
     def _abandon(self) -> None:
         """This rank stopped and the others did not follow within :data:`AGREE_TIMEOUT`: say
