@@ -216,7 +216,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "model": Param("rigid", str, Choice(("rigid", "beam")), "'rigid' or 'beam'",
                        "the needle: 'rigid' (the paper's straight line) or 'beam' (2D only: an "
                        "Euler-Bernoulli beam whose base the stage carries, held in the tissue by the LCM)"),
-        "youngs_modulus": Param(60e9, float, _within(1e6, 1e13), "in [1e6, 1e13] Pa",
+        "youngs_modulus": Param(60e9, float, _within(1e6, 1e18), "in [1e6, 1e18] Pa",
                                 "needle.model = 'beam': Young's modulus of the needle, Pa (nitinol about 60 GPa)"),
         "outer_diameter": Param(0.5e-3, float, _within(0, 0.1, True), "in (0, 0.1] m",
                                 "needle.model = 'beam': outer diameter D of the tube, m"),

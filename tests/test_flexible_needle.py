@@ -1,0 +1,129 @@
+"""The flexible needle in the tissue through the LCM: symmetry, the rigid limit, the scene's
+columns (needle.model = 'beam')."""
+import numpy as np
+import pytest
+
+from flexible import insertion, run
+
+from needle_dolfinx.scene.schema import SCENES_DIR as SCENES
+
+#: The symmetry runs' depth, m (6 mm on the crossed block: 350 steps each).
+DEPTH = 6e-3
+
+
+@pytest.fixture(scope="module")
+def symmetric_runs():
+    """A cone, a 20° bevel and the same bevel turned by 180°, straight down the midline of
+    the mirror-symmetric crossed block."""
+    out = {}
+    for key, kw in (("cone", dict(bevel_deg=90.0)), ("bevel", dict(azimuth_deg=0.0)),
+                    ("turned", dict(azimuth_deg=180.0))):
+        sim = insertion(DEPTH, **kw)
+        out[key] = run(sim, every=10)
+        out[key]["width"] = 0.04
+    return out
+
+
+@pytest.mark.slow
+def test_cone_goes_straight_in(symmetric_runs):
+    """A symmetric tip on the block's axis of symmetry: no lateral deflection (<= 1e-9 m)."""
+    r = symmetric_runs["cone"]
+    assert np.abs(r["deflection"]).max() <= 1e-9
+    assert np.abs(r["tip"][:, 0] - r["width"] / 2).max() <= 1e-9
+    assert np.abs(r["angle"]).max() <= 1e-9
+    # the tip went in: the stage's depth and the tip's
+    assert r["depth"][-1] == pytest.approx(DEPTH, abs=1e-12)
+
+
+@pytest.mark.slow
+def test_bevel_turned_180_degrees_mirrors_the_path(symmetric_runs):
+    """Azimuth 180° is the mirror image x -> W - x of azimuth 0 on the symmetric block
+    (to 1e-9 m), and the bevel does deflect the tip (a path that is not its own mirror)."""
+    a, b = symmetric_runs["bevel"], symmetric_runs["turned"]
+    W = a["width"]
+    assert np.abs(a["tip"][:, 0] - (W - b["tip"][:, 0])).max() <= 1e-9
+    assert np.abs(a["tip"][:, 1] - b["tip"][:, 1]).max() <= 1e-9
+    assert np.abs(a["deflection"] + b["deflection"]).max() <= 1e-9
+    # the angles to the coupled Newton's tolerance (1e-10 of a step's increment): measured
+    # 1.5e-7 rad against 2e-3 rad
+    assert np.abs(a["angle"] + b["angle"]).max() <= 1e-3 * np.abs(a["angle"]).max()
+    assert a["deflection"][-1] > 1e-6  # azimuth 0 pushes the tip towards +x (n turned by +90°)
+    assert a["tip"][-1, 0] - W / 2 == pytest.approx(a["deflection"][-1], rel=1e-3)
+
+
+@pytest.fixture(scope="module")
+def flexible_folder(tmp_path_factory):
+    """scenes/flexible.toml shortened to 4 mm of insertion on a coarser mesh, run into a
+    results folder."""
+    from needle_dolfinx import scene as sc
+    from needle_dolfinx.simulation import runner
+    s = sc.load(SCENES / "flexible.toml", overrides=["motion.t_insert=0.5", "motion.t_hold=0.1",
+                                                     "time.t_end=0.6", "mesh.h=0.006", "output.interval=0.2",
+                                                     "output.figures=false"])
+    out = tmp_path_factory.mktemp("flexible")
+    info = runner.run(s, out)
+    assert info.status == "completed", info.error
+    return out, s
+
+
+@pytest.mark.slow
+def test_flexible_scene_columns_and_needle_file(flexible_folder):
+    """The beam's columns against the centerline written beside them: tip_x, tip_y the last
+    node, tip_deflection its offset from the stage's straight line along +x (the vertical
+    needle's n turned by +90°), tip_angle the last segment's angle; needle.xdmf one polyline
+    per snapshot time; the coupled Newton's iterations in run.json."""
+    import csv
+    import json
+    import xml.etree.ElementTree as ET
+    out, s = flexible_folder
+    rows = list(csv.DictReader((out / "timeseries.csv").open()))
+    assert list(rows[0])[-4:] == ["tip_x", "tip_y", "tip_deflection", "tip_angle"]
+    snap = np.load(out / "snapshots.npz")
+    lines, times = snap["needle"], snap["times"]
+    assert lines.shape[1:] == (s.needle.elements + 1, 2)
+    by_t = {round(float(r["t"]), 9): r for r in rows}
+    x_c, top = s.mesh.x_contact, s.mesh.height
+    checked = 0
+    for t, line in zip(times, lines):
+        r = by_t[round(float(t), 9)]
+        tip = line[-1]
+        assert float(r["tip_x"]) == pytest.approx(tip[0], abs=1e-11)  # 10 digits in the CSV
+        assert float(r["tip_y"]) == pytest.approx(tip[1], abs=1e-11)
+        assert float(r["tip_deflection"]) == pytest.approx(tip[0] - x_c, abs=1e-11)
+        # the base on the stage's line: x = x_c, y = top - depth + L
+        assert line[0] == pytest.approx([x_c, top - float(r["tip_depth"]) + s.needle.length], abs=1e-11)
+        seg = line[-1] - line[-2]  # the chord of the last element, off the tangent by O(κ h)
+        assert float(r["tip_angle"]) == pytest.approx(np.arctan2(seg[0], -seg[1]), abs=2e-4)
+        checked += 1
+    assert checked >= 3
+    assert float(rows[-1]["tip_deflection"]) > 0.0  # bevel_azimuth_deg = 0: towards +x
+    grids = ET.parse(out / "needle.xdmf").getroot().find("Domain/Grid")
+    got = [float(g.find("Time").get("Value")) for g in grids]
+    assert got == sorted(set(float(t) for t in times))
+    pts = np.array(grids[-1].find("Geometry/DataItem").text.split(), float).reshape(-1, 3)
+    assert np.abs(pts[:, :2] - lines[-1]).max() <= 1e-15 and not pts[:, 2].any()
+    info = json.loads((out / "run.json").read_text())
+    c = info["coupling"]
+    assert c["steps"] == info["steps"]  # one coupled solve a step (the beam alone while the tissue rests)
+    assert 1 <= c["iterations_max"] <= 30 and c["iterations_total"] >= c["steps"]
+
+
+def test_rigid_scene_has_no_beam_columns_and_no_coupling_record(tmp_path):
+    """needle.model = 'rigid' (the default): the paper's columns only, run.json without
+    'coupling' (the reference CSVs of tests/test_reference_results.py are its bytes)."""
+    import json
+
+    from mpi4py import MPI
+
+    from needle_dolfinx import scene as sc
+    from needle_dolfinx.output.folder import ResultsFolder, RunInfo
+    from needle_dolfinx.simulation.observables import COLUMNS, COLUMNS_3D, columns
+    assert columns(2) == COLUMNS and columns(3) == COLUMNS_3D
+    assert columns(2, True) == COLUMNS + ("tip_x", "tip_y", "tip_deflection", "tip_angle")
+    assert columns(3, True) == COLUMNS_3D + ("tip_x", "tip_y", "tip_z", "tip_deflection", "tip_angle")
+    folder = ResultsFolder(tmp_path / "r", sc.defaults(), MPI.COMM_WORLD)
+    folder.write_info(RunInfo(scene="paper"))
+    assert "coupling" not in json.loads((tmp_path / "r" / "run.json").read_text())
+    folder.write_info(RunInfo(scene="flexible", coupling={"iterations_total": 7}))
+    assert json.loads((tmp_path / "r" / "run.json").read_text())["coupling"] == {"iterations_total": 7}
+    folder.release()
