@@ -127,3 +127,29 @@ def test_rigid_scene_has_no_beam_columns_and_no_coupling_record(tmp_path):
     folder.write_info(RunInfo(scene="flexible", coupling={"iterations_total": 7}))
     assert json.loads((tmp_path / "r" / "run.json").read_text())["coupling"] == {"iterations_total": 7}
     folder.release()
+
+
+#: The trend runs' depth, m (10 mm on the crossed block: 550 steps each).
+TREND_DEPTH = 10e-3
+
+
+@pytest.fixture(scope="module")
+def trend_runs():
+    """The 20° bevel's tip deflection at 10 mm: the nitinol wire, its EI x 4, and the tissue
+    twice as stiff with a cutting force twice as large (a tip force from the tissue's
+    elasticity: the wedge the bevel pushes aside takes a force ∝ E)."""
+    cases = {"base": {}, "stiff needle": dict(EI_scale=4.0), "stiff tissue": dict(E=4e4, c=4e3, cutting=0.1)}
+    return {k: run(insertion(TREND_DEPTH, **kw), every=50) for k, kw in cases.items()}
+
+
+@pytest.mark.slow
+def test_bevel_deflection_falls_as_EI_rises_and_rises_as_the_tissue_stiffens(trend_runs):
+    """The trends of the mechanics-based models (docs/design.md, "Flexible needle": the
+    steady arc κ = F/(EI β), β = (k/4EI)^{1/4}, so κ ∝ EI^{-3/4} at a fixed force and
+    ∝ k^{3/4} with F ∝ k): EI x 4 deflects the tip less, the stiffer tissue with its
+    larger cutting force more, both by more than 20 %; measured at 15 mm 0.57 and 1.35 of
+    the base (closed form of the steady arc 0.35 and 1.68: the path has not settled)."""
+    base = trend_runs["base"]["deflection"][-1]
+    assert base > 1e-6
+    assert trend_runs["stiff needle"]["deflection"][-1] < 0.8 * base
+    assert trend_runs["stiff tissue"]["deflection"][-1] > 1.2 * base
