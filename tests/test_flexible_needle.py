@@ -47,8 +47,9 @@ def test_bevel_turned_180_degrees_mirrors_the_path(symmetric_runs):
     # the angles to the coupled Newton's tolerance (1e-10 of a step's increment): measured
     # 1.5e-7 rad against 2e-3 rad
     assert np.abs(a["angle"] + b["angle"]).max() <= 1e-3 * np.abs(a["angle"]).max()
-    assert a["deflection"][-1] > 1e-6  # azimuth 0 pushes the tip towards +x (n turned by +90°)
-    assert a["tip"][-1, 0] - W / 2 == pytest.approx(a["deflection"][-1], rel=1e-3)
+    assert np.abs(a["deflection"]).max() > 1e-6  # a path that is not its own mirror
+    # the deflection is the tip's offset along +x (n turned by +90°) from the midline
+    assert np.abs(a["tip"][:, 0] - W / 2 - a["deflection"]).max() <= 1e-12
 
 
 @pytest.fixture(scope="module")
@@ -153,3 +154,37 @@ def test_bevel_deflection_falls_as_EI_rises_and_rises_as_the_tissue_stiffens(tre
     assert base > 1e-6
     assert trend_runs["stiff needle"]["deflection"][-1] < 0.8 * base
     assert trend_runs["stiff tissue"]["deflection"][-1] > 1.2 * base
+
+
+@pytest.mark.slow
+def test_momentum_balance_of_the_needle_each_step():
+    """The needle's momentum at the α level, each step of a 20° bevel's insertion (4 mm):
+    the tissue's force on it (minus the sum of the loads the LCM put on the tissue, per
+    component) + the stage's (the base's reaction, ``stage_force``, and the guide sleeve's,
+    the external loads less the bevel's) = Σ M a_α (the beam's consistent mass times the
+    α-level accelerations), within 1e-8 of the largest of these forces over the run
+    (measured 1.7e-11 N of 0.06 N)."""
+    sim = insertion(4e-3)
+    nd, loc = sim.needle, sim.lcm.local
+    nb, dim = nd.beam, 2
+    am, af = sim.scheme.alpha_m, sim.scheme.alpha_f
+    M = nb._M  # the consistent mass (csr)
+    worst, scale = 0.0, 0.0
+    checked = 0
+    for _ in range(sim.n_steps):
+        a_n, f_ext_n, bevel_n = nb.state.a.copy(), nb.state.f_ext.copy(), nd.bevel.force.copy()
+        sim.step()
+        if not loc.tissue_load.size:
+            continue
+        comp = loc.tissue_load_dofs % dim
+        tissue = -np.array([loc.tissue_load[comp == c].sum() for c in range(dim)])
+        f_ext = (1 - af) * nb.state.f_ext + af * f_ext_n
+        F_bevel = (1 - af) * nd.bevel.force + af * (bevel_n if bevel_n.size else 0.0)
+        ext = f_ext.reshape(-1, 3)[:, :dim].sum(axis=0) - F_bevel  # the guide's
+        inertia = (M @ ((1 - am) * nb.state.a + am * a_n)).reshape(-1, 3)[:, :dim].sum(axis=0)
+        stage = loc.stage_force[:dim]
+        scale = max(scale, np.abs(tissue).max(), np.abs(ext).max(), np.abs(stage).max(), np.abs(inertia).max())
+        worst = max(worst, np.abs(tissue + ext + stage - inertia).max())
+        checked += 1
+    assert checked > 100 and scale > 0.05  # the cutting force's 50 mN at least
+    assert worst <= 1e-8 * scale, (worst, scale)

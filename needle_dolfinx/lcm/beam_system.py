@@ -95,6 +95,8 @@ class BeamLocalSystem(LocalSystem):
         stage_force: what the stage applies to the base in the last step, at the α level,
             (dpn,) (force, moment).
         tip: the predicted tip (position, tangent) of the step, set by the LCM.
+        tissue_load, tissue_load_dofs: the needle's loads on the tissue in the last step at
+            the α level (rows, friction and the tip force), N, and their band dofs.
     """
 
     def __init__(self, dyn, band, state, shaft, friction, needle, chain, max_iterations: int = 30) -> None:
@@ -107,6 +109,8 @@ class BeamLocalSystem(LocalSystem):
         self.tip: tuple | None = None
         self._pending: tuple | None = None
         self.tip_multipliers = np.zeros(0)
+        self.tissue_load, self.tissue_load_dofs = np.zeros(0), np.zeros(0, dtype=np.int64)
+        self._bevel_n = np.zeros(needle.dim)
         self._s_rows = np.zeros(0)
         self._s_ends = np.zeros((0, 2))
         self._s_pts = np.zeros(0)
@@ -412,7 +416,7 @@ class BeamLocalSystem(LocalSystem):
         q0 = nb.state.q
         speed = nd.speed(t1) * (self._dirs @ nd.n)
         v_b = self._k_v * nb.state.v + self._k_a * nb.state.a
-        F_n = nb.state.f_ext[ndof - k:ndof - k + el.dim]
+        F_n = self._bevel_n  # the bevel's whole force at t_n (spread over its face: not f_ext's tip node)
         cells = self.chain.cells
         state0 = self._state[cells].copy()
         length = fr.segment_lengths() if R else np.zeros(0)
@@ -531,6 +535,7 @@ class BeamLocalSystem(LocalSystem):
         self.tip_multipliers = mu_e if tip is not None else np.zeros(0)
         self.mu = mu
         self.con_T, self.con_dofs = con_T, T
+        self.tissue_load, self.tissue_load_dofs = f_T + c_tip + con_T, T  # all of them (fixed dofs too)
         self.columns.apply(self._sel, c_f + con_T + c_tip * self._moves, du)
         own = self._own
         return LocalLoads(self._loc, (f_T + c_tip)[own], con_T[own])
@@ -590,6 +595,8 @@ class BeamLocalSystem(LocalSystem):
         k = self.needle.elements.dpn
         self.stage_force = -(Rb[:k] + coupling[:k])
         self.needle.beam.accept(dq, f_int, f_ext)
+        bevel = self.needle.bevel.force  # of the last evaluation: at the accepted state
+        self._bevel_n = bevel.copy() if bevel.size else np.zeros(self.needle.dim)
         self._pending = None
 
     def advance(self) -> None:
@@ -602,6 +609,7 @@ class BeamLocalSystem(LocalSystem):
         nb = self.needle.beam
         dq = nb.trial(self.needle.loads)
         self._pending = (dq, *nb.last, nb.residual.copy(), np.zeros(nb.beam.ndof))
+        self.tissue_load, self.tissue_load_dofs = np.zeros(0), np.zeros(0, dtype=np.int64)
         self._count(nb.iterations)
 
     def max_residual(self) -> float:
@@ -619,9 +627,9 @@ class BeamLocalSystem(LocalSystem):
         self.refresh()
 
     def snapshot(self) -> tuple:
-        return super().snapshot(), self._pending, self._mu.copy(), self._f_last.copy()
+        return super().snapshot(), self._pending, self._mu.copy(), self._f_last.copy(), self._bevel_n.copy()
 
     def restore(self, snap: tuple) -> None:
-        base, self._pending, mu, f = snap
+        base, self._pending, mu, f, bevel_n = snap
         super().restore(base)
-        self._mu, self._f_last = mu.copy(), f.copy()
+        self._mu, self._f_last, self._bevel_n = mu.copy(), f.copy(), bevel_n.copy()
