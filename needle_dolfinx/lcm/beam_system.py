@@ -234,11 +234,7 @@ class BeamLocalSystem(LocalSystem):
         Ainv = self._Ainv = self.columns.block(self._sel)
         self._moves = ~self._fixed[T]
         self._moves_f = self._moves[self._inv_f]
-        loc = self.band.local_dofs(T)
-        self._own = (loc >= 0) & (loc < self.dyn.n_owned)
-        self._loc = loc[self._own]
-        if self._own.all():
-            self._own = slice(None)
+        self._own_dofs(T)
         Yc = np.zeros((len(T), m))
         np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), ce)), self.shaft.val.ravel())
         Yc[~self._moves] = 0.0

@@ -284,11 +284,7 @@ class LocalSystem:
         m = self._m
         self._inv_c, self._inv_f = inv[:ce * m], inv[ce * m:]
         self._moves_f = self._moves[self._inv_f]
-        loc = self.band.local_dofs(T)
-        self._own = (loc >= 0) & (loc < self.dyn.n_owned)
-        self._loc = loc[self._own]  # local dofs of T this process owns (adds their forces)
-        if self._own.all():  # serial: no selection needed
-            self._own = slice(None)
+        self._own_dofs(T)
         Yc = np.zeros((len(T), m))
         self._Q = Ainv
         if m:
@@ -320,13 +316,18 @@ class LocalSystem:
         self._ci_all = ci_all
         self._inv_f = inv[ce * (m + k):]
         self._moves_f = self._moves[self._inv_f]
+        self._own_dofs(T)
+        self._node_T = inv[ce * m:ce * (m + k)].reshape(k, ce)[:, :dim]  # each node's dofs in T
+        self._set_rows(ic.active)
+
+    def _own_dofs(self, T: np.ndarray) -> None:
+        """The entries of T this process owns (``_own``; a slice in serial: no selection
+        needed) and their local dofs (``_loc``, where it adds their forces)."""
         loc = self.band.local_dofs(T)
         self._own = (loc >= 0) & (loc < self.dyn.n_owned)
         self._loc = loc[self._own]
         if self._own.all():
             self._own = slice(None)
-        self._node_T = inv[ce * m:ce * (m + k)].reshape(k, ce)[:, :dim]  # each node's dofs in T
-        self._set_rows(ic.active)
 
     def _set_rows(self, active: np.ndarray) -> None:
         """The constraint rows for the interface's active set: the shaft rows and the
@@ -478,11 +479,7 @@ class LocalSystem:
         self._sel = self.columns.select(T)
         Ainv = self.columns.block(self._sel)
         self._moves = ~self._fixed[T]
-        loc = self.band.local_dofs(T)
-        self._own = (loc >= 0) & (loc < self.dyn.n_owned)
-        self._loc = loc[self._own]
-        if self._own.all():
-            self._own = slice(None)
+        self._own_dofs(T)
         k = self._k
         G = np.zeros((len(T), k))  # node i's row: n on its dim dofs
         G[np.arange(len(T)), np.repeat(np.arange(k), self._dim)] = ct.values
