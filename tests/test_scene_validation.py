@@ -143,7 +143,7 @@ def test_paper_scene_is_the_defaults_and_complete():
     text = (sc.SCENES_DIR / "paper.toml").read_text()
     data = tomllib.loads(text)
     assert {s: set(k) for s, k in data.items()} == {s: set(k) for s, k in sc.SCHEMA.items()}, \
-        "paper.toml is behind the schema: rerun `python -m needle_dolfinx.scene`"
+        "paper.toml is behind the schema: regenerate it with scene.schema.write_paper_scene()"
     assert sc.load("paper.toml") == sc.defaults()
     d = sc.defaults()
     assert (d["tissue"]["E"], d["tissue"]["c"], d["tissue"]["nu"], d["tissue"]["nu_vis"]) == (20e3, 20e3, 0.35, 0.35)

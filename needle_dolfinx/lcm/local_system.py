@@ -142,9 +142,13 @@ class ConstraintBasis:
         Yc: the constraint rows as columns on T, (|T|, m); the rows of dofs that do not
             move are zero.
         rank_tol: relative singular value below which a direction is dropped.
+        eliminate: also Q and the products of a step (:meth:`initial`, :meth:`response`);
+            False: the basis and its Schur matrix only (a flexible needle's block joins
+            it, :mod:`needle_dolfinx.lcm.beam_system`).
     """
 
-    def __init__(self, Ainv: np.ndarray, Yc: np.ndarray, rank_tol: float = RANK_TOL) -> None:
+    def __init__(self, Ainv: np.ndarray, Yc: np.ndarray, rank_tol: float = RANK_TOL,
+                 eliminate: bool = True) -> None:
         U, sig, Vt = np.linalg.svd(Yc, full_matrices=False)
         keep = sig > rank_tol * sig.max(initial=0.0)
         #: (|T|, k) orthonormal basis of the constraint directions, k the numerical rank.
@@ -152,7 +156,11 @@ class ConstraintBasis:
         self._coords = Vt[keep] / sig[keep, None]  # Σ^{-1} V^T, (k, m)
         #: A^{-1} U on T.
         self.AU = Ainv @ self.U
-        self._chol = scipy.linalg.cho_factor(self.U.T @ self.AU, check_finite=False)
+        #: the Schur matrix U^T A^{-1} U
+        self.S = self.U.T @ self.AU
+        self._chol = scipy.linalg.cho_factor(self.S, check_finite=False)
+        if not eliminate:  # the basis alone (a second block joins the Schur matrix)
+            return
         #: (A^{-1})_TT with the constraints eliminated: the tissue as the friction sees it.
         self.Q = Ainv - self.AU @ self.solve(self.AU.T)
         # What a step applies, solved once per chain change (the Schur matrix is well
@@ -181,6 +189,11 @@ class ConstraintBasis:
         """(U^T A^{-1} U)^{-1} b."""
         # LAPACK's potrs directly: cho_solve's checks cost more than the 30 x 30 solve
         return potrs(self._chol[0], b, lower=self._chol[1])[0]
+
+    @property
+    def coordinates(self) -> np.ndarray:
+        """Σ^{-1} V^T, (k, m): the rows' right-hand sides in the basis' coordinates."""
+        return self._coords
 
     def multipliers(self, z: np.ndarray) -> np.ndarray:
         """The minimum-norm μ (m,) with G_c μ = U z."""
@@ -271,11 +284,7 @@ class LocalSystem:
         m = self._m
         self._inv_c, self._inv_f = inv[:ce * m], inv[ce * m:]
         self._moves_f = self._moves[self._inv_f]
-        loc = self.band.local_dofs(T)
-        self._own = (loc >= 0) & (loc < self.dyn.n_owned)
-        self._loc = loc[self._own]  # local dofs of T this process owns (adds their forces)
-        if self._own.all():  # serial: no selection needed
-            self._own = slice(None)
+        self._own_dofs(T)
         Yc = np.zeros((len(T), m))
         self._Q = Ainv
         if m:
@@ -307,13 +316,18 @@ class LocalSystem:
         self._ci_all = ci_all
         self._inv_f = inv[ce * (m + k):]
         self._moves_f = self._moves[self._inv_f]
+        self._own_dofs(T)
+        self._node_T = inv[ce * m:ce * (m + k)].reshape(k, ce)[:, :dim]  # each node's dofs in T
+        self._set_rows(ic.active)
+
+    def _own_dofs(self, T: np.ndarray) -> None:
+        """The entries of T this process owns (``_own``; a slice in serial: no selection
+        needed) and their local dofs (``_loc``, where it adds their forces)."""
         loc = self.band.local_dofs(T)
         self._own = (loc >= 0) & (loc < self.dyn.n_owned)
         self._loc = loc[self._own]
         if self._own.all():
             self._own = slice(None)
-        self._node_T = inv[ce * m:ce * (m + k)].reshape(k, ce)[:, :dim]  # each node's dofs in T
-        self._set_rows(ic.active)
 
     def _set_rows(self, active: np.ndarray) -> None:
         """The constraint rows for the interface's active set: the shaft rows and the
@@ -465,11 +479,7 @@ class LocalSystem:
         self._sel = self.columns.select(T)
         Ainv = self.columns.block(self._sel)
         self._moves = ~self._fixed[T]
-        loc = self.band.local_dofs(T)
-        self._own = (loc >= 0) & (loc < self.dyn.n_owned)
-        self._loc = loc[self._own]
-        if self._own.all():
-            self._own = slice(None)
+        self._own_dofs(T)
         k = self._k
         G = np.zeros((len(T), k))  # node i's row: n on its dim dofs
         G[np.arange(len(T)), np.repeat(np.arange(k), self._dim)] = ct.values

@@ -1,0 +1,631 @@
+"""The local system of a flexible needle: tissue and beam solved together on the LCM's rows.
+
+The shaft rows (eq. 6) hold the crossing points on the needle's deformed centerline,
+friction (eqs. 12-17) acts along its tangent; one step is a Newton iteration on the beam's
+dofs with the local problem inside, the needle's compliance added to the tissue's
+(docs/design.md, "Module notes": the Schur matrices, the tip's rows).
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+from scipy.linalg.lapack import dpotrs as potrs
+
+from needle_dolfinx.beam.needle_beam import BeamDidNotConverge
+from needle_dolfinx.lcm.shaft_constraint import point_rows
+from needle_dolfinx.lcm.local_system import (ConstraintBasis, LocalLoads, LocalSystem, _constraint_gap,
+                                             _loads_on_T, _relative_velocity, _update_friction_matrix)
+from needle_dolfinx.lcm.stick_slip import solve_stick_slip
+from needle_dolfinx.numerics.kernels import jit
+
+__all__ = ["BeamLocalSystem", "MERGE"]
+
+@jit
+def _row_values(J, normals, directions, vc, vf):
+    """The rows' beam entries from J (stations: m points, then the R regions' 2 ends):
+    -n⊥_k^T J(s_k) (eq. 6) and -½ t_k^T J(s_e) at each end (eqs. 12-17)."""
+    m, dim, k2 = normals.shape[0], J.shape[1], J.shape[2]
+    for r in range(m):
+        for j in range(k2):
+            acc = 0.0
+            for d in range(dim):
+                acc -= normals[r, d] * J[r, d, j]
+            vc[r, j] = acc
+    for r in range(directions.shape[0]):
+        for e in range(2):
+            st = m + 2 * r + e
+            for j in range(k2):
+                acc = 0.0
+                for d in range(dim):
+                    acc -= 0.5 * directions[r, d] * J[st, d, j]
+                vf[r, k2 * e + j] = acc
+
+
+@jit
+def _scatter(dofs, vals, z, out):
+    """out += Σ_r z_r (row r): the rows' forces on the beam."""
+    for r in range(dofs.shape[0]):
+        for j in range(dofs.shape[1]):
+            out[dofs[r, j]] += vals[r, j] * z[r]
+
+
+@jit
+def _gather(dofs, vals, v, out):
+    """out_r = (row r)·v."""
+    for r in range(dofs.shape[0]):
+        acc = 0.0
+        for j in range(dofs.shape[1]):
+            acc += vals[r, j] * v[dofs[r, j]]
+        out[r] = acc
+
+
+@jit
+def _dense(dofs, vals, first, out):
+    """out[:, r] = row r on the dofs from ``first`` on (the base's dropped)."""
+    for r in range(dofs.shape[0]):
+        for j in range(dofs.shape[1]):
+            i = dofs[r, j]
+            if i >= first:
+                out[i - first, r] += vals[r, j]
+
+
+#: An iteration that cuts the coupled residual less than this fraction rebuilds the beam's
+#: block (the needle's matrices kept from step to step otherwise).
+REBUILD = 0.1
+
+#: The beam's block is built anew at a step's first iterate once it is R // AGE steps old.
+AGE = 20
+
+#: Shaft points closer than MERGE h_min along the needle share one station (see _stations).
+MERGE = 0.25
+
+
+class BeamLocalSystem(LocalSystem):
+    """The local system of :mod:`needle_dolfinx.lcm.local_system` with the needle a beam.
+
+    Args:
+        dyn, band, state, shaft, friction: as :class:`LocalSystem` (friction implicit).
+        needle: the :class:`~needle_dolfinx.beam.beam_needle.BeamNeedle`.
+        chain: the region chain.
+        max_iterations: the coupled Newton's limit.
+
+    Attributes:
+        iterations_total, iterations_max: the coupled Newton's iterations over the run
+            and the most in one step.
+        stage_force: what the stage applies to the base in the last step, at the α level,
+            (dpn,) (force, moment).
+        tip: the predicted tip (position, tangent) of the step, set by the LCM.
+        tissue_load, tissue_load_dofs: the needle's loads on the tissue in the last step at
+            the α level (rows, friction and the tip force), N, and their band dofs.
+    """
+
+    def __init__(self, dyn, band, state, shaft, friction, needle, chain, max_iterations: int = 30) -> None:
+        super().__init__(dyn, band, state, shaft, friction, implicit=True)
+        self.needle, self.chain = needle, chain
+        self.max_iterations = int(max_iterations)
+        self.builds = 0
+        self.iterations_total = self.iterations_max = self.steps = 0
+        self.stage_force = np.zeros(needle.elements.dpn)
+        self.tip: tuple | None = None
+        self._pending: tuple | None = None
+        self.tip_multipliers = np.zeros(0)
+        self.tissue_load, self.tissue_load_dofs = np.zeros(0), np.zeros(0, dtype=np.int64)
+        self._bevel_n = np.zeros(needle.dim)
+        self._s_rows = np.zeros(0)
+        self._s_ends = np.zeros((0, 2))
+        self._s_pts = np.zeros(0)
+        self._dirs = np.zeros((0, band.dim))
+        self._mu = np.zeros(0)
+        self._frozen: dict = {}  # point key -> (normals, station, depth, normals·displacement) when frozen
+        self._members: dict = {}  # point key -> the keys of its station's group when frozen
+        self._group = np.zeros(0, dtype=np.int64)
+        self._cut: dict = {}  # cell -> the needle's tangent when its region was made
+        sc = dyn.scheme
+        self._af = sc.alpha_f
+
+    @property
+    def active(self) -> bool:
+        return self._m > 0
+
+    # -- stations and frozen directions -----------------------------------------------------
+    def _stations(self) -> None:
+        """s of each region's entry and exit from the contact lengths to the predicted tip
+        (eq. 11, coordinates at t_n): the needle's material points in the regions."""
+        ch = self.chain
+        x = self.band.X + self.state.u.reshape(-1, self.band.dim)
+        assert self.tip is not None
+        lengths = ch.contact_lengths(x, self.tip[0])
+        L = self.needle.length
+        entry = L - np.cumsum(lengths[::-1])[::-1]
+        exit_ = np.append(entry[1:], L)
+        self._s_ends = np.stack([entry, exit_], axis=1)
+        # Points closer than MERGE h_min along the needle (the line passing near a vertex)
+        # share their mean station: held at one point of the needle, their rows' difference
+        # holds only the tissue (as the rigid needle's), where at their own stations it would
+        # tie the needle's slope to the rotation of the cell between them (a couple of
+        # opposite forces ~1/ε: on a 4 mm mesh 0.1 N at points 50 µm apart near the tip
+        # turned it by 5 mrad in one step).
+        gap = np.diff(entry) > MERGE * self.band.topo.h_min
+        group = np.concatenate([[0], np.cumsum(gap)])
+        mean = np.bincount(group, weights=entry) / np.bincount(group)
+        self._s_pts = mean[group]
+        self._group = group
+
+    def refresh(self) -> None:
+        """At a chain change: the stations, the shaft rows and T (with LR_T's nodes, for the
+        tip force), (A^{-1})_TT, the tissue's ConstraintBasis and friction products.
+
+        A point's normals, a region's tangent are frozen when they are made (the needle's
+        there, from the predictor): the direction the path was cut in. A point's target is
+        kept as the rigid needle's is, g^T u when it was frozen, and it moves with the
+        needle's displacement at its station since (:meth:`_targets`), so that no reference
+        coordinate's rounding enters it."""
+        ch, nd, dim = self.chain, self.needle, self._dim
+        R = len(ch)
+        if R:
+            self._stations()
+            # the needle now, where the points lie on it: station s at t_{n+1} was s + the
+            # stage's travel at t_n (the needle slides along itself)
+            q = nd.beam.state.q
+            t1 = self.dyn.t + self.dyn.scheme.dt
+            shift = nd.advance(t1)
+            ends = self._s_ends + shift
+            pts = ch.entry_points
+            keys = [point_rows(p)[0] for p in pts]
+            # a point is frozen when it is made; the points of a group sharing a station
+            # (_stations) share its normal too, frozen anew when the group gains a point, so
+            # that their opposite multipliers cancel on the needle
+            groups: dict = {}
+            for i, g in enumerate(self._group.tolist()):
+                groups.setdefault(g, []).append(i)
+            fresh: set = set()
+            todo = []
+            for members in groups.values():
+                names = frozenset(keys[i] for i in members)
+                if any(keys[i] not in self._frozen or self._members.get(keys[i]) != names for i in members):
+                    todo.extend(members)
+                    fresh.update(keys[i] for i in members if keys[i] in self._frozen)
+                    for i in members:
+                        self._members[keys[i]] = names
+            if todo:
+                s_new = self._s_pts[todo]
+                nrm = nd.normals_at(nd.elements.direction(q, s_new + shift))
+                disp = self._displacements(q, s_new + shift)
+                for j, i in enumerate(todo):
+                    self._frozen[keys[i]] = (nrm[j], float(s_new[j]), float(nd.depth(t1)), nrm[j] @ disp[j])
+            live = set(keys)
+            self._frozen = {key: v for key, v in self._frozen.items() if key in live}
+            self._members = {key: v for key, v in self._members.items() if key in live}
+            self.shaft.set_points(pts, self.state.u, normals=np.stack([self._frozen[key][0] for key in keys]),
+                                  fresh=fresh)
+            rows = [self._frozen[keys[i]] for i in self.shaft.point_index]
+            self._s_f = np.array([r[1] for r in rows])
+            self._depth_f = np.array([r[2] for r in rows])
+            self._wn_f = np.array([r[3][j] for r, j in zip(rows, self.shaft.normal_index)])
+            cells = ch.cells.tolist()
+            new_cells = [r for r, c in enumerate(cells) if c not in self._cut]
+            if new_cells:
+                tan = nd.elements.direction(q, ends[new_cells].mean(axis=1))
+                for j, r in enumerate(new_cells):
+                    self._cut[cells[r]] = tan[j]
+            self._cut = {c: self._cut[c] for c in cells}
+            self._dirs = np.stack([self._cut[c] for c in cells])
+        else:
+            self.shaft.set_points([], self.state.u)
+            self._frozen, self._cut, self._members = {}, {}, {}
+            self._dirs = np.zeros((0, dim))
+        fr = self.friction
+        if fr is not None:
+            fr.directions = self._dirs
+        ge, ce = self._ge, self._ce
+        ci = self.shaft.idx
+        fi = fr.rows()[0] if R and fr is not None else np.zeros((0, ge), dtype=np.int64)
+        self._m, self._R = len(ci), len(fi)
+        # the regions' ends' nodes carry the tissue's share of the tip force (_tip_shares)
+        end_dofs = (dim * ch.nodes[..., None] + np.arange(dim)).ravel() if R else np.zeros(0, dtype=np.int64)
+        T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel(), end_dofs]), return_inverse=True)
+        self._T, self._ci = T, ci
+        m = self._m
+        self._inv_c, self._inv_f = inv[:ce * m], inv[ce * m:ce * m + ge * self._R]
+        self._inv_tip = inv[ce * m + ge * self._R:]
+        if not R:
+            return
+        self._sel = self.columns.select(T)
+        Ainv = self._Ainv = self.columns.block(self._sel)
+        self._moves = ~self._fixed[T]
+        self._moves_f = self._moves[self._inv_f]
+        self._own_dofs(T)
+        Yc = np.zeros((len(T), m))
+        np.add.at(Yc, (self._inv_c, np.repeat(np.arange(m), ce)), self.shaft.val.ravel())
+        Yc[~self._moves] = 0.0
+        self._Yc = Yc
+        self._basis = ConstraintBasis(Ainv, Yc, eliminate=False)
+        b = self._basis
+        self._coords = b.coordinates
+        self._G_t = np.zeros((self._R, b.rank))  # Y_f^T (A^{-1})_TT U
+        self._beam_parts: tuple | None = None  # the beam's block at its last build
+        self._age = 0  # steps since it
+        X = self.band.X.ravel()
+        self._GX = (self.shaft.val * X[ci]).sum(axis=1)  # n⊥·X_C of each row
+        self._rows_of = self.shaft.point_index
+        self._y = np.full(ge * self._R, np.nan)
+        self._AY = np.zeros((len(T), self._R))
+        self._W0 = np.zeros((self._R, self._R))
+        self._mu = np.zeros(m)
+        self._f_last = np.zeros(self._R)
+
+    # -- the beam's rows ----------------------------------------------------------------------
+    def _locate(self) -> None:
+        """The step's stations on the beam, located once: the shaft points' (m) and the
+        friction regions' two ends (2 R)."""
+        el = self.needle.elements
+        s = np.concatenate([self._s_pts[self._rows_of], self._s_ends.ravel() if self._R else np.zeros(0)])
+        self._e, self._xi = el.locate(s)
+        k2, m, R = 2 * el.dpn, self._m, self._R
+        dofs = el.dpn * self._e[:, None] + np.arange(k2)
+        self._dofs_c = np.ascontiguousarray(dofs[:m])
+        self._dofs_f = np.ascontiguousarray(dofs[m:].reshape(R, 2 * k2))
+
+    def _beam_rows(self, q: np.ndarray):
+        """The rows' beam entries at dofs q: (constraint values (m, 2 dpn), friction values
+        (R, 4 dpn)) on ``_dofs_c``, ``_dofs_f``, and the points' displacements x - X (m, dim)."""
+        el = self.needle.elements
+        _, _, _, J, u = el.stations_located(q, self._e, self._xi)
+        vc, vf = np.empty(self._dofs_c.shape), np.empty(self._dofs_f.shape)
+        _row_values(J, self.shaft.row_normals, self._dirs if self._R else self._dirs[:0], vc, vf)
+        return vc, vf, u[:self._m]
+
+    def _displacements(self, q: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """x_b(s) - X(s) at dofs q, the needle extended straight beyond its tip: a point the
+        tip reaches within the step is ahead of it at t_n (the predicted tip is so extended)."""
+        el = self.needle.elements
+        L = el.length
+        disp = el.displacements(q, s)
+        ahead = s > L
+        if ahead.any():
+            t_tip = el.direction(q, [L])[0]
+            disp[ahead] += (s[ahead] - L)[:, None] * (t_tip - el.axis)[None, :]
+        return disp
+
+    def _targets(self, disp: np.ndarray, t1: float) -> np.ndarray:
+        """The rows' targets: the frozen g^T u plus n⊥·(x_b(s_k, q, t1) - x_b when frozen),
+        from the stations' and the stage's travel along n and the beam's displacements
+        ``disp`` at the points (eq. 6 on the moving centerline)."""
+        nd = self.needle
+        nrm = self.shaft.row_normals
+        along = (self._s_pts[self._rows_of] - self._s_f) + (nd.depth(t1) - self._depth_f)
+        return self.shaft.d + (nrm @ nd.n) * along + np.einsum("md,md->m", nrm, disp) - self._wn_f
+
+    def _tip_shares(self) -> None:
+        """Where the tip force acts: spread over the bevel's length ℓ behind the tip (the
+        face pressing the tissue), on the needle and the tissue at the same material points.
+
+        Region r's overlap with [L - ℓ, L] takes the share o_r / Σ o of the force at its
+        centroid, split between the region's two ends by the centroid's place between them
+        (on the tissue: the ends' weights; on the needle: the centroid's station). The
+        shares change continuously as the needle slides: a point load at the tip's own
+        weights jumped from cell to cell as the tip entered each, and the tissue it pushed
+        turned the needle's last points with it (a saw-tooth of 1-5 mrad in the tip's angle
+        on a 1 mm mesh)."""
+        L, ell = self.needle.length, self.needle.bevel_length
+        ends = self._s_ends
+        lo = np.maximum(ends[:, 0], L - ell)
+        hi = np.minimum(ends[:, 1], L)
+        o = np.maximum(hi - lo, 0.0)
+        total = o.sum()
+        if total <= 0.0:  # the tip's region alone, of no length: all at the tip
+            o = np.zeros(len(ends))
+            o[-1], lo[-1], hi[-1], total = 1.0, L, L, 1.0
+        share = o / total
+        span = ends[:, 1] - ends[:, 0]
+        xi = np.where(span > 0.0, (0.5 * (lo + hi) - ends[:, 0]) / np.where(span > 0.0, span, 1.0), 1.0)
+        at = share > 0.0
+        self.needle.bevel.stations = 0.5 * (lo + hi)[at]
+        self.needle.bevel.shares = share[at]
+        self._tip_end_w = share[:, None] * np.stack([1.0 - xi, xi], axis=1)  # (R, 2): each end's share
+
+    def _tip_load(self, F_alpha: np.ndarray) -> np.ndarray:
+        """The tissue's share of the tip force, -F at the ends' weights (_tip_shares), on
+        the entries of the regions' nodes in T."""
+        w = self._tip_end_w[:, :, None] * self.chain.weights  # (R, 2, d + 1)
+        return -(w[..., None] * F_alpha).ravel()
+
+    # -- one step ----------------------------------------------------------------------------
+    def correct(self, du: np.ndarray, u: np.ndarray) -> LocalLoads | None:
+        """The coupled step: the beam's Newton with the local problem inside; the tissue's
+        increment corrected in place, the beam's step kept for :meth:`commit`."""
+        t1 = self.dyn.t + self.dyn.scheme.dt
+        self.con_T = np.zeros(0)
+        if not self.active:
+            if self.friction is not None:
+                self.friction.reset_observables()
+            self._alone()
+            return None
+        return self._coupled(du, t1)
+
+    def _tissue_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The tissue's friction rows of the step (only LR_T's tip weights move between chain
+        changes): (y on the dofs that move, y on all, the regions whose rows moved), with
+        Y_f^T (A^{-1})_TT Y_f and G_t = Y_f^T (A^{-1})_TT U brought up to date for them."""
+        R, ge = self._R, self._ge
+        if not R:
+            return np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64)
+        y_full = self.friction.row_values()
+        y = y_full * self._moves_f
+        moved = np.flatnonzero(~(y.reshape(R, ge) == self._y.reshape(R, ge)).all(axis=1))
+        _update_friction_matrix(self._Ainv, self._inv_f, y, self._y, self._AY, self._W0, 1.0, ge)
+        self._G_t[moved] = self._AY[:, moved].T @ self._basis.U
+        return y, y_full, moved
+
+    def _tip_rows(self, q: np.ndarray, lu) -> tuple | None:
+        """The tip's rows of the step: the tissue where the tip will be (LR_T's tip weights)
+        held sideways on the needle's tip, as the shaft points are on its stations, along
+        the normals of the direction the tip cuts in (LR_T's). Between chain changes the
+        needle's last stretch, LR_T's, would otherwise be a cantilever the bevel turns
+        (measured 1e-4 rad a step on a 1 mm mesh, the tissue it pushed aside turning it).
+        None when the tip is within MERGE h_min of LR_T's entry (the rows would be those of
+        the entry).
+
+        Returns:
+            (g on T (|T|, E), A^{-1} g, the beam's rows (E, 2 dpn) and their dofs, A_b^{-1} y
+            on the free dofs (n_free, E), the normals (E, dim)) with E = dim - 1 rows.
+        """
+        nd, el = self.needle, self.needle.elements
+        L, dim = nd.length, self._dim
+        if L - self._s_ends[-1, 0] <= MERGE * self.band.topo.h_min:
+            return None
+        nrm = nd.normals_at(self._dirs[-1:])[0]  # (E, dim)
+        pos = self._inv_tip.reshape(-1, 2, dim + 1, dim)[-1, 1]  # LR_T's tip end on T
+        w = self.chain.weights[-1, 1]
+        E = len(nrm)
+        g = np.zeros((len(self._T), E))
+        for j in range(E):
+            np.add.at(g[:, j], pos.ravel(), (w[:, None] * nrm[j][None, :]).ravel())
+        g[~self._moves] = 0.0
+        e, _, _, J = el.stations(q, [L])
+        vals = -nrm @ J[0]  # (E, 2 dpn)
+        dofs = el.dpn * e[0] + np.arange(2 * el.dpn)
+        k = el.dpn
+        y = np.zeros((el.ndof - k, E))
+        free = dofs >= k
+        y[dofs[free] - k] = vals[:, free].T
+        return g, self._Ainv @ g, vals, dofs, el.band.solve(lu, y), nrm, y
+
+    def _coupled(self, du: np.ndarray, t1: float) -> LocalLoads:
+        nd, st = self.needle, self.state
+        nb, el = nd.beam, nd.elements
+        k, af, c1, ndof = el.dpn, self._af, self.c_1, el.ndof
+        loads = nd.loads
+        T, R = self._T, self._R
+        du_T = self.columns.restrict(self._sel, du)
+        self._stations()
+        self._locate()
+        # the bevel a follower of the tip section: the tip rows (_tip_rows) hold it sideways
+        self._tip_shares()
+        fr = self.friction
+        y, y_full, moved = self._tissue_rows()
+        b = self._basis
+        # the first iterate: the beam where it is in the stage's frame (its own predictor,
+        # Δt v + ½ Δt² a, extrapolates the under-resolved bending modes: 1.5 mm on a 4 mm mesh)
+        dq = nb.predictor()
+        dq[k:] = 0.0
+        q0 = nb.state.q
+        speed = nd.speed(t1) * (self._dirs @ nd.n)
+        v_b = self._k_v * nb.state.v + self._k_a * nb.state.a
+        F_n = self._bevel_n  # the bevel's whole force at t_n (spread over its face: not f_ext's tip node)
+        cells = self.chain.cells
+        state0 = self._state[cells].copy()
+        length = fr.segment_lengths() if R else np.zeros(0)
+        v_star = np.zeros(R)
+        Ainv_tip = self._Ainv[:, self._inv_tip] * self._moves[self._inv_tip]
+        mu, f = self._mu, self._f_last
+        w = np.zeros(b.rank)
+        last, before = np.inf, np.inf
+        coupling, lagged = np.zeros(ndof), np.zeros(ndof)
+        dc, df = self._dofs_c, self._dofs_f
+        # where the tip is now and is predicted, for the tip rows' targets
+        tip_disp0 = el.displacements(q0, [nd.length])[0]
+        t_tip0 = el.direction(q0, [nd.length])[0]
+        travel = nd.depth(t1) - nd.depth(nb.state.t)
+        if self._beam_parts is not None:  # the last block with this step's tissue rows
+            self._local_matrices(moved)
+        tip = None
+        mu_e = np.zeros(0)
+        self.trace = []
+        it, final = 0, False
+        while True:
+            it += 1
+            if it > self.max_iterations:
+                raise BeamDidNotConverge(f"the needle and the tissue did not converge in {self.max_iterations} "
+                                         f"iterations (step to t = {t1:.6g} s)")
+            # the block from the first iterate when the kept one is older than AGE R steps
+            # (a build costs ~R iterations; the rows drift as the needle slides)
+            build = self._beam_parts is None or (it == 1 and self._age >= max(1, R // AGE))
+            Rb, A, scale, f_int, f_ext = nb.evaluate(dq, loads, t1, tangent=build)
+            vc, vf, disp = self._beam_rows(q0 + dq)
+            coupling[:] = 0.0
+            _scatter(dc, vc, mu, coupling)
+            _scatter(df, vf, f, coupling)
+            if tip is not None and mu_e.size:
+                J = el.stations(q0 + dq, [nd.length])[3][0]
+                coupling[tip[3]] += (-tip[5] @ J).T @ mu_e
+            # the beam's balance with the last z: below tol of its largest force, done
+            size = max(scale, np.abs(coupling[k:]).max())
+            resid = np.abs(Rb[k:] + coupling[k:]).max() / size
+            self.trace.append(resid)
+            if final or (it > 1 and resid <= nb.tol):
+                break
+            if not build and resid > REBUILD * before:  # the kept block converges too slowly
+                A = nb.evaluate(dq, loads, t1)[1]
+                build = True
+            if build:
+                self._build(A, vc, vf)
+            before = resid
+            lu, vc0, vf0, dc0, df0, Yt, Yf0, Z, Zf = self._beam_parts  # type: ignore[misc]
+            chol, SG, W = self._chol, self._SG, c1 * self._W
+            if it == 1 or build:  # the tip rows on the block (their beam part lagged with it)
+                tip = self._tip_rows(q0 + dq, lu)
+                if tip is not None:
+                    g_e, Ag_e, _, _, z_e, _, y_e = tip
+                    c = b.U.T @ Ag_e + Yt.T @ z_e  # (k, E)
+                    p_e = potrs(chol[0], c, lower=chol[1])[0]
+                    s_e = g_e.T @ Ag_e + y_e.T @ z_e - c.T @ p_e
+                    G_e = self._AY.T @ g_e + Yf0.T @ z_e  # (R, E)
+                    Gp = (self._G_t + self._G_b) @ p_e - G_e
+                    s_inv = np.linalg.inv(s_e)
+                    W_e = W - c1 * Gp @ s_inv @ Gp.T
+                    mu_e = np.zeros(len(s_e)) if mu_e.size != len(s_e) else mu_e
+            lagged[:] = 0.0  # the kept block's rows (on their own elements) times the last z
+            _scatter(dc0, vc0, mu, lagged)
+            _scatter(df0, vf0, f, lagged)
+            if tip is not None:
+                lagged[tip[3]] += tip[2].T @ mu_e
+            dq0 = el.band.solve(lu, Rb[k:] + coupling[k:] - lagged[k:])
+            F_alpha = (1.0 - af) * nd.bevel.force + af * F_n
+            du0 = du_T + Ainv_tip @ self._tip_load(F_alpha)
+            r_c = _constraint_gap(self._targets(disp, t1), self.shaft.val, st.u, self._ci, du0, self._inv_c,
+                                  self._moves)
+            w_0 = potrs(chol[0], self._coords @ r_c - Yt.T @ dq0, lower=chol[1])[0]
+            du_c = du0 + b.AU @ w_0
+            dq_c = dq0 + Z @ w_0
+            if tip is not None:
+                moved_tip = el.displacements(q0 + dq, [nd.length])[0] - tip_disp0 + travel * (nd.n - t_tip0)
+                b_e = tip[5] @ moved_tip - g_e.T @ du0 - y_e.T @ dq0
+                mu_e0 = s_inv @ (b_e - c.T @ w_0)
+                w_0 = w_0 - p_e @ mu_e0
+                du_c = du0 + b.AU @ w_0 + Ag_e @ mu_e0
+                dq_c = dq0 + Z @ w_0 + z_e @ mu_e0
+            if R:
+                vt = _relative_velocity(du_c, st.v, st.a, T, self._inv_f, y, y_full, c1,
+                                        self._k_v, self._k_a, 0.0, self._ge)
+                vel = np.empty(R)
+                _gather(df, vf, c1 * dq + v_b, vel)
+                w0 = vt - speed + vel + c1 * (Yf0.T @ dq_c)
+                f, v_star, s_state, _ = solve_stick_slip(fr.law, w0, W if tip is None else W_e, length, state0)
+                self._state[cells] = s_state
+            w = w_0 - SG @ f
+            delta = dq_c + Zf @ f + Z @ (w - w_0)
+            if tip is not None:
+                alpha = -s_inv @ (Gp.T @ f)
+                w = w + p_e @ alpha
+                mu_e = mu_e0 - alpha
+                delta = dq0 + Z @ w + z_e @ mu_e + Zf @ f
+            dq[k:] += delta
+            mu = self._coords.T @ w
+            # the corrections below tol of the step's increment: one more evaluation for
+            # the forces there (the residual of a stiff beam stalls at its axial round-off)
+            final, last = nb.converged(delta, dq, last)
+        self._mu, self._f_last = mu, f
+        self._age += 1
+        self._count(it - 1)
+        self._pending = (dq, f_int, f_ext, Rb, coupling.copy())
+        if R:
+            fr.set_solution(length, v_star, f)
+        F_alpha = (1.0 - af) * nd.bevel.force + af * F_n
+        c_tip = np.zeros(len(T))
+        np.add.at(c_tip, self._inv_tip, self._tip_load(F_alpha))
+        c_f, f_T = _loads_on_T(self._inv_f, y, y_full, f, len(T), self._ge)
+        con_T = b.U @ w
+        if tip is not None:
+            con_T = con_T + g_e @ mu_e
+        self.tip_multipliers = mu_e if tip is not None else np.zeros(0)
+        self.mu = mu
+        self.con_T, self.con_dofs = con_T, T
+        self.tissue_load, self.tissue_load_dofs = f_T + c_tip + con_T, T  # all of them (fixed dofs too)
+        self.columns.apply(self._sel, c_f + con_T + c_tip * self._moves, du)
+        own = self._own
+        return LocalLoads(self._loc, (f_T + c_tip)[own], con_T[own])
+
+    def _build(self, A: np.ndarray, vc: np.ndarray, vf: np.ndarray) -> None:
+        """The beam's block at this iterate: its step matrix A (band) factorized, its
+        compliance on the rows (values ``vc``, ``vf``) and the local problem's matrices."""
+        el = self.needle.elements
+        k = el.dpn
+        n_free = el.ndof - k
+        lu = el.band.factor(A, k)
+        Yc = np.zeros((n_free, self._m))
+        _dense(self._dofs_c, vc, k, Yc)
+        Yt = Yc @ self._coords.T  # Ỹ, (n_free, k)
+        Yf = np.zeros((n_free, self._R))
+        _dense(self._dofs_f, vf, k, Yf)
+        Z = el.band.solve(lu, Yt)
+        Zf = el.band.solve(lu, Yf)
+        self._beam_parts = (lu, vc, vf, self._dofs_c, self._dofs_f, Yt, Yf, Z, Zf)
+        self._S_b, self._G_b, self._W_b = Yt.T @ Z, Yf.T @ Z, Yf.T @ Zf
+        self._chol = scipy.linalg.cho_factor(self._basis.S + self._S_b, check_finite=False)
+        self.builds += 1
+        self._age = 0
+        self._local_matrices(None)
+
+    def _local_matrices(self, moved: np.ndarray | None) -> None:
+        """S'^{-1} G'^T and W (without c_1) of the kept beam block and this step's tissue
+        rows: all regions (None), or only the rows and columns of ``moved``."""
+        G = self._G_t + self._G_b
+        chol = self._chol
+        if moved is None:
+            self._SG = potrs(chol[0], G.T, lower=chol[1])[0] if self._R else np.zeros((self._basis.rank, 0))
+            W = self._W0 + self._W_b - G @ self._SG
+            self._W = 0.5 * (W + W.T)
+            return
+        if not moved.size:
+            return
+        self._SG[:, moved] = potrs(chol[0], G[moved].T, lower=chol[1])[0]
+        rows = self._W0[moved] + self._W_b[moved] - G[moved] @ self._SG
+        self._W[moved] = rows
+        self._W[:, moved] = rows.T
+        # the block of the moved regions itself, symmetric
+        block = rows[:, moved]
+        self._W[np.ix_(moved, moved)] = 0.5 * (block + block.T)
+
+    def _count(self, it: int) -> None:
+        self.iterations = it
+        self.iterations_total += it
+        self.iterations_max = max(self.iterations_max, it)
+        self.steps += 1
+
+    def commit(self) -> None:
+        """After the step: the beam's state at t_{n+1} and the stage's force at the α level."""
+        if self._pending is None:
+            return
+        dq, f_int, f_ext, Rb, coupling = self._pending
+        k = self.needle.elements.dpn
+        self.stage_force = -(Rb[:k] + coupling[:k])
+        self.needle.beam.accept(dq, f_int, f_ext)
+        bevel = self.needle.bevel.force  # of the last evaluation: at the accepted state
+        self._bevel_n = bevel.copy() if bevel.size else np.zeros(self.needle.dim)
+        self._pending = None
+
+    def advance(self) -> None:
+        """A step with the needle out of the tissue while the tissue rests: the beam alone."""
+        self._alone()
+        self.commit()
+
+    def _alone(self) -> None:
+        """The beam's step with no tissue on it, kept for :meth:`commit`."""
+        nb = self.needle.beam
+        dq = nb.trial(self.needle.loads)
+        self._pending = (dq, *nb.last, nb.residual.copy(), np.zeros(nb.beam.ndof))
+        self.tissue_load, self.tissue_load_dofs = np.zeros(0), np.zeros(0, dtype=np.int64)
+        self._count(nb.iterations)
+
+    def max_residual(self) -> float:
+        """max |n⊥·(x_C - x_b(s))| of the shaft points at the state, m (0 without points)."""
+        if not self._m:
+            return 0.0
+        nd = self.needle
+        nb = nd.beam
+        _, x_b, _, _ = nd.stations(nb.state.q, self._s_pts[self._rows_of], nb.state.t)  # absolute: the distance
+        g = (self.shaft.val * self.state.u[self._ci]).sum(axis=1) + self._GX
+        return float(np.abs(g - np.einsum("md,md->m", self.shaft.row_normals, x_b)).max())
+
+    def on_matrix_changed(self) -> None:
+        self.columns.invalidate()
+        self.refresh()
+
+    def snapshot(self) -> tuple:
+        return super().snapshot(), self._pending, self._mu.copy(), self._f_last.copy(), self._bevel_n.copy()
+
+    def restore(self, snap: tuple) -> None:
+        base, self._pending, mu, f, bevel_n = snap
+        super().restore(base)
+        self._mu, self._f_last, self._bevel_n = mu.copy(), f.copy(), bevel_n.copy()

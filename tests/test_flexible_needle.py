@@ -1,0 +1,191 @@
+"""The flexible needle in the tissue through the LCM: symmetry, the rigid limit, the scene's
+columns (needle.model = 'beam')."""
+import numpy as np
+import pytest
+
+from flexible import insertion, run
+
+from needle_dolfinx.scene.schema import SCENES_DIR as SCENES
+
+#: The symmetry runs' depth, m (6 mm on the crossed block: 350 steps each).
+DEPTH = 6e-3
+
+
+@pytest.fixture(scope="module")
+def symmetric_runs():
+    """A cone, a 20° bevel and the same bevel turned by 180°, straight down the midline of
+    the mirror-symmetric crossed block."""
+    out = {}
+    for key, kw in (("cone", dict(bevel_deg=90.0)), ("bevel", dict(azimuth_deg=0.0)),
+                    ("turned", dict(azimuth_deg=180.0))):
+        sim = insertion(DEPTH, **kw)
+        out[key] = run(sim, every=10)
+        out[key]["width"] = 0.04
+    return out
+
+
+@pytest.mark.slow
+def test_cone_goes_straight_in(symmetric_runs):
+    """A symmetric tip on the block's axis of symmetry: no lateral deflection (<= 1e-9 m)."""
+    r = symmetric_runs["cone"]
+    assert np.abs(r["deflection"]).max() <= 1e-9
+    assert np.abs(r["tip"][:, 0] - r["width"] / 2).max() <= 1e-9
+    assert np.abs(r["angle"]).max() <= 1e-9
+    # the tip went in: the stage's depth and the tip's
+    assert r["depth"][-1] == pytest.approx(DEPTH, abs=1e-12)
+
+
+@pytest.mark.slow
+def test_bevel_turned_180_degrees_mirrors_the_path(symmetric_runs):
+    """Azimuth 180° is the mirror image x -> W - x of azimuth 0 on the symmetric block
+    (to 1e-9 m), and the bevel does deflect the tip (a path that is not its own mirror)."""
+    a, b = symmetric_runs["bevel"], symmetric_runs["turned"]
+    W = a["width"]
+    assert np.abs(a["tip"][:, 0] - (W - b["tip"][:, 0])).max() <= 1e-9
+    assert np.abs(a["tip"][:, 1] - b["tip"][:, 1]).max() <= 1e-9
+    assert np.abs(a["deflection"] + b["deflection"]).max() <= 1e-9
+    # the angles to the coupled Newton's tolerance (1e-10 of a step's increment): measured
+    # 1.5e-7 rad against 2e-3 rad
+    assert np.abs(a["angle"] + b["angle"]).max() <= 1e-3 * np.abs(a["angle"]).max()
+    assert np.abs(a["deflection"]).max() > 1e-6  # a path that is not its own mirror
+    # the deflection is the tip's offset along +x (n turned by +90°) from the midline
+    assert np.abs(a["tip"][:, 0] - W / 2 - a["deflection"]).max() <= 1e-12
+
+
+@pytest.fixture(scope="module")
+def flexible_folder(tmp_path_factory):
+    """scenes/flexible.toml shortened to 4 mm of insertion on a coarser mesh, run into a
+    results folder."""
+    from needle_dolfinx import scene as sc
+    from needle_dolfinx.simulation import runner
+    s = sc.load(SCENES / "flexible.toml", overrides=["motion.t_insert=0.5", "motion.t_hold=0.1",
+                                                     "time.t_end=0.6", "mesh.h=0.006", "output.interval=0.2",
+                                                     "output.figures=false"])
+    out = tmp_path_factory.mktemp("flexible")
+    info = runner.run(s, out)
+    assert info.status == "completed", info.error
+    return out, s
+
+
+@pytest.mark.slow
+def test_flexible_scene_columns_and_needle_file(flexible_folder):
+    """The beam's columns against the centerline written beside them: tip_x, tip_y the last
+    node, tip_deflection its offset from the stage's straight line along +x (the vertical
+    needle's n turned by +90°), tip_angle the last segment's angle; needle.xdmf one polyline
+    per snapshot time; the coupled Newton's iterations in run.json."""
+    import csv
+    import json
+    import xml.etree.ElementTree as ET
+    out, s = flexible_folder
+    rows = list(csv.DictReader((out / "timeseries.csv").open()))
+    assert list(rows[0])[-4:] == ["tip_x", "tip_y", "tip_deflection", "tip_angle"]
+    snap = np.load(out / "snapshots.npz")
+    lines, times = snap["needle"], snap["times"]
+    assert lines.shape[1:] == (s.needle.elements + 1, 2)
+    by_t = {round(float(r["t"]), 9): r for r in rows}
+    x_c, top = s.mesh.x_contact, s.mesh.height
+    checked = 0
+    for t, line in zip(times, lines):
+        r = by_t[round(float(t), 9)]
+        tip = line[-1]
+        assert float(r["tip_x"]) == pytest.approx(tip[0], abs=1e-11)  # 10 digits in the CSV
+        assert float(r["tip_y"]) == pytest.approx(tip[1], abs=1e-11)
+        assert float(r["tip_deflection"]) == pytest.approx(tip[0] - x_c, abs=1e-11)
+        # the base on the stage's line: x = x_c, y = top - depth + L
+        assert line[0] == pytest.approx([x_c, top - float(r["tip_depth"]) + s.needle.length], abs=1e-11)
+        seg = line[-1] - line[-2]  # the chord of the last element, off the tangent by O(κ h)
+        assert float(r["tip_angle"]) == pytest.approx(np.arctan2(seg[0], -seg[1]), abs=2e-4)
+        checked += 1
+    assert checked >= 3
+    assert float(rows[-1]["tip_deflection"]) > 0.0  # bevel_azimuth_deg = 0: towards +x
+    grids = ET.parse(out / "needle.xdmf").getroot().find("Domain/Grid")
+    got = [float(g.find("Time").get("Value")) for g in grids]
+    assert got == sorted(set(float(t) for t in times))
+    pts = np.array(grids[-1].find("Geometry/DataItem").text.split(), float).reshape(-1, 3)
+    assert np.abs(pts[:, :2] - lines[-1]).max() <= 1e-15 and not pts[:, 2].any()
+    info = json.loads((out / "run.json").read_text())
+    c = info["coupling"]
+    assert c["steps"] == info["steps"]  # one coupled solve a step (the beam alone while the tissue rests)
+    assert 1 <= c["iterations_max"] <= 30 and c["iterations_total"] >= c["steps"]
+
+
+def test_rigid_scene_has_no_beam_columns_and_no_coupling_record(tmp_path):
+    """needle.model = 'rigid' (the default): the paper's columns only, run.json without
+    'coupling' (the reference CSVs of tests/test_reference_results.py are its bytes)."""
+    import json
+
+    from mpi4py import MPI
+
+    from needle_dolfinx import scene as sc
+    from needle_dolfinx.output.folder import ResultsFolder, RunInfo
+    from needle_dolfinx.simulation.observables import COLUMNS, COLUMNS_3D, columns
+    assert columns(2) == COLUMNS and columns(3) == COLUMNS_3D
+    assert columns(2, True) == COLUMNS + ("tip_x", "tip_y", "tip_deflection", "tip_angle")
+    assert columns(3, True) == COLUMNS_3D + ("tip_x", "tip_y", "tip_z", "tip_deflection", "tip_angle")
+    folder = ResultsFolder(tmp_path / "r", sc.defaults(), MPI.COMM_WORLD)
+    folder.write_info(RunInfo(scene="paper"))
+    assert "coupling" not in json.loads((tmp_path / "r" / "run.json").read_text())
+    folder.write_info(RunInfo(scene="flexible", coupling={"iterations_total": 7}))
+    assert json.loads((tmp_path / "r" / "run.json").read_text())["coupling"] == {"iterations_total": 7}
+    folder.release()
+
+
+#: The trend runs' depth, m (10 mm on the crossed block: 550 steps each).
+TREND_DEPTH = 10e-3
+
+
+@pytest.fixture(scope="module")
+def trend_runs():
+    """The 20° bevel's tip deflection at 10 mm: the nitinol wire, its EI x 4, and the tissue
+    twice as stiff with a cutting force twice as large (a tip force from the tissue's
+    elasticity: the wedge the bevel pushes aside takes a force ∝ E)."""
+    cases = {"base": {}, "stiff needle": dict(EI_scale=4.0), "stiff tissue": dict(E=4e4, c=4e3, cutting=0.1)}
+    return {k: run(insertion(TREND_DEPTH, **kw), every=50) for k, kw in cases.items()}
+
+
+@pytest.mark.slow
+def test_bevel_deflection_falls_as_EI_rises_and_rises_as_the_tissue_stiffens(trend_runs):
+    """The trends of the mechanics-based models (docs/design.md, "Flexible needle": the
+    steady arc κ = F/(EI β), β = (k/4EI)^{1/4}, so κ ∝ EI^{-3/4} at a fixed force and
+    ∝ k^{3/4} with F ∝ k): EI x 4 deflects the tip less, the stiffer tissue with its
+    larger cutting force more, by more than 20 % and 10 %; measured 0.61 and 1.24 of the
+    base's 33 µm (the closed form of the steady arc: 0.35 and 1.68; the path has not
+    settled at 10 mm)."""
+    base = trend_runs["base"]["deflection"][-1]
+    assert base > 1e-5
+    assert trend_runs["stiff needle"]["deflection"][-1] < 0.8 * base
+    assert trend_runs["stiff tissue"]["deflection"][-1] > 1.1 * base
+
+
+@pytest.mark.slow
+def test_momentum_balance_of_the_needle_each_step():
+    """The needle's momentum at the α level, each step of a 20° bevel's insertion (4 mm):
+    the tissue's force on it (minus the sum of the loads the LCM put on the tissue, per
+    component) + the stage's (the base's reaction, ``stage_force``, and the guide sleeve's,
+    the external loads less the bevel's) = Σ M a_α (the beam's consistent mass times the
+    α-level accelerations), within 1e-8 of the largest of these forces over the run
+    (measured 1.7e-11 N of 0.06 N)."""
+    sim = insertion(4e-3)
+    nd, loc = sim.needle, sim.lcm.local
+    nb, dim = nd.beam, 2
+    am, af = sim.scheme.alpha_m, sim.scheme.alpha_f
+    M = nb._M  # the consistent mass (csr)
+    worst, scale = 0.0, 0.0
+    checked = 0
+    for _ in range(sim.n_steps):
+        a_n, f_ext_n, bevel_n = nb.state.a.copy(), nb.state.f_ext.copy(), nd.bevel.force.copy()
+        sim.step()
+        if not loc.tissue_load.size:
+            continue
+        comp = loc.tissue_load_dofs % dim
+        tissue = -np.array([loc.tissue_load[comp == c].sum() for c in range(dim)])
+        f_ext = (1 - af) * nb.state.f_ext + af * f_ext_n
+        F_bevel = (1 - af) * nd.bevel.force + af * (bevel_n if bevel_n.size else 0.0)
+        ext = f_ext.reshape(-1, 3)[:, :dim].sum(axis=0) - F_bevel  # the guide's
+        inertia = (M @ ((1 - am) * nb.state.a + am * a_n)).reshape(-1, 3)[:, :dim].sum(axis=0)
+        stage = loc.stage_force[:dim]
+        scale = max(scale, np.abs(tissue).max(), np.abs(ext).max(), np.abs(stage).max(), np.abs(inertia).max())
+        worst = max(worst, np.abs(tissue + ext + stage - inertia).max())
+        checked += 1
+    assert checked > 100 and scale > 0.05  # the cutting force's 50 mN at least
+    assert worst <= 1e-8 * scale, (worst, scale)
