@@ -44,6 +44,9 @@ class SceneModel:
         allow_code: the scene may name Python code (its tissue.model), imported by every
             validation of a run's scene; None: as the scene was validated
             (:attr:`needle_dolfinx.scene.Scene.allow_code`).
+        reuse: keep the mesh, the integrator and the band of a run for the next one in
+            this process (:class:`~needle_dolfinx.simulation.engine.Engine`); False: every
+            run builds its simulation anew (the same forces; for measurements).
 
     Raises:
         SceneError: the scene (with its own values, the motion replaced) does not validate,
@@ -55,7 +58,8 @@ class SceneModel:
     """
 
     def __init__(self, scene: Mapping, times, displacement, *, force: str = DEFAULT_FORCE,
-                 coarse: bool = False, coarsen: float = 2.0, allow_code: bool | None = None) -> None:
+                 coarse: bool = False, coarsen: float = 2.0, allow_code: bool | None = None,
+                 reuse: bool = True) -> None:
         if force not in FORCES:
             raise ValueError(f"force {force!r}: must be one of {', '.join(FORCES)}")
         t = np.asarray(times, dtype=float)
@@ -69,6 +73,8 @@ class SceneModel:
         self.times, self.displacement = t, d
         self.windows = sample_windows(t)
         self.force, self.coarse, self.coarsen = force, bool(coarse), float(coarsen)
+        self.reuse = bool(reuse)
+        self._engine = None  # made in the process that runs (not pickled)
         base = self.run_scene({})  # every scene check now, before any simulation
         try:
             sc.check_resources(base)
@@ -163,6 +169,20 @@ class SceneModel:
                     f"try without --quick")
         return message
 
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_engine"] = None  # the structures stay in the process that built them
+        return state
+
+    @property
+    def engine(self):
+        """The :class:`~needle_dolfinx.simulation.engine.Engine` of this process's runs
+        (None with ``reuse=False``)."""
+        if self._engine is None and self.reuse:
+            from needle_dolfinx.simulation.engine import Engine
+            self._engine = Engine()
+        return self._engine
+
     def series(self, params: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The whole simulated curve: step times (s, from the first sample, t = 0 included),
         the displacement (m) and the force (N).
@@ -170,10 +190,12 @@ class SceneModel:
         Raises:
             SceneError: the parameters make a bad scene; DivergenceError: the run diverged.
         """
+        from mpi4py import MPI
         from needle_dolfinx.simulation import Simulation
         s = self.run_scene(params)
         depth0 = s.needle.depth0
-        sim = Simulation.from_scene(s)  # the recording's motion, as checked
+        # one process a run: a fit's runs go to processes of their own (or an MPI pool's)
+        sim = Simulation.from_scene(s, comm=MPI.COMM_SELF, engine=self.engine)  # the recording's motion
         n = np.asarray(sim.needle.n, float)
         ts, ds, fs = [0.0], [0.0], [0.0]  # the tissue at rest, the tip at the first sample's depth
         column = self.force

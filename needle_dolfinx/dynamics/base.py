@@ -4,6 +4,7 @@ More in docs/design.md, "Module notes", `needle_dolfinx.dynamics.base`.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
@@ -17,7 +18,7 @@ from dolfinx import fem
 from needle_dolfinx import compat
 from needle_dolfinx.numerics import kernels
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
-from needle_dolfinx.numerics.solvers import CholeskyHalves, factorized_solver
+from needle_dolfinx.numerics.solvers import CholeskyHalves, factorized_solver, is_direct
 
 compat.silence_jit()  # the JIT's INFO lines are noise to whoever builds an integrator
 
@@ -119,19 +120,100 @@ class Dynamics:
         own = self.fixed_blocks[self.fixed_blocks < imap.size_local]
         #: owned fixed dofs, by direction (all x, then all y): the bottom reaction sums them
         self._fixed_dofs = np.concatenate([self.bs * own + k for k in range(self.bs)])
+        self.halves: CholeskyHalves | None = None
+        self.factorizations = 0
+        #: operators of the one-off solves, factorized once and kept: key -> (form, A, ksp)
+        self._operators: dict[str, tuple[fem.FormMetaClass, PETSc.Mat, PETSc.KSP]] = {}
+        #: the UFL forms of the tissue as compiled, by name (:meth:`reset` compares with them)
+        self._ufl: dict[str, ufl.Form | None] = {}
+        Dynamics._rest(self)
+
+    def _rest(self) -> None:
+        """The state of a new integrator: at rest at t = 0, no loads or LCM attached. The
+        constructor and :meth:`reset` both set it here (a subclass extends it), so that a
+        reset integrator starts as a new one."""
+        for fn in (self.u, self.v, self.a, self.du):
+            fn.x.array[:] = 0.0
         self.f = np.zeros(self.u.x.array.size)
         self.f_con = np.zeros(self.n_owned)
         self.loads: list[LoadHook] = []
         self.lcm: LCMHook | None = None
-        self.halves: CholeskyHalves | None = None
         self.t = 0.0
         self.steps = 0
-        self.factorizations = 0
         self.energy = {"kinetic": 0.0, "strain": 0.0, "dissipated": 0.0, "external_work": 0.0}
         self.reaction = np.zeros(self.bs)
         self.history: list[float] = []
-        #: operators of the one-off solves, factorized once and kept: key -> (form, A, ksp)
-        self._operators: dict[str, tuple[fem.FormMetaClass, PETSc.Mat, PETSc.KSP]] = {}
+        self.release_operators()
+
+    # -- the same forms at other values -------------------------------------------------
+    def _tissue_forms(self, tissue) -> dict[str, ufl.Form | None]:
+        """The UFL forms this integrator compiles, made of ``tissue`` on this integrator's
+        arguments, state Functions and scheme constants (the constructor's :attr:`_ufl`)."""
+        raise NotImplementedError
+
+    def _revalue(self) -> None:
+        """Re-assemble the matrices at the forms' current values and refactorize them."""
+        raise NotImplementedError
+
+    def reset(self, tissue) -> bool:
+        """Go back to rest at t = 0 with ``tissue``'s values, keeping the compiled forms,
+        the matrices' layout and the factorization's ordering (refactorized): a fit's next
+        run at other parameter values, as a new integrator would run it.
+
+        ``tissue`` is a new tissue form of this one's class whose forms, made on this
+        integrator's arguments, have the same structure (equal UFL signatures: the same
+        expressions, literals and elements, only the values of their constants and
+        coefficients differ). Those values are copied into the forms compiled here (an
+        internal variable's Function of a new form is zero: it resets this one's), the
+        dataclass fields into the tissue held here; then the state of :meth:`_rest`, the
+        matrices re-assembled and factorized.
+
+        Args:
+            tissue: the tissue form with the new values (not attached to an integrator).
+
+        Returns:
+            True when done; False, with nothing changed, when the forms differ in
+            structure, the tissue is not a dataclass of this one's class, or the solver is
+            iterative (its warm start and setup are not a new one's): build anew then.
+        """
+        if (type(tissue) is not type(self.tissue) or not dataclasses.is_dataclass(tissue)
+                or not is_direct(self.ksp)):
+            return False
+        new = self._tissue_forms(tissue)
+        if new.keys() != self._ufl.keys():
+            return False
+        constants: list = []
+        functions: list = []
+        for name, old in self._ufl.items():
+            form = new[name]
+            if old is None or form is None:
+                if old is not form:
+                    return False
+                continue
+            pairs = _value_pairs(old, form)
+            if pairs is None:
+                return False
+            constants += pairs[0]
+            functions += pairs[1]
+        for f in dataclasses.fields(tissue):
+            value = getattr(tissue, f.name)
+            if not isinstance(value, ufl.core.expr.Expr):  # a field's values came with the forms
+                setattr(self.tissue, f.name, value)
+        for mine, theirs in constants:
+            mine.value = theirs.value
+        for mine, theirs in functions:
+            if mine is not theirs:
+                mine.x.array[:] = theirs.x.array
+        self._rest()
+        self._revalue()
+        return True
+
+    def _factorized_again(self, A: PETSc.Mat, ksp: PETSc.KSP, form, bcs=()) -> None:
+        """A re-assembled from ``form`` (its layout kept) and its factorization redone with
+        the ordering it had."""
+        compat.assemble_matrix_into(A, form, bcs=bcs, diagonal=1.0)
+        ksp.setOperators(A)
+        ksp.setUp()
 
     # -- what a subclass implements ---------------------------------------------------
     def step(self) -> None:
@@ -339,3 +421,20 @@ class Dynamics:
             if linear or converged is None or converged(self.history[-1], ref, delta.x.array, xa):
                 return r
         raise NewtonError(f"{what}: no convergence in {max_it} iterations; residuals {self.history}")
+
+
+def _value_pairs(old: ufl.Form, new: ufl.Form) -> tuple[list, list] | None:
+    """The (compiled, new) pairs of constants and coefficients of two forms of one
+    structure, in UFL's numbering (the order the signature numbers them in); None when
+    the signatures or the coefficients' elements differ."""
+    if old.signature() != new.signature():
+        return None
+    ck, nk = old.constants(), new.constants()
+    cf, nf = old.coefficients(), new.coefficients()
+    if len(ck) != len(nk) or len(cf) != len(nf):
+        return None
+    if any(a.ufl_shape != b.ufl_shape for a, b in zip(ck, nk)):
+        return None
+    if any(a.ufl_element() != b.ufl_element() or a.x.array.shape != b.x.array.shape for a, b in zip(cf, nf)):
+        return None
+    return list(zip(ck, nk)), list(zip(cf, nf))

@@ -53,46 +53,34 @@ class TissueDynamics(Dynamics):
         dx = dx or ufl.dx(domain=msh)
         # the forms first, before any collective call: a form that raises on one rank then
         # leaves the others in a collective that holds them (the runner's agreement)
-        p, w = ufl.TrialFunction(V), ufl.TestFunction(V)
-        ufl_forms = {"M": tissue.mass(p, w, dx), "C": tissue.damping(p, w, dx), "K": tissue.stiffness(p, w, dx)}
+        self._args = (ufl.TrialFunction(V), ufl.TestFunction(V), dx)
+        ufl_forms = self._tissue_forms(tissue)
         super().__init__(V, tissue, fixed_facets, scheme, dx)
         self.forms = ufl_forms
+        self._ufl = dict(ufl_forms)
         self.fused = fused
 
         # Unconstrained matrices, for the products; the effective one carries the bcs.
-        self.M, self.C, self.K = (compat.assemble_matrix(fem.form(self.forms[k])) for k in "MCK")
+        self._compiled = {k: fem.form(self.forms[k]) for k in "MCK"}
+        self.M, self.C, self.K = (compat.assemble_matrix(self._compiled[k]) for k in "MCK")
         cm, cc, ck = scheme.matrix_coefficients
         S = compat.ScalarType
         a_eff = (fem.Constant(msh, S(cm)) * self.forms["M"] + fem.Constant(msh, S(cc)) * self.forms["C"]
                  + fem.Constant(msh, S(ck)) * self.forms["K"])
-        self.A = compat.assemble_matrix(fem.form(a_eff), bcs=self.bcs, diagonal=1.0)
+        self._a_eff = fem.form(a_eff)
+        self.A = compat.assemble_matrix(self._a_eff, bcs=self.bcs, diagonal=1.0)
         coords = V.tabulate_dof_coordinates()[:V.dofmap.index_map.size_local, :self.bs]
         self.ksp = factorized_solver(self.A, solver, coords=coords)
-        self.factorizations = 1
-        #: the halves of the factorization (serial PETSc Cholesky), or None
-        self.halves = cholesky_halves(self.ksp)
 
         self._b = self.A.createVecRight()
-        # Carried products and the increment's: rows Mv, Ma, Cv, Ca, Ku | M Δu, C Δu, K Δu
-        # of one array, updated in place (each entry depends on its own column only).
-        self._S = np.zeros((8, self.n_owned))
-        self._prod = {k: SparseProduct(X, bs=self.bs) for k, X in (("M", self.M), ("K", self.K), ("C", self.C))}
+        self._none = np.zeros(0)
+        self._y = self.A.createVecRight()  # the forward half F b, with halves
+        self._y_arr, self._b_arr = self._y.array, self._b.array  # views, made once
         # rows M a, C v, K u of the carried products on the fixed dofs, weighted at t_{n+1}:
         # the reaction is stamped t_{n+1}, so it comes from the state there (the α-level
         # residual lags it by α_f Δt; nothing in the step needs that one)
         self._w_new = np.ones(3)
         self._w_old = np.zeros(3)
-        self._none = np.zeros(0)
-        self._f_idx = np.zeros(0, dtype=np.int64)  # where the local forces went into f
-        self._c_ratio = self._proportional_damping(forms.damping_ratio(tissue))
-        self._y = self.A.createVecRight()  # the forward half F b, with halves
-        self._y_arr, self._b_arr = self._y.array, self._b.array  # views, made once
-        # The product that the solve gives (K if C = κ K, else C), on the free rows; its
-        # fixed rows (the bottom reaction needs them) by a product of those rows only.
-        self._given = None
-        if is_direct(self.ksp) and self.comm.size == 1:
-            name = "K" if self._c_ratio is not None else "C"
-            self._given = (name, RowProduct(self.K if name == "K" else self.C, self._fixed_dofs))
 
         # Coefficients of x_M, x_C in (v_n, a_n) and of the updates in (Δu, v_n, a_n):
         # the formulas are linear, so evaluating them on unit inputs gives them.
@@ -105,7 +93,45 @@ class TissueDynamics(Dynamics):
         (uv, ua), (vv, va), (av, aa) = self._ucoef
         self._c_newmark = np.array([uv, ua, vv, va, av, aa, scheme.dt * (1.0 - scheme.gamma),
                                     scheme.dt * scheme.gamma])
+        self._values()
+        self._rest()
+
+    def _tissue_forms(self, tissue) -> dict:
+        p, w, dx = self._args
+        return {"M": tissue.mass(p, w, dx), "C": tissue.damping(p, w, dx), "K": tissue.stiffness(p, w, dx)}
+
+    def _values(self) -> None:
+        """What the matrices' values give: the halves of the factorization, the products,
+        whether C = κ K, the product the solve gives."""
+        self.factorizations = 1
+        #: the halves of the factorization (serial PETSc Cholesky), or None
+        self.halves = cholesky_halves(self.ksp)
+        self._prod = {k: SparseProduct(X, bs=self.bs) for k, X in (("M", self.M), ("K", self.K), ("C", self.C))}
+        self._c_ratio = self._proportional_damping(forms.damping_ratio(self.tissue))
+        # The product that the solve gives (K if C = κ K, else C), on the free rows; its
+        # fixed rows (the bottom reaction needs them) by a product of those rows only.
+        self._given = None
+        if is_direct(self.ksp) and self.comm.size == 1:
+            name = "K" if self._c_ratio is not None else "C"
+            self._given = (name, RowProduct(self.K if name == "K" else self.C, self._fixed_dofs))
+
+    def _revalue(self) -> None:
+        for k, X in zip("MCK", (self.M, self.C, self.K)):
+            compat.assemble_matrix_into(X, self._compiled[k])
+        self._factorized_again(self.A, self.ksp, self._a_eff, self.bcs)
+        self._values()
+
+    def _rest(self) -> None:
+        super()._rest()
+        self._b_arr[:] = 0.0
+        self._y_arr[:] = 0.0
+        # Carried products and the increment's: rows Mv, Ma, Cv, Ca, Ku | M Δu, C Δu, K Δu
+        # of one array, updated in place (each entry depends on its own column only).
+        self._S = np.zeros((8, self.n_owned))
+        self._f_idx = np.zeros(0, dtype=np.int64)  # where the local forces went into f
         self._con_idx = np.zeros(0, dtype=np.int64)
+        self._loads = None
+        self._on_fixed = self._none
         #: Wall time per part of :meth:`step`, s: right-hand side (loads included), the
         #: factorized solve, the local system (constraints, implicit friction), updates.
         self.timings = {"rhs": 0.0, "solve": 0.0, "local": 0.0, "update": 0.0}

@@ -120,7 +120,6 @@ class NonlinearDynamics(Dynamics):
             kind = solver or default_kind(self.comm)
             solver = {"petsc-cholesky": "petsc-lu", "mumps-cholesky": "mumps"}.get(kind, kind)
         self._solver_kind = solver
-        forms.attach(tissue, V)
 
         imap = V.dofmap.index_map
         self._delta = fem.Function(V, name="delta")
@@ -141,22 +140,24 @@ class NonlinearDynamics(Dynamics):
 
         # Forms: residual R(Δu; w) at the α level, its Jacobian, the mass and the energy.
         w, p = ufl.TestFunction(V), ufl.TrialFunction(V)
+        self._args = (p, w)
         self.kin = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "step")
-        F = tissue.mass(self.kin.a_alpha, w, self.dx) + forms.internal_force(tissue, self.kin, w, self.dx)
-        self._F = fem.form(F)
-        self._J = fem.form(ufl.derivative(F, self.du, p))
         # The internal force of the current state (after a step: u, v and the internal
         # variables at t_{n+1}), for the bottom reaction at the time it is stamped with.
-        kin_state = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "state")
-        self._F_state = fem.form(forms.internal_force(tissue, kin_state, w, self.dx))
-        e = forms.stored_energy(tissue, self.u, self.dx)
+        self._kin_state = forms.StepKinematics(msh, self.u, self.v, self.a, self.du, scheme, "state")
+        self._ufl = self._tissue_forms(tissue)
+        F = self._ufl["F"]
+        self._F = fem.form(F)
+        self._J = fem.form(ufl.derivative(F, self.du, p))
+        self._F_state = fem.form(self._ufl["F_state"])
+        e = self._ufl["U"]
         self._U = fem.form(e) if e is not None else None
-        self._static: tuple[forms.StepKinematics, fem.FormMetaClass, fem.FormMetaClass] | None = None
 
         self.A = compat.assemble_matrix(self._J, bcs=self.bcs, diagonal=1.0)
-        m_form = tissue.mass(p, w, self.dx)
-        if len(m_form.arguments()) == 2:
-            self.M = compat.assemble_matrix(fem.form(m_form))
+        m_form = self._ufl["M"]
+        self._M_form = fem.form(m_form) if m_form is not None else None
+        if self._M_form is not None:
+            self.M = compat.assemble_matrix(self._M_form)
         else:  # ρ = 0 (quasi-static): UFL folds the form to zero, which cannot be assembled
             self.M = self.A.duplicate()
             self.M.zeroEntries()
@@ -170,13 +171,42 @@ class NonlinearDynamics(Dynamics):
         # reach its ghost dofs; the matrix's vectors hold the owned ones only)
         self._r = compat.create_vector(self._F)
         self._tmp = self.A.createVecRight()
+        self._rest()
 
+    def _tissue_forms(self, tissue) -> dict:
+        forms.attach(tissue, self.V)
+        p, w = self._args
+        m_form = tissue.mass(p, w, self.dx)
+        return {"F": tissue.mass(self.kin.a_alpha, w, self.dx) + forms.internal_force(tissue, self.kin, w, self.dx),
+                "F_state": forms.internal_force(tissue, self._kin_state, w, self.dx),
+                "U": forms.stored_energy(tissue, self.u, self.dx),
+                "M": m_form if len(m_form.arguments()) == 2 else None}
+
+    def _rest(self) -> None:
+        super()._rest()
+        for fn in (self._delta, self._tmpf):  # scratch, overwritten before use; zero as a new one's
+            fn.x.array[:] = 0.0
+        for vec in (self._b, self._tmp):
+            vec.set(0.0)
+        with self._r.localForm() as loc:
+            loc.set(0.0)
+        #: the static forms, compiled on first use (a new tissue's constants: made anew)
+        self._static: tuple[forms.StepKinematics, fem.FormMetaClass, fem.FormMetaClass] | None = None
         self.residual = np.zeros(self.n_owned)  # unconstrained residual (support forces on fixed rows)
         self.inertia_alpha = np.zeros(self.n_owned)
         self.newton_iterations = 0  # total over the run
         self.fallbacks = 0  # steps that took their best iterate (see NewtonOptions.lcm_rtol)
-        self.history: list[float] = []  # residual norms of the last step (or static solve)
+        self.history = []  # residual norms of the last step (or static solve)
+        self._converged_flag = False
         self._U_value = self._stored()
+
+    def _revalue(self) -> None:
+        self._factorized_again(self.A, self.ksp, self._J, self.bcs)
+        self.factorizations = 1
+        if self._M_form is not None:
+            compat.assemble_matrix_into(self.M, self._M_form)
+        if self._J0 is not None:
+            compat.assemble_matrix_into(self._J0, self._J)
 
     # -- helpers ----------------------------------------------------------------------
     def _norm(self, r: np.ndarray) -> float:

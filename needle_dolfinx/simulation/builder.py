@@ -20,6 +20,7 @@ from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissu
 from needle_dolfinx.lcm.method import LocalConstraintMethod
 from needle_dolfinx.logs import log
 from needle_dolfinx.scene.motion_table import scene_table_motion
+from needle_dolfinx.simulation.engine import Engine
 from needle_dolfinx.scene.schema import Scene
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.physics import registry
@@ -27,7 +28,7 @@ from needle_dolfinx.physics.friction import make_law
 from needle_dolfinx.physics.layered import (Layers, LayeredFrictionLaw, LayeredKelvinVoigt, cell_layers,
                                             layer_friction_params, layered_parameters)
 
-__all__ = ["simulation_parts", "block_geometry", "box_geometry", "build_mesh", "build_tissue", "build_dynamics",
+__all__ = ["simulation_parts", "block_geometry", "box_geometry", "travel", "build_mesh", "build_tissue", "build_dynamics",
            "friction_law", "build_friction_law", "motion_phases", "scene_motion",
            "layers_of", "needle_band", "interface_points"]
 
@@ -65,18 +66,30 @@ def scene_motion(scene) -> Motion:
     return PhasedMotion(motion_phases(scene["motion"]), scene.needle.depth0)
 
 
-def block_geometry(scene, max_depth: float | None = None) -> BlockGeometry:
+def block_geometry(scene, motion: Motion | None = None) -> BlockGeometry:
     """The block, its contact point and the refined needle path of a scene.
 
     Args:
         scene: the scene.
-        max_depth: the deepest tip depth of the motion, m; None: the scene's phases.
+        motion: the motion that replaces the scene's phases (a table), or None: the
+            refined path is 1.2 times the needle's travel (:func:`travel`).
     """
-    ms, mo = scene.mesh, scene.motion
-    path = 1.2 * (mo.speed * mo.t_insert if max_depth is None else max(max_depth, ms.h))
+    ms = scene.mesh
     return BlockGeometry(width=ms.width, height=ms.height, x_contact=ms.x_contact,
                          h=ms.h, h_path=ms.h_path, theta_deg=scene.needle.angle_deg,
-                         path_depth=path, points=interface_points(scene))
+                         path_depth=1.2 * travel(scene, motion), points=interface_points(scene))
+
+
+def travel(scene, motion: Motion | None = None) -> float:
+    """How far the needle travels into the block, m: motion.speed × motion.t_insert of the
+    scene's phases; for a motion object its deepest depth less its starting depth when that
+    is above the surface (so that a table of the phases' corners meshes the same block as
+    the phases, and the mesh does not move with ``needle.depth0`` of a tip starting above
+    the surface), at least one element."""
+    ms, mo = scene.mesh, scene.motion
+    if motion is None:
+        return mo.speed * mo.t_insert
+    return max(float(motion.max_depth) - min(float(motion.depth(0.0)), 0.0), ms.h)
 
 
 def interface_points(scene) -> tuple:
@@ -94,22 +107,15 @@ def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry:
 
     Args:
         scene: the scene.
-        motion: the motion that replaces the scene's phases (a table), or None. The refined
-            path is 1.2 times the travel from the start: motion.speed × motion.t_insert of
-            the scene for its phases; for a motion object its deepest depth less its
-            starting depth when that is above the surface, so that a table of the phases'
-            corners meshes the same box as the phases.
+        motion: the motion that replaces the scene's phases (a table), or None: the
+            refined path is 1.2 times the needle's travel (:func:`travel`).
     """
-    ms, mo = scene.mesh, scene.motion
+    ms = scene.mesh
     layers = layers_of(scene)
-    if motion is None:
-        travel = mo.speed * mo.t_insert
-    else:
-        travel = max(float(motion.max_depth) - min(float(motion.depth(0.0)), 0.0), ms.h)
     return BoxGeometry(width=ms.width, depth=ms.depth, height=ms.height,
                        x_contact=ms.x_contact, y_contact=ms.y_contact, h=ms.h,
                        h_path=ms.h_path, theta_deg=scene.needle.tilt_deg, phi_deg=scene.needle.azimuth_deg,
-                       path_depth=1.2 * travel,
+                       path_depth=1.2 * travel(scene, motion),
                        depths=tuple(layers.depths) if layers is not None else (),
                        points=tuple(k for k, f in enumerate((scene.get("layers", {}).get("puncture_force")
                                                              or [])[1:]) if f > 0))
@@ -210,7 +216,7 @@ def add_needle_forces(scene, lcm: LocalConstraintMethod, surface_y: float) -> No
         lcm.add_cutting([float(f) for f in forces], [float(d) for d in depths])
 
 
-def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -> dict:
+def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None, engine: Engine | None = None) -> dict:
     """The arguments of :class:`needle_dolfinx.simulation.Simulation` for a validated scene.
 
     Args:
@@ -219,6 +225,9 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
         comm: the communicator.
         motion: a motion that replaces the scene's own (its phases or table); None: the
             motion the scene was validated with (``checked_motion``), else its own.
+        engine: keeps the mesh, the integrator and the band for the next call, and gives
+            back those of the last one where this scene changes only values
+            (:class:`~needle_dolfinx.simulation.engine.Engine`); None: all built anew.
 
     Returns:
         ``dyn, needle, lcm`` (finalized), ``t_end, rest_tol, probe_block, comm,
@@ -232,25 +241,32 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
         motion = scene.checked_motion
     scene = sc.from_dict(scene, motion=motion)
     motion = scene.checked_motion
-    compat.silence_jit()
-    for c in compat.release_stale_jit():
-        log.warning(f"the JIT module {c.name}, claimed over {compat.STALE_JIT_S / 60:.0f} min ago and "
-                    f"never built, marked failed (it compiles afresh)")
+    if engine is None or not any(built for built, _ in engine.counts.values()):
+        compat.silence_jit()
+        for c in compat.release_stale_jit():
+            log.warning(f"the JIT module {c.name}, claimed over {compat.STALE_JIT_S / 60:.0f} min ago and "
+                        f"never built, marked failed (it compiles afresh)")
+    keep = engine if engine is not None else Engine()
     ms, tm, sv = scene.mesh, scene.time, scene.solver
     dim = ms.dim
     if motion is None and scene.motion.table:
         motion = scene_motion(scene)
-    geom: BlockGeometry | BoxGeometry
-    if dim == 2:
-        geom = block_geometry(scene, None if motion is None else motion.max_depth)
-    else:
-        geom = box_geometry(scene, motion)
-    tissue_mesh = build_mesh(scene, geom, comm)
-    V = compat.vector_space(tissue_mesh.mesh, ms.degree)
+    geom: BlockGeometry | BoxGeometry = block_geometry(scene, motion) if dim == 2 else box_geometry(scene, motion)
+    layers = layers_of(scene)
+    mesh_key = (dim, geom, None if layers is None else tuple(layers.depths), ms.degree, comm)
+
+    def mesh_and_space():
+        tm_ = build_mesh(scene, geom, comm)
+        return tm_, compat.vector_space(tm_.mesh, ms.degree)
+    tissue_mesh, V = keep.structure("mesh", mesh_key, mesh_and_space)
     tissue = build_tissue(scene, tissue_mesh)
     scheme = GeneralizedAlpha(tm.rho_inf, tm.dt)
-    dyn = build_dynamics(V, tissue, tissue_mesh.facet_tags.find(TAGS["bottom"]), scheme,
-                         solver=None if sv.kind == "auto" else sv.kind)
+    solver = None if sv.kind == "auto" else sv.kind
+    settings = tuple(sorted((k, v) for k, v in scene["tissue"].items() if not isinstance(v, float)))
+    dyn = keep.dynamics((mesh_key, settings, repr(scene.get("layers")) if layers is not None else None,
+                         tm.rho_inf, tm.dt, sv.kind), tissue,
+                        lambda: build_dynamics(V, tissue, tissue_mesh.facet_tags.find(TAGS["bottom"]), scheme,
+                                               solver=solver))
     motion = scene_motion(scene) if motion is None else motion
     if dim == 2:
         needle = Needle(origin=geom.contact_point, angle_deg=scene.needle.angle_deg, radius=scene.needle.radius,
@@ -261,7 +277,9 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None) -
     # in 3D the cells along the path have the size h_path: a band of 4 h would hold most
     # of a coarse box
     h_band = ms.h if dim == 2 or ms.h_path == 0.0 else ms.h_path
-    band = needle_band(V, needle, h_band, ms.height, scene.lcm.band_width)
+    band_key = (mesh_key, tuple(needle.origin), tuple(needle.n), needle.max_depth, h_band, ms.height,
+                scene.lcm.band_width)
+    band = keep.structure("band", band_key, lambda: needle_band(V, needle, h_band, ms.height, scene.lcm.band_width))
     chain = RegionChain.for_needle(band, needle)
     lcm = LocalConstraintMethod(dyn, band, chain, needle)
     law = build_friction_law(scene, friction_law(scene["friction"]), tissue_mesh, chain, friction_law,

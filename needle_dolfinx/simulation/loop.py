@@ -66,7 +66,7 @@ class Simulation:
         self.needle_work = 0.0
 
     @classmethod
-    def from_scene(cls, scene, comm=MPI.COMM_WORLD, motion=None) -> "Simulation":
+    def from_scene(cls, scene, comm=MPI.COMM_WORLD, motion=None, engine=None) -> "Simulation":
         """The simulation of a validated scene (:func:`needle_dolfinx.scene.load`), its
         objects built by :func:`needle_dolfinx.simulation.builder.simulation_parts`.
 
@@ -76,8 +76,11 @@ class Simulation:
             motion: a :class:`~needle_dolfinx.geometry.needle.Motion` that replaces the
                 scene's own (e.g. a measured displacement as a ``TableMotion``); None: the
                 scene's phases or ``motion.table``.
+            engine: an :class:`~needle_dolfinx.simulation.engine.Engine` whose structures
+                of the last simulation it made are reused where only values changed (a
+                fit's runs); None: everything built anew.
         """
-        return cls(**simulation_parts(scene, comm, motion=motion))
+        return cls(**simulation_parts(scene, comm, motion=motion, engine=engine))
 
     # the LCM's parts, by name
     band = property(lambda self: self.lcm.band)
