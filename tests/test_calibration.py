@@ -628,3 +628,29 @@ def test_the_jacobian_check_names_a_parameter_the_model_is_rough_in(recording):
     assert len(lines) == 1 and lines[0].startswith("contact.k:") and "\n" not in lines[0], rough.warnings
     data = rough.as_dict()
     assert data["warnings"] == rough.warnings and set(data["jacobian_check"]) == set(KEYS4)
+
+
+class SleepingLinear(LinearCurve):
+    """The linear model, each run taking at least ``pause`` s."""
+
+    def __init__(self, t, pause):
+        super().__init__(t)
+        self.pause = pause
+
+    def simulate(self, p):
+        import time
+        time.sleep(self.pause)
+        return super().simulate(p)
+
+
+def test_timing_counts_every_run_and_its_wall_time():
+    t, y = _linear_data()[:2]
+    pause = 0.02
+    res = fit(SleepingLinear(t, pause), t, y, parse_params("lin.a,lin.b", {"lin": {"a": 1.0, "b": 1.0}}),
+              jobs=1, smoothing=())
+    tm = res.as_dict()["timing"]
+    assert tm["pool"] == {"kind": "serial", "size": 1}
+    assert tm["n_runs"] == res.n_simulations > 5
+    assert pause <= tm["run_wall_s"]["median"] <= tm["run_wall_s"]["max"]
+    assert tm["runs_per_minute"] == pytest.approx(60 * res.n_simulations / res.wall_s)
+    assert tm["runs_per_minute"] <= 60 / pause  # no more runs a minute than the pause allows

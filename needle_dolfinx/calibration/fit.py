@@ -14,6 +14,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from needle_dolfinx.calibration.forward import ForwardModel, ForwardRuns, WorkersLost
+from needle_dolfinx.calibration.pools import Pool
 from needle_dolfinx.calibration.parameters import FitParameter
 from needle_dolfinx.calibration.sampling import window_means
 from needle_dolfinx.calibration.statistics import covariance, goodness, information_criteria
@@ -56,6 +57,8 @@ class FitResult:
             ``check_jacobian``); small for a model smooth at that scale.
         warnings: one line each: what makes the result less trustworthy (a rough model,
             a parameter on a bound, a rank-deficient Jacobian).
+        timing: the pool (kind, size), the runs' wall time (median, max) and the runs
+            a minute (:meth:`~needle_dolfinx.calibration.pools.Pool.info`).
     """
 
     parameters: list[FitParameter]
@@ -85,6 +88,7 @@ class FitResult:
     failures: list = field(default_factory=list)
     jacobian_check: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+    timing: dict = field(default_factory=dict)
 
     @property
     def keys(self) -> list[str]:
@@ -113,7 +117,7 @@ class FitResult:
             "residual_lag1_autocorrelation": num(self.lag1),
             "optimizer": self.optimizer, "failures": self.failures,
             "jacobian_check": {k: num(v) for k, v in self.jacobian_check.items()},
-            "warnings": self.warnings,
+            "warnings": self.warnings, "timing": self.timing,
         }
 
 
@@ -210,6 +214,7 @@ class _Setting:
     opts: FitOptions
     tracker: "_Tracker"
     t0: float
+    pool: Pool | None = None
 
 
 class _Tracker:
@@ -371,7 +376,7 @@ def _search(model, z0: np.ndarray, st: _Setting):
         the runs, the force at the solution, the stages' summaries, the Jacobian check).
     """
     o, measured, tracker = st.opts, st.measured, st.tracker
-    runs = ForwardRuns(model, measured.size, o.jobs, o.context)
+    runs = ForwardRuns(model, measured.size, pool=st.pool, name="search")
     scale = float(np.max(np.abs(measured))) or 1.0
     prob = _Problem(runs, st.parameters, st.t, measured, o.diff_step, penalty=10.0 * scale, central=o.central,
                     tracker=tracker, offer="search")
@@ -436,8 +441,8 @@ def _space_mapping(model, coarse, z_c: np.ndarray, st: _Setting):
     """
     o, parameters, t, measured, tracker = st.opts, st.parameters, st.t, st.measured, st.tracker
     widths, iterations = st.widths[-1:], int(o.mapping)
-    fine = ForwardRuns(model, measured.size, o.jobs, o.context)
-    extract = ForwardRuns(coarse, measured.size, o.jobs, o.context)
+    fine = ForwardRuns(model, measured.size, pool=st.pool, name="final")
+    extract = ForwardRuns(coarse, measured.size, pool=st.pool, name="search")
     zlo = np.array([p.z_bounds()[0] for p in parameters])
     zhi = np.array([p.z_bounds()[1] for p in parameters])
     history: list[dict] = []
@@ -551,13 +556,19 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
                   tracker=_Tracker(measured, progress), t0=time.perf_counter())
     z0 = np.array([p.to_z(p.start) for p in parameters])
     searcher = coarse if coarse is not None else model
+    models = {"search": searcher} if coarse is None else {"search": coarse, "final": model}
+    pool = Pool(models, o.jobs, o.context)
+    st.pool = pool
     try:
-        return _fit(model, coarse, searcher, z0, st)
+        with pool:
+            res = _fit(model, coarse, searcher, z0, st)
     except KeyboardInterrupt as e:
-        return _stopped(f"interrupted by {getattr(e, 'signal_name', None) or 'SIGINT'}", "interrupted", st,
-                        searcher, model)
+        res = _stopped(f"interrupted by {getattr(e, 'signal_name', None) or 'SIGINT'}", "interrupted", st,
+                       searcher, model)
     except WorkersLost as e:
-        return _stopped(str(e), "failed", st, searcher, model)
+        res = _stopped(str(e), "failed", st, searcher, model)
+    res.timing = pool.info(res.wall_s)
+    return res
 
 
 def _resolution(searcher, model) -> dict:

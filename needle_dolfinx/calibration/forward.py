@@ -7,19 +7,14 @@ recording's motion table) and the cheap analytic models of the tests are alike t
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from typing import Mapping, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
+from needle_dolfinx.calibration.pools import Pool, WorkersLost
+
 __all__ = ["ForwardModel", "ForwardRuns", "WorkersLost", "default_jobs", "capped_jobs"]
-
-
-class WorkersLost(RuntimeError):
-    """A forward-run process died (killed, out of memory): the fit ends with its best point."""
 
 
 @runtime_checkable
@@ -77,92 +72,50 @@ def capped_jobs(jobs: int | None, model) -> tuple[int, str | None]:
                   f"({free / 2 ** 30:.3g} GiB at about {each / 2 ** 20:.0f} MiB a run)")
 
 
-_WORKER_MODEL = None
-
-
-def _init_worker(model) -> None:
-    # The model is sent once per worker, not with every run.
-    global _WORKER_MODEL
-    _WORKER_MODEL = model
-    from needle_dolfinx.signals import worker_init
-    worker_init()  # stops are the fit's; a worker dies with it
-
-
-def _checked(model, params: Mapping[str, float], n: int):
-    """(force, None) of a run, or (None, one-line reason) when it failed."""
-    try:
-        f = np.asarray(model.simulate(params), dtype=float)
-    except Exception as e:  # any failure of a forward run is counted, not raised
-        msg = str(e).splitlines()[0] if str(e) else ""
-        return None, f"{type(e).__name__}: {msg}"
-    if f.shape != (n,):
-        return None, f"simulate returned shape {f.shape}, expected ({n},)"
-    if not np.all(np.isfinite(f)):
-        return None, "simulate returned a non-finite force"
-    return f, None
-
-
-def _worker_run(args):
-    params, n = args
-    return _checked(_WORKER_MODEL, params, n)
-
-
 class ForwardRuns:
-    """Forward runs of one model, serial (``jobs=1``) or in a pool of ``jobs`` processes.
+    """Forward runs of one model, counted, on a :class:`~needle_dolfinx.calibration.pools.Pool`.
 
-    Use as a context manager (the pool is shut down on exit). Every run is counted, and
-    the failed ones with their reason; ``n_rounds`` counts the batches of at most ``jobs``
-    runs, so that with equal runs the wall time is ``n_rounds`` × one run.
+    Use as a context manager when it owns its pool (the pool is shut down on exit). Every
+    run is counted, and the failed ones with their reason, and timed (``run_times``, s,
+    each as long as the run took in its process); ``n_rounds`` counts the batches of at
+    most the pool's size, so that with equal runs the wall time is ``n_rounds`` × one run.
 
     Args:
-        model: the forward model (picklable when ``jobs > 1``).
+        model: the forward model (picklable for a pool of workers).
         n: the number of samples it returns.
-        jobs: processes; None: the core count. 1 runs in this process.
-        context: the multiprocessing start method for the pool. ``spawn`` (default) starts
-            clean interpreters, which is what a process holding MPI or PETSc state needs.
+        jobs: processes of its own pool; None: the core count. 1 runs in this process.
+        context: the multiprocessing start method of its own pool (``spawn``).
+        pool: a pool shared with other models (``model`` is its model ``name``); None: a
+            pool of its own, started at the first run.
+        name: the model's name in ``pool``.
     """
 
     def __init__(self, model: ForwardModel, n: int, jobs: int | None = None,
-                 context: str = "spawn"):
+                 context: str = "spawn", *, pool: Pool | None = None, name: str = "model"):
         self.model = model
         self.n = int(n)
-        self.jobs = default_jobs() if jobs is None else int(jobs)
-        if self.jobs < 1:
-            raise ValueError(f"jobs = {jobs!r}: must be >= 1")
-        self.context = context
+        self._own = pool is None
+        self.pool = Pool({name: model}, jobs, context) if pool is None else pool
+        self.name = name
+        self.jobs = self.pool.size
         self.n_runs = 0
         self.n_rounds = 0  # batches of at most `jobs` concurrent runs: the wall time in runs
         self.n_failed = 0
         self.failures: list[str] = []
-        self._pool: ProcessPoolExecutor | None = None
+        self.run_times: list[float] = []
 
     def __enter__(self) -> "ForwardRuns":
         return self
 
     def __exit__(self, exc_type, *exc) -> None:
         # leaving on an error (Ctrl-C, a timeout) must not wait for runs still going
-        self.close(kill=exc_type is not None)
+        if self._own:
+            self.pool.close(kill=exc_type is not None)
 
     def close(self, kill: bool = False) -> None:
-        """Shut the pool down (if one was started); ``kill``: terminate its processes first."""
-        if self._pool is not None:
-            if kill:
-                for proc in list(getattr(self._pool, "_processes", {}).values()):
-                    proc.terminate()
-            self._pool.shutdown(wait=not kill, cancel_futures=True)
-            self._pool = None
-
-    def _get_pool(self) -> ProcessPoolExecutor:
-        if self._pool is None:
-            # jobs processes share the cores: threaded BLAS/OpenMP inside each would
-            # oversubscribe them (spawned workers read these when they start; a user's
-            # own setting is kept)
-            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-                os.environ.setdefault(var, "1")
-            ctx = multiprocessing.get_context(self.context)
-            self._pool = ProcessPoolExecutor(max_workers=self.jobs, mp_context=ctx,
-                                             initializer=_init_worker, initargs=(self.model,))
-        return self._pool
+        """Shut its own pool down (a shared pool is its owner's); ``kill``: terminate first."""
+        if self._own:
+            self.pool.close(kill=kill)
 
     def run(self, points: Sequence[Mapping[str, float]]) -> list[np.ndarray | None]:
         """Run the model at each point; a failed run gives None.
@@ -172,21 +125,17 @@ class ForwardRuns:
 
         Returns:
             One force array (or None) per point, in order.
+
+        Raises:
+            WorkersLost: a worker process died.
         """
         points = [dict(p) for p in points]
-        if self.jobs == 1:
-            out = [_checked(self.model, p, self.n) for p in points]
-        else:
-            try:
-                out = list(self._get_pool().map(_worker_run, [(p, self.n) for p in points]))
-            except BrokenProcessPool:
-                self.close()
-                raise WorkersLost("a forward-run process died (killed, out of memory, or a script "
-                                  "without `if __name__ == '__main__':` run with jobs > 1)") from None
+        out = self.pool.run(self.name, points, self.n)
         self.n_runs += len(points)
         self.n_rounds += -(-len(points) // self.jobs)
         result = []
-        for f, why in out:
+        for f, why, seconds in out:
+            self.run_times.append(float(seconds))
             if f is None:
                 self.n_failed += 1
                 if len(self.failures) < 20:
