@@ -30,7 +30,8 @@ SHORT_2D = ["mesh.h=0.008", "mesh.h_path=0.001", "time.dt=0.02", "needle.depth0=
             "time.t_end=3.0", "puncture.force=0.08"]
 #: The same in a 3D box, coarser and shorter.
 SHORT_3D = ["mesh.dim=3", "mesh.h=0.015", "mesh.h_path=0.004", "mesh.width=0.05", "mesh.depth=0.045",
-            "mesh.height=0.04", "mesh.x_contact=0.027", "mesh.y_contact=0.021", "time.dt=0.04", "needle.depth0=-0.001", "motion.t_insert=2.0",
+            "mesh.height=0.04", "mesh.x_contact=0.027", "mesh.y_contact=0.021", "time.dt=0.04",
+            "needle.depth0=-0.001", "motion.t_insert=2.0",
             "motion.t_hold=0.4", "motion.t_retract=0.8", "motion.t_rest=0.0", "time.t_end=3.2",
             "puncture.force=0.05"]
 ZENER = ["tissue.model=zener", "tissue.E=15e3", "tissue.E1=10e3", "tissue.tau=0.5"]

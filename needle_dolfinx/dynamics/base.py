@@ -176,8 +176,9 @@ class Dynamics:
             structure, the tissue is not a dataclass of this one's class, or the solver is
             iterative (its warm start and setup are not a new one's): build anew then.
         """
+        ksp = getattr(self, "ksp", None)  # the step's solver (a subclass's)
         if (type(tissue) is not type(self.tissue) or not dataclasses.is_dataclass(tissue)
-                or not is_direct(self.ksp)):
+                or ksp is None or not is_direct(ksp)):
             return False
         new = self._tissue_forms(tissue)
         if new.keys() != self._ufl.keys():

@@ -1,9 +1,9 @@
 """The registry of tissue forms, and the scene checks of tissue.model and [layers].
 
-A scene names a registered form (``kelvin-voigt``, ``zener``, ``neo-hookean``, or any name
-added with :func:`register`) or, only with the user's consent (``allow_code``), a class in
-a file of its own: a scene is data, and one that names code runs it. Imports no DOLFINx at
-load time, so scene validation stays light. More in docs/design.md, "Module notes".
+A scene names a registered form (``kelvin-voigt``, ``zener``, ``neo-hookean``, ``ogden``,
+``veronda-westmann``, or any name added with :func:`register`) or, only with the user's
+consent (``allow_code``), a class in a file of its own: a scene is data, and one that names
+code runs it. Imports no DOLFINx at load time. More in docs/design.md, "Module notes".
 """
 from __future__ import annotations
 
@@ -21,8 +21,16 @@ MODELS: dict[str, str | type] = {
     "kelvin-voigt": "needle_dolfinx.physics.tissue:KelvinVoigt",
     "zener": "needle_dolfinx.physics.zener:Zener",
     "neo-hookean": "needle_dolfinx.physics.neo_hookean:NeoHookean",
+    "ogden": "needle_dolfinx.physics.hyperelastic:Ogden",
+    "veronda-westmann": "needle_dolfinx.physics.hyperelastic:VerondaWestmann",
 }
 
+#: Models that only support plane strain in planar 2D (no plane stress).
+PLANE_STRAIN_ONLY = ("neo-hookean", "ogden", "veronda-westmann")
+#: Models with a Prony series (tissue.prony_g, tissue.prony_tau).
+PRONY = ("ogden", "veronda-westmann")
+#: The most Prony terms a scene may give.
+MAX_PRONY = 3
 #: The classes of 'module:Class' / 'file.py:Class' specs imported with the user's consent
 #: in this process (see :func:`model_class`), by spec.
 TRUSTED: dict[str, type] = {}
@@ -31,8 +39,6 @@ TRUSTED: dict[str, type] = {}
 CODE_REFUSED = ("names Python code, which a scene runs only when trusted: pass --allow-code "
                 "(in Python allow_code=True, or register the class with needle_dolfinx.register_model)")
 
-#: Models that only support plane strain.
-PLANE_STRAIN_ONLY = ("neo-hookean",)
 #: Registered forms whose internal variables are per cell (DG0): exact for P1 only.
 P1_ONLY = ("zener",)
 
@@ -192,6 +198,27 @@ LAYER_CHECKS = {
 }
 
 
+def prony_errors(t: Mapping, name: str) -> list[str]:
+    """Problems of tissue.prony_g/prony_tau/ogden_alpha (one line each; empty if none)."""
+    errors = []
+    g, tau = t.get("prony_g", []), t.get("prony_tau", [])
+    if len(g) != len(tau):
+        errors.append(f"tissue.prony_g has {len(g)} values and tissue.prony_tau {len(tau)}: one "
+                      f"relaxation time per term")
+    if len(g) > MAX_PRONY or len(tau) > MAX_PRONY:
+        errors.append(f"tissue.prony_g/prony_tau: at most {MAX_PRONY} terms, got {max(len(g), len(tau))}")
+    if any(not 0 <= x <= 1e3 for x in g):
+        errors.append(f"tissue.prony_g = {list(g)!r}: every value must be in [0, 1e3]")
+    if any(not 1e-6 <= x <= 1e6 for x in tau):
+        errors.append(f"tissue.prony_tau = {list(tau)!r}: every value must be in [1e-6, 1e6] s")
+    if g and name not in PRONY and name in MODELS:
+        errors.append(f"tissue.prony_g: tissue.model = {name!r} has no Prony series; use one of "
+                      f"{', '.join(PRONY)}")
+    if abs(t.get("ogden_alpha", 6.0)) < 0.1:
+        errors.append(f"tissue.ogden_alpha = {t['ogden_alpha']!r}: must be in [-50, 50] with |α| >= 0.1")
+    return errors
+
+
 #: The thinnest layer, in units of mesh.h: the block's mesh must conform to every
 #: interface, so a thinner layer is cut into slivers of aspect ratio above 20 (gmsh meshes
 #: them, but the stiffness loses digits for nothing the mesh can resolve).
@@ -270,6 +297,7 @@ def scene_errors(scene: Mapping, code: str = "refuse") -> list[str]:
     name = t.get("model", "kelvin-voigt")
     if name in PLANE_STRAIN_ONLY and t.get("plane") != "strain":
         errors.append(f"tissue.plane = {t.get('plane')!r}: tissue.model = {name!r} supports 'strain' only")
+    errors += prony_errors(t, name)
     degree = scene.get("mesh", {}).get("degree", 1)
     if name in P1_ONLY and degree != 1:
         errors.append(f"mesh.degree = {degree!r}: tissue.model = {name!r} keeps its viscous strain per "

@@ -28,7 +28,8 @@ from needle_dolfinx.physics.friction import make_law
 from needle_dolfinx.physics.layered import (Layers, LayeredFrictionLaw, LayeredKelvinVoigt, cell_layers,
                                             layer_friction_params, layered_parameters)
 
-__all__ = ["simulation_parts", "block_geometry", "box_geometry", "travel", "build_mesh", "build_tissue", "build_dynamics",
+__all__ = ["simulation_parts", "block_geometry", "box_geometry", "travel", "build_mesh", "build_tissue",
+           "build_dynamics",
            "friction_law", "build_friction_law", "motion_phases", "scene_motion",
            "layers_of", "needle_band", "interface_points"]
 
@@ -135,6 +136,8 @@ def build_mesh(scene, geom: BlockGeometry | BoxGeometry, comm):
 def build_tissue(scene, tissue_mesh):
     """The scene's tissue form, with DG0 fields for the layered parameters."""
     params = {k: v for k, v in scene["tissue"].items() if k != "model"}
+    if scene["mesh"].get("dim") == "axisymmetric":  # the forms' third 2D hypothesis
+        params["plane"] = "axisymmetric"
     name = scene["tissue"].get("model", "kelvin-voigt")
     cls = registry.model_class(name, allow_code=isinstance(scene, Scene) and scene.allow_code)
     layers = layers_of(scene)
