@@ -313,12 +313,20 @@ def _input_errors():
 
 def _serial_only(command: str) -> str | None:
     """fit and compare run in one process (their forward runs in ``--jobs`` processes of
-    their own): under a launcher of several ranks every rank refuses alike (exit 2)."""
+    their own, or the workers of an mpi4py.futures pool): under a launcher of several
+    ranks without that pool every rank refuses alike (exit 2)."""
+    if command == "fit":
+        from needle_dolfinx.calibration.pools import mpi_pool_workers
+        if mpi_pool_workers() > 0:  # rank 0 of `python -m mpi4py.futures`: the others are its workers
+            from needle_dolfinx.calibration.pools import petsc_on_self
+            petsc_on_self()
+            return None
     for var in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE"):
         n = os.environ.get(var, "")
         if n.isdigit() and int(n) > 1:
             return (f"{command} runs in one process (its forward runs use --jobs processes); run it "
-                    f"without mpirun ({var}={n})")
+                    f"without mpirun ({var}={n})" + (", or as `mpirun -n N python -m mpi4py.futures -m "
+                                                     "needle_dolfinx fit ...`" if command == "fit" else ""))
     return None
 
 

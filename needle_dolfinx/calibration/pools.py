@@ -14,7 +14,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["KINDS", "Pool", "WorkersLost", "mpi_pool_workers", "checked_run"]
+__all__ = ["KINDS", "Pool", "WorkersLost", "mpi_pool_workers", "petsc_on_self", "checked_run"]
 
 #: The pool kinds: ``serial`` (this process), ``processes`` (spawned workers on this
 #: machine), ``mpi`` (the workers of an mpi4py.futures pool, one MPI rank each).
@@ -39,6 +39,17 @@ def mpi_pool_workers() -> int:
         return 0
     from mpi4py import MPI
     return MPI.COMM_WORLD.Get_size() - 1
+
+
+def petsc_on_self() -> None:
+    """PETSc's world made this process alone (before PETSc is first imported): a rank of
+    an mpi4py.futures pool runs its own serial simulations, and PETSc's initialization on
+    MPI_COMM_WORLD, collective, would wait for ranks busy elsewhere."""
+    if "petsc4py.PETSc" in sys.modules:
+        return
+    import petsc4py
+    from mpi4py import MPI
+    petsc4py.init(comm=MPI.COMM_SELF)
 
 
 def checked_run(model, params: Mapping[str, float], n: int):
@@ -71,6 +82,23 @@ def _init_worker(models) -> None:
 def _worker_run(task):
     name, params, n = task
     return checked_run(_WORKER_MODELS[name], params, n)
+
+
+#: An MPI worker's models: the pool's token -> its models (the latest pool's only).
+_MPI_MODELS: dict = {}
+
+
+def _mpi_run(task):
+    # An mpi4py.futures shared pool runs the initializer of its first executor only: the
+    # models come with every task (pickled once by the pool) and are unpickled once a
+    # worker, so that their engines last as long as the pool.
+    token, blob, name, params, n = task
+    if token not in _MPI_MODELS:
+        import pickle  # the signals are mpirun's: it forwards them to every rank
+        petsc_on_self()
+        _MPI_MODELS.clear()
+        _MPI_MODELS[token] = pickle.loads(blob)
+    return checked_run(_MPI_MODELS[token][name], params, n)
 
 
 class Pool:
@@ -144,8 +172,12 @@ class Pool:
     def _start(self) -> Executor:
         if self._executor is None:
             if self.kind == "mpi":
+                import pickle
+                import uuid
                 from mpi4py.futures import MPIPoolExecutor
-                self._executor = MPIPoolExecutor(initializer=_init_worker, initargs=(self.models,))
+                self._blob = pickle.dumps(self.models)
+                self._token = uuid.uuid4().hex
+                self._executor = MPIPoolExecutor()
             else:
                 # workers share the cores: threaded BLAS/OpenMP inside each would
                 # oversubscribe them (spawned workers read these when they start; a
@@ -173,14 +205,15 @@ class Pool:
             model = self.models[name]
             return [checked_run(model, p, n) for p in points]
         ex = self._start()
-        tasks = [(name, dict(p), n) for p in points]
         try:
-            if self.kind == "mpi" and self.size < mpi_pool_workers():  # at most `size` at once
+            if self.kind == "mpi":
+                tasks = [(self._token, self._blob, name, dict(p), n) for p in points]
+                step = self.size if self.size < mpi_pool_workers() else len(tasks)  # at most `size` at once
                 out: list = []
-                for i in range(0, len(tasks), self.size):
-                    out += list(ex.map(_worker_run, tasks[i:i + self.size]))
+                for i in range(0, len(tasks), max(step, 1)):
+                    out += list(ex.map(_mpi_run, tasks[i:i + step]))
                 return out
-            return list(ex.map(_worker_run, tasks))
+            return list(ex.map(_worker_run, [(name, dict(p), n) for p in points]))
         except BrokenProcessPool:
             self.close()
             raise WorkersLost("a forward-run process died (killed, out of memory, or a script "
