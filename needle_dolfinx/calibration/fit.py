@@ -59,6 +59,12 @@ class FitResult:
             a parameter on a bound, a rank-deficient Jacobian).
         timing: the pool (kind, size), the runs' wall time (median, max) and the runs
             a minute (:meth:`~needle_dolfinx.calibration.pools.Pool.info`).
+        untouched: key -> why the fit could not move it: it never left its start, its
+            Jacobian column is zero, or its event never happened in the model (the
+            model's ``inactive``); each also a warning.
+        restart: the restart of the untouched keys from starts where they act
+            (:func:`fit`): the starts, the first fit's RMSE and which fit is kept; empty
+            when there was none.
     """
 
     parameters: list[FitParameter]
@@ -89,6 +95,8 @@ class FitResult:
     jacobian_check: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
     timing: dict = field(default_factory=dict)
+    untouched: dict = field(default_factory=dict)
+    restart: dict = field(default_factory=dict)
 
     @property
     def keys(self) -> list[str]:
@@ -117,7 +125,8 @@ class FitResult:
             "residual_lag1_autocorrelation": num(self.lag1),
             "optimizer": self.optimizer, "failures": self.failures,
             "jacobian_check": {k: num(v) for k, v in self.jacobian_check.items()},
-            "warnings": self.warnings, "timing": self.timing,
+            "warnings": self.warnings, "timing": self.timing, "untouched": self.untouched,
+            "restart": self.restart,
         }
 
 
@@ -562,6 +571,7 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
     try:
         with pool:
             res = _fit(model, coarse, searcher, z0, st)
+            res = _restarted(res, model, coarse, searcher, st)
     except KeyboardInterrupt as e:
         res = _stopped(f"interrupted by {getattr(e, 'signal_name', None) or 'SIGINT'}", "interrupted", st,
                        searcher, model)
@@ -668,6 +678,12 @@ def _result(st: _Setting, res, prob: _Problem, z: np.ndarray, sim: np.ndarray, c
     at_bounds = [par.key for par, zj, a, b in zip(parameters, z, prob.zlo, prob.zhi)
                  if np.isclose(zj, a, rtol=0, atol=1e-6) or np.isclose(zj, b, rtol=0, atol=1e-6)]
     warnings += [f"{key}: on a bound of the fit; its standard error is unreliable" for key in at_bounds]
+    J = prob.last_jac[2]
+    untouched = {par.key: "its sensitivity (Jacobian column) is zero at the solution"
+                 for j, par in enumerate(parameters) if not np.any(J[:, j])}
+    for j, par in enumerate(parameters):
+        if par.key not in untouched and z[j] == par.to_z(par.start):
+            untouched[par.key] = "its value never left its start"
     if rank < k:
         warnings.append(f"the Jacobian has rank {rank} < {k}: some parameters are not identifiable "
                         f"from this recording (infinite standard errors)")
@@ -684,4 +700,53 @@ def _result(st: _Setting, res, prob: _Problem, z: np.ndarray, sim: np.ndarray, c
                      n_simulations=n_sim, n_failed=n_fail, wall_s=time.perf_counter() - st.t0, status=status,
                      message=msg, resolution=resolution, at_bounds=at_bounds, rank=rank, lag1=g["lag1"],
                      simulated=sim, measured=measured, optimizer=optimizer, failures=failures,
-                     jacobian_check=check, warnings=warnings)
+                     jacobian_check=check, warnings=warnings, untouched=untouched)
+
+
+def _events(model, res: FitResult) -> dict:
+    """The model's keys whose event never happened at the fit (its ``inactive``, if any)."""
+    inactive = getattr(model, "inactive", None)
+    if not callable(inactive):
+        return {}
+    try:
+        return dict(inactive(dict(res.params)))
+    except Exception:  # a failed check run: no verdict, the fit stands
+        return {}
+
+
+def _restarted(res: FitResult, model, coarse, searcher, st: _Setting) -> FitResult:
+    """Name the keys a finished fit left untouched (a warning each, with its reason) and,
+    once, fit again from starts where they act (the model's, e.g. a puncture force below
+    its peak contact force; the other keys at their fitted values); the fit with the
+    smaller sum of squares is returned."""
+    if res.status in ("failed", "interrupted"):
+        return res
+    events = _events(model, res)
+    untouched = {**res.untouched, **{k: why for k, (why, _) in events.items()}}
+    starts = {k: v for k, (_, v) in events.items() if v is not None}
+    res.untouched = untouched
+    res.warnings += [f"{k}: untouched by the fit: {why}" for k, why in untouched.items()]
+    if not starts:
+        return res
+    new = {p.key: float(np.clip(starts[p.key], p.lower, p.upper)) if p.key in starts else res.params[p.key]
+           for p in st.parameters}
+    st.tracker.stage = "restart"
+    z0 = np.array([p.to_z(new[p.key]) for p in st.parameters])
+    again = _fit(model, coarse, searcher, z0, st)
+    info = {"starts": {k: new[k] for k in starts}, "first_rmse_N": res.rmse_N, "first_params": dict(res.params)}
+    runs = res.n_simulations
+    if again.status == "failed" or not again.rmse_N < res.rmse_N:
+        res.restart = {**info, "restart_rmse_N": again.rmse_N, "kept": "first"}
+        res.n_simulations += again.n_simulations
+        res.warnings.append(f"restarted {', '.join(starts)} from {', '.join(f'{v:.4g}' for v in starts.values())}: "
+                            f"no better (RMSE {again.rmse_N:.4g} N against {res.rmse_N:.4g} N), the first fit kept")
+        return res
+    again.n_simulations += runs
+    again.restart = {**info, "restart_rmse_N": again.rmse_N, "kept": "restart"}
+    later = {**again.untouched, **{k: why for k, (why, _) in _events(model, again).items()}}
+    again.untouched = later
+    again.warnings.append(f"{', '.join(untouched)} untouched by the first fit ({'; '.join(untouched.values())}): "
+                          f"restarted {', '.join(starts)} from {', '.join(f'{new[k]:.4g}' for k in starts)}, "
+                          f"RMSE {res.rmse_N:.4g} -> {again.rmse_N:.4g} N")
+    again.warnings += [f"{k}: untouched by the fit after its restart: {why}" for k, why in later.items()]
+    return again

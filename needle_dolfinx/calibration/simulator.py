@@ -75,6 +75,7 @@ class SceneModel:
         self.force, self.coarse, self.coarsen = force, bool(coarse), float(coarsen)
         self.reuse = bool(reuse)
         self._engine = None  # made in the process that runs (not pickled)
+        self.last_events: dict = {}
         base = self.run_scene({})  # every scene check now, before any simulation
         try:
             sc.check_resources(base)
@@ -212,6 +213,8 @@ class SceneModel:
         sim.run(on_step=row)
         t, d, f = np.array(ts), np.array(ds), np.array(fs)
         count = np.array(timing.count)
+        #: the last run's events: its peak contact force (N) and its punctures
+        self.last_events = {"peak_contact_force_N": float(max(timing.contact_force)), "punctures": int(count[-1])}
         if self.force == "needle_force" and count[-1] > 0:
             # the contacts puncture in their order along the path: the j-th is contacts[j]
             tapers = [self.release_taper(s, t, d, (count > j).astype(float)) for j in range(len(timing.thresholds))]
@@ -259,6 +262,37 @@ class SceneModel:
         changed = np.flatnonzero(np.abs(v[n:] - v0) > speed_change * max(abs(v0), 1e-12))
         end = t[n + int(changed[0])] if changed.size else t[-1]
         return float(max(0.0, min(memory * tau, end - t[n + 1])))
+
+    #: The keys whose force acts only once the needle has punctured the surface.
+    EVENT_KEYS = ("puncture.force", "cutting.force")
+
+    def inactive(self, params: Mapping[str, float]) -> dict[str, tuple[str, float | None]]:
+        """The fitted keys whose event never happens in a run at ``params`` (one run here
+        when ``params`` holds a key of :data:`EVENT_KEYS`): a puncture force above the
+        model's peak contact force, a cutting force without a puncture.
+
+        Args:
+            params: the fitted values, key -> SI value.
+
+        Returns:
+            key -> (why, in one line; a start from which it acts, or None): the puncture
+            force 0.8 × the peak contact force. Empty when the needle punctures.
+        """
+        keys = [k for k in params if k in self.EVENT_KEYS]
+        if not keys:
+            return {}
+        self.series(params)
+        if self.last_events["punctures"] > 0:
+            return {}
+        peak = self.last_events["peak_contact_force_N"]
+        out: dict[str, tuple[str, float | None]] = {}
+        for k in keys:
+            if k == "puncture.force":
+                out[k] = (f"the puncture never happened in the model: {k} = {params[k]:.4g} N is above the "
+                          f"model's peak contact force {peak:.4g} N", 0.8 * peak if peak > 0 else None)
+            else:
+                out[k] = ("the cutting force never acts: the needle never punctures in the model", None)
+        return out
 
     def simulate(self, params: Mapping[str, float]) -> np.ndarray:
         """The simulated force as the recording's sensor reads it, N: at each sample, the
