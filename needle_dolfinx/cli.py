@@ -258,7 +258,9 @@ def _add_fit(sub) -> None:
                                    "recording's displacement, on the measured force: fit.json (values, "
                                    "standard errors, correlations, AIC/BIC), fitted.toml, fit.png, "
                                    "fit_timeseries.csv.")
-    p.add_argument("recording", metavar="MEASURED.csv", help="the recording (CSV with a header)")
+    p.add_argument("recording", metavar="MEASURED.csv", nargs="+",
+                   help="the recording (CSV with a header); several: fitted at once with shared parameters "
+                        "(fit.json gives each trial's RMSE)")
     _recording_args(p)
     p.add_argument("--scene", default="puncture.toml", metavar="SCENE.toml",
                    help="the scene whose values are the starts (default: puncture.toml, a blunt needle "

@@ -20,6 +20,7 @@ from needle_dolfinx.calibration.forward import ForwardModel, capped_jobs
 from needle_dolfinx.calibration.fit_files import (COMPARE_FILES, FIT_FILES, ResultsError, write_compare_files,
                                                write_fit_files, write_running_fit)
 from needle_dolfinx.calibration.parameters import parse_params
+from needle_dolfinx.calibration.trials import Trials, end_to_end, per_trial
 from needle_dolfinx import signals
 from needle_dolfinx.output import check_out_dir, claim
 from needle_dolfinx.inputs.recording import (MOTION_NOISE_FACTOR, Recording, Tare, denoised_displacement,
@@ -120,9 +121,9 @@ def prepare(path: str | Path, columns: str, *, tare_mode: str = "force",
 RUNNING_INTERVAL = 2.0
 
 
-def default_out(kind: str, recording: str | Path) -> Path:
-    """``results/<kind>-<recording's name>``."""
-    return Path("results") / f"{kind}-{Path(recording).stem}"
+def default_out(kind: str, recording: str | Path, n: int = 1) -> Path:
+    """``results/<kind>-<recording's name>`` (``-and-<n - 1>`` for ``n`` recordings)."""
+    return Path("results") / (f"{kind}-{Path(recording).stem}" + (f"-and-{n - 1}" if n > 1 else ""))
 
 
 def _series(model, params):
@@ -130,7 +131,24 @@ def _series(model, params):
     return f(params) if callable(f) else None
 
 
-def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
+class _EndToEnd:
+    """Several recordings read and tared, as one :class:`Prepared` (their samples end to end)."""
+
+    def __init__(self, preps: list[Prepared]) -> None:
+        self.preps = preps
+        self.times, self.offsets = end_to_end([p.times for p in preps])
+        self.displacement = np.concatenate([p.displacement for p in preps])
+        self.force = np.concatenate([p.force for p in preps])
+        self.sizes = [p.times.size for p in preps]
+        self.names = [Path(p.recording.path).name for p in preps]
+        self.goodness: dict = {}
+
+    def info(self) -> dict:
+        return {"trials": [{**p.info(), "offset_s": off} for p, off in zip(self.preps, self.offsets)],
+                **({"spread": self.goodness} if self.goodness else {})}
+
+
+def fit_recording(path: str | Path | list, columns: str, scene: Mapping, params: str,
                   factory: ModelFactory, *, out: str | Path | None = None, quick: bool = False,
                   jobs: int | None = None, overwrite: bool = False, tare_mode: str = "force",
                   figure: bool = True, progress: Callable[[dict], None] | None = None,
@@ -139,8 +157,10 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
     """``needle-dolfinx fit``: fit a scene's parameters to a recording and write the folder.
 
     Args:
-        path: the recording (CSV).
-        columns: its column spec.
+        path: the recording (CSV), or several (a list): their trials fitted at once with
+            shared parameters, end to end (:mod:`~needle_dolfinx.calibration.trials`), each
+            tared alone; fit.json's ``recording`` has each trial's RMSE and their spread.
+        columns: its column spec (every recording's).
         scene: the scene (nested dict) whose values are the starts.
         params: the ``--params`` spec.
         factory: builds the forward models (:class:`ModelFactory`).
@@ -166,14 +186,27 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
         ResultsError also when the folder cannot be written at the end (its line holds the
         fitted values).
     """
-    out = Path(out) if out is not None else default_out("fit", path)
+    paths = [path] if isinstance(path, (str, Path)) else list(path)
+    out = Path(out) if out is not None else default_out("fit", paths[0], len(paths))
     check_out_dir(out, overwrite, files=FIT_FILES)  # the cheap checks first
     pars = parse_params(params, scene)
     depth0 = scene.get("needle", {}).get("depth0") if tare_mode == "depth" else None
-    prep = prepare(path, columns, tare_mode=tare_mode, depth0=depth0, motion_tolerance=motion_tolerance)
-    options.setdefault("tare_samples", prep.tare.n_samples)
-    model = factory(scene, prep.times, prep.displacement, coarse=False)  # checks the scene: no run
-    coarse = factory(scene, prep.times, prep.displacement, coarse=True) if quick else None
+    preps = [prepare(p, columns, tare_mode=tare_mode, depth0=depth0, motion_tolerance=motion_tolerance)
+             for p in paths]
+    prep: Prepared | _EndToEnd
+    model: ForwardModel
+    coarse: ForwardModel | None
+    if len(preps) == 1:
+        prep = preps[0]
+        options.setdefault("tare_samples", prep.tare.n_samples)
+        model = factory(scene, prep.times, prep.displacement, coarse=False)  # checks the scene: no run
+        coarse = factory(scene, prep.times, prep.displacement, coarse=True) if quick else None
+    else:  # each trial tared alone: no one offset error to propagate
+        prep = _EndToEnd(preps)
+        options.setdefault("tare_samples", 0)
+        model = Trials([factory(scene, p.times, p.displacement, coarse=False) for p in preps], prep.sizes)
+        coarse = Trials([factory(scene, p.times, p.displacement, coarse=True) for p in preps],
+                        prep.sizes) if quick else None
     jobs, capped = capped_jobs(jobs, model)
     if capped is not None and warn is not None:
         warn(capped)
@@ -182,7 +215,7 @@ def fit_recording(path: str | Path, columns: str, scene: Mapping, params: str,
         return _fit_into(held.path, prep, scene, pars, model, coarse, jobs, figure, progress, options)
 
 
-def _fit_into(folder: Path, prep: Prepared, scene: Mapping, pars, model, coarse, jobs, figure, progress,
+def _fit_into(folder: Path, prep, scene: Mapping, pars, model, coarse, jobs, figure, progress,
               options) -> tuple[FitResult, Path]:
     start = {p.key: p.start for p in pars}
     try:  # the folder's record from the start: ours, and "running" for the watchdog
@@ -203,6 +236,8 @@ def _fit_into(folder: Path, prep: Prepared, scene: Mapping, pars, model, coarse,
                 pass
     res = fit(model, prep.times, prep.force, pars, jobs=jobs, coarse=coarse, progress=running, **options)
     done = res.status not in ("failed", "interrupted")
+    if isinstance(prep, _EndToEnd) and np.all(np.isfinite(res.simulated)):
+        prep.goodness = per_trial(res.measured, res.simulated, prep.sizes, prep.names)
     try:
         write_fit_files(folder, res, prep.times, prep.displacement, recording=prep.info(), scene=scene,
                         series=_series(model, res.params) if figure and done else None,
