@@ -272,6 +272,10 @@ def _add_fit(sub) -> None:
                    help="search on a mesh and time step twice as coarse, finish with one run at the scene's")
     p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="processes for the forward runs (default: the core count)")
+    p.add_argument("--models", metavar="NAME,...",
+                   help="fit each tissue form (kv, zener, neo-hookean, ogden, veronda-westmann; NAME-prony: "
+                        "with one Prony term), each adding its own keys to --params; models.json: AIC, BIC, "
+                        "NRMSE before the puncture, in the hold and the retraction; models.png")
     p.add_argument("--diff-step", type=float, default=1e-3, metavar="H",
                    help="the Jacobian's difference step in the scaled parameters (a relative change for "
                         "moduli and forces; default 1e-3); larger where fit.json's jacobian_check says the "
@@ -356,11 +360,15 @@ def cmd_fit(args) -> int:
     signals.hold_compilations()
     try:
         scene, factory = _calibration(args, args.scene)
-        res, folder = fit_recording(args.recording, args.columns, scene, args.params, factory,
-                                    out=args.out, quick=args.quick, jobs=args.jobs,
-                                    warn=lambda line: _say(f"{PROG}: warning: {line}"),
-                                    overwrite=args.overwrite, tare_mode=args.tare, diff_step=args.diff_step,
-                                    progress=show, motion_tolerance=args.motion_tolerance)
+
+        def fit_one(paths, columns, s, spec, out):
+            return fit_recording(paths, columns, s, spec, factory, out=out, quick=args.quick, jobs=args.jobs,
+                                 warn=lambda line: _say(f"{PROG}: warning: {line}"),
+                                 overwrite=args.overwrite, tare_mode=args.tare, diff_step=args.diff_step,
+                                 progress=show, motion_tolerance=args.motion_tolerance)
+        if args.models:
+            return _fit_models(args, scene, fit_one)
+        res, folder = fit_one(args.recording, args.columns, scene, args.params, args.out)
     except _input_errors() as e:
         return _fail(str(e))
     finally:
@@ -376,6 +384,27 @@ def cmd_fit(args) -> int:
     for w in res.warnings:
         _say(f"{PROG}: warning: {w}")
     return EXIT_OK if res.status != "failed" else EXIT_FAILED
+
+
+def _fit_models(args, scene, fit_one) -> int:
+    """``fit --models``: each model's fit, then the table (best AIC first) on stdout."""
+    from needle_dolfinx.calibration import default_out
+    from needle_dolfinx.calibration.models import fit_models
+    out = args.out or default_out("models", args.recording[0], len(args.recording))
+    rows, folder = fit_models(args.recording, args.columns, scene, args.params, args.models, fit_one, out=out,
+                              overwrite=args.overwrite)
+
+    def g(x):
+        return "-" if x is None or not math.isfinite(x) else f"{x:.4g}"
+    print(f"{'model':<24} {'k':>2} {'RMSE N':>9} {'NRMSE':>7} {'AIC':>10} {'dAIC':>8} {'BIC':>10} "
+          f"{'before':>7} {'hold':>7} {'retract':>7}")
+    for r in rows:
+        ph = r["nrmse_phase"]
+        print(f"{r['model']:<24} {r['k']:>2} {g(r['rmse_N']):>9} {g(r['nrmse']):>7} {g(r['aic']):>10} "
+              f"{g(r['delta_aic']):>8} {g(r['bic']):>10} {g(ph['before_puncture']):>7} {g(ph['hold']):>7} "
+              f"{g(ph['retraction']):>7}")
+    print(f"-> {folder} (models.json, models.png; each model's fit in its folder)")
+    return EXIT_OK if all(r["status"] != "failed" for r in rows) else EXIT_FAILED
 
 
 def _motion_tolerance_error(args) -> str | None:
