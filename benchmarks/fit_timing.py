@@ -24,11 +24,19 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PARAMS", "START", "motion", "main"]
+__all__ = ["PARAMS", "START", "PARAMS7", "START7", "SETS7", "motion", "main"]
 
 PARAMS = "tissue.E,tissue.c,friction.K,puncture.force,cutting.force"
 #: The starts as factors of the truth: 30-40 % off.
 START = {"tissue.E": 1.35, "tissue.c": 0.7, "friction.K": 1.3, "puncture.force": 0.65, "cutting.force": 1.4}
+
+
+#: ``--seven``: the 7 keys of a Zener fit of a real recording (issue 25's goal), from
+#: 30-40 % off (needle.depth0 1 mm off), on the scene with a Zener tissue.
+PARAMS7 = "tissue.E,tissue.E1,tissue.tau,friction.K,puncture.force,cutting.force,needle.depth0=-0.02:0"
+START7 = {"tissue.E": 1.35, "tissue.E1": 0.7, "tissue.tau": 1.3, "friction.K": 1.3, "puncture.force": 0.65,
+          "cutting.force": 1.4, "needle.depth0": 0.9}
+SETS7 = ['tissue.model="zener"', "tissue.E1=15000.0", "tissue.tau=0.5"]
 
 
 def motion(rng: np.random.Generator, n: int = 3000, span: float = 30.0):
@@ -58,11 +66,16 @@ def main(argv=None) -> dict:
     ap.add_argument("--scene", default="puncture.toml")
     ap.add_argument("--out", default="results/fit-timing")
     ap.add_argument("--bench", default=None, help="a bench.json to store the figures in (under 'fit')")
+    ap.add_argument("--seven", action="store_true", help="the 7 Zener keys (PARAMS7) instead of PARAMS")
     args = ap.parse_args(argv)
-    out = Path(args.out + ("-quick" if args.quick else ""))
+    from needle_dolfinx.calibration.pools import mpi_pool_workers, petsc_on_self
+    if mpi_pool_workers():
+        petsc_on_self()
+    params, starts, sets = (PARAMS7, START7, SETS7) if args.seven else (PARAMS, START, [])
+    out = Path(args.out + ("-seven" if args.seven else "") + ("-quick" if args.quick else ""))
     rng = np.random.default_rng(30)
     t, d = motion(rng)
-    truth = sc.load(args.scene)
+    truth = sc.load(args.scene, sets)
     c0, w0 = time.process_time(), time.perf_counter()
     f = simulator.SceneModel(truth, t, d).simulate({})
     one_run = {"wall_s": time.perf_counter() - w0, "cpu_s": time.process_time() - c0}
@@ -73,24 +86,25 @@ def main(argv=None) -> dict:
         fh.write("time,pz,fz\n")
         for i in range(t.size):
             fh.write(f"{t[i] * 1e6:.3f},{d[i] * 1e3:.6f},{-meas[i] * 1e3:.6f}\n")
-    start = sc.load(args.scene, [f"{k}={truth.get_value(k) * s!r}" for k, s in START.items()])
+    start = sc.load(args.scene, sets + [f"{k}={truth.get_value(k) * s!r}" for k, s in starts.items()])
     load0 = os.getloadavg()
     cpu0, wall0 = _cpu(), time.perf_counter()
-    res, folder = fit_recording(rec, "t=time*1e-6,depth=pz*1e-3,force=-fz*1e-3", start, PARAMS,
+    res, folder = fit_recording(rec, "t=time*1e-6,depth=pz*1e-3,force=-fz*1e-3", start, params,
                                 simulator.scene_factory(), out=out, quick=args.quick, jobs=args.jobs,
                                 overwrite=True)
     cpu, wall = _cpu() - cpu0, time.perf_counter() - wall0
-    keys = PARAMS.split(",")
+    keys = [k.split("=")[0] for k in params.split(",")]
     tv = {k: truth.get_value(k) for k in keys}
     info = {"quick": args.quick, "scene": args.scene, "n_samples": int(t.size), "duration_s": 30.0,
-            "n_parameters": len(keys), "params": PARAMS, "truth": tv, "one_fine_run": one_run,
+            "n_parameters": len(keys), "params": params, "truth": tv, "one_fine_run": one_run,
             "status": res.status, "n_simulations": res.n_simulations, "n_failed": res.n_failed,
             "rounds": res.optimizer.get("rounds"), "jobs": res.optimizer.get("jobs"),
             "wall_s": wall, "cpu_s": cpu, "load_before": load0, "load_after": os.getloadavg(),
             "fitted": res.params, "std_errors": res.std_errors,
             "error_rel": {k: res.params[k] / tv[k] - 1 for k in keys},
             "error_in_se": {k: (res.params[k] - tv[k]) / res.std_errors[k] for k in keys},
-            "nrmse": res.nrmse, "resolution": res.resolution}
+            "nrmse": res.nrmse, "resolution": res.resolution, "timing": res.timing,
+            "untouched": res.untouched, "warnings": res.warnings}
     (folder / "timing.json").write_text(json.dumps(info, indent=1))
     if args.bench:
         bench = Path(args.bench)
