@@ -289,6 +289,8 @@ def test_cli_fit_stopped_by_ctrl_c_keeps_the_best_point(truth, tmp_path):
 
 @pytest.mark.parametrize("case, words", [
     (["--params", "tissue.X"], ["tissue.X", "unknown key"]),
+    (["--params", "tissue.E", "--models", "kv,maxwell"], ["--models 'maxwell'", "zener"]),
+    (["--params", "tissue.E", "--models", "zener-prony"], ["--models 'zener-prony'", "ogden-prony"]),
     (["--params", "tissue.model"], ["tissue.model", "not a number"]),
     (["--params", "tissue.E=5e4:1e3"], ["tissue.E", "lower bound must be below"]),
     (["--params", "tissue.E=3e4:1e5"], ["tissue.E", "outside its bounds"]),
