@@ -102,7 +102,10 @@ class Dynamics:
         t, steps, factorizations: the clock, solved steps, factorizations made.
         history: residual norms of the last Newton iteration (a step of
             NonlinearDynamics, or a static solve); a diagnostic, not part of the state.
+        ksp: the step's solver (made by the integrator).
     """
+
+    ksp: PETSc.KSP
 
     def __init__(self, V, tissue, fixed_facets: np.ndarray, scheme: GeneralizedAlpha,
                  dx: ufl.Measure | None = None) -> None:
@@ -176,9 +179,8 @@ class Dynamics:
             structure, the tissue is not a dataclass of this one's class, or the solver is
             iterative (its warm start and setup are not a new one's): build anew then.
         """
-        ksp = getattr(self, "ksp", None)  # the step's solver (a subclass's)
         if (type(tissue) is not type(self.tissue) or not dataclasses.is_dataclass(tissue)
-                or ksp is None or not is_direct(ksp)):
+                or not is_direct(self.ksp)):
             return False
         new = self._tissue_forms(tissue)
         if new.keys() != self._ufl.keys():
@@ -197,7 +199,7 @@ class Dynamics:
             constants += pairs[0]
             functions += pairs[1]
         for f in dataclasses.fields(tissue):
-            value = getattr(tissue, f.name)
+            value = vars(tissue)[f.name]
             if not isinstance(value, ufl.core.expr.Expr):  # a field's values came with the forms
                 setattr(self.tissue, f.name, value)
         for mine, theirs in constants:
