@@ -95,14 +95,19 @@ def _row(name: str, res, t, depth, sizes) -> dict:
             "n_simulations": res.n_simulations, "wall_s": res.wall_s}
 
 
-def _plot(path: Path, t, measured, curves: dict) -> None:
+def _plot(path: Path, t, measured, curves: dict, sizes: list[int] | None) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    seams = np.cumsum(sizes)[:-1] if sizes else np.array([], int)
+
+    def broken(y):  # no line across the seam of two trials
+        return np.insert(np.asarray(y, float), seams, np.nan)
+    tb = broken(t)
     fig, ax = plt.subplots(figsize=(9, 4.5))
     ax.plot(t, measured, ".", ms=1.5, color="0.5", label="measured (tared)")
     for i, (name, sim) in enumerate(curves.items()):
-        ax.plot(t, sim, "-", lw=1.1, color=f"C{i}", label=name)
+        ax.plot(tb, broken(sim), "-", lw=1.1, color=f"C{i}", label=name)
     ax.axhline(0, color="0.8", lw=0.6)
     ax.set_xlabel("time $t$ (s)")
     ax.set_ylabel("needle force (N)")
@@ -167,6 +172,6 @@ def fit_models(paths, columns: str, scene: Mapping, params: str, models: str, fi
             r["delta_aic"] = r["aic"] - best
         _json(held.path / "models.json", {"models": rows})
         if figure:
-            _plot(held.path / "models.png", t_m, measured, curves)
+            _plot(held.path / "models.png", t_m, measured, curves, sizes)
     return rows, out
 
