@@ -104,10 +104,16 @@ def plot_curves(path: Path, t, depth, measured, simulated, title: str,
         b.set_xlabel(lab)
     ax[0, 0].legend(loc="best", fontsize=8)
     fig.suptitle(title, fontsize=10)
+    return save_figure(fig, path, 120)
+
+
+def save_figure(fig, path: Path, dpi: int) -> Path:
+    """Lay out, write (whole or not at all: the guard's :func:`replacing`) and close a figure."""
+    import matplotlib.pyplot as plt
     fig.tight_layout()
     try:
         with replacing(path) as tmp:
-            fig.savefig(tmp, dpi=120)
+            fig.savefig(tmp, dpi=dpi)
     finally:
         plt.close(fig)
     return path

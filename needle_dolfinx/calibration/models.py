@@ -14,10 +14,10 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from needle_dolfinx.calibration.fit_files import _json
+from needle_dolfinx.calibration.fit_files import _json, save_figure
 from needle_dolfinx.calibration.parameters import ParamsError, parse_params
 from needle_dolfinx.calibration.statistics import detect_puncture
-from needle_dolfinx.output import claim, replacing
+from needle_dolfinx.output import claim
 
 __all__ = ["MODEL_KEYS", "ALIASES", "PHASES", "MODEL_FILES", "parse_models", "phases", "fit_models"]
 
@@ -112,12 +112,7 @@ def _plot(path: Path, t, measured, curves: dict, sizes: list[int] | None) -> Non
     ax.set_xlabel("time $t$ (s)")
     ax.set_ylabel("needle force (N)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    try:
-        with replacing(path) as tmp:
-            fig.savefig(tmp, dpi=100)
-    finally:
-        plt.close(fig)
+    save_figure(fig, path, 100)
 
 
 def fit_models(paths, columns: str, scene: Mapping, params: str, models: str, fit_one: Callable, *,
