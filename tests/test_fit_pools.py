@@ -86,6 +86,7 @@ def mpi_run(tmp_path, args, timeout=240):
                           env={**os.environ, "PYTHONPATH": str(TESTS)})
 
 
+@pytest.mark.slow
 def test_fit_on_an_mpi_pool_equals_the_fit_here(tmp_path):
     t, d, f = data()
     here = fit(NeedleCurve(t, d), t, f, parse_params(KEYS, START), jobs=1)
@@ -106,6 +107,7 @@ def test_fit_on_an_mpi_pool_equals_the_fit_here(tmp_path):
     assert all(v == list(range(1, len(v) + 1)) for v in seen.values()), seen
 
 
+@pytest.mark.slow
 def test_spawned_workers_keep_their_model_between_runs():
     with Pool({"count": CountingModel()}, 2) as pool:
         assert pool.kind == "processes" and pool.size == 2

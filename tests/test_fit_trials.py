@@ -41,6 +41,7 @@ def test_trials_end_to_end_keep_each_trial_in_order():
         Trials([Constant(2, 1.0)], [2, 3])
 
 
+@pytest.mark.slow
 def test_three_recordings_with_shared_parameters(tmp_path):
     paths = []
     for i, (noise, offset) in enumerate(zip(NOISE, OFFSET)):
