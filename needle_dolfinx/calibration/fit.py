@@ -679,7 +679,7 @@ def _result(st: _Setting, res, prob: _Problem, z: np.ndarray, sim: np.ndarray, c
                  if np.isclose(zj, a, rtol=0, atol=1e-6) or np.isclose(zj, b, rtol=0, atol=1e-6)]
     warnings += [f"{key}: on a bound of the fit; its standard error is unreliable" for key in at_bounds]
     J = prob.last_jac[2]
-    untouched = {par.key: "its sensitivity (Jacobian column) is zero at the solution"
+    untouched = {par.key: "its sensitivity is zero at the solution (the force does not change with it)"
                  for j, par in enumerate(parameters) if not np.any(J[:, j])}
     for j, par in enumerate(parameters):
         if par.key not in untouched and z[j] == par.to_z(par.start):
