@@ -15,7 +15,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from needle_dolfinx.calibration.fit_files import _json, save_figure
-from needle_dolfinx.calibration.parameters import ParamsError, parse_params
+from needle_dolfinx.calibration.parameters import RECORDING_KEYS, ParamsError, parse_params
 from needle_dolfinx.calibration.statistics import detect_puncture
 from needle_dolfinx.output import claim
 
@@ -148,7 +148,7 @@ def fit_models(paths, columns: str, scene: Mapping, params: str, models: str, fi
             tis.setdefault("prony_tau", [1.0])
             extra += ["tissue.prony_g[0]", "tissue.prony_tau[0]"]
         spec = ",".join([params] + extra) if params.strip() else ",".join(extra)
-        parse_params(spec, s)
+        parse_params(spec, s, fixed=RECORDING_KEYS)
         plan.append((raw, s, spec))
     out = Path(out)
     rows, curves = [], {}
