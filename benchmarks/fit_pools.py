@@ -1,7 +1,10 @@
 """One Jacobian's forward runs in this process against an mpi4py.futures pool, side by side.
 
-    mpirun -n 3 python -m mpi4py.futures -m benchmarks.fit_pools [--pairs N] [--keys K,...]
-                                                                 [--scene SCENE.toml] [--coarse]
+    mpirun -n 3 --bind-to none python -m mpi4py.futures -m benchmarks.fit_pools [--pairs N]
+        [--keys K,...] [--scene SCENE.toml] [--coarse]
+
+(``--bind-to none``: with one rank more than cores, Open MPI's default binding puts two
+workers on one core.)
 
 The model is the simulator driven by the fit_timing recording's motion (30 s, 3000
 samples); the runs are a central-difference Jacobian's (each key moved by ±1e-3 of its
@@ -39,7 +42,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     workers = mpi_pool_workers()
     if workers < 1:
-        raise SystemExit("run it as: mpirun -n 3 python -m mpi4py.futures -m benchmarks.fit_pools")
+        raise SystemExit("run it as: mpirun -n 3 --bind-to none python -m mpi4py.futures -m benchmarks.fit_pools")
     t, d = motion(np.random.default_rng(30))
     scene = sc.load(args.scene)
     model = SceneModel(scene, t, d, coarse=args.coarse)

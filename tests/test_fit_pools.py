@@ -80,8 +80,8 @@ if __name__ == "__main__":
 
 
 def mpi_run(tmp_path, args, timeout=240):
-    cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "3", sys.executable, "-m", "mpi4py.futures",
-           *args]
+    cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "--bind-to", "none", "-n", "3", sys.executable,
+           "-m", "mpi4py.futures", *args]
     return subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=timeout,
                           env={**os.environ, "PYTHONPATH": str(TESTS)})
 
