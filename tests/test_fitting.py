@@ -289,6 +289,8 @@ def test_cli_fit_stopped_by_ctrl_c_keeps_the_best_point(truth, tmp_path):
 
 @pytest.mark.parametrize("case, words", [
     (["--params", "tissue.X"], ["tissue.X", "unknown key"]),
+    (["--params", "tissue.E", "--models", "kv,maxwell"], ["--models 'maxwell'", "zener"]),
+    (["--params", "tissue.E", "--models", "zener-prony"], ["--models 'zener-prony'", "ogden-prony"]),
     (["--params", "tissue.model"], ["tissue.model", "not a number"]),
     (["--params", "tissue.E,time.t_end"], ["time.t_end", "set by the recording"]),
     (["--params", "motion.speed"], ["motion.speed", "set by the recording"]),

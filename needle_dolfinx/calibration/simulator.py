@@ -44,6 +44,9 @@ class SceneModel:
         allow_code: the scene may name Python code (its tissue.model), imported by every
             validation of a run's scene; None: as the scene was validated
             (:attr:`needle_dolfinx.scene.Scene.allow_code`).
+        reuse: keep the mesh, the integrator and the band of a run for the next one in
+            this process (:class:`~needle_dolfinx.simulation.engine.Engine`); False: every
+            run builds its simulation anew (the same forces; for measurements).
 
     Raises:
         SceneError: the scene (with its own values, the motion replaced) does not validate,
@@ -55,7 +58,8 @@ class SceneModel:
     """
 
     def __init__(self, scene: Mapping, times, displacement, *, force: str = DEFAULT_FORCE,
-                 coarse: bool = False, coarsen: float = 2.0, allow_code: bool | None = None) -> None:
+                 coarse: bool = False, coarsen: float = 2.0, allow_code: bool | None = None,
+                 reuse: bool = True) -> None:
         if force not in FORCES:
             raise ValueError(f"force {force!r}: must be one of {', '.join(FORCES)}")
         t = np.asarray(times, dtype=float)
@@ -69,6 +73,9 @@ class SceneModel:
         self.times, self.displacement = t, d
         self.windows = sample_windows(t)
         self.force, self.coarse, self.coarsen = force, bool(coarse), float(coarsen)
+        self.reuse = bool(reuse)
+        self._engine = None  # made in the process that runs (not pickled)
+        self.last_events: dict = {}
         base = self.run_scene({})  # every scene check now, before any simulation
         try:
             sc.check_resources(base)
@@ -163,6 +170,20 @@ class SceneModel:
                     f"try without --quick")
         return message
 
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_engine"] = None  # the structures stay in the process that built them
+        return state
+
+    @property
+    def engine(self):
+        """The :class:`~needle_dolfinx.simulation.engine.Engine` of this process's runs
+        (None with ``reuse=False``)."""
+        if self._engine is None and self.reuse:
+            from needle_dolfinx.simulation.engine import Engine
+            self._engine = Engine()
+        return self._engine
+
     def series(self, params: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The whole simulated curve: step times (s, from the first sample, t = 0 included),
         the displacement (m) and the force (N).
@@ -170,10 +191,12 @@ class SceneModel:
         Raises:
             SceneError: the parameters make a bad scene; DivergenceError: the run diverged.
         """
+        from mpi4py import MPI
         from needle_dolfinx.simulation import Simulation
         s = self.run_scene(params)
         depth0 = s.needle.depth0
-        sim = Simulation.from_scene(s)  # the recording's motion, as checked
+        # one process a run: a fit's runs go to processes of their own (or an MPI pool's)
+        sim = Simulation.from_scene(s, comm=MPI.COMM_SELF, engine=self.engine)  # the recording's motion
         n = np.asarray(sim.needle.n, float)
         ts, ds, fs = [0.0], [0.0], [0.0]  # the tissue at rest, the tip at the first sample's depth
         column = self.force
@@ -190,6 +213,8 @@ class SceneModel:
         sim.run(on_step=row)
         t, d, f = np.array(ts), np.array(ds), np.array(fs)
         count = np.array(timing.count)
+        #: the last run's events: its peak contact force (N) and its punctures
+        self.last_events = {"peak_contact_force_N": float(max(timing.contact_force)), "punctures": int(count[-1])}
         if self.force == "needle_force" and count[-1] > 0:
             # the contacts puncture in their order along the path: the j-th is contacts[j]
             tapers = [self.release_taper(s, t, d, (count > j).astype(float)) for j in range(len(timing.thresholds))]
@@ -237,6 +262,37 @@ class SceneModel:
         changed = np.flatnonzero(np.abs(v[n:] - v0) > speed_change * max(abs(v0), 1e-12))
         end = t[n + int(changed[0])] if changed.size else t[-1]
         return float(max(0.0, min(memory * tau, end - t[n + 1])))
+
+    #: The keys whose force acts only once the needle has punctured the surface.
+    EVENT_KEYS = ("puncture.force", "cutting.force")
+
+    def inactive(self, params: Mapping[str, float]) -> dict[str, tuple[str, float | None]]:
+        """The fitted keys whose event never happens in a run at ``params`` (one run here
+        when ``params`` holds a key of :data:`EVENT_KEYS`): a puncture force above the
+        model's peak contact force, a cutting force without a puncture.
+
+        Args:
+            params: the fitted values, key -> SI value.
+
+        Returns:
+            key -> (why, in one line; a start from which it acts, or None): the puncture
+            force 0.8 × the peak contact force. Empty when the needle punctures.
+        """
+        keys = [k for k in params if k in self.EVENT_KEYS]
+        if not keys:
+            return {}
+        self.series(params)
+        if self.last_events["punctures"] > 0:
+            return {}
+        peak = self.last_events["peak_contact_force_N"]
+        out: dict[str, tuple[str, float | None]] = {}
+        for k in keys:
+            if k == "puncture.force":
+                out[k] = (f"the puncture never happened in the model: {k} = {params[k]:.4g} N is above the "
+                          f"model's peak contact force {peak:.4g} N", 0.8 * peak if peak > 0 else None)
+            else:
+                out[k] = ("the cutting force never acts: the needle never punctures in the model", None)
+        return out
 
     def simulate(self, params: Mapping[str, float]) -> np.ndarray:
         """The simulated force as the recording's sensor reads it, N: at each sample, the
