@@ -118,12 +118,21 @@ def face_area(setting: str) -> float:
 
 
 SETTINGS = ("strain", "axisymmetric", "3d")
-#: The settings with the non-plane ones marked slow (each over 5 s at stretch 1.5).
-SLOW_SETTINGS = ["strain"] + [pytest.param(s, marks=pytest.mark.slow) for s in SETTINGS[1:]]
 
 
-@pytest.mark.parametrize("setting", SLOW_SETTINGS)
-@pytest.mark.parametrize("model", list(MODELS))
+def _cases(models, settings, full_3d=("ogden",)):
+    """(model, setting) pairs, the non-plane ones slow; in the reduced form 3D for
+    ``full_3d`` only (each 3D model compiles kernels of its own, ~15 s)."""
+    out = []
+    for m in models:
+        for st in settings:
+            if st == "3d" and m not in full_3d and not FULL:
+                continue
+            out.append(pytest.param(m, st, marks=pytest.mark.slow) if st != "strain" else (m, st))
+    return out
+
+
+@pytest.mark.parametrize("model, setting", _cases(list(MODELS), SETTINGS))
 @pytest.mark.parametrize("stretch", [1.5, 0.7])
 def test_uniaxial_stretch_with_free_sides(model, setting, stretch):
     msh = mesh_of(setting)
@@ -178,8 +187,7 @@ def ramp_internal_stress(model: str, stretch: float, g, tau, dt: float, t: float
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("setting", SETTINGS)
-@pytest.mark.parametrize("model", ["ogden", "veronda-westmann"])
+@pytest.mark.parametrize("model, setting", _cases(["ogden", "veronda-westmann"], SETTINGS))
 def test_relaxation_after_a_step_stretch(model, setting):
     stretch, g, tau = 1.4, (1.5, 0.8), (0.05, 0.4)
     dt = tau[0] / 50
