@@ -133,8 +133,12 @@ def _mpirun() -> list[str] | None:
 @pytest.mark.skipif(_mpirun() is None, reason="no mpirun")
 def test_a_native_abort_of_a_rank_under_mpi_is_recorded(tmp_path):
     out = tmp_path / "out"
+    # Open MPI's own SIGABRT handler prints a backtrace with calls that are not
+    # async-signal-safe: a signal landing inside malloc can hang the rank there (seen once
+    # in a CI run). The abort itself, and what the parent records of it, are what is tested.
+    env = {**_mpi_env(), "OMPI_MCA_opal_signal": "7,8,11"}
     p = subprocess.Popen(_mpirun() + CLI + ["run", str(FAST), "--out", str(out), *LONG], cwd=tmp_path,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=_mpi_env())
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
     with reaped(p):
         wait_for(lambda: started(out), proc=p, timeout=180)
         ranks = _descendants(p.pid)
