@@ -201,6 +201,7 @@ def zener_scene():
                                "rho": 1e-3}, mesh={"h_path": 0.0})
 
 
+@pytest.mark.slow
 def test_zener_box_creeps_as_the_standard_linear_solid():
     """A step pressure σ_0 on the top of the box column, ν = 0 (uniaxial): the strain creeps
     as σ_0/E_∞ [1 - (E_1/E_0) e^{-t/τ_c}], τ_c = τ E_0/E_∞, E_0 = E_∞ + E_1 (nearly

@@ -221,6 +221,7 @@ def free_vibration(b, steps, rho_inf=1.0, mass="consistent", per_period=200):
     return nb.scheme.dt * np.arange(steps + 1), np.array(y), np.array(E), T1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mass", ["consistent", "lumped"])
 def test_first_natural_frequency(mass):
     """The period of the free vibration (upward zero crossings over 10 periods) against

@@ -261,6 +261,7 @@ def test_std_errors_equal_the_linear_closed_form(bounds):
     assert res.correlation[0, 1] == pytest.approx(cov[0, 1] / (se[0] * se[1]), rel=tol)
 
 
+@pytest.mark.slow
 def test_std_errors_match_a_monte_carlo_spread(recording):
     """60 noise realizations of the nonlinear model: the spread of the estimates is the
     reported standard error, within ±35 % (the 3-sigma sampling error of a 60-sample SD is
@@ -282,6 +283,7 @@ def test_std_errors_match_a_monte_carlo_spread(recording):
     np.testing.assert_allclose(sd, se, rtol=0.35)
 
 
+@pytest.mark.slow
 def test_jobs_2_equals_jobs_1(recording):
     r = recording
     model = NeedleCurve(r["t"], r["disp"])
@@ -497,6 +499,7 @@ def test_a_full_disk_at_the_end_keeps_the_values_in_the_one_line(tmp_path, monke
     assert abs(k / TRUTH["contact.k"] - 1) < 0.03, line
 
 
+@pytest.mark.slow
 def test_fit_recording_end_to_end(tmp_path):
     path = tmp_path / "trial1.csv"
     write_recording(path, np.random.default_rng(21), noise=0.02, offset=-0.3)
@@ -643,6 +646,7 @@ class SleepingLinear(LinearCurve):
         return super().simulate(p)
 
 
+@pytest.mark.slow
 def test_timing_counts_every_run_and_its_wall_time():
     t, y = _linear_data()[:2]
     pause = 0.02

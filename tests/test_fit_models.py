@@ -49,6 +49,7 @@ def test_phases_of_the_motion_and_the_closed_form_puncture():
         np.testing.assert_array_equal(both[k], np.concatenate([ph[k], ph[k]]))
 
 
+@pytest.mark.slow
 def test_the_relaxing_model_wins_on_its_own_recording(tmp_path, monkeypatch):
     path = tmp_path / "trial.csv"
     write_recording(path, np.random.default_rng(31), noise=0.02)

@@ -267,6 +267,7 @@ def test_the_memory_check_honours_ulimit_v_for_run_and_compare(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv"]
 
 
+@pytest.mark.slow
 def test_a_large_table_is_parsed_once_at_numpy_speed(tmp_path, monkeypatch):
     from needle_dolfinx.inputs import recording as rec_mod
     from needle_dolfinx.scene import motion_table
@@ -341,6 +342,7 @@ def _claim(cache: Path, timeout: int):
     return jit.get_cached_module("libffcx_forms_test", [], cache, timeout)
 
 
+@pytest.mark.slow
 def test_a_claim_whose_owner_died_is_released_a_live_one_waited_for(tmp_path):
     import fcntl
     c = tmp_path / "libffcx_forms_test.c"
