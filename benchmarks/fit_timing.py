@@ -31,7 +31,7 @@ PARAMS = "tissue.E,tissue.c,friction.K,puncture.force,cutting.force"
 START = {"tissue.E": 1.35, "tissue.c": 0.7, "friction.K": 1.3, "puncture.force": 0.65, "cutting.force": 1.4}
 
 
-#: ``--seven``: the 7 keys of a Zener fit of a real recording (issue 25's goal), from
+#: ``--seven``: the 7 keys of a Zener fit of a real recording (the real-recording goal in docs/design.md), from
 #: 30-40 % off (needle.depth0 1 mm off), on the scene with a Zener tissue.
 PARAMS7 = "tissue.E,tissue.E1,tissue.tau,friction.K,puncture.force,cutting.force,needle.depth0=-0.02:0"
 START7 = {"tissue.E": 1.35, "tissue.E1": 0.7, "tissue.tau": 1.3, "friction.K": 1.3, "puncture.force": 0.65,
