@@ -149,6 +149,38 @@ def solve_linear(a_form, L_form, bcs, uh: fem.Function) -> None:
     b.destroy()
 
 
+def held_reaction_3d(sim, pts, depth: float, atol: float) -> float:
+    """The z reaction of the tissue vertices at ``pts`` (k, 3) held at u_z = -depth (free
+    sideways), the bottom fixed, in a plain DOLFINx static solve on the simulation's 3D
+    mesh with the scene's (E, ν): the forms written out here, summed over owned dofs."""
+    from dolfinx import mesh as dmesh
+
+    msh = sim.tissue_mesh.mesh
+    t = sim.scene["tissue"]
+    lam, mu = lame_pair(t["E"], t["nu"])  # 3D: the full λ
+
+    def sigma(w):
+        g = ufl.grad(w)
+        return lam * ufl.tr(g) * ufl.Identity(3) + mu * (g + g.T)
+
+    V = fem.VectorFunctionSpace(msh, ("Lagrange", 1))
+    verts = dmesh.locate_entities(msh, 0, lambda x: np.any(
+        [np.all(np.isclose(x.T, p, rtol=0, atol=atol), axis=1) for p in pts], axis=0))
+    zero = np.zeros(3, dtype=PETSc.ScalarType)
+    bottom = sim.tissue_mesh.facet_tags.find(TAGS["bottom"])
+    bcs = [fem.dirichletbc(zero, fem.locate_dofs_topological(V, 2, bottom), V)]
+    zdofs = fem.locate_dofs_topological(V.sub(2), 0, verts)
+    bcs.append(fem.dirichletbc(PETSc.ScalarType(-depth), zdofs, V.sub(2)))
+    u, w = ufl.TrialFunction(V), ufl.TestFunction(V)
+    uh = fem.Function(V)
+    solve_linear(ufl.inner(sigma(u), ufl.sym(ufl.grad(w))) * ufl.dx,
+                 ufl.inner(fem.Constant(msh, zero), w) * ufl.dx, bcs, uh)
+    r = fem.petsc.assemble_vector(fem.form(ufl.inner(sigma(uh), ufl.sym(ufl.grad(w))) * ufl.dx))
+    r.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    owned = zdofs[zdofs < V.dofmap.index_map.size_local * 3]
+    return -msh.comm.allreduce(float(r.array[owned].sum()))
+
+
 def assemble(expr) -> float:
     """A scalar form assembled and summed over the ranks of its mesh."""
     form = fem.form(expr) if isinstance(expr, ufl.Form) else expr  # compiled forms pass through

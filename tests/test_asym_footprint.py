@@ -12,14 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import ufl
-from dolfinx import fem, mesh as dmesh
-from petsc4py import PETSc
 
 from asym import asym_box, contact_point
-from conftest import lame_pair, solve_linear
+from conftest import held_reaction_3d
 from needle_dolfinx import Simulation, TableMotion
-from needle_dolfinx.geometry.tissue_box import TAGS
 
 RADIUS, DEPTH = 2.6e-3, 0.4e-3
 
@@ -31,33 +27,6 @@ def _footprint(sim, scene) -> np.ndarray:
     top = np.abs(X[:, 2] - scene["mesh"]["height"]) < 1e-12
     near = np.hypot(X[:, 0] - o[0], X[:, 1] - o[1]) <= RADIUS
     return X[top & near]
-
-
-def _static_reaction(sim, scene, pts) -> float:
-    msh = sim.tissue_mesh.mesh
-    t = scene["tissue"]
-    lam, mu = lame_pair(t["E"], t["nu"])
-
-    def sigma(w):
-        g = ufl.grad(w)
-        return lam * ufl.tr(g) * ufl.Identity(3) + mu * (g + g.T)
-
-    V = fem.VectorFunctionSpace(msh, ("Lagrange", 1))
-    verts = dmesh.locate_entities(msh, 0, lambda x: np.any(
-        [np.all(np.isclose(x.T, p, rtol=0, atol=1e-12), axis=1) for p in pts], axis=0))
-    assert len(verts) == len(pts)
-    zero = np.zeros(3, dtype=PETSc.ScalarType)
-    bottom = sim.tissue_mesh.facet_tags.find(TAGS["bottom"])
-    bcs = [fem.dirichletbc(zero, fem.locate_dofs_topological(V, 2, bottom), V)]
-    zdofs = fem.locate_dofs_topological(V.sub(2), 0, verts)
-    bcs.append(fem.dirichletbc(PETSc.ScalarType(-DEPTH), zdofs, V.sub(2)))
-    u, w = ufl.TrialFunction(V), ufl.TestFunction(V)
-    uh = fem.Function(V)
-    solve_linear(ufl.inner(sigma(u), ufl.sym(ufl.grad(w))) * ufl.dx,
-                 ufl.inner(fem.Constant(msh, zero), w) * ufl.dx, bcs, uh)
-    r = fem.petsc.assemble_vector(fem.form(ufl.inner(sigma(uh), ufl.sym(ufl.grad(w))) * ufl.dx))
-    r.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    return -float(r.array[zdofs].sum())
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +60,7 @@ def test_held_force_is_the_static_reaction_of_the_footprint(held):
     sim, scene, R = held
     pts = _footprint(sim, scene)
     assert (sim.lcm.contact.lam > 0).all()  # every footprint node presses (a flat punch)
-    ref = _static_reaction(sim, scene, pts)
+    ref = held_reaction_3d(sim, pts, DEPTH, atol=1e-12)
     f = R["needle_force"][-1]
     assert ref > 0.01
     assert abs(f - ref) <= 1e-8 * ref, (f, ref)

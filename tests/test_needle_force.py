@@ -25,7 +25,7 @@ from petsc4py import PETSc
 
 from dolfinx import fem, mesh as dmesh
 
-from conftest import lame_pair, solve_linear, stress
+from conftest import held_reaction_3d, lame_pair, solve_linear, stress
 from needle_dolfinx import Simulation, TableMotion
 from needle_dolfinx import scene as sc
 from needle_dolfinx.geometry.needle import Needle
@@ -336,34 +336,10 @@ def run3d(scene, motion):
 def static_indentation_reaction_3d(sim, depth: float) -> float:
     """The axial reaction of the footprint nodes in contact held at the tip (Dirichlet, -z),
     bottom fixed, in a plain DOLFINx static solve on the simulation's box."""
-    msh = sim.tissue_mesh.mesh
-    t = sim.scene["tissue"]
-    lam, mu = lame_pair(t["E"], t["nu"])  # 3D: the full λ
-
-    def sigma(w):
-        g = ufl.grad(w)
-        return lam * ufl.tr(g) * ufl.Identity(3) + mu * (g + g.T)
-
-    V = fem.VectorFunctionSpace(msh, ("Lagrange", 1))
     ct = sim.lcm.contact
     pts = sim.band.X[ct.blocks[ct.lam > 0]]
-    assert len(pts) >= 1
-    verts = dmesh.locate_entities(msh, 0, lambda x: np.any(
-        [np.all(np.isclose(x.T, p, atol=1e-10), axis=1) for p in pts], axis=0))
-    zero = np.zeros(3, dtype=PETSc.ScalarType)
-    bottom = sim.tissue_mesh.facet_tags.find(TAGS["bottom"])
-    bcs = [fem.dirichletbc(zero, fem.locate_dofs_topological(V, 2, bottom), V)]
-    assert np.allclose(sim.needle.n, [0, 0, -1])
-    zdofs = fem.locate_dofs_topological(V.sub(2), 0, verts)
-    bcs.append(fem.dirichletbc(PETSc.ScalarType(-depth), zdofs, V.sub(2)))
-    u, w = ufl.TrialFunction(V), ufl.TestFunction(V)
-    uh = fem.Function(V)
-    solve_linear(ufl.inner(sigma(u), ufl.sym(ufl.grad(w))) * ufl.dx,
-                 ufl.inner(fem.Constant(msh, zero), w) * ufl.dx, bcs, uh)
-    r = fem.petsc.assemble_vector(fem.form(ufl.inner(sigma(uh), ufl.sym(ufl.grad(w))) * ufl.dx))
-    r.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    owned = zdofs[zdofs < V.dofmap.index_map.size_local * 3]
-    return -msh.comm.allreduce(float(r.array[owned].sum()))
+    assert len(pts) >= 1 and np.allclose(sim.needle.n, [0, 0, -1])
+    return held_reaction_3d(sim, pts, depth, atol=1e-10)
 
 
 def test_3d_indentation_against_a_dirichlet_solve():
