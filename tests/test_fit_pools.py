@@ -143,3 +143,25 @@ def test_cli_fit_under_mpirun_equals_jobs_1(tmp_path):
     assert abs(b["params"]["friction.K"] / a["params"]["friction.K"] - 1) <= 1e-9
     assert abs(a["params"]["friction.K"] / 50.0 - 1) < 0.02  # the truth
     assert b["n_simulations"] == a["n_simulations"] == b["timing"]["n_runs"]
+
+
+class _Returns:
+    """A forward model returning a fixed array (picklable)."""
+
+    def __init__(self, f) -> None:
+        self.f = f
+
+    def simulate(self, p):
+        return self.f
+
+
+@pytest.mark.parametrize("f, words", [([1.0, float("nan"), 2.0], "non-finite"), ([1.0, 2.0], "shape (2,)"),
+                                      ([1.0, float("inf"), 2.0], "non-finite")])
+def test_a_run_that_returns_a_bad_force_is_a_failure_not_a_result(f, words):
+    # a NaN or an infinity in a run's force would poison the residual and its Jacobian; a
+    # wrong length would be broadcast or misaligned: each is counted as a failed run
+    with Pool({"m": _Returns(np.array(f)), "ok": _Returns(np.array([1.0, 2.0, 3.0]))}, jobs=1) as pool:
+        (bad,), (good,) = pool.run("m", [{}], 3), pool.run("ok", [{}], 3)
+    assert bad[0] is None and words in bad[1], bad
+    np.testing.assert_array_equal(good[0], [1.0, 2.0, 3.0])
+    assert good[1] is None and len(pool.run_times) == 2

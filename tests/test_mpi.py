@@ -1,5 +1,6 @@
 """The same simulation under mpirun: serial vs 2 and 3 processes, every column."""
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -56,20 +57,26 @@ def test_parallel_matches_serial(tmp_path, angle, ranks):
     assert_columns_match(a, b)
 
 
-#: (ranks, tilt) of the 3D parity runs: each count and each axis once in ``make test``,
-#: every pair with NEEDLE_FULL=1.
-CASES_3D = [(2, 0.0), (3, 30.0)] + ([(2, 30.0), (3, 0.0)] if FULL else [])
+#: (ranks, tilt, tip) of the 3D parity runs: each count, each axis and the bevel once in
+#: ``make test``, every pair with NEEDLE_FULL=1.
+CASES_3D = [(2, 0.0, "flat"), (3, 30.0, "flat"), (2, 30.0, "bevel")] + (
+    [(2, 30.0, "flat"), (3, 0.0, "flat"), (3, 0.0, "bevel")] if FULL else [])
 
 
-@pytest.mark.parametrize("ranks, tilt", CASES_3D)
-def test_parallel_matches_serial_3d(tmp_path, tilt, ranks):
-    """paper3d.toml (coarse, shortened): 2 and 3 processes equal serial on every column."""
-    par = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "p.json", ranks, tilt)
+@pytest.mark.parametrize("ranks, tilt, tip", CASES_3D)
+def test_parallel_matches_serial_3d(tmp_path, tilt, ranks, tip):
+    """paper3d.toml (coarse, shortened): 2 and 3 processes equal serial on every column;
+    with a bevel tip the footprint's face contact and its lateral force too."""
+    par = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "p.json", ranks, tilt, tip)
     assert len(par["owners_of_region_nodes"]) > 1, par["owners_of_region_nodes"]
     assert par["max_regions"] >= 5
-    ser = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "s.json", 1, tilt, par["x_contact"])
+    ser = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "s.json", 1, tilt, tip, par["x_contact"])
     a, b = ser["rows"], par["rows"]
     assert len(a) == len(b) and "bottom_force_z" in a[0]
+    if tip == "bevel":  # before the puncture the 60° face pushes the needle sideways: F_lat = cot β F
+        pre = max((r for r in a if not r["punctured"]), key=lambda r: r["needle_force"])
+        assert pre["needle_force"] > 0.3, pre
+        assert abs(pre["needle_force_lateral"] / pre["needle_force"] - 1 / math.tan(math.radians(60.0))) < 1e-6
     assert_columns_match(a, b)
 
 

@@ -93,6 +93,10 @@ SCHEMA = "scene/schema.py"
 COLS = "test_columns_independent.py"
 KIN = "physics/kinematics.py"
 HYPER = "physics/hyperelastic.py"
+TSHAPE = "geometry/tip_shape.py"
+POOLS = "calibration/pools.py"
+TSHAPE_T = "test_tip_shape.py::test_heights_against_the_formulas"
+BEVEL3D = "test_tip_shape.py::test_3d_bevel_pushes_the_needle_towards_its_apex"
 
 MUTANTS: list[Mutant] = [
     # -- generalized-α parameters (Chung & Hulbert) ------------------------------------------
@@ -455,6 +459,29 @@ MUTANTS: list[Mutant] = [
       "return P_new", "test_hyperelastic.py::test_small_loads_move_as_kelvin_voigt"),
     M("packed-du", "compat.py", "arr[:, self._cols] = buf", "arr[:, self._cols] = 0.0 * buf",
       "test_modified_newton.py"),
+    # -- the tip's shape: heights, the bevel's face normal and apex; the fit's pools ----------------
+    M("tip-bevel-face-side", TSHAPE, "return np.maximum(radius - lat @ e_b, 0.0) * cot",
+      "return np.maximum(radius + lat @ e_b, 0.0) * cot", TSHAPE_T),
+    M("tip-cone-tan-for-cot", TSHAPE, "cot = 1.0 / math.tan(math.radians(self.angle_deg))",
+      "cot = math.tan(math.radians(self.angle_deg))", TSHAPE_T),
+    M("tip-2d-apex-side", TSHAPE, "return side * np.array([-n[1], n[0]])", "return side * np.array([n[1], -n[0]])",
+      TSHAPE_T),
+    M("tip-3d-azimuth-y-cos", TSHAPE, "e = np.array([math.cos(ph), math.sin(ph), 0.0])",
+      "e = np.array([math.cos(ph), math.cos(ph), 0.0])", TSHAPE_T),
+    M("tip-bevel-normal-apex-side", TSHAPE, "nu = math.sin(b) * n - math.cos(b) * self.apex_direction(n)",
+      "nu = math.sin(b) * n + math.cos(b) * self.apex_direction(n)", BEVEL3D),
+    M("tip-bevel-normal-sin-cos", TSHAPE, "nu = math.sin(b) * n - math.cos(b) * self.apex_direction(n)",
+      "nu = math.cos(b) * n - math.sin(b) * self.apex_direction(n)", BEVEL3D),
+    M("nf-bevel-apex-opposite", NF, "+ needle.radius * shape.apex_direction(n)",
+      "- needle.radius * shape.apex_direction(n)", BEVEL3D),
+    M("pool-mpi-batch-reversed", POOLS, "out += list(ex.map(_mpi_run, tasks[i:i + step]))",
+      "out += list(ex.map(_mpi_run, tasks[i:i + step]))[::-1]",
+      "test_fit_pools.py::test_fit_on_an_mpi_pool_equals_the_fit_here"),
+    M("pool-processes-reversed", POOLS, "return list(ex.map(_worker_run, [(name, dict(p), n) for p in points]))",
+      "return list(ex.map(_worker_run, [(name, dict(p), n) for p in points]))[::-1]",
+      "test_fitting.py::test_runs_in_worker_processes_equal_the_runs_here"),
+    M("pool-nonfinite-accepted", POOLS, "if not np.all(np.isfinite(f)):", "if not np.all(~np.isnan(f)):",
+      "test_fit_pools.py::test_a_run_that_returns_a_bad_force_is_a_failure_not_a_result"),
 ]
 
 

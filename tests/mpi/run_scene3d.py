@@ -1,9 +1,12 @@
 """Run a reduced paper3d.toml (serial or under mpirun) and write its time series and
 partition facts.
 
-Usage: python run_scene3d.py OUT.json TILT_DEG [X_CONTACT]
+Usage: python run_scene3d.py OUT.json TILT_DEG TIP [X_CONTACT]
 Used by tests/test_mpi.py; rank 0 writes OUT.json. The scene is paper3d.toml on a 40 mm
-cube with a coarse mesh, to a shortened end time. Without X_CONTACT, a parallel run picks the first entry
+cube with a coarse mesh, to a shortened end time; TIP is ``flat`` (the paper's needle) or
+``bevel`` (a 4 mm needle with a 60° bevel, its apex at -120°: a footprint of several nodes
+pushed along the face's normal, with a lateral force; a softer, slower-puncturing tissue so
+that the contact lasts ~30 steps). Without X_CONTACT, a parallel run picks the first entry
 point whose needle path has its cells' nodes on more than one process (DOLFINx's partition
 may differ from run to run), so that the path crosses a partition boundary.
 """
@@ -20,8 +23,10 @@ from needle_dolfinx.scene import load
 from needle_dolfinx.simulation import Simulation
 
 
-def scene(tilt: float, x_contact: float):
-    return load("paper3d.toml", [f"mesh.x_contact={x_contact}", "mesh.y_contact=0.02", "mesh.width=0.04",
+def scene(tilt: float, tip: str, x_contact: float):
+    bevel = ["needle.tip=\"bevel\"", "needle.tip_angle_deg=60.0", "needle.bevel_azimuth_deg=-120.0",
+             "needle.radius=0.004", "puncture.force=0.6", "tissue.c=500.0"] if tip == "bevel" else []
+    return load("paper3d.toml", bevel + [f"mesh.x_contact={x_contact}", "mesh.y_contact=0.02", "mesh.width=0.04",
                                  "mesh.depth=0.04", "mesh.height=0.04", "mesh.h=0.01", "mesh.h_path=0.003",
                                  f"needle.tilt_deg={tilt}", "needle.azimuth_deg=30.0",
                                  "motion.speed=0.05", "motion.t_insert=0.5", "motion.t_hold=0.05",
@@ -38,12 +43,12 @@ def path_owners(sim, comm) -> set:
     return set(comm.allgather(comm.rank if mine else -1)) - {-1}
 
 
-def main(out: str, tilt: float, x_contact: float | None = None) -> None:
+def main(out: str, tilt: float, tip: str, x_contact: float | None = None) -> None:
     comm = MPI.COMM_WORLD
     shift = 0.006 if tilt > 0 else 0.0  # the oblique path goes towards +x
     for xc in ([x_contact] if x_contact is not None else
                [x - shift for x in (0.02, 0.015, 0.025, 0.012, 0.018)]):
-        sim = Simulation.from_scene(scene(tilt, xc), comm)
+        sim = Simulation.from_scene(scene(tilt, tip, xc), comm)
         if comm.size == 1 or len(path_owners(sim, comm)) > 1:
             break
     rows, owners = [], set()
@@ -60,4 +65,4 @@ def main(out: str, tilt: float, x_contact: float | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], float(sys.argv[2]), *(float(a) for a in sys.argv[3:4]))
+    main(sys.argv[1], float(sys.argv[2]), sys.argv[3], *(float(a) for a in sys.argv[4:5]))
