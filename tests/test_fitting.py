@@ -490,10 +490,14 @@ def test_a_list_element_as_a_fitted_key():
 
 
 @pytest.mark.slow
-def test_fit_of_an_interface_puncture_force(tmp_path):
+@pytest.mark.parametrize("both", [pytest.param(False, id="puncture"),
+                                  pytest.param(True, id="puncture-cutting", marks=pytest.mark.skipif(
+                                      not FULL, reason="NEEDLE_FULL=1: the cutting force too"))])
+def test_fit_of_an_interface_puncture_force(tmp_path, both):
     # the blunt needle through the surface and an interface 6 mm down (puncture at 0.08 N)
-    # at 1.5 mm/s, held, pulled back; the interface's puncture and cutting forces, two list
-    # elements, from 30 % and 40 % off: both within 3 % and 3 standard errors
+    # at 1.5 mm/s, held, pulled back; the interface's puncture force (a list element) from
+    # 30 % off, and in the full form its cutting force from 40 % off: each within 3 % and
+    # 3 standard errors
     rng = np.random.default_rng(21)
     dt = (1.0 + 0.3 * rng.uniform(-1, 1, 800)) / 100.0
     t = np.concatenate([[0.0], np.cumsum(dt)])
@@ -504,12 +508,12 @@ def test_fit_of_an_interface_puncture_force(tmp_path):
     f = simulator.SceneModel(truth, t, d).simulate({})
     write_recording(tmp_path / "l.csv", t, d, f, rng, offset=0.01)
     start = sc.load("fast.toml", layered + ["layers.puncture_force=[0.03, 0.056]",
-                                            "layers.cutting_force=[0.02, 0.014]"])
-    keys = "layers.puncture_force[1]=0.01:0.5,layers.cutting_force[1]=0.001:0.1"
+                                            f"layers.cutting_force=[0.02, {0.014 if both else 0.01}]"])
+    keys = "layers.puncture_force[1]=0.01:0.5" + (",layers.cutting_force[1]=0.001:0.1" if both else "")
     res, _ = fit_recording(tmp_path / "l.csv", COLUMNS, start, keys, simulator.scene_factory(), out=tmp_path / "fit",
                            jobs=2, figure=False)
     assert res.status == "converged", res.message
-    for k, v in [("layers.puncture_force[1]", 0.08), ("layers.cutting_force[1]", 0.01)]:
+    for k, v in [("layers.puncture_force[1]", 0.08), ("layers.cutting_force[1]", 0.01)][:2 if both else 1]:
         se = res.std_errors[k]
         assert abs(res.params[k] / v - 1) < 0.03 and abs(res.params[k] - v) < 3 * se, (k, res.params[k], se)
     fitted = tomllib.loads((tmp_path / "fit" / "fitted.toml").read_text())
@@ -538,10 +542,10 @@ KEYS4 = ["tissue.E", "tissue.c", "friction.K", "puncture.force"]
 FACTORS4 = [1.4, 0.65, 1.35, 0.6]  # the starts: 35-40 % off
 
 
-def check_recovery(res, truth):
+def check_recovery(res, truth, keys=KEYS4):
     """Each parameter within 3 % of the truth, and the truth within 3 standard errors."""
     assert res.status == "converged", res.message
-    for k in KEYS4:
+    for k in keys:
         v, se = truth.get_value(k), res.std_errors[k]
         assert abs(res.params[k] / v - 1) < 0.03, (k, res.params[k], v)
         assert 0 < se < 0.03 * v and abs(res.params[k] - v) < 3 * se, (k, res.params[k], v, se)
@@ -588,16 +592,21 @@ def test_compare_with_a_noisy_stage_position(tmp_path):
 
 
 @pytest.mark.slow
-def test_puncture_fit_with_the_surface_position_unknown(tmp_path):
+@pytest.mark.parametrize("keys", [pytest.param(["tissue.E", "puncture.force"], id="two"),
+                                  pytest.param(KEYS4, id="four", marks=pytest.mark.skipif(
+                                      not FULL, reason="NEEDLE_FULL=1: the four keys with the start"))])
+def test_puncture_fit_with_the_surface_position_unknown(tmp_path, keys):
     # the recording of the reduced test above, the needle's start fitted too: the tip's
-    # height above the surface is rarely known to better than a millimetre; from 0.5 mm off
+    # height above the surface is rarely known to better than a millimetre; from 0.5 mm off.
+    # In make test the start with the modulus and the puncture force (the keys whose effect
+    # it shifts in time), the others at their truth
     near = PUNCTURE_COARSE + ["needle.depth0=-0.002"]
     truth, _ = puncture_recording(tmp_path / "p.csv", near, np.random.default_rng(8), 12.0)
     start = sc.load("puncture.toml", PUNCTURE_COARSE + ["needle.depth0=-0.0025"]
-                    + [f"{k}={truth.get_value(k) * s!r}" for k, s in zip(KEYS4, FACTORS4)])
-    res, _ = fit_recording(tmp_path / "p.csv", COLUMNS, start, ",".join(KEYS4) + ",needle.depth0=-0.005:0",
+                    + [f"{k}={truth.get_value(k) * s!r}" for k, s in zip(KEYS4, FACTORS4) if k in keys])
+    res, _ = fit_recording(tmp_path / "p.csv", COLUMNS, start, ",".join(keys) + ",needle.depth0=-0.005:0",
                            simulator.scene_factory(), out=tmp_path / "fit", jobs=2, figure=False)
-    check_recovery(res, truth)
+    check_recovery(res, truth, keys)
     v, se = res.params["needle.depth0"], res.std_errors["needle.depth0"]
     assert abs(v + 0.002) < 3 * se and se < 2e-5, (v, se)  # within 3 errors, the errors ~µm
 
@@ -615,6 +624,8 @@ def test_puncture_fit_recovers_four_parameters_full(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not FULL, reason="NEEDLE_FULL=1: make test has the selection in test_fit_models.py and the "
+                    "calibrate demo")
 def test_model_selection_zener_data_prefer_the_zener_fit(tmp_path):
     # a Zener tissue relaxes in the hold; fitted with two parameters each, the Zener form
     # has the smaller residual and, with equal k, the smaller AIC and BIC
