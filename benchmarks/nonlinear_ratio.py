@@ -2,7 +2,8 @@
 
 Kelvin-Voigt (TissueDynamics) and the nonlinear tissue models run the same scene in turn,
 repeated alternately; each run's CPU seconds are split into the residual assemblies, the
-back substitutions, the LCM's corrections, the refactorizations and the rest, with the
+back substitutions, the LCM's corrections, the refactorizations, the commit of the internal
+variables, the bottom reaction, the stored energy, the mass products and the rest, with the
 Newton iterations and factorizations. Run: ``python -m benchmarks.nonlinear_ratio SCENE
 [KEY=VALUE ...] [--models kv,neo-hookean,ogden@kept_rtol=None] [--reps 2]``.
 """
@@ -20,7 +21,8 @@ from needle_dolfinx.scene import load
 from needle_dolfinx.simulation import Simulation
 
 _MODEL = {"kv": "kelvin-voigt", "neo-hookean": "neo-hookean", "ogden": "ogden", "vw": "veronda-westmann"}
-_PARTS = {"residual": "_assemble_packed", "solve": "_solve", "refactor": "_refactor"}
+_PARTS = {"residual": "_assemble_packed", "solve": "_solve", "refactor": "_refactor", "reaction": "_assemble",
+          "energy": "_stored", "mass": "_product"}
 
 
 def _timed(obj, name: str, acc: dict, key: str) -> None:
@@ -46,10 +48,12 @@ def one_run(scene: str, sets: list[str], model: str, rows: bool = False) -> dict
     for kv in filter(None, opts.split(",")):
         key, val = kv.split("=")
         setattr(d.newton, key, None if val == "None" else float(val))
-    acc = dict.fromkeys(list(_PARTS) + ["lcm"], 0.0)
+    acc = dict.fromkeys(list(_PARTS) + ["commit", "lcm"], 0.0)
     for key, name in _PARTS.items():
         if hasattr(d, name):
             _timed(d, name, acc, key)
+    if hasattr(d.tissue, "commit"):  # the internal variables' update, once a step
+        _timed(d.tissue, "commit", acc, "commit")
     _timed(sim.lcm.local, "correct", acc, "lcm") if hasattr(sim.lcm, "local") else None
     out: list[dict] = []
     t0 = time.process_time()

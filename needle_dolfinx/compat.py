@@ -323,14 +323,25 @@ def _cpu_key() -> str:
     return hashlib.sha1("\n".join(info).encode()).hexdigest()[:12]
 
 
+def _native_flags() -> list[str]:
+    """gcc's flags for this CPU: ``-O3 -march=native`` (vectorized) and ``-fno-math-errno``
+    (libm calls that set no errno are pure: gcc computes a repeated exp, log or pow of the
+    same value once; no value changes but by the order of FMA contractions)."""
+    return ["-O3", "-march=native", "-fno-math-errno", f"-DNEEDLE_CPU_{_cpu_key() or 'unknown'}"]
+
+
 def native_form(form: ufl.Form) -> fem.FormMetaClass:
-    """The compiled form with ``-O3 -march=native`` (vectorized for this CPU).
+    """The compiled form with :func:`_native_flags` (vectorized for this CPU).
 
     The JIT cache is keyed by the options, not the CPU: a define naming the CPU keeps a
     cache shared by different machines (a cluster's home) from loading another's code.
     """
-    flags = ["-O3", "-march=native", f"-DNEEDLE_CPU_{_cpu_key() or 'unknown'}"]
-    return fem.form(form, jit_params={"cffi_extra_compile_args": flags})
+    return fem.form(form, jit_params={"cffi_extra_compile_args": _native_flags()})
+
+
+def native_expression(expr, points: np.ndarray) -> fem.Expression:
+    """The compiled Expression at reference ``points`` with :func:`_native_flags`."""
+    return fem.Expression(expr, points, jit_params={"cffi_extra_compile_args": _native_flags()})
 
 
 def assemble_vector(form) -> PETSc.Vec:
@@ -385,22 +396,42 @@ def quadrature_points(msh, degree: int) -> np.ndarray:
     return basix.make_quadrature(cell, degree)[0]
 
 
-def evaluate_into(fns, expr: fem.Expression) -> None:
-    """Evaluate one Expression of the concatenated components of ``fns`` (point-wise
-    spaces on the same points: DG0 at its midpoint, or one quadrature space) on every
-    local cell, ghosts included, and split the values into them (one evaluation for all)."""
-    V = fns[0].function_space
-    imap = V.mesh.topology.index_map(V.mesh.topology.dim)
-    cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
-    values = expr.eval(cells)
-    npts = dofmap_array(V).shape[1]
-    values = values.reshape(cells.size, npts, -1)
-    at = 0
-    for fn in fns:
-        bs = fn.function_space.dofmap.index_map_bs
-        fn.x.array.reshape(-1, bs)[dofmap_array(fn.function_space).ravel()] = \
-            values[:, :, at:at + bs].reshape(-1, bs)
-        at += bs
+class PointwiseFill:
+    """One Expression of the concatenated components of ``fns`` (point-wise spaces on the
+    same points: DG0 at its midpoint, or one quadrature space), evaluated on every local
+    cell, ghosts included, and split into them; the cells, the values' buffer and each
+    function's dof positions are set up once.
+
+    Args:
+        fns: the Functions, in the order of the expression's components.
+        expr: the compiled Expression.
+    """
+
+    def __init__(self, fns, expr: fem.Expression) -> None:
+        V = fns[0].function_space
+        imap = V.mesh.topology.index_map(V.mesh.topology.dim)
+        self.expr = expr
+        self.cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
+        self.values = np.zeros((self.cells.size, expr.X().shape[0] * expr.value_size), dtype=expr.dtype)
+        npts = dofmap_array(V).shape[1]
+        self._shape = (self.cells.size, npts, -1)
+        self._split = []
+        at = 0
+        for fn in fns:
+            bs = fn.function_space.dofmap.index_map_bs
+            dofs = dofmap_array(fn.function_space).ravel().copy()
+            ordered = np.array_equal(dofs, np.arange(dofs.size)) and fn.x.array.size == dofs.size * bs
+            # the points in the cells' order (DG0): a strided copy in place of a scatter
+            self._split.append((fn.x.array.reshape(-1, bs), slice(None) if ordered else dofs,
+                                slice(at, at + bs), bs))
+            at += bs
+
+    def __call__(self) -> None:
+        """Evaluate and write every function (each value computed before any is written)."""
+        self.expr.eval(self.cells, self.values)
+        values = self.values.reshape(self._shape)
+        for target, dofs, cols, bs in self._split:
+            target[dofs] = values[:, :, cols].reshape(-1, bs)
 
 
 def interpolate_expression(fn: fem.Function, expr: fem.Expression) -> None:
@@ -470,5 +501,6 @@ class PackedForm:
         with b.localForm() as bl:
             bl.set(0.0)
         fem.petsc.assemble_vector(b, self.form, constants=self.consts, coeffs=self.coeffs)  # type: ignore[misc]
-        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        if b.comm.size > 1:  # one process: no ghosts to send
+            b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         return b

@@ -8,6 +8,10 @@
   columns (``on_matrix_changed``), no column is computed twice on one factorization, a
   step from rest (r_0 = 0) keeps the factorization, and the bottom reaction, assembled on
   the cells at the bottom only, equals the whole-mesh internal force's.
+- The Anderson mixing (``NewtonOptions.anderson``) on that run takes fewer iterations
+  than the plain kept tangent (the columns are the ones checked against Newton above); on
+  an affine fixed point y = B y + c with two slow modes it reaches (I - B)⁻¹ c (solved
+  directly) to 1e-10 in 8 iterations (measured 4e-13), the plain iteration 3e-4 off.
 - The packed residual (:class:`compat.PackedForm`: coefficients packed once a step, Δu
   repacked alone) is the plain assembly, bit for bit.
 """
@@ -77,8 +81,9 @@ def worst_columns(rows_ref, rows) -> dict:
 @pytest.mark.slow
 def test_kept_factorization_gives_the_newton_columns():
     _, rows_newton, _ = needle_run("iteration", rtol=1e-12)  # the tight reference
-    sim, rows, calls = needle_run(None)  # the default with the LCM: "adaptive"
+    sim, rows, calls = needle_run(None)  # the default with the LCM: "adaptive", mixed
     at_rtol, _, _ = needle_run(None, kept_rtol=None)
+    plain, _, _ = needle_run(None, anderson=0)
     worst = worst_columns(rows_newton, rows)
     k = max(worst, key=worst.get)
     d = sim.dyn
@@ -87,6 +92,7 @@ def test_kept_factorization_gives_the_newton_columns():
     assert worst[k] < 1e-5, (k, worst[k])
     assert d.newton_iterations <= 0.9 * at_rtol.dyn.newton_iterations, (d.newton_iterations,
                                                                          at_rtol.dyn.newton_iterations)
+    assert d.newton_iterations < plain.dyn.newton_iterations, (d.newton_iterations, plain.dyn.newton_iterations)
     assert d.factorizations <= d.steps / 5, (d.factorizations, d.steps)  # "step": one a step
     # the first step in contact starts at rest (r_0 = 0, the LCM's forces not in it): its
     # r_1 > r_0 is no growth of a worn tangent, so it keeps the factorization
@@ -104,6 +110,30 @@ def test_kept_factorization_gives_the_newton_columns():
     r_new = full + d._product(d.M, d.a.x.array) - d.f[:d.n_owned]
     reaction = np.array([r_new[b].sum() for b in d._bottom])
     assert np.array_equal(reaction, d.reaction), (reaction, d.reaction)
+
+
+def test_anderson_mixing_solves_an_affine_fixed_point():
+    from types import SimpleNamespace
+    from needle_dolfinx.dynamics.nonlinear import NewtonOptions, NonlinearDynamics
+    n = 30
+    rng = np.random.default_rng(11)
+    # B = Q diag(λ) Qᵀ: two slow modes (0.45, -0.3), the others below 1e-3
+    lam = np.r_[0.45, -0.3, 1e-3 * rng.uniform(-1.0, 1.0, n - 2)]
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    B, c = Q @ np.diag(lam) @ Q.T, rng.standard_normal(n)
+    y_star = np.linalg.solve(np.eye(n) - B, c)
+    # the integrator's view: the free dofs, serial sums, the depth
+    fake = SimpleNamespace(_free_idx=np.arange(n), _gsum=float, newton=NewtonOptions(anderson=2))
+    y, hist, x = None, [], np.zeros(n)
+    x_plain = np.zeros(n)
+    for _ in range(8):
+        y, hist = NonlinearDynamics._anderson(fake, B @ x + c, y, hist)  # type: ignore[arg-type]
+        x = y  # no LCM: its correction is the identity
+        x_plain = B @ x_plain + c
+    scale = np.abs(y_star).max()
+    assert np.abs(x - y_star).max() < 1e-10 * scale, np.abs(x - y_star).max() / scale
+    assert np.abs(x_plain - y_star).max() > 1e-5 * scale  # what the mixing removed
+    assert len(hist) == 2
 
 
 def test_packed_residual_is_the_assembly():

@@ -57,6 +57,11 @@ class NewtonOptions:
             tangent converges linearly, each decade an iteration; the reference is the
             step's load, the LCM's forces included). None: ``rtol``. The columns' change
             against Newton at rtol = 1e-12 is measured in docs/design.md.
+        anderson: "adaptive": the depth m of the Anderson mixing of the kept tangent's
+            fixed-point iteration y ← Φ(y) on the increment before the LCM's correction
+            (Φ: the LCM's correction, then the step δ = -J⁻¹ r), from the second iteration
+            on one factorization: the kept tangent's error contracts along a few slow
+            modes, which the mixing removes (docs/design.md); 0: none.
     """
 
     rtol: float = 1e-10
@@ -68,6 +73,7 @@ class NewtonOptions:
     refactor_rate: float = 0.3
     refactor_cost: float | None = None
     kept_rtol: float | None = 1e-8
+    anderson: int = 2
 
 
 @dataclass
@@ -429,6 +435,36 @@ class NonlinearDynamics(Dynamics):
         umax = self._gmax(float(np.abs(self.u.x.array[:n] + du[:n]).max(initial=0.0)))
         return dmax <= self.newton.stol * umax
 
+    def _anderson(self, g: np.ndarray, y: np.ndarray | None, last: list) -> tuple[np.ndarray, list]:
+        """Anderson mixing of depth m = ``NewtonOptions.anderson`` on the fixed point
+        y = Φ(y): ``g`` = Φ(y) (the step's increment after δ, before the LCM's correction)
+        is mixed in place with the last m iterations', g ← g - Σ_j γ_j (g - g_j), γ the
+        least-squares solution of Σ_j γ_j (f - f_j) = f, f = g - y (owned free dofs); the
+        oldest are dropped while the normal equations are near singular (the determinant
+        of their unit-diagonal scaling below 1e-10: the differences nearly dependent).
+
+        Returns:
+            (the mixed increment: the next Φ's argument, the history [(f, Φ(y))] to mix
+            the next iteration with, newest last).
+        """
+        if y is None:
+            return g.copy(), []
+        f = (g - y).take(self._free_idx)
+        plain = g.copy()
+        hist = list(last)
+        while hist:
+            dF = [f - fj for fj, _ in hist]
+            A = np.array([[self._gsum(float(a @ b)) for b in dF] for a in dF])
+            rhs = np.array([self._gsum(float(a @ f)) for a in dF])
+            d = np.sqrt(np.diag(A))
+            if np.isfinite(A).all() and d.all() and np.linalg.det(A / np.outer(d, d)) > 1e-10:
+                gamma = np.linalg.solve(A, rhs)
+                for gj, (_, g_j) in zip(gamma, hist):
+                    g -= gj * (plain - g_j)
+                break
+            hist.pop(0)
+        return g.copy(), (hist + [(f, plain)])[-int(self.newton.anderson):]
+
     def _gmax(self, x: float) -> float:
         return self.comm.allreduce(x, op=MPI.MAX) if self.comm.size > 1 else x
 
@@ -463,6 +499,10 @@ class NonlinearDynamics(Dynamics):
         ref = max(self.history[0], self._norm(f_h))
         best = None
         self._converged_flag = False
+        mix = adaptive and self.newton.anderson > 0
+        y_in = None  # Anderson: the increment the LCM corrected last (Φ's argument)
+        mixing: list = []  # Anderson: [(f, Φ(y))] of the last iterations
+        mixed_on = self.factorizations  # the factorization Φ was mixed on
         for it in range(1 if self.linear else self.newton.max_it):
             if not self.linear and (tangent == "iteration" or (tangent == "step" and it == 0)):
                 # J at the current iterate (Newton) or at the step's start (modified
@@ -479,8 +519,12 @@ class NonlinearDynamics(Dynamics):
             retried = False
             delta = self._solve(self.ksp, -r)
             du_it = du.copy() if adaptive or (lcm and not self.linear) else du
-            back = (r, f_add.copy(), self.f_con.copy()) if adaptive else None
+            back = (r, f_add.copy(), self.f_con.copy(), y_in) if adaptive else None
             du += delta
+            if mix:
+                if mixed_on != self.factorizations:
+                    mixing, mixed_on = [], self.factorizations  # a new tangent: a new map Φ
+                y_in, mixing = self._anderson(du, y_in, mixing)
             self.du.x.scatter_forward()
             if self.lcm is not None:
                 loads = self.lcm.correct(du, u)
@@ -505,7 +549,8 @@ class NonlinearDynamics(Dynamics):
                 self.history.pop()
                 du[:] = du_it
                 self.du.x.scatter_forward()
-                r, f_add, self.f_con[:] = back[0], back[1], back[2]
+                r, f_add, self.f_con[:], y_in = back
+                mixing = []
                 self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
                 fresh = retried = True
                 continue
@@ -516,7 +561,7 @@ class NonlinearDynamics(Dynamics):
             if lcm and not self.linear:
                 ref = max(ref, self._norm(f_add + self.f_con))
             self.newton_iterations += 1
-            change = du - du_it if lcm and not self.linear else delta
+            change = du - du_it if (lcm and not self.linear) or mix else delta
             # a kept tangent converges linearly: its slow iterations are no rounding floor
             if self.linear or self._converged(self.history[-1], ref, change, du, stall=fresh or not adaptive,
                                                     rtol=rtol):

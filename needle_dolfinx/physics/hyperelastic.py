@@ -192,10 +192,10 @@ class Hyperelastic(Coefficients):
         if kin.mode not in self._commit_expr:
             P, S, Q = self._new_state(kin, kin.u_old)
             psi = self.energy_density(self._F3(kin.u_new), kin.u_old)
-            self._commit_expr[kin.mode] = (self._space.packed([P, S, *Q, psi]), len(Q))
-        expr, nq = self._commit_expr[kin.mode]
-        # every value is computed before any is written: the expression reads the state
-        self._space.fill_all([self._P, self._S, *self._Q[:nq], self._psi], expr)
+            fns = [self._P, self._S, *self._Q[:len(Q)], self._psi]
+            self._commit_expr[kin.mode] = (self._space.filler(fns, [P, S, *Q, psi]), len(Q))
+        fill, nq = self._commit_expr[kin.mode]
+        fill()  # every value is computed before any is written: the expression reads the state
         for Q in self._Q[nq:]:  # static: the Prony terms have relaxed
             Q.x.array[:] = 0.0
         self._energy = float(self._weights @ self._psi.x.array[:self._weights.size])
@@ -241,7 +241,7 @@ def _power_sum(Cbar, plane: str, beta):
     D = Cbar - m * ufl.Identity(3)
     J2 = 0.5 * ufl.inner(D, D) + 3.0 * EPS_STRETCH ** 2
     p = ufl.sqrt(J2 / 3.0)
-    r = ufl.det(D) / (2.0 * p ** 3)
+    r = ufl.det(D) / (2.0 * p * (J2 / 3.0))  # p³ as p·p²: UFL's p**3 is a pow call in each derivative
     theta = ufl.acos(r) / 3.0
     return sum(_power(m + 2.0 * p * ufl.cos(theta - 2.0 * math.pi * j / 3.0), beta) for j in range(3))
 

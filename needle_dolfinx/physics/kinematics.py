@@ -176,17 +176,14 @@ class InternalSpace:
               ufl.FiniteElement("Quadrature", msh.ufl_cell(), self.degree, quad_scheme="default"))
         return fem.Function(fem.FunctionSpace(msh, el), name=name)
 
-    def packed(self, exprs) -> fem.Expression:
-        """One compiled expression of the components of ``exprs`` (tensors of the space's
-        shape or scalars, in order), for :meth:`fill_all`."""
+    def filler(self, fns, exprs) -> compat.PointwiseFill:
+        """fns ← exprs (tensors of the space's shape or scalars, in order), compiled as one
+        expression for this CPU: calling the result evaluates them once for all, ghosts
+        included."""
         comps = []
         for e in exprs:
             comps += [e[i, j] for i in range(e.ufl_shape[0]) for j in range(e.ufl_shape[1])] if e.ufl_shape else [e]
-        return fem.Expression(ufl.as_vector(comps), self._points)
-
-    def fill_all(self, fns, expr: fem.Expression) -> None:
-        """fns ← the packed expression, one evaluation for all of them (ghosts included)."""
-        compat.evaluate_into(fns, expr)
+        return compat.PointwiseFill(fns, compat.native_expression(ufl.as_vector(comps), self._points))
 
     def weights(self, weight) -> np.ndarray:
         """∫ weight φ_i dx for each point-wise dof i: the quadrature weights of the rule
