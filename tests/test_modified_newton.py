@@ -10,8 +10,8 @@
   the cells at the bottom only, equals the whole-mesh internal force's.
 - The Anderson mixing (``NewtonOptions.anderson``) on that run takes fewer iterations
   than the plain kept tangent (the columns are the ones checked against Newton above); on
-  an affine fixed point y = B y + c with two slow modes it reaches (I - B)⁻¹ c (solved
-  directly) to 1e-10 in 8 iterations (measured 4e-13), the plain iteration 3e-4 off.
+  an affine fixed point y = B y + c with m = 2 or 3 slow modes, Anderson(m) reaches
+  (I - B)⁻¹ c (solved directly) to 1e-10 in 8 iterations, the plain iteration 3e-4 off.
 - The packed residual (:class:`compat.PackedForm`: coefficients packed once a step, Δu
   repacked alone) is the plain assembly, bit for bit.
 """
@@ -112,18 +112,19 @@ def test_kept_factorization_gives_the_newton_columns():
     assert np.array_equal(reaction, d.reaction), (reaction, d.reaction)
 
 
-def test_anderson_mixing_solves_an_affine_fixed_point():
+@pytest.mark.parametrize("m", [2, 3])
+def test_anderson_mixing_solves_an_affine_fixed_point(m):
     from types import SimpleNamespace
     from needle_dolfinx.dynamics.nonlinear import NewtonOptions, NonlinearDynamics
     n = 30
     rng = np.random.default_rng(11)
-    # B = Q diag(λ) Qᵀ: two slow modes (0.45, -0.3), the others below 1e-3
-    lam = np.r_[0.45, -0.3, 1e-3 * rng.uniform(-1.0, 1.0, n - 2)]
+    # B = Q diag(λ) Qᵀ: m slow modes (0.45, -0.3, 0.2), the others below 1e-3
+    lam = np.r_[[0.45, -0.3, 0.2][:m], 1e-3 * rng.uniform(-1.0, 1.0, n - m)]
     Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
     B, c = Q @ np.diag(lam) @ Q.T, rng.standard_normal(n)
     y_star = np.linalg.solve(np.eye(n) - B, c)
     # the integrator's view: the free dofs, serial sums, the depth
-    fake = SimpleNamespace(_free_idx=np.arange(n), _gsum=float, newton=NewtonOptions(anderson=2))
+    fake = SimpleNamespace(_free_idx=np.arange(n), _gsum=float, newton=NewtonOptions(anderson=m))
     y, hist, x = None, [], np.zeros(n)
     x_plain = np.zeros(n)
     for _ in range(8):
@@ -133,7 +134,7 @@ def test_anderson_mixing_solves_an_affine_fixed_point():
     scale = np.abs(y_star).max()
     assert np.abs(x - y_star).max() < 1e-10 * scale, np.abs(x - y_star).max() / scale
     assert np.abs(x_plain - y_star).max() > 1e-5 * scale  # what the mixing removed
-    assert len(hist) == 2
+    assert len(hist) == m
 
 
 def test_packed_residual_is_the_assembly():

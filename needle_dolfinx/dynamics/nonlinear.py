@@ -116,6 +116,26 @@ def prescribe(V, component: int, facets: np.ndarray | None = None,
     return Prescribed(component, np.asarray(dofs, dtype=np.int32), value)
 
 
+def _least_squares(cols: list, f: np.ndarray, gsum: Callable[[float], float]) -> list | None:
+    """γ minimizing |f - Σ_j γ_j cols_j| by the normal equations (``gsum`` sums the
+    processes' dot products), or None when they are near singular: the determinant of the
+    unit-diagonal Gram matrix below 1e-10 (or not finite). One or two columns in closed form."""
+    A = [[gsum(float(a @ b)) for b in cols] for a in cols]
+    rhs = [gsum(float(a @ f)) for a in cols]
+    if len(cols) == 1:
+        return [rhs[0] / A[0][0]] if A[0][0] > 0 and np.isfinite(rhs[0] / A[0][0]) else None
+    if len(cols) == 2:
+        det = A[0][0] * A[1][1] - A[0][1] * A[1][0]
+        if not (np.isfinite(det) and A[0][0] > 0 and A[1][1] > 0 and det > 1e-10 * A[0][0] * A[1][1]):
+            return None
+        return [(rhs[0] * A[1][1] - rhs[1] * A[0][1]) / det, (rhs[1] * A[0][0] - rhs[0] * A[1][0]) / det]
+    G = np.array(A)
+    d = np.sqrt(np.abs(np.diag(G)))
+    if not (np.isfinite(G).all() and d.all() and np.linalg.det(G / np.outer(d, d)) > 1e-10):
+        return None
+    return list(np.linalg.solve(G, np.array(rhs)))
+
+
 class NonlinearDynamics(Dynamics):
     """A tissue form given by its residual, advanced by generalized-α (+ Newton).
 
@@ -453,12 +473,8 @@ class NonlinearDynamics(Dynamics):
         plain = g.copy()
         hist = list(last)
         while hist:
-            dF = [f - fj for fj, _ in hist]
-            A = np.array([[self._gsum(float(a @ b)) for b in dF] for a in dF])
-            rhs = np.array([self._gsum(float(a @ f)) for a in dF])
-            d = np.sqrt(np.diag(A))
-            if np.isfinite(A).all() and d.all() and np.linalg.det(A / np.outer(d, d)) > 1e-10:
-                gamma = np.linalg.solve(A, rhs)
+            gamma = _least_squares([f - fj for fj, _ in hist], f, self._gsum)
+            if gamma is not None:
                 for gj, (_, g_j) in zip(gamma, hist):
                     g -= gj * (plain - g_j)
                 break
