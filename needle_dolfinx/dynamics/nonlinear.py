@@ -144,8 +144,9 @@ class NonlinearDynamics(Dynamics):
         tissue: a :class:`needle_dolfinx.physics.forms.TissueForm` (or a bilinear tissue).
         fixed_facets: facets held fixed in both components (the bottom); may be empty.
         scheme: generalized-α parameters and Δt.
-        solver: kind for :func:`factorized_solver` (None: measured default). Cholesky
-            kinds are replaced by LU for nonlinear forms (their Jacobian is unsymmetric).
+        solver: kind for :func:`factorized_solver` (None: measured default; for a
+            nonlinear form on one process in 3D, PETSc's LU). Cholesky kinds are replaced
+            by LU for a nonlinear form whose Jacobian is unsymmetric.
         dx: integration measure (default: the whole mesh).
         prescribed: prescribed displacement components.
         newton: Newton controls.
@@ -168,6 +169,10 @@ class NonlinearDynamics(Dynamics):
             # neo-Hookean form is not): LU in place of the (default) Cholesky kinds.
             kind = solver or default_kind(self.comm)
             solver = {"petsc-cholesky": "petsc-lu", "mumps-cholesky": "mumps"}.get(kind, kind)
+        elif not self.linear and solver is None and self.comm.size == 1 and self.bs == 3:
+            # PETSc's LU factorizes a 3D tangent and back-substitutes faster than its own
+            # Cholesky (docs/design.md); the kept factorization's solves are most of a run
+            solver = "petsc-lu"
         self._solver_kind = solver
 
         imap = V.dofmap.index_map
