@@ -455,6 +455,14 @@ MUTANTS: list[Mutant] = [
       "return P_new", "test_hyperelastic.py::test_small_loads_move_as_kelvin_voigt"),
     M("packed-du", "compat.py", "arr[:, self._cols] = buf", "arr[:, self._cols] = 0.0 * buf",
       "test_modified_newton.py"),
+    M("anderson-mix-sign", "dynamics/nonlinear.py", "g -= gj * (plain - g_j)", "g += gj * (plain - g_j)",
+      "test_modified_newton.py::test_anderson_mixing_solves_an_affine_fixed_point"),
+    M("anderson-cramer", "dynamics/nonlinear.py", "(rhs[0] * A[1][1] - rhs[1] * A[0][1]) / det",
+      "(rhs[0] * A[1][1] + rhs[1] * A[0][1]) / det",
+      "test_modified_newton.py::test_anderson_mixing_solves_an_affine_fixed_point"),
+    M("anderson-general-solve", "dynamics/nonlinear.py", "return list(np.linalg.solve(G, np.array(rhs)))",
+      "return list(np.linalg.solve(G.T * 0.5 + np.diag(np.diag(G)) * 0.5, np.array(rhs)))",
+      "test_modified_newton.py::test_anderson_mixing_solves_an_affine_fixed_point"),
 ]
 
 
