@@ -8,8 +8,9 @@
   columns (``on_matrix_changed``), no column is computed twice on one factorization, a
   step from rest (r_0 = 0) keeps the factorization, and the bottom reaction, assembled on
   the cells at the bottom only, equals the whole-mesh internal force's.
-- The Anderson mixing (``NewtonOptions.anderson``) on that run takes fewer iterations
-  than the plain kept tangent (the columns are the ones checked against Newton above); on
+- The Anderson mixing (``NewtonOptions.anderson`` = 2, the default in 3D) on that run
+  takes fewer iterations than the plain kept tangent (the 2D default), its columns the
+  ones checked against Newton above; on
   an affine fixed point y = B y + c with m = 2 or 3 slow modes, Anderson(m) reaches
   (I - B)⁻¹ c (solved directly) to 1e-10 in 8 iterations, the plain iteration 3e-4 off.
 - The packed residual (:class:`compat.PackedForm`: coefficients packed once a step, Δu
@@ -81,9 +82,9 @@ def worst_columns(rows_ref, rows) -> dict:
 @pytest.mark.slow
 def test_kept_factorization_gives_the_newton_columns():
     _, rows_newton, _ = needle_run("iteration", rtol=1e-12)  # the tight reference
-    sim, rows, calls = needle_run(None)  # the default with the LCM: "adaptive", mixed
-    at_rtol, _, _ = needle_run(None, kept_rtol=None)
-    plain, _, _ = needle_run(None, anderson=0)
+    sim, rows, calls = needle_run(None, anderson=2)  # the default with the LCM: "adaptive"; mixed
+    at_rtol, _, _ = needle_run(None, kept_rtol=None, anderson=2)
+    plain, _, _ = needle_run(None)  # 2D: no mixing by default
     worst = worst_columns(rows_newton, rows)
     k = max(worst, key=worst.get)
     d = sim.dyn
@@ -115,7 +116,7 @@ def test_kept_factorization_gives_the_newton_columns():
 @pytest.mark.parametrize("m", [2, 3])
 def test_anderson_mixing_solves_an_affine_fixed_point(m):
     from types import SimpleNamespace
-    from needle_dolfinx.dynamics.nonlinear import NewtonOptions, NonlinearDynamics
+    from needle_dolfinx.dynamics.nonlinear import NonlinearDynamics
     n = 30
     rng = np.random.default_rng(11)
     # B = Q diag(λ) Qᵀ: m slow modes (0.45, -0.3, 0.2), the others below 1e-3
@@ -123,12 +124,12 @@ def test_anderson_mixing_solves_an_affine_fixed_point(m):
     Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
     B, c = Q @ np.diag(lam) @ Q.T, rng.standard_normal(n)
     y_star = np.linalg.solve(np.eye(n) - B, c)
-    # the integrator's view: the free dofs, serial sums, the depth
-    fake = SimpleNamespace(_free_idx=np.arange(n), _gsum=float, newton=NewtonOptions(anderson=m))
+    # the integrator's view: the free dofs and serial sums
+    fake = SimpleNamespace(_free_idx=np.arange(n), _gsum=float)
     y, hist, x = None, [], np.zeros(n)
     x_plain = np.zeros(n)
     for _ in range(8):
-        y, hist = NonlinearDynamics._anderson(fake, B @ x + c, y, hist)  # type: ignore[arg-type]
+        y, hist = NonlinearDynamics._anderson(fake, B @ x + c, y, hist, m)  # type: ignore[arg-type]
         x = y  # no LCM: its correction is the identity
         x_plain = B @ x_plain + c
     scale = np.abs(y_star).max()

@@ -61,7 +61,9 @@ class NewtonOptions:
             fixed-point iteration y ← Φ(y) on the increment before the LCM's correction
             (Φ: the LCM's correction, then the step δ = -J⁻¹ r), from the second iteration
             on one factorization: the kept tangent's error contracts along a few slow
-            modes, which the mixing removes (docs/design.md); 0: none.
+            modes, which the mixing removes (docs/design.md); 0: none. None: 2 for a
+            3-component displacement, 0 for 2 (measured: in 2D it saves 0.2-2.5 % of the
+            iterations, no more than it costs).
     """
 
     rtol: float = 1e-10
@@ -73,7 +75,7 @@ class NewtonOptions:
     refactor_rate: float = 0.3
     refactor_cost: float | None = None
     kept_rtol: float | None = 1e-8
-    anderson: int = 2
+    anderson: int | None = None
 
 
 @dataclass
@@ -460,8 +462,8 @@ class NonlinearDynamics(Dynamics):
         umax = self._gmax(float(np.abs(self.u.x.array[:n] + du[:n]).max(initial=0.0)))
         return dmax <= self.newton.stol * umax
 
-    def _anderson(self, g: np.ndarray, y: np.ndarray | None, last: list) -> tuple[np.ndarray, list]:
-        """Anderson mixing of depth m = ``NewtonOptions.anderson`` on the fixed point
+    def _anderson(self, g: np.ndarray, y: np.ndarray | None, last: list, m: int) -> tuple[np.ndarray, list]:
+        """Anderson mixing of depth m (``NewtonOptions.anderson``) on the fixed point
         y = Φ(y): ``g`` = Φ(y) (the step's increment after δ, before the LCM's correction)
         is mixed in place with the last m iterations', g ← g - Σ_j γ_j (g - g_j), γ the
         least-squares solution of Σ_j γ_j (f - f_j) = f, f = g - y (owned free dofs); the
@@ -484,7 +486,7 @@ class NonlinearDynamics(Dynamics):
                     g -= gj * (plain - g_j)
                 break
             hist.pop(0)
-        return g.copy(), (hist + [(f, plain)])[-int(self.newton.anderson):]
+        return g.copy(), (hist + [(f, plain)])[-int(m):]
 
     def _gmax(self, x: float) -> float:
         return self.comm.allreduce(x, op=MPI.MAX) if self.comm.size > 1 else x
@@ -520,7 +522,8 @@ class NonlinearDynamics(Dynamics):
         ref = max(self.history[0], self._norm(f_h))
         best = None
         self._converged_flag = False
-        mix = adaptive and self.newton.anderson > 0
+        depth = self.newton.anderson if self.newton.anderson is not None else (2 if self.bs == 3 else 0)
+        mix = adaptive and depth > 0
         y_in = None  # Anderson: the increment the LCM corrected last (Φ's argument)
         mixing: list = []  # Anderson: [(f, Φ(y))] of the last iterations
         mixed_on = self.factorizations  # the factorization Φ was mixed on
@@ -545,7 +548,7 @@ class NonlinearDynamics(Dynamics):
             if mix:
                 if mixed_on != self.factorizations:
                     mixing, mixed_on = [], self.factorizations  # a new tangent: a new map Φ
-                y_in, mixing = self._anderson(du, y_in, mixing)
+                y_in, mixing = self._anderson(du, y_in, mixing, depth)
             self.du.x.scatter_forward()
             if self.lcm is not None:
                 loads = self.lcm.correct(du, u)
