@@ -456,7 +456,9 @@ MUTANTS: list[Mutant] = [
     M("packed-du", "compat.py", "arr[:, self._cols] = buf", "arr[:, self._cols] = 0.0 * buf",
       "test_modified_newton.py"),
     M("pointwise-fill-order", "compat.py", "slice(None) if ordered else dofs", "slice(None) if True else dofs",
-      "test_hyperelastic.py::test_relaxation_after_a_step_stretch"),
+      "test_hyperelastic.py::test_relaxation_after_a_step_stretch",
+      equivalent="the DG0 and quadrature spaces' dofmaps are the cells' order on every mesh built here "
+                 "(checked on rectangles for DG0 and quadrature degrees 2, 4): the scatter is a fallback"),
     M("anderson-off", "dynamics/nonlinear.py", "mix = adaptive and depth > 0", "mix = adaptive and depth > 99",
       "test_modified_newton.py::test_kept_factorization_gives_the_newton_columns"),
     M("anderson-mix-sign", "dynamics/nonlinear.py", "g -= gj * (plain - g_j)", "g += gj * (plain - g_j)",
