@@ -482,6 +482,20 @@ MUTANTS: list[Mutant] = [
       "test_fitting.py::test_runs_in_worker_processes_equal_the_runs_here"),
     M("pool-nonfinite-accepted", POOLS, "if not np.all(np.isfinite(f)):", "if not np.all(~np.isnan(f)):",
       "test_fit_pools.py::test_a_run_that_returns_a_bad_force_is_a_failure_not_a_result"),
+    M("pointwise-fill-order", "compat.py", "slice(None) if ordered else dofs", "slice(None) if True else dofs",
+      "test_hyperelastic.py::test_relaxation_after_a_step_stretch",
+      equivalent="the DG0 and quadrature spaces' dofmaps are the cells' order on every mesh built here "
+                 "(checked on rectangles for DG0 and quadrature degrees 2, 4): the scatter is a fallback"),
+    M("anderson-off", "dynamics/nonlinear.py", "mix = adaptive and depth > 0", "mix = adaptive and depth > 99",
+      "test_modified_newton.py::test_kept_factorization_gives_the_newton_columns"),
+    M("anderson-mix-sign", "dynamics/nonlinear.py", "g -= gj * (plain - g_j)", "g += gj * (plain - g_j)",
+      "test_modified_newton.py::test_anderson_mixing_solves_an_affine_fixed_point"),
+    M("anderson-cramer", "dynamics/nonlinear.py", "(rhs[0] * A[1][1] - rhs[1] * A[0][1]) / det",
+      "(rhs[0] * A[1][1] + rhs[1] * A[0][1]) / det",
+      "test_modified_newton.py::test_anderson_mixing_solves_an_affine_fixed_point"),
+    M("anderson-general-solve", "dynamics/nonlinear.py", "return list(np.linalg.solve(G, np.array(rhs)))",
+      "return list(np.linalg.solve(G.T * 0.5 + np.diag(np.diag(G)) * 0.5, np.array(rhs)))",
+      "test_modified_newton.py::test_anderson_mixing_solves_an_affine_fixed_point"),
 ]
 
 

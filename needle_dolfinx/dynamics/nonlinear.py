@@ -57,6 +57,13 @@ class NewtonOptions:
             tangent converges linearly, each decade an iteration; the reference is the
             step's load, the LCM's forces included). None: ``rtol``. The columns' change
             against Newton at rtol = 1e-12 is measured in docs/design.md.
+        anderson: "adaptive": the depth m of the Anderson mixing of the kept tangent's
+            fixed-point iteration y ← Φ(y) on the increment before the LCM's correction
+            (Φ: the LCM's correction, then the step δ = -J⁻¹ r), from the second iteration
+            on one factorization: the kept tangent's error contracts along a few slow
+            modes, which the mixing removes (docs/design.md); 0: none. None: 2 for a
+            3-component displacement, 0 for 2 (measured: in 2D it saves 0.2-2.5 % of the
+            iterations, no more than it costs).
     """
 
     rtol: float = 1e-10
@@ -68,6 +75,7 @@ class NewtonOptions:
     refactor_rate: float = 0.3
     refactor_cost: float | None = None
     kept_rtol: float | None = 1e-8
+    anderson: int | None = None
 
 
 @dataclass
@@ -110,6 +118,26 @@ def prescribe(V, component: int, facets: np.ndarray | None = None,
     return Prescribed(component, np.asarray(dofs, dtype=np.int32), value)
 
 
+def _least_squares(cols: list, f: np.ndarray, gsum: Callable[[float], float]) -> list | None:
+    """γ minimizing |f - Σ_j γ_j cols_j| by the normal equations (``gsum`` sums the
+    processes' dot products), or None when they are near singular: the determinant of the
+    unit-diagonal Gram matrix below 1e-10 (or not finite). One or two columns in closed form."""
+    A = [[gsum(float(a @ b)) for b in cols] for a in cols]
+    rhs = [gsum(float(a @ f)) for a in cols]
+    if len(cols) == 1:
+        return [rhs[0] / A[0][0]] if A[0][0] > 0 and np.isfinite(rhs[0] / A[0][0]) else None
+    if len(cols) == 2:
+        det = A[0][0] * A[1][1] - A[0][1] * A[1][0]
+        if not (np.isfinite(det) and A[0][0] > 0 and A[1][1] > 0 and det > 1e-10 * A[0][0] * A[1][1]):
+            return None
+        return [(rhs[0] * A[1][1] - rhs[1] * A[0][1]) / det, (rhs[1] * A[0][0] - rhs[0] * A[1][0]) / det]
+    G = np.array(A)
+    d = np.sqrt(np.abs(np.diag(G)))
+    if not (np.isfinite(G).all() and d.all() and np.linalg.det(G / np.outer(d, d)) > 1e-10):
+        return None
+    return list(np.linalg.solve(G, np.array(rhs)))
+
+
 class NonlinearDynamics(Dynamics):
     """A tissue form given by its residual, advanced by generalized-α (+ Newton).
 
@@ -118,8 +146,9 @@ class NonlinearDynamics(Dynamics):
         tissue: a :class:`needle_dolfinx.physics.forms.TissueForm` (or a bilinear tissue).
         fixed_facets: facets held fixed in both components (the bottom); may be empty.
         scheme: generalized-α parameters and Δt.
-        solver: kind for :func:`factorized_solver` (None: measured default). Cholesky
-            kinds are replaced by LU for nonlinear forms (their Jacobian is unsymmetric).
+        solver: kind for :func:`factorized_solver` (None: measured default; for a
+            nonlinear form on one process in 3D, PETSc's LU). Cholesky kinds are replaced
+            by LU for a nonlinear form whose Jacobian is unsymmetric.
         dx: integration measure (default: the whole mesh).
         prescribed: prescribed displacement components.
         newton: Newton controls.
@@ -142,6 +171,10 @@ class NonlinearDynamics(Dynamics):
             # neo-Hookean form is not): LU in place of the (default) Cholesky kinds.
             kind = solver or default_kind(self.comm)
             solver = {"petsc-cholesky": "petsc-lu", "mumps-cholesky": "mumps"}.get(kind, kind)
+        elif not self.linear and solver is None and self.comm.size == 1 and self.bs == 3:
+            # PETSc's LU factorizes a 3D tangent and back-substitutes faster than its own
+            # Cholesky (docs/design.md); the kept factorization's solves are most of a run
+            solver = "petsc-lu"
         self._solver_kind = solver
 
         imap = V.dofmap.index_map
@@ -429,6 +462,32 @@ class NonlinearDynamics(Dynamics):
         umax = self._gmax(float(np.abs(self.u.x.array[:n] + du[:n]).max(initial=0.0)))
         return dmax <= self.newton.stol * umax
 
+    def _anderson(self, g: np.ndarray, y: np.ndarray | None, last: list, m: int) -> tuple[np.ndarray, list]:
+        """Anderson mixing of depth m (``NewtonOptions.anderson``) on the fixed point
+        y = Φ(y): ``g`` = Φ(y) (the step's increment after δ, before the LCM's correction)
+        is mixed in place with the last m iterations', g ← g - Σ_j γ_j (g - g_j), γ the
+        least-squares solution of Σ_j γ_j (f - f_j) = f, f = g - y (owned free dofs); the
+        oldest are dropped while the normal equations are near singular (the determinant
+        of their unit-diagonal scaling below 1e-10: the differences nearly dependent).
+
+        Returns:
+            (the mixed increment: the next Φ's argument, the history [(f, Φ(y))] to mix
+            the next iteration with, newest last).
+        """
+        if y is None:
+            return g.copy(), []
+        f = (g - y).take(self._free_idx)
+        plain = g.copy()
+        hist = list(last)
+        while hist:
+            gamma = _least_squares([f - fj for fj, _ in hist], f, self._gsum)
+            if gamma is not None:
+                for gj, (_, g_j) in zip(gamma, hist):
+                    g -= gj * (plain - g_j)
+                break
+            hist.pop(0)
+        return g.copy(), (hist + [(f, plain)])[-int(m):]
+
     def _gmax(self, x: float) -> float:
         return self.comm.allreduce(x, op=MPI.MAX) if self.comm.size > 1 else x
 
@@ -463,6 +522,11 @@ class NonlinearDynamics(Dynamics):
         ref = max(self.history[0], self._norm(f_h))
         best = None
         self._converged_flag = False
+        depth = self.newton.anderson if self.newton.anderson is not None else (2 if self.bs == 3 else 0)
+        mix = adaptive and depth > 0
+        y_in = None  # Anderson: the increment the LCM corrected last (Φ's argument)
+        mixing: list = []  # Anderson: [(f, Φ(y))] of the last iterations
+        mixed_on = self.factorizations  # the factorization Φ was mixed on
         for it in range(1 if self.linear else self.newton.max_it):
             if not self.linear and (tangent == "iteration" or (tangent == "step" and it == 0)):
                 # J at the current iterate (Newton) or at the step's start (modified
@@ -479,8 +543,12 @@ class NonlinearDynamics(Dynamics):
             retried = False
             delta = self._solve(self.ksp, -r)
             du_it = du.copy() if adaptive or (lcm and not self.linear) else du
-            back = (r, f_add.copy(), self.f_con.copy()) if adaptive else None
+            back = (r, f_add.copy(), self.f_con.copy(), y_in) if adaptive else None
             du += delta
+            if mix:
+                if mixed_on != self.factorizations:
+                    mixing, mixed_on = [], self.factorizations  # a new tangent: a new map Φ
+                y_in, mixing = self._anderson(du, y_in, mixing, depth)
             self.du.x.scatter_forward()
             if self.lcm is not None:
                 loads = self.lcm.correct(du, u)
@@ -505,7 +573,8 @@ class NonlinearDynamics(Dynamics):
                 self.history.pop()
                 du[:] = du_it
                 self.du.x.scatter_forward()
-                r, f_add, self.f_con[:] = back[0], back[1], back[2]
+                r, f_add, self.f_con[:], y_in = back
+                mixing = []
                 self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
                 fresh = retried = True
                 continue
@@ -516,7 +585,7 @@ class NonlinearDynamics(Dynamics):
             if lcm and not self.linear:
                 ref = max(ref, self._norm(f_add + self.f_con))
             self.newton_iterations += 1
-            change = du - du_it if lcm and not self.linear else delta
+            change = du - du_it if (lcm and not self.linear) or mix else delta
             # a kept tangent converges linearly: its slow iterations are no rounding floor
             if self.linear or self._converged(self.history[-1], ref, change, du, stall=fresh or not adaptive,
                                                     rtol=rtol):
