@@ -93,7 +93,16 @@ class FrictionLoads:
         self.dim = self.n.size
         #: each region's direction t_k, (R, dim), where the needle bends; None: n for all
         self.directions: np.ndarray | None = None
+        #: entries of a friction row g_k: 2 ends x (dim + 1) nodes x dim directions (eqs. 16-17)
+        self.entries = 2 * (self.dim + 1) * self.dim
+        #: the number of stick-slip states kept (:attr:`state_keys`); None: one a band cell
+        self.state_size: int | None = None
         self.reset_observables()
+
+    @property
+    def state_keys(self) -> np.ndarray:
+        """Where each friction row's stick-slip state is kept: its region's cell."""
+        return self.chain.cells
 
     def reset_observables(self) -> None:
         """Per-region results of the last call (empty when no contact)."""

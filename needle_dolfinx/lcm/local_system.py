@@ -240,13 +240,16 @@ class LocalSystem:
         self._k_v = dyn.scheme.update(0.0, 1.0, 0.0)[0]
         self._k_a = dyn.scheme.update(0.0, 0.0, 1.0)[0]
         self._dim = dim = band.dim
-        self._ge, self._ce = G_ENTRIES[dim], C_ENTRIES[dim]
+        self._ge = G_ENTRIES[dim] if friction is None else friction.entries
+        self._ce = C_ENTRIES[dim]
         fixed = np.zeros(dim * band.num_blocks, dtype=bool)
         fixed[band.fixed_dofs(dyn.fixed_blocks, dyn.held_dofs)] = True
         self._fixed = fixed
         self.mu = np.zeros(0)
         self.iterations = 0
-        self._state = np.full(band.num_cells, np.nan)  # last stick-slip state per band cell
+        # the last stick-slip state of each friction row's key (its band cell on the line)
+        size = None if friction is None else friction.state_size
+        self._state = np.full(band.num_cells if size is None else size, np.nan)
         self._m = self._R = 0
         self._k = 0  # footprint contact rows
 
@@ -365,7 +368,7 @@ class LocalSystem:
         target = ic.targets(t1)  # the tip surface over each footprint node
         du_T = self.columns.restrict(self._sel, du)
         ax_u = ic.axial(st.u)  # (x_i - o)·n at t_n
-        cells = self.friction.chain.cells if R else None
+        cells = self.friction.state_keys if R else None
         state0 = self._state[cells].copy() if R else None
         n = ic.needle.n
         k = len(ic.blocks)
@@ -457,7 +460,7 @@ class LocalSystem:
                                     self._k_a, self.friction.needle.speed(dyn.t + dyn.scheme.dt), self._ge)
             W = self._friction_matrix(y)
             length = self.friction.segment_lengths()
-            cells = self.friction.chain.cells
+            cells = self.friction.state_keys
             f, v_star, state, self.iterations = solve_stick_slip(
                 self.friction.law, w0, W, length, self._state[cells])
             self._state[cells] = state

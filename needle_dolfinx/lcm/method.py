@@ -16,6 +16,8 @@ from needle_dolfinx.lcm.local_system import LocalLoads, LocalSystem
 from needle_dolfinx.lcm.needle_force import (CAP_GAP, Cutting, FootprintContact, InterfaceContact,
                                              footprint_blocks, interface_blocks, interface_triangles)
 from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
+from needle_dolfinx.lcm.shaft_nodes import ShaftNodes
+from needle_dolfinx.lcm.spread_friction import SpreadFriction
 
 __all__ = ["LocalConstraintMethod"]
 
@@ -50,6 +52,8 @@ class LocalConstraintMethod:
         self.cutting: Cutting | None = None
         #: the puncture contacts of the layer interfaces, top first (those with a force > 0)
         self.interfaces: list[InterfaceContact] = []
+        #: the shaft over the needle's radius (:meth:`spread_over_radius`), or None: its line
+        self.nodes: ShaftNodes | None = None
         self._cap_gap = 0.0
         self._entered = False  # a sharp needle: whether the tip has entered
         self.implicit = True
@@ -63,6 +67,25 @@ class LocalConstraintMethod:
         if self._finalized:
             raise RuntimeError(f"LocalConstraintMethod.{what}: already finalized")
 
+    def spread_over_radius(self) -> ShaftNodes:
+        """The shaft is the needle's volume: the shaft rows and the friction act on the band
+        nodes within the needle's radius of its axis, behind the tip, instead of the points
+        on its line. Call before :meth:`add_friction` and :meth:`add_shaft_constraint`.
+
+        Note:
+            Raises ValueError if no band node lies within the radius, RuntimeError with a
+            flexible needle or after friction or the shaft rows were added.
+        """
+        self._open("spread_over_radius")
+        self._rigid_only("spread_over_radius")
+        if self.friction is not None or self.shaft is not None:
+            raise RuntimeError("LocalConstraintMethod.spread_over_radius: call it before add_friction "
+                               "and add_shaft_constraint")
+        fixed = self.band.fixed_dofs(self.dyn.fixed_blocks, self.dyn.held_dofs)
+        self.nodes = ShaftNodes(self.band.X, self.band.topo.cells, self.needle.origin, self.needle.n,
+                                self.needle.radius, fixed)
+        return self.nodes
+
     def add_friction(self, law, implicit: bool = True) -> FrictionLoads:
         """Friction along the shaft with the law q(v*) (:mod:`needle_dolfinx.physics.friction`).
 
@@ -72,8 +95,8 @@ class LocalConstraintMethod:
                 point loads from the last state (a load hook).
         """
         self._open("add_friction")
-        self.friction = FrictionLoads(self.chain, self.needle, law, self.band.X, self.state,
-                                      self.band.add_to_local)
+        args = (self.chain, self.needle, law, self.band.X, self.state, self.band.add_to_local)
+        self.friction = FrictionLoads(*args) if self.nodes is None else SpreadFriction(*args, self.nodes)
         self.implicit = implicit
         return self.friction
 
@@ -234,6 +257,9 @@ class LocalConstraintMethod:
                     held = depth >= float((ic.axial(st.u) + ic.lift).min())
                     depth = min(depth, ic.crossing(st.u) - self._cap_gap)
             self._changed = (self.tracks and self.chain.update(self.current_coordinates(), depth)) or self._changed
+            if self.nodes is not None:
+                moved = self.nodes.update(self.current_coordinates(), depth, len(self.chain) > 0)
+                self._changed = moved or self._changed
         if len(self.chain):
             self._entered = True
         if self.cutting is not None:
@@ -333,7 +359,9 @@ class LocalConstraintMethod:
             local.refresh()
             self._changed = False
             return
-        if self.shaft is not None:
+        if self.shaft is not None and self.nodes is not None:
+            self.shaft.set_points(self.nodes.points(), self.state.u, on_line=False)
+        elif self.shaft is not None:
             self.shaft.set_points(self.chain.entry_points, self.state.u)
         local.refresh()
         self._changed = False

@@ -94,7 +94,7 @@ class ShaftConstraint:
         return len(self.keys)
 
     def set_points(self, points: Sequence, u: np.ndarray | None = None,
-                   normals: np.ndarray | None = None, fresh=()) -> None:
+                   normals: np.ndarray | None = None, fresh=(), on_line: bool = True) -> None:
         """Make ``points`` (2D edge points with a, b, s; 3D MeshPoints) the active set:
         collect and finalize.
 
@@ -107,6 +107,10 @@ class ShaftConstraint:
             normals: each point's own normals, (len(points), dim - 1, dim) (a bending
                 needle's, where the point sits on it); None: the axis' normals.
             fresh: point keys whose targets are taken anew from ``u`` (their normals changed).
+            on_line: the points are on the needle line (its crossings); False: nodes of the
+                needle's volume (:class:`~needle_dolfinx.lcm.shaft_nodes.ShaftNodes`), each
+                held at its offset from the axis where it joined (G^T u then; its own
+                reference for :meth:`residual`).
         """
         held = dict(zip(self.keys, self.d))
         for key in list(held):
@@ -141,7 +145,11 @@ class ShaftConstraint:
                 which.append(j)
                 d_line.append(float(normal @ (self.origin - x_ref)))
                 off = False
-                if k in held:
+                if not on_line:
+                    d.append(held[k] if k in held else
+                             float((g * u[i]).sum()) if u is not None else 0.0)
+                    d_line[-1] = d[-1]
+                elif k in held:
                     d.append(held[k])
                 elif u is None:
                     d.append(d_line[-1])

@@ -231,6 +231,12 @@ SCHEMA: dict[str, dict[str, Param]] = {
                         "2 mm above, as Fig. 9a shows the tip above the tissue before it reaches "
                         "the surface (9b); the needle ends there too, so the tissue that the "
                         "retracting needle lifts can slide off it (9f)"),
+        "shaft": Param("line", str, Choice(("line", "radius")), "'line' or 'radius'",
+                       "where the shaft holds the tissue and its friction acts (eq. 6, eqs. 12-17): "
+                       "'line', the points where the axis crosses the mesh (the paper's); 'radius', "
+                       "the nodes within needle.radius of the axis behind the tip (the needle's "
+                       "volume: the needle force converges with the mesh in 3D; needs mesh.h_path "
+                       "<= needle.radius, a rigid needle and no per-layer friction; 2D and 3D)"),
         # The flexible needle (docs/design.md, "Flexible needle").
         "model": Param("rigid", str, Choice(("rigid", "beam")), "'rigid' or 'beam'",
                        "the needle: 'rigid' (the paper's straight line) or 'beam' (2D only: an "
@@ -577,6 +583,27 @@ def _check_consistency(s: Scene, code: str = "refuse") -> None:
         raise SceneError(err)
     if s.needle.model == "beam":
         _check_beam(s)
+    if s.needle.shaft == "radius":
+        _check_radius(s)
+
+
+def _check_radius(s: Scene) -> None:
+    """needle.shaft = 'radius': nodes within the radius, a rigid needle, one friction law."""
+    nd, m = s.needle, s.mesh
+    if m.dim == AXISYMMETRIC:
+        raise SceneError("needle.shaft = 'radius': not with mesh.dim = 'axisymmetric' (its shaft is "
+                         "the surface r = needle.radius already); use needle.shaft = 'line'")
+    if nd.model != "rigid":
+        raise SceneError("needle.shaft = 'radius': a rigid needle only (needle.model = 'rigid')")
+    h = m.h_path if m.h_path > 0 else m.h
+    if h > nd.radius * (1 + 1e-9):
+        key = "mesh.h_path" if m.h_path > 0 else "mesh.h"
+        raise SceneError(f"{key} = {h!r}: needle.shaft = 'radius' needs the path's element size <= "
+                         f"needle.radius = {nd.radius!r} m (nodes within the radius)")
+    lay = s.get("layers", {})
+    if lay.get("K") or lay.get("friction_scale"):
+        raise SceneError("needle.shaft = 'radius': not with per-layer friction (layers.K, "
+                         "layers.friction_scale); use needle.shaft = 'line'")
 
 
 def _check_beam(s: Scene) -> None:

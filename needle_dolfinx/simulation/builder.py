@@ -352,11 +352,16 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None, e
     # in 3D the cells along the path have the size h_path: a band of 4 h would hold most
     # of a coarse box
     h_band = ms.h if dim == 2 or ms.h_path == 0.0 else ms.h_path
+    radius = scene.needle.shaft == "radius"
+    # the shaft's nodes and their cells lie within the radius plus an element of the axis
+    band_width = scene.lcm.band_width or (max(4.0 * h_band, needle.radius + 2.0 * h_band) if radius else 0.0)
     band_key = (mesh_key, tuple(needle.origin), tuple(needle.n), needle.max_depth, h_band, ms.height,
-                scene.lcm.band_width)
-    band = keep.structure("band", band_key, lambda: needle_band(V, needle, h_band, ms.height, scene.lcm.band_width))
+                band_width)
+    band = keep.structure("band", band_key, lambda: needle_band(V, needle, h_band, ms.height, band_width))
     chain = RegionChain.for_needle(band, needle)
     lcm = LocalConstraintMethod(dyn, band, chain, needle)
+    if radius:
+        lcm.spread_over_radius()
     law = build_friction_law(scene, friction_law(scene["friction"]), tissue_mesh, chain, friction_law,
                              band=band)
     if law is not None:

@@ -1,0 +1,167 @@
+"""needle.shaft = 'radius': the shaft rows and the friction on the nodes within the needle's radius.
+
+Checked against what the test computes itself: which nodes are on the shaft (their
+reference offset from the axis and current axial coordinate, from the band's coordinates),
+where each is held (its lateral displacement when it joined, from the state the test
+recorded), the friction's total in rigid tissue (K times the tip's depth, the line's
+total), the needle force's convergence with h_path in 2D, and the key's refusals.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from needle_dolfinx import scene as sc
+from needle_dolfinx.lcm.shaft_nodes import lumped_volumes
+from needle_dolfinx.simulation import Simulation
+
+from conftest import run_rows
+
+QUIET = ["output.interval=0", "output.figures=false"]
+
+#: A 3D box, width != depth != height, N_C off its centre, a vertical needle 0.5 mm in
+#: radius, the path meshed at 0.5 mm; the tip 2.1 mm deep at the end.
+BOX3D = QUIET + ["mesh.dim=3", "mesh.width=0.03", "mesh.depth=0.026", "mesh.height=0.022",
+                 "mesh.x_contact=0.013", "mesh.y_contact=0.0145", "mesh.h=0.005", "mesh.h_path=0.0005",
+                 "needle.radius=0.0005", "needle.depth0=-0.0005", "motion.t_insert=0.2", "motion.t_hold=0.0",
+                 "motion.t_retract=0.0", "motion.t_rest=0.0", "time.dt=0.002", "time.t_end=0.2",
+                 "needle.shaft=radius"]
+
+
+def _lateral(sim, u: np.ndarray, blocks: np.ndarray) -> np.ndarray:
+    """(len(blocks), dim - 1) lateral displacements along the needle's normals."""
+    dim = sim.lcm.band.dim
+    return u.reshape(-1, dim)[blocks] @ np.atleast_2d(sim.needle.normals).T
+
+
+@pytest.mark.parametrize("tilt", [0.0, 25.0])
+def test_3d_shaft_nodes_held_where_they_joined(tilt):
+    """Every band node whose reference offset from the axis is <= r and whose axial
+    coordinate at the start of a step is <= the tip's depth at its end is on the shaft in
+    that step (the set recomputed here from the band's coordinates at every step), and
+    keeps, from then on, the lateral displacement it had at the start of the step in which
+    it joined (to 1e-12 of the largest lateral displacement), while the nodes just outside
+    the radius move laterally by far more."""
+    sim = Simulation.from_scene(sc.load(None, BOX3D + [f"needle.tilt_deg={tilt}", "needle.azimuth_deg=-30"]))
+    lcm, band = sim.lcm, sim.lcm.band
+    o, n, a = sim.needle.origin, sim.needle.n, sim.needle.radius
+    rel = band.X - o
+    offset = np.linalg.norm(rel - np.outer(rel @ n, n), axis=1)
+    within = np.flatnonzero(offset <= a * (1 + 1e-9))
+    joined: dict[int, np.ndarray] = {}
+    prev = {"u": lcm.refresh_state().u.copy()}
+
+    def each(sim, solved):
+        u = lcm.refresh_state().u
+        x = band.X + prev["u"].reshape(-1, 3)  # the step decides on the state it starts from
+        depth = sim.needle.depth(sim.dyn.t)  # and the tip at its end
+        inside = len(lcm.chain) > 0
+        mine = within[(x[within] - o) @ n <= depth] if inside else within[:0]
+        np.testing.assert_array_equal(lcm.nodes.blocks, mine)
+        for b in mine:
+            joined.setdefault(int(b), _lateral(sim, prev["u"], np.array([b]))[0])
+        prev["u"] = u.copy()
+
+    run_rows(sim, each)
+    blocks = lcm.nodes.blocks
+    assert len(blocks) >= 8, len(blocks)
+    u = lcm.refresh_state().u
+    now = _lateral(sim, u, blocks)
+    then = np.array([joined[int(b)] for b in blocks])
+    scale = np.abs(_lateral(sim, u, np.arange(band.num_blocks))).max()
+    assert scale > 0
+    assert np.abs(now - then).max() <= 1e-12 * scale, np.abs(now - then).max() / scale
+    ring = np.flatnonzero((offset > a * 1.2) & (offset < 4 * a) & ((band.X - o) @ n < 0.5 * sim.needle.depth(0.2)))
+    assert np.abs(_lateral(sim, u, ring)).max() > 1e3 * np.abs(now - then).max()
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_spread_friction_sums_to_the_line_total(dim):
+    """In rigid tissue (E = 1 GPa) every node slips, so the friction is K l_c whichever
+    nodes carry it: each total is K times the chain's contact length
+    (eq. 11; within 1 % of the tip's depth) to 1e-6, and the spread shaft's equals the line's
+    on the same mesh to 1e-5; the forces are
+    split by the nodes' lumped volumes (their shares sum to 1)."""
+    K = 50.0
+    over = QUIET + ["tissue.E=1e9", "tissue.c=0", f"friction.K={K}", "needle.depth0=-0.0003",
+                    "motion.t_insert=0.2", "motion.t_hold=0", "motion.t_retract=0", "motion.t_rest=0",
+                    "time.dt=0.002", "time.t_end=0.1", "mesh.h=0.004", "mesh.h_path=0.0005"]
+    if dim == 2:
+        over += ["mesh.width=0.03", "mesh.height=0.02", "mesh.x_contact=0.013", "needle.angle_deg=70"]
+    else:
+        over += [o for o in BOX3D if o.startswith(("mesh.", "needle.radius"))] + ["needle.tilt_deg=20"]
+    totals = {}
+    for shaft in ("line", "radius"):
+        sim = Simulation.from_scene(sc.load(None, over + [f"needle.shaft={shaft}"]))
+        rows = run_rows(sim)
+        depth = max(sim.needle.depth(sim.dyn.t), 0.0)
+        l_c = rows[-1]["regions_length"]  # eq. 11 on the chain: the same in both
+        assert abs(l_c - depth) <= 0.01 * depth, (l_c, depth)
+        totals[shaft] = rows[-1]["friction_total"]
+        assert abs(totals[shaft] - K * l_c) <= 1e-6 * K * l_c, (shaft, totals[shaft], K * l_c)
+        if shaft == "radius":
+            fr = sim.lcm.friction
+            np.testing.assert_allclose(fr.forces / fr.forces.sum(), sim.lcm.nodes.shares, rtol=1e-9)
+            vol = lumped_volumes(sim.lcm.band.topo.cells, sim.lcm.band.X)[sim.lcm.nodes.blocks]
+            np.testing.assert_allclose(sim.lcm.nodes.shares, vol / vol.sum(), rtol=1e-12)
+    # the contact lengths differ by the two tissues' deformations (~1e-6 of l_c)
+    assert abs(totals["radius"] - totals["line"]) <= 1e-5 * totals["line"]
+
+
+def test_lumped_volumes_sum_to_the_mesh():
+    """The lumped volumes of a 2D band sum to its cells' area, each cell's a third to each
+    vertex (written out here for one cell)."""
+    X = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 1.0], [2.0, 3.0]])
+    cells = np.array([[0, 1, 2], [1, 3, 2]])
+    vol = lumped_volumes(cells, X)
+    a0 = 0.5 * 2.0 * 1.0  # the right triangle (0, 0), (2, 0), (0, 1)
+    a1 = 0.5 * abs((2.0 - 2.0) * (1.0 - 0.0) - (3.0 - 0.0) * (0.0 - 2.0))  # (2, 0), (2, 3), (0, 1): 3
+    np.testing.assert_allclose(vol, [a0 / 3, (a0 + a1) / 3, (a0 + a1) / 3, a1 / 3], rtol=1e-15)
+    assert abs(vol.sum() - (a0 + a1)) <= 1e-15
+
+
+#: A shortened insertion into a 30 x 20 mm block (0.4 s at 13 mm/s, the tip 4.2 mm deep),
+#: the needle at 80° to +x, 0.5 mm in radius.
+SHORT2D = QUIET + ["mesh.width=0.03", "mesh.height=0.02", "mesh.x_contact=0.014", "mesh.h=0.002",
+                   "needle.angle_deg=80", "needle.depth0=-0.001", "motion.t_insert=0.4", "motion.t_hold=0",
+                   "motion.t_retract=0", "motion.t_rest=0", "time.dt=0.002", "time.t_end=0.4",
+                   "needle.shaft=radius"]
+
+
+@pytest.mark.slow
+def test_2d_spread_shaft_force_converges():
+    """The needle force at t = 0.2, 0.3, 0.4 s for h_path = r, r/2, r/4: the changes shrink
+    at an observed order >= 1 and the last is <= 0.5 %."""
+    times = (0.2, 0.3, 0.4)
+    F = []
+    for hp in (0.5e-3, 0.25e-3, 0.125e-3):
+        rows = run_rows(Simulation.from_scene(sc.load(None, SHORT2D + [f"mesh.h_path={hp}"])))
+        F.append([rows[int(round(t / 0.002)) - 1]["needle_force"] for t in times])
+    F = np.array(F)
+    change = np.abs(np.diff(F, axis=0))
+    assert np.all(change[-1] <= 0.005 * np.abs(F[-1])), change[-1] / np.abs(F[-1])
+    orders = np.log2(change[0] / change[1])
+    assert np.all(orders >= 1.0), orders
+
+
+@pytest.mark.parametrize("over, words", [
+    (["needle.shaft=tube"], ["needle.shaft", "'line' or 'radius'"]),
+    (["needle.shaft=radius"], ["mesh.h", "needle.radius", "<="]),
+    (["needle.shaft=radius", "mesh.h_path=0.001"], ["mesh.h_path = 0.001", "needle.radius = 0.0005"]),
+    (["needle.shaft=radius", "mesh.h_path=0.0005", "needle.model=beam"], ["needle.shaft", "rigid"]),
+    (["needle.shaft=radius", "mesh.h_path=0.0005", "layers.depths=[0.01]", "layers.K=[40, 60]"],
+     ["needle.shaft", "layers.K"]),
+])
+def test_bad_shaft_key_is_one_line(over, words):
+    with pytest.raises(sc.SceneError) as e:
+        sc.load(None, over)
+    msg = str(e.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+def test_axisymmetric_refuses_the_spread_shaft():
+    with pytest.raises(sc.SceneError, match=r"needle\.shaft") as e:
+        sc.load("paper_axisym.toml", ["needle.shaft=radius"])
+    assert "\n" not in str(e.value)
