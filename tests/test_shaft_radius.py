@@ -37,8 +37,9 @@ def _lateral(sim, u: np.ndarray, blocks: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("tilt", [0.0, 25.0])
 def test_3d_shaft_nodes_held_where_they_joined(tilt):
     """Every band node whose reference offset from the axis is <= r and whose axial
-    coordinate at the start of a step is <= the tip's depth at its end is on the shaft in
-    that step (the set recomputed here from the band's coordinates at every step), and
+    coordinate at the start of a step in which the regions change is <= the tip's depth at
+    its end is on the shaft from that step to the next change (the set recomputed here from
+    the band's coordinates), and
     keeps, from then on, the lateral displacement it had at the start of the step in which
     it joined (to 1e-12 of the largest lateral displacement), while the nodes just outside
     the radius move laterally by far more."""
@@ -49,18 +50,20 @@ def test_3d_shaft_nodes_held_where_they_joined(tilt):
     offset = np.linalg.norm(rel - np.outer(rel @ n, n), axis=1)
     within = np.flatnonzero(offset <= a * (1 + 1e-9))
     joined: dict[int, np.ndarray] = {}
-    prev = {"u": lcm.refresh_state().u.copy()}
+    prev = {"u": lcm.refresh_state().u.copy(), "cells": (), "set": within[:0]}
 
     def each(sim, solved):
         u = lcm.refresh_state().u
-        x = band.X + prev["u"].reshape(-1, 3)  # the step decides on the state it starts from
-        depth = sim.needle.depth(sim.dyn.t)  # and the tip at its end
-        inside = len(lcm.chain) > 0
-        mine = within[(x[within] - o) @ n <= depth] if inside else within[:0]
+        cells = tuple(lcm.chain.cells.tolist())
+        mine = prev["set"]
+        if cells != prev["cells"]:  # the regions changed: the set is taken anew
+            x = band.X + prev["u"].reshape(-1, 3)  # on the state the step starts from
+            depth = sim.needle.depth(sim.dyn.t)  # and the tip at its end
+            mine = within[(x[within] - o) @ n <= depth] if cells else within[:0]
         np.testing.assert_array_equal(lcm.nodes.blocks, mine)
         for b in mine:
             joined.setdefault(int(b), _lateral(sim, prev["u"], np.array([b]))[0])
-        prev["u"] = u.copy()
+        prev.update(u=u.copy(), cells=cells, set=mine)
 
     run_rows(sim, each)
     blocks = lcm.nodes.blocks

@@ -256,10 +256,12 @@ class LocalConstraintMethod:
                 if ic.engaged:  # the flat tip touches a footprint node it would pass: it indents
                     held = depth >= float((ic.axial(st.u) + ic.lift).min())
                     depth = min(depth, ic.crossing(st.u) - self._cap_gap)
-            self._changed = (self.tracks and self.chain.update(self.current_coordinates(), depth)) or self._changed
-            if self.nodes is not None:
-                moved = self.nodes.update(self.current_coordinates(), depth, len(self.chain) > 0)
-                self._changed = moved or self._changed
+            traced = self.tracks and self.chain.update(self.current_coordinates(), depth)
+            # the shaft's nodes follow the tip when its region changes: one rebuild of the
+            # local system for both (a node lags the tip by less than its region)
+            if traced and self.nodes is not None:
+                self.nodes.update(self.current_coordinates(), depth, len(self.chain) > 0)
+            self._changed = traced or self._changed
         if len(self.chain):
             self._entered = True
         if self.cutting is not None:

@@ -1,0 +1,112 @@
+"""The needle force against h_path with the shaft on the needle's radius (needle.shaft = 'radius').
+
+`python -m benchmarks.shaft_radius [--only 2d,3d,axisym,twins] [--out bench]`: the needle force
+at fixed times for h_path halved (2D: the paper's block, the tip from 0.1 mm above the
+surface to 6.4 mm deep; 3D: the shortened cylinder of tests/test_axisymmetric.py; the
+axisymmetric twin on the same scene), the relative changes and observed orders, with the
+line shaft on the same meshes beside it; and the shortened twins (axisymmetric against the
+3D cylinder, per phase) with their CPU seconds. docs/design.md, "The shaft over the needle's
+radius", holds the tables.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.axisym import _at, run_scene
+
+__all__ = ["table", "twins", "SHORT"]
+
+#: The paper's block, the tip starting 0.1 mm above the surface, 0.5 s in (6.4 mm deep).
+BLOCK_2D = ["needle.depth0=-0.0001", "time.t_end=0.5"]
+#: tests/test_axisymmetric.py's shortened insert-hold-retract (0.6, 0.3, 0.3 s at 13 mm/s,
+#: the tip 5.8 mm deep) in a block of radius 20 mm and height 30 mm.
+SHORT = ["mesh.width=0.02", "mesh.height=0.03", "motion.t_insert=0.6", "motion.t_hold=0.3",
+         "motion.t_retract=0.3", "motion.t_rest=0.0", "time.t_end=1.2", "time.dt=0.002"]
+#: The phases of SHORT (s): insertion, hold, the switch to retraction (its first 50 ms),
+#: the rest of the retraction.
+PHASES = {"insertion": (0.0, 0.6), "hold": (0.6, 0.9), "switch": (0.9, 0.95), "retraction": (0.95, 1.2)}
+
+
+def table(scene: str, h_paths, times, overrides=(), shafts=("radius", "line")) -> dict:
+    """The needle force at ``times`` for each h_path and shaft: F, relative changes between
+    successive meshes, observed orders log2(|F_1 - F_2| / |F_2 - F_3|), dofs and CPU s."""
+    out: dict = {}
+    for shaft in shafts:
+        runs = []
+        for hp in h_paths:
+            over = list(overrides) + [f"mesh.h_path={hp}"] + ([f"needle.shaft={shaft}"] if shaft else [])
+            r = run_scene(scene, over)
+            runs.append(r)
+            print(f"{scene} {shaft} h_path = {hp:g}: {r['dofs']} dofs, {r['cells']} cells, {r['run_cpu']:.1f} s CPU, "
+                  + ", ".join(f"F({t:g}) = {_at(r['cols'], r['dt'], t):.6f}" for t in times), flush=True)
+        at = {}
+        for t in times:
+            F = np.array([_at(r["cols"], r["dt"], t) for r in runs])
+            ch = np.abs(np.diff(F)) / np.abs(F[1:])
+            orders = [math.log2(abs(F[i] - F[i + 1]) / abs(F[i + 1] - F[i + 2])) for i in range(len(F) - 2)]
+            at[f"{t:g}"] = {"F": F.tolist(), "rel_change": ch.tolist(), "orders": orders}
+        out[shaft or "default"] = {"h_path": list(h_paths), "dofs": [r["dofs"] for r in runs],
+                                   "cells": [r["cells"] for r in runs], "run_cpu": [r["run_cpu"] for r in runs],
+                                   "at": at}
+    return out
+
+
+def _phase_devs(a: dict, c: dict, dt: float, ka: str, kc: str) -> dict:
+    """The largest |a - c| over each phase relative to the largest |c| over the run."""
+    t = dt * np.arange(1, len(c[kc]) + 1)
+    scale = np.abs(c[kc]).max()
+    return {ph: float(np.abs(a[ka] - c[kc])[(t > lo + 1e-12) & (t <= hi + 1e-12)].max() / scale)
+            for ph, (lo, hi) in PHASES.items()}
+
+
+def twins(axi_h_path: float = 0.25e-3, cyl=(("radius", 0.5e-3), ("line", 1.5e-3)), h3d: float = 0.004) -> dict:
+    """SHORT as paper_axisym.toml against paper3d_cylinder.toml: per phase the largest
+    difference of the needle force and of the bottom force relative to the 3D run's largest
+    |force|, and the CPU seconds of the runs one after the other (the axisymmetric run again
+    at the end)."""
+    axi = run_scene("paper_axisym.toml", SHORT + [f"mesh.h_path={axi_h_path}"])
+    out: dict = {"axisym": {"h_path": axi_h_path, "dofs": axi["dofs"], "run_cpu": axi["run_cpu"]}, "cylinder": []}
+    for shaft, hp in cyl:
+        c = run_scene("paper3d_cylinder.toml", SHORT + [f"mesh.h={h3d}", f"mesh.h_path={hp}", f"needle.shaft={shaft}"])
+        row = {"shaft": shaft, "h_path": hp, "dofs": c["dofs"], "cells": c["cells"], "run_cpu": c["run_cpu"],
+               "needle": _phase_devs(axi["cols"], c["cols"], c["dt"], "needle_force", "needle_force"),
+               "bottom": _phase_devs(axi["cols"], c["cols"], c["dt"], "bottom_force_y", "bottom_force_z")}
+        out["cylinder"].append(row)
+        print(f"twins 3D {shaft} h_path = {hp:g}: {c['cells']} tets, {c['run_cpu']:.1f} s CPU; needle "
+              + ", ".join(f"{k} {v:.2%}" for k, v in row["needle"].items()) + "; bottom "
+              + ", ".join(f"{k} {v:.2%}" for k, v in row["bottom"].items()), flush=True)
+    again = run_scene("paper_axisym.toml", SHORT + [f"mesh.h_path={axi_h_path}"])
+    out["axisym"]["run_cpu_again"] = again["run_cpu"]
+    print(f"twins axisymmetric h_path = {axi_h_path:g}: {axi['dofs']} dofs, {axi['run_cpu']:.1f} / "
+          f"{again['run_cpu']:.1f} s CPU", flush=True)
+    return out
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--only", default="2d,3d,axisym,twins", help="comma-separated parts")
+    p.add_argument("--out", default="bench", help="folder of shaft_radius.json")
+    args = p.parse_args(argv)
+    only, res = args.only.split(","), {}
+    if "2d" in only:
+        res["2d"] = table("paper.toml", (0.5e-3, 0.25e-3, 0.125e-3), (0.2, 0.35, 0.5), BLOCK_2D)
+    if "3d" in only:
+        res["3d"] = table("paper3d_cylinder.toml", (0.5e-3, 0.25e-3), (0.1, 0.2, 0.3),
+                          SHORT[:-2] + ["mesh.h=0.004", "needle.depth0=-0.0001", "time.t_end=0.3", "time.dt=0.002"])
+    if "axisym" in only:
+        res["axisym"] = table("paper_axisym.toml", (1e-3, 0.5e-3, 0.25e-3, 0.125e-3), (0.3, 0.75, 0.9, 1.05),
+                              SHORT, shafts=("",))
+    if "twins" in only:
+        res["twins"] = twins()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "shaft_radius.json").write_text(json.dumps(res, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
