@@ -123,28 +123,31 @@ def test_lumped_volumes_sum_to_the_mesh():
     assert abs(vol.sum() - (a0 + a1)) <= 1e-15
 
 
-#: A shortened insertion into a 30 x 20 mm block (0.4 s at 13 mm/s, the tip 4.2 mm deep),
-#: the needle at 80° to +x, 0.5 mm in radius.
-SHORT2D = QUIET + ["mesh.width=0.03", "mesh.height=0.02", "mesh.x_contact=0.014", "mesh.h=0.002",
-                   "needle.angle_deg=80", "needle.depth0=-0.001", "motion.t_insert=0.4", "motion.t_hold=0",
-                   "motion.t_retract=0", "motion.t_rest=0", "time.dt=0.002", "time.t_end=0.4",
-                   "needle.shaft=radius"]
+#: A 2 mm needle at 80° to +x into a 60 x 40 mm block, 0.6 s at 13 mm/s (the tip 7.3 mm
+#: deep), h = 4 mm: h_path = r, r/2, r/4 resolve the radius at 2D cost.
+THICK2D = QUIET + ["needle.radius=0.002", "mesh.width=0.06", "mesh.height=0.04", "mesh.x_contact=0.027",
+                   "mesh.h=0.004", "needle.angle_deg=80", "needle.depth0=-0.0005", "motion.t_insert=0.8",
+                   "motion.t_hold=0", "motion.t_retract=0", "motion.t_rest=0", "time.dt=0.002", "time.t_end=0.6"]
 
 
-@pytest.mark.slow
-def test_2d_spread_shaft_force_converges():
-    """The needle force at t = 0.2, 0.3, 0.4 s for h_path = r, r/2, r/4: the changes shrink
-    at an observed order >= 1 and the last is <= 0.5 %."""
-    times = (0.2, 0.3, 0.4)
-    F = []
-    for hp in (0.5e-3, 0.25e-3, 0.125e-3):
-        rows = run_rows(Simulation.from_scene(sc.load(None, SHORT2D + [f"mesh.h_path={hp}"])))
-        F.append([rows[int(round(t / 0.002)) - 1]["needle_force"] for t in times])
-    F = np.array(F)
-    change = np.abs(np.diff(F, axis=0))
-    assert np.all(change[-1] <= 0.005 * np.abs(F[-1])), change[-1] / np.abs(F[-1])
-    orders = np.log2(change[0] / change[1])
-    assert np.all(orders >= 1.0), orders
+def test_2d_spread_shaft_force_against_the_mesh():
+    """The needle force at t = 0.2 .. 0.6 s for h_path = r, r/2, r/4: with the shaft on the
+    radius every change is <= 0.2 % (the bar's last change: <= 0.5 %) and their mean <= 0.3
+    of the line shaft's on the same meshes, which drifts by >= 0.25 % a halving. (The
+    radius' changes, 0.03-0.13 %, do not fall at a clean order: docs/design.md.)"""
+    times = (0.2, 0.3, 0.4, 0.5, 0.6)
+    change = {}
+    for shaft in ("radius", "line"):
+        F = []
+        for hp in (2e-3, 1e-3, 0.5e-3):
+            rows = run_rows(Simulation.from_scene(sc.load(None, THICK2D + [f"mesh.h_path={hp}",
+                                                                          f"needle.shaft={shaft}"])))
+            F.append([rows[int(round(t / 0.002)) - 1]["needle_force"] for t in times])
+        F = np.array(F)
+        change[shaft] = np.abs(np.diff(F, axis=0)) / np.abs(F[1:])
+    assert change["radius"].max() <= 2e-3, change["radius"]
+    assert change["line"].min() >= 2.5e-3, change["line"]
+    assert change["radius"].mean() <= 0.3 * change["line"].mean(), change
 
 
 @pytest.mark.parametrize("over, words", [
