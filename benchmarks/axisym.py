@@ -25,7 +25,7 @@ import numpy as np
 from needle_dolfinx import Simulation, TableMotion
 from needle_dolfinx import scene as sc
 
-__all__ = ["staircase", "sneddon", "convergence", "twins", "run_scene"]
+__all__ = ["staircase", "sneddon", "convergence", "twins", "run_scene", "again_axisym"]
 
 FAST = ["output.interval=0", "output.figures=false"]
 
@@ -162,9 +162,15 @@ def twins(axi_h_path: float = 0.5e-3, cyl_h_paths=(2e-3, 1.5e-3, 1e-3), override
         out["cylinder"].append(row)
         print(f"twins cylinder h_path = {hp:g}: {cyl['cells']} tets, {cyl['run_cpu']:.1f} s CPU; "
               + ", ".join(f"{k} {v:+.4f}" for k, v in row.items() if "rel" in k), flush=True)
-    again = run_scene("paper_axisym.toml", list(overrides) + [f"mesh.h_path={axi_h_path}"])
+    return again_axisym(out, axi, axi_h_path, overrides)
+
+
+def again_axisym(out: dict, axi: dict, h_path: float, overrides=()) -> dict:
+    """The axisymmetric run of the twins once more after the 3D ones (the same load): its
+    CPU seconds into ``out["axisym"]["run_cpu_again"]``; returns ``out``."""
+    again = run_scene("paper_axisym.toml", list(overrides) + [f"mesh.h_path={h_path}"])
     out["axisym"]["run_cpu_again"] = again["run_cpu"]
-    print(f"twins axisym h_path = {axi_h_path:g}: {axi['dofs']} dofs, {axi['run_cpu']:.1f} / "
+    print(f"twins axisym h_path = {h_path:g}: {axi['dofs']} dofs, {axi['run_cpu']:.1f} / "
           f"{again['run_cpu']:.1f} s CPU", flush=True)
     return out
 

@@ -12,12 +12,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.axisym import _at, run_scene
+from benchmarks.axisym import _at, again_axisym, convergence, run_scene
 
 __all__ = ["table", "twins", "SHORT"]
 
@@ -27,33 +26,19 @@ BLOCK_2D = ["needle.depth0=-0.0001", "time.t_end=0.5"]
 #: the tip 5.8 mm deep) in a block of radius 20 mm and height 30 mm.
 SHORT = ["mesh.width=0.02", "mesh.height=0.03", "motion.t_insert=0.6", "motion.t_hold=0.3",
          "motion.t_retract=0.3", "motion.t_rest=0.0", "time.t_end=1.2", "time.dt=0.002"]
+#: The times of SHORT's convergence tables: inserting, held, retracting twice.
+TIMES = (0.3, 0.75, 0.9, 1.05)
 #: The phases of SHORT (s): insertion, hold, the switch to retraction (its first 50 ms),
 #: the rest of the retraction.
 PHASES = {"insertion": (0.0, 0.6), "hold": (0.6, 0.9), "switch": (0.9, 0.95), "retraction": (0.95, 1.2)}
 
 
 def table(scene: str, h_paths, times, overrides=(), shafts=("radius", "line")) -> dict:
-    """The needle force at ``times`` for each h_path and shaft: F, relative changes between
-    successive meshes, observed orders log2(|F_1 - F_2| / |F_2 - F_3|), dofs and CPU s."""
-    out: dict = {}
-    for shaft in shafts:
-        runs = []
-        for hp in h_paths:
-            over = list(overrides) + [f"mesh.h_path={hp}"] + ([f"needle.shaft={shaft}"] if shaft else [])
-            r = run_scene(scene, over)
-            runs.append(r)
-            print(f"{scene} {shaft} h_path = {hp:g}: {r['dofs']} dofs, {r['cells']} cells, {r['run_cpu']:.1f} s CPU, "
-                  + ", ".join(f"F({t:g}) = {_at(r['cols'], r['dt'], t):.6f}" for t in times), flush=True)
-        at = {}
-        for t in times:
-            F = np.array([_at(r["cols"], r["dt"], t) for r in runs])
-            ch = np.abs(np.diff(F)) / np.abs(F[1:])
-            orders = [math.log2(abs(F[i] - F[i + 1]) / abs(F[i + 1] - F[i + 2])) for i in range(len(F) - 2)]
-            at[f"{t:g}"] = {"F": F.tolist(), "rel_change": ch.tolist(), "orders": orders}
-        out[shaft or "default"] = {"h_path": list(h_paths), "dofs": [r["dofs"] for r in runs],
-                                   "cells": [r["cells"] for r in runs], "run_cpu": [r["run_cpu"] for r in runs],
-                                   "at": at}
-    return out
+    """The needle force at ``times`` for each h_path and shaft (benchmarks.axisym.convergence:
+    F, relative changes between successive meshes, observed orders, dofs and CPU s)."""
+    return {shaft or "default": convergence(h_paths, times, scene, list(overrides)
+                                            + ([f"needle.shaft={shaft}"] if shaft else []))
+            for shaft in shafts}
 
 
 def _phase_devs(a: dict, c: dict, dt: float, ka: str, kc: str) -> dict:
@@ -74,17 +59,16 @@ def twins(axi_h_path: float = 0.25e-3, cyl=(("radius", 0.5e-3), ("line", 1.5e-3)
     for shaft, hp in cyl:
         c = run_scene("paper3d_cylinder.toml", SHORT + [f"mesh.h={h3d}", f"mesh.h_path={hp}", f"needle.shaft={shaft}"])
         row = {"shaft": shaft, "h_path": hp, "dofs": c["dofs"], "cells": c["cells"], "run_cpu": c["run_cpu"],
+               "F": {f"{t:g}": _at(c["cols"], c["dt"], t) for t in TIMES},
+               "F_axisym": {f"{t:g}": _at(axi["cols"], axi["dt"], t) for t in TIMES},
                "needle": _phase_devs(axi["cols"], c["cols"], c["dt"], "needle_force", "needle_force"),
                "bottom": _phase_devs(axi["cols"], c["cols"], c["dt"], "bottom_force_y", "bottom_force_z")}
         out["cylinder"].append(row)
-        print(f"twins 3D {shaft} h_path = {hp:g}: {c['cells']} tets, {c['run_cpu']:.1f} s CPU; needle "
+        print(f"twins 3D {shaft} h_path = {hp:g}: {c['cells']} tets, {c['run_cpu']:.1f} s CPU; "
+              + ", ".join(f"F({t}) = {v:.6f}" for t, v in row["F"].items()) + "; needle "
               + ", ".join(f"{k} {v:.2%}" for k, v in row["needle"].items()) + "; bottom "
               + ", ".join(f"{k} {v:.2%}" for k, v in row["bottom"].items()), flush=True)
-    again = run_scene("paper_axisym.toml", SHORT + [f"mesh.h_path={axi_h_path}"])
-    out["axisym"]["run_cpu_again"] = again["run_cpu"]
-    print(f"twins axisymmetric h_path = {axi_h_path:g}: {axi['dofs']} dofs, {axi['run_cpu']:.1f} / "
-          f"{again['run_cpu']:.1f} s CPU", flush=True)
-    return out
+    return again_axisym(out, axi, axi_h_path, SHORT)
 
 
 def main(argv=None) -> None:
@@ -99,7 +83,7 @@ def main(argv=None) -> None:
         res["3d"] = table("paper3d_cylinder.toml", (0.5e-3, 0.25e-3), (0.1, 0.2, 0.3),
                           SHORT[:-2] + ["mesh.h=0.004", "needle.depth0=-0.0001", "time.t_end=0.3", "time.dt=0.002"])
     if "axisym" in only:
-        res["axisym"] = table("paper_axisym.toml", (1e-3, 0.5e-3, 0.25e-3, 0.125e-3), (0.3, 0.75, 0.9, 1.05),
+        res["axisym"] = table("paper_axisym.toml", (1e-3, 0.5e-3, 0.25e-3, 0.125e-3), TIMES,
                               SHORT, shafts=("",))
     if "twins" in only:
         res["twins"] = twins()
