@@ -34,6 +34,7 @@ def _lateral(sim, u: np.ndarray, blocks: np.ndarray) -> np.ndarray:
     return u.reshape(-1, dim)[blocks] @ np.atleast_2d(sim.needle.normals).T
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("tilt", [0.0, 25.0])
 def test_3d_shaft_nodes_held_where_they_joined(tilt):
     """Every band node whose reference offset from the axis is <= r and whose axial
@@ -78,7 +79,7 @@ def test_3d_shaft_nodes_held_where_they_joined(tilt):
     assert np.abs(_lateral(sim, u, ring)).max() > 1e3 * np.abs(now - then).max()
 
 
-@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("dim", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_spread_friction_sums_to_the_line_total(dim):
     """In rigid tissue (E = 1 GPa) every node slips, so the friction is K l_c whichever
     nodes carry it: each total is K times the chain's contact length
@@ -130,6 +131,7 @@ THICK2D = QUIET + ["needle.radius=0.002", "mesh.width=0.06", "mesh.height=0.04",
                    "motion.t_hold=0", "motion.t_retract=0", "motion.t_rest=0", "time.dt=0.002", "time.t_end=0.6"]
 
 
+@pytest.mark.slow
 def test_2d_spread_shaft_force_against_the_mesh():
     """The needle force at t = 0.2 .. 0.6 s for h_path = r, r/2, r/4: with the shaft on the
     radius every change is <= 0.2 % (the bar's last change: <= 0.5 %) and their mean <= 0.3
