@@ -260,6 +260,25 @@ def build_needle(scene, origin: np.ndarray, motion: Motion, scheme: GeneralizedA
                       bevel_azimuth_deg=nd.bevel_azimuth_deg, spin=spin, guide=nd.guide_length)
 
 
+def shaft_band_width(scene, needle: Needle, h_band: float) -> float:
+    """lcm.band_width, or with needle.shaft = 'radius' the band's half-width that holds the
+    nodes within the radius and their cells (max(4 h, r + 2 h)); 0: the default 4 h."""
+    if scene.lcm.band_width or scene.needle.shaft != "radius":
+        return scene.lcm.band_width
+    return max(4.0 * h_band, needle.radius + 2.0 * h_band)
+
+
+def add_shaft(scene, lcm: LocalConstraintMethod, law) -> None:
+    """The shaft on the LCM: on the needle's line or its radius (needle.shaft), its friction
+    (``law``, None: none) and its rows (lcm.shaft_constraint)."""
+    if scene.needle.shaft == "radius":
+        lcm.spread_over_radius()
+    if law is not None:
+        lcm.add_friction(law, implicit=scene.friction.implicit)
+    if scene.lcm.shaft_constraint:
+        lcm.add_shaft_constraint()
+
+
 def probe_block(band: NeedleBand, p: np.ndarray, h: float) -> int:
     """The band block nearest to p; the probe must lie in the needle band."""
     b = band.nearest_block(p)
@@ -352,22 +371,15 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None, e
     # in 3D the cells along the path have the size h_path: a band of 4 h would hold most
     # of a coarse box
     h_band = ms.h if dim == 2 or ms.h_path == 0.0 else ms.h_path
-    radius = scene.needle.shaft == "radius"
-    # the shaft's nodes and their cells lie within the radius plus an element of the axis
-    band_width = scene.lcm.band_width or (max(4.0 * h_band, needle.radius + 2.0 * h_band) if radius else 0.0)
+    band_width = shaft_band_width(scene, needle, h_band)
     band_key = (mesh_key, tuple(needle.origin), tuple(needle.n), needle.max_depth, h_band, ms.height,
                 band_width)
     band = keep.structure("band", band_key, lambda: needle_band(V, needle, h_band, ms.height, band_width))
     chain = RegionChain.for_needle(band, needle)
     lcm = LocalConstraintMethod(dyn, band, chain, needle)
-    if radius:
-        lcm.spread_over_radius()
     law = build_friction_law(scene, friction_law(scene["friction"]), tissue_mesh, chain, friction_law,
                              band=band)
-    if law is not None:
-        lcm.add_friction(law, implicit=scene.friction.implicit)
-    if scene.lcm.shaft_constraint:
-        lcm.add_shaft_constraint()
+    add_shaft(scene, lcm, law)
     add_needle_forces(scene, lcm, ms.height, geom.axis_point if isinstance(geom, AxisymGeometry) else None)
     lcm.finalize()
     probe = scene.lcm.probe
