@@ -297,8 +297,9 @@ def _add_compare(sub) -> None:
     p.set_defaults(func=cmd_compare)
 
 
-def _calibration(args, scene_file: str):
-    """The scene and the simulator's model factory of fit/compare; raises on bad input."""
+def _calibration(args, scene_file: str, comm=None):
+    """The scene and the simulator's model factory of fit/compare (its runs over ``comm``,
+    None: one process each); raises on bad input."""
     from needle_dolfinx import scene as sc
     from needle_dolfinx.calibration import simulator
     force = args.force_column or simulator.DEFAULT_FORCE
@@ -307,7 +308,7 @@ def _calibration(args, scene_file: str):
     # the scene's code (with --allow-code) is imported by the forward model, after the
     # recording and the folder are checked
     return (sc.load(scene_file, args.overrides, allow_code=args.allow_code, defer_code=True),
-            simulator.scene_factory(force))
+            simulator.scene_factory(force, comm=comm))
 
 
 def _input_errors():
@@ -318,9 +319,10 @@ def _input_errors():
 
 
 def _serial_only(command: str) -> str | None:
-    """fit and compare run in one process (their forward runs in ``--jobs`` processes of
-    their own, or the workers of an mpi4py.futures pool): under a launcher of several
-    ranks without that pool every rank refuses alike (exit 2)."""
+    """fit runs in one process (its forward runs in ``--jobs`` processes of their own, or
+    the workers of an mpi4py.futures pool): under a launcher of several ranks without that
+    pool every rank refuses alike (exit 2). (compare's one simulation runs on every rank of
+    the launcher: :func:`cmd_compare`.)"""
     if command == "fit":
         from needle_dolfinx.calibration.pools import mpi_pool_workers
         if mpi_pool_workers() > 0:  # rank 0 of `python -m mpi4py.futures`: the others are its workers
@@ -417,21 +419,22 @@ def _motion_tolerance_error(args) -> str | None:
 def cmd_compare(args) -> int:
     from needle_dolfinx import signals
     from needle_dolfinx.calibration import compare_recording
-    if (bad := _serial_only("compare")) is not None:
-        return _fail(bad)
     signals.hold_compilations()
     if (bad := _motion_tolerance_error(args) or _environment()) is not None:
         return _fail(bad)
+    from mpi4py import MPI
+    comm = MPI.COMM_WORLD if MPI.COMM_WORLD.size > 1 else None  # under mpirun: one run over the ranks
     try:
-        scene, factory = _calibration(args, args.scene)
+        scene, factory = _calibration(args, args.scene, comm)
         m, folder = compare_recording(scene, args.recording, args.columns, factory, out=args.out,
                                       overwrite=args.overwrite, tare_mode=args.tare,
-                                      motion_tolerance=args.motion_tolerance)
+                                      motion_tolerance=args.motion_tolerance, comm=comm)
     except _input_errors() as e:
         return _fail(str(e))
     except RuntimeError as e:  # the simulation failed (diverged)
         return _fail(str(e).splitlines()[0] if str(e) else type(e).__name__, EXIT_FAILED)
-    print(f"rmse {m['rmse_N']:.4g} N (nrmse {m['nrmse']:.3g}, r2 {m['r2']:.4f}) -> {folder}")
+    if comm is None or comm.rank == 0:
+        print(f"rmse {m['rmse_N']:.4g} N (nrmse {m['nrmse']:.3g}, r2 {m['r2']:.4f}) -> {folder}")
     return EXIT_OK
 
 

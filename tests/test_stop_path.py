@@ -151,14 +151,18 @@ def test_a_native_abort_of_a_rank_under_mpi_is_recorded(tmp_path):
     assert run_json(out)["status"] == "failed", run_json(out)
 
 
-def test_mpirun_fit_and_compare_exit_alike_on_every_rank(tmp_path):
+@pytest.mark.parametrize("command, words", [
+    (["fit", "x.csv", "--params", "tissue.E"], ("runs in one process", "mpirun", "mpi4py.futures")),
+    (["compare", "fast.toml", "x.csv"], ("x.csv",)),  # every rank reads the missing file alike
+])
+def test_mpirun_fit_and_compare_exit_alike_on_every_rank(tmp_path, command, words):
     if _mpirun() is None:
         pytest.skip("no mpirun")
-    p = subprocess.run(_mpirun() + CLI + ["compare", "fast.toml", "x.csv", "--columns", "t=a,depth=b,force=c"],
+    p = subprocess.run(_mpirun() + CLI + command + ["--columns", "t=a,depth=b,force=c"],
                        cwd=tmp_path, capture_output=True, text=True, timeout=120, env=_mpi_env())
     lines = [ln for ln in p.stderr.splitlines() if ln.startswith("needle-dolfinx:")]  # mpirun's banner aside
     assert p.returncode == 2, p.stderr
-    assert len(lines) == 1 and "runs in one process" in lines[0] and "mpirun" in lines[0], p.stderr
+    assert len(lines) == 1 and all(w in lines[0] for w in words), p.stderr
 
 
 def test_compare_refuses_an_unusable_out_before_any_work(tmp_path):

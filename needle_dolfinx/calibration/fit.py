@@ -183,6 +183,9 @@ class FitOptions:
             noise (solver tolerances, events quantized to time steps) by far.
         central: central differences (2 runs per parameter) where both steps stay within
             the bounds; forward elsewhere (docs/design.md, "Calibration").
+        central_smoothed: central differences in the smoothed continuation stages too
+            (False: forward ones there, k runs a Jacobian instead of 2k; the last stage,
+            whose Jacobian gives the errors, keeps ``central``).
         max_nfev: the most residual evaluations of each stage (the Jacobians' runs aside);
             reaching it in the last stage gives status ``max_iterations``.
         ftol, xtol, gtol: least_squares' tolerances.
@@ -191,6 +194,10 @@ class FitOptions:
             (0: not tared): the tare's own error is propagated into the standard errors.
         mapping: ``--quick``'s space-mapping iterations (0: the search's solution, one run
             of the fine model there).
+        mapping_kind: ``extraction`` (each iteration a coarse fit to the fine curve) or
+            ``linear`` (each iteration one Gauss-Newton step of the fine residual with the
+            search's last Jacobian: no coarse runs; for a coarse model that differs from
+            the fine one by a small bias, e.g. Δt alone).
         check_jacobian: at the solution, take the Jacobian again with :data:`CHECK_FACTOR`
             times the step and report each column's relative change (``jacobian_check``),
             with a warning where it exceeds :data:`ROUGH`.
@@ -201,6 +208,7 @@ class FitOptions:
     final_width: float | None = 0.0
     diff_step: float = 1e-3
     central: bool = True
+    central_smoothed: bool = True
     max_nfev: int = 60
     ftol: float = 1e-8
     xtol: float = 1e-8
@@ -208,6 +216,7 @@ class FitOptions:
     context: str = "spawn"
     tare_samples: int = 0
     mapping: int = 2
+    mapping_kind: str = "extraction"
     check_jacobian: bool = True
 
 
@@ -398,6 +407,7 @@ def _search(model, z0: np.ndarray, st: _Setting):
         for i, w in enumerate(ws):
             tracker.stage = f"stage {i + 1}/{len(ws)}" + (f" (±{w:.3g} s)" if w > 0 else "")
             prob.set_width(w)
+            prob.central = o.central and (o.central_smoothed or i == len(ws) - 1)
             n0 = runs.n_runs
             res = _solve(prob, z, prob.zlo, prob.zhi, ftol=o.ftol, xtol=o.xtol, gtol=o.gtol, max_nfev=o.max_nfev)
             z = res.x
@@ -434,7 +444,7 @@ def _jacobian_check(prob: _Problem, z: np.ndarray) -> dict[str, float]:
     return out
 
 
-def _space_mapping(model, coarse, z_c: np.ndarray, st: _Setting):
+def _space_mapping(model, coarse, z_c: np.ndarray, st: _Setting, jac: np.ndarray | None = None):
     """Correct a coarse model's solution for the coarse model's own bias (``--quick``).
 
     Aggressive space mapping with a shift in the scaled variables: if the fine model at z
@@ -443,6 +453,11 @@ def _space_mapping(model, coarse, z_c: np.ndarray, st: _Setting):
     (noise-free, from z_c) to the fine curve at the current point z gives z_e = z + δ; the
     next point is z + (z_c - z_e). Each iteration costs one fine run and one small coarse
     fit; a point whose fine residual is not smaller ends the iterations, the best kept.
+    ``mapping_kind = "linear"``: the extraction linearized at z_c, z_e = z_c + J⁺(F_fine(z)
+    - F_coarse(z_c)) with ``jac`` (the search's Jacobian there, J⁺ its pseudo-inverse),
+    which with Jᵀ(F_coarse(z_c) - m) = 0 at the search's solution is the Gauss-Newton step
+    z - J⁺(F_fine(z) - m) of the fine residual with the coarse Jacobian: one fine run an
+    iteration, no coarse ones.
 
     Returns:
         (the best point, the fine force there or None when the first fine run failed, the
@@ -469,6 +484,22 @@ def _space_mapping(model, coarse, z_c: np.ndarray, st: _Setting):
         delta = None
         for it in range(iterations):
             tracker.stage = f"mapping {it + 1}/{iterations}"
+            if o.mapping_kind == "linear" and jac is not None:
+                step = -np.linalg.lstsq(jac, box_average(t, f - measured, st.final), rcond=None)[0]
+                z_new = np.clip(z + step, zlo, zhi)
+                point = {p.key: p.from_z(float(v)) for p, v in zip(parameters, z_new)}
+                f_new = fine.run([point])[0]
+                tracker.offer(point, f_new, "final")
+                tracker.ran(1, int(f_new is None))
+                ssr = math.inf if f_new is None else float(np.sum((f_new - measured) ** 2))
+                history.append({"ssr": ssr if math.isfinite(ssr) else None, "params": point})
+                if f_new is None or not ssr < best[0]:
+                    break
+                best = (ssr, z_new, f_new)
+                z, f = z_new, f_new
+                if np.max(np.abs(step)) < 10 * o.xtol:
+                    break
+                continue
             scale = float(np.max(np.abs(f))) or 1.0
             pe = _Problem(extract, parameters, t, f, o.diff_step, penalty=10.0 * scale, central=o.central,
                           tracker=tracker)
@@ -549,10 +580,13 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         standard errors.
 
     Raises:
-        ValueError: times and forces of different lengths, or no parameters.
+        ValueError: times and forces of different lengths, no parameters, or an unknown
+            ``mapping_kind``.
         TypeError: an option that :class:`FitOptions` does not have.
     """
     o = dataclasses.replace(options or FitOptions(), **option_values)
+    if o.mapping_kind not in ("extraction", "linear"):
+        raise ValueError(f"fit: mapping_kind {o.mapping_kind!r}: must be 'extraction' or 'linear'")
     t = np.asarray(t, float)
     measured = np.asarray(measured, float)
     if t.shape != measured.shape:
@@ -637,14 +671,15 @@ def _fit(model, coarse, searcher, z0: np.ndarray, st: _Setting) -> FitResult:
         return failed(f"the forward run at the start failed: {failures[0] if failures else '?'}", z0)
     z = np.asarray(res.x, float)
     if coarse is not None:
-        z_map, sim, fine, extract, mapped = _space_mapping(model, coarse, z, st)
+        z_map, sim, fine, extract, mapped = _space_mapping(model, coarse, z, st, prob.last_jac[2] if prob.last_jac
+                                                           is not None else None)
         for r in (fine, extract):
             n_sim, rounds, n_fail = n_sim + r.n_runs, rounds + r.n_rounds, n_fail + r.n_failed
             failures += r.failures
         if sim is None:
             return failed(f"the final run at the search's solution failed: {fine.failures[0]}", z)
         z = z_map
-        resolution["mapping"] = {"iterations": len(mapped) - 1, "fine_runs": fine.n_runs,
+        resolution["mapping"] = {"kind": o.mapping_kind, "iterations": len(mapped) - 1, "fine_runs": fine.n_runs,
                                  "coarse_runs": extract.n_runs, "history": mapped}
     if sim is None:
         return failed("the forward run at the solution failed", z)

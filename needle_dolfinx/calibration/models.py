@@ -143,9 +143,9 @@ def fit_models(paths, columns: str, scene: Mapping, params: str, models: str, fi
         tis["model"] = base
         keys = [k.split("=")[0].strip() for k in params.split(",") if k.strip()]
         extra = [k for k in MODEL_KEYS[base] if k not in keys]
+        if prony and not tis.get("prony_g"):  # a loaded scene holds the default [] (elastic)
+            tis["prony_g"], tis["prony_tau"] = [0.5], [1.0]
         if prony:
-            tis.setdefault("prony_g", [0.5])
-            tis.setdefault("prony_tau", [1.0])
             extra += ["tissue.prony_g[0]", "tissue.prony_tau[0]"]
         spec = ",".join([params] + extra) if params.strip() else ",".join(extra)
         parse_params(spec, s, fixed=RECORDING_KEYS)

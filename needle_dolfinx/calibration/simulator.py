@@ -41,12 +41,17 @@ class SceneModel:
         coarse: the ``--quick`` search model: ``mesh.h``, ``mesh.h_path`` and ``time.dt``
             multiplied by ``coarsen``.
         coarsen: the factor of the coarse model.
+        coarse_keys: the keys the coarse model multiplies by ``coarsen`` (a subset of
+            :attr:`COARSE_KEYS`; default all of them).
         allow_code: the scene may name Python code (its tissue.model), imported by every
             validation of a run's scene; None: as the scene was validated
             (:attr:`needle_dolfinx.scene.Scene.allow_code`).
         reuse: keep the mesh, the integrator and the band of a run for the next one in
             this process (:class:`~needle_dolfinx.simulation.engine.Engine`); False: every
             run builds its simulation anew (the same forces; for measurements).
+        comm: the communicator a run's simulation is distributed over (None: this process
+            alone, as a fit's runs are); every rank of it must call ``series`` and
+            ``simulate`` alike (``compare`` under ``mpirun``). Not pickled.
 
     Raises:
         SceneError: the scene (with its own values, the motion replaced) does not validate,
@@ -58,10 +63,14 @@ class SceneModel:
     """
 
     def __init__(self, scene: Mapping, times, displacement, *, force: str = DEFAULT_FORCE,
-                 coarse: bool = False, coarsen: float = 2.0, allow_code: bool | None = None,
-                 reuse: bool = True) -> None:
+                 coarse: bool = False, coarsen: float = 2.0, coarse_keys: tuple[str, ...] | None = None,
+                 allow_code: bool | None = None, reuse: bool = True, comm=None) -> None:
         if force not in FORCES:
             raise ValueError(f"force {force!r}: must be one of {', '.join(FORCES)}")
+        keys = self.COARSE_KEYS if coarse_keys is None else tuple(coarse_keys)
+        if not keys or any(k not in self.COARSE_KEYS for k in keys):
+            raise ValueError(f"coarse_keys {keys!r}: must be some of {', '.join(self.COARSE_KEYS)}")
+        self.coarse_keys = keys
         t = np.asarray(times, dtype=float)
         d = np.asarray(displacement, dtype=float)
         if t.ndim != 1 or t.shape != d.shape or t.size < 2 or np.any(np.diff(t) <= 0):
@@ -75,6 +84,8 @@ class SceneModel:
         self.force, self.coarse, self.coarsen = force, bool(coarse), float(coarsen)
         self.reuse = bool(reuse)
         self._engine = None  # made in the process that runs (not pickled)
+        self.comm = comm
+        self._last: tuple[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None  # the last series
         self.last_events: dict = {}
         base = self.run_scene({})  # every scene check now, before any simulation
         try:
@@ -93,7 +104,7 @@ class SceneModel:
         self.resolution = {"mesh.h": ms.h, "mesh.h_path": ms.h_path, "time.dt": tm.dt,
                            "time.t_end": tm.t_end, "n_steps": int(round(tm.t_end / tm.dt)),
                            "coarse": self.coarse, "coarsen": self.coarsen if self.coarse else 1.0,
-                           "force": force}
+                           "coarse_keys": list(self.coarse_keys) if self.coarse else [], "force": force}
 
     def run_scene(self, params: Mapping[str, float]) -> sc.Scene:
         """The validated scene of a run: the parameters applied, coarsened for the search
@@ -108,9 +119,10 @@ class SceneModel:
         ms, tm = s.setdefault("mesh", {}), s.setdefault("time", {})
         dflt = sc.defaults()
         if self.coarse:
-            for key in ("h", "h_path"):
-                ms[key] = self.coarsen * float(ms.get(key, dflt["mesh"][key]))
-            tm["dt"] = self.coarsen * float(tm.get("dt", dflt["time"]["dt"]))
+            for key in self.coarse_keys:
+                sec, name = key.split(".")
+                d = s.setdefault(sec, {})
+                d[name] = self.coarsen * float(d.get(name, dflt[sec][name]))
         dt = float(tm.get("dt", dflt["time"]["dt"]))
         span = float(self.times[-1])
         if not dt > 0 or not math.isfinite(dt):
@@ -163,7 +175,7 @@ class SceneModel:
         if message.startswith(self.MOTION_KEYS) or "to time.t_end" in message:
             return f"the recording's span of {span:g} s: {message}"
         key = message.split(" ", 1)[0].rstrip(":")
-        if self.coarse and key in self.COARSE_KEYS:
+        if self.coarse and key in self.coarse_keys:
             sec, name = key.split(".")
             mine = self.scene.get(sec, {}).get(name, sc.defaults()[sec][name])
             return (f"--quick's coarse model ({key} {self.coarsen:g} times the scene's {mine!r}): {message}; "
@@ -173,6 +185,7 @@ class SceneModel:
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         state["_engine"] = None  # the structures stay in the process that built them
+        state["comm"], state["_last"] = None, None
         return state
 
     @property
@@ -188,15 +201,27 @@ class SceneModel:
         """The whole simulated curve: step times (s, from the first sample, t = 0 included),
         the displacement (m) and the force (N).
 
+        The last curve is kept: asked again with the same parameters (``compare``'s
+        figure after its run), it is not simulated twice.
+
         Raises:
             SceneError: the parameters make a bad scene; DivergenceError: the run diverged.
         """
+        key = tuple(sorted((k, float(v)) for k, v in params.items()))
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        out = self._series(params)
+        self._last = (key, out)
+        return out
+
+    def _series(self, params: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         from mpi4py import MPI
         from needle_dolfinx.simulation import Simulation
         s = self.run_scene(params)
         depth0 = s.needle.depth0
         # one process a run: a fit's runs go to processes of their own (or an MPI pool's)
-        sim = Simulation.from_scene(s, comm=MPI.COMM_SELF, engine=self.engine)  # the recording's motion
+        comm = MPI.COMM_SELF if self.comm is None else self.comm
+        sim = Simulation.from_scene(s, comm=comm, engine=self.engine)  # the recording's motion
         n = np.asarray(sim.needle.n, float)
         ts, ds, fs = [0.0], [0.0], [0.0]  # the tissue at rest, the tip at the first sample's depth
         column = self.force
@@ -304,13 +329,16 @@ class SceneModel:
         return window_means(t, f, *self.windows)
 
 
-def scene_factory(force: str = DEFAULT_FORCE, coarsen: float = 2.0):
+def scene_factory(force: str = DEFAULT_FORCE, coarsen: float = 2.0, coarse_keys: tuple[str, ...] | None = None,
+                  comm=None):
     """The :class:`~needle_dolfinx.calibration.ModelFactory` of the simulator.
 
     Args:
         force: the simulated force compared with the recording (:data:`FORCES`).
         coarsen: the factor on ``mesh.h``, ``mesh.h_path`` and ``time.dt`` of the
             ``--quick`` search model.
+        coarse_keys: which of those keys it multiplies (default all three).
+        comm: the communicator of every run (:class:`SceneModel`; None: one process a run).
 
     Returns:
         ``factory(scene, times, displacement, coarse=False) -> SceneModel``.
@@ -319,5 +347,6 @@ def scene_factory(force: str = DEFAULT_FORCE, coarsen: float = 2.0):
         raise ValueError(f"force {force!r}: must be one of {', '.join(FORCES)}")
 
     def factory(scene, times, displacement, *, coarse: bool = False) -> SceneModel:
-        return SceneModel(scene, times, displacement, force=force, coarse=coarse, coarsen=coarsen)
+        return SceneModel(scene, times, displacement, force=force, coarse=coarse, coarsen=coarsen,
+                          coarse_keys=coarse_keys, comm=comm)
     return factory

@@ -252,24 +252,29 @@ def _fit_into(folder: Path, prep, scene: Mapping, pars, model, coarse, jobs, fig
 def compare_recording(scene: Mapping, path: str | Path, columns: str, factory: ModelFactory, *,
                       out: str | Path | None = None, overwrite: bool = False,
                       tare_mode: str = "force", figure: bool = True,
-                      motion_tolerance: float | None = None) -> tuple[dict, Path]:
+                      motion_tolerance: float | None = None, comm=None) -> tuple[dict, Path]:
     """``needle-dolfinx compare``: run a scene driven by a recording's motion, compare the force.
 
     Args:
         scene: the scene (nested dict).
         path: the recording (CSV); columns: its column spec.
-        factory: builds the forward model (:class:`ModelFactory`).
-        out: the results folder (default ``results/compare-<recording>``).
+        factory: builds the forward model (:class:`ModelFactory`); with ``comm``, one whose
+            runs are distributed over it (``scene_factory(comm=...)``).
+        out: the results folder (default ``results/compare-<recording name>``).
         overwrite: allow a non-empty results folder.
         tare_mode: see :func:`prepare`.
         figure: draw compare.png.
         motion_tolerance: see :func:`prepare` (None: from the displacement's noise).
+        comm: the ranks that run the simulation together (``mpirun``); every rank calls
+            this alike, reads and checks the inputs, and rank 0 alone claims and writes
+            the folder. None: this process alone.
 
     Returns:
-        (the metrics written to compare.json, the folder).
+        (the metrics written to compare.json, the folder), on every rank.
 
     Raises:
-        SpecError, RecordingError, ResultsError: bad input, before the simulation;
+        SpecError, RecordingError, ResultsError: bad input, before the simulation (on every
+        rank: the checks are the same reads);
         RuntimeError: the simulation failed (one line).
     """
     out = Path(out) if out is not None else default_out("compare", path)
@@ -277,18 +282,54 @@ def compare_recording(scene: Mapping, path: str | Path, columns: str, factory: M
     depth0 = scene.get("needle", {}).get("depth0") if tare_mode == "depth" else None
     prep = prepare(path, columns, tare_mode=tare_mode, depth0=depth0, motion_tolerance=motion_tolerance)
     model = factory(scene, prep.times, prep.displacement, coarse=False)  # checks the scene: no run
-    with claim(out, files=COMPARE_FILES, overwrite=overwrite) as held:
-        return _compare_into(held.path, prep, model, figure), out
+    if comm is None or comm.size == 1:
+        with claim(out, files=COMPARE_FILES, overwrite=overwrite) as held:
+            return _compare_into(held.path, prep, model, figure), out
+    comm.barrier()  # every rank has checked the folder before rank 0 claims it
+    if comm.rank != 0:
+        error = comm.bcast(None, root=0)
+        if error is not None:
+            raise ResultsError(error)
+        _run_compare(prep, model, figure)
+        metrics, error = comm.bcast(None, root=0)
+        if error is not None:
+            raise ResultsError(error)
+        return metrics, out
+    try:
+        held = claim(out, files=COMPARE_FILES, overwrite=overwrite)
+    except ResultsError as e:  # another command took the folder since the check
+        comm.bcast(str(e), root=0)
+        raise
+    comm.bcast(None, root=0)
+    with held:
+        sim, series, wall = _run_compare(prep, model, figure)
+        try:
+            metrics = _write_compare(held.path, prep, model, sim, series, wall, figure)
+        except Exception as e:  # the other ranks wait for the outcome: they raise too
+            comm.bcast((None, f"compare: rank 0 could not write {held.path}: {e}"), root=0)
+            raise
+    comm.bcast((metrics, None), root=0)
+    return metrics, out
 
 
-def _compare_into(folder: Path, prep: Prepared, model, figure: bool) -> dict:
+def _run_compare(prep: Prepared, model, figure: bool):
+    """(the simulated force at the samples, the whole curve or None, the run's wall time)."""
     t0 = time.perf_counter()
     sim = np.asarray(model.simulate({}), float)
     wall = time.perf_counter() - t0
     if sim.shape != prep.force.shape or not np.all(np.isfinite(sim)):
         raise RuntimeError(f"compare: the simulation returned {sim.shape} values (expected "
                            f"{prep.force.shape}) or non-finite ones")
+    return sim, _series(model, {}) if figure else None, wall
+
+
+def _write_compare(folder: Path, prep: Prepared, model, sim, series, wall: float, figure: bool) -> dict:
     info = {"recording": prep.info(), "resolution": dict(getattr(model, "resolution", {}) or {}),
             "wall_s": wall}
     return write_compare_files(folder, prep.times, prep.displacement, prep.force, sim, info=info,
-                               series=_series(model, {}) if figure else None, figure=figure)
+                               series=series, figure=figure)
+
+
+def _compare_into(folder: Path, prep: Prepared, model, figure: bool) -> dict:
+    sim, series, wall = _run_compare(prep, model, figure)
+    return _write_compare(folder, prep, model, sim, series, wall, figure)

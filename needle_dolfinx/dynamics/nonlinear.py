@@ -24,6 +24,10 @@ from needle_dolfinx.physics import forms
 #: The tangents of :attr:`NewtonOptions.tangent`.
 TANGENTS = ("iteration", "step", "initial", "adaptive")
 
+#: A displacement this fraction of the mesh's extent is the coordinates' own rounding
+#: (64 machine epsilons).
+ROUNDING = 64 * float(np.finfo(float).eps)
+
 
 @dataclass
 class NewtonOptions:
@@ -424,10 +428,21 @@ class NonlinearDynamics(Dynamics):
         h = self.history
         if stall and len(h) >= 3 and res <= np.sqrt(self.newton.rtol) * ref and res > 0.9 * h[-2]:
             return True
+        # Nothing loads the step (ref = 0: the tissue at rest, the footprint's first touch
+        # at zero force): the exact residual is 0, so a stalled one is rounding alone.
         n = self.n_owned
         dmax = self._gmax(float(np.abs(delta[:n]).max(initial=0.0)))
         umax = self._gmax(float(np.abs(self.u.x.array[:n] + du[:n]).max(initial=0.0)))
-        return dmax <= self.newton.stol * umax
+        # an iterate within the coordinates' own rounding of the rest state (the tissue at
+        # rest, the footprint's first touch): its residual is rounding alone
+        return dmax <= self.newton.stol * umax or umax <= ROUNDING * self._extent()
+
+    def _extent(self) -> float:
+        """The mesh's largest extent, m (once)."""
+        if getattr(self, "_size", None) is None:
+            x = self.u.function_space.mesh.geometry.x
+            self._size = float(self.comm.allreduce(float(np.ptp(x, axis=0).max()) if x.size else 0.0, op=MPI.MAX))
+        return self._size
 
     def _gmax(self, x: float) -> float:
         return self.comm.allreduce(x, op=MPI.MAX) if self.comm.size > 1 else x
