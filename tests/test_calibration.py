@@ -21,7 +21,7 @@ from needle_curve import SCENE, TRUTH, CoarseCurve, NeedleCurve, StoppingCurve, 
 from needle_dolfinx.calibration import (ParamsError, ResultsError, apply_params, compare_curves,
                                         compare_recording, detect_puncture, fit, fit_recording,
                                         parse_params, write_compare, write_fit)
-from needle_dolfinx.calibration.fit import box_average
+from needle_dolfinx.calibration.fit import QUICK_SMOOTHED_TOL, box_average
 from needle_dolfinx.inputs.recording import RecordingError, SpecError, motion_samples, read_recording, tare
 
 KEYS4 = ["contact.k", "puncture.force", "cutting.force", "friction.K"]
@@ -321,8 +321,9 @@ def test_quick_without_mapping_searches_coarse_and_finishes_with_one_fine_run(re
     coarse = CoarseCurve(r["t"], r["disp"])  # its solution differs from the fine one's
     pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
     q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, mapping=0)
-    c = fit(coarse, r["t"], r["force"], pars, jobs=1)
-    assert q.params == c.params                      # the search is the coarse model's
+    # the search is the coarse model's, with --quick's options for the smoothed stages
+    c = fit(coarse, r["t"], r["force"], pars, jobs=1, central_smoothed=False, smoothed_tol=QUICK_SMOOTHED_TOL)
+    assert q.params == c.params
     assert q.n_simulations == c.n_simulations + 1    # plus one fine run
     np.testing.assert_array_equal(q.simulated, fine.simulate(q.params))
     assert {k: q.resolution[k] for k in ("search", "final", "quick")} == {

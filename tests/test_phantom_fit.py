@@ -64,19 +64,20 @@ START7 = {"tissue.E": 1.35, "tissue.E1": 0.7, "tissue.tau": 1.3, "friction.K": 1
 @pytest.mark.slow
 def test_phantom_fit_recovers_the_truth(tmp_path):
     if FULL:  # the 30 s recording of the whole motion, the 7 keys by --quick
-        ends, depths, n = [0, 12.5, 17.5, 30.0], [0, 0.025, 0.025, 0.0], 3000
+        ends, depths, n, sets = [0, 12.5, 17.5, 30.0], [0, 0.025, 0.025, 0.0], 3000, []
         keys = list(START7)
-        quick = True
-    else:  # reduced: 10 s (the puncture at ~4 s, a hold, part of the retraction), 3 keys
-        ends, depths, n = [0, 6.0, 7.0, 10.0], [0, 0.012, 0.012, 0.006], 1000
+        quick, options = True, {}
+    else:  # reduced: 7 s (the puncture at ~4 s, 1 s of friction, a partial retraction), 3 keys, Δt = 40 ms
+        ends, depths, n, sets = [0, 5.0, 5.5, 7.0], [0, 0.010, 0.010, 0.007], 700, ["time.dt=0.04"]
         keys = ["tissue.E", "friction.K", "puncture.force"]
-        quick = False
-    truth, f = write_recording(tmp_path / "r.csv", ends, depths, n, seed=30)
+        quick, options = False, {"smoothing": (0.7,), "central_smoothed": False, "smoothed_tol": 1e-4}
+    truth, f = write_recording(tmp_path / "r.csv", ends, depths, n, seed=30, sets=sets)
     assert f.max() > 0.9 and f.min() < -0.2  # an indentation to the puncture, the shaft's drag out
-    start = [f"{k}={TRUTH[k] * START7[k]!r}" for k in keys]
+    start = sets + [f"{k}={TRUTH[k] * START7[k]!r}" for k in keys]
     spec = ",".join(k + ("=-0.01:0" if k == "needle.depth0" else "") for k in keys)
     res, _ = fit_recording(tmp_path / "r.csv", COLUMNS, sc.load(SCENE, start), spec, simulator.scene_factory(),
-                           out=tmp_path / "fit", jobs=2, figure=False, quick=quick)
+                           out=tmp_path / "fit", jobs=2, figure=False, quick=quick, **options)
+    print("phantom fit:", res.n_simulations, "runs", {k: (res.params[k] - TRUTH[k]) / res.std_errors[k] for k in keys})
     check_within(res, keys)
 
 
@@ -97,7 +98,7 @@ def test_compare_under_mpirun_equals_one_process(tmp_path):
                                     "--columns", COLUMNS, "--out", "two"],
                        cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env)
     assert p.returncode == 0, p.stderr
-    assert sum(ln.startswith("rmse") for ln in p.stdout.splitlines()) == 1, p.stdout  # rank 0 alone says it
+    assert sum("rmse " in ln for ln in p.stdout.splitlines()) == 1, p.stdout  # rank 0 alone says it
     two = json.loads((tmp_path / "two" / "compare.json").read_text())
     assert (tmp_path / "two" / "compare.png").is_file()
     assert 0.015 < one["nrmse"] < 0.025, one  # the truth against its own recording: the 2 % noise

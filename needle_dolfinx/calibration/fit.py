@@ -19,7 +19,8 @@ from needle_dolfinx.calibration.parameters import FitParameter
 from needle_dolfinx.calibration.sampling import window_means
 from needle_dolfinx.calibration.statistics import covariance, goodness, information_criteria
 
-__all__ = ["FitOptions", "FitResult", "fit", "box_average", "box_matrix", "SMOOTHING", "FINAL_WIDTH"]
+__all__ = ["FitOptions", "FitResult", "fit", "box_average", "box_matrix", "SMOOTHING", "FINAL_WIDTH",
+           "QUICK_SMOOTHED_TOL"]
 
 
 @dataclass(kw_only=True)
@@ -185,7 +186,11 @@ class FitOptions:
             the bounds; forward elsewhere (docs/design.md, "Calibration").
         central_smoothed: central differences in the smoothed continuation stages too
             (False: forward ones there, k runs a Jacobian instead of 2k; the last stage,
-            whose Jacobian gives the errors, keeps ``central``).
+            whose Jacobian gives the errors, keeps ``central``). None: True, False with a
+            coarse search model (``--quick``).
+        smoothed_tol: ftol and xtol of the smoothed stages (they place the puncture for
+            the last stage, which has ``ftol``, ``xtol``). None: ``ftol``, ``xtol``; with a
+            coarse search model :data:`QUICK_SMOOTHED_TOL`.
         max_nfev: the most residual evaluations of each stage (the Jacobians' runs aside);
             reaching it in the last stage gives status ``max_iterations``.
         ftol, xtol, gtol: least_squares' tolerances.
@@ -197,7 +202,8 @@ class FitOptions:
         mapping_kind: ``extraction`` (each iteration a coarse fit to the fine curve) or
             ``linear`` (each iteration one Gauss-Newton step of the fine residual with the
             search's last Jacobian: no coarse runs; for a coarse model that differs from
-            the fine one by a small bias, e.g. Δt alone).
+            the fine one by a small bias, e.g. Δt alone). None: the coarse model's
+            ``mapping_kind`` attribute if it has one, else ``extraction``.
         check_jacobian: at the solution, take the Jacobian again with :data:`CHECK_FACTOR`
             times the step and report each column's relative change (``jacobian_check``),
             with a warning where it exceeds :data:`ROUGH`.
@@ -208,7 +214,8 @@ class FitOptions:
     final_width: float | None = 0.0
     diff_step: float = 1e-3
     central: bool = True
-    central_smoothed: bool = True
+    central_smoothed: bool | None = None
+    smoothed_tol: float | None = None
     max_nfev: int = 60
     ftol: float = 1e-8
     xtol: float = 1e-8
@@ -216,7 +223,7 @@ class FitOptions:
     context: str = "spawn"
     tare_samples: int = 0
     mapping: int = 2
-    mapping_kind: str = "extraction"
+    mapping_kind: str | None = None
     check_jacobian: bool = True
 
 
@@ -407,9 +414,11 @@ def _search(model, z0: np.ndarray, st: _Setting):
         for i, w in enumerate(ws):
             tracker.stage = f"stage {i + 1}/{len(ws)}" + (f" (±{w:.3g} s)" if w > 0 else "")
             prob.set_width(w)
-            prob.central = o.central and (o.central_smoothed or i == len(ws) - 1)
+            last = i == len(ws) - 1
+            prob.central = o.central and (bool(o.central_smoothed) or last)
+            tol = (o.ftol, o.xtol) if last or o.smoothed_tol is None else (o.smoothed_tol, o.smoothed_tol)
             n0 = runs.n_runs
-            res = _solve(prob, z, prob.zlo, prob.zhi, ftol=o.ftol, xtol=o.xtol, gtol=o.gtol, max_nfev=o.max_nfev)
+            res = _solve(prob, z, prob.zlo, prob.zhi, ftol=tol[0], xtol=tol[1], gtol=o.gtol, max_nfev=o.max_nfev)
             z = res.x
             stages.append({"width_s": w, "status": int(res.status), "nfev": int(res.nfev),
                            "n_simulations": runs.n_runs - n0, "cost": float(res.cost),
@@ -484,43 +493,32 @@ def _space_mapping(model, coarse, z_c: np.ndarray, st: _Setting, jac: np.ndarray
         delta = None
         for it in range(iterations):
             tracker.stage = f"mapping {it + 1}/{iterations}"
+            extra: dict = {}
             if o.mapping_kind == "linear" and jac is not None:
                 step = -np.linalg.lstsq(jac, box_average(t, f - measured, st.final), rcond=None)[0]
-                z_new = np.clip(z + step, zlo, zhi)
-                point = {p.key: p.from_z(float(v)) for p, v in zip(parameters, z_new)}
-                f_new = fine.run([point])[0]
-                tracker.offer(point, f_new, "final")
-                tracker.ran(1, int(f_new is None))
-                ssr = math.inf if f_new is None else float(np.sum((f_new - measured) ** 2))
-                history.append({"ssr": ssr if math.isfinite(ssr) else None, "params": point})
-                if f_new is None or not ssr < best[0]:
-                    break
-                best = (ssr, z_new, f_new)
-                z, f = z_new, f_new
-                if np.max(np.abs(step)) < 10 * o.xtol:
-                    break
-                continue
-            scale = float(np.max(np.abs(f))) or 1.0
-            pe = _Problem(extract, parameters, t, f, o.diff_step, penalty=10.0 * scale, central=o.central,
-                          tracker=tracker)
-            # the first extraction starts at z_c through the continuation's last width (the
-            # coarse curve's puncture may be far from the fine one's); later ones start
-            # where the last shift puts them, on the curves themselves
-            ze = np.asarray(z_c, float) if delta is None else np.clip(z + delta, zlo, zhi)
-            for w in (list(widths) if delta is None else []) + [0.0]:
-                pe.set_width(w)
-                res = _solve(pe, ze, zlo, zhi, ftol=MAPPING_TOL, xtol=MAPPING_TOL, gtol=o.gtol,
-                             max_nfev=o.max_nfev)
-                ze = res.x
-            delta = ze - z
-            step = np.asarray(z_c, float) - ze
+            else:
+                scale = float(np.max(np.abs(f))) or 1.0
+                pe = _Problem(extract, parameters, t, f, o.diff_step, penalty=10.0 * scale, central=o.central,
+                              tracker=tracker)
+                # the first extraction starts at z_c through the continuation's last width (the
+                # coarse curve's puncture may be far from the fine one's); later ones start
+                # where the last shift puts them, on the curves themselves
+                ze = np.asarray(z_c, float) if delta is None else np.clip(z + delta, zlo, zhi)
+                for w in (list(widths) if delta is None else []) + [0.0]:
+                    pe.set_width(w)
+                    res = _solve(pe, ze, zlo, zhi, ftol=MAPPING_TOL, xtol=MAPPING_TOL, gtol=o.gtol,
+                                 max_nfev=o.max_nfev)
+                    ze = res.x
+                delta = ze - z
+                step = np.asarray(z_c, float) - ze
+                extra = {"extracted": pe.point(ze)}
             z_new = np.clip(z + step, zlo, zhi)
-            f_new = fine.run([pe.point(z_new)])[0]
-            tracker.offer(pe.point(z_new), f_new, "final")
+            point = {p.key: p.from_z(float(v)) for p, v in zip(parameters, z_new)}
+            f_new = fine.run([point])[0]
+            tracker.offer(point, f_new, "final")
             tracker.ran(1, int(f_new is None))
             ssr = math.inf if f_new is None else float(np.sum((f_new - measured) ** 2))
-            history.append({"ssr": ssr if math.isfinite(ssr) else None, "params": pe.point(z_new),
-                            "extracted": pe.point(ze)})
+            history.append({"ssr": ssr if math.isfinite(ssr) else None, "params": point, **extra})
             if f_new is None or not ssr < best[0]:
                 break
             best = (ssr, z_new, f_new)
@@ -541,6 +539,10 @@ ROUGH = 0.2
 #: coarse model to a noise-free fine curve, needed to well within the standard errors
 #: (0.1-0.6 % on the puncture scene), not to the search's 1e-8.
 MAPPING_TOL = 1e-5
+
+#: ``--quick``'s ftol and xtol of the smoothed stages: they need only place the puncture for
+#: the last stage (docs/design.md, "A 7-key fit in minutes").
+QUICK_SMOOTHED_TOL = 1e-4
 
 #: The continuation's smoothing half-widths as fractions of the recording's duration: a
 #: first window wide enough to span a puncture depth off by a factor 2 at the stage speeds
@@ -585,6 +587,12 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         TypeError: an option that :class:`FitOptions` does not have.
     """
     o = dataclasses.replace(options or FitOptions(), **option_values)
+    quick = coarse is not None
+    o = dataclasses.replace(
+        o, central_smoothed=(not quick) if o.central_smoothed is None else o.central_smoothed,
+        smoothed_tol=(QUICK_SMOOTHED_TOL if quick else None) if o.smoothed_tol is None else o.smoothed_tol,
+        mapping_kind=(getattr(coarse, "mapping_kind", None) or "extraction") if o.mapping_kind is None
+        else o.mapping_kind)
     if o.mapping_kind not in ("extraction", "linear"):
         raise ValueError(f"fit: mapping_kind {o.mapping_kind!r}: must be 'extraction' or 'linear'")
     t = np.asarray(t, float)

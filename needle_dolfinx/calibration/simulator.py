@@ -42,7 +42,9 @@ class SceneModel:
             multiplied by ``coarsen``.
         coarsen: the factor of the coarse model.
         coarse_keys: the keys the coarse model multiplies by ``coarsen`` (a subset of
-            :attr:`COARSE_KEYS`; default all of them).
+            :attr:`COARSE_KEYS`); None: ``time.dt`` alone for an axisymmetric scene (its
+            mesh is cheap beside its steps, and a coarser one moves the resolved tip's
+            footprint: docs/design.md, "A 7-key fit in minutes"), else all of them.
         allow_code: the scene may name Python code (its tissue.model), imported by every
             validation of a run's scene; None: as the scene was validated
             (:attr:`needle_dolfinx.scene.Scene.allow_code`).
@@ -67,10 +69,15 @@ class SceneModel:
                  allow_code: bool | None = None, reuse: bool = True, comm=None) -> None:
         if force not in FORCES:
             raise ValueError(f"force {force!r}: must be one of {', '.join(FORCES)}")
-        keys = self.COARSE_KEYS if coarse_keys is None else tuple(coarse_keys)
+        axisymmetric = str(_plain(scene).get("mesh", {}).get("dim", "")) == "axisymmetric"
+        keys = ((("time.dt",) if axisymmetric else self.COARSE_KEYS) if coarse_keys is None
+                else tuple(coarse_keys))
         if not keys or any(k not in self.COARSE_KEYS for k in keys):
             raise ValueError(f"coarse_keys {keys!r}: must be some of {', '.join(self.COARSE_KEYS)}")
         self.coarse_keys = keys
+        #: how ``--quick`` maps the coarse solution (:class:`~needle_dolfinx.calibration.fit.FitOptions`):
+        #: a coarser Δt alone is a small bias, which one linearized step a fine run corrects
+        self.mapping_kind = "linear" if keys == ("time.dt",) else "extraction"
         t = np.asarray(times, dtype=float)
         d = np.asarray(displacement, dtype=float)
         if t.ndim != 1 or t.shape != d.shape or t.size < 2 or np.any(np.diff(t) <= 0):
