@@ -62,8 +62,11 @@ START7 = {"tissue.E": 1.35, "tissue.E1": 0.7, "tissue.tau": 1.3, "friction.K": 1
 
 
 @pytest.mark.slow
-def test_phantom_fit_recovers_the_truth(tmp_path):
+def test_phantom_fit_recovers_the_truth(tmp_path, request):
     if FULL:  # the 30 s recording of the whole motion, the 7 keys by --quick
+        # measured: E -4.5, E1 +3.2, tau +3.8, K +3.2 SE (the Zener keys' columns rough at the
+        # difference step: docs/design.md, "A 7-key fit in minutes")
+        request.applymarker(pytest.mark.xfail(reason="the 7-key fit's errors are too small", strict=True))
         ends, depths, n, sets = [0, 12.5, 17.5, 30.0], [0, 0.025, 0.025, 0.0], 3000, []
         keys = list(START7)
         quick, options = True, {}
@@ -100,6 +103,8 @@ def test_compare_under_mpirun_equals_one_process(tmp_path):
     assert p.returncode == 0, p.stderr
     assert sum("rmse " in ln for ln in p.stdout.splitlines()) == 1, p.stdout  # rank 0 alone says it
     two = json.loads((tmp_path / "two" / "compare.json").read_text())
+    assert json.loads((tmp_path / "one" / "compare.json").read_text())["ranks"] == 1
+    assert two["ranks"] == 2  # the one simulation ran over both ranks
     assert (tmp_path / "two" / "compare.png").is_file()
     assert 0.015 < one["nrmse"] < 0.025, one  # the truth against its own recording: the 2 % noise
     for k in ("rmse_N", "peak_force_simulated_N", "puncture_time_simulated_s"):

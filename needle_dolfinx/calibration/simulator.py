@@ -245,8 +245,9 @@ class SceneModel:
         sim.run(on_step=row)
         t, d, f = np.array(ts), np.array(ds), np.array(fs)
         count = np.array(timing.count)
-        #: the last run's events: its peak contact force (N) and its punctures
-        self.last_events = {"peak_contact_force_N": float(max(timing.contact_force)), "punctures": int(count[-1])}
+        #: the last run's events: its peak contact force (N), its punctures, the ranks it ran on
+        self.last_events = {"peak_contact_force_N": float(max(timing.contact_force)), "punctures": int(count[-1]),
+                            "ranks": int(sim.comm.size)}
         if self.force == "needle_force" and count[-1] > 0:
             # the contacts puncture in their order along the path: the j-th is contacts[j]
             tapers = [self.release_taper(s, t, d, (count > j).astype(float)) for j in range(len(timing.thresholds))]

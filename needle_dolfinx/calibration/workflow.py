@@ -325,7 +325,7 @@ def _run_compare(prep: Prepared, model, figure: bool):
 
 def _write_compare(folder: Path, prep: Prepared, model, sim, series, wall: float, figure: bool) -> dict:
     info = {"recording": prep.info(), "resolution": dict(getattr(model, "resolution", {}) or {}),
-            "wall_s": wall}
+            "wall_s": wall, "ranks": int(dict(getattr(model, "last_events", {}) or {}).get("ranks", 1))}
     return write_compare_files(folder, prep.times, prep.displacement, prep.force, sim, info=info,
                                series=series, figure=figure)
 

@@ -202,6 +202,7 @@ class NonlinearDynamics(Dynamics):
         self.factorizations = 1
         # J₀: the Jacobian without boundary rows, for the affine residual update (linear).
         self._J0 = compat.assemble_matrix(self._J) if self.linear else None
+        self._size: float | None = None  # the mesh's extent (_extent)
         self._b = self.A.createVecRight()
         # the residual vectors are assembled into a ghosted vector (the cells of a rank
         # reach its ghost dofs; the matrix's vectors hold the owned ones only)
@@ -439,7 +440,7 @@ class NonlinearDynamics(Dynamics):
 
     def _extent(self) -> float:
         """The mesh's largest extent, m (once)."""
-        if getattr(self, "_size", None) is None:
+        if self._size is None:
             x = self.u.function_space.mesh.geometry.x
             self._size = float(self.comm.allreduce(float(np.ptp(x, axis=0).max()) if x.size else 0.0, op=MPI.MAX))
         return self._size
