@@ -434,9 +434,9 @@ class NonlinearDynamics(Dynamics):
         n = self.n_owned
         dmax = self._gmax(float(np.abs(delta[:n]).max(initial=0.0)))
         umax = self._gmax(float(np.abs(self.u.x.array[:n] + du[:n]).max(initial=0.0)))
-        # an iterate within the coordinates' own rounding of the rest state (the tissue at
-        # rest, the footprint's first touch): its residual is rounding alone
-        return dmax <= self.newton.stol * umax or umax <= ROUNDING * self._extent()
+        # a change below the coordinates' own rounding (the tissue at rest, the footprint's
+        # first touch at nN: the residual's rounding floor above rtol of so small a load)
+        return dmax <= max(self.newton.stol * umax, ROUNDING * self._extent())
 
     def _extent(self) -> float:
         """The mesh's largest extent, m (once)."""
