@@ -24,6 +24,10 @@ from needle_dolfinx.physics import forms
 #: The tangents of :attr:`NewtonOptions.tangent`.
 TANGENTS = ("iteration", "step", "initial", "adaptive")
 
+#: A displacement this fraction of the mesh's extent is the coordinates' own rounding
+#: (64 machine epsilons).
+ROUNDING = 64 * float(np.finfo(float).eps)
+
 
 @dataclass
 class NewtonOptions:
@@ -231,6 +235,7 @@ class NonlinearDynamics(Dynamics):
         self.factorizations = 1
         # J₀: the Jacobian without boundary rows, for the affine residual update (linear).
         self._J0 = compat.assemble_matrix(self._J) if self.linear else None
+        self._size: float | None = None  # the mesh's extent (_extent)
         self._b = self.A.createVecRight()
         # the residual vectors are assembled into a ghosted vector (the cells of a rank
         # reach its ghost dofs; the matrix's vectors hold the owned ones only)
@@ -457,10 +462,21 @@ class NonlinearDynamics(Dynamics):
         h = self.history
         if stall and len(h) >= 3 and res <= np.sqrt(self.newton.rtol) * ref and res > 0.9 * h[-2]:
             return True
+        # Nothing loads the step (ref = 0: the tissue at rest, the footprint's first touch
+        # at zero force): the exact residual is 0, so a stalled one is rounding alone.
         n = self.n_owned
         dmax = self._gmax(float(np.abs(delta[:n]).max(initial=0.0)))
         umax = self._gmax(float(np.abs(self.u.x.array[:n] + du[:n]).max(initial=0.0)))
-        return dmax <= self.newton.stol * umax
+        # a change below the coordinates' own rounding (the tissue at rest, the footprint's
+        # first touch at nN: the residual's rounding floor above rtol of so small a load)
+        return dmax <= max(self.newton.stol * umax, ROUNDING * self._extent())
+
+    def _extent(self) -> float:
+        """The mesh's largest extent, m (once)."""
+        if self._size is None:
+            x = self.u.function_space.mesh.geometry.x
+            self._size = float(self.comm.allreduce(float(np.ptp(x, axis=0).max()) if x.size else 0.0, op=MPI.MAX))
+        return self._size
 
     def _anderson(self, g: np.ndarray, y: np.ndarray | None, last: list, m: int) -> tuple[np.ndarray, list]:
         """Anderson mixing of depth m (``NewtonOptions.anderson``) on the fixed point
