@@ -48,8 +48,9 @@ def test_bevel_turned_180_degrees_mirrors_the_path(symmetric_runs):
     # 1.5e-7 rad against 2e-3 rad
     assert np.abs(a["angle"] + b["angle"]).max() <= 1e-3 * np.abs(a["angle"]).max()
     assert np.abs(a["deflection"]).max() > 1e-6  # a path that is not its own mirror
-    # the deflection is the tip's offset along +x (n turned by +90°) from the midline
-    assert np.abs(a["tip"][:, 0] - W / 2 - a["deflection"]).max() <= 1e-12
+    # the deflection is the tip's offset along +x (n turned by +90°) from the midline (in
+    # space and in the stage's frame: positions of 0.06 m, measured 1.2e-12 m apart)
+    assert np.abs(a["tip"][:, 0] - W / 2 - a["deflection"]).max() <= 1e-11
 
 
 @pytest.fixture(scope="module")

@@ -48,10 +48,12 @@ class BevelTip:
 
     Attributes:
         force: the force on the needle of the last call, (dim,), N.
+        axial: its axial part -F_c t, (dim,), N.
         path_direction: the unit direction t of the path at the tip, (dim,), or None: the
             tip section's axis (a follower load).
-        stations, shares: with ``path_direction``, the force spread over stations (m,) by
-            shares (m,) summing to 1 (the bevel's face along the needle); None: at the tip.
+        stations, shares: the lateral part spread over stations (m,) by shares (m,) summing
+            to 1 (the bevel's face along the needle), the axial part at the tip; None: all
+            at the tip.
     """
 
     def __init__(self, cutting_force, bevel_deg: float, bevel_azimuth_deg: float = 0.0,
@@ -62,6 +64,7 @@ class BevelTip:
         self.bevel_deg, self.bevel_azimuth_deg, self.spin = float(bevel_deg), float(bevel_azimuth_deg), spin
         self.lateral_ratio = 0.0 if bevel_deg == 90.0 else 1.0 / math.tan(math.radians(bevel_deg))
         self.force = np.zeros(0)
+        self.axial = np.zeros(0)
         self.path_direction: np.ndarray | None = None
         self.stations: np.ndarray | None = None
         self.shares: np.ndarray | None = None
@@ -75,6 +78,7 @@ class BevelTip:
         f = np.zeros(beam.ndof)
         if Fc == 0.0:  # not cutting: no force, no stiffness
             self.force = np.zeros(beam.dim)
+            self.axial = np.zeros(beam.dim)
             return f
         phi = self.azimuth(t)
         k = beam.dpn
@@ -86,6 +90,7 @@ class BevelTip:
             c, s = math.cos(ang), math.sin(ang)
             lat = self.lateral_ratio * math.cos(phi)
             F = Fc * np.array([-c - lat * s, -s + lat * c])
+            F_ax = -Fc * np.array([c, s])
             dF = Fc * np.array([s - lat * c, -c - lat * s])  # ∂F/∂θ_tip
             Kt = np.zeros((3, 3))
             Kt[:2, 2] = -dF
@@ -95,11 +100,12 @@ class BevelTip:
             lat = self.lateral_ratio
             v = -R[:, 0] + lat * (math.cos(phi) * R[:, 1] + math.sin(phi) * R[:, 2])
             F = Fc * v
+            F_ax = -Fc * R[:, 0]
             Kt = np.zeros((6, 6))
             Kt[:3, 3:] = Fc * skew(v) @ jacobian(psi)  # -∂F/∂ψ: δ(R a) = (J δψ) × R a
-        self.force = F
+        self.force, self.axial = F, F_ax
         if self.stations is not None:  # spread along the face; its stiffness left out (symmetric K)
-            return beam.point_load(q, self.stations, self.shares[:, None] * F)
+            return self._spread(beam, q, F, F_ax, f, tip)
         f[tip:tip + beam.dim] = F
         if K is not None:  # the follower's block on the tip's dofs: column j at K[b + i - j, tip + j]
             b = beam.band.b
@@ -119,9 +125,15 @@ class BevelTip:
             b -= (b @ t) * t
             b /= np.linalg.norm(b)
         F = Fc * (-t + self.lateral_ratio * b)
-        self.force = F
+        self.force, self.axial = F, -Fc * t
         if self.stations is None:
             f[tip:tip + beam.dim] = F
             return f
-        assert self.shares is not None
-        return beam.point_load(q, self.stations, self.shares[:, None] * F)
+        return self._spread(beam, q, F, self.axial, f, tip)
+
+    def _spread(self, beam, q, F, F_ax, f, tip):
+        """The lateral part F - F_ax over the face's stations, the axial part at the tip."""
+        assert self.shares is not None and self.stations is not None
+        f = beam.point_load(q, self.stations, self.shares[:, None] * (F - F_ax))
+        f[tip:tip + beam.dim] += F_ax
+        return f

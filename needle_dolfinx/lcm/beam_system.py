@@ -3,7 +3,7 @@
 The shaft rows (eq. 6) hold the crossing points on the needle's deformed centerline,
 friction (eqs. 12-17) acts along its tangent; one step is a Newton iteration on the beam's
 dofs with the local problem inside, the needle's compliance added to the tissue's
-(docs/design.md, "Module notes": the Schur matrices, the tip's rows).
+(docs/design.md, "Module notes": the Schur matrices, where the tip force acts).
 """
 from __future__ import annotations
 
@@ -108,9 +108,9 @@ class BeamLocalSystem(LocalSystem):
         self.stage_force = np.zeros(needle.elements.dpn)
         self.tip: tuple | None = None
         self._pending: tuple | None = None
-        self.tip_multipliers = np.zeros(0)
         self.tissue_load, self.tissue_load_dofs = np.zeros(0), np.zeros(0, dtype=np.int64)
         self._bevel_n = np.zeros(needle.dim)
+        self._bevel_ax_n = np.zeros(needle.dim)
         self._s_rows = np.zeros(0)
         self._s_ends = np.zeros((0, 2))
         self._s_pts = np.zeros(0)
@@ -297,16 +297,17 @@ class BeamLocalSystem(LocalSystem):
         return self.shaft.d + (nrm @ nd.n) * along + np.einsum("md,md->m", nrm, disp) - self._wn_f
 
     def _tip_shares(self) -> None:
-        """Where the tip force acts: spread over the bevel's length ℓ behind the tip (the
-        face pressing the tissue), on the needle and the tissue at the same material points.
-
-        Region r's overlap with [L - ℓ, L] takes the share o_r / Σ o of the force at its
-        centroid, split between the region's two ends by the centroid's place between them
-        (on the tissue: the ends' weights; on the needle: the centroid's station). The
-        shares change continuously as the needle slides: a point load at the tip's own
-        weights jumped from cell to cell as the tip entered each, and the tissue it pushed
-        turned the needle's last points with it (a saw-tooth of 1-5 mrad in the tip's angle
-        on a 1 mm mesh)."""
+        """Where the tip force acts. Its axial part, the cutting force, at the tip: on the
+        needle's tip and on the tissue at LR_T's tip weights, as the rigid needle's
+        (:class:`~needle_dolfinx.lcm.cutting.Cutting`). Its lateral part, the bevel face's
+        push, spread over the face's length ℓ behind the tip: region r's overlap o_r with
+        [L - ℓ, L] takes the share o_r / Σ o at its centroid's station on the needle, and on
+        the tissue held against the face at the region's ends, split by the centroid's place
+        between them, LR_T's tip end (the uncut tissue ahead) giving its share to LR_T's
+        entry. The face pushes the cut's wall, not the tissue the tip has still to cut: held
+        there sideways, the tip could not cut sideways through it, and pushing it turned the
+        tissue ahead and the shaft points near the tip with it (the path then wandered with
+        the mesh). The shares change continuously as the needle slides."""
         L, ell = self.needle.length, self.needle.bevel_length
         ends = self._s_ends
         lo = np.maximum(ends[:, 0], L - ell)
@@ -322,13 +323,19 @@ class BeamLocalSystem(LocalSystem):
         at = share > 0.0
         self.needle.bevel.stations = 0.5 * (lo + hi)[at]
         self.needle.bevel.shares = share[at]
-        self._tip_end_w = share[:, None] * np.stack([1.0 - xi, xi], axis=1)  # (R, 2): each end's share
+        w = share[:, None] * np.stack([1.0 - xi, xi], axis=1)  # (R, 2): each end's share
+        w[-1, 0] += w[-1, 1]
+        w[-1, 1] = 0.0
+        self._tip_end_w = w
 
-    def _tip_load(self, F_alpha: np.ndarray) -> np.ndarray:
-        """The tissue's share of the tip force, -F at the ends' weights (_tip_shares), on
-        the entries of the regions' nodes in T."""
-        w = self._tip_end_w[:, :, None] * self.chain.weights  # (R, 2, d + 1)
-        return -(w[..., None] * F_alpha).ravel()
+    def _tip_load(self, F: np.ndarray, F_axial: np.ndarray) -> np.ndarray:
+        """The tissue's share of the tip force F (its axial part ``F_axial``): minus the
+        lateral part at the ends' shares (_tip_shares), minus the axial one at LR_T's tip
+        weights, on the entries of the regions' nodes in T."""
+        ch = self.chain
+        out = -(self._tip_end_w[:, :, None, None] * ch.weights[..., None] * (F - F_axial))
+        out[-1, 1] -= ch.weights[-1, 1][:, None] * F_axial
+        return out.ravel()
 
     # -- one step ----------------------------------------------------------------------------
     def correct(self, du: np.ndarray, u: np.ndarray) -> LocalLoads | None:
@@ -357,40 +364,6 @@ class BeamLocalSystem(LocalSystem):
         self._G_t[moved] = self._AY[:, moved].T @ self._basis.U
         return y, y_full, moved
 
-    def _tip_rows(self, q: np.ndarray, lu) -> tuple | None:
-        """The tip's rows of the step: the tissue where the tip will be (LR_T's tip weights)
-        held sideways on the needle's tip, as the shaft points are on its stations, along
-        the normals of the direction the tip cuts in (LR_T's). Between chain changes the
-        needle's last stretch, LR_T's, would otherwise be a cantilever the bevel turns
-        (measured 1e-4 rad a step on a 1 mm mesh, the tissue it pushed aside turning it).
-        None when the tip is within MERGE h_min of LR_T's entry (the rows would be those of
-        the entry).
-
-        Returns:
-            (g on T (|T|, E), A^{-1} g, the beam's rows (E, 2 dpn) and their dofs, A_b^{-1} y
-            on the free dofs (n_free, E), the normals (E, dim)) with E = dim - 1 rows.
-        """
-        nd, el = self.needle, self.needle.elements
-        L, dim = nd.length, self._dim
-        if L - self._s_ends[-1, 0] <= MERGE * self.band.topo.h_min:
-            return None
-        nrm = nd.normals_at(self._dirs[-1:])[0]  # (E, dim)
-        pos = self._inv_tip.reshape(-1, 2, dim + 1, dim)[-1, 1]  # LR_T's tip end on T
-        w = self.chain.weights[-1, 1]
-        E = len(nrm)
-        g = np.zeros((len(self._T), E))
-        for j in range(E):
-            np.add.at(g[:, j], pos.ravel(), (w[:, None] * nrm[j][None, :]).ravel())
-        g[~self._moves] = 0.0
-        e, _, _, J = el.stations(q, [L])
-        vals = -nrm @ J[0]  # (E, 2 dpn)
-        dofs = el.dpn * e[0] + np.arange(2 * el.dpn)
-        k = el.dpn
-        y = np.zeros((el.ndof - k, E))
-        free = dofs >= k
-        y[dofs[free] - k] = vals[:, free].T
-        return g, self._Ainv @ g, vals, dofs, el.band.solve(lu, y), nrm, y
-
     def _coupled(self, du: np.ndarray, t1: float) -> LocalLoads:
         nd, st = self.needle, self.state
         nb, el = nd.beam, nd.elements
@@ -400,7 +373,6 @@ class BeamLocalSystem(LocalSystem):
         du_T = self.columns.restrict(self._sel, du)
         self._stations()
         self._locate()
-        # the bevel a follower of the tip section: the tip rows (_tip_rows) hold it sideways
         self._tip_shares()
         fr = self.friction
         y, y_full, moved = self._tissue_rows()
@@ -423,14 +395,8 @@ class BeamLocalSystem(LocalSystem):
         last, before = np.inf, np.inf
         coupling, lagged = np.zeros(ndof), np.zeros(ndof)
         dc, df = self._dofs_c, self._dofs_f
-        # where the tip is now and is predicted, for the tip rows' targets
-        tip_disp0 = el.displacements(q0, [nd.length])[0]
-        t_tip0 = el.direction(q0, [nd.length])[0]
-        travel = nd.depth(t1) - nd.depth(nb.state.t)
         if self._beam_parts is not None:  # the last block with this step's tissue rows
             self._local_matrices(moved)
-        tip = None
-        mu_e = np.zeros(0)
         self.trace = []
         it, final = 0, False
         while True:
@@ -446,9 +412,6 @@ class BeamLocalSystem(LocalSystem):
             coupling[:] = 0.0
             _scatter(dc, vc, mu, coupling)
             _scatter(df, vf, f, coupling)
-            if tip is not None and mu_e.size:
-                J = el.stations(q0 + dq, [nd.length])[3][0]
-                coupling[tip[3]] += (-tip[5] @ J).T @ mu_e
             # the beam's balance with the last z: below tol of its largest force, done
             size = max(scale, np.abs(coupling[k:]).max())
             resid = np.abs(Rb[k:] + coupling[k:]).max() / size
@@ -463,53 +426,28 @@ class BeamLocalSystem(LocalSystem):
             before = resid
             lu, vc0, vf0, dc0, df0, Yt, Yf0, Z, Zf = self._beam_parts  # type: ignore[misc]
             chol, SG, W = self._chol, self._SG, c1 * self._W
-            if it == 1 or build:  # the tip rows on the block (their beam part lagged with it)
-                tip = self._tip_rows(q0 + dq, lu)
-                if tip is not None:
-                    g_e, Ag_e, _, _, z_e, _, y_e = tip
-                    c = b.U.T @ Ag_e + Yt.T @ z_e  # (k, E)
-                    p_e = potrs(chol[0], c, lower=chol[1])[0]
-                    s_e = g_e.T @ Ag_e + y_e.T @ z_e - c.T @ p_e
-                    G_e = self._AY.T @ g_e + Yf0.T @ z_e  # (R, E)
-                    Gp = (self._G_t + self._G_b) @ p_e - G_e
-                    s_inv = np.linalg.inv(s_e)
-                    W_e = W - c1 * Gp @ s_inv @ Gp.T
-                    mu_e = np.zeros(len(s_e)) if mu_e.size != len(s_e) else mu_e
             lagged[:] = 0.0  # the kept block's rows (on their own elements) times the last z
             _scatter(dc0, vc0, mu, lagged)
             _scatter(df0, vf0, f, lagged)
-            if tip is not None:
-                lagged[tip[3]] += tip[2].T @ mu_e
             dq0 = el.band.solve(lu, Rb[k:] + coupling[k:] - lagged[k:])
             F_alpha = (1.0 - af) * nd.bevel.force + af * F_n
-            du0 = du_T + Ainv_tip @ self._tip_load(F_alpha)
+            Fa_alpha = (1.0 - af) * nd.bevel.axial + af * self._bevel_ax_n
+            du0 = du_T + Ainv_tip @ self._tip_load(F_alpha, Fa_alpha)
             r_c = _constraint_gap(self._targets(disp, t1), self.shaft.val, st.u, self._ci, du0, self._inv_c,
                                   self._moves)
             w_0 = potrs(chol[0], self._coords @ r_c - Yt.T @ dq0, lower=chol[1])[0]
             du_c = du0 + b.AU @ w_0
             dq_c = dq0 + Z @ w_0
-            if tip is not None:
-                moved_tip = el.displacements(q0 + dq, [nd.length])[0] - tip_disp0 + travel * (nd.n - t_tip0)
-                b_e = tip[5] @ moved_tip - g_e.T @ du0 - y_e.T @ dq0
-                mu_e0 = s_inv @ (b_e - c.T @ w_0)
-                w_0 = w_0 - p_e @ mu_e0
-                du_c = du0 + b.AU @ w_0 + Ag_e @ mu_e0
-                dq_c = dq0 + Z @ w_0 + z_e @ mu_e0
             if R:
                 vt = _relative_velocity(du_c, st.v, st.a, T, self._inv_f, y, y_full, c1,
                                         self._k_v, self._k_a, 0.0, self._ge)
                 vel = np.empty(R)
                 _gather(df, vf, c1 * dq + v_b, vel)
                 w0 = vt - speed + vel + c1 * (Yf0.T @ dq_c)
-                f, v_star, s_state, _ = solve_stick_slip(fr.law, w0, W if tip is None else W_e, length, state0)
+                f, v_star, s_state, _ = solve_stick_slip(fr.law, w0, W, length, state0)
                 self._state[cells] = s_state
             w = w_0 - SG @ f
             delta = dq_c + Zf @ f + Z @ (w - w_0)
-            if tip is not None:
-                alpha = -s_inv @ (Gp.T @ f)
-                w = w + p_e @ alpha
-                mu_e = mu_e0 - alpha
-                delta = dq0 + Z @ w + z_e @ mu_e + Zf @ f
             dq[k:] += delta
             mu = self._coords.T @ w
             # the corrections below tol of the step's increment: one more evaluation for
@@ -522,13 +460,11 @@ class BeamLocalSystem(LocalSystem):
         if R:
             fr.set_solution(length, v_star, f)
         F_alpha = (1.0 - af) * nd.bevel.force + af * F_n
+        Fa_alpha = (1.0 - af) * nd.bevel.axial + af * self._bevel_ax_n
         c_tip = np.zeros(len(T))
-        np.add.at(c_tip, self._inv_tip, self._tip_load(F_alpha))
+        np.add.at(c_tip, self._inv_tip, self._tip_load(F_alpha, Fa_alpha))
         c_f, f_T = _loads_on_T(self._inv_f, y, y_full, f, len(T), self._ge)
         con_T = b.U @ w
-        if tip is not None:
-            con_T = con_T + g_e @ mu_e
-        self.tip_multipliers = mu_e if tip is not None else np.zeros(0)
         self.mu = mu
         self.con_T, self.con_dofs = con_T, T
         self.tissue_load, self.tissue_load_dofs = f_T + c_tip + con_T, T  # all of them (fixed dofs too)
@@ -593,6 +529,8 @@ class BeamLocalSystem(LocalSystem):
         self.needle.beam.accept(dq, f_int, f_ext)
         bevel = self.needle.bevel.force  # of the last evaluation: at the accepted state
         self._bevel_n = bevel.copy() if bevel.size else np.zeros(self.needle.dim)
+        ax = self.needle.bevel.axial
+        self._bevel_ax_n = ax.copy() if ax.size else np.zeros(self.needle.dim)
         self._pending = None
 
     def advance(self) -> None:
@@ -623,9 +561,10 @@ class BeamLocalSystem(LocalSystem):
         self.refresh()
 
     def snapshot(self) -> tuple:
-        return super().snapshot(), self._pending, self._mu.copy(), self._f_last.copy(), self._bevel_n.copy()
+        return (super().snapshot(), self._pending, self._mu.copy(), self._f_last.copy(), self._bevel_n.copy(),
+                self._bevel_ax_n.copy())
 
     def restore(self, snap: tuple) -> None:
-        base, self._pending, mu, f, bevel_n = snap
+        base, self._pending, mu, f, bevel_n, axial_n = snap
         super().restore(base)
-        self._mu, self._f_last, self._bevel_n = mu.copy(), f.copy(), bevel_n.copy()
+        self._mu, self._f_last, self._bevel_n, self._bevel_ax_n = mu.copy(), f.copy(), bevel_n.copy(), axial_n.copy()
