@@ -225,7 +225,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
                      "footprint's edge (not axisymmetric)"),
         "tip_angle_deg": Param(30.0, float, Range(0.0, 90.0, True, True), "in (0, 90) degrees",
                                "needle.tip = 'cone': the semi-vertical angle between the axis and "
-                               "the surface; 'bevel': the angle between the axis and the bevel's plane"),
+                               "the surface; 'bevel': the angle between the axis and the bevel's plane, "
+                               "the same as needle.bevel_deg (give one of them)"),
         "depth0": Param(-2e-3, float, Range(-math.inf, 0.0), "<= 0 m",
                         "tip depth at t = 0, m (< 0: starts above the surface); not in the paper: "
                         "2 mm above, as Fig. 9a shows the tip above the tissue before it reaches "
@@ -254,7 +255,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
                               "until the tissue holds it)"),
         "bevel_deg": Param(90.0, float, Range(0.0, 90.0, lo_open=True), "in (0, 90] degrees",
                            "needle.model = 'beam': the bevel's angle α to the axis; the tissue's force "
-                           "on the tip has the lateral part cutting force x cot α; 90: a symmetric tip"),
+                           "on the tip has the lateral part cutting force x cot α; 90: a symmetric tip; "
+                           "with needle.tip = 'bevel' also the tip's shape (needle.tip_angle_deg)"),
         "bevel_azimuth_deg": Param(0.0, float, _within(-360.0, 360.0), "in [-360, 360] degrees (2D: 0 or 180)",
                                    "the bevel's orientation (needle.tip = 'bevel', needle.model = 'beam'): "
                                    "the direction from the axis to the apex, "
@@ -476,12 +478,31 @@ def from_dict(data: dict, base: Scene | None = None, motion=None, *, allow_code:
             if key not in SCHEMA[sec]:
                 raise SceneError(f"unknown key {sec}.{printable(str(key), 60)}; [{sec}] has {', '.join(SCHEMA[sec])}")
             scene[sec][key] = _coerce(sec, key, value, SCHEMA[sec][key])
+    _one_bevel_angle(scene, data.get("needle") or {})
     mo: dict = data.get("motion") or {}
     tm: dict = data.get("time") or {}
     if motion is None and scene.motion.table and "t_end" not in tm and (base is None or "table" in mo):
         _t_end_from_table(scene)
     _check_consistency(scene, "refuse" if not allow_code else "defer" if defer_code else "import")
     return scene
+
+
+def _one_bevel_angle(scene: Scene, given: dict) -> None:
+    """One bevel, one angle: with needle.tip = 'bevel' the tip's shape (needle.tip_angle_deg)
+    and the beam's tip force (needle.bevel_deg) take the same angle. bevel_deg = 90 (no bevel)
+    takes tip_angle_deg; a bevel_deg below 90 sets tip_angle_deg unless the scene (``given``,
+    its needle keys) sets a different one too, which is refused."""
+    nd = scene["needle"]
+    if nd["tip"] != "bevel" or nd["bevel_deg"] == nd["tip_angle_deg"]:
+        return
+    if nd["bevel_deg"] == 90.0:
+        nd["bevel_deg"] = nd["tip_angle_deg"]
+    elif "tip_angle_deg" in given:
+        raise SceneError(f"needle.bevel_deg = {nd['bevel_deg']!r} and needle.tip_angle_deg = "
+                         f"{nd['tip_angle_deg']!r}: with needle.tip = 'bevel' both are the bevel's angle; "
+                         f"give them the same value (or needle.bevel_deg alone)")
+    else:
+        nd["tip_angle_deg"] = nd["bevel_deg"]
 
 
 def check_code(scene: Scene) -> None:
