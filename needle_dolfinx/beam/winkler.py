@@ -81,7 +81,10 @@ class CutPath:
             self._cache = (P, S, T)
         P, S, T = self._cache
         sig = np.minimum(np.maximum(np.atleast_1d(np.asarray(sigma, dtype=float)), S[0]), S[-1])
-        j = np.clip(np.searchsorted(S, sig, side="right") - 1, 0, len(S) - 2)
+        if len(S) == 2:  # one segment (a guide's straight path)
+            frac = (sig - S[0]) / (S[1] - S[0])
+            return P[0] + frac[:, None] * (P[1] - P[0]), np.broadcast_to(T[0], (len(sig), len(T[0])))
+        j = np.minimum(np.maximum(np.searchsorted(S, sig, side="right") - 1, 0), len(S) - 2)
         frac = (sig - S[j]) / (S[j + 1] - S[j])
         return P[j] + frac[:, None] * (P[j + 1] - P[j]), T[j]
 
@@ -128,7 +131,10 @@ class WinklerBed:
         if self._quad is None or self._quad[0] != key:
             s, w = self.stations(beam)
             p, tan = self.path.at(s + self.offset) if s.size else (np.zeros((0, beam.dim)),) * 2
-            W = (self.modulus * w)[:, None, None] * (np.eye(beam.dim) - tan[:, :, None] * tan[:, None, :])
+            if len(self.path) == 2 and s.size:  # one tangent: one projector
+                W = (self.modulus * w)[:, None, None] * (np.eye(beam.dim) - np.outer(tan[0], tan[0]))[None]
+            else:
+                W = (self.modulus * w)[:, None, None] * (np.eye(beam.dim) - tan[:, :, None] * tan[:, None, :])
             self._quad = (key, s, self.modulus * w, p, tan, W)
         return self._quad[1:]
 
