@@ -356,7 +356,7 @@ def fig9_3d(snap: dict, path: str | Path, title: str | None = None) -> Path:
 
 
 #: The figures a results folder gets (``plot --out`` replaces these, and plot.json, only).
-FIGURES = ("fig9_snapshots.png", "fig10.png", "fig11.png")
+FIGURES = ("fig9_snapshots.png", "fig10.png", "fig11.png", "needle.png")
 
 
 def check_source(folder: str | Path) -> Path:
@@ -434,7 +434,70 @@ def _plot_into(folder: Path, dest: Path) -> list[Path]:
         if len(snap["times"]):
             draw = fig9_3d if "tetrahedra" in snap else fig9
             made.append(draw(snap, dest / "fig9_snapshots.png", title=f"needle-dolfinx: {name}, Fig. 9"))
+        if "needle" in snap and len(snap["times"]):  # a beam: its shapes and the tip's path
+            tip = read_timeseries(folder / "timeseries.csv", ("tip_depth", "tip_deflection"))
+            made.append(needle_shapes(snap["needle"], [f"{lab}, t = {t:.2f} s" for lab, t in
+                                                       zip(snap["labels"], snap["times"])],
+                                      tip["tip_depth"], tip["tip_deflection"], dest / "needle.png",
+                                      snap["origin"], snap["n"], snap["block"],
+                                      title=f"needle-dolfinx: {name}, the flexible needle"))
     return made
+
+
+def needle_shapes(needles, labels, depth, deflection, path: str | Path, origin, n, block,
+                  title: str | None = None) -> Path:
+    """The flexible needle: (a) its centerline at several moments over the tissue block,
+    (b) its offset from the stage's straight line along the normal (n turned by +90°, as
+    the tip_deflection column), magnified, against the depth below N_C along n, and (c) the
+    tip's deflection against the tip's depth (the plot of the needle-steering papers).
+
+    Args:
+        needles: the centerlines, (k, m, 2) m (a 2D beam's nodes, base first).
+        labels: a label for each centerline, (k,).
+        depth, deflection: the tip_depth and tip_deflection columns, m.
+        path: the PNG to write.
+        origin, n: N_C and the needle's axis, (2,).
+        block: the block's width and height, m.
+        title: the figure's title.
+
+    Returns:
+        The path written.
+    """
+    plt = _plt()
+    needles = np.asarray(needles, float)
+    o, n = np.asarray(origin, float), np.asarray(n, float)
+    b = np.array([-n[1], n[0]])
+    W, H = (float(v) for v in block)
+    fig, (a, c, d) = plt.subplots(1, 3, figsize=(12, 4.6), constrained_layout=True,
+                                  gridspec_kw={"width_ratios": [1.0, 1.0, 1.2]})
+    a.fill([0, 1e3 * W, 1e3 * W, 0], [0, 0, 1e3 * H, 1e3 * H], color="#f2e3d5", ec="0.5", lw=0.8,
+           label="tissue block")
+    colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(needles), 1)))
+    for line, lab, col in zip(needles, labels, colours):
+        a.plot(1e3 * line[:, 0], 1e3 * line[:, 1], color=col, lw=1.4, label=lab)
+        along, off = (line - o) @ n, (line - o) @ b
+        c.plot(1e3 * off, 1e3 * along, color=col, lw=1.2)
+    a.set_aspect("equal")
+    a.set_ylim(-50.0 * H, 1.3e3 * H)  # the block and the needle's stretch above it
+    a.set_xlabel("x (mm)")
+    a.set_ylabel("y (mm)")
+    a.set_title("(a) the needle over the tissue", loc="left")
+    a.legend(loc="lower left", fontsize=7, frameon=False)
+    c.axvline(0.0, color="0.6", lw=0.6)
+    c.axhline(0.0, color="0.6", lw=0.6, ls="--")
+    c.invert_yaxis()
+    c.set_xlabel("offset from the straight needle (mm)")
+    c.set_ylabel("depth below $N_C$ along the axis (mm)")
+    c.set_title("(b) its shape, offset magnified", loc="left")
+    inside = depth > 0.0
+    d.plot(1e3 * depth[inside], 1e3 * deflection[inside], color="C3", lw=1.4)
+    d.axhline(0.0, color="0.6", lw=0.6)
+    d.set_xlabel("tip depth (mm)")
+    d.set_ylabel("tip deflection (mm)")
+    d.set_title("(c) tip deflection against depth", loc="left")
+    for ax in (a, c, d):
+        ax.grid(True, lw=0.3, alpha=0.6)
+    return _save(fig, path, title)
 
 
 #: Fig. 11's shading of the needle's motion: (name, colour).

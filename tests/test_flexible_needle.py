@@ -1,5 +1,7 @@
 """The flexible needle in the tissue through the LCM: symmetry, the rigid limit, the scene's
 columns (needle.model = 'beam')."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -190,3 +192,38 @@ def test_momentum_balance_of_the_needle_each_step():
         checked += 1
     assert checked > 100 and scale > 0.05  # the cutting force's 50 mN at least
     assert worst <= 1e-8 * scale, (worst, scale)
+
+
+@pytest.mark.slow
+def test_plot_draws_the_needle_and_its_tip_path(flexible_folder, tmp_path, monkeypatch):
+    """``plot`` on a beam's results folder draws needle.png: (b) each snapshot's centerline as
+    its offset along +x (the vertical needle's n turned by +90°) against the depth below N_C,
+    (c) tip_deflection against tip_depth, both in mm, from the files (checked against the CSV
+    and snapshots.npz read here)."""
+    import csv
+
+    from needle_dolfinx import plotting
+    out, s = flexible_folder
+    drawn = {}
+    real_save = plotting._save
+
+    def keep(fig, path, title):
+        drawn[Path(path).name] = [[line.get_data() for line in ax.lines] for ax in fig.axes]
+        return real_save(fig, path, title)
+
+    monkeypatch.setattr(plotting, "_save", keep)
+    made = plotting.plot_folder(out, out=tmp_path / "figs")
+    assert tmp_path / "figs" / "needle.png" in made
+    axes = drawn["needle.png"]
+    rows = list(csv.DictReader((out / "timeseries.csv").open()))
+    depth = np.array([float(r["tip_depth"]) for r in rows])
+    defl = np.array([float(r["tip_deflection"]) for r in rows])
+    x, y = axes[2][0]
+    assert np.allclose(x, 1e3 * depth[depth > 0]) and np.allclose(y, 1e3 * defl[depth > 0])
+    snap = np.load(out / "snapshots.npz")
+    top = s.mesh.height
+    shapes = [ln for ln in axes[1] if len(ln[0]) == s.needle.elements + 1]
+    assert len(shapes) == len(snap["times"])
+    for (off, along), line in zip(shapes, snap["needle"]):
+        assert np.allclose(off, 1e3 * (line[:, 0] - s.mesh.x_contact), atol=1e-9)
+        assert np.allclose(along, 1e3 * (top - line[:, 1]), atol=1e-9)
