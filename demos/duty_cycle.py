@@ -5,8 +5,17 @@
 # force bends the needle. Needle-steering robots control that curvature by *duty-cycled
 # spinning*: in each period the needle turns a full 360° about its axis over the first
 # share `duty` of the period, then holds still. While it spins the bevel's push points
-# all around and averages out; while it holds, the bevel steers. The path's curvature then
-# falls as the duty cycle rises, and at a duty cycle of 1 the needle goes straight.
+# all around and averages out; while it holds, the bevel steers. The path's curvature should
+# then fall as the duty cycle rises, and at a duty cycle of 1 the needle should go straight.
+#
+# **What this model gives today.** On the crossed block of the tests (a path along mesh
+# edges) spinning all the time keeps the tip within 1.8 µm of the straight line at 10 mm,
+# against 14.9 µm unspun (tests/test_steering.py). On the gmsh mesh of flexible.toml the
+# path also wanders for reasons that are not the bevel: a symmetric tip leaves the line by
+# ~0.1 mm, driven by the tissue's response to the cutting force on the unstructured mesh
+# (docs/design.md, "Flexible needle": why the path wanders). The figure below shows both:
+# the duty cycles separate, but the needle spun all the time is not straight. The demo is
+# kept as the check a fix of that drift must pass.
 #
 # This demo shows how to
 #
@@ -77,8 +86,9 @@ for duty in duties:
 
 # ## Tip deflection against depth
 #
-# The unspun needle curves towards the bevel; spinning half of the time about halves the
-# deflection, and spinning all the time keeps the tip near the straight line.
+# Measured (30 mm, load 8-10): 0.443 mm unspun, 0.21 of it at a duty cycle of 0.5 and 0.57
+# at 1, the needle spun all the time following the unspun one to 23 mm: on this mesh the
+# deflection is not the bevel's (docs/design.md, "Flexible needle").
 
 # +
 plt = plotting._plt()
