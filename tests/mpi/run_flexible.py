@@ -12,7 +12,7 @@ import sys
 
 from mpi4py import MPI
 
-from run_scene import path_owners
+from run_scene import path_owners, run_with_owners
 
 from needle_dolfinx.scene import from_dict
 from needle_dolfinx.simulation import Simulation
@@ -40,14 +40,7 @@ def main(out: str, x_contact: float | None = None) -> None:
         sim = Simulation.from_scene(scene(xc), comm)
         if comm.size == 1 or len(path_owners(sim, comm)) > 1:
             break
-    rows, owners = [], set()
-    for _ in range(sim.n_steps):
-        solved = sim.step()
-        rows.append(sim.observables(solved))
-        nodes = sim.chain.nodes.ravel() if len(sim.chain) else []
-        mine = [n for n in set(int(v) for v in nodes) if sim.band.owned[n]]
-        for r in set(comm.allgather(comm.rank if mine else -1)) - {-1}:
-            owners.add(r)
+    rows, owners = run_with_owners(sim, comm)
     if comm.rank == 0:
         json.dump({"rows": rows, "ranks": comm.size, "owners_of_region_nodes": sorted(owners),
                    "x_contact": xc, "deflection": rows[-1]["tip_deflection"]}, open(out, "w"))

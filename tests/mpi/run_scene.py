@@ -37,22 +37,27 @@ def path_owners(sim, comm) -> set:
     return set(comm.allgather(comm.rank if mine else -1)) - {-1}
 
 
+def run_with_owners(sim, comm) -> tuple[list, set]:
+    """Run to the end: (the rows, the processes that owned nodes of the regions at a step:
+    the path crosses partition boundaries when more than one did)."""
+    rows, owners = [], set()
+    for _ in range(sim.n_steps):
+        solved = sim.step()
+        rows.append(sim.observables(solved))
+        nodes = np.unique(sim.chain.nodes) if len(sim.chain) else np.zeros(0, dtype=int)
+        mine = nodes[sim.band.owned[nodes]]
+        for r in set(comm.allgather(comm.rank if mine.size else -1)) - {-1}:
+            owners.add(r)
+    return rows, owners
+
+
 def main(out: str, angle: float, x_contact: float | None = None) -> None:
     comm = MPI.COMM_WORLD
     for xc in ([x_contact] if x_contact is not None else (0.02, 0.015, 0.01, 0.018, 0.012, 0.008)):
         sim = Simulation.from_scene(scene(angle, xc), comm)
         if comm.size == 1 or len(path_owners(sim, comm)) > 1:
             break
-    rows, owners = [], set()
-    for _ in range(sim.n_steps):
-        solved = sim.step()
-        rows.append(sim.observables(solved))
-        # which processes own the nodes of the current regions (the path crosses
-        # partition boundaries when more than one does)
-        nodes = np.unique(sim.chain.nodes) if len(sim.chain) else np.zeros(0, dtype=int)
-        mine = nodes[sim.band.owned[nodes]]
-        for r in set(comm.allgather(comm.rank if mine.size else -1)) - {-1}:
-            owners.add(r)
+    rows, owners = run_with_owners(sim, comm)
     if comm.rank == 0:
         json.dump({"rows": rows, "ranks": comm.size, "owners_of_region_nodes": sorted(owners),
                    "x_contact": xc}, open(out, "w"))
