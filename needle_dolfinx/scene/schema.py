@@ -226,7 +226,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "tip_angle_deg": Param(30.0, float, Range(0.0, 90.0, True, True), "in (0, 90) degrees",
                                "needle.tip = 'cone': the semi-vertical angle between the axis and "
                                "the surface; 'bevel': the angle between the axis and the bevel's plane, "
-                               "the same as needle.bevel_deg (give one of them)"),
+                               "the same angle as needle.bevel_deg (if both are set, equal)"),
         "depth0": Param(-2e-3, float, Range(-math.inf, 0.0), "<= 0 m",
                         "tip depth at t = 0, m (< 0: starts above the surface); not in the paper: "
                         "2 mm above, as Fig. 9a shows the tip above the tissue before it reaches "
