@@ -2,8 +2,9 @@
 needle's time series, every column, on the paper's scenes (docs/design.md, "Flexible needle").
 
 The beam's differences from the rigid needle fall as 1/EI (its compliance under the shaft
-rows' loads); with E = 1e18 Pa on a 5 mm section (EI = 3.1e7 N m², 1.7e11 x the 0.5 mm
-nitinol wire's) they are below 2e-7 of each column's scale.
+rows' loads); with E = 1e18 Pa on a 10 mm section (EI = 4.9e8 N m², 2.7e12 x the 0.5 mm
+nitinol wire's) they are below 5e-10 of each column's scale in the reduced runs and 8e-8
+(needle_force_lateral) in paper.toml's own (NEEDLE_FULL; on a 5 mm section 1.4e-6 there).
 """
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from needle_dolfinx.scene.schema import SCENES_DIR
 from needle_dolfinx.simulation import Simulation
 
 #: The stiff beam: the scene's needle as a beam of 40 elements, 60 mm long.
-STIFF = ["needle.model='beam'", "needle.youngs_modulus=1e18", "needle.outer_diameter=5e-3",
+STIFF = ["needle.model='beam'", "needle.youngs_modulus=1e18", "needle.outer_diameter=1e-2",
          "needle.length=0.06", "needle.elements=40"]
 
 #: (scene, its overrides, the insertion's end in s): fast.toml is paper.toml coarsened;
