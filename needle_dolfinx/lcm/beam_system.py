@@ -389,7 +389,9 @@ class BeamLocalSystem(LocalSystem):
         state0 = self._state[cells].copy()
         length = fr.segment_lengths() if R else np.zeros(0)
         v_star = np.zeros(R)
-        Ainv_tip = self._Ainv[:, self._inv_tip] * self._moves[self._inv_tip]
+        # the tip force on the tissue (none in a step that does not cut and did not before)
+        tip_loaded = nd.cutting_force != 0.0 or bool(F_n.any())
+        Ainv_tip = self._Ainv[:, self._inv_tip] * self._moves[self._inv_tip] if tip_loaded else None
         mu, f = self._mu, self._f_last
         w = np.zeros(b.rank)
         last, before = np.inf, np.inf
@@ -432,7 +434,7 @@ class BeamLocalSystem(LocalSystem):
             dq0 = el.band.solve(lu, Rb[k:] + coupling[k:] - lagged[k:])
             F_alpha = (1.0 - af) * nd.bevel.force + af * F_n
             Fa_alpha = (1.0 - af) * nd.bevel.axial + af * self._bevel_ax_n
-            du0 = du_T + Ainv_tip @ self._tip_load(F_alpha, Fa_alpha)
+            du0 = du_T + Ainv_tip @ self._tip_load(F_alpha, Fa_alpha) if Ainv_tip is not None else du_T
             r_c = _constraint_gap(self._targets(disp, t1), self.shaft.val, st.u, self._ci, du0, self._inv_c,
                                   self._moves)
             w_0 = potrs(chol[0], self._coords @ r_c - Yt.T @ dq0, lower=chol[1])[0]
@@ -462,7 +464,8 @@ class BeamLocalSystem(LocalSystem):
         F_alpha = (1.0 - af) * nd.bevel.force + af * F_n
         Fa_alpha = (1.0 - af) * nd.bevel.axial + af * self._bevel_ax_n
         c_tip = np.zeros(len(T))
-        np.add.at(c_tip, self._inv_tip, self._tip_load(F_alpha, Fa_alpha))
+        if tip_loaded:
+            np.add.at(c_tip, self._inv_tip, self._tip_load(F_alpha, Fa_alpha))
         c_f, f_T = _loads_on_T(self._inv_f, y, y_full, f, len(T), self._ge)
         con_T = b.U @ w
         self.mu = mu
