@@ -490,14 +490,14 @@ def test_a_list_element_as_a_fitted_key():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("both", [pytest.param(False, id="puncture"),
-                                  pytest.param(True, id="puncture-cutting", marks=pytest.mark.skipif(
-                                      not FULL, reason="NEEDLE_FULL=1: the cutting force too"))])
+@pytest.mark.skipif(not FULL, reason="NEEDLE_FULL=1: make test has a list element's key in "
+                    "test_a_list_element_as_a_fitted_key and the interface's puncture in the series")
+@pytest.mark.parametrize("both", [pytest.param(False, id="puncture"), pytest.param(True, id="puncture-cutting")])
 def test_fit_of_an_interface_puncture_force(tmp_path, both):
     # the blunt needle through the surface and an interface 6 mm down (puncture at 0.08 N)
     # at 1.5 mm/s, held, pulled back; the interface's puncture force (a list element) from
-    # 30 % off, and in the full form its cutting force from 40 % off: each within 3 % and
-    # 3 standard errors
+    # 30 % off, and with the cutting force its cutting force from 40 % off: each within 3 %
+    # and 3 standard errors
     rng = np.random.default_rng(21)
     dt = (1.0 + 0.3 * rng.uniform(-1, 1, 800)) / 100.0
     t = np.concatenate([[0.0], np.cumsum(dt)])
