@@ -2,6 +2,7 @@
 
     python -m benchmarks.fit_phantom [--quick] [--jobs N] [--out DIR] [--coarse-keys K,K]
                                      [--mapping N] [--smoothing F,F] [--forward] [--no-check]
+                                     [--diff-step H]
 
 The recording is made by ``phantom_axisym.toml`` itself: its needle force under the
 scene's own motion (2 mm/s, 25 mm in, 5 s held, out: 30 s), 3000 irregular samples
@@ -89,6 +90,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--no-check", action="store_true", help="no Jacobian check")
     ap.add_argument("--forward-smoothed", action="store_true", help="forward differences in the smoothed stages")
     ap.add_argument("--linear-mapping", action="store_true", help="the mapping's linearized extraction")
+    ap.add_argument("--diff-step", type=float, default=None, help="the finite differences' relative step")
     args = ap.parse_args(argv)
     from needle_dolfinx.calibration.pools import mpi_pool_workers, petsc_on_self
     if mpi_pool_workers():
@@ -113,6 +115,8 @@ def main(argv=None) -> dict:
         options["central_smoothed"] = False
     if args.linear_mapping:
         options["mapping_kind"] = "linear"
+    if args.diff_step is not None:
+        options["diff_step"] = args.diff_step
     keys_c = tuple(args.coarse_keys.split(",")) if args.coarse_keys else None
     factory = simulator.scene_factory(coarsen=args.coarsen, coarse_keys=keys_c)
     load0 = os.getloadavg()
