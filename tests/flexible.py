@@ -100,3 +100,49 @@ def run(sim: Simulation, every: int = 1) -> dict:
             out["deflection"].append(nd.tip_deflection())
             out["angle"].append(nd.tip_angle())
     return {k: np.array(v) for k, v in out.items()}
+
+
+def box_block(width: float, depth: float, height: float, h: float, comm=MPI.COMM_WORLD):
+    """A width x depth x height box of structured tetrahedra of size ~h (N_C = (W/2, D/2, H)
+    a vertex: even cell counts across), and its bottom facets."""
+    n = [2 * max(1, int(round(s / (2 * h)))) for s in (width, depth)] + [max(1, int(round(height / h)))]
+    msh = dmesh.create_box(comm, [np.zeros(3), np.array([width, depth, height])], n, dmesh.CellType.tetrahedron)
+    bottom = dmesh.locate_entities_boundary(msh, 2, lambda x: np.isclose(x[2], 0.0))
+    return msh, bottom
+
+
+def insertion3d(depth: float, speed: float = 0.01, dt: float = 2e-3, E: float = 2.0e4, c: float = 2.0e3,
+                K: float = 5.0, cutting: float = 0.05, bevel_deg: float = 20.0, azimuth_deg: float = 0.0,
+                length: float = 0.03, elements: int = 12, guide: float = 0.005, duty: float = 0.0,
+                period: float = 0.2, size: tuple = (0.02, 0.016, 0.024), h: float = 2e-3,
+                band: float = 4e-3, depth0: float = -1e-3, mirror: bool = False,
+                comm=MPI.COMM_WORLD) -> Simulation:
+    """``insertion`` in 3D: the wire straight down into a Kelvin-Voigt box of structured
+    tetrahedra (``size`` = W x D x H, N_C the top face's centre), ``depth`` deep; ``mirror``:
+    the mesh's mirror image x -> W - x."""
+    width, dep, height = size
+    scheme = GeneralizedAlpha(0.9, dt)
+    msh, bottom = box_block(width, dep, height, h, comm)
+    if mirror:
+        x = msh.geometry.x
+        x[:, 0] = width - x[:, 0]
+    V = compat.vector_space(msh)
+    tissue = KelvinVoigt(E=E, nu=0.45, c=c, nu_vis=0.45, rho=1000.0)
+    dyn = TissueDynamics(V, tissue, bottom, scheme)
+    t_in = (depth - depth0) / speed
+    section = tube(NITINOL["youngs_modulus"], NITINOL["outer_diameter"], NITINOL["inner_diameter"],
+                   density=NITINOL["density"])
+    o = np.array([width / 2, dep / 2, height])
+    spin = duty_cycle(period, duty) if duty > 0 else None
+    needle = BeamNeedle(o, 0.0, section, length, elements, scheme, radius=0.25e-3,
+                        phases=[MotionPhase(speed, t_in)], depth0=depth0, bevel_deg=bevel_deg,
+                        bevel_azimuth_deg=azimuth_deg, spin=spin, guide=guide)
+    nb = needle_band(V, needle, h, height, width=band)
+    chain = RegionChain(nb.topo, needle.origin, needle.n, nb.nearest_block(o))
+    lcm = LocalConstraintMethod(dyn, nb, chain, needle)
+    lcm.add_friction(SignLaw(K=K), implicit=True)
+    lcm.add_shaft_constraint()
+    if cutting > 0:
+        lcm.add_cutting([cutting])
+    lcm.finalize()
+    return Simulation(dyn, needle, lcm, t_end=round(t_in / dt) * dt)

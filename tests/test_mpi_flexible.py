@@ -28,3 +28,23 @@ def test_flexible_parallel_matches_serial(tmp_path):
             continue
         scale = np.abs(x).max()
         assert np.abs(x - y).max() <= 1e-8 * scale, (key, np.abs(x - y).max(), scale)
+
+
+def test_flexible_3d_parallel_matches_serial(tmp_path):
+    """The flexible needle in 3D (tests/mpi/run_scene3d.py, TIP = beam: a 20° bevel at -120°
+    with friction and a cutting force, in, held, out): every column of 2 processes within
+    1e-8 of its largest value from serial's (measured 1.5e-9: bottom_force_x), on a path
+    whose regions' nodes both processes own, the tip deflected."""
+    from test_mpi import assert_columns_match
+    script = HERE / "mpi" / "run_scene3d.py"
+    par = launch(script, tmp_path / "p.json", 2, 0.0, "beam")
+    assert par["owners_of_region_nodes"] == [0, 1], par["owners_of_region_nodes"]
+    ser = launch(script, tmp_path / "s.json", 1, 0.0, "beam", par["x_contact"])
+    a, b = ser["rows"], par["rows"]
+    assert len(a) == len(b) > 70 and "tip_z" in a[0]
+    assert abs(a[-1]["tip_deflection"]) > 1e-5
+    res = [dict(r, constraint_residual=0.0) for r in a], [dict(r, constraint_residual=0.0) for r in b]
+    assert_columns_match(*res)
+    x = np.array([r["constraint_residual"] for r in a])
+    y = np.array([r["constraint_residual"] for r in b])
+    assert np.abs(x - y).max() <= 1e-12

@@ -18,6 +18,7 @@ from needle_dolfinx.beam.needle_beam import NeedleBeam
 from needle_dolfinx.beam.section import BeamSection
 from needle_dolfinx.beam.winkler import CutPath, WinklerBed
 from needle_dolfinx.geometry.needle import Motion, MotionPhase, Needle, axis_normals
+from needle_dolfinx.geometry.tip_shape import TipShape
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 
 __all__ = ["BeamNeedle", "GUIDE_WAVES"]
@@ -44,9 +45,11 @@ class BeamNeedle(Needle):
         n_elements: the beam's elements.
         scheme: the generalized-α scheme (the tissue's).
         bevel_deg: the bevel angle α, degrees (90: a symmetric tip).
-        bevel_azimuth_deg: the bevel's azimuth φ_0, degrees.
+        bevel_azimuth_deg: the bevel's azimuth φ_0, degrees: 2D 0 or 180 (the side of n
+            rotated by +90° or the other); 3D the direction from the axis to the apex, from
+            +x towards +y (:meth:`TipShape.apex_direction`), the base section's e_2.
         spin: the stage's rotation about the axis, degrees, a function of t (None: none);
-            in 2D it turns the bevel's azimuth, in 3D the base's section.
+            it turns the bevel's azimuth (a torsionally rigid needle).
         guide: the length of a straight sleeve on the axis above N_C that holds the needle
             sideways, m (0: none; the free needle above the tissue is a cantilever of up to
             its whole length): a spring bed of modulus 4 EI (GUIDE_WAVES/guide)^4.
@@ -56,7 +59,7 @@ class BeamNeedle(Needle):
         bevel: the tip's :class:`BevelTip`.
         cutting_force: F_c of the current step, N (set by the LCM).
         deflection_direction: b, along which ``tip_deflection`` is signed: 2D the normal n
-            rotated by +90°; 3D cos φ_0 e_2 + sin φ_0 e_3 of the base's section.
+            rotated by +90°; 3D the apex's direction at the base, e_2 of its section.
     """
 
     def __init__(self, origin, angle_deg: float | None, section: BeamSection, length: float,
@@ -76,13 +79,20 @@ class BeamNeedle(Needle):
         beam: Beam2D | Beam3D
         if self.dim == 2:
             beam = Beam2D(self.length, n_elements, section, origin=base, axis=self.n)
+            phi0 = bevel_azimuth_deg
         else:
-            beam = Beam3D(self.length, n_elements, section, origin=base, axis=self.n)
+            # the base section's e_2 on the apex's side (the scene's azimuth, from +x towards
+            # +y, as the rigid tip's), so the bevel's b = e_2 of the tip section: φ_0 = 0
+            apex = TipShape("bevel", 45.0, bevel_azimuth_deg).apex_direction(self.n)
+            beam = Beam3D(self.length, n_elements, section, origin=base, axis=self.n, normal=apex)
+            phi0 = 0.0
         self.beam = NeedleBeam(beam, scheme, tol=tol)
         self.spin = spin
         self.cutting_force = 0.0
-        self.bevel = BevelTip(lambda t: self.cutting_force, bevel_deg, bevel_azimuth_deg,
-                              spin=spin if self.dim == 2 else None)
+        # the spin turns the bevel's azimuth in 2D and 3D: the needle torsionally rigid (the
+        # base's rotation through the beam's torsion would take its total rotation vectors
+        # through |ψ| = 2π, where J(ψ) is singular, at every turn)
+        self.bevel = BevelTip(lambda t: self.cutting_force, bevel_deg, phi0, spin=spin)
         self.guide: WinklerBed | None = None
         #: the beam's loads: the bevel and the guide
         self.loads: list = [self.bevel]
@@ -96,9 +106,7 @@ class BeamNeedle(Needle):
             self.deflection_direction = self.normal.copy()
         else:
             assert isinstance(beam, Beam3D)
-            R0 = beam.R0
-            ph = math.radians(bevel_azimuth_deg)
-            self.deflection_direction = math.cos(ph) * R0[:, 1] + math.sin(ph) * R0[:, 2]
+            self.deflection_direction = beam.R0[:, 1].copy()
 
     @property
     def elements(self) -> Beam2D | Beam3D:
@@ -110,13 +118,13 @@ class BeamNeedle(Needle):
         return (self.depth(t) - self._d0) * self.n
 
     def set_stage(self, t: float) -> None:
-        """Prescribe the base for the step to t: zero in the frame, turned by the spin in 3D;
-        the guide's stretch of the needle (station s is s - L + d(t) along the axis from N_C)."""
+        """Prescribe the base for the step to t: zero in the frame (the spin turns the bevel,
+        not the base's section); the guide's stretch of the needle (station s is s - L + d(t)
+        along the axis from N_C)."""
         if self.guide is not None:
             self.guide.offset = float(self.depth(t)) + float(self.guide.sigma_max or 0.0) - self.length
         if self.dim == 3:
-            angle = 0.0 if self.spin is None else math.radians(self.spin(t))
-            self.beam.set_base(position=self.elements.X[0], rotation=angle * self.n)
+            self.beam.set_base(position=self.elements.X[0], rotation=np.zeros(3))
 
     def stations(self, q: np.ndarray, s, t: float):
         """(elements, x, t, J) of the beam's stations s at dofs q in space at time t."""

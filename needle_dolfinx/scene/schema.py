@@ -240,8 +240,9 @@ SCHEMA: dict[str, dict[str, Param]] = {
                        "<= needle.radius, a rigid needle and no per-layer friction; 2D and 3D)"),
         # The flexible needle (docs/design.md, "Flexible needle").
         "model": Param("rigid", str, Choice(("rigid", "beam")), "'rigid' or 'beam'",
-                       "the needle: 'rigid' (the paper's straight line) or 'beam' (2D only: an "
-                       "Euler-Bernoulli beam whose base the stage carries, held in the tissue by the LCM)"),
+                       "the needle: 'rigid' (the paper's straight line) or 'beam' (2D and 3D: an "
+                       "Euler-Bernoulli or corotational 3D beam whose base the stage carries, held in the "
+                       "tissue by the LCM)"),
         "youngs_modulus": Param(60e9, float, _within(1e6, 1e18), "in [1e6, 1e18] Pa",
                                 "needle.model = 'beam': Young's modulus of the needle, Pa (nitinol about 60 GPa)"),
         "outer_diameter": Param(0.5e-3, float, _within(0, 0.1, True), "in (0, 0.1] m",
@@ -630,8 +631,9 @@ def _check_radius(s: Scene) -> None:
 def _check_beam(s: Scene) -> None:
     """The flexible needle's keys against each other and the rest of the scene."""
     nd, m = s.needle, s.mesh
-    if m.dim != 2:
-        raise SceneError(f"needle.model = 'beam': 2D only (mesh.dim = {m.dim}); use needle.model = 'rigid'")
+    if m.dim == AXISYMMETRIC:
+        raise SceneError("needle.model = 'beam': not axisymmetric (a bent needle leaves the axis); use "
+                         "mesh.dim = 2 or 3, or needle.model = 'rigid'")
     if not nd.inner_diameter < nd.outer_diameter:
         raise SceneError(f"needle.inner_diameter = {nd.inner_diameter!r}: must be < needle.outer_diameter = "
                          f"{nd.outer_diameter!r} m")
@@ -642,7 +644,7 @@ def _check_beam(s: Scene) -> None:
     if s.puncture.force > 0 or any(f > 0 for f in (s.get("layers", {}).get("puncture_force") or [])[1:]):
         raise SceneError(f"puncture.force = {s.puncture.force!r}: needle.model = 'beam' enters at once "
                          f"(puncture.force = 0 and no layers.puncture_force)")
-    if nd.bevel_deg != 90.0 and nd.bevel_azimuth_deg % 180.0 != 0.0:
+    if m.dim == 2 and nd.bevel_deg != 90.0 and nd.bevel_azimuth_deg % 180.0 != 0.0:
         raise SceneError(f"needle.bevel_azimuth_deg = {nd.bevel_azimuth_deg!r}: must be 0 or 180 (mod 360) "
                          f"in 2D")
     reach = _motion_extent(s)[1] + nd.guide_length

@@ -6,9 +6,10 @@ Used by tests/test_mpi.py; rank 0 writes OUT.json. The scene is paper3d.toml on 
 cube with a coarse mesh, to a shortened end time; TIP is ``flat`` (the paper's needle) or
 ``bevel`` (a 4 mm needle with a 60° bevel, its apex at -120°: a footprint of several nodes
 pushed along the face's normal, with a lateral force; a softer, slower-puncturing tissue so
-that the contact lasts ~30 steps). Without X_CONTACT, a parallel run picks the first entry
-point whose needle path has its cells' nodes on more than one process (DOLFINx's partition
-may differ from run to run), so that the path crosses a partition boundary.
+that the contact lasts ~30 steps) or ``beam`` (the flexible needle, ``BEAM``). Without
+X_CONTACT, a parallel run picks the first entry point whose needle path has its cells' nodes
+on more than one process (DOLFINx's partition may differ from run to run), so that the path
+crosses a partition boundary.
 """
 from __future__ import annotations
 
@@ -23,15 +24,26 @@ from needle_dolfinx.scene import load
 from needle_dolfinx.simulation import Simulation
 
 
+#: TIP = "beam": the flexible needle (a 0.5 mm nitinol wire, 20° bevel, its apex at -120°,
+#: a cutting force) in a soft tissue, 13 mm in, held 20 ms, 4 mm out.
+BEAM = ["needle.model='beam'", "needle.youngs_modulus=6e10", "needle.outer_diameter=5e-4",
+        "needle.inner_diameter=0.0", "needle.radius=2.5e-4", "needle.length=0.05", "needle.elements=16",
+        "needle.density=6450.0", "needle.guide_length=0.005", "needle.bevel_deg=20.0",
+        "needle.bevel_azimuth_deg=-120.0", "cutting.force=0.05", "friction.K=5.0", "tissue.E=2e4",
+        "tissue.c=2e3", "tissue.nu=0.45", "tissue.nu_vis=0.45", "motion.t_insert=0.3", "motion.t_hold=0.02",
+        "motion.t_retract=0.08", "time.t_end=0.4"]
+
+
 def scene(tilt: float, tip: str, x_contact: float):
-    bevel = ["needle.tip=\"bevel\"", "needle.tip_angle_deg=60.0", "needle.bevel_azimuth_deg=-120.0",
-             "needle.radius=0.004", "puncture.force=0.6", "tissue.c=500.0"] if tip == "bevel" else []
-    return load("paper3d.toml", bevel + [f"mesh.x_contact={x_contact}", "mesh.y_contact=0.02", "mesh.width=0.04",
-                                 "mesh.depth=0.04", "mesh.height=0.04", "mesh.h=0.01", "mesh.h_path=0.003",
-                                 f"needle.tilt_deg={tilt}", "needle.azimuth_deg=30.0",
-                                 "motion.speed=0.05", "motion.t_insert=0.5", "motion.t_hold=0.05",
-                                 "motion.t_retract=0.5", "time.dt=0.005", "time.t_end=1.1",
-                                 "output.interval=0", "output.figures=false"])
+    extra = {"bevel": ["needle.tip=\"bevel\"", "needle.tip_angle_deg=60.0", "needle.bevel_azimuth_deg=-120.0",
+                       "needle.radius=0.004", "puncture.force=0.6", "tissue.c=500.0"],
+             "beam": BEAM}.get(tip, [])
+    base = [f"mesh.x_contact={x_contact}", "mesh.y_contact=0.02", "mesh.width=0.04", "mesh.depth=0.04",
+            "mesh.height=0.04", "mesh.h=0.01", "mesh.h_path=0.003", f"needle.tilt_deg={tilt}",
+            "needle.azimuth_deg=30.0", "motion.speed=0.05", "motion.t_insert=0.5", "motion.t_hold=0.05",
+            "motion.t_retract=0.5", "time.dt=0.005", "time.t_end=1.1", "output.interval=0",
+            "output.figures=false"]
+    return load("paper3d.toml", base + extra)
 
 
 def path_owners(sim, comm) -> set:
