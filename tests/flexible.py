@@ -76,15 +76,53 @@ def insertion(depth: float, speed: float = 0.01, dt: float = 2e-3, E: float = 2.
     needle = BeamNeedle(o, 90.0, section, length, elements, scheme, radius=0.25e-3,
                         phases=[MotionPhase(speed, t_in)], depth0=depth0, bevel_deg=bevel_deg,
                         bevel_azimuth_deg=azimuth_deg, spin=spin, guide=guide)
-    nb = needle_band(V, needle, h, height, width=band)
-    chain = RegionChain(nb.topo, needle.origin, needle.n, nb.nearest_block(o))
+    return coupled(dyn, needle, h, height, band, K, cutting, round(t_in / dt) * dt)
+
+
+def coupled(dyn, needle: BeamNeedle, h: float, height: float, band: float, K: float, cutting: float,
+            t_end: float) -> Simulation:
+    """The needle in the tissue through the LCM: its band, chain, friction (eq. 18, implicit),
+    shaft rows and cutting force."""
+    nb = needle_band(dyn.V, needle, h, height, width=band)
+    chain = RegionChain(nb.topo, needle.origin, needle.n, nb.nearest_block(needle.origin))
     lcm = LocalConstraintMethod(dyn, nb, chain, needle)
     lcm.add_friction(SignLaw(K=K), implicit=True)
     lcm.add_shaft_constraint()
     if cutting > 0:
         lcm.add_cutting([cutting])
     lcm.finalize()
-    return Simulation(dyn, needle, lcm, t_end=round(t_in / dt) * dt)
+    return Simulation(dyn, needle, lcm, t_end=t_end)
+
+
+def momentum_misfit(sim: Simulation) -> tuple[float, float, int]:
+    """Run ``sim`` to its end checking the needle's momentum at the α level each step: the
+    tissue's force on it (minus the sum of the loads the LCM put on the tissue, per
+    component) + the stage's (the base's reaction, ``stage_force``, and the guide sleeve's,
+    the external loads less the bevel's) - Σ M a_α (the beam's consistent mass times the
+    α-level accelerations). Returns (the largest misfit, the largest of these forces, the
+    steps checked)."""
+    nd, loc = sim.needle, sim.lcm.local
+    nb, dim = nd.beam, nd.dim
+    k = nb.beam.dpn
+    am, af = sim.scheme.alpha_m, sim.scheme.alpha_f
+    M = nb._M  # the consistent mass (csr)
+    worst, scale, checked = 0.0, 0.0, 0
+    for _ in range(sim.n_steps):
+        a_n, f_ext_n, bevel_n = nb.state.a.copy(), nb.state.f_ext.copy(), nd.bevel.force.copy()
+        sim.step()
+        if not loc.tissue_load.size:
+            continue
+        comp = loc.tissue_load_dofs % dim
+        tissue = -np.array([loc.tissue_load[comp == c].sum() for c in range(dim)])
+        f_ext = (1 - af) * nb.state.f_ext + af * f_ext_n
+        F_bevel = (1 - af) * nd.bevel.force + af * (bevel_n if bevel_n.size else 0.0)
+        ext = f_ext.reshape(-1, k)[:, :dim].sum(axis=0) - F_bevel  # the guide's
+        inertia = (M @ ((1 - am) * nb.state.a + am * a_n)).reshape(-1, k)[:, :dim].sum(axis=0)
+        stage = loc.stage_force[:dim]
+        scale = max(scale, np.abs(tissue).max(), np.abs(ext).max(), np.abs(stage).max(), np.abs(inertia).max())
+        worst = max(worst, np.abs(tissue + ext + stage - inertia).max())
+        checked += 1
+    return worst, scale, checked
 
 
 def run(sim: Simulation, every: int = 1) -> dict:
@@ -137,12 +175,4 @@ def insertion3d(depth: float, speed: float = 0.01, dt: float = 2e-3, E: float = 
     needle = BeamNeedle(o, 0.0, section, length, elements, scheme, radius=0.25e-3,
                         phases=[MotionPhase(speed, t_in)], depth0=depth0, bevel_deg=bevel_deg,
                         bevel_azimuth_deg=azimuth_deg, spin=spin, guide=guide)
-    nb = needle_band(V, needle, h, height, width=band)
-    chain = RegionChain(nb.topo, needle.origin, needle.n, nb.nearest_block(o))
-    lcm = LocalConstraintMethod(dyn, nb, chain, needle)
-    lcm.add_friction(SignLaw(K=K), implicit=True)
-    lcm.add_shaft_constraint()
-    if cutting > 0:
-        lcm.add_cutting([cutting])
-    lcm.finalize()
-    return Simulation(dyn, needle, lcm, t_end=round(t_in / dt) * dt)
+    return coupled(dyn, needle, h, height, band, K, cutting, round(t_in / dt) * dt)

@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from flexible import insertion3d, run
+from flexible import insertion3d, momentum_misfit, run
+from test_rigid_limit import STIFF, assert_beam_matches_rigid, series
 
 from conftest import FULL
 
@@ -104,19 +105,6 @@ def test_bevel_turned_180_degrees_on_the_mirrored_box_mirrors_the_path(mirrored_
     assert np.abs((c["tip"][:, 0] - W / 2) + (a["tip"][:, 0] - W / 2)).max() > 5e-6
 
 
-def series(name: str, overrides: list[str]) -> dict[str, np.ndarray]:
-    from needle_dolfinx.simulation import Simulation
-    s = sc.load(SCENES / f"{name}.toml", overrides=overrides + ["output.interval=0"])
-    sim = Simulation.from_scene(s)
-    rows: list[dict] = []
-    sim.run(on_step=rows.append)
-    return {c: np.array([r[c] for r in rows], dtype=float) for c in rows[0]}
-
-
-#: The stiff beam of tests/test_rigid_limit.py.
-STIFF = ["needle.model='beam'", "needle.youngs_modulus=1e18", "needle.outer_diameter=1e-2",
-         "needle.length=0.06", "needle.elements=40"]
-
 #: oblique3d.toml (tilted 20°, azimuth 30°) on a coarse mesh, 0.4 s in; with NEEDLE_FULL
 #: also paper3d.toml's vertical needle, 0.6 s.
 CASES_3D = {"oblique3d": ("oblique3d", ["mesh.h=0.012", "mesh.h_path=0.002", "time.t_end=0.4"])}
@@ -132,19 +120,8 @@ def test_stiff_beam_reproduces_the_rigid_needle_in_3d(case):
     several regions in the chain and a lateral force to compare."""
     name, ov = CASES_3D[case]
     rigid, beam = series(name, ov), series(name, ov + STIFF)
-    assert len(rigid["t"]) == len(beam["t"]) and rigid["n_regions"].max() >= 2
-    assert np.abs(rigid["needle_force"]).max() > 0.05
-    checked = 0
-    for col, a in rigid.items():
-        b = beam[col]
-        if col == "constraint_residual":
-            assert np.abs(b).max() <= 1e-12 and np.abs(a).max() <= 1e-12
-            continue
-        scale = np.abs(a).max()
-        assert np.abs(a - b).max() <= 1e-6 * scale, (col, np.abs(a - b).max(), scale)
-        checked += 1
-    assert checked >= 20
-    assert np.abs(rigid["needle_force_lateral"]).max() > 1e-4
+    assert rigid["n_regions"].max() >= 2
+    assert_beam_matches_rigid(rigid, beam)
 
 
 @pytest.mark.slow
@@ -153,27 +130,7 @@ def test_momentum_balance_of_the_3d_needle_each_step():
     3 mm in: the tissue's force on the needle (minus the loads the LCM put on the tissue) +
     the stage's (base and guide) = Σ M a_α, per component, within 1e-8 of the largest of
     these forces."""
-    sim = insertion3d(3e-3, size=BOX)
-    nd, loc = sim.needle, sim.lcm.local
-    nb, dim = nd.beam, 3
-    am, af = sim.scheme.alpha_m, sim.scheme.alpha_f
-    M = nb._M
-    worst, scale, checked = 0.0, 0.0, 0
-    for _ in range(sim.n_steps):
-        a_n, f_ext_n, bevel_n = nb.state.a.copy(), nb.state.f_ext.copy(), nd.bevel.force.copy()
-        sim.step()
-        if not loc.tissue_load.size:
-            continue
-        comp = loc.tissue_load_dofs % dim
-        tissue = -np.array([loc.tissue_load[comp == c].sum() for c in range(dim)])
-        f_ext = (1 - af) * nb.state.f_ext + af * f_ext_n
-        F_bevel = (1 - af) * nd.bevel.force + af * (bevel_n if bevel_n.size else 0.0)
-        ext = f_ext.reshape(-1, 6)[:, :dim].sum(axis=0) - F_bevel
-        inertia = (M @ ((1 - am) * nb.state.a + am * a_n)).reshape(-1, 6)[:, :dim].sum(axis=0)
-        stage = loc.stage_force[:dim]
-        scale = max(scale, np.abs(tissue).max(), np.abs(ext).max(), np.abs(stage).max(), np.abs(inertia).max())
-        worst = max(worst, np.abs(tissue + ext + stage - inertia).max())
-        checked += 1
+    worst, scale, checked = momentum_misfit(insertion3d(3e-3, size=BOX))
     assert checked > 60 and scale > 0.05
     assert worst <= 1e-8 * scale, (worst, scale)
 

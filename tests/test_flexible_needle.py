@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexible import insertion, run
+from flexible import insertion, momentum_misfit, run
 
 from needle_dolfinx.scene.schema import SCENES_DIR as SCENES
 
@@ -168,28 +168,7 @@ def test_momentum_balance_of_the_needle_each_step():
     the external loads less the bevel's) = Σ M a_α (the beam's consistent mass times the
     α-level accelerations), within 1e-8 of the largest of these forces over the run
     (measured 1.7e-11 N of 0.06 N)."""
-    sim = insertion(4e-3)
-    nd, loc = sim.needle, sim.lcm.local
-    nb, dim = nd.beam, 2
-    am, af = sim.scheme.alpha_m, sim.scheme.alpha_f
-    M = nb._M  # the consistent mass (csr)
-    worst, scale = 0.0, 0.0
-    checked = 0
-    for _ in range(sim.n_steps):
-        a_n, f_ext_n, bevel_n = nb.state.a.copy(), nb.state.f_ext.copy(), nd.bevel.force.copy()
-        sim.step()
-        if not loc.tissue_load.size:
-            continue
-        comp = loc.tissue_load_dofs % dim
-        tissue = -np.array([loc.tissue_load[comp == c].sum() for c in range(dim)])
-        f_ext = (1 - af) * nb.state.f_ext + af * f_ext_n
-        F_bevel = (1 - af) * nd.bevel.force + af * (bevel_n if bevel_n.size else 0.0)
-        ext = f_ext.reshape(-1, 3)[:, :dim].sum(axis=0) - F_bevel  # the guide's
-        inertia = (M @ ((1 - am) * nb.state.a + am * a_n)).reshape(-1, 3)[:, :dim].sum(axis=0)
-        stage = loc.stage_force[:dim]
-        scale = max(scale, np.abs(tissue).max(), np.abs(ext).max(), np.abs(stage).max(), np.abs(inertia).max())
-        worst = max(worst, np.abs(tissue + ext + stage - inertia).max())
-        checked += 1
+    worst, scale, checked = momentum_misfit(insertion(4e-3))
     assert checked > 100 and scale > 0.05  # the cutting force's 50 mN at least
     assert worst <= 1e-8 * scale, (worst, scale)
 

@@ -47,7 +47,15 @@ def test_stiff_beam_reproduces_the_rigid_needle(case):
     name, extra, t_end = CASES[case]
     ov = extra + [f"time.t_end={t_end}"]
     rigid, beam = series(name, ov), series(name, ov + STIFF)
-    assert len(rigid["t"]) == len(beam["t"]) and rigid["tip_depth"].max() > 5e-3
+    assert rigid["tip_depth"].max() > 5e-3
+    assert_beam_matches_rigid(rigid, beam)
+
+
+def assert_beam_matches_rigid(rigid: dict, beam: dict) -> None:
+    """Every column of the stiff beam's series within 1e-6 of the rigid needle's largest
+    magnitude, step by step; the shaft rows' residual (round-off) within 1e-12 m; the
+    friction and a lateral force acting."""
+    assert len(rigid["t"]) == len(beam["t"])
     assert np.abs(rigid["needle_force"]).max() > 0.05  # the friction acts
     checked = 0
     for col, a in rigid.items():
