@@ -479,3 +479,36 @@ def test_reinsertion_reproduces_the_chain():
     assert len(ch) == 0
     ch.update(topo.X, 0.03)
     assert np.array_equal(ch.cells, cells) and np.allclose(ch.ratios, ratios, atol=1e-15)
+
+
+def test_bending_path_back_across_the_tip_regions_entry_edge():
+    """A bending needle's tip (``follow``) crosses a grid diagonal at a small angle and then,
+    still ahead of that crossing along its tangent, ends on the diagonal's other side, in
+    the previous region's cell: the tip region there has zero length, so it is dropped and
+    the previous region holds the tip again (expected by hand: the upper-left triangle of
+    the square below N_C, one region from N_C to the tip); the next step crosses again."""
+    topo = mesh("grid_right")
+    X = topo.X
+    nc = nc_of(topo)
+    ch = RegionChain(topo, X[nc], axis(90.0), nc)
+    down = np.array([0.0, -1.0])
+    upper_left = [c for c in range(len(topo.cells)) if set(topo.cells[c]) == {
+        int(np.argmin(np.hypot(X[:, 0] - a, X[:, 1] - b))) for a, b in ((0.04, 0.07), (0.05, 0.08), (0.04, 0.08))}]
+    p1 = np.array([0.045, 0.0745])  # just past the diagonal y - 0.07 = x - 0.04
+    ch.follow(X, p1, down)
+    assert len(ch) == 2 and ch.cells[0] == upper_left[0]
+    q = ch.regions[-1].entry.position(X)  # where the chord crossed the diagonal, by hand:
+    assert np.allclose(q, [0.04 + 0.005 / 1.05, 0.07 + 0.005 / 1.05], rtol=0, atol=1e-15)
+    p2 = q + np.array([-0.003, -0.0029])  # ahead of q along -y, above the diagonal
+    assert (q - p2) @ down < 0.0 and (p2[1] - 0.07) > (p2[0] - 0.04)
+    refolds = ch.num_refolds
+    assert ch.follow(X, p2, down)
+    assert ch.cells.tolist() == upper_left and ch.num_refolds == refolds + 1
+    assert ch.regions[0].entry.key == ("v", nc)
+    assert barycentric(X, topo.cells, ch.cells[-1], p2).min() > -1e-12
+    assert ch.contact_lengths(X, p2) == pytest.approx([np.linalg.norm(p2 - X[nc])], rel=1e-14)
+    p3 = p2 + np.array([0.0, -0.001])  # on down: across the diagonal again
+    ch.follow(X, p3, down)
+    assert len(ch) == 2 and ch.cells[0] == upper_left[0]
+    assert barycentric(X, topo.cells, ch.cells[-1], p3).min() > -1e-12
+    assert ch.contact_lengths(X, p3).sum() == pytest.approx(np.linalg.norm(p3 - X[nc]), rel=1e-12)

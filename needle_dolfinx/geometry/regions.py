@@ -121,10 +121,12 @@ class RegionChain:
       dropped and the cell entered anew (:meth:`_drop_degenerate`). In 3D the trace
       also reports the line only touching LR_T's cell at its entry (a vertex or edge
       point) and going on through another cell of the point's star: LR_T moves to that
-      cell, same entry; if that cell is the previous region's (the faces at the entry
-      turned past the axis), LR_T is dropped as on retraction and the previous region
-      traced again from its entry (``num_refolds`` counts these). Any other return into
-      a chain cell raises.
+      cell, same entry. If the line beyond LR_T's entry goes back into the previous
+      region's cell (3D: the faces at the entry turned past the axis; 2D: a bending
+      needle's path running nearly along LR_T's entry edge, the tip back on the other
+      side), LR_T is dropped as on retraction and the previous region traced again from
+      its entry (``num_refolds`` counts these). Any other return into a chain cell
+      raises.
 
     Arrays for the load code (R regions, end 0 = entry, end 1 = exit, or the tip for
     LR_T): ``nodes`` (R, 2, d + 1), the region's cell vertices for both ends, and
@@ -175,7 +177,7 @@ class RegionChain:
         self._regions: List[LocalRegion] = []
         self._cellset: set = set()
         #: Times LR_T was dropped because the line went back into the previous region's
-        #: cell right at LR_T's entry (3D; see the class docstring).
+        #: cell right at LR_T's entry (see the class docstring).
         self.num_refolds: int = 0
         cap = 16
         self._nodes = np.zeros((cap, 2, d + 1), dtype=np.int32)
@@ -377,6 +379,13 @@ class RegionChain:
                 try:
                     if self.dim == 2:
                         xs = trace(self.topo, x, o_s, n_line, tau, lr.cell, t_end, self.tol)
+                        if len(xs) > 1 and len(regs) > 1 and xs[1].cell == regs[-2].cell \
+                                and regs[-2].entry.key != regs[-2].exit.key:
+                            # The line leaves LR_T back through its entry edge into the
+                            # previous region's cell (a curved path running nearly along
+                            # that edge, the tip on its other side): LR_T's stretch has
+                            # zero length, the case the 3D walk raises for below.
+                            raise LineReentersCell(regs[-2].cell, xs[1].t_in, True)
                     else:
                         entry = lr.entry
                         assert isinstance(entry, MeshPoint)
