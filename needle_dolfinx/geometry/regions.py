@@ -379,8 +379,9 @@ class RegionChain:
                 try:
                     if self.dim == 2:
                         xs = trace(self.topo, x, o_s, n_line, tau, lr.cell, t_end, self.tol)
-                        if len(xs) > 1 and len(regs) > 1 and xs[1].cell == regs[-2].cell \
-                                and regs[-2].entry.key != regs[-2].exit.key:
+                        prev = regs[-2] if len(regs) > 1 else None
+                        if len(xs) > 1 and prev is not None and xs[1].cell == prev.cell \
+                                and prev.exit is not None and prev.entry.key != prev.exit.key:
                             # The line leaves LR_T back through its entry edge into the
                             # previous region's cell (a curved path running nearly along
                             # that edge, the tip on its other side): LR_T's stretch has

@@ -12,6 +12,7 @@ import scipy.linalg
 from scipy.linalg.lapack import dpotrs as potrs
 
 from needle_dolfinx.beam.needle_beam import BeamDidNotConverge
+from needle_dolfinx.geometry.line_load import segment_weights
 from needle_dolfinx.lcm.shaft_constraint import point_rows
 from needle_dolfinx.lcm.local_system import (ConstraintBasis, LocalLoads, LocalSystem, _constraint_gap,
                                              _loads_on_T, _relative_velocity, _update_friction_matrix)
@@ -79,6 +80,13 @@ AGE = 20
 #: Shaft points closer than MERGE h_min along the needle share one station (see _stations).
 MERGE = 0.25
 
+#: The tissue's share of the tip force (the cutting force and the bevel face's push) is a
+#: line load over SPREAD h_min ahead of the tip along its tangent (``geometry.line_load``);
+#: 0: the cutting force at the tip's barycentric weights in LR_T and the face's push on the
+#: held regions' ends (_tip_shares), where it pairs with the needle's at nearly the same
+#: stations and the path follows the mesh (docs/design.md, "Flexible needle").
+SPREAD = 10.0
+
 
 class BeamLocalSystem(LocalSystem):
     """The local system of :mod:`needle_dolfinx.lcm.local_system` with the needle a beam.
@@ -88,6 +96,8 @@ class BeamLocalSystem(LocalSystem):
         needle: the :class:`~needle_dolfinx.beam.beam_needle.BeamNeedle`.
         chain: the region chain.
         max_iterations: the coupled Newton's limit.
+        cuts: the scene has a cutting force (without one no tip force reaches the tissue:
+            no blocks ahead of the tip in T).
 
     Attributes:
         iterations_total, iterations_max: the coupled Newton's iterations over the run
@@ -99,9 +109,10 @@ class BeamLocalSystem(LocalSystem):
             the α level (rows, friction and the tip force), N, and their band dofs.
     """
 
-    def __init__(self, dyn, band, state, shaft, friction, needle, chain, max_iterations: int = 30) -> None:
+    def __init__(self, dyn, band, state, shaft, friction, needle, chain, max_iterations: int = 30,
+                 cuts: bool = True) -> None:
         super().__init__(dyn, band, state, shaft, friction, implicit=True)
-        self.needle, self.chain = needle, chain
+        self.needle, self.chain, self.cuts = needle, chain, bool(cuts)
         self.max_iterations = int(max_iterations)
         self.builds = 0
         self.iterations_total = self.iterations_max = self.steps = 0
@@ -111,6 +122,9 @@ class BeamLocalSystem(LocalSystem):
         self.tissue_load, self.tissue_load_dofs = np.zeros(0), np.zeros(0, dtype=np.int64)
         self._bevel_n = np.zeros(needle.dim)
         self._bevel_ax_n = np.zeros(needle.dim)
+        self._ahead_blocks = np.zeros(0, dtype=np.int64)
+        self._ahead_w = np.zeros(0)
+        self.ahead_misses = 0
         self._s_rows = np.zeros(0)
         self._s_ends = np.zeros((0, 2))
         self._s_pts = np.zeros(0)
@@ -221,9 +235,14 @@ class BeamLocalSystem(LocalSystem):
         ci = self.shaft.idx
         fi = fr.rows()[0] if R and fr is not None else np.zeros((0, ge), dtype=np.int64)
         self._m, self._R = len(ci), len(fi)
-        # the regions' ends' nodes carry the tissue's share of the tip force (_tip_shares)
-        end_dofs = (dim * ch.nodes[..., None] + np.arange(dim)).ravel() if R else np.zeros(0, dtype=np.int64)
-        T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel(), end_dofs]), return_inverse=True)
+        # the nodes ahead of the tip carry the tissue's share of the tip force (_ahead; with
+        # SPREAD = 0 the regions' ends', _tip_shares)
+        self._ahead_blocks = self._ahead_candidates() if R else np.zeros(0, dtype=np.int64)
+        if self._ahead_blocks.size:
+            tip_dofs = (dim * self._ahead_blocks[:, None] + np.arange(dim)).ravel()
+        else:
+            tip_dofs = (dim * ch.nodes[..., None] + np.arange(dim)).ravel() if R else np.zeros(0, dtype=np.int64)
+        T, inv = np.unique(np.concatenate([ci.ravel(), fi.ravel(), tip_dofs]), return_inverse=True)
         self._T, self._ci = T, ci
         m = self._m
         self._inv_c, self._inv_f = inv[:ce * m], inv[ce * m:ce * m + ge * self._R]
@@ -297,17 +316,12 @@ class BeamLocalSystem(LocalSystem):
         return self.shaft.d + (nrm @ nd.n) * along + np.einsum("md,md->m", nrm, disp) - self._wn_f
 
     def _tip_shares(self) -> None:
-        """Where the tip force acts. Its axial part, the cutting force, at the tip: on the
-        needle's tip and on the tissue at LR_T's tip weights, as the rigid needle's
-        (:class:`~needle_dolfinx.lcm.cutting.Cutting`). Its lateral part, the bevel face's
-        push, spread over the face's length ℓ behind the tip: region r's overlap o_r with
-        [L - ℓ, L] takes the share o_r / Σ o at its centroid's station on the needle, and on
-        the tissue held against the face at the region's ends, split by the centroid's place
-        between them, LR_T's tip end (the uncut tissue ahead) giving its share to LR_T's
-        entry. The face pushes the cut's wall, not the tissue the tip has still to cut: held
-        there sideways, the tip could not cut sideways through it, and pushing it turned the
-        tissue ahead and the shaft points near the tip with it (the path then wandered with
-        the mesh). The shares change continuously as the needle slides."""
+        """Where the tip force acts on the needle: its axial part, the cutting force, at the
+        tip; its lateral part, the bevel face's push, spread over the face's length ℓ behind
+        the tip: region r's overlap o_r with [L - ℓ, L] takes the share o_r / Σ o at its
+        centroid's station. With SPREAD = 0 the tissue takes the lateral part at the regions'
+        ends, split by the centroid's place between them, LR_T's tip end giving its share to
+        LR_T's entry (``_tip_end_w``). The shares change continuously as the needle slides."""
         L, ell = self.needle.length, self.needle.bevel_length
         ends = self._s_ends
         lo = np.maximum(ends[:, 0], L - ell)
@@ -328,10 +342,51 @@ class BeamLocalSystem(LocalSystem):
         w[-1, 1] = 0.0
         self._tip_end_w = w
 
+    def _ahead_candidates(self) -> np.ndarray:
+        """The blocks the tissue's tip load may reach until the chain next changes: those
+        within twice LR_T's size of the segment over SPREAD h_min plus that size ahead of the
+        predicted tip (by distance, so that mirror images of a path get mirror images)."""
+        if SPREAD <= 0.0 or not self.cuts:
+            return np.zeros(0, dtype=np.int64)
+        assert self.tip is not None
+        topo = self.band.topo
+        x = self.band.X + self.state.u.reshape(-1, self.band.dim)
+        size = np.ptp(x[topo.cell_list[int(self.chain.cells[-1])]], axis=0).max()
+        p, d = np.asarray(self.tip[0], dtype=float), np.asarray(self.tip[1], dtype=float)
+        r = x - p
+        along = np.clip(r @ d, 0.0, SPREAD * topo.h_min + size)
+        off = r - along[:, None] * d
+        return np.flatnonzero(np.einsum("nd,nd->n", off, off) <= (2.0 * size) ** 2).astype(np.int64)
+
+    def _ahead(self) -> None:
+        """The step's weights of the tissue's tip load on the candidate blocks: the P1 shape
+        functions along SPREAD h_min ahead of the predicted tip (Σ = 1; a block outside the
+        candidates, the tip having moved on since the chain changed, is left out and the rest
+        scaled up: ``ahead_misses`` counts those steps)."""
+        cand = self._ahead_blocks
+        if not cand.size:
+            return
+        assert self.tip is not None
+        topo = self.band.topo
+        x = self.band.X + self.state.u.reshape(-1, self.band.dim)
+        blocks, a, _ = segment_weights(topo, x, int(self.chain.cells[-1]), self.tip[0], self.tip[1],
+                                       SPREAD * topo.h_min)
+        at = np.searchsorted(cand, blocks)
+        at = np.minimum(at, len(cand) - 1)
+        ok = cand[at] == blocks
+        if not ok.all():
+            self.ahead_misses += 1
+        w = np.zeros(len(cand))
+        np.add.at(w, at[ok], a[ok])
+        self._ahead_w = w / w.sum()
+
     def _tip_load(self, F: np.ndarray, F_axial: np.ndarray) -> np.ndarray:
-        """The tissue's share of the tip force F (its axial part ``F_axial``): minus the
-        lateral part at the ends' shares (_tip_shares), minus the axial one at LR_T's tip
-        weights, on the entries of the regions' nodes in T."""
+        """The tissue's share of the tip force F (its axial part ``F_axial``): minus F along
+        the segment ahead of the tip (_ahead), on the entries of the blocks ahead in T; with
+        SPREAD = 0 minus the lateral part at the ends' shares (_tip_shares) and minus the
+        axial one at LR_T's tip weights, on the entries of the regions' nodes."""
+        if self._ahead_blocks.size:
+            return -(self._ahead_w[:, None] * F).ravel()
         ch = self.chain
         out = -(self._tip_end_w[:, :, None, None] * ch.weights[..., None] * (F - F_axial))
         out[-1, 1] -= ch.weights[-1, 1][:, None] * F_axial
@@ -374,6 +429,7 @@ class BeamLocalSystem(LocalSystem):
         self._stations()
         self._locate()
         self._tip_shares()
+        self._ahead()
         fr = self.friction
         y, y_full, moved = self._tissue_rows()
         b = self._basis

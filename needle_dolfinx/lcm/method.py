@@ -193,7 +193,7 @@ class LocalConstraintMethod:
                 raise RuntimeError("LocalConstraintMethod.finalize: a flexible needle needs the shaft "
                                    "constraint and implicit friction")
             self.local = BeamLocalSystem(self.dyn, self.band, self.state, self.shaft, self.friction,
-                                         self.needle, self.chain)
+                                         self.needle, self.chain, cuts=self.cutting is not None)
             self.dyn.lcm = self
             self._finalized = True
             return

@@ -24,6 +24,7 @@ from needle_dolfinx.geometry.tip_shape import TipShape
 from needle_dolfinx.geometry.tissue_box import (BoxGeometry, CylinderGeometry, build_tissue_box,
                                                 build_tissue_cylinder)
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
+from needle_dolfinx.lcm.beam_system import SPREAD
 from needle_dolfinx.lcm.method import LocalConstraintMethod
 from needle_dolfinx.logs import log
 from needle_dolfinx.scene.motion_table import scene_table_motion
@@ -82,9 +83,12 @@ def block_geometry(scene, motion: Motion | None = None) -> BlockGeometry:
             refined path is 1.2 times the needle's travel (:func:`travel`).
     """
     ms = scene.mesh
+    # a bending needle's path leaves the straight line: refined as wide as the LCM's band
+    wide = max(BlockGeometry.path_width, scene.lcm.band_width) if scene.needle.model == "beam" else None
     return BlockGeometry(width=ms.width, height=ms.height, x_contact=ms.x_contact,
                          h=ms.h, h_path=ms.h_path, theta_deg=scene.needle.angle_deg,
-                         path_depth=1.2 * travel(scene, motion), points=interface_points(scene))
+                         path_depth=1.2 * travel(scene, motion), points=interface_points(scene),
+                         **({} if wide is None else {"path_width": wide}))
 
 
 def travel(scene, motion: Motion | None = None) -> float:
@@ -240,8 +244,10 @@ def needle_band(V, needle: Needle, h: float, height: float, width: float = 0.0) 
         height: block height, m (the band reaches a quarter of it behind N_C).
         width: half-width of the band, m; 0: 4 h (the tip must stay inside it).
     """
-    return NeedleBand(V, needle.origin, needle.n, ahead=needle.max_depth + 2 * h,
-                      back=0.25 * height, width=width or 4.0 * h)
+    ahead = needle.max_depth + 2 * h
+    if isinstance(needle, BeamNeedle):  # the tissue's tip load over SPREAD h ahead of the tip
+        ahead += SPREAD * h
+    return NeedleBand(V, needle.origin, needle.n, ahead=ahead, back=0.25 * height, width=width or 4.0 * h)
 
 
 def build_needle(scene, origin: np.ndarray, motion: Motion, scheme: GeneralizedAlpha) -> Needle:

@@ -1,0 +1,67 @@
+"""The consistent line load along a segment of the mesh (geometry/line_load.py): its weights
+reproduce the load's resultant and its first moment (P1 reproduces linear functions, so
+Σ a_i X_i = ∫ x(s) w(s) ds = p + ℓ/3 d for w = 2 (ℓ - s)/ℓ²), sit on the vertices of the
+cells the segment crosses (found here by sampling the segment), and shorten the segment
+where it leaves the mesh."""
+import numpy as np
+import pytest
+
+from needle_dolfinx.geometry.line_load import segment_weights
+from needle_dolfinx.geometry.tip import barycentric
+from needle_dolfinx.geometry.topology import CellTopology
+
+
+def grid(nx: int, ny: int, w: float, h: float) -> CellTopology:
+    """nx x ny rectangles w x h, each split along its rising diagonal (w != h: skewed cells)."""
+    X = np.array([[i * w, j * h] for j in range(ny + 1) for i in range(nx + 1)])
+    cells = []
+    for j in range(ny):
+        for i in range(nx):
+            v = j * (nx + 1) + i
+            cells += [[v, v + 1, v + nx + 2], [v, v + nx + 2, v + nx + 1]]
+    return CellTopology.from_arrays(np.array(cells), X)
+
+
+def cell_of(topo, X, p):
+    lam = barycentric(X, topo.cells, np.arange(len(topo.cells)), np.broadcast_to(p, (len(topo.cells), 2)))
+    return int(np.argmax(lam.min(axis=1)))
+
+
+@pytest.mark.parametrize("angle_deg", [-70.0, -90.0, -115.0])
+def test_weights_reproduce_the_resultant_and_its_moment(angle_deg):
+    topo = grid(6, 8, 1.3e-3, 0.9e-3)
+    X = topo.X
+    p = np.array([3.71e-3, 6.53e-3])
+    d = np.array([np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))])
+    ell = 4.2e-3
+    blocks, a, covered = segment_weights(topo, X, cell_of(topo, X, p), p, d, ell)
+    assert covered == ell
+    assert a.sum() == pytest.approx(1.0, abs=1e-14) and a.min() > -1e-14
+    assert np.allclose(a @ X[blocks], p + ell / 3.0 * d, rtol=0.0, atol=1e-15)
+    # the support: the vertices of the cells that samples of the segment fall in
+    s = np.linspace(1e-9, ell * (1 - 1e-9), 4001)
+    crossed = {cell_of(topo, X, p + si * d) for si in s}
+    support = set(np.unique(topo.cells[sorted(crossed)]).tolist())
+    assert set(blocks[a > 1e-12].tolist()) <= support and set(blocks.tolist()) <= support
+
+
+def test_inside_one_cell_it_is_the_point_a_third_along():
+    """Within one triangle the weights are the barycentric coordinates of p + ℓ/3 d."""
+    topo = grid(2, 2, 2e-3, 3e-3)
+    X = topo.X
+    p, d, ell = np.array([0.3e-3, 2.2e-3]), np.array([0.6, -0.8]), 0.5e-3
+    c = cell_of(topo, X, p)
+    assert cell_of(topo, X, p + ell * d) == c
+    blocks, a, _ = segment_weights(topo, X, c, p, d, ell)
+    lam = barycentric(X, topo.cells, c, p + ell / 3.0 * d)
+    order = np.argsort(topo.cells[c])
+    assert np.allclose(a, lam[order], rtol=0.0, atol=1e-15) and blocks.tolist() == sorted(topo.cells[c].tolist())
+
+
+def test_a_segment_leaving_the_mesh_is_shortened():
+    topo = grid(4, 4, 1e-3, 1e-3)
+    X = topo.X
+    p, d = np.array([2.1e-3, 1.3e-3]), np.array([0.0, -1.0])
+    blocks, a, covered = segment_weights(topo, X, cell_of(topo, X, p), p, d, 4e-3)
+    assert covered == 1e-3  # 4 mm halved twice: the first length inside (1.3 mm to the edge)
+    assert np.allclose(a @ X[blocks], p + covered / 3.0 * d, rtol=0.0, atol=1e-15)
