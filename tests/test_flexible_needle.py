@@ -154,14 +154,13 @@ def trend_runs():
 def test_bevel_deflection_falls_as_EI_rises_and_rises_as_the_tissue_stiffens(trend_runs):
     """The trends of the mechanics-based models (docs/design.md, "Flexible needle": the
     steady arc κ = F/(EI β), β = (k/4EI)^{1/4}, so κ ∝ EI^{-3/4} at a fixed force and
-    ∝ k^{3/4} with F ∝ k): EI x 4 deflects the tip less, the stiffer tissue with its
-    larger cutting force more, by more than 20 % and 10 %; measured 0.61 and 1.24 of the
-    base's 33 µm (the closed form of the steady arc: 0.35 and 1.68; the path has not
-    settled at 10 mm)."""
+    ∝ k^{3/4} with F ∝ k): EI x 4 deflects the tip to less than half, the stiffer tissue
+    with its larger cutting force by more than 1.4 times; measured 0.246 and 1.749 of the
+    base's 436 µm (the closed form of the steady arc: 0.354 and 1.682)."""
     base = trend_runs["base"]["deflection"][-1]
-    assert base > 1e-5
-    assert trend_runs["stiff needle"]["deflection"][-1] < 0.8 * base
-    assert trend_runs["stiff tissue"]["deflection"][-1] > 1.1 * base
+    assert base > 1e-4
+    assert trend_runs["stiff needle"]["deflection"][-1] < 0.5 * base
+    assert trend_runs["stiff tissue"]["deflection"][-1] > 1.4 * base
 
 
 @pytest.mark.slow

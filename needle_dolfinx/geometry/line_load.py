@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from needle_dolfinx.geometry.tip import DEFAULT_TOL, trace
+from needle_dolfinx.geometry.tip import DEFAULT_TOL, bary1, trace
 from needle_dolfinx.geometry.topology import CellTopology
 
 __all__ = ["segment_weights"]
 
 #: Two Gauss points integrate a shape function times the linear weight exactly.
-_GAUSS = (0.5 - 0.5 / np.sqrt(3.0), 0.5 + 0.5 / np.sqrt(3.0))
+_GAUSS = (0.5 - 0.5 / 3.0 ** 0.5, 0.5 + 0.5 / 3.0 ** 0.5)
 
 
 def _crossings(topo: CellTopology, x: np.ndarray, cell: int, p, d, length: float, tol: float):
@@ -50,12 +50,12 @@ def segment_weights(topo: CellTopology, x: np.ndarray, cell: int, p, direction, 
     """
     xs, ell = _crossings(topo, x, cell, p, direction, length, tol)
     cl = topo.cell_list
-    p = np.asarray(p, dtype=float)
-    d = np.asarray(direction, dtype=float)
+    px, py = (float(c) for c in np.asarray(p, dtype=float)[:2])
+    dx, dy = (float(c) for c in np.asarray(direction, dtype=float)[:2])
     if not xs or not ell > 0.0:
-        blocks = np.asarray(cl[int(cell)], dtype=np.int64)
-        lam = np.asarray(_bary(x, blocks, p))
-        return blocks, lam / lam.sum(), 0.0
+        pairs = sorted(zip(cl[int(cell)], bary1(x, cl[int(cell)], [px, py])))
+        lam = np.array([w for _, w in pairs])
+        return np.array([b for b, _ in pairs], dtype=np.int64), lam / lam.sum(), 0.0
     out: dict = {}
     for cr in xs:
         s0, s1 = max(cr.t_in, 0.0), min(cr.t_out, ell)
@@ -64,17 +64,9 @@ def segment_weights(topo: CellTopology, x: np.ndarray, cell: int, p, direction, 
         blocks = cl[cr.cell]
         for g in _GAUSS:
             s = s0 + g * (s1 - s0)
-            wq = 0.5 * (s1 - s0) * 2.0 * (ell - s) / ell ** 2
-            for b, lam in zip(blocks, _bary(x, np.asarray(blocks), p + s * d)):
+            wq = (s1 - s0) * (ell - s) / (ell * ell)  # ½ (s1 - s0) w(s)
+            for b, lam in zip(blocks, bary1(x, blocks, [px + s * dx, py + s * dy])):
                 out[b] = out.get(b, 0.0) + wq * lam
-    keys = np.array(sorted(out), dtype=np.int64)
-    a = np.array([out[k] for k in keys.tolist()])
-    return keys, a / a.sum(), ell
-
-
-def _bary(x: np.ndarray, blocks: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Barycentric coordinates of p in the triangle of ``blocks`` (current coordinates)."""
-    a, b, c = x[blocks[0]], x[blocks[1]], x[blocks[2]]
-    T = np.array([[b[0] - a[0], c[0] - a[0]], [b[1] - a[1], c[1] - a[1]]])
-    l1, l2 = np.linalg.solve(T, p - a)
-    return np.array([1.0 - l1 - l2, l1, l2])
+    keys = sorted(out)
+    a = np.array([out[k] for k in keys])
+    return np.array(keys, dtype=np.int64), a / a.sum(), ell

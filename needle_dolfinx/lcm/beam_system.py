@@ -344,7 +344,7 @@ class BeamLocalSystem(LocalSystem):
 
     def _ahead_candidates(self) -> np.ndarray:
         """The blocks the tissue's tip load may reach until the chain next changes: those
-        within twice LR_T's size of the segment over SPREAD h_min plus that size ahead of the
+        within 1.5 times LR_T's size of the segment over SPREAD h_min plus that size ahead of the
         predicted tip (by distance, so that mirror images of a path get mirror images)."""
         if SPREAD <= 0.0 or not self.cuts:
             return np.zeros(0, dtype=np.int64)
@@ -356,7 +356,7 @@ class BeamLocalSystem(LocalSystem):
         r = x - p
         along = np.clip(r @ d, 0.0, SPREAD * topo.h_min + size)
         off = r - along[:, None] * d
-        return np.flatnonzero(np.einsum("nd,nd->n", off, off) <= (2.0 * size) ** 2).astype(np.int64)
+        return np.flatnonzero(np.einsum("nd,nd->n", off, off) <= (1.5 * size) ** 2).astype(np.int64)
 
     def _ahead(self) -> None:
         """The step's weights of the tissue's tip load on the candidate blocks: the P1 shape
