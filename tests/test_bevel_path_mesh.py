@@ -23,11 +23,13 @@ def lateral(**kw) -> float:
 @pytest.mark.slow
 def test_bevel_steers_alike_on_two_meshes_and_a_cone_barely_drifts():
     """A 20° bevel on the gmsh block with h = 1 mm and 1.2 mm along the path: both towards
-    +x (azimuth 0) by more than 0.1 mm, within 25 % of each other; a cone on the 1 mm mesh
-    within 3 % of the bevel's deflection of the straight line (measured at 15 mm: 0.856 mm,
-    the cone -12.4 µm)."""
+    +x (azimuth 0) by more than 0.1 mm, within 25 % of each other (measured at 8 mm: 0.274
+    and 0.281 mm); under NEEDLE_FULL a cone on the 1 mm mesh too, within 3 % of the bevel's
+    deflection of the straight line (measured at 15 mm: 0.856 mm, the cone -12.4 µm; at
+    8 mm -5.0 µm)."""
     fine, coarse = lateral(h=1e-3), lateral(h=1.2e-3)
-    cone = lateral(h=1e-3, bevel_deg=90.0)
     assert fine > 1e-4 and coarse > 1e-4, (fine, coarse)
     assert abs(fine - coarse) <= 0.25 * max(fine, coarse), (fine, coarse)
-    assert abs(cone) <= 0.03 * fine, (cone, fine)
+    if FULL:
+        cone = lateral(h=1e-3, bevel_deg=90.0)
+        assert abs(cone) <= 0.03 * fine, (cone, fine)
