@@ -86,9 +86,9 @@ for duty in duties:
 
 # ## Tip deflection against depth
 #
-# Measured (30 mm, load 8-10): 0.443 mm unspun, 0.21 of it at a duty cycle of 0.5 and 0.57
-# at 1, the needle spun all the time following the unspun one to 23 mm: on this mesh the
-# deflection is not the bevel's (docs/design.md, "Flexible needle").
+# Measured (30 mm, load 8-10): 4.36 mm unspun, 0.54 of it at a duty cycle of 0.5 and -0.01
+# at 1 (-45 µm): the path goes straighter as the duty cycle rises (with NEEDLE_DEMO_FAST=1,
+# 8 mm: 0.26 mm, 0.51 and -0.09; docs/design.md, "Flexible needle").
 
 # +
 plt = plotting._plt()
