@@ -51,8 +51,9 @@ def test_bevel_turned_180_degrees_mirrors_the_path(symmetric_runs):
     assert np.abs(a["angle"] + b["angle"]).max() <= 1e-3 * np.abs(a["angle"]).max()
     assert np.abs(a["deflection"]).max() > 1e-6  # a path that is not its own mirror
     # the deflection is the tip's offset along +x (n turned by +90°) from the midline (in
-    # space and in the stage's frame: positions of 0.06 m, measured 1.2e-12 m apart)
-    assert np.abs(a["tip"][:, 0] - W / 2 - a["deflection"]).max() <= 1e-11
+    # space and in the stage's frame, the base's frame to the coupled Newton's tolerance:
+    # measured 1.3e-11 m apart at 136 µm)
+    assert np.abs(a["tip"][:, 0] - W / 2 - a["deflection"]).max() <= 1e-6 * np.abs(a["deflection"]).max()
 
 
 @pytest.fixture(scope="module")
@@ -96,8 +97,11 @@ def test_flexible_scene_columns_and_needle_file(flexible_folder):
         assert float(r["tip_deflection"]) == pytest.approx(tip[0] - x_c, abs=1e-11)
         # the base on the stage's line: x = x_c, y = top - depth + L
         assert line[0] == pytest.approx([x_c, top - float(r["tip_depth"]) + s.needle.length], abs=1e-11)
-        seg = line[-1] - line[-2]  # the chord of the last element, off the tangent by O(κ h)
-        assert float(r["tip_angle"]) == pytest.approx(np.arctan2(seg[0], -seg[1]), abs=2e-4)
+        # the chord of the last element, off the tangent by O(κ h): less than the turn
+        # from the element before's chord to it
+        seg, prev = line[-1] - line[-2], line[-2] - line[-3]
+        chord, turn = np.arctan2(seg[0], -seg[1]), abs(np.arctan2(seg[0], -seg[1]) - np.arctan2(prev[0], -prev[1]))
+        assert float(r["tip_angle"]) == pytest.approx(chord, abs=2e-4 + turn)
         checked += 1
     assert checked >= 3
     assert float(rows[-1]["tip_deflection"]) > 0.0  # bevel_azimuth_deg = 0: towards +x
@@ -150,14 +154,13 @@ def trend_runs():
 def test_bevel_deflection_falls_as_EI_rises_and_rises_as_the_tissue_stiffens(trend_runs):
     """The trends of the mechanics-based models (docs/design.md, "Flexible needle": the
     steady arc κ = F/(EI β), β = (k/4EI)^{1/4}, so κ ∝ EI^{-3/4} at a fixed force and
-    ∝ k^{3/4} with F ∝ k): EI x 4 deflects the tip less, the stiffer tissue with its
-    larger cutting force more, by more than 20 % and 10 %; measured 0.61 and 1.24 of the
-    base's 33 µm (the closed form of the steady arc: 0.35 and 1.68; the path has not
-    settled at 10 mm)."""
+    ∝ k^{3/4} with F ∝ k): EI x 4 deflects the tip to less than half, the stiffer tissue
+    with its larger cutting force by more than 1.4 times; measured 0.246 and 1.749 of the
+    base's 436 µm (the closed form of the steady arc: 0.354 and 1.682)."""
     base = trend_runs["base"]["deflection"][-1]
-    assert base > 1e-5
-    assert trend_runs["stiff needle"]["deflection"][-1] < 0.8 * base
-    assert trend_runs["stiff tissue"]["deflection"][-1] > 1.1 * base
+    assert base > 1e-4
+    assert trend_runs["stiff needle"]["deflection"][-1] < 0.5 * base
+    assert trend_runs["stiff tissue"]["deflection"][-1] > 1.4 * base
 
 
 @pytest.mark.slow
