@@ -4,7 +4,8 @@ Kelvin-Voigt (TissueDynamics) and the nonlinear tissue models run the same scene
 repeated alternately; each run's CPU seconds are split into the residual assemblies, the
 back substitutions, the LCM's corrections, the refactorizations, the commit of the internal
 variables, the bottom reaction, the stored energy, the mass products and the rest, with the
-Newton iterations and factorizations. Run: ``python -m benchmarks.nonlinear_ratio SCENE
+Newton iterations, factorizations, the steps ended on the contraction rate and the residual
+assemblies. Run: ``python -m benchmarks.nonlinear_ratio SCENE
 [KEY=VALUE ...] [--models kv,neo-hookean,ogden@kept_rtol=None] [--reps 2]``.
 """
 from __future__ import annotations
@@ -21,12 +22,13 @@ from needle_dolfinx.scene import load
 from needle_dolfinx.simulation import Simulation
 
 _MODEL = {"kv": "kelvin-voigt", "neo-hookean": "neo-hookean", "ogden": "ogden", "vw": "veronda-westmann"}
-_PARTS = {"residual": "_assemble_packed", "solve": "_solve", "refactor": "_refactor", "reaction": "_assemble",
-          "energy": "_stored", "mass": "_product"}
+_PARTS = {"residual": "_assemble_packed", "start": "_assemble_start", "solve": "_solve", "refactor": "_refactor",
+          "reaction": "_assemble", "energy": "_stored", "mass": "_product"}
 
 
-def _timed(obj, name: str, acc: dict, key: str) -> None:
-    """Wrap the bound method ``obj.name`` to add its CPU seconds into ``acc[key]``."""
+def _timed(obj, name: str, acc: dict, key: str, calls: dict) -> None:
+    """Wrap the bound method ``obj.name`` to add its CPU seconds into ``acc[key]`` and
+    count its calls in ``calls[key]``."""
     inner = getattr(obj, name)
 
     def wrapper(*args, **kwargs):
@@ -35,6 +37,7 @@ def _timed(obj, name: str, acc: dict, key: str) -> None:
             return inner(*args, **kwargs)
         finally:
             acc[key] += time.process_time() - t0
+            calls[key] += 1
     setattr(obj, name, wrapper)
 
 
@@ -49,18 +52,20 @@ def one_run(scene: str, sets: list[str], model: str, rows: bool = False) -> dict
         key, val = kv.split("=")
         setattr(d.newton, key, None if val == "None" else float(val))
     acc = dict.fromkeys(list(_PARTS) + ["commit", "lcm"], 0.0)
+    calls = dict.fromkeys(acc, 0)
     for key, name in _PARTS.items():
         if hasattr(d, name):
-            _timed(d, name, acc, key)
+            _timed(d, name, acc, key, calls)
     if hasattr(d.tissue, "commit"):  # the internal variables' update, once a step
-        _timed(d.tissue, "commit", acc, "commit")
-    _timed(sim.lcm.local, "correct", acc, "lcm") if hasattr(sim.lcm, "local") else None
+        _timed(d.tissue, "commit", acc, "commit", calls)
+    _timed(sim.lcm.local, "correct", acc, "lcm", calls) if hasattr(sim.lcm, "local") else None
     out: list[dict] = []
     t0 = time.process_time()
     sim.run(on_step=out.append if rows else None)
     cpu = time.process_time() - t0
     res = {"model": model, "cpu_s": cpu, "steps": d.steps, "dofs": sim.dofs,
            "iterations": getattr(d, "newton_iterations", d.steps), "factorizations": d.factorizations,
+           "predicted": getattr(d, "predicted", 0), "calls": calls,
            "parts_s": acc, "other_s": cpu - sum(acc.values())}
     if rows:
         res["rows"] = out
@@ -79,6 +84,7 @@ def ratios(scene: str, sets: list[str], models: list[str], reps: int = 2) -> dic
             runs[m].append(one_run(scene, sets, m))
             r = runs[m][-1]
             print(f"{m:12s} {r['cpu_s']:8.2f} s  {r['iterations']:6d} it  {r['factorizations']:4d} fact  "
+                  f"{r['predicted']:5d} pred  {r['calls']['residual']:6d} res  "
                   + "  ".join(f"{k} {v:.2f}" for k, v in r["parts_s"].items()) + f"  other {r['other_s']:.2f}",
                   flush=True)
     kv = float(np.median([r["cpu_s"] for r in runs[models[0]]]))  # list it twice to interleave it

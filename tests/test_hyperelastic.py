@@ -458,3 +458,42 @@ def test_small_loads_move_as_kelvin_voigt(model):
     small, large = pair((0.01, -0.02)), pair((300.0, -600.0))
     print(f"{model}: |u - u_KV| / |u_KV| = {small:.1e} (strains ~1e-6), {large:.1e} (~3e-2)")
     assert small < 1e-4 and large > 1e-3, (small, large)
+
+
+@pytest.mark.parametrize("model, setting", [("ogden", "strain"), ("veronda-westmann", "axisymmetric"),
+                                            pytest.param("ogden", "3d", marks=pytest.mark.slow)])
+def test_start_force_is_the_residual_at_zero_increment(model, setting):
+    """The step's first residual from the committed state (``start_force``: P_n and the
+    decay of the Q_i over Δt, no constitutive kernel) is the residual form at Δu = 0, after
+    two committed steps of a strained state with two Prony terms."""
+    from needle_dolfinx.physics import forms
+    msh = mesh_of(setting)
+    V = compat.vector_space(msh, 1)
+    tissue = tissue_of(model, setting, prony_g=[1.5, 0.8], prony_tau=[0.05, 0.4])
+    forms.attach(tissue, V)
+    u, v, a, du = (fem.Function(V) for _ in range(4))
+    kin = forms.StepKinematics(msh, u, v, a, du, GeneralizedAlpha(0.8, 1e-2), "step")
+    rng = np.random.default_rng(11)
+    for f, size in ((v, 0.05), (a, 5.0)):
+        f.x.array[:] = size * rng.standard_normal(f.x.array.size)
+    if setting == "axisymmetric":  # u_r = 0 on the axis
+        axis = kinematics.axis_dofs(V)
+        a.x.array[axis] = v.x.array[axis] = 0.0
+    for _ in range(2):  # two steps, each committed: strains of ~10 %, Q_i of both steps
+        du.x.array[:] = 1e-3 * rng.standard_normal(du.x.array.size)
+        if setting == "axisymmetric":
+            du.x.array[axis] = 0.0
+        forms.commit(tissue, kin)
+        u.x.array[:] += du.x.array
+    du.x.array[:] = 0.0
+    w = ufl.TestFunction(V)
+    dx = ufl.dx(domain=msh)
+    full = compat.assemble_vector(fem.form(forms.internal_force(tissue, kin, w, dx))).array
+    start = compat.assemble_vector(fem.form(forms.start_force(tissue, kin, w, dx))).array
+    relaxed = compat.assemble_vector(fem.form(ufl.inner(tissue._P, kinematics.grad(w, tissue.plane))
+                                              * tissue.weight_of(w) * tissue._space.rule(dx))).array
+    rel = np.abs(start - full).max() / np.abs(full).max()
+    print(f"{model} {setting}: start force against the residual at Δu = 0: {rel:.1e} "
+          f"(P_n alone: {np.abs(relaxed - full).max() / np.abs(full).max():.1e})")
+    assert rel < 1e-12, rel
+    assert np.abs(relaxed - full).max() > 1e-3 * np.abs(full).max()  # the Q_i's decay matters here

@@ -165,3 +165,38 @@ def test_packed_residual_is_the_assembly():
     assert not np.array_equal(packed.assemble_into(b).array, compat.assemble_vector(F).array)
     packed.refresh()
     assert np.array_equal(packed.assemble_into(b).array, compat.assemble_vector(F).array)
+
+
+def test_a_step_ended_on_the_contraction_rate_is_converged():
+    """``NewtonOptions.predict``: a step that ends without its last residual (the rate
+    predicted it below 0.1 of the tolerance) has, assembled afterwards, a residual within
+    the step's tolerance kept_rtol · ref (the balance with the LCM's forces); and the run
+    takes such steps."""
+    scene = load("fast.toml", ['tissue.model="ogden"', 'friction.law="tanh"', "time.t_end=0.6",
+                               "output.interval=0", "output.figures=false"])
+    sim = Simulation.from_scene(scene)
+    d = sim.dyn
+    n = d.n_owned
+    predicts, commit = d._predicts, d.tissue.commit
+    pending: list = []  # the reference of a step that ended on the rate
+    worst = []
+
+    def predicted(ref, made_on, f_add, lcm, tol):
+        done = predicts(ref, made_on, f_add, lcm, tol)
+        if done:
+            pending.append(max(ref, d._norm(f_add + d.f_con)))
+        return done
+
+    def committed(kin):
+        if pending:  # Δu is the accepted increment, (u, v, a) still of t_n; f = F_ext + friction
+            d._Fp.update()
+            mass = d.tissue.mass(kin.a_alpha, ufl.TestFunction(d.V), d.dx)
+            r = d._assemble_packed() + compat.assemble_vector(fem.form(mass)).array[:n]
+            worst.append(d._norm(r - d.f[:n] - d.f_con) / (d.newton.kept_rtol * pending.pop()))
+        commit(kin)
+    d._predicts, d.tissue.commit = predicted, committed
+    sim.run()
+    print(f"{d.predicted} of {d.steps} steps ended on the rate; their residual at most "
+          f"{max(worst):.2f} of the tolerance")
+    assert d.predicted == len(worst) > d.steps / 10, (d.predicted, len(worst), d.steps)
+    assert max(worst) <= 1.0, max(worst)

@@ -68,6 +68,12 @@ class NewtonOptions:
             modes, which the mixing removes (docs/design.md); 0: none. None: 2 for a
             3-component displacement, 0 for 2 (measured: in 2D it saves 0.2-2.5 % of the
             iterations, no more than it costs).
+        predict: "adaptive": a step ends without the residual of its last iterate when the
+            last contraction rate ρ = |r_k| / |r_{k-1}| (both on the tangent of the last
+            correction) predicts it below ``predict`` times the tolerance, ρ |r_k| <=
+            predict · kept_rtol · ref: the step's residual is then the kept tangent's linear
+            model (R = Y z on the free rows). 0 or None: every iterate's residual is
+            assembled and tested.
     """
 
     rtol: float = 1e-10
@@ -80,6 +86,7 @@ class NewtonOptions:
     refactor_cost: float | None = None
     kept_rtol: float | None = 1e-8
     anderson: int | None = None
+    predict: float | None = 0.1
 
 
 @dataclass
@@ -215,12 +222,19 @@ class NonlinearDynamics(Dynamics):
         # in 3D, docs/design.md); the linear path keeps the plain build (bit for bit)
         def compiled(form: ufl.Form) -> fem.FormMetaClass:
             return fem.form(form) if self.linear else compat.native_form(form)
-        self._F = compiled(F)
+        # a nonlinear residual assembles the internal force alone: its inertia M a_α is
+        # affine in Δu, M x_m + c_M M Δu, a product with M (the mass form's kernel at its
+        # quadrature points cost as much as the constitutive one in 2D, docs/design.md)
+        self._F = compiled(F if self.linear else self._ufl["F_int"])
         self._Fp = compat.PackedForm(self._F, self.du)
         self._J = fem.form(ufl.derivative(F, self.du, p))
         self._F_state = compiled(self._ufl["F_state"])
         e = self._ufl["U"]
         self._U = compiled(e) if e is not None else None
+        # the step's first residual from the committed state (a form without the
+        # constitutive kernel), where the tissue writes it (forms.start_force)
+        e = self._ufl["F_start"]
+        self._F_start = compiled(e) if e is not None else None
 
         self.A = compat.assemble_matrix(self._J, bcs=self.bcs, diagonal=1.0)
         m_form = self._ufl["M"]
@@ -247,7 +261,9 @@ class NonlinearDynamics(Dynamics):
         forms.attach(tissue, self.V)
         p, w = self._args
         m_form = tissue.mass(p, w, self.dx)
-        return {"F": tissue.mass(self.kin.a_alpha, w, self.dx) + forms.internal_force(tissue, self.kin, w, self.dx),
+        f_int = forms.internal_force(tissue, self.kin, w, self.dx)
+        return {"F": tissue.mass(self.kin.a_alpha, w, self.dx) + f_int, "F_int": f_int,
+                "F_start": forms.start_force(tissue, self.kin, w, self.dx),
                 "F_state": forms.internal_force(tissue, self._kin_state, w, self._dx_fixed),
                 "U": forms.stored_energy(tissue, self.u, self.dx),
                 "M": m_form if len(m_form.arguments()) == 2 else None}
@@ -266,10 +282,14 @@ class NonlinearDynamics(Dynamics):
         self.inertia_alpha = np.zeros(self.n_owned)
         self.newton_iterations = 0  # total over the run
         self.fallbacks = 0  # steps that took their best iterate (see NewtonOptions.lcm_rtol)
+        self.predicted = 0  # steps that ended on the contraction rate (NewtonOptions.predict)
         self.history: list[float] = []  # residual norms of the last step (or static solve)
         self._converged_flag = False
         self._worn = False  # "adaptive": refactorize at the start of the next step
         self._fewest, self._excess = 1 << 30, 0  # "adaptive": see _amortize
+        #: the internal variables are those of u (at rest, or committed from it): the
+        #: step's first residual may read them (``_F_start``)
+        self._committed = True
         self._U_value = self._stored()
 
     def _revalue(self) -> None:
@@ -305,6 +325,11 @@ class NonlinearDynamics(Dynamics):
     def _assemble_packed(self) -> np.ndarray:
         """The residual form with its packed coefficients (:class:`compat.PackedForm`)."""
         self._Fp.assemble_into(self._r)
+        return self._r.array.copy()
+
+    def _assemble_start(self) -> np.ndarray:
+        """The residual at Δu = 0 from the committed state (``forms.start_force``)."""
+        compat.assemble_vector_into(self._r, self._F_start)
         return self._r.array.copy()
 
     def _product(self, mat: PETSc.Mat, arr: np.ndarray) -> np.ndarray:
@@ -369,6 +394,7 @@ class NonlinearDynamics(Dynamics):
                   a: np.ndarray | None = None, t: float | None = None) -> None:
         """Set (u, v, a, t); arrays are local (owned + ghosts). Internal variables stay."""
         self._assign(u, v, a, t)
+        self._committed = False  # the internal variables are not those of the new u
         self._U_value = self._stored()
         self.energy["strain"] = self._U_value
         self.energy["kinetic"] = 0.5 * self._gsum(self.v.x.array[:self.n_owned] @ self._product(self.M, self.v.x.array))
@@ -427,6 +453,7 @@ class NonlinearDynamics(Dynamics):
         self.v.x.array[:] = 0.0
         self.a.x.array[:] = 0.0
         self.du.x.array[:] = 0.0
+        self._committed = True
         self.t = eq.t
         self.residual = eq.residual
         self.f_con[:] = 0.0
@@ -504,6 +531,18 @@ class NonlinearDynamics(Dynamics):
             hist.pop(0)
         return g.copy(), (hist + [(f, plain)])[-int(m):]
 
+    def _predicts(self, ref: float, made_on: list, f_add: np.ndarray, lcm: bool, tol: float) -> bool:
+        """"adaptive": the iterate just corrected is converged by the contraction rate
+        ρ = |r_k| / |r_{k-1}| of the last two residuals (made on the tangent of this
+        correction; with the LCM from r_1 on: r_0 lacks its forces): ρ |r_k| <= tol · ref,
+        ref with the iterate's LCM forces (``NewtonOptions.predict``)."""
+        h = self.history
+        if len(h) < (3 if lcm else 2) or not (made_on[-1] == made_on[-2] == self.factorizations):
+            return False
+        if lcm:
+            ref = max(ref, self._norm(f_add + self.f_con))
+        return h[-2] > 0 and h[-1] * h[-1] <= tol * ref * h[-2]
+
     def _gmax(self, x: float) -> float:
         return self.comm.allreduce(x, op=MPI.MAX) if self.comm.size > 1 else x
 
@@ -531,7 +570,13 @@ class NonlinearDynamics(Dynamics):
             self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
             fresh, self._worn = True, False
         self._Fp.refresh()  # the state and internal variables of t_n, packed once a step
-        r = self._assemble_packed() - f_h  # R(Δu_0) - F_ext, unconstrained rows
+        # R(Δu_0) - F_ext, unconstrained rows; at Δu_0 = 0 from the committed state
+        start = self._F_start is not None and self._committed and not (self.prescribed and du.any())
+        r = (self._assemble_start() if start else self._assemble_packed()) - f_h
+        if not self.linear:  # the inertia M a_α = M x_m + c_M M Δu (see the constructor)
+            m_x = self._product(self.M, s.known_parts(v, a)[0])
+            c_m = s.matrix_coefficients[0]
+            r += m_x if start else m_x + c_m * self._product(self.M, du)
         f_add = np.zeros(n)
         self.f_con[:] = 0.0
         self.history = [self._norm(r)]
@@ -543,6 +588,8 @@ class NonlinearDynamics(Dynamics):
         y_in = None  # Anderson: the increment the LCM corrected last (Φ's argument)
         mixing: list = []  # Anderson: [(f, Φ(y))] of the last iterations
         mixed_on = self.factorizations  # the factorization Φ was mixed on
+        made_on = [self.factorizations]  # the factorization each residual of history was made on
+        predict = self.newton.predict if adaptive and self.newton.predict else 0.0
         for it in range(1 if self.linear else self.newton.max_it):
             if not self.linear and (tangent == "iteration" or (tangent == "step" and it == 0)):
                 # J at the current iterate (Newton) or at the step's start (modified
@@ -572,14 +619,25 @@ class NonlinearDynamics(Dynamics):
                 self.du.x.scatter_forward()
                 f_add = fa if fa is not None else np.zeros(n)
                 self.f_con[:] = fc if fc is not None else 0.0
+            if predict and self._predicts(ref, made_on, f_add, lcm, rtol * predict):
+                # the contraction rate says this iterate is converged: the linear model of
+                # the kept tangent gives its residual, R = Y z on the free rows (the fixed
+                # rows keep the last iterate's reaction)
+                self.history.append(self.history[-1] ** 2 / self.history[-2])
+                self.newton_iterations += 1
+                r = np.where(self._free, f_add + self.f_con, r)
+                self.predicted += 1
+                self._converged_flag = True
+                break
             if self.linear:
                 # Affine residual: R(Δu) = R(Δu_0) + J₀ (Δu - Δu_0), no second assembly.
                 r = r + self._product(self._J0, du - du0)
             else:
                 self._Fp.update()  # Δu alone changed
-                r = self._assemble_packed() - f_h
+                r = self._assemble_packed() + m_x + c_m * self._product(self.M, du) - f_h
             res = r - f_add - self.f_con
             self.history.append(self._norm(res))
+            made_on.append(self.factorizations)
             grew = not self.history[-1] <= self.history[-2]
             if adaptive and not fresh and grew and (it >= 1 or not lcm or not np.isfinite(self.history[-1])):
                 # the kept tangent took the iterate away (or to values not finite): back to
@@ -587,6 +645,7 @@ class NonlinearDynamics(Dynamics):
                 # is no sign of it with the LCM: r_0 lacks the LCM's forces)
                 assert back is not None
                 self.history.pop()
+                made_on.pop()
                 du[:] = du_it
                 self.du.x.scatter_forward()
                 r, f_add, self.f_con[:], y_in = back
@@ -646,6 +705,7 @@ class NonlinearDynamics(Dynamics):
         internal = self._gsum(duo @ f_int)
 
         forms.commit(self.tissue, self.kin)  # internal variables, from (u_n, Δu) before u is updated
+        self._committed = True
         u[:] += du
         v[:] = v_new
         a[:] = a_new

@@ -91,6 +91,9 @@ class TissueForm(Protocol):
             (kin in "step" or "static" mode, Δu solved, u_old not yet updated).
         ``committed_energy() -> float``: this process's part of the stored energy at the
             state last committed (saves the integrator assembling ``stored_energy``).
+        ``start_force(kin, w, dx) -> ufl.Form``: ``internal_force`` at Δu = 0 written
+            with the committed internal variables (a cheaper form of the step's first
+            residual; valid while they belong to u_n, i.e. after a commit).
         ``damping_ratio``: κ when C = κ K (a bilinear form; saves one product a step).
         ``symmetric_jacobian``: True when ∂R/∂Δu is symmetric (a hyperelastic form with
             history terms constant in the step): the integrator factorizes by Cholesky.
@@ -145,6 +148,13 @@ def attach(tissue, V) -> None:
     fn = getattr(tissue, "attach", None)
     if callable(fn):
         fn(V)
+
+
+def start_force(tissue, kin: StepKinematics, w, dx: ufl.Measure) -> ufl.Form | None:
+    """The form's internal virtual work at Δu = 0 from its committed state (its
+    ``start_force``), or None when it has none."""
+    fn = getattr(tissue, "start_force", None)
+    return fn(kin, w, dx) if callable(fn) else None
 
 
 def commit(tissue, kin: StepKinematics) -> None:

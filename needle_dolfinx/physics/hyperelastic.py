@@ -179,6 +179,20 @@ class Hyperelastic(Coefficients):
         H = kinematics.grad(w, self.plane)
         return self.weight_of(w) * ufl.inner(self.first_piola(kin, w), H) * self._space.rule(dx)
 
+    def start_force(self, kin: StepKinematics, w, dx):
+        """The internal virtual work of the step at Δu = 0 from the committed state: with
+        u_{n+1} = u_n, (H5) gives P_{n+1} = P_n - F_n Σ (1 - e^{-x_i}) Q_i,n (the terms
+        decay over Δt), so that P_{n+1-α_f} = P_n - (1 - α_f) F_n Σ (1 - e^{-x_i}) Q_i,n: a
+        polynomial form in u_n and the stored P_n, Q_i,n (the residual's kernel, none of its
+        exp and ln). Valid only while P_n and the Q_i are those of u_n (after a commit)."""
+        H = kinematics.grad(w, self.plane)
+        P = self._P
+        if self._Q:
+            F = _block(self._F3(kin.u_old), self._n)
+            decay = sum((1.0 - ex) * Q for (_, ex, _), Q in zip(self._terms(kin, w), self._Q))
+            P = P - (1.0 - kin.alpha_f) * F * decay
+        return self.weight_of(w) * ufl.inner(P, H) * self._space.rule(dx)
+
     def mass(self, a, w, dx):
         return self.weight_of(w) * self.coef(w, "rho") * ufl.inner(a, w) * dx
 
