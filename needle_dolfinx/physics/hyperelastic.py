@@ -1,7 +1,8 @@
 """Strain-stiffening hyperelastic tissue (one-term Ogden, Veronda-Westmann) with Prony viscoelasticity.
 
 Ψ = κ/2 (ln J)² + Ψ_iso(C̄) (H1), Ogden (H2), Veronda-Westmann (H3), μ and κ of (E, ν);
-Prony stresses on the isochoric part (H4), integrated by (H5). More in docs/design.md,
+Prony stresses on the isochoric part (H4), integrated by (H5); a step's first residual from
+the committed state (H6). More in docs/design.md,
 "Module notes", `needle_dolfinx.physics.hyperelastic`.
 """
 from __future__ import annotations
@@ -180,11 +181,10 @@ class Hyperelastic(Coefficients):
         return self.weight_of(w) * ufl.inner(self.first_piola(kin, w), H) * self._space.rule(dx)
 
     def start_force(self, kin: StepKinematics, w, dx):
-        """The internal virtual work of the step at Δu = 0 from the committed state: with
-        u_{n+1} = u_n, (H5) gives P_{n+1} = P_n - F_n Σ (1 - e^{-x_i}) Q_i,n (the terms
-        decay over Δt), so that P_{n+1-α_f} = P_n - (1 - α_f) F_n Σ (1 - e^{-x_i}) Q_i,n: a
-        polynomial form in u_n and the stored P_n, Q_i,n (the residual's kernel, none of its
-        exp and ln). Valid only while P_n and the Q_i are those of u_n (after a commit)."""
+        """The internal virtual work of the step at Δu = 0 from the committed state (H6):
+        P_{n+1-α_f} = P_n - (1 - α_f) F_n Σ (1 - e^{-x_i}) Q_i,n, a polynomial form in u_n
+        and the stored P_n, Q_i,n (none of the residual kernel's exp and ln). Valid only
+        while P_n and the Q_i are those of u_n (after a commit)."""
         H = kinematics.grad(w, self.plane)
         P = self._P
         if self._Q:
