@@ -459,6 +459,12 @@ MUTANTS: list[Mutant] = [
       "return P_new", "test_hyperelastic.py::test_small_loads_move_as_kelvin_voigt"),
     M("packed-du", "compat.py", "arr[:, self._cols] = buf", "arr[:, self._cols] = 0.0 * buf",
       "test_modified_newton.py"),
+    M("start-force-level", HYPER, "P = P - (1.0 - kin.alpha_f) * F * decay", "P = P - kin.alpha_f * F * decay",
+      "test_hyperelastic.py::test_start_force_is_the_residual_at_zero_increment"),
+    M("inertia-rate", "dynamics/nonlinear.py", "self._assemble_packed() + m_x + c_m * self._product(self.M, du) - f_h",
+      "self._assemble_packed() + m_x - f_h", "test_hyperelastic.py::test_small_loads_move_as_kelvin_voigt"),
+    M("predict-rate", "dynamics/nonlinear.py", "h[-1] * h[-1] <= tol * ref * h[-2]", "h[-1] <= tol * ref * 1e4",
+      "test_modified_newton.py::test_a_step_ended_on_the_contraction_rate_is_converged"),
     # -- the tip's shape: heights, the bevel's face normal and apex; the fit's pools ----------------
     M("tip-bevel-face-side", TSHAPE, "return np.maximum(radius - lat @ e_b, 0.0) * cot",
       "return np.maximum(radius + lat @ e_b, 0.0) * cot", TSHAPE_T),
