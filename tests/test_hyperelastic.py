@@ -497,3 +497,31 @@ def test_start_force_is_the_residual_at_zero_increment(model, setting):
           f"(P_n alone: {np.abs(relaxed - full).max() / np.abs(full).max():.1e})")
     assert rel < 1e-12, rel
     assert np.abs(relaxed - full).max() > 1e-3 * np.abs(full).max()  # the Q_i's decay matters here
+
+
+def test_first_residual_after_set_state_is_assembled():
+    """After ``set_state`` the stored P_n is not that of the new u (the internal variables
+    stay, zero here): the next step's first residual is the residual form's, (1 - α_f) P(u)
+    at rest (against the internal force of u assembled in "static" mode, the form's relaxed
+    stress), not the committed state's (P_n = 0: |r_0| = 0)."""
+    from needle_dolfinx.physics import forms
+    msh = mesh_of("strain")
+    V = compat.vector_space(msh, 1)
+    bottom = dmesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[1], 0.0))
+    scheme = GeneralizedAlpha(0.8, 2e-3)
+    dyn = NonlinearDynamics(V, tissue_of("ogden", "strain"), bottom, scheme)
+    state, zero = fem.Function(V), fem.Function(V)
+    x = V.tabulate_dof_coordinates()
+    state.x.array[1::2] = -0.05 * x[:, 1] ** 2 / L_Y  # a sheared, compressed column, zero on the bottom
+    state.x.array[0::2] = 0.02 * x[:, 0] * x[:, 1] / L_Y
+    dyn.set_state(u=state.x.array)
+    tissue = tissue_of("ogden", "strain")
+    forms.attach(tissue, V)
+    kin = forms.StepKinematics(msh, state, zero, zero, zero, scheme, "static")
+    r = compat.assemble_vector(fem.form(forms.internal_force(tissue, kin, ufl.TestFunction(V),
+                                                             ufl.dx(domain=msh)))).array
+    free = np.setdiff1d(np.arange(dyn.n_owned), dyn._constrained)
+    expected = (1.0 - scheme.alpha_f) * np.linalg.norm(r[free])
+    dyn.step()
+    print(f"|r_0| = {dyn.history[0]:.6e} N, expected {expected:.6e} N")
+    assert expected > 0 and abs(dyn.history[0] - expected) <= 1e-10 * expected, (dyn.history[0], expected)
