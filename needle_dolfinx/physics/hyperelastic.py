@@ -1,7 +1,8 @@
 """Strain-stiffening hyperelastic tissue (one-term Ogden, Veronda-Westmann) with Prony viscoelasticity.
 
 Ψ = κ/2 (ln J)² + Ψ_iso(C̄) (H1), Ogden (H2), Veronda-Westmann (H3), μ and κ of (E, ν);
-Prony stresses on the isochoric part (H4), integrated by (H5). More in docs/design.md,
+Prony stresses on the isochoric part (H4), integrated by (H5); a step's first residual from
+the committed state (H6). More in docs/design.md,
 "Module notes", `needle_dolfinx.physics.hyperelastic`.
 """
 from __future__ import annotations
@@ -178,6 +179,19 @@ class Hyperelastic(Coefficients):
     def internal_force(self, kin: StepKinematics, w, dx):
         H = kinematics.grad(w, self.plane)
         return self.weight_of(w) * ufl.inner(self.first_piola(kin, w), H) * self._space.rule(dx)
+
+    def start_force(self, kin: StepKinematics, w, dx):
+        """The internal virtual work of the step at Δu = 0 from the committed state (H6):
+        P_{n+1-α_f} = P_n - (1 - α_f) F_n Σ (1 - e^{-x_i}) Q_i,n, a polynomial form in u_n
+        and the stored P_n, Q_i,n (none of the residual kernel's exp and ln). Valid only
+        while P_n and the Q_i are those of u_n (after a commit)."""
+        H = kinematics.grad(w, self.plane)
+        P = self._P
+        if self._Q:
+            F = _block(self._F3(kin.u_old), self._n)
+            decay = sum((1.0 - ex) * Q for (_, ex, _), Q in zip(self._terms(kin, w), self._Q))
+            P = P - (1.0 - kin.alpha_f) * F * decay
+        return self.weight_of(w) * ufl.inner(P, H) * self._space.rule(dx)
 
     def mass(self, a, w, dx):
         return self.weight_of(w) * self.coef(w, "rho") * ufl.inner(a, w) * dx
