@@ -8,10 +8,10 @@ PYTEST  ?= $(PY) -m pytest -q -p no:cacheprovider
 setup:
 	@bash tools/setup.sh
 
-## make test: the test suite CI runs (reduced forms of the slow tests included); the 15
+## make test: the test suite CI runs (reduced forms of the slow tests included); the 30
 ## slowest tests listed at the end
 test: setup
-	@bash tools/run_pytest.sh $(PYTEST) --durations=15 tests
+	@bash tools/run_pytest.sh $(PYTEST) --durations=30 tests
 
 ## make test-quick: the tests not marked slow (the edit loop: under a minute)
 test-quick: setup

@@ -45,8 +45,12 @@ def assert_columns_match(a: list[dict], b: list[dict]) -> None:
         assert rel <= 1e-8, (key, rel)
 
 
-@pytest.mark.parametrize("angle", [90.0, 60.0])
-@pytest.mark.parametrize("ranks", [2, 3])
+#: (ranks, angle) of the 2D parity runs: each count and each angle once in ``make test``,
+#: every pair with NEEDLE_FULL=1.
+CASES_2D = [(2, 90.0), (3, 60.0)] + ([(3, 90.0), (2, 60.0)] if FULL else [])
+
+
+@pytest.mark.parametrize("ranks, angle", CASES_2D)
 def test_parallel_matches_serial(tmp_path, angle, ranks):
     par = launch(SCRIPT, tmp_path / "p.json", ranks, angle)
     # the needle path must cross a partition boundary, or the test proves nothing
