@@ -121,7 +121,8 @@ def convergence(h_paths=(1e-3, 0.5e-3, 0.25e-3, 0.125e-3), times=(1.0, 2.0, 3.0,
                 overrides=()) -> dict:
     """The needle force at ``times`` for each h_path (each halving the last): the relative
     changes between successive meshes and the observed orders log2(|F_1 - F_2| / |F_2 - F_3|);
-    also the whole run's L2 difference of the needle force to the finest mesh."""
+    also the whole run's L2 difference of the needle force to the finest mesh, and the max-norm
+    change of the time series between successive meshes with its orders."""
     runs = []
     for hp in h_paths:
         r = run_scene(scene, list(overrides) + [f"mesh.h_path={hp}"])
@@ -136,8 +137,12 @@ def convergence(h_paths=(1e-3, 0.5e-3, 0.25e-3, 0.125e-3), times=(1.0, 2.0, 3.0,
         table[f"{t:g}"] = {"F": F.tolist(), "rel_change": ch.tolist(), "orders": orders}
     ref = runs[-1]["cols"]["needle_force"]
     l2 = [float(np.linalg.norm(r["cols"]["needle_force"] - ref) / np.linalg.norm(ref)) for r in runs[:-1]]
+    # the time series' max-norm change between successive meshes, relative to the finer's max |F|
+    series = [r["cols"]["needle_force"] for r in runs]
+    mx = [float(np.abs(a - b).max() / np.abs(b).max()) for a, b in zip(series, series[1:])]
     return {"h_path": list(h_paths), "dofs": [r["dofs"] for r in runs], "run_cpu": [r["run_cpu"] for r in runs],
-            "at": table, "l2_to_finest": l2}
+            "at": table, "l2_to_finest": l2, "max_change": mx,
+            "max_orders": [math.log2(a / b) for a, b in zip(mx, mx[1:])]}
 
 
 def twins(axi_h_path: float = 0.5e-3, cyl_h_paths=(2e-3, 1.5e-3, 1e-3), overrides=()) -> dict:

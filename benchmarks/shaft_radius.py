@@ -78,7 +78,8 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     only, res = args.only.split(","), {}
     if "2d" in only:
-        res["2d"] = table("paper.toml", (0.5e-3, 0.25e-3, 0.125e-3), (0.2, 0.35, 0.5), BLOCK_2D)
+        res["2d"] = table("paper.toml", (0.5e-3, 0.25e-3, 0.125e-3, 0.0625e-3), (0.2, 0.35, 0.5), BLOCK_2D,
+                          shafts=("radius",))
     if "3d" in only:
         res["3d"] = table("paper3d_cylinder.toml", (0.5e-3, 0.25e-3), (0.1, 0.2, 0.3),
                           SHORT[:-2] + ["mesh.h=0.004", "needle.depth0=-0.0001", "time.t_end=0.3", "time.dt=0.002"])

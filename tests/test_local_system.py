@@ -143,6 +143,69 @@ def test_rows_dependent_on_the_free_dofs_are_dropped():
     assert np.abs(Yc.T @ du - r).max() <= 1e-12 * np.abs(r).max()
 
 
+def spread_and_line_columns(rng, dim: int):
+    """G_c on T (|T| = dim x 72 nodes) as the spread shaft and the line mix it: 40 nodes
+    with their own rows (dim - 1 orthogonal normals each, of lengths 0.5-2), a chain of 30 edge rows over
+    the next 31 nodes (neighbours share a node), two rows on the last node 1e-9 apart in
+    angle (one constraint) and a row that is zero (a node fixed in every direction), in a
+    shuffled order."""
+    n_nodes = 72
+    cols = []
+    for i in range(40):  # a node's own rows: an orthogonal frame's dim - 1 vectors, scaled
+        frame = np.linalg.qr(rng.standard_normal((dim, dim)))[0]
+        for j in range(dim - 1):
+            c = np.zeros(dim * n_nodes)
+            c[dim * i:dim * i + dim] = rng.uniform(0.5, 2.0) * frame[:, j]
+            cols.append(c)
+    n = np.array([0.8, 0.6, 0.0][:dim])
+    for e in range(30):  # edge points: weights on nodes 40 + e and 41 + e
+        c = np.zeros(dim * n_nodes)
+        s = rng.uniform(0.1, 0.9)
+        c[dim * (40 + e):dim * (41 + e)] = (1 - s) * n
+        c[dim * (41 + e):dim * (42 + e)] = s * n
+        cols.append(c)
+    for ang in (0.3, 0.3 + 1e-9):  # two rows on the last node, nearly parallel
+        c = np.zeros(dim * n_nodes)
+        c[dim * 71:dim * 71 + 2] = [np.cos(ang), np.sin(ang)]
+        cols.append(c)
+    cols.append(np.zeros(dim * n_nodes))  # a fixed node's row
+    Yc = np.column_stack(cols)
+    return Yc[:, rng.permutation(Yc.shape[1])]
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_basis_by_blocks_is_the_svd(dim):
+    """orthonormal_basis on blocks against one dense SVD of G_c (numpy's): the same span
+    (projector U U^T), the same singular values, G_c rebuilt; and ConstraintBasis' Q and the
+    constraint forces against the textbook elimination on that SVD's basis."""
+    from needle_dolfinx.lcm.local_system import DENSE_BELOW, RANK_TOL, orthonormal_basis
+    rng = np.random.default_rng(7 + dim)
+    Yc = spread_and_line_columns(rng, dim)
+    assert Yc.shape[1] >= DENSE_BELOW  # the block path
+    U0, s0, Vt0 = np.linalg.svd(Yc, full_matrices=False)
+    keep = s0 > RANK_TOL * s0.max()
+    U0, s0, Vt0 = U0[:, keep], s0[keep], Vt0[keep]
+    U, sig, Vt = orthonormal_basis(Yc)
+    assert len(sig) == len(s0) == Yc.shape[1] - 2  # the zero row and one of the parallel pair gone
+    assert np.abs(np.sort(sig) - np.sort(s0)).max() <= 1e-13
+    assert np.abs(U.T @ U - np.eye(len(sig))).max() <= 1e-13
+    assert np.abs(U @ U.T - U0 @ U0.T).max() <= 1e-13
+    assert np.abs((U * sig) @ Vt - (U0 * s0) @ Vt0).max() <= 1e-13
+    M = rng.standard_normal((Yc.shape[0],) * 2)
+    Ainv = M @ M.T / Yc.shape[0] + np.eye(Yc.shape[0])
+    cb = ConstraintBasis(Ainv, Yc)
+    AU0 = Ainv @ U0
+    Q0 = Ainv - AU0 @ np.linalg.solve(U0.T @ AU0, AU0.T)
+    assert np.abs(cb.Q - Q0).max() <= 1e-12 * np.abs(Q0).max()
+    r = Yc.T @ rng.standard_normal(Yc.shape[0])  # consistent targets
+    f = cb.U @ cb.initial(r)
+    f0 = U0 @ np.linalg.solve(U0.T @ AU0, (Vt0 / s0[:, None]) @ r)
+    assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
+    c = rng.standard_normal(Yc.shape[0])
+    g, g0 = cb.U @ cb.response(c), U0 @ np.linalg.solve(U0.T @ AU0, AU0.T @ c)
+    assert np.abs(g - g0).max() <= 1e-12 * np.abs(g0).max()
+
+
 def test_new_points_are_held_where_they_were_frozen():
     X, origin, points = star(1e-4)
     con = ShaftConstraint(NORMAL, origin, X, fixed_dofs=np.zeros(0, dtype=int))

@@ -8,7 +8,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.linalg
-from scipy.linalg.lapack import dpotrs as potrs
+import scipy.sparse
+import scipy.sparse.csgraph
+from scipy.linalg.lapack import dpotrs as potrs, dtrtrs as trtrs
 
 from needle_dolfinx.lcm.columns import GreensColumns, HalfColumns
 from needle_dolfinx.lcm.needle_force import solve_lcp
@@ -128,53 +130,112 @@ def _loads_on_T(inv_f, y, y_full, f, nT, ge):
     return c_T, f_T
 
 
+#: Columns of G_c whose cosine with every other column is at most this are orthogonal to
+#: them: their own singular direction (a node's row of the spread shaft), no SVD needed.
+ORTHO_TOL = 1e-14
+#: Below this many constraint columns one dense SVD and dense products beat the block
+#: bookkeeping (scipy.sparse's ~2 ms a build: the line shaft's 30 rows).
+DENSE_BELOW = 64
+
+
+def orthonormal_basis(Yc: np.ndarray, rank_tol: float = RANK_TOL,
+                      dense_below: int = DENSE_BELOW) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The thin SVD G_c = U Σ V^T of the constraint columns, by blocks.
+
+    Columns orthogonal to all others (cosine <= ORTHO_TOL) are singular directions as they
+    stand (u = g/|g|, σ = |g|, v = e_j); the others are split into the groups that overlap
+    (connected components of the Gram matrix's pattern) and each group's block has its own
+    SVD. Directions with σ <= rank_tol σ_max are dropped.
+
+    Args:
+        Yc: the constraint rows as columns on T, (|T|, m).
+        rank_tol: relative singular value below which a direction is dropped.
+        dense_below: fewer columns than this: one dense SVD of Yc.
+
+    Returns:
+        (U, sig, Vt): U (|T|, k) orthonormal, sig (k,), Vt (k, m), k the numerical rank.
+    """
+    nT, m = Yc.shape
+    if m < dense_below:
+        U, sig, Vt = np.linalg.svd(Yc, full_matrices=False)
+        keep = sig > rank_tol * sig.max(initial=0.0)
+        return U[:, keep], sig[keep], Vt[keep]
+    Y = scipy.sparse.csc_matrix(Yc)
+    G = (Y.T @ Y).tocoo()
+    d = np.sqrt(np.maximum(G.diagonal(), 0.0))
+    off = G.row != G.col
+    link = off & (np.abs(G.data) > ORTHO_TOL * d[G.row] * d[G.col])
+    n_comp, label = scipy.sparse.csgraph.connected_components(
+        scipy.sparse.coo_matrix((np.ones(int(link.sum())), (G.row[link], G.col[link])), shape=(m, m)),
+        directed=False)
+    size = np.bincount(label, minlength=n_comp)
+    alone = np.flatnonzero(size[label] == 1)
+    us, sigs, vts = [Yc[:, alone] / np.where(d[alone] > 0.0, d[alone], 1.0)], [d[alone]], []
+    Vt1 = np.zeros((len(alone), m))
+    Vt1[np.arange(len(alone)), alone] = 1.0
+    vts.append(Vt1)
+    for c in np.flatnonzero(size > 1):
+        cols = np.flatnonzero(label == c)
+        rows = np.flatnonzero(np.any(Yc[:, cols] != 0.0, axis=1))
+        u, sg, vt = np.linalg.svd(Yc[np.ix_(rows, cols)], full_matrices=False)
+        uu = np.zeros((nT, len(sg)))
+        uu[rows] = u
+        vv = np.zeros((len(sg), m))
+        vv[:, cols] = vt
+        us.append(uu)
+        sigs.append(sg)
+        vts.append(vv)
+    U, sig, Vt = np.hstack(us), np.concatenate(sigs), np.vstack(vts)
+    keep = sig > rank_tol * sig.max(initial=0.0)
+    return U[:, keep], sig[keep], Vt[keep]
+
+
 class ConstraintBasis:
     """The shaft constraints G_c^T Δu = r (eq. 6) on an orthonormal basis of their span.
 
-    With G_c = U Σ V^T (thin SVD, the directions with σ <= RANK_TOL σ_max dropped), the
-    equations read U^T Δu = Σ^{-1} V^T r (they are consistent) and the constraint forces are
-    G_c μ = U z. The Schur matrix U^T A^{-1} U is as well conditioned as (A^{-1})_TT however
-    close the constrained points are (see the module docstring), so its Cholesky factor,
-    Q and the forces are insensitive to round-off in A^{-1}.
+    With G_c = U Σ V^T (thin SVD by blocks, :func:`orthonormal_basis`), the equations read
+    U^T Δu = Σ^{-1} V^T r (they are consistent) and the constraint forces are G_c μ = U z.
+    The Schur matrix U^T A^{-1} U is as well conditioned as (A^{-1})_TT however close the
+    constrained points are (see the module docstring), so its Cholesky factor, Q and the
+    forces are insensitive to round-off in A^{-1}.
 
     Args:
         Ainv: the block (A^{-1})_TT, (|T|, |T|).
         Yc: the constraint rows as columns on T, (|T|, m); the rows of dofs that do not
             move are zero.
         rank_tol: relative singular value below which a direction is dropped.
-        eliminate: also Q and the products of a step (:meth:`initial`, :meth:`response`);
-            False: the basis and its Schur matrix only (a flexible needle's block joins
-            it, :mod:`needle_dolfinx.lcm.beam_system`).
+        eliminate: also Q (the tissue as the friction sees it); False: the basis and its
+            Schur matrix only (a flexible needle's block joins it,
+            :mod:`needle_dolfinx.lcm.beam_system`).
     """
 
     def __init__(self, Ainv: np.ndarray, Yc: np.ndarray, rank_tol: float = RANK_TOL,
                  eliminate: bool = True) -> None:
-        U, sig, Vt = np.linalg.svd(Yc, full_matrices=False)
-        keep = sig > rank_tol * sig.max(initial=0.0)
+        U, sig, Vt = orthonormal_basis(Yc, rank_tol)
         #: (|T|, k) orthonormal basis of the constraint directions, k the numerical rank.
-        self.U = U[:, keep]
-        self._coords = Vt[keep] / sig[keep, None]  # Σ^{-1} V^T, (k, m)
+        self.U = U
+        self._coords = Vt / sig[:, None]  # Σ^{-1} V^T, (k, m)
+        # a few entries a column: the products by its pattern, unless U is small
+        Us = scipy.sparse.csc_matrix(U) if U.shape[1] >= DENSE_BELOW else None
         #: A^{-1} U on T.
-        self.AU = Ainv @ self.U
+        self.AU = Ainv @ U if Us is None else np.ascontiguousarray((Us.T @ Ainv.T).T)
         #: the Schur matrix U^T A^{-1} U
-        self.S = self.U.T @ self.AU
+        self.S = U.T @ self.AU if Us is None else Us.T @ self.AU
         self._chol = scipy.linalg.cho_factor(self.S, check_finite=False)
         if not eliminate:  # the basis alone (a second block joins the Schur matrix)
             return
+        # S = C^T C: A U S^{-1} U^T A = X^T X with X = C^{-T} U^T A (one triangular solve)
+        X = trtrs(self._chol[0], self.AU.T, lower=self._chol[1], trans=0 if self._chol[1] else 1)[0]
         #: (A^{-1})_TT with the constraints eliminated: the tissue as the friction sees it.
-        self.Q = Ainv - self.AU @ self.solve(self.AU.T)
-        # What a step applies, solved once per chain change (the Schur matrix is well
-        # conditioned, so these products are as accurate as the solves): z = P_r r, dz = P_c c
-        self._P_r = self.solve(self._coords)  # (k, m)
-        self._P_c = self.solve(self.AU.T)  # (k, |T|)
+        self.Q = Ainv - X.T @ X
 
     def initial(self, r: np.ndarray) -> np.ndarray:
         """z with U z the forces that meet G_c^T Δu = r alone: solve(rhs(r)), (k,)."""
-        return self._P_r @ r
+        return self.solve(self._coords @ r)
 
     def response(self, c: np.ndarray) -> np.ndarray:
         """The change of z that keeps the constraints under other forces c on T: solve(AU^T c)."""
-        return self._P_c @ c
+        return self.solve(self.AU.T @ c)
 
     @property
     def rank(self) -> int:
