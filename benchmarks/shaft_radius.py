@@ -2,11 +2,11 @@
 
 `python -m benchmarks.shaft_radius [--only 2d,3d,axisym,twins] [--out bench]`: the needle force
 at fixed times for h_path halved (2D: the paper's block, the tip from 0.1 mm above the
-surface to 6.4 mm deep; 3D: the shortened cylinder of tests/test_axisymmetric.py; the
-axisymmetric twin on the same scene), the relative changes and observed orders, with the
-line shaft on the same meshes beside it; and the shortened twins (axisymmetric against the
-3D cylinder, per phase) with their CPU seconds. docs/design.md, "The shaft over the needle's
-radius", holds the tables.
+surface to 6.4 mm deep, the spread shaft on four meshes; 3D: the shortened cylinder of
+tests/test_axisymmetric.py, with the line shaft on the same meshes beside it; the
+axisymmetric twin on the same scene), the relative changes and observed orders; and the
+shortened twins (axisymmetric against the 3D cylinder, per phase) with their CPU seconds.
+docs/design.md, "The shaft over the needle's radius", holds the tables.
 """
 from __future__ import annotations
 
@@ -52,10 +52,11 @@ def _phase_devs(a: dict, c: dict, dt: float, ka: str, kc: str) -> dict:
 def twins(axi_h_path: float = 0.25e-3, cyl=(("radius", 0.5e-3), ("line", 1.5e-3)), h3d: float = 0.004) -> dict:
     """SHORT as paper_axisym.toml against paper3d_cylinder.toml: per phase the largest
     difference of the needle force and of the bottom force relative to the 3D run's largest
-    |force|, and the CPU seconds of the runs one after the other (the axisymmetric run again
-    at the end)."""
+    |force|, the max-norm change of the needle force from the shaft's previous mesh, and the CPU
+    seconds of the runs one after the other (the axisymmetric run again at the end)."""
     axi = run_scene("paper_axisym.toml", SHORT + [f"mesh.h_path={axi_h_path}"])
     out: dict = {"axisym": {"h_path": axi_h_path, "dofs": axi["dofs"], "run_cpu": axi["run_cpu"]}, "cylinder": []}
+    last: dict = {}  # each shaft's previous series: the max-norm change between its meshes
     for shaft, hp in cyl:
         c = run_scene("paper3d_cylinder.toml", SHORT + [f"mesh.h={h3d}", f"mesh.h_path={hp}", f"needle.shaft={shaft}"])
         row = {"shaft": shaft, "h_path": hp, "dofs": c["dofs"], "cells": c["cells"], "run_cpu": c["run_cpu"],
@@ -63,6 +64,10 @@ def twins(axi_h_path: float = 0.25e-3, cyl=(("radius", 0.5e-3), ("line", 1.5e-3)
                "F_axisym": {f"{t:g}": _at(axi["cols"], axi["dt"], t) for t in TIMES},
                "needle": _phase_devs(axi["cols"], c["cols"], c["dt"], "needle_force", "needle_force"),
                "bottom": _phase_devs(axi["cols"], c["cols"], c["dt"], "bottom_force_y", "bottom_force_z")}
+        F = c["cols"]["needle_force"]
+        if shaft in last:
+            row["max_change"] = float(np.abs(last[shaft] - F).max() / np.abs(F).max())
+        last[shaft] = F
         out["cylinder"].append(row)
         print(f"twins 3D {shaft} h_path = {hp:g}: {c['cells']} tets, {c['run_cpu']:.1f} s CPU; "
               + ", ".join(f"F({t}) = {v:.6f}" for t, v in row["F"].items()) + "; needle "
@@ -87,7 +92,8 @@ def main(argv=None) -> None:
         res["axisym"] = table("paper_axisym.toml", (1e-3, 0.5e-3, 0.25e-3, 0.125e-3), TIMES,
                               SHORT, shafts=("",))
     if "twins" in only:
-        res["twins"] = twins()
+        res["twins"] = twins(cyl=(("radius", 0.5e-3), ("radius", 0.35355e-3), ("radius", 0.25e-3),
+                                  ("line", 0.5e-3), ("line", 0.25e-3)))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "shaft_radius.json").write_text(json.dumps(res, indent=1, default=float))
