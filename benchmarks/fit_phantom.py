@@ -2,7 +2,7 @@
 
     python -m benchmarks.fit_phantom [--quick] [--jobs N] [--out DIR] [--coarse-keys K,K]
                                      [--mapping N] [--smoothing F,F] [--forward] [--no-check]
-                                     [--diff-step H]
+                                     [--diff-step H] [--polish N]
 
 The recording is made by ``phantom_axisym.toml`` itself: its needle force under the
 scene's own motion (2 mm/s, 25 mm in, 5 s held, out: 30 s), 3000 irregular samples
@@ -91,6 +91,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--forward-smoothed", action="store_true", help="forward differences in the smoothed stages")
     ap.add_argument("--linear-mapping", action="store_true", help="the mapping's linearized extraction")
     ap.add_argument("--diff-step", type=float, default=None, help="the finite differences' relative step")
+    ap.add_argument("--polish", type=int, default=None, help="--quick: the final model's Jacobians after the mapping")
     args = ap.parse_args(argv)
     from needle_dolfinx.calibration.pools import mpi_pool_workers, petsc_on_self
     if mpi_pool_workers():
@@ -117,6 +118,8 @@ def main(argv=None) -> dict:
         options["mapping_kind"] = "linear"
     if args.diff_step is not None:
         options["diff_step"] = args.diff_step
+    if args.polish is not None:
+        options["polish"] = args.polish
     keys_c = tuple(args.coarse_keys.split(",")) if args.coarse_keys else None
     factory = simulator.scene_factory(coarsen=args.coarsen, coarse_keys=keys_c)
     load0 = os.getloadavg()
@@ -133,6 +136,7 @@ def main(argv=None) -> dict:
             "n_simulations": res.n_simulations, "rounds": opt.get("rounds"),
             "stages": [{k: s[k] for k in ("width_s", "nfev", "n_simulations")} for s in opt.get("stages", [])],
             "mapping": {k: v for k, v in res.resolution.get("mapping", {}).items() if k != "history"},
+            "polish": res.resolution.get("polish"), "errors_from": res.resolution.get("errors"),
             "wall_s": wall, "cpu_s": cpu, "load_before": load0, "load_after": os.getloadavg(),
             "fitted": res.params, "std_errors": res.std_errors, "nrmse": res.nrmse,
             "error_rel": {k: res.params[k] / truth[k] - 1 for k in keys},
@@ -140,7 +144,7 @@ def main(argv=None) -> dict:
             "timing": res.timing, "untouched": res.untouched, "warnings": res.warnings,
             "jacobian_check": res.jacobian_check}
     (folder / "timing.json").write_text(json.dumps(info, indent=1))
-    print(json.dumps({k: info[k] for k in ("quick", "status", "n_simulations", "rounds", "stages", "mapping",
+    print(json.dumps({k: info[k] for k in ("quick", "status", "n_simulations", "rounds", "stages", "mapping", "polish",
                                            "wall_s", "cpu_s", "load_before", "load_after", "nrmse",
                                            "error_in_se", "timing")}))
     return info

@@ -58,6 +58,8 @@ class NeedleCurve:
     """
 
     resolution = {"model": "analytic needle curve"}
+    #: the depth over which the puncture drop happens, m
+    delta = DELTA
 
     def __init__(self, t, disp, relax: bool = True, fail_above: float = np.inf,
                  fail_fraction: float = 0.0, fixed: dict | None = None):
@@ -86,7 +88,7 @@ class NeedleCurve:
                 raise RuntimeError("solver failed")
         a = p["hold.relax"] if self.relax else 0.0
         x = np.maximum(self.x, 0.0)
-        s = np.clip((self.x_max - fp / k) / DELTA, 0.0, 1.0)
+        s = np.clip((self.x_max - fp / k) / self.delta, 0.0, 1.0)
         w = s * s * (3.0 - 2.0 * s)  # smoothstep: the drop has no kinks
         post = np.where(self.inserting, fc + K * x, 0.0)
         decay = 1.0 - a * (1.0 - np.exp(-(self.t - self.t_hold) / TAU))
@@ -132,6 +134,14 @@ class BiasedCurve(NeedleCurve):
         for k, f in self.SHIFT.items():
             p[k] = p.get(k, self.fixed.get(k, TRUTH[k])) * f
         return super().simulate(p)
+
+
+class WideDropCurve(NeedleCurve):
+    """A 'coarse' model that draws the puncture drop over 6 times the depth (as a coarse Δt
+    draws it over its step): the same curve away from the drop, other sensitivities at it."""
+
+    resolution = {"model": "analytic needle curve, wide drop"}
+    delta = 6 * DELTA
 
 
 class RoughCurve(NeedleCurve):

@@ -21,7 +21,7 @@ from needle_curve import SCENE, TRUTH, CoarseCurve, NeedleCurve, StoppingCurve, 
 from needle_dolfinx.calibration import (ParamsError, ResultsError, apply_params, compare_curves,
                                         compare_recording, detect_puncture, fit, fit_recording,
                                         parse_params, write_compare, write_fit)
-from needle_dolfinx.calibration.fit import QUICK_SMOOTHED_TOL, box_average
+from needle_dolfinx.calibration.fit import box_average
 from needle_dolfinx.inputs.recording import RecordingError, SpecError, motion_samples, read_recording, tare
 
 KEYS4 = ["contact.k", "puncture.force", "cutting.force", "friction.K"]
@@ -184,14 +184,14 @@ def test_progress_reports_every_round_and_a_stop_keeps_the_best_point(recording)
     stages = [i["stage"] for i in seen]
     assert stages[0] == "start" and stages[1].startswith("stage 1/3 (±"), stages[:2]
     assert "stage 3/3" in stages and stages[-1] == "Jacobian check"
-    # stopped at its 80th run: the best of the runs of the rounds completed before (a
+    # stopped at its 50th run: the best of the runs of the rounds completed before (a
     # round, a Jacobian's 2k = 8 runs at most, counts when it ends), judged on the
     # measured curve itself
-    model = StoppingCurve(r["t"], r["disp"], stop_at=80)
+    model = StoppingCurve(r["t"], r["disp"], stop_at=50)
     res = fit(model, r["t"], r["force"], pars, jobs=1)
     n = res.n_simulations
     assert res.status == "interrupted" and f"interrupted by SIGINT after {n} simulations" in res.message
-    assert 79 - 8 <= n <= 79 == len(model.runs), n
+    assert 49 - 8 <= n <= 49 == len(model.runs) < done.n_simulations, n
     ssr = [float(np.sum((f - r["force"]) ** 2)) for _, f in model.runs[:n]]
     best_params, best_f = model.runs[int(np.argmin(ssr))]
     assert res.params == best_params and np.array_equal(res.simulated, best_f)
@@ -320,9 +320,9 @@ def test_quick_without_mapping_searches_coarse_and_finishes_with_one_fine_run(re
     fine = NeedleCurve(r["t"], r["disp"])
     coarse = CoarseCurve(r["t"], r["disp"])  # its solution differs from the fine one's
     pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
-    q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, mapping=0)
-    # the search is the coarse model's, with --quick's options for the smoothed stages
-    c = fit(coarse, r["t"], r["force"], pars, jobs=1, central_smoothed=False, smoothed_tol=QUICK_SMOOTHED_TOL)
+    q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, mapping=0, polish=0)
+    # the search is the coarse model's
+    c = fit(coarse, r["t"], r["force"], pars, jobs=1)
     assert q.params == c.params
     assert q.n_simulations == c.n_simulations + 1    # plus one fine run
     np.testing.assert_array_equal(q.simulated, fine.simulate(q.params))
@@ -341,7 +341,7 @@ def test_quick_maps_the_coarse_solution_to_the_fine_one(recording):
     coarse = BiasedCurve(r["t"], r["disp"])
     pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
     ref = fit(fine, r["t"], r["force"], pars, jobs=1)
-    q0 = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, mapping=0)
+    q0 = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, mapping=0, polish=0)
     q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse)
     assert abs(q0.params["contact.k"] / ref.params["contact.k"] - 1 / 1.06) < 0.01
     assert abs(q0.params["puncture.force"] / ref.params["puncture.force"] - 1 / 0.93) < 0.01
@@ -351,6 +351,37 @@ def test_quick_maps_the_coarse_solution_to_the_fine_one(recording):
     m = q.resolution["mapping"]
     assert 1 <= m["iterations"] <= 2 and m["fine_runs"] == m["iterations"] + 1
     assert m["history"][-1]["ssr"] < m["history"][0]["ssr"]
+    np.testing.assert_array_equal(q.simulated, fine.simulate(q.params))
+
+
+def test_quick_polish_gives_the_fine_models_point_and_errors(recording):
+    # the coarse model draws the drop 4 times as wide: away from it the curves agree, at it
+    # their Jacobians differ, so the search's Jacobian gives other errors and a mapped point
+    # off the fine solution; the polish's Gauss-Newton steps with the fine Jacobian land on
+    # the fine model's own fit (a fit without the coarse model), errors and all
+    from needle_curve import WideDropCurve
+    r = recording
+    fine = NeedleCurve(r["t"], r["disp"])
+    coarse = WideDropCurve(r["t"], r["disp"])
+    pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
+    ref = fit(fine, r["t"], r["force"], pars, jobs=1)
+    q0 = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, polish=0)
+    q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse)
+    assert ref.status == q0.status == q.status == "converged"
+    # without the polish: F_p 4.5 standard errors off the fine solution, the errors 9-27 % off
+    dev0 = max(abs(q0.params[k] - ref.params[k]) / ref.std_errors[k] for k in KEYS4)
+    off0 = max(abs(q0.std_errors[k] / ref.std_errors[k] - 1) for k in KEYS4)
+    assert dev0 > 3 and off0 > 0.2, (dev0, off0)
+    for k in KEYS4:
+        assert abs(q.params[k] - ref.params[k]) < 0.1 * ref.std_errors[k], (k, q.params[k], ref.params[k])
+        assert q.std_errors[k] == pytest.approx(ref.std_errors[k], rel=0.01), k
+    assert q.resolution["errors"] == "final" and q0.resolution["errors"] == "search"
+    pol = q.resolution["polish"]
+    assert pol["settled"] and 2 <= pol["jacobians"] <= 3 and not any("settled" in w for w in q.warnings)
+    # its runs are counted: 2k a Jacobian, a trial point each step, 2k for the check
+    assert pol["fine_runs"] >= 2 * len(KEYS4) * (pol["jacobians"] + 1)
+    assert q.n_simulations - q0.n_simulations == pol["fine_runs"] - 2 * len(KEYS4)  # q0 checks the coarse
+    assert set(q.jacobian_check) == set(KEYS4)
     np.testing.assert_array_equal(q.simulated, fine.simulate(q.params))
 
 

@@ -20,7 +20,11 @@ from needle_dolfinx.calibration.sampling import window_means
 from needle_dolfinx.calibration.statistics import covariance, goodness, information_criteria
 
 __all__ = ["FitOptions", "FitResult", "fit", "box_average", "box_matrix", "SMOOTHING", "FINAL_WIDTH",
-           "QUICK_SMOOTHED_TOL"]
+           "SMOOTHED_TOL"]
+
+#: ftol and xtol of the smoothed continuation stages: they need only place the puncture for
+#: the last stage (docs/design.md, "A 7-key fit in minutes").
+SMOOTHED_TOL = 1e-4
 
 
 @dataclass(kw_only=True)
@@ -186,11 +190,9 @@ class FitOptions:
             the bounds; forward elsewhere (docs/design.md, "Calibration").
         central_smoothed: central differences in the smoothed continuation stages too
             (False: forward ones there, k runs a Jacobian instead of 2k; the last stage,
-            whose Jacobian gives the errors, keeps ``central``). None: True, False with a
-            coarse search model (``--quick``).
+            whose Jacobian gives the errors, keeps ``central``).
         smoothed_tol: ftol and xtol of the smoothed stages (they place the puncture for
-            the last stage, which has ``ftol``, ``xtol``). None: ``ftol``, ``xtol``; with a
-            coarse search model :data:`QUICK_SMOOTHED_TOL`.
+            the last stage, which has ``ftol``, ``xtol``). None: ``ftol``, ``xtol``.
         max_nfev: the most residual evaluations of each stage (the Jacobians' runs aside);
             reaching it in the last stage gives status ``max_iterations``.
         ftol, xtol, gtol: least_squares' tolerances.
@@ -204,6 +206,11 @@ class FitOptions:
             search's last Jacobian: no coarse runs; for a coarse model that differs from
             the fine one by a small bias, e.g. Δt alone). None: the coarse model's
             ``mapping_kind`` attribute if it has one, else ``extraction``.
+        polish: ``--quick``: the most Jacobians of the final model taken after the mapping
+            (:func:`_polish`): Gauss-Newton steps of the final model's residual from the
+            mapped point, until a step is below :data:`POLISH_STEP` standard errors; the
+            point, the standard errors and the Jacobian check are then the final model's.
+            0: none (the errors from the search model's Jacobian at its solution).
         check_jacobian: at the solution, take the Jacobian again with :data:`CHECK_FACTOR`
             times the step and report each column's relative change (``jacobian_check``),
             with a warning where it exceeds :data:`ROUGH`.
@@ -214,8 +221,8 @@ class FitOptions:
     final_width: float | None = 0.0
     diff_step: float = 1e-3
     central: bool = True
-    central_smoothed: bool | None = None
-    smoothed_tol: float | None = None
+    central_smoothed: bool = False
+    smoothed_tol: float | None = SMOOTHED_TOL
     max_nfev: int = 60
     ftol: float = 1e-8
     xtol: float = 1e-8
@@ -224,6 +231,7 @@ class FitOptions:
     tare_samples: int = 0
     mapping: int = 2
     mapping_kind: str | None = None
+    polish: int = 3
     check_jacobian: bool = True
 
 
@@ -392,9 +400,9 @@ def _solve(prob: _Problem, z0: np.ndarray, zlo: np.ndarray, zhi: np.ndarray, **o
     return res
 
 
-def _search(model, z0: np.ndarray, st: _Setting):
+def _search(model, z0: np.ndarray, st: _Setting, check: bool):
     """The continuation stages of least squares, then the Jacobian at the solution (and, with
-    ``check_jacobian``, :func:`_jacobian_check` there, in the same pool).
+    ``check``, :func:`_jacobian_check` there, in the same pool).
 
     Returns:
         (the last stage's least_squares result or None when the start failed, the problem,
@@ -427,7 +435,7 @@ def _search(model, z0: np.ndarray, st: _Setting):
             prob.jacobian(z)
         sim = prob.forces([z])[0]
         tracker.stage = "Jacobian check"
-        checked = _jacobian_check(prob, z) if o.check_jacobian else {}
+        checked = _jacobian_check(prob, z) if check else {}
     return res, prob, runs, sim, stages, checked
 
 
@@ -528,6 +536,65 @@ def _space_mapping(model, coarse, z_c: np.ndarray, st: _Setting, jac: np.ndarray
     return best[1], best[2], fine, extract, history
 
 
+def _polish(model, z: np.ndarray, f: np.ndarray, st: _Setting):
+    """Gauss-Newton steps of the final model's residual from ``--quick``'s mapped point z
+    (its fine force f), each with the final model's own Jacobian (central differences, the
+    last stage's width), so that the point and its standard errors are the final model's.
+
+    The search model's Jacobian stands in for the final one's in the mapping; where the
+    curve has a sharp feature whose shape the coarse model draws otherwise (the puncture's
+    drop over one coarse Δt), its columns differ (by 60 % on the phantom scene) and both the
+    mapped point and the errors with them (docs/design.md, "A 7-key fit in minutes"). An
+    iteration takes the Jacobian at z, stops when every component of the step is within
+    :data:`POLISH_STEP` of its standard error, else runs z + step (then z + step / 2) and
+    moves there if the sum of squares falls. The Jacobian returned is at the point returned;
+    with ``check_jacobian``, :func:`_jacobian_check` of it there.
+
+    Returns:
+        (the point, its fine force, the problem holding its Jacobian, the fine runs, the
+        Jacobian check, the iterations' summaries).
+    """
+    o, tracker, measured = st.opts, st.tracker, st.measured
+    runs = ForwardRuns(model, measured.size, pool=st.pool, name="final")
+    scale = float(np.max(np.abs(measured))) or 1.0
+    prob = _Problem(runs, st.parameters, st.t, measured, o.diff_step, penalty=10.0 * scale, central=o.central,
+                    tracker=tracker, offer="final")
+    prob.set_width(st.final)
+    z = np.asarray(z, float)
+    prob.cache[z.tobytes()] = f  # the mapping's run at z
+    history: list[dict] = []
+    with runs:
+        for it in range(int(o.polish)):
+            tracker.stage = f"polish {it + 1}/{o.polish}"
+            J = prob.jacobian(z)
+            r = prob.residual(z)
+            ssr = float(r @ r)
+            _, se_z, _, _ = covariance(J, np.ones(z.size), ssr, offset_samples=int(o.tare_samples))
+            step = -np.linalg.lstsq(J, r, rcond=None)[0]
+            in_se = np.divide(np.abs(step), se_z, out=np.zeros_like(step), where=se_z > 0)
+            largest = float(np.max(in_se))
+            history.append({"ssr": ssr, "params": prob.point(z), "step_in_se": largest})
+            if largest <= POLISH_STEP or it == int(o.polish) - 1:
+                break
+            for frac in (1.0, 0.5):
+                z_new = np.clip(z + frac * step, prob.zlo, prob.zhi)
+                r_new = prob.residual(z_new)
+                if float(r_new @ r_new) < ssr:
+                    break
+            else:
+                break  # neither step lowers the sum of squares: z stands, with its Jacobian
+            z = z_new
+        sim = prob.forces([z])[0]
+        tracker.stage = "Jacobian check"
+        check = _jacobian_check(prob, z) if o.check_jacobian else {}
+    return z, sim, prob, runs, check, history
+
+
+#: ``--quick``'s polish stops when every component of its Gauss-Newton step is within this
+#: fraction of its standard error: moving further changes the estimate by less than that.
+POLISH_STEP = 0.1
+
+
 #: The second difference step of the Jacobian check, in units of the first.
 CHECK_FACTOR = 2.0
 
@@ -539,10 +606,6 @@ ROUGH = 0.2
 #: coarse model to a noise-free fine curve, needed to well within the standard errors
 #: (0.1-0.6 % on the puncture scene), not to the search's 1e-8.
 MAPPING_TOL = 1e-5
-
-#: ``--quick``'s ftol and xtol of the smoothed stages: they need only place the puncture for
-#: the last stage (docs/design.md, "A 7-key fit in minutes").
-QUICK_SMOOTHED_TOL = 1e-4
 
 #: The continuation's smoothing half-widths as fractions of the recording's duration: a
 #: first window wide enough to span a puncture depth off by a factor 2 at the stage speeds
@@ -565,9 +628,10 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         parameters: the parameters to fit (:func:`~needle_dolfinx.calibration.parse_params`).
         coarse: ``--quick``: search with this cheaper model (a coarser mesh and Δt), then
             correct its solution for the coarse model's bias by space mapping
-            (:func:`_space_mapping`); the fit, residuals and information criteria are the
-            final run's, the standard errors the search model's Jacobian's with the final
-            run's residual variance.
+            (:func:`_space_mapping`) and polish it with the final model's Gauss-Newton
+            steps (``polish``); the fit, residuals, information criteria and standard errors
+            are then the final model's (with ``polish = 0`` the errors are the search model's
+            Jacobian's with the final run's residual variance).
         options: how to search (:class:`FitOptions`; default: its defaults).
         progress: called after every round of forward runs with a dict: ``stage``,
             ``n_simulations``, ``elapsed_s``, ``best_rmse_N`` and ``best_params`` (the
@@ -587,11 +651,8 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         TypeError: an option that :class:`FitOptions` does not have.
     """
     o = dataclasses.replace(options or FitOptions(), **option_values)
-    quick = coarse is not None
     o = dataclasses.replace(
-        o, central_smoothed=(not quick) if o.central_smoothed is None else o.central_smoothed,
-        smoothed_tol=(QUICK_SMOOTHED_TOL if quick else None) if o.smoothed_tol is None else o.smoothed_tol,
-        mapping_kind=(getattr(coarse, "mapping_kind", None) or "extraction") if o.mapping_kind is None
+        o, mapping_kind=(getattr(coarse, "mapping_kind", None) or "extraction") if o.mapping_kind is None
         else o.mapping_kind)
     if o.mapping_kind not in ("extraction", "linear"):
         raise ValueError(f"fit: mapping_kind {o.mapping_kind!r}: must be 'extraction' or 'linear'")
@@ -666,7 +727,8 @@ def _stopped(why: str, status: str, st: _Setting, searcher, model) -> FitResult:
 def _fit(model, coarse, searcher, z0: np.ndarray, st: _Setting) -> FitResult:
     """:func:`fit` after its checks: the search, the mapping, the result."""
     o = st.opts
-    res, prob, runs, sim, stages, check = _search(searcher, z0, st)
+    polish = coarse is not None and int(o.polish) > 0
+    res, prob, runs, sim, stages, check = _search(searcher, z0, st, check=o.check_jacobian and not polish)
     n_sim, n_fail, failures = runs.n_runs, runs.n_failed, list(runs.failures)
     rounds = runs.n_rounds
     resolution = _resolution(searcher, model)
@@ -689,13 +751,28 @@ def _fit(model, coarse, searcher, z0: np.ndarray, st: _Setting) -> FitResult:
         z = z_map
         resolution["mapping"] = {"kind": o.mapping_kind, "iterations": len(mapped) - 1, "fine_runs": fine.n_runs,
                                  "coarse_runs": extract.n_runs, "history": mapped}
+        if polish:
+            z, sim, prob, fine, check, polished = _polish(model, z, sim, st)
+            n_sim, rounds, n_fail = n_sim + fine.n_runs, rounds + fine.n_rounds, n_fail + fine.n_failed
+            failures += fine.failures
+            if sim is None:
+                return failed(f"the final run at the polished point failed: {fine.failures[0]}", z)
+            resolution["polish"] = {"jacobians": len(polished), "fine_runs": fine.n_runs,
+                                    "settled": polished[-1]["step_in_se"] <= POLISH_STEP, "history": polished}
+        resolution["errors"] = "final" if polish else "search"
     if sim is None:
         return failed("the forward run at the solution failed", z)
     optimizer = {"method": "trf", "nfev": int(res.nfev), "njev": int(res.njev or 0), "cost": float(res.cost),
                  "optimality": float(res.optimality), "diff_step": o.diff_step, "central": o.central,
                  "final_width_s": st.final, "tare_samples_in_errors": int(o.tare_samples), "jobs": runs.jobs,
                  "rounds": rounds, "stages": stages}
-    return _result(st, res, prob, z, sim, check, resolution, optimizer, n_sim, n_fail, failures)
+    out = _result(st, res, prob, z, sim, check, resolution, optimizer, n_sim, n_fail, failures)
+    pol = resolution.get("polish")
+    if pol is not None and not pol["settled"]:
+        out.warnings.append(f"the final model's Gauss-Newton steps had not settled after {pol['jacobians']} "
+                            f"Jacobians (the last step {pol['history'][-1]['step_in_se']:.2g} standard errors): "
+                            f"the point is not the final model's least-squares solution")
+    return out
 
 
 def _result(st: _Setting, res, prob: _Problem, z: np.ndarray, sim: np.ndarray, check: dict, resolution: dict,
