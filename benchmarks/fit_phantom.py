@@ -1,7 +1,7 @@
 """Cost and accuracy of the 7-key Zener fit of a synthetic phantom recording (axisymmetric, cone tip).
 
     python -m benchmarks.fit_phantom [--quick] [--jobs N] [--out DIR] [--coarse-keys K,K]
-                                     [--mapping N] [--smoothing F,F] [--forward] [--no-check]
+                                     [--mapping N] [--smoothing F,F] [--forward] [--central-smoothed] [--no-check]
                                      [--diff-step H] [--polish N]
 
 The recording is made by ``phantom_axisym.toml`` itself: its needle force under the
@@ -88,7 +88,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--smoothing", default=None, help="the continuation widths as fractions of the span")
     ap.add_argument("--forward", action="store_true", help="forward differences")
     ap.add_argument("--no-check", action="store_true", help="no Jacobian check")
-    ap.add_argument("--forward-smoothed", action="store_true", help="forward differences in the smoothed stages")
+    ap.add_argument("--central-smoothed", action="store_true", help="central differences in the smoothed stages")
     ap.add_argument("--linear-mapping", action="store_true", help="the mapping's linearized extraction")
     ap.add_argument("--diff-step", type=float, default=None, help="the finite differences' relative step")
     ap.add_argument("--polish", type=int, default=None, help="--quick: the final model's Jacobians after the mapping")
@@ -112,8 +112,8 @@ def main(argv=None) -> dict:
         options["central"] = False
     if args.no_check:
         options["check_jacobian"] = False
-    if args.forward_smoothed:
-        options["central_smoothed"] = False
+    if args.central_smoothed:
+        options["central_smoothed"] = True
     if args.linear_mapping:
         options["mapping_kind"] = "linear"
     if args.diff_step is not None:

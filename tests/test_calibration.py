@@ -331,18 +331,23 @@ def test_quick_without_mapping_searches_coarse_and_finishes_with_one_fine_run(re
     assert q.rmse_N != c.rmse_N
 
 
+def quick_against_fine(r, coarse_model, **unpolished):
+    """(the fine model, its own fit, the --quick fit with the options ``unpolished``, the
+    --quick fit with its defaults), the coarse model ``coarse_model``'s class."""
+    fine = NeedleCurve(r["t"], r["disp"])
+    coarse = coarse_model(r["t"], r["disp"])
+    pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
+    ref = fit(fine, r["t"], r["force"], pars, jobs=1)
+    q0 = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, **unpolished)
+    return fine, ref, q0, fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse)
+
+
 def test_quick_maps_the_coarse_solution_to_the_fine_one(recording):
     # the coarse model's k acts 6 % high and its F_p 7 % low: its own solution is off by
     # that much; the space mapping lands on the fine model's own fit (a fit without the
     # coarse model) with a few fine runs
     from needle_curve import BiasedCurve
-    r = recording
-    fine = NeedleCurve(r["t"], r["disp"])
-    coarse = BiasedCurve(r["t"], r["disp"])
-    pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
-    ref = fit(fine, r["t"], r["force"], pars, jobs=1)
-    q0 = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, mapping=0, polish=0)
-    q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse)
+    fine, ref, q0, q = quick_against_fine(recording, BiasedCurve, mapping=0, polish=0)
     assert abs(q0.params["contact.k"] / ref.params["contact.k"] - 1 / 1.06) < 0.01
     assert abs(q0.params["puncture.force"] / ref.params["puncture.force"] - 1 / 0.93) < 0.01
     for k in KEYS4:
@@ -355,18 +360,12 @@ def test_quick_maps_the_coarse_solution_to_the_fine_one(recording):
 
 
 def test_quick_polish_gives_the_fine_models_point_and_errors(recording):
-    # the coarse model draws the drop 4 times as wide: away from it the curves agree, at it
+    # the coarse model draws the drop 6 times as wide: away from it the curves agree, at it
     # their Jacobians differ, so the search's Jacobian gives other errors and a mapped point
     # off the fine solution; the polish's Gauss-Newton steps with the fine Jacobian land on
     # the fine model's own fit (a fit without the coarse model), errors and all
     from needle_curve import WideDropCurve
-    r = recording
-    fine = NeedleCurve(r["t"], r["disp"])
-    coarse = WideDropCurve(r["t"], r["disp"])
-    pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
-    ref = fit(fine, r["t"], r["force"], pars, jobs=1)
-    q0 = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, polish=0)
-    q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse)
+    fine, ref, q0, q = quick_against_fine(recording, WideDropCurve, polish=0)
     assert ref.status == q0.status == q.status == "converged"
     # without the polish: F_p 4.5 standard errors off the fine solution, the errors 9-27 % off
     dev0 = max(abs(q0.params[k] - ref.params[k]) / ref.std_errors[k] for k in KEYS4)

@@ -73,7 +73,7 @@ def test_phantom_fit_recovers_the_truth(tmp_path, request):
     else:  # reduced: 7 s (the puncture at ~4 s, 1 s of friction, a partial retraction), 3 keys, Δt = 40 ms
         ends, depths, n, sets = [0, 5.0, 5.5, 7.0], [0, 0.010, 0.010, 0.007], 700, ["time.dt=0.04"]
         keys = ["tissue.E", "friction.K", "puncture.force"]
-        quick, options = False, {"smoothing": (0.7,), "central_smoothed": False, "smoothed_tol": 1e-4}
+        quick, options = False, {"smoothing": (0.7,)}
     truth, f = write_recording(tmp_path / "r.csv", ends, depths, n, seed=30, sets=sets)
     assert f.max() > 0.9 and f.min() < -0.2  # an indentation to the puncture, the shaft's drag out
     start = sets + [f"{k}={TRUTH[k] * START7[k]!r}" for k in keys]
