@@ -269,8 +269,7 @@ def _add_fit(sub) -> None:
                    help="numeric scene keys to fit, with optional bounds (e.g. tissue.E=1e3:1e6,friction.K)")
     p.add_argument("--out", metavar="DIR", help="results folder (default: results/fit-<recording name>/)")
     p.add_argument("--quick", action="store_true",
-                   help="search on a mesh and time step twice as coarse, finish with a few Gauss-Newton steps "
-                        "at the scene's resolution (the point and the errors the scene's)")
+                   help="search on a mesh and time step twice as coarse, finish with one run at the scene's")
     p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="processes for the forward runs (default: the core count)")
     p.add_argument("--models", metavar="NAME,...",

@@ -320,7 +320,7 @@ def test_quick_without_mapping_searches_coarse_and_finishes_with_one_fine_run(re
     fine = NeedleCurve(r["t"], r["disp"])
     coarse = CoarseCurve(r["t"], r["disp"])  # its solution differs from the fine one's
     pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
-    q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, mapping=0, polish=0)
+    q = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, mapping=0)
     # the search is the coarse model's
     c = fit(coarse, r["t"], r["force"], pars, jobs=1)
     assert q.params == c.params
@@ -331,15 +331,15 @@ def test_quick_without_mapping_searches_coarse_and_finishes_with_one_fine_run(re
     assert q.rmse_N != c.rmse_N
 
 
-def quick_against_fine(r, coarse_model, **unpolished):
-    """(the fine model, its own fit, the --quick fit with the options ``unpolished``, the
-    --quick fit with its defaults), the coarse model ``coarse_model``'s class."""
+def quick_against_fine(r, coarse_model, first: dict, second: dict):
+    """(the fine model, its own fit, the --quick fits with the options ``first`` and
+    ``second``), the coarse model ``coarse_model``'s class."""
     fine = NeedleCurve(r["t"], r["disp"])
     coarse = coarse_model(r["t"], r["disp"])
     pars = parse_params(",".join(KEYS4), scene_with(**STARTS[2]))
     ref = fit(fine, r["t"], r["force"], pars, jobs=1)
-    q0 = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, **unpolished)
-    return fine, ref, q0, fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse)
+    q0 = fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, **first)
+    return fine, ref, q0, fit(fine, r["t"], r["force"], pars, jobs=1, coarse=coarse, **second)
 
 
 def test_quick_maps_the_coarse_solution_to_the_fine_one(recording):
@@ -347,7 +347,7 @@ def test_quick_maps_the_coarse_solution_to_the_fine_one(recording):
     # that much; the space mapping lands on the fine model's own fit (a fit without the
     # coarse model) with a few fine runs
     from needle_curve import BiasedCurve
-    fine, ref, q0, q = quick_against_fine(recording, BiasedCurve, mapping=0, polish=0)
+    fine, ref, q0, q = quick_against_fine(recording, BiasedCurve, {"mapping": 0}, {})
     assert abs(q0.params["contact.k"] / ref.params["contact.k"] - 1 / 1.06) < 0.01
     assert abs(q0.params["puncture.force"] / ref.params["puncture.force"] - 1 / 0.93) < 0.01
     for k in KEYS4:
@@ -365,7 +365,7 @@ def test_quick_polish_gives_the_fine_models_point_and_errors(recording):
     # off the fine solution; the polish's Gauss-Newton steps with the fine Jacobian land on
     # the fine model's own fit (a fit without the coarse model), errors and all
     from needle_curve import WideDropCurve
-    fine, ref, q0, q = quick_against_fine(recording, WideDropCurve, polish=0)
+    fine, ref, q0, q = quick_against_fine(recording, WideDropCurve, {}, {"polish": 3})
     assert ref.status == q0.status == q.status == "converged"
     # without the polish: F_p 4.5 standard errors off the fine solution, the errors 9-27 % off
     dev0 = max(abs(q0.params[k] - ref.params[k]) / ref.std_errors[k] for k in KEYS4)

@@ -210,7 +210,9 @@ class FitOptions:
             (:func:`_polish`): Gauss-Newton steps of the final model's residual from the
             mapped point, until a step is below :data:`POLISH_STEP` standard errors; the
             point, the standard errors and the Jacobian check are then the final model's.
-            0: none (the errors from the search model's Jacobian at its solution).
+            0 (default): none, the errors from the search model's Jacobian at its solution
+            (2k + 1 fine runs an iteration and 2k for the check: docs/design.md, "A 7-key
+            fit in minutes", has what they cost and gave).
         check_jacobian: at the solution, take the Jacobian again with :data:`CHECK_FACTOR`
             times the step and report each column's relative change (``jacobian_check``),
             with a warning where it exceeds :data:`ROUGH`.
@@ -231,7 +233,7 @@ class FitOptions:
     tare_samples: int = 0
     mapping: int = 2
     mapping_kind: str | None = None
-    polish: int = 3
+    polish: int = 0
     check_jacobian: bool = True
 
 
@@ -628,10 +630,10 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
         parameters: the parameters to fit (:func:`~needle_dolfinx.calibration.parse_params`).
         coarse: ``--quick``: search with this cheaper model (a coarser mesh and Δt), then
             correct its solution for the coarse model's bias by space mapping
-            (:func:`_space_mapping`) and polish it with the final model's Gauss-Newton
-            steps (``polish``); the fit, residuals, information criteria and standard errors
-            are then the final model's (with ``polish = 0`` the errors are the search model's
-            Jacobian's with the final run's residual variance).
+            (:func:`_space_mapping`); the fit, residuals and information criteria are the
+            final run's, the standard errors the search model's Jacobian's with the final
+            run's residual variance, or, with ``polish``, the final model's after its
+            Gauss-Newton steps.
         options: how to search (:class:`FitOptions`; default: its defaults).
         progress: called after every round of forward runs with a dict: ``stage``,
             ``n_simulations``, ``elapsed_s``, ``best_rmse_N`` and ``best_params`` (the
