@@ -41,7 +41,9 @@ def test_3d_beam_columns_against_the_centerline_and_the_apex_direction(folder3d)
     """tip_x, tip_y, tip_z the centerline's last node; the base on the stage's vertical line
     through N_C, L above the tip's depth; tip_deflection the tip's offset from that line
     along the apex's direction (cos 30°, sin 30°, 0) (the scene's azimuth from +x towards +y,
-    written out here), positive: the bevel pushes the tip to its apex's side; tip_z the top
+    written out here), positive: the bevel pushes the tip to its apex's side, the lateral
+    offset within 10° of the apex's azimuth (measured ~1.5°; with the tissue's share of the
+    tip force at LR_T's tip weights instead of the line load ahead, it failed); tip_z the top
     less the stage's depth d(t) = depth0 + v min(t, t_insert) (axial shortening ~µm); needle.xdmf one
     polyline a snapshot, in 3D."""
     import csv
@@ -71,7 +73,7 @@ def test_3d_beam_columns_against_the_centerline_and_the_apex_direction(folder3d)
     assert float(rows[-1]["tip_deflection"]) > 2e-6  # to the apex's side
     lateral = last[:2]
     cos = lateral @ e_b[:2] / np.linalg.norm(lateral)
-    assert cos > math.cos(math.radians(25.0)), (lateral, cos)  # along the apex's azimuth
+    assert cos > math.cos(math.radians(10.0)), (lateral, cos)  # along the apex's azimuth
     grids = ET.parse(out / "needle.xdmf").getroot().find("Domain/Grid")
     pts = np.array(grids[-1].find("Geometry/DataItem").text.split(), float).reshape(-1, 3)
     assert np.abs(pts - lines[-1]).max() <= 1e-15

@@ -65,3 +65,39 @@ def test_a_segment_leaving_the_mesh_is_shortened():
     blocks, a, covered = segment_weights(topo, X, cell_of(topo, X, p), p, d, 4e-3)
     assert covered == 1e-3  # 4 mm halved twice: the first length inside (1.3 mm to the edge)
     assert np.allclose(a @ X[blocks], p + covered / 3.0 * d, rtol=0.0, atol=1e-15)
+
+
+def box_grid(n: tuple, size: tuple) -> CellTopology:
+    """n = (nx, ny, nz) boxes of size (a, b, c), each cut into six tetrahedra around its
+    diagonal from (0, 0, 0) to (a, b, c) (a != b != c: skewed cells)."""
+    nx, ny, nz = n
+    a, b, c = size
+    X = np.array([[i * a, j * b, k * c] for k in range(nz + 1) for j in range(ny + 1) for i in range(nx + 1)])
+    idx = lambda i, j, k: (k * (ny + 1) + j) * (nx + 1) + i  # noqa: E731
+    cells = []
+    for k in range(nz):
+        for j in range(ny):
+            for i in range(nx):
+                v = [idx(i + di, j + dj, k + dk) for dk in (0, 1) for dj in (0, 1) for di in (0, 1)]
+                # the six tetrahedra of the cube through its diagonal v0 - v7 (Kuhn's)
+                for p1, p2 in ((1, 3), (3, 2), (2, 6), (6, 4), (4, 5), (5, 1)):
+                    cells.append([v[0], v[p1], v[p2], v[7]])
+    return CellTopology.from_arrays(np.array(cells), X)
+
+
+@pytest.mark.parametrize("d", [(0.2, -0.3, -0.93), (-0.45, 0.1, -0.887)])
+def test_in_3d_the_weights_reproduce_the_resultant_and_its_moment(d):
+    """The same closed form on tetrahedra: Σ a_i = 1 and Σ a_i X_i = p + ℓ/3 d, along a
+    segment crossing several cells obliquely."""
+    topo = box_grid((5, 4, 6), (1.1e-3, 1.3e-3, 0.9e-3))
+    X = topo.X
+    d = np.asarray(d) / np.linalg.norm(d)
+    p = np.array([2.63e-3, 2.41e-3, 4.87e-3])
+    lam = barycentric(X, topo.cells, np.arange(len(topo.cells)), np.broadcast_to(p, (len(topo.cells), 3)))
+    cell = int(np.argmax(lam.min(axis=1)))
+    ell = 3.1e-3
+    blocks, a, covered = segment_weights(topo, X, cell, p, d, ell)
+    assert covered == ell
+    assert a.sum() == pytest.approx(1.0, abs=1e-14) and a.min() > -1e-14
+    assert np.allclose(a @ X[blocks], p + ell / 3.0 * d, rtol=0.0, atol=1e-15)
+    assert (a > 1e-6).sum() > 8  # several cells crossed, not one

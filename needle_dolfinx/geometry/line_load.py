@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from needle_dolfinx.geometry.tip import DEFAULT_TOL, bary1, trace
+from needle_dolfinx.geometry.tip3d import trace3d
 from needle_dolfinx.geometry.topology import CellTopology
 
 __all__ = ["segment_weights"]
@@ -19,12 +20,14 @@ _GAUSS = (0.5 - 0.5 / 3.0 ** 0.5, 0.5 + 0.5 / 3.0 ** 0.5)
 
 
 def _crossings(topo: CellTopology, x: np.ndarray, cell: int, p, d, length: float, tol: float):
-    """The trace from p along d over ``length`` in 2D, shortened (halved, at most 6 times)
-    where the segment leaves the local mesh; (crossings, the length covered)."""
+    """The trace from p along d over ``length`` (2D or 3D), shortened (halved, at most 6
+    times) where the segment leaves the local mesh; (crossings, the length covered)."""
+    p, d = np.asarray(p, dtype=float), np.asarray(d, dtype=float)
     for _ in range(7):
         try:
-            return trace(topo, x, np.asarray(p, dtype=float), np.asarray(d, dtype=float), 0.0, int(cell), length,
-                         tol), length
+            if x.shape[1] == 2:
+                return list(trace(topo, x, p, d, 0.0, int(cell), length, tol)), length
+            return list(trace3d(topo, x, p, d, 0.0, int(cell), length, tol)), length
         except ValueError:
             length *= 0.5
     return [], 0.0
@@ -36,11 +39,11 @@ def segment_weights(topo: CellTopology, x: np.ndarray, cell: int, p, direction, 
     falling linearly from the segment's start to zero at its end).
 
     Args:
-        topo: the 2D mesh topology.
-        x: (n_blocks, 2) current coordinates.
+        topo: the mesh topology (triangles or tetrahedra).
+        x: (n_blocks, d) current coordinates.
         cell: the cell holding p.
-        p: (2,) the start, m.
-        direction: (2,) unit direction.
+        p: (d,) the start, m.
+        direction: (d,) unit direction.
         length: ℓ, m.
         tol: the trace's relative tolerance.
 
@@ -50,10 +53,11 @@ def segment_weights(topo: CellTopology, x: np.ndarray, cell: int, p, direction, 
     """
     xs, ell = _crossings(topo, x, cell, p, direction, length, tol)
     cl = topo.cell_list
-    px, py = (float(c) for c in np.asarray(p, dtype=float)[:2])
-    dx, dy = (float(c) for c in np.asarray(direction, dtype=float)[:2])
+    dim = x.shape[1]
+    pc = [float(c) for c in np.asarray(p, dtype=float)[:dim]]
+    dc = [float(c) for c in np.asarray(direction, dtype=float)[:dim]]
     if not xs or not ell > 0.0:
-        pairs = sorted(zip(cl[int(cell)], bary1(x, cl[int(cell)], [px, py])))
+        pairs = sorted(zip(cl[int(cell)], bary1(x, cl[int(cell)], pc)))
         lam = np.array([w for _, w in pairs])
         return np.array([b for b, _ in pairs], dtype=np.int64), lam / lam.sum(), 0.0
     out: dict = {}
@@ -65,7 +69,7 @@ def segment_weights(topo: CellTopology, x: np.ndarray, cell: int, p, direction, 
         for g in _GAUSS:
             s = s0 + g * (s1 - s0)
             wq = (s1 - s0) * (ell - s) / (ell * ell)  # ½ (s1 - s0) w(s)
-            for b, lam in zip(blocks, bary1(x, blocks, [px + s * dx, py + s * dy])):
+            for b, lam in zip(blocks, bary1(x, blocks, [c0 + s * c1 for c0, c1 in zip(pc, dc)])):
                 out[b] = out.get(b, 0.0) + wq * lam
     keys = sorted(out)
     a = np.array([out[k] for k in keys])

@@ -345,9 +345,8 @@ class BeamLocalSystem(LocalSystem):
     def _ahead_candidates(self) -> np.ndarray:
         """The blocks the tissue's tip load may reach until the chain next changes: those
         within 1.5 times LR_T's size of the segment over SPREAD h_min plus that size ahead of the
-        predicted tip (by distance, so that mirror images of a path get mirror images). None
-        in 3D, whose tip load stays at LR_T's tip weights (the segment's trace is 2D)."""
-        if SPREAD <= 0.0 or not self.cuts or self._dim != 2:
+        predicted tip (by distance, so that mirror images of a path get mirror images)."""
+        if SPREAD <= 0.0 or not self.cuts:
             return np.zeros(0, dtype=np.int64)
         assert self.tip is not None
         topo = self.band.topo
