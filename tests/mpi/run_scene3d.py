@@ -55,14 +55,8 @@ def path_owners(sim, comm) -> set:
     return set(comm.allgather(comm.rank if mine else -1)) - {-1}
 
 
-def main(out: str, tilt: float, tip: str, x_contact: float | None = None) -> None:
-    comm = MPI.COMM_WORLD
-    shift = 0.006 if tilt > 0 else 0.0  # the oblique path goes towards +x
-    for xc in ([x_contact] if x_contact is not None else
-               [x - shift for x in (0.02, 0.015, 0.025, 0.012, 0.018)]):
-        sim = Simulation.from_scene(scene(tilt, tip, xc), comm)
-        if comm.size == 1 or len(path_owners(sim, comm)) > 1:
-            break
+def run(sim, comm) -> tuple[list, set]:
+    """The time series, and the processes owning nodes of the chain's regions at any step."""
     rows, owners = [], set()
     for _ in range(sim.n_steps):
         solved = sim.step()
@@ -71,6 +65,23 @@ def main(out: str, tilt: float, tip: str, x_contact: float | None = None) -> Non
         mine = nodes[sim.band.owned[nodes]]
         for r in set(comm.allgather(comm.rank if mine.size else -1)) - {-1}:
             owners.add(r)
+    return rows, owners
+
+
+def main(out: str, tilt: float, tip: str, x_contact: float | None = None) -> None:
+    comm = MPI.COMM_WORLD
+    shift = 0.006 if tilt > 0 else 0.0  # the oblique path goes towards +x
+    # in parallel, the first entry point whose run's regions have nodes on more than one
+    # process (the straight line's cells first, as a cheap filter: a bending needle's path
+    # may stay on one process where its line would not)
+    entries = [x_contact] if x_contact is not None else [x - shift for x in (0.02, 0.015, 0.025, 0.012, 0.018)]
+    for k, xc in enumerate(entries):
+        sim = Simulation.from_scene(scene(tilt, tip, xc), comm)
+        if comm.size > 1 and len(path_owners(sim, comm)) < 2 and k + 1 < len(entries):
+            continue
+        rows, owners = run(sim, comm)
+        if comm.size == 1 or len(owners) > 1:
+            break
     if comm.rank == 0:
         json.dump({"rows": rows, "ranks": comm.size, "owners_of_region_nodes": sorted(owners),
                    "x_contact": xc, "max_regions": max(r["n_regions"] for r in rows)}, open(out, "w"))
