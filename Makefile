@@ -8,8 +8,8 @@ PYTEST  ?= $(PY) -m pytest -q -p no:cacheprovider
 setup:
 	@bash tools/setup.sh
 
-## make test: the test suite CI runs (reduced forms of the slow tests included); the 30
-## slowest tests listed at the end
+## make test: the test suite CI runs (reduced forms of the slow tests included), on the
+## machine's cores (PYTEST_JOBS workers, see tools/run_pytest.sh); the 30 slowest listed
 test: setup
 	@bash tools/run_pytest.sh $(PYTEST) --durations=30 tests
 

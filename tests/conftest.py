@@ -11,6 +11,14 @@ import contextlib
 import os
 import subprocess
 
+# A pytest-xdist worker inherits the environment the controller's MPI singleton set up
+# (OMPI_*, PMIX_*: the controller imported mpi4py first); a worker's own mpirun would then
+# take itself for a nested launch and exit 1 without a word. Dropped before this worker's
+# own MPI starts, so it and its children start fresh.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    for _key in [k for k in os.environ if k.startswith(("OMPI_", "PMIX_"))]:
+        del os.environ[_key]
+
 import numpy as np
 import pytest
 import ufl

@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 DEB_PKGS="python3-dolfinx python3-gmsh python3-scipy python3-matplotlib python3-pytest
-python3-hypothesis python3-tqdm python3-tomli-w python3-mpmath python3-numba python3-venv python3-pip python3-setuptools
+python3-hypothesis python3-pytest-xdist python3-tqdm python3-tomli-w python3-mpmath python3-numba python3-venv python3-pip python3-setuptools
 python3-mypy mpi-default-bin hdf5-tools"
 
 missing=""
