@@ -177,6 +177,26 @@ def test_momentum_balance_of_the_needle_each_step():
 
 
 @pytest.mark.slow
+def test_a_path_bent_out_of_a_narrow_band_is_named_as_such():
+    """A bevel that bends its path out of a band 2 elements wide (h = 2 mm, half-width 4 mm)
+    stops with one line that names the band and the tip's offset, not the tissue's
+    stiffness: the offset it gives is the centerline's last point's distance from the
+    vertical line through N_C, taken here, and over half the band's half-width."""
+    from needle_dolfinx.simulation.loop import DivergenceError
+
+    sim = insertion(0.03, h=2e-3, band=4e-3, cutting=0.1, dt=4e-3)
+    with pytest.raises(DivergenceError) as info:
+        sim.run()
+    tip = sim.needle.centerline()[-1]
+    off = abs(tip[0] - 0.02)  # the block is 40 mm wide: the line is x = 20 mm
+    assert off > 2e-3
+    msg = str(info.value)
+    assert "lcm.band_width" in msg and "friction.K" not in msg and "cutting.force" not in msg, msg
+    assert f"tip is {off * 1e3:.3g} mm off the straight line" in msg, (msg, off)
+    assert "half-width 4 mm" in msg, msg
+
+
+@pytest.mark.slow
 def test_plot_draws_the_needle_and_its_tip_path(flexible_folder, tmp_path, monkeypatch):
     """``plot`` on a beam's results folder draws needle.png: (b) each snapshot's centerline as
     its offset along +x (the vertical needle's n turned by +90°) against the depth below N_C,

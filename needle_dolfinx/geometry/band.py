@@ -39,6 +39,8 @@ class NeedleBand:
     def __init__(self, V, o: np.ndarray, n: np.ndarray, ahead: float, back: float, width: float) -> None:
         msh = V.mesh
         self.comm = msh.comm
+        #: the lateral half-width, m
+        self.width = float(width)
         dim = self.dim = msh.topology.dim
         nv = dim + 1  # vertices of a cell
         imap = V.dofmap.index_map

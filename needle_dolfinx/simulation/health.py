@@ -9,8 +9,8 @@ from mpi4py import MPI
 
 from needle_dolfinx.geometry.needle import PhasedMotion, TableMotion
 
-__all__ = ["CHECK_EVERY", "U_MAX", "V_MAX", "needle_speed", "meaningless", "lost_needle", "newton_failed", "singular",
-           "motion_not_finite"]
+__all__ = ["CHECK_EVERY", "OFF_BAND", "U_MAX", "V_MAX", "needle_speed", "meaningless", "lost_needle",
+           "newton_failed", "singular", "motion_not_finite"]
 
 #: Steps between two checks of :func:`meaningless` (it costs a pass over the nodes and,
 #: under MPI, a reduction).
@@ -114,11 +114,35 @@ def meaningless(sim) -> str | None:
     return None
 
 
+#: The fraction of the band's half-width beyond which a bending needle whose line leaves
+#: the band is said to have left it (its tip that far off the straight line), rather than
+#: the tissue to have moved off the line.
+OFF_BAND = 0.5
+
+
 def lost_needle(sim, err: Exception) -> str:
-    """The line for a needle line that left the tissue's band mesh during the run."""
+    """The line for a needle line that left the tissue's band mesh during the run: for a
+    flexible needle whose tip is over :data:`OFF_BAND` of the band's half-width off the
+    straight line, the band too narrow for the path it bends along."""
+    off, width = _tip_offset(sim), getattr(sim.lcm.band, "width", None)
+    if off is not None and width and off > OFF_BAND * width:
+        return (f"{_where(sim)}: the bending needle's path left the band the LCM tracks ({err}): its "
+                f"tip is {off * 1e3:.3g} mm off the straight line, the band's half-width "
+                f"{width * 1e3:.3g} mm; likely cause: lcm.band_width too narrow for the path "
+                f"(widen it, and mesh.h_path over it)")
     return (f"{_where(sim)}: the tissue moved off the needle line ({err}); likely cause: "
             f"{_cause(sim)}, or a needle too close to the surface (needle.angle_deg = "
             f"{sim.needle.angle_deg:g})")
+
+
+def _tip_offset(sim) -> float | None:
+    """A flexible needle's tip distance from the straight line the stage holds, m (None:
+    a rigid needle, which is on that line)."""
+    nd = sim.needle
+    if getattr(nd, "beam", None) is None:
+        return None
+    rel = nd.tip_position() - nd.origin
+    return float(np.linalg.norm(rel - (rel @ nd.n) * nd.n))
 
 
 def newton_failed(sim, err: Exception) -> str:
