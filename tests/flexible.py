@@ -47,14 +47,17 @@ def insertion(depth: float, speed: float = 0.01, dt: float = 2e-3, E: float = 2.
               EI_scale: float = 1.0, length: float = 0.06, elements: int = 24, guide: float = 0.01,
               duty: float = 0.0, period: float = 0.5, mesh: str = "crossed", width: float = 0.04,
               height: float = 0.06, h: float = 1e-3, h_far: float = 4e-3, band: float = 8e-3,
-              depth0: float = -1e-3, mirror: bool = False, comm=MPI.COMM_WORLD) -> Simulation:
+              depth0: float = -1e-3, mirror: bool = False, rho_inf: float = 0.9, hold: float = 0.0,
+              retract: float = 0.0, comm=MPI.COMM_WORLD) -> Simulation:
     """A straight-down insertion of the nitinol wire (its EI times ``EI_scale``) into a
     Kelvin-Voigt block (ν = 0.45), friction by eq. 18 and a cutting force, ``depth`` deep.
 
     ``mesh``: "crossed" (h x h squares, mirror-symmetric) or "gmsh" (h_far, h along the path);
-    ``mirror``: the mesh's mirror image x -> W - x (its cells are the mirrored cells).
+    ``mirror``: the mesh's mirror image x -> W - x (its cells are the mirrored cells);
+    ``rho_inf``: the scheme's spectral radius; ``hold``, ``retract``: s held at the depth,
+    then s pulled out at ``speed`` (0: the insertion alone).
     """
-    scheme = GeneralizedAlpha(0.9, dt)
+    scheme = GeneralizedAlpha(rho_inf, dt)
     if mesh == "crossed":
         msh, bottom = crossed_block(width, height, int(round(width / h)), int(round(height / h)), comm)
     else:
@@ -73,10 +76,11 @@ def insertion(depth: float, speed: float = 0.01, dt: float = 2e-3, E: float = 2.
                    density=NITINOL["density"])
     o = np.array([width / 2, height])
     spin = duty_cycle(period, duty) if duty > 0 else None
+    phases = [MotionPhase(speed, t_in)] + [MotionPhase(v, t) for v, t in ((0.0, hold), (-speed, retract)) if t > 0]
     needle = BeamNeedle(o, 90.0, section, length, elements, scheme, radius=0.25e-3,
-                        phases=[MotionPhase(speed, t_in)], depth0=depth0, bevel_deg=bevel_deg,
+                        phases=phases, depth0=depth0, bevel_deg=bevel_deg,
                         bevel_azimuth_deg=azimuth_deg, spin=spin, guide=guide)
-    return coupled(dyn, needle, h, height, band, K, cutting, round(t_in / dt) * dt)
+    return coupled(dyn, needle, h, height, band, K, cutting, round((t_in + hold + retract) / dt) * dt)
 
 
 def coupled(dyn, needle: BeamNeedle, h: float, height: float, band: float, K: float, cutting: float,

@@ -107,6 +107,8 @@ class BeamLocalSystem(LocalSystem):
         tip: the predicted tip (position, tangent) of the step, set by the LCM.
         tissue_load, tissue_load_dofs: the needle's loads on the tissue in the last step at
             the α level (rows, friction and the tip force), N, and their band dofs.
+        con_T, friction_T, tip_T: the rows', friction's and the tip force's shares of
+            ``tissue_load`` (on its dofs).
     """
 
     def __init__(self, dyn, band, state, shaft, friction, needle, chain, max_iterations: int = 30,
@@ -120,6 +122,7 @@ class BeamLocalSystem(LocalSystem):
         self.tip: tuple | None = None
         self._pending: tuple | None = None
         self.tissue_load, self.tissue_load_dofs = np.zeros(0), np.zeros(0, dtype=np.int64)
+        self.friction_T, self.tip_T = np.zeros(0), np.zeros(0)
         self._bevel_n = np.zeros(needle.dim)
         self._bevel_ax_n = np.zeros(needle.dim)
         self._ahead_blocks = np.zeros(0, dtype=np.int64)
@@ -527,6 +530,7 @@ class BeamLocalSystem(LocalSystem):
         self.mu = mu
         self.con_T, self.con_dofs = con_T, T
         self.tissue_load, self.tissue_load_dofs = f_T + c_tip + con_T, T  # all of them (fixed dofs too)
+        self.friction_T, self.tip_T = f_T, c_tip
         self.columns.apply(self._sel, c_f + con_T + c_tip * self._moves, du)
         own = self._own
         return LocalLoads(self._loc, (f_T + c_tip)[own], con_T[own])
