@@ -11,12 +11,14 @@ the needle where its speed jumps (the beam's dofs are in the stage's frame), the
 sleeve's work; the tissue's kinetic and strain energy and viscous dissipation Δt v_½ᵀC v_½
 (UFL forms, the stress law of conftest); the needle's kinetic energy ½ VᵀMV, V = v + ḋ n,
 and strain energy (the consistent mass and the corotational element's energy written out
-here); friction's -Σ f_k v*_k Δt (eqs. 12-17), the cutting pair's -F·(Δx of the bevel's
+here); friction's -Σ f_k δ_k, δ_k the step's slip along t_k (the tissue's mean end
+displacement less the needle's at the region's stations: v*_k Δt of eqs. 12-13 at the
+midpoint, where the library's v* is the velocity at t_{n+1}), the cutting pair's -F·(Δx of the bevel's
 face - Δu of the tissue ahead that takes -F), the shaft rows' -Σ μ_k Δg_k with
 Δg_k = n⊥_k·(ΔC_k - Δx_b(s_k)) (eq. 6: their targets move with the needle, so they work).
 The misfit must be below 1e-3 of the largest term. The tissue's own balance (its loads'
-work on Δu = its energy change) is checked to 1e-8; ``external_work`` holds the loads'
-work but the rows' (docs/design.md, "Flexible needle", "The energy ledger").
+work on Δu = its energy change) is checked to 1e-8, and ``external_work`` against it (it
+holds the rows' reactions' work: docs/design.md, "Flexible needle", "The energy ledger").
 """
 from __future__ import annotations
 
@@ -202,8 +204,8 @@ def test_energy_ledger():
           f"D_c of the axial force {led.cut_axial:.4e}")
     # the tissue's balance under the trapezoidal rule: exact but for round-off
     assert abs(led.tissue_work - tissue) <= 1e-8 * tissue
-    # external_work is the work of the loads f (friction, the tip force), not the rows'
-    assert abs(e["external_work"] - ext0 + led.rows_tissue - tissue) <= 1e-8 * tissue
+    # external_work holds the rows' work too (their reactions, f_con)
+    assert abs(e["external_work"] - ext0 - tissue) <= 1e-8 * tissue
     assert abs(e["dissipated"] - T["D_t"]) <= 1e-8 * T["D_t"]
     assert abs(supplied - spent) <= 1e-3 * largest
     # every term takes part

@@ -347,6 +347,9 @@ class TissueDynamics(Dynamics):
         fixed = self._fixed_dofs
         old = self._S[1:5, fixed]  # M a_n, C v_n, C a_n, K u_n on the fixed rows (a copy)
         work, diss_old, diss_new, kin, strain = self._update(u, v, a, self.du.x.array)
+        if self._con_idx.size:  # the rows' reactions work where their targets move (a beam's)
+            idx = self._con_idx
+            work += float(self.du.x.array[idx] @ self.f_con[idx])
 
         # Bottom reaction at t_{n+1}: the fixed rows of M a + C v + K u - f (loads on those
         # rows as the step's), the force the support exerts on the tissue (N).
@@ -401,7 +404,7 @@ class TissueDynamics(Dynamics):
         resid = self._w_new @ new + self._w_old @ old - f[fixed] - self.f_con[fixed]
         duo = du[:n]
         local = np.concatenate([self._by_direction(resid),
-                                [duo @ f[:n], 0.5 * (duo @ Cv_old + duo @ self.Cv),
+                                [duo @ (f[:n] + self.f_con), 0.5 * (duo @ Cv_old + duo @ self.Cv),
                                  0.5 * (v[:n] @ self.Mv), 0.5 * (u[:n] @ self.Ku)]])
         self._record(local)
         self.t += s.dt

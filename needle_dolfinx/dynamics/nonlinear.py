@@ -701,7 +701,7 @@ class NonlinearDynamics(Dynamics):
         self.inertia_alpha = self._product(self.M, a_alpha)
         f_int = r + f_h - self.inertia_alpha  # F_int,α = R - M a_α (unconstrained)
         duo = du[:n]
-        work = self._gsum(duo @ self.f[:n])
+        work = self._gsum(duo @ (self.f[:n] + self.f_con))  # the rows' reactions too (a beam's targets move)
         internal = self._gsum(duo @ f_int)
 
         forms.commit(self.tissue, self.kin)  # internal variables, from (u_n, Δu) before u is updated
