@@ -43,6 +43,57 @@ def _row_values(J, normals, directions, vc, vf):
 
 
 @jit
+def _segment_weights_2d(xc, tri, p, d, ell, w):
+    """w[i] += ∫ N_i(p + s d) 2 (ell - s)/ell² ds over 0 <= s <= ell on the triangles tri
+    (vertex positions in xc): each triangle's interval of s (its barycentric coordinates
+    are affine in s), taken in the order of their starts, each from where the last ended
+    (a segment along an edge lies in two), two Gauss points a piece (exact). Returns False
+    where a gap of more than 1e-9 ell is left (the segment leaves the triangles)."""
+    k = tri.shape[0]
+    lo, hi = np.empty(k), np.empty(k)
+    lam0, slope = np.empty((k, 3)), np.empty((k, 3))
+    for c in range(k):
+        for j in range(2):  # eq. 7 at p and at p + d
+            qx, qy = p[0] + j * d[0], p[1] + j * d[1]
+            ax, ay = xc[tri[c, 0], 0] - qx, xc[tri[c, 0], 1] - qy
+            bx, by = xc[tri[c, 1], 0] - qx, xc[tri[c, 1], 1] - qy
+            cx, cy = xc[tri[c, 2], 0] - qx, xc[tri[c, 2], 1] - qy
+            l0, l1, l2 = bx * cy - by * cx, cx * ay - cy * ax, ax * by - ay * bx
+            tot = l0 + l1 + l2
+            for i, li in enumerate((l0, l1, l2)):
+                if j == 0:
+                    lam0[c, i] = li / tot
+                else:
+                    slope[c, i] = li / tot - lam0[c, i]
+        a, b = 0.0, ell
+        for i in range(3):
+            if slope[c, i] > 0.0:
+                a = max(a, -lam0[c, i] / slope[c, i])
+            elif slope[c, i] < 0.0:
+                b = min(b, -lam0[c, i] / slope[c, i])
+            elif lam0[c, i] < 0.0:
+                b = -1.0
+        lo[c], hi[c] = a, b
+    order = np.argsort(lo)
+    eps = 1e-9 * ell
+    g0, g1 = 0.5 - 0.5 / 3.0 ** 0.5, 0.5 + 0.5 / 3.0 ** 0.5
+    done = 0.0
+    for c in order:
+        if hi[c] <= lo[c] or hi[c] <= done:
+            continue
+        if lo[c] > done + eps:
+            return False
+        a, b = max(lo[c], done), hi[c]
+        for g in (g0, g1):
+            s = a + g * (b - a)
+            wq = (b - a) * (ell - s) / (ell * ell)
+            for i in range(3):
+                w[tri[c, i]] += wq * (lam0[c, i] + s * slope[c, i])
+        done = b
+    return done >= ell - eps
+
+
+@jit
 def _scatter(dofs, vals, z, out):
     """out += Σ_r z_r (row r): the rows' forces on the beam."""
     for r in range(dofs.shape[0]):
@@ -86,6 +137,9 @@ MERGE = 0.25
 #: held regions' ends (_tip_shares), where it pairs with the needle's at nearly the same
 #: stations and the path follows the mesh (docs/design.md, "Flexible needle").
 SPREAD = 10.0
+
+#: The weights ahead of the tip on the candidate triangles, vectorized (False: the trace).
+FAST_AHEAD = True
 
 
 class BeamLocalSystem(LocalSystem):
@@ -241,6 +295,7 @@ class BeamLocalSystem(LocalSystem):
         # the nodes ahead of the tip carry the tissue's share of the tip force (_ahead; with
         # SPREAD = 0 the regions' ends', _tip_shares)
         self._ahead_blocks = self._ahead_candidates() if R else np.zeros(0, dtype=np.int64)
+        self._ahead_cells = self._candidate_cells()
         if self._ahead_blocks.size:
             tip_dofs = (dim * self._ahead_blocks[:, None] + np.arange(dim)).ravel()
         else:
@@ -361,6 +416,29 @@ class BeamLocalSystem(LocalSystem):
         off = r - along[:, None] * d
         return np.flatnonzero(np.einsum("nd,nd->n", off, off) <= (1.5 * size) ** 2).astype(np.int64)
 
+    def _candidate_cells(self) -> np.ndarray:
+        """The band's triangles whose vertices are all candidate blocks, as positions in
+        ``_ahead_blocks`` (k, 3) (2D; none in 3D: the trace's path)."""
+        cand = self._ahead_blocks
+        if not cand.size or self._dim != 2:
+            return np.zeros((0, 3), dtype=np.int64)
+        cells = self.band.topo.cells
+        pos = np.searchsorted(cand, cells)
+        pos = np.minimum(pos, len(cand) - 1)
+        inside = (cand[pos] == cells).all(axis=1)
+        return pos[inside].astype(np.int64)
+
+    def _segment_on_candidates(self, x: np.ndarray, p: np.ndarray, d: np.ndarray, ell: float):
+        """``segment_weights`` on the candidate triangles (:func:`_segment_weights_2d`): the
+        weights on ``_ahead_blocks`` (Σ = 1), or None where the segment leaves them."""
+        tri = self._ahead_cells
+        if not tri.size:
+            return None
+        w = np.zeros(len(self._ahead_blocks))
+        if not _segment_weights_2d(x[self._ahead_blocks], tri, p, d, ell, w):
+            return None
+        return w / w.sum()
+
     def _ahead(self) -> None:
         """The step's weights of the tissue's tip load on the candidate blocks: the P1 shape
         functions along SPREAD h_min ahead of the predicted tip (Σ = 1; a block outside the
@@ -372,6 +450,12 @@ class BeamLocalSystem(LocalSystem):
         assert self.tip is not None
         topo = self.band.topo
         x = self.band.X + self.state.u.reshape(-1, self.band.dim)
+        if FAST_AHEAD:
+            w = self._segment_on_candidates(x, np.asarray(self.tip[0], dtype=float),
+                                            np.asarray(self.tip[1], dtype=float), SPREAD * topo.h_min)
+            if w is not None:
+                self._ahead_w = w
+                return
         blocks, a, _ = segment_weights(topo, x, int(self.chain.cells[-1]), self.tip[0], self.tip[1],
                                        SPREAD * topo.h_min)
         at = np.searchsorted(cand, blocks)
