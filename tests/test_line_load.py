@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from needle_dolfinx.geometry.line_load import segment_weights
+from needle_dolfinx.lcm.beam_system import _segment_weights_2d
 from needle_dolfinx.geometry.tip import barycentric
 from needle_dolfinx.geometry.topology import CellTopology
 
@@ -43,6 +44,27 @@ def test_weights_reproduce_the_resultant_and_its_moment(angle_deg):
     crossed = {cell_of(topo, X, p + si * d) for si in s}
     support = set(np.unique(topo.cells[sorted(crossed)]).tolist())
     assert set(blocks[a > 1e-12].tolist()) <= support and set(blocks.tolist()) <= support
+
+
+@pytest.mark.parametrize("x0, angle_deg", [(3.71e-3, -70.0), (3.71e-3, -115.0), (2.6e-3, -90.0)])
+def test_the_compiled_pass_reproduces_the_resultant_and_its_moment(x0, angle_deg):
+    """``BeamLocalSystem``'s pass over candidate triangles: the same closed forms, also for
+    a segment along the grid's vertical edges (x0 = 2 w: it lies in two triangles at once),
+    and False where the segment leaves the triangles given."""
+    topo = grid(6, 8, 1.3e-3, 0.9e-3)
+    X = topo.X
+    p = np.array([x0, 6.53e-3])
+    d = np.array([np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))])
+    ell = 4.2e-3
+    w = np.zeros(len(X))
+    assert _segment_weights_2d(X, topo.cells.astype(np.int64), p, d, ell, w)
+    assert w.sum() == pytest.approx(1.0, abs=1e-14) and w.min() > -1e-14
+    assert np.allclose(w @ X, p + ell / 3.0 * d, rtol=0.0, atol=1e-15)
+    if angle_deg != -90.0:  # the trace's own weights (on an edge it takes one side's cells)
+        blocks, a, _ = segment_weights(topo, X, cell_of(topo, X, p), p, d, ell)
+        assert np.abs(w[blocks] - a).max() < 1e-12 and abs(w.sum() - w[blocks].sum()) < 1e-14
+    lower = topo.cells[X[topo.cells].mean(axis=1)[:, 1] < 4.5e-3]  # the segment ends below them
+    assert not _segment_weights_2d(X, lower.astype(np.int64), p, d, ell, np.zeros(len(X)))
 
 
 def test_inside_one_cell_it_is_the_point_a_third_along():

@@ -47,24 +47,24 @@ def _segment_weights_2d(xc, tri, p, d, ell, w):
     """w[i] += ∫ N_i(p + s d) 2 (ell - s)/ell² ds over 0 <= s <= ell on the triangles tri
     (vertex positions in xc): each triangle's interval of s (its barycentric coordinates
     are affine in s), taken in the order of their starts, each from where the last ended
-    (a segment along an edge lies in two), two Gauss points a piece (exact). Returns False
-    where a gap of more than 1e-9 ell is left (the segment leaves the triangles)."""
+    (a segment along an edge lies in two), two Gauss points a piece (exact); a gap below
+    1e-9 ell (the ends' round-off) is the next one's. Returns False where a larger gap is
+    left (the segment leaves the triangles)."""
     k = tri.shape[0]
     lo, hi = np.empty(k), np.empty(k)
     lam0, slope = np.empty((k, 3)), np.empty((k, 3))
     for c in range(k):
-        for j in range(2):  # eq. 7 at p and at p + d
-            qx, qy = p[0] + j * d[0], p[1] + j * d[1]
-            ax, ay = xc[tri[c, 0], 0] - qx, xc[tri[c, 0], 1] - qy
-            bx, by = xc[tri[c, 1], 0] - qx, xc[tri[c, 1], 1] - qy
-            cx, cy = xc[tri[c, 2], 0] - qx, xc[tri[c, 2], 1] - qy
-            l0, l1, l2 = bx * cy - by * cx, cx * ay - cy * ax, ax * by - ay * bx
-            tot = l0 + l1 + l2
-            for i, li in enumerate((l0, l1, l2)):
-                if j == 0:
-                    lam0[c, i] = li / tot
-                else:
-                    slope[c, i] = li / tot - lam0[c, i]
+        # eq. 7 at p, and its derivative along d: ∂/∂s (b - q) x (c - q) = d x (b - c)
+        ax, ay = xc[tri[c, 0], 0] - p[0], xc[tri[c, 0], 1] - p[1]
+        bx, by = xc[tri[c, 1], 0] - p[0], xc[tri[c, 1], 1] - p[1]
+        cx, cy = xc[tri[c, 2], 0] - p[0], xc[tri[c, 2], 1] - p[1]
+        tot = (bx * cy - by * cx) + (cx * ay - cy * ax) + (ax * by - ay * bx)
+        lam0[c, 0] = (bx * cy - by * cx) / tot
+        lam0[c, 1] = (cx * ay - cy * ax) / tot
+        lam0[c, 2] = (ax * by - ay * bx) / tot
+        slope[c, 0] = (d[0] * (by - cy) - d[1] * (bx - cx)) / tot
+        slope[c, 1] = (d[0] * (cy - ay) - d[1] * (cx - ax)) / tot
+        slope[c, 2] = (d[0] * (ay - by) - d[1] * (ax - bx)) / tot
         a, b = 0.0, ell
         for i in range(3):
             if slope[c, i] > 0.0:
@@ -83,7 +83,7 @@ def _segment_weights_2d(xc, tri, p, d, ell, w):
             continue
         if lo[c] > done + eps:
             return False
-        a, b = max(lo[c], done), hi[c]
+        a, b = done, hi[c]  # from the last end: a round-off gap is the next triangle's
         for g in (g0, g1):
             s = a + g * (b - a)
             wq = (b - a) * (ell - s) / (ell * ell)
