@@ -47,11 +47,13 @@ def insertion(depth: float, speed: float = 0.01, dt: float = 2e-3, E: float = 2.
               EI_scale: float = 1.0, length: float = 0.06, elements: int = 24, guide: float = 0.01,
               duty: float = 0.0, period: float = 0.5, mesh: str = "crossed", width: float = 0.04,
               height: float = 0.06, h: float = 1e-3, h_far: float = 4e-3, band: float = 8e-3,
-              depth0: float = -1e-3, mirror: bool = False, comm=MPI.COMM_WORLD) -> Simulation:
+              depth0: float = -1e-3, mirror: bool = False, path_depth: float = 0.0,
+              comm=MPI.COMM_WORLD) -> Simulation:
     """A straight-down insertion of the nitinol wire (its EI times ``EI_scale``) into a
     Kelvin-Voigt block (ν = 0.45), friction by eq. 18 and a cutting force, ``depth`` deep.
 
-    ``mesh``: "crossed" (h x h squares, mirror-symmetric) or "gmsh" (h_far, h along the path);
+    ``mesh``: "crossed" (h x h squares, mirror-symmetric) or "gmsh" (h_far, h along the path
+    over ``path_depth``, 0: 1.2 ``depth``, and ``band`` to each side);
     ``mirror``: the mesh's mirror image x -> W - x (its cells are the mirrored cells).
     """
     scheme = GeneralizedAlpha(0.9, dt)
@@ -59,7 +61,7 @@ def insertion(depth: float, speed: float = 0.01, dt: float = 2e-3, E: float = 2.
         msh, bottom = crossed_block(width, height, int(round(width / h)), int(round(height / h)), comm)
     else:
         geom = BlockGeometry(width=width, height=height, x_contact=width / 2, h=h_far, h_path=h,
-                             path_depth=1.2 * depth, path_width=band)
+                             path_depth=path_depth or 1.2 * depth, path_width=band)
         block = build_tissue_mesh(geom, comm)
         msh, bottom = block.mesh, block.facet_tags.find(TAGS["bottom"])
     if mirror:

@@ -77,15 +77,21 @@ REBUILD = 0.1
 #: The beam's block is built anew at a step's first iterate once it is R // AGE steps old.
 AGE = 20
 
-#: Shaft points closer than MERGE h_min along the needle share one station (see _stations).
-MERGE = 0.25
+#: Shaft points closer than MERGE h_min along the needle share one station (see _stations);
+#: 0: only points at one station (a region of no length, the path through a vertex). A group
+#: is frozen anew each time it gains a point, so a positive MERGE lets go of the points near
+#: the tip whenever the path passes near a vertex (0.25: the path's curvature wanders by
+#: ± 40 % with the path's place in the mesh; docs/design.md, "Flexible needle").
+MERGE = 0.0
 
 #: The tissue's share of the tip force (the cutting force and the bevel face's push) is a
-#: line load over SPREAD h_min ahead of the tip along its tangent (``geometry.line_load``);
-#: 0: the cutting force at the tip's barycentric weights in LR_T and the face's push on the
-#: held regions' ends (_tip_shares), where it pairs with the needle's at nearly the same
-#: stations and the path follows the mesh (docs/design.md, "Flexible needle").
-SPREAD = 10.0
+#: line load over SPREAD (m) ahead of the tip along its tangent (``geometry.line_load``): a
+#: length of its own, not the mesh's, so that two meshes take one load (it spans several
+#: cells of the path's h_path: 10 at 1 mm); 0: the cutting force at the tip's barycentric
+#: weights in LR_T and the face's push on the held regions' ends (_tip_shares), where it
+#: pairs with the needle's at nearly the same stations and the path follows the mesh
+#: (docs/design.md, "Flexible needle").
+SPREAD = 10e-3
 
 
 class BeamLocalSystem(LocalSystem):
@@ -153,12 +159,9 @@ class BeamLocalSystem(LocalSystem):
         entry = L - np.cumsum(lengths[::-1])[::-1]
         exit_ = np.append(entry[1:], L)
         self._s_ends = np.stack([entry, exit_], axis=1)
-        # Points closer than MERGE h_min along the needle (the line passing near a vertex)
-        # share their mean station: held at one point of the needle, their rows' difference
-        # holds only the tissue (as the rigid needle's), where at their own stations it would
-        # tie the needle's slope to the rotation of the cell between them (a couple of
-        # opposite forces ~1/ε: on a 4 mm mesh 0.1 N at points 50 µm apart near the tip
-        # turned it by 5 mrad in one step).
+        # Points not farther apart than MERGE h_min along the needle share their mean
+        # station: held at one point of the needle, their rows' difference holds only the
+        # tissue (as the rigid needle's).
         gap = np.diff(entry) > MERGE * self.band.topo.h_min
         group = np.concatenate([[0], np.cumsum(gap)])
         mean = np.bincount(group, weights=entry) / np.bincount(group)
@@ -344,7 +347,7 @@ class BeamLocalSystem(LocalSystem):
 
     def _ahead_candidates(self) -> np.ndarray:
         """The blocks the tissue's tip load may reach until the chain next changes: those
-        within 1.5 times LR_T's size of the segment over SPREAD h_min plus that size ahead of the
+        within 1.5 times LR_T's size of the segment over SPREAD plus that size ahead of the
         predicted tip (by distance, so that mirror images of a path get mirror images)."""
         if SPREAD <= 0.0 or not self.cuts:
             return np.zeros(0, dtype=np.int64)
@@ -354,13 +357,13 @@ class BeamLocalSystem(LocalSystem):
         size = np.ptp(x[topo.cell_list[int(self.chain.cells[-1])]], axis=0).max()
         p, d = np.asarray(self.tip[0], dtype=float), np.asarray(self.tip[1], dtype=float)
         r = x - p
-        along = np.clip(r @ d, 0.0, SPREAD * topo.h_min + size)
+        along = np.clip(r @ d, 0.0, SPREAD + size)
         off = r - along[:, None] * d
         return np.flatnonzero(np.einsum("nd,nd->n", off, off) <= (1.5 * size) ** 2).astype(np.int64)
 
     def _ahead(self) -> None:
         """The step's weights of the tissue's tip load on the candidate blocks: the P1 shape
-        functions along SPREAD h_min ahead of the predicted tip (Σ = 1; a block outside the
+        functions along SPREAD ahead of the predicted tip (Σ = 1; a block outside the
         candidates, the tip having moved on since the chain changed, is left out and the rest
         scaled up: ``ahead_misses`` counts those steps)."""
         cand = self._ahead_blocks
@@ -369,8 +372,7 @@ class BeamLocalSystem(LocalSystem):
         assert self.tip is not None
         topo = self.band.topo
         x = self.band.X + self.state.u.reshape(-1, self.band.dim)
-        blocks, a, _ = segment_weights(topo, x, int(self.chain.cells[-1]), self.tip[0], self.tip[1],
-                                       SPREAD * topo.h_min)
+        blocks, a, _ = segment_weights(topo, x, int(self.chain.cells[-1]), self.tip[0], self.tip[1], SPREAD)
         at = np.searchsorted(cand, blocks)
         at = np.minimum(at, len(cand) - 1)
         ok = cand[at] == blocks

@@ -24,7 +24,7 @@ from needle_dolfinx.geometry.tip_shape import TipShape
 from needle_dolfinx.geometry.tissue_box import (BoxGeometry, CylinderGeometry, build_tissue_box,
                                                 build_tissue_cylinder)
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
-from needle_dolfinx.lcm.beam_system import SPREAD
+from needle_dolfinx.lcm import beam_system
 from needle_dolfinx.lcm.method import LocalConstraintMethod
 from needle_dolfinx.logs import log
 from needle_dolfinx.scene.motion_table import scene_table_motion
@@ -245,8 +245,8 @@ def needle_band(V, needle: Needle, h: float, height: float, width: float = 0.0) 
         width: half-width of the band, m; 0: 4 h (the tip must stay inside it).
     """
     ahead = needle.max_depth + 2 * h
-    if isinstance(needle, BeamNeedle):  # the tissue's tip load over SPREAD h ahead of the tip
-        ahead += SPREAD * h
+    if isinstance(needle, BeamNeedle):  # the tissue's tip load over SPREAD ahead of the tip
+        ahead += beam_system.SPREAD
     return NeedleBand(V, needle.origin, needle.n, ahead=ahead, back=0.25 * height, width=width or 4.0 * h)
 
 
