@@ -9,7 +9,7 @@ import pytest
 from conftest import FULL
 from flexible import insertion, run
 
-#: The runs' depth (12 mm: 650 steps each; 40 mm under NEEDLE_FULL) and the gmsh block
+#: The runs' depth (15 mm: 800 steps each; 40 mm under NEEDLE_FULL) and the gmsh block
 #: (40 x 80 mm, h along the path to 20 mm past the depth; the band holds the path's 9 mm at
 #: 40 mm).
 DEPTH = 40e-3 if FULL else 15e-3
@@ -41,8 +41,8 @@ def curvature(r: dict, lo: float, hi: float) -> float:
 def test_bevel_path_is_the_same_on_two_meshes_and_settles():
     """A 20° bevel on the gmsh block with h = 1 mm and 1.2 mm along the path: towards +x
     (azimuth 0), the offsets at the end within 5 % of each other and the curvatures over the
-    last third within 5 % (measured at 12 mm: 0.690 and 0.686 mm, 8.6 and 8.4 1/m over
-    8-12 mm); under NEEDLE_FULL (40 mm) the offsets within 5 % (9.07, 8.86 mm), on each mesh
+    last third within 5 % (measured at 15 mm: 1.161 and 1.137 mm, 8.75 and 8.52 1/m over
+    10-15 mm); under NEEDLE_FULL (40 mm) the offsets within 5 % (9.07, 8.86 mm), on each mesh
     the curvature over 20-30 and 30-40 mm within 5 % of their mean (9.53, 9.67 and 9.31,
     9.33 1/m), and a cone on the 1 mm mesh within 1 % of the bevel's offset."""
     fine, coarse = path(h=1e-3), path(h=1.2e-3)
