@@ -44,7 +44,7 @@ def test_bevel_path_is_the_same_on_two_meshes_and_settles():
     last third within 5 % (measured at 15 mm: 1.161 and 1.137 mm, 8.75 and 8.52 1/m over
     10-15 mm); under NEEDLE_FULL (40 mm) the offsets within 5 % (9.07, 8.86 mm), on each mesh
     the curvature over 20-30 and 30-40 mm within 5 % of their mean (9.53, 9.67 and 9.31,
-    9.33 1/m), and a cone on the 1 mm mesh within 1 % of the bevel's offset."""
+    9.33 1/m), and a cone on the 1 mm mesh within 1 % of the bevel's offset (-6.6 µm)."""
     fine, coarse = path(h=1e-3), path(h=1.2e-3)
     a, b = lateral(fine), lateral(coarse)
     assert a > 1e-4 and b > 1e-4, (a, b)

@@ -155,8 +155,8 @@ def test_bevel_deflection_falls_as_EI_rises_and_rises_as_the_tissue_stiffens(tre
     """The trends of the mechanics-based models (docs/design.md, "Flexible needle": the
     steady arc κ = F/(EI β), β = (k/4EI)^{1/4}, so κ ∝ EI^{-3/4} at a fixed force and
     ∝ k^{3/4} with F ∝ k): EI x 4 deflects the tip to less than half, the stiffer tissue
-    with its larger cutting force by more than 1.4 times; measured 0.246 and 1.749 of the
-    base's 436 µm (the closed form of the steady arc: 0.354 and 1.682)."""
+    with its larger cutting force by more than 1.4 times; measured 0.280 and 1.782 of the
+    base's 479 µm (the closed form of the steady arc: 0.354 and 1.682)."""
     base = trend_runs["base"]["deflection"][-1]
     assert base > 1e-4
     assert trend_runs["stiff needle"]["deflection"][-1] < 0.5 * base

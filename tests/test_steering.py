@@ -15,7 +15,7 @@ DEPTH, PERIOD = 10e-3, 0.2
 def test_spinning_all_the_time_goes_straight():
     """A 20° bevel spun a full turn every 2 mm (duty cycle 1) against the same bevel unspun:
     sampled once a turn, the spun tip stays within 0.2 of the unspun one's final deflection
-    of the straight line (measured 32.7 µm against 436 µm); unspun, the bevel deflects it
+    of the straight line (measured 39.2 µm against 479 µm); unspun, the bevel deflects it
     towards +x by more than 10 µm."""
     still = run(insertion(DEPTH), every=100)
     spun = run(insertion(DEPTH, duty=1.0, period=PERIOD), every=100)
