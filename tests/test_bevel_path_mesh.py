@@ -10,8 +10,8 @@ from conftest import FULL
 from flexible import insertion, run
 
 #: The runs' depth (15 mm: 800 steps each; 40 mm under NEEDLE_FULL) and the gmsh block
-#: (40 x 80 mm, h along the path to 20 mm past the depth; the band holds the path's 9 mm at
-#: 40 mm).
+#: (40 x 80 mm, h along the path to 48 mm, 60 mm under NEEDLE_FULL, whose 12 mm band holds
+#: the path's 9 mm at 40 mm).
 DEPTH = 40e-3 if FULL else 15e-3
 BLOCK = dict(mesh="gmsh", height=0.08, length=0.06, band=0.012 if FULL else 0.008,
              path_depth=0.06 if FULL else 0.048)
