@@ -8,14 +8,12 @@
 # all around and averages out; while it holds, the bevel steers. The path's curvature should
 # then fall as the duty cycle rises, and at a duty cycle of 1 the needle should go straight.
 #
-# **What this model gives today.** On the crossed block of the tests (a path along mesh
-# edges) spinning all the time keeps the tip within 1.8 µm of the straight line at 10 mm,
-# against 14.9 µm unspun (tests/test_steering.py). On the gmsh mesh of flexible.toml the
-# path also wanders for reasons that are not the bevel: a symmetric tip leaves the line by
-# ~0.1 mm, driven by the tissue's response to the cutting force on the unstructured mesh
-# (docs/design.md, "Flexible needle": why the path wanders). The figure below shows both:
-# the duty cycles separate, but the needle spun all the time is not straight. The demo is
-# kept as the check a fix of that drift must pass.
+# **What this model gives.** On the crossed block of the tests, spinning all the time keeps
+# the tip within 39 µm of the straight line at 10 mm (sampled once a turn) against 479 µm
+# unspun (tests/test_steering.py); on flexible.toml's mesh the needle spun all the time
+# ends 5 µm off the line at 30 mm against 4.99 mm unspun (below), and a symmetric tip on
+# the tests' unstructured block leaves it by less than 8 µm in 40 mm (docs/design.md,
+# "Flexible needle").
 #
 # This demo shows how to
 #
@@ -86,9 +84,9 @@ for duty in duties:
 
 # ## Tip deflection against depth
 #
-# Measured (30 mm, load 8-10): 4.36 mm unspun, 0.54 of it at a duty cycle of 0.5 and -0.01
-# at 1 (-45 µm): the path goes straighter as the duty cycle rises (with NEEDLE_DEMO_FAST=1,
-# 8 mm: 0.26 mm, 0.51 and -0.09; docs/design.md, "Flexible needle").
+# Measured (30 mm, load ~6): 4.99 mm unspun, 0.47 of it at a duty cycle of 0.5 and -0.001
+# at 1 (-5.1 µm): the path goes straighter as the duty cycle rises (with NEEDLE_DEMO_FAST=1,
+# 8 mm: 0.26 mm, 0.50 and -0.09; docs/design.md, "Flexible needle").
 
 # +
 plt = plotting._plt()
