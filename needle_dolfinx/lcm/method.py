@@ -13,6 +13,7 @@ from needle_dolfinx.lcm.beam_system import BeamLocalSystem
 from needle_dolfinx.geometry.tip_shape import TipShape
 from needle_dolfinx.lcm.friction_loads import ExplicitFriction, FrictionLoads
 from needle_dolfinx.lcm.local_system import LocalLoads, LocalSystem
+from needle_dolfinx.lcm.row_release import RowRelease
 from needle_dolfinx.lcm.needle_force import (CAP_GAP, Cutting, FootprintContact, InterfaceContact,
                                              footprint_blocks, interface_blocks, interface_triangles)
 from needle_dolfinx.lcm.shaft_constraint import ShaftConstraint
@@ -54,6 +55,9 @@ class LocalConstraintMethod:
         self.interfaces: list[InterfaceContact] = []
         #: the shaft over the needle's radius (:meth:`spread_over_radius`), or None: its line
         self.nodes: ShaftNodes | None = None
+        #: the shaft rows released over the tip's travel on retraction (:meth:`add_row_release`)
+        self.release: RowRelease | None = None
+        self._popped = False  # whether the chain dropped LR_T in this step's detection
         self._cap_gap = 0.0
         self._entered = False  # a sharp needle: whether the tip has entered
         self.implicit = True
@@ -107,6 +111,22 @@ class LocalConstraintMethod:
         fixed = self.band.fixed_dofs(self.dyn.fixed_blocks, self.dyn.held_dofs)
         self.shaft = ShaftConstraint(self.needle.normals, self.needle.origin, self.band.X, fixed)
         return self.shaft
+
+    def add_row_release(self, length: float) -> RowRelease:
+        """Release a shaft row whose point the retracting tip has passed over ``length`` of
+        the tip's travel (:class:`~needle_dolfinx.lcm.row_release.RowRelease`), instead of
+        at once. Call after :meth:`add_shaft_constraint`.
+
+        Note:
+            Raises RuntimeError without shaft rows on the needle's line (none, or spread
+            over the radius) or with a flexible needle; ValueError for a length not > 0.
+        """
+        self._open("add_row_release")
+        self._rigid_only("add_row_release")
+        if self.shaft is None or self.nodes is not None:
+            raise RuntimeError("LocalConstraintMethod.add_row_release: needs the shaft rows on the needle's line")
+        self.release = RowRelease(self.needle, self.band.add_to_local, length)
+        return self.release
 
     def add_puncture(self, force: float, surface_y: float, radius: float | None = None,
                      shape: TipShape | None = None, centre: np.ndarray | None = None) -> FootprintContact:
@@ -201,6 +221,8 @@ class LocalConstraintMethod:
                                  implicit=self.implicit, contact=self.contact, interfaces=self.interfaces)
         if self.cutting is not None:
             self.dyn.loads.append(self.cutting)
+        if self.release is not None:
+            self.dyn.loads.append(self.release)
         if self.friction is not None and not self.implicit:
             self.dyn.loads.append(ExplicitFriction(self.friction))  # the paper's explicit point loads
         if self.local.implicit or self.shaft is not None or self.contact is not None or self.interfaces:
@@ -244,6 +266,7 @@ class LocalConstraintMethod:
         if self.flexible:
             return self._detect_along_beam(t1)
         ct = self.contact
+        self._popped = False
         if ct is not None and not ct.punctured:  # the blunt tip does not enter yet
             st = self.refresh_state()
             self._changed = ct.engage(st.u, st.v, t1, self.dyn.scheme.dt) or self._changed
@@ -256,7 +279,9 @@ class LocalConstraintMethod:
                 if ic.engaged:  # the flat tip touches a footprint node it would pass: it indents
                     held = depth >= float((ic.axial(st.u) + ic.lift).min())
                     depth = min(depth, ic.crossing(st.u) - self._cap_gap)
+            before = len(self.chain)
             traced = self.tracks and self.chain.update(self.current_coordinates(), depth)
+            self._popped = len(self.chain) < before  # the tip went back over LR_T's entry
             # the shaft's nodes follow the tip when its region changes: one rebuild of the
             # local system for both (a node lags the tip by less than its region)
             if traced and self.nodes is not None:
@@ -364,9 +389,23 @@ class LocalConstraintMethod:
         if self.shaft is not None and self.nodes is not None:
             self.shaft.set_points(self.nodes.points(), self.state.u, on_line=False)
         elif self.shaft is not None:
-            self.shaft.set_points(self.chain.entry_points, self.state.u)
+            sh, rel = self.shaft, self.release
+            left = self._rows_left() if rel is not None and self._popped else None
+            sh.set_points(self.chain.entry_points, self.state.u)
+            if rel is not None and left is not None:  # the rows of the points the tip went back over: faded
+                now = set(sh.keys)
+                gone = [i for i, k in enumerate(left[0]) if k not in now]
+                rel.leave(left[1][gone], left[2][gone], self.needle.depth(self.dyn.t + self.dyn.scheme.dt))
         local.refresh()
         self._changed = False
+
+    def _rows_left(self) -> tuple[list, np.ndarray, np.ndarray] | None:
+        """The shaft rows as they stand: (keys, dofs, forces G_k μ_k of the last solve on
+        them); None before their first solve."""
+        sh, mu = self.shaft, self._ready().mu
+        if sh is None or len(mu) != len(sh.keys):
+            return None
+        return list(sh.keys), sh.idx, sh.val * mu[:, None]
 
     def advance_at_rest(self) -> None:
         """A step skipped while the tissue rests and the needle is outside it: a flexible

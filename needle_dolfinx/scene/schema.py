@@ -320,6 +320,9 @@ SCHEMA: dict[str, dict[str, Param]] = {
     "lcm": {
         "shaft_constraint": Param(True, bool, None, "true or false",
                                   "hold the shaft points on the needle line (eq. 6)"),
+        "release_length": Param(0.0, float, _nonneg, ">= 0 m",
+                                "the retracting tip's travel l over which the push of a shaft row it "
+                                "passes fades (as exp(-travel/l)), m; 0: at once"),
         "band_width": Param(0.0, float, _nonneg, ">= 0 m",
                             "half-width of the band of elements along the needle path that the LCM "
                             "tracks, m; 0: 4 mesh.h (the tip must stay inside it)"),
@@ -607,6 +610,10 @@ def _check_consistency(s: Scene, code: str = "refuse") -> None:
         _check_beam(s)
     if s.needle.shaft == "radius":
         _check_radius(s)
+    if s.lcm.release_length > 0 and (s.needle.model != "rigid" or s.needle.shaft != "line"
+                                      or not s.lcm.shaft_constraint):
+        raise SceneError(f"lcm.release_length = {s.lcm.release_length!r}: needs the shaft rows on the line "
+                         f"(needle.model = 'rigid', needle.shaft = 'line', lcm.shaft_constraint = true)")
 
 
 def _check_radius(s: Scene) -> None:

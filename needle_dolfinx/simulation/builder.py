@@ -283,6 +283,8 @@ def add_shaft(scene, lcm: LocalConstraintMethod, law) -> None:
         lcm.add_friction(law, implicit=scene.friction.implicit)
     if scene.lcm.shaft_constraint:
         lcm.add_shaft_constraint()
+    if scene.lcm.release_length > 0:
+        lcm.add_row_release(scene.lcm.release_length)
 
 
 def probe_block(band: NeedleBand, p: np.ndarray, h: float) -> int:
