@@ -1,20 +1,9 @@
-"""Shaft rows that leave as the tip passes back over their point, their last force faded out.
+"""The shaft rows the retracting tip passes back over, their last force faded out by its travel.
 
-On retraction the chain drops LR_T once the tip is behind its entry point (eqs. 7-8) and
-the shaft rows of the points it passed (eq. 6) leave the local system at once: their
-forces, the tissue's push on the needle there, go to 0 in one step, the tissue springs
-back within it, and the jump moves by whole steps as a parameter moves the points (the
-needle force is then not continuous in the parameters). :class:`RowRelease` applies the
-rows' last forces F_e = Σ_k G_k μ_k (summed on each dof: rows of near points carry large
-opposite multipliers) as a load instead, faded by the tip's travel since the release,
-
-    φ_e(t) = min(1, exp(-(d_e - t_tip(t)) / ℓ)),
-
-d_e the tip's depth at the release, ℓ the release length: one factor of the travel for
-every release, so that a row left later, which took over the force of an earlier one,
-fades with it and their sum cancels as it did in the rows. Moving a release by one step
-changes the load by F_e Δt |ṫ_tip| / ℓ, not by F_e. More in docs/design.md, "A 7-key fit
-in minutes".
+Dropped at once (eq. 6 rows of LR_T's entry, eqs. 7-8), their push goes to 0 in one step,
+a kick that moves by whole steps as the parameters move the points; applied as a load
+φ(t) = min(1, exp(-(d_e - t_tip(t)) / ℓ)) times the rows' last forces, it fades continuously.
+More in docs/design.md, "A 7-key fit in minutes" (the release on the way out).
 """
 from __future__ import annotations
 
