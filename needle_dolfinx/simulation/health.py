@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
+from needle_dolfinx.beam.beam_needle import BeamNeedle
 from needle_dolfinx.geometry.needle import PhasedMotion, TableMotion
 
 __all__ = ["CHECK_EVERY", "OFF_BAND", "U_MAX", "V_MAX", "needle_speed", "meaningless", "lost_needle",
@@ -124,8 +125,8 @@ def lost_needle(sim, err: Exception) -> str:
     """The line for a needle line that left the tissue's band mesh during the run: for a
     flexible needle whose tip is over :data:`OFF_BAND` of the band's half-width off the
     straight line, the band too narrow for the path it bends along."""
-    off, width = _tip_offset(sim), getattr(sim.lcm.band, "width", None)
-    if off is not None and width and off > OFF_BAND * width:
+    off, width = _tip_offset(sim), sim.lcm.band.width
+    if off is not None and off > OFF_BAND * width:
         return (f"{_where(sim)}: the bending needle's path left the band the LCM tracks ({err}): its "
                 f"tip is {off * 1e3:.3g} mm off the straight line, the band's half-width "
                 f"{width * 1e3:.3g} mm; likely cause: lcm.band_width too narrow for the path "
@@ -139,7 +140,7 @@ def _tip_offset(sim) -> float | None:
     """A flexible needle's tip distance from the straight line the stage holds, m (None:
     a rigid needle, which is on that line)."""
     nd = sim.needle
-    if getattr(nd, "beam", None) is None:
+    if not isinstance(nd, BeamNeedle):
         return None
     rel = nd.tip_position() - nd.origin
     return float(np.linalg.norm(rel - (rel @ nd.n) * nd.n))
