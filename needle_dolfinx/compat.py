@@ -361,6 +361,15 @@ def squared_distance(msh, dim: int, entities: np.ndarray, points: np.ndarray) ->
     return geometry.squared_distance(msh, dim, np.asarray(entities, dtype=np.int32), points)  # type: ignore[arg-type]
 
 
+def entity_coordinates(msh, dim: int, entities: np.ndarray) -> np.ndarray:
+    """Vertex coordinates of local entities of dimension dim, (N, dim + 1, 3), as the mesh
+    holds them (P1 geometry)."""
+    msh.topology.create_connectivity(dim, 0)
+    geo = dolfinx.cpp.mesh.entities_to_geometry(getattr(msh, "_mesh", msh), dim,
+                                                np.asarray(entities, dtype=np.int32), False)
+    return msh.geometry.x[np.asarray(geo).reshape(len(entities), -1)]
+
+
 def assemble_matrix_into(A: PETSc.Mat, form, bcs=(), diagonal: float = 1.0) -> PETSc.Mat:
     """Re-assemble a bilinear form into an existing matrix (same sparsity), finalized.
 

@@ -4,7 +4,8 @@ Checked against what the test computes itself: which nodes are on the shaft (the
 reference offset from the axis and current axial coordinate, from the band's coordinates),
 where each is held (its lateral displacement when it joined, from the state the test
 recorded), the friction's total in rigid tissue (K times the tip's depth, the line's
-total), the needle force's convergence with h_path in 2D, and the key's refusals.
+total), the needle force's convergence with h_path in 2D, the 3D cylinder's tube (its
+nodes on r = a, its force against the axisymmetric twin) and the key's refusals.
 """
 from __future__ import annotations
 
@@ -112,6 +113,45 @@ def test_spread_friction_sums_to_the_line_total(dim):
     assert abs(totals["radius"] - totals["line"]) <= 1e-5 * totals["line"]
 
 
+#: A cylinder of radius 10 mm and height 12 mm (h = 4 mm), a vertical needle of radius
+#: 0.5 mm on its axis, the path at 0.5 mm: 0.3 s in at 13 mm/s from 0.1 mm above (3.8 mm
+#: deep), 0.1 s held, 0.1 s out.
+TUBE = QUIET + ["mesh.width=0.01", "mesh.height=0.012", "needle.radius=0.0005", "needle.depth0=-0.0001",
+                "motion.t_insert=0.3", "motion.t_hold=0.1", "motion.t_retract=0.1", "motion.t_rest=0",
+                "time.t_end=0.5", "time.dt=0.002"]
+
+
+@pytest.mark.slow
+def test_3d_tube_shaft_against_the_axisymmetric_twin():
+    """The cylinder with needle.shaft = 'radius' has the tube: the shaft's candidates are
+    exactly the band nodes at the distance a from the axis (to 1e-12 a, from the band's
+    coordinates), all around it (no azimuthal gap over 90°) and along it from the top to
+    past the tip's deepest point (no axial gap over 2 h_path); and the needle force stays
+    within 2 % of the axisymmetric twin's (the surface r = a held) over insert-hold-retract,
+    where the nodes within the radius (no tube) are 3.3 % off."""
+    hp = 0.5e-3
+    sim = Simulation.from_scene(sc.load("paper3d_cylinder.toml", TUBE + ["mesh.h=0.004", f"mesh.h_path={hp}",
+                                                                       "needle.shaft=radius"]))
+    band, nodes, a = sim.lcm.band, sim.lcm.nodes, sim.needle.radius
+    rel = band.X - sim.needle.origin
+    along = rel @ sim.needle.n
+    across = rel - np.outer(along, sim.needle.n)
+    offset = np.linalg.norm(across, axis=1)
+    on = np.flatnonzero(np.abs(offset - a) <= 1e-12 * a)
+    np.testing.assert_array_equal(nodes.candidates, on)
+    assert len(on) >= 60, len(on)
+    phi = np.sort(np.arctan2(across[on, 1], across[on, 0]))
+    assert np.diff(np.concatenate([phi, phi[:1] + 2 * np.pi])).max() <= 0.5 * np.pi
+    z = np.sort(along[on])
+    deepest = sim.needle.max_depth
+    assert z[0] <= 1e-12 and z[-1] >= deepest and np.diff(z[z <= deepest + hp]).max() <= 2 * hp, z
+    F3 = np.array([r["needle_force"] for r in run_rows(sim)])
+    twin = Simulation.from_scene(sc.load("paper_axisym.toml", TUBE + ["mesh.h=0.002", f"mesh.h_path={hp / 2}"]))
+    FA = np.array([r["needle_force"] for r in run_rows(twin)])
+    dev = np.abs(F3 - FA).max() / np.abs(F3).max()
+    assert dev <= 0.02, dev
+
+
 def test_lumped_volumes_sum_to_the_mesh():
     """The lumped volumes of a 2D band sum to its cells' area, each cell's a third to each
     vertex (written out here for one cell)."""
@@ -122,6 +162,20 @@ def test_lumped_volumes_sum_to_the_mesh():
     a1 = 0.5 * abs((2.0 - 2.0) * (1.0 - 0.0) - (3.0 - 0.0) * (0.0 - 2.0))  # (2, 0), (2, 3), (0, 1): 3
     np.testing.assert_allclose(vol, [a0 / 3, (a0 + a1) / 3, (a0 + a1) / 3, a1 / 3], rtol=1e-15)
     assert abs(vol.sum() - (a0 + a1)) <= 1e-15
+
+
+def test_lumped_areas_of_triangles_in_3d():
+    """Triangles in 3D (a tube's facets): a third of each one's area to each vertex, the
+    areas written out here (|e1 x e2| / 2 of a right triangle in a tilted plane and of a
+    skew one)."""
+    X = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 2.0, 2.0], [1.0, 1.0, 5.0]])
+    tri = np.array([[0, 1, 2], [1, 3, 2]])
+    a0 = 0.5 * 3.0 * np.sqrt(8.0)  # legs 3 and 2 sqrt(2), at right angles
+    e1, e2 = X[3] - X[1], X[2] - X[1]  # (-2, 1, 5), (-3, 2, 2): cross (-8, -11, -1)
+    a1 = 0.5 * np.sqrt(64.0 + 121.0 + 1.0)
+    np.testing.assert_allclose(0.5 * np.linalg.norm(np.cross(e1, e2)), a1, rtol=1e-15)
+    vol = lumped_volumes(tri, X)
+    np.testing.assert_allclose(vol, [a0 / 3, (a0 + a1) / 3, (a0 + a1) / 3, a1 / 3], rtol=1e-14)
 
 
 #: A 2 mm needle at 80° to +x into a 60 x 40 mm block, 0.6 s at 13 mm/s (the tip 7.3 mm

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 from mpi4py import MPI
+from scipy.spatial import cKDTree
 
 from needle_dolfinx import compat
 from needle_dolfinx.geometry.topology import CellTopology
@@ -129,6 +130,27 @@ class NeedleBand:
     @property
     def num_cells(self) -> int:
         return self.topo.num_cells
+
+    def facet_blocks(self, msh, facets: np.ndarray) -> np.ndarray:
+        """The band blocks of local facets of the mesh, the same on every process.
+
+        Args:
+            msh: the mesh of the band's space.
+            facets: local facet indices (e.g. ``facet_tags.find(tag)``; ghosts allowed).
+
+        Returns:
+            (nf, dim) the facets' vertex blocks, each row ascending, rows ascending and
+            unique; a facet with a vertex outside the band left out.
+        """
+        dim = self.dim
+        xf = compat.entity_coordinates(msh, dim - 1, facets)[:, :, :dim].reshape(-1, dim)
+        if self.comm.size > 1:
+            xf = np.concatenate(self.comm.allgather(xf))
+        dist, blocks = cKDTree(self.X).query(xf) if len(xf) else (np.zeros(0), np.zeros(0, dtype=np.int64))
+        scale = max(float(np.abs(self.X).max()), 1e-300)
+        inside = (dist <= 1e-12 * scale).reshape(-1, dim).all(axis=1)
+        tri = np.sort(np.asarray(blocks, dtype=np.int64).reshape(-1, dim)[inside], axis=1)
+        return np.unique(tri, axis=0) if len(tri) else tri
 
     def nearest_block(self, p: np.ndarray) -> int:
         """The band block nearest to p (the same on every process)."""

@@ -25,8 +25,9 @@ TAGS = {"tissue": 1, "bottom": 1, "right": 2, "top": 3, "left": 4, "N_C": 5,
         "front": 6, "back": 7}
 
 
-#: Physical tags written by tissue_cylinder.geo (the box's where they mean the same).
-CYLINDER_TAGS = {"tissue": 1, "bottom": 1, "side": 2, "top": 3, "N_C": 5}
+#: Physical tags written by tissue_cylinder.geo (the box's where they mean the same); "tube"
+#: the facets of the surface at the needle's radius from its axis (``tube_radius`` > 0).
+CYLINDER_TAGS = {"tissue": 1, "bottom": 1, "side": 2, "top": 3, "tube": 4, "N_C": 5}
 
 
 def needle_axis(theta_deg: float, phi_deg: float) -> np.ndarray:
@@ -199,6 +200,15 @@ class CylinderGeometry:
         h, h_path, theta_deg, phi_deg, path_depth, path_width, transition: as
             :class:`BoxGeometry`'s.
         depths: no layers (empty).
+        tube_radius: a > 0 embeds the tube, the surface at the distance a from the needle
+            axis (the shaft's surface, the axisymmetric model's r = a), from N_C to
+            ``tube_depth`` along the axis (clipped to the cylinder), its facets tagged
+            ``CYLINDER_TAGS["tube"]``; 0: none.
+        tube_depth: the tube's length along the axis, m.
+
+    Note:
+        Raises ValueError for a size <= 0, h_path outside [0, h], θ outside [0, 90°) or a
+        tube radius < 0.
     """
 
     radius: float = 0.04
@@ -211,10 +221,14 @@ class CylinderGeometry:
     path_width: float = 0.002
     transition: float = 0.012
     depths: tuple = ()
+    tube_radius: float = 0.0
+    tube_depth: float = 0.0
 
     def __post_init__(self) -> None:
         _check_sizes((("radius", self.radius), ("height", self.height), ("h", self.h)), self.h, self.h_path,
                      self.theta_deg)
+        if self.tube_radius < 0.0:
+            raise ValueError(f"tube_radius = {self.tube_radius} must be >= 0 m")
 
     @property
     def contact_point(self) -> np.ndarray:
@@ -234,6 +248,14 @@ class CylinderGeometry:
         return min(t, self.radius / lat) if lat > 1e-15 else t
 
 
+def _tube_depth(geom: CylinderGeometry) -> float:
+    """The tube's length along the axis: ``tube_depth``, its end cap (radius a, tilted with
+    the axis) kept 2 a inside the cylinder."""
+    if geom.tube_radius == 0.0:
+        return 0.0
+    return min(geom.tube_depth, geom.travel_to_exit() - 2.0 * geom.tube_radius)
+
+
 def build_tissue_cylinder(geom: CylinderGeometry = CylinderGeometry(), comm=MPI.COMM_WORLD) -> TissueBox:
     """Mesh the cylinder with gmsh on rank 0 and distribute it with DOLFINx.
 
@@ -247,6 +269,7 @@ def build_tissue_cylinder(geom: CylinderGeometry = CylinderGeometry(), comm=MPI.
     values = [("R", geom.radius), ("H", geom.height), ("h", geom.h), ("h_path", geom.h_path),
               ("theta_deg", geom.theta_deg), ("phi_deg", geom.phi_deg),
               ("path_depth", min(geom.path_depth, 0.999 * geom.travel_to_exit())),
-              ("path_width", geom.path_width), ("transition", geom.transition)]
+              ("path_width", geom.path_width), ("transition", geom.transition),
+              ("A", geom.tube_radius), ("tube_depth", _tube_depth(geom))]
     msh, ct, ft = mesh_geo_file(CYLINDER_GEO_FILE, values, comm, dim=3)
     return TissueBox(msh, ct, ft, geom)  # type: ignore[arg-type]

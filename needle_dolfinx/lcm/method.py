@@ -67,10 +67,16 @@ class LocalConstraintMethod:
         if self._finalized:
             raise RuntimeError(f"LocalConstraintMethod.{what}: already finalized")
 
-    def spread_over_radius(self) -> ShaftNodes:
+    def spread_over_radius(self, surface: np.ndarray | None = None) -> ShaftNodes:
         """The shaft is the needle's volume: the shaft rows and the friction act on the band
         nodes within the needle's radius of its axis, behind the tip, instead of the points
         on its line. Call before :meth:`add_friction` and :meth:`add_shaft_constraint`.
+
+        Args:
+            surface: (nf, 3) band blocks of the triangles of the shaft's surface (the
+                tube at the radius, :meth:`~needle_dolfinx.geometry.band.NeedleBand.facet_blocks`):
+                the set is their nodes, shared by area; None: the nodes within the radius,
+                shared by volume.
 
         Note:
             Raises ValueError if no band node lies within the radius, RuntimeError with a
@@ -83,7 +89,7 @@ class LocalConstraintMethod:
                                "and add_shaft_constraint")
         fixed = self.band.fixed_dofs(self.dyn.fixed_blocks, self.dyn.held_dofs)
         self.nodes = ShaftNodes(self.band.X, self.band.topo.cells, self.needle.origin, self.needle.n,
-                                self.needle.radius, fixed)
+                                self.needle.radius, fixed, surface)
         return self.nodes
 
     def add_friction(self, law, implicit: bool = True) -> FrictionLoads:

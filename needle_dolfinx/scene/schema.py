@@ -236,8 +236,10 @@ SCHEMA: dict[str, dict[str, Param]] = {
                        "where the shaft holds the tissue and its friction acts (eq. 6, eqs. 12-17): "
                        "'line', the points where the axis crosses the mesh (the paper's); 'radius', "
                        "the nodes within needle.radius of the axis behind the tip (the needle's "
-                       "volume: the needle force converges with the mesh in 3D; needs mesh.h_path "
-                       "<= needle.radius, a rigid needle and no per-layer friction; 2D and 3D)"),
+                       "volume: the needle force converges with the mesh in 3D; in the 3D cylinder "
+                       "the nodes of the tube at needle.radius its mesh embeds, the axisymmetric "
+                       "model's surface r = a; needs mesh.h_path <= needle.radius, a rigid needle "
+                       "and no per-layer friction; 2D and 3D)"),
         # The flexible needle (docs/design.md, "Flexible needle").
         "model": Param("rigid", str, Choice(("rigid", "beam")), "'rigid' or 'beam'",
                        "the needle: 'rigid' (the paper's straight line) or 'beam' (2D and 3D: an "

@@ -21,7 +21,7 @@ from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
 from needle_dolfinx.geometry.needle import Motion, MotionPhase, Needle, PhasedMotion, paper_motion
 from needle_dolfinx.geometry.regions import RegionChain
 from needle_dolfinx.geometry.tip_shape import TipShape
-from needle_dolfinx.geometry.tissue_box import (BoxGeometry, CylinderGeometry, build_tissue_box,
+from needle_dolfinx.geometry.tissue_box import (CYLINDER_TAGS, BoxGeometry, CylinderGeometry, build_tissue_box,
                                                 build_tissue_cylinder)
 from needle_dolfinx.geometry.tissue_mesh import TAGS, BlockGeometry, build_tissue_mesh
 from needle_dolfinx.lcm.beam_system import SPREAD
@@ -145,10 +145,12 @@ def box_geometry(scene, motion: Motion | None = None) -> BoxGeometry | CylinderG
     """
     ms = scene.mesh
     layers = layers_of(scene)
-    if ms.shape == "cylinder":
+    if ms.shape == "cylinder":  # needle.shaft = 'radius': the tube at the needle's radius
+        tube = scene.needle.radius if scene.needle.shaft == "radius" else 0.0
         return CylinderGeometry(radius=ms.width, height=ms.height, h=ms.h, h_path=ms.h_path,
                                 theta_deg=scene.needle.tilt_deg, phi_deg=scene.needle.azimuth_deg,
-                                path_depth=1.2 * travel(scene, motion))
+                                path_depth=1.2 * travel(scene, motion), tube_radius=tube,
+                                tube_depth=1.2 * travel(scene, motion))
     return BoxGeometry(width=ms.width, depth=ms.depth, height=ms.height,
                        x_contact=ms.x_contact, y_contact=ms.y_contact, h=ms.h,
                        h_path=ms.h_path, theta_deg=scene.needle.tilt_deg, phi_deg=scene.needle.azimuth_deg,
@@ -274,11 +276,14 @@ def shaft_band_width(scene, needle: Needle, h_band: float) -> float:
     return max(4.0 * h_band, needle.radius + 2.0 * h_band)
 
 
-def add_shaft(scene, lcm: LocalConstraintMethod, law) -> None:
-    """The shaft on the LCM: on the needle's line or its radius (needle.shaft), its friction
-    (``law``, None: none) and its rows (lcm.shaft_constraint)."""
+def add_shaft(scene, lcm: LocalConstraintMethod, law, tissue_mesh=None) -> None:
+    """The shaft on the LCM: on the needle's line or its radius (needle.shaft; on the tube's
+    surface where ``tissue_mesh`` has one), its friction (``law``, None: none) and its rows
+    (lcm.shaft_constraint)."""
     if scene.needle.shaft == "radius":
-        lcm.spread_over_radius()
+        tube = getattr(getattr(tissue_mesh, "geometry", None), "tube_radius", 0.0)
+        lcm.spread_over_radius(lcm.band.facet_blocks(tissue_mesh.mesh, tissue_mesh.facet_tags.find(
+            CYLINDER_TAGS["tube"])) if tube else None)
     if law is not None:
         lcm.add_friction(law, implicit=scene.friction.implicit)
     if scene.lcm.shaft_constraint:
@@ -385,7 +390,7 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None, e
     lcm = LocalConstraintMethod(dyn, band, chain, needle)
     law = build_friction_law(scene, friction_law(scene["friction"]), tissue_mesh, chain, friction_law,
                              band=band)
-    add_shaft(scene, lcm, law)
+    add_shaft(scene, lcm, law, tissue_mesh)
     add_needle_forces(scene, lcm, ms.height, geom.axis_point if isinstance(geom, AxisymGeometry) else None)
     lcm.finalize()
     probe = scene.lcm.probe
