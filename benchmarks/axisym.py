@@ -118,14 +118,15 @@ def _at(cols: dict, dt: float, t: float, key: str = "needle_force") -> float:
 
 
 def convergence(h_paths=(1e-3, 0.5e-3, 0.25e-3, 0.125e-3), times=(1.0, 2.0, 3.0, 5.0), scene="paper_axisym.toml",
-                overrides=()) -> dict:
-    """The needle force at ``times`` for each h_path (each halving the last): the relative
-    changes between successive meshes and the observed orders log2(|F_1 - F_2| / |F_2 - F_3|);
-    also the whole run's L2 difference of the needle force to the finest mesh, and the max-norm
-    change of the time series between successive meshes with its orders."""
+                overrides=(), hs=None) -> dict:
+    """The needle force at ``times`` for each h_path (each halving the last; with ``hs``,
+    mesh.h of each mesh beside it): the relative changes between successive meshes and the
+    observed orders log2(|F_1 - F_2| / |F_2 - F_3|); also the whole run's L2 difference of the
+    needle force to the finest mesh, and the max-norm change of the time series between
+    successive meshes with its orders."""
     runs = []
-    for hp in h_paths:
-        r = run_scene(scene, list(overrides) + [f"mesh.h_path={hp}"])
+    for k, hp in enumerate(h_paths):
+        r = run_scene(scene, list(overrides) + [f"mesh.h_path={hp}"] + ([f"mesh.h={hs[k]}"] if hs else []))
         runs.append(r)
         print(f"convergence h_path = {hp:g}: {r['dofs']} dofs, {r['run_cpu']:.1f} s CPU, "
               + ", ".join(f"F({t:g}) = {_at(r['cols'], r['dt'], t):.6f}" for t in times), flush=True)

@@ -1,24 +1,27 @@
 """The needle force against h_path with the shaft on the needle's radius (needle.shaft = 'radius').
 
-`python -m benchmarks.shaft_radius [--only 2d,3d,axisym,twins] [--out bench]`: the needle force
-at fixed times for h_path halved (2D: the paper's block, the tip from 0.1 mm above the
-surface to 6.4 mm deep, the spread shaft on four meshes; 3D: the shortened cylinder of
-tests/test_axisymmetric.py, with the line shaft on the same meshes beside it; the
-axisymmetric twin on the same scene), the relative changes and observed orders; and the
-shortened twins (axisymmetric against the 3D cylinder, per phase) with their CPU seconds.
-docs/design.md, "The shaft over the needle's radius", holds the tables.
+`python -m benchmarks.shaft_radius [--only 2d,2dh,3d,axisym,twins,tube] [--out bench]`: the needle
+force at fixed times for h_path halved (2D: the paper's block, the tip from 0.1 mm above the
+surface to 6.4 mm deep, the spread shaft on four meshes, and with mesh.h halved with h_path;
+3D: the shortened cylinder of tests/test_axisymmetric.py, with the line shaft on the same
+meshes beside it; the axisymmetric twin on the same scene), the relative changes and observed
+orders; the shortened twins (axisymmetric against the 3D cylinder, per phase) with their CPU
+seconds; and the twins with the cylinder's tube on h_path halved and on the ratio √2, with the
+3D orders pointwise and in the max norm. docs/design.md, "The shaft over the needle's radius",
+holds the tables.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 
 from benchmarks.axisym import _at, again_axisym, convergence, run_scene
 
-__all__ = ["table", "twins", "SHORT"]
+__all__ = ["table", "twins", "orders", "SHORT"]
 
 #: The paper's block, the tip starting 0.1 mm above the surface, 0.5 s in (6.4 mm deep).
 BLOCK_2D = ["needle.depth0=-0.0001", "time.t_end=0.5"]
@@ -65,6 +68,7 @@ def twins(axi_h_path: float = 0.25e-3, cyl=(("radius", 0.5e-3), ("line", 1.5e-3)
                "needle": _phase_devs(axi["cols"], c["cols"], c["dt"], "needle_force", "needle_force"),
                "bottom": _phase_devs(axi["cols"], c["cols"], c["dt"], "bottom_force_y", "bottom_force_z")}
         F = c["cols"]["needle_force"]
+        row["series"] = F.tolist()
         if shaft in last:
             row["max_change"] = float(np.abs(last[shaft] - F).max() / np.abs(F).max())
         last[shaft] = F
@@ -76,15 +80,39 @@ def twins(axi_h_path: float = 0.25e-3, cyl=(("radius", 0.5e-3), ("line", 1.5e-3)
     return again_axisym(out, axi, axi_h_path, SHORT)
 
 
+def orders(rows: list, h_paths, times=TIMES) -> dict:
+    """The 3D needle force on the meshes ``h_paths`` (a geometric series, picked from the
+    twins' cylinder rows): pointwise at ``times`` and in the max norm over the run (max_t |F_1 -
+    F_2| over max |F_2|), the relative changes between successive meshes and the observed
+    orders log_q(|ΔF_1| / |ΔF_2|), q the series' ratio."""
+    pick = [next(r for r in rows if abs(r["h_path"] - hp) <= 1e-9) for hp in h_paths]
+    q = h_paths[0] / h_paths[1]
+    out: dict = {"h_path": list(h_paths), "ratio": q, "at": {}}
+    for t in times:
+        F = np.array([r["F"][f"{t:g}"] for r in pick])
+        d = np.abs(np.diff(F))
+        out["at"][f"{t:g}"] = {"F": F.tolist(), "rel_change": (d / np.abs(F[1:])).tolist(),
+                               "orders": [math.log(a / b, q) for a, b in zip(d, d[1:])]}
+    series = [np.array(r["series"]) for r in pick]
+    mx = [float(np.abs(a - b).max() / np.abs(b).max()) for a, b in zip(series, series[1:])]
+    out["max_change"] = mx
+    out["max_orders"] = [math.log(a / b, q) for a, b in zip(mx, mx[1:])]
+    return out
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--only", default="2d,3d,axisym,twins", help="comma-separated parts")
+    p.add_argument("--only", default="2d,2dh,3d,axisym,twins,tube", help="comma-separated parts")
     p.add_argument("--out", default="bench", help="folder of shaft_radius.json")
     args = p.parse_args(argv)
     only, res = args.only.split(","), {}
     if "2d" in only:
         res["2d"] = table("paper.toml", (0.5e-3, 0.25e-3, 0.125e-3, 0.0625e-3), (0.2, 0.35, 0.5), BLOCK_2D,
                           shafts=("radius",))
+    if "2dh" in only:  # mesh.h halved with h_path: the far field's error above the set's noise
+        res["2dh"] = {"h": [2e-3, 1e-3, 0.5e-3],
+                      "radius": convergence((0.5e-3, 0.25e-3, 0.125e-3), (0.2, 0.35, 0.5), "paper.toml",
+                                            BLOCK_2D + ["needle.shaft=radius"], hs=(2e-3, 1e-3, 0.5e-3))}
     if "3d" in only:
         res["3d"] = table("paper3d_cylinder.toml", (0.5e-3, 0.25e-3), (0.1, 0.2, 0.3),
                           SHORT[:-2] + ["mesh.h=0.004", "needle.depth0=-0.0001", "time.t_end=0.3", "time.dt=0.002"])
@@ -94,6 +122,11 @@ def main(argv=None) -> None:
     if "twins" in only:
         res["twins"] = twins(cyl=(("radius", 0.5e-3), ("radius", 0.35355e-3), ("radius", 0.25e-3),
                                   ("line", 0.5e-3), ("line", 0.25e-3)))
+    if "tube" in only:  # the cylinder's tube: h_path halved, and on the ratio √2
+        hps = (1e-3, 0.5e-3, 0.35355e-3, 0.25e-3)
+        tw = twins(cyl=tuple(("radius", hp) for hp in hps))
+        res["tube"] = {"twins": tw, "halved": orders(tw["cylinder"], (1e-3, 0.5e-3, 0.25e-3)),
+                       "sqrt2": orders(tw["cylinder"], (0.5e-3, 0.35355e-3, 0.25e-3))}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "shaft_radius.json").write_text(json.dumps(res, indent=1, default=float))

@@ -210,6 +210,7 @@ def test_2d_spread_shaft_force_against_the_mesh():
     (["needle.shaft=tube"], ["needle.shaft", "'line' or 'radius'"]),
     (["needle.shaft=radius"], ["mesh.h", "needle.radius", "<="]),
     (["needle.shaft=radius", "mesh.h_path=0.001"], ["mesh.h_path = 0.001", "needle.radius = 0.0005"]),
+    (["needle.shaft=radius", "mesh.dim=3", "mesh.h_path=0.001"], ["mesh.h_path = 0.001", "needle.radius"]),
     (["needle.shaft=radius", "mesh.h_path=0.0005", "needle.model=beam"], ["needle.shaft", "rigid"]),
     (["needle.shaft=radius", "mesh.h_path=0.0005", "layers.depths=[0.01]", "layers.K=[40, 60]"],
      ["needle.shaft", "layers.K"]),
@@ -221,6 +222,13 @@ def test_bad_shaft_key_is_one_line(over, words):
     assert "\n" not in msg
     for w in words:
         assert w in msg, (w, msg)
+
+
+def test_cylinder_takes_a_path_coarser_than_the_radius():
+    """The cylinder's tube puts the shaft's nodes on r = a at any h_path: 2 a is accepted
+    there (the box refuses it, above)."""
+    s = sc.load("paper3d_cylinder.toml", ["needle.shaft=radius", "mesh.h_path=0.001"])
+    assert s.mesh.h_path == 0.001 and s.needle.shaft == "radius"
 
 
 def test_axisymmetric_refuses_the_spread_shaft():

@@ -238,8 +238,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
                        "the nodes within needle.radius of the axis behind the tip (the needle's "
                        "volume: the needle force converges with the mesh in 3D; in the 3D cylinder "
                        "the nodes of the tube at needle.radius its mesh embeds, the axisymmetric "
-                       "model's surface r = a; needs mesh.h_path <= needle.radius, a rigid needle "
-                       "and no per-layer friction; 2D and 3D)"),
+                       "model's surface r = a; needs mesh.h_path <= needle.radius (but in the "
+                       "cylinder), a rigid needle and no per-layer friction; 2D and 3D)"),
         # The flexible needle (docs/design.md, "Flexible needle").
         "model": Param("rigid", str, Choice(("rigid", "beam")), "'rigid' or 'beam'",
                        "the needle: 'rigid' (the paper's straight line) or 'beam' (2D and 3D: an "
@@ -620,7 +620,7 @@ def _check_radius(s: Scene) -> None:
     if nd.model != "rigid":
         raise SceneError("needle.shaft = 'radius': a rigid needle only (needle.model = 'rigid')")
     h = m.h_path if m.h_path > 0 else m.h
-    if h > nd.radius * (1 + 1e-9):
+    if h > nd.radius * (1 + 1e-9) and not (m.dim == 3 and m.shape == "cylinder"):  # the tube's nodes are on r
         key = "mesh.h_path" if m.h_path > 0 else "mesh.h"
         raise SceneError(f"{key} = {h!r}: needle.shaft = 'radius' needs the path's element size <= "
                          f"needle.radius = {nd.radius!r} m (nodes within the radius)")
