@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 from mpi4py import MPI
-from scipy.spatial import cKDTree
 
 from needle_dolfinx import compat
 from needle_dolfinx.geometry.topology import CellTopology
@@ -142,6 +141,7 @@ class NeedleBand:
             (nf, dim) the facets' vertex blocks, each row ascending, rows ascending and
             unique; a facet with a vertex outside the band left out.
         """
+        from scipy.spatial import cKDTree  # only a scene with the tube pays its import
         dim = self.dim
         xf = compat.entity_coordinates(msh, dim - 1, facets)[:, :, :dim].reshape(-1, dim)
         if self.comm.size > 1:
