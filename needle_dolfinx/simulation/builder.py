@@ -281,7 +281,8 @@ def add_shaft(scene, lcm: LocalConstraintMethod, law, tissue_mesh=None) -> None:
     surface where ``tissue_mesh`` has one), its friction (``law``, None: none) and its rows
     (lcm.shaft_constraint)."""
     if scene.needle.shaft == "radius":
-        tube = getattr(getattr(tissue_mesh, "geometry", None), "tube_radius", 0.0)
+        geom = tissue_mesh.geometry if tissue_mesh is not None else None
+        tube = isinstance(geom, CylinderGeometry) and geom.tube_radius > 0.0
         lcm.spread_over_radius(lcm.band.facet_blocks(tissue_mesh.mesh, tissue_mesh.facet_tags.find(
             CYLINDER_TAGS["tube"])) if tube else None)
     if law is not None:
