@@ -15,7 +15,7 @@ test: setup
 
 ## make test-quick: the tests not marked slow (the edit loop: under a minute)
 test-quick: setup
-	@bash tools/run_pytest.sh $(PYTEST) -m "not slow" tests
+	@PYTEST_MARK="not slow" bash tools/run_pytest.sh $(PYTEST) tests
 
 ## make test-full: the slow tests in their full form
 test-full: setup

@@ -87,6 +87,7 @@ def mpi_run(tmp_path, args, timeout=240):
 
 
 @pytest.mark.slow
+@pytest.mark.mpi
 def test_fit_on_an_mpi_pool_equals_the_fit_here(tmp_path):
     t, d, f = data()
     here = fit(NeedleCurve(t, d), t, f, parse_params(KEYS, START), jobs=1)
@@ -120,6 +121,7 @@ def test_spawned_workers_keep_their_model_between_runs():
 
 
 @pytest.mark.slow
+@pytest.mark.mpi
 @pytest.mark.skipif(not FULL, reason="NEEDLE_FULL=1: the simulator under mpirun (~30 s idle, 70 s at load 12)")
 def test_cli_fit_under_mpirun_equals_jobs_1(tmp_path):
     """The simulator's fit (one key) from the command line on the MPI pool and in one process."""

@@ -93,6 +93,7 @@ def _mpirun() -> list[str] | None:
 
 
 @pytest.mark.slow
+@pytest.mark.mpi
 @pytest.mark.skipif(_mpirun() is None, reason="no mpirun")
 def test_compare_under_mpirun_equals_one_process(tmp_path):
     # 3 s: 1 s in air, 2 s of indentation by the cone, a hold and a partial retraction

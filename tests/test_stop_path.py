@@ -130,6 +130,7 @@ def _mpirun() -> list[str] | None:
     return None if exe is None else [exe, "--allow-run-as-root", "--oversubscribe", "-n", "2"]
 
 
+@pytest.mark.mpi
 @pytest.mark.skipif(_mpirun() is None, reason="no mpirun")
 def test_a_native_abort_of_a_rank_under_mpi_is_recorded(tmp_path):
     out = tmp_path / "out"
@@ -151,6 +152,7 @@ def test_a_native_abort_of_a_rank_under_mpi_is_recorded(tmp_path):
     assert run_json(out)["status"] == "failed", run_json(out)
 
 
+@pytest.mark.mpi
 @pytest.mark.parametrize("command, words", [
     (["fit", "x.csv", "--params", "tissue.E"], ("runs in one process", "mpirun", "mpi4py.futures")),
     (["compare", "fast.toml", "x.csv"], ("x.csv",)),  # every rank reads the missing file alike
