@@ -1,13 +1,14 @@
 """The needle force against h_path with the shaft on the needle's radius (needle.shaft = 'radius').
 
-`python -m benchmarks.shaft_radius [--only 2d,2dh,3d,axisym,twins,tube] [--out bench]`: the needle
+`python -m benchmarks.shaft_radius [--only 2d,2dh,3d,axisym,twins,tube,tube2] [--out bench]`: the needle
 force at fixed times for h_path halved (2D: the paper's block, the tip from 0.1 mm above the
 surface to 6.4 mm deep, the spread shaft on four meshes, and with mesh.h halved with h_path;
 3D: the shortened cylinder of tests/test_axisymmetric.py, with the line shaft on the same
 meshes beside it; the axisymmetric twin on the same scene), the relative changes and observed
 orders; the shortened twins (axisymmetric against the 3D cylinder, per phase) with their CPU
 seconds; and the twins with the cylinder's tube on h_path halved and on the ratio √2, with the
-3D orders pointwise and in the max norm. docs/design.md, "The shaft over the needle's radius",
+3D orders pointwise and in the max norm, and on a second halved series of four meshes (1.41 to
+0.177 mm). docs/design.md, "The shaft over the needle's radius",
 holds the tables.
 """
 from __future__ import annotations
@@ -102,7 +103,7 @@ def orders(rows: list, h_paths, times=TIMES) -> dict:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--only", default="2d,2dh,3d,axisym,twins,tube", help="comma-separated parts")
+    p.add_argument("--only", default="2d,2dh,3d,axisym,twins,tube,tube2", help="comma-separated parts")
     p.add_argument("--out", default="bench", help="folder of shaft_radius.json")
     args = p.parse_args(argv)
     only, res = args.only.split(","), {}
@@ -127,6 +128,10 @@ def main(argv=None) -> None:
         tw = twins(cyl=tuple(("radius", hp) for hp in hps))
         res["tube"] = {"twins": tw, "halved": orders(tw["cylinder"], (1e-3, 0.5e-3, 0.25e-3)),
                        "sqrt2": orders(tw["cylinder"], (0.5e-3, 0.35355e-3, 0.25e-3))}
+    if "tube2" in only:  # the tube on a second halved series, h_path = 2 r / 2^(k + 1/2): four meshes
+        hps = (1.41421e-3, 0.70711e-3, 0.35355e-3, 0.17678e-3)
+        tw = twins(cyl=tuple(("radius", hp) for hp in hps))
+        res["tube2"] = {"twins": tw, "halved": orders(tw["cylinder"], hps)}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "shaft_radius.json").write_text(json.dumps(res, indent=1, default=float))
