@@ -108,15 +108,22 @@ class Hyperelastic(Coefficients):
         """(S_vol, S_iso): the 3 x 3 second Piola-Kirchhoff stresses of (H1)/(H4) at F,
         S_vol = κ ln J C⁻¹ and S_iso = J^{-2/3} (S̄ - ⅓ (S̄ : C) C⁻¹), S̄ = 2 ∂Ψ_iso/∂C̄
         (Holzapfel (6.89): the derivative is taken with respect to C̄ alone)."""
+        return self._stresses_and_energy(F, field)[:2]
+
+    def _stresses_and_energy(self, F, field):
+        """(S_vol, S_iso, Ψ) at F, Ψ of (H1) written on the stresses' own ln J and C̄: the
+        compiled commit then computes the principal stretches' powers (and in 3D the cubic's
+        roots) once for the three."""
         _, kappa = moduli(self.coef(field, "E"), self.coef(field, "nu"))
         lnJ = ufl.ln(ufl.det(F))
         C = F.T * F
         Cinv = ufl.inv(C)
         j23 = ufl.exp(-2.0 / 3.0 * lnJ)  # J^{-2/3}: exp and ln are cheaper than pow
         Cbar = ufl.variable(j23 * C)
-        Sbar = 2.0 * ufl.diff(self.isochoric_energy(Cbar, field), Cbar)
+        psi_iso = self.isochoric_energy(Cbar, field)
+        Sbar = 2.0 * ufl.diff(psi_iso, Cbar)
         S_iso = j23 * (Sbar - ufl.inner(Sbar, C) / 3.0 * Cinv)
-        return kappa * lnJ * Cinv, S_iso
+        return kappa * lnJ * Cinv, S_iso, 0.5 * kappa * lnJ * lnJ + psi_iso
 
     # -- internal variables -----------------------------------------------------------
     def attach(self, V) -> None:
@@ -144,14 +151,14 @@ class Hyperelastic(Coefficients):
         return out
 
     def _new_state(self, kin: StepKinematics, field, internal: bool = True):
-        """(P_{n+1}, S_iso,n+1, [Q_{i,n+1}]) as UFL expressions (natural n x n blocks);
-        ``internal = False``: P_{n+1} alone, S_iso written once (the residual's kernel)."""
+        """(P_{n+1}, S_iso,n+1, [Q_{i,n+1}], Ψ_{n+1}) as UFL expressions (natural n x n
+        blocks); ``internal = False``: P_{n+1} alone, S_iso written once (the residual's kernel)."""
         n = self._n
         F = self._F3(kin.u_new)
-        S_vol, S_iso = self.stresses(F, field)
+        S_vol, S_iso, psi = self._stresses_and_energy(F, field)
         S_vol, S_iso, F = _block(S_vol, n), _block(S_iso, n), _block(F, n)
         if kin.mode == "static":  # fully relaxed: Q_i = 0
-            return F * (S_vol + S_iso), S_iso, []
+            return F * (S_vol + S_iso), S_iso, [], psi
         terms = self._terms(kin, field)
         if not internal:
             # (H4)-(H5): S = S_vol + (1 + Σ g_i γ_i) S_iso + Σ (e^{-x_i} Q_i - g_i γ_i S_iso,n)
@@ -159,12 +166,12 @@ class Hyperelastic(Coefficients):
             for (g, ex, gam), Q in zip(terms, self._Q):
                 scale = scale + g * gam
                 history = history + ex * Q - g * gam * self._S
-            return F * (S_vol + scale * S_iso + history), None, None
+            return F * (S_vol + scale * S_iso + history), None, None, None
         Q_new = [ex * Q + g * gam * (S_iso - self._S) for (g, ex, gam), Q in zip(terms, self._Q)]
         S = S_vol + S_iso
         for Q in Q_new:
             S = S + Q
-        return F * S, S_iso, Q_new
+        return F * S, S_iso, Q_new, psi
 
     def first_piola(self, kin: StepKinematics, field):
         """P at the level the balance needs: P_{n+1-α_f} (step), relaxed P(u) (static), P_n (state)."""
@@ -204,8 +211,7 @@ class Hyperelastic(Coefficients):
         """(P_n, S_iso,n, Q_i) ← their values at t_{n+1} ((H5); static: relaxed, Q_i = 0),
         and the stored energy there: one evaluation of one compiled expression."""
         if kin.mode not in self._commit_expr:
-            P, S, Q = self._new_state(kin, kin.u_old)
-            psi = self.energy_density(self._F3(kin.u_new), kin.u_old)
+            P, S, Q, psi = self._new_state(kin, kin.u_old)
             fns = [self._P, self._S, *self._Q[:len(Q)], self._psi]
             self._commit_expr[kin.mode] = (self._space.filler(fns, [P, S, *Q, psi]), len(Q))
         fill, nq = self._commit_expr[kin.mode]
