@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 import ufl
 from mpi4py import MPI
+from petsc4py import PETSc
 
 from dolfinx import fem
 
@@ -200,3 +201,75 @@ def test_a_step_ended_on_the_contraction_rate_is_converged():
           f"{max(worst):.2f} of the tolerance")
     assert d.predicted == len(worst) > d.steps / 10, (d.predicted, len(worst), d.steps)
     assert max(worst) <= 1.0, max(worst)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_kept_tangent_is_factorized_by_its_kind(dim):
+    """On one process a 3D nonlinear form's symmetric tangent is factorized by CHOLMOD: a
+    hyperelastic form's from the constructor on, an unsymmetric form's (neo-Hookean) at its
+    symmetrized refactorizations, its plain tangent still by LU; an indefinite tangent (which
+    CHOLMOD refuses) and every one after it by LU; 2D keeps PETSc's own kinds.
+    Every factorization solves the matrix A holds to 1e-10 (A unsymmetric enough for a
+    factorization of J in place of ½(J + Jᵀ) to fail it)."""
+    from dolfinx import mesh as dmesh
+    from needle_dolfinx.dynamics import NonlinearDynamics
+    from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
+    from needle_dolfinx.physics.hyperelastic import VerondaWestmann
+    from needle_dolfinx.physics.neo_hookean import NeoHookean
+    L = 0.03
+    if dim == 3:
+        msh = dmesh.create_box(MPI.COMM_SELF, [np.zeros(3), np.full(3, L)], [3, 3, 3])
+    else:
+        msh = dmesh.create_rectangle(MPI.COMM_SELF, [np.zeros(2), np.full(2, L)], [6, 6])
+    V = compat.vector_space(msh, 1)
+    bottom = dmesh.locate_entities_boundary(msh, dim - 1, lambda x: np.isclose(x[dim - 1], 0.0))
+    rng = np.random.default_rng(5)
+    n = V.dofmap.index_map.size_local * dim
+    u, v = 1e-4 * rng.standard_normal(n), 0.5 * rng.standard_normal(n)  # strains ~1e-2: A positive definite
+
+    def kind(d):
+        pc = d.ksp.getPC()
+        return pc.getType(), pc.getFactorSolverType()
+
+    def solved(d) -> float:
+        b = d.A.createVecRight()
+        b.array[:] = rng.standard_normal(b.array.size)
+        x, r = b.duplicate(), b.duplicate()
+        d.ksp.solve(b, x)
+        d.A.mult(x, r)
+        r.axpy(-1.0, b)
+        return r.norm() / b.norm()
+
+    cholmod = ("cholesky", "cholmod")
+    vw = NonlinearDynamics(V, VerondaWestmann(vw_c2=4.0), bottom, GeneralizedAlpha(0.8, 1e-3))
+    assert kind(vw) == (cholmod if dim == 3 else ("cholesky", "petsc"))
+    vw.set_state(u=u, v=v)
+    vw._refactor()
+    assert kind(vw) == (cholmod if dim == 3 else ("cholesky", "petsc"))
+    assert solved(vw) < 1e-10
+    nh = NonlinearDynamics(V, NeoHookean(), bottom, GeneralizedAlpha(0.8, 1e-3))
+    assert kind(nh) == ("lu", "petsc")
+    nh.set_state(u=u, v=v)
+    nh._refactor(symmetric=True)
+    assert kind(nh) == (cholmod if dim == 3 else ("lu", "petsc"))
+    assert solved(nh) < 1e-10, solved(nh)
+    nh._refactor(symmetric=False)  # J itself: LU again
+    assert kind(nh) == ("lu", "petsc")
+    assert solved(nh) < 1e-10
+    T = nh.A.transpose(PETSc.Mat())
+    T.axpy(-1.0, nh.A)
+    assert T.norm() > 1e-3 * nh.A.norm()  # J is unsymmetric: a factorization of it cannot pass for ½(J + Jᵀ)'s
+    nh._refactor(symmetric=True)  # the symmetric factorization kept, refactorized
+    assert kind(nh) == (cholmod if dim == 3 else ("lu", "petsc"))
+    assert solved(nh) < 1e-10
+    # strains ~0.1 in random directions: an indefinite tangent, which CHOLMOD's LLᵀ
+    # refuses; LU factorizes it, and every tangent after it
+    vw.set_state(u=10.0 * u, v=v)
+    vw._refactor()
+    A = vw.A.copy().convert("dense").getDenseArray()
+    assert np.linalg.eigvalsh(A).min() < 0.0
+    assert kind(vw) == (("lu", "petsc") if dim == 3 else ("cholesky", "petsc"))
+    assert solved(vw) < 1e-10
+    vw.set_state(u=u, v=v)
+    vw._refactor()
+    assert kind(vw) == (("lu", "petsc") if dim == 3 else ("cholesky", "petsc"))

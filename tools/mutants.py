@@ -495,6 +495,11 @@ MUTANTS: list[Mutant] = [
       "test_hyperelastic.py::test_relaxation_after_a_step_stretch",
       equivalent="the DG0 and quadrature spaces' dofmaps are the cells' order on every mesh built here "
                  "(checked on rectangles for DG0 and quadrature degrees 2, 4): the scatter is a fallback"),
+    M("commit-energy-volumetric", HYPER, "0.5 * kappa * lnJ * lnJ + psi_iso", "kappa * lnJ * lnJ + psi_iso",
+      "test_hyperelastic.py::test_relaxation_after_a_step_stretch[ogden-strain]"),
+    M("tangent-kind-unsymmetric", "dynamics/nonlinear.py",
+      "if (symmetric or self._symmetric_form) and self._symmetric_kind is not None:",
+      "if self._symmetric_kind is not None:", "test_modified_newton.py::test_the_kept_tangent_is_factorized_by_its_kind"),
     M("anderson-off", "dynamics/nonlinear.py", "mix = adaptive and depth > 0", "mix = adaptive and depth > 99",
       "test_modified_newton.py::test_kept_factorization_gives_the_newton_columns"),
     M("anderson-mix-sign", "dynamics/nonlinear.py", "g -= gj * (plain - g_j)", "g += gj * (plain - g_j)",
