@@ -205,12 +205,10 @@ def test_a_step_ended_on_the_contraction_rate_is_converged():
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_the_kept_tangent_is_factorized_by_its_kind(dim):
-    """On one process a 3D nonlinear form's symmetric tangent is factorized by CHOLMOD: a
-    hyperelastic form's from the constructor on, an unsymmetric form's (neo-Hookean) at its
-    symmetrized refactorizations, its plain tangent still by LU; an indefinite tangent (which
-    CHOLMOD refuses) and every one after it by LU; 2D keeps PETSc's own kinds.
-    Every factorization solves the matrix A holds to 1e-10 (A unsymmetric enough for a
-    factorization of J in place of ½(J + Jᵀ) to fail it)."""
+    """On one process a hyperelastic form's tangent (symmetric J) is factorized by PETSc's
+    Cholesky in 2D and 3D (in 3D it refactorizes in 0.7 of LU's time, docs/design.md), a
+    kind given is kept, an unsymmetric form's J (neo-Hookean) takes LU; each solves the
+    matrix it factorized to 1e-10 after a refactorization at a strained state."""
     from dolfinx import mesh as dmesh
     from needle_dolfinx.dynamics import NonlinearDynamics
     from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
@@ -225,7 +223,7 @@ def test_the_kept_tangent_is_factorized_by_its_kind(dim):
     bottom = dmesh.locate_entities_boundary(msh, dim - 1, lambda x: np.isclose(x[dim - 1], 0.0))
     rng = np.random.default_rng(5)
     n = V.dofmap.index_map.size_local * dim
-    u, v = 1e-4 * rng.standard_normal(n), 0.5 * rng.standard_normal(n)  # strains ~1e-2: A positive definite
+    u, v = 1e-4 * rng.standard_normal(n), 0.5 * rng.standard_normal(n)  # strains ~1e-2
 
     def kind(d):
         pc = d.ksp.getPC()
@@ -240,36 +238,12 @@ def test_the_kept_tangent_is_factorized_by_its_kind(dim):
         r.axpy(-1.0, b)
         return r.norm() / b.norm()
 
-    cholmod = ("cholesky", "cholmod")
-    vw = NonlinearDynamics(V, VerondaWestmann(vw_c2=4.0), bottom, GeneralizedAlpha(0.8, 1e-3))
-    assert kind(vw) == (cholmod if dim == 3 else ("cholesky", "petsc"))
-    vw.set_state(u=u, v=v)
-    vw._refactor()
-    assert kind(vw) == (cholmod if dim == 3 else ("cholesky", "petsc"))
-    assert solved(vw) < 1e-10
-    nh = NonlinearDynamics(V, NeoHookean(), bottom, GeneralizedAlpha(0.8, 1e-3))
-    assert kind(nh) == ("lu", "petsc")
-    nh.set_state(u=u, v=v)
-    nh._refactor(symmetric=True)
-    assert kind(nh) == (cholmod if dim == 3 else ("lu", "petsc"))
-    assert solved(nh) < 1e-10, solved(nh)
-    nh._refactor(symmetric=False)  # J itself: LU again
-    assert kind(nh) == ("lu", "petsc")
-    assert solved(nh) < 1e-10
-    T = nh.A.transpose(PETSc.Mat())
-    T.axpy(-1.0, nh.A)
-    assert T.norm() > 1e-3 * nh.A.norm()  # J is unsymmetric: a factorization of it cannot pass for ½(J + Jᵀ)'s
-    nh._refactor(symmetric=True)  # the symmetric factorization kept, refactorized
-    assert kind(nh) == (cholmod if dim == 3 else ("lu", "petsc"))
-    assert solved(nh) < 1e-10
-    # strains ~0.1 in random directions: an indefinite tangent, which CHOLMOD's LLᵀ
-    # refuses; LU factorizes it, and every tangent after it
-    vw.set_state(u=10.0 * u, v=v)
-    vw._refactor()
-    A = vw.A.copy().convert("dense").getDenseArray()
-    assert np.linalg.eigvalsh(A).min() < 0.0
-    assert kind(vw) == (("lu", "petsc") if dim == 3 else ("cholesky", "petsc"))
-    assert solved(vw) < 1e-10
-    vw.set_state(u=u, v=v)
-    vw._refactor()
-    assert kind(vw) == (("lu", "petsc") if dim == 3 else ("cholesky", "petsc"))
+    cholesky, lu = ("cholesky", "petsc"), ("lu", "petsc")
+    scheme = GeneralizedAlpha(0.8, 1e-3)
+    for made, expected in ((NonlinearDynamics(V, VerondaWestmann(vw_c2=4.0), bottom, scheme), cholesky),
+                           (NonlinearDynamics(V, VerondaWestmann(vw_c2=4.0), bottom, scheme, solver="petsc-lu"), lu),
+                           (NonlinearDynamics(V, NeoHookean(), bottom, scheme), lu)):
+        assert kind(made) == expected
+        made.set_state(u=u, v=v)
+        made._refactor(made.A, made._J, made.ksp, tell_lcm=False)
+        assert kind(made) == expected and solved(made) < 1e-10

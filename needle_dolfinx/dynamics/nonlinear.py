@@ -157,9 +157,9 @@ class NonlinearDynamics(Dynamics):
         tissue: a :class:`needle_dolfinx.physics.forms.TissueForm` (or a bilinear tissue).
         fixed_facets: facets held fixed in both components (the bottom); may be empty.
         scheme: generalized-α parameters and Δt.
-        solver: kind for :func:`factorized_solver` (None: measured default; for a
-            nonlinear form on one process in 3D, PETSc's LU). Cholesky kinds are replaced
-            by LU for a nonlinear form whose Jacobian is unsymmetric.
+        solver: kind for :func:`factorized_solver` (None: measured default, PETSc's
+            Cholesky on one process). Cholesky kinds are replaced by LU for a nonlinear
+            form whose Jacobian is unsymmetric.
         dx: integration measure (default: the whole mesh).
         prescribed: prescribed displacement components.
         newton: Newton controls.
@@ -177,25 +177,12 @@ class NonlinearDynamics(Dynamics):
         msh = V.mesh
         #: the form's Jacobian is symmetric (hyperelastic): Cholesky, never symmetrized
         self._symmetric_form = forms.symmetric_jacobian(tissue)
-        requested = solver
         if not self.linear and not self._symmetric_form:
             # A nonlinear Jacobian need not be symmetric (the spatial viscosity of the
             # neo-Hookean form is not): LU in place of the (default) Cholesky kinds.
             kind = solver or default_kind(self.comm)
-            solver = {"petsc-cholesky": "petsc-lu", "mumps-cholesky": "mumps", "cholmod": "petsc-lu"}.get(kind, kind)
-        elif not self.linear and solver is None and self.comm.size == 1 and self.bs == 3:
-            # PETSc's LU factorizes a 3D tangent and back-substitutes faster than its own
-            # Cholesky (docs/design.md)
-            solver = "petsc-lu"
-        #: the kind of J's factorizations (and of the static solves)
+            solver = {"petsc-cholesky": "petsc-lu", "mumps-cholesky": "mumps"}.get(kind, kind)
         self._solver_kind = solver
-        #: the kind of the step's tangent when it is symmetric (a hyperelastic form's J, or
-        #: ½(J + Jᵀ)): in 3D on one process SuiteSparse's CHOLMOD, which refactorizes the
-        #: kept tangent in a fraction of PETSc's LU time (docs/design.md); None: as J
-        self._symmetric_kind: str | None = None
-        if not self.linear and (requested == "cholmod" or (requested is None and self.comm.size == 1
-                                                            and self.bs == 3)):
-            self._symmetric_kind = "cholmod"
 
         imap = V.dofmap.index_map
         self._delta = fem.Function(V, name="delta")
@@ -254,8 +241,7 @@ class NonlinearDynamics(Dynamics):
             self.M = self.A.duplicate()
             self.M.zeroEntries()
             self.M.assemble()
-        self._ksps: dict[str | None, PETSc.KSP] = {}  # by kind, each made at its first use
-        self.ksp = self._factorize(self._kind(symmetric=False))
+        self.ksp = factorized_solver(self.A, solver)
         self.factorizations = 1
         # J₀: the Jacobian without boundary rows, for the affine residual update (linear).
         self._J0 = compat.assemble_matrix(self._J) if self.linear else None
@@ -303,8 +289,7 @@ class NonlinearDynamics(Dynamics):
         self._U_value = self._stored()
 
     def _revalue(self) -> None:
-        compat.assemble_matrix_into(self.A, self._J, bcs=self.bcs, diagonal=1.0)
-        self._factorize(self._kind(symmetric=False))
+        self._factorized_again(self.A, self.ksp, self._J, self.bcs)
         self.factorizations = 1
         if self._M_form is not None:
             compat.assemble_matrix_into(self.M, self._M_form)
@@ -368,11 +353,8 @@ class NonlinearDynamics(Dynamics):
         self._delta.x.scatter_forward()
         return self._delta.x.array
 
-    def _refactor(self, symmetric: bool = False) -> None:
-        """J assembled at the iterate into A (½(J + Jᵀ) if ``symmetric``) and factorized
-        into ``self.ksp``; the LCM told."""
-        A = self.A
-        compat.assemble_matrix_into(A, self._J, bcs=self.bcs, diagonal=1.0)
+    def _refactor(self, A: PETSc.Mat, form, ksp: PETSc.KSP, tell_lcm: bool, symmetric: bool = False) -> None:
+        compat.assemble_matrix_into(A, form, bcs=self.bcs, diagonal=1.0)
         if symmetric:
             # ½(J + Jᵀ): the LCM's local system needs a symmetric A (see the module notes).
             # The boundary rows and columns are identity in both, the pattern is symmetric.
@@ -380,35 +362,11 @@ class NonlinearDynamics(Dynamics):
             self._AT = A.transpose(self._AT if self._AT is not None else PETSc.Mat())
             A.axpy(1.0, self._AT, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
             A.scale(0.5)
-        self._factorize(self._kind(symmetric))
+        ksp.setOperators(A)
+        ksp.setUp()  # numeric factorization now, so that it is counted here
         self.factorizations += 1
-        self._matrix_changed()
-
-    def _kind(self, symmetric: bool) -> str | None:
-        """The factorization kind of the tangent (``symmetric``: symmetrized)."""
-        if (symmetric or self._symmetric_form) and self._symmetric_kind is not None:
-            return self._symmetric_kind
-        return self._solver_kind
-
-    def _factorize(self, kind: str | None) -> PETSc.KSP:
-        """A factorized into ``self.ksp``, the solver of ``kind`` (made at its first use,
-        then refactorized numerically). A tangent CHOLMOD finds indefinite (its LLᵀ has no
-        pivots) is factorized by LU, and so is every tangent after it."""
-        ksp = self._ksps.get(kind)
-        try:
-            if ksp is None:
-                ksp = self._ksps[kind] = factorized_solver(self.A, kind)
-            else:
-                ksp.setOperators(self.A)
-                ksp.setUp()  # numeric factorization now, so that it is counted where it is done
-        except PETSc.Error:
-            if kind != "cholmod":
-                raise
-            self._ksps.pop(kind, None)
-            self._symmetric_kind = None
-            return self._factorize("petsc-lu" if self._solver_kind == "cholmod" else self._solver_kind)
-        self.ksp = ksp
-        return ksp
+        if tell_lcm:
+            self._matrix_changed()
 
     def _matrix_changed(self) -> None:
         """Tell the LCM that J changed: its columns J⁻¹ e_t and what it built from them
@@ -605,7 +563,7 @@ class NonlinearDynamics(Dynamics):
         fresh = False  # a tangent assembled within this step
         retried = False  # the last iterate was taken back (see below)
         if adaptive and self._worn:
-            self._refactor(symmetric=sym)
+            self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
             fresh, self._worn = True, False
         self._Fp.refresh()  # the state and internal variables of t_n, packed once a step
         # R(Δu_0) - F_ext, unconstrained rows; at Δu_0 = 0 from the committed state
@@ -633,13 +591,13 @@ class NonlinearDynamics(Dynamics):
                 # J at the current iterate (Newton) or at the step's start (modified
                 # Newton); the LCM's Green's columns follow it. "initial" keeps the
                 # constructor's J (the reference state's: symmetric, the linear one).
-                self._refactor(symmetric=sym)
+                self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
             elif (adaptive and not retried and it >= (2 if lcm else 1)
                   and self.history[-1] > self.newton.refactor_rate * self.history[-2]):
                 # the kept tangent has worn (or the step is far from it: then this is
                 # Newton's iteration): J at this iterate, kept for the steps after. With
                 # the LCM the first fall is no rate: r_0 lacks the LCM's forces.
-                self._refactor(symmetric=sym)
+                self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
                 fresh = True
             retried = False
             delta = self._solve(self.ksp, -r)
@@ -688,7 +646,7 @@ class NonlinearDynamics(Dynamics):
                 self.du.x.scatter_forward()
                 r, f_add, self.f_con[:], y_in = back
                 mixing = []
-                self._refactor(symmetric=sym)
+                self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
                 fresh = retried = True
                 continue
             # With the LCM its forces are loads as well: they join the reference of rtol,
@@ -712,7 +670,7 @@ class NonlinearDynamics(Dynamics):
                 elif it - best[1] >= 6 and (fresh or not adaptive):
                     break  # no progress for 6 iterations: stick-slip switching (see below)
                 elif it - best[1] >= 3 and adaptive and not fresh:
-                    self._refactor(symmetric=sym)
+                    self._refactor(self.A, self._J, self.ksp, tell_lcm=True, symmetric=sym)
                     fresh = True
         if not self.linear and not self._converged_flag:
             # With the LCM, a region on the stick-slip threshold can switch at every

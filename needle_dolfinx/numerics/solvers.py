@@ -13,11 +13,7 @@ KINDS = {
     "petsc-cholesky": ("cholesky", "petsc", True),
     "mumps": ("lu", "mumps", False),
     "mumps-cholesky": ("cholesky", "mumps", False),
-    # SuiteSparse's supernodal Cholesky (serial): the kept 3D tangent's refactorizations
-    "cholmod": ("cholesky", "cholmod", False),
 }
-#: The kinds that run on one process only.
-SERIAL = ("petsc-lu", "petsc-cholesky", "cholmod")
 #: Fill-reducing ordering of PETSc's own factorizations by the matrix's block size (the
 #: number of displacement components); any other block size takes "nd".
 ORDERINGS = {2: "nd", 3: "amd"}
@@ -134,7 +130,7 @@ def factorized_solver(A: PETSc.Mat, kind: str | None = None, prefix: str = "need
     if kind not in KINDS:
         raise ValueError(f"unknown solver {kind!r}; choose one of {sorted(KINDS) + sorted(ITERATIVE)}")
     pc_type, package, ordered = KINDS[kind]
-    if kind in SERIAL and comm.getSize() > 1:
+    if package == "petsc" and comm.getSize() > 1:
         raise ValueError(f"solver {kind!r} is sequential; use 'mumps' under MPI")
     if pc_type == "cholesky":
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)

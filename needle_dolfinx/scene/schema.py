@@ -347,8 +347,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
     },
     "solver": {
         "kind": Param("auto", str, Choice(("auto", "petsc-lu", "petsc-cholesky", "mumps", "mumps-cholesky",
-                                                  "cholmod", "cg-gamg")),
-                      "'auto', 'petsc-lu', 'petsc-cholesky', 'mumps', 'mumps-cholesky', 'cholmod' or 'cg-gamg'",
+                                                  "cg-gamg")),
+                      "'auto', 'petsc-lu', 'petsc-cholesky', 'mumps', 'mumps-cholesky' or 'cg-gamg'",
                       "factorization of the effective matrix (auto: measured fastest)"),
         "rest_tol": Param(1e-9, float, _pos, "> 0",
                           "skip solves while out of contact and max|u| < rest_tol m, max|v| < rest_tol m/s"),
