@@ -15,6 +15,9 @@
   (I - B)⁻¹ c (solved directly) to 1e-10 in 8 iterations, the plain iteration 3e-4 off.
 - The packed residual (:class:`compat.PackedForm`: coefficients packed once a step, Δu
   repacked alone) is the plain assembly, bit for bit.
+- The factorization's kind: a hyperelastic form's tangent by PETSc's Cholesky (2D and
+  3D), a kind given kept, an unsymmetric J by LU; each solves its matrix after a
+  refactorization at a strained state.
 """
 from __future__ import annotations
 
@@ -22,7 +25,6 @@ import numpy as np
 import pytest
 import ufl
 from mpi4py import MPI
-from petsc4py import PETSc
 
 from dolfinx import fem
 
