@@ -15,6 +15,9 @@
   (I - B)⁻¹ c (solved directly) to 1e-10 in 8 iterations, the plain iteration 3e-4 off.
 - The packed residual (:class:`compat.PackedForm`: coefficients packed once a step, Δu
   repacked alone) is the plain assembly, bit for bit.
+- The factorization's kind: a hyperelastic form's tangent by PETSc's Cholesky (2D and
+  3D), a kind given kept, an unsymmetric J by LU; each solves its matrix after a
+  refactorization at a strained state.
 """
 from __future__ import annotations
 
@@ -200,3 +203,49 @@ def test_a_step_ended_on_the_contraction_rate_is_converged():
           f"{max(worst):.2f} of the tolerance")
     assert d.predicted == len(worst) > d.steps / 10, (d.predicted, len(worst), d.steps)
     assert max(worst) <= 1.0, max(worst)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_kept_tangent_is_factorized_by_its_kind(dim):
+    """On one process a hyperelastic form's tangent (symmetric J) is factorized by PETSc's
+    Cholesky in 2D and 3D (in 3D it refactorizes in 0.7 of LU's time, docs/design.md), a
+    kind given is kept, an unsymmetric form's J (neo-Hookean) takes LU; each solves the
+    matrix it factorized to 1e-10 after a refactorization at a strained state."""
+    from dolfinx import mesh as dmesh
+    from needle_dolfinx.dynamics import NonlinearDynamics
+    from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
+    from needle_dolfinx.physics.hyperelastic import VerondaWestmann
+    from needle_dolfinx.physics.neo_hookean import NeoHookean
+    L = 0.03
+    if dim == 3:
+        msh = dmesh.create_box(MPI.COMM_SELF, [np.zeros(3), np.full(3, L)], [3, 3, 3])
+    else:
+        msh = dmesh.create_rectangle(MPI.COMM_SELF, [np.zeros(2), np.full(2, L)], [6, 6])
+    V = compat.vector_space(msh, 1)
+    bottom = dmesh.locate_entities_boundary(msh, dim - 1, lambda x: np.isclose(x[dim - 1], 0.0))
+    rng = np.random.default_rng(5)
+    n = V.dofmap.index_map.size_local * dim
+    u, v = 1e-4 * rng.standard_normal(n), 0.5 * rng.standard_normal(n)  # strains ~1e-2
+
+    def kind(d):
+        pc = d.ksp.getPC()
+        return pc.getType(), pc.getFactorSolverType()
+
+    def solved(d) -> float:
+        b = d.A.createVecRight()
+        b.array[:] = rng.standard_normal(b.array.size)
+        x, r = b.duplicate(), b.duplicate()
+        d.ksp.solve(b, x)
+        d.A.mult(x, r)
+        r.axpy(-1.0, b)
+        return r.norm() / b.norm()
+
+    cholesky, lu = ("cholesky", "petsc"), ("lu", "petsc")
+    scheme = GeneralizedAlpha(0.8, 1e-3)
+    for made, expected in ((NonlinearDynamics(V, VerondaWestmann(vw_c2=4.0), bottom, scheme), cholesky),
+                           (NonlinearDynamics(V, VerondaWestmann(vw_c2=4.0), bottom, scheme, solver="petsc-lu"), lu),
+                           (NonlinearDynamics(V, NeoHookean(), bottom, scheme), lu)):
+        assert kind(made) == expected
+        made.set_state(u=u, v=v)
+        made._refactor(made.A, made._J, made.ksp, tell_lcm=False)
+        assert kind(made) == expected and solved(made) < 1e-10
