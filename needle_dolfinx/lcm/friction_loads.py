@@ -8,6 +8,11 @@ import numpy as np
 
 from needle_dolfinx.numerics.kernels import jit
 
+#: How a region's contact length l_k is measured (:attr:`FrictionLoads.contact_length`):
+#: "regions", eq. 11's |C_exit - C_entry|; "axial", the chain's axial length l_c (the tip's
+#: depth below N_C along n) shared over the regions by their spans along n.
+CONTACT_LENGTHS = ("regions", "axial")
+
 
 @jit
 def _row_values(weights, n):
@@ -68,6 +73,38 @@ def _lengths(nodes, weights, X, u):
     return out
 
 
+@jit
+def _axial_lengths(nodes, weights, X, u, n):
+    """l_k = l_c |s_k| / Σ_j |s_j|: s_k = n·(x_e2 - x_e1) region k's span along the axis,
+    l_c = max(n·(x_tip - x_NC), 0) from the first region's entry (N_C) to LR_T's tip end."""
+    R, nv, dim = nodes.shape[0], nodes.shape[2], X.shape[1]
+    s = np.empty(R)
+    absum = 0.0
+    for k in range(R):
+        acc = 0.0
+        for e, sign in ((0, -1.0), (1, 1.0)):
+            for i in range(nv):
+                b = nodes[k, e, i]
+                w = sign * weights[k, e, i]
+                for d in range(dim):
+                    acc += w * (X[b, d] + u[dim * b + d]) * n[d]
+        s[k] = acc
+        absum += abs(acc)
+    l_c = 0.0
+    for e, sign, k in ((0, -1.0, 0), (1, 1.0, R - 1)):
+        for i in range(nv):
+            b = nodes[k, e, i]
+            w = sign * weights[k, e, i]
+            for d in range(dim):
+                l_c += w * (X[b, d] + u[dim * b + d]) * n[d]
+    out = np.zeros(R)
+    if R > 0 and l_c > 0.0 and absum > 0.0:
+        scale = l_c / absum
+        for k in range(R):
+            out[k] = abs(s[k]) * scale
+    return out
+
+
 class FrictionLoads:
     """The friction of the local regions: their geometry, relative velocities and loads.
 
@@ -97,6 +134,8 @@ class FrictionLoads:
         self.entries = 2 * (self.dim + 1) * self.dim
         #: the number of stick-slip states kept (:attr:`state_keys`); None: one a band cell
         self.state_size: int | None = None
+        #: how l_k is measured, one of :data:`CONTACT_LENGTHS`
+        self.contact_length = "regions"
         self.reset_observables()
 
     @property
@@ -158,7 +197,10 @@ class FrictionLoads:
         return float(_load_at(self.chain.nodes, self.chain.weights, self.forces, block))
 
     def segment_lengths(self) -> np.ndarray:
-        """Contact lengths l_k (eq. 11) in the current configuration, (R,)."""
+        """Contact lengths l_k in the current configuration, (R,): eq. 11, or with
+        :attr:`contact_length` "axial" the chain's axial length shared by the regions' spans."""
+        if self.contact_length == "axial" and len(self.chain):
+            return _axial_lengths(self.chain.nodes, self.chain.weights, self.X, self.state.u, self.n)
         return _lengths(self.chain.nodes, self.chain.weights, self.X, self.state.u)
 
 

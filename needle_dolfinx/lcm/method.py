@@ -11,7 +11,7 @@ import numpy as np
 from needle_dolfinx.beam.beam_needle import BeamNeedle
 from needle_dolfinx.lcm.beam_system import BeamLocalSystem
 from needle_dolfinx.geometry.tip_shape import TipShape
-from needle_dolfinx.lcm.friction_loads import ExplicitFriction, FrictionLoads
+from needle_dolfinx.lcm.friction_loads import CONTACT_LENGTHS, ExplicitFriction, FrictionLoads
 from needle_dolfinx.lcm.local_system import LocalLoads, LocalSystem
 from needle_dolfinx.lcm.row_release import RowRelease
 from needle_dolfinx.lcm.needle_force import (CAP_GAP, Cutting, FootprintContact, InterfaceContact,
@@ -96,17 +96,25 @@ class LocalConstraintMethod:
                                 self.needle.radius, fixed, surface)
         return self.nodes
 
-    def add_friction(self, law, implicit: bool = True) -> FrictionLoads:
+    def add_friction(self, law, implicit: bool = True, contact_length: str = "regions") -> FrictionLoads:
         """Friction along the shaft with the law q(v*) (:mod:`needle_dolfinx.physics.friction`).
 
         Args:
             law: the friction law.
             implicit: solve it with the step, stick-slip exact; False: the paper's explicit
                 point loads from the last state (a load hook).
+            contact_length: how a region's l_k is measured (:data:`~needle_dolfinx.lcm.
+                friction_loads.CONTACT_LENGTHS`): "regions" (eq. 11) or "axial" (the chain's
+                length along the axis, shared by the regions' axial spans; a rigid needle).
         """
         self._open("add_friction")
+        if contact_length not in CONTACT_LENGTHS:
+            raise ValueError(f"contact_length {contact_length!r}: must be one of {CONTACT_LENGTHS}")
+        if contact_length != "regions":
+            self._rigid_only(f"add_friction(contact_length={contact_length!r})")
         args = (self.chain, self.needle, law, self.band.X, self.state, self.band.add_to_local)
         self.friction = FrictionLoads(*args) if self.nodes is None else SpreadFriction(*args, self.nodes)
+        self.friction.contact_length = contact_length
         self.implicit = implicit
         return self.friction
 

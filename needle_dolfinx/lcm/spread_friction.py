@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from needle_dolfinx.lcm.friction_loads import FrictionLoads, _lengths
+from needle_dolfinx.lcm.friction_loads import FrictionLoads
 
 __all__ = ["SpreadFriction"]
 
@@ -71,6 +71,7 @@ class SpreadFriction(FrictionLoads):
         return float(self.forces[hit[0]]) if hit.size else 0.0
 
     def segment_lengths(self) -> np.ndarray:
-        """l_i = s_i l_c, l_c the chain's contact length (eq. 11, current coordinates), (N,)."""
-        l_c = float(_lengths(self.chain.nodes, self.chain.weights, self.X, self.state.u).sum())
+        """l_i = s_i l_c, l_c the chain's contact length (eq. 11, or axial: see
+        :attr:`contact_length`; current coordinates), (N,)."""
+        l_c = float(super().segment_lengths().sum())
         return self.nodes.shares * l_c

@@ -325,6 +325,11 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "release_length": Param(0.0, float, _nonneg, ">= 0 m",
                                 "the retracting tip's travel l over which the push of a shaft row it "
                                 "passes fades (as exp(-travel/l)), m; 0: at once"),
+        "contact_length": Param("regions", str, Choice(("regions", "axial")), "'regions' or 'axial'",
+                                "a local region's contact length l_k: 'regions' |C_exit - C_entry| (eq. 11); "
+                                "'axial' the tip's depth below N_C along the axis shared over the regions by "
+                                "their spans along it (continuous where the chain zigzags); not in the paper: "
+                                "'regions'"),
         "band_width": Param(0.0, float, _nonneg, ">= 0 m",
                             "half-width of the band of elements along the needle path that the LCM "
                             "tracks, m; 0: 4 mesh.h (the tip must stay inside it)"),
@@ -616,6 +621,9 @@ def _check_consistency(s: Scene, code: str = "refuse") -> None:
                                       or not s.lcm.shaft_constraint):
         raise SceneError(f"lcm.release_length = {s.lcm.release_length!r}: needs the shaft rows on the line "
                          f"(needle.model = 'rigid', needle.shaft = 'line', lcm.shaft_constraint = true)")
+    if s.lcm.contact_length != "regions" and s.needle.model != "rigid":
+        raise SceneError(f"lcm.contact_length = {s.lcm.contact_length!r}: needs needle.model = 'rigid' "
+                         f"(a bending needle's regions follow its path)")
 
 
 def _check_radius(s: Scene) -> None:

@@ -113,18 +113,18 @@ def interface_points(scene) -> tuple:
                  for f, d in zip(forces, lay.get("depths", [])) if f > 0)
 
 
-def axisym_geometry(scene, max_depth: float | None = None) -> AxisymGeometry:
+def axisym_geometry(scene, motion: Motion | None = None) -> AxisymGeometry:
     """The axisymmetric block of a scene: radius mesh.width, the shaft line r = needle.radius
-    refined over 1.2 times the deepest depth (the phases': 1.2 speed t_insert).
+    refined over 1.2 times the needle's travel (:func:`travel`: a tip starting above the
+    surface meshes the same block whatever its ``needle.depth0``).
 
     Args:
         scene: the scene.
-        max_depth: the deepest tip depth of the motion, m; None: the scene's phases.
+        motion: the motion that replaces the scene's phases (a table), or None: the phases.
     """
-    ms, mo = scene.mesh, scene.motion
-    path = 1.2 * (mo.speed * mo.t_insert if max_depth is None else max(max_depth, ms.h))
+    ms = scene.mesh
     return AxisymGeometry(radius=ms.width, height=ms.height, needle_radius=scene.needle.radius,
-                          h=ms.h, h_path=ms.h_path, path_depth=path)
+                          h=ms.h, h_path=ms.h_path, path_depth=1.2 * travel(scene, motion))
 
 
 def tip_shape(scene) -> TipShape | None:
@@ -286,7 +286,7 @@ def add_shaft(scene, lcm: LocalConstraintMethod, law, tissue_mesh=None) -> None:
         lcm.spread_over_radius(lcm.band.facet_blocks(tissue_mesh.mesh, tissue_mesh.facet_tags.find(
             CYLINDER_TAGS["tube"])) if tube else None)
     if law is not None:
-        lcm.add_friction(law, implicit=scene.friction.implicit)
+        lcm.add_friction(law, implicit=scene.friction.implicit, contact_length=scene.lcm.contact_length)
     if scene.lcm.shaft_constraint:
         lcm.add_shaft_constraint()
     if scene.lcm.release_length > 0:
@@ -360,7 +360,7 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None, e
         motion = scene_motion(scene)
     geom: BlockGeometry | BoxGeometry | CylinderGeometry | AxisymGeometry
     if axi:
-        geom = axisym_geometry(scene, None if motion is None else motion.max_depth)
+        geom = axisym_geometry(scene, motion)
     elif dim == 2:
         geom = block_geometry(scene, motion)
     else:
