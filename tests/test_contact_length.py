@@ -1,5 +1,6 @@
 """The contact length of the axisymmetric chain, and the phantom's force as a function of
-needle.depth0 (docs/design.md, "A 7-key fit in minutes", "The contact length").
+needle.depth0 (docs/design.md, "A 7-key fit in minutes": "The mesh that moved with depth0,
+and the contact length").
 
 - ``lcm.contact_length = "axial"`` shares the tip's axial depth below N_C over the regions
   by their axial spans: against the closed form on a zigzag chain written out here, and on
@@ -28,7 +29,7 @@ SCENE = "phantom_axisym.toml"
 def _zigzag_chain():
     """Three regions on the axis n = (0, -1) from N_C at y = 0: ends at the depths 0 -> 1.0
     -> 0.6 -> 2.0 (the second region runs back up), each end an edge point of two nodes
-    0.3 mm either side of the axis with weights (0.25, 0.75) or (0.5, 0.5), the last the tip."""
+    0.3 either side of the axis with weights (0.25, 0.75) or (0.5, 0.5), the last the tip."""
     depths = [0.0, 1.0, 0.6, 2.0]
     X, nodes, weights = [], np.zeros((3, 2, 3), dtype=np.int32), np.zeros((3, 2, 3))
     w_of = [(0.25, 0.75), (0.5, 0.5), (0.25, 0.75), (0.5, 0.5)]

@@ -62,14 +62,8 @@ START7 = {"tissue.E": 1.35, "tissue.E1": 0.7, "tissue.tau": 1.3, "friction.K": 1
 
 
 @pytest.mark.slow
-def test_phantom_fit_recovers_the_truth(tmp_path, request):
+def test_phantom_fit_recovers_the_truth(tmp_path):
     if FULL:  # the 30 s recording of the whole motion, the 7 keys by --quick
-        # measured: E -4.5, E1 +3.2, tau +3.8, K +3.2 SE: the errors from the coarse Jacobian,
-        # whose columns at the puncture differ from the fine model's; polished by the fine
-        # one (polish=3) six keys are within 2.3 SE but needle.depth0 is -118: its column is
-        # rough at the puncture (docs/design.md, "A 7-key fit in minutes")
-        request.applymarker(pytest.mark.xfail(reason="the 7-key fit's errors are not the fine model's",
-                                              strict=True))
         ends, depths, n, sets = [0, 12.5, 17.5, 30.0], [0, 0.025, 0.025, 0.0], 3000, []
         keys = list(START7)
         quick, options = True, {}
