@@ -27,15 +27,16 @@ SCENE = "phantom_axisym.toml"
 
 
 def _zigzag_chain():
-    """Three regions on the axis n = (0, -1) from N_C at y = 0: ends at the depths 0 -> 1.0
-    -> 0.6 -> 2.0 (the second region runs back up), each end an edge point of two nodes
-    0.3 either side of the axis with weights (0.25, 0.75) or (0.5, 0.5), the last the tip."""
-    depths = [0.0, 1.0, 0.6, 2.0]
+    """Three regions along the axis n = (0, -1) from N_C at (0, 0): ends at the depths 0 ->
+    1.0 -> 0.6 -> 2.0 (the second region runs back up) and across it at x = 0, 0.3, 0, -0.4,
+    each end an edge point of two nodes with weights (0.25, 0.75) or (0.5, 0.5), the last
+    the tip."""
+    depths, across = [0.0, 1.0, 0.6, 2.0], [0.0, 0.3, 0.0, -0.4]
     X, nodes, weights = [], np.zeros((3, 2, 3), dtype=np.int32), np.zeros((3, 2, 3))
     w_of = [(0.25, 0.75), (0.5, 0.5), (0.25, 0.75), (0.5, 0.5)]
-    for dep, (wa, wb) in zip(depths, w_of):
-        # x = -0.3 wa + c wb = 0 on the axis: c = 0.3 wa / wb
-        X += [[-0.3, -dep], [0.3 * wa / wb, -dep]]
+    for dep, c, (wa, wb) in zip(depths, across, w_of):
+        # wa (c - 0.3) + wb x_b = c: x_b = c + 0.3 wa / wb
+        X += [[c - 0.3, -dep], [c + 0.3 * wa / wb, -dep]]
     for r in range(3):
         for e in range(2):
             p = r + e  # end e of region r is crossing p
@@ -55,10 +56,10 @@ def test_lengths_on_a_zigzag_chain_against_the_closed_form(kind):
     fr = FrictionLoads(chain, needle, None, X, SimpleNamespace(u=u, v=np.zeros_like(u)), None)
     fr.contact_length = kind
     got = fr.segment_lengths()
-    spans = [1.0, 0.4, 1.4]  # |1.0 - 0|, |0.6 - 1.0|, |2.0 - 0.6|
-    if kind == "regions":  # eq. 11: the ends' distances, whose sum 2.8 exceeds the depth 2.0
-        want = spans
-    else:  # the depth 2.0 below N_C shared by the spans
+    spans = [1.0, 0.4, 1.4]  # along the axis: |1.0 - 0|, |0.6 - 1.0|, |2.0 - 0.6|
+    if kind == "regions":  # eq. 11: the ends' distances, whose sum exceeds the depth 2.0
+        want = [np.hypot(1.0, 0.3), np.hypot(0.4, 0.3), np.hypot(1.4, 0.4)]
+    else:  # the depth 2.0 below N_C shared by the spans (the offsets across do not count)
         want = [2.0 * s / 2.8 for s in spans]
     np.testing.assert_allclose(got, want, rtol=1e-13, atol=0)
 
