@@ -550,11 +550,29 @@ def fig11(ts: dict, path, title: str | None = None) -> Path:
     return _save(fig, path, title)
 
 
+def fit_width(fig, title: str, fontsize: float = 10.0) -> str:
+    """``title`` broken at spaces into lines no wider than ``fig`` (a fit's title names every
+    key and its value, wider than the figure on one line).
+
+    Args:
+        fig: the matplotlib figure the title goes on.
+        title: the text.
+        fontsize: its size in points.
+
+    Returns:
+        The title with newlines; a glyph is taken as 0.6 of the font size wide, above
+        DejaVu Sans' mean width, so that a line fits.
+    """
+    import textwrap
+    per_line = max(20, int(fig.get_figwidth() * 72.0 / (0.6 * fontsize)))
+    return "\n".join(textwrap.fill(part, per_line) for part in title.split("\n"))
+
+
 def _save(fig, path, title: str | None) -> Path:
     """Title, write (130 dpi) and close a figure; returns its path."""
     import matplotlib.pyplot as plt
     if title:
-        fig.suptitle(title, fontsize=10)
+        fig.suptitle(fit_width(fig, title), fontsize=10)
     from needle_dolfinx.output import replacing
     path = Path(path)
     try:

@@ -18,6 +18,7 @@ from needle_dolfinx.calibration.fit import FitResult
 from needle_dolfinx.calibration.parameters import apply_params
 from needle_dolfinx.calibration.statistics import compare_curves, detect_puncture
 from needle_dolfinx.output import OutputError, claim, marker, replacing, write_file
+from needle_dolfinx.plotting import fit_width
 
 __all__ = ["FIT_FILES", "COMPARE_FILES", "ResultsError", "write_fit", "write_compare", "plot_curves"]
 
@@ -103,7 +104,7 @@ def plot_curves(path: Path, t, depth, measured, simulated, title: str,
         b.set_ylabel("residual (N)")
         b.set_xlabel(lab)
     ax[0, 0].legend(loc="best", fontsize=8)
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(fit_width(fig, title), fontsize=10)
     return save_figure(fig, path, 120)
 
 
