@@ -33,7 +33,7 @@ def test_flexible_parallel_matches_serial(tmp_path):
 def test_flexible_3d_parallel_matches_serial(tmp_path):
     """The flexible needle in 3D (tests/mpi/run_scene3d.py, TIP = beam: a 20° bevel at -120°
     with friction and a cutting force, in, held, out): every column of 2 processes within
-    1e-8 of its largest value from serial's (measured 1.5e-9: bottom_force_x), on a path
+    1e-8 of its largest value from serial's (measured 7.6e-12: friction_nc), on a path
     whose regions' nodes both processes own, the tip deflected."""
     from test_mpi import assert_columns_match
     script = HERE / "mpi" / "run_scene3d.py"
