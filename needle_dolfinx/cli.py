@@ -17,10 +17,15 @@ PROG = "needle-dolfinx"
 def leave_signals_to_us() -> None:
     """Keep PETSc from installing its signal handler (it turns SIGHUP and SIGPIPE into an
     MPI_Abort, exit 59): PETSc reads ``PETSC_OPTIONS`` when petsc4py first initializes it,
-    so this must run before anything imports petsc4py."""
+    so this must run before anything imports petsc4py. Open MPI's handler of SIGABRT is left
+    out too (``OMPI_MCA_opal_signal``, read at MPI's initialization; the user's value kept):
+    it prints a backtrace with calls that are not async-signal-safe, and an abort landing
+    inside malloc can hang the process there instead of ending it, so the watchdog never
+    sees the end. SIGBUS, SIGFPE and SIGSEGV keep its backtrace."""
     opts = os.environ.get("PETSC_OPTIONS", "")
     if "-no_signal_handler" not in opts.split():
         os.environ["PETSC_OPTIONS"] = (opts + " -no_signal_handler").strip()
+    os.environ.setdefault("OMPI_MCA_opal_signal", "7,8,11")
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 

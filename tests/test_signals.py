@@ -187,6 +187,25 @@ def test_sigint_handler_survives_gmsh_and_petsc_leaves_signals(tmp_path):
 
 
 
+def test_an_abort_after_mpi_starts_ends_the_process_without_open_mpis_handler(tmp_path):
+    """SIGABRT in a process whose MPI is initialized ends it by the signal's default action:
+    Open MPI's own handler (its backtrace, which can hang inside malloc) is not installed
+    for it, unless the user asked for it."""
+    code = ("import os, signal\n"
+            "from needle_dolfinx import cli\n"
+            "cli.leave_signals_to_us()\n"
+            "from mpi4py import MPI\n"
+            "MPI.COMM_WORLD.Barrier()\n"
+            "os.kill(os.getpid(), signal.SIGABRT)\n")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "OPAL_"))}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         cwd=tmp_path, env=env)
+    assert res.returncode == -signal.SIGABRT, (res.returncode, res.stderr)
+    assert "Process received signal" not in res.stderr, res.stderr
+    mine = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=tmp_path, env={**env, "OMPI_MCA_opal_signal": "6,7,8,11"})
+    assert "Process received signal" in mine.stderr, mine.stderr
+
 #: Runs the CLI; the first import of $GATE writes $MARK and waits there for the signal.
 GATE = """
 import importlib.abc, os, runpy, sys, time
