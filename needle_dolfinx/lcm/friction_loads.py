@@ -74,34 +74,32 @@ def _lengths(nodes, weights, X, u):
 
 
 @jit
+def _along(nodes, weights, X, u, n, k, e):
+    """n·x of end e of region k, x = Σ_i w_i (X_i + u_i) (current coordinates)."""
+    dim = X.shape[1]
+    acc = 0.0
+    for i in range(nodes.shape[2]):
+        b = nodes[k, e, i]
+        for d in range(dim):
+            acc += weights[k, e, i] * (X[b, d] + u[dim * b + d]) * n[d]
+    return acc
+
+
+@jit
 def _axial_lengths(nodes, weights, X, u, n):
     """l_k = l_c |s_k| / Σ_j |s_j|: s_k = n·(x_e2 - x_e1) region k's span along the axis,
     l_c = max(n·(x_tip - x_NC), 0) from the first region's entry (N_C) to LR_T's tip end."""
-    R, nv, dim = nodes.shape[0], nodes.shape[2], X.shape[1]
-    s = np.empty(R)
-    absum = 0.0
-    for k in range(R):
-        acc = 0.0
-        for e, sign in ((0, -1.0), (1, 1.0)):
-            for i in range(nv):
-                b = nodes[k, e, i]
-                w = sign * weights[k, e, i]
-                for d in range(dim):
-                    acc += w * (X[b, d] + u[dim * b + d]) * n[d]
-        s[k] = acc
-        absum += abs(acc)
-    l_c = 0.0
-    for e, sign, k in ((0, -1.0, 0), (1, 1.0, R - 1)):
-        for i in range(nv):
-            b = nodes[k, e, i]
-            w = sign * weights[k, e, i]
-            for d in range(dim):
-                l_c += w * (X[b, d] + u[dim * b + d]) * n[d]
+    R = nodes.shape[0]
     out = np.zeros(R)
-    if R > 0 and l_c > 0.0 and absum > 0.0:
-        scale = l_c / absum
-        for k in range(R):
-            out[k] = abs(s[k]) * scale
+    if R == 0:
+        return out
+    s = np.empty(R)
+    for k in range(R):
+        s[k] = abs(_along(nodes, weights, X, u, n, k, 1) - _along(nodes, weights, X, u, n, k, 0))
+    absum = s.sum()
+    l_c = _along(nodes, weights, X, u, n, R - 1, 1) - _along(nodes, weights, X, u, n, 0, 0)
+    if l_c > 0.0 and absum > 0.0:
+        out[:] = s * (l_c / absum)
     return out
 
 
