@@ -1,13 +1,15 @@
 """The kept factorization of NonlinearDynamics (``NewtonOptions.tangent = "adaptive"``).
 
-- A needle run in hyperelastic tissue with the LCM: the default "adaptive" tangent (its
-  steps converged to ``kept_rtol``) gives every output column of full Newton at rtol =
+- A needle run in hyperelastic tissue with the LCM: the default "adaptive" tangent, its
+  steps converged to ``kept_rtol`` = 1e-8, gives every output column of full Newton at rtol =
   1e-12 to 1e-5 of the column's largest value (the smooth tanh friction law: the
   converged step is the same root), with at most one factorization in five steps and
   fewer iterations than at ``rtol``; every refactorization refreshes the LCM's Green's
   columns (``on_matrix_changed``), no column is computed twice on one factorization, a
   step from rest (r_0 = 0) keeps the factorization, and the bottom reaction, assembled on
-  the cells at the bottom only, equals the whole-mesh internal force's.
+  the cells at the bottom only, equals the whole-mesh internal force's. At the default
+  tolerance (``solver.newton_rtol``) every column is within 1/100 of its own
+  time-discretization error (Newton at Δt against Δt/2) of Newton's.
 - The Anderson mixing (``NewtonOptions.anderson`` = 2, the default in 3D) on that run
   takes fewer iterations than the plain kept tangent (the 2D default), its columns the
   ones checked against Newton above; on
@@ -40,9 +42,9 @@ compat.silence_jit()
 T_END = 2.6 if FULL else 0.9  # full: insertion and the start of the hold
 
 
-def needle_run(tangent: str | None, model: str = "veronda-westmann", **newton):
+def needle_run(tangent: str | None, model: str = "veronda-westmann", sets: tuple = (), **newton):
     scene = load("fast.toml", [f'tissue.model="{model}"', "tissue.vw_c2=4.0", 'friction.law="tanh"',
-                               f"time.t_end={T_END}", "output.interval=0", "output.figures=false"])
+                               f"time.t_end={T_END}", "output.interval=0", "output.figures=false", *sets])
     sim = Simulation.from_scene(scene)
     if tangent is not None:
         sim.dyn.newton.tangent = tangent
@@ -70,14 +72,17 @@ def needle_run(tangent: str | None, model: str = "veronda-westmann", **newton):
     return sim, rows, calls
 
 
-def worst_columns(rows_ref, rows) -> dict:
-    """Each column's largest difference, relative to its own largest value."""
+def worst_columns(rows_ref, rows, absolute: bool = False) -> dict:
+    """Each column's largest difference, relative to its own largest value (``absolute``:
+    not divided); ``rows`` may be at a finer step: its rows at the times of ``rows_ref``."""
     cols = [k for k in rows_ref[0] if k not in ("t", "constraint_residual", "solved")]
+    at = {round(r["t"] / 1e-9): r for r in rows}
+    rows = [at[round(r["t"] / 1e-9)] for r in rows_ref]
     worst = {}
     for k in cols:
         x = np.array([r[k] for r in rows_ref], float)
         y = np.array([r[k] for r in rows], float)
-        scale = np.abs(x).max()
+        scale = 1.0 if absolute else np.abs(x).max()
         worst[k] = np.abs(x - y).max() / scale if scale > 0 else np.abs(y).max()
     return worst
 
@@ -85,9 +90,10 @@ def worst_columns(rows_ref, rows) -> dict:
 @pytest.mark.slow
 def test_kept_factorization_gives_the_newton_columns():
     _, rows_newton, _ = needle_run("iteration", rtol=1e-12)  # the tight reference
-    sim, rows, calls = needle_run(None, anderson=2)  # the default with the LCM: "adaptive"; mixed
+    # the default with the LCM: "adaptive"; mixed; to a tolerance far below the default's
+    sim, rows, calls = needle_run(None, anderson=2, kept_rtol=1e-8)
     at_rtol, _, _ = needle_run(None, kept_rtol=None, anderson=2)
-    plain, _, _ = needle_run(None)  # 2D: no mixing by default
+    plain, _, _ = needle_run(None, kept_rtol=1e-8)  # 2D: no mixing by default
     worst = worst_columns(rows_newton, rows)
     k = max(worst, key=worst.get)
     d = sim.dyn
@@ -114,6 +120,31 @@ def test_kept_factorization_gives_the_newton_columns():
     r_new = full + d._product(d.M, d.a.x.array) - d.f[:d.n_owned]
     reaction = np.array([r_new[b].sum() for b in d._bottom])
     assert np.array_equal(reaction, d.reaction), (reaction, d.reaction)
+
+
+@pytest.mark.slow
+def test_the_default_tolerance_is_far_below_the_time_error():
+    """The default step tolerance (``solver.newton_rtol``): every column's difference from
+    Newton at rtol = 1e-12 is below 1/100 of that column's time-discretization error (Newton at
+    Δt against Δt/2), in fewer iterations than at 1e-8."""
+    _, newton, _ = needle_run("iteration", rtol=1e-12)
+    _, half, _ = needle_run("iteration", sets=(f"time.dt={load('fast.toml').time.dt / 2!r}",), rtol=1e-12)
+    sim, rows, _ = needle_run(None)
+    tight, _, _ = needle_run(None, kept_rtol=1e-8)
+    assert sim.dyn.newton.kept_rtol == load("fast.toml").solver.newton_rtol
+    time_error = worst_columns(newton, half, absolute=True)
+    newton_error = worst_columns(newton, rows, absolute=True)
+    scale = {k: max(abs(r[k]) for r in newton) for k in time_error}
+    share = {k: newton_error[k] / time_error[k] for k in time_error if time_error[k] > 1e-9 * scale[k]}
+    k = max(share, key=share.get)
+    print(f"{sim.dyn.newton_iterations} iterations ({tight.dyn.newton_iterations} at 1e-8); Newton's error "
+          f"at most {share[k]:.1e} of the time error ({k})")
+    assert len(share) >= 8, sorted(share)  # the forces, the energies, the displacements
+    assert share[k] < 1e-2, (k, share[k])
+    # a column without time error (the prescribed tip) has none from Newton either
+    for c in set(time_error) - set(share):
+        assert newton_error[c] <= 1e-9 * scale[c] + 1e-300, (c, newton_error[c])
+    assert sim.dyn.newton_iterations <= 0.8 * tight.dyn.newton_iterations
 
 
 @pytest.mark.parametrize("m", [2, 3])

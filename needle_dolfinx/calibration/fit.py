@@ -669,6 +669,9 @@ def fit(model: ForwardModel, t: np.ndarray, measured: np.ndarray, parameters: li
     st = _Setting(t=t, measured=measured, parameters=parameters, widths=widths, final=final, opts=o,
                   tracker=_Tracker(measured, progress), t0=time.perf_counter())
     z0 = np.array([p.to_z(p.start) for p in parameters])
+    for m in (model, coarse):  # the runs are differenced: Newton's error below the quotient's
+        if m is not None and hasattr(m, "newton_rtol_cap"):
+            m.newton_rtol_cap = o.diff_step ** (3 if o.central else 2)
     searcher = coarse if coarse is not None else model
     models = {"search": searcher} if coarse is None else {"search": coarse, "final": model}
     pool = Pool(models, o.jobs, o.context)

@@ -90,6 +90,10 @@ class SceneModel:
         self.windows = sample_windows(t)
         self.force, self.coarse, self.coarsen = force, bool(coarse), float(coarsen)
         self.reuse = bool(reuse)
+        #: the largest Newton tolerance of a run (``solver.newton_rtol``; None: the scene's);
+        #: :func:`~needle_dolfinx.calibration.fit.fit` sets it to diff_step² (central: ³), so that the
+        #: iterations' error in a difference quotient, ~ tol / diff_step, stays below its truncation error
+        self.newton_rtol_cap: float | None = None
         self._engine = None  # made in the process that runs (not pickled)
         self.comm = comm
         self._last: tuple[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None  # the last series
@@ -125,6 +129,9 @@ class SceneModel:
         s["output"] = {**s.get("output", {}), "interval": 0.0, "figures": False}
         ms, tm = s.setdefault("mesh", {}), s.setdefault("time", {})
         dflt = sc.defaults()
+        if self.newton_rtol_cap is not None:
+            sv = s.setdefault("solver", {})
+            sv["newton_rtol"] = min(float(sv.get("newton_rtol", dflt["solver"]["newton_rtol"])), self.newton_rtol_cap)
         if self.coarse:
             for key in self.coarse_keys:
                 sec, name = key.split(".")

@@ -59,8 +59,9 @@ class NewtonOptions:
             (measured ratios, docs/design.md); a number keeps runs deterministic.
         kept_rtol: "adaptive": the steps' residual tolerance in place of ``rtol`` (a kept
             tangent converges linearly, each decade an iteration; the reference is the
-            step's load, the LCM's forces included). None: ``rtol``. The columns' change
-            against Newton at rtol = 1e-12 is measured in docs/design.md.
+            step's load, the LCM's forces included). None: ``rtol``. The default (the
+            scene's ``solver.newton_rtol``) leaves the columns within 1/250 of their
+            time-discretization error (docs/design.md, "The step's tolerance").
         anderson: "adaptive": the depth m of the Anderson mixing of the kept tangent's
             fixed-point iteration y ← Φ(y) on the increment before the LCM's correction
             (Φ: the LCM's correction, then the step δ = -J⁻¹ r), from the second iteration
@@ -84,7 +85,7 @@ class NewtonOptions:
     lcm_rtol: float = 1e-6
     refactor_rate: float = 0.3
     refactor_cost: float | None = None
-    kept_rtol: float | None = 1e-8
+    kept_rtol: float | None = 1e-5
     anderson: int | None = None
     predict: float | None = 0.1
 

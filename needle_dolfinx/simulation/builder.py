@@ -14,7 +14,7 @@ from needle_dolfinx import compat
 from needle_dolfinx.beam.beam_needle import BeamNeedle
 from needle_dolfinx.beam.bevel import duty_cycle
 from needle_dolfinx.beam.section import tube
-from needle_dolfinx.dynamics import Dynamics, Prescribed, dynamics_for
+from needle_dolfinx.dynamics import Dynamics, NewtonOptions, Prescribed, dynamics_for
 from needle_dolfinx.geometry.axisym_mesh import TAGS as AXIS_TAGS, AxisymGeometry, build_axisym_mesh
 from needle_dolfinx.geometry.band import NeedleBand
 from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
@@ -380,6 +380,9 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None, e
                          tm.rho_inf, tm.dt, sv.kind), tissue,
                         lambda: build_dynamics(V, tissue, tissue_mesh.facet_tags.find(TAGS["bottom"]), scheme,
                                                solver=solver, held=axis_held(V, tissue_mesh) if axi else ()))
+    newton = getattr(dyn, "newton", None)
+    if isinstance(newton, NewtonOptions):  # a kept integrator takes this scene's
+        newton.kept_rtol = sv.newton_rtol
     motion = scene_motion(scene) if motion is None else motion
     needle = build_needle(scene, geom.contact_point, motion, scheme)
     # in 3D the cells along the path have the size h_path: a band of 4 h would hold most
