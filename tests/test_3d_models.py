@@ -338,8 +338,9 @@ def test_neo_hookean_momentum_balance_every_step_3d():
     every step, in each direction; the free rows of the residual equal the constraint
     forces; and the reported bottom reaction is the support force at t_{n+1}. The residual
     is assembled here from the neo-Hookean stress written out again (nh_first_piola)."""
+    # the balance of each converged step, checked far below its bar (1e-8 of the step's forces)
     sc = small_scene(tissue={"model": "neo-hookean"}, needle={"tilt_deg": 30.0, "azimuth_deg": 30.0},
-                     time={"t_end": 0.5})
+                     time={"t_end": 0.5}, solver={"newton_rtol": 1e-10})
     sim = Simulation.from_scene(sc)
     tp = sc["tissue"]
     msh, V = sim.V.mesh, sim.V

@@ -60,7 +60,7 @@ class NewtonOptions:
         kept_rtol: "adaptive": the steps' residual tolerance in place of ``rtol`` (a kept
             tangent converges linearly, each decade an iteration; the reference is the
             step's load, the LCM's forces included). None: ``rtol``. The default (the
-            scene's ``solver.newton_rtol``) leaves the columns within 1/250 of their
+            scene's ``solver.newton_rtol``) leaves the columns within 1/600 of their
             time-discretization error (docs/design.md, "The step's tolerance").
         anderson: "adaptive": the depth m of the Anderson mixing of the kept tangent's
             fixed-point iteration y ← Φ(y) on the increment before the LCM's correction
@@ -85,7 +85,7 @@ class NewtonOptions:
     lcm_rtol: float = 1e-6
     refactor_rate: float = 0.3
     refactor_cost: float | None = None
-    kept_rtol: float | None = 1e-5
+    kept_rtol: float | None = 1e-6
     anderson: int | None = None
     predict: float | None = 0.1
 

@@ -357,10 +357,10 @@ SCHEMA: dict[str, dict[str, Param]] = {
                       "factorization of the effective matrix (auto: measured fastest)"),
         "rest_tol": Param(1e-9, float, _pos, "> 0",
                           "skip solves while out of contact and max|u| < rest_tol m, max|v| < rest_tol m/s"),
-        "newton_rtol": Param(1e-5, float, _within(0, 1e-2, True), "in (0, 0.01]",
+        "newton_rtol": Param(1e-6, float, _within(0, 1e-2, True), "in (0, 0.01]",
                              "nonlinear tissue: a step's Newton iterations end at a residual below "
-                             "newton_rtol times the step's load (the needle's forces included); 1e-5: "
-                             "the needle force within 1/900 of its time-discretization error "
+                             "newton_rtol times the step's load (the needle's forces included); 1e-6: "
+                             "each column within 1/600 of its time-discretization error at Δt = 1-4 ms "
                              "(docs/design.md); fits difference their runs at diff_step² or less"),
     },
     "output": {
