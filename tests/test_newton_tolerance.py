@@ -1,8 +1,8 @@
 """``solver.newton_rtol``: the kept tangent's step tolerance, from the scene to the integrator,
 and capped for a fit's differenced runs.
 
-- A scene's ``solver.newton_rtol`` is the nonlinear integrator's ``kept_rtol``, also when a
-  fit's engine keeps the integrator and the next scene gives another value.
+- A scene's ``solver.newton_rtol`` is the nonlinear integrator's ``kept_rtol``; a fit's
+  engine keeps the integrator for runs of one tolerance and builds it anew for another.
 - ``fit`` sets a model's ``newton_rtol_cap`` to diff_step² (central differences:
   diff_step³) before the first run; :class:`SceneModel` then runs its scenes at the smaller
   of the scene's tolerance and the cap, and leaves a tighter one as it is.
@@ -62,11 +62,14 @@ def test_the_scenes_tolerance_is_the_integrators_kept_rtol():
     assert first.dyn.newton.kept_rtol == 3e-7
     default = Simulation.from_scene(load("fast.toml", ['tissue.model="neo-hookean"', "time.t_end=0.1"]))
     assert default.dyn.newton.kept_rtol == load("fast.toml").solver.newton_rtol == 1e-6
-    # an engine that keeps the integrator between runs (a fit's) hands it the new scene's value
+    # an engine that keeps the integrator between runs (a fit's) keeps it for the same
+    # tolerance and builds it anew for another
     from needle_dolfinx.simulation.engine import Engine
     engine = Engine()
-    a = Simulation.from_scene(load("fast.toml", ['tissue.model="neo-hookean"', "solver.newton_rtol=2e-6",
-                                                  "time.t_end=0.1"]), engine=engine)
-    b = Simulation.from_scene(load("fast.toml", ['tissue.model="neo-hookean"', "solver.newton_rtol=5e-8",
-                                                  "time.t_end=0.1"]), engine=engine)
-    assert b.dyn is a.dyn and b.dyn.newton.kept_rtol == 5e-8
+
+    def run(rtol):
+        return Simulation.from_scene(load("fast.toml", ['tissue.model="neo-hookean"', f"solver.newton_rtol={rtol}",
+                                                        "tissue.E=21000.0", "time.t_end=0.1"]), engine=engine).dyn
+    a, b, c = run(2e-6), run(2e-6), run(5e-8)
+    assert b is a and a.newton.kept_rtol == 2e-6
+    assert c is not a and c.newton.kept_rtol == 5e-8

@@ -14,7 +14,7 @@ from needle_dolfinx import compat
 from needle_dolfinx.beam.beam_needle import BeamNeedle
 from needle_dolfinx.beam.bevel import duty_cycle
 from needle_dolfinx.beam.section import tube
-from needle_dolfinx.dynamics import Dynamics, NewtonOptions, Prescribed, dynamics_for
+from needle_dolfinx.dynamics import Dynamics, NewtonOptions, NonlinearDynamics, Prescribed, dynamics_for
 from needle_dolfinx.geometry.axisym_mesh import TAGS as AXIS_TAGS, AxisymGeometry, build_axisym_mesh
 from needle_dolfinx.geometry.band import NeedleBand
 from needle_dolfinx.geometry.layered_mesh import build_layered_mesh
@@ -190,18 +190,18 @@ def build_tissue(scene, tissue_mesh):
     return registry.construct(cls, params)
 
 
-def build_dynamics(V, tissue, fixed_facets, scheme, solver=None, held=()) -> Dynamics:
+def build_dynamics(V, tissue, fixed_facets, scheme, solver=None, held=(), newton_rtol: float | None = None) -> Dynamics:
     """TissueDynamics for bilinear linear forms, NonlinearDynamics for residual forms
     (:func:`needle_dolfinx.dynamics.dynamics_for`).
 
-    ``held``: (component, local dofs) pairs held at zero (u_r on the axisymmetric axis)."""
-    if not held:
-        return dynamics_for(V, tissue, fixed_facets, scheme, solver=solver)
-    from needle_dolfinx.dynamics import NonlinearDynamics
+    ``held``: (component, local dofs) pairs held at zero (u_r on the axisymmetric axis);
+    ``newton_rtol``: a nonlinear form's step tolerance (``NewtonOptions.kept_rtol``; None:
+    its default)."""
     from needle_dolfinx.physics.forms import has_residual_form
     if tissue.linear and not has_residual_form(tissue):
-        return dynamics_for(V, tissue, fixed_facets, scheme, solver=solver, held=held)
-    return NonlinearDynamics(V, tissue, fixed_facets, scheme, solver=solver,
+        return dynamics_for(V, tissue, fixed_facets, scheme, solver=solver, **({"held": held} if held else {}))
+    newton = NewtonOptions() if newton_rtol is None else NewtonOptions(kept_rtol=newton_rtol)
+    return NonlinearDynamics(V, tissue, fixed_facets, scheme, solver=solver, newton=newton,
                              prescribed=[Prescribed(c, np.asarray(d, dtype=np.int32), 0.0) for c, d in held])
 
 
@@ -377,12 +377,10 @@ def simulation_parts(scene, comm=MPI.COMM_WORLD, motion: Motion | None = None, e
     solver = None if sv.kind == "auto" else sv.kind
     settings = tuple(sorted((k, v) for k, v in scene["tissue"].items() if not isinstance(v, float)))
     dyn = keep.dynamics((mesh_key, settings, repr(scene.get("layers")) if layers is not None else None,
-                         tm.rho_inf, tm.dt, sv.kind), tissue,
+                         tm.rho_inf, tm.dt, sv.kind, sv.newton_rtol), tissue,
                         lambda: build_dynamics(V, tissue, tissue_mesh.facet_tags.find(TAGS["bottom"]), scheme,
-                                               solver=solver, held=axis_held(V, tissue_mesh) if axi else ()))
-    newton = getattr(dyn, "newton", None)
-    if isinstance(newton, NewtonOptions):  # a kept integrator takes this scene's
-        newton.kept_rtol = sv.newton_rtol
+                                               solver=solver, held=axis_held(V, tissue_mesh) if axi else (),
+                                               newton_rtol=sv.newton_rtol))
     motion = scene_motion(scene) if motion is None else motion
     needle = build_needle(scene, geom.contact_point, motion, scheme)
     # in 3D the cells along the path have the size h_path: a band of 4 h would hold most
