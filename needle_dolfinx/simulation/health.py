@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
+from needle_dolfinx import compat
 from needle_dolfinx.beam.beam_needle import BeamNeedle
 from needle_dolfinx.geometry.needle import PhasedMotion, TableMotion
 
@@ -146,10 +147,42 @@ def _tip_offset(sim) -> float | None:
     return float(np.linalg.norm(rel - (rel @ nd.n) * nd.n))
 
 
-def newton_failed(sim, err: Exception) -> str:
-    """The line for a Newton iteration that did not converge."""
-    return (f"{_where(sim)}: {err}; likely cause: a step too large for the nonlinear tissue "
-            f"(try a smaller time.dt) or {_cause(sim)}")
+def folded_cells(V, disp: np.ndarray) -> int:
+    """Cells that the displacement ``disp`` (local array, owned + ghosts) folds,
+    det(I + ∇u) <= 0 on the cell's vertices (the P1 part of any degree), summed over the
+    processes."""
+    msh = V.mesh
+    tdim, bs = msh.topology.dim, V.dofmap.index_map_bs
+    dofs = compat.dofmap_array(V)[:, :tdim + 1]
+    cells = msh.topology.index_map(tdim).size_local
+    X = msh.geometry.x[compat.geometry_dofmap(msh)[:cells, :tdim + 1], :tdim]
+    U = disp.reshape(-1, bs)[dofs[:cells], :tdim]
+    D0, D1 = X[:, 1:] - X[:, :1], (X + U)[:, 1:] - (X + U)[:, :1]
+    folded = int(np.count_nonzero(np.linalg.det(D1) * np.sign(np.linalg.det(D0)) <= 0.0))
+    return int(msh.comm.allreduce(folded, op=MPI.SUM))
+
+
+def _just_punctured(sim) -> bool:
+    ct = sim.lcm.contact
+    return ct is not None and ct.puncture_step is not None and sim.dyn.steps - ct.puncture_step <= 1
+
+
+def newton_failed(sim, err: Exception, iterate: np.ndarray | None = None) -> str:
+    """The line for a Newton iteration that did not converge (``iterate``: the failed
+    iterate's displacement, to count the cells it folds)."""
+    folded = folded_cells(sim.dyn.V, iterate) if iterate is not None else 0
+    indefinite = isinstance(err, np.linalg.LinAlgError)  # the needle's local system's Cholesky
+    where = f"{_where(sim)}: " + (f"Newton stopped ({err})" if indefinite else str(err))
+    if folded or indefinite or _just_punctured(sim):
+        what = [f"its iterate folds {folded} cell{'s' * (folded != 1)} (det F <= 0)"] if folded else []
+        what += ["the tissue's tangent at an iterate is not positive definite"] if indefinite else []
+        after = (" in the step after the puncture, which releases in one step the tissue the tip held "
+                 "compressed" if _just_punctured(sim) else "")
+        dt = ("a smaller time.dt does not help (the released state fails at Δt/4 too); " if after
+              else "try a smaller time.dt, or ")
+        return (f"{where}; {' and '.join(what) or 'the iterations diverged'}{after}: a nonlinear tissue "
+                f"cannot follow it; {dt}a linear tissue model (kelvin-voigt, zener) runs such a scene")
+    return f"{where}; likely cause: a step too large for the nonlinear tissue (try a smaller time.dt) or {_cause(sim)}"
 
 
 def singular(sim, err: Exception) -> str:

@@ -14,7 +14,7 @@ from mpi4py import MPI
 
 from needle_dolfinx.simulation import health
 from needle_dolfinx.simulation.builder import simulation_parts
-from needle_dolfinx.dynamics import NewtonError
+from needle_dolfinx.dynamics import NewtonError, NonlinearDynamics
 from needle_dolfinx.simulation.observables import COLUMNS, COLUMNS_3D, columns, row
 
 __all__ = ["COLUMNS", "COLUMNS_3D", "DivergenceError", "StepTimes", "Simulation"]
@@ -153,10 +153,15 @@ class Simulation:
         try:
             self.dyn.step()
         except NewtonError as err:
-            raise DivergenceError(health.newton_failed(self, err)) from err
+            raise DivergenceError(health.newton_failed(self, err, self._iterate())) from err
         except (ValueError, np.linalg.LinAlgError) as err:
             # the small dense solves refuse NaN/Inf: report it as the divergence it is
-            if np.isfinite(self.dyn.f).all() and np.isfinite(self.dyn.du.x.array).all():
+            finite = np.isfinite(self.dyn.f).all() and np.isfinite(self.dyn.du.x.array).all()
+            if finite and isinstance(err, np.linalg.LinAlgError) and isinstance(self.dyn, NonlinearDynamics) \
+                    and not self.dyn.linear:
+                # a nonlinear tangent refactorized at an iterate, not positive definite
+                raise DivergenceError(health.newton_failed(self, err, self._iterate())) from err
+            if finite:
                 raise
             self.dyn.steps += 1
             raise self._diverged() from err
@@ -172,6 +177,10 @@ class Simulation:
         if self.dyn.steps % health.CHECK_EVERY == 0 and (why := health.meaningless(self)):
             raise DivergenceError(why)
         return True
+
+    def _iterate(self) -> np.ndarray:
+        """The displacement of the step's last iterate, u_n + Δu (local array)."""
+        return self.dyn.u.x.array + self.dyn.du.x.array
 
     def _diverged(self) -> DivergenceError:
         fr = self.friction

@@ -1,0 +1,59 @@
+"""A nonlinear tissue's step that cannot be solved ends the run with one line that says why.
+
+- ``health.folded_cells`` counts the cells a displacement folds (det(I + ∇u) <= 0): none at
+  rest, every one under a reflection, the one triangle whose vertex is pushed across its
+  opposite edge.
+- At the puncture (the contact releases the compressed tissue under the tip in one step)
+  hyperelastic tissue fails: in the axisymmetric phantom an iterate folds a cell, in 2D
+  with a cone tip the refactorized tangent is not positive definite; each run ends with a
+  DivergenceError naming that, the puncture, and the linear forms that run the scene.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from dolfinx import mesh as dmesh
+
+from needle_dolfinx import compat
+from needle_dolfinx.scene import load
+from needle_dolfinx.simulation import DivergenceError, Simulation
+from needle_dolfinx.simulation.health import folded_cells
+
+compat.silence_jit()
+
+
+def test_folded_cells_counts_the_inverted_cells():
+    msh = dmesh.create_rectangle(MPI.COMM_SELF, [np.zeros(2), np.array([2.0, 1.0])], [2, 1])  # 4 triangles
+    V = compat.vector_space(msh, 1)
+    x = V.tabulate_dof_coordinates()[:, :2]
+    assert folded_cells(V, np.zeros(x.size)) == 0
+    assert folded_cells(V, np.column_stack([-2.0 * x[:, 0], 0 * x[:, 1]]).ravel()) == 4  # F = diag(-1, 1)
+    assert folded_cells(V, np.column_stack([-2.0 * x[:, 0], -2.0 * x[:, 1]]).ravel()) == 0  # F = -I: a rotation
+    # the corner (2, 1) pushed to (0.5, -0.5): across the diagonals of the cells it belongs to
+    u = np.zeros_like(x)
+    corner = int(np.flatnonzero(np.isclose(x[:, 0], 2.0) & np.isclose(x[:, 1], 1.0))[0])
+    u[corner] = [-1.5, -1.5]
+    cells = np.flatnonzero((compat.dofmap_array(V) == corner).any(axis=1))
+    assert folded_cells(V, u.ravel()) == cells.size >= 1
+    box = dmesh.create_box(MPI.COMM_SELF, [np.zeros(3), np.ones(3)], [1, 1, 1])  # 6 tetrahedra
+    W = compat.vector_space(box, 1)
+    y = W.tabulate_dof_coordinates()
+    assert folded_cells(W, np.column_stack([-2.0 * y[:, 0], 0 * y[:, 1], 0 * y[:, 2]]).ravel()) == 6
+    assert folded_cells(W, (-2.0 * y).ravel()) == 6  # F = -I in 3D: det -1
+
+
+@pytest.mark.parametrize("scene, sets, says", [
+    ("phantom_axisym.toml", ['tissue.model="ogden"', "time.t_end=3.6"], "folds"),
+    ("puncture.toml", ['tissue.model="ogden"', 'needle.tip="cone"', "needle.tip_angle_deg=30.0", "time.t_end=7.6"],
+     "not positive definite"),
+])
+def test_a_hyperelastic_puncture_ends_with_one_line_saying_why(scene, sets, says):
+    sim = Simulation.from_scene(load(scene, sets + ["output.interval=0", "output.figures=false"]))
+    with pytest.raises(DivergenceError) as info:
+        sim.run()
+    msg = str(info.value)
+    print(msg)
+    assert "\n" not in msg and says in msg and "after the puncture" in msg and "zener" in msg, msg
+    assert "try a smaller time.dt" not in msg  # the released state fails at any Δt
