@@ -15,6 +15,9 @@
   ones checked against Newton above; on
   an affine fixed point y = B y + c with m = 2 or 3 slow modes, Anderson(m) reaches
   (I - B)⁻¹ c (solved directly) to 1e-10 in 8 iterations, the plain iteration 3e-4 off.
+- M v and M a of the state, kept from the generalized-α update, are fresh products to
+  1e-12 after every step of a needle run (and the inertia, kinetic energy and reaction
+  made of them).
 - The packed residual (:class:`compat.PackedForm`: coefficients packed once a step, Δu
   repacked alone) is the plain assembly, bit for bit.
 - The factorization's kind: a hyperelastic form's tangent by PETSc's Cholesky (2D and
@@ -117,7 +120,7 @@ def test_kept_factorization_gives_the_newton_columns():
     kin = forms.StepKinematics(d.V.mesh, d.u, d.v, d.a, d.du, d.scheme, "state")
     w = ufl.TestFunction(d.V)
     full = compat.assemble_vector(compat.native_form(forms.internal_force(d.tissue, kin, w, d.dx))).array
-    r_new = full + d._product(d.M, d.a.x.array) - d.f[:d.n_owned]
+    r_new = full + d._mva[1] - d.f[:d.n_owned]  # M a as the step kept it
     reaction = np.array([r_new[b].sum() for b in d._bottom])
     assert np.array_equal(reaction, d.reaction), (reaction, d.reaction)
 
@@ -234,6 +237,45 @@ def test_a_step_ended_on_the_contraction_rate_is_converged():
           f"{max(worst):.2f} of the tolerance")
     assert d.predicted == len(worst) > d.steps / 10, (d.predicted, len(worst), d.steps)
     assert max(worst) <= 1.0, max(worst)
+
+
+def test_the_kept_mass_products_are_fresh_ones():
+    """M v and M a of the state are kept from the generalized-α update (linear in Δu, v_n,
+    a_n), not multiplied anew: after every step of a needle run they, the inertia M a_α of
+    the step, the kinetic energy and the bottom reaction equal those of fresh products to
+    1e-12 of their largest value; a state set afresh (``set_state``) takes fresh ones."""
+    scene = load("fast.toml", ['tissue.model="ogden"', 'friction.law="tanh"', "time.t_end=0.6",
+                               "output.interval=0", "output.figures=false"])
+    sim = Simulation.from_scene(scene)
+    d = sim.dyn
+    n = d.n_owned
+    step = d.step
+    worst: dict = {}
+
+    def off(key: str, kept, fresh) -> None:
+        kept, fresh = np.atleast_1d(kept), np.atleast_1d(fresh)
+        scale = np.abs(fresh).max()
+        worst[key] = max(worst.get(key, 0.0), float(np.abs(kept - fresh).max() / scale) if scale > 0 else 0.0)
+
+    def checked():
+        a_old = d.a.x.array.copy()
+        step()
+        mv, ma = d._product(d.M, d.v.x.array), d._product(d.M, d.a.x.array)
+        off("M v", d._mva[0], mv)
+        off("M a", d._mva[1], ma)
+        off("M a_alpha", d.inertia_alpha, d._product(d.M, d.scheme.mid(d.a.x.array, a_old, d.scheme.alpha_m)))
+        off("kinetic", d.energy["kinetic"], 0.5 * d.v.x.array[:n] @ mv)
+        r_new = d._assemble(d._F_state) + ma - d.f[:n]
+        off("reaction", d.reaction, [r_new[b].sum() for b in d._bottom])
+    d.step = checked
+    sim.run()
+    print({k: f"{v:.1e}" for k, v in worst.items()})
+    assert d.steps > 100 and d.energy["kinetic"] > 0
+    assert max(worst.values()) < 1e-12, worst
+    v = 2.0 * d.v.x.array
+    d.set_state(v=v)
+    assert np.array_equal(d._kept_products()[0], d._product(d.M, v))
+    assert d.energy["kinetic"] == pytest.approx(0.5 * v[:n] @ d._product(d.M, v), rel=1e-14)
 
 
 @pytest.mark.parametrize("dim", [2, 3])

@@ -284,6 +284,7 @@ class NonlinearDynamics(Dynamics):
         self._converged_flag = False
         self._worn = False  # "adaptive": refactorize at the start of the next step
         self._fewest, self._excess = 1 << 30, 0  # "adaptive": see _amortize
+        self._mva: tuple[np.ndarray, np.ndarray] | None = None  # (M v, M a): _kept_products
         #: the internal variables are those of u (at rest, or committed from it): the
         #: step's first residual may read them (``_F_start``)
         self._committed = True
@@ -294,6 +295,7 @@ class NonlinearDynamics(Dynamics):
         self.factorizations = 1
         if self._M_form is not None:
             compat.assemble_matrix_into(self.M, self._M_form)
+        self._mva = None
         if self._J0 is not None:
             compat.assemble_matrix_into(self._J0, self._J)
         self._Fp.refresh()  # the packed constants of the new values
@@ -334,6 +336,13 @@ class NonlinearDynamics(Dynamics):
         self._tmpf.x.scatter_forward()
         mat.mult(compat.petsc_vec(self._tmpf), self._tmp)
         return self._tmp.array.copy()
+
+    def _kept_products(self) -> tuple[np.ndarray, np.ndarray]:
+        """(M v_n, M a_n), owned rows: kept from the last step's generalized-α update (linear
+        in Δu, v_n and a_n), fresh products after the state was set otherwise."""
+        if self._mva is None:
+            self._mva = (self._product(self.M, self.v.x.array), self._product(self.M, self.a.x.array))
+        return self._mva
 
     def _stored(self, committed: bool = False) -> float:
         """The stored energy of the state, J; ``committed``: the form's own value from its
@@ -392,9 +401,10 @@ class NonlinearDynamics(Dynamics):
         """Set (u, v, a, t); arrays are local (owned + ghosts). Internal variables stay."""
         self._assign(u, v, a, t)
         self._committed = False  # the internal variables are not those of the new u
+        self._mva = None
         self._U_value = self._stored()
         self.energy["strain"] = self._U_value
-        self.energy["kinetic"] = 0.5 * self._gsum(self.v.x.array[:self.n_owned] @ self._product(self.M, self.v.x.array))
+        self.energy["kinetic"] = 0.5 * self._gsum(self.v.x.array[:self.n_owned] @ self._kept_products()[0])
 
     def initialize_acceleration(self, t0: float = 0.0) -> None:
         """a_0 = M⁻¹(F(t_0) - F_int(u_0, v_0)); a second factorization (counted)."""
@@ -404,6 +414,7 @@ class NonlinearDynamics(Dynamics):
         fint = self._assemble(fem.form(forms.internal_force(self.tissue, kin, w, self.dx)))
         self._solve_constrained(self.tissue.mass(p, w, self.dx), f - fint, self.a, "needle_mass_",
                                 zero=self._constrained)
+        self._mva = None
 
     # -- static equilibrium -----------------------------------------------------------
     def _static_forms(self) -> tuple[forms.StepKinematics, fem.FormMetaClass, fem.FormMetaClass]:
@@ -450,6 +461,7 @@ class NonlinearDynamics(Dynamics):
         self.v.x.array[:] = 0.0
         self.a.x.array[:] = 0.0
         self.du.x.array[:] = 0.0
+        self._mva = None
         self._committed = True
         self.t = eq.t
         self.residual = eq.residual
@@ -570,10 +582,16 @@ class NonlinearDynamics(Dynamics):
         # R(Δu_0) - F_ext, unconstrained rows; at Δu_0 = 0 from the committed state
         start = self._F_start is not None and self._committed and not (self.prescribed and du.any())
         r = (self._assemble_start() if start else self._assemble_packed()) - f_h
+        m_v, m_a = self._kept_products()
+        m_du = None  # M Δu at the current iterate, once computed
         if not self.linear:  # the inertia M a_α = M x_m + c_M M Δu (see the constructor)
-            m_x = self._product(self.M, s.known_parts(v, a)[0])
+            m_x = s.known_parts(m_v, m_a)[0]
             c_m = s.matrix_coefficients[0]
-            r += m_x if start else m_x + c_m * self._product(self.M, du)
+            if start:
+                r += m_x
+            else:
+                m_du = self._product(self.M, du)
+                r += m_x + c_m * m_du
         f_add = np.zeros(n)
         self.f_con[:] = 0.0
         self.history = [self._norm(r)]
@@ -605,6 +623,7 @@ class NonlinearDynamics(Dynamics):
             du_it = du.copy() if adaptive or (lcm and not self.linear) else du
             back = (r, f_add.copy(), self.f_con.copy(), y_in) if adaptive else None
             du += delta
+            m_du = None
             if mix:
                 if mixed_on != self.factorizations:
                     mixing, mixed_on = [], self.factorizations  # a new tangent: a new map Φ
@@ -631,7 +650,8 @@ class NonlinearDynamics(Dynamics):
                 r = r + self._product(self._J0, du - du0)
             else:
                 self._Fp.update()  # Δu alone changed
-                r = self._assemble_packed() + m_x + c_m * self._product(self.M, du) - f_h
+                m_du = self._product(self.M, du)
+                r = self._assemble_packed() + m_x + c_m * m_du - f_h
             res = r - f_add - self.f_con
             self.history.append(self._norm(res))
             made_on.append(self.factorizations)
@@ -644,6 +664,7 @@ class NonlinearDynamics(Dynamics):
                 self.history.pop()
                 made_on.pop()
                 du[:] = du_it
+                m_du = None
                 self.du.x.scatter_forward()
                 r, f_add, self.f_con[:], y_in = back
                 mixing = []
@@ -682,6 +703,7 @@ class NonlinearDynamics(Dynamics):
                                   f"{len(self.history) - 1} iterations; residual norms {self.history}")
             _, _, du_b, r, f_add, f_con, fr = best
             du[:] = du_b
+            m_du = None
             self.du.x.scatter_forward()
             self.f_con[:] = f_con
             assert self.lcm is not None  # best is only kept with the LCM
@@ -694,8 +716,11 @@ class NonlinearDynamics(Dynamics):
         self.f[:n] += f_add
         self.residual = r - f_add - self.f_con
         v_new, a_new = s.update(du, v, a)
-        a_alpha = s.mid(a_new, a, s.alpha_m)
-        self.inertia_alpha = self._product(self.M, a_alpha)
+        # M v_{n+1}, M a_{n+1} by the same linear update of M Δu, M v_n, M a_n: no products
+        if m_du is None:
+            m_du = self._product(self.M, du)
+        m_v1, m_a1 = s.update(m_du, m_v, m_a)
+        self.inertia_alpha = s.mid(m_a1, m_a, s.alpha_m)
         f_int = r + f_h - self.inertia_alpha  # F_int,α = R - M a_α (unconstrained)
         duo = du[:n]
         work = self._gsum(duo @ (self.f[:n] + self.f_con))  # the rows' reactions too (a beam's targets move)
@@ -711,14 +736,15 @@ class NonlinearDynamics(Dynamics):
         du[:] = 0.0
         # Bottom reaction at t_{n+1}: the fixed rows of M a + F_int - f at the new state
         # (the α-level residual lags it by α_f Δt).
-        r_new = self._assemble(self._F_state) + self._product(self.M, a) - self.f[:n]
+        self._mva = (m_v1, m_a1)
+        r_new = self._assemble(self._F_state) + m_a1 - self.f[:n]
         self.reaction = np.array([self._gsum(r_new[d].sum()) for d in self._bottom])
         U_new = self._stored(committed=True)
         self.energy["external_work"] += work
         self.energy["dissipated"] += internal - (U_new - self._U_value)
         self._U_value = U_new
         self.energy["strain"] = U_new
-        self.energy["kinetic"] = 0.5 * self._gsum(v[:n] @ self._product(self.M, v))
+        self.energy["kinetic"] = 0.5 * self._gsum(v[:n] @ m_v1)
         self.t = t1
         self.steps += 1
 
