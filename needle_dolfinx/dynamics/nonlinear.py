@@ -580,18 +580,19 @@ class NonlinearDynamics(Dynamics):
             fresh, self._worn = True, False
         self._Fp.refresh()  # the state and internal variables of t_n, packed once a step
         # R(Δu_0) - F_ext, unconstrained rows; at Δu_0 = 0 from the committed state
-        start = self._F_start is not None and self._committed and not (self.prescribed and du.any())
+        moved = bool(self.prescribed) and bool(du.any())  # Δu_0 ≠ 0
+        start = self._F_start is not None and self._committed and not moved
         r = (self._assemble_start() if start else self._assemble_packed()) - f_h
         m_v, m_a = self._kept_products()
         m_du = None  # M Δu at the current iterate, once computed
         if not self.linear:  # the inertia M a_α = M x_m + c_M M Δu (see the constructor)
             m_x = s.known_parts(m_v, m_a)[0]
             c_m = s.matrix_coefficients[0]
-            if start:
-                r += m_x
-            else:
+            if moved:
                 m_du = self._product(self.M, du)
                 r += m_x + c_m * m_du
+            else:
+                r += m_x
         f_add = np.zeros(n)
         self.f_con[:] = 0.0
         self.history = [self._norm(r)]
