@@ -525,3 +525,47 @@ def test_first_residual_after_set_state_is_assembled():
     dyn.step()
     print(f"|r_0| = {dyn.history[0]:.6e} N, expected {expected:.6e} N")
     assert expected > 0 and abs(dyn.history[0] - expected) <= 1e-10 * expected, (dyn.history[0], expected)
+
+
+# -- the written-out planar stress against the energy's derivative -----------------------
+#: Deformation gradients (3 x 3, the plane strain or axisymmetric block structure): sheared,
+#: compressed, and equal in-plane stretches (q = 0) or nearly (q/m² ~ 1e-12, below the
+#: series' switch, and ~1e-7, above it)
+PLANAR_F = {"sheared": [[1.15, 0.35], [-0.1, 0.8]], "compressed": [[0.7, 0.02], [0.05, 0.9]],
+            "q = 0": [[1.2, 0.0], [0.0, 1.2]], "q ~ 1e-12": [[1.2, 1e-6], [0.0, 1.2]],
+            "q ~ 1e-7": [[1.2, 4e-4], [0.0, 1.2]]}
+
+
+@pytest.mark.parametrize("setting", ["strain", "axisymmetric"])
+@pytest.mark.parametrize("model", ["ogden", "ogden-negative"])
+def test_planar_ogden_stress_is_the_energy_derivative(model, setting):
+    """The written-out stress of the planar Ogden form (S_iso and S_vol by hand on the
+    principal stretches) gives P = F S = ∂Ψ/∂F, Ψ of (H1)-(H2) differentiated by UFL, and
+    its energy density Ψ, at each F of PLANAR_F (both sides of the series' switch)."""
+    msh = mesh_of("strain")
+    V = compat.vector_space(msh, 1)
+    tissue = tissue_of(model, setting)
+    field = fem.Function(V)
+    Fc = fem.Constant(msh, np.eye(3))
+    S_vol, S_iso, psi = tissue._stresses_and_energy(Fc, field)
+    Fv = ufl.variable(ufl.as_tensor(Fc))
+    ref = ufl.diff(tissue.energy_density(Fv, field), Fv)
+    comps = [(Fc * (S_vol + S_iso))[i, j] for i in range(3) for j in range(3)]
+    comps += [ref[i, j] for i in range(3) for j in range(3)] + [psi, tissue.energy_density(Fc, field)]
+    expr = fem.Expression(ufl.as_vector(comps), np.array([[1.0 / 3.0, 1.0 / 3.0]]))
+    a, b, h = (0, 1, 2) if setting == "strain" else (0, 2, 1)
+    worst = {}
+    for name, F2 in PLANAR_F.items():
+        F = np.zeros((3, 3))
+        F[np.ix_([a, b], [a, b])] = F2
+        F[h, h] = 1.0 if setting == "strain" else 1.1
+        Fc.value[:] = F
+        val = expr.eval(np.array([0], dtype=np.int32)).ravel()
+        P, P_ref = val[:9], val[9:18]
+        err_P = np.abs(P - P_ref).max() / np.abs(P_ref).max()
+        err_psi = abs(val[18] - val[19]) / abs(val[19]) if val[19] != 0 else abs(val[18])
+        worst[name] = (err_P, err_psi)
+    print(f"{model} {setting}: |P - ∂Ψ/∂F| / |∂Ψ/∂F|, |ψ - Ψ| / |Ψ|: "
+          + ", ".join(f"{k} {e[0]:.1e} {e[1]:.1e}" for k, e in worst.items()))
+    for name, (err_P, err_psi) in worst.items():
+        assert err_P < 1e-13 and err_psi < 1e-13, (name, err_P, err_psi)

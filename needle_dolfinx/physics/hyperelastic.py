@@ -115,15 +115,21 @@ class Hyperelastic(Coefficients):
         compiled commit then computes the principal stretches' powers (and in 3D the cubic's
         roots) once for the three."""
         _, kappa = moduli(self.coef(field, "E"), self.coef(field, "nu"))
-        lnJ = ufl.ln(ufl.det(F))
-        C = F.T * F
+        J = ufl.det(F)
+        lnJ = ufl.ln(J)
+        S_iso, psi_iso, Cinv = self.isochoric_stress(F.T * F, J, lnJ, field)
+        return kappa * lnJ * Cinv, S_iso, 0.5 * kappa * lnJ * lnJ + psi_iso
+
+    def isochoric_stress(self, C, J, lnJ, field):
+        """(S_iso, Ψ_iso, C⁻¹) at C (J = det F, its ln given): S̄ = 2 ∂Ψ_iso/∂C̄ by UFL's
+        differentiation of :meth:`isochoric_energy` (a subclass may write it out)."""
         Cinv = ufl.inv(C)
         j23 = ufl.exp(-2.0 / 3.0 * lnJ)  # J^{-2/3}: exp and ln are cheaper than pow
         Cbar = ufl.variable(j23 * C)
         psi_iso = self.isochoric_energy(Cbar, field)
         Sbar = 2.0 * ufl.diff(psi_iso, Cbar)
         S_iso = j23 * (Sbar - ufl.inner(Sbar, C) / 3.0 * Cinv)
-        return kappa * lnJ * Cinv, S_iso, 0.5 * kappa * lnJ * lnJ + psi_iso
+        return S_iso, psi_iso, Cinv
 
     # -- internal variables -----------------------------------------------------------
     def attach(self, V) -> None:
@@ -266,6 +272,59 @@ def _power_sum(Cbar, plane: str, beta):
     return sum(_power(m + 2.0 * p * ufl.cos(theta - 2.0 * math.pi * j / 3.0), beta) for j in range(3))
 
 
+def _planar_stress(C, J, lnJ, plane: str, beta, k):
+    """(S_iso, Ψ_iso, C⁻¹) of Ψ_iso = k (Σ c_a^β - 3) (H2) at a block-diagonal C (plane
+    strain or axisymmetric), the derivative written out on the variables of _power_sum.
+
+    C̄ = J^{-2/3} C has the eigenvalues c_a = J^{-2/3} ĉ_a of C: the pair ĉ_1,2 = m ± √q of
+    C's in-plane block, ĉ_3 its out-of-plane (1) or hoop entry; the series' test q < SERIES_Q m²
+    is the same on C as on C̄. With f_a = k c_a^β (f_2 = k²/(f_1 f_3): Π c_a = 1) and
+    T = J^{-2/3} S̄ = 2 J^{-2/3} ∂Ψ_iso/∂C̄ in its components (the pair's
+    g(m, q) = f(m + √q) + f(m - √q)):
+    T_aa, T_bb = G_m ± 2 G_q d, T_ab = 2 G_q C_ba, T_33 = 2β f_3/ĉ_3, d = (C_aa - C_bb)/2,
+    G_m = β (f_1/ĉ_1 + f_2/ĉ_2), G_q = β (f_1/ĉ_1 - f_2/ĉ_2)/(2√q) (below SERIES_Q m² the
+    series' derivatives), and S_iso = T - ⅔ β Σ f_a C⁻¹ (S̄ : C̄ = 2β Σ f_a: Ψ_iso is
+    homogeneous of degree β in C̄, the series too). 1/ĉ_1 = ĉ_2/det and 1/det(C) = 1/J²: no
+    division but 1/J² and 1/(2√q) (or 1/m).
+    """
+    a, b, h = (0, 1, 2) if plane == "strain" else (0, 2, 1)
+    m = 0.5 * (C[a, a] + C[b, b])
+    d = 0.5 * (C[a, a] - C[b, b])
+    q = d * d + C[a, b] * C[b, a]
+    small = ufl.lt(q, SERIES_Q * m * m)
+    root = ufl.sqrt(ufl.conditional(small, SERIES_Q * m * m, q))
+    c1, c2 = m + root, m - root
+    inv = 1.0 / ufl.conditional(small, m, 2.0 * root)
+    det = C[a, a] * C[b, b] - C[a, b] * C[b, a]  # ĉ_1 ĉ_2
+    iJ2 = 1.0 / (J * J)  # 1/det C
+    ell = -2.0 / 3.0 * lnJ  # ln J^{-2/3}
+    if plane == "strain":  # C_33 = 1
+        inv_det, inv_h, ln3 = iJ2, 1.0, ell
+    else:
+        inv_det, inv_h, ln3 = C[h, h] * iJ2, det * iJ2, ufl.ln(C[h, h]) + ell
+    e3 = ufl.exp(beta * ln3)
+    e1 = ufl.exp(beta * (ufl.ln(ufl.conditional(small, m, c1)) + ell))  # the series reads m̄^β
+    f1, f3 = k * e1, k * e3
+    f2 = k / (e1 * e3)  # the closed form's f(c̄_2)
+    x = q * inv * inv  # the series' q/m²
+    b1, b2, b3, b4 = beta - 1.0, beta - 2.0, beta - 3.0, beta - 4.0
+    g = ufl.conditional(small, f1 * (2.0 + beta * b1 * x + beta * b1 * b2 * b3 / 12.0 * x * x), f1 + f2)
+    G_m = ufl.conditional(small, beta * f1 * inv * (2.0 + b1 * b2 * x + b1 * b2 * b3 * b4 / 12.0 * x * x),
+                          beta * (f1 * c2 + f2 * c1) * inv_det)
+    G_q = ufl.conditional(small, beta * b1 * f1 * inv * inv * (1.0 + b2 * b3 / 6.0 * x),
+                          beta * (f1 * c2 - f2 * c1) * inv_det * inv)
+    T = [[0.0] * 3 for _ in range(3)]
+    Ci = [[0.0] * 3 for _ in range(3)]
+    T[a][a], T[b][b] = G_m + 2.0 * G_q * d, G_m - 2.0 * G_q * d
+    T[a][b], T[b][a] = 2.0 * G_q * C[b, a], 2.0 * G_q * C[a, b]
+    T[h][h] = 2.0 * beta * f3 * inv_h
+    Ci[a][a], Ci[b][b] = C[b, b] * inv_det, C[a, a] * inv_det
+    Ci[a][b], Ci[b][a] = -C[a, b] * inv_det, -C[b, a] * inv_det
+    Ci[h][h] = inv_h
+    Cinv = ufl.as_tensor(Ci)
+    return ufl.as_tensor(T) - (2.0 * beta / 3.0) * (g + f3) * Cinv, g + f3 - 3.0 * k, Cinv
+
+
 def _power(x, beta):
     """x^β = e^{β ln x} for x > 0: its derivative β x^β / x reuses the exponential, where
     UFL's x**β would give a second pow (the kernels' costliest calls)."""
@@ -294,6 +353,16 @@ class Ogden(Hyperelastic):
         alpha = self.coef(field, "ogden_alpha")
         total = _power_sum(Cbar, self._setting(field), alpha / 2.0)
         return 2.0 * mu / alpha ** 2 * (total - 3.0)
+
+    def isochoric_stress(self, C, J, lnJ, field):
+        """(S_iso, Ψ_iso, C⁻¹) of (H2), written out in plane strain and axisymmetric
+        (_planar_stress); in 3D by UFL's differentiation of the regularized cubic's roots."""
+        plane = self._setting(field)
+        if plane not in ("strain", "axisymmetric"):
+            return super().isochoric_stress(C, J, lnJ, field)
+        mu, _ = moduli(self.coef(field, "E"), self.coef(field, "nu"))
+        alpha = self.coef(field, "ogden_alpha")
+        return _planar_stress(C, J, lnJ, plane, alpha / 2.0, 2.0 * mu / alpha ** 2)
 
 
 @dataclass
