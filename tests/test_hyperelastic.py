@@ -534,15 +534,21 @@ def test_first_residual_after_set_state_is_assembled():
 PLANAR_F = {"sheared": [[1.15, 0.35], [-0.1, 0.8]], "compressed": [[0.7, 0.02], [0.05, 0.9]],
             "q = 0": [[1.2, 0.0], [0.0, 1.2]], "q ~ 1e-12": [[1.2, 1e-6], [0.0, 1.2]],
             "q ~ 1e-7": [[1.2, 4e-4], [0.0, 1.2]]}
+#: 3D: sheared, uniaxial (two roots within the regularization's ε of each other), near rest
+SPATIAL_F = {"sheared": [[1.15, 0.35, 0.05], [-0.1, 0.8, 0.2], [0.12, -0.05, 1.3]],
+             "uniaxial": [[0.9, 0.0, 0.0], [0.0, 0.9, 0.0], [0.0, 0.0, 1.3]],
+             "near rest": [[1.0 + 1e-6, 2e-7, 0.0], [0.0, 1.0, -1e-7], [3e-7, 0.0, 1.0 - 2e-6]]}
 
 
-@pytest.mark.parametrize("setting", ["strain", "axisymmetric"])
+@pytest.mark.parametrize("setting", ["strain", "axisymmetric", "3d"])
 @pytest.mark.parametrize("model", ["ogden", "ogden-negative"])
-def test_planar_ogden_stress_is_the_energy_derivative(model, setting):
-    """The written-out stress of the planar Ogden form (S_iso and S_vol by hand on the
-    principal stretches) gives P = F S = ∂Ψ/∂F, Ψ of (H1)-(H2) differentiated by UFL, and
-    its energy density Ψ, at each F of PLANAR_F (both sides of the series' switch)."""
-    msh = mesh_of("strain")
+def test_ogden_stress_is_the_energy_derivative(model, setting):
+    """The written-out Ogden stress (S_iso and S_vol by hand on the principal pair, or in
+    3D on the cubic's roots) gives P = F S = ∂Ψ/∂F, Ψ of (H1)-(H2) differentiated by UFL, and
+    its energy density Ψ, at each F of PLANAR_F (both sides of the series' switch) or
+    SPATIAL_F, to rounding on the scale of P and Ψ or of μ, whichever is larger (near rest
+    both sum terms of μ's size)."""
+    msh = mesh_of("3d" if setting == "3d" else "strain")
     V = compat.vector_space(msh, 1)
     tissue = tissue_of(model, setting)
     field = fem.Function(V)
@@ -552,20 +558,24 @@ def test_planar_ogden_stress_is_the_energy_derivative(model, setting):
     ref = ufl.diff(tissue.energy_density(Fv, field), Fv)
     comps = [(Fc * (S_vol + S_iso))[i, j] for i in range(3) for j in range(3)]
     comps += [ref[i, j] for i in range(3) for j in range(3)] + [psi, tissue.energy_density(Fc, field)]
-    expr = fem.Expression(ufl.as_vector(comps), np.array([[1.0 / 3.0, 1.0 / 3.0]]))
+    expr = fem.Expression(ufl.as_vector(comps), np.full((1, msh.topology.dim), 0.25))
     a, b, h = (0, 1, 2) if setting == "strain" else (0, 2, 1)
+    mu = lame_pair(E, NU)[1]
     worst = {}
-    for name, F2 in PLANAR_F.items():
+    for name, F2 in (SPATIAL_F if setting == "3d" else PLANAR_F).items():
         F = np.zeros((3, 3))
-        F[np.ix_([a, b], [a, b])] = F2
-        F[h, h] = 1.0 if setting == "strain" else 1.1
+        if setting == "3d":
+            F[:] = F2
+        else:
+            F[np.ix_([a, b], [a, b])] = F2
+            F[h, h] = 1.0 if setting == "strain" else 1.1
         Fc.value[:] = F
         val = expr.eval(np.array([0], dtype=np.int32)).ravel()
         P, P_ref = val[:9], val[9:18]
-        err_P = np.abs(P - P_ref).max() / np.abs(P_ref).max()
-        err_psi = abs(val[18] - val[19]) / abs(val[19]) if val[19] != 0 else abs(val[18])
+        err_P = np.abs(P - P_ref).max() / max(np.abs(P_ref).max(), mu)
+        err_psi = abs(val[18] - val[19]) / max(abs(val[19]), mu)
         worst[name] = (err_P, err_psi)
-    print(f"{model} {setting}: |P - ∂Ψ/∂F| / |∂Ψ/∂F|, |ψ - Ψ| / |Ψ|: "
+    print(f"{model} {setting}: |P - ∂Ψ/∂F|, |ψ - Ψ| on their scales: "
           + ", ".join(f"{k} {e[0]:.1e} {e[1]:.1e}" for k, e in worst.items()))
     for name, (err_P, err_psi) in worst.items():
         assert err_P < 1e-13 and err_psi < 1e-13, (name, err_P, err_psi)

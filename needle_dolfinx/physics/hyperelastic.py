@@ -263,13 +263,48 @@ def _power_sum(Cbar, plane: str, beta):
         series = mb * (2.0 + beta * (beta - 1.0) * m2 * q
                        + beta * (beta - 1.0) * (beta - 2.0) * (beta - 3.0) / 12.0 * m2 * m2 * q * q)
         return ufl.conditional(small, series, exact) + _power(Cbar[k, k], beta)
+    m, D, p, r, theta = _cubic(Cbar)
+    return sum(_power(m + 2.0 * p * ufl.cos(theta - 2.0 * math.pi * j / 3.0), beta) for j in range(3))
+
+
+def _cubic(Cbar):
+    """(m, D, p, r, θ) of the deviator's cubic (module notes): C̄ = m I + D, the roots
+    m + 2p cos(θ - 2πj/3) of the regularized J₂, r = cos 3θ."""
     m = ufl.tr(Cbar) / 3.0
     D = Cbar - m * ufl.Identity(3)
     J2 = 0.5 * ufl.inner(D, D) + 3.0 * EPS_STRETCH ** 2
     p = ufl.sqrt(J2 / 3.0)
     r = ufl.det(D) / (2.0 * p * (J2 / 3.0))  # p³ as p·p²: UFL's p**3 is a pow call in each derivative
-    theta = ufl.acos(r) / 3.0
-    return sum(_power(m + 2.0 * p * ufl.cos(theta - 2.0 * math.pi * j / 3.0), beta) for j in range(3))
+    return m, D, p, r, ufl.acos(r) / 3.0
+
+
+def _cubic_stress(C, lnJ, beta, k):
+    """(S_iso, Ψ_iso, C⁻¹) of Ψ_iso = k (Σ c_j^β - 3) (H2) in 3D, c_j the regularized roots
+    of _cubic at C̄ = J^{-2/3} C, the derivative written out:
+    ∂c_j/∂C̄ = I/3 + cos θ_j D/(3p) + 2p sin θ_j/(3 sin 3θ) ∂r/∂C̄ (θ_j = θ - 2πj/3),
+    ∂r/∂C̄ = dev(D²)/(2p³) - r D/(2p²) (∂ det D/∂C̄ = dev cof D = dev D², D symmetric),
+    sin 3θ = √(1 - r²); cos θ_j and sin θ_j from cos θ and sin θ."""
+    j23 = ufl.exp(-2.0 / 3.0 * lnJ)
+    Cbar = j23 * C
+    m, D, p, r, theta = _cubic(Cbar)
+    ct, st = ufl.cos(theta), ufl.sin(theta)
+    s3 = ufl.sqrt(1.0 - r * r)
+    I = ufl.Identity(3)
+    psi, A0, A1, A2 = 0.0, 0.0, 0.0, 0.0
+    for j in range(3):
+        cp, sp = math.cos(2.0 * math.pi * j / 3.0), math.sin(2.0 * math.pi * j / 3.0)
+        cj, sj = ct * cp + st * sp, st * cp - ct * sp  # cos θ_j, sin θ_j
+        c = m + 2.0 * p * cj
+        f = k * ufl.exp(beta * ufl.ln(c))
+        df = beta * f / c
+        psi, A0, A1, A2 = psi + f, A0 + df, A1 + df * cj, A2 + df * sj
+    p2 = p * p
+    DD = D * D
+    dr = (DD - ufl.tr(DD) / 3.0 * I) / (2.0 * p * p2) - r / (2.0 * p2) * D
+    Sbar = 2.0 * (A0 / 3.0 * I + A1 / (3.0 * p) * D + 2.0 * p * A2 / (3.0 * s3) * dr)
+    Cinv = ufl.inv(C)
+    S_iso = j23 * (Sbar - ufl.inner(Sbar, C) / 3.0 * Cinv)
+    return S_iso, psi - 3.0 * k, Cinv
 
 
 def _planar_stress(C, J, lnJ, plane: str, beta, k):
@@ -278,7 +313,7 @@ def _planar_stress(C, J, lnJ, plane: str, beta, k):
 
     C̄ = J^{-2/3} C has the eigenvalues c_a = J^{-2/3} ĉ_a of C: the pair ĉ_1,2 = m ± √q of
     C's in-plane block, ĉ_3 its out-of-plane (1) or hoop entry; the series' test q < SERIES_Q m²
-    is the same on C as on C̄. With f_a = k c_a^β (f_2 = k²/(f_1 f_3): Π c_a = 1) and
+    is the same on C as on C̄. With f_a = k c_a^β (f_2 = k³/(f_1 f_3): Π c_a = 1) and
     T = J^{-2/3} S̄ = 2 J^{-2/3} ∂Ψ_iso/∂C̄ in its components (the pair's
     g(m, q) = f(m + √q) + f(m - √q)):
     T_aa, T_bb = G_m ± 2 G_q d, T_ab = 2 G_q C_ba, T_33 = 2β f_3/ĉ_3, d = (C_aa - C_bb)/2,
@@ -355,13 +390,14 @@ class Ogden(Hyperelastic):
         return 2.0 * mu / alpha ** 2 * (total - 3.0)
 
     def isochoric_stress(self, C, J, lnJ, field):
-        """(S_iso, Ψ_iso, C⁻¹) of (H2), written out in plane strain and axisymmetric
-        (_planar_stress); in 3D by UFL's differentiation of the regularized cubic's roots."""
+        """(S_iso, Ψ_iso, C⁻¹) of (H2), the derivative written out: in plane strain and
+        axisymmetric on the principal pair (_planar_stress), in 3D on the cubic's roots
+        (_cubic_stress)."""
         plane = self._setting(field)
-        if plane not in ("strain", "axisymmetric"):
-            return super().isochoric_stress(C, J, lnJ, field)
         mu, _ = moduli(self.coef(field, "E"), self.coef(field, "nu"))
         alpha = self.coef(field, "ogden_alpha")
+        if plane not in ("strain", "axisymmetric"):
+            return _cubic_stress(C, lnJ, alpha / 2.0, 2.0 * mu / alpha ** 2)
         return _planar_stress(C, J, lnJ, plane, alpha / 2.0, 2.0 * mu / alpha ** 2)
 
 
