@@ -124,3 +124,40 @@ def test_newton_converges_quadratically(block):
         orders = observed_orders(hist, floor=1e-9 * hist[0])
         print(f"{name}: residuals {['%.1e' % x for x in hist]}, orders {['%.2f' % p for p in orders]}")
         assert len(orders) >= 1 and orders[-1] >= 1.8, (name, hist, orders)
+
+
+@pytest.mark.parametrize("setting", ["strain", "axisymmetric", "3d"])
+def test_written_out_stresses_are_the_textbook_ones(setting):
+    """P of (N1) written out (μ F + (λ ln J - μ) cof F / J) equals ∂ψ/∂F by UFL's
+    differentiation of ψ, and P_v = σ_v cof F equals J σ_v F⁻ᵀ with UFL's inverse (N2), to
+    rounding at a sheared, stretched F and a random velocity gradient."""
+    import ufl
+    from dolfinx import fem, mesh as dmesh
+    from needle_dolfinx.physics import kinematics
+    if setting == "3d":
+        msh = dmesh.create_unit_cube(MPI.COMM_SELF, 1, 1, 1)
+        F = np.array([[1.15, 0.35, 0.05], [-0.1, 0.8, 0.2], [0.12, -0.05, 1.3]])
+    else:
+        msh = dmesh.create_unit_square(MPI.COMM_SELF, 1, 1)
+        F = np.array([[1.15, 0.35], [-0.1, 0.8]])
+        if setting == "axisymmetric":  # (r, θ, z): the hoop stretch 1.1
+            F = np.array([[1.15, 0.0, 0.35], [0.0, 1.1, 0.0], [-0.1, 0.0, 0.8]])
+    V = compat.vector_space(msh, 1)
+    v = fem.Function(V)
+    v.x.array[:] = np.random.default_rng(3).standard_normal(v.x.array.size)
+    tissue = NeoHookean(E=E, nu=NU, c=C, nu_vis=NU_VIS, thickness=B,
+                        plane="strain" if setting == "3d" else setting)
+    Fc = fem.Constant(msh, F)
+    Fv = ufl.variable(ufl.as_tensor(Fc))
+    lam_v, mu_v = lame_pair(C, NU_VIS)
+    Finv = ufl.inv(Fc)
+    d = ufl.sym(kinematics.grad(v, tissue.plane) * Finv)
+    sig = lam_v * ufl.tr(d) * ufl.Identity(F.shape[0]) + 2.0 * mu_v * d
+    pairs = [(tissue.piola(Fc, v), ufl.diff(tissue.energy_density(Fv, v), Fv)),
+             (tissue.viscous_piola(Fc, v, v), ufl.det(Fc) * sig * Finv.T)]
+    comps = [T[i, j] for A, B_ in pairs for T in (A, B_) for i in range(F.shape[0]) for j in range(F.shape[0])]
+    cell = np.array([0], dtype=np.int32)
+    val = fem.Expression(ufl.as_vector(comps), np.full((1, msh.topology.dim), 0.25)).eval(cell).reshape(4, -1)
+    err = [np.abs(val[2 * k] - val[2 * k + 1]).max() / np.abs(val[2 * k + 1]).max() for k in range(2)]
+    print(f"{setting}: P against ∂ψ/∂F {err[0]:.1e}, P_v against J σ_v F⁻ᵀ {err[1]:.1e}")
+    assert max(err) < 1e-13, err

@@ -40,17 +40,20 @@ class NeoHookean(Coefficients, ViscoelasticParameters):
         return 0.5 * mu * (Ic - 3.0) - mu * ufl.ln(J) + 0.5 * lam * ufl.ln(J) ** 2
 
     def piola(self, F, field):
-        """P = ∂ψ/∂F, by UFL differentiation of (N1)."""
-        F = ufl.variable(F)
-        return ufl.diff(self.energy_density(F, field), F)
+        """P = ∂ψ/∂F of (N1) written out: μ F + (λ ln J - μ) F⁻ᵀ, F⁻ᵀ = cof F / J (one
+        division; UFL's derivative of ln det F divides by J in each term)."""
+        lam, mu = lame(self.coef(field, "E"), self.coef(field, "nu"))
+        J = ufl.det(F)
+        return mu * F + (lam * ufl.ln(J) - mu) / J * ufl.cofac(F)
 
     def viscous_piola(self, F, v, field):
-        """P_v = J σ_v F⁻ᵀ of (N2), with Ḟ = H(v) (∇v, or (K1) axisymmetric)."""
+        """P_v = J σ_v F⁻ᵀ = σ_v cof F of (N2), d = sym(Ḟ F⁻¹), F⁻¹ = (cof F)ᵀ / J, with
+        Ḟ = H(v) (∇v, or (K1) axisymmetric)."""
         lam_v, mu_v = lame(self.coef(field, "c"), self.coef(field, "nu_vis"))
-        Finv = ufl.inv(F)
-        d = ufl.sym(kinematics.grad(v, self.plane) * Finv)
+        cof = ufl.cofac(F)
+        d = ufl.sym(kinematics.grad(v, self.plane) * cof.T) / ufl.det(F)
         sig = lam_v * ufl.tr(d) * ufl.Identity(F.ufl_shape[0]) + 2.0 * mu_v * d
-        return ufl.det(F) * sig * Finv.T
+        return sig * cof
 
     def internal_force(self, kin: StepKinematics, w, dx):
         F = deformation_gradient(kin.u_alpha, self.plane)
