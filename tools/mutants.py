@@ -442,7 +442,10 @@ MUTANTS: list[Mutant] = [
     M("deviator-projection", HYPER, "S_iso = j23 * (Sbar - ufl.inner(Sbar, C) / 3.0 * Cinv)",
       "S_iso = j23 * (Sbar - ufl.inner(Sbar, C) / 2.0 * Cinv)", "test_hyperelastic.py::test_uniaxial_stretch_with_free_sides"),
     M("ogden-symmetric-q", HYPER, "+ Cbar[a, b] * Cbar[b, a]", "+ Cbar[a, b] ** 2",
-      "test_hyperelastic.py::test_ogden_stress_is_the_energy_derivative"),
+      "test_hyperelastic.py::test_ogden_stress_is_the_energy_derivative",
+      equivalent="the energy is read as a function of F alone (stored_energy, ∂Ψ/∂F): C̄_ab² = C̄_ab C̄_ba "
+                 "for C̄ = J^{-2/3} FᵀF; no form differentiates it by C̄ since the stresses are written out "
+                 "(ogden-planar-shear is the derivative's unsymmetric pair)"),
     M("ogden-series", HYPER, "beta * (beta - 1.0) * m2 * q", "beta * (beta + 1.0) * m2 * q",
       "test_hyperelastic.py::test_ogden_stress_is_the_energy_derivative"),
     # the planar Ogden stress written out (_planar_stress): the shear pair as ∂(C_ab²) alone,

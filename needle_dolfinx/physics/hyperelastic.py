@@ -127,9 +127,7 @@ class Hyperelastic(Coefficients):
         j23 = ufl.exp(-2.0 / 3.0 * lnJ)  # J^{-2/3}: exp and ln are cheaper than pow
         Cbar = ufl.variable(j23 * C)
         psi_iso = self.isochoric_energy(Cbar, field)
-        Sbar = 2.0 * ufl.diff(psi_iso, Cbar)
-        S_iso = j23 * (Sbar - ufl.inner(Sbar, C) / 3.0 * Cinv)
-        return S_iso, psi_iso, Cinv
+        return _isochoric(2.0 * ufl.diff(psi_iso, Cbar), C, Cinv, j23), psi_iso, Cinv
 
     # -- internal variables -----------------------------------------------------------
     def attach(self, V) -> None:
@@ -267,6 +265,12 @@ def _power_sum(Cbar, plane: str, beta):
     return sum(_power(m + 2.0 * p * ufl.cos(theta - 2.0 * math.pi * j / 3.0), beta) for j in range(3))
 
 
+def _isochoric(Sbar, C, Cinv, j23):
+    """S_iso = J^{-2/3} (S̄ - ⅓ (S̄ : C) C⁻¹) of S̄ = 2 ∂Ψ_iso/∂C̄ (Holzapfel (6.89))."""
+    S_iso = j23 * (Sbar - ufl.inner(Sbar, C) / 3.0 * Cinv)
+    return S_iso
+
+
 def _cubic(Cbar):
     """(m, D, p, r, θ) of the deviator's cubic (module notes): C̄ = m I + D, the roots
     m + 2p cos(θ - 2πj/3) of the regularized J₂, r = cos 3θ."""
@@ -303,8 +307,7 @@ def _cubic_stress(C, lnJ, beta, k):
     dr = (DD - ufl.tr(DD) / 3.0 * I) / (2.0 * p * p2) - r / (2.0 * p2) * D
     Sbar = 2.0 * (A0 / 3.0 * I + A1 / (3.0 * p) * D + 2.0 * p * A2 / (3.0 * s3) * dr)
     Cinv = ufl.inv(C)
-    S_iso = j23 * (Sbar - ufl.inner(Sbar, C) / 3.0 * Cinv)
-    return S_iso, psi - 3.0 * k, Cinv
+    return _isochoric(Sbar, C, Cinv, j23), psi - 3.0 * k, Cinv
 
 
 def _planar_stress(C, J, lnJ, plane: str, beta, k):
