@@ -461,6 +461,7 @@ def test_small_loads_move_as_kelvin_voigt(model):
 
 
 @pytest.mark.parametrize("model, setting", [("ogden", "strain"), ("veronda-westmann", "axisymmetric"),
+                                            ("ogden", "axisymmetric"),
                                             pytest.param("ogden", "3d", marks=pytest.mark.slow)])
 def test_start_force_is_the_residual_at_zero_increment(model, setting):
     """The step's first residual from the committed state (``start_force``: P_n and the
