@@ -7,6 +7,9 @@
   hyperelastic tissue fails: in the axisymmetric phantom an iterate folds a cell, in 2D
   with a cone tip the refactorized tangent is not positive definite; each run ends with a
   DivergenceError naming that, the puncture, and the linear forms that run the scene.
+- A step that stalls ("did not converge") with a switching friction law (sign, Karnopp)
+  names the smooth tanh law, which a smaller Δt is not (paper_axisym.toml in Ogden tissue
+  stalls at any Δt and runs through with tanh); a diverged step keeps the Δt advice.
 """
 from __future__ import annotations
 
@@ -57,3 +60,17 @@ def test_a_hyperelastic_puncture_ends_with_one_line_saying_why(scene, sets, says
     print(msg)
     assert "\n" not in msg and says in msg and "after the puncture" in msg and "zener" in msg, msg
     assert "try a smaller time.dt" not in msg  # the released state fails at any Δt
+
+
+@pytest.mark.parametrize("law, stall", [("sign", True), ("karnopp", True), ("tanh", False), ("none", False)])
+def test_a_stalled_step_with_a_switching_law_names_the_smooth_law(law, stall):
+    from needle_dolfinx.dynamics import NewtonError
+    from needle_dolfinx.simulation import health
+    sim = Simulation.from_scene(load("fast.toml", ['tissue.model="neo-hookean"', f'friction.law="{law}"',
+                                                   "output.interval=0", "output.figures=false"]))
+    stalled = health.newton_failed(sim, NewtonError("step 5 (t = 0.02 s): Newton did not converge in 9 "
+                                                    "iterations; residual norms [1.0, 0.002, 0.003]"))
+    diverged = health.newton_failed(sim, NewtonError("Newton diverged (residual not finite)"))
+    assert ('friction.law = "tanh" avoids it' in stalled) == stall, stalled
+    assert "try a smaller time.dt" in diverged and "tanh" not in diverged, diverged
+    assert "\n" not in stalled

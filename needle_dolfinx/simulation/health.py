@@ -182,6 +182,12 @@ def newton_failed(sim, err: Exception, iterate: np.ndarray | None = None) -> str
               else "try a smaller time.dt, or ")
         return (f"{where}; {' and '.join(what) or 'the iterations diverged'}{after}: a nonlinear tissue "
                 f"cannot follow it; {dt}a linear tissue model (kelvin-voigt, zener) runs such a scene")
+    law = sim.scene["friction"]["law"] if sim.scene is not None else None
+    if law in ("sign", "karnopp") and "did not converge" in str(err):
+        # measured: paper_axisym.toml in Ogden tissue stalls so at any Δt, and runs through with tanh
+        return (f"{where}; likely cause: a region of the needle switching between stick and slip at every "
+                f"iteration (friction.law = '{law}'), which a smaller time.dt does not cure: the smooth "
+                f"friction.law = \"tanh\" avoids it; or {_cause(sim)}")
     return f"{where}; likely cause: a step too large for the nonlinear tissue (try a smaller time.dt) or {_cause(sim)}"
 
 
