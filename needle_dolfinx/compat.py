@@ -176,6 +176,10 @@ def release_unfinished_jit(since: float, cache_dir: Path | None = None) -> list[
     Returns:
         The ``.c`` files renamed.
     """
+    # a stop can land before the compilation's own ``finally`` lets go of its claim: this
+    # process's locks would read as a live compiler's and keep the claim (the next run waits)
+    for name in list(_JIT_CLAIMS):
+        os.close(_JIT_CLAIMS.pop(name))
     return _mark_failed(cache_dir, lambda mtime: mtime >= since - 1.0)
 
 

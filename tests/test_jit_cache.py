@@ -39,6 +39,25 @@ def test_only_the_unfinished_modules_of_this_process_are_marked_failed(tmp_path)
                                                           "stopped.c.failed"]
 
 
+def test_a_claim_this_process_still_holds_is_released_at_a_stop(tmp_path):
+    """A stop that lands before the compilation lets go of its owner's lock: the claim is
+    this process's own, so it is marked failed (not left as a live compiler's)."""
+    import fcntl
+    from needle_dolfinx import compat
+    since = time.time()
+    (tmp_path / "mine.c").write_text("x")
+    fd = os.open(tmp_path / "mine.c.owner", os.O_RDWR | os.O_CREAT, 0o644)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    compat._JIT_CLAIMS["mine"] = fd
+    try:
+        done = release_unfinished_jit(since, tmp_path)
+    finally:
+        if compat._JIT_CLAIMS.pop("mine", None) is not None:
+            os.close(fd)
+    assert [p.name for p in done] == ["mine.c"]
+    assert (tmp_path / "mine.c.failed").exists() and not (tmp_path / "mine.c").exists()
+
+
 def test_only_claims_older_than_the_limit_and_never_built_are_orphans(tmp_path):
     now = time.time()
     for name, age, built in [("orphan", STALE_JIT_S + 60, False), ("young", STALE_JIT_S - 60, False),
