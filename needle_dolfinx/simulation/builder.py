@@ -199,7 +199,7 @@ def build_dynamics(V, tissue, fixed_facets, scheme, solver=None, held=(), newton
     its default)."""
     from needle_dolfinx.physics.forms import has_residual_form
     if tissue.linear and not has_residual_form(tissue):
-        return dynamics_for(V, tissue, fixed_facets, scheme, solver=solver, **({"held": held} if held else {}))
+        return dynamics_for(V, tissue, fixed_facets, scheme, solver=solver, held=held)
     newton = NewtonOptions() if newton_rtol is None else NewtonOptions(kept_rtol=newton_rtol)
     return NonlinearDynamics(V, tissue, fixed_facets, scheme, solver=solver, newton=newton,
                              prescribed=[Prescribed(c, np.asarray(d, dtype=np.int32), 0.0) for c, d in held])

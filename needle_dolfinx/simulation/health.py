@@ -173,11 +173,12 @@ def newton_failed(sim, err: Exception, iterate: np.ndarray | None = None) -> str
     folded = folded_cells(sim.dyn.V, iterate) if iterate is not None else 0
     indefinite = isinstance(err, np.linalg.LinAlgError)  # the needle's local system's Cholesky
     where = f"{_where(sim)}: " + (f"Newton stopped ({err})" if indefinite else str(err))
-    if folded or indefinite or _just_punctured(sim):
+    punctured = _just_punctured(sim)
+    if folded or indefinite or punctured:
         what = [f"its iterate folds {folded} cell{'s' * (folded != 1)} (det F <= 0)"] if folded else []
         what += ["the tissue's tangent at an iterate is not positive definite"] if indefinite else []
         after = (" in the step after the puncture, which releases in one step the tissue the tip held "
-                 "compressed" if _just_punctured(sim) else "")
+                 "compressed" if punctured else "")
         dt = ("a smaller time.dt does not help (the released state fails at Δt/4 too); " if after
               else "try a smaller time.dt, or ")
         return (f"{where}; {' and '.join(what) or 'the iterations diverged'}{after}: a nonlinear tissue "
