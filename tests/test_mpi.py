@@ -74,7 +74,7 @@ def test_parallel_matches_serial_3d(tmp_path, tilt, ranks, tip):
     par = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "p.json", ranks, tilt, tip)
     assert len(par["owners_of_region_nodes"]) > 1, par["owners_of_region_nodes"]
     assert par["max_regions"] >= 5
-    ser = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "s.json", 1, tilt, tip, par["x_contact"])
+    ser = launch(HERE / "mpi" / "run_scene3d.py", tmp_path / "s.json", 1, tilt, tip, par["x_contact"], par["y_contact"])
     a, b = ser["rows"], par["rows"]
     assert len(a) == len(b) and "bottom_force_z" in a[0]
     if tip == "bevel":  # before the puncture the 60° face pushes the needle sideways: F_lat = cot β F

@@ -39,7 +39,7 @@ def test_flexible_3d_parallel_matches_serial(tmp_path):
     script = HERE / "mpi" / "run_scene3d.py"
     par = launch(script, tmp_path / "p.json", 2, 0.0, "beam")
     assert par["owners_of_region_nodes"] == [0, 1], par["owners_of_region_nodes"]
-    ser = launch(script, tmp_path / "s.json", 1, 0.0, "beam", par["x_contact"])
+    ser = launch(script, tmp_path / "s.json", 1, 0.0, "beam", par["x_contact"], par["y_contact"])
     a, b = ser["rows"], par["rows"]
     assert len(a) == len(b) > 70 and "tip_z" in a[0]
     assert abs(a[-1]["tip_deflection"]) > 1e-5

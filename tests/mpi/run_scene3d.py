@@ -1,15 +1,15 @@
 """Run a reduced paper3d.toml (serial or under mpirun) and write its time series and
 partition facts.
 
-Usage: python run_scene3d.py OUT.json TILT_DEG TIP [X_CONTACT]
+Usage: python run_scene3d.py OUT.json TILT_DEG TIP [X_CONTACT Y_CONTACT]
 Used by tests/test_mpi.py; rank 0 writes OUT.json. The scene is paper3d.toml on a 40 mm
 cube with a coarse mesh, to a shortened end time; TIP is ``flat`` (the paper's needle) or
 ``bevel`` (a 4 mm needle with a 60° bevel, its apex at -120°: a footprint of several nodes
 pushed along the face's normal, with a lateral force; a softer, slower-puncturing tissue so
 that the contact lasts ~30 steps) or ``beam`` (the flexible needle, ``BEAM``). Without
-X_CONTACT, a parallel run picks the first entry point whose needle path has its cells' nodes
-on more than one process (DOLFINx's partition may differ from run to run), so that the path
-crosses a partition boundary.
+X_CONTACT, a parallel run picks the first entry point of :data:`ENTRIES` whose needle path
+has its cells' nodes on more than one process and whose run's regions have (DOLFINx's
+partition may differ from run to run), so that the path crosses a partition boundary.
 """
 from __future__ import annotations
 
@@ -34,11 +34,17 @@ BEAM = ["needle.model='beam'", "needle.youngs_modulus=6e10", "needle.outer_diame
         "motion.t_retract=0.08", "time.t_end=0.4"]
 
 
-def scene(tilt: float, tip: str, x_contact: float):
+#: Entry points (x, y) on the 40 mm top face, m, tried in turn: the centre line first, then
+#: off it in x and in y (a partition's boundary may run along either).
+ENTRIES = [(0.02, 0.02), (0.015, 0.02), (0.025, 0.02), (0.012, 0.02), (0.018, 0.02),
+           (0.02, 0.015), (0.02, 0.025), (0.015, 0.015), (0.025, 0.025), (0.015, 0.025), (0.025, 0.015)]
+
+
+def scene(tilt: float, tip: str, x_contact: float, y_contact: float):
     extra = {"bevel": ["needle.tip=\"bevel\"", "needle.tip_angle_deg=60.0", "needle.bevel_azimuth_deg=-120.0",
                        "needle.radius=0.004", "puncture.force=0.6", "tissue.c=500.0"],
              "beam": BEAM}.get(tip, [])
-    base = [f"mesh.x_contact={x_contact}", "mesh.y_contact=0.02", "mesh.width=0.04", "mesh.depth=0.04",
+    base = [f"mesh.x_contact={x_contact}", f"mesh.y_contact={y_contact}", "mesh.width=0.04", "mesh.depth=0.04",
             "mesh.height=0.04", "mesh.h=0.01", "mesh.h_path=0.003", f"needle.tilt_deg={tilt}",
             "needle.azimuth_deg=30.0", "motion.speed=0.05", "motion.t_insert=0.5", "motion.t_hold=0.05",
             "motion.t_retract=0.5", "time.dt=0.005", "time.t_end=1.1", "output.interval=0",
@@ -68,15 +74,17 @@ def run(sim, comm) -> tuple[list, set]:
     return rows, owners
 
 
-def main(out: str, tilt: float, tip: str, x_contact: float | None = None) -> None:
+def main(out: str, tilt: float, tip: str, x_contact: float | None = None,
+         y_contact: float = 0.02) -> None:
     comm = MPI.COMM_WORLD
     shift = 0.006 if tilt > 0 else 0.0  # the oblique path goes towards +x
     # in parallel, the first entry point whose run's regions have nodes on more than one
     # process (the straight line's cells first, as a cheap filter: a bending needle's path
     # may stay on one process where its line would not)
-    entries = [x_contact] if x_contact is not None else [x - shift for x in (0.02, 0.015, 0.025, 0.012, 0.018)]
-    for k, xc in enumerate(entries):
-        sim = Simulation.from_scene(scene(tilt, tip, xc), comm)
+    entries = ([(x_contact, y_contact)] if x_contact is not None
+               else [(x - shift, y) for x, y in ENTRIES])
+    for k, (xc, yc) in enumerate(entries):
+        sim = Simulation.from_scene(scene(tilt, tip, xc, yc), comm)
         if comm.size > 1 and len(path_owners(sim, comm)) < 2 and k + 1 < len(entries):
             continue
         rows, owners = run(sim, comm)
@@ -84,8 +92,8 @@ def main(out: str, tilt: float, tip: str, x_contact: float | None = None) -> Non
             break
     if comm.rank == 0:
         json.dump({"rows": rows, "ranks": comm.size, "owners_of_region_nodes": sorted(owners),
-                   "x_contact": xc, "max_regions": max(r["n_regions"] for r in rows)}, open(out, "w"))
+                   "x_contact": xc, "y_contact": yc, "max_regions": max(r["n_regions"] for r in rows)}, open(out, "w"))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], float(sys.argv[2]), sys.argv[3], *(float(a) for a in sys.argv[4:5]))
+    main(sys.argv[1], float(sys.argv[2]), sys.argv[3], *(float(a) for a in sys.argv[4:6]))
