@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import ufl
+from ufl.algorithms import extract_arguments, extract_coefficients
 from ufl.domain import extract_unique_domain
 from dolfinx import fem, mesh as dmesh
 from mpi4py import MPI
@@ -17,7 +18,8 @@ from mpi4py import MPI
 from needle_dolfinx import compat
 
 __all__ = ["PLANES", "setting", "is_axisymmetric", "check_plane", "radius", "grad", "strain",
-           "deformation_gradient", "embed", "weight", "axis_dofs", "InternalSpace"]
+           "deformation_gradient", "embed", "weight", "axis_dofs", "constitutive_degree",
+           "constitutive_rule", "InternalSpace"]
 
 #: The 2D hypotheses a form's ``plane`` may name (a 3-component displacement ignores it).
 PLANES = ("strain", "stress", "axisymmetric")
@@ -111,6 +113,29 @@ def axis_dofs(V, tol: float = 1e-12) -> np.ndarray:
     return np.asarray(dofs, dtype=np.int32)
 
 
+def constitutive_degree(k: int, axisymmetric: bool) -> int | None:
+    """The quadrature degree of a constitutive integrand for Lagrange degree ``k``: None
+    for P1 in the planar and 3D settings (F constant per cell: one point is exact), else
+    2k (axisymmetric u_r/r, or P2). UFL's estimate of ln, exp, divisions and powers is no
+    rule: 21 for the neo-Hookean residual, axisymmetric P1."""
+    return None if k == 1 and not axisymmetric else 2 * k
+
+
+def _degree(field) -> int:
+    """The Lagrange degree of a displacement field (a Function, an argument, or an
+    expression of them such as u + Δu: its terminals of the field's shape)."""
+    if isinstance(field, (ufl.Coefficient, ufl.Argument)):
+        return field.ufl_element().degree()
+    terminals = extract_arguments(field) + extract_coefficients(field)
+    return max(t.ufl_element().degree() for t in terminals if t.ufl_shape == field.ufl_shape)
+
+
+def constitutive_rule(dx: ufl.Measure, field, plane: str) -> ufl.Measure:
+    """``dx`` with the rule of :func:`constitutive_degree` (one point for None)."""
+    degree = constitutive_degree(_degree(field), is_axisymmetric(field, plane))
+    return dx(metadata={"quadrature_degree": 0 if degree is None else degree})
+
+
 class InternalSpace:
     """Where a form keeps its internal variables of one tensor shape, and how it reads them.
 
@@ -133,14 +158,13 @@ class InternalSpace:
 
     def __init__(self, V, shape: tuple, plane: str, degree: int | None = None) -> None:
         msh = V.mesh
-        k = V.ufl_element().degree()
-        axisymmetric = plane == "axisymmetric" and V.num_sub_spaces == 2
-        if k == 1 and not axisymmetric:
+        rule = constitutive_degree(V.ufl_element().degree(), plane == "axisymmetric" and V.num_sub_spaces == 2)
+        if rule is None:
             self.degree: int | None = None
             self.space = fem.FunctionSpace(msh, ufl.TensorElement("DG", msh.ufl_cell(), 0, shape=shape))
             self._points = self.space.element.interpolation_points()
         else:
-            self.degree = 2 * k if degree is None else int(degree)
+            self.degree = rule if degree is None else int(degree)
             self.space = compat.quadrature_space(msh, shape, self.degree)
             self._points = compat.quadrature_points(msh, self.degree)
 

@@ -60,13 +60,15 @@ class NeoHookean(Coefficients, ViscoelasticParameters):
         P = self.piola(F, w)
         if kin.mode != "static":
             P = P + self.viscous_piola(F, kin.v_alpha, w)
-        return self.weight_of(w) * ufl.inner(P, kinematics.grad(w, self.plane)) * dx
+        return (self.weight_of(w) * ufl.inner(P, kinematics.grad(w, self.plane))
+                * kinematics.constitutive_rule(dx, w, self.plane))
 
     def mass(self, a, w, dx):
         return self.weight_of(w) * self.coef(w, "rho") * ufl.inner(a, w) * dx
 
     def stored_energy(self, u, dx):
-        return self.weight_of(u) * self.energy_density(deformation_gradient(u, self.plane), u) * dx
+        return (self.weight_of(u) * self.energy_density(deformation_gradient(u, self.plane), u)
+                * kinematics.constitutive_rule(dx, u, self.plane))
 
 
 def uniaxial_plane_strain(E: float, nu: float, stretch: float) -> tuple[float, float]:
