@@ -134,3 +134,58 @@ def test_tanh_implicit_solve_lies_on_the_law(seed):
     f, v, state, it = solve_stick_slip(law, w0 * 1e-1, W, length)
     np.testing.assert_allclose(v, w0 * 1e-1 + W @ f, rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(f, length * law(v), rtol=1e-8, atol=1e-12)
+
+
+def _sliding_problem(R: int, seed: int = 7):
+    """R coupled regions sliding at ~13 v_s (a needle driven through the tissue): each force
+    within ~1e-11 of its bound l_k K."""
+    rng = np.random.default_rng(seed)
+    B = rng.standard_normal((R, R)) * 1e-4
+    W = B @ B.T + 1e-4 * np.eye(R)  # m/(N s)
+    length = rng.uniform(1e-4, 5e-4, R)
+    law = TanhLaw(K=30.0, v_s=1e-3)
+    f_sat = -length * law.K  # sliding forwards: the friction opposes it
+    w0 = 0.013 - W @ f_sat  # the velocity with friction: 13 v_s
+    return law, w0, W, length
+
+
+def _scalar_reference(law, w0: float, W: float, length: float) -> float:
+    """R = 1: v = w0 + W f(v), f(v) = -l K tanh(v/v_s), monotone in v (brentq), f(v)."""
+    from scipy.optimize import brentq
+
+    def g(v):
+        return v - w0 + W * length * law.K * np.tanh(v / law.v_s)
+    v = brentq(g, -abs(w0) - 1.0, abs(w0) + 1.0, xtol=1e-16, rtol=1e-15, maxiter=500)
+    return float(-length * law.K * np.tanh(v / law.v_s))
+
+
+@pytest.mark.parametrize("R", [1, 12, 70])
+def test_tanh_solve_of_sliding_regions_converges(R):
+    """Forces a hair from their bounds: the solve ends in at most 12 iterations (it ran to
+    its 40-iteration cap while it tested the velocity residual alone, which the rounding
+    of v*(f/l) near the bound keeps ~1e-8 m/s) and lies on the law; R = 1 against a
+    scalar root of the law's own form."""
+    law, w0, W, length = _sliding_problem(R)
+    f, v, state, it = solve_stick_slip(law, w0, W, length)
+    bound = length * law.K
+    assert it <= 12, it
+    np.testing.assert_allclose(v, w0 + W @ f, rtol=1e-13, atol=1e-16)
+    np.testing.assert_allclose(f, length * law(v), rtol=0, atol=1e-12 * bound.max())
+    assert np.all(np.abs(f) < bound) and np.all(1.0 - np.abs(f) / bound < 1e-9)
+    if R == 1:
+        ref = _scalar_reference(law, float(w0[0]), float(W[0, 0]), float(length[0]))
+        assert abs(f[0] - ref) <= 1e-12 * bound[0], (f[0], ref)
+
+
+def test_tanh_solve_starts_from_the_last_state():
+    """The returned state (the forces as fractions of their bounds) warm-starts the next
+    call: a slightly changed problem ends in at most 3 iterations, at the cold start's
+    forces to 1e-12 of the bound."""
+    law, w0, W, length = _sliding_problem(40)
+    _, _, state, _ = solve_stick_slip(law, w0, W, length)
+    np.testing.assert_allclose(state, -1.0, atol=1e-9)  # sliding forwards: at -l K
+    w1 = w0 * (1.0 + 1e-3)
+    cold = solve_stick_slip(law, w1, W, length)
+    warm = solve_stick_slip(law, w1, W, length, state)
+    assert warm[3] <= 3 < cold[3], (warm[3], cold[3])
+    np.testing.assert_allclose(warm[0], cold[0], rtol=0, atol=1e-12 * (length * law.K).max())

@@ -37,14 +37,15 @@ def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
 
     Returns:
         (f, v, state, iterations): forces on the tissue (N), relative velocities, and the
-        state of each region to warm-start the next call (sticking where it is 0 or True).
+        state of each region to warm-start the next call (sticking where it is 0 or True;
+        a smooth law: the force as a fraction of its bound l_k K).
     """
     R = w0.size
     kind = law.stick_slip
     if kind not in SOLVERS:
         raise ValueError(f"friction law {law.name!r}: stick_slip must be one of {SOLVERS}, not {kind!r}")
     if kind == "smooth":
-        return _solve_smooth(law, w0, W, length, tol, max_iter)
+        return _solve_smooth(law, w0, W, length, stuck, tol, max_iter)
     if kind == "box":
         return _solve_box(w0, W, length * law.stick, stuck, max_iter)
     if kind == "static-kinetic":
@@ -90,13 +91,19 @@ def solve_stick_slip(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray,
     return f, v, np.where(sticking, 0.0, s), it
 
 
-def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, tol: float, max_iter: int):
+def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, start: np.ndarray | None,
+                  tol: float, max_iter: int):
     """A bounded, strictly monotone law (tanh): Newton on its inverse.
 
     With q = f/l and v*(q) the inverse law, F(f) = w0 + W f - v*(f/l) = 0 is the gradient
     of a strictly convex function (W is SPD and v* decreasing), so Newton's method with a
     fraction-to-the-boundary step (|f_k| < l_k K) converges where Newton on q(v*) does
-    not (a steep tanh overshoots).
+    not (a steep tanh overshoots). It stops at |F| <= 1e3 tol (|w0| + v_s) or once a step
+    moves no force by more than tol l_k K: a sliding region far on its branch
+    (|v*| >> v_s) sits within ~e^{-2|v*|/v_s} of its bound, where v*(f/l) is rounded to
+    ~ε v_s/(1 - |f|/(l K)), far above the first test (|v*| = 13 v_s: ~1e-5 v_s).
+    ``start``: the last call's forces as fractions of their bounds (NaN or None: 0), the
+    iteration's first iterate (a step changes the forces little).
     """
     R = w0.size
     f = np.zeros(R)
@@ -104,8 +111,10 @@ def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, tol: f
     if not on.any():
         return f, w0.copy(), np.zeros(R, dtype=bool), 0
     w0_, W_, l_ = w0[on], W[np.ix_(on, on)], length[on]
-    g = np.zeros(on.sum())
     bound = l_ * law.K
+    g = np.zeros(on.sum())
+    if start is not None:
+        g = np.clip(np.nan_to_num(np.asarray(start, dtype=float)[on]), -(1.0 - 1e-12), 1.0 - 1e-12) * bound
     scale = np.abs(w0_).max() + law.v_s
     for it in range(1, max_iter + 1):
         v_law, dv = law.inverse(g / l_)
@@ -117,11 +126,17 @@ def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, tol: f
         room = np.where(step > 0, bound - g, bound + g)  # distance to ±bound along the step
         with np.errstate(divide="ignore", invalid="ignore"):
             limit = np.where(np.abs(step) > 0, 0.99 * room / np.abs(step), np.inf)
-        g = g + min(1.0, float(limit.min(initial=np.inf))) * step
-        g = np.clip(g, -(1.0 - 1e-12) * bound, (1.0 - 1e-12) * bound)  # round-off at the bound
+        g_new = g + min(1.0, float(limit.min(initial=np.inf))) * step
+        g_new = np.clip(g_new, -(1.0 - 1e-12) * bound, (1.0 - 1e-12) * bound)  # round-off at the bound
+        moved = np.abs(g_new - g).max()
+        g = g_new
+        if moved <= tol * bound.max():
+            break
     f[on] = g
     v = w0 + W @ f
-    return f, v, np.where(v >= 0.0, 1.0, -1.0), it
+    fraction = np.zeros(R)
+    fraction[on] = g / bound
+    return f, v, fraction, it
 
 
 @jit
