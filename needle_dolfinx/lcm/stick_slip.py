@@ -98,12 +98,14 @@ def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, start:
     With q = f/l and v*(q) the inverse law, F(f) = w0 + W f - v*(f/l) = 0 is the gradient
     of a strictly convex function (W is SPD and v* decreasing), so Newton's method with a
     fraction-to-the-boundary step (|f_k| < l_k K) converges where Newton on q(v*) does
-    not (a steep tanh overshoots). It stops at |F| <= 1e3 tol (|w0| + v_s) or once a step
-    moves no force by more than tol l_k K: a sliding region far on its branch
-    (|v*| >> v_s) sits within ~e^{-2|v*|/v_s} of its bound, where v*(f/l) is rounded to
-    ~ε v_s/(1 - |f|/(l K)), far above the first test (|v*| = 13 v_s: ~1e-5 v_s).
-    ``start``: the last call's forces as fractions of their bounds (NaN or None: 0), the
-    iteration's first iterate (a step changes the forces little).
+    not (a steep tanh overshoots). It stops once a full Newton step moves no force by more
+    than tol max(l_k K), a force at its clip pushed outwards (within 1e-12 of its bound)
+    not counted. A test on |F| is none: a sliding region far on its branch (|v*| >> v_s)
+    sits within ~e^{-2|v*|/v_s} of its bound, where v*(f/l) is rounded to
+    ~ε v_s/(1 - |f|/(l K)) (|v*| = 13 v_s: ~1e-5 v_s), and where W is small a velocity
+    residual of 1e-11 m/s leaves the force 1e-8 of its bound off (a warm start stopped at
+    its first iterate). ``start``: the last call's forces as fractions of their bounds (NaN
+    or None: 0), the iteration's first iterate (a step changes the forces little).
     """
     R = w0.size
     f = np.zeros(R)
@@ -115,22 +117,23 @@ def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, start:
     g = np.zeros(on.sum())
     if start is not None:
         g = np.clip(np.nan_to_num(np.asarray(start, dtype=float)[on]), -(1.0 - 1e-12), 1.0 - 1e-12) * bound
-    scale = np.abs(w0_).max() + law.v_s
     for it in range(1, max_iter + 1):
         v_law, dv = law.inverse(g / l_)
         F = w0_ + W_ @ g - v_law
-        if np.abs(F).max() <= 1e3 * tol * scale:
-            break
         J = W_ - np.diag(dv / l_)
         step = -np.linalg.solve(J, F)
+        # a force at the clip pushed outwards is at its bound to 1e-12: it neither limits
+        # the step of the others nor counts as one still moving
+        pinned = (np.abs(g) >= (1.0 - 2e-12) * bound) & (step * g > 0.0)
         room = np.where(step > 0, bound - g, bound + g)  # distance to ±bound along the step
         with np.errstate(divide="ignore", invalid="ignore"):
-            limit = np.where(np.abs(step) > 0, 0.99 * room / np.abs(step), np.inf)
-        g_new = g + min(1.0, float(limit.min(initial=np.inf))) * step
+            limit = np.where((np.abs(step) > 0) & ~pinned, 0.99 * room / np.abs(step), np.inf)
+        alpha = min(1.0, float(limit.min(initial=np.inf)))
+        g_new = g + alpha * step
         g_new = np.clip(g_new, -(1.0 - 1e-12) * bound, (1.0 - 1e-12) * bound)  # round-off at the bound
-        moved = np.abs(g_new - g).max()
+        moved = np.abs(np.where(pinned, 0.0, g_new - g)).max(initial=0.0)
         g = g_new
-        if moved <= tol * bound.max():
+        if alpha == 1.0 and moved <= tol * bound.max():
             break
     f[on] = g
     v = w0 + W @ f
@@ -176,6 +179,54 @@ def _box_active_set(w0, W, bound, state, max_iter):
     return f, v, max_iter + 1, none
 
 
+@jit
+def _box_primal(w0, W, bound, none, f, max_iter):
+    """The primal active-set method for min ½ fᵀ W f + w0ᵀ f, |f_k| <= c_k (W SPD): from the
+    feasible ``f`` (changed in place), each iteration minimizes over the free forces with
+    the others at their bounds, steps as far towards that minimizer as the bounds allow
+    (fixing the one it meets), and at a minimizer frees the bound force whose multiplier
+    -v_k has the wrong sign, the largest first. The objective falls every step: finite
+    where the active set cycles (a fallback of :func:`_box_active_set`). Returns the
+    iterations, max_iter + 1 if it did not end."""
+    R = w0.size
+    at = np.zeros(R)  # +1: f_k = c_k, -1: f_k = -c_k, 0: free
+    for k in range(R):
+        if none[k]:
+            f[k] = 0.0
+        elif f[k] >= bound[k]:
+            f[k], at[k] = bound[k], 1.0
+        elif f[k] <= -bound[k]:
+            f[k], at[k] = -bound[k], -1.0
+    scale = np.abs(w0).max() + 1e-300
+    for it in range(1, max_iter + 1):
+        free = np.flatnonzero((at == 0.0) & ~none)
+        target = f.copy()
+        if free.size:
+            target[free] = 0.0
+            target[free] = np.linalg.solve(W[free][:, free], -(w0[free] + W[free] @ target))
+        alpha, block = 1.0, -1
+        for k in free:
+            d = target[k] - f[k]
+            if target[k] > bound[k] and d > 0.0 and (bound[k] - f[k]) / d < alpha:
+                alpha, block = (bound[k] - f[k]) / d, k
+            elif target[k] < -bound[k] and d < 0.0 and (-bound[k] - f[k]) / d < alpha:
+                alpha, block = (-bound[k] - f[k]) / d, k
+        f += alpha * (target - f)
+        if block >= 0:
+            at[block] = 1.0 if target[block] > 0.0 else -1.0
+            f[block] = bound[block] * at[block]
+            continue
+        v = w0 + W @ f
+        worst, gap = -1, 1e-13 * scale
+        for k in range(R):
+            if at[k] * v[k] > gap:  # at c_k with v_k > 0 (or at -c_k, v_k < 0): f_k should move in
+                worst, gap = k, at[k] * v[k]
+        if worst < 0:
+            return it
+        at[worst] = 0.0
+    return max_iter + 1
+
+
 def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarray | None,
                max_iter: int):
     """Coulomb friction (eq. 18 read with its set-valued sign): a box-constrained QP.
@@ -184,8 +235,9 @@ def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarr
     min ½ fᵀ W f + w0ᵀ f subject to |f_k| <= c_k (the multiplier of an active bound is
     -v*_k), a strictly convex problem: its solution is unique, so it does not depend on
     round-off in the inputs. Solved by the primal-dual active-set method (Hintermüller,
-    Ito & Kunisch 2002), warm-started from the last sticking set, with scipy's bounded
-    least squares (BVLS, exact) as the fallback should it cycle.
+    Ito & Kunisch 2002), warm-started from the last sticking set; should it cycle, the
+    primal active-set method (:func:`_box_primal`), then scipy's bounded least squares
+    (BVLS, exact).
     """
     R = w0.size
     if R == 0:
@@ -195,17 +247,20 @@ def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarr
     f, v, it, none = _box_active_set(w0, W, bound, state, max_iter)
     if it <= max_iter:
         return f, v, state, it
-    # cycling (rare): the exact bounded least-squares solution of the same QP
-    from scipy.optimize import lsq_linear
-    # W is a Schur complement, positive definite in exact arithmetic; a relative shift of
-    # 1e-12 keeps its Cholesky factor defined when rounding makes it semi-definite.
-    L = np.linalg.cholesky(W + 1e-12 * np.trace(W) / R * np.eye(R))
-    rhs = -np.linalg.solve(L, w0)
-    lim = np.maximum(bound, 1e-300)
-    sol = lsq_linear(L.T, rhs, bounds=(-lim, lim), method="bvls", tol=1e-14)
-    f = np.clip(sol.x, -bound, bound)
-    # BVLS finds the active set; the forces on it are then solved exactly (BVLS's own
-    # iterate is only as accurate as its tolerance): one pass of the active-set loop
+    # cycling: the primal active-set method from the cycle's iterate (finite), and should
+    # that not end, the exact bounded least-squares solution of the same QP
+    f = np.clip(f, -bound, bound)
+    if _box_primal(w0, W, bound, none, f, 4 * R + 10) > 4 * R + 10:
+        from scipy.optimize import lsq_linear
+        # W is a Schur complement, positive definite in exact arithmetic; a relative shift
+        # of 1e-12 keeps its Cholesky factor defined when rounding makes it semi-definite.
+        L = np.linalg.cholesky(W + 1e-12 * np.trace(W) / R * np.eye(R))
+        rhs = -np.linalg.solve(L, w0)
+        lim = np.maximum(bound, 1e-300)
+        sol = lsq_linear(L.T, rhs, bounds=(-lim, lim), method="bvls", tol=1e-14)
+        f = np.clip(sol.x, -bound, bound)
+    # the fallback finds the active set; the forces on it are then solved exactly (its
+    # iterate is only as accurate as its steps): one pass of the active-set loop
     up = (f >= bound * (1.0 - 1e-9)) & ~none
     lo = (f <= -bound * (1.0 - 1e-9)) & ~none
     state = up.astype(float) - lo
