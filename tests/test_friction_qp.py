@@ -65,31 +65,9 @@ def test_compiled_and_interpreted_active_set_agree():
     assert runs[0][0][4] == 0.0  # a region of no length carries no force
 
 
-@settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 10_000), R=st.integers(1, 25))
-def test_the_primal_active_set_matches_bvls(seed, R):
-    """The cycling fallback from a random feasible start: BVLS's forces, and v = w0 + W f
-    zero on the free forces, pushing outwards on the bound ones."""
-    W, w0, length = _problem(seed, R)
-    rng = np.random.default_rng(seed + 1)
-    f = rng.uniform(-1.5, 1.5, R) * length
-    f = np.clip(f, -length, length)
-    it = stick_slip._box_primal(w0, W, length, np.zeros(R, dtype=bool), f, 4 * R + 10)
-    assert it <= 4 * R + 10
-    np.testing.assert_allclose(f, _reference(W, w0, length), rtol=1e-7, atol=1e-9 * length.max())
-    v = w0 + W @ f
-    inside = np.abs(f) < length * (1 - 1e-9)
-    assert np.abs(v[inside]).max(initial=0.0) <= 1e-9 * np.abs(w0).max()
-    assert np.all(v[~inside] * np.sign(f[~inside]) <= 1e-9 * np.abs(w0).max())
-
-
-@pytest.mark.parametrize("primal", [True, False])
 @pytest.mark.parametrize("R", [3, 25])
-def test_the_cycling_fallbacks_give_the_same_solution(R, primal, monkeypatch):
-    """max_iter = 0 sends the solve straight to the fallback used when the active set
-    cycles: the primal active set, or (should it not end) BVLS."""
-    if not primal:
-        monkeypatch.setattr(stick_slip, "_box_primal", lambda *args: args[-1] + 1)
+def test_the_bvls_fallback_gives_the_same_solution(R):
+    """max_iter = 0 sends the solve straight to the fallback used when the active set cycles."""
     W, w0, length = _problem(11, R)
     f, v, state, it = stick_slip._solve_box(w0, W, length, None, 0)
     assert it == 1

@@ -179,54 +179,6 @@ def _box_active_set(w0, W, bound, state, max_iter):
     return f, v, max_iter + 1, none
 
 
-@jit
-def _box_primal(w0, W, bound, none, f, max_iter):
-    """The primal active-set method for min ½ fᵀ W f + w0ᵀ f, |f_k| <= c_k (W SPD): from the
-    feasible ``f`` (changed in place), each iteration minimizes over the free forces with
-    the others at their bounds, steps as far towards that minimizer as the bounds allow
-    (fixing the one it meets), and at a minimizer frees the bound force whose multiplier
-    -v_k has the wrong sign, the largest first. The objective falls every step: finite
-    where the active set cycles (a fallback of :func:`_box_active_set`). Returns the
-    iterations, max_iter + 1 if it did not end."""
-    R = w0.size
-    at = np.zeros(R)  # +1: f_k = c_k, -1: f_k = -c_k, 0: free
-    for k in range(R):
-        if none[k]:
-            f[k] = 0.0
-        elif f[k] >= bound[k]:
-            f[k], at[k] = bound[k], 1.0
-        elif f[k] <= -bound[k]:
-            f[k], at[k] = -bound[k], -1.0
-    scale = np.abs(w0).max() + 1e-300
-    for it in range(1, max_iter + 1):
-        free = np.flatnonzero((at == 0.0) & ~none)
-        target = f.copy()
-        if free.size:
-            target[free] = 0.0
-            target[free] = np.linalg.solve(W[free][:, free], -(w0[free] + W[free] @ target))
-        alpha, block = 1.0, -1
-        for k in free:
-            d = target[k] - f[k]
-            if target[k] > bound[k] and d > 0.0 and (bound[k] - f[k]) / d < alpha:
-                alpha, block = (bound[k] - f[k]) / d, k
-            elif target[k] < -bound[k] and d < 0.0 and (-bound[k] - f[k]) / d < alpha:
-                alpha, block = (-bound[k] - f[k]) / d, k
-        f += alpha * (target - f)
-        if block >= 0:
-            at[block] = 1.0 if target[block] > 0.0 else -1.0
-            f[block] = bound[block] * at[block]
-            continue
-        v = w0 + W @ f
-        worst, gap = -1, 1e-13 * scale
-        for k in range(R):
-            if at[k] * v[k] > gap:  # at c_k with v_k > 0 (or at -c_k, v_k < 0): f_k should move in
-                worst, gap = k, at[k] * v[k]
-        if worst < 0:
-            return it
-        at[worst] = 0.0
-    return max_iter + 1
-
-
 def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarray | None,
                max_iter: int):
     """Coulomb friction (eq. 18 read with its set-valued sign): a box-constrained QP.
@@ -235,9 +187,8 @@ def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarr
     min ½ fᵀ W f + w0ᵀ f subject to |f_k| <= c_k (the multiplier of an active bound is
     -v*_k), a strictly convex problem: its solution is unique, so it does not depend on
     round-off in the inputs. Solved by the primal-dual active-set method (Hintermüller,
-    Ito & Kunisch 2002), warm-started from the last sticking set; should it cycle, the
-    primal active-set method (:func:`_box_primal`), then scipy's bounded least squares
-    (BVLS, exact).
+    Ito & Kunisch 2002), warm-started from the last sticking set, with scipy's bounded
+    least squares (BVLS, exact) as the fallback should it cycle.
     """
     R = w0.size
     if R == 0:
@@ -247,20 +198,17 @@ def _solve_box(w0: np.ndarray, W: np.ndarray, bound: np.ndarray, stuck: np.ndarr
     f, v, it, none = _box_active_set(w0, W, bound, state, max_iter)
     if it <= max_iter:
         return f, v, state, it
-    # cycling: the primal active-set method from the cycle's iterate (finite), and should
-    # that not end, the exact bounded least-squares solution of the same QP
-    f = np.clip(f, -bound, bound)
-    if _box_primal(w0, W, bound, none, f, 4 * R + 10) > 4 * R + 10:
-        from scipy.optimize import lsq_linear
-        # W is a Schur complement, positive definite in exact arithmetic; a relative shift
-        # of 1e-12 keeps its Cholesky factor defined when rounding makes it semi-definite.
-        L = np.linalg.cholesky(W + 1e-12 * np.trace(W) / R * np.eye(R))
-        rhs = -np.linalg.solve(L, w0)
-        lim = np.maximum(bound, 1e-300)
-        sol = lsq_linear(L.T, rhs, bounds=(-lim, lim), method="bvls", tol=1e-14)
-        f = np.clip(sol.x, -bound, bound)
-    # the fallback finds the active set; the forces on it are then solved exactly (its
-    # iterate is only as accurate as its steps): one pass of the active-set loop
+    # cycling (rare): the exact bounded least-squares solution of the same QP
+    from scipy.optimize import lsq_linear
+    # W is a Schur complement, positive definite in exact arithmetic; a relative shift of
+    # 1e-12 keeps its Cholesky factor defined when rounding makes it semi-definite.
+    L = np.linalg.cholesky(W + 1e-12 * np.trace(W) / R * np.eye(R))
+    rhs = -np.linalg.solve(L, w0)
+    lim = np.maximum(bound, 1e-300)
+    sol = lsq_linear(L.T, rhs, bounds=(-lim, lim), method="bvls", tol=1e-14)
+    f = np.clip(sol.x, -bound, bound)
+    # BVLS finds the active set; the forces on it are then solved exactly (BVLS's own
+    # iterate is only as accurate as its tolerance): one pass of the active-set loop
     up = (f >= bound * (1.0 - 1e-9)) & ~none
     lo = (f <= -bound * (1.0 - 1e-9)) & ~none
     state = up.astype(float) - lo
