@@ -136,16 +136,17 @@ def test_tanh_implicit_solve_lies_on_the_law(seed):
     np.testing.assert_allclose(f, length * law(v), rtol=1e-8, atol=1e-12)
 
 
-def _sliding_problem(R: int, seed: int = 7):
-    """R coupled regions sliding at ~13 v_s (a needle driven through the tissue): each force
-    within ~1e-11 of its bound l_k K."""
+def _sliding_problem(R: int, seed: int = 7, speed: float = 0.013):
+    """R coupled regions sliding at ``speed`` (13 v_s: a needle driven through the tissue):
+    each force within ~2e^{-2 speed/v_s} of its bound l_k K (13 v_s: 1e-11; 30 v_s: below
+    the solve's clip at 1e-12, where the forces are pinned)."""
     rng = np.random.default_rng(seed)
     B = rng.standard_normal((R, R)) * 1e-4
     W = B @ B.T + 1e-4 * np.eye(R)  # m/(N s)
     length = rng.uniform(1e-4, 5e-4, R)
     law = TanhLaw(K=30.0, v_s=1e-3)
     f_sat = -length * law.K  # sliding forwards: the friction opposes it
-    w0 = 0.013 - W @ f_sat  # the velocity with friction: 13 v_s
+    w0 = speed - W @ f_sat  # the velocity with friction
     return law, w0, W, length
 
 
@@ -159,22 +160,24 @@ def _scalar_reference(law, w0: float, W: float, length: float) -> float:
     return float(-length * law.K * np.tanh(v / law.v_s))
 
 
+@pytest.mark.parametrize("speed", [0.013, 0.03])
 @pytest.mark.parametrize("R", [1, 12, 70])
-def test_tanh_solve_of_sliding_regions_converges(R):
+def test_tanh_solve_of_sliding_regions_converges(R, speed):
     """Forces a hair from their bounds: the solve ends in at most 12 iterations (it ran to
     its 40-iteration cap while it tested the velocity residual alone, which the rounding
     of v*(f/l) near the bound keeps ~1e-8 m/s) and lies on the law; R = 1 against a
     scalar root of the law's own form."""
-    law, w0, W, length = _sliding_problem(R)
+    law, w0, W, length = _sliding_problem(R, speed=speed)
     f, v, state, it = solve_stick_slip(law, w0, W, length)
     bound = length * law.K
     assert it <= 12, it
     np.testing.assert_allclose(v, w0 + W @ f, rtol=1e-13, atol=1e-16)
-    np.testing.assert_allclose(f, length * law(v), rtol=0, atol=1e-12 * bound.max())
+    # the forces are clipped 1e-12 inside their bounds (the law's inverse is finite there)
+    np.testing.assert_allclose(f, length * law(v), rtol=0, atol=2e-12 * bound.max())
     assert np.all(np.abs(f) < bound) and np.all(1.0 - np.abs(f) / bound < 1e-9)
     if R == 1:
         ref = _scalar_reference(law, float(w0[0]), float(W[0, 0]), float(length[0]))
-        assert abs(f[0] - ref) <= 1e-12 * bound[0], (f[0], ref)
+        assert abs(f[0] - ref) <= 2e-12 * bound[0], (f[0], ref)
 
 
 def test_tanh_solve_starts_from_the_last_state():

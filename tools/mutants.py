@@ -190,6 +190,12 @@ MUTANTS: list[Mutant] = [
       "test_friction_loads.py"),
     M("karnopp-explicit-slide", LAWS, "slide = -(self.C * np.sign(v) + self.b * v)",
       "slide = -(self.D * np.sign(v) + self.b * v)", "test_friction_loads.py"),
+    # -- the smooth (tanh) solve: its stop and its warm start ----------------------------------
+    M("smooth-cold-start", QP, "    if start is not None:", "    if False:", "test_friction_qp.py"),
+    M("smooth-pinned-limits", QP, "limit = np.where((np.abs(step) > 0) & ~pinned,", "limit = np.where((np.abs(step) > 0),",
+      "test_friction_qp.py"),
+    M("smooth-damped-stop", QP, "if alpha == 1.0 and moved <= tol * bound.max():", "if moved <= 1e-4 * bound.max():",
+      "test_friction_qp.py"),
     # -- the box QP: signs and bounds ----------------------------------------------------------
     M("qp-complementarity-sign", QP, "z = f[k] - (0.0 if state[k] == 0.0 else gamma[k] * v[k])",
       "z = f[k] + (0.0 if state[k] == 0.0 else gamma[k] * v[k])", "test_friction_qp.py"),
@@ -479,6 +485,11 @@ MUTANTS: list[Mutant] = [
       "test_hyperelastic.py::test_relaxation_after_a_step_stretch"),
     M("alpha-level-stress", HYPER, "return (1.0 - kin.alpha_f) * P_new + kin.alpha_f * self._P",
       "return P_new", "test_hyperelastic.py::test_small_loads_move_as_kelvin_voigt"),
+    # the constitutive rule (physics/kinematics.py, physics/neo_hookean.py)
+    M("rule-axisymmetric-one-point", KIN, "return None if k == 1 and not axisymmetric else 2 * k",
+      "return None if k == 1 else 2 * k", "test_quadrature_rules.py"),
+    M("nh-estimated-rule", "physics/neo_hookean.py", "* kinematics.constitutive_rule(dx, w, self.plane))", "* dx)",
+      "test_quadrature_rules.py"),
     # the neo-Hookean stresses written out (physics/neo_hookean.py)
     M("nh-volumetric-sign", "physics/neo_hookean.py", "(lam * ufl.ln(J) - mu) / J * ufl.cofac(F)",
       "(lam * ufl.ln(J) + mu) / J * ufl.cofac(F)", "test_neo_hookean.py::test_uniaxial_large_stretch_with_free_sides"),
