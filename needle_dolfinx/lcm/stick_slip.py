@@ -114,9 +114,10 @@ def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, start:
         return f, w0.copy(), np.zeros(R, dtype=bool), 0
     w0_, W_, l_ = w0[on], W[np.ix_(on, on)], length[on]
     bound = l_ * law.K
+    clip = (1.0 - 1e-12) * bound  # round-off at the bound: the inverse law is finite inside it
     g = np.zeros(on.sum())
     if start is not None:
-        g = np.clip(np.nan_to_num(np.asarray(start, dtype=float)[on]), -(1.0 - 1e-12), 1.0 - 1e-12) * bound
+        g = np.clip(np.nan_to_num(np.asarray(start, dtype=float)[on]) * bound, -clip, clip)
     for it in range(1, max_iter + 1):
         v_law, dv = law.inverse(g / l_)
         F = w0_ + W_ @ g - v_law
@@ -124,13 +125,13 @@ def _solve_smooth(law, w0: np.ndarray, W: np.ndarray, length: np.ndarray, start:
         step = -np.linalg.solve(J, F)
         # a force at the clip pushed outwards is at its bound to 1e-12: it neither limits
         # the step of the others nor counts as one still moving
-        pinned = (np.abs(g) >= (1.0 - 2e-12) * bound) & (step * g > 0.0)
+        pinned = (np.abs(g) >= clip - 1e-12 * bound) & (step * g > 0.0)
         room = np.where(step > 0, bound - g, bound + g)  # distance to ±bound along the step
         with np.errstate(divide="ignore", invalid="ignore"):
             limit = np.where((np.abs(step) > 0) & ~pinned, 0.99 * room / np.abs(step), np.inf)
         alpha = min(1.0, float(limit.min(initial=np.inf)))
         g_new = g + alpha * step
-        g_new = np.clip(g_new, -(1.0 - 1e-12) * bound, (1.0 - 1e-12) * bound)  # round-off at the bound
+        g_new = np.clip(g_new, -clip, clip)
         moved = np.abs(np.where(pinned, 0.0, g_new - g)).max(initial=0.0)
         g = g_new
         if alpha == 1.0 and moved <= tol * bound.max():

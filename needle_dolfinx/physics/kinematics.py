@@ -124,16 +124,18 @@ def constitutive_degree(k: int, axisymmetric: bool) -> int | None:
 def _degree(field) -> int:
     """The Lagrange degree of a displacement field (a Function, an argument, or an
     expression of them such as u + Δu: its terminals of the field's shape)."""
-    if isinstance(field, (ufl.Coefficient, ufl.Argument)):
-        return field.ufl_element().degree()
     terminals = extract_arguments(field) + extract_coefficients(field)
     return max(t.ufl_element().degree() for t in terminals if t.ufl_shape == field.ufl_shape)
 
 
+def _with_rule(dx: ufl.Measure, degree: int | None) -> ufl.Measure:
+    """``dx`` with the quadrature rule of ``degree`` (None: one point a cell)."""
+    return dx(metadata={"quadrature_degree": 0 if degree is None else degree})
+
+
 def constitutive_rule(dx: ufl.Measure, field, plane: str) -> ufl.Measure:
     """``dx`` with the rule of :func:`constitutive_degree` (one point for None)."""
-    degree = constitutive_degree(_degree(field), is_axisymmetric(field, plane))
-    return dx(metadata={"quadrature_degree": 0 if degree is None else degree})
+    return _with_rule(dx, constitutive_degree(_degree(field), is_axisymmetric(field, plane)))
 
 
 class InternalSpace:
@@ -183,7 +185,7 @@ class InternalSpace:
         not polynomials (UFL's degree estimate of exp, acos, powers runs to hundreds of
         points): one point per cell for DG0 (a P1 integrand constant per cell), else
         :meth:`measure`."""
-        return dx(metadata={"quadrature_degree": 0 if self.degree is None else self.degree})
+        return _with_rule(dx, self.degree)
 
     def expression(self, expr) -> fem.Expression:
         """A compiled expression at the variables' points."""
