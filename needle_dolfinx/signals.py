@@ -166,6 +166,7 @@ class StopWatch:
         r, w = os.pipe()
         os.set_blocking(w, False)
         self._r, self._w = r, w
+        self._names = {int(getattr(signal, name)): name for name in STOP_SIGNALS}
         self._handlers = {name: signal.signal(getattr(signal, name), self._handler) for name in STOP_SIGNALS}
         self._wakeup = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
         if sys.unraisablehook is not _unraisable:
@@ -191,10 +192,10 @@ class StopWatch:
         os.close(self._w)
 
     def _handler(self, signum, frame):
-        name = signal.Signals(signum).name
+        name = self._names.get(signum, "a signal")  # a dict, not the enum's Python-level lookup
         if self.signal is None:
             self.signal = name
-        deliver(Interrupted(name))  # raised now, or after collective calls or a compilation
+        deliver(Interrupted(name))  # raised now, or after a step, collective calls or a compilation
 
     def _watch(self) -> None:
         while True:

@@ -1,7 +1,8 @@
 """The counter of open sections in which a stop must wait, and numba's compile hold on it.
 
 Core keeps only what core code needs: llvmlite hands the ownership of an LLVM object from
-Python to LLVM in two statements, and an exception between them frees it twice. The stop
+Python to LLVM in two statements, and an exception between them frees it twice. A
+simulation's step is a section (a stop must not land inside a compiled kernel). The stop
 path of the application (:mod:`needle_dolfinx.signals`) opens sections on this counter,
 keeps a stop while one is open and installs the hold (:func:`hold_during_compilation`)
 before a command builds. This module imports nothing of the package.

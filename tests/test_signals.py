@@ -320,6 +320,53 @@ def test_stop_signal_inside_a_numba_compilation(tmp_path):
     assert res.returncode == 0 and res.stderr == "", res.stderr
 
 
+INSIDE_STEPS = """
+import json, os, random, signal, sys, threading
+from needle_dolfinx import scene as sc, signals
+from needle_dolfinx.simulation import Simulation
+signals.STOP_GRACE = 600.0  # the main thread, not the watcher, is under test
+sim = Simulation.from_scene(sc.load(sys.argv[1], ["time.t_end=2.0", "friction.law=tanh"]))
+for _ in range(150):  # into the tissue: every step then runs the compiled friction solve
+    sim.step()
+watch = signals.StopWatch()
+main = threading.main_thread().ident
+real = sim.dyn.step
+def signalled():  # SIGUSR1 at a random moment of the solve, the friction's kernels included
+    timer = threading.Timer(random.uniform(0.0, float(sys.argv[2])),
+                            lambda: signal.pthread_kill(main, signal.SIGUSR1))
+    timer.start()
+    real()
+    timer.join()
+sim.dyn.step = signalled
+random.seed(int(sys.argv[3]))
+seen = []
+for _ in range(int(sys.argv[4])):
+    before = sim.dyn.steps
+    try:
+        sim.step()
+        seen.append("no stop")
+    except signals.Interrupted as e:
+        seen.append(f"{e.signal_name} after {sim.dyn.steps - before} step")
+    except BaseException as e:
+        seen.append(type(e).__name__)
+watch.close()
+print(json.dumps({"kinds": sorted(set(seen)), "stopped": seen.count("SIGUSR1 after 1 step")}))
+"""
+
+
+def test_a_stop_inside_a_step_waits_for_its_end(tmp_path):
+    """A step is a stop section: a stop signal that arrives anywhere inside it (the Newton
+    iterations, the LCM, the compiled friction solve) comes out of ``step()`` once the step
+    is complete, as the stop, never half-way through the step nor wrapped by compiled code."""
+    step_s = 0.0015  # about a fast.toml step in contact here; a signal late in it lands in the join
+    res = subprocess.run([sys.executable, "-c", INSIDE_STEPS, str(FAST), str(step_s), "7", "120"],
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    seen = json.loads(res.stdout.strip().splitlines()[-1])
+    assert seen["kinds"] == ["SIGUSR1 after 1 step"], seen
+    assert seen["stopped"] == 120
+
+
 def test_a_stop_wrapped_by_compiled_code_counts_as_the_stop():
     # numba's dispatcher turns a handler's exception raised inside compiled code into
     # SystemError("... returned a result with an exception set") with the stop as context

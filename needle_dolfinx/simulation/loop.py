@@ -12,6 +12,7 @@ from typing import Callable
 import numpy as np
 from mpi4py import MPI
 
+from needle_dolfinx import stops
 from needle_dolfinx.simulation import health
 from needle_dolfinx.simulation.builder import simulation_parts
 from needle_dolfinx.dynamics import NewtonError, NonlinearDynamics
@@ -127,7 +128,21 @@ class Simulation:
         return um < tol and vm < tol
 
     def step(self) -> bool:
-        """One step of the algorithm; returns whether a solve was done."""
+        """One step of the algorithm; returns whether a solve was done.
+
+        Note:
+            The step is a section of :mod:`needle_dolfinx.stops`: a stop signal that
+            arrives during it is raised when the step ends, never inside a compiled kernel
+            (numba's boxing of a kernel's result goes on past an exception raised in it)
+            and never half-way through a step. docs/design.md, "Stops", says why.
+        """
+        stops.enter()
+        try:
+            return self._step()
+        finally:
+            stops.leave()
+
+    def _step(self) -> bool:
         t1 = self.dyn.t + self.scheme.dt
         t0 = time.perf_counter()
         d1 = self.needle.depth(t1)
