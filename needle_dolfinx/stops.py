@@ -9,9 +9,13 @@ before a command builds. This module imports nothing of the package.
 """
 from __future__ import annotations
 
+import functools
 import threading
+from typing import Callable, TypeVar
 
-__all__ = ["enter", "leave", "keep", "checkpoint", "hold_during_compilation"]
+__all__ = ["enter", "leave", "deferring", "keep", "checkpoint", "hold_during_compilation"]
+
+_F = TypeVar("_F", bound=Callable)
 
 
 class _Held:
@@ -33,6 +37,18 @@ def leave() -> None:
     if _Held.depth == 0 and _Held.pending is not None:
         exc, _Held.pending = _Held.pending, None
         raise exc
+
+
+def deferring(fn: _F) -> _F:
+    """``fn`` as a section: a stop that arrives during a call is raised when it returns."""
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        enter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            leave()
+    return call  # type: ignore[return-value]
 
 
 def keep(exc: BaseException, always: bool = False) -> bool:

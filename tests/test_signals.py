@@ -367,6 +367,22 @@ def test_a_stop_inside_a_step_waits_for_its_end(tmp_path):
     assert seen["stopped"] == 120
 
 
+def test_a_deferring_call_finishes_then_raises_the_stop():
+    from needle_dolfinx import signals, stops
+    done = []
+
+    @stops.deferring
+    def work():
+        signals.deliver(signals.Interrupted("SIGTERM"))  # as the handler does, mid-call
+        done.append("finished")
+        return 1
+
+    with pytest.raises(signals.Interrupted, match="SIGTERM"):
+        work()
+    assert done == ["finished"]
+    assert stops._Held.depth == 0 and stops._Held.pending is None
+
+
 def test_a_stop_wrapped_by_compiled_code_counts_as_the_stop():
     # numba's dispatcher turns a handler's exception raised inside compiled code into
     # SystemError("... returned a result with an exception set") with the stop as context

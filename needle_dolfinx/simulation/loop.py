@@ -127,6 +127,7 @@ class Simulation:
         um, vm = self.dyn.max_norms()
         return um < tol and vm < tol
 
+    @stops.deferring
     def step(self) -> bool:
         """One step of the algorithm; returns whether a solve was done.
 
@@ -136,13 +137,6 @@ class Simulation:
             (numba's boxing of a kernel's result goes on past an exception raised in it)
             and never half-way through a step. docs/design.md, "Stops", says why.
         """
-        stops.enter()
-        try:
-            return self._step()
-        finally:
-            stops.leave()
-
-    def _step(self) -> bool:
         t1 = self.dyn.t + self.scheme.dt
         t0 = time.perf_counter()
         d1 = self.needle.depth(t1)
@@ -207,6 +201,7 @@ class Simulation:
             f"{self.scheme.dt:g} s too large for the friction law '{law}'"
             f"{' evaluated explicitly (try friction.implicit = true)' if explicit else ''}")
 
+    @stops.deferring  # it gathers the band's state with a compiled kernel
     def observables(self, solved: bool) -> dict:
         """The time-series row of the current state (:func:`needle_dolfinx.simulation.observables.row`;
         :data:`COLUMNS` in 2D, :data:`COLUMNS_3D` in 3D)."""
