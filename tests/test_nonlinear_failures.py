@@ -74,3 +74,23 @@ def test_a_stalled_step_with_a_switching_law_names_the_smooth_law(law, stall):
     assert ('friction.law = "tanh" avoids it' in stalled) == stall, stalled
     assert "try a smaller time.dt" in diverged and "tanh" not in diverged, diverged
     assert "\n" not in stalled
+
+
+def test_a_failed_step_is_named_once_as_the_step_that_failed():
+    """The line names the step being taken (steps done + 1, at t + Δt), once, and the
+    residual norms at three digits."""
+    from needle_dolfinx.dynamics import NewtonError
+    from needle_dolfinx.simulation import health
+    sim = Simulation.from_scene(load("fast.toml", ['tissue.model="neo-hookean"', 'friction.law="sign"',
+                                                   "output.interval=0", "output.figures=false"]))
+    assert sim.dyn.steps == 0 and sim.dyn.t == 0.0 and sim.scheme.dt == 0.004  # fast.toml
+    stalled = health.newton_failed(sim, NewtonError("step 1 (t = 0.004 s): Newton did not converge in 2 "
+                                                    "iterations; residual norms [1.0, 0.002, 0.003]"))
+    assert stalled.startswith("step 1 (t = 0.004 s): Newton did not converge"), stalled
+    assert stalled.count("step 1") == 1 and "step 0" not in stalled, stalled
+    sim.dyn.history = [0.22806429419178195, 0.0033760628930883784, float("nan")]
+    with pytest.raises(NewtonError) as info:
+        sim.dyn._converged(float("nan"), 1.0, np.zeros(3), np.zeros(3))
+    assert str(info.value).endswith("residual norms [0.228, 0.00338, nan]"), info.value
+    diverged = health.newton_failed(sim, info.value)
+    assert diverged.startswith("step 1 (t = 0.004 s): Newton diverged"), diverged

@@ -22,7 +22,7 @@ from needle_dolfinx.numerics.solvers import CholeskyHalves, factorized_solver, i
 
 compat.silence_jit()  # the JIT's INFO lines are noise to whoever builds an integrator
 
-__all__ = ["LoadHook", "LCMHook", "Dynamics", "NewtonError", "StaticEquilibrium"]
+__all__ = ["LoadHook", "LCMHook", "Dynamics", "NewtonError", "StaticEquilibrium", "norms"]
 
 #: A load hook: ``hook(t_alpha, f)`` adds nodal forces (N) into the owned entries of the
 #: local array ``f`` (owned dofs then ghosts, unrolled: dof = 2*block + component).
@@ -31,6 +31,11 @@ LoadHook = Callable[[float, np.ndarray], None]
 
 class NewtonError(RuntimeError):
     """Newton's iteration did not converge; the message gives the residual history."""
+
+
+def norms(history: list[float]) -> str:
+    """A residual history for a message, three digits a norm."""
+    return "[" + ", ".join(f"{h:.3g}" for h in history) + "]"
 
 
 @dataclass
@@ -434,7 +439,7 @@ class Dynamics:
             self.history.append(norm(r))
             if linear or converged is None or converged(self.history[-1], ref, delta.x.array, xa):
                 return r
-        raise NewtonError(f"{what}: no convergence in {max_it} iterations; residuals {self.history}")
+        raise NewtonError(f"{what}: no convergence in {max_it} iterations; residuals {norms(self.history)}")
 
 
 def _value_pairs(old: ufl.Form, new: ufl.Form) -> tuple[list, list] | None:

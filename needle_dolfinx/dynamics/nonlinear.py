@@ -15,7 +15,7 @@ from petsc4py import PETSc
 from dolfinx import fem, mesh as dmesh
 
 from needle_dolfinx import compat
-from needle_dolfinx.dynamics.base import Dynamics, NewtonError, StaticEquilibrium
+from needle_dolfinx.dynamics.base import Dynamics, NewtonError, StaticEquilibrium, norms
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.numerics.solvers import default_kind, factorized_solver
 from needle_dolfinx.physics import forms
@@ -488,7 +488,7 @@ class NonlinearDynamics(Dynamics):
     def _converged(self, res: float, ref: float, delta: np.ndarray, du: np.ndarray, stall: bool = True,
                    rtol: float | None = None) -> bool:
         if not np.isfinite(res):
-            raise NewtonError(f"Newton diverged (residual not finite); residual norms {self.history}")
+            raise NewtonError(f"Newton diverged (residual not finite); residual norms {norms(self.history)}")
         rtol = self.newton.rtol if rtol is None else rtol
         if res <= max(self.newton.atol, rtol * ref):
             return True
@@ -701,7 +701,7 @@ class NonlinearDynamics(Dynamics):
             # Newton. Then take the best iterate if its residual is below lcm_rtol * ref.
             if best is None or best[0] > self.newton.lcm_rtol * ref:
                 raise NewtonError(f"step {self.steps + 1} (t = {t1:.6g} s): Newton did not converge in "
-                                  f"{len(self.history) - 1} iterations; residual norms {self.history}")
+                                  f"{len(self.history) - 1} iterations; residual norms {norms(self.history)}")
             _, _, du_b, r, f_add, f_con, fr = best
             du[:] = du_b
             m_du = None

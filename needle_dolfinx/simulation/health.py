@@ -4,6 +4,8 @@ More in docs/design.md, "Module notes", `needle_dolfinx.simulation.health`.
 """
 from __future__ import annotations
 
+import re
+
 import numpy as np
 from mpi4py import MPI
 
@@ -24,7 +26,17 @@ V_MAX = 1000.0
 
 
 def _where(sim) -> str:
+    """The step just taken (a state found meaningless after it)."""
     return f"step {sim.dyn.steps} (t = {sim.dyn.t:.6g} s)"
+
+
+def _attempted(sim) -> str:
+    """The step that failed: the one after the last taken."""
+    return f"step {sim.dyn.steps + 1} (t = {sim.dyn.t + sim.scheme.dt:.6g} s)"
+
+
+#: The step an integrator's own message starts with (dropped: the line names it once).
+_STEP_PREFIX = re.compile(r"^step \d+ \(t = [^)]*\): ")
 
 
 #: The likely cause named for each of the needle's forces on the tissue; the largest the
@@ -128,11 +140,11 @@ def lost_needle(sim, err: Exception) -> str:
     straight line, the band too narrow for the path it bends along."""
     off, width = _tip_offset(sim), sim.lcm.band.width
     if off is not None and off > OFF_BAND * width:
-        return (f"{_where(sim)}: the bending needle's path left the band the LCM tracks ({err}): its "
+        return (f"{_attempted(sim)}: the bending needle's path left the band the LCM tracks ({err}): its "
                 f"tip is {off * 1e3:.3g} mm off the straight line, the band's half-width "
                 f"{width * 1e3:.3g} mm; likely cause: lcm.band_width too narrow for the path "
                 f"(widen it, and mesh.h_path over it)")
-    return (f"{_where(sim)}: the tissue moved off the needle line ({err}); likely cause: "
+    return (f"{_attempted(sim)}: the tissue moved off the needle line ({err}); likely cause: "
             f"{_cause(sim)}, or a needle too close to the surface (needle.angle_deg = "
             f"{sim.needle.angle_deg:g})")
 
@@ -172,7 +184,7 @@ def newton_failed(sim, err: Exception, iterate: np.ndarray | None = None) -> str
     iterate's displacement, to count the cells it folds)."""
     folded = folded_cells(sim.dyn.V, iterate) if iterate is not None else 0
     indefinite = isinstance(err, np.linalg.LinAlgError)  # the needle's local system's Cholesky
-    where = f"{_where(sim)}: " + (f"Newton stopped ({err})" if indefinite else str(err))
+    where = f"{_attempted(sim)}: " + (f"Newton stopped ({err})" if indefinite else _STEP_PREFIX.sub("", str(err)))
     punctured = _just_punctured(sim)
     if folded or indefinite or punctured:
         what = [f"its iterate folds {folded} cell{'s' * (folded != 1)} (det F <= 0)"] if folded else []
@@ -198,7 +210,7 @@ def singular(sim, err: Exception) -> str:
     every digit when that matrix is ill-conditioned."""
     t = sim.scene["tissue"] if sim.scene is not None else {}
     nu, nu_vis = t.get("nu"), t.get("nu_vis")
-    return (f"{_where(sim)}: the local system of the needle's regions is singular ({err}); likely "
+    return (f"{_attempted(sim)}: the local system of the needle's regions is singular ({err}); likely "
             f"cause: an ill-conditioned tissue matrix (tissue.nu = {nu!r}, tissue.nu_vis = "
             f"{nu_vis!r}: near 0.5 or -1 the stiffness has no digits left; or tissue.E against "
             f"tissue.rho * mesh.h^2 / time.dt^2), or {_cause(sim)}")
