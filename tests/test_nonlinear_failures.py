@@ -13,6 +13,8 @@
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from mpi4py import MPI
@@ -94,3 +96,19 @@ def test_a_failed_step_is_named_once_as_the_step_that_failed():
     assert str(info.value).endswith("residual norms [0.228, 0.00338, nan]"), info.value
     diverged = health.newton_failed(sim, info.value)
     assert diverged.startswith("step 1 (t = 0.004 s): Newton diverged"), diverged
+
+
+def test_a_residual_past_the_float_range_ends_the_run_in_one_line(tmp_path):
+    """Veronda-Westmann's exponential overflows the residual after the phantom's puncture:
+    the command's stderr is the one line of the divergence, no numpy warning before it."""
+    import subprocess
+    import sys
+    scene = Path(__file__).resolve().parents[1] / "needle_dolfinx" / "scenes" / "phantom_axisym.toml"
+    res = subprocess.run([sys.executable, "-m", "needle_dolfinx", "run", str(scene), "--out", str(tmp_path / "out"),
+                          "--set", 'tissue.model="veronda-westmann"', "--set", "time.t_end=2.4",
+                          "--set", "output.figures=false", "--quiet"],
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert res.returncode == 1, res.stderr
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("needle-dolfinx: error: diverged: step "), res.stderr
+    assert "residual not finite" in lines[0] and "nan]" in lines[0], lines[0]

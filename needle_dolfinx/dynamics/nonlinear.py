@@ -312,10 +312,13 @@ class NonlinearDynamics(Dynamics):
         cells = np.flatnonzero(touches).astype(np.int32)
         tags = dmesh.meshtags(msh, msh.topology.dim, cells, np.ones(cells.size, dtype=np.int32))
         return ufl.Measure("dx", domain=msh, subdomain_data=tags, subdomain_id=1, metadata=dx.metadata())
+
     def _norm(self, r: np.ndarray) -> float:
-        """2-norm over the owned free dofs."""
+        """2-norm over the owned free dofs; past the float range inf, without a warning
+        (the Newton test then says the residual is not finite, in one line)."""
         x = r.take(self._free_idx)
-        return float(np.sqrt(self._gsum(float(x @ x))))
+        with np.errstate(over="ignore", invalid="ignore"):
+            return float(np.sqrt(self._gsum(float(x @ x))))
 
     def _assemble(self, form) -> np.ndarray:
         compat.assemble_vector_into(self._r, form)
