@@ -16,6 +16,8 @@ log = logging.getLogger(LOGGER_NAME)
 class _Formatter(logging.Formatter):
     def format(self, record: logging.LogRecord) -> str:
         msg = record.getMessage()
+        if record.name == "py.warnings":  # "file:line: Category: text" and the source line: the first
+            msg = msg.strip().split("\n", 1)[0]
         if record.levelno >= logging.WARNING:
             return f"needle-dolfinx: {record.levelname.lower()}: {msg}"
         return f"needle-dolfinx: {msg}"
