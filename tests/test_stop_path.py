@@ -89,6 +89,38 @@ def test_every_stop_signal_ends_interrupted(tmp_path, sig):
     assert "Traceback" not in err
 
 
+SLOW_CLOSE = """
+import sys, time
+import needle_dolfinx.output.folder as folder
+real = folder.ResultsFolder.close
+def slow(self, *args, **kwargs):  # the fields of a large run, flushed under load
+    time.sleep(1.5)
+    return real(self, *args, **kwargs)
+folder.ResultsFolder.close = slow
+from needle_dolfinx.cli import main
+sys.argv = ["needle-dolfinx"] + sys.argv[1:]
+sys.exit(main())
+"""
+
+
+def test_a_stop_whose_closing_outlasts_the_grace_is_recorded_interrupted(tmp_path):
+    """The main thread takes the stop, then closes the folder for longer than
+    ``signals.STOP_GRACE``: the watcher ends the process, and run.json says
+    ``interrupted`` (written when the stop was taken), not the watchdog's ``failed``."""
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-c", SLOW_CLOSE, "run", str(FAST), "--out", str(out), *LONG],
+                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with reaped(p):
+        wait_for(lambda: started(out), proc=p)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    wait_for(lambda: run_json(out).get("status") != "running", timeout=20)
+    info = run_json(out)
+    assert info["status"] == "interrupted" and "SIGTERM" in info["error"], info
+    assert info["steps"] >= 1 and info["t_reached"] > 0, info
+
+
 def _limit_cpu(seconds: int):
     def set_limit():
         resource.setrlimit(resource.RLIMIT_CPU, (seconds, seconds))

@@ -566,6 +566,9 @@ MUTANTS: list[Mutant] = [
     M("anderson-general-solve", "dynamics/nonlinear.py", "return list(np.linalg.solve(G, np.array(rhs)))",
       "return list(np.linalg.solve(G.T * 0.5 + np.diag(np.diag(G)) * 0.5, np.array(rhs)))",
       "test_modified_newton.py::test_anderson_mixing_solves_an_affine_fixed_point"),
+    M("stop-recorded-only-at-the-close", "simulation/runner.py",
+      '        self.record_stop("interrupted", f"interrupted by {signals.signal_name(e)}", any_rank=False)\n', "",
+      "test_stop_path.py::test_a_stop_whose_closing_outlasts_the_grace_is_recorded_interrupted"),
     M("step-not-a-stop-section", "simulation/loop.py", "    @stops.deferring\n    def step(self)", "    def step(self)",
       "test_signals.py::test_a_stop_inside_a_step_waits_for_its_end"),
 ]

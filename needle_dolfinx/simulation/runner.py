@@ -137,6 +137,7 @@ class Runner:
             self._close()
 
     def _interrupted(self, e: BaseException, err_comm) -> None:
+        self.record_stop("interrupted", f"interrupted by {signals.signal_name(e)}", any_rank=False)
         self.info.status = "interrupted"
         self.info.error = f"interrupted by {signals.signal_name(e)}"
         self._alone = not _all_stopped(err_comm, AGREE_TIMEOUT["interrupted"])
@@ -267,17 +268,20 @@ class Runner:
             log.warning(f"figures skipped: {e}")
 
     # -- for the stop watcher ----------------------------------------------------------
-    def record_stop(self, status: str, error: str) -> bool:
+    def record_stop(self, status: str, error: str, any_rank: bool = True) -> bool:
         """Record in run.json that the run stopped, from any thread of any rank.
 
         For the stops that no ``except`` clause can see in time: a signal while the main
         thread is inside a long call of C (meshing), or a rank left alone in a collective
-        call by another rank's failure. Leaves a run.json that already says how the run
-        ended alone.
+        call by another rank's failure; and by the main thread as it takes a stop, before
+        it closes the folder (a close longer than ``signals.STOP_GRACE`` ends with the
+        watcher's exit, which then finds the stop recorded). Leaves a run.json that
+        already says how the run ended alone.
 
         Args:
             status: ``interrupted`` or ``failed``.
             error: the one-line reason.
+            any_rank: write from this rank even if it is not rank 0.
 
         Returns:
             Whether run.json was written.
@@ -292,11 +296,10 @@ class Runner:
             on_disk = "running"
         if on_disk != "running":
             return False
+        self._fill()
         info.status, info.error = status, error
-        info.finished = now()
-        info.wall_time = time.perf_counter() - self.t_start
         try:
-            folder.write_info(info, any_rank=True)
+            folder.write_info(info, any_rank=any_rank)
         except OutputError:
             return False
         return True
