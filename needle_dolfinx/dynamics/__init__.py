@@ -4,7 +4,7 @@
   factorized once (:mod:`.linear`);
 - :class:`NonlinearDynamics`: forms given by their residual, Newton (:mod:`.nonlinear`).
 """
-from needle_dolfinx.dynamics.base import Dynamics, LCMHook, LoadHook
+from needle_dolfinx.dynamics.base import Dynamics, LCMHook, LoadHook, NewtonStall
 from needle_dolfinx.dynamics.linear import TissueDynamics
 from needle_dolfinx.dynamics.nonlinear import (NewtonError, NewtonOptions, NonlinearDynamics, Prescribed,
                                                prescribe)
@@ -33,4 +33,4 @@ def dynamics_for(V, tissue, fixed_facets, scheme, solver: str | None = None, **o
 
 
 __all__ = ["dynamics_for", "Dynamics", "LCMHook", "LoadHook", "TissueDynamics", "NonlinearDynamics", "NewtonError",
-           "NewtonOptions", "Prescribed", "prescribe"]
+           "NewtonStall", "NewtonOptions", "Prescribed", "prescribe"]

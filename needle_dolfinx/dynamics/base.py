@@ -22,7 +22,7 @@ from needle_dolfinx.numerics.solvers import CholeskyHalves, factorized_solver, i
 
 compat.silence_jit()  # the JIT's INFO lines are noise to whoever builds an integrator
 
-__all__ = ["LoadHook", "LCMHook", "Dynamics", "NewtonError", "StaticEquilibrium", "norms"]
+__all__ = ["LoadHook", "LCMHook", "Dynamics", "NewtonError", "NewtonStall", "StaticEquilibrium", "norms"]
 
 #: A load hook: ``hook(t_alpha, f)`` adds nodal forces (N) into the owned entries of the
 #: local array ``f`` (owned dofs then ghosts, unrolled: dof = 2*block + component).
@@ -31,6 +31,11 @@ LoadHook = Callable[[float, np.ndarray], None]
 
 class NewtonError(RuntimeError):
     """Newton's iteration did not converge; the message gives the residual history."""
+
+
+class NewtonStall(NewtonError):
+    """Newton's residual stopped falling short of the tolerance (finite throughout): with
+    the LCM, a region of the shaft switching between stick and slip at every iteration."""
 
 
 def norms(history: list[float]) -> str:

@@ -15,7 +15,7 @@ from petsc4py import PETSc
 from dolfinx import fem, mesh as dmesh
 
 from needle_dolfinx import compat
-from needle_dolfinx.dynamics.base import Dynamics, NewtonError, StaticEquilibrium, norms
+from needle_dolfinx.dynamics.base import Dynamics, NewtonError, NewtonStall, StaticEquilibrium, norms
 from needle_dolfinx.numerics.generalized_alpha import GeneralizedAlpha
 from needle_dolfinx.numerics.solvers import default_kind, factorized_solver
 from needle_dolfinx.physics import forms
@@ -703,7 +703,7 @@ class NonlinearDynamics(Dynamics):
             # iteration (the local system re-decides it from the current iterate) and stall
             # Newton. Then take the best iterate if its residual is below lcm_rtol * ref.
             if best is None or best[0] > self.newton.lcm_rtol * ref:
-                raise NewtonError(f"step {self.steps + 1} (t = {t1:.6g} s): Newton did not converge in "
+                raise NewtonStall(f"step {self.steps + 1} (t = {t1:.6g} s): Newton did not converge in "
                                   f"{len(self.history) - 1} iterations; residual norms {norms(self.history)}")
             _, _, du_b, r, f_add, f_con, fr = best
             du[:] = du_b
@@ -751,6 +751,11 @@ class NonlinearDynamics(Dynamics):
         self.energy["kinetic"] = 0.5 * self._gsum(v[:n] @ m_v1)
         self.t = t1
         self.steps += 1
+
+    def take_back(self) -> None:
+        """Undo a step that raised: its iterate Δu back to zero (u, v, a and the internal
+        variables change only when a step converges), so that the step can be tried again."""
+        self.du.x.array[:] = 0.0
 
     def reaction_on(self, dofs: np.ndarray) -> float:
         """Sum of the unconstrained residual over local unrolled dofs (owned ones counted):

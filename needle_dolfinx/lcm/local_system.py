@@ -4,7 +4,9 @@ More in docs/design.md, "Module notes", `needle_dolfinx.lcm.local_system`.
 """
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+import contextlib
+
+from typing import Any, Iterator, NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -569,6 +571,22 @@ class LocalSystem:
         """A changed (a new Newton tangent): forget the columns and rebuild from new ones."""
         self.columns.invalidate()
         self.refresh()
+
+    @contextlib.contextmanager
+    def smoothed(self, law) -> Iterator[None]:
+        """The friction solved with the smooth ``law`` (a :class:`~needle_dolfinx.physics.
+        friction.TanhLaw`) during the block; after it, the regions' warm start in the box
+        law's terms: sliding (the force's sign) where |v*| > ``law.v_s``, sticking elsewhere."""
+        fr = self.friction
+        assert fr is not None  # a stall of the friction needs friction
+        kept, fr.law = fr.law, law
+        try:
+            yield
+        finally:
+            fr.law = kept
+            cells = fr.state_keys
+            if len(cells) and len(fr.forces) == len(cells):
+                self._state[cells] = np.where(np.abs(fr.v_star) > law.v_s, np.sign(fr.forces), 0.0)
 
     def snapshot(self) -> tuple:
         """The friction results and multipliers of the last :meth:`correct` (copies)."""

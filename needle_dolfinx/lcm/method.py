@@ -450,6 +450,11 @@ class LocalConstraintMethod:
         """The integrator refactorized its matrix: rebuild the columns of the local system."""
         self._ready().on_matrix_changed()
 
+    def smoothed_friction(self, law):
+        """A block in which the implicit friction is solved with the smooth ``law``
+        (:meth:`needle_dolfinx.lcm.local_system.LocalSystem.smoothed`)."""
+        return self._ready().smoothed(law)
+
     def snapshot(self) -> tuple:
         """The friction results and multipliers of the last correction."""
         return self._ready().snapshot()

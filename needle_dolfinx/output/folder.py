@@ -47,6 +47,8 @@ class RunInfo:
     dofs: int = 0
     factorizations: int = 0
     greens_solves: int = 0
+    #: t of the steps that stalled with the sign law and were solved with the tanh law, s
+    smoothed_steps: list = field(default_factory=list)
     mpi_size: int = 1
     timings: dict = field(default_factory=dict)
     versions: dict = field(default_factory=dict)

@@ -179,9 +179,10 @@ def _just_punctured(sim) -> bool:
     return ct is not None and ct.puncture_step is not None and sim.dyn.steps - ct.puncture_step <= 1
 
 
-def newton_failed(sim, err: Exception, iterate: np.ndarray | None = None) -> str:
+def newton_failed(sim, err: Exception, iterate: np.ndarray | None = None, smoothed: float | None = None) -> str:
     """The line for a Newton iteration that did not converge (``iterate``: the failed
-    iterate's displacement, to count the cells it folds)."""
+    iterate's displacement, to count the cells it folds; ``smoothed``: the v_s of the tanh
+    law the stalled step was tried again with, if it was)."""
     folded = folded_cells(sim.dyn.V, iterate) if iterate is not None else 0
     indefinite = isinstance(err, np.linalg.LinAlgError)  # the needle's local system's Cholesky
     where = f"{_attempted(sim)}: " + (f"Newton stopped ({err})" if indefinite else _STEP_PREFIX.sub("", str(err)))
@@ -196,6 +197,11 @@ def newton_failed(sim, err: Exception, iterate: np.ndarray | None = None) -> str
         return (f"{where}; {' and '.join(what) or 'the iterations diverged'}{after}: a nonlinear tissue "
                 f"cannot follow it; {dt}a linear tissue model (kelvin-voigt, zener) runs such a scene")
     law = sim.scene["friction"]["law"] if sim.scene is not None else None
+    if smoothed is not None:
+        return (f"{where}; likely cause: a region of the needle switching between stick and slip at every "
+                f"iteration (friction.law = '{law}'), and the step tried again with the tanh law (v_s = "
+                f"{smoothed:g} m/s) did not converge either: try friction.law = \"tanh\" for the whole run; "
+                f"or {_cause(sim)}")
     if law in ("sign", "karnopp") and "did not converge" in str(err):
         # measured: paper_axisym.toml in Ogden tissue stalls so at any Δt, and runs through with tanh
         return (f"{where}; likely cause: a region of the needle switching between stick and slip at every "

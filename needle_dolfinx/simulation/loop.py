@@ -15,7 +15,8 @@ from mpi4py import MPI
 from needle_dolfinx import stops
 from needle_dolfinx.simulation import health
 from needle_dolfinx.simulation.builder import simulation_parts
-from needle_dolfinx.dynamics import NewtonError, NonlinearDynamics
+from needle_dolfinx.dynamics import NewtonError, NewtonStall, NonlinearDynamics
+from needle_dolfinx.physics.friction import TanhLaw
 from needle_dolfinx.simulation.observables import COLUMNS, COLUMNS_3D, columns, row
 
 __all__ = ["COLUMNS", "COLUMNS_3D", "DivergenceError", "StepTimes", "Simulation"]
@@ -65,6 +66,9 @@ class Simulation:
         self.times = StepTimes()
         #: ∫ F v dt of the needle force over the needle's motion, J (F_{n+1} (d_{n+1} - d_n))
         self.needle_work = 0.0
+        #: t_{n+1} of the steps whose Newton iteration stalled with the sign law and that
+        #: were solved with the tanh law instead (:meth:`_step_smoothed`), s
+        self.smoothed_steps: list[float] = []
 
     @classmethod
     def from_scene(cls, scene, comm=MPI.COMM_WORLD, motion=None, engine=None) -> "Simulation":
@@ -161,6 +165,10 @@ class Simulation:
         # The step; on the implicit path the friction (eqs. 9-17) is solved inside it.
         try:
             self.dyn.step()
+        except NewtonStall as err:
+            if not self._smoothable():
+                raise DivergenceError(health.newton_failed(self, err, self._iterate())) from err
+            self._step_smoothed(err)
         except NewtonError as err:
             raise DivergenceError(health.newton_failed(self, err, self._iterate())) from err
         except (ValueError, np.linalg.LinAlgError) as err:
@@ -186,6 +194,26 @@ class Simulation:
         if self.dyn.steps % health.CHECK_EVERY == 0 and (why := health.meaningless(self)):
             raise DivergenceError(why)
         return True
+
+    def _smoothable(self) -> bool:
+        fr = self.friction
+        return fr is not None and fr.law.name == "sign" and self.lcm.implicit
+
+    def _step_smoothed(self, stall: NewtonStall) -> None:
+        """The step again, its friction solved with the tanh law at ``friction.v_s``
+        (eq. 18 regularized): a region that switches between stick and slip at every
+        Newton iteration of the sign law has no iterate of the sign law that converges, and
+        the tanh law's has (measured on oblique.toml in Ogden tissue: 2-3 iterations)."""
+        fr = self.friction
+        v_s = float(self.scene["friction"]["v_s"]) if self.scene is not None else TanhLaw.v_s
+        assert isinstance(self.dyn, NonlinearDynamics)  # the one integrator that stalls
+        self.dyn.take_back()
+        try:
+            with self.lcm.smoothed_friction(TanhLaw(K=fr.law.K, v_s=v_s)):
+                self.dyn.step()
+        except (NewtonError, ValueError, np.linalg.LinAlgError) as err:
+            raise DivergenceError(health.newton_failed(self, stall, self._iterate(), smoothed=v_s)) from err
+        self.smoothed_steps.append(self.dyn.t)
 
     def _iterate(self) -> np.ndarray:
         """The displacement of the step's last iterate, u_n + Δu (local array)."""

@@ -220,6 +220,7 @@ class Runner:
         info.steps = info.solved_steps + info.skipped_steps
         info.t_reached = float(sim.dyn.t)
         info.factorizations = int(sim.dyn.factorizations)
+        info.smoothed_steps = [float(f"{t:.9g}") for t in sim.smoothed_steps]
         # solves with the existing factors for the columns A^{-1} e_t of the local system
         info.greens_solves = int(sim.lcm.columns.solves)
         info.timings = {"setup": info.setup_time, "lcm": sim.times.lcm, "solve": sim.times.solve,
@@ -245,6 +246,12 @@ class Runner:
         info, path = self.info, self.out
         if self.comm.rank != 0:
             return
+        if info.smoothed_steps:
+            ts, k = info.smoothed_steps, len(info.smoothed_steps)
+            log.warning(f"{k} step{'s' * (k != 1)} stalled with friction.law = 'sign' (a region switching between "
+                        f"stick and slip at every iteration) and {'were' if k != 1 else 'was'} solved with the tanh "
+                        f"law (friction.v_s = {self.scene.friction.v_s:g} m/s): t = "
+                        f"{', '.join(f'{t:g}' for t in ts[:5])}{', ...' if k > 5 else ''} s (run.json: smoothed_steps)")
         if info.status == "completed":
             log.info(f"completed in {info.wall_time:.1f} s ({info.solved_steps} steps solved, "
                      f"{info.skipped_steps} at rest); results in {path}/")
