@@ -92,9 +92,11 @@ def test_every_stop_signal_ends_interrupted(tmp_path, sig):
 SLOW_CLOSE = """
 import sys, time
 import needle_dolfinx.output.folder as folder
+from needle_dolfinx import signals
+signals.STOP_GRACE = 3.0  # time for the main thread to take the stop, even on a busy machine
 real = folder.ResultsFolder.close
 def slow(self, *args, **kwargs):  # the fields of a large run, flushed under load
-    time.sleep(1.5)
+    time.sleep(6.0)
     return real(self, *args, **kwargs)
 folder.ResultsFolder.close = slow
 from needle_dolfinx.cli import main
@@ -106,7 +108,8 @@ sys.exit(main())
 def test_a_stop_whose_closing_outlasts_the_grace_is_recorded_interrupted(tmp_path):
     """The main thread takes the stop, then closes the folder for longer than
     ``signals.STOP_GRACE``: the watcher ends the process, and run.json says
-    ``interrupted`` (written when the stop was taken), not the watchdog's ``failed``."""
+    ``interrupted``, written by the main thread when it took the stop (not the watcher's
+    record, nor the watchdog's ``failed``)."""
     out = tmp_path / "out"
     p = subprocess.Popen([sys.executable, "-c", SLOW_CLOSE, "run", str(FAST), "--out", str(out), *LONG],
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -117,7 +120,7 @@ def test_a_stop_whose_closing_outlasts_the_grace_is_recorded_interrupted(tmp_pat
     assert p.returncode == 130, err
     wait_for(lambda: run_json(out).get("status") != "running", timeout=20)
     info = run_json(out)
-    assert info["status"] == "interrupted" and "SIGTERM" in info["error"], info
+    assert info["status"] == "interrupted" and info["error"] == "interrupted by SIGTERM", info
     assert info["steps"] >= 1 and info["t_reached"] > 0, info
 
 
