@@ -84,7 +84,7 @@ CLI_VALUES = "test_cli.py::test_columns_hold_their_own_quantities"
 B2 = "beam/beam2d.py"
 B3 = "beam/beam3d.py"
 NF = "lcm/needle_force.py"
-REC = "recording.py"
+REC = "inputs/recording.py"
 STAT = "calibration/statistics.py"
 SAMP = "calibration/sampling.py"
 BOX = "geometry/tissue_box.py"
@@ -143,8 +143,8 @@ MUTANTS: list[Mutant] = [
       "test_regions.py"),
     M("tip-weights", REGIONS, "self._bary(x, self.topo.cell_list[regs[-1].cell], tip)",
       "self._bary(x, self.topo.cell_list[regs[-1].cell], tip)[::-1]", "test_lcm_steps.py"),
-    M("backward-late", REGIONS, "if self._axial(p_entry) > t_tip:",
-      "if self._axial(p_entry) > t_tip + 1e-3:", "test_regions.py"),
+    M("backward-late", REGIONS, "behind = self._axial(p_entry) > t_tip",
+      "behind = self._axial(p_entry) > t_tip + 1e-3", "test_regions.py"),
     # -- contact lengths (eq. 11) --------------------------------------------------------------
     M("lengths-reference", LOADS, "dx += w * (X[b, 0] + u[dim * b])\n                dy += w * (X[b, 1] + u[dim * b + 1])",
       "dx += w * X[b, 0]\n                dy += w * X[b, 1]", "test_friction_loads.py", "test_lcm_steps.py"),
@@ -164,8 +164,8 @@ MUTANTS: list[Mutant] = [
     M("c1-index", LOCAL, "self.c_1 = dyn.scheme.update(1.0, 0.0, 0.0)[0]",
       "self.c_1 = dyn.scheme.update(1.0, 0.0, 0.0)[1]", "test_lcm_steps.py"),
     M("W-without-c1", LOCAL, "W[j, k] = c_1 * acc", "W[j, k] = acc", "test_lcm_steps.py"),
-    M("probe-sign", OBS, "vprobe = v[2 * p] * n[0] + v[2 * p + 1] * n[1] - needle.speed(d.t)",
-      "vprobe = v[2 * p] * n[0] + v[2 * p + 1] * n[1] + needle.speed(d.t)", "test_lcm_steps.py"),
+    M("probe-sign", OBS, '"rel_velocity_probe": v_axial - needle.speed(d.t),',
+      '"rel_velocity_probe": v_axial + needle.speed(d.t),', "test_lcm_steps.py"),
     # -- load split (eqs. 15-17) ---------------------------------------------------------------
     M("split-no-half", LOADS, "values = 0.5 * self.forces[:, None, None] * weights",
       "values = self.forces[:, None, None] * weights", "test_friction_loads.py"),
@@ -216,8 +216,8 @@ MUTANTS: list[Mutant] = [
       "test_lcm_physics.py"),
     M("shaft-weights-swapped", SHAFT, "g = np.concatenate([w * normal for w in weights])",
       "g = np.concatenate([w * normal for w in weights[::-1]])", "test_lcm_physics.py"),
-    M("shaft-one-normal-3d", SHAFT, "for j, normal in enumerate(self.normals):",
-      "for j, normal in enumerate(self.normals[:1]):", "test_lcm3d.py"),
+    M("shaft-one-normal-3d", SHAFT, "for j, normal in enumerate(self.normals if normals is None else normals[p_i]):",
+      "for j, normal in enumerate(self.normals[:1] if normals is None else normals[p_i]):", "test_lcm3d.py"),
     M("lengths-no-z-3d", LOADS, "out[k] = np.sqrt(dx * dx + dy * dy + dz * dz)",
       "out[k] = np.sqrt(dx * dx + dy * dy)", "test_lcm3d.py"),
     M("shaft-gap-sign", LOCAL, "acc -= val[k, j] * u[ci[k, j]]", "acc += val[k, j] * u[ci[k, j]]",
@@ -258,17 +258,19 @@ MUTANTS: list[Mutant] = [
       "\"nu\": Param(0.35, float, Range(-1.0, 0.5, True, False),", "test_scene_validation.py"),
     M("validate-positive", "scene/schema.py", "_pos = Range(0.0, math.inf, lo_open=True)", "_pos = Range(0.0, math.inf, lo_open=False)",
       "test_scene_validation.py"),
-    M("validate-dt-t_end", "scene/schema.py", 'if t["dt"] >= t["t_end"]:', 'if t["dt"] > t["t_end"]:',
+    M("validate-dt-t_end", "scene/schema.py", "if t.dt >= t.t_end:", "if t.dt > t.t_end:",
       "test_scene_validation.py"),
     # -- output columns ------------------------------------------------------------------------
-    M("columns-friction-swapped", OBS, '"friction_total": f_total, "friction_nc": f_nc,',
-      '"friction_total": f_nc, "friction_nc": f_total,', "test_lcm_steps.py"),
+    M("columns-friction-swapped", OBS,
+      '"friction_total": f_total,\n           "friction_nc": fr.at_node(nc_block) if fr is not None else 0.0,',
+      '"friction_nc": f_total,\n           "friction_total": fr.at_node(nc_block) if fr is not None else 0.0,',
+      "test_lcm_steps.py"),
     M("columns-energies-swapped", OBS, '"kinetic_energy": e["kinetic"], "strain_energy": e["strain"],',
       '"kinetic_energy": e["strain"], "strain_energy": e["kinetic"],', CLI_VALUES),
     M("columns-bottom-swapped", OBS,
-      '"bottom_force_x": float(d.reaction[0]), "bottom_force_y": float(d.reaction[1]),',
-      '"bottom_force_x": float(d.reaction[1]), "bottom_force_y": float(d.reaction[0]),', CLI_VALUES),
-    M("csv-precision", "output.py", 'return f"{float(v):.10g}"', 'return f"{float(v):.5g}"', CLI_VALUES),
+      '"bottom_force_x": float(d.reaction[0]), "bottom_force_y": float(d.reaction[1])}',
+      '"bottom_force_x": float(d.reaction[1]), "bottom_force_y": float(d.reaction[0])}', CLI_VALUES),
+    M("csv-precision", "output/guard.py", 'return f"{float(v):.10g}"', 'return f"{float(v):.5g}"', CLI_VALUES),
     M("contact-length-side", OBS, "dx * n[0] + dy * n[1] > 0 else 0.0", "dx * n[0] + dy * n[1] < 0 else 0.0",
       "test_cli.py::test_contact_length_shape"),
     # -- MPI: each force added once, by its owner ---------------------------------------------
@@ -278,10 +280,7 @@ MUTANTS: list[Mutant] = [
       "test_mpi.py",
       equivalent="loads added on ghost entries are never read: the right-hand side, the work and the "
                  "reaction take the owned entries of the load array only"),
-    M("mpi-local-owner", LOCAL, "inv[:ce * m], inv[ce * m:]\n        self._moves_f = self._moves[self._inv_f]\n"
-      "        loc = self.band.local_dofs(T)\n        self._own = (loc >= 0) & (loc < self.dyn.n_owned)",
-      "inv[:ce * m], inv[ce * m:]\n        self._moves_f = self._moves[self._inv_f]\n"
-      "        loc = self.band.local_dofs(T)\n        self._own = loc >= 0",
+    M("mpi-local-owner", LOCAL, "self._own = (loc >= 0) & (loc < self.dyn.n_owned)", "self._own = loc >= 0",
       "test_mpi.py"),
     # -- the needle beam (needle_dolfinx/beam/) ---------------------------------------------------
     M("beam-bending-coupling", B2, "M1, M2 = kb * (4.0 * t1 + 2.0 * t2), kb * (2.0 * t1 + 4.0 * t2)",
@@ -378,7 +377,7 @@ MUTANTS: list[Mutant] = [
       "return m2lnl + 2.0 * k, m2lnl + k * math.log10(n)", "test_statistics_closed_form.py"),
     M("stat-tare-variance", STAT, "np.outer(g, g) * s2 / offset_samples", "np.outer(g, g) * s2",
       "test_statistics_closed_form.py"),
-    M("release-weight-late", "calibration/simulator.py",
+    M("release-weight-late", "lcm/puncture_timing.py",
       "w = 1.0 if rise <= 0 else (float(thr) - contact[n - 1]) / rise",
       "w = 1.0 if rise <= 0 else (float(thr) - contact[n]) / rise",
       "test_fitting.py::test_puncture_release_located_within_its_step"),
@@ -402,16 +401,14 @@ MUTANTS: list[Mutant] = [
     M("tip3d-q2-on-e1", TIP3D, "q2 = rx * e2[0] + ry * e2[1] + rz * e2[2]", "q2 = rx * e2[0] + ry * e2[1] + rz * e1[2]",
       "test_tip3d.py", "test_regions3d.py"),
     # -- the columns in 3D and the needle's lateral force and work ---------------------------------
-    M("obs3d-contact-nc-sign", OBS, "r = o + depth * n - lcm.band.X[b] - u[3 * b:3 * b + 3]",
-      "r = o + depth * n - lcm.band.X[b] + u[3 * b:3 * b + 3]", COLS),
+    M("obs3d-contact-nc-sign", OBS, "r = o + depth * n - X[b] - u[3 * b:3 * b + 3]",
+      "r = o + depth * n - X[b] + u[3 * b:3 * b + 3]", COLS),
     M("obs2d-contact-nc-sign", OBS, "dx = o[0] + depth * n[0] - X[b, 0] - u[2 * b]",
       "dx = o[0] + depth * n[0] - X[b, 0] + u[2 * b]", COLS),
-    M("obs3d-probe-speed-sign", OBS, '"rel_velocity_probe": float(v[3 * p:3 * p + 3] @ n) - needle.speed(d.t),',
-      '"rel_velocity_probe": float(v[3 * p:3 * p + 3] @ n) + needle.speed(d.t),', COLS),
-    M("obs3d-bottom-yz-swapped", OBS, '"bottom_force_y": float(d.reaction[1]),\n            "bottom_force_z": float(d.reaction[2]),',
-      '"bottom_force_y": float(d.reaction[2]),\n            "bottom_force_z": float(d.reaction[1]),', COLS),
-    M("obs3d-friction-at-probe", OBS, '"friction_nc": fr.at_node(b) if fr is not None else 0.0,',
-      '"friction_nc": fr.at_node(p) if fr is not None else 0.0,', COLS),
+    M("obs3d-bottom-yz-swapped", OBS, 'out["bottom_force_z"] = float(d.reaction[2])',
+      'out["bottom_force_y"], out["bottom_force_z"] = float(d.reaction[2]), float(d.reaction[1])', COLS),
+    M("obs3d-friction-at-probe", OBS, '"friction_nc": fr.at_node(nc_block) if fr is not None else 0.0,',
+      '"friction_nc": fr.at_node(probe_block) if fr is not None else 0.0,', COLS),
     M("obs3d-lateral-with-axial", LCM, "return float(np.linalg.norm(res - (res @ n) * n))",
       "return float(np.linalg.norm(res))", COLS,
       equivalent="the shaft rows are n⊥ times the points' weights: their forces have no axial part, "
@@ -423,18 +420,18 @@ MUTANTS: list[Mutant] = [
     M("needle-work-without-cutting", SIM, "f_needle = (self.lcm.contact_force() + self.lcm.cutting_force()",
       "f_needle = (self.lcm.contact_force()", COLS),
     # -- scene checks by direction -----------------------------------------------------------------
-    M("scene-left-wall-is-right", SCHEMA, 'room.append(m["x_contact"] / -c)',
-      'room.append((m["width"] - m["x_contact"]) / -c)', "test_scene_directions.py"),
-    M("scene-gap-height-for-width", SCHEMA, 'gap = min(tip[0], m["width"] - tip[0], tip[1])',
-      'gap = min(tip[0], m["height"] - tip[0], tip[1])', "test_scene_directions.py"),
-    M("scene-box-y-cos", SCHEMA, 'm["y_contact"] + depth_in * math.sin(th) * math.sin(ph)',
-      'm["y_contact"] + depth_in * math.sin(th) * math.cos(ph)', "test_scene_directions.py"),
-    M("scene-box-width-for-depth", SCHEMA, 'margin <= tip[1] <= m["depth"] - margin',
-      'margin <= tip[1] <= m["width"] - margin', "test_scene_directions.py"),
-    M("scene-box-h-without-depth", SCHEMA, 'if m["h"] >= min(m["width"], m["height"], m["depth"]):',
-      'if m["h"] >= min(m["width"], m["height"]):', "test_scene_directions.py"),
-    M("scene-probe-y-from-x", SCHEMA, 'point[1] - m["y_contact"], point[2] - m["height"])',
-      'point[1] - m["x_contact"], point[2] - m["height"])', "test_scene_directions.py"),
+    M("scene-left-wall-is-right", SCHEMA, "room.append(m.x_contact / -c)",
+      "room.append((m.width - m.x_contact) / -c)", "test_scene_directions.py"),
+    M("scene-gap-height-for-width", SCHEMA, "gap = min(tip[0], m.width - tip[0], tip[1])",
+      "gap = min(tip[0], m.height - tip[0], tip[1])", "test_scene_directions.py"),
+    M("scene-box-y-cos", SCHEMA, "m.y_contact + depth_in * math.sin(th) * math.sin(ph)",
+      "m.y_contact + depth_in * math.sin(th) * math.cos(ph)", "test_scene_directions.py"),
+    M("scene-box-width-for-depth", SCHEMA, "margin <= tip[1] <= m.depth - margin",
+      "margin <= tip[1] <= m.width - margin", "test_scene_directions.py"),
+    M("scene-box-h-without-depth", SCHEMA, "if m.h >= min(m.width, m.height, m.depth):",
+      "if m.h >= min(m.width, m.height):", "test_scene_directions.py"),
+    M("scene-probe-y-from-x", SCHEMA, "r = (point[0] - c[0], point[1] - c[1], point[2] - m.height)",
+      "r = (point[0] - c[0], point[1] - c[0], point[2] - m.height)", "test_scene_directions.py"),
     M("scene-table-height-for-width", "scene/motion_table.py", 'margin <= tip[0] <= ms["width"] - margin',
       'margin <= tip[0] <= ms["height"] - margin', "test_scene_directions.py"),
     # -- kinematic settings and the hyperelastic forms --------------------------------------
