@@ -66,11 +66,11 @@ def test_a_hyperelastic_puncture_ends_with_one_line_saying_why(scene, sets, says
 
 @pytest.mark.parametrize("law, stall", [("sign", True), ("karnopp", True), ("tanh", False), ("none", False)])
 def test_a_stalled_step_with_a_switching_law_names_the_smooth_law(law, stall):
-    from needle_dolfinx.dynamics import NewtonError
+    from needle_dolfinx.dynamics import NewtonError, NewtonStall
     from needle_dolfinx.simulation import health
     sim = Simulation.from_scene(load("fast.toml", ['tissue.model="neo-hookean"', f'friction.law="{law}"',
                                                    "output.interval=0", "output.figures=false"]))
-    stalled = health.newton_failed(sim, NewtonError("step 5 (t = 0.02 s): Newton did not converge in 9 "
+    stalled = health.newton_failed(sim, NewtonStall("step 5 (t = 0.02 s): Newton did not converge in 9 "
                                                     "iterations; residual norms [1.0, 0.002, 0.003]"))
     diverged = health.newton_failed(sim, NewtonError("Newton diverged (residual not finite)"))
     assert ('friction.law = "tanh" avoids it' in stalled) == stall, stalled
@@ -81,12 +81,12 @@ def test_a_stalled_step_with_a_switching_law_names_the_smooth_law(law, stall):
 def test_a_failed_step_is_named_once_as_the_step_that_failed():
     """The line names the step being taken (steps done + 1, at t + Δt), once, and the
     residual norms at three digits."""
-    from needle_dolfinx.dynamics import NewtonError
+    from needle_dolfinx.dynamics import NewtonError, NewtonStall
     from needle_dolfinx.simulation import health
     sim = Simulation.from_scene(load("fast.toml", ['tissue.model="neo-hookean"', 'friction.law="sign"',
                                                    "output.interval=0", "output.figures=false"]))
     assert sim.dyn.steps == 0 and sim.dyn.t == 0.0 and sim.scheme.dt == 0.004  # fast.toml
-    stalled = health.newton_failed(sim, NewtonError("step 1 (t = 0.004 s): Newton did not converge in 2 "
+    stalled = health.newton_failed(sim, NewtonStall("step 1 (t = 0.004 s): Newton did not converge in 2 "
                                                     "iterations; residual norms [1.0, 0.002, 0.003]"))
     assert stalled.startswith("step 1 (t = 0.004 s): Newton did not converge"), stalled
     assert stalled.count("step 1") == 1 and "step 0" not in stalled, stalled

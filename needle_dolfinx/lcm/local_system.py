@@ -5,7 +5,6 @@ More in docs/design.md, "Module notes", `needle_dolfinx.lcm.local_system`.
 from __future__ import annotations
 
 import contextlib
-
 from typing import Any, Iterator, NamedTuple
 
 import numpy as np

@@ -11,6 +11,7 @@ from mpi4py import MPI
 
 from needle_dolfinx import compat
 from needle_dolfinx.beam.beam_needle import BeamNeedle
+from needle_dolfinx.dynamics import NewtonStall
 from needle_dolfinx.geometry.needle import PhasedMotion, TableMotion
 
 __all__ = ["CHECK_EVERY", "OFF_BAND", "U_MAX", "V_MAX", "needle_speed", "meaningless", "lost_needle",
@@ -202,7 +203,7 @@ def newton_failed(sim, err: Exception, iterate: np.ndarray | None = None, smooth
                 f"iteration (friction.law = '{law}'), and the step tried again with the tanh law (v_s = "
                 f"{smoothed:g} m/s) did not converge either: try friction.law = \"tanh\" for the whole run; "
                 f"or {_cause(sim)}")
-    if law in ("sign", "karnopp") and "did not converge" in str(err):
+    if law in ("sign", "karnopp") and isinstance(err, NewtonStall):
         # measured: paper_axisym.toml in Ogden tissue stalls so at any Δt, and runs through with tanh
         return (f"{where}; likely cause: a region of the needle switching between stick and slip at every "
                 f"iteration (friction.law = '{law}'), which a smaller time.dt does not cure: the smooth "
